@@ -1,0 +1,2 @@
+//! Models, estimators and control laws for networked control: ARX/CARIMA, GPC, RLS, trajectories.
+#![forbid(unsafe_code)]
