@@ -1,2 +1,127 @@
-//! The experiment file: schema, defaults and validation with errors that name file, key and expectation.
+//! The experiment file: one TOML file that describes a whole run, read by every daemon and by
+//! the virtual-time testbed.
+//!
+//! The schema style holds for every section, now and later:
+//! - every struct is `#[serde(rename_all = "kebab-case", deny_unknown_fields)]`, so a typo is an
+//!   error, not a silently ignored key;
+//! - every key has a named default function, so the defaults are documented in one place;
+//! - values with units carry them (`"10ms"`, `"5%"`, see [`units`]);
+//! - parse errors are fatal and name the file, the key (as a dotted path) and what was
+//!   expected; semantic problems are collected by [`Experiment::check`] so that all of them are
+//!   reported at once; binaries exit with [`EXIT_CONFIG`] (78) before starting anything.
+//!
+//! Sections so far: `[run]`, `[nodes]`, `[clock]`. The plant, sensor, controller, actuator and
+//! network sections arrive with their components.
+//!
+//! ```
+//! let exp = ncs_experiment::Experiment::from_toml_str(
+//!     "[run]\nperiod = \"10ms\"\nduration = \"2s\"\n",
+//!     "inline.toml",
+//! )
+//! .unwrap();
+//! assert_eq!(exp.run.steps(), 200);
+//! ```
 #![forbid(unsafe_code)]
+
+pub mod clock;
+pub mod error;
+pub mod nodes;
+pub mod run;
+pub mod units;
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+pub use clock::{ClockSection, ResyncPolicy, SimulatedClock};
+pub use error::{ConfigError, EXIT_CONFIG, Problem};
+pub use nodes::{NodeConfig, NodesSection, Role};
+pub use run::RunSection;
+
+/// A whole experiment file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct Experiment {
+    /// `[run]`.
+    #[serde(default)]
+    pub run: RunSection,
+    /// `[nodes]`.
+    #[serde(default)]
+    pub nodes: NodesSection,
+    /// `[clock]`.
+    #[serde(default)]
+    pub clock: ClockSection,
+}
+
+impl Experiment {
+    /// Read, parse and check an experiment file.
+    pub fn load(path: impl AsRef<Path>) -> Result<Experiment, ConfigError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            file: path.to_owned(),
+            source,
+        })?;
+        Self::from_toml_str(&text, path)
+    }
+
+    /// Parse and check an experiment from text; `file` is used in error messages.
+    pub fn from_toml_str(text: &str, file: impl AsRef<Path>) -> Result<Experiment, ConfigError> {
+        let file = file.as_ref().to_owned();
+        let experiment = parse(text, &file)?;
+        let problems = experiment.check();
+        if problems.is_empty() {
+            Ok(experiment)
+        } else {
+            Err(ConfigError::Invalid { file, problems })
+        }
+    }
+
+    /// Every semantic problem of the file, in section order.
+    pub fn check(&self) -> Vec<Problem> {
+        let mut problems = Vec::new();
+        self.run.check(&mut problems);
+        self.nodes.check(&mut problems);
+        self.clock.check(&mut problems);
+        problems
+    }
+
+    /// The resolved experiment, every default filled in, as TOML (written into each run
+    /// directory so a run can be repeated exactly).
+    pub fn to_resolved_toml(&self) -> Result<String, toml::ser::Error> {
+        toml::to_string_pretty(self)
+    }
+}
+
+fn parse(text: &str, file: &Path) -> Result<Experiment, ConfigError> {
+    let located = |message: String, key: Option<String>, span: Option<std::ops::Range<usize>>| {
+        let (line, column) = match span {
+            Some(span) => {
+                let (l, c) = line_column(text, span.start);
+                (Some(l), Some(c))
+            }
+            None => (None, None),
+        };
+        ConfigError::Parse {
+            file: PathBuf::from(file),
+            key,
+            message,
+            line,
+            column,
+        }
+    };
+    let deserializer = toml::Deserializer::parse(text)
+        .map_err(|e| located(e.message().to_owned(), None, e.span()))?;
+    serde_path_to_error::deserialize(deserializer).map_err(|e| {
+        let key = e.path().to_string();
+        let inner = e.into_inner();
+        located(inner.message().to_owned(), Some(key), inner.span())
+    })
+}
+
+/// 1-based line and column of a byte offset.
+fn line_column(text: &str, offset: usize) -> (usize, usize) {
+    let before = text.get(..offset).unwrap_or(text);
+    let line = before.matches('\n').count() + 1;
+    let column = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+    (line, column)
+}

@@ -1,0 +1,134 @@
+//! `[nodes]`: where the daemons run. Only the real-time engine reads it; the virtual-time
+//! testbed ignores addresses.
+
+use std::collections::BTreeMap;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::Problem;
+
+/// The roles of the loop. Each role is one daemon, one node id, one clock.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Role {
+    /// plant-sim, behind the virtual DAQ.
+    Plant,
+    /// sensor-node.
+    Sensor,
+    /// controller-node.
+    Controller,
+    /// actuator-node.
+    Actuator,
+}
+
+impl Role {
+    /// Every role, in loop order.
+    pub const ALL: [Role; 4] = [Role::Plant, Role::Sensor, Role::Controller, Role::Actuator];
+
+    /// The node id a role gets when `[nodes]` does not name one: 1 to 4 in loop order.
+    pub fn default_id(self) -> u16 {
+        match self {
+            Role::Plant => 1,
+            Role::Sensor => 2,
+            Role::Controller => 3,
+            Role::Actuator => 4,
+        }
+    }
+
+    /// The role's name as written in the file.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Role::Plant => "plant",
+            Role::Sensor => "sensor",
+            Role::Controller => "controller",
+            Role::Actuator => "actuator",
+        }
+    }
+}
+
+impl std::fmt::Display for Role {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// One node of the loop.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct NodeConfig {
+    /// Node id carried as the sender of every packet; unique within a run.
+    pub id: u16,
+    /// UDP address the node listens on, `IP:port`; port 0 lets the launcher pick a free port.
+    #[serde(default = "default_address")]
+    pub address: String,
+    /// Host to start the node on over ssh (`scripts/run-hosts.sh`); `None` means this host.
+    #[serde(default)]
+    pub host: Option<String>,
+}
+
+fn default_address() -> String {
+    "127.0.0.1:0".to_owned()
+}
+
+/// The `[nodes]` section.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct NodesSection {
+    /// Pre-shared key file for packet authentication (32 bytes as 64 hex digits; must not be
+    /// readable by group or others). Without it packets are not authenticated.
+    #[serde(default)]
+    pub key_file: Option<PathBuf>,
+    /// `[nodes.plant]`.
+    #[serde(default)]
+    pub plant: Option<NodeConfig>,
+    /// `[nodes.sensor]`.
+    #[serde(default)]
+    pub sensor: Option<NodeConfig>,
+    /// `[nodes.controller]`.
+    #[serde(default)]
+    pub controller: Option<NodeConfig>,
+    /// `[nodes.actuator]`.
+    #[serde(default)]
+    pub actuator: Option<NodeConfig>,
+}
+
+impl NodesSection {
+    /// The node for a role: the configured one or the loopback default (ids 1 to 4 in loop
+    /// order).
+    pub fn node(&self, role: Role) -> NodeConfig {
+        let configured = match role {
+            Role::Plant => &self.plant,
+            Role::Sensor => &self.sensor,
+            Role::Controller => &self.controller,
+            Role::Actuator => &self.actuator,
+        };
+        configured.clone().unwrap_or_else(|| NodeConfig {
+            id: role.default_id(),
+            address: default_address(),
+            host: None,
+        })
+    }
+
+    pub(crate) fn check(&self, problems: &mut Vec<Problem>) {
+        let mut ids: BTreeMap<u16, Role> = BTreeMap::new();
+        for role in Role::ALL {
+            let node = self.node(role);
+            if node.address.parse::<SocketAddr>().is_err() {
+                problems.push(Problem::new(
+                    format!("nodes.{role}.address"),
+                    "an IP address and port such as \"127.0.0.1:9000\" (port 0: pick a free one)",
+                    format!("{:?}", node.address),
+                ));
+            }
+            if let Some(other) = ids.insert(node.id, role) {
+                problems.push(Problem::new(
+                    format!("nodes.{role}.id"),
+                    format!("an id not used by another node ({other} has it)"),
+                    node.id,
+                ));
+            }
+        }
+    }
+}

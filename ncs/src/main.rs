@@ -1,0 +1,66 @@
+//! `ncs`: the user's command for experiment files.
+//!
+//! For now it validates files; running them (`sim`, `sweep`, `report`) arrives with the
+//! virtual-time testbed. Exit codes follow sysexits: 0 when every file is valid, 78
+//! (`EX_CONFIG`) when any is not, 64 (`EX_USAGE`) on bad flags (clap's own 2 is remapped).
+#![forbid(unsafe_code)]
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use ncs_experiment::{EXIT_CONFIG, Experiment};
+
+#[derive(Parser, Debug)]
+#[command(name = "ncs", version, about = "Networked control experiments")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Check experiment files: print every problem with file, key and what was expected.
+    Validate {
+        /// Experiment files (TOML).
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            let code = if e.use_stderr() { 64 } else { 0 };
+            let _ = e.print();
+            return ExitCode::from(code);
+        }
+    };
+    match cli.command {
+        Command::Validate { files } => validate(&files),
+    }
+}
+
+fn validate(files: &[PathBuf]) -> ExitCode {
+    let mut all_valid = true;
+    for file in files {
+        match Experiment::load(file) {
+            Ok(exp) => println!(
+                "{}: ok ({} steps of {} ms)",
+                file.display(),
+                exp.run.steps(),
+                exp.run.period.as_millis_f64()
+            ),
+            Err(e) => {
+                all_valid = false;
+                eprintln!("{e}");
+            }
+        }
+    }
+    if all_valid {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(EXIT_CONFIG as u8)
+    }
+}
