@@ -1,6 +1,6 @@
 //! The error messages a user sees for a bad experiment file: each names the file, the key and
-#![allow(clippy::unwrap_used)]
 //! what was expected.
+#![allow(clippy::unwrap_used)]
 
 use ncs_experiment::{ConfigError, EXIT_CONFIG, Experiment, ResyncPolicy, Role};
 
