@@ -1,2 +1,6 @@
 //! Models, estimators and control laws for networked control: ARX/CARIMA, GPC, RLS, trajectories.
 #![forbid(unsafe_code)]
+
+pub mod carima;
+pub mod estimator;
+pub mod ring;
