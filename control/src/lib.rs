@@ -3,4 +3,5 @@
 
 pub mod carima;
 pub mod estimator;
+pub mod gpc;
 pub mod ring;
