@@ -4,4 +4,7 @@
 pub mod carima;
 pub mod estimator;
 pub mod gpc;
+pub mod horizon;
+mod linalg;
 pub mod ring;
+pub mod rls;
