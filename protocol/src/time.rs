@@ -268,7 +268,11 @@ impl ClockMapping {
 
     /// Offset `t_ref - t_local` at a local instant (positive when the reference is ahead).
     pub fn offset_at(&self, local: LocalTime) -> TimeDelta {
-        TimeDelta::from_nanos(self.to_ref(local).as_nanos().saturating_sub(local.as_nanos()))
+        TimeDelta::from_nanos(
+            self.to_ref(local)
+                .as_nanos()
+                .saturating_sub(local.as_nanos()),
+        )
     }
 
     /// Convert a local span into a reference span.
@@ -302,7 +306,9 @@ mod tests {
         let t = LocalTime::from_nanos(123_456_789);
         assert_eq!(ClockMapping::IDENTITY.to_ref(t).as_nanos(), t.as_nanos());
         assert_eq!(
-            ClockMapping::IDENTITY.to_local(RefTime::from_nanos(42)).as_nanos(),
+            ClockMapping::IDENTITY
+                .to_local(RefTime::from_nanos(42))
+                .as_nanos(),
             42
         );
     }

@@ -1,0 +1,291 @@
+//! `ControlSequence`: a plan of inputs for several future steps, controller to actuator.
+//!
+//! The thesis's controller sends the whole predicted sequence `u(k), u(k+1), ..., u(k+Hu)` in
+//! one time-stamped packet, so the actuator can bridge delays and losses from its buffer. Inputs
+//! are stored flat, step-major (`m` values for the first step, then `m` for the next), which is
+//! also their order on the wire.
+
+use serde::Serialize;
+
+use super::limits::{MAX_INPUTS_PER_STEP, MAX_PLAN_VALUES, MAX_STEPS};
+use crate::error::{DecodeError, EncodeError};
+use crate::wire::body::{check_finite, check_len};
+use crate::wire::{BodyReader, MessageKind, emit_body};
+
+/// Inputs for steps `first_step .. first_step + steps()`, computed at step `computed_at`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ControlSequence {
+    /// The step whose measurements the plan was computed from.
+    pub computed_at: u64,
+    /// The step the first input vector is for: `computed_at <= first_step <=
+    /// computed_at + 65535`.
+    pub first_step: u64,
+    /// `m`, the inputs per step: 1 to [`MAX_INPUTS_PER_STEP`].
+    pub inputs_per_step: u8,
+    /// The inputs, flat and step-major: a non-zero multiple of `m` values, at most
+    /// [`MAX_STEPS`] steps, all finite.
+    pub inputs: Vec<f64>,
+}
+
+/// Body layout: postcard of this struct.
+#[derive(Serialize)]
+pub(crate) struct Wire<'a> {
+    pub(crate) computed_at: u64,
+    /// `first_step - computed_at`.
+    pub(crate) lead: u16,
+    pub(crate) inputs_per_step: u8,
+    pub(crate) inputs: &'a [f64],
+}
+
+impl ControlSequence {
+    /// A plan from `computed_at` whose first vector is for `first_step`, from a list of step
+    /// vectors.
+    pub fn from_steps(computed_at: u64, first_step: u64, steps: &[&[f64]]) -> ControlSequence {
+        let m = steps.first().map_or(0, |s| s.len());
+        ControlSequence {
+            computed_at,
+            first_step,
+            inputs_per_step: u8::try_from(m).unwrap_or(u8::MAX),
+            inputs: steps.iter().flat_map(|s| s.iter().copied()).collect(),
+        }
+    }
+
+    /// Number of steps the plan covers (0 if `inputs_per_step` is 0).
+    pub fn steps(&self) -> usize {
+        match self.inputs_per_step {
+            0 => 0,
+            m => self.inputs.len() / usize::from(m),
+        }
+    }
+
+    /// The last step covered (`first_step` for a one-step plan).
+    pub fn last_step(&self) -> u64 {
+        self.first_step
+            .saturating_add((self.steps() as u64).saturating_sub(1))
+    }
+
+    /// The input vector for absolute step `step`, if the plan covers it.
+    pub fn inputs_for(&self, step: u64) -> Option<&[f64]> {
+        let index = usize::try_from(step.checked_sub(self.first_step)?).ok()?;
+        if index >= self.steps() {
+            return None;
+        }
+        let m = usize::from(self.inputs_per_step);
+        self.inputs.get(index * m..(index + 1) * m)
+    }
+
+    /// The step vectors in order.
+    pub fn step_vectors(&self) -> impl Iterator<Item = &[f64]> {
+        self.inputs
+            .chunks_exact(usize::from(self.inputs_per_step.max(1)))
+            .take(self.steps())
+    }
+
+    fn check(&self) -> Result<u16, EncodeError> {
+        let m = usize::from(self.inputs_per_step);
+        if m == 0 || m > MAX_INPUTS_PER_STEP {
+            return Err(EncodeError::InvalidField {
+                field: "inputs_per_step",
+            });
+        }
+        check_len("steps", self.inputs.len() / m, MAX_STEPS)?;
+        if self.inputs.is_empty() || !self.inputs.len().is_multiple_of(m) {
+            return Err(EncodeError::InvalidField { field: "inputs" });
+        }
+        check_finite("inputs", &self.inputs)?;
+        self.first_step
+            .checked_sub(self.computed_at)
+            .and_then(|lead| u16::try_from(lead).ok())
+            .ok_or(EncodeError::InvalidField {
+                field: "first_step",
+            })
+    }
+
+    pub(crate) fn emit_body(&self, out: &mut [u8], overhead: usize) -> Result<usize, EncodeError> {
+        let lead = self.check()?;
+        let wire = Wire {
+            computed_at: self.computed_at,
+            lead,
+            inputs_per_step: self.inputs_per_step,
+            inputs: &self.inputs,
+        };
+        emit_body(MessageKind::ControlSequence, &wire, out, overhead)
+    }
+
+    pub(crate) fn parse_body(r: &mut BodyReader<'_>) -> Result<ControlSequence, DecodeError> {
+        let computed_at: u64 = r.take("computed_at")?;
+        let lead: u16 = r.take("lead")?;
+        let m: u8 = r.take("inputs_per_step")?;
+        if m == 0 || usize::from(m) > MAX_INPUTS_PER_STEP {
+            return Err(DecodeError::InvalidField {
+                field: "inputs_per_step",
+            });
+        }
+        let inputs = r.finite_f64s("inputs", MAX_PLAN_VALUES)?;
+        if inputs.is_empty() || !inputs.len().is_multiple_of(usize::from(m)) {
+            return Err(DecodeError::InvalidField { field: "inputs" });
+        }
+        let first_step = computed_at
+            .checked_add(u64::from(lead))
+            .ok_or(DecodeError::InvalidField { field: "lead" })?;
+        Ok(ControlSequence {
+            computed_at,
+            first_step,
+            inputs_per_step: m,
+            inputs,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use serde::Deserialize;
+
+    use super::*;
+    use crate::messages::Message;
+    use crate::time::RefTime;
+
+    #[derive(Deserialize)]
+    struct OwnedWire {
+        computed_at: u64,
+        lead: u16,
+        inputs_per_step: u8,
+        inputs: Vec<f64>,
+    }
+
+    fn plan() -> ControlSequence {
+        ControlSequence::from_steps(300, 301, &[&[1.0, -1.0], &[2.0, -2.0], &[3.0, -3.0]])
+    }
+
+    fn parse(body: &[u8]) -> Result<Message, DecodeError> {
+        Message::parse_body(MessageKind::ControlSequence, body, RefTime::from_nanos(0))
+    }
+
+    #[test]
+    fn accessors() {
+        let p = plan();
+        assert_eq!(p.steps(), 3);
+        assert_eq!(p.last_step(), 303);
+        assert_eq!(p.inputs_for(300), None);
+        assert_eq!(p.inputs_for(302), Some(&[2.0, -2.0][..]));
+        assert_eq!(p.inputs_for(304), None);
+        assert_eq!(p.step_vectors().count(), 3);
+    }
+
+    #[test]
+    fn round_trip_and_plain_postcard_agree() {
+        let mut buf = [0u8; 256];
+        let n = plan().emit_body(&mut buf, 39).unwrap();
+        // computed_at 300 = ac 02, lead 1, m 2 (raw byte), 6 values: 1+2+1+1+1+6*8.
+        assert_eq!(&buf[..5], &[0xac, 0x02, 0x01, 0x02, 0x06]);
+        assert_eq!(n, 53);
+        let plain: OwnedWire = postcard::from_bytes(&buf[..n]).unwrap();
+        assert_eq!(
+            (plain.computed_at, plain.lead, plain.inputs_per_step),
+            (300, 1, 2)
+        );
+        assert_eq!(plain.inputs, plan().inputs);
+        assert_eq!(parse(&buf[..n]), Ok(Message::ControlSequence(plan())));
+    }
+
+    #[test]
+    fn encode_refuses_malformed_plans() {
+        let mut buf = [0u8; 1472];
+        let mut p = plan();
+        p.inputs_per_step = 0;
+        assert_eq!(
+            p.emit_body(&mut buf, 39),
+            Err(EncodeError::InvalidField {
+                field: "inputs_per_step"
+            })
+        );
+        let mut p = plan();
+        p.inputs.pop();
+        assert_eq!(
+            p.emit_body(&mut buf, 39),
+            Err(EncodeError::InvalidField { field: "inputs" })
+        );
+        let mut p = plan();
+        p.first_step = 299;
+        assert_eq!(
+            p.emit_body(&mut buf, 39),
+            Err(EncodeError::InvalidField {
+                field: "first_step"
+            })
+        );
+        let mut p = plan();
+        p.inputs = vec![0.0; 2 * (MAX_STEPS + 1)];
+        assert_eq!(
+            p.emit_body(&mut buf, 39),
+            Err(EncodeError::TooLong {
+                field: "steps",
+                len: 65,
+                max: 64
+            })
+        );
+        let mut p = plan();
+        p.inputs[3] = f64::NAN;
+        assert_eq!(
+            p.emit_body(&mut buf, 39),
+            Err(EncodeError::NonFinite {
+                field: "inputs",
+                index: 3
+            })
+        );
+        // 64 steps x 8 inputs fits the bounds but not one datagram.
+        let mut p = plan();
+        p.inputs_per_step = 8;
+        p.inputs = vec![0.5; 64 * 8];
+        assert!(matches!(
+            p.emit_body(&mut buf, 39),
+            Err(EncodeError::Oversize {
+                kind: MessageKind::ControlSequence,
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn decode_refuses_malformed_plans() {
+        // m = 0
+        assert_eq!(
+            parse(&[0x01, 0x00, 0x00, 0x00]),
+            Err(DecodeError::InvalidField {
+                field: "inputs_per_step"
+            })
+        );
+        // m = 9
+        assert_eq!(
+            parse(&[0x01, 0x00, 0x09, 0x00]),
+            Err(DecodeError::InvalidField {
+                field: "inputs_per_step"
+            })
+        );
+        // m = 2 but no inputs
+        assert_eq!(
+            parse(&[0x01, 0x00, 0x02, 0x00]),
+            Err(DecodeError::InvalidField { field: "inputs" })
+        );
+        // m = 2 and 3 inputs
+        let mut b = vec![0x01, 0x00, 0x02, 0x03];
+        b.extend_from_slice(&[0u8; 24]);
+        assert_eq!(
+            parse(&b),
+            Err(DecodeError::InvalidField { field: "inputs" })
+        );
+        // computed_at = u64::MAX with lead 1 overflows
+        let mut b = vec![0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x01];
+        b.extend_from_slice(&[0x01, 0x01, 0x01]);
+        b.extend_from_slice(&[0u8; 8]);
+        assert_eq!(parse(&b), Err(DecodeError::InvalidField { field: "lead" }));
+        // more values than a plan may hold
+        assert_eq!(
+            parse(&[0x01, 0x00, 0x01, 0x81, 0x04]),
+            Err(DecodeError::TooLong {
+                field: "inputs",
+                len: 513,
+                max: 512
+            })
+        );
+    }
+}

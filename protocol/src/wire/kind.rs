@@ -1,0 +1,90 @@
+//! The message kind byte.
+//!
+//! Kinds are grouped by the high nibble (0x0_ the control loop, 0x1_ clock synchronisation,
+//! 0x2_ run control) so that a packet dump can be read at a glance; the values are part of the
+//! wire format and never reused.
+
+use serde::Serialize;
+
+use crate::error::DecodeError;
+
+/// What the body of a packet is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+#[repr(u8)]
+pub enum MessageKind {
+    /// [`crate::messages::SensorSample`], sensor to controller.
+    SensorSample = 0x01,
+    /// [`crate::messages::ControlSequence`], controller to actuator.
+    ControlSequence = 0x02,
+    /// [`crate::messages::ActuatorReport`], actuator to controller.
+    ActuatorReport = 0x03,
+    /// [`crate::messages::ClockRequest`], clocksync client to server.
+    ClockRequest = 0x10,
+    /// [`crate::messages::ClockReply`], clocksync server to client.
+    ClockReply = 0x11,
+    /// [`crate::messages::RunControl`], supervisor to every node.
+    RunControl = 0x20,
+}
+
+impl MessageKind {
+    /// Every kind, in wire order.
+    pub const ALL: [MessageKind; 6] = [
+        MessageKind::SensorSample,
+        MessageKind::ControlSequence,
+        MessageKind::ActuatorReport,
+        MessageKind::ClockRequest,
+        MessageKind::ClockReply,
+        MessageKind::RunControl,
+    ];
+
+    /// The kind byte.
+    pub const fn as_u8(self) -> u8 {
+        self as u8
+    }
+
+    /// Clock messages are exchanged before (and in order to) agree on reference time, so their
+    /// header timestamps cannot be held to a freshness bound.
+    pub const fn is_clock(self) -> bool {
+        matches!(self, MessageKind::ClockRequest | MessageKind::ClockReply)
+    }
+}
+
+impl TryFrom<u8> for MessageKind {
+    type Error = DecodeError;
+    fn try_from(found: u8) -> Result<Self, DecodeError> {
+        MessageKind::ALL
+            .into_iter()
+            .find(|k| k.as_u8() == found)
+            .ok_or(DecodeError::UnknownKind { found })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_kind_round_trips_and_others_are_unknown() {
+        for k in MessageKind::ALL {
+            assert_eq!(MessageKind::try_from(k.as_u8()), Ok(k));
+        }
+        let known: Vec<u8> = MessageKind::ALL.iter().map(|k| k.as_u8()).collect();
+        for b in 0..=u8::MAX {
+            if !known.contains(&b) {
+                assert_eq!(
+                    MessageKind::try_from(b),
+                    Err(DecodeError::UnknownKind { found: b })
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn only_clock_kinds_are_exempt_from_freshness() {
+        let clock: Vec<_> = MessageKind::ALL
+            .into_iter()
+            .filter(|k| k.is_clock())
+            .collect();
+        assert_eq!(clock, [MessageKind::ClockRequest, MessageKind::ClockReply]);
+    }
+}
