@@ -422,10 +422,9 @@ impl Excitation {
         self.done
     }
 
-    /// The excitation on input `input` at step `t`.
+    /// The excitation on input `input` at step `t` (PRBS bit `(t + 40·input) mod 127`).
     pub fn value(&self, input: usize, t: i64) -> f64 {
-        let start = self.start.unwrap_or(t);
-        let idx = (t - start + 40 * input as i64).rem_euclid(127) as usize;
+        let idx = (t + 40 * input as i64).rem_euclid(127) as usize;
         if self.bits[idx] {
             self.config.amplitude
         } else {
