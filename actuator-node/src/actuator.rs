@@ -1,0 +1,494 @@
+//! The actuator core: buffer plans by step, apply one slot per tick, fail safe.
+//!
+//! The shell ticks this core at `epoch + k h` in reference time and hands it every plan it
+//! receives. The core decides what to write to the DAQ; it never reads a clock. Per tick
+//! ([`ActuatorCore::on_tick`]):
+//!
+//! 1. in `Running`, the watchdog is checked first: if no *fresh* plan has arrived for
+//!    `watchdog-ms` (`now - last_fresh >= watchdog`), the core latches into `Safe(Watchdog)`;
+//! 2. the input is chosen: the slot for `k` (`FreshSlot`), or on an empty slot the fallback
+//!    (`Hold` = last applied value, `Fallback` = zero or the safe input), or in Holding the last
+//!    applied value (`Hold`), or in Idle/Stopped/Safe the safe input (`Safe`);
+//! 3. it is clamped to the input limits and then, except for the safe input, rate limited
+//!    against the last applied value (the safe state must be reached at once);
+//! 4. slots up to `k` are discarded.
+//!
+//! A plan is **fresh** when its `computed_at` is larger than every plan accepted before and it
+//! filled at least one slot that can still be applied. Only fresh plans feed the watchdog:
+//! replayed duplicates or late old plans prove nothing about the controller being alive, and a
+//! plan that arrives too late to be applied does not keep the plant under control. The
+//! controller-to-actuator delay `tau_ca = now - sent_at` is measured on every plan that is the
+//! newest so far (even if it came too late to apply: that is exactly when the controller needs
+//! to lengthen its horizon).
+//!
+//! The applied value is never non-finite: plans with NaN or infinity are refused whole, the
+//! safe input is checked at configuration, and a final guard replaces any non-finite result of
+//! the limit arithmetic by the safe input (counted).
+
+use ncs_protocol::time::{RefTime, TimeDelta};
+use serde::{Deserialize, Serialize};
+
+use crate::command::{ActuatorState, Command, CommandError, CommandOutcome, SafeReason};
+use crate::config::{ActuatorConfig, ConfigError, Fallback};
+use crate::plan::{Plan, PlanError};
+use crate::plan_buffer::{InsertReport, PlanBuffer};
+
+/// Where a tick's applied input came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum InputSource {
+    /// The buffered slot for this step.
+    FreshSlot,
+    /// The last applied value (empty slot with `fallback = "hold"`, or the Holding state).
+    Hold,
+    /// The configured fallback `zero` or `safe` for an empty slot.
+    Fallback,
+    /// The safe input of the Idle, Stopped or Safe state.
+    Safe,
+}
+
+/// Counters since the core was built, for the actuator report, the trace and `summary.json`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct ActuatorCounters {
+    /// Plans handed to the core.
+    pub plans_received: u64,
+    /// Plans accepted into the buffer.
+    pub plans_accepted: u64,
+    /// Accepted plans that were fresh (fed the watchdog).
+    pub plans_fresh: u64,
+    /// Plans refused for another run id.
+    pub plans_wrong_run: u64,
+    /// Plans refused for a NaN or infinite value.
+    pub plans_non_finite: u64,
+    /// Plans refused for their shape.
+    pub plans_bad_shape: u64,
+    /// Plans refused as computed beyond the buffer's reach.
+    pub plans_too_far_ahead: u64,
+    /// Plans refused because the state does not accept plans.
+    pub plans_not_accepting: u64,
+    /// Slot outcomes of accepted plans, summed.
+    pub slots: InsertReport,
+    /// Ticks.
+    pub ticks: u64,
+    /// Ticks that applied a buffered slot.
+    pub ticks_fresh: u64,
+    /// Ticks that applied the last value.
+    pub ticks_hold: u64,
+    /// Ticks that applied the zero/safe fallback for an empty slot.
+    pub ticks_fallback: u64,
+    /// Ticks in a safe-output state.
+    pub ticks_safe: u64,
+    /// Running ticks that found their slot empty.
+    pub underruns: u64,
+    /// Steps skipped between ticks (shell overruns).
+    pub skipped_ticks: u64,
+    /// Ticks whose step did not advance (re-applied the last output).
+    pub repeated_ticks: u64,
+    /// Values changed by the input limits.
+    pub clamped_values: u64,
+    /// Values changed by the rate limits.
+    pub rate_limited_values: u64,
+    /// Non-finite results of the limit arithmetic replaced by the safe input.
+    pub non_finite_blocked: u64,
+    /// Watchdog trips.
+    pub watchdog_trips: u64,
+    /// Emergency stops.
+    pub emergency_stops: u64,
+    /// Commands refused.
+    pub commands_refused: u64,
+}
+
+/// What one tick decided. The shell writes `applied` to the DAQ, sends an actuator report and
+/// writes a trace row.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TickOutput {
+    /// The step.
+    pub k: u64,
+    /// The inputs applied.
+    pub applied: Vec<f64>,
+    /// Where they came from.
+    pub source: InputSource,
+    /// The state after the tick.
+    pub state: ActuatorState,
+    /// The `computed_at` of the plan whose slot was applied (with `FreshSlot`).
+    pub plan_computed_at: Option<u64>,
+    /// The latest measured controller-to-actuator delay (of the newest plan so far).
+    pub tau_ca: Option<TimeDelta>,
+    /// Filled slots after this tick (steps after `k`).
+    pub buffer_depth: usize,
+    /// Consecutive filled slots from `k + 1`: ticks that can be served without a new plan.
+    pub steps_covered: usize,
+    /// The counters after this tick.
+    pub counters: ActuatorCounters,
+}
+
+/// What an accepted plan did.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PlanOutcome {
+    /// The plan was fresh: newest so far and applicable (it fed the watchdog).
+    pub fresh: bool,
+    /// The plan is the newest so far (its delay was measured).
+    pub newest: bool,
+    /// Slot by slot.
+    pub slots: InsertReport,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Schedule {
+    epoch: RefTime,
+    period: TimeDelta,
+}
+
+/// The sans-IO actuator core. See the module docs.
+#[derive(Debug)]
+pub struct ActuatorCore {
+    config: ActuatorConfig,
+    run_id: u32,
+    safe_input: Vec<f64>,
+    watchdog: TimeDelta,
+    buffer: PlanBuffer,
+    state: ActuatorState,
+    schedule: Option<Schedule>,
+    last_applied: Vec<f64>,
+    last_source: InputSource,
+    last_plan_applied: Option<u64>,
+    last_tick: Option<u64>,
+    newest_computed_at: Option<u64>,
+    last_fresh_at: RefTime,
+    tau_ca: Option<TimeDelta>,
+    counters: ActuatorCounters,
+}
+
+impl ActuatorCore {
+    /// A core for run `run_id`, in the Idle state (applying the safe input).
+    pub fn new(config: ActuatorConfig, run_id: u32) -> Result<Self, ConfigError> {
+        config.check()?;
+        let safe_input: Vec<f64> = (0..config.inputs).map(|i| config.safe(i)).collect();
+        Ok(ActuatorCore {
+            buffer: PlanBuffer::new(config.buffer_capacity, config.inputs),
+            watchdog: TimeDelta::from_nanos(config.watchdog_nanos()),
+            run_id,
+            last_applied: safe_input.clone(),
+            safe_input,
+            state: ActuatorState::Idle,
+            schedule: None,
+            last_source: InputSource::Safe,
+            last_plan_applied: None,
+            last_tick: None,
+            newest_computed_at: None,
+            last_fresh_at: RefTime::from_nanos(0),
+            tau_ca: None,
+            counters: ActuatorCounters::default(),
+            config,
+        })
+    }
+
+    /// The current state.
+    pub fn state(&self) -> ActuatorState {
+        self.state
+    }
+
+    /// The counters.
+    pub fn counters(&self) -> ActuatorCounters {
+        self.counters
+    }
+
+    /// The latest measured controller-to-actuator delay.
+    pub fn tau_ca(&self) -> Option<TimeDelta> {
+        self.tau_ca
+    }
+
+    /// The buffer (read-only).
+    pub fn buffer(&self) -> &PlanBuffer {
+        &self.buffer
+    }
+
+    /// The last applied inputs.
+    pub fn last_applied(&self) -> &[f64] {
+        &self.last_applied
+    }
+
+    /// The reference time at which the watchdog trips if no fresh plan arrives, while it is
+    /// armed (Running). The shell need not wake for it: the check happens at ticks.
+    pub fn watchdog_deadline(&self) -> Option<RefTime> {
+        (self.state == ActuatorState::Running).then(|| self.last_fresh_at + self.watchdog)
+    }
+
+    /// Handle a received plan of run `run_id`, stamped `sent_at` by the controller and received
+    /// at `now` (both reference time).
+    pub fn on_plan(
+        &mut self,
+        plan: &Plan,
+        run_id: u32,
+        sent_at: RefTime,
+        now: RefTime,
+    ) -> Result<PlanOutcome, PlanError> {
+        self.counters.plans_received += 1;
+        let result = self.accept_plan(plan, run_id, sent_at, now);
+        match &result {
+            Ok(outcome) => {
+                self.counters.plans_accepted += 1;
+                self.counters.plans_fresh += u64::from(outcome.fresh);
+                self.counters.slots.add(&outcome.slots);
+            }
+            Err(PlanError::WrongRun { .. }) => self.counters.plans_wrong_run += 1,
+            Err(PlanError::NonFinite { .. }) => self.counters.plans_non_finite += 1,
+            Err(PlanError::Shape { .. }) => self.counters.plans_bad_shape += 1,
+            Err(PlanError::TooFarAhead { .. }) => self.counters.plans_too_far_ahead += 1,
+            Err(PlanError::NotAccepting { .. }) => self.counters.plans_not_accepting += 1,
+        }
+        result
+    }
+
+    fn accept_plan(
+        &mut self,
+        plan: &Plan,
+        run_id: u32,
+        sent_at: RefTime,
+        now: RefTime,
+    ) -> Result<PlanOutcome, PlanError> {
+        if run_id != self.run_id {
+            return Err(PlanError::WrongRun {
+                expected: self.run_id,
+                got: run_id,
+            });
+        }
+        plan.validate(self.config.inputs)?;
+        if self.state != ActuatorState::Running {
+            return Err(PlanError::NotAccepting {
+                state: self.state.name(),
+            });
+        }
+        let current = self.buffer.floor();
+        let reach = current.saturating_add(self.buffer.capacity() as u64);
+        if plan.computed_at >= reach {
+            return Err(PlanError::TooFarAhead {
+                computed_at: plan.computed_at,
+                current,
+                capacity: self.buffer.capacity(),
+            });
+        }
+        let slots = self.buffer.insert(plan)?;
+        let newest = self
+            .newest_computed_at
+            .is_none_or(|newest| plan.computed_at > newest);
+        let fresh = newest && slots.contributed() > 0;
+        if newest {
+            self.newest_computed_at = Some(plan.computed_at);
+            self.tau_ca = Some(now - sent_at);
+        }
+        if fresh {
+            self.last_fresh_at = now;
+        }
+        Ok(PlanOutcome {
+            fresh,
+            newest,
+            slots,
+        })
+    }
+
+    /// Handle a command received at `now`.
+    pub fn on_command(
+        &mut self,
+        command: Command,
+        now: RefTime,
+    ) -> Result<CommandOutcome, CommandError> {
+        let result = self.apply_command(command, now);
+        if result.is_err() {
+            self.counters.commands_refused += 1;
+        }
+        result
+    }
+
+    fn apply_command(
+        &mut self,
+        command: Command,
+        now: RefTime,
+    ) -> Result<CommandOutcome, CommandError> {
+        let not_allowed = |state: ActuatorState| CommandError::NotAllowed {
+            command: command.name(),
+            state: state.name(),
+        };
+        let mut apply_now = None;
+        match (command, self.state) {
+            (Command::EmergencyStop, _) => {
+                self.counters.emergency_stops += 1;
+                self.state = ActuatorState::Safe(SafeReason::EmergencyStop);
+                apply_now = Some(self.go_safe_now());
+            }
+            (_, ActuatorState::Safe(_)) if command == Command::Stop => {
+                // Stop does not release the latch; nothing changes.
+            }
+            (Command::Start { .. }, ActuatorState::Safe(_))
+            | (Command::Hold, ActuatorState::Safe(_)) => {
+                return Err(not_allowed(self.state));
+            }
+            (Command::Start { epoch, period }, ActuatorState::Idle | ActuatorState::Stopped) => {
+                if period <= TimeDelta::ZERO {
+                    return Err(CommandError::InvalidPeriod(period));
+                }
+                let schedule = Schedule { epoch, period };
+                self.schedule = Some(schedule);
+                let step_now = if now > epoch {
+                    u64::try_from((now - epoch).as_nanos() / period.as_nanos()).unwrap_or(0)
+                } else {
+                    0
+                };
+                self.buffer.reset(step_now);
+                self.last_tick = None;
+                self.newest_computed_at = None;
+                self.tau_ca = None;
+                self.last_fresh_at = now.max(epoch);
+                self.state = ActuatorState::Running;
+            }
+            (Command::Start { epoch, period }, ActuatorState::Running | ActuatorState::Holding) => {
+                if self.schedule != Some(Schedule { epoch, period }) {
+                    return Err(CommandError::AlreadyRunning);
+                }
+            }
+            (Command::Stop, ActuatorState::Stopped | ActuatorState::Idle) => {}
+            (Command::Stop, _) => {
+                self.state = ActuatorState::Stopped;
+                apply_now = Some(self.go_safe_now());
+            }
+            (Command::Hold, ActuatorState::Running) => {
+                self.state = ActuatorState::Holding;
+                let floor = self.buffer.floor();
+                self.buffer.reset(floor);
+            }
+            (Command::Hold, ActuatorState::Holding) => {}
+            (Command::Hold, ActuatorState::Idle | ActuatorState::Stopped) => {
+                return Err(not_allowed(self.state));
+            }
+            (Command::Resume, ActuatorState::Safe(_) | ActuatorState::Holding) => {
+                let floor = self.buffer.floor();
+                self.buffer.reset(floor);
+                self.last_fresh_at = now;
+                self.state = if self.schedule.is_some() {
+                    ActuatorState::Running
+                } else {
+                    ActuatorState::Idle
+                };
+            }
+            (Command::Resume, _) => {}
+        }
+        Ok(CommandOutcome {
+            state: self.state,
+            apply_now,
+        })
+    }
+
+    /// Empty the buffer and make the safe input the applied value, returned for immediate use.
+    fn go_safe_now(&mut self) -> Vec<f64> {
+        let floor = self.buffer.floor();
+        self.buffer.reset(floor);
+        self.last_applied.clone_from(&self.safe_input);
+        self.last_source = InputSource::Safe;
+        self.last_plan_applied = None;
+        self.safe_input.clone()
+    }
+
+    /// The tick for step `k` at reference time `now`: choose, limit and return the input to
+    /// apply.
+    pub fn on_tick(&mut self, k: u64, now: RefTime) -> TickOutput {
+        self.counters.ticks += 1;
+        if let Some(last) = self.last_tick {
+            if k <= last {
+                // A repeated or backward tick: re-apply what is on the DAQ, change nothing.
+                self.counters.repeated_ticks += 1;
+                return self.output(k, self.last_applied.clone(), self.last_source);
+            }
+            self.counters.skipped_ticks += k - last - 1;
+        }
+        self.last_tick = Some(k);
+
+        if self.state == ActuatorState::Running && now - self.last_fresh_at >= self.watchdog {
+            self.counters.watchdog_trips += 1;
+            self.state = ActuatorState::Safe(SafeReason::Watchdog);
+            let floor = self.buffer.floor();
+            self.buffer.reset(floor);
+        }
+
+        let mut plan_applied = None;
+        let (candidate, source) = match self.state {
+            ActuatorState::Running => match self.buffer.slot(k) {
+                Some(slot) => {
+                    plan_applied = Some(slot.computed_at);
+                    (slot.inputs.to_vec(), InputSource::FreshSlot)
+                }
+                None => {
+                    self.counters.underruns += 1;
+                    match self.config.fallback {
+                        Fallback::Hold => (self.last_applied.clone(), InputSource::Hold),
+                        Fallback::Zero => (vec![0.0; self.config.inputs], InputSource::Fallback),
+                        Fallback::Safe => (self.safe_input.clone(), InputSource::Fallback),
+                    }
+                }
+            },
+            ActuatorState::Holding => (self.last_applied.clone(), InputSource::Hold),
+            ActuatorState::Idle | ActuatorState::Stopped | ActuatorState::Safe(_) => {
+                (self.safe_input.clone(), InputSource::Safe)
+            }
+        };
+        self.buffer.advance_to(k.saturating_add(1));
+
+        let applied = self.limit(candidate, source);
+        match source {
+            InputSource::FreshSlot => self.counters.ticks_fresh += 1,
+            InputSource::Hold => self.counters.ticks_hold += 1,
+            InputSource::Fallback => self.counters.ticks_fallback += 1,
+            InputSource::Safe => self.counters.ticks_safe += 1,
+        }
+        self.last_applied.clone_from(&applied);
+        self.last_source = source;
+        self.last_plan_applied = plan_applied;
+        self.output(k, applied, source)
+    }
+
+    /// Clamp to the input limits, then rate-limit against the last applied value (not for the
+    /// safe input, which must be reached at once and is within the limits by configuration).
+    /// The last applied value is within the limits, so the result is too.
+    fn limit(&mut self, mut values: Vec<f64>, source: InputSource) -> Vec<f64> {
+        for (i, value) in values.iter_mut().enumerate() {
+            let (low, high) = (self.config.min(i), self.config.max(i));
+            if *value < low || *value > high {
+                self.counters.clamped_values += 1;
+                *value = value.clamp(low, high);
+            }
+            if source != InputSource::Safe {
+                let last = self.last_applied[i];
+                let max_change = self.config.max_change(i);
+                let change = *value - last;
+                if change > max_change || change < -max_change {
+                    self.counters.rate_limited_values += 1;
+                    *value = last + change.clamp(-max_change, max_change);
+                }
+            }
+        }
+        if values.iter().any(|v| !v.is_finite()) {
+            self.counters.non_finite_blocked += 1;
+            return self.safe_input.clone();
+        }
+        values
+    }
+
+    fn output(&self, k: u64, applied: Vec<f64>, source: InputSource) -> TickOutput {
+        let next = k.saturating_add(1);
+        TickOutput {
+            k,
+            applied,
+            source,
+            state: self.state,
+            plan_computed_at: if source == InputSource::FreshSlot {
+                self.last_plan_applied
+            } else {
+                None
+            },
+            tau_ca: self.tau_ca,
+            buffer_depth: self.buffer.depth(),
+            steps_covered: self.buffer.covered_from(next),
+            counters: self.counters,
+        }
+    }
+}

@@ -1,0 +1,320 @@
+//! The `[actuator]` section of the experiment file.
+//!
+//! Parsing is strict (unknown keys are errors, every field has a named default), meaning is
+//! checked by [`ActuatorConfig::check`]. The defaults are the thesis's behaviour plus the safety
+//! this project adds: hold the last value when the buffer runs dry (`reference/thesis-ch3.md`
+//! §10: Δu = 0, GPC's own assumption beyond its control horizon), and go to the safe input when
+//! no fresh plan has arrived for 100 ms (10 steps at h = 10 ms; the thesis's loop is unstable
+//! beyond about 9 steps of round trip anyway, so no plan could still help).
+
+use serde::{Deserialize, Serialize};
+
+/// What to apply when the slot for the current step is empty.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Fallback {
+    /// Keep the last applied value (Δu = 0).
+    #[default]
+    Hold,
+    /// Apply zero (the Ch. 4 analysis's assumption beyond the horizon).
+    Zero,
+    /// Apply the configured safe input.
+    Safe,
+}
+
+/// Configuration of the actuator core.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct ActuatorConfig {
+    /// Inputs per step (the thesis's manipulator: 2, one valve current per axis).
+    #[serde(default = "default_inputs")]
+    pub inputs: usize,
+    /// Buffer capacity in steps; must cover the longest plan (`Hu_max + 1`).
+    #[serde(default = "default_buffer_capacity")]
+    pub buffer_capacity: usize,
+    /// Behaviour on an empty slot.
+    #[serde(default)]
+    pub fallback: Fallback,
+    /// The safe input, one value per input; empty means all zeros. Must lie within the limits.
+    #[serde(default)]
+    pub safe_input: Vec<f64>,
+    /// Enter the (latched) safe state when no fresh plan has arrived for this long.
+    #[serde(default = "default_watchdog_ms")]
+    pub watchdog_ms: f64,
+    /// Lower input limits, one per input; empty means unbounded.
+    #[serde(default)]
+    pub input_min: Vec<f64>,
+    /// Upper input limits, one per input; empty means unbounded.
+    #[serde(default)]
+    pub input_max: Vec<f64>,
+    /// Largest change of each input from one tick to the next; empty means unlimited.
+    #[serde(default)]
+    pub max_change_per_tick: Vec<f64>,
+}
+
+fn default_inputs() -> usize {
+    2
+}
+fn default_buffer_capacity() -> usize {
+    64
+}
+fn default_watchdog_ms() -> f64 {
+    100.0
+}
+
+impl Default for ActuatorConfig {
+    fn default() -> Self {
+        ActuatorConfig {
+            inputs: default_inputs(),
+            buffer_capacity: default_buffer_capacity(),
+            fallback: Fallback::default(),
+            safe_input: Vec::new(),
+            watchdog_ms: default_watchdog_ms(),
+            input_min: Vec::new(),
+            input_max: Vec::new(),
+            max_change_per_tick: Vec::new(),
+        }
+    }
+}
+
+/// A semantic problem in an `[actuator]` section.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ConfigError {
+    /// A field has a value outside its domain.
+    #[error("invalid {field}: got {value}, expected {expected}")]
+    Invalid {
+        /// The offending field.
+        field: &'static str,
+        /// The value, as a number.
+        value: f64,
+        /// What would be accepted.
+        expected: &'static str,
+    },
+    /// A per-input list has the wrong length.
+    #[error("{field} has {got} values, expected 0 or {inputs} (one per input)")]
+    Length {
+        /// The offending field.
+        field: &'static str,
+        /// Its length.
+        got: usize,
+        /// The number of inputs.
+        inputs: usize,
+    },
+}
+
+fn invalid(field: &'static str, value: f64, expected: &'static str) -> ConfigError {
+    ConfigError::Invalid {
+        field,
+        value,
+        expected,
+    }
+}
+
+impl ActuatorConfig {
+    /// Check everything that parsing cannot.
+    pub fn check(&self) -> Result<(), ConfigError> {
+        if self.inputs == 0 || self.inputs > 1024 {
+            return Err(invalid("inputs", self.inputs as f64, "between 1 and 1024"));
+        }
+        if self.buffer_capacity == 0 || self.buffer_capacity > 1 << 16 {
+            return Err(invalid(
+                "buffer-capacity",
+                self.buffer_capacity as f64,
+                "between 1 and 65536 steps",
+            ));
+        }
+        if !(self.watchdog_ms.is_finite() && self.watchdog_ms > 0.0) {
+            return Err(invalid(
+                "watchdog-ms",
+                self.watchdog_ms,
+                "a positive number of milliseconds",
+            ));
+        }
+        for (field, list) in [
+            ("safe-input", &self.safe_input),
+            ("input-min", &self.input_min),
+            ("input-max", &self.input_max),
+            ("max-change-per-tick", &self.max_change_per_tick),
+        ] {
+            if !list.is_empty() && list.len() != self.inputs {
+                return Err(ConfigError::Length {
+                    field,
+                    got: list.len(),
+                    inputs: self.inputs,
+                });
+            }
+        }
+        if let Some(&v) = self.safe_input.iter().find(|v| !v.is_finite()) {
+            return Err(invalid("safe-input", v, "finite values"));
+        }
+        if let Some(&v) = self
+            .input_min
+            .iter()
+            .chain(&self.input_max)
+            .find(|v| v.is_nan())
+        {
+            return Err(invalid("input-min/input-max", v, "numbers (inf allowed)"));
+        }
+        if let Some(&v) = self
+            .max_change_per_tick
+            .iter()
+            .find(|v| v.is_nan() || **v <= 0.0)
+        {
+            return Err(invalid("max-change-per-tick", v, "positive values"));
+        }
+        for i in 0..self.inputs {
+            let (low, high) = (self.min(i), self.max(i));
+            if low > high {
+                return Err(invalid("input-min", low, "at most input-max"));
+            }
+            let safe = self.safe(i);
+            if safe < low || safe > high {
+                return Err(invalid(
+                    "safe-input",
+                    safe,
+                    "a value within input-min..input-max",
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Lower limit of input `i`.
+    pub fn min(&self, i: usize) -> f64 {
+        self.input_min.get(i).copied().unwrap_or(f64::NEG_INFINITY)
+    }
+
+    /// Upper limit of input `i`.
+    pub fn max(&self, i: usize) -> f64 {
+        self.input_max.get(i).copied().unwrap_or(f64::INFINITY)
+    }
+
+    /// Rate limit of input `i` (per tick).
+    pub fn max_change(&self, i: usize) -> f64 {
+        self.max_change_per_tick
+            .get(i)
+            .copied()
+            .unwrap_or(f64::INFINITY)
+    }
+
+    /// Safe value of input `i`.
+    pub fn safe(&self, i: usize) -> f64 {
+        self.safe_input.get(i).copied().unwrap_or(0.0)
+    }
+
+    /// The watchdog time in nanoseconds (rounded).
+    pub fn watchdog_nanos(&self) -> i64 {
+        (self.watchdog_ms * 1e6).round() as i64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_section_gives_defaults() {
+        let config: ActuatorConfig = toml::from_str("").unwrap();
+        assert_eq!(config, ActuatorConfig::default());
+        config.check().unwrap();
+        assert_eq!(config.fallback, Fallback::Hold);
+        assert_eq!(config.safe(1), 0.0);
+        assert_eq!(config.watchdog_nanos(), 100_000_000);
+    }
+
+    #[test]
+    fn full_section_parses() {
+        let config: ActuatorConfig = toml::from_str(
+            r#"
+            inputs = 2
+            buffer-capacity = 32
+            fallback = "safe"
+            safe-input = [0.0, -1.0]
+            watchdog-ms = 50
+            input-min = [-42.0, -42.0]
+            input-max = [42.0, 42.0]
+            max-change-per-tick = [5.0, 5.0]
+            "#,
+        )
+        .unwrap();
+        config.check().unwrap();
+        assert_eq!(config.fallback, Fallback::Safe);
+        assert_eq!(config.max(0), 42.0);
+        assert_eq!(config.max_change(1), 5.0);
+    }
+
+    #[test]
+    fn unknown_keys_and_values_are_parse_errors() {
+        let error = toml::from_str::<ActuatorConfig>("watchdog = 5").unwrap_err();
+        assert!(
+            error.to_string().contains("unknown field `watchdog`"),
+            "{error}"
+        );
+        let error = toml::from_str::<ActuatorConfig>("fallback = \"last\"").unwrap_err();
+        assert!(error.to_string().contains("last"), "{error}");
+    }
+
+    #[test]
+    fn semantic_errors_name_the_field() {
+        let base = ActuatorConfig::default();
+        let cases = [
+            (
+                ActuatorConfig {
+                    watchdog_ms: 0.0,
+                    ..base.clone()
+                },
+                "watchdog-ms",
+            ),
+            (
+                ActuatorConfig {
+                    input_min: vec![1.0],
+                    ..base.clone()
+                },
+                "input-min",
+            ),
+            (
+                ActuatorConfig {
+                    input_min: vec![1.0, 1.0],
+                    input_max: vec![2.0, 0.0],
+                    ..base.clone()
+                },
+                "input-min",
+            ),
+            (
+                ActuatorConfig {
+                    input_min: vec![-1.0, -1.0],
+                    input_max: vec![1.0, 1.0],
+                    safe_input: vec![0.0, 2.0],
+                    ..base.clone()
+                },
+                "safe-input",
+            ),
+            (
+                ActuatorConfig {
+                    safe_input: vec![0.0, f64::NAN],
+                    ..base.clone()
+                },
+                "safe-input",
+            ),
+            (
+                ActuatorConfig {
+                    max_change_per_tick: vec![1.0, 0.0],
+                    ..base.clone()
+                },
+                "max-change-per-tick",
+            ),
+            (
+                ActuatorConfig {
+                    buffer_capacity: 0,
+                    ..base.clone()
+                },
+                "buffer-capacity",
+            ),
+        ];
+        for (config, field) in cases {
+            let error = config.check().unwrap_err();
+            assert!(error.to_string().contains(field), "{field}: {error}");
+        }
+    }
+}

@@ -1,0 +1,617 @@
+//! Behaviour of the actuator core under every ordering and fault, step by step.
+
+use actuator_node::{
+    ActuatorConfig, ActuatorCore, ActuatorState, Command, CommandError, Fallback, InputSource,
+    Plan, PlanError, SafeReason,
+};
+use ncs_protocol::time::{RefTime, TimeDelta};
+
+const RUN: u32 = 42;
+const H_MS: i64 = 10;
+
+fn at_ms(ms: i64) -> RefTime {
+    RefTime::from_nanos(ms * 1_000_000)
+}
+
+/// Reference time of tick k.
+fn tick_time(k: u64) -> RefTime {
+    at_ms(k as i64 * H_MS)
+}
+
+fn one_input(config: ActuatorConfig) -> ActuatorConfig {
+    ActuatorConfig {
+        inputs: 1,
+        watchdog_ms: 1e6,
+        ..config
+    }
+}
+
+fn started(config: ActuatorConfig) -> ActuatorCore {
+    let mut core = ActuatorCore::new(config, RUN).unwrap();
+    let outcome = core
+        .on_command(
+            Command::Start {
+                epoch: at_ms(0),
+                period: TimeDelta::from_millis(H_MS),
+            },
+            at_ms(0),
+        )
+        .unwrap();
+    assert_eq!(outcome.state, ActuatorState::Running);
+    core
+}
+
+/// A single-input plan computed at `k_c` for steps `k_c..`, with values `k_c * 100 + j`.
+fn plan(k_c: u64, len: usize) -> Plan {
+    Plan {
+        computed_at: k_c,
+        first_step: k_c,
+        inputs: (0..len).map(|j| (k_c * 100 + j as u64) as f64).collect(),
+        m: 1,
+    }
+}
+
+/// Deliver a plan sent at its computation tick, arriving `delay_ms` later.
+fn deliver(core: &mut ActuatorCore, p: &Plan, delay_ms: i64) -> Result<bool, PlanError> {
+    let sent = tick_time(p.computed_at);
+    core.on_plan(p, RUN, sent, sent + TimeDelta::from_millis(delay_ms))
+        .map(|o| o.fresh)
+}
+
+#[test]
+fn applies_the_slot_for_each_step_and_measures_tau_ca() {
+    let mut core = started(one_input(ActuatorConfig::default()));
+    let first = core.on_tick(0, tick_time(0));
+    assert_eq!(
+        (first.source, first.applied.clone()),
+        (InputSource::Hold, vec![0.0])
+    );
+    assert!(deliver(&mut core, &plan(0, 6), 3).unwrap());
+    for k in 1..6 {
+        let out = core.on_tick(k, tick_time(k));
+        assert_eq!(out.source, InputSource::FreshSlot);
+        assert_eq!(out.applied, vec![k as f64]);
+        assert_eq!(out.plan_computed_at, Some(0));
+        assert_eq!(out.tau_ca, Some(TimeDelta::from_millis(3)));
+        assert_eq!(out.steps_covered, 5 - k as usize);
+        assert_eq!(out.buffer_depth, 5 - k as usize);
+    }
+    let dry = core.on_tick(6, tick_time(6));
+    assert_eq!((dry.source, dry.applied), (InputSource::Hold, vec![5.0]));
+    assert_eq!(dry.counters.underruns, 2);
+    assert_eq!(dry.counters.ticks_fresh, 5);
+}
+
+#[test]
+fn thesis_fig_3_2_uses_element_tau_ca_of_the_delayed_plan() {
+    // tau_ca = 4 steps: at step k the slot comes from the plan computed at k - 4, element 4;
+    // a 7-element plan tolerates two more steps of loss.
+    let mut core = started(one_input(ActuatorConfig::default()));
+    for k in 0..20u64 {
+        if k >= 4 && k != 12 && k != 13 {
+            // Plan computed at k - 4 arrives just before tick k (delay 4 h - 1 ms); the plans
+            // computed at 8 and 9 are lost.
+            deliver(&mut core, &plan(k - 4, 7), 4 * H_MS - 1).unwrap();
+        }
+        let out = core.on_tick(k, tick_time(k));
+        if k >= 4 {
+            let (k_c, element) = if k == 12 || k == 13 {
+                (7, k - 7)
+            } else {
+                (k - 4, 4)
+            };
+            assert_eq!(out.applied, vec![(k_c * 100 + element) as f64], "step {k}");
+            assert_eq!(out.source, InputSource::FreshSlot);
+        }
+    }
+    assert_eq!(core.counters().underruns, 4); // ticks 0..4, before any plan
+}
+
+#[test]
+fn duplicates_change_nothing() {
+    let mut once = started(one_input(ActuatorConfig::default()));
+    let mut thrice = started(one_input(ActuatorConfig::default()));
+    for k in 0..10u64 {
+        let p = plan(k, 3);
+        deliver(&mut once, &p, 1).unwrap();
+        assert!(deliver(&mut thrice, &p, 1).unwrap());
+        assert!(!deliver(&mut thrice, &p, 2).unwrap());
+        assert!(!deliver(&mut thrice, &p, 9).unwrap());
+        let a = once.on_tick(k + 1, tick_time(k + 1));
+        let b = thrice.on_tick(k + 1, tick_time(k + 1));
+        assert_eq!((a.applied, a.source), (b.applied, b.source));
+        // The delay of the first copy is kept: duplicates are not the newest plan.
+        assert_eq!(b.tau_ca, Some(TimeDelta::from_millis(1)));
+    }
+    // Two extra copies of each plan; each copy's slots still in the window are duplicates: all
+    // three of plan 0 (no tick yet), two of every later plan (its first step has passed).
+    assert_eq!(thrice.counters().slots.duplicate, 2 * 3 + 9 * 2 * 2);
+}
+
+#[test]
+fn a_late_older_plan_never_overwrites_a_newer_one() {
+    let mut core = started(one_input(ActuatorConfig::default()));
+    core.on_tick(0, tick_time(0));
+    // Plan 2 overtakes plan 1 on the network.
+    let newer = plan(2, 5); // steps 2..=6
+    let older = plan(1, 8); // steps 1..=8
+    core.on_plan(&newer, RUN, tick_time(2), at_ms(25)).unwrap();
+    let outcome = core.on_plan(&older, RUN, tick_time(1), at_ms(26)).unwrap();
+    assert!(!outcome.fresh && !outcome.newest);
+    assert_eq!(outcome.slots.kept_newer, 5);
+    // Older fills the steps newer does not cover: 1 and 7, 8.
+    assert_eq!(outcome.slots.written, 3);
+    assert_eq!(core.tau_ca(), Some(TimeDelta::from_millis(5)));
+    let applied: Vec<f64> = (1..10)
+        .map(|k| core.on_tick(k, tick_time(k)).applied[0])
+        .collect();
+    assert_eq!(
+        applied,
+        vec![
+            100.0, 200.0, 201.0, 202.0, 203.0, 204.0, 106.0, 107.0, 107.0
+        ]
+    );
+}
+
+#[test]
+fn a_newer_shorter_plan_leaves_the_older_tail() {
+    let mut core = started(one_input(ActuatorConfig::default()));
+    deliver(&mut core, &plan(0, 10), 1).unwrap(); // covers 0..=9
+    deliver(&mut core, &plan(3, 2), 1).unwrap(); // covers 3, 4 only
+    let applied: Vec<f64> = (0..11)
+        .map(|k| {
+            core.on_tick(k, tick_time(k) + TimeDelta::from_millis(35))
+                .applied[0]
+        })
+        .collect();
+    assert_eq!(
+        applied,
+        vec![0.0, 1.0, 2.0, 300.0, 301.0, 5.0, 6.0, 7.0, 8.0, 9.0, 9.0]
+    );
+}
+
+#[test]
+fn plans_longer_than_the_gap_bridge_it_and_shorter_ones_run_dry() {
+    for (len, expect_underruns) in [(8usize, 0u64), (3, 3)] {
+        let mut core = started(one_input(ActuatorConfig::default()));
+        deliver(&mut core, &plan(0, 1), 1).unwrap();
+        core.on_tick(0, tick_time(0));
+        deliver(&mut core, &plan(1, len), 1).unwrap();
+        // Plans 2..=6 are lost: a gap of five steps.
+        for k in 1..7 {
+            core.on_tick(k, tick_time(k));
+        }
+        deliver(&mut core, &plan(7, len), 1).unwrap();
+        core.on_tick(7, tick_time(7) + TimeDelta::from_millis(2));
+        assert_eq!(core.counters().underruns, expect_underruns, "len {len}");
+    }
+}
+
+#[test]
+fn plans_for_another_run_are_refused() {
+    let mut core = started(one_input(ActuatorConfig::default()));
+    let error = core
+        .on_plan(&plan(0, 5), RUN + 1, tick_time(0), at_ms(1))
+        .unwrap_err();
+    assert_eq!(
+        error,
+        PlanError::WrongRun {
+            expected: RUN,
+            got: RUN + 1
+        }
+    );
+    let out = core.on_tick(1, tick_time(1));
+    assert_eq!(out.source, InputSource::Hold);
+    assert_eq!(out.tau_ca, None);
+    assert_eq!(out.counters.plans_wrong_run, 1);
+    assert_eq!(out.buffer_depth, 0);
+}
+
+#[test]
+fn non_finite_plans_are_refused_whole_and_never_applied() {
+    let mut core = started(one_input(ActuatorConfig::default()));
+    deliver(&mut core, &plan(0, 4), 1).unwrap();
+    for (i, bad) in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY]
+        .into_iter()
+        .enumerate()
+    {
+        let mut p = plan(1 + i as u64, 4);
+        p.inputs[2] = bad;
+        assert!(matches!(
+            deliver(&mut core, &p, 1),
+            Err(PlanError::NonFinite { index: 2, .. })
+        ));
+    }
+    for k in 0..6 {
+        let out = core.on_tick(k, tick_time(k) + TimeDelta::from_millis(20));
+        assert!(out.applied.iter().all(|v| v.is_finite()));
+        if k < 4 {
+            assert_eq!(out.applied, vec![k as f64], "the good plan is untouched");
+        }
+    }
+    assert_eq!(core.counters().plans_non_finite, 3);
+    // A refused plan is not the newest: the good plan's delay is still the one reported.
+    assert_eq!(core.tau_ca(), Some(TimeDelta::from_millis(1)));
+}
+
+#[test]
+fn wrong_shape_is_refused() {
+    let mut core = started(ActuatorConfig {
+        watchdog_ms: 1e6,
+        ..ActuatorConfig::default()
+    });
+    let odd = Plan {
+        computed_at: 0,
+        first_step: 0,
+        inputs: vec![1.0, 2.0, 3.0],
+        m: 2,
+    };
+    assert!(matches!(
+        core.on_plan(&odd, RUN, at_ms(0), at_ms(1)),
+        Err(PlanError::Shape { .. })
+    ));
+    assert_eq!(core.counters().plans_bad_shape, 1);
+}
+
+#[test]
+fn the_buffer_is_bounded() {
+    let mut core = started(one_input(ActuatorConfig {
+        buffer_capacity: 8,
+        ..ActuatorConfig::default()
+    }));
+    let long = deliver(&mut core, &plan(0, 20), 1);
+    assert!(long.is_ok());
+    let counters = core.counters();
+    assert_eq!(counters.slots.written, 8);
+    assert_eq!(counters.slots.beyond_capacity, 12);
+    // A plan claiming to be computed beyond the buffer's reach is refused outright: it would
+    // otherwise make every genuine plan look older.
+    let from_the_future = Plan {
+        computed_at: 1_000_000,
+        first_step: 1_000_000,
+        inputs: vec![1.0],
+        m: 1,
+    };
+    assert!(matches!(
+        core.on_plan(&from_the_future, RUN, at_ms(0), at_ms(1)),
+        Err(PlanError::TooFarAhead { .. })
+    ));
+    assert!(deliver(&mut core, &plan(1, 3), 1).unwrap());
+    for k in 0..30 {
+        assert!(core.on_tick(k, tick_time(k)).buffer_depth <= 8);
+    }
+}
+
+#[test]
+fn fallback_modes_on_an_empty_slot() {
+    let cases = [
+        (Fallback::Hold, InputSource::Hold, 1.0),
+        (Fallback::Zero, InputSource::Fallback, 0.0),
+        (Fallback::Safe, InputSource::Fallback, -0.5),
+    ];
+    for (fallback, source, value) in cases {
+        let mut core = started(one_input(ActuatorConfig {
+            fallback,
+            safe_input: vec![-0.5],
+            ..ActuatorConfig::default()
+        }));
+        core.on_plan(
+            &Plan {
+                computed_at: 0,
+                first_step: 0,
+                inputs: vec![1.0, 1.0],
+                m: 1,
+            },
+            RUN,
+            at_ms(0),
+            at_ms(1),
+        )
+        .unwrap();
+        assert_eq!(core.on_tick(0, at_ms(1)).applied, vec![1.0]);
+        assert_eq!(core.on_tick(1, tick_time(1)).applied, vec![1.0]);
+        let dry = core.on_tick(2, tick_time(2));
+        assert_eq!(
+            (dry.source, dry.applied),
+            (source, vec![value]),
+            "{fallback:?}"
+        );
+        assert_eq!(dry.state, ActuatorState::Running);
+    }
+}
+
+#[test]
+fn watchdog_fires_after_exactly_watchdog_ms_and_latches_until_resume() {
+    let mut core = started(ActuatorConfig {
+        inputs: 1,
+        watchdog_ms: 35.0,
+        safe_input: vec![-1.0],
+        ..ActuatorConfig::default()
+    });
+    // The last fresh plan arrives at 12 ms.
+    let p = plan(1, 50);
+    assert!(
+        core.on_plan(&p, RUN, tick_time(1), at_ms(12))
+            .unwrap()
+            .fresh
+    );
+    // A duplicate at 30 ms is not fresh and must not re-arm the watchdog.
+    assert!(
+        !core
+            .on_plan(&p, RUN, tick_time(1), at_ms(30))
+            .unwrap()
+            .fresh
+    );
+    assert_eq!(core.watchdog_deadline(), Some(at_ms(47)));
+    let just_before = core.on_tick(4, at_ms(47) - TimeDelta::from_nanos(1));
+    assert_eq!(just_before.state, ActuatorState::Running);
+    assert_eq!(just_before.source, InputSource::FreshSlot);
+    let at_deadline = core.on_tick(5, at_ms(47));
+    assert_eq!(at_deadline.state, ActuatorState::Safe(SafeReason::Watchdog));
+    assert_eq!(
+        (at_deadline.source, at_deadline.applied),
+        (InputSource::Safe, vec![-1.0])
+    );
+    assert_eq!(at_deadline.buffer_depth, 0);
+    assert_eq!(at_deadline.counters.watchdog_trips, 1);
+    // Latched: new plans are refused, ticks stay safe, Start is refused.
+    assert!(matches!(
+        core.on_plan(&plan(6, 5), RUN, tick_time(6), at_ms(61)),
+        Err(PlanError::NotAccepting { .. })
+    ));
+    assert_eq!(core.on_tick(7, tick_time(7)).source, InputSource::Safe);
+    assert!(matches!(
+        core.on_command(
+            Command::Start {
+                epoch: at_ms(0),
+                period: TimeDelta::from_millis(H_MS)
+            },
+            at_ms(75)
+        ),
+        Err(CommandError::NotAllowed { .. })
+    ));
+    // Resume: running again, the watchdog restarted from the Resume time.
+    let resumed = core.on_command(Command::Resume, at_ms(80)).unwrap();
+    assert_eq!(resumed.state, ActuatorState::Running);
+    assert!(
+        core.on_plan(&plan(8, 5), RUN, tick_time(8), at_ms(82))
+            .unwrap()
+            .fresh
+    );
+    let out = core.on_tick(9, tick_time(9));
+    assert_eq!(
+        (out.source, out.applied),
+        (InputSource::FreshSlot, vec![801.0])
+    );
+    // With no further plans it trips again 35 ms after the last fresh one (82 ms).
+    assert_eq!(core.on_tick(11, at_ms(116)).state, ActuatorState::Running);
+    assert_eq!(
+        core.on_tick(12, at_ms(117)).state,
+        ActuatorState::Safe(SafeReason::Watchdog)
+    );
+}
+
+#[test]
+fn watchdog_runs_from_the_start_when_no_plan_ever_arrives() {
+    let mut core = ActuatorCore::new(
+        ActuatorConfig {
+            inputs: 1,
+            watchdog_ms: 50.0,
+            ..ActuatorConfig::default()
+        },
+        RUN,
+    )
+    .unwrap();
+    // Start received before the epoch: the watchdog counts from the epoch.
+    let _ = core
+        .on_command(
+            Command::Start {
+                epoch: at_ms(100),
+                period: TimeDelta::from_millis(H_MS),
+            },
+            at_ms(20),
+        )
+        .unwrap();
+    assert_eq!(core.on_tick(4, at_ms(149)).state, ActuatorState::Running);
+    assert_eq!(
+        core.on_tick(5, at_ms(150)).state,
+        ActuatorState::Safe(SafeReason::Watchdog)
+    );
+}
+
+#[test]
+fn emergency_stop_applies_the_safe_input_at_once_and_latches() {
+    let mut core = started(ActuatorConfig {
+        inputs: 1,
+        watchdog_ms: 1e6,
+        safe_input: vec![0.25],
+        max_change_per_tick: vec![0.01],
+        ..ActuatorConfig::default()
+    });
+    deliver(&mut core, &plan(0, 40), 1).unwrap();
+    core.on_tick(0, at_ms(1));
+    let outcome = core.on_command(Command::EmergencyStop, at_ms(3)).unwrap();
+    assert_eq!(
+        outcome.state,
+        ActuatorState::Safe(SafeReason::EmergencyStop)
+    );
+    // Immediately, and not rate limited.
+    assert_eq!(outcome.apply_now, Some(vec![0.25]));
+    let out = core.on_tick(1, tick_time(1));
+    assert_eq!((out.source, out.applied), (InputSource::Safe, vec![0.25]));
+    assert_eq!(out.buffer_depth, 0, "buffered plans are discarded");
+    // Stop does not release the latch, Hold is refused, plans are refused.
+    let stop = core.on_command(Command::Stop, at_ms(12)).unwrap();
+    assert_eq!(stop.state, ActuatorState::Safe(SafeReason::EmergencyStop));
+    assert!(core.on_command(Command::Hold, at_ms(13)).is_err());
+    assert!(deliver(&mut core, &plan(2, 5), 1).is_err());
+    assert_eq!(core.on_tick(2, tick_time(2)).source, InputSource::Safe);
+    // Resume: plans computed before it are gone; new ones apply, rate limited from 0.25.
+    let _ = core.on_command(Command::Resume, at_ms(25)).unwrap();
+    let out = core.on_tick(3, tick_time(3));
+    assert_eq!((out.source, out.applied), (InputSource::Hold, vec![0.25]));
+    deliver(&mut core, &plan(3, 5), 1).unwrap();
+    let out = core.on_tick(4, tick_time(4));
+    assert_eq!(out.source, InputSource::FreshSlot);
+    assert!((out.applied[0] - 0.26).abs() < 1e-12, "{:?}", out.applied);
+    assert_eq!(core.counters().emergency_stops, 1);
+}
+
+#[test]
+fn hold_freezes_the_last_value_ignores_plans_and_suspends_the_watchdog() {
+    let mut core = started(ActuatorConfig {
+        inputs: 1,
+        watchdog_ms: 30.0,
+        ..ActuatorConfig::default()
+    });
+    deliver(&mut core, &plan(0, 20), 1).unwrap();
+    core.on_tick(0, at_ms(1));
+    assert_eq!(core.on_tick(1, tick_time(1)).applied, vec![1.0]);
+    let _ = core.on_command(Command::Hold, at_ms(12)).unwrap();
+    assert!(matches!(
+        deliver(&mut core, &plan(2, 5), 1),
+        Err(PlanError::NotAccepting { .. })
+    ));
+    for k in 2..30 {
+        let out = core.on_tick(k, tick_time(k));
+        assert_eq!(
+            out.state,
+            ActuatorState::Holding,
+            "no watchdog trip while holding"
+        );
+        assert_eq!((out.source, out.applied), (InputSource::Hold, vec![1.0]));
+    }
+    let resumed = core.on_command(Command::Resume, at_ms(295)).unwrap();
+    assert_eq!(resumed.state, ActuatorState::Running);
+    // The pre-Hold plan covered up to step 19 only, and is gone anyway; a new plan applies.
+    deliver(&mut core, &plan(30, 3), 1).unwrap();
+    let out = core.on_tick(30, at_ms(301));
+    assert_eq!(
+        (out.source, out.applied),
+        (InputSource::FreshSlot, vec![3000.0])
+    );
+    // Hold is only for a running actuator.
+    let _ = core.on_command(Command::Stop, at_ms(305)).unwrap();
+    assert!(core.on_command(Command::Hold, at_ms(306)).is_err());
+}
+
+#[test]
+fn inputs_are_clamped_and_rate_limited() {
+    let mut core = started(ActuatorConfig {
+        inputs: 2,
+        watchdog_ms: 1e6,
+        input_min: vec![-1.0, -10.0],
+        input_max: vec![1.0, 10.0],
+        max_change_per_tick: vec![0.4, 100.0],
+        ..ActuatorConfig::default()
+    });
+    let p = Plan {
+        computed_at: 0,
+        first_step: 0,
+        inputs: [[5.0, 50.0]; 6].concat(),
+        m: 2,
+    };
+    core.on_plan(&p, RUN, at_ms(0), at_ms(1)).unwrap();
+    let first: Vec<Vec<f64>> = (0..5)
+        .map(|k| {
+            core.on_tick(k, tick_time(k) + TimeDelta::from_millis(1))
+                .applied
+        })
+        .collect();
+    let expected = [
+        [0.4, 10.0],
+        [0.8, 10.0],
+        [1.0, 10.0],
+        [1.0, 10.0],
+        [1.0, 10.0],
+    ];
+    for (got, want) in first.iter().zip(expected) {
+        for (g, w) in got.iter().zip(want) {
+            assert!((g - w).abs() < 1e-12, "{first:?}");
+        }
+    }
+    let counters = core.counters();
+    // Input 0 is clamped to 1 on every tick and rate limited on the first two; input 1 is
+    // clamped to 10 and within its rate limit.
+    assert_eq!(counters.rate_limited_values, 2);
+    assert_eq!(counters.clamped_values, 5 + 5);
+}
+
+#[test]
+fn idle_and_stopped_apply_the_safe_input_and_refuse_plans() {
+    let mut core = ActuatorCore::new(
+        ActuatorConfig {
+            inputs: 1,
+            safe_input: vec![0.5],
+            ..ActuatorConfig::default()
+        },
+        RUN,
+    )
+    .unwrap();
+    assert!(matches!(
+        deliver(&mut core, &plan(0, 3), 1),
+        Err(PlanError::NotAccepting { .. })
+    ));
+    let idle = core.on_tick(0, at_ms(0));
+    assert_eq!(
+        (idle.state, idle.source, idle.applied),
+        (ActuatorState::Idle, InputSource::Safe, vec![0.5])
+    );
+    // Start with a bad period is refused.
+    assert!(matches!(
+        core.on_command(
+            Command::Start {
+                epoch: at_ms(0),
+                period: TimeDelta::ZERO
+            },
+            at_ms(0)
+        ),
+        Err(CommandError::InvalidPeriod(_))
+    ));
+    let _ = core
+        .on_command(
+            Command::Start {
+                epoch: at_ms(0),
+                period: TimeDelta::from_millis(H_MS),
+            },
+            at_ms(0),
+        )
+        .unwrap();
+    let stop = core.on_command(Command::Stop, at_ms(5)).unwrap();
+    assert_eq!(stop.apply_now, Some(vec![0.5]));
+    assert_eq!(core.on_tick(1, tick_time(1)).source, InputSource::Safe);
+    assert_eq!(core.counters().plans_not_accepting, 1);
+}
+
+#[test]
+fn start_is_idempotent_but_not_silently_replaced() {
+    let mut core = started(one_input(ActuatorConfig::default()));
+    let same = Command::Start {
+        epoch: at_ms(0),
+        period: TimeDelta::from_millis(H_MS),
+    };
+    assert!(core.on_command(same, at_ms(3)).is_ok());
+    let other = Command::Start {
+        epoch: at_ms(5),
+        period: TimeDelta::from_millis(H_MS),
+    };
+    assert_eq!(
+        core.on_command(other, at_ms(4)),
+        Err(CommandError::AlreadyRunning)
+    );
+    assert_eq!(core.counters().commands_refused, 1);
+}
+
+#[test]
+fn repeated_and_skipped_ticks() {
+    let mut core = started(one_input(ActuatorConfig::default()));
+    deliver(&mut core, &plan(0, 10), 1).unwrap();
+    core.on_tick(0, at_ms(1));
+    let a = core.on_tick(1, tick_time(1));
+    let again = core.on_tick(1, tick_time(1));
+    assert_eq!((a.applied.clone(), a.source), (again.applied, again.source));
+    let after_gap = core.on_tick(5, tick_time(5));
+    assert_eq!(after_gap.applied, vec![5.0]);
+    let counters = core.counters();
+    assert_eq!(counters.repeated_ticks, 1);
+    assert_eq!(counters.skipped_ticks, 3);
+}
