@@ -2,9 +2,11 @@
 #![forbid(unsafe_code)]
 
 pub mod carima;
+pub mod deadband;
 pub mod estimator;
 pub mod gpc;
 pub mod horizon;
 mod linalg;
+pub mod reference;
 pub mod ring;
 pub mod rls;
