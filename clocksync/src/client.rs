@@ -1,0 +1,948 @@
+//! The client core: schedules requests, matches replies, estimates, publishes a blended clock.
+//!
+//! Drive it like quinn's `Connection`: the shell owns the socket and the clock, and
+//!
+//! 1. calls [`Client::handle_timeout`] when [`Client::poll_timeout`] says so (and once at
+//!    start), reading the local clock right before the call;
+//! 2. calls [`Client::handle_reply`] for every datagram that decodes as a reply, with its
+//!    receive timestamp (kernel if possible) and source address;
+//! 3. after either, drains [`Client::poll_action`] and executes the actions: `Send` the request
+//!    *immediately* (its `client_send` stamp is the `now` it was created with), log or report
+//!    the others.
+//!
+//! ```no_run
+//! # use clocksync::client::{Client, ClientAction, ClientConfig};
+//! # use ncs_protocol::time::LocalTime;
+//! # fn now() -> LocalTime { LocalTime::from_nanos(0) }
+//! # fn send(_: &clocksync::messages::TimeRequest) {}
+//! # let server = "127.0.0.1:1234".parse().unwrap();
+//! let mut client = Client::new(ClientConfig::default(), server, 1, now())?;
+//! loop {
+//!     client.handle_timeout(now());
+//!     // ... wait for a reply until client.poll_timeout(); on one:
+//!     //     client.handle_reply(rx_stamp, from, &reply) (errors are counted; log and go on)
+//!     while let Some(action) = client.poll_action() {
+//!         match action {
+//!             ClientAction::Send(request) => send(&request),
+//!             ClientAction::NewEstimate { .. } => { /* publish client.clock() */ }
+//!             ClientAction::EstimateFailed(_) | ClientAction::ServerNotAnswering { .. } => {}
+//!         }
+//!     }
+//!     # break;
+//! }
+//! # Ok::<(), clocksync::client::ConfigError>(())
+//! ```
+//!
+//! Bad input never panics and never corrupts the window: each kind of bad reply is a
+//! [`ReplyError`] variant, counted in [`ClientCounters`], and dropped. Why a reply that arrives
+//! after a newer one is dropped although its four stamps are self-consistent: with requests
+//! 10 ms apart it was overtaken, so its round trip is long and the gate would reject it anyway,
+//! and accepting out-of-order replies would let a replayed old reply in.
+
+use std::collections::VecDeque;
+use std::net::SocketAddr;
+
+use ncs_protocol::time::{LocalTime, RefTime, TimeDelta};
+use serde::{Deserialize, Serialize};
+
+use crate::blend::{BlendConfig, BlendedClock, Installed};
+use crate::estimator::{Estimate, EstimateError, EstimatorConfig, estimate};
+use crate::messages::{TimeReply, TimeRequest};
+use crate::sample::{Sample, SampleError};
+
+/// When to (re-)estimate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub enum Schedule {
+    /// One burst, one estimate, then done (the `probe` command).
+    Once,
+    /// A burst every `every_ns` (the thesis: 100 samples every 10 minutes).
+    Periodic {
+        /// Time from the start of one burst to the start of the next.
+        every_ns: i64,
+    },
+    /// Requests forever; refit over a sliding window of the last `samples` exchanges.
+    Continuous {
+        /// Time between refits.
+        refit_every_ns: i64,
+    },
+}
+
+/// Client tunables.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct ClientConfig {
+    /// Exchanges per burst (or the sliding window's length).
+    #[serde(default = "default_samples")]
+    pub samples: usize,
+    /// Time between requests.
+    #[serde(default = "default_interval_ns")]
+    pub interval_ns: i64,
+    /// A reply later than this after its request is dropped (reference §2.4: 100 ms).
+    #[serde(default = "default_reply_timeout_ns")]
+    pub reply_timeout_ns: i64,
+    /// With requests outstanding and no valid reply for this long, the server is reported as
+    /// not answering (in [`Schedule::Once`] that ends the client).
+    #[serde(default = "default_give_up_after_ns")]
+    pub give_up_after_ns: i64,
+    /// When to estimate.
+    #[serde(default = "default_schedule")]
+    pub schedule: Schedule,
+    /// The estimator.
+    #[serde(default)]
+    pub estimator: EstimatorConfig,
+    /// How new estimates replace old ones.
+    #[serde(default)]
+    pub blend: BlendConfig,
+}
+
+fn default_samples() -> usize {
+    100
+}
+fn default_interval_ns() -> i64 {
+    10_000_000
+}
+fn default_reply_timeout_ns() -> i64 {
+    100_000_000
+}
+fn default_give_up_after_ns() -> i64 {
+    1_000_000_000
+}
+fn default_schedule() -> Schedule {
+    Schedule::Periodic {
+        every_ns: 600_000_000_000,
+    }
+}
+
+impl Default for ClientConfig {
+    fn default() -> Self {
+        ClientConfig {
+            samples: default_samples(),
+            interval_ns: default_interval_ns(),
+            reply_timeout_ns: default_reply_timeout_ns(),
+            give_up_after_ns: default_give_up_after_ns(),
+            schedule: default_schedule(),
+            estimator: EstimatorConfig::default(),
+            blend: BlendConfig::default(),
+        }
+    }
+}
+
+/// A client configuration that cannot work.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ConfigError {
+    /// A duration that must be positive is not.
+    #[error("`{0}` must be positive")]
+    NotPositive(&'static str),
+    /// Fewer samples per burst than the estimator needs.
+    #[error("samples = {samples} is below the estimator's min-samples = {min}")]
+    TooFewSamples {
+        /// Configured samples.
+        samples: usize,
+        /// The estimator's minimum.
+        min: usize,
+    },
+}
+
+impl ClientConfig {
+    /// Semantic checks (parse errors are serde's).
+    pub fn check(&self) -> Result<(), ConfigError> {
+        let positive = [
+            ("interval-ns", self.interval_ns),
+            ("reply-timeout-ns", self.reply_timeout_ns),
+            ("give-up-after-ns", self.give_up_after_ns),
+        ];
+        for (name, v) in positive {
+            if v <= 0 {
+                return Err(ConfigError::NotPositive(name));
+            }
+        }
+        match self.schedule {
+            Schedule::Periodic { every_ns } if every_ns <= 0 => {
+                return Err(ConfigError::NotPositive("schedule.every-ns"));
+            }
+            Schedule::Continuous { refit_every_ns } if refit_every_ns <= 0 => {
+                return Err(ConfigError::NotPositive("schedule.refit-every-ns"));
+            }
+            _ => {}
+        }
+        let min = self.estimator.min_samples.max(3);
+        if self.samples < min {
+            return Err(ConfigError::TooFewSamples {
+                samples: self.samples,
+                min,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Why a reply was dropped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum ReplyError {
+    /// It came from another address than the server's.
+    #[error("reply from {from}, expected the server at {expected}")]
+    WrongSource {
+        /// Where it came from.
+        from: SocketAddr,
+        /// The server.
+        expected: SocketAddr,
+    },
+    /// Its id was never sent, or is too old to remember.
+    #[error("reply {0} matches no request")]
+    UnknownId(u64),
+    /// A second reply to one request.
+    #[error("duplicate reply {0}")]
+    Duplicate(u64),
+    /// It arrived after its request had timed out.
+    #[error("reply {0} arrived after its timeout")]
+    Late(u64),
+    /// A reply to a newer request was already accepted.
+    #[error("reply {id} arrived after the newer reply {newest}")]
+    Stale {
+        /// This reply's id.
+        id: u64,
+        /// The newest id accepted.
+        newest: u64,
+    },
+    /// The echoed `t1` is not what we sent: not a reply to our request.
+    #[error("reply {0} does not echo our send timestamp")]
+    EchoMismatch(u64),
+    /// The four timestamps are inconsistent.
+    #[error("reply {id}: {error}")]
+    InvalidTimestamps {
+        /// The reply's id.
+        id: u64,
+        /// What is wrong.
+        error: SampleError,
+    },
+}
+
+/// Counters of the client, as a serde snapshot.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
+pub struct ClientCounters {
+    /// Requests sent.
+    pub requests_sent: u64,
+    /// Replies that became samples.
+    pub replies_accepted: u64,
+    /// [`ReplyError::WrongSource`].
+    pub wrong_source: u64,
+    /// [`ReplyError::UnknownId`].
+    pub unknown_id: u64,
+    /// [`ReplyError::Duplicate`].
+    pub duplicate: u64,
+    /// [`ReplyError::Late`].
+    pub late: u64,
+    /// [`ReplyError::Stale`].
+    pub stale: u64,
+    /// [`ReplyError::EchoMismatch`].
+    pub echo_mismatch: u64,
+    /// [`ReplyError::InvalidTimestamps`].
+    pub invalid_timestamps: u64,
+    /// Requests that got no reply within the timeout.
+    pub timeouts: u64,
+    /// Estimates published.
+    pub estimates: u64,
+    /// Estimation attempts that failed.
+    pub estimate_failures: u64,
+    /// Times the server was reported as not answering.
+    pub outages: u64,
+}
+
+/// What the shell must do.
+#[derive(Debug, Clone, PartialEq)]
+#[must_use]
+pub enum ClientAction {
+    /// Send this request to the server now.
+    Send(TimeRequest),
+    /// A new estimate was made and installed in [`Client::clock`].
+    NewEstimate {
+        /// The estimate.
+        estimate: Box<Estimate>,
+        /// Whether it is being blended in.
+        installed: Installed,
+    },
+    /// A burst (or refit) ended without a usable estimate; the previous one stays in force.
+    EstimateFailed(EstimateError),
+    /// Requests are outstanding and no valid reply has come for `silent_for`.
+    ServerNotAnswering {
+        /// Time since the last valid reply (or since the first request).
+        silent_for: TimeDelta,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Fate {
+    InFlight { t1: LocalTime, deadline: LocalTime },
+    Answered,
+    TimedOut,
+}
+
+/// How many request ids are remembered (to tell duplicates and late replies from unknown ids).
+const TRACKED_IDS: usize = 1024;
+
+/// The client core.
+#[derive(Debug)]
+pub struct Client {
+    config: ClientConfig,
+    server: SocketAddr,
+    next_id: u64,
+    /// Fate of ids `base_id .. next_id`.
+    fates: VecDeque<Fate>,
+    base_id: u64,
+    newest_answered: Option<u64>,
+    samples: VecDeque<Sample>,
+    /// Requests still to send in this burst (`None`: unlimited, continuous mode).
+    burst_remaining: Option<usize>,
+    burst_started: LocalTime,
+    next_send: Option<LocalTime>,
+    next_burst: Option<LocalTime>,
+    next_refit: Option<LocalTime>,
+    /// Start of the current silence: the last valid reply, or the first request after one.
+    silent_since: Option<LocalTime>,
+    outage_reported: bool,
+    finished: bool,
+    clock: BlendedClock,
+    latest: Option<Estimate>,
+    actions: VecDeque<ClientAction>,
+    counters: ClientCounters,
+}
+
+impl Client {
+    /// A client for `server`, whose first request goes out at `now`. `first_id` should be
+    /// random (it makes blind spoofing of replies harder); tests pass a constant.
+    pub fn new(
+        config: ClientConfig,
+        server: SocketAddr,
+        first_id: u64,
+        now: LocalTime,
+    ) -> Result<Self, ConfigError> {
+        config.check()?;
+        let (burst_remaining, next_refit) = match config.schedule {
+            Schedule::Continuous { .. } => {
+                let fill = TimeDelta::from_nanos(config.interval_ns)
+                    .saturating_mul(config.samples as i64)
+                    + TimeDelta::from_nanos(config.reply_timeout_ns);
+                (None, Some(now + fill))
+            }
+            _ => (Some(config.samples), None),
+        };
+        Ok(Client {
+            clock: BlendedClock::new(config.blend.clone()),
+            config,
+            server,
+            next_id: first_id,
+            fates: VecDeque::new(),
+            base_id: first_id,
+            newest_answered: None,
+            samples: VecDeque::new(),
+            burst_remaining,
+            burst_started: now,
+            next_send: Some(now),
+            next_burst: None,
+            next_refit,
+            silent_since: None,
+            outage_reported: false,
+            finished: false,
+            latest: None,
+            actions: VecDeque::new(),
+            counters: ClientCounters::default(),
+        })
+    }
+
+    /// The next instant [`Self::handle_timeout`] must be called, or `None` when finished.
+    pub fn poll_timeout(&self) -> Option<LocalTime> {
+        if self.finished {
+            return None;
+        }
+        let deadlines = self.fates.iter().filter_map(|f| match f {
+            Fate::InFlight { deadline, .. } => Some(*deadline),
+            _ => None,
+        });
+        let give_up = match (self.silent_since, self.outage_reported) {
+            (Some(since), false) => {
+                Some(since + TimeDelta::from_nanos(self.config.give_up_after_ns))
+            }
+            _ => None,
+        };
+        [self.next_send, self.next_burst, self.next_refit, give_up]
+            .into_iter()
+            .flatten()
+            .chain(deadlines)
+            .min()
+    }
+
+    /// Advance to `now`: expire requests, send due ones, finish bursts, refit.
+    pub fn handle_timeout(&mut self, now: LocalTime) {
+        if self.finished {
+            return;
+        }
+        self.expire(now);
+        self.check_silence(now);
+        if self.finished {
+            return;
+        }
+        if self.next_burst.is_some_and(|t| t <= now) {
+            self.next_burst = None;
+            self.burst_started = now;
+            self.burst_remaining = Some(self.config.samples);
+            self.next_send = Some(now);
+            // Each burst may report its own outage.
+            self.outage_reported = false;
+        }
+        if self.next_send.is_some_and(|t| t <= now) {
+            self.send(now);
+        }
+        self.check_burst_complete(now);
+        if self.next_refit.is_some_and(|t| t <= now) {
+            if let Schedule::Continuous { refit_every_ns } = self.config.schedule {
+                self.next_refit = Some(now + TimeDelta::from_nanos(refit_every_ns));
+            }
+            self.refit(now);
+        }
+    }
+
+    /// A reply arrived at `received` (local clock, as close to the wire as possible) from
+    /// `from`. Accepted replies become samples; everything else is counted and returned.
+    pub fn handle_reply(
+        &mut self,
+        received: LocalTime,
+        from: SocketAddr,
+        reply: &TimeReply,
+    ) -> Result<(), ReplyError> {
+        let result = self.match_reply(received, from, reply);
+        if let Err(error) = &result {
+            let counter = match error {
+                ReplyError::WrongSource { .. } => &mut self.counters.wrong_source,
+                ReplyError::UnknownId(_) => &mut self.counters.unknown_id,
+                ReplyError::Duplicate(_) => &mut self.counters.duplicate,
+                ReplyError::Late(_) => &mut self.counters.late,
+                ReplyError::Stale { .. } => &mut self.counters.stale,
+                ReplyError::EchoMismatch(_) => &mut self.counters.echo_mismatch,
+                ReplyError::InvalidTimestamps { .. } => &mut self.counters.invalid_timestamps,
+            };
+            *counter += 1;
+        } else {
+            self.counters.replies_accepted += 1;
+        }
+        // Any reply that resolved a request (accepted, stale, late) may have been the last one.
+        self.check_burst_complete(received);
+        result
+    }
+
+    /// The next action for the shell, if any.
+    pub fn poll_action(&mut self) -> Option<ClientAction> {
+        self.actions.pop_front()
+    }
+
+    /// The published local-to-reference map (blended across estimates).
+    pub fn clock(&self) -> &BlendedClock {
+        &self.clock
+    }
+
+    /// Reference time at a local instant, once an estimate exists.
+    pub fn to_ref(&self, local: LocalTime) -> Option<RefTime> {
+        self.clock.to_ref(local)
+    }
+
+    /// The latest estimate.
+    pub fn latest_estimate(&self) -> Option<&Estimate> {
+        self.latest.as_ref()
+    }
+
+    /// Counters snapshot.
+    pub fn counters(&self) -> &ClientCounters {
+        &self.counters
+    }
+
+    /// True when nothing more will happen ([`Schedule::Once`] after its burst, or after the
+    /// server was reported as not answering in that mode).
+    pub fn is_finished(&self) -> bool {
+        self.finished
+    }
+
+    fn match_reply(
+        &mut self,
+        received: LocalTime,
+        from: SocketAddr,
+        reply: &TimeReply,
+    ) -> Result<(), ReplyError> {
+        if from != self.server {
+            return Err(ReplyError::WrongSource {
+                from,
+                expected: self.server,
+            });
+        }
+        let id = reply.id;
+        // Ids are sequential from `base_id`; `wrapping_sub` keeps this right even if a random
+        // first id sits near u64::MAX and the sequence wraps.
+        let index = id.wrapping_sub(self.base_id);
+        let in_range = index < self.next_id.wrapping_sub(self.base_id);
+        let Some(fate) = self
+            .fates
+            .get_mut(usize::try_from(index).unwrap_or(usize::MAX))
+            .filter(|_| in_range)
+        else {
+            return Err(ReplyError::UnknownId(id));
+        };
+        let (t1, deadline) = match *fate {
+            Fate::Answered => return Err(ReplyError::Duplicate(id)),
+            Fate::TimedOut => return Err(ReplyError::Late(id)),
+            Fate::InFlight { t1, deadline } => (t1, deadline),
+        };
+        if reply.client_send != t1 {
+            // Leave the request in flight: a forged reply must not consume the real one's slot.
+            return Err(ReplyError::EchoMismatch(id));
+        }
+        if received > deadline {
+            *fate = Fate::TimedOut;
+            self.counters.timeouts += 1;
+            return Err(ReplyError::Late(id));
+        }
+        *fate = Fate::Answered;
+        if let Some(newest) = self.newest_answered {
+            // Signed distance, so that the comparison survives id wrap-around.
+            if (id.wrapping_sub(newest) as i64) < 0 {
+                return Err(ReplyError::Stale { id, newest });
+            }
+        }
+        let sample = Sample::new(t1, reply.server_receive, reply.server_send, received)
+            .map_err(|error| ReplyError::InvalidTimestamps { id, error })?;
+        self.newest_answered = Some(id);
+        self.silent_since = None;
+        self.outage_reported = false;
+        self.samples.push_back(sample);
+        if self.samples.len() > self.config.samples {
+            self.samples.pop_front();
+        }
+        Ok(())
+    }
+
+    fn send(&mut self, now: LocalTime) {
+        let interval = TimeDelta::from_nanos(self.config.interval_ns);
+        let request = TimeRequest {
+            id: self.next_id,
+            client_send: now,
+        };
+        self.next_id = self.next_id.wrapping_add(1);
+        self.fates.push_back(Fate::InFlight {
+            t1: now,
+            deadline: now + TimeDelta::from_nanos(self.config.reply_timeout_ns),
+        });
+        while self.fates.len() > TRACKED_IDS {
+            if let Some(Fate::InFlight { .. }) = self.fates.pop_front() {
+                self.counters.timeouts += 1;
+            }
+            self.base_id = self.base_id.wrapping_add(1);
+        }
+        self.counters.requests_sent += 1;
+        self.silent_since.get_or_insert(now);
+        self.actions.push_back(ClientAction::Send(request));
+
+        if let Some(remaining) = &mut self.burst_remaining {
+            *remaining = remaining.saturating_sub(1);
+        }
+        self.next_send = match (self.burst_remaining, self.next_send) {
+            (Some(0), _) => None,
+            (_, Some(scheduled)) => {
+                // Keep the 10 ms grid, but after a stall do not fire a catch-up volley.
+                let next = scheduled + interval;
+                Some(if next <= now { now + interval } else { next })
+            }
+            (_, None) => Some(now + interval),
+        };
+    }
+
+    fn expire(&mut self, now: LocalTime) {
+        for fate in &mut self.fates {
+            if let Fate::InFlight { deadline, .. } = *fate
+                && deadline <= now
+            {
+                *fate = Fate::TimedOut;
+                self.counters.timeouts += 1;
+            }
+        }
+    }
+
+    fn check_silence(&mut self, now: LocalTime) {
+        let Some(since) = self.silent_since else {
+            return;
+        };
+        let silent_for = now - since;
+        if self.outage_reported || silent_for < TimeDelta::from_nanos(self.config.give_up_after_ns)
+        {
+            return;
+        }
+        self.outage_reported = true;
+        self.counters.outages += 1;
+        self.actions
+            .push_back(ClientAction::ServerNotAnswering { silent_for });
+        match self.config.schedule {
+            Schedule::Once => self.finished = true,
+            Schedule::Periodic { .. } => {
+                // Abandon this burst; the next one starts on schedule.
+                self.end_burst(now, false);
+            }
+            Schedule::Continuous { .. } => {}
+        }
+    }
+
+    fn check_burst_complete(&mut self, now: LocalTime) {
+        let all_sent = self.burst_remaining == Some(0);
+        let in_flight = self
+            .fates
+            .iter()
+            .any(|f| matches!(f, Fate::InFlight { .. }));
+        if all_sent && !in_flight && !self.finished {
+            self.end_burst(now, true);
+        }
+    }
+
+    fn end_burst(&mut self, now: LocalTime, fit: bool) {
+        if fit {
+            self.refit(now);
+        }
+        self.samples.clear();
+        self.next_send = None;
+        // Mark the burst as over so that it is not ended twice.
+        self.burst_remaining = None;
+        for fate in &mut self.fates {
+            if let Fate::InFlight { .. } = fate {
+                *fate = Fate::TimedOut;
+                self.counters.timeouts += 1;
+            }
+        }
+        match self.config.schedule {
+            Schedule::Once => self.finished = true,
+            Schedule::Periodic { every_ns } => {
+                let next = self.burst_started + TimeDelta::from_nanos(every_ns);
+                self.next_burst = Some(next.max(now));
+            }
+            Schedule::Continuous { .. } => {}
+        }
+        self.silent_since = None;
+    }
+
+    fn refit(&mut self, now: LocalTime) {
+        let window: Vec<Sample> = self.samples.iter().copied().collect();
+        match estimate(&window, &self.config.estimator) {
+            Ok(estimate) => {
+                let installed = self.clock.install(now, estimate.mapping);
+                self.counters.estimates += 1;
+                self.latest = Some(estimate.clone());
+                self.actions.push_back(ClientAction::NewEstimate {
+                    estimate: Box::new(estimate),
+                    installed,
+                });
+            }
+            Err(error) => {
+                self.counters.estimate_failures += 1;
+                self.actions.push_back(ClientAction::EstimateFailed(error));
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SERVER: &str = "10.0.0.1:4000";
+    const OFFSET: i64 = 7_000_000;
+
+    fn server() -> SocketAddr {
+        SERVER.parse().unwrap()
+    }
+
+    fn once(samples: usize) -> ClientConfig {
+        ClientConfig {
+            samples,
+            schedule: Schedule::Once,
+            ..ClientConfig::default()
+        }
+    }
+
+    fn t(ns: i64) -> LocalTime {
+        LocalTime::from_nanos(ns)
+    }
+
+    /// An honest reply: reference = local + OFFSET, 100 µs each way, 10 µs turnaround.
+    fn reply_to(request: &TimeRequest) -> (TimeReply, LocalTime) {
+        let t1 = request.client_send.as_nanos();
+        let t2 = t1 + 100_000 + OFFSET;
+        let reply = TimeReply {
+            id: request.id,
+            client_send: request.client_send,
+            server_receive: RefTime::from_nanos(t2),
+            server_send: RefTime::from_nanos(t2 + 10_000),
+        };
+        (reply, t(t1 + 210_000))
+    }
+
+    fn drain_sends(client: &mut Client) -> Vec<TimeRequest> {
+        let mut sent = Vec::new();
+        while let Some(a) = client.poll_action() {
+            if let ClientAction::Send(r) = a {
+                sent.push(r);
+            }
+        }
+        sent
+    }
+
+    /// Run a burst to completion, answering every request with `answer`.
+    fn run_burst(client: &mut Client, mut answer: impl FnMut(&mut Client, &TimeRequest)) {
+        while let Some(deadline) = client.poll_timeout() {
+            client.handle_timeout(deadline);
+            for r in &drain_sends(client) {
+                answer(client, r);
+            }
+            if client.is_finished() {
+                break;
+            }
+        }
+    }
+
+    #[test]
+    fn sends_on_a_grid_and_estimates_once() {
+        let mut client = Client::new(once(10), server(), 100, t(0)).unwrap();
+        let mut sent = Vec::new();
+        run_burst(&mut client, |c, r| {
+            sent.push(*r);
+            let (reply, at) = reply_to(r);
+            c.handle_reply(at, server(), &reply).unwrap();
+        });
+        assert_eq!(sent.len(), 10);
+        assert_eq!(sent[0].id, 100);
+        assert_eq!(sent[9].client_send, t(90_000_000));
+        assert!(client.is_finished());
+        assert_eq!(client.poll_timeout(), None);
+        let e = client.latest_estimate().unwrap();
+        assert_eq!(
+            e.mapping.offset_at(e.mapping.anchor_local).as_nanos(),
+            OFFSET
+        );
+        assert_eq!(client.counters().replies_accepted, 10);
+        assert_eq!(
+            client.to_ref(t(1_000_000_000)),
+            Some(RefTime::from_nanos(1_000_000_000 + OFFSET))
+        );
+    }
+
+    #[test]
+    fn every_bad_reply_is_counted_and_dropped() {
+        let mut client = Client::new(once(10), server(), 0, t(0)).unwrap();
+        client.handle_timeout(t(0));
+        let r0 = drain_sends(&mut client)[0];
+        client.handle_timeout(t(10_000_000));
+        let r1 = drain_sends(&mut client)[0];
+        let (good0, at0) = reply_to(&r0);
+        let (good1, _) = reply_to(&r1);
+
+        // From the wrong address.
+        let intruder: SocketAddr = "10.0.0.2:4000".parse().unwrap();
+        assert!(matches!(
+            client.handle_reply(at0, intruder, &good0),
+            Err(ReplyError::WrongSource { .. })
+        ));
+        // An id never sent.
+        let mut unknown = good0;
+        unknown.id = 55;
+        assert_eq!(
+            client.handle_reply(at0, server(), &unknown),
+            Err(ReplyError::UnknownId(55))
+        );
+        // Wrong echo: stays in flight, the genuine reply is still accepted afterwards.
+        let mut forged = good1;
+        forged.client_send = t(1);
+        assert_eq!(
+            client.handle_reply(t(10_210_000), server(), &forged),
+            Err(ReplyError::EchoMismatch(1))
+        );
+        // Reply 1 first, then reply 0: 0 is stale.
+        client
+            .handle_reply(t(10_210_000), server(), &good1)
+            .unwrap();
+        assert_eq!(
+            client.handle_reply(at0, server(), &good0),
+            Err(ReplyError::Stale { id: 0, newest: 1 })
+        );
+        // A duplicate of 1 and a second copy of the stale 0.
+        assert_eq!(
+            client.handle_reply(t(10_210_000), server(), &good1),
+            Err(ReplyError::Duplicate(1))
+        );
+        assert_eq!(
+            client.handle_reply(at0, server(), &good0),
+            Err(ReplyError::Duplicate(0))
+        );
+        // Inconsistent timestamps (server sent before it received).
+        client.handle_timeout(t(20_000_000));
+        let r2 = drain_sends(&mut client)[0];
+        let (mut bad, at2) = reply_to(&r2);
+        bad.server_send = RefTime::from_nanos(bad.server_receive.as_nanos() - 1);
+        assert!(matches!(
+            client.handle_reply(at2, server(), &bad),
+            Err(ReplyError::InvalidTimestamps {
+                id: 2,
+                error: SampleError::ServerTurnaroundNegative(_)
+            })
+        ));
+        // Past its timeout.
+        client.handle_timeout(t(30_000_000));
+        let r3 = drain_sends(&mut client)[0];
+        let (late, _) = reply_to(&r3);
+        assert_eq!(
+            client.handle_reply(t(30_000_000 + 100_000_001), server(), &late),
+            Err(ReplyError::Late(3))
+        );
+        assert_eq!(
+            client.handle_reply(t(30_000_000 + 100_000_002), server(), &late),
+            Err(ReplyError::Late(3))
+        );
+
+        let c = client.counters();
+        assert_eq!(c.wrong_source, 1);
+        assert_eq!(c.unknown_id, 1);
+        assert_eq!(c.echo_mismatch, 1);
+        assert_eq!(c.stale, 1);
+        assert_eq!(c.duplicate, 2);
+        assert_eq!(c.invalid_timestamps, 1);
+        assert_eq!(c.late, 2);
+        assert_eq!(c.timeouts, 1);
+        assert_eq!(c.replies_accepted, 1);
+    }
+
+    #[test]
+    fn silent_server_is_reported_within_the_bound() {
+        let mut client = Client::new(once(100), server(), 0, t(0)).unwrap();
+        let mut reported_at = None;
+        while let Some(deadline) = client.poll_timeout() {
+            client.handle_timeout(deadline);
+            while let Some(a) = client.poll_action() {
+                if let ClientAction::ServerNotAnswering { silent_for } = a {
+                    assert_eq!(silent_for, TimeDelta::from_millis(1000));
+                    reported_at = Some(deadline);
+                }
+            }
+        }
+        assert_eq!(reported_at, Some(t(1_000_000_000)));
+        assert!(client.is_finished());
+        assert_eq!(client.counters().outages, 1);
+        assert!(client.counters().timeouts >= 90);
+        assert_eq!(client.latest_estimate(), None);
+    }
+
+    #[test]
+    fn lost_replies_time_out_and_the_rest_still_estimate() {
+        let mut client = Client::new(once(20), server(), 0, t(0)).unwrap();
+        run_burst(&mut client, |c, r| {
+            if r.id % 4 != 0 {
+                let (reply, at) = reply_to(r);
+                c.handle_reply(at, server(), &reply).unwrap();
+            }
+        });
+        assert_eq!(client.counters().timeouts, 5);
+        assert_eq!(client.counters().replies_accepted, 15);
+        assert!(client.latest_estimate().is_some());
+    }
+
+    #[test]
+    fn too_few_replies_fail_the_estimate_but_not_the_client() {
+        let mut client = Client::new(once(10), server(), 0, t(0)).unwrap();
+        let mut failed = false;
+        while let Some(deadline) = client.poll_timeout() {
+            client.handle_timeout(deadline);
+            let mut sends = Vec::new();
+            while let Some(a) = client.poll_action() {
+                match a {
+                    ClientAction::Send(r) => sends.push(r),
+                    ClientAction::EstimateFailed(EstimateError::TooFewSamples { .. }) => {
+                        failed = true
+                    }
+                    _ => {}
+                }
+            }
+            for r in sends.iter().filter(|r| r.id < 2) {
+                let (reply, at) = reply_to(r);
+                client.handle_reply(at, server(), &reply).unwrap();
+            }
+        }
+        assert!(failed);
+        assert_eq!(client.counters().estimate_failures, 1);
+    }
+
+    #[test]
+    fn periodic_schedule_starts_the_next_burst_on_time() {
+        let config = ClientConfig {
+            samples: 10,
+            schedule: Schedule::Periodic {
+                every_ns: 60_000_000_000,
+            },
+            ..ClientConfig::default()
+        };
+        let mut client = Client::new(config, server(), 0, t(0)).unwrap();
+        let mut sends = Vec::new();
+        while let Some(deadline) = client.poll_timeout() {
+            if deadline > t(61_000_000_000) {
+                break;
+            }
+            client.handle_timeout(deadline);
+            let mut pending = Vec::new();
+            while let Some(a) = client.poll_action() {
+                if let ClientAction::Send(r) = a {
+                    pending.push(r);
+                }
+            }
+            for r in &pending {
+                let (reply, at) = reply_to(r);
+                client.handle_reply(at, server(), &reply).unwrap();
+                sends.push(*r);
+            }
+        }
+        assert_eq!(sends.len(), 20);
+        assert_eq!(sends[10].client_send, t(60_000_000_000));
+        assert_eq!(client.counters().estimates, 2);
+    }
+
+    #[test]
+    fn a_stall_does_not_cause_a_catch_up_volley() {
+        let mut client = Client::new(once(10), server(), 0, t(0)).unwrap();
+        client.handle_timeout(t(0));
+        assert_eq!(drain_sends(&mut client).len(), 1);
+        // The shell was descheduled for 85 ms.
+        client.handle_timeout(t(85_000_000));
+        assert_eq!(drain_sends(&mut client).len(), 1);
+        assert_eq!(client.poll_timeout(), Some(t(95_000_000)));
+    }
+
+    #[test]
+    fn bad_configs_are_refused() {
+        let c = ClientConfig {
+            interval_ns: 0,
+            ..ClientConfig::default()
+        };
+        assert_eq!(c.check(), Err(ConfigError::NotPositive("interval-ns")));
+        let c = ClientConfig {
+            samples: 2,
+            ..ClientConfig::default()
+        };
+        assert!(matches!(c.check(), Err(ConfigError::TooFewSamples { .. })));
+        let c = ClientConfig {
+            schedule: Schedule::Continuous { refit_every_ns: 0 },
+            ..ClientConfig::default()
+        };
+        assert!(Client::new(c, server(), 0, t(0)).is_err());
+    }
+
+    #[test]
+    fn ids_wrap_around_safely() {
+        let mut client = Client::new(once(5), server(), u64::MAX - 1, t(0)).unwrap();
+        run_burst(&mut client, |c, r| {
+            let (reply, at) = reply_to(r);
+            c.handle_reply(at, server(), &reply).unwrap();
+        });
+        assert_eq!(client.counters().replies_accepted, 5);
+        assert!(client.latest_estimate().is_some());
+    }
+}

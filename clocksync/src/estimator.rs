@@ -1,0 +1,400 @@
+//! From a window of exchanges to a [`ClockMapping`] with an honest quality report.
+//!
+//! The thesis fits every sample with equal weight. On a real network, and on this virtual
+//! machine, a few exchanges are delayed by queueing or by a descheduled process (50–100 ms
+//! stalls here); one such sample carries an offset error of half its extra delay and drags a
+//! least-squares line far more than a hundred good ones can pull it back. The best NTP and PTP
+//! daemons therefore filter by round-trip time before they combine (ntpd's clock filter keeps
+//! the minimum-delay sample; chrony weights by delay). We do the same, in three steps:
+//!
+//! 1. **Round-trip gate.** Keep the fastest `keep_fastest_fraction` of the window (and at least
+//!    `min_samples`). The offset error of an exchange is bounded by half its round trip and is
+//!    usually a fraction of its *excess* round trip, so the fastest exchanges are the best.
+//! 2. **Least squares** of `θ = t_ref − t_local` at the exchange midpoints against local time,
+//!    centred (see [`crate::fit`]). Using per-exchange midpoints, with the server's turnaround
+//!    `t3 − t2` removed, is the thesis's `t_a + μ̂` with a per-sample instead of a mean `μ`.
+//! 3. **Robust outlier rejection** on the residuals: drop points further than
+//!    `outlier_threshold` robust standard deviations (1.4826 · MAD) from the median residual,
+//!    refit, repeat while anything is dropped (bounded).
+//!
+//! The quality report separates what the data can show from what it cannot:
+//! * `uncertainty_ns`: the statistical uncertainty (two standard errors of the fitted offset at
+//!   the anchor), from the residual scatter. This is what [`Quality::meets_requirement`]
+//!   compares against the configured requirement.
+//! * `asymmetry_bound_ns`: half the smallest round trip used. A constant difference between the
+//!   up and down path delays shifts every sample alike and is invisible to any two-way method;
+//!   it is bounded only by this. It is reported, never hidden, and not added into
+//!   `uncertainty_ns` (on loopback it is tens of µs while the true error is below one).
+
+use ncs_protocol::time::{ClockMapping, LocalTime, RefTime, TimeDelta};
+use serde::{Deserialize, Serialize};
+
+use crate::fit::{FitError, OffsetLine};
+use crate::sample::Sample;
+
+/// Tunables of the estimator.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct EstimatorConfig {
+    /// Fraction of the window, fastest round trips first, that enters the fit (0 < f ≤ 1).
+    #[serde(default = "default_keep_fastest_fraction")]
+    pub keep_fastest_fraction: f64,
+    /// Residuals further than this many robust standard deviations from the median are dropped.
+    #[serde(default = "default_outlier_threshold")]
+    pub outlier_threshold: f64,
+    /// Fewest samples a fit may use; below this the estimate fails instead of guessing.
+    #[serde(default = "default_min_samples")]
+    pub min_samples: usize,
+    /// The statistical uncertainty the caller needs (ns); reported as met or not.
+    #[serde(default = "default_required_uncertainty_ns")]
+    pub required_uncertainty_ns: f64,
+}
+
+fn default_keep_fastest_fraction() -> f64 {
+    0.5
+}
+fn default_outlier_threshold() -> f64 {
+    3.5
+}
+fn default_min_samples() -> usize {
+    5
+}
+fn default_required_uncertainty_ns() -> f64 {
+    5_000.0
+}
+
+impl Default for EstimatorConfig {
+    fn default() -> Self {
+        EstimatorConfig {
+            keep_fastest_fraction: default_keep_fastest_fraction(),
+            outlier_threshold: default_outlier_threshold(),
+            min_samples: default_min_samples(),
+            required_uncertainty_ns: default_required_uncertainty_ns(),
+        }
+    }
+}
+
+/// Why no estimate could be made.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum EstimateError {
+    /// Not enough valid exchanges in the window.
+    #[error("{available} samples available, at least {required} needed")]
+    TooFewSamples {
+        /// Samples in the window.
+        available: usize,
+        /// `min_samples` (at least 3, so that a scatter can be measured).
+        required: usize,
+    },
+    /// The configuration makes no sense (e.g. a keep fraction outside (0, 1]).
+    #[error("invalid estimator configuration: {0}")]
+    InvalidConfig(&'static str),
+    /// The line fit failed.
+    #[error("fit failed: {0}")]
+    Fit(#[from] FitError),
+}
+
+/// How good an estimate is. All times in nanoseconds.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Quality {
+    /// Two standard errors of the fitted offset at the anchor, from the residual scatter.
+    pub uncertainty_ns: f64,
+    /// Two standard errors of the rate `m` (dimensionless; ×10⁶ for ppm).
+    pub rate_uncertainty: f64,
+    /// Half the smallest round trip used: the bound on an undetectable path asymmetry.
+    pub asymmetry_bound_ns: f64,
+    /// RMS of the residuals of the final fit.
+    pub residual_rms_ns: f64,
+    /// Samples in the final fit.
+    pub samples_used: usize,
+    /// Samples dropped by the round-trip gate.
+    pub rejected_by_round_trip: usize,
+    /// Samples dropped as residual outliers.
+    pub rejected_as_outliers: usize,
+    /// Smallest round trip in the window.
+    pub rtt_min_ns: i64,
+    /// Median round trip in the window.
+    pub rtt_median_ns: i64,
+    /// The round trip above which samples were gated out.
+    pub rtt_gate_ns: i64,
+    /// Local time spanned by the samples used.
+    pub window_ns: i64,
+    /// Whether `uncertainty_ns` is within the configured requirement.
+    pub meets_requirement: bool,
+}
+
+impl Quality {
+    /// All samples that were dropped, for whatever reason.
+    pub fn samples_rejected(&self) -> usize {
+        self.rejected_by_round_trip + self.rejected_as_outliers
+    }
+}
+
+/// The result: the mapping (anchored at the centroid of the samples used, where its
+/// uncertainty is smallest) and its quality.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Estimate {
+    /// `t_ref = anchor_ref + (1 + rate_error)(t_local − anchor_local)`.
+    pub mapping: ClockMapping,
+    /// How much to trust it.
+    pub quality: Quality,
+}
+
+impl Estimate {
+    /// Statistical uncertainty (2σ, ns) of the mapped time at `local`: grows with the distance
+    /// from the anchor because the rate is uncertain too.
+    pub fn uncertainty_at(&self, local: LocalTime) -> f64 {
+        let dt = (local - self.mapping.anchor_local).as_nanos() as f64;
+        self.quality
+            .uncertainty_ns
+            .hypot(dt * self.quality.rate_uncertainty)
+    }
+}
+
+/// Estimate the mapping from a window of samples.
+pub fn estimate(samples: &[Sample], config: &EstimatorConfig) -> Result<Estimate, EstimateError> {
+    if !(config.keep_fastest_fraction > 0.0 && config.keep_fastest_fraction <= 1.0) {
+        return Err(EstimateError::InvalidConfig(
+            "keep-fastest-fraction must be in (0, 1]",
+        ));
+    }
+    if config.outlier_threshold.is_nan() || config.outlier_threshold <= 0.0 {
+        return Err(EstimateError::InvalidConfig(
+            "outlier-threshold must be positive",
+        ));
+    }
+    let required = config.min_samples.max(3);
+    if samples.len() < required {
+        return Err(EstimateError::TooFewSamples {
+            available: samples.len(),
+            required,
+        });
+    }
+
+    // 1. Round-trip gate.
+    let mut rtts: Vec<i64> = samples.iter().map(|s| s.round_trip().as_nanos()).collect();
+    rtts.sort_unstable();
+    let rtt_min = rtts[0];
+    let rtt_median = rtts[(rtts.len() - 1) / 2];
+    let keep = ((samples.len() as f64 * config.keep_fastest_fraction).ceil() as usize)
+        .clamp(required, samples.len());
+    let rtt_gate = rtts[keep - 1];
+    let gated: Vec<&Sample> = samples
+        .iter()
+        .filter(|s| s.round_trip().as_nanos() <= rtt_gate)
+        .collect();
+    let rejected_by_round_trip = samples.len() - gated.len();
+
+    // 2. + 3. Fit, reject outliers, refit. Coordinates relative to a time base (the first
+    // sample's local midpoint) so that every f64 is small and exact.
+    let base = gated[0].t1.as_nanos();
+    let mut points: Vec<(f64, f64, i64)> = gated
+        .iter()
+        .map(|s| {
+            let x = s.local_midpoint_ns() - base as f64;
+            (x, s.offset_ns(), s.round_trip().as_nanos())
+        })
+        .collect();
+    let mut line = OffsetLine::fit(points.iter().map(|p| (p.0, p.1)))?;
+    let mut rejected_as_outliers = 0;
+    const MAX_REJECTION_ROUNDS: usize = 4;
+    for _ in 0..MAX_REJECTION_ROUNDS {
+        let residuals: Vec<f64> = points.iter().map(|p| line.residual(p.0, p.1)).collect();
+        let centre = median(&residuals);
+        let deviations: Vec<f64> = residuals.iter().map(|r| (r - centre).abs()).collect();
+        // 1.4826 · MAD estimates σ for Gaussian noise. Floor it at 1 ns: with exact data the
+        // MAD is zero and only genuine nanosecond-level deviations should count.
+        let robust_sigma = (1.4826 * median(&deviations)).max(1.0);
+        let limit = config.outlier_threshold * robust_sigma;
+        let kept: Vec<(f64, f64, i64)> = points
+            .iter()
+            .zip(&deviations)
+            .filter(|(_, d)| **d <= limit)
+            .map(|(p, _)| *p)
+            .collect();
+        if kept.len() == points.len() || kept.len() < required {
+            break;
+        }
+        rejected_as_outliers += points.len() - kept.len();
+        points = kept;
+        line = OffsetLine::fit(points.iter().map(|p| (p.0, p.1)))?;
+    }
+
+    let n = line.n as f64;
+    let sigma = line.residual_sigma();
+    let uncertainty_ns = 2.0 * sigma / n.sqrt();
+    let rate_uncertainty = 2.0 * sigma / line.sxx.sqrt();
+    let rtt_min_used = points.iter().map(|p| p.2).min().unwrap_or(rtt_min);
+    let (x_lo, x_hi) = points
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+            (lo.min(p.0), hi.max(p.0))
+        });
+
+    // Anchor at the centroid, rounded to a whole nanosecond (the offset moves along the line).
+    let anchor_x = line.x_mean.round();
+    let anchor_local = LocalTime::from_nanos(base.saturating_add(anchor_x as i64));
+    let anchor_offset = line.offset_at(anchor_x);
+    let anchor_ref = RefTime::from_nanos(anchor_local.as_nanos())
+        + TimeDelta::from_nanos(anchor_offset.round() as i64);
+    let mapping = ClockMapping {
+        anchor_local,
+        anchor_ref,
+        rate_error: line.slope,
+    };
+    let quality = Quality {
+        uncertainty_ns,
+        rate_uncertainty,
+        asymmetry_bound_ns: rtt_min_used as f64 / 2.0,
+        residual_rms_ns: (line.residual_sum_squares / n).sqrt(),
+        samples_used: line.n,
+        rejected_by_round_trip,
+        rejected_as_outliers,
+        rtt_min_ns: rtt_min,
+        rtt_median_ns: rtt_median,
+        rtt_gate_ns: rtt_gate,
+        window_ns: (x_hi - x_lo).round() as i64,
+        meets_requirement: uncertainty_ns <= config.required_uncertainty_ns,
+    };
+    Ok(Estimate { mapping, quality })
+}
+
+/// Median of a non-empty slice (the mean of the two middle values for even lengths).
+fn median(values: &[f64]) -> f64 {
+    let mut sorted = values.to_vec();
+    sorted.sort_unstable_by(f64::total_cmp);
+    let n = sorted.len();
+    if n == 0 {
+        return 0.0;
+    }
+    if n % 2 == 1 {
+        sorted[n / 2]
+    } else {
+        (sorted[n / 2 - 1] + sorted[n / 2]) / 2.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(t1: i64, t2: i64, t3: i64, t4: i64) -> Sample {
+        Sample::new(
+            LocalTime::from_nanos(t1),
+            RefTime::from_nanos(t2),
+            RefTime::from_nanos(t3),
+            LocalTime::from_nanos(t4),
+        )
+        .unwrap()
+    }
+
+    /// CS1 through the full estimator (t2 = t3 = t_b): same line as the thesis's formula.
+    #[test]
+    fn cs1_through_the_estimator() {
+        let t_b = [6_002_020, 7_002_040, 8_002_060, 9_002_080, 10_002_100];
+        let samples: Vec<Sample> = (0..5)
+            .map(|i| {
+                let a = 1_000_000 * (i as i64 + 1);
+                sample(a, t_b[i], t_b[i], a + 4000)
+            })
+            .collect();
+        let config = EstimatorConfig {
+            keep_fastest_fraction: 1.0,
+            ..EstimatorConfig::default()
+        };
+        let e = estimate(&samples, &config).unwrap();
+        assert!((e.mapping.rate() - 1.00002).abs() < 1e-13);
+        assert_eq!(e.quality.samples_used, 5);
+        assert_eq!(e.quality.samples_rejected(), 0);
+        // c = 4999999.96 at local 0: the mapping anchored at 3e6 + 2000 must reproduce it.
+        let c = e.mapping.anchor_ref.as_nanos() as f64
+            - e.mapping.rate() * e.mapping.anchor_local.as_nanos() as f64;
+        assert!((c - 4_999_999.96).abs() < 0.5, "c = {c}");
+        assert_eq!(e.quality.rtt_min_ns, 4000);
+        assert_eq!(e.quality.asymmetry_bound_ns, 2000.0);
+        assert!(e.quality.meets_requirement);
+    }
+
+    /// A stalled exchange is gated by its round trip; a fast but wrong one (e.g. a server
+    /// stamp glitch) is caught by the residual test.
+    #[test]
+    fn gate_and_outlier_rejection() {
+        let mut samples = Vec::new();
+        for i in 0..40i64 {
+            let t1 = i * 10_000_000;
+            // True offset 1000 ns, symmetric 100 µs paths, ±20 ns deterministic wiggle.
+            let wiggle = (i % 3 - 1) * 20;
+            let t2 = t1 + 1000 + 100_000 + wiggle;
+            samples.push(sample(t1, t2, t2 + 5_000, t1 + 205_000));
+        }
+        // Stall on the way up: 60 ms late, offset error 30 ms.
+        samples[7] = sample(70_000_000, 130_101_000, 130_106_000, 130_206_000);
+        // Glitch: normal round trip, but the server stamp is 50 µs off.
+        samples[20] = sample(200_000_000, 200_151_000, 200_156_000, 200_205_000);
+        let e = estimate(&samples, &EstimatorConfig::default()).unwrap();
+        let offset = e.mapping.offset_at(e.mapping.anchor_local).as_nanos();
+        assert!((offset - 1000).abs() <= 20, "offset {offset}");
+        assert!(e.mapping.rate_error.abs() < 1e-8);
+        assert!(e.quality.rejected_by_round_trip >= 1);
+        assert_eq!(e.quality.rejected_as_outliers, 1);
+        assert_eq!(e.quality.samples_used + e.quality.samples_rejected(), 40);
+        assert_eq!(e.quality.rtt_min_ns, 200_000);
+    }
+
+    #[test]
+    fn unmet_requirement_is_flagged() {
+        // ±50 µs alternating scatter: 2σ/√n is far above a 1 ns requirement.
+        let samples: Vec<Sample> = (0..20i64)
+            .map(|i| {
+                let t1 = i * 10_000_000;
+                let t2 = t1 + 100_000 + if i % 2 == 0 { 50_000 } else { -50_000 };
+                sample(t1, t2, t2, t1 + 200_000)
+            })
+            .collect();
+        let config = EstimatorConfig {
+            required_uncertainty_ns: 1.0,
+            keep_fastest_fraction: 1.0,
+            ..EstimatorConfig::default()
+        };
+        let e = estimate(&samples, &config).unwrap();
+        assert!(!e.quality.meets_requirement);
+        assert!(e.quality.uncertainty_ns > 10_000.0);
+    }
+
+    #[test]
+    fn bad_configs_and_too_few_samples() {
+        let s = sample(0, 10, 10, 20);
+        let few = vec![s; 2];
+        assert!(matches!(
+            estimate(&few, &EstimatorConfig::default()),
+            Err(EstimateError::TooFewSamples { available: 2, .. })
+        ));
+        let bad = EstimatorConfig {
+            keep_fastest_fraction: 0.0,
+            ..EstimatorConfig::default()
+        };
+        assert!(matches!(
+            estimate(&vec![s; 10], &bad),
+            Err(EstimateError::InvalidConfig(_))
+        ));
+        let nan = EstimatorConfig {
+            outlier_threshold: f64::NAN,
+            ..EstimatorConfig::default()
+        };
+        assert!(matches!(
+            estimate(&vec![s; 10], &nan),
+            Err(EstimateError::InvalidConfig(_))
+        ));
+        // Ten identical exchanges: no spread in time, no rate.
+        assert!(matches!(
+            estimate(&vec![s; 10], &EstimatorConfig::default()),
+            Err(EstimateError::Fit(FitError::NoSpread))
+        ));
+    }
+
+    #[test]
+    fn median_of_even_and_odd() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
+    }
+}
