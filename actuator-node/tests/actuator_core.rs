@@ -27,17 +27,18 @@ fn one_input(config: ActuatorConfig) -> ActuatorConfig {
 }
 
 fn started(config: ActuatorConfig) -> ActuatorCore {
-    let mut core = ActuatorCore::new(config, RUN).unwrap();
-    let outcome = core
-        .on_command(
-            Command::Start {
-                epoch: at_ms(0),
-                period: TimeDelta::from_millis(H_MS),
-            },
-            at_ms(0),
-        )
-        .unwrap();
-    assert_eq!(outcome.state, ActuatorState::Running);
+    let mut core = match ActuatorCore::new(config, RUN) {
+        Ok(core) => core,
+        Err(error) => panic!("test config refused: {error}"),
+    };
+    let start = Command::Start {
+        epoch: at_ms(0),
+        period: TimeDelta::from_millis(H_MS),
+    };
+    match core.on_command(start, at_ms(0)) {
+        Ok(outcome) => assert_eq!(outcome.state, ActuatorState::Running),
+        Err(error) => panic!("start refused: {error}"),
+    }
     core
 }
 
