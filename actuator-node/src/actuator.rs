@@ -150,6 +150,9 @@ pub struct ActuatorCore {
     buffer: PlanBuffer,
     state: ActuatorState,
     schedule: Option<Schedule>,
+    /// Where Resume leads from Safe: the state the safe state interrupted (Running for a
+    /// running or holding actuator, else Idle or Stopped).
+    resume_to: ActuatorState,
     last_applied: Vec<f64>,
     last_source: InputSource,
     last_plan_applied: Option<u64>,
@@ -173,6 +176,7 @@ impl ActuatorCore {
             safe_input,
             state: ActuatorState::Idle,
             schedule: None,
+            resume_to: ActuatorState::Idle,
             last_source: InputSource::Safe,
             last_plan_applied: None,
             last_tick: None,
@@ -314,6 +318,7 @@ impl ActuatorCore {
         match (command, self.state) {
             (Command::EmergencyStop, _) => {
                 self.counters.emergency_stops += 1;
+                self.note_resume_state();
                 self.state = ActuatorState::Safe(SafeReason::EmergencyStop);
                 apply_now = Some(self.go_safe_now());
             }
@@ -365,10 +370,9 @@ impl ActuatorCore {
                 let floor = self.buffer.floor();
                 self.buffer.reset(floor);
                 self.last_fresh_at = now;
-                self.state = if self.schedule.is_some() {
-                    ActuatorState::Running
-                } else {
-                    ActuatorState::Idle
+                self.state = match self.state {
+                    ActuatorState::Safe(_) => self.resume_to,
+                    _ => ActuatorState::Running,
                 };
             }
             (Command::Resume, _) => {}
@@ -377,6 +381,17 @@ impl ActuatorCore {
             state: self.state,
             apply_now,
         })
+    }
+
+    /// Remember where Resume should lead before entering Safe (a second trip keeps the first
+    /// trip's target).
+    fn note_resume_state(&mut self) {
+        self.resume_to = match self.state {
+            ActuatorState::Running | ActuatorState::Holding => ActuatorState::Running,
+            ActuatorState::Idle => ActuatorState::Idle,
+            ActuatorState::Stopped => ActuatorState::Stopped,
+            ActuatorState::Safe(_) => self.resume_to,
+        };
     }
 
     /// Empty the buffer and make the safe input the applied value, returned for immediate use.
@@ -405,6 +420,7 @@ impl ActuatorCore {
 
         if self.state == ActuatorState::Running && now - self.last_fresh_at >= self.watchdog {
             self.counters.watchdog_trips += 1;
+            self.note_resume_state();
             self.state = ActuatorState::Safe(SafeReason::Watchdog);
             let floor = self.buffer.floor();
             self.buffer.reset(floor);

@@ -1,14 +1,15 @@
 //! Operator and supervisor commands, and the actuator's lifecycle states.
 //!
 //! ```text
-//!            Start                 Hold
-//!   Idle ───────────▶ Running ◀──────────▶ Holding
-//!    ▲  ◀── Resume ─┐   │  │      Resume      │
-//!    │   (no run)   │   │  └──── Stop ───▶ Stopped ──Start──▶ Running
-//!    │              │   │ watchdog
-//!    └── Safe ◀─────┴───┘ EmergencyStop (from any state)
-//!        (latched; only Resume leaves it)
+//! state \ event   Start      Stop      Hold      EmergencyStop  Resume         watchdog
+//! Idle            Running    -         refused   Safe           -              -
+//! Running         (same: -)  Stopped   Holding   Safe           -              Safe
+//! Holding         (same: -)  Stopped   -         Safe           Running        suspended
+//! Safe (latched)  refused    stays     refused   Safe           interrupted    -
+//! Stopped         Running    -         refused   Safe           -              -
 //! ```
+//! ("-": accepted, no change; "interrupted": the state Safe was entered from, Holding
+//! resuming as Running; a Start with a different schedule while running is refused.)
 //!
 //! * **Start { epoch, period }** begins a run: ticks are at `epoch + k * period` in reference
 //!   time. Accepted from `Idle` or `Stopped`; the buffer is emptied and the watchdog starts from
@@ -24,8 +25,9 @@
 //! * **EmergencyStop** enters the safe state at once from any state: the safe input is applied
 //!   immediately (not at the next tick), without rate limiting, the buffer is emptied, and the
 //!   state is latched.
-//! * **Resume** leaves `Safe` or `Holding`: back to `Running` (or `Idle` if no run was started)
-//!   with an empty buffer and the watchdog restarted from the time of the Resume, so that plans
+//! * **Resume** leaves `Safe` or `Holding`: back to the state the safe state interrupted
+//!   (`Running` for a running or holding actuator, `Idle` or `Stopped` otherwise) with an empty
+//!   buffer and the watchdog restarted from the time of the Resume, so that plans
 //!   computed before the stop can never be applied after it. In other states it does nothing.
 
 use ncs_protocol::time::{RefTime, TimeDelta};

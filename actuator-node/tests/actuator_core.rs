@@ -616,3 +616,30 @@ fn repeated_and_skipped_ticks() {
     assert_eq!(counters.repeated_ticks, 1);
     assert_eq!(counters.skipped_ticks, 3);
 }
+
+#[test]
+fn resume_returns_to_the_state_the_safe_state_interrupted() {
+    // Stopped, then an emergency stop: Resume must not restart the finished run.
+    let mut core = started(one_input(ActuatorConfig::default()));
+    let _ = core.on_command(Command::Stop, at_ms(5)).unwrap();
+    let _ = core.on_command(Command::EmergencyStop, at_ms(6)).unwrap();
+    let resumed = core.on_command(Command::Resume, at_ms(7)).unwrap();
+    assert_eq!(resumed.state, ActuatorState::Stopped);
+    // Idle, then an emergency stop: back to Idle.
+    let mut idle = ActuatorCore::new(one_input(ActuatorConfig::default()), RUN).unwrap();
+    let _ = idle.on_command(Command::EmergencyStop, at_ms(0)).unwrap();
+    assert_eq!(
+        idle.on_command(Command::Resume, at_ms(1)).unwrap().state,
+        ActuatorState::Idle
+    );
+    // Holding, then an emergency stop: back to Running (the hold is over).
+    let mut holding = started(one_input(ActuatorConfig::default()));
+    let _ = holding.on_command(Command::Hold, at_ms(1)).unwrap();
+    let _ = holding
+        .on_command(Command::EmergencyStop, at_ms(2))
+        .unwrap();
+    assert_eq!(
+        holding.on_command(Command::Resume, at_ms(3)).unwrap().state,
+        ActuatorState::Running
+    );
+}
