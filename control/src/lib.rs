@@ -7,6 +7,7 @@ pub mod estimator;
 pub mod gpc;
 pub mod horizon;
 mod linalg;
+pub mod pid;
 pub mod reference;
 pub mod ring;
 pub mod rls;
