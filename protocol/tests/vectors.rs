@@ -1,0 +1,111 @@
+//! The test vectors published in `docs/protocol.md`, byte for byte.
+//!
+//! If one of these fails, the wire format changed: bump `wire::VERSION` and update the document
+//! (and `examples/vectors.rs`, which prints them).
+
+// Test helpers outside #[test] functions unwrap too: a failure there is a test failure.
+#![allow(clippy::unwrap_used)]
+
+use ncs_protocol::time::{LocalTime, RefTime, TimeDelta};
+use ncs_protocol::wire::MAX_PACKET_LEN;
+use ncs_protocol::{
+    ClockReply, ControlSequence, Envelope, Key, Message, RunControl, SensorSample, SeqNum,
+    decode_packet, encode_packet,
+};
+
+fn vector_key() -> Key {
+    let mut k = [0u8; 32];
+    for (i, b) in k.iter_mut().enumerate() {
+        *b = i as u8;
+    }
+    Key::from_bytes(k)
+}
+
+fn envelope() -> Envelope {
+    Envelope {
+        sender: 1,
+        run_id: 0x2026_1212,
+        seq: SeqNum(7),
+        timestamp: RefTime::from_nanos(10_000_000_000),
+    }
+}
+
+fn unhex(s: &str) -> Vec<u8> {
+    (0..s.len())
+        .step_by(2)
+        .map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap())
+        .collect()
+}
+
+fn check(message: Message, untagged: &str, tagged: &str) {
+    let key = vector_key();
+    let mut buf = [0u8; MAX_PACKET_LEN];
+    for (key, expected) in [(None, untagged), (Some(&key), tagged)] {
+        let n = encode_packet(&envelope(), &message, key, &mut buf).unwrap();
+        assert_eq!(
+            &buf[..n],
+            &unhex(expected)[..],
+            "{message:?} key={}",
+            key.is_some()
+        );
+        let (header, back) = decode_packet(&unhex(expected), key).unwrap();
+        assert_eq!(back, message);
+        assert_eq!(header.seq, SeqNum(7));
+        assert_eq!(header.tagged, key.is_some());
+    }
+}
+
+#[test]
+fn sensor_sample_vector() {
+    check(
+        SensorSample {
+            k: 1000,
+            sampled_at: RefTime::from_nanos(10_000_000_000 - 2_500),
+            outputs: vec![12.5, -3.25],
+        }
+        .into(),
+        "4e430101000100121226200700000000e40b5402000000e80787270200000000000029400000000000000ac0",
+        "4e430101010100121226200700000000e40b5402000000e80787270200000000000029400000000000000ac0\
+         e8c5d0edbfdc7830d2a6724d52705c3b",
+    );
+}
+
+#[test]
+fn control_sequence_vector() {
+    check(
+        ControlSequence::from_steps(998, 1000, &[&[1.0, -1.0], &[0.5, -0.5]]).into(),
+        "4e430102000100121226200700000000e40b5402000000e607020204000000000000f03f000000000000f0bf\
+         000000000000e03f000000000000e0bf",
+        "4e430102010100121226200700000000e40b5402000000e607020204000000000000f03f000000000000f0bf\
+         000000000000e03f000000000000e0bf06cd8e06b4a732a25fcbe8c4b4e5e58f",
+    );
+}
+
+#[test]
+fn clock_reply_vector() {
+    check(
+        ClockReply {
+            t1: LocalTime::from_nanos(4_999_000_000),
+            t2: RefTime::from_nanos(9_999_999_900),
+            t3: RefTime::from_nanos(10_000_000_000),
+        }
+        .into(),
+        "4e430111000100121226200700000000e40b540200000080bfb59f25c70100",
+        "4e430111010100121226200700000000e40b540200000080bfb59f25c70100\
+         f9f1bb29472306b3fb978ed568d63dd2",
+    );
+}
+
+#[test]
+fn run_control_start_vector() {
+    check(
+        RunControl::Start {
+            epoch: RefTime::from_nanos(20_000_000_000),
+            period: TimeDelta::from_millis(10),
+        }
+        .into(),
+        "4e430120000100121226200700000000e40b54020000000080a0be81950180dac409",
+        "4e430120010100121226200700000000e40b54020000000080a0be81950180dac409\
+         e57a2598bb23af47995a5bc6b2b93f4c",
+    );
+}
