@@ -10,8 +10,9 @@
 //!   expected; semantic problems are collected by [`Experiment::check`] so that all of them are
 //!   reported at once; binaries exit with [`EXIT_CONFIG`] (78) before starting anything.
 //!
-//! Sections so far: `[run]`, `[nodes]`, `[clock]`. The plant, sensor, controller, actuator and
-//! network sections arrive with their components.
+//! Sections so far: `[run]`, `[nodes]`, `[clock]`, `[sensor]`, `[actuator]`. Component sections
+//! are the components' own config types (so the schema and the core agree by construction); the
+//! plant, controller and network sections arrive with their components.
 //!
 //! ```
 //! let exp = ncs_experiment::Experiment::from_toml_str(
@@ -27,6 +28,7 @@ pub mod clock;
 pub mod error;
 pub mod nodes;
 pub mod run;
+mod sections;
 pub mod units;
 
 use std::path::{Path, PathBuf};
@@ -51,6 +53,12 @@ pub struct Experiment {
     /// `[clock]`.
     #[serde(default)]
     pub clock: ClockSection,
+    /// `[sensor]`: sampling, filtering and the velocity estimate (sensor-node).
+    #[serde(default)]
+    pub sensor: sensor_node::SensorConfig,
+    /// `[actuator]`: the plan buffer, fallbacks, watchdog and input limits (actuator-node).
+    #[serde(default)]
+    pub actuator: actuator_node::ActuatorConfig,
 }
 
 impl Experiment {
@@ -82,6 +90,8 @@ impl Experiment {
         self.run.check(&mut problems);
         self.nodes.check(&mut problems);
         self.clock.check(&mut problems);
+        sections::check_sensor(self, &mut problems);
+        sections::check_actuator(self, &mut problems);
         problems
     }
 

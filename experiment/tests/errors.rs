@@ -87,11 +87,12 @@ offset = "5ms"
         "nodes.controller.id",
         "clock.samples",
         "clock.simulated.sensor",
+        "sensor.period-ms",
     ] {
         assert!(keys.contains(&key), "{key} missing from {keys:?}");
     }
     let msg = err.to_string();
-    assert!(msg.contains("configs/bad.toml: 5 problem(s)"), "{msg}");
+    assert!(msg.contains("configs/bad.toml: 6 problem(s)"), "{msg}");
     assert!(
         msg.contains("expected a period from 10us to 10s, found 1us"),
         "{msg}"

@@ -1,0 +1,55 @@
+//! Checks that span a component's section and the shared ones.
+//!
+//! Component crates check their own sections (`SensorConfig::check`, `ActuatorConfig::check`);
+//! this module turns their errors into [`Problem`]s with the dotted key, and adds the checks that
+//! need `[run]` too (the sensor's send period must be the run's control period).
+
+use crate::Experiment;
+use crate::error::Problem;
+use crate::units;
+
+pub(crate) fn check_sensor(exp: &Experiment, problems: &mut Vec<Problem>) {
+    use sensor_node::config::ConfigError;
+    match exp.sensor.check() {
+        Ok(()) => {}
+        Err(ConfigError::Invalid {
+            field,
+            value,
+            expected,
+        }) => problems.push(Problem::new(format!("sensor.{field}"), expected, value)),
+        Err(other) => problems.push(Problem::new(
+            "sensor.filter",
+            "a filter that can be designed",
+            other,
+        )),
+    }
+    let run_period_ms = exp.run.period.as_millis_f64();
+    if (exp.sensor.period_ms - run_period_ms).abs() > 1e-9 {
+        problems.push(Problem::new(
+            "sensor.period-ms",
+            format!(
+                "the run's control period ({}, from run.period)",
+                units::format_duration(exp.run.period)
+            ),
+            format!("{} ms", exp.sensor.period_ms),
+        ));
+    }
+}
+
+pub(crate) fn check_actuator(exp: &Experiment, problems: &mut Vec<Problem>) {
+    use actuator_node::config::ConfigError;
+    match exp.actuator.check() {
+        Ok(()) => {}
+        Err(ConfigError::Invalid {
+            field,
+            value,
+            expected,
+        }) => problems.push(Problem::new(format!("actuator.{field}"), expected, value)),
+        Err(ConfigError::Length { field, got, inputs }) => problems.push(Problem::new(
+            format!("actuator.{field}"),
+            format!("0 or {inputs} values (one per input)"),
+            format!("{got} values"),
+        )),
+        Err(other) => problems.push(Problem::new("actuator", "a valid actuator section", other)),
+    }
+}
