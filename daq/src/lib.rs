@@ -1,0 +1,2 @@
+//! The data-acquisition boundary between the nodes and the plant.
+#![forbid(unsafe_code)]
