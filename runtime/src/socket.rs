@@ -20,6 +20,10 @@
 //!   a forward step makes it look early (an outlier that round-trip gating rejects); a backward
 //!   step would make it later than the read itself, which is impossible, so such a stamp is
 //!   replaced by the user-space one and reported as [`RxTimestampSource::User`].
+//! - Linux switches stamping on lazily: when the first timestamping socket of the host opens
+//!   (and again after the last one closed), the first datagrams may be stamped when they are
+//!   read rather than when they arrived: no worse than a user-space stamp, and gone after a few
+//!   milliseconds. A daemon that cares should open its socket before it starts measuring.
 //! - If `setsockopt(SO_TIMESTAMPNS)` fails, or a datagram arrives without the control message,
 //!   the fallback is a user-space [`now_local`] read right after `recvmsg` returns. Each
 //!   [`Received`] says which it carries.
@@ -556,21 +560,27 @@ mod tests {
 
     #[test]
     fn kernel_stamp_comes_before_a_user_stamp_of_the_same_datagram() {
-        // Two sockets on the same port is not possible, so compare against a user stamp taken
-        // after the fact: the kernel stamp of a datagram that sat in the buffer is older.
+        // A datagram that sat in the buffer for 20 ms carries a kernel stamp 20 ms older than
+        // the read. Linux turns stamping on lazily (a deferred static key, flipped when the
+        // first timestamping socket of the host opens, and off when the last one closes), and
+        // until then stamps at read time; so allow a few attempts for it to take effect.
         let ep = loopback(true);
         let addr = ep.local_addr().unwrap();
-        ep.send_to(b"x", addr).unwrap();
-        std::thread::sleep(Duration::from_millis(20));
-        let mut buf = [0u8; 8];
-        let r = ep.recv(&mut buf).unwrap();
-        let read = now_local();
-        assert_eq!(r.source, RxTimestampSource::Kernel);
-        assert!(
-            read - r.at >= TimeDelta::from_millis(19),
-            "{:?}",
-            read - r.at
-        );
+        let mut ages = Vec::new();
+        for _ in 0..10 {
+            ep.send_to(b"x", addr).unwrap();
+            std::thread::sleep(Duration::from_millis(20));
+            let mut buf = [0u8; 8];
+            let r = ep.recv(&mut buf).unwrap();
+            let read = now_local();
+            assert_eq!(r.source, RxTimestampSource::Kernel);
+            assert!(r.at <= read);
+            ages.push(read - r.at);
+            if read - r.at >= TimeDelta::from_millis(19) {
+                return;
+            }
+        }
+        panic!("kernel stamps never older than the read: {ages:?}");
     }
 
     #[test]

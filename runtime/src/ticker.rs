@@ -6,6 +6,11 @@
 //! however late tick `k - 1` was. An optional spin (busy-wait for the last few microseconds)
 //! trades one core's time for a lower, steadier wake-up latency.
 //!
+//! The ticker also sets its thread's *timer slack* to 1 ns (`PR_SET_TIMERSLACK`) on its first
+//! wait: Linux lets a normal (non-real-time) thread's timers fire up to 50 µs late by default
+//! so that wake-ups can be batched, which shows up directly as lateness (measured in
+//! docs/realtime.md). `SCHED_FIFO` threads have no slack anyway.
+//!
 //! The schedule (reference-time deadlines, overrun policy, statistics) is the sans-IO
 //! [`Schedule`]; this module only reads the clock and sleeps. The schedule's mapping can be
 //! updated from another thread through a [`MappingHandle`] while the ticker sleeps; the update
@@ -112,6 +117,8 @@ pub struct Ticker {
     spin: TimeDelta,
     shared: Arc<SharedMapping>,
     seen_version: u64,
+    /// The thread whose timer slack was last set (slack is per thread).
+    slack_set_for: Option<std::thread::ThreadId>,
 }
 
 impl Ticker {
@@ -136,6 +143,7 @@ impl Ticker {
                 mapping: Mutex::new(mapping),
             }),
             seen_version: 0,
+            slack_set_for: None,
         })
     }
 
@@ -158,11 +166,25 @@ impl Ticker {
     /// Sleeps until the next tick is due and returns it. Never returns early; returns at once
     /// (late) after an overrun, per the overrun policy.
     pub fn wait(&mut self) -> Tick {
+        self.ensure_timer_slack();
         self.refresh_mapping();
         let planned = self.schedule.plan(now_local());
         sleep_until(planned.deadline_local, self.spin);
         let woke = now_local();
         self.schedule.fire(planned, woke)
+    }
+
+    fn ensure_timer_slack(&mut self) {
+        let thread = std::thread::current().id();
+        if self.slack_set_for != Some(thread) {
+            if let Err(error) = set_minimal_timer_slack() {
+                tracing::warn!(
+                    ?error,
+                    "Could not reduce timer slack; wake-ups may be 50 µs late"
+                );
+            }
+            self.slack_set_for = Some(thread);
+        }
     }
 
     fn refresh_mapping(&mut self) {
@@ -190,6 +212,24 @@ impl Ticker {
     pub fn stats(&self) -> TickerStats {
         self.schedule.stats()
     }
+}
+
+/// Sets the calling thread's timer slack to 1 ns (the smallest value; 0 means "default").
+pub fn set_minimal_timer_slack() -> std::io::Result<()> {
+    // SAFETY: PR_SET_TIMERSLACK takes one integer argument and touches no memory.
+    let rc = unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
+/// The calling thread's timer slack in nanoseconds.
+pub fn timer_slack_ns() -> std::io::Result<u64> {
+    // SAFETY: PR_GET_TIMERSLACK takes no argument and returns the slack as its result.
+    let rc = unsafe { libc::prctl(libc::PR_GET_TIMERSLACK, 0, 0, 0, 0) };
+    u64::try_from(rc).map_err(|_| std::io::Error::last_os_error())
 }
 
 /// Sleeps on `CLOCK_MONOTONIC` until `deadline - spin`, then busy-waits until `deadline`.
@@ -248,6 +288,19 @@ mod tests {
         // A deadline in the past returns at once (no hang).
         sleep_until(LocalTime::from_nanos(0), TimeDelta::ZERO);
         sleep_until(LocalTime::from_nanos(-5), TimeDelta::ZERO);
+    }
+
+    #[test]
+    fn waiting_reduces_the_threads_timer_slack() {
+        std::thread::spawn(|| {
+            let now = RefTime::from_nanos(now_local().as_nanos());
+            let config = TickerConfig::new(now, TimeDelta::from_millis(1));
+            let mut ticker = Ticker::new(config, ClockMapping::IDENTITY).unwrap();
+            ticker.wait();
+            assert_eq!(timer_slack_ns().unwrap(), 1);
+        })
+        .join()
+        .unwrap();
     }
 
     #[test]
