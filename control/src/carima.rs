@@ -362,10 +362,11 @@ impl Simulator {
 }
 
 /// Which model the controller uses, as written in the experiment file.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields, tag = "kind")]
 pub enum ModelConfig {
     /// The thesis's nominal 2×2 manipulator model (reference §3.2).
+    #[default]
     ManipulatorNominal,
     /// The integrating variant of reference §3.5 (a plant, rarely a controller model).
     ManipulatorIntegrating,
@@ -384,12 +385,6 @@ pub enum ModelConfig {
         /// `B0 … B_nb`, each a list of p rows of m values.
         b: Vec<Vec<Vec<f64>>>,
     },
-}
-
-impl Default for ModelConfig {
-    fn default() -> Self {
-        Self::ManipulatorNominal
-    }
 }
 
 impl ModelConfig {

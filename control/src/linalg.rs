@@ -17,7 +17,7 @@ pub fn cholesky_into(a: &DMatrix<f64>, l: &mut DMatrix<f64>) -> Option<f64> {
         for k in 0..j {
             d -= l[(j, k)] * l[(j, k)];
         }
-        if !(d > 0.0) || !d.is_finite() {
+        if d.is_nan() || d <= 0.0 || d.is_infinite() {
             return None;
         }
         min_pivot = min_pivot.min(d);

@@ -98,9 +98,11 @@ impl Pid {
         };
         if !finite
             || c.u_min > c.u_max
-            || !(c.derivative_filter >= 0.0)
+            || c.derivative_filter.is_nan()
+            || c.derivative_filter < 0.0
             || !tt_ok
-            || !(h > 0.0)
+            || h.is_nan()
+            || h <= 0.0
             || !h.is_finite()
         {
             return Err(PidError::Parameters);

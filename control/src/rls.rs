@@ -156,10 +156,9 @@ impl Rls {
     /// An identifier for the layout of `model` (`p`, `m`, `na`, `nb`), started from its
     /// parameters (`B0` dropped unless `estimate_b0`). `Λ = diag(λ^{p−1}, …, λ, 1)`.
     pub fn new(model: &Carima, config: &RlsConfig) -> Result<Self, RlsError> {
-        if !(config.lambda > 0.0 && config.lambda < 1.0)
-            || !(config.s0 > 0.0)
-            || !config.s0.is_finite()
-        {
+        let lambda_ok = config.lambda > 0.0 && config.lambda < 1.0;
+        let s0_ok = config.s0 > 0.0 && config.s0.is_finite();
+        if !lambda_ok || !s0_ok {
             return Err(RlsError::BadConfig);
         }
         let (p, m, na, nb) = (model.outputs(), model.inputs(), model.na(), model.nb());

@@ -1,0 +1,234 @@
+//! Deterministic closed-loop regressions R0, R1, R2 of reference §13.3, with the discrete timing
+//! model of reference §1.3: every node ticks at `k`; a packet sent at tick `j` with a delay of
+//! `d` whole steps is processed at tick `j + d` (same tick for `d = 0`); within a tick the order
+//! is sensor → controller → actuator. The actuator is the buffer of reference §10 (newer plans
+//! overwrite slot by slot, older never overwrite newer, hold-last on underrun).
+
+// Test helpers outside #[test] functions: panicking on a broken loop is the point.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::needless_range_loop)]
+
+use std::collections::{BTreeMap, VecDeque};
+
+use ncs_control::carima::{Carima, Simulator};
+use ncs_control::estimator::EstimatorMode;
+use ncs_control::gpc_ncs::{GpcNcs, GpcNcsConfig, InputHistoryMode};
+use ncs_control::reference::ReferenceConfig;
+
+const H_NS: i64 = 10_000_000;
+const H_S: f64 = 0.01;
+const Y_SCALE: f64 = 25.0;
+const U_SCALE: f64 = 42.0;
+
+struct SensorPacket {
+    k: u64,
+    y_mm: Vec<f64>,
+    tau_ca_ns: Option<i64>,
+    u_applied_prev: Option<Vec<f64>>,
+}
+
+struct PlanPacket {
+    k_c: i64,
+    inputs_ma: Vec<f64>,
+}
+
+#[derive(Debug, Default)]
+struct Outcome {
+    iae: [f64; 2],
+    max_err: [f64; 2],
+    y_mm: Vec<[f64; 2]>,
+    u_applied: Vec<[f64; 2]>,
+    hu: Vec<usize>,
+}
+
+fn run(
+    plant: Carima,
+    d_sc: usize,
+    d_ca: usize,
+    mode: InputHistoryMode,
+    est: EstimatorMode,
+    h1: usize,
+    n: usize,
+) -> Outcome {
+    let mut config = GpcNcsConfig {
+        input_history: mode,
+        ..Default::default()
+    };
+    config.estimator.mode = est;
+    config.gpc.h1 = h1;
+    let mut ctrl = GpcNcs::new(&config, H_NS).unwrap();
+    let reference = ReferenceConfig::default().build().unwrap();
+    let mut sim = Simulator::new(plant);
+    let mut to_ctrl: VecDeque<(usize, SensorPacket)> = VecDeque::new();
+    let mut to_act: VecDeque<(usize, PlanPacket)> = VecDeque::new();
+    let mut buffer: BTreeMap<i64, (i64, [f64; 2])> = BTreeMap::new();
+    let mut last_applied = [0.0; 2];
+    let mut tau_ca_measured: Option<i64> = None;
+    let mut applied_prev: Option<Vec<f64>> = None;
+    let mut out = Outcome::default();
+    for k in 0..n {
+        // Sensor: y(k), the actuator's state as of its tick k−1.
+        let y_norm = sim.output().to_vec();
+        let y_mm = [y_norm[0] * Y_SCALE, y_norm[1] * Y_SCALE];
+        to_ctrl.push_back((
+            k + d_sc,
+            SensorPacket {
+                k: k as u64,
+                y_mm: y_mm.to_vec(),
+                tau_ca_ns: tau_ca_measured,
+                u_applied_prev: applied_prev.clone(),
+            },
+        ));
+        // Controller.
+        while to_ctrl.front().is_some_and(|(at, _)| *at == k) {
+            let (_, s) = to_ctrl.pop_front().unwrap();
+            ctrl.on_sensor(s.k, &s.y_mm).unwrap();
+            if let Some(u) = &s.u_applied_prev {
+                ctrl.on_actuator_report(s.k - 1, u, s.tau_ca_ns).unwrap();
+            }
+        }
+        let plan = ctrl.tick(k as u64).expect("plan");
+        to_act.push_back((
+            k + d_ca,
+            PlanPacket {
+                k_c: k as i64,
+                inputs_ma: plan.inputs.to_vec(),
+            },
+        ));
+        out.hu.push(ctrl.last_tick_info().hu);
+        // Actuator.
+        while to_act.front().is_some_and(|(at, _)| *at == k) {
+            let (_, p) = to_act.pop_front().unwrap();
+            tau_ca_measured = Some((k as i64 - p.k_c) * H_NS);
+            for (j, u) in p.inputs_ma.chunks(2).enumerate() {
+                let slot = p.k_c + j as i64;
+                if slot < k as i64 {
+                    continue;
+                }
+                if buffer.get(&slot).is_none_or(|(kc, _)| *kc < p.k_c) {
+                    buffer.insert(slot, (p.k_c, [u[0], u[1]]));
+                }
+            }
+        }
+        if let Some((_, u)) = buffer.get(&(k as i64)) {
+            last_applied = *u;
+        }
+        buffer.retain(|slot, _| *slot > k as i64);
+        applied_prev = Some(last_applied.to_vec());
+        let u_norm = [last_applied[0] / U_SCALE, last_applied[1] / U_SCALE];
+        // Errors at sample k.
+        let r = reference.value(k as i64);
+        for i in 0..2 {
+            let e = (y_mm[i] - r).abs();
+            out.iae[i] += e * H_S;
+            out.max_err[i] = out.max_err[i].max(e);
+        }
+        out.y_mm.push(y_mm);
+        out.u_applied.push(u_norm);
+        sim.advance(&u_norm);
+    }
+    assert_eq!(ctrl.counters().non_finite, 0);
+    out
+}
+
+fn assert_close(got: f64, want: f64, what: &str) {
+    let tol = (2e-6 * want.abs()).max(1e-6);
+    assert!(
+        (got - want).abs() <= tol,
+        "{what}: got {got:.7}, want {want}"
+    );
+}
+
+#[test]
+fn r1_nominal_plant_two_plus_two_steps() {
+    for (mode, est, h1) in [
+        (InputHistoryMode::Expected, EstimatorMode::Bias, 2),
+        (InputHistoryMode::Reported, EstimatorMode::Bias, 2),
+        (InputHistoryMode::Reported, EstimatorMode::Recursive, 1),
+    ] {
+        let o = run(Carima::manipulator_nominal(), 2, 2, mode, est, h1, 1200);
+        let what = format!("R1 {mode:?} {est:?} H1={h1}");
+        assert_close(o.iae[0], 4.597076, &format!("{what} IAE_x"));
+        assert_close(o.iae[1], 2.260017, &format!("{what} IAE_y"));
+        assert_close(o.max_err[0], 1.254130, &format!("{what} max e_x"));
+        assert_close(o.max_err[1], 0.616678, &format!("{what} max e_y"));
+        assert_close(o.y_mm[100][0], 0.656489, "y_x(100)");
+        assert_close(o.y_mm[100][1], 0.837755, "y_y(100)");
+        assert_close(o.u_applied[100][0], 0.077823357, "u_x(100)");
+        assert_close(o.u_applied[100][1], 0.068923124, "u_y(100)");
+        assert_close(o.y_mm[150][0], 4.374690, "y_x(150)");
+        assert_close(o.y_mm[150][1], 4.693926, "y_y(150)");
+        assert_close(o.u_applied[150][0], 0.325325832, "u_x(150)");
+        assert_close(o.u_applied[150][1], 0.261936989, "u_y(150)");
+        assert_close(o.y_mm[260][0], 10.028406, "y_x(260)");
+        assert_close(o.y_mm[260][1], 10.003617, "y_y(260)");
+        assert!(
+            o.hu[20..].iter().all(|hu| *hu == 6),
+            "Hu = 6 after start-up"
+        );
+    }
+}
+
+#[test]
+fn r0_local_zero_delay() {
+    let o = run(
+        Carima::manipulator_nominal(),
+        0,
+        0,
+        InputHistoryMode::Reported,
+        EstimatorMode::Bias,
+        2,
+        1200,
+    );
+    assert_close(o.iae[0], 7.982965, "R0 IAE_x");
+    assert_close(o.iae[1], 3.846678, "R0 IAE_y");
+    assert_close(o.max_err[0], 2.182532, "R0 max e_x");
+    assert_close(o.max_err[1], 1.049580, "R0 max e_y");
+    for (k, want) in [
+        (100, [0.478279, 0.712501]),
+        (150, [3.908752, 4.477080]),
+        (260, [10.078170, 10.017407]),
+    ] {
+        assert_close(o.y_mm[k][0], want[0], "R0 y_x");
+        assert_close(o.y_mm[k][1], want[1], "R0 y_y");
+    }
+    assert!(o.hu.iter().all(|hu| *hu == 4));
+}
+
+#[test]
+fn r2_integrating_plant_three_plus_three_steps() {
+    let o = run(
+        Carima::manipulator_integrating(),
+        3,
+        3,
+        InputHistoryMode::Reported,
+        EstimatorMode::Bias,
+        2,
+        1200,
+    );
+    assert_close(o.iae[0], 2.274432, "R2 bias IAE_x");
+    assert_close(o.iae[1], 1.523679, "R2 bias IAE_y");
+    assert_close(o.max_err[0], 0.624625, "R2 bias max e_x");
+    assert_close(o.max_err[1], 0.408412, "R2 bias max e_y");
+    for (k, want) in [
+        (100, [1.028476, 1.091791]),
+        (150, [5.185764, 5.188724]),
+        (260, [9.924236, 9.983916]),
+    ] {
+        assert_close(o.y_mm[k][0], want[0], "R2 y_x");
+        assert_close(o.y_mm[k][1], want[1], "R2 y_y");
+    }
+    assert!(o.hu[20..].iter().all(|hu| *hu == 7));
+    let o = run(
+        Carima::manipulator_integrating(),
+        3,
+        3,
+        InputHistoryMode::Reported,
+        EstimatorMode::Recursive,
+        2,
+        1200,
+    );
+    assert_close(o.iae[0], 1.380307, "R2 recursive IAE_x");
+    assert_close(o.max_err[0], 0.352536, "R2 recursive max e_x");
+    assert_close(o.iae[1], 0.799717, "R2 recursive IAE_y");
+    assert_close(o.max_err[1], 0.217514, "R2 recursive max e_y");
+}
