@@ -1,2 +1,72 @@
-//! Plant models stepped in explicit time, and the virtual DAQ that exposes them.
+//! Plant models stepped in explicit time, and the realism that surrounds them.
+//!
+//! The loop of `DESIGN.md` §1 closes through a plant. On the rig of the thesis that is a
+//! two-axis electro-hydraulic manipulator behind a DAQ card; here it is one of these models,
+//! each a sans-IO core implementing [`Plant`]: the caller passes the elapsed time and the
+//! inputs held over it, the model advances. Nothing reads a clock or a global RNG, so the
+//! virtual-time testbed and the real-time DAQ daemon run the very same code.
+//!
+//! | `kind` | model | inputs → outputs |
+//! |---|---|---|
+//! | `thesis-arx` | [`ThesisArx`]: identified ARX per axis, h = 10 ms, `nominal` or `integrating` | mA → mm |
+//! | `hydraulic` | [`Hydraulic`]: valve, flow gain, dead-band, saturation, end stops, 1 kHz | mA → mm |
+//! | `dc-motor` | the paper's Quanser motor `36.96/(s(s+24.15))` ([`DcMotorConfig`]) | V → rad |
+//! | `satellite` | the paper's two-body flexible satellite ([`SatelliteConfig`]) | torque → rad |
+//! | `state-space` | any `A, B, C, D`, continuous (exact ZOH) or discrete ([`LinearPlant`]) | — |
+//!
+//! [`SimulatedPlant`] adds the experiment's realism knobs from `[plant]` ([`PlantConfig`]):
+//! input disturbances (sines, the thesis's pulse trains), parameter uncertainty, sensor noise
+//! from a seeded ChaCha20 RNG, quantisation, and end-stop contacts recorded as [`Fault`]s. Each
+//! step returns a [`GroundTruth`] record for the trace.
+//!
+//! Driving it, as the daemon's 1 kHz loop or the testbed does:
+//!
+//! ```no_run
+//! # use ncs_protocol::time::TimeDelta;
+//! # use plant_sim::{PlantConfig, SimulatedPlant};
+//! # fn daq_write() -> Vec<f64> { vec![0.0, 0.0] }
+//! # fn trace(_: &plant_sim::GroundTruth) {}
+//! # let config: PlantConfig = toml::from_str("[model]\nkind = \"thesis-arx\"").unwrap();
+//! let mut plant = SimulatedPlant::new(&config, 42).unwrap();
+//! loop {
+//!     let inputs = daq_write();                     // latest values written by the actuator
+//!     let record = plant.step(TimeDelta::from_millis(1), &inputs).unwrap();
+//!     trace(&record);                               // ground truth, for evaluation
+//!     // plant.measured() is what the sensor node reads
+//! }
+//! ```
 #![forbid(unsafe_code)]
+
+pub mod config;
+pub mod dc_motor;
+pub mod discretise;
+pub mod disturbance;
+pub mod error;
+pub mod fault;
+pub mod hydraulic;
+pub mod measurement;
+pub mod plant;
+mod poles;
+mod sample_clock;
+pub mod satellite;
+pub mod simulated;
+pub mod state_space;
+pub mod thesis_arx;
+pub mod uncertainty;
+
+pub use config::{ModelConfig, PlantConfig};
+pub use dc_motor::DcMotorConfig;
+pub use discretise::{DiscretisationError, zero_order_hold};
+pub use disturbance::{Disturbance, PulseTrain, SineDisturbance};
+pub use error::ModelError;
+pub use fault::{Fault, StrokeEnd};
+pub use hydraulic::{Hydraulic, HydraulicAxisConfig, HydraulicAxisParams, HydraulicConfig};
+pub use measurement::{Measurement, MeasurementConfig};
+pub use plant::{Plant, Signal, StepError};
+pub use satellite::SatelliteConfig;
+pub use simulated::{GroundTruth, PlantCounters, SimulatedPlant};
+pub use state_space::{
+    LinearPlant, StateSpaceConfig, StateSpaceError, StateSpaceModel, TimeDomain,
+};
+pub use thesis_arx::{ArxCoefficients, ArxVariant, ThesisArx, ThesisArxConfig};
+pub use uncertainty::Uncertainty;
