@@ -609,7 +609,8 @@ mod tests {
     fn g1_gain_rows() {
         let mut gpc = nominal_gpc();
         let w = Weights::uniform(2, 2, 0.1, 0.2);
-        let cases: [(usize, usize, &[f64], &[f64], f64); 3] = [
+        type GainRowCase<'a> = (usize, usize, &'a [f64], &'a [f64], f64);
+        let cases: [GainRowCase<'_>; 3] = [
             (
                 5,
                 4,
