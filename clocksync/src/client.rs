@@ -16,7 +16,7 @@
 //! # fn now() -> LocalTime { LocalTime::from_nanos(0) }
 //! # fn send(_: &clocksync::messages::TimeRequest) {}
 //! # let server = "127.0.0.1:1234".parse().unwrap();
-//! let mut client = Client::new(ClientConfig::default(), server, 1, now())?;
+//! let mut client = Client::new(ClientConfig::default(), server, now())?;
 //! loop {
 //!     client.handle_timeout(now());
 //!     // ... wait for a reply until client.poll_timeout(); on one:
@@ -32,6 +32,11 @@
 //! }
 //! # Ok::<(), clocksync::client::ConfigError>(())
 //! ```
+//!
+//! Replies are matched to requests by the echoed send stamp `t1`, as the wire protocol does
+//! (`ncs_protocol::ClockReply` carries no other id): the core makes every `t1` it issues
+//! strictly larger than the previous one, so it identifies its request uniquely, and a forger
+//! would have to guess it to the nanosecond.
 //!
 //! Bad input never panics and never corrupts the window: each kind of bad reply is a
 //! [`ReplyError`] variant, counted in [`ClientCounters`], and dropped. Why a reply that arrives
@@ -189,31 +194,28 @@ pub enum ReplyError {
         /// The server.
         expected: SocketAddr,
     },
-    /// Its id was never sent, or is too old to remember.
-    #[error("reply {0} matches no request")]
-    UnknownId(u64),
+    /// Its echoed `t1` matches no request sent (or one too old to remember).
+    #[error("reply to t1 = {0:?} matches no request")]
+    NoMatchingRequest(LocalTime),
     /// A second reply to one request.
-    #[error("duplicate reply {0}")]
-    Duplicate(u64),
+    #[error("duplicate reply to t1 = {0:?}")]
+    Duplicate(LocalTime),
     /// It arrived after its request had timed out.
-    #[error("reply {0} arrived after its timeout")]
-    Late(u64),
+    #[error("reply to t1 = {0:?} arrived after its timeout")]
+    Late(LocalTime),
     /// A reply to a newer request was already accepted.
-    #[error("reply {id} arrived after the newer reply {newest}")]
+    #[error("reply to t1 = {t1:?} arrived after the reply to the newer t1 = {newest:?}")]
     Stale {
-        /// This reply's id.
-        id: u64,
-        /// The newest id accepted.
-        newest: u64,
+        /// This reply's request.
+        t1: LocalTime,
+        /// The newest request answered.
+        newest: LocalTime,
     },
-    /// The echoed `t1` is not what we sent: not a reply to our request.
-    #[error("reply {0} does not echo our send timestamp")]
-    EchoMismatch(u64),
     /// The four timestamps are inconsistent.
-    #[error("reply {id}: {error}")]
+    #[error("reply to t1 = {t1:?}: {error}")]
     InvalidTimestamps {
-        /// The reply's id.
-        id: u64,
+        /// The reply's request.
+        t1: LocalTime,
         /// What is wrong.
         error: SampleError,
     },
@@ -228,16 +230,14 @@ pub struct ClientCounters {
     pub replies_accepted: u64,
     /// [`ReplyError::WrongSource`].
     pub wrong_source: u64,
-    /// [`ReplyError::UnknownId`].
-    pub unknown_id: u64,
+    /// [`ReplyError::NoMatchingRequest`].
+    pub no_matching_request: u64,
     /// [`ReplyError::Duplicate`].
     pub duplicate: u64,
     /// [`ReplyError::Late`].
     pub late: u64,
     /// [`ReplyError::Stale`].
     pub stale: u64,
-    /// [`ReplyError::EchoMismatch`].
-    pub echo_mismatch: u64,
     /// [`ReplyError::InvalidTimestamps`].
     pub invalid_timestamps: u64,
     /// Requests that got no reply within the timeout.
@@ -274,12 +274,12 @@ pub enum ClientAction {
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Fate {
-    InFlight { t1: LocalTime, deadline: LocalTime },
+    InFlight { deadline: LocalTime },
     Answered,
     TimedOut,
 }
 
-/// How many request ids are remembered (to tell duplicates and late replies from unknown ids).
+/// How many requests are remembered (to tell duplicates and late replies from unknown ones).
 const TRACKED_IDS: usize = 1024;
 
 /// The client core.
@@ -287,11 +287,9 @@ const TRACKED_IDS: usize = 1024;
 pub struct Client {
     config: ClientConfig,
     server: SocketAddr,
-    next_id: u64,
-    /// Fate of ids `base_id .. next_id`.
-    fates: VecDeque<Fate>,
-    base_id: u64,
-    newest_answered: Option<u64>,
+    /// The recent requests by `t1`, oldest first (`t1` strictly increasing).
+    fates: VecDeque<(LocalTime, Fate)>,
+    newest_answered: Option<LocalTime>,
     samples: VecDeque<Sample>,
     /// Requests still to send in this burst (`None`: unlimited, continuous mode).
     burst_remaining: Option<usize>,
@@ -310,12 +308,10 @@ pub struct Client {
 }
 
 impl Client {
-    /// A client for `server`, whose first request goes out at `now`. `first_id` should be
-    /// random (it makes blind spoofing of replies harder); tests pass a constant.
+    /// A client for `server`, whose first request goes out at `now`.
     pub fn new(
         config: ClientConfig,
         server: SocketAddr,
-        first_id: u64,
         now: LocalTime,
     ) -> Result<Self, ConfigError> {
         config.check()?;
@@ -332,9 +328,7 @@ impl Client {
             clock: BlendedClock::new(config.blend.clone()),
             config,
             server,
-            next_id: first_id,
             fates: VecDeque::new(),
-            base_id: first_id,
             newest_answered: None,
             samples: VecDeque::new(),
             burst_remaining,
@@ -356,8 +350,8 @@ impl Client {
         if self.finished {
             return None;
         }
-        let deadlines = self.fates.iter().filter_map(|f| match f {
-            Fate::InFlight { deadline, .. } => Some(*deadline),
+        let deadlines = self.fates.iter().filter_map(|(_, f)| match f {
+            Fate::InFlight { deadline } => Some(*deadline),
             _ => None,
         });
         let give_up = match (self.silent_since, self.outage_reported) {
@@ -415,11 +409,10 @@ impl Client {
         if let Err(error) = &result {
             let counter = match error {
                 ReplyError::WrongSource { .. } => &mut self.counters.wrong_source,
-                ReplyError::UnknownId(_) => &mut self.counters.unknown_id,
+                ReplyError::NoMatchingRequest(_) => &mut self.counters.no_matching_request,
                 ReplyError::Duplicate(_) => &mut self.counters.duplicate,
                 ReplyError::Late(_) => &mut self.counters.late,
                 ReplyError::Stale { .. } => &mut self.counters.stale,
-                ReplyError::EchoMismatch(_) => &mut self.counters.echo_mismatch,
                 ReplyError::InvalidTimestamps { .. } => &mut self.counters.invalid_timestamps,
             };
             *counter += 1;
@@ -474,42 +467,30 @@ impl Client {
                 expected: self.server,
             });
         }
-        let id = reply.id;
-        // Ids are sequential from `base_id`; `wrapping_sub` keeps this right even if a random
-        // first id sits near u64::MAX and the sequence wraps.
-        let index = id.wrapping_sub(self.base_id);
-        let in_range = index < self.next_id.wrapping_sub(self.base_id);
-        let Some(fate) = self
-            .fates
-            .get_mut(usize::try_from(index).unwrap_or(usize::MAX))
-            .filter(|_| in_range)
-        else {
-            return Err(ReplyError::UnknownId(id));
+        let t1 = reply.client_send;
+        let Ok(index) = self.fates.binary_search_by_key(&t1, |(t, _)| *t) else {
+            return Err(ReplyError::NoMatchingRequest(t1));
         };
-        let (t1, deadline) = match *fate {
-            Fate::Answered => return Err(ReplyError::Duplicate(id)),
-            Fate::TimedOut => return Err(ReplyError::Late(id)),
-            Fate::InFlight { t1, deadline } => (t1, deadline),
+        let fate = &mut self.fates[index].1;
+        let deadline = match *fate {
+            Fate::Answered => return Err(ReplyError::Duplicate(t1)),
+            Fate::TimedOut => return Err(ReplyError::Late(t1)),
+            Fate::InFlight { deadline } => deadline,
         };
-        if reply.client_send != t1 {
-            // Leave the request in flight: a forged reply must not consume the real one's slot.
-            return Err(ReplyError::EchoMismatch(id));
-        }
         if received > deadline {
             *fate = Fate::TimedOut;
             self.counters.timeouts += 1;
-            return Err(ReplyError::Late(id));
+            return Err(ReplyError::Late(t1));
         }
         *fate = Fate::Answered;
-        if let Some(newest) = self.newest_answered {
-            // Signed distance, so that the comparison survives id wrap-around.
-            if (id.wrapping_sub(newest) as i64) < 0 {
-                return Err(ReplyError::Stale { id, newest });
-            }
+        if let Some(newest) = self.newest_answered
+            && t1 < newest
+        {
+            return Err(ReplyError::Stale { t1, newest });
         }
         let sample = Sample::new(t1, reply.server_receive, reply.server_send, received)
-            .map_err(|error| ReplyError::InvalidTimestamps { id, error })?;
-        self.newest_answered = Some(id);
+            .map_err(|error| ReplyError::InvalidTimestamps { t1, error })?;
+        self.newest_answered = Some(t1);
         self.silent_since = None;
         self.outage_reported = false;
         self.samples.push_back(sample);
@@ -521,20 +502,23 @@ impl Client {
 
     fn send(&mut self, now: LocalTime) {
         let interval = TimeDelta::from_nanos(self.config.interval_ns);
-        let request = TimeRequest {
-            id: self.next_id,
-            client_send: now,
+        // `t1` identifies the request: keep it strictly increasing even if the shell calls
+        // twice with the same `now` (a 1 ns nudge, far below anything measured).
+        let t1 = match self.fates.back() {
+            Some((last, _)) if *last >= now => *last + TimeDelta::from_nanos(1),
+            _ => now,
         };
-        self.next_id = self.next_id.wrapping_add(1);
-        self.fates.push_back(Fate::InFlight {
-            t1: now,
-            deadline: now + TimeDelta::from_nanos(self.config.reply_timeout_ns),
-        });
+        let request = TimeRequest { client_send: t1 };
+        self.fates.push_back((
+            t1,
+            Fate::InFlight {
+                deadline: t1 + TimeDelta::from_nanos(self.config.reply_timeout_ns),
+            },
+        ));
         while self.fates.len() > TRACKED_IDS {
-            if let Some(Fate::InFlight { .. }) = self.fates.pop_front() {
+            if let Some((_, Fate::InFlight { .. })) = self.fates.pop_front() {
                 self.counters.timeouts += 1;
             }
-            self.base_id = self.base_id.wrapping_add(1);
         }
         self.counters.requests_sent += 1;
         self.silent_since.get_or_insert(now);
@@ -555,8 +539,8 @@ impl Client {
     }
 
     fn expire(&mut self, now: LocalTime) {
-        for fate in &mut self.fates {
-            if let Fate::InFlight { deadline, .. } = *fate
+        for (_, fate) in &mut self.fates {
+            if let Fate::InFlight { deadline } = *fate
                 && deadline <= now
             {
                 *fate = Fate::TimedOut;
@@ -593,7 +577,7 @@ impl Client {
         let in_flight = self
             .fates
             .iter()
-            .any(|f| matches!(f, Fate::InFlight { .. }));
+            .any(|(_, f)| matches!(f, Fate::InFlight { .. }));
         if all_sent && !in_flight && !self.finished {
             self.end_burst(now, true);
         }
@@ -607,7 +591,7 @@ impl Client {
         self.next_send = None;
         // Mark the burst as over so that it is not ended twice.
         self.burst_remaining = None;
-        for fate in &mut self.fates {
+        for (_, fate) in &mut self.fates {
             if let Fate::InFlight { .. } = fate {
                 *fate = Fate::TimedOut;
                 self.counters.timeouts += 1;
@@ -672,7 +656,6 @@ mod tests {
         let t1 = request.client_send.as_nanos();
         let t2 = t1 + 100_000 + OFFSET;
         let reply = TimeReply {
-            id: request.id,
             client_send: request.client_send,
             server_receive: RefTime::from_nanos(t2),
             server_send: RefTime::from_nanos(t2 + 10_000),
@@ -705,7 +688,7 @@ mod tests {
 
     #[test]
     fn sends_on_a_grid_and_estimates_once() {
-        let mut client = Client::new(once(10), server(), 100, t(0)).unwrap();
+        let mut client = Client::new(once(10), server(), t(0)).unwrap();
         let mut sent = Vec::new();
         run_burst(&mut client, |c, r| {
             sent.push(*r);
@@ -713,7 +696,7 @@ mod tests {
             c.handle_reply(at, server(), &reply).unwrap();
         });
         assert_eq!(sent.len(), 10);
-        assert_eq!(sent[0].id, 100);
+        assert_eq!(sent[0].client_send, t(0));
         assert_eq!(sent[9].client_send, t(90_000_000));
         assert!(client.is_finished());
         assert_eq!(client.poll_timeout(), None);
@@ -731,13 +714,13 @@ mod tests {
 
     #[test]
     fn every_bad_reply_is_counted_and_dropped() {
-        let mut client = Client::new(once(10), server(), 0, t(0)).unwrap();
+        let mut client = Client::new(once(10), server(), t(0)).unwrap();
         client.handle_timeout(t(0));
         let r0 = drain_sends(&mut client)[0];
         client.handle_timeout(t(10_000_000));
         let r1 = drain_sends(&mut client)[0];
         let (good0, at0) = reply_to(&r0);
-        let (good1, _) = reply_to(&r1);
+        let (good1, at1) = reply_to(&r1);
 
         // From the wrong address.
         let intruder: SocketAddr = "10.0.0.2:4000".parse().unwrap();
@@ -745,36 +728,30 @@ mod tests {
             client.handle_reply(at0, intruder, &good0),
             Err(ReplyError::WrongSource { .. })
         ));
-        // An id never sent.
-        let mut unknown = good0;
-        unknown.id = 55;
-        assert_eq!(
-            client.handle_reply(at0, server(), &unknown),
-            Err(ReplyError::UnknownId(55))
-        );
-        // Wrong echo: stays in flight, the genuine reply is still accepted afterwards.
+        // A t1 never sent (a forger one nanosecond off).
         let mut forged = good1;
-        forged.client_send = t(1);
+        forged.client_send = t(10_000_001);
         assert_eq!(
-            client.handle_reply(t(10_210_000), server(), &forged),
-            Err(ReplyError::EchoMismatch(1))
+            client.handle_reply(at1, server(), &forged),
+            Err(ReplyError::NoMatchingRequest(t(10_000_001)))
         );
         // Reply 1 first, then reply 0: 0 is stale.
-        client
-            .handle_reply(t(10_210_000), server(), &good1)
-            .unwrap();
+        client.handle_reply(at1, server(), &good1).unwrap();
         assert_eq!(
             client.handle_reply(at0, server(), &good0),
-            Err(ReplyError::Stale { id: 0, newest: 1 })
+            Err(ReplyError::Stale {
+                t1: t(0),
+                newest: t(10_000_000)
+            })
         );
         // A duplicate of 1 and a second copy of the stale 0.
         assert_eq!(
-            client.handle_reply(t(10_210_000), server(), &good1),
-            Err(ReplyError::Duplicate(1))
+            client.handle_reply(at1, server(), &good1),
+            Err(ReplyError::Duplicate(t(10_000_000)))
         );
         assert_eq!(
             client.handle_reply(at0, server(), &good0),
-            Err(ReplyError::Duplicate(0))
+            Err(ReplyError::Duplicate(t(0)))
         );
         // Inconsistent timestamps (server sent before it received).
         client.handle_timeout(t(20_000_000));
@@ -784,8 +761,8 @@ mod tests {
         assert!(matches!(
             client.handle_reply(at2, server(), &bad),
             Err(ReplyError::InvalidTimestamps {
-                id: 2,
-                error: SampleError::ServerTurnaroundNegative(_)
+                error: SampleError::ServerTurnaroundNegative(_),
+                ..
             })
         ));
         // Past its timeout.
@@ -794,17 +771,16 @@ mod tests {
         let (late, _) = reply_to(&r3);
         assert_eq!(
             client.handle_reply(t(30_000_000 + 100_000_001), server(), &late),
-            Err(ReplyError::Late(3))
+            Err(ReplyError::Late(t(30_000_000)))
         );
         assert_eq!(
             client.handle_reply(t(30_000_000 + 100_000_002), server(), &late),
-            Err(ReplyError::Late(3))
+            Err(ReplyError::Late(t(30_000_000)))
         );
 
         let c = client.counters();
         assert_eq!(c.wrong_source, 1);
-        assert_eq!(c.unknown_id, 1);
-        assert_eq!(c.echo_mismatch, 1);
+        assert_eq!(c.no_matching_request, 1);
         assert_eq!(c.stale, 1);
         assert_eq!(c.duplicate, 2);
         assert_eq!(c.invalid_timestamps, 1);
@@ -814,8 +790,26 @@ mod tests {
     }
 
     #[test]
+    fn send_stamps_stay_unique_when_now_repeats() {
+        let config = ClientConfig {
+            interval_ns: 1,
+            ..once(5)
+        };
+        let mut client = Client::new(config, server(), t(0)).unwrap();
+        let mut sent = Vec::new();
+        for _ in 0..5 {
+            client.handle_timeout(t(0));
+            sent.extend(drain_sends(&mut client));
+            // The shell comes back early, at the same instant (coarse clock).
+            client.next_send = Some(t(0));
+        }
+        let stamps: Vec<i64> = sent.iter().map(|r| r.client_send.as_nanos()).collect();
+        assert_eq!(stamps, [0, 1, 2, 3, 4]);
+    }
+
+    #[test]
     fn silent_server_is_reported_within_the_bound() {
-        let mut client = Client::new(once(100), server(), 0, t(0)).unwrap();
+        let mut client = Client::new(once(100), server(), t(0)).unwrap();
         let mut reported_at = None;
         while let Some(deadline) = client.poll_timeout() {
             client.handle_timeout(deadline);
@@ -835,9 +829,10 @@ mod tests {
 
     #[test]
     fn lost_replies_time_out_and_the_rest_still_estimate() {
-        let mut client = Client::new(once(20), server(), 0, t(0)).unwrap();
+        let mut client = Client::new(once(20), server(), t(0)).unwrap();
         run_burst(&mut client, |c, r| {
-            if r.id % 4 != 0 {
+            // Every fourth request is lost.
+            if (r.client_send.as_nanos() / 10_000_000) % 4 != 0 {
                 let (reply, at) = reply_to(r);
                 c.handle_reply(at, server(), &reply).unwrap();
             }
@@ -849,7 +844,7 @@ mod tests {
 
     #[test]
     fn too_few_replies_fail_the_estimate_but_not_the_client() {
-        let mut client = Client::new(once(10), server(), 0, t(0)).unwrap();
+        let mut client = Client::new(once(10), server(), t(0)).unwrap();
         let mut failed = false;
         while let Some(deadline) = client.poll_timeout() {
             client.handle_timeout(deadline);
@@ -863,7 +858,7 @@ mod tests {
                     _ => {}
                 }
             }
-            for r in sends.iter().filter(|r| r.id < 2) {
+            for r in sends.iter().filter(|r| r.client_send < t(20_000_000)) {
                 let (reply, at) = reply_to(r);
                 client.handle_reply(at, server(), &reply).unwrap();
             }
@@ -881,7 +876,7 @@ mod tests {
             },
             ..ClientConfig::default()
         };
-        let mut client = Client::new(config, server(), 0, t(0)).unwrap();
+        let mut client = Client::new(config, server(), t(0)).unwrap();
         let mut sends = Vec::new();
         while let Some(deadline) = client.poll_timeout() {
             if deadline > t(61_000_000_000) {
@@ -907,7 +902,7 @@ mod tests {
 
     #[test]
     fn a_stall_does_not_cause_a_catch_up_volley() {
-        let mut client = Client::new(once(10), server(), 0, t(0)).unwrap();
+        let mut client = Client::new(once(10), server(), t(0)).unwrap();
         client.handle_timeout(t(0));
         assert_eq!(drain_sends(&mut client).len(), 1);
         // The shell was descheduled for 85 ms.
@@ -932,17 +927,6 @@ mod tests {
             schedule: Schedule::Continuous { refit_every_ns: 0 },
             ..ClientConfig::default()
         };
-        assert!(Client::new(c, server(), 0, t(0)).is_err());
-    }
-
-    #[test]
-    fn ids_wrap_around_safely() {
-        let mut client = Client::new(once(5), server(), u64::MAX - 1, t(0)).unwrap();
-        run_burst(&mut client, |c, r| {
-            let (reply, at) = reply_to(r);
-            c.handle_reply(at, server(), &reply).unwrap();
-        });
-        assert_eq!(client.counters().replies_accepted, 5);
-        assert!(client.latest_estimate().is_some());
+        assert!(Client::new(c, server(), t(0)).is_err());
     }
 }

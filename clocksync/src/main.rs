@@ -1,1 +1,227 @@
-fn main() {}
+//! `clocksync`: serve the reference clock, or probe a server and report the estimated mapping.
+//!
+//! A thin shell (STYLE.md rule 1): sockets, clocks, threads and output here; every decision in
+//! the library's cores.
+#![forbid(unsafe_code)]
+
+mod shell;
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+
+use anyhow::Context;
+use clap::{Args, Parser, Subcommand};
+use ncs_protocol::Key;
+use ncs_runtime::clock::now_local;
+use ncs_runtime::socket::{UdpConfig, bind_udp};
+
+use clocksync::client::{ClientConfig, Schedule};
+use clocksync::estimator::EstimatorConfig;
+
+use shell::probe::{ProbeError, bind_for, probe};
+use shell::report::ProbeReport;
+use shell::sim_clock::SimClock;
+use shell::wire::{ClientWire, ServerWire};
+
+const SIGN_CONVENTIONS: &str = "\
+Sign conventions: the estimate is the mapping t_ref = anchor_ref + rate * (t_local - at_local), \
+where t_ref is the server's (reference) CLOCK_MONOTONIC and t_local the client's. \
+offset_ns = t_ref - t_local at at_local_ns: positive when the reference clock is ahead. \
+rate > 1 (rate_error_ppm > 0) when the reference clock runs faster than the local one. \
+--sim-* distorts the client's own readings: local' = local + offset + drift * (local - start), \
+so on one host the true offset is about -offset and the true rate 1/(1 + drift).";
+
+/// One time base for every node: least-squares offset and drift against a reference clock.
+#[derive(Debug, Parser)]
+#[command(version, about, after_help = SIGN_CONVENTIONS)]
+struct Cli {
+    /// Log filter (tracing-subscriber syntax); RUST_LOG overrides it.
+    #[arg(long, default_value = "warn", global = true)]
+    log: String,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Answer clock requests: this host's monotonic clock becomes the reference.
+    Serve {
+        /// Address to listen on, e.g. 0.0.0.0:7010.
+        #[arg(long)]
+        listen: SocketAddr,
+        #[command(flatten)]
+        key: KeyArgs,
+    },
+    /// Run one burst of requests against a server and print the estimated mapping.
+    #[command(after_help = SIGN_CONVENTIONS)]
+    Probe {
+        /// The server, e.g. 127.0.0.1:7010.
+        #[arg(long)]
+        server: SocketAddr,
+        #[command(flatten)]
+        burst: BurstArgs,
+        /// Synthetic offset added to this client's clock readings (ns).
+        #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
+        sim_offset_ns: i64,
+        /// Synthetic drift applied to this client's clock readings (ppm).
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        sim_drift_ppm: f64,
+        /// Print the report as one JSON object.
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        key: KeyArgs,
+    },
+    /// Server and probe in one process on loopback, with a synthetic clock error; prints the
+    /// estimate next to the truth.
+    #[command(after_help = SIGN_CONVENTIONS)]
+    Demo {
+        #[command(flatten)]
+        burst: BurstArgs,
+        /// Synthetic offset of the client's clock (ns).
+        #[arg(long, default_value_t = 5_000_000, allow_negative_numbers = true)]
+        sim_offset_ns: i64,
+        /// Synthetic drift of the client's clock (ppm).
+        #[arg(long, default_value_t = 100.0, allow_negative_numbers = true)]
+        sim_drift_ppm: f64,
+        /// Print the report as one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Debug, Args)]
+struct BurstArgs {
+    /// Request/reply exchanges in the burst.
+    #[arg(long, default_value_t = 100)]
+    samples: usize,
+    /// Time between requests (ms).
+    #[arg(long, default_value_t = 10.0)]
+    interval_ms: f64,
+    /// The statistical uncertainty (2 sigma, ns) the estimate must reach; the report says
+    /// whether it did.
+    #[arg(long, default_value_t = 5_000.0)]
+    required_uncertainty_ns: f64,
+    /// Fraction of the exchanges, fastest round trips first, that enter the fit (0 < f <= 1).
+    #[arg(long, default_value_t = EstimatorConfig::default().keep_fastest_fraction)]
+    keep_fastest: f64,
+}
+
+#[derive(Debug, Args)]
+struct KeyArgs {
+    /// Pre-shared key file (64 hex digits, mode 0600): authenticate every packet.
+    #[arg(long)]
+    key_file: Option<PathBuf>,
+}
+
+impl KeyArgs {
+    fn load(&self) -> anyhow::Result<Option<Key>> {
+        self.key_file
+            .as_deref()
+            .map(|path| Key::load(path).with_context(|| format!("loading key {}", path.display())))
+            .transpose()
+    }
+}
+
+impl BurstArgs {
+    fn client_config(&self) -> anyhow::Result<ClientConfig> {
+        anyhow::ensure!(
+            self.interval_ms.is_finite() && self.interval_ms > 0.0,
+            "--interval-ms must be a positive number"
+        );
+        Ok(ClientConfig {
+            samples: self.samples,
+            interval_ns: (self.interval_ms * 1e6).round() as i64,
+            schedule: Schedule::Once,
+            estimator: EstimatorConfig {
+                required_uncertainty_ns: self.required_uncertainty_ns,
+                keep_fastest_fraction: self.keep_fastest,
+                ..EstimatorConfig::default()
+            },
+            ..ClientConfig::default()
+        })
+    }
+}
+
+/// sysexits `EX_UNAVAILABLE`: the server did not answer.
+const EXIT_UNAVAILABLE: u8 = 69;
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    ncs_runtime::logging::init(&cli.log);
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(error) => {
+            eprintln!("clocksync: error: {error:#}");
+            if error.downcast_ref::<ProbeError>().is_some() {
+                ExitCode::from(EXIT_UNAVAILABLE)
+            } else {
+                ExitCode::FAILURE
+            }
+        }
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Serve { listen, key } => {
+            let endpoint =
+                bind_udp(&UdpConfig::new(listen)).with_context(|| format!("binding {listen}"))?;
+            tracing::info!(
+                address = %endpoint.local_addr().context("reading the bound address")?,
+                rx_timestamps = endpoint.rx_timestamps().as_str(),
+                "Listening"
+            );
+            let stop = AtomicBool::new(false);
+            shell::serve::serve(&endpoint, ServerWire::new(key.load()?), &stop)
+        }
+        Command::Probe {
+            server,
+            burst,
+            sim_offset_ns,
+            sim_drift_ppm,
+            json,
+            key,
+        } => {
+            let config = burst.client_config()?;
+            let endpoint = bind_for(server)?;
+            let sim = SimClock::new(now_local(), sim_offset_ns, sim_drift_ppm);
+            let outcome = probe(&endpoint, server, config, ClientWire::new(key.load()?), sim)?;
+            print_report(
+                &ProbeReport::new(&outcome, burst.required_uncertainty_ns),
+                json,
+            )
+        }
+        Command::Demo {
+            burst,
+            sim_offset_ns,
+            sim_drift_ppm,
+            json,
+        } => {
+            let config = burst.client_config()?;
+            let outcome = shell::demo::demo(config, sim_offset_ns, sim_drift_ppm)?;
+            let report = ProbeReport::new(&outcome, burst.required_uncertainty_ns);
+            if !json {
+                println!(
+                    "clocksync demo: server and client on loopback; the client's clock is off by \
+                     {sim_offset_ns} ns and drifts {sim_drift_ppm} ppm.\n"
+                );
+            }
+            print_report(&report, json)
+        }
+    }
+}
+
+fn print_report(report: &ProbeReport, json: bool) -> anyhow::Result<()> {
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string(report).context("serialising the report")?
+        );
+    } else {
+        print!("{}", report.human());
+    }
+    Ok(())
+}

@@ -10,18 +10,15 @@ use serde::{Deserialize, Serialize};
 /// Client to server: "stamp this".
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct TimeRequest {
-    /// Matches the reply to the request (sequential per client, starting at a random value).
-    pub id: u64,
-    /// Client clock at send (`t1`); the server echoes it back untouched.
+    /// Client clock at send (`t1`); the server echoes it back untouched, and the client matches
+    /// the reply to the request by it.
     pub client_send: LocalTime,
 }
 
 /// Server to client: the request's receive and transmit stamps on the reference clock.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct TimeReply {
-    /// The request's id.
-    pub id: u64,
-    /// The request's `t1`, echoed; a mismatch means the reply is not for our request.
+    /// The request's `t1`, echoed.
     pub client_send: LocalTime,
     /// Reference clock when the request arrived (`t2`).
     pub server_receive: RefTime,

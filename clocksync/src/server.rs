@@ -44,7 +44,6 @@ impl PendingReply {
     /// Stamp the reply with the transmit time, read as late as possible before sending.
     pub fn stamp(self, now: RefTime) -> TimeReply {
         TimeReply {
-            id: self.request.id,
             client_send: self.request.client_send,
             server_receive: self.received,
             // A clock read before the receive stamp (e.g. a kernel receive timestamp that is
@@ -97,7 +96,6 @@ mod tests {
         let mut server = Server::new();
         let from: SocketAddr = "127.0.0.1:9".parse().unwrap();
         let request = TimeRequest {
-            id: 7,
             client_send: LocalTime::from_nanos(-3),
         };
         let pending = server.handle_request(RefTime::from_nanos(100), from, request);
@@ -106,7 +104,6 @@ mod tests {
         assert_eq!(
             reply,
             TimeReply {
-                id: 7,
                 client_send: LocalTime::from_nanos(-3),
                 server_receive: RefTime::from_nanos(100),
                 server_send: RefTime::from_nanos(150),
@@ -127,7 +124,6 @@ mod tests {
         let mut server = Server::new();
         let from: SocketAddr = "127.0.0.1:9".parse().unwrap();
         let request = TimeRequest {
-            id: 1,
             client_send: LocalTime::from_nanos(0),
         };
         let reply = server

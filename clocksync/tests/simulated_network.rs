@@ -169,7 +169,7 @@ fn simulate(
 ) -> Run {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut server = Server::new();
-    let mut client = Client::new(config, server_addr(), seed << 32, clock.local(0)).unwrap();
+    let mut client = Client::new(config, server_addr(), clock.local(0)).unwrap();
     // (true time, tie-breaking sequence) → event.
     let mut queue: BinaryHeap<Reverse<(i64, u64)>> = BinaryHeap::new();
     let mut events: Vec<Option<Event>> = Vec::new();
