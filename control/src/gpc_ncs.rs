@@ -808,6 +808,11 @@ impl GpcNcs {
                 return false;
             }
         };
+        if du.iter().any(|v| !v.is_finite()) {
+            // Clipping would turn ±inf into a finite limit: refuse before it gets there.
+            self.counters.non_finite += 1;
+            return false;
+        }
         self.moves.clear();
         self.moves.extend_from_slice(du);
         self.scratch_m.copy_from_slice(self.u.get(k - 1));

@@ -8,6 +8,7 @@ pub mod carima;
 pub mod deadband;
 pub mod estimator;
 pub mod gpc;
+pub mod gpc_local;
 pub mod gpc_ncs;
 pub mod horizon;
 mod linalg;

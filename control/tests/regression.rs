@@ -11,6 +11,7 @@ use std::collections::{BTreeMap, VecDeque};
 
 use ncs_control::carima::{Carima, Simulator};
 use ncs_control::estimator::EstimatorMode;
+use ncs_control::gpc_local::GpcLocal;
 use ncs_control::gpc_ncs::{GpcNcs, GpcNcsConfig, InputHistoryMode};
 use ncs_control::reference::ReferenceConfig;
 
@@ -56,6 +57,12 @@ fn run(
     config.estimator.mode = est;
     config.gpc.h1 = h1;
     let mut ctrl = GpcNcs::new(&config, H_NS).unwrap();
+    let out = run_with(&mut ctrl, plant, d_sc, d_ca, n);
+    assert_eq!(ctrl.counters().non_finite, 0);
+    out
+}
+
+fn run_with(ctrl: &mut GpcNcs, plant: Carima, d_sc: usize, d_ca: usize, n: usize) -> Outcome {
     let reference = ReferenceConfig::default().build().unwrap();
     let mut sim = Simulator::new(plant);
     let mut to_ctrl: VecDeque<(usize, SensorPacket)> = VecDeque::new();
@@ -126,7 +133,6 @@ fn run(
         out.u_applied.push(u_norm);
         sim.advance(&u_norm);
     }
-    assert_eq!(ctrl.counters().non_finite, 0);
     out
 }
 
@@ -231,4 +237,117 @@ fn r2_integrating_plant_three_plus_three_steps() {
     assert_close(o.max_err[0], 0.352536, "R2 recursive max e_x");
     assert_close(o.iae[1], 0.799717, "R2 recursive IAE_y");
     assert_close(o.max_err[1], 0.217514, "R2 recursive max e_y");
+}
+
+/// The naive remote GPC of reference §13.5: newest measurement as y(k), only u(k) sent, the
+/// actuator applies the newest-stamped input and holds it otherwise.
+fn run_naive(plant: Carima, d_sc: usize, d_ca: usize, n: usize) -> Outcome {
+    let mut ctrl = GpcLocal::new(&GpcNcsConfig::default()).unwrap();
+    let reference = ReferenceConfig::default().build().unwrap();
+    let mut sim = Simulator::new(plant);
+    let mut to_ctrl: VecDeque<(usize, u64, [f64; 2])> = VecDeque::new();
+    let mut to_act: VecDeque<(usize, i64, [f64; 2])> = VecDeque::new();
+    let (mut applied, mut applied_stamp) = ([0.0; 2], -1i64);
+    let mut out = Outcome::default();
+    for k in 0..n {
+        let y = sim.output().to_vec();
+        let y_mm = [y[0] * Y_SCALE, y[1] * Y_SCALE];
+        to_ctrl.push_back((k + d_sc, k as u64, y_mm));
+        while to_ctrl.front().is_some_and(|(at, _, _)| *at == k) {
+            let (_, j, y) = to_ctrl.pop_front().unwrap();
+            ctrl.on_sensor(j, &y).unwrap();
+        }
+        let plan = ctrl.tick(k as u64).unwrap();
+        assert_eq!(plan.steps(), 1);
+        to_act.push_back((k + d_ca, k as i64, [plan.inputs[0], plan.inputs[1]]));
+        while to_act.front().is_some_and(|(at, _, _)| *at == k) {
+            let (_, stamp, u) = to_act.pop_front().unwrap();
+            if stamp > applied_stamp {
+                (applied, applied_stamp) = (u, stamp);
+            }
+        }
+        let r = reference.value(k as i64);
+        for i in 0..2 {
+            let e = (y_mm[i] - r).abs();
+            out.iae[i] += e * H_S;
+            out.max_err[i] = out.max_err[i].max(e);
+        }
+        sim.advance(&[applied[0] / U_SCALE, applied[1] / U_SCALE]);
+    }
+    out
+}
+
+#[test]
+fn naive_remote_gpc_is_the_local_loop_at_zero_delay_and_fails_with_delay() {
+    // Zero delay: no estimation is needed, so the naive controller is R0 exactly.
+    let local = run_naive(Carima::manipulator_nominal(), 0, 0, 1200);
+    assert_close(local.iae[0], 7.982965, "naive at zero delay = R0 IAE_x");
+    assert_close(
+        local.max_err[0],
+        2.182532,
+        "naive at zero delay = R0 max e_x",
+    );
+    // On the integrating plant (the reference's setting for the trends, §13.3 AT-2c): one step
+    // each way already costs the naive controller; two steps each way make it oscillate, while
+    // the buffered strategy tracks better than the local loop at every delay.
+    let plant = Carima::manipulator_integrating();
+    let local = run_naive(plant.clone(), 0, 0, 1200).iae[0];
+    let naive: Vec<f64> = (1..=3)
+        .map(|d| run_naive(plant.clone(), d, d, 1200).iae[0])
+        .collect();
+    let ncs: Vec<f64> = (1..=3)
+        .map(|d| {
+            run(
+                plant.clone(),
+                d,
+                d,
+                InputHistoryMode::Reported,
+                EstimatorMode::Bias,
+                2,
+                1200,
+            )
+            .iae[0]
+        })
+        .collect();
+    assert!(
+        naive[0] > 1.5 * local,
+        "naive 1+1 {} vs local {local}",
+        naive[0]
+    );
+    assert!(
+        naive[1] > 10.0 * local && naive[2] > 10.0 * local,
+        "naive {naive:?} vs local {local}"
+    );
+    assert!(
+        ncs.iter().all(|v| *v < local),
+        "ncs {ncs:?} vs local {local}"
+    );
+    assert!(
+        naive[1] > 10.0 * ncs[1],
+        "NCS beats naive by 10x at 2+2: {naive:?} {ncs:?}"
+    );
+}
+
+#[test]
+fn rls_identifies_the_integrator_in_closed_loop() {
+    // Reference §7.5: RLS on from the nominal model, integrating plant, 2 + 2 steps, no noise:
+    // the identified X pole converges to the integrator and tracking stays at about 0.3 mm.
+    let mut config = GpcNcsConfig::default();
+    config.rls.enabled = true;
+    let mut ctrl = GpcNcs::new(&config, H_NS).unwrap();
+    let o = run_with(&mut ctrl, Carima::manipulator_integrating(), 2, 2, 1500);
+    let a = ctrl.model().a();
+    let (a1, a2) = (a[0][(0, 0)], a[1][(0, 0)]);
+    // Poles of z² + a1 z + a2.
+    let disc = a1 * a1 - 4.0 * a2;
+    assert!(disc >= 0.0, "real poles expected, a1={a1} a2={a2}");
+    let slow = (-a1 + disc.sqrt()) / 2.0;
+    assert!((slow - 1.0).abs() < 5e-3, "identified slow X pole {slow}");
+    assert!(
+        o.max_err[0] < 0.6 && o.max_err[1] < 0.6,
+        "max errors {:?}",
+        o.max_err
+    );
+    assert!(ctrl.counters().rls_updates > 1400);
+    assert_eq!(ctrl.counters().non_finite, 0);
 }
