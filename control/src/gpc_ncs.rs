@@ -825,3 +825,329 @@ impl GpcNcs {
         true
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::carima::Simulator;
+    use crate::reference::QuinticPath;
+
+    const H: i64 = 10_000_000;
+
+    fn controller(config: &GpcNcsConfig) -> GpcNcs {
+        GpcNcs::new(config, H).unwrap()
+    }
+
+    #[test]
+    fn zero_delay_exact_model_tracks_a_quintic_segment() {
+        // One rest-to-rest move 0 → 10 mm over 200 steps on both axes; plant = model, no delay.
+        let path = QuinticPath::rest_to_rest(0.0, &[(20, 220, 10.0)]).unwrap();
+        let refs = vec![
+            Reference::Quintic(path.clone()),
+            Reference::Quintic(path.clone()),
+        ];
+        let config = GpcNcsConfig::default();
+        let mut ctrl = GpcNcs::with_model(&config, Carima::manipulator_nominal(), refs, H).unwrap();
+        let mut plant = Simulator::new(Carima::manipulator_nominal());
+        let mut max_err = [0.0f64; 2];
+        let mut last_err = [0.0f64; 2];
+        for k in 0..600u64 {
+            let y: Vec<f64> = plant.output().iter().map(|v| v * 25.0).collect();
+            ctrl.on_sensor(k, &y).unwrap();
+            let u: Vec<f64> = ctrl.tick(k).unwrap().step(0).to_vec();
+            ctrl.on_actuator_report(k, &u, Some(0)).unwrap();
+            let r = path.value(k as i64);
+            for i in 0..2 {
+                last_err[i] = (y[i] - r).abs();
+                max_err[i] = max_err[i].max(last_err[i]);
+            }
+            plant.advance(&[u[0] / 42.0, u[1] / 42.0]);
+            // The estimator never has anything to fill in: τ_sc = 0 and ε = 0.
+            assert_eq!(ctrl.last_tick_info().tau_sc_steps, 0);
+            assert_eq!(ctrl.last_tick_info().hu, 4);
+        }
+        // R0's first move gives max |e| ≈ 1.1 mm (2.18 mm on the ±10 mm reversals); the loop
+        // lags the moving reference and settles with no steady-state error (CARIMA integral action).
+        assert!(
+            max_err[0] < 1.5 && max_err[1] < 1.0,
+            "max errors {max_err:?}"
+        );
+        assert!(
+            last_err[0] < 1e-3 && last_err[1] < 1e-3,
+            "final errors {last_err:?}"
+        );
+    }
+
+    #[test]
+    fn bad_samples_are_counted_and_dropped() {
+        let mut c = controller(&GpcNcsConfig::default());
+        assert_eq!(
+            c.on_sensor(0, &[1.0]),
+            Err(SampleError::Width { got: 1, want: 2 })
+        );
+        assert_eq!(
+            c.on_sensor(0, &[f64::NAN, 0.0]),
+            Err(SampleError::NonFinite)
+        );
+        c.on_sensor(0, &[1.0, 1.0]).unwrap();
+        assert_eq!(c.on_sensor(0, &[2.0, 2.0]), Err(SampleError::Duplicate(0)));
+        assert!(c.tick(0).is_some());
+        assert!(c.tick(0).is_none(), "same tick twice");
+        assert_eq!(c.on_sensor(5, &[0.0, 0.0]), Err(SampleError::Future(5)));
+        assert_eq!(
+            c.on_sensor(u64::MAX, &[0.0, 0.0]),
+            Err(SampleError::Future(u64::MAX))
+        );
+        // Far ahead: samples older than the history are refused instead of aliasing.
+        for k in 1..400 {
+            c.on_sensor(k, &[0.0, 0.0]).unwrap();
+            c.tick(k).unwrap();
+        }
+        assert!(matches!(
+            c.on_sensor(3, &[0.0, 0.0]),
+            Err(SampleError::Stale(3))
+        ));
+        assert_eq!(
+            c.on_actuator_report(398, &[0.0], None),
+            Err(SampleError::Width { got: 1, want: 2 })
+        );
+        c.on_actuator_report(398, &[0.0, 0.0], None).unwrap();
+        assert_eq!(
+            c.on_actuator_report(398, &[0.0, 0.0], None),
+            Err(SampleError::Duplicate(398))
+        );
+        let n = c.counters();
+        assert_eq!(
+            (n.samples_dropped, n.reports_dropped, n.non_monotonic_ticks),
+            (6, 2, 1)
+        );
+        assert_eq!(n.plans, 400);
+    }
+
+    #[test]
+    fn non_finite_results_are_never_returned() {
+        // A violently unstable model: the estimator's chain overflows to inf/NaN after a few
+        // dozen missing samples. The tick must refuse rather than send (or clip) garbage.
+        let model = Carima::diagonal(&[vec![-1e10]], &[vec![0.0, 1.0]]).unwrap();
+        let refs = vec![Reference::Constant(0.0)];
+        let mut c = GpcNcs::with_model(&GpcNcsConfig::default(), model, refs, H).unwrap();
+        c.on_sensor(0, &[1.0]).unwrap();
+        for k in 0..40u64 {
+            if let Some(plan) = c.tick(k) {
+                assert!(plan.inputs.iter().all(|v| v.is_finite()));
+            }
+        }
+        assert!(c.counters().non_finite > 0);
+        assert!(c.tick(40).is_none());
+    }
+
+    #[test]
+    fn sensor_link_failure_after_tau_max() {
+        let mut config = GpcNcsConfig::default();
+        config.estimator.tau_max = 5;
+        let mut c = controller(&config);
+        c.on_sensor(0, &[0.0, 0.0]).unwrap();
+        for k in 0..=5 {
+            assert!(c.tick(k).is_some());
+        }
+        assert!(c.tick(6).is_none());
+        assert_eq!(c.counters().sensor_link_failed, 1);
+        c.on_sensor(7, &[0.0, 0.0]).unwrap();
+        assert!(c.tick(7).is_some());
+    }
+
+    #[test]
+    fn late_measurement_replaces_its_estimate() {
+        let mut c = controller(&GpcNcsConfig::default());
+        let mut plant = Simulator::new(Carima::manipulator_integrating());
+        let mut ys = Vec::new();
+        for k in 0..30u64 {
+            ys.push(plant.output().iter().map(|v| v * 25.0).collect::<Vec<_>>());
+            // Sample 20 is late: it arrives at tick 25.
+            if k != 20 {
+                c.on_sensor(k, &ys[k as usize]).unwrap();
+            }
+            if k == 25 {
+                c.on_sensor(20, &ys[20]).unwrap();
+            }
+            let u = c.tick(k).unwrap().step(0).to_vec();
+            c.on_actuator_report(k, &u, Some(0)).unwrap();
+            plant.advance(&[u[0] / 42.0 + 0.05, u[1] / 42.0 - 0.02]);
+            if k == 22 {
+                // Estimated with the (mismatched) nominal model: not the true value.
+                let mut est = [0.0; 2];
+                c.output_history(20, &mut est);
+                assert_ne!(est.to_vec(), ys[20]);
+            }
+        }
+        let mut got = [0.0; 2];
+        c.output_history(20, &mut got);
+        assert!((got[0] - ys[20][0]).abs() < 1e-12 && (got[1] - ys[20][1]).abs() < 1e-12);
+    }
+
+    #[test]
+    fn horizon_follows_the_newest_reported_delay() {
+        let mut c = controller(&GpcNcsConfig::default());
+        let mut k = 0u64;
+        let mut step = |c: &mut GpcNcs, tau: Option<i64>| {
+            c.on_sensor(k, &[0.0, 0.0]).unwrap();
+            if k > 0 {
+                c.on_actuator_report(k - 1, &[0.0, 0.0], tau).unwrap();
+            }
+            let n = c.tick(k).unwrap().steps();
+            k += 1;
+            (c.last_tick_info().hu, n)
+        };
+        assert_eq!(step(&mut c, None), (4, 5));
+        assert_eq!(step(&mut c, Some(20 * 1_000_000)), (6, 7));
+        assert_eq!(step(&mut c, Some(30 * 1_000_000)), (7, 8));
+        assert_eq!(step(&mut c, Some(30 * 1_000_000 + 1)), (8, 9));
+        assert_eq!(step(&mut c, Some(-5)), (4, 5)); // clock error: never below zero steps
+        assert_eq!(step(&mut c, Some(1_000_000_000)), (20, 21)); // bounded by hu-max
+        // An older report does not override a newer one.
+        c.on_actuator_report(2, &[0.0, 0.0], Some(0)).unwrap_err(); // duplicate of step 2
+        let before = c.counters().gain_rebuilds;
+        for _ in 0..3 {
+            step(&mut c, Some(20 * 1_000_000));
+            step(&mut c, Some(30 * 1_000_000));
+        }
+        // Both horizons were cached: switching back and forth costs no rebuild.
+        assert_eq!(c.counters().gain_rebuilds, before);
+    }
+
+    #[test]
+    fn weight_schedule_switches_with_the_smoothed_round_trip() {
+        let mut config = GpcNcsConfig::default();
+        config.weights.enabled = true;
+        let mut c = controller(&config);
+        // Round trip = τ_sc·h + τ_ca; hold τ_sc = 0 and step τ_ca up.
+        let mut weights = Vec::new();
+        for k in 0..200u64 {
+            let tau_ms = if k < 50 {
+                5
+            } else if k < 100 {
+                15
+            } else if k < 150 {
+                22
+            } else {
+                40
+            };
+            c.on_sensor(k, &[0.0, 0.0]).unwrap();
+            if k > 0 {
+                c.on_actuator_report(k - 1, &[0.0, 0.0], Some(tau_ms * 1_000_000))
+                    .unwrap();
+            }
+            c.tick(k).unwrap();
+            weights.push((c.last_tick_info().tau_hat_ms, c.last_tick_info().weight));
+        }
+        for (tau, w) in &weights {
+            let want = if *tau < 10.0 {
+                0.2
+            } else if *tau < 20.0 {
+                0.1
+            } else if *tau < 25.0 {
+                0.01
+            } else {
+                0.005
+            };
+            assert_eq!(*w, want, "tau_hat {tau}");
+        }
+        let seen: Vec<f64> = weights.iter().map(|(_, w)| *w).collect();
+        for w in [0.2, 0.1, 0.01, 0.005] {
+            assert!(seen.contains(&w), "weight {w} never scheduled");
+        }
+    }
+
+    #[test]
+    fn startup_excitation_sends_prbs_then_controls() {
+        let mut config = GpcNcsConfig::default();
+        config.rls.enabled = true;
+        config.rls.excitation.enabled = true;
+        config.rls.excitation.max_steps = 30;
+        let mut c = controller(&config);
+        let mut plant = Simulator::new(Carima::manipulator_nominal());
+        for k in 0..60u64 {
+            let y: Vec<f64> = plant.output().iter().map(|v| v * 25.0).collect();
+            c.on_sensor(k, &y).unwrap();
+            let plan = c.tick(k).unwrap();
+            let u = plan.step(0).to_vec();
+            let exciting = c.last_tick_info().exciting;
+            if k < 30 {
+                assert!(exciting);
+                assert!(
+                    (u[0].abs() - 7.0).abs() < 1e-12 && (u[1].abs() - 7.0).abs() < 1e-12,
+                    "{u:?}"
+                );
+            }
+            if k > 32 {
+                assert!(!exciting);
+            }
+            c.on_actuator_report(k, &u, Some(0)).unwrap();
+            plant.advance(&[u[0] / 42.0, u[1] / 42.0]);
+        }
+        assert!(c.counters().rls_updates >= 55);
+    }
+
+    #[test]
+    fn deadband_term_is_added_to_the_plan_only() {
+        let mut config = GpcNcsConfig::default();
+        config.deadband.enabled = true;
+        config.reference = ReferenceList::All(ReferenceConfig::Constant { value: 5.0 });
+        let mut with = controller(&config);
+        config.deadband.enabled = false;
+        let mut without = controller(&config);
+        with.on_sensor(0, &[0.0, 0.0]).unwrap();
+        without.on_sensor(0, &[0.0, 0.0]).unwrap();
+        let a = with.tick(0).unwrap().inputs.to_vec();
+        let b = without.tick(0).unwrap().inputs.to_vec();
+        // y(k) = 0 < r = 5 mm: +2 mA on the first element.
+        assert!((a[0] - b[0] - 2.0).abs() < 1e-12 && (a[1] - b[1] - 2.0).abs() < 1e-12);
+        let (mut ua, mut ub) = ([0.0; 2], [0.0; 2]);
+        with.input_history(0, &mut ua);
+        without.input_history(0, &mut ub);
+        assert_eq!(ua, ub, "history without the dead-band term");
+    }
+
+    #[test]
+    fn config_round_trips_through_toml() {
+        let text = r#"
+            input-history = "expected"
+            [gpc]
+            alpha = 2
+            q = [0.1, 0.2]
+            [estimator]
+            mode = "recursive"
+            [weights]
+            enabled = true
+            [rls]
+            enabled = true
+            lambda = 0.99
+            [reference]
+            kind = "sine"
+            amplitude = 5.0
+            period = 200.0
+        "#;
+        let cfg: GpcNcsConfig = toml::from_str(text).unwrap();
+        assert_eq!(cfg.gpc.alpha, 2);
+        assert_eq!(
+            cfg.estimator.mode,
+            crate::estimator::EstimatorMode::Recursive
+        );
+        assert!(GpcNcs::new(&cfg, H).is_ok());
+        let back: GpcNcsConfig = toml::from_str(&toml::to_string(&cfg).unwrap()).unwrap();
+        assert_eq!(back, cfg);
+        assert!(toml::from_str::<GpcNcsConfig>("[gpc]\nalpha = 1\nbogus = 2").is_err());
+        let bad = GpcNcsConfig {
+            gpc: GpcConfig {
+                q: vec![0.1, 0.2, 0.3],
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        assert!(matches!(
+            GpcNcs::new(&bad, H),
+            Err(ControllerConfigError::Channels { name: "gpc.q", .. })
+        ));
+        assert!(GpcNcs::new(&GpcNcsConfig::default(), 0).is_err());
+    }
+}
