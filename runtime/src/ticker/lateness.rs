@@ -119,14 +119,22 @@ impl LatenessHistogram {
 
     /// Adds one sample. Never allocates.
     pub fn record(&mut self, lateness: TimeDelta) {
+        self.record_n(lateness, 1);
+    }
+
+    /// Adds `n` samples of the same value (e.g. when importing another tool's histogram).
+    pub fn record_n(&mut self, lateness: TimeDelta, n: u64) {
+        if n == 0 {
+            return;
+        }
         let ns = lateness.as_nanos();
-        self.total += 1;
-        self.sum_ns += i128::from(ns);
+        self.total = self.total.saturating_add(n);
+        self.sum_ns += i128::from(ns) * i128::from(n);
         self.min_ns = self.min_ns.min(ns);
         self.max_ns = self.max_ns.max(ns);
         match u64::try_from(ns) {
-            Ok(v) => self.counts[bucket_of(v)] += 1,
-            Err(_) => self.early += 1,
+            Ok(v) => self.counts[bucket_of(v)] = self.counts[bucket_of(v)].saturating_add(n),
+            Err(_) => self.early = self.early.saturating_add(n),
         }
     }
 
@@ -409,6 +417,18 @@ mod tests {
         assert!(h.quantile(0.999).unwrap() < TimeDelta::from_micros(21));
         assert!(h.quantile(0.9995).unwrap() >= TimeDelta::from_millis(80));
         assert_eq!(h.max(), Some(TimeDelta::from_millis(80)));
+    }
+
+    #[test]
+    fn record_n_equals_n_records() {
+        let mut a = LatenessHistogram::new();
+        let mut b = LatenessHistogram::new();
+        for _ in 0..7 {
+            a.record(ns(23_000));
+        }
+        b.record_n(ns(23_000), 7);
+        b.record_n(ns(5), 0);
+        assert_eq!(a, b);
     }
 
     #[test]
