@@ -12,7 +12,7 @@ use clap::Parser;
 use ncs_protocol::time::{ClockMapping, RefTime, TimeDelta};
 use ncs_runtime::clock::now_local;
 use ncs_runtime::process::{RealtimeRequest, apply_realtime};
-use ncs_runtime::ticker::{OverrunPolicy, Ticker, TickerConfig};
+use ncs_runtime::ticker::{LatenessSummary, OverrunPolicy, Ticker, TickerConfig};
 use serde::Serialize;
 
 /// Measure a periodic ticker's wake-up lateness.
@@ -77,7 +77,10 @@ struct Output {
     ticks: u64,
     overruns: u64,
     skipped: u64,
+    /// Wake-up lateness of the ticks slept for (what cyclictest measures).
     lateness_us: MicrosSummary,
+    /// Lateness of ticks run at once because they were overdue (latest-due policy, after stalls).
+    overdue_lateness_us: MicrosSummary,
     stats: ncs_runtime::ticker::TickerStats,
     #[serde(skip_serializing_if = "Option::is_none")]
     histogram: Option<Vec<(u64, u64, u64)>>,
@@ -115,7 +118,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     let stats = ticker.stats();
     let us = |ns: Option<i64>| ns.map(|v| (v as f64 / 100.0).round() / 10.0);
-    let l = stats.lateness;
+    let micros = |l: LatenessSummary| MicrosSummary {
+        min: us(l.min_ns),
+        mean: l.mean_ns.map(|v| (v / 100.0).round() / 10.0),
+        p50: us(l.p50_ns),
+        p99: us(l.p99_ns),
+        p999: us(l.p999_ns),
+        max: us(l.max_ns),
+    };
     let output = Output {
         seconds: args.seconds,
         period_us: args.period_us,
@@ -127,14 +137,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ticks: stats.ticks,
         overruns: stats.overruns,
         skipped: stats.skipped,
-        lateness_us: MicrosSummary {
-            min: us(l.min_ns),
-            mean: l.mean_ns.map(|v| (v / 100.0).round() / 10.0),
-            p50: us(l.p50_ns),
-            p99: us(l.p99_ns),
-            p999: us(l.p999_ns),
-            max: us(l.max_ns),
-        },
+        lateness_us: micros(stats.lateness),
+        overdue_lateness_us: micros(stats.overdue_lateness),
         stats,
         histogram: args
             .histogram

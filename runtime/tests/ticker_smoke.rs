@@ -43,7 +43,8 @@ fn fifty_ticks_at_two_milliseconds() {
     let stats = ticker.stats();
     assert_eq!(stats.ticks, 50);
     assert_eq!(stats.skipped, skipped);
-    assert_eq!(stats.lateness.count, 50);
+    // Ticks slept for and ticks run at once after a stall: every tick is in one histogram.
+    assert_eq!(stats.lateness.count + stats.overdue_lateness.count, 50);
     assert!(stats.overruns <= stats.ticks);
 }
 

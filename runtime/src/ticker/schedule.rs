@@ -28,8 +28,19 @@
 //! - [`OverrunPolicy::NextFuture`]: skip every tick whose deadline has passed and wait for the
 //!   first one still ahead (what `cyclictest` does), so every tick that runs is on time.
 //!
-//! Lateness (`woke - deadline_local`) is recorded in a [`LatenessHistogram`] for every tick run.
 //! A tick whose deadline equals "now" is due, not late: it is neither an overrun nor skipped.
+//!
+//! ## Lateness
+//!
+//! Lateness is `woke - deadline_local`. Two histograms keep it apart by cause:
+//!
+//! - [`Schedule::lateness`]: the **wake-up lateness** of ticks whose deadline was still ahead
+//!   when they were planned, so the ticker slept for them. This is what `cyclictest` measures,
+//!   and the two can be compared directly.
+//! - [`Schedule::overdue_lateness`]: ticks already **overdue** when planned (run at once under
+//!   [`OverrunPolicy::LatestDue`], or a [`Schedule::start_at`] index in the past). Their
+//!   lateness says how far behind the work was, not how late the kernel woke us, and mixing it
+//!   in would inflate the wake-up percentiles by up to one period after every stall.
 #![forbid(unsafe_code)]
 
 use ncs_protocol::time::{ClockMapping, LocalTime, RefTime, TimeDelta};
@@ -103,6 +114,8 @@ pub struct Planned {
     pub skipped: u64,
     /// Whether the next tick's deadline had passed when this plan was made.
     pub overrun: bool,
+    /// Whether this tick's own deadline had passed when this plan was made (it runs at once).
+    pub overdue: bool,
 }
 
 /// One tick, as run: what the periodic work gets.
@@ -120,8 +133,11 @@ pub struct Tick {
     pub lateness: TimeDelta,
     /// Ticks skipped just before this one (overrun policy).
     pub skipped: u64,
-    /// Whether this tick's deadline had already passed when it was planned.
+    /// Whether the tick after the previous one run was already late when planned.
     pub overrun: bool,
+    /// Whether this tick's own deadline had passed when it was planned: it ran at once, late
+    /// by design (see the module docs).
+    pub overdue: bool,
 }
 
 /// Counters and lateness percentiles of a schedule: the ticker's serde snapshot.
@@ -134,8 +150,10 @@ pub struct TickerStats {
     pub overruns: u64,
     /// Ticks skipped in total.
     pub skipped: u64,
-    /// Wake-up lateness of the ticks run.
+    /// Wake-up lateness of the ticks slept for (comparable to `cyclictest`).
     pub lateness: LatenessSummary,
+    /// Lateness of the ticks run at once because they were already overdue.
+    pub overdue_lateness: LatenessSummary,
 }
 
 /// The sans-IO schedule: tick deadlines in reference time, mapped to local deadlines, plus the
@@ -152,6 +170,7 @@ pub struct Schedule {
     overruns: u64,
     skipped: u64,
     lateness: LatenessHistogram,
+    overdue_lateness: LatenessHistogram,
 }
 
 impl Schedule {
@@ -176,6 +195,7 @@ impl Schedule {
             overruns: 0,
             skipped: 0,
             lateness: LatenessHistogram::new(),
+            overdue_lateness: LatenessHistogram::new(),
         })
     }
 
@@ -277,12 +297,14 @@ impl Schedule {
                 (k, k - n, self.ticks > 0)
             }
         };
+        let deadline_local = self.deadline_local(k);
         Planned {
             k,
             deadline_ref: self.deadline_ref(k),
-            deadline_local: self.deadline_local(k),
+            deadline_local,
             skipped,
             overrun,
+            overdue: deadline_local < now,
         }
     }
 
@@ -290,7 +312,11 @@ impl Schedule {
     /// tick.
     pub fn fire(&mut self, planned: Planned, woke: LocalTime) -> Tick {
         let lateness = woke - planned.deadline_local;
-        self.lateness.record(lateness);
+        if planned.overdue {
+            self.overdue_lateness.record(lateness);
+        } else {
+            self.lateness.record(lateness);
+        }
         self.ticks += 1;
         self.skipped += planned.skipped;
         self.overruns += u64::from(planned.overrun);
@@ -303,12 +329,18 @@ impl Schedule {
             lateness,
             skipped: planned.skipped,
             overrun: planned.overrun,
+            overdue: planned.overdue,
         }
     }
 
-    /// The lateness histogram of the ticks run so far.
+    /// Wake-up lateness of the ticks slept for so far.
     pub fn lateness(&self) -> &LatenessHistogram {
         &self.lateness
+    }
+
+    /// Lateness of the ticks run at once because they were already overdue.
+    pub fn overdue_lateness(&self) -> &LatenessHistogram {
+        &self.overdue_lateness
     }
 
     /// Counters and lateness percentiles so far.
@@ -318,6 +350,7 @@ impl Schedule {
             overruns: self.overruns,
             skipped: self.skipped,
             lateness: self.lateness.summary(),
+            overdue_lateness: self.overdue_lateness.summary(),
         }
     }
 }
@@ -396,7 +429,7 @@ mod tests {
         // The work of tick 0 took 35 ms: ticks 1, 2, 3 (110, 120, 130 ms) have passed.
         let now = 135 * MS;
         let p = s.plan(local(now));
-        assert_eq!((p.k, p.skipped, p.overrun), (3, 2, true));
+        assert_eq!((p.k, p.skipped, p.overrun, p.overdue), (3, 2, true, true));
         let t = s.fire(p, local(now));
         assert_eq!(t.lateness, TimeDelta::from_millis(5));
         // Back on schedule: tick 4 at 140 ms, on time.
@@ -404,7 +437,11 @@ mod tests {
         assert_eq!((t.k, t.skipped, t.overrun), (4, 0, false));
         let stats = s.stats();
         assert_eq!((stats.ticks, stats.overruns, stats.skipped), (3, 1, 2));
-        assert_eq!(stats.lateness.max_ns, Some(5 * MS));
+        // The overdue tick's 5 ms are kept out of the wake-up lateness.
+        assert_eq!(stats.lateness.count, 2);
+        assert_eq!(stats.lateness.max_ns, Some(0));
+        assert_eq!(stats.overdue_lateness.count, 1);
+        assert_eq!(stats.overdue_lateness.max_ns, Some(5 * MS));
     }
 
     #[test]
@@ -412,11 +449,14 @@ mod tests {
         let mut s = schedule(OverrunPolicy::NextFuture);
         run(&mut s, 0, 0);
         let p = s.plan(local(135 * MS));
-        assert_eq!((p.k, p.skipped, p.overrun), (4, 3, true));
+        assert_eq!((p.k, p.skipped, p.overrun, p.overdue), (4, 3, true, false));
         assert_eq!(p.deadline_local, local(140 * MS));
         let t = s.fire(p, local(140 * MS));
         assert_eq!(t.lateness, TimeDelta::ZERO);
         assert_eq!(s.stats().skipped, 3);
+        // Slept for: a wake-up like any other.
+        assert_eq!(s.stats().lateness.count, 2);
+        assert_eq!(s.stats().overdue_lateness.count, 0);
     }
 
     #[test]
