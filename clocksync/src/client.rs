@@ -80,9 +80,15 @@ pub struct ClientConfig {
     /// Exchanges per burst (or the sliding window's length).
     #[serde(default = "default_samples")]
     pub samples: usize,
-    /// Time between requests.
+    /// Time between request slots.
     #[serde(default = "default_interval_ns")]
     pub interval_ns: i64,
+    /// Requests sent back to back in each slot (each one a sample). With 2 (the default), the
+    /// second request of a pair finds the client's sending path warm (caches, a CPU just out
+    /// of idle), as the server's reply always does, which removes a systematic path asymmetry
+    /// of several µs on this VM; 1 is the thesis's plain schedule. See `docs/clocksync.md`.
+    #[serde(default = "default_requests_per_slot")]
+    pub requests_per_slot: usize,
     /// A reply later than this after its request is dropped (reference §2.4: 100 ms).
     #[serde(default = "default_reply_timeout_ns")]
     pub reply_timeout_ns: i64,
@@ -107,6 +113,9 @@ fn default_samples() -> usize {
 fn default_interval_ns() -> i64 {
     10_000_000
 }
+fn default_requests_per_slot() -> usize {
+    2
+}
 fn default_reply_timeout_ns() -> i64 {
     100_000_000
 }
@@ -124,6 +133,7 @@ impl Default for ClientConfig {
         ClientConfig {
             samples: default_samples(),
             interval_ns: default_interval_ns(),
+            requests_per_slot: default_requests_per_slot(),
             reply_timeout_ns: default_reply_timeout_ns(),
             give_up_after_ns: default_give_up_after_ns(),
             schedule: default_schedule(),
@@ -171,6 +181,9 @@ impl ClientConfig {
                 return Err(ConfigError::NotPositive("schedule.refit-every-ns"));
             }
             _ => {}
+        }
+        if self.requests_per_slot == 0 {
+            return Err(ConfigError::NotPositive("requests-per-slot"));
         }
         let min = self.estimator.min_samples.max(3);
         if self.samples < min {
@@ -295,6 +308,9 @@ pub struct Client {
     burst_remaining: Option<usize>,
     burst_started: LocalTime,
     next_send: Option<LocalTime>,
+    /// The grid instant of the current slot, and requests sent in it so far.
+    slot_scheduled: LocalTime,
+    slot_sent: usize,
     next_burst: Option<LocalTime>,
     next_refit: Option<LocalTime>,
     /// Start of the current silence: the last valid reply, or the first request after one.
@@ -334,6 +350,8 @@ impl Client {
             burst_remaining,
             burst_started: now,
             next_send: Some(now),
+            slot_scheduled: now,
+            slot_sent: 0,
             next_burst: None,
             next_refit,
             silent_since: None,
@@ -382,6 +400,8 @@ impl Client {
             self.burst_started = now;
             self.burst_remaining = Some(self.config.samples);
             self.next_send = Some(now);
+            self.slot_scheduled = now;
+            self.slot_sent = 0;
             // Each burst may report its own outage.
             self.outage_reported = false;
         }
@@ -527,14 +547,18 @@ impl Client {
         if let Some(remaining) = &mut self.burst_remaining {
             *remaining = remaining.saturating_sub(1);
         }
-        self.next_send = match (self.burst_remaining, self.next_send) {
-            (Some(0), _) => None,
-            (_, Some(scheduled)) => {
-                // Keep the 10 ms grid, but after a stall do not fire a catch-up volley.
-                let next = scheduled + interval;
-                Some(if next <= now { now + interval } else { next })
-            }
-            (_, None) => Some(now + interval),
+        self.slot_sent += 1;
+        self.next_send = if self.burst_remaining == Some(0) {
+            None
+        } else if self.slot_sent < self.config.requests_per_slot {
+            // The next request of this slot: due at once (the shell reads the clock again).
+            Some(now)
+        } else {
+            self.slot_sent = 0;
+            // Keep the 10 ms grid, but after a stall do not fire a catch-up volley.
+            let next = self.slot_scheduled + interval;
+            self.slot_scheduled = if next <= now { now + interval } else { next };
+            Some(self.slot_scheduled)
         };
     }
 
@@ -558,10 +582,7 @@ impl Client {
         {
             return;
         }
-        self.outage_reported = true;
-        self.counters.outages += 1;
-        self.actions
-            .push_back(ClientAction::ServerNotAnswering { silent_for });
+        self.report_outage(silent_for);
         match self.config.schedule {
             Schedule::Once => self.finished = true,
             Schedule::Periodic { .. } => {
@@ -583,9 +604,23 @@ impl Client {
         }
     }
 
+    fn report_outage(&mut self, silent_for: TimeDelta) {
+        self.outage_reported = true;
+        self.counters.outages += 1;
+        self.actions
+            .push_back(ClientAction::ServerNotAnswering { silent_for });
+    }
+
     fn end_burst(&mut self, now: LocalTime, fit: bool) {
         if fit {
-            self.refit(now);
+            if self.samples.is_empty() {
+                // Not one valid reply in the whole burst: a silent server, not a bad fit.
+                if !self.outage_reported {
+                    self.report_outage(now - self.burst_started);
+                }
+            } else {
+                self.refit(now);
+            }
         }
         self.samples.clear();
         self.next_send = None;
@@ -639,9 +674,11 @@ mod tests {
         SERVER.parse().unwrap()
     }
 
+    /// One burst of single requests every 10 ms (the thesis's schedule).
     fn once(samples: usize) -> ClientConfig {
         ClientConfig {
             samples,
+            requests_per_slot: 1,
             schedule: Schedule::Once,
             ..ClientConfig::default()
         }
@@ -871,6 +908,7 @@ mod tests {
     fn periodic_schedule_starts_the_next_burst_on_time() {
         let config = ClientConfig {
             samples: 10,
+            requests_per_slot: 1,
             schedule: Schedule::Periodic {
                 every_ns: 60_000_000_000,
             },
@@ -898,6 +936,30 @@ mod tests {
         assert_eq!(sends.len(), 20);
         assert_eq!(sends[10].client_send, t(60_000_000_000));
         assert_eq!(client.counters().estimates, 2);
+    }
+
+    #[test]
+    fn pairs_go_out_back_to_back_on_the_grid() {
+        let config = ClientConfig {
+            requests_per_slot: 2,
+            ..once(6)
+        };
+        let mut client = Client::new(config, server(), t(0)).unwrap();
+        let mut stamps = Vec::new();
+        while let Some(deadline) = client.poll_timeout() {
+            // The shell reads the clock a little after the deadline each time.
+            client.handle_timeout(deadline + TimeDelta::from_nanos(500));
+            for r in drain_sends(&mut client) {
+                stamps.push(r.client_send.as_nanos());
+                let (reply, at) = reply_to(&r);
+                client.handle_reply(at, server(), &reply).unwrap();
+            }
+        }
+        assert_eq!(
+            stamps,
+            [500, 1_000, 10_000_500, 10_001_000, 20_000_500, 20_001_000]
+        );
+        assert_eq!(client.counters().replies_accepted, 6);
     }
 
     #[test]

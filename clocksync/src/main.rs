@@ -97,9 +97,13 @@ struct BurstArgs {
     /// Request/reply exchanges in the burst.
     #[arg(long, default_value_t = 100)]
     samples: usize,
-    /// Time between requests (ms).
+    /// Time between request slots (ms).
     #[arg(long, default_value_t = 10.0)]
     interval_ms: f64,
+    /// Requests sent back to back in each slot, each one a sample (2: warm-path pairs, see
+    /// docs/clocksync.md; 1: the thesis's single requests).
+    #[arg(long, default_value_t = ClientConfig::default().requests_per_slot)]
+    requests_per_slot: usize,
     /// The statistical uncertainty (2 sigma, ns) the estimate must reach; the report says
     /// whether it did.
     #[arg(long, default_value_t = 5_000.0)]
@@ -134,6 +138,7 @@ impl BurstArgs {
         Ok(ClientConfig {
             samples: self.samples,
             interval_ns: (self.interval_ms * 1e6).round() as i64,
+            requests_per_slot: self.requests_per_slot,
             schedule: Schedule::Once,
             estimator: EstimatorConfig {
                 required_uncertainty_ns: self.required_uncertainty_ns,

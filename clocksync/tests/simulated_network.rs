@@ -455,16 +455,25 @@ fn drift_step_is_recovered_in_continuous_mode() {
 }
 
 /// A server that never answers: reported once, within the bound, and the client stops.
+/// (Single requests: the burst lasts longer than the 1 s bound, which fires first; with pairs
+/// the burst ends at 0.6 s and the empty burst is reported instead.)
 #[test]
 fn dead_server_is_reported() {
     let clock = ClientClock::steady(OFFSET, DRIFT);
     let mut dead = Path::quiet();
     dead.loss_probability = 1.0;
-    let run = simulate(1, once(), clock, dead, Path::quiet(), 10_000_000_000);
-    assert_eq!(run.not_answering, 1);
-    assert!(run.estimates.is_empty());
-    assert!(run.client.is_finished());
-    assert_eq!(run.client.counters().outages, 1);
+    for requests_per_slot in [1, 2] {
+        let config = ClientConfig {
+            requests_per_slot,
+            ..once()
+        };
+        let run = simulate(1, config, clock, dead, Path::quiet(), 10_000_000_000);
+        assert_eq!(run.not_answering, 1);
+        assert!(run.estimates.is_empty());
+        assert!(run.client.is_finished());
+        assert_eq!(run.client.counters().outages, 1);
+        assert_eq!(run.client.counters().estimate_failures, 0);
+    }
 }
 
 fn assert_monotone(published: &[(i64, i64)]) {

@@ -1,0 +1,198 @@
+//! The built `clocksync` binary end to end on loopback (STYLE.md rule 27).
+//!
+//! Bounds are generous on purpose: this VM stalls for 50–100 ms at times and other builds run
+//! alongside; the accuracy this machine actually reaches is measured by
+//! `scripts/clocksync-accuracy.sh` and published in `docs/clocksync.md`, not asserted here.
+
+// Test helpers outside `#[test]` functions: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::net::UdpSocket;
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+const BIN: &str = env!("CARGO_BIN_EXE_clocksync");
+
+/// Kills the child when dropped, so that a failing assertion never leaks a server.
+struct Killed(Child);
+
+impl Drop for Killed {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// A loopback port that was free a moment ago.
+fn free_port() -> u16 {
+    UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Run `args` to completion, killing it after `limit`. Returns the output and the run time.
+fn run_bounded(args: &[&str], limit: Duration) -> (Output, Duration) {
+    let start = Instant::now();
+    let mut child = Killed(
+        Command::new(BIN)
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    loop {
+        if child.0.try_wait().unwrap().is_some() {
+            break;
+        }
+        assert!(
+            start.elapsed() < limit,
+            "`clocksync {}` still running after {limit:?}",
+            args.join(" ")
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let elapsed = start.elapsed();
+    // The process has exited: collect its pipes.
+    let Killed(inner) = &mut child;
+    let output = Output {
+        status: inner.wait().unwrap(),
+        stdout: read_all(inner.stdout.take()),
+        stderr: read_all(inner.stderr.take()),
+    };
+    (output, elapsed)
+}
+
+fn read_all(pipe: Option<impl std::io::Read>) -> Vec<u8> {
+    let mut buf = Vec::new();
+    if let Some(mut p) = pipe {
+        p.read_to_end(&mut buf).unwrap();
+    }
+    buf
+}
+
+fn field(json: &serde_json::Value, key: &str) -> f64 {
+    json.get(key)
+        .and_then(serde_json::Value::as_f64)
+        .unwrap_or_else(|| panic!("missing numeric field {key} in {json}"))
+}
+
+#[test]
+fn serve_and_probe_agree_with_the_truth() {
+    let port = free_port();
+    let listen = format!("127.0.0.1:{port}");
+    let _server = Killed(
+        Command::new(BIN)
+            .args(["serve", "--listen", &listen])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    // The probe's first requests may precede the server's bind; the core simply counts them
+    // as timeouts. A short head start keeps the numbers clean.
+    std::thread::sleep(Duration::from_millis(200));
+    let (output, _) = run_bounded(
+        &[
+            "probe",
+            "--server",
+            &listen,
+            "--sim-offset-ns",
+            "5000000",
+            "--sim-drift-ppm",
+            "100",
+            "--json",
+        ],
+        Duration::from_secs(20),
+    );
+    assert!(
+        output.status.success(),
+        "probe failed: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let json: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    for key in [
+        "rate",
+        "offset_ns",
+        "at_local_ns",
+        "uncertainty_ns",
+        "rtt_min_ns",
+        "rtt_median_ns",
+        "samples_used",
+        "samples_rejected",
+        "true_rate",
+        "true_offset_ns",
+    ] {
+        field(&json, key);
+    }
+    let rx = json["rx_timestamps"].as_str().unwrap();
+    assert!(rx == "kernel" || rx == "user", "rx_timestamps = {rx}");
+    assert_eq!(
+        field(&json, "samples_used") + field(&json, "samples_rejected"),
+        {
+            let c = &json["counters"];
+            c["replies_accepted"].as_f64().unwrap()
+        }
+    );
+
+    // The truth: offset about −5 ms (the client's clock is 5 ms ahead), rate 1/(1 + 100 ppm).
+    let offset_error = field(&json, "offset_ns") - field(&json, "true_offset_ns");
+    let rate_error_ppm = (field(&json, "rate") - field(&json, "true_rate")) * 1e6;
+    assert!(
+        offset_error.abs() < 200_000.0,
+        "offset error {offset_error} ns: {json}"
+    );
+    assert!(
+        rate_error_ppm.abs() < 20.0,
+        "rate error {rate_error_ppm} ppm: {json}"
+    );
+    // −5 ms, minus 100 ppm of the time from the probe's start to the anchor (< 1 s).
+    let true_offset = field(&json, "true_offset_ns");
+    assert!(
+        true_offset < -5_000_000.0 && true_offset > -5_100_000.0,
+        "{true_offset}"
+    );
+    assert!((field(&json, "offset_error_ns") - offset_error).abs() < 1.0);
+    assert!(field(&json, "rtt_min_ns") > 0.0);
+    assert!(field(&json, "rtt_median_ns") >= field(&json, "rtt_min_ns"));
+}
+
+#[test]
+fn probe_without_a_server_fails_fast_and_clearly() {
+    let port = free_port();
+    let server = format!("127.0.0.1:{port}");
+    let (output, elapsed) = run_bounded(
+        &["probe", "--server", &server, "--json"],
+        Duration::from_secs(10),
+    );
+    assert!(!output.status.success());
+    assert_eq!(output.status.code(), Some(69), "sysexits EX_UNAVAILABLE");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("not answering"), "stderr: {stderr}");
+    assert!(output.stdout.is_empty());
+    assert!(elapsed < Duration::from_secs(5), "took {elapsed:?}");
+}
+
+#[test]
+fn demo_prints_estimate_and_truth() {
+    let (output, _) = run_bounded(&["demo"], Duration::from_secs(20));
+    assert!(
+        output.status.success(),
+        "demo failed: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    for line in ["offset", "rate", "truth", "error"] {
+        assert!(stdout.contains(line), "no `{line}` in:\n{stdout}");
+    }
+}
+
+#[test]
+fn help_documents_the_sign_conventions() {
+    let (output, _) = run_bounded(&["probe", "--help"], Duration::from_secs(10));
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(stdout.contains("positive when the reference clock is ahead"));
+    assert!(stdout.contains("--sim-drift-ppm"));
+}
