@@ -1,0 +1,362 @@
+//! The virtual DAQ server core: request bytes and the time in, reply bytes out.
+//!
+//! Sans-IO: [`VirtualDaqServer::handle`] never reads a clock or touches a socket; the plant-sim
+//! shell receives a datagram, reads the reference time, calls `handle`, and sends what it
+//! returns back to the sender. The plant itself is anything that implements [`DaqPlant`]: the
+//! server evaluates it at the `now` it is given, so a read returns the plant's outputs at that
+//! instant and a write applies inputs from that instant on (zero-order hold, like a D/A
+//! converter).
+//!
+//! Malformed requests are counted by cause and dropped without a reply (the client times out
+//! and retries; a reply to bytes we cannot parse could not carry the right id anyway). Writes
+//! with the wrong number of inputs or a non-finite value are refused and change nothing.
+
+use ncs_protocol::time::RefTime;
+use serde::Serialize;
+
+use crate::wire::{MAX_CHANNELS, Refusal, Reply, Request, WireError, decode_request, encode_reply};
+
+/// A plant as the DAQ sees it: outputs to sample, inputs to hold.
+pub trait DaqPlant {
+    /// Number of outputs (at most [`MAX_CHANNELS`]).
+    fn output_count(&self) -> usize;
+
+    /// Number of inputs (at most [`MAX_CHANNELS`]).
+    fn input_count(&self) -> usize;
+
+    /// The outputs at reference time `now` (advance the plant to `now` first). `out` has
+    /// [`DaqPlant::output_count`] values. `now` never goes backwards between calls.
+    fn read_outputs(&mut self, now: RefTime, out: &mut [f64]);
+
+    /// Apply `inputs` (finite, [`DaqPlant::input_count`] of them) from reference time `now` on.
+    fn write_inputs(&mut self, now: RefTime, inputs: &[f64]);
+}
+
+/// Requests served and dropped, by kind and cause: the server's serde snapshot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct ServerCounters {
+    /// `Describe` requests answered.
+    pub describes: u64,
+    /// `ReadOutputs` requests answered.
+    pub reads: u64,
+    /// `WriteInputs` requests applied.
+    pub writes: u64,
+    /// Writes refused (wrong count, non-finite value).
+    pub refused: u64,
+    /// Datagrams dropped: too short, too long, bad magic, or a body that does not parse.
+    pub malformed: u64,
+    /// Datagrams dropped for a version this server does not speak.
+    pub unsupported_version: u64,
+    /// Replies that could not be encoded into the caller's buffer (dropped).
+    pub reply_too_large: u64,
+}
+
+/// The virtual DAQ server core around a plant. See the module docs.
+#[derive(Debug)]
+pub struct VirtualDaqServer<P> {
+    plant: P,
+    /// Scratch for a read, allocated once.
+    outputs: Vec<f64>,
+    /// Time of the last call, so the plant never sees time go backwards.
+    last_now: Option<RefTime>,
+    counters: ServerCounters,
+}
+
+impl<P: DaqPlant> VirtualDaqServer<P> {
+    /// A server for `plant`; refused if the plant has more channels than the protocol carries.
+    pub fn new(plant: P) -> Result<Self, WireError> {
+        for count in [plant.output_count(), plant.input_count()] {
+            if count > MAX_CHANNELS {
+                return Err(WireError::TooManyChannels { count });
+            }
+        }
+        Ok(VirtualDaqServer {
+            outputs: vec![0.0; plant.output_count()],
+            plant,
+            last_now: None,
+            counters: ServerCounters::default(),
+        })
+    }
+
+    /// The plant.
+    pub fn plant(&self) -> &P {
+        &self.plant
+    }
+
+    /// The plant, mutably (e.g. for the shell to step it between requests).
+    pub fn plant_mut(&mut self) -> &mut P {
+        &mut self.plant
+    }
+
+    /// Gives the plant back.
+    pub fn into_plant(self) -> P {
+        self.plant
+    }
+
+    /// Counters so far.
+    pub fn counters(&self) -> ServerCounters {
+        self.counters
+    }
+
+    /// Handles one request datagram received at reference time `now`; returns the reply to
+    /// send back to its sender, if any (none for malformed requests and un-acknowledged
+    /// writes). `reply` should be [`crate::wire::MAX_PACKET_LEN`] bytes.
+    pub fn handle<'b>(
+        &mut self,
+        request: &[u8],
+        now: RefTime,
+        reply: &'b mut [u8],
+    ) -> Option<&'b [u8]> {
+        let request = match decode_request(request) {
+            Ok(request) => request,
+            Err(WireError::UnsupportedVersion(_)) => {
+                self.counters.unsupported_version += 1;
+                return None;
+            }
+            Err(_) => {
+                self.counters.malformed += 1;
+                return None;
+            }
+        };
+        // A stepped host clock cannot make the plant integrate backwards.
+        let now = self.last_now.map_or(now, |last| now.max(last));
+        self.last_now = Some(now);
+        let answer = match request {
+            Request::Describe { id } => {
+                self.counters.describes += 1;
+                Reply::Description {
+                    id,
+                    // Both at most MAX_CHANNELS (checked in `new`).
+                    outputs: self.plant.output_count() as u16,
+                    inputs: self.plant.input_count() as u16,
+                }
+            }
+            Request::ReadOutputs { id } => {
+                self.counters.reads += 1;
+                self.outputs.resize(self.plant.output_count(), 0.0);
+                self.plant.read_outputs(now, &mut self.outputs);
+                Reply::Outputs {
+                    id,
+                    plant_time_ns: now.as_nanos(),
+                    values: self.outputs.clone(),
+                }
+            }
+            Request::WriteInputs { id, ack, inputs } => match self.check_inputs(&inputs) {
+                Ok(()) => {
+                    self.counters.writes += 1;
+                    self.plant.write_inputs(now, &inputs);
+                    if !ack {
+                        return None;
+                    }
+                    Reply::Written { id }
+                }
+                Err(reason) => {
+                    self.counters.refused += 1;
+                    if !ack {
+                        return None;
+                    }
+                    Reply::Refused { id, reason }
+                }
+            },
+        };
+        match encode_reply(&answer, reply) {
+            Ok(len) => Some(&reply[..len]),
+            Err(_) => {
+                self.counters.reply_too_large += 1;
+                None
+            }
+        }
+    }
+
+    fn check_inputs(&self, inputs: &[f64]) -> Result<(), Refusal> {
+        let expected = self.plant.input_count();
+        if inputs.len() != expected {
+            return Err(Refusal::InputCount {
+                expected: expected as u16,
+                // Decoded lists hold at most MAX_CHANNELS values.
+                got: inputs.len() as u16,
+            });
+        }
+        match inputs.iter().position(|v| !v.is_finite()) {
+            Some(index) => Err(Refusal::NonFiniteInput {
+                index: index as u16,
+            }),
+            None => Ok(()),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::wire::{MAX_PACKET_LEN, decode_reply, encode_request};
+
+    /// Records what it is asked; outputs are the time in seconds and the last input.
+    #[derive(Debug, Default)]
+    struct Recorder {
+        writes: Vec<(RefTime, Vec<f64>)>,
+        last_input: f64,
+    }
+
+    impl DaqPlant for Recorder {
+        fn output_count(&self) -> usize {
+            2
+        }
+        fn input_count(&self) -> usize {
+            1
+        }
+        fn read_outputs(&mut self, now: RefTime, out: &mut [f64]) {
+            out[0] = now.as_secs_f64();
+            out[1] = self.last_input;
+        }
+        fn write_inputs(&mut self, now: RefTime, inputs: &[f64]) {
+            self.last_input = inputs[0];
+            self.writes.push((now, inputs.to_vec()));
+        }
+    }
+
+    fn ask(server: &mut VirtualDaqServer<Recorder>, request: &Request, ns: i64) -> Option<Reply> {
+        let mut req = [0u8; MAX_PACKET_LEN];
+        let n = encode_request(request, &mut req).unwrap();
+        let mut reply = [0u8; MAX_PACKET_LEN];
+        server
+            .handle(&req[..n], RefTime::from_nanos(ns), &mut reply)
+            .map(|bytes| decode_reply(bytes).unwrap())
+    }
+
+    #[test]
+    fn describes_reads_and_writes() {
+        let mut server = VirtualDaqServer::new(Recorder::default()).unwrap();
+        assert_eq!(
+            ask(&mut server, &Request::Describe { id: 1 }, 0),
+            Some(Reply::Description {
+                id: 1,
+                outputs: 2,
+                inputs: 1
+            })
+        );
+        let write = Request::WriteInputs {
+            id: 2,
+            ack: true,
+            inputs: vec![3.5],
+        };
+        assert_eq!(
+            ask(&mut server, &write, 1_000),
+            Some(Reply::Written { id: 2 })
+        );
+        assert_eq!(
+            ask(&mut server, &Request::ReadOutputs { id: 3 }, 2_000_000_000),
+            Some(Reply::Outputs {
+                id: 3,
+                plant_time_ns: 2_000_000_000,
+                values: vec![2.0, 3.5]
+            })
+        );
+        // An un-acknowledged write is applied silently.
+        let quiet = Request::WriteInputs {
+            id: 4,
+            ack: false,
+            inputs: vec![-1.0],
+        };
+        assert_eq!(ask(&mut server, &quiet, 2_000_000_001), None);
+        assert_eq!(server.plant().last_input, -1.0);
+        let c = server.counters();
+        assert_eq!((c.describes, c.reads, c.writes), (1, 1, 2));
+    }
+
+    #[test]
+    fn bad_writes_are_refused_and_change_nothing() {
+        let mut server = VirtualDaqServer::new(Recorder::default()).unwrap();
+        let two = Request::WriteInputs {
+            id: 5,
+            ack: true,
+            inputs: vec![1.0, 2.0],
+        };
+        assert_eq!(
+            ask(&mut server, &two, 0),
+            Some(Reply::Refused {
+                id: 5,
+                reason: Refusal::InputCount {
+                    expected: 1,
+                    got: 2
+                }
+            })
+        );
+        let nan = Request::WriteInputs {
+            id: 6,
+            ack: true,
+            inputs: vec![f64::NAN],
+        };
+        assert_eq!(
+            ask(&mut server, &nan, 0),
+            Some(Reply::Refused {
+                id: 6,
+                reason: Refusal::NonFiniteInput { index: 0 }
+            })
+        );
+        assert!(server.plant().writes.is_empty());
+        assert_eq!(server.counters().refused, 2);
+    }
+
+    #[test]
+    fn malformed_requests_are_counted_and_unanswered() {
+        let mut server = VirtualDaqServer::new(Recorder::default()).unwrap();
+        let mut reply = [0u8; MAX_PACKET_LEN];
+        let now = RefTime::from_nanos(0);
+        for bytes in [
+            &[][..],
+            &[0xDA],
+            &[0x00, 1, 1, 0],
+            &[0xDA, 1, 7],
+            &[0xDA, 1, 1, 0, 9],
+        ] {
+            assert!(server.handle(bytes, now, &mut reply).is_none());
+        }
+        assert!(server.handle(&[0xDA, 9, 1, 0], now, &mut reply).is_none());
+        let c = server.counters();
+        assert_eq!((c.malformed, c.unsupported_version, c.reads), (5, 1, 0));
+        // A reply buffer too small for the answer: dropped and counted, no panic.
+        let read = [0xDA, 1, 1, 0];
+        assert!(server.handle(&read, now, &mut reply[..4]).is_none());
+        assert_eq!(server.counters().reply_too_large, 1);
+    }
+
+    #[test]
+    fn time_never_goes_backwards_for_the_plant() {
+        let mut server = VirtualDaqServer::new(Recorder::default()).unwrap();
+        let write = |id| Request::WriteInputs {
+            id,
+            ack: false,
+            inputs: vec![0.0],
+        };
+        ask(&mut server, &write(1), 5_000);
+        ask(&mut server, &write(2), 4_000);
+        let times: Vec<i64> = server
+            .plant()
+            .writes
+            .iter()
+            .map(|(t, _)| t.as_nanos())
+            .collect();
+        assert_eq!(times, vec![5_000, 5_000]);
+    }
+
+    #[test]
+    fn plants_with_too_many_channels_are_refused() {
+        struct Wide;
+        impl DaqPlant for Wide {
+            fn output_count(&self) -> usize {
+                MAX_CHANNELS + 1
+            }
+            fn input_count(&self) -> usize {
+                1
+            }
+            fn read_outputs(&mut self, _: RefTime, _: &mut [f64]) {}
+            fn write_inputs(&mut self, _: RefTime, _: &[f64]) {}
+        }
+        assert!(matches!(
+            VirtualDaqServer::new(Wide),
+            Err(WireError::TooManyChannels { count: 65 })
+        ));
+    }
+}
