@@ -34,14 +34,16 @@
 //! 30 Hz. Measured by `tests/hydraulic_frequency_response.rs` (sine runs through this very
 //! simulator, 51 frequencies):
 //!
-//! | axis | max gain error | max phase error |
-//! |---|---|---|
-//! | X | 0.14 dB | 11.3° |
-//! | Y | 0.16 dB | 15.8° |
+//! | axis | max gain error | max phase error | (`integrating` ARX variant, for comparison) |
+//! |---|---|---|---|
+//! | X | 0.14 dB | 11.3° | 0.32 dB, 13.4° |
+//! | Y | 0.16 dB | 15.8° | 0.32 dB, 13.6° |
 //!
-//! The phase error is largest at 5 Hz and comes from the integrator: the identified model's
-//! slow pole (1.2 Hz) still leaves 14° less lag than an integrator at 5 Hz, which is also why
-//! the thesis's `integrating` ARX variant is 13.4° off the identified model there. Note that the
+//! (`cargo test -p plant-sim --test hydraulic_frequency_response -- --nocapture` prints them.)
+//! The phase error is largest at the band edges and comes mostly from the integrator: the
+//! identified model's slow pole (1.2 Hz) leaves ~14° less lag than an integrator at 5 Hz, which
+//! is also why the thesis's `integrating` ARX variant is 13.4° off the identified model there.
+//! A lower Y phase error (15.0°) costs 0.25 dB of gain error; the gain was preferred. Note that the
 //! identified model already contains the sensor's 80 Hz filter; a loop that filters this
 //! model's output again (the sensor node does) sees that filter's ~6 ms twice.
 
@@ -484,6 +486,32 @@ mod tests {
                 ..
             })
         ));
+    }
+
+    #[test]
+    fn pole_scale_speeds_up_the_valve_and_load() {
+        // Time for the X velocity to reach half its final value after a current step.
+        let half_time = |scale: f64| {
+            let u = Uncertainty {
+                gain_scale: 1.0,
+                pole_scale: scale,
+            };
+            let mut p = Hydraulic::from_config(&HydraulicConfig::default(), &u).unwrap();
+            let mut faults = Vec::new();
+            let target = 0.5 * HydraulicAxisParams::X.velocity_gain * 10.0;
+            (1..200)
+                .find(|_| {
+                    p.step(INTEGRATION_PERIOD, &[12.0, 0.0], &mut faults)
+                        .unwrap();
+                    p.state()[VELOCITY] >= target
+                })
+                .unwrap()
+        };
+        let (nominal, fast) = (half_time(1.0), half_time(2.0));
+        // The 6 ms transport delay does not scale; the dynamics after it halve.
+        let delay = 6;
+        let ratio = (fast - delay) as f64 / (nominal - delay) as f64;
+        assert!((ratio - 0.5).abs() < 0.15, "{nominal} ms vs {fast} ms");
     }
 
     #[test]
