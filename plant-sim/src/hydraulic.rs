@@ -47,7 +47,7 @@
 //! identified model already contains the sensor's 80 Hz filter; a loop that filters this
 //! model's output again (the sensor node does) sees that filter's ~6 ms twice.
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{DMatrix, Matrix4, Vector4};
 use ncs_protocol::time::TimeDelta;
 use serde::{Deserialize, Serialize};
 
@@ -180,13 +180,13 @@ const POSITION: usize = 3;
 /// One axis: the exact 1 ms transition, the delay line and the state.
 #[derive(Clone, Debug)]
 struct Axis {
-    ad: DMatrix<f64>,
-    bd: DVector<f64>,
+    ad: Matrix4<f64>,
+    bd: Vector4<f64>,
     dead_band_ma: f64,
     /// Latched effective currents, newest first; the valve sees the last entry.
     delay_line: Vec<f64>,
     /// `[spool, spool rate, velocity, position]`.
-    x: DVector<f64>,
+    x: Vector4<f64>,
     guard: StrokeGuard,
 }
 
@@ -209,11 +209,12 @@ impl Axis {
         ]);
         let b = DMatrix::from_row_slice(4, 1, &[0.0, w * w, 0.0, 0.0]);
         let (ad, bd) = zero_order_hold(&a, &b, INTEGRATION_PERIOD.as_secs_f64())?;
-        let mut x = DVector::zeros(4);
+        let mut x = Vector4::zeros();
         x[POSITION] = initial_mm;
+        // Both are column-major, so the iterators line up.
         Ok(Axis {
-            ad,
-            bd: bd.column(0).into_owned(),
+            ad: Matrix4::from_iterator(ad.iter().copied()),
+            bd: Vector4::from_iterator(bd.iter().copied()),
             dead_band_ma,
             delay_line: vec![0.0; p.transport_delay_ms as usize + 1],
             x,
@@ -229,7 +230,7 @@ impl Axis {
 
     fn update(&mut self, stroke_mm: f64) -> Option<StrokeEnd> {
         let valve_input = self.delay_line[self.delay_line.len() - 1];
-        self.x = &self.ad * &self.x + &self.bd * valve_input;
+        self.x = self.ad * self.x + self.bd * valve_input;
         let (clamped, contact) = self.guard.clamp(self.x[POSITION], stroke_mm);
         self.x[POSITION] = clamped;
         match self.guard.resting_at() {
@@ -367,6 +368,10 @@ impl Plant for Hydraulic {
 
     fn elapsed(&self) -> TimeDelta {
         self.clock.now()
+    }
+
+    fn sample_period(&self) -> Option<TimeDelta> {
+        Some(INTEGRATION_PERIOD)
     }
 }
 

@@ -138,6 +138,11 @@ pub trait Plant: fmt::Debug + Send {
 
     /// Time since the model was created.
     fn elapsed(&self) -> TimeDelta;
+
+    /// The model's own grid, if it has one: its outputs change only at multiples of this, so
+    /// a simulator gains nothing by stepping faster. `None` for models integrated exactly over
+    /// any step (continuous linear models).
+    fn sample_period(&self) -> Option<TimeDelta>;
 }
 
 /// Check an input vector against a model's input count and for finiteness.

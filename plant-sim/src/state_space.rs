@@ -430,6 +430,13 @@ impl Plant for LinearPlant {
     fn elapsed(&self) -> TimeDelta {
         self.elapsed
     }
+
+    fn sample_period(&self) -> Option<TimeDelta> {
+        match self.model.domain {
+            TimeDomain::Continuous => None,
+            TimeDomain::Discrete { period } => Some(period),
+        }
+    }
 }
 
 #[cfg(test)]

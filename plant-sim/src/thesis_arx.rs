@@ -396,6 +396,10 @@ impl Plant for ThesisArx {
     fn elapsed(&self) -> TimeDelta {
         self.clock.now()
     }
+
+    fn sample_period(&self) -> Option<TimeDelta> {
+        Some(ARX_PERIOD)
+    }
 }
 
 #[cfg(test)]
