@@ -448,6 +448,56 @@ pub fn step_matrices(model: &Carima, n: usize) -> Vec<DMatrix<f64>> {
     g
 }
 
+/// The Diophantine polynomials of (3.9) and (3.12) for step `j ≥ 1`: `E_j` (`j` coefficients),
+/// `F_j` (`na + 1`) and `H_j` (`nb` coefficients) with `I = E_j Ã + z⁻ʲ F_j` and
+/// `E_j B = G_j + z⁻ʲ H_j`, `E_j` multiplying from the left.
+///
+/// The controller never needs them (the recursions (3.14) and (3.18) give the same numbers);
+/// they are the textbook route and serve as an independent check of the free response.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Diophantine {
+    /// `E_j`, coefficients of `z⁰ … z^{−(j−1)}`.
+    pub e: Vec<DMatrix<f64>>,
+    /// `F_j`, coefficients of `z⁰ … z^{−na}`.
+    pub f: Vec<DMatrix<f64>>,
+    /// `H_j`, coefficients of `z⁰ … z^{−(nb−1)}`.
+    pub h: Vec<DMatrix<f64>>,
+}
+
+/// Solves the Diophantine equations for step `j ≥ 1` by the recursion of reference §5.2.
+pub fn diophantine(model: &Carima, j: usize) -> Diophantine {
+    let (p, m) = (model.outputs(), model.inputs());
+    let at = model.a_tilde();
+    let na1 = at.len();
+    let mut e = vec![DMatrix::identity(p, p)];
+    let mut f: Vec<DMatrix<f64>> = at.iter().map(|a| -a).collect();
+    for _ in 1..j.max(1) {
+        let f0 = f[0].clone();
+        e.push(f0.clone());
+        f = (0..na1)
+            .map(|i| {
+                let next = if i + 1 < na1 {
+                    f[i + 1].clone()
+                } else {
+                    DMatrix::zeros(p, p)
+                };
+                next - &f0 * &at[i]
+            })
+            .collect();
+    }
+    // E_j B, a polynomial of degree (j − 1) + nb; H_j is everything from z^{−j} on.
+    let b = model.b();
+    let len = e.len() + b.len() - 1;
+    let mut eb = vec![DMatrix::zeros(p, m); len];
+    for (i, ei) in e.iter().enumerate() {
+        for (l, bl) in b.iter().enumerate() {
+            eb[i + l] += ei * bl;
+        }
+    }
+    let h = eb.split_off(e.len().min(eb.len()));
+    Diophantine { e, f, h }
+}
+
 /// Turns the moves `ΔU` into the transmitted plan (reference §5.6): absolute inputs
 /// `u(k+j|k) = u(k−1) + Σ_{i≤j} Δu(k+i)` for `j = 0 … Hu−1`, each clipped to `±u_limit[i]`,
 /// plus a repeated last element: `(Hu+1)·m` values written to `out`.
@@ -905,6 +955,91 @@ mod tests {
             GpcError::BadWeights
         );
         assert!(Horizons::new(3, 2, 1).is_err());
+    }
+
+    #[test]
+    fn diophantine_vectors_and_identities() {
+        let model = Carima::manipulator_nominal();
+        let x = |d: &Diophantine, which: &str| -> Vec<f64> {
+            let v = match which {
+                "e" => &d.e,
+                "f" => &d.f,
+                _ => &d.h,
+            };
+            v.iter().map(|c| c[(0, 0)]).collect()
+        };
+        let yv = |d: &Diophantine| -> Vec<f64> { d.f.iter().map(|c| c[(1, 1)]).collect() };
+        let close_all = |got: Vec<f64>, want: &[f64], what: &str| {
+            assert_eq!(got.len(), want.len(), "{what}");
+            for (g, w) in got.iter().zip(want) {
+                assert_close(*g, *w, 1e-9, what);
+            }
+        };
+        let d1 = diophantine(&model, 1);
+        let d2 = diophantine(&model, 2);
+        let d3 = diophantine(&model, 3);
+        close_all(x(&d1, "f"), &[2.562, -2.1505, 0.5885], "F_1 X");
+        close_all(yv(&d1), &[2.66, -2.3396, 0.6796], "F_1 Y");
+        close_all(x(&d2, "f"), &[4.413344, -4.921081, 1.507737], "F_2 X");
+        close_all(yv(&d2), &[4.736, -5.543736, 1.807736], "F_2 Y");
+        close_all(
+            x(&d3, "f"),
+            &[6.385906328, -7.983159272, 2.597252944],
+            "F_3 X",
+        );
+        close_all(yv(&d3), &[7.054024, -9.2726096, 3.2185856], "F_3 Y");
+        close_all(x(&d3, "e"), &[1.0, 2.562, 4.413344], "E_3 X");
+        close_all(
+            x(&d1, "h"),
+            &[0.007691, 0.01608, 0.004824, -0.006505, -0.002786],
+            "H_1 X",
+        );
+        close_all(
+            x(&d2, "h"),
+            &[
+                0.035784342,
+                0.04602096,
+                0.005854088,
+                -0.01945181,
+                -0.007137732,
+            ],
+            "H_2 X",
+        );
+        // G3.2: the first j coefficients of E_j B are g_0 … g_{j−1}; G3.3: F_j y + H_j Δu = f_j.
+        let (y, u) = g2_histories();
+        let mut gpc = nominal_gpc();
+        let f = gpc.free_response(&y, &u, 19, 8).unwrap().to_vec();
+        let g = step_matrices(&model, 8);
+        for j in 1..=8usize {
+            let d = diophantine(&model, j);
+            let mut eb = vec![DMatrix::<f64>::zeros(2, 2); j];
+            for (i, ei) in d.e.iter().enumerate() {
+                for (l, bl) in model.b().iter().enumerate() {
+                    if i + l < j {
+                        eb[i + l] += ei * bl;
+                    }
+                }
+            }
+            for q in 0..j {
+                assert!((&eb[q] - &g[q]).abs().max() < 1e-15, "E_{j} B vs g_{q}");
+            }
+            let mut fj = [0.0; 2];
+            for (i, fi) in d.f.iter().enumerate() {
+                let yk = y.get(19 - i as i64);
+                for r in 0..2 {
+                    fj[r] += fi[(r, 0)] * yk[0] + fi[(r, 1)] * yk[1];
+                }
+            }
+            for (i, hi) in d.h.iter().enumerate() {
+                let t = 18 - i as i64;
+                let du = [u.get(t)[0] - u.get(t - 1)[0], u.get(t)[1] - u.get(t - 1)[1]];
+                for r in 0..2 {
+                    fj[r] += hi[(r, 0)] * du[0] + hi[(r, 1)] * du[1];
+                }
+            }
+            assert_close(fj[0], f[2 * (j - 1)], 1e-14, "Diophantine f_j X");
+            assert_close(fj[1], f[2 * (j - 1) + 1], 1e-14, "Diophantine f_j Y");
+        }
     }
 
     #[test]

@@ -1,4 +1,38 @@
-//! Models, estimators and control laws for networked control: ARX/CARIMA, GPC, RLS, trajectories.
+//! The control mathematics of the networked control system: the thesis's predictive networked
+//! controller (multivariable GPC with estimation of missing outputs, a delay-dependent horizon,
+//! delay-scheduled weights and online identification) and its baselines, as deterministic,
+//! sans-IO code.
+//!
+//! Nothing here reads a clock, a socket or a global RNG. Time is the sample index `k` (the
+//! common language of all nodes, DESIGN §1) plus integer-nanosecond delays; the node shells
+//! translate protocol messages into the calls below and the returned plans back into messages.
+//!
+//! | module | thesis / reference | what |
+//! |---|---|---|
+//! | [`carima`] | (3.1), §3 | CARIMA model, the manipulator model, simulator, step/impulse responses |
+//! | [`estimator`] | (3.2)–(3.7), §4 | minimum-effort estimator of missing outputs |
+//! | [`gpc`] | (3.8)–(3.18), §5 | free response, dynamic matrix, closed-form gains (cached by horizon) |
+//! | [`horizon`] | §3.1.4, §3.1.6, §6, §8 | `Hu = α + ⌈τ_ca/h⌉ + β`, EWMA, weight schedule |
+//! | [`rls`] | (3.19)–(3.22), §7 | normalized-gain RLS with forgetting, PRBS excitation |
+//! | [`reference`], [`deadband`] | (3.23)–(3.27), §11 | quintic/sine/square/step references, dead-band term |
+//! | [`pid`] | — | the PID baseline |
+//! | [`gpc_ncs`] | §9 | the `gpc-ncs` controller tick |
+//! | [`gpc_local`] | §13.5 | the naive remote GPC baseline (`gpc-local`) |
+//!
+//! Driving the `gpc-ncs` core (see [`gpc_ncs`] for the full contract):
+//!
+//! ```
+//! use ncs_control::gpc_ncs::{GpcNcs, GpcNcsConfig};
+//! let mut ctrl = GpcNcs::new(&GpcNcsConfig::default(), 10_000_000).unwrap();
+//! // Sensor packet for sample 0 (positions in mm), then the tick for k = 0.
+//! ctrl.on_sensor(0, &[0.0, 0.0]).unwrap();
+//! let plan = ctrl.tick(0).unwrap();
+//! assert_eq!((plan.first_step, plan.steps(), plan.m), (0, 5, 2)); // u(0) … u(4), in mA
+//! ```
+//!
+//! The reference's test vectors (E1, G1–G3, the Diophantine polynomials, RLS, Q1) are unit
+//! tests next to the code they check; the closed-loop regressions R0–R2 of reference §13.3 run
+//! in `tests/regression.rs` with the discrete timing model of reference §1.3.
 #![forbid(unsafe_code)]
 // The numeric kernels index several arrays with one loop variable, as the equations do
 // (`out[r] += B[(r, c)] * du[c]`); iterator chains would hide the correspondence.
