@@ -10,7 +10,6 @@ use crate::error::DecodeError;
 
 /// Packets accepted and dropped, by cause. One field per [`DecodeError`] variant.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
-#[serde(rename_all = "kebab-case")]
 pub struct DropCounters {
     /// Packets decoded and accepted.
     pub accepted: u64,
