@@ -74,7 +74,7 @@ impl DcMotorConfig {
         let mut plant = LinearPlant::new(self.model()?.with_uncertainty(u)?).with_signals(
             vec![Signal::new("voltage", "V")],
             vec![Signal::new("angle", "rad")],
-        );
+        )?;
         plant.set_state(&self.initial_state)?;
         Ok(plant)
     }

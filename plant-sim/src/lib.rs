@@ -14,6 +14,9 @@
 //! | `satellite` | the paper's two-body flexible satellite ([`SatelliteConfig`]) | torque → rad |
 //! | `state-space` | any `A, B, C, D`, continuous (exact ZOH) or discrete ([`LinearPlant`]) | — |
 //!
+//! The thesis's Ch. 4 four-state X-axis model is [`thesis_state_space::x_axis_model`] (a
+//! discrete `state-space` plant).
+//!
 //! [`SimulatedPlant`] adds the experiment's realism knobs from `[plant]` ([`PlantConfig`]):
 //! input disturbances (sines, the thesis's pulse trains), parameter uncertainty, sensor noise
 //! from a seeded ChaCha20 RNG, quantisation, and end-stop contacts recorded as [`Fault`]s. Each
@@ -52,6 +55,7 @@ pub mod satellite;
 pub mod simulated;
 pub mod state_space;
 pub mod thesis_arx;
+pub mod thesis_state_space;
 pub mod uncertainty;
 
 pub use config::{ModelConfig, PlantConfig};

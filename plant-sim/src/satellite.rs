@@ -93,7 +93,7 @@ impl SatelliteConfig {
         let mut plant = LinearPlant::new(self.model()?.with_uncertainty(u)?).with_signals(
             vec![Signal::new("torque", "")],
             vec![Signal::new("theta-2", "rad")],
-        );
+        )?;
         plant.set_state(&self.initial_state)?;
         Ok(plant)
     }

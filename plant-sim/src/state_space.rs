@@ -317,15 +317,28 @@ impl LinearPlant {
         plant
     }
 
-    /// Replace the signal descriptions (names, units, input saturation).
-    pub fn with_signals(mut self, inputs: Vec<Signal>, outputs: Vec<Signal>) -> Self {
-        if inputs.len() == self.inputs.len() {
-            self.inputs = inputs;
+    /// Replace the signal descriptions (names, units, input saturation); one per input and
+    /// one per output.
+    pub fn with_signals(
+        mut self,
+        inputs: Vec<Signal>,
+        outputs: Vec<Signal>,
+    ) -> Result<Self, ModelError> {
+        for (what, got, expected) in [
+            ("input signals", inputs.len(), self.inputs.len()),
+            ("output signals", outputs.len(), self.output_signals.len()),
+        ] {
+            if got != expected {
+                return Err(ModelError::LengthMismatch {
+                    what,
+                    got,
+                    expected,
+                });
+            }
         }
-        if outputs.len() == self.output_signals.len() {
-            self.output_signals = outputs;
-        }
-        self
+        self.inputs = inputs;
+        self.output_signals = outputs;
+        Ok(self)
     }
 
     /// Set the state (e.g. an initial condition).
