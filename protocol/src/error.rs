@@ -9,8 +9,9 @@ use crate::wire::MessageKind;
 
 /// Why a byte buffer was refused by the decoder.
 ///
-/// The variants are listed in the order the decoder checks them: a packet is refused for the
-/// first reason that applies.
+/// The variants are listed in the order the decoder checks them (body truncation is found
+/// with the other body errors, at the end): a packet is refused for the first reason that
+/// applies. `docs/protocol.md` §6 gives the order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 #[non_exhaustive]
 pub enum DecodeError {

@@ -5,6 +5,11 @@
 //! has no `Ord`: compare with [`SeqNum::is_after`] or [`SeqNum::distance_from`], which read the
 //! difference modulo 2^32 as a signed number (RFC 1982 §3.2 with SERIAL_BITS = 32). Two numbers
 //! exactly 2^31 apart are, as the RFC says, undefined; we call neither after the other.
+//!
+//! ```compile_fail
+//! use ncs_protocol::SeqNum;
+//! let _ = SeqNum(1) < SeqNum(2); // no Ord: use is_after
+//! ```
 
 use core::fmt;
 

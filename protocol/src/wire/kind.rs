@@ -42,10 +42,28 @@ impl MessageKind {
         self as u8
     }
 
+    /// A short kebab-case name, for logs and counters.
+    pub const fn name(self) -> &'static str {
+        match self {
+            MessageKind::SensorSample => "sensor-sample",
+            MessageKind::ControlSequence => "control-sequence",
+            MessageKind::ActuatorReport => "actuator-report",
+            MessageKind::ClockRequest => "clock-request",
+            MessageKind::ClockReply => "clock-reply",
+            MessageKind::RunControl => "run-control",
+        }
+    }
+
     /// Clock messages are exchanged before (and in order to) agree on reference time, so their
     /// header timestamps cannot be held to a freshness bound.
     pub const fn is_clock(self) -> bool {
         matches!(self, MessageKind::ClockRequest | MessageKind::ClockReply)
+    }
+}
+
+impl core::fmt::Display for MessageKind {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.name())
     }
 }
 
@@ -77,6 +95,15 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn names_are_distinct() {
+        let mut names: Vec<_> = MessageKind::ALL.iter().map(|k| k.to_string()).collect();
+        names.sort();
+        names.dedup();
+        assert_eq!(names.len(), MessageKind::ALL.len());
+        assert_eq!(MessageKind::ClockReply.name(), "clock-reply");
     }
 
     #[test]
