@@ -539,7 +539,8 @@ pub struct GpcConfig {
     /// Input limit in normalised units, one per input (or one for all): `|u| ≤ u-limit`.
     #[serde(default = "default_u_limit")]
     pub u_limit: Vec<f64>,
-    /// Number of gain matrices kept (by horizon and weights).
+    /// Number of gain matrices kept (by horizon and weights). When it holds every horizon
+    /// `α + β … hu-max`, all of them are built at start-up.
     #[serde(default = "default_gain_cache")]
     pub gain_cache: usize,
 }
@@ -566,7 +567,9 @@ fn default_u_limit() -> Vec<f64> {
     vec![1.0]
 }
 fn default_gain_cache() -> usize {
-    8
+    // Room for every horizon up to the default hu-max (Hu = α + β … 20: 17 entries), so the
+    // controller can build them all at start-up and never rebuild on a horizon change.
+    24
 }
 
 impl Default for GpcConfig {

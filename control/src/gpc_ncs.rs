@@ -397,6 +397,18 @@ impl GpcNcs {
             hu_max: g.hu_max,
         };
         gpc.gain(rule.horizons(0), &base_weights)?;
+        // Prewarm every horizon the delay can select when the cache holds them all: a horizon
+        // change is then a lookup from the first tick on (until a model change clears it).
+        let horizons = g.hu_max.saturating_sub(g.alpha + g.beta) + 1;
+        if g.gain_cache >= horizons {
+            // A failure here (an ill-conditioned long horizon) is not fatal: the tick that
+            // needs that horizon counts a solver failure and sends nothing.
+            for tau in 1..horizons {
+                if gpc.gain(rule.horizons(tau), &base_weights).is_err() {
+                    break;
+                }
+            }
+        }
         let rls = if config.rls.enabled {
             Some(Rls::new(&model, &config.rls)?)
         } else {
@@ -988,6 +1000,8 @@ mod tests {
     #[test]
     fn horizon_follows_the_newest_reported_delay() {
         let mut c = controller(&GpcNcsConfig::default());
+        // Every horizon Hu = 4 … 20 is built at start-up.
+        assert_eq!(c.counters().gain_rebuilds, 17);
         let mut k = 0u64;
         let mut step = |c: &mut GpcNcs, tau: Option<i64>| {
             c.on_sensor(k, &[0.0, 0.0]).unwrap();
@@ -1013,6 +1027,17 @@ mod tests {
         }
         // Both horizons were cached: switching back and forth costs no rebuild.
         assert_eq!(c.counters().gain_rebuilds, before);
+        assert_eq!(before, 17);
+        // With a small cache the first use of a horizon rebuilds once, later uses hit.
+        let mut config = GpcNcsConfig::default();
+        config.gpc.gain_cache = 4;
+        let mut c = controller(&config);
+        assert_eq!(c.counters().gain_rebuilds, 1);
+        for _ in 0..3 {
+            step(&mut c, Some(20 * 1_000_000));
+            step(&mut c, Some(30 * 1_000_000));
+        }
+        assert_eq!(c.counters().gain_rebuilds, 3);
     }
 
     #[test]
