@@ -1,0 +1,2 @@
+//! The controller node.
+#![forbid(unsafe_code)]
