@@ -82,6 +82,8 @@ pub struct SimulatedPlant {
     measurement: Measurement,
     rng: ChaCha20Rng,
     last_commanded: Vec<f64>,
+    /// The command held by [`SimulatedPlant::advance_to`].
+    held: Vec<f64>,
     measured: Vec<f64>,
     counters: PlantCounters,
 }
@@ -111,6 +113,7 @@ impl SimulatedPlant {
         }
         let mut plant = SimulatedPlant {
             last_commanded: vec![0.0; model.n_inputs()],
+            held: vec![0.0; model.n_inputs()],
             measured: vec![0.0; model.n_outputs()],
             model,
             disturbances,
@@ -176,6 +179,27 @@ impl SimulatedPlant {
             measured_outputs: self.measured.clone(),
             faults,
         })
+    }
+
+    /// Hold `commanded` from now on for [`SimulatedPlant::advance_to`] (a DAQ write). Refused
+    /// (and counted) if the count is wrong or a value is not finite.
+    pub fn write_inputs(&mut self, commanded: &[f64]) -> Result<(), StepError> {
+        crate::plant::check_inputs(self.model.n_inputs(), TimeDelta::ZERO, commanded)
+            .inspect_err(|_| self.counters.rejected_steps += 1)?;
+        self.held.copy_from_slice(commanded);
+        Ok(())
+    }
+
+    /// Advance to time `t` (since the plant started) with the inputs of the last
+    /// [`SimulatedPlant::write_inputs`] held: what a DAQ read or write at `t` does first.
+    /// `None` when `t` is not after the plant's time (nothing to do).
+    pub fn advance_to(&mut self, t: TimeDelta) -> Result<Option<GroundTruth>, StepError> {
+        let now = self.model.elapsed();
+        if t <= now {
+            return Ok(None);
+        }
+        let held = self.held.clone();
+        self.step(t - now, &held).map(Some)
     }
 
     /// The latest measured outputs (what a DAQ read returns).
@@ -330,6 +354,30 @@ mod tests {
         assert!(plant.step(ms, &[1.0]).is_err());
         assert_eq!(plant.counters().rejected_steps, 1);
         assert_eq!(plant.elapsed(), TimeDelta::from_millis(2));
+    }
+
+    #[test]
+    fn advance_to_holds_the_last_write_like_a_daq() {
+        let config = arx_config(ArxVariant::Integrating);
+        let mut by_daq = SimulatedPlant::new(&config, 3).unwrap();
+        let mut stepped = SimulatedPlant::new(&config, 3).unwrap();
+        let ms = TimeDelta::from_millis;
+        // Writes at 0 and 37 ms, reads at odd times; against plain 1 ms steps.
+        by_daq.write_inputs(&[6.0, -2.0]).unwrap();
+        assert_eq!(by_daq.advance_to(ms(0)).unwrap(), None);
+        by_daq.advance_to(ms(13)).unwrap();
+        by_daq.advance_to(ms(37)).unwrap();
+        by_daq.write_inputs(&[-4.0, 1.0]).unwrap();
+        let last = by_daq.advance_to(ms(90)).unwrap().unwrap();
+        assert_eq!((last.start, last.end), (ms(37), ms(90)));
+        for k in 0..90 {
+            let u = if k < 37 { [6.0, -2.0] } else { [-4.0, 1.0] };
+            stepped.step(ms(1), &u).unwrap();
+        }
+        assert_eq!(by_daq.true_outputs(), stepped.true_outputs());
+        assert!(by_daq.write_inputs(&[f64::NAN, 0.0]).is_err());
+        assert!(by_daq.write_inputs(&[0.0]).is_err());
+        assert_eq!(by_daq.counters().rejected_steps, 2);
     }
 
     #[test]
