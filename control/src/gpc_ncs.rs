@@ -626,13 +626,13 @@ impl GpcNcs {
         if self.newest_measured <= k {
             return self.newest_measured;
         }
-        (0..=k)
+        ((k - self.y.capacity() as i64).max(0)..=k)
             .rev()
             .find(|&t| self.y.state(t) == SlotState::Measured)
             .unwrap_or(-1)
     }
 
-    fn run_rls(&mut self, k_new: i64) {
+    fn run_rls(&mut self, k: i64, k_new: i64) {
         let Some(rls) = self.rls.as_mut() else { return };
         let oldest = k_new - self.y.capacity() as i64 + 8;
         let mut updated = false;
@@ -657,7 +657,7 @@ impl GpcNcs {
                 _ => self.counters.rls_rejected += 1,
             }
         }
-        self.excitation.observe(k_new, rls);
+        self.excitation.observe(k, rls);
     }
 
     /// Runs the controller at tick `k` and returns the plan `u(k … k+Hu)` in physical units, or
@@ -682,12 +682,11 @@ impl GpcNcs {
             }
         }
         self.last_tick = Some(k_i);
-        let n = self.plan(k_i);
-        if n.is_none() {
+        let Some(n) = self.plan(k_i) else {
+            // Nothing is sent: the actuator keeps executing the plans it has.
             self.set_expected_input(k_i);
             return None;
-        }
-        let n = n.unwrap_or(0);
+        };
         Some(Plan {
             computed_at: k,
             first_step: k,
@@ -700,7 +699,7 @@ impl GpcNcs {
     fn plan(&mut self, k: i64) -> Option<usize> {
         let (p, m) = (self.p, self.m);
         let k_new = self.newest_measured_upto(k);
-        self.run_rls(k_new);
+        self.run_rls(k, k_new);
         let tau_sc = match self
             .estimator
             .fill(self.gpc.model(), &mut self.y, &self.u, k_new, k)
@@ -728,7 +727,8 @@ impl GpcNcs {
         } else {
             self.base_weights.q[0]
         };
-        let exciting = !self.excitation.is_done();
+        // Excitation needs the identifier; switching RLS off at run time ends it.
+        let exciting = self.rls.is_some() && !self.excitation.is_done();
         self.info = TickInfo {
             k,
             k_new,
