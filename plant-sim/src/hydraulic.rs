@@ -18,6 +18,9 @@
 //! * The static-friction dead-band is a dead zone on the current: below `I_db` the piston does
 //!   not move, above it moves as if driven by `|i| − I_db`. This is exactly what the thesis's
 //!   compensation `Δu = I_f sgn(r − y)` with `I_f = 2.0 mA` cancels.
+//! * The thesis saw more current needed to move in +y than in −y (its Ch. 4 initial-condition
+//!   runs) without giving a number; `positive-gain-ratio` (default 1, symmetric) scales the
+//!   flow gain for positive currents, as the unequal head and rod areas of a cylinder do.
 //! * The transport delay stands for the amplifier, the pilot stage and the sensor chain whose
 //!   latency the identified dead time of two samples includes.
 //! * At an end stop the position is clamped, an outward velocity is zeroed, and a
@@ -77,6 +80,8 @@ pub struct HydraulicAxisParams {
     pub transport_delay_ms: u32,
     /// Half-width of the static-friction dead zone on the current, mA.
     pub dead_band_ma: f64,
+    /// Flow gain for positive currents relative to negative ones (1 = symmetric).
+    pub positive_gain_ratio: f64,
 }
 
 impl HydraulicAxisParams {
@@ -88,6 +93,7 @@ impl HydraulicAxisParams {
         load_time_constant_ms: 10.14,
         transport_delay_ms: 6,
         dead_band_ma: 2.0,
+        positive_gain_ratio: 1.0,
     };
 
     /// Y axis defaults, calibrated against the identified Y model.
@@ -98,6 +104,7 @@ impl HydraulicAxisParams {
         load_time_constant_ms: 3.46,
         transport_delay_ms: 8,
         dead_band_ma: 2.0,
+        positive_gain_ratio: 1.0,
     };
 }
 
@@ -118,6 +125,8 @@ pub struct HydraulicAxisConfig {
     pub transport_delay_ms: Option<u32>,
     /// See [`HydraulicAxisParams::dead_band_ma`].
     pub dead_band_ma: Option<f64>,
+    /// See [`HydraulicAxisParams::positive_gain_ratio`].
+    pub positive_gain_ratio: Option<f64>,
 }
 
 impl HydraulicAxisConfig {
@@ -136,6 +145,9 @@ impl HydraulicAxisConfig {
                 .transport_delay_ms
                 .unwrap_or(defaults.transport_delay_ms),
             dead_band_ma: self.dead_band_ma.unwrap_or(defaults.dead_band_ma),
+            positive_gain_ratio: self
+                .positive_gain_ratio
+                .unwrap_or(defaults.positive_gain_ratio),
         }
     }
 }
@@ -183,6 +195,7 @@ struct Axis {
     ad: Matrix4<f64>,
     bd: Vector4<f64>,
     dead_band_ma: f64,
+    positive_gain_ratio: f64,
     /// Latched effective currents, newest first; the valve sees the last entry.
     delay_line: Vec<f64>,
     /// `[spool, spool rate, velocity, position]`.
@@ -200,6 +213,7 @@ impl Axis {
         let zeta = positive("valve-damping", p.valve_damping)?;
         let tau = positive("load-time-constant-ms", p.load_time_constant_ms)? * 1e-3 / u.pole_scale;
         let dead_band_ma = non_negative("dead-band-ma", p.dead_band_ma)?;
+        let positive_gain_ratio = positive("positive-gain-ratio", p.positive_gain_ratio)?;
         #[rustfmt::skip]
         let a = DMatrix::from_row_slice(4, 4, &[
             0.0,      1.0,              0.0,        0.0,
@@ -216,6 +230,7 @@ impl Axis {
             ad: Matrix4::from_iterator(ad.iter().copied()),
             bd: Vector4::from_iterator(bd.iter().copied()),
             dead_band_ma,
+            positive_gain_ratio,
             delay_line: vec![0.0; p.transport_delay_ms as usize + 1],
             x,
             guard: StrokeGuard::default(),
@@ -223,7 +238,10 @@ impl Axis {
     }
 
     fn latch(&mut self, current_ma: f64) {
-        let effective = current_ma.signum() * (current_ma.abs() - self.dead_band_ma).max(0.0);
+        let mut effective = current_ma.signum() * (current_ma.abs() - self.dead_band_ma).max(0.0);
+        if effective > 0.0 {
+            effective *= self.positive_gain_ratio;
+        }
         self.delay_line.rotate_right(1);
         self.delay_line[0] = effective;
     }
@@ -517,6 +535,24 @@ mod tests {
         let delay = 6;
         let ratio = (fast - delay) as f64 / (nominal - delay) as f64;
         assert!((ratio - 0.5).abs() < 0.15, "{nominal} ms vs {fast} ms");
+    }
+
+    #[test]
+    fn positive_gain_ratio_makes_extension_slower() {
+        let config = HydraulicConfig {
+            x: HydraulicAxisConfig {
+                positive_gain_ratio: Some(0.8),
+                ..HydraulicAxisConfig::default()
+            },
+            ..HydraulicConfig::default()
+        };
+        let mut out = plant(config.clone());
+        let mut back = plant(config);
+        let mut faults = Vec::new();
+        run(&mut out, [12.0, 0.0], 500, &mut faults);
+        run(&mut back, [-12.0, 0.0], 500, &mut faults);
+        let ratio = out.state()[VELOCITY] / -back.state()[VELOCITY];
+        assert!((ratio - 0.8).abs() < 1e-9, "{ratio}");
     }
 
     #[test]
