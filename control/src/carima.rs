@@ -477,6 +477,43 @@ mod tests {
     }
 
     #[test]
+    fn poles_and_zeros_match_reference_3_3() {
+        let m = Carima::manipulator_nominal();
+        // Poles: roots of z² + a1 z + a2.
+        for (axis, want) in [(0, [0.927496, 0.634504]), (1, [0.926437, 0.733563])] {
+            let (a1, a2) = (m.a()[0][(axis, axis)], m.a()[1][(axis, axis)]);
+            let disc = (a1 * a1 - 4.0 * a2).sqrt();
+            assert!(
+                close((-a1 + disc) / 2.0, want[0], 1e-6)
+                    && close((-a1 - disc) / 2.0, want[1], 1e-6)
+            );
+        }
+        // Zeros of b0 + b1 z⁻¹ + … + b4 z⁻⁴ (= B1 … B5): residual of b0 z⁴ + … + b4 at each.
+        let eval = |b: &[f64], re: f64, im: f64| {
+            let (mut pr, mut pi) = (0.0, 0.0);
+            for c in b {
+                (pr, pi) = (pr * re - pi * im + c, pr * im + pi * re);
+            }
+            (pr * pr + pi * pi).sqrt()
+        };
+        let bx: Vec<f64> = (1..6).map(|q| m.b()[q][(0, 0)]).collect();
+        let by: Vec<f64> = (1..6).map(|q| m.b()[q][(1, 1)]).collect();
+        for (re, im) in [
+            (-1.12614, 0.08313),
+            (-1.12614, -0.08313),
+            (0.61984, 0.0),
+            (-0.45833, 0.0),
+        ] {
+            assert!(eval(&bx, re, im) < 1e-6, "X zero {re}+{im}j");
+        }
+        for z in [-1.69013, -1.03274, 0.78556, -0.35498] {
+            assert!(eval(&by, z, 0.0) < 1e-6, "Y zero {z}");
+        }
+        // Non-minimum phase: zeros outside the unit circle on both axes.
+        assert!(eval(&bx, -1.12614, 0.08313) < 1e-6 && eval(&by, -1.69013, 0.0) < 1e-6);
+    }
+
+    #[test]
     fn dc_gain_matches_reference() {
         let m = Carima::manipulator_nominal();
         let g = m.step_response(3000);

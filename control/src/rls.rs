@@ -551,6 +551,89 @@ mod tests {
         }
     }
 
+    /// Regressor φ(t) of the 32-parameter layout from the histories.
+    fn phi32(y: &IndexedRing, u: &IndexedRing, t: i64) -> Vec<f64> {
+        let mut phi = Vec::with_capacity(16);
+        for l in 1..=2 {
+            phi.extend(y.get(t - l).iter().map(|v| -v));
+        }
+        for j in 0..=5 {
+            phi.extend_from_slice(u.get(t - 1 - j));
+        }
+        phi
+    }
+
+    #[test]
+    fn classical_p_form_gives_the_same_estimates() {
+        // K = PΨ(λΛ + ΨᵀPΨ)⁻¹; θ ← θ + Kη; P ← (P − KΨᵀP)/λ; P(0) = (1−λ)S(0)⁻¹ (reference §7.3).
+        let (y, u) = prbs_data(40);
+        let mut rls = thesis_rls();
+        let lambda = 0.99;
+        let big_lambda = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![lambda, 1.0]));
+        let mut p = DMatrix::<f64>::identity(32, 32) * ((1.0 - lambda) / 1e-6);
+        let mut theta = nalgebra::DVector::<f64>::zeros(32);
+        for t in 0..30 {
+            rls.update_from_history(&y, &u, t).unwrap();
+            let phi = nalgebra::DVector::from_vec(phi32(&y, &u, t));
+            let psi = phi.kronecker(&DMatrix::<f64>::identity(2, 2));
+            let eta = nalgebra::DVector::from_column_slice(y.get(t)) - psi.transpose() * &theta;
+            let inner = &big_lambda * lambda + psi.transpose() * &p * &psi;
+            let k = &p * &psi * inner.try_inverse().unwrap();
+            theta += &k * eta;
+            p = (&p - &k * psi.transpose() * &p) / lambda;
+        }
+        let err = rls
+            .theta()
+            .iter()
+            .zip(theta.iter())
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(err < 1e-13, "S-form vs P-form: {err}");
+    }
+
+    #[test]
+    fn efficient_kronecker_form_matches_when_started_from_r0_kron_lambda_inv() {
+        // R ← R + (1−λ)(φφᵀ − R); Θ ← Θ + (1−λ) η (R⁻¹φ)ᵀ, with R(0) = 1e−6·I₁₆.
+        let (y, u) = prbs_data(40);
+        let lambda = 0.99;
+        let lambda_inv =
+            DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![1.0 / lambda, 1.0]));
+        let r0 = DMatrix::<f64>::identity(16, 16) * 1e-6;
+        let mut matched = thesis_rls();
+        matched.set_information(r0.kronecker(&lambda_inv));
+        let mut plain = thesis_rls();
+        let mut r = r0.clone();
+        let mut big_theta = DMatrix::<f64>::zeros(2, 16);
+        for t in 0..30 {
+            matched.update_from_history(&y, &u, t).unwrap();
+            plain.update_from_history(&y, &u, t).unwrap();
+            let phi = nalgebra::DVector::from_vec(phi32(&y, &u, t));
+            let eta = nalgebra::DVector::from_column_slice(y.get(t)) - &big_theta * &phi;
+            r += (&phi * phi.transpose() - &r) * (1.0 - lambda);
+            let rphi = r.clone().cholesky().unwrap().solve(&phi);
+            big_theta += eta * rphi.transpose() * (1.0 - lambda);
+        }
+        // vec(Θ) in the θ layout: θ[2c + r] = Θ[r, c].
+        let efficient: Vec<f64> = (0..32).map(|i| big_theta[(i % 2, i / 2)]).collect();
+        let diff = |a: &[f64]| {
+            a.iter()
+                .zip(&efficient)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0, f64::max)
+        };
+        assert!(
+            diff(matched.theta()) < 1e-12,
+            "matched start: {}",
+            diff(matched.theta())
+        );
+        // From S(0) = s0·I the Λ transient remains: about 3e−5 after 30 updates.
+        let transient = diff(plain.theta());
+        assert!(
+            transient > 1e-6 && transient < 1e-4,
+            "Λ transient {transient}"
+        );
+    }
+
     #[test]
     fn rls_converges_after_3000_updates_on_prbs() {
         let (y, u) = prbs_data(3001);
