@@ -29,8 +29,9 @@ mod tests {
 
     #[test]
     fn second_init_is_a_no_op() {
-        // Whichever test runs first installs it; after that it must report `false`, not panic.
-        let _ = init("warn");
+        // The first call installs it (at "error", to keep other tests' expected warnings out of
+        // the test output); after that it must report `false`, not panic.
+        let _ = init("error");
         assert!(!init("debug"));
     }
 }
