@@ -473,6 +473,11 @@ impl<M: Clone, S: Timescale> Impairment<M, S> {
 
     /// Run the internal events (timed switches, link entries, cross traffic) up to `t`.
     fn sync(&mut self, t: i64) {
+        if self.delay_line.is_empty() && self.step_fifo.is_empty() {
+            // Nothing inside can feel the profiles in between: jump to the last boundary,
+            // so a long idle period (or a virtual-time jump) costs one switch, not thousands.
+            self.scheduler.fast_forward(t);
+        }
         loop {
             match self.scheduler.next_switch_time() {
                 Some(switch) if switch <= t => {
@@ -505,8 +510,9 @@ impl<M: Clone, S: Timescale> Impairment<M, S> {
                         Err(cause) => self.drop_packet(&packet, cause),
                     }
                 }
-                (None, Some(_)) => self.cross_arrival(),
-                (None, None) => break,
+                // Cross traffic matters only to packets entering the link, so it is simulated
+                // up to the next such entry and no further: an idle relay costs nothing.
+                (None, _) => break,
             }
         }
     }

@@ -117,6 +117,24 @@ impl Scheduler {
         }
     }
 
+    /// Skip periodic boundaries before `t` except the last one (which the caller then applies).
+    pub(crate) fn fast_forward(&mut self, t: i64) {
+        if let Scheduler::Every {
+            origin,
+            period_ns,
+            repeat: true,
+            done,
+            ..
+        } = self
+            && t > *origin
+        {
+            let boundaries = ((t - *origin) / *period_ns) as u64;
+            if boundaries > *done + 1 {
+                *done = boundaries - 1;
+            }
+        }
+    }
+
     /// Consume the timed switch at `next_switch_time()`; returns the profile to switch to.
     pub(crate) fn take_switch(&mut self) -> Option<usize> {
         match self {
