@@ -225,7 +225,7 @@ fn cross_traffic_makes_larger_packets_drop_more() {
         "[link]\nrate = \"1mbit\"\nlimit-bytes = 2000\ncross-traffic = { rate = \"950kbit\", packet-size = 200 }\n",
     );
     let mut e = Impairment::<u64>::new(p, 11).unwrap();
-    let size = |i: u64| if i % 2 == 0 { 34 } else { 270 };
+    let size = |i: u64| if i.is_multiple_of(2) { 34 } else { 270 };
     let n = 20_000;
     let out = run_engine(&mut e, n, ms(10.0), size);
     let mut got = [0u64; 2];
