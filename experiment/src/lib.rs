@@ -10,9 +10,9 @@
 //!   expected; semantic problems are collected by [`Experiment::check`] so that all of them are
 //!   reported at once; binaries exit with [`EXIT_CONFIG`] (78) before starting anything.
 //!
-//! Sections so far: `[run]`, `[nodes]`, `[clock]`, `[sensor]`, `[actuator]`. Component sections
+//! Sections so far: `[run]`, `[nodes]`, `[clock]`, `[plant]`, `[sensor]`, `[actuator]`. Component sections
 //! are the components' own config types (so the schema and the core agree by construction); the
-//! plant, controller and network sections arrive with their components.
+//! controller and network sections arrive with their components.
 //!
 //! ```
 //! let exp = ncs_experiment::Experiment::from_toml_str(
@@ -53,6 +53,10 @@ pub struct Experiment {
     /// `[clock]`.
     #[serde(default)]
     pub clock: ClockSection,
+    /// `[plant]`: the simulated plant behind the virtual DAQ (plant-sim). Default: the thesis's
+    /// identified manipulator model.
+    #[serde(default = "sections::default_plant")]
+    pub plant: plant_sim::PlantConfig,
     /// `[sensor]`: sampling, filtering and the velocity estimate (sensor-node).
     #[serde(default)]
     pub sensor: sensor_node::SensorConfig,
@@ -90,6 +94,7 @@ impl Experiment {
         self.run.check(&mut problems);
         self.nodes.check(&mut problems);
         self.clock.check(&mut problems);
+        sections::check_plant(self, &mut problems);
         sections::check_sensor(self, &mut problems);
         sections::check_actuator(self, &mut problems);
         problems

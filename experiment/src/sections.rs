@@ -8,6 +8,24 @@ use crate::Experiment;
 use crate::error::Problem;
 use crate::units;
 
+/// The plant when the file has no `[plant]`: the thesis's identified two-axis manipulator.
+pub(crate) fn default_plant() -> plant_sim::PlantConfig {
+    plant_sim::PlantConfig {
+        model: plant_sim::ModelConfig::ThesisArx(plant_sim::ThesisArxConfig::default()),
+        uncertainty: Default::default(),
+        measurement: Default::default(),
+        disturbances: Vec::new(),
+    }
+}
+
+/// A plant section is valid when the plant can be built from it: the model constructors do
+/// the checking (dimensions, finiteness, discretisation), so there is one set of rules.
+pub(crate) fn check_plant(exp: &Experiment, problems: &mut Vec<Problem>) {
+    if let Err(e) = plant_sim::SimulatedPlant::new(&exp.plant, exp.run.seed) {
+        problems.push(Problem::new("plant", "a plant that can be built", e));
+    }
+}
+
 pub(crate) fn check_sensor(exp: &Experiment, problems: &mut Vec<Problem>) {
     use sensor_node::config::ConfigError;
     match exp.sensor.check() {
