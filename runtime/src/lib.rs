@@ -43,16 +43,16 @@
 #![deny(unsafe_op_in_unsafe_fn)]
 #![warn(clippy::undocumented_unsafe_blocks)]
 
-/// Reads `CLOCK_MONOTONIC` (and `CLOCK_REALTIME` for timestamp conversion) with `clock_gettime`.
+// unsafe: `clock_gettime` on `CLOCK_MONOTONIC` and `CLOCK_REALTIME`.
 #[allow(unsafe_code)]
 pub mod clock;
 pub mod logging;
-/// Calls `sched_setscheduler`, `mlockall` and `sched_setaffinity`.
+// unsafe: `sched_setscheduler`, `mlockall`, `sched_setaffinity`.
 #[allow(unsafe_code)]
 pub mod process;
-/// Calls `recvmsg` and walks its control messages for `SCM_TIMESTAMPNS`.
+// unsafe: `setsockopt(SO_TIMESTAMPNS)`, `recvmsg` and its `SCM_TIMESTAMPNS` control message.
 #[allow(unsafe_code)]
 pub mod socket;
-/// Sleeps with `clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)`.
+// unsafe: `clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)`, `prctl(PR_SET_TIMERSLACK)`.
 #[allow(unsafe_code)]
 pub mod ticker;

@@ -95,6 +95,16 @@ impl SharedMapping {
 pub struct MappingHandle(Arc<SharedMapping>);
 
 impl MappingHandle {
+    /// A handle holding `mapping`, before any ticker exists: the daemon's time base, which
+    /// the clocksync task updates and tickers follow ([`Ticker::with_mapping_handle`]).
+    pub fn new(mapping: ClockMapping) -> Result<Self, TickerError> {
+        validate_mapping(&mapping)?;
+        Ok(MappingHandle(Arc::new(SharedMapping {
+            version: AtomicU64::new(0),
+            mapping: Mutex::new(mapping),
+        })))
+    }
+
     /// Replaces the mapping; the ticker uses it from the next tick it plans. Refused (and the
     /// old one kept) if invalid.
     pub fn set(&self, mapping: ClockMapping) -> Result<(), TickerError> {
@@ -125,6 +135,15 @@ impl Ticker {
     /// A ticker with the given schedule, mapping reference time to this node's clock with
     /// `mapping` (use [`ClockMapping::IDENTITY`] on the reference node).
     pub fn new(config: TickerConfig, mapping: ClockMapping) -> Result<Self, TickerError> {
+        Self::with_mapping_handle(config, MappingHandle::new(mapping)?)
+    }
+
+    /// A ticker that follows the mapping in `handle`: every update made through it (or any
+    /// clone of it) is used from the next tick planned.
+    pub fn with_mapping_handle(
+        config: TickerConfig,
+        handle: MappingHandle,
+    ) -> Result<Self, TickerError> {
         if config.spin < TimeDelta::ZERO || config.spin >= config.period {
             if config.period <= TimeDelta::ZERO {
                 return Err(TickerError::NonPositivePeriod(config.period));
@@ -134,15 +153,17 @@ impl Ticker {
                 period: config.period,
             });
         }
+        let MappingHandle(shared) = handle;
+        // Read the version before the mapping: an update racing with this constructor is then
+        // picked up again at the first wait rather than lost.
+        let seen_version = shared.version.load(Ordering::Acquire);
+        let mapping = *shared.lock();
         let schedule = Schedule::new(config.epoch, config.period, config.overrun_policy, mapping)?;
         Ok(Ticker {
             schedule,
             spin: config.spin,
-            shared: Arc::new(SharedMapping {
-                version: AtomicU64::new(0),
-                mapping: Mutex::new(mapping),
-            }),
-            seen_version: 0,
+            shared,
+            seen_version,
             slack_set_for: None,
         })
     }
@@ -301,6 +322,28 @@ mod tests {
         })
         .join()
         .unwrap();
+    }
+
+    #[test]
+    fn a_handle_made_first_drives_the_ticker() {
+        let handle = MappingHandle::new(ClockMapping::IDENTITY).unwrap();
+        let now = RefTime::from_nanos(now_local().as_nanos());
+        let config = TickerConfig::new(now, TimeDelta::from_millis(1));
+        let mut ticker = Ticker::with_mapping_handle(config, handle.clone()).unwrap();
+        let shifted = ClockMapping {
+            anchor_ref: RefTime::from_nanos(-2_000_000),
+            ..ClockMapping::IDENTITY
+        };
+        handle.set(shifted).unwrap();
+        let tick = ticker.wait();
+        assert_eq!(ticker.schedule().mapping(), &shifted);
+        assert_eq!(tick.deadline_local, shifted.to_local(tick.deadline_ref));
+        assert_eq!(ticker.mapping_handle().get(), shifted);
+        let bad = ClockMapping {
+            rate_error: f64::INFINITY,
+            ..ClockMapping::IDENTITY
+        };
+        assert!(MappingHandle::new(bad).is_err());
     }
 
     #[test]
