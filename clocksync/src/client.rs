@@ -44,7 +44,7 @@
 //! 10 ms apart it was overtaken, so its round trip is long and the gate would reject it anyway,
 //! and accepting out-of-order replies would let a replayed old reply in.
 
-use std::collections::VecDeque;
+use std::collections::{BTreeMap, VecDeque};
 use std::net::SocketAddr;
 
 use ncs_protocol::time::{LocalTime, RefTime, TimeDelta};
@@ -285,23 +285,37 @@ pub enum ClientAction {
     },
 }
 
+/// What became of a request that is no longer in flight.
 #[derive(Debug, Clone, Copy, PartialEq)]
-enum Fate {
-    InFlight { deadline: LocalTime },
+enum Resolved {
     Answered,
     TimedOut,
 }
 
-/// How many requests are remembered (to tell duplicates and late replies from unknown ones).
-const TRACKED_IDS: usize = 1024;
+/// A request waiting for its reply.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct InFlight {
+    t1: LocalTime,
+    deadline: LocalTime,
+}
+
+/// How many resolved requests are remembered (to tell duplicates and late replies from
+/// unknown ones).
+const TRACKED_REQUESTS: usize = 1024;
 
 /// The client core.
 #[derive(Debug)]
 pub struct Client {
     config: ClientConfig,
     server: SocketAddr,
-    /// The recent requests by `t1`, oldest first (`t1` strictly increasing).
-    fates: VecDeque<(LocalTime, Fate)>,
+    /// Requests in flight, oldest first. `t1` strictly increases and the timeout is constant,
+    /// so deadlines increase too: expiry and the next deadline look only at the front. The
+    /// work done between the shell's clock read and its send must not grow with history (it
+    /// would bias `t1` by a growing amount: an apparent drift).
+    in_flight: VecDeque<InFlight>,
+    /// Resolved requests by `t1`, bounded to [`TRACKED_REQUESTS`].
+    resolved: BTreeMap<LocalTime, Resolved>,
+    last_t1: Option<LocalTime>,
     newest_answered: Option<LocalTime>,
     samples: VecDeque<Sample>,
     /// Requests still to send in this burst (`None`: unlimited, continuous mode).
@@ -344,7 +358,9 @@ impl Client {
             clock: BlendedClock::new(config.blend.clone()),
             config,
             server,
-            fates: VecDeque::new(),
+            in_flight: VecDeque::new(),
+            resolved: BTreeMap::new(),
+            last_t1: None,
             newest_answered: None,
             samples: VecDeque::new(),
             burst_remaining,
@@ -368,21 +384,23 @@ impl Client {
         if self.finished {
             return None;
         }
-        let deadlines = self.fates.iter().filter_map(|(_, f)| match f {
-            Fate::InFlight { deadline } => Some(*deadline),
-            _ => None,
-        });
+        let deadline = self.in_flight.front().map(|r| r.deadline);
         let give_up = match (self.silent_since, self.outage_reported) {
             (Some(since), false) => {
                 Some(since + TimeDelta::from_nanos(self.config.give_up_after_ns))
             }
             _ => None,
         };
-        [self.next_send, self.next_burst, self.next_refit, give_up]
-            .into_iter()
-            .flatten()
-            .chain(deadlines)
-            .min()
+        [
+            self.next_send,
+            self.next_burst,
+            self.next_refit,
+            give_up,
+            deadline,
+        ]
+        .into_iter()
+        .flatten()
+        .min()
     }
 
     /// Advance to `now`: expire requests, send due ones, finish bursts, refit.
@@ -488,21 +506,20 @@ impl Client {
             });
         }
         let t1 = reply.client_send;
-        let Ok(index) = self.fates.binary_search_by_key(&t1, |(t, _)| *t) else {
-            return Err(ReplyError::NoMatchingRequest(t1));
+        let Ok(index) = self.in_flight.binary_search_by_key(&t1, |r| r.t1) else {
+            return Err(match self.resolved.get(&t1) {
+                Some(Resolved::Answered) => ReplyError::Duplicate(t1),
+                Some(Resolved::TimedOut) => ReplyError::Late(t1),
+                None => ReplyError::NoMatchingRequest(t1),
+            });
         };
-        let fate = &mut self.fates[index].1;
-        let deadline = match *fate {
-            Fate::Answered => return Err(ReplyError::Duplicate(t1)),
-            Fate::TimedOut => return Err(ReplyError::Late(t1)),
-            Fate::InFlight { deadline } => deadline,
-        };
+        let deadline = self.in_flight[index].deadline;
+        self.in_flight.remove(index);
         if received > deadline {
-            *fate = Fate::TimedOut;
-            self.counters.timeouts += 1;
+            self.resolve(t1, Resolved::TimedOut);
             return Err(ReplyError::Late(t1));
         }
-        *fate = Fate::Answered;
+        self.resolve(t1, Resolved::Answered);
         if let Some(newest) = self.newest_answered
             && t1 < newest
         {
@@ -524,22 +541,16 @@ impl Client {
         let interval = TimeDelta::from_nanos(self.config.interval_ns);
         // `t1` identifies the request: keep it strictly increasing even if the shell calls
         // twice with the same `now` (a 1 ns nudge, far below anything measured).
-        let t1 = match self.fates.back() {
-            Some((last, _)) if *last >= now => *last + TimeDelta::from_nanos(1),
+        let t1 = match self.last_t1 {
+            Some(last) if last >= now => last + TimeDelta::from_nanos(1),
             _ => now,
         };
+        self.last_t1 = Some(t1);
         let request = TimeRequest { client_send: t1 };
-        self.fates.push_back((
+        self.in_flight.push_back(InFlight {
             t1,
-            Fate::InFlight {
-                deadline: t1 + TimeDelta::from_nanos(self.config.reply_timeout_ns),
-            },
-        ));
-        while self.fates.len() > TRACKED_IDS {
-            if let Some((_, Fate::InFlight { .. })) = self.fates.pop_front() {
-                self.counters.timeouts += 1;
-            }
-        }
+            deadline: t1 + TimeDelta::from_nanos(self.config.reply_timeout_ns),
+        });
         self.counters.requests_sent += 1;
         self.silent_since.get_or_insert(now);
         self.actions.push_back(ClientAction::Send(request));
@@ -563,13 +574,22 @@ impl Client {
     }
 
     fn expire(&mut self, now: LocalTime) {
-        for (_, fate) in &mut self.fates {
-            if let Fate::InFlight { deadline } = *fate
-                && deadline <= now
-            {
-                *fate = Fate::TimedOut;
-                self.counters.timeouts += 1;
-            }
+        while let Some(oldest) = self.in_flight.front().copied()
+            && oldest.deadline <= now
+        {
+            self.in_flight.pop_front();
+            self.resolve(oldest.t1, Resolved::TimedOut);
+        }
+    }
+
+    /// Remember what became of a request (bounded), counting timeouts.
+    fn resolve(&mut self, t1: LocalTime, how: Resolved) {
+        if how == Resolved::TimedOut {
+            self.counters.timeouts += 1;
+        }
+        self.resolved.insert(t1, how);
+        while self.resolved.len() > TRACKED_REQUESTS {
+            self.resolved.pop_first();
         }
     }
 
@@ -595,11 +615,7 @@ impl Client {
 
     fn check_burst_complete(&mut self, now: LocalTime) {
         let all_sent = self.burst_remaining == Some(0);
-        let in_flight = self
-            .fates
-            .iter()
-            .any(|(_, f)| matches!(f, Fate::InFlight { .. }));
-        if all_sent && !in_flight && !self.finished {
+        if all_sent && self.in_flight.is_empty() && !self.finished {
             self.end_burst(now, true);
         }
     }
@@ -626,11 +642,8 @@ impl Client {
         self.next_send = None;
         // Mark the burst as over so that it is not ended twice.
         self.burst_remaining = None;
-        for (_, fate) in &mut self.fates {
-            if let Fate::InFlight { .. } = fate {
-                *fate = Fate::TimedOut;
-                self.counters.timeouts += 1;
-            }
+        while let Some(abandoned) = self.in_flight.pop_front() {
+            self.resolve(abandoned.t1, Resolved::TimedOut);
         }
         match self.config.schedule {
             Schedule::Once => self.finished = true,
@@ -960,6 +973,39 @@ mod tests {
             [500, 1_000, 10_000_500, 10_001_000, 20_000_500, 20_001_000]
         );
         assert_eq!(client.counters().replies_accepted, 6);
+    }
+
+    #[test]
+    fn history_is_bounded_and_old_replies_become_unknown() {
+        let config = ClientConfig {
+            samples: 2000,
+            interval_ns: 1_000,
+            reply_timeout_ns: 100_000_000,
+            ..once(2000)
+        };
+        let mut client = Client::new(config, server(), t(0)).unwrap();
+        let mut replies = Vec::new();
+        for i in 0..1500 {
+            client.handle_timeout(t(i * 1_000));
+            for r in drain_sends(&mut client) {
+                let (reply, at) = reply_to(&r);
+                client.handle_reply(at, server(), &reply).unwrap();
+                replies.push((reply, at));
+            }
+        }
+        assert_eq!(client.counters().replies_accepted, 1500);
+        assert!(client.resolved.len() <= TRACKED_REQUESTS);
+        // The newest are remembered (duplicate), the oldest are forgotten (no match).
+        let (newest, at) = replies[1499];
+        assert_eq!(
+            client.handle_reply(at, server(), &newest),
+            Err(ReplyError::Duplicate(newest.client_send))
+        );
+        let (oldest, at) = replies[0];
+        assert_eq!(
+            client.handle_reply(at, server(), &oldest),
+            Err(ReplyError::NoMatchingRequest(oldest.client_send))
+        );
     }
 
     #[test]
