@@ -35,7 +35,8 @@ use crate::estimator::{Estimator, EstimatorConfig};
 use crate::gpc::{Gpc, GpcConfig, GpcError, Horizons, Weights, per_channel, plan_from_moves};
 use crate::horizon::{DelayEwma, HorizonRule, ScheduledWeight, WeightScheduleConfig, delay_steps};
 use crate::plan::{Plan, PlanStore};
-use crate::reference::{Reference, ReferenceConfig, ReferenceError};
+pub use crate::reference::ReferenceList;
+use crate::reference::{Reference, ReferenceError};
 use crate::ring::{IndexedRing, SlotState};
 use crate::rls::{Excitation, Rls, RlsConfig, RlsError};
 
@@ -116,41 +117,6 @@ pub struct GpcNcsConfig {
     /// History depth in samples (at least `tau-max + hu-max + 8`).
     #[serde(default)]
     pub history_len: Option<usize>,
-}
-
-/// One reference for all outputs, or one per output.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(untagged)]
-pub enum ReferenceList {
-    /// The same reference on every output.
-    All(ReferenceConfig),
-    /// One per output.
-    PerOutput(Vec<ReferenceConfig>),
-}
-
-impl Default for ReferenceList {
-    fn default() -> Self {
-        Self::All(ReferenceConfig::default())
-    }
-}
-
-impl ReferenceList {
-    /// Builds `p` references.
-    pub fn build(&self, p: usize) -> Result<Vec<Reference>, ReferenceError> {
-        match self {
-            Self::All(one) => {
-                let r = one.build()?;
-                Ok(vec![r; p])
-            }
-            Self::PerOutput(list) if list.len() == p => {
-                list.iter().map(ReferenceConfig::build).collect()
-            }
-            Self::PerOutput(list) => Err(ReferenceError::Count {
-                got: list.len(),
-                want: p,
-            }),
-        }
-    }
 }
 
 /// Why a controller configuration is unusable.
@@ -842,7 +808,7 @@ impl GpcNcs {
 mod tests {
     use super::*;
     use crate::carima::Simulator;
-    use crate::reference::QuinticPath;
+    use crate::reference::{QuinticPath, ReferenceConfig};
 
     const H: i64 = 10_000_000;
 

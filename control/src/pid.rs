@@ -11,6 +11,10 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::gpc_ncs::SampleError;
+use crate::plan::Plan;
+use crate::reference::{Reference, ReferenceError, ReferenceList};
+
 /// Anti-wind-up method.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields, tag = "kind")]
@@ -159,6 +163,126 @@ impl Pid {
     }
 }
 
+/// The `pid` strategy's settings: one PID per output/input pair, in physical units (error in
+/// the output's unit, output in the input's unit).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct PidControllerConfig {
+    /// One PID for every channel, or one per channel.
+    pub pid: Vec<PidConfig>,
+    /// References: one for all outputs, or one per output.
+    #[serde(default)]
+    pub reference: ReferenceList,
+    /// Number of channels (outputs = inputs).
+    #[serde(default = "default_channels")]
+    pub channels: usize,
+}
+
+fn default_channels() -> usize {
+    2
+}
+
+/// Why a `pid` controller could not be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum PidControllerError {
+    /// A PID's parameters.
+    #[error("pid: {0}")]
+    Pid(#[from] PidError),
+    /// The references.
+    #[error("reference: {0}")]
+    Reference(#[from] ReferenceError),
+    /// `pid` lists neither one nor `channels` entries, or `channels` is 0.
+    #[error("pid has {got} entries for {want} channels")]
+    Channels {
+        /// Entries given.
+        got: usize,
+        /// Channels.
+        want: usize,
+    },
+}
+
+/// The remote PID baseline as a controller core: the newest sample (by index) is the
+/// measurement, one PID per channel, only `u(k)` is sent.
+#[derive(Debug)]
+pub struct PidController {
+    pids: Vec<Pid>,
+    references: Vec<Reference>,
+    newest_index: i64,
+    newest: Vec<f64>,
+    last_tick: Option<i64>,
+    out: Vec<f64>,
+}
+
+impl PidController {
+    /// A controller with period `h` seconds.
+    pub fn new(config: &PidControllerConfig, h: f64) -> Result<Self, PidControllerError> {
+        let n = config.channels;
+        let list: Vec<PidConfig> = match config.pid.len() {
+            1 if n > 0 => vec![config.pid[0].clone(); n],
+            len if len == n && n > 0 => config.pid.clone(),
+            len => return Err(PidControllerError::Channels { got: len, want: n }),
+        };
+        let pids = list
+            .into_iter()
+            .map(|c| Pid::new(c, h))
+            .collect::<Result<Vec<_>, _>>()?;
+        let references = config.reference.build(n)?;
+        Ok(Self {
+            pids,
+            references,
+            newest_index: -1,
+            newest: vec![0.0; n],
+            last_tick: None,
+            out: vec![0.0; n],
+        })
+    }
+
+    /// A sensor sample; only the newest by index is kept.
+    pub fn on_sensor(&mut self, k_sample: u64, outputs: &[f64]) -> Result<(), SampleError> {
+        if outputs.len() != self.newest.len() {
+            return Err(SampleError::Width {
+                got: outputs.len(),
+                want: self.newest.len(),
+            });
+        }
+        if outputs.iter().any(|v| !v.is_finite()) {
+            return Err(SampleError::NonFinite);
+        }
+        let k = i64::try_from(k_sample).map_err(|_| SampleError::Future(k_sample))?;
+        if self.last_tick.is_some_and(|last| k > last + 1) {
+            return Err(SampleError::Future(k_sample));
+        }
+        if k <= self.newest_index {
+            return Err(SampleError::Stale(k_sample));
+        }
+        self.newest_index = k;
+        self.newest.copy_from_slice(outputs);
+        Ok(())
+    }
+
+    /// `u(k)` from the newest measurement (a one-step plan), `None` if `k` did not advance.
+    pub fn tick(&mut self, k: u64) -> Option<Plan<'_>> {
+        let k_i = i64::try_from(k).ok()?;
+        if self.last_tick.is_some_and(|last| k_i <= last) {
+            return None;
+        }
+        self.last_tick = Some(k_i);
+        for (i, pid) in self.pids.iter_mut().enumerate() {
+            self.out[i] = pid.update(self.references[i].value(k_i), self.newest[i]);
+        }
+        if self.out.iter().any(|v| !v.is_finite()) {
+            return None;
+        }
+        Some(Plan {
+            computed_at: k,
+            first_step: k,
+            m: self.out.len(),
+            inputs: &self.out,
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -245,5 +369,34 @@ mod tests {
             .is_err()
         );
         assert_eq!(pid.update(f64::NAN, 0.0), 0.0);
+    }
+
+    #[test]
+    fn remote_pid_core_tracks_a_step_and_drops_bad_samples() {
+        let text = "channels = 1\nreference = { kind = \"step\", at = 10, after = 0.5 }\n[[pid]]\nkp = 2.0\nki = 20.0\n";
+        let config: PidControllerConfig = toml::from_str(text).unwrap();
+        let mut ctrl = PidController::new(&config, 0.01).unwrap();
+        let mut y = 0.0;
+        for k in 0..1500u64 {
+            ctrl.on_sensor(k, &[y]).unwrap();
+            let u = ctrl.tick(k).unwrap().inputs[0];
+            y = 0.95 * y + 0.05 * u;
+        }
+        assert!((y - 0.5).abs() < 1e-6);
+        assert_eq!(ctrl.on_sensor(3, &[0.0]), Err(SampleError::Stale(3)));
+        assert_eq!(
+            ctrl.on_sensor(1500, &[f64::NAN]),
+            Err(SampleError::NonFinite)
+        );
+        assert_eq!(ctrl.on_sensor(3000, &[0.0]), Err(SampleError::Future(3000)));
+        assert!(ctrl.tick(1499).is_none());
+        let bad = PidControllerConfig {
+            pid: vec![cfg(AntiWindup::None); 3],
+            ..config
+        };
+        assert!(matches!(
+            PidController::new(&bad, 0.01),
+            Err(PidControllerError::Channels { got: 3, want: 1 })
+        ));
     }
 }

@@ -494,6 +494,41 @@ impl ReferenceConfig {
     }
 }
 
+/// One reference for all outputs, or one per output.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum ReferenceList {
+    /// The same reference on every output.
+    All(ReferenceConfig),
+    /// One per output.
+    PerOutput(Vec<ReferenceConfig>),
+}
+
+impl Default for ReferenceList {
+    fn default() -> Self {
+        Self::All(ReferenceConfig::default())
+    }
+}
+
+impl ReferenceList {
+    /// Builds `p` references.
+    pub fn build(&self, p: usize) -> Result<Vec<Reference>, ReferenceError> {
+        match self {
+            Self::All(one) => {
+                let r = one.build()?;
+                Ok(vec![r; p])
+            }
+            Self::PerOutput(list) if list.len() == p => {
+                list.iter().map(ReferenceConfig::build).collect()
+            }
+            Self::PerOutput(list) => Err(ReferenceError::Count {
+                got: list.len(),
+                want: p,
+            }),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
