@@ -11,7 +11,10 @@
 //! * [`plan_buffer`]: the per-slot newest-wins buffer (order-independent by construction);
 //! * [`actuator`]: the core that ticks, measures `tau_ca` and reports;
 //! * [`command`]: lifecycle commands and states (Start/Stop/Hold/EmergencyStop/Resume);
-//! * [`plan`], [`config`]: the received plan and the `[actuator]` section.
+//! * [`plan`], [`config`]: the received plan and the `[actuator]` section;
+//! * [`daemon`]: the real-time shell around the core (receive thread, ticker, DAQ, reports,
+//!   traces), taking plain config values; the `actuator-node` binary in the `ncs` package only
+//!   loads the experiment file and calls it.
 //!
 //! Driving the core (the shell owns the clock, the sockets and the DAQ):
 //!
@@ -46,6 +49,7 @@
 pub mod actuator;
 pub mod command;
 pub mod config;
+pub mod daemon;
 pub mod plan;
 pub mod plan_buffer;
 

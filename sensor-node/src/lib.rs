@@ -11,7 +11,10 @@
 //! * [`sections`] runs a design as a cascade of second-order sections and multiplies it out to
 //!   direct form for comparison;
 //! * [`differentiator`] is the thesis's filtered differentiator for velocity;
-//! * [`sensor`] is the per-sample core; [`config`] is the `[sensor]` section.
+//! * [`sensor`] is the per-sample core; [`config`] is the `[sensor]` section;
+//! * [`daemon`] is the real-time shell around the core (socket, ticker, DAQ, traces), taking
+//!   plain config values; the `sensor-node` binary in the `ncs` package only loads the
+//!   experiment file and calls it.
 //!
 //! Driving the core:
 //!
@@ -38,6 +41,7 @@
 
 pub mod butterworth;
 pub mod config;
+pub mod daemon;
 pub mod differentiator;
 pub mod sections;
 pub mod sensor;

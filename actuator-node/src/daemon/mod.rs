@@ -1,0 +1,796 @@
+//! The actuator daemon: the shell that drives [`ActuatorCore`] in real time.
+//!
+//! Two threads:
+//!
+//! * the **receive thread** ([`receive`]) stamps each datagram on arrival (kernel timestamp,
+//!   mapped to reference time), decodes and authenticates it, and queues plans and run-control
+//!   commands for the tick thread; bad packets are dropped and counted there;
+//! * the **tick thread** (the caller of [`ActuatorDaemon::run`]) writes the safe input to the
+//!   DAQ at once, waits for `Start { epoch, period }`, then ticks every `h` at `epoch + k h` in
+//!   reference time: it hands the queued plans and commands to the core, calls
+//!   [`ActuatorCore::on_tick`], writes the chosen inputs to the [`Daq`], sends an
+//!   [`ActuatorReport`] to the controller and writes a trace row.
+//!
+//! `Stop` and `EmergencyStop` do not wait for a tick: the safe input the core returns in
+//! `apply_now` is written as soon as the tick thread sees the command (it looks between ticks
+//! too, every few milliseconds, so the delay is bounded by that poll, not by `h`). `Stop`
+//! and the end of the configured duration end the run; `EmergencyStop` latches the safe state
+//! until `Resume`.
+//!
+//! ## Time base
+//!
+//! As for the sensor: a [`MappingHandle`] from this node's clock to reference time. The
+//! actuator is the default reference node (`[clock] reference = "actuator"`), so it normally
+//! gets [`ClockMapping::IDENTITY`] ([`fixed_time_base`]); elsewhere the clocksync client keeps
+//! the handle updated and the ticker follows it from the next tick.
+//!
+//! ## Latencies measured
+//!
+//! * `tick-to-write`: from the tick's deadline to the return of the DAQ write (the shell's
+//!   actuation latency, wake-up lateness included);
+//! * `rx-to-core`: from a plan's arrival (kernel stamp) to its hand-over to the core;
+//! * `rx-to-write`: from the arrival of the plan whose slot was applied to the return of that
+//!   DAQ write. This includes the time the plan waited in the buffer for its step, which is
+//!   set by the schedule (a plan for step `k + 1` arriving mid-period waits about half a
+//!   period), so it is a property of the loop more than of this shell;
+//! * `immediate-write`: from the arrival of a Stop or EmergencyStop to the return of its
+//!   `apply_now` write.
+//!
+//! Files in the output directory: `actuator-trace.csv` ([`trace::TICK_HEADER`]),
+//! `actuator-events.csv` ([`trace::EVENT_HEADER`]) and `actuator-stats.json`
+//! ([`ActuatorStats`]).
+
+mod receive;
+pub mod trace;
+
+use std::collections::VecDeque;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, sync_channel};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use ncs_daq::{Daq, DaqError};
+use ncs_protocol::time::{ClockMapping, LocalTime, RefTime, TimeDelta};
+use ncs_protocol::{ActuatorReport, AppliedSource, Codec, CodecConfig, Key};
+use ncs_runtime::clock::now_local;
+use ncs_runtime::process::{RealtimeReport, RealtimeRequest, apply_realtime};
+use ncs_runtime::socket::{SocketError, UdpConfig, bind_udp};
+use ncs_runtime::ticker::{
+    LatenessHistogram, LatenessSummary, MappingHandle, Ticker, TickerConfig, TickerError,
+    TickerStats,
+};
+use serde::Serialize;
+
+pub use receive::ReceiveCounters;
+use receive::{Arrival, Event, POLL, receive_loop, since};
+
+use crate::actuator::{ActuatorCore, ActuatorCounters, InputSource, TickOutput};
+use crate::command::{ActuatorState, Command};
+use crate::config::{ActuatorConfig, ConfigError};
+
+/// Name of the tick trace in the output directory.
+pub const TRACE_FILE: &str = "actuator-trace.csv";
+/// Name of the command trace in the output directory.
+pub const EVENTS_FILE: &str = "actuator-events.csv";
+/// Name of the stats file in the output directory.
+pub const STATS_FILE: &str = "actuator-stats.json";
+
+/// When the run starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StartMode {
+    /// Wait for a `Start { epoch, period }` run-control packet (the normal case).
+    WaitForStart,
+    /// Start at this epoch without waiting (tests).
+    At(RefTime),
+}
+
+/// Everything the actuator daemon needs, as plain values (the binary builds it from the
+/// experiment file).
+#[derive(Debug, Clone)]
+pub struct ActuatorDaemonConfig {
+    /// `[actuator]`.
+    pub actuator: ActuatorConfig,
+    /// This node's id (sender of every packet).
+    pub node_id: u16,
+    /// The run id; plans of other runs are refused.
+    pub run_id: u32,
+    /// Pre-shared key; without it packets are neither tagged nor checked.
+    pub key: Option<Key>,
+    /// Address to listen on for plans and run control.
+    pub listen: SocketAddr,
+    /// Where to send the actuator reports.
+    pub controller: SocketAddr,
+    /// The run's control period h (`[run] period`); a `Start` with another period is refused.
+    pub period: TimeDelta,
+    /// End the run this long after the epoch (`None`: only on `Stop`).
+    pub duration: Option<TimeDelta>,
+    /// When to start.
+    pub start: StartMode,
+    /// Directory for the traces and the stats file (created if missing).
+    pub out_dir: PathBuf,
+    /// Real-time scheduling for the tick thread.
+    pub realtime: RealtimeRequest,
+    /// Busy-wait before each tick deadline (0: sleep only).
+    pub spin: TimeDelta,
+}
+
+/// Why the daemon could not run. Problems during the run (a failed DAQ write, a bad packet, a
+/// refused plan) are counted, not errors.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum DaemonError {
+    /// The `[actuator]` section is inconsistent.
+    #[error("invalid actuator configuration")]
+    Config(#[from] ConfigError),
+    /// The DAQ has another number of inputs than `[actuator] inputs`.
+    #[error("the DAQ has {daq} inputs, [actuator] inputs = {configured}")]
+    Channels {
+        /// What the DAQ reports.
+        daq: usize,
+        /// What the config says.
+        configured: usize,
+    },
+    /// The period is not positive.
+    #[error("the control period must be positive, got {0:?}")]
+    Period(TimeDelta),
+    /// The socket could not be set up.
+    #[error("could not open the actuator socket")]
+    Socket(#[from] SocketError),
+    /// The ticker refused its schedule or mapping.
+    #[error("could not start the ticker")]
+    Ticker(#[from] TickerError),
+    /// A file or thread could not be set up or written.
+    #[error("{what}")]
+    Io {
+        /// What was being done.
+        what: String,
+        /// Why it failed.
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+fn io_error(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> DaemonError {
+    let what = what.into();
+    move |source| DaemonError::Io { what, source }
+}
+
+/// A time base that never changes: the identity on the reference node, or a fixed mapping in
+/// tests. Non-reference nodes get theirs from the clocksync service instead.
+//
+// FIXME: `MappingHandle` has no public constructor yet; a handle is taken from a ticker that is
+// never run. Replace with `MappingHandle::new` once ncs-runtime has it.
+pub fn fixed_time_base(mapping: ClockMapping) -> Result<MappingHandle, TickerError> {
+    let config = TickerConfig::new(RefTime::from_nanos(0), TimeDelta::from_millis(1));
+    Ok(Ticker::new(config, mapping)?.mapping_handle())
+}
+
+/// How the run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RunEnd {
+    /// A `Stop` command.
+    Stop,
+    /// The configured duration elapsed.
+    Duration,
+    /// `Stop` arrived before `Start`, or the receive thread ended.
+    StoppedBeforeStart,
+}
+
+/// DAQ outcomes as the shell sees them.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct DaqCounters {
+    /// Writes that succeeded.
+    pub writes: u64,
+    /// Writes that timed out (the plant keeps the previous inputs).
+    pub write_timeouts: u64,
+    /// Writes that failed otherwise.
+    pub write_errors: u64,
+}
+
+/// Reports sent to the controller.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct SendCounters {
+    /// `ActuatorReport`s sent.
+    pub sent: u64,
+    /// Reports the codec refused to encode.
+    pub encode_errors: u64,
+    /// `send` failures.
+    pub send_errors: u64,
+}
+
+/// The final JSON stats of a run (`actuator-stats.json`).
+#[derive(Debug, Clone, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct ActuatorStats {
+    /// Node id.
+    pub node_id: u16,
+    /// Run id.
+    pub run_id: u32,
+    /// The epoch ticked from, if the run started.
+    pub epoch_ns: Option<i64>,
+    /// The control period.
+    pub period_ns: i64,
+    /// How the run ended.
+    pub ended_by: RunEnd,
+    /// The state at the end.
+    pub final_state: &'static str,
+    /// Ticks, overruns, skipped ticks and wake-up lateness.
+    pub ticker: TickerStats,
+    /// Duration of each DAQ write.
+    pub daq_write: LatenessSummary,
+    /// Tick deadline to DAQ write returned.
+    pub tick_to_write: LatenessSummary,
+    /// Plan arrival to hand-over to the core.
+    pub rx_to_core: LatenessSummary,
+    /// Arrival of the applied plan to its DAQ write (includes the wait for its step).
+    pub rx_to_write: LatenessSummary,
+    /// Arrival of Stop/EmergencyStop to the write of the safe input.
+    pub immediate_write: LatenessSummary,
+    /// DAQ outcomes.
+    pub daq: DaqCounters,
+    /// The core's counters.
+    pub core: ActuatorCounters,
+    /// Reports sent.
+    pub send: SendCounters,
+    /// Packets received.
+    pub receive: ReceiveCounters,
+    /// Start commands refused by the shell (another period).
+    pub starts_refused: u64,
+    /// What real-time scheduling the tick thread got.
+    pub realtime: RealtimeReport,
+}
+
+/// A bound actuator daemon, ready to run.
+#[derive(Debug)]
+pub struct ActuatorDaemon {
+    config: ActuatorDaemonConfig,
+    local_addr: SocketAddr,
+    sender: std::net::UdpSocket,
+    events: Receiver<Event>,
+    shutdown: Arc<AtomicBool>,
+    receiver: Option<JoinHandle<ReceiveCounters>>,
+    codec: Codec,
+    time_base: MappingHandle,
+}
+
+/// Plans accepted recently, by `computed_at`, with their arrival: to find the arrival of the
+/// plan whose slot a tick applies. A plan applies within the buffer's reach, so the last few
+/// hundred are plenty.
+#[derive(Debug, Default)]
+struct Arrivals(VecDeque<(u64, LocalTime)>);
+
+impl Arrivals {
+    const KEEP: usize = 256;
+
+    fn note(&mut self, computed_at: u64, at: LocalTime) {
+        if self.0.len() == Self::KEEP {
+            self.0.pop_front();
+        }
+        self.0.push_back((computed_at, at));
+    }
+
+    fn of(&self, computed_at: u64) -> Option<LocalTime> {
+        self.0
+            .iter()
+            .rev()
+            .find(|(c, _)| *c == computed_at)
+            .map(|(_, at)| *at)
+    }
+}
+
+/// The tick thread's mutable state besides the core.
+struct Run<'a, D> {
+    daq: &'a mut D,
+    core: ActuatorCore,
+    stats: ActuatorStats,
+    events_csv: trace::CsvFile,
+    arrivals: Arrivals,
+    newest_plan: Option<u64>,
+    plans_discarded: u64,
+    rx_to_core: LatenessHistogram,
+    immediate_write: LatenessHistogram,
+}
+
+impl ActuatorDaemon {
+    /// Checks the configuration, opens the socket and starts the receive thread. `time_base`
+    /// maps this node's clock to reference time for the whole run (see the module docs).
+    pub fn bind(
+        config: ActuatorDaemonConfig,
+        time_base: MappingHandle,
+    ) -> Result<Self, DaemonError> {
+        config.actuator.check()?;
+        if config.period <= TimeDelta::ZERO {
+            return Err(DaemonError::Period(config.period));
+        }
+        let mut udp = UdpConfig::new(config.listen);
+        udp.read_timeout = Some(POLL);
+        let endpoint = bind_udp(&udp)?;
+        let local_addr = endpoint
+            .local_addr()
+            .map_err(io_error("reading the bound address"))?;
+        let sender = endpoint
+            .try_clone_std()
+            .map_err(io_error("cloning the socket for sending"))?;
+        let mut codec_config = CodecConfig::new(config.node_id, config.run_id);
+        if let Some(key) = &config.key {
+            codec_config = codec_config.with_key(key.clone());
+        }
+        let (events_tx, events) = sync_channel(1024);
+        let shutdown = Arc::new(AtomicBool::new(false));
+        let receiver = {
+            let codec = Codec::new(codec_config.clone());
+            let shutdown = Arc::clone(&shutdown);
+            let time_base = time_base.clone();
+            std::thread::Builder::new()
+                .name("actuator-rx".into())
+                .spawn(move || receive_loop(endpoint, codec, time_base, events_tx, shutdown))
+                .map_err(io_error("starting the receive thread"))?
+        };
+        Ok(ActuatorDaemon {
+            config,
+            local_addr,
+            sender,
+            events,
+            shutdown,
+            receiver: Some(receiver),
+            codec: Codec::new(codec_config),
+            time_base,
+        })
+    }
+
+    /// The address the socket is bound to (with the port the kernel chose for port 0).
+    pub fn local_addr(&self) -> SocketAddr {
+        self.local_addr
+    }
+
+    /// Runs until `Stop` or the end of the duration, on the calling thread (which gets the
+    /// real-time settings), and writes the stats file. Returns the stats.
+    pub fn run<D: Daq>(mut self, mut daq: D) -> Result<ActuatorStats, DaemonError> {
+        let span = tracing::error_span!("actuator-node", run_id = self.config.run_id, listen = %self.local_addr);
+        let _entered = span.enter();
+        let result = self.run_inner(&mut daq);
+        self.shutdown.store(true, Ordering::Relaxed);
+        let mut stats = result?;
+        if let Some(receiver) = self.receiver.take() {
+            stats.receive = receiver.join().unwrap_or_default();
+        }
+        let path = self.config.out_dir.join(STATS_FILE);
+        let json = serde_json::to_vec_pretty(&stats).map_err(|e| DaemonError::Io {
+            what: "serialising the stats".into(),
+            source: e.into(),
+        })?;
+        std::fs::write(&path, json).map_err(io_error(format!("writing {}", path.display())))?;
+        tracing::info!(
+            ticks = stats.ticker.ticks,
+            fresh = stats.core.ticks_fresh,
+            "Actuator run ended"
+        );
+        Ok(stats)
+    }
+
+    fn run_inner<D: Daq>(&mut self, daq: &mut D) -> Result<ActuatorStats, DaemonError> {
+        let config = self.config.clone();
+        let core = ActuatorCore::new(config.actuator.clone(), config.run_id)?;
+        if daq.input_count() != config.actuator.inputs {
+            return Err(DaemonError::Channels {
+                daq: daq.input_count(),
+                configured: config.actuator.inputs,
+            });
+        }
+        std::fs::create_dir_all(&config.out_dir)
+            .map_err(io_error(format!("creating {}", config.out_dir.display())))?;
+        let trace_path = config.out_dir.join(TRACE_FILE);
+        let mut ticks_csv =
+            trace::CsvFile::create(&trace_path, trace::TICK_HEADER, config.actuator.inputs)
+                .map_err(io_error(format!("creating {}", trace_path.display())))?;
+        let events_path = config.out_dir.join(EVENTS_FILE);
+        let events_csv =
+            trace::CsvFile::create(&events_path, trace::EVENT_HEADER, config.actuator.inputs)
+                .map_err(io_error(format!("creating {}", events_path.display())))?;
+
+        let realtime = apply_realtime(&config.realtime);
+        tracing::info!(%realtime, "Real-time set-up");
+        let mut run = Run {
+            daq,
+            stats: ActuatorStats {
+                node_id: config.node_id,
+                run_id: config.run_id,
+                epoch_ns: None,
+                period_ns: config.period.as_nanos(),
+                ended_by: RunEnd::StoppedBeforeStart,
+                final_state: trace::state_name(core.state()),
+                ticker: TickerStats::default(),
+                daq_write: LatenessSummary::default(),
+                tick_to_write: LatenessSummary::default(),
+                rx_to_core: LatenessSummary::default(),
+                rx_to_write: LatenessSummary::default(),
+                immediate_write: LatenessSummary::default(),
+                daq: DaqCounters::default(),
+                core: core.counters(),
+                send: SendCounters::default(),
+                receive: ReceiveCounters::default(),
+                starts_refused: 0,
+                realtime,
+            },
+            core,
+            events_csv,
+            arrivals: Arrivals::default(),
+            newest_plan: None,
+            plans_discarded: 0,
+            rx_to_core: LatenessHistogram::new(),
+            immediate_write: LatenessHistogram::new(),
+        };
+
+        // The plant starts from the safe input, whatever it held before this process.
+        let safe = run.core.last_applied().to_vec();
+        run.write_daq(&safe);
+
+        let epoch = match config.start {
+            StartMode::At(epoch) => {
+                let start = Command::Start {
+                    epoch,
+                    period: config.period,
+                };
+                let now = self.time_base.get().to_ref(now_local());
+                if let Err(error) = run.core.on_command(start, now) {
+                    tracing::warn!(%error, "Configured start refused");
+                    None
+                } else {
+                    Some(epoch)
+                }
+            }
+            StartMode::WaitForStart => self.wait_for_start(&mut run)?,
+        };
+        let Some(epoch) = epoch else {
+            return run.finish(ticks_csv);
+        };
+        run.stats.epoch_ns = Some(epoch.as_nanos());
+        tracing::info!(epoch_ns = epoch.as_nanos(), "Starting");
+
+        let mut mapping = self.time_base.get();
+        let mut ticker = Ticker::new(
+            TickerConfig::new(epoch, config.period).with_spin(config.spin),
+            mapping,
+        )?;
+        let end_k = config
+            .duration
+            .map(|d| u64::try_from(d.as_nanos() / config.period.as_nanos()).unwrap_or(0));
+        let mut daq_write = LatenessHistogram::new();
+        let mut tick_to_write = LatenessHistogram::new();
+        let mut rx_to_write = LatenessHistogram::new();
+        let mut packet = [0u8; ncs_protocol::BUFFER_LEN];
+        run.stats.ended_by = RunEnd::Duration;
+
+        'ticks: loop {
+            let latest = self.time_base.get();
+            if latest != mapping && ticker.set_mapping(latest).is_ok() {
+                mapping = latest;
+            }
+            // Wait for the tick, but look at the queue every few milliseconds meanwhile, so
+            // that Stop and EmergencyStop act at once rather than at the next tick.
+            let deadline = ticker
+                .schedule()
+                .deadline_local(ticker.schedule().plan(now_local()).k);
+            while now_local() + IMMEDIATE_POLL < deadline {
+                match self.events.recv_timeout(Duration::from_nanos(
+                    (deadline - now_local() - IMMEDIATE_POLL).as_nanos().max(0) as u64,
+                )) {
+                    Ok(event) => {
+                        if run.on_event(event, &mapping)? {
+                            run.stats.ended_by = RunEnd::Stop;
+                            break 'ticks;
+                        }
+                    }
+                    Err(RecvTimeoutError::Timeout) => break,
+                    Err(RecvTimeoutError::Disconnected) => break,
+                }
+            }
+            let tick = ticker.wait();
+            if end_k.is_some_and(|end| tick.k >= end) {
+                break;
+            }
+            while let Ok(event) = self.events.try_recv() {
+                if run.on_event(event, &mapping)? {
+                    run.stats.ended_by = RunEnd::Stop;
+                    break 'ticks;
+                }
+            }
+            let now = mapping.to_ref(now_local());
+            let out = run.core.on_tick(tick.k, now);
+            let write_started = now_local();
+            let written = run.write_daq(&out.applied);
+            let write_done = now_local();
+            let (daq_write_ns, tick_to_write_ns, rx_to_write_ns) = if written {
+                daq_write.record(write_done - write_started);
+                tick_to_write.record(write_done - tick.deadline_local);
+                let rx = out
+                    .plan_computed_at
+                    .and_then(|c| run.arrivals.of(c))
+                    .map(|at| write_done - at);
+                if let Some(rx) = rx {
+                    rx_to_write.record(rx);
+                }
+                (
+                    Some((write_done - write_started).as_nanos()),
+                    Some((write_done - tick.deadline_local).as_nanos()),
+                    rx.map(TimeDelta::as_nanos),
+                )
+            } else {
+                (None, None, None)
+            };
+            self.send_report(&mut run, &out, &mapping, &mut packet);
+            ticks_csv
+                .tick(&trace::TickRow {
+                    k: out.k,
+                    deadline_ns: tick.deadline_ref.as_nanos(),
+                    lateness_ns: tick.lateness.as_nanos(),
+                    source: out.source,
+                    state: out.state,
+                    plan_computed_at: out.plan_computed_at,
+                    tau_ca_ns: out.tau_ca.map(TimeDelta::as_nanos),
+                    buffer_depth: out.buffer_depth,
+                    steps_covered: out.steps_covered,
+                    daq_write_ns,
+                    tick_to_write_ns,
+                    rx_to_write_ns,
+                    applied: &out.applied,
+                })
+                .map_err(io_error("writing the trace"))?;
+        }
+        if run.stats.ended_by == RunEnd::Duration {
+            // The run is over: take the plant to the safe input as a Stop would.
+            let now = mapping.to_ref(now_local());
+            let arrival = Arrival {
+                at_ref: now,
+                at_local: now_local(),
+            };
+            run.command(Command::Stop, arrival)?;
+        }
+        run.stats.ticker = ticker.stats();
+        run.stats.daq_write = daq_write.summary();
+        run.stats.tick_to_write = tick_to_write.summary();
+        run.stats.rx_to_write = rx_to_write.summary();
+        run.finish(ticks_csv)
+    }
+
+    /// Waits for a `Start` with our period, handing everything else to the core meanwhile;
+    /// `None` if `Stop` came first or the receive thread ended.
+    fn wait_for_start<D: Daq>(
+        &mut self,
+        run: &mut Run<'_, D>,
+    ) -> Result<Option<RefTime>, DaemonError> {
+        let mapping = self.time_base.get();
+        loop {
+            let event = match self.events.recv_timeout(POLL) {
+                Ok(event) => event,
+                Err(RecvTimeoutError::Timeout) => continue,
+                Err(RecvTimeoutError::Disconnected) => return Ok(None),
+            };
+            if let Event::Command {
+                command: Command::Start { epoch, period },
+                arrival,
+            } = event
+            {
+                if period != self.config.period {
+                    run.stats.starts_refused += 1;
+                    tracing::warn!(?period, expected = ?self.config.period, "Start with another period refused");
+                    continue;
+                }
+                if run.command(Command::Start { epoch, period }, arrival)? {
+                    return Ok(Some(epoch));
+                }
+                continue;
+            }
+            if let Event::Command {
+                command: Command::Stop,
+                arrival,
+            } = event
+            {
+                run.command(Command::Stop, arrival)?;
+                return Ok(None);
+            }
+            run.on_event(event, &mapping)?;
+        }
+    }
+
+    fn send_report<D>(
+        &mut self,
+        run: &mut Run<'_, D>,
+        out: &TickOutput,
+        mapping: &ClockMapping,
+        packet: &mut [u8],
+    ) {
+        let report = ActuatorReport {
+            step: out.k,
+            applied: out.applied.clone(),
+            source: applied_source(out.source),
+            newest_plan: run.newest_plan,
+            tau_ca: out.tau_ca,
+            buffer_depth: u32::try_from(out.buffer_depth).unwrap_or(u32::MAX),
+            counters: ncs_protocol::ActuatorCounters {
+                plans_received: out.counters.plans_accepted,
+                plans_discarded: run.plans_discarded,
+                slots_missed: out.counters.ticks - out.counters.ticks_fresh,
+            },
+        };
+        let now = mapping.to_ref(now_local());
+        match self.codec.encode(&report.into(), now, packet) {
+            Ok(bytes) => match self.sender.send_to(bytes, self.config.controller) {
+                Ok(_) => run.stats.send.sent += 1,
+                Err(error) => {
+                    run.stats.send.send_errors += 1;
+                    if worth_logging(run.stats.send.send_errors) {
+                        tracing::warn!(
+                            ?error,
+                            count = run.stats.send.send_errors,
+                            "Report send failed"
+                        );
+                    }
+                }
+            },
+            Err(error) => {
+                run.stats.send.encode_errors += 1;
+                tracing::warn!(%error, k = out.k, "Could not encode report");
+            }
+        }
+    }
+}
+
+/// How close to a tick deadline the tick thread stops looking at the queue and sleeps for
+/// the tick itself.
+const IMMEDIATE_POLL: TimeDelta = TimeDelta::from_millis(1);
+
+impl<D: Daq> Run<'_, D> {
+    /// Writes to the DAQ; `false` (counted, logged) on failure.
+    fn write_daq(&mut self, inputs: &[f64]) -> bool {
+        match self.daq.write(inputs) {
+            Ok(()) => {
+                self.stats.daq.writes += 1;
+                true
+            }
+            Err(error) => {
+                let count = if matches!(error, DaqError::Timeout { .. }) {
+                    self.stats.daq.write_timeouts += 1;
+                    self.stats.daq.write_timeouts
+                } else {
+                    self.stats.daq.write_errors += 1;
+                    self.stats.daq.write_errors
+                };
+                if worth_logging(count) {
+                    tracing::warn!(%error, count, "DAQ write failed; the plant keeps its inputs");
+                }
+                false
+            }
+        }
+    }
+
+    /// Hands one received event to the core; `true` when it ends the run (Stop).
+    fn on_event(&mut self, event: Event, _mapping: &ClockMapping) -> Result<bool, DaemonError> {
+        match event {
+            Event::Plan {
+                plan,
+                run_id,
+                sent_at,
+                arrival,
+            } => {
+                self.rx_to_core.record(since(&arrival));
+                match self.core.on_plan(&plan, run_id, sent_at, arrival.at_ref) {
+                    Ok(outcome) => {
+                        self.arrivals.note(plan.computed_at, arrival.at_local);
+                        if outcome.newest {
+                            self.newest_plan = Some(plan.computed_at);
+                        }
+                        if outcome.slots.contributed() == 0 {
+                            self.plans_discarded += 1;
+                        }
+                    }
+                    Err(error) => {
+                        tracing::debug!(%error, "Plan refused");
+                    }
+                }
+                Ok(false)
+            }
+            Event::Command { command, arrival } => {
+                if let Command::Start { period, .. } = command
+                    && period.as_nanos() != self.stats.period_ns
+                {
+                    self.stats.starts_refused += 1;
+                    return Ok(false);
+                }
+                self.command(command, arrival)?;
+                Ok(command == Command::Stop)
+            }
+        }
+    }
+
+    /// Applies a command; writes `apply_now` at once. Returns whether it was accepted.
+    fn command(&mut self, command: Command, arrival: Arrival) -> Result<bool, DaemonError> {
+        let outcome = self.core.on_command(command, arrival.at_ref);
+        let (accepted, state, applied_now, rx_to_write) = match outcome {
+            Ok(outcome) => {
+                let rx_to_write = match &outcome.apply_now {
+                    Some(inputs) => {
+                        let written = self.write_daq(inputs);
+                        let elapsed = now_local() - arrival.at_local;
+                        if written {
+                            self.immediate_write.record(elapsed);
+                            Some(elapsed.as_nanos())
+                        } else {
+                            None
+                        }
+                    }
+                    None => None,
+                };
+                tracing::info!(
+                    command = command.name(),
+                    state = outcome.state.name(),
+                    "Command"
+                );
+                (true, outcome.state, outcome.apply_now, rx_to_write)
+            }
+            Err(error) => {
+                tracing::warn!(%error, command = command.name(), "Command refused");
+                (false, self.core.state(), None, None)
+            }
+        };
+        self.events_csv
+            .event(&trace::EventRow {
+                received_at_ns: arrival.at_ref.as_nanos(),
+                command: command.name(),
+                outcome: if accepted { "accepted" } else { "refused" },
+                state,
+                rx_to_write_ns: rx_to_write,
+                applied_now: applied_now.as_deref(),
+            })
+            .map_err(io_error("writing the event trace"))?;
+        Ok(accepted)
+    }
+
+    fn finish(mut self, ticks_csv: trace::CsvFile) -> Result<ActuatorStats, DaemonError> {
+        ticks_csv.finish().map_err(io_error("writing the trace"))?;
+        self.events_csv
+            .finish()
+            .map_err(io_error("writing the event trace"))?;
+        self.stats.core = self.core.counters();
+        self.stats.final_state = trace::state_name(self.core.state());
+        self.stats.rx_to_core = self.rx_to_core.summary();
+        self.stats.immediate_write = self.immediate_write.summary();
+        Ok(self.stats)
+    }
+}
+
+impl Drop for ActuatorDaemon {
+    fn drop(&mut self) {
+        self.shutdown.store(true, Ordering::Relaxed);
+        if let Some(receiver) = self.receiver.take() {
+            let _ = receiver.join();
+        }
+    }
+}
+
+/// The report's name for a source.
+pub fn applied_source(source: InputSource) -> AppliedSource {
+    match source {
+        InputSource::FreshSlot => AppliedSource::FreshSlot,
+        InputSource::Hold => AppliedSource::Hold,
+        InputSource::Fallback => AppliedSource::Fallback,
+        InputSource::Safe => AppliedSource::Safe,
+    }
+}
+
+/// Whether a state is one of the safe ones (for logs and tests).
+pub fn is_safe(state: ActuatorState) -> bool {
+    matches!(state, ActuatorState::Safe(_))
+}
+
+/// Log the first failure of a kind and then one in a thousand: a dead peer must not flood the
+/// log at the tick rate.
+fn worth_logging(count: u64) -> bool {
+    count == 1 || count.is_multiple_of(1000)
+}

@@ -1,0 +1,197 @@
+//! The actuator's traces: one CSV row per tick (`actuator-trace.csv`) and one per run-control
+//! command (`actuator-events.csv`).
+//!
+//! Hand-written CSV: every field is a number, a fixed keyword, or empty; floats in Rust's
+//! shortest round-trip form, so an applied value read back is bit-for-bit the one written to
+//! the DAQ.
+
+use std::fmt::Write as _;
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::Path;
+
+use crate::actuator::InputSource;
+use crate::command::{ActuatorState, SafeReason};
+
+/// Columns of the tick trace before the applied inputs (`u0`, `u1`, ...).
+pub const TICK_HEADER: &str = "k,deadline_ns,lateness_ns,source,state,plan_computed_at,tau_ca_ns,buffer_depth,steps_covered,daq_write_ns,tick_to_write_ns,rx_to_write_ns";
+
+/// Columns of the event trace before the inputs applied at once (`u0`, ...; empty if none).
+pub const EVENT_HEADER: &str = "received_at_ns,command,outcome,state,rx_to_write_ns";
+
+/// The trace keyword of a source.
+pub fn source_name(source: InputSource) -> &'static str {
+    match source {
+        InputSource::FreshSlot => "fresh-slot",
+        InputSource::Hold => "hold",
+        InputSource::Fallback => "fallback",
+        InputSource::Safe => "safe",
+    }
+}
+
+/// The trace keyword of a state.
+pub fn state_name(state: ActuatorState) -> &'static str {
+    match state {
+        ActuatorState::Idle => "idle",
+        ActuatorState::Running => "running",
+        ActuatorState::Holding => "holding",
+        ActuatorState::Safe(SafeReason::Watchdog) => "safe-watchdog",
+        ActuatorState::Safe(SafeReason::EmergencyStop) => "safe-emergency-stop",
+        ActuatorState::Stopped => "stopped",
+    }
+}
+
+/// One tick.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct TickRow<'a> {
+    pub(crate) k: u64,
+    pub(crate) deadline_ns: i64,
+    pub(crate) lateness_ns: i64,
+    pub(crate) source: InputSource,
+    pub(crate) state: ActuatorState,
+    pub(crate) plan_computed_at: Option<u64>,
+    pub(crate) tau_ca_ns: Option<i64>,
+    pub(crate) buffer_depth: usize,
+    pub(crate) steps_covered: usize,
+    /// `None` when the write failed.
+    pub(crate) daq_write_ns: Option<i64>,
+    pub(crate) tick_to_write_ns: Option<i64>,
+    pub(crate) rx_to_write_ns: Option<i64>,
+    pub(crate) applied: &'a [f64],
+}
+
+/// One command.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct EventRow<'a> {
+    pub(crate) received_at_ns: i64,
+    pub(crate) command: &'static str,
+    /// `accepted` or `refused`.
+    pub(crate) outcome: &'static str,
+    pub(crate) state: ActuatorState,
+    pub(crate) rx_to_write_ns: Option<i64>,
+    pub(crate) applied_now: Option<&'a [f64]>,
+}
+
+/// A CSV file with a header written on creation.
+#[derive(Debug)]
+pub(crate) struct CsvFile {
+    out: BufWriter<File>,
+    line: String,
+}
+
+fn opt<T: ToString>(v: Option<T>) -> String {
+    v.map(|v| v.to_string()).unwrap_or_default()
+}
+
+impl CsvFile {
+    pub(crate) fn create(path: &Path, header: &str, inputs: usize) -> std::io::Result<CsvFile> {
+        let mut out = BufWriter::with_capacity(1 << 16, File::create(path)?);
+        let mut line = header.to_owned();
+        for i in 0..inputs {
+            let _ = write!(line, ",u{i}");
+        }
+        writeln!(out, "{line}")?;
+        Ok(CsvFile {
+            out,
+            line: String::with_capacity(256),
+        })
+    }
+
+    pub(crate) fn tick(&mut self, row: &TickRow<'_>) -> std::io::Result<()> {
+        self.line.clear();
+        // Writing to a String cannot fail.
+        let _ = write!(
+            self.line,
+            "{},{},{},{},{},{},{},{},{},{},{},{}",
+            row.k,
+            row.deadline_ns,
+            row.lateness_ns,
+            source_name(row.source),
+            state_name(row.state),
+            opt(row.plan_computed_at),
+            opt(row.tau_ca_ns),
+            row.buffer_depth,
+            row.steps_covered,
+            opt(row.daq_write_ns),
+            opt(row.tick_to_write_ns),
+            opt(row.rx_to_write_ns),
+        );
+        self.values(row.applied)
+    }
+
+    pub(crate) fn event(&mut self, row: &EventRow<'_>) -> std::io::Result<()> {
+        self.line.clear();
+        let _ = write!(
+            self.line,
+            "{},{},{},{},{}",
+            row.received_at_ns,
+            row.command,
+            row.outcome,
+            state_name(row.state),
+            opt(row.rx_to_write_ns),
+        );
+        self.values(row.applied_now.unwrap_or(&[]))
+    }
+
+    fn values(&mut self, values: &[f64]) -> std::io::Result<()> {
+        for v in values {
+            let _ = write!(self.line, ",{v}");
+        }
+        self.line.push('\n');
+        self.out.write_all(self.line.as_bytes())
+    }
+
+    pub(crate) fn finish(mut self) -> std::io::Result<()> {
+        self.out.flush()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tick_and_event_rows() {
+        let dir = std::env::temp_dir().join(format!("actuator-trace-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("t.csv");
+        let mut csv = CsvFile::create(&path, TICK_HEADER, 2).unwrap();
+        csv.tick(&TickRow {
+            k: 7,
+            deadline_ns: 70_000_000,
+            lateness_ns: 61_000,
+            source: InputSource::FreshSlot,
+            state: ActuatorState::Running,
+            plan_computed_at: Some(6),
+            tau_ca_ns: Some(250_000),
+            buffer_depth: 3,
+            steps_covered: 3,
+            daq_write_ns: Some(40_000),
+            tick_to_write_ns: Some(110_000),
+            rx_to_write_ns: None,
+            applied: &[0.25, -1.0],
+        })
+        .unwrap();
+        csv.event(&EventRow {
+            received_at_ns: 1,
+            command: "emergency-stop",
+            outcome: "accepted",
+            state: ActuatorState::Safe(SafeReason::EmergencyStop),
+            rx_to_write_ns: Some(90_000),
+            applied_now: Some(&[0.0, 0.0]),
+        })
+        .unwrap();
+        csv.finish().unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines[0], format!("{TICK_HEADER},u0,u1"));
+        assert_eq!(
+            lines[1],
+            "7,70000000,61000,fresh-slot,running,6,250000,3,3,40000,110000,,0.25,-1"
+        );
+        assert_eq!(
+            lines[2],
+            "1,emergency-stop,accepted,safe-emergency-stop,90000,0,0"
+        );
+    }
+}

@@ -1,0 +1,100 @@
+//! The receive thread: run-control packets from the supervisor, decoded and handed over.
+//!
+//! The sensor only listens for run control (`Start`, `Stop`, ...); everything else that
+//! arrives on its socket is dropped and counted. Decoding happens here, not in the tick thread,
+//! so that a flood of garbage costs the 1 kHz loop nothing but a channel that stays empty.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{SyncSender, TrySendError};
+use std::time::Duration;
+
+use ncs_protocol::time::RefTime;
+use ncs_protocol::{Codec, DropCounters, Message, RunControl};
+use ncs_runtime::socket::UdpEndpoint;
+use ncs_runtime::ticker::MappingHandle;
+use serde::Serialize;
+
+/// A run-control command, with its arrival time in reference time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct ControlEvent {
+    pub(crate) command: RunControl,
+    pub(crate) received_at: RefTime,
+}
+
+/// What the receive thread saw, returned when it ends.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct ReceiveCounters {
+    /// Decoding outcomes by cause (accepted, unauthenticated, replayed, malformed, ...).
+    pub decode: DropCounters,
+    /// Valid packets of a kind the sensor does not take (dropped).
+    pub unexpected_kind: u64,
+    /// Commands dropped because the tick thread's queue was full.
+    pub queue_full: u64,
+    /// Socket errors other than timeouts.
+    pub socket_errors: u64,
+}
+
+/// How often the thread looks at the shutdown flag while the socket is quiet.
+pub(crate) const POLL: Duration = Duration::from_millis(50);
+
+/// Receives until `shutdown` is set. The endpoint must have a read timeout (see [`POLL`]).
+pub(crate) fn receive_loop(
+    endpoint: UdpEndpoint,
+    mut codec: Codec,
+    time_base: MappingHandle,
+    events: SyncSender<ControlEvent>,
+    shutdown: Arc<AtomicBool>,
+) -> ReceiveCounters {
+    let mut counters = ReceiveCounters::default();
+    let mut buf = [0u8; ncs_protocol::BUFFER_LEN];
+    while !shutdown.load(Ordering::Relaxed) {
+        let received = match endpoint.recv(&mut buf) {
+            Ok(received) => received,
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock
+                        | std::io::ErrorKind::TimedOut
+                        | std::io::ErrorKind::Interrupted
+                ) =>
+            {
+                continue;
+            }
+            Err(error) => {
+                counters.socket_errors += 1;
+                tracing::warn!(?error, "Receive failed");
+                // Do not spin on a persistent error.
+                std::thread::sleep(POLL);
+                continue;
+            }
+        };
+        let received_at = time_base.get().to_ref(received.at);
+        let message = match codec.decode(&buf[..received.len], received_at) {
+            Ok(accepted) => accepted.message,
+            Err(error) => {
+                tracing::debug!(%error, from = %received.from, "Dropped packet");
+                continue;
+            }
+        };
+        match message {
+            Message::RunControl(command) => {
+                match events.try_send(ControlEvent {
+                    command,
+                    received_at,
+                }) {
+                    Ok(()) => {}
+                    Err(TrySendError::Full(_)) => counters.queue_full += 1,
+                    Err(TrySendError::Disconnected(_)) => break,
+                }
+            }
+            other => {
+                counters.unexpected_kind += 1;
+                tracing::debug!(kind = ?other.kind(), "Dropped packet of unexpected kind");
+            }
+        }
+    }
+    counters.decode = *codec.counters();
+    counters
+}

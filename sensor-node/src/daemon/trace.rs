@@ -1,0 +1,115 @@
+//! The sensor's per-step trace: one CSV row per measurement sent.
+//!
+//! Hand-written CSV (every field is a number or empty), so that the tick thread formats into a
+//! buffer it owns and nothing else; floats are written in Rust's shortest round-trip form, so
+//! a value read back is bit-for-bit the value sent.
+
+use std::fmt::Write as _;
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::Path;
+
+/// Columns before the outputs.
+pub const HEADER: &str =
+    "k,k_fast,sampled_at_ns,plant_time_ns,lateness_ns,daq_read_ns,sent_at_ns,read_to_send_ns";
+
+/// One row.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Row<'a> {
+    pub(crate) k: u64,
+    pub(crate) k_fast: u64,
+    pub(crate) sampled_at_ns: i64,
+    pub(crate) plant_time_ns: Option<i64>,
+    pub(crate) lateness_ns: i64,
+    pub(crate) daq_read_ns: i64,
+    /// `None` when the packet could not be sent.
+    pub(crate) sent_at_ns: Option<i64>,
+    pub(crate) read_to_send_ns: Option<i64>,
+    pub(crate) outputs: &'a [f64],
+}
+
+/// The trace file.
+#[derive(Debug)]
+pub(crate) struct Trace {
+    out: BufWriter<File>,
+    line: String,
+}
+
+impl Trace {
+    pub(crate) fn create(path: &Path, outputs: usize) -> std::io::Result<Trace> {
+        let mut out = BufWriter::with_capacity(1 << 16, File::create(path)?);
+        let mut header = HEADER.to_owned();
+        for i in 0..outputs {
+            let _ = write!(header, ",y{i}");
+        }
+        writeln!(out, "{header}")?;
+        Ok(Trace {
+            out,
+            line: String::with_capacity(256),
+        })
+    }
+
+    pub(crate) fn write(&mut self, row: &Row<'_>) -> std::io::Result<()> {
+        let line = &mut self.line;
+        line.clear();
+        let opt = |v: Option<i64>| v.map(|v| v.to_string()).unwrap_or_default();
+        // Writing to a String cannot fail.
+        let _ = write!(
+            line,
+            "{},{},{},{},{},{},{},{}",
+            row.k,
+            row.k_fast,
+            row.sampled_at_ns,
+            opt(row.plant_time_ns),
+            row.lateness_ns,
+            row.daq_read_ns,
+            opt(row.sent_at_ns),
+            opt(row.read_to_send_ns),
+        );
+        for y in row.outputs {
+            let _ = write!(line, ",{y}");
+        }
+        line.push('\n');
+        self.out.write_all(line.as_bytes())
+    }
+
+    pub(crate) fn finish(mut self) -> std::io::Result<()> {
+        self.out.flush()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rows_are_numbers_with_empty_missing_fields() {
+        let dir = std::env::temp_dir().join(format!("sensor-trace-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("t.csv");
+        let mut trace = Trace::create(&path, 2).unwrap();
+        trace
+            .write(&Row {
+                k: 3,
+                k_fast: 30,
+                sampled_at_ns: 30_000_123,
+                plant_time_ns: None,
+                lateness_ns: 52_000,
+                daq_read_ns: 40_000,
+                sent_at_ns: Some(30_100_000),
+                read_to_send_ns: None,
+                outputs: &[0.1, -2.5e-7],
+            })
+            .unwrap();
+        trace.finish().unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines[0], format!("{HEADER},y0,y1"));
+        assert_eq!(
+            lines[1],
+            "3,30,30000123,,52000,40000,30100000,,0.1,-0.00000025"
+        );
+        let back: f64 = lines[1].rsplit(',').next().unwrap().parse().unwrap();
+        assert_eq!(back, -2.5e-7);
+    }
+}
