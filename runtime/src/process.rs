@@ -9,8 +9,14 @@
 //! (it is serde-serializable).
 //!
 //! `sched_setscheduler` and `sched_setaffinity` are called for the *calling thread* (pid 0);
-//! call [`apply_realtime`] from the thread that ticks, before starting it. `mlockall` covers the
-//! whole process.
+//! call [`apply_realtime`] from the thread that ticks, before starting it. Threads it spawns
+//! afterwards inherit both; threads that already exist (a tokio runtime's workers) keep theirs.
+//!
+//! `mlockall` covers the whole process, and with `MCL_FUTURE` every later allocation too,
+//! thread stacks included. Without `CAP_IPC_LOCK` the total is capped by `RLIMIT_MEMLOCK`
+//! (often 8 MiB), and once it is reached later `mmap`s fail: an allocation failure aborts the
+//! daemon. So ask for it only where the process runs privileged or the limit is raised
+//! (`ulimit -l`).
 
 use std::fmt;
 use std::io;

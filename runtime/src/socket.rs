@@ -595,6 +595,32 @@ mod tests {
     }
 
     #[test]
+    fn sender_address_is_the_other_socket() {
+        let receiver = loopback(true);
+        let sender = loopback(false);
+        let to = receiver.local_addr().unwrap();
+        sender.send_to(b"from a peer", to).unwrap();
+        let mut buf = [0u8; 64];
+        let r = receiver.recv(&mut buf).unwrap();
+        assert_eq!(r.from, sender.local_addr().unwrap());
+        assert_eq!(&buf[..r.len], b"from a peer");
+    }
+
+    #[test]
+    fn a_std_socket_handed_over_keeps_kernel_stamps() {
+        // The path a tokio shell takes: `into_std`, then `recv_timestamped` on that socket.
+        let ep = loopback(true);
+        let source = ep.rx_timestamps();
+        let addr = ep.local_addr().unwrap();
+        let std_socket = ep.into_std();
+        std_socket.send_to(b"z", addr).unwrap();
+        let mut buf = [0u8; 8];
+        let r = recv_timestamped(&std_socket, &mut buf, source).unwrap();
+        assert_eq!(r.source, RxTimestampSource::Kernel);
+        assert_eq!(r.from, addr);
+    }
+
+    #[test]
     fn long_datagram_is_reported_truncated() {
         let ep = loopback(true);
         let addr = ep.local_addr().unwrap();
