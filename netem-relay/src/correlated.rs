@@ -3,9 +3,9 @@
 //! netem (`get_crandom` in `sch_netem.c`) correlates successive random numbers by mixing each
 //! fresh uniform `u` with the previous output: `x = (1 - ρ) u + ρ x_prev`. That is not a
 //! correlated *uniform*: the output's variance shrinks by `(1 - ρ)/(1 + ρ)` and piles up around
-//! 0.5, so a probability test `x < p` with `p < 0.5` fires *less* often than `p`. A `loss 10% 25%`
-//! in netem loses about 7.5 % (measured in `docs/netem-relay.md`), which is why netem's man page
-//! calls loss correlation deprecated. We reproduce it for the loss, duplication, corruption and
+//! 0.5, so a probability test `x < p` with `p < 0.5` fires far *less* often than `p`: the mixing
+//! rule applied to `loss 10% 25%` loses about 1.8 % (measured in `docs/netem-relay.md`), which is
+//! why netem's man page calls loss correlation deprecated. We reproduce it for the loss, duplication, corruption and
 //! reorder knobs so that a profile means what it means in the kernel; the delay correlation is a
 //! real AR(1) instead (see [`crate::jitter`]), and Gilbert-Elliott is the right tool for bursts.
 

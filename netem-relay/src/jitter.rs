@@ -11,7 +11,7 @@
 //! | uniform | `2u - 1` | 0 | `1/√3` |
 //! | normal | `Φ⁻¹(u)` | 0 | 1 |
 //! | pareto | `((1-u)^(-1/3) - 1.5) · 4/3` (α = 3) | 0 | `2/√3` |
-//! | paretonormal | `0.25 Φ⁻¹(u) + 0.75 · pareto(u)` (same `u`) | 0 | ≈ 1.11 |
+//! | paretonormal | `0.25 Φ⁻¹(u) + 0.75 · pareto(u)` (same `u`) | 0 | ≈ 1.06 |
 //! | laplace | Laplace with `b = 1/√2` | 0 | 1 |
 //!
 //! Correlation: netem mixes the *uniforms* (`u' = (1-ρ) u + ρ u_prev`) before the table lookup,

@@ -542,13 +542,21 @@ pub enum StepDropMode {
 }
 
 /// Which entry a one-per-arrival drop removes.
+///
+/// The default is `oldest`: the entry due for forwarding at this arrival is lost, so every
+/// delivered packet still has exactly `depth` steps of delay and the effective delay is
+/// `depth + (consecutive losses)`, mean `d + p/(1-p)`: 12 steps at d = 3, p = 90 %, close to the
+/// thesis's measured ≈ 10.5 (L5552-5556). Dropping the `newest` instead (the reference's
+/// tentative default) makes each later packet wait for `depth` *surviving* arrivals, a mean
+/// delay of `d/(1-p)` and an effective delay of about 39 steps at d = 3, p = 90 %, which the
+/// thesis's numbers rule out. See `docs/netem-relay.md`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum StepDropSelect {
-    /// The packet that just arrived (the reference's default reading of the thesis).
-    #[default]
+    /// The packet that just arrived.
     Newest,
-    /// The packet that has waited longest.
+    /// The packet that has waited longest (the one this arrival would forward).
+    #[default]
     Oldest,
     /// A uniformly chosen entry.
     Random,

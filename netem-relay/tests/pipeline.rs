@@ -86,12 +86,32 @@ fn fifo_step_loss_drops_at_most_one_per_arrival() {
     }
     let drop_rate = e.stats().dropped.step_fifo as f64 / 2000.0;
     assert!((drop_rate - 0.5).abs() < 0.04, "{drop_rate}");
-    // Survivors still spend whole numbers of steps, at least d, in the channel.
+    // Dropping the oldest (the packet due now) leaves every survivor exactly d steps late.
+    assert!(out.len() > 900);
     for r in &out {
-        let steps = (r.release - r.arrival).as_nanos() / ms(10.0);
-        assert_eq!((r.release - r.arrival).as_nanos() % ms(10.0), 0);
-        assert!(steps >= 3, "{steps}");
+        assert_eq!(
+            (r.release - r.arrival).as_nanos(),
+            3 * ms(10.0),
+            "seq {}",
+            r.seq
+        );
     }
+    assert_counters_add_up(&e);
+}
+
+#[test]
+fn fifo_step_loss_of_the_newest_delays_the_survivors() {
+    let p =
+        profile("[step-fifo]\ndepth = 3\ndrop-probability = \"50%\"\ndrop-selects = \"newest\"\n");
+    let (out, e) = run(p, 3, 20_000, ms(10.0), 8);
+    // Each survivor waits for 3 *surviving* arrivals: 3 / (1 - p) = 6 steps on average.
+    let steps: Vec<f64> = out
+        .iter()
+        .map(|r| (r.release - r.arrival).as_nanos() as f64 / ms(10.0) as f64)
+        .collect();
+    let (mean, _) = mean_std(&steps);
+    assert!((mean - 6.0).abs() < 0.15, "{mean}");
+    assert!(steps.iter().all(|&s| s >= 3.0 && s.fract() == 0.0));
     assert_counters_add_up(&e);
 }
 
