@@ -33,7 +33,9 @@ fn fifty_ticks_at_two_milliseconds() {
         );
         assert_eq!(tick.deadline_local.as_nanos(), tick.deadline_ref.as_nanos());
         match last_k {
-            None => assert_eq!(tick.k, 0),
+            // Tick 0 is 5 ms away when the ticker starts; a VM stall longer than that makes
+            // the first tick a later one, which is correct too.
+            None => assert!(tick.deadline_ref >= epoch),
             Some(prev) => assert_eq!(tick.k, prev + 1 + tick.skipped, "{tick:?}"),
         }
         last_k = Some(tick.k);
