@@ -9,6 +9,9 @@
 
 use std::collections::{BTreeMap, VecDeque};
 
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
 use ncs_control::carima::{Carima, Simulator};
 use ncs_control::estimator::EstimatorMode;
 use ncs_control::gpc_local::GpcLocal;
@@ -39,6 +42,9 @@ struct Outcome {
     y_mm: Vec<[f64; 2]>,
     u_applied: Vec<[f64; 2]>,
     hu: Vec<usize>,
+    no_plan: usize,
+    underruns: usize,
+    older_rejected: usize,
 }
 
 fn run(
@@ -63,10 +69,17 @@ fn run(
 }
 
 fn run_with(ctrl: &mut GpcNcs, plant: Carima, d_sc: usize, d_ca: usize, n: usize) -> Outcome {
+    run_links(ctrl, plant, &mut || Some(d_sc), &mut || Some(d_ca), n)
+}
+
+/// A delay in whole steps per packet, or `None` for a lost packet.
+type Link<'a> = &'a mut dyn FnMut() -> Option<usize>;
+
+fn run_links(ctrl: &mut GpcNcs, plant: Carima, sc: Link<'_>, ca: Link<'_>, n: usize) -> Outcome {
     let reference = ReferenceConfig::default().build().unwrap();
     let mut sim = Simulator::new(plant);
-    let mut to_ctrl: VecDeque<(usize, SensorPacket)> = VecDeque::new();
-    let mut to_act: VecDeque<(usize, PlanPacket)> = VecDeque::new();
+    let mut to_ctrl: Vec<(usize, SensorPacket)> = Vec::new();
+    let mut to_act: Vec<(usize, PlanPacket)> = Vec::new();
     let mut buffer: BTreeMap<i64, (i64, [f64; 2])> = BTreeMap::new();
     let mut last_applied = [0.0; 2];
     let mut tau_ca_measured: Option<i64> = None;
@@ -76,48 +89,65 @@ fn run_with(ctrl: &mut GpcNcs, plant: Carima, d_sc: usize, d_ca: usize, n: usize
         // Sensor: y(k), the actuator's state as of its tick k−1.
         let y_norm = sim.output().to_vec();
         let y_mm = [y_norm[0] * Y_SCALE, y_norm[1] * Y_SCALE];
-        to_ctrl.push_back((
-            k + d_sc,
-            SensorPacket {
-                k: k as u64,
-                y_mm: y_mm.to_vec(),
-                tau_ca_ns: tau_ca_measured,
-                u_applied_prev: applied_prev.clone(),
-            },
-        ));
+        if let Some(d) = sc() {
+            to_ctrl.push((
+                k + d,
+                SensorPacket {
+                    k: k as u64,
+                    y_mm: y_mm.to_vec(),
+                    tau_ca_ns: tau_ca_measured,
+                    u_applied_prev: applied_prev.clone(),
+                },
+            ));
+        }
         // Controller.
-        while to_ctrl.front().is_some_and(|(at, _)| *at == k) {
-            let (_, s) = to_ctrl.pop_front().unwrap();
+        // Packets delivered at k, in increasing sample index (reference §9.2 step 1).
+        let (mut due, rest): (Vec<_>, Vec<_>) = to_ctrl.drain(..).partition(|(at, _)| *at == k);
+        to_ctrl = rest;
+        due.sort_by_key(|(_, s)| s.k);
+        for (_, s) in due {
             ctrl.on_sensor(s.k, &s.y_mm).unwrap();
             if let Some(u) = &s.u_applied_prev {
                 ctrl.on_actuator_report(s.k - 1, u, s.tau_ca_ns).unwrap();
             }
         }
-        let plan = ctrl.tick(k as u64).expect("plan");
-        to_act.push_back((
-            k + d_ca,
-            PlanPacket {
-                k_c: k as i64,
-                inputs_ma: plan.inputs.to_vec(),
-            },
-        ));
+        if let Some(plan) = ctrl.tick(k as u64) {
+            assert!(plan.inputs.iter().all(|v| v.is_finite()));
+            if let Some(d) = ca() {
+                to_act.push((
+                    k + d,
+                    PlanPacket {
+                        k_c: k as i64,
+                        inputs_ma: plan.inputs.to_vec(),
+                    },
+                ));
+            }
+        } else {
+            out.no_plan += 1;
+        }
         out.hu.push(ctrl.last_tick_info().hu);
         // Actuator.
-        while to_act.front().is_some_and(|(at, _)| *at == k) {
-            let (_, p) = to_act.pop_front().unwrap();
+        // Plans delivered at k, in the order they were sent.
+        let (due, rest): (Vec<_>, Vec<_>) = to_act.drain(..).partition(|(at, _)| *at == k);
+        to_act = rest;
+        for (_, p) in due {
             tau_ca_measured = Some((k as i64 - p.k_c) * H_NS);
             for (j, u) in p.inputs_ma.chunks(2).enumerate() {
                 let slot = p.k_c + j as i64;
                 if slot < k as i64 {
                     continue;
                 }
-                if buffer.get(&slot).is_none_or(|(kc, _)| *kc < p.k_c) {
-                    buffer.insert(slot, (p.k_c, [u[0], u[1]]));
+                match buffer.get(&slot) {
+                    Some((kc, _)) if *kc > p.k_c => out.older_rejected += 1,
+                    _ => {
+                        buffer.insert(slot, (p.k_c, [u[0], u[1]]));
+                    }
                 }
             }
         }
-        if let Some((_, u)) = buffer.get(&(k as i64)) {
-            last_applied = *u;
+        match buffer.get(&(k as i64)) {
+            Some((_, u)) => last_applied = *u,
+            None => out.underruns += 1,
         }
         buffer.retain(|slot, _| *slot > k as i64);
         applied_prev = Some(last_applied.to_vec());
@@ -350,4 +380,55 @@ fn rls_identifies_the_integrator_in_closed_loop() {
     );
     assert!(ctrl.counters().rls_updates > 1400);
     assert_eq!(ctrl.counters().non_finite, 0);
+}
+
+#[test]
+fn jittered_delays_loss_and_reordering_stay_bounded() {
+    // Per-packet delays drawn each way (so packets reorder) plus loss, integrating plant.
+    // Moderate: 1..=3 steps, 5 % loss: tracking stays close (about 1 mm). Harsh, a miniature of
+    // AT-7: 1..=4 steps, 10 % loss: it degrades (the reference's AT-7 computes 7.7–13.2 mm) but
+    // stays bounded. Nothing non-finite is ever sent and an older plan never overwrites a newer.
+    for (seed, loss, max_delay, max_err) in [
+        (1u64, 0.05, 3, 2.0),
+        (2, 0.05, 3, 2.0),
+        (1, 0.1, 4, 15.0),
+        (2, 0.1, 4, 15.0),
+    ] {
+        let mut rng_sc = ChaCha8Rng::seed_from_u64(seed);
+        let mut rng_ca = ChaCha8Rng::seed_from_u64(seed + 100);
+        let mut sc =
+            || (rng_sc.random::<f64>() >= loss).then(|| rng_sc.random_range(1..=max_delay));
+        let mut ca =
+            || (rng_ca.random::<f64>() >= loss).then(|| rng_ca.random_range(1..=max_delay));
+        let mut ctrl = GpcNcs::new(&GpcNcsConfig::default(), H_NS).unwrap();
+        let o = run_links(
+            &mut ctrl,
+            Carima::manipulator_integrating(),
+            &mut sc,
+            &mut ca,
+            1500,
+        );
+        let what = format!("seed {seed} loss {loss} delay 1..={max_delay}");
+        assert_eq!(ctrl.counters().non_finite, 0, "{what}");
+        assert_eq!(o.no_plan, 0, "{what}");
+        assert!(
+            o.y_mm
+                .iter()
+                .all(|y| y[0].abs() < 25.0 && y[1].abs() < 25.0),
+            "{what}: left the stroke"
+        );
+        assert!(
+            o.max_err[0] < max_err && o.max_err[1] < max_err,
+            "{what}: max errors {:?}",
+            o.max_err
+        );
+        assert!(
+            o.older_rejected > 0,
+            "{what}: reordering should have been exercised"
+        );
+        assert!(
+            o.hu.iter().any(|h| *h >= 6) && o.hu.iter().any(|h| *h <= 5),
+            "{what}: horizon should vary"
+        );
+    }
 }
