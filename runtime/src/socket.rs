@@ -219,6 +219,9 @@ pub struct Received {
     pub at: LocalTime,
     /// Whether `at` is the kernel's stamp or a user-space read.
     pub source: RxTimestampSource,
+    /// The user-space read of the monotonic clock right after `recvmsg` returned (equal to
+    /// `at` for `User` stamps). `read_at - at` is the time the datagram waited for its reader.
+    pub read_at: LocalTime,
     /// The datagram was longer than the buffer and was cut to `len` bytes.
     pub truncated: bool,
 }
@@ -472,6 +475,7 @@ pub fn recv_timestamped(
         from,
         at,
         source,
+        read_at: user_at,
         truncated: msg.msg_flags & libc::MSG_TRUNC != 0,
     })
 }
@@ -530,6 +534,7 @@ mod tests {
         assert_eq!(&buf[..r.len], b"hello");
         assert_eq!(r.from, addr);
         assert_eq!(r.source, RxTimestampSource::User);
+        assert_eq!(r.read_at, r.at);
         assert!(!r.truncated);
         assert!(before <= r.at && r.at <= after);
     }
@@ -574,7 +579,7 @@ mod tests {
             let r = ep.recv(&mut buf).unwrap();
             let read = now_local();
             assert_eq!(r.source, RxTimestampSource::Kernel);
-            assert!(r.at <= read);
+            assert!(r.at <= r.read_at && r.read_at <= read);
             ages.push(read - r.at);
             if read - r.at >= TimeDelta::from_millis(19) {
                 return;
