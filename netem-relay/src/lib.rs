@@ -49,6 +49,6 @@ pub mod tc;
 pub mod units;
 
 pub use engine::{ArrivalOutcome, Impairment, Released};
-pub use profile::{ConfigError, Profile, ScheduleConfig};
+pub use profile::{ConfigError, ParseError, Profile, ScheduleConfig};
 pub use stats::{DelayHistogram, DropCause, Fate, LogRecord, Stats};
 pub use units::{Probability, Rate, Span};

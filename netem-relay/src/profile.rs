@@ -644,6 +644,27 @@ pub enum ConfigError {
     },
 }
 
+/// A TOML profile or schedule that does not parse.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("`{key}`: {message}")]
+pub struct ParseError {
+    /// The dotted path of the offending key (`.` for the document itself).
+    pub key: String,
+    /// What is wrong and what is accepted (with toml's line and column).
+    pub message: String,
+}
+
+fn from_toml<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, ParseError> {
+    let deserializer = toml::Deserializer::parse(text).map_err(|e| ParseError {
+        key: ".".into(),
+        message: e.to_string(),
+    })?;
+    serde_path_to_error::deserialize(deserializer).map_err(|e| ParseError {
+        key: e.path().to_string(),
+        message: e.into_inner().to_string(),
+    })
+}
+
 fn invalid(key: &str, reason: impl Into<String>) -> ConfigError {
     ConfigError::Invalid {
         key: key.to_owned(),
@@ -652,6 +673,12 @@ fn invalid(key: &str, reason: impl Into<String>) -> ConfigError {
 }
 
 impl Profile {
+    /// Parse a profile from TOML, naming the offending key in errors (the experiment file
+    /// embeds profiles in its own document; this is for standalone files and tools).
+    pub fn from_toml_str(text: &str) -> Result<Profile, ParseError> {
+        from_toml(text)
+    }
+
     /// Report combinations that parse but cannot be run as intended.
     pub fn check(&self) -> Result<(), ConfigError> {
         let d = &self.delay;
@@ -790,6 +817,11 @@ impl Profile {
 }
 
 impl ScheduleConfig {
+    /// Parse a schedule from TOML, naming the offending key in errors.
+    pub fn from_toml_str(text: &str) -> Result<ScheduleConfig, ParseError> {
+        from_toml(text)
+    }
+
     /// Check the schedule and each of its profiles.
     pub fn check(&self) -> Result<(), ConfigError> {
         for (name, profile) in &self.profiles {
@@ -913,6 +945,21 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("magic") && e.contains("bernoulli"), "{e}");
+    }
+
+    #[test]
+    fn standalone_parsing_names_the_key_path() {
+        let e = Profile::from_toml_str("[delay]\nbase = 10\n").unwrap_err();
+        assert_eq!(e.key, "delay.base");
+        assert!(e.message.contains("\"10ms\""), "{e}");
+        let e = Profile::from_toml_str("[link]\nrate = \"10 furlongs\"\n").unwrap_err();
+        assert_eq!(e.key, "link.rate");
+        assert!(e.message.contains("mbit"), "{e}");
+        let e = Profile::from_toml_str("[delay]\nbsae = \"1ms\"\n").unwrap_err();
+        assert!(e.to_string().contains("bsae"), "{e}");
+        let e = ScheduleConfig::from_toml_str("every = \"1s\"\n[profiles.a.delay]\nbase = \"x\"\n")
+            .unwrap_err();
+        assert_eq!(e.key, "profiles.a.delay.base");
     }
 
     #[test]
