@@ -415,6 +415,8 @@ struct ControlBuffer([u8; 128]);
 /// `source` is what the socket was set up for ([`UdpEndpoint::rx_timestamps`]): with `Kernel`
 /// the `SCM_TIMESTAMPNS` stamp is used when present; otherwise, or without the control message,
 /// the user-space stamp. The user-space clock is read first thing after `recvmsg` returns.
+/// A wait interrupted by a signal (`EINTR`) is resumed; other errors are returned as they are
+/// (`WouldBlock` on a non-blocking socket with nothing queued or after the read timeout).
 pub fn recv_timestamped(
     socket: &impl AsFd,
     buf: &mut [u8],
@@ -435,14 +437,23 @@ pub fn recv_timestamped(
     msg.msg_iovlen = 1;
     msg.msg_control = control.0.as_mut_ptr().cast();
     msg.msg_controllen = control.0.len() as _;
-    // SAFETY: every pointer in `msg` refers to a live local buffer of the stated size (the
-    // address storage, one iovec over `buf`, the control buffer), all outliving the call.
-    let n = unsafe { libc::recvmsg(fd, &mut msg, 0) };
-    // Stamp before anything else, so the user-space fallback is as early as it can be.
-    let user_at = now_local();
-    if n < 0 {
-        return Err(io::Error::last_os_error());
-    }
+    let (n, user_at) = loop {
+        // SAFETY: every pointer in `msg` refers to a live local buffer of the stated size (the
+        // address storage, one iovec over `buf`, the control buffer), all outliving the call.
+        let n = unsafe { libc::recvmsg(fd, &mut msg, 0) };
+        // Stamp before anything else, so the user-space fallback is as early as it can be.
+        let user_at = now_local();
+        if n >= 0 {
+            break (n, user_at);
+        }
+        let error = io::Error::last_os_error();
+        if error.kind() != io::ErrorKind::Interrupted {
+            return Err(error);
+        }
+        // A signal interrupted the wait: wait again, with the lengths reset.
+        msg.msg_namelen = storage.size_of();
+        msg.msg_controllen = control.0.len() as _;
+    };
     let offset = realtime_minus_monotonic();
     let kernel_realtime_ns = if source == RxTimestampSource::Kernel {
         // SAFETY: `msg` was just filled by a successful `recvmsg`; `control` is alive.
