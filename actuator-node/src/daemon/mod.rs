@@ -21,7 +21,7 @@
 //!
 //! As for the sensor: a [`MappingHandle`] from this node's clock to reference time. The
 //! actuator is the default reference node (`[clock] reference = "actuator"`), so it normally
-//! gets [`ClockMapping::IDENTITY`] ([`fixed_time_base`]); elsewhere the clocksync client keeps
+//! gets a handle that holds [`ClockMapping::IDENTITY`](ncs_protocol::time::ClockMapping::IDENTITY) for ever; elsewhere the clocksync client keeps
 //! the handle updated and the ticker follows it from the next tick.
 //!
 //! ## Latencies measured
@@ -156,16 +156,6 @@ pub enum DaemonError {
 fn io_error(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> DaemonError {
     let what = what.into();
     move |source| DaemonError::Io { what, source }
-}
-
-/// A time base that never changes: the identity on the reference node, or a fixed mapping in
-/// tests. Non-reference nodes get theirs from the clocksync service instead.
-//
-// FIXME: `MappingHandle` has no public constructor yet; a handle is taken from a ticker that is
-// never run. Replace with `MappingHandle::new` once ncs-runtime has it.
-pub fn fixed_time_base(mapping: ClockMapping) -> Result<MappingHandle, TickerError> {
-    let config = TickerConfig::new(RefTime::from_nanos(0), TimeDelta::from_millis(1));
-    Ok(Ticker::new(config, mapping)?.mapping_handle())
 }
 
 /// How the run ended.
@@ -437,13 +427,12 @@ impl ActuatorDaemon {
                     epoch,
                     period: config.period,
                 };
-                let now = self.time_base.get().to_ref(now_local());
-                if let Err(error) = run.core.on_command(start, now) {
-                    tracing::warn!(%error, "Configured start refused");
-                    None
-                } else {
-                    Some(epoch)
-                }
+                let at_local = now_local();
+                let arrival = Arrival {
+                    at_ref: self.time_base.get().to_ref(at_local),
+                    at_local,
+                };
+                run.command(start, arrival)?.then_some(epoch)
             }
             StartMode::WaitForStart => self.wait_for_start(&mut run)?,
         };
@@ -453,10 +442,9 @@ impl ActuatorDaemon {
         run.stats.epoch_ns = Some(epoch.as_nanos());
         tracing::info!(epoch_ns = epoch.as_nanos(), "Starting");
 
-        let mut mapping = self.time_base.get();
-        let mut ticker = Ticker::new(
+        let mut ticker = Ticker::with_mapping_handle(
             TickerConfig::new(epoch, config.period).with_spin(config.spin),
-            mapping,
+            self.time_base.clone(),
         )?;
         let end_k = config
             .duration
@@ -468,10 +456,6 @@ impl ActuatorDaemon {
         run.stats.ended_by = RunEnd::Duration;
 
         'ticks: loop {
-            let latest = self.time_base.get();
-            if latest != mapping && ticker.set_mapping(latest).is_ok() {
-                mapping = latest;
-            }
             // Wait for the tick, but look at the queue every few milliseconds meanwhile, so
             // that Stop and EmergencyStop act at once rather than at the next tick.
             let deadline = ticker
@@ -482,7 +466,7 @@ impl ActuatorDaemon {
                     (deadline - now_local() - IMMEDIATE_POLL).as_nanos().max(0) as u64,
                 )) {
                     Ok(event) => {
-                        if run.on_event(event, &mapping)? {
+                        if run.on_event(event)? {
                             run.stats.ended_by = RunEnd::Stop;
                             break 'ticks;
                         }
@@ -492,11 +476,12 @@ impl ActuatorDaemon {
                 }
             }
             let tick = ticker.wait();
+            let mapping = self.time_base.get();
             if end_k.is_some_and(|end| tick.k >= end) {
                 break;
             }
             while let Ok(event) = self.events.try_recv() {
-                if run.on_event(event, &mapping)? {
+                if run.on_event(event)? {
                     run.stats.ended_by = RunEnd::Stop;
                     break 'ticks;
                 }
@@ -545,7 +530,7 @@ impl ActuatorDaemon {
         }
         if run.stats.ended_by == RunEnd::Duration {
             // The run is over: take the plant to the safe input as a Stop would.
-            let now = mapping.to_ref(now_local());
+            let now = self.time_base.get().to_ref(now_local());
             let arrival = Arrival {
                 at_ref: now,
                 at_local: now_local(),
@@ -565,7 +550,6 @@ impl ActuatorDaemon {
         &mut self,
         run: &mut Run<'_, D>,
     ) -> Result<Option<RefTime>, DaemonError> {
-        let mapping = self.time_base.get();
         loop {
             let event = match self.events.recv_timeout(POLL) {
                 Ok(event) => event,
@@ -595,7 +579,7 @@ impl ActuatorDaemon {
                 run.command(Command::Stop, arrival)?;
                 return Ok(None);
             }
-            run.on_event(event, &mapping)?;
+            run.on_event(event)?;
         }
     }
 
@@ -671,7 +655,7 @@ impl<D: Daq> Run<'_, D> {
     }
 
     /// Hands one received event to the core; `true` when it ends the run (Stop).
-    fn on_event(&mut self, event: Event, _mapping: &ClockMapping) -> Result<bool, DaemonError> {
+    fn on_event(&mut self, event: Event) -> Result<bool, DaemonError> {
         match event {
             Event::Plan {
                 plan,
@@ -793,4 +777,180 @@ pub fn is_safe(state: ActuatorState) -> bool {
 /// log at the tick rate.
 fn worth_logging(count: u64) -> bool {
     count == 1 || count.is_multiple_of(1000)
+}
+
+#[cfg(test)]
+mod tests {
+    use std::net::UdpSocket;
+    use std::sync::Mutex;
+
+    use ncs_daq::DaqReading;
+    use ncs_protocol::{ControlSequence, Message, RunControl};
+
+    use super::*;
+
+    const KEY: [u8; 32] = [5; 32];
+
+    /// A DAQ that records every write.
+    #[derive(Clone, Default)]
+    struct Recording(Arc<Mutex<Vec<Vec<f64>>>>);
+
+    impl Daq for Recording {
+        fn output_count(&self) -> usize {
+            0
+        }
+        fn input_count(&self) -> usize {
+            1
+        }
+        fn read(&mut self, _: &mut [f64]) -> Result<DaqReading, DaqError> {
+            Ok(DaqReading {
+                plant_time: None,
+                attempts: 1,
+            })
+        }
+        fn write(&mut self, inputs: &[f64]) -> Result<(), DaqError> {
+            self.0.lock().unwrap().push(inputs.to_vec());
+            Ok(())
+        }
+    }
+
+    fn now_ref() -> RefTime {
+        RefTime::from_nanos(now_local().as_nanos())
+    }
+
+    fn config(controller: SocketAddr, start: StartMode, name: &str) -> ActuatorDaemonConfig {
+        let actuator = ActuatorConfig {
+            inputs: 1,
+            safe_input: vec![-1.0],
+            watchdog_ms: 10_000.0,
+            ..ActuatorConfig::default()
+        };
+        ActuatorDaemonConfig {
+            actuator,
+            node_id: 4,
+            run_id: 11,
+            key: Some(Key::from_bytes(KEY)),
+            listen: "127.0.0.1:0".parse().unwrap(),
+            controller,
+            period: TimeDelta::from_millis(10),
+            duration: Some(TimeDelta::from_millis(400)),
+            start,
+            out_dir: std::env::temp_dir()
+                .join(format!("actuator-daemon-{name}-{}", std::process::id())),
+            realtime: RealtimeRequest::default(),
+            spin: TimeDelta::ZERO,
+        }
+    }
+
+    #[test]
+    fn applies_a_long_plan_then_an_emergency_stop_at_once() {
+        let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
+        socket
+            .set_read_timeout(Some(Duration::from_millis(20)))
+            .unwrap();
+        let mut codec = Codec::new(CodecConfig::new(3, 11).with_key(Key::from_bytes(KEY)));
+        let epoch = now_ref() + TimeDelta::from_millis(50);
+        let config = config(socket.local_addr().unwrap(), StartMode::At(epoch), "estop");
+        let out_dir = config.out_dir.clone();
+        let time_base = MappingHandle::new(ClockMapping::IDENTITY).unwrap();
+        let daemon = ActuatorDaemon::bind(config, time_base).unwrap();
+        let addr = daemon.local_addr();
+        let daq = Recording::default();
+        let writes = Arc::clone(&daq.0);
+        let runner = std::thread::spawn(move || daemon.run(daq));
+
+        // One plan for steps 0..40, value 100 + step.
+        let values: Vec<[f64; 1]> = (0..40).map(|j| [100.0 + j as f64]).collect();
+        let steps: Vec<&[f64]> = values.iter().map(|v| &v[..]).collect();
+        let plan = ControlSequence::from_steps(0, 0, &steps);
+        let mut out = [0u8; ncs_protocol::BUFFER_LEN];
+        let bytes = codec.encode(&plan.into(), now_ref(), &mut out).unwrap();
+        socket.send_to(bytes, addr).unwrap();
+
+        // Reports arrive; after a few fresh ones, stop the plant.
+        let mut buf = [0u8; 2048];
+        let mut fresh = 0;
+        let mut safe_reports = 0;
+        let mut stopped = false;
+        while !runner.is_finished() {
+            let Ok((n, _)) = socket.recv_from(&mut buf) else {
+                continue;
+            };
+            let Ok(received) = codec.decode(&buf[..n], now_ref()) else {
+                continue;
+            };
+            let Message::ActuatorReport(report) = received.message else {
+                continue;
+            };
+            match report.source {
+                AppliedSource::FreshSlot => {
+                    assert_eq!(report.applied, vec![100.0 + report.step as f64]);
+                    fresh += 1;
+                }
+                AppliedSource::Safe if stopped => safe_reports += 1,
+                other => assert!(fresh == 0 || stopped, "{other:?} at {}", report.step),
+            }
+            if fresh == 5 && !stopped {
+                let bytes = codec
+                    .encode(&RunControl::EmergencyStop.into(), now_ref(), &mut out)
+                    .unwrap();
+                socket.send_to(bytes, addr).unwrap();
+                stopped = true;
+            }
+        }
+        let stats = runner.join().unwrap().unwrap();
+        assert!(stopped && safe_reports > 0);
+        assert_eq!(stats.ended_by, RunEnd::Duration);
+        assert_eq!(stats.final_state, "safe-emergency-stop");
+        assert_eq!(stats.core.emergency_stops, 1);
+        assert_eq!(stats.immediate_write.count, 1);
+        let writes = writes.lock().unwrap();
+        // Safe at start-up, plan values, then the safe input for good.
+        assert_eq!(writes[0], vec![-1.0]);
+        assert_eq!(*writes.last().unwrap(), vec![-1.0]);
+        assert!(writes.iter().any(|w| w[0] >= 100.0));
+        let events = std::fs::read_to_string(out_dir.join(EVENTS_FILE)).unwrap();
+        let commands: Vec<&str> = events
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').nth(1).unwrap())
+            .collect();
+        assert_eq!(commands, ["start", "emergency-stop", "stop"]);
+        assert!(events.contains("emergency-stop,accepted,safe-emergency-stop,"));
+    }
+
+    #[test]
+    fn waits_for_start_and_stop_before_start_ends_cleanly() {
+        let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let mut codec = Codec::new(CodecConfig::new(3, 11).with_key(Key::from_bytes(KEY)));
+        let config = config(
+            socket.local_addr().unwrap(),
+            StartMode::WaitForStart,
+            "wait",
+        );
+        let time_base = MappingHandle::new(ClockMapping::IDENTITY).unwrap();
+        let daemon = ActuatorDaemon::bind(config, time_base).unwrap();
+        let addr = daemon.local_addr();
+        let daq = Recording::default();
+        let writes = Arc::clone(&daq.0);
+        let runner = std::thread::spawn(move || daemon.run(daq));
+        let mut out = [0u8; ncs_protocol::BUFFER_LEN];
+        // A plan before Start is refused by the core (Idle), a Start with another period by
+        // the shell.
+        let plan = ControlSequence::from_steps(0, 0, &[&[5.0]]);
+        let wrong = RunControl::Start {
+            epoch: now_ref(),
+            period: TimeDelta::from_millis(20),
+        };
+        for message in [plan.into(), wrong.into(), RunControl::Stop.into()] {
+            let bytes = codec.encode(&message, now_ref(), &mut out).unwrap();
+            socket.send_to(bytes, addr).unwrap();
+        }
+        let stats = runner.join().unwrap().unwrap();
+        assert_eq!(stats.ended_by, RunEnd::StoppedBeforeStart);
+        assert_eq!(stats.starts_refused, 1);
+        assert_eq!(stats.core.plans_not_accepting, 1);
+        assert_eq!(stats.ticker.ticks, 0);
+        assert_eq!(*writes.lock().unwrap(), vec![vec![-1.0]]);
+    }
 }

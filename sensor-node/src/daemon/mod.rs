@@ -16,7 +16,7 @@
 //! ## Time base
 //!
 //! Reference time reaches the daemon as a [`MappingHandle`]: on the reference node it holds
-//! [`ClockMapping::IDENTITY`] for ever (its clock *is* reference time); on any other node the
+//! [`ClockMapping::IDENTITY`](ncs_protocol::time::ClockMapping::IDENTITY) for ever (its clock *is* reference time); on any other node the
 //! clocksync client keeps it updated from another thread. The ticker follows the handle (the
 //! new mapping is used from the next tick), receive stamps and packet stamps are converted
 //! through it. Nothing in here assumes which node is the reference.
@@ -35,7 +35,7 @@ use std::sync::mpsc::{Receiver, RecvTimeoutError, sync_channel};
 use std::thread::JoinHandle;
 
 use ncs_daq::{Daq, DaqError};
-use ncs_protocol::time::{ClockMapping, LocalTime, RefTime, TimeDelta};
+use ncs_protocol::time::{LocalTime, RefTime, TimeDelta};
 use ncs_protocol::{Codec, CodecConfig, Key, RunControl, SensorSample};
 use ncs_runtime::clock::now_local;
 use ncs_runtime::process::{RealtimeReport, RealtimeRequest, apply_realtime};
@@ -148,16 +148,6 @@ pub enum DaemonError {
 fn io_error(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> DaemonError {
     let what = what.into();
     move |source| DaemonError::Io { what, source }
-}
-
-/// A time base that never changes: the identity on the reference node, or a fixed mapping in
-/// tests. Non-reference nodes get theirs from the clocksync service instead.
-//
-// FIXME: `MappingHandle` has no public constructor yet; a handle is taken from a ticker that is
-// never run. Replace with `MappingHandle::new` once ncs-runtime has it.
-pub fn fixed_time_base(mapping: ClockMapping) -> Result<MappingHandle, TickerError> {
-    let config = TickerConfig::new(RefTime::from_nanos(0), TimeDelta::from_millis(1));
-    Ok(Ticker::new(config, mapping)?.mapping_handle())
 }
 
 /// How the run ended.
@@ -391,10 +381,9 @@ impl SensorDaemon {
         stats.epoch_ns = Some(epoch.as_nanos());
         tracing::info!(epoch_ns = epoch.as_nanos(), "Starting");
 
-        let mut mapping = time_base.get();
-        let mut ticker = Ticker::new(
+        let mut ticker = Ticker::with_mapping_handle(
             TickerConfig::new(epoch, sample_period).with_spin(config.spin),
-            mapping,
+            time_base.clone(),
         )?;
         let end_k_fast = config
             .duration
@@ -406,11 +395,8 @@ impl SensorDaemon {
         stats.ended_by = RunEnd::Duration;
 
         'ticks: loop {
-            let latest = time_base.get();
-            if latest != mapping && ticker.set_mapping(latest).is_ok() {
-                mapping = latest;
-            }
             let tick = ticker.wait();
+            let mapping = time_base.get();
             if end_k_fast.is_some_and(|end| tick.k >= end) {
                 break;
             }
@@ -589,4 +575,178 @@ fn count_daq_error(counters: &mut DaqCounters, error: &DaqError) {
 /// log at the tick rate.
 fn worth_logging(count: u64) -> bool {
     count == 1 || count.is_multiple_of(1000)
+}
+
+#[cfg(test)]
+mod tests {
+    use std::net::UdpSocket;
+    use std::time::Duration;
+
+    use ncs_daq::DaqReading;
+    use ncs_protocol::time::ClockMapping;
+    use ncs_protocol::{Message, SensorSample};
+
+    use super::*;
+    use crate::config::FilterKind;
+
+    const KEY: [u8; 32] = [3; 32];
+
+    /// A DAQ whose channels count the reads: `[n, -n]` at the n-th read.
+    struct Counting(u64);
+
+    impl Daq for Counting {
+        fn output_count(&self) -> usize {
+            2
+        }
+        fn input_count(&self) -> usize {
+            0
+        }
+        fn read(&mut self, out: &mut [f64]) -> Result<DaqReading, DaqError> {
+            self.0 += 1;
+            out.copy_from_slice(&[self.0 as f64, -(self.0 as f64)]);
+            Ok(DaqReading {
+                plant_time: None,
+                attempts: 1,
+            })
+        }
+        fn write(&mut self, _: &[f64]) -> Result<(), DaqError> {
+            Ok(())
+        }
+    }
+
+    fn now_ref() -> RefTime {
+        RefTime::from_nanos(now_local().as_nanos())
+    }
+
+    fn config(controller: SocketAddr, start: StartMode, name: &str) -> SensorDaemonConfig {
+        let mut sensor = SensorConfig::default();
+        sensor.filter.kind = FilterKind::None;
+        let out_dir =
+            std::env::temp_dir().join(format!("sensor-daemon-{name}-{}", std::process::id()));
+        SensorDaemonConfig {
+            sensor,
+            node_id: 2,
+            run_id: 9,
+            key: Some(Key::from_bytes(KEY)),
+            listen: "127.0.0.1:0".parse().unwrap(),
+            controller,
+            period: TimeDelta::from_millis(10),
+            duration: Some(TimeDelta::from_millis(200)),
+            start,
+            out_dir,
+            realtime: RealtimeRequest::default(),
+            spin: TimeDelta::ZERO,
+        }
+    }
+
+    fn controller() -> (UdpSocket, Codec) {
+        let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
+        socket
+            .set_read_timeout(Some(Duration::from_millis(20)))
+            .unwrap();
+        let codec = Codec::new(CodecConfig::new(3, 9).with_key(Key::from_bytes(KEY)));
+        (socket, codec)
+    }
+
+    #[test]
+    fn sends_one_authenticated_sample_per_step_until_the_duration() {
+        let (socket, mut codec) = controller();
+        let start = StartMode::At(now_ref() + TimeDelta::from_millis(30));
+        let config = config(socket.local_addr().unwrap(), start, "duration");
+        let out_dir = config.out_dir.clone();
+        let time_base = MappingHandle::new(ClockMapping::IDENTITY).unwrap();
+        let daemon = SensorDaemon::bind(config, time_base).unwrap();
+        let runner = std::thread::spawn(move || daemon.run(Counting(0)));
+        let mut samples: Vec<SensorSample> = Vec::new();
+        let mut buf = [0u8; 2048];
+        while !runner.is_finished() {
+            if let Ok((n, _)) = socket.recv_from(&mut buf)
+                && let Ok(received) = codec.decode(&buf[..n], now_ref())
+                && let Message::SensorSample(sample) = received.message
+            {
+                samples.push(sample);
+            }
+        }
+        let stats = runner.join().unwrap().unwrap();
+        assert_eq!(stats.ended_by, RunEnd::Duration);
+        // Bounds loose enough for a VM that stalls for 100 ms: ticks are skipped, never doubled
+        // (200 ticks of work, and the tick at the end of the duration that ends the loop).
+        assert!(
+            stats.ticker.ticks >= 20 && stats.ticker.ticks <= 201,
+            "{stats:?}"
+        );
+        assert!(samples.len() >= 5, "{} samples", samples.len());
+        for pair in samples.windows(2) {
+            assert!(pair[0].k < pair[1].k);
+            assert!(pair[0].sampled_at < pair[1].sampled_at);
+        }
+        for sample in &samples {
+            // Unfiltered, each step carries one read, both channels from the same read.
+            assert_eq!(sample.outputs[0], -sample.outputs[1]);
+            assert!(sample.k < 20);
+        }
+        assert_eq!(stats.send.sent, samples.len() as u64);
+        let trace = std::fs::read_to_string(out_dir.join(TRACE_FILE)).unwrap();
+        assert_eq!(trace.lines().count(), samples.len() + 1);
+        assert!(out_dir.join(STATS_FILE).exists());
+    }
+
+    #[test]
+    fn waits_for_start_refuses_another_period_and_stops_before_starting() {
+        let (socket, mut codec) = controller();
+        let config = config(
+            socket.local_addr().unwrap(),
+            StartMode::WaitForStart,
+            "stop",
+        );
+        let time_base = MappingHandle::new(ClockMapping::IDENTITY).unwrap();
+        let daemon = SensorDaemon::bind(config, time_base).unwrap();
+        let addr = daemon.local_addr();
+        let runner = std::thread::spawn(move || daemon.run(Counting(0)));
+        let mut out = [0u8; ncs_protocol::BUFFER_LEN];
+        let mut forger = Codec::new(CodecConfig::new(3, 9).with_key(Key::from_bytes([4; 32])));
+        for (codec, command) in [
+            (
+                &mut codec,
+                RunControl::Start {
+                    epoch: now_ref(),
+                    period: TimeDelta::from_millis(5),
+                },
+            ),
+            // A forged Stop must not stop it.
+            (&mut forger, RunControl::Stop),
+        ] {
+            let bytes = codec.encode(&command.into(), now_ref(), &mut out).unwrap();
+            socket.send_to(bytes, addr).unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(100));
+        assert!(!runner.is_finished());
+        let bytes = codec
+            .encode(&RunControl::Stop.into(), now_ref(), &mut out)
+            .unwrap();
+        socket.send_to(bytes, addr).unwrap();
+        let stats = runner.join().unwrap().unwrap();
+        assert_eq!(stats.ended_by, RunEnd::StoppedBeforeStart);
+        assert_eq!(stats.starts_refused, 1);
+        assert_eq!(stats.ticker.ticks, 0);
+        assert_eq!(stats.receive.decode.bad_tag, 1);
+        assert_eq!(stats.receive.decode.accepted, 2);
+    }
+
+    #[test]
+    fn a_period_other_than_the_runs_is_refused_at_bind() {
+        let config = SensorDaemonConfig {
+            period: TimeDelta::from_millis(20),
+            ..config(
+                "127.0.0.1:9".parse().unwrap(),
+                StartMode::WaitForStart,
+                "bad",
+            )
+        };
+        let time_base = MappingHandle::new(ClockMapping::IDENTITY).unwrap();
+        assert!(matches!(
+            SensorDaemon::bind(config, time_base),
+            Err(DaemonError::PeriodMismatch { .. })
+        ));
+    }
 }

@@ -91,9 +91,7 @@ pub fn time_base(exp: &Experiment, role: Role) -> anyhow::Result<MappingHandle> 
              (exact only if the reference node runs on this host)"
         );
     }
-    Ok(sensor_node::daemon::fixed_time_base(
-        ClockMapping::IDENTITY,
-    )?)
+    Ok(MappingHandle::new(ClockMapping::IDENTITY)?)
 }
 
 /// Prints the bound address as one JSON line on stdout, for launchers that let the kernel
