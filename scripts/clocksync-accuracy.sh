@@ -29,16 +29,20 @@ rows = [json.loads(line) for line in open(sys.argv[1])]
 def stat(key, scale=1.0):
     v = [abs(r[key]) * scale for r in rows]
     return statistics.median(v), max(v)
-print("run  offset_err_ns  rate_err_ppm  uncert_ns  rtt_min_ns  rtt_med_ns  used  rejected  meets  rx")
+print("run  offset_err_ns  rate_err_ppm  bound_ns  stat_2sigma_ns  rtt_min_ns  rtt_med_ns  used  rejected  meets  rx")
 for i, r in enumerate(rows):
     print(f"{i:3d}  {r['offset_error_ns']:13.0f}  {r['rate_error_vs_truth_ppm']:12.4f}  "
-          f"{r['uncertainty_ns']:9.0f}  {r['rtt_min_ns']:10d}  {r['rtt_median_ns']:10d}  "
+          f"{r['uncertainty_ns']:8.0f}  {r['statistical_uncertainty_ns']:14.0f}  "
+          f"{r['rtt_min_ns']:10d}  {r['rtt_median_ns']:10d}  "
           f"{r['samples_used']:4d}  {r['samples_rejected']:8d}  {str(r['meets_required_uncertainty']):5s}  {r['rx_timestamps']}")
 om, ow = stat("offset_error_ns")
 rm, rw = stat("rate_error_vs_truth_ppm")
 um, uw = stat("uncertainty_ns")
+sm, sw = stat("statistical_uncertainty_ns")
+inside = sum(abs(r["offset_error_ns"]) <= r["uncertainty_ns"] for r in rows)
 print(f"|offset error| ns: median {om:.0f}, worst {ow:.0f}")
 print(f"|rate error| ppm:  median {rm:.4f}, worst {rw:.4f}")
-print(f"uncertainty ns:    median {um:.0f}, worst {uw:.0f}")
+print(f"bound ns:          median {um:.0f}, worst {uw:.0f}; error within bound in {inside}/{len(rows)} runs")
+print(f"statistical ns:    median {sm:.0f}, worst {sw:.0f}")
 PY
 rm -f "$out"

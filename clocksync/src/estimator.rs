@@ -17,14 +17,20 @@
 //!    `outlier_threshold` robust standard deviations (1.4826 · MAD) from the median residual,
 //!    refit, repeat while anything is dropped (bounded).
 //!
-//! The quality report separates what the data can show from what it cannot:
-//! * `uncertainty_ns`: the statistical uncertainty (two standard errors of the fitted offset at
-//!   the anchor), from the residual scatter. This is what [`Quality::meets_requirement`]
-//!   compares against the configured requirement.
-//! * `asymmetry_bound_ns`: half the smallest round trip used. A constant difference between the
-//!   up and down path delays shifts every sample alike and is invisible to any two-way method;
-//!   it is bounded only by this. It is reported, never hidden, and not added into
-//!   `uncertainty_ns` (on loopback it is tens of µs while the true error is below one).
+//! The quality report separates what the data guarantee from what they suggest:
+//! * `uncertainty_ns` is a **bound**, not a statistic: half the mean round trip of the samples
+//!   used. Each sample's offset is wrong by half its path asymmetry, which is at most half its
+//!   round trip (both one-way delays are non-negative); the fitted line passes through the
+//!   centroid of the samples, where its value is the *mean* of their offsets, so its error at
+//!   the anchor is at most the mean of those halves, whatever the jitter distribution and
+//!   whatever the asymmetry (constant or not). This is the number
+//!   [`Quality::meets_requirement`] compares with the configured requirement, so a clock that
+//!   cannot guarantee it says so. (NTP's "root delay / 2" is the same idea.)
+//! * `statistical_uncertainty_ns`: two standard errors of the fitted offset at the anchor, from
+//!   the residual scatter: how repeatable the estimate is if the paths are symmetric on
+//!   average. Usually far smaller than the bound, and blind to a constant asymmetry.
+//! * `asymmetry_bound_ns`: half the smallest round trip used: the largest *constant* path
+//!   asymmetry consistent with the data (it bounds the fastest sample's error).
 
 use ncs_protocol::time::{ClockMapping, LocalTime, RefTime, TimeDelta};
 use serde::{Deserialize, Serialize};
@@ -45,7 +51,7 @@ pub struct EstimatorConfig {
     /// Fewest samples a fit may use; below this the estimate fails instead of guessing.
     #[serde(default = "default_min_samples")]
     pub min_samples: usize,
-    /// The statistical uncertainty the caller needs (ns); reported as met or not.
+    /// The guaranteed error bound the caller needs (ns); reported as met or not.
     #[serde(default = "default_required_uncertainty_ns")]
     pub required_uncertainty_ns: f64,
 }
@@ -97,8 +103,10 @@ pub enum EstimateError {
 /// How good an estimate is. All times in nanoseconds.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Quality {
-    /// Two standard errors of the fitted offset at the anchor, from the residual scatter.
+    /// Bound on the offset error at the anchor: half the mean round trip of the samples used.
     pub uncertainty_ns: f64,
+    /// Two standard errors of the fitted offset at the anchor, from the residual scatter.
+    pub statistical_uncertainty_ns: f64,
     /// Two standard errors of the rate `m` (dimensionless; ×10⁶ for ppm).
     pub rate_uncertainty: f64,
     /// Half the smallest round trip used: the bound on an undetectable path asymmetry.
@@ -142,11 +150,12 @@ pub struct Estimate {
 
 impl Estimate {
     /// Statistical uncertainty (2σ, ns) of the mapped time at `local`: grows with the distance
-    /// from the anchor because the rate is uncertain too.
-    pub fn uncertainty_at(&self, local: LocalTime) -> f64 {
+    /// from the anchor because the rate is uncertain too (reference §2.7: the 1 µs claim cannot
+    /// hold for long extrapolations).
+    pub fn statistical_uncertainty_at(&self, local: LocalTime) -> f64 {
         let dt = (local - self.mapping.anchor_local).as_nanos() as f64;
         self.quality
-            .uncertainty_ns
+            .statistical_uncertainty_ns
             .hypot(dt * self.quality.rate_uncertainty)
     }
 }
@@ -222,7 +231,8 @@ pub fn estimate(samples: &[Sample], config: &EstimatorConfig) -> Result<Estimate
 
     let n = line.n as f64;
     let sigma = line.residual_sigma();
-    let uncertainty_ns = 2.0 * sigma / n.sqrt();
+    let statistical_uncertainty_ns = 2.0 * sigma / n.sqrt();
+    let uncertainty_ns = points.iter().map(|p| p.2 as f64).sum::<f64>() / n / 2.0;
     let rate_uncertainty = 2.0 * sigma / line.sxx.sqrt();
     let rtt_min_used = points.iter().map(|p| p.2).min().unwrap_or(rtt_min);
     let (x_lo, x_hi) = points
@@ -244,6 +254,7 @@ pub fn estimate(samples: &[Sample], config: &EstimatorConfig) -> Result<Estimate
     };
     let quality = Quality {
         uncertainty_ns,
+        statistical_uncertainty_ns,
         rate_uncertainty,
         asymmetry_bound_ns: rtt_min_used as f64 / 2.0,
         residual_rms_ns: (line.residual_sum_squares / n).sqrt(),
@@ -358,7 +369,9 @@ mod tests {
         };
         let e = estimate(&samples, &config).unwrap();
         assert!(!e.quality.meets_requirement);
-        assert!(e.quality.uncertainty_ns > 10_000.0);
+        assert!(e.quality.statistical_uncertainty_ns > 10_000.0);
+        // The bound: half the 200 µs round trip.
+        assert_eq!(e.quality.uncertainty_ns, 100_000.0);
     }
 
     #[test]

@@ -155,6 +155,11 @@ fn serve_and_probe_agree_with_the_truth() {
         "{true_offset}"
     );
     assert!((field(&json, "offset_error_ns") - offset_error).abs() < 1.0);
+    // The reported uncertainty is a bound (half the mean round trip used): it must hold.
+    assert!(
+        offset_error.abs() <= field(&json, "uncertainty_ns"),
+        "error {offset_error} ns outside the bound: {json}"
+    );
     assert!(field(&json, "rtt_min_ns") > 0.0);
     assert!(field(&json, "rtt_median_ns") >= field(&json, "rtt_min_ns"));
 }

@@ -291,12 +291,15 @@ fn gating_keeps_the_offset_within_20_us_despite_1_ms_jitter_and_stalls() {
             error.abs() <= 20_000.0,
             "seed {seed}: offset error {error:.0} ns"
         );
-        // The reported uncertainty is honest: the error is within it (2σ, so allow a little).
+        // The statistical uncertainty is honest (2σ, so allow a little) and the bound holds.
         assert!(
-            error.abs() <= 1.5 * estimate.quality.uncertainty_ns,
-            "seed {seed}: error {error:.0} ns vs uncertainty {:.0} ns",
-            estimate.quality.uncertainty_ns
+            error.abs() <= 1.5 * estimate.quality.statistical_uncertainty_ns,
+            "seed {seed}: error {error:.0} ns vs statistical uncertainty {:.0} ns",
+            estimate.quality.statistical_uncertainty_ns
         );
+        assert!(error.abs() <= estimate.quality.uncertainty_ns);
+        // ... and the bound is far above 20 µs: this clock cannot *guarantee* it, and says so.
+        assert!(!estimate.quality.meets_requirement);
         assert!(estimate.quality.samples_rejected() > 0);
         let c = run.client.counters();
         assert_eq!(c.requests_sent, 100);
@@ -370,6 +373,9 @@ fn asymmetry_biases_by_half_and_is_bounded() {
     // Up 40 µs slower: the server's stamps look late, so the offset is overestimated by 20 µs.
     assert!((error - 20_000.0).abs() < 3_000.0, "error {error:.0} ns");
     assert!(error.abs() <= estimate.quality.asymmetry_bound_ns);
+    assert!(error.abs() <= estimate.quality.uncertainty_ns);
+    // Invisible to the scatter: the statistical uncertainty is far smaller than the error.
+    assert!(estimate.quality.statistical_uncertainty_ns < 5_000.0);
 }
 
 /// Periodic mode on a quiet network: every burst is accurate, and published reference time

@@ -22,8 +22,11 @@ pub struct ProbeReport {
     pub offset_ns: i64,
     /// The local instant the offset refers to: the centroid of the samples used.
     pub at_local_ns: i64,
-    /// Statistical uncertainty of `offset_ns` (2σ, from the residual scatter).
+    /// Bound on the error of `offset_ns`: half the mean round trip of the samples used.
     pub uncertainty_ns: f64,
+    /// Statistical uncertainty of `offset_ns` (2σ, from the residual scatter; blind to a
+    /// constant path asymmetry).
+    pub statistical_uncertainty_ns: f64,
     /// Statistical uncertainty of the rate (2σ), ppm.
     pub rate_uncertainty_ppm: f64,
     /// Half the smallest round trip used: bound on an undetectable path asymmetry.
@@ -90,6 +93,7 @@ impl ProbeReport {
             offset_ns,
             at_local_ns: at.as_nanos(),
             uncertainty_ns: q.uncertainty_ns,
+            statistical_uncertainty_ns: q.statistical_uncertainty_ns,
             rate_uncertainty_ppm: q.rate_uncertainty * 1e6,
             asymmetry_bound_ns: q.asymmetry_bound_ns,
             meets_required_uncertainty: q.meets_requirement,
@@ -122,13 +126,14 @@ impl ProbeReport {
     /// A short human-readable summary.
     pub fn human(&self) -> String {
         let mut out = format!(
-            "offset  {:>14.3} us  (reference - local, at local {} ns)  +/- {:.3} us (2 sigma){}\n\
+            "offset  {:>14.3} us  (reference - local, at local {} ns)  within +/- {:.3} us (bound), +/- {:.3} us (2 sigma){}\n\
              rate    {:>14.4} ppm (reference vs local)                +/- {:.4} ppm\n\
              rtt     min {:.1} us, median {:.1} us; samples used {}, rejected {} ({} by rtt, {} outliers)\n\
              rx timestamps: {} ({} kernel, {} user); asymmetry bound {:.1} us\n",
             self.offset_ns as f64 / 1e3,
             self.at_local_ns,
             self.uncertainty_ns / 1e3,
+            self.statistical_uncertainty_ns / 1e3,
             if self.meets_required_uncertainty {
                 ""
             } else {
