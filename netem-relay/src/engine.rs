@@ -230,6 +230,7 @@ pub struct Impairment<M = (), S: Timescale = Local> {
     stats: Stats,
     log: Option<Vec<LogRecord>>,
     seed: u64,
+    next_profile_id: usize,
     scale: PhantomData<S>,
 }
 
@@ -263,6 +264,7 @@ impl<M: Clone, S: Timescale> Impairment<M, S> {
         active: usize,
         seed: u64,
     ) -> Self {
+        let next_profile_id = profiles.len();
         let mut link = Link::default();
         let cross = profiles[active].cross_rng();
         link.configure(profiles[active].profile.link.as_ref(), || cross);
@@ -283,6 +285,7 @@ impl<M: Clone, S: Timescale> Impairment<M, S> {
             stats: Stats::default(),
             log: None,
             seed,
+            next_profile_id,
             scale: PhantomData,
         }
     }
@@ -315,13 +318,17 @@ impl<M: Clone, S: Timescale> Impairment<M, S> {
     /// Replace the schedule by one profile from `now` on (live reconfiguration). Packets
     /// already inside keep their release times.
     pub fn set_profile(&mut self, now: Timestamp<S>, profile: Profile) -> Result<(), ConfigError> {
+        // Fresh random streams for the new profile; the old profiles are no longer reachable
+        // (the schedule is gone), so they are dropped: reconfiguring forever costs no memory.
+        let state = ProfileState::new(profile, self.seed, self.next_profile_id)?;
         let t = self.observe(now);
         self.sync(t);
-        let index = self.profiles.len();
-        self.profiles
-            .push(ProfileState::new(profile, self.seed, index)?);
+        self.next_profile_id += 1;
+        self.profiles = vec![state];
         self.scheduler = Scheduler::Fixed;
-        self.switch_to(index, t);
+        self.active = 0;
+        self.stats.profile_switches += 1;
+        self.apply_profile(t);
         Ok(())
     }
 
@@ -348,7 +355,7 @@ impl<M: Clone, S: Timescale> Impairment<M, S> {
             duplicate: false,
             corrupted: false,
             arrival: t,
-            profile: p,
+            profile: self.profiles[p].index,
         };
         if packet.payload.len() > self.profiles[p].profile.max_packet_size {
             self.drop_packet(&packet, DropCause::Oversize);
@@ -530,6 +537,12 @@ impl<M: Clone, S: Timescale> Impairment<M, S> {
         }
         self.stats.profile_switches += 1;
         self.active = index;
+        self.apply_profile(t);
+    }
+
+    /// Install the active profile's link, and flush what its absence of stages releases.
+    fn apply_profile(&mut self, t: i64) {
+        let index = self.active;
         let state = &self.profiles[index];
         let cross = state.cross_rng();
         let had_link = self.link.is_active();

@@ -219,7 +219,8 @@ pub struct Stats {
     pub cross_offered: u64,
     /// Cross-traffic packets tail-dropped.
     pub cross_dropped: u64,
-    /// Profile switches made by the schedule.
+    /// Profile changes applied (schedule switches and live reconfigurations; periodic
+    /// boundaries passed while no packet was inside are skipped, not counted).
     pub profile_switches: u64,
     /// Applied delays (release minus arrival) of released packets.
     pub delay: DelayHistogram,
@@ -255,7 +256,8 @@ pub struct LogRecord {
     pub len: usize,
     /// A bit was flipped.
     pub corrupted: bool,
-    /// Index of the profile in force at arrival (0 without a schedule).
+    /// The profile in force at arrival: its index among the schedule's profiles in name
+    /// order (0 without a schedule), or `n + k` for the k-th live reconfiguration.
     pub profile: usize,
 }
 

@@ -458,3 +458,86 @@ fn stats_serialize_as_a_snapshot() {
     assert!(json.contains("\"forwarded\":10"), "{json}");
     assert!(json.contains("\"queue-full\":0"), "{json}");
 }
+
+#[test]
+fn fifo_step_each_entry_drops_independently_per_arrival() {
+    let p =
+        profile("[step-fifo]\ndepth = 4\ndrop-probability = \"10%\"\ndrop-mode = \"each-entry\"\n");
+    let mut e = Impairment::<u64>::new(p, 5).unwrap();
+    let mut exposed = 0u64;
+    let mut max_drops_at_once = 0;
+    for i in 0..20_000u64 {
+        let t = LocalTime::from_nanos(i as i64 * ms(10.0));
+        let before = e.stats().dropped.step_fifo;
+        // Every entry held after the push is exposed to this arrival's drop draw.
+        exposed += e.held() as u64 + 1;
+        let _ = e.handle_arrival(t, vec![0; 8], i);
+        max_drops_at_once = max_drops_at_once.max(e.stats().dropped.step_fifo - before);
+        while e.poll_release(t).is_some() {}
+    }
+    let rate = e.stats().dropped.step_fifo as f64 / exposed as f64;
+    assert!((rate - 0.1).abs() < 0.005, "per-entry drop rate {rate}");
+    assert!(
+        max_drops_at_once > 1,
+        "several entries can go at one arrival"
+    );
+    assert_counters_add_up(&e);
+}
+
+#[test]
+fn switching_away_from_the_step_channel_flushes_it() {
+    let s = schedule(
+        r#"
+        at = [{ time = "0s", profile = "fifo" }, { time = "1s", profile = "plain" }]
+        [profiles.fifo.step-fifo]
+        depth = 5
+        [profiles.plain.delay]
+        base = "2ms"
+        "#,
+    );
+    let mut e = Impairment::<u64>::with_schedule(s, 1, LocalTime::from_nanos(0)).unwrap();
+    let mut out = Vec::new();
+    for i in 0..10u64 {
+        let t = LocalTime::from_nanos(i as i64 * ms(10.0));
+        let _ = e.handle_arrival(t, vec![0; 8], i);
+        drain_until(&mut e, t, &mut out);
+    }
+    assert_eq!(out.len(), 5);
+    assert_eq!(e.held(), 5, "the last five wait in the channel");
+    // The timed switch is a wake-up time because it releases the held packets.
+    assert_eq!(
+        e.next_release_time(),
+        Some(LocalTime::from_nanos(1_000_000_000))
+    );
+    drain(&mut e, &mut out);
+    let tail: Vec<(u64, i64)> = out
+        .iter()
+        .skip(5)
+        .map(|r| (r.seq, r.release.as_nanos()))
+        .collect();
+    let expected: Vec<(u64, i64)> = (5..10).map(|s| (s, 1_000_000_000 + ms(2.0))).collect();
+    assert_eq!(tail, expected);
+}
+
+#[test]
+fn reconfiguring_forever_keeps_working() {
+    let mut e = Impairment::<u64>::new(Profile::default(), 1).unwrap();
+    let mut out = Vec::new();
+    for i in 0..2000u64 {
+        let t = LocalTime::from_nanos(i as i64 * ms(1.0));
+        let base = 1 + i % 7;
+        e.set_profile(t, profile(&format!("[delay]\nbase = \"{base}ms\"\n")))
+            .unwrap();
+        let _ = e.handle_arrival(t, vec![0; 8], i);
+        drain_until(&mut e, t, &mut out);
+    }
+    drain(&mut e, &mut out);
+    assert_eq!(out.len(), 2000);
+    for r in &out {
+        assert_eq!(
+            (r.release - r.arrival).as_nanos(),
+            ms((1 + r.seq % 7) as f64)
+        );
+    }
+    assert_eq!(e.stats().profile_switches, 2000);
+}
