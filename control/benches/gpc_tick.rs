@@ -5,8 +5,9 @@
 //! * `tick/h2-20-alternating`: `Hu` alternates 19 ↔ 18 every tick; both gains are cached.
 //! * `tick/h2-20-rebuild`: the same with a one-entry gain cache, so every tick rebuilds the gain
 //!   (the cost of a horizon change the first time it is seen).
-//! * `tick/h2-20-rls`: steady horizon with online identification on: every tick runs one RLS
-//!   update (28 parameters), installs the new model and rebuilds the gain.
+//! * `tick/h2-20-rls`: steady horizon with online identification on (sine reference, so the
+//!   loop stays excited): every tick runs one RLS update (28 parameters), installs the new
+//!   model and rebuilds the gain.
 //!
 //! After criterion's report, a plain loop prints the median and p99 of each variant.
 
@@ -19,6 +20,7 @@ use std::time::Instant;
 use criterion::{Criterion, criterion_group};
 use ncs_control::carima::{Carima, Simulator};
 use ncs_control::gpc_ncs::{GpcNcs, GpcNcsConfig};
+use ncs_control::reference::{ReferenceConfig, ReferenceList};
 
 const H: i64 = 10_000_000;
 
@@ -47,6 +49,17 @@ impl Driver {
         let mut config = GpcNcsConfig::default();
         config.gpc.gain_cache = gain_cache;
         config.rls.enabled = rls;
+        if rls {
+            // Keep the loop excited: on the default reference the plant comes to rest after
+            // step 1450, the information matrix decays below positive definiteness and RLS
+            // freezes (counted as rejected updates), which would measure idle ticks.
+            config.reference = ReferenceList::All(ReferenceConfig::Sine {
+                amplitude: 5.0,
+                period: 300.0,
+                phase: 0.0,
+                offset: 0.0,
+            });
+        }
         let mut d = Self {
             ctrl: GpcNcs::new(&config, H).expect("config"),
             plant: Simulator::new(Carima::manipulator_nominal()),
