@@ -1,2 +1,29 @@
-//! The controller node.
+//! The controller node: at every tick `k` it runs the configured control strategy on the
+//! sensor samples and actuator reports that have arrived, and sends the actuator a
+//! time-stamped control sequence (DESIGN §1, §4).
+//!
+//! Split as every node is (STYLE rule 1):
+//!
+//! - [`ControllerNode`] ([`node`]): the sans-IO core. Datagrams in with their arrival time,
+//!   encoded `ControlSequence` datagrams out at each tick, a [`TickRecord`] per tick. The
+//!   real-time daemon and the virtual-time testbed drive this same code.
+//! - [`ControllerConfig`] ([`config`]): the experiment file's `[controller]` section; the
+//!   strategies' settings are ncs-control's own config types.
+//! - `daemon`: the real-time shell (receive thread with kernel stamps, ticker thread, CSV
+//!   trace and JSON stats).
+//!
+//! The strategies (`gpc-ncs`, `gpc-local`, `pid`) are ncs-control's cores; [`strategy`] puts
+//! them behind the one interface the node needs.
 #![forbid(unsafe_code)]
+
+pub mod config;
+pub mod node;
+pub mod record;
+pub mod strategy;
+
+pub use config::{ConfigError, ControllerConfig, PidGains, PidSection, StrategyKind};
+pub use node::{
+    ControllerNode, DropReason, Handled, NodeCounters, NodeSnapshot, RunState, Silence, TickOutcome,
+};
+pub use record::TickRecord;
+pub use strategy::{NoPlan, PidCounters, StrategyCounters, StrategyInfo};

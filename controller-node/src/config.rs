@@ -1,0 +1,464 @@
+//! The `[controller]` section of the experiment file: which strategy runs, its parameters, the
+//! reference every strategy tracks, and the node's input limits.
+//!
+//! The strategies' own settings are ncs-control's config types, embedded as they are, so the
+//! schema and the cores agree by construction:
+//!
+//! ```toml
+//! [controller]
+//! strategy = "gpc-ncs"          # or "gpc-local", "pid"
+//! input-limit = [42.0]          # mA, per input or one for all: the node never sends more
+//! tick-offset-us = 0            # tick this long after epoch + k h (see below)
+//!
+//! [controller.reference]        # shared by every strategy (mm)
+//! kind = "alternating"          # or "quintic", "sine", "square", "step", "constant"
+//!
+//! [controller.gpc]              # ncs_control::gpc_ncs::GpcNcsConfig: gpc-ncs and gpc-local
+//! input-history = "reported"
+//! [controller.gpc.gpc]          # horizons and weights
+//! alpha = 1
+//!
+//! [controller.pid]              # the pid strategy
+//! channels = 2
+//! [[controller.pid.gains]]      # one table for all channels, or one per channel
+//! kp = 2.0
+//! ```
+//!
+//! Parsing is strict (unknown keys are errors, every key has a named default). Meaning is
+//! checked by [`ControllerConfig::check`], which needs the run's period: the PID's integral
+//! and derivative terms and the tick offset are only meaningful relative to it.
+//!
+//! Why one `reference` for all strategies rather than the one inside `GpcNcsConfig`: a
+//! comparison between strategies must track the same trajectory, and the PID has no other
+//! place for it. `controller.gpc.reference` is therefore refused unless left at its default.
+
+use ncs_control::gpc::per_channel;
+use ncs_control::gpc_ncs::{ControllerConfigError, GpcNcsConfig, ReferenceList};
+use ncs_control::pid::{AntiWindup, PidConfig, PidError};
+use ncs_control::reference::{ReferenceConfig, ReferenceError};
+use ncs_protocol::messages::limits::{MAX_INPUTS_PER_STEP, MAX_OUTPUTS, MAX_STEPS};
+use ncs_protocol::time::TimeDelta;
+use serde::{Deserialize, Serialize};
+
+use crate::strategy::Strategy;
+
+/// Which control strategy the node runs (DESIGN §4).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StrategyKind {
+    /// The thesis's strategy: GPC with estimation of missing outputs, delay-dependent horizon,
+    /// the whole sequence `u(k..k+Hu)` sent each tick.
+    #[default]
+    GpcNcs,
+    /// The same GPC used naively over the network: only `u(k)` is sent.
+    GpcLocal,
+    /// A remote PID per channel: only `u(k)` is sent.
+    Pid,
+}
+
+impl StrategyKind {
+    /// The name as written in the file.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StrategyKind::GpcNcs => "gpc-ncs",
+            StrategyKind::GpcLocal => "gpc-local",
+            StrategyKind::Pid => "pid",
+        }
+    }
+}
+
+impl std::fmt::Display for StrategyKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// One PID for every channel, or one per channel.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum PidGains {
+    /// The same settings on every channel.
+    All(PidConfig),
+    /// One per channel, in channel order.
+    PerChannel(Vec<PidConfig>),
+}
+
+/// `[controller.pid]`: channel `i` drives input `i` from output `i` (a square, decoupled
+/// plant such as the manipulator's two axes). Gains act on the error in mm and give mA.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct PidSection {
+    /// Number of channels (outputs used = inputs driven).
+    #[serde(default = "default_pid_channels")]
+    pub channels: usize,
+    /// The PID settings.
+    #[serde(default = "default_pid_gains")]
+    pub gains: PidGains,
+}
+
+fn default_pid_channels() -> usize {
+    2
+}
+
+/// An integral-heavy PID, tuned on the nominal manipulator model (slow poles near 0.93, two
+/// steps of dead time, about 0.45 mm/mA DC gain) by a scan over gains on the default
+/// reference: about 1.5 mm of lag on the default ±10 mm quintic moves with no network delay,
+/// 1.1 mm with 4 steps of round trip (higher integral gains track better but go unstable
+/// there).
+fn default_pid_gains() -> PidGains {
+    PidGains::All(PidConfig {
+        kp: 4.0,
+        ki: 30.0,
+        kd: 0.02,
+        derivative_filter: 0.02,
+        u_min: -42.0,
+        u_max: 42.0,
+        anti_windup: AntiWindup::Clamping,
+    })
+}
+
+impl Default for PidSection {
+    fn default() -> Self {
+        PidSection {
+            channels: default_pid_channels(),
+            gains: default_pid_gains(),
+        }
+    }
+}
+
+impl PidSection {
+    /// The settings of each channel.
+    pub fn per_channel(&self) -> Result<Vec<PidConfig>, ConfigError> {
+        match &self.gains {
+            PidGains::All(one) => Ok(vec![one.clone(); self.channels]),
+            PidGains::PerChannel(list) if list.len() == self.channels => Ok(list.clone()),
+            PidGains::PerChannel(list) => Err(ConfigError::Channels {
+                field: "pid.gains",
+                got: list.len(),
+                want: self.channels,
+            }),
+        }
+    }
+}
+
+/// The `[controller]` section.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct ControllerConfig {
+    /// Which strategy runs.
+    #[serde(default)]
+    pub strategy: StrategyKind,
+    /// The reference every strategy tracks (mm), one for all outputs or one per output.
+    #[serde(default = "default_reference")]
+    pub reference: ReferenceList,
+    /// The largest input magnitude ever sent, per input or one for all (mA). A safety net
+    /// after the strategy: the GPC's own `u-limit` must not exceed it, and the dead-band term
+    /// or a PID with wider limits is cut to it.
+    #[serde(default = "default_input_limit")]
+    pub input_limit: Vec<f64>,
+    /// Tick at `epoch + k h + offset` instead of `epoch + k h`, in µs (must be below the
+    /// period). The sensor samples at `epoch + k h` and its packet arrives a little later: with
+    /// no offset, sample `k` always misses tick `k` and the loop has one step of `tau_sc` on a
+    /// perfect network; an offset of a few hundred µs lets tick `k` use it.
+    #[serde(default)]
+    pub tick_offset_us: u64,
+    /// GPC settings for `gpc-ncs` and `gpc-local` (model, horizons, weights, estimator, RLS,
+    /// dead band, scaling). Its `reference` must be left out: use `reference` above.
+    #[serde(default)]
+    pub gpc: GpcNcsConfig,
+    /// PID settings for `pid`.
+    #[serde(default)]
+    pub pid: PidSection,
+}
+
+fn default_reference() -> ReferenceList {
+    ReferenceList::All(ReferenceConfig::default())
+}
+
+fn default_input_limit() -> Vec<f64> {
+    vec![42.0]
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        ControllerConfig {
+            strategy: StrategyKind::default(),
+            reference: default_reference(),
+            input_limit: default_input_limit(),
+            tick_offset_us: 0,
+            gpc: GpcNcsConfig::default(),
+            pid: PidSection::default(),
+        }
+    }
+}
+
+/// Why a `[controller]` section is unusable. Every message names the field (relative to
+/// `controller.`).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ConfigError {
+    /// The run period is not positive.
+    #[error("the control period must be positive, got {0:?}")]
+    Period(TimeDelta),
+    /// `tick-offset-us` is not below the period.
+    #[error("controller.tick-offset-us = {offset_us}: must be below the period ({period:?})")]
+    TickOffset {
+        /// The offset given.
+        offset_us: u64,
+        /// The period.
+        period: TimeDelta,
+    },
+    /// A per-channel list has the wrong length.
+    #[error("controller.{field} has {got} values; give 1 or {want}")]
+    Channels {
+        /// Which setting.
+        field: &'static str,
+        /// Values given.
+        got: usize,
+        /// Channels.
+        want: usize,
+    },
+    /// An input limit is not a positive finite number.
+    #[error(
+        "controller.input-limit[{index}] = {value}: expected a positive, finite number of input units"
+    )]
+    InputLimit {
+        /// Which input.
+        index: usize,
+        /// The value.
+        value: f64,
+    },
+    /// The GPC's own limit exceeds the node's.
+    #[error(
+        "controller.gpc.gpc.u-limit[{index}] is {gpc_limit} input units (u-limit x scaling.input), above controller.input-limit[{index}] = {node_limit}"
+    )]
+    GpcLimitAboveInputLimit {
+        /// Which input.
+        index: usize,
+        /// The GPC's limit in physical units.
+        gpc_limit: f64,
+        /// The node's limit.
+        node_limit: f64,
+    },
+    /// `controller.gpc.reference` was set.
+    #[error(
+        "controller.gpc.reference is not used: give the reference as controller.reference (shared by every strategy)"
+    )]
+    ReferenceInGpcSection,
+    /// The reference cannot be built.
+    #[error("controller.reference: {0}")]
+    Reference(#[from] ReferenceError),
+    /// The GPC settings are unusable (the message names the key inside `controller.gpc`).
+    #[error("controller.gpc.{0}")]
+    Gpc(#[from] ControllerConfigError),
+    /// A PID channel is unusable.
+    #[error("controller.pid.gains (channel {channel}): {source}")]
+    Pid {
+        /// The channel.
+        channel: usize,
+        /// Why.
+        #[source]
+        source: PidError,
+    },
+    /// More channels than one packet carries, or none.
+    #[error("controller.{field} = {got}: expected 1 to {max}")]
+    TooManyChannels {
+        /// Which count.
+        field: &'static str,
+        /// The count.
+        got: usize,
+        /// The protocol's bound.
+        max: usize,
+    },
+    /// The largest plan does not fit one control packet.
+    #[error(
+        "controller.gpc.gpc.hu-max = {hu_max}: a plan of hu-max + 1 steps must fit the {max} steps of one control packet"
+    )]
+    PlanTooLong {
+        /// The configured `hu-max`.
+        hu_max: usize,
+        /// The protocol's bound in steps.
+        max: usize,
+    },
+}
+
+impl ControllerConfig {
+    /// Checks every setting for a run with control period `period` (builds the strategy once,
+    /// so a configuration that passes can be started).
+    pub fn check(&self, period: TimeDelta) -> Result<(), ConfigError> {
+        self.build(period).map(|_| ())
+    }
+
+    /// The tick offset as a time.
+    pub fn tick_offset(&self) -> TimeDelta {
+        TimeDelta::from_micros(i64::try_from(self.tick_offset_us).unwrap_or(i64::MAX))
+    }
+
+    /// The input limits expanded to `m` inputs.
+    pub(crate) fn input_limits(&self, m: usize) -> Result<Vec<f64>, ConfigError> {
+        let limits = per_channel(&self.input_limit, m).ok_or(ConfigError::Channels {
+            field: "input-limit",
+            got: self.input_limit.len(),
+            want: m,
+        })?;
+        if let Some((index, &value)) = limits
+            .iter()
+            .enumerate()
+            .find(|(_, v)| !(v.is_finite() && **v > 0.0))
+        {
+            return Err(ConfigError::InputLimit { index, value });
+        }
+        Ok(limits)
+    }
+
+    /// Checks everything and builds the strategy with its limits.
+    pub(crate) fn build(&self, period: TimeDelta) -> Result<(Strategy, Vec<f64>), ConfigError> {
+        if period <= TimeDelta::ZERO {
+            return Err(ConfigError::Period(period));
+        }
+        if self.tick_offset() >= period {
+            return Err(ConfigError::TickOffset {
+                offset_us: self.tick_offset_us,
+                period,
+            });
+        }
+        if self.gpc.reference != ReferenceList::default() {
+            return Err(ConfigError::ReferenceInGpcSection);
+        }
+        if self.strategy == StrategyKind::GpcNcs && self.gpc.gpc.hu_max + 1 > MAX_STEPS {
+            return Err(ConfigError::PlanTooLong {
+                hu_max: self.gpc.gpc.hu_max,
+                max: MAX_STEPS,
+            });
+        }
+        let strategy = Strategy::new(self, period)?;
+        let (p, m) = (strategy.outputs(), strategy.inputs());
+        if p == 0 || p > MAX_OUTPUTS {
+            return Err(ConfigError::TooManyChannels {
+                field: "outputs",
+                got: p,
+                max: MAX_OUTPUTS,
+            });
+        }
+        if m == 0 || m > MAX_INPUTS_PER_STEP {
+            return Err(ConfigError::TooManyChannels {
+                field: "inputs",
+                got: m,
+                max: MAX_INPUTS_PER_STEP,
+            });
+        }
+        let limits = self.input_limits(m)?;
+        if self.strategy != StrategyKind::Pid {
+            let channels = |values: &[f64], field| {
+                per_channel(values, m).ok_or(ConfigError::Channels {
+                    field,
+                    got: values.len(),
+                    want: m,
+                })
+            };
+            let u_limit = channels(&self.gpc.gpc.u_limit, "gpc.gpc.u-limit")?;
+            let scale = channels(&self.gpc.scaling.input, "gpc.scaling.input")?;
+            for (index, node_limit) in limits.iter().enumerate() {
+                let gpc_limit = u_limit[index] * scale[index].abs();
+                if gpc_limit > *node_limit * (1.0 + 1e-12) {
+                    return Err(ConfigError::GpcLimitAboveInputLimit {
+                        index,
+                        gpc_limit,
+                        node_limit: *node_limit,
+                    });
+                }
+            }
+        }
+        Ok((strategy, limits))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const H: TimeDelta = TimeDelta::from_millis(10);
+
+    fn parse(text: &str) -> Result<ControllerConfig, toml::de::Error> {
+        toml::from_str(text)
+    }
+
+    #[test]
+    fn defaults_are_the_thesis_manipulator_with_gpc_ncs() {
+        let c = parse("").unwrap();
+        assert_eq!(c, ControllerConfig::default());
+        assert_eq!(c.strategy, StrategyKind::GpcNcs);
+        c.check(H).unwrap();
+        let (strategy, limits) = c.build(H).unwrap();
+        assert_eq!((strategy.outputs(), strategy.inputs()), (2, 2));
+        assert_eq!(limits, vec![42.0, 42.0]);
+        // The resolved form reads back to the same value.
+        let text = toml::to_string(&c).unwrap();
+        assert_eq!(parse(&text).unwrap(), c);
+    }
+
+    #[test]
+    fn every_strategy_parses_and_checks() {
+        let c = parse(
+            r#"
+            strategy = "pid"
+            input-limit = [40.0, 30.0]
+            [reference]
+            kind = "sine"
+            amplitude = 5.0
+            period = 200.0
+            [pid]
+            channels = 2
+            [[pid.gains]]
+            kp = 1.0
+            [[pid.gains]]
+            kp = 2.0
+            ki = 3.0
+            "#,
+        )
+        .unwrap();
+        c.check(H).unwrap();
+        let c = parse("strategy = \"gpc-local\"\n[gpc.gpc]\nalpha = 2\n").unwrap();
+        c.check(H).unwrap();
+    }
+
+    #[test]
+    fn unknown_keys_and_strategies_are_parse_errors() {
+        let e = parse("strategy = \"mpc\"").unwrap_err().to_string();
+        assert!(e.contains("mpc"), "{e}");
+        let e = parse("bogus = 1").unwrap_err().to_string();
+        assert!(e.contains("bogus"), "{e}");
+        assert!(parse("[gpc.gpc]\nalfa = 1").is_err());
+    }
+
+    #[test]
+    fn semantic_errors_name_the_field() {
+        let check = |text: &str| parse(text).unwrap().check(H).unwrap_err().to_string();
+        assert!(check("input-limit = [1.0, 2.0, 3.0]").contains("controller.input-limit has 3"));
+        assert!(check("input-limit = [-1.0]").contains("controller.input-limit[0] = -1"));
+        assert!(check("tick-offset-us = 10000").contains("controller.tick-offset-us"));
+        assert!(check("[gpc.gpc]\nq = [1.0, 2.0, 3.0]").contains("controller.gpc.gpc.q"));
+        assert!(check("[gpc.gpc]\nu-limit = [2.0]").contains("controller.gpc.gpc.u-limit[0]"));
+        assert!(check("[gpc.gpc]\nhu-max = 70\ngain-cache = 1").contains("hu-max = 70"));
+        assert!(
+            check("[gpc.reference]\nkind = \"constant\"\nvalue = 1.0")
+                .contains("controller.gpc.reference is not used")
+        );
+        assert!(
+            check("[reference]\nkind = \"sine\"\namplitude = 1.0\nperiod = -1.0")
+                .contains("controller.reference")
+        );
+        assert!(
+            check("strategy = \"pid\"\n[pid]\nchannels = 2\n[[pid.gains]]\nkp = 1.0")
+                .contains("controller.pid.gains has 1")
+        );
+        assert!(
+            check("strategy = \"pid\"\n[pid.gains]\nkp = 1.0\nu-min = 1.0\nu-max = 0.0")
+                .contains("controller.pid.gains (channel 0)")
+        );
+        assert_eq!(
+            ControllerConfig::default().check(TimeDelta::ZERO),
+            Err(ConfigError::Period(TimeDelta::ZERO))
+        );
+    }
+}

@@ -1,0 +1,711 @@
+//! The controller node's sans-IO core: datagrams in, control-sequence datagrams out.
+//!
+//! [`ControllerNode`] is the one piece of code both engines drive: the real-time daemon
+//! ([`crate::daemon`]) with kernel receive stamps and a ticker, and the virtual-time testbed
+//! with simulated clocks. It owns the strategy and the node's protocol [`Codec`], and
+//! translates between them:
+//!
+//! - [`ControllerNode::handle_datagram`]`(now, bytes)`: a received datagram, stamped with its
+//!   arrival in reference time. Sensor samples go to the strategy (`y(k)`), actuator reports
+//!   too (what was applied at a step, and the newest measured `tau_ca`), run-control commands
+//!   change the run state. Everything refused is counted by cause and returned as a
+//!   [`DropReason`]; nothing refused changes the strategy's state.
+//! - [`ControllerNode::on_tick`]`(k, now, out)`: tick `k` at `now`; writes the encoded
+//!   `ControlSequence` into `out` when there is one to send ([`TickOutcome::Send`]) and fills
+//!   the per-tick [`TickRecord`] for the trace.
+//!
+//! ```
+//! use controller_node::{ControllerConfig, ControllerNode, TickOutcome};
+//! use ncs_protocol::{CodecConfig, time::{RefTime, TimeDelta}};
+//!
+//! let h = TimeDelta::from_millis(10);
+//! let mut node = ControllerNode::new(&ControllerConfig::default(), CodecConfig::new(3, 7), h)
+//!     .unwrap();
+//! node.start(RefTime::from_nanos(0)).unwrap();
+//! let mut out = [0u8; ncs_protocol::BUFFER_LEN];
+//! // ... node.handle_datagram(arrival, bytes) for every datagram received ...
+//! match node.on_tick(0, RefTime::from_nanos(0), &mut out) {
+//!     TickOutcome::Send { len, steps } => { /* send out[..len] to the actuator */ }
+//!     TickOutcome::Silent(why) => { /* nothing to send; counted */ }
+//! }
+//! ```
+//!
+//! The hot path allocates nothing: the plan, the outgoing message and the record are buffers
+//! sized once at construction (the codec's decoder allocates the few bytes of a received
+//! message's value list, bounded by the protocol's limits).
+//!
+//! Run states follow the actuator's (`actuator-node`'s `command` module): `Start` from idle or
+//! stopped begins ticking (a new strategy if the old one has run, so a new run starts from
+//! empty histories); `Hold` and `EmergencyStop` stop the sending (the actuator refuses plans
+//! then anyway) until `Resume`, while the strategy keeps running on the samples and on the
+//! reports of the held or safe input, so its histories stay whole (a PID's integrator, which
+//! would wind up meanwhile, is reset on `Resume`); `Stop` ends the run. The thesis's `Hold` also
+//! freezes the reference; ncs-control's cores evaluate the reference at the tick index and
+//! offer no way to freeze it, so after `Resume` the reference continues where time has moved
+//! it to.
+
+use ncs_control::gpc_ncs::SampleError;
+use ncs_control::reference::Reference;
+use ncs_protocol::time::{RefTime, TimeDelta};
+use ncs_protocol::wire::MessageKind;
+use ncs_protocol::{
+    ActuatorReport, Codec, CodecConfig, ControlSequence, DecodeError, DropCounters, EncodeError,
+    Message, RunControl, SensorSample,
+};
+use serde::Serialize;
+
+use crate::config::{ConfigError, ControllerConfig, StrategyKind};
+use crate::record::TickRecord;
+use crate::strategy::{NoPlan, Strategy, StrategyCounters};
+
+/// The node's run state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RunState {
+    /// No `Start` yet.
+    Idle,
+    /// Ticking and sending.
+    Running,
+    /// `Hold`: computing, not sending, until `Resume`.
+    Holding,
+    /// `EmergencyStop`: computing, not sending, until `Resume`.
+    EmergencyStopped,
+    /// `Stop`: the run is over.
+    Stopped,
+}
+
+impl RunState {
+    /// The name for traces and logs.
+    pub fn name(self) -> &'static str {
+        match self {
+            RunState::Idle => "idle",
+            RunState::Running => "running",
+            RunState::Holding => "holding",
+            RunState::EmergencyStopped => "emergency-stopped",
+            RunState::Stopped => "stopped",
+        }
+    }
+}
+
+/// Why a received datagram was dropped. Each is counted ([`ControllerNode::counters`], and the
+/// codec's [`DropCounters`] for decode errors).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum DropReason {
+    /// Malformed, unauthenticated, of another run, stale or from the future (header stamp
+    /// beyond the freshness bound), replayed or duplicated (same sequence number).
+    #[error("refused by the codec: {0}")]
+    Decode(#[from] DecodeError),
+    /// The strategy refused the sample: wrong width, non-finite, from the future, duplicated
+    /// (same `k`), older than the history.
+    #[error("sensor sample refused: {0}")]
+    Sample(SampleError),
+    /// Fewer outputs than the strategy uses.
+    #[error("sensor sample has {got} outputs, the controller uses the first {want}")]
+    TooFewOutputs {
+        /// Outputs in the sample.
+        got: usize,
+        /// Outputs used.
+        want: usize,
+    },
+    /// The strategy refused the actuator report.
+    #[error("actuator report refused: {0}")]
+    Report(SampleError),
+    /// A valid packet of a kind the controller does not take.
+    #[error("unexpected {0:?} packet")]
+    UnexpectedKind(MessageKind),
+    /// A run-control command that does not apply in this state.
+    #[error("{command} refused: {reason}")]
+    CommandRefused {
+        /// The command.
+        command: &'static str,
+        /// Why.
+        reason: &'static str,
+    },
+}
+
+/// What an accepted datagram did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum Handled {
+    /// A sensor sample `y(k)` was taken.
+    Sample {
+        /// Its index.
+        k: u64,
+    },
+    /// An actuator report was taken.
+    Report {
+        /// The step it reports.
+        step: u64,
+    },
+    /// A run-control command was applied; the state is now `state`.
+    Command {
+        /// The command.
+        command: RunControl,
+        /// The state after it.
+        state: RunState,
+    },
+}
+
+/// Why a tick sent nothing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum Silence {
+    /// Before `Start` or after `Stop`.
+    NotRunning,
+    /// `Hold` or `EmergencyStop` in force.
+    Suspended,
+    /// The strategy produced no plan.
+    NoPlan(NoPlan),
+    /// The plan could not be encoded (a non-finite value reached the codec, or a plan longer
+    /// than one packet).
+    Encode(EncodeError),
+}
+
+impl Silence {
+    /// Trace keyword.
+    pub fn name(self) -> &'static str {
+        match self {
+            Silence::NotRunning => "not-running",
+            Silence::Suspended => "suspended",
+            Silence::NoPlan(NoPlan::NotMonotonic) => "not-monotonic",
+            Silence::NoPlan(NoPlan::SensorLinkFailed) => "sensor-link-failed",
+            Silence::NoPlan(NoPlan::SolverFailed) => "solver-failed",
+            Silence::NoPlan(NoPlan::NonFinite) => "non-finite",
+            Silence::NoPlan(NoPlan::NoMeasurement) => "no-measurement",
+            Silence::Encode(_) => "encode-failed",
+        }
+    }
+}
+
+/// The result of a tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[must_use = "a plan to send is in the output buffer"]
+pub enum TickOutcome {
+    /// Send `out[..len]` to the actuator: a `ControlSequence` of `steps` steps from `k`.
+    Send {
+        /// Datagram length.
+        len: usize,
+        /// Steps in the plan (`Hu + 1` for `gpc-ncs`, 1 for the baselines).
+        steps: usize,
+    },
+    /// Nothing to send.
+    Silent(Silence),
+}
+
+/// Event counters of the node (serde snapshot for the stats file).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct NodeCounters {
+    /// Datagrams handed to the node.
+    pub datagrams: u64,
+    /// Refused by the codec (by cause in the codec's counters).
+    pub decode_dropped: u64,
+    /// Sensor samples taken.
+    pub samples: u64,
+    /// Samples refused: wrong width or too few outputs.
+    pub samples_bad_width: u64,
+    /// Samples refused: non-finite value.
+    pub samples_non_finite: u64,
+    /// Samples refused: index in the future.
+    pub samples_future: u64,
+    /// Samples refused: index already measured.
+    pub samples_duplicate: u64,
+    /// Samples refused: older than the history.
+    pub samples_stale: u64,
+    /// Actuator reports taken.
+    pub reports: u64,
+    /// Actuator reports refused (any cause).
+    pub reports_dropped: u64,
+    /// Run-control commands applied.
+    pub commands: u64,
+    /// Run-control commands refused.
+    pub commands_refused: u64,
+    /// Valid packets of another kind.
+    pub unexpected_kind: u64,
+    /// Ticks handed to the node.
+    pub ticks: u64,
+    /// Control sequences produced.
+    pub plans: u64,
+    /// Ticks before `Start` or after `Stop`.
+    pub ticks_not_running: u64,
+    /// Ticks during `Hold` or `EmergencyStop`.
+    pub ticks_suspended: u64,
+    /// Ticks whose index did not increase.
+    pub ticks_not_monotonic: u64,
+    /// Ticks with too many samples missing.
+    pub ticks_sensor_link_failed: u64,
+    /// Ticks where the solver failed.
+    pub ticks_solver_failed: u64,
+    /// Ticks whose result was non-finite.
+    pub ticks_non_finite: u64,
+    /// Ticks before any measurement (`pid`).
+    pub ticks_no_measurement: u64,
+    /// Ticks whose plan could not be encoded.
+    pub ticks_encode_failed: u64,
+    /// Plan values cut to `input-limit`.
+    pub values_clamped: u64,
+}
+
+/// Everything observable about the node (serde snapshot).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct NodeSnapshot {
+    /// The strategy.
+    pub strategy: StrategyKind,
+    /// The run state.
+    pub state: RunState,
+    /// The node's counters.
+    pub node: NodeCounters,
+    /// The codec's counters (accepted and dropped by cause).
+    pub decode: DropCounters,
+    /// The strategy core's counters.
+    pub core: StrategyCounters,
+}
+
+/// The controller node core. See the module docs.
+#[derive(Debug)]
+pub struct ControllerNode {
+    config: ControllerConfig,
+    period: TimeDelta,
+    strategy: Strategy,
+    strategy_has_run: bool,
+    limits: Vec<f64>,
+    references: Vec<Reference>,
+    codec: Codec,
+    state: RunState,
+    resume_to: RunState,
+    epoch: Option<RefTime>,
+    newest_sample: Option<(u64, RefTime)>,
+    newest_outputs: Vec<f64>,
+    newest_report: Option<u64>,
+    tau_ca: Option<TimeDelta>,
+    outgoing: Message,
+    record: TickRecord,
+    counters: NodeCounters,
+    logged: u16,
+}
+
+impl ControllerNode {
+    /// A node running `config` with control period `period`, speaking the protocol as `codec`
+    /// says (node id, run id, key). Fails with the first configuration problem.
+    pub fn new(
+        config: &ControllerConfig,
+        codec: CodecConfig,
+        period: TimeDelta,
+    ) -> Result<Self, ConfigError> {
+        let (strategy, limits) = config.build(period)?;
+        let (p, m) = (strategy.outputs(), strategy.inputs());
+        let references = config.reference.build(p)?;
+        let max_values = match config.strategy {
+            StrategyKind::GpcNcs => (config.gpc.gpc.hu_max + 1) * m,
+            _ => m,
+        };
+        let outgoing = Message::ControlSequence(ControlSequence {
+            computed_at: 0,
+            first_step: 0,
+            // Checked against the protocol's bound (8) when the config was built.
+            inputs_per_step: u8::try_from(m).unwrap_or(u8::MAX),
+            inputs: Vec::with_capacity(max_values),
+        });
+        Ok(ControllerNode {
+            config: config.clone(),
+            period,
+            strategy,
+            strategy_has_run: false,
+            limits,
+            references,
+            codec: Codec::new(codec),
+            state: RunState::Idle,
+            resume_to: RunState::Idle,
+            epoch: None,
+            newest_sample: None,
+            newest_outputs: vec![0.0; p],
+            newest_report: None,
+            tau_ca: None,
+            outgoing,
+            record: TickRecord::new(p, m),
+            counters: NodeCounters::default(),
+            logged: 0,
+        })
+    }
+
+    /// Outputs used (`p`): the first `p` values of each sensor sample.
+    pub fn outputs(&self) -> usize {
+        self.strategy.outputs()
+    }
+
+    /// Inputs per step (`m`).
+    pub fn inputs(&self) -> usize {
+        self.strategy.inputs()
+    }
+
+    /// The strategy.
+    pub fn strategy(&self) -> StrategyKind {
+        self.config.strategy
+    }
+
+    /// The control period.
+    pub fn period(&self) -> TimeDelta {
+        self.period
+    }
+
+    /// The run state.
+    pub fn state(&self) -> RunState {
+        self.state
+    }
+
+    /// The epoch of the run, once started.
+    pub fn epoch(&self) -> Option<RefTime> {
+        self.epoch
+    }
+
+    /// The newest `tau_ca` the actuator reported.
+    pub fn tau_ca(&self) -> Option<TimeDelta> {
+        self.tau_ca
+    }
+
+    /// The node's counters.
+    pub fn counters(&self) -> &NodeCounters {
+        &self.counters
+    }
+
+    /// The codec's counters.
+    pub fn decode_counters(&self) -> &DropCounters {
+        self.codec.counters()
+    }
+
+    /// Everything observable, as one serde value.
+    pub fn snapshot(&self) -> NodeSnapshot {
+        NodeSnapshot {
+            strategy: self.config.strategy,
+            state: self.state,
+            node: self.counters,
+            decode: *self.codec.counters(),
+            core: self.strategy.counters(),
+        }
+    }
+
+    /// The record of the last tick (see [`TickRecord`]); the shell fills in the compute time.
+    pub fn record(&self) -> &TickRecord {
+        &self.record
+    }
+
+    /// The record of the last tick, to fill in what only the shell knows.
+    pub fn record_mut(&mut self) -> &mut TickRecord {
+        &mut self.record
+    }
+
+    /// Starts the run with tick `k` due at `epoch + k h`: what a `Start { epoch, period }`
+    /// with this node's period does (the daemon calls it directly when the epoch comes from
+    /// its configuration).
+    pub fn start(&mut self, epoch: RefTime) -> Result<RunState, DropReason> {
+        let refused = |reason| DropReason::CommandRefused {
+            command: "start",
+            reason,
+        };
+        match self.state {
+            RunState::Idle | RunState::Stopped => {
+                if self.strategy_has_run {
+                    // A new run: fresh histories (tick indices restart from the new epoch).
+                    let (strategy, _) = self
+                        .config
+                        .build(self.period)
+                        .map_err(|_| refused("the configuration no longer builds"))?;
+                    self.strategy = strategy;
+                    self.strategy_has_run = false;
+                    self.newest_sample = None;
+                    self.newest_report = None;
+                    self.tau_ca = None;
+                }
+                self.epoch = Some(epoch);
+                self.state = RunState::Running;
+                Ok(self.state)
+            }
+            RunState::Running | RunState::Holding if self.epoch == Some(epoch) => Ok(self.state),
+            RunState::Running | RunState::Holding => {
+                Err(refused("already running with another epoch (stop first)"))
+            }
+            RunState::EmergencyStopped => Err(refused("emergency stop in force (resume first)")),
+        }
+    }
+
+    /// Handles one received datagram that arrived at `now` (reference time). See the module
+    /// docs; every refusal is counted.
+    pub fn handle_datagram(&mut self, now: RefTime, bytes: &[u8]) -> Result<Handled, DropReason> {
+        self.counters.datagrams += 1;
+        let received = match self.codec.decode(bytes, now) {
+            Ok(received) => received,
+            Err(error) => {
+                self.counters.decode_dropped += 1;
+                return Err(DropReason::Decode(error));
+            }
+        };
+        match received.message {
+            Message::SensorSample(sample) => self.on_sample(now, &sample),
+            Message::ActuatorReport(report) => self.on_report(&report),
+            Message::RunControl(command) => self.on_run_control(command),
+            other => {
+                self.counters.unexpected_kind += 1;
+                Err(DropReason::UnexpectedKind(other.kind()))
+            }
+        }
+    }
+
+    /// The step due at `now`, if the run has an epoch: `floor((now - epoch) / h)`.
+    fn current_step(&self, now: RefTime) -> Option<i64> {
+        let epoch = self.epoch?;
+        Some((now - epoch).as_nanos().div_euclid(self.period.as_nanos()))
+    }
+
+    fn on_sample(&mut self, now: RefTime, sample: &SensorSample) -> Result<Handled, DropReason> {
+        let p = self.strategy.outputs();
+        let result = self.take_sample(now, sample, p);
+        match &result {
+            Ok(_) => self.counters.samples += 1,
+            Err(DropReason::TooFewOutputs { .. })
+            | Err(DropReason::Sample(SampleError::Width { .. })) => {
+                self.counters.samples_bad_width += 1
+            }
+            Err(DropReason::Sample(SampleError::NonFinite)) => {
+                self.counters.samples_non_finite += 1
+            }
+            Err(DropReason::Sample(SampleError::Future(_))) => self.counters.samples_future += 1,
+            Err(DropReason::Sample(SampleError::Duplicate(_))) => {
+                self.counters.samples_duplicate += 1
+            }
+            Err(_) => self.counters.samples_stale += 1,
+        }
+        result
+    }
+
+    fn take_sample(
+        &mut self,
+        now: RefTime,
+        sample: &SensorSample,
+        p: usize,
+    ) -> Result<Handled, DropReason> {
+        if sample.outputs.len() < p {
+            return Err(DropReason::TooFewOutputs {
+                got: sample.outputs.len(),
+                want: p,
+            });
+        }
+        // A sample for a step that has not begun yet (one step of slack for clock error)
+        // comes from a sensor with a wrong clock or a forger; the core's own check only knows
+        // the tick index, not the time, and would take it before the first tick.
+        if let Some(current) = self.current_step(now)
+            && i128::from(sample.k) > i128::from(current) + 1
+        {
+            return Err(DropReason::Sample(SampleError::Future(sample.k)));
+        }
+        // The outputs after the first p (e.g. the sensor's velocity estimates) are not used.
+        let outputs = &sample.outputs[..p];
+        self.strategy
+            .on_sensor(sample.k, outputs)
+            .map_err(DropReason::Sample)?;
+        if self.newest_sample.is_none_or(|(k, _)| sample.k > k) {
+            self.newest_sample = Some((sample.k, sample.sampled_at));
+            self.newest_outputs.copy_from_slice(outputs);
+        }
+        Ok(Handled::Sample { k: sample.k })
+    }
+
+    fn on_report(&mut self, report: &ActuatorReport) -> Result<Handled, DropReason> {
+        let tau_ns = report.tau_ca.map(TimeDelta::as_nanos);
+        match self
+            .strategy
+            .on_report(report.step, &report.applied, tau_ns)
+        {
+            Ok(()) => {
+                self.counters.reports += 1;
+                if self.newest_report.is_none_or(|s| report.step > s) {
+                    self.newest_report = Some(report.step);
+                    if report.tau_ca.is_some() {
+                        self.tau_ca = report.tau_ca;
+                    }
+                }
+                Ok(Handled::Report { step: report.step })
+            }
+            Err(error) => {
+                self.counters.reports_dropped += 1;
+                Err(DropReason::Report(error))
+            }
+        }
+    }
+
+    fn on_run_control(&mut self, command: RunControl) -> Result<Handled, DropReason> {
+        let result = self.apply(command);
+        match result {
+            Ok(state) => {
+                self.counters.commands += 1;
+                tracing::info!(?command, state = state.name(), "Run control");
+                Ok(Handled::Command { command, state })
+            }
+            Err(error) => {
+                self.counters.commands_refused += 1;
+                tracing::warn!(%error, "Run control refused");
+                Err(error)
+            }
+        }
+    }
+
+    fn apply(&mut self, command: RunControl) -> Result<RunState, DropReason> {
+        let refused = |command, reason| DropReason::CommandRefused { command, reason };
+        match command {
+            RunControl::Start { epoch, period } => {
+                if period != self.period {
+                    return Err(refused("start", "its period is not the run's"));
+                }
+                self.start(epoch)
+            }
+            RunControl::Stop => {
+                self.state = RunState::Stopped;
+                Ok(self.state)
+            }
+            RunControl::Hold => match self.state {
+                RunState::Running => {
+                    self.state = RunState::Holding;
+                    Ok(self.state)
+                }
+                RunState::Holding => Ok(self.state),
+                _ => Err(refused("hold", "only a running controller can hold")),
+            },
+            RunControl::EmergencyStop => {
+                if self.state != RunState::EmergencyStopped {
+                    self.resume_to = match self.state {
+                        RunState::Holding => RunState::Running,
+                        other => other,
+                    };
+                    self.state = RunState::EmergencyStopped;
+                }
+                Ok(self.state)
+            }
+            RunControl::Resume => {
+                let before = self.state;
+                match self.state {
+                    RunState::Holding => self.state = RunState::Running,
+                    RunState::EmergencyStopped => self.state = self.resume_to,
+                    _ => {}
+                }
+                if before != RunState::Running && self.state == RunState::Running {
+                    self.strategy.on_resume();
+                }
+                Ok(self.state)
+            }
+        }
+    }
+
+    /// Runs tick `k` at `now` (reference time). On [`TickOutcome::Send`], `out[..len]` is the
+    /// encoded `ControlSequence` to send to the actuator (give `out` at least
+    /// [`ncs_protocol::BUFFER_LEN`] bytes); its header is stamped `now`. The tick's
+    /// [`TickRecord`] is in [`ControllerNode::record`] afterwards.
+    pub fn on_tick(&mut self, k: u64, now: RefTime, out: &mut [u8]) -> TickOutcome {
+        self.counters.ticks += 1;
+        self.record.begin(k, now, self.state);
+        if matches!(self.state, RunState::Idle | RunState::Stopped) {
+            self.counters.ticks_not_running += 1;
+            self.record.outcome = Silence::NotRunning.name();
+            return TickOutcome::Silent(Silence::NotRunning);
+        }
+        // While suspended the strategy still runs, so its histories stay in step with the
+        // samples and with the actuator's reports of the held or safe input; only the sending
+        // stops (the actuator refuses plans then).
+        self.strategy_has_run = true;
+        self.fill_record_inputs(k, now);
+        let m = self.strategy.inputs();
+        let result = self.strategy.tick(k);
+        let info = self.strategy.info();
+        self.record.hu = info.hu;
+        self.record.h2 = info.h2;
+        self.record.weight = info.weight;
+        self.record.estimated_valid = self
+            .strategy
+            .estimated_output(k, &mut self.record.estimated);
+        if self.state != RunState::Running {
+            self.counters.ticks_suspended += 1;
+            self.record.outcome = Silence::Suspended.name();
+            return TickOutcome::Silent(Silence::Suspended);
+        }
+        if let Err(no_plan) = result {
+            return self.silent(Silence::NoPlan(no_plan));
+        }
+        let plan = self.strategy.plan();
+        let Message::ControlSequence(sequence) = &mut self.outgoing else {
+            // Built as a ControlSequence in `new` and never replaced.
+            return TickOutcome::Silent(Silence::NotRunning);
+        };
+        sequence.computed_at = k;
+        sequence.first_step = k;
+        sequence.inputs.clear();
+        let mut clamped = 0;
+        for (i, v) in plan.iter().enumerate() {
+            let limit = self.limits[i % m];
+            let c = v.clamp(-limit, limit);
+            if c != *v {
+                clamped += 1;
+            }
+            sequence.inputs.push(c);
+        }
+        self.counters.values_clamped += clamped;
+        let steps = sequence.inputs.len() / m;
+        if sequence.inputs.iter().any(|v| !v.is_finite()) {
+            return self.silent(Silence::NoPlan(NoPlan::NonFinite));
+        }
+        self.record.plan_steps = steps;
+        self.record.u.copy_from_slice(&sequence.inputs[..m]);
+        self.record.u_valid = true;
+        match self.codec.encode(&self.outgoing, now, out) {
+            Ok(bytes) => {
+                self.counters.plans += 1;
+                self.record.outcome = "sent";
+                TickOutcome::Send {
+                    len: bytes.len(),
+                    steps,
+                }
+            }
+            Err(error) => self.silent(Silence::Encode(error)),
+        }
+    }
+
+    fn fill_record_inputs(&mut self, k: u64, now: RefTime) {
+        let k_i = i64::try_from(k).unwrap_or(i64::MAX);
+        for (r, reference) in self.record.reference.iter_mut().zip(&self.references) {
+            *r = reference.value(k_i);
+        }
+        if let Some((k_new, stamp)) = self.newest_sample {
+            self.record.measured_k = Some(k_new);
+            self.record.measured.copy_from_slice(&self.newest_outputs);
+            self.record.tau_sc = Some(now - stamp);
+            self.record.tau_sc_steps = Some(i128::from(k) - i128::from(k_new));
+        }
+        self.record.tau_ca = self.tau_ca;
+    }
+
+    /// Counts a silent tick, logs the first of each kind, and records it.
+    fn silent(&mut self, silence: Silence) -> TickOutcome {
+        let (counter, bit) = match silence {
+            Silence::NoPlan(NoPlan::NotMonotonic) => (&mut self.counters.ticks_not_monotonic, 0),
+            Silence::NoPlan(NoPlan::SensorLinkFailed) => {
+                (&mut self.counters.ticks_sensor_link_failed, 1)
+            }
+            Silence::NoPlan(NoPlan::SolverFailed) => (&mut self.counters.ticks_solver_failed, 2),
+            Silence::NoPlan(NoPlan::NonFinite) => (&mut self.counters.ticks_non_finite, 3),
+            Silence::NoPlan(NoPlan::NoMeasurement) => (&mut self.counters.ticks_no_measurement, 4),
+            Silence::Encode(_) => (&mut self.counters.ticks_encode_failed, 5),
+            Silence::NotRunning => (&mut self.counters.ticks_not_running, 6),
+            Silence::Suspended => (&mut self.counters.ticks_suspended, 7),
+        };
+        *counter += 1;
+        if self.logged & (1 << bit) == 0 {
+            self.logged |= 1 << bit;
+            tracing::warn!(
+                k = self.record.k,
+                reason = silence.name(),
+                "No control sequence sent (logged once per reason; counted)"
+            );
+        }
+        self.record.outcome = silence.name();
+        TickOutcome::Silent(silence)
+    }
+}
