@@ -16,7 +16,7 @@ use ncs_control::carima::{Carima, Simulator};
 use ncs_control::estimator::EstimatorMode;
 use ncs_control::gpc_local::GpcLocal;
 use ncs_control::gpc_ncs::{GpcNcs, GpcNcsConfig, InputHistoryMode};
-use ncs_control::reference::ReferenceConfig;
+use ncs_control::reference::{ReferenceConfig, ReferenceList};
 
 const H_NS: i64 = 10_000_000;
 const H_S: f64 = 0.01;
@@ -431,4 +431,25 @@ fn jittered_delays_loss_and_reordering_stay_bounded() {
             "{what}: horizon should vary"
         );
     }
+}
+
+#[test]
+fn rls_keeps_updating_under_persistent_excitation() {
+    let mut config = GpcNcsConfig::default();
+    config.rls.enabled = true;
+    config.reference = ReferenceList::All(ReferenceConfig::Sine {
+        amplitude: 5.0,
+        period: 300.0,
+        phase: 0.0,
+        offset: 0.0,
+    });
+    let mut ctrl = GpcNcs::new(&config, H_NS).unwrap();
+    run_with(&mut ctrl, Carima::manipulator_nominal(), 2, 2, 2000);
+    let c = ctrl.counters();
+    assert!(c.rls_updates >= 1990, "{c:?}");
+    assert_eq!(c.rls_rejected, 0, "{c:?}");
+    assert_eq!(c.plans, 2000);
+    // Identifying the plant it runs on, the model stays at the nominal parameters.
+    let a1 = ctrl.model().a()[0][(0, 0)];
+    assert!((a1 + 1.562).abs() < 1e-3, "A1_x = {a1}");
 }
