@@ -10,9 +10,10 @@
 //!   expected; semantic problems are collected by [`Experiment::check`] so that all of them are
 //!   reported at once; binaries exit with [`EXIT_CONFIG`] (78) before starting anything.
 //!
-//! Sections so far: `[run]`, `[nodes]`, `[clock]`, `[plant]`, `[sensor]`, `[actuator]`. Component sections
+//! Sections so far: `[run]`, `[nodes]`, `[clock]`, `[plant]`, `[sensor]`, `[controller]`,
+//! `[actuator]`. Component sections
 //! are the components' own config types (so the schema and the core agree by construction); the
-//! controller and network sections arrive with their components.
+//! network section arrives with the relay.
 //!
 //! ```
 //! let exp = ncs_experiment::Experiment::from_toml_str(
@@ -60,6 +61,9 @@ pub struct Experiment {
     /// `[sensor]`: sampling, filtering and the velocity estimate (sensor-node).
     #[serde(default)]
     pub sensor: sensor_node::SensorConfig,
+    /// `[controller]`: the strategy and its parameters (controller-node).
+    #[serde(default)]
+    pub controller: controller_node::ControllerConfig,
     /// `[actuator]`: the plan buffer, fallbacks, watchdog and input limits (actuator-node).
     #[serde(default)]
     pub actuator: actuator_node::ActuatorConfig,
@@ -96,6 +100,7 @@ impl Experiment {
         self.clock.check(&mut problems);
         sections::check_plant(self, &mut problems);
         sections::check_sensor(self, &mut problems);
+        sections::check_controller(self, &mut problems);
         sections::check_actuator(self, &mut problems);
         problems
     }

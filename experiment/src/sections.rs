@@ -54,6 +54,18 @@ pub(crate) fn check_sensor(exp: &Experiment, problems: &mut Vec<Problem>) {
     }
 }
 
+/// The controller checks itself against the run's period (it builds its strategy); the message
+/// names the key inside `[controller]`.
+pub(crate) fn check_controller(exp: &Experiment, problems: &mut Vec<Problem>) {
+    if let Err(e) = exp.controller.check(exp.run.period) {
+        problems.push(Problem::new(
+            "controller",
+            "a controller that can be built",
+            e,
+        ));
+    }
+}
+
 pub(crate) fn check_actuator(exp: &Experiment, problems: &mut Vec<Problem>) {
     use actuator_node::config::ConfigError;
     match exp.actuator.check() {
