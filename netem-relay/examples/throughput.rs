@@ -49,6 +49,35 @@ fn measure(name: &str, profile_toml: &str, n: u64) {
     );
 }
 
+/// The cost of cross traffic after an idle period: it is simulated lazily, so the first packet
+/// after `idle_s` seconds pays for every background packet of the gap.
+fn idle_catch_up(idle_s: i64) {
+    let profile: Profile = match toml::from_str(
+        "[link]\nrate = \"10mbit\"\nlimit-bytes = 20000\ncross-traffic = { rate = \"8mbit\", packet-size = 1000 }\n",
+    ) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("bad profile: {e}");
+            return;
+        }
+    };
+    let Ok(mut engine) = Impairment::<u64>::new(profile, 1) else {
+        return;
+    };
+    let _ = engine.handle_arrival(LocalTime::from_nanos(0), vec![0; 100], 0);
+    let later = LocalTime::from_nanos(idle_s * 1_000_000_000);
+    let start = Instant::now();
+    let _ = engine.handle_arrival(later, vec![0; 100], 1);
+    while engine.poll_release(later).is_some() {}
+    let elapsed = start.elapsed().as_secs_f64();
+    let cross = engine.stats().cross_offered;
+    println!(
+        "first packet after {idle_s} s idle with 8 Mbit/s cross traffic: {:.3} ms for {cross} background packets ({:.1} ns each)",
+        elapsed * 1e3,
+        elapsed * 1e9 / cross.max(1) as f64
+    );
+}
+
 fn main() {
     let n = 1_000_000;
     measure("constant 100 ms", "[delay]\nbase = \"100ms\"\n", n);
@@ -65,4 +94,5 @@ fn main() {
          [link]\nrate = \"100mbit\"\nlimit-bytes = 1000000\n",
         n,
     );
+    idle_catch_up(60);
 }

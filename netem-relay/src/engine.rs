@@ -32,6 +32,10 @@ use crate::rng::{StageRng, Stream, stream};
 use crate::schedule::Scheduler;
 use crate::stats::{DropCause, Fate, LogRecord, Stats};
 
+/// How much cross-traffic history can matter to the link: after an idle gap longer than this,
+/// the background process restarts this long before the next event (see `Link`).
+const CROSS_MEMORY_NS: i64 = 10_000_000_000;
+
 /// A packet inside the engine.
 #[derive(Debug)]
 struct InFlight<M> {
@@ -502,9 +506,15 @@ impl<M: Clone, S: Timescale> Impairment<M, S> {
     fn advance_link(&mut self, t: i64) {
         loop {
             let packet_at = self.delay_line.peek().map(|p| p.time).filter(|&pt| pt <= t);
-            let cross_at = self.link.next_cross().filter(|&ct| ct <= t);
+            // Cross traffic is simulated as time passes (cheap, amortised), but a long jump
+            // (idle relay, virtual time) restarts it shortly before the next point that
+            // matters instead of replaying hours of background packets nobody can observe.
+            let horizon = packet_at.unwrap_or(t);
+            self.link.skip_stale_cross(horizon, CROSS_MEMORY_NS);
+            let cross_at = self.link.next_cross().filter(|&ct| ct <= horizon);
             match (packet_at, cross_at) {
                 (Some(pt), Some(ct)) if ct < pt => self.cross_arrival(),
+                (None, Some(_)) => self.cross_arrival(),
                 (Some(_), _) => {
                     let Some(Timed { time, packet }) = self.delay_line.pop() else {
                         break;
@@ -517,9 +527,7 @@ impl<M: Clone, S: Timescale> Impairment<M, S> {
                         Err(cause) => self.drop_packet(&packet, cause),
                     }
                 }
-                // Cross traffic matters only to packets entering the link, so it is simulated
-                // up to the next such entry and no further: an idle relay costs nothing.
-                (None, _) => break,
+                (None, None) => break,
             }
         }
     }

@@ -12,7 +12,9 @@
 //! packet_time`); netem has no byte limit, no sojourn limit and no cross traffic.
 //!
 //! The engine feeds the link in time order (packets by the time they leave the delay stage,
-//! cross traffic by its own arrival times), so the queue state at each entry is exact.
+//! cross traffic by its own arrival times), so the queue state at each entry is exact, except
+//! that a gap of more than 10 s with nothing to observe restarts the background process 10 s
+//! before the next event ([`Link::skip_stale_cross`]).
 
 use std::collections::VecDeque;
 
@@ -106,6 +108,24 @@ impl Link {
     /// Time of the next cross-traffic arrival.
     pub(crate) fn next_cross(&self) -> Option<i64> {
         self.cross.as_ref().and_then(|c| c.next_ns)
+    }
+
+    /// When the next cross arrival is more than `memory_ns` before `horizon` and the link had
+    /// drained by `horizon - memory_ns`, restart the background process there with an empty
+    /// queue instead of simulating the whole gap. Exact for the Poisson process (memoryless);
+    /// the queue forgets its past within a few `limit / rate` times, far below `memory_ns` for
+    /// any bounded queue, so the state at `horizon` is statistically the same.
+    pub(crate) fn skip_stale_cross(&mut self, horizon: i64, memory_ns: i64) {
+        let restart = horizon.saturating_sub(memory_ns);
+        let Some(ct) = &mut self.cross else { return };
+        let Some(next) = ct.next_ns else { return };
+        if next >= restart || self.free_at > restart {
+            return;
+        }
+        self.backlog.clear();
+        self.backlog_bytes = 0;
+        let gap = ct.gap();
+        ct.next_ns = Some(restart.saturating_add(gap));
     }
 
     /// Offer the next cross-traffic packet; returns true when it was tail-dropped.

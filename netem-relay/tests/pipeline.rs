@@ -541,3 +541,22 @@ fn reconfiguring_forever_keeps_working() {
     }
     assert_eq!(e.stats().profile_switches, 2000);
 }
+
+#[test]
+fn long_idle_gaps_do_not_replay_all_cross_traffic() {
+    // 1000 background packets/s; one real packet, then another an hour later.
+    let p = profile(
+        "[link]\nrate = \"10mbit\"\nlimit-bytes = 20000\ncross-traffic = { rate = \"8mbit\", packet-size = 1000 }\n",
+    );
+    let mut e = Impairment::<u64>::new(p, 1).unwrap();
+    let _ = e.handle_arrival(LocalTime::from_nanos(0), vec![0; 100], 0);
+    let hour = LocalTime::from_nanos(3_600_000_000_000);
+    let _ = e.handle_arrival(hour, vec![0; 100], 1);
+    let mut out = Vec::new();
+    drain(&mut e, &mut out);
+    let offered = e.stats().cross_offered;
+    // Only the last ~10 s before the packet are simulated (about 10 000 packets).
+    assert!((8_000..12_000).contains(&offered), "{offered}");
+    // Both real packets are accounted for.
+    assert_eq!(out.len() + e.stats().dropped.queue_full as usize, 2);
+}
