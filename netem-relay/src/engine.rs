@@ -420,7 +420,7 @@ impl<M: Clone, S: Timescale> Impairment<M, S> {
             return None;
         }
         let Timed { time, packet } = self.release.pop()?;
-        let delay = time - packet.arrival;
+        let delay = time.saturating_sub(packet.arrival);
         self.stats.forwarded += 1;
         self.stats.forwarded_bytes += packet.payload.len() as u64;
         self.stats.delay.record(delay);

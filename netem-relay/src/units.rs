@@ -238,7 +238,7 @@ impl fmt::Display for Probability {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         // Enough digits for netem's 32-bit resolution, without float noise like 10.000000000002%.
         let percent = self.0 * 100.0;
-        let text = format!("{percent:.6}");
+        let text = format!("{percent:.8}");
         let text = text.trim_end_matches('0').trim_end_matches('.');
         write!(f, "{text}%")
     }
