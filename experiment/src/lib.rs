@@ -11,9 +11,8 @@
 //!   reported at once; binaries exit with [`EXIT_CONFIG`] (78) before starting anything.
 //!
 //! Sections so far: `[run]`, `[nodes]`, `[clock]`, `[plant]`, `[sensor]`, `[controller]`,
-//! `[actuator]`. Component sections
-//! are the components' own config types (so the schema and the core agree by construction); the
-//! network section arrives with the relay.
+//! `[actuator]`, `[network]`: the whole run. Component sections are the components' own config
+//! types, so the schema and the cores agree by construction.
 //!
 //! ```
 //! let exp = ncs_experiment::Experiment::from_toml_str(
@@ -27,6 +26,7 @@
 
 pub mod clock;
 pub mod error;
+pub mod network;
 pub mod nodes;
 pub mod run;
 mod sections;
@@ -38,6 +38,7 @@ use serde::{Deserialize, Serialize};
 
 pub use clock::{ClockSection, ResyncPolicy, SimulatedClock};
 pub use error::{ConfigError, EXIT_CONFIG, Problem};
+pub use network::{NetworkSection, PathConfig};
 pub use nodes::{NodeConfig, NodesSection, Role};
 pub use run::RunSection;
 
@@ -67,6 +68,9 @@ pub struct Experiment {
     /// `[actuator]`: the plan buffer, fallbacks, watchdog and input limits (actuator-node).
     #[serde(default)]
     pub actuator: actuator_node::ActuatorConfig,
+    /// `[network]`: the impairments of each direction (netem-relay).
+    #[serde(default)]
+    pub network: NetworkSection,
 }
 
 impl Experiment {
@@ -102,6 +106,7 @@ impl Experiment {
         sections::check_sensor(self, &mut problems);
         sections::check_controller(self, &mut problems);
         sections::check_actuator(self, &mut problems);
+        self.network.check(&mut problems);
         problems
     }
 
