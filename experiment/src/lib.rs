@@ -28,6 +28,7 @@ pub mod clock;
 pub mod error;
 pub mod network;
 pub mod nodes;
+pub mod overrides;
 pub mod run;
 mod sections;
 pub mod units;
@@ -40,6 +41,7 @@ pub use clock::{ClockSection, ResyncPolicy, SimulatedClock};
 pub use error::{ConfigError, EXIT_CONFIG, Problem};
 pub use network::{NetworkSection, PathConfig};
 pub use nodes::{NodeConfig, NodesSection, Role};
+pub use overrides::{Override, OverrideError};
 pub use run::RunSection;
 
 /// A whole experiment file.
@@ -82,6 +84,56 @@ impl Experiment {
             source,
         })?;
         Self::from_toml_str(&text, path)
+    }
+
+    /// Read an experiment file, apply `--set KEY=VALUE` overrides, then parse and check it.
+    /// Errors name the file; an overridden key that does not exist is an unknown key.
+    pub fn load_with_overrides(
+        path: impl AsRef<Path>,
+        overrides: &[Override],
+    ) -> Result<Experiment, ConfigError> {
+        let path = path.as_ref();
+        if overrides.is_empty() {
+            return Self::load(path);
+        }
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            file: path.to_owned(),
+            source,
+        })?;
+        let mut doc: toml::Table = match toml::from_str(&text) {
+            Ok(doc) => doc,
+            // Let the ordinary parser report the syntax error with its position.
+            Err(_) => return Self::from_toml_str(&text, path),
+        };
+        for o in overrides {
+            o.apply(&mut doc).map_err(|e| ConfigError::Parse {
+                file: path.to_owned(),
+                key: Some(o.key.join(".")),
+                message: e.to_string(),
+                line: None,
+                column: None,
+            })?;
+        }
+        let text = toml::to_string(&doc).map_err(|e| ConfigError::Parse {
+            file: path.to_owned(),
+            key: None,
+            message: format!("cannot apply the overrides: {e}"),
+            line: None,
+            column: None,
+        })?;
+        // Positions would point into the rewritten text, so they are dropped.
+        Self::from_toml_str(&text, path).map_err(|e| match e {
+            ConfigError::Parse {
+                file, key, message, ..
+            } => ConfigError::Parse {
+                file,
+                key,
+                message,
+                line: None,
+                column: None,
+            },
+            other => other,
+        })
     }
 
     /// Parse and check an experiment from text; `file` is used in error messages.

@@ -144,3 +144,28 @@ fn show_messages() {
         println!("{}\n", error_of(text));
     }
 }
+
+#[test]
+fn overrides_go_through_the_same_checks() {
+    use ncs_experiment::Override;
+    let dir = std::env::temp_dir().join(format!("ncs-overrides-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("o.toml");
+    std::fs::write(&path, "[run]\nseed = 1\n").unwrap();
+    let exp = Experiment::load_with_overrides(
+        &path,
+        &[
+            Override::parse("run.seed=9").unwrap(),
+            Override::parse("run.period=5ms").unwrap(),
+            Override::parse("sensor.period-ms=5.0").unwrap(),
+        ],
+    )
+    .unwrap();
+    assert_eq!(exp.run.seed, 9);
+    assert_eq!(exp.run.period.as_nanos(), 5_000_000);
+    let err = Experiment::load_with_overrides(&path, &[Override::parse("run.sede=3").unwrap()])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("unknown field `sede`"), "{err}");
+    assert!(err.contains("o.toml"), "{err}");
+}
