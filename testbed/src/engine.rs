@@ -1,0 +1,1 @@
+//! The discrete-event engine that drives the cores in virtual time.

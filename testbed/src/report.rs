@@ -1,0 +1,1 @@
+//! Run reports: summary metrics and plots from a run directory.
