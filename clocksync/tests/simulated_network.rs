@@ -310,6 +310,7 @@ fn gating_keeps_the_offset_within_20_us_despite_1_ms_jitter_and_stalls() {
         );
     }
     assert!(worst > 0.0);
+    eprintln!("gated: worst |offset error| over 20 seeds {worst:.0} ns");
 }
 
 /// The same network without the gate and the outlier test: the plain least-squares fit of
@@ -353,6 +354,9 @@ fn without_gating_the_same_network_is_several_times_worse() {
         plain_worst = plain_worst.max(p.abs());
     }
     let (plain_rms, gated_rms) = ((plain_sq / 20.0).sqrt(), (gated_sq / 20.0).sqrt());
+    eprintln!(
+        "plain: RMS {plain_rms:.0} ns, worst {plain_worst:.0} ns; gated: RMS {gated_rms:.0} ns"
+    );
     assert!(plain_worst > 100_000.0, "plain worst {plain_worst:.0} ns");
     assert!(
         plain_rms > 3.0 * gated_rms,
