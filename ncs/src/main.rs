@@ -5,6 +5,10 @@
 //! (`EX_CONFIG`) when any is not, 64 (`EX_USAGE`) on bad flags (clap's own 2 is remapped).
 #![forbid(unsafe_code)]
 
+mod cmd_report;
+mod cmd_sim;
+mod cmd_sweep;
+
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -20,6 +24,12 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Run an experiment in virtual time and write its run directory.
+    Sim(cmd_sim::SimArgs),
+    /// Run a grid of parameter variations (several seeds each) and summarise them.
+    Sweep(cmd_sweep::SweepArgs),
+    /// (Re)build summary.json and the plots of a run directory (testbed or daemons).
+    Report(cmd_report::ReportArgs),
     /// Check experiment files: print every problem with file, key and what was expected.
     Validate {
         /// Experiment files (TOML).
@@ -39,6 +49,9 @@ fn main() -> ExitCode {
     };
     match cli.command {
         Command::Validate { files } => validate(&files),
+        Command::Sim(args) => cmd_sim::run(args),
+        Command::Sweep(args) => cmd_sweep::run(args),
+        Command::Report(args) => cmd_report::run(args),
     }
 }
 
