@@ -344,16 +344,20 @@ fn a_constant_input_moves_the_plant_with_the_model_gain_and_the_trace_is_the_tru
     round_trips.sort();
     println!(
         "DAQ read round trip on loopback, {} reads: p50 {:?}, p99 {:?}, max {:?}; \
-         server service time p50 {} ns, p99 {} ns; physics lag p50 {} ns, p99 {} ns",
+         server service time p50 {} ns, p99 {} ns (of which handling p50 {} ns, p99 {} ns); \
+         physics lag p50 {} ns, p99 {} ns",
         round_trips.len(),
         quantile(&round_trips, 0.5),
         quantile(&round_trips, 0.99),
         round_trips.last().unwrap(),
         stats["service-time"]["p50-ns"],
         stats["service-time"]["p99-ns"],
+        stats["handling-time"]["p50-ns"],
+        stats["handling-time"]["p99-ns"],
         stats["physics-lag"]["p50-ns"],
         stats["physics-lag"]["p99-ns"],
     );
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -396,6 +400,7 @@ fn the_duration_ends_the_run_and_stroke_contacts_reach_the_stats() {
         contact["t-ns"].as_i64().unwrap(),
         "the contact is on the row of its step"
     );
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -421,6 +426,7 @@ fn sigint_ends_the_run_cleanly() {
     let trace = plant.trace();
     assert_eq!(trace.rows.len() as u64, rows, "the trace was flushed");
     trace.check_grid(epoch_arg.parse().unwrap());
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -454,4 +460,5 @@ fn a_bad_experiment_file_exits_78_before_starting_anything() {
         assert!(output.stdout.is_empty(), "nothing was bound");
         assert!(!out.exists(), "nothing was written");
     }
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -213,6 +213,7 @@ impl PlantDaemon {
             stroke_limits: Vec::new(),
             stroke_limits_not_listed: 0,
             service_time: LatenessHistogram::new(),
+            handling_time: LatenessHistogram::new(),
             physics_lag: LatenessHistogram::new(),
             run_control: RunControlCounters::default(),
             socket: SocketCounters::default(),
@@ -248,6 +249,7 @@ impl PlantDaemon {
             stroke_limits_not_listed: serving.stroke_limits_not_listed,
             daq: self.server.counters(),
             service_time: serving.service_time.summary(),
+            handling_time: serving.handling_time.summary(),
             physics_lag: serving.physics_lag.summary(),
             run_control,
             socket: serving.socket,
@@ -300,6 +302,7 @@ impl PlantDaemon {
             }
             match self.endpoint.recv(&mut buf) {
                 Ok(received) => {
+                    let picked_up = now_local();
                     serving.socket.datagrams += 1;
                     let at = self.time_base.get().to_ref(received.at);
                     if received.truncated {
@@ -313,7 +316,11 @@ impl PlantDaemon {
                         self.server.handle(&buf[..received.len], at, &mut reply)
                     {
                         match self.endpoint.send_to(bytes, received.from) {
-                            Ok(_) => serving.service_time.record(now_local() - received.at),
+                            Ok(_) => {
+                                let sent = now_local();
+                                serving.service_time.record(sent - received.at);
+                                serving.handling_time.record(sent - picked_up);
+                            }
                             Err(error) => {
                                 serving.socket.send_errors += 1;
                                 if worth_logging(serving.socket.send_errors) {
@@ -457,6 +464,7 @@ struct Serving {
     stroke_limits: Vec<StrokeLimitRecord>,
     stroke_limits_not_listed: u64,
     service_time: LatenessHistogram,
+    handling_time: LatenessHistogram,
     physics_lag: LatenessHistogram,
     run_control: RunControlCounters,
     socket: SocketCounters,

@@ -141,6 +141,9 @@ pub struct PlantStats {
     pub daq: ServerCounters,
     /// DAQ requests answered: from the datagram's arrival (kernel stamp) to the reply sent.
     pub service_time: LatenessSummary,
+    /// The same requests from the moment `recv` returned to the reply sent: the daemon's own
+    /// work (decode, plant steps, trace rows, encode, `send`), without the thread's wake-up.
+    pub handling_time: LatenessSummary,
     /// Physics steps: reference time when the step was computed minus the step's end. Small
     /// when the daemon keeps up; large after a stall (the steps are then caught up, with the
     /// same results).
