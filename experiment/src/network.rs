@@ -7,10 +7,14 @@
 //!
 //! Each direction is a netem-relay impairment profile, or a schedule of named profiles (the
 //! thesis switched its network load every 200 samples). The same description drives the relay
-//! daemons in real time and the impairment engine in the virtual-time testbed. `juggle` is the
-//! thesis's way of making delay: the packet bounces between two relay hops that many times
-//! before delivery; with real daemons each bounce is a real UDP send, in virtual time it adds
-//! the profile's delay once per traversal.
+//! daemons in real time and the impairment engine in the virtual-time testbed.
+//!
+//! `juggle` is the thesis's way of making delay: the packet bounces between two relay hops that
+//! many times before delivery. The rule both engines follow: a packet crosses the direction's
+//! profile `1 + juggle` times, once on entering the relay and once per bounce, and each
+//! crossing draws its own delay, loss and the rest. With real daemons each bounce is a real UDP
+//! send between the two hops (adding the host's own hop latency); in virtual time each crossing
+//! is one pass through the impairment engine.
 
 use netem_relay::{Profile, ScheduleConfig};
 use serde::{Deserialize, Serialize};
@@ -27,7 +31,8 @@ pub struct PathConfig {
     /// A schedule of named profiles instead of one profile.
     #[serde(default)]
     pub schedule: Option<ScheduleConfig>,
-    /// Bounces between two relay hops before delivery (0: one relay, no juggling).
+    /// Bounces between two relay hops before delivery (0: one relay, no juggling); the packet
+    /// crosses the profile `1 + juggle` times.
     #[serde(default)]
     pub juggle: u32,
 }
