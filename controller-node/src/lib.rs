@@ -9,7 +9,7 @@
 //!   real-time daemon and the virtual-time testbed drive this same code.
 //! - [`ControllerConfig`] ([`config`]): the experiment file's `[controller]` section; the
 //!   strategies' settings are ncs-control's own config types.
-//! - `daemon`: the real-time shell (receive thread with kernel stamps, ticker thread, CSV
+//! - [`daemon`]: the real-time shell (receive thread with kernel stamps, ticker thread, CSV
 //!   trace and JSON stats).
 //!
 //! The strategies (`gpc-ncs`, `gpc-local`, `pid`) are ncs-control's cores; [`strategy`] puts
@@ -17,6 +17,7 @@
 #![forbid(unsafe_code)]
 
 pub mod config;
+pub mod daemon;
 pub mod node;
 pub mod record;
 pub mod strategy;

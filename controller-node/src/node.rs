@@ -44,6 +44,8 @@
 //! offer no way to freeze it, so after `Resume` the reference continues where time has moved
 //! it to.
 
+use std::collections::VecDeque;
+
 use ncs_control::gpc_ncs::SampleError;
 use ncs_control::reference::Reference;
 use ncs_protocol::time::{RefTime, TimeDelta};
@@ -245,6 +247,11 @@ pub struct NodeCounters {
     pub ticks_encode_failed: u64,
     /// Plan values cut to `input-limit`.
     pub values_clamped: u64,
+    /// Samples and reports kept for the next tick because the core's last tick was behind
+    /// real time (counted again, as taken or dropped, when delivered).
+    pub deferred: u64,
+    /// Deferred items dropped because too many were waiting.
+    pub deferred_overflow: u64,
 }
 
 /// Everything observable about the node (serde snapshot).
@@ -284,6 +291,26 @@ pub struct ControllerNode {
     record: TickRecord,
     counters: NodeCounters,
     logged: u16,
+    deferred: VecDeque<Deferred>,
+}
+
+/// Most samples and reports kept for a core whose tick is late (a few periods' worth).
+const MAX_DEFERRED: usize = 64;
+
+/// A sample or report whose step has begun in real time but is past the core's last tick + 1
+/// (the tick thread was late, e.g. a VM stall): kept for the core's next tick.
+#[derive(Debug)]
+enum Deferred {
+    Sample {
+        k: u64,
+        stamp: RefTime,
+        outputs: Vec<f64>,
+    },
+    Report {
+        step: u64,
+        applied: Vec<f64>,
+        tau_ca: Option<TimeDelta>,
+    },
 }
 
 impl ControllerNode {
@@ -327,6 +354,7 @@ impl ControllerNode {
             record: TickRecord::new(p, m),
             counters: NodeCounters::default(),
             logged: 0,
+            deferred: VecDeque::with_capacity(MAX_DEFERRED),
         })
     }
 
@@ -417,6 +445,7 @@ impl ControllerNode {
                     self.newest_sample = None;
                     self.newest_report = None;
                     self.tau_ca = None;
+                    self.deferred.clear();
                 }
                 self.epoch = Some(epoch);
                 self.state = RunState::Running;
@@ -443,7 +472,7 @@ impl ControllerNode {
         };
         match received.message {
             Message::SensorSample(sample) => self.on_sample(now, &sample),
-            Message::ActuatorReport(report) => self.on_report(&report),
+            Message::ActuatorReport(report) => self.on_report(now, &report),
             Message::RunControl(command) => self.on_run_control(command),
             other => {
                 self.counters.unexpected_kind += 1;
@@ -460,76 +489,159 @@ impl ControllerNode {
 
     fn on_sample(&mut self, now: RefTime, sample: &SensorSample) -> Result<Handled, DropReason> {
         let p = self.strategy.outputs();
-        let result = self.take_sample(now, sample, p);
-        match &result {
-            Ok(_) => self.counters.samples += 1,
-            Err(DropReason::TooFewOutputs { .. })
-            | Err(DropReason::Sample(SampleError::Width { .. })) => {
-                self.counters.samples_bad_width += 1
-            }
-            Err(DropReason::Sample(SampleError::NonFinite)) => {
-                self.counters.samples_non_finite += 1
-            }
-            Err(DropReason::Sample(SampleError::Future(_))) => self.counters.samples_future += 1,
-            Err(DropReason::Sample(SampleError::Duplicate(_))) => {
-                self.counters.samples_duplicate += 1
-            }
-            Err(_) => self.counters.samples_stale += 1,
-        }
-        result
-    }
-
-    fn take_sample(
-        &mut self,
-        now: RefTime,
-        sample: &SensorSample,
-        p: usize,
-    ) -> Result<Handled, DropReason> {
         if sample.outputs.len() < p {
-            return Err(DropReason::TooFewOutputs {
+            let result = Err(DropReason::TooFewOutputs {
                 got: sample.outputs.len(),
                 want: p,
             });
+            self.count_sample(&result);
+            return result;
         }
         // A sample for a step that has not begun yet (one step of slack for clock error)
         // comes from a sensor with a wrong clock or a forger; the core's own check only knows
         // the tick index, not the time, and would take it before the first tick.
-        if let Some(current) = self.current_step(now)
-            && i128::from(sample.k) > i128::from(current) + 1
-        {
-            return Err(DropReason::Sample(SampleError::Future(sample.k)));
+        if self.is_ahead_of_time(now, sample.k) {
+            let result = Err(DropReason::Sample(SampleError::Future(sample.k)));
+            self.count_sample(&result);
+            return result;
         }
         // The outputs after the first p (e.g. the sensor's velocity estimates) are not used.
         let outputs = &sample.outputs[..p];
-        self.strategy
-            .on_sensor(sample.k, outputs)
-            .map_err(DropReason::Sample)?;
-        if self.newest_sample.is_none_or(|(k, _)| sample.k > k) {
-            self.newest_sample = Some((sample.k, sample.sampled_at));
-            self.newest_outputs.copy_from_slice(outputs);
+        let result = self.feed_sample(sample.k, sample.sampled_at, outputs);
+        if matches!(result, Err(DropReason::Sample(SampleError::Future(_)))) && self.is_live() {
+            // Its step has begun but the core's last tick is behind (the tick thread was
+            // late): keep it for the core's next tick instead of losing a measurement.
+            self.defer(Deferred::Sample {
+                k: sample.k,
+                stamp: sample.sampled_at,
+                outputs: outputs.to_vec(),
+            });
+            return Ok(Handled::Sample { k: sample.k });
         }
-        Ok(Handled::Sample { k: sample.k })
+        self.count_sample(&result);
+        result
     }
 
-    fn on_report(&mut self, report: &ActuatorReport) -> Result<Handled, DropReason> {
-        let tau_ns = report.tau_ca.map(TimeDelta::as_nanos);
-        match self
-            .strategy
-            .on_report(report.step, &report.applied, tau_ns)
-        {
-            Ok(()) => {
-                self.counters.reports += 1;
-                if self.newest_report.is_none_or(|s| report.step > s) {
-                    self.newest_report = Some(report.step);
-                    if report.tau_ca.is_some() {
-                        self.tau_ca = report.tau_ca;
-                    }
-                }
-                Ok(Handled::Report { step: report.step })
+    /// Whether the run has started and not stopped (the core ticks).
+    fn is_live(&self) -> bool {
+        !matches!(self.state, RunState::Idle | RunState::Stopped)
+    }
+
+    /// Whether index `k` is more than one step ahead of the step due at `now`.
+    fn is_ahead_of_time(&self, now: RefTime, k: u64) -> bool {
+        self.current_step(now)
+            .is_some_and(|current| i128::from(k) > i128::from(current) + 1)
+    }
+
+    fn feed_sample(
+        &mut self,
+        k: u64,
+        stamp: RefTime,
+        outputs: &[f64],
+    ) -> Result<Handled, DropReason> {
+        self.strategy
+            .on_sensor(k, outputs)
+            .map_err(DropReason::Sample)?;
+        if self.newest_sample.is_none_or(|(newest, _)| k > newest) {
+            self.newest_sample = Some((k, stamp));
+            self.newest_outputs.copy_from_slice(outputs);
+        }
+        Ok(Handled::Sample { k })
+    }
+
+    fn count_sample(&mut self, result: &Result<Handled, DropReason>) {
+        let c = &mut self.counters;
+        match result {
+            Ok(_) => c.samples += 1,
+            Err(DropReason::TooFewOutputs { .. })
+            | Err(DropReason::Sample(SampleError::Width { .. })) => c.samples_bad_width += 1,
+            Err(DropReason::Sample(SampleError::NonFinite)) => c.samples_non_finite += 1,
+            Err(DropReason::Sample(SampleError::Future(_))) => c.samples_future += 1,
+            Err(DropReason::Sample(SampleError::Duplicate(_))) => c.samples_duplicate += 1,
+            Err(_) => c.samples_stale += 1,
+        }
+    }
+
+    fn on_report(&mut self, now: RefTime, report: &ActuatorReport) -> Result<Handled, DropReason> {
+        if self.is_ahead_of_time(now, report.step) {
+            self.counters.reports_dropped += 1;
+            return Err(DropReason::Report(SampleError::Future(report.step)));
+        }
+        let result = self.feed_report(report.step, &report.applied, report.tau_ca);
+        if matches!(result, Err(DropReason::Report(SampleError::Future(_)))) && self.is_live() {
+            self.defer(Deferred::Report {
+                step: report.step,
+                applied: report.applied.clone(),
+                tau_ca: report.tau_ca,
+            });
+            return Ok(Handled::Report { step: report.step });
+        }
+        self.count_report(&result);
+        result
+    }
+
+    fn feed_report(
+        &mut self,
+        step: u64,
+        applied: &[f64],
+        tau_ca: Option<TimeDelta>,
+    ) -> Result<Handled, DropReason> {
+        self.strategy
+            .on_report(step, applied, tau_ca.map(TimeDelta::as_nanos))
+            .map_err(DropReason::Report)?;
+        if self.newest_report.is_none_or(|s| step > s) {
+            self.newest_report = Some(step);
+            if tau_ca.is_some() {
+                self.tau_ca = tau_ca;
             }
-            Err(error) => {
-                self.counters.reports_dropped += 1;
-                Err(DropReason::Report(error))
+        }
+        Ok(Handled::Report { step })
+    }
+
+    fn count_report(&mut self, result: &Result<Handled, DropReason>) {
+        match result {
+            Ok(_) => self.counters.reports += 1,
+            Err(_) => self.counters.reports_dropped += 1,
+        }
+    }
+
+    fn defer(&mut self, item: Deferred) {
+        if self.deferred.len() == MAX_DEFERRED {
+            self.deferred.pop_front();
+            self.counters.deferred_overflow += 1;
+        }
+        self.counters.deferred += 1;
+        self.deferred.push_back(item);
+    }
+
+    /// Hands the deferred samples and reports the core can now take (index up to `k + 1`
+    /// after its tick `k`) to it, in arrival order.
+    fn deliver_deferred(&mut self, k: u64) {
+        for _ in 0..self.deferred.len() {
+            let Some(item) = self.deferred.pop_front() else {
+                break;
+            };
+            let index = match &item {
+                Deferred::Sample { k, .. } => *k,
+                Deferred::Report { step, .. } => *step,
+            };
+            if index > k.saturating_add(1) {
+                self.deferred.push_back(item);
+                continue;
+            }
+            match item {
+                Deferred::Sample { k, stamp, outputs } => {
+                    let result = self.feed_sample(k, stamp, &outputs);
+                    self.count_sample(&result);
+                }
+                Deferred::Report {
+                    step,
+                    applied,
+                    tau_ca,
+                } => {
+                    let result = self.feed_report(step, &applied, tau_ca);
+                    self.count_report(&result);
+                }
             }
         }
     }
@@ -615,6 +727,7 @@ impl ControllerNode {
         self.fill_record_inputs(k, now);
         let m = self.strategy.inputs();
         let result = self.strategy.tick(k);
+        self.deliver_deferred(k);
         let info = self.strategy.info();
         self.record.hu = info.hu;
         self.record.h2 = info.h2;

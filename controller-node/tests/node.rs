@@ -638,3 +638,46 @@ fn run_control_gates_the_ticks() {
     ));
     assert_eq!(node.counters().ticks_suspended, 1);
 }
+
+#[test]
+fn samples_and_reports_that_outrun_a_late_tick_are_kept_for_the_next_one() {
+    let mut peers = Peers::new(None);
+    let mut node = started(&ControllerConfig::default(), &mut peers);
+    let mut datagram = [0u8; BUFFER_LEN];
+    for k in 0..2u64 {
+        let s = peers.sample(k, &[0.0, 0.0], at(k));
+        node.handle_datagram(at(k), &s).unwrap();
+        assert!(matches!(
+            node.on_tick(k, at(k), &mut datagram),
+            TickOutcome::Send { .. }
+        ));
+    }
+    // The tick thread stalls for 5 periods; samples 2..=6 and reports 1..=5 keep arriving.
+    for k in 2..=6u64 {
+        let s = peers.sample(k, &[1.0, 1.0], at(k));
+        assert_eq!(node.handle_datagram(at(k), &s), Ok(Handled::Sample { k }));
+        let r = peers.report(k - 1, &[0.5, 0.5], Some(20_000_000), at(k));
+        assert_eq!(
+            node.handle_datagram(at(k), &r),
+            Ok(Handled::Report { step: k - 1 })
+        );
+    }
+    // The core (last tick 1) took sample 2 and report 1..=2; the rest waited.
+    assert_eq!(node.counters().deferred, 4 + 3);
+    assert!(matches!(
+        node.on_tick(6, at(6), &mut datagram),
+        TickOutcome::Send { .. }
+    ));
+    // Delivered after tick 6: nothing was lost.
+    let c = *node.counters();
+    assert_eq!(
+        (c.samples, c.samples_future, c.reports, c.reports_dropped),
+        (7, 0, 5, 0)
+    );
+    assert!(matches!(
+        node.on_tick(7, at(7), &mut datagram),
+        TickOutcome::Send { .. }
+    ));
+    assert_eq!(node.record().measured_k, Some(6));
+    assert_eq!(node.record().tau_ca, Some(TimeDelta::from_millis(20)));
+}

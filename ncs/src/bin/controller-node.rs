@@ -1,0 +1,147 @@
+//! `controller-node`: the controller daemon.
+//!
+//! Loads the experiment file (exit 78 with the problem on a bad file, before anything starts),
+//! builds the daemon configuration from `[run]`, `[nodes]`, `[clock]` and `[controller]`,
+//! prints `{"node":"controller","listen":"IP:PORT"}` on stdout once its socket is bound, and
+//! runs [`controller_node::daemon`] until `Stop` or the run's duration.
+#![forbid(unsafe_code)]
+
+#[path = "common/node_setup.rs"]
+mod node_setup;
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::Context as _;
+use clap::Parser;
+use controller_node::ControllerConfig;
+use controller_node::daemon::{ControllerDaemon, ControllerDaemonConfig, DaemonError, StartMode};
+use ncs_experiment::{Experiment, Role};
+use ncs_protocol::time::TimeDelta;
+use node_setup::{ConfigProblem, EXIT_CONFIG};
+
+/// Runs the control strategy: sensor samples and actuator reports in, control sequences out.
+#[derive(Parser, Debug)]
+#[command(name = "controller-node", version)]
+struct Cli {
+    /// Experiment file (TOML); everything but the addresses below comes from it.
+    #[arg(long)]
+    config: PathBuf,
+    /// Directory for `controller-trace.csv` and `controller-stats.json`.
+    #[arg(long)]
+    out: PathBuf,
+    /// Address to listen on (default: `[nodes.controller] address`).
+    #[arg(long)]
+    listen: Option<SocketAddr>,
+    /// The actuator's address, for the control sequences (default: `[nodes.actuator] address`).
+    #[arg(long)]
+    actuator: Option<SocketAddr>,
+}
+
+fn main() -> ExitCode {
+    ncs_runtime::logging::init(ncs_runtime::logging::DEFAULT_FILTER);
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            let code = if e.use_stderr() { 64 } else { 0 };
+            let _ = e.print();
+            return ExitCode::from(code);
+        }
+    };
+    let (exp, config) = match configure(&cli) {
+        Ok(configured) => configured,
+        Err(problem) => {
+            eprintln!("controller-node: {problem}");
+            return ExitCode::from(EXIT_CONFIG);
+        }
+    };
+    match run(&exp, config) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(error) => {
+            let code = match error.downcast_ref::<DaemonError>() {
+                Some(DaemonError::Config(_)) => ExitCode::from(EXIT_CONFIG),
+                _ => ExitCode::FAILURE,
+            };
+            tracing::error!(error = format!("{error:#}"), "controller-node failed");
+            eprintln!("controller-node: {error:#}");
+            code
+        }
+    }
+}
+
+/// The experiment and its `[controller]` section.
+///
+/// FIXME: ncs-experiment does not embed `[controller]` yet (the lead adds it as
+/// `controller_node::ControllerConfig`), and it refuses unknown sections. Until then the
+/// section is taken out of the file here and the rest is checked by `Experiment`; key paths
+/// in its messages are exact, line numbers refer to the file without `[controller]`. Once the
+/// experiment has the field, this becomes `node_setup::load_experiment` plus
+/// `exp.controller`.
+fn load(path: &Path) -> Result<(Experiment, ControllerConfig), ConfigProblem> {
+    let file = path.display();
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| ConfigProblem(format!("{file}: cannot read the experiment file: {e}")))?;
+    let mut table: toml::Table = toml::from_str(&text)
+        // A syntax error: let the experiment parser report it with its position.
+        .map_err(|_| match Experiment::from_toml_str(&text, path) {
+            Err(e) => ConfigProblem(e.to_string()),
+            Ok(_) => ConfigProblem(format!("{file}: not a TOML table")),
+        })?;
+    let Some(section) = table.remove("controller") else {
+        let exp = node_setup::load_experiment(path)?;
+        return Ok((exp, ControllerConfig::default()));
+    };
+    let rest = toml::to_string(&table)
+        .map_err(|e| ConfigProblem(format!("{file}: cannot re-read the file: {e}")))?;
+    let exp = Experiment::from_toml_str(&rest, path).map_err(|e| ConfigProblem(e.to_string()))?;
+    let controller: ControllerConfig = section.try_into().map_err(|e: toml::de::Error| {
+        ConfigProblem(format!("{file}: [controller]: {}", e.message()))
+    })?;
+    Ok((exp, controller))
+}
+
+fn configure(cli: &Cli) -> Result<(Experiment, ControllerDaemonConfig), ConfigProblem> {
+    let (exp, controller) = load(&cli.config)?;
+    controller
+        .check(exp.run.period)
+        .map_err(|e| ConfigProblem(format!("{}: {e}", cli.config.display())))?;
+    let listen = node_setup::address(&exp, Role::Controller, cli.listen, "--listen", true)?;
+    let actuator = node_setup::address(&exp, Role::Actuator, cli.actuator, "--actuator", false)?;
+    let key = node_setup::load_key(&exp, &cli.config)?;
+    let config = ControllerDaemonConfig {
+        controller,
+        node_id: exp.nodes.node(Role::Controller).id,
+        run_id: exp.run.effective_run_id(),
+        key,
+        listen,
+        actuator,
+        period: exp.run.period,
+        duration: Some(exp.run.duration),
+        start: StartMode::WaitForStart,
+        out_dir: cli.out.clone(),
+        realtime: Default::default(),
+        spin: TimeDelta::ZERO,
+    };
+    Ok((exp, config))
+}
+
+fn run(exp: &Experiment, config: ControllerDaemonConfig) -> anyhow::Result<()> {
+    // The controller is not the reference node by default: its time base comes from the
+    // clocksync service once that is wired in. On one host every process shares
+    // CLOCK_MONOTONIC, so the identity `node_setup::time_base` returns until then is exact
+    // there (it warns when this node is not the configured reference).
+    let time_base = node_setup::time_base(exp, Role::Controller)?;
+    let listen = config.listen;
+    let daemon = ControllerDaemon::bind(config, time_base)
+        .with_context(|| format!("starting the controller on {listen}"))?;
+    node_setup::announce(Role::Controller, daemon.local_addr());
+    let stats = daemon.run().context("running the controller")?;
+    tracing::info!(
+        ticks = stats.ticker.ticks,
+        plans = stats.node.node.plans,
+        compute_p50_ns = stats.compute.p50_ns,
+        "Done"
+    );
+    Ok(())
+}
