@@ -53,6 +53,10 @@ enum Command {
         listen: SocketAddr,
         #[command(flatten)]
         key: KeyArgs,
+        /// Stamp requests in user space after recvmsg instead of asking the kernel
+        /// (SO_TIMESTAMPNS); for measuring what kernel stamps are worth.
+        #[arg(long)]
+        user_rx_timestamps: bool,
     },
     /// Run one burst of requests against a server and print the estimated mapping.
     #[command(after_help = SIGN_CONVENTIONS)]
@@ -73,6 +77,10 @@ enum Command {
         json: bool,
         #[command(flatten)]
         key: KeyArgs,
+        /// Stamp replies in user space after recvmsg instead of asking the kernel
+        /// (SO_TIMESTAMPNS); the report's rx_timestamps then says "user".
+        #[arg(long)]
+        user_rx_timestamps: bool,
     },
     /// Server and probe in one process on loopback, with a synthetic clock error; prints the
     /// estimate next to the truth.
@@ -171,9 +179,14 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Serve { listen, key } => {
-            let endpoint =
-                bind_udp(&UdpConfig::new(listen)).with_context(|| format!("binding {listen}"))?;
+        Command::Serve {
+            listen,
+            key,
+            user_rx_timestamps,
+        } => {
+            let mut config = UdpConfig::new(listen);
+            config.kernel_rx_timestamps = !user_rx_timestamps;
+            let endpoint = bind_udp(&config).with_context(|| format!("binding {listen}"))?;
             tracing::info!(
                 address = %endpoint.local_addr().context("reading the bound address")?,
                 rx_timestamps = endpoint.rx_timestamps().as_str(),
@@ -189,9 +202,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             sim_drift_ppm,
             json,
             key,
+            user_rx_timestamps,
         } => {
             let config = burst.client_config()?;
-            let endpoint = bind_for(server)?;
+            let endpoint = bind_for(server, !user_rx_timestamps)?;
             let sim = SimClock::new(now_local(), sim_offset_ns, sim_drift_ppm);
             let outcome = probe(&endpoint, server, config, ClientWire::new(key.load()?), sim)?;
             print_report(

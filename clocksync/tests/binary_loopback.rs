@@ -162,6 +162,23 @@ fn serve_and_probe_agree_with_the_truth() {
     );
     assert!(field(&json, "rtt_min_ns") > 0.0);
     assert!(field(&json, "rtt_median_ns") >= field(&json, "rtt_min_ns"));
+
+    // The user-space fallback is reported as such.
+    let (output, _) = run_bounded(
+        &[
+            "probe",
+            "--server",
+            &listen,
+            "--json",
+            "--user-rx-timestamps",
+        ],
+        Duration::from_secs(20),
+    );
+    assert!(output.status.success());
+    let json: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    assert_eq!(json["rx_timestamps"], "user");
+    assert_eq!(json["rx_kernel_stamps"], 0);
+    assert!(json.get("true_rate").is_none(), "no truth without --sim-*");
 }
 
 #[test]

@@ -25,7 +25,7 @@ pub fn demo(config: ClientConfig, offset_ns: i64, drift_ppm: f64) -> anyhow::Res
     let server_addr = server_endpoint
         .local_addr()
         .context("reading the server's port")?;
-    let client_endpoint = bind_for(server_addr)?;
+    let client_endpoint = bind_for(server_addr, true)?;
     let stop = AtomicBool::new(false);
     std::thread::scope(|scope| {
         let server = scope.spawn(|| serve(&server_endpoint, ServerWire::new(None), &stop));

@@ -70,14 +70,16 @@ fn lock(m: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
     m.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
-/// Bind a socket for talking to `server`, with kernel receive timestamps if possible.
-pub fn bind_for(server: SocketAddr) -> anyhow::Result<UdpEndpoint> {
+/// Bind a socket for talking to `server`, with kernel receive timestamps if `kernel_rx` and
+/// the kernel offers them.
+pub fn bind_for(server: SocketAddr, kernel_rx: bool) -> anyhow::Result<UdpEndpoint> {
     let bind: SocketAddr = if server.is_ipv4() {
         "0.0.0.0:0".parse()?
     } else {
         "[::]:0".parse()?
     };
     let mut config = UdpConfig::new(bind);
+    config.kernel_rx_timestamps = kernel_rx;
     // The receiver thread wakes this often to see whether the probe is over.
     config.read_timeout = Some(Duration::from_millis(20));
     bind_udp(&config).context("binding the probe's UDP socket")
