@@ -475,3 +475,107 @@ struct Serving {
 fn worth_logging(count: u64) -> bool {
     count == 1 || count.is_multiple_of(1000)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::ModelConfig;
+    use crate::thesis_arx::ThesisArxConfig;
+    use ncs_daq::{Daq, VirtualDaq, VirtualDaqConfig};
+    use ncs_protocol::time::ClockMapping;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha20Rng;
+    use std::sync::Arc;
+
+    fn now_ref() -> RefTime {
+        RefTime::from_nanos(now_local().as_nanos())
+    }
+
+    fn config(out_dir: PathBuf) -> PlantDaemonConfig {
+        PlantDaemonConfig {
+            plant: PlantConfig {
+                model: ModelConfig::ThesisArx(ThesisArxConfig::default()),
+                uncertainty: Default::default(),
+                measurement: Default::default(),
+                disturbances: Vec::new(),
+            },
+            seed: 1,
+            node_id: 1,
+            run_id: 77,
+            key: None,
+            listen: "127.0.0.1:0".parse().unwrap(),
+            period: TimeDelta::from_millis(10),
+            duration: Some(TimeDelta::from_millis(60_000)),
+            start: StartMode::At(now_ref()),
+            physics_step: DEFAULT_PHYSICS_STEP,
+            out_dir,
+            realtime: RealtimeRequest::default(),
+        }
+    }
+
+    #[test]
+    fn garbage_of_every_shape_is_dropped_and_serving_goes_on() {
+        let dir = std::env::temp_dir().join(format!("plant-daemon-garbage-{}", std::process::id()));
+        let time_base = MappingHandle::new(ClockMapping::IDENTITY).unwrap();
+        let daemon = PlantDaemon::bind(config(dir.clone()), time_base).unwrap();
+        let addr = daemon.local_addr();
+        let shutdown = Arc::new(AtomicBool::new(false));
+        let flag = Arc::clone(&shutdown);
+        let serving = std::thread::spawn(move || daemon.run(&flag));
+
+        // Random datagrams, a third of them behind a valid DAQ header, a third behind the
+        // envelope's magic and version, paced so that loopback does not drop them.
+        let mut rng = ChaCha20Rng::seed_from_u64(5);
+        let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let mut sent = 0u64;
+        for i in 0..300 {
+            let len = rng.random_range(0..700);
+            let mut bytes: Vec<u8> = (0..len).map(|_| rng.random()).collect();
+            let prefix: &[u8] = match i % 3 {
+                0 => &[ncs_daq::wire::MAGIC, ncs_daq::wire::VERSION],
+                1 => b"NC\x01",
+                _ => &[],
+            };
+            bytes.splice(0..0, prefix.iter().copied());
+            if !bytes.is_empty() {
+                socket.send_to(&bytes, addr).unwrap();
+                sent += 1;
+            }
+            if i % 20 == 0 {
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        }
+        // Still serving: a client connects, writes and reads.
+        let mut daq = VirtualDaq::connect(VirtualDaqConfig {
+            timeout: Duration::from_millis(100),
+            ..VirtualDaqConfig::new(addr)
+        })
+        .unwrap();
+        daq.write(&[1.0, 1.0]).unwrap();
+        let mut y = [f64::NAN; 2];
+        daq.read(&mut y).unwrap();
+        assert!(y.iter().all(|v| v.is_finite()));
+
+        shutdown.store(true, Ordering::Relaxed);
+        let stats = serving.join().unwrap().unwrap();
+        assert_eq!(stats.ended_by, RunEnd::Signal);
+        assert!(stats.socket.datagrams >= 3 && stats.socket.datagrams <= sent + 3 + 6);
+        let daq_dropped = stats.daq.malformed + stats.daq.unsupported_version;
+        let control = stats.run_control.decode;
+        let control_dropped: u64 = match serde_json::to_value(control).unwrap() {
+            serde_json::Value::Object(fields) => fields
+                .iter()
+                .filter(|(name, _)| name.as_str() != "accepted")
+                .filter_map(|(_, v)| v.as_u64())
+                .sum(),
+            other => panic!("{other}"),
+        };
+        assert!(daq_dropped > 150, "{:?}", stats.daq);
+        assert!(control_dropped > 50, "{control:?}");
+        assert_eq!(stats.daq.writes, 1);
+        // The trace was written up to the flag.
+        let trace = std::fs::read_to_string(dir.join(TRACE_FILE)).unwrap();
+        assert_eq!(trace.lines().count() as u64, stats.trace_rows + 1);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
