@@ -79,21 +79,63 @@ fn field(json: &serde_json::Value, key: &str) -> f64 {
         .unwrap_or_else(|| panic!("missing numeric field {key} in {json}"))
 }
 
+/// Remove ANSI colour sequences (`ESC [ ... m`) from a log line.
+fn strip_ansi(line: &str) -> String {
+    let mut out = String::new();
+    let mut chars = line.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            for d in chars.by_ref() {
+                if d == 'm' {
+                    break;
+                }
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+/// Start `clocksync serve` on a kernel-chosen loopback port and wait until it logs that it
+/// listens (no free-port race, no fixed head start). Returns the child and its address.
+fn start_server() -> (Killed, String) {
+    let mut child = Command::new(BIN)
+        .args(["serve", "--listen", "127.0.0.1:0"])
+        .env("RUST_LOG", "clocksync=info")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let server = Killed(child);
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        // Keep draining after the address is found, so the server never blocks on a full pipe.
+        for line in std::io::BufReader::new(stderr).lines() {
+            let Ok(line) = line else { break };
+            let line = strip_ansi(&line);
+            if line.contains("Listening")
+                && let Some(rest) = line.split("address=").nth(1)
+            {
+                let address: String = rest
+                    .chars()
+                    .take_while(|c| c.is_ascii_digit() || *c == '.' || *c == ':')
+                    .collect();
+                let _ = tx.send(address);
+            }
+        }
+    });
+    let address = rx
+        .recv_timeout(Duration::from_secs(10))
+        .expect("server did not report its address within 10 s");
+    (server, address)
+}
+
 #[test]
 fn serve_and_probe_agree_with_the_truth() {
-    let port = free_port();
-    let listen = format!("127.0.0.1:{port}");
-    let _server = Killed(
-        Command::new(BIN)
-            .args(["serve", "--listen", &listen])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    // The probe's first requests may precede the server's bind; the core simply counts them
-    // as timeouts. A short head start keeps the numbers clean.
-    std::thread::sleep(Duration::from_millis(200));
+    let (_server, listen) = start_server();
     let (output, _) = run_bounded(
         &[
             "probe",
