@@ -10,7 +10,8 @@
 //!
 //! Every wait is bounded, every child is killed by a drop guard, ports come from the kernel
 //! (the daemon announces the one it bound). Timing numbers are printed, never asserted (run
-//! with `--nocapture` to see the DAQ round trip on loopback).
+//! with `--nocapture` to see the DAQ round trip on loopback; `NCS_PLANT_READ_SECONDS=10`
+//! measures over a longer run).
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stdout)]
 
 use std::io::{BufRead, BufReader};
@@ -260,7 +261,13 @@ fn a_constant_input_moves_the_plant_with_the_model_gain_and_the_trace_is_the_tru
     plant.send_run_control_for(RUN_ID + 1, RunControl::Stop);
     let mut y = [0.0; 2];
     let mut round_trips = Vec::new();
-    while now_ref() < epoch + TimeDelta::from_millis(1_600) {
+    // Long enough to settle; `NCS_PLANT_READ_SECONDS` reads for longer (for measurements).
+    let read_for = std::env::var("NCS_PLANT_READ_SECONDS")
+        .ok()
+        .and_then(|s| s.parse::<f64>().ok())
+        .map_or(TimeDelta::from_millis(1_600), TimeDelta::from_secs_f64)
+        .max(TimeDelta::from_millis(1_600));
+    while now_ref() < epoch + read_for {
         let sent = Instant::now();
         daq.read(&mut y).unwrap();
         round_trips.push(sent.elapsed());
