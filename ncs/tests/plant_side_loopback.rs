@@ -238,7 +238,7 @@ channels = 2
 
 [actuator]
 inputs = 2
-watchdog-ms = 100.0
+watchdog-ms = 250.0   # well above the VM's 50-100 ms stalls, so only the end of the plans trips it
 "#
         ),
     )
@@ -428,12 +428,36 @@ fn print_latencies(sensor: &serde_json::Value, actuator: &serde_json::Value) {
         "actuator rx -> DAQ write (buffered)",
         &actuator["rx-to-write"],
     );
+    line(
+        "sensor overdue ticks' lateness",
+        &sensor["ticker"]["overdue-lateness"],
+    );
+    line(
+        "actuator overdue ticks' lateness",
+        &actuator["ticker"]["overdue-lateness"],
+    );
     println!(
-        "sensor overruns {} skipped {}; actuator overruns {} skipped {}",
+        "sensor: ticks {} overruns {} skipped {}; steps sent {} late {} missed {}; DAQ read \
+         timeouts {} retries {}",
+        sensor["ticker"]["ticks"],
         sensor["ticker"]["overruns"],
         sensor["ticker"]["skipped"],
+        sensor["send"]["sent"],
+        sensor["core"]["emitted-late"],
+        sensor["core"]["missed-steps"],
+        sensor["daq"]["read-timeouts"],
+        sensor["daq"]["read-retries"],
+    );
+    println!(
+        "actuator: ticks {} overruns {} skipped {}; fresh {} hold {} safe {}; DAQ write \
+         timeouts {}",
+        actuator["ticker"]["ticks"],
         actuator["ticker"]["overruns"],
-        actuator["ticker"]["skipped"]
+        actuator["ticker"]["skipped"],
+        actuator["core"]["ticks-fresh"],
+        actuator["core"]["ticks-hold"],
+        actuator["core"]["ticks-safe"],
+        actuator["daq"]["write-timeouts"],
     );
 }
 
@@ -490,7 +514,7 @@ fn actuator_applies_plans_step_by_step_and_the_watchdog_fires_when_they_stop() {
         &[sensor, actuator],
     );
     let plans_until = (plan_seconds * 100.0) as u64;
-    // Plans stop at `plans_until`; 0.6 s later (the watchdog is 0.1 s) the run ends.
+    // Plans stop at `plans_until`; 0.6 s later (the watchdog is 0.25 s) the run ends.
     let observed = control(
         &controller,
         &mut codec,
