@@ -469,3 +469,121 @@ fn a_bad_experiment_file_exits_78_before_starting_anything() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The built `sensor-node` against the built `plant-sim`: the sensor samples the real plant
+/// at 1 kHz through the virtual DAQ, and this test, as the controller, receives its samples.
+#[test]
+fn the_sensor_node_measures_the_plant_through_the_virtual_daq() {
+    let dir = test_dir("sensor");
+    let config = write_config(
+        &dir,
+        "30s",
+        &format!("{NOMINAL_WITH_NOISE}\n[sensor]\nchannels = 2\n"),
+    );
+    let plant = PlantSim::spawn(&config, &dir.join("plant"), &[]);
+    plant.daq().write(&[5.0, -5.0]).unwrap();
+
+    let controller = UdpSocket::bind("127.0.0.1:0").unwrap();
+    controller
+        .set_read_timeout(Some(Duration::from_millis(50)))
+        .unwrap();
+    let mut sensor = Command::new(env!("CARGO_BIN_EXE_sensor-node"))
+        .arg("--config")
+        .arg(&config)
+        .arg("--out")
+        .arg(dir.join("sensor"))
+        .args(["--listen", "127.0.0.1:0"])
+        .arg("--controller")
+        .arg(controller.local_addr().unwrap().to_string())
+        .arg("--daq")
+        .arg(plant.addr.to_string())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let sensor_stdout = sensor.stdout.take().unwrap();
+    // Kill the sensor on every way out of the test, too.
+    let mut sensor = PlantSim {
+        child: sensor,
+        addr: "0.0.0.0:0".parse().unwrap(),
+        out: dir.join("sensor"),
+    };
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        let mut line = String::new();
+        let _ = BufReader::new(sensor_stdout).read_line(&mut line);
+        let _ = tx.send(line);
+    });
+    let line = rx
+        .recv_timeout(BOUND)
+        .expect("sensor-node did not announce");
+    let announced: serde_json::Value = serde_json::from_str(&line).unwrap();
+    sensor.addr = announced["listen"].as_str().unwrap().parse().unwrap();
+
+    let epoch = now_ref() + TimeDelta::from_millis(200);
+    let start = RunControl::Start {
+        epoch,
+        period: PERIOD,
+    };
+    plant.send_run_control(start);
+    sensor.send_run_control(start);
+
+    // Receive samples until step 180 (1.8 s: the plant has settled, the filter too).
+    let mut codec = Codec::new(CodecConfig::new(3, RUN_ID));
+    let mut buf = [0u8; 2048];
+    let mut samples = Vec::new();
+    let deadline = Instant::now() + BOUND;
+    while samples
+        .last()
+        .is_none_or(|(k, _): &(u64, Vec<f64>)| *k < 180)
+    {
+        assert!(Instant::now() < deadline, "{} samples only", samples.len());
+        let Ok((len, _)) = controller.recv_from(&mut buf) else {
+            continue;
+        };
+        if let Ok(received) = codec.decode(&buf[..len], now_ref())
+            && let Message::SensorSample(sample) = received.message
+        {
+            samples.push((sample.k, sample.outputs));
+        }
+    }
+    plant.send_run_control(RunControl::Stop);
+    sensor.send_run_control(RunControl::Stop);
+    let mut plant = plant;
+    assert!(plant.wait().success());
+    assert!(sensor.wait().success());
+
+    // The filtered measurement of the settled plant: the model's DC gain, within the
+    // quantisation and the (filtered) noise.
+    let (_, y) = samples.last().unwrap();
+    let units = 25.0 / 42.0;
+    let gain_x = units * (0.007691 + 0.01608 + 0.004824 - 0.006505 - 0.002786) / 0.0265;
+    let gain_y = units * (0.01153 + 0.02643 + 0.003392 - 0.01742 - 0.005612) / 0.0196;
+    assert!((y[0] - 5.0 * gain_x).abs() < 0.06, "{y:?}");
+    assert!((y[1] + 5.0 * gain_y).abs() < 0.06, "{y:?}");
+    // Early samples saw the plant still at rest (two samples of dead time, then a slow rise).
+    assert!(samples[0].1[0].abs() < 0.1, "{:?}", samples[0]);
+
+    // Both sides agree on the reads: the plant served every read the sensor made.
+    let plant_stats = plant.stats();
+    let sensor_stats: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("sensor").join("sensor-stats.json")).unwrap(),
+    )
+    .unwrap();
+    let sensor_reads = sensor_stats["daq"]["reads"].as_u64().unwrap();
+    let plant_reads = plant_stats["daq"]["reads"].as_u64().unwrap();
+    assert!(sensor_reads >= 1_500, "{sensor_reads} reads");
+    assert!(
+        plant_reads >= sensor_reads,
+        "{plant_reads} < {sensor_reads}"
+    );
+    println!(
+        "sensor-node on plant-sim: {sensor_reads} reads, read p50 {} ns, p99 {} ns; \
+         plant handling p50 {} ns, p99 {} ns",
+        sensor_stats["daq-read"]["p50-ns"],
+        sensor_stats["daq-read"]["p99-ns"],
+        plant_stats["handling-time"]["p50-ns"],
+        plant_stats["handling-time"]["p99-ns"],
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
