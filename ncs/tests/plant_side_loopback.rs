@@ -422,6 +422,10 @@ fn print_latencies(sensor: &serde_json::Value, actuator: &serde_json::Value) {
         &actuator["ticker"]["lateness"],
     );
     line("actuator rx -> core", &actuator["rx-to-core"]);
+    line(
+        "actuator e-stop rx -> DAQ write",
+        &actuator["immediate-write"],
+    );
     line("actuator DAQ write", &actuator["daq-write"]);
     line("actuator tick -> DAQ write", &actuator["tick-to-write"]);
     line(
@@ -524,6 +528,15 @@ fn actuator_applies_plans_step_by_step_and_the_watchdog_fires_when_they_stop() {
         plans_until + 60,
         Duration::from_secs_f64(plan_seconds + 15.0),
     );
+    // An emergency stop on top of the watchdog's safe state: written at once (its own
+    // latency figure), latched; then the end of the run.
+    send_control(
+        &mut codec,
+        &controller,
+        RunControl::EmergencyStop,
+        &[actuator],
+    );
+    std::thread::sleep(Duration::from_millis(50));
     send_control(
         &mut codec,
         &controller,
@@ -572,7 +585,8 @@ fn actuator_applies_plans_step_by_step_and_the_watchdog_fires_when_they_stop() {
             matching += u64::from(source == "fresh-slot");
         }
         if k > last_plan && source == "safe" {
-            assert_eq!(trace.get(row, "state"), "safe-watchdog", "step {k}");
+            let state = trace.get(row, "state");
+            assert!(state.starts_with("safe-"), "{state} at step {k}");
             assert_eq!(applied, [0.0, 0.0]);
             safe_after_plans.push(k);
         }
@@ -589,7 +603,13 @@ fn actuator_applies_plans_step_by_step_and_the_watchdog_fires_when_they_stop() {
         "safe at {first_safe} while plans covered it"
     );
     let last_row = trace.rows.last().unwrap();
-    assert_eq!(trace.get(last_row, "state"), "safe-watchdog");
+    assert!(trace.get(last_row, "state").starts_with("safe-"));
+    let watchdog_rows = trace
+        .rows
+        .iter()
+        .filter(|r| trace.get(r, "state") == "safe-watchdog")
+        .count();
+    assert!(watchdog_rows >= 1, "the watchdog never fired");
     assert!(
         observed
             .report_sources
@@ -635,7 +655,14 @@ fn actuator_applies_plans_step_by_step_and_the_watchdog_fires_when_they_stop() {
         .iter()
         .map(|r| events.get(r, "command"))
         .collect();
-    assert_eq!(commands, ["start", "stop"]);
+    assert_eq!(commands, ["start", "emergency-stop", "stop"]);
+    let estop = &events.rows[1];
+    assert_eq!(events.get(estop, "state"), "safe-emergency-stop");
+    assert!(
+        !events.get(estop, "rx_to_write_ns").is_empty(),
+        "safe input not written at once"
+    );
+    assert_eq!(actuator_stats["final-state"], "safe-emergency-stop");
 
     // The plant received the inputs the actuator applied.
     let counters: ServerCounters = server.counters();

@@ -2,7 +2,7 @@
 //!
 //! Two threads:
 //!
-//! * the **receive thread** ([`receive`]) stamps each datagram on arrival (kernel timestamp,
+//! * the **receive thread** (module `receive`) stamps each datagram on arrival (kernel timestamp,
 //!   mapped to reference time), decodes and authenticates it, and queues plans and run-control
 //!   commands for the tick thread; bad packets are dropped and counted there;
 //! * the **tick thread** (the caller of [`ActuatorDaemon::run`]) writes the safe input to the

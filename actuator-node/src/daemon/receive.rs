@@ -82,6 +82,8 @@ pub(crate) fn receive_loop(
     events: SyncSender<Event>,
     shutdown: Arc<AtomicBool>,
 ) -> ReceiveCounters {
+    let span = tracing::error_span!("actuator-rx", local = ?endpoint.local_addr().ok());
+    let _entered = span.enter();
     let mut counters = ReceiveCounters::default();
     let mut buf = [0u8; ncs_protocol::BUFFER_LEN];
     while !shutdown.load(Ordering::Relaxed) {
