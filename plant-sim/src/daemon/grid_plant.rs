@@ -39,8 +39,9 @@
 //! exactly `step` long, draws measurement noise once, samples disturbances at its start, and
 //! the ground-truth trace equals an offline `SimulatedPlant` stepped at `step` with the same
 //! held inputs, bit for bit (the integration test checks this). When the daemon is late it
-//! computes the missed steps at once, with the same results. The virtual-time testbed
-//! steps the plant at 1 ms too, so both engines run the same physics.
+//! computes the missed steps at once, with the same results. A virtual-time engine that
+//! steps the same `SimulatedPlant` at 1 ms with the same write instants therefore runs the
+//! very same physics as this daemon (DESIGN.md §2's engine agreement, for the plant).
 
 use std::vec::Drain;
 
