@@ -98,6 +98,51 @@ impl TickRecord {
         self.compute = None;
     }
 
+    /// Copies `other` into `self` without allocating when both are for the same `p` and `m`
+    /// (the derived `clone_from` would allocate new vectors).
+    pub fn copy_from(&mut self, other: &TickRecord) {
+        let TickRecord {
+            k,
+            now,
+            state,
+            outcome,
+            reference,
+            measured_k,
+            measured,
+            estimated,
+            estimated_valid,
+            tau_sc,
+            tau_sc_steps,
+            tau_ca,
+            hu,
+            h2,
+            weight,
+            plan_steps,
+            u,
+            u_valid,
+            compute,
+        } = other;
+        self.k = *k;
+        self.now = *now;
+        self.state = *state;
+        self.outcome = outcome;
+        self.reference.clone_from(reference);
+        self.measured_k = *measured_k;
+        self.measured.clone_from(measured);
+        self.estimated.clone_from(estimated);
+        self.estimated_valid = *estimated_valid;
+        self.tau_sc = *tau_sc;
+        self.tau_sc_steps = *tau_sc_steps;
+        self.tau_ca = *tau_ca;
+        self.hu = *hu;
+        self.h2 = *h2;
+        self.weight = *weight;
+        self.plan_steps = *plan_steps;
+        self.u.clone_from(u);
+        self.u_valid = *u_valid;
+        self.compute = *compute;
+    }
+
     /// `u(k)` if a plan was sent.
     pub fn sent_input(&self) -> Option<&[f64]> {
         self.u_valid.then_some(self.u.as_slice())
@@ -111,5 +156,29 @@ impl TickRecord {
     /// The newest measurement, if any.
     pub fn measured_output(&self) -> Option<&[f64]> {
         self.measured_k.map(|_| self.measured.as_slice())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn copy_from_copies_every_field_into_the_same_buffers() {
+        let mut a = TickRecord::new(2, 2);
+        a.k = 9;
+        a.outcome = "sent";
+        a.reference.copy_from_slice(&[1.0, 2.0]);
+        a.measured_k = Some(8);
+        a.measured.copy_from_slice(&[0.5, 0.25]);
+        a.estimated.copy_from_slice(&[0.5, 0.5]);
+        a.u.copy_from_slice(&[3.0, 4.0]);
+        a.u_valid = true;
+        a.compute = Some(TimeDelta::from_nanos(5));
+        let mut b = TickRecord::new(2, 2);
+        let buffer = b.u.as_ptr();
+        b.copy_from(&a);
+        assert_eq!(b, a);
+        assert_eq!(b.u.as_ptr(), buffer, "reused, not reallocated");
     }
 }

@@ -3,7 +3,7 @@
 //! The three cores of ncs-control differ in what they use (only `gpc-ncs` uses the actuator's
 //! reports and estimates missing outputs) and in what they send (`gpc-ncs` the whole sequence
 //! `u(k..k+Hu)`, the baselines only `u(k)`), but the node drives them the same way: samples and
-//! reports in any order, then one tick per step. [`Strategy::tick`] copies the plan into a
+//! reports in any order, then one tick per step. `Strategy::tick` copies the plan into a
 //! buffer allocated once, so the node can borrow it while it inspects the core's counters.
 
 use ncs_control::gpc_local::{GpcLocal, GpcLocalCounters};

@@ -2,7 +2,7 @@
 //!
 //! Two threads share the core behind a mutex:
 //!
-//! * the **receive thread** ([`receive`]) stamps each datagram on arrival (kernel timestamp,
+//! * the **receive thread** (`receive.rs`) stamps each datagram on arrival (kernel timestamp,
 //!   mapped to reference time) and hands it to [`ControllerNode::handle_datagram`]; bad packets
 //!   are dropped and counted by the core;
 //! * the **tick thread** (the caller of [`ControllerDaemon::run`]) waits for
@@ -390,7 +390,7 @@ impl ControllerDaemon {
                 node.record_mut().compute = Some(took);
                 compute.record(took);
                 // Copy out (no allocation: same sizes) so the lock is not held for I/O.
-                record.clone_from(node.record());
+                record.copy_from(node.record());
                 outcome
             };
             let sent_after = match outcome {
