@@ -36,11 +36,13 @@
 #![forbid(unsafe_code)]
 
 mod correlated;
+pub mod daemon;
 pub mod delay;
 mod engine;
 pub mod jitter;
 mod link;
 mod loss;
+pub mod probe;
 pub mod profile;
 mod rng;
 mod schedule;
