@@ -6,9 +6,9 @@
 //! (receive thread, ticker thread) and writes its trace and stats; this prints the numbers.
 //!
 //! ```text
-//! cargo run --release -p controller-node --example daemon_loop -- [SECONDS] [STRATEGY]
+//! cargo run --release -p controller-node --example daemon_loop -- [SECONDS] [STRATEGY] [OFFSET_US]
 //! ```
-//! STRATEGY: gpc-ncs (default), gpc-local or pid.
+//! STRATEGY: gpc-ncs (default), gpc-local or pid; OFFSET_US: `tick-offset-us` (default 0).
 
 // An example that cannot set up its sockets has nothing to measure.
 #![allow(clippy::expect_used, clippy::unwrap_used)]
@@ -42,16 +42,18 @@ fn main() {
         Some("pid") => StrategyKind::Pid,
         Some(other) => panic!("unknown strategy {other}"),
     };
+    let tick_offset_us: u64 = args.next().map_or(0, |s| s.parse().expect("OFFSET_US"));
     let out_dir = std::env::temp_dir().join("controller-daemon-loop");
     let plant_socket = UdpSocket::bind("127.0.0.1:0").expect("bind");
-    plant_socket
-        .set_read_timeout(Some(Duration::from_micros(200)))
-        .unwrap();
+    // Non-blocking with short sleeps: a socket read timeout is rounded up to whole jiffies
+    // (4 ms at HZ=250), which would make the samples late.
+    plant_socket.set_nonblocking(true).unwrap();
     // One host: reference time is CLOCK_MONOTONIC (identity mapping).
     let epoch = RefTime::from_nanos(now_local().as_nanos()) + TimeDelta::from_millis(200);
     let config = ControllerDaemonConfig {
         controller: ControllerConfig {
             strategy,
+            tick_offset_us,
             ..Default::default()
         },
         node_id: 3,
@@ -90,23 +92,24 @@ fn main() {
             if now >= due {
                 break;
             }
-            // The read timeout (200 µs) bounds how late the step's sample can be.
-            if let Ok(len) = plant_socket.recv(&mut buf) {
-                let Ok(received) = actuator.decode(&buf[..len], now) else {
-                    continue;
-                };
-                let Message::ControlSequence(plan) = received.message else {
-                    continue;
-                };
-                if newest.is_none_or(|(c, _)| plan.computed_at > c) {
-                    newest = Some((plan.computed_at, received.header.timestamp));
-                    tau_ca = Some(now - received.header.timestamp);
-                }
-                for (j, u) in plan.step_vectors().enumerate() {
-                    let slot = plan.first_step + j as u64;
-                    if slots.get(&slot).is_none_or(|(c, _)| *c < plan.computed_at) {
-                        slots.insert(slot, (plan.computed_at, u.to_vec()));
-                    }
+            let Ok(len) = plant_socket.recv(&mut buf) else {
+                std::thread::sleep(Duration::from_micros(50));
+                continue;
+            };
+            let Ok(received) = actuator.decode(&buf[..len], now) else {
+                continue;
+            };
+            let Message::ControlSequence(plan) = received.message else {
+                continue;
+            };
+            if newest.is_none_or(|(c, _)| plan.computed_at > c) {
+                newest = Some((plan.computed_at, received.header.timestamp));
+                tau_ca = Some(now - received.header.timestamp);
+            }
+            for (j, u) in plan.step_vectors().enumerate() {
+                let slot = plan.first_step + j as u64;
+                if slots.get(&slot).is_none_or(|(c, _)| *c < plan.computed_at) {
+                    slots.insert(slot, (plan.computed_at, u.to_vec()));
                 }
             }
         }
@@ -140,7 +143,7 @@ fn main() {
     let stats = handle.join().unwrap().expect("daemon run");
     let us = |ns: Option<i64>| ns.map_or(f64::NAN, |v| v as f64 / 1e3);
     println!(
-        "{strategy}: {} ticks, {} plans, {} overruns; compute per tick p50 {:.1} us, p99 {:.1} us, max {:.1} us; \
+        "{strategy} (tick offset {tick_offset_us} us): {} ticks, {} plans, {} overruns; compute per tick p50 {:.1} us, p99 {:.1} us, max {:.1} us; \
          wake-up lateness p50 {:.1} us, p99 {:.1} us; tick-to-send p50 {:.1} us; max |e_x| {max_err:.2} mm",
         stats.ticker.ticks,
         stats.node.node.plans,
