@@ -682,6 +682,12 @@ fn actuator_applies_plans_step_by_step_and_the_watchdog_fires_when_they_stop() {
     let sensor_trace = Csv::read(&sensor_out.join("sensor-trace.csv"));
     assert!(sensor_trace.rows.len() >= steps.len());
     print_latencies(&sensor_stats, &actuator_stats);
+    // Keep the run directory when NCS_KEEP_RUN is set, for a look at the traces.
+    if std::env::var_os("NCS_KEEP_RUN").is_none() {
+        let _ = std::fs::remove_dir_all(&dir);
+    } else {
+        println!("run directory: {}", dir.display());
+    }
 }
 
 #[test]
@@ -719,4 +725,5 @@ fn bad_experiment_files_exit_78_before_starting() {
             .unwrap();
         assert_eq!(out.status.code(), Some(78));
     }
+    let _ = std::fs::remove_dir_all(&dir);
 }
