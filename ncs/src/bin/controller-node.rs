@@ -70,34 +70,10 @@ fn main() -> ExitCode {
     }
 }
 
-/// The experiment and its `[controller]` section.
-///
-/// FIXME: ncs-experiment does not embed `[controller]` yet (the lead adds it as
-/// `controller_node::ControllerConfig`), and it refuses unknown sections. Until then the
-/// section is taken out of the file here and the rest is checked by `Experiment`; key paths
-/// in its messages are exact, line numbers refer to the file without `[controller]`. Once the
-/// experiment has the field, this becomes `node_setup::load_experiment` plus
-/// `exp.controller`.
+/// The experiment and its `[controller]` section (checked with the rest of the file).
 fn load(path: &Path) -> Result<(Experiment, ControllerConfig), ConfigProblem> {
-    let file = path.display();
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| ConfigProblem(format!("{file}: cannot read the experiment file: {e}")))?;
-    let mut table: toml::Table = toml::from_str(&text)
-        // A syntax error: let the experiment parser report it with its position.
-        .map_err(|_| match Experiment::from_toml_str(&text, path) {
-            Err(e) => ConfigProblem(e.to_string()),
-            Ok(_) => ConfigProblem(format!("{file}: not a TOML table")),
-        })?;
-    let Some(section) = table.remove("controller") else {
-        let exp = node_setup::load_experiment(path)?;
-        return Ok((exp, ControllerConfig::default()));
-    };
-    let rest = toml::to_string(&table)
-        .map_err(|e| ConfigProblem(format!("{file}: cannot re-read the file: {e}")))?;
-    let exp = Experiment::from_toml_str(&rest, path).map_err(|e| ConfigProblem(e.to_string()))?;
-    let controller: ControllerConfig = section.try_into().map_err(|e: toml::de::Error| {
-        ConfigProblem(format!("{file}: [controller]: {}", e.message()))
-    })?;
+    let exp = node_setup::load_experiment(path)?;
+    let controller = exp.controller.clone();
     Ok((exp, controller))
 }
 
