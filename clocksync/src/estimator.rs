@@ -35,6 +35,7 @@
 use ncs_protocol::time::{ClockMapping, LocalTime, RefTime, TimeDelta};
 use serde::{Deserialize, Serialize};
 
+use crate::envelope::{EnvelopeLine, highest_line_below};
 use crate::fit::{FitError, OffsetLine};
 use crate::sample::Sample;
 
@@ -54,6 +55,24 @@ pub struct EstimatorConfig {
     /// The guaranteed error bound the caller needs (ns); reported as met or not.
     #[serde(default = "default_required_uncertainty_ns")]
     pub required_uncertainty_ns: f64,
+    /// How the offset and rate are computed from the cleaned samples.
+    #[serde(default)]
+    pub method: Method,
+}
+
+/// The estimator proper.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// The thesis's least-squares line through the round-trip-gated, outlier-cleaned samples.
+    #[default]
+    LeastSquares,
+    /// The offset from minimum-delay envelopes per direction ([`crate::envelope`]) through
+    /// all samples but the outliers (no round-trip gate: a direction's fastest exchange may
+    /// have a slow partner); the rate from the least-squares line, as above. Converges as 1/N
+    /// instead of 1/√N when the delay density has a floor (uniform jitter, say); assumes
+    /// equal *minimum* one-way delays, and trusts the fastest samples.
+    MinimumDelay,
 }
 
 fn default_keep_fastest_fraction() -> f64 {
@@ -76,6 +95,7 @@ impl Default for EstimatorConfig {
             outlier_threshold: default_outlier_threshold(),
             min_samples: default_min_samples(),
             required_uncertainty_ns: default_required_uncertainty_ns(),
+            method: Method::default(),
         }
     }
 }
@@ -197,15 +217,16 @@ pub fn estimate(samples: &[Sample], config: &EstimatorConfig) -> Result<Estimate
     // 2. + 3. Fit, reject outliers, refit. Coordinates relative to a time base (the first
     // sample's local midpoint) so that every f64 is small and exact.
     let base = gated[0].t1.as_nanos();
-    let mut points: Vec<(f64, f64, i64)> = gated
+    let mut points: Vec<(f64, f64, i64, Sample)> = gated
         .iter()
         .map(|s| {
             let x = s.local_midpoint_ns() - base as f64;
-            (x, s.offset_ns(), s.round_trip().as_nanos())
+            (x, s.offset_ns(), s.round_trip().as_nanos(), **s)
         })
         .collect();
     let mut line = OffsetLine::fit(points.iter().map(|p| (p.0, p.1)))?;
     let mut rejected_as_outliers = 0;
+    let mut outliers: Vec<Sample> = Vec::new();
     const MAX_REJECTION_ROUNDS: usize = 4;
     for _ in 0..MAX_REJECTION_ROUNDS {
         let residuals: Vec<f64> = points.iter().map(|p| line.residual(p.0, p.1)).collect();
@@ -215,7 +236,7 @@ pub fn estimate(samples: &[Sample], config: &EstimatorConfig) -> Result<Estimate
         // MAD is zero and only genuine nanosecond-level deviations should count.
         let robust_sigma = (1.4826 * median(&deviations)).max(1.0);
         let limit = config.outlier_threshold * robust_sigma;
-        let kept: Vec<(f64, f64, i64)> = points
+        let kept: Vec<(f64, f64, i64, Sample)> = points
             .iter()
             .zip(&deviations)
             .filter(|(_, d)| **d <= limit)
@@ -225,6 +246,13 @@ pub fn estimate(samples: &[Sample], config: &EstimatorConfig) -> Result<Estimate
             break;
         }
         rejected_as_outliers += points.len() - kept.len();
+        outliers.extend(
+            points
+                .iter()
+                .zip(&deviations)
+                .filter(|(_, d)| **d > limit)
+                .map(|(p, _)| p.3),
+        );
         points = kept;
         line = OffsetLine::fit(points.iter().map(|p| (p.0, p.1)))?;
     }
@@ -244,13 +272,32 @@ pub fn estimate(samples: &[Sample], config: &EstimatorConfig) -> Result<Estimate
     // Anchor at the centroid, rounded to a whole nanosecond (the offset moves along the line).
     let anchor_x = line.x_mean.round();
     let anchor_local = LocalTime::from_nanos(base.saturating_add(anchor_x as i64));
-    let anchor_offset = line.offset_at(anchor_x);
+    // The envelopes see every sample but the outliers: the gate would hide a direction's
+    // fastest exchange whenever its partner direction was slow.
+    let envelope_samples: Vec<Sample> = samples
+        .iter()
+        .filter(|s| !outliers.contains(s))
+        .copied()
+        .collect();
+    let envelopes = Envelopes::at(&envelope_samples, base, anchor_x);
+    // The rate always comes from the line: a hull edge's slope rests on two samples only.
+    let rate_error = line.slope;
+    let anchor_offset = match (config.method, envelopes) {
+        (Method::MinimumDelay, Some(e)) => e.offset(),
+        _ => line.offset_at(anchor_x),
+    };
+    // Either estimate lies inside the rigorous interval [−V, U]; its distance to the far end
+    // bounds its error, and may be tighter than half the mean round trip.
+    let uncertainty_ns = match envelopes {
+        Some(e) => uncertainty_ns.min(e.error_bound(anchor_offset)),
+        None => uncertainty_ns,
+    };
     let anchor_ref = RefTime::from_nanos(anchor_local.as_nanos())
         + TimeDelta::from_nanos(anchor_offset.round() as i64);
     let mapping = ClockMapping {
         anchor_local,
         anchor_ref,
-        rate_error: line.slope,
+        rate_error,
     };
     let quality = Quality {
         uncertainty_ns,
@@ -268,6 +315,56 @@ pub fn estimate(samples: &[Sample], config: &EstimatorConfig) -> Result<Estimate
         meets_requirement: uncertainty_ns <= config.required_uncertainty_ns,
     };
     Ok(Estimate { mapping, quality })
+}
+
+/// The two minimum-delay envelopes at the anchor (see [`crate::envelope`]).
+#[derive(Debug, Clone, Copy)]
+struct Envelopes {
+    /// Highest line below `(t1, t2 − t1)`: `θ + min d_up`.
+    up: EnvelopeLine,
+    /// Highest line below `(t4, t4 − t3)`: `min d_down − θ`.
+    down: EnvelopeLine,
+}
+
+impl Envelopes {
+    fn at(samples: &[Sample], base: i64, x: f64) -> Option<Envelopes> {
+        // The request's delay is measured from t1, the reply's up to t4: evaluating each
+        // direction at its own client stamp keeps the error at rate × minimum delay.
+        let up: Vec<(f64, f64)> = samples
+            .iter()
+            .map(|s| {
+                (
+                    (s.t1.as_nanos() - base) as f64,
+                    (i128::from(s.t2.as_nanos()) - i128::from(s.t1.as_nanos())) as f64,
+                )
+            })
+            .collect();
+        let down: Vec<(f64, f64)> = samples
+            .iter()
+            .map(|s| {
+                (
+                    (s.t4.as_nanos() - base) as f64,
+                    (i128::from(s.t4.as_nanos()) - i128::from(s.t3.as_nanos())) as f64,
+                )
+            })
+            .collect();
+        Some(Envelopes {
+            up: highest_line_below(&up, x)?,
+            down: highest_line_below(&down, x)?,
+        })
+    }
+
+    /// `θ(X) = (U − V) / 2`.
+    fn offset(&self) -> f64 {
+        (self.up.at_x - self.down.at_x) / 2.0
+    }
+
+    /// Largest error of `estimate` consistent with `θ(X) ∈ [−V, U]`.
+    fn error_bound(&self, estimate: f64) -> f64 {
+        (self.up.at_x - estimate)
+            .max(estimate + self.down.at_x)
+            .max(0.0)
+    }
 }
 
 /// Median of a non-empty slice (the mean of the two middle values for even lengths).
@@ -352,6 +449,43 @@ mod tests {
         assert_eq!(e.quality.rtt_min_ns, 200_000);
     }
 
+    /// Unequal jitter, equal floors: every request takes 100 µs or more, every reply too, but
+    /// the requests are slower on average. Least squares inherits half the mean asymmetry; the
+    /// envelopes find the floors.
+    #[test]
+    fn minimum_delay_finds_the_floors() {
+        let offset = 7_000;
+        let samples: Vec<Sample> = (0..40i64)
+            .map(|i| {
+                let t1 = i * 10_000_000;
+                let up = 100_000 + (i % 4) * 30_000;
+                let down = 100_000 + (i % 5 == 0) as i64 * 20_000;
+                let t2 = t1 + offset + up;
+                let t3 = t2 + 5_000;
+                sample(t1, t2, t3, t3 - offset + down)
+            })
+            .collect();
+        let config = |method| EstimatorConfig {
+            keep_fastest_fraction: 1.0,
+            method,
+            ..EstimatorConfig::default()
+        };
+        let at_anchor = |e: &Estimate| e.mapping.offset_at(e.mapping.anchor_local).as_nanos();
+        let ls = estimate(&samples, &config(Method::LeastSquares)).unwrap();
+        let md = estimate(&samples, &config(Method::MinimumDelay)).unwrap();
+        assert!(
+            (at_anchor(&ls) - offset).abs() > 10_000,
+            "{}",
+            at_anchor(&ls)
+        );
+        assert_eq!(at_anchor(&md), offset);
+        // Both within the bound, which the envelopes tighten to the floors: θ ∈ [−V, U].
+        for e in [&ls, &md] {
+            assert!((at_anchor(e) - offset).abs() as f64 <= e.quality.uncertainty_ns);
+        }
+        assert_eq!(md.quality.uncertainty_ns, 100_000.0);
+    }
+
     #[test]
     fn unmet_requirement_is_flagged() {
         // ±50 µs alternating scatter: 2σ/√n is far above a 1 ns requirement.
@@ -370,8 +504,9 @@ mod tests {
         let e = estimate(&samples, &config).unwrap();
         assert!(!e.quality.meets_requirement);
         assert!(e.quality.statistical_uncertainty_ns > 10_000.0);
-        // The bound: half the 200 µs round trip.
-        assert_eq!(e.quality.uncertainty_ns, 100_000.0);
+        // Half the 200 µs round trip would allow 100 µs; the envelopes do better: no request
+        // took less than 50 µs and no reply less than 50 µs, so θ ∈ [−50, 50] µs.
+        assert_eq!(e.quality.uncertainty_ns, 50_000.0);
     }
 
     #[test]

@@ -13,6 +13,7 @@
 //! * [`sample`]: one exchange's four timestamps, validated;
 //! * [`fit`]: the centred least-squares line, and the thesis's algorithm verbatim;
 //! * [`estimator`]: gate, fit, reject, report quality;
+//! * [`envelope`]: minimum-delay envelopes (an alternative estimator, and a tighter bound);
 //! * [`blend`]: the published, continuous, monotone clock;
 //! * [`client`], [`server`]: the protocol cores, driven with explicit time;
 //! * [`messages`]: the cores' request and reply.
@@ -22,6 +23,7 @@
 
 pub mod blend;
 pub mod client;
+pub mod envelope;
 pub mod estimator;
 pub mod fit;
 pub mod messages;

@@ -18,7 +18,7 @@ use ncs_runtime::clock::now_local;
 use ncs_runtime::socket::{UdpConfig, bind_udp};
 
 use clocksync::client::{ClientConfig, Schedule};
-use clocksync::estimator::EstimatorConfig;
+use clocksync::estimator::{EstimatorConfig, Method};
 
 use shell::probe::{ProbeError, bind_for, probe};
 use shell::report::ProbeReport;
@@ -119,6 +119,25 @@ struct BurstArgs {
     /// Fraction of the exchanges, fastest round trips first, that enter the fit (0 < f <= 1).
     #[arg(long, default_value_t = EstimatorConfig::default().keep_fastest_fraction)]
     keep_fastest: f64,
+    /// The estimator: the thesis's least-squares line (round-trip gated), or per-direction
+    /// minimum-delay envelopes (better when the jitter has a floor; see docs/clocksync.md).
+    #[arg(long, value_enum, default_value_t = MethodArg::LeastSquares)]
+    method: MethodArg,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum MethodArg {
+    LeastSquares,
+    MinDelay,
+}
+
+impl From<MethodArg> for Method {
+    fn from(m: MethodArg) -> Method {
+        match m {
+            MethodArg::LeastSquares => Method::LeastSquares,
+            MethodArg::MinDelay => Method::MinimumDelay,
+        }
+    }
 }
 
 #[derive(Debug, Args)]
@@ -151,6 +170,7 @@ impl BurstArgs {
             estimator: EstimatorConfig {
                 required_uncertainty_ns: self.required_uncertainty_ns,
                 keep_fastest_fraction: self.keep_fastest,
+                method: self.method.into(),
                 ..EstimatorConfig::default()
             },
             ..ClientConfig::default()

@@ -13,7 +13,7 @@ use std::collections::BinaryHeap;
 use std::net::SocketAddr;
 
 use clocksync::client::{Client, ClientAction, ClientConfig, Schedule};
-use clocksync::estimator::{Estimate, EstimatorConfig};
+use clocksync::estimator::{Estimate, EstimatorConfig, Method};
 use clocksync::messages::{TimeReply, TimeRequest};
 use clocksync::server::Server;
 use ncs_protocol::time::{LocalTime, RefTime};
@@ -266,12 +266,25 @@ const DRIFT: f64 = 100e-6;
 /// 50–100 ms and 1 % loss; 100 samples; the gated estimate is within 20 µs of the truth.
 #[test]
 fn gating_keeps_the_offset_within_20_us_despite_1_ms_jitter_and_stalls() {
+    for method in [Method::LeastSquares, Method::MinimumDelay] {
+        within_20_us_on_the_jittery_network(method);
+    }
+}
+
+fn within_20_us_on_the_jittery_network(method: Method) {
     let clock = ClientClock::steady(OFFSET, DRIFT);
+    let config = ClientConfig {
+        estimator: EstimatorConfig {
+            method,
+            ..EstimatorConfig::default()
+        },
+        ..once()
+    };
     let mut worst: f64 = 0.0;
     for seed in 0..20 {
         let run = simulate(
             seed,
-            once(),
+            config.clone(),
             clock,
             Path::jittery(),
             Path::jittery(),
@@ -291,12 +304,15 @@ fn gating_keeps_the_offset_within_20_us_despite_1_ms_jitter_and_stalls() {
             error.abs() <= 20_000.0,
             "seed {seed}: offset error {error:.0} ns"
         );
-        // The statistical uncertainty is honest (2σ, so allow a little) and the bound holds.
-        assert!(
-            error.abs() <= 1.5 * estimate.quality.statistical_uncertainty_ns,
-            "seed {seed}: error {error:.0} ns vs statistical uncertainty {:.0} ns",
-            estimate.quality.statistical_uncertainty_ns
-        );
+        // The least-squares statistical uncertainty is honest (2σ, so allow a little), and
+        // the bound holds for either method.
+        if method == Method::LeastSquares {
+            assert!(
+                error.abs() <= 1.5 * estimate.quality.statistical_uncertainty_ns,
+                "seed {seed}: error {error:.0} ns vs statistical uncertainty {:.0} ns",
+                estimate.quality.statistical_uncertainty_ns
+            );
+        }
         assert!(error.abs() <= estimate.quality.uncertainty_ns);
         // ... and the bound is far above 20 µs: this clock cannot *guarantee* it, and says so.
         assert!(!estimate.quality.meets_requirement);
@@ -310,7 +326,7 @@ fn gating_keeps_the_offset_within_20_us_despite_1_ms_jitter_and_stalls() {
         );
     }
     assert!(worst > 0.0);
-    eprintln!("gated: worst |offset error| over 20 seeds {worst:.0} ns");
+    eprintln!("{method:?}: worst |offset error| over 20 seeds {worst:.0} ns");
 }
 
 /// The same network without the gate and the outlier test: the plain least-squares fit of
@@ -362,6 +378,48 @@ fn without_gating_the_same_network_is_several_times_worse() {
         plain_rms > 3.0 * gated_rms,
         "plain RMS {plain_rms:.0} ns vs gated RMS {gated_rms:.0} ns"
     );
+}
+
+/// Flat jitter (uniform over [0, 1 ms] each way, plus the stalls and loss): the fastest
+/// round trips are no more symmetric than the others, so the gate cannot help least squares;
+/// the minimum-delay envelopes can, because the delay has a floor.
+#[test]
+fn minimum_delay_beats_least_squares_under_flat_jitter() {
+    let clock = ClientClock::steady(OFFSET, DRIFT);
+    let flat = Path {
+        uniform_share: 1.0,
+        ..Path::jittery()
+    };
+    let rms_and_worst = |method: Method| {
+        let config = ClientConfig {
+            estimator: EstimatorConfig {
+                method,
+                ..EstimatorConfig::default()
+            },
+            ..once()
+        };
+        let (mut sq, mut worst) = (0.0f64, 0.0f64);
+        for seed in 0..20 {
+            let run = simulate(seed, config.clone(), clock, flat, flat, 5_000_000_000);
+            let estimate = &run.estimates[0].1;
+            let error = offset_error(estimate, &clock);
+            assert!(
+                error.abs() <= estimate.quality.uncertainty_ns,
+                "{method:?} seed {seed}"
+            );
+            sq += error * error;
+            worst = worst.max(error.abs());
+        }
+        ((sq / 20.0).sqrt(), worst)
+    };
+    let (ls_rms, ls_worst) = rms_and_worst(Method::LeastSquares);
+    let (md_rms, md_worst) = rms_and_worst(Method::MinimumDelay);
+    eprintln!(
+        "flat jitter: least squares RMS {ls_rms:.0} worst {ls_worst:.0} ns; \
+         minimum delay RMS {md_rms:.0} worst {md_worst:.0} ns"
+    );
+    assert!(md_rms < ls_rms / 2.0, "{md_rms:.0} vs {ls_rms:.0}");
+    assert!(md_worst < 40_000.0, "{md_worst:.0}");
 }
 
 /// A path asymmetry is invisible to two-way methods (reference §2.7): the estimate is off by
