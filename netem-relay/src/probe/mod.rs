@@ -98,6 +98,15 @@ struct TargetState {
     reordered: u64,
 }
 
+/// A probe to send: emit it with [`ProbeSession::emit`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Outgoing {
+    /// Index of the target.
+    pub target: usize,
+    /// Sequence number.
+    pub seq: u64,
+}
+
 /// What a reply was.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ReplyOutcome {
@@ -157,9 +166,10 @@ impl ProbeSession {
             .then(|| self.start + self.config.interval.saturating_mul(self.ticks_sent as i64))
     }
 
-    /// Every probe due at `now` (ticks missed while the caller was late are sent at once, so
-    /// the rate holds on average), as `(target index, datagram)`, stamped with `now`.
-    pub fn poll_send(&mut self, now: LocalTime) -> Vec<(usize, Vec<u8>)> {
+    /// Every probe due at `now` (ticks missed while the caller was late are due at once, so
+    /// the rate holds on average). Write each with [`ProbeSession::emit`] right before sending
+    /// it, so its stamp is its own send time.
+    pub fn poll_send(&mut self, now: LocalTime) -> Vec<Outgoing> {
         let mut out = Vec::new();
         while let Some(due) = self.next_send_time() {
             if due > now {
@@ -169,25 +179,35 @@ impl ProbeSession {
             let n = self.targets.len();
             for i in 0..n {
                 let target = (i + seq as usize) % n;
-                let packet = ProbePacket {
-                    kind: Kind::Probe,
-                    target: target as u16,
-                    seq,
-                    client_send_ns: now.as_nanos(),
-                    reflector_rx_ns: 0,
-                    reflector_tx_ns: 0,
-                };
-                let mut datagram = Vec::with_capacity(self.config.size);
-                packet.emit(self.config.size, &mut datagram);
                 self.targets[target].records.push(Record {
-                    send_ns: now.as_nanos(),
+                    send_ns: i64::MIN,
                     ..Record::default()
                 });
-                out.push((target, datagram));
+                out.push(Outgoing { target, seq });
             }
             self.ticks_sent += 1;
         }
         out
+    }
+
+    /// The datagram of `probe`, stamped `now`, into `buf`.
+    pub fn emit(&mut self, probe: Outgoing, now: LocalTime, buf: &mut Vec<u8>) {
+        let packet = ProbePacket {
+            kind: Kind::Probe,
+            target: probe.target as u16,
+            seq: probe.seq,
+            client_send_ns: now.as_nanos(),
+            reflector_rx_ns: 0,
+            reflector_tx_ns: 0,
+        };
+        packet.emit(self.config.size, buf);
+        if let Some(record) = self
+            .targets
+            .get_mut(probe.target)
+            .and_then(|t| t.records.get_mut(probe.seq as usize))
+        {
+            record.send_ns = now.as_nanos();
+        }
     }
 
     /// A datagram arrived at `now` (the kernel's receive stamp, ideally).
@@ -346,7 +366,7 @@ mod tests {
         let late = s.poll_send(ms(35)); // ticks 1, 2, 3
         assert_eq!(late.len(), 6);
         // Rotating order: tick 1 starts with target 1.
-        assert_eq!(late[0].0, 1);
+        assert_eq!(late[0], Outgoing { target: 1, seq: 1 });
         assert_eq!(s.poll_send(ms(100)).len(), 2);
         assert_eq!(s.next_send_time(), None);
     }
@@ -358,7 +378,9 @@ mod tests {
         let mut s = ProbeSession::new(c, ms(0)).unwrap();
         let mut replies = Vec::new();
         for t in 0..5 {
-            for (_, d) in s.poll_send(ms(t * 10)) {
+            for o in s.poll_send(ms(t * 10)) {
+                let mut d = Vec::new();
+                s.emit(o, ms(t * 10), &mut d);
                 replies.push(bounce(&d, ms(t * 10), 2_000_000, 500_000_000));
             }
         }
@@ -388,7 +410,9 @@ mod tests {
         let mut s = ProbeSession::new(config(&["a"]), ms(0)).unwrap();
         let mut replies = Vec::new();
         for t in 0..5 {
-            for (_, d) in s.poll_send(ms(t * 10)) {
+            for o in s.poll_send(ms(t * 10)) {
+                let mut d = Vec::new();
+                s.emit(o, ms(t * 10), &mut d);
                 replies.push(bounce(&d, ms(t * 10), 1_500_000 + t * 100_000, 0));
             }
         }
