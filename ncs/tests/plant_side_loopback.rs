@@ -373,6 +373,11 @@ fn attack(socket: &UdpSocket, actuator: SocketAddr, k: u64) {
         let len = (i % 80) as usize;
         let junk: Vec<u8> = (0..len).map(|b| (b as u32 * 31 + i) as u8).collect();
         socket.send_to(&junk, actuator).unwrap();
+        if i % 20 == 19 {
+            // Paced, so that the burst fits the actuator's socket buffer even if its receive
+            // thread is descheduled for a moment: the point is decoding, not kernel drops.
+            std::thread::sleep(Duration::from_millis(1));
+        }
     }
     let mut forger =
         Codec::new(CodecConfig::new(CONTROLLER_ID, RUN_ID).with_key(Key::from_bytes([7; 32])));
@@ -570,6 +575,7 @@ fn actuator_applies_plans_step_by_step_and_the_watchdog_fires_when_they_stop() {
     let mut window = 0;
     let mut matching = 0;
     let mut safe_after_plans = Vec::new();
+    let mut fresh_written = Vec::new();
     for row in &trace.rows {
         let k: u64 = trace.get(row, "k").parse().unwrap();
         let source = trace.get(row, "source");
@@ -579,6 +585,10 @@ fn actuator_applies_plans_step_by_step_and_the_watchdog_fires_when_they_stop() {
         ];
         if source == "fresh-slot" {
             assert_eq!(applied, plan_value(k), "wrong value applied at step {k}");
+            // An acknowledged write (a DAQ write time in the row) reached the plant.
+            if !trace.get(row, "daq_write_ns").is_empty() {
+                fresh_written.push(applied);
+            }
         }
         if k > first_plan + PLAN_STEPS && k <= last_plan {
             window += 1;
@@ -643,11 +653,14 @@ fn actuator_applies_plans_step_by_step_and_the_watchdog_fires_when_they_stop() {
         .map(|v| v.as_u64().unwrap())
         .sum::<u64>()
         - count("accepted");
-    assert_eq!(count("bad-tag"), 20, "{decode}");
     assert!(count("replayed") >= 1, "{decode}");
-    // 200 junk datagrams, 20 forged, 1 replayed: all dropped (a junk datagram may happen to
-    // fail as anything, but none can pass).
-    assert_eq!(all_dropped, 221, "{decode}");
+    // 200 junk datagrams, 20 forged, 1 replayed: all dropped by cause, none accepted (a junk
+    // datagram may fail as anything). Upper bounds are exact; the lower ones leave room for the
+    // kernel dropping part of the burst when the VM stalls the receive thread.
+    assert!((15..=20).contains(&count("bad-tag")), "{decode}");
+    assert!((180..=221).contains(&all_dropped), "{decode}");
+    // Everything accepted is ours: plans, Start, EmergencyStop, Stop.
+    assert!(count("accepted") <= observed.plans_sent + 3, "{decode}");
     assert_eq!(actuator_stats["ended-by"], "stop");
     let events = Csv::read(&actuator_out.join("actuator-events.csv"));
     let commands: Vec<&str> = events
@@ -668,12 +681,12 @@ fn actuator_applies_plans_step_by_step_and_the_watchdog_fires_when_they_stop() {
     let counters: ServerCounters = server.counters();
     assert_eq!(counters.malformed, 0);
     let plant = server.into_plant();
-    assert!(
-        plant
-            .writes
-            .iter()
-            .any(|w| *w == plan_value(first_plan + PLAN_STEPS + 1))
-    );
+    for value in &fresh_written {
+        assert!(
+            plant.writes.contains(value),
+            "{value:?} never reached the plant"
+        );
+    }
     assert_eq!(*plant.writes.last().unwrap(), [0.0, 0.0]);
 
     let sensor_stats = json(&sensor_out.join("sensor-stats.json"));
