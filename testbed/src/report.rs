@@ -1,1 +1,0 @@
-//! Run reports: summary metrics and plots from a run directory.

@@ -1,0 +1,287 @@
+//! Figures as data ([`Figure`], [`Panel`], [`Line`]) and their rendering to PNG and SVG with
+//! plotters.
+//!
+//! Why a small figure model in front of plotters: the run figure (the thesis's Fig. 3.3, six
+//! panels) and the sweep figure (a metric against a parameter) share one renderer, one style
+//! and one set of readability rules (axis labels with units, a legend whenever a panel has
+//! more than one line, lines thinned to what a page can show), and both backends draw exactly
+//! the same thing.
+//!
+//! Text is drawn with DejaVu Sans, shipped in `fonts/` (Bitstream Vera license, see
+//! `fonts/LICENSE`) and registered with plotters' `ab_glyph` backend: no system fonts, no
+//! fontconfig, nothing to install for PNGs to have text.
+
+use std::path::Path;
+use std::sync::Once;
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use super::error::ReportError;
+
+static FONT: &[u8] = include_bytes!("fonts/DejaVuSans.ttf");
+static REGISTER: Once = Once::new();
+const FAMILY: &str = "sans-serif";
+
+fn register_font() {
+    REGISTER.call_once(|| {
+        // The font is compiled in and known good; should it ever fail to parse, drawing text
+        // fails and that error is reported with the file being drawn.
+        let _ = plotters::style::register_font(FAMILY, FontStyle::Normal, FONT);
+    });
+}
+
+/// Most points drawn per line; longer series are thinned to a min/max envelope per bucket,
+/// which keeps every peak (a stroke-limit hit, a delay spike) visible.
+pub const MAX_POINTS_PER_LINE: usize = 4000;
+
+/// How a line is drawn.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LineStyle {
+    /// Continuous.
+    Solid,
+    /// Dashed (references).
+    Dashed,
+    /// Markers joined by a line (sweep points).
+    Markers,
+}
+
+/// One line of a panel.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Line {
+    /// Legend text.
+    pub label: String,
+    /// Points `(x, y)`; non-finite points break nothing, they are skipped.
+    pub points: Vec<(f64, f64)>,
+    /// Index into the palette.
+    pub color: usize,
+    /// How it is drawn.
+    pub style: LineStyle,
+}
+
+/// One panel: axes, labels, lines.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Panel {
+    /// Caption above the panel, e.g. `(a) position`.
+    pub title: String,
+    /// X axis label with unit.
+    pub x_label: String,
+    /// Y axis label with unit.
+    pub y_label: String,
+    /// Lines.
+    pub lines: Vec<Line>,
+    /// Start the y axis at zero (delays).
+    pub y_from_zero: bool,
+}
+
+/// A figure: a title and panels on a grid.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Figure {
+    /// Title across the top.
+    pub title: String,
+    /// Panels, row by row.
+    pub panels: Vec<Panel>,
+    /// Grid rows.
+    pub rows: usize,
+    /// Grid columns.
+    pub columns: usize,
+    /// Size in pixels (PNG) or SVG user units.
+    pub size: (u32, u32),
+}
+
+/// The palette: readable on white, distinguishable in grey.
+const PALETTE: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+    RGBColor(255, 127, 14),
+    RGBColor(23, 190, 207),
+];
+
+fn color(i: usize) -> RGBColor {
+    PALETTE[i % PALETTE.len()]
+}
+
+impl Figure {
+    /// Writes `{stem}.png` and `{stem}.svg` into `dir`; returns the file names.
+    pub fn write(&self, dir: &Path, stem: &str) -> Result<Vec<String>, ReportError> {
+        register_font();
+        let png = dir.join(format!("{stem}.png"));
+        {
+            let root = BitMapBackend::new(&png, self.size).into_drawing_area();
+            self.draw(&root).map_err(|e| ReportError::write(&png, e))?;
+            root.present().map_err(|e| ReportError::write(&png, e))?;
+        }
+        let svg = dir.join(format!("{stem}.svg"));
+        {
+            let root = SVGBackend::new(&svg, self.size).into_drawing_area();
+            self.draw(&root).map_err(|e| ReportError::write(&svg, e))?;
+            root.present().map_err(|e| ReportError::write(&svg, e))?;
+        }
+        Ok(vec![format!("{stem}.png"), format!("{stem}.svg")])
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), String>
+    where
+        DB::ErrorType: 'static,
+    {
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        let body = root
+            .titled(&self.title, (FAMILY, 30).into_font().color(&BLACK))
+            .map_err(|e| e.to_string())?;
+        let areas = body.split_evenly((self.rows.max(1), self.columns.max(1)));
+        for (panel, area) in self.panels.iter().zip(areas.iter()) {
+            draw_panel(panel, area).map_err(|e| format!("panel {:?}: {e}", panel.title))?;
+        }
+        Ok(())
+    }
+}
+
+/// Bounds of the finite points of `lines`, padded by 5 % (and widened when degenerate).
+fn bounds(panel: &Panel) -> ((f64, f64), (f64, f64)) {
+    let mut x = (f64::INFINITY, f64::NEG_INFINITY);
+    let mut y = (f64::INFINITY, f64::NEG_INFINITY);
+    for (px, py) in panel.lines.iter().flat_map(|l| l.points.iter()) {
+        if px.is_finite() && py.is_finite() {
+            x = (x.0.min(*px), x.1.max(*px));
+            y = (y.0.min(*py), y.1.max(*py));
+        }
+    }
+    let widen = |(lo, hi): (f64, f64), pad: f64| {
+        if !lo.is_finite() {
+            return (0.0, 1.0);
+        }
+        if hi - lo <= f64::EPSILON * lo.abs().max(1.0) {
+            let d = lo.abs().max(1.0) * 0.5;
+            return (lo - d, hi + d);
+        }
+        let p = (hi - lo) * pad;
+        (lo - p, hi + p)
+    };
+    let x = widen(x, 0.0);
+    let mut y = widen(y, 0.05);
+    // Delays are never negative: anchor the axis at zero so levels compare at a glance.
+    if panel.y_from_zero && (y.0 >= 0.0 || y.1 > 0.0) {
+        y.0 = 0.0;
+    }
+    (x, y)
+}
+
+/// At most `max` points: min and max of each bucket, in x order.
+pub(crate) fn thin(points: &[(f64, f64)], max: usize) -> Vec<(f64, f64)> {
+    let finite: Vec<(f64, f64)> = points
+        .iter()
+        .copied()
+        .filter(|(x, y)| x.is_finite() && y.is_finite())
+        .collect();
+    if finite.len() <= max || max < 4 {
+        return finite;
+    }
+    let buckets = max / 2;
+    let per = finite.len().div_ceil(buckets);
+    let mut out = Vec::with_capacity(max);
+    for chunk in finite.chunks(per) {
+        let (mut lo, mut hi) = (0, 0);
+        for (i, p) in chunk.iter().enumerate() {
+            if p.1 < chunk[lo].1 {
+                lo = i;
+            }
+            if p.1 > chunk[hi].1 {
+                hi = i;
+            }
+        }
+        let (a, b) = if lo <= hi { (lo, hi) } else { (hi, lo) };
+        out.push(chunk[a]);
+        if b != a {
+            out.push(chunk[b]);
+        }
+    }
+    out
+}
+
+fn draw_panel<DB: DrawingBackend>(
+    panel: &Panel,
+    area: &DrawingArea<DB, Shift>,
+) -> Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    let ((x0, x1), (y0, y1)) = bounds(panel);
+    let mut chart = ChartBuilder::on(area)
+        .caption(&panel.title, (FAMILY, 22))
+        .margin(12)
+        .margin_right(24)
+        .x_label_area_size(52)
+        .y_label_area_size(78)
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(|e| e.to_string())?;
+    chart
+        .configure_mesh()
+        .x_desc(&panel.x_label)
+        .y_desc(&panel.y_label)
+        .label_style((FAMILY, 16))
+        .axis_desc_style((FAMILY, 18))
+        .light_line_style(RGBColor(235, 235, 235))
+        .bold_line_style(RGBColor(205, 205, 205))
+        .x_labels(8)
+        .y_labels(7)
+        .draw()
+        .map_err(|e| e.to_string())?;
+    for line in &panel.lines {
+        let c = color(line.color);
+        let points = thin(&line.points, MAX_POINTS_PER_LINE);
+        let legend_style = c.stroke_width(3);
+        let drawn = match line.style {
+            LineStyle::Solid => chart
+                .draw_series(LineSeries::new(points, c.stroke_width(2)))
+                .map_err(|e| e.to_string())?,
+            LineStyle::Dashed => chart
+                .draw_series(DashedLineSeries::new(points, 10, 6, c.stroke_width(2)))
+                .map_err(|e| e.to_string())?,
+            LineStyle::Markers => {
+                chart
+                    .draw_series(LineSeries::new(points.clone(), c.stroke_width(2)))
+                    .map_err(|e| e.to_string())?;
+                chart
+                    .draw_series(
+                        points
+                            .into_iter()
+                            .map(move |p| Circle::new(p, 5, c.filled())),
+                    )
+                    .map_err(|e| e.to_string())?
+            }
+        };
+        drawn
+            .label(&line.label)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], legend_style));
+    }
+    if panel.lines.len() > 1 || panel.lines.iter().any(|l| !l.label.is_empty()) {
+        chart
+            .configure_series_labels()
+            .label_font((FAMILY, 16))
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(150, 150, 150))
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(|e| e.to_string())?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn thinning_keeps_extremes_and_order() {
+        let mut points: Vec<(f64, f64)> = (0..10_000).map(|i| (i as f64, 0.0)).collect();
+        points[5_000].1 = 7.0;
+        points[7_000].1 = -3.0;
+        let thin = thin(&points, 100);
+        assert!(thin.len() <= 100);
+        assert!(thin.iter().any(|p| p.1 == 7.0) && thin.iter().any(|p| p.1 == -3.0));
+        assert!(thin.windows(2).all(|w| w[0].0 <= w[1].0));
+        assert_eq!(super::thin(&points[..10], 100).len(), 10);
+    }
+}

@@ -1,0 +1,596 @@
+//! Reading a run directory into the series a report needs.
+//!
+//! A run directory is written either by the real daemons (each into its own out dir, collected
+//! into one) or by the virtual-time testbed; both write the same files with the same columns:
+//!
+//! | file | writer | what the report takes from it |
+//! |---|---|---|
+//! | `plant-trace.csv` | plant | **required**: true outputs `y_true*` and applied inputs `u_applied*` against reference time `t_ns`, stroke-limit faults |
+//! | `plant-stats.json` | plant | epoch, signal names and units |
+//! | `controller-trace.csv` | controller | the reference `r*` per tick, `tau_sc_ns`, `tau_ca_ns`, `compute_ns`, `lateness_ns` |
+//! | `actuator-trace.csv` | actuator | `tau_ca_ns` as measured at the actuator, the input source per tick |
+//! | `sensor-trace.csv` | sensor | packets sent, tick lateness |
+//! | `*-stats.json` | every node | ticker counters and lateness, packet counters, compute time |
+//! | `experiment.toml` | testbed, launch scripts | period, the reference when no trace carries it, run name, strategy |
+//!
+//! Evaluation never trusts what a node believes: the error is the plant's *true* output at
+//! `epoch + k h` minus the reference `r(k)`. The reference comes from the controller's trace
+//! (the values it tracked), or is recomputed from `[controller] reference` of
+//! `experiment.toml` when there is no controller trace.
+
+use std::collections::BTreeSet;
+use std::path::Path;
+
+use ncs_experiment::Experiment;
+
+use super::csv::Table;
+use super::error::ReportError;
+use super::stats::Stats;
+
+/// File names inside a run directory (the nodes' `TRACE_FILE`/`STATS_FILE` constants).
+pub mod files {
+    /// The plant's ground-truth trace (`plant_sim::daemon::TRACE_FILE`).
+    pub const PLANT_TRACE: &str = "plant-trace.csv";
+    /// The plant's stats (`plant_sim::daemon::STATS_FILE`).
+    pub const PLANT_STATS: &str = "plant-stats.json";
+    /// The controller's tick trace.
+    pub const CONTROLLER_TRACE: &str = "controller-trace.csv";
+    /// The controller's stats.
+    pub const CONTROLLER_STATS: &str = "controller-stats.json";
+    /// The sensor's per-step trace.
+    pub const SENSOR_TRACE: &str = "sensor-trace.csv";
+    /// The sensor's stats.
+    pub const SENSOR_STATS: &str = "sensor-stats.json";
+    /// The actuator's tick trace.
+    pub const ACTUATOR_TRACE: &str = "actuator-trace.csv";
+    /// The actuator's stats.
+    pub const ACTUATOR_STATS: &str = "actuator-stats.json";
+    /// The resolved experiment file.
+    pub const EXPERIMENT: &str = "experiment.toml";
+    /// The summary the report writes.
+    pub const SUMMARY: &str = "summary.json";
+    /// Where a run's local (non-networked) baseline run lives, if recorded with it.
+    pub const BASELINE_DIR: &str = "baseline";
+}
+
+/// Name and unit of a plant signal.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) struct Signal {
+    pub(crate) name: String,
+    pub(crate) unit: String,
+}
+
+/// A time series: seconds since the epoch, value.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub(crate) struct Series {
+    pub(crate) t_s: Vec<f64>,
+    pub(crate) v: Vec<f64>,
+}
+
+impl Series {
+    fn push(&mut self, t_s: f64, v: f64) {
+        self.t_s.push(t_s);
+        self.v.push(v);
+    }
+}
+
+/// Where the reference of the evaluation came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum ReferenceSource {
+    ControllerTrace,
+    ExperimentFile,
+}
+
+impl ReferenceSource {
+    pub(crate) fn name(self) -> &'static str {
+        match self {
+            ReferenceSource::ControllerTrace => "controller-trace",
+            ReferenceSource::ExperimentFile => "experiment-file",
+        }
+    }
+}
+
+/// Everything read from one run directory.
+#[derive(Debug)]
+pub(crate) struct RunData {
+    pub(crate) experiment: Option<Experiment>,
+    pub(crate) period_ns: i64,
+    pub(crate) outputs: Vec<Signal>,
+    pub(crate) inputs: Vec<Signal>,
+    /// True outputs at the plant trace's resolution.
+    pub(crate) y_true: Vec<Series>,
+    /// Applied inputs at the plant trace's resolution.
+    pub(crate) u_applied: Vec<Series>,
+    /// The evaluated ticks.
+    pub(crate) eval_k: Vec<u64>,
+    /// Reference per output at the evaluated ticks.
+    pub(crate) reference: Vec<Vec<f64>>,
+    /// True output per output at the evaluated ticks.
+    pub(crate) y_at_ticks: Vec<Vec<f64>>,
+    pub(crate) reference_source: ReferenceSource,
+    /// Stroke-limit contacts per axis (rows of the plant trace that name the axis).
+    pub(crate) stroke_limit_rows: Vec<u64>,
+    /// Contacts per axis (a run of consecutive rows counts once).
+    pub(crate) stroke_limit_contacts: Vec<u64>,
+    /// Delays in ms against tick time.
+    pub(crate) tau_sc_ms: Series,
+    pub(crate) tau_ca_ms: Series,
+    pub(crate) round_trip_ms: Series,
+    pub(crate) tau_ca_source: Option<&'static str>,
+    pub(crate) controller_trace: Option<Table>,
+    pub(crate) sensor_trace: Option<Table>,
+    pub(crate) actuator_trace: Option<Table>,
+    pub(crate) plant_stats: Option<Stats>,
+    pub(crate) controller_stats: Option<Stats>,
+    pub(crate) sensor_stats: Option<Stats>,
+    pub(crate) actuator_stats: Option<Stats>,
+    /// Files found, in reading order.
+    pub(crate) files_read: Vec<String>,
+}
+
+impl RunData {
+    /// Number of outputs.
+    pub(crate) fn p(&self) -> usize {
+        self.outputs.len()
+    }
+
+    /// The period in seconds.
+    pub(crate) fn period_s(&self) -> f64 {
+        self.period_ns as f64 * 1e-9
+    }
+
+    /// Tick `k`'s time since the epoch, s.
+    pub(crate) fn tick_s(&self, k: u64) -> f64 {
+        k as f64 * self.period_s()
+    }
+}
+
+/// Reads the run directory `dir`.
+pub(crate) fn load(dir: &Path) -> Result<RunData, ReportError> {
+    if !dir.is_dir() {
+        return Err(ReportError::Missing {
+            file: dir.to_owned(),
+            needed_for: "the run directory itself",
+        });
+    }
+    let mut files_read = Vec::new();
+    let mut note = |name: &str, found: bool| {
+        if found {
+            files_read.push(name.to_owned());
+        }
+    };
+    let experiment_path = dir.join(files::EXPERIMENT);
+    let experiment = if experiment_path.is_file() {
+        Some(Experiment::load(&experiment_path)?)
+    } else {
+        None
+    };
+    note(files::EXPERIMENT, experiment.is_some());
+    let plant_path = dir.join(files::PLANT_TRACE);
+    let plant = Table::read_optional(&plant_path)?.ok_or(ReportError::Missing {
+        file: plant_path.clone(),
+        needed_for: "the ground truth: true outputs and applied inputs",
+    })?;
+    note(files::PLANT_TRACE, true);
+    let read_stats = |name: &str| Stats::read_optional(&dir.join(name));
+    let plant_stats = read_stats(files::PLANT_STATS)?;
+    note(files::PLANT_STATS, plant_stats.is_some());
+    let controller_trace = Table::read_optional(&dir.join(files::CONTROLLER_TRACE))?;
+    note(files::CONTROLLER_TRACE, controller_trace.is_some());
+    let controller_stats = read_stats(files::CONTROLLER_STATS)?;
+    note(files::CONTROLLER_STATS, controller_stats.is_some());
+    let sensor_trace = Table::read_optional(&dir.join(files::SENSOR_TRACE))?;
+    note(files::SENSOR_TRACE, sensor_trace.is_some());
+    let sensor_stats = read_stats(files::SENSOR_STATS)?;
+    note(files::SENSOR_STATS, sensor_stats.is_some());
+    let actuator_trace = Table::read_optional(&dir.join(files::ACTUATOR_TRACE))?;
+    note(files::ACTUATOR_TRACE, actuator_trace.is_some());
+    let actuator_stats = read_stats(files::ACTUATOR_STATS)?;
+    note(files::ACTUATOR_STATS, actuator_stats.is_some());
+
+    let period_ns = period(
+        dir,
+        experiment.as_ref(),
+        &[controller_stats.as_ref(), actuator_stats.as_ref()],
+        controller_trace.as_ref(),
+    )?;
+    let epoch_ns = epoch(
+        dir,
+        &[
+            plant_stats.as_ref(),
+            controller_stats.as_ref(),
+            actuator_stats.as_ref(),
+            sensor_stats.as_ref(),
+        ],
+        controller_trace.as_ref(),
+        experiment.as_ref(),
+        period_ns,
+    )?;
+
+    let p = plant.indexed_count("y_true");
+    let m = plant.indexed_count("u_applied");
+    if p == 0 {
+        return Err(ReportError::malformed(
+            plant.file(),
+            1,
+            "no `y_true0` column: not a plant ground-truth trace",
+        ));
+    }
+    let (outputs, inputs) = signals(plant_stats.as_ref(), experiment.as_ref(), p, m);
+
+    // Ground truth at full resolution.
+    let t_ns = plant.i64s_required("t_ns")?;
+    let t_s: Vec<f64> = t_ns.iter().map(|t| (t - epoch_ns) as f64 * 1e-9).collect();
+    let column = |name: String| -> Result<Series, ReportError> {
+        let values = plant.f64s(&name)?;
+        Ok(Series {
+            t_s: t_s.clone(),
+            v: values.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect(),
+        })
+    };
+    let y_true = (0..p)
+        .map(|i| column(format!("y_true{i}")))
+        .collect::<Result<Vec<_>, _>>()?;
+    let u_applied = (0..m)
+        .map(|j| column(format!("u_applied{j}")))
+        .collect::<Result<Vec<_>, _>>()?;
+    let (stroke_limit_rows, stroke_limit_contacts) = stroke_limits(&plant, p)?;
+
+    // The reference per tick.
+    let (ref_ticks, references, reference_source) = reference(
+        dir,
+        controller_trace.as_ref(),
+        experiment.as_ref(),
+        p,
+        &t_ns,
+        epoch_ns,
+        period_ns,
+    )?;
+
+    // The truth at each tick: the plant row ending exactly at (or last before, within one
+    // physics step) epoch + k h.
+    let step_ns = physics_step(&t_ns, plant_stats.as_ref());
+    let mut eval_k = Vec::new();
+    let mut reference = vec![Vec::new(); p];
+    let mut y_at_ticks = vec![Vec::new(); p];
+    for (row, &k) in ref_ticks.iter().enumerate() {
+        let tick_ns = epoch_ns + k as i64 * period_ns;
+        let at = t_ns.partition_point(|&t| t <= tick_ns);
+        if at == 0 || tick_ns - t_ns[at - 1] >= step_ns {
+            continue;
+        }
+        eval_k.push(k);
+        for i in 0..p {
+            reference[i].push(references[i][row]);
+            y_at_ticks[i].push(y_true[i].v[at - 1]);
+        }
+    }
+    if eval_k.is_empty() {
+        return Err(ReportError::NoData {
+            dir: dir.to_owned(),
+            message: format!(
+                "no tick with both a reference and a plant row at epoch + k h (epoch {epoch_ns} ns, period {period_ns} ns, {} plant rows, {} reference ticks)",
+                t_ns.len(),
+                ref_ticks.len()
+            ),
+        });
+    }
+
+    let mut data = RunData {
+        experiment,
+        period_ns,
+        outputs,
+        inputs,
+        y_true,
+        u_applied,
+        eval_k,
+        reference,
+        y_at_ticks,
+        reference_source,
+        stroke_limit_rows,
+        stroke_limit_contacts,
+        tau_sc_ms: Series::default(),
+        tau_ca_ms: Series::default(),
+        round_trip_ms: Series::default(),
+        tau_ca_source: None,
+        controller_trace,
+        sensor_trace,
+        actuator_trace,
+        plant_stats,
+        controller_stats,
+        sensor_stats,
+        actuator_stats,
+        files_read,
+    };
+    delays(&mut data)?;
+    Ok(data)
+}
+
+fn period(
+    dir: &Path,
+    experiment: Option<&Experiment>,
+    stats: &[Option<&Stats>],
+    controller: Option<&Table>,
+) -> Result<i64, ReportError> {
+    if let Some(exp) = experiment {
+        return Ok(exp.run.period.as_nanos());
+    }
+    if let Some(p) = stats.iter().flatten().find_map(|s| s.i64(&["period-ns"]))
+        && p > 0
+    {
+        return Ok(p);
+    }
+    if let Some(trace) = controller {
+        let k = trace.i64s_required("k")?;
+        let deadline = trace.i64s_required("deadline_ns")?;
+        if k.len() >= 2 && k[k.len() - 1] != k[0] {
+            let p = (deadline[k.len() - 1] - deadline[0]) / (k[k.len() - 1] - k[0]);
+            if p > 0 {
+                return Ok(p);
+            }
+        }
+    }
+    Err(ReportError::NoData {
+        dir: dir.to_owned(),
+        message: format!(
+            "cannot tell the control period: no {}, no `period-ns` in the controller or actuator stats, no controller trace",
+            files::EXPERIMENT
+        ),
+    })
+}
+
+fn epoch(
+    dir: &Path,
+    stats: &[Option<&Stats>],
+    controller: Option<&Table>,
+    experiment: Option<&Experiment>,
+    period_ns: i64,
+) -> Result<i64, ReportError> {
+    if let Some(e) = stats.iter().flatten().find_map(|s| s.i64(&["epoch-ns"])) {
+        return Ok(e);
+    }
+    // The controller ticks at epoch + k h + offset.
+    if let Some(trace) = controller {
+        let offset_ns = experiment.map_or(0, |e| e.controller.tick_offset().as_nanos());
+        let k = trace.i64s_required("k")?;
+        let deadline = trace.i64s_required("deadline_ns")?;
+        if let (Some(k), Some(d)) = (k.first(), deadline.first()) {
+            return Ok(d - k * period_ns - offset_ns);
+        }
+    }
+    Err(ReportError::NoData {
+        dir: dir.to_owned(),
+        message:
+            "cannot tell the run's epoch: no `epoch-ns` in any stats file and no controller trace"
+                .into(),
+    })
+}
+
+fn signals(
+    plant_stats: Option<&Stats>,
+    experiment: Option<&Experiment>,
+    p: usize,
+    m: usize,
+) -> (Vec<Signal>, Vec<Signal>) {
+    let from_stats = |key: &str, n: usize| -> Option<Vec<Signal>> {
+        let list = plant_stats?.get(&[key])?.as_array()?;
+        let signals: Vec<Signal> = list
+            .iter()
+            .map(|s| Signal {
+                name: s
+                    .get("name")
+                    .and_then(|v| v.as_str())
+                    .unwrap_or("")
+                    .to_owned(),
+                unit: s
+                    .get("unit")
+                    .and_then(|v| v.as_str())
+                    .unwrap_or("")
+                    .to_owned(),
+            })
+            .collect();
+        (signals.len() == n).then_some(signals)
+    };
+    let from_model = |outputs: bool, n: usize| -> Option<Vec<Signal>> {
+        let exp = experiment?;
+        let plant = plant_sim::SimulatedPlant::new(&exp.plant, exp.run.seed).ok()?;
+        let list = if outputs {
+            plant.model().output_signals()
+        } else {
+            plant.model().input_signals()
+        };
+        let signals: Vec<Signal> = list
+            .iter()
+            .map(|s| Signal {
+                name: s.name.clone(),
+                unit: s.unit.clone(),
+            })
+            .collect();
+        (signals.len() == n).then_some(signals)
+    };
+    let generic = |prefix: &str, n: usize| {
+        (0..n)
+            .map(|i| Signal {
+                name: format!("{prefix}{i}"),
+                unit: String::new(),
+            })
+            .collect()
+    };
+    let outputs = from_stats("outputs", p)
+        .or_else(|| from_model(true, p))
+        .unwrap_or_else(|| generic("y", p));
+    let inputs = from_stats("inputs", m)
+        .or_else(|| from_model(false, m))
+        .unwrap_or_else(|| generic("u", m));
+    (outputs, inputs)
+}
+
+/// The physics step: from the stats, else the smallest spacing of the trace.
+fn physics_step(t_ns: &[i64], plant_stats: Option<&Stats>) -> i64 {
+    if let Some(step) = plant_stats.and_then(|s| s.i64(&["physics-step-ns"]))
+        && step > 0
+    {
+        return step;
+    }
+    t_ns.windows(2)
+        .map(|w| w[1] - w[0])
+        .filter(|d| *d > 0)
+        .min()
+        .unwrap_or(1)
+}
+
+fn stroke_limits(plant: &Table, p: usize) -> Result<(Vec<u64>, Vec<u64>), ReportError> {
+    let mut rows = vec![0u64; p];
+    let mut contacts = vec![0u64; p];
+    if !plant.has("faults") {
+        return Ok((rows, contacts));
+    }
+    let mut previous = vec![false; p];
+    for cell in plant.strings("faults")? {
+        let mut now = vec![false; p];
+        for fault in cell.split(';') {
+            let mut parts = fault.split(':');
+            if parts.next() != Some("stroke-limit") {
+                continue;
+            }
+            if let Some(axis) = parts.next().and_then(|a| a.parse::<usize>().ok())
+                && axis < p
+            {
+                now[axis] = true;
+            }
+        }
+        for i in 0..p {
+            if now[i] {
+                rows[i] += 1;
+                if !previous[i] {
+                    contacts[i] += 1;
+                }
+            }
+        }
+        previous = now;
+    }
+    Ok((rows, contacts))
+}
+
+type ReferenceTicks = (Vec<u64>, Vec<Vec<f64>>, ReferenceSource);
+
+fn reference(
+    dir: &Path,
+    controller: Option<&Table>,
+    experiment: Option<&Experiment>,
+    p: usize,
+    plant_t_ns: &[i64],
+    epoch_ns: i64,
+    period_ns: i64,
+) -> Result<ReferenceTicks, ReportError> {
+    if let Some(trace) = controller {
+        let count = trace.indexed_count("r");
+        if count > 0 {
+            if count != p {
+                return Err(ReportError::malformed(
+                    trace.file(),
+                    1,
+                    format!("{count} reference columns r*, the plant has {p} outputs"),
+                ));
+            }
+            let k = trace.i64s_required("k")?;
+            let columns = (0..p)
+                .map(|i| trace.f64s(&format!("r{i}")))
+                .collect::<Result<Vec<_>, _>>()?;
+            let mut ticks = Vec::new();
+            let mut values = vec![Vec::new(); p];
+            let mut seen = BTreeSet::new();
+            for (row, &k) in k.iter().enumerate() {
+                // A tick without a reference is one where the controller was not running; a
+                // repeated k (a tick that did not advance) counts once.
+                let Ok(k) = u64::try_from(k) else { continue };
+                if columns.iter().any(|c| c[row].is_none()) || !seen.insert(k) {
+                    continue;
+                }
+                ticks.push(k);
+                for i in 0..p {
+                    values[i].push(columns[i][row].unwrap_or(f64::NAN));
+                }
+            }
+            return Ok((ticks, values, ReferenceSource::ControllerTrace));
+        }
+    }
+    let Some(exp) = experiment else {
+        return Err(ReportError::Missing {
+            file: dir.join(files::CONTROLLER_TRACE),
+            needed_for: "the reference (or experiment.toml, to recompute it)",
+        });
+    };
+    let refs = exp
+        .controller
+        .reference
+        .build(p)
+        .map_err(|e| ReportError::malformed(&dir.join(files::EXPERIMENT), 1, e.to_string()))?;
+    let last_ns = plant_t_ns.last().copied().unwrap_or(epoch_ns);
+    let steps = exp
+        .run
+        .steps()
+        .min(u64::try_from((last_ns - epoch_ns) / period_ns.max(1) + 1).unwrap_or(0));
+    let ticks: Vec<u64> = (0..steps).collect();
+    let values = refs
+        .iter()
+        .map(|r| ticks.iter().map(|&k| r.value(k as i64)).collect())
+        .collect();
+    Ok((ticks, values, ReferenceSource::ExperimentFile))
+}
+
+/// Per-tick delay series: `tau_sc` as the controller measured it at each tick (age of the
+/// newest sample), `tau_ca` as the actuator measured it (newest plan's age on arrival; the
+/// controller's newest report when there is no actuator trace), and the round trip as the
+/// controller sees it: its `tau_sc` plus its newest `tau_ca` (the thesis's Fig. 3.3 (f)).
+fn delays(data: &mut RunData) -> Result<(), ReportError> {
+    let period_s = data.period_s();
+    let ms = |ns: i64| ns as f64 * 1e-6;
+    if let Some(trace) = &data.controller_trace {
+        let k = trace.i64s_required("k")?;
+        let tau_sc = if trace.has("tau_sc_ns") {
+            trace.i64s("tau_sc_ns")?
+        } else {
+            vec![None; k.len()]
+        };
+        let tau_ca = if trace.has("tau_ca_ns") {
+            trace.i64s("tau_ca_ns")?
+        } else {
+            vec![None; k.len()]
+        };
+        let mut controller_tau_ca = Series::default();
+        for row in 0..k.len() {
+            let t = k[row] as f64 * period_s;
+            if let Some(sc) = tau_sc[row] {
+                data.tau_sc_ms.push(t, ms(sc));
+            }
+            if let Some(ca) = tau_ca[row] {
+                controller_tau_ca.push(t, ms(ca));
+            }
+            if let (Some(sc), Some(ca)) = (tau_sc[row], tau_ca[row]) {
+                data.round_trip_ms.push(t, ms(sc + ca));
+            }
+        }
+        if !controller_tau_ca.v.is_empty() {
+            data.tau_ca_ms = controller_tau_ca;
+            data.tau_ca_source = Some("controller-trace");
+        }
+    }
+    if let Some(trace) = &data.actuator_trace
+        && trace.has("tau_ca_ns")
+    {
+        let k = trace.i64s_required("k")?;
+        let tau_ca = trace.i64s("tau_ca_ns")?;
+        let mut series = Series::default();
+        for (k, ca) in k.iter().zip(tau_ca) {
+            if let Some(ca) = ca {
+                series.push(*k as f64 * period_s, ms(ca));
+            }
+        }
+        if !series.v.is_empty() {
+            data.tau_ca_ms = series;
+            data.tau_ca_source = Some("actuator-trace");
+        }
+    }
+    Ok(())
+}

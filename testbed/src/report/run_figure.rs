@@ -1,0 +1,155 @@
+//! The run figure, in the layout of the thesis's Fig. 3.3 (`thesis-ch3.md` §13.2): (a) true
+//! output against the reference, (b) tracking error, (c) applied input, (d) `τ_sc`,
+//! (e) `τ_ca`, (f) round trip, each against time in seconds.
+
+use super::plot::{Figure, Line, LineStyle, Panel};
+use super::run_dir::{RunData, Series, Signal};
+
+/// File stem of the run figure (`run-figure.png`, `run-figure.svg`).
+pub const RUN_FIGURE: &str = "run-figure";
+
+fn points(series: &Series) -> Vec<(f64, f64)> {
+    series
+        .t_s
+        .iter()
+        .copied()
+        .zip(series.v.iter().copied())
+        .collect()
+}
+
+fn unit_label(what: &str, signals: &[Signal]) -> String {
+    let first = signals.first().map(|s| s.unit.as_str()).unwrap_or("");
+    if !first.is_empty() && signals.iter().all(|s| s.unit == first) {
+        format!("{what} ({first})")
+    } else {
+        what.to_owned()
+    }
+}
+
+fn name(s: &Signal) -> &str {
+    &s.name
+}
+
+/// The figure of `data`, titled `title`.
+pub(crate) fn run_figure(data: &RunData, title: &str) -> Figure {
+    let time = "time (s)".to_owned();
+    let ticks_s: Vec<f64> = data.eval_k.iter().map(|&k| data.tick_s(k)).collect();
+
+    let mut position = Vec::new();
+    let mut error = Vec::new();
+    for (i, signal) in data.outputs.iter().enumerate() {
+        position.push(Line {
+            label: format!("{} (true)", name(signal)),
+            points: points(&data.y_true[i]),
+            color: i,
+            style: LineStyle::Solid,
+        });
+        position.push(Line {
+            label: format!("{} reference", name(signal)),
+            points: ticks_s
+                .iter()
+                .copied()
+                .zip(data.reference[i].iter().copied())
+                .collect(),
+            color: i,
+            style: LineStyle::Dashed,
+        });
+        error.push(Line {
+            label: name(signal).to_owned(),
+            points: ticks_s
+                .iter()
+                .zip(data.y_at_ticks[i].iter().zip(&data.reference[i]))
+                .map(|(t, (y, r))| (*t, y - r))
+                .collect(),
+            color: i,
+            style: LineStyle::Solid,
+        });
+    }
+    let inputs = data
+        .inputs
+        .iter()
+        .enumerate()
+        .map(|(j, signal)| Line {
+            label: name(signal).to_owned(),
+            points: points(&data.u_applied[j]),
+            color: j,
+            style: LineStyle::Solid,
+        })
+        .collect();
+    let delay = |series: &Series, label: &str, color: usize| -> Vec<Line> {
+        if series.v.is_empty() {
+            return Vec::new();
+        }
+        vec![Line {
+            label: label.to_owned(),
+            points: points(series),
+            color,
+            style: LineStyle::Solid,
+        }]
+    };
+    let missing = |series: &Series| {
+        if series.v.is_empty() {
+            " (not recorded)"
+        } else {
+            ""
+        }
+    };
+    let tau_ca_where = match data.tau_ca_source {
+        Some("actuator-trace") => "measured at the actuator",
+        _ => "reported to the controller",
+    };
+    let panels = vec![
+        Panel {
+            title: "(a) output: true against reference".into(),
+            x_label: time.clone(),
+            y_label: unit_label("output", &data.outputs),
+            lines: position,
+            y_from_zero: false,
+        },
+        Panel {
+            title: "(b) tracking error: true output − reference".into(),
+            x_label: time.clone(),
+            y_label: unit_label("error", &data.outputs),
+            lines: error,
+            y_from_zero: false,
+        },
+        Panel {
+            title: "(c) applied input".into(),
+            x_label: time.clone(),
+            y_label: unit_label("input", &data.inputs),
+            lines: inputs,
+            y_from_zero: false,
+        },
+        Panel {
+            title: format!("(d) τ_sc: sensor → controller{}", missing(&data.tau_sc_ms)),
+            x_label: time.clone(),
+            y_label: "delay (ms)".into(),
+            lines: delay(&data.tau_sc_ms, "τ_sc, age of the newest sample", 2),
+            y_from_zero: true,
+        },
+        Panel {
+            title: format!(
+                "(e) τ_ca: controller → actuator{}",
+                missing(&data.tau_ca_ms)
+            ),
+            x_label: time.clone(),
+            y_label: "delay (ms)".into(),
+            lines: delay(&data.tau_ca_ms, &format!("τ_ca, {tau_ca_where}"), 3),
+            y_from_zero: true,
+        },
+        Panel {
+            title: format!("(f) round trip τ_sc + τ_ca{}", missing(&data.round_trip_ms)),
+            x_label: time,
+            y_label: "delay (ms)".into(),
+            lines: delay(&data.round_trip_ms, "round trip at the controller", 4),
+            y_from_zero: true,
+        },
+    ];
+    Figure {
+        title: title.to_owned(),
+        panels,
+        rows: 3,
+        columns: 2,
+        size: (1600, 1500),
+    }
+}

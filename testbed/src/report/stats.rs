@@ -1,0 +1,93 @@
+//! The nodes' final JSON stats (`sensor-stats.json`, `controller-stats.json`, ...), read as
+//! untyped JSON.
+//!
+//! Why untyped: each node's stats struct is its own (and grows as the node does); the report
+//! needs a handful of fields from each (ticker counters and lateness percentiles, packets sent,
+//! samples taken) and must keep working on stats from an older or newer build. A field that is
+//! missing is simply not reported; a file that is not JSON is an error naming its line.
+
+use std::path::Path;
+
+use serde_json::Value;
+
+use super::error::ReportError;
+
+/// One stats file.
+#[derive(Debug, Clone)]
+pub(crate) struct Stats {
+    value: Value,
+}
+
+impl Stats {
+    /// Reads `path`; `Ok(None)` when it does not exist.
+    pub(crate) fn read_optional(path: &Path) -> Result<Option<Stats>, ReportError> {
+        let text = match std::fs::read_to_string(path) {
+            Ok(text) => text,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(source) => {
+                return Err(ReportError::Read {
+                    file: path.to_owned(),
+                    source,
+                });
+            }
+        };
+        Stats::parse(path, &text).map(Some)
+    }
+
+    /// Parses the text of `path`.
+    pub(crate) fn parse(path: &Path, text: &str) -> Result<Stats, ReportError> {
+        let value: Value = serde_json::from_str(text)
+            .map_err(|e| ReportError::malformed(path, e.line(), format!("not valid JSON: {e}")))?;
+        if !value.is_object() {
+            return Err(ReportError::malformed(path, 1, "expected a JSON object"));
+        }
+        Ok(Stats { value })
+    }
+
+    /// The value at a path of keys, e.g. `["ticker", "lateness", "p99-ns"]`.
+    pub(crate) fn get(&self, path: &[&str]) -> Option<&Value> {
+        path.iter().try_fold(&self.value, |v, key| v.get(key))
+    }
+
+    /// A number at `path` (integers and floats alike).
+    pub(crate) fn f64(&self, path: &[&str]) -> Option<f64> {
+        self.get(path).and_then(Value::as_f64)
+    }
+
+    /// An unsigned integer at `path`.
+    pub(crate) fn u64(&self, path: &[&str]) -> Option<u64> {
+        self.get(path).and_then(Value::as_u64)
+    }
+
+    /// A signed integer at `path`.
+    pub(crate) fn i64(&self, path: &[&str]) -> Option<i64> {
+        self.get(path).and_then(Value::as_i64)
+    }
+
+    /// A string at `path`.
+    pub(crate) fn str(&self, path: &[&str]) -> Option<&str> {
+        self.get(path).and_then(Value::as_str)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paths_and_errors() {
+        let s = Stats::parse(
+            Path::new("s.json"),
+            r#"{"ticker": {"ticks": 5, "lateness": {"p99-ns": 1200}}, "strategy": "pid"}"#,
+        )
+        .unwrap();
+        assert_eq!(s.u64(&["ticker", "ticks"]), Some(5));
+        assert_eq!(s.f64(&["ticker", "lateness", "p99-ns"]), Some(1200.0));
+        assert_eq!(s.str(&["strategy"]), Some("pid"));
+        assert_eq!(s.u64(&["ticker", "nothing"]), None);
+        let e = Stats::parse(Path::new("s.json"), "{\n\"a\": }")
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("s.json:2: not valid JSON"), "{e}");
+    }
+}

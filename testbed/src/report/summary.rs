@@ -1,0 +1,502 @@
+//! `summary.json`: the figures of one run, computed from its traces and stats.
+//!
+//! Every section is optional except tracking, because a run directory may hold only some
+//! nodes' files (a daemon that died, a testbed run without a sensor trace): a figure that
+//! cannot be computed is `null`, never a made-up zero. Each delay, lateness and loss figure
+//! says where it came from (`source`), because the same name measured at another node or from
+//! counters instead of sequence gaps is a different number.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::error::ReportError;
+use super::metrics::{Distribution, ErrorIntegrals};
+use super::run_dir::RunData;
+use super::stats::Stats;
+
+/// Version of the summary's layout, bumped when a field changes meaning.
+pub const SUMMARY_VERSION: u32 = 1;
+
+/// The summary of one run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct Summary {
+    /// [`SUMMARY_VERSION`].
+    pub version: u32,
+    /// What run this is.
+    pub run: RunInfo,
+    /// Tracking error per output, against the plant's true output.
+    pub tracking: Vec<OutputTracking>,
+    /// The baseline the normalized IAE is relative to, when there is one.
+    pub baseline: Option<String>,
+    /// Delays per direction, in ms.
+    pub delays: Delays,
+    /// Packets and losses per direction.
+    pub packets: Packets,
+    /// Real-time figures per node (daemon runs; testbed runs have no ticker).
+    pub nodes: Vec<NodeTiming>,
+    /// Clock-synchronisation error per node, where the run knows it.
+    pub clock_sync: Vec<ClockSync>,
+    /// Faults: plant end stops, actuator fallbacks.
+    pub faults: Faults,
+    /// Plot files written next to the summary.
+    pub plots: Vec<String>,
+}
+
+/// Identification of the run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct RunInfo {
+    /// `[run] name`, when the experiment file is there.
+    pub name: Option<String>,
+    /// The controller's strategy.
+    pub strategy: Option<String>,
+    /// `[run] seed`.
+    pub seed: Option<u64>,
+    /// Control period, ms.
+    pub period_ms: f64,
+    /// First and last evaluated tick.
+    pub first_tick: u64,
+    /// Last evaluated tick.
+    pub last_tick: u64,
+    /// Where the reference came from: `controller-trace` or `experiment-file`.
+    pub reference_source: String,
+    /// Files read from the run directory.
+    pub files: Vec<String>,
+}
+
+/// Tracking figures of one output.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct OutputTracking {
+    /// Output index.
+    pub output: usize,
+    /// Signal name (e.g. `x-position`).
+    pub name: String,
+    /// Signal unit (e.g. `mm`); IAE is in unit·s, ISE in unit²·s.
+    pub unit: String,
+    /// IAE, ISE, max and RMS error.
+    #[serde(flatten)]
+    pub error: ErrorIntegrals,
+    /// IAE divided by the baseline run's IAE of the same output.
+    pub normalized_iae: Option<f64>,
+}
+
+/// Delay distributions in ms.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct Delays {
+    /// Sensor to controller: age of the newest sample at each controller tick.
+    pub tau_sc_ms: Option<Distribution>,
+    /// Controller to actuator: age of the newest plan on arrival, per actuator tick.
+    pub tau_ca_ms: Option<Distribution>,
+    /// Where `tau_ca` was measured: `actuator-trace` or `controller-trace`.
+    pub tau_ca_source: Option<String>,
+    /// The controller's round trip: its `tau_sc` plus its newest `tau_ca`, per tick.
+    pub round_trip_ms: Option<Distribution>,
+}
+
+/// One direction's packets.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct Direction {
+    /// Packets sent.
+    pub sent: u64,
+    /// Distinct packets that arrived (duplicates counted once).
+    pub received: u64,
+    /// `sent - received`.
+    pub lost: u64,
+    /// `lost / sent`, percent.
+    pub loss_percent: f64,
+    /// `counters` (the nodes' stats) or `sequence-gaps` (distinct step indices in the traces:
+    /// packets that arrived but were never the newest are counted lost, so an upper bound).
+    pub source: String,
+}
+
+impl Direction {
+    fn new(sent: u64, received: u64, source: &str) -> Direction {
+        let received = received.min(sent);
+        let lost = sent - received;
+        Direction {
+            sent,
+            received,
+            lost,
+            loss_percent: if sent == 0 {
+                0.0
+            } else {
+                100.0 * lost as f64 / sent as f64
+            },
+            source: source.to_owned(),
+        }
+    }
+}
+
+/// Packets per direction.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct Packets {
+    /// Sensor samples.
+    pub sensor_to_controller: Option<Direction>,
+    /// Control sequences.
+    pub controller_to_actuator: Option<Direction>,
+    /// Actuator reports.
+    pub actuator_to_controller: Option<Direction>,
+}
+
+/// Real-time figures of one node.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct NodeTiming {
+    /// `plant`, `sensor`, `controller` or `actuator`.
+    pub node: String,
+    /// Ticks run.
+    pub ticks: Option<u64>,
+    /// Deadline misses: ticks planned after their deadline had passed (the ticker's
+    /// overruns); from a trace, ticks at least one period late.
+    pub deadline_misses: Option<u64>,
+    /// Ticks skipped.
+    pub skipped: Option<u64>,
+    /// Wake-up lateness, µs (percentiles of the ticker's histogram: within 1.6 %).
+    pub lateness_us: Option<Distribution>,
+    /// `stats` or `trace`.
+    pub source: String,
+    /// Compute time per tick, µs (controller).
+    pub compute_us: Option<Distribution>,
+    /// Packets the node sent.
+    pub packets_sent: Option<u64>,
+    /// Clock-sync uncertainty bound, µs, if the node reports one.
+    pub clock_uncertainty_us: Option<f64>,
+}
+
+/// Clock-synchronisation error of one node.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct ClockSync {
+    /// Node.
+    pub node: String,
+    /// |estimated − true| offset, µs (testbed), or the reported uncertainty bound.
+    pub error_us: Distribution,
+    /// `ground-truth` or `uncertainty-bound`.
+    pub kind: String,
+}
+
+/// Fault counts.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct Faults {
+    /// End-stop contacts per axis (a contact lasting several plant steps counts once).
+    pub stroke_limit_contacts: Vec<u64>,
+    /// Plant steps in contact per axis.
+    pub stroke_limit_steps: Vec<u64>,
+    /// Actuator ticks per input source (`fresh-slot`, `hold`, `fallback`, `safe`).
+    pub actuator_sources: BTreeMap<String, u64>,
+    /// Running actuator ticks that found their slot empty.
+    pub actuator_underruns: Option<u64>,
+}
+
+/// Computes the summary of `data`; `baseline`, when given, is the baseline run's tracking.
+pub(crate) fn summarize(
+    data: &RunData,
+    baseline: Option<(&Path, &[OutputTracking])>,
+) -> Result<Summary, ReportError> {
+    let period_s = data.period_s();
+    let mut tracking = Vec::new();
+    for i in 0..data.p() {
+        let errors: Vec<f64> = data.y_at_ticks[i]
+            .iter()
+            .zip(&data.reference[i])
+            .map(|(y, r)| y - r)
+            .collect();
+        let error = ErrorIntegrals::of(&errors, period_s);
+        let normalized_iae = baseline
+            .and_then(|(_, b)| b.get(i))
+            .map(|b| error.iae / b.error.iae);
+        tracking.push(OutputTracking {
+            output: i,
+            name: data.outputs[i].name.clone(),
+            unit: data.outputs[i].unit.clone(),
+            error,
+            normalized_iae,
+        });
+    }
+    let strategy = data
+        .experiment
+        .as_ref()
+        .map(|e| e.controller.strategy.to_string())
+        .or_else(|| {
+            data.controller_stats
+                .as_ref()
+                .and_then(|s| s.str(&["strategy"]).map(str::to_owned))
+        });
+    let run = RunInfo {
+        name: data.experiment.as_ref().map(|e| e.run.name.clone()),
+        strategy,
+        seed: data.experiment.as_ref().map(|e| e.run.seed),
+        period_ms: data.period_ns as f64 * 1e-6,
+        first_tick: data.eval_k.first().copied().unwrap_or(0),
+        last_tick: data.eval_k.last().copied().unwrap_or(0),
+        reference_source: data.reference_source.name().to_owned(),
+        files: data.files_read.clone(),
+    };
+    let delays = Delays {
+        tau_sc_ms: Distribution::of(data.tau_sc_ms.v.iter().copied()),
+        tau_ca_ms: Distribution::of(data.tau_ca_ms.v.iter().copied()),
+        tau_ca_source: data.tau_ca_source.map(str::to_owned),
+        round_trip_ms: Distribution::of(data.round_trip_ms.v.iter().copied()),
+    };
+    Ok(Summary {
+        version: SUMMARY_VERSION,
+        run,
+        tracking,
+        baseline: baseline.map(|(dir, _)| dir.display().to_string()),
+        delays,
+        packets: packets(data)?,
+        nodes: nodes(data)?,
+        clock_sync: clock_sync(data),
+        faults: faults(data)?,
+        plots: Vec::new(),
+    })
+}
+
+fn distinct_present(values: &[Option<i64>]) -> u64 {
+    values.iter().flatten().collect::<BTreeSet<_>>().len() as u64
+}
+
+fn packets(data: &RunData) -> Result<Packets, ReportError> {
+    let sensor_sent = match (&data.sensor_stats, &data.sensor_trace) {
+        (Some(s), _) if s.u64(&["send", "sent"]).is_some() => s.u64(&["send", "sent"]),
+        (_, Some(t)) if t.has("sent_at_ns") => {
+            Some(t.i64s("sent_at_ns")?.iter().flatten().count() as u64)
+        }
+        _ => None,
+    };
+    let controller_node = |key: &str| {
+        data.controller_stats
+            .as_ref()
+            .and_then(|s| s.u64(&["node", "node", key]))
+    };
+    let controller_sent = match (&data.controller_stats, &data.controller_trace) {
+        (Some(s), _) if s.u64(&["send", "sent"]).is_some() => s.u64(&["send", "sent"]),
+        (_, Some(t)) if t.has("outcome") => Some(
+            t.strings("outcome")?
+                .iter()
+                .filter(|o| **o == "sent")
+                .count() as u64,
+        ),
+        _ => None,
+    };
+
+    let sensor_to_controller = match (sensor_sent, controller_node("samples")) {
+        (Some(sent), Some(taken)) => {
+            // Distinct samples that arrived: taken, or refused as arriving too late.
+            let late = controller_node("samples-stale").unwrap_or(0);
+            Some(Direction::new(sent, taken + late, "counters"))
+        }
+        (Some(sent), None) => match &data.controller_trace {
+            Some(t) if t.has("measured_k") => Some(Direction::new(
+                sent,
+                distinct_present(&t.i64s("measured_k")?),
+                "sequence-gaps",
+            )),
+            _ => None,
+        },
+        _ => None,
+    };
+    let plans_received = data
+        .actuator_stats
+        .as_ref()
+        .and_then(|s| s.u64(&["core", "plans-received"]));
+    let controller_to_actuator = match (controller_sent, plans_received) {
+        (Some(sent), Some(received)) => Some(Direction::new(sent, received, "counters")),
+        (Some(sent), None) => match &data.actuator_trace {
+            Some(t) if t.has("plan_computed_at") => Some(Direction::new(
+                sent,
+                distinct_present(&t.i64s("plan_computed_at")?),
+                "sequence-gaps",
+            )),
+            _ => None,
+        },
+        _ => None,
+    };
+    let reports_sent = data
+        .actuator_stats
+        .as_ref()
+        .and_then(|s| s.u64(&["send", "sent"]));
+    let actuator_to_controller = match (reports_sent, controller_node("reports")) {
+        (Some(sent), Some(taken)) => {
+            let refused = controller_node("reports-dropped").unwrap_or(0);
+            Some(Direction::new(sent, taken + refused, "counters"))
+        }
+        _ => None,
+    };
+    Ok(Packets {
+        sensor_to_controller,
+        controller_to_actuator,
+        actuator_to_controller,
+    })
+}
+
+/// A `LatenessSummary` (ns) from a stats file as a distribution in µs.
+fn lateness_summary(stats: &Stats, path: &[&str]) -> Option<Distribution> {
+    let field = |name: &str| {
+        let mut p = path.to_vec();
+        p.push(name);
+        stats.f64(&p)
+    };
+    let count = field("count")? as usize;
+    if count == 0 {
+        return None;
+    }
+    Some(
+        Distribution {
+            count,
+            mean: field("mean-ns")?,
+            min: field("min-ns")?,
+            p50: field("p50-ns")?,
+            p99: field("p99-ns")?,
+            max: field("max-ns")?,
+        }
+        .scaled(1e-3),
+    )
+}
+
+fn clock_uncertainty_us(stats: &Stats) -> Option<f64> {
+    [
+        &["clock-sync", "uncertainty-ns"][..],
+        &["clock", "uncertainty-ns"][..],
+        &["time-base", "uncertainty-ns"][..],
+    ]
+    .iter()
+    .find_map(|p| stats.f64(p))
+    .map(|ns| ns * 1e-3)
+}
+
+fn nodes(data: &RunData) -> Result<Vec<NodeTiming>, ReportError> {
+    let period_ns = data.period_ns;
+    let mut out = Vec::new();
+    let nodes = [
+        ("plant", data.plant_stats.as_ref(), None),
+        (
+            "sensor",
+            data.sensor_stats.as_ref(),
+            data.sensor_trace.as_ref(),
+        ),
+        (
+            "controller",
+            data.controller_stats.as_ref(),
+            data.controller_trace.as_ref(),
+        ),
+        (
+            "actuator",
+            data.actuator_stats.as_ref(),
+            data.actuator_trace.as_ref(),
+        ),
+    ];
+    for (node, stats, trace) in nodes {
+        let compute_us = if node == "controller" {
+            match trace {
+                Some(t) if t.has("compute_ns") => {
+                    Distribution::of(t.i64s("compute_ns")?.iter().flatten().map(|ns| *ns as f64))
+                        .map(|d| d.scaled(1e-3))
+                }
+                _ => None,
+            }
+            .or_else(|| stats.and_then(|s| lateness_summary(s, &["compute"])))
+        } else {
+            None
+        };
+        let timing = match (stats, trace) {
+            (Some(s), _) if s.get(&["ticker"]).is_some() => Some(NodeTiming {
+                node: node.to_owned(),
+                ticks: s.u64(&["ticker", "ticks"]),
+                deadline_misses: s.u64(&["ticker", "overruns"]),
+                skipped: s.u64(&["ticker", "skipped"]),
+                lateness_us: lateness_summary(s, &["ticker", "lateness"]),
+                source: "stats".into(),
+                compute_us,
+                packets_sent: s.u64(&["send", "sent"]),
+                clock_uncertainty_us: clock_uncertainty_us(s),
+            }),
+            (_, Some(t)) if t.has("lateness_ns") => {
+                let lateness = t.i64s("lateness_ns")?;
+                let present: Vec<i64> = lateness.iter().flatten().copied().collect();
+                Some(NodeTiming {
+                    node: node.to_owned(),
+                    ticks: Some(t.len() as u64),
+                    deadline_misses: Some(
+                        present.iter().filter(|l| **l >= period_ns).count() as u64
+                    ),
+                    skipped: None,
+                    lateness_us: Distribution::of(present.iter().map(|ns| *ns as f64))
+                        .map(|d| d.scaled(1e-3)),
+                    source: "trace".into(),
+                    compute_us,
+                    packets_sent: stats.and_then(|s| s.u64(&["send", "sent"])),
+                    clock_uncertainty_us: stats.and_then(clock_uncertainty_us),
+                })
+            }
+            (Some(s), _) => Some(NodeTiming {
+                node: node.to_owned(),
+                ticks: None,
+                deadline_misses: None,
+                skipped: None,
+                lateness_us: None,
+                source: "stats".into(),
+                compute_us,
+                packets_sent: s.u64(&["send", "sent"]),
+                clock_uncertainty_us: clock_uncertainty_us(s),
+            }),
+            _ => None,
+        };
+        out.extend(timing);
+    }
+    Ok(out)
+}
+
+fn clock_sync(data: &RunData) -> Vec<ClockSync> {
+    let mut out = Vec::new();
+    for (node, stats) in [
+        ("sensor", &data.sensor_stats),
+        ("controller", &data.controller_stats),
+        ("actuator", &data.actuator_stats),
+        ("plant", &data.plant_stats),
+    ] {
+        if let Some(us) = stats.as_ref().and_then(clock_uncertainty_us) {
+            out.push(ClockSync {
+                node: node.to_owned(),
+                error_us: Distribution {
+                    count: 1,
+                    mean: us,
+                    min: us,
+                    p50: us,
+                    p99: us,
+                    max: us,
+                },
+                kind: "uncertainty-bound".into(),
+            });
+        }
+    }
+    out
+}
+
+fn faults(data: &RunData) -> Result<Faults, ReportError> {
+    let mut actuator_sources = BTreeMap::new();
+    if let Some(t) = &data.actuator_trace
+        && t.has("source")
+    {
+        for s in t.strings("source")? {
+            *actuator_sources.entry(s.to_owned()).or_insert(0) += 1;
+        }
+    }
+    Ok(Faults {
+        stroke_limit_contacts: data.stroke_limit_contacts.clone(),
+        stroke_limit_steps: data.stroke_limit_rows.clone(),
+        actuator_sources,
+        actuator_underruns: data
+            .actuator_stats
+            .as_ref()
+            .and_then(|s| s.u64(&["core", "underruns"])),
+    })
+}

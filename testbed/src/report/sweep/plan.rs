@@ -1,0 +1,413 @@
+//! The sweep description and its expansion into runs.
+//!
+//! A sweep is a base experiment file, fixed overrides, a grid of parameter values (every
+//! combination is one *point*), a number of seeds per point, an optional baseline for the
+//! normalized IAE and what to plot. It comes from a `[sweep]` table in its own TOML file, from
+//! `--grid`/`--seeds` flags on an experiment file, or both (flags add to the file's grid):
+//!
+//! ```toml
+//! [sweep]
+//! experiment = "default.toml"          # relative to this file
+//! seeds = 3                            # run.seed, run.seed + 1, ... (or a list: [21, 22])
+//! set = ["run.duration=15s"]           # applied to every run
+//!
+//! [[sweep.grid]]
+//! key = "network.downlink.juggle"
+//! values = [0, 5, 10, 15]
+//!
+//! [[sweep.grid]]
+//! key = "controller.strategy"
+//! values = ["gpc-ncs", "gpc-local"]
+//!
+//! [sweep.baseline]                     # normalized IAE against the same run with [network]
+//! set = ["controller.strategy=gpc-local"]  # removed, plus these overrides
+//!
+//! [sweep.plot]
+//! x = "round-trip-ms.mean"             # a grid key or a metric (default: the first grid key)
+//! metric = "niae.0"                    # default: niae.0 with a baseline, else iae.0
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use ncs_experiment::{ConfigError, Experiment, Override};
+use serde::Deserialize;
+use toml::{Table, Value};
+
+use crate::report::ReportError;
+
+/// One grid axis: a key and its values.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct GridAxis {
+    /// Dotted key, as for `--set`.
+    pub key: String,
+    /// Values, as TOML values.
+    pub values: Vec<Value>,
+}
+
+impl GridAxis {
+    /// Parses `KEY=V1,V2,...` (each value read as in `--set`: TOML, or else a string).
+    pub fn parse(text: &str) -> Result<GridAxis, String> {
+        let (key, values) = text
+            .split_once('=')
+            .ok_or_else(|| format!("--grid {text:?}: expected KEY=V1,V2,..."))?;
+        let key = key.trim();
+        let values: Vec<Value> = values
+            .split(',')
+            .map(|v| {
+                Override::parse(&format!("{key}={}", v.trim()))
+                    .map(|o| o.value)
+                    .map_err(|e| e.to_string())
+            })
+            .collect::<Result<_, _>>()?;
+        if key.is_empty() || values.is_empty() {
+            return Err(format!("--grid {text:?}: expected KEY=V1,V2,..."));
+        }
+        Ok(GridAxis {
+            key: key.to_owned(),
+            values,
+        })
+    }
+}
+
+/// Seeds: a count from the file's `run.seed` on, or a list.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(untagged)]
+pub enum Seeds {
+    /// `n` seeds: `run.seed`, `run.seed + 1`, ...
+    Count(u64),
+    /// These seeds.
+    List(Vec<u64>),
+}
+
+impl Default for Seeds {
+    fn default() -> Self {
+        Seeds::Count(1)
+    }
+}
+
+/// `[sweep.baseline]`.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct BaselineSpec {
+    /// Overrides on top of the run's own once `[network]` is removed.
+    #[serde(default)]
+    pub set: Vec<String>,
+}
+
+/// `[sweep.plot]`.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct PlotSpec {
+    /// X axis: a grid key or a metric name.
+    pub x: Option<String>,
+    /// Y axis: a metric name.
+    pub metric: Option<String>,
+}
+
+/// The `[sweep]` table.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct SweepSpec {
+    /// The base experiment file (relative to the sweep file).
+    pub experiment: Option<PathBuf>,
+    /// Seeds per point.
+    #[serde(default)]
+    pub seeds: Seeds,
+    /// Overrides for every run.
+    #[serde(default)]
+    pub set: Vec<String>,
+    /// The grid.
+    #[serde(default)]
+    pub grid: Vec<GridAxis>,
+    /// The baseline, if any.
+    pub baseline: Option<BaselineSpec>,
+    /// The plot.
+    #[serde(default)]
+    pub plot: PlotSpec,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SweepFile {
+    sweep: SweepSpec,
+}
+
+/// A sweep ready to expand: the base experiment's text and the spec.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// The base experiment file.
+    pub experiment_file: PathBuf,
+    /// Its text.
+    pub experiment_text: String,
+    /// What to vary.
+    pub spec: SweepSpec,
+}
+
+/// One run of the sweep.
+#[derive(Debug, Clone)]
+pub struct RunSpec {
+    /// Directory name inside the sweep's output, e.g. `p003-s2`.
+    pub name: String,
+    /// Grid point index.
+    pub point: usize,
+    /// The grid values of the point, in grid order.
+    pub params: Vec<(String, Value)>,
+    /// The seed.
+    pub seed: u64,
+    /// The resolved experiment.
+    pub experiment: Experiment,
+    /// Index into [`Expansion::baselines`], if the sweep has a baseline.
+    pub baseline: Option<usize>,
+}
+
+/// A baseline run shared by every run with the same resolved baseline experiment.
+#[derive(Debug, Clone)]
+pub struct BaselineRun {
+    /// Directory name inside the sweep's output, e.g. `baseline-00`.
+    pub name: String,
+    /// The resolved experiment.
+    pub experiment: Experiment,
+}
+
+/// Every run of a sweep.
+#[derive(Debug, Clone)]
+pub struct Expansion {
+    /// The runs, point by point, seeds innermost.
+    pub runs: Vec<RunSpec>,
+    /// The distinct baselines.
+    pub baselines: Vec<BaselineRun>,
+    /// Grid keys, in order.
+    pub keys: Vec<String>,
+}
+
+fn read(path: &Path) -> Result<String, ReportError> {
+    std::fs::read_to_string(path).map_err(|source| ReportError::Read {
+        file: path.to_owned(),
+        source,
+    })
+}
+
+impl Plan {
+    /// Reads `file`: a sweep file (with a `[sweep]` table) or an experiment file (the grid
+    /// then comes from flags).
+    pub fn load(file: &Path) -> Result<Plan, ReportError> {
+        let text = read(file)?;
+        let table: Table = toml::from_str(&text).map_err(|e| {
+            let line = e.span().map_or(1, |s| {
+                text[..s.start.min(text.len())].matches('\n').count() + 1
+            });
+            ReportError::malformed(file, line, e.message().to_owned())
+        })?;
+        if !table.contains_key("sweep") {
+            return Ok(Plan {
+                experiment_file: file.to_owned(),
+                experiment_text: text,
+                spec: SweepSpec::default(),
+            });
+        }
+        let parsed: SweepFile = toml::from_str(&text).map_err(|e| {
+            let line = e.span().map_or(1, |s| {
+                text[..s.start.min(text.len())].matches('\n').count() + 1
+            });
+            ReportError::malformed(file, line, format!("[sweep]: {}", e.message()))
+        })?;
+        let spec = parsed.sweep;
+        let Some(relative) = &spec.experiment else {
+            return Err(ReportError::malformed(
+                file,
+                1,
+                "[sweep] needs `experiment = \"FILE\"` (the base experiment file)",
+            ));
+        };
+        let experiment_file = file.parent().unwrap_or(Path::new(".")).join(relative);
+        let experiment_text = read(&experiment_file)?;
+        Ok(Plan {
+            experiment_file,
+            experiment_text,
+            spec,
+        })
+    }
+
+    /// Every grid point: the cartesian product of the axes, the last axis varying fastest.
+    pub fn points(&self) -> Vec<Vec<(String, Value)>> {
+        let mut points: Vec<Vec<(String, Value)>> = vec![Vec::new()];
+        for axis in &self.spec.grid {
+            points = points
+                .into_iter()
+                .flat_map(|p| {
+                    axis.values.iter().map(move |v| {
+                        let mut q = p.clone();
+                        q.push((axis.key.clone(), v.clone()));
+                        q
+                    })
+                })
+                .collect();
+        }
+        points
+    }
+
+    /// The experiment with `overrides`, and without `[network]` when `ideal_network`.
+    fn resolve(
+        &self,
+        overrides: &[Override],
+        ideal_network: bool,
+    ) -> Result<Experiment, ConfigError> {
+        let file = &self.experiment_file;
+        let mut doc: Table = match toml::from_str(&self.experiment_text) {
+            Ok(doc) => doc,
+            Err(_) => return Experiment::from_toml_str(&self.experiment_text, file),
+        };
+        for o in overrides {
+            o.apply(&mut doc).map_err(|e| ConfigError::Parse {
+                file: file.clone(),
+                key: Some(o.key.join(".")),
+                message: e.to_string(),
+                line: None,
+                column: None,
+            })?;
+        }
+        if ideal_network {
+            doc.remove("network");
+        }
+        let text = toml::to_string(&doc).map_err(|e| ConfigError::Parse {
+            file: file.clone(),
+            key: None,
+            message: format!("cannot apply the overrides: {e}"),
+            line: None,
+            column: None,
+        })?;
+        Experiment::from_toml_str(&text, file)
+    }
+
+    /// Expands into runs; every run's experiment is resolved and checked here, so a bad
+    /// value fails before anything runs, naming the point.
+    pub fn expand(&self) -> Result<Expansion, ReportError> {
+        let parse = |texts: &[String]| -> Result<Vec<Override>, ReportError> {
+            texts
+                .iter()
+                .map(|t| {
+                    Override::parse(t).map_err(|e| {
+                        ReportError::malformed(&self.experiment_file, 1, e.to_string())
+                    })
+                })
+                .collect()
+        };
+        let fixed = parse(&self.spec.set)?;
+        let base_seed = self.resolve(&fixed, false)?.run.seed;
+        let seeds: Vec<u64> = match &self.spec.seeds {
+            Seeds::Count(n) => (0..(*n).max(1))
+                .map(|i| base_seed.wrapping_add(i))
+                .collect(),
+            Seeds::List(list) if !list.is_empty() => list.clone(),
+            Seeds::List(_) => vec![base_seed],
+        };
+        let baseline_set = match &self.spec.baseline {
+            Some(b) => Some(parse(&b.set)?),
+            None => None,
+        };
+        let mut runs = Vec::new();
+        let mut baselines: Vec<BaselineRun> = Vec::new();
+        let mut baseline_texts: Vec<String> = Vec::new();
+        for (point, params) in self.points().into_iter().enumerate() {
+            for &seed in &seeds {
+                let mut overrides = fixed.clone();
+                for (key, value) in &params {
+                    overrides.push(Override {
+                        key: key.split('.').map(str::to_owned).collect(),
+                        value: value.clone(),
+                    });
+                }
+                overrides.push(Override {
+                    key: vec!["run".into(), "seed".into()],
+                    value: Value::Integer(i64::try_from(seed).unwrap_or(i64::MAX)),
+                });
+                let name = format!("p{point:03}-s{seed}");
+                let experiment = self.resolve(&overrides, false).map_err(|e| {
+                    ReportError::malformed(
+                        &self.experiment_file,
+                        1,
+                        format!("run {name} ({}): {e}", describe(&params)),
+                    )
+                })?;
+                let baseline = match &baseline_set {
+                    Some(extra) => {
+                        let mut o = overrides.clone();
+                        o.extend(extra.iter().cloned());
+                        let base = self.resolve(&o, true).map_err(|e| {
+                            ReportError::malformed(
+                                &self.experiment_file,
+                                1,
+                                format!("baseline of run {name}: {e}"),
+                            )
+                        })?;
+                        let text = base.to_resolved_toml().unwrap_or_default();
+                        Some(match baseline_texts.iter().position(|t| *t == text) {
+                            Some(i) => i,
+                            None => {
+                                baseline_texts.push(text);
+                                baselines.push(BaselineRun {
+                                    name: format!("baseline-{:02}", baselines.len()),
+                                    experiment: base,
+                                });
+                                baselines.len() - 1
+                            }
+                        })
+                    }
+                    None => None,
+                };
+                runs.push(RunSpec {
+                    name,
+                    point,
+                    params: params.clone(),
+                    seed,
+                    experiment,
+                    baseline,
+                });
+            }
+        }
+        Ok(Expansion {
+            runs,
+            baselines,
+            keys: self.spec.grid.iter().map(|a| a.key.clone()).collect(),
+        })
+    }
+}
+
+/// `key=value, key=value` of a point.
+pub fn describe(params: &[(String, Value)]) -> String {
+    if params.is_empty() {
+        return "no grid".into();
+    }
+    params
+        .iter()
+        .map(|(k, v)| format!("{k}={}", value_text(v)))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// A TOML value as written on a command line (strings unquoted).
+pub fn value_text(v: &Value) -> String {
+    match v {
+        Value::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grid_flags_are_typed_like_set() {
+        let axis = GridAxis::parse("network.downlink.juggle=0, 5,15").unwrap();
+        assert_eq!(axis.key, "network.downlink.juggle");
+        assert_eq!(
+            axis.values,
+            vec![Value::Integer(0), Value::Integer(5), Value::Integer(15)]
+        );
+        let axis = GridAxis::parse("controller.strategy=gpc-ncs,gpc-local").unwrap();
+        assert_eq!(axis.values[1], Value::String("gpc-local".into()));
+        assert!(GridAxis::parse("no-equals").is_err());
+    }
+}

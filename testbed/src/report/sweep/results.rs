@@ -1,0 +1,268 @@
+//! A sweep's results: one CSV row per run, and a figure of one metric against one parameter,
+//! one line per setting of the other grid keys (seeds averaged).
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+use toml::Value;
+
+use super::execute::RunOutcome;
+use super::plan::{describe, value_text};
+use crate::report::plot::{Figure, Line, LineStyle, Panel};
+use crate::report::{Distribution, ReportError, Summary};
+
+/// The summary's figures as flat `(name, value)` pairs: the CSV's metric columns and what
+/// `--metric` and `--x` can name. Per output `i`: `iae.i`, `ise.i`, `max-abs-error.i`,
+/// `rms-error.i`, `niae.i`; per delay (`tau-sc-ms`, `tau-ca-ms`, `round-trip-ms`): `.mean`,
+/// `.p50`, `.p99`, `.max`; `loss-sc-percent`, `loss-ca-percent`, `stroke-limit-contacts`,
+/// `actuator-underruns`.
+pub fn metrics(s: &Summary) -> Vec<(String, f64)> {
+    let mut out = Vec::new();
+    for t in &s.tracking {
+        let i = t.output;
+        out.push((format!("iae.{i}"), t.error.iae));
+        out.push((format!("ise.{i}"), t.error.ise));
+        out.push((format!("max-abs-error.{i}"), t.error.max_abs_error));
+        out.push((format!("rms-error.{i}"), t.error.rms_error));
+        if let Some(n) = t.normalized_iae {
+            out.push((format!("niae.{i}"), n));
+        }
+    }
+    let mut delay = |name: &str, d: &Option<Distribution>| {
+        if let Some(d) = d {
+            for (stat, v) in [
+                ("mean", d.mean),
+                ("p50", d.p50),
+                ("p99", d.p99),
+                ("max", d.max),
+            ] {
+                out.push((format!("{name}.{stat}"), v));
+            }
+        }
+    };
+    delay("tau-sc-ms", &s.delays.tau_sc_ms);
+    delay("tau-ca-ms", &s.delays.tau_ca_ms);
+    delay("round-trip-ms", &s.delays.round_trip_ms);
+    if let Some(d) = &s.packets.sensor_to_controller {
+        out.push(("loss-sc-percent".into(), d.loss_percent));
+    }
+    if let Some(d) = &s.packets.controller_to_actuator {
+        out.push(("loss-ca-percent".into(), d.loss_percent));
+    }
+    out.push((
+        "stroke-limit-contacts".into(),
+        s.faults.stroke_limit_contacts.iter().sum::<u64>() as f64,
+    ));
+    if let Some(u) = s.faults.actuator_underruns {
+        out.push(("actuator-underruns".into(), u as f64));
+    }
+    out
+}
+
+fn cell(text: &str) -> String {
+    // Error messages may hold commas and quotes: quote them the CSV way.
+    if text.contains([',', '"', '\n']) {
+        format!("\"{}\"", text.replace('"', "\"\"").replace('\n', " "))
+    } else {
+        text.to_owned()
+    }
+}
+
+/// The CSV text: `run,point,seed,<grid keys>,status,<metrics>,error`.
+pub fn csv(keys: &[String], outcomes: &[RunOutcome]) -> String {
+    let mut names: Vec<String> = Vec::new();
+    let rows: Vec<BTreeMap<String, f64>> = outcomes
+        .iter()
+        .map(|o| match &o.result {
+            Ok(s) => {
+                let m = metrics(s);
+                for (name, _) in &m {
+                    if !names.contains(name) {
+                        names.push(name.clone());
+                    }
+                }
+                m.into_iter().collect()
+            }
+            Err(_) => BTreeMap::new(),
+        })
+        .collect();
+    let mut out = String::from("run,point,seed");
+    for k in keys {
+        out.push(',');
+        out.push_str(&cell(k));
+    }
+    out.push_str(",status");
+    for n in &names {
+        out.push(',');
+        out.push_str(n);
+    }
+    out.push_str(",error\n");
+    for (o, row) in outcomes.iter().zip(&rows) {
+        // Writing to a String cannot fail.
+        let _ = write!(out, "{},{},{}", o.spec.name, o.spec.point, o.spec.seed);
+        for (_, v) in &o.spec.params {
+            out.push(',');
+            out.push_str(&cell(&value_text(v)));
+        }
+        out.push_str(if o.result.is_ok() { ",ok" } else { ",failed" });
+        for n in &names {
+            out.push(',');
+            if let Some(v) = row.get(n) {
+                let _ = write!(out, "{v}");
+            }
+        }
+        out.push(',');
+        if let Err(e) = &o.result {
+            out.push_str(&cell(e));
+        }
+        out.push('\n');
+    }
+    out
+}
+
+/// Writes the CSV to `path`.
+pub fn write_csv(path: &Path, keys: &[String], outcomes: &[RunOutcome]) -> Result<(), ReportError> {
+    std::fs::write(path, csv(keys, outcomes)).map_err(|e| ReportError::write(path, e))
+}
+
+/// A grid value as a number for an axis: TOML numbers as they are, strings by their leading
+/// number (`"20ms"` is 20, `"7.5%"` is 7.5).
+pub fn numeric(v: &Value) -> Option<f64> {
+    match v {
+        Value::Integer(i) => Some(*i as f64),
+        Value::Float(f) => Some(*f),
+        Value::String(s) => {
+            let end = s
+                .char_indices()
+                .find(|(i, c)| {
+                    !(c.is_ascii_digit() || *c == '.' || (*i == 0 && (*c == '-' || *c == '+')))
+                })
+                .map_or(s.len(), |(i, _)| i);
+            s[..end].parse().ok()
+        }
+        _ => None,
+    }
+}
+
+/// One line of the sweep figure: its label and `(x, mean metric)` points sorted by x.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SweepLine {
+    /// The other grid keys' values.
+    pub label: String,
+    /// `(x, y)`, seeds averaged.
+    pub points: Vec<(f64, f64)>,
+}
+
+/// Groups the successful runs into lines: `x` is a grid key or a metric, `metric` a metric.
+/// Runs of one grid point (its seeds) become one point: the mean of `metric`, and of `x` when
+/// `x` is a metric.
+pub fn lines(outcomes: &[RunOutcome], x: &str, metric: &str) -> Result<Vec<SweepLine>, String> {
+    // point index -> (label, xs, ys)
+    let mut points: BTreeMap<usize, (String, Vec<f64>, Vec<f64>)> = BTreeMap::new();
+    for o in outcomes {
+        let Ok(summary) = &o.result else { continue };
+        let m: BTreeMap<String, f64> = metrics(summary).into_iter().collect();
+        let y = *m.get(metric).ok_or_else(|| {
+            format!(
+                "run {} has no metric `{metric}` (it has: {})",
+                o.spec.name,
+                m.keys().cloned().collect::<Vec<_>>().join(", ")
+            )
+        })?;
+        let xv = match o.spec.params.iter().find(|(k, _)| k == x) {
+            Some((_, v)) => numeric(v).ok_or_else(|| {
+                format!("the x parameter `{x}` has a value that is not a number: {v}")
+            })?,
+            None => *m
+                .get(x)
+                .ok_or_else(|| format!("`{x}` is neither a grid key nor a metric"))?,
+        };
+        let others: Vec<(String, Value)> = o
+            .spec
+            .params
+            .iter()
+            .filter(|(k, _)| k != x)
+            .cloned()
+            .collect();
+        let label = if others.is_empty() {
+            metric.to_owned()
+        } else {
+            describe(&others)
+        };
+        let entry = points
+            .entry(o.spec.point)
+            .or_insert_with(|| (label, Vec::new(), Vec::new()));
+        entry.1.push(xv);
+        entry.2.push(y);
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let mut by_label: Vec<SweepLine> = Vec::new();
+    for (_, (label, xs, ys)) in points {
+        let p = (mean(&xs), mean(&ys));
+        match by_label.iter_mut().find(|l| l.label == label) {
+            Some(line) => line.points.push(p),
+            None => by_label.push(SweepLine {
+                label,
+                points: vec![p],
+            }),
+        }
+    }
+    for line in &mut by_label {
+        line.points.sort_by(|a, b| a.0.total_cmp(&b.0));
+    }
+    Ok(by_label)
+}
+
+/// The sweep figure (`{stem}.png`, `{stem}.svg` in `dir`); returns the file names.
+pub fn plot(
+    dir: &Path,
+    stem: &str,
+    title: &str,
+    lines: &[SweepLine],
+    x: &str,
+    metric: &str,
+) -> Result<Vec<String>, ReportError> {
+    let figure = Figure {
+        title: title.to_owned(),
+        panels: vec![Panel {
+            title: format!("{metric} against {x} (mean over seeds)"),
+            x_label: x.to_owned(),
+            y_label: metric.to_owned(),
+            lines: lines
+                .iter()
+                .enumerate()
+                .map(|(i, l)| Line {
+                    label: l.label.clone(),
+                    points: l.points.clone(),
+                    color: i,
+                    style: LineStyle::Markers,
+                })
+                .collect(),
+            y_from_zero: true,
+        }],
+        rows: 1,
+        columns: 1,
+        size: (1200, 800),
+    };
+    figure.write(dir, stem)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn numbers_from_values() {
+        assert_eq!(numeric(&Value::Integer(5)), Some(5.0));
+        assert_eq!(numeric(&Value::String("20ms".into())), Some(20.0));
+        assert_eq!(numeric(&Value::String("7.5%".into())), Some(7.5));
+        assert_eq!(numeric(&Value::String("gpc-ncs".into())), None);
+    }
+
+    #[test]
+    fn cells_with_commas_are_quoted() {
+        assert_eq!(cell("a,b \"c\""), "\"a,b \"\"c\"\"\"");
+        assert_eq!(cell("plain"), "plain");
+    }
+}

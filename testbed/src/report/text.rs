@@ -1,0 +1,121 @@
+//! The short human summary `ncs report` prints: tracking, delays, losses, real-time figures
+//! and where the plots are, one line each.
+
+use std::fmt::Write as _;
+
+use super::metrics::Distribution;
+use super::summary::{Direction, Summary};
+
+fn dist(d: &Option<Distribution>, unit: &str) -> String {
+    match d {
+        Some(d) => format!(
+            "mean {:.2} p50 {:.2} p99 {:.2} max {:.2} {unit}",
+            d.mean, d.p50, d.p99, d.max
+        ),
+        None => "not recorded".into(),
+    }
+}
+
+fn direction(d: &Option<Direction>) -> String {
+    match d {
+        Some(d) => format!(
+            "{} sent, {} lost ({:.2} %, {})",
+            d.sent, d.lost, d.loss_percent, d.source
+        ),
+        None => "not recorded".into(),
+    }
+}
+
+/// A few lines of text for a terminal.
+pub fn text(s: &Summary) -> String {
+    let mut out = String::new();
+    // Writing to a String cannot fail.
+    let _ = writeln!(
+        out,
+        "run {} ({}), ticks {}..{} of {} ms",
+        s.run.name.as_deref().unwrap_or("?"),
+        s.run.strategy.as_deref().unwrap_or("strategy unknown"),
+        s.run.first_tick,
+        s.run.last_tick,
+        s.run.period_ms
+    );
+    for t in &s.tracking {
+        let _ = write!(
+            out,
+            "  {:<12} IAE {:.4} {u}·s  ISE {:.4} {u}²·s  max|e| {:.4} {u}  RMS {:.4} {u}",
+            t.name,
+            t.error.iae,
+            t.error.ise,
+            t.error.max_abs_error,
+            t.error.rms_error,
+            u = t.unit
+        );
+        if let Some(n) = t.normalized_iae {
+            let _ = write!(out, "  nIAE {n:.3}");
+        }
+        out.push('\n');
+    }
+    let _ = writeln!(out, "  tau_sc      {}", dist(&s.delays.tau_sc_ms, "ms"));
+    let _ = writeln!(out, "  tau_ca      {}", dist(&s.delays.tau_ca_ms, "ms"));
+    let _ = writeln!(out, "  round trip  {}", dist(&s.delays.round_trip_ms, "ms"));
+    let _ = writeln!(
+        out,
+        "  S->C        {}",
+        direction(&s.packets.sensor_to_controller)
+    );
+    let _ = writeln!(
+        out,
+        "  C->A        {}",
+        direction(&s.packets.controller_to_actuator)
+    );
+    if s.packets.actuator_to_controller.is_some() {
+        let _ = writeln!(
+            out,
+            "  A->C        {}",
+            direction(&s.packets.actuator_to_controller)
+        );
+    }
+    for n in &s.nodes {
+        let _ = write!(out, "  {:<11} ", n.node);
+        if let Some(l) = &n.lateness_us {
+            let _ = write!(
+                out,
+                "lateness p50 {:.1} p99 {:.1} max {:.1} us",
+                l.p50, l.p99, l.max
+            );
+        }
+        if let Some(m) = n.deadline_misses {
+            let _ = write!(out, ", {m} deadline misses");
+        }
+        if let Some(c) = &n.compute_us {
+            let _ = write!(
+                out,
+                ", compute p50 {:.1} p99 {:.1} max {:.1} us",
+                c.p50, c.p99, c.max
+            );
+        }
+        if let Some(u) = n.clock_uncertainty_us {
+            let _ = write!(out, ", clock ±{u:.1} us");
+        }
+        let _ = writeln!(out, " ({})", n.source);
+    }
+    for c in &s.clock_sync {
+        let _ = writeln!(
+            out,
+            "  clock {:<6} {} max {:.2} us",
+            c.node, c.kind, c.error_us.max
+        );
+    }
+    let contacts: u64 = s.faults.stroke_limit_contacts.iter().sum();
+    if contacts > 0 {
+        let _ = writeln!(
+            out,
+            "  stroke-limit contacts {:?}",
+            s.faults.stroke_limit_contacts
+        );
+    }
+    if !s.plots.is_empty() {
+        let _ = writeln!(out, "  plots: {}", s.plots.join(", "));
+    }
+    out
+}
