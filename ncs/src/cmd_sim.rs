@@ -1,7 +1,25 @@
-//! `ncs sim`.
+//! `ncs sim`: one run of an experiment file in virtual time.
+//!
+//! Loads the file with the `--set` overrides (and `--seed`, which is `--set run.seed=N`), runs
+//! it on the testbed's discrete-event engine, writes the run directory (resolved config,
+//! per-node traces and stats in the daemons' formats, the testbed's ground truth), builds
+//! `summary.json` and the plots with the report module, and prints a short summary. With
+//! `--baseline` the same file is first run with an ideal network (no impairment, no
+//! juggling) into `<run>/baseline/`, the local run the normalized IAE is relative to.
+//!
+//! Exit codes: 0 on success, 78 (`EX_CONFIG`) when the file is invalid, 70 (`EX_SOFTWARE`)
+//! when the run or its report fails; every error names the run and why.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::time::Instant;
+
+use ncs_experiment::{EXIT_CONFIG, Experiment, NetworkSection, Override};
+use ncs_testbed::engine::{self, RunSummary};
+use ncs_testbed::report::{self, ReportOptions};
+
+/// sysexits `EX_SOFTWARE`: the run or its report failed.
+const EXIT_RUN: u8 = 70;
 
 /// Arguments of `ncs sim`.
 #[derive(clap::Args, Debug)]
@@ -17,14 +35,150 @@ pub struct SimArgs {
     /// Override one key of the file, e.g. `--set network.downlink.juggle=15` (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub overrides: Vec<String>,
+    /// Also run the local (ideal network) baseline into `<run>/baseline/`, so that the
+    /// summary has the normalized IAE.
+    #[arg(long)]
+    pub baseline: bool,
+    /// Skip the plots (faster; `ncs report DIR` draws them later).
+    #[arg(long)]
+    pub no_plots: bool,
 }
 
 /// Run `ncs sim`.
 pub fn run(args: SimArgs) -> ExitCode {
-    eprintln!("ncs sim: not available yet in this build ({})", args_summary(&args));
-    ExitCode::from(69)
+    let file = args.file.display().to_string();
+    let mut overrides = Vec::with_capacity(args.overrides.len() + 1);
+    for text in &args.overrides {
+        match Override::parse(text) {
+            Ok(o) => overrides.push(o),
+            Err(e) => {
+                eprintln!("ncs sim {file}: --set {text}: {e}");
+                return ExitCode::from(EXIT_CONFIG as u8);
+            }
+        }
+    }
+    if let Some(seed) = args.seed {
+        match Override::parse(&format!("run.seed={seed}")) {
+            Ok(o) => overrides.push(o),
+            Err(e) => {
+                eprintln!("ncs sim {file}: --seed {seed}: {e}");
+                return ExitCode::from(EXIT_CONFIG as u8);
+            }
+        }
+    }
+    let experiment = match Experiment::load_with_overrides(&args.file, &overrides) {
+        Ok(exp) => exp,
+        Err(e) => {
+            eprintln!("ncs sim: {e}");
+            return ExitCode::from(EXIT_CONFIG as u8);
+        }
+    };
+    let out = args.out.clone().unwrap_or_else(|| {
+        PathBuf::from("runs").join(format!("{}-{}", experiment.run.name, experiment.run.seed))
+    });
+    let run_name = format!("{} (seed {})", experiment.run.name, experiment.run.seed);
+
+    if args.baseline {
+        let mut local = experiment.clone();
+        local.network = NetworkSection::default();
+        let dir = out.join(report::files::BASELINE_DIR);
+        if let Err(e) = engine::run(&local, &dir) {
+            eprintln!(
+                "ncs sim: baseline of run {run_name} into {}: {e}",
+                dir.display()
+            );
+            return ExitCode::from(EXIT_RUN);
+        }
+        if let Err(e) = report::build_with(
+            &dir,
+            &ReportOptions {
+                baseline: None,
+                skip_plots: true,
+            },
+        ) {
+            eprintln!("ncs sim: report of the baseline of run {run_name}: {e}");
+            return ExitCode::from(EXIT_RUN);
+        }
+    }
+
+    let started = Instant::now();
+    let summary = match engine::run(&experiment, &out) {
+        Ok(summary) => summary,
+        Err(e) => {
+            eprintln!("ncs sim: run {run_name} into {}: {e}", out.display());
+            return ExitCode::from(EXIT_RUN);
+        }
+    };
+    let elapsed = started.elapsed().as_secs_f64();
+    let options = ReportOptions {
+        baseline: None,
+        skip_plots: args.no_plots,
+    };
+    let report_started = Instant::now();
+    let report = match report::build_with(&out, &options) {
+        Ok(report) => report,
+        Err(e) => {
+            eprintln!(
+                "ncs sim: report of run {run_name} in {}: {e}",
+                out.display()
+            );
+            return ExitCode::from(EXIT_RUN);
+        }
+    };
+    let report_elapsed = report_started.elapsed().as_secs_f64();
+    print!("{}", report::text(&report));
+    print!("{}", engine_lines(&summary, elapsed, report_elapsed, &out));
+    ExitCode::SUCCESS
 }
 
-fn args_summary(args: &SimArgs) -> String {
-    format!("{args:?}")
+/// What only the testbed knows: the true network delays and the clocks' true error, and
+/// the speed of the run.
+fn engine_lines(s: &RunSummary, elapsed_s: f64, report_s: f64, out: &Path) -> String {
+    use std::fmt::Write as _;
+    let mut text = String::new();
+    for (name, path) in [("uplink", &s.uplink), ("downlink", &s.downlink)] {
+        let d = &path.delay;
+        let ms = |ns: f64| ns / 1e6;
+        let _ = writeln!(
+            text,
+            "  {name:<11} true one-way delay mean {:.2} sd {:.2} p99 {:.2} max {:.2} ms; {} sent, {} lost ({:.2} %), {} reordered ({} crossings)",
+            ms(d.mean()),
+            ms(d.std_dev()),
+            ms(d.quantile(0.99).unwrap_or(0.0)),
+            ms(d.max().unwrap_or(0) as f64),
+            path.sent,
+            path.lost,
+            100.0 * path.loss_fraction,
+            path.reordered,
+            path.crossings,
+        );
+    }
+    for (role, clock) in &s.clocks {
+        if clock.reference {
+            continue;
+        }
+        let e = &clock.error_at_ticks;
+        let _ = writeln!(
+            text,
+            "  clock {role:<10} offset {:.3} ms drift {} ppm: true error at ticks mean {:.2} rms {:.2} max {:.2} us",
+            clock.offset_ns as f64 / 1e6,
+            clock.drift_ppm,
+            e.mean_ns / 1e3,
+            e.rms_ns / 1e3,
+            e.max_abs_ns as f64 / 1e3,
+        );
+    }
+    let simulated_s = (s.steps as f64) * (s.period_ns as f64) * 1e-9;
+    let _ = writeln!(
+        text,
+        "  {} events; {simulated_s:.1} s simulated in {elapsed_s:.3} s ({:.0}x real time), report {report_s:.3} s",
+        s.events,
+        if elapsed_s > 0.0 {
+            simulated_s / elapsed_s
+        } else {
+            f64::INFINITY
+        },
+    );
+    let _ = writeln!(text, "  run directory {}", out.display());
+    text
 }
