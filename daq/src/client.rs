@@ -231,6 +231,10 @@ impl Daq for VirtualDaq {
         self.outputs
     }
 
+    fn diagnostics(&self) -> Option<serde_json::Value> {
+        serde_json::to_value(self.counters).ok()
+    }
+
     fn input_count(&self) -> usize {
         self.inputs
     }

@@ -75,6 +75,12 @@ pub trait Daq {
     /// Writes every input channel (exactly [`Daq::input_count`] finite values). The inputs hold
     /// until the next write.
     fn write(&mut self, inputs: &[f64]) -> Result<(), DaqError>;
+
+    /// The device's own counters (retries, stale or malformed replies, ...) as a JSON
+    /// snapshot for the node's stats file; `None` if it keeps none.
+    fn diagnostics(&self) -> Option<serde_json::Value> {
+        None
+    }
 }
 
 impl<D: Daq + ?Sized> Daq for Box<D> {
@@ -89,5 +95,8 @@ impl<D: Daq + ?Sized> Daq for Box<D> {
     }
     fn write(&mut self, inputs: &[f64]) -> Result<(), DaqError> {
         (**self).write(inputs)
+    }
+    fn diagnostics(&self) -> Option<serde_json::Value> {
+        (**self).diagnostics()
     }
 }

@@ -54,8 +54,8 @@ impl DaqPlant for Integrators {
     }
 }
 
-/// A UDP server thread that hands each datagram to `respond` and sends back what it returns
-/// (after the given delay). Stops when dropped.
+/// A UDP server thread that hands each datagram to `respond` and sends back what it returns,
+/// in order, each after its delay. Stops when dropped.
 struct Server {
     addr: SocketAddr,
     stop: Arc<AtomicBool>,
@@ -77,13 +77,17 @@ impl Server {
                 let Ok((n, from)) = socket.recv_from(&mut buf) else {
                     continue;
                 };
-                for (delay, bytes) in respond(&buf[..n]) {
-                    let socket = socket.try_clone().unwrap();
-                    std::thread::spawn(move || {
+                // The replies to one request go out in order, each after its delay from the
+                // one before, from a thread of their own (so slow replies do not hold up the
+                // next request).
+                let replies = respond(&buf[..n]);
+                let socket = socket.try_clone().unwrap();
+                std::thread::spawn(move || {
+                    for (delay, bytes) in replies {
                         std::thread::sleep(delay);
                         let _ = socket.send_to(&bytes, from);
-                    });
-                }
+                    }
+                });
             }
         });
         Server {
@@ -173,6 +177,7 @@ fn reads_follow_writes_through_the_real_server() {
         Err(DaqError::NonFiniteInput { index: 1 })
     ));
     assert_eq!(daq.counters().requests, 4); // describe, read, write, read
+    assert_eq!(daq.diagnostics().unwrap()["requests"], 4);
 }
 
 #[test]
@@ -224,7 +229,9 @@ fn connecting_to_nobody_fails_within_the_connect_timeout() {
 #[test]
 fn late_replies_are_used_by_the_retry_and_skipped_later() {
     // Every read is answered 6 ms late; with 2 ms per attempt the first reply arrives during
-    // the third or fourth attempt and the others are stale for the next read.
+    // the third or fourth attempt and the others are stale for the next read. (A stalled VM
+    // may let a read succeed at once; at least one of the four retries, and the read after
+    // it meets its duplicates.)
     let server = Server::spawn(describing(|request| match request {
         Request::ReadOutputs { id } => vec![(
             Duration::from_millis(6),
@@ -243,7 +250,11 @@ fn late_replies_are_used_by_the_retry_and_skipped_later() {
     })
     .unwrap();
     let mut y = [0.0; 2];
-    for _ in 0..3 {
+    for i in 0..4 {
+        if i == 3 {
+            // Let the last read's duplicate replies arrive, so the next read meets them.
+            std::thread::sleep(Duration::from_millis(50));
+        }
         let reading = daq.read(&mut y).unwrap();
         // The values are those of this read's id, never a stale one.
         assert_eq!(reading.plant_time.unwrap().as_nanos(), y[0] as i64);

@@ -676,6 +676,8 @@ fn actuator_applies_plans_step_by_step_and_the_watchdog_fires_when_they_stop() {
         "safe input not written at once"
     );
     assert_eq!(actuator_stats["final-state"], "safe-emergency-stop");
+    // The virtual DAQ client's own counters are in the stats.
+    assert!(actuator_stats["daq-device"]["requests"].as_u64().unwrap() > 0);
 
     // The plant received the inputs the actuator applied.
     let counters: ServerCounters = server.counters();

@@ -224,6 +224,8 @@ pub struct ActuatorStats {
     pub immediate_write: LatenessSummary,
     /// DAQ outcomes.
     pub daq: DaqCounters,
+    /// The DAQ device's own counters ([`Daq::diagnostics`]), if it keeps any.
+    pub daq_device: Option<serde_json::Value>,
     /// The core's counters.
     pub core: ActuatorCounters,
     /// Reports sent.
@@ -402,6 +404,7 @@ impl ActuatorDaemon {
                 rx_to_write: LatenessSummary::default(),
                 immediate_write: LatenessSummary::default(),
                 daq: DaqCounters::default(),
+                daq_device: None,
                 core: core.counters(),
                 send: SendCounters::default(),
                 receive: ReceiveCounters::default(),
@@ -742,6 +745,7 @@ impl<D: Daq> Run<'_, D> {
             .finish()
             .map_err(io_error("writing the event trace"))?;
         self.stats.core = self.core.counters();
+        self.stats.daq_device = self.daq.diagnostics();
         self.stats.final_state = trace::state_name(self.core.state());
         self.stats.rx_to_core = self.rx_to_core.summary();
         self.stats.immediate_write = self.immediate_write.summary();

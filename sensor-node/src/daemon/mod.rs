@@ -210,6 +210,8 @@ pub struct SensorStats {
     pub read_to_send: LatenessSummary,
     /// DAQ outcomes.
     pub daq: DaqCounters,
+    /// The DAQ device's own counters ([`Daq::diagnostics`]), if it keeps any.
+    pub daq_device: Option<serde_json::Value>,
     /// The core's counters.
     pub core: SensorCounters,
     /// Packets sent.
@@ -360,6 +362,7 @@ impl SensorDaemon {
             daq_read: LatenessSummary::default(),
             read_to_send: LatenessSummary::default(),
             daq: DaqCounters::default(),
+            daq_device: None,
             core: core.counters(),
             send: SendCounters::default(),
             receive: ReceiveCounters::default(),
@@ -374,6 +377,7 @@ impl SensorDaemon {
                 Some(epoch) => epoch,
                 None => {
                     trace.finish().map_err(io_error("writing the trace"))?;
+                    stats.daq_device = daq.diagnostics();
                     return Ok(stats);
                 }
             },
@@ -490,6 +494,7 @@ impl SensorDaemon {
         stats.daq_read = daq_read.summary();
         stats.read_to_send = read_to_send.summary();
         stats.core = core.counters();
+        stats.daq_device = daq.diagnostics();
         Ok(stats)
     }
 
