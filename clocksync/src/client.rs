@@ -80,7 +80,9 @@ pub struct ClientConfig {
     /// Exchanges per burst (or the sliding window's length).
     #[serde(default = "default_samples")]
     pub samples: usize,
-    /// Time between request slots.
+    /// Mean time between requests: slots are `interval × requests-per-slot` apart, so that
+    /// `samples` requests always span about `samples × interval` (the thesis: 100 requests,
+    /// 10 ms apart, a window of about 1 s; reference §2.4).
     #[serde(default = "default_interval_ns")]
     pub interval_ns: i64,
     /// Requests sent back to back in each slot (each one a sample). With 2 (the default), the
@@ -538,7 +540,8 @@ impl Client {
     }
 
     fn send(&mut self, now: LocalTime) {
-        let interval = TimeDelta::from_nanos(self.config.interval_ns);
+        let slot_interval = TimeDelta::from_nanos(self.config.interval_ns)
+            .saturating_mul(self.config.requests_per_slot as i64);
         // `t1` identifies the request: keep it strictly increasing even if the shell calls
         // twice with the same `now` (a 1 ns nudge, far below anything measured).
         let t1 = match self.last_t1 {
@@ -567,8 +570,12 @@ impl Client {
         } else {
             self.slot_sent = 0;
             // Keep the 10 ms grid, but after a stall do not fire a catch-up volley.
-            let next = self.slot_scheduled + interval;
-            self.slot_scheduled = if next <= now { now + interval } else { next };
+            let next = self.slot_scheduled + slot_interval;
+            self.slot_scheduled = if next <= now {
+                now + slot_interval
+            } else {
+                next
+            };
             Some(self.slot_scheduled)
         };
     }
@@ -970,7 +977,7 @@ mod tests {
         }
         assert_eq!(
             stamps,
-            [500, 1_000, 10_000_500, 10_001_000, 20_000_500, 20_001_000]
+            [500, 1_000, 20_000_500, 20_001_000, 40_000_500, 40_001_000]
         );
         assert_eq!(client.counters().replies_accepted, 6);
     }

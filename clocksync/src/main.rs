@@ -105,7 +105,7 @@ struct BurstArgs {
     /// Request/reply exchanges in the burst.
     #[arg(long, default_value_t = 100)]
     samples: usize,
-    /// Time between request slots (ms).
+    /// Mean time between requests (ms); slots are interval x requests-per-slot apart.
     #[arg(long, default_value_t = 10.0)]
     interval_ms: f64,
     /// Requests sent back to back in each slot, each one a sample (2: warm-path pairs, see
