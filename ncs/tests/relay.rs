@@ -88,6 +88,29 @@ impl Daemon {
     }
 }
 
+/// A relay whose stderr is collected (for checking its log lines).
+fn relay_with_stderr(args: &[&str]) -> (Child, mpsc::Receiver<String>, serde_json::Value) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_netem-relay"))
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdout = BufReader::new(child.stdout.take().unwrap());
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines() {
+            let Ok(line) = line else { break };
+            let _ = tx.send(line);
+        }
+    });
+    let mut line = String::new();
+    stdout.read_line(&mut line).unwrap();
+    (child, rx, serde_json::from_str(&line).unwrap())
+}
+
 impl Drop for Daemon {
     fn drop(&mut self) {
         let _ = self.child.kill();
@@ -659,4 +682,45 @@ fn netprobe_measures_the_relay_path_and_its_csv_replays() {
         "{p50} vs {p50_replay}"
     );
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn unreachable_forward_is_logged_once_per_interval_and_oversize_is_counted() {
+    // A port nobody listens on: each send draws an ICMP port-unreachable.
+    let dead = free_udp_port().to_string();
+    let (mut child, log, announce) = relay_with_stderr(&[
+        "--listen",
+        "127.0.0.1:0",
+        "--forward",
+        &dead,
+        "--control",
+        "127.0.0.1:0",
+        "--max-datagram",
+        "100",
+    ]);
+    let listen: SocketAddr = announce["flows"][0]["listen"]
+        .as_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    let control: SocketAddr = announce["control"].as_str().unwrap().parse().unwrap();
+    let tx = udp();
+    for _ in 0..200 {
+        tx.send_to(&[0u8; 50], listen).unwrap();
+        std::thread::sleep(Duration::from_micros(500));
+    }
+    tx.send_to(&[0u8; 101], listen).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let s = stats(control);
+    let _ = child.kill();
+    let _ = child.wait();
+    let lines: Vec<String> = log.try_iter().collect();
+    let fwd = &s["flows"][0]["forward-path"];
+    let problems =
+        fwd["forward-unreachable"].as_u64().unwrap() + fwd["send-errors"].as_u64().unwrap();
+    assert!(problems >= 50, "{fwd}");
+    let warnings = lines.iter().filter(|l| l.contains("WARN")).count();
+    assert!((1..=3).contains(&warnings), "{lines:?}");
+    assert_eq!(fwd["oversize"], 1);
+    assert_eq!(fwd["received"], 200);
 }

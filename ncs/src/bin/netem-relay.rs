@@ -130,6 +130,9 @@ struct RunArgs {
     /// Busy-wait before each release, microseconds.
     #[arg(long, default_value_t = 50)]
     spin_us: i64,
+    /// Longer datagrams are counted (`oversize`) and dropped.
+    #[arg(long, default_value_t = netem_relay::daemon::MAX_UDP_PAYLOAD)]
+    max_datagram: usize,
     #[command(flatten)]
     adhoc: AdHoc,
 }
@@ -459,6 +462,7 @@ fn configure(run: &RunArgs) -> Result<(RelayConfig, Option<Experiment>), String>
     config.control = run.control;
     config.socket_buffer_bytes = Some(run.socket_buffer);
     config.spin = TimeDelta::from_micros(run.spin_us.max(0));
+    config.max_datagram = run.max_datagram;
     if let Some(control) = run.control
         && !control.ip().is_loopback()
     {
