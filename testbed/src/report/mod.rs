@@ -31,7 +31,7 @@ pub use run_dir::files;
 pub use run_figure::RUN_FIGURE;
 pub use summary::{
     ClockSync, Delays, Direction, Faults, NodeTiming, OutputTracking, Packets, RunInfo,
-    SUMMARY_VERSION, Summary,
+    SUMMARY_VERSION, Summary, TrueOneWay,
 };
 pub use text::text;
 

@@ -35,12 +35,19 @@ fn register_font() {
 /// which keeps every peak (a stroke-limit hit, a delay spike) visible.
 pub const MAX_POINTS_PER_LINE: usize = 4000;
 
+/// Lines with more points than this are drawn one pixel wide.
+const DENSE_LINE_POINTS: usize = 300;
+
+fn has_legend(panel: &Panel) -> bool {
+    panel.lines.len() > 1 || panel.lines.iter().any(|l| !l.label.is_empty())
+}
+
 /// How a line is drawn.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LineStyle {
     /// Continuous.
     Solid,
-    /// Dashed (references).
+    /// Dashed, in a darker shade of the colour (references).
     Dashed,
     /// Markers joined by a line (sweep points).
     Markers,
@@ -99,8 +106,21 @@ const PALETTE: [RGBColor; 6] = [
     RGBColor(23, 190, 207),
 ];
 
-fn color(i: usize) -> RGBColor {
-    PALETTE[i % PALETTE.len()]
+/// Darker companions of [`PALETTE`], for dashed lines (references) drawn over the solid ones.
+const DARK: [RGBColor; 6] = [
+    RGBColor(0, 0, 0),
+    RGBColor(110, 0, 0),
+    RGBColor(0, 80, 0),
+    RGBColor(70, 30, 110),
+    RGBColor(140, 60, 0),
+    RGBColor(0, 90, 100),
+];
+
+fn color(i: usize, style: LineStyle) -> RGBColor {
+    match style {
+        LineStyle::Dashed => DARK[i % DARK.len()],
+        _ => PALETTE[i % PALETTE.len()],
+    }
 }
 
 impl Figure {
@@ -131,15 +151,20 @@ impl Figure {
             .titled(&self.title, (FAMILY, 30).into_font().color(&BLACK))
             .map_err(|e| e.to_string())?;
         let areas = body.split_evenly((self.rows.max(1), self.columns.max(1)));
+        let panel_height =
+            f64::from(self.size.1) / self.rows.max(1) as f64 - 40.0 / self.rows.max(1) as f64;
         for (panel, area) in self.panels.iter().zip(areas.iter()) {
-            draw_panel(panel, area).map_err(|e| format!("panel {:?}: {e}", panel.title))?;
+            draw_panel(panel, area, panel_height)
+                .map_err(|e| format!("panel {:?}: {e}", panel.title))?;
         }
         Ok(())
     }
 }
 
-/// Bounds of the finite points of `lines`, padded by 5 % (and widened when degenerate).
-fn bounds(panel: &Panel) -> ((f64, f64), (f64, f64)) {
+/// Bounds of the finite points of `lines`, padded by 5 % (and widened when degenerate), with
+/// headroom at the top for the legend (`legend_fraction` of the plot's height) so that it
+/// does not hide the data.
+fn bounds(panel: &Panel, legend_fraction: f64) -> ((f64, f64), (f64, f64)) {
     let mut x = (f64::INFINITY, f64::NEG_INFINITY);
     let mut y = (f64::INFINITY, f64::NEG_INFINITY);
     for (px, py) in panel.lines.iter().flat_map(|l| l.points.iter()) {
@@ -161,6 +186,10 @@ fn bounds(panel: &Panel) -> ((f64, f64), (f64, f64)) {
     };
     let x = widen(x, 0.0);
     let mut y = widen(y, 0.05);
+    if legend_fraction > 0.0 {
+        let f = legend_fraction.min(0.6);
+        y.1 += (y.1 - y.0) * f / (1.0 - f);
+    }
     // Delays are never negative: anchor the axis at zero so levels compare at a glance.
     if panel.y_from_zero && (y.0 >= 0.0 || y.1 > 0.0) {
         y.0 = 0.0;
@@ -200,14 +229,26 @@ pub(crate) fn thin(points: &[(f64, f64)], max: usize) -> Vec<(f64, f64)> {
     out
 }
 
+/// Legend rows and plot-area chrome (caption, axis labels, margins) in pixels.
+const LEGEND_ROW_PX: f64 = 22.0;
+const PANEL_CHROME_PX: f64 = 110.0;
+
 fn draw_panel<DB: DrawingBackend>(
     panel: &Panel,
     area: &DrawingArea<DB, Shift>,
+    panel_height: f64,
 ) -> Result<(), String>
 where
     DB::ErrorType: 'static,
 {
-    let ((x0, x1), (y0, y1)) = bounds(panel);
+    let legend = has_legend(panel);
+    let legend_fraction = if legend {
+        (panel.lines.len() as f64 * LEGEND_ROW_PX + 16.0)
+            / (panel_height - PANEL_CHROME_PX).max(1.0)
+    } else {
+        0.0
+    };
+    let ((x0, x1), (y0, y1)) = bounds(panel, legend_fraction);
     let mut chart = ChartBuilder::on(area)
         .caption(&panel.title, (FAMILY, 22))
         .margin(12)
@@ -229,15 +270,22 @@ where
         .draw()
         .map_err(|e| e.to_string())?;
     for line in &panel.lines {
-        let c = color(line.color);
+        let c = color(line.color, line.style);
         let points = thin(&line.points, MAX_POINTS_PER_LINE);
+        // Thick polylines get miter spikes at the sharp reversals of noisy data in the
+        // bitmap backend: dense lines are drawn one pixel wide.
+        let width = if points.len() > DENSE_LINE_POINTS {
+            1
+        } else {
+            2
+        };
         let legend_style = c.stroke_width(3);
         let drawn = match line.style {
             LineStyle::Solid => chart
-                .draw_series(LineSeries::new(points, c.stroke_width(2)))
+                .draw_series(LineSeries::new(points, c.stroke_width(width)))
                 .map_err(|e| e.to_string())?,
             LineStyle::Dashed => chart
-                .draw_series(DashedLineSeries::new(points, 10, 6, c.stroke_width(2)))
+                .draw_series(DashedLineSeries::new(points, 10, 6, c.stroke_width(width)))
                 .map_err(|e| e.to_string())?,
             LineStyle::Markers => {
                 chart
@@ -256,7 +304,7 @@ where
             .label(&line.label)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], legend_style));
     }
-    if panel.lines.len() > 1 || panel.lines.iter().any(|l| !l.label.is_empty()) {
+    if legend {
         chart
             .configure_series_labels()
             .label_font((FAMILY, 16))

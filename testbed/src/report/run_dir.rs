@@ -12,6 +12,8 @@
 //! | `sensor-trace.csv` | sensor | packets sent, tick lateness |
 //! | `*-stats.json` | every node | ticker counters and lateness, packet counters, compute time |
 //! | `experiment.toml` | testbed, launch scripts | period, the reference when no trace carries it, run name, strategy |
+//! | `network-trace.csv` | testbed | every packet's true send and delivery time: true one-way delays and losses |
+//! | `testbed-stats.json` | testbed | every node's clock-sync error against its true clock |
 //!
 //! Evaluation never trusts what a node believes: the error is the plant's *true* output at
 //! `epoch + k h` minus the reference `r(k)`. The reference comes from the controller's trace
@@ -47,6 +49,10 @@ pub mod files {
     pub const ACTUATOR_STATS: &str = "actuator-stats.json";
     /// The resolved experiment file.
     pub const EXPERIMENT: &str = "experiment.toml";
+    /// The testbed's per-packet ground truth (true send and delivery times).
+    pub const NETWORK_TRACE: &str = "network-trace.csv";
+    /// The testbed's own stats (clock-sync error against the true clocks, path reports).
+    pub const TESTBED_STATS: &str = "testbed-stats.json";
     /// The summary the report writes.
     pub const SUMMARY: &str = "summary.json";
     /// Where a run's local (non-networked) baseline run lives, if recorded with it.
@@ -124,6 +130,8 @@ pub(crate) struct RunData {
     pub(crate) controller_stats: Option<Stats>,
     pub(crate) sensor_stats: Option<Stats>,
     pub(crate) actuator_stats: Option<Stats>,
+    pub(crate) network_trace: Option<Table>,
+    pub(crate) testbed_stats: Option<Stats>,
     /// Files found, in reading order.
     pub(crate) files_read: Vec<String>,
 }
@@ -187,6 +195,10 @@ pub(crate) fn load(dir: &Path) -> Result<RunData, ReportError> {
     note(files::ACTUATOR_TRACE, actuator_trace.is_some());
     let actuator_stats = read_stats(files::ACTUATOR_STATS)?;
     note(files::ACTUATOR_STATS, actuator_stats.is_some());
+    let network_trace = Table::read_optional(&dir.join(files::NETWORK_TRACE))?;
+    note(files::NETWORK_TRACE, network_trace.is_some());
+    let testbed_stats = read_stats(files::TESTBED_STATS)?;
+    note(files::TESTBED_STATS, testbed_stats.is_some());
 
     let period_ns = period(
         dir,
@@ -198,6 +210,7 @@ pub(crate) fn load(dir: &Path) -> Result<RunData, ReportError> {
         dir,
         &[
             plant_stats.as_ref(),
+            testbed_stats.as_ref(),
             controller_stats.as_ref(),
             actuator_stats.as_ref(),
             sensor_stats.as_ref(),
@@ -300,6 +313,8 @@ pub(crate) fn load(dir: &Path) -> Result<RunData, ReportError> {
         controller_stats,
         sensor_stats,
         actuator_stats,
+        network_trace,
+        testbed_stats,
         files_read,
     };
     delays(&mut data)?;

@@ -36,6 +36,8 @@ pub(crate) fn run_figure(data: &RunData, title: &str) -> Figure {
     let ticks_s: Vec<f64> = data.eval_k.iter().map(|&k| data.tick_s(k)).collect();
 
     let mut position = Vec::new();
+    // Drawn after every true output, so that they stay visible where tracking is good.
+    let mut references = Vec::new();
     let mut error = Vec::new();
     for (i, signal) in data.outputs.iter().enumerate() {
         position.push(Line {
@@ -44,7 +46,7 @@ pub(crate) fn run_figure(data: &RunData, title: &str) -> Figure {
             color: i,
             style: LineStyle::Solid,
         });
-        position.push(Line {
+        references.push(Line {
             label: format!("{} reference", name(signal)),
             points: ticks_s
                 .iter()
@@ -65,6 +67,7 @@ pub(crate) fn run_figure(data: &RunData, title: &str) -> Figure {
             style: LineStyle::Solid,
         });
     }
+    position.extend(references);
     let inputs = data
         .inputs
         .iter()

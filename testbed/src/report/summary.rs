@@ -96,6 +96,8 @@ pub struct Delays {
     pub tau_ca_source: Option<String>,
     /// The controller's round trip: its `tau_sc` plus its newest `tau_ca`, per tick.
     pub round_trip_ms: Option<Distribution>,
+    /// True per-packet one-way delays and deliveries by packet kind (testbed runs).
+    pub true_one_way: Vec<TrueOneWay>,
 }
 
 /// One direction's packets.
@@ -170,16 +172,45 @@ pub struct NodeTiming {
     pub clock_uncertainty_us: Option<f64>,
 }
 
-/// Clock-synchronisation error of one node.
+/// Clock-synchronisation figures of one node.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub struct ClockSync {
     /// Node.
     pub node: String,
-    /// |estimated − true| offset, µs (testbed), or the reported uncertainty bound.
-    pub error_us: Distribution,
-    /// `ground-truth` or `uncertainty-bound`.
+    /// `ground-truth` (testbed: estimate minus the true clock at every tick of the node) or
+    /// `uncertainty-bound` (the node's own reported bound; the truth is not known).
+    pub source: String,
+    /// Ticks compared (ground truth).
+    pub samples: Option<u64>,
+    /// Mean error, µs (ground truth).
+    pub mean_error_us: Option<f64>,
+    /// RMS error, µs (ground truth).
+    pub rms_error_us: Option<f64>,
+    /// Largest absolute error, µs (ground truth).
+    pub max_abs_error_us: Option<f64>,
+    /// The node's latest uncertainty bound, µs.
+    pub uncertainty_us: Option<f64>,
+}
+
+/// True one-way delays of one packet kind (testbed ground truth: `network-trace.csv`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct TrueOneWay {
+    /// `sensor-sample`, `control-sequence` or `actuator-report`.
     pub kind: String,
+    /// `uplink` or `downlink`.
+    pub direction: String,
+    /// Packets sent into the network.
+    pub sent: u64,
+    /// Packets delivered.
+    pub delivered: u64,
+    /// Packets never delivered (lost, or still in flight when the run ended).
+    pub undelivered: u64,
+    /// `undelivered / sent`, percent.
+    pub undelivered_percent: f64,
+    /// Delay from send to first delivery, ms.
+    pub delay_ms: Option<Distribution>,
 }
 
 /// Fault counts.
@@ -245,6 +276,7 @@ pub(crate) fn summarize(
         tau_ca_ms: Distribution::of(data.tau_ca_ms.v.iter().copied()),
         tau_ca_source: data.tau_ca_source.map(str::to_owned),
         round_trip_ms: Distribution::of(data.round_trip_ms.v.iter().copied()),
+        true_one_way: true_one_way(data)?,
     };
     Ok(Summary {
         version: SUMMARY_VERSION,
@@ -457,6 +489,31 @@ fn nodes(data: &RunData) -> Result<Vec<NodeTiming>, ReportError> {
 
 fn clock_sync(data: &RunData) -> Vec<ClockSync> {
     let mut out = Vec::new();
+    // The testbed knows every node's true clock.
+    if let Some(clocks) = data
+        .testbed_stats
+        .as_ref()
+        .and_then(|s| s.get(&["clocks"]))
+        .and_then(|c| c.as_object())
+    {
+        for (node, report) in clocks {
+            let field = |path: &[&str]| {
+                path.iter()
+                    .try_fold(report, |v, k| v.get(k))
+                    .and_then(|v| v.as_f64())
+            };
+            out.push(ClockSync {
+                node: node.clone(),
+                source: "ground-truth".into(),
+                samples: field(&["error-at-ticks", "count"]).map(|c| c as u64),
+                mean_error_us: field(&["error-at-ticks", "mean-ns"]).map(|ns| ns * 1e-3),
+                rms_error_us: field(&["error-at-ticks", "rms-ns"]).map(|ns| ns * 1e-3),
+                max_abs_error_us: field(&["error-at-ticks", "max-abs-ns"]).map(|ns| ns * 1e-3),
+                uncertainty_us: field(&["uncertainty-ns"]).map(|ns| ns * 1e-3),
+            });
+        }
+        return out;
+    }
     for (node, stats) in [
         ("sensor", &data.sensor_stats),
         ("controller", &data.controller_stats),
@@ -466,19 +523,64 @@ fn clock_sync(data: &RunData) -> Vec<ClockSync> {
         if let Some(us) = stats.as_ref().and_then(clock_uncertainty_us) {
             out.push(ClockSync {
                 node: node.to_owned(),
-                error_us: Distribution {
-                    count: 1,
-                    mean: us,
-                    min: us,
-                    p50: us,
-                    p99: us,
-                    max: us,
-                },
-                kind: "uncertainty-bound".into(),
+                source: "uncertainty-bound".into(),
+                samples: None,
+                mean_error_us: None,
+                rms_error_us: None,
+                max_abs_error_us: None,
+                uncertainty_us: Some(us),
             });
         }
     }
     out
+}
+
+fn true_one_way(data: &RunData) -> Result<Vec<TrueOneWay>, ReportError> {
+    let Some(t) = &data.network_trace else {
+        return Ok(Vec::new());
+    };
+    let kind = t.strings("kind")?;
+    let direction = t.strings("direction")?;
+    let sent = t.i64s_required("sent_ns")?;
+    let delivered = t.i64s("delivered_ns")?;
+    let mut out: Vec<(TrueOneWay, Vec<f64>)> = Vec::new();
+    for row in 0..t.len() {
+        let entry = match out.iter_mut().position(|(w, _)| w.kind == kind[row]) {
+            Some(i) => &mut out[i],
+            None => {
+                out.push((
+                    TrueOneWay {
+                        kind: kind[row].to_owned(),
+                        direction: direction[row].to_owned(),
+                        sent: 0,
+                        delivered: 0,
+                        undelivered: 0,
+                        undelivered_percent: 0.0,
+                        delay_ms: None,
+                    },
+                    Vec::new(),
+                ));
+                let last = out.len() - 1;
+                &mut out[last]
+            }
+        };
+        entry.0.sent += 1;
+        match delivered[row] {
+            Some(d) => {
+                entry.0.delivered += 1;
+                entry.1.push((d - sent[row]) as f64 * 1e-6);
+            }
+            None => entry.0.undelivered += 1,
+        }
+    }
+    Ok(out
+        .into_iter()
+        .map(|(mut w, delays)| {
+            w.undelivered_percent = 100.0 * w.undelivered as f64 / w.sent.max(1) as f64;
+            w.delay_ms = Distribution::of(delays);
+            w
+        })
+        .collect())
 }
 
 fn faults(data: &RunData) -> Result<Faults, ReportError> {

@@ -99,12 +99,25 @@ pub fn text(s: &Summary) -> String {
         }
         let _ = writeln!(out, " ({})", n.source);
     }
-    for c in &s.clock_sync {
+    for w in &s.delays.true_one_way {
         let _ = writeln!(
             out,
-            "  clock {:<6} {} max {:.2} us",
-            c.node, c.kind, c.error_us.max
+            "  {:<17} true one-way {}, {} of {} undelivered",
+            w.kind,
+            dist(&w.delay_ms, "ms"),
+            w.undelivered,
+            w.sent
         );
+    }
+    for c in &s.clock_sync {
+        let _ = write!(out, "  clock {:<11}", c.node);
+        if let (Some(rms), Some(max)) = (c.rms_error_us, c.max_abs_error_us) {
+            let _ = write!(out, " error rms {rms:.2} max {max:.2} us");
+        }
+        if let Some(u) = c.uncertainty_us {
+            let _ = write!(out, " bound ±{u:.2} us");
+        }
+        let _ = writeln!(out, " ({})", c.source);
     }
     let contacts: u64 = s.faults.stroke_limit_contacts.iter().sum();
     if contacts > 0 {
