@@ -4,12 +4,13 @@
 //! it on the testbed's discrete-event engine, writes the run directory (resolved config,
 //! per-node traces and stats in the daemons' formats, the testbed's ground truth), builds
 //! `summary.json` and the plots with the report module, and prints a short summary. With
-//! `--baseline` the same file is first run with an ideal network (no impairment, no
+//! `--baseline` the same file is first run over a direct link (230 µs each way, no loss, no
 //! juggling) into `<run>/baseline/`, the local run the normalized IAE is relative to.
 //!
 //! Exit codes: 0 on success, 78 (`EX_CONFIG`) when the file is invalid, 70 (`EX_SOFTWARE`)
 //! when the run or its report fails; every error names the run and why.
 
+use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -35,8 +36,8 @@ pub struct SimArgs {
     /// Override one key of the file, e.g. `--set network.downlink.juggle=15` (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub overrides: Vec<String>,
-    /// Also run the local (ideal network) baseline into `<run>/baseline/`, so that the
-    /// summary has the normalized IAE.
+    /// Also run the local baseline (the same file over a direct link: 230 µs each way, no
+    /// loss, no juggling) into `<run>/baseline/`, so that the summary has the normalized IAE.
     #[arg(long)]
     pub baseline: bool,
     /// Skip the plots (faster; `ncs report DIR` draws them later).
@@ -80,7 +81,13 @@ pub fn run(args: SimArgs) -> ExitCode {
 
     if args.baseline {
         let mut local = experiment.clone();
-        local.network = NetworkSection::default();
+        local.network = match direct_link() {
+            Ok(network) => network,
+            Err(e) => {
+                eprintln!("ncs sim: baseline network: {e}");
+                return ExitCode::from(EXIT_RUN);
+            }
+        };
         let dir = out.join(report::files::BASELINE_DIR);
         if let Err(e) = engine::run(&local, &dir) {
             eprintln!(
@@ -126,15 +133,35 @@ pub fn run(args: SimArgs) -> ExitCode {
         }
     };
     let report_elapsed = report_started.elapsed().as_secs_f64();
-    print!("{}", report::text(&report));
-    print!("{}", engine_lines(&summary, elapsed, report_elapsed, &out));
+    // A closed pipe (`| head`) is not an error of the run.
+    let mut stdout = std::io::stdout().lock();
+    let _ = write!(stdout, "{}", report::text(&report));
+    let _ = write!(
+        stdout,
+        "{}",
+        engine_lines(&summary, elapsed, report_elapsed, &out)
+    );
     ExitCode::SUCCESS
+}
+
+/// The baseline's network: a direct link, 230 µs each way and nothing else (the thesis's
+/// directly connected nodes: 0.459 ms round trip, `thesis-ch2-4.md` §1.4). Not zero: with
+/// zero delay a plan would arrive at the instant it is stamped, and the sign of the
+/// controller's clock error (µs) would decide whether `tau_ca` rounds to 0 or 1 step, and with
+/// it the horizon of the baseline.
+fn direct_link() -> Result<NetworkSection, String> {
+    let path = "[profile.delay]\nbase = \"230us\"\n";
+    let link: ncs_experiment::PathConfig = toml::from_str(path).map_err(|e| e.to_string())?;
+    Ok(NetworkSection {
+        uplink: link.clone(),
+        downlink: link,
+    })
 }
 
 /// What only the testbed knows: the true network delays and the clocks' true error, and
 /// the speed of the run.
 fn engine_lines(s: &RunSummary, elapsed_s: f64, report_s: f64, out: &Path) -> String {
-    use std::fmt::Write as _;
+    use std::fmt::Write;
     let mut text = String::new();
     for (name, path) in [("uplink", &s.uplink), ("downlink", &s.downlink)] {
         let d = &path.delay;
