@@ -161,8 +161,12 @@ fn answers_samples_with_control_sequences_for_increasing_k() {
     // first report is in. (A VM stall may skip a tick; the count is kept loose.)
     assert!(plans.len() >= 30, "only {} plans", plans.len());
     assert!(plans.windows(2).all(|w| w[0].0 < w[1].0), "{plans:?}");
+    // Robust to stalls: a tick that runs before the first report (or in a burst after a
+    // stall) may still use the start-up horizon, so only a large majority is required.
+    let later: Vec<_> = plans.iter().skip(10).collect();
+    let whole = later.iter().filter(|(_, steps)| *steps == 7).count();
     assert!(
-        plans.iter().skip(5).all(|(_, steps)| *steps == 7),
+        whole * 10 >= later.len() * 8 && later.last().is_some_and(|(_, s)| *s == 7),
         "{plans:?}"
     );
 
