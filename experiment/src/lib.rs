@@ -11,7 +11,7 @@
 //!   reported at once; binaries exit with [`EXIT_CONFIG`] (78) before starting anything.
 //!
 //! Sections so far: `[run]`, `[nodes]`, `[clock]`, `[plant]`, `[sensor]`, `[controller]`,
-//! `[actuator]`, `[network]`: the whole run. Component sections are the components' own config
+//! `[actuator]`, `[network]`, `[realtime]`: the whole run. Component sections are the components' own config
 //! types, so the schema and the cores agree by construction.
 //!
 //! ```
@@ -29,6 +29,7 @@ pub mod error;
 pub mod network;
 pub mod nodes;
 pub mod overrides;
+pub mod realtime;
 pub mod run;
 mod sections;
 pub mod units;
@@ -42,6 +43,7 @@ pub use error::{ConfigError, EXIT_CONFIG, Problem};
 pub use network::{NetworkSection, PathConfig};
 pub use nodes::{NodeConfig, NodesSection, Role};
 pub use overrides::{Override, OverrideError};
+pub use realtime::RealtimeSection;
 pub use run::RunSection;
 
 /// A whole experiment file.
@@ -73,6 +75,9 @@ pub struct Experiment {
     /// `[network]`: the impairments of each direction (netem-relay).
     #[serde(default)]
     pub network: NetworkSection,
+    /// `[realtime]`: scheduling requests of the daemons' tick threads (ignored in virtual time).
+    #[serde(default)]
+    pub realtime: RealtimeSection,
 }
 
 impl Experiment {
@@ -159,6 +164,7 @@ impl Experiment {
         sections::check_controller(self, &mut problems);
         sections::check_actuator(self, &mut problems);
         self.network.check(&mut problems);
+        self.realtime.check(self.run.period, &mut problems);
         problems
     }
 
