@@ -130,6 +130,10 @@ struct RunArgs {
     /// Busy-wait before each release, microseconds.
     #[arg(long, default_value_t = 50)]
     spin_us: i64,
+    /// Run every thread with SCHED_FIFO at this priority (1-99) and lock memory; reported,
+    /// not fatal, when refused.
+    #[arg(long)]
+    realtime_priority: Option<u8>,
     /// Longer datagrams are counted (`oversize`) and dropped.
     #[arg(long, default_value_t = netem_relay::daemon::MAX_UDP_PAYLOAD)]
     max_datagram: usize,
@@ -602,6 +606,7 @@ fn run(args: &RunArgs, config: RelayConfig) -> anyhow::Result<()> {
     let hangup = Arc::new(AtomicBool::new(false));
     signal_hook::flag::register(signal_hook::consts::SIGHUP, Arc::clone(&hangup))
         .context("installing the SIGHUP handler")?;
+    realtime(args.realtime_priority);
     let relay = Relay::start(config).context("starting the relay")?;
     announce(&relay);
     let handle = relay.handle();
@@ -639,4 +644,20 @@ fn run(args: &RunArgs, config: RelayConfig) -> anyhow::Result<()> {
             .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
+}
+
+/// SCHED_FIFO and mlockall for this thread and every thread started after it (threads
+/// inherit the policy), when asked; a refusal is reported and the program goes on.
+fn realtime(priority: Option<u8>) {
+    let Some(priority) = priority else { return };
+    let report = ncs_runtime::process::apply_realtime(&ncs_runtime::process::RealtimeRequest {
+        fifo_priority: Some(priority),
+        lock_memory: true,
+        cpu_affinity: None,
+    });
+    if report.all_applied() {
+        tracing::info!(%report, "Real-time set-up");
+    } else {
+        tracing::warn!(%report, "Real-time set-up incomplete");
+    }
 }

@@ -53,6 +53,9 @@ enum Command {
 
 #[derive(Args, Debug)]
 struct ReflectArgs {
+    /// Run with SCHED_FIFO at this priority (1-99) and locked memory.
+    #[arg(long)]
+    realtime_priority: Option<u8>,
     /// Address to answer on.
     #[arg(long)]
     listen: SocketAddr,
@@ -93,6 +96,10 @@ struct ProbeArgs {
     /// SO_RCVBUF/SO_SNDBUF, bytes.
     #[arg(long, default_value_t = 4 << 20)]
     socket_buffer: usize,
+    /// Run with SCHED_FIFO at this priority (1-99) and locked memory; reported, not fatal,
+    /// when refused.
+    #[arg(long)]
+    realtime_priority: Option<u8>,
     /// Busy-wait before each send deadline, microseconds.
     #[arg(long, default_value_t = 30)]
     spin_us: i64,
@@ -139,6 +146,7 @@ fn shutdown_flag() -> anyhow::Result<Arc<AtomicBool>> {
 
 fn reflect_main(args: &ReflectArgs) -> anyhow::Result<()> {
     let shutdown = shutdown_flag()?;
+    realtime(args.realtime_priority);
     let mut config = UdpConfig::new(args.listen);
     config.recv_buffer_bytes = Some(args.socket_buffer);
     config.send_buffer_bytes = Some(args.socket_buffer);
@@ -252,6 +260,7 @@ fn plan(args: &ProbeArgs) -> Result<Plan, String> {
 
 fn probe_main(args: &ProbeArgs, plan: Plan) -> anyhow::Result<()> {
     let shutdown = shutdown_flag()?;
+    realtime(args.realtime_priority);
     let mut udp = UdpConfig::new(args.bind);
     udp.recv_buffer_bytes = Some(args.socket_buffer);
     udp.send_buffer_bytes = Some(args.socket_buffer);
@@ -342,4 +351,20 @@ fn probe_main(args: &ProbeArgs, plan: Plan) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// SCHED_FIFO and mlockall for this thread and every thread started after it (threads
+/// inherit the policy), when asked; a refusal is reported and the program goes on.
+fn realtime(priority: Option<u8>) {
+    let Some(priority) = priority else { return };
+    let report = ncs_runtime::process::apply_realtime(&ncs_runtime::process::RealtimeRequest {
+        fifo_priority: Some(priority),
+        lock_memory: true,
+        cpu_affinity: None,
+    });
+    if report.all_applied() {
+        tracing::info!(%report, "Real-time set-up");
+    } else {
+        tracing::warn!(%report, "Real-time set-up incomplete");
+    }
 }

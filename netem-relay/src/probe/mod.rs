@@ -402,6 +402,8 @@ mod tests {
         let fwd = t.owd_forward.as_ref().unwrap();
         assert_eq!((fwd.min_ns, fwd.max_ns), (2_000_000, 2_000_000));
         assert_eq!(t.forward_steps.get(&0), Some(&4));
+        // 2 ms one-way at a 10 ms interval: no later probe had left.
+        assert_eq!(t.forward_steps_by_sends.get(&0), Some(&4));
         assert_eq!(r.invalid_replies, 1);
     }
 

@@ -88,6 +88,11 @@ pub struct TargetReport {
     /// Forward one-way delays in probe intervals (rounded) and how many probes had each: a
     /// d-step FIFO shows a single entry `d`.
     pub forward_steps: BTreeMap<i64, u64>,
+    /// For each probe `k`, how many later probes had been sent when it reached the reflector,
+    /// and how many probes had each count: the step delay counted in packets rather than
+    /// time, immune to timing noise (a d-step FIFO releases `k` on the arrival of `k + d`, so
+    /// every probe shows `d`, or `d + 1` when the next probe left before the relay's send).
+    pub forward_steps_by_sends: BTreeMap<i64, u64>,
 }
 
 pub(super) fn target_report(
@@ -101,11 +106,22 @@ pub(super) fn target_report(
     let received = answered.len() as u64;
     let duplicates = answered.iter().map(|r| u64::from(r.copies - 1)).sum();
     let mut forward_steps = BTreeMap::new();
+    let mut forward_steps_by_sends = BTreeMap::new();
     let step = interval.as_nanos().max(1) as f64;
-    for r in &answered {
+    // Send stamps increase with the sequence number (one sender, one clock).
+    let sends: Vec<i64> = records.iter().map(|r| r.send_ns).collect();
+    for (k, r) in records.iter().enumerate() {
+        if r.copies == 0 {
+            continue;
+        }
         if let Some(f) = r.forward_ns {
             *forward_steps
                 .entry((f as f64 / step).round() as i64)
+                .or_insert(0) += 1;
+            let reached = r.send_ns.saturating_add(f);
+            let sent_before = sends.partition_point(|&s| s <= reached) as i64;
+            *forward_steps_by_sends
+                .entry(sent_before - (k as i64 + 1))
                 .or_insert(0) += 1;
         }
     }
@@ -125,6 +141,7 @@ pub(super) fn target_report(
         owd_forward: DelaySummary::of(answered.iter().filter_map(|r| r.forward_ns).collect()),
         owd_reverse: DelaySummary::of(answered.iter().filter_map(|r| r.reverse_ns).collect()),
         forward_steps,
+        forward_steps_by_sends,
     }
 }
 
