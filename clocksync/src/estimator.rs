@@ -18,14 +18,16 @@
 //!    refit, repeat while anything is dropped (bounded).
 //!
 //! The quality report separates what the data guarantee from what they suggest:
-//! * `uncertainty_ns` is a **bound**, not a statistic: half the mean round trip of the samples
-//!   used. Each sample's offset is wrong by half its path asymmetry, which is at most half its
-//!   round trip (both one-way delays are non-negative); the fitted line passes through the
-//!   centroid of the samples, where its value is the *mean* of their offsets, so its error at
-//!   the anchor is at most the mean of those halves, whatever the jitter distribution and
-//!   whatever the asymmetry (constant or not). This is the number
-//!   [`Quality::meets_requirement`] compares with the configured requirement, so a clock that
-//!   cannot guarantee it says so. (NTP's "root delay / 2" is the same idea.)
+//! * `uncertainty_ns` is a **bound**, not a statistic: the tighter of two guarantees. (a) Half
+//!   the mean round trip of the samples used: each sample's offset is wrong by half its path
+//!   asymmetry, which is at most half its round trip (one-way delays are non-negative); the
+//!   fitted line passes through the centroid of the samples, where its value is the *mean* of
+//!   their offsets, so its error at the anchor is at most the mean of those halves, whatever
+//!   the jitter and whatever the asymmetry. (NTP's "root delay / 2" is the same idea.) (b) The
+//!   interval `[−V, U]` of the minimum-delay envelopes ([`crate::envelope`]), which must contain
+//!   the true offset; the estimate's distance to its far end. Both assume only correct stamps
+//!   and an offset linear over the window. This is the number [`Quality::meets_requirement`]
+//!   compares with the configured requirement, so a clock that cannot guarantee it says so.
 //! * `statistical_uncertainty_ns`: two standard errors of the fitted offset at the anchor, from
 //!   the residual scatter: how repeatable the estimate is if the paths are symmetric on
 //!   average. Usually far smaller than the bound, and blind to a constant asymmetry.
@@ -123,7 +125,8 @@ pub enum EstimateError {
 /// How good an estimate is. All times in nanoseconds.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Quality {
-    /// Bound on the offset error at the anchor: half the mean round trip of the samples used.
+    /// Bound on the offset error at the anchor (module docs: the tighter of half the mean
+    /// round trip used and the envelope interval).
     pub uncertainty_ns: f64,
     /// Two standard errors of the fitted offset at the anchor, from the residual scatter.
     pub statistical_uncertainty_ns: f64,

@@ -112,8 +112,8 @@ struct BurstArgs {
     /// docs/clocksync.md; 1: the thesis's single requests).
     #[arg(long, default_value_t = ClientConfig::default().requests_per_slot)]
     requests_per_slot: usize,
-    /// The error bound (ns) the estimate must guarantee (uncertainty_ns: half the mean round
-    /// trip of the samples used); the report says whether it does.
+    /// The error bound (ns) the estimate must guarantee (uncertainty_ns, a bound from the round
+    /// trips and the minimum-delay envelopes); the report says whether it does.
     #[arg(long, default_value_t = 5_000.0)]
     required_uncertainty_ns: f64,
     /// Fraction of the exchanges, fastest round trips first, that enter the fit (0 < f <= 1).

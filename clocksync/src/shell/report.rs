@@ -22,7 +22,7 @@ pub struct ProbeReport {
     pub offset_ns: i64,
     /// The local instant the offset refers to: the centroid of the samples used.
     pub at_local_ns: i64,
-    /// Bound on the error of `offset_ns`: half the mean round trip of the samples used.
+    /// Guaranteed bound on the error of `offset_ns` (see `docs/clocksync.md`, "Quality").
     pub uncertainty_ns: f64,
     /// Statistical uncertainty of `offset_ns` (2σ, from the residual scatter; blind to a
     /// constant path asymmetry).
