@@ -42,7 +42,7 @@ pub struct SweepArgs {
     /// Override one key for every run (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub overrides: Vec<String>,
-    /// Normalized IAE: also run each setting with an ideal network (no `[network]`).
+    /// Normalized IAE: also run each setting over a direct link (230 µs each way, nothing else).
     #[arg(long)]
     pub baseline: bool,
     /// Override for the baseline runs only, e.g. `controller.strategy=gpc-local`
@@ -127,7 +127,7 @@ pub fn run(args: SweepArgs) -> ExitCode {
     );
     if args.dry_run {
         for b in &expansion.baselines {
-            println!("{} baseline (network removed)", b.name);
+            println!("{} baseline (direct link, 230 us each way)", b.name);
         }
         for r in &expansion.runs {
             let baseline = r

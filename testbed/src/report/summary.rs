@@ -162,7 +162,8 @@ pub struct NodeTiming {
     pub skipped: Option<u64>,
     /// Wake-up lateness, µs (percentiles of the ticker's histogram: within 1.6 %).
     pub lateness_us: Option<Distribution>,
-    /// `stats` or `trace`.
+    /// `stats`, `trace`, or `virtual-time` (a testbed run: its tickers are exact, so lateness
+    /// is zero by construction, not measured).
     pub source: String,
     /// Compute time per tick, µs (controller).
     pub compute_us: Option<Distribution>,
@@ -483,6 +484,11 @@ fn nodes(data: &RunData) -> Result<Vec<NodeTiming>, ReportError> {
             _ => None,
         };
         out.extend(timing);
+    }
+    if data.testbed_stats.is_some() {
+        for n in &mut out {
+            n.source = "virtual-time".into();
+        }
     }
     Ok(out)
 }

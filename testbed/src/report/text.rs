@@ -76,6 +76,13 @@ pub fn text(s: &Summary) -> String {
         );
     }
     for n in &s.nodes {
+        if n.lateness_us.is_none()
+            && n.deadline_misses.is_none()
+            && n.compute_us.is_none()
+            && n.clock_uncertainty_us.is_none()
+        {
+            continue;
+        }
         let _ = write!(out, "  {:<11} ", n.node);
         if let Some(l) = &n.lateness_us {
             let _ = write!(

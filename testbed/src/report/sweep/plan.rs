@@ -11,16 +11,16 @@
 //! seeds = 3                            # run.seed, run.seed + 1, ... (or a list: [21, 22])
 //! set = ["run.duration=15s"]           # applied to every run
 //!
-//! [[sweep.grid]]
-//! key = "network.downlink.juggle"
+//! [[sweep.grid]]                       # `+` links keys: both take each value
+//! key = "network.uplink.juggle+network.downlink.juggle"
 //! values = [0, 5, 10, 15]
 //!
 //! [[sweep.grid]]
 //! key = "controller.strategy"
 //! values = ["gpc-ncs", "gpc-local"]
 //!
-//! [sweep.baseline]                     # normalized IAE against the same run with [network]
-//! set = ["controller.strategy=gpc-local"]  # removed, plus these overrides
+//! [sweep.baseline]                     # normalized IAE against the same run over a direct
+//! set = ["controller.strategy=gpc-local"]  # link (BASELINE_NETWORK), plus these overrides
 //!
 //! [sweep.plot]
 //! x = "round-trip-ms.mean"             # a grid key or a metric (default: the first grid key)
@@ -35,11 +35,20 @@ use toml::{Table, Value};
 
 use crate::report::ReportError;
 
+/// The baseline's `[network]`: a direct link, 230 µs each way and nothing else, as `ncs sim
+/// --baseline` uses (the thesis's directly connected nodes: 0.459 ms round trip,
+/// `thesis-ch2-4.md` §1.4). Not zero: with zero delay a plan arrives at the instant it is
+/// stamped, and the sign of the controller's clock error would decide whether `tau_ca` rounds
+/// to 0 or 1 step, and with it the baseline's horizon.
+pub const BASELINE_NETWORK: &str =
+    "[uplink.profile.delay]\nbase = \"230us\"\n\n[downlink.profile.delay]\nbase = \"230us\"\n";
+
 /// One grid axis: a key and its values.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct GridAxis {
-    /// Dotted key, as for `--set`.
+    /// Dotted key, as for `--set`; several keys joined by `+` take the same value together
+    /// (`network.uplink.juggle+network.downlink.juggle`: the thesis's J both ways).
     pub key: String,
     /// Values, as TOML values.
     pub values: Vec<Value>,
@@ -90,7 +99,7 @@ impl Default for Seeds {
 #[derive(Debug, Clone, PartialEq, Default, Deserialize)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct BaselineSpec {
-    /// Overrides on top of the run's own once `[network]` is removed.
+    /// Overrides on top of the run's own once `[network]` is the direct link.
     #[serde(default)]
     pub set: Vec<String>,
 }
@@ -181,6 +190,11 @@ pub struct Expansion {
     pub keys: Vec<String>,
 }
 
+/// 1-based line of a byte offset.
+fn line_of(text: &str, offset: usize) -> usize {
+    text.get(..offset).unwrap_or(text).matches('\n').count() + 1
+}
+
 fn read(path: &Path) -> Result<String, ReportError> {
     std::fs::read_to_string(path).map_err(|source| ReportError::Read {
         file: path.to_owned(),
@@ -194,9 +208,7 @@ impl Plan {
     pub fn load(file: &Path) -> Result<Plan, ReportError> {
         let text = read(file)?;
         let table: Table = toml::from_str(&text).map_err(|e| {
-            let line = e.span().map_or(1, |s| {
-                text[..s.start.min(text.len())].matches('\n').count() + 1
-            });
+            let line = e.span().map_or(1, |s| line_of(&text, s.start));
             ReportError::malformed(file, line, e.message().to_owned())
         })?;
         if !table.contains_key("sweep") {
@@ -207,9 +219,7 @@ impl Plan {
             });
         }
         let parsed: SweepFile = toml::from_str(&text).map_err(|e| {
-            let line = e.span().map_or(1, |s| {
-                text[..s.start.min(text.len())].matches('\n').count() + 1
-            });
+            let line = e.span().map_or(1, |s| line_of(&text, s.start));
             ReportError::malformed(file, line, format!("[sweep]: {}", e.message()))
         })?;
         let spec = parsed.sweep;
@@ -247,11 +257,11 @@ impl Plan {
         points
     }
 
-    /// The experiment with `overrides`, and without `[network]` when `ideal_network`.
+    /// The experiment with `overrides`, and over [`BASELINE_NETWORK`] when `direct_link`.
     fn resolve(
         &self,
         overrides: &[Override],
-        ideal_network: bool,
+        direct_link: bool,
     ) -> Result<Experiment, ConfigError> {
         let file = &self.experiment_file;
         let mut doc: Table = match toml::from_str(&self.experiment_text) {
@@ -267,8 +277,15 @@ impl Plan {
                 column: None,
             })?;
         }
-        if ideal_network {
-            doc.remove("network");
+        if direct_link {
+            let direct: Table = BASELINE_NETWORK.parse().map_err(|e| ConfigError::Parse {
+                file: file.clone(),
+                key: Some("network".into()),
+                message: format!("the baseline network: {e}"),
+                line: None,
+                column: None,
+            })?;
+            doc.insert("network".into(), Value::Table(direct));
         }
         let text = toml::to_string(&doc).map_err(|e| ConfigError::Parse {
             file: file.clone(),
@@ -312,11 +329,13 @@ impl Plan {
         for (point, params) in self.points().into_iter().enumerate() {
             for &seed in &seeds {
                 let mut overrides = fixed.clone();
-                for (key, value) in &params {
-                    overrides.push(Override {
-                        key: key.split('.').map(str::to_owned).collect(),
-                        value: value.clone(),
-                    });
+                for (keys, value) in &params {
+                    for key in keys.split('+') {
+                        overrides.push(Override {
+                            key: key.trim().split('.').map(str::to_owned).collect(),
+                            value: value.clone(),
+                        });
+                    }
                 }
                 overrides.push(Override {
                     key: vec!["run".into(), "seed".into()],
