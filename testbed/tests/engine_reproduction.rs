@@ -1,0 +1,261 @@
+//! The thesis's acceptance targets (`reference/thesis-ch3.md` §13.3) that this testbed
+//! reproduces, in reduced form (short runs, fixed seeds), so that a change that breaks them
+//! fails CI. `docs/reproduction.md` has the full runs, the targets that do not reproduce, and
+//! why. Each test runs a file of `configs/` with `--set`-style overrides, as `ncs sim` does.
+
+// Test helpers outside #[test] functions: panicking on a broken run is the point.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use ncs_experiment::{Experiment, Override};
+use ncs_testbed::engine::{self, RunSummary};
+
+fn load(file: &str, sets: &[String]) -> Experiment {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../configs")
+        .join(file);
+    let overrides: Vec<Override> = sets.iter().map(|s| Override::parse(s).unwrap()).collect();
+    Experiment::load_with_overrides(path, &overrides).unwrap()
+}
+
+fn dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("ncs-at-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn sets(list: &[&str]) -> Vec<String> {
+    list.iter().map(|s| (*s).to_owned()).collect()
+}
+
+/// Runs `file` with `sets` (and the seed); returns the summary and the run directory.
+fn run(name: &str, file: &str, mut extra: Vec<String>, seed: u64) -> (RunSummary, PathBuf) {
+    extra.push(format!("run.seed={seed}"));
+    let out = dir(name);
+    let summary = engine::run(&load(file, &extra), &out).unwrap();
+    (summary, out)
+}
+
+/// `ncs sim --baseline`'s network: a direct link, 230 µs each way.
+fn direct_link() -> Vec<String> {
+    let mut s = Vec::new();
+    for d in ["uplink", "downlink"] {
+        s.push(format!("network.{d}.juggle=0"));
+        s.push(format!("network.{d}.profile={{}}"));
+        s.push(format!("network.{d}.profile.delay={{base=\"230us\"}}"));
+    }
+    s
+}
+
+fn juggle(j: u32) -> Vec<String> {
+    vec![
+        format!("network.uplink.juggle={j}"),
+        format!("network.downlink.juggle={j}"),
+    ]
+}
+
+fn column(dir: &Path, file: &str, name: &str) -> Vec<String> {
+    let text = std::fs::read_to_string(dir.join(file)).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let i = header.iter().position(|h| *h == name).unwrap();
+    lines
+        .map(|l| l.split(',').nth(i).unwrap_or("").to_owned())
+        .collect()
+}
+
+#[test]
+fn at8_sensor_packets_keep_their_size_and_plans_grow_16_bytes_per_step() {
+    // thesis: S->C packets of fixed size; C->A packets of 46 B + 16 B per extra step, the
+    // steps following the measured tau_ca (n = Hu + 1). Our envelope differs (a sequence
+    // number, a run id, varint step indices), so the base sizes differ; the per-step cost is
+    // the thesis's: two f64 inputs.
+    let (_, out) = run("at8", "thesis-fig3-3.toml", sets(&["run.duration=8s"]), 21);
+    let kinds = column(&out, "network-trace.csv", "kind");
+    let lens: Vec<usize> = column(&out, "network-trace.csv", "len")
+        .iter()
+        .map(|l| l.parse().unwrap())
+        .collect();
+    let sample_lens: Vec<usize> = kinds
+        .iter()
+        .zip(&lens)
+        .filter(|(k, _)| *k == "sensor-sample")
+        .map(|(_, l)| *l)
+        .collect();
+    let (lo, hi) = (
+        *sample_lens.iter().min().unwrap(),
+        *sample_lens.iter().max().unwrap(),
+    );
+    // One byte of varint growth once k passes 127.
+    assert!(hi - lo <= 1, "sensor packets of {lo} to {hi} bytes");
+    let plan_lens: Vec<usize> = kinds
+        .iter()
+        .zip(&lens)
+        .filter(|(k, _)| *k == "control-sequence")
+        .map(|(_, l)| *l)
+        .collect();
+    let steps: Vec<usize> = column(&out, "controller-trace.csv", "plan_steps")
+        .iter()
+        .map(|s| s.parse().unwrap())
+        .collect();
+    let hu: Vec<usize> = column(&out, "controller-trace.csv", "hu")
+        .iter()
+        .map(|s| s.parse().unwrap())
+        .collect();
+    // Every tick sent its plan, in order (the downlink's ids are the send order).
+    assert_eq!(plan_lens.len(), steps.len());
+    let mut base: BTreeMap<usize, usize> = BTreeMap::new();
+    for ((len, n), hu) in plan_lens.iter().zip(&steps).zip(&hu) {
+        assert_eq!(*n, hu + 1, "n = Hu + 1");
+        *base.entry(len - 16 * n).or_default() += 1;
+    }
+    let bases: Vec<usize> = base.keys().copied().collect();
+    assert!(
+        bases.len() <= 2 && bases.last().unwrap() - bases[0] <= 1,
+        "size - 16 n: {base:?}"
+    );
+    // The horizon followed the delay: several plan lengths were sent.
+    let distinct: std::collections::BTreeSet<usize> = steps.iter().copied().collect();
+    assert!(distinct.len() >= 3, "{distinct:?}");
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+#[test]
+fn at7_every_underrun_is_counted_and_older_plans_never_overwrite_newer() {
+    // J = 15 and 12.5 % loss each way, reordering included.
+    let (summary, out) = run(
+        "at7",
+        "thesis-at7-mixed.toml",
+        sets(&["run.duration=8s"]),
+        22,
+    );
+    let sources = column(&out, "actuator-trace.csv", "source");
+    let holds = sources.iter().filter(|s| *s == "hold").count() as u64;
+    assert_eq!(summary.actuator_underruns, holds);
+    assert!(summary.uplink.reordered > 0 && summary.uplink.lost > 0);
+    let stats: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("actuator-stats.json")).unwrap())
+            .unwrap();
+    let slots = &stats["core"]["slots"];
+    // Older plans arrived after newer ones and were refused slot by slot; none conflicted.
+    assert!(slots["kept-newer"].as_u64().unwrap() > 0, "{slots}");
+    assert_eq!(slots["conflicting"].as_u64(), Some(0));
+    // The slot applied at each tick comes from a plan at least as new as the one before,
+    // unless the newest plan did not reach that far.
+    let computed: Vec<Option<u64>> = column(&out, "actuator-trace.csv", "plan_computed_at")
+        .iter()
+        .map(|s| s.parse().ok())
+        .collect();
+    let mut newest = 0;
+    let mut backwards = 0;
+    for c in computed.iter().flatten() {
+        if *c < newest {
+            backwards += 1;
+        }
+        newest = newest.max(*c);
+    }
+    assert!(
+        backwards * 20 < computed.len(),
+        "{backwards} of {}",
+        computed.len()
+    );
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+/// IAE of the X axis.
+fn iae_x(s: &RunSummary) -> f64 {
+    s.tracking[0].iae
+}
+
+#[test]
+fn at2a_gpc_ncs_tracks_within_twice_the_local_loop_up_to_a_30_ms_round_trip() {
+    // AT-2a: nIAE <= 2 for a mean round trip up to about 35 ms. Reduced: J = 0, 2 and 10
+    // (measured round trips of about 8, 14 and 29 ms), one seed. Not J = 5: its delays
+    // straddle the 10 ms tick (docs/reproduction.md).
+    let seed = 22;
+    let (base, b) = run("at2-base", "thesis-fig3-3.toml", direct_link(), seed);
+    for j in [0, 2, 10] {
+        let (s, out) = run(&format!("at2-j{j}"), "thesis-fig3-3.toml", juggle(j), seed);
+        let niae = iae_x(&s) / iae_x(&base);
+        assert!(niae <= 2.0, "J = {j}: nIAE {niae}");
+        assert!(s.tracking[0].max_abs < 1.6, "J = {j}: {:?}", s.tracking[0]);
+        assert_eq!(s.stroke_limit_faults, 0, "J = {j}");
+        std::fs::remove_dir_all(&out).unwrap();
+    }
+    std::fs::remove_dir_all(&b).unwrap();
+}
+
+#[test]
+fn at4_loss_of_12_5_percent_at_least_doubles_the_error() {
+    // AT-4's one criterion that holds here: nIAE(12.5 %) >= 2 nIAE(0). (The others do not:
+    // uplink loss hurts far more than in the thesis; see docs/reproduction.md.)
+    let seed = 21;
+    let loss = |p: &str| {
+        sets(&[
+            &format!("network.uplink.profile.loss.probability={p}"),
+            &format!("network.downlink.profile.loss.probability={p}"),
+        ])
+    };
+    let (none, a) = run("at4-0", "thesis-fig3-8.toml", loss("0%"), seed);
+    let (heavy, b) = run("at4-12", "thesis-fig3-8.toml", loss("12.5%"), seed);
+    assert!(
+        iae_x(&heavy) >= 2.0 * iae_x(&none),
+        "{} vs {}",
+        iae_x(&heavy),
+        iae_x(&none)
+    );
+    assert!(heavy.uplink.loss_fraction > 0.1 && heavy.downlink.loss_fraction > 0.1);
+    std::fs::remove_dir_all(&a).unwrap();
+    std::fs::remove_dir_all(&b).unwrap();
+}
+
+#[test]
+fn at5_on_a_fast_network_a_higher_weight_tracks_better() {
+    // AT-5's first half: at J = 0, nIAE falls as Q rises (0.05, 0.1, 0.25).
+    let seed = 22;
+    let mut iae = Vec::new();
+    for q in ["0.05", "0.1", "0.25"] {
+        let mut s = juggle(0);
+        s.push(format!("controller.gpc.gpc.q=[{q}]"));
+        let (summary, out) = run(&format!("at5-q{q}"), "thesis-fig3-9.toml", s, seed);
+        iae.push(iae_x(&summary));
+        std::fs::remove_dir_all(&out).unwrap();
+    }
+    assert!(iae[0] > iae[1] && iae[1] > iae[2], "{iae:?}");
+}
+
+#[test]
+fn at6_error_grows_with_delay_and_with_speed() {
+    // AT-6 reduced: 20 mm moves in 6 s and 2 s (6.25 and 18.75 mm/s) over the direct link
+    // and with J = 1 and 4 (mean round trips of about 1, 12 and 16 ms): at each speed the raw
+    // IAE grows with the delay, and at each delay with the speed.
+    let seed = 22;
+    let mut iae: BTreeMap<(u32, usize), f64> = BTreeMap::new();
+    for t in [6u32, 2] {
+        let reference = format!(
+            "controller.reference={{kind=\"alternating\", amplitude=10.0, first=50, duration={}, dwell=100, moves=2}}",
+            t * 100
+        );
+        for (d, network) in [direct_link(), juggle(1), juggle(4)]
+            .into_iter()
+            .enumerate()
+        {
+            let mut s = network;
+            s.push(reference.clone());
+            let (summary, out) = run(&format!("at6-t{t}-d{d}"), "thesis-fig3-3.toml", s, seed);
+            iae.insert((t, d), iae_x(&summary));
+            std::fs::remove_dir_all(&out).unwrap();
+        }
+    }
+    for t in [6, 2] {
+        assert!(
+            iae[&(t, 0)] < iae[&(t, 1)] && iae[&(t, 1)] < iae[&(t, 2)],
+            "T = {t}: {iae:?}"
+        );
+    }
+    for d in 0..3 {
+        assert!(iae[&(2, d)] > iae[&(6, d)], "delay {d}: {iae:?}");
+    }
+}
