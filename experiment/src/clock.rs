@@ -48,9 +48,18 @@ pub struct ClockSection {
     /// Request/reply exchanges per estimate (thesis: 100).
     #[serde(default = "default_samples")]
     pub samples: u32,
-    /// Spacing of the exchanges.
+    /// Mean spacing of the exchanges (with `requests-per-slot = 2`, a pair every two
+    /// intervals).
     #[serde(default = "default_interval", with = "units::duration")]
     pub interval: TimeDelta,
+    /// Requests sent back to back per slot: 2 (default) removes the cold-send-path asymmetry
+    /// measured on this kind of VM (see `docs/clocksync.md`); 1 is the thesis's schedule.
+    #[serde(default = "default_requests_per_slot")]
+    pub requests_per_slot: u32,
+    /// How offset and rate are computed: `least-squares` (the thesis's line fit, gated and
+    /// cleaned) or `minimum-delay` (per-direction lower envelopes).
+    #[serde(default)]
+    pub method: clocksync::estimator::Method,
     /// A request whose reply has not arrived within this time is dropped from the set.
     #[serde(default = "default_reply_timeout", with = "units::duration")]
     pub reply_timeout: TimeDelta,
@@ -83,6 +92,9 @@ fn default_samples() -> u32 {
 fn default_interval() -> TimeDelta {
     TimeDelta::from_millis(10)
 }
+fn default_requests_per_slot() -> u32 {
+    2
+}
 fn default_reply_timeout() -> TimeDelta {
     TimeDelta::from_millis(100)
 }
@@ -108,6 +120,8 @@ impl Default for ClockSection {
             reference: default_reference(),
             samples: default_samples(),
             interval: default_interval(),
+            requests_per_slot: default_requests_per_slot(),
+            method: clocksync::estimator::Method::default(),
             reply_timeout: default_reply_timeout(),
             resync: default_resync(),
             resync_every: default_resync_every(),
@@ -133,6 +147,13 @@ impl ClockSection {
                 "clock.interval",
                 "at least 100us between exchanges",
                 units::format_duration(self.interval),
+            ));
+        }
+        if !(1..=8).contains(&self.requests_per_slot) {
+            problems.push(Problem::new(
+                "clock.requests-per-slot",
+                "from 1 to 8 requests per slot",
+                self.requests_per_slot,
             ));
         }
         if self.reply_timeout.as_nanos() <= 0 {
