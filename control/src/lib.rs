@@ -46,6 +46,7 @@ pub mod gpc_local;
 pub mod gpc_ncs;
 pub mod horizon;
 mod linalg;
+pub mod mpc;
 pub mod pid;
 pub mod plan;
 pub mod reference;

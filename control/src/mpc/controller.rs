@@ -1,0 +1,737 @@
+//! The `mpc` controller core (thesis Ch. 4): at each tick the extended observer fills the
+//! state up to `k`, the condensed QP is solved from a warm start (the previous plan shifted to
+//! `k`), and the *whole* plan `u(k … k+H−1)` is returned for the actuator to buffer; the
+//! actuator applies element `k − k_c` of the newest plan it holds (reference §3.6).
+//!
+//! Drive it like [`crate::gpc_ncs::GpcNcs`]:
+//!
+//! ```
+//! use ncs_control::mpc::{Mpc, MpcConfig};
+//! let mut ctrl = Mpc::new(&MpcConfig::default(), 10_000_000).unwrap();
+//! // State packet for sample 0 in physical units (mm, mm/s, psi, psi): a 5 mm offset.
+//! ctrl.on_sensor(0, &[5.0, 0.0, 0.0, 0.0]).unwrap();
+//! let plan = ctrl.tick(0).unwrap();
+//! assert_eq!((plan.first_step, plan.steps(), plan.m), (0, 15, 1)); // u(0) … u(14), in mA
+//! // Later: ctrl.on_actuator_report(step, &applied_ma, Some(tau_ca_ns)) for each report.
+//! ```
+//!
+//! Per tick: the newest measured state `k_n ≤ k` gives `τ_sc = k − k_n`; the observer
+//! propagates it to `k` with the input history (actuator reports, else the element of the
+//! remembered plans the actuator is expected to apply under the latest `τ_ca`); the QP is
+//! solved within the iteration cap and the caller's deadline; a finite plan is always
+//! returned, or `None` with a counter. A plan cut short by the budget is feasible (the
+//! active-set iterates are) but suboptimal, and counted.
+
+use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
+
+use super::condensed::{CondensedMpc, DesignError, MpcDesign, StateBound};
+use super::model::{
+    ModelError, StateSpace, THESIS_X_AXIS_A, THESIS_X_AXIS_B, THESIS_X_AXIS_INPUT_SCALE,
+    THESIS_X_AXIS_STATE_SCALE, discrete_lyapunov,
+};
+use super::observer::StateObserver;
+use super::qp::{DenseQp, QpError, QpSettings, QpStatus};
+use crate::gpc_ncs::{InputHistoryMode, SampleError};
+use crate::horizon::delay_steps;
+use crate::plan::{Plan, PlanStore};
+use crate::ring::{IndexedRing, SlotState};
+
+/// The prediction model: `A` (n×n) and `B` (n×m), row-major, normalised units.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct StateSpaceConfig {
+    /// `A`, one list per row.
+    #[serde(default = "default_a")]
+    pub a: Vec<Vec<f64>>,
+    /// `B`, one list per row.
+    #[serde(default = "default_b")]
+    pub b: Vec<Vec<f64>>,
+}
+
+fn default_a() -> Vec<Vec<f64>> {
+    THESIS_X_AXIS_A.iter().map(|r| r.to_vec()).collect()
+}
+fn default_b() -> Vec<Vec<f64>> {
+    THESIS_X_AXIS_B.iter().map(|v| vec![*v]).collect()
+}
+
+impl Default for StateSpaceConfig {
+    fn default() -> Self {
+        Self {
+            a: default_a(),
+            b: default_b(),
+        }
+    }
+}
+
+/// A soft state bound in normalised units.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct StateBoundConfig {
+    /// State index (0-based; 1 is the velocity of the thesis model).
+    pub state: usize,
+    /// Lower bound.
+    pub min: f64,
+    /// Upper bound.
+    pub max: f64,
+}
+
+/// The `mpc` controller settings (the experiment file's `[controller]` for `strategy = "mpc"`).
+/// Weights, bounds and states are in the model's normalised units; `scaling` converts the
+/// sensor packets and the plan.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct MpcConfig {
+    /// Prediction model (default: the thesis's X axis, reference §2.5).
+    #[serde(default)]
+    pub model: StateSpaceConfig,
+    /// Horizon `H` = plan length (thesis §4.6: 15).
+    #[serde(default = "default_horizon")]
+    pub horizon: usize,
+    /// Diagonal of `Q` (one per state, or one for all).
+    #[serde(default = "default_q")]
+    pub q: Vec<f64>,
+    /// Diagonal of `R` (one per input, or one for all).
+    #[serde(default = "default_r")]
+    pub r: Vec<f64>,
+    /// `P0 = c·U∞` with `U∞ = Q + AᵀU∞A` (thesis §4.6: 0.5).
+    #[serde(default = "default_terminal_fraction")]
+    pub terminal_fraction: f64,
+    /// Input lower bound (per input or one for all).
+    #[serde(default = "default_u_min")]
+    pub u_min: Vec<f64>,
+    /// Input upper bound.
+    #[serde(default = "default_u_max")]
+    pub u_max: Vec<f64>,
+    /// Optional rate bound `|u(k+i) − u(k+i−1)|`.
+    #[serde(default)]
+    pub du_max: Option<Vec<f64>>,
+    /// Soft state bounds (default: the thesis's `|ẏ| ≤ 0.1`).
+    #[serde(default = "default_state_bounds")]
+    pub state_bounds: Vec<StateBoundConfig>,
+    /// Exact-penalty weight on each slack (must exceed the hard problem's multipliers).
+    #[serde(default = "default_slack_penalty")]
+    pub slack_penalty: f64,
+    /// Quadratic slack weight.
+    #[serde(default = "default_slack_quadratic")]
+    pub slack_quadratic: f64,
+    /// QP iteration cap per tick (the time budget is the caller's deadline callback).
+    #[serde(default = "default_max_iterations")]
+    pub max_iterations: usize,
+    /// Observer innovation gain `g` (`L′ = g·I`).
+    #[serde(default)]
+    pub innovation_gain: f64,
+    /// Most samples the observer may bridge before the tick fails.
+    #[serde(default = "default_tau_max")]
+    pub tau_max: usize,
+    /// Which inputs the observer's history holds.
+    #[serde(default)]
+    pub input_history: InputHistoryMode,
+    /// Physical units per normalised state (mm, mm/s, psi, psi).
+    #[serde(default = "default_state_scale")]
+    pub state_scale: Vec<f64>,
+    /// Physical units per normalised input (mA).
+    #[serde(default = "default_input_scale")]
+    pub input_scale: Vec<f64>,
+}
+
+fn default_horizon() -> usize {
+    15
+}
+fn default_q() -> Vec<f64> {
+    vec![1.0, 10.0, 0.001, 0.001]
+}
+fn default_r() -> Vec<f64> {
+    vec![100.0]
+}
+fn default_terminal_fraction() -> f64 {
+    0.5
+}
+fn default_u_min() -> Vec<f64> {
+    vec![-0.2]
+}
+fn default_u_max() -> Vec<f64> {
+    vec![0.2]
+}
+fn default_state_bounds() -> Vec<StateBoundConfig> {
+    vec![StateBoundConfig {
+        state: 1,
+        min: -0.1,
+        max: 0.1,
+    }]
+}
+fn default_slack_penalty() -> f64 {
+    1e5
+}
+fn default_slack_quadratic() -> f64 {
+    10.0
+}
+fn default_max_iterations() -> usize {
+    200
+}
+fn default_tau_max() -> usize {
+    20
+}
+fn default_state_scale() -> Vec<f64> {
+    THESIS_X_AXIS_STATE_SCALE.to_vec()
+}
+fn default_input_scale() -> Vec<f64> {
+    vec![THESIS_X_AXIS_INPUT_SCALE]
+}
+
+impl Default for MpcConfig {
+    fn default() -> Self {
+        Self {
+            model: StateSpaceConfig::default(),
+            horizon: default_horizon(),
+            q: default_q(),
+            r: default_r(),
+            terminal_fraction: default_terminal_fraction(),
+            u_min: default_u_min(),
+            u_max: default_u_max(),
+            du_max: None,
+            state_bounds: default_state_bounds(),
+            slack_penalty: default_slack_penalty(),
+            slack_quadratic: default_slack_quadratic(),
+            max_iterations: default_max_iterations(),
+            innovation_gain: 0.0,
+            tau_max: default_tau_max(),
+            input_history: InputHistoryMode::default(),
+            state_scale: default_state_scale(),
+            input_scale: default_input_scale(),
+        }
+    }
+}
+
+/// Why an `mpc` configuration is unusable.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum MpcConfigError {
+    /// The model (or `U∞`).
+    #[error("model: {0}")]
+    Model(#[from] ModelError),
+    /// The QP design.
+    #[error("design: {0}")]
+    Design(#[from] DesignError),
+    /// The QP solver.
+    #[error("qp: {0}")]
+    Qp(#[from] QpError),
+    /// A per-channel list has the wrong length.
+    #[error("{name} has {got} values; give 1 or {want}")]
+    Channels {
+        /// Which setting.
+        name: &'static str,
+        /// Values given.
+        got: usize,
+        /// Channels.
+        want: usize,
+    },
+    /// A value is out of range.
+    #[error("{0}")]
+    Range(&'static str),
+}
+
+fn per_channel(values: &[f64], n: usize, name: &'static str) -> Result<Vec<f64>, MpcConfigError> {
+    match values.len() {
+        1 => Ok(vec![values[0]; n]),
+        l if l == n => Ok(values.to_vec()),
+        got => Err(MpcConfigError::Channels { name, got, want: n }),
+    }
+}
+
+impl MpcConfig {
+    /// The model and QP design this configuration describes (`P0 = c·U∞` solved here).
+    pub fn design(&self) -> Result<(StateSpace, MpcDesign), MpcConfigError> {
+        let model = StateSpace::from_rows(&self.model.a, &self.model.b)?;
+        let (n, m) = (model.states(), model.inputs());
+        let q = per_channel(&self.q, n, "q")?;
+        let r = per_channel(&self.r, m, "r")?;
+        if q.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+            return Err(MpcConfigError::Range("q must be positive (Q ≻ 0)"));
+        }
+        if r.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+            return Err(MpcConfigError::Range("r must be positive (R ≻ 0)"));
+        }
+        if !(self.terminal_fraction.is_finite() && self.terminal_fraction >= 0.0) {
+            return Err(MpcConfigError::Range("terminal-fraction must be >= 0"));
+        }
+        let q = DMatrix::from_diagonal(&DVector::from_vec(q));
+        let p0 = discrete_lyapunov(model.a(), &q)? * self.terminal_fraction;
+        let design = MpcDesign {
+            horizon: self.horizon,
+            r: DMatrix::from_diagonal(&DVector::from_vec(r)),
+            q,
+            p0,
+            u_min: per_channel(&self.u_min, m, "u-min")?,
+            u_max: per_channel(&self.u_max, m, "u-max")?,
+            du_max: self
+                .du_max
+                .as_ref()
+                .map(|d| per_channel(d, m, "du-max"))
+                .transpose()?,
+            state_bounds: self
+                .state_bounds
+                .iter()
+                .map(|b| StateBound {
+                    state: b.state,
+                    min: b.min,
+                    max: b.max,
+                })
+                .collect(),
+            slack_linear: self.slack_penalty,
+            slack_quadratic: self.slack_quadratic,
+        };
+        Ok((model, design))
+    }
+}
+
+/// Event counters (a serde snapshot for the node's observer and trace).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct MpcCounters {
+    /// Ticks run.
+    pub ticks: u64,
+    /// Plans produced.
+    pub plans: u64,
+    /// Ticks refused because `k` did not increase.
+    pub non_monotonic_ticks: u64,
+    /// Ticks with no usable state (none yet, or older than `tau-max`; nothing sent).
+    pub sensor_link_failed: u64,
+    /// Ticks where the QP failed or produced non-finite values (nothing sent).
+    pub solver_failed: u64,
+    /// Plans sent after the budget (iteration cap or deadline) stopped the QP: feasible,
+    /// suboptimal.
+    pub budget_exhausted: u64,
+    /// Plans whose soft state bounds needed a slack (the hard problem was infeasible).
+    pub soft_constraint_active: u64,
+    /// QP iterations summed over all ticks.
+    pub qp_iterations: u64,
+    /// Sensor samples accepted.
+    pub samples: u64,
+    /// Sensor samples dropped (any cause).
+    pub samples_dropped: u64,
+    /// Actuator reports accepted.
+    pub reports: u64,
+    /// Actuator reports dropped.
+    pub reports_dropped: u64,
+}
+
+/// What the last tick decided, for the trace.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct MpcTickInfo {
+    /// The tick.
+    pub k: i64,
+    /// Newest measured sample.
+    pub k_new: i64,
+    /// `τ_sc` in steps.
+    pub tau_sc_steps: usize,
+    /// Latest `⌈τ_ca/h⌉` (the expected-input lookup uses it).
+    pub tau_ca_steps: usize,
+    /// QP iterations.
+    pub qp_iterations: usize,
+    /// Whether the QP reached optimality.
+    pub optimal: bool,
+    /// Largest slack (0 when the state bounds held).
+    pub max_slack: f64,
+    /// QP objective (cost minus the state-only constant).
+    pub objective: f64,
+}
+
+/// The `mpc` controller core.
+#[derive(Debug)]
+pub struct Mpc {
+    n: usize,
+    m: usize,
+    period_ns: i64,
+    mode: InputHistoryMode,
+    model: StateSpace,
+    problem: CondensedMpc,
+    qp: DenseQp,
+    settings: QpSettings,
+    observer: StateObserver,
+    x: IndexedRing,
+    u: IndexedRing,
+    plans: PlanStore,
+    state_scale: Vec<f64>,
+    in_scale: Vec<f64>,
+    newest_measured: i64,
+    newest_report: i64,
+    tau_ca_ns: i64,
+    last_tick: Option<i64>,
+    last_plan_at: Option<i64>,
+    x_hat: Vec<f64>,
+    f: Vec<f64>,
+    w: Vec<f64>,
+    z: Vec<f64>,
+    guess: Vec<f64>,
+    plan_buf: Vec<f64>,
+    out_buf: Vec<f64>,
+    scratch_n: Vec<f64>,
+    scratch_m: Vec<f64>,
+    info: MpcTickInfo,
+    counters: MpcCounters,
+}
+
+impl Mpc {
+    /// A controller from its configuration and the sampling period `h` in nanoseconds.
+    pub fn new(config: &MpcConfig, period_ns: i64) -> Result<Self, MpcConfigError> {
+        let (model, design) = config.design()?;
+        Self::with_design(config, model, &design, period_ns)
+    }
+
+    /// As [`Mpc::new`] with the model and design given directly (the configuration's model,
+    /// weights and bounds are ignored; its observer, history, budget and scaling are used).
+    pub fn with_design(
+        config: &MpcConfig,
+        model: StateSpace,
+        design: &MpcDesign,
+        period_ns: i64,
+    ) -> Result<Self, MpcConfigError> {
+        if period_ns <= 0 {
+            return Err(MpcConfigError::Range("period must be positive"));
+        }
+        if config.max_iterations == 0 {
+            return Err(MpcConfigError::Range("max-iterations must be at least 1"));
+        }
+        if !config.innovation_gain.is_finite() {
+            return Err(MpcConfigError::Range("innovation-gain must be finite"));
+        }
+        let (n, m) = (model.states(), model.inputs());
+        let state_scale = per_channel(&config.state_scale, n, "state-scale")?;
+        let in_scale = per_channel(&config.input_scale, m, "input-scale")?;
+        if state_scale
+            .iter()
+            .chain(&in_scale)
+            .any(|v| !(v.is_finite() && *v != 0.0))
+        {
+            return Err(MpcConfigError::Range(
+                "scaling factors must be finite and non-zero",
+            ));
+        }
+        let problem = CondensedMpc::new(&model, design)?;
+        let qp = DenseQp::new(problem.hessian(), problem.constraint_matrix())?;
+        let h = problem.horizon();
+        let history = 2 * (config.tau_max + h + 8);
+        let (nz, rows, nu) = (
+            problem.variables(),
+            problem.constraints(),
+            problem.plan_len(),
+        );
+        Ok(Self {
+            n,
+            m,
+            period_ns,
+            mode: config.input_history,
+            observer: StateObserver::new(n, config.innovation_gain, config.tau_max, history),
+            x: IndexedRing::new(n, history),
+            u: IndexedRing::new(m, history),
+            plans: PlanStore::new(m, h, 2 * (h + 2) + 4),
+            settings: QpSettings {
+                max_iterations: config.max_iterations,
+                ..QpSettings::default()
+            },
+            model,
+            problem,
+            qp,
+            state_scale,
+            in_scale,
+            newest_measured: -1,
+            newest_report: -1,
+            tau_ca_ns: 0,
+            last_tick: None,
+            last_plan_at: None,
+            x_hat: vec![0.0; n],
+            f: vec![0.0; nz],
+            w: vec![0.0; rows],
+            z: vec![0.0; nz],
+            guess: vec![0.0; nu],
+            plan_buf: vec![0.0; nu],
+            out_buf: vec![0.0; nu],
+            scratch_n: vec![0.0; n],
+            scratch_m: vec![0.0; m],
+            info: MpcTickInfo::default(),
+            counters: MpcCounters::default(),
+        })
+    }
+
+    /// States `n`.
+    pub fn states(&self) -> usize {
+        self.n
+    }
+    /// Inputs `m`.
+    pub fn inputs(&self) -> usize {
+        self.m
+    }
+    /// Horizon `H`.
+    pub fn horizon(&self) -> usize {
+        self.problem.horizon()
+    }
+    /// Event counters.
+    pub fn counters(&self) -> MpcCounters {
+        self.counters
+    }
+    /// What the last tick decided.
+    pub fn last_tick_info(&self) -> MpcTickInfo {
+        self.info
+    }
+    /// The condensed QP (for analysis and benchmarks).
+    pub fn problem(&self) -> &CondensedMpc {
+        &self.problem
+    }
+    /// The state estimate `x̂(k)` of the last tick in physical units.
+    pub fn state_estimate(&self, out: &mut [f64]) {
+        for i in 0..self.n {
+            out[i] = self.x_hat[i] * self.state_scale[i];
+        }
+    }
+
+    fn check_index(&self, index: u64) -> Result<i64, SampleError> {
+        let k = i64::try_from(index).map_err(|_| SampleError::Future(index))?;
+        if self.last_tick.is_some_and(|last| k > last + 1) {
+            return Err(SampleError::Future(index));
+        }
+        let reach = self.last_tick.unwrap_or(-1).max(self.newest_measured);
+        if k + (self.x.capacity().min(self.u.capacity()) as i64) <= reach {
+            return Err(SampleError::Stale(index));
+        }
+        Ok(k)
+    }
+
+    /// A state packet `x(k_sample)` in physical units (all states sensed). It replaces any
+    /// estimate of that index.
+    pub fn on_sensor(&mut self, k_sample: u64, state: &[f64]) -> Result<(), SampleError> {
+        let result = self.accept_sensor(k_sample, state);
+        match result {
+            Ok(()) => self.counters.samples += 1,
+            Err(_) => self.counters.samples_dropped += 1,
+        }
+        result
+    }
+
+    fn accept_sensor(&mut self, k_sample: u64, state: &[f64]) -> Result<(), SampleError> {
+        if state.len() != self.n {
+            return Err(SampleError::Width {
+                got: state.len(),
+                want: self.n,
+            });
+        }
+        if state.iter().any(|v| !v.is_finite()) {
+            return Err(SampleError::NonFinite);
+        }
+        let k = self.check_index(k_sample)?;
+        if self.x.state(k) == SlotState::Measured {
+            return Err(SampleError::Duplicate(k_sample));
+        }
+        for i in 0..self.n {
+            self.scratch_n[i] = state[i] / self.state_scale[i];
+        }
+        self.x.set(k, &self.scratch_n, SlotState::Measured);
+        self.newest_measured = self.newest_measured.max(k);
+        Ok(())
+    }
+
+    /// The actuator's report: at `step` it applied `applied` (physical units), and the newest
+    /// plan it had received took `tau_ca_ns` to arrive (None before any plan arrived).
+    pub fn on_actuator_report(
+        &mut self,
+        step: u64,
+        applied: &[f64],
+        tau_ca_ns: Option<i64>,
+    ) -> Result<(), SampleError> {
+        let result = self.accept_report(step, applied, tau_ca_ns);
+        match result {
+            Ok(()) => self.counters.reports += 1,
+            Err(_) => self.counters.reports_dropped += 1,
+        }
+        result
+    }
+
+    fn accept_report(
+        &mut self,
+        step: u64,
+        applied: &[f64],
+        tau_ca_ns: Option<i64>,
+    ) -> Result<(), SampleError> {
+        if applied.len() != self.m {
+            return Err(SampleError::Width {
+                got: applied.len(),
+                want: self.m,
+            });
+        }
+        if applied.iter().any(|v| !v.is_finite()) {
+            return Err(SampleError::NonFinite);
+        }
+        let s = self.check_index(step)?;
+        if self.u.state(s) == SlotState::Measured {
+            return Err(SampleError::Duplicate(step));
+        }
+        if s > self.newest_report {
+            self.newest_report = s;
+            if let Some(tau) = tau_ca_ns {
+                self.tau_ca_ns = tau.max(0);
+            }
+        }
+        if self.mode == InputHistoryMode::Reported {
+            for i in 0..self.m {
+                self.scratch_m[i] = applied[i] / self.in_scale[i];
+            }
+            self.u.set(s, &self.scratch_m, SlotState::Measured);
+        }
+        Ok(())
+    }
+
+    /// Sets `u(t)` to the expected applied input unless a report already filled it.
+    fn set_expected_input(&mut self, t: i64) {
+        if self.u.state(t) == SlotState::Measured {
+            return;
+        }
+        let delay = delay_steps(self.tau_ca_ns, self.period_ns);
+        match self.plans.expected(t, delay) {
+            Some(v) => self.scratch_m.copy_from_slice(v),
+            // Before any plan can have arrived the actuator applies its fallback: zero.
+            None => self.scratch_m.fill(0.0),
+        }
+        self.u.set(t, &self.scratch_m, SlotState::Estimated);
+    }
+
+    fn newest_measured_upto(&self, k: i64) -> i64 {
+        if self.newest_measured <= k {
+            return self.newest_measured;
+        }
+        ((k - self.x.capacity() as i64).max(0)..=k)
+            .rev()
+            .find(|&t| self.x.state(t) == SlotState::Measured)
+            .unwrap_or(-1)
+    }
+
+    /// Runs the controller at tick `k` with only the iteration cap as budget.
+    pub fn tick(&mut self, k: u64) -> Option<Plan<'_>> {
+        self.tick_with_deadline(k, || false)
+    }
+
+    /// Runs the controller at tick `k` and returns the plan `u(k … k+H−1)` in physical units,
+    /// or `None` (counted) when no safe plan exists. `deadline` is polled once per QP
+    /// iteration; when it returns `true` the best feasible plan so far is returned.
+    pub fn tick_with_deadline(
+        &mut self,
+        k: u64,
+        deadline: impl FnMut() -> bool,
+    ) -> Option<Plan<'_>> {
+        let Ok(k_i) = i64::try_from(k) else {
+            self.counters.non_monotonic_ticks += 1;
+            return None;
+        };
+        if self.last_tick.is_some_and(|last| k_i <= last) {
+            self.counters.non_monotonic_ticks += 1;
+            return None;
+        }
+        self.counters.ticks += 1;
+        if let Some(last) = self.last_tick {
+            let from = (last + 1).max(k_i - self.u.capacity() as i64 + 1);
+            for t in from..k_i {
+                self.set_expected_input(t);
+            }
+        }
+        self.last_tick = Some(k_i);
+        if !self.plan(k_i, deadline) {
+            self.set_expected_input(k_i);
+            return None;
+        }
+        Some(Plan {
+            computed_at: k,
+            first_step: k,
+            m: self.m,
+            inputs: &self.out_buf,
+        })
+    }
+
+    fn plan(&mut self, k: i64, deadline: impl FnMut() -> bool) -> bool {
+        let (m, nu) = (self.m, self.problem.plan_len());
+        let k_new = self.newest_measured_upto(k);
+        let tau_sc =
+            match self
+                .observer
+                .estimate(&self.model, &self.x, &self.u, k_new, k, &mut self.x_hat)
+            {
+                Ok(tau) => tau,
+                Err(_) => {
+                    self.counters.sensor_link_failed += 1;
+                    return false;
+                }
+            };
+        // Warm start: the previous plan shifted to k, its last input held.
+        match self.last_plan_at {
+            Some(prev) => {
+                let shift = usize::try_from(k - prev).unwrap_or(usize::MAX);
+                let steps = nu / m;
+                for i in 0..steps {
+                    let src = (i.saturating_add(shift)).min(steps - 1);
+                    for j in 0..m {
+                        self.guess[i * m + j] = self.plan_buf[src * m + j];
+                    }
+                }
+            }
+            None => self.guess.fill(0.0),
+        }
+        let u_prev = self.u.get(k - 1);
+        self.problem
+            .fill(&self.x_hat, u_prev, &mut self.f, &mut self.w);
+        self.problem
+            .feasible_start(&self.guess, &self.x_hat, u_prev, &mut self.z);
+        let outcome = self
+            .qp
+            .solve(&self.f, &self.w, &mut self.z, &self.settings, deadline);
+        let outcome = match outcome {
+            Ok(o) => o,
+            Err(_) => {
+                self.counters.solver_failed += 1;
+                return false;
+            }
+        };
+        self.counters.qp_iterations += outcome.iterations as u64;
+        let plan = &self.z[..nu];
+        if plan.iter().any(|v| !v.is_finite()) {
+            self.counters.solver_failed += 1;
+            return false;
+        }
+        if outcome.status == QpStatus::BudgetExhausted {
+            self.counters.budget_exhausted += 1;
+        }
+        let max_slack = self
+            .problem
+            .slacks(&self.z)
+            .iter()
+            .fold(0.0f64, |a, s| a.max(*s));
+        if max_slack > 1e-9 {
+            self.counters.soft_constraint_active += 1;
+        }
+        self.plan_buf.copy_from_slice(plan);
+        self.last_plan_at = Some(k);
+        self.plans.insert(k, &self.plan_buf);
+        match self.mode {
+            InputHistoryMode::Computed => {
+                if self.u.state(k) != SlotState::Measured {
+                    self.u.set(k, &self.plan_buf[..m], SlotState::Estimated);
+                }
+            }
+            InputHistoryMode::Expected | InputHistoryMode::Reported => self.set_expected_input(k),
+        }
+        for (i, v) in self.plan_buf.iter().enumerate() {
+            self.out_buf[i] = v * self.in_scale[i % m];
+        }
+        self.counters.plans += 1;
+        self.info = MpcTickInfo {
+            k,
+            k_new,
+            tau_sc_steps: tau_sc,
+            tau_ca_steps: delay_steps(self.tau_ca_ns, self.period_ns),
+            qp_iterations: outcome.iterations,
+            optimal: outcome.status == QpStatus::Optimal,
+            max_slack,
+            objective: outcome.objective,
+        };
+        true
+    }
+}
