@@ -55,6 +55,10 @@ pub struct SweepArgs {
     /// Y axis of the figure: a metric (default: `niae.0` with a baseline, else `iae.0`).
     #[arg(long)]
     pub metric: Option<String>,
+    /// With `--x` a metric: the grid key that varies along each line (default: the first
+    /// grid key); the other keys make one line per setting.
+    #[arg(long, value_name = "KEY")]
+    pub along: Option<String>,
     /// Worker threads (default: the machine's cores).
     #[arg(long)]
     pub jobs: Option<usize>,
@@ -101,6 +105,9 @@ pub fn run(args: SweepArgs) -> ExitCode {
     }
     if args.metric.is_some() {
         plan.spec.plot.metric = args.metric.clone();
+    }
+    if args.along.is_some() {
+        plan.spec.plot.along = args.along.clone();
     }
     let expansion = match plan.expand() {
         Ok(e) => e,
@@ -178,10 +185,24 @@ pub fn run(args: SweepArgs) -> ExitCode {
         }
     });
     let mut code = ExitCode::SUCCESS;
-    match sweep::lines(&outcomes, &x, &metric) {
+    let outputs: Vec<(String, String)> = outcomes
+        .iter()
+        .find_map(|o| o.result.as_ref().ok())
+        .map(|s| {
+            s.tracking
+                .iter()
+                .map(|t| (t.name.clone(), t.unit.clone()))
+                .collect()
+        })
+        .unwrap_or_default();
+    match sweep::lines(&outcomes, &x, &metric, plan.spec.plot.along.as_deref()) {
         Ok(lines) if lines.iter().any(|l| !l.points.is_empty()) => {
-            let title = format!("sweep {name}");
-            match sweep::plot(&out, SWEEP_FIGURE, &title, &lines, &x, &metric) {
+            let title = format!("sweep {name}: {} runs", outcomes.len());
+            let (x_label, y_label) = (
+                sweep::axis_label(&x, &outputs),
+                sweep::axis_label(&metric, &outputs),
+            );
+            match sweep::plot(&out, SWEEP_FIGURE, &title, &lines, &x_label, &y_label) {
                 Ok(files) => println!("figure: {}", files.join(", ")),
                 Err(e) => {
                     eprintln!("ncs sweep: {e}");

@@ -221,7 +221,7 @@ fn a_sweep_runs_in_parallel_and_tabulates_exactly() {
     assert!(rows[3].ends_with("this runner refuses pid"), "{}", rows[3]);
 
     // The figure's lines: one per strategy that succeeded, seeds averaged, sorted by x.
-    let lines = sweep::lines(&outcomes, "network.downlink.juggle", "iae.0").unwrap();
+    let lines = sweep::lines(&outcomes, "network.downlink.juggle", "iae.0", None).unwrap();
     assert_eq!(lines.len(), 1);
     assert_eq!(lines[0].label, "controller.strategy=gpc-ncs");
     let xs: Vec<f64> = lines[0].points.iter().map(|p| p.0).collect();
@@ -242,7 +242,13 @@ fn a_sweep_runs_in_parallel_and_tabulates_exactly() {
             "{f}"
         );
     }
-    assert!(sweep::lines(&outcomes, "no-such-key", "iae.0").is_err());
+    assert!(sweep::lines(&outcomes, "no-such-key", "iae.0", None).is_err());
+    // With a metric on x, the first grid key moves along the line: still one line per
+    // strategy, x the measured value.
+    let by_metric = sweep::lines(&outcomes, "max-abs-error.0", "iae.0", None).unwrap();
+    assert_eq!(by_metric.len(), 1);
+    let xs: Vec<f64> = by_metric[0].points.iter().map(|p| p.0).collect();
+    assert_eq!(xs, vec![0.0, 0.5, 2.0]);
     cleanup(&dir);
 }
 

@@ -9,7 +9,7 @@ pub mod results;
 
 pub use execute::{ExecuteOptions, RunOutcome, Runner, execute};
 pub use plan::{Expansion, GridAxis, Plan, RunSpec, Seeds, SweepSpec};
-pub use results::{csv, lines, metrics, plot, write_csv};
+pub use results::{axis_label, csv, lines, metrics, plot, write_csv};
 
 /// File name of the sweep's CSV.
 pub const SWEEP_CSV: &str = "sweep.csv";

@@ -25,6 +25,8 @@
 //! [sweep.plot]
 //! x = "round-trip-ms.mean"             # a grid key or a metric (default: the first grid key)
 //! metric = "niae.0"                    # default: niae.0 with a baseline, else iae.0
+//! along = "network.uplink.juggle+network.downlink.juggle"  # x a metric: the key that moves
+//!                                      # along a line (default: the first grid key)
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -112,6 +114,9 @@ pub struct PlotSpec {
     pub x: Option<String>,
     /// Y axis: a metric name.
     pub metric: Option<String>,
+    /// The grid key that varies along each line when `x` is a metric (default: the first
+    /// grid key); the other keys make one line per setting.
+    pub along: Option<String>,
 }
 
 /// The `[sweep]` table.

@@ -154,10 +154,17 @@ pub struct SweepLine {
     pub points: Vec<(f64, f64)>,
 }
 
-/// Groups the successful runs into lines: `x` is a grid key or a metric, `metric` a metric.
-/// Runs of one grid point (its seeds) become one point: the mean of `metric`, and of `x` when
-/// `x` is a metric.
-pub fn lines(outcomes: &[RunOutcome], x: &str, metric: &str) -> Result<Vec<SweepLine>, String> {
+/// Groups the successful runs into lines: `x` is a grid key or a metric, `metric` a metric,
+/// `along` the grid key that varies along a line (the others make one line per setting). When
+/// `x` is a grid key, `along` is `x`; when `x` is a metric (the measured round trip, say),
+/// `along` is the key that drives it, by default the first grid key. Runs of one grid point
+/// (its seeds) become one point: the mean of `metric`, and of `x` when `x` is a metric.
+pub fn lines(
+    outcomes: &[RunOutcome],
+    x: &str,
+    metric: &str,
+    along: Option<&str>,
+) -> Result<Vec<SweepLine>, String> {
     // point index -> (label, xs, ys)
     let mut points: BTreeMap<usize, (String, Vec<f64>, Vec<f64>)> = BTreeMap::new();
     for o in outcomes {
@@ -178,11 +185,16 @@ pub fn lines(outcomes: &[RunOutcome], x: &str, metric: &str) -> Result<Vec<Sweep
                 .get(x)
                 .ok_or_else(|| format!("`{x}` is neither a grid key nor a metric"))?,
         };
+        let along = if o.spec.params.iter().any(|(k, _)| k == x) {
+            Some(x)
+        } else {
+            along.or_else(|| o.spec.params.first().map(|(k, _)| k.as_str()))
+        };
         let others: Vec<(String, Value)> = o
             .spec
             .params
             .iter()
-            .filter(|(k, _)| k != x)
+            .filter(|(k, _)| Some(k.as_str()) != along)
             .cloned()
             .collect();
         let label = if others.is_empty() {
@@ -214,21 +226,70 @@ pub fn lines(outcomes: &[RunOutcome], x: &str, metric: &str) -> Result<Vec<Sweep
     Ok(by_label)
 }
 
-/// The sweep figure (`{stem}.png`, `{stem}.svg` in `dir`); returns the file names.
+/// An axis label for a metric name (`niae.0` is "normalized IAE, x-position"); `outputs`
+/// names and units the outputs (from any run's summary). Grid keys are returned as they are.
+pub fn axis_label(name: &str, outputs: &[(String, String)]) -> String {
+    let (base, index) = match name.rsplit_once('.') {
+        Some((b, i)) => (b, i),
+        None => (name, ""),
+    };
+    if let Ok(i) = index.parse::<usize>() {
+        let (output, unit) = outputs
+            .get(i)
+            .cloned()
+            .unwrap_or_else(|| (format!("output {i}"), String::new()));
+        let with = |what: &str, u: String| {
+            if u.is_empty() {
+                format!("{what}, {output}")
+            } else {
+                format!("{what}, {output} ({u})")
+            }
+        };
+        return match base {
+            "iae" => with("IAE", format!("{unit}·s")),
+            "ise" => with("ISE", format!("{unit}²·s")),
+            "max-abs-error" => with("max |error|", unit),
+            "rms-error" => with("RMS error", unit),
+            "niae" => with("normalized IAE", String::new()),
+            _ => name.to_owned(),
+        };
+    }
+    let delay = |what: &str| -> String {
+        let stat = match index {
+            "mean" => "mean",
+            "p50" => "median",
+            "p99" => "99th percentile",
+            "max" => "max",
+            other => other,
+        };
+        format!("{stat} {what} (ms)")
+    };
+    match base {
+        "tau-sc-ms" => delay("τ_sc"),
+        "tau-ca-ms" => delay("τ_ca"),
+        "round-trip-ms" => delay("round trip"),
+        "loss-sc-percent" => "loss sensor → controller (%)".into(),
+        "loss-ca-percent" => "loss controller → actuator (%)".into(),
+        _ => name.to_owned(),
+    }
+}
+
+/// The sweep figure (`{stem}.png`, `{stem}.svg` in `dir`); returns the file names. `x_label`
+/// and `y_label` come from [`axis_label`].
 pub fn plot(
     dir: &Path,
     stem: &str,
     title: &str,
     lines: &[SweepLine],
-    x: &str,
-    metric: &str,
+    x_label: &str,
+    y_label: &str,
 ) -> Result<Vec<String>, ReportError> {
     let figure = Figure {
         title: title.to_owned(),
         panels: vec![Panel {
-            title: format!("{metric} against {x} (mean over seeds)"),
-            x_label: x.to_owned(),
-            y_label: metric.to_owned(),
+            title: format!("{y_label} against {x_label}, mean over seeds"),
+            x_label: x_label.to_owned(),
+            y_label: y_label.to_owned(),
             lines: lines
                 .iter()
                 .enumerate()
@@ -258,6 +319,22 @@ mod tests {
         assert_eq!(numeric(&Value::String("20ms".into())), Some(20.0));
         assert_eq!(numeric(&Value::String("7.5%".into())), Some(7.5));
         assert_eq!(numeric(&Value::String("gpc-ncs".into())), None);
+    }
+
+    #[test]
+    fn axis_labels_name_outputs_and_units() {
+        let outputs = vec![("x-position".to_owned(), "mm".to_owned())];
+        assert_eq!(axis_label("iae.0", &outputs), "IAE, x-position (mm·s)");
+        assert_eq!(axis_label("niae.0", &outputs), "normalized IAE, x-position");
+        assert_eq!(
+            axis_label("round-trip-ms.mean", &outputs),
+            "mean round trip (ms)"
+        );
+        assert_eq!(axis_label("rms-error.3", &outputs), "RMS error, output 3");
+        assert_eq!(
+            axis_label("network.downlink.juggle", &outputs),
+            "network.downlink.juggle"
+        );
     }
 
     #[test]
