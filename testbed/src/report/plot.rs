@@ -197,6 +197,30 @@ fn bounds(panel: &Panel, legend_fraction: f64) -> ((f64, f64), (f64, f64)) {
     (x, y)
 }
 
+/// Decimals for tick labels over a range of `span` (about 7 ticks): enough to tell adjacent
+/// ticks apart, no more.
+fn decimals(span: f64) -> usize {
+    if !(span.is_finite() && span > 0.0) {
+        return 1;
+    }
+    let step = span / 7.0;
+    (-step.log10().floor()).clamp(0.0, 9.0) as usize
+}
+
+/// A tick label with `decimals` digits; never `-0.0`.
+fn tick_label(v: f64, decimals: usize) -> String {
+    let text = format!("{v:.decimals$}");
+    if text
+        .trim_start_matches('-')
+        .chars()
+        .all(|c| c == '0' || c == '.')
+    {
+        text.trim_start_matches('-').to_owned()
+    } else {
+        text
+    }
+}
+
 /// At most `max` points: min and max of each bucket, in x order.
 pub(crate) fn thin(points: &[(f64, f64)], max: usize) -> Vec<(f64, f64)> {
     let finite: Vec<(f64, f64)> = points
@@ -249,6 +273,9 @@ where
         0.0
     };
     let ((x0, x1), (y0, y1)) = bounds(panel, legend_fraction);
+    let (x_decimals, y_decimals) = (decimals(x1 - x0), decimals(y1 - y0));
+    let x_format = move |v: &f64| tick_label(*v, x_decimals);
+    let y_format = move |v: &f64| tick_label(*v, y_decimals);
     let mut chart = ChartBuilder::on(area)
         .caption(&panel.title, (FAMILY, 22))
         .margin(12)
@@ -267,6 +294,8 @@ where
         .bold_line_style(RGBColor(205, 205, 205))
         .x_labels(8)
         .y_labels(7)
+        .x_label_formatter(&x_format)
+        .y_label_formatter(&y_format)
         .draw()
         .map_err(|e| e.to_string())?;
     for line in &panel.lines {
@@ -320,6 +349,15 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tick_labels() {
+        assert_eq!(tick_label(-0.0001, 1), "0.0");
+        assert_eq!(tick_label(-0.25, 2), "-0.25");
+        assert_eq!(decimals(20.0), 0);
+        assert_eq!(decimals(1.4), 1);
+        assert_eq!(decimals(0.05), 3);
+    }
 
     #[test]
     fn thinning_keeps_extremes_and_order() {

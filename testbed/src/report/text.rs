@@ -83,27 +83,26 @@ pub fn text(s: &Summary) -> String {
         {
             continue;
         }
-        let _ = write!(out, "  {:<11} ", n.node);
+        let mut parts = Vec::new();
         if let Some(l) = &n.lateness_us {
-            let _ = write!(
-                out,
+            parts.push(format!(
                 "lateness p50 {:.1} p99 {:.1} max {:.1} us",
                 l.p50, l.p99, l.max
-            );
+            ));
         }
         if let Some(m) = n.deadline_misses {
-            let _ = write!(out, ", {m} deadline misses");
+            parts.push(format!("{m} deadline misses"));
         }
         if let Some(c) = &n.compute_us {
-            let _ = write!(
-                out,
-                ", compute p50 {:.1} p99 {:.1} max {:.1} us",
+            parts.push(format!(
+                "compute p50 {:.1} p99 {:.1} max {:.1} us",
                 c.p50, c.p99, c.max
-            );
+            ));
         }
         if let Some(u) = n.clock_uncertainty_us {
-            let _ = write!(out, ", clock ±{u:.1} us");
+            parts.push(format!("clock ±{u:.1} us"));
         }
+        let _ = write!(out, "  {:<11} {}", n.node, parts.join(", "));
         let _ = writeln!(out, " ({})", n.source);
     }
     for w in &s.delays.true_one_way {
