@@ -7,6 +7,7 @@
 
 mod cmd_report;
 mod cmd_sim;
+mod cmd_start;
 mod cmd_sweep;
 
 use std::path::PathBuf;
@@ -30,6 +31,9 @@ enum Command {
     Sweep(cmd_sweep::SweepArgs),
     /// (Re)build summary.json and the plots of a run directory (testbed or daemons).
     Report(cmd_report::ReportArgs),
+    /// Start a run: send `Start{epoch = now + lead}` to every node (run it on the reference
+    /// node's host: the epoch is that host's CLOCK_MONOTONIC).
+    Start(cmd_start::StartArgs),
     /// Check experiment files: print every problem with file, key and what was expected.
     Validate {
         /// Experiment files (TOML).
@@ -52,6 +56,7 @@ fn main() -> ExitCode {
         Command::Sim(args) => cmd_sim::run(args),
         Command::Sweep(args) => cmd_sweep::run(args),
         Command::Report(args) => cmd_report::run(args),
+        Command::Start(args) => cmd_start::run(args),
     }
 }
 

@@ -41,6 +41,8 @@ struct Cli {
     /// The plant's virtual DAQ (default: `[nodes.plant] address`).
     #[arg(long)]
     daq: Option<SocketAddr>,
+    #[command(flatten)]
+    clock: node_setup::ClockArgs,
 }
 
 fn main() -> ExitCode {
@@ -60,7 +62,7 @@ fn main() -> ExitCode {
             return ExitCode::from(EXIT_CONFIG);
         }
     };
-    match run(&exp, config, daq) {
+    match run(&exp, config, daq, &cli.clock) {
         Ok(()) => ExitCode::SUCCESS,
         Err(error) => {
             let code = match error.downcast_ref::<DaemonError>() {
@@ -111,8 +113,15 @@ fn run(
     exp: &Experiment,
     config: ActuatorDaemonConfig,
     daq: VirtualDaqConfig,
+    clock: &node_setup::ClockArgs,
 ) -> anyhow::Result<()> {
-    let time_base = node_setup::time_base(exp, Role::Actuator)?;
+    let (time_base, _clock_sync) = node_setup::time_base(
+        exp,
+        Role::Actuator,
+        clock,
+        config.key.clone(),
+        &config.out_dir,
+    )?;
     let listen = config.listen;
     let daemon = ActuatorDaemon::bind(config, time_base)
         .with_context(|| format!("starting the actuator on {listen}"))?;

@@ -37,6 +37,8 @@ struct Cli {
     /// The actuator's address, for the control sequences (default: `[nodes.actuator] address`).
     #[arg(long)]
     actuator: Option<SocketAddr>,
+    #[command(flatten)]
+    clock: node_setup::ClockArgs,
 }
 
 fn main() -> ExitCode {
@@ -56,7 +58,7 @@ fn main() -> ExitCode {
             return ExitCode::from(EXIT_CONFIG);
         }
     };
-    match run(&exp, config) {
+    match run(&exp, config, &cli.clock) {
         Ok(()) => ExitCode::SUCCESS,
         Err(error) => {
             let code = match error.downcast_ref::<DaemonError>() {
@@ -102,12 +104,20 @@ fn configure(cli: &Cli) -> Result<(Experiment, ControllerDaemonConfig), ConfigPr
     Ok((exp, config))
 }
 
-fn run(exp: &Experiment, config: ControllerDaemonConfig) -> anyhow::Result<()> {
+fn run(
+    exp: &Experiment,
+    config: ControllerDaemonConfig,
+    clock: &node_setup::ClockArgs,
+) -> anyhow::Result<()> {
     // The controller is not the reference node by default: its time base comes from the
-    // clocksync service once that is wired in. On one host every process shares
-    // CLOCK_MONOTONIC, so the identity `node_setup::time_base` returns until then is exact
-    // there (it warns when this node is not the configured reference).
-    let time_base = node_setup::time_base(exp, Role::Controller)?;
+    // clocksync service against --clock-server (see `node_setup::time_base`).
+    let (time_base, _clock_sync) = node_setup::time_base(
+        exp,
+        Role::Controller,
+        clock,
+        config.key.clone(),
+        &config.out_dir,
+    )?;
     let listen = config.listen;
     let daemon = ControllerDaemon::bind(config, time_base)
         .with_context(|| format!("starting the controller on {listen}"))?;

@@ -44,6 +44,8 @@ struct Cli {
     /// Start at this epoch (reference time, ns) instead of waiting for `Start`.
     #[arg(long, allow_hyphen_values = true)]
     epoch_ns: Option<i64>,
+    #[command(flatten)]
+    clock: node_setup::ClockArgs,
 }
 
 fn main() -> ExitCode {
@@ -63,7 +65,7 @@ fn main() -> ExitCode {
             return ExitCode::from(EXIT_CONFIG);
         }
     };
-    match run(&exp, config) {
+    match run(&exp, config, &cli.clock) {
         Ok(()) => ExitCode::SUCCESS,
         Err(error) => {
             let code = match error.downcast_ref::<DaemonError>() {
@@ -109,7 +111,11 @@ fn configure(cli: &Cli) -> Result<(Experiment, PlantDaemonConfig), ConfigProblem
     Ok((exp, config))
 }
 
-fn run(exp: &Experiment, config: PlantDaemonConfig) -> anyhow::Result<()> {
+fn run(
+    exp: &Experiment,
+    config: PlantDaemonConfig,
+    clock: &node_setup::ClockArgs,
+) -> anyhow::Result<()> {
     // SIGINT/SIGTERM raise the flag the serving loop polls (every physics step); a second one
     // while the flag is up exits at once.
     let shutdown = Arc::new(AtomicBool::new(false));
@@ -118,7 +124,8 @@ fn run(exp: &Experiment, config: PlantDaemonConfig) -> anyhow::Result<()> {
             .and_then(|_| signal_hook::flag::register(signal, Arc::clone(&shutdown)))
             .with_context(|| format!("installing the handler for signal {signal}"))?;
     }
-    let time_base = node_setup::time_base(exp, Role::Plant)?;
+    let (time_base, _clock_sync) =
+        node_setup::time_base(exp, Role::Plant, clock, config.key.clone(), &config.out_dir)?;
     let listen = config.listen;
     let daemon = PlantDaemon::bind(config, time_base)
         .with_context(|| format!("starting the plant on {listen}"))?;

@@ -40,6 +40,8 @@ struct Cli {
     /// The plant's virtual DAQ (default: `[nodes.plant] address`).
     #[arg(long)]
     daq: Option<SocketAddr>,
+    #[command(flatten)]
+    clock: node_setup::ClockArgs,
 }
 
 fn main() -> ExitCode {
@@ -59,7 +61,7 @@ fn main() -> ExitCode {
             return ExitCode::from(EXIT_CONFIG);
         }
     };
-    match run(&exp, config, daq) {
+    match run(&exp, config, daq, &cli.clock) {
         Ok(()) => ExitCode::SUCCESS,
         Err(error) => {
             let code = match error.downcast_ref::<DaemonError>() {
@@ -107,8 +109,19 @@ fn configure(
     Ok((exp, config, VirtualDaqConfig::new(daq)))
 }
 
-fn run(exp: &Experiment, config: SensorDaemonConfig, daq: VirtualDaqConfig) -> anyhow::Result<()> {
-    let time_base = node_setup::time_base(exp, Role::Sensor)?;
+fn run(
+    exp: &Experiment,
+    config: SensorDaemonConfig,
+    daq: VirtualDaqConfig,
+    clock: &node_setup::ClockArgs,
+) -> anyhow::Result<()> {
+    let (time_base, _clock_sync) = node_setup::time_base(
+        exp,
+        Role::Sensor,
+        clock,
+        config.key.clone(),
+        &config.out_dir,
+    )?;
     let listen = config.listen;
     let daemon = SensorDaemon::bind(config, time_base)
         .with_context(|| format!("starting the sensor on {listen}"))?;

@@ -1,0 +1,277 @@
+//! `ncs start`: start a run at a common epoch on every node.
+//!
+//! Every node waits for `RunControl::Start { epoch, period }` and then ticks at
+//! `epoch + k·h` in *reference time*. This command reads the epoch off its own
+//! `CLOCK_MONOTONIC`, so it must run on the reference node's host (`[clock] reference`), whose
+//! monotonic clock is reference time by definition; run elsewhere, the epoch would be off by
+//! the two hosts' clock offset (anything from microseconds to days).
+//!
+//! Each address gets the same `Start` several times (`--repeat`, spaced by `--spacing`), so
+//! that one lost datagram does not leave a node behind; the daemons treat a repeated
+//! identical `Start` as harmless (the sensor ignores it while running, the controller and the
+//! actuator accept a `Start` with the epoch they already run, the plant refuses only another
+//! epoch). Packets are authenticated with the experiment's key when it has one and carry the
+//! run id of the file, like every other packet of the run.
+
+use std::net::{SocketAddr, UdpSocket};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::Context as _;
+use ncs_experiment::{EXIT_CONFIG, Experiment};
+use ncs_protocol::time::{RefTime, TimeDelta};
+use ncs_protocol::{BUFFER_LEN, Codec, CodecConfig, Key, Message, RunControl, SeqNum};
+use ncs_runtime::clock::{now_local, now_realtime_ns};
+
+/// Node id of the run supervisor (`ncs start`) as the sender of run-control packets. Not a
+/// node of the loop (those are 1 to 4 by default), not the clocksync server (0) nor a probe
+/// (65535): the receivers keep one replay window per sender, so the supervisor must not share
+/// a loop node's id (its sequence numbers would then make that node's packets look replayed).
+pub const SUPERVISOR_NODE: u16 = 0xFFFE;
+
+/// Arguments of `ncs start`.
+#[derive(clap::Args, Debug)]
+#[command(
+    after_help = "Run this on the reference node's host ([clock] reference): the epoch \
+    is read from this host's CLOCK_MONOTONIC, which is reference time only there."
+)]
+pub struct StartArgs {
+    /// Experiment file (run id, period, key).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// A node's listen address (repeat for every node, including the plant's DAQ address).
+    #[arg(long = "to", value_name = "ADDR", required = true)]
+    pub to: Vec<SocketAddr>,
+    /// Time from now to the epoch, e.g. `2s` or `500ms`: long enough for every node to
+    /// receive the Start before step 0 is due.
+    #[arg(long, default_value = "2s")]
+    pub lead: String,
+    /// Copies of the Start sent to each address (robustness against loss), 1 to 16.
+    #[arg(long, default_value_t = 3)]
+    pub repeat: u32,
+    /// Time between copies, e.g. `20ms`.
+    #[arg(long, default_value = "20ms")]
+    pub spacing: String,
+}
+
+/// Run `ncs start`.
+pub fn run(args: StartArgs) -> ExitCode {
+    let exp = match Experiment::load(&args.config) {
+        Ok(exp) => exp,
+        Err(e) => {
+            eprintln!("{e}");
+            return ExitCode::from(EXIT_CONFIG as u8);
+        }
+    };
+    let plan = match Plan::new(&args, &exp) {
+        Ok(plan) => plan,
+        Err(problem) => {
+            eprintln!("ncs start: {problem}");
+            return ExitCode::from(64);
+        }
+    };
+    match send(&plan, &args.to) {
+        Ok(report) => {
+            println!("{report}");
+            ExitCode::SUCCESS
+        }
+        Err(error) => {
+            eprintln!("ncs start: {error:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// What to send, checked.
+#[derive(Debug)]
+struct Plan {
+    lead: TimeDelta,
+    spacing: TimeDelta,
+    repeat: u32,
+    period: TimeDelta,
+    run_id: u32,
+    key: Option<Key>,
+}
+
+impl Plan {
+    fn new(args: &StartArgs, exp: &Experiment) -> Result<Plan, String> {
+        let duration = |flag: &str, text: &str| {
+            ncs_experiment::units::parse_duration(text).map_err(|e| format!("{flag} {text:?}: {e}"))
+        };
+        let lead = duration("--lead", &args.lead)?;
+        if lead <= TimeDelta::ZERO {
+            return Err("--lead must be positive".into());
+        }
+        let spacing = duration("--spacing", &args.spacing)?;
+        if !(1..=16).contains(&args.repeat) {
+            return Err(format!("--repeat {}: from 1 to 16", args.repeat));
+        }
+        let key = load_key(exp, &args.config)?;
+        Ok(Plan {
+            lead,
+            spacing,
+            repeat: args.repeat,
+            period: exp.run.period,
+            run_id: exp.run.effective_run_id(),
+            key,
+        })
+    }
+}
+
+/// The key of `[nodes] key-file`, relative to the experiment file's directory (as the nodes
+/// resolve it).
+fn load_key(exp: &Experiment, experiment_path: &Path) -> Result<Option<Key>, String> {
+    let Some(file) = &exp.nodes.key_file else {
+        return Ok(None);
+    };
+    let path = if file.is_absolute() {
+        file.clone()
+    } else {
+        experiment_path
+            .parent()
+            .unwrap_or(Path::new("."))
+            .join(file)
+    };
+    Key::load(&path)
+        .map(Some)
+        .map_err(|e| format!("nodes.key-file: {e}"))
+}
+
+/// The first sequence number: from the wall clock (16 per second, wrapping after 8 years),
+/// so that a second `ncs start` against the same daemons is not refused as a replay of the
+/// first one's numbers. At most 16 packets per address per invocation keep it unique.
+fn initial_seq() -> SeqNum {
+    let seconds = (now_realtime_ns() / 1_000_000_000).max(0) as u64;
+    SeqNum(((seconds & 0x0FFF_FFFF) << 4) as u32)
+}
+
+fn send(plan: &Plan, to: &[SocketAddr]) -> anyhow::Result<String> {
+    let socket = UdpSocket::bind(SocketAddr::from(([0, 0, 0, 0], 0)))
+        .context("binding the supervisor's UDP socket")?;
+    let mut codec_config =
+        CodecConfig::new(SUPERVISOR_NODE, plan.run_id).with_initial_seq(initial_seq());
+    if let Some(key) = plan.key.clone() {
+        codec_config = codec_config.with_key(key);
+    }
+    // One codec per address: each destination sees consecutive sequence numbers.
+    let mut codecs: Vec<Codec> = to
+        .iter()
+        .map(|_| Codec::new(codec_config.clone()))
+        .collect();
+    // This host's monotonic clock is reference time (we run on the reference node's host).
+    let epoch = RefTime::from_nanos(now_local().as_nanos()) + plan.lead;
+    let start = Message::RunControl(RunControl::Start {
+        epoch,
+        period: plan.period,
+    });
+    let mut buf = [0u8; BUFFER_LEN];
+    let mut sent = 0u32;
+    let mut failures = Vec::new();
+    for copy in 0..plan.repeat {
+        if copy > 0 {
+            std::thread::sleep(Duration::from_nanos(plan.spacing.as_nanos().max(0) as u64));
+        }
+        for (address, codec) in to.iter().zip(codecs.iter_mut()) {
+            let now = RefTime::from_nanos(now_local().as_nanos());
+            let bytes = codec
+                .encode(&start, now, &mut buf)
+                .context("encoding the Start")?;
+            match socket.send_to(bytes, address) {
+                Ok(_) => sent += 1,
+                Err(error) => {
+                    tracing::warn!(%error, %address, "Could not send the Start");
+                    failures.push(format!("{address}: {error}"));
+                }
+            }
+        }
+    }
+    let left = epoch - RefTime::from_nanos(now_local().as_nanos());
+    if left <= TimeDelta::ZERO {
+        anyhow::bail!(
+            "the epoch passed while the Starts were being sent ({} ms ago): use a longer --lead",
+            -left.as_millis_f64()
+        );
+    }
+    if sent == 0 {
+        anyhow::bail!("no Start could be sent: {}", failures.join("; "));
+    }
+    Ok(serde_json::json!({
+        "epoch-ns": epoch.as_nanos(),
+        "period-ns": plan.period.as_nanos(),
+        "run-id": plan.run_id,
+        "to": to.iter().map(|a| a.to_string()).collect::<Vec<_>>(),
+        "sent": sent,
+        "failed": failures,
+        "epoch-in-ms": left.as_millis_f64(),
+    })
+    .to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ncs_protocol::decode_packet;
+
+    fn experiment() -> Experiment {
+        Experiment::from_toml_str("[run]\nname = \"t\"\nduration = \"1s\"\n", "t.toml").unwrap()
+    }
+
+    fn args(lead: &str, repeat: u32) -> StartArgs {
+        StartArgs {
+            config: PathBuf::from("t.toml"),
+            to: Vec::new(),
+            lead: lead.into(),
+            repeat,
+            spacing: "1ms".into(),
+        }
+    }
+
+    #[test]
+    fn every_address_gets_the_same_start_repeated() {
+        let exp = experiment();
+        let plan = Plan::new(&args("2s", 3), &exp).unwrap();
+        let receivers: Vec<UdpSocket> = (0..2)
+            .map(|_| UdpSocket::bind("127.0.0.1:0").unwrap())
+            .collect();
+        for r in &receivers {
+            r.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+        }
+        let to: Vec<SocketAddr> = receivers.iter().map(|r| r.local_addr().unwrap()).collect();
+        let before = now_local().as_nanos();
+        let report = send(&plan, &to).unwrap();
+        let report: serde_json::Value = serde_json::from_str(&report).unwrap();
+        assert_eq!(report["sent"], 6);
+        let epoch_ns = report["epoch-ns"].as_i64().unwrap();
+        assert!(epoch_ns >= before + 2_000_000_000);
+        for r in &receivers {
+            let mut seqs = Vec::new();
+            for _ in 0..3 {
+                let mut buf = [0u8; BUFFER_LEN];
+                let len = r.recv(&mut buf).unwrap();
+                let (header, message) = decode_packet(&buf[..len], None).unwrap();
+                assert_eq!(header.sender, SUPERVISOR_NODE);
+                assert_eq!(header.run_id, exp.run.effective_run_id());
+                assert_eq!(
+                    message,
+                    Message::RunControl(RunControl::Start {
+                        epoch: RefTime::from_nanos(epoch_ns),
+                        period: exp.run.period,
+                    })
+                );
+                seqs.push(header.seq.0);
+            }
+            assert_eq!(seqs[1], seqs[0].wrapping_add(1));
+            assert_eq!(seqs[2], seqs[0].wrapping_add(2));
+        }
+    }
+
+    #[test]
+    fn bad_flags_are_refused() {
+        let exp = experiment();
+        assert!(Plan::new(&args("0s", 3), &exp).is_err());
+        assert!(Plan::new(&args("soon", 3), &exp).is_err());
+        assert!(Plan::new(&args("2s", 0), &exp).is_err());
+        assert!(Plan::new(&args("2s", 17), &exp).is_err());
+    }
+}

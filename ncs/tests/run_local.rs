@@ -1,0 +1,260 @@
+//! `scripts/run-local.sh` end to end on a 3 s experiment (`configs/smoke.toml`): the clock
+//! server, plant, four relay hops and the three nodes come up, synchronise, run, stop, and
+//! leave one run directory with every node's trace and a summary, and no process behind;
+//! and an interrupted run stops everything it started.
+//!
+//! The script runs this build's own binaries (`NCS_BIN_DIR`: the directory of
+//! `CARGO_BIN_EXE_ncs`), with `clocksync` built into the same directory first (a nested
+//! `cargo build` is fine: cargo releases its lock before running tests). Bounds are generous:
+//! this VM stalls for up to 100 ms at times, and debug binaries are slow.
+// Test helpers outside #[test] functions: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stdout)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+/// The two tests each start nine processes; one at a time keeps the 2-core VM usable.
+static ONE_RUN_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_owned()
+}
+
+/// The directory of this build's binaries, with `clocksync` built into it.
+fn bin_dir() -> PathBuf {
+    let dir = Path::new(env!("CARGO_BIN_EXE_ncs"))
+        .parent()
+        .unwrap()
+        .to_owned();
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let mut build = Command::new(cargo);
+    build
+        .args(["build", "--quiet", "-p", "clocksync", "--bin", "clocksync"])
+        .current_dir(repo());
+    if dir.ends_with("release") {
+        build.arg("--release");
+    }
+    let status = build.status().expect("running cargo build -p clocksync");
+    assert!(status.success(), "cargo build -p clocksync failed");
+    assert!(dir.join("clocksync").exists());
+    dir
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("ncs-run-local-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn script(runs: &Path) -> Command {
+    let mut command = Command::new("bash");
+    command
+        .arg(repo().join("scripts/run-local.sh"))
+        .arg(repo().join("configs/smoke.toml"))
+        .env("NCS_BIN_DIR", bin_dir())
+        .env("NCS_RUN_ROOT", runs)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    command
+}
+
+/// Waits for `child` until `limit`; on timeout asks it to stop (its trap cleans up), then
+/// fails.
+fn wait_bounded(child: &mut Child, limit: Duration) -> std::process::ExitStatus {
+    let deadline = Instant::now() + limit;
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            return status;
+        }
+        if Instant::now() > deadline {
+            signal(child.id(), "TERM");
+            std::thread::sleep(Duration::from_secs(8));
+            let _ = child.kill();
+            panic!("run-local.sh did not finish within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn signal(pid: u32, name: &str) {
+    let _ = Command::new("kill")
+        .args([&format!("-{name}"), &pid.to_string()])
+        .status();
+}
+
+/// The processes the script recorded, as (name, pid).
+fn started(run: &Path) -> Vec<(String, u32)> {
+    std::fs::read_to_string(run.join("processes.txt"))
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| {
+            let (name, pid) = l.split_once(' ')?;
+            Some((name.to_owned(), pid.parse().ok()?))
+        })
+        .collect()
+}
+
+/// Every recorded process is gone (a pid reused by an unrelated process does not count: its
+/// command line would not name our binaries' directory or the run directory).
+fn assert_none_left(run: &Path, bins: &Path) {
+    let processes = started(run);
+    assert!(!processes.is_empty(), "no processes recorded");
+    for (name, pid) in processes {
+        let Ok(cmdline) = std::fs::read(format!("/proc/{pid}/cmdline")) else {
+            continue;
+        };
+        let cmdline = String::from_utf8_lossy(&cmdline).replace('\0', " ");
+        let ours =
+            cmdline.contains(&*bins.to_string_lossy()) || cmdline.contains(&*run.to_string_lossy());
+        // A zombie is gone in all but name; ours would have been reaped by the script.
+        let state = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+        let zombie = state
+            .rsplit_once(") ")
+            .is_some_and(|(_, rest)| rest.starts_with('Z'));
+        assert!(
+            !ours || zombie,
+            "{name} (pid {pid}) is still running: {cmdline}"
+        );
+    }
+}
+
+fn only_run_dir(runs: &Path) -> PathBuf {
+    let dirs: Vec<PathBuf> = std::fs::read_dir(runs)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(dirs.len(), 1, "expected one run directory, found {dirs:?}");
+    dirs[0].clone()
+}
+
+#[test]
+fn a_short_run_leaves_every_trace_a_summary_and_no_process() {
+    let _one = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let runs = scratch("ok");
+    let bins = bin_dir();
+    let started_at = Instant::now();
+    let mut child = script(&runs).spawn().unwrap();
+    let status = wait_bounded(&mut child, Duration::from_secs(240));
+    let output = child.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    println!("{stdout}\n{stderr}\n(took {:?})", started_at.elapsed());
+    assert!(status.success(), "run-local.sh failed: {status}\n{stderr}");
+    let run = only_run_dir(&runs);
+    assert!(stdout.contains(&format!("run directory: {}", run.display())));
+
+    for file in [
+        "experiment.toml",
+        "start.json",
+        "plant-trace.csv",
+        "plant-stats.json",
+        "sensor-trace.csv",
+        "sensor-stats.json",
+        "controller-trace.csv",
+        "controller-stats.json",
+        "actuator-trace.csv",
+        "actuator-stats.json",
+        "summary.json",
+    ] {
+        assert!(
+            run.join(file).is_file(),
+            "{file} missing in {}",
+            run.display()
+        );
+    }
+    // Two juggling hops per direction, each with its stats.
+    for hop in ["uplink-a", "uplink-b", "downlink-a", "downlink-b"] {
+        assert!(
+            run.join("relays")
+                .join(hop)
+                .join("relay-stats.json")
+                .is_file(),
+            "no stats of relay hop {hop}"
+        );
+    }
+    // Every trace has rows for most of the 300 steps.
+    for trace in [
+        "sensor-trace.csv",
+        "controller-trace.csv",
+        "actuator-trace.csv",
+    ] {
+        let rows = std::fs::read_to_string(run.join(trace))
+            .unwrap()
+            .lines()
+            .count();
+        assert!(rows > 150, "{trace}: only {rows} lines");
+    }
+    // The non-reference nodes synchronised to the clock server, and their stats say so.
+    for role in ["sensor", "controller", "plant"] {
+        let clock: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(run.join(format!("{role}-clock.json"))).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(clock["source"], "clocksync", "{role}: {clock}");
+        assert!(clock["estimates"].as_u64().unwrap() >= 1);
+        assert!(clock["uncertainty-ns"].as_f64().unwrap() > 0.0);
+        let stats: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(run.join(format!("{role}-stats.json"))).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(stats["clock-sync"]["source"], "clocksync");
+    }
+    let actuator: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("actuator-clock.json")).unwrap())
+            .unwrap();
+    assert_eq!(actuator["source"], "reference");
+    // The summary covers the run and the printed summary names the plots.
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    assert!(
+        summary["tracking"]
+            .as_array()
+            .is_some_and(|t| !t.is_empty())
+    );
+    assert!(stdout.contains("plots"), "{stdout}");
+    assert_none_left(&run, &bins);
+    let _ = std::fs::remove_dir_all(&runs);
+}
+
+#[test]
+fn an_interrupted_run_stops_everything_it_started() {
+    let _one = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let runs = scratch("int");
+    let bins = bin_dir();
+    let mut child = script(&runs).spawn().unwrap();
+    // Interrupt once the plant and the relays are up (the nodes may still be synchronising).
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        let run = std::fs::read_dir(&runs)
+            .ok()
+            .and_then(|mut d| d.next())
+            .map(|e| e.unwrap().path());
+        if let Some(run) = &run
+            && started(run).len() >= 6
+        {
+            break;
+        }
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the script ended early"
+        );
+        assert!(Instant::now() < deadline, "the processes did not start");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    signal(child.id(), "INT");
+    let status = wait_bounded(&mut child, Duration::from_secs(60));
+    let output = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(status.code(), Some(130), "{stderr}");
+    assert!(stderr.contains("interrupted"), "{stderr}");
+    let run = only_run_dir(&runs);
+    assert_none_left(&run, &bins);
+    let _ = std::fs::remove_dir_all(&runs);
+}
