@@ -338,3 +338,44 @@ fn plots_are_written_in_png_and_svg() {
     }
     cleanup(&dir);
 }
+
+#[test]
+fn relay_stats_are_summarised_per_flow_and_path() {
+    let dir = fresh_dir("relays");
+    write_run(&dir, 1.0);
+    let relay = dir.join("relays").join("uplink-a");
+    std::fs::create_dir_all(&relay).unwrap();
+    std::fs::write(
+        relay.join("relay-stats.json"),
+        r#"{"flows": [{"name": "uplink",
+            "forward-path": {"received": 20, "delivered": 18,
+                "engine": {"arrivals": 20, "forwarded": 18, "duplicated": 1,
+                           "dropped": {"loss-model": 2, "queue-full": 1},
+                           "reordered-on-output": 4, "delay": {"mean-ns": 1500000.0}}},
+            "reverse-path": {"received": 0, "delivered": 0, "engine": {"arrivals": 0}}}]}"#,
+    )
+    .unwrap();
+    let s = report::build_with(
+        &dir,
+        &ReportOptions {
+            baseline: None,
+            skip_plots: true,
+        },
+    )
+    .unwrap();
+    assert_eq!(s.relays.len(), 1, "the idle reverse path is left out");
+    let r = &s.relays[0];
+    assert_eq!(
+        (r.relay.as_str(), r.flow.as_str(), r.path.as_str()),
+        ("uplink-a", "uplink", "forward-path")
+    );
+    assert_eq!((r.received, r.delivered, r.forwarded), (20, 18, 18));
+    assert_eq!((r.dropped, r.duplicated, r.reordered), (3, 1, 4));
+    assert_eq!(r.mean_delay_ms, Some(1.5));
+    assert!(
+        s.run
+            .files
+            .contains(&"relays/uplink-a/relay-stats.json".to_owned())
+    );
+    cleanup(&dir);
+}

@@ -30,7 +30,7 @@ pub use metrics::{Distribution, ErrorIntegrals};
 pub use run_dir::files;
 pub use run_figure::RUN_FIGURE;
 pub use summary::{
-    ClockSync, Delays, Direction, Faults, NodeTiming, OutputTracking, Packets, RunInfo,
+    ClockSync, Delays, Direction, Faults, NodeTiming, OutputTracking, Packets, RelayPath, RunInfo,
     SUMMARY_VERSION, Summary, TrueOneWay,
 };
 pub use text::text;

@@ -14,6 +14,7 @@
 //! | `experiment.toml` | testbed, launch scripts | period, the reference when no trace carries it, run name, strategy |
 //! | `network-trace.csv` | testbed | every packet's true send and delivery time: true one-way delays and losses |
 //! | `testbed-stats.json` | testbed | every node's clock-sync error against its true clock |
+//! | `relays/*/relay-stats.json` | netem-relay daemons | what each relay received, forwarded and dropped per flow |
 //!
 //! Evaluation never trusts what a node believes: the error is the plant's *true* output at
 //! `epoch + k h` minus the reference `r(k)`. The reference comes from the controller's trace
@@ -53,6 +54,10 @@ pub mod files {
     pub const NETWORK_TRACE: &str = "network-trace.csv";
     /// The testbed's own stats (clock-sync error against the true clocks, path reports).
     pub const TESTBED_STATS: &str = "testbed-stats.json";
+    /// Where the launch scripts collect the relays' out dirs (`relays/<name>/`).
+    pub const RELAYS_DIR: &str = "relays";
+    /// A relay's stats file inside its out dir.
+    pub const RELAY_STATS: &str = "relay-stats.json";
     /// The summary the report writes.
     pub const SUMMARY: &str = "summary.json";
     /// Where a run's local (non-networked) baseline run lives, if recorded with it.
@@ -132,6 +137,8 @@ pub(crate) struct RunData {
     pub(crate) actuator_stats: Option<Stats>,
     pub(crate) network_trace: Option<Table>,
     pub(crate) testbed_stats: Option<Stats>,
+    /// `(relay name, stats)` of every `relays/*/relay-stats.json`, by name.
+    pub(crate) relay_stats: Vec<(String, Stats)>,
     /// Files found, in reading order.
     pub(crate) files_read: Vec<String>,
 }
@@ -199,6 +206,14 @@ pub(crate) fn load(dir: &Path) -> Result<RunData, ReportError> {
     note(files::NETWORK_TRACE, network_trace.is_some());
     let testbed_stats = read_stats(files::TESTBED_STATS)?;
     note(files::TESTBED_STATS, testbed_stats.is_some());
+    let relay_stats = relays(dir)?;
+    for (name, _) in &relay_stats {
+        files_read.push(format!(
+            "{}/{name}/{}",
+            files::RELAYS_DIR,
+            files::RELAY_STATS
+        ));
+    }
 
     let period_ns = period(
         dir,
@@ -315,10 +330,34 @@ pub(crate) fn load(dir: &Path) -> Result<RunData, ReportError> {
         actuator_stats,
         network_trace,
         testbed_stats,
+        relay_stats,
         files_read,
     };
     delays(&mut data)?;
     Ok(data)
+}
+
+/// The relays' stats, sorted by relay name.
+fn relays(dir: &Path) -> Result<Vec<(String, Stats)>, ReportError> {
+    let root = dir.join(files::RELAYS_DIR);
+    let entries = match std::fs::read_dir(&root) {
+        Ok(entries) => entries,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(source) => return Err(ReportError::Read { file: root, source }),
+    };
+    let mut out = Vec::new();
+    for entry in entries {
+        let entry = entry.map_err(|source| ReportError::Read {
+            file: root.clone(),
+            source,
+        })?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if let Some(stats) = Stats::read_optional(&entry.path().join(files::RELAY_STATS))? {
+            out.push((name, stats));
+        }
+    }
+    out.sort_by(|a, b| a.0.cmp(&b.0));
+    Ok(out)
 }
 
 fn period(

@@ -35,6 +35,8 @@ pub struct Summary {
     pub delays: Delays,
     /// Packets and losses per direction.
     pub packets: Packets,
+    /// What each relay did, per flow and path (daemon runs through netem-relay).
+    pub relays: Vec<RelayPath>,
     /// Real-time figures per node (daemon runs; testbed runs have no ticker).
     pub nodes: Vec<NodeTiming>,
     /// Clock-synchronisation error per node, where the run knows it.
@@ -145,6 +147,32 @@ pub struct Packets {
     pub controller_to_actuator: Option<Direction>,
     /// Actuator reports.
     pub actuator_to_controller: Option<Direction>,
+}
+
+/// One path of one relay's flow (`relays/<relay>/relay-stats.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct RelayPath {
+    /// The relay (its directory name, e.g. `downlink-a`).
+    pub relay: String,
+    /// The flow (e.g. `downlink`).
+    pub flow: String,
+    /// `forward-path` or `reverse-path`.
+    pub path: String,
+    /// Datagrams received from outside.
+    pub received: u64,
+    /// Datagrams delivered to the destination.
+    pub delivered: u64,
+    /// Crossings forwarded by the impairment engine.
+    pub forwarded: u64,
+    /// Crossings dropped by the impairment engine (all causes).
+    pub dropped: u64,
+    /// Copies added by duplication.
+    pub duplicated: u64,
+    /// Packets observed out of order on output.
+    pub reordered: u64,
+    /// Mean delay added per crossing, ms.
+    pub mean_delay_ms: Option<f64>,
 }
 
 /// Real-time figures of one node.
@@ -286,11 +314,60 @@ pub(crate) fn summarize(
         baseline: baseline.map(|(dir, _)| dir.display().to_string()),
         delays,
         packets: packets(data)?,
+        relays: relays(data),
         nodes: nodes(data)?,
         clock_sync: clock_sync(data),
         faults: faults(data)?,
         plots: Vec::new(),
     })
+}
+
+fn relays(data: &RunData) -> Vec<RelayPath> {
+    let mut out = Vec::new();
+    for (relay, stats) in &data.relay_stats {
+        let Some(flows) = stats.get(&["flows"]).and_then(|f| f.as_array()) else {
+            continue;
+        };
+        for flow in flows {
+            let name = flow.get("name").and_then(|n| n.as_str()).unwrap_or("");
+            for path in ["forward-path", "reverse-path"] {
+                let Some(p) = flow.get(path) else { continue };
+                let n = |keys: &[&str]| {
+                    keys.iter()
+                        .try_fold(p, |v, k| v.get(k))
+                        .and_then(|v| v.as_u64())
+                        .unwrap_or(0)
+                };
+                let engine_arrivals = n(&["engine", "arrivals"]);
+                if n(&["received"]) == 0 && engine_arrivals == 0 {
+                    continue;
+                }
+                let dropped = p
+                    .get("engine")
+                    .and_then(|e| e.get("dropped"))
+                    .and_then(|d| d.as_object())
+                    .map_or(0, |d| d.values().filter_map(|v| v.as_u64()).sum());
+                out.push(RelayPath {
+                    relay: relay.clone(),
+                    flow: name.to_owned(),
+                    path: path.to_owned(),
+                    received: n(&["received"]),
+                    delivered: n(&["delivered"]),
+                    forwarded: n(&["engine", "forwarded"]),
+                    dropped,
+                    duplicated: n(&["engine", "duplicated"]),
+                    reordered: n(&["engine", "reordered-on-output"]),
+                    mean_delay_ms: p
+                        .get("engine")
+                        .and_then(|e| e.get("delay"))
+                        .and_then(|d| d.get("mean-ns"))
+                        .and_then(|v| v.as_f64())
+                        .map(|ns| ns * 1e-6),
+                });
+            }
+        }
+    }
+    out
 }
 
 fn distinct_present(values: &[Option<i64>]) -> u64 {

@@ -75,6 +75,19 @@ pub fn text(s: &Summary) -> String {
             direction(&s.packets.actuator_to_controller)
         );
     }
+    for r in &s.relays {
+        let _ = writeln!(
+            out,
+            "  relay {:<11} {} {}: {} received, {} delivered, {} crossings dropped, {} reordered",
+            r.relay,
+            r.flow,
+            r.path.trim_end_matches("-path"),
+            r.received,
+            r.delivered,
+            r.dropped,
+            r.reordered
+        );
+    }
     for n in &s.nodes {
         if n.lateness_us.is_none()
             && n.deadline_misses.is_none()
