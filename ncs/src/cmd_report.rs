@@ -70,3 +70,23 @@ pub fn run(args: ReportArgs) -> ExitCode {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn errors_map_to_sysexits() {
+        let dir = std::env::temp_dir().join(format!("ncs-report-exit-{}", std::process::id()));
+        let missing = report::build(&dir).unwrap_err();
+        assert_eq!(exit_code(&missing), 66, "{missing}");
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("plant-trace.csv"), "").unwrap();
+        let malformed = report::build(&dir).unwrap_err();
+        assert_eq!(exit_code(&malformed), 65, "{malformed}");
+        std::fs::write(dir.join("experiment.toml"), "[run]\nno-such-key = 1\n").unwrap();
+        let config = report::build(&dir).unwrap_err();
+        assert_eq!(exit_code(&config), 78, "{config}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
