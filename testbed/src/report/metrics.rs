@@ -4,6 +4,16 @@
 
 use serde::{Deserialize, Serialize};
 
+/// JSON has no infinity: serde_json writes a non-finite float as `null`; read `null` back as
+/// infinity, so a diverged run's summary still reads (and still compares as worst).
+mod null_is_infinite {
+    use serde::{Deserialize, Deserializer};
+
+    pub(super) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::INFINITY))
+    }
+}
+
 /// Tracking-error figures of one output over the evaluated ticks.
 ///
 /// With `e(k) = y(k) - r(k)` (true plant output minus reference at tick `k`) and period `h`:
@@ -15,12 +25,16 @@ pub struct ErrorIntegrals {
     /// Ticks evaluated.
     pub samples: usize,
     /// Integral of the absolute error (unit·s).
+    #[serde(deserialize_with = "null_is_infinite::deserialize")]
     pub iae: f64,
     /// Integral of the squared error (unit²·s).
+    #[serde(deserialize_with = "null_is_infinite::deserialize")]
     pub ise: f64,
     /// Largest absolute error (unit).
+    #[serde(deserialize_with = "null_is_infinite::deserialize")]
     pub max_abs_error: f64,
     /// Root mean square error (unit).
+    #[serde(deserialize_with = "null_is_infinite::deserialize")]
     pub rms_error: f64,
 }
 
@@ -140,6 +154,11 @@ mod tests {
     fn a_diverged_run_is_infinitely_bad() {
         let m = ErrorIntegrals::of(&[1.0, f64::NAN], 0.01);
         assert!(m.iae.is_infinite() && m.max_abs_error.is_infinite());
+        // Through JSON (where infinity is null) and back.
+        let json = serde_json::to_string(&m).unwrap();
+        assert!(json.contains("\"iae\":null"), "{json}");
+        let back: ErrorIntegrals = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, m);
     }
 
     #[test]
