@@ -155,6 +155,8 @@ fn bench(c: &mut Criterion) {
 
     // Per-problem single-solve timings and agreement, both solvers, same problems.
     let (mut ours, mut theirs, mut worst_diff, mut iters) = (vec![], vec![], 0.0f64, vec![]);
+    // (clarabel − ours) / (1 + |ours|) of the objective: positive where ours is lower.
+    let (mut gap_min, mut gap_max) = (f64::INFINITY, f64::NEG_INFINITY);
     for _round in 0..5 {
         for inst in &set {
             z.copy_from_slice(&inst.start);
@@ -167,6 +169,11 @@ fn bench(c: &mut Criterion) {
             solver.update_b(&inst.w).expect("update b");
             solver.solve();
             theirs.push(t0.elapsed().as_secs_f64() * 1e6);
+            let ours_obj = qp.objective(&inst.f, &z);
+            let gap =
+                (qp.objective(&inst.f, &solver.solution.x) - ours_obj) / (1.0 + ours_obj.abs());
+            gap_min = gap_min.min(gap);
+            gap_max = gap_max.max(gap);
             let scale = 1.0 + z.iter().fold(0.0f64, |a, v| a.max(v.abs()));
             for (a, b) in z.iter().zip(&solver.solution.x) {
                 worst_diff = worst_diff.max((a - b).abs() / scale);
@@ -178,10 +185,13 @@ fn bench(c: &mut Criterion) {
     println!(
         "mpc_qp_h15 per-solve over {} problems x5: active-set median {om:.1} us p99 {op:.1} us \
          (median {:.0} iterations); clarabel median {cm:.1} us p99 {cp:.1} us; \
-         median ratio clarabel/ours {:.1}; max |z_ours - z_clarabel|/(1+|z|) {worst_diff:.1e}",
+         median ratio clarabel/ours {:.1}; max |z_ours - z_clarabel|/(1+|z|) {worst_diff:.1e}; \
+         objective (clarabel - ours)/(1+|ours|) in [{gap_min:.1e}, {gap_max:.1e}]; \
+         max iterations {:.0}",
         set.len(),
         percentile(&mut iters, 0.5),
-        cm / om
+        cm / om,
+        percentile(&mut iters, 1.0)
     );
 }
 

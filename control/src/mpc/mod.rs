@@ -14,6 +14,7 @@
 //! | [`qp`] | §3.9 item 8 | the allocation-free primal active-set solver with a deadline |
 //! | [`observer`] | §3.2, (4.2) | the extended state observer for missing state packets |
 //! | [`controller`] | §3.1, §3.6 | the `mpc` tick: observe, warm-start, solve, return the plan |
+//! | [`stability`] | §3.7, Thm 4.3 | the unconstrained stability test over a grid (thesis and corrected modes), CSV |
 //!
 //! Units: the model, weights and bounds are normalised (reference §2.5); the controller
 //! converts sensor packets and plans with its `state-scale` and `input-scale`.
@@ -23,6 +24,7 @@ pub mod controller;
 pub mod model;
 pub mod observer;
 pub mod qp;
+pub mod stability;
 
 #[cfg(test)]
 mod tests;

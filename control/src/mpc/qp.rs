@@ -392,6 +392,7 @@ impl DenseQp {
         }
         let tol_o = settings.optimality_tol;
         let mut iterations = 0;
+        let mut on_subspace_minimum = false;
         let status = loop {
             if iterations >= settings.max_iterations || deadline() {
                 break QpStatus::BudgetExhausted;
@@ -429,7 +430,11 @@ impl DenseQp {
             if !p_norm.is_finite() {
                 return Err(QpError::NonFinite);
             }
-            if p_norm <= tol_o * (1.0 + z_norm) {
+            // After a full step the iterate minimises the objective on the working set by
+            // construction; the recomputed step is then round-off (it can sit above any fixed
+            // tolerance when the gradient is large, e.g. an exact-penalty weight), so go to
+            // the multiplier test directly.
+            if on_subspace_minimum || p_norm <= tol_o * (1.0 + z_norm) {
                 let g_norm = self.grad.iter().fold(0.0f64, |a, v| a.max(v.abs()));
                 let (q_min, l_min) = self.lambda[..na].iter().enumerate().fold(
                     (usize::MAX, f64::INFINITY),
@@ -444,6 +449,7 @@ impl DenseQp {
                     break QpStatus::Optimal;
                 }
                 self.remove(q_min);
+                on_subspace_minimum = false;
                 continue;
             }
             // Ratio test over the rows outside the working set.
@@ -467,9 +473,10 @@ impl DenseQp {
             for i in 0..n {
                 z[i] += alpha * self.p[i];
             }
-            if let Some(c) = block {
-                self.try_add(c);
-            }
+            on_subspace_minimum = match block {
+                Some(c) => !self.try_add(c) && alpha >= 1.0,
+                None => true,
+            };
         };
         if z.iter().any(|v| !v.is_finite()) {
             return Err(QpError::NonFinite);
