@@ -167,7 +167,9 @@ fn the_thesis_r1_regression_comes_out_of_the_whole_loop() {
     // thesis-ch3.md §13.3 R1: nominal plant, no quantisation, no filter, constant delays of
     // two steps each way (11 crossings of 1.09 ms: 12 ms, so a sample taken at k reaches the
     // controller's tick k + 2 and a plan sent at k the actuator's tick k + 2), 1200 ticks.
-    // The clocks keep the default file's errors: synchronised, they change no tick.
+    // The clocks keep the default file's errors (5 ms/100 ppm, -2 ms/-40 ppm): synchronised,
+    // they change no tick. (A sensor estimate 20 µs ahead would read the ARX plant's previous
+    // sample and break this.)
     let dir = out_dir("r1");
     let exp = default_with(&[
         "run.duration=12s",
@@ -187,8 +189,32 @@ fn the_thesis_r1_regression_comes_out_of_the_whole_loop() {
             "{what}: got {got:.7}, want {want}"
         );
     };
+    close(summary.tracking[0].iae, 4.597076, "IAE_x");
+    close(summary.tracking[1].iae, 2.260017, "IAE_y");
     close(summary.tracking[0].max_abs, 1.254130, "max |e_x|");
     close(summary.tracking[1].max_abs, 0.616678, "max |e_y|");
+    // R1's samples of the true outputs at k = 100, 150 and 260 (plant-trace.csv, t = epoch + k h).
+    let trace = std::fs::read_to_string(dir.join("plant-trace.csv")).unwrap();
+    for (k, want) in [
+        (100, [0.656489, 0.837755]),
+        (150, [4.374690, 4.693926]),
+        (260, [10.028406, 10.003617]),
+    ] {
+        let t = (summary.epoch_ns + k * 10_000_000).to_string();
+        let row = trace
+            .lines()
+            .find(|l| l.split(',').nth(1) == Some(t.as_str()))
+            .unwrap();
+        let y: Vec<f64> = row
+            .split(',')
+            .skip(2)
+            .take(2)
+            .map(|v| v.parse().unwrap())
+            .collect();
+        for axis in 0..2 {
+            assert!((y[axis] - want[axis]).abs() <= 1e-6, "k = {k}: {y:?}");
+        }
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
