@@ -133,7 +133,7 @@ fn write_run(dir: &Path, scale: f64) {
             "node": {"node": {"samples": 8, "samples-stale": 1, "reports": 9, "reports-dropped": 0}}}"#,
     )
     .unwrap();
-    std::fs::write(dir.join("sensor-stats.json"), r#"{"send": {"sent": 10}}"#).unwrap();
+    std::fs::write(dir.join("sensor-stats.json"), r#"{"send": {"sent": 10}, "clock-sync": {"uncertainty-ns": 1500.0, "statistical-uncertainty-ns": 100.0, "meets-required-uncertainty": true}}"#).unwrap();
     std::fs::write(
         dir.join("actuator-stats.json"),
         r#"{"send": {"sent": 10}, "core": {"plans-received": 7, "underruns": 1}}"#,
@@ -209,6 +209,21 @@ fn tracking_metrics_match_a_hand_computation() {
     let compute = c.compute_us.unwrap();
     assert_eq!((compute.min, compute.p50, compute.max), (1.0, 5.0, 10.0));
     assert_eq!(c.packets_sent, Some(10));
+
+    // The sensor's clock: its own bound (daemon runs know no truth).
+    let sensor = s.nodes.iter().find(|n| n.node == "sensor").unwrap();
+    assert_eq!(sensor.clock_uncertainty_us, Some(1.5));
+    assert_eq!(s.clock_sync.len(), 1);
+    let c = &s.clock_sync[0];
+    assert_eq!(
+        (c.node.as_str(), c.source.as_str()),
+        ("sensor", "uncertainty-bound")
+    );
+    assert_eq!(
+        (c.uncertainty_us, c.statistical_uncertainty_us),
+        (Some(1.5), Some(0.1))
+    );
+    assert_eq!((c.meets_required, c.max_abs_error_us), (Some(true), None));
 
     // Stroke limit on axis 0 at plant rows 3, 4 (one contact) and 9 (another).
     assert_eq!(s.faults.stroke_limit_contacts, vec![2, 0]);

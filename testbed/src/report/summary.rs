@@ -220,6 +220,10 @@ pub struct ClockSync {
     pub max_abs_error_us: Option<f64>,
     /// The node's latest uncertainty bound, µs.
     pub uncertainty_us: Option<f64>,
+    /// The statistical (2σ) uncertainty, µs, where the node reports one.
+    pub statistical_uncertainty_us: Option<f64>,
+    /// Whether the bound met `[clock] max-uncertainty`, where the node says.
+    pub meets_required: Option<bool>,
 }
 
 /// True one-way delays of one packet kind (testbed ground truth: `network-trace.csv`).
@@ -593,6 +597,11 @@ fn clock_sync(data: &RunData) -> Vec<ClockSync> {
                 rms_error_us: field(&["error-at-ticks", "rms-ns"]).map(|ns| ns * 1e-3),
                 max_abs_error_us: field(&["error-at-ticks", "max-abs-ns"]).map(|ns| ns * 1e-3),
                 uncertainty_us: field(&["uncertainty-ns"]).map(|ns| ns * 1e-3),
+                statistical_uncertainty_us: field(&["statistical-uncertainty-ns"])
+                    .map(|ns| ns * 1e-3),
+                meets_required: report
+                    .get("meets-required-uncertainty")
+                    .and_then(|v| v.as_bool()),
             });
         }
         return out;
@@ -612,6 +621,14 @@ fn clock_sync(data: &RunData) -> Vec<ClockSync> {
                 rms_error_us: None,
                 max_abs_error_us: None,
                 uncertainty_us: Some(us),
+                statistical_uncertainty_us: stats
+                    .as_ref()
+                    .and_then(|s| s.f64(&["clock-sync", "statistical-uncertainty-ns"]))
+                    .map(|ns| ns * 1e-3),
+                meets_required: stats
+                    .as_ref()
+                    .and_then(|s| s.get(&["clock-sync", "meets-required-uncertainty"]))
+                    .and_then(|v| v.as_bool()),
             });
         }
     }

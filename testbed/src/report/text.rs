@@ -136,6 +136,12 @@ pub fn text(s: &Summary) -> String {
         if let Some(u) = c.uncertainty_us {
             let _ = write!(out, " bound ±{u:.2} us");
         }
+        if let Some(u) = c.statistical_uncertainty_us {
+            let _ = write!(out, " (2σ ±{u:.2} us)");
+        }
+        if c.meets_required == Some(false) {
+            out.push_str(" ABOVE the required bound");
+        }
         let _ = writeln!(out, " ({})", c.source);
     }
     let contacts: u64 = s.faults.stroke_limit_contacts.iter().sum();
