@@ -428,3 +428,71 @@ fn config_is_kebab_case_and_strict() {
     };
     assert!(Mpc::new(&unstable, H_NS).is_err()); // U∞ needs a stable model
 }
+
+#[test]
+fn thesis_problems_solve_to_optimality_well_inside_the_cap() {
+    // The bench's problem set in small: the H = 15 thesis design with the soft |ẏ| ≤ 0.1
+    // (infeasible from 5 mm, so the exact penalty is active and the problem degenerate), along
+    // a closed loop and at random states, cold and warm started.
+    let (model, design) = MpcConfig::default().design().unwrap();
+    let problem = CondensedMpc::new(&model, &design).unwrap();
+    let mut qp = DenseQp::new(problem.hessian(), problem.constraint_matrix()).unwrap();
+    let (nz, nu) = (problem.variables(), problem.plan_len());
+    let mut f = vec![0.0; nz];
+    let mut w = vec![0.0; problem.constraints()];
+    let mut z = vec![0.0; nz];
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let mut x = vec![0.2, 0.0, 0.0, 0.0];
+    let mut prev = vec![0.0; nu];
+    let mut worst = 0;
+    for step in 0..120 {
+        let random = step >= 80;
+        if random {
+            x = (0..4).map(|_| rng.random_range(-0.5..0.5)).collect();
+        }
+        let guess: Vec<f64> = if random {
+            vec![0.0; nu]
+        } else {
+            (0..nu).map(|i| prev[(i + 1).min(nu - 1)]).collect()
+        };
+        problem.fill(&x, &prev[..1], &mut f, &mut w);
+        problem.feasible_start(&guess, &x, &prev[..1], &mut z);
+        let out = qp
+            .solve(&f, &w, &mut z, &QpSettings::default(), || false)
+            .unwrap();
+        assert_eq!(out.status, QpStatus::Optimal, "step {step}");
+        worst = worst.max(out.iterations);
+        let kkt = kkt_residuals(
+            problem.hessian(),
+            problem.constraint_matrix(),
+            &f,
+            &w,
+            &z,
+            qp.multipliers(),
+        );
+        assert!(
+            kkt[0] < 1e-6 * (1.0 + design.slack_linear),
+            "step {step}: {kkt:?}"
+        );
+        assert!(kkt[1] < 1e-9 && kkt[2] == 0.0, "step {step}: {kkt:?}");
+        if !random {
+            prev.copy_from_slice(&z[..nu]);
+            let mut next = vec![0.0; 4];
+            model.step_into(&x, &z[..1], &mut next);
+            x = next;
+        }
+    }
+    assert!(worst < 60, "worst {worst} iterations");
+}
+
+#[test]
+fn regulation_with_the_soft_velocity_bound_converges() {
+    // Thesis settings (soft |ẏ| ≤ 0.1) at a 3-step delay: the plan uses the slack while the
+    // bound cannot hold and still brings the position back.
+    let (ys, ctrl) = closed_loop(&MpcConfig::default(), [0.2, 0.0, 0.0, 0.0], 400, 3);
+    let tail = ys[350..].iter().fold(0.0f64, |a, y| a.max(y.abs()));
+    assert!(tail * 25.0 < 0.05, "|y| up to {} mm late", tail * 25.0);
+    let c = ctrl.counters();
+    assert!(c.soft_constraint_active > 0 && c.soft_constraint_active < 400);
+    assert_eq!((c.plans, c.solver_failed, c.budget_exhausted), (400, 0, 0));
+}
