@@ -258,3 +258,44 @@ fn an_interrupted_run_stops_everything_it_started() {
     assert_none_left(&run, &bins);
     let _ = std::fs::remove_dir_all(&runs);
 }
+
+#[test]
+fn a_process_that_dies_is_reported_and_everything_else_stopped() {
+    let _one = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let runs = scratch("death");
+    let bins = bin_dir();
+    let mut child = script(&runs).spawn().unwrap();
+    // Kill the sensor once every process is up (nine recorded: the sensor is the last).
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let sensor = loop {
+        let run = std::fs::read_dir(&runs)
+            .ok()
+            .and_then(|mut d| d.next())
+            .map(|e| e.unwrap().path());
+        if let Some(run) = &run
+            && std::fs::read_to_string(run.join("start.json")).is_ok_and(|s| !s.is_empty())
+            && let Some((_, pid)) = started(run).into_iter().find(|(n, _)| n == "sensor")
+        {
+            break pid;
+        }
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the script ended early"
+        );
+        assert!(Instant::now() < deadline, "the run did not start");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    signal(sensor, "KILL");
+    let status = wait_bounded(&mut child, Duration::from_secs(60));
+    let output = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("sensor (pid") && stderr.contains("exited with code 137"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("last lines of"), "{stderr}");
+    let run = only_run_dir(&runs);
+    assert_none_left(&run, &bins);
+    let _ = std::fs::remove_dir_all(&runs);
+}
