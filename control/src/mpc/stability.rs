@@ -196,6 +196,105 @@ impl StabilityBounds {
     }
 }
 
+/// The `ncs analyze stability` settings (kebab-case; the model, `Q` and `R` come from the
+/// `mpc` controller configuration).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct StabilityConfig {
+    /// Horizons `H` to test (each ≥ 2).
+    #[serde(default = "default_horizons")]
+    pub horizons: Vec<usize>,
+    /// Terminal-weight fractions `P0 = c·U∞` (each > 0).
+    #[serde(default = "default_fractions")]
+    pub fractions: Vec<f64>,
+    /// `μ ∈ (0, 1]` of (4.34).
+    #[serde(default = "default_mu")]
+    pub mu: f64,
+    /// Run the thesis mode.
+    #[serde(default = "default_true")]
+    pub thesis: bool,
+    /// Run the corrected mode.
+    #[serde(default = "default_true")]
+    pub corrected: bool,
+}
+
+fn default_horizons() -> Vec<usize> {
+    (2..=40).collect()
+}
+fn default_fractions() -> Vec<f64> {
+    vec![0.25, 0.5, 0.75, 1.0]
+}
+fn default_mu() -> f64 {
+    0.9
+}
+fn default_true() -> bool {
+    true
+}
+
+impl Default for StabilityConfig {
+    fn default() -> Self {
+        Self {
+            horizons: default_horizons(),
+            fractions: default_fractions(),
+            mu: default_mu(),
+            thesis: true,
+            corrected: true,
+        }
+    }
+}
+
+impl StabilityConfig {
+    /// Runs the grid for the model and weights of `mpc` and returns the CSV.
+    pub fn run(&self, mpc: &super::MpcConfig) -> Result<String, StabilityError> {
+        if self.horizons.iter().any(|h| *h < 2) || self.horizons.is_empty() {
+            return Err(StabilityError::Range(
+                "horizons must be >= 2 (and at least one)",
+            ));
+        }
+        if self.fractions.iter().any(|c| !(c.is_finite() && *c > 0.0)) {
+            return Err(StabilityError::Range("fractions must be positive"));
+        }
+        if !(self.mu > 0.0 && self.mu <= 1.0) {
+            return Err(StabilityError::Range("mu must be in (0, 1]"));
+        }
+        let mut modes = Vec::new();
+        if self.thesis {
+            modes.push(StabilityMode::Thesis);
+        }
+        if self.corrected {
+            modes.push(StabilityMode::Corrected);
+        }
+        let (model, design) = mpc
+            .design()
+            .map_err(|e| StabilityError::Config(e.to_string()))?;
+        let points = stability_grid(
+            &model,
+            &design.q,
+            &design.r,
+            self.mu,
+            &self.horizons,
+            &self.fractions,
+            &modes,
+        )?;
+        Ok(stability_csv(&points))
+    }
+}
+
+/// Why the stability grid could not be computed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum StabilityError {
+    /// A grid setting is out of range.
+    #[error("{0}")]
+    Range(&'static str),
+    /// The `mpc` configuration is unusable.
+    #[error("mpc configuration: {0}")]
+    Config(String),
+    /// A matrix computation failed.
+    #[error("{0}")]
+    Model(#[from] ModelError),
+}
+
 /// Theorem 4.3 over a grid: every horizon in `horizons`, every `τ` in `1..H`, every terminal
 /// fraction (`P0 = fraction·U∞`) and mode.
 pub fn stability_grid(
@@ -311,6 +410,43 @@ mod tests {
         let csv = stability_csv(&points[..2]);
         assert!(csv.starts_with("mode,fraction,horizon,tau,"));
         assert_eq!(csv.lines().count(), 3);
+    }
+
+    #[test]
+    fn corrected_mode_uses_the_larger_zero_input_tail() {
+        // M_τ ⪰ L_τ^{P0} (the optimal tail costs no more than u ≡ 0), so c_τ grows.
+        let (model, q, r) = thesis();
+        let u_inf = discrete_lyapunov(model.a(), &q).unwrap();
+        let b = StabilityBounds::new(&model, &q, &r, &(&u_inf * 0.5), 20).unwrap();
+        for tau in [1, 5, 15] {
+            let thesis = b.check(20, tau, 0.9, StabilityMode::Thesis).unwrap().4;
+            let corrected = b.check(20, tau, 0.9, StabilityMode::Corrected).unwrap().4;
+            assert!(
+                corrected >= thesis - 1e-12 && thesis > 0.0,
+                "{tau}: {corrected} {thesis}"
+            );
+            // With P0 = c·U∞ the zero-input tail tends to U∞: c_τ → 1/c − 1 = 1.
+            assert!(corrected <= 1.0 + 1e-9);
+        }
+    }
+
+    #[test]
+    fn config_runs_the_grid_and_rejects_bad_settings() {
+        let cfg: StabilityConfig =
+            toml::from_str("horizons = [4, 5]\nfractions = [1.0]\ncorrected = false\n").unwrap();
+        let csv = cfg.run(&crate::mpc::MpcConfig::default()).unwrap();
+        assert_eq!(csv.lines().count(), 1 + 3 + 4);
+        assert!(
+            csv.lines()
+                .skip(1)
+                .all(|l| l.starts_with("thesis,1,") && l.contains(",true,"))
+        );
+        assert!(toml::from_str::<StabilityConfig>("horizon = [4]\n").is_err());
+        let bad = StabilityConfig {
+            mu: 0.0,
+            ..StabilityConfig::default()
+        };
+        assert!(bad.run(&crate::mpc::MpcConfig::default()).is_err());
     }
 
     #[test]
