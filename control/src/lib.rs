@@ -44,6 +44,7 @@ pub mod estimator;
 pub mod gpc;
 pub mod gpc_local;
 pub mod gpc_ncs;
+pub mod hinf;
 pub mod horizon;
 mod linalg;
 pub mod mpc;
