@@ -724,3 +724,60 @@ fn unreachable_forward_is_logged_once_per_interval_and_oversize_is_counted() {
     assert_eq!(fwd["oversize"], 1);
     assert_eq!(fwd["received"], 200);
 }
+
+#[test]
+fn both_flows_from_the_file_take_the_other_direction_for_replies() {
+    let dir = test_dir("both");
+    let file = write_experiment(
+        &dir,
+        "[network.uplink.profile.delay]\nbase = \"20ms\"\n[network.downlink.profile.delay]\nbase = \"6ms\"\n",
+    );
+    let (controller, actuator) = (udp(), udp());
+    let (c, a) = (
+        controller.local_addr().unwrap().to_string(),
+        actuator.local_addr().unwrap().to_string(),
+    );
+    let relay = Daemon::relay(&[
+        "--config",
+        file.to_str().unwrap(),
+        "--flow",
+        "both",
+        "--uplink-forward",
+        &c,
+        "--downlink-forward",
+        &a,
+    ]);
+    let up = delays(
+        relay.flow_listen("uplink"),
+        &controller,
+        5,
+        Duration::from_millis(1),
+        32,
+    );
+    let down = delays(
+        relay.flow_listen("downlink"),
+        &actuator,
+        5,
+        Duration::from_millis(1),
+        32,
+    );
+    assert_eq!((up.len(), down.len()), (5, 5));
+    assert!(
+        median(&up) >= 19.9 && median(&down) >= 5.9 && median(&down) < 19.0,
+        "{up:?} {down:?}"
+    );
+    // A reply on the uplink flow travels the downlink profile back to the sender.
+    let client = udp();
+    client
+        .send_to(b"ping", relay.flow_listen("uplink"))
+        .unwrap();
+    let mut buf = [0u8; 16];
+    let (_, from) = controller.recv_from(&mut buf).unwrap();
+    let sent = Instant::now();
+    controller.send_to(b"pong", from).unwrap();
+    let (len, _) = client.recv_from(&mut buf).unwrap();
+    let back = sent.elapsed();
+    assert_eq!(&buf[..len], b"pong");
+    assert!(back >= Duration::from_millis(6), "{back:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -14,6 +14,11 @@
 //! difference from netem and the measured accuracy. [`tc::netem_command`] turns a profile into
 //! the nearest `tc qdisc ... netem ...` command line and lists what the kernel cannot express.
 //!
+//! Around the engine: [`daemon`] runs it in real time behind UDP sockets (flows, the precise
+//! release thread, juggling between two hops, the HTTP control socket; the `netem-relay`
+//! binary of the `ncs` package is its shell), and [`probe`] is netprobe's sans-IO core, which
+//! measures a path so that the engine can replay it as a delay trace.
+//!
 //! ```no_run
 //! # use ncs_protocol::time::LocalTime;
 //! # use netem_relay::{Impairment, Profile};
