@@ -78,6 +78,16 @@ pub fn run(args: SimArgs) -> ExitCode {
         PathBuf::from("runs").join(format!("{}-{}", experiment.run.name, experiment.run.seed))
     });
     let run_name = format!("{} (seed {})", experiment.run.name, experiment.run.seed);
+    let options = match load_key(&experiment, &args.file) {
+        Ok(key) => engine::Options {
+            key,
+            ..engine::Options::default()
+        },
+        Err(e) => {
+            eprintln!("ncs sim {file}: {e}");
+            return ExitCode::from(EXIT_CONFIG as u8);
+        }
+    };
 
     if args.baseline {
         let mut local = experiment.clone();
@@ -89,7 +99,7 @@ pub fn run(args: SimArgs) -> ExitCode {
             }
         };
         let dir = out.join(report::files::BASELINE_DIR);
-        if let Err(e) = engine::run(&local, &dir) {
+        if let Err(e) = engine::run_with(&local, &dir, &options) {
             eprintln!(
                 "ncs sim: baseline of run {run_name} into {}: {e}",
                 dir.display()
@@ -109,7 +119,7 @@ pub fn run(args: SimArgs) -> ExitCode {
     }
 
     let started = Instant::now();
-    let summary = match engine::run(&experiment, &out) {
+    let summary = match engine::run_with(&experiment, &out, &options) {
         Ok(summary) => summary,
         Err(e) => {
             eprintln!("ncs sim: run {run_name} into {}: {e}", out.display());
@@ -117,12 +127,12 @@ pub fn run(args: SimArgs) -> ExitCode {
         }
     };
     let elapsed = started.elapsed().as_secs_f64();
-    let options = ReportOptions {
+    let report_options = ReportOptions {
         baseline: None,
         skip_plots: args.no_plots,
     };
     let report_started = Instant::now();
-    let report = match report::build_with(&out, &options) {
+    let report = match report::build_with(&out, &report_options) {
         Ok(report) => report,
         Err(e) => {
             eprintln!(
@@ -142,6 +152,22 @@ pub fn run(args: SimArgs) -> ExitCode {
         engine_lines(&summary, elapsed, report_elapsed, &out)
     );
     ExitCode::SUCCESS
+}
+
+/// The pre-shared key of `[nodes] key-file`, relative to the experiment file's directory
+/// unless absolute (as the daemons read it).
+fn load_key(exp: &Experiment, file: &Path) -> Result<Option<ncs_protocol::Key>, String> {
+    let Some(key_file) = &exp.nodes.key_file else {
+        return Ok(None);
+    };
+    let path = if key_file.is_absolute() {
+        key_file.clone()
+    } else {
+        file.parent().unwrap_or(Path::new(".")).join(key_file)
+    };
+    ncs_protocol::Key::load(&path)
+        .map(Some)
+        .map_err(|e| format!("nodes.key-file {}: {e}", path.display()))
 }
 
 /// The baseline's network: a direct link, 230 µs each way and nothing else (the thesis's

@@ -59,7 +59,7 @@ use controller_node::{ControllerNode, TickOutcome};
 use ncs_daq::{DaqPlant, ServerCounters};
 use ncs_experiment::{Experiment, Role};
 use ncs_protocol::time::{RefTime, TimeDelta};
-use ncs_protocol::{ActuatorReport, Codec, CodecConfig, Message, SensorSample};
+use ncs_protocol::{ActuatorReport, Codec, CodecConfig, Key, Message, SensorSample};
 use ncs_runtime::process::{Outcome, RealtimeReport, RealtimeRequest};
 use ncs_runtime::ticker::{LatenessHistogram, LatenessSummary, TickerStats};
 use plant_sim::SimulatedPlant;
@@ -293,25 +293,45 @@ struct Engine {
     buf: Vec<u8>,
 }
 
+/// What a run needs besides the experiment.
+#[derive(Debug, Clone, Default)]
+pub struct Options {
+    /// The simulated network of the clock-sync exchanges.
+    pub clock_path: ClockPath,
+    /// The pre-shared key of `[nodes] key-file` (the caller loads it, relative to the
+    /// experiment file): every packet is then tagged and checked, as between the daemons.
+    pub key: Option<Key>,
+}
+
 /// Runs `experiment` in virtual time and writes its run directory into `out_dir` (created if
 /// missing). Returns the summary also written as `testbed-stats.json`.
 pub fn run(experiment: &Experiment, out_dir: &Path) -> Result<RunSummary, EngineError> {
-    run_with(experiment, out_dir, ClockPath::default())
+    run_with(experiment, out_dir, &Options::default())
 }
 
-/// [`run`] with another clock-sync path model.
+/// [`run`] with [`Options`].
 pub fn run_with(
     experiment: &Experiment,
     out_dir: &Path,
-    clock_path: ClockPath,
+    options: &Options,
 ) -> Result<RunSummary, EngineError> {
+    let clock_path = options.clock_path;
     std::fs::create_dir_all(out_dir).map_err(io(format!("creating {}", out_dir.display())))?;
     let resolved = experiment
         .to_resolved_toml()
         .map_err(|e| EngineError::Config(format!("cannot write the resolved experiment: {e}")))?;
     let path = out_dir.join(EXPERIMENT_FILE);
     std::fs::write(&path, resolved).map_err(io(format!("writing {}", path.display())))?;
-    let mut engine = Engine::new(experiment, out_dir, clock_path)?;
+    if experiment
+        .clock
+        .simulated
+        .get(&Role::Plant)
+        .is_some_and(|c| c.offset != TimeDelta::ZERO || c.drift_ppm != 0.0)
+    {
+        // The plant is the physics: it lives in true time here.
+        tracing::warn!("clock.simulated.plant is ignored by the virtual-time testbed");
+    }
+    let mut engine = Engine::new(experiment, out_dir, clock_path, options.key.as_ref())?;
     engine.run()?;
     engine.finish(experiment, clock_path)
 }
@@ -321,8 +341,20 @@ fn config_error(what: &str) -> impl FnOnce(String) -> EngineError + '_ {
 }
 
 impl Engine {
-    fn new(exp: &Experiment, out_dir: &Path, clock_path: ClockPath) -> Result<Self, EngineError> {
+    fn new(
+        exp: &Experiment,
+        out_dir: &Path,
+        clock_path: ClockPath,
+        key: Option<&Key>,
+    ) -> Result<Self, EngineError> {
         let seed = exp.run.seed;
+        let codec_config = |role: Role| {
+            let config = CodecConfig::new(exp.nodes.node(role).id, exp.run.effective_run_id());
+            match key {
+                Some(key) => config.with_key(key.clone()),
+                None => config,
+            }
+        };
         let run_id = exp.run.effective_run_id();
         let period = exp.run.period;
         let period_ns = period.as_nanos();
@@ -393,7 +425,7 @@ impl Engine {
             &traces::sensor_header(core.output_count()),
         )?;
         let sensor = SensorShell {
-            codec: Codec::new(CodecConfig::new(exp.nodes.node(Role::Sensor).id, run_id)),
+            codec: Codec::new(codec_config(Role::Sensor)),
             fast_period_ns: period_ns / samples_per_period as i64,
             samples_per_period,
             end_k_fast: steps * samples_per_period,
@@ -408,12 +440,8 @@ impl Engine {
         };
 
         // The controller.
-        let mut node = ControllerNode::new(
-            &exp.controller,
-            CodecConfig::new(exp.nodes.node(Role::Controller).id, run_id),
-            period,
-        )
-        .map_err(|e| config_error("controller")(e.to_string()))?;
+        let mut node = ControllerNode::new(&exp.controller, codec_config(Role::Controller), period)
+            .map_err(|e| config_error("controller")(e.to_string()))?;
         node.start(RefTime::from_nanos(epoch))
             .map_err(|e| config_error("controller")(e.to_string()))?;
         let trace_path = file(controller_node::daemon::TRACE_FILE);
@@ -443,7 +471,7 @@ impl Engine {
         let (tick_header, event_header) = traces::actuator_headers(inputs);
         let actuator = ActuatorShell {
             core,
-            codec: Codec::new(CodecConfig::new(exp.nodes.node(Role::Actuator).id, run_id)),
+            codec: Codec::new(codec_config(Role::Actuator)),
             ticks_csv: create(actuator_node::daemon::TRACE_FILE, &tick_header)?,
             events_csv: create(actuator_node::daemon::EVENTS_FILE, &event_header)?,
             receive: ActuatorReceive::default(),

@@ -261,3 +261,37 @@ fn errors_name_what_is_wrong() {
     let err = engine::run(&exp, &out_dir("bad")).unwrap_err().to_string();
     assert!(err.contains("sensor"), "{err}");
 }
+
+#[test]
+fn with_a_key_every_packet_is_tagged_and_accepted() {
+    let exp = default_with(&["run.duration=1s"]);
+    let (plain, tagged) = (out_dir("plain"), out_dir("tagged"));
+    engine::run(&exp, &plain).unwrap();
+    let options = engine::Options {
+        key: Some(ncs_protocol::Key::from_bytes([7; 32])),
+        ..engine::Options::default()
+    };
+    let summary = engine::run_with(&exp, &tagged, &options).unwrap();
+    let first_len = |dir: &Path| -> usize {
+        let trace = std::fs::read_to_string(dir.join("network-trace.csv")).unwrap();
+        trace
+            .lines()
+            .nth(1)
+            .unwrap()
+            .split(',')
+            .nth(3)
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    assert!(first_len(&tagged) > first_len(&plain));
+    let stats: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(tagged.join("controller-stats.json")).unwrap(),
+    )
+    .unwrap();
+    let decode = &stats["node"]["decode"];
+    assert_eq!(decode["accepted"].as_u64(), Some(summary.uplink.delivered));
+    assert_eq!(decode["bad_tag"].as_u64(), Some(0));
+    std::fs::remove_dir_all(&plain).unwrap();
+    std::fs::remove_dir_all(&tagged).unwrap();
+}
