@@ -4,19 +4,23 @@
 //! receives. The core decides what to write to the DAQ; it never reads a clock. Per tick
 //! ([`ActuatorCore::on_tick`]):
 //!
-//! 1. in `Running`, the watchdog is checked first: if no *fresh* plan has arrived for
-//!    `watchdog-ms` (`now - last_fresh >= watchdog`), the core latches into `Safe(Watchdog)`;
+//! 1. in `Running`, the watchdog is checked first: if no *newest* plan has arrived for
+//!    `watchdog-ms` (`now - last_newest >= watchdog`), the core latches into `Safe(Watchdog)`;
 //! 2. the input is chosen: the slot for `k` (`FreshSlot`), or on an empty slot the fallback
-//!    (`Hold` = last applied value, `Fallback` = zero or the safe input), or in Holding the last
-//!    applied value (`Hold`), or in Idle/Stopped/Safe the safe input (`Safe`);
+//!    (`Hold` = the newest plan's input for the nearest step if that plan has not been applied
+//!    yet, else the last applied value; `Fallback` = zero or the safe input), or in Holding the
+//!    last applied value (`Hold`), or in Idle/Stopped/Safe the safe input (`Safe`);
 //! 3. it is clamped to the input limits and then, except for the safe input, rate limited
 //!    against the last applied value (the safe state must be reached at once);
 //! 4. slots up to `k` are discarded.
 //!
-//! A plan is **fresh** when its `computed_at` is larger than every plan accepted before and it
-//! filled at least one slot that can still be applied. Only fresh plans feed the watchdog:
-//! replayed duplicates or late old plans prove nothing about the controller being alive, and a
-//! plan that arrives too late to be applied does not keep the plant under control. The
+//! A plan is **newest** when its `computed_at` is larger than every plan accepted before, and
+//! **fresh** when it is newest and filled at least one slot that can still be applied. Newest
+//! plans feed the watchdog: replayed duplicates or late old plans prove nothing about the
+//! controller being alive, but a newest plan does, even when it comes too late for its slots.
+//! That is the normal case of a naive remote controller (`gpc-local`, `pid`), which sends only
+//! `u(k)`: its input is applied at the next tick through the hold rule above and held after
+//! that, as the thesis's baseline does (reference `thesis-ch3.md` §13.5). The
 //! controller-to-actuator delay `tau_ca = now - sent_at` is measured on every plan that is the
 //! newest so far (even if it came too late to apply: that is exactly when the controller needs
 //! to lengthen its horizon).
@@ -55,7 +59,7 @@ pub struct ActuatorCounters {
     pub plans_received: u64,
     /// Plans accepted into the buffer.
     pub plans_accepted: u64,
-    /// Accepted plans that were fresh (fed the watchdog).
+    /// Accepted plans that were fresh (newest, and filled a slot still ahead).
     pub plans_fresh: u64,
     /// Plans refused for another run id.
     pub plans_wrong_run: u64,
@@ -81,6 +85,8 @@ pub struct ActuatorCounters {
     pub ticks_safe: u64,
     /// Running ticks that found their slot empty.
     pub underruns: u64,
+    /// Underruns that held the newest (late) plan's input rather than the last applied one.
+    pub late_plan_holds: u64,
     /// Steps skipped between ticks (shell overruns).
     pub skipped_ticks: u64,
     /// Ticks whose step did not advance (re-applied the last output).
@@ -126,7 +132,7 @@ pub struct TickOutput {
 /// What an accepted plan did.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct PlanOutcome {
-    /// The plan was fresh: newest so far and applicable (it fed the watchdog).
+    /// The plan was fresh: newest so far and applicable.
     pub fresh: bool,
     /// The plan is the newest so far (its delay was measured).
     pub newest: bool,
@@ -158,6 +164,11 @@ pub struct ActuatorCore {
     last_plan_applied: Option<u64>,
     last_tick: Option<u64>,
     newest_computed_at: Option<u64>,
+    /// The newest plan received (copied; its slots may all be in the past), for the hold
+    /// fallback: see [`ActuatorCore::on_tick`].
+    newest_plan: Option<Plan>,
+    /// Whether the newest plan's values have been applied since it arrived.
+    newest_plan_used: bool,
     last_fresh_at: RefTime,
     tau_ca: Option<TimeDelta>,
     counters: ActuatorCounters,
@@ -181,6 +192,8 @@ impl ActuatorCore {
             last_plan_applied: None,
             last_tick: None,
             newest_computed_at: None,
+            newest_plan: None,
+            newest_plan_used: false,
             last_fresh_at: RefTime::from_nanos(0),
             tau_ca: None,
             counters: ActuatorCounters::default(),
@@ -213,7 +226,7 @@ impl ActuatorCore {
         &self.last_applied
     }
 
-    /// The reference time at which the watchdog trips if no fresh plan arrives, while it is
+    /// The reference time at which the watchdog trips if no newer plan arrives, while it is
     /// armed (Running). The shell need not wake for it: the check happens at ticks.
     pub fn watchdog_deadline(&self) -> Option<RefTime> {
         (self.state == ActuatorState::Running).then(|| self.last_fresh_at + self.watchdog)
@@ -281,9 +294,20 @@ impl ActuatorCore {
         if newest {
             self.newest_computed_at = Some(plan.computed_at);
             self.tau_ca = Some(now - sent_at);
-        }
-        if fresh {
+            // Every newest plan proves a live controller, even one whose slots are all in the
+            // past (a naive remote controller sends only u(k), which always arrives after tick
+            // k): it feeds the watchdog and the hold fallback.
             self.last_fresh_at = now;
+            match &mut self.newest_plan {
+                Some(kept) => {
+                    kept.computed_at = plan.computed_at;
+                    kept.first_step = plan.first_step;
+                    kept.m = plan.m;
+                    kept.inputs.clone_from(&plan.inputs);
+                }
+                None => self.newest_plan = Some(plan.clone()),
+            }
+            self.newest_plan_used = false;
         }
         Ok(PlanOutcome {
             fresh,
@@ -343,6 +367,7 @@ impl ActuatorCore {
                 self.buffer.reset(step_now);
                 self.last_tick = None;
                 self.newest_computed_at = None;
+                self.newest_plan = None;
                 self.tau_ca = None;
                 self.last_fresh_at = now.max(epoch);
                 self.state = ActuatorState::Running;
@@ -431,12 +456,22 @@ impl ActuatorCore {
             ActuatorState::Running => match self.buffer.slot(k) {
                 Some(slot) => {
                     plan_applied = Some(slot.computed_at);
+                    if Some(slot.computed_at) == self.newest_computed_at {
+                        self.newest_plan_used = true;
+                    }
                     (slot.inputs.to_vec(), InputSource::FreshSlot)
                 }
                 None => {
                     self.counters.underruns += 1;
                     match self.config.fallback {
-                        Fallback::Hold => (self.last_applied.clone(), InputSource::Hold),
+                        Fallback::Hold => match self.newest_unused_value(k) {
+                            Some(values) => {
+                                self.counters.late_plan_holds += 1;
+                                plan_applied = self.newest_computed_at;
+                                (values, InputSource::Hold)
+                            }
+                            None => (self.last_applied.clone(), InputSource::Hold),
+                        },
                         Fallback::Zero => (vec![0.0; self.config.inputs], InputSource::Fallback),
                         Fallback::Safe => (self.safe_input.clone(), InputSource::Fallback),
                     }
@@ -460,6 +495,26 @@ impl ActuatorCore {
         self.last_source = source;
         self.last_plan_applied = plan_applied;
         self.output(k, applied, source)
+    }
+
+    /// The hold value a late plan brings: when the newest plan received has not been applied
+    /// yet and none of its slots is still ahead, its input for the step nearest to `k` (the
+    /// newest input there is, as the thesis's naive remote controller applies it: "the input
+    /// with the newest stamp, held otherwise"). Once applied, holding continues with the last
+    /// applied value as before, so an old plan is never replayed.
+    fn newest_unused_value(&mut self, k: u64) -> Option<Vec<f64>> {
+        if self.newest_plan_used {
+            return None;
+        }
+        let plan = self.newest_plan.as_ref()?;
+        let steps = (plan.inputs.len() / plan.m.max(1)) as u64;
+        if steps == 0 || plan.first_step > k {
+            return None;
+        }
+        let index = (k - plan.first_step).min(steps - 1) as usize;
+        let values = plan.inputs[index * plan.m..(index + 1) * plan.m].to_vec();
+        self.newest_plan_used = true;
+        Some(values)
     }
 
     /// Clamp to the input limits, then rate-limit against the last applied value (not for the

@@ -643,3 +643,36 @@ fn resume_returns_to_the_state_the_safe_state_interrupted() {
         ActuatorState::Running
     );
 }
+
+#[test]
+fn a_naive_remote_controller_is_applied_one_step_late_and_keeps_the_watchdog_fed() {
+    // gpc-local / pid send only u(k), computed at tick k; it always arrives after tick k, so
+    // no slot is ever filled. The actuator applies the newest input at the next tick and
+    // holds it (thesis §13.5), and the live controller keeps the watchdog from tripping.
+    let mut core = started(ActuatorConfig {
+        inputs: 1,
+        watchdog_ms: 25.0,
+        ..ActuatorConfig::default()
+    });
+    for k in 0..20u64 {
+        let out = core.on_tick(k, tick_time(k));
+        if k == 0 {
+            assert_eq!(out.applied, vec![0.0]);
+        } else {
+            assert_eq!(out.source, InputSource::Hold, "step {k}");
+            assert_eq!(out.applied, vec![((k - 1) * 100) as f64], "step {k}");
+        }
+        // u(k) leaves at tick k and arrives 4 ms later, after the tick.
+        deliver(&mut core, &plan(k, 1), 4).unwrap();
+    }
+    assert_eq!(core.state(), ActuatorState::Running);
+    assert_eq!(core.counters().watchdog_trips, 0);
+    assert_eq!(core.counters().late_plan_holds, 19);
+    // Once the controller falls silent, the last value is held, then the watchdog trips.
+    let out = core.on_tick(20, tick_time(20));
+    assert_eq!(out.applied, vec![1900.0]);
+    let out = core.on_tick(21, tick_time(21));
+    assert_eq!(out.applied, vec![1900.0]);
+    let out = core.on_tick(23, tick_time(23));
+    assert_eq!(out.source, InputSource::Safe);
+}

@@ -239,6 +239,10 @@ proptest! {
         let mut next = 0;
         let mut expected_applied = 0.0;
         let mut newest: Option<u64> = None;
+        // The hold rule: an empty slot holds the newest plan's input for the nearest step
+        // once, if that plan has not been applied yet, else the last applied value.
+        let mut newest_plan: Option<Plan> = None;
+        let mut newest_used = false;
         let mut expected_tau = None;
         for k in 0..50u64 {
             while next < deliveries.len() && deliveries[next].0 <= k {
@@ -248,6 +252,8 @@ proptest! {
                 core.on_plan(plan, RUN, sent, received).unwrap();
                 if newest.is_none_or(|n| plan.computed_at > n) {
                     newest = Some(plan.computed_at);
+                    newest_plan = Some((*plan).clone());
+                    newest_used = false;
                     expected_tau = Some(received - sent);
                 }
                 delivered.push(plan);
@@ -261,10 +267,20 @@ proptest! {
             match covering {
                 Some(p) => {
                     expected_applied = value(p.computed_at, (k - p.first_step) as usize);
+                    if Some(p.computed_at) == newest {
+                        newest_used = true;
+                    }
                     prop_assert_eq!(out.source, InputSource::FreshSlot);
                     prop_assert_eq!(out.plan_computed_at, Some(p.computed_at));
                 }
-                None => prop_assert_eq!(out.source, InputSource::Hold),
+                None => {
+                    if let Some(p) = newest_plan.as_ref().filter(|p| !newest_used && p.first_step <= k) {
+                        let index = ((k - p.first_step) as usize).min(p.inputs.len() - 1);
+                        expected_applied = value(p.computed_at, index);
+                        newest_used = true;
+                    }
+                    prop_assert_eq!(out.source, InputSource::Hold);
+                }
             }
             prop_assert_eq!(out.applied[0], expected_applied, "step {}", k);
             prop_assert_eq!(out.tau_ca, expected_tau);
