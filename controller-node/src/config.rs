@@ -6,7 +6,7 @@
 //!
 //! ```toml
 //! [controller]
-//! strategy = "gpc-ncs"          # or "gpc-local", "pid"
+//! strategy = "gpc-ncs"          # or "gpc-local", "pid", "mpc"
 //! input-limit = [42.0]          # mA, per input or one for all: the node never sends more
 //! tick-offset-us = 0            # tick this long after epoch + k h (see below)
 //!
@@ -22,6 +22,9 @@
 //! channels = 2
 //! [[controller.pid.gains]]      # one table for all channels, or one per channel
 //! kp = 2.0
+//!
+//! [controller.mpc]              # ncs_control::mpc::MpcConfig: the mpc strategy (thesis Ch. 4)
+//! horizon = 15
 //! ```
 //!
 //! Parsing is strict (unknown keys are errors, every key has a named default). Meaning is
@@ -34,6 +37,7 @@
 
 use ncs_control::gpc::per_channel;
 use ncs_control::gpc_ncs::{ControllerConfigError, GpcNcsConfig, ReferenceList};
+use ncs_control::mpc::{MpcConfig, MpcConfigError};
 use ncs_control::pid::{AntiWindup, PidConfig, PidError};
 use ncs_control::reference::{ReferenceConfig, ReferenceError};
 use ncs_protocol::messages::limits::{MAX_INPUTS_PER_STEP, MAX_OUTPUTS, MAX_STEPS};
@@ -54,6 +58,9 @@ pub enum StrategyKind {
     GpcLocal,
     /// A remote PID per channel: only `u(k)` is sent.
     Pid,
+    /// The thesis's Ch. 4 constrained state-space MPC on full state packets: the whole plan
+    /// `u(k..k+H-1)` sent each tick.
+    Mpc,
 }
 
 impl StrategyKind {
@@ -63,6 +70,7 @@ impl StrategyKind {
             StrategyKind::GpcNcs => "gpc-ncs",
             StrategyKind::GpcLocal => "gpc-local",
             StrategyKind::Pid => "pid",
+            StrategyKind::Mpc => "mpc",
         }
     }
 }
@@ -169,6 +177,9 @@ pub struct ControllerConfig {
     /// PID settings for `pid`.
     #[serde(default)]
     pub pid: PidSection,
+    /// MPC settings for `mpc` (defaults: the thesis's §4.6 design on its X-axis model).
+    #[serde(default)]
+    pub mpc: MpcConfig,
 }
 
 fn default_reference() -> ReferenceList {
@@ -188,6 +199,7 @@ impl Default for ControllerConfig {
             tick_offset_us: 0,
             gpc: GpcNcsConfig::default(),
             pid: PidSection::default(),
+            mpc: MpcConfig::default(),
         }
     }
 }
@@ -251,6 +263,31 @@ pub enum ConfigError {
     /// The GPC settings are unusable (the message names the key inside `controller.gpc`).
     #[error("controller.gpc.{0}")]
     Gpc(#[from] ControllerConfigError),
+    /// The MPC settings are unusable.
+    #[error("controller.mpc: {0}")]
+    Mpc(#[source] MpcConfigError),
+    /// The MPC's own input bound exceeds the node's.
+    #[error(
+        "controller.mpc: the input bound of input {index} is {mpc_limit} input units (max(|u-min|, |u-max|) x input-scale), above controller.input-limit[{index}] = {node_limit}"
+    )]
+    MpcLimitAboveInputLimit {
+        /// Which input.
+        index: usize,
+        /// The MPC's bound in physical units.
+        mpc_limit: f64,
+        /// The node's limit.
+        node_limit: f64,
+    },
+    /// The MPC plan does not fit one control packet.
+    #[error(
+        "controller.mpc.horizon = {horizon}: a plan of horizon steps must fit the {max} steps of one control packet"
+    )]
+    MpcHorizonTooLong {
+        /// The configured horizon.
+        horizon: usize,
+        /// The protocol's bound in steps.
+        max: usize,
+    },
     /// A PID channel is unusable.
     #[error("controller.pid.gains (channel {channel}): {source}")]
     Pid {
@@ -331,6 +368,12 @@ impl ControllerConfig {
                 max: MAX_STEPS,
             });
         }
+        if self.strategy == StrategyKind::Mpc && self.mpc.horizon > MAX_STEPS {
+            return Err(ConfigError::MpcHorizonTooLong {
+                horizon: self.mpc.horizon,
+                max: MAX_STEPS,
+            });
+        }
         let strategy = Strategy::new(self, period)?;
         let (p, m) = (strategy.outputs(), strategy.inputs());
         if p == 0 || p > MAX_OUTPUTS {
@@ -348,7 +391,10 @@ impl ControllerConfig {
             });
         }
         let limits = self.input_limits(m)?;
-        if self.strategy != StrategyKind::Pid {
+        if self.strategy == StrategyKind::Mpc {
+            self.check_mpc_limits(m, &limits)?;
+        }
+        if matches!(self.strategy, StrategyKind::GpcNcs | StrategyKind::GpcLocal) {
             let channels = |values: &[f64], field| {
                 per_channel(values, m).ok_or(ConfigError::Channels {
                     field,
@@ -370,6 +416,32 @@ impl ControllerConfig {
             }
         }
         Ok((strategy, limits))
+    }
+
+    /// The MPC's hard input bounds, in physical units, must lie within the node's limits: the
+    /// node would otherwise cut a plan the QP believes feasible.
+    fn check_mpc_limits(&self, m: usize, limits: &[f64]) -> Result<(), ConfigError> {
+        let channels = |values: &[f64], field| {
+            per_channel(values, m).ok_or(ConfigError::Channels {
+                field,
+                got: values.len(),
+                want: m,
+            })
+        };
+        let u_min = channels(&self.mpc.u_min, "mpc.u-min")?;
+        let u_max = channels(&self.mpc.u_max, "mpc.u-max")?;
+        let scale = channels(&self.mpc.input_scale, "mpc.input-scale")?;
+        for (index, node_limit) in limits.iter().enumerate() {
+            let mpc_limit = u_min[index].abs().max(u_max[index].abs()) * scale[index].abs();
+            if mpc_limit > *node_limit * (1.0 + 1e-12) {
+                return Err(ConfigError::MpcLimitAboveInputLimit {
+                    index,
+                    mpc_limit,
+                    node_limit: *node_limit,
+                });
+            }
+        }
+        Ok(())
     }
 }
 
@@ -423,9 +495,38 @@ mod tests {
     }
 
     #[test]
+    fn mpc_defaults_are_the_thesis_design_on_four_states() {
+        let c = parse("strategy = \"mpc\"").unwrap();
+        assert_eq!(c.strategy.as_str(), "mpc");
+        assert_eq!(c.mpc, MpcConfig::default());
+        let (strategy, limits) = c.build(H).unwrap();
+        // Full state packets (mm, mm/s, psi, psi) in, one valve current out.
+        assert_eq!((strategy.outputs(), strategy.inputs()), (4, 1));
+        assert_eq!(limits, vec![42.0]);
+        let text = toml::to_string(&c).unwrap();
+        assert_eq!(parse(&text).unwrap(), c);
+    }
+
+    #[test]
+    fn mpc_semantic_errors_name_the_field() {
+        let check = |text: &str| parse(text).unwrap().check(H).unwrap_err().to_string();
+        let mpc = "strategy = \"mpc\"\n";
+        // 0.2 x 42 mA = 8.4 mA of MPC bound against a 5 mA node limit.
+        let e = check(&format!("{mpc}input-limit = [5.0]"));
+        assert!(e.contains("controller.mpc") && e.contains("8.4"), "{e}");
+        let e = check(&format!("{mpc}[mpc]\nhorizon = 70"));
+        assert!(e.contains("controller.mpc.horizon = 70"), "{e}");
+        let e = check(&format!("{mpc}[mpc]\nq = [1.0, 2.0]"));
+        assert!(e.starts_with("controller.mpc: "), "{e}");
+        let e = check(&format!("{mpc}[mpc]\nu-max = [0.1, 0.2]"));
+        assert!(e.contains("u-max"), "{e}");
+    }
+
+    #[test]
     fn unknown_keys_and_strategies_are_parse_errors() {
-        let e = parse("strategy = \"mpc\"").unwrap_err().to_string();
-        assert!(e.contains("mpc"), "{e}");
+        let e = parse("strategy = \"lqr\"").unwrap_err().to_string();
+        assert!(e.contains("lqr"), "{e}");
+        assert!(parse("[mpc]\nhorizn = 15").is_err());
         let e = parse("bogus = 1").unwrap_err().to_string();
         assert!(e.contains("bogus"), "{e}");
         assert!(parse("[gpc.gpc]\nalfa = 1").is_err());

@@ -1,14 +1,20 @@
 //! The strategies behind one interface: what the node needs from a controller core.
 //!
-//! The three cores of ncs-control differ in what they use (only `gpc-ncs` uses the actuator's
-//! reports and estimates missing outputs) and in what they send (`gpc-ncs` the whole sequence
-//! `u(k..k+Hu)`, the baselines only `u(k)`), but the node drives them the same way: samples and
-//! reports in any order, then one tick per step. `Strategy::tick` copies the plan into a
+//! The four cores of ncs-control differ in what they use (`gpc-ncs` and `mpc` use the actuator's
+//! reports and estimate missing data) and in what they send (`gpc-ncs` the whole sequence
+//! `u(k..k+Hu)`, `mpc` its whole plan `u(k..k+H-1)`, the baselines only `u(k)`), but the node
+//! drives them the same way: samples and reports in any order, then one tick per step.
+//!
+//! `mpc` is fed full state packets (all four states of the thesis's X axis, `C = I`), so its
+//! "outputs" are the states. Its QP is bounded by the core's iteration cap (`max-iterations`):
+//! the sans-IO node reads no clock, so a wall-clock budget is the caller's to add
+//! ([`Strategy::tick_with_deadline`]). `Strategy::tick` copies the plan into a
 //! buffer allocated once, so the node can borrow it while it inspects the core's counters.
 
 use ncs_control::gpc_local::{GpcLocal, GpcLocalCounters};
 use ncs_control::gpc_ncs::{ControllerConfigError, GpcNcs, GpcNcsCounters, SampleError};
 use ncs_control::horizon::HorizonRule;
+use ncs_control::mpc::{Mpc, MpcCounters};
 use ncs_control::pid::Pid;
 use ncs_control::reference::Reference;
 use ncs_protocol::time::TimeDelta;
@@ -47,6 +53,8 @@ pub enum StrategyCounters {
     GpcLocal(GpcLocalCounters),
     /// `pid`.
     Pid(PidCounters),
+    /// `mpc`.
+    Mpc(MpcCounters),
 }
 
 /// Counters of the PID strategy.
@@ -163,6 +171,7 @@ enum Core {
         info: StrategyInfo,
     },
     Pid(PidChannels),
+    Mpc(Box<Mpc>),
 }
 
 /// A controller core and the buffer its plans are copied into.
@@ -241,6 +250,12 @@ impl Strategy {
                 };
                 (Core::Pid(core), n, n, n)
             }
+            StrategyKind::Mpc => {
+                let core = Mpc::new(&config.mpc, period.as_nanos()).map_err(ConfigError::Mpc)?;
+                let (p, m) = (core.states(), core.inputs());
+                let plan = core.horizon() * m;
+                (Core::Mpc(Box::new(core)), p, m, plan)
+            }
         };
         Ok(Strategy {
             core,
@@ -266,11 +281,12 @@ impl Strategy {
             Core::GpcNcs(c) => c.on_sensor(k, outputs),
             Core::GpcLocal { core, .. } => core.on_sensor(k, outputs),
             Core::Pid(c) => c.on_sensor(k, outputs),
+            Core::Mpc(c) => c.on_sensor(k, outputs),
         }
     }
 
     /// The actuator applied `applied` at `step`; `tau_ca_ns` is its newest measured delay.
-    /// Only `gpc-ncs` uses reports (the baselines keep their computed inputs as history, as
+    /// `gpc-ncs` and `mpc` use reports (the baselines keep their computed inputs as history, as
     /// the thesis's naive controller does); for them the report is accepted and unused.
     pub(crate) fn on_report(
         &mut self,
@@ -280,6 +296,7 @@ impl Strategy {
     ) -> Result<(), SampleError> {
         match &mut self.core {
             Core::GpcNcs(c) => c.on_actuator_report(step, applied, tau_ca_ns),
+            Core::Mpc(c) => c.on_actuator_report(step, applied, tau_ca_ns),
             Core::GpcLocal { .. } | Core::Pid(_) => {
                 if applied.len() != self.m {
                     return Err(SampleError::Width {
@@ -292,9 +309,32 @@ impl Strategy {
         }
     }
 
-    /// Runs tick `k`; on success the plan is in [`Strategy::plan`].
+    /// Runs tick `k`; on success the plan is in [`Strategy::plan`]. `mpc` is bounded by its
+    /// iteration cap only.
     pub(crate) fn tick(&mut self, k: u64) -> Result<(), NoPlan> {
+        self.tick_with_deadline(k, || false)
+    }
+
+    /// Runs tick `k` with a budget for `mpc`'s QP: `deadline` is polled once per QP iteration
+    /// and, once it returns `true`, the best feasible plan so far is sent (counted in
+    /// `budget-exhausted`). The caller builds it from its own clock reading (e.g. half the
+    /// period after the tick began); the other strategies never call it.
+    pub(crate) fn tick_with_deadline(
+        &mut self,
+        k: u64,
+        deadline: impl FnMut() -> bool,
+    ) -> Result<(), NoPlan> {
         match &mut self.core {
+            Core::Mpc(c) => {
+                let before = c.counters();
+                match c.tick_with_deadline(k, deadline) {
+                    Some(plan) => {
+                        self.plan.clear();
+                        self.plan.extend_from_slice(plan.inputs);
+                    }
+                    None => return Err(mpc_no_plan(before, c.counters())),
+                }
+            }
             Core::GpcNcs(c) => {
                 let before = c.counters();
                 match c.tick(k) {
@@ -363,12 +403,19 @@ impl Strategy {
                 }
             }
             Core::GpcLocal { info, .. } => *info,
+            // A fixed horizon: the whole plan of H steps, every tick.
+            Core::Mpc(c) => StrategyInfo {
+                hu: Some(c.horizon()),
+                h2: Some(c.horizon()),
+                weight: None,
+            },
             Core::Pid(_) => StrategyInfo::default(),
         }
     }
 
     /// The output history at `k` (measured or estimated) where the strategy keeps one
-    /// (`gpc-ncs`); `false` otherwise.
+    /// (`gpc-ncs`; for `mpc` the observer's state estimate of its last tick, which the node asks
+    /// for right after tick `k`); `false` otherwise.
     pub(crate) fn estimated_output(&self, k: u64, out: &mut [f64]) -> bool {
         match &self.core {
             Core::GpcNcs(c) => match i64::try_from(k) {
@@ -378,6 +425,12 @@ impl Strategy {
                 }
                 Err(_) => false,
             },
+            Core::Mpc(c)
+                if c.counters().plans > 0 && u64::try_from(c.last_tick_info().k) == Ok(k) =>
+            {
+                c.state_estimate(out);
+                true
+            }
             _ => false,
         }
     }
@@ -388,6 +441,25 @@ impl Strategy {
             Core::GpcNcs(c) => StrategyCounters::GpcNcs(c.counters()),
             Core::GpcLocal { core, .. } => StrategyCounters::GpcLocal(core.counters()),
             Core::Pid(c) => StrategyCounters::Pid(c.counters),
+            Core::Mpc(c) => StrategyCounters::Mpc(c.counters()),
         }
+    }
+}
+
+/// Why an `mpc` tick gave no plan, from the counter it moved (as for `gpc-ncs`). No state yet
+/// is `NoMeasurement`; a state older than `tau-max` is `SensorLinkFailed`.
+fn mpc_no_plan(before: MpcCounters, after: MpcCounters) -> NoPlan {
+    if after.non_monotonic_ticks > before.non_monotonic_ticks {
+        NoPlan::NotMonotonic
+    } else if after.sensor_link_failed > before.sensor_link_failed {
+        if after.samples == 0 {
+            NoPlan::NoMeasurement
+        } else {
+            NoPlan::SensorLinkFailed
+        }
+    } else if after.solver_failed > before.solver_failed {
+        NoPlan::SolverFailed
+    } else {
+        NoPlan::NonFinite
     }
 }
