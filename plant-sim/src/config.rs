@@ -2,7 +2,7 @@
 //!
 //! ```toml
 //! [plant.model]
-//! kind = "thesis-arx"          # or "hydraulic", "dc-motor", "satellite", "state-space"
+//! kind = "thesis-arx"          # or "thesis-ss", "hydraulic", "dc-motor", "satellite", "state-space"
 //! variant = "integrating"
 //! initial-position-mm = [5.0, 0.0]
 //!
@@ -27,6 +27,7 @@
 //! silently ignored knob. Semantic checks (lengths against the model's outputs, positive
 //! parameters) happen when the plant is built, in [`crate::SimulatedPlant::new`].
 
+use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
 use crate::dc_motor::DcMotorConfig;
@@ -34,10 +35,11 @@ use crate::disturbance::Disturbance;
 use crate::error::ModelError;
 use crate::hydraulic::{Hydraulic, HydraulicConfig};
 use crate::measurement::MeasurementConfig;
-use crate::plant::Plant;
+use crate::plant::{Plant, Signal};
 use crate::satellite::SatelliteConfig;
-use crate::state_space::StateSpaceConfig;
+use crate::state_space::{LinearPlant, StateSpaceConfig, StateSpaceModel};
 use crate::thesis_arx::{ThesisArx, ThesisArxConfig};
+use crate::thesis_state_space::x_axis_model;
 use crate::uncertainty::Uncertainty;
 
 /// The whole `[plant]` section.
@@ -63,6 +65,8 @@ pub struct PlantConfig {
 pub enum ModelConfig {
     /// The thesis's identified ARX models of both axes.
     ThesisArx(ThesisArxConfig),
+    /// The thesis's Ch. 4 four-state X-axis model, every state an output (physical units).
+    ThesisSs(ThesisSsConfig),
     /// The physical hydraulic model of both axes.
     Hydraulic(HydraulicConfig),
     /// The paper's Quanser DC motor.
@@ -78,11 +82,75 @@ impl ModelConfig {
     pub fn build(&self, uncertainty: &Uncertainty) -> Result<Box<dyn Plant>, ModelError> {
         Ok(match self {
             ModelConfig::ThesisArx(c) => Box::new(ThesisArx::from_config(c, uncertainty)?),
+            ModelConfig::ThesisSs(c) => Box::new(c.build(uncertainty)?),
             ModelConfig::Hydraulic(c) => Box::new(Hydraulic::from_config(c, uncertainty)?),
             ModelConfig::DcMotor(c) => Box::new(c.build(uncertainty)?),
             ModelConfig::Satellite(c) => Box::new(c.build(uncertainty)?),
             ModelConfig::StateSpace(c) => Box::new(c.build(uncertainty)?),
         })
+    }
+}
+
+/// The thesis's normalisation of the Ch. 4 states (mm, mm/s, psi, psi per unit state).
+pub const THESIS_SS_STATE_SCALE: [f64; 4] = [25.0, 200.0, 500.0, 500.0];
+/// The thesis's normalisation of the valve current (mA per unit input).
+pub const THESIS_SS_INPUT_SCALE: f64 = 42.0;
+
+/// `kind = "thesis-ss"`: [`crate::thesis_state_space::x_axis_model`] with its units put back,
+/// so the sensor publishes the full state the Ch. 4 MPC expects (`C = I`, `channels = 4`).
+///
+/// The states evolve in the thesis's normalised units; the input is the valve current in mA
+/// (divided by 42) and the outputs are `[y mm, ẏ mm/s, P_h psi, P_r psi]`, the pressures as
+/// deviations from the operating point (265.8 and 474.2 psi), as the model has them. Why a
+/// kind rather than `state-space` with pasted matrices: one copy of the printed numbers and of
+/// the scales, shared with the tests.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct ThesisSsConfig {
+    /// Initial state in physical units `[mm, mm/s, psi, psi]`; omitted means zero. The
+    /// Ch. 4 experiments start from `[5, 0, 0, 0]`.
+    #[serde(default)]
+    pub initial_state: Option<[f64; 4]>,
+}
+
+impl ThesisSsConfig {
+    /// The model: `x⁺ = A x + (B/42) i`, `y = diag(25, 200, 500, 500) x`.
+    pub fn model(&self) -> Result<StateSpaceModel, ModelError> {
+        let normalised = x_axis_model()?;
+        let c = DMatrix::from_diagonal(&nalgebra::DVector::from_row_slice(&THESIS_SS_STATE_SCALE));
+        Ok(StateSpaceModel::new(
+            normalised.a,
+            normalised.b / THESIS_SS_INPUT_SCALE,
+            c,
+            None,
+            normalised.domain,
+        )?)
+    }
+
+    /// Build the plant with `uncertainty` applied and the initial state set.
+    pub fn build(&self, uncertainty: &Uncertainty) -> Result<LinearPlant, ModelError> {
+        let signals = [
+            ("position", "mm"),
+            ("velocity", "mm/s"),
+            ("head-pressure", "psi"),
+            ("rod-pressure", "psi"),
+        ]
+        .into_iter()
+        .map(|(name, unit)| Signal::new(name, unit))
+        .collect();
+        let mut plant = LinearPlant::new(self.model()?.with_uncertainty(uncertainty)?)
+            .with_signals(
+                vec![Signal::symmetric("x-current", "mA", THESIS_SS_INPUT_SCALE)],
+                signals,
+            )?;
+        if let Some(x0) = self.initial_state {
+            let mut x = [0.0; 4];
+            for (i, v) in x.iter_mut().enumerate() {
+                *v = x0[i] / THESIS_SS_STATE_SCALE[i];
+            }
+            plant.set_state(&x)?;
+        }
+        Ok(plant)
     }
 }
 
@@ -137,6 +205,11 @@ mod tests {
     fn every_model_kind_parses_and_builds() {
         let cases = [
             ("kind = \"thesis-arx\"\nvariant = \"nominal\"", 2, 2),
+            (
+                "kind = \"thesis-ss\"\ninitial-state = [5.0, 0.0, 0.0, 0.0]",
+                1,
+                4,
+            ),
             ("kind = \"hydraulic\"\n[model.x]\ndead-band-ma = 0.0", 2, 2),
             ("kind = \"dc-motor\"", 1, 1),
             ("kind = \"satellite\"\nspring = 0.1", 1, 1),
@@ -175,5 +248,32 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("pendulum"), "{err}");
+    }
+
+    #[test]
+    fn thesis_ss_publishes_the_full_state_in_physical_units() {
+        use crate::thesis_state_space::{A, B};
+        let config: PlantConfig =
+            toml::from_str("[model]\nkind = \"thesis-ss\"\ninitial-state = [5.0, 0.0, 0.0, 0.0]\n")
+                .unwrap();
+        let mut plant = config.model.build(&config.uncertainty).unwrap();
+        assert_eq!(plant.outputs(), &[5.0, 0.0, 0.0, 0.0]);
+        // One step of 4.2 mA (0.1 normalised) from x = [0.2, 0, 0, 0]: x⁺ = A x + B u, scaled.
+        let mut faults = Vec::new();
+        plant
+            .step(crate::thesis_arx::ARX_PERIOD, &[4.2], &mut faults)
+            .unwrap();
+        for i in 0..4 {
+            let x = A[i * 4] * 0.2 + B[i] * 0.1;
+            let want = x * THESIS_SS_STATE_SCALE[i];
+            assert!(
+                (plant.outputs()[i] - want).abs() < 1e-9,
+                "{:?}",
+                plant.outputs()
+            );
+        }
+        assert_eq!(plant.output_signals()[1].unit, "mm/s");
+        let bad = "[model]\nkind = \"thesis-ss\"\ninitial-state = [5.0]\n";
+        assert!(toml::from_str::<PlantConfig>(bad).is_err());
     }
 }
