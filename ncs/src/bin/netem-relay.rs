@@ -513,10 +513,15 @@ fn tc(args: &TcArgs) -> Result<String, String> {
                      is the schedule's first profile (switch with `tc qdisc change` yourself)\n",
                 );
                 for (pname, p) in &s.profiles {
-                    out.push_str(&format!(
-                        "# schedule profile {pname}: {}\n",
-                        netem_relay::tc::netem_command(p, &args.dev)
-                    ));
+                    let command = netem_relay::tc::netem_command(p, &args.dev);
+                    let missing: Vec<&str> =
+                        command.unsupported.iter().map(|u| u.feature).collect();
+                    let note = if missing.is_empty() {
+                        String::new()
+                    } else {
+                        format!(" (not expressible: {})", missing.join(", "))
+                    };
+                    out.push_str(&format!("# schedule profile {pname}: {command}{note}\n"));
                 }
                 first.map(|(_, p)| p.clone()).unwrap_or_default()
             }
