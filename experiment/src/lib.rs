@@ -11,7 +11,7 @@
 //!   reported at once; binaries exit with [`EXIT_CONFIG`] (78) before starting anything.
 //!
 //! Sections so far: `[run]`, `[nodes]`, `[clock]`, `[plant]`, `[sensor]`, `[controller]`,
-//! `[actuator]`, `[network]`, `[realtime]`: the whole run. Component sections are the components' own config
+//! `[actuator]`, `[network]`, `[realtime]`: the whole run; `[hinf]` describes an H-infinity design problem. Component sections are the components' own config
 //! types, so the schema and the cores agree by construction.
 //!
 //! ```
@@ -75,6 +75,9 @@ pub struct Experiment {
     /// `[network]`: the impairments of each direction (netem-relay).
     #[serde(default)]
     pub network: NetworkSection,
+    /// `[hinf]`: the robust H-infinity design problem (`ncs design hinf FILE`); optional.
+    #[serde(default)]
+    pub hinf: Option<ncs_control::hinf::HinfDesignConfig>,
     /// `[realtime]`: scheduling requests of the daemons' tick threads (ignored in virtual time).
     #[serde(default)]
     pub realtime: RealtimeSection,

@@ -20,9 +20,30 @@ pub(crate) fn default_plant() -> plant_sim::PlantConfig {
 
 /// A plant section is valid when the plant can be built from it: the model constructors do
 /// the checking (dimensions, finiteness, discretisation), so there is one set of rules.
+/// The sensor reads every plant output through the DAQ and the actuator writes every plant
+/// input, so their channel counts must match the plant's.
 pub(crate) fn check_plant(exp: &Experiment, problems: &mut Vec<Problem>) {
-    if let Err(e) = plant_sim::SimulatedPlant::new(&exp.plant, exp.run.seed) {
-        problems.push(Problem::new("plant", "a plant that can be built", e));
+    let plant = match plant_sim::SimulatedPlant::new(&exp.plant, exp.run.seed) {
+        Ok(plant) => plant,
+        Err(e) => {
+            problems.push(Problem::new("plant", "a plant that can be built", e));
+            return;
+        }
+    };
+    let (outputs, inputs) = (plant.model().n_outputs(), plant.model().n_inputs());
+    if exp.sensor.channels != outputs {
+        problems.push(Problem::new(
+            "sensor.channels",
+            format!("the plant's number of outputs ({outputs})"),
+            exp.sensor.channels,
+        ));
+    }
+    if exp.actuator.inputs != inputs {
+        problems.push(Problem::new(
+            "actuator.inputs",
+            format!("the plant's number of inputs ({inputs})"),
+            exp.actuator.inputs,
+        ));
     }
 }
 

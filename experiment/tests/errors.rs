@@ -169,3 +169,17 @@ fn overrides_go_through_the_same_checks() {
     assert!(err.contains("unknown field `sede`"), "{err}");
     assert!(err.contains("o.toml"), "{err}");
 }
+
+#[test]
+fn channel_counts_must_match_the_plant() {
+    let text = "[sensor]\nchannels = 3\n[actuator]\ninputs = 1\n";
+    let msg = error_of(text);
+    assert!(
+        msg.contains("key `sensor.channels`: expected the plant's number of outputs (2), found 3"),
+        "{msg}"
+    );
+    assert!(
+        msg.contains("key `actuator.inputs`: expected the plant's number of inputs (2), found 1"),
+        "{msg}"
+    );
+}
