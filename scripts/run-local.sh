@@ -397,7 +397,23 @@ for role in ("plant", "sensor", "controller", "actuator"):
         print(f"  clock {role:<11} {c.get('source')}")
         continue
     flag = "" if c.get("meets-required-uncertainty") else "  (does NOT meet its required uncertainty)"
+    # Every process here reads the same CLOCK_MONOTONIC, so the published offset (reference
+    # minus local time) at the end of the run is the time base's true error.
+    offset = c.get("offset-ns")
+    truth = f", true error at the end {offset / 1e3:+.1f} us" if offset is not None else ""
     print(f"  clock {role:<11} ±{(c.get('uncertainty-ns') or 0) / 1e3:.1f} us, rtt min "
           f"{(c.get('rtt-min-ns') or 0) / 1e3:.1f} us, {c.get('samples-used')} samples, "
-          f"{c.get('estimates')} estimate(s), rx stamps {c.get('rx-timestamps')}{flag}")
+          f"{c.get('estimates')} estimate(s), rx stamps {c.get('rx-timestamps')}{truth}{flag}")
+# What the actuator applied, tick by tick: a run that went to the safe state says so here.
+summary = run / "summary.json"
+if summary.exists():
+    sources = json.loads(summary.read_text()).get("faults", {}).get("actuator-sources") or {}
+    if sources:
+        total = sum(sources.values()) or 1
+        parts = ", ".join(f"{k} {v} ({100 * v / total:.1f} %)" for k, v in sorted(sources.items()))
+        print(f"  actuator ticks: {parts}")
+        if sources.get("safe", 0) > 0:
+            print("  WARNING: the actuator was in its safe state for part of the run "
+                  "(see actuator-events.csv)")
+print(f"  run directory: {run}")
 EOF

@@ -212,8 +212,11 @@ pub struct ClockSyncSnapshot {
     pub estimates: u64,
     /// Bound on the offset error of the latest estimate (half the mean round trip used), ns.
     pub uncertainty_ns: Option<f64>,
-    /// Statistical (2σ) uncertainty of the latest estimate's offset, ns.
+    /// Statistical (2σ) uncertainty of the latest estimate's offset, ns (at its anchor).
     pub statistical_uncertainty_ns: Option<f64>,
+    /// The same when the snapshot was taken: it grows with the distance from the anchor,
+    /// because the rate is uncertain too (a periodic resync extrapolates for minutes).
+    pub statistical_uncertainty_now_ns: Option<f64>,
     /// Whether the latest estimate meets the configured `max-uncertainty` (the flag of a
     /// clock that cannot meet its target: it says so rather than pretend).
     pub meets_required_uncertainty: Option<bool>,
@@ -462,6 +465,7 @@ impl ClockService {
             estimates: state.client.counters().estimates,
             uncertainty_ns: quality.map(|q| q.uncertainty_ns),
             statistical_uncertainty_ns: quality.map(|q| q.statistical_uncertainty_ns),
+            statistical_uncertainty_now_ns: latest.map(|e| e.statistical_uncertainty_at(now)),
             meets_required_uncertainty: quality.map(|q| q.meets_requirement),
             required_uncertainty_ns: self.required_uncertainty_ns,
             rtt_min_ns: quality.map(|q| q.rtt_min_ns),
@@ -857,6 +861,7 @@ mod tests {
         // The snapshot speaks the stats files' kebab-case.
         let json = serde_json::to_value(&snapshot).unwrap();
         assert!(json["uncertainty-ns"].is_f64());
+        assert!(json["statistical-uncertainty-now-ns"].as_f64().unwrap() > 0.0);
         assert!(server.stop() >= 40);
     }
 
