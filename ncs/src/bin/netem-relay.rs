@@ -134,6 +134,9 @@ struct RunArgs {
     /// not fatal, when refused.
     #[arg(long)]
     realtime_priority: Option<u8>,
+    /// Pin every thread to these CPUs (comma-separated), e.g. `0`.
+    #[arg(long, value_delimiter = ',')]
+    cpu: Vec<usize>,
     /// Longer datagrams are counted (`oversize`) and dropped.
     #[arg(long, default_value_t = netem_relay::daemon::MAX_UDP_PAYLOAD)]
     max_datagram: usize,
@@ -611,7 +614,7 @@ fn run(args: &RunArgs, config: RelayConfig) -> anyhow::Result<()> {
     let hangup = Arc::new(AtomicBool::new(false));
     signal_hook::flag::register(signal_hook::consts::SIGHUP, Arc::clone(&hangup))
         .context("installing the SIGHUP handler")?;
-    realtime(args.realtime_priority);
+    realtime(args.realtime_priority, &args.cpu);
     let relay = Relay::start(config).context("starting the relay")?;
     announce(&relay);
     let handle = relay.handle();
@@ -651,14 +654,16 @@ fn run(args: &RunArgs, config: RelayConfig) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// SCHED_FIFO and mlockall for this thread and every thread started after it (threads
-/// inherit the policy), when asked; a refusal is reported and the program goes on.
-fn realtime(priority: Option<u8>) {
-    let Some(priority) = priority else { return };
+/// SCHED_FIFO with mlockall, and CPU affinity, for this thread and every thread started after
+/// it (threads inherit both), when asked; a refusal is reported and the program goes on.
+fn realtime(priority: Option<u8>, cpus: &[usize]) {
+    if priority.is_none() && cpus.is_empty() {
+        return;
+    }
     let report = ncs_runtime::process::apply_realtime(&ncs_runtime::process::RealtimeRequest {
-        fifo_priority: Some(priority),
-        lock_memory: true,
-        cpu_affinity: None,
+        fifo_priority: priority,
+        lock_memory: priority.is_some(),
+        cpu_affinity: (!cpus.is_empty()).then(|| cpus.to_vec()),
     });
     if report.all_applied() {
         tracing::info!(%report, "Real-time set-up");

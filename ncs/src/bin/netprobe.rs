@@ -56,6 +56,9 @@ struct ReflectArgs {
     /// Run with SCHED_FIFO at this priority (1-99) and locked memory.
     #[arg(long)]
     realtime_priority: Option<u8>,
+    /// Pin every thread to these CPUs (comma-separated), e.g. `0`.
+    #[arg(long, value_delimiter = ',')]
+    cpu: Vec<usize>,
     /// Address to answer on.
     #[arg(long)]
     listen: SocketAddr,
@@ -100,6 +103,9 @@ struct ProbeArgs {
     /// when refused.
     #[arg(long)]
     realtime_priority: Option<u8>,
+    /// Pin every thread to these CPUs (comma-separated), e.g. `0`.
+    #[arg(long, value_delimiter = ',')]
+    cpu: Vec<usize>,
     /// Busy-wait before each send deadline, microseconds.
     #[arg(long, default_value_t = 30)]
     spin_us: i64,
@@ -146,7 +152,7 @@ fn shutdown_flag() -> anyhow::Result<Arc<AtomicBool>> {
 
 fn reflect_main(args: &ReflectArgs) -> anyhow::Result<()> {
     let shutdown = shutdown_flag()?;
-    realtime(args.realtime_priority);
+    realtime(args.realtime_priority, &args.cpu);
     let mut config = UdpConfig::new(args.listen);
     config.recv_buffer_bytes = Some(args.socket_buffer);
     config.send_buffer_bytes = Some(args.socket_buffer);
@@ -260,7 +266,7 @@ fn plan(args: &ProbeArgs) -> Result<Plan, String> {
 
 fn probe_main(args: &ProbeArgs, plan: Plan) -> anyhow::Result<()> {
     let shutdown = shutdown_flag()?;
-    realtime(args.realtime_priority);
+    realtime(args.realtime_priority, &args.cpu);
     let mut udp = UdpConfig::new(args.bind);
     udp.recv_buffer_bytes = Some(args.socket_buffer);
     udp.send_buffer_bytes = Some(args.socket_buffer);
@@ -353,14 +359,16 @@ fn probe_main(args: &ProbeArgs, plan: Plan) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// SCHED_FIFO and mlockall for this thread and every thread started after it (threads
-/// inherit the policy), when asked; a refusal is reported and the program goes on.
-fn realtime(priority: Option<u8>) {
-    let Some(priority) = priority else { return };
+/// SCHED_FIFO with mlockall, and CPU affinity, for this thread and every thread started after
+/// it (threads inherit both), when asked; a refusal is reported and the program goes on.
+fn realtime(priority: Option<u8>, cpus: &[usize]) {
+    if priority.is_none() && cpus.is_empty() {
+        return;
+    }
     let report = ncs_runtime::process::apply_realtime(&ncs_runtime::process::RealtimeRequest {
-        fifo_priority: Some(priority),
-        lock_memory: true,
-        cpu_affinity: None,
+        fifo_priority: priority,
+        lock_memory: priority.is_some(),
+        cpu_affinity: (!cpus.is_empty()).then(|| cpus.to_vec()),
     });
     if report.all_applied() {
         tracing::info!(%report, "Real-time set-up");
