@@ -124,6 +124,19 @@ fn assert_none_left(run: &Path, bins: &Path) {
     }
 }
 
+/// Every non-zero counter whose key says "refused", with its path.
+fn find_refused(value: &serde_json::Value, path: &str, out: &mut Vec<String>) {
+    if let Some(object) = value.as_object() {
+        for (key, v) in object {
+            let here = format!("{path}.{key}");
+            if key.contains("refused") && v.as_u64().is_some_and(|n| n > 0) {
+                out.push(format!("{here} = {v}"));
+            }
+            find_refused(v, &here, out);
+        }
+    }
+}
+
 fn only_run_dir(runs: &Path) -> PathBuf {
     let dirs: Vec<PathBuf> = std::fs::read_dir(runs)
         .unwrap()
@@ -204,6 +217,17 @@ fn a_short_run_leaves_every_trace_a_summary_and_no_process() {
         )
         .unwrap();
         assert_eq!(stats["clock-sync"]["source"], "clocksync");
+    }
+    // `ncs start` sent each node the Start three times: the copies are harmless repeats, not
+    // refusals (nothing anywhere in the stats counts a refused command or start).
+    for role in ["plant", "sensor", "controller", "actuator"] {
+        let stats: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(run.join(format!("{role}-stats.json"))).unwrap(),
+        )
+        .unwrap();
+        let mut refused = Vec::new();
+        find_refused(&stats, role, &mut refused);
+        assert!(refused.is_empty(), "refusals: {refused:?}");
     }
     let actuator: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run.join("actuator-clock.json")).unwrap())
