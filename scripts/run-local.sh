@@ -119,16 +119,22 @@ NAMES=()
 REAPED=()
 CLEANED=0
 
-# pid_of NAME
-pid_of() {
+# index_of NAME: the process's index in PIDS/NAMES/REAPED.
+index_of() {
     local i
     for i in "${!NAMES[@]}"; do
         if [ "${NAMES[$i]}" = "$1" ]; then
-            echo "${PIDS[$i]}"
+            echo "$i"
             return 0
         fi
     done
     return 1
+}
+
+# running INDEX: whether that process is still running. A process is never signalled or
+# probed after it was reaped (REAPED set): its pid may belong to someone else by then.
+running() {
+    [ -z "${REAPED[$1]}" ] && kill -0 "${PIDS[$1]}" 2>/dev/null
 }
 
 tail_stderr() {
@@ -148,30 +154,32 @@ start() {
     echo "$name $!" >>"$RUN/processes.txt"
 }
 
-# stop_all: TERM every process still running, then KILL what is left after 5 s.
+# stop_all: TERM every process still running, KILL what is left after 5 s, reap them all.
 stop_all() {
-    local i pid waited=0 alive
+    local i waited=0 alive
     for i in "${!PIDS[@]}"; do
-        pid=${PIDS[$i]}
-        kill -0 "$pid" 2>/dev/null && kill -TERM "$pid" 2>/dev/null
+        running "$i" && kill -TERM "${PIDS[$i]}" 2>/dev/null
     done
     while :; do
         alive=0
-        for pid in "${PIDS[@]}"; do
-            kill -0 "$pid" 2>/dev/null && alive=1
+        for i in "${!PIDS[@]}"; do
+            running "$i" && alive=1
         done
         [ $alive = 0 ] && break
         if [ $waited -ge 50 ]; then
-            for pid in "${PIDS[@]}"; do
-                kill -0 "$pid" 2>/dev/null && kill -KILL "$pid" 2>/dev/null
+            for i in "${!PIDS[@]}"; do
+                running "$i" && kill -KILL "${PIDS[$i]}" 2>/dev/null
             done
             break
         fi
         sleep 0.1
         waited=$((waited + 1))
     done
-    for pid in "${PIDS[@]}"; do
-        wait "$pid" 2>/dev/null
+    for i in "${!PIDS[@]}"; do
+        if [ -z "${REAPED[$i]}" ]; then
+            wait "${PIDS[$i]}" 2>/dev/null
+            REAPED[$i]=$?
+        fi
     done
 }
 
@@ -191,7 +199,7 @@ check_all() {
     for i in "${!PIDS[@]}"; do
         pid=${PIDS[$i]}
         [ -n "${REAPED[$i]}" ] && continue
-        kill -0 "$pid" 2>/dev/null && continue
+        running "$i" && continue
         wait "$pid"
         rc=$?
         REAPED[$i]=$rc
@@ -217,9 +225,7 @@ announced() {
             return 0
         fi
         check_all
-        local pid
-        pid=$(pid_of "$name")
-        if ! kill -0 "$pid" 2>/dev/null; then
+        if ! running "$(index_of "$name")"; then
             echo "run-local: $name ended before announcing its address" >&2
             tail_stderr "$name"
             exit 1
@@ -335,21 +341,21 @@ limit=$(((LEAD_MS + RUN_MS) / 100 + MARGIN * 10))
 waited=0
 while :; do
     check_all
-    running=()
+    still=()
     for name in "${NODES[@]}"; do
-        kill -0 "$(pid_of "$name")" 2>/dev/null && running+=("$name")
+        running "$(index_of "$name")" && still+=("$name")
     done
-    [ ${#running[@]} = 0 ] && break
+    [ ${#still[@]} = 0 ] && break
     if [ $waited -ge $limit ]; then
-        echo "run-local: still running ${MARGIN} s after the run's end: ${running[*]}" >&2
-        for name in "${running[@]}"; do tail_stderr "$name"; done
+        echo "run-local: still running ${MARGIN} s after the run's end: ${still[*]}" >&2
+        for name in "${still[@]}"; do tail_stderr "$name"; done
         exit 1
     fi
     # Any infrastructure process that ends during the run is a failure.
     for name in "${NAMES[@]}"; do
         case $name in
         clocksync | relay-*)
-            if ! kill -0 "$(pid_of "$name")" 2>/dev/null; then
+            if ! running "$(index_of "$name")"; then
                 check_all
                 echo "run-local: $name ended during the run" >&2
                 tail_stderr "$name"
