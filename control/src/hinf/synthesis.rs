@@ -442,7 +442,12 @@ fn run_target(
             for (_, vn) in vars.pairs() {
                 vn.trace_coefficients(&eye, &mut c);
             }
-            let sol = sdp.solve(&c);
+            let mut sol = sdp.solve(&c);
+            if !sol.status.has_candidate() {
+                // Some problems (tiny delays, large gains) stall on that objective although
+                // C(γ) has points: take any point instead.
+                sol = sdp.solve(&vec![0.0; layout.len()]);
+            }
             if !sol.status.has_candidate() {
                 return (run, None);
             }
