@@ -1,0 +1,289 @@
+//! `ncs send`: send one operator command (`Resume`, `Stop`, `Hold`, `EmergencyStop`) to
+//! running nodes.
+//!
+//! The actuator latches its safe state (a watchdog trip, an emergency stop) until an explicit
+//! `Resume`: this is how an operator gives it. The packet is the same run-control message the
+//! supervisor (`ncs start`) sends, from the same sender id, authenticated with the
+//! experiment's key when it has one and carrying the file's run id, so the nodes accept it
+//! exactly as they accept the Start.
+//!
+//! Each address gets the command several times (`--repeat`, spaced by `--spacing`): every
+//! one of these commands is idempotent at the receiver (a second `Resume` in `Running` does
+//! nothing, a second `Stop` leaves it stopped), so repeating costs nothing and survives a
+//! lost datagram. The header timestamp is this host's `CLOCK_MONOTONIC`, so like `ncs start`
+//! this must run on the reference node's host (a timestamp off by more than the receivers'
+//! freshness bound, one second, is refused as stale).
+
+use std::net::{SocketAddr, UdpSocket};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::Context as _;
+use ncs_experiment::{EXIT_CONFIG, Experiment};
+use ncs_protocol::time::{RefTime, TimeDelta};
+use ncs_protocol::{BUFFER_LEN, Codec, CodecConfig, Key, Message, RunControl, SeqNum};
+use ncs_runtime::clock::{now_local, now_realtime_ns};
+
+/// Sender id of the run supervisor: the same as `ncs start`'s (`cmd_start::SUPERVISOR_NODE`;
+/// repeated here so that this module stands alone), not a loop node's id.
+pub const SUPERVISOR_NODE: u16 = 0xFFFE;
+
+/// The operator commands `ncs send` can give.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Operator {
+    /// Leave Hold or a latched safe state (watchdog trip, emergency stop).
+    Resume,
+    /// End the run: stop ticking, outputs to the safe state.
+    Stop,
+    /// Keep ticking, freeze at the last applied input.
+    Hold,
+    /// Safe state at once, latched until `resume`.
+    EmergencyStop,
+}
+
+impl Operator {
+    /// The run-control message.
+    pub fn message(self) -> RunControl {
+        match self {
+            Operator::Resume => RunControl::Resume,
+            Operator::Stop => RunControl::Stop,
+            Operator::Hold => RunControl::Hold,
+            Operator::EmergencyStop => RunControl::EmergencyStop,
+        }
+    }
+}
+
+/// Arguments of `ncs send`.
+#[derive(clap::Args, Debug)]
+#[command(
+    after_help = "Run this on the reference node's host ([clock] reference): packets are \
+    stamped with this host's CLOCK_MONOTONIC, which is reference time only there."
+)]
+pub struct SendArgs {
+    /// The command.
+    #[arg(value_enum)]
+    pub command: Operator,
+    /// Experiment file (run id, key).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// A node's listen address (repeat for every node that should get the command).
+    #[arg(long = "to", value_name = "ADDR", required = true)]
+    pub to: Vec<SocketAddr>,
+    /// Copies sent to each address (robustness against loss), 1 to 16.
+    #[arg(long, default_value_t = 3)]
+    pub repeat: u32,
+    /// Time between copies, e.g. `20ms`.
+    #[arg(long, default_value = "20ms")]
+    pub spacing: String,
+}
+
+/// Run `ncs send`.
+pub fn run(args: SendArgs) -> ExitCode {
+    let exp = match Experiment::load(&args.config) {
+        Ok(exp) => exp,
+        Err(e) => {
+            eprintln!("{e}");
+            return ExitCode::from(EXIT_CONFIG as u8);
+        }
+    };
+    let plan = match SendPlan::new(&args, &exp) {
+        Ok(plan) => plan,
+        Err(problem) => {
+            eprintln!("ncs send: {problem}");
+            return ExitCode::from(64);
+        }
+    };
+    match send(&plan, &args.to) {
+        Ok(report) => {
+            println!("{report}");
+            ExitCode::SUCCESS
+        }
+        Err(error) => {
+            eprintln!("ncs send: {error:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// What to send, checked.
+#[derive(Debug, Clone)]
+pub struct SendPlan {
+    /// The message.
+    pub command: RunControl,
+    /// Copies per address.
+    pub repeat: u32,
+    /// Time between copies.
+    pub spacing: TimeDelta,
+    /// The run id of the experiment.
+    pub run_id: u32,
+    /// The experiment's key, if any.
+    pub key: Option<Key>,
+}
+
+impl SendPlan {
+    /// Checks the flags against the experiment (`experiment_path` locates a relative key
+    /// file).
+    pub fn new(args: &SendArgs, exp: &Experiment) -> Result<SendPlan, String> {
+        let spacing = ncs_experiment::units::parse_duration(&args.spacing)
+            .map_err(|e| format!("--spacing {:?}: {e}", args.spacing))?;
+        if spacing < TimeDelta::ZERO {
+            return Err("--spacing must not be negative".into());
+        }
+        if !(1..=16).contains(&args.repeat) {
+            return Err(format!("--repeat {}: from 1 to 16", args.repeat));
+        }
+        Ok(SendPlan {
+            command: args.command.message(),
+            repeat: args.repeat,
+            spacing,
+            run_id: exp.run.effective_run_id(),
+            key: load_key(exp, &args.config)?,
+        })
+    }
+}
+
+/// The key of `[nodes] key-file`, relative to the experiment file's directory (as the nodes
+/// resolve it).
+fn load_key(exp: &Experiment, experiment_path: &Path) -> Result<Option<Key>, String> {
+    let Some(file) = &exp.nodes.key_file else {
+        return Ok(None);
+    };
+    let path = if file.is_absolute() {
+        file.clone()
+    } else {
+        experiment_path
+            .parent()
+            .unwrap_or(Path::new("."))
+            .join(file)
+    };
+    Key::load(&path)
+        .map(Some)
+        .map_err(|e| format!("nodes.key-file: {e}"))
+}
+
+/// The first sequence number: from the wall clock in milliseconds, times 16 (at most 16
+/// packets per address per invocation), so that consecutive invocations (and an `ncs start`
+/// shortly before, which numbers by the second) do not reuse numbers. After a wrap (every
+/// 3 days) the receivers' replay windows still accept the packets, because their timestamps
+/// are newer than anything accepted before.
+fn initial_seq() -> SeqNum {
+    let millis = (now_realtime_ns() / 1_000_000).max(0) as u64;
+    SeqNum((millis << 4) as u32)
+}
+
+/// Sends the plan's command to every address; returns a one-line JSON report.
+pub fn send(plan: &SendPlan, to: &[SocketAddr]) -> anyhow::Result<String> {
+    let socket = UdpSocket::bind(SocketAddr::from(([0, 0, 0, 0], 0)))
+        .context("binding the supervisor's UDP socket")?;
+    let mut codec_config =
+        CodecConfig::new(SUPERVISOR_NODE, plan.run_id).with_initial_seq(initial_seq());
+    if let Some(key) = plan.key.clone() {
+        codec_config = codec_config.with_key(key);
+    }
+    // One codec per address: each destination sees consecutive sequence numbers.
+    let mut codecs: Vec<Codec> = to
+        .iter()
+        .map(|_| Codec::new(codec_config.clone()))
+        .collect();
+    let message = Message::RunControl(plan.command);
+    let mut buf = [0u8; BUFFER_LEN];
+    let mut sent = 0u32;
+    let mut failures = Vec::new();
+    for copy in 0..plan.repeat {
+        if copy > 0 {
+            std::thread::sleep(Duration::from_nanos(plan.spacing.as_nanos().max(0) as u64));
+        }
+        for (address, codec) in to.iter().zip(codecs.iter_mut()) {
+            // This host's monotonic clock is reference time (we run on the reference host).
+            let now = RefTime::from_nanos(now_local().as_nanos());
+            let bytes = codec
+                .encode(&message, now, &mut buf)
+                .context("encoding the command")?;
+            match socket.send_to(bytes, address) {
+                Ok(_) => sent += 1,
+                Err(error) => {
+                    tracing::warn!(%error, %address, "Could not send the command");
+                    failures.push(format!("{address}: {error}"));
+                }
+            }
+        }
+    }
+    if sent == 0 {
+        anyhow::bail!("nothing could be sent: {}", failures.join("; "));
+    }
+    Ok(serde_json::json!({
+        "command": format!("{:?}", plan.command),
+        "run-id": plan.run_id,
+        "to": to.iter().map(|a| a.to_string()).collect::<Vec<_>>(),
+        "sent": sent,
+        "failed": failures,
+    })
+    .to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ncs_protocol::decode_packet;
+
+    fn experiment() -> Experiment {
+        Experiment::from_toml_str("[run]\nname = \"t\"\nduration = \"1s\"\n", "t.toml").unwrap()
+    }
+
+    fn args(command: Operator, repeat: u32, spacing: &str) -> SendArgs {
+        SendArgs {
+            command,
+            config: PathBuf::from("t.toml"),
+            to: Vec::new(),
+            repeat,
+            spacing: spacing.into(),
+        }
+    }
+
+    #[test]
+    fn every_address_gets_the_command_repeated_with_consecutive_numbers() {
+        let exp = experiment();
+        let plan = SendPlan::new(&args(Operator::Resume, 3, "1ms"), &exp).unwrap();
+        let receivers: Vec<UdpSocket> = (0..2)
+            .map(|_| UdpSocket::bind("127.0.0.1:0").unwrap())
+            .collect();
+        for r in &receivers {
+            r.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+        }
+        let to: Vec<SocketAddr> = receivers.iter().map(|r| r.local_addr().unwrap()).collect();
+        let report: serde_json::Value = serde_json::from_str(&send(&plan, &to).unwrap()).unwrap();
+        assert_eq!(report["sent"], 6);
+        for r in &receivers {
+            let mut seqs = Vec::new();
+            for _ in 0..3 {
+                let mut buf = [0u8; BUFFER_LEN];
+                let len = r.recv(&mut buf).unwrap();
+                let (header, message) = decode_packet(&buf[..len], None).unwrap();
+                assert_eq!(header.sender, SUPERVISOR_NODE);
+                assert_eq!(header.run_id, exp.run.effective_run_id());
+                assert_eq!(message, Message::RunControl(RunControl::Resume));
+                seqs.push(header.seq.0);
+            }
+            assert_eq!(seqs[1], seqs[0].wrapping_add(1));
+            assert_eq!(seqs[2], seqs[0].wrapping_add(2));
+        }
+    }
+
+    #[test]
+    fn each_operator_command_maps_to_its_message() {
+        assert_eq!(Operator::Resume.message(), RunControl::Resume);
+        assert_eq!(Operator::Stop.message(), RunControl::Stop);
+        assert_eq!(Operator::Hold.message(), RunControl::Hold);
+        assert_eq!(Operator::EmergencyStop.message(), RunControl::EmergencyStop);
+    }
+
+    #[test]
+    fn bad_flags_are_refused() {
+        let exp = experiment();
+        assert!(SendPlan::new(&args(Operator::Stop, 0, "1ms"), &exp).is_err());
+        assert!(SendPlan::new(&args(Operator::Stop, 17, "1ms"), &exp).is_err());
+        assert!(SendPlan::new(&args(Operator::Stop, 1, "often"), &exp).is_err());
+        assert!(SendPlan::new(&args(Operator::Stop, 1, "0ms"), &exp).is_ok());
+    }
+}
