@@ -1,0 +1,272 @@
+# shellcheck shell=bash
+# Shared pieces of the launchers (scripts/run-netns.sh, scripts/run-hosts.sh): reading the
+# experiment file, supervising background processes, waiting for announce lines, stopping
+# everything, running the report. Sourced, not executed.
+#
+# Why a library: every launcher must do the same careful supervision (a process that dies is
+# reported with its stderr, nothing is left running, a stuck process is killed after 5 s); one
+# copy of that logic is one place to get it right. It follows scripts/run-local.sh's structure
+# (which predates it and keeps its own copy for now).
+#
+# The caller sets, before using the functions:
+#   LAUNCH_TAG   prefix of messages ("run-netns")
+#   RUN, LOGS    the run directory and its logs/ directory (after launch_make_run_dir)
+#   ANNOUNCE_TIMEOUT (seconds, default 60)
+# and calls `trap launch_cleanup EXIT` (launch_cleanup runs LAUNCH_EXTRA_CLEANUP, a function
+# name, after stopping the processes, if set).
+
+LAUNCH_TAG=${LAUNCH_TAG:-launch}
+ANNOUNCE_TIMEOUT=${ANNOUNCE_TIMEOUT:-60}
+LAUNCH_EXTRA_CLEANUP=${LAUNCH_EXTRA_CLEANUP:-}
+PIDS=()
+NAMES=()
+REAPED=()
+LAUNCH_CLEANED=0
+
+# die CODE MESSAGE...
+die() {
+    local code=$1
+    shift
+    echo "$LAUNCH_TAG: $*" >&2
+    exit "$code"
+}
+
+# launch_read_experiment BIN FILE: validates FILE with `ncs validate` (exit 78 if invalid) and
+# sets RUN_NAME, REFERENCE, JUGGLE_UP, JUGGLE_DOWN, KEY_FILE (absolute or empty), RUN_MS and
+# the node table NODE_HOST_<role>, NODE_ADDR_<role> (from [nodes.<role>]).
+launch_read_experiment() {
+    local bin=$1 file=$2 validated vars
+    validated=$("$bin/ncs" validate "$file" 2>&1) || {
+        echo "$validated" >&2
+        exit 78
+    }
+    vars=$(python3 - "$file" <<'EOF'
+import os, re, shlex, sys, tomllib
+path = sys.argv[1]
+with open(path, "rb") as f:
+    doc = tomllib.load(f)
+run = doc.get("run", {})
+net = doc.get("network", {})
+nodes = doc.get("nodes", {})
+key = nodes.get("key-file")
+if key and not os.path.isabs(key):
+    key = os.path.join(os.path.dirname(os.path.abspath(path)), key)
+name = re.sub(r"[^A-Za-z0-9_.-]+", "-", str(run.get("name", "run"))) or "run"
+print(f"RUN_NAME={shlex.quote(name)}")
+print(f"REFERENCE={shlex.quote(doc.get('clock', {}).get('reference', 'actuator'))}")
+print(f"JUGGLE_UP={int(net.get('uplink', {}).get('juggle', 0))}")
+print(f"JUGGLE_DOWN={int(net.get('downlink', {}).get('juggle', 0))}")
+print(f"KEY_FILE={shlex.quote(key or '')}")
+for role in ("plant", "sensor", "controller", "actuator"):
+    node = nodes.get(role, {})
+    print(f"NODE_HOST_{role}={shlex.quote(str(node.get('host', '')))}")
+    print(f"NODE_ADDR_{role}={shlex.quote(str(node.get('address', '127.0.0.1:0')))}")
+EOF
+    ) || die 78 "could not read $file"
+    eval "$vars"
+    # `ncs validate` prints "FILE: ok (N steps of P ms)": the run lasts N * P ms.
+    RUN_MS=$(echo "$validated" | sed -n 's/.*ok (\([0-9]*\) steps of \([0-9.]*\) ms).*/\1 \2/p' |
+        awk '{printf "%d", $1 * $2}')
+    [ -n "$RUN_MS" ] || die 78 "could not read the run's length from: $validated"
+}
+
+# launch_lead_ms LEAD: "2s" / "1500ms" in milliseconds (empty if malformed).
+launch_lead_ms() {
+    python3 -c '
+import re, sys
+m = re.fullmatch(r"([0-9.]+)(ms|s)", sys.argv[1])
+print(int(float(m[1]) * (1 if m[2] == "ms" else 1000)) if m else "")' "$1"
+}
+
+# launch_make_run_dir ROOT_DIR NAME FILE: creates RUN (ROOT_DIR/NAME-<stamp>) and LOGS.
+launch_make_run_dir() {
+    RUN=$1/$2-$(date +%Y%m%d-%H%M%S)
+    [ -e "$RUN" ] && RUN=$RUN-$$
+    mkdir -p "$RUN/logs" || die 1 "cannot create $RUN"
+    LOGS=$RUN/logs
+    cp "$3" "$RUN/experiment.toml"
+    : >"$RUN/processes.txt"
+}
+
+# pid_of NAME
+pid_of() {
+    local i
+    for i in "${!NAMES[@]}"; do
+        if [ "${NAMES[$i]}" = "$1" ]; then
+            echo "${PIDS[$i]}"
+            return 0
+        fi
+    done
+    return 1
+}
+
+tail_stderr() {
+    echo "---- $1: last lines of $LOGS/$1.err" >&2
+    tail -n 15 "$LOGS/$1.err" >&2 2>/dev/null
+    echo "----" >&2
+}
+
+# start NAME COMMAND...: in the background, stdout and stderr to logs/NAME.{out,err}.
+start() {
+    local name=$1
+    shift
+    "$@" >"$LOGS/$name.out" 2>"$LOGS/$name.err" </dev/null &
+    PIDS+=($!)
+    NAMES+=("$name")
+    REAPED+=("")
+    echo "$name $!" >>"$RUN/processes.txt"
+}
+
+# stop_all: TERM every process still running, then KILL what is left after 5 s.
+stop_all() {
+    local pid waited=0 alive
+    for pid in "${PIDS[@]}"; do
+        kill -0 "$pid" 2>/dev/null && kill -TERM "$pid" 2>/dev/null
+    done
+    while :; do
+        alive=0
+        for pid in "${PIDS[@]}"; do
+            kill -0 "$pid" 2>/dev/null && alive=1
+        done
+        [ $alive = 0 ] && break
+        if [ $waited -ge 50 ]; then
+            for pid in "${PIDS[@]}"; do
+                kill -0 "$pid" 2>/dev/null && kill -KILL "$pid" 2>/dev/null
+            done
+            break
+        fi
+        sleep 0.1
+        waited=$((waited + 1))
+    done
+    for pid in "${PIDS[@]}"; do
+        wait "$pid" 2>/dev/null
+    done
+}
+
+launch_cleanup() {
+    [ $LAUNCH_CLEANED = 1 ] && return
+    LAUNCH_CLEANED=1
+    [ ${#PIDS[@]} -gt 0 ] && stop_all
+    [ -n "$LAUNCH_EXTRA_CLEANUP" ] && "$LAUNCH_EXTRA_CLEANUP"
+    return 0
+}
+
+# check_all: exit 1 (reporting it) if any process ended with a non-zero code.
+check_all() {
+    local i pid rc
+    for i in "${!PIDS[@]}"; do
+        pid=${PIDS[$i]}
+        [ -n "${REAPED[$i]}" ] && continue
+        kill -0 "$pid" 2>/dev/null && continue
+        wait "$pid"
+        rc=$?
+        REAPED[i]=$rc
+        if [ "$rc" != 0 ]; then
+            echo "$LAUNCH_TAG: ${NAMES[$i]} (pid $pid) exited with code $rc" >&2
+            tail_stderr "${NAMES[$i]}"
+            echo "$LAUNCH_TAG: outputs so far in $RUN" >&2
+            exit 1
+        fi
+    done
+}
+
+# announced NAME: wait (bounded) for the process's announce line, into ANNOUNCE. Not to be
+# called in a subshell: it must see (and reap) the script's own children.
+ANNOUNCE=
+announced() {
+    local name=$1 waited=0 line pid
+    local limit=$((ANNOUNCE_TIMEOUT * 10))
+    while :; do
+        line=$(grep -m1 '"node":' "$LOGS/$name.out" 2>/dev/null)
+        if [ -n "$line" ]; then
+            ANNOUNCE=$line
+            return 0
+        fi
+        check_all
+        pid=$(pid_of "$name")
+        if ! kill -0 "$pid" 2>/dev/null; then
+            echo "$LAUNCH_TAG: $name ended before announcing its address" >&2
+            tail_stderr "$name"
+            exit 1
+        fi
+        if [ $waited -ge $limit ]; then
+            echo "$LAUNCH_TAG: $name did not announce its address within ${ANNOUNCE_TIMEOUT} s" >&2
+            tail_stderr "$name"
+            exit 1
+        fi
+        sleep 0.1
+        waited=$((waited + 1))
+    done
+}
+
+# wait_stderr NAME PATTERN: wait (bounded) until logs/NAME.err contains PATTERN.
+wait_stderr() {
+    local name=$1 pattern=$2 i
+    for i in $(seq 1 $((ANNOUNCE_TIMEOUT * 10))); do
+        grep -q "$pattern" "$LOGS/$name.err" 2>/dev/null && return 0
+        check_all
+        sleep 0.1
+    done
+    echo "$LAUNCH_TAG: $name never printed \"$pattern\"" >&2
+    tail_stderr "$name"
+    exit 1
+}
+
+# listen_of LINE [FLOW]: the listen address in an announce line (a relay's: of its flow).
+listen_of() {
+    python3 -c '
+import json, sys
+d = json.loads(sys.argv[1])
+if "flows" in d:
+    print(next(f["listen"] for f in d["flows"] if f["name"] == sys.argv[2]))
+else:
+    print(d["listen"])' "$@"
+}
+
+# wait_nodes_done LIMIT_DS NODE...: wait until every NODE (a name given to `start`) has ended,
+# failing if one fails, if any other process (infrastructure: clock server, relays) ends
+# first, or after LIMIT_DS tenths of a second.
+wait_nodes_done() {
+    local limit=$1 waited=0 name running
+    shift
+    while :; do
+        check_all
+        running=()
+        for name in "$@"; do
+            kill -0 "$(pid_of "$name")" 2>/dev/null && running+=("$name")
+        done
+        [ ${#running[@]} = 0 ] && return 0
+        if [ $waited -ge "$limit" ]; then
+            echo "$LAUNCH_TAG: still running past the run's end and margin: ${running[*]}" >&2
+            for name in "${running[@]}"; do tail_stderr "$name"; done
+            exit 1
+        fi
+        for name in "${NAMES[@]}"; do
+            case " $* " in *" $name "*) continue ;; esac
+            if ! kill -0 "$(pid_of "$name")" 2>/dev/null; then
+                check_all
+                echo "$LAUNCH_TAG: $name ended during the run" >&2
+                tail_stderr "$name"
+                exit 1
+            fi
+        done
+        sleep 0.1
+        waited=$((waited + 1))
+    done
+}
+
+# launch_report BIN: `ncs report RUN` into RUN/report.txt, printed (unless NCS_RUN_NO_REPORT=1).
+launch_report() {
+    local bin=$1 rc
+    echo "run directory: $RUN"
+    [ "${NCS_RUN_NO_REPORT:-0}" = 1 ] && return 0
+    "$bin/ncs" report "$RUN" >"$RUN/report.txt" 2>"$LOGS/report.err"
+    rc=$?
+    if [ $rc = 0 ]; then
+        cat "$RUN/report.txt"
+    else
+        echo "$LAUNCH_TAG: ncs report failed (code $rc)" >&2
+        tail_stderr report
+        exit 1
+    fi
+}

@@ -1,0 +1,270 @@
+#!/usr/bin/env bash
+# Run an experiment with the real daemons, each node in its own network namespace.
+#
+#   scripts/run-netns.sh [FILE]        (default: configs/default.toml)
+#   scripts/run-netns.sh --check       exit 0 if namespaces can be made here, 69 (why) if not
+#   scripts/run-netns.sh --cleanup     remove leftovers of earlier runs (namespaces named
+#                                      ncsnet-*, and every process inside them)
+#
+# Why: on loopback a packet never leaves one network stack; here every packet between two
+# nodes crosses two veth interfaces and a bridge, as between hosts, so socket buffers, the
+# kernel's receive timestamps and the routing of each node's own address are exercised. The
+# clocks are still one CLOCK_MONOTONIC (namespaces do not separate time).
+#
+# Topology (private addresses, only inside namespaces this script creates; the host's own
+# interfaces, routes and namespaces are never touched):
+#
+#   ncsnet-<pid>-router: bridge br0, one veth per node namespace (v-<role>)
+#   ncsnet-<pid>-plant       10.77.0.10   plant-sim (the DAQ)
+#   ncsnet-<pid>-sensor      10.77.0.11   sensor-node
+#   ncsnet-<pid>-controller  10.77.0.12   controller-node          port 7001
+#   ncsnet-<pid>-actuator    10.77.0.13   actuator-node            port 7002
+#   ncsnet-<pid>-relay       10.77.0.20   netem-relay hops         ports 7010, 7011, 7020-7023
+#   `clocksync serve` runs in the reference node's namespace (port 7000), and so does
+#   `ncs start` (its CLOCK_MONOTONIC is reference time).
+#
+# Wiring as in scripts/run-local.sh: sensor->controller and actuator->controller through the
+# uplink relay, controller->actuator through the downlink relay (two juggling hops when that
+# direction has `juggle > 0`; nodes wired directly if the netem-relay binary is missing).
+# Everything is stopped and every namespace removed on exit, also on failure and Ctrl-C.
+#
+# Exit codes: 0 run and report done; 1 a process failed or the run did not end in time; 64 bad
+# usage; 66 FILE missing; 69 no namespaces here (not root, no `ip`) or a binary is missing; 78
+# FILE invalid; 130/143 interrupted.
+#
+# Environment (all optional): NCS_BIN_DIR, NCS_RUN_ROOT, NCS_START_LEAD, NCS_ANNOUNCE_TIMEOUT,
+# NCS_RUN_MARGIN, NCS_RUN_NO_REPORT, as for run-local.sh.
+set -uo pipefail
+
+ROOT=$(cd "$(dirname "$0")/.." && pwd)
+LAUNCH_TAG=run-netns
+# shellcheck source=lib/launch.sh
+. "$ROOT/scripts/lib/launch.sh"
+
+PREFIX=ncsnet-
+NS_BASE=$PREFIX$$
+SUBNET=10.77.0
+
+# remove_namespace NS: kill what runs in it, then delete it.
+remove_namespace() {
+    local ns=$1 pids
+    pids=$(ip netns pids "$ns" 2>/dev/null)
+    # shellcheck disable=SC2086
+    [ -n "$pids" ] && kill -KILL $pids 2>/dev/null
+    ip netns del "$ns" 2>/dev/null
+}
+
+# remove_namespaces PATTERN: every namespace whose name starts with PATTERN.
+remove_namespaces() {
+    local ns
+    for ns in $(ip netns list 2>/dev/null | awk '{print $1}'); do
+        case $ns in "$1"*) remove_namespace "$ns" ;; esac
+    done
+}
+
+# can_make_namespaces: succeed, or print why not and return 69.
+can_make_namespaces() {
+    if [ "$(id -u)" != 0 ]; then
+        echo "$LAUNCH_TAG: network namespaces need root (uid $(id -u) here)" >&2
+        return 69
+    fi
+    if ! command -v ip >/dev/null 2>&1; then
+        echo "$LAUNCH_TAG: no \`ip\` command (install iproute2)" >&2
+        return 69
+    fi
+    if ! command -v nsenter >/dev/null 2>&1; then
+        echo "$LAUNCH_TAG: no \`nsenter\` command (install util-linux)" >&2
+        return 69
+    fi
+    local probe=${PREFIX}probe-$$ err
+    if ! err=$(ip netns add "$probe" 2>&1); then
+        echo "$LAUNCH_TAG: cannot create a network namespace: $err" >&2
+        return 69
+    fi
+    if ! err=$(ip -n "$probe" link add v-a type veth peer name v-b 2>&1); then
+        remove_namespace "$probe"
+        echo "$LAUNCH_TAG: cannot create a veth pair in a namespace: $err" >&2
+        return 69
+    fi
+    remove_namespace "$probe"
+    return 0
+}
+
+case ${1:-} in
+--check)
+    can_make_namespaces
+    exit $?
+    ;;
+--cleanup)
+    can_make_namespaces || exit 69
+    remove_namespaces "$PREFIX"
+    echo "$LAUNCH_TAG: removed every namespace named $PREFIX*" >&2
+    exit 0
+    ;;
+-*) die 64 "usage: $0 [FILE] | --check | --cleanup" ;;
+esac
+[ $# -le 1 ] || die 64 "usage: $0 [FILE] | --check | --cleanup"
+FILE=${1:-$ROOT/configs/default.toml}
+[ -f "$FILE" ] || die 66 "no such experiment file: $FILE"
+FILE=$(cd "$(dirname "$FILE")" && pwd)/$(basename "$FILE")
+command -v python3 >/dev/null 2>&1 || die 69 "python3 is needed (reading the file)"
+can_make_namespaces || exit 69
+
+START_LEAD=${NCS_START_LEAD:-2s}
+MARGIN=${NCS_RUN_MARGIN:-20}
+RUN_ROOT=${NCS_RUN_ROOT:-$ROOT/runs}
+
+if [ -n "${NCS_BIN_DIR:-}" ]; then
+    BIN=$NCS_BIN_DIR
+else
+    BIN=${CARGO_TARGET_DIR:-$ROOT/target}/release
+    echo "$LAUNCH_TAG: building (release) ..." >&2
+    (cd "$ROOT" && cargo build --release --quiet -p ncs -p clocksync) ||
+        die 1 "cargo build --release -p ncs -p clocksync failed"
+fi
+for b in clocksync plant-sim sensor-node controller-node actuator-node ncs; do
+    [ -x "$BIN/$b" ] || die 69 "missing binary $BIN/$b"
+done
+HAVE_RELAY=0
+[ -x "$BIN/netem-relay" ] && HAVE_RELAY=1
+
+launch_read_experiment "$BIN" "$FILE"
+LEAD_MS=$(launch_lead_ms "$START_LEAD")
+[ -n "$LEAD_MS" ] || die 64 "NCS_START_LEAD must look like 2s or 1500ms, not $START_LEAD"
+case $REFERENCE in plant | sensor | controller | actuator) ;; *) die 78 "unknown [clock] reference $REFERENCE" ;; esac
+
+launch_make_run_dir "$RUN_ROOT" "$RUN_NAME" "$FILE"
+
+# ------------------------------------------------------------------------------ namespaces
+remove_own_namespaces() { remove_namespaces "$NS_BASE-"; }
+LAUNCH_EXTRA_CLEANUP=remove_own_namespaces
+trap launch_cleanup EXIT
+trap 'echo "$LAUNCH_TAG: interrupted; stopping everything" >&2; exit 130' INT
+trap 'echo "$LAUNCH_TAG: terminated; stopping everything" >&2; exit 143' TERM
+
+declare -A HOST_OF=([plant]=10 [sensor]=11 [controller]=12 [actuator]=13 [relay]=20)
+ROLES=(plant sensor controller actuator)
+[ $HAVE_RELAY = 1 ] && ROLES+=(relay)
+ROUTER=$NS_BASE-router
+
+# ns_run COMMAND...: an `ip` command that must succeed, logged to logs/netns.txt.
+ns_run() {
+    echo "$*" >>"$LOGS/netns.txt"
+    "$@" 2>>"$LOGS/netns.txt" || die 1 "namespace setup failed: $* (see $LOGS/netns.txt)"
+}
+
+ns_run ip netns add "$ROUTER"
+ns_run ip -n "$ROUTER" link set lo up
+ns_run ip -n "$ROUTER" link add br0 type bridge
+ns_run ip -n "$ROUTER" link set br0 up
+for role in "${ROLES[@]}"; do
+    ns=$NS_BASE-$role
+    ns_run ip netns add "$ns"
+    ns_run ip -n "$ns" link set lo up
+    # Made inside the router namespace, one end moved straight into the node's: no interface
+    # ever exists in the host's namespace.
+    ns_run ip -n "$ROUTER" link add "v-$role" type veth peer name eth0 netns "$ns"
+    ns_run ip -n "$ROUTER" link set "v-$role" master br0 up
+    ns_run ip -n "$ns" addr add "$SUBNET.${HOST_OF[$role]}/24" dev eth0
+    ns_run ip -n "$ns" link set eth0 up
+done
+echo "$LAUNCH_TAG: namespaces $NS_BASE-{router,${ROLES[*]// /,}} on $SUBNET.0/24" >&2
+
+# netns_of ROLE: the namespace file of ROLE, for `nsenter --net=`. nsenter execs its command in
+# place, so the pid `start` records is the daemon's own and a TERM reaches it (`ip netns exec`
+# forks here, and a shell function would add a subshell: either would leave the daemon behind
+# when signalled).
+netns_of() { echo "/run/netns/$NS_BASE-$1"; }
+in_ns() {
+    local role=$1
+    shift
+    nsenter --net="$(netns_of "$role")" "$@"
+}
+
+# Every node must reach every other before anything starts (the bridge forwards at once
+# without STP, but the interfaces take a moment to come up).
+command -v ping >/dev/null 2>&1 && for role in "${ROLES[@]}"; do
+    [ "$role" = plant ] && continue
+    ok=0
+    for _ in $(seq 1 50); do
+        if in_ns plant ping -c 1 -W 1 "$SUBNET.${HOST_OF[$role]}" >/dev/null 2>&1; then
+            ok=1
+            break
+        fi
+        sleep 0.1
+    done
+    [ $ok = 1 ] || echo "$LAUNCH_TAG: warning: plant cannot ping $role (no ping, or no link yet)" >&2
+done
+
+# ------------------------------------------------------------------------------- processes
+addr() { echo "$SUBNET.${HOST_OF[$1]}"; }
+CLOCK=$(addr "$REFERENCE"):7000
+CTRL=$(addr controller):7001
+ACT=$(addr actuator):7002
+RELAY_IP=$(addr relay)
+
+echo "$LAUNCH_TAG: $(basename "$FILE") -> $RUN" >&2
+key_args=()
+[ -n "$KEY_FILE" ] && key_args=(--key-file "$KEY_FILE")
+start clocksync nsenter --net="$(netns_of "$REFERENCE")" env RUST_LOG=info "$BIN/clocksync" serve --listen "$CLOCK" "${key_args[@]}"
+wait_stderr clocksync Listening
+
+clock_args=(--clock-server "$CLOCK")
+start plant nsenter --net="$(netns_of plant)" "$BIN/plant-sim" --config "$FILE" --out "$RUN" --daq "$(addr plant):0" "${clock_args[@]}"
+
+# relay FLOW LISTEN_PORT FORWARD JUGGLE JUGGLE_PORT_A JUGGLE_PORT_B
+relay() {
+    local flow=$1 port=$2 forward=$3 juggle=$4 ja=$5 jb=$6
+    local common=(--config "$FILE" --flow "$flow" --forward "$forward")
+    if [ "$juggle" -gt 0 ]; then
+        start "relay-$flow-a" nsenter --net="$(netns_of relay)" "$BIN/netem-relay" "${common[@]}" --listen "$RELAY_IP:$port" \
+            --hop a --juggle-bind "$RELAY_IP:$ja" --peer "$RELAY_IP:$jb" --out "$RUN/relays/$flow-a"
+        start "relay-$flow-b" nsenter --net="$(netns_of relay)" "$BIN/netem-relay" "${common[@]}" --listen "$RELAY_IP:0" \
+            --hop b --juggle-bind "$RELAY_IP:$jb" --peer "$RELAY_IP:$ja" --out "$RUN/relays/$flow-b"
+    else
+        start "relay-$flow" nsenter --net="$(netns_of relay)" "$BIN/netem-relay" "${common[@]}" --listen "$RELAY_IP:$port" \
+            --out "$RUN/relays/$flow"
+    fi
+}
+if [ $HAVE_RELAY = 1 ]; then
+    relay uplink 7010 "$CTRL" "$JUGGLE_UP" 7020 7021
+    relay downlink 7011 "$ACT" "$JUGGLE_DOWN" 7022 7023
+    TO_CONTROLLER=$RELAY_IP:7010
+    TO_ACTUATOR=$RELAY_IP:7011
+else
+    echo "$LAUNCH_TAG: no netem-relay binary: nodes talk directly, [network] is not applied" >&2
+    TO_CONTROLLER=$CTRL
+    TO_ACTUATOR=$ACT
+fi
+
+announced plant
+DAQ=$(listen_of "$ANNOUNCE")
+start actuator nsenter --net="$(netns_of actuator)" "$BIN/actuator-node" --config "$FILE" --out "$RUN" --listen "$ACT" \
+    --controller "$TO_CONTROLLER" --daq "$DAQ" "${clock_args[@]}"
+start controller nsenter --net="$(netns_of controller)" "$BIN/controller-node" --config "$FILE" --out "$RUN" --listen "$CTRL" \
+    --actuator "$TO_ACTUATOR" "${clock_args[@]}"
+start sensor nsenter --net="$(netns_of sensor)" "$BIN/sensor-node" --config "$FILE" --out "$RUN" --listen "$(addr sensor):0" \
+    --controller "$TO_CONTROLLER" --daq "$DAQ" "${clock_args[@]}"
+
+for name in "${NAMES[@]}"; do
+    case $name in relay-*) announced "$name" ;; esac
+done
+announced actuator
+announced controller
+announced sensor
+SENSOR=$(listen_of "$ANNOUNCE")
+echo "$LAUNCH_TAG: every process is up (reference clock: $REFERENCE, served on $CLOCK)" >&2
+
+# ------------------------------------------------------------------------------------ run
+in_ns "$REFERENCE" "$BIN/ncs" start --config "$FILE" --to "$DAQ" --to "$SENSOR" --to "$CTRL" \
+    --to "$ACT" --lead "$START_LEAD" >"$RUN/start.json" 2>"$LOGS/start.err" || {
+    tail_stderr start
+    exit 1
+}
+echo "$LAUNCH_TAG: started; the run lasts $((RUN_MS / 1000)).$(printf %03d $((RUN_MS % 1000))) s" >&2
+wait_nodes_done $(((LEAD_MS + RUN_MS) / 100 + MARGIN * 10)) plant sensor controller actuator
+check_all
+# The relays write their stats when they stop.
+stop_all
+launch_cleanup
+launch_report "$BIN"
