@@ -113,9 +113,12 @@ impl ClockSync {
                 return;
             }
         };
-        if let Err(error) =
-            std::fs::create_dir_all(&self.out_dir).and_then(|()| std::fs::write(&clock_file, text))
-        {
+        // The daemon owns its out directory: a node that failed before creating it leaves
+        // nothing behind.
+        if !self.out_dir.is_dir() {
+            return;
+        }
+        if let Err(error) = std::fs::write(&clock_file, text) {
             tracing::warn!(%error, file = %clock_file.display(), "Could not write the clock-sync snapshot");
         }
         // The daemon has written its stats by now; add the snapshot to them.
