@@ -1,0 +1,253 @@
+#!/usr/bin/env bash
+# Run an experiment with the real daemons on separate hosts, started over ssh.
+#
+#   scripts/run-hosts.sh [--dry-run] FILE
+#
+# Each node runs on the host named in `[nodes.<role>] host` (no host: this machine, without
+# ssh) and listens on `[nodes.<role>] address`, which must be an address of that host that
+# the others can reach (port 0: a fixed default, 47001 plant, 47002 sensor, 47003 controller,
+# 47004 actuator, so firewalls can be opened in advance). The script:
+#   1. copies FILE (key-file made absolute) to NCS_REMOTE_DIR on every host (scp);
+#   2. starts `clocksync serve` on the reference node's host (`[clock] reference`), on its
+#      node address's IP, port NCS_CLOCK_PORT (47000); then plant-sim, actuator-node,
+#      controller-node and sensor-node, each on its host with `--clock-server` and the others'
+#      addresses; waits for every announce line (they come back through ssh);
+#   3. runs `ncs start` ON the reference node's host: the epoch is read from CLOCK_MONOTONIC
+#      there, and only there is that reference time;
+#   4. waits for the run to end, stops whatever is left (TERM via the pid file each remote
+#      command writes, then the ssh clients), copies every host's outputs back into
+#      runs/<name>-<stamp>/ (scp) and runs `ncs report` here.
+# No relay is started: the network between the hosts is the real one. To emulate `[network]`
+# on it, apply kernel netem with scripts/netem.sh on each sending host (docs/deployment.md).
+#
+# --dry-run prints every command it would run (ssh, scp, the daemons, ncs start/report) and
+# runs none, apart from `ncs validate` of FILE here.
+#
+# Exit codes: 0 run and report done; 1 a process failed; 64 bad usage; 66 FILE missing; 69 a
+# binary is missing here; 78 FILE invalid; 130/143 interrupted.
+#
+# Environment (all optional):
+#   NCS_BIN_DIR     the binaries' directory on EVERY host (default: this checkout's
+#                   target/release, so the same path must hold them on each host)
+#   NCS_LOCAL_BIN_DIR  where `ncs` is HERE, for `ncs validate` and `ncs report` (default: this
+#                   checkout's target/release)
+#   NCS_REMOTE_DIR  working directory on each host (default /tmp/ncs-hosts-<name>-<stamp>)
+#   NCS_CLOCK_PORT  the clock server's port (47000)
+#   NCS_SSH         ssh command (default: ssh -o BatchMode=yes); NCS_SCP likewise (scp -q -o
+#                   BatchMode=yes)
+#   NCS_RUN_ROOT, NCS_START_LEAD, NCS_ANNOUNCE_TIMEOUT, NCS_RUN_MARGIN, NCS_RUN_NO_REPORT as for
+#   run-local.sh.
+set -uo pipefail
+
+ROOT=$(cd "$(dirname "$0")/.." && pwd)
+LAUNCH_TAG=run-hosts
+# shellcheck source=lib/launch.sh
+. "$ROOT/scripts/lib/launch.sh"
+
+DRY_RUN=0
+if [ "${1:-}" = --dry-run ]; then
+    DRY_RUN=1
+    shift
+fi
+[ $# = 1 ] || die 64 "usage: $0 [--dry-run] FILE"
+FILE=$1
+[ -f "$FILE" ] || die 66 "no such experiment file: $FILE"
+FILE=$(cd "$(dirname "$FILE")" && pwd)/$(basename "$FILE")
+command -v python3 >/dev/null 2>&1 || die 69 "python3 is needed (reading the file)"
+
+BIN=${NCS_BIN_DIR:-${CARGO_TARGET_DIR:-$ROOT/target}/release}
+LOCAL_BIN=${NCS_LOCAL_BIN_DIR:-${CARGO_TARGET_DIR:-$ROOT/target}/release}
+[ -x "$LOCAL_BIN/ncs" ] || die 69 "missing binary $LOCAL_BIN/ncs (cargo build --release -p ncs -p clocksync)"
+read -r -a SSH <<<"${NCS_SSH:-ssh -o BatchMode=yes}"
+read -r -a SCP <<<"${NCS_SCP:-scp -q -o BatchMode=yes}"
+START_LEAD=${NCS_START_LEAD:-2s}
+MARGIN=${NCS_RUN_MARGIN:-20}
+RUN_ROOT=${NCS_RUN_ROOT:-$ROOT/runs}
+CLOCK_PORT=${NCS_CLOCK_PORT:-47000}
+
+launch_read_experiment "$LOCAL_BIN" "$FILE"
+LEAD_MS=$(launch_lead_ms "$START_LEAD")
+[ -n "$LEAD_MS" ] || die 64 "NCS_START_LEAD must look like 2s or 1500ms, not $START_LEAD"
+STAMP=$(date +%Y%m%d-%H%M%S)
+REMOTE_DIR=${NCS_REMOTE_DIR:-/tmp/ncs-hosts-$RUN_NAME-$STAMP}
+
+# ------------------------------------------------------------------------ the node table
+ROLES=(plant sensor controller actuator)
+declare -A HOST ADDR
+port=47001
+for role in "${ROLES[@]}"; do
+    host_var=NODE_HOST_$role
+    addr_var=NODE_ADDR_$role
+    HOST[$role]=${!host_var}
+    a=${!addr_var}
+    [ "${a##*:}" = 0 ] && a=${a%:*}:$port
+    ADDR[$role]=$a
+    port=$((port + 1))
+    case ${a%:*} in
+    127.* | localhost)
+        [ -n "${HOST[$role]}" ] && echo "$LAUNCH_TAG: warning: $role runs on ${HOST[$role]} but listens on $a (loopback): the other hosts cannot reach it" >&2
+        ;;
+    esac
+done
+case $REFERENCE in plant | sensor | controller | actuator) ;; *) die 78 "unknown [clock] reference $REFERENCE" ;; esac
+REF_HOST=${HOST[$REFERENCE]}
+CLOCK=${ADDR[$REFERENCE]%:*}:$CLOCK_PORT
+HOSTS=()
+for role in "${ROLES[@]}"; do
+    h=${HOST[$role]}
+    [ -z "$h" ] && continue
+    case " ${HOSTS[*]} " in *" $h "*) ;; *) HOSTS+=("$h") ;; esac
+done
+
+# ----------------------------------------------------------------------- command helpers
+quote() { printf '%q ' "$@"; }
+
+# x COMMAND...: run it, or print it in a dry run.
+x() {
+    if [ $DRY_RUN = 1 ]; then
+        echo "$(quote "$@")"
+    else
+        "$@"
+    fi
+}
+
+# node NAME HOST COMMAND...: start COMMAND on HOST in the background as NAME (printed only,
+# in a dry run).
+node() {
+    local name=$1 host=$2 line
+    shift 2
+    REMOTE_NAME=$name
+    if [ -z "$host" ]; then
+        if [ $DRY_RUN = 1 ]; then
+            echo "[background $name] $(quote "$@")"
+        else
+            start "$name" "$@"
+        fi
+        return
+    fi
+    line=(
+        "${SSH[@]}" "$host"
+        "cd $(quote "$REMOTE_DIR") && echo \$\$ > $(quote "$name.pid") && exec $(quote "$@")"
+    )
+    if [ $DRY_RUN = 1 ]; then
+        echo "[background $name] $(quote "${line[@]}")"
+    else
+        start "$name" "${line[@]}"
+        REMOTE_STARTED+=("$host $name")
+    fi
+}
+
+# The config as each host gets it: key-file absolute (the same path on every host).
+WORK=$(mktemp -d /tmp/ncs-hosts.XXXXXX) || die 1 "no temporary directory"
+python3 - "$FILE" "$WORK/experiment.toml" <<'EOF' || die 78 "could not copy $FILE"
+import os, re, sys
+src, dst = sys.argv[1], sys.argv[2]
+out, section = [], None
+for line in open(src).read().splitlines():
+    m = re.match(r"\s*\[([^\]]+)\]", line)
+    if m:
+        section = m[1].strip()
+    m = re.match(r'(\s*key-file\s*=\s*)"([^"]+)"(.*)$', line)
+    if m and section == "nodes" and not os.path.isabs(m[2]):
+        line = f'{m[1]}"{os.path.join(os.path.dirname(src), m[2])}"{m[3]}'
+    out.append(line)
+open(dst, "w").write("\n".join(out) + "\n")
+EOF
+
+REMOTE_STARTED=()
+# Remote daemons do not see the ssh client's signals: TERM them through their pid files.
+stop_remote() {
+    local entry host name
+    for entry in "${REMOTE_STARTED[@]}"; do
+        read -r host name <<<"$entry"
+        "${SSH[@]}" "$host" "cd $(quote "$REMOTE_DIR") && [ -f $name.pid ] && kill -TERM \$(cat $name.pid) 2>/dev/null; true" </dev/null >/dev/null 2>&1
+    done
+}
+hosts_cleanup() {
+    [ $DRY_RUN = 0 ] && [ $LAUNCH_CLEANED = 0 ] && stop_remote
+    launch_cleanup
+    rm -rf "$WORK"
+}
+trap hosts_cleanup EXIT
+trap 'echo "$LAUNCH_TAG: interrupted; stopping everything" >&2; exit 130' INT
+trap 'echo "$LAUNCH_TAG: terminated; stopping everything" >&2; exit 143' TERM
+
+if [ $DRY_RUN = 1 ]; then
+    RUN=$RUN_ROOT/$RUN_NAME-$STAMP
+    LOGS=$RUN/logs
+    echo "# run-hosts dry run of $FILE (reference: $REFERENCE on ${REF_HOST:-this host})"
+    echo "mkdir -p $(quote "$LOGS")"
+else
+    launch_make_run_dir "$RUN_ROOT" "$RUN_NAME" "$FILE"
+fi
+if [ -n "$KEY_FILE" ]; then
+    echo "$LAUNCH_TAG: each host needs the key file at $KEY_FILE (mode 600)" >&2
+fi
+
+# ----------------------------------------------------------------------- copy the config
+for h in "${HOSTS[@]}"; do
+    x "${SSH[@]}" "$h" "mkdir -p $(quote "$REMOTE_DIR")"
+    x "${SCP[@]}" "$WORK/experiment.toml" "$h:$REMOTE_DIR/experiment.toml"
+done
+# The path each node reads the file from, and writes its outputs to.
+conf_of() { if [ -z "${HOST[$1]}" ]; then echo "$FILE"; else echo "$REMOTE_DIR/experiment.toml"; fi; }
+out_of() { if [ -z "${HOST[$1]}" ]; then echo "$RUN"; else echo "$REMOTE_DIR"; fi; }
+
+# ------------------------------------------------------------------------------- processes
+key_args=()
+[ -n "$KEY_FILE" ] && key_args=(--key-file "$KEY_FILE")
+node clocksync "$REF_HOST" env RUST_LOG=info "$BIN/clocksync" serve --listen "$CLOCK" "${key_args[@]}"
+[ $DRY_RUN = 0 ] && wait_stderr clocksync Listening
+clock_args=(--clock-server "$CLOCK")
+node plant "${HOST[plant]}" "$BIN/plant-sim" --config "$(conf_of plant)" --out "$(out_of plant)" \
+    --daq "${ADDR[plant]}" "${clock_args[@]}"
+DAQ=${ADDR[plant]}
+node actuator "${HOST[actuator]}" "$BIN/actuator-node" --config "$(conf_of actuator)" \
+    --out "$(out_of actuator)" --listen "${ADDR[actuator]}" --controller "${ADDR[controller]}" \
+    --daq "$DAQ" "${clock_args[@]}"
+node controller "${HOST[controller]}" "$BIN/controller-node" --config "$(conf_of controller)" \
+    --out "$(out_of controller)" --listen "${ADDR[controller]}" --actuator "${ADDR[actuator]}" \
+    "${clock_args[@]}"
+node sensor "${HOST[sensor]}" "$BIN/sensor-node" --config "$(conf_of sensor)" --out "$(out_of sensor)" \
+    --listen "${ADDR[sensor]}" --controller "${ADDR[controller]}" --daq "$DAQ" "${clock_args[@]}"
+if [ $DRY_RUN = 0 ]; then
+    for role in "${ROLES[@]}"; do announced "$role"; done
+    echo "$LAUNCH_TAG: every node is up (reference clock: $REFERENCE on ${REF_HOST:-this host}, $CLOCK)" >&2
+fi
+
+# ------------------------------------------------------------------------------------ run
+REMOTE_NAME=start
+start_cmd=("$BIN/ncs" start --config "$(conf_of "$REFERENCE")" --to "$DAQ" --to "${ADDR[sensor]}"
+    --to "${ADDR[controller]}" --to "${ADDR[actuator]}" --lead "$START_LEAD")
+if [ -z "$REF_HOST" ]; then
+    start_line=("${start_cmd[@]}")
+else
+    start_line=("${SSH[@]}" "$REF_HOST" "$(quote "${start_cmd[@]}")")
+fi
+if [ $DRY_RUN = 1 ]; then
+    echo "$(quote "${start_line[@]}") > $(quote "$RUN/start.json")"
+    echo "# wait for plant, sensor, controller, actuator to end ($((RUN_MS / 1000)) s run)"
+else
+    "${start_line[@]}" >"$RUN/start.json" 2>"$LOGS/start.err" </dev/null || {
+        tail_stderr start
+        exit 1
+    }
+    echo "$LAUNCH_TAG: started; the run lasts $((RUN_MS / 1000)).$(printf %03d $((RUN_MS % 1000))) s" >&2
+    wait_nodes_done $(((LEAD_MS + RUN_MS) / 100 + MARGIN * 10)) plant sensor controller actuator
+    check_all
+    stop_remote
+    stop_all
+fi
+
+# --------------------------------------------------------------------- collect the outputs
+for h in "${HOSTS[@]}"; do
+    x "${SCP[@]}" -r "$h:$REMOTE_DIR/." "$RUN/"
+done
+if [ $DRY_RUN = 1 ]; then
+    echo "$(quote "$LOCAL_BIN/ncs" report "$RUN") > $(quote "$RUN/report.txt")"
+    exit 0
+fi
+rm -f "$RUN"/*.pid
+cp "$FILE" "$RUN/experiment.toml"
+launch_cleanup
+launch_report "$LOCAL_BIN"
