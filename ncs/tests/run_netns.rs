@@ -374,3 +374,114 @@ host = "rig-plant"
     assert!(line_of(" report ").contains(&*ncs.to_string_lossy()));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Writes an executable script.
+fn write_script(path: &Path, text: &str) {
+    std::fs::write(path, text).unwrap();
+    let status = Command::new("chmod").arg("+x").arg(path).status().unwrap();
+    assert!(status.success());
+}
+
+/// A free UDP port on loopback (released again: the daemon binds it a moment later).
+fn free_port() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+#[test]
+fn a_hosts_run_through_a_stand_in_ssh_runs_every_remote_command_and_collects_the_outputs() {
+    let _one = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("shim");
+    // ssh and scp stand-ins that run here whatever the host: what runs is exactly the remote
+    // command line run-hosts.sh builds (cd, pid file, exec of the daemon).
+    let ssh = dir.join("ssh");
+    write_script(&ssh, "#!/bin/bash\nshift\nexec bash -c \"$*\"\n");
+    let scp = dir.join("scp");
+    write_script(
+        &scp,
+        "#!/bin/bash\nargs=()\nfor a in \"$@\"; do\n  case $a in -q) ;; -*) args+=(\"$a\") ;; \
+         *:*) args+=(\"${a#*:}\") ;; *) args+=(\"$a\") ;; esac\ndone\nexec cp \"${args[@]}\"\n",
+    );
+    let mut file = std::fs::read_to_string(repo().join("configs/netns-smoke.toml")).unwrap();
+    for (id, role) in ["plant", "sensor", "controller", "actuator"]
+        .into_iter()
+        .enumerate()
+    {
+        file.push_str(&format!(
+            "\n[nodes.{role}]\nid = {}\naddress = \"127.0.0.1:{}\"\nhost = \"box-{role}\"\n",
+            id + 1,
+            free_port()
+        ));
+    }
+    let config = dir.join("hosts.toml");
+    std::fs::write(&config, file).unwrap();
+    let bins = bin_dir();
+    let runs = dir.join("runs");
+    let remote = dir.join("remote");
+    let mut child = Command::new("bash")
+        .arg(repo().join("scripts/run-hosts.sh"))
+        .arg(&config)
+        .env("NCS_SSH", &ssh)
+        .env("NCS_SCP", &scp)
+        .env("NCS_BIN_DIR", &bins)
+        .env("NCS_LOCAL_BIN_DIR", &bins)
+        .env("NCS_REMOTE_DIR", &remote)
+        .env("NCS_CLOCK_PORT", free_port().to_string())
+        .env("NCS_RUN_ROOT", &runs)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let status = wait_bounded(&mut child, Duration::from_secs(240));
+    let output = child.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    println!("{stdout}\n{stderr}");
+    assert!(status.success(), "run-hosts.sh failed: {status}\n{stderr}");
+    // Every daemon wrote its pid on its "host" and its outputs there, and they came back.
+    for role in ["clocksync", "plant", "sensor", "controller", "actuator"] {
+        assert!(
+            remote.join(format!("{role}.pid")).is_file(),
+            "no pid file of {role}"
+        );
+    }
+    let run = only_run_dir(&runs);
+    for file in [
+        "plant-trace.csv",
+        "sensor-trace.csv",
+        "controller-trace.csv",
+        "actuator-trace.csv",
+        "summary.json",
+        "start.json",
+    ] {
+        assert!(
+            run.join(file).is_file(),
+            "{file} missing in {}",
+            run.display()
+        );
+    }
+    assert!(
+        !run.join("plant.pid").exists(),
+        "pid files copied into the run"
+    );
+    // Nothing is left running (with this stand-in the ssh client is the daemon itself, so this
+    // does not tell the pid-file stop from the local one; a real ssh needs the former).
+    for role in ["clocksync", "plant", "sensor", "controller", "actuator"] {
+        let pid = std::fs::read_to_string(remote.join(format!("{role}.pid"))).unwrap();
+        let cmdline = std::fs::read(format!("/proc/{}/cmdline", pid.trim())).unwrap_or_default();
+        let cmdline = String::from_utf8_lossy(&cmdline).replace('\0', " ");
+        let state =
+            std::fs::read_to_string(format!("/proc/{}/stat", pid.trim())).unwrap_or_default();
+        let zombie = state
+            .rsplit_once(") ")
+            .is_some_and(|(_, rest)| rest.starts_with('Z'));
+        assert!(
+            zombie || !cmdline.contains(&*bins.to_string_lossy()),
+            "{role} still running: {cmdline}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
