@@ -177,7 +177,10 @@ fn exe(name: &str) -> &'static str {
 }
 
 fn free_port() -> SocketAddr {
-    UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap()
+    UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
 }
 
 fn s(text: impl ToString) -> String {
@@ -210,7 +213,14 @@ impl Loop {
         let plant = Proc::spawn(
             "plant",
             exe("plant-sim"),
-            &[s("--config"), s(&config), s("--out"), s(&out), s("--daq"), s("127.0.0.1:0")],
+            &[
+                s("--config"),
+                s(&config),
+                s("--out"),
+                s(&out),
+                s("--daq"),
+                s("127.0.0.1:0"),
+            ],
             &logs,
         );
         let daq = plant.announced();
@@ -424,9 +434,15 @@ struct Csv {
 
 impl Csv {
     fn read(path: &Path) -> Csv {
-        let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let text =
+            std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
         let mut lines = text.lines().filter(|l| !l.starts_with('#'));
-        let columns = lines.next().unwrap().split(',').map(str::to_owned).collect();
+        let columns = lines
+            .next()
+            .unwrap()
+            .split(',')
+            .map(str::to_owned)
+            .collect();
         let rows = lines
             .map(|l| l.split(',').map(str::to_owned).collect())
             .collect();
@@ -454,8 +470,9 @@ impl Csv {
         let columns: Vec<usize> = (0..self.columns.len())
             .filter(|&i| {
                 let c = &self.columns[i];
-                c.strip_prefix(prefix)
-                    .is_some_and(|rest| rest.chars().all(|ch| ch.is_ascii_digit()) && !rest.is_empty())
+                c.strip_prefix(prefix).is_some_and(|rest| {
+                    rest.chars().all(|ch| ch.is_ascii_digit()) && !rest.is_empty()
+                })
             })
             .collect();
         assert!(!columns.is_empty(), "no {prefix}N columns");
@@ -528,7 +545,10 @@ fn controller_killed_and_restarted_watchdog_then_resume() {
     run.send(RunControl::Resume, &[run.actuator_addr]);
     let resumed_at = now_ref();
     let summary = run.finish();
-    assert!(restarted.wait_end(Duration::from_secs(20)), "the restarted controller did not end");
+    assert!(
+        restarted.wait_end(Duration::from_secs(20)),
+        "the restarted controller did not end"
+    );
 
     let killed_k = ((killed_at - run.epoch).as_nanos() / 10_000_000) as u64;
     let resumed_k = ((resumed_at - run.epoch).as_nanos() / 10_000_000) as u64;
@@ -536,14 +556,21 @@ fn controller_killed_and_restarted_watchdog_then_resume() {
     let before = sources(&trace, 20, killed_k);
     let outage = sources(&trace, killed_k, resumed_k);
     let after = sources(&trace, resumed_k + 30, step(RUN));
-    println!("before {before:?}\noutage {outage:?}\nafter {after:?}");
+    println!(
+        "killed at k {killed_k}, resumed at k {resumed_k}, {} trace rows\nbefore {before:?}\noutage {outage:?}\nafter {after:?}",
+        trace.len()
+    );
     assert!(share(&before, "fresh-slot") >= 0.9, "{before:?}");
     // The plans buffered before the kill run out (hold covers a short gap), then the watchdog
     // latches Safe until the Resume: most of the outage is safe.
     assert!(share(&outage, "safe") >= 0.5, "{outage:?}");
     assert!(share(&after, "fresh-slot") >= 0.9, "{after:?}");
     let stats = json(&run.run.join("actuator-stats.json"));
-    assert!(stats["core"]["watchdog-trips"].as_u64().unwrap() >= 1, "{}", stats["core"]);
+    assert!(
+        stats["core"]["watchdog-trips"].as_u64().unwrap() >= 1,
+        "{}",
+        stats["core"]
+    );
     // The restarted controller planned during the latch (refused) and after it (applied).
     let restarted_stats = json(&second_out.join("controller-stats.json"));
     assert!(restarted_stats["node"]["node"]["plans"].as_u64().unwrap() > 100);
@@ -551,7 +578,10 @@ fn controller_killed_and_restarted_watchdog_then_resume() {
     assert!(faults["safe"].as_u64().unwrap() >= 50, "{faults}");
     assert!(faults["fresh-slot"].as_u64().unwrap() >= 400, "{faults}");
     let events = std::fs::read_to_string(run.run.join("actuator-events.csv")).unwrap();
-    assert!(events.contains("resume") || events.contains("Resume"), "{events}");
+    assert!(
+        events.contains("resume") || events.contains("Resume"),
+        "{events}"
+    );
 }
 
 /// The downlink relay dies at 2 s and comes back at 3 s on the same port; `Resume` at 4 s.
@@ -583,7 +613,10 @@ fn relay_killed_watchdog_then_resume() {
     let before = sources(&trace, 20, killed_k);
     let outage = sources(&trace, killed_k, resumed_k);
     let after = sources(&trace, resumed_k + 30, step(RUN));
-    println!("before {before:?}\noutage {outage:?}\nafter {after:?}");
+    println!(
+        "killed at k {killed_k}, resumed at k {resumed_k}, {} trace rows\nbefore {before:?}\noutage {outage:?}\nafter {after:?}",
+        trace.len()
+    );
     assert!(share(&before, "fresh-slot") >= 0.9, "{before:?}");
     assert!(share(&outage, "safe") >= 0.5, "{outage:?}");
     assert!(share(&after, "fresh-slot") >= 0.9, "{after:?}");
@@ -604,17 +637,20 @@ fn relay_killed_watchdog_then_resume() {
 #[test]
 fn flood_of_malformed_and_unauthenticated_packets_is_dropped() {
     let _one = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let baseline = {
-        let mut run = Loop::launch("flood-baseline", true);
-        run.finish()
-    };
+    // Kept (not dropped) until the end: its directory is the comparison.
+    let mut quiet_run = Loop::launch("flood-baseline", true);
+    let baseline = quiet_run.finish();
     let mut run = Loop::launch("flood", true);
     run.sleep_until(Duration::from_secs(1));
     let sent = flood(run.actuator_addr, Duration::from_secs(3), 10_000);
     let summary = run.finish();
 
     let trace = Csv::read(&run.run.join("actuator-trace.csv")).by_step("source");
-    let during = sources(&trace, step(Duration::from_secs(1)), step(Duration::from_secs(4)));
+    let during = sources(
+        &trace,
+        step(Duration::from_secs(1)),
+        step(Duration::from_secs(4)),
+    );
     let all = sources(&trace, 20, step(RUN));
     println!("sent {sent:?}\nduring {during:?}\nall {all:?}");
     assert!(share(&during, "fresh-slot") >= 0.9, "{during:?}");
@@ -635,16 +671,62 @@ fn flood_of_malformed_and_unauthenticated_packets_is_dropped() {
     // The kernel may drop part of the flood when the receive thread is descheduled; what
     // arrives is all counted. Half is a floor far below what is seen (see docs/faults.md).
     assert!(dropped >= sent.total / 2, "{dropped} of {sent:?}: {decode}");
-    assert!(count("missing-tag") > 0, "{decode}");
-    assert!(count("bad-tag") > 0, "{decode}");
-    assert!(count("bad-magic") + count("truncated") > 0, "{decode}");
+    assert!(count("missing_tag") > 0, "{decode}");
+    assert!(count("bad_tag") > 0, "{decode}");
+    assert!(count("bad_magic") + count("truncated") > 0, "{decode}");
     // Accepted: the controller's plans and the supervisor's Starts only.
     let controller = json(&run.run.join("controller-stats.json"));
     let plans = controller["send"]["sent"].as_u64().unwrap();
     assert!(count("accepted") <= plans + 3, "{decode} vs {plans} plans");
-    let (iae, base) = (total_iae(&summary), total_iae(&baseline));
-    println!("IAE with flood {iae:.4}, without {base:.4}");
-    assert!(iae.is_finite() && iae <= 1.25 * base, "IAE {iae} vs {base} without the flood");
+    // Not one forged or untagged plan value reached the plant (they are distinct from
+    // anything the controller computes).
+    let applied = Csv::read(&run.run.join("actuator-trace.csv")).numbers("u");
+    assert!(
+        !applied.iter().any(|u| FORGED.contains(u)),
+        "a flood value was applied"
+    );
+    // Tracking over the flood window, against the same window of the run without the flood.
+    // Whole-run IAE is no comparison: identical runs here differ by up to 4x (4.8 to 19.0
+    // mm·s seen), because a 100 ms VM stall of the debug controller sets off a transient of
+    // the Y axis now and then (docs/faults.md). The window's error must stay within twice the
+    // baseline's plus 1 mm·s: a flood that disturbed the loop would show far above that.
+    let window = (step(Duration::from_secs(1)), step(Duration::from_secs(4)));
+    let flooded = window_iae(&run.run, window);
+    let quiet = window_iae(&quiet_run.run, window);
+    println!(
+        "IAE whole run: with flood {:.3}, without {:.3}; flood window: {flooded:.3} vs {quiet:.3}",
+        total_iae(&summary),
+        total_iae(&baseline)
+    );
+    assert!(
+        flooded.is_finite() && flooded <= 2.0 * quiet + 1.0,
+        "IAE over the flood window {flooded} vs {quiet} without the flood"
+    );
+}
+
+/// Values of the flood's plans (never computed by the controller).
+const FORGED: [f64; 4] = [17.125, -23.375, -17.125, 23.375];
+
+/// Sum over both outputs of |r - y| h over the steps `window` of the controller's trace
+/// (measured outputs), mm·s.
+fn window_iae(run: &Path, window: (u64, u64)) -> f64 {
+    let trace = Csv::read(&run.join("controller-trace.csv"));
+    let k = trace.column("k");
+    let mut sum = 0.0;
+    for i in 0..2 {
+        let (r, y) = (
+            trace.column(&format!("r{i}")),
+            trace.column(&format!("y{i}")),
+        );
+        for row in &trace.rows {
+            let step: u64 = row[k].parse().unwrap();
+            if (window.0..window.1).contains(&step) && !row[y].is_empty() && !row[r].is_empty() {
+                let e: f64 = row[r].parse::<f64>().unwrap() - row[y].parse::<f64>().unwrap();
+                sum += e.abs() * 0.01;
+            }
+        }
+    }
+    sum
 }
 
 #[derive(Debug, Default)]
@@ -658,7 +740,7 @@ struct Flooded {
 /// Sends `rate` datagrams per second to `to` for `length`, paced in 1 ms batches.
 fn flood(to: SocketAddr, length: Duration, rate: u64) -> Flooded {
     let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let run_id = ncs_experiment::Experiment::load(&repo().join("configs/faults.toml"))
+    let run_id = ncs_experiment::Experiment::load(repo().join("configs/faults.toml"))
         .unwrap()
         .run
         .effective_run_id();
@@ -688,16 +770,14 @@ fn flood(to: SocketAddr, length: Duration, rate: u64) -> Flooded {
                     let message: Message = if i % 40 == 2 {
                         RunControl::EmergencyStop.into()
                     } else {
-                        ControlSequence::from_steps(k, k + 1, &[&[50.0, -50.0], &[50.0, -50.0]])
-                            .into()
+                        ControlSequence::from_steps(k, k + 1, &[&FORGED[..2], &FORGED[..2]]).into()
                     };
                     let bytes = untagged.encode(&message, now_ref(), &mut out).unwrap();
                     socket.send_to(bytes, to)
                 }
                 _ => {
                     sent.forged += 1;
-                    let plan =
-                        ControlSequence::from_steps(k, k + 1, &[&[-50.0, 50.0], &[-50.0, 50.0]]);
+                    let plan = ControlSequence::from_steps(k, k + 1, &[&FORGED[2..], &FORGED[2..]]);
                     let bytes = forger.encode(&plan.into(), now_ref(), &mut out).unwrap();
                     socket.send_to(bytes, to)
                 }
@@ -722,6 +802,13 @@ fn sensor_killed_estimator_fills_in() {
     let mut run = Loop::launch("sensor", false);
     run.sleep_until(Duration::from_secs(2));
     run.sensor.kill();
+    // A killed sensor leaves its trace empty (its rows were still in the write buffer), and
+    // `ncs report` refuses an empty trace file: set it aside, the report reads the rest.
+    let sensor_trace = run.run.join("sensor-trace.csv");
+    run.sleep_until(RUN);
+    if std::fs::metadata(&sensor_trace).is_ok_and(|m| m.len() == 0) {
+        std::fs::rename(&sensor_trace, run.dir.join("sensor-trace.empty.csv")).unwrap();
+    }
     let summary = run.finish();
 
     let controller = json(&run.run.join("controller-stats.json"));
@@ -730,19 +817,40 @@ fn sensor_killed_estimator_fills_in() {
     let ticks = node["ticks"].as_u64().unwrap();
     let samples = node["samples"].as_u64().unwrap();
     // Samples stopped at about step 200 of 700.
-    assert!(samples < ticks * 2 / 3, "{samples} samples in {ticks} ticks");
-    assert!(node["ticks-sensor-link-failed"].as_u64().unwrap() > 0, "{node}");
+    assert!(
+        samples < ticks * 2 / 3,
+        "{samples} samples in {ticks} ticks"
+    );
+    assert!(
+        node["ticks-sensor-link-failed"].as_u64().unwrap() > 0,
+        "{node}"
+    );
     let trace = Csv::read(&run.run.join("controller-trace.csv"));
     let yhat = trace.numbers("yhat");
     assert!(yhat.iter().all(|v| v.is_finite()), "non-finite estimate");
     let u = trace.numbers("u");
     assert!(u.iter().all(|v| v.is_finite()), "non-finite input computed");
     let applied = Csv::read(&run.run.join("actuator-trace.csv")).numbers("u");
-    assert!(applied.iter().all(|v| v.is_finite()), "non-finite input applied");
+    assert!(
+        applied.iter().all(|v| v.is_finite()),
+        "non-finite input applied"
+    );
     let sources = Csv::read(&run.run.join("actuator-trace.csv")).by_step("source");
     let after = sources_counts(&sources, step(Duration::from_millis(2500)));
     println!("actuator sources after the sensor died: {after:?}");
     println!("faults {}", summary["faults"]);
+    // The estimator carried the controller over the first missing samples (plans past the
+    // last sample), then the controller declared the link failed and stopped planning
+    // rather than steer on an open-loop estimate: the actuator held, then went safe.
+    let plans = node["plans"].as_u64().unwrap();
+    assert!(
+        plans > samples,
+        "{plans} plans, {samples} samples: no estimated ticks"
+    );
+    assert!(plans < ticks, "{plans} plans in {ticks} ticks");
+    assert!(share(&after, "safe") >= 0.5, "{after:?}");
+    let stats = json(&run.run.join("actuator-stats.json"));
+    assert!(stats["core"]["watchdog-trips"].as_u64().unwrap() >= 1);
     let _ = (run.daq, run.sensor_addr);
 }
 
