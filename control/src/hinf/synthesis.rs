@@ -301,11 +301,11 @@ impl Default for SynthesisOptions {
 pub struct CclIteration {
     /// The target γ of this run.
     pub target: f64,
-    /// Iteration index within the run (1-based).
+    /// Iteration index within the run (1-based; 0 is the start point of a fresh run).
     pub iteration: u32,
     /// Status of the CCL SDP.
     pub status: SolveStatus,
-    /// Linearised objective `Σ tr(V^k V_N + V V_N^k)` (≥ 14n, → 14n).
+    /// Linearised objective `Σ tr(V^k V_N + V V_N^k)` (≥ 14n, → 14n; NaN for iteration 0).
     pub objective: f64,
     /// `K = Y X⁻¹` of this iterate.
     pub gain: Vec<Vec<f64>>,
@@ -385,12 +385,10 @@ fn relaxed_gamma(model: &AugmentedModel, options: &SynthesisOptions) -> Option<f
     // γ² enters (18)/(19) only through −γ² e5ᵀe5: bisect on feasibility of C(γ), cheaply,
     // to one significant digit — it only seeds the target sequence.
     let feasible = |g: f64| {
-        let (layout, vars, lmis) = ccl_constraints(model, g * g);
+        let (layout, _, lmis) = ccl_constraints(model, g * g);
         let sdp = Sdp::new(layout.len(), lmis, options.analysis.solver);
-        let mut c = vec![0.0; layout.len()];
-        vars.x
-            .trace_coefficients(&DMatrix::identity(model.n(), model.n()), &mut c);
-        sdp.solve(&c).status.has_candidate()
+        // A zero objective: any point decides non-emptiness (a trace objective can stall).
+        sdp.solve(&vec![0.0; layout.len()]).status.has_candidate()
     };
     let mut hi = 1.0;
     let mut tries = 0;
@@ -454,6 +452,34 @@ fn run_target(
             sol.x
         }
     };
+    // Iteration 0: the start point's own gain (when the CCL iterations cannot proceed, e.g.
+    // on badly scaled problems, it may still certify).
+    if start.is_none()
+        && let Some(kk) = gain_of(&vars, &point)
+    {
+        let a = guaranteed_gamma(original, &kk, &options.analysis);
+        let certified = (a.certificate == Certificate::Certified)
+            .then_some(a.gamma)
+            .flatten();
+        log.push(CclIteration {
+            target,
+            iteration: 0,
+            status: SolveStatus::Solved,
+            objective: f64::NAN,
+            gain: rows(&kk),
+            certified_gamma: certified,
+        });
+        if let Some(g) = certified {
+            run.best_certified = Some(g);
+            if best.as_ref().is_none_or(|b| g < b.gamma) {
+                *best = Some(DesignedGain {
+                    gain: rows(&kk),
+                    gamma: g,
+                    analysis: a,
+                });
+            }
+        }
+    }
     let mut previous = f64::INFINITY;
     for k in 1..=options.max_iterations {
         let mut c = vec![0.0; layout.len()];
@@ -614,7 +640,12 @@ pub fn synthesize(
             &mut result.iterations,
             &mut result.best,
         );
-        if run.end != RunEnd::Reached {
+        // A run whose iterations failed may still have certified the target (iteration 0).
+        let reached = run.end == RunEnd::Reached
+            || run
+                .best_certified
+                .is_some_and(|g| g <= target * (1.0 + 1e-3));
+        if !reached {
             missed = Some(missed.map_or(target, |m: f64| m.max(target)));
         }
         // Warm start the next target from this run's last point, unless it failed.
@@ -691,7 +722,7 @@ mod tests {
         assert_eq!(again.certificate, Certificate::Certified);
         assert!((again.gamma.unwrap() - best.gamma).abs() < 1e-3 * best.gamma);
         // The linearised objective is bounded below by 14n.
-        for it in &r.iterations {
+        for it in r.iterations.iter().filter(|it| it.iteration > 0) {
             assert!(it.objective >= 14.0 * 3.0 - 1e-3, "{}", it.objective);
         }
     }
