@@ -122,8 +122,7 @@ pub struct SendPlan {
 }
 
 impl SendPlan {
-    /// Checks the flags against the experiment (`experiment_path` locates a relative key
-    /// file).
+    /// Checks the flags against the experiment (`args.config` locates a relative key file).
     pub fn new(args: &SendArgs, exp: &Experiment) -> Result<SendPlan, String> {
         let spacing = ncs_experiment::units::parse_duration(&args.spacing)
             .map_err(|e| format!("--spacing {:?}: {e}", args.spacing))?;
