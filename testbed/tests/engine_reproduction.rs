@@ -281,3 +281,73 @@ fn at6_error_grows_with_delay_and_with_speed() {
         assert!(iae[&(1, d)] > iae[&(6, d)], "delay {d}: {iae:?}");
     }
 }
+
+#[test]
+fn at2c_the_naive_remote_gpc_degrades_with_one_step_and_fails_where_gpc_ncs_tracks() {
+    // AT-2c reduced (8 s, one seed): the naive remote GPC of §13.5 (`gpc-local`: newest sample,
+    // no estimator, fixed Hu, one input per plan, held by the actuator) against gpc-ncs over
+    // the direct link. nIAE >= 2 with one step each way (J = 1: true one way 2.2 ms, after the
+    // sample instant and after the actuator's tick), >= 10 at a round trip above 20 ms (J = 10)
+    // and at J = 15 gpc-ncs at least 10x better. Full runs: docs/reproduction.md (Fig. 3.4).
+    let seed = 22;
+    let short = |mut s: Vec<String>, strategy: &str| {
+        s.push("run.duration=8s".to_owned());
+        s.push(format!("controller.strategy=\"{strategy}\""));
+        s
+    };
+    let (base, b) = run(
+        "at2c-base",
+        "thesis-fig3-3.toml",
+        short(direct_link(), "gpc-ncs"),
+        seed,
+    );
+    let (one_step, o) = run(
+        "at2c-naive-j1",
+        "thesis-fig3-3.toml",
+        short(juggle(1), "gpc-local"),
+        seed,
+    );
+    // It drives the plant (a latched-safe actuator would leave the whole 10 mm move as error).
+    assert!(
+        one_step.tracking[0].max_abs < 5.0,
+        "{:?}",
+        one_step.tracking[0]
+    );
+    let niae_one_step = iae_x(&one_step) / iae_x(&base);
+    assert!(niae_one_step >= 2.0, "J = 1: nIAE {niae_one_step}");
+    let (slow, s) = run(
+        "at2c-naive-j10",
+        "thesis-fig3-3.toml",
+        short(juggle(10), "gpc-local"),
+        seed,
+    );
+    // True mean round trip (ns), without the wait for the controller's tick.
+    let round_trip_ms = (slow.uplink.delay.mean() + slow.downlink.delay.mean()) / 1e6;
+    assert!(
+        round_trip_ms >= 20.0,
+        "J = 10: round trip {round_trip_ms} ms"
+    );
+    let niae_slow = iae_x(&slow) / iae_x(&base);
+    assert!(niae_slow >= 10.0, "J = 10: nIAE {niae_slow}");
+    let (naive, n) = run(
+        "at2c-naive-j15",
+        "thesis-fig3-3.toml",
+        short(juggle(15), "gpc-local"),
+        seed,
+    );
+    let (ncs, c) = run(
+        "at2c-ncs-j15",
+        "thesis-fig3-3.toml",
+        short(juggle(15), "gpc-ncs"),
+        seed,
+    );
+    assert!(
+        iae_x(&naive) >= 10.0 * iae_x(&ncs),
+        "J = 15: naive {} against gpc-ncs {}",
+        iae_x(&naive),
+        iae_x(&ncs)
+    );
+    for dir in [b, o, s, n, c] {
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
