@@ -11,7 +11,8 @@
 //!   reported at once; binaries exit with [`EXIT_CONFIG`] (78) before starting anything.
 //!
 //! Sections so far: `[run]`, `[nodes]`, `[clock]`, `[plant]`, `[sensor]`, `[controller]`,
-//! `[actuator]`, `[network]`, `[realtime]`: the whole run; `[hinf]` describes an H-infinity design problem. Component sections are the components' own config
+//! `[actuator]`, `[network]`, `[realtime]`: the whole run; `[hinf]` describes an H-infinity design problem
+//! and `[stability]` a stability-bound computation. Component sections are the components' own config
 //! types, so the schema and the cores agree by construction.
 //!
 //! ```
@@ -78,6 +79,10 @@ pub struct Experiment {
     /// `[hinf]`: the robust H-infinity design problem (`ncs design hinf FILE`); optional.
     #[serde(default)]
     pub hinf: Option<ncs_control::hinf::HinfDesignConfig>,
+    /// `[stability]`: the grid of the thesis's stability computation (`ncs analyze
+    /// stability FILE`, Theorem 4.3) for the file's `[controller.mpc]`; optional.
+    #[serde(default)]
+    pub stability: Option<ncs_control::mpc::stability::StabilityConfig>,
     /// `[realtime]`: scheduling requests of the daemons' tick threads (ignored in virtual time).
     #[serde(default)]
     pub realtime: RealtimeSection,

@@ -5,7 +5,10 @@
 //! (`EX_CONFIG`) when any is not, 64 (`EX_USAGE`) on bad flags (clap's own 2 is remapped).
 #![forbid(unsafe_code)]
 
+mod cmd_analyze;
+mod cmd_design;
 mod cmd_report;
+mod cmd_send;
 mod cmd_sim;
 mod cmd_start;
 mod cmd_sweep;
@@ -34,6 +37,12 @@ enum Command {
     /// Start a run: send `Start{epoch = now + lead}` to every node (run it on the reference
     /// node's host: the epoch is that host's CLOCK_MONOTONIC).
     Start(cmd_start::StartArgs),
+    /// Offline analysis of an experiment's controller (MPC stability bounds).
+    Analyze(cmd_analyze::AnalyzeArgs),
+    /// Controller design tools (H-infinity: Theorem 1 analysis, Theorem 2 + CCL synthesis).
+    Design(cmd_design::DesignArgs),
+    /// Send an operator command (resume, stop, hold, emergency-stop) to running nodes.
+    Send(cmd_send::SendArgs),
     /// Check experiment files: print every problem with file, key and what was expected.
     Validate {
         /// Experiment files (TOML).
@@ -57,22 +66,20 @@ fn main() -> ExitCode {
         Command::Sweep(args) => cmd_sweep::run(args),
         Command::Report(args) => cmd_report::run(args),
         Command::Start(args) => cmd_start::run(args),
+        Command::Analyze(args) => cmd_analyze::run(args),
+        Command::Design(args) => cmd_design::run(args),
+        Command::Send(args) => cmd_send::run(args),
     }
 }
 
 fn validate(files: &[PathBuf]) -> ExitCode {
     let mut all_valid = true;
     for file in files {
-        match Experiment::load(file) {
-            Ok(exp) => println!(
-                "{}: ok ({} steps of {} ms)",
-                file.display(),
-                exp.run.steps(),
-                exp.run.period.as_millis_f64()
-            ),
-            Err(e) => {
+        match validate_one(file) {
+            Ok(line) => println!("{}: ok ({line})", file.display()),
+            Err(message) => {
                 all_valid = false;
-                eprintln!("{e}");
+                eprintln!("{message}");
             }
         }
     }
@@ -81,4 +88,28 @@ fn validate(files: &[PathBuf]) -> ExitCode {
     } else {
         ExitCode::from(EXIT_CONFIG as u8)
     }
+}
+
+/// An experiment file, or a sweep file (a `[sweep]` table naming its base experiment), whose
+/// every run is then resolved and checked.
+fn validate_one(file: &std::path::Path) -> Result<String, String> {
+    let is_sweep = std::fs::read_to_string(file)
+        .ok()
+        .and_then(|text| text.parse::<toml::Table>().ok())
+        .is_some_and(|table| table.contains_key("sweep"));
+    if is_sweep {
+        let plan = ncs_testbed::report::sweep::plan::Plan::load(file).map_err(|e| e.to_string())?;
+        let expansion = plan.expand().map_err(|e| e.to_string())?;
+        return Ok(format!(
+            "sweep of {} runs over {}",
+            expansion.runs.len(),
+            expansion.keys.join(", ")
+        ));
+    }
+    let exp = Experiment::load(file).map_err(|e| e.to_string())?;
+    Ok(format!(
+        "{} steps of {} ms",
+        exp.run.steps(),
+        exp.run.period.as_millis_f64()
+    ))
 }

@@ -65,3 +65,41 @@ fn every_shipped_config_is_valid() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+#[test]
+fn analyze_stability_writes_the_theorem_4_3_grid() {
+    let path = temp_file(
+        "stab.toml",
+        "[stability]\nhorizons = [2, 15, 36]\nfractions = [0.25, 1.0]\n",
+    );
+    let out = ncs()
+        .args(["analyze", "stability"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let csv = String::from_utf8_lossy(&out.stdout);
+    let mut lines = csv.lines();
+    assert_eq!(
+        lines.next(),
+        Some("mode,fraction,horizon,tau,stable,relative,first_j,margin,c_tau")
+    );
+    // P0 = U∞ (fraction 1) is stable for every delay, as the reference computes.
+    let full: Vec<&str> = csv.lines().filter(|l| l.starts_with("thesis,1,")).collect();
+    assert!(!full.is_empty(), "{csv}");
+    assert!(
+        full.iter().all(|l| l.split(',').nth(4) == Some("true")),
+        "{csv}"
+    );
+    let bad = temp_file("stab-bad.toml", "[stability]\nhorizons = [1]\n");
+    let out = ncs()
+        .args(["analyze", "stability"])
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(78));
+}
