@@ -202,8 +202,8 @@ fn a_bad_controller_section_exits_78_before_starting() {
     for (name, text, needle) in [
         (
             "unknown-strategy",
-            "[controller]\nstrategy = \"mpc\"\n",
-            "mpc",
+            "[controller]\nstrategy = \"lqg\"\n",
+            "lqg",
         ),
         ("unknown-key", "[controller]\nbogus = 1\n", "bogus"),
         (
