@@ -257,9 +257,16 @@ fn a_short_run_is_much_faster_than_real_time() {
 
 #[test]
 fn errors_name_what_is_wrong() {
-    let exp = default_with(&["sensor.channels=1"]);
-    let err = engine::run(&exp, &out_dir("bad")).unwrap_err().to_string();
-    assert!(err.contains("sensor"), "{err}");
+    // A sensor that reads fewer channels than the plant has is refused when the file is
+    // checked, before any engine starts, naming the key and the plant's count.
+    let overrides = [Override::parse("sensor.channels=1").unwrap()];
+    let err = Experiment::load_with_overrides(config_path("default.toml"), &overrides)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("key `sensor.channels`: expected the plant's number of outputs (2), found 1"),
+        "{err}"
+    );
 }
 
 #[test]
