@@ -250,14 +250,23 @@ fn late_replies_are_used_by_the_retry_and_skipped_later() {
     })
     .unwrap();
     let mut y = [0.0; 2];
-    for i in 0..4 {
-        if i == 3 {
-            // Let the last read's duplicate replies arrive, so the next read meets them.
-            std::thread::sleep(Duration::from_millis(50));
+    // A stall of the test thread longer than the 6 ms lateness hides the retries (every
+    // reply is already there); the sequence is repeated, a bounded number of times, until
+    // both effects have been seen.
+    for _round in 0..5 {
+        for i in 0..4 {
+            if i == 3 {
+                // Let the last read's duplicate replies arrive, so the next read meets them.
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            let reading = daq.read(&mut y).unwrap();
+            // The values are those of this read's id, never a stale one.
+            assert_eq!(reading.plant_time.unwrap().as_nanos(), y[0] as i64);
         }
-        let reading = daq.read(&mut y).unwrap();
-        // The values are those of this read's id, never a stale one.
-        assert_eq!(reading.plant_time.unwrap().as_nanos(), y[0] as i64);
+        let c = daq.counters();
+        if c.retries >= 1 && c.stale_replies >= 1 {
+            break;
+        }
     }
     let c = daq.counters();
     assert!(c.retries >= 1, "{c:?}");
