@@ -161,6 +161,27 @@ impl Experiment {
         }
     }
 
+    /// The pre-shared key of `[nodes] key-file`, a relative path taken from the experiment
+    /// file's directory (`experiment_path`), as every node and tool resolves it; `None` when
+    /// the file names no key. The error says which file and why (unreadable, readable by
+    /// others, malformed).
+    pub fn load_key(&self, experiment_path: &Path) -> Result<Option<ncs_protocol::Key>, String> {
+        let Some(file) = &self.nodes.key_file else {
+            return Ok(None);
+        };
+        let path = if file.is_absolute() {
+            file.clone()
+        } else {
+            experiment_path
+                .parent()
+                .unwrap_or(Path::new("."))
+                .join(file)
+        };
+        ncs_protocol::Key::load(&path)
+            .map(Some)
+            .map_err(|e| format!("nodes.key-file {}: {e}", path.display()))
+    }
+
     /// Every semantic problem of the file, in section order.
     pub fn check(&self) -> Vec<Problem> {
         let mut problems = Vec::new();

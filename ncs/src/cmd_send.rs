@@ -15,7 +15,7 @@
 //! freshness bound, one second, is refused as stale).
 
 use std::net::{SocketAddr, UdpSocket};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -137,28 +137,9 @@ impl SendPlan {
             repeat: args.repeat,
             spacing,
             run_id: exp.run.effective_run_id(),
-            key: load_key(exp, &args.config)?,
+            key: exp.load_key(&args.config)?,
         })
     }
-}
-
-/// The key of `[nodes] key-file`, relative to the experiment file's directory (as the nodes
-/// resolve it).
-fn load_key(exp: &Experiment, experiment_path: &Path) -> Result<Option<Key>, String> {
-    let Some(file) = &exp.nodes.key_file else {
-        return Ok(None);
-    };
-    let path = if file.is_absolute() {
-        file.clone()
-    } else {
-        experiment_path
-            .parent()
-            .unwrap_or(Path::new("."))
-            .join(file)
-    };
-    Key::load(&path)
-        .map(Some)
-        .map_err(|e| format!("nodes.key-file: {e}"))
 }
 
 /// The first sequence number: from the wall clock in milliseconds, times 16 (at most 16

@@ -78,7 +78,7 @@ pub fn run(args: SimArgs) -> ExitCode {
         PathBuf::from("runs").join(format!("{}-{}", experiment.run.name, experiment.run.seed))
     });
     let run_name = format!("{} (seed {})", experiment.run.name, experiment.run.seed);
-    let options = match load_key(&experiment, &args.file) {
+    let options = match experiment.load_key(&args.file) {
         Ok(key) => engine::Options {
             key,
             ..engine::Options::default()
@@ -152,22 +152,6 @@ pub fn run(args: SimArgs) -> ExitCode {
         engine_lines(&summary, elapsed, report_elapsed, &out)
     );
     ExitCode::SUCCESS
-}
-
-/// The pre-shared key of `[nodes] key-file`, relative to the experiment file's directory
-/// unless absolute (as the daemons read it).
-fn load_key(exp: &Experiment, file: &Path) -> Result<Option<ncs_protocol::Key>, String> {
-    let Some(key_file) = &exp.nodes.key_file else {
-        return Ok(None);
-    };
-    let path = if key_file.is_absolute() {
-        key_file.clone()
-    } else {
-        file.parent().unwrap_or(Path::new(".")).join(key_file)
-    };
-    ncs_protocol::Key::load(&path)
-        .map(Some)
-        .map_err(|e| format!("nodes.key-file {}: {e}", path.display()))
 }
 
 /// The baseline's network: a direct link, 230 µs each way and nothing else (the thesis's

@@ -14,7 +14,7 @@
 //! run id of the file, like every other packet of the run.
 
 use std::net::{SocketAddr, UdpSocket};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -107,7 +107,7 @@ impl Plan {
         if !(1..=16).contains(&args.repeat) {
             return Err(format!("--repeat {}: from 1 to 16", args.repeat));
         }
-        let key = load_key(exp, &args.config)?;
+        let key = exp.load_key(&args.config)?;
         Ok(Plan {
             lead,
             spacing,
@@ -117,25 +117,6 @@ impl Plan {
             key,
         })
     }
-}
-
-/// The key of `[nodes] key-file`, relative to the experiment file's directory (as the nodes
-/// resolve it).
-fn load_key(exp: &Experiment, experiment_path: &Path) -> Result<Option<Key>, String> {
-    let Some(file) = &exp.nodes.key_file else {
-        return Ok(None);
-    };
-    let path = if file.is_absolute() {
-        file.clone()
-    } else {
-        experiment_path
-            .parent()
-            .unwrap_or(Path::new("."))
-            .join(file)
-    };
-    Key::load(&path)
-        .map(Some)
-        .map_err(|e| format!("nodes.key-file: {e}"))
 }
 
 /// The first sequence number: from the wall clock (16 per second, wrapping after 8 years),

@@ -63,20 +63,7 @@ pub fn address(
 /// The pre-shared key of `[nodes] key-file`, a path relative to the experiment file's
 /// directory unless absolute.
 pub fn load_key(exp: &Experiment, experiment_path: &Path) -> Result<Option<Key>, ConfigProblem> {
-    let Some(file) = &exp.nodes.key_file else {
-        return Ok(None);
-    };
-    let path: PathBuf = if file.is_absolute() {
-        file.clone()
-    } else {
-        experiment_path
-            .parent()
-            .unwrap_or(Path::new("."))
-            .join(file)
-    };
-    Key::load(&path)
-        .map(Some)
-        .map_err(|e| ConfigProblem(format!("nodes.key-file: {e}")))
+    exp.load_key(experiment_path).map_err(ConfigProblem)
 }
 
 /// The `--clock-server` flag every node binary takes.
