@@ -13,6 +13,12 @@
 //! [plant.uncertainty]
 //! gain-scale = 1.1
 //!
+//! # [plant.uncertainty.norm-bounded]   # time-varying G F(t) [E_a E_b], continuous linear
+//! # g = [[0.0, 0.0], [0.0, 1.9]]        # models only (see plant_sim::norm_bounded)
+//! # e-a = [[0.0, 0.0], [0.0, 1.95]]
+//! # e-b = [[0.0], [3.0]]
+//! # f = [[0.0, 0.0], [0.0, 0.98]]       # F(t) = f cos(angular-frequency t + phase)
+//!
 //! [[plant.disturbances]]
 //! kind = "pulse-train"
 //! input = 0
@@ -80,6 +86,19 @@ pub enum ModelConfig {
 impl ModelConfig {
     /// Build the model with `uncertainty` applied.
     pub fn build(&self, uncertainty: &Uncertainty) -> Result<Box<dyn Plant>, ModelError> {
+        if uncertainty.norm_bounded.is_some() {
+            let refused = match self {
+                ModelConfig::ThesisArx(_) => Some("the thesis-arx model"),
+                ModelConfig::Hydraulic(_) => Some("the hydraulic model"),
+                _ => None,
+            };
+            if let Some(model) = refused {
+                return Err(ModelError::NotSupported {
+                    what: "uncertainty.norm-bounded",
+                    model,
+                });
+            }
+        }
         Ok(match self {
             ModelConfig::ThesisArx(c) => Box::new(ThesisArx::from_config(c, uncertainty)?),
             ModelConfig::ThesisSs(c) => Box::new(c.build(uncertainty)?),
@@ -138,11 +157,10 @@ impl ThesisSsConfig {
         .into_iter()
         .map(|(name, unit)| Signal::new(name, unit))
         .collect();
-        let mut plant = LinearPlant::new(self.model()?.with_uncertainty(uncertainty)?)
-            .with_signals(
-                vec![Signal::symmetric("x-current", "mA", THESIS_SS_INPUT_SCALE)],
-                signals,
-            )?;
+        let mut plant = LinearPlant::uncertain(self.model()?, uncertainty)?.with_signals(
+            vec![Signal::symmetric("x-current", "mA", THESIS_SS_INPUT_SCALE)],
+            signals,
+        )?;
         if let Some(x0) = self.initial_state {
             let mut x = [0.0; 4];
             for (i, v) in x.iter_mut().enumerate() {
@@ -248,6 +266,38 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("pendulum"), "{err}");
+    }
+
+    #[test]
+    fn norm_bounded_uncertainty_parses_and_only_continuous_linear_models_take_it() {
+        let table = "[uncertainty.norm-bounded]\ng = [[0.0, 0.0], [0.0, 1.9]]\n\
+                     e-a = [[0.0, 0.0], [0.0, 1.95]]\ne-b = [[0.0], [3.0]]\n\
+                     f = [[0.0, 0.0], [0.0, 0.98]]\n";
+        let parse = |model: &str| -> PlantConfig {
+            toml::from_str(&format!("[model]\n{model}\n{table}")).unwrap()
+        };
+        let motor = parse("kind = \"dc-motor\"");
+        let nb = motor.uncertainty.norm_bounded.as_ref().unwrap();
+        assert_eq!((nb.angular_frequency, nb.phase), (1.0, 0.0));
+        assert!(motor.model.build(&motor.uncertainty).is_ok());
+        for refused in [
+            "kind = \"thesis-arx\"",
+            "kind = \"hydraulic\"",
+            "kind = \"thesis-ss\"",
+            "kind = \"state-space\"\na = [[0.5, 0.0], [0.0, 0.5]]\nb = [[1.0], [1.0]]\nc = [[1.0, 0.0]]\nsample-period-s = 0.01",
+        ] {
+            let config = parse(refused);
+            let err = config.model.build(&config.uncertainty).unwrap_err();
+            assert!(
+                matches!(err, ModelError::NotSupported { .. }),
+                "{refused}: {err}"
+            );
+            assert!(err.to_string().contains("norm-bounded"), "{err}");
+        }
+        // A misspelt key is an error, as everywhere.
+        let bad = format!("[model]\nkind = \"dc-motor\"\n{table}omega = 2.0\n");
+        let err = toml::from_str::<PlantConfig>(&bad).unwrap_err().to_string();
+        assert!(err.contains("unknown field"), "{err}");
     }
 
     #[test]

@@ -35,6 +35,14 @@ pub enum ModelError {
         /// The model's count.
         expected: usize,
     },
+    /// An option that this model cannot honour.
+    #[error("{what} is not supported by {model}")]
+    NotSupported {
+        /// The option, as in the experiment file.
+        what: &'static str,
+        /// The model that refuses it.
+        model: &'static str,
+    },
     /// A state-space model is malformed.
     #[error(transparent)]
     StateSpace(#[from] StateSpaceError),

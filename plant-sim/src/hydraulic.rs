@@ -518,6 +518,7 @@ mod tests {
             let u = Uncertainty {
                 gain_scale: 1.0,
                 pole_scale: scale,
+                ..Uncertainty::NOMINAL
             };
             let mut p = Hydraulic::from_config(&HydraulicConfig::default(), &u).unwrap();
             let mut faults = Vec::new();
@@ -560,6 +561,7 @@ mod tests {
         let u = Uncertainty {
             gain_scale: 1.5,
             pole_scale: 1.0,
+            ..Uncertainty::NOMINAL
         };
         let mut p = Hydraulic::from_config(&HydraulicConfig::default(), &u).unwrap();
         let mut faults = Vec::new();

@@ -18,7 +18,8 @@
 //! discrete `state-space` plant).
 //!
 //! [`SimulatedPlant`] adds the experiment's realism knobs from `[plant]` ([`PlantConfig`]):
-//! input disturbances (sines, the thesis's pulse trains), parameter uncertainty, sensor noise
+//! input disturbances (sines, the thesis's pulse trains), parameter uncertainty (constant
+//! scale factors, or the paper's time-varying `G F(t) [E_a E_b]`), sensor noise
 //! from a seeded ChaCha20 RNG, quantisation, and end-stop contacts recorded as [`Fault`]s. Each
 //! step returns a [`GroundTruth`] record for the trace.
 //!
@@ -49,6 +50,7 @@ pub mod error;
 pub mod fault;
 pub mod hydraulic;
 pub mod measurement;
+pub mod norm_bounded;
 pub mod plant;
 mod poles;
 mod sample_clock;
@@ -67,6 +69,7 @@ pub use error::ModelError;
 pub use fault::{Fault, StrokeEnd};
 pub use hydraulic::{Hydraulic, HydraulicAxisConfig, HydraulicAxisParams, HydraulicConfig};
 pub use measurement::{Measurement, MeasurementConfig};
+pub use norm_bounded::{NormBounded, NormBoundedConfig};
 pub use plant::{Plant, Signal, StepError};
 pub use satellite::SatelliteConfig;
 pub use simulated::{GroundTruth, PlantCounters, SimulatedPlant};

@@ -130,6 +130,22 @@ pub trait Plant: fmt::Debug + Send {
         faults: &mut Vec<Fault>,
     ) -> Result<(), StepError>;
 
+    /// [`Plant::step`] with `inputs` split: `disturbance` is the part of `inputs` (already
+    /// included in them) that input disturbances added. Only a model with time-varying
+    /// uncertainty on its input gain uses the split: the paper's `(B + ΔB) u + B_w w` perturbs
+    /// the commanded input, not the disturbance ([`crate::norm_bounded`]). The default ignores
+    /// it.
+    fn step_disturbed(
+        &mut self,
+        dt: TimeDelta,
+        inputs: &[f64],
+        disturbance: &[f64],
+        faults: &mut Vec<Fault>,
+    ) -> Result<(), StepError> {
+        let _ = disturbance;
+        self.step(dt, inputs, faults)
+    }
+
     /// The true (noise-free) outputs at the current time.
     fn outputs(&self) -> &[f64];
 

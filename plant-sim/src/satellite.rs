@@ -90,7 +90,7 @@ impl SatelliteConfig {
 
     /// The plant, with uncertainty applied.
     pub fn build(&self, u: &Uncertainty) -> Result<LinearPlant, ModelError> {
-        let mut plant = LinearPlant::new(self.model()?.with_uncertainty(u)?).with_signals(
+        let mut plant = LinearPlant::uncertain(self.model()?, u)?.with_signals(
             vec![Signal::new("torque", "")],
             vec![Signal::new("theta-2", "rad")],
         )?;

@@ -147,10 +147,11 @@ impl SimulatedPlant {
                 faults.push(Fault::NonFiniteInput { input, at: start });
             }
         }
-        let mut applied = held.clone();
+        let mut disturbance = vec![0.0; held.len()];
         for d in &self.disturbances {
-            applied[d.input()] += d.value_at(start);
+            disturbance[d.input()] += d.value_at(start);
         }
+        let mut applied: Vec<f64> = held.iter().zip(&disturbance).map(|(u, d)| u + d).collect();
         for (v, signal) in applied.iter_mut().zip(self.model.input_signals()) {
             let clipped = signal.clamp(*v);
             if clipped != *v {
@@ -158,7 +159,10 @@ impl SimulatedPlant {
             }
             *v = clipped;
         }
-        if let Err(e) = self.model.step(dt, &applied, &mut faults) {
+        if let Err(e) = self
+            .model
+            .step_disturbed(dt, &applied, &disturbance, &mut faults)
+        {
             self.counters.rejected_steps += 1;
             return Err(e);
         }

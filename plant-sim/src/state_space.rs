@@ -10,6 +10,10 @@
 //! The feedthrough `D u` uses the most recently supplied input: the output at the end of a step
 //! is read before the next input is known.
 //!
+//! A continuous model may carry the paper's time-varying perturbation
+//! `ΔA(t) = G F(t) E_a`, `ΔB(t) = G F(t) E_b` ([`crate::norm_bounded`]); it is then integrated
+//! by fourth-order Runge–Kutta instead of the exact hold.
+//!
 //! The DC motor and the satellite of the paper are built on this type (see [`crate::dc_motor`]
 //! and [`crate::satellite`]); the experiment file can give any other model as
 //! `kind = "state-space"`.
@@ -21,6 +25,7 @@ use serde::{Deserialize, Serialize};
 use crate::discretise::zero_order_hold;
 use crate::error::{ModelError, finite, positive};
 use crate::fault::Fault;
+use crate::norm_bounded::NormBounded;
 use crate::plant::{Plant, Signal, StepError, check_inputs};
 use crate::sample_clock::SampleClock;
 use crate::uncertainty::Uncertainty;
@@ -249,8 +254,7 @@ impl StateSpaceConfig {
 
     /// Build the plant with uncertainty applied.
     pub fn build(&self, u: &Uncertainty) -> Result<LinearPlant, ModelError> {
-        let model = self.model()?.with_uncertainty(u)?;
-        let mut plant = LinearPlant::new(model);
+        let mut plant = LinearPlant::uncertain(self.model()?, u)?;
         if let Some(x0) = &self.initial_state {
             plant.set_state(x0)?;
         }
@@ -282,6 +286,8 @@ enum Engine {
 #[derive(Clone, Debug)]
 pub struct LinearPlant {
     model: StateSpaceModel,
+    /// The time-varying perturbation, if any (continuous models only).
+    perturbation: Option<NormBounded>,
     x: DVector<f64>,
     last_input: DVector<f64>,
     engine: Engine,
@@ -304,6 +310,7 @@ impl LinearPlant {
             },
         };
         let mut plant = LinearPlant {
+            perturbation: None,
             x: DVector::zeros(model.n_states()),
             last_input: DVector::zeros(m),
             engine,
@@ -315,6 +322,31 @@ impl LinearPlant {
         };
         plant.refresh();
         plant
+    }
+
+    /// A plant of `model` with all of `u` applied: the scale factors
+    /// ([`StateSpaceModel::with_uncertainty`]) and the time-varying `[norm-bounded]` part,
+    /// which needs a continuous model.
+    pub fn uncertain(model: StateSpaceModel, u: &Uncertainty) -> Result<Self, ModelError> {
+        let model = model.with_uncertainty(u)?;
+        let perturbation = match &u.norm_bounded {
+            None => None,
+            Some(_) if model.domain != TimeDomain::Continuous => {
+                return Err(ModelError::NotSupported {
+                    what: "uncertainty.norm-bounded",
+                    model: "a discrete state-space model",
+                });
+            }
+            Some(config) => Some(config.build(model.n_states(), model.b.ncols())?),
+        };
+        let mut plant = LinearPlant::new(model);
+        plant.perturbation = perturbation;
+        Ok(plant)
+    }
+
+    /// The time-varying perturbation in use, if any.
+    pub fn perturbation(&self) -> Option<&NormBounded> {
+        self.perturbation.as_ref()
     }
 
     /// Replace the signal descriptions (names, units, input saturation); one per input and
@@ -382,6 +414,17 @@ impl Plant for LinearPlant {
         &mut self,
         dt: TimeDelta,
         inputs: &[f64],
+        faults: &mut Vec<Fault>,
+    ) -> Result<(), StepError> {
+        let none = vec![0.0; inputs.len()];
+        self.step_disturbed(dt, inputs, &none, faults)
+    }
+
+    fn step_disturbed(
+        &mut self,
+        dt: TimeDelta,
+        inputs: &[f64],
+        disturbance: &[f64],
         _faults: &mut Vec<Fault>,
     ) -> Result<(), StepError> {
         check_inputs(self.inputs.len(), dt, inputs)?;
@@ -390,6 +433,27 @@ impl Plant for LinearPlant {
             inputs.iter().zip(&self.inputs).map(|(v, s)| s.clamp(*v)),
         );
         match &mut self.engine {
+            Engine::Continuous { .. } if self.perturbation.is_some() => {
+                if let Some(p) = &self.perturbation {
+                    // A wrong-length or non-finite split is no disturbance: the whole input is
+                    // then treated as commanded.
+                    let d = if disturbance.len() == u.len()
+                        && disturbance.iter().all(|v| v.is_finite())
+                    {
+                        DVector::from_column_slice(disturbance)
+                    } else {
+                        DVector::zeros(u.len())
+                    };
+                    self.x = p.integrate(
+                        &self.model,
+                        &self.x,
+                        &u,
+                        &d,
+                        self.elapsed.as_secs_f64(),
+                        dt.as_secs_f64(),
+                    );
+                }
+            }
             Engine::Continuous { cache } => {
                 if dt > TimeDelta::ZERO {
                     let fresh = match cache {
@@ -566,6 +630,7 @@ mod tests {
         let u = Uncertainty {
             gain_scale: 2.0,
             pole_scale: 3.0,
+            ..Uncertainty::NOMINAL
         };
         let m = double_integrator()
             .model()

@@ -559,6 +559,7 @@ mod tests {
         let u = Uncertainty {
             gain_scale: 1.2,
             pole_scale: 2.0,
+            ..Uncertainty::NOMINAL
         };
         let x = ArxCoefficients::thesis_x().with_uncertainty(&u).unwrap();
         let p = sorted_real_poles(&x);
@@ -575,6 +576,7 @@ mod tests {
         let bad = Uncertainty {
             gain_scale: -1.0,
             pole_scale: 1.0,
+            ..Uncertainty::NOMINAL
         };
         assert!(ArxCoefficients::thesis_x().with_uncertainty(&bad).is_err());
     }

@@ -14,6 +14,10 @@
 //! step's faults, `;`-separated, e.g. `stroke-limit:0:upper`; empty when none). Signal names
 //! and units are in the stats file. Floats are Rust's shortest round-trip form, so a value
 //! read back is bit-for-bit the value the plant computed.
+//!
+//! Rows are buffered and written out every [`FLUSH_EVERY_NS`] of run time (by the rows' own
+//! `t_ns`, not a clock read): a plant killed with SIGKILL cannot flush on its way out, and its
+//! ground truth would otherwise end up to 256 kB (2.5 s) early or be empty.
 
 use std::fmt::Write as _;
 use std::fs::File;
@@ -56,12 +60,47 @@ pub fn fault_label(fault: &Fault) -> String {
     }
 }
 
+/// How much run time of rows the writer may hold in memory: a node killed with SIGKILL (no
+/// chance to flush on its way out) leaves its trace up to at most this long before its death.
+pub const FLUSH_EVERY_NS: i64 = 500_000_000;
+
+/// When the buffered rows are due on disk, judged by the rows' own time stamps (reference
+/// time, ns; no clock is read): at the first row (so the header is on disk early), then at the
+/// first row at least `every_ns` after the previous flush. Time that goes backwards flushes and
+/// restarts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct FlushSchedule {
+    every_ns: i64,
+    last_ns: Option<i64>,
+}
+
+impl FlushSchedule {
+    fn new(every_ns: i64) -> Self {
+        FlushSchedule {
+            every_ns,
+            last_ns: None,
+        }
+    }
+
+    /// Whether to flush after the row stamped `row_ns`.
+    fn due(&mut self, row_ns: i64) -> bool {
+        let due = self
+            .last_ns
+            .is_none_or(|last| row_ns < last || row_ns - last >= self.every_ns);
+        if due {
+            self.last_ns = Some(row_ns);
+        }
+        due
+    }
+}
+
 /// The open trace file.
 #[derive(Debug)]
 pub(crate) struct Trace {
     out: BufWriter<File>,
     line: String,
     rows: u64,
+    flush: FlushSchedule,
 }
 
 impl Trace {
@@ -73,6 +112,7 @@ impl Trace {
             out,
             line: String::with_capacity(256),
             rows: 0,
+            flush: FlushSchedule::new(FLUSH_EVERY_NS),
         })
     }
 
@@ -86,13 +126,9 @@ impl Trace {
         let line = &mut self.line;
         line.clear();
         let end_ns = record.end.as_nanos();
+        let t_ns = (epoch + record.end).as_nanos();
         // Writing to a String cannot fail.
-        let _ = write!(
-            line,
-            "{},{}",
-            end_ns / step_ns,
-            (epoch + record.end).as_nanos()
-        );
+        let _ = write!(line, "{},{}", end_ns / step_ns, t_ns);
         for values in [
             &record.true_outputs,
             &record.measured_outputs,
@@ -113,6 +149,9 @@ impl Trace {
         line.push('\n');
         self.out.write_all(line.as_bytes())?;
         self.rows += 1;
+        if self.flush.due(t_ns) {
+            self.out.flush()?;
+        }
         Ok(())
     }
 
@@ -176,5 +215,42 @@ mod tests {
         assert_eq!(lines[2], "7,1007000000,25,-0.0000001,25,0,41,42,");
         let back: f64 = lines[1].split(',').nth(3).unwrap().parse().unwrap();
         assert_eq!(back, -1.0e-7);
+    }
+
+    #[test]
+    fn rows_reach_the_disk_every_flush_interval_without_dropping_the_writer() {
+        let dir = std::env::temp_dir().join(format!("plant-flush-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("t.csv");
+        let mut trace = Trace::create(&path, 1, 1).unwrap();
+        let on_disk = || std::fs::read_to_string(&path).unwrap().lines().count();
+        let step = |ms: i64| GroundTruth {
+            start: TimeDelta::from_millis(ms - 1),
+            end: TimeDelta::from_millis(ms),
+            commanded: vec![0.0],
+            applied: vec![0.0],
+            true_outputs: vec![1.0],
+            measured_outputs: vec![1.0],
+            faults: Vec::new(),
+        };
+        let epoch = RefTime::from_nanos(2_000_000_000);
+        trace.write(&step(1), epoch, 1_000_000).unwrap();
+        assert_eq!(on_disk(), 2, "the header and the first row at once");
+        let interval_ms = FLUSH_EVERY_NS / 1_000_000;
+        for ms in 2..=interval_ms {
+            trace.write(&step(ms), epoch, 1_000_000).unwrap();
+        }
+        assert_eq!(on_disk(), 2, "rows within the interval stay buffered");
+        trace
+            .write(&step(interval_ms + 1), epoch, 1_000_000)
+            .unwrap();
+        let rows = 1 + (interval_ms + 1) as usize;
+        assert_eq!(on_disk(), rows, "one interval on: every row so far");
+        assert!(std::fs::read_to_string(&path).unwrap().ends_with('\n'));
+        // The writer is still alive: a SIGKILL here would leave these rows.
+        trace
+            .write(&step(interval_ms + 2), epoch, 1_000_000)
+            .unwrap();
+        assert_eq!(on_disk(), rows);
     }
 }
