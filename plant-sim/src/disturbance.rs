@@ -6,6 +6,11 @@
 //! `B` (the DC motor's case). A disturbance is added to the commanded input before saturation,
 //! so a plant at its current limit cannot be pushed further.
 //!
+//! Chirps and seeded noise are here for measuring gains (the testbed's L2-gain check of the
+//! paper's controller drives its loop with them): a linear frequency sweep, and uniform noise
+//! held piecewise constant, drawn from a hash of the seed and the hold interval's index, so
+//! its value is a pure function of time (no RNG state, the same at any step length).
+//!
 //! The disturbance is evaluated at the start of each step and held over it, like the input.
 //! Pulse edges are therefore exact when the simulator's step divides the pulse times (1 ms does
 //! for the thesis's pulses).
@@ -23,6 +28,85 @@ pub enum Disturbance {
     Sine(SineDisturbance),
     /// Rectangular pulses.
     PulseTrain(PulseTrain),
+    /// A linear frequency sweep.
+    Chirp(ChirpDisturbance),
+    /// Seeded uniform noise, piecewise constant.
+    Noise(NoiseDisturbance),
+}
+
+/// `amplitude · sin(ω0 τ + (ω1 − ω0) τ² / (2 T))` for `τ = t − start-s` in `[0, T)`, zero
+/// outside: the instantaneous frequency sweeps linearly from `ω0` to `ω1` over `T`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct ChirpDisturbance {
+    /// Index of the input it is added to.
+    pub input: usize,
+    /// Amplitude, in the input's unit.
+    pub amplitude: f64,
+    /// `ω0`, rad/s.
+    pub from_angular_frequency: f64,
+    /// `ω1`, rad/s.
+    pub to_angular_frequency: f64,
+    /// `T`, s.
+    pub duration_s: f64,
+    /// Start time in s.
+    #[serde(default)]
+    pub start_s: f64,
+}
+
+/// Uniform noise on `[−amplitude, amplitude]`, a new value every `hold-s` from `start-s`
+/// (zero before), drawn from `seed` and the interval's index.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct NoiseDisturbance {
+    /// Index of the input it is added to.
+    pub input: usize,
+    /// Largest magnitude, in the input's unit.
+    pub amplitude: f64,
+    /// Time each value is held, s.
+    pub hold_s: f64,
+    /// The stream's seed.
+    #[serde(default)]
+    pub seed: u64,
+    /// Start time in s.
+    #[serde(default)]
+    pub start_s: f64,
+}
+
+/// SplitMix64's finaliser: a bijective mix of 64 bits, enough to decorrelate successive
+/// indices (Steele, Lea and Flood 2014).
+fn mix64(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+impl NoiseDisturbance {
+    fn value_at(&self, t: TimeDelta) -> f64 {
+        let start = TimeDelta::from_secs_f64(self.start_s).as_nanos();
+        let hold = TimeDelta::from_secs_f64(self.hold_s).as_nanos().max(1);
+        let since = t.as_nanos() - start;
+        if since < 0 {
+            return 0.0;
+        }
+        let index = (since / hold) as u64;
+        let bits = mix64(self.seed ^ mix64(index));
+        // The top 53 bits as a uniform number in [0, 1).
+        let unit = (bits >> 11) as f64 / (1u64 << 53) as f64;
+        self.amplitude * (2.0 * unit - 1.0)
+    }
+}
+
+impl ChirpDisturbance {
+    fn value_at(&self, t: TimeDelta) -> f64 {
+        let tau = t.as_secs_f64() - self.start_s;
+        if tau < 0.0 || tau >= self.duration_s {
+            return 0.0;
+        }
+        let (w0, w1) = (self.from_angular_frequency, self.to_angular_frequency);
+        self.amplitude * (w0 * tau + (w1 - w0) * tau * tau / (2.0 * self.duration_s)).sin()
+    }
 }
 
 /// A sinusoidal input disturbance.
@@ -111,6 +195,8 @@ impl Disturbance {
         match self {
             Disturbance::Sine(s) => s.input,
             Disturbance::PulseTrain(p) => p.input,
+            Disturbance::Chirp(c) => c.input,
+            Disturbance::Noise(n) => n.input,
         }
     }
 
@@ -126,6 +212,8 @@ impl Disturbance {
                 }
             }
             Disturbance::PulseTrain(p) => p.value_at(t),
+            Disturbance::Chirp(c) => c.value_at(t),
+            Disturbance::Noise(n) => n.value_at(t),
         }
     }
 
@@ -158,6 +246,18 @@ impl Disturbance {
                         expected: "at most period-s",
                     });
                 }
+            }
+            Disturbance::Chirp(c) => {
+                finite("amplitude", c.amplitude)?;
+                finite("from-angular-frequency", c.from_angular_frequency)?;
+                finite("to-angular-frequency", c.to_angular_frequency)?;
+                positive("duration-s", c.duration_s)?;
+                non_negative("start-s", c.start_s)?;
+            }
+            Disturbance::Noise(n) => {
+                finite("amplitude", n.amplitude)?;
+                positive("hold-s", n.hold_s)?;
+                non_negative("start-s", n.start_s)?;
             }
         }
         Ok(())
@@ -214,6 +314,58 @@ mod tests {
             let t = ms as f64 * 1e-3;
             assert!((d.value_at(at(ms)) - 0.1 * (5.0 * t).sin()).abs() < 1e-15);
         }
+    }
+
+    #[test]
+    fn chirp_sweeps_its_frequency_linearly() {
+        let d = Disturbance::Chirp(ChirpDisturbance {
+            input: 0,
+            amplitude: 2.0,
+            from_angular_frequency: 1.0,
+            to_angular_frequency: 21.0,
+            duration_s: 4.0,
+            start_s: 1.0,
+        });
+        assert_eq!(d.value_at(at(999)), 0.0);
+        assert_eq!(d.value_at(at(5_000)), 0.0);
+        for ms in [1_000, 1_250, 3_000, 4_999] {
+            let tau = (ms - 1_000) as f64 * 1e-3;
+            let want = 2.0 * (tau + 20.0 * tau * tau / 8.0).sin();
+            assert!((d.value_at(at(ms)) - want).abs() < 1e-12, "{ms}");
+        }
+        // Instantaneous frequency ω0 + (ω1 − ω0) τ / T: zero crossings get closer together.
+        let crossings = |from: i64, to: i64| {
+            (from..to)
+                .filter(|&ms| d.value_at(at(ms)).signum() != d.value_at(at(ms + 1)).signum())
+                .count()
+        };
+        assert!(crossings(1_000, 2_000) < crossings(4_000, 4_999));
+    }
+
+    #[test]
+    fn noise_is_seeded_bounded_and_held() {
+        let noise = |seed| {
+            Disturbance::Noise(NoiseDisturbance {
+                input: 0,
+                amplitude: 0.5,
+                hold_s: 0.01,
+                seed,
+                start_s: 0.1,
+            })
+        };
+        let (a, b) = (noise(7), noise(8));
+        assert_eq!(a.value_at(at(99)), 0.0);
+        let values: Vec<f64> = (0..1000).map(|i| a.value_at(at(100 + 10 * i))).collect();
+        assert!(values.iter().all(|v| v.abs() <= 0.5));
+        // Held over each 10 ms interval, repeatable, and different for another seed.
+        assert_eq!(a.value_at(at(105)), a.value_at(at(100)));
+        assert_eq!(a.value_at(at(12_345)), noise(7).value_at(at(12_345)));
+        assert_ne!(a.value_at(at(12_345)), b.value_at(at(12_345)));
+        // Roughly uniform: mean near 0, variance near a²/3.
+        let mean = values.iter().sum::<f64>() / 1000.0;
+        let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / 1000.0;
+        assert!(mean.abs() < 0.05, "{mean}");
+        assert!((var - 0.25 / 3.0).abs() < 0.015, "{var}");
     }
 
     #[test]

@@ -64,7 +64,9 @@ pub mod uncertainty;
 pub use config::{ModelConfig, PlantConfig};
 pub use dc_motor::DcMotorConfig;
 pub use discretise::{DiscretisationError, zero_order_hold};
-pub use disturbance::{Disturbance, PulseTrain, SineDisturbance};
+pub use disturbance::{
+    ChirpDisturbance, Disturbance, NoiseDisturbance, PulseTrain, SineDisturbance,
+};
 pub use error::ModelError;
 pub use fault::{Fault, StrokeEnd};
 pub use hydraulic::{Hydraulic, HydraulicAxisConfig, HydraulicAxisParams, HydraulicConfig};
