@@ -4,6 +4,11 @@
 //! Hand-written CSV: every field is a number, a fixed keyword, or empty; floats in Rust's
 //! shortest round-trip form, so an applied value read back is bit-for-bit the one written to
 //! the DAQ.
+//!
+//! Rows are buffered and written out every [`FLUSH_EVERY_NS`] of run time (by the rows' own
+//! time stamps: a tick's deadline, a command's arrival; no clock read): an actuator killed
+//! with SIGKILL cannot flush on its way out, and without this its traces were empty; now they
+//! end at most that long before the kill.
 
 use std::fmt::Write as _;
 use std::fs::File;
@@ -72,11 +77,46 @@ pub(crate) struct EventRow<'a> {
     pub(crate) applied_now: Option<&'a [f64]>,
 }
 
+/// How much run time of rows the writer may hold in memory: a node killed with SIGKILL (no
+/// chance to flush on its way out) leaves its trace up to at most this long before its death.
+pub const FLUSH_EVERY_NS: i64 = 500_000_000;
+
+/// When the buffered rows are due on disk, judged by the rows' own time stamps (reference
+/// time, ns; no clock is read): at the first row (so the header is on disk early), then at the
+/// first row at least `every_ns` after the previous flush. Time that goes backwards flushes and
+/// restarts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct FlushSchedule {
+    every_ns: i64,
+    last_ns: Option<i64>,
+}
+
+impl FlushSchedule {
+    fn new(every_ns: i64) -> Self {
+        FlushSchedule {
+            every_ns,
+            last_ns: None,
+        }
+    }
+
+    /// Whether to flush after the row stamped `row_ns`.
+    fn due(&mut self, row_ns: i64) -> bool {
+        let due = self
+            .last_ns
+            .is_none_or(|last| row_ns < last || row_ns - last >= self.every_ns);
+        if due {
+            self.last_ns = Some(row_ns);
+        }
+        due
+    }
+}
+
 /// A CSV file with a header written on creation.
 #[derive(Debug)]
 pub(crate) struct CsvFile {
     out: BufWriter<File>,
     line: String,
+    flush: FlushSchedule,
 }
 
 fn opt<T: ToString>(v: Option<T>) -> String {
@@ -94,6 +134,7 @@ impl CsvFile {
         Ok(CsvFile {
             out,
             line: String::with_capacity(256),
+            flush: FlushSchedule::new(FLUSH_EVERY_NS),
         })
     }
 
@@ -116,7 +157,7 @@ impl CsvFile {
             opt(row.tick_to_write_ns),
             opt(row.rx_to_write_ns),
         );
-        self.values(row.applied)
+        self.values(row.applied, row.deadline_ns)
     }
 
     pub(crate) fn event(&mut self, row: &EventRow<'_>) -> std::io::Result<()> {
@@ -130,15 +171,20 @@ impl CsvFile {
             state_name(row.state),
             opt(row.rx_to_write_ns),
         );
-        self.values(row.applied_now.unwrap_or(&[]))
+        self.values(row.applied_now.unwrap_or(&[]), row.received_at_ns)
     }
 
-    fn values(&mut self, values: &[f64]) -> std::io::Result<()> {
+    /// Ends the row with `values`, buffers it, and flushes if due at `row_ns`.
+    fn values(&mut self, values: &[f64], row_ns: i64) -> std::io::Result<()> {
         for v in values {
             let _ = write!(self.line, ",{v}");
         }
         self.line.push('\n');
-        self.out.write_all(self.line.as_bytes())
+        self.out.write_all(self.line.as_bytes())?;
+        if self.flush.due(row_ns) {
+            self.out.flush()?;
+        }
+        Ok(())
     }
 
     pub(crate) fn finish(mut self) -> std::io::Result<()> {
@@ -193,5 +239,43 @@ mod tests {
             lines[2],
             "1,emergency-stop,accepted,safe-emergency-stop,90000,0,0"
         );
+    }
+
+    #[test]
+    fn rows_reach_the_disk_every_flush_interval_without_dropping_the_writer() {
+        let dir = std::env::temp_dir().join(format!("actuator-flush-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("t.csv");
+        let mut csv = CsvFile::create(&path, TICK_HEADER, 1).unwrap();
+        let on_disk = || std::fs::read_to_string(&path).unwrap().lines().count();
+        let tick = |k: u64| TickRow {
+            k,
+            deadline_ns: k as i64 * 10_000_000,
+            lateness_ns: 0,
+            source: InputSource::Hold,
+            state: ActuatorState::Running,
+            plan_computed_at: None,
+            tau_ca_ns: None,
+            buffer_depth: 0,
+            steps_covered: 0,
+            daq_write_ns: None,
+            tick_to_write_ns: None,
+            rx_to_write_ns: None,
+            applied: &[0.0],
+        };
+        csv.tick(&tick(0)).unwrap();
+        assert_eq!(on_disk(), 2, "the header and the first row at once");
+        let interval_k = (FLUSH_EVERY_NS / 10_000_000) as u64;
+        for k in 1..interval_k {
+            csv.tick(&tick(k)).unwrap();
+        }
+        assert_eq!(on_disk(), 2, "rows within the interval stay buffered");
+        csv.tick(&tick(interval_k)).unwrap();
+        let rows = 2 + interval_k as usize;
+        assert_eq!(on_disk(), rows, "one interval on: every row so far");
+        assert!(std::fs::read_to_string(&path).unwrap().ends_with('\n'));
+        // The writer is still alive: a SIGKILL here would leave these rows.
+        csv.tick(&tick(interval_k + 1)).unwrap();
+        assert_eq!(on_disk(), rows);
     }
 }

@@ -4,6 +4,11 @@
 //! Hand-written CSV, as the other nodes': every field is a number, a fixed keyword, or empty
 //! (not known this tick); floats in Rust's shortest round-trip form, so a value read back is
 //! bit-for-bit the one computed.
+//!
+//! Rows are buffered, and written out every [`FLUSH_EVERY_NS`] of run time (by the rows' own
+//! deadlines, not a clock read): a controller killed with SIGKILL cannot flush on its way out,
+//! and without this its trace was empty; now it ends at most that long before the kill. The
+//! cost is one `write(2)` of about 50 rows every half second on the tick thread.
 
 use std::fmt::Write as _;
 use std::fs::File;
@@ -18,6 +23,39 @@ use crate::record::TickRecord;
 /// `yhat0..` (the strategy's `y(k)`, measured or estimated; `gpc-ncs` only) and `u0..` (the
 /// plan's first step as sent).
 pub const HEADER: &str = "k,now_ns,deadline_ns,lateness_ns,state,outcome,measured_k,tau_sc_ns,tau_sc_steps,tau_ca_ns,hu,h2,weight,plan_steps,compute_ns,tick_to_send_ns";
+
+/// How much run time of rows the writer may hold in memory: a killed controller's trace ends
+/// at most this long before its death.
+pub const FLUSH_EVERY_NS: i64 = 500_000_000;
+
+/// When the buffered rows are due on disk, judged by the rows' own time stamps (reference
+/// time, ns): at the first row (so the header is on disk early), then at the first row at
+/// least `every_ns` after the previous flush. Time that goes backwards flushes and restarts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct FlushSchedule {
+    every_ns: i64,
+    last_ns: Option<i64>,
+}
+
+impl FlushSchedule {
+    fn new(every_ns: i64) -> Self {
+        FlushSchedule {
+            every_ns,
+            last_ns: None,
+        }
+    }
+
+    /// Whether to flush after the row stamped `row_ns`.
+    fn due(&mut self, row_ns: i64) -> bool {
+        let due = self
+            .last_ns
+            .is_none_or(|last| row_ns < last || row_ns - last >= self.every_ns);
+        if due {
+            self.last_ns = Some(row_ns);
+        }
+        due
+    }
+}
 
 /// What the shell adds to a record.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -35,6 +73,7 @@ pub struct ShellTiming {
 pub struct TraceFile {
     out: BufWriter<File>,
     line: String,
+    flush: FlushSchedule,
 }
 
 fn opt<T: std::fmt::Display>(line: &mut String, v: Option<T>) {
@@ -53,10 +92,11 @@ impl TraceFile {
         Ok(TraceFile {
             out,
             line: String::with_capacity(512),
+            flush: FlushSchedule::new(FLUSH_EVERY_NS),
         })
     }
 
-    /// One row.
+    /// One row; the buffer goes to disk when a flush is due (see [`FLUSH_EVERY_NS`]).
     pub fn row(&mut self, r: &TickRecord, shell: &ShellTiming) -> std::io::Result<()> {
         let line = &mut self.line;
         line.clear();
@@ -93,7 +133,11 @@ impl TraceFile {
             opt(line, r.u_valid.then_some(*v));
         }
         line.push('\n');
-        self.out.write_all(line.as_bytes())
+        self.out.write_all(line.as_bytes())?;
+        if self.flush.due(shell.deadline_ns) {
+            self.out.flush()?;
+        }
+        Ok(())
     }
 
     /// Flushes.
@@ -162,5 +206,34 @@ mod tests {
             lines[1].split(',').count(),
             "one cell per column"
         );
+    }
+
+    #[test]
+    fn rows_reach_the_disk_every_flush_interval_without_dropping_the_writer() {
+        let dir = std::env::temp_dir().join(format!("controller-flush-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("t.csv");
+        let mut csv = TraceFile::create(&path, 1, 1).unwrap();
+        let record = TickRecord::new(1, 1);
+        let on_disk = || std::fs::read_to_string(&path).unwrap().lines().count();
+        let at = |ms: i64| ShellTiming {
+            deadline_ns: ms * 1_000_000,
+            lateness: TimeDelta::ZERO,
+            tick_to_send: None,
+        };
+        csv.row(&record, &at(0)).unwrap();
+        assert_eq!(on_disk(), 2, "the header and the first row at once");
+        for ms in (10..FLUSH_EVERY_NS / 1_000_000).step_by(10) {
+            csv.row(&record, &at(ms)).unwrap();
+        }
+        assert_eq!(on_disk(), 2, "rows within the interval stay buffered");
+        csv.row(&record, &at(FLUSH_EVERY_NS / 1_000_000)).unwrap();
+        let rows = 2 + (FLUSH_EVERY_NS / 10_000_000) as usize;
+        assert_eq!(on_disk(), rows, "one interval on: every row so far");
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(text.ends_with('\n'), "whole lines only");
+        // The writer is still alive: a SIGKILL here would leave these rows.
+        csv.row(&record, &at(510)).unwrap();
+        assert_eq!(on_disk(), rows);
     }
 }

@@ -3,6 +3,10 @@
 //! Hand-written CSV (every field is a number or empty), so that the tick thread formats into a
 //! buffer it owns and nothing else; floats are written in Rust's shortest round-trip form, so
 //! a value read back is bit-for-bit the value sent.
+//!
+//! Rows are buffered and written out every [`FLUSH_EVERY_NS`] of run time (by the rows'
+//! `sampled_at_ns`, not a clock read): a sensor killed with SIGKILL cannot flush on its way
+//! out, and without this its trace was empty; now it ends at most that long before the kill.
 
 use std::fmt::Write as _;
 use std::fs::File;
@@ -28,11 +32,46 @@ pub(crate) struct Row<'a> {
     pub(crate) outputs: &'a [f64],
 }
 
+/// How much run time of rows the writer may hold in memory: a node killed with SIGKILL (no
+/// chance to flush on its way out) leaves its trace up to at most this long before its death.
+pub const FLUSH_EVERY_NS: i64 = 500_000_000;
+
+/// When the buffered rows are due on disk, judged by the rows' own time stamps (reference
+/// time, ns; no clock is read): at the first row (so the header is on disk early), then at the
+/// first row at least `every_ns` after the previous flush. Time that goes backwards flushes and
+/// restarts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct FlushSchedule {
+    every_ns: i64,
+    last_ns: Option<i64>,
+}
+
+impl FlushSchedule {
+    fn new(every_ns: i64) -> Self {
+        FlushSchedule {
+            every_ns,
+            last_ns: None,
+        }
+    }
+
+    /// Whether to flush after the row stamped `row_ns`.
+    fn due(&mut self, row_ns: i64) -> bool {
+        let due = self
+            .last_ns
+            .is_none_or(|last| row_ns < last || row_ns - last >= self.every_ns);
+        if due {
+            self.last_ns = Some(row_ns);
+        }
+        due
+    }
+}
+
 /// The trace file.
 #[derive(Debug)]
 pub(crate) struct Trace {
     out: BufWriter<File>,
     line: String,
+    flush: FlushSchedule,
 }
 
 impl Trace {
@@ -46,6 +85,7 @@ impl Trace {
         Ok(Trace {
             out,
             line: String::with_capacity(256),
+            flush: FlushSchedule::new(FLUSH_EVERY_NS),
         })
     }
 
@@ -70,7 +110,11 @@ impl Trace {
             let _ = write!(line, ",{y}");
         }
         line.push('\n');
-        self.out.write_all(line.as_bytes())
+        self.out.write_all(line.as_bytes())?;
+        if self.flush.due(row.sampled_at_ns) {
+            self.out.flush()?;
+        }
+        Ok(())
     }
 
     pub(crate) fn finish(mut self) -> std::io::Result<()> {
@@ -111,5 +155,39 @@ mod tests {
         );
         let back: f64 = lines[1].rsplit(',').next().unwrap().parse().unwrap();
         assert_eq!(back, -2.5e-7);
+    }
+
+    #[test]
+    fn rows_reach_the_disk_every_flush_interval_without_dropping_the_writer() {
+        let dir = std::env::temp_dir().join(format!("sensor-flush-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("t.csv");
+        let mut trace = Trace::create(&path, 1).unwrap();
+        let on_disk = || std::fs::read_to_string(&path).unwrap().lines().count();
+        let row = |k: u64| Row {
+            k,
+            k_fast: 10 * k,
+            sampled_at_ns: k as i64 * 10_000_000,
+            plant_time_ns: None,
+            lateness_ns: 0,
+            daq_read_ns: 0,
+            sent_at_ns: None,
+            read_to_send_ns: None,
+            outputs: &[0.5],
+        };
+        trace.write(&row(0)).unwrap();
+        assert_eq!(on_disk(), 2, "the header and the first row at once");
+        let interval_k = (FLUSH_EVERY_NS / 10_000_000) as u64;
+        for k in 1..interval_k {
+            trace.write(&row(k)).unwrap();
+        }
+        assert_eq!(on_disk(), 2, "rows within the interval stay buffered");
+        trace.write(&row(interval_k)).unwrap();
+        let rows = 2 + interval_k as usize;
+        assert_eq!(on_disk(), rows, "one interval on: every row so far");
+        assert!(std::fs::read_to_string(&path).unwrap().ends_with('\n'));
+        // The writer is still alive: a SIGKILL here would leave these rows.
+        trace.write(&row(interval_k + 1)).unwrap();
+        assert_eq!(on_disk(), rows);
     }
 }

@@ -10,6 +10,44 @@ use std::path::{Path, PathBuf};
 
 use super::error::ReportError;
 
+/// What a trace file that exists held less of than its writer meant to, in words for the
+/// summary's `missing-data` (the file is then read as far as it is whole, or not at all).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) enum Damage {
+    /// No complete header line: the node died before its first flush.
+    Empty,
+    /// A header and no complete row.
+    NoRows,
+    /// The last line (this 1-based line number) was cut mid-write (no newline after it); it
+    /// is dropped and the rows before it are read.
+    CutLastLine {
+        /// Its line number.
+        line: usize,
+        /// Complete rows read before it.
+        rows: usize,
+    },
+}
+
+impl Damage {
+    /// Whether the file's rows are used at all.
+    pub(crate) fn rows_used(&self) -> bool {
+        matches!(self, Damage::CutLastLine { .. })
+    }
+
+    /// In words.
+    pub(crate) fn describe(&self) -> String {
+        match self {
+            Damage::Empty => {
+                "empty: no complete header line (the node died before its first flush?); treated as missing".into()
+            }
+            Damage::NoRows => "a header and no complete row; treated as missing".into(),
+            Damage::CutLastLine { line, rows } => format!(
+                "line {line} cut mid-write (the node died while writing?): dropped, the {rows} rows before it read"
+            ),
+        }
+    }
+}
+
 /// A trace file held in memory: its header and its data lines.
 #[derive(Debug, Clone)]
 pub(crate) struct Table {
@@ -20,16 +58,45 @@ pub(crate) struct Table {
 }
 
 impl Table {
-    /// Reads `path`; `Ok(None)` when it does not exist.
-    pub(crate) fn read_optional(path: &Path) -> Result<Option<Table>, ReportError> {
+    /// Reads a node's trace `path` the way a killed node leaves it: `Ok((None, None))` when it
+    /// does not exist; an empty or header-only file is `(None, Some(damage))` (missing data,
+    /// not an error); a file whose last line was cut mid-write is read without that line
+    /// (`(Some(table), Some(damage))`). Damage anywhere else is still an error: only the end
+    /// of a file can be cut by a writer's death.
+    pub(crate) fn read_trace(path: &Path) -> Result<(Option<Table>, Option<Damage>), ReportError> {
         match std::fs::read_to_string(path) {
-            Ok(text) => Table::parse(path, &text).map(Some),
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Ok(text) => Table::parse_trace(path, &text),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok((None, None)),
             Err(source) => Err(ReportError::Read {
                 file: path.to_owned(),
                 source,
             }),
         }
+    }
+
+    /// [`Table::read_trace`] on the text of `path`.
+    pub(crate) fn parse_trace(
+        path: &Path,
+        text: &str,
+    ) -> Result<(Option<Table>, Option<Damage>), ReportError> {
+        // Everything up to the last newline is whole; what follows it was cut.
+        let whole = match text.rfind('\n') {
+            Some(end) => &text[..=end],
+            None => "",
+        };
+        if whole.lines().next().is_none_or(|h| h.trim().is_empty()) {
+            return Ok((None, Some(Damage::Empty)));
+        }
+        let table = Table::parse(path, whole)?;
+        if table.len() == 0 {
+            return Ok((None, Some(Damage::NoRows)));
+        }
+        let cut = !text[whole.len()..].trim().is_empty();
+        let damage = cut.then(|| Damage::CutLastLine {
+            line: whole.lines().count() + 1,
+            rows: table.len(),
+        });
+        Ok((Some(table), damage))
     }
 
     /// Parses the text of `path`.
@@ -200,5 +267,36 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.starts_with("x.csv:1: empty file"), "{e}");
+    }
+
+    #[test]
+    fn a_killed_writers_trace_is_read_as_far_as_it_is_whole() {
+        let path = Path::new("t.csv");
+        // Nothing flushed, or only part of the header.
+        for text in ["", "k,a", "\n"] {
+            let (table, damage) = Table::parse_trace(path, text).unwrap();
+            assert!(table.is_none(), "{text:?}");
+            assert_eq!(damage, Some(Damage::Empty), "{text:?}");
+        }
+        // The header, and a row cut before its newline.
+        let (table, damage) = Table::parse_trace(path, "k,a\n0,1").unwrap();
+        assert!(table.is_none());
+        assert_eq!(damage, Some(Damage::NoRows));
+        // Rows, the last one half written (a number cut short is still a number: the line is
+        // dropped for having no newline, not for failing to parse).
+        let (table, damage) = Table::parse_trace(path, "k,a\n0,1\n1,2\n2,2.5").unwrap();
+        let table = table.unwrap();
+        assert_eq!(table.i64s_required("k").unwrap(), vec![0, 1]);
+        assert_eq!(damage, Some(Damage::CutLastLine { line: 4, rows: 2 }));
+        assert!(damage.unwrap().describe().contains("line 4 cut"));
+        // A whole file is not damaged.
+        let (table, damage) = Table::parse_trace(path, "k,a\n0,1\n").unwrap();
+        assert_eq!(table.unwrap().len(), 1);
+        assert_eq!(damage, None);
+        // Damage before the end is not a killed writer's: still an error.
+        let e = Table::parse_trace(path, "k,a\n0\n1,2\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("t.csv:2: 1 cells"), "{e}");
     }
 }

@@ -30,8 +30,8 @@ pub use metrics::{Distribution, ErrorIntegrals};
 pub use run_dir::files;
 pub use run_figure::RUN_FIGURE;
 pub use summary::{
-    ClockSync, Delays, Direction, Faults, NodeTiming, OutputTracking, Packets, RelayPath, RunInfo,
-    SUMMARY_VERSION, Summary, TrueOneWay,
+    ClockSync, Delays, Direction, Faults, MissingData, NodeTiming, OutputTracking, Packets,
+    RelayPath, RunInfo, SUMMARY_VERSION, Summary, TrueOneWay,
 };
 pub use text::text;
 
@@ -77,6 +77,55 @@ pub fn build_with(run_dir: &Path, options: &ReportOptions) -> Result<Summary, Re
     Ok(summary)
 }
 
+/// The tracking error at every evaluated tick of a run directory (the plant's true output at
+/// `epoch + k h` minus the reference `r(k)`, as [`build`] evaluates it), for comparisons over
+/// chosen ticks: the engines' agreement test leaves out the ticks a scheduling stall of the
+/// real daemons disturbed, in both engines alike.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TickErrors {
+    /// The control period, s.
+    pub period_s: f64,
+    /// The evaluated ticks, ascending.
+    pub k: Vec<u64>,
+    /// Per output, the error at each tick of `k`.
+    pub errors: Vec<Vec<f64>>,
+}
+
+impl TickErrors {
+    /// IAE summed over the outputs, over the ticks `keep` accepts: `Σ_i Σ_k |e_i(k)| h`.
+    pub fn iae_where(&self, keep: impl Fn(u64) -> bool) -> f64 {
+        self.errors
+            .iter()
+            .map(|e| {
+                let kept: Vec<f64> = self
+                    .k
+                    .iter()
+                    .zip(e)
+                    .filter(|(k, _)| keep(**k))
+                    .map(|(_, e)| *e)
+                    .collect();
+                ErrorIntegrals::of(&kept, self.period_s).iae
+            })
+            .sum()
+    }
+}
+
+/// The [`TickErrors`] of `run_dir`.
+pub fn tick_errors(run_dir: &Path) -> Result<TickErrors, ReportError> {
+    let data = run_dir::load(run_dir)?;
+    let errors = data
+        .y_at_ticks
+        .iter()
+        .zip(&data.reference)
+        .map(|(y, r)| y.iter().zip(r).map(|(y, r)| y - r).collect())
+        .collect();
+    Ok(TickErrors {
+        period_s: data.period_s(),
+        k: data.eval_k.clone(),
+        errors,
+    })
+}
+
 /// Reads a `summary.json` written by [`build`].
 pub fn read_summary(path: &Path) -> Result<Summary, ReportError> {
     let text = std::fs::read_to_string(path).map_err(|source| ReportError::Read {
@@ -108,4 +157,168 @@ fn figure_title(summary: &Summary, run_dir: &Path) -> String {
         ));
     }
     title
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ncs_experiment::{Experiment, Override};
+
+    /// A real run directory: `configs/faults.toml` for 1.5 s in virtual time.
+    fn testbed_run(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("report-killed-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/faults.toml");
+        let overrides = [Override::parse("run.duration=1500ms").unwrap()];
+        let exp = Experiment::load_with_overrides(config, &overrides).unwrap();
+        crate::engine::run(&exp, &dir).unwrap();
+        dir
+    }
+
+    /// Cuts `file` in the middle of its last line, as a writer killed mid-`write(2)` leaves it.
+    fn cut_last_line(file: &Path) {
+        let text = std::fs::read_to_string(file).unwrap();
+        let body = text.trim_end_matches('\n');
+        let last_start = body.rfind('\n').unwrap() + 1;
+        let cut = last_start + (body.len() - last_start) / 2;
+        std::fs::write(file, &text[..cut]).unwrap();
+    }
+
+    #[test]
+    fn empty_and_cut_traces_are_missing_data_and_the_report_is_made_from_the_rest() {
+        let dir = testbed_run("traces");
+        let whole = build_with(
+            &dir,
+            &ReportOptions {
+                baseline: None,
+                skip_plots: true,
+            },
+        )
+        .unwrap();
+        assert!(whole.missing_data.is_empty(), "{:?}", whole.missing_data);
+        let ticks = tick_errors(&dir).unwrap();
+        let iae: f64 = whole.tracking.iter().map(|t| t.error.iae).sum();
+        assert!((ticks.iae_where(|_| true) - iae).abs() <= 1e-9 * iae.max(1.0));
+        let first_half = ticks.iae_where(|k| k < 75);
+        assert!(
+            first_half > 0.0 && first_half < iae,
+            "{first_half} of {iae}"
+        );
+        let actuator_ticks = whole.faults.actuator_sources.values().sum::<u64>();
+
+        // A sensor killed before its first flush, an actuator killed mid-write.
+        std::fs::write(dir.join(files::SENSOR_TRACE), "").unwrap();
+        cut_last_line(&dir.join(files::ACTUATOR_TRACE));
+        let options = ReportOptions {
+            baseline: None,
+            skip_plots: true,
+        };
+        let s = build_with(&dir, &options).unwrap();
+        let by_node = |node: &str| s.missing_data.iter().find(|m| m.node == node).cloned();
+        let sensor = by_node("sensor").unwrap();
+        assert_eq!(sensor.file, files::SENSOR_TRACE);
+        assert!(
+            !sensor.rows_used && sensor.problem.starts_with("empty"),
+            "{sensor:?}"
+        );
+        let actuator = by_node("actuator").unwrap();
+        assert!(
+            actuator.rows_used && actuator.problem.contains("cut mid-write"),
+            "{actuator:?}"
+        );
+        // The actuator's whole rows are all there, the cut one is not.
+        assert_eq!(
+            s.faults.actuator_sources.values().sum::<u64>(),
+            actuator_ticks - 1
+        );
+        // The rest of the report is the same run's.
+        assert_eq!(s.tracking, whole.tracking);
+        assert_eq!(s.delays.tau_sc_ms, whole.delays.tau_sc_ms);
+        let printed = text(&s);
+        assert!(printed.contains("MISSING DATA sensor"), "{printed}");
+        assert!(printed.contains("MISSING DATA actuator"), "{printed}");
+        // On disk too.
+        let written = read_summary(&dir.join(files::SUMMARY)).unwrap();
+        assert_eq!(written.missing_data, s.missing_data);
+
+        // The controller killed before its first flush: the reference comes from the
+        // experiment file instead, and tracking is still evaluated.
+        std::fs::write(dir.join(files::CONTROLLER_TRACE), "k,now_ns\n").unwrap();
+        let s = build_with(&dir, &options).unwrap();
+        assert_eq!(s.run.reference_source, "experiment-file");
+        assert!(s.tracking.iter().all(|t| t.error.iae.is_finite()));
+        let controller = s
+            .missing_data
+            .iter()
+            .find(|m| m.node == "controller")
+            .unwrap();
+        assert!(
+            controller
+                .problem
+                .starts_with("a header and no complete row"),
+            "{controller:?}"
+        );
+
+        // Without the plant's ground truth there is nothing to evaluate: an error that says why.
+        std::fs::write(dir.join(files::PLANT_TRACE), "k,t_ns,y_tr").unwrap();
+        let e = build_with(&dir, &options).unwrap_err().to_string();
+        assert!(e.contains("plant-trace.csv: empty"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn clock_uncertainty_now_and_initial_from_a_daemons_stats() {
+        let dir = testbed_run("clock");
+        // As a daemon run: no testbed ground truth, the node's own snapshot at the end of the
+        // run with its first one (before the Start) inside.
+        std::fs::remove_file(dir.join(files::TESTBED_STATS)).unwrap();
+        std::fs::write(
+            dir.join(files::CONTROLLER_STATS),
+            r#"{"clock-sync": {"source": "clocksync", "uncertainty-ns": 640.0,
+                "statistical-uncertainty-ns": 40.0, "statistical-uncertainty-now-ns": 55.0,
+                "estimates": 12, "since-estimate-ms": 300.0,
+                "meets-required-uncertainty": true,
+                "initial": {"uncertainty-ns": 1500.0, "estimates": 1}}}"#,
+        )
+        .unwrap();
+        std::fs::write(
+            dir.join(files::SENSOR_STATS),
+            r#"{"clock-sync": {"source": "clocksync", "uncertainty-ns": 900.0, "estimates": 3}}"#,
+        )
+        .unwrap();
+        let options = ReportOptions {
+            baseline: None,
+            skip_plots: true,
+        };
+        let s = build_with(&dir, &options).unwrap();
+        let clock = |node: &str| s.clock_sync.iter().find(|c| c.node == node).unwrap();
+        let c = clock("controller");
+        assert_eq!(c.source, "uncertainty-bound");
+        assert_eq!(c.uncertainty_us, Some(0.64));
+        assert_eq!(c.initial_uncertainty_us, Some(1.5));
+        assert_eq!(c.statistical_uncertainty_now_us, Some(0.055));
+        assert_eq!(c.estimates, Some(12));
+        assert_eq!(c.latest_estimate_age_ms, Some(300.0));
+        let sensor = clock("sensor");
+        assert_eq!(
+            (sensor.uncertainty_us, sensor.initial_uncertainty_us),
+            (Some(0.9), None)
+        );
+        let printed = text(&s);
+        let line = printed
+            .lines()
+            .find(|l| l.contains("clock controller"))
+            .unwrap();
+        assert!(
+            line.contains("bound now ±0.64 us") && line.contains("initial ±1.50 us"),
+            "{line}"
+        );
+        assert!(line.contains("12 estimate(s), latest 0.3 s old"), "{line}");
+        let line = printed
+            .lines()
+            .find(|l| l.contains("clock sensor"))
+            .unwrap();
+        assert!(line.contains("initial not recorded"), "{line}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

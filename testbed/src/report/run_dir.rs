@@ -16,6 +16,13 @@
 //! | `testbed-stats.json` | testbed | every node's clock-sync error against its true clock |
 //! | `relays/*/relay-stats.json` | netem-relay daemons | what each relay received, forwarded and dropped per flow |
 //!
+//! A node killed mid-run leaves its files as they were at its last flush: a trace that is
+//! empty, has a header only, or ends in a line cut mid-write, and no (or a cut) stats file.
+//! Such a file is *missing data for that node*, not a broken run: the whole rows are read
+//! (a cut last line is dropped), an empty trace counts as absent, and each is listed in the
+//! summary's `missing-data`, so the report of the other nodes is still made. Only the plant's
+//! ground truth cannot be done without.
+//!
 //! Evaluation never trusts what a node believes: the error is the plant's *true* output at
 //! `epoch + k h` minus the reference `r(k)`. The reference comes from the controller's trace
 //! (the values it tracked), or is recomputed from `[controller] reference` of
@@ -29,6 +36,7 @@ use ncs_experiment::Experiment;
 use super::csv::Table;
 use super::error::ReportError;
 use super::stats::Stats;
+use super::summary::MissingData;
 
 /// File names inside a run directory (the nodes' `TRACE_FILE`/`STATS_FILE` constants).
 pub mod files {
@@ -141,6 +149,8 @@ pub(crate) struct RunData {
     pub(crate) relay_stats: Vec<(String, Stats)>,
     /// Files found, in reading order.
     pub(crate) files_read: Vec<String>,
+    /// Files that were there but empty or cut (a node that died mid-run).
+    pub(crate) missing_data: Vec<MissingData>,
 }
 
 impl RunData {
@@ -169,44 +179,51 @@ pub(crate) fn load(dir: &Path) -> Result<RunData, ReportError> {
         });
     }
     let mut files_read = Vec::new();
-    let mut note = |name: &str, found: bool| {
-        if found {
-            files_read.push(name.to_owned());
-        }
-    };
+    let mut missing_data = Vec::new();
     let experiment_path = dir.join(files::EXPERIMENT);
     let experiment = if experiment_path.is_file() {
         Some(Experiment::load(&experiment_path)?)
     } else {
         None
     };
-    note(files::EXPERIMENT, experiment.is_some());
-    let plant_path = dir.join(files::PLANT_TRACE);
-    let plant = Table::read_optional(&plant_path)?.ok_or(ReportError::Missing {
-        file: plant_path.clone(),
-        needed_for: "the ground truth: true outputs and applied inputs",
-    })?;
-    note(files::PLANT_TRACE, true);
-    let read_stats = |name: &str| Stats::read_optional(&dir.join(name));
-    let plant_stats = read_stats(files::PLANT_STATS)?;
-    note(files::PLANT_STATS, plant_stats.is_some());
-    let controller_trace = Table::read_optional(&dir.join(files::CONTROLLER_TRACE))?;
-    note(files::CONTROLLER_TRACE, controller_trace.is_some());
-    let controller_stats = read_stats(files::CONTROLLER_STATS)?;
-    note(files::CONTROLLER_STATS, controller_stats.is_some());
-    let sensor_trace = Table::read_optional(&dir.join(files::SENSOR_TRACE))?;
-    note(files::SENSOR_TRACE, sensor_trace.is_some());
-    let sensor_stats = read_stats(files::SENSOR_STATS)?;
-    note(files::SENSOR_STATS, sensor_stats.is_some());
-    let actuator_trace = Table::read_optional(&dir.join(files::ACTUATOR_TRACE))?;
-    note(files::ACTUATOR_TRACE, actuator_trace.is_some());
-    let actuator_stats = read_stats(files::ACTUATOR_STATS)?;
-    note(files::ACTUATOR_STATS, actuator_stats.is_some());
-    let network_trace = Table::read_optional(&dir.join(files::NETWORK_TRACE))?;
-    note(files::NETWORK_TRACE, network_trace.is_some());
-    let testbed_stats = read_stats(files::TESTBED_STATS)?;
-    note(files::TESTBED_STATS, testbed_stats.is_some());
-    let relay_stats = relays(dir)?;
+    if experiment.is_some() {
+        files_read.push(files::EXPERIMENT.to_owned());
+    }
+    let mut trace = |name: &str| -> Result<Option<Table>, ReportError> {
+        let (table, damage) = Table::read_trace(&dir.join(name))?;
+        if table.is_some() {
+            files_read.push(name.to_owned());
+        }
+        if let Some(damage) = damage {
+            missing_data.push(MissingData::new(
+                name,
+                damage.describe(),
+                damage.rows_used(),
+            ));
+        }
+        Ok(table)
+    };
+    let plant = trace(files::PLANT_TRACE)?;
+    let controller_trace = trace(files::CONTROLLER_TRACE)?;
+    let sensor_trace = trace(files::SENSOR_TRACE)?;
+    let actuator_trace = trace(files::ACTUATOR_TRACE)?;
+    let network_trace = trace(files::NETWORK_TRACE)?;
+    let mut stats = |name: &str| -> Result<Option<Stats>, ReportError> {
+        let (stats, problem) = Stats::read_lenient(&dir.join(name))?;
+        if stats.is_some() {
+            files_read.push(name.to_owned());
+        }
+        if let Some(problem) = problem {
+            missing_data.push(MissingData::new(name, problem, false));
+        }
+        Ok(stats)
+    };
+    let plant_stats = stats(files::PLANT_STATS)?;
+    let controller_stats = stats(files::CONTROLLER_STATS)?;
+    let sensor_stats = stats(files::SENSOR_STATS)?;
+    let actuator_stats = stats(files::ACTUATOR_STATS)?;
+    let testbed_stats = stats(files::TESTBED_STATS)?;
+    let relay_stats = relays(dir, &mut missing_data)?;
     for (name, _) in &relay_stats {
         files_read.push(format!(
             "{}/{name}/{}",
@@ -214,6 +231,25 @@ pub(crate) fn load(dir: &Path) -> Result<RunData, ReportError> {
             files::RELAY_STATS
         ));
     }
+    let plant_path = dir.join(files::PLANT_TRACE);
+    let Some(plant) = plant else {
+        return Err(
+            match missing_data.iter().find(|m| m.file == files::PLANT_TRACE) {
+                Some(m) => ReportError::NoData {
+                    dir: dir.to_owned(),
+                    message: format!(
+                        "{}: {} (the ground truth, true outputs and applied inputs, is needed)",
+                        files::PLANT_TRACE,
+                        m.problem
+                    ),
+                },
+                None => ReportError::Missing {
+                    file: plant_path,
+                    needed_for: "the ground truth: true outputs and applied inputs",
+                },
+            },
+        );
+    };
 
     let period_ns = period(
         dir,
@@ -332,13 +368,14 @@ pub(crate) fn load(dir: &Path) -> Result<RunData, ReportError> {
         testbed_stats,
         relay_stats,
         files_read,
+        missing_data,
     };
     delays(&mut data)?;
     Ok(data)
 }
 
-/// The relays' stats, sorted by relay name.
-fn relays(dir: &Path) -> Result<Vec<(String, Stats)>, ReportError> {
+/// The relays' stats, sorted by relay name (an empty or cut one is noted in `missing`).
+fn relays(dir: &Path, missing: &mut Vec<MissingData>) -> Result<Vec<(String, Stats)>, ReportError> {
     let root = dir.join(files::RELAYS_DIR);
     let entries = match std::fs::read_dir(&root) {
         Ok(entries) => entries,
@@ -352,7 +389,15 @@ fn relays(dir: &Path) -> Result<Vec<(String, Stats)>, ReportError> {
             source,
         })?;
         let name = entry.file_name().to_string_lossy().into_owned();
-        if let Some(stats) = Stats::read_optional(&entry.path().join(files::RELAY_STATS))? {
+        let (stats, problem) = Stats::read_lenient(&entry.path().join(files::RELAY_STATS))?;
+        if let Some(problem) = problem {
+            missing.push(MissingData::new(
+                &format!("{}/{name}/{}", files::RELAYS_DIR, files::RELAY_STATS),
+                problem,
+                false,
+            ));
+        }
+        if let Some(stats) = stats {
             out.push((name, stats));
         }
     }

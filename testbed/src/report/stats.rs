@@ -19,11 +19,16 @@ pub(crate) struct Stats {
 }
 
 impl Stats {
-    /// Reads `path`; `Ok(None)` when it does not exist.
-    pub(crate) fn read_optional(path: &Path) -> Result<Option<Stats>, ReportError> {
+    /// Reads `path` as a killed node may leave it: `(None, None)` when it does not exist,
+    /// `(None, Some(why))` when it is empty (created, never written: missing data, not an
+    /// error). Bad JSON is an error naming its line, a cut file included: the nodes write
+    /// their stats once, at the end, so a cut one is a fault worth stopping for.
+    pub(crate) fn read_lenient(
+        path: &Path,
+    ) -> Result<(Option<Stats>, Option<String>), ReportError> {
         let text = match std::fs::read_to_string(path) {
             Ok(text) => text,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok((None, None)),
             Err(source) => {
                 return Err(ReportError::Read {
                     file: path.to_owned(),
@@ -31,7 +36,10 @@ impl Stats {
                 });
             }
         };
-        Stats::parse(path, &text).map(Some)
+        if text.trim().is_empty() {
+            return Ok((None, Some("empty; treated as missing".into())));
+        }
+        Stats::parse(path, &text).map(|s| (Some(s), None))
     }
 
     /// Parses the text of `path`.
@@ -89,5 +97,28 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.starts_with("s.json:2: not valid JSON"), "{e}");
+    }
+
+    #[test]
+    fn empty_stats_are_missing_data_and_bad_json_an_error() {
+        let dir = std::env::temp_dir().join(format!("report-stats-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("s.json");
+        std::fs::write(&path, "").unwrap();
+        let (stats, note) = Stats::read_lenient(&path).unwrap();
+        assert!(stats.is_none());
+        assert!(note.unwrap().starts_with("empty"));
+        for bad in ["{\"a\": }", "{\"ticker\": {\"ticks\": 5"] {
+            std::fs::write(&path, bad).unwrap();
+            assert!(Stats::read_lenient(&path).is_err(), "{bad}");
+        }
+        std::fs::write(&path, "{\"a\": 1}").unwrap();
+        assert_eq!(
+            Stats::read_lenient(&path).unwrap().0.unwrap().u64(&["a"]),
+            Some(1)
+        );
+        let (none, note) = Stats::read_lenient(&dir.join("absent.json")).unwrap();
+        assert!(none.is_none() && note.is_none());
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

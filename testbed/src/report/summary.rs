@@ -43,8 +43,52 @@ pub struct Summary {
     pub clock_sync: Vec<ClockSync>,
     /// Faults: plant end stops, actuator fallbacks.
     pub faults: Faults,
+    /// Files of the run directory that were there but empty or cut mid-write (a node killed
+    /// before it could flush): that node's figures are missing or cover only part of the run.
+    #[serde(default)]
+    pub missing_data: Vec<MissingData>,
     /// Plot files written next to the summary.
     pub plots: Vec<String>,
+}
+
+/// A node's file that was there but held less than the node meant to write.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct MissingData {
+    /// The node (`plant`, `sensor`, `controller`, `actuator`, `relay`, `testbed`).
+    pub node: String,
+    /// The file, relative to the run directory.
+    pub file: String,
+    /// What was wrong with it, and what the report did.
+    pub problem: String,
+    /// Whether its whole rows were used (a cut last line) or the file was treated as absent.
+    pub rows_used: bool,
+}
+
+impl MissingData {
+    pub(crate) fn new(file: &str, problem: impl Into<String>, rows_used: bool) -> MissingData {
+        let node = if file.starts_with("relays/") {
+            "relay"
+        } else {
+            [
+                "plant",
+                "sensor",
+                "controller",
+                "actuator",
+                "testbed",
+                "network",
+            ]
+            .into_iter()
+            .find(|n| file.starts_with(&format!("{n}-")))
+            .unwrap_or("unknown")
+        };
+        MissingData {
+            node: if node == "network" { "testbed" } else { node }.to_owned(),
+            file: file.to_owned(),
+            problem: problem.into(),
+            rows_used,
+        }
+    }
 }
 
 /// Identification of the run.
@@ -218,10 +262,26 @@ pub struct ClockSync {
     pub rms_error_us: Option<f64>,
     /// Largest absolute error, µs (ground truth).
     pub max_abs_error_us: Option<f64>,
-    /// The node's latest uncertainty bound, µs.
+    /// The uncertainty bound *now*: of the latest estimate at the end of the run (the
+    /// periodic or continuous resync keeps replacing it), µs.
     pub uncertainty_us: Option<f64>,
-    /// The statistical (2σ) uncertainty, µs, where the node reports one.
+    /// The statistical (2σ) uncertainty of the latest estimate at its anchor, µs, where the
+    /// node reports one.
     pub statistical_uncertainty_us: Option<f64>,
+    /// The same extrapolated to the end of the run (it grows with the distance from the
+    /// anchor, because the rate is uncertain too), µs.
+    #[serde(default)]
+    pub statistical_uncertainty_now_us: Option<f64>,
+    /// The bound of the node's first estimate, before the run started, µs (daemons that
+    /// record their initial snapshot as `clock-sync.initial`).
+    #[serde(default)]
+    pub initial_uncertainty_us: Option<f64>,
+    /// Estimates made over the run (the first one included).
+    #[serde(default)]
+    pub estimates: Option<u64>,
+    /// Age of the latest estimate at the end of the run, ms.
+    #[serde(default)]
+    pub latest_estimate_age_ms: Option<f64>,
     /// Whether the bound met `[clock] max-uncertainty`, where the node says.
     pub meets_required: Option<bool>,
 }
@@ -322,6 +382,7 @@ pub(crate) fn summarize(
         nodes: nodes(data)?,
         clock_sync: clock_sync(data),
         faults: faults(data)?,
+        missing_data: data.missing_data.clone(),
         plots: Vec::new(),
     })
 }
@@ -599,6 +660,10 @@ fn clock_sync(data: &RunData) -> Vec<ClockSync> {
                 uncertainty_us: field(&["uncertainty-ns"]).map(|ns| ns * 1e-3),
                 statistical_uncertainty_us: field(&["statistical-uncertainty-ns"])
                     .map(|ns| ns * 1e-3),
+                statistical_uncertainty_now_us: None,
+                initial_uncertainty_us: field(&["initial-uncertainty-ns"]).map(|ns| ns * 1e-3),
+                estimates: report.get("estimates").and_then(|v| v.as_u64()),
+                latest_estimate_age_ms: None,
                 meets_required: report
                     .get("meets-required-uncertainty")
                     .and_then(|v| v.as_bool()),
@@ -612,25 +677,33 @@ fn clock_sync(data: &RunData) -> Vec<ClockSync> {
         ("actuator", &data.actuator_stats),
         ("plant", &data.plant_stats),
     ] {
-        if let Some(us) = stats.as_ref().and_then(clock_uncertainty_us) {
-            out.push(ClockSync {
-                node: node.to_owned(),
-                source: "uncertainty-bound".into(),
-                samples: None,
-                mean_error_us: None,
-                rms_error_us: None,
-                max_abs_error_us: None,
-                uncertainty_us: Some(us),
-                statistical_uncertainty_us: stats
-                    .as_ref()
-                    .and_then(|s| s.f64(&["clock-sync", "statistical-uncertainty-ns"]))
-                    .map(|ns| ns * 1e-3),
-                meets_required: stats
-                    .as_ref()
-                    .and_then(|s| s.get(&["clock-sync", "meets-required-uncertainty"]))
-                    .and_then(|v| v.as_bool()),
-            });
-        }
+        let Some(stats) = stats.as_ref() else {
+            continue;
+        };
+        let Some(us) = clock_uncertainty_us(stats) else {
+            continue;
+        };
+        let sync = |key: &str| stats.f64(&["clock-sync", key]);
+        out.push(ClockSync {
+            node: node.to_owned(),
+            source: "uncertainty-bound".into(),
+            samples: None,
+            mean_error_us: None,
+            rms_error_us: None,
+            max_abs_error_us: None,
+            uncertainty_us: Some(us),
+            statistical_uncertainty_us: sync("statistical-uncertainty-ns").map(|ns| ns * 1e-3),
+            statistical_uncertainty_now_us: sync("statistical-uncertainty-now-ns")
+                .map(|ns| ns * 1e-3),
+            initial_uncertainty_us: stats
+                .f64(&["clock-sync", "initial", "uncertainty-ns"])
+                .map(|ns| ns * 1e-3),
+            estimates: stats.u64(&["clock-sync", "estimates"]),
+            latest_estimate_age_ms: sync("since-estimate-ms"),
+            meets_required: stats
+                .get(&["clock-sync", "meets-required-uncertainty"])
+                .and_then(|v| v.as_bool()),
+        });
     }
     out
 }

@@ -134,10 +134,32 @@ pub fn text(s: &Summary) -> String {
             let _ = write!(out, " error rms {rms:.2} max {max:.2} us");
         }
         if let Some(u) = c.uncertainty_us {
-            let _ = write!(out, " bound ±{u:.2} us");
+            let _ = write!(out, " bound now ±{u:.2} us");
         }
-        if let Some(u) = c.statistical_uncertainty_us {
-            let _ = write!(out, " (2σ ±{u:.2} us)");
+        match (
+            c.statistical_uncertainty_now_us,
+            c.statistical_uncertainty_us,
+        ) {
+            (Some(u), _) => {
+                let _ = write!(out, " (2σ now ±{u:.2} us)");
+            }
+            (None, Some(u)) => {
+                let _ = write!(out, " (2σ ±{u:.2} us)");
+            }
+            (None, None) => {}
+        }
+        if let Some(n) = c.estimates {
+            let _ = write!(out, ", {n} estimate(s)");
+        }
+        if let Some(age) = c.latest_estimate_age_ms {
+            let _ = write!(out, ", latest {:.1} s old", age * 1e-3);
+        }
+        match c.initial_uncertainty_us {
+            Some(u) => {
+                let _ = write!(out, ", initial ±{u:.2} us");
+            }
+            None if c.source == "uncertainty-bound" => out.push_str(", initial not recorded"),
+            None => {}
         }
         if c.meets_required == Some(false) {
             out.push_str(" ABOVE the required bound");
@@ -150,6 +172,13 @@ pub fn text(s: &Summary) -> String {
             out,
             "  stroke-limit contacts {:?}",
             s.faults.stroke_limit_contacts
+        );
+    }
+    for m in &s.missing_data {
+        let _ = writeln!(
+            out,
+            "  MISSING DATA {:<10} {}: {}",
+            m.node, m.file, m.problem
         );
     }
     if !s.plots.is_empty() {
