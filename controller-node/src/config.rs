@@ -6,7 +6,7 @@
 //!
 //! ```toml
 //! [controller]
-//! strategy = "gpc-ncs"          # or "gpc-local", "pid", "mpc"
+//! strategy = "gpc-ncs"          # or "gpc-local", "pid", "mpc", "hinf"
 //! input-limit = [42.0]          # mA, per input or one for all: the node never sends more
 //! tick-offset-us = 0            # tick this long after epoch + k h (see below)
 //!
@@ -25,7 +25,26 @@
 //!
 //! [controller.mpc]              # ncs_control::mpc::MpcConfig: the mpc strategy (thesis Ch. 4)
 //! horizon = 15
+//!
+//! [controller.hinf]             # the hinf strategy (the paper's controller (3))
+//! gains = "case1.gains.toml"    # from `ncs design hinf`, relative to the experiment file
+//! sequence-length = 1           # 1: the paper's law held at the actuator; N > 1: predicted
+//! [controller.hinf.plant]       # the nominal model the gain was designed on (default:
+//! a = [[0.0, 1.0], [0.0, -24.15]]  # the paper's DC motor)
+//! b = [[0.0], [36.96]]
+//! c = [[1.0, 0.0]]
+//! [controller.hinf.reference-model]  # default: x_r' = -x_r + r, y_r = 0.5 x_r
+//! a = [[-1.0]]
+//! b = [[1.0]]
+//! c = [[0.5]]
 //! ```
+//!
+//! `hinf` gains are a gains file (read by the experiment loader, which replaces the path by the
+//! file's contents so that a run directory's resolved config is self-contained) or the same
+//! keys inline (`[controller.hinf.gains]` with `k1`, `k2`, `gamma`, …). A gain certified for
+//! another period, or whose shape does not fit the plant and reference model, is refused; a
+//! network whose worst-case delay exceeds the certificate's `tau2` is logged as a warning
+//! (the loader bounds it from `[network]`, [`HinfSection::network`]).
 //!
 //! Parsing is strict (unknown keys are errors, every key has a named default). Meaning is
 //! checked by [`ControllerConfig::check`], which needs the run's period: the PID's integral
@@ -35,14 +54,19 @@
 //! comparison between strategies must track the same trajectory, and the PID has no other
 //! place for it. `controller.gpc.reference` is therefore refused unless left at its default.
 
+use std::path::PathBuf;
+
 use ncs_control::gpc::per_channel;
 use ncs_control::gpc_ncs::{ControllerConfigError, GpcNcsConfig, ReferenceList};
+use ncs_control::hinf::HinfGains;
+use ncs_control::hinf::config::{PlantConfig, ReferenceModelConfig, Rows};
+use ncs_control::hinf::feedback::{FeedbackError, FeedbackModel};
 use ncs_control::mpc::{MpcConfig, MpcConfigError};
 use ncs_control::pid::{AntiWindup, PidConfig, PidError};
 use ncs_control::reference::{ReferenceConfig, ReferenceError};
 use ncs_protocol::messages::limits::{MAX_INPUTS_PER_STEP, MAX_OUTPUTS, MAX_STEPS};
 use ncs_protocol::time::TimeDelta;
-use serde::{Deserialize, Serialize};
+use serde::{Deserialize, Deserializer, Serialize};
 
 use crate::strategy::Strategy;
 
@@ -61,6 +85,10 @@ pub enum StrategyKind {
     /// The thesis's Ch. 4 constrained state-space MPC on full state packets: the whole plan
     /// `u(k..k+H-1)` sent each tick.
     Mpc,
+    /// The paper's robust H-infinity tracking law `u = K1 x_p(i_k h) + K2 x_r(i_k h)` on full
+    /// state packets, the newest sample only: `u` held at the actuator, or a short predicted
+    /// sequence (`controller.hinf.sequence-length`).
+    Hinf,
 }
 
 impl StrategyKind {
@@ -71,6 +99,7 @@ impl StrategyKind {
             StrategyKind::GpcLocal => "gpc-local",
             StrategyKind::Pid => "pid",
             StrategyKind::Mpc => "mpc",
+            StrategyKind::Hinf => "hinf",
         }
     }
 }
@@ -180,6 +209,9 @@ pub struct ControllerConfig {
     /// MPC settings for `mpc` (defaults: the thesis's §4.6 design on its X-axis model).
     #[serde(default)]
     pub mpc: MpcConfig,
+    /// H-infinity settings for `hinf` (the gains are required then).
+    #[serde(default)]
+    pub hinf: HinfSection,
 }
 
 fn default_reference() -> ReferenceList {
@@ -200,7 +232,217 @@ impl Default for ControllerConfig {
             gpc: GpcNcsConfig::default(),
             pid: PidSection::default(),
             mpc: MpcConfig::default(),
+            hinf: HinfSection::default(),
         }
+    }
+}
+
+/// Where the `hinf` gains come from: `gains = "FILE"` or `[controller.hinf.gains]` with the
+/// gains file's keys.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum HinfGainsSource {
+    /// A gains file written by `ncs design hinf` ([`HinfGains`]), relative to the experiment
+    /// file; the experiment loader replaces it by [`HinfGainsSource::Inline`].
+    File(PathBuf),
+    /// The gains themselves.
+    Inline(HinfGains),
+}
+
+impl<'de> Deserialize<'de> for HinfGainsSource {
+    /// A string is a path, a table the gains; anything else says what is expected (serde's
+    /// untagged enums only say "did not match any variant").
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        struct Visitor;
+        impl<'de> serde::de::Visitor<'de> for Visitor {
+            type Value = HinfGainsSource;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("the path of a gains file or a table of gains (k1, k2, gamma, ...)")
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<Self::Value, E> {
+                Ok(HinfGainsSource::File(PathBuf::from(v)))
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                map: A,
+            ) -> Result<Self::Value, A::Error> {
+                HinfGains::deserialize(serde::de::value::MapAccessDeserializer::new(map))
+                    .map(HinfGainsSource::Inline)
+            }
+        }
+        deserializer.deserialize_any(Visitor)
+    }
+}
+
+/// The worst case of the configured network, as the experiment loader bounds it from
+/// `[network]` for the `hinf` certificate check (`None`: unbounded or not bounded here).
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct NetworkBound {
+    /// Largest end-to-end delay (uplink plus downlink), ns.
+    pub max_delay_ns: Option<i64>,
+    /// Largest number of consecutive dropouts on the loop.
+    pub max_consecutive_dropouts: Option<u32>,
+}
+
+/// `[controller.hinf]`: the gains, the models they were designed on, and the plan length.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct HinfSection {
+    /// The gains (required by the `hinf` strategy).
+    #[serde(default)]
+    pub gains: Option<HinfGainsSource>,
+    /// Steps per plan: 1 sends the paper's law, held at the actuator; `N > 1` also sends the
+    /// law on the nominal prediction of the next `N - 1` steps.
+    #[serde(default = "default_sequence_length")]
+    pub sequence_length: usize,
+    /// The nominal plant (`a`, `b`, `c`; `d` and `b-w` matter to the design only). Its
+    /// states are the sensor packet's first values. Default: the paper's DC motor.
+    #[serde(default = "default_hinf_plant")]
+    pub plant: PlantConfig,
+    /// The reference model. Default: the paper's `x_r' = -x_r + r`, `y_r = 0.5 x_r`.
+    #[serde(default = "default_hinf_reference_model")]
+    pub reference_model: ReferenceModelConfig,
+    /// The gains file the inline gains were read from (set by the experiment loader, for
+    /// messages).
+    #[serde(skip)]
+    pub gains_file: Option<PathBuf>,
+    /// The configured network's worst case (set by the experiment loader).
+    #[serde(skip)]
+    pub network: Option<NetworkBound>,
+}
+
+fn default_sequence_length() -> usize {
+    1
+}
+
+fn default_hinf_plant() -> PlantConfig {
+    PlantConfig {
+        a: vec![vec![0.0, 1.0], vec![0.0, -24.15]],
+        b: vec![vec![0.0], vec![36.96]],
+        c: vec![vec![1.0, 0.0]],
+        d: None,
+        b_w: None,
+    }
+}
+
+fn default_hinf_reference_model() -> ReferenceModelConfig {
+    ReferenceModelConfig {
+        a: vec![vec![-1.0]],
+        b: vec![vec![1.0]],
+        c: vec![vec![0.5]],
+    }
+}
+
+impl Default for HinfSection {
+    fn default() -> Self {
+        HinfSection {
+            gains: None,
+            sequence_length: default_sequence_length(),
+            plant: default_hinf_plant(),
+            reference_model: default_hinf_reference_model(),
+            gains_file: None,
+            network: None,
+        }
+    }
+}
+
+impl HinfSection {
+    /// Where the gains came from, for messages.
+    pub fn gains_origin(&self) -> String {
+        match (&self.gains_file, &self.gains) {
+            (Some(file), _) | (None, Some(HinfGainsSource::File(file))) => {
+                format!("file {}", file.display())
+            }
+            _ => "inline".to_owned(),
+        }
+    }
+
+    /// The gains, once read.
+    pub fn resolved_gains(&self) -> Result<&HinfGains, ConfigError> {
+        match &self.gains {
+            None => Err(ConfigError::HinfGainsMissing),
+            Some(HinfGainsSource::File(path)) => Err(ConfigError::HinfGainsNotRead(path.clone())),
+            Some(HinfGainsSource::Inline(gains)) => Ok(gains),
+        }
+    }
+
+    /// The law's matrices, checked against each other and the certificate against the run's
+    /// period (`period_ms`).
+    pub fn feedback_model(&self, period_ms: f64) -> Result<FeedbackModel, ConfigError> {
+        let gains = self.resolved_gains()?;
+        let origin = self.gains_origin();
+        if !(gains.period_ms.is_finite()
+            && (gains.period_ms - period_ms).abs() <= 1e-9 * period_ms.max(1.0))
+        {
+            return Err(ConfigError::HinfPeriod {
+                origin,
+                gains_ms: gains.period_ms,
+                run_ms: period_ms,
+            });
+        }
+        let hinf_matrix = |key: &'static str, rows: &Rows| {
+            ncs_control::hinf::config::matrix(key, rows).map_err(|e| hinf_matrix_error(key, e))
+        };
+        let plant = &self.plant;
+        let model = &self.reference_model;
+        let model = FeedbackModel {
+            a_p: hinf_matrix("plant.a", &plant.a)?,
+            b_p: hinf_matrix("plant.b", &plant.b)?,
+            c_p: hinf_matrix("plant.c", &plant.c)?,
+            a_r: hinf_matrix("reference-model.a", &model.a)?,
+            b_r: hinf_matrix("reference-model.b", &model.b)?,
+            c_r: hinf_matrix("reference-model.c", &model.c)?,
+            k1: hinf_matrix("gains.k1", &gains.k1)?,
+            k2: hinf_matrix("gains.k2", &gains.k2)?,
+        };
+        model.check().map_err(|source| match source {
+            FeedbackError::Dimension {
+                what: "k1" | "k2", ..
+            } => ConfigError::HinfGains {
+                origin: origin.clone(),
+                source,
+            },
+            other => ConfigError::Hinf(other),
+        })?;
+        Ok(model)
+    }
+
+    /// Why the configured network may lie outside the certificate: its worst-case
+    /// `(d + 1) h + tau_max` against the certificate's `tau2` (`None`: within it, or no
+    /// network bound given).
+    pub fn network_warning(&self, period_ms: f64) -> Option<String> {
+        let network = self.network?;
+        let gains = self.resolved_gains().ok()?;
+        let (Some(delay_ns), Some(d)) = (network.max_delay_ns, network.max_consecutive_dropouts)
+        else {
+            return Some(format!(
+                "the configured network has no finite bound on its delay or on consecutive dropouts; the certificate ({}) covers tau <= {} ms only",
+                self.gains_origin(),
+                gains.tau2_ms
+            ));
+        };
+        let tau2_ms = (f64::from(d) + 1.0) * period_ms + delay_ns as f64 * 1e-6;
+        (tau2_ms > gains.tau2_ms * (1.0 + 1e-9)).then(|| {
+            format!(
+                "the configured network reaches tau2 = (d + 1) h + tau_max = ({d} + 1) x {period_ms} ms + {} ms = {tau2_ms} ms, beyond the certificate's tau2 = {} ms ({})",
+                delay_ns as f64 * 1e-6,
+                gains.tau2_ms,
+                self.gains_origin()
+            )
+        })
+    }
+}
+
+/// Why rows are not a matrix (ragged, empty or non-finite), under `controller.hinf.{key}`.
+fn hinf_matrix_error(key: &'static str, error: ncs_control::hinf::HinfError) -> ConfigError {
+    match error {
+        ncs_control::hinf::HinfError::Config { expected, .. } => {
+            ConfigError::HinfMatrix { key, expected }
+        }
+        other => ConfigError::HinfMatrix {
+            key,
+            expected: other.to_string(),
+        },
     }
 }
 
@@ -307,6 +549,58 @@ pub enum ConfigError {
         /// The protocol's bound.
         max: usize,
     },
+    /// The `hinf` strategy has no gains.
+    #[error(
+        "controller.hinf.gains is missing: the hinf strategy needs a gains file from `ncs design hinf` or an inline table"
+    )]
+    HinfGainsMissing,
+    /// The gains file was named but not read (the experiment loader reads it).
+    #[error(
+        "controller.hinf.gains = {0:?}: the gains file has not been read (the experiment loader reads it, relative to the experiment file)"
+    )]
+    HinfGainsNotRead(PathBuf),
+    /// The gains file cannot be read or parsed.
+    #[error("controller.hinf.gains = {path:?}: {reason}")]
+    HinfGainsFile {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        reason: String,
+    },
+    /// The gain was certified for another period.
+    #[error(
+        "controller.hinf.gains ({origin}): period-ms = {gains_ms} but the run's period is {run_ms} ms; the certificate holds for its own period only"
+    )]
+    HinfPeriod {
+        /// File or inline.
+        origin: String,
+        /// The certificate's period.
+        gains_ms: f64,
+        /// The run's period.
+        run_ms: f64,
+    },
+    /// The gain does not fit the plant and reference model.
+    #[error(
+        "controller.hinf.gains ({origin}): {source} (from controller.hinf.plant and controller.hinf.reference-model)"
+    )]
+    HinfGains {
+        /// File or inline.
+        origin: String,
+        /// Which matrix and shapes.
+        #[source]
+        source: FeedbackError,
+    },
+    /// A matrix of `[controller.hinf]` is malformed.
+    #[error("controller.hinf.{key}: expected {expected}")]
+    HinfMatrix {
+        /// The key inside `controller.hinf`.
+        key: &'static str,
+        /// What was expected.
+        expected: String,
+    },
+    /// The `hinf` law cannot be built (shapes of the models, sequence length, period).
+    #[error("controller.hinf: {0}")]
+    Hinf(#[source] FeedbackError),
     /// The largest plan does not fit one control packet.
     #[error(
         "controller.gpc.gpc.hu-max = {hu_max}: a plan of hu-max + 1 steps must fit the {max} steps of one control packet"
@@ -373,6 +667,11 @@ impl ControllerConfig {
                 horizon: self.mpc.horizon,
                 max: MAX_STEPS,
             });
+        }
+        if self.strategy == StrategyKind::Hinf && self.hinf.sequence_length > MAX_STEPS {
+            return Err(ConfigError::Hinf(FeedbackError::SequenceLength(
+                self.hinf.sequence_length,
+            )));
         }
         let strategy = Strategy::new(self, period)?;
         let (p, m) = (strategy.outputs(), strategy.inputs());
@@ -520,6 +819,149 @@ mod tests {
         assert!(e.starts_with("controller.mpc: "), "{e}");
         let e = check(&format!("{mpc}[mpc]\nu-max = [0.1, 0.2]"));
         assert!(e.contains("u-max"), "{e}");
+    }
+
+    const H15: TimeDelta = TimeDelta::from_millis(15);
+
+    /// The paper's Example 1 case 1 as inline gains.
+    fn hinf_text(extra: &str) -> String {
+        format!(
+            r#"
+            strategy = "hinf"
+            input-limit = [100.0]
+            [reference]
+            kind = "sine"
+            amplitude = 5.0
+            period = 418.8790204786391
+            [hinf]
+            {extra}
+            [hinf.gains]
+            k1 = [[-12.984, -0.5767]]
+            k2 = [[6.3553]]
+            gamma = 0.061
+            source = "given"
+            tau1-ms = 5.0
+            tau2-ms = 60.0
+            period-ms = 15.0
+            max-consecutive-dropouts = 2
+            robust = false
+            "#
+        )
+    }
+
+    #[test]
+    fn hinf_inline_gains_build_on_the_default_dc_motor() {
+        let c = parse(&hinf_text("sequence-length = 4")).unwrap();
+        assert_eq!(c.strategy.as_str(), "hinf");
+        let (strategy, limits) = c.build(H15).unwrap();
+        // Angle and velocity in, one voltage out.
+        assert_eq!((strategy.outputs(), strategy.inputs()), (2, 1));
+        assert_eq!(limits, vec![100.0]);
+        assert_eq!(strategy.info().hu, Some(3));
+        let text = toml::to_string(&c).unwrap();
+        assert_eq!(parse(&text).unwrap(), c);
+    }
+
+    #[test]
+    fn hinf_gains_are_a_path_or_a_table() {
+        let c = parse("strategy = \"hinf\"\n[hinf]\ngains = \"case1.gains.toml\"").unwrap();
+        assert_eq!(
+            c.hinf.gains,
+            Some(HinfGainsSource::File(PathBuf::from("case1.gains.toml")))
+        );
+        // Not read yet: the loader reads files; the message names the key and the file.
+        let e = c.check(H15).unwrap_err().to_string();
+        assert!(
+            e.contains("controller.hinf.gains = \"case1.gains.toml\"")
+                && e.contains("not been read"),
+            "{e}"
+        );
+        let e = parse("[hinf]\ngains = 3").unwrap_err().to_string();
+        assert!(e.contains("the path of a gains file or a table"), "{e}");
+        let e = parse(&hinf_text("").replace("robust = false", "robust = false\nbogus = 1"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("bogus"), "{e}");
+        let e = parse("strategy = \"hinf\"")
+            .unwrap()
+            .check(H15)
+            .unwrap_err();
+        assert_eq!(e, ConfigError::HinfGainsMissing);
+    }
+
+    #[test]
+    fn hinf_refuses_another_period_and_misfit_gains() {
+        let c = parse(&hinf_text("")).unwrap();
+        let e = c.check(TimeDelta::from_millis(10)).unwrap_err().to_string();
+        assert!(
+            e.contains("controller.hinf.gains (inline): period-ms = 15")
+                && e.contains("run's period is 10 ms"),
+            "{e}"
+        );
+        let mut c = parse(&hinf_text("")).unwrap();
+        c.hinf.gains_file = Some(PathBuf::from("configs/x.gains.toml"));
+        c.hinf.plant.a = vec![
+            vec![0.0, 1.0, 0.0],
+            vec![0.0, -24.15, 0.0],
+            vec![0.0, 0.0, -1.0],
+        ];
+        c.hinf.plant.b = vec![vec![0.0], vec![36.96], vec![0.0]];
+        c.hinf.plant.c = vec![vec![1.0, 0.0, 0.0]];
+        let e = c.check(H15).unwrap_err().to_string();
+        assert!(
+            e.contains(
+                "controller.hinf.gains (file configs/x.gains.toml): k1 is 1×2, expected 1×3"
+            ),
+            "{e}"
+        );
+        let c = parse(&hinf_text(
+            "[hinf.reference-model]\na = [[-1.0]]\nb = [[1.0]]\nc = [[0.5, 1.0]]",
+        ));
+        let e = c.unwrap().check(H15).unwrap_err().to_string();
+        assert!(e.starts_with("controller.hinf: c-r is 1×2"), "{e}");
+        let c = parse(&hinf_text(
+            "[hinf.plant]\na = [[0.0, 1.0], [0.0]]\nb = [[0.0], [1.0]]\nc = [[1.0, 0.0]]",
+        ));
+        let e = c.unwrap().check(H15).unwrap_err().to_string();
+        assert!(
+            e.starts_with("controller.hinf.plant.a: expected rows of equal length"),
+            "{e}"
+        );
+        let e = parse(&hinf_text("sequence-length = 65"))
+            .unwrap()
+            .check(H15)
+            .unwrap_err();
+        assert!(e.to_string().contains("sequence-length = 65"), "{e}");
+    }
+
+    #[test]
+    fn hinf_warns_when_the_network_exceeds_the_certificate() {
+        let mut c = parse(&hinf_text("")).unwrap();
+        assert_eq!(c.hinf.network_warning(15.0), None);
+        // The paper's network: d = 2, tau_max = 15 ms: (2 + 1) 15 + 15 = 60 ms.
+        c.hinf.network = Some(NetworkBound {
+            max_delay_ns: Some(15_000_000),
+            max_consecutive_dropouts: Some(2),
+        });
+        assert_eq!(c.hinf.network_warning(15.0), None);
+        c.hinf.network = Some(NetworkBound {
+            max_delay_ns: Some(15_000_000),
+            max_consecutive_dropouts: Some(3),
+        });
+        let w = c.hinf.network_warning(15.0).unwrap();
+        assert!(w.contains("= 75 ms") && w.contains("tau2 = 60 ms"), "{w}");
+        c.hinf.network = Some(NetworkBound {
+            max_delay_ns: None,
+            max_consecutive_dropouts: Some(0),
+        });
+        assert!(
+            c.hinf
+                .network_warning(15.0)
+                .unwrap()
+                .contains("no finite bound")
+        );
+        // A warning only: the strategy still builds.
+        c.check(H15).unwrap();
     }
 
     #[test]

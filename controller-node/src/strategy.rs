@@ -5,6 +5,10 @@
 //! `u(k..k+Hu)`, `mpc` its whole plan `u(k..k+H-1)`, the baselines only `u(k)`), but the node
 //! drives them the same way: samples and reports in any order, then one tick per step.
 //!
+//! `hinf` (the paper's controller (3), [`ncs_control::hinf::feedback`]) is fed full state
+//! packets too and sends `u` alone, held by the actuator (`sequence-length = 1`), or a short
+//! plan of the law on the nominal prediction.
+//!
 //! `mpc` is fed full state packets (all four states of the thesis's X axis, `C = I`), so its
 //! "outputs" are the states. Its QP is bounded by the core's iteration cap (`max-iterations`):
 //! the sans-IO node reads no clock, so a wall-clock budget is the caller's to add
@@ -13,6 +17,8 @@
 
 use ncs_control::gpc_local::{GpcLocal, GpcLocalCounters};
 use ncs_control::gpc_ncs::{ControllerConfigError, GpcNcs, GpcNcsCounters, SampleError};
+use ncs_control::hinf::HinfCounters;
+use ncs_control::hinf::feedback::{HinfFeedback, TickError};
 use ncs_control::horizon::HorizonRule;
 use ncs_control::mpc::{Mpc, MpcCounters};
 use ncs_control::pid::Pid;
@@ -55,6 +61,8 @@ pub enum StrategyCounters {
     Pid(PidCounters),
     /// `mpc`.
     Mpc(MpcCounters),
+    /// `hinf`.
+    Hinf(HinfCounters),
 }
 
 /// Counters of the PID strategy.
@@ -172,6 +180,7 @@ enum Core {
     },
     Pid(PidChannels),
     Mpc(Box<Mpc>),
+    Hinf(Box<HinfFeedback>),
 }
 
 /// A controller core and the buffer its plans are copied into.
@@ -256,6 +265,12 @@ impl Strategy {
                 let plan = core.horizon() * m;
                 (Core::Mpc(Box::new(core)), p, m, plan)
             }
+            StrategyKind::Hinf => {
+                let core = hinf_core(config, period)?;
+                let (p, m) = (core.states(), core.inputs());
+                let plan = core.sequence_length() * m;
+                (Core::Hinf(Box::new(core)), p, m, plan)
+            }
         };
         Ok(Strategy {
             core,
@@ -265,7 +280,7 @@ impl Strategy {
         })
     }
 
-    /// Outputs used (`p`).
+    /// Outputs used (`p`): for `hinf` and `mpc` the plant states a sample carries.
     pub(crate) fn outputs(&self) -> usize {
         self.p
     }
@@ -282,6 +297,7 @@ impl Strategy {
             Core::GpcLocal { core, .. } => core.on_sensor(k, outputs),
             Core::Pid(c) => c.on_sensor(k, outputs),
             Core::Mpc(c) => c.on_sensor(k, outputs),
+            Core::Hinf(c) => c.on_sample(k, outputs),
         }
     }
 
@@ -297,7 +313,8 @@ impl Strategy {
         match &mut self.core {
             Core::GpcNcs(c) => c.on_actuator_report(step, applied, tau_ca_ns),
             Core::Mpc(c) => c.on_actuator_report(step, applied, tau_ca_ns),
-            Core::GpcLocal { .. } | Core::Pid(_) => {
+            // `hinf` is memoryless: the paper's law needs no input history.
+            Core::GpcLocal { .. } | Core::Pid(_) | Core::Hinf(_) => {
                 if applied.len() != self.m {
                     return Err(SampleError::Width {
                         got: applied.len(),
@@ -373,6 +390,15 @@ impl Strategy {
                 }
             }
             Core::Pid(c) => c.tick(k, &mut self.plan)?,
+            Core::Hinf(c) => match c.tick(k) {
+                Ok(plan) => {
+                    self.plan.clear();
+                    self.plan.extend_from_slice(plan);
+                }
+                Err(TickError::NotMonotonic) => return Err(NoPlan::NotMonotonic),
+                Err(TickError::SampleTooOld) => return Err(NoPlan::SensorLinkFailed),
+                Err(_) => return Err(NoPlan::NonFinite),
+            },
         }
         Ok(())
     }
@@ -410,6 +436,12 @@ impl Strategy {
                 weight: None,
             },
             Core::Pid(_) => StrategyInfo::default(),
+            // The plan is u(k..k+N-1): a control horizon of N - 1, as for gpc-ncs.
+            Core::Hinf(c) => StrategyInfo {
+                hu: Some(c.sequence_length() - 1),
+                h2: None,
+                weight: None,
+            },
         }
     }
 
@@ -442,8 +474,30 @@ impl Strategy {
             Core::GpcLocal { core, .. } => StrategyCounters::GpcLocal(core.counters()),
             Core::Pid(c) => StrategyCounters::Pid(c.counters),
             Core::Mpc(c) => StrategyCounters::Mpc(c.counters()),
+            Core::Hinf(c) => StrategyCounters::Hinf(c.counters()),
         }
     }
+}
+
+/// The `hinf` law: gains checked against the run's period and the models, the reference model
+/// driven by `controller.reference` (one per reference-model input), and a warning when the
+/// configured network exceeds the certificate's `tau2`.
+fn hinf_core(config: &ControllerConfig, period: TimeDelta) -> Result<HinfFeedback, ConfigError> {
+    let hinf = &config.hinf;
+    let period_ms = period.as_nanos() as f64 * 1e-6;
+    let model = hinf.feedback_model(period_ms)?;
+    let references = config.reference.build(model.reference_inputs())?;
+    let core = HinfFeedback::new(
+        &model,
+        references,
+        period.as_secs_f64(),
+        hinf.sequence_length,
+    )
+    .map_err(ConfigError::Hinf)?;
+    if let Some(warning) = hinf.network_warning(period_ms) {
+        tracing::warn!(%warning, "hinf gain not certified for this network");
+    }
+    Ok(core)
 }
 
 /// Why an `mpc` tick gave no plan, from the counter it moved (as for `gpc-ncs`). No state yet

@@ -16,6 +16,7 @@
 //! | [`synthesis`] | Theorem 2, CCL, §4 | a gain and its γ, certified by Theorem 1 |
 //! | [`norms`] | — | delay-free Lyapunov and bounded-real checks (tests, lower bound V5) |
 //! | [`gains`] | — | the design's TOML (read by the `hinf` strategy) and JSON report |
+//! | [`feedback`] | (3), §1.5 | the `hinf` strategy's sans-IO law on the newest sample |
 //!
 //! ```no_run
 //! use ncs_control::hinf::{HinfDesignConfig, design};
@@ -34,6 +35,7 @@ pub mod analysis;
 mod blocks;
 pub mod config;
 pub mod design;
+pub mod feedback;
 pub mod gains;
 pub mod model;
 pub mod norms;
@@ -42,6 +44,7 @@ pub mod synthesis;
 
 pub use config::HinfDesignConfig;
 pub use design::{DesignReport, design};
+pub use feedback::{FeedbackModel, HinfCounters, HinfFeedback};
 pub use gains::HinfGains;
 
 /// Errors of the design tool.
