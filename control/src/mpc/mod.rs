@@ -21,6 +21,7 @@
 
 pub mod condensed;
 pub mod controller;
+pub mod estimation_bound;
 pub mod model;
 pub mod observer;
 pub mod qp;
