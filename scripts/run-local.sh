@@ -31,17 +31,28 @@
 #   NCS_ANNOUNCE_TIMEOUT seconds each process may take to announce (default 60)
 #   NCS_RUN_MARGIN       seconds allowed past the run's end for the nodes to finish (default 20)
 #   NCS_RUN_NO_REPORT=1  skip `ncs report`
+#   NCS_LAUNCH_LIB       the launcher library (default: lib/launch.sh beside this script)
+#
+# Process supervision (start, announce, watch, stop, report) is scripts/lib/launch.sh's, shared
+# with run-netns.sh and run-hosts.sh; this script only says what to start on loopback.
 set -uo pipefail
 
-die() {
-    local code=$1
-    shift
-    echo "run-local: $*" >&2
-    exit "$code"
+ROOT=$(cd "$(dirname "$0")/.." && pwd)
+LAUNCH_TAG=run-local
+# The library beside this script; a copy of this script run from elsewhere (scripts/soak.sh
+# runs a snapshot) uses NCS_LAUNCH_LIB, or the library of the checkout whose binaries it runs.
+LAUNCH_LIB=${NCS_LAUNCH_LIB:-$ROOT/scripts/lib/launch.sh}
+if [ ! -f "$LAUNCH_LIB" ] && [ -z "${NCS_LAUNCH_LIB:-}" ] && [ -n "${NCS_BIN_DIR:-}" ]; then
+    LAUNCH_LIB=$NCS_BIN_DIR/../../scripts/lib/launch.sh
+fi
+[ -f "$LAUNCH_LIB" ] || {
+    echo "run-local: the launcher library is missing ($LAUNCH_LIB; set NCS_LAUNCH_LIB)" >&2
+    exit 69
 }
+# shellcheck source=lib/launch.sh
+. "$LAUNCH_LIB"
 
 [ $# -le 1 ] || die 64 "usage: $0 [FILE]"
-ROOT=$(cd "$(dirname "$0")/.." && pwd)
 FILE=${1:-$ROOT/configs/default.toml}
 [ -f "$FILE" ] || die 66 "no such experiment file: $FILE"
 FILE=$(cd "$(dirname "$FILE")" && pwd)/$(basename "$FILE")
@@ -69,187 +80,21 @@ done
 HAVE_RELAY=0
 [ -x "$BIN/netem-relay" ] && HAVE_RELAY=1
 
-validated=$("$BIN/ncs" validate "$FILE" 2>&1) || {
-    echo "$validated" >&2
-    exit 78
-}
-
-# What the script needs from the file (defaults as in the schema); the daemons read the rest.
-vars=$(python3 - "$FILE" <<'EOF'
-import os, re, shlex, sys, tomllib
-path = sys.argv[1]
-with open(path, "rb") as f:
-    doc = tomllib.load(f)
-run = doc.get("run", {})
-net = doc.get("network", {})
-key = doc.get("nodes", {}).get("key-file")
-if key and not os.path.isabs(key):
-    key = os.path.join(os.path.dirname(path), key)
-name = re.sub(r"[^A-Za-z0-9_.-]+", "-", str(run.get("name", "run"))) or "run"
-print(f"RUN_NAME={shlex.quote(name)}")
-print(f"REFERENCE={shlex.quote(doc.get('clock', {}).get('reference', 'actuator'))}")
-print(f"JUGGLE_UP={int(net.get('uplink', {}).get('juggle', 0))}")
-print(f"JUGGLE_DOWN={int(net.get('downlink', {}).get('juggle', 0))}")
-print(f"KEY_FILE={shlex.quote(key or '')}")
-EOF
-) || die 78 "could not read $FILE"
-eval "$vars"
-# `ncs validate` prints "FILE: ok (N steps of P ms)": the run lasts N * P ms.
-RUN_MS=$(echo "$validated" | sed -n 's/.*ok (\([0-9]*\) steps of \([0-9.]*\) ms).*/\1 \2/p' |
-    awk '{printf "%d", $1 * $2}')
-[ -n "$RUN_MS" ] || die 78 "could not read the run's length from: $validated"
-LEAD_MS=$(python3 -c '
-import re, sys
-m = re.fullmatch(r"([0-9.]+)(ms|s)", sys.argv[1])
-print(int(float(m[1]) * (1 if m[2] == "ms" else 1000)) if m else "")' "$START_LEAD")
+# Validates FILE (exit 78 if invalid); sets RUN_NAME, REFERENCE, JUGGLE_UP, JUGGLE_DOWN,
+# KEY_FILE and RUN_MS (the daemons read the rest).
+launch_read_experiment "$BIN" "$FILE"
+LEAD_MS=$(launch_lead_ms "$START_LEAD")
 [ -n "$LEAD_MS" ] || die 64 "NCS_START_LEAD must look like 2s or 1500ms, not $START_LEAD"
 
 # ------------------------------------------------------------------------- run directory
-STAMP=$(date +%Y%m%d-%H%M%S)
-RUN=$RUN_ROOT/$RUN_NAME-$STAMP
-[ -e "$RUN" ] && RUN=$RUN-$$
-mkdir -p "$RUN/logs" || die 1 "cannot create $RUN"
-LOGS=$RUN/logs
-cp "$FILE" "$RUN/experiment.toml"
-: >"$RUN/processes.txt"
+launch_make_run_dir "$RUN_ROOT" "$RUN_NAME" "$FILE"
 
 # --------------------------------------------------------------------- process supervision
-PIDS=()
-NAMES=()
-REAPED=()
-CLEANED=0
-
-# index_of NAME: the process's index in PIDS/NAMES/REAPED.
-index_of() {
-    local i
-    for i in "${!NAMES[@]}"; do
-        if [ "${NAMES[$i]}" = "$1" ]; then
-            echo "$i"
-            return 0
-        fi
-    done
-    return 1
-}
-
-# running INDEX: whether that process is still running. A process is never signalled or
-# probed after it was reaped (REAPED set): its pid may belong to someone else by then.
-running() {
-    [ -z "${REAPED[$1]}" ] && kill -0 "${PIDS[$1]}" 2>/dev/null
-}
-
-tail_stderr() {
-    echo "---- $1: last lines of $LOGS/$1.err" >&2
-    tail -n 15 "$LOGS/$1.err" >&2 2>/dev/null
-    echo "----" >&2
-}
-
-# start NAME COMMAND...: in the background, stdout and stderr to logs/NAME.{out,err}.
-start() {
-    local name=$1
-    shift
-    "$@" >"$LOGS/$name.out" 2>"$LOGS/$name.err" </dev/null &
-    PIDS+=($!)
-    NAMES+=("$name")
-    REAPED+=("")
-    echo "$name $!" >>"$RUN/processes.txt"
-}
-
-# stop_all: TERM every process still running, KILL what is left after 5 s, reap them all.
-stop_all() {
-    local i waited=0 alive
-    for i in "${!PIDS[@]}"; do
-        running "$i" && kill -TERM "${PIDS[$i]}" 2>/dev/null
-    done
-    while :; do
-        alive=0
-        for i in "${!PIDS[@]}"; do
-            running "$i" && alive=1
-        done
-        [ $alive = 0 ] && break
-        if [ $waited -ge 50 ]; then
-            for i in "${!PIDS[@]}"; do
-                running "$i" && kill -KILL "${PIDS[$i]}" 2>/dev/null
-            done
-            break
-        fi
-        sleep 0.1
-        waited=$((waited + 1))
-    done
-    for i in "${!PIDS[@]}"; do
-        if [ -z "${REAPED[$i]}" ]; then
-            wait "${PIDS[$i]}" 2>/dev/null
-            REAPED[$i]=$?
-        fi
-    done
-}
-
-cleanup() {
-    [ $CLEANED = 1 ] && return
-    CLEANED=1
-    [ ${#PIDS[@]} -gt 0 ] && stop_all
-}
-trap cleanup EXIT
+# launch_cleanup stops every process started (TERM, KILL after 5 s) on any exit: the normal
+# end, a failure, Ctrl-C, TERM.
+trap launch_cleanup EXIT
 trap 'echo "run-local: interrupted; stopping everything" >&2; exit 130' INT
 trap 'echo "run-local: terminated; stopping everything" >&2; exit 143' TERM
-
-# check_all: fail (and report) if any process ended with a non-zero code; records the exit
-# code of those that ended.
-check_all() {
-    local i pid rc
-    for i in "${!PIDS[@]}"; do
-        pid=${PIDS[$i]}
-        [ -n "${REAPED[$i]}" ] && continue
-        running "$i" && continue
-        wait "$pid"
-        rc=$?
-        REAPED[$i]=$rc
-        if [ "$rc" != 0 ]; then
-            echo "run-local: ${NAMES[$i]} (pid $pid) exited with code $rc" >&2
-            tail_stderr "${NAMES[$i]}"
-            echo "run-local: outputs so far in $RUN" >&2
-            exit 1
-        fi
-    done
-}
-
-# announced NAME: wait (bounded) for the process's announce line, into ANNOUNCE. Not to be
-# called in a subshell: it must see (and reap) the script's own children.
-ANNOUNCE=
-announced() {
-    local name=$1 waited=0 line
-    local limit=$((ANNOUNCE_TIMEOUT * 10))
-    while :; do
-        line=$(grep -m1 '"node":' "$LOGS/$name.out" 2>/dev/null)
-        if [ -n "$line" ]; then
-            ANNOUNCE=$line
-            return 0
-        fi
-        check_all
-        if ! running "$(index_of "$name")"; then
-            echo "run-local: $name ended before announcing its address" >&2
-            tail_stderr "$name"
-            exit 1
-        fi
-        if [ $waited -ge $limit ]; then
-            echo "run-local: $name did not announce its address within ${ANNOUNCE_TIMEOUT} s" >&2
-            tail_stderr "$name"
-            exit 1
-        fi
-        sleep 0.1
-        waited=$((waited + 1))
-    done
-}
-
-# listen_of LINE [FLOW]: the listen address in an announce line (a relay's: of its flow).
-listen_of() {
-    python3 -c '
-import json, sys
-d = json.loads(sys.argv[1])
-if "flows" in d:
-    print(next(f["listen"] for f in d["flows"] if f["name"] == sys.argv[2]))
-else:
-    print(d["listen"])' "$@"
-}
 
 # ---------------------------------------------------------------------------------- ports
 read -r P_CLOCK P_CTRL P_ACT P_UP P_DOWN P_JUA P_JUB P_JDA P_JDB < <(python3 -c '
@@ -269,16 +114,7 @@ key_args=()
 [ -n "$KEY_FILE" ] && key_args=(--key-file "$KEY_FILE")
 # `Listening` (info) on stderr says the server is ready.
 start clocksync env RUST_LOG=info "$BIN/clocksync" serve --listen "$CLOCK" "${key_args[@]}"
-for _ in $(seq 1 $((ANNOUNCE_TIMEOUT * 10))); do
-    grep -q "Listening" "$LOGS/clocksync.err" 2>/dev/null && break
-    check_all
-    sleep 0.1
-done
-grep -q "Listening" "$LOGS/clocksync.err" || {
-    echo "run-local: clocksync serve did not start listening on $CLOCK" >&2
-    tail_stderr clocksync
-    exit 1
-}
+wait_stderr clocksync Listening
 
 clock_args=(--clock-server "$CLOCK")
 start plant "$BIN/plant-sim" --config "$FILE" --out "$RUN" --daq "$LO:0" "${clock_args[@]}"
@@ -336,37 +172,9 @@ echo "run-local: every process is up (reference clock: $REFERENCE, served on $CL
 }
 echo "run-local: started; the run lasts $((RUN_MS / 1000)).$(printf %03d $((RUN_MS % 1000))) s" >&2
 
-NODES=(plant sensor controller actuator)
-limit=$(((LEAD_MS + RUN_MS) / 100 + MARGIN * 10))
-waited=0
-while :; do
-    check_all
-    still=()
-    for name in "${NODES[@]}"; do
-        running "$(index_of "$name")" && still+=("$name")
-    done
-    [ ${#still[@]} = 0 ] && break
-    if [ $waited -ge $limit ]; then
-        echo "run-local: still running ${MARGIN} s after the run's end: ${still[*]}" >&2
-        for name in "${still[@]}"; do tail_stderr "$name"; done
-        exit 1
-    fi
-    # Any infrastructure process that ends during the run is a failure.
-    for name in "${NAMES[@]}"; do
-        case $name in
-        clocksync | relay-*)
-            if ! running "$(index_of "$name")"; then
-                check_all
-                echo "run-local: $name ended during the run" >&2
-                tail_stderr "$name"
-                exit 1
-            fi
-            ;;
-        esac
-    done
-    sleep 0.1
-    waited=$((waited + 1))
-done
+# Every node must end by itself; any other process (clock server, relays) that ends during
+# the run is a failure.
+wait_nodes_done $(((LEAD_MS + RUN_MS) / 100 + MARGIN * 10)) plant sensor controller actuator
 check_all
 # The relays write their stats when they stop.
 stop_all
@@ -374,23 +182,11 @@ for d in "$RUN"/relays/*/; do
     [ -d "$d" ] && [ ! -f "$d/relay-stats.json" ] && echo "run-local: no relay stats in $d" >&2
 done
 
+
 # --------------------------------------------------------------------------------- report
-echo "run directory: $RUN"
-if [ "${NCS_RUN_NO_REPORT:-0}" = 1 ]; then
-    exit 0
-fi
-"$BIN/ncs" report "$RUN" >"$RUN/report.txt" 2>"$LOGS/report.err"
-rc=$?
-if [ $rc = 0 ]; then
-    cat "$RUN/report.txt"
-elif [ $rc = 69 ]; then
-    echo "run-local: ncs report is not available in this build; traces are in $RUN" >&2
-else
-    echo "run-local: ncs report failed (code $rc)" >&2
-    tail_stderr report
-    exit 1
-fi
-# The clock-sync snapshots of the nodes (the report shows the bound; these add the rest).
+launch_report "$BIN"
+[ "${NCS_RUN_NO_REPORT:-0}" = 1 ] && exit 0
+# The clock-sync snapshots of the nodes (the report shows the bounds; these add the rest).
 python3 - "$RUN" <<'EOF'
 import json, pathlib, sys
 run = pathlib.Path(sys.argv[1])
@@ -407,7 +203,11 @@ for role in ("plant", "sensor", "controller", "actuator"):
     # minus local time) at the end of the run is the time base's true error.
     offset = c.get("offset-ns")
     truth = f", true error at the end {offset / 1e3:+.1f} us" if offset is not None else ""
-    print(f"  clock {role:<11} ±{(c.get('uncertainty-ns') or 0) / 1e3:.1f} us, rtt min "
+    # The bound now (the latest estimate at the end of the run) and at the start (the first
+    # estimate, `initial`, where the node records it).
+    initial = (c.get("initial") or {}).get("uncertainty-ns")
+    start = f", initial ±{initial / 1e3:.1f} us" if initial is not None else ""
+    print(f"  clock {role:<11} now ±{(c.get('uncertainty-ns') or 0) / 1e3:.1f} us{start}, rtt min "
           f"{(c.get('rtt-min-ns') or 0) / 1e3:.1f} us, {c.get('samples-used')} samples, "
           f"{c.get('estimates')} estimate(s), rx stamps {c.get('rx-timestamps')}{truth}{flag}")
 # What the actuator applied, tick by tick: a run that went to the safe state says so here.

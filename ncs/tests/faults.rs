@@ -527,10 +527,13 @@ fn controller_killed_and_restarted_watchdog_then_resume() {
     run.sleep_until(Duration::from_secs(2));
     run.controller.kill();
     let killed_at = now_ref();
+    // SIGKILL gave the controller no chance to flush: its trace holds what its periodic
+    // flush (every 0.5 s of run time) had written. Kept aside, because the restarted
+    // controller writes a new trace into the run directory and the report reads that one.
+    let killed_trace = run.dir.join("controller-killed-trace.csv");
+    std::fs::copy(run.run.join("controller-trace.csv"), &killed_trace).unwrap();
     run.sleep_until(Duration::from_secs(3));
     let config = s(run.experiment.display());
-    // Into the run directory: the killed controller's trace is lost anyway (it was still in
-    // the daemon's write buffer), and the report then reads the restarted one's.
     let second_out = run.run.clone();
     let mut restarted = spawn_controller(
         &config,
@@ -552,6 +555,18 @@ fn controller_killed_and_restarted_watchdog_then_resume() {
 
     let killed_k = ((killed_at - run.epoch).as_nanos() / 10_000_000) as u64;
     let resumed_k = ((resumed_at - run.epoch).as_nanos() / 10_000_000) as u64;
+    // The killed controller's trace is not empty: it runs to within the flush interval (50
+    // ticks) of the kill; 100 ticks allowed for a stalled debug build.
+    let killed_rows = Csv::read(&killed_trace).by_step("state");
+    let last_killed_k = killed_rows.last().map_or(0, |(k, _)| *k);
+    println!(
+        "killed controller's trace: {} rows, last k {last_killed_k} (killed at k {killed_k})",
+        killed_rows.len()
+    );
+    assert!(
+        last_killed_k + 100 >= killed_k && last_killed_k <= killed_k,
+        "the killed controller's trace ends at k {last_killed_k}, killed at k {killed_k}"
+    );
     let trace = Csv::read(&run.run.join("actuator-trace.csv")).by_step("source");
     let before = sources(&trace, 20, killed_k);
     let outage = sources(&trace, killed_k, resumed_k);
@@ -802,14 +817,22 @@ fn sensor_killed_estimator_fills_in() {
     let mut run = Loop::launch("sensor", false);
     run.sleep_until(Duration::from_secs(2));
     run.sensor.kill();
-    // A killed sensor leaves its trace empty (its rows were still in the write buffer), and
-    // `ncs report` refuses an empty trace file: set it aside, the report reads the rest.
-    let sensor_trace = run.run.join("sensor-trace.csv");
+    let killed_k = step(Duration::from_secs(2));
+    // The killed sensor's trace is left as it is, cut wherever its last periodic flush was
+    // (every 0.5 s of run time); `ncs report` reads it, or reports it as missing data.
     run.sleep_until(RUN);
-    if std::fs::metadata(&sensor_trace).is_ok_and(|m| m.len() == 0) {
-        std::fs::rename(&sensor_trace, run.dir.join("sensor-trace.empty.csv")).unwrap();
-    }
     let summary = run.finish();
+    let sensor_rows = Csv::read(&run.run.join("sensor-trace.csv")).by_step("k_fast");
+    let last_sensor_k = sensor_rows.last().map_or(0, |(k, _)| *k);
+    println!(
+        "killed sensor's trace: {} rows, last k {last_sensor_k}; report notes {}",
+        sensor_rows.len(),
+        summary["missing-data"]
+    );
+    assert!(
+        last_sensor_k + 100 >= killed_k,
+        "the killed sensor's trace ends at k {last_sensor_k}, killed at k {killed_k}"
+    );
 
     let controller = json(&run.run.join("controller-stats.json"));
     let node = &controller["node"]["node"];

@@ -1,12 +1,14 @@
 # shellcheck shell=bash
-# Shared pieces of the launchers (scripts/run-netns.sh, scripts/run-hosts.sh): reading the
-# experiment file, supervising background processes, waiting for announce lines, stopping
-# everything, running the report. Sourced, not executed.
+# Shared pieces of the launchers (scripts/run-local.sh, scripts/run-netns.sh,
+# scripts/run-hosts.sh): reading the experiment file, supervising background processes,
+# waiting for announce lines, stopping everything, running the report. Sourced, not executed
+# (bash reads a sourced file whole before running it, so editing this file cannot disturb a
+# launcher that is already running; scripts/soak.sh snapshots only the launcher itself).
 #
 # Why a library: every launcher must do the same careful supervision (a process that dies is
-# reported with its stderr, nothing is left running, a stuck process is killed after 5 s); one
-# copy of that logic is one place to get it right. It follows scripts/run-local.sh's structure
-# (which predates it and keeps its own copy for now).
+# reported with its stderr, nothing is left running, a stuck process is killed after 5 s, and
+# a process already reaped is never signalled again: its pid may belong to someone else by
+# then); one copy of that logic is one place to get it right.
 #
 # The caller sets, before using the functions:
 #   LAUNCH_TAG   prefix of messages ("run-netns")
@@ -91,13 +93,31 @@ launch_make_run_dir() {
 # pid_of NAME
 pid_of() {
     local i
+    i=$(launch_index_of "$1") || return 1
+    echo "${PIDS[$i]}"
+}
+
+# launch_index_of NAME: the process's index in PIDS/NAMES/REAPED.
+launch_index_of() {
+    local i
     for i in "${!NAMES[@]}"; do
         if [ "${NAMES[$i]}" = "$1" ]; then
-            echo "${PIDS[$i]}"
+            echo "$i"
             return 0
         fi
     done
     return 1
+}
+
+# launch_running INDEX: whether that process is still running. A process is never signalled
+# or probed after it was reaped (REAPED set).
+launch_running() {
+    [ -n "$1" ] && [ -z "${REAPED[$1]}" ] && kill -0 "${PIDS[$1]}" 2>/dev/null
+}
+
+# running NAME: whether the process started as NAME is still running.
+running() {
+    launch_running "$(launch_index_of "$1")"
 }
 
 tail_stderr() {
@@ -117,29 +137,32 @@ start() {
     echo "$name $!" >>"$RUN/processes.txt"
 }
 
-# stop_all: TERM every process still running, then KILL what is left after 5 s.
+# stop_all: TERM every process still running, KILL what is left after 5 s, reap them all.
 stop_all() {
-    local pid waited=0 alive
-    for pid in "${PIDS[@]}"; do
-        kill -0 "$pid" 2>/dev/null && kill -TERM "$pid" 2>/dev/null
+    local i waited=0 alive
+    for i in "${!PIDS[@]}"; do
+        launch_running "$i" && kill -TERM "${PIDS[$i]}" 2>/dev/null
     done
     while :; do
         alive=0
-        for pid in "${PIDS[@]}"; do
-            kill -0 "$pid" 2>/dev/null && alive=1
+        for i in "${!PIDS[@]}"; do
+            launch_running "$i" && alive=1
         done
         [ $alive = 0 ] && break
         if [ $waited -ge 50 ]; then
-            for pid in "${PIDS[@]}"; do
-                kill -0 "$pid" 2>/dev/null && kill -KILL "$pid" 2>/dev/null
+            for i in "${!PIDS[@]}"; do
+                launch_running "$i" && kill -KILL "${PIDS[$i]}" 2>/dev/null
             done
             break
         fi
         sleep 0.1
         waited=$((waited + 1))
     done
-    for pid in "${PIDS[@]}"; do
-        wait "$pid" 2>/dev/null
+    for i in "${!PIDS[@]}"; do
+        if [ -z "${REAPED[$i]}" ]; then
+            wait "${PIDS[$i]}" 2>/dev/null
+            REAPED[i]=$?
+        fi
     done
 }
 
@@ -157,7 +180,7 @@ check_all() {
     for i in "${!PIDS[@]}"; do
         pid=${PIDS[$i]}
         [ -n "${REAPED[$i]}" ] && continue
-        kill -0 "$pid" 2>/dev/null && continue
+        launch_running "$i" && continue
         wait "$pid"
         rc=$?
         REAPED[i]=$rc
@@ -174,7 +197,7 @@ check_all() {
 # called in a subshell: it must see (and reap) the script's own children.
 ANNOUNCE=
 announced() {
-    local name=$1 waited=0 line pid
+    local name=$1 waited=0 line
     local limit=$((ANNOUNCE_TIMEOUT * 10))
     while :; do
         line=$(grep -m1 '"node":' "$LOGS/$name.out" 2>/dev/null)
@@ -183,8 +206,7 @@ announced() {
             return 0
         fi
         check_all
-        pid=$(pid_of "$name")
-        if ! kill -0 "$pid" 2>/dev/null; then
+        if ! running "$name"; then
             echo "$LAUNCH_TAG: $name ended before announcing its address" >&2
             tail_stderr "$name"
             exit 1
@@ -227,23 +249,23 @@ else:
 # failing if one fails, if any other process (infrastructure: clock server, relays) ends
 # first, or after LIMIT_DS tenths of a second.
 wait_nodes_done() {
-    local limit=$1 waited=0 name running
+    local limit=$1 waited=0 name still
     shift
     while :; do
         check_all
-        running=()
+        still=()
         for name in "$@"; do
-            kill -0 "$(pid_of "$name")" 2>/dev/null && running+=("$name")
+            running "$name" && still+=("$name")
         done
-        [ ${#running[@]} = 0 ] && return 0
+        [ ${#still[@]} = 0 ] && return 0
         if [ $waited -ge "$limit" ]; then
-            echo "$LAUNCH_TAG: still running past the run's end and margin: ${running[*]}" >&2
-            for name in "${running[@]}"; do tail_stderr "$name"; done
+            echo "$LAUNCH_TAG: still running past the run's end and margin: ${still[*]}" >&2
+            for name in "${still[@]}"; do tail_stderr "$name"; done
             exit 1
         fi
         for name in "${NAMES[@]}"; do
             case " $* " in *" $name "*) continue ;; esac
-            if ! kill -0 "$(pid_of "$name")" 2>/dev/null; then
+            if ! running "$name"; then
                 check_all
                 echo "$LAUNCH_TAG: $name ended during the run" >&2
                 tail_stderr "$name"
@@ -264,6 +286,8 @@ launch_report() {
     rc=$?
     if [ $rc = 0 ]; then
         cat "$RUN/report.txt"
+    elif [ $rc = 69 ]; then
+        echo "$LAUNCH_TAG: ncs report is not available in this build; traces are in $RUN" >&2
     else
         echo "$LAUNCH_TAG: ncs report failed (code $rc)" >&2
         tail_stderr report

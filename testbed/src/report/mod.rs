@@ -286,11 +286,21 @@ mod tests {
             r#"{"clock-sync": {"source": "clocksync", "uncertainty-ns": 900.0, "estimates": 3}}"#,
         )
         .unwrap();
+        std::fs::write(
+            dir.join(files::ACTUATOR_STATS),
+            r#"{"clock-sync": {"source": "reference", "uncertainty-ns": 0.0}}"#,
+        )
+        .unwrap();
         let options = ReportOptions {
             baseline: None,
             skip_plots: true,
         };
         let s = build_with(&dir, &options).unwrap();
+        let reference = s.clock_sync.iter().find(|c| c.node == "actuator").unwrap();
+        assert_eq!(
+            (reference.uncertainty_us, reference.initial_uncertainty_us),
+            (Some(0.0), Some(0.0))
+        );
         let clock = |node: &str| s.clock_sync.iter().find(|c| c.node == node).unwrap();
         let c = clock("controller");
         assert_eq!(c.source, "uncertainty-bound");

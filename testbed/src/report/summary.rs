@@ -695,9 +695,14 @@ fn clock_sync(data: &RunData) -> Vec<ClockSync> {
             statistical_uncertainty_us: sync("statistical-uncertainty-ns").map(|ns| ns * 1e-3),
             statistical_uncertainty_now_us: sync("statistical-uncertainty-now-ns")
                 .map(|ns| ns * 1e-3),
+            // The reference node's clock is reference time from the start: its bound is
+            // zero throughout, with or without an initial snapshot.
             initial_uncertainty_us: stats
                 .f64(&["clock-sync", "initial", "uncertainty-ns"])
-                .map(|ns| ns * 1e-3),
+                .map(|ns| ns * 1e-3)
+                .or_else(|| {
+                    (stats.str(&["clock-sync", "source"]) == Some("reference")).then_some(us)
+                }),
             estimates: stats.u64(&["clock-sync", "estimates"]),
             latest_estimate_age_ms: sync("since-estimate-ms"),
             meets_required: stats
