@@ -1,5 +1,6 @@
-//! The stability test of Theorem 4.3 for buffered predicted inputs (reference §3.7), with the
-//! unconstrained bounds (Riccati recursions; the constrained LMI bounds are not done here).
+//! The stability test of Theorem 4.3 for buffered predicted inputs (reference §3.7–§3.8),
+//! with the unconstrained bounds (Riccati recursions) and the constrained upper bounds (the
+//! LMIs of §3.8, solved with clarabel: [`lmi`]).
 //!
 //! For horizon `H`, terminal weight `P0`, design delay `τ` (1 ≤ τ ≤ H−1) and `μ ∈ (0, 1]`,
 //! the closed loop that applies the stored plan up to `τ` steps late is asymptotically stable
@@ -11,26 +12,46 @@
 //! ```
 //!
 //! with the lower bounds `L_j` from the Riccati difference equation (4.41), the upper bounds
-//! `U_i = L_i^{P0}` (exact without constraints, reference §3.7), and `K` the recursion of
-//! Definition 4.6. The *corrected* mode replaces `U_τ^{P0}` in `c_τ` by the exact tail weight
-//! `M_τ = Σ_{i<τ}(Aⁱ)ᵀQAⁱ + (A^τ)ᵀP0A^τ` (the reference's fix of the proof's logic gap).
+//! `U_i` and `K` the recursion of Definition 4.6. Four modes:
+//!
+//! | mode | `U` | `c_τ` from |
+//! |---|---|---|
+//! | `thesis` | `L^{P0}` (exact without constraints) | `U_τ^{P0}` as printed |
+//! | `corrected` | `L^{P0}` | the exact tail `M_τ = Σ_{i<τ}(Aⁱ)ᵀQAⁱ + (A^τ)ᵀP0A^τ` |
+//! | `constrained` | the input-limited LMI bounds of one SDP per `H` | `U_τ^{P0}` |
+//! | `constrained-corrected` | the LMI bounds | `M_τ` |
+//!
+//! The corrected modes are the reference's fix of the proof's logic gap. The lower bounds are
+//! the Riccati ones in every mode (constraints only raise the cost), so the constrained bounds
+//! bracket the unconstrained ones from above: `U^{constrained} ⪰ U^{Riccati} = L^{P0}`.
 //! `λ̄(XY⁻¹)` is the largest generalised eigenvalue, computed through the Cholesky factor of
-//! `Y`. The bounds depend on `H` only through their index, so one table per terminal fraction
-//! serves a whole grid.
+//! `Y`. The Riccati bounds depend on `H` only through their index, so one table per terminal
+//! fraction serves a whole grid; the LMI bounds are coupled across the horizon by the input
+//! limit and are solved per `H`. A point whose SDP gave no certified solution gets no verdict.
 
 use std::fmt::Write;
 
-use nalgebra::{DMatrix, SymmetricEigen};
+use nalgebra::{DMatrix, DVector, SymmetricEigen};
 
 use super::model::{ModelError, StateSpace, discrete_lyapunov, riccati_step};
+use crate::hinf::sdp::SolveStatus;
 
-/// Which `c_τ` Theorem 4.3 uses.
+#[path = "stability_lmi.rs"]
+pub mod lmi;
+
+use lmi::{BoundConstraints, BoundError, BoundOutcome, BoundSolverSettings};
+
+/// Which bounds and which `c_τ` Theorem 4.3 uses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum StabilityMode {
-    /// As printed: `λ̄(U_τ^{P0} P0⁻¹)`.
+    /// As printed: `λ̄(U_τ^{P0} P0⁻¹)`, Riccati bounds.
     Thesis,
-    /// With the exact tail weight `M_τ` in place of `U_τ^{P0}`.
+    /// With the exact tail weight `M_τ` in place of `U_τ^{P0}`, Riccati bounds.
     Corrected,
+    /// As printed, with the constrained upper bounds `U` of the LMIs (reference §3.8).
+    Constrained,
+    /// The exact tail `M_τ`, with the constrained upper bounds.
+    ConstrainedCorrected,
 }
 
 impl StabilityMode {
@@ -39,21 +60,65 @@ impl StabilityMode {
         match self {
             Self::Thesis => "thesis",
             Self::Corrected => "corrected",
+            Self::Constrained => "constrained",
+            Self::ConstrainedCorrected => "constrained-corrected",
+        }
+    }
+
+    /// Whether the upper bounds come from the constrained LMIs.
+    pub fn uses_lmi(self) -> bool {
+        matches!(self, Self::Constrained | Self::ConstrainedCorrected)
+    }
+
+    fn exact_tail(self) -> bool {
+        matches!(self, Self::Corrected | Self::ConstrainedCorrected)
+    }
+}
+
+/// Where a grid point's upper bounds came from.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum BoundSource {
+    /// The Riccati recursion (exact without constraints).
+    Riccati,
+    /// The constrained LMIs of one horizon and fraction (shared by that horizon's `τ` rows).
+    Lmi {
+        /// The last solve's status.
+        status: SolveStatus,
+        /// The point was certified by eigenvalues (only then is there a verdict).
+        certified: bool,
+        /// Interior-point iterations over all linearisations.
+        iterations: u32,
+        /// Linearisations of (4.64) solved.
+        linearizations: usize,
+        /// `max_j λ_j` (NaN when not certified).
+        max_lambda: f64,
+        /// Wall time of the SDP solves, when the caller measured it.
+        solve_seconds: Option<f64>,
+    },
+}
+
+impl BoundSource {
+    /// The CSV's `bounds` column: `riccati`, `certified`, or why there is no verdict.
+    pub fn label(&self) -> &'static str {
+        match self {
+            Self::Riccati => "riccati",
+            Self::Lmi {
+                certified: true, ..
+            } => "certified",
+            Self::Lmi { status, .. } => match status {
+                SolveStatus::Solved => "uncertified-solved",
+                SolveStatus::AlmostSolved => "uncertified-almost-solved",
+                SolveStatus::Infeasible => "infeasible",
+                SolveStatus::Unbounded => "unbounded",
+                SolveStatus::Failed => "failed",
+            },
         }
     }
 }
 
-/// One grid point's verdict.
+/// Theorem 4.3's verdict at one grid point.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct StabilityPoint {
-    /// Horizon `H`.
-    pub horizon: usize,
-    /// Design delay `τ` in steps.
-    pub tau: usize,
-    /// `P0 = fraction·U∞`.
-    pub fraction: f64,
-    /// The mode.
-    pub mode: StabilityMode,
+pub struct Verdict {
     /// Some `j` satisfies (4.54).
     pub stable: bool,
     /// `#{j ∈ 1..H−1 satisfying (4.54)} / (H − 1)` (reference's reading of "relative degree").
@@ -64,6 +129,24 @@ pub struct StabilityPoint {
     pub margin: f64,
     /// `c_τ`.
     pub c_tau: f64,
+}
+
+/// One grid point.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StabilityPoint {
+    /// Horizon `H`.
+    pub horizon: usize,
+    /// Design delay `τ` in steps.
+    pub tau: usize,
+    /// `P0 = fraction·U∞`.
+    pub fraction: f64,
+    /// The mode.
+    pub mode: StabilityMode,
+    /// Where the upper bounds came from.
+    pub bounds: BoundSource,
+    /// The verdict; `None` when the bound SDP did not give a certified point (never a verdict
+    /// from an unconverged solve).
+    pub verdict: Option<Verdict>,
 }
 
 /// Largest generalised eigenvalue of `x v = λ y v` (`y ≻ 0`).
@@ -86,16 +169,19 @@ pub struct StabilityBounds {
     p0: DMatrix<f64>,
     /// `L_j^Q`, j = 0..=h_max.
     lq: Vec<DMatrix<f64>>,
-    /// `L_i^{P0}` = `U_i^{P0}` (unconstrained), i = 0..=h_max.
+    /// `L_i^{P0}`, i = 0..=h_max.
     lp: Vec<DMatrix<f64>>,
+    /// Upper bounds `U_i^{P0}`, i = 0..=len−1 (`L^{P0}` without constraints).
+    up: Vec<DMatrix<f64>>,
     /// `M_τ`, τ = 0..=h_max.
     tail: Vec<DMatrix<f64>>,
-    /// `K_Hp(Hp)`, Hp = 0..=h_max.
+    /// `K_Hp(Hp)`, Hp = 0..up.len().
     k_diag: Vec<f64>,
 }
 
 impl StabilityBounds {
-    /// Riccati tables and Definition 4.6's `K_Hp(Hp)` for `P0` (must be positive definite).
+    /// Riccati tables and Definition 4.6's `K_Hp(Hp)` for `P0` (must be positive definite),
+    /// with the unconstrained upper bounds `U = L^{P0}`.
     pub fn new(
         model: &StateSpace,
         q: &DMatrix<f64>,
@@ -121,17 +207,56 @@ impl StabilityBounds {
             sum_q += ai.transpose() * q * &ai;
             ai = a * &ai;
         }
+        let up = lp.clone();
         let mut bounds = Self {
             p0: p0.clone(),
             lq,
             lp,
+            up,
             tail,
             k_diag: Vec::new(),
         };
-        bounds.k_diag = (0..=h_max)
-            .map(|hp| bounds.k_recursion(hp))
-            .collect::<Result<_, _>>()?;
+        bounds.k_diag = bounds.k_table()?;
         Ok(bounds)
+    }
+
+    /// The same lower bounds with other upper bounds `upper[i] = U_i` (i = 0..=H, H ≤ h_max,
+    /// `upper[0] = P0`): the constrained case.
+    pub fn with_upper(&self, upper: Vec<DMatrix<f64>>) -> Result<Self, ModelError> {
+        if upper.is_empty() || upper.len() > self.lp.len() {
+            return Err(ModelError::Singular(
+                "upper bounds: need 1..=h_max+1 of them",
+            ));
+        }
+        let mut bounds = Self {
+            p0: self.p0.clone(),
+            lq: self.lq.clone(),
+            lp: self.lp.clone(),
+            up: upper,
+            tail: self.tail.clone(),
+            k_diag: Vec::new(),
+        };
+        bounds.k_diag = bounds.k_table()?;
+        Ok(bounds)
+    }
+
+    /// `L_j^Q`, j = 0..=h_max.
+    pub fn lower_q(&self) -> &[DMatrix<f64>] {
+        &self.lq
+    }
+
+    /// `L_i^{P0}`, i = 0..=h_max.
+    pub fn lower_p0(&self) -> &[DMatrix<f64>] {
+        &self.lp
+    }
+
+    /// `U_i^{P0}`.
+    pub fn upper(&self) -> &[DMatrix<f64>] {
+        &self.up
+    }
+
+    fn k_table(&self) -> Result<Vec<f64>, ModelError> {
+        (0..self.up.len()).map(|hp| self.k_recursion(hp)).collect()
     }
 
     /// `K_Hp(Hp)` by Definition 4.6: `K(0) = 1`,
@@ -142,7 +267,7 @@ impl StabilityBounds {
         for j in 1..=hp {
             let mut best = f64::INFINITY;
             for i in 0..j {
-                let lam = max_generalized_eigenvalue(&self.lp[hp - i], &self.lq[j - i - 1])
+                let lam = max_generalized_eigenvalue(&self.up[hp - i], &self.lq[j - i - 1])
                     .ok_or(ModelError::Singular("λ̄(U L⁻¹) in Definition 4.6"))?;
                 let factor = (1.0 - 1.0 / lam).clamp(0.0, 1.0);
                 best = best.min(k[i] * factor);
@@ -152,26 +277,28 @@ impl StabilityBounds {
         Ok(k[hp])
     }
 
-    /// Theorem 4.3 at horizon `h` and delay `tau` (1 ≤ τ ≤ H−1, H ≤ h_max).
+    /// Theorem 4.3 at horizon `h` and delay `tau` (1 ≤ τ ≤ H−1, `U_H` known). `exact_tail`
+    /// selects the corrected `c_τ`.
     pub fn check(
         &self,
         h: usize,
         tau: usize,
         mu: f64,
-        mode: StabilityMode,
-    ) -> Result<(bool, f64, Option<usize>, f64, f64), ModelError> {
-        if tau == 0 || tau >= h || h >= self.lp.len() {
-            return Err(ModelError::Singular("need 1 <= tau <= H-1 <= h_max-1"));
+        exact_tail: bool,
+    ) -> Result<Verdict, ModelError> {
+        if tau == 0 || tau >= h || h >= self.up.len() {
+            return Err(ModelError::Singular("need 1 <= tau <= H-1 and U_H known"));
         }
-        let u_tau = match mode {
-            StabilityMode::Thesis => &self.lp[tau],
-            StabilityMode::Corrected => &self.tail[tau],
+        let u_tau = if exact_tail {
+            &self.tail[tau]
+        } else {
+            &self.up[tau]
         };
         let c = (max_generalized_eigenvalue(u_tau, &self.p0)
             .ok_or(ModelError::Singular("λ̄(U_τ P0⁻¹)"))?
             - 1.0)
             .max(0.0);
-        let u_h = &self.lp[h];
+        let u_h = &self.up[h];
         let delta = &self.lp[h] - u_h + &self.lq[tau - 1];
         let mut margin = f64::NEG_INFINITY;
         let mut first = None;
@@ -192,12 +319,18 @@ impl StabilityBounds {
         } else {
             0.0
         };
-        Ok((first.is_some(), relative, first, margin, c))
+        Ok(Verdict {
+            stable: first.is_some(),
+            relative,
+            first_j: first,
+            margin,
+            c_tau: c,
+        })
     }
 }
 
-/// The `ncs analyze stability` settings (kebab-case; the model, `Q` and `R` come from the
-/// `mpc` controller configuration).
+/// The `ncs analyze stability` settings (kebab-case; the model, `Q`, `R` and, by default, the
+/// input limit come from the `mpc` controller configuration).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct StabilityConfig {
@@ -216,6 +349,32 @@ pub struct StabilityConfig {
     /// Run the corrected mode.
     #[serde(default = "default_true")]
     pub corrected: bool,
+    /// Run the constrained mode (LMI upper bounds, thesis `c_τ`).
+    #[serde(default = "default_true")]
+    pub constrained: bool,
+    /// Run the constrained mode with the exact tail `M_τ`.
+    #[serde(default)]
+    pub constrained_corrected: bool,
+    /// Input limit `|u_i| ≤ u_lim` of the bound LMIs (one per input or one for all; default:
+    /// the `mpc` bounds, `min(−u_min, u_max)`). An empty list means no input limit.
+    #[serde(default)]
+    pub input_limit: Option<Vec<f64>>,
+    /// Diagonal of the region weight `T` of `‖x‖²_T ≤ η` (one per state or one for all;
+    /// thesis: `I`).
+    #[serde(default = "default_region_weight")]
+    pub region_weight: Vec<f64>,
+    /// `η` (thesis: 1).
+    #[serde(default = "default_region_level")]
+    pub region_level: f64,
+    /// Decay rate `ρ ∈ (0, 1)` of (4.69) (thesis Fig. 4.4: 0.99); none by default.
+    #[serde(default)]
+    pub decay_rate: Option<f64>,
+    /// Margin of each bound LMI in its scaled coordinates.
+    #[serde(default = "default_sdp_margin")]
+    pub sdp_margin: f64,
+    /// Most linearisations of the input limit (4.64).
+    #[serde(default = "default_linearizations")]
+    pub linearizations: usize,
 }
 
 fn default_horizons() -> Vec<usize> {
@@ -230,6 +389,18 @@ fn default_mu() -> f64 {
 fn default_true() -> bool {
     true
 }
+fn default_region_weight() -> Vec<f64> {
+    vec![1.0]
+}
+fn default_region_level() -> f64 {
+    1.0
+}
+fn default_sdp_margin() -> f64 {
+    BoundSolverSettings::default().margin
+}
+fn default_linearizations() -> usize {
+    BoundSolverSettings::default().max_linearizations
+}
 
 impl Default for StabilityConfig {
     fn default() -> Self {
@@ -239,13 +410,39 @@ impl Default for StabilityConfig {
             mu: default_mu(),
             thesis: true,
             corrected: true,
+            constrained: true,
+            constrained_corrected: false,
+            input_limit: None,
+            region_weight: default_region_weight(),
+            region_level: default_region_level(),
+            decay_rate: None,
+            sdp_margin: default_sdp_margin(),
+            linearizations: default_linearizations(),
         }
     }
 }
 
+fn per_channel(values: &[f64], n: usize, what: &'static str) -> Result<Vec<f64>, StabilityError> {
+    match values.len() {
+        1 => Ok(vec![values[0]; n]),
+        l if l == n => Ok(values.to_vec()),
+        _ => Err(StabilityError::Range(what)),
+    }
+}
+
 impl StabilityConfig {
-    /// Runs the grid for the model and weights of `mpc` and returns the CSV.
+    /// Runs the grid for the model and weights of `mpc` and returns the CSV (no solve times).
     pub fn run(&self, mpc: &super::MpcConfig) -> Result<String, StabilityError> {
+        Ok(stability_csv(&self.evaluate(mpc, None)?))
+    }
+
+    /// Runs the grid; `stopwatch` (seconds since any fixed instant), when given, times each
+    /// horizon's bound SDP.
+    pub fn evaluate(
+        &self,
+        mpc: &super::MpcConfig,
+        stopwatch: Option<&dyn Fn() -> f64>,
+    ) -> Result<Vec<StabilityPoint>, StabilityError> {
         if self.horizons.iter().any(|h| *h < 2) || self.horizons.is_empty() {
             return Err(StabilityError::Range(
                 "horizons must be >= 2 (and at least one)",
@@ -257,26 +454,79 @@ impl StabilityConfig {
         if !(self.mu > 0.0 && self.mu <= 1.0) {
             return Err(StabilityError::Range("mu must be in (0, 1]"));
         }
-        let mut modes = Vec::new();
-        if self.thesis {
-            modes.push(StabilityMode::Thesis);
+        if !(self.sdp_margin.is_finite() && self.sdp_margin >= 0.0) || self.linearizations == 0 {
+            return Err(StabilityError::Range(
+                "sdp-margin must be >= 0 and linearizations >= 1",
+            ));
         }
-        if self.corrected {
-            modes.push(StabilityMode::Corrected);
+        let mut modes = Vec::new();
+        for (on, mode) in [
+            (self.thesis, StabilityMode::Thesis),
+            (self.corrected, StabilityMode::Corrected),
+            (self.constrained, StabilityMode::Constrained),
+            (
+                self.constrained_corrected,
+                StabilityMode::ConstrainedCorrected,
+            ),
+        ] {
+            if on {
+                modes.push(mode);
+            }
         }
         let (model, design) = mpc
             .design()
             .map_err(|e| StabilityError::Config(e.to_string()))?;
-        let points = stability_grid(
-            &model,
-            &design.q,
-            &design.r,
-            self.mu,
-            &self.horizons,
-            &self.fractions,
-            &modes,
+        let (n, m) = (model.states(), model.inputs());
+        let input_limit = match &self.input_limit {
+            Some(l) if l.is_empty() => None,
+            Some(l) => Some(per_channel(
+                l,
+                m,
+                "input-limit: give 1 value or one per input",
+            )?),
+            None => Some(
+                design
+                    .u_min
+                    .iter()
+                    .zip(&design.u_max)
+                    .map(|(lo, hi)| (-lo).min(*hi))
+                    .collect(),
+            ),
+        };
+        if input_limit
+            .as_ref()
+            .is_some_and(|l| l.iter().any(|u| !(u.is_finite() && *u > 0.0)))
+        {
+            return Err(StabilityError::Range(
+                "the input limit must be positive (u-min < 0 < u-max)",
+            ));
+        }
+        let region = per_channel(
+            &self.region_weight,
+            n,
+            "region-weight: give 1 value or one per state",
         )?;
-        Ok(stability_csv(&points))
+        if region.iter().any(|t| !(t.is_finite() && *t > 0.0)) {
+            return Err(StabilityError::Range("region-weight must be positive"));
+        }
+        let grid = Grid {
+            horizons: self.horizons.clone(),
+            fractions: self.fractions.clone(),
+            mu: self.mu,
+            modes,
+            constraints: BoundConstraints {
+                input_limit,
+                region_weight: DMatrix::from_diagonal(&DVector::from_vec(region)),
+                region_level: self.region_level,
+                decay_rate: self.decay_rate,
+            },
+            solver: BoundSolverSettings {
+                margin: self.sdp_margin,
+                max_linearizations: self.linearizations,
+                ..BoundSolverSettings::default()
+            },
+        };
+        stability_grid(&model, &design.q, &design.r, &grid, stopwatch)
     }
 }
 
@@ -293,39 +543,96 @@ pub enum StabilityError {
     /// A matrix computation failed.
     #[error("{0}")]
     Model(#[from] ModelError),
+    /// The bound LMIs could not be set up.
+    #[error("bound LMIs: {0}")]
+    Bounds(#[from] BoundError),
 }
 
-/// Theorem 4.3 over a grid: every horizon in `horizons`, every `τ` in `1..H`, every terminal
-/// fraction (`P0 = fraction·U∞`) and mode.
+/// A grid of Theorem 4.3 evaluations.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Grid {
+    /// Horizons (each ≥ 2).
+    pub horizons: Vec<usize>,
+    /// Terminal fractions `P0 = c·U∞`.
+    pub fractions: Vec<f64>,
+    /// `μ`.
+    pub mu: f64,
+    /// Modes.
+    pub modes: Vec<StabilityMode>,
+    /// Constraints of the LMI modes.
+    pub constraints: BoundConstraints,
+    /// Solver settings of the LMI modes.
+    pub solver: BoundSolverSettings,
+}
+
+/// Theorem 4.3 over a grid: every horizon, every `τ` in `1..H`, every terminal fraction and
+/// mode. The LMI modes solve one bound SDP per horizon and fraction (shared by their `τ`
+/// rows and by both LMI modes); `stopwatch` times it.
 pub fn stability_grid(
     model: &StateSpace,
     q: &DMatrix<f64>,
     r: &DMatrix<f64>,
-    mu: f64,
-    horizons: &[usize],
-    fractions: &[f64],
-    modes: &[StabilityMode],
-) -> Result<Vec<StabilityPoint>, ModelError> {
+    grid: &Grid,
+    stopwatch: Option<&dyn Fn() -> f64>,
+) -> Result<Vec<StabilityPoint>, StabilityError> {
     let u_inf = discrete_lyapunov(model.a(), q)?;
-    let h_max = horizons.iter().copied().max().unwrap_or(0);
+    let h_max = grid.horizons.iter().copied().max().unwrap_or(0);
+    let any_lmi = grid.modes.iter().any(|m| m.uses_lmi());
     let mut out = Vec::new();
-    for &fraction in fractions {
+    for &fraction in &grid.fractions {
         let bounds = StabilityBounds::new(model, q, r, &(&u_inf * fraction), h_max)?;
-        for &mode in modes {
-            for &h in horizons {
+        // Per horizon: the LMI outcome, its time, and the bounds it gives.
+        let mut lmi_results: Vec<(BoundOutcome, Option<f64>, Option<StabilityBounds>)> = Vec::new();
+        if any_lmi {
+            for &h in &grid.horizons {
+                let start = stopwatch.map(|s| s());
+                let outcome = lmi::constrained_upper_bounds(
+                    model,
+                    q,
+                    r,
+                    &bounds.lp[..=h],
+                    &bounds.lq[..h],
+                    &grid.constraints,
+                    &grid.solver,
+                )?;
+                let seconds = stopwatch.zip(start).map(|(s, t0)| s() - t0);
+                let with = match &outcome.bounds {
+                    Some(b) => Some(bounds.with_upper(b.upper.clone())?),
+                    None => None,
+                };
+                lmi_results.push((outcome, seconds, with));
+            }
+        }
+        for &mode in &grid.modes {
+            for (hi, &h) in grid.horizons.iter().enumerate() {
+                let (source, table) = if mode.uses_lmi() {
+                    let (outcome, seconds, with) = &lmi_results[hi];
+                    (
+                        BoundSource::Lmi {
+                            status: outcome.status,
+                            certified: with.is_some(),
+                            iterations: outcome.iterations,
+                            linearizations: outcome.linearizations,
+                            max_lambda: outcome.max_lambda().unwrap_or(f64::NAN),
+                            solve_seconds: *seconds,
+                        },
+                        with.as_ref(),
+                    )
+                } else {
+                    (BoundSource::Riccati, Some(&bounds))
+                };
                 for tau in 1..h {
-                    let (stable, relative, first_j, margin, c_tau) =
-                        bounds.check(h, tau, mu, mode)?;
+                    let verdict = match table {
+                        Some(t) => Some(t.check(h, tau, grid.mu, mode.exact_tail())?),
+                        None => None,
+                    };
                     out.push(StabilityPoint {
                         horizon: h,
                         tau,
                         fraction,
                         mode,
-                        stable,
-                        relative,
-                        first_j,
-                        margin,
-                        c_tau,
+                        bounds: source,
+                        verdict,
                     });
                 }
             }
@@ -334,25 +641,59 @@ pub fn stability_grid(
     Ok(out)
 }
 
-/// The grid as CSV (`mode,fraction,horizon,tau,stable,relative,first_j,margin,c_tau`).
+/// The CSV header of [`stability_csv`]: the verdict columns first (as before the LMI modes
+/// existed), then where the bounds came from and the SDP's figures.
+pub const STABILITY_CSV_HEADER: &str = "mode,fraction,horizon,tau,stable,relative,first_j,margin,c_tau,bounds,max_lambda,sdp_iterations,linearizations,solve_ms";
+
+/// The grid as CSV ([`STABILITY_CSV_HEADER`]). A point without a verdict (its bound SDP gave
+/// no certified point) has empty verdict columns and says why in `bounds`; the SDP columns
+/// are empty for Riccati rows, `solve_ms` also when unmeasured. `solve_ms` is the time of the
+/// horizon's whole SDP (all linearisations), repeated on each of its `τ` rows.
 pub fn stability_csv(points: &[StabilityPoint]) -> String {
-    let mut s = String::from("mode,fraction,horizon,tau,stable,relative,first_j,margin,c_tau\n");
+    let mut s = String::from(STABILITY_CSV_HEADER);
+    s.push('\n');
     for p in points {
-        let first = p.first_j.map(|j| j.to_string()).unwrap_or_default();
         // Writing to a String cannot fail.
-        let _ = writeln!(
+        let _ = write!(
             s,
-            "{},{},{},{},{},{:.6},{},{:.6e},{:.6e}",
+            "{},{},{},{},",
             p.mode.name(),
             p.fraction,
             p.horizon,
             p.tau,
-            p.stable,
-            p.relative,
-            first,
-            p.margin,
-            p.c_tau
         );
+        match &p.verdict {
+            Some(v) => {
+                let first = v.first_j.map(|j| j.to_string()).unwrap_or_default();
+                let _ = write!(
+                    s,
+                    "{},{:.6},{},{:.6e},{:.6e},",
+                    v.stable, v.relative, first, v.margin, v.c_tau
+                );
+            }
+            None => s.push_str(",,,,,"),
+        }
+        s.push_str(p.bounds.label());
+        match p.bounds {
+            BoundSource::Riccati => s.push_str(",,,,"),
+            BoundSource::Lmi {
+                iterations,
+                linearizations,
+                max_lambda,
+                solve_seconds,
+                ..
+            } => {
+                s.push(',');
+                if max_lambda.is_finite() {
+                    let _ = write!(s, "{max_lambda:.6}");
+                }
+                let _ = write!(s, ",{iterations},{linearizations},");
+                if let Some(t) = solve_seconds {
+                    let _ = write!(s, "{:.1}", t * 1e3);
+                }
+            }
+        }
+        s.push('\n');
     }
     s
 }
@@ -360,7 +701,6 @@ pub fn stability_csv(points: &[StabilityPoint]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::DVector;
 
     fn thesis() -> (StateSpace, DMatrix<f64>, DMatrix<f64>) {
         (
@@ -368,6 +708,31 @@ mod tests {
             DMatrix::from_diagonal(&DVector::from_vec(vec![1.0, 10.0, 0.001, 0.001])),
             DMatrix::from_element(1, 1, 100.0),
         )
+    }
+
+    /// The thesis's §3.8 constraints: |u| ≤ 0.2 on the unit ball of the normalised state.
+    fn thesis_constraints() -> BoundConstraints {
+        BoundConstraints {
+            input_limit: Some(vec![0.2]),
+            region_weight: DMatrix::identity(4, 4),
+            region_level: 1.0,
+            decay_rate: None,
+        }
+    }
+
+    fn grid(horizons: &[usize], fractions: &[f64], modes: &[StabilityMode]) -> Grid {
+        Grid {
+            horizons: horizons.to_vec(),
+            fractions: fractions.to_vec(),
+            mu: 0.9,
+            modes: modes.to_vec(),
+            constraints: thesis_constraints(),
+            solver: BoundSolverSettings::default(),
+        }
+    }
+
+    fn verdict(p: &StabilityPoint) -> Verdict {
+        p.verdict.expect("a verdict")
     }
 
     #[test]
@@ -381,12 +746,14 @@ mod tests {
         // P0 = U∞: λ̄(L_τ^{U∞} U∞⁻¹) ≤ 1, so Ψ = 0 and (4.54) holds for every τ ≤ H−1
         // (reference §3.7, numerical check).
         let (model, q, r) = thesis();
-        let points =
-            stability_grid(&model, &q, &r, 0.9, &[15], &[1.0], &[StabilityMode::Thesis]).unwrap();
+        let g = grid(&[15], &[1.0], &[StabilityMode::Thesis]);
+        let points = stability_grid(&model, &q, &r, &g, None).unwrap();
         assert_eq!(points.len(), 14);
         for p in &points {
-            assert!(p.stable && p.c_tau < 1e-9, "{p:?}");
-            assert_eq!(p.first_j, Some(0));
+            let v = verdict(p);
+            assert!(v.stable && v.c_tau < 1e-9, "{p:?}");
+            assert_eq!(v.first_j, Some(0));
+            assert_eq!(p.bounds, BoundSource::Riccati);
         }
     }
 
@@ -396,20 +763,15 @@ mod tests {
         // (4.54) for H ≤ 25 (the thesis's surfaces do not reproduce; reported honestly).
         let (model, q, r) = thesis();
         let horizons: Vec<usize> = (2..=25).collect();
-        let points = stability_grid(
-            &model,
-            &q,
-            &r,
-            0.9,
-            &horizons,
-            &[0.25, 0.5],
-            &[StabilityMode::Thesis],
-        )
-        .unwrap();
-        assert!(points.iter().all(|p| !p.stable));
+        let g = grid(&horizons, &[0.25, 0.5], &[StabilityMode::Thesis]);
+        let points = stability_grid(&model, &q, &r, &g, None).unwrap();
+        assert!(points.iter().all(|p| !verdict(p).stable));
         let csv = stability_csv(&points[..2]);
-        assert!(csv.starts_with("mode,fraction,horizon,tau,"));
+        assert!(csv.starts_with("mode,fraction,horizon,tau,stable,"));
         assert_eq!(csv.lines().count(), 3);
+        let fields: Vec<&str> = csv.lines().nth(1).unwrap().split(',').collect();
+        assert_eq!(fields.len(), STABILITY_CSV_HEADER.split(',').count());
+        assert_eq!(fields[9], "riccati");
     }
 
     #[test]
@@ -419,8 +781,8 @@ mod tests {
         let u_inf = discrete_lyapunov(model.a(), &q).unwrap();
         let b = StabilityBounds::new(&model, &q, &r, &(&u_inf * 0.5), 20).unwrap();
         for tau in [1, 5, 15] {
-            let thesis = b.check(20, tau, 0.9, StabilityMode::Thesis).unwrap().4;
-            let corrected = b.check(20, tau, 0.9, StabilityMode::Corrected).unwrap().4;
+            let thesis = b.check(20, tau, 0.9, false).unwrap().c_tau;
+            let corrected = b.check(20, tau, 0.9, true).unwrap().c_tau;
             assert!(
                 corrected >= thesis - 1e-12 && thesis > 0.0,
                 "{tau}: {corrected} {thesis}"
@@ -432,30 +794,103 @@ mod tests {
 
     #[test]
     fn config_runs_the_grid_and_rejects_bad_settings() {
-        let cfg: StabilityConfig =
-            toml::from_str("horizons = [4, 5]\nfractions = [1.0]\ncorrected = false\n").unwrap();
+        let cfg: StabilityConfig = toml::from_str(
+            "horizons = [4, 5]\nfractions = [1.0]\ncorrected = false\nconstrained = false\n",
+        )
+        .unwrap();
         let csv = cfg.run(&crate::mpc::MpcConfig::default()).unwrap();
         assert_eq!(csv.lines().count(), 1 + 3 + 4);
-        assert!(
-            csv.lines()
-                .skip(1)
-                .all(|l| l.starts_with("thesis,1,") && l.contains(",true,"))
-        );
+        assert!(csv.lines().skip(1).all(|l| l.starts_with("thesis,1,")
+            && l.contains(",true,")
+            && l.ends_with(",riccati,,,,")));
         assert!(toml::from_str::<StabilityConfig>("horizon = [4]\n").is_err());
-        let bad = StabilityConfig {
-            mu: 0.0,
-            ..StabilityConfig::default()
-        };
-        assert!(bad.run(&crate::mpc::MpcConfig::default()).is_err());
+        for bad in [
+            StabilityConfig {
+                mu: 0.0,
+                ..StabilityConfig::default()
+            },
+            StabilityConfig {
+                region_weight: vec![1.0, 2.0],
+                ..StabilityConfig::default()
+            },
+            StabilityConfig {
+                input_limit: Some(vec![-1.0]),
+                ..StabilityConfig::default()
+            },
+            StabilityConfig {
+                horizons: vec![3],
+                decay_rate: Some(1.5),
+                ..StabilityConfig::default()
+            },
+        ] {
+            assert!(
+                bad.run(&crate::mpc::MpcConfig::default()).is_err(),
+                "{bad:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn constrained_bounds_only_tighten_the_theorem() {
+        // U^{LMI} ⪰ L^{P0} = U^{Riccati}: Δ shrinks, c_τ, K and Ψ grow, so every constrained
+        // margin is at most the thesis-mode one and constrained stability implies it there.
+        let (model, q, r) = thesis();
+        let modes = [StabilityMode::Thesis, StabilityMode::Constrained];
+        let g = grid(&[4, 7], &[0.5, 1.0], &modes);
+        let points = stability_grid(&model, &q, &r, &g, None).unwrap();
+        let (thesis, constrained): (Vec<&StabilityPoint>, Vec<&StabilityPoint>) =
+            points.iter().partition(|p| p.mode == StabilityMode::Thesis);
+        assert_eq!(thesis.len(), constrained.len());
+        for (t, c) in thesis.iter().zip(&constrained) {
+            assert_eq!(
+                (t.horizon, t.tau, t.fraction),
+                (c.horizon, c.tau, c.fraction)
+            );
+            assert_eq!(c.bounds.label(), "certified", "{c:?}");
+            let (vt, vc) = (verdict(t), verdict(c));
+            let scale = vt.margin.abs().max(1.0);
+            assert!(vc.margin <= vt.margin + 1e-6 * scale, "{t:?} {c:?}");
+            assert!(vc.c_tau >= vt.c_tau - 1e-6, "{t:?} {c:?}");
+            assert!(!vc.stable || vt.stable);
+        }
+        // P0 = U∞ is no longer free of Ψ: the input-limited U_τ exceeds P0 somewhere.
+        assert!(
+            constrained
+                .iter()
+                .any(|p| p.fraction == 1.0 && verdict(p).c_tau > 1e-6)
+        );
+    }
+
+    #[test]
+    fn an_infeasible_bound_sdp_yields_no_verdict_in_the_csv() {
+        let (model, q, r) = thesis();
+        let mut g = grid(&[3], &[1.0], &[StabilityMode::Constrained]);
+        g.constraints.decay_rate = Some(0.05);
+        let points = stability_grid(&model, &q, &r, &g, Some(&|| 0.0)).unwrap();
+        assert_eq!(points.len(), 2);
+        assert!(points.iter().all(|p| p.verdict.is_none()));
+        let csv = stability_csv(&points);
+        for line in csv.lines().skip(1) {
+            let f: Vec<&str> = line.split(',').collect();
+            assert_eq!(f.len(), STABILITY_CSV_HEADER.split(',').count());
+            assert!(f[4..9].iter().all(|v| v.is_empty()), "{line}");
+            assert!(["infeasible", "failed"].contains(&f[9]), "{line}");
+            assert_eq!(f[13], "0.0", "{line}");
+        }
     }
 
     #[test]
     fn bad_arguments_are_errors() {
         let (model, q, r) = thesis();
         let b = StabilityBounds::new(&model, &q, &r, &q, 10).unwrap();
-        assert!(b.check(10, 0, 0.9, StabilityMode::Thesis).is_err());
-        assert!(b.check(10, 10, 0.9, StabilityMode::Thesis).is_err());
-        assert!(b.check(11, 3, 0.9, StabilityMode::Thesis).is_err());
-        assert!(b.check(10, 3, 0.9, StabilityMode::Corrected).is_ok());
+        assert!(b.check(10, 0, 0.9, false).is_err());
+        assert!(b.check(10, 10, 0.9, false).is_err());
+        assert!(b.check(11, 3, 0.9, false).is_err());
+        assert!(b.check(10, 3, 0.9, true).is_ok());
+        assert!(b.with_upper(Vec::new()).is_err());
+        // A shorter upper table limits the horizons that can be checked.
+        let short = b.with_upper(b.upper()[..6].to_vec()).unwrap();
+        assert!(short.check(5, 2, 0.9, false).is_ok());
+        assert!(short.check(6, 2, 0.9, false).is_err());
     }
 }
