@@ -88,8 +88,10 @@ pub enum BoundSource {
         certified: bool,
         /// Interior-point iterations over all linearisations.
         iterations: u32,
-        /// Linearisations of (4.64) solved.
-        linearizations: usize,
+        /// SDPs solved (linearisations of (4.64) and margin widenings).
+        solves: usize,
+        /// The LMI margin of the certified point (scaled coordinates).
+        margin: f64,
         /// `max_j λ_j` (NaN when not certified).
         max_lambda: f64,
         /// Wall time of the SDP solves, when the caller measured it.
@@ -454,9 +456,9 @@ impl StabilityConfig {
         if !(self.mu > 0.0 && self.mu <= 1.0) {
             return Err(StabilityError::Range("mu must be in (0, 1]"));
         }
-        if !(self.sdp_margin.is_finite() && self.sdp_margin >= 0.0) || self.linearizations == 0 {
+        if !(self.sdp_margin.is_finite() && self.sdp_margin > 0.0) || self.linearizations == 0 {
             return Err(StabilityError::Range(
-                "sdp-margin must be >= 0 and linearizations >= 1",
+                "sdp-margin must be > 0 and linearizations >= 1",
             ));
         }
         let mut modes = Vec::new();
@@ -612,7 +614,8 @@ pub fn stability_grid(
                             status: outcome.status,
                             certified: with.is_some(),
                             iterations: outcome.iterations,
-                            linearizations: outcome.linearizations,
+                            solves: outcome.solves,
+                            margin: outcome.margin,
                             max_lambda: outcome.max_lambda().unwrap_or(f64::NAN),
                             solve_seconds: *seconds,
                         },
@@ -643,7 +646,7 @@ pub fn stability_grid(
 
 /// The CSV header of [`stability_csv`]: the verdict columns first (as before the LMI modes
 /// existed), then where the bounds came from and the SDP's figures.
-pub const STABILITY_CSV_HEADER: &str = "mode,fraction,horizon,tau,stable,relative,first_j,margin,c_tau,bounds,max_lambda,sdp_iterations,linearizations,solve_ms";
+pub const STABILITY_CSV_HEADER: &str = "mode,fraction,horizon,tau,stable,relative,first_j,margin,c_tau,bounds,max_lambda,sdp_iterations,sdp_solves,solve_ms,sdp_margin";
 
 /// The grid as CSV ([`STABILITY_CSV_HEADER`]). A point without a verdict (its bound SDP gave
 /// no certified point) has empty verdict columns and says why in `bounds`; the SDP columns
@@ -675,22 +678,24 @@ pub fn stability_csv(points: &[StabilityPoint]) -> String {
         }
         s.push_str(p.bounds.label());
         match p.bounds {
-            BoundSource::Riccati => s.push_str(",,,,"),
+            BoundSource::Riccati => s.push_str(",,,,,"),
             BoundSource::Lmi {
                 iterations,
-                linearizations,
+                solves,
                 max_lambda,
                 solve_seconds,
+                margin,
                 ..
             } => {
                 s.push(',');
                 if max_lambda.is_finite() {
                     let _ = write!(s, "{max_lambda:.6}");
                 }
-                let _ = write!(s, ",{iterations},{linearizations},");
+                let _ = write!(s, ",{iterations},{solves},");
                 if let Some(t) = solve_seconds {
                     let _ = write!(s, "{:.1}", t * 1e3);
                 }
+                let _ = write!(s, ",{margin:e}");
             }
         }
         s.push('\n');
@@ -802,7 +807,7 @@ mod tests {
         assert_eq!(csv.lines().count(), 1 + 3 + 4);
         assert!(csv.lines().skip(1).all(|l| l.starts_with("thesis,1,")
             && l.contains(",true,")
-            && l.ends_with(",riccati,,,,")));
+            && l.ends_with(",riccati,,,,,")));
         assert!(toml::from_str::<StabilityConfig>("horizon = [4]\n").is_err());
         for bad in [
             StabilityConfig {

@@ -56,6 +56,8 @@ pub struct BoundSolverSettings {
     pub max_linearizations: usize,
     /// Stop when `Σλ` improves by less than this fraction.
     pub tolerance: f64,
+    /// Times the margin is widened tenfold when a solved point fails its eigenvalue check.
+    pub margin_retries: usize,
 }
 
 impl Default for BoundSolverSettings {
@@ -65,6 +67,7 @@ impl Default for BoundSolverSettings {
             max_iterations: 200,
             max_linearizations: 8,
             tolerance: 1e-4,
+            margin_retries: 3,
         }
     }
 }
@@ -103,10 +106,12 @@ pub struct BoundOutcome {
     pub bounds: Option<CertifiedBounds>,
     /// Interior-point iterations over all linearisations.
     pub iterations: u32,
-    /// Linearisations solved.
-    pub linearizations: usize,
+    /// SDPs solved (linearisations of (4.64) and margin widenings).
+    pub solves: usize,
     /// Name of the first failing LMI of an uncertified point.
     pub failed_check: Option<String>,
+    /// The LMI margin of the last solve (after any widening).
+    pub margin: f64,
 }
 
 impl BoundOutcome {
@@ -242,37 +247,51 @@ pub fn constrained_upper_bounds(
         status: SolveStatus::Failed,
         bounds: None,
         iterations: 0,
-        linearizations: 0,
+        solves: 0,
         failed_check: None,
+        margin: settings.margin,
     };
     let rounds = if input_limited {
         settings.max_linearizations.max(1)
     } else {
         1
     };
-    for _ in 0..rounds {
-        let (sdp, stages, objective) = build(
-            &scaled,
-            h,
-            input_limited,
-            constraints.decay_rate,
-            &gamma_scale,
-            &delta,
-            settings,
-        );
-        let sol = sdp.solve(&objective);
-        outcome.iterations += sol.iterations;
-        outcome.linearizations += 1;
-        outcome.status = sol.status;
-        if !sol.status.has_candidate() {
-            break;
-        }
-        let check = sdp.verify(&sol.x);
-        if !check.ok {
+    let mut margin = settings.margin;
+    'rounds: for _ in 0..rounds {
+        // An interior-point point can miss a margin by its residual (≈1e-9 here): widen the
+        // margin tenfold and solve again, up to `margin_retries` times, before giving up.
+        let mut retries = 0;
+        let (sol, stages) = loop {
+            let (sdp, stages, objective) = build(
+                &scaled,
+                h,
+                input_limited,
+                constraints.decay_rate,
+                &gamma_scale,
+                &delta,
+                margin,
+                settings.max_iterations,
+            );
+            let sol = sdp.solve(&objective);
+            outcome.iterations += sol.iterations;
+            outcome.solves += 1;
+            outcome.status = sol.status;
+            outcome.margin = margin;
+            if !sol.status.has_candidate() {
+                break 'rounds;
+            }
+            let check = sdp.verify(&sol.x);
+            if check.ok {
+                outcome.failed_check = None;
+                break (sol, stages);
+            }
             outcome.failed_check = check.failures().next().map(|c| c.name.clone());
-            break;
-        }
-        outcome.failed_check = None;
+            if retries == settings.margin_retries {
+                break 'rounds;
+            }
+            retries += 1;
+            margin = (margin * 10.0).max(1e-9);
+        };
         let total: f64 = stages.iter().map(|s| s.lambda.value(&sol.x)).sum();
         let bounds = unscale(&scaled, &stages, &gamma_scale, &sol.x)?;
         let improved = best
@@ -330,6 +349,7 @@ fn scale(
 
 type Built<'a> = (Sdp<'a>, Vec<Stage>, Vec<f64>);
 
+#[allow(clippy::too_many_arguments)] // one problem's data, named as in the thesis
 fn build<'a>(
     p: &'a Scaled,
     h: usize,
@@ -337,7 +357,8 @@ fn build<'a>(
     decay_rate: Option<f64>,
     gamma_scale: &'a [f64],
     delta: &[f64],
-    settings: &BoundSolverSettings,
+    margin: f64,
+    max_iterations: u32,
 ) -> Built<'a> {
     let (n, m) = (p.n, p.m);
     let mut layout = Layout::default();
@@ -449,7 +470,8 @@ fn build<'a>(
             for i in 0..m {
                 lmis.push(Lmi {
                     name: format!("(4.64)[j={j},i={i}]"),
-                    sense: Sense::PositiveSemidefinite,
+                    // Strict like the others, so that the margin (not the residual) decides.
+                    sense: Sense::PositiveDefinite,
                     matrix: Box::new(move |x: &[f64]| {
                         let v = 2.0 / dj - gamma.value(x) / (dj * dj) - nv.value(x)[(i, i)];
                         DMatrix::from_element(1, 1, v)
@@ -463,8 +485,8 @@ fn build<'a>(
         objective[st.lambda.index] = 1.0;
     }
     let options = SolverOptions {
-        margin: settings.margin,
-        max_iterations: settings.max_iterations,
+        margin,
+        max_iterations,
     };
     (Sdp::new(layout.len(), lmis, options), stages, objective)
 }
