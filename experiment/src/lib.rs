@@ -152,8 +152,9 @@ impl Experiment {
     /// Parse and check an experiment from text; `file` is used in error messages.
     pub fn from_toml_str(text: &str, file: impl AsRef<Path>) -> Result<Experiment, ConfigError> {
         let file = file.as_ref().to_owned();
-        let experiment = parse(text, &file)?;
-        let problems = experiment.check();
+        let mut experiment = parse(text, &file)?;
+        let mut problems = experiment.resolve_hinf_gains(&file);
+        problems.extend(experiment.check());
         if problems.is_empty() {
             Ok(experiment)
         } else {
@@ -180,6 +181,42 @@ impl Experiment {
         ncs_protocol::Key::load(&path)
             .map(Some)
             .map_err(|e| format!("nodes.key-file {}: {e}", path.display()))
+    }
+
+    /// Reads `[controller.hinf] gains = "FILE"` (relative to the experiment file's directory)
+    /// and puts the gains inline, so the resolved config of a run directory stands alone;
+    /// records the configured network's worst case for the certificate check.
+    fn resolve_hinf_gains(&mut self, experiment_path: &Path) -> Vec<Problem> {
+        let hinf = &mut self.controller.hinf;
+        hinf.network = Some(self.network.worst_case());
+        let Some(controller_node::config::HinfGainsSource::File(file)) = &hinf.gains else {
+            return Vec::new();
+        };
+        let path = if file.is_absolute() {
+            file.clone()
+        } else {
+            experiment_path
+                .parent()
+                .unwrap_or(Path::new("."))
+                .join(file)
+        };
+        let gains = std::fs::read_to_string(&path)
+            .map_err(|e| e.to_string())
+            .and_then(|text| {
+                toml::from_str::<ncs_control::hinf::HinfGains>(&text).map_err(|e| e.to_string())
+            });
+        match gains {
+            Ok(gains) => {
+                hinf.gains = Some(controller_node::config::HinfGainsSource::Inline(gains));
+                hinf.gains_file = Some(path);
+                Vec::new()
+            }
+            Err(reason) => vec![Problem::new(
+                "controller.hinf.gains",
+                "a readable gains file as `ncs design hinf` writes it",
+                format!("{}: {}", path.display(), reason.trim_end()),
+            )],
+        }
     }
 
     /// Every semantic problem of the file, in section order.

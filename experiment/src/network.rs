@@ -16,6 +16,8 @@
 //! send between the two hops (adding the host's own hop latency); in virtual time each crossing
 //! is one pass through the impairment engine.
 
+use controller_node::config::NetworkBound;
+use netem_relay::profile::{Distribution, LossConfig};
 use netem_relay::{Profile, ScheduleConfig};
 use serde::{Deserialize, Serialize};
 
@@ -50,6 +52,31 @@ pub struct NetworkSection {
 }
 
 impl NetworkSection {
+    /// The loop's worst case, for the `hinf` strategy's certificate check: the largest
+    /// uplink-plus-downlink delay and the longest run of lost control packets, where the
+    /// profiles bound them. Bounded here: constant or uniform delay (no histogram, trace,
+    /// link queue, step FIFO or schedule), times `1 + juggle`; no loss on the uplink (its
+    /// losses fall on samples and reports alike) and none, or a pattern, on the downlink.
+    pub fn worst_case(&self) -> NetworkBound {
+        let up = max_delay_ns(&self.uplink);
+        let down = max_delay_ns(&self.downlink);
+        let uplink_lossless = loses_nothing(&self.uplink.profile) && self.uplink.schedule.is_none();
+        let dropouts = match (&self.downlink.profile.loss, &self.downlink.schedule) {
+            _ if !uplink_lossless => None,
+            (_, Some(_)) => None,
+            (_, None) if !self.downlink.profile.corrupt.probability.is_zero() => None,
+            (LossConfig::None, None) => Some(0),
+            (LossConfig::Pattern(p), None) if self.downlink.juggle == 0 => {
+                longest_cyclic_run(&p.pattern)
+            }
+            _ => None,
+        };
+        NetworkBound {
+            max_delay_ns: up.zip(down).map(|(a, b)| a.saturating_add(b)),
+            max_consecutive_dropouts: dropouts,
+        }
+    }
+
     pub(crate) fn check(&self, problems: &mut Vec<Problem>) {
         for (name, path) in [("uplink", &self.uplink), ("downlink", &self.downlink)] {
             if let Err(e) = path.profile.check() {
@@ -83,5 +110,71 @@ impl NetworkSection {
                 ));
             }
         }
+    }
+}
+
+/// The largest delay of one direction, if its profile bounds it.
+fn max_delay_ns(path: &PathConfig) -> Option<i64> {
+    let p = &path.profile;
+    let d = &p.delay;
+    if path.schedule.is_some()
+        || p.link.is_some()
+        || p.step_fifo.is_some()
+        || d.histogram.is_some()
+        || d.trace.is_some()
+        || (d.jitter.as_nanos() > 0 && d.distribution != Distribution::Uniform)
+    {
+        return None;
+    }
+    let crossing = d
+        .base
+        .as_delta()
+        .as_nanos()
+        .saturating_add(d.jitter.as_delta().as_nanos());
+    crossing.checked_mul(i64::from(path.juggle) + 1)
+}
+
+/// Whether a profile never loses a packet (corrupted packets are refused by the receiver).
+fn loses_nothing(p: &Profile) -> bool {
+    p.loss == LossConfig::None && p.corrupt.probability.is_zero() && p.link.is_none()
+}
+
+/// The longest run of `1` (drop) in a repeating pattern; `None` when it never delivers.
+fn longest_cyclic_run(pattern: &str) -> Option<u32> {
+    if !pattern.contains('0') {
+        return None;
+    }
+    let (mut longest, mut run) = (0u32, 0u32);
+    for c in pattern.chars().chain(pattern.chars()) {
+        run = if c == '1' { run + 1 } else { 0 };
+        longest = longest.max(run);
+    }
+    Some(longest)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_papers_network_is_bounded_by_15_ms_and_2_dropouts() {
+        let paper: NetworkSection = toml::from_str(
+            "[downlink.profile.delay]\nbase = \"10ms\"\njitter = \"5ms\"\n\
+             [downlink.profile.loss]\nmodel = \"pattern\"\npattern = \"011\"\n",
+        )
+        .unwrap();
+        let bound = paper.worst_case();
+        assert_eq!(bound.max_delay_ns, Some(15_000_000));
+        assert_eq!(bound.max_consecutive_dropouts, Some(2));
+        assert_eq!(longest_cyclic_run("1001"), Some(2)); // wraps around
+        assert_eq!(longest_cyclic_run("11"), None);
+        // Uplink loss falls on reports too, a normal jitter has no bound: not bounded here.
+        let lossy: NetworkSection = toml::from_str(
+            "[uplink.profile.loss]\nmodel = \"bernoulli\"\nprobability = \"1%\"\n\
+             [downlink.profile.delay]\nbase = \"10ms\"\njitter = \"1ms\"\ndistribution = \"normal\"\n",
+        )
+        .unwrap();
+        assert_eq!(lossy.worst_case(), NetworkBound::default());
+        assert_eq!(NetworkSection::default().worst_case().max_delay_ns, Some(0));
     }
 }

@@ -79,6 +79,10 @@ pub(crate) fn check_sensor(exp: &Experiment, problems: &mut Vec<Problem>) {
 /// names the key inside `[controller]`.
 pub(crate) fn check_controller(exp: &Experiment, problems: &mut Vec<Problem>) {
     if let Err(e) = exp.controller.check(exp.run.period) {
+        // An unreadable gains file is already reported (Experiment::resolve_hinf_gains).
+        if matches!(e, controller_node::ConfigError::HinfGainsNotRead(_)) {
+            return;
+        }
         problems.push(Problem::new(
             "controller",
             "a controller that can be built",
