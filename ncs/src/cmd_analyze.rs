@@ -15,6 +15,9 @@ use ncs_experiment::{EXIT_CONFIG, Experiment};
 #[path = "cmd_analyze_estimation_bound.rs"]
 mod estimation_bound;
 
+#[path = "cmd_analyze_estimation_bound.rs"]
+mod estimation_bound;
+
 /// Arguments of `ncs analyze`.
 #[derive(clap::Args, Debug)]
 pub struct AnalyzeArgs {
@@ -24,6 +27,18 @@ pub struct AnalyzeArgs {
 
 #[derive(clap::Subcommand, Debug)]
 enum Analysis {
+    /// Chapter 5's bound on the tolerable state-estimation error (thesis Table 5.1) over a
+    /// grid of horizons and terminal-weight fractions.
+    EstimationBound {
+        /// Experiment file with `[controller.mpc]` and optionally `[estimation-bound]`.
+        file: PathBuf,
+        /// Write the CSV here instead of stdout.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Also write the K_z / K_B surfaces (Figs. 5.1-5.2) as CSV here.
+        #[arg(long)]
+        surface: Option<PathBuf>,
+    },
     /// Chapter 5's bound on the tolerable state-estimation error (thesis Table 5.1) over a
     /// grid of horizons and terminal-weight fractions.
     EstimationBound {
@@ -53,6 +68,9 @@ enum Analysis {
 /// Run `ncs analyze`.
 pub fn run(args: AnalyzeArgs) -> ExitCode {
     match args.what {
+        Analysis::EstimationBound { file, out, surface } => {
+            estimation_bound::run(&file, out.as_deref(), surface.as_deref())
+        }
         Analysis::EstimationBound { file, out, surface } => {
             estimation_bound::run(&file, out.as_deref(), surface.as_deref())
         }

@@ -33,6 +33,10 @@ pub enum TerminalBasis {
     OpenLoop,
     /// The infinite-horizon LQ cost-to-go (the fixed point of the Riccati recursion).
     Riccati,
+    /// The solution of `U = Q + AᵀUA` even when `A` is unstable, where it is indefinite and
+    /// not a valid terminal weight: what the thesis's `P0 = c·U∞` on its unstable reduced
+    /// model must have been (reference I-3). For reproducing Fig. 5.4 only.
+    OpenLoopAsPrinted,
 }
 
 impl TerminalBasis {
@@ -42,6 +46,7 @@ impl TerminalBasis {
             Self::Auto => "auto",
             Self::OpenLoop => "open-loop",
             Self::Riccati => "riccati",
+            Self::OpenLoopAsPrinted => "open-loop-as-printed",
         }
     }
 }
@@ -60,6 +65,7 @@ pub fn terminal_basis(
     };
     let matrix = match resolved {
         TerminalBasis::OpenLoop => discrete_lyapunov(model.a(), q)?,
+        TerminalBasis::OpenLoopAsPrinted => lyapunov_any(model.a(), q)?,
         _ => {
             // Iterate the Riccati difference equation from Q to its fixed point.
             let mut p = q.clone();
@@ -82,6 +88,21 @@ pub fn terminal_basis(
         }
     };
     Ok((matrix, resolved))
+}
+
+/// `U = Q + AᵀUA` through its Kronecker form without the stability check of
+/// [`discrete_lyapunov`]: solvable whenever no two eigenvalues of `A` multiply to 1.
+fn lyapunov_any(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<DMatrix<f64>, EstimationBoundError> {
+    let n = a.nrows();
+    let at = a.transpose();
+    let system = DMatrix::<f64>::identity(n * n, n * n) - at.kronecker(&at);
+    let rhs = nalgebra::DVector::from_iterator(n * n, q.iter().copied());
+    let sol = system
+        .lu()
+        .solve(&rhs)
+        .ok_or(EstimationBoundError::Singular("U = Q + AᵀUA"))?;
+    let u = DMatrix::from_column_slice(n, n, sol.as_slice());
+    Ok((&u + u.transpose()) * 0.5)
 }
 
 /// The algorithm's options (reference §1.6 "how to implement it").
@@ -253,6 +274,14 @@ mod tests {
         let next = riccati_step(&model, &q, &r, &p).unwrap().0;
         assert!((&next - &p).amax() < 1e-9 * p.amax());
         assert!(p.clone().cholesky().is_some());
+        // As printed: the indefinite solution, eigenvalues −9.28 and 53.47 (reference I-3).
+        let (u, _) = terminal_basis(&model, &q, &r, TerminalBasis::OpenLoopAsPrinted).unwrap();
+        let mut eig: Vec<f64> = u.symmetric_eigen().eigenvalues.iter().copied().collect();
+        eig.sort_by(f64::total_cmp);
+        assert!(
+            (eig[0] + 9.28).abs() < 0.01 && (eig[1] - 53.47).abs() < 0.01,
+            "{eig:?}"
+        );
         let thesis = StateSpace::thesis_x_axis();
         let (q4, r4, u_inf) = thesis_weights();
         let (p4, used) = terminal_basis(&thesis, &q4, &r4, TerminalBasis::Auto).unwrap();

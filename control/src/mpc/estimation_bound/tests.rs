@@ -166,3 +166,109 @@ mod closed_loop {
         assert!(first > c.ke_max, "{first:e} vs {:e}", c.ke_max);
     }
 }
+
+mod trends {
+    //! Thesis §5.5's stated trends (reference §1.7), which are the acceptance criteria where
+    //! its absolute numbers do not reproduce.
+
+    use crate::mpc::MpcConfig;
+    use crate::mpc::estimation_bound::bound::TerminalBasis;
+    use crate::mpc::estimation_bound::config::{EstimationBoundConfig, EstimationBoundReport};
+
+    const FRACTIONS: [f64; 4] = [0.01, 0.1, 0.5, 1.0];
+
+    fn study(mpc: &MpcConfig, terminal_basis: TerminalBasis) -> EstimationBoundReport {
+        let cfg = EstimationBoundConfig {
+            horizons: (1..=10).collect(),
+            fractions: FRACTIONS.to_vec(),
+            grid_points: 21,
+            surface_horizon: 1,
+            terminal_basis,
+            ..EstimationBoundConfig::default()
+        };
+        cfg.run(mpc).unwrap()
+    }
+
+    fn reduced() -> MpcConfig {
+        let mut mpc = MpcConfig::default();
+        mpc.model.a = vec![vec![1.06730, -0.10423], vec![-0.02484, 0.89404]];
+        mpc.model.b = vec![vec![0.00138], vec![0.01027]];
+        mpc.q = vec![1.0, 10.0];
+        mpc
+    }
+
+    /// `column(report, fraction)` = the rows at that fraction, by increasing H.
+    fn column(report: &EstimationBoundReport, fraction: f64) -> Vec<&super::super::Bound> {
+        report
+            .rows
+            .iter()
+            .filter(|r| r.fraction == fraction)
+            .map(|r| &r.bound)
+            .collect()
+    }
+
+    #[test]
+    fn four_state_tolerance_falls_with_horizon_and_terminal_weight() {
+        let report = study(&MpcConfig::default(), TerminalBasis::Auto);
+        for f in FRACTIONS {
+            let col = column(&report, f);
+            for pair in col.windows(2) {
+                let (a, b) = (pair[0], pair[1]);
+                // K_e falls as H grows, through Z_z and K_z both growing (Fig. 5.3).
+                assert!(
+                    b.ke_max < a.ke_max,
+                    "c={f} H={}: {:e} !< {:e}",
+                    b.horizon,
+                    b.ke_max,
+                    a.ke_max
+                );
+                assert!(b.z_z > a.z_z, "c={f} H={}", b.horizon);
+                // K_z grows with H (from H = 2; at c = 1 the H = 1 value is a hair higher).
+                if a.horizon >= 2 {
+                    assert!(b.kz_max > a.kz_max, "c={f} H={}", b.horizon);
+                }
+                // K_B ≈ 1, independent of P0 and H (uniform reading).
+                assert!((b.kb_max - 1.0).abs() < 1e-12);
+            }
+            assert!(col[9].kz_max > 5.0 * col[0].kz_max, "c={f}");
+        }
+        for h in 0..10 {
+            let by_fraction: Vec<f64> = FRACTIONS
+                .iter()
+                .map(|f| column(&report, *f)[h].ke_max)
+                .collect();
+            for pair in by_fraction.windows(2) {
+                assert!(pair[1] < pair[0], "H={}: {by_fraction:?}", h + 1);
+            }
+        }
+    }
+
+    #[test]
+    fn reduced_model_is_more_tolerant_with_the_thesis_terminal_weight() {
+        // Fig. 5.4 holds with the thesis's P0 = c·U∞ solved on the unstable reduced model
+        // (indefinite, reference I-3): higher K_e, much smaller K_z, and the reverse effect of
+        // P0 (K_z not increasing in c).
+        let four = study(&MpcConfig::default(), TerminalBasis::Auto);
+        let two = study(&reduced(), TerminalBasis::OpenLoopAsPrinted);
+        for f in FRACTIONS {
+            for (a, b) in column(&four, f).iter().zip(column(&two, f)) {
+                assert!(b.ke_max > a.ke_max, "c={f} H={}", a.horizon);
+                assert!(b.kz_max < a.kz_max, "c={f} H={}", a.horizon);
+            }
+        }
+        assert!(column(&two, 0.01)[9].kz_max < 0.25 * column(&four, 0.01)[9].kz_max);
+        for h in 0..10 {
+            let kz: Vec<f64> = FRACTIONS
+                .iter()
+                .map(|f| column(&two, *f)[h].kz_max)
+                .collect();
+            assert!(kz.windows(2).all(|p| p[1] <= p[0]), "H={}: {kz:?}", h + 1);
+        }
+        // With a valid terminal weight (the Riccati cost-to-go, ~20x larger in norm than U∞ of
+        // the four-state model) the reduced model is *less* tolerant at equal fractions: the
+        // trend rests on the invalid P0.
+        let valid = study(&reduced(), TerminalBasis::Auto);
+        assert_eq!(valid.basis, TerminalBasis::Riccati);
+        assert!(column(&valid, 1.0)[0].ke_max < column(&four, 1.0)[0].ke_max);
+    }
+}
