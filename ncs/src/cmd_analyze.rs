@@ -15,9 +15,6 @@ use ncs_experiment::{EXIT_CONFIG, Experiment};
 #[path = "cmd_analyze_estimation_bound.rs"]
 mod estimation_bound;
 
-#[path = "cmd_analyze_estimation_bound.rs"]
-mod estimation_bound;
-
 /// Arguments of `ncs analyze`.
 #[derive(clap::Args, Debug)]
 pub struct AnalyzeArgs {
@@ -27,18 +24,6 @@ pub struct AnalyzeArgs {
 
 #[derive(clap::Subcommand, Debug)]
 enum Analysis {
-    /// Chapter 5's bound on the tolerable state-estimation error (thesis Table 5.1) over a
-    /// grid of horizons and terminal-weight fractions.
-    EstimationBound {
-        /// Experiment file with `[controller.mpc]` and optionally `[estimation-bound]`.
-        file: PathBuf,
-        /// Write the CSV here instead of stdout.
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Also write the K_z / K_B surfaces (Figs. 5.1-5.2) as CSV here.
-        #[arg(long)]
-        surface: Option<PathBuf>,
-    },
     /// Chapter 5's bound on the tolerable state-estimation error (thesis Table 5.1) over a
     /// grid of horizons and terminal-weight fractions.
     EstimationBound {
@@ -68,9 +53,6 @@ enum Analysis {
 /// Run `ncs analyze`.
 pub fn run(args: AnalyzeArgs) -> ExitCode {
     match args.what {
-        Analysis::EstimationBound { file, out, surface } => {
-            estimation_bound::run(&file, out.as_deref(), surface.as_deref())
-        }
         Analysis::EstimationBound { file, out, surface } => {
             estimation_bound::run(&file, out.as_deref(), surface.as_deref())
         }
@@ -242,49 +224,54 @@ mod stability_plot {
         }
     }
 
-    /// Largest stable `τ` per horizon and fraction (NaN without any verdict, 0 when no `τ`
-    /// is stable).
+    /// The stable delays per horizon and fraction: the largest stable `τ` (0 when none is
+    /// stable) and, dashed, the smallest (a gap when none is); NaN without any verdict.
     fn boundary_figure(points: &[StabilityPoint]) -> Figure {
         let fr = fractions(points);
         let panels: Vec<Panel> = modes(points)
             .into_iter()
             .map(|mode| {
-                let lines = fr
-                    .iter()
-                    .enumerate()
-                    .map(|(k, &c)| {
-                        let mut horizons: Vec<usize> = points
+                let mut lines = Vec::new();
+                for (k, &c) in fr.iter().enumerate() {
+                    let mut horizons: Vec<usize> = points
+                        .iter()
+                        .filter(|p| p.mode == mode && p.fraction == c)
+                        .map(|p| p.horizon)
+                        .collect();
+                    horizons.dedup();
+                    let (mut largest, mut smallest) = (Vec::new(), Vec::new());
+                    for h in horizons {
+                        let at_h = points
                             .iter()
-                            .filter(|p| p.mode == mode && p.fraction == c)
-                            .map(|p| p.horizon)
-                            .collect();
-                        horizons.dedup();
-                        let pts = horizons
-                            .into_iter()
-                            .map(|h| {
-                                let at_h = points.iter().filter(|p| {
-                                    p.mode == mode && p.fraction == c && p.horizon == h
-                                });
-                                let mut any = false;
-                                let mut worst = 0usize;
-                                for p in at_h {
-                                    if let Some(v) = p.verdict {
-                                        any = true;
-                                        if v.stable {
-                                            worst = worst.max(p.tau);
-                                        }
-                                    }
-                                }
-                                (h as f64, if any { worst as f64 } else { f64::NAN })
+                            .filter(|p| p.mode == mode && p.fraction == c && p.horizon == h);
+                        let mut any = false;
+                        let stable: Vec<usize> = at_h
+                            .filter_map(|p| {
+                                any |= p.verdict.is_some();
+                                p.verdict.filter(|v| v.stable).map(|_| p.tau)
                             })
                             .collect();
-                        line(format!("P0 = {c}·U∞"), k, pts)
-                    })
-                    .collect();
+                        let x = h as f64;
+                        let (hi, lo) = match (any, stable.iter().max(), stable.iter().min()) {
+                            (false, _, _) => (f64::NAN, f64::NAN),
+                            (true, Some(hi), Some(lo)) => (*hi as f64, *lo as f64),
+                            _ => (0.0, f64::NAN),
+                        };
+                        largest.push((x, hi));
+                        smallest.push((x, lo));
+                    }
+                    lines.push(line(format!("P0 = {c}·U∞, largest"), k, largest));
+                    lines.push(Line {
+                        label: format!("P0 = {c}·U∞, smallest"),
+                        points: smallest,
+                        color: k,
+                        style: LineStyle::Dashed,
+                    });
+                }
                 Panel {
                     title: format!("{} mode", mode.name()),
                     x_label: "prediction horizon H (steps)".into(),
-                    y_label: "largest stable τ (steps)".into(),
+                    y_label: "stable worst-case delay τ (steps)".into(),
                     lines,
                     y_from_zero: true,
                 }
@@ -292,11 +279,11 @@ mod stability_plot {
             .collect();
         let rows = panels.len().div_ceil(2).max(1);
         Figure {
-            title: "Tolerable worst-case delay by Theorem 4.3 (0: no stable τ)".into(),
+            title: "Delays for which Theorem 4.3 holds (largest: 0 when none)".into(),
             columns: if panels.len() > 1 { 2 } else { 1 },
             panels,
             rows,
-            size: (1400, 500 * rows as u32),
+            size: (1400, 560 * rows as u32),
         }
     }
 
