@@ -22,6 +22,7 @@
 pub mod condensed;
 pub mod controller;
 pub mod estimation_bound;
+pub mod explicit;
 pub mod model;
 pub mod observer;
 pub mod qp;
