@@ -516,7 +516,7 @@ fn total_iae(summary: &serde_json::Value) -> f64 {
 // ---------------------------------------------------------------------------------------------
 // The faults.
 
-/// The controller dies at 2 s. The actuator holds its last input, then its watchdog (100 ms)
+/// The controller dies at 2 s. The actuator holds its last input, then its watchdog (500 ms)
 /// latches the safe state. A new controller starts at 3 s on the same address (same epoch, so
 /// it joins at the current step); its plans are refused while the actuator is latched. After
 /// `Resume` at 4 s the actuator applies the restarted controller's plans again.
