@@ -274,7 +274,8 @@ impl EstimationBoundReport {
             .zip(&surfaces.kb)
         {
             for s in &self.config.grid_states {
-                let _ = write!(out, "{},", x[*s]);
+                // Rounded so that grid values print as 0.05, not 0.050000000000000044.
+                let _ = write!(out, "{},", (x[*s] * 1e9).round() / 1e9);
             }
             let _ = writeln!(out, "{kz:.6},{kb:.6}");
         }
