@@ -1,0 +1,905 @@
+//! The check of the `hinf` certificate that cannot be tuned (reference
+//! `paper-hinf-tracking.md` §8, V6): run the sampled-data loop in virtual time and measure
+//! the L2 gain it achieves, `‖e‖₂ / ‖ω‖₂` with `e = y_p − y_r` and `ω = [w; r]`, from zero
+//! initial conditions. Any such ratio is a lower bound of the loop's true L2 gain, so it must
+//! stay below the γ that Theorem 1 certified for the gain (the `gamma` of the gains file
+//! written by `ncs design hinf`): if it does not, the certificate is wrong.
+//!
+//! What is simulated is the whole testbed loop with the paper's Example 1 gains (the three
+//! cases of `configs/hinf-example1-case{1,2,3}.toml`): the DC motor as a full-state plant,
+//! sensor samples and control packets through the relay's impairment engine, the hinf
+//! strategy's own reference model, the time-triggered actuator holding the newest input.
+//! Nothing here is taken from the controller's view:
+//!
+//! * `y_p` is the plant's true output (`plant-trace.csv`, every 1 ms);
+//! * `y_r` is this file's own integration of the reference model `ẋ_r = A_r x_r + B_r r(t)`
+//!   (RK4 at 0.1 ms) for the `r(t)` the run defines (a sine's continuation, else the
+//!   zero-order hold of `r(k)`, as `ncs_control::hinf::feedback` reads the reference);
+//! * `w` is what the plant was really pushed by: `u_applied − u_cmd` of the plant trace, divided
+//!   by `β` where `B_w = β B` (the paper's `B_w = [0 b_w]ᵀ` is an input disturbance).
+//!
+//! The network is the certificate's worst case. The testbed's actuator is time-triggered (it
+//! applies at `epoch + k h`), so a sample whose control reaches it within the period is
+//! applied exactly `h = τ_max` after it was taken: every delivered packet is delayed by the
+//! certificate's largest network delay. The downlink drops plans in the paper's pattern
+//! `011011…`, so `τ(t)` sweeps the whole sawtooth up to `3h + τ_max = τ2`. Other scenarios
+//! jitter the uplink so that some samples miss their tick (`τ_k = 2h`) and drop every other
+//! plan, the other extreme of the same interval. The delays each run really produced are
+//! recovered from the traces (sample used by each applied plan) and must lie in
+//! `[τ1, τ2]`; a run outside the certified set would prove nothing.
+//!
+//! Inputs: sines in `r` at several frequencies, a step and a square wave; for the cases with
+//! `B_w ≠ 0`, sines, a chirp and seeded noise in `w`, and the paper's own `w = 0.1 sin 5t`,
+//! `r = 5 sin t`. Cases 2 and 3 run with the paper's time-varying `F(t) = 0.98 cos t` and with
+//! the constant extremes `F = ±1` of the norm-bounded uncertainty.
+//!
+//! `cargo test -p ncs-testbed --test hinf_l2_gain -- --nocapture` prints the table.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use ncs_experiment::Experiment;
+use ncs_testbed::engine;
+
+/// The paper's motor gain `b0` (rad/(V s²)).
+const B0: f64 = 36.96;
+/// The run's period, s.
+const H: f64 = 0.015;
+/// The plant trace's step, s.
+const STEP: f64 = 0.001;
+
+/// One of the paper's Example 1 cases.
+struct Case {
+    name: &'static str,
+    file: &'static str,
+    /// `b_w` of `B_w = [0 b_w]ᵀ`.
+    b_w: f64,
+    /// The uncertainty level `i` (5 i %) the robust γ covers; `None`: nominal.
+    level: Option<f64>,
+}
+
+const CASES: [Case; 3] = [
+    Case {
+        name: "case 1 (nominal, B_w = 0)",
+        file: "hinf-example1-case1.toml",
+        b_w: 0.0,
+        level: None,
+    },
+    Case {
+        name: "case 2 (15 %, B_w = [0 10])",
+        file: "hinf-example1-case2.toml",
+        b_w: 10.0,
+        level: Some(3.0),
+    },
+    Case {
+        name: "case 3 (20 %, B_w = [0 36.96])",
+        file: "hinf-example1-case3.toml",
+        b_w: 36.96,
+        level: Some(4.0),
+    },
+];
+
+/// The reference-model input `r`.
+#[derive(Clone, Copy, Debug)]
+enum Reference {
+    Zero,
+    /// `amplitude · sin(ω t)`.
+    Sine {
+        amplitude: f64,
+        omega: f64,
+    },
+    /// 0, then `after` from `at_s` (a whole number of periods).
+    Step {
+        at_s: f64,
+        after: f64,
+    },
+    /// `±amplitude`, `+` for the first half of each period.
+    Square {
+        amplitude: f64,
+        period_s: f64,
+    },
+}
+
+impl Reference {
+    fn toml(self) -> String {
+        match self {
+            Reference::Zero => "kind = \"constant\"\nvalue = 0.0\n".into(),
+            Reference::Sine { amplitude, omega } => format!(
+                "kind = \"sine\"\namplitude = {amplitude:?}\nperiod = {:?}\n",
+                std::f64::consts::TAU / omega / H
+            ),
+            Reference::Step { at_s, after } => {
+                format!(
+                    "kind = \"step\"\nat = {}\nafter = {after:?}\n",
+                    (at_s / H).round()
+                )
+            }
+            Reference::Square {
+                amplitude,
+                period_s,
+            } => format!(
+                "kind = \"square\"\namplitude = {amplitude:?}\nperiod = {:?}\n",
+                (period_s / H).round()
+            ),
+        }
+    }
+
+    /// `r(t)` as the hinf strategy's reference model reads it: a sine continuously, every
+    /// other kind as the zero-order hold of its value at the steps.
+    fn at(self, t: f64) -> f64 {
+        let k = (t / H + 1e-9).floor();
+        match self {
+            Reference::Zero => 0.0,
+            Reference::Sine { amplitude, omega } => amplitude * (omega * t).sin(),
+            Reference::Step { at_s, after } => {
+                if k >= (at_s / H).round() {
+                    after
+                } else {
+                    0.0
+                }
+            }
+            Reference::Square {
+                amplitude,
+                period_s,
+            } => {
+                let period = (period_s / H).round();
+                if k.rem_euclid(period) < period / 2.0 {
+                    amplitude
+                } else {
+                    -amplitude
+                }
+            }
+        }
+    }
+}
+
+/// The disturbance `w` (entering through `B_w`).
+#[derive(Clone, Copy, Debug)]
+enum Disturbance {
+    None,
+    /// `amplitude · sin(ω t)`.
+    Sine {
+        amplitude: f64,
+        omega: f64,
+    },
+    /// A sweep from `from` to `to` rad/s over the whole run.
+    Chirp {
+        amplitude: f64,
+        from: f64,
+        to: f64,
+    },
+    /// Seeded uniform noise held for `hold_s`.
+    Noise {
+        amplitude: f64,
+        hold_s: f64,
+    },
+}
+
+impl Disturbance {
+    /// The `[[plant.disturbances]]` entry, as an input disturbance of `β w`.
+    fn toml(self, beta: f64, duration_s: f64) -> String {
+        let table = match self {
+            Disturbance::None => return String::new(),
+            Disturbance::Sine { amplitude, omega } => format!(
+                "kind = \"sine\"\namplitude = {:?}\nangular-frequency = {omega:?}\n",
+                amplitude * beta
+            ),
+            Disturbance::Chirp {
+                amplitude,
+                from,
+                to,
+            } => format!(
+                "kind = \"chirp\"\namplitude = {:?}\nfrom-angular-frequency = {from:?}\n\
+                 to-angular-frequency = {to:?}\nduration-s = {duration_s:?}\n",
+                amplitude * beta
+            ),
+            Disturbance::Noise { amplitude, hold_s } => format!(
+                "kind = \"noise\"\namplitude = {:?}\nhold-s = {hold_s:?}\nseed = 17\n",
+                amplitude * beta
+            ),
+        };
+        format!("[[plant.disturbances]]\ninput = 0\n{table}")
+    }
+}
+
+/// The norm-bounded `F` the plant runs with.
+#[derive(Clone, Copy, Debug)]
+enum Perturbation {
+    /// The paper's `F(t) = [0 0; 0 0.98 cos t]`.
+    Paper,
+    /// The constant `F = [0 0; 0 f]`.
+    Constant(f64),
+}
+
+impl Perturbation {
+    /// The `[plant.uncertainty.norm-bounded]` table's keys at level `i`.
+    fn body(self, level: f64) -> String {
+        let (amplitude, omega) = match self {
+            Perturbation::Paper => (0.98, 1.0),
+            Perturbation::Constant(f) => (f, 0.0),
+        };
+        format!(
+            "g = [[0.0, 0.0], [0.0, 1.9]]\ne-a = [[0.0, 0.0], [0.0, {:?}]]\n\
+             e-b = [[0.0], [{level:?}]]\nf = [[0.0, 0.0], [0.0, {amplitude:?}]]\n\
+             angular-frequency = {omega:?}\n",
+            0.65 * level
+        )
+    }
+
+    fn toml(self, level: f64) -> String {
+        format!("[plant.uncertainty.norm-bounded]\n{}", self.body(level))
+    }
+
+    fn label(self) -> String {
+        match self {
+            Perturbation::Paper => "F = 0.98 cos t".into(),
+            Perturbation::Constant(f) => format!("F = {f:+}"),
+        }
+    }
+}
+
+/// How the network treats the loop.
+#[derive(Clone, Copy, Debug)]
+enum Network {
+    /// Constant 7 ms each way (a sample's control reaches the actuator within the period:
+    /// `τ_k = h`), plans dropped `011011…`: `τ(t)` sweeps `[h, 4h)`.
+    Sawtooth,
+    /// Uplink 0.5–14.5 ms uniform (samples later than the controller's tick wait one period:
+    /// `τ_k ∈ {h, 2h}`), plans dropped `0101…`: `τ(t)` up to `4h`.
+    Jittered,
+}
+
+impl Network {
+    fn toml(self) -> &'static str {
+        match self {
+            Network::Sawtooth => {
+                "[network.uplink.profile.delay]\nbase = \"7ms\"\n\
+                 [network.downlink.profile.delay]\nbase = \"7ms\"\n\
+                 [network.downlink.profile.loss]\nmodel = \"pattern\"\npattern = \"011\"\n"
+            }
+            Network::Jittered => {
+                "[network.uplink.profile.delay]\nbase = \"7.5ms\"\njitter = \"7ms\"\n\
+                 preserve-order = true\n\
+                 [network.downlink.profile.delay]\nbase = \"7ms\"\n\
+                 [network.downlink.profile.loss]\nmodel = \"pattern\"\npattern = \"01\"\n"
+            }
+        }
+    }
+
+    fn label(self) -> &'static str {
+        match self {
+            Network::Sawtooth => "011, tau_k = h",
+            Network::Jittered => "01, tau_k in {h, 2h}",
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Scenario {
+    reference: Reference,
+    disturbance: Disturbance,
+    perturbation: Perturbation,
+    network: Network,
+    duration_s: f64,
+}
+
+impl Scenario {
+    fn label(&self) -> String {
+        let r = match self.reference {
+            Reference::Zero => "r = 0".to_owned(),
+            Reference::Sine { amplitude, omega } => format!("r = {amplitude} sin {omega}t"),
+            Reference::Step { after, .. } => format!("r = {after} step"),
+            Reference::Square {
+                amplitude,
+                period_s,
+            } => {
+                format!("r = {amplitude} square {period_s} s")
+            }
+        };
+        let w = match self.disturbance {
+            Disturbance::None => String::new(),
+            Disturbance::Sine { amplitude, omega } => format!(", w = {amplitude} sin {omega}t"),
+            Disturbance::Chirp {
+                amplitude,
+                from,
+                to,
+            } => {
+                format!(", w = {amplitude} chirp {from}-{to} rad/s")
+            }
+            Disturbance::Noise { amplitude, hold_s } => {
+                format!(", w = noise ±{amplitude} / {} ms", hold_s * 1e3)
+            }
+        };
+        format!("{r}{w}")
+    }
+}
+
+/// The scenarios run for `case`.
+fn scenarios(case: &Case) -> Vec<Scenario> {
+    let base = Scenario {
+        reference: Reference::Zero,
+        disturbance: Disturbance::None,
+        perturbation: Perturbation::Paper,
+        network: Network::Sawtooth,
+        duration_s: 4.0,
+    };
+    let sine = |omega| Reference::Sine {
+        amplitude: 1.0,
+        omega,
+    };
+    let mut list = vec![
+        Scenario {
+            reference: sine(1.0),
+            ..base
+        },
+        Scenario {
+            reference: sine(5.0),
+            ..base
+        },
+        Scenario {
+            reference: sine(5.0),
+            network: Network::Jittered,
+            ..base
+        },
+        Scenario {
+            reference: sine(10.0),
+            ..base
+        },
+        Scenario {
+            reference: sine(20.0),
+            ..base
+        },
+        Scenario {
+            reference: Reference::Step {
+                at_s: 0.3,
+                after: 1.0,
+            },
+            ..base
+        },
+        Scenario {
+            reference: Reference::Square {
+                amplitude: 1.0,
+                period_s: 0.6,
+            },
+            ..base
+        },
+    ];
+    if case.b_w != 0.0 {
+        let w = |disturbance| Scenario {
+            disturbance,
+            ..base
+        };
+        list.extend([
+            // The paper's own inputs (§6.1).
+            Scenario {
+                reference: Reference::Sine {
+                    amplitude: 5.0,
+                    omega: 1.0,
+                },
+                disturbance: Disturbance::Sine {
+                    amplitude: 0.1,
+                    omega: 5.0,
+                },
+                ..base
+            },
+            w(Disturbance::Sine {
+                amplitude: 1.0,
+                omega: 5.0,
+            }),
+            w(Disturbance::Sine {
+                amplitude: 1.0,
+                omega: 25.0,
+            }),
+            w(Disturbance::Chirp {
+                amplitude: 1.0,
+                from: 1.0,
+                to: 60.0,
+            }),
+            w(Disturbance::Noise {
+                amplitude: 1.0,
+                hold_s: 0.015,
+            }),
+            Scenario {
+                perturbation: Perturbation::Constant(1.0),
+                ..w(Disturbance::Sine {
+                    amplitude: 1.0,
+                    omega: 5.0,
+                })
+            },
+            Scenario {
+                perturbation: Perturbation::Constant(-1.0),
+                ..w(Disturbance::Sine {
+                    amplitude: 1.0,
+                    omega: 5.0,
+                })
+            },
+        ]);
+    }
+    list
+}
+
+/// The `[controller.hinf]` section of a case's config, read through the experiment loader
+/// (which resolves the gains file), as a TOML table to embed in a scenario's experiment.
+fn case_experiment(case: &Case) -> Experiment {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join("configs")
+        .join(case.file);
+    Experiment::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// A matrix given as rows.
+type Rows = Vec<Vec<f64>>;
+
+fn mat_vec(m: &Rows, x: &[f64]) -> Vec<f64> {
+    m.iter()
+        .map(|row| row.iter().zip(x).map(|(a, b)| a * b).sum())
+        .collect()
+}
+
+fn rows_toml(m: &Rows) -> String {
+    let rows: Vec<String> = m
+        .iter()
+        .map(|r| {
+            let v: Vec<String> = r.iter().map(|x| format!("{x:?}")).collect();
+            format!("[{}]", v.join(", "))
+        })
+        .collect();
+    format!("[{}]", rows.join(", "))
+}
+
+/// The experiment of `scenario` for `case`: the case's hinf section (gains and models) in a
+/// loop that meets the paper's assumptions exactly (full state sensed without noise or filter,
+/// no saturation, the certificate's network).
+fn scenario_experiment(case: &Case, base: &Experiment, scenario: &Scenario) -> Experiment {
+    let hinf = &base.controller.hinf;
+    let n_p = hinf.plant.a.len();
+    let identity: Rows = (0..n_p)
+        .map(|i| (0..n_p).map(|j| f64::from(u8::from(i == j))).collect())
+        .collect();
+    let beta = case.b_w / B0;
+    let mut text = String::new();
+    let _ = write!(
+        text,
+        "[run]\nname = \"hinf-l2\"\nduration = \"{}s\"\nperiod = \"15ms\"\nseed = 9\n\n\
+         [plant.model]\nkind = \"state-space\"\na = {}\nb = {}\nc = {}\n\n",
+        scenario.duration_s,
+        rows_toml(&hinf.plant.a),
+        rows_toml(&hinf.plant.b),
+        rows_toml(&identity),
+    );
+    if let Some(level) = case.level {
+        text.push_str(&scenario.perturbation.toml(level));
+    }
+    text.push_str(&scenario.disturbance.toml(beta, scenario.duration_s));
+    let _ = write!(
+        text,
+        "\n[sensor]\nchannels = {n_p}\nperiod-ms = 15.0\nsample-rate-hz = 200.0\n\
+         [sensor.filter]\nkind = \"none\"\n\n\
+         [actuator]\ninputs = 1\nfallback = \"hold\"\nwatchdog-ms = 1000.0\n\n\
+         [controller]\nstrategy = \"hinf\"\ntick-offset-us = 7500\ninput-limit = [1000.0]\n\
+         [controller.reference]\n{}\n{}",
+        scenario.reference.toml(),
+        scenario.network.toml()
+    );
+    let mut doc: toml::Table = toml::from_str(&text).unwrap();
+    let section = toml::Table::try_from(hinf).unwrap();
+    let controller = doc
+        .get_mut("controller")
+        .and_then(toml::Value::as_table_mut)
+        .unwrap();
+    controller.insert("hinf".into(), toml::Value::Table(section));
+    let text = toml::to_string(&doc).unwrap();
+    Experiment::from_toml_str(&text, format!("{} scenario", case.file))
+        .unwrap_or_else(|e| panic!("{text}\n{e}"))
+}
+
+/// A CSV trace as columns by name.
+struct Csv {
+    header: Vec<String>,
+    rows: Vec<Vec<String>>,
+}
+
+impl Csv {
+    fn read(dir: &Path, file: &str) -> Csv {
+        let text = std::fs::read_to_string(dir.join(file)).unwrap();
+        let mut lines = text.lines();
+        let header = lines
+            .next()
+            .unwrap()
+            .split(',')
+            .map(str::to_owned)
+            .collect();
+        let rows = lines
+            .map(|l| l.split(',').map(str::to_owned).collect())
+            .collect();
+        Csv { header, rows }
+    }
+
+    fn index(&self, name: &str) -> usize {
+        self.header
+            .iter()
+            .position(|h| h == name)
+            .unwrap_or_else(|| panic!("no column {name} in {:?}", self.header))
+    }
+
+    fn text(&self, name: &str) -> Vec<String> {
+        let i = self.index(name);
+        self.rows
+            .iter()
+            .map(|r| r.get(i).cloned().unwrap_or_default())
+            .collect()
+    }
+
+    /// The column as numbers (`None` for empty cells).
+    fn column(&self, name: &str) -> Vec<Option<f64>> {
+        let i = self.index(name);
+        self.rows
+            .iter()
+            .map(|r| r.get(i).and_then(|v| v.parse().ok()))
+            .collect()
+    }
+}
+
+/// What one run achieved.
+#[derive(Debug, Clone, Copy)]
+struct Measured {
+    /// `‖e‖₂`.
+    e_l2: f64,
+    /// `‖w‖₂`.
+    w_l2: f64,
+    /// `‖r‖₂`.
+    r_l2: f64,
+    /// `‖y_r‖₂`.
+    yr_l2: f64,
+    /// `‖y_p‖₂`.
+    yp_l2: f64,
+    /// Smallest and largest `τ(t)` of the run, s.
+    tau_min: f64,
+    tau_max: f64,
+}
+
+impl Measured {
+    fn gain(&self) -> f64 {
+        self.e_l2 / (self.w_l2 * self.w_l2 + self.r_l2 * self.r_l2).sqrt()
+    }
+}
+
+/// `y_r(t)` every `STEP` over `[0, T]` (from `x_r(0) = 0`) and `∫ r²`, by RK4 at `STEP / 10`.
+fn reference_output(
+    a: &Rows,
+    b: &Rows,
+    c: &Rows,
+    r: impl Fn(f64) -> f64,
+    samples: usize,
+) -> (Vec<f64>, f64) {
+    let n = a.len();
+    let sub = 10;
+    let dt = STEP / sub as f64;
+    let rhs = |x: &[f64], r: f64| -> Vec<f64> {
+        let ax = mat_vec(a, x);
+        let br = mat_vec(b, &[r]);
+        ax.iter().zip(&br).map(|(p, q)| p + q).collect()
+    };
+    let mut x = vec![0.0; n];
+    let mut y = Vec::with_capacity(samples + 1);
+    y.push(mat_vec(c, &x)[0]);
+    let mut r2 = 0.0;
+    for k in 0..samples {
+        for s in 0..sub {
+            let t = (k * sub + s) as f64 * dt;
+            // r is held within each of these sub-steps' halves exactly when it is piecewise
+            // constant on the period grid (which the sub-step grid refines).
+            let (r0, rm, r1) = (r(t), r(t + dt / 2.0), r(t + dt * (1.0 - 1e-6)));
+            r2 += (r0 * r0 + 4.0 * rm * rm + r1 * r1) / 6.0 * dt;
+            let step = |x: &[f64], k: &[f64], f: f64| -> Vec<f64> {
+                x.iter().zip(k).map(|(a, b)| a + b * f).collect()
+            };
+            let k1 = rhs(&x, r0);
+            let k2 = rhs(&step(&x, &k1, dt / 2.0), rm);
+            let k3 = rhs(&step(&x, &k2, dt / 2.0), rm);
+            let k4 = rhs(&step(&x, &k3, dt), r1);
+            for i in 0..n {
+                x[i] += (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) * dt / 6.0;
+            }
+        }
+        y.push(mat_vec(c, &x)[0]);
+    }
+    (y, r2)
+}
+
+/// Runs `scenario` and measures it from the run directory.
+fn measure(case: &Case, base: &Experiment, scenario: &Scenario, dir: &Path) -> Measured {
+    let experiment = scenario_experiment(case, base, scenario);
+    let _ = std::fs::remove_dir_all(dir);
+    let summary = engine::run(&experiment, dir).unwrap();
+    assert_eq!(summary.controller_silent_ticks, 0, "{}", scenario.label());
+    let hinf = &base.controller.hinf;
+    let reference = &hinf.reference_model;
+
+    // y_p = C_p x_p on the plant's 1 ms grid, x_p(0) = 0.
+    let plant = Csv::read(dir, "plant-trace.csv");
+    let n_p = hinf.plant.a.len();
+    let states: Vec<Vec<Option<f64>>> = (0..n_p)
+        .map(|i| plant.column(&format!("y_true{i}")))
+        .collect();
+    let k = plant.column("k");
+    let samples = (scenario.duration_s / STEP).round() as usize;
+    let mut y_p = vec![0.0; samples + 1];
+    let mut seen = vec![false; samples + 1];
+    for (row, k) in k.iter().enumerate() {
+        let Some(k) = k.map(|k| k as usize).filter(|k| *k <= samples) else {
+            continue;
+        };
+        let x: Vec<f64> = states.iter().map(|c| c[row].unwrap()).collect();
+        y_p[k] = mat_vec(&hinf.plant.c, &x)[0];
+        seen[k] = true;
+    }
+    assert!(
+        seen[1..].iter().all(|s| *s),
+        "the plant trace must cover every millisecond"
+    );
+
+    let (y_r, r2) = reference_output(
+        &reference.a,
+        &reference.b,
+        &reference.c,
+        |t| scenario.reference.at(t),
+        samples,
+    );
+    let e: Vec<f64> = y_p.iter().zip(&y_r).map(|(p, r)| p - r).collect();
+    let trapezoid = |v: &[f64]| -> f64 {
+        v.windows(2)
+            .map(|w| (w[0] * w[0] + w[1] * w[1]) / 2.0 * STEP)
+            .sum()
+    };
+
+    // w: what the plant was pushed by, per step (held over it), divided by β.
+    let beta = case.b_w / B0;
+    let cmd = plant.column("u_cmd0");
+    let applied = plant.column("u_applied0");
+    let mut w2 = 0.0;
+    for ((row, c), a) in k.iter().zip(&cmd).zip(&applied) {
+        if row.is_some_and(|k| k as usize <= samples) {
+            let d = a.unwrap() - c.unwrap();
+            if beta == 0.0 {
+                assert_eq!(d, 0.0, "no disturbance when B_w = 0");
+            } else {
+                w2 += (d / beta).powi(2) * STEP;
+            }
+        }
+    }
+
+    // τ(t): the sample behind the input applied at each actuator tick. The actuator applies
+    // the newest plan delivered before its tick (the plans, stamped `k`, arrive after slot
+    // `k` and are applied by the hold rule, whose trace rows name no plan), so the plan is
+    // found from the network's ground truth and checked against what was applied.
+    let period_ns = summary.period_ns;
+    let offset_ns = experiment.controller.tick_offset().as_nanos();
+    let network = Csv::read(dir, "network-trace.csv");
+    let mut delivered: Vec<(i64, u64)> = network
+        .text("direction")
+        .iter()
+        .zip(network.column("sent_ns"))
+        .zip(network.column("delivered_ns"))
+        .filter(|((d, _), _)| d.as_str() == "downlink")
+        .filter_map(|((_, sent), at)| {
+            let tick = ((sent? - (summary.epoch_ns + offset_ns) as f64) / period_ns as f64).round();
+            Some((at? as i64, tick as u64))
+        })
+        .collect();
+    delivered.sort_unstable();
+    let controller = Csv::read(dir, "controller-trace.csv");
+    let by_tick = |name: &str| -> std::collections::BTreeMap<u64, f64> {
+        controller
+            .column("k")
+            .iter()
+            .zip(controller.column(name))
+            .filter_map(|(k, v)| Some((k.map(|k| k as u64)?, v?)))
+            .collect()
+    };
+    let (sample_of_tick, u_of_tick) = (by_tick("measured_k"), by_tick("u0"));
+    let actuator = Csv::read(dir, "actuator-trace.csv");
+    let (mut tau_min, mut tau_max) = (f64::INFINITY, 0.0f64);
+    let mut next = 0;
+    let mut newest: Option<u64> = None;
+    for (j, u) in actuator.column("k").iter().zip(actuator.column("u0")) {
+        let (Some(j), Some(u)) = (j, u) else {
+            continue;
+        };
+        let tick_at = summary.epoch_ns + *j as i64 * period_ns;
+        while next < delivered.len() && delivered[next].0 < tick_at {
+            newest = newest.max(Some(delivered[next].1));
+            next += 1;
+        }
+        // Before the first plan, and from plans computed before the first sample, the input
+        // is u = 0: the zero initial history, with no sample behind it.
+        let Some(c) = newest else {
+            assert_eq!(u, 0.0);
+            continue;
+        };
+        assert_eq!(u, u_of_tick[&c], "tick {j} applies the plan of tick {c}");
+        let Some(&i) = sample_of_tick.get(&c) else {
+            continue;
+        };
+        tau_min = tau_min.min((j - i) * H);
+        tau_max = tau_max.max((j + 1.0 - i) * H);
+    }
+    Measured {
+        e_l2: trapezoid(&e).sqrt(),
+        w_l2: w2.sqrt(),
+        r_l2: r2.sqrt(),
+        yr_l2: trapezoid(&y_r).sqrt(),
+        yp_l2: trapezoid(&y_p).sqrt(),
+        tau_min,
+        tau_max,
+    }
+}
+
+#[test]
+fn the_achieved_l2_gain_stays_below_the_certified_gamma() {
+    let mut table = String::from(
+        "| case | network | uncertainty | inputs | tau range (ms) | ||e||2 / ||w; r||2 | gamma (Theorem 1) | ratio / gamma |\n\
+         |---|---|---|---|---|---|---|---|\n",
+    );
+    let mut failures = Vec::new();
+    for (c, case) in CASES.iter().enumerate() {
+        let base = case_experiment(case);
+        let gains = base.controller.hinf.resolved_gains().unwrap().clone();
+        // The certificate must cover the uncertainty the plant runs with.
+        assert_eq!(gains.robust, case.level.is_some(), "{}", case.name);
+        // ... and the B_w it was designed for.
+        let design_b_w = base
+            .hinf
+            .as_ref()
+            .and_then(|design| design.plant.b_w.clone())
+            .or_else(|| base.controller.hinf.plant.b_w.clone());
+        if let Some(b_w) = design_b_w {
+            assert!((b_w[1][0] - case.b_w).abs() < 1e-12, "{}: b-w", case.name);
+        }
+        // The scenarios' perturbation is the case's own (the paper's F(t) at level i).
+        if let Some(level) = case.level {
+            let own = base.plant.uncertainty.norm_bounded.as_ref().unwrap();
+            let mine: plant_sim::NormBoundedConfig =
+                toml::from_str(&Perturbation::Paper.body(level)).unwrap();
+            let close = |a: &Rows, b: &Rows| {
+                a.len() == b.len()
+                    && a.iter().zip(b).all(|(x, y)| {
+                        x.len() == y.len() && x.iter().zip(y).all(|(p, q)| (p - q).abs() < 1e-9)
+                    })
+            };
+            assert!(close(&own.g, &mine.g), "{}: g", case.name);
+            for (name, a, b) in [("e-a", &own.e_a, &mine.e_a), ("e-b", &own.e_b, &mine.e_b)] {
+                assert!(
+                    close(a.as_ref().unwrap(), b.as_ref().unwrap()),
+                    "{}: {name}",
+                    case.name
+                );
+            }
+            assert!(close(&own.f, &mine.f), "{}: f", case.name);
+            assert_eq!(own.angular_frequency, mine.angular_frequency);
+        } else {
+            assert!(
+                base.plant.uncertainty.norm_bounded.is_none(),
+                "{}",
+                case.name
+            );
+        }
+        let list = scenarios(case);
+        let measured: Vec<Measured> = std::thread::scope(|scope| {
+            let handles: Vec<_> = list
+                .iter()
+                .enumerate()
+                .map(|(s, scenario)| {
+                    let base = &base;
+                    scope.spawn(move || {
+                        let dir = out_dir(&format!("{c}-{s}"));
+                        let m = measure(case, base, scenario, &dir);
+                        let _ = std::fs::remove_dir_all(&dir);
+                        m
+                    })
+                })
+                .collect();
+            handles.into_iter().map(|h| h.join().unwrap()).collect()
+        });
+        for (scenario, m) in list.iter().zip(&measured) {
+            let gain = m.gain();
+            let _ = writeln!(
+                table,
+                "| {} | {} | {} | {} | {:.1}-{:.1} | {:.4} | {:.4} | {:.2} |",
+                case.name,
+                scenario.network.label(),
+                if case.level.is_some() {
+                    scenario.perturbation.label()
+                } else {
+                    "none".into()
+                },
+                scenario.label(),
+                m.tau_min * 1e3,
+                m.tau_max * 1e3,
+                gain,
+                gains.gamma,
+                gain / gains.gamma
+            );
+            // The run stayed inside the certified delay set ...
+            assert!(
+                m.tau_min >= gains.tau1_ms * 1e-3 - 1e-9
+                    && m.tau_max <= gains.tau2_ms * 1e-3 + 1e-9,
+                "{}, {}: tau in [{}, {}] ms, the certificate covers [{}, {}] ms",
+                case.name,
+                scenario.label(),
+                m.tau_min * 1e3,
+                m.tau_max * 1e3,
+                gains.tau1_ms,
+                gains.tau2_ms
+            );
+            // ... and the controller drove the plant (a loop that never moved would still
+            // give a small ratio at high frequencies).
+            assert!(m.yp_l2 > 0.1 * m.yr_l2, "{}: {m:?}", scenario.label());
+            if gain >= gains.gamma {
+                failures.push(format!(
+                    "{}, {}: {gain} >= gamma {}",
+                    case.name,
+                    scenario.label(),
+                    gains.gamma
+                ));
+            }
+        }
+        // The scenarios reach the worst-case region: the sawtooth reaches tau2 - h..tau2.
+        let reached = measured.iter().map(|m| m.tau_max).fold(0.0, f64::max);
+        assert!(
+            reached >= gains.tau2_ms * 1e-3 - 1e-9,
+            "{}: the scenarios never reached tau2 ({reached} s)",
+            case.name
+        );
+    }
+    println!("{table}");
+    assert!(failures.is_empty(), "{}\n{table}", failures.join("\n"));
+}
+
+fn out_dir(name: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("ncs-hinf-l2-{name}-{}", std::process::id()))
+}
+
+#[test]
+fn the_reference_model_integration_matches_its_closed_form() {
+    // ẋ_r = −x_r + 5 sin t, y_r = 0.5 x_r from 0: y_r = 1.25 (sin t − cos t + e^{−t}), and
+    // ∫ r² over [0, T] = 12.5 (T − sin 2T / 2).
+    let r = Reference::Sine {
+        amplitude: 5.0,
+        omega: 1.0,
+    };
+    let (y, r2) = reference_output(
+        &vec![vec![-1.0]],
+        &vec![vec![1.0]],
+        &vec![vec![0.5]],
+        |t| r.at(t),
+        3000,
+    );
+    for (k, y) in y.iter().enumerate().step_by(250) {
+        let t = k as f64 * STEP;
+        let exact = 1.25 * (t.sin() - t.cos() + (-t).exp());
+        assert!((y - exact).abs() < 1e-10, "t = {t}: {y} vs {exact}");
+    }
+    assert!(
+        (r2 - 12.5 * (3.0 - (6.0f64).sin() / 2.0)).abs() < 1e-9,
+        "{r2}"
+    );
+    // A held reference switches at the period grid: a step at 0.3 s is 0 just before it.
+    let step = Reference::Step {
+        at_s: 0.3,
+        after: 1.0,
+    };
+    assert_eq!(step.at(0.3 - 1e-7), 0.0);
+    assert_eq!(step.at(0.3), 1.0);
+    let square = Reference::Square {
+        amplitude: 2.0,
+        period_s: 0.6,
+    };
+    assert_eq!(
+        (square.at(0.0), square.at(0.31), square.at(0.61)),
+        (2.0, -2.0, 2.0)
+    );
+}
