@@ -165,6 +165,38 @@ mod tests {
     }
 
     #[test]
+    fn lemma_5_2_bounds_the_solution_sensitivity() {
+        // p(z, x) = [ηᵀ J_e z; C z − [x; 0]] = 0 (5.16): by the implicit function theorem
+        // dz*/dx = T⁻¹ [0; I; 0], T = [ηᵀ J_e; C], which must equal the KKT solution map, and
+        // Lemma 5.2's ‖ẑ − z‖ ≤ Z_x Z_z ‖x̂ − x‖ must hold for it.
+        let model = StateSpace::thesis_x_axis();
+        let (q, r, u_inf) = thesis_weights();
+        for (h, f) in [(1, 0.01), (3, 0.5), (10, 1.0)] {
+            let p = EqualityMpc::new(&model, &q, &r, &(&u_inf * f), h, HessianKind::Full).unwrap();
+            let c = p.constraint_jacobian();
+            let eta = null_space(c).unwrap();
+            let nz = p.variables();
+            let mut t = DMatrix::zeros(nz, nz);
+            let top = eta.transpose() * p.cost_hessian();
+            t.rows_mut(0, top.nrows()).copy_from(&top);
+            t.rows_mut(top.nrows(), c.nrows()).copy_from(c);
+            let mut rhs = DMatrix::zeros(nz, 4);
+            rhs.view_mut((top.nrows(), 0), (4, 4))
+                .copy_from(&DMatrix::identity(4, 4));
+            let s_ift = t.lu().solve(&rhs).unwrap();
+            let s = p.kkt_solution_map().unwrap();
+            assert!((&s_ift - &s).amax() < 1e-8 * s.amax(), "H={h} c={f}");
+            let z = sensitivity(&p, NormKind::Frobenius).unwrap();
+            assert!(
+                s.norm() <= z.z_x * z.z_z,
+                "H={h} c={f}: {} > {}",
+                s.norm(),
+                z.z_x * z.z_z
+            );
+        }
+    }
+
+    #[test]
     fn z_z_matches_the_reference_regression_values() {
         // Reference §1.7 table (full P0): (H, fraction, Z_z Frobenius, Z_z 2-norm).
         let table = [
