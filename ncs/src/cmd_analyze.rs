@@ -14,6 +14,8 @@ use ncs_experiment::{EXIT_CONFIG, Experiment};
 
 #[path = "cmd_analyze_estimation_bound.rs"]
 mod estimation_bound;
+#[path = "cmd_analyze_explicit.rs"]
+mod explicit;
 
 /// Arguments of `ncs analyze`.
 #[derive(clap::Args, Debug)]
@@ -24,6 +26,20 @@ pub struct AnalyzeArgs {
 
 #[derive(clap::Subcommand, Debug)]
 enum Analysis {
+    /// Explicit MPC (thesis App. B): mpQP exploration of the box, binary search tree, tree file.
+    Explicit {
+        /// Experiment file with `[controller.mpc]`.
+        file: PathBuf,
+        /// Write the tree file here.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Most regions per leaf (the thesis's N_min).
+        #[arg(long, default_value_t = 100)]
+        leaf_regions: usize,
+        /// Explore only where the soft state bounds hold without slack (the hard problem).
+        #[arg(long)]
+        feasible_only: bool,
+    },
     /// Chapter 5's bound on the tolerable state-estimation error (thesis Table 5.1) over a
     /// grid of horizons and terminal-weight fractions.
     EstimationBound {
@@ -53,6 +69,12 @@ enum Analysis {
 /// Run `ncs analyze`.
 pub fn run(args: AnalyzeArgs) -> ExitCode {
     match args.what {
+        Analysis::Explicit {
+            file,
+            out,
+            leaf_regions,
+            feasible_only,
+        } => explicit::run(&file, out.as_deref(), leaf_regions, feasible_only),
         Analysis::EstimationBound { file, out, surface } => {
             estimation_bound::run(&file, out.as_deref(), surface.as_deref())
         }

@@ -250,6 +250,9 @@ pub struct SdpSolution {
     pub iterations: u32,
     /// Objective value at `x`.
     pub objective: f64,
+    /// clarabel's own status word (`"Solved"`, `"InsufficientProgress"`, …), for reports:
+    /// [`SolveStatus::Failed`] lumps several of them.
+    pub solver_status: String,
 }
 
 /// The eigenvalue check of one constraint at a point.
@@ -404,6 +407,7 @@ impl<'a> Sdp<'a> {
             x: vec![0.0; self.n_vars],
             iterations: 0,
             objective: f64::NAN,
+            solver_status: "SetupError".into(),
         };
         let Ok(mut solver) =
             DefaultSolver::new(&p, objective, &self.a, &self.b, &self.cones, settings)
@@ -417,6 +421,7 @@ impl<'a> Sdp<'a> {
             x: sol.x.clone(),
             iterations: sol.iterations,
             objective: sol.obj_val,
+            solver_status: format!("{:?}", sol.status),
         }
     }
 

@@ -90,8 +90,10 @@ pub enum BoundSource {
         iterations: u32,
         /// SDPs solved (linearisations of (4.64) and margin widenings).
         solves: usize,
-        /// The LMI margin of the certified point (scaled coordinates).
+        /// The LMI margin of the last solve (scaled coordinates).
         margin: f64,
+        /// clarabel's status word of the last solve.
+        solver_status: &'static str,
         /// `max_j λ_j` (NaN when not certified).
         max_lambda: f64,
         /// Wall time of the SDP solves, when the caller measured it.
@@ -616,6 +618,7 @@ pub fn stability_grid(
                             iterations: outcome.iterations,
                             solves: outcome.solves,
                             margin: outcome.margin,
+                            solver_status: outcome.solver_status_name(),
                             max_lambda: outcome.max_lambda().unwrap_or(f64::NAN),
                             solve_seconds: *seconds,
                         },
@@ -646,7 +649,7 @@ pub fn stability_grid(
 
 /// The CSV header of [`stability_csv`]: the verdict columns first (as before the LMI modes
 /// existed), then where the bounds came from and the SDP's figures.
-pub const STABILITY_CSV_HEADER: &str = "mode,fraction,horizon,tau,stable,relative,first_j,margin,c_tau,bounds,max_lambda,sdp_iterations,sdp_solves,solve_ms,sdp_margin";
+pub const STABILITY_CSV_HEADER: &str = "mode,fraction,horizon,tau,stable,relative,first_j,margin,c_tau,bounds,max_lambda,sdp_iterations,sdp_solves,solve_ms,sdp_margin,solver_status";
 
 /// The grid as CSV ([`STABILITY_CSV_HEADER`]). A point without a verdict (its bound SDP gave
 /// no certified point) has empty verdict columns and says why in `bounds`; the SDP columns
@@ -678,13 +681,14 @@ pub fn stability_csv(points: &[StabilityPoint]) -> String {
         }
         s.push_str(p.bounds.label());
         match p.bounds {
-            BoundSource::Riccati => s.push_str(",,,,,"),
+            BoundSource::Riccati => s.push_str(",,,,,,"),
             BoundSource::Lmi {
                 iterations,
                 solves,
                 max_lambda,
                 solve_seconds,
                 margin,
+                solver_status,
                 ..
             } => {
                 s.push(',');
@@ -695,7 +699,7 @@ pub fn stability_csv(points: &[StabilityPoint]) -> String {
                 if let Some(t) = solve_seconds {
                     let _ = write!(s, "{:.1}", t * 1e3);
                 }
-                let _ = write!(s, ",{margin:e}");
+                let _ = write!(s, ",{margin:e},{solver_status}");
             }
         }
         s.push('\n');
@@ -807,7 +811,7 @@ mod tests {
         assert_eq!(csv.lines().count(), 1 + 3 + 4);
         assert!(csv.lines().skip(1).all(|l| l.starts_with("thesis,1,")
             && l.contains(",true,")
-            && l.ends_with(",riccati,,,,,")));
+            && l.ends_with(",riccati,,,,,,")));
         assert!(toml::from_str::<StabilityConfig>("horizon = [4]\n").is_err());
         for bad in [
             StabilityConfig {
@@ -881,6 +885,16 @@ mod tests {
             assert!(f[4..9].iter().all(|v| v.is_empty()), "{line}");
             assert!(["infeasible", "failed"].contains(&f[9]), "{line}");
             assert_eq!(f[13], "0.0", "{line}");
+            assert!(
+                [
+                    "PrimalInfeasible",
+                    "AlmostPrimalInfeasible",
+                    "NumericalError",
+                    "InsufficientProgress"
+                ]
+                .contains(&f[15]),
+                "{line}"
+            );
         }
     }
 

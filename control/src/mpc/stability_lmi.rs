@@ -102,6 +102,8 @@ pub struct CertifiedBounds {
 pub struct BoundOutcome {
     /// The last solve's status.
     pub status: SolveStatus,
+    /// clarabel's status word of the last solve (`Failed` lumps several).
+    pub solver_status: String,
     /// The bounds, present only when a solve's point was certified by eigenvalues.
     pub bounds: Option<CertifiedBounds>,
     /// Interior-point iterations over all linearisations.
@@ -114,7 +116,34 @@ pub struct BoundOutcome {
     pub margin: f64,
 }
 
+/// clarabel's status words, as static names for reports.
+const SOLVER_STATUSES: [&str; 13] = [
+    "Solved",
+    "AlmostSolved",
+    "PrimalInfeasible",
+    "DualInfeasible",
+    "AlmostPrimalInfeasible",
+    "AlmostDualInfeasible",
+    "MaxIterations",
+    "MaxTime",
+    "NumericalError",
+    "InsufficientProgress",
+    "CallbackTerminated",
+    "Unsolved",
+    "SetupError",
+];
+
 impl BoundOutcome {
+    /// [`Self::solver_status`] as a static name (`"Other"` for a word this build does not
+    /// know).
+    pub fn solver_status_name(&self) -> &'static str {
+        SOLVER_STATUSES
+            .iter()
+            .find(|s| **s == self.solver_status)
+            .copied()
+            .unwrap_or("Other")
+    }
+
     /// `max_j λ_j`, when certified.
     pub fn max_lambda(&self) -> Option<f64> {
         self.bounds
@@ -245,6 +274,7 @@ pub fn constrained_upper_bounds(
     let mut best: Option<(f64, CertifiedBounds)> = None;
     let mut outcome = BoundOutcome {
         status: SolveStatus::Failed,
+        solver_status: String::new(),
         bounds: None,
         iterations: 0,
         solves: 0,
@@ -276,6 +306,7 @@ pub fn constrained_upper_bounds(
             outcome.iterations += sol.iterations;
             outcome.solves += 1;
             outcome.status = sol.status;
+            outcome.solver_status.clone_from(&sol.solver_status);
             outcome.margin = margin;
             if !sol.status.has_candidate() {
                 break 'rounds;
