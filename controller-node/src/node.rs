@@ -713,6 +713,34 @@ impl ControllerNode {
     /// [`ncs_protocol::BUFFER_LEN`] bytes); its header is stamped `now`. The tick's
     /// [`TickRecord`] is in [`ControllerNode::record`] afterwards.
     pub fn on_tick(&mut self, k: u64, now: RefTime, out: &mut [u8]) -> TickOutcome {
+        self.tick(k, now, out, None::<fn() -> bool>)
+    }
+
+    /// As [`ControllerNode::on_tick`], with a compute budget for the strategies that solve
+    /// an optimisation per tick (`mpc`): `deadline` is polled once per QP iteration, and once
+    /// it returns `true` the best feasible plan found so far is sent, whole and finite (the
+    /// active-set iterates are feasible; counted in the core's `budget-exhausted` and
+    /// `deadline-exhausted`). The core reads no clock: the daemon builds `deadline` from
+    /// its monotonic clock and `controller.mpc.qp-budget-us`; the virtual-time testbed calls
+    /// [`ControllerNode::on_tick`], so its runs stay deterministic (the iteration cap
+    /// `max-iterations` is then the only budget). The other strategies never call it.
+    pub fn on_tick_with_deadline(
+        &mut self,
+        k: u64,
+        now: RefTime,
+        out: &mut [u8],
+        deadline: impl FnMut() -> bool,
+    ) -> TickOutcome {
+        self.tick(k, now, out, Some(deadline))
+    }
+
+    fn tick(
+        &mut self,
+        k: u64,
+        now: RefTime,
+        out: &mut [u8],
+        deadline: Option<impl FnMut() -> bool>,
+    ) -> TickOutcome {
         self.counters.ticks += 1;
         self.record.begin(k, now, self.state);
         if matches!(self.state, RunState::Idle | RunState::Stopped) {
@@ -726,7 +754,10 @@ impl ControllerNode {
         self.strategy_has_run = true;
         self.fill_record_inputs(k, now);
         let m = self.strategy.inputs();
-        let result = self.strategy.tick(k);
+        let result = match deadline {
+            Some(deadline) => self.strategy.tick_with_deadline(k, deadline),
+            None => self.strategy.tick(k),
+        };
         self.deliver_deferred(k);
         let info = self.strategy.info();
         self.record.hu = info.hu;
@@ -820,5 +851,101 @@ impl ControllerNode {
         }
         self.record.outcome = silence.name();
         TickOutcome::Silent(silence)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ncs_protocol::{BUFFER_LEN, SensorSample};
+
+    const H: TimeDelta = TimeDelta::from_millis(10);
+
+    fn at(k: i64) -> RefTime {
+        RefTime::from_nanos(0) + H.saturating_mul(k)
+    }
+
+    /// An `mpc` node (the thesis's design), started, with the state packet `x(0)` taken.
+    fn mpc_node(y_mm: f64) -> (ControllerNode, Codec) {
+        let config = ControllerConfig {
+            strategy: StrategyKind::Mpc,
+            ..ControllerConfig::default()
+        };
+        let mut node = ControllerNode::new(&config, CodecConfig::new(3, 7), H).unwrap();
+        node.start(at(0)).unwrap();
+        let mut sensor = Codec::new(CodecConfig::new(2, 7));
+        let mut buf = [0u8; BUFFER_LEN];
+        let sample = Message::SensorSample(SensorSample {
+            k: 0,
+            sampled_at: at(0),
+            outputs: vec![y_mm, 0.0, 0.0, 0.0],
+        });
+        let bytes = sensor.encode(&sample, at(0), &mut buf).unwrap().to_vec();
+        node.handle_datagram(at(0), &bytes).unwrap();
+        (node, Codec::new(CodecConfig::new(4, 7)))
+    }
+
+    fn mpc_counters(node: &ControllerNode) -> ncs_control::mpc::MpcCounters {
+        match node.snapshot().core {
+            StrategyCounters::Mpc(c) => c,
+            other => panic!("not mpc: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn a_spent_qp_budget_still_sends_a_whole_finite_feasible_plan_and_counts_it() {
+        // A deadline already spent at the first poll, and one spent after three QP
+        // iterations: both send the whole plan of H = 15 steps, finite and inside the input
+        // bound, and count the tick as deadline-exhausted.
+        for polls_allowed in [0, 3] {
+            let (mut node, mut actuator) = mpc_node(5.0);
+            let mut out = [0u8; BUFFER_LEN];
+            let mut polls = 0;
+            let outcome = node.on_tick_with_deadline(0, at(0), &mut out, || {
+                polls += 1;
+                polls > polls_allowed
+            });
+            let TickOutcome::Send { len, steps } = outcome else {
+                panic!("no plan sent: {outcome:?}");
+            };
+            assert_eq!(steps, 15);
+            let Message::ControlSequence(plan) =
+                actuator.decode(&out[..len], at(0)).unwrap().message
+            else {
+                panic!("not a control sequence");
+            };
+            assert_eq!(plan.inputs.len(), 15);
+            assert!(
+                plan.inputs
+                    .iter()
+                    .all(|u| u.is_finite() && u.abs() <= 0.2 * 42.0 + 1e-9),
+                "{:?}",
+                plan.inputs
+            );
+            let c = mpc_counters(&node);
+            assert_eq!(
+                (c.plans, c.budget_exhausted, c.deadline_exhausted),
+                (1, 1, 1),
+                "{c:?}"
+            );
+            assert!(polls > polls_allowed);
+        }
+    }
+
+    #[test]
+    fn without_a_deadline_the_tick_is_bounded_by_iterations_only() {
+        // What the testbed does: `on_tick`, no clock. The same state solves to optimality and
+        // nothing is counted as exhausted.
+        let (mut node, _) = mpc_node(5.0);
+        let mut out = [0u8; BUFFER_LEN];
+        assert!(matches!(
+            node.on_tick(0, at(0), &mut out),
+            TickOutcome::Send { steps: 15, .. }
+        ));
+        let c = mpc_counters(&node);
+        assert_eq!(
+            (c.plans, c.budget_exhausted, c.deadline_exhausted),
+            (1, 0, 0)
+        );
     }
 }

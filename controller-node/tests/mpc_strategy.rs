@@ -346,8 +346,14 @@ fn mpc_sends_nothing_before_a_state_and_drops_partial_states() {
     };
     let plan = peers.plan(&datagram[..len], 2);
     assert_eq!((plan.computed_at, plan.first_step, steps), (2, 2, 15));
-    // From +5 mm the plan pushes the piston back: the first input is on the bound.
-    assert!(plan.inputs[0].abs() > 8.0 && plan.inputs[0].abs() <= 8.4 + 1e-9);
+    // From +5 mm the plan stays inside the input bound and uses it (|ẏ| ≤ 0.1 cannot hold
+    // from here, so the core regulates first: docs/mpc.md).
+    assert!(
+        plan.inputs.iter().all(|u| u.abs() <= 8.4 + 1e-9)
+            && plan.inputs.iter().any(|u| u.abs() > 8.4 - 1e-9),
+        "{:?}",
+        plan.inputs
+    );
     // A tick that does not advance is refused.
     assert_eq!(
         node.on_tick(2, at(2), &mut datagram),

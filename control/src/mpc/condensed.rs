@@ -2,26 +2,48 @@
 //! the reference):
 //!
 //! ```text
-//! min  ‖x(k+H)‖²_P0 + Σ_{i<H} ‖x(k+i)‖²_Q + ‖u(k+i)‖²_R  +  ρ₁ Σ s_b + ρ₂ Σ s_b²
+//! min  ‖x(k+H)‖²_P0 + Σ_{i<H} ‖x(k+i)‖²_Q + ‖u(k+i)‖²_R  +  Σ_b Σ_{i=1..H} (ρ₁ s_{b,i} + ρ₂ s_{b,i}²)
 //! s.t. u_min ≤ u(k+i) ≤ u_max,  |u(k+i) − u(k+i−1)| ≤ Δu_max (optional),
-//!      min_b − s_b ≤ x_b(k+i) ≤ max_b + s_b  (i = 1..H),  s_b ≥ 0
+//!      min_b − s_{b,i} ≤ x_b(k+i) ≤ max_b + s_{b,i}  (i = 1..H),  s_{b,i} ≥ 0
 //! ```
 //!
-//! Decision vector `z = [u(k)ᵀ … u(k+H−1)ᵀ, s₁ … s_S]`: the whole plan plus one slack per
-//! bounded state. The state bounds are soft with an *exact* penalty: for `ρ₁` above the
-//! largest multiplier of the hard problem the slack is zero whenever the hard problem is
-//! feasible, and when it is not (the thesis's `|ẏ| ≤ 0.1` from the 5 mm start, reference
-//! §2.5) the QP minimises the worst violation instead of failing. Input and rate bounds stay
-//! hard: they are always satisfiable (the feasible start below constructs a point).
+//! Decision vector `z = [u(k)ᵀ … u(k+H−1)ᵀ, s_{1,1} … s_{1,H}, s_{2,1} …]`: the whole plan
+//! plus one slack per bounded state **and per predicted step**. The upper and lower row of a
+//! step share its slack (a state cannot be above its maximum and below its minimum at once,
+//! so the slack is that step's violation).
+//!
+//! The state bounds are soft with an *exact* L1 penalty. The penalty is exact (the soft
+//! problem's solution is the hard problem's whenever the hard problem is feasible) when `ρ₁`
+//! exceeds every multiplier of the softened rows in the hard problem, row by row
+//! (Nocedal & Wright Thm 17.3 applied per slack: the slack's stationarity reads
+//! `ρ₁ + 2ρ₂ s − λ_up − λ_lo − μ = 0`, so `s = 0, μ ≥ 0` is optimal iff `λ_up + λ_lo ≤ ρ₁`).
+//! `controller::MpcConfig::slack_penalty` documents the weight chosen and the test that
+//! measures the multipliers. The quadratic `ρ₂` keeps the Hessian positive definite and does
+//! not affect exactness (its gradient is zero at `s = 0`).
+//!
+//! Why one slack per step and not one per bound: with a single slack covering the whole
+//! horizon, once the first predicted steps violate a bound unavoidably (the velocity the
+//! plant already has), every later step may violate it by as much *for free*. The thesis's
+//! `|ẏ| ≤ 0.1` then holds a saturated input forever at one step of delay: the plan that
+//! keeps `u = −0.2` (steady `ẏ = −0.175`) costs no more slack than any other, and the QP
+//! cycled to its iteration cap there (docs/mpc.md, Fig. 4.6 at d = 0). Per-step slacks
+//! charge each step's violation, so the plan drives the velocity back inside the bound as
+//! fast as the input allows; the exactness condition is also weaker (`ρ₁` above each row's
+//! multiplier instead of above their sum over the horizon).
+//!
+//! Input and rate bounds stay hard: they are always satisfiable (the feasible start below
+//! constructs a point).
 //!
 //! With `X = [x(k+1); …; x(k+H)] = Φ x(k) + Γ U` the QP is `½ zᵀ J z + fᵀ z`, `J = 2(ΓᵀQ̄Γ +
 //! R̄)` (the thesis's `J_r`), `f = 2ΓᵀQ̄Φ x(k)` (its `F_rᵀ x`), `Q̄ = diag(Q, …, Q, P0)`.
 //! Only `f` and the right-hand side `w` depend on the state, so the solver's factorisations
-//! are built once.
+//! are built once. Size for the thesis's design (H = 15, one input, one soft bound): 30
+//! variables and 75 rows.
 //!
 //! Rows of `G z ≤ w`, in order: input upper (H·m), input lower (H·m), rate up and down
 //! (2·H·m, when configured), for each soft bound its upper and lower rows for i = 1..H (the
-//! thesis constrains i = 1..H−1; including `x(k+H)` is the reference's default), then `−s ≤ 0`.
+//! thesis constrains i = 1..H−1; including `x(k+H)` is the reference's default), then
+//! `−s ≤ 0` for every slack.
 
 use nalgebra::DMatrix;
 
@@ -57,7 +79,7 @@ pub struct MpcDesign {
     pub du_max: Option<Vec<f64>>,
     /// Soft state bounds.
     pub state_bounds: Vec<StateBound>,
-    /// Exact-penalty weight `ρ₁` on each slack.
+    /// Exact-penalty weight `ρ₁` on each slack (one per soft bound and predicted step).
     pub slack_linear: f64,
     /// Quadratic slack weight `ρ₂` (keeps the Hessian positive definite).
     pub slack_quadratic: f64,
@@ -196,7 +218,8 @@ impl CondensedMpc {
         for i in 0..h {
             rbar.view_mut((i * m, i * m), (m, m)).copy_from(&design.r);
         }
-        let soft = design.state_bounds.len();
+        // One slack per soft bound and predicted step: slack (b, i) is z[nu + b·H + i].
+        let soft = design.state_bounds.len() * h;
         let nu = m * h;
         let nz = nu + soft;
         let gtq = gam.transpose() * &qbar;
@@ -214,7 +237,7 @@ impl CondensedMpc {
         f_c[nu..].fill(design.slack_linear);
 
         let rate = design.du_max.is_some();
-        let rows = 2 * nu + if rate { 2 * nu } else { 0 } + soft * 2 * h + soft;
+        let rows = 2 * nu + if rate { 2 * nu } else { 0 } + 2 * soft + soft;
         let mut g = DMatrix::zeros(rows, nz);
         let mut w_c = vec![0.0; rows];
         let mut w_x = DMatrix::zeros(rows, n);
@@ -252,8 +275,8 @@ impl CondensedMpc {
                     g[(up, c)] = gam[(pr, c)];
                     g[(lo, c)] = -gam[(pr, c)];
                 }
-                g[(up, nu + s)] = -1.0;
-                g[(lo, nu + s)] = -1.0;
+                g[(up, nu + s * h + i)] = -1.0;
+                g[(lo, nu + s * h + i)] = -1.0;
                 w_c[up] = bound.max;
                 w_c[lo] = -bound.min;
                 for c in 0..n {
@@ -358,7 +381,7 @@ impl CondensedMpc {
 
     /// A feasible start `z` near `guess` (a plan of H·m values): each input is clamped into
     /// its box and, with rate bounds, into the rate band around the previous one; each slack
-    /// is the worst violation of its bound by the resulting predicted states.
+    /// is the violation of its bound at its step by the resulting predicted states.
     pub fn feasible_start(&self, guess: &[f64], x: &[f64], u_prev: &[f64], z: &mut [f64]) {
         let (m, nu) = (self.m, self.plan_len());
         for i in 0..self.horizon {
@@ -377,9 +400,9 @@ impl CondensedMpc {
                 z[i * m + j] = v;
             }
         }
+        let h = self.horizon;
         for (s, b) in self.bounds.iter().enumerate() {
-            let mut worst: f64 = 0.0;
-            for i in 0..self.horizon {
+            for i in 0..h {
                 let pr = i * self.n + b.state;
                 let mut xi = 0.0;
                 for c in 0..self.n {
@@ -388,10 +411,12 @@ impl CondensedMpc {
                 for c in 0..nu {
                     xi += self.gam[(pr, c)] * z[c];
                 }
-                worst = worst.max(xi - b.max).max(b.min - xi);
+                let violation = (xi - b.max).max(b.min - xi).max(0.0);
+                // A hair above the violation keeps the start strictly inside despite
+                // round-off.
+                z[nu + s * h + i] =
+                    violation * (1.0 + 1e-12) + if violation > 0.0 { 1e-12 } else { 0.0 };
             }
-            // A hair above the violation keeps the start strictly inside despite round-off.
-            z[nu + s] = worst * (1.0 + 1e-12) + if worst > 0.0 { 1e-12 } else { 0.0 };
         }
     }
 
@@ -404,9 +429,28 @@ impl CondensedMpc {
         j.cholesky().map(|c| -c.solve(&f))
     }
 
-    /// The slacks of a solution `z`.
+    /// Replaces the linear slack weight `ρ₁` in a filled `f` (the slack entries of `f` are
+    /// `ρ₁` alone: the slacks do not enter the prediction).
+    pub fn set_slack_linear(&self, rho: f64, f: &mut [f64]) {
+        f[self.plan_len()..self.variables()].fill(rho);
+    }
+
+    /// The slacks of a solution `z`: bound `b`'s slack at step `i` (`x(k+i+1)`) is entry
+    /// `b·H + i`.
     pub fn slacks<'z>(&self, z: &'z [f64]) -> &'z [f64] {
         &z[self.plan_len()..]
+    }
+
+    /// Soft state bounds (one slack per bound and step).
+    pub fn soft_bounds(&self) -> usize {
+        self.bounds.len()
+    }
+
+    /// The first row of bound `b`'s block in `G` (rows `2i` and `2i + 1` of the block are
+    /// its upper and lower row at step `i`), for tests and analysis.
+    pub fn state_bound_row(&self, b: usize) -> usize {
+        let nu = self.plan_len();
+        2 * nu + if self.rate_rows.is_some() { 2 * nu } else { 0 } + 2 * self.horizon * b
     }
 }
 
@@ -496,7 +540,12 @@ mod tests {
         let r = qp.constraint_matrix() * DVector::from_column_slice(&z)
             - DVector::from_column_slice(&w);
         assert!(r.max() <= 1e-12, "max violation {}", r.max());
-        assert!(qp.slacks(&z)[0] > 0.0); // the 5 mm start violates |ẏ| ≤ 0.1 (reference §2.5)
+        // The 5 mm start violates |ẏ| ≤ 0.1 (reference §2.5) at some steps, not all: each
+        // step's slack is that step's violation.
+        let slacks = qp.slacks(&z);
+        assert_eq!(slacks.len(), 15);
+        assert!(slacks.iter().any(|s| *s > 1e-3), "{slacks:?}");
+        assert!(slacks.contains(&0.0), "{slacks:?}");
     }
 
     #[test]

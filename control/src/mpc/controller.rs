@@ -31,7 +31,7 @@ use super::model::{
     THESIS_X_AXIS_STATE_SCALE, discrete_lyapunov,
 };
 use super::observer::StateObserver;
-use super::qp::{DenseQp, QpError, QpSettings, QpStatus};
+use super::qp::{DenseQp, QpError, QpOutcome, QpSettings, QpStatus};
 use crate::gpc_ncs::{InputHistoryMode, SampleError};
 use crate::horizon::delay_steps;
 use crate::plan::{Plan, PlanStore};
@@ -110,12 +110,39 @@ pub struct MpcConfig {
     /// Soft state bounds (default: the thesis's `|ẏ| ≤ 0.1`).
     #[serde(default = "default_state_bounds")]
     pub state_bounds: Vec<StateBoundConfig>,
-    /// Exact-penalty weight on each slack (must exceed the hard problem's multipliers).
+    /// Exact-penalty weight `ρ₁` on each slack (one slack per soft bound and predicted step).
+    /// It must exceed the multiplier of every softened row of the hard problem for the soft
+    /// problem to return the hard plan whenever one exists. The default 1e5 is two orders
+    /// of magnitude above the largest such multiplier measured on the thesis's design
+    /// (test `exact_penalty_weight_exceeds_the_hard_multipliers` in `mpc::tests`), and low
+    /// enough that the QP stays well conditioned (the Hessian's entries are up to ~1e4).
     #[serde(default = "default_slack_penalty")]
     pub slack_penalty: f64,
-    /// Quadratic slack weight.
+    /// Quadratic slack weight `ρ₂` (per slack; keeps the Hessian positive definite).
     #[serde(default = "default_slack_quadratic")]
     pub slack_quadratic: f64,
+    /// The linear slack weight used when the hard problem is infeasible (the exact solve
+    /// needed a slack): the tick is re-solved from the exact solution with this weight in
+    /// place of `slack-penalty`, keeping `slack-quadratic`.
+    ///
+    /// Why: the exact penalty makes "least violation over the horizon" the first goal. On the
+    /// thesis's model a rise of the input first drives the velocity *down* for about 25
+    /// steps (its step response dips to −0.92 before it settles at +0.87), so with H = 15 the
+    /// plan of least violation from a state beyond `|ẏ| ≤ 0.1` holds the input at its
+    /// bound, which keeps the velocity where it is: the loop locks at u = −0.2,
+    /// ẏ = −0.175, y = −0.256 mm for good (docs/mpc.md). Escaping needs the regulation cost
+    /// to outweigh the extra violation, which an exact weight forbids. The default 0 leaves
+    /// the quadratic `ρ₂ s²` only while the bounds cannot hold; the plan is then close to
+    /// the input-bounded one, and the bound is exact again once the state can satisfy it.
+    /// Set it to `slack-penalty` for the pure exact penalty (least violation, no re-solve).
+    #[serde(default)]
+    pub infeasible_slack_penalty: f64,
+    /// Wall-clock budget of the QP per tick in µs, for the controller daemon (it builds the
+    /// deadline closure from its monotonic clock; default: a fifth of the period). The core
+    /// never reads a clock and the virtual-time testbed ignores this, so its runs stay
+    /// deterministic with `max-iterations` as their only budget.
+    #[serde(default)]
+    pub qp_budget_us: Option<u64>,
     /// QP iteration cap per tick (the time budget is the caller's deadline callback).
     #[serde(default = "default_max_iterations")]
     pub max_iterations: usize,
@@ -194,6 +221,8 @@ impl Default for MpcConfig {
             state_bounds: default_state_bounds(),
             slack_penalty: default_slack_penalty(),
             slack_quadratic: default_slack_quadratic(),
+            infeasible_slack_penalty: 0.0,
+            qp_budget_us: None,
             max_iterations: default_max_iterations(),
             innovation_gain: 0.0,
             tau_max: default_tau_max(),
@@ -303,8 +332,13 @@ pub struct MpcCounters {
     /// Plans sent after the budget (iteration cap or deadline) stopped the QP: feasible,
     /// suboptimal.
     pub budget_exhausted: u64,
-    /// Plans whose soft state bounds needed a slack (the hard problem was infeasible).
+    /// Plans of those: the QP's deadline (the node's wall-clock budget) stopped it, not the
+    /// iteration cap.
+    pub deadline_exhausted: u64,
+    /// Ticks whose hard state bounds could not hold (the exact-penalty solve needed a slack).
     pub soft_constraint_active: u64,
+    /// Ticks of those whose plan was re-solved with `infeasible-slack-penalty`.
+    pub infeasible_resolved: u64,
     /// QP iterations summed over all ticks.
     pub qp_iterations: u64,
     /// Sensor samples accepted.
@@ -335,9 +369,15 @@ pub struct MpcTickInfo {
     pub optimal: bool,
     /// Largest slack (0 when the state bounds held).
     pub max_slack: f64,
+    /// Predicted steps (summed over the soft bounds) whose slack is positive.
+    pub softened_steps: usize,
     /// QP objective (cost minus the state-only constant).
     pub objective: f64,
 }
+
+/// A slack above this (normalised units) counts as a softened bound; below it is round-off
+/// of the feasible start's margin.
+const SLACK_USED: f64 = 1e-9;
 
 /// The `mpc` controller core.
 #[derive(Debug)]
@@ -350,6 +390,8 @@ pub struct Mpc {
     problem: CondensedMpc,
     qp: DenseQp,
     settings: QpSettings,
+    slack_penalty: f64,
+    infeasible_penalty: f64,
     observer: StateObserver,
     x: IndexedRing,
     u: IndexedRing,
@@ -395,6 +437,12 @@ impl Mpc {
         if config.max_iterations == 0 {
             return Err(MpcConfigError::Range("max-iterations must be at least 1"));
         }
+        if !(config.infeasible_slack_penalty.is_finite() && config.infeasible_slack_penalty >= 0.0)
+        {
+            return Err(MpcConfigError::Range(
+                "infeasible-slack-penalty must be finite and >= 0",
+            ));
+        }
         if !config.innovation_gain.is_finite() {
             return Err(MpcConfigError::Range("innovation-gain must be finite"));
         }
@@ -432,6 +480,8 @@ impl Mpc {
                 max_iterations: config.max_iterations,
                 ..QpSettings::default()
             },
+            slack_penalty: design.slack_linear,
+            infeasible_penalty: config.infeasible_slack_penalty,
             model,
             problem,
             qp,
@@ -647,6 +697,25 @@ impl Mpc {
         })
     }
 
+    /// One QP solve from `self.z` with `self.f`/`self.w`; `None` (counted) when the solver
+    /// fails or the result is not finite.
+    fn solve(&mut self, deadline: impl FnMut() -> bool) -> Option<QpOutcome> {
+        let outcome = self
+            .qp
+            .solve(&self.f, &self.w, &mut self.z, &self.settings, deadline);
+        let finite = self.z.iter().all(|v| v.is_finite());
+        match outcome {
+            Ok(outcome) if finite => {
+                self.counters.qp_iterations += outcome.iterations as u64;
+                Some(outcome)
+            }
+            _ => {
+                self.counters.solver_failed += 1;
+                None
+            }
+        }
+    }
+
     fn plan(&mut self, k: i64, deadline: impl FnMut() -> bool) -> bool {
         let (m, nu) = (self.m, self.problem.plan_len());
         let k_new = self.newest_measured_upto(k);
@@ -680,33 +749,57 @@ impl Mpc {
             .fill(&self.x_hat, u_prev, &mut self.f, &mut self.w);
         self.problem
             .feasible_start(&self.guess, &self.x_hat, u_prev, &mut self.z);
-        let outcome = self
-            .qp
-            .solve(&self.f, &self.w, &mut self.z, &self.settings, deadline);
-        let outcome = match outcome {
-            Ok(o) => o,
-            Err(_) => {
-                self.counters.solver_failed += 1;
-                return false;
-            }
+        // The deadline is shared by both solves; remember whether it (and not the iteration
+        // cap) stopped one.
+        let mut deadline = deadline;
+        let mut deadline_hit = false;
+        let mut budget = || {
+            let spent = deadline();
+            deadline_hit |= spent;
+            spent
         };
-        self.counters.qp_iterations += outcome.iterations as u64;
-        let plan = &self.z[..nu];
-        if plan.iter().any(|v| !v.is_finite()) {
-            self.counters.solver_failed += 1;
+        let Some(mut outcome) = self.solve(&mut budget) else {
             return false;
-        }
-        if outcome.status == QpStatus::BudgetExhausted {
-            self.counters.budget_exhausted += 1;
-        }
-        let max_slack = self
+        };
+        let mut iterations = outcome.iterations;
+        let exact_slack = self
             .problem
             .slacks(&self.z)
             .iter()
             .fold(0.0f64, |a, s| a.max(*s));
-        if max_slack > 1e-9 {
+        let infeasible = exact_slack > SLACK_USED;
+        if infeasible {
             self.counters.soft_constraint_active += 1;
         }
+        // The hard bounds cannot hold from this state: the exact solution is the plan of
+        // least violation, which on a model whose bounded state responds the wrong way first
+        // holds the input saturated for good (see `MpcConfig::infeasible_slack_penalty`).
+        // Re-solve from it with the lighter penalty: same rows, so it is a feasible start.
+        if infeasible
+            && self.infeasible_penalty < self.slack_penalty
+            && outcome.status == QpStatus::Optimal
+        {
+            self.problem
+                .set_slack_linear(self.infeasible_penalty, &mut self.f);
+            match self.solve(&mut budget) {
+                Some(second) => {
+                    iterations += second.iterations;
+                    outcome = second;
+                    self.counters.infeasible_resolved += 1;
+                }
+                None => return false,
+            }
+        }
+        let plan = &self.z[..nu];
+        if outcome.status == QpStatus::BudgetExhausted {
+            self.counters.budget_exhausted += 1;
+            if deadline_hit {
+                self.counters.deadline_exhausted += 1;
+            }
+        }
+        let slacks = self.problem.slacks(&self.z);
+        let max_slack = slacks.iter().fold(0.0f64, |a, s| a.max(*s));
+        let softened_steps = slacks.iter().filter(|s| **s > SLACK_USED).count();
         self.plan_buf.copy_from_slice(plan);
         self.last_plan_at = Some(k);
         self.plans.insert(k, &self.plan_buf);
@@ -727,9 +820,10 @@ impl Mpc {
             k_new,
             tau_sc_steps: tau_sc,
             tau_ca_steps: delay_steps(self.tau_ca_ns, self.period_ns),
-            qp_iterations: outcome.iterations,
+            qp_iterations: iterations,
             optimal: outcome.status == QpStatus::Optimal,
             max_slack,
+            softened_steps,
             objective: outcome.objective,
         };
         true

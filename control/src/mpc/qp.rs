@@ -109,6 +109,10 @@ pub struct DenseQp {
     gram: Vec<f64>,
     working: Vec<usize>,
     in_working: Vec<bool>,
+    /// Rows that blocked a step but are dependent on the working set: until the working set
+    /// changes, the ratio test lets them move within the feasibility tolerance.
+    dependent: Vec<bool>,
+    any_dependent: bool,
     s_fact: Vec<f64>,
     lambda: Vec<f64>,
     grad: Vec<f64>,
@@ -222,6 +226,8 @@ impl DenseQp {
             gram,
             working: Vec::with_capacity(n),
             in_working: vec![false; rows],
+            dependent: vec![false; rows],
+            any_dependent: false,
             s_fact: vec![0.0; n * n],
             lambda: vec![0.0; n],
             grad: vec![0.0; n],
@@ -278,6 +284,13 @@ impl DenseQp {
         self.working.push(c);
         self.in_working[c] = true;
         true
+    }
+
+    fn clear_dependent(&mut self) {
+        if self.any_dependent {
+            self.dependent.fill(false);
+            self.any_dependent = false;
+        }
     }
 
     /// Drops working-set entry `q` and refactors the Schur complement.
@@ -368,6 +381,7 @@ impl DenseQp {
             self.in_working[a] = false;
         }
         self.working.clear();
+        self.clear_dependent();
         let tol_f = settings.feasibility_tol;
         let mut worst = (0, 0.0);
         for i in 0..rows {
@@ -449,6 +463,7 @@ impl DenseQp {
                     break QpStatus::Optimal;
                 }
                 self.remove(q_min);
+                self.clear_dependent();
                 on_subspace_minimum = false;
                 continue;
             }
@@ -462,8 +477,13 @@ impl DenseQp {
                 let row = &self.g[i * n..(i + 1) * n];
                 let gp = dot(row, &self.p);
                 if gp > 1e-14 * (1.0 + p_norm) {
-                    let slack = (w[i] - dot(row, z)).max(0.0);
-                    let t = slack / gp;
+                    let mut room = w[i] - dot(row, z);
+                    if self.dependent[i] {
+                        // It may move only by round-off: let it use the feasibility
+                        // tolerance, which keeps every iterate within it.
+                        room += tol_f * (1.0 + w[i].abs());
+                    }
+                    let t = room.max(0.0) / gp;
                     if t < alpha {
                         alpha = t;
                         block = Some(i);
@@ -474,7 +494,19 @@ impl DenseQp {
                 z[i] += alpha * self.p[i];
             }
             on_subspace_minimum = match block {
-                Some(c) => !self.try_add(c) && alpha >= 1.0,
+                Some(c) => {
+                    if self.try_add(c) {
+                        self.clear_dependent();
+                    } else {
+                        // A row (numerically) in the span of the working set: the step keeps
+                        // its value up to round-off, which alone made it block. Without the
+                        // tolerance the same zero step would block on it again and again
+                        // (measured: a degenerate MPC state cycled to the cap on a slack row).
+                        self.dependent[c] = true;
+                        self.any_dependent = true;
+                    }
+                    false
+                }
                 None => true,
             };
         };

@@ -482,7 +482,9 @@ fn thesis_problems_solve_to_optimality_well_inside_the_cap() {
             x = next;
         }
     }
-    assert!(worst < 60, "worst {worst} iterations");
+    // 62 measured (30 variables: one slack per step, so cold starts from random states
+    // change up to ~30 rows of the working set).
+    assert!(worst < 100, "worst {worst} iterations");
 }
 
 #[test]
@@ -495,4 +497,138 @@ fn regulation_with_the_soft_velocity_bound_converges() {
     let c = ctrl.counters();
     assert!(c.soft_constraint_active > 0 && c.soft_constraint_active < 400);
     assert_eq!((c.plans, c.solver_failed, c.budget_exhausted), (400, 0, 0));
+}
+
+/// The hard problem of `problem` (state rows without their slacks) solved by clarabel:
+/// `Some((plan, multipliers of the state rows))`, `None` when it is infeasible.
+fn hard_solution(problem: &CondensedMpc, x: &[f64]) -> Option<(Vec<f64>, Vec<f64>)> {
+    let (nu, nz) = (problem.plan_len(), problem.variables());
+    let soft = nz - nu;
+    let mut f = vec![0.0; nz];
+    let mut w = vec![0.0; problem.constraints()];
+    problem.fill(x, &[0.0], &mut f, &mut w);
+    // Every row but the trailing `−s ≤ 0`, restricted to the plan's columns.
+    let rows = problem.constraints() - soft;
+    let g = problem
+        .constraint_matrix()
+        .view((0, 0), (rows, nu))
+        .into_owned();
+    let h = problem.hessian().view((0, 0), (nu, nu)).into_owned();
+    let settings = DefaultSettingsBuilder::default()
+        .verbose(false)
+        .tol_gap_abs(1e-12)
+        .tol_gap_rel(1e-12)
+        .tol_feas(1e-12)
+        .build()
+        .unwrap();
+    let cones: [SupportedConeT<f64>; 1] = [NonnegativeConeT(rows)];
+    let mut s = DefaultSolver::new(
+        &csc(&h, true),
+        &f[..nu],
+        &csc(&g, false),
+        &w[..rows],
+        &cones,
+        settings,
+    )
+    .unwrap();
+    s.solve();
+    if !matches!(
+        s.solution.status,
+        SolverStatus::Solved | SolverStatus::AlmostSolved
+    ) {
+        return None;
+    }
+    let first = problem.state_bound_row(0);
+    Some((s.solution.x.clone(), s.solution.z[first..rows].to_vec()))
+}
+
+#[test]
+fn exact_penalty_weight_exceeds_the_hard_multipliers_and_keeps_the_hard_plan() {
+    // Exactness, row by row: where the hard problem is feasible, the soft problem's plan is
+    // the hard plan and every slack is zero, provided ρ₁ is above each softened row's
+    // multiplier. Measure those multipliers over feasible states of the thesis's design
+    // (random states near the origin, where |ẏ| ≤ 0.1 can hold: reference §2.5 finds it
+    // feasible only up to 0.48 mm from rest), and check the margin the default keeps.
+    let config = MpcConfig::default();
+    let (model, design) = config.design().unwrap();
+    let problem = CondensedMpc::new(&model, &design).unwrap();
+    let mut qp = DenseQp::new(problem.hessian(), problem.constraint_matrix()).unwrap();
+    let (nz, nu) = (problem.variables(), problem.plan_len());
+    assert_eq!((nz, problem.constraints()), (30, 75)); // H = 15: one slack per step
+    let mut f = vec![0.0; nz];
+    let mut w = vec![0.0; problem.constraints()];
+    let mut z = vec![0.0; nz];
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let (mut feasible, mut bound_active, mut largest) = (0, 0, 0.0f64);
+    for _ in 0..300 {
+        let x: Vec<f64> = [0.02, 0.1, 0.05, 0.05]
+            .iter()
+            .map(|s| rng.random_range(-1.0..1.0) * s)
+            .collect();
+        let Some((hard, multipliers)) = hard_solution(&problem, &x) else {
+            continue;
+        };
+        feasible += 1;
+        let top = multipliers.iter().fold(0.0f64, |a, l| a.max(*l));
+        largest = largest.max(top);
+        bound_active += usize::from(top > 1e-6);
+        problem.fill(&x, &[0.0], &mut f, &mut w);
+        problem.feasible_start(&[0.0; 15], &x, &[0.0], &mut z);
+        let out = qp
+            .solve(&f, &w, &mut z, &QpSettings::default(), || false)
+            .unwrap();
+        assert_eq!(out.status, QpStatus::Optimal);
+        assert!(
+            problem.slacks(&z).iter().all(|s| *s < 1e-9),
+            "{x:?}: slack used though the hard problem is feasible"
+        );
+        for (a, b) in z[..nu].iter().zip(&hard) {
+            assert!((a - b).abs() < 1e-6, "{x:?}: {a} vs the hard plan's {b}");
+        }
+    }
+    assert!(
+        feasible >= 50 && bound_active >= 10,
+        "{feasible} feasible, {bound_active} active"
+    );
+    // Measured: the largest multiplier is about 7e2 (seed 3), so 1e5 is exact with a
+    // factor of ~100 to spare.
+    assert!(
+        largest * 10.0 < config.slack_penalty,
+        "largest multiplier {largest}"
+    );
+}
+
+#[test]
+fn infeasible_velocity_bound_no_longer_locks_the_loop() {
+    // The thesis's |ẏ| ≤ 0.1 from 5 mm (infeasible at the start). With the pure exact penalty
+    // the plan of least violation holds u = −0.2 once ẏ sits at its steady −0.175 (a rise of
+    // u first lowers ẏ for ~25 steps, beyond H = 15), and y stays at −0.256 mm. The re-solve
+    // with the lighter infeasible penalty regulates instead, and the bound is exact again
+    // once it can hold.
+    let exact = MpcConfig {
+        infeasible_slack_penalty: MpcConfig::default().slack_penalty,
+        ..MpcConfig::default()
+    };
+    let (ys, ctrl) = closed_loop(&exact, [0.2, 0.0, 0.0, 0.0], 500, 0);
+    let stuck = ys[450..].iter().all(|y| (y * 25.0 + 0.2555).abs() < 1e-3);
+    assert!(
+        stuck,
+        "the exact penalty alone locks (y = {} mm)",
+        ys[499] * 25.0
+    );
+    assert_eq!(ctrl.counters().infeasible_resolved, 0);
+    for delay in [0, 1, 2, 3] {
+        let (ys, ctrl) = closed_loop(&MpcConfig::default(), [0.2, 0.0, 0.0, 0.0], 500, delay);
+        let tail = ys[400..].iter().fold(0.0f64, |a, y| a.max(y.abs()));
+        assert!(
+            tail * 25.0 < 0.05,
+            "delay {delay}: |y| up to {} mm late",
+            tail * 25.0
+        );
+        let c = ctrl.counters();
+        assert!(c.soft_constraint_active > 0, "delay {delay}: {c:?}");
+        assert_eq!(c.infeasible_resolved, c.soft_constraint_active);
+        assert!(c.soft_constraint_active < 250, "delay {delay}: {c:?}");
+        assert_eq!((c.plans, c.solver_failed, c.budget_exhausted), (500, 0, 0));
+    }
 }

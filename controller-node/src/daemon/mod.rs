@@ -23,9 +23,19 @@
 //!
 //! ## Measured
 //!
-//! * `compute`: the duration of [`ControllerNode::on_tick`] (strategy, estimator, GPC,
-//!   encoding; the lock is taken before the clock is read), per tick in the trace and as
-//!   percentiles in the stats;
+//! * `compute`: the duration of [`ControllerNode::on_tick_with_deadline`] (strategy,
+//!   estimator, GPC or QP, encoding; the lock is taken before the clock is read), per tick in
+//!   the trace and as percentiles in the stats;
+//!
+//! ## QP budget
+//!
+//! The `mpc` strategy solves a QP every tick. The daemon gives it a wall-clock budget from
+//! the tick's start (`controller.mpc.qp-budget-us`, default a fifth of the period): the
+//! deadline closure reads the monotonic clock here, in the shell, and the core polls it once
+//! per QP iteration. When it is spent the best feasible plan so far is sent (never a partial
+//! or non-finite one); such ticks are counted in the stats' `node.core.mpc.deadline-exhausted`.
+//! The testbed calls [`ControllerNode::on_tick`] instead: no wall clock, only the iteration
+//! cap, so virtual-time runs stay deterministic.
 //! * `tick-to-send`: from the tick's deadline to the return of `send` (wake-up lateness and
 //!   compute included): the controller's share of `tau_ca`.
 //!
@@ -321,6 +331,7 @@ impl ControllerDaemon {
             tracing::warn!(%realtime, "Real-time settings not all applied");
         }
         let offset = config.controller.tick_offset();
+        let qp_budget = qp_budget(&config.controller, config.period);
         let mut stats = ControllerStats {
             node_id: config.node_id,
             run_id: config.run_id,
@@ -385,7 +396,11 @@ impl ControllerDaemon {
                     break;
                 }
                 let started = now_local();
-                let outcome = node.on_tick(tick.k, now, &mut packet);
+                // The QP's wall-clock budget from this tick's start (mpc; the others ignore
+                // it): the best feasible plan so far is sent once it is spent.
+                let qp_deadline = started + qp_budget;
+                let outcome = node
+                    .on_tick_with_deadline(tick.k, now, &mut packet, || now_local() >= qp_deadline);
                 let took = now_local() - started;
                 node.record_mut().compute = Some(took);
                 compute.record(took);
@@ -459,6 +474,19 @@ impl Drop for ControllerDaemon {
         }
     }
 }
+
+/// The `mpc` QP's compute budget per tick: `controller.mpc.qp-budget-us`, or by default a
+/// fifth of the period (2 ms at the thesis's 10 ms), which leaves the rest of the period for
+/// the send, the trace and a late wake-up.
+fn qp_budget(controller: &ControllerConfig, period: TimeDelta) -> TimeDelta {
+    match controller.mpc.qp_budget_us {
+        Some(us) => TimeDelta::from_micros(i64::try_from(us).unwrap_or(i64::MAX)),
+        None => TimeDelta::from_nanos(period.as_nanos() / DEFAULT_QP_BUDGET_DIVISOR),
+    }
+}
+
+/// The default QP budget is the period divided by this.
+const DEFAULT_QP_BUDGET_DIVISOR: i64 = 5;
 
 /// Log the first failure of a kind and then one in a thousand: a dead peer must not flood the
 /// log at the tick rate.
