@@ -280,6 +280,85 @@ pub fn chebyshev(poly: &Rows, r_cap: f64, start: &[f64]) -> Result<(Vec<f64>, f6
     Ok((v, r))
 }
 
+/// Most rows [`vertices`] enumerates subsets of (`C(40, 4)` ≈ 9·10⁴ small solves).
+pub const VERTEX_ROWS_MAX: usize = 40;
+
+/// The vertices of the bounded polyhedron `poly` (irredundant rows), by solving every
+/// `dim`-subset of rows and keeping the feasible points (to 1e-9); `None` when the
+/// polyhedron has more than [`VERTEX_ROWS_MAX`] rows or more than 8 variables. Duplicates
+/// (degenerate vertices) are kept: callers only take minima and maxima over them.
+///
+/// Why: the tree asks, for many hyperplanes, on which sides a region lies; with the vertices
+/// that is a min and a max over a few dozen points instead of two LPs.
+pub fn vertices(poly: &Rows) -> Option<Vec<f64>> {
+    let (n, k) = (poly.dim, poly.len());
+    if k > VERTEX_ROWS_MAX || n > 8 || n == 0 || k < n {
+        return None;
+    }
+    let mut out = Vec::new();
+    let mut idx: Vec<usize> = (0..n).collect();
+    let mut a = [0.0f64; 8 * 9];
+    let mut x = [0.0f64; 8];
+    loop {
+        // Solve A_S x = b_S by Gaussian elimination with partial pivoting.
+        for (r, &i) in idx.iter().enumerate() {
+            a[r * (n + 1)..r * (n + 1) + n].copy_from_slice(poly.row(i));
+            a[r * (n + 1) + n] = poly.d[i];
+        }
+        let mut regular = true;
+        for c in 0..n {
+            let piv = (c..n)
+                .max_by(|&p, &q| {
+                    a[p * (n + 1) + c]
+                        .abs()
+                        .total_cmp(&a[q * (n + 1) + c].abs())
+                })
+                .unwrap_or(c);
+            if a[piv * (n + 1) + c].abs() < 1e-10 {
+                regular = false;
+                break;
+            }
+            if piv != c {
+                for j in 0..=n {
+                    a.swap(piv * (n + 1) + j, c * (n + 1) + j);
+                }
+            }
+            for r in c + 1..n {
+                let f = a[r * (n + 1) + c] / a[c * (n + 1) + c];
+                for j in c..=n {
+                    a[r * (n + 1) + j] -= f * a[c * (n + 1) + j];
+                }
+            }
+        }
+        if regular {
+            for r in (0..n).rev() {
+                let mut s = a[r * (n + 1) + n];
+                for j in r + 1..n {
+                    s -= a[r * (n + 1) + j] * x[j];
+                }
+                x[r] = s / a[r * (n + 1) + r];
+            }
+            let v = &x[..n];
+            if (0..k).all(|i| poly.residual(i, v) <= 1e-9) {
+                out.extend_from_slice(v);
+            }
+        }
+        // Next n-subset in lexicographic order.
+        let mut t = n;
+        while t > 0 && idx[t - 1] == k - n + t - 1 {
+            t -= 1;
+        }
+        if t == 0 {
+            break;
+        }
+        idx[t - 1] += 1;
+        for j in t..n {
+            idx[j] = idx[j - 1] + 1;
+        }
+    }
+    Some(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -358,6 +437,27 @@ mod tests {
         sq.push(&[1.0, 0.0], -2.0); // x ≤ −2 contradicts x ≥ −1
         let (_, r) = chebyshev(&sq, 10.0, &[0.0, 0.0]).unwrap();
         assert!(r < 0.0);
+    }
+
+    #[test]
+    fn vertices_of_a_cube_with_a_corner_cut() {
+        let mut p = Rows::new(3);
+        for k in 0..3 {
+            let mut e = [0.0; 3];
+            e[k] = 1.0;
+            p.push(&e, 1.0);
+            e[k] = -1.0;
+            p.push(&e, 1.0);
+        }
+        let s = 1.0 / 3f64.sqrt();
+        p.push(&[s, s, s], 2.0 * s); // cuts the corner (1, 1, 1)
+        let v = vertices(&p).unwrap();
+        assert_eq!(v.len() / 3, 7 + 3); // 7 corners and the triangle's 3 points
+        let top: f64 = v
+            .chunks(3)
+            .map(|x| x.iter().sum::<f64>())
+            .fold(f64::MIN, f64::max);
+        assert!((top - 2.0).abs() < 1e-12);
     }
 
     #[test]

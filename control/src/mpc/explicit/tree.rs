@@ -10,16 +10,16 @@
 //! canonical, deduplicated to 1e-8, box faces skipped); for every hyperplane and region decide
 //! by two LPs (min and max of `d` over the region; the region's bounding box settles most
 //! pairs without an LP) whether the region reaches the `+` side, the `−` side or both, lazily
-//! for the candidates of each node; split nodes greedily by the hyperplane that minimises
+//! for the candidates of each node (a region's vertices replace the LPs when it has at most
+//! [`lp::VERTEX_ROWS_MAX`] rows); split nodes greedily by the hyperplane that minimises
 //! `max(|I⁺|, |I⁻|)`. At most [`MAX_CANDIDATES`] hyperplanes are scored per node (evenly
 //! spaced among the node's facet hyperplanes): Table B.1 scores all of them, which is
 //! quadratic in the region count and out of reach at 10⁵ regions.
 //!
-//! One simplification against Table B.1, and why it is safe: the side sets are computed once
-//! per region, not re-checked against the node's cell `P(J_k)` (its step 11). A region that
-//! the path's earlier hyperplanes already cut away may then stay in a child it no longer
-//! reaches. That costs leaf entries (a longer sequential search), never correctness: a region
-//! is only ever dropped from a child it provably does not reach.
+//! The side sets used to *score* candidates are computed per region, not against the node's
+//! cell `P(J_k)`; only the chosen hyperplane's split regions get the exact check of Table B.1
+//! step 11 (one Chebyshev LP per side over the region and the path's half-spaces; by Lemma
+//! B.1 the other regions need none). Scores are thus estimates, the children exact.
 
 use std::collections::HashMap;
 
@@ -69,6 +69,8 @@ pub struct TreeStats {
     pub lps: u64,
     /// Pairs the bounding boxes settled without an LP.
     pub box_settled: u64,
+    /// Pairs the regions' vertices settled without an LP.
+    pub vertex_settled: u64,
     /// Leaves that keep more than `N` regions because no hyperplane splits them.
     pub unsplittable_leaves: u64,
 }
@@ -172,6 +174,12 @@ impl SearchTree {
         for f in facets.iter_mut() {
             f.sort_unstable();
         }
+        // Vertices where the region has few enough rows; LPs otherwise.
+        let verts: Vec<Option<Vec<f64>>> = partition
+            .regions
+            .iter()
+            .map(|r| lp::vertices(&r.polyhedron))
+            .collect();
 
         // Which sides of hyperplane l region i reaches: (max d > SIDE_TOL, min d < −SIDE_TOL).
         let side = |l: u32, i: usize, stats: &mut TreeStats| -> Result<(bool, bool), TreeError> {
@@ -195,6 +203,16 @@ impl SearchTree {
                 stats.box_settled += 1;
                 return Ok((bmax > SIDE_TOL, bmin < -SIDE_TOL));
             }
+            if let Some(v) = &verts[i] {
+                stats.vertex_settled += 1;
+                let (mut mx, mut mn) = (f64::NEG_INFINITY, f64::INFINITY);
+                for p in v.chunks_exact(n) {
+                    let d = dot(rv, p) - q;
+                    mx = mx.max(d);
+                    mn = mn.min(d);
+                }
+                return Ok((mx > SIDE_TOL, mn < -SIDE_TOL));
+            }
             stats.lps += 2;
             let poly = &partition.regions[i].polyhedron;
             let mx = lp::maximize(poly, rv, &mut centers[i].clone())? - q;
@@ -203,18 +221,39 @@ impl SearchTree {
             Ok((mx > SIDE_TOL, mn < -SIDE_TOL))
         };
 
+        // Whether region i meets the cell of `path` in a full-dimensional piece.
+        let reaches =
+            |i: usize, path: &[(u32, bool)], stats: &mut TreeStats| -> Result<bool, TreeError> {
+                let mut rows = partition.regions[i].polyhedron.clone();
+                for &(h, plus) in path {
+                    let o = h as usize * (n + 1);
+                    let (rv, q) = (&planes[o..o + n], planes[o + n]);
+                    if plus {
+                        let neg: Vec<f64> = rv.iter().map(|v| -v).collect();
+                        rows.push(&neg, -q);
+                    } else {
+                        rows.push(rv, q);
+                    }
+                }
+                stats.lps += 1;
+                let (_, radius) = lp::chebyshev(&rows, 10.0, &centers[i])?;
+                Ok(radius > SIDE_TOL)
+            };
+
         // 3. Greedy splits, breadth first so that children get larger indices. The
         //    candidates at a node are the facet hyperplanes of its regions not yet on its
         //    path; with more than MAX_CANDIDATES, an evenly spaced subset of them (a cap
         //    that keeps large partitions tractable; it can only make the tree deeper).
         let mut nodes: Vec<Node> = vec![Node::Leaf { regions: vec![] }];
-        let mut queue: std::collections::VecDeque<(usize, Vec<u32>, Vec<u32>)> =
-            std::collections::VecDeque::new();
+        // Queue entries: node, its regions, and its path (hyperplane, took the + side).
+        type Entry = (usize, Vec<u32>, Vec<(u32, bool)>);
+        let mut queue: std::collections::VecDeque<Entry> = std::collections::VecDeque::new();
         queue.push_back((0, (0..nr as u32).collect(), Vec::new()));
         let mut mark = vec![false; nh];
         let mut sides: Vec<(bool, bool)> = Vec::new();
         let mut best_sides: Vec<(bool, bool)> = Vec::new();
-        while let Some((id, regions, used)) = queue.pop_front() {
+        while let Some((id, regions, path)) = queue.pop_front() {
+            let used: Vec<u32> = path.iter().map(|e| e.0).collect();
             if regions.len() <= leaf_regions {
                 nodes[id] = Node::Leaf { regions };
                 continue;
@@ -260,7 +299,26 @@ impl SearchTree {
             match best {
                 Some((worst, _, l)) if worst < regions.len() => {
                     let (mut rp, mut rm) = (Vec::new(), Vec::new());
+                    let mut plus_path = path.clone();
+                    plus_path.push((l, true));
+                    let mut minus_path = path.clone();
+                    minus_path.push((l, false));
                     for (&i, &(p, m)) in regions.iter().zip(&best_sides) {
+                        if p && m && !path.is_empty() {
+                            // Split by l, but the path may already have cut away one side
+                            // of it (Lemma B.1: only such regions need the exact check).
+                            let (in_p, in_m) = (
+                                reaches(i as usize, &plus_path, &mut stats)?,
+                                reaches(i as usize, &minus_path, &mut stats)?,
+                            );
+                            if in_p || !in_m {
+                                rp.push(i);
+                            }
+                            if in_m || !in_p {
+                                rm.push(i);
+                            }
+                            continue;
+                        }
                         // A region on neither side would be lower-dimensional; keep it on
                         // both rather than lose it.
                         if p || !m {
@@ -278,10 +336,8 @@ impl SearchTree {
                         plus: pid as u32,
                         minus: mid as u32,
                     };
-                    let mut u2 = used.clone();
-                    u2.push(l);
-                    queue.push_back((pid, rp, u2.clone()));
-                    queue.push_back((mid, rm, u2));
+                    queue.push_back((pid, rp, plus_path));
+                    queue.push_back((mid, rm, minus_path));
                 }
                 _ => {
                     stats.unsplittable_leaves += 1;
