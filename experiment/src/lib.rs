@@ -83,6 +83,11 @@ pub struct Experiment {
     /// stability FILE`, Theorem 4.3) for the file's `[controller.mpc]`; optional.
     #[serde(default)]
     pub stability: Option<ncs_control::mpc::stability::StabilityConfig>,
+    /// `[estimation-bound]`: the horizons and terminal fractions of Chapter 5's bound on the
+    /// tolerable state-estimation error (`ncs analyze estimation-bound FILE`, thesis Table 5.1)
+    /// for the file's `[controller.mpc]`; optional (the thesis's §5.5 study when absent).
+    #[serde(default)]
+    pub estimation_bound: Option<ncs_control::mpc::estimation_bound::EstimationBoundConfig>,
     /// `[realtime]`: scheduling requests of the daemons' tick threads (ignored in virtual time).
     #[serde(default)]
     pub realtime: RealtimeSection,
