@@ -86,7 +86,7 @@ if [ -z "${NCS_BIN_DIR:-}" ]; then
     (cd "$ROOT" && cargo build --release --quiet -p ncs -p clocksync) || exit 1
     export NCS_BIN_DIR=${CARGO_TARGET_DIR:-$ROOT/target}/release
 fi
-mkdir -p "$WORK/scripts" && cp "$ROOT/scripts/run-local.sh" "$WORK/scripts/run-local.sh" || exit 1
+mkdir -p "$WORK/scripts/lib" && cp "$ROOT/scripts/run-local.sh" "$WORK/scripts/run-local.sh" && cp "$ROOT/scripts/lib/launch.sh" "$WORK/scripts/lib/launch.sh" || exit 1
 
 echo "soak: $MINUTES min of $(basename "$CONFIG"), RSS every $SAMPLE s, runs under $NCS_RUN_ROOT" >&2
 bash "$WORK/scripts/run-local.sh" "$WORK/soak.toml" >"$WORK/run-local.out" 2>"$WORK/run-local.err" &

@@ -88,6 +88,9 @@ pub struct ClockSync {
     service: Option<clocksync::ClockService>,
     /// What to record when there is no service.
     fixed: Option<serde_json::Value>,
+    /// The first estimate's snapshot, recorded as `initial` beside the final one so that a
+    /// report can show how the periodic re-fit moved the bound.
+    initial: Option<serde_json::Value>,
 }
 
 impl ClockSync {
@@ -142,7 +145,14 @@ impl Drop for ClockSync {
             None => Ok(self.fixed.take().unwrap_or(serde_json::Value::Null)),
         };
         match snapshot {
-            Ok(snapshot) => self.record(snapshot),
+            Ok(mut snapshot) => {
+                if let (Some(initial), Some(object)) =
+                    (self.initial.take(), snapshot.as_object_mut())
+                {
+                    object.insert("initial".into(), initial);
+                }
+                self.record(snapshot)
+            }
             Err(error) => tracing::warn!(%error, "Could not serialise the clock-sync snapshot"),
         }
     }
@@ -169,6 +179,7 @@ pub fn time_base(
         out_dir: out_dir.to_owned(),
         service: None,
         fixed: None,
+        initial: None,
     };
     if exp.clock.reference == role {
         guard.fixed = Some(serde_json::json!({"source": "reference", "uncertainty-ns": 0.0}));
@@ -191,6 +202,7 @@ pub fn time_base(
     let service = clocksync::ClockService::start(config, clocksync::service::MonotonicClock)
         .with_context(|| format!("synchronising to the reference clock at {server}"))?;
     let snapshot = service.snapshot();
+    guard.initial = serde_json::to_value(&snapshot).ok();
     tracing::info!(
         %server,
         uncertainty_ns = snapshot.uncertainty_ns,
