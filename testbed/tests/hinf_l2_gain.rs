@@ -40,6 +40,7 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+use ncs_control::hinf::HinfGains;
 use ncs_experiment::Experiment;
 use ncs_testbed::engine;
 
@@ -738,6 +739,38 @@ fn measure(case: &Case, base: &Experiment, scenario: &Scenario, dir: &Path) -> M
     }
 }
 
+/// Theorem 1's certified γ for the gain the case runs, from the case file's `[hinf]` design
+/// problem (plant, reference model, delay interval, uncertainty).
+fn recomputed_gamma(name: &str, base: &Experiment, gains: &HinfGains) -> f64 {
+    use ncs_control::hinf::analysis::{AnalysisOptions, Certificate, guaranteed_gamma};
+    use ncs_control::hinf::model::AugmentedModel;
+    let design = base
+        .hinf
+        .as_ref()
+        .unwrap_or_else(|| panic!("{name}: the case file has no [hinf] design problem"));
+    let model = AugmentedModel::from_config(design).unwrap();
+    let rows: Vec<Vec<f64>> = gains
+        .k1
+        .iter()
+        .zip(&gains.k2)
+        .map(|(a, b)| a.iter().chain(b).copied().collect())
+        .collect();
+    let k = nalgebra::DMatrix::from_fn(rows.len(), rows[0].len(), |i, j| rows[i][j]);
+    let result = guaranteed_gamma(&model, &k, &AnalysisOptions::default());
+    assert_eq!(
+        result.certificate,
+        Certificate::Certified,
+        "{name}: {result:?}"
+    );
+    let gamma = result.gamma.unwrap();
+    assert!(
+        (gamma - gains.gamma).abs() <= 0.02 * gamma,
+        "{name}: the gains file says gamma {} but Theorem 1 certifies {gamma}",
+        gains.gamma
+    );
+    gamma
+}
+
 #[test]
 fn the_achieved_l2_gain_stays_below_the_certified_gamma() {
     let mut table = String::from(
@@ -747,7 +780,11 @@ fn the_achieved_l2_gain_stays_below_the_certified_gamma() {
     let mut failures = Vec::new();
     for (c, case) in CASES.iter().enumerate() {
         let base = case_experiment(case);
-        let gains = base.controller.hinf.resolved_gains().unwrap().clone();
+        let mut gains = base.controller.hinf.resolved_gains().unwrap().clone();
+        // The γ to beat is recomputed here by Theorem 1 from the file's own design problem
+        // and the gain the strategy runs, not read from the gains file (which could be
+        // edited): the file's γ must agree with it, and the recomputed one is used.
+        gains.gamma = recomputed_gamma(case.name, &base, &gains);
         // The certificate must cover the uncertainty the plant runs with.
         assert_eq!(gains.robust, case.level.is_some(), "{}", case.name);
         // ... and the B_w it was designed for.
