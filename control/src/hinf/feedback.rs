@@ -412,6 +412,13 @@ impl ReferenceModel {
         }
     }
 
+    /// Takes `other`'s step and state (a model built from the same design and references):
+    /// a prediction restarts from it without allocating.
+    pub fn copy_state_from(&mut self, other: &ReferenceModel) {
+        self.step = other.step;
+        self.x.copy_from(&other.x);
+    }
+
     /// One step forward.
     pub fn advance_one(&mut self) {
         let mut offset = 0;
@@ -613,7 +620,7 @@ impl HinfFeedback {
             );
             self.plan.extend_from_slice(self.u.as_slice());
         } else {
-            self.ahead.clone_from(&self.reference);
+            self.ahead.copy_state_from(&self.reference);
             for j in i..end {
                 law(
                     &self.k1,
