@@ -265,6 +265,8 @@ struct ActuatorShell {
     newest_plan: Option<u64>,
     plans_discarded: u64,
     arrivals: VecDeque<(u64, i64)>,
+    /// Its tick offset after `epoch + k h` ([`Options::actuator_tick_offset`]).
+    offset_ns: i64,
 }
 
 /// The whole simulated loop.
@@ -301,6 +303,16 @@ pub struct Options {
     /// The pre-shared key of `[nodes] key-file` (the caller loads it, relative to the
     /// experiment file): every packet is then tagged and checked, as between the daemons.
     pub key: Option<Key>,
+    /// The actuator ticks at `epoch + k h + actuator_tick_offset` (default zero: on the
+    /// sample grid, like the daemon). A plan computed at tick k (sample k, sent at
+    /// `k h + controller.tick-offset-us`) is then applied from the actuator's tick k when it
+    /// arrives before the offset, instead of from tick k + 1: its element 0, u(k), is held
+    /// from `k h + offset` on. That is the thesis's Ch. 4 timing (τca = 0 for a direct link,
+    /// a FIFO of d entries gives d steps) up to a fractional input delay `offset / h`. No
+    /// experiment key selects it (the `[actuator]` schema has no tick offset); it is for
+    /// callers of [`run_with`] (docs/mpc.md, "Fig. 4.6 in virtual time"). Must be below the
+    /// period.
+    pub actuator_tick_offset: TimeDelta,
 }
 
 /// Runs `experiment` in virtual time and writes its run directory into `out_dir` (created if
@@ -331,7 +343,13 @@ pub fn run_with(
         // The plant is the physics: it lives in true time here.
         tracing::warn!("clock.simulated.plant is ignored by the virtual-time testbed");
     }
-    let mut engine = Engine::new(experiment, out_dir, clock_path, options.key.as_ref())?;
+    let mut engine = Engine::new(
+        experiment,
+        out_dir,
+        clock_path,
+        options.key.as_ref(),
+        options.actuator_tick_offset,
+    )?;
     engine.run()?;
     engine.finish(experiment, clock_path)
 }
@@ -346,6 +364,7 @@ impl Engine {
         out_dir: &Path,
         clock_path: ClockPath,
         key: Option<&Key>,
+        actuator_offset: TimeDelta,
     ) -> Result<Self, EngineError> {
         let seed = exp.run.seed;
         let codec_config = |role: Role| {
@@ -358,6 +377,11 @@ impl Engine {
         let run_id = exp.run.effective_run_id();
         let period = exp.run.period;
         let period_ns = period.as_nanos();
+        if actuator_offset < TimeDelta::ZERO || actuator_offset.as_nanos() >= period_ns {
+            return Err(EngineError::Config(format!(
+                "actuator tick offset {actuator_offset:?}: must be in [0, the period)"
+            )));
+        }
         let steps = exp.run.steps();
         let mut queue = EventQueue::new();
 
@@ -484,6 +508,7 @@ impl Engine {
             newest_plan: None,
             plans_discarded: 0,
             arrivals: VecDeque::new(),
+            offset_ns: actuator_offset.as_nanos(),
         };
 
         let uplink = NetPath::new("uplink", &exp.network.uplink, seed, epoch)?;
@@ -586,7 +611,7 @@ impl Engine {
         if k >= self.steps {
             return;
         }
-        let deadline = self.deadline(k, self.period_ns, 0);
+        let deadline = self.deadline(k, self.period_ns, self.actuator.offset_ns);
         let at = self.clocks.true_time_of(Role::Actuator, deadline);
         self.queue.push(at, Event::ActuatorTick { k });
     }
@@ -815,7 +840,7 @@ impl Engine {
     // --- the actuator ----------------------------------------------------------------------
 
     fn actuator_tick(&mut self, t: i64, k: u64) -> Result<(), EngineError> {
-        let deadline = self.deadline(k, self.period_ns, 0);
+        let deadline = self.deadline(k, self.period_ns, self.actuator.offset_ns);
         let now = self.clocks.to_ref(Role::Actuator, t);
         self.clocks.record_error(Role::Actuator, t);
         let lateness = now - deadline;
@@ -1248,5 +1273,76 @@ mod erased {
         fn to_json(&self) -> Result<Vec<u8>, serde_json::Error> {
             serde_json::to_vec_pretty(self)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fig4_6(depth: usize) -> Experiment {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("..")
+            .join("configs")
+            .join("thesis-fig4-6-d0.toml");
+        let overrides = [
+            ncs_experiment::Override::parse("run.duration=\"1s\"").unwrap(),
+            ncs_experiment::Override::parse(&format!(
+                "network.downlink.profile.step-fifo.depth={depth}"
+            ))
+            .unwrap(),
+        ];
+        Experiment::load_with_overrides(path, &overrides).unwrap()
+    }
+
+    /// `k − plan_computed_at` on every actuator tick that applied a plan.
+    fn applied_delays(dir: &Path) -> Vec<i64> {
+        let text = std::fs::read_to_string(dir.join(actuator_node::daemon::TRACE_FILE)).unwrap();
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+        let (k, kc) = (col("k"), col("plan_computed_at"));
+        lines
+            .filter_map(|l| {
+                let f: Vec<&str> = l.split(',').collect();
+                Some(f[k].parse::<i64>().ok()? - f[kc].parse::<i64>().ok()?)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn an_actuator_tick_offset_removes_the_engines_step_of_delay() {
+        // On the sample grid (the default) a FIFO of d entries gives d + 1 steps; with the
+        // actuator ticking 2 ms into the period, after the plan of its step has arrived, it
+        // gives d, the thesis's Ch. 4 labels.
+        for (offset_ms, depth, want) in [(0, 0, 1), (2, 0, 0), (0, 3, 4), (2, 3, 3)] {
+            let dir = std::env::temp_dir().join(format!(
+                "ncs-engine-actuator-offset-{offset_ms}-{depth}-{}",
+                std::process::id()
+            ));
+            let _ = std::fs::remove_dir_all(&dir);
+            let options = Options {
+                actuator_tick_offset: TimeDelta::from_millis(offset_ms),
+                ..Options::default()
+            };
+            run_with(&fig4_6(depth), &dir, &options).unwrap();
+            let delays = applied_delays(&dir);
+            assert!(delays.len() > 80, "{} ticks applied a plan", delays.len());
+            assert!(
+                delays.iter().all(|d| *d == want),
+                "offset {offset_ms} ms, depth {depth}: {delays:?}"
+            );
+            let _ = std::fs::remove_dir_all(&dir);
+        }
+        let bad = Options {
+            actuator_tick_offset: TimeDelta::from_millis(10),
+            ..Options::default()
+        };
+        let dir = std::env::temp_dir().join(format!("ncs-engine-bad-{}", std::process::id()));
+        assert!(matches!(
+            run_with(&fig4_6(0), &dir, &bad),
+            Err(EngineError::Config(_))
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }
