@@ -26,7 +26,7 @@
 //! | [`exploration`] | App. B.2 | the mpQP exploration of the box by facet crossing, KKT-verified |
 //! | [`tree`] | App. B.3, Table B.1 | the binary search tree with at most `N` regions per leaf |
 //! | [`lookup`] | App. B.4, Table B.4 | the online point location and law evaluation, allocation free |
-//! | [`file`] | Table B.2 | the versioned text file of the tree, typed parse errors |
+//! | [`mod@file`] | Table B.2 | the versioned text file of the tree, typed parse errors |
 
 pub mod exploration;
 pub mod file;
