@@ -70,7 +70,7 @@ fn every_shipped_config_is_valid() {
 fn analyze_stability_writes_the_theorem_4_3_grid() {
     let path = temp_file(
         "stab.toml",
-        "[stability]\nhorizons = [2, 15, 36]\nfractions = [0.25, 1.0]\n",
+        "[stability]\nhorizons = [2, 15, 36]\nfractions = [0.25, 1.0]\nconstrained = false\n",
     );
     let out = ncs()
         .args(["analyze", "stability"])
@@ -86,7 +86,7 @@ fn analyze_stability_writes_the_theorem_4_3_grid() {
     let mut lines = csv.lines();
     assert_eq!(
         lines.next(),
-        Some("mode,fraction,horizon,tau,stable,relative,first_j,margin,c_tau")
+        Some(ncs_control::mpc::stability::STABILITY_CSV_HEADER)
     );
     // P0 = U∞ (fraction 1) is stable for every delay, as the reference computes.
     let full: Vec<&str> = csv.lines().filter(|l| l.starts_with("thesis,1,")).collect();
