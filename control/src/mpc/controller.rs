@@ -26,6 +26,7 @@ use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
 use super::condensed::{CondensedMpc, DesignError, MpcDesign, StateBound};
+use super::explicit::{ExplicitMpc, Hit, ParametricQp};
 use super::model::{
     ModelError, StateSpace, THESIS_X_AXIS_A, THESIS_X_AXIS_B, THESIS_X_AXIS_INPUT_SCALE,
     THESIS_X_AXIS_STATE_SCALE, discrete_lyapunov,
@@ -349,6 +350,9 @@ pub struct MpcCounters {
     pub reports: u64,
     /// Actuator reports dropped.
     pub reports_dropped: u64,
+    /// Plans taken from the explicit tree instead of the online QP (see
+    /// [`Mpc::set_explicit`]); the other ticks fell back to the QP.
+    pub explicit_plans: u64,
 }
 
 /// What the last tick decided, for the trace.
@@ -414,6 +418,7 @@ pub struct Mpc {
     scratch_m: Vec<f64>,
     info: MpcTickInfo,
     counters: MpcCounters,
+    explicit: Option<ExplicitMpc>,
 }
 
 impl Mpc {
@@ -503,7 +508,33 @@ impl Mpc {
             scratch_m: vec![0.0; m],
             info: MpcTickInfo::default(),
             counters: MpcCounters::default(),
+            explicit: None,
         })
+    }
+
+    /// Uses the explicit tree `tree` (docs/mpc-explicit.md) instead of the online QP wherever
+    /// it has a region containing the state; elsewhere (outside the explored box or set) the
+    /// tick falls back to the QP. `config` must be the configuration this controller was
+    /// built from: the tree's fingerprint must match its QP.
+    pub fn set_explicit(
+        &mut self,
+        config: &MpcConfig,
+        tree: ExplicitMpc,
+    ) -> Result<(), MpcConfigError> {
+        let (model, design) = config.design()?;
+        let qp = ParametricQp::new(&model, &design)
+            .map_err(|_| MpcConfigError::Range("the explicit MPC needs a design without du-max"))?;
+        if tree.fingerprint != qp.fingerprint()
+            || tree.states != self.n
+            || tree.plan_len != self.problem.plan_len()
+            || tree.variables != self.problem.variables()
+        {
+            return Err(MpcConfigError::Range(
+                "the explicit tree was built for another design (fingerprint mismatch)",
+            ));
+        }
+        self.explicit = Some(tree);
+        Ok(())
     }
 
     /// States `n`.
@@ -758,7 +789,30 @@ impl Mpc {
             deadline_hit |= spent;
             spent
         };
-        let Some(mut outcome) = self.solve(&mut budget) else {
+        // The explicit law is the exact solution wherever the tree has a region for x̂.
+        let from_tree = match &self.explicit {
+            Some(tree) => match tree.lookup(&self.x_hat, &mut self.z[..nu]) {
+                Ok(Hit::Inside { region }) => {
+                    tree.regions[region as usize].evaluate(&self.x_hat, &mut self.z);
+                    self.counters.explicit_plans += 1;
+                    Some(QpOutcome {
+                        status: QpStatus::Optimal,
+                        iterations: 0,
+                        objective: self.qp.objective(&self.f, &self.z),
+                        active: 0,
+                    })
+                }
+                // Outside every region, or a bad state: the online QP decides (and z still
+                // holds the feasible start only if the lookup did not write; redo it).
+                _ => {
+                    self.problem
+                        .feasible_start(&self.guess, &self.x_hat, u_prev, &mut self.z);
+                    None
+                }
+            },
+            None => None,
+        };
+        let Some(mut outcome) = from_tree.or_else(|| self.solve(&mut budget)) else {
             return false;
         };
         let mut iterations = outcome.iterations;

@@ -233,3 +233,46 @@ fn lookup_refuses_bad_input() {
     assert!(matches!(hit, Hit::Nearest { violation, .. } if violation > 0.0));
     assert!(plan.iter().all(|v| v.is_finite()));
 }
+
+#[test]
+fn mpc_strategy_with_a_tree_sends_the_online_plan() {
+    use crate::mpc::{Mpc, MpcConfig};
+    let cfg = MpcConfig {
+        horizon: 4,
+        state_bounds: vec![],
+        ..MpcConfig::default()
+    };
+    let (model, design) = cfg.design().unwrap();
+    let qp = ParametricQp::new(&model, &design).unwrap();
+    let (tree, _) = ExplicitMpc::build(&qp, &ExplorationSettings::default(), 8).unwrap();
+    let mut online = Mpc::new(&cfg, 10_000_000).unwrap();
+    let mut explicit = Mpc::new(&cfg, 10_000_000).unwrap();
+    explicit.set_explicit(&cfg, tree.clone()).unwrap();
+    // A tree for another design is refused.
+    let other = MpcConfig {
+        horizon: 5,
+        ..cfg.clone()
+    };
+    let mut wrong = Mpc::new(&other, 10_000_000).unwrap();
+    assert!(wrong.set_explicit(&other, tree).is_err());
+    let scale = [25.0, 200.0, 500.0, 500.0];
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    for k in 0..50u64 {
+        // Physical state packets; every fifth one far outside the box (falls back to the QP).
+        let far = if k % 5 == 4 { 3.0 } else { 1.0 };
+        let x: Vec<f64> = scale
+            .iter()
+            .map(|s| far * s * rng.random_range(-1.0..1.0))
+            .collect();
+        online.on_sensor(k, &x).unwrap();
+        explicit.on_sensor(k, &x).unwrap();
+        let a = online.tick(k).unwrap().inputs.to_vec();
+        let b = explicit.tick(k).unwrap().inputs.to_vec();
+        for (p, q) in a.iter().zip(&b) {
+            // mA: 1e-7 normalised is 4.2e-6 mA.
+            assert!((p - q).abs() < 1e-5, "k {k}: {a:?} vs {b:?}");
+        }
+    }
+    assert_eq!(online.counters().explicit_plans, 0);
+    assert_eq!(explicit.counters().explicit_plans, 40);
+}
