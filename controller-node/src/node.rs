@@ -814,8 +814,13 @@ impl ControllerNode {
 
     fn fill_record_inputs(&mut self, k: u64, now: RefTime) {
         let k_i = i64::try_from(k).unwrap_or(i64::MAX);
-        for (r, reference) in self.record.reference.iter_mut().zip(&self.references) {
-            *r = reference.value(k_i);
+        if !self
+            .strategy
+            .tracked_reference(k, &mut self.record.reference)
+        {
+            for (r, reference) in self.record.reference.iter_mut().zip(&self.references) {
+                *r = reference.value(k_i);
+            }
         }
         if let Some((k_new, stamp)) = self.newest_sample {
             self.record.measured_k = Some(k_new);

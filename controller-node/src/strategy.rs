@@ -193,6 +193,19 @@ pub(crate) struct Strategy {
 }
 
 impl Strategy {
+    /// The strategy's own reference for each recorded output at step `k` (NaN: not
+    /// tracked), or `false` when the configured reference is what it tracks. Only `hinf`
+    /// tracks something else: its reference model's output `y_r`.
+    pub(crate) fn tracked_reference(&mut self, k: u64, out: &mut [f64]) -> bool {
+        match &mut self.core {
+            Core::Hinf(c) => {
+                c.tracked_reference(k, out);
+                true
+            }
+            _ => false,
+        }
+    }
+
     /// Builds the configured strategy for a run with period `period` (positive).
     pub(crate) fn new(config: &ControllerConfig, period: TimeDelta) -> Result<Self, ConfigError> {
         let mut gpc = config.gpc.clone();

@@ -445,6 +445,9 @@ pub struct HinfFeedback {
     reference: ReferenceModel,
     /// A copy of `reference` run ahead for predictions.
     ahead: ReferenceModel,
+    /// A copy of `reference` kept at the tick, for recording `y_r(k h)`.
+    at_tick: ReferenceModel,
+    y_r: Vec<f64>,
     sequence_length: usize,
     newest: Option<u64>,
     newest_state: DVector<f64>,
@@ -480,6 +483,8 @@ impl HinfFeedback {
             phi,
             gamma,
             ahead: reference.clone(),
+            at_tick: reference.clone(),
+            y_r: vec![0.0; model.c_p.nrows()],
             reference,
             sequence_length,
             newest: None,
@@ -533,6 +538,31 @@ impl HinfFeedback {
             *o = self.c_p.row(i).dot(&self.newest_state.transpose());
         }
         true
+    }
+
+    /// What the law makes the plant track at step `k`, per sensed state: `y_r(k h)` (the
+    /// reference model's output at the tick, not at the sample) for each state that a row of
+    /// `C_p` picks out alone (a unit row), NaN for a state no such row picks (not tracked).
+    /// Steps go forward only; an earlier `k` leaves the model where it is. For recording:
+    /// the error the paper bounds is `y_p - y_r`, not `y_p - r`.
+    pub fn tracked_reference(&mut self, k: u64, out: &mut [f64]) {
+        self.at_tick.advance_to(k);
+        self.at_tick.output(&mut self.y_r);
+        out.fill(f64::NAN);
+        for (i, row) in self.c_p.row_iter().enumerate() {
+            let mut picked = None;
+            for (j, &c) in row.iter().enumerate() {
+                if c == 1.0 && picked.is_none() {
+                    picked = Some(j);
+                } else if c != 0.0 {
+                    picked = None;
+                    break;
+                }
+            }
+            if let Some(j) = picked.filter(|&j| j < out.len()) {
+                out[j] = self.y_r[i];
+            }
+        }
     }
 
     /// The full plant state `x_p(k h)` sampled at step `k`. Only a sample newer than every
@@ -709,6 +739,22 @@ mod tests {
             phase: 0.0,
             offset: 0.0,
         }
+    }
+
+    #[test]
+    fn the_tracked_reference_is_y_r_at_the_tick_for_the_angle_only() {
+        let mut law = HinfFeedback::new(&case1(), vec![five_sin_t()], H, 1).unwrap();
+        let mut model = ReferenceModel::new(&case1(), vec![five_sin_t()], H).unwrap();
+        let mut out = [0.0; 2];
+        let mut y_r = [0.0];
+        for k in [0, 1, 7, 100] {
+            law.tracked_reference(k, &mut out);
+            model.advance_to(k);
+            model.output(&mut y_r);
+            assert_eq!(out[0], y_r[0], "k = {k}");
+            assert!(out[1].is_nan(), "the velocity is not tracked");
+        }
+        assert!(y_r[0].abs() > 0.1, "the reference moved: {}", y_r[0]);
     }
 
     #[test]

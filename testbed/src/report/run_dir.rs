@@ -600,10 +600,12 @@ fn reference(
             let mut values = vec![Vec::new(); p];
             let mut seen = BTreeSet::new();
             for (row, &k) in k.iter().enumerate() {
-                // A tick without a reference is one where the controller was not running; a
-                // repeated k (a tick that did not advance) counts once.
+                // A tick without any reference is one where the controller was not running;
+                // a tick with some outputs' references empty leaves those outputs untracked
+                // (NaN; the hinf strategy tracks the angle, not the velocity); a repeated k
+                // (a tick that did not advance) counts once.
                 let Ok(k) = u64::try_from(k) else { continue };
-                if columns.iter().any(|c| c[row].is_none()) || !seen.insert(k) {
+                if columns.iter().all(|c| c[row].is_none()) || !seen.insert(k) {
                     continue;
                 }
                 ticks.push(k);

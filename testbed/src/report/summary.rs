@@ -328,14 +328,20 @@ pub(crate) fn summarize(
     let period_s = data.period_s();
     let mut tracking = Vec::new();
     for i in 0..data.p() {
+        // A NaN reference marks a tick at which the output is not tracked (e.g. the hinf
+        // strategy's velocity); an output never tracked has no tracking figures.
         let errors: Vec<f64> = data.y_at_ticks[i]
             .iter()
             .zip(&data.reference[i])
+            .filter(|(_, r)| !r.is_nan())
             .map(|(y, r)| y - r)
             .collect();
+        if errors.is_empty() && !data.reference[i].is_empty() {
+            continue;
+        }
         let error = ErrorIntegrals::of(&errors, period_s);
         let normalized_iae = baseline
-            .and_then(|(_, b)| b.get(i))
+            .and_then(|(_, b)| b.iter().find(|t| t.output == i))
             .map(|b| error.iae / b.error.iae);
         tracking.push(OutputTracking {
             output: i,
