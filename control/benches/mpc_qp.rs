@@ -1,7 +1,7 @@
 //! The `mpc` QP, ours against clarabel, on the same problems in one run (issue 8).
 //!
 //! Problems: the thesis's H = 15 design (Q = diag(1, 10, 0.001, 0.001), R = 100,
-//! P0 = 0.5·U∞, |u| ≤ 0.2, soft |ẏ| ≤ 0.1: 16 variables, 61 rows) at the states of a
+//! P0 = 0.5·U∞, |u| ≤ 0.2, soft |ẏ| ≤ 0.1 with one slack per predicted step: 30 variables, 75 rows) at the states of a
 //! closed-loop regulation from the 5 mm offset and at random states in the normalised box.
 //! Ours is warm-started as the controller does (the previous plan shifted by one step, clamped
 //! and made feasible); clarabel keeps one solver and gets `q` and `b` updated per problem (its

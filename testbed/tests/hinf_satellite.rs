@@ -1,0 +1,70 @@
+//! The paper's Example 3 as the simulation test the reference asks for (its §8, V12): our
+//! Theorem 1 cannot certify the printed satellite gain in double precision (docs/hinf.md), so
+//! the claim `γ = 0.0721` is checked where it can be, in the sampled-data loop. The testbed
+//! runs `configs/hinf-example3-satellite.toml` (the `hinf` strategy, the printed gain, random
+//! delays in (5, 14) ms, no dropouts) with `r = sin Ωt` at several Ω, and the achieved
+//! `‖e‖₂ / ‖r‖₂` (e = θ2 − y_r at the ticks, as the run report computes it) must stay below the
+//! paper's γ. The reference's own simulation gives 0.050–0.053 for Ω ∈ [0.1, 8].
+
+use std::path::{Path, PathBuf};
+
+use ncs_experiment::Experiment;
+use ncs_testbed::{engine, report};
+
+const PAPER_GAMMA: f64 = 0.0721;
+
+fn run_at(omega: f64, dir: &Path) -> f64 {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join("configs")
+        .join("hinf-example3-satellite.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let period_steps = 2.0 * std::f64::consts::PI / omega / 0.015;
+    let text = text.replace(
+        "period = 418.8790204786391",
+        &format!("period = {period_steps:?}"),
+    );
+    let experiment = Experiment::from_toml_str(&text, &path).unwrap();
+    let _ = std::fs::remove_dir_all(dir);
+    let summary = engine::run(&experiment, dir).unwrap();
+    assert_eq!(summary.controller_silent_ticks, 0);
+    let ticks = report::tick_errors(dir).unwrap();
+    // Output 1 (θ2) is the tracked one; the others have no reference (NaN).
+    assert!(ticks.errors[0].iter().all(|e| e.is_nan()));
+    let h = ticks.period_s;
+    let (mut e2, mut r2) = (0.0, 0.0);
+    for (&k, &e) in ticks.k.iter().zip(&ticks.errors[1]) {
+        assert!(e.is_finite(), "k = {k}: {e}");
+        let r = (omega * k as f64 * h).sin();
+        e2 += e * e * h;
+        r2 += r * r * h;
+    }
+    let _ = std::fs::remove_dir_all(dir);
+    (e2 / r2).sqrt()
+}
+
+fn out_dir(name: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("ncs-hinf-satellite-{}-{name}", std::process::id()))
+}
+
+#[test]
+fn the_printed_satellite_gain_tracks_within_the_papers_gamma() {
+    let omegas = [0.5, 1.0, 3.0, 8.0];
+    let ratios: Vec<f64> = std::thread::scope(|scope| {
+        let handles: Vec<_> = omegas
+            .iter()
+            .map(|&omega| scope.spawn(move || run_at(omega, &out_dir(&format!("{omega}")))))
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    for (omega, ratio) in omegas.iter().zip(&ratios) {
+        println!("Omega = {omega} rad/s: ||e||2 / ||r||2 = {ratio:.4} (paper gamma {PAPER_GAMMA})");
+        assert!(
+            ratio.is_finite() && *ratio < PAPER_GAMMA,
+            "Omega = {omega}: {ratio}"
+        );
+    }
+    // The loop really tracks: the error is neither zero (a broken measurement) nor the
+    // reference itself (no control).
+    assert!(ratios.iter().all(|r| *r > 0.01), "{ratios:?}");
+}
