@@ -6,6 +6,8 @@
 //! `‖e‖₂ / ‖r‖₂` (e = θ2 − y_r at the ticks, as the run report computes it) must stay below the
 //! paper's γ. The reference's own simulation gives 0.050–0.053 for Ω ∈ [0.1, 8].
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::path::{Path, PathBuf};
 
 use ncs_experiment::Experiment;
