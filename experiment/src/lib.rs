@@ -159,6 +159,7 @@ impl Experiment {
         let file = file.as_ref().to_owned();
         let mut experiment = parse(text, &file)?;
         let mut problems = experiment.resolve_hinf_gains(&file);
+        problems.extend(experiment.resolve_explicit_tree(&file));
         problems.extend(experiment.check());
         if problems.is_empty() {
             Ok(experiment)
@@ -186,6 +187,41 @@ impl Experiment {
         ncs_protocol::Key::load(&path)
             .map(Some)
             .map_err(|e| format!("nodes.key-file {}: {e}", path.display()))
+    }
+
+    /// Reads `[controller.mpc] explicit-tree = "FILE"` (relative to the experiment file's
+    /// directory, made absolute so that a run directory's resolved config still finds it).
+    fn resolve_explicit_tree(&mut self, experiment_path: &Path) -> Vec<Problem> {
+        let mpc = &mut self.controller.mpc;
+        let Some(file) = &mpc.explicit_tree else {
+            return Vec::new();
+        };
+        let path = if file.is_absolute() {
+            file.clone()
+        } else {
+            experiment_path
+                .parent()
+                .unwrap_or(Path::new("."))
+                .join(file)
+        };
+        let path = std::path::absolute(&path).unwrap_or(path);
+        let tree = std::fs::read_to_string(&path)
+            .map_err(|e| e.to_string())
+            .and_then(|text| {
+                ncs_control::mpc::explicit::ExplicitMpc::from_text(&text).map_err(|e| e.to_string())
+            });
+        match tree {
+            Ok(tree) => {
+                mpc.explicit = Some(std::sync::Arc::new(tree));
+                mpc.explicit_tree = Some(path);
+                Vec::new()
+            }
+            Err(reason) => vec![Problem::new(
+                "controller.mpc.explicit-tree",
+                "a readable tree file as `ncs analyze explicit FILE --out TREE` writes it",
+                format!("{}: {reason}", path.display()),
+            )],
+        }
     }
 
     /// Reads `[controller.hinf] gains = "FILE"` (relative to the experiment file's directory)

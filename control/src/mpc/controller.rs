@@ -144,6 +144,15 @@ pub struct MpcConfig {
     /// deterministic with `max-iterations` as their only budget.
     #[serde(default)]
     pub qp_budget_us: Option<u64>,
+    /// An explicit-MPC tree file (`ncs analyze explicit FILE --out TREE`) to take plans from
+    /// instead of the online QP where it has a region for the state (the QP elsewhere). The
+    /// experiment loader resolves it against the experiment file's directory, reads it into
+    /// [`MpcConfig::explicit`] and refuses a tree built for another design.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub explicit_tree: Option<std::path::PathBuf>,
+    /// The tree read from `explicit-tree` (set by the loader; not part of the file).
+    #[serde(skip)]
+    pub explicit: Option<std::sync::Arc<ExplicitMpc>>,
     /// QP iteration cap per tick (the time budget is the caller's deadline callback).
     #[serde(default = "default_max_iterations")]
     pub max_iterations: usize,
@@ -224,6 +233,8 @@ impl Default for MpcConfig {
             slack_quadratic: default_slack_quadratic(),
             infeasible_slack_penalty: 0.0,
             qp_budget_us: None,
+            explicit_tree: None,
+            explicit: None,
             max_iterations: default_max_iterations(),
             innovation_gain: 0.0,
             tau_max: default_tau_max(),
@@ -425,7 +436,11 @@ impl Mpc {
     /// A controller from its configuration and the sampling period `h` in nanoseconds.
     pub fn new(config: &MpcConfig, period_ns: i64) -> Result<Self, MpcConfigError> {
         let (model, design) = config.design()?;
-        Self::with_design(config, model, &design, period_ns)
+        let mut mpc = Self::with_design(config, model, &design, period_ns)?;
+        if let Some(tree) = &config.explicit {
+            mpc.set_explicit(config, ExplicitMpc::clone(tree))?;
+        }
+        Ok(mpc)
     }
 
     /// As [`Mpc::new`] with the model and design given directly (the configuration's model,
