@@ -50,6 +50,12 @@ pub struct ActuatorConfig {
     /// Largest change of each input from one tick to the next; empty means unlimited.
     #[serde(default)]
     pub max_change_per_tick: Vec<f64>,
+    /// Tick this long after `epoch + k h` (µs, below the period; default 0: on the sample
+    /// grid). With the offset past the controller's send time plus the transit, the plan
+    /// computed from sample k is applied from tick k instead of k + 1: the thesis's Ch. 4
+    /// timing (τca = 0 on a direct link), up to a fractional input delay `offset / h`.
+    #[serde(default)]
+    pub tick_offset_us: u64,
 }
 
 fn default_inputs() -> usize {
@@ -73,6 +79,7 @@ impl Default for ActuatorConfig {
             input_min: Vec::new(),
             input_max: Vec::new(),
             max_change_per_tick: Vec::new(),
+            tick_offset_us: 0,
         }
     }
 }
@@ -112,6 +119,13 @@ fn invalid(field: &'static str, value: f64, expected: &'static str) -> ConfigErr
 }
 
 impl ActuatorConfig {
+    /// `tick-offset-us` as a duration.
+    pub fn tick_offset(&self) -> ncs_protocol::time::TimeDelta {
+        ncs_protocol::time::TimeDelta::from_micros(
+            i64::try_from(self.tick_offset_us).unwrap_or(i64::MAX),
+        )
+    }
+
     /// Check everything that parsing cannot.
     pub fn check(&self) -> Result<(), ConfigError> {
         if self.inputs == 0 || self.inputs > 1024 {

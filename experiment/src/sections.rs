@@ -93,6 +93,13 @@ pub(crate) fn check_controller(exp: &Experiment, problems: &mut Vec<Problem>) {
 
 pub(crate) fn check_actuator(exp: &Experiment, problems: &mut Vec<Problem>) {
     use actuator_node::config::ConfigError;
+    if exp.actuator.tick_offset() >= exp.run.period {
+        problems.push(Problem::new(
+            "actuator.tick-offset-us",
+            format!("an offset below the period ({:?})", exp.run.period),
+            exp.actuator.tick_offset_us,
+        ));
+    }
     match exp.actuator.check() {
         Ok(()) => {}
         Err(ConfigError::Invalid {

@@ -183,3 +183,16 @@ fn channel_counts_must_match_the_plant() {
         "{msg}"
     );
 }
+
+#[test]
+fn actuator_tick_offset_must_be_below_the_period() {
+    let text = "[run]\nperiod = \"10ms\"\n[actuator]\ntick-offset-us = 10000\n";
+    let error = error_of(text);
+    assert!(error.contains("actuator.tick-offset-us"), "{error}");
+    let ok = Experiment::from_toml_str(
+        "[run]\nperiod = \"10ms\"\n[actuator]\ntick-offset-us = 2000\n",
+        "x.toml",
+    )
+    .unwrap();
+    assert_eq!(ok.actuator.tick_offset_us, 2000);
+}

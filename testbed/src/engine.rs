@@ -265,7 +265,9 @@ struct ActuatorShell {
     newest_plan: Option<u64>,
     plans_discarded: u64,
     arrivals: VecDeque<(u64, i64)>,
-    /// Its tick offset after `epoch + k h` ([`Options::actuator_tick_offset`]).
+    /// Its tick offset after `epoch + k h` (`[actuator] tick-offset-us`: the plan computed
+    /// from sample k is applied from tick k when it arrives before the offset, the thesis's
+    /// Ch. 4 timing; zero keeps the actuator on the sample grid, like the daemon's default).
     offset_ns: i64,
 }
 
@@ -303,16 +305,6 @@ pub struct Options {
     /// The pre-shared key of `[nodes] key-file` (the caller loads it, relative to the
     /// experiment file): every packet is then tagged and checked, as between the daemons.
     pub key: Option<Key>,
-    /// The actuator ticks at `epoch + k h + actuator_tick_offset` (default zero: on the
-    /// sample grid, like the daemon). A plan computed at tick k (sample k, sent at
-    /// `k h + controller.tick-offset-us`) is then applied from the actuator's tick k when it
-    /// arrives before the offset, instead of from tick k + 1: its element 0, u(k), is held
-    /// from `k h + offset` on. That is the thesis's Ch. 4 timing (τca = 0 for a direct link,
-    /// a FIFO of d entries gives d steps) up to a fractional input delay `offset / h`. No
-    /// experiment key selects it (the `[actuator]` schema has no tick offset); it is for
-    /// callers of [`run_with`] (docs/mpc.md, "Fig. 4.6 in virtual time"). Must be below the
-    /// period.
-    pub actuator_tick_offset: TimeDelta,
 }
 
 /// Runs `experiment` in virtual time and writes its run directory into `out_dir` (created if
@@ -348,7 +340,7 @@ pub fn run_with(
         out_dir,
         clock_path,
         options.key.as_ref(),
-        options.actuator_tick_offset,
+        experiment.actuator.tick_offset(),
     )?;
     engine.run()?;
     engine.finish(experiment, clock_path)
@@ -1321,11 +1313,9 @@ mod tests {
                 std::process::id()
             ));
             let _ = std::fs::remove_dir_all(&dir);
-            let options = Options {
-                actuator_tick_offset: TimeDelta::from_millis(offset_ms),
-                ..Options::default()
-            };
-            run_with(&fig4_6(depth), &dir, &options).unwrap();
+            let mut exp = fig4_6(depth);
+            exp.actuator.tick_offset_us = offset_ms * 1000;
+            run_with(&exp, &dir, &Options::default()).unwrap();
             let delays = applied_delays(&dir);
             assert!(delays.len() > 80, "{} ticks applied a plan", delays.len());
             assert!(
@@ -1334,13 +1324,11 @@ mod tests {
             );
             let _ = std::fs::remove_dir_all(&dir);
         }
-        let bad = Options {
-            actuator_tick_offset: TimeDelta::from_millis(10),
-            ..Options::default()
-        };
+        let mut bad = fig4_6(0);
+        bad.actuator.tick_offset_us = 10_000;
         let dir = std::env::temp_dir().join(format!("ncs-engine-bad-{}", std::process::id()));
         assert!(matches!(
-            run_with(&fig4_6(0), &dir, &bad),
+            run_with(&bad, &dir, &Options::default()),
             Err(EngineError::Config(_))
         ));
         let _ = std::fs::remove_dir_all(&dir);

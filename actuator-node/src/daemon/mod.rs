@@ -445,8 +445,10 @@ impl ActuatorDaemon {
         run.stats.epoch_ns = Some(epoch.as_nanos());
         tracing::info!(epoch_ns = epoch.as_nanos(), "Starting");
 
+        // Tick k is due at epoch + k h + tick-offset (the stats keep the run's epoch).
         let mut ticker = Ticker::with_mapping_handle(
-            TickerConfig::new(epoch, config.period).with_spin(config.spin),
+            TickerConfig::new(epoch + config.actuator.tick_offset(), config.period)
+                .with_spin(config.spin),
             self.time_base.clone(),
         )?;
         let end_k = config
