@@ -6,7 +6,7 @@
 //!   mapped to reference time), decodes and authenticates it, and queues plans and run-control
 //!   commands for the tick thread; bad packets are dropped and counted there;
 //! * the **tick thread** (the caller of [`ActuatorDaemon::run`]) writes the safe input to the
-//!   DAQ at once, waits for `Start { epoch, period }`, then ticks every `h` at `epoch + k h` in
+//!   DAQ at once, waits for `Start { epoch, period }`, then ticks every `h` at `epoch + k h` (plus `[actuator] tick-offset-us`) in
 //!   reference time: it hands the queued plans and commands to the core, calls
 //!   [`ActuatorCore::on_tick`], writes the chosen inputs to the [`Daq`], sends an
 //!   [`ActuatorReport`] to the controller and writes a trace row.
