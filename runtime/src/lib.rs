@@ -39,7 +39,7 @@
 //! ```
 
 // The workspace denies `unsafe_code`; the modules that wrap syscalls opt out one by one below,
-// with the reason next to each. The pure modules (schedule, histogram) forbid it themselves.
+// with the reason next to each. The pure modules (schedule, histogram, trace_flush) forbid it themselves.
 #![deny(unsafe_op_in_unsafe_fn)]
 #![warn(clippy::undocumented_unsafe_blocks)]
 
@@ -56,3 +56,4 @@ pub mod socket;
 // unsafe: `clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)`, `prctl(PR_SET_TIMERSLACK)`.
 #[allow(unsafe_code)]
 pub mod ticker;
+pub mod trace_flush;

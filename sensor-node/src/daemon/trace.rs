@@ -32,39 +32,8 @@ pub(crate) struct Row<'a> {
     pub(crate) outputs: &'a [f64],
 }
 
-/// How much run time of rows the writer may hold in memory: a node killed with SIGKILL (no
-/// chance to flush on its way out) leaves its trace up to at most this long before its death.
-pub const FLUSH_EVERY_NS: i64 = 500_000_000;
-
-/// When the buffered rows are due on disk, judged by the rows' own time stamps (reference
-/// time, ns; no clock is read): at the first row (so the header is on disk early), then at the
-/// first row at least `every_ns` after the previous flush. Time that goes backwards flushes and
-/// restarts.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-struct FlushSchedule {
-    every_ns: i64,
-    last_ns: Option<i64>,
-}
-
-impl FlushSchedule {
-    fn new(every_ns: i64) -> Self {
-        FlushSchedule {
-            every_ns,
-            last_ns: None,
-        }
-    }
-
-    /// Whether to flush after the row stamped `row_ns`.
-    fn due(&mut self, row_ns: i64) -> bool {
-        let due = self
-            .last_ns
-            .is_none_or(|last| row_ns < last || row_ns - last >= self.every_ns);
-        if due {
-            self.last_ns = Some(row_ns);
-        }
-        due
-    }
-}
+pub use ncs_runtime::trace_flush::FLUSH_EVERY_NS;
+use ncs_runtime::trace_flush::FlushSchedule;
 
 /// The trace file.
 #[derive(Debug)]
