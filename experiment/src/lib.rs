@@ -93,6 +93,19 @@ pub struct Experiment {
     pub realtime: RealtimeSection,
 }
 
+/// `file` as named in the experiment file at `experiment_path`: a relative path is taken from
+/// that file's directory, as every node and tool resolves it.
+fn beside(experiment_path: &Path, file: &Path) -> PathBuf {
+    if file.is_absolute() {
+        file.to_owned()
+    } else {
+        experiment_path
+            .parent()
+            .unwrap_or(Path::new("."))
+            .join(file)
+    }
+}
+
 impl Experiment {
     /// Read, parse and check an experiment file.
     pub fn load(path: impl AsRef<Path>) -> Result<Experiment, ConfigError> {
@@ -176,14 +189,7 @@ impl Experiment {
         let Some(file) = &self.nodes.key_file else {
             return Ok(None);
         };
-        let path = if file.is_absolute() {
-            file.clone()
-        } else {
-            experiment_path
-                .parent()
-                .unwrap_or(Path::new("."))
-                .join(file)
-        };
+        let path = beside(experiment_path, file);
         ncs_protocol::Key::load(&path)
             .map(Some)
             .map_err(|e| format!("nodes.key-file {}: {e}", path.display()))
@@ -196,14 +202,7 @@ impl Experiment {
         let Some(file) = &mpc.explicit_tree else {
             return Vec::new();
         };
-        let path = if file.is_absolute() {
-            file.clone()
-        } else {
-            experiment_path
-                .parent()
-                .unwrap_or(Path::new("."))
-                .join(file)
-        };
+        let path = beside(experiment_path, file);
         let path = std::path::absolute(&path).unwrap_or(path);
         let tree = std::fs::read_to_string(&path)
             .map_err(|e| e.to_string())
@@ -233,14 +232,7 @@ impl Experiment {
         let Some(controller_node::config::HinfGainsSource::File(file)) = &hinf.gains else {
             return Vec::new();
         };
-        let path = if file.is_absolute() {
-            file.clone()
-        } else {
-            experiment_path
-                .parent()
-                .unwrap_or(Path::new("."))
-                .join(file)
-        };
+        let path = beside(experiment_path, file);
         let gains = std::fs::read_to_string(&path)
             .map_err(|e| e.to_string())
             .and_then(|text| {

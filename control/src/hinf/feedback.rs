@@ -434,6 +434,20 @@ impl ReferenceModel {
     }
 }
 
+/// `(i, j)` for each row `i` of `c` that is the unit row `e_j`: the outputs that are a state.
+fn unit_rows(c: &DMatrix<f64>) -> Vec<(usize, usize)> {
+    c.row_iter()
+        .enumerate()
+        .filter_map(|(i, row)| {
+            let mut nonzero = row.iter().enumerate().filter(|(_, c)| **c != 0.0);
+            match (nonzero.next(), nonzero.next()) {
+                (Some((j, &c)), None) if c == 1.0 => Some((i, j)),
+                _ => None,
+            }
+        })
+        .collect()
+}
+
 /// The `hinf` controller core. See the module docs.
 #[derive(Debug, Clone)]
 pub struct HinfFeedback {
@@ -448,6 +462,8 @@ pub struct HinfFeedback {
     /// A copy of `reference` kept at the tick, for recording `y_r(k h)`.
     at_tick: ReferenceModel,
     y_r: Vec<f64>,
+    /// `(i, j)`: row `i` of `C_p` is the unit row picking state `j` alone (a tracked state).
+    tracked_states: Vec<(usize, usize)>,
     sequence_length: usize,
     newest: Option<u64>,
     newest_state: DVector<f64>,
@@ -485,6 +501,7 @@ impl HinfFeedback {
             ahead: reference.clone(),
             at_tick: reference.clone(),
             y_r: vec![0.0; model.c_p.nrows()],
+            tracked_states: unit_rows(&model.c_p),
             reference,
             sequence_length,
             newest: None,
@@ -549,18 +566,9 @@ impl HinfFeedback {
         self.at_tick.advance_to(k);
         self.at_tick.output(&mut self.y_r);
         out.fill(f64::NAN);
-        for (i, row) in self.c_p.row_iter().enumerate() {
-            let mut picked = None;
-            for (j, &c) in row.iter().enumerate() {
-                if c == 1.0 && picked.is_none() {
-                    picked = Some(j);
-                } else if c != 0.0 {
-                    picked = None;
-                    break;
-                }
-            }
-            if let Some(j) = picked.filter(|&j| j < out.len()) {
-                out[j] = self.y_r[i];
+        for &(i, j) in &self.tracked_states {
+            if let Some(o) = out.get_mut(j) {
+                *o = self.y_r[i];
             }
         }
     }
