@@ -441,7 +441,7 @@ fn unit_rows(c: &DMatrix<f64>) -> Vec<(usize, usize)> {
         .filter_map(|(i, row)| {
             let mut nonzero = row.iter().enumerate().filter(|(_, c)| **c != 0.0);
             match (nonzero.next(), nonzero.next()) {
-                (Some((j, &c)), None) if c == 1.0 => Some((i, j)),
+                (Some((j, &1.0)), None) => Some((i, j)),
                 _ => None,
             }
         })
