@@ -153,17 +153,20 @@ mod tests {
 
     const HEX: &str = "000102030405060708090a0b0c0d0e0f101112131415161718191a1b1c1d1e1f";
 
-    fn temp_file(name: &str, contents: &str, mode: u32) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("ncs-protocol-key-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join(name);
+    /// A key file in its own scratch directory, removed when the returned `TempDir` drops.
+    fn temp_file(name: &str, contents: &str, mode: u32) -> (tempfile::TempDir, PathBuf) {
+        let dir = tempfile::Builder::new()
+            .prefix("ncs-protocol-key-")
+            .tempdir()
+            .unwrap();
+        let path = dir.path().join(name);
         std::fs::write(&path, contents).unwrap();
         #[cfg(unix)]
         {
             use std::os::unix::fs::PermissionsExt;
             std::fs::set_permissions(&path, std::fs::Permissions::from_mode(mode)).unwrap();
         }
-        path
+        (dir, path)
     }
 
     #[test]
@@ -188,7 +191,7 @@ mod tests {
 
     #[test]
     fn loads_a_private_key_file() {
-        let path = temp_file("good.key", &format!("{HEX}\n"), 0o600);
+        let (_dir, path) = temp_file("good.key", &format!("{HEX}\n"), 0o600);
         assert_eq!(Key::load(&path).unwrap().to_hex(), HEX);
     }
 
@@ -196,7 +199,7 @@ mod tests {
     #[test]
     fn refuses_a_file_others_can_read() {
         for mode in [0o644, 0o640, 0o604, 0o620] {
-            let path = temp_file(&format!("loose-{mode:o}.key"), HEX, mode);
+            let (_dir, path) = temp_file(&format!("loose-{mode:o}.key"), HEX, mode);
             match Key::load(&path) {
                 Err(KeyFileError::TooPermissive { mode: m, .. }) => assert_eq!(m, mode),
                 other => panic!("mode {mode:o}: expected TooPermissive, got {other:?}"),
@@ -210,7 +213,7 @@ mod tests {
     fn reports_missing_and_malformed_files() {
         let missing = std::env::temp_dir().join("ncs-protocol-no-such-key-file");
         assert!(matches!(Key::load(&missing), Err(KeyFileError::Io { .. })));
-        let path = temp_file("short.key", "abcd", 0o600);
+        let (_dir, path) = temp_file("short.key", "abcd", 0o600);
         assert!(matches!(
             Key::load(&path),
             Err(KeyFileError::Format {
