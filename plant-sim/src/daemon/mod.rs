@@ -515,9 +515,12 @@ mod tests {
 
     #[test]
     fn garbage_of_every_shape_is_dropped_and_serving_goes_on() {
-        let dir = std::env::temp_dir().join(format!("plant-daemon-garbage-{}", std::process::id()));
+        let dir = tempfile::Builder::new()
+            .prefix("plant-daemon-garbage-")
+            .tempdir()
+            .unwrap();
         let time_base = MappingHandle::new(ClockMapping::IDENTITY).unwrap();
-        let daemon = PlantDaemon::bind(config(dir.clone()), time_base).unwrap();
+        let daemon = PlantDaemon::bind(config(dir.path().to_path_buf()), time_base).unwrap();
         let addr = daemon.local_addr();
         let shutdown = Arc::new(AtomicBool::new(false));
         let flag = Arc::clone(&shutdown);
@@ -574,8 +577,7 @@ mod tests {
         assert!(control_dropped > 50, "{control:?}");
         assert_eq!(stats.daq.writes, 1);
         // The trace was written up to the flag.
-        let trace = std::fs::read_to_string(dir.join(TRACE_FILE)).unwrap();
+        let trace = std::fs::read_to_string(dir.path().join(TRACE_FILE)).unwrap();
         assert_eq!(trace.lines().count() as u64, stats.trace_rows + 1);
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }

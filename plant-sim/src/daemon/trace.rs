@@ -137,9 +137,11 @@ mod tests {
 
     #[test]
     fn rows_carry_truth_measurement_inputs_and_faults() {
-        let dir = std::env::temp_dir().join(format!("plant-trace-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("t.csv");
+        let dir = tempfile::Builder::new()
+            .prefix("plant-trace-")
+            .tempdir()
+            .unwrap();
+        let path = dir.path().join("t.csv");
         let mut trace = Trace::create(&path, 2, 1).unwrap();
         let record = GroundTruth {
             start: TimeDelta::from_millis(6),
@@ -188,9 +190,11 @@ mod tests {
 
     #[test]
     fn rows_reach_the_disk_every_flush_interval_without_dropping_the_writer() {
-        let dir = std::env::temp_dir().join(format!("plant-flush-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("t.csv");
+        let dir = tempfile::Builder::new()
+            .prefix("plant-flush-")
+            .tempdir()
+            .unwrap();
+        let path = dir.path().join("t.csv");
         let mut trace = Trace::create(&path, 1, 1).unwrap();
         let on_disk = || std::fs::read_to_string(&path).unwrap().lines().count();
         let step = |ms: i64| GroundTruth {
