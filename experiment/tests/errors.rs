@@ -148,9 +148,11 @@ fn show_messages() {
 #[test]
 fn overrides_go_through_the_same_checks() {
     use ncs_experiment::Override;
-    let dir = std::env::temp_dir().join(format!("ncs-overrides-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("o.toml");
+    let dir = tempfile::Builder::new()
+        .prefix("ncs-overrides-")
+        .tempdir()
+        .unwrap();
+    let path = dir.path().join("o.toml");
     std::fs::write(&path, "[run]\nseed = 1\n").unwrap();
     let exp = Experiment::load_with_overrides(
         &path,

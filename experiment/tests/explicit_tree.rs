@@ -34,8 +34,11 @@ fn tree_for(horizon: usize) -> String {
 
 #[test]
 fn the_tree_file_is_read_relative_to_the_experiment_and_checked_against_the_design() {
-    let dir = std::env::temp_dir().join(format!("ncs-explicit-tree-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let scratch = tempfile::Builder::new()
+        .prefix("ncs-explicit-tree-")
+        .tempdir()
+        .unwrap();
+    let dir = scratch.path();
     std::fs::write(dir.join("h4.tree"), tree_for(4)).unwrap();
     let experiment_file = dir.join("exp.toml");
 
@@ -61,5 +64,4 @@ fn the_tree_file_is_read_relative_to_the_experiment_and_checked_against_the_desi
         .unwrap_err()
         .to_string();
     assert!(error.contains("controller.mpc.explicit-tree"), "{error}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
