@@ -623,12 +623,20 @@ mod tests {
         RefTime::from_nanos(now_local().as_nanos())
     }
 
-    fn config(controller: SocketAddr, start: StartMode, name: &str) -> SensorDaemonConfig {
+    /// A config whose `out_dir` is the returned scratch directory, removed when it drops.
+    fn config(
+        controller: SocketAddr,
+        start: StartMode,
+        name: &str,
+    ) -> (tempfile::TempDir, SensorDaemonConfig) {
         let mut sensor = SensorConfig::default();
         sensor.filter.kind = FilterKind::None;
-        let out_dir =
-            std::env::temp_dir().join(format!("sensor-daemon-{name}-{}", std::process::id()));
-        SensorDaemonConfig {
+        let scratch = tempfile::Builder::new()
+            .prefix(&format!("sensor-daemon-{name}-"))
+            .tempdir()
+            .unwrap();
+        let out_dir = scratch.path().to_path_buf();
+        let config = SensorDaemonConfig {
             sensor,
             node_id: 2,
             run_id: 9,
@@ -641,7 +649,8 @@ mod tests {
             out_dir,
             realtime: RealtimeRequest::default(),
             spin: TimeDelta::ZERO,
-        }
+        };
+        (scratch, config)
     }
 
     fn controller() -> (UdpSocket, Codec) {
@@ -657,7 +666,7 @@ mod tests {
     fn sends_one_authenticated_sample_per_step_until_the_duration() {
         let (socket, mut codec) = controller();
         let start = StartMode::At(now_ref() + TimeDelta::from_millis(30));
-        let config = config(socket.local_addr().unwrap(), start, "duration");
+        let (_scratch, config) = config(socket.local_addr().unwrap(), start, "duration");
         let out_dir = config.out_dir.clone();
         let time_base = MappingHandle::new(ClockMapping::IDENTITY).unwrap();
         let daemon = SensorDaemon::bind(config, time_base).unwrap();
@@ -699,7 +708,7 @@ mod tests {
     #[test]
     fn waits_for_start_refuses_another_period_and_stops_before_starting() {
         let (socket, mut codec) = controller();
-        let config = config(
+        let (_scratch, config) = config(
             socket.local_addr().unwrap(),
             StartMode::WaitForStart,
             "stop",
@@ -740,13 +749,14 @@ mod tests {
 
     #[test]
     fn a_period_other_than_the_runs_is_refused_at_bind() {
+        let (_scratch, base) = config(
+            "127.0.0.1:9".parse().unwrap(),
+            StartMode::WaitForStart,
+            "bad",
+        );
         let config = SensorDaemonConfig {
             period: TimeDelta::from_millis(20),
-            ..config(
-                "127.0.0.1:9".parse().unwrap(),
-                StartMode::WaitForStart,
-                "bad",
-            )
+            ..base
         };
         let time_base = MappingHandle::new(ClockMapping::IDENTITY).unwrap();
         assert!(matches!(

@@ -97,9 +97,11 @@ mod tests {
 
     #[test]
     fn rows_are_numbers_with_empty_missing_fields() {
-        let dir = std::env::temp_dir().join(format!("sensor-trace-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("t.csv");
+        let dir = tempfile::Builder::new()
+            .prefix("sensor-trace-")
+            .tempdir()
+            .unwrap();
+        let path = dir.path().join("t.csv");
         let mut trace = Trace::create(&path, 2).unwrap();
         trace
             .write(&Row {
@@ -128,9 +130,11 @@ mod tests {
 
     #[test]
     fn rows_reach_the_disk_every_flush_interval_without_dropping_the_writer() {
-        let dir = std::env::temp_dir().join(format!("sensor-flush-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("t.csv");
+        let dir = tempfile::Builder::new()
+            .prefix("sensor-flush-")
+            .tempdir()
+            .unwrap();
+        let path = dir.path().join("t.csv");
         let mut trace = Trace::create(&path, 1).unwrap();
         let on_disk = || std::fs::read_to_string(&path).unwrap().lines().count();
         let row = |k: u64| Row {
