@@ -824,14 +824,23 @@ mod tests {
         RefTime::from_nanos(now_local().as_nanos())
     }
 
-    fn config(controller: SocketAddr, start: StartMode, name: &str) -> ActuatorDaemonConfig {
+    /// A config whose `out_dir` is the returned scratch directory, removed when it drops.
+    fn config(
+        controller: SocketAddr,
+        start: StartMode,
+        name: &str,
+    ) -> (tempfile::TempDir, ActuatorDaemonConfig) {
+        let scratch = tempfile::Builder::new()
+            .prefix(&format!("actuator-daemon-{name}-"))
+            .tempdir()
+            .unwrap();
         let actuator = ActuatorConfig {
             inputs: 1,
             safe_input: vec![-1.0],
             watchdog_ms: 10_000.0,
             ..ActuatorConfig::default()
         };
-        ActuatorDaemonConfig {
+        let config = ActuatorDaemonConfig {
             actuator,
             node_id: 4,
             run_id: 11,
@@ -841,11 +850,11 @@ mod tests {
             period: TimeDelta::from_millis(10),
             duration: Some(TimeDelta::from_millis(400)),
             start,
-            out_dir: std::env::temp_dir()
-                .join(format!("actuator-daemon-{name}-{}", std::process::id())),
+            out_dir: scratch.path().to_path_buf(),
             realtime: RealtimeRequest::default(),
             spin: TimeDelta::ZERO,
-        }
+        };
+        (scratch, config)
     }
 
     #[test]
@@ -856,7 +865,8 @@ mod tests {
             .unwrap();
         let mut codec = Codec::new(CodecConfig::new(3, 11).with_key(Key::from_bytes(KEY)));
         let epoch = now_ref() + TimeDelta::from_millis(50);
-        let config = config(socket.local_addr().unwrap(), StartMode::At(epoch), "estop");
+        let (_scratch, config) =
+            config(socket.local_addr().unwrap(), StartMode::At(epoch), "estop");
         let out_dir = config.out_dir.clone();
         let time_base = MappingHandle::new(ClockMapping::IDENTITY).unwrap();
         let daemon = ActuatorDaemon::bind(config, time_base).unwrap();
@@ -929,7 +939,7 @@ mod tests {
     fn waits_for_start_and_stop_before_start_ends_cleanly() {
         let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
         let mut codec = Codec::new(CodecConfig::new(3, 11).with_key(Key::from_bytes(KEY)));
-        let config = config(
+        let (_scratch, config) = config(
             socket.local_addr().unwrap(),
             StartMode::WaitForStart,
             "wait",

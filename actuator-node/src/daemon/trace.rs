@@ -167,9 +167,11 @@ mod tests {
 
     #[test]
     fn tick_and_event_rows() {
-        let dir = std::env::temp_dir().join(format!("actuator-trace-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("t.csv");
+        let dir = tempfile::Builder::new()
+            .prefix("actuator-trace-")
+            .tempdir()
+            .unwrap();
+        let path = dir.path().join("t.csv");
         let mut csv = CsvFile::create(&path, TICK_HEADER, 2).unwrap();
         csv.tick(&TickRow {
             k: 7,
@@ -212,9 +214,11 @@ mod tests {
 
     #[test]
     fn rows_reach_the_disk_every_flush_interval_without_dropping_the_writer() {
-        let dir = std::env::temp_dir().join(format!("actuator-flush-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("t.csv");
+        let dir = tempfile::Builder::new()
+            .prefix("actuator-flush-")
+            .tempdir()
+            .unwrap();
+        let path = dir.path().join("t.csv");
         let mut csv = CsvFile::create(&path, TICK_HEADER, 1).unwrap();
         let on_disk = || std::fs::read_to_string(&path).unwrap().lines().count();
         let tick = |k: u64| TickRow {
