@@ -136,9 +136,11 @@ mod tests {
 
     #[test]
     fn a_row_has_a_value_or_an_empty_cell_per_column() {
-        let dir = std::env::temp_dir().join(format!("controller-trace-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("t.csv");
+        let dir = tempfile::Builder::new()
+            .prefix("controller-trace-")
+            .tempdir()
+            .unwrap();
+        let path = dir.path().join("t.csv");
         let mut csv = TraceFile::create(&path, 2, 2).unwrap();
         let mut r = TickRecord::new(2, 2);
         r.k = 7;
@@ -180,9 +182,11 @@ mod tests {
 
     #[test]
     fn rows_reach_the_disk_every_flush_interval_without_dropping_the_writer() {
-        let dir = std::env::temp_dir().join(format!("controller-flush-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("t.csv");
+        let dir = tempfile::Builder::new()
+            .prefix("controller-flush-")
+            .tempdir()
+            .unwrap();
+        let path = dir.path().join("t.csv");
         let mut csv = TraceFile::create(&path, 1, 1).unwrap();
         let record = TickRecord::new(1, 1);
         let on_disk = || std::fs::read_to_string(&path).unwrap().lines().count();
