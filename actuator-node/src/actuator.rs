@@ -28,12 +28,51 @@
 //! The applied value is never non-finite: plans with NaN or infinity are refused whole, the
 //! safe input is checked at configuration, and a final guard replaces any non-finite result of
 //! the limit arithmetic by the safe input (counted).
+//!
+//! ## Applying on arrival (`[actuator] apply = "on-arrival"`)
+//!
+//! The thesis's actuator is time-driven: a plan that arrives at `i_k h + tau` with
+//! `0 < tau < h` waits for tick `i_k + 1`, so every delay in `(0, h)` acts as `h` and one past
+//! `h` is a dropout. The paper's H∞ design (`reference/paper-hinf-tracking.md` §1.3–1.4, A2)
+//! assumes an event-driven zero-order hold instead: `u(i_k h)` acts from the instant
+//! `i_k h + tau_k` its packet arrives, out-of-order packets discarded. With `apply =
+//! "on-arrival"` the core does both:
+//!
+//! * when [`ActuatorCore::on_plan`] accepts a plan that is the **newest** so far (larger
+//!   `computed_at` than every plan before) while `Running`, it applies an input at once: the
+//!   plan's input for the **current step** (the step of the last tick due by `now`,
+//!   `floor((now - epoch - tick_offset) / h)`, or the last tick handled if that is later),
+//!   or its nearest one: its first input if the current step is before the plan's first step
+//!   (or no tick is due yet), its last if the plan ends before the current step (the same
+//!   nearest-step rule as the hold fallback's late plans). The input goes through the same
+//!   input and rate limits and the same finiteness guard as a tick's (the rate limit bounds
+//!   each DAQ write's change from the last applied value, so between two ticks an arrival and
+//!   a tick may each change it by `max-change-per-tick`). It becomes the last applied value,
+//!   so the next ticks' hold fallback and rate limits continue from it, and the plan counts as
+//!   applied for the hold fallback (it is not applied again from there).
+//!   [`PlanOutcome::applied_now`] says so; the shell then writes [`ActuatorCore::last_applied`]
+//!   to the DAQ at once (no allocation on this path);
+//! * an older or duplicate plan (not newest) is never applied on arrival: it only fills the
+//!   buffer slots it may still fill, exactly as with `on-tick` (A1's "out-of-order packets are
+//!   discarded" holds for what is applied at once, while the buffer keeps its newest-per-slot
+//!   rule);
+//! * ticks are unchanged: tick `k` applies the buffered slot for `k` if a plan filled it, else
+//!   the fallback, so a plan of N predicted inputs still serves the ticks after its arrival,
+//!   and the watchdog, the safe state and the emergency stop behave as with `on-tick`. A
+//!   one-input plan (the paper's controller) is therefore applied on arrival and held by the
+//!   ticks (`fallback = "hold"`) until the next newest plan arrives: the paper's ZOH, with the
+//!   ticks' underrun counters counting those held ticks;
+//! * outside `Running` (Idle, Holding, Safe, Stopped) plans are refused as always, so nothing
+//!   is applied on arrival.
+//!
+//! Applications on arrival are counted in [`ActuatorCounters::applied_on_arrival`]. With
+//! `on-tick` (the default) none of this runs and the core behaves bit for bit as before.
 
 use ncs_protocol::time::{RefTime, TimeDelta};
 use serde::{Deserialize, Serialize};
 
 use crate::command::{ActuatorState, Command, CommandError, CommandOutcome, SafeReason};
-use crate::config::{ActuatorConfig, ConfigError, Fallback};
+use crate::config::{ActuatorConfig, ApplyMode, ConfigError, Fallback};
 use crate::plan::{Plan, PlanError};
 use crate::plan_buffer::{InsertReport, PlanBuffer};
 
@@ -103,6 +142,9 @@ pub struct ActuatorCounters {
     pub emergency_stops: u64,
     /// Commands refused.
     pub commands_refused: u64,
+    /// Plans whose input was applied at once on arrival (`apply = "on-arrival"`).
+    #[serde(default)]
+    pub applied_on_arrival: u64,
 }
 
 /// What one tick decided. The shell writes `applied` to the DAQ, sends an actuator report and
@@ -138,6 +180,18 @@ pub struct PlanOutcome {
     pub newest: bool,
     /// Slot by slot.
     pub slots: InsertReport,
+    /// With `apply = "on-arrival"`: the plan was applied at once, and the shell must write
+    /// [`ActuatorCore::last_applied`] to the DAQ now.
+    pub applied_now: Option<AppliedOnArrival>,
+}
+
+/// An input applied on a plan's arrival (see the module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct AppliedOnArrival {
+    /// The actuator's current step at the arrival (the last tick due), `None` before tick 0.
+    pub current_step: Option<u64>,
+    /// The plan's step whose input was applied (the current step when the plan covers it).
+    pub plan_step: u64,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -172,6 +226,9 @@ pub struct ActuatorCore {
     last_fresh_at: RefTime,
     tau_ca: Option<TimeDelta>,
     counters: ActuatorCounters,
+    /// Spare storage for an input applied on arrival, swapped with `last_applied` so that
+    /// the arrival path does not allocate.
+    scratch: Vec<f64>,
 }
 
 impl ActuatorCore {
@@ -197,6 +254,7 @@ impl ActuatorCore {
             last_fresh_at: RefTime::from_nanos(0),
             tau_ca: None,
             counters: ActuatorCounters::default(),
+            scratch: Vec::with_capacity(config.inputs),
             config,
         })
     }
@@ -309,10 +367,56 @@ impl ActuatorCore {
             }
             self.newest_plan_used = false;
         }
+        let applied_now = if newest && self.config.apply == ApplyMode::OnArrival {
+            self.apply_on_arrival(plan, now)
+        } else {
+            None
+        };
         Ok(PlanOutcome {
             fresh,
             newest,
             slots,
+            applied_now,
+        })
+    }
+
+    /// The step of the last tick due by `now` (or the last tick handled, if later); `None`
+    /// before the first tick or without a schedule.
+    fn current_step(&self, now: RefTime) -> Option<u64> {
+        let schedule = self.schedule?;
+        let first_tick = schedule.epoch + self.config.tick_offset();
+        let by_time = (now >= first_tick).then(|| {
+            u64::try_from((now - first_tick).as_nanos() / schedule.period.as_nanos()).unwrap_or(0)
+        });
+        by_time.max(self.last_tick)
+    }
+
+    /// Apply the newest plan `plan` at once (see the module docs): its input for the current
+    /// step, or the nearest one it has, limited as a tick's input.
+    fn apply_on_arrival(&mut self, plan: &Plan, now: RefTime) -> Option<AppliedOnArrival> {
+        let current_step = self.current_step(now);
+        let steps = plan.steps() as u64;
+        if steps == 0 {
+            return None;
+        }
+        let index = match current_step {
+            Some(step) if step > plan.first_step => (step - plan.first_step).min(steps - 1),
+            _ => 0,
+        };
+        let inputs = plan.step_inputs(usize::try_from(index).ok()?)?;
+        let mut values = std::mem::take(&mut self.scratch);
+        values.clear();
+        values.extend_from_slice(inputs);
+        self.limit_in_place(&mut values, InputSource::FreshSlot);
+        std::mem::swap(&mut self.last_applied, &mut values);
+        self.scratch = values;
+        self.last_source = InputSource::FreshSlot;
+        self.last_plan_applied = Some(plan.computed_at);
+        self.newest_plan_used = true;
+        self.counters.applied_on_arrival += 1;
+        Some(AppliedOnArrival {
+            current_step,
+            plan_step: plan.first_step.saturating_add(index),
         })
     }
 
@@ -521,6 +625,12 @@ impl ActuatorCore {
     /// safe input, which must be reached at once and is within the limits by configuration).
     /// The last applied value is within the limits, so the result is too.
     fn limit(&mut self, mut values: Vec<f64>, source: InputSource) -> Vec<f64> {
+        self.limit_in_place(&mut values, source);
+        values
+    }
+
+    /// [`Self::limit`] in place (a non-finite result becomes the safe input).
+    fn limit_in_place(&mut self, values: &mut Vec<f64>, source: InputSource) {
         for (i, value) in values.iter_mut().enumerate() {
             let (low, high) = (self.config.min(i), self.config.max(i));
             if *value < low || *value > high {
@@ -539,9 +649,8 @@ impl ActuatorCore {
         }
         if values.iter().any(|v| !v.is_finite()) {
             self.counters.non_finite_blocked += 1;
-            return self.safe_input.clone();
+            values.clone_from(&self.safe_input);
         }
-        values
     }
 
     fn output(&self, k: u64, applied: Vec<f64>, source: InputSource) -> TickOutput {

@@ -6,6 +6,11 @@
 //! §10: Δu = 0, GPC's own assumption beyond its control horizon), and go to the safe input when
 //! no fresh plan has arrived for 100 ms (10 steps at h = 10 ms; the thesis's loop is unstable
 //! beyond about 9 steps of round trip anyway, so no plan could still help).
+//!
+//! `apply` chooses between the two actuators of the reference material: the thesis's
+//! time-driven buffer (`on-tick`, the default) and the paper's event-driven zero-order hold
+//! (`on-arrival`, `reference/paper-hinf-tracking.md` §1.3 A2), whose delay analysis assumes
+//! that an input acts from the instant its packet arrives. See [`ApplyMode`].
 
 use serde::{Deserialize, Serialize};
 
@@ -20,6 +25,22 @@ pub enum Fallback {
     Zero,
     /// Apply the configured safe input.
     Safe,
+}
+
+/// When a plan's input reaches the DAQ.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ApplyMode {
+    /// Only at the actuator's ticks: tick `k` applies the newest plan's input for step `k`
+    /// (the thesis's buffered, time-driven actuator). A plan that arrives between ticks waits
+    /// for the next one, so any delay in `(0, h)` acts as `h`.
+    #[default]
+    OnTick,
+    /// Also at once when a plan that is the newest so far arrives: its input for the current
+    /// step is written to the DAQ on arrival (the paper's event-driven zero-order hold), and
+    /// the ticks go on as with `on-tick` (a buffered slot for the step, else the fallback,
+    /// which should be `hold` for the paper's ZOH). Details in [`crate::actuator`].
+    OnArrival,
 }
 
 /// Configuration of the actuator core.
@@ -56,6 +77,9 @@ pub struct ActuatorConfig {
     /// timing (τca = 0 on a direct link), up to a fractional input delay `offset / h`.
     #[serde(default)]
     pub tick_offset_us: u64,
+    /// When inputs are applied: `"on-tick"` (default) or `"on-arrival"`.
+    #[serde(default)]
+    pub apply: ApplyMode,
 }
 
 fn default_inputs() -> usize {
@@ -80,6 +104,7 @@ impl Default for ActuatorConfig {
             input_max: Vec::new(),
             max_change_per_tick: Vec::new(),
             tick_offset_us: 0,
+            apply: ApplyMode::default(),
         }
     }
 }
@@ -235,6 +260,7 @@ mod tests {
         assert_eq!(config.fallback, Fallback::Hold);
         assert_eq!(config.safe(1), 0.0);
         assert_eq!(config.watchdog_nanos(), 100_000_000);
+        assert_eq!(config.apply, ApplyMode::OnTick);
     }
 
     #[test]
@@ -249,6 +275,7 @@ mod tests {
             input-min = [-42.0, -42.0]
             input-max = [42.0, 42.0]
             max-change-per-tick = [5.0, 5.0]
+            apply = "on-arrival"
             "#,
         )
         .unwrap();
@@ -256,6 +283,7 @@ mod tests {
         assert_eq!(config.fallback, Fallback::Safe);
         assert_eq!(config.max(0), 42.0);
         assert_eq!(config.max_change(1), 5.0);
+        assert_eq!(config.apply, ApplyMode::OnArrival);
     }
 
     #[test]
@@ -267,6 +295,14 @@ mod tests {
         );
         let error = toml::from_str::<ActuatorConfig>("fallback = \"last\"").unwrap_err();
         assert!(error.to_string().contains("last"), "{error}");
+        let error = toml::from_str::<ActuatorConfig>("apply = \"on-receipt\"").unwrap_err();
+        let message = error.to_string();
+        assert!(
+            message.contains("on-receipt")
+                && message.contains("`on-tick`")
+                && message.contains("`on-arrival`"),
+            "{message}"
+        );
     }
 
     #[test]

@@ -6,7 +6,10 @@
 //! buffer indexed by step and applies, at its tick `k`, the input the newest plan holds for `k`
 //! (`reference/thesis-ch3.md` §10, `thesis-ch2-4.md` §3.6). Around that rule sits what a real
 //! plant needs: fallbacks when the buffer runs dry, a watchdog, an emergency stop, input and
-//! rate limits, and the refusal of anything non-finite or foreign.
+//! rate limits, and the refusal of anything non-finite or foreign. With `[actuator] apply =
+//! "on-arrival"` it also applies the newest plan at once when it arrives, as the paper's
+//! event-driven zero-order hold does (`reference/paper-hinf-tracking.md` §1.3 A2; see
+//! [`actuator`]).
 //!
 //! * [`plan_buffer`]: the per-slot newest-wins buffer (order-independent by construction);
 //! * [`actuator`]: the core that ticks, measures `tau_ca` and reports;
@@ -35,7 +38,12 @@
 //! for k in 0u64.. {
 //!     // Between ticks: hand over every plan as it arrives.
 //!     while let Some((plan, run_id, sent_at)) = received() {
-//!         let _ = core.on_plan(&plan, run_id, sent_at, now()); // refusals are counted
+//!         // Refusals are counted; with apply = "on-arrival" a newest plan acts at once.
+//!         if let Ok(outcome) = core.on_plan(&plan, run_id, sent_at, now())
+//!             && outcome.applied_now.is_some()
+//!         {
+//!             write_daq(core.last_applied());
+//!         }
 //!     }
 //!     // At epoch + k h:
 //!     let tick = core.on_tick(k, now());
@@ -53,8 +61,10 @@ pub mod daemon;
 pub mod plan;
 pub mod plan_buffer;
 
-pub use actuator::{ActuatorCore, ActuatorCounters, InputSource, PlanOutcome, TickOutput};
+pub use actuator::{
+    ActuatorCore, ActuatorCounters, AppliedOnArrival, InputSource, PlanOutcome, TickOutput,
+};
 pub use command::{ActuatorState, Command, CommandError, CommandOutcome, SafeReason};
-pub use config::{ActuatorConfig, ConfigError, Fallback};
+pub use config::{ActuatorConfig, ApplyMode, ConfigError, Fallback};
 pub use plan::{Plan, PlanError};
 pub use plan_buffer::{InsertReport, PlanBuffer, Slot};
