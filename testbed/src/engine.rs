@@ -1308,29 +1308,29 @@ mod tests {
         // actuator ticking 2 ms into the period, after the plan of its step has arrived, it
         // gives d, the thesis's Ch. 4 labels.
         for (offset_ms, depth, want) in [(0, 0, 1), (2, 0, 0), (0, 3, 4), (2, 3, 3)] {
-            let dir = std::env::temp_dir().join(format!(
-                "ncs-engine-actuator-offset-{offset_ms}-{depth}-{}",
-                std::process::id()
-            ));
-            let _ = std::fs::remove_dir_all(&dir);
+            let dir = tempfile::Builder::new()
+                .prefix(&format!("ncs-engine-actuator-offset-{offset_ms}-{depth}-"))
+                .tempdir()
+                .unwrap();
             let mut exp = fig4_6(depth);
             exp.actuator.tick_offset_us = offset_ms * 1000;
-            run_with(&exp, &dir, &Options::default()).unwrap();
-            let delays = applied_delays(&dir);
+            run_with(&exp, dir.path(), &Options::default()).unwrap();
+            let delays = applied_delays(dir.path());
             assert!(delays.len() > 80, "{} ticks applied a plan", delays.len());
             assert!(
                 delays.iter().all(|d| *d == want),
                 "offset {offset_ms} ms, depth {depth}: {delays:?}"
             );
-            let _ = std::fs::remove_dir_all(&dir);
         }
         let mut bad = fig4_6(0);
         bad.actuator.tick_offset_us = 10_000;
-        let dir = std::env::temp_dir().join(format!("ncs-engine-bad-{}", std::process::id()));
+        let dir = tempfile::Builder::new()
+            .prefix("ncs-engine-bad-")
+            .tempdir()
+            .unwrap();
         assert!(matches!(
-            run_with(&bad, &dir, &Options::default()),
+            run_with(&bad, dir.path(), &Options::default()),
             Err(EngineError::Config(_))
         ));
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }

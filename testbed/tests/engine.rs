@@ -23,10 +23,12 @@ fn default_with(sets: &[&str]) -> Experiment {
     Experiment::load_with_overrides(config_path("default.toml"), &overrides).unwrap()
 }
 
-fn out_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("ncs-engine-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
+/// A fresh run directory, removed when the returned `TempDir` drops (also when a test fails).
+fn out_dir(name: &str) -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix(&format!("ncs-engine-{name}-"))
+        .tempdir()
+        .unwrap()
 }
 
 /// Every file of a run directory, by name, with its bytes.
@@ -57,7 +59,11 @@ const IDEAL: [&str; 4] = [
 #[test]
 fn the_same_seed_gives_byte_identical_run_directories() {
     let exp = default_with(&["run.duration=3s"]);
-    let (a, b) = (out_dir("same-a"), out_dir("same-b"));
+    let (scratch_a, scratch_b) = (out_dir("same-a"), out_dir("same-b"));
+    let (a, b) = (
+        scratch_a.path().to_path_buf(),
+        scratch_b.path().to_path_buf(),
+    );
     let sa = engine::run(&exp, &a).unwrap();
     let sb = engine::run(&exp, &b).unwrap();
     assert_eq!(sa.events, sb.events);
@@ -75,13 +81,15 @@ fn the_same_seed_gives_byte_identical_run_directories() {
         "{:?}",
         sa.uplink
     );
-    std::fs::remove_dir_all(&a).unwrap();
-    std::fs::remove_dir_all(&b).unwrap();
 }
 
 #[test]
 fn another_seed_changes_the_random_draws_only() {
-    let (a, b) = (out_dir("seed-1"), out_dir("seed-2"));
+    let (scratch_a, scratch_b) = (out_dir("seed-1"), out_dir("seed-2"));
+    let (a, b) = (
+        scratch_a.path().to_path_buf(),
+        scratch_b.path().to_path_buf(),
+    );
     let s1 = engine::run(&default_with(&["run.duration=3s", "run.seed=1"]), &a).unwrap();
     let s2 = engine::run(&default_with(&["run.duration=3s", "run.seed=2"]), &b).unwrap();
     let read = |d: &Path, f: &str| std::fs::read_to_string(d.join(f)).unwrap();
@@ -102,15 +110,14 @@ fn another_seed_changes_the_random_draws_only() {
         column(&a, "controller-trace.csv", 2),
         column(&b, "controller-trace.csv", 2)
     );
-    std::fs::remove_dir_all(&a).unwrap();
-    std::fs::remove_dir_all(&b).unwrap();
 }
 
 #[test]
 fn gpc_ncs_tracks_closely_on_an_ideal_network_and_writes_every_file() {
     let mut sets = vec!["run.duration=6s"];
     sets.extend(IDEAL);
-    let dir = out_dir("ideal");
+    let scratch = out_dir("ideal");
+    let dir = scratch.path().to_path_buf();
     let summary = engine::run(&default_with(&sets), &dir).unwrap();
     assert_eq!(summary.tracking.len(), 2);
     for (axis, t) in summary.tracking.iter().enumerate() {
@@ -159,7 +166,6 @@ fn gpc_ncs_tracks_closely_on_an_ideal_network_and_writes_every_file() {
     // The resolved experiment reads back as the same experiment.
     let back = Experiment::load(dir.join("experiment.toml")).unwrap();
     assert_eq!(back, default_with(&sets));
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -170,7 +176,8 @@ fn the_thesis_r1_regression_comes_out_of_the_whole_loop() {
     // The clocks keep the default file's errors (5 ms/100 ppm, -2 ms/-40 ppm): synchronised,
     // they change no tick. (A sensor estimate 20 µs ahead would read the ARX plant's previous
     // sample and break this.)
-    let dir = out_dir("r1");
+    let scratch = out_dir("r1");
+    let dir = scratch.path().to_path_buf();
     let exp = default_with(&[
         "run.duration=12s",
         "plant.model.variant=nominal",
@@ -215,14 +222,14 @@ fn the_thesis_r1_regression_comes_out_of_the_whole_loop() {
             assert!((y[axis] - want[axis]).abs() <= 1e-6, "k = {k}: {y:?}");
         }
     }
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
 fn clock_errors_are_learnt_by_the_time_base() {
     // The default file gives the controller 5 ms and 100 ppm, the sensor -2 ms and -40 ppm;
     // each ticks through its estimate, which the run compares with the truth.
-    let dir = out_dir("clocks");
+    let scratch = out_dir("clocks");
+    let dir = scratch.path().to_path_buf();
     let summary = engine::run(&default_with(&["run.duration=2s"]), &dir).unwrap();
     for role in ["controller", "sensor"] {
         let clock = &summary.clocks[role];
@@ -239,7 +246,6 @@ fn clock_errors_are_learnt_by_the_time_base() {
     }
     assert!(summary.clocks["actuator"].reference);
     assert_eq!(summary.clocks["actuator"].error_at_ticks.max_abs_ns, 0);
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -247,12 +253,12 @@ fn a_short_run_is_much_faster_than_real_time() {
     // Not a benchmark (`ncs sim` prints the speed): a guard against an engine that sleeps or
     // spins. Two simulated seconds in debug take a fraction of a second; the bound leaves
     // room for a VM that stalls.
-    let dir = out_dir("fast");
+    let scratch = out_dir("fast");
+    let dir = scratch.path().to_path_buf();
     let started = Instant::now();
     engine::run(&default_with(&["run.duration=2s"]), &dir).unwrap();
     let elapsed = started.elapsed();
     assert!(elapsed.as_secs_f64() < 20.0, "{elapsed:?}");
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -272,7 +278,11 @@ fn errors_name_what_is_wrong() {
 #[test]
 fn with_a_key_every_packet_is_tagged_and_accepted() {
     let exp = default_with(&["run.duration=1s"]);
-    let (plain, tagged) = (out_dir("plain"), out_dir("tagged"));
+    let (scratch_plain, scratch_tagged) = (out_dir("plain"), out_dir("tagged"));
+    let (plain, tagged) = (
+        scratch_plain.path().to_path_buf(),
+        scratch_tagged.path().to_path_buf(),
+    );
     engine::run(&exp, &plain).unwrap();
     let options = engine::Options {
         key: Some(ncs_protocol::Key::from_bytes([7; 32])),
@@ -299,6 +309,4 @@ fn with_a_key_every_packet_is_tagged_and_accepted() {
     let decode = &stats["node"]["decode"];
     assert_eq!(decode["accepted"].as_u64(), Some(summary.uplink.delivered));
     assert_eq!(decode["bad_tag"].as_u64(), Some(0));
-    std::fs::remove_dir_all(&plain).unwrap();
-    std::fs::remove_dir_all(&tagged).unwrap();
 }

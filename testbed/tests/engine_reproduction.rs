@@ -7,10 +7,11 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use ncs_experiment::{Experiment, Override};
 use ncs_testbed::engine::{self, RunSummary};
+use tempfile::TempDir;
 
 fn load(file: &str, sets: &[String]) -> Experiment {
     let path = Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -20,21 +21,24 @@ fn load(file: &str, sets: &[String]) -> Experiment {
     Experiment::load_with_overrides(path, &overrides).unwrap()
 }
 
-fn dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("ncs-at-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
+/// A fresh run directory, removed when the returned `TempDir` drops (also when a test fails).
+fn dir(name: &str) -> TempDir {
+    tempfile::Builder::new()
+        .prefix(&format!("ncs-at-{name}-"))
+        .tempdir()
+        .unwrap()
 }
 
 fn sets(list: &[&str]) -> Vec<String> {
     list.iter().map(|s| (*s).to_owned()).collect()
 }
 
-/// Runs `file` with `sets` (and the seed); returns the summary and the run directory.
-fn run(name: &str, file: &str, mut extra: Vec<String>, seed: u64) -> (RunSummary, PathBuf) {
+/// Runs `file` with `sets` (and the seed); returns the summary and the run directory, which
+/// lives as long as the `TempDir`.
+fn run(name: &str, file: &str, mut extra: Vec<String>, seed: u64) -> (RunSummary, TempDir) {
     extra.push(format!("run.seed={seed}"));
     let out = dir(name);
-    let summary = engine::run(&load(file, &extra), &out).unwrap();
+    let summary = engine::run(&load(file, &extra), out.path()).unwrap();
     (summary, out)
 }
 
@@ -73,8 +77,8 @@ fn at8_sensor_packets_keep_their_size_and_plans_grow_16_bytes_per_step() {
     // number, a run id, varint step indices), so the base sizes differ; the per-step cost is
     // the thesis's: two f64 inputs.
     let (_, out) = run("at8", "thesis-fig3-3.toml", sets(&["run.duration=8s"]), 21);
-    let kinds = column(&out, "network-trace.csv", "kind");
-    let lens: Vec<usize> = column(&out, "network-trace.csv", "len")
+    let kinds = column(out.path(), "network-trace.csv", "kind");
+    let lens: Vec<usize> = column(out.path(), "network-trace.csv", "len")
         .iter()
         .map(|l| l.parse().unwrap())
         .collect();
@@ -96,11 +100,11 @@ fn at8_sensor_packets_keep_their_size_and_plans_grow_16_bytes_per_step() {
         .filter(|(k, _)| *k == "control-sequence")
         .map(|(_, l)| *l)
         .collect();
-    let steps: Vec<usize> = column(&out, "controller-trace.csv", "plan_steps")
+    let steps: Vec<usize> = column(out.path(), "controller-trace.csv", "plan_steps")
         .iter()
         .map(|s| s.parse().unwrap())
         .collect();
-    let hu: Vec<usize> = column(&out, "controller-trace.csv", "hu")
+    let hu: Vec<usize> = column(out.path(), "controller-trace.csv", "hu")
         .iter()
         .map(|s| s.parse().unwrap())
         .collect();
@@ -119,7 +123,6 @@ fn at8_sensor_packets_keep_their_size_and_plans_grow_16_bytes_per_step() {
     // The horizon followed the delay: several plan lengths were sent.
     let distinct: std::collections::BTreeSet<usize> = steps.iter().copied().collect();
     assert!(distinct.len() >= 3, "{distinct:?}");
-    std::fs::remove_dir_all(&out).unwrap();
 }
 
 #[test]
@@ -131,23 +134,24 @@ fn at7_every_underrun_is_counted_and_older_plans_never_overwrite_newer() {
         sets(&["run.duration=8s"]),
         22,
     );
-    let sources = column(&out, "actuator-trace.csv", "source");
+    let sources = column(out.path(), "actuator-trace.csv", "source");
     let holds = sources.iter().filter(|s| *s == "hold").count() as u64;
     assert_eq!(summary.actuator_underruns, holds);
     assert!(summary.uplink.reordered > 0 && summary.uplink.lost > 0);
     // Bounded: within the stroke, no end-stop contact.
-    assert!(largest_output(&out) < 25.0);
+    assert!(largest_output(out.path()) < 25.0);
     assert_eq!(summary.stroke_limit_faults, 0);
-    let stats: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("actuator-stats.json")).unwrap())
-            .unwrap();
+    let stats: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.path().join("actuator-stats.json")).unwrap(),
+    )
+    .unwrap();
     let slots = &stats["core"]["slots"];
     // Older plans arrived after newer ones and were refused slot by slot; none conflicted.
     assert!(slots["kept-newer"].as_u64().unwrap() > 0, "{slots}");
     assert_eq!(slots["conflicting"].as_u64(), Some(0));
     // The slot applied at each tick comes from a plan at least as new as the one before,
     // unless the newest plan did not reach that far.
-    let computed: Vec<Option<u64>> = column(&out, "actuator-trace.csv", "plan_computed_at")
+    let computed: Vec<Option<u64>> = column(out.path(), "actuator-trace.csv", "plan_computed_at")
         .iter()
         .map(|s| s.parse().ok())
         .collect();
@@ -164,7 +168,6 @@ fn at7_every_underrun_is_counted_and_older_plans_never_overwrite_newer() {
         "{backwards} of {}",
         computed.len()
     );
-    std::fs::remove_dir_all(&out).unwrap();
 }
 
 /// IAE of the X axis.
@@ -191,20 +194,17 @@ fn at2_gpc_ncs_tracks_near_the_local_loop_and_stays_bounded_to_80_ms() {
     // about 8, 18 and 39 ms), <= 3 at J = 20 (50 ms), and bounded at J = 35 (82 ms, with
     // excursions beyond 100 ms). Not J = 10 of this seed: 2.54 (docs/reproduction.md).
     let seed = 22;
-    let (base, b) = run("at2-base", "thesis-fig3-3.toml", direct_link(), seed);
+    let (base, _b) = run("at2-base", "thesis-fig3-3.toml", direct_link(), seed);
     for (j, bound) in [(0, 2.0), (5, 2.0), (15, 2.0), (20, 3.0)] {
-        let (s, out) = run(&format!("at2-j{j}"), "thesis-fig3-3.toml", juggle(j), seed);
+        let (s, _out) = run(&format!("at2-j{j}"), "thesis-fig3-3.toml", juggle(j), seed);
         let niae = iae_x(&s) / iae_x(&base);
         assert!(niae <= bound, "J = {j}: nIAE {niae}");
         assert!(s.tracking[0].max_abs < 2.0, "J = {j}: {:?}", s.tracking[0]);
         assert_eq!(s.stroke_limit_faults, 0, "J = {j}");
-        std::fs::remove_dir_all(&out).unwrap();
     }
     let (s, out) = run("at2-j35", "thesis-fig3-3.toml", juggle(35), seed);
-    assert!(largest_output(&out) < 25.0);
+    assert!(largest_output(out.path()) < 25.0);
     assert_eq!(s.stroke_limit_faults, 0);
-    std::fs::remove_dir_all(&out).unwrap();
-    std::fs::remove_dir_all(&b).unwrap();
 }
 
 #[test]
@@ -218,8 +218,8 @@ fn at4_loss_of_12_5_percent_at_least_doubles_the_error() {
             &format!("network.downlink.profile.loss.probability={p}"),
         ])
     };
-    let (none, a) = run("at4-0", "thesis-fig3-8.toml", loss("0%"), seed);
-    let (heavy, b) = run("at4-12", "thesis-fig3-8.toml", loss("12.5%"), seed);
+    let (none, _a) = run("at4-0", "thesis-fig3-8.toml", loss("0%"), seed);
+    let (heavy, _b) = run("at4-12", "thesis-fig3-8.toml", loss("12.5%"), seed);
     assert!(
         iae_x(&heavy) >= 2.0 * iae_x(&none),
         "{} vs {}",
@@ -227,8 +227,6 @@ fn at4_loss_of_12_5_percent_at_least_doubles_the_error() {
         iae_x(&none)
     );
     assert!(heavy.uplink.loss_fraction > 0.1 && heavy.downlink.loss_fraction > 0.1);
-    std::fs::remove_dir_all(&a).unwrap();
-    std::fs::remove_dir_all(&b).unwrap();
 }
 
 #[test]
@@ -239,9 +237,8 @@ fn at5_on_a_fast_network_a_higher_weight_tracks_better() {
     for q in ["0.05", "0.1", "0.25"] {
         let mut s = juggle(0);
         s.push(format!("controller.gpc.gpc.q=[{q}]"));
-        let (summary, out) = run(&format!("at5-q{q}"), "thesis-fig3-9.toml", s, seed);
+        let (summary, _out) = run(&format!("at5-q{q}"), "thesis-fig3-9.toml", s, seed);
         iae.push(iae_x(&summary));
-        std::fs::remove_dir_all(&out).unwrap();
     }
     assert!(iae[0] > iae[1] && iae[1] > iae[2], "{iae:?}");
 }
@@ -266,9 +263,8 @@ fn at6_error_grows_with_delay_and_with_speed() {
         {
             let mut s = network;
             s.push(reference.clone());
-            let (summary, out) = run(&format!("at6-t{t}-d{d}"), "thesis-fig3-3.toml", s, seed);
+            let (summary, _out) = run(&format!("at6-t{t}-d{d}"), "thesis-fig3-3.toml", s, seed);
             iae.insert((t, d), iae_x(&summary));
-            std::fs::remove_dir_all(&out).unwrap();
         }
     }
     for t in [6, 2] {
@@ -295,13 +291,13 @@ fn at2c_the_naive_remote_gpc_degrades_with_one_step_and_fails_where_gpc_ncs_trac
         s.push(format!("controller.strategy=\"{strategy}\""));
         s
     };
-    let (base, b) = run(
+    let (base, _b) = run(
         "at2c-base",
         "thesis-fig3-3.toml",
         short(direct_link(), "gpc-ncs"),
         seed,
     );
-    let (one_step, o) = run(
+    let (one_step, _o) = run(
         "at2c-naive-j1",
         "thesis-fig3-3.toml",
         short(juggle(1), "gpc-local"),
@@ -315,7 +311,7 @@ fn at2c_the_naive_remote_gpc_degrades_with_one_step_and_fails_where_gpc_ncs_trac
     );
     let niae_one_step = iae_x(&one_step) / iae_x(&base);
     assert!(niae_one_step >= 2.0, "J = 1: nIAE {niae_one_step}");
-    let (slow, s) = run(
+    let (slow, _s) = run(
         "at2c-naive-j10",
         "thesis-fig3-3.toml",
         short(juggle(10), "gpc-local"),
@@ -329,13 +325,13 @@ fn at2c_the_naive_remote_gpc_degrades_with_one_step_and_fails_where_gpc_ncs_trac
     );
     let niae_slow = iae_x(&slow) / iae_x(&base);
     assert!(niae_slow >= 10.0, "J = 10: nIAE {niae_slow}");
-    let (naive, n) = run(
+    let (naive, _n) = run(
         "at2c-naive-j15",
         "thesis-fig3-3.toml",
         short(juggle(15), "gpc-local"),
         seed,
     );
-    let (ncs, c) = run(
+    let (ncs, _c) = run(
         "at2c-ncs-j15",
         "thesis-fig3-3.toml",
         short(juggle(15), "gpc-ncs"),
@@ -347,7 +343,4 @@ fn at2c_the_naive_remote_gpc_degrades_with_one_step_and_fails_where_gpc_ncs_trac
         iae_x(&naive),
         iae_x(&ncs)
     );
-    for dir in [b, o, s, n, c] {
-        std::fs::remove_dir_all(&dir).unwrap();
-    }
 }

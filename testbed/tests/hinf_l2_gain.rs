@@ -38,7 +38,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use ncs_control::hinf::HinfGains;
 use ncs_experiment::Experiment;
@@ -614,7 +614,6 @@ fn reference_output(
 /// Runs `scenario` and measures it from the run directory.
 fn measure(case: &Case, base: &Experiment, scenario: &Scenario, dir: &Path) -> Measured {
     let experiment = scenario_experiment(case, base, scenario);
-    let _ = std::fs::remove_dir_all(dir);
     let summary = engine::run(&experiment, dir).unwrap();
     assert_eq!(summary.controller_silent_ticks, 0, "{}", scenario.label());
     let hinf = &base.controller.hinf;
@@ -833,9 +832,7 @@ fn the_achieved_l2_gain_stays_below_the_certified_gamma() {
                     let base = &base;
                     scope.spawn(move || {
                         let dir = out_dir(&format!("{c}-{s}"));
-                        let m = measure(case, base, scenario, &dir);
-                        let _ = std::fs::remove_dir_all(&dir);
-                        m
+                        measure(case, base, scenario, dir.path())
                     })
                 })
                 .collect();
@@ -896,8 +893,12 @@ fn the_achieved_l2_gain_stays_below_the_certified_gamma() {
     assert!(failures.is_empty(), "{}\n{table}", failures.join("\n"));
 }
 
-fn out_dir(name: &str) -> PathBuf {
-    std::env::temp_dir().join(format!("ncs-hinf-l2-{name}-{}", std::process::id()))
+/// A fresh run directory, removed when the returned `TempDir` drops (also when a test fails).
+fn out_dir(name: &str) -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix(&format!("ncs-hinf-l2-{name}-"))
+        .tempdir()
+        .unwrap()
 }
 
 #[test]

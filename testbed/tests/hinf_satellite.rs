@@ -8,7 +8,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use ncs_experiment::Experiment;
 use ncs_testbed::{engine, report};
@@ -27,7 +27,6 @@ fn run_at(omega: f64, dir: &Path) -> f64 {
         &format!("period = {period_steps:?}"),
     );
     let experiment = Experiment::from_toml_str(&text, &path).unwrap();
-    let _ = std::fs::remove_dir_all(dir);
     let summary = engine::run(&experiment, dir).unwrap();
     assert_eq!(summary.controller_silent_ticks, 0);
     let ticks = report::tick_errors(dir).unwrap();
@@ -41,12 +40,15 @@ fn run_at(omega: f64, dir: &Path) -> f64 {
         e2 += e * e * h;
         r2 += r * r * h;
     }
-    let _ = std::fs::remove_dir_all(dir);
     (e2 / r2).sqrt()
 }
 
-fn out_dir(name: &str) -> PathBuf {
-    std::env::temp_dir().join(format!("ncs-hinf-satellite-{}-{name}", std::process::id()))
+/// A fresh run directory, removed when the returned `TempDir` drops (also when a test fails).
+fn out_dir(name: &str) -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix(&format!("ncs-hinf-satellite-{name}-"))
+        .tempdir()
+        .unwrap()
 }
 
 #[test]
@@ -55,7 +57,12 @@ fn the_printed_satellite_gain_tracks_within_the_papers_gamma() {
     let ratios: Vec<f64> = std::thread::scope(|scope| {
         let handles: Vec<_> = omegas
             .iter()
-            .map(|&omega| scope.spawn(move || run_at(omega, &out_dir(&format!("{omega}")))))
+            .map(|&omega| {
+                scope.spawn(move || {
+                    let dir = out_dir(&format!("{omega}"));
+                    run_at(omega, dir.path())
+                })
+            })
             .collect();
         handles.into_iter().map(|h| h.join().unwrap()).collect()
     });

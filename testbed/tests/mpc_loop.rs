@@ -4,7 +4,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use ncs_experiment::{Experiment, Override};
 use ncs_testbed::engine;
@@ -18,10 +18,12 @@ fn fig4_6(sets: &[&str]) -> Experiment {
     Experiment::load_with_overrides(path, &overrides).unwrap()
 }
 
-fn out_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("ncs-mpc-loop-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
+/// A fresh run directory, removed when the returned `TempDir` drops (also when a test fails).
+fn out_dir(name: &str) -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix(&format!("ncs-mpc-loop-{name}-"))
+        .tempdir()
+        .unwrap()
 }
 
 /// One column of a CSV trace, parsed (empty cells skipped).
@@ -37,7 +39,8 @@ fn column(dir: &Path, file: &str, name: &str) -> Vec<f64> {
 
 #[test]
 fn mpc_regulates_from_5_mm_through_a_three_step_fifo() {
-    let dir = out_dir("d3");
+    let scratch = out_dir("d3");
+    let dir = scratch.path().to_path_buf();
     let summary = engine::run(&fig4_6(&["run.duration=3s"]), &dir).unwrap();
     assert_eq!(summary.controller_silent_ticks, 0);
     // Four outputs tracked against the constant zero reference: the full state.
@@ -57,11 +60,12 @@ fn mpc_regulates_from_5_mm_through_a_three_step_fifo() {
     assert!(computed.iter().zip(&k[offset..]).all(|(c, k)| k - c == 4.0));
     let u = column(&dir, "actuator-trace.csv", "u0");
     assert!(u.iter().all(|u| u.abs() <= 8.4 + 1e-9));
-    let _ = std::fs::remove_dir_all(&dir);
+    drop(scratch);
 
     // A FIFO of 14 delays every plan by 15 = H steps: each arrives exhausted and the actuator
     // applies zero throughout, the model's free response. The controller must beat it.
-    let open = out_dir("open");
+    let open_scratch = out_dir("open");
+    let open = open_scratch.path().to_path_buf();
     let free = engine::run(
         &fig4_6(&[
             "run.duration=3s",
@@ -81,5 +85,4 @@ fn mpc_regulates_from_5_mm_through_a_three_step_fifo() {
         summary.tracking[0].iae,
         free.tracking[0].iae
     );
-    let _ = std::fs::remove_dir_all(&open);
 }

@@ -4,7 +4,9 @@
 // Test helpers outside #[test] functions: a failed write should fail the test at once.
 #![allow(clippy::unwrap_used)]
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
+
+use tempfile::TempDir;
 
 use ncs_testbed::report::{self, ReportError, ReportOptions};
 
@@ -13,19 +15,18 @@ const PERIOD_NS: i64 = 10_000_000;
 const STEP_NS: i64 = 5_000_000;
 const H: f64 = 0.01;
 
-/// A fresh directory under the target's temp dir.
-fn fresh_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("ncs-report-{}-{name}", std::process::id()));
-    cleanup(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-/// Removes a test directory unless `NCS_KEEP_TEST_DIRS` is set (to look at the plots).
-fn cleanup(dir: &Path) {
-    if std::env::var_os("NCS_KEEP_TEST_DIRS").is_none() {
-        let _ = std::fs::remove_dir_all(dir);
+/// A fresh directory, removed when the returned `TempDir` drops (also when the test fails),
+/// unless `NCS_KEEP_TEST_DIRS` is set (to look at the plots).
+fn fresh_dir(name: &str) -> TempDir {
+    let mut dir = tempfile::Builder::new()
+        .prefix(&format!("ncs-report-{name}-"))
+        .tempdir()
+        .unwrap();
+    if std::env::var_os("NCS_KEEP_TEST_DIRS").is_some() {
+        dir.disable_cleanup(true);
+        eprintln!("NCS_KEEP_TEST_DIRS: keeping {}", dir.path().display());
     }
+    dir
 }
 
 /// One CSV line for `header`: the named cells, every other cell empty.
@@ -143,7 +144,8 @@ fn write_run(dir: &Path, scale: f64) {
 
 #[test]
 fn tracking_metrics_match_a_hand_computation() {
-    let dir = fresh_dir("metrics");
+    let scratch = fresh_dir("metrics");
+    let dir = scratch.path().to_path_buf();
     write_run(&dir, 1.0);
     let s = report::build_with(
         &dir,
@@ -233,12 +235,12 @@ fn tracking_metrics_match_a_hand_computation() {
     // The file written is the summary returned.
     let back = report::read_summary(&dir.join("summary.json")).unwrap();
     assert_eq!(back, s);
-    cleanup(&dir);
 }
 
 #[test]
 fn normalized_iae_against_a_baseline_directory() {
-    let dir = fresh_dir("baseline");
+    let scratch = fresh_dir("baseline");
+    let dir = scratch.path().to_path_buf();
     write_run(&dir, 1.0);
     let baseline = dir.join("baseline");
     std::fs::create_dir_all(&baseline).unwrap();
@@ -256,12 +258,12 @@ fn normalized_iae_against_a_baseline_directory() {
     // Output 1 has the same error in both.
     assert_eq!(s.tracking[1].normalized_iae, Some(1.0));
     assert!(s.baseline.unwrap().ends_with("baseline"));
-    cleanup(&dir);
 }
 
 #[test]
 fn reference_recomputed_from_the_experiment_file() {
-    let dir = fresh_dir("experiment");
+    let scratch = fresh_dir("experiment");
+    let dir = scratch.path().to_path_buf();
     write_run(&dir, 1.0);
     std::fs::remove_file(dir.join("controller-trace.csv")).unwrap();
     std::fs::write(
@@ -284,12 +286,12 @@ fn reference_recomputed_from_the_experiment_file() {
     assert_eq!(s.tracking[1].error.max_abs_error, 1.5);
     assert_eq!(s.tracking[1].error.iae, 7.0 * 1.5 * H);
     assert!(s.delays.tau_sc_ms.is_none());
-    cleanup(&dir);
 }
 
 #[test]
 fn missing_and_malformed_files_are_named() {
-    let dir = fresh_dir("errors");
+    let scratch = fresh_dir("errors");
+    let dir = scratch.path().to_path_buf();
     let e = report::build(&dir).unwrap_err();
     assert!(matches!(e, ReportError::Missing { .. }), "{e}");
     assert!(e.to_string().contains("plant-trace.csv: missing"), "{e}");
@@ -325,12 +327,12 @@ fn missing_and_malformed_files_are_named() {
         e.contains("does-not-exist: missing (needed for the run directory"),
         "{e}"
     );
-    cleanup(&dir);
 }
 
 #[test]
 fn plots_are_written_in_png_and_svg() {
-    let dir = fresh_dir("plots");
+    let scratch = fresh_dir("plots");
+    let dir = scratch.path().to_path_buf();
     write_run(&dir, 1.0);
     let s = report::build(&dir).unwrap();
     assert_eq!(s.plots, vec!["run-figure.png", "run-figure.svg"]);
@@ -351,12 +353,12 @@ fn plots_are_written_in_png_and_svg() {
     ] {
         assert!(svg.contains(title), "no {title:?} in the SVG");
     }
-    cleanup(&dir);
 }
 
 #[test]
 fn relay_stats_are_summarised_per_flow_and_path() {
-    let dir = fresh_dir("relays");
+    let scratch = fresh_dir("relays");
+    let dir = scratch.path().to_path_buf();
     write_run(&dir, 1.0);
     let relay = dir.join("relays").join("uplink-a");
     std::fs::create_dir_all(&relay).unwrap();
@@ -392,5 +394,4 @@ fn relay_stats_are_summarised_per_flow_and_path() {
             .files
             .contains(&"relays/uplink-a/relay-stats.json".to_owned())
     );
-    cleanup(&dir);
 }

@@ -5,22 +5,25 @@
 #![allow(clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
+
 use std::sync::atomic::{AtomicUsize, Ordering};
+use tempfile::TempDir;
 
 use ncs_experiment::Experiment;
 use ncs_testbed::report::sweep::{self, ExecuteOptions, GridAxis, Plan, Seeds};
 
-fn fresh_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("ncs-sweep-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn cleanup(dir: &Path) {
-    if std::env::var_os("NCS_KEEP_TEST_DIRS").is_none() {
-        let _ = std::fs::remove_dir_all(dir);
+/// A fresh directory, removed when the returned `TempDir` drops (also when the test fails),
+/// unless `NCS_KEEP_TEST_DIRS` is set (to look at the sweep's runs, CSV and figure).
+fn fresh_dir(name: &str) -> TempDir {
+    let mut dir = tempfile::Builder::new()
+        .prefix(&format!("ncs-sweep-{name}-"))
+        .tempdir()
+        .unwrap();
+    if std::env::var_os("NCS_KEEP_TEST_DIRS").is_some() {
+        dir.disable_cleanup(true);
+        eprintln!("NCS_KEEP_TEST_DIRS: keeping {}", dir.path().display());
     }
+    dir
 }
 
 const BASE: &str = "[run]\nname = \"sw\"\nduration = \"100ms\"\nseed = 7\n";
@@ -53,7 +56,8 @@ set = ["controller.strategy=gpc-local"]
 
 #[test]
 fn the_grid_expands_to_every_point_and_seed() {
-    let dir = fresh_dir("expand");
+    let scratch = fresh_dir("expand");
+    let dir = scratch.path().to_path_buf();
     let plan = Plan::load(&sweep_file(&dir, SWEEP)).unwrap();
     assert_eq!(plan.points().len(), 4);
     let e = plan.expand().unwrap();
@@ -92,12 +96,12 @@ fn the_grid_expands_to_every_point_and_seed() {
         assert_eq!(b.experiment.controller.strategy.as_str(), "gpc-local");
     }
     assert_eq!(e.runs[0].baseline, e.runs[6].baseline);
-    cleanup(&dir);
 }
 
 #[test]
 fn flags_extend_an_experiment_file_and_bad_values_name_the_run() {
-    let dir = fresh_dir("flags");
+    let scratch = fresh_dir("flags");
+    let dir = scratch.path().to_path_buf();
     std::fs::write(dir.join("base.toml"), BASE).unwrap();
     let mut plan = Plan::load(&dir.join("base.toml")).unwrap();
     plan.spec
@@ -120,7 +124,6 @@ fn flags_extend_an_experiment_file_and_bad_values_name_the_run() {
         ),
         "{err}"
     );
-    cleanup(&dir);
 }
 
 /// Writes a run directory whose output 0 misses a zero reference by `juggle / 10` mm at
@@ -149,7 +152,8 @@ fn synthetic_runner(exp: &Experiment, dir: &Path) -> Result<(), String> {
 
 #[test]
 fn a_sweep_runs_in_parallel_and_tabulates_exactly() {
-    let dir = fresh_dir("execute");
+    let scratch = fresh_dir("execute");
+    let dir = scratch.path().to_path_buf();
     std::fs::write(dir.join("base.toml"), BASE).unwrap();
     let mut plan = Plan::load(&dir.join("base.toml")).unwrap();
     plan.spec
@@ -249,12 +253,12 @@ fn a_sweep_runs_in_parallel_and_tabulates_exactly() {
     assert_eq!(by_metric.len(), 1);
     let xs: Vec<f64> = by_metric[0].points.iter().map(|p| p.0).collect();
     assert_eq!(xs, vec![0.0, 0.5, 2.0]);
-    cleanup(&dir);
 }
 
 #[test]
 fn a_sweep_on_the_engine_has_normalized_iae() {
-    let dir = fresh_dir("engine");
+    let scratch = fresh_dir("engine");
+    let dir = scratch.path().to_path_buf();
     let file = sweep_file(
         &dir,
         r#"
@@ -312,5 +316,4 @@ values = [0, 15]
     let csv = sweep::csv(&expansion.keys, &outcomes);
     assert!(csv.lines().nth(1).unwrap().contains(",0,ok,"), "{csv}");
     assert!(csv.lines().next().unwrap().contains(",niae.0,"), "{csv}");
-    cleanup(&dir);
 }

@@ -242,8 +242,11 @@ mod tests {
 
     #[test]
     fn rows_have_as_many_fields_as_their_headers() {
-        let dir = std::env::temp_dir().join(format!("testbed-traces-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = tempfile::Builder::new()
+            .prefix("testbed-traces-")
+            .tempdir()
+            .unwrap();
+        let dir = scratch.path();
         let (tick_header, event_header) = actuator_headers(2);
         let mut tick = Csv::create(&dir.join("t.csv"), &tick_header).unwrap();
         tick.actuator_tick(&ActuatorTickRow {
@@ -295,6 +298,5 @@ mod tests {
                 assert_eq!(fields(lines[0]) - 2, fields(lines[1]), "{file}");
             }
         }
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

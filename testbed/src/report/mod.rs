@@ -164,14 +164,17 @@ mod tests {
     use super::*;
     use ncs_experiment::{Experiment, Override};
 
-    /// A real run directory: `configs/faults.toml` for 1.5 s in virtual time.
-    fn testbed_run(name: &str) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("report-killed-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
+    /// A real run directory: `configs/faults.toml` for 1.5 s in virtual time, removed when
+    /// the returned `TempDir` drops.
+    fn testbed_run(name: &str) -> tempfile::TempDir {
+        let dir = tempfile::Builder::new()
+            .prefix(&format!("report-killed-{name}-"))
+            .tempdir()
+            .unwrap();
         let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/faults.toml");
         let overrides = [Override::parse("run.duration=1500ms").unwrap()];
         let exp = Experiment::load_with_overrides(config, &overrides).unwrap();
-        crate::engine::run(&exp, &dir).unwrap();
+        crate::engine::run(&exp, dir.path()).unwrap();
         dir
     }
 
@@ -186,7 +189,8 @@ mod tests {
 
     #[test]
     fn empty_and_cut_traces_are_missing_data_and_the_report_is_made_from_the_rest() {
-        let dir = testbed_run("traces");
+        let run = testbed_run("traces");
+        let dir = run.path().to_path_buf();
         let whole = build_with(
             &dir,
             &ReportOptions {
@@ -263,12 +267,12 @@ mod tests {
         std::fs::write(dir.join(files::PLANT_TRACE), "k,t_ns,y_tr").unwrap();
         let e = build_with(&dir, &options).unwrap_err().to_string();
         assert!(e.contains("plant-trace.csv: empty"), "{e}");
-        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
     fn clock_uncertainty_now_and_initial_from_a_daemons_stats() {
-        let dir = testbed_run("clock");
+        let run = testbed_run("clock");
+        let dir = run.path().to_path_buf();
         // As a daemon run: no testbed ground truth, the node's own snapshot at the end of the
         // run with its first one (before the Start) inside.
         std::fs::remove_file(dir.join(files::TESTBED_STATS)).unwrap();
@@ -329,6 +333,5 @@ mod tests {
             .find(|l| l.contains("clock sensor"))
             .unwrap();
         assert!(line.contains("initial not recorded"), "{line}");
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -101,9 +101,11 @@ mod tests {
 
     #[test]
     fn empty_stats_are_missing_data_and_bad_json_an_error() {
-        let dir = std::env::temp_dir().join(format!("report-stats-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("s.json");
+        let dir = tempfile::Builder::new()
+            .prefix("report-stats-")
+            .tempdir()
+            .unwrap();
+        let path = dir.path().join("s.json");
         std::fs::write(&path, "").unwrap();
         let (stats, note) = Stats::read_lenient(&path).unwrap();
         assert!(stats.is_none());
@@ -117,8 +119,7 @@ mod tests {
             Stats::read_lenient(&path).unwrap().0.unwrap().u64(&["a"]),
             Some(1)
         );
-        let (none, note) = Stats::read_lenient(&dir.join("absent.json")).unwrap();
+        let (none, note) = Stats::read_lenient(&dir.path().join("absent.json")).unwrap();
         assert!(none.is_none() && note.is_none());
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }
