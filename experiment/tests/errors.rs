@@ -198,3 +198,18 @@ fn actuator_tick_offset_must_be_below_the_period() {
     .unwrap();
     assert_eq!(ok.actuator.tick_offset_us, 2000);
 }
+
+#[test]
+fn actuator_apply_mode_names_the_key_and_the_accepted_values() {
+    let error = error_of("[actuator]\napply = \"on-receipt\"\n");
+    assert!(error.starts_with("configs/bad.toml:2:"), "{error}");
+    assert!(error.contains("key `actuator.apply`"), "{error}");
+    assert!(
+        error.contains("`on-tick` or `on-arrival`"),
+        "lists the accepted values: {error}"
+    );
+    let ok = Experiment::from_toml_str("[actuator]\napply = \"on-arrival\"\n", "x.toml").unwrap();
+    assert_eq!(ok.actuator.apply, actuator_node::ApplyMode::OnArrival);
+    let default = Experiment::from_toml_str("", "x.toml").unwrap();
+    assert_eq!(default.actuator.apply, actuator_node::ApplyMode::OnTick);
+}
