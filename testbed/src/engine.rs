@@ -12,7 +12,10 @@
 //! - the controller: [`ControllerNode`], datagrams in, encoded `ControlSequence` out, ticking
 //!   at `epoch + k h + tick-offset`;
 //! - the actuator: [`ActuatorCore`] behind its own [`Codec`], ticking at `epoch + k h`,
-//!   writing the plant and sending an encoded `ActuatorReport`;
+//!   writing the plant and sending an encoded `ActuatorReport`; with `[actuator] apply =
+//!   "on-arrival"` it also writes the plant when a plan it applies at once is delivered (the
+//!   daemon's write on arrival, at the same DAQ round-trip midpoint as a tick's write), and
+//!   writes `actuator-arrivals.csv` as the daemon does;
 //! - the network: netem-relay's [`Impairment`](netem_relay::Impairment) engines, uplink
 //!   (sensor samples and actuator reports) and downlink (control sequences), each crossed
 //!   `1 + juggle` times ([`network`]);
@@ -49,7 +52,7 @@ use actuator_node::daemon::{
     ActuatorStats, DaqCounters as ActuatorDaq, ReceiveCounters as ActuatorReceive,
     RunEnd as ActuatorEnd, SendCounters as ActuatorSend, applied_source,
 };
-use actuator_node::{ActuatorCore, Command, Plan};
+use actuator_node::{ActuatorCore, AppliedOnArrival, ApplyMode, Command, Plan};
 use controller_node::daemon::trace::{ShellTiming, TraceFile};
 use controller_node::daemon::{
     ControllerStats, ReceiveCounters as ControllerReceive, RunEnd as ControllerEnd,
@@ -77,7 +80,7 @@ pub use network::PathReport;
 use clocks::{ClockEvent, ClockSync};
 use network::{Delivery, PacketKind, Path as NetPath};
 use queue::EventQueue;
-use traces::{ActuatorTickRow, Csv};
+use traces::{ActuatorArrivalRow, ActuatorTickRow, Csv};
 
 /// A DAQ request and its reply (the shells talk to plant-sim over a local socket): the plant
 /// is read or written at the midpoint, the packet that follows leaves at the end.
@@ -255,6 +258,8 @@ struct ActuatorShell {
     codec: Codec,
     ticks_csv: Csv,
     events_csv: Csv,
+    /// `actuator-arrivals.csv`, with `apply = "on-arrival"` only (as the daemon).
+    arrivals_csv: Option<Csv>,
     receive: ActuatorReceive,
     send: ActuatorSend,
     daq: ActuatorDaq,
@@ -262,6 +267,7 @@ struct ActuatorShell {
     tick_to_write: LatenessHistogram,
     rx_to_write: LatenessHistogram,
     daq_write: LatenessHistogram,
+    on_arrival_write: LatenessHistogram,
     newest_plan: Option<u64>,
     plans_discarded: u64,
     arrivals: VecDeque<(u64, i64)>,
@@ -485,11 +491,19 @@ impl Engine {
             )));
         }
         let (tick_header, event_header) = traces::actuator_headers(inputs);
+        let arrivals_csv = match exp.actuator.apply {
+            ApplyMode::OnTick => None,
+            ApplyMode::OnArrival => Some(create(
+                actuator_node::daemon::ARRIVALS_FILE,
+                &traces::actuator_arrival_header(inputs),
+            )?),
+        };
         let actuator = ActuatorShell {
             core,
             codec: Codec::new(codec_config(Role::Actuator)),
             ticks_csv: create(actuator_node::daemon::TRACE_FILE, &tick_header)?,
             events_csv: create(actuator_node::daemon::EVENTS_FILE, &event_header)?,
+            arrivals_csv,
             receive: ActuatorReceive::default(),
             send: ActuatorSend::default(),
             daq: ActuatorDaq::default(),
@@ -497,6 +511,7 @@ impl Engine {
             tick_to_write: LatenessHistogram::new(),
             rx_to_write: LatenessHistogram::new(),
             daq_write: LatenessHistogram::new(),
+            on_arrival_write: LatenessHistogram::new(),
             newest_plan: None,
             plans_discarded: 0,
             arrivals: VecDeque::new(),
@@ -647,7 +662,7 @@ impl Engine {
                 let (deliveries, polls) = self.path(dir).poll(stage, t);
                 self.queue_polls(dir, polls);
                 for delivery in deliveries {
-                    self.deliver(dir, delivery);
+                    self.deliver(dir, delivery)?;
                 }
             }
         }
@@ -920,31 +935,32 @@ impl Engine {
 
     // --- deliveries ------------------------------------------------------------------------
 
-    fn deliver(&mut self, dir: Dir, delivery: Delivery) {
+    fn deliver(&mut self, dir: Dir, delivery: Delivery) -> Result<(), EngineError> {
         match dir {
             Dir::Up => {
                 let now = self.clocks.to_ref(Role::Controller, delivery.at);
                 self.controller.datagrams += 1;
                 // Refusals are counted by the node.
                 let _ = self.controller.node.handle_datagram(now, &delivery.payload);
+                Ok(())
             }
             Dir::Down => self.actuator_receive(delivery),
         }
     }
 
     /// The actuator's receive path (actuator-node's `daemon::receive` and `on_event`).
-    fn actuator_receive(&mut self, delivery: Delivery) {
+    fn actuator_receive(&mut self, delivery: Delivery) -> Result<(), EngineError> {
         let now = self.clocks.to_ref(Role::Actuator, delivery.at);
         let received = match self.actuator.codec.decode(&delivery.payload, now) {
             Ok(received) => received,
             Err(error) => {
                 tracing::debug!(%error, id = delivery.id, "Dropped packet");
-                return;
+                return Ok(());
             }
         };
         let Message::ControlSequence(sequence) = received.message else {
             self.actuator.receive.unexpected_kind += 1;
-            return;
+            return Ok(());
         };
         let plan = Plan {
             computed_at: sequence.computed_at,
@@ -967,12 +983,50 @@ impl Engine {
                 if outcome.newest {
                     self.actuator.newest_plan = Some(plan.computed_at);
                 }
-                if outcome.slots.contributed() == 0 {
+                // A plan applied on arrival is used even when it fills no slot.
+                if outcome.slots.contributed() == 0 && outcome.applied_now.is_none() {
                     self.actuator.plans_discarded += 1;
+                }
+                if let Some(applied) = outcome.applied_now {
+                    self.actuator_write_on_arrival(&plan, applied, delivery.at, now)?;
                 }
             }
             Err(error) => tracing::debug!(%error, "Plan refused"),
         }
+        Ok(())
+    }
+
+    /// The daemon's write of an input applied on arrival (`apply = "on-arrival"`): at the
+    /// midpoint of a DAQ round trip after the delivery, as a tick's write, and a row of
+    /// `actuator-arrivals.csv`.
+    fn actuator_write_on_arrival(
+        &mut self,
+        plan: &Plan,
+        applied: AppliedOnArrival,
+        t: i64,
+        arrived_at: RefTime,
+    ) -> Result<(), EngineError> {
+        self.queue.push(
+            t + DAQ_ROUND_TRIP.as_nanos() / 2,
+            Event::ActuatorWrite {
+                inputs: self.actuator.core.last_applied().to_vec(),
+            },
+        );
+        self.actuator.on_arrival_write.record(DAQ_ROUND_TRIP);
+        if let Some(csv) = &mut self.actuator.arrivals_csv {
+            csv.actuator_arrival(&ActuatorArrivalRow {
+                arrived_at_ns: arrived_at.as_nanos(),
+                current_k: applied.current_step,
+                computed_at: plan.computed_at,
+                plan_step: applied.plan_step,
+                tau_ca_ns: self.actuator.core.tau_ca().map(TimeDelta::as_nanos),
+                daq_write_ns: Some(DAQ_ROUND_TRIP.as_nanos()),
+                rx_to_write_ns: Some(DAQ_ROUND_TRIP.as_nanos()),
+                applied: self.actuator.core.last_applied(),
+            })
+            .map_err(io("writing actuator-arrivals.csv"))?;
+        }
+        Ok(())
     }
 
     // --- the end ---------------------------------------------------------------------------
@@ -1124,6 +1178,7 @@ impl Engine {
             rx_to_core: LatenessSummary::default(),
             rx_to_write: actuator.rx_to_write.summary(),
             immediate_write: LatenessSummary::default(),
+            on_arrival_write: actuator.on_arrival_write.summary(),
             daq: actuator.daq,
             daq_device: None,
             core: counters,
@@ -1164,6 +1219,9 @@ impl Engine {
             .events_csv
             .finish()
             .map_err(io("writing actuator-events.csv"))?;
+        if let Some(csv) = actuator.arrivals_csv {
+            csv.finish().map_err(io("writing actuator-arrivals.csv"))?;
+        }
 
         let mut net = Csv::create(&dir.join(NETWORK_TRACE_FILE), traces::NETWORK_HEADER)
             .map_err(io("creating network-trace.csv"))?;

@@ -11,6 +11,13 @@
 //!   [`ActuatorCore::on_tick`], writes the chosen inputs to the [`Daq`], sends an
 //!   [`ActuatorReport`] to the controller and writes a trace row.
 //!
+//! With `[actuator] apply = "on-arrival"` a plan that the core applies at once (the newest so
+//! far, while running: see [`crate::actuator`]) is written to the DAQ as soon as the tick
+//! thread hands it over, through the same write path as a tick's, and gets a row in
+//! `actuator-arrivals.csv`. The tick thread looks at the queue until 1 ms before each tick
+//! (`IMMEDIATE_POLL`); a plan arriving in that last millisecond is handed over right after
+//! the tick's wake-up, before the tick itself, so its write is late by up to that much.
+//!
 //! `Stop` and `EmergencyStop` do not wait for a tick: the safe input the core returns in
 //! `apply_now` is written as soon as the tick thread sees the command (it looks between ticks
 //! too, every few milliseconds, so the delay is bounded by that poll, not by `h`). `Stop`
@@ -34,10 +41,13 @@
 //!   set by the schedule (a plan for step `k + 1` arriving mid-period waits about half a
 //!   period), so it is a property of the loop more than of this shell;
 //! * `immediate-write`: from the arrival of a Stop or EmergencyStop to the return of its
-//!   `apply_now` write.
+//!   `apply_now` write;
+//! * `on-arrival-write`: from the arrival of a plan applied on arrival to the return of its
+//!   DAQ write (`apply = "on-arrival"` only).
 //!
 //! Files in the output directory: `actuator-trace.csv` ([`trace::TICK_HEADER`]),
-//! `actuator-events.csv` ([`trace::EVENT_HEADER`]) and `actuator-stats.json`
+//! `actuator-events.csv` ([`trace::EVENT_HEADER`]), with `apply = "on-arrival"`
+//! `actuator-arrivals.csv` ([`trace::ARRIVAL_HEADER`]), and `actuator-stats.json`
 //! ([`ActuatorStats`]).
 
 mod receive;
@@ -67,14 +77,17 @@ use serde::Serialize;
 pub use receive::ReceiveCounters;
 use receive::{Arrival, Event, POLL, receive_loop, since};
 
-use crate::actuator::{ActuatorCore, ActuatorCounters, InputSource, TickOutput};
+use crate::actuator::{ActuatorCore, ActuatorCounters, AppliedOnArrival, InputSource, TickOutput};
 use crate::command::{ActuatorState, Command};
-use crate::config::{ActuatorConfig, ConfigError};
+use crate::config::{ActuatorConfig, ApplyMode, ConfigError};
+use crate::plan::Plan;
 
 /// Name of the tick trace in the output directory.
 pub const TRACE_FILE: &str = "actuator-trace.csv";
 /// Name of the command trace in the output directory.
 pub const EVENTS_FILE: &str = "actuator-events.csv";
+/// Name of the on-arrival trace in the output directory (`apply = "on-arrival"` only).
+pub const ARRIVALS_FILE: &str = "actuator-arrivals.csv";
 /// Name of the stats file in the output directory.
 pub const STATS_FILE: &str = "actuator-stats.json";
 
@@ -222,6 +235,8 @@ pub struct ActuatorStats {
     pub rx_to_write: LatenessSummary,
     /// Arrival of Stop/EmergencyStop to the write of the safe input.
     pub immediate_write: LatenessSummary,
+    /// Arrival of a plan applied on arrival to its DAQ write (`apply = "on-arrival"`).
+    pub on_arrival_write: LatenessSummary,
     /// DAQ outcomes.
     pub daq: DaqCounters,
     /// The DAQ device's own counters ([`Daq::diagnostics`]), if it keeps any.
@@ -282,11 +297,14 @@ struct Run<'a, D> {
     core: ActuatorCore,
     stats: ActuatorStats,
     events_csv: trace::CsvFile,
+    /// `actuator-arrivals.csv`, with `apply = "on-arrival"` only.
+    arrivals_csv: Option<trace::CsvFile>,
     arrivals: Arrivals,
     newest_plan: Option<u64>,
     plans_discarded: u64,
     rx_to_core: LatenessHistogram,
     immediate_write: LatenessHistogram,
+    on_arrival_write: LatenessHistogram,
 }
 
 impl ActuatorDaemon {
@@ -385,6 +403,16 @@ impl ActuatorDaemon {
         let events_csv =
             trace::CsvFile::create(&events_path, trace::EVENT_HEADER, config.actuator.inputs)
                 .map_err(io_error(format!("creating {}", events_path.display())))?;
+        let arrivals_csv = match config.actuator.apply {
+            ApplyMode::OnTick => None,
+            ApplyMode::OnArrival => {
+                let path = config.out_dir.join(ARRIVALS_FILE);
+                Some(
+                    trace::CsvFile::create(&path, trace::ARRIVAL_HEADER, config.actuator.inputs)
+                        .map_err(io_error(format!("creating {}", path.display())))?,
+                )
+            }
+        };
 
         let realtime = apply_realtime(&config.realtime);
         tracing::info!(%realtime, "Real-time set-up");
@@ -403,6 +431,7 @@ impl ActuatorDaemon {
                 rx_to_core: LatenessSummary::default(),
                 rx_to_write: LatenessSummary::default(),
                 immediate_write: LatenessSummary::default(),
+                on_arrival_write: LatenessSummary::default(),
                 daq: DaqCounters::default(),
                 daq_device: None,
                 core: core.counters(),
@@ -413,11 +442,13 @@ impl ActuatorDaemon {
             },
             core,
             events_csv,
+            arrivals_csv,
             arrivals: Arrivals::default(),
             newest_plan: None,
             plans_discarded: 0,
             rx_to_core: LatenessHistogram::new(),
             immediate_write: LatenessHistogram::new(),
+            on_arrival_write: LatenessHistogram::new(),
         };
 
         // The plant starts from the safe input, whatever it held before this process.
@@ -638,25 +669,43 @@ const IMMEDIATE_POLL: TimeDelta = TimeDelta::from_millis(1);
 impl<D: Daq> Run<'_, D> {
     /// Writes to the DAQ; `false` (counted, logged) on failure.
     fn write_daq(&mut self, inputs: &[f64]) -> bool {
-        match self.daq.write(inputs) {
-            Ok(()) => {
-                self.stats.daq.writes += 1;
-                true
-            }
-            Err(error) => {
-                let count = if matches!(error, DaqError::Timeout { .. }) {
-                    self.stats.daq.write_timeouts += 1;
-                    self.stats.daq.write_timeouts
-                } else {
-                    self.stats.daq.write_errors += 1;
-                    self.stats.daq.write_errors
-                };
-                if worth_logging(count) {
-                    tracing::warn!(%error, count, "DAQ write failed; the plant keeps its inputs");
-                }
-                false
-            }
+        write_daq(self.daq, &mut self.stats.daq, inputs)
+    }
+
+    /// Writes the input the core applied on a plan's arrival at once, and traces it.
+    fn write_on_arrival(
+        &mut self,
+        plan: &Plan,
+        applied: AppliedOnArrival,
+        arrival: Arrival,
+    ) -> Result<(), DaemonError> {
+        let write_started = now_local();
+        let written = write_daq(self.daq, &mut self.stats.daq, self.core.last_applied());
+        let write_done = now_local();
+        let (daq_write_ns, rx_to_write_ns) = if written {
+            let rx_to_write = write_done - arrival.at_local;
+            self.on_arrival_write.record(rx_to_write);
+            (
+                Some((write_done - write_started).as_nanos()),
+                Some(rx_to_write.as_nanos()),
+            )
+        } else {
+            (None, None)
+        };
+        if let Some(csv) = &mut self.arrivals_csv {
+            csv.arrival(&trace::ArrivalRow {
+                arrived_at_ns: arrival.at_ref.as_nanos(),
+                current_k: applied.current_step,
+                computed_at: plan.computed_at,
+                plan_step: applied.plan_step,
+                tau_ca_ns: self.core.tau_ca().map(TimeDelta::as_nanos),
+                daq_write_ns,
+                rx_to_write_ns,
+                applied: self.core.last_applied(),
+            })
+            .map_err(io_error("writing the on-arrival trace"))?;
         }
+        Ok(())
     }
 
     /// Hands one received event to the core; `true` when it ends the run (Stop).
@@ -675,8 +724,12 @@ impl<D: Daq> Run<'_, D> {
                         if outcome.newest {
                             self.newest_plan = Some(plan.computed_at);
                         }
-                        if outcome.slots.contributed() == 0 {
+                        // A plan applied on arrival is used even when it fills no slot.
+                        if outcome.slots.contributed() == 0 && outcome.applied_now.is_none() {
                             self.plans_discarded += 1;
+                        }
+                        if let Some(applied) = outcome.applied_now {
+                            self.write_on_arrival(&plan, applied, arrival)?;
                         }
                     }
                     Err(error) => {
@@ -746,11 +799,16 @@ impl<D: Daq> Run<'_, D> {
         self.events_csv
             .finish()
             .map_err(io_error("writing the event trace"))?;
+        if let Some(csv) = self.arrivals_csv {
+            csv.finish()
+                .map_err(io_error("writing the on-arrival trace"))?;
+        }
         self.stats.core = self.core.counters();
         self.stats.daq_device = self.daq.diagnostics();
         self.stats.final_state = trace::state_name(self.core.state());
         self.stats.rx_to_core = self.rx_to_core.summary();
         self.stats.immediate_write = self.immediate_write.summary();
+        self.stats.on_arrival_write = self.on_arrival_write.summary();
         Ok(self.stats)
     }
 }
@@ -760,6 +818,29 @@ impl Drop for ActuatorDaemon {
         self.shutdown.store(true, Ordering::Relaxed);
         if let Some(receiver) = self.receiver.take() {
             let _ = receiver.join();
+        }
+    }
+}
+
+/// Writes to the DAQ, counting the outcome; `false` (logged) on failure.
+fn write_daq<D: Daq>(daq: &mut D, counters: &mut DaqCounters, inputs: &[f64]) -> bool {
+    match daq.write(inputs) {
+        Ok(()) => {
+            counters.writes += 1;
+            true
+        }
+        Err(error) => {
+            let count = if matches!(error, DaqError::Timeout { .. }) {
+                counters.write_timeouts += 1;
+                counters.write_timeouts
+            } else {
+                counters.write_errors += 1;
+                counters.write_errors
+            };
+            if worth_logging(count) {
+                tracing::warn!(%error, count, "DAQ write failed; the plant keeps its inputs");
+            }
+            false
         }
     }
 }
@@ -968,5 +1049,69 @@ mod tests {
         assert_eq!(stats.core.plans_not_accepting, 1);
         assert_eq!(stats.ticker.ticks, 0);
         assert_eq!(*writes.lock().unwrap(), vec![vec![-1.0]]);
+    }
+
+    #[test]
+    fn on_arrival_writes_the_daq_before_the_next_tick() {
+        let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let mut codec = Codec::new(CodecConfig::new(3, 11).with_key(Key::from_bytes(KEY)));
+        let epoch = now_ref() + TimeDelta::from_millis(30);
+        let (_scratch, mut config) = config(
+            socket.local_addr().unwrap(),
+            StartMode::At(epoch),
+            "arrival",
+        );
+        config.actuator.apply = ApplyMode::OnArrival;
+        config.period = TimeDelta::from_millis(50);
+        let out_dir = config.out_dir.clone();
+        let time_base = MappingHandle::new(ClockMapping::IDENTITY).unwrap();
+        let daemon = ActuatorDaemon::bind(config, time_base).unwrap();
+        let addr = daemon.local_addr();
+        let daq = Recording::default();
+        let writes = Arc::clone(&daq.0);
+        let runner = std::thread::spawn(move || daemon.run(daq));
+
+        // A one-input plan computed at step 0, sent 20 ms into the 50 ms step.
+        let send_at = epoch + TimeDelta::from_millis(20);
+        let wait = (send_at - now_ref()).as_nanos().max(0) as u64;
+        std::thread::sleep(Duration::from_nanos(wait));
+        let plan = ControlSequence::from_steps(0, 0, &[&[7.0]]);
+        let mut out = [0u8; ncs_protocol::BUFFER_LEN];
+        let bytes = codec.encode(&plan.into(), now_ref(), &mut out).unwrap();
+        socket.send_to(bytes, addr).unwrap();
+        let stats = runner.join().unwrap().unwrap();
+
+        assert_eq!(stats.core.applied_on_arrival, 1);
+        assert_eq!(stats.on_arrival_write.count, 1);
+        let arrivals = std::fs::read_to_string(out_dir.join(ARRIVALS_FILE)).unwrap();
+        let rows: Vec<Vec<&str>> = arrivals.lines().map(|l| l.split(',').collect()).collect();
+        assert_eq!(rows.len(), 2, "{arrivals}");
+        assert_eq!(rows[0].join(","), format!("{},u0", trace::ARRIVAL_HEADER));
+        let arrived_at: i64 = rows[1][0].parse().unwrap();
+        assert_eq!((rows[1][2], rows[1][7]), ("0", "7"), "computed_at, u0");
+        // The DAQ saw: the start-up safe input, one write per tick before the arrival, then
+        // the plan's input, written by the arrival and not by a tick.
+        let ticks = std::fs::read_to_string(out_dir.join(TRACE_FILE)).unwrap();
+        let ticks: Vec<(i64, String, String)> = ticks
+            .lines()
+            .skip(1)
+            .map(|l| {
+                let f: Vec<&str> = l.split(',').collect();
+                (f[1].parse().unwrap(), f[3].to_owned(), f[12].to_owned())
+            })
+            .collect();
+        let before = ticks.iter().filter(|t| t.0 <= arrived_at).count();
+        assert!(before < ticks.len(), "the plan arrived after the last tick");
+        let writes = writes.lock().unwrap();
+        assert!(
+            writes[..=before].iter().all(|w| *w == vec![-1.0]),
+            "{writes:?}"
+        );
+        assert_eq!(writes[1 + before], vec![7.0], "{writes:?}");
+        // The following ticks hold it (an empty slot, the hold fallback).
+        for (_, source, u) in &ticks[before..] {
+            assert_eq!((source.as_str(), u.as_str()), ("hold", "7"));
+        }
+        assert_eq!(*writes.last().unwrap(), vec![-1.0], "the Stop at the end");
     }
 }

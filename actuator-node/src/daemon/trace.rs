@@ -1,5 +1,9 @@
-//! The actuator's traces: one CSV row per tick (`actuator-trace.csv`) and one per run-control
-//! command (`actuator-events.csv`).
+//! The actuator's traces: one CSV row per tick (`actuator-trace.csv`), one per run-control
+//! command (`actuator-events.csv`) and, with `[actuator] apply = "on-arrival"` only, one per
+//! input applied on a plan's arrival (`actuator-arrivals.csv`). The tick trace keeps its
+//! columns in both modes (readers of existing runs, `ncs report` among them, are unaffected);
+//! with on-arrival a tick row's `u` is what the DAQ holds after the tick, and the arrivals file
+//! says when each input between ticks took effect.
 //!
 //! Hand-written CSV: every field is a number, a fixed keyword, or empty; floats in Rust's
 //! shortest round-trip form, so an applied value read back is bit-for-bit the one written to
@@ -23,6 +27,13 @@ pub const TICK_HEADER: &str = "k,deadline_ns,lateness_ns,source,state,plan_compu
 
 /// Columns of the event trace before the inputs applied at once (`u0`, ...; empty if none).
 pub const EVENT_HEADER: &str = "received_at_ns,command,outcome,state,rx_to_write_ns";
+
+/// Columns of the on-arrival trace before the applied inputs (`u0`, ...): the plan's arrival
+/// (reference time), the actuator's current step then (empty before tick 0), the plan's
+/// `computed_at` and the step whose input was applied, its `tau_ca`, the DAQ write's duration
+/// and the time from arrival to the write's return (both empty when the write failed).
+pub const ARRIVAL_HEADER: &str =
+    "arrived_at_ns,current_k,computed_at,plan_step,tau_ca_ns,daq_write_ns,rx_to_write_ns";
 
 /// The trace keyword of a source.
 pub fn source_name(source: InputSource) -> &'static str {
@@ -75,6 +86,20 @@ pub(crate) struct EventRow<'a> {
     pub(crate) state: ActuatorState,
     pub(crate) rx_to_write_ns: Option<i64>,
     pub(crate) applied_now: Option<&'a [f64]>,
+}
+
+/// One input applied on a plan's arrival.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct ArrivalRow<'a> {
+    pub(crate) arrived_at_ns: i64,
+    pub(crate) current_k: Option<u64>,
+    pub(crate) computed_at: u64,
+    pub(crate) plan_step: u64,
+    pub(crate) tau_ca_ns: Option<i64>,
+    /// `None` when the write failed.
+    pub(crate) daq_write_ns: Option<i64>,
+    pub(crate) rx_to_write_ns: Option<i64>,
+    pub(crate) applied: &'a [f64],
 }
 
 pub use ncs_runtime::trace_flush::FLUSH_EVERY_NS;
@@ -141,6 +166,22 @@ impl CsvFile {
             opt(row.rx_to_write_ns),
         );
         self.values(row.applied_now.unwrap_or(&[]), row.received_at_ns)
+    }
+
+    pub(crate) fn arrival(&mut self, row: &ArrivalRow<'_>) -> std::io::Result<()> {
+        self.line.clear();
+        let _ = write!(
+            self.line,
+            "{},{},{},{},{},{},{}",
+            row.arrived_at_ns,
+            opt(row.current_k),
+            row.computed_at,
+            row.plan_step,
+            opt(row.tau_ca_ns),
+            opt(row.daq_write_ns),
+            opt(row.rx_to_write_ns),
+        );
+        self.values(row.applied, row.arrived_at_ns)
     }
 
     /// Ends the row with `values`, buffers it, and flushes if due at `row_ns`.
@@ -250,5 +291,36 @@ mod tests {
         // The writer is still alive: a SIGKILL here would leave these rows.
         csv.tick(&tick(interval_k + 1)).unwrap();
         assert_eq!(on_disk(), rows);
+    }
+
+    #[test]
+    fn arrival_rows() {
+        let dir = tempfile::Builder::new()
+            .prefix("actuator-arrivals-")
+            .tempdir()
+            .unwrap();
+        let path = dir.path().join("a.csv");
+        let mut csv = CsvFile::create(&path, ARRIVAL_HEADER, 1).unwrap();
+        for current_k in [Some(12), None] {
+            csv.arrival(&ArrivalRow {
+                arrived_at_ns: 127_300_000,
+                current_k,
+                computed_at: 12,
+                plan_step: 12,
+                tau_ca_ns: Some(6_800_000),
+                daq_write_ns: Some(30_000),
+                rx_to_write_ns: None,
+                applied: &[-0.5],
+            })
+            .unwrap();
+        }
+        csv.finish().unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines[0], format!("{ARRIVAL_HEADER},u0"));
+        assert_eq!(lines[1], "127300000,12,12,12,6800000,30000,,-0.5");
+        assert_eq!(lines[2], "127300000,,12,12,6800000,30000,,-0.5");
+        let fields = |l: &str| l.split(',').count();
+        assert_eq!(fields(lines[0]), fields(lines[1]));
     }
 }

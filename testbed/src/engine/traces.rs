@@ -14,7 +14,8 @@ use std::io::{BufWriter, Write};
 use std::path::Path;
 
 use actuator_node::daemon::trace::{
-    EVENT_HEADER, TICK_HEADER, source_name as actuator_source, state_name as actuator_state,
+    ARRIVAL_HEADER, EVENT_HEADER, TICK_HEADER, source_name as actuator_source,
+    state_name as actuator_state,
 };
 use actuator_node::{ActuatorState, InputSource};
 use ncs_protocol::time::RefTime;
@@ -134,6 +135,21 @@ impl Csv {
         self.end_line()
     }
 
+    /// A row of `actuator-arrivals.csv` (actuator-node's `ARRIVAL_HEADER`, then `u0..`).
+    pub(crate) fn actuator_arrival(&mut self, row: &ActuatorArrivalRow<'_>) -> std::io::Result<()> {
+        self.line.clear();
+        let _ = write!(self.line, "{}", row.arrived_at_ns);
+        opt(&mut self.line, row.current_k);
+        let _ = write!(self.line, ",{},{}", row.computed_at, row.plan_step);
+        opt(&mut self.line, row.tau_ca_ns);
+        opt(&mut self.line, row.daq_write_ns);
+        opt(&mut self.line, row.rx_to_write_ns);
+        for u in row.applied {
+            let _ = write!(self.line, ",{u}");
+        }
+        self.end_line()
+    }
+
     /// A row of `plant-trace.csv` (plant-sim's `daemon::trace::header`).
     pub(crate) fn plant_row(
         &mut self,
@@ -211,6 +227,19 @@ pub(crate) struct ActuatorTickRow<'a> {
     pub(crate) applied: &'a [f64],
 }
 
+/// One input applied on a plan's arrival, as the daemon's `ArrivalRow`.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct ActuatorArrivalRow<'a> {
+    pub(crate) arrived_at_ns: i64,
+    pub(crate) current_k: Option<u64>,
+    pub(crate) computed_at: u64,
+    pub(crate) plan_step: u64,
+    pub(crate) tau_ca_ns: Option<i64>,
+    pub(crate) daq_write_ns: Option<i64>,
+    pub(crate) rx_to_write_ns: Option<i64>,
+    pub(crate) applied: &'a [f64],
+}
+
 /// The sensor trace's full header for `outputs` values.
 pub(crate) fn sensor_header(outputs: usize) -> String {
     let mut header = sensor_node::daemon::trace::HEADER.to_owned();
@@ -229,6 +258,15 @@ pub(crate) fn actuator_headers(inputs: usize) -> (String, String) {
         let _ = write!(event, ",u{i}");
     }
     (tick, event)
+}
+
+/// The on-arrival trace's full header for `inputs` values.
+pub(crate) fn actuator_arrival_header(inputs: usize) -> String {
+    let mut header = ARRIVAL_HEADER.to_owned();
+    for i in 0..inputs {
+        let _ = write!(header, ",u{i}");
+    }
+    header
 }
 
 /// The plant trace's header.
@@ -298,5 +336,35 @@ mod tests {
                 assert_eq!(fields(lines[0]) - 2, fields(lines[1]), "{file}");
             }
         }
+    }
+
+    #[test]
+    fn arrival_rows_are_the_daemons() {
+        let scratch = tempfile::Builder::new()
+            .prefix("testbed-arrivals-")
+            .tempdir()
+            .unwrap();
+        let path = scratch.path().join("a.csv");
+        let mut csv = Csv::create(&path, &actuator_arrival_header(1)).unwrap();
+        for current_k in [Some(12), None] {
+            csv.actuator_arrival(&ActuatorArrivalRow {
+                arrived_at_ns: 127_300_000,
+                current_k,
+                computed_at: 12,
+                plan_step: 12,
+                tau_ca_ns: Some(6_800_000),
+                daq_write_ns: Some(30_000),
+                rx_to_write_ns: None,
+                applied: &[-0.5],
+            })
+            .unwrap();
+        }
+        csv.finish().unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        // The same lines as actuator-node's `daemon::trace` test writes for the same row.
+        assert_eq!(lines[0], format!("{ARRIVAL_HEADER},u0"));
+        assert_eq!(lines[1], "127300000,12,12,12,6800000,30000,,-0.5");
+        assert_eq!(lines[2], "127300000,,12,12,6800000,30000,,-0.5");
     }
 }
