@@ -77,7 +77,12 @@ mod tests {
 
     #[test]
     fn errors_map_to_sysexits() {
-        let dir = std::env::temp_dir().join(format!("ncs-report-exit-{}", std::process::id()));
+        let scratch = tempfile::Builder::new()
+            .prefix("ncs-report-exit-")
+            .tempdir()
+            .unwrap();
+        // Not there yet: the first build must find no run directory at all.
+        let dir = scratch.path().join("run");
         let missing = report::build(&dir).unwrap_err();
         assert_eq!(exit_code(&missing), 66, "{missing}");
         std::fs::create_dir_all(&dir).unwrap();
@@ -87,6 +92,5 @@ mod tests {
         std::fs::write(dir.join("experiment.toml"), "[run]\nno-such-key = 1\n").unwrap();
         let config = report::build(&dir).unwrap_err();
         assert_eq!(exit_code(&config), 78, "{config}");
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }

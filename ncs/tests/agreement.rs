@@ -78,6 +78,8 @@ use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+use tempfile::TempDir;
+
 use ncs_testbed::report::{TickErrors, tick_errors};
 
 static ONE_RUN_AT_A_TIME: Mutex<()> = Mutex::new(());
@@ -152,10 +154,17 @@ fn bin_dir() -> PathBuf {
     dir
 }
 
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("ncs-agreement-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+/// A fresh directory, removed when the returned `TempDir` drops (also when the test fails),
+/// unless `NCS_KEEP_TEST_DIRS` is set: then it stays for a look at the run.
+fn scratch(name: &str) -> TempDir {
+    let mut dir = tempfile::Builder::new()
+        .prefix(&format!("ncs-agreement-{name}-"))
+        .tempdir()
+        .unwrap();
+    if std::env::var_os("NCS_KEEP_TEST_DIRS").is_some() {
+        dir.disable_cleanup(true);
+        eprintln!("NCS_KEEP_TEST_DIRS: keeping {}", dir.path().display());
+    }
     dir
 }
 
@@ -509,7 +518,8 @@ fn print(title: &str, verdict: &Verdict) {
 #[test]
 fn daemons_and_testbed_agree_on_iae_and_delays() {
     let _one = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let dir = scratch("criterion");
+    let scratch_dir = scratch("criterion");
+    let dir = scratch_dir.path().to_path_buf();
     let sims: Vec<Figures> = SIM_SEEDS
         .iter()
         .map(|&s| figures(&testbed(&dir, s, &[])))
@@ -540,7 +550,6 @@ fn daemons_and_testbed_agree_on_iae_and_delays() {
         );
         match (verdict.failures.is_empty(), verdict.disturbed) {
             (true, false) => {
-                let _ = std::fs::remove_dir_all(&dir);
                 return;
             }
             (true, true) => disturbed_passes += 1,
@@ -558,12 +567,12 @@ fn daemons_and_testbed_agree_on_iae_and_delays() {
             "INCONCLUSIVE for IAE: all {disturbed_passes} daemon runs were too disturbed by this \
              host's stalls to compare IAE; the delay medians and the IAE bound agreed in each"
         );
-        let _ = std::fs::remove_dir_all(&dir);
         return;
     }
     panic!(
         "the daemons and the testbed disagree: {} run(s) failed, none agreed in full \
-         ({disturbed_passes} more too disturbed to judge IAE; outputs in {}):\n{}",
+         ({disturbed_passes} more too disturbed to judge IAE; outputs in {}, kept if \
+         NCS_KEEP_TEST_DIRS is set):\n{}",
         failed.len(),
         dir.display(),
         failed.join("\n")
@@ -576,7 +585,8 @@ fn daemons_and_testbed_agree_on_iae_and_delays() {
 fn a_wrong_network_or_controller_fails_the_criterion() {
     // Not while the daemons run: the testbed's CPU would stall them.
     let _one = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let dir = scratch("wrong");
+    let scratch_dir = scratch("wrong");
+    let dir = scratch_dir.path().to_path_buf();
     let sims: Vec<Figures> = SIM_SEEDS
         .iter()
         .map(|&s| figures(&testbed(&dir, s, &[])))
@@ -637,7 +647,6 @@ fn a_wrong_network_or_controller_fails_the_criterion() {
     );
     let naive = stalled("gpc-local", &["controller.strategy=gpc-local"]);
     assert!(naive.iter().any(|f| f.starts_with("IAE")), "{naive:?}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The windows: a short stall leaves out 0.3 s after it, a long one 1.5 s.

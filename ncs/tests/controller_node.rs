@@ -7,7 +7,6 @@
 
 use std::io::{BufRead, BufReader};
 use std::net::{SocketAddr, UdpSocket};
-use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -44,11 +43,13 @@ impl ChildGuard {
     }
 }
 
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("ncs-controller-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+/// A fresh directory for one test, removed when the returned `TempDir` drops (also when the
+/// test fails). Declare it before any `ChildGuard`, so that the child is killed first.
+fn temp_dir(name: &str) -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix(&format!("ncs-controller-{name}-"))
+        .tempdir()
+        .unwrap()
 }
 
 fn now_ref() -> RefTime {
@@ -71,7 +72,8 @@ fn controller(config: &std::path::Path, out: &std::path::Path, actuator: SocketA
 
 #[test]
 fn answers_samples_with_control_sequences_for_increasing_k() {
-    let dir = temp_dir("loop");
+    let scratch = temp_dir("loop");
+    let dir = scratch.path().to_path_buf();
     let config = dir.join("exp.toml");
     std::fs::write(
         &config,
@@ -217,7 +219,8 @@ fn a_bad_controller_section_exits_78_before_starting() {
             "run.period",
         ),
     ] {
-        let dir = temp_dir(name);
+        let scratch = temp_dir(name);
+        let dir = scratch.path().to_path_buf();
         let config = dir.join("exp.toml");
         std::fs::write(&config, text).unwrap();
         let mut child = ChildGuard(

@@ -37,6 +37,7 @@ use cmd_send::SendPlan;
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_protocol::{Codec, CodecConfig, ControlSequence, Key, Message, RunControl};
 use ncs_runtime::clock::now_local;
+use tempfile::TempDir;
 
 static ONE_RUN_AT_A_TIME: Mutex<()> = Mutex::new(());
 
@@ -163,6 +164,9 @@ struct Loop {
     actuator_addr: SocketAddr,
     relay_addr: SocketAddr,
     epoch: RefTime,
+    /// Owns `dir`; the last field, so it is removed after the processes above are killed
+    /// (fields drop in declaration order).
+    _scratch: TempDir,
 }
 
 fn exe(name: &str) -> &'static str {
@@ -187,12 +191,23 @@ fn s(text: impl ToString) -> String {
     text.to_string()
 }
 
+/// A fresh directory named `prefix`…, removed when the returned `TempDir` drops (also when
+/// the test fails), unless `NCS_KEEP_TEST_DIRS` is set: then it stays for a look at the run.
+fn scratch_dir(prefix: &str) -> TempDir {
+    let mut dir = tempfile::Builder::new().prefix(prefix).tempdir().unwrap();
+    if std::env::var_os("NCS_KEEP_TEST_DIRS").is_some() {
+        dir.disable_cleanup(true);
+        eprintln!("NCS_KEEP_TEST_DIRS: keeping {}", dir.path().display());
+    }
+    dir
+}
+
 impl Loop {
     /// Launches every process (the experiment gets a key file when `keyed`) and starts the
     /// run; returns once `ncs start` has sent the Start.
     fn launch(test: &str, keyed: bool) -> Loop {
-        let dir = std::env::temp_dir().join(format!("ncs-faults-{test}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
+        let scratch = scratch_dir(&format!("ncs-faults-{test}-"));
+        let dir = scratch.path().to_path_buf();
         let run = dir.join("run");
         std::fs::create_dir_all(run.join("logs")).unwrap();
         let mut text = std::fs::read_to_string(repo().join("configs/faults.toml")).unwrap();
@@ -296,6 +311,7 @@ impl Loop {
             actuator_addr,
             relay_addr,
             epoch,
+            _scratch: scratch,
         }
     }
 
@@ -361,15 +377,6 @@ impl Loop {
             String::from_utf8_lossy(&report.stderr)
         );
         json(&self.run.join("summary.json"))
-    }
-}
-
-impl Drop for Loop {
-    fn drop(&mut self) {
-        // The processes' own guards kill them; the directory stays when the test failed.
-        if !std::thread::panicking() {
-            let _ = std::fs::remove_dir_all(&self.dir);
-        }
     }
 }
 
@@ -885,8 +892,8 @@ fn sources_counts(trace: &[(u64, String)], from: u64) -> BTreeMap<String, usize>
 /// (tested through the flood-free loop of the controller test above too).
 #[test]
 fn send_plan_reads_run_id_and_key_from_the_experiment() {
-    let dir = std::env::temp_dir().join(format!("ncs-faults-send-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let scratch = scratch_dir("ncs-faults-send-");
+    let dir = scratch.path();
     {
         use std::os::unix::fs::PermissionsExt as _;
         let key = dir.join("k.key");
@@ -920,5 +927,4 @@ fn send_plan_reads_run_id_and_key_from_the_experiment() {
     // The wrong key does not verify it.
     let wrong = Key::from_bytes([1; 32]);
     assert!(ncs_protocol::decode_packet(&buf[..len], Some(&wrong)).is_err());
-    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -202,11 +202,13 @@ impl Drop for Children {
     }
 }
 
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("ncs-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+/// A fresh directory for one test, removed when the returned `TempDir` drops (also when the
+/// test fails). Declare it before `Children`, so that the children are killed first.
+fn temp_dir(name: &str) -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix(&format!("ncs-{name}-"))
+        .tempdir()
+        .unwrap()
 }
 
 fn write_key(dir: &Path) -> PathBuf {
@@ -476,7 +478,12 @@ fn actuator_applies_plans_step_by_step_and_the_watchdog_fires_when_they_stop() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(1.5);
-    let dir = temp_dir("plant-side-loopback");
+    let mut scratch = temp_dir("plant-side-loopback");
+    // Keep the run directory when NCS_KEEP_RUN is set, for a look at the traces (also when
+    // the test fails).
+    let keep = std::env::var_os("NCS_KEEP_RUN").is_some();
+    scratch.disable_cleanup(keep);
+    let dir = scratch.path().to_path_buf();
     let config = experiment(&dir);
     let daq = DaqServerThread::start();
     let controller = UdpSocket::bind("127.0.0.1:0").unwrap();
@@ -697,17 +704,15 @@ fn actuator_applies_plans_step_by_step_and_the_watchdog_fires_when_they_stop() {
     let sensor_trace = Csv::read(&sensor_out.join("sensor-trace.csv"));
     assert!(sensor_trace.rows.len() >= steps.len());
     print_latencies(&sensor_stats, &actuator_stats);
-    // Keep the run directory when NCS_KEEP_RUN is set, for a look at the traces.
-    if std::env::var_os("NCS_KEEP_RUN").is_none() {
-        let _ = std::fs::remove_dir_all(&dir);
-    } else {
+    if keep {
         println!("run directory: {}", dir.display());
     }
 }
 
 #[test]
 fn bad_experiment_files_exit_78_before_starting() {
-    let dir = temp_dir("plant-side-bad-config");
+    let scratch = temp_dir("plant-side-bad-config");
+    let dir = scratch.path().to_path_buf();
     let bad = dir.join("bad.toml");
     std::fs::write(&bad, "[sensor]\nchanels = 2\n").unwrap();
     let missing_key = dir.join("missing-key.toml");
@@ -740,5 +745,4 @@ fn bad_experiment_files_exit_78_before_starting() {
             .unwrap();
         assert_eq!(out.status.code(), Some(78));
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }

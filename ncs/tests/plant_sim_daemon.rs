@@ -38,12 +38,13 @@ fn now_ref() -> RefTime {
     RefTime::from_nanos(now_local().as_nanos())
 }
 
-/// A fresh directory for one test.
-fn test_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("plant-sim-daemon-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+/// A fresh directory for one test, removed when the returned `TempDir` drops (also when the
+/// test fails). Declare it before any `PlantSim`, so that the child is killed first.
+fn test_dir(name: &str) -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix(&format!("plant-sim-daemon-{name}-"))
+        .tempdir()
+        .unwrap()
 }
 
 /// An experiment file with the given `[plant]` tables and run duration.
@@ -231,7 +232,8 @@ fn quantile(sorted: &[Duration], q: f64) -> Duration {
 
 #[test]
 fn a_constant_input_moves_the_plant_with_the_model_gain_and_the_trace_is_the_truth() {
-    let dir = test_dir("gain");
+    let scratch = test_dir("gain");
+    let dir = scratch.path().to_path_buf();
     let config = write_config(&dir, "30s", NOMINAL_WITH_NOISE);
     let out = dir.join("run");
     let mut plant = PlantSim::spawn(&config, &out, &[]);
@@ -364,12 +366,12 @@ fn a_constant_input_moves_the_plant_with_the_model_gain_and_the_trace_is_the_tru
         stats["physics-lag"]["p50-ns"],
         stats["physics-lag"]["p99-ns"],
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn the_duration_ends_the_run_and_stroke_contacts_reach_the_stats() {
-    let dir = test_dir("duration");
+    let scratch = test_dir("duration");
+    let dir = scratch.path().to_path_buf();
     let plant_section = "[plant.model]\nkind = \"thesis-arx\"\nvariant = \"integrating\"\n";
     let config = write_config(&dir, "600ms", plant_section);
     let out = dir.join("run");
@@ -407,12 +409,12 @@ fn the_duration_ends_the_run_and_stroke_contacts_reach_the_stats() {
         contact["t-ns"].as_i64().unwrap(),
         "the contact is on the row of its step"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn sigint_ends_the_run_cleanly() {
-    let dir = test_dir("sigint");
+    let scratch = test_dir("sigint");
+    let dir = scratch.path().to_path_buf();
     let config = write_config(&dir, "60s", NOMINAL_WITH_NOISE);
     let out = dir.join("run");
     let epoch_arg = now_ref().as_nanos().to_string();
@@ -433,12 +435,12 @@ fn sigint_ends_the_run_cleanly() {
     let trace = plant.trace();
     assert_eq!(trace.rows.len() as u64, rows, "the trace was flushed");
     trace.check_grid(epoch_arg.parse().unwrap());
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn a_bad_experiment_file_exits_78_before_starting_anything() {
-    let dir = test_dir("bad");
+    let scratch = test_dir("bad");
+    let dir = scratch.path().to_path_buf();
     let cases = [
         // A misspelt key: a parse error naming it.
         (
@@ -468,14 +470,14 @@ fn a_bad_experiment_file_exits_78_before_starting_anything() {
         assert!(output.stdout.is_empty(), "nothing was bound");
         assert!(!out.exists(), "nothing was written");
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The built `sensor-node` against the built `plant-sim`: the sensor samples the real plant
 /// at 1 kHz through the virtual DAQ, and this test, as the controller, receives its samples.
 #[test]
 fn the_sensor_node_measures_the_plant_through_the_virtual_daq() {
-    let dir = test_dir("sensor");
+    let scratch = test_dir("sensor");
+    let dir = scratch.path().to_path_buf();
     let config = write_config(
         &dir,
         "30s",
@@ -588,5 +590,4 @@ fn the_sensor_node_measures_the_plant_through_the_virtual_daq() {
         plant_stats["handling-time"]["p50-ns"],
         plant_stats["handling-time"]["p99-ns"],
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -185,11 +185,13 @@ fn median(v: &[f64]) -> f64 {
     v[v.len() / 2]
 }
 
-fn test_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("relay-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+/// A fresh directory for one test, removed when the returned `TempDir` drops (also when the
+/// test fails). Declare it before any `Daemon`, so that the children are killed first.
+fn test_dir(name: &str) -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix(&format!("relay-test-{name}-"))
+        .tempdir()
+        .unwrap()
 }
 
 fn write_experiment(dir: &Path, network: &str) -> PathBuf {
@@ -416,7 +418,8 @@ fn control_socket_serves_stats_and_changes_the_profile_live() {
 
 #[test]
 fn sighup_reloads_the_experiment_file() {
-    let dir = test_dir("sighup");
+    let scratch = test_dir("sighup");
+    let dir = scratch.path().to_path_buf();
     let sink = udp();
     let forward = sink.local_addr().unwrap().to_string();
     let file = write_experiment(&dir, "[network.uplink.profile.delay]\nbase = \"1ms\"\n");
@@ -450,12 +453,12 @@ fn sighup_reloads_the_experiment_file() {
         32,
     );
     assert!(median(&d) >= 24.9, "{d:?}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn bad_configuration_exits_78_naming_the_key() {
-    let dir = test_dir("bad");
+    let scratch = test_dir("bad");
+    let dir = scratch.path().to_path_buf();
     let file = write_experiment(&dir, "[network.uplink.profile.delay]\nbase = 10\n");
     let out = Command::new(env!("CARGO_BIN_EXE_netem-relay"))
         .args([
@@ -501,7 +504,6 @@ fn bad_configuration_exits_78_naming_the_key() {
         .unwrap();
     assert_eq!(out.status.code(), Some(78));
     assert!(String::from_utf8_lossy(&out.stderr).contains("peer"));
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 const TC_NETWORK: &str = r#"
@@ -519,7 +521,8 @@ probability = "5%"
 
 #[test]
 fn tc_prints_the_netem_command_and_what_it_cannot_express() {
-    let dir = test_dir("tc");
+    let scratch = test_dir("tc");
+    let dir = scratch.path().to_path_buf();
     let file = write_experiment(&dir, TC_NETWORK);
     let out = Command::new(env!("CARGO_BIN_EXE_netem-relay"))
         .args([
@@ -551,7 +554,6 @@ fn tc_prints_the_netem_command_and_what_it_cannot_express() {
     );
     assert!(text.contains("# not expressible: juggle"), "{text}");
     assert!(!text.contains("downlink"));
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 fn netem_sh() -> PathBuf {
@@ -560,7 +562,8 @@ fn netem_sh() -> PathBuf {
 
 #[test]
 fn netem_sh_refuses_without_sch_netem_and_dry_runs() {
-    let dir = test_dir("netem-sh");
+    let scratch = test_dir("netem-sh");
+    let dir = scratch.path().to_path_buf();
     let file = write_experiment(&dir, TC_NETWORK);
     // A kernel without sch_netem (forced, so the test never reaches `tc` on any machine).
     let out = Command::new("sh")
@@ -605,12 +608,12 @@ fn netem_sh_refuses_without_sch_netem_and_dry_runs() {
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(64));
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn netprobe_measures_the_relay_path_and_its_csv_replays() {
-    let dir = test_dir("netprobe");
+    let scratch = test_dir("netprobe");
+    let dir = scratch.path().to_path_buf();
     let reflector = Daemon::spawn(
         env!("CARGO_BIN_EXE_netprobe"),
         &["reflect", "--listen", "127.0.0.1:0"],
@@ -681,7 +684,6 @@ fn netprobe_measures_the_relay_path_and_its_csv_replays() {
         p50_replay >= p50 - 0.5 && p50_replay < p50 + 20.0,
         "{p50} vs {p50_replay}"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -727,7 +729,8 @@ fn unreachable_forward_is_logged_once_per_interval_and_oversize_is_counted() {
 
 #[test]
 fn both_flows_from_the_file_take_the_other_direction_for_replies() {
-    let dir = test_dir("both");
+    let scratch = test_dir("both");
+    let dir = scratch.path().to_path_buf();
     let file = write_experiment(
         &dir,
         "[network.uplink.profile.delay]\nbase = \"20ms\"\n[network.downlink.profile.delay]\nbase = \"6ms\"\n",
@@ -779,5 +782,4 @@ fn both_flows_from_the_file_take_the_other_direction_for_replies() {
     let back = sent.elapsed();
     assert_eq!(&buf[..len], b"pong");
     assert!(back >= Duration::from_millis(6), "{back:?}");
-    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -15,6 +15,8 @@ use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+use tempfile::TempDir;
+
 /// The two tests each start nine processes; one at a time keeps the 2-core VM usable.
 static ONE_RUN_AT_A_TIME: Mutex<()> = Mutex::new(());
 
@@ -45,10 +47,17 @@ fn bin_dir() -> PathBuf {
     dir
 }
 
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("ncs-run-local-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+/// A fresh directory, removed when the returned `TempDir` drops (also when the test fails),
+/// unless `NCS_KEEP_TEST_DIRS` is set: then it stays for a look at the run.
+fn scratch(name: &str) -> TempDir {
+    let mut dir = tempfile::Builder::new()
+        .prefix(&format!("ncs-run-local-{name}-"))
+        .tempdir()
+        .unwrap();
+    if std::env::var_os("NCS_KEEP_TEST_DIRS").is_some() {
+        dir.disable_cleanup(true);
+        eprintln!("NCS_KEEP_TEST_DIRS: keeping {}", dir.path().display());
+    }
     dir
 }
 
@@ -149,7 +158,8 @@ fn only_run_dir(runs: &Path) -> PathBuf {
 #[test]
 fn a_short_run_leaves_every_trace_a_summary_and_no_process() {
     let _one = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let runs = scratch("ok");
+    let scratch_dir = scratch("ok");
+    let runs = scratch_dir.path().to_path_buf();
     let bins = bin_dir();
     let started_at = Instant::now();
     let mut child = script(&runs).spawn().unwrap();
@@ -243,13 +253,13 @@ fn a_short_run_leaves_every_trace_a_summary_and_no_process() {
     );
     assert!(stdout.contains("plots"), "{stdout}");
     assert_none_left(&run, &bins);
-    let _ = std::fs::remove_dir_all(&runs);
 }
 
 #[test]
 fn an_interrupted_run_stops_everything_it_started() {
     let _one = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let runs = scratch("int");
+    let scratch_dir = scratch("int");
+    let runs = scratch_dir.path().to_path_buf();
     let bins = bin_dir();
     let mut child = script(&runs).spawn().unwrap();
     // Interrupt once the plant and the relays are up (the nodes may still be synchronising).
@@ -280,13 +290,13 @@ fn an_interrupted_run_stops_everything_it_started() {
     assert!(stderr.contains("interrupted"), "{stderr}");
     let run = only_run_dir(&runs);
     assert_none_left(&run, &bins);
-    let _ = std::fs::remove_dir_all(&runs);
 }
 
 #[test]
 fn a_process_that_dies_is_reported_and_everything_else_stopped() {
     let _one = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let runs = scratch("death");
+    let scratch_dir = scratch("death");
+    let runs = scratch_dir.path().to_path_buf();
     let bins = bin_dir();
     let mut child = script(&runs).spawn().unwrap();
     // Kill the sensor once every process is up (nine recorded: the sensor is the last).
@@ -321,5 +331,4 @@ fn a_process_that_dies_is_reported_and_everything_else_stopped() {
     assert!(stderr.contains("last lines of"), "{stderr}");
     let run = only_run_dir(&runs);
     assert_none_left(&run, &bins);
-    let _ = std::fs::remove_dir_all(&runs);
 }

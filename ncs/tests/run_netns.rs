@@ -17,6 +17,8 @@ use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+use tempfile::TempDir;
+
 /// Each namespace run starts nine processes; one at a time keeps the 2-core VM usable.
 static ONE_RUN_AT_A_TIME: Mutex<()> = Mutex::new(());
 
@@ -46,10 +48,17 @@ fn bin_dir() -> PathBuf {
     dir
 }
 
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("ncs-run-netns-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+/// A fresh directory, removed when the returned `TempDir` drops (also when the test fails),
+/// unless `NCS_KEEP_TEST_DIRS` is set: then it stays for a look at the run.
+fn scratch(name: &str) -> TempDir {
+    let mut dir = tempfile::Builder::new()
+        .prefix(&format!("ncs-run-netns-{name}-"))
+        .tempdir()
+        .unwrap();
+    if std::env::var_os("NCS_KEEP_TEST_DIRS").is_some() {
+        dir.disable_cleanup(true);
+        eprintln!("NCS_KEEP_TEST_DIRS: keeping {}", dir.path().display());
+    }
     dir
 }
 
@@ -162,7 +171,8 @@ fn a_run_across_namespaces_leaves_every_trace_a_summary_and_nothing_behind() {
         return;
     }
     let _one = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let runs = scratch("ok");
+    let scratch_dir = scratch("ok");
+    let runs = scratch_dir.path().to_path_buf();
     let bins = bin_dir();
     let mut child = netns_script(&runs).spawn().unwrap();
     let script_pid = child.id();
@@ -232,7 +242,6 @@ fn a_run_across_namespaces_leaves_every_trace_a_summary_and_nothing_behind() {
         "namespaces left behind"
     );
     assert_none_left(&run, &bins);
-    let _ = std::fs::remove_dir_all(&runs);
 }
 
 #[test]
@@ -242,7 +251,8 @@ fn an_interrupted_run_across_namespaces_removes_them_and_its_processes() {
         return;
     }
     let _one = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let runs = scratch("int");
+    let scratch_dir = scratch("int");
+    let runs = scratch_dir.path().to_path_buf();
     let bins = bin_dir();
     let mut child = netns_script(&runs).spawn().unwrap();
     let script_pid = child.id();
@@ -280,12 +290,12 @@ fn an_interrupted_run_across_namespaces_removes_them_and_its_processes() {
         "namespaces left behind"
     );
     assert_none_left(&run, &bins);
-    let _ = std::fs::remove_dir_all(&runs);
 }
 
 #[test]
 fn the_hosts_dry_run_starts_each_node_on_its_host_and_the_start_on_the_reference_host() {
-    let dir = scratch("hosts");
+    let scratch_dir = scratch("hosts");
+    let dir = scratch_dir.path().to_path_buf();
     let mut file = std::fs::read_to_string(repo().join("configs/netns-smoke.toml")).unwrap();
     file.push_str(
         r#"
@@ -372,7 +382,6 @@ host = "rig-plant"
     // The outputs come back from both hosts, then the report runs here.
     assert!(line_of("scp -q -o BatchMode=yes -r rig-plant:/srv/ncs-run/.").starts_with("scp"));
     assert!(line_of(" report ").contains(&*ncs.to_string_lossy()));
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Writes an executable script.
@@ -394,7 +403,8 @@ fn free_port() -> u16 {
 #[test]
 fn a_hosts_run_through_a_stand_in_ssh_runs_every_remote_command_and_collects_the_outputs() {
     let _one = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = scratch("shim");
+    let scratch_dir = scratch("shim");
+    let dir = scratch_dir.path().to_path_buf();
     // ssh and scp stand-ins that run here whatever the host: what runs is exactly the remote
     // command line run-hosts.sh builds (cd, pid file, exec of the daemon).
     let ssh = dir.join("ssh");
@@ -483,5 +493,4 @@ fn a_hosts_run_through_a_stand_in_ssh_runs_every_remote_command_and_collects_the
             "{role} still running: {cmdline}"
         );
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }

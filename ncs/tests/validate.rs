@@ -8,17 +8,20 @@ fn ncs() -> Command {
     Command::new(env!("CARGO_BIN_EXE_ncs"))
 }
 
-fn temp_file(name: &str, text: &str) -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join(format!("ncs-validate-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join(name);
+/// `text` in a file of its own scratch directory, removed when the returned `TempDir` drops.
+fn temp_file(name: &str, text: &str) -> (tempfile::TempDir, std::path::PathBuf) {
+    let dir = tempfile::Builder::new()
+        .prefix("ncs-validate-")
+        .tempdir()
+        .unwrap();
+    let path = dir.path().join(name);
     std::fs::write(&path, text).unwrap();
-    path
+    (dir, path)
 }
 
 #[test]
 fn bad_file_exits_78_naming_file_and_key() {
-    let path = temp_file("bad.toml", "[run]\nperiod = \"10 parsecs\"\n");
+    let (_dir, path) = temp_file("bad.toml", "[run]\nperiod = \"10 parsecs\"\n");
     let out = ncs().arg("validate").arg(&path).output().unwrap();
     assert_eq!(out.status.code(), Some(78));
     let stderr = String::from_utf8_lossy(&out.stderr);
@@ -38,7 +41,7 @@ fn missing_file_exits_78() {
 
 #[test]
 fn good_file_exits_0() {
-    let path = temp_file("good.toml", "[run]\nduration = \"1s\"\n");
+    let (_dir, path) = temp_file("good.toml", "[run]\nduration = \"1s\"\n");
     let out = ncs().arg("validate").arg(&path).output().unwrap();
     assert!(
         out.status.success(),
@@ -68,7 +71,7 @@ fn every_shipped_config_is_valid() {
 
 #[test]
 fn analyze_stability_writes_the_theorem_4_3_grid() {
-    let path = temp_file(
+    let (_dir, path) = temp_file(
         "stab.toml",
         "[stability]\nhorizons = [2, 15, 36]\nfractions = [0.25, 1.0]\nconstrained = false\n",
     );
@@ -95,7 +98,7 @@ fn analyze_stability_writes_the_theorem_4_3_grid() {
         full.iter().all(|l| l.split(',').nth(4) == Some("true")),
         "{csv}"
     );
-    let bad = temp_file("stab-bad.toml", "[stability]\nhorizons = [1]\n");
+    let (_bad_dir, bad) = temp_file("stab-bad.toml", "[stability]\nhorizons = [1]\n");
     let out = ncs()
         .args(["analyze", "stability"])
         .arg(&bad)
