@@ -1,8 +1,13 @@
 //! `ncs`: the user's command for experiment files.
 //!
-//! For now it validates files; running them (`sim`, `sweep`, `report`) arrives with the
-//! virtual-time testbed. Exit codes follow sysexits: 0 when every file is valid, 78
-//! (`EX_CONFIG`) when any is not, 64 (`EX_USAGE`) on bad flags (clap's own 2 is remapped).
+//! It validates them, runs them in virtual time (`sim`, `sweep`), builds reports of testbed and
+//! daemon runs, runs the offline analysis and design tools, and starts and commands running
+//! daemons. Exit codes follow sysexits: 0 on success, 78 (`EX_CONFIG`) when a file is not
+//! valid, 64 (`EX_USAGE`) on bad flags (clap's own 2 is remapped).
+//!
+//! Warnings from the libraries (a certificate whose delay bound the network exceeds, a frame
+//! the testbed's cores refused) go to stderr through the project's subscriber, filtered by
+//! `RUST_LOG`, exactly as in the daemons.
 #![forbid(unsafe_code)]
 
 mod cmd_analyze;
@@ -52,6 +57,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    ncs_runtime::logging::init(ncs_runtime::logging::DEFAULT_FILTER);
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) => {

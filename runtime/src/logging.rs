@@ -2,7 +2,10 @@
 //!
 //! Filter from `RUST_LOG` when set, else the given default (the project default is `"warn"`,
 //! STYLE.md rule 20: a control daemon must be quiet unless something is wrong). Output goes to
-//! stderr, so that stdout stays free for JSON results.
+//! stderr, so that stdout stays free for JSON results, with colours only when stderr is a
+//! terminal (the launch scripts send each daemon's stderr to a log file in the run directory).
+
+use std::io::IsTerminal;
 
 use tracing_subscriber::EnvFilter;
 
@@ -19,6 +22,7 @@ pub fn init(default_filter: &str) -> bool {
     tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
         .try_init()
         .is_ok()
 }
