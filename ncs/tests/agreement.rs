@@ -73,11 +73,14 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stdout)]
 
 use std::collections::BTreeMap;
+mod support;
+
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+use support::Script;
 use tempfile::TempDir;
 
 use ncs_testbed::report::{TickErrors, tick_errors};
@@ -168,45 +171,23 @@ fn scratch(name: &str) -> TempDir {
     dir
 }
 
-/// The script as a child, asked to stop (its trap stops everything) and then killed if the
-/// test ends before it does.
-struct Script(Child);
-
-impl Drop for Script {
-    fn drop(&mut self) {
-        if self.0.try_wait().ok().flatten().is_none() {
-            let _ = Command::new("kill")
-                .args(["-TERM", &self.0.id().to_string()])
-                .status();
-            let deadline = Instant::now() + Duration::from_secs(10);
-            while Instant::now() < deadline && self.0.try_wait().ok().flatten().is_none() {
-                std::thread::sleep(Duration::from_millis(100));
-            }
-            let _ = self.0.kill();
-            let _ = self.0.wait();
-        }
-    }
-}
-
 /// Runs the scenario with the daemons (free ports: run-local.sh picks them); returns the run
 /// directory.
 fn daemons(scratch: &Path, bins: &Path, attempt: usize) -> PathBuf {
     let runs = scratch.join(format!("runs-{attempt}"));
     let log = scratch.join(format!("run-local-{attempt}.err"));
-    let mut script = Script(
+    let mut script = Script::spawn(
         Command::new("bash")
             .arg(repo().join("scripts/run-local.sh"))
             .arg(config())
             .env("NCS_BIN_DIR", bins)
             .env("NCS_RUN_ROOT", &runs)
             .stdout(Stdio::null())
-            .stderr(std::fs::File::create(&log).unwrap())
-            .spawn()
-            .unwrap(),
+            .stderr(std::fs::File::create(&log).unwrap()),
     );
     let deadline = Instant::now() + Duration::from_secs(150);
     let status = loop {
-        if let Some(status) = script.0.try_wait().unwrap() {
+        if let Some(status) = script.child().try_wait().unwrap() {
             break status;
         }
         assert!(Instant::now() < deadline, "run-local.sh did not finish");

@@ -10,11 +10,14 @@
 // Test helpers outside #[test] functions: a failed unwrap is a failed test.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stdout)]
 
+mod support;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+use support::Script;
 use tempfile::TempDir;
 
 /// The two tests each start nine processes; one at a time keeps the 2-core VM usable.
@@ -162,9 +165,9 @@ fn a_short_run_leaves_every_trace_a_summary_and_no_process() {
     let runs = scratch_dir.path().to_path_buf();
     let bins = bin_dir();
     let started_at = Instant::now();
-    let mut child = script(&runs).spawn().unwrap();
-    let status = wait_bounded(&mut child, Duration::from_secs(240));
-    let output = child.wait_with_output().unwrap();
+    let mut script = Script::spawn(&mut script(&runs));
+    let status = wait_bounded(script.child(), Duration::from_secs(240));
+    let output = script.output();
     let stdout = String::from_utf8_lossy(&output.stdout);
     let stderr = String::from_utf8_lossy(&output.stderr);
     println!("{stdout}\n{stderr}\n(took {:?})", started_at.elapsed());
@@ -261,7 +264,7 @@ fn an_interrupted_run_stops_everything_it_started() {
     let scratch_dir = scratch("int");
     let runs = scratch_dir.path().to_path_buf();
     let bins = bin_dir();
-    let mut child = script(&runs).spawn().unwrap();
+    let mut script = Script::spawn(&mut script(&runs));
     // Interrupt once the plant and the relays are up (the nodes may still be synchronising).
     let deadline = Instant::now() + Duration::from_secs(120);
     loop {
@@ -275,16 +278,16 @@ fn an_interrupted_run_stops_everything_it_started() {
             break;
         }
         assert!(
-            child.try_wait().unwrap().is_none(),
+            script.child().try_wait().unwrap().is_none(),
             "the script ended early"
         );
         assert!(Instant::now() < deadline, "the processes did not start");
         std::thread::sleep(Duration::from_millis(50));
     }
     std::thread::sleep(Duration::from_millis(300));
-    signal(child.id(), "INT");
-    let status = wait_bounded(&mut child, Duration::from_secs(60));
-    let output = child.wait_with_output().unwrap();
+    signal(script.child().id(), "INT");
+    let status = wait_bounded(script.child(), Duration::from_secs(60));
+    let output = script.output();
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert_eq!(status.code(), Some(130), "{stderr}");
     assert!(stderr.contains("interrupted"), "{stderr}");
@@ -298,7 +301,7 @@ fn a_process_that_dies_is_reported_and_everything_else_stopped() {
     let scratch_dir = scratch("death");
     let runs = scratch_dir.path().to_path_buf();
     let bins = bin_dir();
-    let mut child = script(&runs).spawn().unwrap();
+    let mut script = Script::spawn(&mut script(&runs));
     // Kill the sensor once every process is up (nine recorded: the sensor is the last).
     let deadline = Instant::now() + Duration::from_secs(120);
     let sensor = loop {
@@ -313,15 +316,15 @@ fn a_process_that_dies_is_reported_and_everything_else_stopped() {
             break pid;
         }
         assert!(
-            child.try_wait().unwrap().is_none(),
+            script.child().try_wait().unwrap().is_none(),
             "the script ended early"
         );
         assert!(Instant::now() < deadline, "the run did not start");
         std::thread::sleep(Duration::from_millis(50));
     };
     signal(sensor, "KILL");
-    let status = wait_bounded(&mut child, Duration::from_secs(60));
-    let output = child.wait_with_output().unwrap();
+    let status = wait_bounded(script.child(), Duration::from_secs(60));
+    let output = script.output();
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert_eq!(status.code(), Some(1), "{stderr}");
     assert!(

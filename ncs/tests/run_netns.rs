@@ -12,11 +12,14 @@
 // Test helpers outside #[test] functions: a failed unwrap is a failed test.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stdout)]
 
+mod support;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+use support::Script;
 use tempfile::TempDir;
 
 /// Each namespace run starts nine processes; one at a time keeps the 2-core VM usable.
@@ -174,10 +177,10 @@ fn a_run_across_namespaces_leaves_every_trace_a_summary_and_nothing_behind() {
     let scratch_dir = scratch("ok");
     let runs = scratch_dir.path().to_path_buf();
     let bins = bin_dir();
-    let mut child = netns_script(&runs).spawn().unwrap();
-    let script_pid = child.id();
-    let status = wait_bounded(&mut child, Duration::from_secs(240));
-    let output = child.wait_with_output().unwrap();
+    let mut script = Script::spawn(&mut netns_script(&runs));
+    let script_pid = script.child().id();
+    let status = wait_bounded(script.child(), Duration::from_secs(240));
+    let output = script.output();
     let stdout = String::from_utf8_lossy(&output.stdout);
     let stderr = String::from_utf8_lossy(&output.stderr);
     println!("{stdout}\n{stderr}");
@@ -254,8 +257,8 @@ fn an_interrupted_run_across_namespaces_removes_them_and_its_processes() {
     let scratch_dir = scratch("int");
     let runs = scratch_dir.path().to_path_buf();
     let bins = bin_dir();
-    let mut child = netns_script(&runs).spawn().unwrap();
-    let script_pid = child.id();
+    let mut script = Script::spawn(&mut netns_script(&runs));
+    let script_pid = script.child().id();
     // Interrupt once the plant and the relays are up.
     let deadline = Instant::now() + Duration::from_secs(120);
     loop {
@@ -269,7 +272,7 @@ fn an_interrupted_run_across_namespaces_removes_them_and_its_processes() {
             break;
         }
         assert!(
-            child.try_wait().unwrap().is_none(),
+            script.child().try_wait().unwrap().is_none(),
             "the script ended early"
         );
         assert!(Instant::now() < deadline, "the processes did not start");
@@ -280,8 +283,8 @@ fn an_interrupted_run_across_namespaces_removes_them_and_its_processes() {
     let _ = Command::new("kill")
         .args(["-INT", &script_pid.to_string()])
         .status();
-    let status = wait_bounded(&mut child, Duration::from_secs(60));
-    let output = child.wait_with_output().unwrap();
+    let status = wait_bounded(script.child(), Duration::from_secs(60));
+    let output = script.output();
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert_eq!(status.code(), Some(130), "{stderr}");
     let run = only_run_dir(&runs);
@@ -431,22 +434,22 @@ fn a_hosts_run_through_a_stand_in_ssh_runs_every_remote_command_and_collects_the
     let bins = bin_dir();
     let runs = dir.join("runs");
     let remote = dir.join("remote");
-    let mut child = Command::new("bash")
-        .arg(repo().join("scripts/run-hosts.sh"))
-        .arg(&config)
-        .env("NCS_SSH", &ssh)
-        .env("NCS_SCP", &scp)
-        .env("NCS_BIN_DIR", &bins)
-        .env("NCS_LOCAL_BIN_DIR", &bins)
-        .env("NCS_REMOTE_DIR", &remote)
-        .env("NCS_CLOCK_PORT", free_port().to_string())
-        .env("NCS_RUN_ROOT", &runs)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let status = wait_bounded(&mut child, Duration::from_secs(240));
-    let output = child.wait_with_output().unwrap();
+    let mut script = Script::spawn(
+        Command::new("bash")
+            .arg(repo().join("scripts/run-hosts.sh"))
+            .arg(&config)
+            .env("NCS_SSH", &ssh)
+            .env("NCS_SCP", &scp)
+            .env("NCS_BIN_DIR", &bins)
+            .env("NCS_LOCAL_BIN_DIR", &bins)
+            .env("NCS_REMOTE_DIR", &remote)
+            .env("NCS_CLOCK_PORT", free_port().to_string())
+            .env("NCS_RUN_ROOT", &runs)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped()),
+    );
+    let status = wait_bounded(script.child(), Duration::from_secs(240));
+    let output = script.output();
     let stdout = String::from_utf8_lossy(&output.stdout);
     let stderr = String::from_utf8_lossy(&output.stderr);
     println!("{stdout}\n{stderr}");
