@@ -80,8 +80,7 @@ use std::process::{Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use support::Script;
-use tempfile::TempDir;
+use support::{Script, bin_dir, repo, scratch_dir};
 
 use ncs_testbed::report::{TickErrors, tick_errors};
 
@@ -125,50 +124,8 @@ const DISTURBED_IAE_FACTOR: f64 = 20.0;
 /// Share of each tail cut from the trimmed means.
 const TRIM: f64 = 0.10;
 
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_owned()
-}
-
 fn config() -> PathBuf {
     repo().join("configs/agreement.toml")
-}
-
-/// The directory of this build's binaries, with `clocksync` built into it.
-fn bin_dir() -> PathBuf {
-    let dir = Path::new(env!("CARGO_BIN_EXE_ncs"))
-        .parent()
-        .unwrap()
-        .to_owned();
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let mut build = Command::new(cargo);
-    build
-        .args(["build", "--quiet", "-p", "clocksync", "--bin", "clocksync"])
-        .current_dir(repo());
-    if dir.ends_with("release") {
-        build.arg("--release");
-    }
-    assert!(
-        build.status().unwrap().success(),
-        "cargo build -p clocksync failed"
-    );
-    dir
-}
-
-/// A fresh directory, removed when the returned `TempDir` drops (also when the test fails),
-/// unless `NCS_KEEP_TEST_DIRS` is set: then it stays for a look at the run.
-fn scratch(name: &str) -> TempDir {
-    let mut dir = tempfile::Builder::new()
-        .prefix(&format!("ncs-agreement-{name}-"))
-        .tempdir()
-        .unwrap();
-    if std::env::var_os("NCS_KEEP_TEST_DIRS").is_some() {
-        dir.disable_cleanup(true);
-        eprintln!("NCS_KEEP_TEST_DIRS: keeping {}", dir.path().display());
-    }
-    dir
 }
 
 /// Runs the scenario with the daemons (free ports: run-local.sh picks them); returns the run
@@ -499,8 +456,8 @@ fn print(title: &str, verdict: &Verdict) {
 #[test]
 fn daemons_and_testbed_agree_on_iae_and_delays() {
     let _one = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let scratch_dir = scratch("criterion");
-    let dir = scratch_dir.path().to_path_buf();
+    let scratch = scratch_dir("ncs-agreement-criterion-");
+    let dir = scratch.path().to_path_buf();
     let sims: Vec<Figures> = SIM_SEEDS
         .iter()
         .map(|&s| figures(&testbed(&dir, s, &[])))
@@ -566,8 +523,8 @@ fn daemons_and_testbed_agree_on_iae_and_delays() {
 fn a_wrong_network_or_controller_fails_the_criterion() {
     // Not while the daemons run: the testbed's CPU would stall them.
     let _one = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let scratch_dir = scratch("wrong");
-    let dir = scratch_dir.path().to_path_buf();
+    let scratch = scratch_dir("ncs-agreement-wrong-");
+    let dir = scratch.path().to_path_buf();
     let sims: Vec<Figures> = SIM_SEEDS
         .iter()
         .map(|&s| figures(&testbed(&dir, s, &[])))

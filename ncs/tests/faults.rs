@@ -23,6 +23,7 @@
 #[path = "../src/cmd_send.rs"]
 #[allow(dead_code)]
 mod cmd_send;
+mod support;
 
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
@@ -37,6 +38,7 @@ use cmd_send::SendPlan;
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_protocol::{Codec, CodecConfig, ControlSequence, Key, Message, RunControl};
 use ncs_runtime::clock::now_local;
+use support::{repo, scratch_dir};
 use tempfile::TempDir;
 
 static ONE_RUN_AT_A_TIME: Mutex<()> = Mutex::new(());
@@ -46,13 +48,6 @@ const RUN: Duration = Duration::from_secs(7);
 /// `ncs start --lead`: long enough for debug binaries to receive the Start.
 const LEAD: Duration = Duration::from_millis(1500);
 const KEY_HEX: &str = "8f1e2d3c4b5a69788796a5b4c3d2e1f00f1e2d3c4b5a69788796a5b4c3d2e1f0";
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_owned()
-}
 
 fn now_ref() -> RefTime {
     RefTime::from_nanos(now_local().as_nanos())
@@ -189,17 +184,6 @@ fn free_port() -> SocketAddr {
 
 fn s(text: impl ToString) -> String {
     text.to_string()
-}
-
-/// A fresh directory named `prefix`…, removed when the returned `TempDir` drops (also when
-/// the test fails), unless `NCS_KEEP_TEST_DIRS` is set: then it stays for a look at the run.
-fn scratch_dir(prefix: &str) -> TempDir {
-    let mut dir = tempfile::Builder::new().prefix(prefix).tempdir().unwrap();
-    if std::env::var_os("NCS_KEEP_TEST_DIRS").is_some() {
-        dir.disable_cleanup(true);
-        eprintln!("NCS_KEEP_TEST_DIRS: keeping {}", dir.path().display());
-    }
-    dir
 }
 
 impl Loop {

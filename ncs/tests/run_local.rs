@@ -17,52 +17,10 @@ use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use support::Script;
-use tempfile::TempDir;
+use support::{Script, bin_dir, repo, scratch_dir};
 
 /// The two tests each start nine processes; one at a time keeps the 2-core VM usable.
 static ONE_RUN_AT_A_TIME: Mutex<()> = Mutex::new(());
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_owned()
-}
-
-/// The directory of this build's binaries, with `clocksync` built into it.
-fn bin_dir() -> PathBuf {
-    let dir = Path::new(env!("CARGO_BIN_EXE_ncs"))
-        .parent()
-        .unwrap()
-        .to_owned();
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let mut build = Command::new(cargo);
-    build
-        .args(["build", "--quiet", "-p", "clocksync", "--bin", "clocksync"])
-        .current_dir(repo());
-    if dir.ends_with("release") {
-        build.arg("--release");
-    }
-    let status = build.status().expect("running cargo build -p clocksync");
-    assert!(status.success(), "cargo build -p clocksync failed");
-    assert!(dir.join("clocksync").exists());
-    dir
-}
-
-/// A fresh directory, removed when the returned `TempDir` drops (also when the test fails),
-/// unless `NCS_KEEP_TEST_DIRS` is set: then it stays for a look at the run.
-fn scratch(name: &str) -> TempDir {
-    let mut dir = tempfile::Builder::new()
-        .prefix(&format!("ncs-run-local-{name}-"))
-        .tempdir()
-        .unwrap();
-    if std::env::var_os("NCS_KEEP_TEST_DIRS").is_some() {
-        dir.disable_cleanup(true);
-        eprintln!("NCS_KEEP_TEST_DIRS: keeping {}", dir.path().display());
-    }
-    dir
-}
 
 fn script(runs: &Path) -> Command {
     let mut command = Command::new("bash");
@@ -161,8 +119,8 @@ fn only_run_dir(runs: &Path) -> PathBuf {
 #[test]
 fn a_short_run_leaves_every_trace_a_summary_and_no_process() {
     let _one = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let scratch_dir = scratch("ok");
-    let runs = scratch_dir.path().to_path_buf();
+    let scratch = scratch_dir("ncs-run-local-ok-");
+    let runs = scratch.path().to_path_buf();
     let bins = bin_dir();
     let started_at = Instant::now();
     let mut script = Script::spawn(&mut script(&runs));
@@ -261,8 +219,8 @@ fn a_short_run_leaves_every_trace_a_summary_and_no_process() {
 #[test]
 fn an_interrupted_run_stops_everything_it_started() {
     let _one = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let scratch_dir = scratch("int");
-    let runs = scratch_dir.path().to_path_buf();
+    let scratch = scratch_dir("ncs-run-local-int-");
+    let runs = scratch.path().to_path_buf();
     let bins = bin_dir();
     let mut script = Script::spawn(&mut script(&runs));
     // Interrupt once the plant and the relays are up (the nodes may still be synchronising).
@@ -298,8 +256,8 @@ fn an_interrupted_run_stops_everything_it_started() {
 #[test]
 fn a_process_that_dies_is_reported_and_everything_else_stopped() {
     let _one = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let scratch_dir = scratch("death");
-    let runs = scratch_dir.path().to_path_buf();
+    let scratch = scratch_dir("ncs-run-local-death-");
+    let runs = scratch.path().to_path_buf();
     let bins = bin_dir();
     let mut script = Script::spawn(&mut script(&runs));
     // Kill the sensor once every process is up (nine recorded: the sensor is the last).

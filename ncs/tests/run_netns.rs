@@ -19,51 +19,10 @@ use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use support::Script;
-use tempfile::TempDir;
+use support::{Script, bin_dir, repo, scratch_dir};
 
 /// Each namespace run starts nine processes; one at a time keeps the 2-core VM usable.
 static ONE_RUN_AT_A_TIME: Mutex<()> = Mutex::new(());
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_owned()
-}
-
-/// The directory of this build's binaries, with `clocksync` built into it.
-fn bin_dir() -> PathBuf {
-    let dir = Path::new(env!("CARGO_BIN_EXE_ncs"))
-        .parent()
-        .unwrap()
-        .to_owned();
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let mut build = Command::new(cargo);
-    build
-        .args(["build", "--quiet", "-p", "clocksync", "--bin", "clocksync"])
-        .current_dir(repo());
-    if dir.ends_with("release") {
-        build.arg("--release");
-    }
-    let status = build.status().expect("running cargo build -p clocksync");
-    assert!(status.success(), "cargo build -p clocksync failed");
-    dir
-}
-
-/// A fresh directory, removed when the returned `TempDir` drops (also when the test fails),
-/// unless `NCS_KEEP_TEST_DIRS` is set: then it stays for a look at the run.
-fn scratch(name: &str) -> TempDir {
-    let mut dir = tempfile::Builder::new()
-        .prefix(&format!("ncs-run-netns-{name}-"))
-        .tempdir()
-        .unwrap();
-    if std::env::var_os("NCS_KEEP_TEST_DIRS").is_some() {
-        dir.disable_cleanup(true);
-        eprintln!("NCS_KEEP_TEST_DIRS: keeping {}", dir.path().display());
-    }
-    dir
-}
 
 /// `None` if namespaces can be made here; otherwise why not (the script's own message).
 fn namespaces_unavailable() -> Option<String> {
@@ -174,8 +133,8 @@ fn a_run_across_namespaces_leaves_every_trace_a_summary_and_nothing_behind() {
         return;
     }
     let _one = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let scratch_dir = scratch("ok");
-    let runs = scratch_dir.path().to_path_buf();
+    let scratch = scratch_dir("ncs-run-netns-ok-");
+    let runs = scratch.path().to_path_buf();
     let bins = bin_dir();
     let mut script = Script::spawn(&mut netns_script(&runs));
     let script_pid = script.child().id();
@@ -254,8 +213,8 @@ fn an_interrupted_run_across_namespaces_removes_them_and_its_processes() {
         return;
     }
     let _one = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let scratch_dir = scratch("int");
-    let runs = scratch_dir.path().to_path_buf();
+    let scratch = scratch_dir("ncs-run-netns-int-");
+    let runs = scratch.path().to_path_buf();
     let bins = bin_dir();
     let mut script = Script::spawn(&mut netns_script(&runs));
     let script_pid = script.child().id();
@@ -297,8 +256,8 @@ fn an_interrupted_run_across_namespaces_removes_them_and_its_processes() {
 
 #[test]
 fn the_hosts_dry_run_starts_each_node_on_its_host_and_the_start_on_the_reference_host() {
-    let scratch_dir = scratch("hosts");
-    let dir = scratch_dir.path().to_path_buf();
+    let scratch = scratch_dir("ncs-run-netns-hosts-");
+    let dir = scratch.path().to_path_buf();
     let mut file = std::fs::read_to_string(repo().join("configs/netns-smoke.toml")).unwrap();
     file.push_str(
         r#"
@@ -406,8 +365,8 @@ fn free_port() -> u16 {
 #[test]
 fn a_hosts_run_through_a_stand_in_ssh_runs_every_remote_command_and_collects_the_outputs() {
     let _one = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let scratch_dir = scratch("shim");
-    let dir = scratch_dir.path().to_path_buf();
+    let scratch = scratch_dir("ncs-run-netns-shim-");
+    let dir = scratch.path().to_path_buf();
     // ssh and scp stand-ins that run here whatever the host: what runs is exactly the remote
     // command line run-hosts.sh builds (cd, pid file, exec of the daemon).
     let ssh = dir.join("ssh");

@@ -1,12 +1,57 @@
-//! Test support shared by the integration tests that run the launch scripts.
+//! Test support shared by the integration tests that run the daemons and the launch scripts:
+//! where the repository and this build's binaries are, scratch directories that go away with
+//! the test, and a guard for a running script.
 //!
 //! A launch script stops every daemon it started when it gets SIGTERM (its trap), but a test
 //! that fails half-way must still send that signal: [`Script`] does it on drop, then kills the
 //! script if its trap has not ended it within 10 s, so that no process outlives the test.
 #![allow(dead_code)] // each test file uses its own part of it
 
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output};
 use std::time::{Duration, Instant};
+
+use tempfile::TempDir;
+
+/// The repository's root (the workspace).
+pub fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_owned()
+}
+
+/// The directory of this build's binaries, with `clocksync` built into it (a nested `cargo
+/// build` is fine: cargo releases its lock before running tests).
+pub fn bin_dir() -> PathBuf {
+    let dir = Path::new(env!("CARGO_BIN_EXE_ncs"))
+        .parent()
+        .unwrap()
+        .to_owned();
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let mut build = Command::new(cargo);
+    build
+        .args(["build", "--quiet", "-p", "clocksync", "--bin", "clocksync"])
+        .current_dir(repo());
+    if dir.ends_with("release") {
+        build.arg("--release");
+    }
+    let status = build.status().expect("running cargo build -p clocksync");
+    assert!(status.success(), "cargo build -p clocksync failed");
+    assert!(dir.join("clocksync").exists());
+    dir
+}
+
+/// A fresh directory named `prefix`…, removed when the returned `TempDir` drops (also when
+/// the test fails), unless `NCS_KEEP_TEST_DIRS` is set: then it stays for a look at the run.
+pub fn scratch_dir(prefix: &str) -> TempDir {
+    let mut dir = tempfile::Builder::new().prefix(prefix).tempdir().unwrap();
+    if std::env::var_os("NCS_KEEP_TEST_DIRS").is_some() {
+        dir.disable_cleanup(true);
+        eprintln!("NCS_KEEP_TEST_DIRS: keeping {}", dir.path().display());
+    }
+    dir
+}
 
 /// A running launch script, stopped when dropped.
 pub struct Script(Option<Child>);
