@@ -137,22 +137,10 @@ node() {
     fi
 }
 
-# The config as each host gets it: key-file absolute (the same path on every host).
+# The config as each host gets it: resolved (hinf gains inline; key file and explicit tree by
+# absolute paths, which must be the same on every host).
 WORK=$(mktemp -d /tmp/ncs-hosts.XXXXXX) || die 1 "no temporary directory"
-python3 - "$FILE" "$WORK/experiment.toml" <<'EOF' || die 78 "could not copy $FILE"
-import os, re, sys
-src, dst = sys.argv[1], sys.argv[2]
-out, section = [], None
-for line in open(src).read().splitlines():
-    m = re.match(r"\s*\[([^\]]+)\]", line)
-    if m:
-        section = m[1].strip()
-    m = re.match(r'(\s*key-file\s*=\s*)"([^"]+)"(.*)$', line)
-    if m and section == "nodes" and not os.path.isabs(m[2]):
-        line = f'{m[1]}"{os.path.join(os.path.dirname(src), m[2])}"{m[3]}'
-    out.append(line)
-open(dst, "w").write("\n".join(out) + "\n")
-EOF
+"$LOCAL_BIN/ncs" resolve "$FILE" >"$WORK/experiment.toml" || die 78 "cannot resolve $FILE"
 
 REMOTE_STARTED=()
 # Remote daemons do not see the ssh client's signals: TERM them through their pid files.
@@ -178,7 +166,7 @@ if [ $DRY_RUN = 1 ]; then
     echo "# run-hosts dry run of $FILE (reference: $REFERENCE on ${REF_HOST:-this host})"
     echo "mkdir -p $(quote "$LOGS")"
 else
-    launch_make_run_dir "$RUN_ROOT" "$RUN_NAME" "$FILE"
+    launch_make_run_dir "$RUN_ROOT" "$RUN_NAME" "$FILE" "$LOCAL_BIN"
 fi
 if [ -n "$KEY_FILE" ]; then
     echo "$LAUNCH_TAG: each host needs the key file at $KEY_FILE (mode 600)" >&2
@@ -248,6 +236,5 @@ if [ $DRY_RUN = 1 ]; then
     exit 0
 fi
 rm -f "$RUN"/*.pid
-cp "$FILE" "$RUN/experiment.toml"
 launch_cleanup
 launch_report "$LOCAL_BIN"

@@ -87,7 +87,7 @@ LEAD_MS=$(launch_lead_ms "$START_LEAD")
 [ -n "$LEAD_MS" ] || die 64 "NCS_START_LEAD must look like 2s or 1500ms, not $START_LEAD"
 
 # ------------------------------------------------------------------------- run directory
-launch_make_run_dir "$RUN_ROOT" "$RUN_NAME" "$FILE"
+launch_make_run_dir "$RUN_ROOT" "$RUN_NAME" "$FILE" "$BIN"
 
 # --------------------------------------------------------------------- process supervision
 # launch_cleanup stops every process started (TERM, KILL after 5 s) on any exit: the normal

@@ -133,7 +133,7 @@ LEAD_MS=$(launch_lead_ms "$START_LEAD")
 [ -n "$LEAD_MS" ] || die 64 "NCS_START_LEAD must look like 2s or 1500ms, not $START_LEAD"
 case $REFERENCE in plant | sensor | controller | actuator) ;; *) die 78 "unknown [clock] reference $REFERENCE" ;; esac
 
-launch_make_run_dir "$RUN_ROOT" "$RUN_NAME" "$FILE"
+launch_make_run_dir "$RUN_ROOT" "$RUN_NAME" "$FILE" "$BIN"
 
 # ------------------------------------------------------------------------------ namespaces
 remove_own_namespaces() { remove_namespaces "$NS_BASE-"; }

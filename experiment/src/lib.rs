@@ -171,6 +171,7 @@ impl Experiment {
     pub fn from_toml_str(text: &str, file: impl AsRef<Path>) -> Result<Experiment, ConfigError> {
         let file = file.as_ref().to_owned();
         let mut experiment = parse(text, &file)?;
+        experiment.resolve_key_file(&file);
         let mut problems = experiment.resolve_hinf_gains(&file);
         problems.extend(experiment.resolve_explicit_tree(&file));
         problems.extend(experiment.check());
@@ -193,6 +194,17 @@ impl Experiment {
         ncs_protocol::Key::load(&path)
             .map(Some)
             .map_err(|e| format!("nodes.key-file {}: {e}", path.display()))
+    }
+
+    /// Makes `[nodes] key-file` absolute (it names a file beside the experiment file), so
+    /// that a resolved config written elsewhere, a run directory's or one copied to another
+    /// host, still names the same key. The key itself is read only by [`Self::load_key`]: a
+    /// resolved config never holds the secret.
+    fn resolve_key_file(&mut self, experiment_path: &Path) {
+        if let Some(file) = &self.nodes.key_file {
+            let path = beside(experiment_path, file);
+            self.nodes.key_file = Some(std::path::absolute(&path).unwrap_or(path));
+        }
     }
 
     /// Reads `[controller.mpc] explicit-tree = "FILE"` (relative to the experiment file's
@@ -268,7 +280,8 @@ impl Experiment {
     }
 
     /// The resolved experiment, every default filled in, as TOML (written into each run
-    /// directory so a run can be repeated exactly).
+    /// directory so a run can be repeated exactly). It stands alone: the hinf gains are
+    /// inline, and the key file and the explicit tree are named by absolute paths.
     pub fn to_resolved_toml(&self) -> Result<String, toml::ser::Error> {
         toml::to_string_pretty(self)
     }

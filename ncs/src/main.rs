@@ -54,6 +54,13 @@ enum Command {
         #[arg(required = true)]
         files: Vec<PathBuf>,
     },
+    /// Print an experiment file resolved: every default filled in, the hinf gains inline, the
+    /// key file and the explicit tree by absolute paths (what a run directory keeps, and what
+    /// the launch scripts give the daemons on other hosts).
+    Resolve {
+        /// Experiment file (TOML).
+        file: PathBuf,
+    },
 }
 
 fn main() -> ExitCode {
@@ -68,6 +75,7 @@ fn main() -> ExitCode {
     };
     match cli.command {
         Command::Validate { files } => validate(&files),
+        Command::Resolve { file } => resolve(&file),
         Command::Sim(args) => cmd_sim::run(args),
         Command::Sweep(args) => cmd_sweep::run(args),
         Command::Report(args) => cmd_report::run(args),
@@ -75,6 +83,29 @@ fn main() -> ExitCode {
         Command::Analyze(args) => cmd_analyze::run(args),
         Command::Design(args) => cmd_design::run(args),
         Command::Send(args) => cmd_send::run(args),
+    }
+}
+
+fn resolve(file: &std::path::Path) -> ExitCode {
+    let resolved = Experiment::load(file)
+        .map_err(|e| e.to_string())
+        .and_then(|exp| {
+            exp.to_resolved_toml().map_err(|e| {
+                format!(
+                    "{}: cannot write the resolved experiment: {e}",
+                    file.display()
+                )
+            })
+        });
+    match resolved {
+        Ok(text) => {
+            print!("{text}");
+            ExitCode::SUCCESS
+        }
+        Err(message) => {
+            eprintln!("{message}");
+            ExitCode::from(EXIT_CONFIG as u8)
+        }
     }
 }
 

@@ -106,3 +106,43 @@ fn analyze_stability_writes_the_theorem_4_3_grid() {
         .unwrap();
     assert_eq!(out.status.code(), Some(78));
 }
+
+/// `ncs resolve` writes a config that stands alone: loaded from another directory (a run
+/// directory, another host) it is valid and names the same gains and key, although the
+/// original named them relative to its own directory.
+#[test]
+fn a_resolved_config_stands_alone_elsewhere() {
+    let (dir, path) = temp_file(
+        "keyed.toml",
+        "[run]\nduration = \"1s\"\n[nodes]\nkey-file = \"k.hex\"\n",
+    );
+    let key_path = dir.path().join("k.hex");
+    let configs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    for file in [path.clone(), configs.join("hinf-example1-case1.toml")] {
+        let out = ncs().arg("resolve").arg(&file).output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{}: {stderr}", file.display());
+        let resolved = String::from_utf8(out.stdout).unwrap();
+        let (_elsewhere, copy) = temp_file("experiment.toml", &resolved);
+        let out = ncs().arg("validate").arg(&copy).output().unwrap();
+        assert!(
+            out.status.success(),
+            "{}: {}",
+            file.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let doc: toml::Table = resolved.parse().unwrap();
+        if file == path {
+            let key = doc["nodes"]["key-file"].as_str().unwrap();
+            assert_eq!(Path::new(key), std::path::absolute(&key_path).unwrap());
+        } else {
+            let gains = &doc["controller"]["hinf"]["gains"];
+            assert!(gains.is_table(), "gains inline: {gains}");
+        }
+    }
+    let out = ncs()
+        .args(["resolve", "/nonexistent/x.toml"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(78));
+}

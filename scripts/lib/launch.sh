@@ -80,13 +80,16 @@ m = re.fullmatch(r"([0-9.]+)(ms|s)", sys.argv[1])
 print(int(float(m[1]) * (1 if m[2] == "ms" else 1000)) if m else "")' "$1"
 }
 
-# launch_make_run_dir ROOT_DIR NAME FILE: creates RUN (ROOT_DIR/NAME-<stamp>) and LOGS.
+# launch_make_run_dir ROOT_DIR NAME FILE BIN: creates RUN (ROOT_DIR/NAME-<stamp>) and LOGS, and
+# writes the resolved FILE (`ncs resolve`: defaults filled in, hinf gains inline, key file and
+# explicit tree by absolute paths) as RUN/experiment.toml, so that `ncs report` can read it
+# from the run directory and the run can be repeated from it.
 launch_make_run_dir() {
     RUN=$1/$2-$(date +%Y%m%d-%H%M%S)
     [ -e "$RUN" ] && RUN=$RUN-$$
     mkdir -p "$RUN/logs" || die 1 "cannot create $RUN"
     LOGS=$RUN/logs
-    cp "$3" "$RUN/experiment.toml"
+    "$4/ncs" resolve "$3" >"$RUN/experiment.toml" || die 78 "cannot resolve $3"
     : >"$RUN/processes.txt"
 }
 
