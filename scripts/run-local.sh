@@ -207,7 +207,9 @@ for role in ("plant", "sensor", "controller", "actuator"):
     # estimate, `initial`, where the node records it).
     initial = (c.get("initial") or {}).get("uncertainty-ns")
     start = f", initial ±{initial / 1e3:.1f} us" if initial is not None else ""
-    print(f"  clock {role:<11} now ±{(c.get('uncertainty-ns') or 0) / 1e3:.1f} us{start}, rtt min "
+    # The bound now has grown from the estimate's anchor by its rate bound (clocksync).
+    now = c.get("uncertainty-now-ns", c.get("uncertainty-ns")) or 0
+    print(f"  clock {role:<11} now ±{now / 1e3:.1f} us{start}, rtt min "
           f"{(c.get('rtt-min-ns') or 0) / 1e3:.1f} us, {c.get('samples-used')} samples, "
           f"{c.get('estimates')} estimate(s), rx stamps {c.get('rx-timestamps')}{truth}{flag}")
 # What the actuator applied, tick by tick: a run that went to the safe state says so here.

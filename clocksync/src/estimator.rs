@@ -33,6 +33,15 @@
 //!   average. Usually far smaller than the bound, and blind to a constant asymmetry.
 //! * `asymmetry_bound_ns`: half the smallest round trip used: the largest *constant* path
 //!   asymmetry consistent with the data (it bounds the fastest sample's error).
+//! * `rate_bound`: a **bound** on the error of the fitted rate, under the same assumptions as
+//!   `uncertainty_ns`. Each sample's true offset lies within half its round trip of its
+//!   measured one, so the true offset's slope between two samples is within
+//!   `(r_i + r_j) / 2 / (x_j − x_i)` of their chord; the fitted rate's distance to a chord plus
+//!   that margin bounds its error, and the tightest pair is kept. With it the offset bound
+//!   holds away from the anchor: [`Estimate::uncertainty_at`] is `uncertainty_ns + |t −
+//!   anchor| · rate_bound`. `rate_uncertainty` (2σ) is no bound: on loopback a 2 s window
+//!   of 1-3 µs exchanges fitted a rate 0.28 ppm off with a 2σ of 0.06 ppm, 22 s before the end
+//!   of a run whose true offset was then 6.2 µs from the mapping's.
 
 use ncs_protocol::time::{ClockMapping, LocalTime, RefTime, TimeDelta};
 use serde::{Deserialize, Serialize};
@@ -134,6 +143,9 @@ pub struct Quality {
     pub rate_uncertainty: f64,
     /// Half the smallest round trip used: the bound on an undetectable path asymmetry.
     pub asymmetry_bound_ns: f64,
+    /// Bound on the error of the rate (dimensionless; module docs): the offset bound grows by
+    /// this much per nanosecond away from the anchor. Infinite without two distinct instants.
+    pub rate_bound: f64,
     /// RMS of the residuals of the final fit.
     pub residual_rms_ns: f64,
     /// Samples in the final fit.
@@ -172,6 +184,14 @@ pub struct Estimate {
 }
 
 impl Estimate {
+    /// Bound on the error of the mapped time at `local` (ns): the bound at the anchor plus
+    /// the rate bound times the distance from it (module docs). It is what the estimate still
+    /// guarantees when it is old, as a periodic resync's is between estimates.
+    pub fn uncertainty_at(&self, local: LocalTime) -> f64 {
+        let dt = (local - self.mapping.anchor_local).as_nanos() as f64;
+        self.quality.uncertainty_ns + dt.abs() * self.quality.rate_bound
+    }
+
     /// Statistical uncertainty (2σ, ns) of the mapped time at `local`: grows with the distance
     /// from the anchor because the rate is uncertain too (reference §2.7: the 1 µs claim cannot
     /// hold for long extrapolations).
@@ -285,6 +305,7 @@ pub fn estimate(samples: &[Sample], config: &EstimatorConfig) -> Result<Estimate
     let envelopes = Envelopes::at(&envelope_samples, base, anchor_x);
     // The rate always comes from the line: a hull edge's slope rests on two samples only.
     let rate_error = line.slope;
+    let rate_bound = rate_error_bound(&envelope_samples, base, rate_error);
     let anchor_offset = match (config.method, envelopes) {
         (Method::MinimumDelay, Some(e)) => e.offset(),
         _ => line.offset_at(anchor_x),
@@ -307,6 +328,7 @@ pub fn estimate(samples: &[Sample], config: &EstimatorConfig) -> Result<Estimate
         statistical_uncertainty_ns,
         rate_uncertainty,
         asymmetry_bound_ns: rtt_min_used as f64 / 2.0,
+        rate_bound,
         residual_rms_ns: (line.residual_sum_squares / n).sqrt(),
         samples_used: line.n,
         rejected_by_round_trip,
@@ -368,6 +390,35 @@ impl Envelopes {
             .max(estimate + self.down.at_x)
             .max(0.0)
     }
+}
+
+/// The bound on the error of the fitted rate `slope` (module docs, `rate_bound`): over every
+/// pair of samples, the distance of `slope` to the pair's chord of measured offsets plus the
+/// slope margin their round trips allow, minimised. `O(n²)` for the window's few hundred
+/// samples at most.
+fn rate_error_bound(samples: &[Sample], base: i64, slope: f64) -> f64 {
+    let points: Vec<(f64, f64, f64)> = samples
+        .iter()
+        .map(|s| {
+            (
+                s.local_midpoint_ns() - base as f64,
+                s.offset_ns(),
+                s.round_trip().as_nanos() as f64,
+            )
+        })
+        .collect();
+    let mut best = f64::INFINITY;
+    for (i, a) in points.iter().enumerate() {
+        for b in &points[i + 1..] {
+            let dx = (b.0 - a.0).abs();
+            if dx < 1.0 {
+                continue;
+            }
+            let chord = (b.1 - a.1) / (b.0 - a.0);
+            best = best.min((slope - chord).abs() + (a.2 + b.2) / 2.0 / dx);
+        }
+    }
+    best
 }
 
 /// Median of a non-empty slice (the mean of the two middle values for even lengths).
@@ -541,6 +592,72 @@ mod tests {
             estimate(&vec![s; 10], &EstimatorConfig::default()),
             Err(EstimateError::Fit(FitError::NoSpread))
         ));
+    }
+
+    /// The rate bound and the offset bound away from the anchor hold on every one of many
+    /// random windows with asymmetric, jittery paths and a real rate error, where the 2σ rate
+    /// uncertainty does not; and the bound is not vacuous: within a few times the round trip
+    /// over the window.
+    #[test]
+    fn rate_bound_and_extrapolated_bound_hold_where_two_sigma_does_not() {
+        use rand::{Rng, SeedableRng};
+        let config = EstimatorConfig {
+            keep_fastest_fraction: 1.0,
+            ..EstimatorConfig::default()
+        };
+        let (mut beyond_two_sigma, trials) = (0, 300);
+        for seed in 0..trials {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let rate = rng.random_range(-50e-6..50e-6);
+            let offset0 = rng.random_range(-1e9..1e9);
+            let truth = |local: f64| offset0 + rate * local; // reference − local
+            let samples: Vec<Sample> = (0..40)
+                .map(|i| {
+                    let t1 = 1_000_000_000.0 + i as f64 * 20e6 + rng.random_range(0.0..1e6);
+                    let up = 800.0 + rng.random_range(0.0..2000.0_f64).powi(2) / 2000.0;
+                    let down = 500.0 + rng.random_range(0.0..2000.0_f64).powi(2) / 2000.0;
+                    // The server turns round in 10 µs (reference time; its rate is 1 + 50 ppm
+                    // at most, so the local span differs by well under a nanosecond).
+                    let t2 = t1 + up + truth(t1 + up);
+                    let t4 = t1 + up + 10_000.0 + down;
+                    sample(
+                        t1.round() as i64,
+                        t2.round() as i64,
+                        (t2 + 10_000.0).round() as i64,
+                        t4.round() as i64,
+                    )
+                })
+                .collect();
+            let e = estimate(&samples, &config).unwrap();
+            let rate_error = (e.mapping.rate_error - rate).abs();
+            assert!(
+                rate_error <= e.quality.rate_bound,
+                "seed {seed}: rate off by {rate_error:e}, bound {:e}",
+                e.quality.rate_bound
+            );
+            beyond_two_sigma += usize::from(rate_error > e.quality.rate_uncertainty);
+            // Up to a minute past the window: the mapping's error stays inside the bound.
+            for later_s in [0.0, 1.0, 10.0, 60.0] {
+                let local = LocalTime::from_nanos(1_800_000_000 + (later_s * 1e9) as i64);
+                let mapped = e.mapping.to_ref(local).as_nanos() as f64;
+                let true_ref = local.as_nanos() as f64 + truth(local.as_nanos() as f64);
+                let error = (mapped - true_ref).abs();
+                let bound = e.uncertainty_at(local);
+                assert!(
+                    error <= bound + 1.0,
+                    "seed {seed}, +{later_s} s: {error} > {bound}"
+                );
+            }
+            // Not vacuous: a 0.8 s window of ~2 µs round trips bounds the rate to a few ppm.
+            assert!(
+                e.quality.rate_bound < 10e-6,
+                "seed {seed}: {:e}",
+                e.quality.rate_bound
+            );
+        }
+        // The 2σ figure is a statistic: some windows fall outside it (about 5 % for white
+        // noise; the skewed delays here make it more).
+        assert!(beyond_two_sigma > 0, "{beyond_two_sigma} of {trials}");
     }
 
     #[test]

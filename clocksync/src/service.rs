@@ -210,8 +210,13 @@ pub struct ClockSyncSnapshot {
     pub server: String,
     /// Estimates made so far.
     pub estimates: u64,
-    /// Bound on the offset error of the latest estimate (half the mean round trip used), ns.
+    /// Bound on the offset error of the latest estimate at its anchor (the tighter of half the
+    /// mean round trip used and the envelopes), ns.
     pub uncertainty_ns: Option<f64>,
+    /// The same bound when the snapshot was taken: it grows by the rate bound with the
+    /// distance from the anchor (`Estimate::uncertainty_at`), ns. What the report calls the
+    /// bound now.
+    pub uncertainty_now_ns: Option<f64>,
     /// Statistical (2σ) uncertainty of the latest estimate's offset, ns (at its anchor).
     pub statistical_uncertainty_ns: Option<f64>,
     /// The same when the snapshot was taken: it grows with the distance from the anchor,
@@ -464,6 +469,7 @@ impl ClockService {
             server: self.server.to_string(),
             estimates: state.client.counters().estimates,
             uncertainty_ns: quality.map(|q| q.uncertainty_ns),
+            uncertainty_now_ns: latest.map(|e| e.uncertainty_at(now)),
             statistical_uncertainty_ns: quality.map(|q| q.statistical_uncertainty_ns),
             statistical_uncertainty_now_ns: latest.map(|e| e.statistical_uncertainty_at(now)),
             meets_required_uncertainty: quality.map(|q| q.meets_requirement),
@@ -861,6 +867,10 @@ mod tests {
         // The snapshot speaks the stats files' kebab-case.
         let json = serde_json::to_value(&snapshot).unwrap();
         assert!(json["uncertainty-ns"].is_f64());
+        assert!(
+            json["uncertainty-now-ns"].as_f64().unwrap()
+                >= json["uncertainty-ns"].as_f64().unwrap()
+        );
         assert!(json["statistical-uncertainty-now-ns"].as_f64().unwrap() > 0.0);
         assert!(server.stop() >= 40);
     }

@@ -1129,7 +1129,7 @@ impl Engine {
             commands_ignored: 0,
             realtime: realtime.clone(),
         };
-        let clocks = self.clocks.report();
+        let clocks = self.clocks.report(self.end);
         write_json(
             sensor_node::daemon::STATS_FILE,
             &with_clock(&sensor_stats, clocks.get("sensor")),

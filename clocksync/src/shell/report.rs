@@ -29,6 +29,9 @@ pub struct ProbeReport {
     pub statistical_uncertainty_ns: f64,
     /// Statistical uncertainty of the rate (2σ), ppm.
     pub rate_uncertainty_ppm: f64,
+    /// Guaranteed bound on the rate's error, ppm (the offset bound grows by this much per
+    /// second away from `at_local_ns`; `docs/clocksync.md`, "Quality").
+    pub rate_bound_ppm: f64,
     /// Half the smallest round trip used: bound on an undetectable path asymmetry.
     pub asymmetry_bound_ns: f64,
     /// Whether `uncertainty_ns` is within `required_uncertainty_ns`.
@@ -95,6 +98,7 @@ impl ProbeReport {
             uncertainty_ns: q.uncertainty_ns,
             statistical_uncertainty_ns: q.statistical_uncertainty_ns,
             rate_uncertainty_ppm: q.rate_uncertainty * 1e6,
+            rate_bound_ppm: q.rate_bound * 1e6,
             asymmetry_bound_ns: q.asymmetry_bound_ns,
             meets_required_uncertainty: q.meets_requirement,
             required_uncertainty_ns,
@@ -127,7 +131,7 @@ impl ProbeReport {
     pub fn human(&self) -> String {
         let mut out = format!(
             "offset  {:>14.3} us  (reference - local, at local {} ns)  within +/- {:.3} us (bound), +/- {:.3} us (2 sigma){}\n\
-             rate    {:>14.4} ppm (reference vs local)                +/- {:.4} ppm\n\
+             rate    {:>14.4} ppm (reference vs local)                +/- {:.4} ppm (bound), +/- {:.4} ppm (2 sigma)\n\
              rtt     min {:.1} us, median {:.1} us; samples used {}, rejected {} ({} by rtt, {} outliers)\n\
              rx timestamps: {} ({} kernel, {} user); asymmetry bound {:.1} us\n",
             self.offset_ns as f64 / 1e3,
@@ -140,6 +144,7 @@ impl ProbeReport {
                 "  ** requirement NOT met **"
             },
             self.rate_error_ppm,
+            self.rate_bound_ppm,
             self.rate_uncertainty_ppm,
             self.rtt_min_ns as f64 / 1e3,
             self.rtt_median_ns as f64 / 1e3,

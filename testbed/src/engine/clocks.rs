@@ -148,8 +148,12 @@ pub struct NodeClockReport {
     pub requests_sent: u64,
     /// Replies accepted.
     pub replies_accepted: u64,
-    /// The latest estimate's uncertainty (ns), if any.
+    /// The latest estimate's uncertainty (ns) at its anchor, if any.
     pub uncertainty_ns: Option<f64>,
+    /// The same bound at the end of the run, grown by the rate bound with the distance from
+    /// the anchor (`clocksync::Estimate::uncertainty_at`), ns: what the daemons report as
+    /// `uncertainty-now-ns`.
+    pub uncertainty_now_ns: Option<f64>,
     /// Estimate minus true reference time at every tick of the node during the run.
     pub error_at_ticks: ErrorStats,
 }
@@ -440,8 +444,8 @@ impl ClockSync {
         }
     }
 
-    /// Every node's clock and its synchronisation.
-    pub(crate) fn report(&self) -> BTreeMap<String, NodeClockReport> {
+    /// Every node's clock and its synchronisation, at true time `end` (the run's end).
+    pub(crate) fn report(&self, end: i64) -> BTreeMap<String, NodeClockReport> {
         self.nodes
             .iter()
             .filter(|(role, _)| **role != Role::Plant)
@@ -460,6 +464,11 @@ impl ClockSync {
                         .as_ref()
                         .and_then(|c| c.latest_estimate())
                         .map(|e| e.quality.uncertainty_ns),
+                    uncertainty_now_ns: node
+                        .client
+                        .as_ref()
+                        .and_then(|c| c.latest_estimate())
+                        .map(|e| e.uncertainty_at(node.clock.local(end))),
                     error_at_ticks: node.errors,
                 };
                 (role.to_string(), report)
@@ -505,8 +514,19 @@ mod tests {
             sync.handle(t, event, &mut |at, e| queue.push(at, e));
         }
         let t = 5_000_000_000;
+        let report = sync.report(t);
         for role in Role::ALL {
             let error = sync.to_ref(role, t).as_nanos() - t;
+            // The bound now holds against the truth, four seconds past the fit.
+            if let Some(bound) = report
+                .get(&role.to_string())
+                .and_then(|r| r.uncertainty_now_ns)
+            {
+                assert!(
+                    (error.abs() as f64) <= bound,
+                    "{role}: {error} ns, bound {bound}"
+                );
+            }
             // A 5 ms offset and 100 ppm, fitted over one second of 20 µs jitter and extrapolated
             // four seconds on: tens of microseconds.
             assert!(error.abs() < 100_000, "{role}: {error} ns");
@@ -515,6 +535,7 @@ mod tests {
             assert!(sync.to_ref(role, tick - 1).as_nanos() < t);
         }
         // Before the sync the controller was 5 ms off; its client found it.
-        assert!(sync.report()["controller"].estimates >= 1);
+        assert!(report["controller"].estimates >= 1);
+        assert!(report["controller"].uncertainty_now_ns > report["controller"].uncertainty_ns);
     }
 }

@@ -263,8 +263,13 @@ pub struct ClockSync {
     /// Largest absolute error, µs (ground truth).
     pub max_abs_error_us: Option<f64>,
     /// The uncertainty bound *now*: of the latest estimate at the end of the run (the
-    /// periodic or continuous resync keeps replacing it), µs.
+    /// periodic or continuous resync keeps replacing it), grown by its rate bound with the
+    /// estimate's age where the node reports that (`uncertainty-now-ns`), µs.
     pub uncertainty_us: Option<f64>,
+    /// The latest estimate's bound at its anchor, µs (equal to the bound now for a fresh
+    /// estimate).
+    #[serde(default)]
+    pub uncertainty_at_estimate_us: Option<f64>,
     /// The statistical (2σ) uncertainty of the latest estimate at its anchor, µs, where the
     /// node reports one.
     pub statistical_uncertainty_us: Option<f64>,
@@ -545,6 +550,7 @@ fn lateness_summary(stats: &Stats, path: &[&str]) -> Option<Distribution> {
 
 fn clock_uncertainty_us(stats: &Stats) -> Option<f64> {
     [
+        &["clock-sync", "uncertainty-now-ns"][..],
         &["clock-sync", "uncertainty-ns"][..],
         &["clock", "uncertainty-ns"][..],
         &["time-base", "uncertainty-ns"][..],
@@ -663,7 +669,10 @@ fn clock_sync(data: &RunData) -> Vec<ClockSync> {
                 mean_error_us: field(&["error-at-ticks", "mean-ns"]).map(|ns| ns * 1e-3),
                 rms_error_us: field(&["error-at-ticks", "rms-ns"]).map(|ns| ns * 1e-3),
                 max_abs_error_us: field(&["error-at-ticks", "max-abs-ns"]).map(|ns| ns * 1e-3),
-                uncertainty_us: field(&["uncertainty-ns"]).map(|ns| ns * 1e-3),
+                uncertainty_us: field(&["uncertainty-now-ns"])
+                    .or_else(|| field(&["uncertainty-ns"]))
+                    .map(|ns| ns * 1e-3),
+                uncertainty_at_estimate_us: field(&["uncertainty-ns"]).map(|ns| ns * 1e-3),
                 statistical_uncertainty_us: field(&["statistical-uncertainty-ns"])
                     .map(|ns| ns * 1e-3),
                 statistical_uncertainty_now_us: None,
@@ -698,6 +707,7 @@ fn clock_sync(data: &RunData) -> Vec<ClockSync> {
             rms_error_us: None,
             max_abs_error_us: None,
             uncertainty_us: Some(us),
+            uncertainty_at_estimate_us: sync("uncertainty-ns").map(|ns| ns * 1e-3),
             statistical_uncertainty_us: sync("statistical-uncertainty-ns").map(|ns| ns * 1e-3),
             statistical_uncertainty_now_us: sync("statistical-uncertainty-now-ns")
                 .map(|ns| ns * 1e-3),

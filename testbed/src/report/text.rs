@@ -135,6 +135,12 @@ pub fn text(s: &Summary) -> String {
         }
         if let Some(u) = c.uncertainty_us {
             let _ = write!(out, " bound now ±{u:.2} us");
+            // An old estimate's bound has grown with its rate bound: say from what.
+            if let Some(at) = c.uncertainty_at_estimate_us
+                && u > at * 1.05 + 0.01
+            {
+                let _ = write!(out, " (±{at:.2} us at the estimate)");
+            }
         }
         match (
             c.statistical_uncertainty_now_us,
