@@ -392,12 +392,15 @@ impl Envelopes {
     }
 }
 
-/// The bound on the error of the fitted rate `slope` (module docs, `rate_bound`): over every
-/// pair of samples, the distance of `slope` to the pair's chord of measured offsets plus the
-/// slope margin their round trips allow, minimised. `O(n²)` for the window's few hundred
-/// samples at most.
+/// The bound on the error of the fitted rate `slope` (module docs, `rate_bound`): over pairs
+/// of samples, the distance of `slope` to the pair's chord of measured offsets plus the slope
+/// margin their round trips allow, minimised. Every pair gives a valid bound, so which pairs
+/// are tried only decides how tight it is: all of them for small windows, else the fastest
+/// [`RATE_BOUND_CANDIDATES`] of the first third and of the last third of the window (long
+/// baselines and short round trips make the tight pairs), so that a window of 100 000
+/// samples costs `O(n log n)`, not `O(n²)`.
 fn rate_error_bound(samples: &[Sample], base: i64, slope: f64) -> f64 {
-    let points: Vec<(f64, f64, f64)> = samples
+    let mut points: Vec<(f64, f64, f64)> = samples
         .iter()
         .map(|s| {
             (
@@ -407,6 +410,19 @@ fn rate_error_bound(samples: &[Sample], base: i64, slope: f64) -> f64 {
             )
         })
         .collect();
+    if points.len() > 4 * RATE_BOUND_CANDIDATES {
+        points.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+        let third = points.len() / 3;
+        let fastest = |part: &[(f64, f64, f64)]| {
+            let mut part = part.to_vec();
+            part.sort_unstable_by(|a, b| a.2.total_cmp(&b.2));
+            part.truncate(RATE_BOUND_CANDIDATES);
+            part
+        };
+        let mut candidates = fastest(&points[..third]);
+        candidates.extend(fastest(&points[points.len() - third..]));
+        points = candidates;
+    }
     let mut best = f64::INFINITY;
     for (i, a) in points.iter().enumerate() {
         for b in &points[i + 1..] {
@@ -420,6 +436,9 @@ fn rate_error_bound(samples: &[Sample], base: i64, slope: f64) -> f64 {
     }
     best
 }
+
+/// Samples taken from each end of a large window for [`rate_error_bound`].
+const RATE_BOUND_CANDIDATES: usize = 32;
 
 /// Median of a non-empty slice (the mean of the two middle values for even lengths).
 fn median(values: &[f64]) -> f64 {
@@ -658,6 +677,30 @@ mod tests {
         // The 2σ figure is a statistic: some windows fall outside it (about 5 % for white
         // noise; the skewed delays here make it more).
         assert!(beyond_two_sigma > 0, "{beyond_two_sigma} of {trials}");
+    }
+
+    /// A large window takes the candidate path: still a bound, close to the all-pairs one.
+    #[test]
+    fn rate_bound_of_a_large_window_is_still_a_bound() {
+        let rate = 20e-6;
+        let samples: Vec<Sample> = (0..5000i64)
+            .map(|i| {
+                let t1 = i * 1_000_000;
+                let up = 1000 + (i * 7919) % 3000;
+                let down = 700 + (i * 104_729) % 2500;
+                let t2 = t1 + up + (rate * (t1 + up) as f64).round() as i64;
+                sample(t1, t2, t2 + 10_000, t1 + up + 10_000 + down)
+            })
+            .collect();
+        let slope = rate + 1e-7;
+        let large = rate_error_bound(&samples, 0, slope);
+        assert!((slope - rate).abs() <= large, "{large:e}");
+        let small = rate_error_bound(&samples[..100], 0, slope);
+        // Five seconds of baseline against a tenth of a second: far tighter, not vacuous.
+        assert!(
+            large < small / 10.0 && large < 1e-6,
+            "{large:e} vs {small:e}"
+        );
     }
 
     #[test]
