@@ -8,8 +8,9 @@
 //! What is simulated is the whole testbed loop with the paper's Example 1 gains (the three
 //! cases of `configs/hinf-example1-case{1,2,3}.toml`): the DC motor as a full-state plant,
 //! sensor samples and control packets through the relay's impairment engine, the hinf
-//! strategy's own reference model, the time-triggered actuator holding the newest input.
-//! Nothing here is taken from the controller's view:
+//! strategy's own reference model, and an actuator holding the newest input, either the
+//! default time-triggered one or the paper's event-driven zero-order hold (`apply =
+//! "on-arrival"`). Nothing here is taken from the controller's view:
 //!
 //! * `y_p` is the plant's true output (`plant-trace.csv`, every 1 ms);
 //! * `y_r` is this file's own integration of the reference model `ẋ_r = A_r x_r + B_r r(t)`
@@ -18,20 +19,43 @@
 //! * `w` is what the plant was really pushed by: `u_applied − u_cmd` of the plant trace, divided
 //!   by `β` where `B_w = β B` (the paper's `B_w = [0 b_w]ᵀ` is an input disturbance).
 //!
-//! The network is the certificate's worst case. The testbed's actuator is time-triggered (it
-//! applies at `epoch + k h`), so a sample whose control reaches it within the period is
-//! applied exactly `h = τ_max` after it was taken: every delivered packet is delayed by the
-//! certificate's largest network delay. The downlink drops plans in the paper's pattern
-//! `011011…`, so `τ(t)` sweeps the whole sawtooth up to `3h + τ_max = τ2`. Other scenarios
-//! jitter the uplink so that some samples miss their tick (`τ_k = 2h`) and drop every other
-//! plan, the other extreme of the same interval. The delays each run really produced are
-//! recovered from the traces (sample used by each applied plan) and must lie in
-//! `[τ1, τ2]`; a run outside the certified set would prove nothing.
+//! The networks are the certificate's (`τ_k ∈ [τ1, τ_max] = [5, 15]` ms, at most `d = 2`
+//! consecutive drops, so `τ(t) ∈ [τ1, 3h + τ_max] = [5, 60]` ms), on two actuators:
+//!
+//! * **On tick** (`apply` unset). The actuator applies at `epoch + k h`, so a sample whose
+//!   control reaches it within the period is applied exactly `h = τ_max` after it was taken:
+//!   every delivered packet is delayed by the certificate's largest network delay, and `τ(t)`
+//!   only takes the values the tick grid allows. The downlink drops plans in the paper's
+//!   pattern `011011…`, so `τ(t)` sweeps the whole sawtooth up to `3h + τ_max = τ2`. Another
+//!   scenario jitters the uplink so that some samples miss their tick (`τ_k = 2h`) and drops
+//!   every other plan, the other extreme of the same interval.
+//! * **On arrival** (`apply = "on-arrival"`, the paper's own model, §1.3–1.4): the newest
+//!   plan's input acts when its packet arrives, so `τ_k` is whatever the network makes it.
+//!   The controller ticks 0.5 ms after the sample (the 0.2 ms uplink is in before it), the
+//!   downlink delays are not multiples of `h` — uniform on [4.5, 15) ms, a deterministic
+//!   sawtooth 4.5, 5.5, …, 14.5 ms over the delivered plans, and uniform on [14, 15) ms at the
+//!   top of the network interval (the certificate's worst case) — and the downlink drops
+//!   `011011…`, so `τ(t)` sweeps continuously from `τ1` up to `3h + τ_k ≤ τ2`. An input acts
+//!   on the plant from the start of the 1 ms physics step its DAQ write (arrival + 20 µs)
+//!   falls in (the grid plant's rule), which is `τ_k` = 5–15 ms after its sample: a packet
+//!   arriving up to 0.5 ms after `τ_max` still drives the plant from `τ_max`, and the delays
+//!   are measured from that instant, the one the plant ran with.
+//!
+//! The delays each run really produced are recovered from the traces and must lie in
+//! `[τ1, τ2]`; a run outside the certified set would prove nothing. On tick
+//! ([`on_tick_delays`]): the sample behind the plan applied at each tick. On arrival
+//! ([`on_arrival_delays`]): the sample behind each applied input (`actuator-arrivals.csv`'s
+//! `computed_at` → the controller trace's `measured_k`), the instant it took effect, checked
+//! against the plant's input on every 1 ms step, and `τ(t) = t − i_k h` between arrivals.
 //!
 //! Inputs: sines in `r` at several frequencies, a step and a square wave; for the cases with
 //! `B_w ≠ 0`, sines, a chirp and seeded noise in `w`, and the paper's own `w = 0.1 sin 5t`,
 //! `r = 5 sin t`. Cases 2 and 3 run with the paper's time-varying `F(t) = 0.98 cos t` and with
-//! the constant extremes `F = ±1` of the norm-bounded uncertainty.
+//! the constant extremes `F = ±1` of the norm-bounded uncertainty (on arrival: `F(t)` and
+//! `F = −1`, the worse extreme on tick). Measured, the on-arrival rows give the on-tick
+//! ratios to within 0.0002 (worst 0.73 γ, 0.58 γ and 0.64 γ for cases 1–3 on either
+//! actuator): at these frequencies the ratio follows the held input's age, which both
+//! actuators sweep up to `τ2`.
 //!
 //! `cargo test -p ncs-testbed --test hinf_l2_gain -- --nocapture` prints the table.
 
@@ -241,38 +265,108 @@ impl Perturbation {
     }
 }
 
-/// How the network treats the loop.
+/// How the network treats the loop, and which actuator meets it.
 #[derive(Clone, Copy, Debug)]
 enum Network {
-    /// Constant 7 ms each way (a sample's control reaches the actuator within the period:
-    /// `τ_k = h`), plans dropped `011011…`: `τ(t)` sweeps `[h, 4h)`.
+    /// Time-triggered actuator. Constant 7 ms each way (a sample's control reaches the
+    /// actuator within the period: `τ_k = h`), plans dropped `011011…`: `τ(t)` sweeps
+    /// `[h, 4h)`.
     Sawtooth,
-    /// Uplink 0.5–14.5 ms uniform (samples later than the controller's tick wait one period:
-    /// `τ_k ∈ {h, 2h}`), plans dropped `0101…`: `τ(t)` up to `4h`.
+    /// Time-triggered actuator. Uplink 0.5–14.5 ms uniform (samples later than the
+    /// controller's tick wait one period: `τ_k ∈ {h, 2h}`), plans dropped `0101…`: `τ(t)` up
+    /// to `4h`.
     Jittered,
+    /// On-arrival actuator (the paper's event-driven hold). Uplink 0.2 ms, controller tick
+    /// 0.5 ms after the sample, downlink uniform on [4.5, 15) ms, plans dropped `011011…`:
+    /// each delivered input acts 5–15 ms after its sample and `τ(t)` sweeps `[τ1, τ2]`.
+    ArrivalUniform,
+    /// On-arrival actuator, the downlink delay a deterministic sawtooth over the delivered
+    /// plans (4.5, 5.5, …, 14.5 ms, repeated), plans dropped `011011…`: every input delay
+    /// 5, 6, …, 15 ms in turn.
+    ArrivalSawtooth,
+    /// On-arrival actuator, the downlink delay uniform on [14, 15) ms, the top of the
+    /// certificate's network delay (its worst case), plans dropped `011011…`: inputs act 14 or
+    /// 15 ms after their sample and `τ(t)` reaches `3h + τ_max = τ2`.
+    ArrivalTop,
 }
 
+/// The on-arrival networks' uplink and controller timing: every sample is in before the
+/// controller's tick, so the whole delay is the downlink's.
+const ARRIVAL_UPLINK: &str = "[network.uplink.profile.delay]\nbase = \"200us\"\n";
+/// The paper's drop pattern on the downlink (`d = 2`).
+const DROP_011: &str = "[network.downlink.profile.loss]\nmodel = \"pattern\"\npattern = \"011\"\n";
+
 impl Network {
-    fn toml(self) -> &'static str {
+    fn toml(self) -> String {
         match self {
-            Network::Sawtooth => {
+            Network::Sawtooth => format!(
                 "[network.uplink.profile.delay]\nbase = \"7ms\"\n\
-                 [network.downlink.profile.delay]\nbase = \"7ms\"\n\
-                 [network.downlink.profile.loss]\nmodel = \"pattern\"\npattern = \"011\"\n"
-            }
-            Network::Jittered => {
-                "[network.uplink.profile.delay]\nbase = \"7.5ms\"\njitter = \"7ms\"\n\
-                 preserve-order = true\n\
+                 [network.downlink.profile.delay]\nbase = \"7ms\"\n{DROP_011}"
+            ),
+            Network::Jittered => "[network.uplink.profile.delay]\nbase = \"7.5ms\"\n\
+                 jitter = \"7ms\"\npreserve-order = true\n\
                  [network.downlink.profile.delay]\nbase = \"7ms\"\n\
                  [network.downlink.profile.loss]\nmodel = \"pattern\"\npattern = \"01\"\n"
+                .into(),
+            Network::ArrivalUniform => format!(
+                "{ARRIVAL_UPLINK}[network.downlink.profile.delay]\nbase = \"9.75ms\"\n\
+                 jitter = \"5.25ms\"\ndistribution = \"uniform\"\n{DROP_011}"
+            ),
+            Network::ArrivalSawtooth => {
+                let samples: Vec<String> = (0..11)
+                    .map(|i| format!("\"{}us\"", 4500 + 1000 * i))
+                    .collect();
+                format!(
+                    "{ARRIVAL_UPLINK}[network.downlink.profile.delay.trace]\n\
+                     samples = [{}]\nat-end = \"loop\"\n{DROP_011}",
+                    samples.join(", ")
+                )
             }
+            Network::ArrivalTop => format!(
+                "{ARRIVAL_UPLINK}[network.downlink.profile.delay]\nbase = \"14.5ms\"\n\
+                 jitter = \"0.5ms\"\ndistribution = \"uniform\"\n{DROP_011}"
+            ),
         }
+    }
+
+    /// Whether the actuator applies on arrival (`apply = "on-arrival"`) rather than at its
+    /// ticks (the default `"on-tick"`).
+    fn on_arrival(self) -> bool {
+        matches!(
+            self,
+            Network::ArrivalUniform | Network::ArrivalSawtooth | Network::ArrivalTop
+        )
+    }
+
+    /// The `[actuator]` keys and the controller's tick offset (µs after the sample) the
+    /// network is built for.
+    fn actuator_toml(self) -> &'static str {
+        if self.on_arrival() {
+            "apply = \"on-arrival\"\n"
+        } else {
+            ""
+        }
+    }
+
+    fn tick_offset_us(self) -> u64 {
+        if self.on_arrival() { 500 } else { 7500 }
     }
 
     fn label(self) -> &'static str {
         match self {
             Network::Sawtooth => "011, tau_k = h",
             Network::Jittered => "01, tau_k in {h, 2h}",
+            Network::ArrivalUniform => "011, downlink U[4.5, 15) ms",
+            Network::ArrivalSawtooth => "011, downlink sawtooth 4.5..14.5 ms",
+            Network::ArrivalTop => "011, downlink U[14, 15) ms",
+        }
+    }
+
+    fn actuator_label(self) -> &'static str {
+        if self.on_arrival() {
+            "on-arrival"
+        } else {
+            "on-tick"
         }
     }
 }
@@ -367,6 +461,19 @@ fn scenarios(case: &Case) -> Vec<Scenario> {
             ..base
         },
     ];
+    // The paper's own actuator (on arrival), with input delays spread over the certificate's
+    // network interval and at its top.
+    for network in [
+        Network::ArrivalUniform,
+        Network::ArrivalSawtooth,
+        Network::ArrivalTop,
+    ] {
+        list.push(Scenario {
+            reference: sine(5.0),
+            network,
+            ..base
+        });
+    }
     if case.b_w != 0.0 {
         let w = |disturbance| Scenario {
             disturbance,
@@ -415,6 +522,35 @@ fn scenarios(case: &Case) -> Vec<Scenario> {
                     amplitude: 1.0,
                     omega: 5.0,
                 })
+            },
+        ]);
+        // On arrival: the configs' own inputs on the spread delays, and the disturbance at
+        // the top delays under the paper's F(t) and the worse constant extreme.
+        let sine_w = Disturbance::Sine {
+            amplitude: 1.0,
+            omega: 5.0,
+        };
+        list.extend([
+            Scenario {
+                reference: Reference::Sine {
+                    amplitude: 5.0,
+                    omega: 1.0,
+                },
+                disturbance: Disturbance::Sine {
+                    amplitude: 0.1,
+                    omega: 5.0,
+                },
+                network: Network::ArrivalUniform,
+                ..base
+            },
+            Scenario {
+                network: Network::ArrivalTop,
+                ..w(sine_w)
+            },
+            Scenario {
+                network: Network::ArrivalTop,
+                perturbation: Perturbation::Constant(-1.0),
+                ..w(sine_w)
             },
         ]);
     }
@@ -479,9 +615,11 @@ fn scenario_experiment(case: &Case, base: &Experiment, scenario: &Scenario) -> E
         text,
         "\n[sensor]\nchannels = {n_p}\nperiod-ms = 15.0\nsample-rate-hz = 200.0\n\
          [sensor.filter]\nkind = \"none\"\n\n\
-         [actuator]\ninputs = 1\nfallback = \"hold\"\nwatchdog-ms = 1000.0\n\n\
-         [controller]\nstrategy = \"hinf\"\ntick-offset-us = 7500\ninput-limit = [1000.0]\n\
+         [actuator]\ninputs = 1\nfallback = \"hold\"\nwatchdog-ms = 1000.0\n{}\n\
+         [controller]\nstrategy = \"hinf\"\ntick-offset-us = {}\ninput-limit = [1000.0]\n\
          [controller.reference]\n{}\n{}",
+        scenario.network.actuator_toml(),
+        scenario.network.tick_offset_us(),
         scenario.reference.toml(),
         scenario.network.toml()
     );
@@ -611,6 +749,174 @@ fn reference_output(
     (y, r2)
 }
 
+/// `τ(t)` of a run on the time-triggered actuator, as `(min, sup)` in s: the sample behind the
+/// input applied at each actuator tick, whose write holds over that tick's period. The actuator
+/// applies the newest plan delivered before its tick (the plans, stamped `k`, arrive after slot
+/// `k` and are applied by the hold rule, whose trace rows name no plan), so the plan is found
+/// from the network's ground truth and checked against what was applied.
+fn on_tick_delays(dir: &Path, experiment: &Experiment, summary: &engine::RunSummary) -> (f64, f64) {
+    let period_ns = summary.period_ns;
+    let offset_ns = experiment.controller.tick_offset().as_nanos();
+    let network = Csv::read(dir, "network-trace.csv");
+    let mut delivered: Vec<(i64, u64)> = network
+        .text("direction")
+        .iter()
+        .zip(network.column("sent_ns"))
+        .zip(network.column("delivered_ns"))
+        .filter(|((d, _), _)| d.as_str() == "downlink")
+        .filter_map(|((_, sent), at)| {
+            let tick = ((sent? - (summary.epoch_ns + offset_ns) as f64) / period_ns as f64).round();
+            Some((at? as i64, tick as u64))
+        })
+        .collect();
+    delivered.sort_unstable();
+    let controller = ControllerTicks::read(dir);
+    let actuator = Csv::read(dir, "actuator-trace.csv");
+    let (mut tau_min, mut tau_max) = (f64::INFINITY, 0.0f64);
+    let mut next = 0;
+    let mut newest: Option<u64> = None;
+    for (j, u) in actuator.column("k").iter().zip(actuator.column("u0")) {
+        let (Some(j), Some(u)) = (j, u) else {
+            continue;
+        };
+        let tick_at = summary.epoch_ns + *j as i64 * period_ns;
+        while next < delivered.len() && delivered[next].0 < tick_at {
+            newest = newest.max(Some(delivered[next].1));
+            next += 1;
+        }
+        // Before the first plan, and from plans computed before the first sample, the input
+        // is u = 0: the zero initial history, with no sample behind it.
+        let Some(c) = newest else {
+            assert_eq!(u, 0.0);
+            continue;
+        };
+        assert_eq!(u, controller.u[&c], "tick {j} applies the plan of tick {c}");
+        let Some(&i) = controller.sample.get(&c) else {
+            continue;
+        };
+        tau_min = tau_min.min((j - i) * H);
+        tau_max = tau_max.max((j + 1.0 - i) * H);
+    }
+    (tau_min, tau_max)
+}
+
+/// The controller's ticks: the sample each one used (`measured_k`, absent before the first
+/// sample) and the input it sent.
+struct ControllerTicks {
+    sample: std::collections::BTreeMap<u64, f64>,
+    u: std::collections::BTreeMap<u64, f64>,
+}
+
+impl ControllerTicks {
+    fn read(dir: &Path) -> ControllerTicks {
+        let controller = Csv::read(dir, "controller-trace.csv");
+        let by_tick = |name: &str| -> std::collections::BTreeMap<u64, f64> {
+            controller
+                .column("k")
+                .iter()
+                .zip(controller.column(name))
+                .filter_map(|(k, v)| Some((k.map(|k| k as u64)?, v?)))
+                .collect()
+        };
+        ControllerTicks {
+            sample: by_tick("measured_k"),
+            u: by_tick("u0"),
+        }
+    }
+}
+
+/// `τ(t) = t − i_k h` of a run on the on-arrival actuator, as `(min, sup)` in s over
+/// `[0, duration]`, recovered from the run's traces.
+///
+/// With `apply = "on-arrival"` the plant's input changes only when a plan that is the newest
+/// so far arrives: each row of `actuator-arrivals.csv` is one, and nothing else moves it (the
+/// ticks hold, `fallback = "hold"`, and a single-input plan has no slot left to fill by its
+/// arrival). For each row:
+///
+/// * the sample behind the input is the controller trace's `measured_k` of the plan's tick
+///   (`computed_at`), the paper's `i_k`; the row's `u0` must be that tick's `u0`;
+/// * the input acts on the plant from the start of the 1 ms physics step in which its DAQ
+///   write falls (`arrived_at_ns` + half of `daq_write_ns`, the round trip's midpoint): the
+///   grid plant applies a write over the step that starts at `floor(t)`
+///   (`plant_sim::daemon::GridPlant`). That is the `i_k h + τ_k` the plant really ran with;
+///   the plant trace's `u_cmd0` is checked against it on every step of the run, so the
+///   recovered piecewise-constant input is exactly the plant's.
+///
+/// Between two such instants `s_j < s_{j+1}` the input of sample `i_j` is held, so `τ(t)`
+/// rises with slope 1 from `s_j − i_j h` (its smallest value, right after the arrival) to
+/// just below `s_{j+1} − i_j h` (its supremum, just before the next arrival that applies a
+/// newer input); the last one is held to the end of the run. A newer plan on the same sample
+/// (no fresh sample in between) continues the same ramp, and the sample index never
+/// decreases (asserted). Before the first input with a sample behind it (`u = 0`) the loop
+/// runs on its zero initial history and `τ(t)` is not defined.
+fn on_arrival_delays(dir: &Path, summary: &engine::RunSummary, samples: usize) -> (f64, f64) {
+    let controller = ControllerTicks::read(dir);
+    let arrivals = Csv::read(dir, "actuator-arrivals.csv");
+    let step_ns = (STEP * 1e9).round() as i64;
+    // (plant step the input acts from, its sample if any, its value), in arrival order.
+    let mut applied: Vec<(usize, Option<f64>, f64)> = Vec::new();
+    for (((at, write), tick), u) in arrivals
+        .column("arrived_at_ns")
+        .iter()
+        .zip(arrivals.column("daq_write_ns"))
+        .zip(arrivals.column("computed_at"))
+        .zip(arrivals.column("u0"))
+    {
+        let (at, write, tick, u) = (
+            at.unwrap(),
+            write.unwrap(),
+            tick.unwrap() as u64,
+            u.unwrap(),
+        );
+        assert_eq!(
+            u, controller.u[&tick],
+            "the arrival applies the plan of tick {tick}"
+        );
+        let written_ns = at as i64 + write as i64 / 2 - summary.epoch_ns;
+        let step = usize::try_from(written_ns.div_euclid(step_ns)).unwrap();
+        // Several writes within one step: the last one wins (the grid plant's rule).
+        if applied.last().is_some_and(|(s, _, _)| *s == step) {
+            applied.pop();
+        }
+        applied.push((step, controller.sample.get(&tick).copied(), u));
+    }
+    // The plant ran exactly this input: row `k` of the plant trace is the step
+    // `[(k − 1) ms, k ms)`.
+    let plant = Csv::read(dir, "plant-trace.csv");
+    let mut current = 0;
+    for (k, u) in plant.column("k").iter().zip(plant.column("u_cmd0")) {
+        let Some(k) = k.map(|k| k as usize).filter(|k| (1..=samples).contains(k)) else {
+            continue;
+        };
+        while current < applied.len() && applied[current].0 < k {
+            current += 1;
+        }
+        let expected = current.checked_sub(1).map_or(0.0, |j| applied[j].2);
+        assert_eq!(u.unwrap(), expected, "plant step {} ms", k - 1);
+    }
+    let (mut tau_min, mut tau_max) = (f64::INFINITY, 0.0f64);
+    let mut last_sample = f64::NEG_INFINITY;
+    for (j, &(from, sample, u)) in applied.iter().enumerate() {
+        let Some(i) = sample else {
+            assert!(
+                last_sample.is_infinite(),
+                "an input without a sample after one with"
+            );
+            assert_eq!(u, 0.0, "before the first sample the input is zero");
+            continue;
+        };
+        assert!(
+            i >= last_sample,
+            "the held sample went back from {last_sample} to {i}"
+        );
+        last_sample = i;
+        let until = applied.get(j + 1).map_or(samples, |next| next.0);
+        tau_min = tau_min.min(from as f64 * STEP - i * H);
+        tau_max = tau_max.max(until as f64 * STEP - i * H);
+    }
+    (tau_min, tau_max)
+}
+
 /// Runs `scenario` and measures it from the run directory.
 fn measure(case: &Case, base: &Experiment, scenario: &Scenario, dir: &Path) -> Measured {
     let experiment = scenario_experiment(case, base, scenario);
@@ -672,61 +978,11 @@ fn measure(case: &Case, base: &Experiment, scenario: &Scenario, dir: &Path) -> M
         }
     }
 
-    // τ(t): the sample behind the input applied at each actuator tick. The actuator applies
-    // the newest plan delivered before its tick (the plans, stamped `k`, arrive after slot
-    // `k` and are applied by the hold rule, whose trace rows name no plan), so the plan is
-    // found from the network's ground truth and checked against what was applied.
-    let period_ns = summary.period_ns;
-    let offset_ns = experiment.controller.tick_offset().as_nanos();
-    let network = Csv::read(dir, "network-trace.csv");
-    let mut delivered: Vec<(i64, u64)> = network
-        .text("direction")
-        .iter()
-        .zip(network.column("sent_ns"))
-        .zip(network.column("delivered_ns"))
-        .filter(|((d, _), _)| d.as_str() == "downlink")
-        .filter_map(|((_, sent), at)| {
-            let tick = ((sent? - (summary.epoch_ns + offset_ns) as f64) / period_ns as f64).round();
-            Some((at? as i64, tick as u64))
-        })
-        .collect();
-    delivered.sort_unstable();
-    let controller = Csv::read(dir, "controller-trace.csv");
-    let by_tick = |name: &str| -> std::collections::BTreeMap<u64, f64> {
-        controller
-            .column("k")
-            .iter()
-            .zip(controller.column(name))
-            .filter_map(|(k, v)| Some((k.map(|k| k as u64)?, v?)))
-            .collect()
+    let (tau_min, tau_max) = if scenario.network.on_arrival() {
+        on_arrival_delays(dir, &summary, samples)
+    } else {
+        on_tick_delays(dir, &experiment, &summary)
     };
-    let (sample_of_tick, u_of_tick) = (by_tick("measured_k"), by_tick("u0"));
-    let actuator = Csv::read(dir, "actuator-trace.csv");
-    let (mut tau_min, mut tau_max) = (f64::INFINITY, 0.0f64);
-    let mut next = 0;
-    let mut newest: Option<u64> = None;
-    for (j, u) in actuator.column("k").iter().zip(actuator.column("u0")) {
-        let (Some(j), Some(u)) = (j, u) else {
-            continue;
-        };
-        let tick_at = summary.epoch_ns + *j as i64 * period_ns;
-        while next < delivered.len() && delivered[next].0 < tick_at {
-            newest = newest.max(Some(delivered[next].1));
-            next += 1;
-        }
-        // Before the first plan, and from plans computed before the first sample, the input
-        // is u = 0: the zero initial history, with no sample behind it.
-        let Some(c) = newest else {
-            assert_eq!(u, 0.0);
-            continue;
-        };
-        assert_eq!(u, u_of_tick[&c], "tick {j} applies the plan of tick {c}");
-        let Some(&i) = sample_of_tick.get(&c) else {
-            continue;
-        };
-        tau_min = tau_min.min((j - i) * H);
-        tau_max = tau_max.max((j + 1.0 - i) * H);
-    }
     Measured {
         e_l2: trapezoid(&e).sqrt(),
         w_l2: w2.sqrt(),
@@ -773,8 +1029,8 @@ fn recomputed_gamma(name: &str, base: &Experiment, gains: &HinfGains) -> f64 {
 #[test]
 fn the_achieved_l2_gain_stays_below_the_certified_gamma() {
     let mut table = String::from(
-        "| case | network | uncertainty | inputs | tau range (ms) | ||e||2 / ||w; r||2 | gamma (Theorem 1) | ratio / gamma |\n\
-         |---|---|---|---|---|---|---|---|\n",
+        "| case | actuator | network | uncertainty | inputs | tau range (ms) | ||e||2 / ||w; r||2 | gamma (Theorem 1) | ratio / gamma |\n\
+         |---|---|---|---|---|---|---|---|---|\n",
     );
     let mut failures = Vec::new();
     for (c, case) in CASES.iter().enumerate() {
@@ -842,8 +1098,9 @@ fn the_achieved_l2_gain_stays_below_the_certified_gamma() {
             let gain = m.gain();
             let _ = writeln!(
                 table,
-                "| {} | {} | {} | {} | {:.1}-{:.1} | {:.4} | {:.4} | {:.2} |",
+                "| {} | {} | {} | {} | {} | {:.1}-{:.1} | {:.4} | {:.4} | {:.2} |",
                 case.name,
+                scenario.network.actuator_label(),
                 scenario.network.label(),
                 if case.level.is_some() {
                     scenario.perturbation.label()
@@ -881,13 +1138,31 @@ fn the_achieved_l2_gain_stays_below_the_certified_gamma() {
                 ));
             }
         }
-        // The scenarios reach the worst-case region: the sawtooth reaches tau2 - h..tau2.
-        let reached = measured.iter().map(|m| m.tau_max).fold(0.0, f64::max);
-        assert!(
-            reached >= gains.tau2_ms * 1e-3 - 1e-9,
-            "{}: the scenarios never reached tau2 ({reached} s)",
-            case.name
-        );
+        // The scenarios reach the worst-case region, on either actuator: the sawtooth
+        // reaches tau2 - h..tau2; on arrival, the input delays also come down to tau1 (within
+        // the plant's 1 ms step, at which an arrival takes effect).
+        for on_arrival in [false, true] {
+            let runs = || {
+                list.iter()
+                    .zip(&measured)
+                    .filter(move |(s, _)| s.network.on_arrival() == on_arrival)
+                    .map(|(_, m)| m)
+            };
+            let reached = runs().map(|m| m.tau_max).fold(0.0, f64::max);
+            assert!(
+                reached >= gains.tau2_ms * 1e-3 - 1e-9,
+                "{} (on arrival: {on_arrival}): the scenarios never reached tau2 ({reached} s)",
+                case.name
+            );
+            if on_arrival {
+                let lowest = runs().map(|m| m.tau_min).fold(f64::INFINITY, f64::min);
+                assert!(
+                    lowest <= gains.tau1_ms * 1e-3 + STEP + 1e-9,
+                    "{}: on arrival, the scenarios never came down to tau1 ({lowest} s)",
+                    case.name
+                );
+            }
+        }
     }
     println!("{table}");
     assert!(failures.is_empty(), "{}\n{table}", failures.join("\n"));
