@@ -38,7 +38,7 @@ use cmd_send::SendPlan;
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_protocol::{Codec, CodecConfig, ControlSequence, Key, Message, RunControl};
 use ncs_runtime::clock::now_local;
-use support::{repo, scratch_dir};
+use support::{Csv, repo, scratch_dir};
 use tempfile::TempDir;
 
 static ONE_RUN_AT_A_TIME: Mutex<()> = Mutex::new(());
@@ -417,36 +417,8 @@ fn json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&text).unwrap()
 }
 
-/// A CSV file as rows of named columns.
-struct Csv {
-    columns: Vec<String>,
-    rows: Vec<Vec<String>>,
-}
-
+/// The fault tests' views of a trace.
 impl Csv {
-    fn read(path: &Path) -> Csv {
-        let text =
-            std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-        let mut lines = text.lines().filter(|l| !l.starts_with('#'));
-        let columns = lines
-            .next()
-            .unwrap()
-            .split(',')
-            .map(str::to_owned)
-            .collect();
-        let rows = lines
-            .map(|l| l.split(',').map(str::to_owned).collect())
-            .collect();
-        Csv { columns, rows }
-    }
-
-    fn column(&self, name: &str) -> usize {
-        self.columns
-            .iter()
-            .position(|c| c == name)
-            .unwrap_or_else(|| panic!("no column {name} in {:?}", self.columns))
-    }
-
     /// (k, value of `name`) per row.
     fn by_step(&self, name: &str) -> Vec<(u64, String)> {
         let (k, c) = (self.column("k"), self.column(name));
@@ -458,9 +430,9 @@ impl Csv {
 
     /// Every value of the columns whose names start with `prefix` and continue with a digit.
     fn numbers(&self, prefix: &str) -> Vec<f64> {
-        let columns: Vec<usize> = (0..self.columns.len())
+        let columns: Vec<usize> = (0..self.header.len())
             .filter(|&i| {
-                let c = &self.columns[i];
+                let c = &self.header[i];
                 c.strip_prefix(prefix).is_some_and(|rest| {
                     rest.chars().all(|ch| ch.is_ascii_digit()) && !rest.is_empty()
                 })

@@ -18,6 +18,8 @@
 //! run with `--nocapture` to see the nodes' latency figures.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stdout)]
 
+mod support;
+
 use std::collections::HashMap;
 use std::io::{BufRead, BufReader};
 use std::net::{SocketAddr, UdpSocket};
@@ -33,6 +35,7 @@ use ncs_daq::{DaqPlant, ServerCounters, VirtualDaqServer};
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_protocol::{AppliedSource, Codec, CodecConfig, ControlSequence, Key, Message, RunControl};
 use ncs_runtime::clock::now_local;
+use support::Csv;
 
 const RUN_ID: u32 = 0x5eed_0001;
 const CONTROLLER_ID: u16 = 3;
@@ -271,33 +274,6 @@ fn node(
 
 // ---------------------------------------------------------------------------------------------
 // Reading the traces.
-
-struct Csv {
-    columns: HashMap<String, usize>,
-    rows: Vec<Vec<String>>,
-}
-
-impl Csv {
-    fn read(path: &Path) -> Csv {
-        let text = std::fs::read_to_string(path).unwrap();
-        let mut lines = text.lines();
-        let columns = lines
-            .next()
-            .unwrap()
-            .split(',')
-            .enumerate()
-            .map(|(i, name)| (name.to_owned(), i))
-            .collect();
-        let rows = lines
-            .map(|l| l.split(',').map(str::to_owned).collect())
-            .collect();
-        Csv { columns, rows }
-    }
-
-    fn get<'a>(&self, row: &'a [String], column: &str) -> &'a str {
-        &row[self.columns[column]]
-    }
-}
 
 // ---------------------------------------------------------------------------------------------
 

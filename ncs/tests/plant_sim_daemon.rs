@@ -14,6 +14,8 @@
 //! measures over a longer run).
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stdout)]
 
+mod support;
+
 use std::io::{BufRead, BufReader};
 use std::net::{SocketAddr, UdpSocket};
 use std::path::{Path, PathBuf};
@@ -26,6 +28,7 @@ use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_protocol::{Codec, CodecConfig, Message, RunControl};
 use ncs_runtime::clock::now_local;
 use plant_sim::SimulatedPlant;
+use support::Csv;
 
 const RUN_ID: u32 = 0x0b1a_5e01;
 const MS: TimeDelta = TimeDelta::from_millis(1);
@@ -139,8 +142,8 @@ impl PlantSim {
         serde_json::from_str(&text).unwrap()
     }
 
-    fn trace(&self) -> Trace {
-        Trace::read(&self.out.join("plant-trace.csv"))
+    fn trace(&self) -> Csv {
+        Csv::read(&self.out.join("plant-trace.csv"))
     }
 
     fn send_run_control(&self, command: RunControl) {
@@ -179,35 +182,8 @@ impl Drop for PlantSim {
     }
 }
 
-/// The ground-truth trace, parsed.
-struct Trace {
-    header: Vec<String>,
-    rows: Vec<Vec<String>>,
-}
-
-impl Trace {
-    fn read(path: &Path) -> Trace {
-        let text = std::fs::read_to_string(path).unwrap();
-        let mut lines = text.lines();
-        let header = lines
-            .next()
-            .unwrap()
-            .split(',')
-            .map(str::to_owned)
-            .collect();
-        let rows = lines
-            .map(|l| l.split(',').map(str::to_owned).collect())
-            .collect();
-        Trace { header, rows }
-    }
-
-    fn column(&self, name: &str) -> usize {
-        self.header
-            .iter()
-            .position(|h| h == name)
-            .unwrap_or_else(|| panic!("no column {name} in {:?}", self.header))
-    }
-
+/// The ground-truth trace's cells.
+impl Csv {
     fn f64(&self, row: usize, name: &str) -> f64 {
         self.rows[row][self.column(name)].parse().unwrap()
     }

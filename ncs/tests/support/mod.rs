@@ -1,6 +1,6 @@
 //! Test support shared by the integration tests that run the daemons and the launch scripts:
 //! where the repository and this build's binaries are, scratch directories that go away with
-//! the test, and a guard for a running script.
+//! the test, a guard for a running script, and a reader for the nodes' trace CSVs.
 //!
 //! A launch script stops every daemon it started when it gets SIGTERM (its trap), but a test
 //! that fails half-way must still send that signal: [`Script`] does it on drop, then kills the
@@ -87,5 +87,47 @@ impl Drop for Script {
             let _ = child.kill();
         }
         let _ = child.wait();
+    }
+}
+
+/// A trace CSV as rows of text cells under named columns. The nodes write no quoting; empty
+/// lines and `#` comment lines are skipped.
+pub struct Csv {
+    /// The column names.
+    pub header: Vec<String>,
+    /// The rows' cells.
+    pub rows: Vec<Vec<String>>,
+}
+
+impl Csv {
+    /// Reads `path`; a missing or empty file fails the test, naming it.
+    pub fn read(path: &Path) -> Csv {
+        Self::try_read(path).unwrap_or_else(|| panic!("{}: missing or empty", path.display()))
+    }
+
+    /// Reads `path`, `None` if it is missing or has no header.
+    pub fn try_read(path: &Path) -> Option<Csv> {
+        let text = std::fs::read_to_string(path).ok()?;
+        let mut lines = text
+            .lines()
+            .filter(|l| !l.is_empty() && !l.starts_with('#'));
+        let header = lines.next()?.split(',').map(str::to_owned).collect();
+        let rows = lines
+            .map(|l| l.split(',').map(str::to_owned).collect())
+            .collect();
+        Some(Csv { header, rows })
+    }
+
+    /// The index of column `name` (fails the test if there is none).
+    pub fn column(&self, name: &str) -> usize {
+        self.header
+            .iter()
+            .position(|h| h == name)
+            .unwrap_or_else(|| panic!("no column {name} in {:?}", self.header))
+    }
+
+    /// The cell of column `name` in `row`.
+    pub fn get<'a>(&self, row: &'a [String], name: &str) -> &'a str {
+        &row[self.column(name)]
     }
 }
