@@ -200,6 +200,21 @@ fn on_arrival_inputs_act_when_their_packet_arrives() {
         stats["core"]["applied-on-arrival"].as_u64(),
         Some(m.delivered.len() as u64)
     );
+    // The report says how many inputs were applied on arrival, and how fast.
+    let report = ncs_testbed::report::build_with(
+        dir.path(),
+        &ncs_testbed::report::ReportOptions {
+            skip_plots: true,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(
+        report.faults.actuator_applied_on_arrival,
+        Some(m.delivered.len() as u64)
+    );
+    assert!(report.faults.on_arrival_write_us.is_some());
+    assert!(ncs_testbed::report::text(&report).contains("inputs applied on arrival"));
 }
 
 #[test]
@@ -221,4 +236,13 @@ fn on_tick_inputs_wait_for_the_next_tick() {
         );
     }
     assert!(!dir.path().join("actuator-arrivals.csv").exists());
+    let report = ncs_testbed::report::build_with(
+        dir.path(),
+        &ncs_testbed::report::ReportOptions {
+            skip_plots: true,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(report.faults.actuator_applied_on_arrival, None);
 }

@@ -323,6 +323,15 @@ pub struct Faults {
     pub actuator_sources: BTreeMap<String, u64>,
     /// Running actuator ticks that found their slot empty.
     pub actuator_underruns: Option<u64>,
+    /// Inputs the actuator applied when their plan arrived (`[actuator] apply =
+    /// "on-arrival"`); `None` for a tick-driven actuator. Its ticks then mostly hold (the
+    /// one-input plans' slots are past), which `actuator_sources` shows.
+    #[serde(default)]
+    pub actuator_applied_on_arrival: Option<u64>,
+    /// From the arrival of such a plan to the end of its DAQ write, µs (the daemon's
+    /// `on-arrival-write`; in the testbed its fixed DAQ round trip).
+    #[serde(default)]
+    pub on_arrival_write_us: Option<Distribution>,
 }
 
 /// Computes the summary of `data`; `baseline`, when given, is the baseline run's tracking.
@@ -794,5 +803,14 @@ fn faults(data: &RunData) -> Result<Faults, ReportError> {
             .actuator_stats
             .as_ref()
             .and_then(|s| s.u64(&["core", "underruns"])),
+        actuator_applied_on_arrival: data
+            .actuator_stats
+            .as_ref()
+            .and_then(|s| s.u64(&["core", "applied-on-arrival"]))
+            .filter(|&n| n > 0),
+        on_arrival_write_us: data
+            .actuator_stats
+            .as_ref()
+            .and_then(|s| lateness_summary(s, &["on-arrival-write"])),
     })
 }

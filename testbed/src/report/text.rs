@@ -172,6 +172,17 @@ pub fn text(s: &Summary) -> String {
         }
         let _ = writeln!(out, " ({})", c.source);
     }
+    if let Some(n) = s.faults.actuator_applied_on_arrival {
+        let _ = write!(out, "  actuator    {n} inputs applied on arrival");
+        if let Some(w) = &s.faults.on_arrival_write_us {
+            let _ = write!(
+                out,
+                ", arrival to DAQ write p50 {:.1} p99 {:.1} max {:.1} us",
+                w.p50, w.p99, w.max
+            );
+        }
+        out.push('\n');
+    }
     let contacts: u64 = s.faults.stroke_limit_contacts.iter().sum();
     if contacts > 0 {
         let _ = writeln!(
