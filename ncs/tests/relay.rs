@@ -185,6 +185,27 @@ fn median(v: &[f64]) -> f64 {
     v[v.len() / 2]
 }
 
+/// The delays of the first of at most three bursts from `measure` whose median meets `ok`
+/// (an upper bound on a delay): a 50-100 ms stall of this VM inside a burst of a few tens of
+/// milliseconds delays most of it (once: median 102 ms for a 20 ms relay), and a stall is the
+/// host, not the relay. Lower bounds need no retry: a stall only adds delay.
+fn burst_meeting(
+    what: &str,
+    mut measure: impl FnMut() -> Vec<f64>,
+    ok: impl Fn(f64) -> bool,
+) -> Vec<f64> {
+    let mut medians = Vec::new();
+    for _ in 0..3 {
+        let d = measure();
+        let m = median(&d);
+        if ok(m) {
+            return d;
+        }
+        medians.push(m);
+    }
+    panic!("{what}: medians {medians:?} ms in three bursts, none as expected");
+}
+
 /// A fresh directory for one test, removed when the returned `TempDir` drops (also when the
 /// test fails). Declare it before any `Daemon`, so that the children are killed first.
 fn test_dir(name: &str) -> tempfile::TempDir {
@@ -216,12 +237,15 @@ fn forwards_with_a_constant_delay_and_intact_payloads() {
         "--delay",
         "20ms",
     ]);
-    let d = delays(relay.listen(), &sink, 40, Duration::from_millis(2), 100);
-    assert_eq!(d.len(), 40);
-    let m = median(&d);
-    println!("constant 20 ms: median {m:.3} ms");
-    assert!((20.0..60.0).contains(&m), "median {m}");
-    assert!(d.iter().all(|&x| x >= 19.9), "{d:?}");
+    // Never early, in every burst.
+    let measure = || {
+        let d = delays(relay.listen(), &sink, 40, Duration::from_millis(2), 100);
+        assert_eq!(d.len(), 40);
+        assert!(d.iter().all(|&x| x >= 19.9), "{d:?}");
+        d
+    };
+    let d = burst_meeting("constant 20 ms", measure, |m| (20.0..60.0).contains(&m));
+    println!("constant 20 ms: median {:.3} ms", median(&d));
 }
 
 #[test]
@@ -367,7 +391,11 @@ fn control_socket_serves_stats_and_changes_the_profile_live() {
         "127.0.0.1:0",
     ]);
     let c = relay.control();
-    let before = delays(relay.listen(), &sink, 10, Duration::from_millis(1), 32);
+    let before = burst_meeting(
+        "no delay",
+        || delays(relay.listen(), &sink, 10, Duration::from_millis(1), 32),
+        |m| m < 25.0,
+    );
     assert_eq!(before.len(), 10);
     let (status, body) = http(
         c,
@@ -757,12 +785,18 @@ fn both_flows_from_the_file_take_the_other_direction_for_replies() {
         Duration::from_millis(1),
         32,
     );
-    let down = delays(
-        relay.flow_listen("downlink"),
-        &actuator,
-        5,
-        Duration::from_millis(1),
-        32,
+    let down = burst_meeting(
+        "downlink 6 ms",
+        || {
+            delays(
+                relay.flow_listen("downlink"),
+                &actuator,
+                5,
+                Duration::from_millis(1),
+                32,
+            )
+        },
+        |m| m < 19.0,
     );
     assert_eq!((up.len(), down.len()), (5, 5));
     assert!(
