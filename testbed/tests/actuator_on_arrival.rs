@@ -12,11 +12,15 @@
 // Test helpers outside #[test] functions: panicking on a broken run is the point.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod support;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use ncs_experiment::{Experiment, Override};
 use ncs_testbed::engine;
+
+use support::Csv;
 
 const H_NS: i64 = 15_000_000;
 const STEP_NS: i64 = 1_000_000;
@@ -42,40 +46,6 @@ fn experiment(apply: &str) -> Experiment {
     ];
     let overrides: Vec<Override> = sets.iter().map(|s| Override::parse(s).unwrap()).collect();
     Experiment::load_with_overrides(config_path("hinf-example1-case1.toml"), &overrides).unwrap()
-}
-
-/// A CSV file as rows of named text fields.
-struct Csv {
-    header: Vec<String>,
-    rows: Vec<Vec<String>>,
-}
-
-impl Csv {
-    fn read(path: &Path) -> Csv {
-        let text = std::fs::read_to_string(path).unwrap();
-        let mut lines = text.lines();
-        let header = lines
-            .next()
-            .unwrap()
-            .split(',')
-            .map(str::to_owned)
-            .collect();
-        let rows = lines
-            .map(|l| l.split(',').map(str::to_owned).collect())
-            .collect();
-        Csv { header, rows }
-    }
-
-    fn column(&self, name: &str) -> usize {
-        self.header
-            .iter()
-            .position(|h| h == name)
-            .unwrap_or_else(|| panic!("no column {name} in {:?}", self.header))
-    }
-
-    fn get<'a>(&self, row: &'a [String], name: &str) -> &'a str {
-        &row[self.column(name)]
-    }
 }
 
 /// One new plant input: the sample it was computed from and when it took effect.

@@ -61,12 +61,16 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod support;
+
 use std::fmt::Write as _;
 use std::path::Path;
 
 use ncs_control::hinf::HinfGains;
 use ncs_experiment::Experiment;
 use ncs_testbed::engine;
+
+use support::Csv;
 
 /// The paper's motor gain `b0` (rad/(V s²)).
 const B0: f64 = 36.96;
@@ -635,53 +639,6 @@ fn scenario_experiment(case: &Case, base: &Experiment, scenario: &Scenario) -> E
         .unwrap_or_else(|e| panic!("{text}\n{e}"))
 }
 
-/// A CSV trace as columns by name.
-struct Csv {
-    header: Vec<String>,
-    rows: Vec<Vec<String>>,
-}
-
-impl Csv {
-    fn read(dir: &Path, file: &str) -> Csv {
-        let text = std::fs::read_to_string(dir.join(file)).unwrap();
-        let mut lines = text.lines();
-        let header = lines
-            .next()
-            .unwrap()
-            .split(',')
-            .map(str::to_owned)
-            .collect();
-        let rows = lines
-            .map(|l| l.split(',').map(str::to_owned).collect())
-            .collect();
-        Csv { header, rows }
-    }
-
-    fn index(&self, name: &str) -> usize {
-        self.header
-            .iter()
-            .position(|h| h == name)
-            .unwrap_or_else(|| panic!("no column {name} in {:?}", self.header))
-    }
-
-    fn text(&self, name: &str) -> Vec<String> {
-        let i = self.index(name);
-        self.rows
-            .iter()
-            .map(|r| r.get(i).cloned().unwrap_or_default())
-            .collect()
-    }
-
-    /// The column as numbers (`None` for empty cells).
-    fn column(&self, name: &str) -> Vec<Option<f64>> {
-        let i = self.index(name);
-        self.rows
-            .iter()
-            .map(|r| r.get(i).and_then(|v| v.parse().ok()))
-            .collect()
-    }
-}
-
 /// What one run achieved.
 #[derive(Debug, Clone, Copy)]
 struct Measured {
@@ -757,7 +714,7 @@ fn reference_output(
 fn on_tick_delays(dir: &Path, experiment: &Experiment, summary: &engine::RunSummary) -> (f64, f64) {
     let period_ns = summary.period_ns;
     let offset_ns = experiment.controller.tick_offset().as_nanos();
-    let network = Csv::read(dir, "network-trace.csv");
+    let network = Csv::read(&dir.join("network-trace.csv"));
     let mut delivered: Vec<(i64, u64)> = network
         .text("direction")
         .iter()
@@ -771,7 +728,7 @@ fn on_tick_delays(dir: &Path, experiment: &Experiment, summary: &engine::RunSumm
         .collect();
     delivered.sort_unstable();
     let controller = ControllerTicks::read(dir);
-    let actuator = Csv::read(dir, "actuator-trace.csv");
+    let actuator = Csv::read(&dir.join("actuator-trace.csv"));
     let (mut tau_min, mut tau_max) = (f64::INFINITY, 0.0f64);
     let mut next = 0;
     let mut newest: Option<u64> = None;
@@ -809,7 +766,7 @@ struct ControllerTicks {
 
 impl ControllerTicks {
     fn read(dir: &Path) -> ControllerTicks {
-        let controller = Csv::read(dir, "controller-trace.csv");
+        let controller = Csv::read(&dir.join("controller-trace.csv"));
         let by_tick = |name: &str| -> std::collections::BTreeMap<u64, f64> {
             controller
                 .column("k")
@@ -851,7 +808,7 @@ impl ControllerTicks {
 /// runs on its zero initial history and `τ(t)` is not defined.
 fn on_arrival_delays(dir: &Path, summary: &engine::RunSummary, samples: usize) -> (f64, f64) {
     let controller = ControllerTicks::read(dir);
-    let arrivals = Csv::read(dir, "actuator-arrivals.csv");
+    let arrivals = Csv::read(&dir.join("actuator-arrivals.csv"));
     let step_ns = (STEP * 1e9).round() as i64;
     // (plant step the input acts from, its sample if any, its value), in arrival order.
     let mut applied: Vec<(usize, Option<f64>, f64)> = Vec::new();
@@ -882,7 +839,7 @@ fn on_arrival_delays(dir: &Path, summary: &engine::RunSummary, samples: usize) -
     }
     // The plant ran exactly this input: row `k` of the plant trace is the step
     // `[(k − 1) ms, k ms)`.
-    let plant = Csv::read(dir, "plant-trace.csv");
+    let plant = Csv::read(&dir.join("plant-trace.csv"));
     let mut current = 0;
     for (k, u) in plant.column("k").iter().zip(plant.column("u_cmd0")) {
         let Some(k) = k.map(|k| k as usize).filter(|k| (1..=samples).contains(k)) else {
@@ -926,7 +883,7 @@ fn measure(case: &Case, base: &Experiment, scenario: &Scenario, dir: &Path) -> M
     let reference = &hinf.reference_model;
 
     // y_p = C_p x_p on the plant's 1 ms grid, x_p(0) = 0.
-    let plant = Csv::read(dir, "plant-trace.csv");
+    let plant = Csv::read(&dir.join("plant-trace.csv"));
     let n_p = hinf.plant.a.len();
     let states: Vec<Vec<Option<f64>>> = (0..n_p)
         .map(|i| plant.column(&format!("y_true{i}")))
