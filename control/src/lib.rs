@@ -18,6 +18,11 @@
 //! | [`pid`] | — | the PID baseline |
 //! | [`gpc_ncs`] | §9 | the `gpc-ncs` controller tick |
 //! | [`gpc_local`] | §13.5 | the naive remote GPC baseline (`gpc-local`) |
+//! | [`mpc`] | Ch. 4 | constrained MPC (`mpc`): online QP and the explicit search tree |
+//! | [`hinf`] | the paper | the robust H∞ tracking law (`hinf`), its `[hinf]` table and gains file |
+//!
+//! The offline tools (H∞ synthesis and analysis, the MPC stability and estimation-error
+//! bounds) are in the `ncs-design` crate: nothing here links an SDP solver or a BLAS.
 //!
 //! Driving the `gpc-ncs` core (see [`gpc_ncs`] for the full contract):
 //!

@@ -82,12 +82,12 @@ pub struct Experiment {
     /// `[stability]`: the grid of the thesis's stability computation (`ncs analyze
     /// stability FILE`, Theorem 4.3) for the file's `[controller.mpc]`; optional.
     #[serde(default)]
-    pub stability: Option<ncs_control::mpc::stability::StabilityConfig>,
+    pub stability: Option<ncs_design::stability::StabilityConfig>,
     /// `[estimation-bound]`: the horizons and terminal fractions of Chapter 5's bound on the
     /// tolerable state-estimation error (`ncs analyze estimation-bound FILE`, thesis Table 5.1)
     /// for the file's `[controller.mpc]`; optional (the thesis's §5.5 study when absent).
     #[serde(default)]
-    pub estimation_bound: Option<ncs_control::mpc::estimation_bound::EstimationBoundConfig>,
+    pub estimation_bound: Option<ncs_design::estimation_bound::EstimationBoundConfig>,
     /// `[realtime]`: scheduling requests of the daemons' tick threads (ignored in virtual time).
     #[serde(default)]
     pub realtime: RealtimeSection,

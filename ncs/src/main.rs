@@ -24,6 +24,10 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 use ncs_experiment::{EXIT_CONFIG, Experiment};
 
+/// The exit code of a tool this build does not have (sysexits `EX_UNAVAILABLE`): the SDP
+/// solver, without the `sdp` feature.
+const EX_UNAVAILABLE: u8 = 69;
+
 #[derive(Parser, Debug)]
 #[command(name = "ncs", version, about = "Networked control experiments")]
 struct Cli {

@@ -89,7 +89,7 @@ fn analyze_stability_writes_the_theorem_4_3_grid() {
     let mut lines = csv.lines();
     assert_eq!(
         lines.next(),
-        Some(ncs_control::mpc::stability::STABILITY_CSV_HEADER)
+        Some(ncs_design::stability::STABILITY_CSV_HEADER)
     );
     // P0 = U∞ (fraction 1) is stable for every delay, as the reference computes.
     let full: Vec<&str> = csv.lines().filter(|l| l.starts_with("thesis,1,")).collect();

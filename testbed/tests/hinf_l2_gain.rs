@@ -953,9 +953,10 @@ fn measure(case: &Case, base: &Experiment, scenario: &Scenario, dir: &Path) -> M
 
 /// Theorem 1's certified γ for the gain the case runs, from the case file's `[hinf]` design
 /// problem (plant, reference model, delay interval, uncertainty).
+#[cfg(feature = "sdp")]
 fn recomputed_gamma(name: &str, base: &Experiment, gains: &HinfGains) -> f64 {
-    use ncs_control::hinf::analysis::{AnalysisOptions, Certificate, guaranteed_gamma};
-    use ncs_control::hinf::model::AugmentedModel;
+    use ncs_design::hinf::analysis::{AnalysisOptions, Certificate, guaranteed_gamma};
+    use ncs_design::hinf::model::AugmentedModel;
     let design = base
         .hinf
         .as_ref()
@@ -981,6 +982,13 @@ fn recomputed_gamma(name: &str, base: &Experiment, gains: &HinfGains) -> f64 {
         gains.gamma
     );
     gamma
+}
+
+/// Without the SDP solver (the `sdp` feature) Theorem 1 cannot be re-run: the γ is the gains
+/// file's, as `ncs design hinf` certified it. `.ci/run` runs this test with the feature too.
+#[cfg(not(feature = "sdp"))]
+fn recomputed_gamma(_name: &str, _base: &Experiment, gains: &HinfGains) -> f64 {
+    gains.gamma
 }
 
 #[test]

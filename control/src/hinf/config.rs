@@ -294,8 +294,8 @@ pub fn expect_shape(
 }
 
 impl HinfDesignConfig {
-    /// Checks ranges; dimensions are checked when the model is built
-    /// ([`super::model::AugmentedModel::from_config`]), which this also does.
+    /// Checks the ranges of the scalar settings. The matrices' dimensions are checked when the
+    /// design tool (`ncs-design`) builds the augmented model from this configuration.
     pub fn check(&self) -> Result<(), HinfError> {
         let n = &self.network;
         if !(n.period_ms.is_finite() && n.period_ms > 0.0) {
@@ -348,35 +348,69 @@ impl HinfDesignConfig {
                 "a number in (0, 1)",
             ));
         }
-        super::model::AugmentedModel::from_config(self).map(|_| ())
+        Ok(())
+    }
+
+    /// Example 1 of the paper (the DC motor of Table 1, disturbance gain `b_w`): a known-good
+    /// design problem for examples and tests.
+    pub fn paper_dc_motor(b_w: f64) -> Self {
+        Self {
+            plant: PlantConfig {
+                a: vec![vec![0.0, 1.0], vec![0.0, -24.15]],
+                b: vec![vec![0.0], vec![36.96]],
+                c: vec![vec![1.0, 0.0]],
+                d: None,
+                b_w: Some(vec![vec![0.0], vec![b_w]]),
+            },
+            reference_model: ReferenceModelConfig {
+                a: vec![vec![-1.0]],
+                b: vec![vec![1.0]],
+                c: vec![vec![0.5]],
+            },
+            network: NetworkBoundsConfig {
+                period_ms: 15.0,
+                delay_min_ms: 5.0,
+                delay_max_ms: 15.0,
+                max_consecutive_dropouts: 2,
+            },
+            uncertainty: UncertaintyConfig::default(),
+            analysis: AnalysisConfig::default(),
+            synthesis: SynthesisConfig::default(),
+            solver: SolverConfig::default(),
+        }
     }
 }
 
 #[cfg(test)]
-pub(crate) mod tests {
+mod tests {
     use super::*;
 
-    /// Example 1 of the paper (DC motor), Table 1 row `b_w`.
-    pub(crate) fn dc_motor(b_w: f64) -> HinfDesignConfig {
-        let text = format!(
-            r#"
-            [plant]
-            a = [[0.0, 1.0], [0.0, -24.15]]
-            b = [[0.0], [36.96]]
-            c = [[1.0, 0.0]]
-            b-w = [[0.0], [{b_w}]]
-            [reference-model]
-            a = [[-1.0]]
-            b = [[1.0]]
-            c = [[0.5]]
-            [network]
-            period-ms = 15.0
-            delay-min-ms = 5.0
-            delay-max-ms = 15.0
-            max-consecutive-dropouts = 2
-            "#
-        );
-        toml::from_str(&text).unwrap()
+    /// The TOML form of [`HinfDesignConfig::paper_dc_motor`]; both must agree.
+    const DC_MOTOR_TOML: &str = r#"
+        [plant]
+        a = [[0.0, 1.0], [0.0, -24.15]]
+        b = [[0.0], [36.96]]
+        c = [[1.0, 0.0]]
+        b-w = [[0.0], [0.5]]
+        [reference-model]
+        a = [[-1.0]]
+        b = [[1.0]]
+        c = [[0.5]]
+        [network]
+        period-ms = 15.0
+        delay-min-ms = 5.0
+        delay-max-ms = 15.0
+        max-consecutive-dropouts = 2
+    "#;
+
+    fn dc_motor(b_w: f64) -> HinfDesignConfig {
+        HinfDesignConfig::paper_dc_motor(b_w)
+    }
+
+    #[test]
+    fn paper_example_matches_its_toml() {
+        let parsed: HinfDesignConfig = toml::from_str(DC_MOTOR_TOML).unwrap();
+        assert_eq!(parsed, dc_motor(0.5));
     }
 
     #[test]
@@ -397,11 +431,7 @@ pub(crate) mod tests {
     }
 
     #[test]
-    fn bad_shapes_name_the_key() {
-        let mut c = dc_motor(0.0);
-        c.plant.b = vec![vec![0.0], vec![1.0], vec![2.0]];
-        let err = c.check().unwrap_err().to_string();
-        assert!(err.contains("plant.b"), "{err}");
+    fn bad_ranges_name_the_key() {
         let mut c = dc_motor(0.0);
         c.network.delay_max_ms = 1.0;
         let err = c.check().unwrap_err().to_string();

@@ -1,53 +1,27 @@
-//! Robust H∞ output tracking over a network: the LMI design tool of the paper
-//! (`seeds/001`, specification in `reference/paper-hinf-tracking.md`).
+//! Robust H∞ output tracking over a network (the paper's controller (3)): what the online
+//! `hinf` strategy needs.
 //!
-//! Why LMIs: the controller `u = K1 x_p(i_k h) + K2 x_r(i_k h)` sees the plant through a
-//! sawtooth input delay `τ(t) ∈ [τ1, τ2]` that lumps network delay and up to `d` consecutive
-//! dropouts. A Lyapunov–Krasovskii functional turns "stable with L2 gain below γ from
-//! `ω = [w; r]` to the tracking error `e = y_p − y_r` for *every* such delay" into linear matrix
-//! inequalities, which an SDP solver decides. The answer is a certificate, not a simulation.
+//! The LMI design tool that computes the gains (Theorems 1 and 2, the SDP layer) is offline
+//! and lives in the `ncs-design` crate, so that no daemon links an SDP solver or a BLAS. This
+//! module keeps the parts the controller node runs or reads every run:
 //!
 //! | module | paper / reference | what |
 //! |---|---|---|
-//! | [`config`] | — | the `[hinf]` table |
-//! | [`model`] | (1)–(4), §1 | augmented model, `[τ1, τ2]`, uncertainty, time scaling |
-//! | [`sdp`] | §5 | LMIs as affine builders over clarabel's PSD cones, eigenvalue verification |
-//! | [`analysis`] | Theorem 1, §3 | the minimum certified γ of a given gain |
-//! | [`synthesis`] | Theorem 2, CCL, §4 | a gain and its γ, certified by Theorem 1 |
-//! | [`norms`] | — | delay-free Lyapunov and bounded-real checks (tests, lower bound V5) |
-//! | [`gains`] | — | the design's TOML (read by the `hinf` strategy) and JSON report |
+//! | [`config`] | — | the `[hinf]` table: plant, reference model, network, uncertainty |
+//! | [`gains`] | — | the design's TOML (read by the `hinf` strategy) |
 //! | [`feedback`] | (3), §1.5 | the `hinf` strategy's sans-IO law on the newest sample |
 //!
-//! ```no_run
-//! use ncs_control::hinf::{HinfDesignConfig, design};
-//! let cfg: HinfDesignConfig = toml::from_str(&std::fs::read_to_string("hinf.toml")?)?;
-//! let report = design(&cfg)?;
-//! if let Some(best) = &report.best {
-//!     println!("K = {:?}, gamma = {}", best.gain, best.gamma);
-//! }
-//! # Ok::<(), Box<dyn std::error::Error>>(())
-//! ```
-//!
-//! Everything here is deterministic and free of I/O; the `ncs design hinf` command reads the
-//! file and writes the outputs.
+//! Everything here is deterministic and free of I/O.
 
-pub mod analysis;
-mod blocks;
 pub mod config;
-pub mod design;
 pub mod feedback;
 pub mod gains;
-pub mod model;
-pub mod norms;
-pub mod sdp;
-pub mod synthesis;
 
 pub use config::HinfDesignConfig;
-pub use design::{DesignReport, design};
 pub use feedback::{FeedbackModel, HinfCounters, HinfFeedback};
 pub use gains::HinfGains;
 
-/// Errors of the design tool.
+/// Errors of the `[hinf]` table and of the design tool.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum HinfError {
@@ -62,7 +36,8 @@ pub enum HinfError {
 }
 
 impl HinfError {
-    pub(crate) fn config(key: &str, expected: impl Into<String>) -> Self {
+    /// A [`HinfError::Config`] for `key`.
+    pub fn config(key: &str, expected: impl Into<String>) -> Self {
         Self::Config {
             key: key.to_string(),
             expected: expected.into(),

@@ -14,21 +14,20 @@
 //! | [`qp`] | §3.9 item 8 | the allocation-free primal active-set solver with a deadline |
 //! | [`observer`] | §3.2, (4.2) | the extended state observer for missing state packets |
 //! | [`controller`] | §3.1, §3.6 | the `mpc` tick: observe, warm-start, solve, return the plan |
-//! | [`stability`] | §3.7–3.8, Thm 4.3 | the stability test over a grid: Riccati bounds (thesis and corrected modes) and the constrained LMI bounds solved by SDP, CSV |
-//! | [`estimation_bound`] | Ch. 5, Table 5.1 | the tolerable state-estimation error `K_e` (`ncs analyze estimation-bound`) |
 //! | [`explicit`] | App. B | the multi-parametric QP, its binary search tree and the online lookup (`ncs analyze explicit`) |
 //!
 //! Units: the model, weights and bounds are normalised (reference §2.5); the controller
 //! converts sensor packets and plans with its `state-scale` and `input-scale`.
+//!
+//! The offline analyses of this family (the stability test of Thm 4.3 and the tolerable
+//! estimation error of Ch. 5) are in the `ncs-design` crate.
 
 pub mod condensed;
 pub mod controller;
-pub mod estimation_bound;
 pub mod explicit;
 pub mod model;
 pub mod observer;
 pub mod qp;
-pub mod stability;
 
 #[cfg(test)]
 mod tests;

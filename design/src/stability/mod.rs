@@ -1,6 +1,6 @@
 //! The stability test of Theorem 4.3 for buffered predicted inputs (reference §3.7–§3.8),
 //! with the unconstrained bounds (Riccati recursions) and the constrained upper bounds (the
-//! LMIs of §3.8, solved with clarabel: [`lmi`]).
+//! LMIs of §3.8, solved with clarabel: [`lmi`], with the `sdp` feature).
 //!
 //! For horizon `H`, terminal weight `P0`, design delay `τ` (1 ≤ τ ≤ H−1) and `μ ∈ (0, 1]`,
 //! the closed loop that applies the stored plan up to `τ` steps late is asymptotically stable
@@ -33,13 +33,32 @@ use std::fmt::Write;
 
 use nalgebra::{DMatrix, DVector, SymmetricEigen};
 
-use super::model::{ModelError, StateSpace, discrete_lyapunov, riccati_step};
-use crate::hinf::sdp::SolveStatus;
+use crate::solve_status::SolveStatus;
+use ncs_control::mpc::model::{ModelError, StateSpace, discrete_lyapunov, riccati_step};
 
-#[path = "stability_lmi.rs"]
 pub mod lmi;
+#[cfg(feature = "sdp")]
+mod lmi_solve;
 
 use lmi::{BoundConstraints, BoundError, BoundOutcome, BoundSolverSettings};
+
+#[cfg(feature = "sdp")]
+use lmi::constrained_upper_bounds;
+
+/// Without the SDP solver no LMI bound is ever asked for: [`stability_grid`] refuses the
+/// constrained modes first.
+#[cfg(not(feature = "sdp"))]
+fn constrained_upper_bounds(
+    _: &StateSpace,
+    _: &DMatrix<f64>,
+    _: &DMatrix<f64>,
+    _: &[DMatrix<f64>],
+    _: &[DMatrix<f64>],
+    _: &BoundConstraints,
+    _: &BoundSolverSettings,
+) -> Result<BoundOutcome, StabilityError> {
+    Err(StabilityError::SdpUnavailable)
+}
 
 /// Which bounds and which `c_τ` Theorem 4.3 uses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -436,7 +455,7 @@ fn per_channel(values: &[f64], n: usize, what: &'static str) -> Result<Vec<f64>,
 
 impl StabilityConfig {
     /// Runs the grid for the model and weights of `mpc` and returns the CSV (no solve times).
-    pub fn run(&self, mpc: &super::MpcConfig) -> Result<String, StabilityError> {
+    pub fn run(&self, mpc: &ncs_control::mpc::MpcConfig) -> Result<String, StabilityError> {
         Ok(stability_csv(&self.evaluate(mpc, None)?))
     }
 
@@ -444,7 +463,7 @@ impl StabilityConfig {
     /// horizon's bound SDP.
     pub fn evaluate(
         &self,
-        mpc: &super::MpcConfig,
+        mpc: &ncs_control::mpc::MpcConfig,
         stopwatch: Option<&dyn Fn() -> f64>,
     ) -> Result<Vec<StabilityPoint>, StabilityError> {
         if self.horizons.iter().any(|h| *h < 2) || self.horizons.is_empty() {
@@ -550,6 +569,9 @@ pub enum StabilityError {
     /// The bound LMIs could not be set up.
     #[error("bound LMIs: {0}")]
     Bounds(#[from] BoundError),
+    /// A constrained mode was asked for, and this build has no SDP solver.
+    #[error("{}", crate::SDP_UNAVAILABLE)]
+    SdpUnavailable,
 }
 
 /// A grid of Theorem 4.3 evaluations.
@@ -582,6 +604,9 @@ pub fn stability_grid(
     let u_inf = discrete_lyapunov(model.a(), q)?;
     let h_max = grid.horizons.iter().copied().max().unwrap_or(0);
     let any_lmi = grid.modes.iter().any(|m| m.uses_lmi());
+    if any_lmi && !crate::SDP_AVAILABLE {
+        return Err(StabilityError::SdpUnavailable);
+    }
     let mut out = Vec::new();
     for &fraction in &grid.fractions {
         let bounds = StabilityBounds::new(model, q, r, &(&u_inf * fraction), h_max)?;
@@ -590,7 +615,7 @@ pub fn stability_grid(
         if any_lmi {
             for &h in &grid.horizons {
                 let start = stopwatch.map(|s| s());
-                let outcome = lmi::constrained_upper_bounds(
+                let outcome = constrained_upper_bounds(
                     model,
                     q,
                     r,
@@ -807,7 +832,7 @@ mod tests {
             "horizons = [4, 5]\nfractions = [1.0]\ncorrected = false\nconstrained = false\n",
         )
         .unwrap();
-        let csv = cfg.run(&crate::mpc::MpcConfig::default()).unwrap();
+        let csv = cfg.run(&ncs_control::mpc::MpcConfig::default()).unwrap();
         assert_eq!(csv.lines().count(), 1 + 3 + 4);
         assert!(csv.lines().skip(1).all(|l| l.starts_with("thesis,1,")
             && l.contains(",true,")
@@ -833,12 +858,13 @@ mod tests {
             },
         ] {
             assert!(
-                bad.run(&crate::mpc::MpcConfig::default()).is_err(),
+                bad.run(&ncs_control::mpc::MpcConfig::default()).is_err(),
                 "{bad:?}"
             );
         }
     }
 
+    #[cfg(feature = "sdp")]
     #[test]
     fn constrained_bounds_only_tighten_the_theorem() {
         // U^{LMI} ⪰ L^{P0} = U^{Riccati}: Δ shrinks, c_τ, K and Ψ grow, so every constrained
@@ -870,6 +896,7 @@ mod tests {
         );
     }
 
+    #[cfg(feature = "sdp")]
     #[test]
     fn an_infeasible_bound_sdp_yields_no_verdict_in_the_csv() {
         let (model, q, r) = thesis();
@@ -896,6 +923,30 @@ mod tests {
                 "{line}"
             );
         }
+    }
+
+    #[cfg(not(feature = "sdp"))]
+    #[test]
+    fn without_the_solver_a_constrained_mode_says_what_to_install() {
+        let cfg = StabilityConfig {
+            horizons: vec![2, 3],
+            ..StabilityConfig::default()
+        };
+        let err = cfg
+            .run(&ncs_control::mpc::MpcConfig::default())
+            .unwrap_err();
+        assert_eq!(err, StabilityError::SdpUnavailable);
+        assert!(err.to_string().contains("libopenblas-dev"), "{err}");
+        assert!(err.to_string().contains("--features sdp"), "{err}");
+        let riccati_only = StabilityConfig {
+            constrained: false,
+            ..cfg
+        };
+        assert!(
+            riccati_only
+                .run(&ncs_control::mpc::MpcConfig::default())
+                .is_ok()
+        );
     }
 
     #[test]

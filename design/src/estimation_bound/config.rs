@@ -13,8 +13,8 @@ use super::bound::{
 use super::gains::{KbMode, PairSearch, StateGrid};
 use super::problem::HessianKind;
 use super::sensitivity::NormKind;
-use crate::mpc::MpcConfig;
-use crate::mpc::model::StateSpace;
+use ncs_control::mpc::MpcConfig;
+use ncs_control::mpc::model::StateSpace;
 
 /// Settings of the estimation-error bound study (kebab-case, unknown keys rejected).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]

@@ -25,8 +25,8 @@ use nalgebra::{DMatrix, DVector};
 use super::EstimationBoundError;
 use super::problem::EqualityMpc;
 use super::sensitivity::NormKind;
-use crate::mpc::condensed::CondensedMpc;
-use crate::mpc::model::StateSpace;
+use ncs_control::mpc::condensed::CondensedMpc;
+use ncs_control::mpc::model::StateSpace;
 
 /// How step 17's stability condition `‖x‖²_Q − K_B‖x‖² > 0` limits `K_B,max` (reference I-2).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -297,8 +297,8 @@ pub fn kb_search(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mpc::estimation_bound::problem::HessianKind;
-    use crate::mpc::estimation_bound::tests::{condensed, thesis_weights};
+    use crate::estimation_bound::problem::HessianKind;
+    use crate::estimation_bound::tests::{condensed, thesis_weights};
 
     fn maps(h: usize, fraction: f64) -> (SolutionMap, SolutionMap) {
         let model = StateSpace::thesis_x_axis();

@@ -27,7 +27,7 @@ use super::analysis::{
 };
 use super::blocks::{OmegaParts, XiDims, assemble, omega0};
 use super::model::{AugmentedModel, SystemMatrices};
-use super::sdp::{FullVar, Layout, Lmi, ScalarVar, Sdp, Sense, SolveStatus, SymVar};
+use crate::sdp::{FullVar, Layout, Lmi, ScalarVar, Sdp, Sense, SolveStatus, SymVar};
 
 #[derive(Debug, Clone, Copy)]
 struct Vars {
@@ -677,8 +677,8 @@ pub fn synthesize(
 
 #[cfg(test)]
 mod tests {
-    use super::super::config::tests::dc_motor;
     use super::*;
+    use crate::hinf::tests_support::dc_motor;
 
     /// The CCL builders are affine (the SDP compilation relies on it).
     #[test]
@@ -729,8 +729,8 @@ mod tests {
 }
 #[cfg(test)]
 mod seeded_tests {
-    use super::super::config::tests::dc_motor;
     use super::*;
+    use crate::hinf::tests_support::dc_motor;
 
     /// Seeded with the printed gain's certificate, the design matches it (within the 1 % slack
     /// of the first target) or improves on it.

@@ -7,7 +7,7 @@
 use nalgebra::DMatrix;
 
 use super::blocks::assemble;
-use super::sdp::{Layout, Lmi, Sdp, Sense, SolveStatus, SolverOptions};
+use crate::sdp::{Layout, Lmi, Sdp, Sense, SolveStatus, SolverOptions};
 
 /// Continuous or discrete time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -4,8 +4,8 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use crate::mpc::condensed::{CondensedMpc, MpcDesign};
-use crate::mpc::model::{StateSpace, discrete_lyapunov};
+use ncs_control::mpc::condensed::{CondensedMpc, MpcDesign};
+use ncs_control::mpc::model::{StateSpace, discrete_lyapunov};
 
 /// `Q = diag(1, 10, 0.001, 0.001)`, `R = 100` and `U∞` of the thesis's §5.5.
 pub(crate) fn thesis_weights() -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
@@ -53,10 +53,10 @@ mod closed_loop {
     //! the certified property: `V_H(x̂_k)` decreases at every step and `x_k → 0`.
 
     use super::*;
-    use crate::mpc::estimation_bound::bound::{BoundSettings, estimation_bound};
-    use crate::mpc::estimation_bound::gains::{KbMode, PairSearch, SolutionMap, StateGrid};
-    use crate::mpc::estimation_bound::problem::{EqualityMpc, HessianKind};
-    use crate::mpc::estimation_bound::sensitivity::NormKind;
+    use crate::estimation_bound::bound::{BoundSettings, estimation_bound};
+    use crate::estimation_bound::gains::{KbMode, PairSearch, SolutionMap, StateGrid};
+    use crate::estimation_bound::problem::{EqualityMpc, HessianKind};
+    use crate::estimation_bound::sensitivity::NormKind;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -171,9 +171,9 @@ mod trends {
     //! Thesis §5.5's stated trends (reference §1.7), which are the acceptance criteria where
     //! its absolute numbers do not reproduce.
 
-    use crate::mpc::MpcConfig;
-    use crate::mpc::estimation_bound::bound::TerminalBasis;
-    use crate::mpc::estimation_bound::config::{EstimationBoundConfig, EstimationBoundReport};
+    use crate::estimation_bound::bound::TerminalBasis;
+    use crate::estimation_bound::config::{EstimationBoundConfig, EstimationBoundReport};
+    use ncs_control::mpc::MpcConfig;
 
     const FRACTIONS: [f64; 4] = [0.01, 0.1, 0.5, 1.0];
 

@@ -19,7 +19,7 @@
 //! | 10–19 | `K_B,max` over pairs (actual, estimated) | [`gains::kb_search`] |
 //! | 20 | `K_e,max` from (5.24) | [`bound::estimation_bound`] |
 //!
-//! Each "solve (5.11)" uses the online MPC's condensed QP ([`crate::mpc::condensed`]) with
+//! Each "solve (5.11)" uses the online MPC's condensed QP ([`ncs_control::mpc::condensed`]) with
 //! equality constraints only, i.e. its unconstrained plan, as Chapter 5 analyses; the KKT
 //! system of (5.11) is the tests' independent oracle. Where the OCR'd thesis is ambiguous the
 //! reference's reconstructions are options ([`NormKind`], [`HessianKind`], [`KbMode`],
@@ -41,8 +41,8 @@ pub use gains::{KbMode, PairSearch, SolutionMap, StateGrid};
 pub use problem::{EqualityMpc, HessianKind};
 pub use sensitivity::NormKind;
 
-use super::condensed::DesignError;
-use super::model::ModelError;
+use ncs_control::mpc::condensed::DesignError;
+use ncs_control::mpc::model::ModelError;
 
 /// Why the bound cannot be computed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -19,6 +19,8 @@ use clarabel::solver::{
 use nalgebra::{DMatrix, SymmetricEigen};
 use serde::Serialize;
 
+pub use crate::solve_status::SolveStatus;
+
 /// An affine matrix-valued function of the decision vector.
 pub type AffineMatrix<'a> = Box<dyn Fn(&[f64]) -> DMatrix<f64> + 'a>;
 
@@ -204,22 +206,6 @@ impl Default for SolverOptions {
     }
 }
 
-/// The solver's verdict, as clarabel reports it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum SolveStatus {
-    /// Converged to the requested accuracy.
-    Solved,
-    /// Converged to reduced accuracy: a candidate only.
-    AlmostSolved,
-    /// Primal infeasible (possibly at reduced accuracy).
-    Infeasible,
-    /// Dual infeasible (the objective is unbounded below).
-    Unbounded,
-    /// Iteration or time limit, numerical error, stalled progress.
-    Failed,
-}
-
 impl SolveStatus {
     fn from_clarabel(s: SolverStatus) -> Self {
         match s {
@@ -231,11 +217,6 @@ impl SolveStatus {
             SolverStatus::DualInfeasible | SolverStatus::AlmostDualInfeasible => Self::Unbounded,
             _ => Self::Failed,
         }
-    }
-
-    /// Whether the returned point is worth verifying.
-    pub fn has_candidate(self) -> bool {
-        matches!(self, Self::Solved | Self::AlmostSolved)
     }
 }
 

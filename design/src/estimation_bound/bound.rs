@@ -19,8 +19,8 @@ use super::EstimationBoundError;
 use super::gains::{PairSearch, SolutionMap, StateGrid, kb_search, kz_search};
 use super::problem::{EqualityMpc, HessianKind};
 use super::sensitivity::{NormKind, sensitivity};
-use crate::mpc::condensed::{CondensedMpc, MpcDesign};
-use crate::mpc::model::{StateSpace, discrete_lyapunov, riccati_step};
+use ncs_control::mpc::condensed::{CondensedMpc, MpcDesign};
+use ncs_control::mpc::model::{StateSpace, discrete_lyapunov, riccati_step};
 
 /// The matrix `P0` is a fraction of.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -212,8 +212,8 @@ pub fn estimation_bound(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mpc::estimation_bound::gains::KbMode;
-    use crate::mpc::estimation_bound::tests::{reduced_model, thesis_weights};
+    use crate::estimation_bound::gains::KbMode;
+    use crate::estimation_bound::tests::{reduced_model, thesis_weights};
     use nalgebra::DVector;
 
     pub(crate) fn thesis_settings() -> BoundSettings {

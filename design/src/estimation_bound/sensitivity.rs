@@ -121,9 +121,9 @@ pub fn sensitivity(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mpc::estimation_bound::problem::HessianKind;
-    use crate::mpc::estimation_bound::tests::{reduced_model, thesis_weights};
-    use crate::mpc::model::StateSpace;
+    use crate::estimation_bound::problem::HessianKind;
+    use crate::estimation_bound::tests::{reduced_model, thesis_weights};
+    use ncs_control::mpc::model::StateSpace;
 
     fn constants(h: usize, fraction: f64, hess: HessianKind, norm: NormKind) -> Sensitivity {
         let model = StateSpace::thesis_x_axis();

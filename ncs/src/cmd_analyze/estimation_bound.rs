@@ -8,7 +8,7 @@
 use std::path::Path;
 use std::process::ExitCode;
 
-use ncs_control::mpc::estimation_bound::{EstimationBoundConfig, TerminalBasis};
+use ncs_design::estimation_bound::{EstimationBoundConfig, TerminalBasis};
 use ncs_experiment::{EXIT_CONFIG, Experiment};
 
 /// Loads the experiment and its `[estimation-bound]` settings (defaults when absent).

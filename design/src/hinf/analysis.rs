@@ -12,7 +12,7 @@ use serde::Serialize;
 
 use super::blocks::{OmegaParts, XiDims, assemble, omega0};
 use super::model::{AugmentedModel, SystemMatrices};
-use super::sdp::{
+use crate::sdp::{
     FullVar, Layout, Lmi, ScalarVar, Sdp, SdpSolution, Sense, SolveStatus, SolverOptions, SymVar,
     Verification,
 };
@@ -447,8 +447,8 @@ pub fn guaranteed_gamma(
 
 #[cfg(test)]
 mod tests {
-    use super::super::config::tests::dc_motor;
     use super::*;
+    use crate::hinf::tests_support::dc_motor;
 
     fn gain(k: &[f64]) -> DMatrix<f64> {
         DMatrix::from_row_slice(1, k.len(), k)

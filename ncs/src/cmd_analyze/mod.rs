@@ -5,16 +5,16 @@
 //! Definition 4.6) for the file's `[controller.mpc]` over the grid of its `[stability]` section
 //! (defaults when absent), in the modes it selects, writes the CSV (stdout without `--out`),
 //! prints a per-mode summary on stderr and optionally draws the stability surfaces. See
-//! `docs/mpc-stability.md`.
+//! `docs/mpc-stability.md`. The constrained modes solve SDPs: a build without the `sdp`
+//! feature exits 69 (`EX_UNAVAILABLE`) with what to install, and runs the Riccati modes
+//! (`constrained = false` in `[stability]`) as usual.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use ncs_experiment::{EXIT_CONFIG, Experiment};
 
-#[path = "cmd_analyze_estimation_bound.rs"]
 mod estimation_bound;
-#[path = "cmd_analyze_explicit.rs"]
 mod explicit;
 
 /// Arguments of `ncs analyze`.
@@ -89,7 +89,7 @@ fn stability(
     out: Option<&std::path::Path>,
     plot: Option<&std::path::Path>,
 ) -> ExitCode {
-    use ncs_control::mpc::stability::stability_csv;
+    use ncs_design::stability::stability_csv;
     let exp = match Experiment::load(file) {
         Ok(exp) => exp,
         Err(e) => {
@@ -103,6 +103,13 @@ fn stability(
     let stopwatch = move || start.elapsed().as_secs_f64();
     let points = match grid.evaluate(&exp.controller.mpc, Some(&stopwatch)) {
         Ok(points) => points,
+        Err(e @ ncs_design::stability::StabilityError::SdpUnavailable) => {
+            eprintln!(
+                "ncs analyze stability: the constrained modes of [stability] (constrained, \
+                 constrained-corrected): {e}"
+            );
+            return ExitCode::from(crate::EX_UNAVAILABLE);
+        }
         Err(e) => {
             eprintln!("{}: [stability]: {e}", file.display());
             return ExitCode::from(EXIT_CONFIG as u8);
@@ -140,7 +147,7 @@ mod stability_plot {
     use std::fmt::Write;
     use std::path::Path;
 
-    use ncs_control::mpc::stability::{BoundSource, StabilityMode, StabilityPoint};
+    use ncs_design::stability::{BoundSource, StabilityMode, StabilityPoint};
     use ncs_testbed::report::plot::{Figure, Line, LineStyle, Panel};
 
     /// Horizons drawn as the lines of a surface panel (the palette has six colours).

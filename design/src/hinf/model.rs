@@ -310,8 +310,8 @@ impl AugmentedModel {
 
 #[cfg(test)]
 mod tests {
-    use super::super::config::tests::dc_motor;
     use super::*;
+    use crate::hinf::tests_support::dc_motor;
 
     /// V1 of reference §8: the augmented matrices of Example 1.
     #[test]

@@ -10,8 +10,8 @@ use super::config::{HinfDesignConfig, expect_shape, matrix};
 use super::gains::{GainSource, HinfGains};
 use super::model::AugmentedModel;
 use super::norms::{Time, hinf_norm};
-use super::sdp::SolverOptions;
 use super::synthesis::{SynthesisOptions, SynthesisResult, synthesize};
+use crate::sdp::SolverOptions;
 
 /// Theorem 1 at the configured gain.
 #[derive(Debug, Clone, Serialize)]

@@ -2,7 +2,7 @@
 //! problem and the four constant derivatives Lemma 5.2 needs (reference `thesis-ch5-8.md`
 //! §1.3–1.4).
 //!
-//! Why a second form of the same problem: the condensed QP of [`crate::mpc::condensed`]
+//! Why a second form of the same problem: the condensed QP of [`ncs_control::mpc::condensed`]
 //! eliminates the states, which is what the online solver wants, but Lemma 5.2's sensitivity
 //! constants `Z_x`, `Z_z` are defined on the *stacked* variable
 //! `z = [x_k, u_k, x_{k+1}, u_{k+1}, …, x_{k+H}]` with the dynamics as equality constraints.
@@ -15,7 +15,7 @@
 use nalgebra::DMatrix;
 
 use super::EstimationBoundError;
-use crate::mpc::model::StateSpace;
+use ncs_control::mpc::model::StateSpace;
 
 /// Which weights enter the Hessian `∇_z∇_z V_H` (reference I-5).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -208,7 +208,7 @@ impl EqualityMpc {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mpc::estimation_bound::tests::thesis_weights;
+    use crate::estimation_bound::tests::thesis_weights;
     use nalgebra::DVector;
 
     #[test]
