@@ -60,6 +60,7 @@ pub mod config;
 pub mod daemon;
 pub mod plan;
 pub mod plan_buffer;
+pub mod record;
 
 pub use actuator::{
     ActuatorCore, ActuatorCounters, AppliedOnArrival, InputSource, PlanOutcome, TickOutput,

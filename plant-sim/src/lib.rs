@@ -53,6 +53,7 @@ pub mod measurement;
 pub mod norm_bounded;
 pub mod plant;
 mod poles;
+pub mod record;
 mod sample_clock;
 pub mod satellite;
 pub mod simulated;

@@ -43,6 +43,7 @@ pub mod butterworth;
 pub mod config;
 pub mod daemon;
 pub mod differentiator;
+pub mod record;
 pub mod sections;
 pub mod sensor;
 

@@ -77,10 +77,13 @@ use serde::Serialize;
 pub use clocks::{ClockPath, ErrorStats, NodeClockReport, client_config};
 pub use network::PathReport;
 
+use actuator_node::record::{ArrivalRow, EventRow, TickRow};
 use clocks::{ClockEvent, ClockSync};
 use network::{Delivery, PacketKind, Path as NetPath};
+use plant_sim::record::GroundTruthRow;
 use queue::EventQueue;
-use traces::{ActuatorArrivalRow, ActuatorTickRow, Csv};
+use sensor_node::record::SampleRow;
+use traces::{Csv, PacketRow};
 
 /// A DAQ request and its reply (the shells talk to plant-sim over a local socket): the plant
 /// is read or written at the midpoint, the packet that follows leaves at the end.
@@ -424,7 +427,7 @@ impl Engine {
         plant.end_after(exp.run.duration);
         let plant_csv = create(
             plant_sim::daemon::TRACE_FILE,
-            &traces::plant_trace_header(outputs, inputs),
+            &plant_sim::record::header(outputs, inputs),
         )?;
 
         // The sensor.
@@ -444,7 +447,7 @@ impl Engine {
         }
         let sensor_trace = create(
             sensor_node::daemon::TRACE_FILE,
-            &traces::sensor_header(core.output_count()),
+            &sensor_node::record::header(core.output_count()),
         )?;
         let sensor = SensorShell {
             codec: Codec::new(codec_config(Role::Sensor)),
@@ -490,12 +493,15 @@ impl Engine {
                 exp.actuator.inputs
             )));
         }
-        let (tick_header, event_header) = traces::actuator_headers(inputs);
+        let (tick_header, event_header) = (
+            actuator_node::record::tick_header(inputs),
+            actuator_node::record::event_header(inputs),
+        );
         let arrivals_csv = match exp.actuator.apply {
             ApplyMode::OnTick => None,
             ApplyMode::OnArrival => Some(create(
                 actuator_node::daemon::ARRIVALS_FILE,
-                &traces::actuator_arrival_header(inputs),
+                &actuator_node::record::arrival_header(inputs),
             )?),
         };
         let actuator = ActuatorShell {
@@ -578,7 +584,14 @@ impl Engine {
         }
         self.actuator
             .events_csv
-            .actuator_event(at, command.name(), accepted, state, apply_now.as_deref())
+            .write(&EventRow {
+                received_at_ns: at.as_nanos(),
+                command: command.name(),
+                accepted,
+                state,
+                rx_to_write_ns: None,
+                applied_now: apply_now.as_deref(),
+            })
             .map_err(|e| format!("writing actuator-events.csv: {e}"))?;
         Ok(accepted)
     }
@@ -697,7 +710,15 @@ impl Engine {
         for record in self.plant.drain_records() {
             // An I/O error here would lose rows silently; the trace is checked at the end
             // (`finish` flushes and reports).
-            if self.plant_csv.plant_row(&record, epoch, step_ns).is_ok() {
+            if self
+                .plant_csv
+                .write(&GroundTruthRow {
+                    record: &record,
+                    epoch,
+                    step_ns,
+                })
+                .is_ok()
+            {
                 self.plant_rows += 1;
             }
             let end = record.end.as_nanos();
@@ -784,17 +805,17 @@ impl Engine {
         let lateness = self.clocks.to_ref(Role::Sensor, started) - deadline;
         self.sensor
             .trace
-            .sensor_row(
-                sample.k,
+            .write(&SampleRow {
+                k: sample.k,
                 k_fast,
-                sample.sampled_at.as_nanos(),
-                plant_time,
-                lateness.as_nanos(),
-                DAQ_ROUND_TRIP.as_nanos(),
+                sampled_at_ns: sample.sampled_at.as_nanos(),
+                plant_time_ns: plant_time,
+                lateness_ns: lateness.as_nanos(),
+                daq_read_ns: DAQ_ROUND_TRIP.as_nanos(),
                 sent_at_ns,
                 read_to_send_ns,
-                &sample.outputs,
-            )
+                outputs: &sample.outputs,
+            })
             .map_err(io("writing sensor-trace.csv"))
     }
 
@@ -913,7 +934,7 @@ impl Engine {
         }
         self.actuator
             .ticks_csv
-            .actuator_tick(&ActuatorTickRow {
+            .write(&TickRow {
                 k: out.k,
                 deadline_ns: deadline.as_nanos(),
                 lateness_ns: lateness.as_nanos(),
@@ -1014,7 +1035,7 @@ impl Engine {
         );
         self.actuator.on_arrival_write.record(DAQ_ROUND_TRIP);
         if let Some(csv) = &mut self.actuator.arrivals_csv {
-            csv.actuator_arrival(&ActuatorArrivalRow {
+            csv.write(&ArrivalRow {
                 arrived_at_ns: arrived_at.as_nanos(),
                 current_k: applied.current_step,
                 computed_at: plan.computed_at,
@@ -1227,8 +1248,12 @@ impl Engine {
             .map_err(io("creating network-trace.csv"))?;
         for (name, path) in [("uplink", &uplink), ("downlink", &downlink)] {
             for (id, record) in path.packets().iter().enumerate() {
-                net.packet(name, id, record)
-                    .map_err(io("writing network-trace.csv"))?;
+                net.write(&PacketRow {
+                    direction: name,
+                    id,
+                    record,
+                })
+                .map_err(io("writing network-trace.csv"))?;
             }
         }
         net.finish().map_err(io("writing network-trace.csv"))?;

@@ -785,7 +785,7 @@ impl<D: Daq> Run<'_, D> {
             .event(&trace::EventRow {
                 received_at_ns: arrival.at_ref.as_nanos(),
                 command: command.name(),
-                outcome: if accepted { "accepted" } else { "refused" },
+                accepted,
                 state,
                 rx_to_write_ns: rx_to_write,
                 applied_now: applied_now.as_deref(),

@@ -1,132 +1,44 @@
-//! The sensor's per-step trace: one CSV row per measurement sent.
+//! The sensor's trace file: the rows of [`crate::record`] (defined once, written alike by the
+//! testbed) through a [`ncs_trace::TraceWriter`] around a buffered file.
 //!
-//! Hand-written CSV (every field is a number or empty), so that the tick thread formats into a
-//! buffer it owns and nothing else; floats are written in Rust's shortest round-trip form, so
-//! a value read back is bit-for-bit the value sent.
-//!
-//! Rows are buffered and written out every [`FLUSH_EVERY_NS`] of run time (by the rows'
-//! `sampled_at_ns`, not a clock read): a sensor killed with SIGKILL cannot flush on its way
-//! out, and without this its trace was empty; now it ends at most that long before the kill.
+//! Rows reach the disk every [`FLUSH_EVERY_NS`] of run time (by the rows' `sampled_at_ns`, not
+//! a clock read): a sensor killed with SIGKILL cannot flush on its way out, and its trace then
+//! ends at most that long before the kill.
 
-use std::fmt::Write as _;
 use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::BufWriter;
 use std::path::Path;
 
-/// Columns before the outputs.
-pub const HEADER: &str =
-    "k,k_fast,sampled_at_ns,plant_time_ns,lateness_ns,daq_read_ns,sent_at_ns,read_to_send_ns";
+use ncs_trace::TraceWriter;
 
-/// One row.
-#[derive(Debug, Clone, PartialEq)]
-pub(crate) struct Row<'a> {
-    pub(crate) k: u64,
-    pub(crate) k_fast: u64,
-    pub(crate) sampled_at_ns: i64,
-    pub(crate) plant_time_ns: Option<i64>,
-    pub(crate) lateness_ns: i64,
-    pub(crate) daq_read_ns: i64,
-    /// `None` when the packet could not be sent.
-    pub(crate) sent_at_ns: Option<i64>,
-    pub(crate) read_to_send_ns: Option<i64>,
-    pub(crate) outputs: &'a [f64],
-}
-
-pub use ncs_runtime::trace_flush::FLUSH_EVERY_NS;
-use ncs_runtime::trace_flush::FlushSchedule;
+pub use crate::record::{HEADER, SampleRow as Row};
+pub use ncs_trace::FLUSH_EVERY_NS;
 
 /// The trace file.
 #[derive(Debug)]
-pub(crate) struct Trace {
-    out: BufWriter<File>,
-    line: String,
-    flush: FlushSchedule,
-}
+pub(crate) struct Trace(TraceWriter<BufWriter<File>>);
 
 impl Trace {
     pub(crate) fn create(path: &Path, outputs: usize) -> std::io::Result<Trace> {
-        let mut out = BufWriter::with_capacity(1 << 16, File::create(path)?);
-        let mut header = HEADER.to_owned();
-        for i in 0..outputs {
-            let _ = write!(header, ",y{i}");
-        }
-        writeln!(out, "{header}")?;
-        Ok(Trace {
+        let out = BufWriter::with_capacity(1 << 16, File::create(path)?);
+        Ok(Trace(TraceWriter::new(
             out,
-            line: String::with_capacity(256),
-            flush: FlushSchedule::new(FLUSH_EVERY_NS),
-        })
+            &crate::record::header(outputs),
+        )?))
     }
 
     pub(crate) fn write(&mut self, row: &Row<'_>) -> std::io::Result<()> {
-        let line = &mut self.line;
-        line.clear();
-        let opt = |v: Option<i64>| v.map(|v| v.to_string()).unwrap_or_default();
-        // Writing to a String cannot fail.
-        let _ = write!(
-            line,
-            "{},{},{},{},{},{},{},{}",
-            row.k,
-            row.k_fast,
-            row.sampled_at_ns,
-            opt(row.plant_time_ns),
-            row.lateness_ns,
-            row.daq_read_ns,
-            opt(row.sent_at_ns),
-            opt(row.read_to_send_ns),
-        );
-        for y in row.outputs {
-            let _ = write!(line, ",{y}");
-        }
-        line.push('\n');
-        self.out.write_all(line.as_bytes())?;
-        if self.flush.due(row.sampled_at_ns) {
-            self.out.flush()?;
-        }
-        Ok(())
+        self.0.write(row)
     }
 
-    pub(crate) fn finish(mut self) -> std::io::Result<()> {
-        self.out.flush()
+    pub(crate) fn finish(self) -> std::io::Result<()> {
+        self.0.finish().map(|_| ())
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn rows_are_numbers_with_empty_missing_fields() {
-        let dir = tempfile::Builder::new()
-            .prefix("sensor-trace-")
-            .tempdir()
-            .unwrap();
-        let path = dir.path().join("t.csv");
-        let mut trace = Trace::create(&path, 2).unwrap();
-        trace
-            .write(&Row {
-                k: 3,
-                k_fast: 30,
-                sampled_at_ns: 30_000_123,
-                plant_time_ns: None,
-                lateness_ns: 52_000,
-                daq_read_ns: 40_000,
-                sent_at_ns: Some(30_100_000),
-                read_to_send_ns: None,
-                outputs: &[0.1, -2.5e-7],
-            })
-            .unwrap();
-        trace.finish().unwrap();
-        let text = std::fs::read_to_string(&path).unwrap();
-        let lines: Vec<&str> = text.lines().collect();
-        assert_eq!(lines[0], format!("{HEADER},y0,y1"));
-        assert_eq!(
-            lines[1],
-            "3,30,30000123,,52000,40000,30100000,,0.1,-0.00000025"
-        );
-        let back: f64 = lines[1].rsplit(',').next().unwrap().parse().unwrap();
-        assert_eq!(back, -2.5e-7);
-    }
 
     #[test]
     fn rows_reach_the_disk_every_flush_interval_without_dropping_the_writer() {

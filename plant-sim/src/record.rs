@@ -1,0 +1,156 @@
+//! The ground-truth trace row (`plant-trace.csv`): one per physics step (every 1 ms in the
+//! daemon). Defined once, here, and written by the daemon and the testbed alike through
+//! [`ncs_trace::TraceWriter`].
+//!
+//! Why every step and not every control period h: the step is where the truth is defined
+//! (the daemon's physics grid), the thesis's sensor samples at the same 1 kHz, and
+//! evaluation can always decimate to h but never recover what happened between two h
+//! instants (a stroke contact, a disturbance pulse edge, the inputs the plant really saw
+//! after a late write). At two outputs and two inputs a row is about 100 bytes: 100 kB per
+//! second of run.
+//!
+//! Columns: `k` (the step's index; the row describes the step that ends at `k * step`),
+//! `t_ns` (that end, reference time in ns), `y_true{i}` and `y_meas{i}` (true and measured
+//! outputs at `t_ns`), `u_cmd{j}` and `u_applied{j}` (the inputs held over the step as written
+//! to the DAQ, and as the plant saw them after disturbances and saturation), `faults` (the
+//! step's faults, `;`-separated, e.g. `stroke-limit:0:upper`; empty when none). Signal names
+//! and units are in the stats file. Floats are Rust's shortest round-trip form, so a value
+//! read back is bit-for-bit the value the plant computed.
+
+use std::fmt::Write as _;
+
+use ncs_protocol::time::RefTime;
+use ncs_trace::{TraceRow, push_values};
+
+use crate::fault::{Fault, StrokeEnd};
+use crate::simulated::GroundTruth;
+
+/// The CSV header for a plant with `outputs` outputs and `inputs` inputs.
+pub fn header(outputs: usize, inputs: usize) -> String {
+    let mut header = String::from("k,t_ns");
+    for (prefix, n) in [
+        ("y_true", outputs),
+        ("y_meas", outputs),
+        ("u_cmd", inputs),
+        ("u_applied", inputs),
+    ] {
+        for i in 0..n {
+            let _ = write!(header, ",{prefix}{i}");
+        }
+    }
+    header.push_str(",faults");
+    header
+}
+
+/// A fault as written in the `faults` column.
+pub fn fault_label(fault: &Fault) -> String {
+    match fault {
+        Fault::StrokeLimit { axis, end, .. } => {
+            let end = match end {
+                StrokeEnd::Lower => "lower",
+                StrokeEnd::Upper => "upper",
+            };
+            format!("stroke-limit:{axis}:{end}")
+        }
+        Fault::NonFiniteInput { input, .. } => format!("non-finite-input:{input}"),
+    }
+}
+
+/// The row of one physics step: its ground truth, with the run's epoch and the step length
+/// that turn the record's run time into the `k` and `t_ns` columns.
+#[derive(Debug, Clone, Copy)]
+pub struct GroundTruthRow<'a> {
+    /// The step's record.
+    pub record: &'a GroundTruth,
+    /// The run's epoch (reference time of run time zero).
+    pub epoch: RefTime,
+    /// The physics step in ns.
+    pub step_ns: i64,
+}
+
+impl TraceRow for GroundTruthRow<'_> {
+    fn time_ns(&self) -> i64 {
+        (self.epoch + self.record.end).as_nanos()
+    }
+
+    fn write_fields(&self, line: &mut String) {
+        let record = self.record;
+        let end_ns = record.end.as_nanos();
+        // Writing to a String cannot fail.
+        let _ = write!(line, "{},{}", end_ns / self.step_ns, self.time_ns());
+        for values in [
+            &record.true_outputs,
+            &record.measured_outputs,
+            &record.commanded,
+            &record.applied,
+        ] {
+            push_values(line, values);
+        }
+        line.push(',');
+        for (i, fault) in record.faults.iter().enumerate() {
+            if i > 0 {
+                line.push(';');
+            }
+            line.push_str(&fault_label(fault));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use ncs_protocol::time::TimeDelta;
+    use ncs_trace::TraceWriter;
+
+    use super::*;
+
+    #[test]
+    fn rows_carry_truth_measurement_inputs_and_faults() {
+        let mut trace = TraceWriter::new(Vec::new(), &header(2, 1)).unwrap();
+        let record = GroundTruth {
+            start: TimeDelta::from_millis(6),
+            end: TimeDelta::from_millis(7),
+            commanded: vec![41.0],
+            applied: vec![42.0],
+            true_outputs: vec![25.0, -1.0e-7],
+            measured_outputs: vec![25.0, 0.0],
+            faults: vec![
+                Fault::StrokeLimit {
+                    axis: 0,
+                    end: StrokeEnd::Upper,
+                    at: TimeDelta::from_millis(6),
+                },
+                Fault::NonFiniteInput {
+                    input: 0,
+                    at: TimeDelta::from_millis(6),
+                },
+            ],
+        };
+        let epoch = RefTime::from_nanos(1_000_000_000);
+        let row = |record| GroundTruthRow {
+            record,
+            epoch,
+            step_ns: 1_000_000,
+        };
+        trace.write(&row(&record)).unwrap();
+        let quiet = GroundTruth {
+            faults: Vec::new(),
+            ..record.clone()
+        };
+        trace.write(&row(&quiet)).unwrap();
+        assert_eq!(trace.rows(), 2);
+        let text = String::from_utf8(trace.finish().unwrap()).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(
+            lines[0],
+            "k,t_ns,y_true0,y_true1,y_meas0,y_meas1,u_cmd0,u_applied0,faults"
+        );
+        assert_eq!(
+            lines[1],
+            "7,1007000000,25,-0.0000001,25,0,41,42,stroke-limit:0:upper;non-finite-input:0"
+        );
+        assert_eq!(lines[2], "7,1007000000,25,-0.0000001,25,0,41,42,");
+        let back: f64 = lines[1].split(',').nth(3).unwrap().parse().unwrap();
+        assert_eq!(back, -1.0e-7);
+    }
+}
