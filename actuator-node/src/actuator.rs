@@ -75,6 +75,7 @@ use crate::command::{ActuatorState, Command, CommandError, CommandOutcome, SafeR
 use crate::config::{ActuatorConfig, ApplyMode, ConfigError, Fallback};
 use crate::plan::{Plan, PlanError};
 use crate::plan_buffer::{InsertReport, PlanBuffer};
+use crate::report::ReportState;
 
 /// Where a tick's applied input came from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -226,6 +227,9 @@ pub struct ActuatorCore {
     last_fresh_at: RefTime,
     tau_ca: Option<TimeDelta>,
     counters: ActuatorCounters,
+    /// `computed_at` of the newest plan of the whole run (kept across starts), and the
+    /// accepted plans that were of no use: the actuator report's view of the downlink.
+    pub(crate) report_state: ReportState,
     /// Spare storage for an input applied on arrival, swapped with `last_applied` so that
     /// the arrival path does not allocate.
     scratch: Vec<f64>,
@@ -254,6 +258,7 @@ impl ActuatorCore {
             last_fresh_at: RefTime::from_nanos(0),
             tau_ca: None,
             counters: ActuatorCounters::default(),
+            report_state: ReportState::default(),
             scratch: Vec::with_capacity(config.inputs),
             config,
         })
@@ -306,6 +311,7 @@ impl ActuatorCore {
                 self.counters.plans_accepted += 1;
                 self.counters.plans_fresh += u64::from(outcome.fresh);
                 self.counters.slots.add(&outcome.slots);
+                self.report_state.on_accepted(plan.computed_at, outcome);
             }
             Err(PlanError::WrongRun { .. }) => self.counters.plans_wrong_run += 1,
             Err(PlanError::NonFinite { .. }) => self.counters.plans_non_finite += 1,

@@ -61,6 +61,7 @@ pub mod daemon;
 pub mod plan;
 pub mod plan_buffer;
 pub mod record;
+pub mod report;
 
 pub use actuator::{
     ActuatorCore, ActuatorCounters, AppliedOnArrival, InputSource, PlanOutcome, TickOutput,
@@ -69,3 +70,4 @@ pub use command::{ActuatorState, Command, CommandError, CommandOutcome, SafeReas
 pub use config::{ActuatorConfig, ApplyMode, ConfigError, Fallback};
 pub use plan::{Plan, PlanError};
 pub use plan_buffer::{InsertReport, PlanBuffer, Slot};
+pub use report::applied_source;

@@ -50,7 +50,7 @@ use std::path::{Path, PathBuf};
 
 use actuator_node::daemon::{
     ActuatorStats, DaqCounters as ActuatorDaq, ReceiveCounters as ActuatorReceive,
-    RunEnd as ActuatorEnd, SendCounters as ActuatorSend, applied_source,
+    RunEnd as ActuatorEnd, SendCounters as ActuatorSend,
 };
 use actuator_node::{ActuatorCore, AppliedOnArrival, ApplyMode, Command, Plan};
 use controller_node::daemon::trace::{ShellTiming, TraceFile};
@@ -62,7 +62,7 @@ use controller_node::{ControllerNode, TickOutcome};
 use ncs_daq::{DaqPlant, ServerCounters};
 use ncs_experiment::{Experiment, Role};
 use ncs_protocol::time::{RefTime, TimeDelta};
-use ncs_protocol::{ActuatorReport, Codec, CodecConfig, Key, Message, SensorSample};
+use ncs_protocol::{Codec, CodecConfig, Key, Message, SensorSample};
 use ncs_runtime::process::{Outcome, RealtimeReport, RealtimeRequest};
 use ncs_runtime::ticker::{LatenessHistogram, LatenessSummary, TickerStats};
 use plant_sim::SimulatedPlant;
@@ -271,8 +271,6 @@ struct ActuatorShell {
     rx_to_write: LatenessHistogram,
     daq_write: LatenessHistogram,
     on_arrival_write: LatenessHistogram,
-    newest_plan: Option<u64>,
-    plans_discarded: u64,
     arrivals: VecDeque<(u64, i64)>,
     /// Its tick offset after `epoch + k h` (`[actuator] tick-offset-us`: the plan computed
     /// from sample k is applied from tick k when it arrives before the offset, the thesis's
@@ -518,8 +516,6 @@ impl Engine {
             rx_to_write: LatenessHistogram::new(),
             daq_write: LatenessHistogram::new(),
             on_arrival_write: LatenessHistogram::new(),
-            newest_plan: None,
-            plans_discarded: 0,
             arrivals: VecDeque::new(),
             offset_ns: actuator_offset.as_nanos(),
         };
@@ -896,19 +892,7 @@ impl Engine {
             self.actuator.rx_to_write.record(rx);
         }
         // The report, as the daemon sends it after the write.
-        let report = ActuatorReport {
-            step: out.k,
-            applied: out.applied.clone(),
-            source: applied_source(out.source),
-            newest_plan: self.actuator.newest_plan,
-            tau_ca: out.tau_ca,
-            buffer_depth: u32::try_from(out.buffer_depth).unwrap_or(u32::MAX),
-            counters: ncs_protocol::ActuatorCounters {
-                plans_received: out.counters.plans_accepted,
-                plans_discarded: self.actuator.plans_discarded,
-                slots_missed: out.counters.ticks - out.counters.ticks_fresh,
-            },
-        };
+        let report = self.actuator.core.report(&out);
         let stamp = self.clocks.to_ref(Role::Actuator, write_done);
         match self
             .actuator
@@ -1001,13 +985,6 @@ impl Engine {
                     arrivals.pop_front();
                 }
                 arrivals.push_back((plan.computed_at, delivery.at));
-                if outcome.newest {
-                    self.actuator.newest_plan = Some(plan.computed_at);
-                }
-                // A plan applied on arrival is used even when it fills no slot.
-                if outcome.slots.contributed() == 0 && outcome.applied_now.is_none() {
-                    self.actuator.plans_discarded += 1;
-                }
                 if let Some(applied) = outcome.applied_now {
                     self.actuator_write_on_arrival(&plan, applied, delivery.at, now)?;
                 }

@@ -64,7 +64,7 @@ use std::time::Duration;
 
 use ncs_daq::{Daq, DaqError};
 use ncs_protocol::time::{ClockMapping, LocalTime, RefTime, TimeDelta};
-use ncs_protocol::{ActuatorReport, AppliedSource, Codec, CodecConfig, Key};
+use ncs_protocol::{Codec, CodecConfig, Key};
 use ncs_runtime::clock::now_local;
 use ncs_runtime::process::{RealtimeReport, RealtimeRequest, apply_realtime};
 use ncs_runtime::socket::{SocketError, UdpConfig, bind_udp};
@@ -77,7 +77,7 @@ use serde::Serialize;
 pub use receive::ReceiveCounters;
 use receive::{Arrival, Event, POLL, receive_loop, since};
 
-use crate::actuator::{ActuatorCore, ActuatorCounters, AppliedOnArrival, InputSource, TickOutput};
+use crate::actuator::{ActuatorCore, ActuatorCounters, AppliedOnArrival, TickOutput};
 use crate::command::{ActuatorState, Command};
 use crate::config::{ActuatorConfig, ApplyMode, ConfigError};
 use crate::plan::Plan;
@@ -300,8 +300,6 @@ struct Run<'a, D> {
     /// `actuator-arrivals.csv`, with `apply = "on-arrival"` only.
     arrivals_csv: Option<trace::CsvFile>,
     arrivals: Arrivals,
-    newest_plan: Option<u64>,
-    plans_discarded: u64,
     rx_to_core: LatenessHistogram,
     immediate_write: LatenessHistogram,
     on_arrival_write: LatenessHistogram,
@@ -444,8 +442,6 @@ impl ActuatorDaemon {
             events_csv,
             arrivals_csv,
             arrivals: Arrivals::default(),
-            newest_plan: None,
-            plans_discarded: 0,
             rx_to_core: LatenessHistogram::new(),
             immediate_write: LatenessHistogram::new(),
             on_arrival_write: LatenessHistogram::new(),
@@ -626,19 +622,7 @@ impl ActuatorDaemon {
         mapping: &ClockMapping,
         packet: &mut [u8],
     ) {
-        let report = ActuatorReport {
-            step: out.k,
-            applied: out.applied.clone(),
-            source: applied_source(out.source),
-            newest_plan: run.newest_plan,
-            tau_ca: out.tau_ca,
-            buffer_depth: u32::try_from(out.buffer_depth).unwrap_or(u32::MAX),
-            counters: ncs_protocol::ActuatorCounters {
-                plans_received: out.counters.plans_accepted,
-                plans_discarded: run.plans_discarded,
-                slots_missed: out.counters.ticks - out.counters.ticks_fresh,
-            },
-        };
+        let report = run.core.report(out);
         let now = mapping.to_ref(now_local());
         match self.codec.encode(&report.into(), now, packet) {
             Ok(bytes) => match self.sender.send_to(bytes, self.config.controller) {
@@ -721,13 +705,6 @@ impl<D: Daq> Run<'_, D> {
                 match self.core.on_plan(&plan, run_id, sent_at, arrival.at_ref) {
                     Ok(outcome) => {
                         self.arrivals.note(plan.computed_at, arrival.at_local);
-                        if outcome.newest {
-                            self.newest_plan = Some(plan.computed_at);
-                        }
-                        // A plan applied on arrival is used even when it fills no slot.
-                        if outcome.slots.contributed() == 0 && outcome.applied_now.is_none() {
-                            self.plans_discarded += 1;
-                        }
                         if let Some(applied) = outcome.applied_now {
                             self.write_on_arrival(&plan, applied, arrival)?;
                         }
@@ -845,15 +822,7 @@ fn write_daq<D: Daq>(daq: &mut D, counters: &mut DaqCounters, inputs: &[f64]) ->
     }
 }
 
-/// The report's name for a source.
-pub fn applied_source(source: InputSource) -> AppliedSource {
-    match source {
-        InputSource::FreshSlot => AppliedSource::FreshSlot,
-        InputSource::Hold => AppliedSource::Hold,
-        InputSource::Fallback => AppliedSource::Fallback,
-        InputSource::Safe => AppliedSource::Safe,
-    }
-}
+pub use crate::report::applied_source;
 
 /// Whether a state is one of the safe ones (for logs and tests).
 pub fn is_safe(state: ActuatorState) -> bool {
@@ -875,6 +844,7 @@ mod tests {
     use ncs_protocol::{ControlSequence, Message, RunControl};
 
     use super::*;
+    use ncs_protocol::AppliedSource;
 
     const KEY: [u8; 32] = [5; 32];
 
