@@ -57,7 +57,6 @@
 pub mod actuator;
 pub mod command;
 pub mod config;
-pub mod daemon;
 pub mod plan;
 pub mod plan_buffer;
 

@@ -29,11 +29,9 @@ pub mod fit;
 pub mod messages;
 pub mod sample;
 pub mod server;
-pub mod service;
 
 pub use blend::{BlendConfig, BlendedClock};
 pub use client::{Client, ClientAction, ClientConfig, Schedule};
 pub use estimator::{Estimate, EstimatorConfig, Quality};
 pub use sample::Sample;
 pub use server::Server;
-pub use service::{ClockService, ClockSyncSnapshot, ServiceConfig, ServiceError};

@@ -17,7 +17,6 @@
 #![forbid(unsafe_code)]
 
 pub mod config;
-pub mod daemon;
 pub mod node;
 pub mod record;
 pub mod strategy;

@@ -39,12 +39,10 @@
 //! ```
 #![forbid(unsafe_code)]
 
-mod client;
 mod daq;
 mod server;
 pub mod wire;
 
-pub use client::{ClientCounters, VirtualDaq, VirtualDaqConfig};
 pub use daq::{Daq, DaqError, DaqReading};
 pub use server::{DaqPlant, ServerCounters, VirtualDaqServer};
 pub use wire::{Refusal, Reply, Request, WireError};

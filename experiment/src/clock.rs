@@ -8,6 +8,9 @@
 
 use std::collections::BTreeMap;
 
+use clocksync::blend::BlendConfig;
+use clocksync::client::{ClientConfig, Schedule};
+use clocksync::estimator::EstimatorConfig;
 use ncs_protocol::time::TimeDelta;
 use serde::{Deserialize, Serialize};
 
@@ -134,6 +137,36 @@ impl Default for ClockSection {
 }
 
 impl ClockSection {
+    /// The clocksync client configuration this section describes: the one mapping that both
+    /// a daemon's clock-sync service and the virtual-time testbed's clients use.
+    pub fn client_config(&self) -> ClientConfig {
+        let interval_ns = self.interval.as_nanos();
+        ClientConfig {
+            samples: self.samples as usize,
+            interval_ns,
+            reply_timeout_ns: self.reply_timeout.as_nanos(),
+            schedule: match self.resync {
+                ResyncPolicy::Periodic => Schedule::Periodic {
+                    every_ns: self.resync_every.as_nanos(),
+                },
+                // A refit per sampling window: the window slides by all of its samples.
+                ResyncPolicy::Continuous => Schedule::Continuous {
+                    refit_every_ns: interval_ns.saturating_mul(i64::from(self.samples)),
+                },
+            },
+            estimator: EstimatorConfig {
+                keep_fastest_fraction: self.keep_fastest,
+                required_uncertainty_ns: self.max_uncertainty.as_nanos() as f64,
+                ..EstimatorConfig::default()
+            },
+            blend: BlendConfig {
+                min_blend_ns: self.blend.as_nanos(),
+                ..BlendConfig::default()
+            },
+            ..ClientConfig::default()
+        }
+    }
+
     pub(crate) fn check(&self, problems: &mut Vec<Problem>) {
         if !(3..=100_000).contains(&self.samples) {
             problems.push(Problem::new(

@@ -191,7 +191,7 @@ impl Experiment {
             return Ok(None);
         };
         let path = beside(experiment_path, file);
-        ncs_protocol::Key::load(&path)
+        ncs_runtime::key_file::load(&path)
             .map(Some)
             .map_err(|e| format!("nodes.key-file {}: {e}", path.display()))
     }

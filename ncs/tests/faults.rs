@@ -315,7 +315,7 @@ impl Loop {
             .nodes
             .key_file
             .as_ref()
-            .map(|file| Key::load(&self.dir.join(file)).unwrap());
+            .map(|file| ncs_runtime::key_file::load(&self.dir.join(file)).unwrap());
         let plan = SendPlan {
             command,
             repeat: 3,

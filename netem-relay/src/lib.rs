@@ -41,7 +41,6 @@
 #![forbid(unsafe_code)]
 
 mod correlated;
-pub mod daemon;
 pub mod delay;
 mod engine;
 pub mod jitter;

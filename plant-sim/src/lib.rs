@@ -42,7 +42,6 @@
 #![forbid(unsafe_code)]
 
 pub mod config;
-pub mod daemon;
 pub mod dc_motor;
 pub mod discretise;
 pub mod disturbance;

@@ -9,8 +9,9 @@
 //!
 //! # How to drive it
 //!
-//! A node builds one [`Codec`] from a [`CodecConfig`] (its node id, the run id, the key from
-//! [`Key::load`]) and then, with `now` read by its shell from the clocksync mapping:
+//! A node builds one [`Codec`] from a [`CodecConfig`] (its node id, the run id, the key its
+//! shell read from the key file) and then, with `now` read by its shell from the clocksync
+//! mapping:
 //!
 //! - to send: `codec.encode(&message, now, &mut buf)?` gives the datagram to send (no
 //!   allocation; the sequence number advances);
@@ -35,7 +36,7 @@ pub mod seq;
 pub mod time;
 pub mod wire;
 
-pub use auth::{Key, KeyError, KeyFileError};
+pub use auth::{Key, KeyError};
 pub use codec::{BUFFER_LEN, Codec, CodecConfig, Envelope, Received, decode_packet, encode_packet};
 pub use counters::DropCounters;
 pub use error::{DecodeError, EncodeError};

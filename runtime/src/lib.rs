@@ -46,6 +46,7 @@
 // unsafe: `clock_gettime` on `CLOCK_MONOTONIC` and `CLOCK_REALTIME`.
 #[allow(unsafe_code)]
 pub mod clock;
+pub mod key_file;
 pub mod logging;
 // unsafe: `sched_setscheduler`, `mlockall`, `sched_setaffinity`.
 #[allow(unsafe_code)]

@@ -41,7 +41,6 @@
 
 pub mod butterworth;
 pub mod config;
-pub mod daemon;
 pub mod differentiator;
 pub mod sections;
 pub mod sensor;

@@ -1,14 +1,12 @@
-//! The pre-shared key and its file.
+//! The pre-shared key and its text form.
 //!
-//! A key file holds the 32-byte key as 64 hexadecimal digits (surrounding whitespace, such as
+//! A key file (read by the shell, `ncs_runtime::key_file`) holds the 32-byte key as 64 hexadecimal digits (surrounding whitespace, such as
 //! a trailing newline, is ignored). Make one with
 //! `head -c 32 /dev/urandom | od -An -tx1 | tr -d ' \n' > run.key && chmod 600 run.key`.
 //! A key file that group or others may read, write or execute is refused, as OpenSSH refuses a
 //! private key with loose permissions: a key that others can read authenticates nothing.
 
 use core::fmt;
-use std::io::Read;
-use std::path::{Path, PathBuf};
 
 /// A 32-byte pre-shared key. Its `Debug` output does not show the key.
 #[derive(Clone, PartialEq, Eq)]
@@ -32,37 +30,6 @@ pub enum KeyError {
     },
 }
 
-/// Why a key file could not be used.
-#[derive(Debug, thiserror::Error)]
-#[non_exhaustive]
-pub enum KeyFileError {
-    /// The file could not be opened or read.
-    #[error("cannot read key file {path}: {source}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// The I/O error.
-        source: std::io::Error,
-    },
-    /// Group or others have permissions on the file.
-    #[error(
-        "key file {path} has mode {mode:04o}: group and others must have no access (run `chmod 600 {path}`)"
-    )]
-    TooPermissive {
-        /// The file.
-        path: PathBuf,
-        /// Its permission bits.
-        mode: u32,
-    },
-    /// The file does not hold a key.
-    #[error("key file {path} does not hold a key: {source}")]
-    Format {
-        /// The file.
-        path: PathBuf,
-        /// What is wrong with the text.
-        source: KeyError,
-    },
-}
 
 impl Key {
     /// Length of a key in bytes.
@@ -100,36 +67,6 @@ impl Key {
     pub fn to_hex(&self) -> String {
         self.0.iter().map(|b| format!("{b:02x}")).collect()
     }
-
-    /// Read a key file, refusing one that group or others have any permission on.
-    ///
-    /// The mode is checked on the opened file (not on the path before opening), so the file
-    /// read is the file checked.
-    pub fn load(path: &Path) -> Result<Key, KeyFileError> {
-        let io = |source| KeyFileError::Io {
-            path: path.to_path_buf(),
-            source,
-        };
-        let file = std::fs::File::open(path).map_err(io)?;
-        #[cfg(unix)]
-        {
-            use std::os::unix::fs::PermissionsExt;
-            let mode = file.metadata().map_err(io)?.permissions().mode() & 0o7777;
-            if mode & 0o077 != 0 {
-                return Err(KeyFileError::TooPermissive {
-                    path: path.to_path_buf(),
-                    mode,
-                });
-            }
-        }
-        // A key file is 64 digits and a newline; refuse to read a huge file into memory.
-        let mut text = String::new();
-        file.take(4096).read_to_string(&mut text).map_err(io)?;
-        Key::from_hex(&text).map_err(|source| KeyFileError::Format {
-            path: path.to_path_buf(),
-            source,
-        })
-    }
 }
 
 fn hex_value(c: u8) -> Option<u8> {
@@ -153,22 +90,6 @@ mod tests {
 
     const HEX: &str = "000102030405060708090a0b0c0d0e0f101112131415161718191a1b1c1d1e1f";
 
-    /// A key file in its own scratch directory, removed when the returned `TempDir` drops.
-    fn temp_file(name: &str, contents: &str, mode: u32) -> (tempfile::TempDir, PathBuf) {
-        let dir = tempfile::Builder::new()
-            .prefix("ncs-protocol-key-")
-            .tempdir()
-            .unwrap();
-        let path = dir.path().join(name);
-        std::fs::write(&path, contents).unwrap();
-        #[cfg(unix)]
-        {
-            use std::os::unix::fs::PermissionsExt;
-            std::fs::set_permissions(&path, std::fs::Permissions::from_mode(mode)).unwrap();
-        }
-        (dir, path)
-    }
-
     #[test]
     fn hex_round_trip_and_errors() {
         let key = Key::from_hex(&format!("  {}\n", HEX.to_uppercase())).unwrap();
@@ -187,39 +108,5 @@ mod tests {
             Err(KeyError::WrongLength { found: 32 }) | Err(KeyError::NotHex { .. })
         ));
         assert_eq!(format!("{key:?}"), "Key(<redacted>)");
-    }
-
-    #[test]
-    fn loads_a_private_key_file() {
-        let (_dir, path) = temp_file("good.key", &format!("{HEX}\n"), 0o600);
-        assert_eq!(Key::load(&path).unwrap().to_hex(), HEX);
-    }
-
-    #[cfg(unix)]
-    #[test]
-    fn refuses_a_file_others_can_read() {
-        for mode in [0o644, 0o640, 0o604, 0o620] {
-            let (_dir, path) = temp_file(&format!("loose-{mode:o}.key"), HEX, mode);
-            match Key::load(&path) {
-                Err(KeyFileError::TooPermissive { mode: m, .. }) => assert_eq!(m, mode),
-                other => panic!("mode {mode:o}: expected TooPermissive, got {other:?}"),
-            }
-            let message = Key::load(&path).unwrap_err().to_string();
-            assert!(message.contains("chmod 600"), "{message}");
-        }
-    }
-
-    #[test]
-    fn reports_missing_and_malformed_files() {
-        let missing = std::env::temp_dir().join("ncs-protocol-no-such-key-file");
-        assert!(matches!(Key::load(&missing), Err(KeyFileError::Io { .. })));
-        let (_dir, path) = temp_file("short.key", "abcd", 0o600);
-        assert!(matches!(
-            Key::load(&path),
-            Err(KeyFileError::Format {
-                source: KeyError::WrongLength { found: 4 },
-                ..
-            })
-        ));
     }
 }

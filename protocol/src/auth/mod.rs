@@ -10,5 +10,5 @@
 mod key;
 mod tag;
 
-pub use key::{Key, KeyError, KeyFileError};
+pub use key::{Key, KeyError};
 pub use tag::{compute_tag, verify_tag};

@@ -13,12 +13,10 @@
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
 
-use clocksync::blend::BlendConfig;
-use clocksync::client::{Client, ClientAction, ClientConfig, Schedule};
-use clocksync::estimator::EstimatorConfig;
+use clocksync::client::{Client, ClientAction, ClientConfig};
 use clocksync::messages::{TimeReply, TimeRequest};
 use clocksync::server::Server;
-use ncs_experiment::{ClockSection, ResyncPolicy, Role};
+use ncs_experiment::{ClockSection, Role};
 use ncs_protocol::time::{LocalTime, RefTime};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -187,34 +185,10 @@ const SERVER_ADDR: SocketAddr = SocketAddr::V4(std::net::SocketAddrV4::new(
     12_300,
 ));
 
-/// The clocksync client configuration a `[clock]` section describes (the same mapping a
-/// daemon's clocksync service must use).
+/// The clocksync client configuration a `[clock]` section describes
+/// ([`ClockSection::client_config`], the same mapping a daemon's clocksync service uses).
 pub fn client_config(section: &ClockSection) -> ClientConfig {
-    let interval_ns = section.interval.as_nanos();
-    ClientConfig {
-        samples: section.samples as usize,
-        interval_ns,
-        reply_timeout_ns: section.reply_timeout.as_nanos(),
-        schedule: match section.resync {
-            ResyncPolicy::Periodic => Schedule::Periodic {
-                every_ns: section.resync_every.as_nanos(),
-            },
-            // A refit per sampling window: the window slides by all of its samples.
-            ResyncPolicy::Continuous => Schedule::Continuous {
-                refit_every_ns: interval_ns.saturating_mul(i64::from(section.samples)),
-            },
-        },
-        estimator: EstimatorConfig {
-            keep_fastest_fraction: section.keep_fastest,
-            required_uncertainty_ns: section.max_uncertainty.as_nanos() as f64,
-            ..EstimatorConfig::default()
-        },
-        blend: BlendConfig {
-            min_blend_ns: section.blend.as_nanos(),
-            ..BlendConfig::default()
-        },
-        ..ClientConfig::default()
-    }
+    section.client_config()
 }
 
 impl ClockSync {

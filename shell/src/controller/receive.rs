@@ -1,0 +1,93 @@
+//! The receive thread: sensor samples, actuator reports and run control from the network,
+//! stamped on arrival and handed to the node core at once.
+//!
+//! Every datagram is stamped by the kernel on arrival (`SO_TIMESTAMPNS`), and that stamp,
+//! mapped to reference time through the node's time base, is the `now` the core sees: the
+//! freshness check and the future-sample check then measure the network, not how long this
+//! thread took to be scheduled. The core sits behind a mutex shared with the tick thread: a
+//! sample that arrives while a tick computes waits a few microseconds and is used from the
+//! next tick, exactly as if it had arrived just after the tick. Run-control commands that the
+//! core accepted are also signalled to the tick thread, which waits for `Start` on that signal.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{SyncSender, TrySendError};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::Duration;
+
+use ncs_runtime::socket::UdpEndpoint;
+use ncs_runtime::ticker::MappingHandle;
+use serde::Serialize;
+
+use controller_node::node::{ControllerNode, Handled, RunState};
+
+/// What the receive thread saw besides what the core counts, returned when it ends.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct ReceiveCounters {
+    /// Datagrams received.
+    pub datagrams: u64,
+    /// Datagrams longer than the receive buffer (dropped: no packet of ours is that long).
+    pub truncated: u64,
+    /// Socket errors other than timeouts.
+    pub socket_errors: u64,
+}
+
+/// How often the thread looks at the shutdown flag while the socket is quiet.
+pub(crate) const POLL: Duration = Duration::from_millis(20);
+
+/// Locks the core. A holder that panicked (impossible with `panic = "abort"`) cannot leave it
+/// half-updated in a way a lock could detect anyway.
+pub(crate) fn lock(node: &Mutex<ControllerNode>) -> MutexGuard<'_, ControllerNode> {
+    node.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Receives until `shutdown` is set. The endpoint must have a read timeout (see [`POLL`]).
+pub(crate) fn receive_loop(
+    endpoint: UdpEndpoint,
+    node: Arc<Mutex<ControllerNode>>,
+    time_base: MappingHandle,
+    commands: SyncSender<RunState>,
+    shutdown: Arc<AtomicBool>,
+) -> ReceiveCounters {
+    let mut counters = ReceiveCounters::default();
+    let mut buf = [0u8; ncs_protocol::BUFFER_LEN];
+    while !shutdown.load(Ordering::Relaxed) {
+        let received = match endpoint.recv(&mut buf) {
+            Ok(received) => received,
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock
+                        | std::io::ErrorKind::TimedOut
+                        | std::io::ErrorKind::Interrupted
+                ) =>
+            {
+                continue;
+            }
+            Err(error) => {
+                counters.socket_errors += 1;
+                if counters.socket_errors == 1 || counters.socket_errors.is_multiple_of(1000) {
+                    tracing::warn!(?error, count = counters.socket_errors, "Receive failed");
+                }
+                std::thread::sleep(POLL);
+                continue;
+            }
+        };
+        counters.datagrams += 1;
+        if received.truncated {
+            counters.truncated += 1;
+            continue;
+        }
+        let now = time_base.get().to_ref(received.at);
+        let handled = lock(&node).handle_datagram(now, &buf[..received.len]);
+        match handled {
+            Ok(Handled::Command { state, .. }) => match commands.try_send(state) {
+                Ok(()) | Err(TrySendError::Full(_)) => {}
+                Err(TrySendError::Disconnected(_)) => break,
+            },
+            Ok(_) => {}
+            Err(error) => tracing::debug!(%error, from = %received.from, "Dropped packet"),
+        }
+    }
+    counters
+}

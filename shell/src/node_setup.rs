@@ -1,0 +1,141 @@
+//! From the experiment file to a node daemon's configuration: loading the file, resolving
+//! addresses (file, then command-line overrides), the key, and the node's time base.
+//!
+//! Everything that can be wrong with the configuration is found here, before any socket is
+//! opened or thread started, and reported as a [`Failure::config`] (exit 78).
+
+use std::net::SocketAddr;
+use std::path::Path;
+
+use ncs_experiment::{Experiment, Role};
+use ncs_protocol::Key;
+use ncs_runtime::ticker::TickerError;
+
+use crate::clock_service::{ClockService, MonotonicClock, ServiceConfig, ServiceError};
+use crate::exit::{ExitStatus, Failure};
+use crate::time_base::TimeBase;
+
+/// Loads and checks the experiment file.
+pub fn load_experiment(path: &Path) -> Result<Experiment, Failure> {
+    Experiment::load(path).map_err(Failure::config)
+}
+
+/// The address of `role`: the override if given, else `[nodes.ROLE] address`. A destination
+/// (`listen = false`) must have a real port: port 0 only makes sense for binding.
+pub fn address(
+    exp: &Experiment,
+    role: Role,
+    override_: Option<SocketAddr>,
+    flag: &str,
+    listen: bool,
+) -> Result<SocketAddr, Failure> {
+    let addr = match override_ {
+        Some(addr) => addr,
+        None => {
+            let text = exp.nodes.node(role).address;
+            text.parse().map_err(|_| {
+                Failure::config(format!(
+                    "nodes.{role}.address: expected IP:port, found {text:?}"
+                ))
+            })?
+        }
+    };
+    if !listen && addr.port() == 0 {
+        return Err(Failure::config(format!(
+            "nodes.{role}.address has port 0 (pick a free port), but this node must send to \
+             it: give the address with {flag}"
+        )));
+    }
+    Ok(addr)
+}
+
+/// The pre-shared key of `[nodes] key-file`, a path relative to the experiment file's
+/// directory unless absolute.
+pub fn load_key(exp: &Experiment, experiment_path: &Path) -> Result<Option<Key>, Failure> {
+    exp.load_key(experiment_path).map_err(Failure::config)
+}
+
+/// The `--clock-server` flag every node binary takes.
+#[derive(clap::Args, Debug, Clone, Copy)]
+pub struct ClockArgs {
+    /// The reference node's clocksync server (`clocksync serve` on the reference node's host,
+    /// e.g. 10.0.0.4:7010). A node that is not `[clock] reference` synchronises to it before
+    /// it listens; without it such a node uses this host's monotonic clock as reference time
+    /// (exact only when the reference node runs on this host). Ignored on the reference node.
+    #[arg(long, value_name = "ADDR")]
+    pub clock_server: Option<SocketAddr>,
+}
+
+/// Why the node has no time base.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum TimeBaseError {
+    /// The clock-sync service did not start or reach a first estimate.
+    #[error("synchronising to the reference clock at {server}")]
+    Sync {
+        /// The reference node's clocksync server.
+        server: SocketAddr,
+        /// Why.
+        #[source]
+        source: ServiceError,
+    },
+    /// The identity mapping was refused (cannot happen with a valid ticker).
+    #[error("setting up the identity time base")]
+    Mapping(#[from] TickerError),
+}
+
+impl ExitStatus for TimeBaseError {}
+
+/// The node's time base, held by its daemon for the whole run (see [`TimeBase`]).
+///
+/// The reference node's clock is reference time: the identity, for ever. Any other node runs
+/// the clocksync service against `clock.clock_server`, configured by `[clock]` exactly as the
+/// virtual-time testbed configures its clients ([`ncs_experiment::ClockSection::client_config`]),
+/// and returns only once the first estimate is in the handle: the node must know reference time
+/// before a `Start` can reach it (its epoch and the packets' freshness are in reference time).
+/// Without a server such a node falls back to the identity with a warning.
+pub fn time_base(
+    exp: &Experiment,
+    role: Role,
+    clock: &ClockArgs,
+    key: Option<Key>,
+    out_dir: &Path,
+) -> Result<TimeBase, TimeBaseError> {
+    if exp.clock.reference == role {
+        let fixed = serde_json::json!({"source": "reference", "uncertainty-ns": 0.0});
+        return Ok(TimeBase::fixed(role, out_dir.to_owned(), fixed)?);
+    }
+    let Some(server) = clock.clock_server else {
+        tracing::warn!(
+            reference = %exp.clock.reference,
+            this = %role,
+            "No --clock-server: using this host's monotonic clock as reference time \
+             (exact only if the reference node runs on this host)"
+        );
+        let fixed = serde_json::json!({"source": "assumed-identity"});
+        return Ok(TimeBase::fixed(role, out_dir.to_owned(), fixed)?);
+    };
+    let mut config = ServiceConfig::new(server, exp.clock.client_config());
+    config.key = key;
+    config.node_id = exp.nodes.node(role).id;
+    let service = ClockService::start(config, MonotonicClock)
+        .map_err(|source| TimeBaseError::Sync { server, source })?;
+    let snapshot = service.snapshot();
+    tracing::info!(
+        %server,
+        uncertainty_ns = snapshot.uncertainty_ns,
+        offset_ns = snapshot.offset_ns,
+        rate_error_ppm = snapshot.rate_error_ppm,
+        "Synchronised to the reference clock"
+    );
+    Ok(TimeBase::synchronised(role, out_dir.to_owned(), service))
+}
+
+/// Prints the bound address as one JSON line on stdout, for launchers that let the kernel
+/// pick the port.
+pub fn announce(role: Role, listen: SocketAddr) {
+    use std::io::Write as _;
+    let mut stdout = std::io::stdout().lock();
+    let _ = writeln!(stdout, "{{\"node\":\"{role}\",\"listen\":\"{listen}\"}}");
+    let _ = stdout.flush();
+}

@@ -1,0 +1,574 @@
+//! The plant-sim daemon: the simulated plant behind a virtual DAQ on a local UDP socket.
+//!
+//! What it does, in order:
+//!
+//! 1. [`PlantDaemon::bind`] builds the plant from `[plant]` and the run's seed, wraps it in a
+//!    [`GridPlant`] (the physics grid, see its docs for why a fixed 1 ms grid in reference
+//!    time rather than a ticker thread or exact per-request integration) inside the sans-IO
+//!    [`VirtualDaqServer`], and binds the socket (kernel receive timestamps on). Every
+//!    configuration problem surfaces here, before a file is written.
+//! 2. [`PlantDaemon::run`] serves on the calling thread: each datagram is stamped with its
+//!    arrival in reference time (the kernel's stamp through the node's time base) and handed
+//!    to the server at that time; the reply goes back to its sender. Datagrams that start with
+//!    the ncs envelope's magic are run control instead (`Start { epoch, period }`, `Stop`),
+//!    decoded (and authenticated with a key) by a [`Codec`], so a supervisor reaches the
+//!    plant at the same address as the nodes do. Malformed datagrams of either kind are
+//!    counted and dropped; nothing a peer sends can make the loop panic.
+//! 3. Between datagrams (the socket's read timeout is one physics step) and after each one the
+//!    plant is advanced to the current reference time, so physics and the trace keep going
+//!    when nobody asks. Every step taken becomes a row of the ground-truth trace.
+//! 4. It ends on `Stop`, on the shutdown flag (the binary raises it on SIGINT/SIGTERM), or
+//!    when the physics reaches `epoch + duration`, flushes the trace and writes the stats.
+//!
+//! The epoch comes from a `Start` (the normal case) or from the configuration
+//! ([`StartMode::At`]). Before it, reads return the initial state and writes are held for the
+//! first step.
+//!
+//! Files written into the output directory: [`TRACE_FILE`] (columns in [`trace`]) and
+//! [`STATS_FILE`] ([`PlantStats`]).
+//!
+//! One thread does everything: a DAQ request costs a decode, at most a few plant steps and an
+//! encode (microseconds), and one thread means the plant needs no lock and requests are served
+//! in arrival order. The trace goes through a 256 KiB buffer, so a `write(2)` happens about
+//! every 2.5 s of run.
+
+mod grid_plant;
+mod stats;
+pub mod trace;
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use ncs_daq::wire::{MAX_PACKET_LEN, WireError};
+use ncs_daq::{DaqPlant, VirtualDaqServer};
+use ncs_protocol::time::{RefTime, TimeDelta};
+use ncs_protocol::{Codec, CodecConfig, Key, Message, RunControl};
+use ncs_runtime::clock::now_local;
+use ncs_runtime::process::{RealtimeRequest, apply_realtime};
+use ncs_runtime::socket::{SocketError, UdpConfig, UdpEndpoint, bind_udp};
+use ncs_runtime::ticker::LatenessHistogram;
+
+use crate::exit::{EXIT_CONFIG, EXIT_FAILURE, ExitStatus};
+use crate::io_error::{IoError, io_error};
+use crate::logging::worth_logging;
+use crate::stats::write_stats;
+use crate::time_base::TimeBase;
+
+
+pub use crate::run::{RunEnd, StartMode};
+pub use grid_plant::{GridError, GridPlant, StartError};
+pub use stats::{
+    MAX_LISTED_FAULTS, PlantStats, RunControlCounters, SignalInfo, SocketCounters,
+    StrokeLimitRecord,
+};
+
+use plant_sim::config::PlantConfig;
+use plant_sim::error::ModelError;
+use plant_sim::simulated::SimulatedPlant;
+
+/// Name of the ground-truth trace in the output directory.
+pub const TRACE_FILE: &str = "plant-trace.csv";
+/// Name of the stats file in the output directory.
+pub const STATS_FILE: &str = "plant-stats.json";
+/// The physics step the daemon uses unless told otherwise: the thesis's 1 kHz sampling.
+pub const DEFAULT_PHYSICS_STEP: TimeDelta = TimeDelta::from_millis(1);
+
+/// Everything the daemon needs, as plain values (the binary builds it from the experiment
+/// file).
+#[derive(Debug, Clone)]
+pub struct PlantDaemonConfig {
+    /// `[plant]`.
+    pub plant: PlantConfig,
+    /// The run's seed (`[run] seed`): measurement noise.
+    pub seed: u64,
+    /// This node's id.
+    pub node_id: u16,
+    /// The run id; run control for another run is refused.
+    pub run_id: u32,
+    /// Pre-shared key; without it run control is neither tagged nor checked.
+    pub key: Option<Key>,
+    /// The DAQ socket's address.
+    pub listen: SocketAddr,
+    /// The run's control period h; a `Start` with another period is refused.
+    pub period: TimeDelta,
+    /// End the run this long after the epoch (`None`: only on `Stop` or the flag).
+    pub duration: Option<TimeDelta>,
+    /// When to start.
+    pub start: StartMode,
+    /// The physics grid ([`DEFAULT_PHYSICS_STEP`]).
+    pub physics_step: TimeDelta,
+    /// Directory for the trace and stats (created if missing).
+    pub out_dir: PathBuf,
+    /// Real-time scheduling for the serving thread.
+    pub realtime: RealtimeRequest,
+}
+
+/// Why the daemon could not run. Problems during the run (bad datagrams, failed sends) are
+/// counted, not errors.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum DaemonError {
+    /// The `[plant]` section does not build.
+    #[error("invalid plant")]
+    Plant(#[from] ModelError),
+    /// The physics step does not suit the model.
+    #[error("invalid physics step")]
+    Grid(#[from] GridError),
+    /// The plant has more channels than the virtual DAQ protocol carries.
+    #[error("the plant does not fit the virtual DAQ protocol")]
+    Channels(#[from] WireError),
+    /// The socket could not be set up.
+    #[error("could not open the DAQ socket")]
+    Socket(#[from] SocketError),
+    /// A file could not be created or written.
+    #[error(transparent)]
+    Io(#[from] IoError),
+}
+
+impl ExitStatus for DaemonError {
+    fn exit_code(&self) -> u8 {
+        match self {
+            DaemonError::Plant(_) | DaemonError::Grid(_) | DaemonError::Channels(_) => EXIT_CONFIG,
+            _ => EXIT_FAILURE,
+        }
+    }
+}
+
+/// A bound plant daemon, ready to serve.
+#[derive(Debug)]
+pub struct PlantDaemon {
+    config: PlantDaemonConfig,
+    endpoint: UdpEndpoint,
+    local_addr: SocketAddr,
+    server: VirtualDaqServer<GridPlant>,
+    codec: Codec,
+    time_base: TimeBase,
+}
+
+impl PlantDaemon {
+    /// Builds the plant and binds the socket. `time_base` maps this node's clock to reference
+    /// time for the whole run (the identity on the reference node; clocksync keeps it updated
+    /// elsewhere).
+    pub fn bind(
+        config: PlantDaemonConfig,
+        time_base: impl Into<TimeBase>,
+    ) -> Result<Self, DaemonError> {
+        let time_base = time_base.into();
+        let plant = SimulatedPlant::new(&config.plant, config.seed)?;
+        let grid = GridPlant::new(plant, config.physics_step)?;
+        let server = VirtualDaqServer::new(grid)?;
+        let mut udp = UdpConfig::new(config.listen);
+        // Wake up at least once per physics step so that the plant follows reference time.
+        // (Linux rounds the timeout up to a jiffy; a late wake-up only delays when steps are
+        // computed, not what they are.)
+        let step_ns = u64::try_from(config.physics_step.as_nanos()).unwrap_or(1_000_000);
+        udp.read_timeout = Some(Duration::from_nanos(step_ns.max(1)));
+        let endpoint = bind_udp(&udp)?;
+        let local_addr = endpoint
+            .local_addr()
+            .map_err(io_error("reading the bound address"))?;
+        let mut codec_config = CodecConfig::new(config.node_id, config.run_id);
+        if let Some(key) = &config.key {
+            codec_config = codec_config.with_key(key.clone());
+        }
+        Ok(PlantDaemon {
+            codec: Codec::new(codec_config),
+            config,
+            endpoint,
+            local_addr,
+            server,
+            time_base,
+        })
+    }
+
+    /// The address the socket is bound to (with the port the kernel chose for port 0).
+    pub fn local_addr(&self) -> SocketAddr {
+        self.local_addr
+    }
+
+    /// Serves until `Stop`, `shutdown` or the end of the duration, on the calling thread (which
+    /// gets the real-time settings); writes the trace and the stats file and returns the stats.
+    pub fn run(mut self, shutdown: &AtomicBool) -> Result<PlantStats, DaemonError> {
+        let span = tracing::error_span!("plant-sim", run_id = self.config.run_id, listen = %self.local_addr);
+        let _entered = span.enter();
+        let out_dir = self.config.out_dir.clone();
+        std::fs::create_dir_all(&out_dir)
+            .map_err(io_error(format!("creating {}", out_dir.display())))?;
+        let trace_path = out_dir.join(TRACE_FILE);
+        let (outputs, inputs) = (
+            self.server.plant().output_count(),
+            self.server.plant().input_count(),
+        );
+        let trace = trace::Trace::create(&trace_path, outputs, inputs)
+            .map_err(io_error(format!("creating {}", trace_path.display())))?;
+        let realtime = apply_realtime(&self.config.realtime);
+        tracing::info!(%realtime, "Real-time set-up");
+
+        if let StartMode::At(epoch) = self.config.start {
+            self.start(epoch);
+        }
+        let mut serving = Serving {
+            trace,
+            stroke_limits: Vec::new(),
+            stroke_limits_not_listed: 0,
+            service_time: LatenessHistogram::new(),
+            handling_time: LatenessHistogram::new(),
+            physics_lag: LatenessHistogram::new(),
+            run_control: RunControlCounters::default(),
+            socket: SocketCounters::default(),
+        };
+        let ended_by = self.serve(&mut serving, shutdown)?;
+
+        let rows = serving
+            .trace
+            .finish()
+            .map_err(io_error(format!("writing {}", trace_path.display())))?;
+        let plant = self.server.plant();
+        let model = plant.plant().model();
+        let mut run_control = serving.run_control;
+        run_control.decode = *self.codec.counters();
+        let stats = PlantStats {
+            node_id: self.config.node_id,
+            run_id: self.config.run_id,
+            epoch_ns: plant.epoch().map(RefTime::as_nanos),
+            physics_step_ns: plant.step().as_nanos(),
+            ended_by,
+            plant_time_ns: plant.plant().elapsed().as_nanos(),
+            trace_rows: rows,
+            outputs: model
+                .output_signals()
+                .iter()
+                .map(SignalInfo::from)
+                .collect(),
+            inputs: model.input_signals().iter().map(SignalInfo::from).collect(),
+            final_true_outputs: plant.plant().true_outputs().to_vec(),
+            plant: plant.plant().counters(),
+            step_errors: plant.step_errors().0,
+            stroke_limits: serving.stroke_limits,
+            stroke_limits_not_listed: serving.stroke_limits_not_listed,
+            daq: self.server.counters(),
+            service_time: serving.service_time.summary(),
+            handling_time: serving.handling_time.summary(),
+            physics_lag: serving.physics_lag.summary(),
+            run_control,
+            socket: serving.socket,
+            rx_timestamps: self.endpoint.rx_timestamps().as_str().to_owned(),
+            realtime,
+        };
+        let clock_sync = self.time_base.finish();
+        write_stats(&out_dir.join(STATS_FILE), &stats, clock_sync.as_ref())?;
+        tracing::info!(
+            ended_by = ?stats.ended_by,
+            rows = stats.trace_rows,
+            reads = stats.daq.reads,
+            writes = stats.daq.writes,
+            stroke_limit_faults = stats.plant.stroke_limit_faults,
+            "Plant run ended"
+        );
+        Ok(stats)
+    }
+
+    fn start(&mut self, epoch: RefTime) {
+        let plant = self.server.plant_mut();
+        if plant.epoch().is_none() {
+            tracing::info!(epoch_ns = epoch.as_nanos(), "Starting");
+        }
+        if plant.start(epoch).is_ok()
+            && let Some(duration) = self.config.duration
+        {
+            plant.end_after(duration);
+        }
+    }
+
+    /// The serving loop; returns how it ended.
+    fn serve(
+        &mut self,
+        serving: &mut Serving,
+        shutdown: &AtomicBool,
+    ) -> Result<RunEnd, DaemonError> {
+        // Room for any datagram of either protocol; longer ones are cut and dropped.
+        let mut buf = [0u8; 2048];
+        let mut reply = [0u8; MAX_PACKET_LEN];
+        loop {
+            if shutdown.load(Ordering::Relaxed) {
+                let now = self.time_base.handle().get().to_ref(now_local());
+                self.advance(serving, now)?;
+                return Ok(self.ended(RunEnd::Signal));
+            }
+            match self.endpoint.recv(&mut buf) {
+                Ok(received) => {
+                    let picked_up = now_local();
+                    serving.socket.datagrams += 1;
+                    let at = self.time_base.handle().get().to_ref(received.at);
+                    if received.truncated {
+                        serving.socket.truncated += 1;
+                    } else if buf[..received.len].starts_with(&ncs_protocol::wire::MAGIC) {
+                        if let Some(end) = self.on_run_control(serving, &buf[..received.len], at) {
+                            self.advance(serving, at)?;
+                            return Ok(end);
+                        }
+                    } else if let Some(bytes) =
+                        self.server.handle(&buf[..received.len], at, &mut reply)
+                    {
+                        match self.endpoint.send_to(bytes, received.from) {
+                            Ok(_) => {
+                                let sent = now_local();
+                                serving.service_time.record(sent - received.at);
+                                serving.handling_time.record(sent - picked_up);
+                            }
+                            Err(error) => {
+                                serving.socket.send_errors += 1;
+                                if worth_logging(serving.socket.send_errors) {
+                                    tracing::warn!(?error, to = %received.from, "Reply not sent");
+                                }
+                            }
+                        }
+                    }
+                }
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock
+                            | std::io::ErrorKind::TimedOut
+                            | std::io::ErrorKind::Interrupted
+                    ) => {}
+                Err(error) => {
+                    serving.socket.recv_errors += 1;
+                    if worth_logging(serving.socket.recv_errors) {
+                        tracing::warn!(?error, "Receive failed");
+                    }
+                    // Do not spin on a persistent error.
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+            }
+            let now = self.time_base.handle().get().to_ref(now_local());
+            self.advance(serving, now)?;
+            if self.server.plant().finished() {
+                return Ok(RunEnd::Duration);
+            }
+        }
+    }
+
+    fn ended(&self, end: RunEnd) -> RunEnd {
+        if self.server.plant().epoch().is_none() {
+            RunEnd::StoppedBeforeStart
+        } else {
+            end
+        }
+    }
+
+    /// Advances the plant to `now` and writes the steps taken to the trace.
+    fn advance(&mut self, serving: &mut Serving, now: RefTime) -> Result<(), DaemonError> {
+        let plant = self.server.plant_mut();
+        plant.advance(now);
+        let Some(epoch) = plant.epoch() else {
+            return Ok(());
+        };
+        let step_ns = plant.step().as_nanos();
+        let (errors, last_error) = plant.step_errors();
+        if errors > 0 && worth_logging(errors) {
+            tracing::error!(error = ?last_error, count = errors, "The plant refused a step");
+        }
+        let computed_at = self.time_base.handle().get().to_ref(now_local());
+        for record in self.server.plant_mut().drain_records() {
+            serving
+                .trace
+                .write(&record, epoch, step_ns)
+                .map_err(io_error("writing the trace"))?;
+            serving
+                .physics_lag
+                .record(computed_at - (epoch + record.end));
+            for fault in &record.faults {
+                let Some(contact) = StrokeLimitRecord::from_fault(fault, epoch.as_nanos()) else {
+                    continue;
+                };
+                tracing::warn!(axis = contact.axis, end = ?contact.end, t_ns = contact.t_ns, "Stroke limit");
+                if serving.stroke_limits.len() < MAX_LISTED_FAULTS {
+                    serving.stroke_limits.push(contact);
+                } else {
+                    serving.stroke_limits_not_listed += 1;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Handles a run-control datagram; `Some` means the run ends.
+    fn on_run_control(
+        &mut self,
+        serving: &mut Serving,
+        bytes: &[u8],
+        at: RefTime,
+    ) -> Option<RunEnd> {
+        let message = match self.codec.decode(bytes, at) {
+            Ok(received) => received.message,
+            Err(error) => {
+                tracing::debug!(%error, "Dropped run-control packet");
+                return None;
+            }
+        };
+        let counters = &mut serving.run_control;
+        match message {
+            Message::RunControl(RunControl::Start { epoch, period }) => {
+                if period != self.config.period {
+                    counters.starts_refused += 1;
+                    tracing::warn!(?period, expected = ?self.config.period, "Start with another period refused");
+                    return None;
+                }
+                match self.server.plant().epoch() {
+                    Some(current) if current != epoch => {
+                        counters.starts_refused += 1;
+                        tracing::warn!(
+                            current_ns = current.as_nanos(),
+                            requested_ns = epoch.as_nanos(),
+                            "Start with another epoch refused: the plant is running"
+                        );
+                    }
+                    _ => {
+                        counters.starts += 1;
+                        self.start(epoch);
+                    }
+                }
+                None
+            }
+            Message::RunControl(RunControl::Stop) => {
+                counters.stops += 1;
+                tracing::info!(at_ns = at.as_nanos(), "Stop");
+                Some(self.ended(RunEnd::Stop))
+            }
+            Message::RunControl(other) => {
+                // Hold, EmergencyStop and Resume act on the controller and the actuator; the
+                // plant's physics does not pause for them.
+                counters.commands_ignored += 1;
+                tracing::info!(command = ?other, "Command does not apply to the plant");
+                None
+            }
+            other => {
+                counters.unexpected_kind += 1;
+                tracing::debug!(kind = ?other.kind(), "Dropped packet of unexpected kind");
+                None
+            }
+        }
+    }
+}
+
+/// The serving loop's state besides the plant.
+#[derive(Debug)]
+struct Serving {
+    trace: trace::Trace,
+    stroke_limits: Vec<StrokeLimitRecord>,
+    stroke_limits_not_listed: u64,
+    service_time: LatenessHistogram,
+    handling_time: LatenessHistogram,
+    physics_lag: LatenessHistogram,
+    run_control: RunControlCounters,
+    socket: SocketCounters,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use plant_sim::config::ModelConfig;
+    use plant_sim::thesis_arx::ThesisArxConfig;
+    use crate::daq_client::{VirtualDaq, VirtualDaqConfig};
+    use ncs_daq::Daq;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha20Rng;
+    use std::sync::Arc;
+
+    fn now_ref() -> RefTime {
+        RefTime::from_nanos(now_local().as_nanos())
+    }
+
+    fn config(out_dir: PathBuf) -> PlantDaemonConfig {
+        PlantDaemonConfig {
+            plant: PlantConfig {
+                model: ModelConfig::ThesisArx(ThesisArxConfig::default()),
+                uncertainty: Default::default(),
+                measurement: Default::default(),
+                disturbances: Vec::new(),
+            },
+            seed: 1,
+            node_id: 1,
+            run_id: 77,
+            key: None,
+            listen: "127.0.0.1:0".parse().unwrap(),
+            period: TimeDelta::from_millis(10),
+            duration: Some(TimeDelta::from_millis(60_000)),
+            start: StartMode::At(now_ref()),
+            physics_step: DEFAULT_PHYSICS_STEP,
+            out_dir,
+            realtime: RealtimeRequest::default(),
+        }
+    }
+
+    #[test]
+    fn garbage_of_every_shape_is_dropped_and_serving_goes_on() {
+        let dir = tempfile::Builder::new()
+            .prefix("plant-daemon-garbage-")
+            .tempdir()
+            .unwrap();
+        let time_base = TimeBase::identity().unwrap();
+        let daemon = PlantDaemon::bind(config(dir.path().to_path_buf()), time_base).unwrap();
+        let addr = daemon.local_addr();
+        let shutdown = Arc::new(AtomicBool::new(false));
+        let flag = Arc::clone(&shutdown);
+        let serving = std::thread::spawn(move || daemon.run(&flag));
+
+        // Random datagrams, a third of them behind a valid DAQ header, a third behind the
+        // envelope's magic and version, paced so that loopback does not drop them.
+        let mut rng = ChaCha20Rng::seed_from_u64(5);
+        let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let mut sent = 0u64;
+        for i in 0..300 {
+            let len = rng.random_range(0..700);
+            let mut bytes: Vec<u8> = (0..len).map(|_| rng.random()).collect();
+            let prefix: &[u8] = match i % 3 {
+                0 => &[ncs_daq::wire::MAGIC, ncs_daq::wire::VERSION],
+                1 => b"NC\x01",
+                _ => &[],
+            };
+            bytes.splice(0..0, prefix.iter().copied());
+            if !bytes.is_empty() {
+                socket.send_to(&bytes, addr).unwrap();
+                sent += 1;
+            }
+            if i % 20 == 0 {
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        }
+        // Still serving: a client connects, writes and reads.
+        let mut daq = VirtualDaq::connect(VirtualDaqConfig {
+            timeout: Duration::from_millis(100),
+            ..VirtualDaqConfig::new(addr)
+        })
+        .unwrap();
+        daq.write(&[1.0, 1.0]).unwrap();
+        let mut y = [f64::NAN; 2];
+        daq.read(&mut y).unwrap();
+        assert!(y.iter().all(|v| v.is_finite()));
+
+        shutdown.store(true, Ordering::Relaxed);
+        let stats = serving.join().unwrap().unwrap();
+        assert_eq!(stats.ended_by, RunEnd::Signal);
+        assert!(stats.socket.datagrams >= 3 && stats.socket.datagrams <= sent + 3 + 6);
+        let daq_dropped = stats.daq.malformed + stats.daq.unsupported_version;
+        let control = stats.run_control.decode;
+        let control_dropped: u64 = match serde_json::to_value(control).unwrap() {
+            serde_json::Value::Object(fields) => fields
+                .iter()
+                .filter(|(name, _)| name.as_str() != "accepted")
+                .filter_map(|(_, v)| v.as_u64())
+                .sum(),
+            other => panic!("{other}"),
+        };
+        assert!(daq_dropped > 150, "{:?}", stats.daq);
+        assert!(control_dropped > 50, "{control:?}");
+        assert_eq!(stats.daq.writes, 1);
+        // The trace was written up to the flag.
+        let trace = std::fs::read_to_string(dir.path().join(TRACE_FILE)).unwrap();
+        assert_eq!(trace.lines().count() as u64, stats.trace_rows + 1);
+    }
+}

@@ -1,0 +1,81 @@
+//! A daemon's stats file, written once and complete at the end of its run.
+//!
+//! The daemon's own counters and the node's clock-sync record (`clock-sync`, which the report
+//! reads `uncertainty-ns` from) go into one JSON object written in one go: no other process or
+//! later step patches the file, so a reader never sees a stats file without its clock record.
+
+use std::path::Path;
+
+use serde::Serialize;
+
+use crate::io_error::{IoError, io_error};
+
+/// The stats object with the clock-sync record beside the daemon's fields.
+#[derive(Serialize)]
+struct WithClockSync<'a, S> {
+    #[serde(flatten)]
+    stats: &'a S,
+    #[serde(rename = "clock-sync", skip_serializing_if = "Option::is_none")]
+    clock_sync: Option<&'a serde_json::Value>,
+}
+
+/// Writes `stats` (a serde struct) as pretty JSON to `path`, with `clock-sync` added when the
+/// node has a clock-sync record.
+pub fn write_stats<S: Serialize>(
+    path: &Path,
+    stats: &S,
+    clock_sync: Option<&serde_json::Value>,
+) -> Result<(), IoError> {
+    let json = serde_json::to_vec_pretty(&WithClockSync { stats, clock_sync }).map_err(|e| {
+        IoError {
+            what: "serialising the stats".into(),
+            source: e.into(),
+        }
+    })?;
+    std::fs::write(path, json).map_err(io_error(format!("writing {}", path.display())))
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+
+    use super::*;
+
+    #[derive(Serialize)]
+    #[serde(rename_all = "kebab-case")]
+    struct Counters {
+        node_id: u16,
+        sent: u64,
+    }
+
+    fn written(clock: Option<&serde_json::Value>) -> serde_json::Value {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("x-stats.json");
+        write_stats(&path, &Counters { node_id: 3, sent: 9 }, clock).unwrap();
+        serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap()
+    }
+
+    #[test]
+    fn the_clock_record_sits_beside_the_counters() {
+        let clock = serde_json::json!({"source": "reference", "uncertainty-ns": 0.0});
+        let stats = written(Some(&clock));
+        assert_eq!(stats["node-id"], 3);
+        assert_eq!(stats["sent"], 9);
+        assert_eq!(stats["clock-sync"], clock);
+    }
+
+    #[test]
+    fn without_a_clock_record_there_is_no_clock_key() {
+        let stats = written(None);
+        assert_eq!(stats["sent"], 9);
+        assert!(stats.get("clock-sync").is_none(), "{stats}");
+    }
+
+    #[test]
+    fn an_unwritable_path_names_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("missing").join("x-stats.json");
+        let error = write_stats(&path, &Counters { node_id: 1, sent: 0 }, None).unwrap_err();
+        assert!(error.to_string().contains("x-stats.json"), "{error}");
+    }
+}
