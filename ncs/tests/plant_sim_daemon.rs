@@ -23,7 +23,8 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use ncs_daq::{Daq, VirtualDaq, VirtualDaqConfig};
+use ncs_daq::Daq;
+use ncs_shell::{VirtualDaq, VirtualDaqConfig};
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_protocol::{Codec, CodecConfig, Message, RunControl};
 use ncs_runtime::clock::now_local;

@@ -82,6 +82,9 @@ pub struct VirtualDaq {
     recv_buf: [u8; MAX_PACKET_LEN],
 }
 
+/// A DAQ that cannot be reached or refuses to describe itself fails the run (exit 1).
+impl crate::exit::ExitStatus for DaqError {}
+
 impl VirtualDaq {
     /// Opens a socket to `config.server` and asks for the channel counts, retrying until
     /// `connect_timeout` (the plant may still be starting).

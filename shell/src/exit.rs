@@ -60,6 +60,15 @@ impl Failure {
         }
     }
 
+    /// The error as it is, with the exit code it chooses.
+    pub fn from_error<E: ExitStatus>(error: E) -> Self {
+        Failure {
+            code: error.exit_code(),
+            message: error_chain(&error),
+            logged: true,
+        }
+    }
+
     /// The exit code.
     pub fn code(&self) -> u8 {
         self.code

@@ -20,3 +20,5 @@ pub fn io_error(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> IoErr
     let what = what.into();
     move |source| IoError { what, source }
 }
+
+impl crate::exit::ExitStatus for IoError {}

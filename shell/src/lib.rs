@@ -13,6 +13,7 @@ pub mod plant;
 pub mod relay;
 pub mod run;
 pub mod sensor;
+pub mod signal;
 pub mod stats;
 pub mod time_base;
 

@@ -48,13 +48,13 @@ mod traces;
 use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
 
-use actuator_node::daemon::{
+use ncs_shell::actuator::{
     ActuatorStats, DaqCounters as ActuatorDaq, ReceiveCounters as ActuatorReceive,
     RunEnd as ActuatorEnd, SendCounters as ActuatorSend, applied_source,
 };
 use actuator_node::{ActuatorCore, AppliedOnArrival, ApplyMode, Command, Plan};
-use controller_node::daemon::trace::{ShellTiming, TraceFile};
-use controller_node::daemon::{
+use ncs_shell::controller::trace::{ShellTiming, TraceFile};
+use ncs_shell::controller::{
     ControllerStats, ReceiveCounters as ControllerReceive, RunEnd as ControllerEnd,
     SendCounters as ControllerSend,
 };
@@ -66,9 +66,9 @@ use ncs_protocol::{ActuatorReport, Codec, CodecConfig, Key, Message, SensorSampl
 use ncs_runtime::process::{Outcome, RealtimeReport, RealtimeRequest};
 use ncs_runtime::ticker::{LatenessHistogram, LatenessSummary, TickerStats};
 use plant_sim::SimulatedPlant;
-use plant_sim::daemon::{GridPlant, PlantStats, RunEnd as PlantEnd, SignalInfo, StrokeLimitRecord};
+use ncs_shell::plant::{GridPlant, PlantStats, RunEnd as PlantEnd, SignalInfo, StrokeLimitRecord};
 use sensor_node::SensorCore;
-use sensor_node::daemon::{
+use ncs_shell::sensor::{
     DaqCounters as SensorDaq, ReceiveCounters as SensorReceive, RunEnd as SensorEnd,
     SendCounters as SensorSend, SensorStats,
 };
@@ -86,7 +86,7 @@ use traces::{ActuatorArrivalRow, ActuatorTickRow, Csv};
 /// is read or written at the midpoint, the packet that follows leaves at the end.
 pub const DAQ_ROUND_TRIP: TimeDelta = TimeDelta::from_micros(40);
 /// The physics step of the plant (as plant-sim's daemon).
-pub const PHYSICS_STEP: TimeDelta = plant_sim::daemon::DEFAULT_PHYSICS_STEP;
+pub const PHYSICS_STEP: TimeDelta = ncs_shell::plant::DEFAULT_PHYSICS_STEP;
 /// The longest the clock synchronisation may take before the run is abandoned.
 const SYNC_LIMIT_NS: i64 = 120_000_000_000;
 /// Time between the last clock estimate and the epoch (the supervisor's `Start` lead).
@@ -423,7 +423,7 @@ impl Engine {
         let _ = plant.start(RefTime::from_nanos(epoch));
         plant.end_after(exp.run.duration);
         let plant_csv = create(
-            plant_sim::daemon::TRACE_FILE,
+            ncs_shell::plant::TRACE_FILE,
             &traces::plant_trace_header(outputs, inputs),
         )?;
 
@@ -443,7 +443,7 @@ impl Engine {
             )));
         }
         let sensor_trace = create(
-            sensor_node::daemon::TRACE_FILE,
+            ncs_shell::sensor::TRACE_FILE,
             &traces::sensor_header(core.output_count()),
         )?;
         let sensor = SensorShell {
@@ -466,7 +466,7 @@ impl Engine {
             .map_err(|e| config_error("controller")(e.to_string()))?;
         node.start(RefTime::from_nanos(epoch))
             .map_err(|e| config_error("controller")(e.to_string()))?;
-        let trace_path = file(controller_node::daemon::TRACE_FILE);
+        let trace_path = file(ncs_shell::controller::TRACE_FILE);
         let trace = TraceFile::create(&trace_path, node.outputs(), node.inputs())
             .map_err(io("creating controller-trace.csv"))?;
         let controller = ControllerShell {
@@ -494,15 +494,15 @@ impl Engine {
         let arrivals_csv = match exp.actuator.apply {
             ApplyMode::OnTick => None,
             ApplyMode::OnArrival => Some(create(
-                actuator_node::daemon::ARRIVALS_FILE,
+                ncs_shell::actuator::ARRIVALS_FILE,
                 &traces::actuator_arrival_header(inputs),
             )?),
         };
         let actuator = ActuatorShell {
             core,
             codec: Codec::new(codec_config(Role::Actuator)),
-            ticks_csv: create(actuator_node::daemon::TRACE_FILE, &tick_header)?,
-            events_csv: create(actuator_node::daemon::EVENTS_FILE, &event_header)?,
+            ticks_csv: create(ncs_shell::actuator::TRACE_FILE, &tick_header)?,
+            events_csv: create(ncs_shell::actuator::EVENTS_FILE, &event_header)?,
             arrivals_csv,
             receive: ActuatorReceive::default(),
             send: ActuatorSend::default(),
@@ -708,7 +708,7 @@ impl Engine {
             }
             for fault in &record.faults {
                 if let Some(limit) = StrokeLimitRecord::from_fault(fault, epoch_ns) {
-                    if self.stroke_limits.len() < plant_sim::daemon::MAX_LISTED_FAULTS {
+                    if self.stroke_limits.len() < ncs_shell::plant::MAX_LISTED_FAULTS {
                         self.stroke_limits.push(limit);
                     } else {
                         self.stroke_limits_not_listed += 1;
@@ -1106,7 +1106,7 @@ impl Engine {
             realtime: realtime.clone(),
         };
         let stroke_limit_faults = plant_stats.plant.stroke_limit_faults;
-        write_json(plant_sim::daemon::STATS_FILE, &plant_stats)?;
+        write_json(ncs_shell::plant::STATS_FILE, &plant_stats)?;
 
         // Sensor.
         let sensor = &self.sensor;
@@ -1131,7 +1131,7 @@ impl Engine {
         };
         let clocks = self.clocks.report(self.end);
         write_json(
-            sensor_node::daemon::STATS_FILE,
+            ncs_shell::sensor::STATS_FILE,
             &with_clock(&sensor_stats, clocks.get("sensor")),
         )?;
 
@@ -1157,7 +1157,7 @@ impl Engine {
             realtime: realtime.clone(),
         };
         write_json(
-            controller_node::daemon::STATS_FILE,
+            ncs_shell::controller::STATS_FILE,
             &with_clock(&controller_stats, clocks.get("controller")),
         )?;
 
@@ -1171,7 +1171,7 @@ impl Engine {
             epoch_ns: Some(self.epoch),
             period_ns: self.period_ns,
             ended_by: ActuatorEnd::Duration,
-            final_state: actuator_node::daemon::trace::state_name(actuator.core.state()),
+            final_state: ncs_shell::actuator::trace::state_name(actuator.core.state()),
             ticker: ticker(&actuator.ticker, counters.ticks),
             daq_write: actuator.daq_write.summary(),
             tick_to_write: actuator.tick_to_write.summary(),
@@ -1188,7 +1188,7 @@ impl Engine {
             realtime,
         };
         write_json(
-            actuator_node::daemon::STATS_FILE,
+            ncs_shell::actuator::STATS_FILE,
             &with_clock(&actuator_stats, clocks.get("actuator")),
         )?;
 
@@ -1347,7 +1347,7 @@ mod tests {
 
     /// `k − plan_computed_at` on every actuator tick that applied a plan.
     fn applied_delays(dir: &Path) -> Vec<i64> {
-        let text = std::fs::read_to_string(dir.join(actuator_node::daemon::TRACE_FILE)).unwrap();
+        let text = std::fs::read_to_string(dir.join(ncs_shell::actuator::TRACE_FILE)).unwrap();
         let mut lines = text.lines();
         let header: Vec<&str> = lines.next().unwrap().split(',').collect();
         let col = |name: &str| header.iter().position(|h| *h == name).unwrap();

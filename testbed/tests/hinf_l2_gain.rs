@@ -795,7 +795,7 @@ impl ControllerTicks {
 /// * the input acts on the plant from the start of the 1 ms physics step in which its DAQ
 ///   write falls (`arrived_at_ns` + half of `daq_write_ns`, the round trip's midpoint): the
 ///   grid plant applies a write over the step that starts at `floor(t)`
-///   (`plant_sim::daemon::GridPlant`). That is the `i_k h + τ_k` the plant really ran with;
+///   (`ncs_shell::plant::GridPlant`). That is the `i_k h + τ_k` the plant really ran with;
 ///   the plant trace's `u_cmd0` is checked against it on every step of the run, so the
 ///   recovered piecewise-constant input is exactly the plant's.
 ///

@@ -3,23 +3,19 @@
 //! Loads the experiment file (exit 78 with the problem on a bad file, before anything starts),
 //! builds the daemon configuration from `[run]`, `[nodes]`, `[clock]` and `[controller]`,
 //! prints `{"node":"controller","listen":"IP:PORT"}` on stdout once its socket is bound, and
-//! runs [`controller_node::daemon`] until `Stop` or the run's duration.
+//! runs [`ncs_shell::controller`] until `Stop` or the run's duration.
 #![forbid(unsafe_code)]
 
-#[path = "common/node_setup.rs"]
-mod node_setup;
-
 use std::net::SocketAddr;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::Context as _;
 use clap::Parser;
-use controller_node::ControllerConfig;
-use controller_node::daemon::{ControllerDaemon, ControllerDaemonConfig, DaemonError, StartMode};
-use ncs_experiment::{Experiment, Role};
+use ncs_experiment::Role;
 use ncs_protocol::time::TimeDelta;
-use node_setup::{ConfigProblem, EXIT_CONFIG};
+use ncs_shell::controller::{ControllerDaemon, ControllerDaemonConfig};
+use ncs_shell::node_setup::{self, ClockArgs};
+use ncs_shell::{Failure, StartMode, daemon_main};
 
 /// Runs the control strategy: sensor samples and actuator reports in, control sequences out.
 #[derive(Parser, Debug)]
@@ -38,52 +34,19 @@ struct Cli {
     #[arg(long)]
     actuator: Option<SocketAddr>,
     #[command(flatten)]
-    clock: node_setup::ClockArgs,
+    clock: ClockArgs,
 }
 
 fn main() -> ExitCode {
-    ncs_runtime::logging::init(ncs_runtime::logging::DEFAULT_FILTER);
-    let cli = match Cli::try_parse() {
-        Ok(cli) => cli,
-        Err(e) => {
-            let code = if e.use_stderr() { 64 } else { 0 };
-            let _ = e.print();
-            return ExitCode::from(code);
-        }
-    };
-    let (exp, config) = match configure(&cli) {
-        Ok(configured) => configured,
-        Err(problem) => {
-            eprintln!("controller-node: {problem}");
-            return ExitCode::from(EXIT_CONFIG);
-        }
-    };
-    match run(&exp, config, &cli.clock) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(error) => {
-            let code = match error.downcast_ref::<DaemonError>() {
-                Some(DaemonError::Config(_)) => ExitCode::from(EXIT_CONFIG),
-                _ => ExitCode::FAILURE,
-            };
-            tracing::error!(error = format!("{error:#}"), "controller-node failed");
-            eprintln!("controller-node: {error:#}");
-            code
-        }
-    }
+    daemon_main("controller-node", run)
 }
 
-/// The experiment and its `[controller]` section (checked with the rest of the file).
-fn load(path: &Path) -> Result<(Experiment, ControllerConfig), ConfigProblem> {
-    let exp = node_setup::load_experiment(path)?;
+fn run(cli: Cli) -> Result<(), Failure> {
+    let exp = node_setup::load_experiment(&cli.config)?;
     let controller = exp.controller.clone();
-    Ok((exp, controller))
-}
-
-fn configure(cli: &Cli) -> Result<(Experiment, ControllerDaemonConfig), ConfigProblem> {
-    let (exp, controller) = load(&cli.config)?;
     controller
         .check(exp.run.period)
-        .map_err(|e| ConfigProblem(format!("{}: {e}", cli.config.display())))?;
+        .map_err(|e| Failure::config(format!("{}: {e}", cli.config.display())))?;
     let listen = node_setup::address(&exp, Role::Controller, cli.listen, "--listen", true)?;
     let actuator = node_setup::address(&exp, Role::Actuator, cli.actuator, "--actuator", false)?;
     let key = node_setup::load_key(&exp, &cli.config)?;
@@ -91,7 +54,7 @@ fn configure(cli: &Cli) -> Result<(Experiment, ControllerDaemonConfig), ConfigPr
         controller,
         node_id: exp.nodes.node(Role::Controller).id,
         run_id: exp.run.effective_run_id(),
-        key,
+        key: key.clone(),
         listen,
         actuator,
         period: exp.run.period,
@@ -101,28 +64,16 @@ fn configure(cli: &Cli) -> Result<(Experiment, ControllerDaemonConfig), ConfigPr
         realtime: Default::default(),
         spin: TimeDelta::ZERO,
     };
-    Ok((exp, config))
-}
-
-fn run(
-    exp: &Experiment,
-    config: ControllerDaemonConfig,
-    clock: &node_setup::ClockArgs,
-) -> anyhow::Result<()> {
     // The controller is not the reference node by default: its time base comes from the
     // clocksync service against --clock-server (see `node_setup::time_base`).
-    let (time_base, _clock_sync) = node_setup::time_base(
-        exp,
-        Role::Controller,
-        clock,
-        config.key.clone(),
-        &config.out_dir,
-    )?;
-    let listen = config.listen;
+    let time_base = node_setup::time_base(&exp, Role::Controller, &cli.clock, key, &cli.out)
+        .map_err(Failure::from_error)?;
     let daemon = ControllerDaemon::bind(config, time_base)
-        .with_context(|| format!("starting the controller on {listen}"))?;
+        .map_err(Failure::context(format!("starting the controller on {listen}")))?;
     node_setup::announce(Role::Controller, daemon.local_addr());
-    let stats = daemon.run().context("running the controller")?;
+    let stats = daemon
+        .run()
+        .map_err(Failure::context("running the controller"))?;
     tracing::info!(
         ticks = stats.ticker.ticks,
         plans = stats.node.node.plans,

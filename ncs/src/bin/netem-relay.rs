@@ -1,6 +1,6 @@
 //! `netem-relay`: the user-space network emulator, as a daemon.
 //!
-//! Two ways to configure it (everything else is [`netem_relay::daemon`]):
+//! Two ways to configure it (everything else is [`ncs_shell::relay`]):
 //!
 //! - from the experiment file: `netem-relay --config FILE --flow uplink|downlink|both`, each
 //!   flow taking its `[network]` direction as the forward path and the other direction as the
@@ -32,7 +32,7 @@ use anyhow::Context as _;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use ncs_experiment::{Experiment, PathConfig, Role};
 use ncs_protocol::time::TimeDelta;
-use netem_relay::daemon::{FlowConfig, Hop, JuggleConfig, PathImpairment, Relay, RelayConfig};
+use ncs_shell::relay::{FlowConfig, Hop, JuggleConfig, PathImpairment, Relay, RelayConfig};
 use netem_relay::units::{Probability, Rate, Span, parse_for_key};
 use netem_relay::{Profile, ScheduleConfig};
 
@@ -138,7 +138,7 @@ struct RunArgs {
     #[arg(long, value_delimiter = ',')]
     cpu: Vec<usize>,
     /// Longer datagrams are counted (`oversize`) and dropped.
-    #[arg(long, default_value_t = netem_relay::daemon::MAX_UDP_PAYLOAD)]
+    #[arg(long, default_value_t = ncs_shell::relay::MAX_UDP_PAYLOAD)]
     max_datagram: usize,
     #[command(flatten)]
     adhoc: AdHoc,

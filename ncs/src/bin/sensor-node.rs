@@ -3,23 +3,19 @@
 //! Loads the experiment file (exit 78 with the problem on a bad file, before anything starts),
 //! builds the daemon configuration from `[run]`, `[nodes]`, `[clock]` and `[sensor]`, prints
 //! `{"node":"sensor","listen":"IP:PORT"}` on stdout once its socket is bound, connects to the
-//! plant's virtual DAQ and runs [`sensor_node::daemon`] until `Stop` or the run's duration.
+//! plant's virtual DAQ and runs [`ncs_shell::sensor`] until `Stop` or the run's duration.
 #![forbid(unsafe_code)]
-
-#[path = "common/node_setup.rs"]
-mod node_setup;
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::Context as _;
 use clap::Parser;
-use ncs_daq::{VirtualDaq, VirtualDaqConfig};
-use ncs_experiment::{Experiment, Role};
+use ncs_experiment::Role;
 use ncs_protocol::time::TimeDelta;
-use node_setup::{ConfigProblem, EXIT_CONFIG};
-use sensor_node::daemon::{DaemonError, SensorDaemon, SensorDaemonConfig, StartMode};
+use ncs_shell::node_setup::{self, ClockArgs};
+use ncs_shell::sensor::{SensorDaemon, SensorDaemonConfig};
+use ncs_shell::{Failure, StartMode, VirtualDaq, VirtualDaqConfig, daemon_main};
 
 /// Samples the plant through its DAQ and sends one measurement per control period.
 #[derive(Parser, Debug)]
@@ -41,62 +37,25 @@ struct Cli {
     #[arg(long)]
     daq: Option<SocketAddr>,
     #[command(flatten)]
-    clock: node_setup::ClockArgs,
+    clock: ClockArgs,
 }
 
 fn main() -> ExitCode {
-    ncs_runtime::logging::init(ncs_runtime::logging::DEFAULT_FILTER);
-    let cli = match Cli::try_parse() {
-        Ok(cli) => cli,
-        Err(e) => {
-            let code = if e.use_stderr() { 64 } else { 0 };
-            let _ = e.print();
-            return ExitCode::from(code);
-        }
-    };
-    let (exp, config, daq) = match configure(&cli) {
-        Ok(configured) => configured,
-        Err(problem) => {
-            eprintln!("sensor-node: {problem}");
-            return ExitCode::from(EXIT_CONFIG);
-        }
-    };
-    match run(&exp, config, daq, &cli.clock) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(error) => {
-            let code = match error.downcast_ref::<DaemonError>() {
-                Some(DaemonError::Config(_))
-                | Some(DaemonError::PeriodMismatch { .. })
-                | Some(DaemonError::SamplePeriod { .. })
-                | Some(DaemonError::Channels { .. }) => ExitCode::from(EXIT_CONFIG),
-                _ => ExitCode::FAILURE,
-            };
-            tracing::error!(error = format!("{error:#}"), "sensor-node failed");
-            eprintln!("sensor-node: {error:#}");
-            code
-        }
-    }
+    daemon_main("sensor-node", run)
 }
 
-fn configure(
-    cli: &Cli,
-) -> Result<(Experiment, SensorDaemonConfig, VirtualDaqConfig), ConfigProblem> {
+fn run(cli: Cli) -> Result<(), Failure> {
     let exp = node_setup::load_experiment(&cli.config)?;
     let listen = node_setup::address(&exp, Role::Sensor, cli.listen, "--listen", true)?;
-    let controller = node_setup::address(
-        &exp,
-        Role::Controller,
-        cli.controller,
-        "--controller",
-        false,
-    )?;
+    let controller =
+        node_setup::address(&exp, Role::Controller, cli.controller, "--controller", false)?;
     let daq = node_setup::address(&exp, Role::Plant, cli.daq, "--daq", false)?;
     let key = node_setup::load_key(&exp, &cli.config)?;
     let config = SensorDaemonConfig {
         sensor: exp.sensor.clone(),
         node_id: exp.nodes.node(Role::Sensor).id,
         run_id: exp.run.effective_run_id(),
-        key,
+        key: key.clone(),
         listen,
         controller,
         period: exp.run.period,
@@ -106,30 +65,16 @@ fn configure(
         realtime: Default::default(),
         spin: TimeDelta::ZERO,
     };
-    Ok((exp, config, VirtualDaqConfig::new(daq)))
-}
-
-fn run(
-    exp: &Experiment,
-    config: SensorDaemonConfig,
-    daq: VirtualDaqConfig,
-    clock: &node_setup::ClockArgs,
-) -> anyhow::Result<()> {
-    let (time_base, _clock_sync) = node_setup::time_base(
-        exp,
-        Role::Sensor,
-        clock,
-        config.key.clone(),
-        &config.out_dir,
-    )?;
-    let listen = config.listen;
+    let time_base = node_setup::time_base(&exp, Role::Sensor, &cli.clock, key, &cli.out)
+        .map_err(Failure::from_error)?;
     let daemon = SensorDaemon::bind(config, time_base)
-        .with_context(|| format!("starting the sensor on {listen}"))?;
+        .map_err(Failure::context(format!("starting the sensor on {listen}")))?;
     node_setup::announce(Role::Sensor, daemon.local_addr());
-    let server = daq.server;
-    let daq = VirtualDaq::connect(daq)
-        .with_context(|| format!("connecting to the virtual DAQ at {server}"))?;
-    let stats = daemon.run(daq).context("running the sensor")?;
+    let daq = VirtualDaq::connect(VirtualDaqConfig::new(daq))
+        .map_err(Failure::context(format!("connecting to the virtual DAQ at {daq}")))?;
+    let stats = daemon
+        .run(daq)
+        .map_err(Failure::context("running the sensor"))?;
     tracing::info!(
         ticks = stats.ticker.ticks,
         sent = stats.send.sent,

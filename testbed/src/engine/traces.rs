@@ -2,7 +2,7 @@
 //! of either engine).
 //!
 //! Where a daemon's trace writer is public it is used as is (the controller's
-//! [`controller_node::daemon::trace::TraceFile`]); the sensor's, the actuator's and the
+//! [`ncs_shell::controller::trace::TraceFile`]); the sensor's, the actuator's and the
 //! plant's row writers are private to their crates, so this module writes the same headers
 //! (their public `HEADER` constants and `header` functions) and the same field formats:
 //! integers, fixed keywords, empty fields for unknown values, and floats in Rust's shortest
@@ -13,14 +13,14 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::Path;
 
-use actuator_node::daemon::trace::{
+use ncs_shell::actuator::trace::{
     ARRIVAL_HEADER, EVENT_HEADER, TICK_HEADER, source_name as actuator_source,
     state_name as actuator_state,
 };
 use actuator_node::{ActuatorState, InputSource};
 use ncs_protocol::time::RefTime;
 use plant_sim::GroundTruth;
-use plant_sim::daemon::trace::{fault_label, header as plant_header};
+use ncs_shell::plant::trace::{fault_label, header as plant_header};
 
 use super::network::PacketRecord;
 
@@ -242,7 +242,7 @@ pub(crate) struct ActuatorArrivalRow<'a> {
 
 /// The sensor trace's full header for `outputs` values.
 pub(crate) fn sensor_header(outputs: usize) -> String {
-    let mut header = sensor_node::daemon::trace::HEADER.to_owned();
+    let mut header = ncs_shell::sensor::trace::HEADER.to_owned();
     for i in 0..outputs {
         let _ = write!(header, ",y{i}");
     }

@@ -40,9 +40,9 @@ use super::summary::MissingData;
 
 /// File names inside a run directory (the nodes' `TRACE_FILE`/`STATS_FILE` constants).
 pub mod files {
-    /// The plant's ground-truth trace (`plant_sim::daemon::TRACE_FILE`).
+    /// The plant's ground-truth trace (`ncs_shell::plant::TRACE_FILE`).
     pub const PLANT_TRACE: &str = "plant-trace.csv";
-    /// The plant's stats (`plant_sim::daemon::STATS_FILE`).
+    /// The plant's stats (`ncs_shell::plant::STATS_FILE`).
     pub const PLANT_STATS: &str = "plant-stats.json";
     /// The controller's tick trace.
     pub const CONTROLLER_TRACE: &str = "controller-trace.csv";

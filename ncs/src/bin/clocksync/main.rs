@@ -4,7 +4,12 @@
 //! the library's cores.
 #![forbid(unsafe_code)]
 
-mod shell;
+mod demo;
+mod probe;
+mod report;
+mod serve;
+mod sim_clock;
+mod wire;
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -20,10 +25,10 @@ use ncs_runtime::socket::{UdpConfig, bind_udp};
 use clocksync::client::{ClientConfig, Schedule};
 use clocksync::estimator::{EstimatorConfig, Method};
 
-use shell::probe::{ProbeError, bind_for, probe};
-use shell::report::ProbeReport;
-use shell::sim_clock::SimClock;
-use shell::wire::{ClientWire, ServerWire};
+use crate::probe::{ProbeError, bind_for, probe};
+use report::ProbeReport;
+use sim_clock::SimClock;
+use wire::{ClientWire, ServerWire};
 
 const SIGN_CONVENTIONS: &str = "\
 Sign conventions: the estimate is the mapping t_ref = anchor_ref + rate * (t_local - at_local), \
@@ -151,7 +156,7 @@ impl KeyArgs {
     fn load(&self) -> anyhow::Result<Option<Key>> {
         self.key_file
             .as_deref()
-            .map(|path| Key::load(path).with_context(|| format!("loading key {}", path.display())))
+            .map(|path| ncs_runtime::key_file::load(path).with_context(|| format!("loading key {}", path.display())))
             .transpose()
     }
 }
@@ -213,7 +218,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 "Listening"
             );
             let stop = AtomicBool::new(false);
-            shell::serve::serve(&endpoint, ServerWire::new(key.load()?), &stop)
+            serve::serve(&endpoint, ServerWire::new(key.load()?), &stop)
         }
         Command::Probe {
             server,
@@ -240,7 +245,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             json,
         } => {
             let config = burst.client_config()?;
-            let outcome = shell::demo::demo(config, sim_offset_ns, sim_drift_ppm)?;
+            let outcome = demo::demo(config, sim_offset_ns, sim_drift_ppm)?;
             let report = ProbeReport::new(&outcome, burst.required_uncertainty_ns);
             if !json {
                 println!(

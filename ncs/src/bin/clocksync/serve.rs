@@ -12,7 +12,7 @@ use tracing::{debug, info, warn};
 
 use clocksync::server::Server;
 
-use super::wire::ServerWire;
+use crate::wire::ServerWire;
 
 /// Answer requests on `endpoint` until `stop` is set (checked at least every read timeout of
 /// the endpoint; without one, the loop runs until the process ends).

@@ -22,8 +22,8 @@ use tracing::{debug, info, trace, warn};
 use clocksync::client::{Client, ClientAction, ClientConfig, ClientCounters};
 use clocksync::estimator::Estimate;
 
-use super::sim_clock::SimClock;
-use super::wire::ClientWire;
+use crate::sim_clock::SimClock;
+use crate::wire::ClientWire;
 
 /// What a probe found.
 #[derive(Debug)]

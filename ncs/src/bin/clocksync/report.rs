@@ -9,7 +9,7 @@ use serde::Serialize;
 
 use clocksync::client::ClientCounters;
 
-use super::probe::{ProbeOutcome, offset_at_anchor};
+use crate::probe::{ProbeOutcome, offset_at_anchor};
 
 /// One probe's result.
 #[derive(Debug, Serialize)]

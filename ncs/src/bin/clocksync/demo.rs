@@ -11,10 +11,10 @@ use ncs_runtime::socket::{UdpConfig, bind_udp};
 
 use clocksync::client::ClientConfig;
 
-use super::probe::{ProbeOutcome, bind_for, probe};
-use super::serve::serve;
-use super::sim_clock::SimClock;
-use super::wire::{ClientWire, ServerWire};
+use crate::probe::{ProbeOutcome, bind_for, probe};
+use crate::serve::serve;
+use crate::sim_clock::SimClock;
+use crate::wire::{ClientWire, ServerWire};
 
 /// Run the demo; returns the probe's outcome.
 pub fn demo(config: ClientConfig, offset_ns: i64, drift_ppm: f64) -> anyhow::Result<ProbeOutcome> {
