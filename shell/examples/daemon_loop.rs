@@ -17,9 +17,6 @@ use std::collections::BTreeMap;
 use std::net::UdpSocket;
 use std::time::Duration;
 
-use ncs_shell::controller::{
-    ControllerDaemon, ControllerDaemonConfig, StartMode,
-};
 use controller_node::{ControllerConfig, StrategyKind};
 use ncs_control::carima::{Carima, Simulator};
 use ncs_control::reference::ReferenceConfig;
@@ -29,6 +26,7 @@ use ncs_protocol::{
     SensorSample,
 };
 use ncs_runtime::clock::now_local;
+use ncs_shell::controller::{ControllerDaemon, ControllerDaemonConfig, StartMode};
 
 const RUN: u32 = 99;
 const H: TimeDelta = TimeDelta::from_millis(10);

@@ -10,7 +10,8 @@
 //!    ([`ServiceConfig::first_estimate_within`]); a server that does not answer is a clear
 //!    error ([`ServiceError::ServerNotAnswering`]), not a node that silently ticks on its own
 //!    clock;
-//! 2. then keeps re-estimating as the [`Schedule`](clocksync::Schedule) says (periodic bursts, or continuously over
+//! 2. then keeps re-estimating as the [`Schedule`](clocksync::Schedule) says (periodic
+//!    bursts, or continuously over
 //!    a sliding window) and publishes into the handle the ticker follows.
 //!
 //! The handle holds one affine [`ClockMapping`], but while a new estimate is slewed in, the
@@ -27,7 +28,7 @@
 //! The core is the sans-IO [`Client`]; this module only reads clocks, sleeps and moves bytes.
 //!
 //! ```no_run
-//! # use clocksync::service::{ClockService, ServiceConfig, MonotonicClock};
+//! # use ncs_shell::clock_service::{ClockService, ServiceConfig, MonotonicClock};
 //! # use clocksync::client::ClientConfig;
 //! let config = ServiceConfig::new("10.0.0.4:7010".parse()?, ClientConfig::default());
 //! let service = ClockService::start(config, MonotonicClock)?;

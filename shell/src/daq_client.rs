@@ -17,8 +17,8 @@ use std::time::{Duration, Instant};
 use ncs_protocol::time::RefTime;
 use serde::Serialize;
 
-use ncs_daq::{Daq, DaqError, DaqReading};
 use ncs_daq::wire::{MAX_PACKET_LEN, Reply, Request, decode_reply, encode_request};
+use ncs_daq::{Daq, DaqError, DaqReading};
 
 /// How a [`VirtualDaq`] reaches its server.
 #[derive(Debug, Clone, PartialEq, Eq)]

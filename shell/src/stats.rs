@@ -26,12 +26,11 @@ pub fn write_stats<S: Serialize>(
     stats: &S,
     clock_sync: Option<&serde_json::Value>,
 ) -> Result<(), IoError> {
-    let json = serde_json::to_vec_pretty(&WithClockSync { stats, clock_sync }).map_err(|e| {
-        IoError {
+    let json =
+        serde_json::to_vec_pretty(&WithClockSync { stats, clock_sync }).map_err(|e| IoError {
             what: "serialising the stats".into(),
             source: e.into(),
-        }
-    })?;
+        })?;
     std::fs::write(path, json).map_err(io_error(format!("writing {}", path.display())))
 }
 
@@ -51,7 +50,15 @@ mod tests {
     fn written(clock: Option<&serde_json::Value>) -> serde_json::Value {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("x-stats.json");
-        write_stats(&path, &Counters { node_id: 3, sent: 9 }, clock).unwrap();
+        write_stats(
+            &path,
+            &Counters {
+                node_id: 3,
+                sent: 9,
+            },
+            clock,
+        )
+        .unwrap();
         serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap()
     }
 
@@ -75,7 +82,15 @@ mod tests {
     fn an_unwritable_path_names_the_file() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("missing").join("x-stats.json");
-        let error = write_stats(&path, &Counters { node_id: 1, sent: 0 }, None).unwrap_err();
+        let error = write_stats(
+            &path,
+            &Counters {
+                node_id: 1,
+                sent: 0,
+            },
+            None,
+        )
+        .unwrap_err();
         assert!(error.to_string().contains("x-stats.json"), "{error}");
     }
 }

@@ -10,8 +10,8 @@ use std::time::{Duration, Instant};
 
 use ncs_daq::wire::{MAX_PACKET_LEN, decode_request, encode_reply};
 use ncs_daq::{Daq, DaqError, DaqPlant, Refusal, Reply, Request, VirtualDaqServer};
-use ncs_shell::{VirtualDaq, VirtualDaqConfig};
 use ncs_protocol::time::RefTime;
+use ncs_shell::{VirtualDaq, VirtualDaqConfig};
 
 /// A test plant: each output integrates its input, `y_i(t) = y_i(t0) + u_i (t - t0)`, exact
 /// for inputs held between writes. Time comes from the requests, so it is deterministic given

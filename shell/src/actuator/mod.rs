@@ -64,19 +64,18 @@ use std::time::Duration;
 
 use ncs_daq::{Daq, DaqError};
 use ncs_protocol::time::{ClockMapping, LocalTime, RefTime, TimeDelta};
-use ncs_protocol::{ActuatorReport, AppliedSource, Codec, CodecConfig, Key};
+use ncs_protocol::{ActuatorReport, AppliedSource, Codec, Key};
 use ncs_runtime::clock::now_local;
 use ncs_runtime::process::{RealtimeReport, RealtimeRequest, apply_realtime};
-use ncs_runtime::socket::{SocketError, UdpConfig, bind_udp};
 use ncs_runtime::ticker::{
-    LatenessHistogram, LatenessSummary, Ticker, TickerConfig, TickerError,
-    TickerStats,
+    LatenessHistogram, LatenessSummary, Ticker, TickerConfig, TickerError, TickerStats,
 };
 use serde::Serialize;
 
 use crate::exit::{EXIT_CONFIG, EXIT_FAILURE, ExitStatus};
 use crate::io_error::{IoError, io_error};
 use crate::logging::worth_logging;
+use crate::receive::{NodeSocket, SocketSetupError, codec_config, spawn as spawn_thread};
 use crate::stats::write_stats;
 use crate::time_base::TimeBase;
 
@@ -84,7 +83,9 @@ pub use crate::run::{RunEnd, StartMode};
 pub use receive::ReceiveCounters;
 use receive::{Arrival, Event, POLL, receive_loop, since};
 
-use actuator_node::actuator::{ActuatorCore, ActuatorCounters, AppliedOnArrival, InputSource, TickOutput};
+use actuator_node::actuator::{
+    ActuatorCore, ActuatorCounters, AppliedOnArrival, InputSource, TickOutput,
+};
 use actuator_node::command::{ActuatorState, Command};
 use actuator_node::config::{ActuatorConfig, ApplyMode, ConfigError};
 use actuator_node::plan::Plan;
@@ -149,7 +150,7 @@ pub enum DaemonError {
     Period(TimeDelta),
     /// The socket could not be set up.
     #[error("could not open the actuator socket")]
-    Socket(#[from] SocketError),
+    Socket(#[from] SocketSetupError),
     /// The ticker refused its schedule or mapping.
     #[error("could not start the ticker")]
     Ticker(#[from] TickerError),
@@ -161,7 +162,9 @@ pub enum DaemonError {
 impl ExitStatus for DaemonError {
     fn exit_code(&self) -> u8 {
         match self {
-            DaemonError::Config(_) | DaemonError::Period(_) | DaemonError::Channels { .. } => EXIT_CONFIG,
+            DaemonError::Config(_) | DaemonError::Period(_) | DaemonError::Channels { .. } => {
+                EXIT_CONFIG
+            }
             _ => EXIT_FAILURE,
         }
     }
@@ -303,29 +306,19 @@ impl ActuatorDaemon {
         if config.period <= TimeDelta::ZERO {
             return Err(DaemonError::Period(config.period));
         }
-        let mut udp = UdpConfig::new(config.listen);
-        udp.read_timeout = Some(POLL);
-        let endpoint = bind_udp(&udp)?;
-        let local_addr = endpoint
-            .local_addr()
-            .map_err(io_error("reading the bound address"))?;
-        let sender = endpoint
-            .try_clone_std()
-            .map_err(io_error("cloning the socket for sending"))?;
-        let mut codec_config = CodecConfig::new(config.node_id, config.run_id);
-        if let Some(key) = &config.key {
-            codec_config = codec_config.with_key(key.clone());
-        }
+        let socket = NodeSocket::bind(config.listen, POLL)?;
+        let (local_addr, sender) = (socket.local_addr, socket.sender()?);
+        let codec_config = codec_config(config.node_id, config.run_id, config.key.as_ref());
         let (events_tx, events) = sync_channel(1024);
         let shutdown = Arc::new(AtomicBool::new(false));
         let receiver = {
             let codec = Codec::new(codec_config.clone());
             let shutdown = Arc::clone(&shutdown);
             let time_base = time_base.handle().clone();
-            std::thread::Builder::new()
-                .name("actuator-rx".into())
-                .spawn(move || receive_loop(endpoint, codec, time_base, events_tx, shutdown))
-                .map_err(io_error("starting the receive thread"))?
+            let endpoint = socket.endpoint;
+            spawn_thread("actuator-rx", move || {
+                receive_loop(endpoint, codec, time_base, events_tx, shutdown)
+            })?
         };
         Ok(ActuatorDaemon {
             config,
@@ -356,7 +349,11 @@ impl ActuatorDaemon {
             stats.receive = receiver.join().unwrap_or_default();
         }
         let clock_sync = self.time_base.finish();
-        write_stats(&self.config.out_dir.join(STATS_FILE), &stats, clock_sync.as_ref())?;
+        write_stats(
+            &self.config.out_dir.join(STATS_FILE),
+            &stats,
+            clock_sync.as_ref(),
+        )?;
         tracing::info!(
             ticks = stats.ticker.ticks,
             fresh = stats.core.ticks_fresh,
@@ -850,6 +847,7 @@ mod tests {
     use ncs_protocol::{ControlSequence, Message, RunControl};
 
     use super::*;
+    use ncs_protocol::CodecConfig;
 
     const KEY: [u8; 32] = [5; 32];
 

@@ -9,8 +9,8 @@
 //! bounded; when it is full the packet is dropped and counted rather than blocking the socket.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{SyncSender, TrySendError};
+use std::sync::atomic::AtomicBool;
+use std::sync::mpsc::SyncSender;
 use std::time::Duration;
 
 use ncs_protocol::time::{LocalTime, RefTime};
@@ -19,6 +19,8 @@ use ncs_runtime::clock::now_local;
 use ncs_runtime::socket::UdpEndpoint;
 use ncs_runtime::ticker::MappingHandle;
 use serde::Serialize;
+
+use crate::receive::{Flow, hand_over, receive_until};
 
 use actuator_node::command::Command;
 use actuator_node::plan::Plan;
@@ -85,66 +87,49 @@ pub(crate) fn receive_loop(
     let span = tracing::error_span!("actuator-rx", local = ?endpoint.local_addr().ok());
     let _entered = span.enter();
     let mut counters = ReceiveCounters::default();
-    let mut buf = [0u8; ncs_protocol::BUFFER_LEN];
-    while !shutdown.load(Ordering::Relaxed) {
-        let received = match endpoint.recv(&mut buf) {
-            Ok(received) => received,
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock
-                        | std::io::ErrorKind::TimedOut
-                        | std::io::ErrorKind::Interrupted
-                ) =>
-            {
-                continue;
-            }
-            Err(error) => {
-                counters.socket_errors += 1;
-                tracing::warn!(?error, "Receive failed");
-                std::thread::sleep(POLL);
-                continue;
-            }
-        };
-        let arrival = Arrival {
-            at_ref: time_base.get().to_ref(received.at),
-            at_local: received.at,
-        };
-        let accepted = match codec.decode(&buf[..received.len], arrival.at_ref) {
-            Ok(accepted) => accepted,
-            Err(error) => {
-                tracing::debug!(%error, from = %received.from, "Dropped packet");
-                continue;
-            }
-        };
-        let event = match accepted.message {
-            Message::ControlSequence(sequence) => Event::Plan {
-                plan: Plan {
-                    computed_at: sequence.computed_at,
-                    first_step: sequence.first_step,
-                    m: usize::from(sequence.inputs_per_step),
-                    inputs: sequence.inputs,
+    receive_until(
+        &endpoint,
+        &time_base,
+        &shutdown,
+        POLL,
+        &mut counters.socket_errors,
+        |datagram| {
+            let arrival = Arrival {
+                at_ref: datagram.at_ref,
+                at_local: datagram.at_local,
+            };
+            let accepted = match codec.decode(datagram.bytes, arrival.at_ref) {
+                Ok(accepted) => accepted,
+                Err(error) => {
+                    tracing::debug!(%error, from = %datagram.from, "Dropped packet");
+                    return Flow::Continue;
+                }
+            };
+            let event = match accepted.message {
+                Message::ControlSequence(sequence) => Event::Plan {
+                    plan: Plan {
+                        computed_at: sequence.computed_at,
+                        first_step: sequence.first_step,
+                        m: usize::from(sequence.inputs_per_step),
+                        inputs: sequence.inputs,
+                    },
+                    run_id: accepted.header.run_id,
+                    sent_at: accepted.header.timestamp,
+                    arrival,
                 },
-                run_id: accepted.header.run_id,
-                sent_at: accepted.header.timestamp,
-                arrival,
-            },
-            Message::RunControl(control) => Event::Command {
-                command: command_of(control),
-                arrival,
-            },
-            other => {
-                counters.unexpected_kind += 1;
-                tracing::debug!(kind = ?other.kind(), "Dropped packet of unexpected kind");
-                continue;
-            }
-        };
-        match events.try_send(event) {
-            Ok(()) => {}
-            Err(TrySendError::Full(_)) => counters.queue_full += 1,
-            Err(TrySendError::Disconnected(_)) => break,
-        }
-    }
+                Message::RunControl(control) => Event::Command {
+                    command: command_of(control),
+                    arrival,
+                },
+                other => {
+                    counters.unexpected_kind += 1;
+                    tracing::debug!(kind = ?other.kind(), "Dropped packet of unexpected kind");
+                    return Flow::Continue;
+                }
+            };
+            hand_over(&events, event, &mut counters.queue_full)
+        },
+    );
     counters.decode = *codec.counters();
     counters
 }

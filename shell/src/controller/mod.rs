@@ -52,20 +52,19 @@ use std::sync::mpsc::{Receiver, RecvTimeoutError, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 
+use ncs_protocol::Key;
 use ncs_protocol::time::{RefTime, TimeDelta};
-use ncs_protocol::{CodecConfig, Key};
 use ncs_runtime::clock::now_local;
 use ncs_runtime::process::{RealtimeReport, RealtimeRequest, apply_realtime};
-use ncs_runtime::socket::{SocketError, UdpConfig, bind_udp};
 use ncs_runtime::ticker::{
-    LatenessHistogram, LatenessSummary, Ticker, TickerConfig, TickerError,
-    TickerStats,
+    LatenessHistogram, LatenessSummary, Ticker, TickerConfig, TickerError, TickerStats,
 };
 use serde::Serialize;
 
 use crate::exit::{EXIT_CONFIG, EXIT_FAILURE, ExitStatus};
 use crate::io_error::{IoError, io_error};
 use crate::logging::worth_logging;
+use crate::receive::{NodeSocket, SocketSetupError, codec_config, spawn as spawn_thread};
 use crate::stats::write_stats;
 use crate::time_base::TimeBase;
 
@@ -122,7 +121,7 @@ pub enum DaemonError {
     Config(#[from] ConfigError),
     /// The socket could not be set up.
     #[error("could not open the controller socket")]
-    Socket(#[from] SocketError),
+    Socket(#[from] SocketSetupError),
     /// The ticker refused its schedule or mapping.
     #[error("could not start the ticker")]
     Ticker(#[from] TickerError),
@@ -221,31 +220,21 @@ impl ControllerDaemon {
         time_base: impl Into<TimeBase>,
     ) -> Result<Self, DaemonError> {
         let time_base = time_base.into();
-        let mut codec = CodecConfig::new(config.node_id, config.run_id);
-        if let Some(key) = &config.key {
-            codec = codec.with_key(key.clone());
-        }
+        let codec = codec_config(config.node_id, config.run_id, config.key.as_ref());
         let node = ControllerNode::new(&config.controller, codec, config.period)?;
         let node = Arc::new(Mutex::new(node));
-        let mut udp = UdpConfig::new(config.listen);
-        udp.read_timeout = Some(POLL);
-        let endpoint = bind_udp(&udp)?;
-        let local_addr = endpoint
-            .local_addr()
-            .map_err(io_error("reading the bound address"))?;
-        let sender = endpoint
-            .try_clone_std()
-            .map_err(io_error("cloning the socket for sending"))?;
+        let socket = NodeSocket::bind(config.listen, POLL)?;
+        let (local_addr, sender) = (socket.local_addr, socket.sender()?);
         let (commands_tx, commands) = sync_channel(64);
         let shutdown = Arc::new(AtomicBool::new(false));
         let receiver = {
             let node = Arc::clone(&node);
             let shutdown = Arc::clone(&shutdown);
             let time_base = time_base.handle().clone();
-            std::thread::Builder::new()
-                .name("controller-rx".into())
-                .spawn(move || receive_loop(endpoint, node, time_base, commands_tx, shutdown))
-                .map_err(io_error("starting the receive thread"))?
+            let endpoint = socket.endpoint;
+            spawn_thread("controller-rx", move || {
+                receive_loop(endpoint, node, time_base, commands_tx, shutdown)
+            })?
         };
         Ok(ControllerDaemon {
             config,
@@ -281,7 +270,11 @@ impl ControllerDaemon {
         }
         stats.node = lock(&self.node).snapshot();
         let clock_sync = self.time_base.finish();
-        write_stats(&self.config.out_dir.join(STATS_FILE), &stats, clock_sync.as_ref())?;
+        write_stats(
+            &self.config.out_dir.join(STATS_FILE),
+            &stats,
+            clock_sync.as_ref(),
+        )?;
         tracing::info!(
             ticks = stats.ticker.ticks,
             plans = stats.node.node.plans,

@@ -9,7 +9,7 @@
 //! next tick, exactly as if it had arrived just after the tick. Run-control commands that the
 //! core accepted are also signalled to the tick thread, which waits for `Start` on that signal.
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 use std::sync::mpsc::{SyncSender, TrySendError};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
@@ -17,6 +17,8 @@ use std::time::Duration;
 use ncs_runtime::socket::UdpEndpoint;
 use ncs_runtime::ticker::MappingHandle;
 use serde::Serialize;
+
+use crate::receive::{Flow, receive_until};
 
 use controller_node::node::{ControllerNode, Handled, RunState};
 
@@ -50,44 +52,32 @@ pub(crate) fn receive_loop(
     shutdown: Arc<AtomicBool>,
 ) -> ReceiveCounters {
     let mut counters = ReceiveCounters::default();
-    let mut buf = [0u8; ncs_protocol::BUFFER_LEN];
-    while !shutdown.load(Ordering::Relaxed) {
-        let received = match endpoint.recv(&mut buf) {
-            Ok(received) => received,
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock
-                        | std::io::ErrorKind::TimedOut
-                        | std::io::ErrorKind::Interrupted
-                ) =>
-            {
-                continue;
+    receive_until(
+        &endpoint,
+        &time_base,
+        &shutdown,
+        POLL,
+        &mut counters.socket_errors,
+        |datagram| {
+            counters.datagrams += 1;
+            if datagram.truncated {
+                counters.truncated += 1;
+                return Flow::Continue;
             }
-            Err(error) => {
-                counters.socket_errors += 1;
-                if counters.socket_errors == 1 || counters.socket_errors.is_multiple_of(1000) {
-                    tracing::warn!(?error, count = counters.socket_errors, "Receive failed");
+            let handled = lock(&node).handle_datagram(datagram.at_ref, datagram.bytes);
+            match handled {
+                // A full queue already holds a state change for the tick thread to see.
+                Ok(Handled::Command { state, .. }) => match commands.try_send(state) {
+                    Ok(()) | Err(TrySendError::Full(_)) => Flow::Continue,
+                    Err(TrySendError::Disconnected(_)) => Flow::Stop,
+                },
+                Ok(_) => Flow::Continue,
+                Err(error) => {
+                    tracing::debug!(%error, from = %datagram.from, "Dropped packet");
+                    Flow::Continue
                 }
-                std::thread::sleep(POLL);
-                continue;
             }
-        };
-        counters.datagrams += 1;
-        if received.truncated {
-            counters.truncated += 1;
-            continue;
-        }
-        let now = time_base.get().to_ref(received.at);
-        let handled = lock(&node).handle_datagram(now, &buf[..received.len]);
-        match handled {
-            Ok(Handled::Command { state, .. }) => match commands.try_send(state) {
-                Ok(()) | Err(TrySendError::Full(_)) => {}
-                Err(TrySendError::Disconnected(_)) => break,
-            },
-            Ok(_) => {}
-            Err(error) => tracing::debug!(%error, from = %received.from, "Dropped packet"),
-        }
-    }
+        },
+    );
     counters
 }

@@ -44,18 +44,18 @@ use std::time::Duration;
 use ncs_daq::wire::{MAX_PACKET_LEN, WireError};
 use ncs_daq::{DaqPlant, VirtualDaqServer};
 use ncs_protocol::time::{RefTime, TimeDelta};
-use ncs_protocol::{Codec, CodecConfig, Key, Message, RunControl};
+use ncs_protocol::{Codec, Key, Message, RunControl};
 use ncs_runtime::clock::now_local;
 use ncs_runtime::process::{RealtimeRequest, apply_realtime};
-use ncs_runtime::socket::{SocketError, UdpConfig, UdpEndpoint, bind_udp};
+use ncs_runtime::socket::UdpEndpoint;
 use ncs_runtime::ticker::LatenessHistogram;
 
 use crate::exit::{EXIT_CONFIG, EXIT_FAILURE, ExitStatus};
 use crate::io_error::{IoError, io_error};
 use crate::logging::worth_logging;
+use crate::receive::{NodeSocket, SocketSetupError, codec_config};
 use crate::stats::write_stats;
 use crate::time_base::TimeBase;
-
 
 pub use crate::run::{RunEnd, StartMode};
 pub use grid_plant::{GridError, GridPlant, StartError};
@@ -121,7 +121,7 @@ pub enum DaemonError {
     Channels(#[from] WireError),
     /// The socket could not be set up.
     #[error("could not open the DAQ socket")]
-    Socket(#[from] SocketError),
+    Socket(#[from] SocketSetupError),
     /// A file could not be created or written.
     #[error(transparent)]
     Io(#[from] IoError),
@@ -159,20 +159,13 @@ impl PlantDaemon {
         let plant = SimulatedPlant::new(&config.plant, config.seed)?;
         let grid = GridPlant::new(plant, config.physics_step)?;
         let server = VirtualDaqServer::new(grid)?;
-        let mut udp = UdpConfig::new(config.listen);
         // Wake up at least once per physics step so that the plant follows reference time.
         // (Linux rounds the timeout up to a jiffy; a late wake-up only delays when steps are
         // computed, not what they are.)
         let step_ns = u64::try_from(config.physics_step.as_nanos()).unwrap_or(1_000_000);
-        udp.read_timeout = Some(Duration::from_nanos(step_ns.max(1)));
-        let endpoint = bind_udp(&udp)?;
-        let local_addr = endpoint
-            .local_addr()
-            .map_err(io_error("reading the bound address"))?;
-        let mut codec_config = CodecConfig::new(config.node_id, config.run_id);
-        if let Some(key) = &config.key {
-            codec_config = codec_config.with_key(key.clone());
-        }
+        let socket = NodeSocket::bind(config.listen, Duration::from_nanos(step_ns.max(1)))?;
+        let (endpoint, local_addr) = (socket.endpoint, socket.local_addr);
+        let codec_config = codec_config(config.node_id, config.run_id, config.key.as_ref());
         Ok(PlantDaemon {
             codec: Codec::new(codec_config),
             config,
@@ -470,10 +463,10 @@ struct Serving {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use plant_sim::config::ModelConfig;
-    use plant_sim::thesis_arx::ThesisArxConfig;
     use crate::daq_client::{VirtualDaq, VirtualDaqConfig};
     use ncs_daq::Daq;
+    use plant_sim::config::ModelConfig;
+    use plant_sim::thesis_arx::ThesisArxConfig;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha20Rng;
     use std::sync::Arc;

@@ -36,10 +36,9 @@ use std::thread::JoinHandle;
 
 use ncs_daq::{Daq, DaqError};
 use ncs_protocol::time::{LocalTime, RefTime, TimeDelta};
-use ncs_protocol::{Codec, CodecConfig, Key, RunControl, SensorSample};
+use ncs_protocol::{Codec, Key, RunControl, SensorSample};
 use ncs_runtime::clock::now_local;
 use ncs_runtime::process::{RealtimeReport, RealtimeRequest, apply_realtime};
-use ncs_runtime::socket::{SocketError, UdpConfig, bind_udp};
 use ncs_runtime::ticker::{
     LatenessHistogram, LatenessSummary, MappingHandle, Ticker, TickerConfig, TickerError,
     TickerStats,
@@ -49,6 +48,7 @@ use serde::Serialize;
 use crate::exit::{EXIT_CONFIG, EXIT_FAILURE, ExitStatus};
 use crate::io_error::{IoError, io_error};
 use crate::logging::worth_logging;
+use crate::receive::{NodeSocket, SocketSetupError, codec_config, spawn as spawn_thread};
 use crate::stats::write_stats;
 use crate::time_base::TimeBase;
 
@@ -128,7 +128,7 @@ pub enum DaemonError {
     },
     /// The socket could not be set up.
     #[error("could not open the sensor socket")]
-    Socket(#[from] SocketError),
+    Socket(#[from] SocketSetupError),
     /// The ticker refused its schedule or mapping.
     #[error("could not start the ticker")]
     Ticker(#[from] TickerError),
@@ -242,29 +242,19 @@ impl SensorDaemon {
                 run: config.period,
             });
         }
-        let mut udp = UdpConfig::new(config.listen);
-        udp.read_timeout = Some(POLL);
-        let endpoint = bind_udp(&udp)?;
-        let local_addr = endpoint
-            .local_addr()
-            .map_err(io_error("reading the bound address"))?;
-        let sender = endpoint
-            .try_clone_std()
-            .map_err(io_error("cloning the socket for sending"))?;
-        let mut codec_config = CodecConfig::new(config.node_id, config.run_id);
-        if let Some(key) = &config.key {
-            codec_config = codec_config.with_key(key.clone());
-        }
+        let socket = NodeSocket::bind(config.listen, POLL)?;
+        let (local_addr, sender) = (socket.local_addr, socket.sender()?);
+        let codec_config = codec_config(config.node_id, config.run_id, config.key.as_ref());
         let (events_tx, events) = sync_channel(64);
         let shutdown = Arc::new(AtomicBool::new(false));
         let receiver = {
             let codec = Codec::new(codec_config.clone());
             let shutdown = Arc::clone(&shutdown);
             let time_base = time_base.handle().clone();
-            std::thread::Builder::new()
-                .name("sensor-rx".into())
-                .spawn(move || receive_loop(endpoint, codec, time_base, events_tx, shutdown))
-                .map_err(io_error("starting the receive thread"))?
+            let endpoint = socket.endpoint;
+            spawn_thread("sensor-rx", move || {
+                receive_loop(endpoint, codec, time_base, events_tx, shutdown)
+            })?
         };
         Ok(SensorDaemon {
             config,
@@ -576,6 +566,7 @@ mod tests {
     use ncs_protocol::{Message, SensorSample};
 
     use super::*;
+    use ncs_protocol::CodecConfig;
     use sensor_node::config::FilterKind;
 
     const KEY: [u8; 32] = [3; 32];

@@ -5,8 +5,8 @@
 //! so that a flood of garbage costs the 1 kHz loop nothing but a channel that stays empty.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{SyncSender, TrySendError};
+use std::sync::atomic::AtomicBool;
+use std::sync::mpsc::SyncSender;
 use std::time::Duration;
 
 use ncs_protocol::time::RefTime;
@@ -14,6 +14,8 @@ use ncs_protocol::{Codec, DropCounters, Message, RunControl};
 use ncs_runtime::socket::UdpEndpoint;
 use ncs_runtime::ticker::MappingHandle;
 use serde::Serialize;
+
+use crate::receive::{Flow, hand_over, receive_until};
 
 /// A run-control command, with its arrival time in reference time.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -50,53 +52,36 @@ pub(crate) fn receive_loop(
     let span = tracing::error_span!("sensor-rx", local = ?endpoint.local_addr().ok());
     let _entered = span.enter();
     let mut counters = ReceiveCounters::default();
-    let mut buf = [0u8; ncs_protocol::BUFFER_LEN];
-    while !shutdown.load(Ordering::Relaxed) {
-        let received = match endpoint.recv(&mut buf) {
-            Ok(received) => received,
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock
-                        | std::io::ErrorKind::TimedOut
-                        | std::io::ErrorKind::Interrupted
-                ) =>
-            {
-                continue;
-            }
-            Err(error) => {
-                counters.socket_errors += 1;
-                tracing::warn!(?error, "Receive failed");
-                // Do not spin on a persistent error.
-                std::thread::sleep(POLL);
-                continue;
-            }
-        };
-        let received_at = time_base.get().to_ref(received.at);
-        let message = match codec.decode(&buf[..received.len], received_at) {
-            Ok(accepted) => accepted.message,
-            Err(error) => {
-                tracing::debug!(%error, from = %received.from, "Dropped packet");
-                continue;
-            }
-        };
-        match message {
-            Message::RunControl(command) => {
-                match events.try_send(ControlEvent {
-                    command,
-                    received_at,
-                }) {
-                    Ok(()) => {}
-                    Err(TrySendError::Full(_)) => counters.queue_full += 1,
-                    Err(TrySendError::Disconnected(_)) => break,
+    receive_until(
+        &endpoint,
+        &time_base,
+        &shutdown,
+        POLL,
+        &mut counters.socket_errors,
+        |datagram| {
+            let message = match codec.decode(datagram.bytes, datagram.at_ref) {
+                Ok(accepted) => accepted.message,
+                Err(error) => {
+                    tracing::debug!(%error, from = %datagram.from, "Dropped packet");
+                    return Flow::Continue;
+                }
+            };
+            match message {
+                Message::RunControl(command) => {
+                    let event = ControlEvent {
+                        command,
+                        received_at: datagram.at_ref,
+                    };
+                    hand_over(&events, event, &mut counters.queue_full)
+                }
+                other => {
+                    counters.unexpected_kind += 1;
+                    tracing::debug!(kind = ?other.kind(), "Dropped packet of unexpected kind");
+                    Flow::Continue
                 }
             }
-            other => {
-                counters.unexpected_kind += 1;
-                tracing::debug!(kind = ?other.kind(), "Dropped packet of unexpected kind");
-            }
-        }
-    }
+        },
+    );
     counters.decode = *codec.counters();
     counters
 }

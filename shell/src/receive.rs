@@ -1,0 +1,256 @@
+//! A node's socket and its receive thread, the same for every daemon that listens.
+//!
+//! Each node binds one UDP socket (kernel receive stamps on, a read timeout so the thread can
+//! see its shutdown flag), sends from a clone of it, and runs one receive thread that stamps
+//! every datagram on arrival, maps the stamp to reference time through the node's time base
+//! and hands the datagram to the node's own handler: the sensor and the actuator decode and
+//! queue for their tick thread, the controller feeds its core directly. Socket errors other
+//! than timeouts are counted and logged sparingly ([`worth_logging`]); a persistent error does
+//! not spin the thread.
+
+use std::net::{SocketAddr, UdpSocket};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{SyncSender, TrySendError};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use ncs_protocol::time::{LocalTime, RefTime};
+use ncs_protocol::{CodecConfig, Key};
+use ncs_runtime::socket::{SocketError, UdpConfig, UdpEndpoint, bind_udp};
+use ncs_runtime::ticker::MappingHandle;
+
+use crate::io_error::{IoError, io_error};
+use crate::logging::worth_logging;
+
+/// Why a node's socket could not be set up.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum SocketSetupError {
+    /// The socket could not be bound or configured.
+    #[error(transparent)]
+    Socket(#[from] SocketError),
+    /// The bound socket could not be inspected or cloned.
+    #[error(transparent)]
+    Io(#[from] IoError),
+}
+
+/// A node's bound socket: the endpoint the receive thread reads, its address, and a clone to
+/// send from.
+#[derive(Debug)]
+pub struct NodeSocket {
+    /// For the receive thread (or the serving loop).
+    pub endpoint: UdpEndpoint,
+    /// The bound address (with the port the kernel chose for port 0).
+    pub local_addr: SocketAddr,
+}
+
+impl NodeSocket {
+    /// Binds `listen` with kernel receive stamps and `read_timeout` (how often a blocked
+    /// reader looks at its shutdown flag).
+    pub fn bind(listen: SocketAddr, read_timeout: Duration) -> Result<Self, SocketSetupError> {
+        let mut udp = UdpConfig::new(listen);
+        udp.read_timeout = Some(read_timeout);
+        let endpoint = bind_udp(&udp)?;
+        let local_addr = endpoint
+            .local_addr()
+            .map_err(io_error("reading the bound address"))?;
+        Ok(NodeSocket {
+            endpoint,
+            local_addr,
+        })
+    }
+
+    /// A clone of the socket for the sending thread.
+    pub fn sender(&self) -> Result<UdpSocket, IoError> {
+        self.endpoint
+            .try_clone_std()
+            .map_err(io_error("cloning the socket for sending"))
+    }
+}
+
+/// The node's codec configuration: its id, the run, and the key when there is one.
+pub fn codec_config(node_id: u16, run_id: u32, key: Option<&Key>) -> CodecConfig {
+    let config = CodecConfig::new(node_id, run_id);
+    match key {
+        Some(key) => config.with_key(key.clone()),
+        None => config,
+    }
+}
+
+/// Starts a named thread (the receive thread, `sensor-rx`, ...).
+pub fn spawn<T: Send + 'static>(
+    name: &str,
+    run: impl FnOnce() -> T + Send + 'static,
+) -> Result<JoinHandle<T>, IoError> {
+    std::thread::Builder::new()
+        .name(name.into())
+        .spawn(run)
+        .map_err(io_error(format!("starting the {name} thread")))
+}
+
+/// One datagram as the receive thread hands it over.
+#[derive(Debug, Clone, Copy)]
+pub struct Datagram<'a> {
+    /// Its bytes (cut to the buffer when `truncated`).
+    pub bytes: &'a [u8],
+    /// Sender.
+    pub from: SocketAddr,
+    /// Arrival on this node's clock (kernel stamp, or a user-space read).
+    pub at_local: LocalTime,
+    /// The same instant in reference time, through the node's time base.
+    pub at_ref: RefTime,
+    /// The datagram was longer than the receive buffer.
+    pub truncated: bool,
+}
+
+/// Whether the receive thread goes on after a datagram.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Flow {
+    /// Keep receiving.
+    Continue,
+    /// Stop: whoever the datagrams were for has gone.
+    Stop,
+}
+
+/// Receives until `shutdown` is set (or the handler says [`Flow::Stop`]), handing every
+/// datagram to `on_datagram`. `poll` is the socket's read timeout, also the pause after a
+/// socket error; `socket_errors` counts errors other than timeouts.
+pub fn receive_until(
+    endpoint: &UdpEndpoint,
+    time_base: &MappingHandle,
+    shutdown: &AtomicBool,
+    poll: Duration,
+    socket_errors: &mut u64,
+    mut on_datagram: impl FnMut(Datagram<'_>) -> Flow,
+) {
+    let mut buf = [0u8; ncs_protocol::BUFFER_LEN];
+    while !shutdown.load(Ordering::Relaxed) {
+        let received = match endpoint.recv(&mut buf) {
+            Ok(received) => received,
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock
+                        | std::io::ErrorKind::TimedOut
+                        | std::io::ErrorKind::Interrupted
+                ) =>
+            {
+                continue;
+            }
+            Err(error) => {
+                *socket_errors += 1;
+                if worth_logging(*socket_errors) {
+                    tracing::warn!(?error, count = *socket_errors, "Receive failed");
+                }
+                // Do not spin on a persistent error.
+                std::thread::sleep(poll);
+                continue;
+            }
+        };
+        let datagram = Datagram {
+            bytes: &buf[..received.len],
+            from: received.from,
+            at_local: received.at,
+            at_ref: time_base.get().to_ref(received.at),
+            truncated: received.truncated,
+        };
+        if on_datagram(datagram) == Flow::Stop {
+            break;
+        }
+    }
+}
+
+/// Queues `item` for the tick thread without blocking the socket: a full queue drops it (and
+/// counts it in `queue_full`); a closed queue stops the receive thread.
+pub fn hand_over<T>(queue: &SyncSender<T>, item: T, queue_full: &mut u64) -> Flow {
+    match queue.try_send(item) {
+        Ok(()) => Flow::Continue,
+        Err(TrySendError::Full(_)) => {
+            *queue_full += 1;
+            Flow::Continue
+        }
+        Err(TrySendError::Disconnected(_)) => Flow::Stop,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+
+    use std::sync::Arc;
+    use std::sync::mpsc::sync_channel;
+
+    use ncs_protocol::time::ClockMapping;
+
+    use super::*;
+
+    #[test]
+    fn hands_every_datagram_over_until_the_handler_stops() {
+        let socket =
+            NodeSocket::bind("127.0.0.1:0".parse().unwrap(), Duration::from_millis(20)).unwrap();
+        let peer = UdpSocket::bind("127.0.0.1:0").unwrap();
+        for payload in [&b"one"[..], b"two", b"stop"] {
+            peer.send_to(payload, socket.local_addr).unwrap();
+        }
+        let time_base = MappingHandle::new(ClockMapping::IDENTITY).unwrap();
+        let shutdown = AtomicBool::new(false);
+        let mut socket_errors = 0;
+        let mut seen = Vec::new();
+        receive_until(
+            &socket.endpoint,
+            &time_base,
+            &shutdown,
+            Duration::from_millis(20),
+            &mut socket_errors,
+            |datagram| {
+                assert_eq!(datagram.from, peer.local_addr().unwrap());
+                assert_eq!(datagram.at_ref.as_nanos(), datagram.at_local.as_nanos());
+                seen.push(datagram.bytes.to_vec());
+                if datagram.bytes == b"stop" {
+                    Flow::Stop
+                } else {
+                    Flow::Continue
+                }
+            },
+        );
+        assert_eq!(seen, [b"one".to_vec(), b"two".to_vec(), b"stop".to_vec()]);
+        assert_eq!(socket_errors, 0);
+    }
+
+    #[test]
+    fn a_raised_shutdown_flag_ends_a_quiet_socket() {
+        let socket =
+            NodeSocket::bind("127.0.0.1:0".parse().unwrap(), Duration::from_millis(10)).unwrap();
+        let time_base = MappingHandle::new(ClockMapping::IDENTITY).unwrap();
+        let shutdown = Arc::new(AtomicBool::new(false));
+        let raiser = {
+            let shutdown = Arc::clone(&shutdown);
+            spawn("test-raiser", move || {
+                std::thread::sleep(Duration::from_millis(50));
+                shutdown.store(true, Ordering::Relaxed);
+            })
+            .unwrap()
+        };
+        let mut socket_errors = 0;
+        receive_until(
+            &socket.endpoint,
+            &time_base,
+            &shutdown,
+            Duration::from_millis(10),
+            &mut socket_errors,
+            |_| Flow::Continue,
+        );
+        raiser.join().unwrap();
+    }
+
+    #[test]
+    fn a_full_queue_counts_and_a_closed_one_stops() {
+        let (queue, items) = sync_channel(1);
+        let mut queue_full = 0;
+        assert_eq!(hand_over(&queue, 1, &mut queue_full), Flow::Continue);
+        assert_eq!(hand_over(&queue, 2, &mut queue_full), Flow::Continue);
+        assert_eq!(queue_full, 1);
+        drop(items);
+        assert_eq!(hand_over(&queue, 3, &mut queue_full), Flow::Stop);
+    }
+}
