@@ -24,10 +24,10 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use ncs_daq::Daq;
-use ncs_shell::{VirtualDaq, VirtualDaqConfig};
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_protocol::{Codec, CodecConfig, Message, RunControl};
 use ncs_runtime::clock::now_local;
+use ncs_shell::{VirtualDaq, VirtualDaqConfig};
 use plant_sim::SimulatedPlant;
 use support::Csv;
 

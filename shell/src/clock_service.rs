@@ -11,8 +11,8 @@
 //!    error ([`ServiceError::ServerNotAnswering`]), not a node that silently ticks on its own
 //!    clock;
 //! 2. then keeps re-estimating as the [`Schedule`](clocksync::Schedule) says (periodic
-//!    bursts, or continuously over
-//!    a sliding window) and publishes into the handle the ticker follows.
+//!    bursts, or continuously over a sliding window) and publishes into the handle the ticker
+//!    follows.
 //!
 //! The handle holds one affine [`ClockMapping`], but while a new estimate is slewed in, the
 //! published clock ([`BlendedClock`]) is not affine. The service therefore re-publishes every

@@ -60,6 +60,15 @@ impl Failure {
         }
     }
 
+    /// A failure during the run, already put into words (a binary's `anyhow` chain): exit 1.
+    pub fn run(message: impl fmt::Display) -> Self {
+        Failure {
+            code: EXIT_FAILURE,
+            message: message.to_string(),
+            logged: true,
+        }
+    }
+
     /// The error as it is, with the exit code it chooses.
     pub fn from_error<E: ExitStatus>(error: E) -> Self {
         Failure {

@@ -10,6 +10,7 @@ pub mod io_error;
 pub mod logging;
 pub mod node_setup;
 pub mod plant;
+pub mod realtime;
 pub mod receive;
 pub mod relay;
 pub mod run;

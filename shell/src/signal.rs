@@ -1,4 +1,4 @@
-//! SIGINT and SIGTERM as a flag the serving loop polls.
+//! SIGINT and SIGTERM (and the relay's SIGHUP) as flags the serving loop polls.
 //!
 //! A daemon that cannot wait for `Stop` (the plant: its physics must end cleanly so the trace
 //! and stats are complete) ends its run when the flag goes up; a second signal while the flag
@@ -20,4 +20,12 @@ pub fn shutdown_flag() -> Result<Arc<AtomicBool>, IoError> {
             )))?;
     }
     Ok(shutdown)
+}
+
+/// A flag raised by SIGHUP (the relay re-reads its file); the loop lowers it when it has.
+pub fn hangup_flag() -> Result<Arc<AtomicBool>, IoError> {
+    let hangup = Arc::new(AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGHUP, Arc::clone(&hangup))
+        .map_err(io_error("installing the SIGHUP handler"))?;
+    Ok(hangup)
 }

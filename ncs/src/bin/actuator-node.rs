@@ -14,8 +14,8 @@ use std::process::ExitCode;
 use clap::Parser;
 use ncs_experiment::Role;
 use ncs_protocol::time::TimeDelta;
-use ncs_shell::node_setup::{self, ClockArgs};
 use ncs_shell::actuator::{ActuatorDaemon, ActuatorDaemonConfig};
+use ncs_shell::node_setup::{self, ClockArgs};
 use ncs_shell::{Failure, StartMode, VirtualDaq, VirtualDaqConfig, daemon_main};
 
 /// Buffers the controller's plans by step and writes one input per period to the plant.
@@ -48,8 +48,13 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> Result<(), Failure> {
     let exp = node_setup::load_experiment(&cli.config)?;
     let listen = node_setup::address(&exp, Role::Actuator, cli.listen, "--listen", true)?;
-    let controller =
-        node_setup::address(&exp, Role::Controller, cli.controller, "--controller", false)?;
+    let controller = node_setup::address(
+        &exp,
+        Role::Controller,
+        cli.controller,
+        "--controller",
+        false,
+    )?;
     let daq = node_setup::address(&exp, Role::Plant, cli.daq, "--daq", false)?;
     let key = node_setup::load_key(&exp, &cli.config)?;
     let config = ActuatorDaemonConfig {
@@ -68,11 +73,13 @@ fn run(cli: Cli) -> Result<(), Failure> {
     };
     let time_base = node_setup::time_base(&exp, Role::Actuator, &cli.clock, key, &cli.out)
         .map_err(Failure::from_error)?;
-    let daemon = ActuatorDaemon::bind(config, time_base)
-        .map_err(Failure::context(format!("starting the actuator on {listen}")))?;
+    let daemon = ActuatorDaemon::bind(config, time_base).map_err(Failure::context(format!(
+        "starting the actuator on {listen}"
+    )))?;
     node_setup::announce(Role::Actuator, daemon.local_addr());
-    let daq = VirtualDaq::connect(VirtualDaqConfig::new(daq))
-        .map_err(Failure::context(format!("connecting to the virtual DAQ at {daq}")))?;
+    let daq = VirtualDaq::connect(VirtualDaqConfig::new(daq)).map_err(Failure::context(
+        format!("connecting to the virtual DAQ at {daq}"),
+    ))?;
     let stats = daemon
         .run(daq)
         .map_err(Failure::context("running the actuator"))?;

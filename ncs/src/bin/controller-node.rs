@@ -68,8 +68,9 @@ fn run(cli: Cli) -> Result<(), Failure> {
     // clocksync service against --clock-server (see `node_setup::time_base`).
     let time_base = node_setup::time_base(&exp, Role::Controller, &cli.clock, key, &cli.out)
         .map_err(Failure::from_error)?;
-    let daemon = ControllerDaemon::bind(config, time_base)
-        .map_err(Failure::context(format!("starting the controller on {listen}")))?;
+    let daemon = ControllerDaemon::bind(config, time_base).map_err(Failure::context(format!(
+        "starting the controller on {listen}"
+    )))?;
     node_setup::announce(Role::Controller, daemon.local_addr());
     let stats = daemon
         .run()

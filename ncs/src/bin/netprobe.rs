@@ -30,10 +30,10 @@ use ncs_protocol::time::TimeDelta;
 use ncs_runtime::clock::now_local;
 use ncs_runtime::socket::{UdpConfig, bind_udp};
 use ncs_runtime::ticker::{set_minimal_timer_slack, sleep_until};
+use ncs_shell::signal::shutdown_flag;
+use ncs_shell::{Failure, daemon_main, realtime};
 use netem_relay::probe::{OneWayBasis, ProbeConfig, ProbeSession, reflect};
 use netem_relay::units::{Span, parse_for_key};
-
-const EXIT_CONFIG: u8 = 78;
 
 /// Measures delay, loss, duplication and reordering of a UDP path.
 #[derive(Parser, Debug)]
@@ -112,47 +112,18 @@ struct ProbeArgs {
 }
 
 fn main() -> ExitCode {
-    ncs_runtime::logging::init(ncs_runtime::logging::DEFAULT_FILTER);
-    let cli = match Cli::try_parse() {
-        Ok(cli) => cli,
-        Err(e) => {
-            let code = if e.use_stderr() { 64 } else { 0 };
-            let _ = e.print();
-            return ExitCode::from(code);
+    daemon_main("netprobe", |cli: Cli| match &cli.command {
+        Command::Reflect(args) => reflect_main(args).map_err(|e| Failure::run(format!("{e:#}"))),
+        Command::Probe(args) => {
+            let plan = plan(args).map_err(Failure::config)?;
+            probe_main(args, plan).map_err(|e| Failure::run(format!("{e:#}")))
         }
-    };
-    let result = match &cli.command {
-        Command::Reflect(args) => reflect_main(args),
-        Command::Probe(args) => match plan(args) {
-            Ok(plan) => probe_main(args, plan),
-            Err(problem) => {
-                eprintln!("netprobe: {problem}");
-                return ExitCode::from(EXIT_CONFIG);
-            }
-        },
-    };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(error) => {
-            eprintln!("netprobe: {error:#}");
-            ExitCode::FAILURE
-        }
-    }
-}
-
-fn shutdown_flag() -> anyhow::Result<Arc<AtomicBool>> {
-    let flag = Arc::new(AtomicBool::new(false));
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register_conditional_shutdown(signal, 1, Arc::clone(&flag))
-            .and_then(|_| signal_hook::flag::register(signal, Arc::clone(&flag)))
-            .with_context(|| format!("installing the handler for signal {signal}"))?;
-    }
-    Ok(flag)
+    })
 }
 
 fn reflect_main(args: &ReflectArgs) -> anyhow::Result<()> {
     let shutdown = shutdown_flag()?;
-    realtime(args.realtime_priority, &args.cpu);
+    realtime::apply_requested(args.realtime_priority, &args.cpu);
     let mut config = UdpConfig::new(args.listen);
     config.recv_buffer_bytes = Some(args.socket_buffer);
     config.send_buffer_bytes = Some(args.socket_buffer);
@@ -266,7 +237,7 @@ fn plan(args: &ProbeArgs) -> Result<Plan, String> {
 
 fn probe_main(args: &ProbeArgs, plan: Plan) -> anyhow::Result<()> {
     let shutdown = shutdown_flag()?;
-    realtime(args.realtime_priority, &args.cpu);
+    realtime::apply_requested(args.realtime_priority, &args.cpu);
     let mut udp = UdpConfig::new(args.bind);
     udp.recv_buffer_bytes = Some(args.socket_buffer);
     udp.send_buffer_bytes = Some(args.socket_buffer);
@@ -357,22 +328,4 @@ fn probe_main(args: &ProbeArgs, plan: Plan) -> anyhow::Result<()> {
         }
     }
     Ok(())
-}
-
-/// SCHED_FIFO with mlockall, and CPU affinity, for this thread and every thread started after
-/// it (threads inherit both), when asked; a refusal is reported and the program goes on.
-fn realtime(priority: Option<u8>, cpus: &[usize]) {
-    if priority.is_none() && cpus.is_empty() {
-        return;
-    }
-    let report = ncs_runtime::process::apply_realtime(&ncs_runtime::process::RealtimeRequest {
-        fifo_priority: priority,
-        lock_memory: priority.is_some(),
-        cpu_affinity: (!cpus.is_empty()).then(|| cpus.to_vec()),
-    });
-    if report.all_applied() {
-        tracing::info!(%report, "Real-time set-up");
-    } else {
-        tracing::warn!(%report, "Real-time set-up incomplete");
-    }
 }

@@ -47,8 +47,13 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> Result<(), Failure> {
     let exp = node_setup::load_experiment(&cli.config)?;
     let listen = node_setup::address(&exp, Role::Sensor, cli.listen, "--listen", true)?;
-    let controller =
-        node_setup::address(&exp, Role::Controller, cli.controller, "--controller", false)?;
+    let controller = node_setup::address(
+        &exp,
+        Role::Controller,
+        cli.controller,
+        "--controller",
+        false,
+    )?;
     let daq = node_setup::address(&exp, Role::Plant, cli.daq, "--daq", false)?;
     let key = node_setup::load_key(&exp, &cli.config)?;
     let config = SensorDaemonConfig {
@@ -70,8 +75,9 @@ fn run(cli: Cli) -> Result<(), Failure> {
     let daemon = SensorDaemon::bind(config, time_base)
         .map_err(Failure::context(format!("starting the sensor on {listen}")))?;
     node_setup::announce(Role::Sensor, daemon.local_addr());
-    let daq = VirtualDaq::connect(VirtualDaqConfig::new(daq))
-        .map_err(Failure::context(format!("connecting to the virtual DAQ at {daq}")))?;
+    let daq = VirtualDaq::connect(VirtualDaqConfig::new(daq)).map_err(Failure::context(
+        format!("connecting to the virtual DAQ at {daq}"),
+    ))?;
     let stats = daemon
         .run(daq)
         .map_err(Failure::context("running the sensor"))?;

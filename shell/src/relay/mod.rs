@@ -35,6 +35,7 @@ pub mod hop_header;
 pub mod metrics;
 mod rate_limited;
 mod relay;
+pub mod setup;
 
 use std::net::SocketAddr;
 
@@ -232,3 +233,7 @@ pub enum DaemonError {
     #[error("invalid profile: {0}")]
     Profile(#[from] netem_relay::ConfigError),
 }
+
+/// Every relay failure after the checks is a failure of the run (exit 1): the configuration was
+/// checked before anything was bound.
+impl crate::exit::ExitStatus for DaemonError {}

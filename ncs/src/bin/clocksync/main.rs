@@ -156,7 +156,10 @@ impl KeyArgs {
     fn load(&self) -> anyhow::Result<Option<Key>> {
         self.key_file
             .as_deref()
-            .map(|path| ncs_runtime::key_file::load(path).with_context(|| format!("loading key {}", path.display())))
+            .map(|path| {
+                ncs_runtime::key_file::load(path)
+                    .with_context(|| format!("loading key {}", path.display()))
+            })
             .transpose()
     }
 }
