@@ -24,7 +24,9 @@ use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::time::Duration;
 
-use super::{DaemonError, Direction, RelayHandle};
+use super::config::DaemonError;
+use super::hop_header::Direction;
+use super::relay::RelayHandle;
 use netem_relay::Profile;
 
 const MAX_HEAD: usize = 16 << 10;

@@ -14,9 +14,9 @@ use ncs_runtime::socket::{UdpConfig, UdpEndpoint, bind_udp};
 use ncs_runtime::ticker::{set_minimal_timer_slack, sleep_until};
 use serde::Serialize;
 
+use super::config::{DaemonError, FlowConfig, Hop, MAX_UDP_PAYLOAD, PathImpairment, RelayConfig};
 use super::hop_header::{self, Direction, HopHeader};
 use super::rate_limited::RateLimited;
-use super::{DaemonError, FlowConfig, Hop, MAX_UDP_PAYLOAD, PathImpairment, RelayConfig};
 use netem_relay::{DelayHistogram, Impairment, Profile, Stats};
 
 /// How often blocked threads look at the shutdown flag.

@@ -13,7 +13,8 @@ use ncs_protocol::time::TimeDelta;
 use netem_relay::units::{Probability, Rate, Span, parse_for_key};
 use netem_relay::{Profile, ScheduleConfig};
 
-use super::{FlowConfig, Hop, JuggleConfig, PathImpairment, Relay, RelayConfig};
+use super::config::{FlowConfig, Hop, JuggleConfig, PathImpairment, RelayConfig};
+use super::relay::Relay;
 use crate::exit::Failure;
 use crate::io_error::{IoError, io_error};
 use crate::{realtime, signal};
@@ -114,7 +115,7 @@ pub struct RunArgs {
     #[arg(long, value_delimiter = ',')]
     pub cpu: Vec<usize>,
     /// Longer datagrams are counted (`oversize`) and dropped.
-    #[arg(long, default_value_t = super::MAX_UDP_PAYLOAD)]
+    #[arg(long, default_value_t = super::config::MAX_UDP_PAYLOAD)]
     pub max_datagram: usize,
     #[command(flatten)]
     pub adhoc: AdHoc,
