@@ -15,9 +15,8 @@
 //! * [`actuator`]: the core that ticks, measures `tau_ca` and reports;
 //! * [`command`]: lifecycle commands and states (Start/Stop/Hold/EmergencyStop/Resume);
 //! * [`plan`], [`config`]: the received plan and the `[actuator]` section;
-//! * [`daemon`]: the real-time shell around the core (receive thread, ticker, DAQ, reports,
-//!   traces), taking plain config values; the `actuator-node` binary in the `ncs` package only
-//!   loads the experiment file and calls it.
+//! * the real-time shell around the core (receive thread, ticker, DAQ, reports, traces) is
+//!   `ncs_shell::actuator`; the `actuator-node` binary in the `ncs` package wires the two.
 //!
 //! Driving the core (the shell owns the clock, the sockets and the DAQ):
 //!

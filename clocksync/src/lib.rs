@@ -18,7 +18,9 @@
 //! * [`client`], [`server`]: the protocol cores, driven with explicit time;
 //! * [`messages`]: the cores' request and reply.
 //!
-//! The binary `clocksync` (serve, probe, demo) is the thin shell around them.
+//! The library holds only cores. The shells around them are the `clocksync` binary of the
+//! `ncs` package (serve, probe, demo) and `ncs_shell::clock_service`, which keeps a node
+//! daemon's time base current for the whole run.
 #![forbid(unsafe_code)]
 
 pub mod blend;

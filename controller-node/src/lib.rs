@@ -9,8 +9,8 @@
 //!   real-time daemon and the virtual-time testbed drive this same code.
 //! - [`ControllerConfig`] ([`config`]): the experiment file's `[controller]` section; the
 //!   strategies' settings are ncs-control's own config types.
-//! - [`daemon`]: the real-time shell (receive thread with kernel stamps, ticker thread, CSV
-//!   trace and JSON stats).
+//! - the real-time shell (receive thread with kernel stamps, ticker thread, CSV trace and JSON
+//!   stats) is `ncs_shell::controller`.
 //!
 //! The strategies (`gpc-ncs`, `gpc-local`, `pid`) are ncs-control's cores; [`strategy`] puts
 //! them behind the one interface the node needs.

@@ -6,8 +6,9 @@
 //! fieldbus) must be able to take its place without touching the shells.
 //!
 //! The virtual DAQ is that socket: a tiny request/reply protocol over UDP on the plant's host
-//! ([`wire`]), spoken by the [`VirtualDaq`] client (which implements [`Daq`], with timeouts and
-//! bounded retries) and served by the sans-IO [`VirtualDaqServer`], which the plant-sim daemon
+//! ([`wire`]), spoken by the shell's `ncs_shell::VirtualDaq` client (which implements [`Daq`],
+//! with timeouts and bounded retries: the socket and the waiting are I/O and live in the shell)
+//! and served by the sans-IO [`VirtualDaqServer`], which the plant-sim daemon
 //! wraps around any plant that implements [`DaqPlant`].
 //!
 //! Serving it (the plant-sim shell's loop, here without error handling):

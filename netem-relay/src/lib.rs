@@ -1,5 +1,5 @@
-//! A user-space network emulator with netem's semantics: the impairment engine and the relay
-//! daemon.
+//! A user-space network emulator with netem's semantics: the impairment engine (the relay
+//! daemon around it is `ncs_shell::relay`).
 //!
 //! The engine ([`Impairment`]) is a sans-IO, seeded model of one direction of one flow: the
 //! caller hands it datagrams with their arrival time and asks it which datagrams are due at a
@@ -14,10 +14,10 @@
 //! difference from netem and the measured accuracy. [`tc::netem_command`] turns a profile into
 //! the nearest `tc qdisc ... netem ...` command line and lists what the kernel cannot express.
 //!
-//! Around the engine: [`daemon`] runs it in real time behind UDP sockets (flows, the precise
-//! release thread, juggling between two hops, the HTTP control socket; the `netem-relay`
-//! binary of the `ncs` package is its shell), and [`probe`] is netprobe's sans-IO core, which
-//! measures a path so that the engine can replay it as a delay trace.
+//! Around the engine: `ncs_shell::relay` runs it in real time behind UDP sockets (flows, the
+//! precise release thread, juggling between two hops, the HTTP control socket; the
+//! `netem-relay` binary of the `ncs` package wires it up), and [`probe`] is netprobe's sans-IO
+//! core, which measures a path so that the engine can replay it as a delay trace.
 //!
 //! ```no_run
 //! # use ncs_protocol::time::LocalTime;

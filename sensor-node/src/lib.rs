@@ -12,9 +12,8 @@
 //!   direct form for comparison;
 //! * [`differentiator`] is the thesis's filtered differentiator for velocity;
 //! * [`sensor`] is the per-sample core; [`config`] is the `[sensor]` section;
-//! * [`daemon`] is the real-time shell around the core (socket, ticker, DAQ, traces), taking
-//!   plain config values; the `sensor-node` binary in the `ncs` package only loads the
-//!   experiment file and calls it.
+//! * the real-time shell around the core (socket, ticker, DAQ, traces) is
+//!   `ncs_shell::sensor`; the `sensor-node` binary in the `ncs` package wires the two.
 //!
 //! Driving the core:
 //!

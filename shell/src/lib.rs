@@ -1,4 +1,29 @@
-//! The real-time shell of every ncs daemon.
+//! The real-time shell of every ncs daemon: everything between the sans-IO cores and the
+//! operating system.
+//!
+//! The cores (`sensor-node`, `actuator-node`, `controller-node`, `plant-sim`, `netem-relay`'s
+//! engine, `clocksync`'s client, `ncs-daq`'s server) take explicit time and bytes and return
+//! what to do; they depend on no socket, thread, file or clock, and `.ci/check-sans-io` keeps it
+//! so. This crate is where those things happen, written once for every daemon:
+//!
+//! - [`receive`]: the node socket (kernel receive stamps, a read timeout) and the receive
+//!   thread that stamps each datagram, maps it to reference time and hands it over;
+//! - [`run`]: when a run starts ([`StartMode`]) and how it ended ([`RunEnd`]);
+//! - [`time_base`] and [`clock_service`]: the node's mapping to reference time, kept current by
+//!   the clocksync client running in its own threads;
+//! - [`stats`]: the stats file, written once at the end with the node's `clock-sync` record;
+//! - [`daq_client`]: the virtual DAQ client ([`VirtualDaq`]), sockets and retries over
+//!   `ncs-daq`'s wire format;
+//! - [`io_error`], [`logging`], [`signal`], [`realtime`]: the failures, log rules, signal flags
+//!   and real-time set-up every daemon uses;
+//! - [`node_setup`] and [`exit`]: from the experiment file to a daemon's configuration, and the
+//!   one `main` ([`daemon_main`]) with the exit codes (0, 1, 64, 78).
+//!
+//! One module per daemon sits on top of these: [`sensor`], [`actuator`], [`controller`],
+//! [`plant`] and [`relay`], each with that daemon's loop, trace writer, stats type and file
+//! names. They are modules of one crate rather than a shell crate per node because they share
+//! most of the above, and because the virtual-time testbed writes the same files as the
+//! daemons and takes their record types from here (`docs/development/code-structure.md`).
 #![forbid(unsafe_code)]
 
 pub mod actuator;

@@ -26,7 +26,7 @@
 //!
 //! ## Time base
 //!
-//! As for the sensor: a [`MappingHandle`] from this node's clock to reference time. The
+//! As for the sensor: a [`MappingHandle`](ncs_runtime::ticker::MappingHandle) from this node's clock to reference time. The
 //! actuator is the default reference node (`[clock] reference = "actuator"`), so it normally
 //! gets a handle that holds [`ClockMapping::IDENTITY`](ncs_protocol::time::ClockMapping::IDENTITY) for ever; elsewhere the clocksync client keeps
 //! the handle updated and the ticker follows it from the next tick.

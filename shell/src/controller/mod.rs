@@ -15,7 +15,7 @@
 //!
 //! ## Time base
 //!
-//! Reference time reaches the daemon as a [`MappingHandle`] from this node's clock. The
+//! Reference time reaches the daemon as a [`MappingHandle`](ncs_runtime::ticker::MappingHandle) from this node's clock. The
 //! reference node is the actuator by default, so the controller's handle is kept updated by
 //! the clocksync service (to be wired in); the ticker follows it from the next tick and the
 //! receive stamps are converted through it. On one host every process reads the same

@@ -37,7 +37,7 @@ impl PathImpairment {
 pub struct FlowConfig {
     /// Name in stats and control URLs (e.g. `uplink`).
     pub name: String,
-    /// Where senders send to (port 0: the kernel picks; see [`Relay::flow_addresses`]).
+    /// Where senders send to (port 0: the kernel picks; see [`Relay::flow_addresses`](super::Relay::flow_addresses)).
     pub listen: SocketAddr,
     /// Where their datagrams go.
     pub forward: SocketAddr,
