@@ -48,16 +48,7 @@ mod traces;
 use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
 
-use ncs_shell::actuator::{
-    ActuatorStats, DaqCounters as ActuatorDaq, ReceiveCounters as ActuatorReceive,
-    RunEnd as ActuatorEnd, SendCounters as ActuatorSend, applied_source,
-};
 use actuator_node::{ActuatorCore, AppliedOnArrival, ApplyMode, Command, Plan};
-use ncs_shell::controller::trace::{ShellTiming, TraceFile};
-use ncs_shell::controller::{
-    ControllerStats, ReceiveCounters as ControllerReceive, RunEnd as ControllerEnd,
-    SendCounters as ControllerSend,
-};
 use controller_node::{ControllerNode, TickOutcome};
 use ncs_daq::{DaqPlant, ServerCounters};
 use ncs_experiment::{Experiment, Role};
@@ -65,13 +56,22 @@ use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_protocol::{ActuatorReport, Codec, CodecConfig, Key, Message, SensorSample};
 use ncs_runtime::process::{Outcome, RealtimeReport, RealtimeRequest};
 use ncs_runtime::ticker::{LatenessHistogram, LatenessSummary, TickerStats};
-use plant_sim::SimulatedPlant;
+use ncs_shell::actuator::{
+    ActuatorStats, DaqCounters as ActuatorDaq, ReceiveCounters as ActuatorReceive,
+    RunEnd as ActuatorEnd, SendCounters as ActuatorSend, applied_source,
+};
+use ncs_shell::controller::trace::{ShellTiming, TraceFile};
+use ncs_shell::controller::{
+    ControllerStats, ReceiveCounters as ControllerReceive, RunEnd as ControllerEnd,
+    SendCounters as ControllerSend,
+};
 use ncs_shell::plant::{GridPlant, PlantStats, RunEnd as PlantEnd, SignalInfo, StrokeLimitRecord};
-use sensor_node::SensorCore;
 use ncs_shell::sensor::{
     DaqCounters as SensorDaq, ReceiveCounters as SensorReceive, RunEnd as SensorEnd,
     SendCounters as SensorSend, SensorStats,
 };
+use plant_sim::SimulatedPlant;
+use sensor_node::SensorCore;
 use serde::Serialize;
 
 pub use clocks::{ClockPath, ErrorStats, NodeClockReport, client_config};

@@ -30,7 +30,6 @@ pub enum KeyError {
     },
 }
 
-
 impl Key {
     /// Length of a key in bytes.
     pub const LEN: usize = 32;

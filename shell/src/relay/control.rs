@@ -25,8 +25,8 @@ use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::time::Duration;
 
 use super::config::DaemonError;
+use super::forwarder::RelayHandle;
 use super::hop_header::Direction;
-use super::relay::RelayHandle;
 use netem_relay::Profile;
 
 const MAX_HEAD: usize = 16 << 10;

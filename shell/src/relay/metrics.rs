@@ -6,7 +6,7 @@
 
 use std::fmt::Write as _;
 
-use super::relay::{DirectionSnapshot, RelaySnapshot};
+use super::forwarder::{DirectionSnapshot, RelaySnapshot};
 use netem_relay::DelayHistogram;
 
 fn counter(out: &mut String, name: &str, help: &str, samples: &[(String, u64)]) {

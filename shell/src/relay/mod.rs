@@ -4,8 +4,8 @@
 //!
 //! - **The receive path never sleeps.** One blocking receive thread per socket hands each
 //!   datagram, stamped by the kernel when it arrived ([`ncs_runtime::socket`]), to the flow
-//!   direction's [`Impairment`](netem_relay::Impairment) engine and sends whatever is due at once (a
-//!   zero-delay profile adds no thread hand-off). Everything delayed waits in the engine's
+//!   direction's [`Impairment`](netem_relay::Impairment) engine and sends whatever is due at
+//!   once (a zero-delay profile adds no thread hand-off). Everything delayed waits in the engine's
 //!   time-ordered release queue.
 //! - **One precise release thread** serves every engine: it waits on a condition variable
 //!   while the next release is far (so an arrival with an earlier release wakes it), then
@@ -32,17 +32,17 @@
 
 mod config;
 pub mod control;
+mod forwarder;
 pub mod hop_header;
 pub mod metrics;
 mod rate_limited;
-mod relay;
 pub mod setup;
 
-pub use hop_header::Direction;
-pub use rate_limited::RateLimited;
-pub use relay::{
+pub use forwarder::{
     DirectionSnapshot, FlowSnapshot, JuggleSnapshot, Relay, RelayHandle, RelaySnapshot,
 };
+pub use hop_header::Direction;
+pub use rate_limited::RateLimited;
 
 pub use config::{
     DaemonError, FlowConfig, Hop, JuggleConfig, MAX_UDP_PAYLOAD, PathImpairment, RelayConfig,

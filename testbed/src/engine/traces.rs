@@ -13,14 +13,14 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::Path;
 
+use actuator_node::{ActuatorState, InputSource};
+use ncs_protocol::time::RefTime;
 use ncs_shell::actuator::trace::{
     ARRIVAL_HEADER, EVENT_HEADER, TICK_HEADER, source_name as actuator_source,
     state_name as actuator_state,
 };
-use actuator_node::{ActuatorState, InputSource};
-use ncs_protocol::time::RefTime;
-use plant_sim::GroundTruth;
 use ncs_shell::plant::trace::{fault_label, header as plant_header};
+use plant_sim::GroundTruth;
 
 use super::network::PacketRecord;
 

@@ -1,5 +1,5 @@
 //! The running relay: sockets, receive threads, the release thread, snapshots and live
-//! reconfiguration. See the module doc of [`netem_relay::relay`] for the design.
+//! reconfiguration. See the module doc of [`crate::relay`] for the design.
 
 use std::io;
 use std::net::SocketAddr;
