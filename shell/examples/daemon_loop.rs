@@ -26,7 +26,7 @@ use ncs_protocol::{
     SensorSample,
 };
 use ncs_runtime::clock::now_local;
-use ncs_shell::controller::{ControllerDaemon, ControllerDaemonConfig, StartMode};
+use ncs_shell::controller::{ControllerDaemon, ControllerDaemonConfig, RunConfig, StartMode};
 
 const RUN: u32 = 99;
 const H: TimeDelta = TimeDelta::from_millis(10);
@@ -54,17 +54,19 @@ fn main() {
             tick_offset_us,
             ..Default::default()
         },
-        node_id: 3,
-        run_id: RUN,
-        key: None,
-        listen: "127.0.0.1:0".parse().unwrap(),
         actuator: plant_socket.local_addr().unwrap(),
-        period: H,
-        duration: Some(TimeDelta::from_millis(seconds * 1000)),
-        start: StartMode::At(epoch),
-        out_dir: out_dir.clone(),
-        realtime: Default::default(),
         spin: TimeDelta::ZERO,
+        run: RunConfig {
+            node_id: 3,
+            run_id: RUN,
+            key: None,
+            listen: "127.0.0.1:0".parse().unwrap(),
+            period: H,
+            duration: Some(TimeDelta::from_millis(seconds * 1000)),
+            start: StartMode::At(epoch),
+            out_dir: out_dir.clone(),
+            realtime: Default::default(),
+        },
     };
     let daemon = ControllerDaemon::bind(config, ncs_shell::TimeBase::identity().unwrap())
         .expect("bind the daemon");

@@ -13,6 +13,7 @@ use ncs_runtime::ticker::TickerError;
 
 use crate::clock_service::{ClockService, MonotonicClock, ServiceConfig, ServiceError};
 use crate::exit::{ExitStatus, Failure};
+use crate::run::{RunConfig, StartMode};
 use crate::time_base::TimeBase;
 
 /// Loads and checks the experiment file.
@@ -53,6 +54,29 @@ pub fn address(
 /// directory unless absolute.
 pub fn load_key(exp: &Experiment, experiment_path: &Path) -> Result<Option<Key>, Failure> {
     exp.load_key(experiment_path).map_err(Failure::config)
+}
+
+/// The run as the experiment file describes it for `role`, listening on `listen` and writing
+/// into `out_dir`: the node's id, the run id, the key, `[run] period` and `duration`; the node
+/// waits for `Start` and asks for no real-time scheduling.
+pub fn run_config(
+    exp: &Experiment,
+    role: Role,
+    listen: SocketAddr,
+    key: Option<Key>,
+    out_dir: &Path,
+) -> RunConfig {
+    RunConfig {
+        node_id: exp.nodes.node(role).id,
+        run_id: exp.run.effective_run_id(),
+        key,
+        listen,
+        period: exp.run.period,
+        duration: Some(exp.run.duration),
+        start: StartMode::WaitForStart,
+        out_dir: out_dir.to_owned(),
+        realtime: Default::default(),
+    }
 }
 
 /// The `--clock-server` flag every node binary takes.

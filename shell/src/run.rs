@@ -1,7 +1,13 @@
-//! How a daemon's run starts and how it ended: one vocabulary for every node, so that the
-//! stats files (`ended-by`) and the launchers read the same words from each.
+//! A daemon's run: what every node is told about it, when it starts and how it ended. One
+//! vocabulary for every node, so that the stats files (`ended-by`) and the launchers read the
+//! same words from each.
 
-use ncs_protocol::time::RefTime;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use ncs_protocol::Key;
+use ncs_protocol::time::{RefTime, TimeDelta};
+use ncs_runtime::process::RealtimeRequest;
 use serde::Serialize;
 
 /// When the run starts.
@@ -25,4 +31,29 @@ pub enum RunEnd {
     Signal,
     /// `Stop` arrived before `Start`.
     StoppedBeforeStart,
+}
+
+/// What every node daemon is told about its run, as plain values (a binary builds it from the
+/// experiment file with [`crate::node_setup::run_config`]); each daemon's own config adds its
+/// peers and its section of the file.
+#[derive(Debug, Clone)]
+pub struct RunConfig {
+    /// This node's id (sender of every packet).
+    pub node_id: u16,
+    /// The run id; packets and run control of other runs are refused.
+    pub run_id: u32,
+    /// Pre-shared key; without it packets are neither tagged nor checked.
+    pub key: Option<Key>,
+    /// Address to listen on (run control, and the node's own traffic).
+    pub listen: SocketAddr,
+    /// The run's control period h (`[run] period`); a `Start` with another period is refused.
+    pub period: TimeDelta,
+    /// End the run this long after the epoch (`None`: only on `Stop`).
+    pub duration: Option<TimeDelta>,
+    /// When to start.
+    pub start: StartMode,
+    /// Directory for the traces and the stats file (created if missing).
+    pub out_dir: PathBuf,
+    /// Real-time scheduling for the tick (or serving) thread.
+    pub realtime: RealtimeRequest,
 }

@@ -16,7 +16,7 @@ use ncs_experiment::Role;
 use ncs_protocol::time::TimeDelta;
 use ncs_shell::actuator::{ActuatorDaemon, ActuatorDaemonConfig};
 use ncs_shell::node_setup::{self, ClockArgs};
-use ncs_shell::{Failure, StartMode, VirtualDaq, VirtualDaqConfig, daemon_main};
+use ncs_shell::{Failure, VirtualDaq, VirtualDaqConfig, daemon_main};
 
 /// Buffers the controller's plans by step and writes one input per period to the plant.
 #[derive(Parser, Debug)]
@@ -59,17 +59,9 @@ fn run(cli: Cli) -> Result<(), Failure> {
     let key = node_setup::load_key(&exp, &cli.config)?;
     let config = ActuatorDaemonConfig {
         actuator: exp.actuator.clone(),
-        node_id: exp.nodes.node(Role::Actuator).id,
-        run_id: exp.run.effective_run_id(),
-        key: key.clone(),
-        listen,
         controller,
-        period: exp.run.period,
-        duration: Some(exp.run.duration),
-        start: StartMode::WaitForStart,
-        out_dir: cli.out.clone(),
-        realtime: Default::default(),
         spin: TimeDelta::ZERO,
+        run: node_setup::run_config(&exp, Role::Actuator, listen, key.clone(), &cli.out),
     };
     let time_base = node_setup::time_base(&exp, Role::Actuator, &cli.clock, key, &cli.out)
         .map_err(Failure::from_error)?;

@@ -15,7 +15,7 @@ use ncs_experiment::Role;
 use ncs_protocol::time::TimeDelta;
 use ncs_shell::controller::{ControllerDaemon, ControllerDaemonConfig};
 use ncs_shell::node_setup::{self, ClockArgs};
-use ncs_shell::{Failure, StartMode, daemon_main};
+use ncs_shell::{Failure, daemon_main};
 
 /// Runs the control strategy: sensor samples and actuator reports in, control sequences out.
 #[derive(Parser, Debug)]
@@ -52,17 +52,9 @@ fn run(cli: Cli) -> Result<(), Failure> {
     let key = node_setup::load_key(&exp, &cli.config)?;
     let config = ControllerDaemonConfig {
         controller,
-        node_id: exp.nodes.node(Role::Controller).id,
-        run_id: exp.run.effective_run_id(),
-        key: key.clone(),
-        listen,
         actuator,
-        period: exp.run.period,
-        duration: Some(exp.run.duration),
-        start: StartMode::WaitForStart,
-        out_dir: cli.out.clone(),
-        realtime: Default::default(),
         spin: TimeDelta::ZERO,
+        run: node_setup::run_config(&exp, Role::Controller, listen, key.clone(), &cli.out),
     };
     // The controller is not the reference node by default: its time base comes from the
     // clocksync service against --clock-server (see `node_setup::time_base`).

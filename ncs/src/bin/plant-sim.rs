@@ -55,22 +55,15 @@ fn run(cli: Cli) -> Result<(), Failure> {
         .map_err(|e| Failure::config(format!("plant: {e}")))?;
     GridPlant::new(plant, DEFAULT_PHYSICS_STEP)
         .map_err(|e| Failure::config(format!("plant.model: {e}")))?;
+    let mut run = node_setup::run_config(&exp, Role::Plant, listen, key.clone(), &cli.out);
+    if let Some(ns) = cli.epoch_ns {
+        run.start = StartMode::At(RefTime::from_nanos(ns));
+    }
     let config = PlantDaemonConfig {
         plant: exp.plant.clone(),
         seed: exp.run.seed,
-        node_id: exp.nodes.node(Role::Plant).id,
-        run_id: exp.run.effective_run_id(),
-        key: key.clone(),
-        listen,
-        period: exp.run.period,
-        duration: Some(exp.run.duration),
-        start: match cli.epoch_ns {
-            Some(ns) => StartMode::At(RefTime::from_nanos(ns)),
-            None => StartMode::WaitForStart,
-        },
         physics_step: DEFAULT_PHYSICS_STEP,
-        out_dir: cli.out.clone(),
-        realtime: Default::default(),
+        run,
     };
     // SIGINT/SIGTERM raise the flag the serving loop polls (every physics step).
     let shutdown = signal::shutdown_flag().map_err(Failure::from_error)?;

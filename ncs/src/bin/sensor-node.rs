@@ -15,7 +15,7 @@ use ncs_experiment::Role;
 use ncs_protocol::time::TimeDelta;
 use ncs_shell::node_setup::{self, ClockArgs};
 use ncs_shell::sensor::{SensorDaemon, SensorDaemonConfig};
-use ncs_shell::{Failure, StartMode, VirtualDaq, VirtualDaqConfig, daemon_main};
+use ncs_shell::{Failure, VirtualDaq, VirtualDaqConfig, daemon_main};
 
 /// Samples the plant through its DAQ and sends one measurement per control period.
 #[derive(Parser, Debug)]
@@ -58,17 +58,9 @@ fn run(cli: Cli) -> Result<(), Failure> {
     let key = node_setup::load_key(&exp, &cli.config)?;
     let config = SensorDaemonConfig {
         sensor: exp.sensor.clone(),
-        node_id: exp.nodes.node(Role::Sensor).id,
-        run_id: exp.run.effective_run_id(),
-        key: key.clone(),
-        listen,
         controller,
-        period: exp.run.period,
-        duration: Some(exp.run.duration),
-        start: StartMode::WaitForStart,
-        out_dir: cli.out.clone(),
-        realtime: Default::default(),
         spin: TimeDelta::ZERO,
+        run: node_setup::run_config(&exp, Role::Sensor, listen, key.clone(), &cli.out),
     };
     let time_base = node_setup::time_base(&exp, Role::Sensor, &cli.clock, key, &cli.out)
         .map_err(Failure::from_error)?;

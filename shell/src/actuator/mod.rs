@@ -55,7 +55,6 @@ pub mod trace;
 
 use std::collections::VecDeque;
 use std::net::SocketAddr;
-use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, sync_channel};
@@ -64,9 +63,9 @@ use std::time::Duration;
 
 use ncs_daq::{Daq, DaqError};
 use ncs_protocol::time::{ClockMapping, LocalTime, RefTime, TimeDelta};
-use ncs_protocol::{ActuatorReport, AppliedSource, Codec, Key};
+use ncs_protocol::{ActuatorReport, AppliedSource, Codec};
 use ncs_runtime::clock::now_local;
-use ncs_runtime::process::{RealtimeReport, RealtimeRequest, apply_realtime};
+use ncs_runtime::process::{RealtimeReport, apply_realtime};
 use ncs_runtime::ticker::{
     LatenessHistogram, LatenessSummary, Ticker, TickerConfig, TickerError, TickerStats,
 };
@@ -79,7 +78,7 @@ use crate::receive::{NodeSocket, SocketSetupError, codec_config, spawn as spawn_
 use crate::stats::write_stats;
 use crate::time_base::TimeBase;
 
-pub use crate::run::{RunEnd, StartMode};
+pub use crate::run::{RunConfig, RunEnd, StartMode};
 pub use receive::ReceiveCounters;
 use receive::{Arrival, Event, POLL, receive_loop, since};
 
@@ -105,26 +104,11 @@ pub const STATS_FILE: &str = "actuator-stats.json";
 pub struct ActuatorDaemonConfig {
     /// `[actuator]`.
     pub actuator: ActuatorConfig,
-    /// This node's id (sender of every packet).
-    pub node_id: u16,
-    /// The run id; plans of other runs are refused.
-    pub run_id: u32,
-    /// Pre-shared key; without it packets are neither tagged nor checked.
-    pub key: Option<Key>,
-    /// Address to listen on for plans and run control.
-    pub listen: SocketAddr,
+    /// The run: ids, key, listen address, period, duration, start, out directory and
+    /// real-time settings.
+    pub run: RunConfig,
     /// Where to send the actuator reports.
     pub controller: SocketAddr,
-    /// The run's control period h (`[run] period`); a `Start` with another period is refused.
-    pub period: TimeDelta,
-    /// End the run this long after the epoch (`None`: only on `Stop`).
-    pub duration: Option<TimeDelta>,
-    /// When to start.
-    pub start: StartMode,
-    /// Directory for the traces and the stats file (created if missing).
-    pub out_dir: PathBuf,
-    /// Real-time scheduling for the tick thread.
-    pub realtime: RealtimeRequest,
     /// Busy-wait before each tick deadline (0: sleep only).
     pub spin: TimeDelta,
 }
@@ -303,12 +287,16 @@ impl ActuatorDaemon {
     ) -> Result<Self, DaemonError> {
         let time_base = time_base.into();
         config.actuator.check()?;
-        if config.period <= TimeDelta::ZERO {
-            return Err(DaemonError::Period(config.period));
+        if config.run.period <= TimeDelta::ZERO {
+            return Err(DaemonError::Period(config.run.period));
         }
-        let socket = NodeSocket::bind(config.listen, POLL)?;
+        let socket = NodeSocket::bind(config.run.listen, POLL)?;
         let (local_addr, sender) = (socket.local_addr, socket.sender()?);
-        let codec_config = codec_config(config.node_id, config.run_id, config.key.as_ref());
+        let codec_config = codec_config(
+            config.run.node_id,
+            config.run.run_id,
+            config.run.key.as_ref(),
+        );
         let (events_tx, events) = sync_channel(1024);
         let shutdown = Arc::new(AtomicBool::new(false));
         let receiver = {
@@ -340,7 +328,7 @@ impl ActuatorDaemon {
     /// Runs until `Stop` or the end of the duration, on the calling thread (which gets the
     /// real-time settings), and writes the stats file. Returns the stats.
     pub fn run<D: Daq>(mut self, mut daq: D) -> Result<ActuatorStats, DaemonError> {
-        let span = tracing::error_span!("actuator-node", run_id = self.config.run_id, listen = %self.local_addr);
+        let span = tracing::error_span!("actuator-node", run_id = self.config.run.run_id, listen = %self.local_addr);
         let _entered = span.enter();
         let result = self.run_inner(&mut daq);
         self.shutdown.store(true, Ordering::Relaxed);
@@ -350,7 +338,7 @@ impl ActuatorDaemon {
         }
         let clock_sync = self.time_base.finish();
         write_stats(
-            &self.config.out_dir.join(STATS_FILE),
+            &self.config.run.out_dir.join(STATS_FILE),
             &stats,
             clock_sync.as_ref(),
         )?;
@@ -364,27 +352,29 @@ impl ActuatorDaemon {
 
     fn run_inner<D: Daq>(&mut self, daq: &mut D) -> Result<ActuatorStats, DaemonError> {
         let config = self.config.clone();
-        let core = ActuatorCore::new(config.actuator.clone(), config.run_id)?;
+        let core = ActuatorCore::new(config.actuator.clone(), config.run.run_id)?;
         if daq.input_count() != config.actuator.inputs {
             return Err(DaemonError::Channels {
                 daq: daq.input_count(),
                 configured: config.actuator.inputs,
             });
         }
-        std::fs::create_dir_all(&config.out_dir)
-            .map_err(io_error(format!("creating {}", config.out_dir.display())))?;
-        let trace_path = config.out_dir.join(TRACE_FILE);
+        std::fs::create_dir_all(&config.run.out_dir).map_err(io_error(format!(
+            "creating {}",
+            config.run.out_dir.display()
+        )))?;
+        let trace_path = config.run.out_dir.join(TRACE_FILE);
         let mut ticks_csv =
             trace::CsvFile::create(&trace_path, trace::TICK_HEADER, config.actuator.inputs)
                 .map_err(io_error(format!("creating {}", trace_path.display())))?;
-        let events_path = config.out_dir.join(EVENTS_FILE);
+        let events_path = config.run.out_dir.join(EVENTS_FILE);
         let events_csv =
             trace::CsvFile::create(&events_path, trace::EVENT_HEADER, config.actuator.inputs)
                 .map_err(io_error(format!("creating {}", events_path.display())))?;
         let arrivals_csv = match config.actuator.apply {
             ApplyMode::OnTick => None,
             ApplyMode::OnArrival => {
-                let path = config.out_dir.join(ARRIVALS_FILE);
+                let path = config.run.out_dir.join(ARRIVALS_FILE);
                 Some(
                     trace::CsvFile::create(&path, trace::ARRIVAL_HEADER, config.actuator.inputs)
                         .map_err(io_error(format!("creating {}", path.display())))?,
@@ -392,15 +382,15 @@ impl ActuatorDaemon {
             }
         };
 
-        let realtime = apply_realtime(&config.realtime);
+        let realtime = apply_realtime(&config.run.realtime);
         tracing::info!(%realtime, "Real-time set-up");
         let mut run = Run {
             daq,
             stats: ActuatorStats {
-                node_id: config.node_id,
-                run_id: config.run_id,
+                node_id: config.run.node_id,
+                run_id: config.run.run_id,
                 epoch_ns: None,
-                period_ns: config.period.as_nanos(),
+                period_ns: config.run.period.as_nanos(),
                 ended_by: RunEnd::StoppedBeforeStart,
                 final_state: trace::state_name(core.state()),
                 ticker: TickerStats::default(),
@@ -433,11 +423,11 @@ impl ActuatorDaemon {
         let safe = run.core.last_applied().to_vec();
         run.write_daq(&safe);
 
-        let epoch = match config.start {
+        let epoch = match config.run.start {
             StartMode::At(epoch) => {
                 let start = Command::Start {
                     epoch,
-                    period: config.period,
+                    period: config.run.period,
                 };
                 let at_local = now_local();
                 let arrival = Arrival {
@@ -456,13 +446,14 @@ impl ActuatorDaemon {
 
         // Tick k is due at epoch + k h + tick-offset (the stats keep the run's epoch).
         let mut ticker = Ticker::with_mapping_handle(
-            TickerConfig::new(epoch + config.actuator.tick_offset(), config.period)
+            TickerConfig::new(epoch + config.actuator.tick_offset(), config.run.period)
                 .with_spin(config.spin),
             self.time_base.handle().clone(),
         )?;
         let end_k = config
+            .run
             .duration
-            .map(|d| u64::try_from(d.as_nanos() / config.period.as_nanos()).unwrap_or(0));
+            .map(|d| u64::try_from(d.as_nanos() / config.run.period.as_nanos()).unwrap_or(0));
         let mut daq_write = LatenessHistogram::new();
         let mut tick_to_write = LatenessHistogram::new();
         let mut rx_to_write = LatenessHistogram::new();
@@ -575,9 +566,9 @@ impl ActuatorDaemon {
                 arrival,
             } = event
             {
-                if period != self.config.period {
+                if period != self.config.run.period {
                     run.stats.starts_refused += 1;
-                    tracing::warn!(?period, expected = ?self.config.period, "Start with another period refused");
+                    tracing::warn!(?period, expected = ?self.config.run.period, "Start with another period refused");
                     continue;
                 }
                 if run.command(Command::Start { epoch, period }, arrival)? {
@@ -848,6 +839,8 @@ mod tests {
 
     use super::*;
     use ncs_protocol::CodecConfig;
+    use ncs_protocol::Key;
+    use ncs_runtime::process::RealtimeRequest;
 
     const KEY: [u8; 32] = [5; 32];
 
@@ -896,17 +889,19 @@ mod tests {
         };
         let config = ActuatorDaemonConfig {
             actuator,
-            node_id: 4,
-            run_id: 11,
-            key: Some(Key::from_bytes(KEY)),
-            listen: "127.0.0.1:0".parse().unwrap(),
             controller,
-            period: TimeDelta::from_millis(10),
-            duration: Some(TimeDelta::from_millis(400)),
-            start,
-            out_dir: scratch.path().to_path_buf(),
-            realtime: RealtimeRequest::default(),
             spin: TimeDelta::ZERO,
+            run: RunConfig {
+                node_id: 4,
+                run_id: 11,
+                key: Some(Key::from_bytes(KEY)),
+                listen: "127.0.0.1:0".parse().unwrap(),
+                period: TimeDelta::from_millis(10),
+                duration: Some(TimeDelta::from_millis(400)),
+                start,
+                out_dir: scratch.path().to_path_buf(),
+                realtime: RealtimeRequest::default(),
+            },
         };
         (scratch, config)
     }
@@ -921,7 +916,7 @@ mod tests {
         let epoch = now_ref() + TimeDelta::from_millis(50);
         let (_scratch, config) =
             config(socket.local_addr().unwrap(), StartMode::At(epoch), "estop");
-        let out_dir = config.out_dir.clone();
+        let out_dir = config.run.out_dir.clone();
         let time_base = TimeBase::identity().unwrap();
         let daemon = ActuatorDaemon::bind(config, time_base).unwrap();
         let addr = daemon.local_addr();
@@ -1035,8 +1030,8 @@ mod tests {
             "arrival",
         );
         config.actuator.apply = ApplyMode::OnArrival;
-        config.period = TimeDelta::from_millis(50);
-        let out_dir = config.out_dir.clone();
+        config.run.period = TimeDelta::from_millis(50);
+        let out_dir = config.run.out_dir.clone();
         let time_base = TimeBase::identity().unwrap();
         let daemon = ActuatorDaemon::bind(config, time_base).unwrap();
         let addr = daemon.local_addr();

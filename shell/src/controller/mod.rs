@@ -46,16 +46,14 @@ mod receive;
 pub mod trace;
 
 use std::net::SocketAddr;
-use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 
-use ncs_protocol::Key;
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_runtime::clock::now_local;
-use ncs_runtime::process::{RealtimeReport, RealtimeRequest, apply_realtime};
+use ncs_runtime::process::{RealtimeReport, apply_realtime};
 use ncs_runtime::ticker::{
     LatenessHistogram, LatenessSummary, Ticker, TickerConfig, TickerError, TickerStats,
 };
@@ -68,7 +66,7 @@ use crate::receive::{NodeSocket, SocketSetupError, codec_config, spawn as spawn_
 use crate::stats::write_stats;
 use crate::time_base::TimeBase;
 
-pub use crate::run::{RunEnd, StartMode};
+pub use crate::run::{RunConfig, RunEnd, StartMode};
 pub use receive::ReceiveCounters;
 use receive::{POLL, lock, receive_loop};
 
@@ -87,26 +85,11 @@ pub const STATS_FILE: &str = "controller-stats.json";
 pub struct ControllerDaemonConfig {
     /// `[controller]`.
     pub controller: ControllerConfig,
-    /// This node's id (sender of every packet).
-    pub node_id: u16,
-    /// The run id; packets of other runs are refused.
-    pub run_id: u32,
-    /// Pre-shared key; without it packets are neither tagged nor checked.
-    pub key: Option<Key>,
-    /// Address to listen on for samples, reports and run control.
-    pub listen: SocketAddr,
+    /// The run: ids, key, listen address, period, duration, start, out directory and
+    /// real-time settings.
+    pub run: RunConfig,
     /// Where to send the control sequences.
     pub actuator: SocketAddr,
-    /// The run's control period h (`[run] period`); a `Start` with another period is refused.
-    pub period: TimeDelta,
-    /// End the run this long after the epoch (`None`: only on `Stop`).
-    pub duration: Option<TimeDelta>,
-    /// When to start.
-    pub start: StartMode,
-    /// Directory for the trace and the stats file (created if missing).
-    pub out_dir: PathBuf,
-    /// Real-time scheduling for the tick thread.
-    pub realtime: RealtimeRequest,
     /// Busy-wait before each tick deadline (0: sleep only).
     pub spin: TimeDelta,
 }
@@ -220,10 +203,14 @@ impl ControllerDaemon {
         time_base: impl Into<TimeBase>,
     ) -> Result<Self, DaemonError> {
         let time_base = time_base.into();
-        let codec = codec_config(config.node_id, config.run_id, config.key.as_ref());
-        let node = ControllerNode::new(&config.controller, codec, config.period)?;
+        let codec = codec_config(
+            config.run.node_id,
+            config.run.run_id,
+            config.run.key.as_ref(),
+        );
+        let node = ControllerNode::new(&config.controller, codec, config.run.period)?;
         let node = Arc::new(Mutex::new(node));
-        let socket = NodeSocket::bind(config.listen, POLL)?;
+        let socket = NodeSocket::bind(config.run.listen, POLL)?;
         let (local_addr, sender) = (socket.local_addr, socket.sender()?);
         let (commands_tx, commands) = sync_channel(64);
         let shutdown = Arc::new(AtomicBool::new(false));
@@ -258,7 +245,7 @@ impl ControllerDaemon {
     pub fn run(mut self) -> Result<ControllerStats, DaemonError> {
         let span = tracing::error_span!(
             "controller-node",
-            run_id = self.config.run_id,
+            run_id = self.config.run.run_id,
             listen = %self.local_addr
         );
         let _entered = span.enter();
@@ -271,7 +258,7 @@ impl ControllerDaemon {
         stats.node = lock(&self.node).snapshot();
         let clock_sync = self.time_base.finish();
         write_stats(
-            &self.config.out_dir.join(STATS_FILE),
+            &self.config.run.out_dir.join(STATS_FILE),
             &stats,
             clock_sync.as_ref(),
         )?;
@@ -286,27 +273,29 @@ impl ControllerDaemon {
 
     fn run_inner(&mut self) -> Result<ControllerStats, DaemonError> {
         let config = self.config.clone();
-        std::fs::create_dir_all(&config.out_dir)
-            .map_err(io_error(format!("creating {}", config.out_dir.display())))?;
+        std::fs::create_dir_all(&config.run.out_dir).map_err(io_error(format!(
+            "creating {}",
+            config.run.out_dir.display()
+        )))?;
         let (p, m) = {
             let node = lock(&self.node);
             (node.outputs(), node.inputs())
         };
-        let trace_path = config.out_dir.join(TRACE_FILE);
+        let trace_path = config.run.out_dir.join(TRACE_FILE);
         let mut trace = trace::TraceFile::create(&trace_path, p, m)
             .map_err(io_error(format!("creating {}", trace_path.display())))?;
-        let realtime = apply_realtime(&config.realtime);
+        let realtime = apply_realtime(&config.run.realtime);
         if !realtime.all_applied() {
             tracing::warn!(%realtime, "Real-time settings not all applied");
         }
         let offset = config.controller.tick_offset();
-        let qp_budget = qp_budget(&config.controller, config.period);
+        let qp_budget = qp_budget(&config.controller, config.run.period);
         let mut stats = ControllerStats {
-            node_id: config.node_id,
-            run_id: config.run_id,
+            node_id: config.run.node_id,
+            run_id: config.run.run_id,
             strategy: config.controller.strategy,
             epoch_ns: None,
-            period_ns: config.period.as_nanos(),
+            period_ns: config.run.period.as_nanos(),
             tick_offset_ns: offset.as_nanos(),
             ended_by: RunEnd::StoppedBeforeStart,
             ticker: TickerStats::default(),
@@ -318,7 +307,7 @@ impl ControllerDaemon {
             realtime,
         };
 
-        let epoch = match config.start {
+        let epoch = match config.run.start {
             StartMode::At(epoch) => match lock(&self.node).start(epoch) {
                 Ok(_) => Some(epoch),
                 Err(error) => {
@@ -337,12 +326,13 @@ impl ControllerDaemon {
 
         let mut mapping = self.time_base.handle().get();
         let mut ticker = Ticker::new(
-            TickerConfig::new(epoch + offset, config.period).with_spin(config.spin),
+            TickerConfig::new(epoch + offset, config.run.period).with_spin(config.spin),
             mapping,
         )?;
         let end_k = config
+            .run
             .duration
-            .map(|d| u64::try_from(d.as_nanos() / config.period.as_nanos()).unwrap_or(0));
+            .map(|d| u64::try_from(d.as_nanos() / config.run.period.as_nanos()).unwrap_or(0));
         let mut compute = LatenessHistogram::new();
         let mut tick_to_send = LatenessHistogram::new();
         let mut packet = [0u8; ncs_protocol::BUFFER_LEN];

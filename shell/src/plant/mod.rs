@@ -37,16 +37,15 @@ mod stats;
 pub mod trace;
 
 use std::net::SocketAddr;
-use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use ncs_daq::wire::{MAX_PACKET_LEN, WireError};
 use ncs_daq::{DaqPlant, VirtualDaqServer};
 use ncs_protocol::time::{RefTime, TimeDelta};
-use ncs_protocol::{Codec, Key, Message, RunControl};
+use ncs_protocol::{Codec, Message, RunControl};
 use ncs_runtime::clock::now_local;
-use ncs_runtime::process::{RealtimeRequest, apply_realtime};
+use ncs_runtime::process::apply_realtime;
 use ncs_runtime::socket::UdpEndpoint;
 use ncs_runtime::ticker::LatenessHistogram;
 
@@ -57,7 +56,7 @@ use crate::receive::{NodeSocket, SocketSetupError, codec_config};
 use crate::stats::write_stats;
 use crate::time_base::TimeBase;
 
-pub use crate::run::{RunEnd, StartMode};
+pub use crate::run::{RunConfig, RunEnd, StartMode};
 pub use grid_plant::{GridError, GridPlant, StartError};
 pub use stats::{
     MAX_LISTED_FAULTS, PlantStats, RunControlCounters, SignalInfo, SocketCounters,
@@ -81,28 +80,13 @@ pub const DEFAULT_PHYSICS_STEP: TimeDelta = TimeDelta::from_millis(1);
 pub struct PlantDaemonConfig {
     /// `[plant]`.
     pub plant: PlantConfig,
+    /// The run: ids, key, listen address, period, duration, start, out directory and
+    /// real-time settings.
+    pub run: RunConfig,
     /// The run's seed (`[run] seed`): measurement noise.
     pub seed: u64,
-    /// This node's id.
-    pub node_id: u16,
-    /// The run id; run control for another run is refused.
-    pub run_id: u32,
-    /// Pre-shared key; without it run control is neither tagged nor checked.
-    pub key: Option<Key>,
-    /// The DAQ socket's address.
-    pub listen: SocketAddr,
-    /// The run's control period h; a `Start` with another period is refused.
-    pub period: TimeDelta,
-    /// End the run this long after the epoch (`None`: only on `Stop` or the flag).
-    pub duration: Option<TimeDelta>,
-    /// When to start.
-    pub start: StartMode,
     /// The physics grid ([`DEFAULT_PHYSICS_STEP`]).
     pub physics_step: TimeDelta,
-    /// Directory for the trace and stats (created if missing).
-    pub out_dir: PathBuf,
-    /// Real-time scheduling for the serving thread.
-    pub realtime: RealtimeRequest,
 }
 
 /// Why the daemon could not run. Problems during the run (bad datagrams, failed sends) are
@@ -163,9 +147,13 @@ impl PlantDaemon {
         // (Linux rounds the timeout up to a jiffy; a late wake-up only delays when steps are
         // computed, not what they are.)
         let step_ns = u64::try_from(config.physics_step.as_nanos()).unwrap_or(1_000_000);
-        let socket = NodeSocket::bind(config.listen, Duration::from_nanos(step_ns.max(1)))?;
+        let socket = NodeSocket::bind(config.run.listen, Duration::from_nanos(step_ns.max(1)))?;
         let (endpoint, local_addr) = (socket.endpoint, socket.local_addr);
-        let codec_config = codec_config(config.node_id, config.run_id, config.key.as_ref());
+        let codec_config = codec_config(
+            config.run.node_id,
+            config.run.run_id,
+            config.run.key.as_ref(),
+        );
         Ok(PlantDaemon {
             codec: Codec::new(codec_config),
             config,
@@ -184,9 +172,9 @@ impl PlantDaemon {
     /// Serves until `Stop`, `shutdown` or the end of the duration, on the calling thread (which
     /// gets the real-time settings); writes the trace and the stats file and returns the stats.
     pub fn run(mut self, shutdown: &AtomicBool) -> Result<PlantStats, DaemonError> {
-        let span = tracing::error_span!("plant-sim", run_id = self.config.run_id, listen = %self.local_addr);
+        let span = tracing::error_span!("plant-sim", run_id = self.config.run.run_id, listen = %self.local_addr);
         let _entered = span.enter();
-        let out_dir = self.config.out_dir.clone();
+        let out_dir = self.config.run.out_dir.clone();
         std::fs::create_dir_all(&out_dir)
             .map_err(io_error(format!("creating {}", out_dir.display())))?;
         let trace_path = out_dir.join(TRACE_FILE);
@@ -196,10 +184,10 @@ impl PlantDaemon {
         );
         let trace = trace::Trace::create(&trace_path, outputs, inputs)
             .map_err(io_error(format!("creating {}", trace_path.display())))?;
-        let realtime = apply_realtime(&self.config.realtime);
+        let realtime = apply_realtime(&self.config.run.realtime);
         tracing::info!(%realtime, "Real-time set-up");
 
-        if let StartMode::At(epoch) = self.config.start {
+        if let StartMode::At(epoch) = self.config.run.start {
             self.start(epoch);
         }
         let mut serving = Serving {
@@ -223,8 +211,8 @@ impl PlantDaemon {
         let mut run_control = serving.run_control;
         run_control.decode = *self.codec.counters();
         let stats = PlantStats {
-            node_id: self.config.node_id,
-            run_id: self.config.run_id,
+            node_id: self.config.run.node_id,
+            run_id: self.config.run.run_id,
             epoch_ns: plant.epoch().map(RefTime::as_nanos),
             physics_step_ns: plant.step().as_nanos(),
             ended_by,
@@ -269,7 +257,7 @@ impl PlantDaemon {
             tracing::info!(epoch_ns = epoch.as_nanos(), "Starting");
         }
         if plant.start(epoch).is_ok()
-            && let Some(duration) = self.config.duration
+            && let Some(duration) = self.config.run.duration
         {
             plant.end_after(duration);
         }
@@ -405,9 +393,9 @@ impl PlantDaemon {
         let counters = &mut serving.run_control;
         match message {
             Message::RunControl(RunControl::Start { epoch, period }) => {
-                if period != self.config.period {
+                if period != self.config.run.period {
                     counters.starts_refused += 1;
-                    tracing::warn!(?period, expected = ?self.config.period, "Start with another period refused");
+                    tracing::warn!(?period, expected = ?self.config.run.period, "Start with another period refused");
                     return None;
                 }
                 match self.server.plant().epoch() {
@@ -465,10 +453,12 @@ mod tests {
     use super::*;
     use crate::daq_client::{VirtualDaq, VirtualDaqConfig};
     use ncs_daq::Daq;
+    use ncs_runtime::process::RealtimeRequest;
     use plant_sim::config::ModelConfig;
     use plant_sim::thesis_arx::ThesisArxConfig;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha20Rng;
+    use std::path::PathBuf;
     use std::sync::Arc;
 
     fn now_ref() -> RefTime {
@@ -484,16 +474,18 @@ mod tests {
                 disturbances: Vec::new(),
             },
             seed: 1,
-            node_id: 1,
-            run_id: 77,
-            key: None,
-            listen: "127.0.0.1:0".parse().unwrap(),
-            period: TimeDelta::from_millis(10),
-            duration: Some(TimeDelta::from_millis(60_000)),
-            start: StartMode::At(now_ref()),
             physics_step: DEFAULT_PHYSICS_STEP,
-            out_dir,
-            realtime: RealtimeRequest::default(),
+            run: RunConfig {
+                node_id: 1,
+                run_id: 77,
+                key: None,
+                listen: "127.0.0.1:0".parse().unwrap(),
+                period: TimeDelta::from_millis(10),
+                duration: Some(TimeDelta::from_millis(60_000)),
+                start: StartMode::At(now_ref()),
+                out_dir,
+                realtime: RealtimeRequest::default(),
+            },
         }
     }
 

@@ -28,7 +28,6 @@ mod run_control;
 pub mod trace;
 
 use std::net::SocketAddr;
-use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, sync_channel};
@@ -36,9 +35,9 @@ use std::thread::JoinHandle;
 
 use ncs_daq::{Daq, DaqError};
 use ncs_protocol::time::{LocalTime, RefTime, TimeDelta};
-use ncs_protocol::{Codec, Key, RunControl, SensorSample};
+use ncs_protocol::{Codec, RunControl, SensorSample};
 use ncs_runtime::clock::now_local;
-use ncs_runtime::process::{RealtimeReport, RealtimeRequest, apply_realtime};
+use ncs_runtime::process::{RealtimeReport, apply_realtime};
 use ncs_runtime::ticker::{
     LatenessHistogram, LatenessSummary, MappingHandle, Ticker, TickerConfig, TickerError,
     TickerStats,
@@ -52,7 +51,7 @@ use crate::receive::{NodeSocket, SocketSetupError, codec_config, spawn as spawn_
 use crate::stats::write_stats;
 use crate::time_base::TimeBase;
 
-pub use crate::run::{RunEnd, StartMode};
+pub use crate::run::{RunConfig, RunEnd, StartMode};
 pub use run_control::ReceiveCounters;
 use run_control::{ControlEvent, POLL, receive_loop};
 
@@ -70,26 +69,11 @@ pub const STATS_FILE: &str = "sensor-stats.json";
 pub struct SensorDaemonConfig {
     /// `[sensor]`.
     pub sensor: SensorConfig,
-    /// This node's id (sender of every packet).
-    pub node_id: u16,
-    /// The run id.
-    pub run_id: u32,
-    /// Pre-shared key; without it packets are neither tagged nor checked.
-    pub key: Option<Key>,
-    /// Address to listen on for run control (also the source of the samples sent).
-    pub listen: SocketAddr,
+    /// The run: ids, key, listen address, period, duration, start, out directory and
+    /// real-time settings.
+    pub run: RunConfig,
     /// Where to send the samples.
     pub controller: SocketAddr,
-    /// The run's control period h (`[run] period`); a `Start` with another period is refused.
-    pub period: TimeDelta,
-    /// End the run this long after the epoch (`None`: only on `Stop`).
-    pub duration: Option<TimeDelta>,
-    /// When to start.
-    pub start: StartMode,
-    /// Directory for the trace and stats files (created if missing).
-    pub out_dir: PathBuf,
-    /// Real-time scheduling for the tick thread.
-    pub realtime: RealtimeRequest,
     /// Busy-wait before each tick deadline (0: sleep only).
     pub spin: TimeDelta,
 }
@@ -236,15 +220,19 @@ impl SensorDaemon {
         let time_base = time_base.into();
         config.sensor.check()?;
         let sensor_period = TimeDelta::from_secs_f64(config.sensor.period_ms * 1e-3);
-        if sensor_period != config.period {
+        if sensor_period != config.run.period {
             return Err(DaemonError::PeriodMismatch {
                 sensor: sensor_period,
-                run: config.period,
+                run: config.run.period,
             });
         }
-        let socket = NodeSocket::bind(config.listen, POLL)?;
+        let socket = NodeSocket::bind(config.run.listen, POLL)?;
         let (local_addr, sender) = (socket.local_addr, socket.sender()?);
-        let codec_config = codec_config(config.node_id, config.run_id, config.key.as_ref());
+        let codec_config = codec_config(
+            config.run.node_id,
+            config.run.run_id,
+            config.run.key.as_ref(),
+        );
         let (events_tx, events) = sync_channel(64);
         let shutdown = Arc::new(AtomicBool::new(false));
         let receiver = {
@@ -276,7 +264,7 @@ impl SensorDaemon {
     /// Runs until `Stop` or the end of the duration, on the calling thread (which gets the
     /// real-time settings), and writes the stats file. Returns the stats.
     pub fn run<D: Daq>(mut self, mut daq: D) -> Result<SensorStats, DaemonError> {
-        let span = tracing::error_span!("sensor-node", run_id = self.config.run_id, listen = %self.local_addr);
+        let span = tracing::error_span!("sensor-node", run_id = self.config.run.run_id, listen = %self.local_addr);
         let _entered = span.enter();
         let time_base = self.time_base.handle().clone();
         let result = self.run_inner(&mut daq, &time_base);
@@ -287,7 +275,7 @@ impl SensorDaemon {
         }
         let clock_sync = self.time_base.finish();
         write_stats(
-            &self.config.out_dir.join(STATS_FILE),
+            &self.config.run.out_dir.join(STATS_FILE),
             &stats,
             clock_sync.as_ref(),
         )?;
@@ -317,25 +305,27 @@ impl SensorDaemon {
             });
         }
         let samples = core.samples_per_period();
-        let period_ns = config.period.as_nanos();
+        let period_ns = config.run.period.as_nanos();
         if samples == 0 || period_ns % samples as i64 != 0 {
             return Err(DaemonError::SamplePeriod {
-                period: config.period,
+                period: config.run.period,
                 samples,
             });
         }
         let sample_period = TimeDelta::from_nanos(period_ns / samples as i64);
-        std::fs::create_dir_all(&config.out_dir)
-            .map_err(io_error(format!("creating {}", config.out_dir.display())))?;
-        let trace_path = config.out_dir.join(TRACE_FILE);
+        std::fs::create_dir_all(&config.run.out_dir).map_err(io_error(format!(
+            "creating {}",
+            config.run.out_dir.display()
+        )))?;
+        let trace_path = config.run.out_dir.join(TRACE_FILE);
         let mut trace = trace::Trace::create(&trace_path, core.output_count())
             .map_err(io_error(format!("creating {}", trace_path.display())))?;
 
-        let realtime = apply_realtime(&config.realtime);
+        let realtime = apply_realtime(&config.run.realtime);
         tracing::info!(%realtime, "Real-time set-up");
         let mut stats = SensorStats {
-            node_id: config.node_id,
-            run_id: config.run_id,
+            node_id: config.run.node_id,
+            run_id: config.run.run_id,
             epoch_ns: None,
             sample_period_ns: sample_period.as_nanos(),
             ended_by: RunEnd::StoppedBeforeStart,
@@ -352,7 +342,7 @@ impl SensorDaemon {
             realtime,
         };
 
-        let epoch = match config.start {
+        let epoch = match config.run.start {
             StartMode::At(epoch) => epoch,
             StartMode::WaitForStart => match self.wait_for_start(&mut stats) {
                 Some(epoch) => epoch,
@@ -371,6 +361,7 @@ impl SensorDaemon {
             time_base.clone(),
         )?;
         let end_k_fast = config
+            .run
             .duration
             .map(|d| u64::try_from(d.as_nanos() / sample_period.as_nanos()).unwrap_or(0));
         let mut raw = vec![0.0; config.sensor.channels];
@@ -489,12 +480,12 @@ impl SensorDaemon {
                 Err(RecvTimeoutError::Disconnected) => return None,
             };
             match event.command {
-                RunControl::Start { epoch, period } if period == self.config.period => {
+                RunControl::Start { epoch, period } if period == self.config.run.period => {
                     return Some(epoch);
                 }
                 RunControl::Start { period, .. } => {
                     stats.starts_refused += 1;
-                    tracing::warn!(?period, expected = ?self.config.period, "Start with another period refused");
+                    tracing::warn!(?period, expected = ?self.config.run.period, "Start with another period refused");
                 }
                 RunControl::Stop => return None,
                 other => {
@@ -567,6 +558,8 @@ mod tests {
 
     use super::*;
     use ncs_protocol::CodecConfig;
+    use ncs_protocol::Key;
+    use ncs_runtime::process::RealtimeRequest;
     use sensor_node::config::FilterKind;
 
     const KEY: [u8; 32] = [3; 32];
@@ -613,17 +606,19 @@ mod tests {
         let out_dir = scratch.path().to_path_buf();
         let config = SensorDaemonConfig {
             sensor,
-            node_id: 2,
-            run_id: 9,
-            key: Some(Key::from_bytes(KEY)),
-            listen: "127.0.0.1:0".parse().unwrap(),
             controller,
-            period: TimeDelta::from_millis(10),
-            duration: Some(TimeDelta::from_millis(200)),
-            start,
-            out_dir,
-            realtime: RealtimeRequest::default(),
             spin: TimeDelta::ZERO,
+            run: RunConfig {
+                node_id: 2,
+                run_id: 9,
+                key: Some(Key::from_bytes(KEY)),
+                listen: "127.0.0.1:0".parse().unwrap(),
+                period: TimeDelta::from_millis(10),
+                duration: Some(TimeDelta::from_millis(200)),
+                start,
+                out_dir,
+                realtime: RealtimeRequest::default(),
+            },
         };
         (scratch, config)
     }
@@ -642,7 +637,7 @@ mod tests {
         let (socket, mut codec) = controller();
         let start = StartMode::At(now_ref() + TimeDelta::from_millis(30));
         let (_scratch, config) = config(socket.local_addr().unwrap(), start, "duration");
-        let out_dir = config.out_dir.clone();
+        let out_dir = config.run.out_dir.clone();
         let time_base = TimeBase::identity().unwrap();
         let daemon = SensorDaemon::bind(config, time_base).unwrap();
         let runner = std::thread::spawn(move || daemon.run(Counting(0)));
@@ -729,10 +724,8 @@ mod tests {
             StartMode::WaitForStart,
             "bad",
         );
-        let config = SensorDaemonConfig {
-            period: TimeDelta::from_millis(20),
-            ..base
-        };
+        let mut config = base;
+        config.run.period = TimeDelta::from_millis(20);
         let time_base = TimeBase::identity().unwrap();
         assert!(matches!(
             SensorDaemon::bind(config, time_base),
