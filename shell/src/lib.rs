@@ -43,6 +43,7 @@ pub mod sensor;
 pub mod signal;
 pub mod stats;
 pub mod time_base;
+pub mod trace_file;
 
 pub use daq_client::{ClientCounters, VirtualDaq, VirtualDaqConfig};
 pub use exit::{ExitStatus, Failure, daemon_main};

@@ -9,15 +9,14 @@
 //! shortest round-trip form, so an applied value read back is bit-for-bit the one written to
 //! the DAQ.
 //!
-//! Rows are buffered and written out every [`FLUSH_EVERY_NS`] of run time (by the rows' own
-//! time stamps: a tick's deadline, a command's arrival; no clock read): an actuator killed
-//! with SIGKILL cannot flush on its way out, and without this its traces were empty; now they
-//! end at most that long before the kill.
+//! Rows go through the shared [`CsvTrace`] sink, flushed every [`FLUSH_EVERY_NS`] of run time
+//! by the rows' own time stamps (a tick's deadline, a command's arrival).
 
 use std::fmt::Write as _;
-use std::fs::File;
-use std::io::{BufWriter, Write};
 use std::path::Path;
+
+use crate::trace_file::CsvTrace;
+pub use crate::trace_file::FLUSH_EVERY_NS;
 
 use actuator_node::actuator::InputSource;
 use actuator_node::command::{ActuatorState, SafeReason};
@@ -102,15 +101,10 @@ pub(crate) struct ArrivalRow<'a> {
     pub(crate) applied: &'a [f64],
 }
 
-pub use ncs_runtime::trace_flush::FLUSH_EVERY_NS;
-use ncs_runtime::trace_flush::FlushSchedule;
-
 /// A CSV file with a header written on creation.
 #[derive(Debug)]
 pub(crate) struct CsvFile {
-    out: BufWriter<File>,
-    line: String,
-    flush: FlushSchedule,
+    csv: CsvTrace,
 }
 
 fn opt<T: ToString>(v: Option<T>) -> String {
@@ -119,24 +113,19 @@ fn opt<T: ToString>(v: Option<T>) -> String {
 
 impl CsvFile {
     pub(crate) fn create(path: &Path, header: &str, inputs: usize) -> std::io::Result<CsvFile> {
-        let mut out = BufWriter::with_capacity(1 << 16, File::create(path)?);
         let mut line = header.to_owned();
         for i in 0..inputs {
             let _ = write!(line, ",u{i}");
         }
-        writeln!(out, "{line}")?;
         Ok(CsvFile {
-            out,
-            line: String::with_capacity(256),
-            flush: FlushSchedule::new(FLUSH_EVERY_NS),
+            csv: CsvTrace::create(path, &line, 1 << 16)?,
         })
     }
 
     pub(crate) fn tick(&mut self, row: &TickRow<'_>) -> std::io::Result<()> {
-        self.line.clear();
         // Writing to a String cannot fail.
         let _ = write!(
-            self.line,
+            self.csv.start_row(),
             "{},{},{},{},{},{},{},{},{},{},{},{}",
             row.k,
             row.deadline_ns,
@@ -155,9 +144,8 @@ impl CsvFile {
     }
 
     pub(crate) fn event(&mut self, row: &EventRow<'_>) -> std::io::Result<()> {
-        self.line.clear();
         let _ = write!(
-            self.line,
+            self.csv.start_row(),
             "{},{},{},{},{}",
             row.received_at_ns,
             row.command,
@@ -169,9 +157,8 @@ impl CsvFile {
     }
 
     pub(crate) fn arrival(&mut self, row: &ArrivalRow<'_>) -> std::io::Result<()> {
-        self.line.clear();
         let _ = write!(
-            self.line,
+            self.csv.start_row(),
             "{},{},{},{},{},{},{}",
             row.arrived_at_ns,
             opt(row.current_k),
@@ -186,19 +173,16 @@ impl CsvFile {
 
     /// Ends the row with `values`, buffers it, and flushes if due at `row_ns`.
     fn values(&mut self, values: &[f64], row_ns: i64) -> std::io::Result<()> {
+        // The row begun by the caller: append to it.
+        let line = self.csv.row_in_progress();
         for v in values {
-            let _ = write!(self.line, ",{v}");
+            let _ = write!(line, ",{v}");
         }
-        self.line.push('\n');
-        self.out.write_all(self.line.as_bytes())?;
-        if self.flush.due(row_ns) {
-            self.out.flush()?;
-        }
-        Ok(())
+        self.csv.end_row(row_ns)
     }
 
-    pub(crate) fn finish(mut self) -> std::io::Result<()> {
-        self.out.flush()
+    pub(crate) fn finish(self) -> std::io::Result<()> {
+        self.csv.finish().map(|_rows| ())
     }
 }
 

@@ -5,15 +5,15 @@
 //! (not known this tick); floats in Rust's shortest round-trip form, so a value read back is
 //! bit-for-bit the one computed.
 //!
-//! Rows are buffered, and written out every [`FLUSH_EVERY_NS`] of run time (by the rows' own
-//! deadlines, not a clock read): a controller killed with SIGKILL cannot flush on its way out,
-//! and without this its trace was empty; now it ends at most that long before the kill. The
-//! cost is one `write(2)` of about 50 rows every half second on the tick thread.
+//! Rows go through the shared [`CsvTrace`] sink, flushed every [`FLUSH_EVERY_NS`] of run time
+//! by the rows' own deadlines: one `write(2)` of about 50 rows every half second on the tick
+//! thread.
 
 use std::fmt::Write as _;
-use std::fs::File;
-use std::io::{BufWriter, Write};
 use std::path::Path;
+
+use crate::trace_file::CsvTrace;
+pub use crate::trace_file::FLUSH_EVERY_NS;
 
 use ncs_protocol::time::TimeDelta;
 
@@ -23,9 +23,6 @@ use controller_node::record::TickRecord;
 /// `yhat0..` (the strategy's `y(k)`, measured or estimated; `gpc-ncs` only) and `u0..` (the
 /// plan's first step as sent).
 pub const HEADER: &str = "k,now_ns,deadline_ns,lateness_ns,state,outcome,measured_k,tau_sc_ns,tau_sc_steps,tau_ca_ns,hu,h2,weight,plan_steps,compute_ns,tick_to_send_ns";
-
-pub use ncs_runtime::trace_flush::FLUSH_EVERY_NS;
-use ncs_runtime::trace_flush::FlushSchedule;
 
 /// What the shell adds to a record.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -41,9 +38,7 @@ pub struct ShellTiming {
 /// The trace file.
 #[derive(Debug)]
 pub struct TraceFile {
-    out: BufWriter<File>,
-    line: String,
-    flush: FlushSchedule,
+    csv: CsvTrace,
 }
 
 fn opt<T: std::fmt::Display>(line: &mut String, v: Option<T>) {
@@ -57,19 +52,14 @@ fn opt<T: std::fmt::Display>(line: &mut String, v: Option<T>) {
 impl TraceFile {
     /// Creates the file and writes the header for `p` outputs and `m` inputs.
     pub fn create(path: &Path, p: usize, m: usize) -> std::io::Result<TraceFile> {
-        let mut out = BufWriter::with_capacity(1 << 16, File::create(path)?);
-        writeln!(out, "{}", header(p, m))?;
         Ok(TraceFile {
-            out,
-            line: String::with_capacity(512),
-            flush: FlushSchedule::new(FLUSH_EVERY_NS),
+            csv: CsvTrace::create(path, &header(p, m), 1 << 16)?,
         })
     }
 
     /// One row; the buffer goes to disk when a flush is due (see [`FLUSH_EVERY_NS`]).
     pub fn row(&mut self, r: &TickRecord, shell: &ShellTiming) -> std::io::Result<()> {
-        let line = &mut self.line;
-        line.clear();
+        let line = self.csv.start_row();
         let _ = write!(
             line,
             "{},{},{},{},{},{}",
@@ -102,17 +92,12 @@ impl TraceFile {
         for v in &r.u {
             opt(line, r.u_valid.then_some(*v));
         }
-        line.push('\n');
-        self.out.write_all(line.as_bytes())?;
-        if self.flush.due(shell.deadline_ns) {
-            self.out.flush()?;
-        }
-        Ok(())
+        self.csv.end_row(shell.deadline_ns)
     }
 
     /// Flushes.
-    pub fn finish(mut self) -> std::io::Result<()> {
-        self.out.flush()
+    pub fn finish(self) -> std::io::Result<()> {
+        self.csv.finish().map(|_rows| ())
     }
 }
 

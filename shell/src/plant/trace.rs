@@ -15,14 +15,15 @@
 //! and units are in the stats file. Floats are Rust's shortest round-trip form, so a value
 //! read back is bit-for-bit the value the plant computed.
 //!
-//! Rows are buffered and written out every [`FLUSH_EVERY_NS`] of run time (by the rows' own
-//! `t_ns`, not a clock read): a plant killed with SIGKILL cannot flush on its way out, and its
-//! ground truth would otherwise end up to 256 kB (2.5 s) early or be empty.
+//! Rows go through the shared [`CsvTrace`] sink, flushed every [`FLUSH_EVERY_NS`] of run time
+//! by the rows' own `t_ns`; its 256 kB buffer means the serving thread rarely pays for a
+//! `write(2)`.
 
 use std::fmt::Write as _;
-use std::fs::File;
-use std::io::{BufWriter, Write};
 use std::path::Path;
+
+use crate::trace_file::CsvTrace;
+pub use crate::trace_file::FLUSH_EVERY_NS;
 
 use ncs_protocol::time::RefTime;
 
@@ -60,28 +61,17 @@ pub fn fault_label(fault: &Fault) -> String {
     }
 }
 
-pub use ncs_runtime::trace_flush::FLUSH_EVERY_NS;
-use ncs_runtime::trace_flush::FlushSchedule;
-
 /// The open trace file.
 #[derive(Debug)]
 pub(crate) struct Trace {
-    out: BufWriter<File>,
-    line: String,
-    rows: u64,
-    flush: FlushSchedule,
+    csv: CsvTrace,
 }
 
 impl Trace {
     pub(crate) fn create(path: &Path, outputs: usize, inputs: usize) -> std::io::Result<Trace> {
         // Large buffer: the serving thread should rarely pay for a write(2).
-        let mut out = BufWriter::with_capacity(1 << 18, File::create(path)?);
-        writeln!(out, "{}", header(outputs, inputs))?;
         Ok(Trace {
-            out,
-            line: String::with_capacity(256),
-            rows: 0,
-            flush: FlushSchedule::new(FLUSH_EVERY_NS),
+            csv: CsvTrace::create(path, &header(outputs, inputs), 1 << 18)?,
         })
     }
 
@@ -92,8 +82,7 @@ impl Trace {
         epoch: RefTime,
         step_ns: i64,
     ) -> std::io::Result<()> {
-        let line = &mut self.line;
-        line.clear();
+        let line = self.csv.start_row();
         let end_ns = record.end.as_nanos();
         let t_ns = (epoch + record.end).as_nanos();
         // Writing to a String cannot fail.
@@ -115,18 +104,11 @@ impl Trace {
             }
             line.push_str(&fault_label(fault));
         }
-        line.push('\n');
-        self.out.write_all(line.as_bytes())?;
-        self.rows += 1;
-        if self.flush.due(t_ns) {
-            self.out.flush()?;
-        }
-        Ok(())
+        self.csv.end_row(t_ns)
     }
 
-    pub(crate) fn finish(mut self) -> std::io::Result<u64> {
-        self.out.flush()?;
-        Ok(self.rows)
+    pub(crate) fn finish(self) -> std::io::Result<u64> {
+        self.csv.finish()
     }
 }
 

@@ -4,14 +4,14 @@
 //! buffer it owns and nothing else; floats are written in Rust's shortest round-trip form, so
 //! a value read back is bit-for-bit the value sent.
 //!
-//! Rows are buffered and written out every [`FLUSH_EVERY_NS`] of run time (by the rows'
-//! `sampled_at_ns`, not a clock read): a sensor killed with SIGKILL cannot flush on its way
-//! out, and without this its trace was empty; now it ends at most that long before the kill.
+//! Rows go through the shared [`CsvTrace`] sink, flushed every [`FLUSH_EVERY_NS`] of run time
+//! by the rows' `sampled_at_ns`.
 
 use std::fmt::Write as _;
-use std::fs::File;
-use std::io::{BufWriter, Write};
 use std::path::Path;
+
+use crate::trace_file::CsvTrace;
+pub use crate::trace_file::FLUSH_EVERY_NS;
 
 /// Columns before the outputs.
 pub const HEADER: &str =
@@ -32,35 +32,25 @@ pub(crate) struct Row<'a> {
     pub(crate) outputs: &'a [f64],
 }
 
-pub use ncs_runtime::trace_flush::FLUSH_EVERY_NS;
-use ncs_runtime::trace_flush::FlushSchedule;
-
 /// The trace file.
 #[derive(Debug)]
 pub(crate) struct Trace {
-    out: BufWriter<File>,
-    line: String,
-    flush: FlushSchedule,
+    csv: CsvTrace,
 }
 
 impl Trace {
     pub(crate) fn create(path: &Path, outputs: usize) -> std::io::Result<Trace> {
-        let mut out = BufWriter::with_capacity(1 << 16, File::create(path)?);
         let mut header = HEADER.to_owned();
         for i in 0..outputs {
             let _ = write!(header, ",y{i}");
         }
-        writeln!(out, "{header}")?;
         Ok(Trace {
-            out,
-            line: String::with_capacity(256),
-            flush: FlushSchedule::new(FLUSH_EVERY_NS),
+            csv: CsvTrace::create(path, &header, 1 << 16)?,
         })
     }
 
     pub(crate) fn write(&mut self, row: &Row<'_>) -> std::io::Result<()> {
-        let line = &mut self.line;
-        line.clear();
+        let line = self.csv.start_row();
         let opt = |v: Option<i64>| v.map(|v| v.to_string()).unwrap_or_default();
         // Writing to a String cannot fail.
         let _ = write!(
@@ -78,16 +68,11 @@ impl Trace {
         for y in row.outputs {
             let _ = write!(line, ",{y}");
         }
-        line.push('\n');
-        self.out.write_all(line.as_bytes())?;
-        if self.flush.due(row.sampled_at_ns) {
-            self.out.flush()?;
-        }
-        Ok(())
+        self.csv.end_row(row.sampled_at_ns)
     }
 
-    pub(crate) fn finish(mut self) -> std::io::Result<()> {
-        self.out.flush()
+    pub(crate) fn finish(self) -> std::io::Result<()> {
+        self.csv.finish().map(|_rows| ())
     }
 }
 
