@@ -7,14 +7,14 @@
 #
 # Starts one `clocksync serve` on a free loopback port, runs `clocksync probe --json` RUNS
 # times, prints one line per run and the median and worst |offset error| and |rate error|.
-# Uses the release binary (build it with `cargo build --release -p clocksync`).
+# Uses the release binary (build it with `cargo build --release -p ncs --bin clocksync`).
 # CLOCKSYNC_SERVE_ARGS adds flags to the server (e.g. --user-rx-timestamps).
 set -euo pipefail
 runs=${1:?usage: $0 RUNS [probe args...]}
 shift
 root=$(cd "$(dirname "$0")/.." && pwd)
 bin=${CLOCKSYNC_BIN:-$root/target/release/clocksync}
-[[ -x $bin ]] || { echo "no binary at $bin: cargo build --release -p clocksync" >&2; exit 1; }
+[[ -x $bin ]] || { echo "no binary at $bin: cargo build --release -p ncs --bin clocksync" >&2; exit 1; }
 port=$(python3 -c 'import socket; s=socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
 # shellcheck disable=SC2086 # word splitting of the extra flags is intended
 "$bin" serve --listen "127.0.0.1:$port" ${CLOCKSYNC_SERVE_ARGS:-} &
