@@ -21,24 +21,18 @@ pub fn repo() -> PathBuf {
         .to_owned()
 }
 
-/// The directory of this build's binaries, with `clocksync` built into it (a nested `cargo
-/// build` is fine: cargo releases its lock before running tests).
+/// The directory of this build's binaries (`ncs`, the daemons and `clocksync`: cargo builds
+/// every binary of the package before its integration tests).
 pub fn bin_dir() -> PathBuf {
     let dir = Path::new(env!("CARGO_BIN_EXE_ncs"))
         .parent()
         .unwrap()
         .to_owned();
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let mut build = Command::new(cargo);
-    build
-        .args(["build", "--quiet", "-p", "clocksync", "--bin", "clocksync"])
-        .current_dir(repo());
-    if dir.ends_with("release") {
-        build.arg("--release");
-    }
-    let status = build.status().expect("running cargo build -p clocksync");
-    assert!(status.success(), "cargo build -p clocksync failed");
-    assert!(dir.join("clocksync").exists());
+    assert_eq!(
+        Path::new(env!("CARGO_BIN_EXE_clocksync")).parent(),
+        Some(dir.as_path()),
+        "clocksync is built beside ncs"
+    );
     dir
 }
 
