@@ -39,13 +39,14 @@
 //! ```
 
 // The workspace denies `unsafe_code`; the modules that wrap syscalls opt out one by one below,
-// with the reason next to each. The pure modules (schedule, histogram, trace_flush) forbid it themselves.
+// with the reason next to each. The pure modules (schedule, histogram) forbid it themselves.
 #![deny(unsafe_op_in_unsafe_fn)]
 #![warn(clippy::undocumented_unsafe_blocks)]
 
 // unsafe: `clock_gettime` on `CLOCK_MONOTONIC` and `CLOCK_REALTIME`.
 #[allow(unsafe_code)]
 pub mod clock;
+pub mod key_file;
 pub mod logging;
 // unsafe: `sched_setscheduler`, `mlockall`, `sched_setaffinity`.
 #[allow(unsafe_code)]
@@ -56,4 +57,3 @@ pub mod socket;
 // unsafe: `clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)`, `prctl(PR_SET_TIMERSLACK)`.
 #[allow(unsafe_code)]
 pub mod ticker;
-pub mod trace_flush;

@@ -1,6 +1,6 @@
 //! The run directory's CSV files, written with the very row types the daemons write
 //! ([`sensor_node::record`], [`actuator_node::record`], [`plant_sim::record`], and the
-//! controller's [`controller_node::daemon::trace::TraceFile`]) through the same
+//! controller's [`ncs_shell::controller::trace::TraceFile`]) through the same
 //! [`ncs_trace::TraceWriter`], so `ncs report` reads a run of either engine alike. The one
 //! file of the testbed's own is `network-trace.csv`, every packet's ground truth.
 

@@ -1,0 +1,49 @@
+//! The relay daemon: UDP flows `listen -> forward` through the impairment engine, in real time.
+//!
+//! Why it is built this way:
+//!
+//! - **The receive path never sleeps.** One blocking receive thread per socket hands each
+//!   datagram, stamped by the kernel when it arrived ([`ncs_runtime::socket`]), to the flow
+//!   direction's [`Impairment`](netem_relay::Impairment) engine and sends whatever is due at
+//!   once (a zero-delay profile adds no thread hand-off). Everything delayed waits in the engine's
+//!   time-ordered release queue.
+//! - **One precise release thread** serves every engine: it waits on a condition variable
+//!   while the next release is far (so an arrival with an earlier release wakes it), then
+//!   sleeps to the absolute deadline with `clock_nanosleep(TIMER_ABSTIME)` plus a short spin
+//!   ([`ncs_runtime::ticker::sleep_until`]). Its lateness is measured per direction
+//!   (`send-lateness` in the stats).
+//! - **Sends happen under the direction's lock**, so two threads releasing packets of the same
+//!   direction cannot reorder them between the engine and the socket.
+//! - **Bidirectional:** datagrams from senders to `listen` go to `forward` through the flow's
+//!   forward path; datagrams from `forward` (replies) go back to the last sender through the
+//!   reverse path. The forward-side socket is connected to `forward`, so only its replies are
+//!   accepted and an ICMP port-unreachable shows up as an error (logged once per interval).
+//! - **Juggling** (thesis Ch. 2-3): with a peer configured, a path with `juggle = N` bounces
+//!   each packet N times between this hop and its peer before delivery, each bounce a real UDP
+//!   send carrying a [`hop_header::HopHeader`]; each crossing (entry, then every bounce's
+//!   arrival) passes the path's engine at the hop that receives it. The hop that holds the
+//!   packet after the last bounce strips the header and delivers it.
+//! - **Live control** ([`control`]): HTTP on loopback, because both consumers already speak it:
+//!   `curl` for people and scripts, Prometheus for dashboards (its text format is served over
+//!   HTTP); no client tool to write, and one request per connection keeps the server tiny.
+//!
+//! Configuration is plain values ([`RelayConfig`]); the `netem-relay` binary builds it from the
+//! experiment file's `[network]` section or from flags.
+
+mod config;
+pub mod control;
+mod forwarder;
+pub mod hop_header;
+pub mod metrics;
+mod rate_limited;
+pub mod setup;
+
+pub use forwarder::{
+    DirectionSnapshot, FlowSnapshot, JuggleSnapshot, Relay, RelayHandle, RelaySnapshot,
+};
+pub use hop_header::Direction;
+pub use rate_limited::RateLimited;
+
+pub use config::{
+    DaemonError, FlowConfig, Hop, JuggleConfig, MAX_UDP_PAYLOAD, PathImpairment, RelayConfig,
+};

@@ -1,0 +1,59 @@
+//! A daemon's run: what every node is told about it, when it starts and how it ended. One
+//! vocabulary for every node, so that the stats files (`ended-by`) and the launchers read the
+//! same words from each.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use ncs_protocol::Key;
+use ncs_protocol::time::{RefTime, TimeDelta};
+use ncs_runtime::process::RealtimeRequest;
+use serde::Serialize;
+
+/// When the run starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StartMode {
+    /// Wait for a `Start { epoch, period }` run-control packet (the normal case).
+    WaitForStart,
+    /// Start at this epoch without waiting (tests, or a node that joins a running loop).
+    At(RefTime),
+}
+
+/// How the run ended (`ended-by` in every node's stats file).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RunEnd {
+    /// A `Stop` command.
+    Stop,
+    /// The configured duration elapsed.
+    Duration,
+    /// SIGINT or SIGTERM (only a daemon that installs a signal flag, the plant's, ends so).
+    Signal,
+    /// `Stop` arrived before `Start`.
+    StoppedBeforeStart,
+}
+
+/// What every node daemon is told about its run, as plain values (a binary builds it from the
+/// experiment file with [`crate::node_setup::run_config`]); each daemon's own config adds its
+/// peers and its section of the file.
+#[derive(Debug, Clone)]
+pub struct RunConfig {
+    /// This node's id (sender of every packet).
+    pub node_id: u16,
+    /// The run id; packets and run control of other runs are refused.
+    pub run_id: u32,
+    /// Pre-shared key; without it packets are neither tagged nor checked.
+    pub key: Option<Key>,
+    /// Address to listen on (run control, and the node's own traffic).
+    pub listen: SocketAddr,
+    /// The run's control period h (`[run] period`); a `Start` with another period is refused.
+    pub period: TimeDelta,
+    /// End the run this long after the epoch (`None`: only on `Stop`).
+    pub duration: Option<TimeDelta>,
+    /// When to start.
+    pub start: StartMode,
+    /// Directory for the traces and the stats file (created if missing).
+    pub out_dir: PathBuf,
+    /// Real-time scheduling for the tick (or serving) thread.
+    pub realtime: RealtimeRequest,
+}
