@@ -75,7 +75,6 @@ use crate::command::{ActuatorState, Command, CommandError, CommandOutcome, SafeR
 use crate::config::{ActuatorConfig, ApplyMode, ConfigError, Fallback};
 use crate::plan::{Plan, PlanError};
 use crate::plan_buffer::{InsertReport, PlanBuffer};
-use crate::report::ReportState;
 
 /// Where a tick's applied input came from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -201,6 +200,29 @@ struct Schedule {
     period: TimeDelta,
 }
 
+/// The report's view of the downlink over the whole run (kept across starts).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub(crate) struct ReportState {
+    /// `computed_at` of the newest plan received.
+    pub(crate) newest_plan: Option<u64>,
+    /// Accepted plans that filled no slot and were not applied on arrival (late, or
+    /// superseded in every step they covered).
+    pub(crate) plans_discarded: u64,
+}
+
+impl ReportState {
+    /// Accounts for an accepted plan.
+    pub(crate) fn on_accepted(&mut self, computed_at: u64, outcome: &PlanOutcome) {
+        if outcome.newest {
+            self.newest_plan = Some(computed_at);
+        }
+        // A plan applied on arrival is used even when it fills no slot.
+        if outcome.slots.contributed() == 0 && outcome.applied_now.is_none() {
+            self.plans_discarded += 1;
+        }
+    }
+}
+
 /// The sans-IO actuator core. See the module docs.
 #[derive(Debug)]
 pub struct ActuatorCore {
@@ -229,7 +251,7 @@ pub struct ActuatorCore {
     counters: ActuatorCounters,
     /// `computed_at` of the newest plan of the whole run (kept across starts), and the
     /// accepted plans that were of no use: the actuator report's view of the downlink.
-    pub(crate) report_state: ReportState,
+    report_state: ReportState,
     /// Spare storage for an input applied on arrival, swapped with `last_applied` so that
     /// the arrival path does not allocate.
     scratch: Vec<f64>,
@@ -267,6 +289,11 @@ impl ActuatorCore {
     /// The current state.
     pub fn state(&self) -> ActuatorState {
         self.state
+    }
+
+    /// The actuator report's bookkeeping ([`crate::report`]).
+    pub(crate) fn report_state(&self) -> &ReportState {
+        &self.report_state
     }
 
     /// The counters.

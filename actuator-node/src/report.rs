@@ -7,30 +7,7 @@
 
 use ncs_protocol::{ActuatorCounters as ReportCounters, ActuatorReport, AppliedSource};
 
-use crate::actuator::{ActuatorCore, InputSource, PlanOutcome, TickOutput};
-
-/// The report's view of the downlink over the whole run (kept across starts).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub(crate) struct ReportState {
-    /// `computed_at` of the newest plan received.
-    newest_plan: Option<u64>,
-    /// Accepted plans that filled no slot and were not applied on arrival (late, or
-    /// superseded in every step they covered).
-    plans_discarded: u64,
-}
-
-impl ReportState {
-    /// Accounts for an accepted plan.
-    pub(crate) fn on_accepted(&mut self, computed_at: u64, outcome: &PlanOutcome) {
-        if outcome.newest {
-            self.newest_plan = Some(computed_at);
-        }
-        // A plan applied on arrival is used even when it fills no slot.
-        if outcome.slots.contributed() == 0 && outcome.applied_now.is_none() {
-            self.plans_discarded += 1;
-        }
-    }
-}
+use crate::actuator::{ActuatorCore, InputSource, TickOutput};
 
 /// The protocol's word for where an input came from.
 pub fn applied_source(source: InputSource) -> AppliedSource {
@@ -49,12 +26,12 @@ impl ActuatorCore {
             step: out.k,
             applied: out.applied.clone(),
             source: applied_source(out.source),
-            newest_plan: self.report_state.newest_plan,
+            newest_plan: self.report_state().newest_plan,
             tau_ca: out.tau_ca,
             buffer_depth: u32::try_from(out.buffer_depth).unwrap_or(u32::MAX),
             counters: ReportCounters {
                 plans_received: out.counters.plans_accepted,
-                plans_discarded: self.report_state.plans_discarded,
+                plans_discarded: self.report_state().plans_discarded,
                 slots_missed: out.counters.ticks - out.counters.ticks_fresh,
             },
         }
@@ -62,7 +39,7 @@ impl ActuatorCore {
 
     /// Accepted plans that were of no use (see the report's `plans_discarded`).
     pub fn plans_discarded(&self) -> u64 {
-        self.report_state.plans_discarded
+        self.report_state().plans_discarded
     }
 }
 

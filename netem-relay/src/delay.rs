@@ -5,8 +5,11 @@ use std::sync::Arc;
 use rand::Rng;
 
 use crate::jitter::Jitter;
-use crate::profile::{ConfigError, DelayConfig, TraceEnd, TraceUnit};
+use crate::profile::{ConfigError, DelayConfig, TraceEnd};
 use crate::rng::StageRng;
+#[cfg(test)]
+use crate::trace_csv::TraceUnit;
+pub use crate::trace_csv::parse_trace_csv;
 
 /// What the delay stage says about one packet.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -139,74 +142,12 @@ impl DelayModel {
     }
 }
 
-/// Parse a delay trace: one value per line in `column` (by header name; default the first
-/// column), numbers in `unit`, an empty cell or `lost` for a lost packet, `#` comments.
-pub fn parse_trace_csv(
-    text: &str,
-    column: Option<&str>,
-    unit: TraceUnit,
-) -> Result<Vec<Option<u64>>, String> {
-    let mut index = 0usize;
-    let mut need_header = column.is_some();
-    let mut values = Vec::new();
-    for (number, raw) in text.lines().enumerate() {
-        let line = raw.trim();
-        if line.is_empty() || line.starts_with('#') {
-            continue;
-        }
-        let cells: Vec<&str> = line.split(',').map(str::trim).collect();
-        if need_header {
-            let name = column.unwrap_or_default();
-            index = cells
-                .iter()
-                .position(|c| c.trim_matches('"') == name)
-                .ok_or_else(|| {
-                    format!(
-                        "line {}: no column named `{name}` in the header",
-                        number + 1
-                    )
-                })?;
-            need_header = false;
-            continue;
-        }
-        let cell = cells.get(index).copied().unwrap_or("");
-        if cell.is_empty() || cell.eq_ignore_ascii_case("lost") {
-            values.push(None);
-            continue;
-        }
-        match cell.parse::<f64>() {
-            Ok(v) if v.is_finite() && v >= 0.0 => {
-                values.push(Some((v * unit.nanos()).round() as u64))
-            }
-            _ if values.is_empty() && column.is_none() => {} // a header line without `column`
-            _ => {
-                return Err(format!(
-                    "line {}: `{cell}` is not a non-negative number of {unit:?}, empty, or `lost`",
-                    number + 1
-                ));
-            }
-        }
-    }
-    Ok(values)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::profile::{HistogramConfig, TraceConfig};
     use crate::rng::{Stream, stream};
     use crate::units::Span;
-
-    #[test]
-    fn trace_csv_with_header_column_and_losses() {
-        let text = "# measured\nseq,rtt_ms,owd_ms\n1,2.0,1.5\n2,2.2,lost\n3,,\n4,3,1.25\n";
-        let v = parse_trace_csv(text, Some("owd_ms"), TraceUnit::Ms).unwrap();
-        assert_eq!(v, [Some(1_500_000), None, None, Some(1_250_000)]);
-        let v = parse_trace_csv("delay\n10\n20\n", None, TraceUnit::Us).unwrap();
-        assert_eq!(v, [Some(10_000), Some(20_000)]);
-        let e = parse_trace_csv("1\nx\n", None, TraceUnit::Ms).unwrap_err();
-        assert!(e.contains("line 2"), "{e}");
-    }
 
     #[test]
     fn trace_replays_in_order_then_loops_or_holds() {

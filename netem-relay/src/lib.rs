@@ -52,6 +52,7 @@ mod rng;
 mod schedule;
 pub mod stats;
 pub mod tc;
+mod trace_csv;
 pub mod units;
 
 pub use engine::{ArrivalOutcome, Impairment, Released};

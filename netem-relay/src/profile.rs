@@ -32,6 +32,7 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
+pub use crate::trace_csv::TraceUnit;
 use crate::units::{Probability, Rate, Span};
 
 /// One direction's impairments. The default impairs nothing.
@@ -175,33 +176,6 @@ pub struct TraceConfig {
     /// The loaded per-packet delays in ns (`None` = lost); filled by [`Profile::load_traces`].
     #[serde(skip)]
     pub loaded: Option<Arc<Vec<Option<u64>>>>,
-}
-
-/// Unit of the numbers in a trace CSV.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum TraceUnit {
-    /// Nanoseconds.
-    Ns,
-    /// Microseconds.
-    Us,
-    /// Milliseconds.
-    #[default]
-    Ms,
-    /// Seconds.
-    S,
-}
-
-impl TraceUnit {
-    /// Nanoseconds per unit.
-    pub fn nanos(self) -> f64 {
-        match self {
-            TraceUnit::Ns => 1.0,
-            TraceUnit::Us => 1e3,
-            TraceUnit::Ms => 1e6,
-            TraceUnit::S => 1e9,
-        }
-    }
 }
 
 /// Behaviour of a trace after its last value.
@@ -805,11 +779,12 @@ impl Profile {
                 file: file.clone(),
                 reason: e.to_string(),
             })?;
-            let values = crate::delay::parse_trace_csv(&text, trace.column.as_deref(), trace.unit)
-                .map_err(|reason| ConfigError::Trace {
-                    file: file.clone(),
-                    reason,
-                })?;
+            let values =
+                crate::trace_csv::parse_trace_csv(&text, trace.column.as_deref(), trace.unit)
+                    .map_err(|reason| ConfigError::Trace {
+                        file: file.clone(),
+                        reason,
+                    })?;
             trace.loaded = Some(Arc::new(values));
         }
         Ok(())

@@ -1,7 +1,10 @@
-//! Errors found while building a model from its parameters.
+//! Errors found while building a model from its parameters, and the row-matrix reader that
+//! reports them: below every model module, which all use them.
+
+use nalgebra::DMatrix;
+use ncs_protocol::time::TimeDelta;
 
 use crate::discretise::DiscretisationError;
-use crate::state_space::StateSpaceError;
 
 /// A model could not be built from its configuration.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -49,6 +52,76 @@ pub enum ModelError {
     /// A continuous model could not be discretised.
     #[error(transparent)]
     Discretisation(#[from] DiscretisationError),
+}
+
+/// Why a state-space model is malformed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum StateSpaceError {
+    /// `A` has no rows.
+    #[error("the model has no states")]
+    NoStates,
+    /// `B` has no columns or `C` no rows.
+    #[error("the model has no {0}")]
+    NoSignals(&'static str),
+    /// The rows of a matrix differ in length.
+    #[error("matrix {matrix}: row {row} has {got} entries, row 0 has {expected}")]
+    RaggedRows {
+        /// Which matrix.
+        matrix: &'static str,
+        /// The row.
+        row: usize,
+        /// Its length.
+        got: usize,
+        /// The first row's length.
+        expected: usize,
+    },
+    /// A matrix has the wrong shape for the others.
+    #[error("matrix {matrix} is {rows}x{cols}, expected {expected_rows}x{expected_cols}")]
+    DimensionMismatch {
+        /// Which matrix.
+        matrix: &'static str,
+        /// Its rows.
+        rows: usize,
+        /// Its columns.
+        cols: usize,
+        /// Rows expected.
+        expected_rows: usize,
+        /// Columns expected.
+        expected_cols: usize,
+    },
+    /// A matrix entry is NaN or infinite.
+    #[error("matrix {matrix} entry ({row}, {col}) is not finite")]
+    NonFinite {
+        /// Which matrix.
+        matrix: &'static str,
+        /// Row.
+        row: usize,
+        /// Column.
+        col: usize,
+    },
+    /// The discrete sample period is not positive.
+    #[error("sample period must be positive, got {0:?}")]
+    InvalidPeriod(TimeDelta),
+}
+
+/// Build a matrix from rows, checking they are all the same length.
+pub fn matrix_from_rows(
+    name: &'static str,
+    rows: &[Vec<f64>],
+) -> Result<DMatrix<f64>, StateSpaceError> {
+    let cols = rows.first().map_or(0, Vec::len);
+    for (row, r) in rows.iter().enumerate() {
+        if r.len() != cols {
+            return Err(StateSpaceError::RaggedRows {
+                matrix: name,
+                row,
+                got: r.len(),
+                expected: cols,
+            });
+        }
+    }
+    Ok(DMatrix::from_fn(rows.len(), cols, |i, j| rows[i][j]))
 }
 
 /// Check that `value` is finite and `> 0`.

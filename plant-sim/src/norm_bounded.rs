@@ -40,8 +40,7 @@
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
-use crate::error::{ModelError, finite};
-use crate::state_space::{StateSpaceError, StateSpaceModel, matrix_from_rows};
+use crate::error::{ModelError, StateSpaceError, finite, matrix_from_rows};
 
 /// Largest `rate · δt` of one Runge–Kutta sub-step.
 const RK4_STEP_BOUND: f64 = 0.02;
@@ -168,16 +167,19 @@ impl NormBounded {
 
     /// A bound on how fast the perturbed model moves (1/s): the Frobenius norm of `A` plus
     /// that of the largest `ΔA`, and `ω`.
-    fn rate(&self, model: &StateSpaceModel) -> f64 {
+    fn rate(&self, a: &DMatrix<f64>) -> f64 {
         let largest = &self.g * &self.f * &self.e_a;
-        (model.a.norm() + largest.norm()).max(self.angular_frequency.abs())
+        (a.norm() + largest.norm()).max(self.angular_frequency.abs())
     }
 
     /// Integrate `ẋ = (A + ΔA(t)) x + (B + ΔB(t)) (u − d) + B d` from `t0` over `dt` seconds
-    /// with `u` (all inputs) and `d` (their disturbance part) held.
+    /// with `u` (all inputs) and `d` (their disturbance part) held; `a` and `b` are the nominal
+    /// model's `A` and `B`.
+    #[allow(clippy::too_many_arguments)]
     pub fn integrate(
         &self,
-        model: &StateSpaceModel,
+        a: &DMatrix<f64>,
+        b: &DMatrix<f64>,
         x: &DVector<f64>,
         u: &DVector<f64>,
         d: &DVector<f64>,
@@ -187,14 +189,14 @@ impl NormBounded {
         if dt <= 0.0 {
             return x.clone();
         }
-        let substeps = ((self.rate(model) * dt / RK4_STEP_BOUND).ceil() as usize).max(1);
+        let substeps = ((self.rate(a) * dt / RK4_STEP_BOUND).ceil() as usize).max(1);
         let h = dt / substeps as f64;
-        let nominal_input = &model.b * u;
+        let nominal_input = b * u;
         let commanded = u - d;
         let derivative = |t: f64, x: &DVector<f64>| -> DVector<f64> {
             let f = self.f_at(t);
             let gf = &self.g * f;
-            &model.a * x + &gf * (&self.e_a * x) + &nominal_input + &gf * (&self.e_b * &commanded)
+            a * x + &gf * (&self.e_a * x) + &nominal_input + &gf * (&self.e_b * &commanded)
         };
         let mut x = x.clone();
         for i in 0..substeps {
@@ -212,7 +214,7 @@ impl NormBounded {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::state_space::TimeDomain;
+    use crate::state_space::{StateSpaceModel, TimeDomain};
 
     fn scalar(a: f64, b: f64) -> StateSpaceModel {
         StateSpaceModel::new(
@@ -246,7 +248,7 @@ mod tests {
         let mut x = DVector::from_element(1, 1.0);
         let dt = 0.01;
         for k in 0..200 {
-            x = p.integrate(&model, &x, &zero, &zero, k as f64 * dt, dt);
+            x = p.integrate(&model.a, &model.b, &x, &zero, &zero, k as f64 * dt, dt);
         }
         let t = 2.0;
         let exact = (a * t + delta / omega * (omega * t).sin()).exp();
@@ -263,7 +265,8 @@ mod tests {
         let x0 = DVector::zeros(1);
         let (u, d) = (3.0, 1.0);
         let x = p.integrate(
-            &model,
+            &model.a,
+            &model.b,
             &x0,
             &DVector::from_element(1, u),
             &DVector::from_element(1, d),

@@ -24,62 +24,12 @@ use serde::{Deserialize, Serialize};
 
 use crate::discretise::zero_order_hold;
 use crate::error::{ModelError, finite, positive};
+pub use crate::error::{StateSpaceError, matrix_from_rows};
 use crate::fault::Fault;
 use crate::norm_bounded::NormBounded;
 use crate::plant::{Plant, Signal, StepError, check_inputs};
 use crate::sample_clock::SampleClock;
 use crate::uncertainty::Uncertainty;
-
-/// Why a state-space model is malformed.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[non_exhaustive]
-pub enum StateSpaceError {
-    /// `A` has no rows.
-    #[error("the model has no states")]
-    NoStates,
-    /// `B` has no columns or `C` no rows.
-    #[error("the model has no {0}")]
-    NoSignals(&'static str),
-    /// The rows of a matrix differ in length.
-    #[error("matrix {matrix}: row {row} has {got} entries, row 0 has {expected}")]
-    RaggedRows {
-        /// Which matrix.
-        matrix: &'static str,
-        /// The row.
-        row: usize,
-        /// Its length.
-        got: usize,
-        /// The first row's length.
-        expected: usize,
-    },
-    /// A matrix has the wrong shape for the others.
-    #[error("matrix {matrix} is {rows}x{cols}, expected {expected_rows}x{expected_cols}")]
-    DimensionMismatch {
-        /// Which matrix.
-        matrix: &'static str,
-        /// Its rows.
-        rows: usize,
-        /// Its columns.
-        cols: usize,
-        /// Rows expected.
-        expected_rows: usize,
-        /// Columns expected.
-        expected_cols: usize,
-    },
-    /// A matrix entry is NaN or infinite.
-    #[error("matrix {matrix} entry ({row}, {col}) is not finite")]
-    NonFinite {
-        /// Which matrix.
-        matrix: &'static str,
-        /// Row.
-        row: usize,
-        /// Column.
-        col: usize,
-    },
-    /// The discrete sample period is not positive.
-    #[error("sample period must be positive, got {0:?}")]
-    InvalidPeriod(TimeDelta),
-}
 
 /// Continuous or discrete time.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -188,25 +138,6 @@ impl StateSpaceModel {
         }
         Ok(self)
     }
-}
-
-/// Build a matrix from rows, checking they are all the same length.
-pub fn matrix_from_rows(
-    name: &'static str,
-    rows: &[Vec<f64>],
-) -> Result<DMatrix<f64>, StateSpaceError> {
-    let cols = rows.first().map_or(0, Vec::len);
-    for (row, r) in rows.iter().enumerate() {
-        if r.len() != cols {
-            return Err(StateSpaceError::RaggedRows {
-                matrix: name,
-                row,
-                got: r.len(),
-                expected: cols,
-            });
-        }
-    }
-    Ok(DMatrix::from_fn(rows.len(), cols, |i, j| rows[i][j]))
 }
 
 /// The `[plant.model]` table for `kind = "state-space"`: matrices as lists of rows.
@@ -445,7 +376,8 @@ impl Plant for LinearPlant {
                         DVector::zeros(u.len())
                     };
                     self.x = p.integrate(
-                        &self.model,
+                        &self.model.a,
+                        &self.model.b,
                         &self.x,
                         &u,
                         &d,

@@ -4,8 +4,8 @@
 //! and count it ([`crate::DropCounters`]), never to panic or to stop. They are kept small
 //! (`Copy`, no heap) so that a receiver under a flood of garbage does not allocate to say so.
 
+use crate::kind::MessageKind;
 use crate::time::TimeDelta;
-use crate::wire::MessageKind;
 
 /// Why a byte buffer was refused by the decoder.
 ///
@@ -174,4 +174,14 @@ pub enum EncodeError {
         /// The field name.
         field: &'static str,
     },
+}
+
+impl TryFrom<u8> for MessageKind {
+    type Error = DecodeError;
+    fn try_from(found: u8) -> Result<Self, DecodeError> {
+        MessageKind::ALL
+            .into_iter()
+            .find(|k| k.as_u8() == found)
+            .ok_or(DecodeError::UnknownKind { found })
+    }
 }

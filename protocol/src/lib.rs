@@ -30,6 +30,7 @@ pub mod auth;
 mod codec;
 mod counters;
 mod error;
+mod kind;
 pub mod messages;
 pub mod replay;
 pub mod seq;

@@ -30,9 +30,6 @@ use nalgebra::DMatrix;
 pub use crate::solve_status::SolveStatus;
 use ncs_control::mpc::model::ModelError;
 
-#[cfg(feature = "sdp")]
-pub use super::lmi_solve::constrained_upper_bounds;
-
 /// The constraints the upper bounds must respect (reference §3.8).
 #[derive(Clone, Debug, PartialEq)]
 pub struct BoundConstraints {

@@ -43,7 +43,7 @@ mod lmi_solve;
 use lmi::{BoundConstraints, BoundError, BoundOutcome, BoundSolverSettings};
 
 #[cfg(feature = "sdp")]
-use lmi::constrained_upper_bounds;
+pub use lmi_solve::constrained_upper_bounds;
 
 /// Without the SDP solver no LMI bound is ever asked for: [`stability_grid`] refuses the
 /// constrained modes first.

@@ -23,12 +23,11 @@
 //!
 //! The byte-level specification, precise enough for a C implementation, is `docs/protocol.md`.
 
-mod kind;
 mod packet;
 
 pub(crate) mod body;
+pub use crate::kind::MessageKind;
 pub(crate) use body::{BodyReader, emit_body};
-pub use kind::MessageKind;
 pub use packet::{Header, Packet, field};
 
 /// The first two bytes of every packet: ASCII "NC".

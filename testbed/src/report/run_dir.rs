@@ -36,7 +36,6 @@ use ncs_experiment::Experiment;
 use super::csv::Table;
 use super::error::ReportError;
 use super::stats::Stats;
-use super::summary::MissingData;
 
 /// File names inside a run directory (the nodes' `TRACE_FILE`/`STATS_FILE` constants).
 pub mod files {
@@ -694,4 +693,44 @@ fn delays(data: &mut RunData) -> Result<(), ReportError> {
         }
     }
     Ok(())
+}
+
+/// A node's file that was there but held less than the node meant to write.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct MissingData {
+    /// The node (`plant`, `sensor`, `controller`, `actuator`, `relay`, `testbed`).
+    pub node: String,
+    /// The file, relative to the run directory.
+    pub file: String,
+    /// What was wrong with it, and what the report did.
+    pub problem: String,
+    /// Whether its whole rows were used (a cut last line) or the file was treated as absent.
+    pub rows_used: bool,
+}
+
+impl MissingData {
+    pub(crate) fn new(file: &str, problem: impl Into<String>, rows_used: bool) -> MissingData {
+        let node = if file.starts_with("relays/") {
+            "relay"
+        } else {
+            [
+                "plant",
+                "sensor",
+                "controller",
+                "actuator",
+                "testbed",
+                "network",
+            ]
+            .into_iter()
+            .find(|n| file.starts_with(&format!("{n}-")))
+            .unwrap_or("unknown")
+        };
+        MissingData {
+            node: if node == "network" { "testbed" } else { node }.to_owned(),
+            file: file.to_owned(),
+            problem: problem.into(),
+            rows_used,
+        }
+    }
 }

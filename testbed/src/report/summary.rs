@@ -51,45 +51,7 @@ pub struct Summary {
     pub plots: Vec<String>,
 }
 
-/// A node's file that was there but held less than the node meant to write.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub struct MissingData {
-    /// The node (`plant`, `sensor`, `controller`, `actuator`, `relay`, `testbed`).
-    pub node: String,
-    /// The file, relative to the run directory.
-    pub file: String,
-    /// What was wrong with it, and what the report did.
-    pub problem: String,
-    /// Whether its whole rows were used (a cut last line) or the file was treated as absent.
-    pub rows_used: bool,
-}
-
-impl MissingData {
-    pub(crate) fn new(file: &str, problem: impl Into<String>, rows_used: bool) -> MissingData {
-        let node = if file.starts_with("relays/") {
-            "relay"
-        } else {
-            [
-                "plant",
-                "sensor",
-                "controller",
-                "actuator",
-                "testbed",
-                "network",
-            ]
-            .into_iter()
-            .find(|n| file.starts_with(&format!("{n}-")))
-            .unwrap_or("unknown")
-        };
-        MissingData {
-            node: if node == "network" { "testbed" } else { node }.to_owned(),
-            file: file.to_owned(),
-            problem: problem.into(),
-            rows_used,
-        }
-    }
-}
+pub use super::run_dir::MissingData;
 
 /// Identification of the run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

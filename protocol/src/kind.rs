@@ -1,12 +1,13 @@
 //! The message kind byte.
 //!
+//! A module of its own, below both the wire format and the errors (a decode error names the
+//! kind it was decoding).
+//!
 //! Kinds are grouped by the high nibble (0x0_ the control loop, 0x1_ clock synchronisation,
 //! 0x2_ run control) so that a packet dump can be read at a glance; the values are part of the
 //! wire format and never reused.
 
 use serde::Serialize;
-
-use crate::error::DecodeError;
 
 /// What the body of a packet is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
@@ -67,19 +68,10 @@ impl core::fmt::Display for MessageKind {
     }
 }
 
-impl TryFrom<u8> for MessageKind {
-    type Error = DecodeError;
-    fn try_from(found: u8) -> Result<Self, DecodeError> {
-        MessageKind::ALL
-            .into_iter()
-            .find(|k| k.as_u8() == found)
-            .ok_or(DecodeError::UnknownKind { found })
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::error::DecodeError;
 
     #[test]
     fn every_kind_round_trips_and_others_are_unknown() {
