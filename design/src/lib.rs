@@ -9,6 +9,7 @@
 //! |---|---|---|---|
 //! | [`hinf`] | the paper, Theorems 1 and 2 | H∞ analysis and synthesis (`ncs design hinf`) | for the solves |
 //! | [`stability`] | thesis Thm 4.3, §3.7–3.8 | the MPC stability test: Riccati bounds, and the constrained LMI bounds | for the LMI modes |
+//! | [`explicit`] | thesis App. B | the explicit MPC's exploration and search tree (`ncs analyze explicit`) | no |
 //! | [`estimation_bound`] | thesis Ch. 5 | the tolerable state-estimation error (`ncs analyze estimation-bound`) | no |
 //! | [`solve_status`] | — | an SDP solve's verdict, for reports | no |
 //! | `sdp` | — | LMIs as affine builders over clarabel's PSD cones, eigenvalue verification | yes |
@@ -20,6 +21,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod estimation_bound;
+pub mod explicit;
 pub mod hinf;
 #[cfg(feature = "sdp")]
 pub mod sdp;

@@ -5,7 +5,8 @@
 #![allow(clippy::unwrap_used)]
 
 use ncs_control::mpc::MpcConfig;
-use ncs_control::mpc::explicit::{ExplicitMpc, ExplorationSettings, ParametricQp};
+use ncs_control::mpc::explicit::ParametricQp;
+use ncs_design::explicit::{ExplorationSettings, build};
 use ncs_experiment::Experiment;
 
 fn fig4_6_with(mpc_lines: &str) -> String {
@@ -28,7 +29,7 @@ fn tree_for(horizon: usize) -> String {
     };
     let (model, design) = cfg.design().unwrap();
     let qp = ParametricQp::new(&model, &design).unwrap();
-    let (tree, _) = ExplicitMpc::build(&qp, &ExplorationSettings::default(), 8).unwrap();
+    let (tree, _) = build(&qp, &ExplorationSettings::default(), 8).unwrap();
     tree.to_text()
 }
 

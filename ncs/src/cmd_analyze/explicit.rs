@@ -8,8 +8,8 @@
 use std::path::Path;
 use std::process::ExitCode;
 
-use ncs_control::mpc::explicit::exploration::explore;
-use ncs_control::mpc::explicit::{ExplicitMpc, ExplorationSettings, ParametricQp};
+use ncs_control::mpc::explicit::ParametricQp;
+use ncs_design::explicit::{ExplorationSettings, explore, from_partition};
 use ncs_experiment::{EXIT_CONFIG, Experiment};
 
 /// sysexits `CANTCREAT`: the output file could not be written.
@@ -58,7 +58,7 @@ pub fn run(file: &Path, out: Option<&Path>, leaf_regions: usize, feasible_only: 
     };
     let explored = start.elapsed();
     let horizon = qp.problem().horizon();
-    let (ctrl, stats) = match ExplicitMpc::from_partition(partition, horizon, leaf_regions) {
+    let (ctrl, stats) = match from_partition(partition, horizon, leaf_regions) {
         Ok(v) => v,
         Err(e) => {
             eprintln!("ncs analyze explicit: {e}");

@@ -31,8 +31,8 @@
 use std::fmt::Write as _;
 
 use super::lookup::ExplicitMpc;
-use super::lp::Rows;
 use super::region::CriticalRegion;
+use super::rows::Rows;
 use super::tree::{Node, SearchTree};
 
 /// The first word of the file.

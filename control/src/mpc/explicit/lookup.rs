@@ -7,10 +7,12 @@
 //! a boundary) gets the law of the leaf's region it violates least, and the answer says so
 //! ([`Hit::Nearest`]); the caller decides whether that is good enough (the `mpc` strategy
 //! counts it). The reference's default containment tolerance is 1e-9.
+//!
+//! The controller is built offline, by the exploration and tree build of `ncs-design`
+//! (`explicit::build`), and read from its file ([`super::file`]).
 
-use super::exploration::{ExplorationError, ExplorationSettings, ParametricQp, Partition, explore};
 use super::region::CriticalRegion;
-use super::tree::{Node, SIDE_TOL, SearchTree, TreeError, TreeStats};
+use super::tree::{Node, SIDE_TOL, SearchTree};
 
 /// Containment tolerance online (≥ the tree's side tolerance, see [`SIDE_TOL`]).
 pub const CONTAINMENT_TOL: f64 = 1e-9;
@@ -18,7 +20,7 @@ pub const CONTAINMENT_TOL: f64 = 1e-9;
 /// An explicit MPC: regions with their laws, and the tree that locates them.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ExplicitMpc {
-    /// Fingerprint of the QP the regions solve ([`ParametricQp::fingerprint`]).
+    /// Fingerprint of the QP the regions solve ([`super::ParametricQp::fingerprint`]).
     pub fingerprint: u64,
     /// States `n`.
     pub states: usize,
@@ -74,68 +76,7 @@ pub enum LookupError {
     NonFinite,
 }
 
-/// Why an explicit controller could not be built.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[non_exhaustive]
-pub enum BuildError {
-    /// The exploration.
-    #[error("exploration: {0}")]
-    Exploration(#[from] ExplorationError),
-    /// The tree.
-    #[error("tree: {0}")]
-    Tree(#[from] TreeError),
-}
-
-/// What a build took, for reports.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct BuildStats {
-    /// The exploration's counters.
-    pub exploration: super::exploration::ExplorationStats,
-    /// The tree's counters.
-    pub tree: TreeStats,
-    /// Unique facet hyperplanes over all regions (box faces excluded).
-    pub facet_hyperplanes: usize,
-}
-
 impl ExplicitMpc {
-    /// Explores `qp` over the box and builds the tree with at most `leaf_regions` per leaf.
-    pub fn build(
-        qp: &ParametricQp,
-        settings: &ExplorationSettings,
-        leaf_regions: usize,
-    ) -> Result<(Self, BuildStats), BuildError> {
-        let partition = explore(qp, settings)?;
-        Self::from_partition(partition, qp.problem().horizon(), leaf_regions)
-    }
-
-    /// The tree for an explored partition.
-    pub fn from_partition(
-        partition: Partition,
-        horizon: usize,
-        leaf_regions: usize,
-    ) -> Result<(Self, BuildStats), BuildError> {
-        let (tree, tree_stats) = SearchTree::build(&partition, leaf_regions)?;
-        let stats = BuildStats {
-            exploration: partition.stats,
-            tree: tree_stats,
-            facet_hyperplanes: tree_stats.facet_hyperplanes,
-        };
-        Ok((
-            Self {
-                fingerprint: partition.fingerprint,
-                states: partition.box_half_width.len(),
-                variables: partition.variables,
-                plan_len: partition.plan_len,
-                horizon,
-                box_half_width: partition.box_half_width,
-                leaf_regions,
-                regions: partition.regions,
-                tree,
-            },
-            stats,
-        ))
-    }
-
     /// Writes the plan (`H·m` entries) for state `x` (normalised units) into `plan`.
     /// Allocation free.
     pub fn lookup(&self, x: &[f64], plan: &mut [f64]) -> Result<Hit, LookupError> {

@@ -7,7 +7,7 @@
 //! regions with the same first input are still different controllers and cannot be merged
 //! (reference §3.9 item 4).
 
-use super::lp::{Rows, dot};
+use super::rows::{Rows, dot};
 
 /// One critical region.
 #[derive(Clone, Debug, PartialEq)]

@@ -4,11 +4,12 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::exploration::{ExplorationSettings, ParametricQp};
-use super::file::FileError;
-use super::lookup::{ExplicitMpc, Hit};
-use crate::mpc::MpcConfig;
-use crate::mpc::qp::{DenseQp, QpSettings, QpStatus};
+use ncs_control::mpc::MpcConfig;
+use ncs_control::mpc::explicit::{ExplicitMpc, FileError, Hit, ParametricQp};
+use ncs_control::mpc::qp::{DenseQp, QpSettings, QpStatus};
+
+use super::build;
+use super::exploration::ExplorationSettings;
 
 fn qp_for(horizon: usize, soft: bool) -> ParametricQp {
     let mut cfg = MpcConfig {
@@ -50,8 +51,7 @@ fn online_plan(qp: &ParametricQp, solver: &mut DenseQp, x: &[f64]) -> Vec<f64> {
 /// mm resolution of the plant (1e-7 normalised = 4 nA).
 fn lookup_matches_online_qp(horizon: usize, soft: bool, leaf_regions: usize, states: usize) {
     let qp = qp_for(horizon, soft);
-    let (ctrl, stats) =
-        ExplicitMpc::build(&qp, &ExplorationSettings::default(), leaf_regions).unwrap();
+    let (ctrl, stats) = build(&qp, &ExplorationSettings::default(), leaf_regions).unwrap();
     assert!(ctrl.regions.len() > 10, "{} regions", ctrl.regions.len());
     assert!(ctrl.tree.largest_leaf() <= leaf_regions || stats.tree.unsplittable_leaves > 0);
     let mut solver =
@@ -96,7 +96,7 @@ fn lookup_matches_online_qp_with_the_soft_velocity_bound() {
 #[test]
 fn regions_cover_the_box() {
     let qp = qp_for(6, false);
-    let (ctrl, stats) = ExplicitMpc::build(&qp, &ExplorationSettings::default(), 8).unwrap();
+    let (ctrl, stats) = build(&qp, &ExplorationSettings::default(), 8).unwrap();
     assert_eq!(stats.exploration.uncovered_samples, 0);
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     for _ in 0..2000 {
@@ -115,8 +115,8 @@ fn feasible_only_keeps_the_regions_without_slack() {
         feasible_only: true,
         ..ExplorationSettings::default()
     };
-    let (ctrl, stats) = ExplicitMpc::build(&qp, &settings, 10).unwrap();
-    let (all, _) = ExplicitMpc::build(&qp, &ExplorationSettings::default(), 10).unwrap();
+    let (ctrl, stats) = build(&qp, &settings, 10).unwrap();
+    let (all, _) = build(&qp, &ExplorationSettings::default(), 10).unwrap();
     assert!(stats.exploration.outside_feasible > 0);
     assert!(ctrl.regions.len() < all.regions.len());
     let slack_row = qp.problem().constraints() as u32 - 1;
@@ -146,7 +146,7 @@ fn fingerprint_tells_designs_apart() {
 }
 
 fn small_tree() -> ExplicitMpc {
-    ExplicitMpc::build(&qp_for(2, true), &ExplorationSettings::default(), 4)
+    build(&qp_for(2, true), &ExplorationSettings::default(), 4)
         .unwrap()
         .0
 }
@@ -236,7 +236,7 @@ fn lookup_refuses_bad_input() {
 
 #[test]
 fn mpc_strategy_with_a_tree_sends_the_online_plan() {
-    use crate::mpc::{Mpc, MpcConfig};
+    use ncs_control::mpc::{Mpc, MpcConfig};
     let cfg = MpcConfig {
         horizon: 4,
         state_bounds: vec![],
@@ -244,7 +244,7 @@ fn mpc_strategy_with_a_tree_sends_the_online_plan() {
     };
     let (model, design) = cfg.design().unwrap();
     let qp = ParametricQp::new(&model, &design).unwrap();
-    let (tree, _) = ExplicitMpc::build(&qp, &ExplorationSettings::default(), 8).unwrap();
+    let (tree, _) = build(&qp, &ExplorationSettings::default(), 8).unwrap();
     let mut online = Mpc::new(&cfg, 10_000_000).unwrap();
     let mut explicit = Mpc::new(&cfg, 10_000_000).unwrap();
     explicit.set_explicit(&cfg, tree.clone()).unwrap();

@@ -1,7 +1,8 @@
 //! The multi-parametric exploration of the condensed MPC QP over the normalised state box
 //! (thesis App. B.2; reference `thesis-ch5-8.md` §5.2).
 //!
-//! The QP is the online controller's own ([`CondensedMpc`] for the same design), written as a
+//! The QP is the online controller's own (`CondensedMpc` for the same design, in its parametric
+//! form [`ParametricQp`]), written as a
 //! parametric problem in the state `x`:
 //!
 //! ```text
@@ -35,11 +36,13 @@ use std::collections::{HashMap, VecDeque};
 
 use nalgebra::{DMatrix, DVector};
 
-use super::lp::{self, LpError, Rows, dot};
-use super::region::CriticalRegion;
-use crate::mpc::condensed::{CondensedMpc, DesignError, MpcDesign};
-use crate::mpc::model::StateSpace;
-use crate::mpc::qp::{DenseQp, QpError, QpSettings, QpStatus, kkt_residuals};
+use ncs_control::mpc::condensed::DesignError;
+use ncs_control::mpc::explicit::region::CriticalRegion;
+use ncs_control::mpc::explicit::rows::{Rows, dot};
+use ncs_control::mpc::explicit::{ParametricQp, ParametricQpError};
+use ncs_control::mpc::qp::{DenseQp, QpError, QpSettings, QpStatus, kkt_residuals};
+
+use super::lp::{self, LpError};
 
 /// Tunables of the exploration.
 #[derive(Clone, Debug, PartialEq)]
@@ -109,6 +112,18 @@ pub enum ExplorationError {
     TooManyRegions(usize),
 }
 
+impl From<ParametricQpError> for ExplorationError {
+    fn from(e: ParametricQpError) -> Self {
+        match e {
+            ParametricQpError::RateBounds => ExplorationError::RateBounds,
+            ParametricQpError::Design(d) => ExplorationError::Design(d),
+            // ParametricQpError is non-exhaustive; a new reason is a design problem.
+            #[allow(unreachable_patterns)]
+            _ => ExplorationError::Range("the design has no parametric form"),
+        }
+    }
+}
+
 /// Counters of one exploration.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct ExplorationStats {
@@ -136,318 +151,197 @@ pub struct ExplorationStats {
     pub uncovered_samples: u64,
 }
 
-/// The parametric form of the condensed QP of one design.
-#[derive(Clone, Debug)]
-pub struct ParametricQp {
-    n: usize,
-    nz: usize,
-    plan_len: usize,
-    problem: CondensedMpc,
-    hess: DMatrix<f64>,
-    hinv: DMatrix<f64>,
-    g: DMatrix<f64>,
-    f_c: DVector<f64>,
-    f_x: DMatrix<f64>,
-    w_c: DVector<f64>,
-    w_x: DMatrix<f64>,
-}
-
-impl ParametricQp {
-    /// The parametric QP of `design` on `model`: the same [`CondensedMpc`] the online `mpc`
-    /// builds.
-    pub fn new(model: &StateSpace, design: &MpcDesign) -> Result<Self, ExplorationError> {
-        if design.du_max.is_some() {
-            return Err(ExplorationError::RateBounds);
-        }
-        let problem = CondensedMpc::new(model, design)?;
-        let (n, nz, rows) = (model.states(), problem.variables(), problem.constraints());
-        // `fill` is affine in x (no rate rows): read f and w at 0 and at the unit vectors.
-        let u0 = vec![0.0; model.inputs()];
-        let (mut f, mut w) = (vec![0.0; nz], vec![0.0; rows]);
-        let mut x = vec![0.0; n];
-        problem.fill(&x, &u0, &mut f, &mut w);
-        let f_c = DVector::from_column_slice(&f);
-        let w_c = DVector::from_column_slice(&w);
-        let mut f_x = DMatrix::zeros(nz, n);
-        let mut w_x = DMatrix::zeros(rows, n);
-        for c in 0..n {
-            x.fill(0.0);
-            x[c] = 1.0;
-            problem.fill(&x, &u0, &mut f, &mut w);
-            for i in 0..nz {
-                f_x[(i, c)] = f[i] - f_c[i];
-            }
-            for i in 0..rows {
-                w_x[(i, c)] = w[i] - w_c[i];
-            }
-        }
-        let hess = problem.hessian().clone();
-        let hinv = hess
-            .clone()
-            .cholesky()
-            .ok_or(ExplorationError::Design(DesignError::NotConvex))?
-            .inverse();
-        Ok(Self {
-            n,
-            nz,
-            plan_len: problem.plan_len(),
-            g: problem.constraint_matrix().clone(),
-            problem,
-            hess,
-            hinv,
-            f_c,
-            f_x,
-            w_c,
-            w_x,
-        })
-    }
-
-    /// States `n` (the parameter dimension).
-    pub fn states(&self) -> usize {
-        self.n
-    }
-    /// Decision variables.
-    pub fn variables(&self) -> usize {
-        self.nz
-    }
-    /// Plan entries `H·m` (the first decision variables).
-    pub fn plan_len(&self) -> usize {
-        self.plan_len
-    }
-    /// The condensed QP.
-    pub fn problem(&self) -> &CondensedMpc {
-        &self.problem
-    }
-
-    /// A 64-bit fingerprint of the QP data (`J`, `G`, `F`, `f`, `W`, `w`), each value rounded
-    /// to `f32` so that the last bits of a Lyapunov solve do not matter. A stored tree is
-    /// only valid for the QP it was built from; the fingerprint lets a reader check that.
-    pub fn fingerprint(&self) -> u64 {
-        // FNV-1a over the f32 bit patterns, with the sizes first.
-        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-        let mut eat = |bytes: [u8; 4]| {
-            for b in bytes {
-                h ^= u64::from(b);
-                h = h.wrapping_mul(0x0100_0000_01b3);
-            }
-        };
-        for v in [self.n, self.nz, self.plan_len, self.g.nrows()] {
-            eat((v as u32).to_le_bytes());
-        }
-        for m in [
-            &self.hess,
-            &self.g,
-            &self.f_x,
-            &DMatrix::from_column_slice(self.nz, 1, self.f_c.as_slice()),
-            &self.w_x,
-            &DMatrix::from_column_slice(self.w_c.len(), 1, self.w_c.as_slice()),
-        ] {
-            for v in m.iter() {
-                // −0.0 and 0.0 hash alike.
-                let v = if *v == 0.0 { 0.0f32 } else { *v as f32 };
-                eat(v.to_bits().to_le_bytes());
-            }
-        }
-        h
-    }
-
-    /// `f(x)` and `w(x)`.
-    fn data_at(&self, x: &[f64]) -> (Vec<f64>, Vec<f64>) {
-        let xv = DVector::from_column_slice(x);
-        let f = &self.f_c + &self.f_x * &xv;
-        let w = &self.w_c + &self.w_x * &xv;
-        (f.iter().copied().collect(), w.iter().copied().collect())
-    }
-
-    /// The region of active set `active` (ascending rows), restricted to the box, with its
-    /// rows made irredundant; `None` when it is lower-dimensional or the KKT check fails
-    /// (the reason is counted in `stats`). `start` is a point at or near the region.
-    fn region(
-        &self,
-        active: &[u32],
-        half_width: &[f64],
-        start: &[f64],
-        settings: &ExplorationSettings,
-        stats: &mut ExplorationStats,
-    ) -> Result<Option<(CriticalRegion, Vec<f64>, f64)>, ExplorationError> {
-        let (n, nz) = (self.n, self.nz);
-        let na = active.len();
-        let ga = DMatrix::from_fn(na, nz, |i, j| self.g[(active[i] as usize, j)]);
-        let hg = &self.hinv * ga.transpose(); // J⁻¹ G_Aᵀ (nz × na)
-        let (lam_x, lam_c) = if na == 0 {
-            (DMatrix::zeros(0, n), DVector::zeros(0))
-        } else {
-            let s = &ga * &hg;
-            let Some(sc) = s.cholesky() else {
-                stats.kkt_rejected += 1;
-                return Ok(None);
-            };
-            let wa_x = DMatrix::from_fn(na, n, |i, j| self.w_x[(active[i] as usize, j)]);
-            let wa_c = DVector::from_fn(na, |i, _| self.w_c[active[i] as usize]);
-            let hf_x = &self.hinv * &self.f_x;
-            let hf_c = &self.hinv * &self.f_c;
-            let lam_x = -sc.solve(&(wa_x + &ga * &hf_x));
-            let lam_c = -sc.solve(&(wa_c + &ga * &hf_c));
-            (lam_x, lam_c)
-        };
-        let z_x = -(&self.hinv * (&self.f_x + ga.transpose() * &lam_x));
-        let z_c = -(&self.hinv * (&self.f_c + ga.transpose() * &lam_c));
-
-        // Candidate rows: inactive QP rows, λ ≥ 0, the box.
-        let mut cand: Vec<(Vec<f64>, f64)> = Vec::with_capacity(self.g.nrows() + 2 * n);
-        let mut push = |a: Vec<f64>, b: f64| -> bool {
-            let norm = dot(&a, &a).sqrt();
-            if norm < 1e-10 {
-                // A constant row: fine when it holds, otherwise the region is empty.
-                return b >= -1e-9;
-            }
-            cand.push((a.iter().map(|v| v / norm).collect(), b / norm));
-            true
-        };
-        let mut is_active = vec![false; self.g.nrows()];
-        for &a in active {
-            is_active[a as usize] = true;
-        }
-        let gz_x = &self.g * &z_x;
-        let gz_c = &self.g * &z_c;
-        let mut nonempty = true;
-        for i in 0..self.g.nrows() {
-            if is_active[i] {
-                continue;
-            }
-            let a: Vec<f64> = (0..n).map(|c| gz_x[(i, c)] - self.w_x[(i, c)]).collect();
-            nonempty &= push(a, self.w_c[i] - gz_c[i]);
-        }
-        for q in 0..na {
-            let a: Vec<f64> = (0..n).map(|c| -lam_x[(q, c)]).collect();
-            nonempty &= push(a, lam_c[q]);
-        }
-        for (c, hw) in half_width.iter().enumerate() {
-            let mut e = vec![0.0; n];
-            e[c] = 1.0;
-            nonempty &= push(e.clone(), *hw);
-            e[c] = -1.0;
-            nonempty &= push(e, *hw);
-        }
-        if !nonempty {
-            stats.thin_regions += 1;
-            return Ok(None);
-        }
-        // Parallel (to 1e-9, which moves a row by at most 1e-9·|x|₁ in the box) duplicates:
-        // keep the tightest. Nearly parallel pairs would also make the LPs ill-posed.
-        let mut rows = Rows::new(n);
-        'outer: for (a, b) in &cand {
-            for k in 0..rows.len() {
-                let same = rows.row(k).iter().zip(a).all(|(p, q)| (p - q).abs() < 1e-9);
-                if same {
-                    if *b < rows.d[k] {
-                        rows.d[k] = *b;
-                    }
-                    continue 'outer;
-                }
-            }
-            rows.push(a, *b);
-        }
-        stats.lps += 1;
-        let (center, radius) = lp::chebyshev(&rows, 10.0, start)?;
-        if radius < settings.min_radius {
-            stats.thin_regions += 1;
-            return Ok(None);
-        }
-        // Bounding box (2n LPs), then one LP per row the box cannot settle.
-        let mut lo = vec![0.0; n];
-        let mut hi = vec![0.0; n];
-        let mut c = vec![0.0; n];
-        for k in 0..n {
-            c.fill(0.0);
-            c[k] = 1.0;
-            let mut v = center.clone();
-            hi[k] = lp::maximize(&rows, &c, &mut v)?;
-            c[k] = -1.0;
-            let mut v = center.clone();
-            lo[k] = -lp::maximize(&rows, &c, &mut v)?;
-            stats.lps += 2;
-        }
-        let mut keep: Vec<bool> = vec![true; rows.len()];
-        for j in 0..rows.len() {
-            let a = rows.row(j);
-            let box_max: f64 = (0..n).map(|k| (a[k] * lo[k]).max(a[k] * hi[k])).sum();
-            // Strict slack over a superset of the region proves the row redundant (a row
-            // that holds strictly on the whole region cannot bound it). Rows that touch
-            // the box (the box was computed with them) go to the LP.
-            if box_max < rows.d[j] - 1e-9 {
-                keep[j] = false;
-            }
-        }
-        // Each LP below drops at most the row it tests, so the kept rows always describe
-        // the same region.
-        for j in 0..rows.len() {
-            if !keep[j] {
-                continue;
-            }
-            let mut others = Rows::new(n);
-            for k in 0..rows.len() {
-                if k != j && keep[k] {
-                    others.push(rows.row(k), rows.d[k]);
-                }
-            }
-            others.push(rows.row(j), rows.d[j] + 1.0);
-            // Keep the LP bounded even when the box rows were dropped as redundant.
-            for k in 0..n {
-                let mut e = vec![0.0; n];
-                e[k] = 1.0;
-                others.push(&e, hi[k] + 1.0);
-                e[k] = -1.0;
-                others.push(&e, -lo[k] + 1.0);
-            }
-            let mut v = center.clone();
-            stats.lps += 1;
-            let best = lp::maximize(&others, rows.row(j), &mut v)?;
-            if best <= rows.d[j] + 1e-9 {
-                keep[j] = false;
-            }
-        }
-        let mut poly = Rows::new(n);
-        for j in 0..rows.len() {
-            if keep[j] {
-                poly.push(rows.row(j), rows.d[j]);
-            }
-        }
-        // KKT check of the law at the centre, against the original QP.
-        let zc: Vec<f64> = (&z_x * DVector::from_column_slice(&center) + &z_c)
-            .iter()
-            .copied()
-            .collect();
-        let mut lambda = vec![0.0; self.g.nrows()];
-        for (q, &a) in active.iter().enumerate() {
-            lambda[a as usize] =
-                dot(&lam_x.row(q).iter().copied().collect::<Vec<_>>(), &center) + lam_c[q];
-        }
-        let (f, w) = self.data_at(&center);
-        let kkt = kkt_residuals(&self.hess, &self.g, &f, &w, &zc, &lambda);
-        // Relative tolerances: with an exact penalty the multipliers reach ~1e5 and the law
-        // is a difference of 1e5-sized terms, so an active row holds to ~1e-10 and its
-        // complementarity product is ~1e-5; what the check must catch is a wrong sign of a
-        // multiplier or a violated row, which are O(1) errors.
-        let inf = |v: &[f64]| v.iter().fold(0.0f64, |a, x| a.max(x.abs()));
-        let (f_max, l_max, w_max) = (inf(&f), inf(&lambda), inf(&w));
-        let scale = 1.0 + f_max + l_max;
-        if kkt[0] > 1e-8 * scale
-            || kkt[1] > 1e-8 * (1.0 + w_max)
-            || kkt[2] > 1e-8 * (1.0 + l_max)
-            || kkt[3] > 1e-8 * (1.0 + l_max) * (1.0 + w_max)
-        {
+/// The region of active set `active` (ascending rows), restricted to the box, with its
+/// rows made irredundant; `None` when it is lower-dimensional or the KKT check fails
+/// (the reason is counted in `stats`). `start` is a point at or near the region.
+fn region(
+    qp: &ParametricQp,
+    active: &[u32],
+    half_width: &[f64],
+    start: &[f64],
+    settings: &ExplorationSettings,
+    stats: &mut ExplorationStats,
+) -> Result<Option<(CriticalRegion, Vec<f64>, f64)>, ExplorationError> {
+    let (n, nz) = (qp.states(), qp.variables());
+    let (g, hinv, hess) = (qp.constraint_matrix(), qp.hessian_inverse(), qp.hessian());
+    let (f_c, f_x) = qp.linear_term();
+    let (w_c, w_x) = qp.constraint_offset();
+    let na = active.len();
+    let ga = DMatrix::from_fn(na, nz, |i, j| g[(active[i] as usize, j)]);
+    let hg = hinv * ga.transpose(); // J⁻¹ G_Aᵀ (nz × na)
+    let (lam_x, lam_c) = if na == 0 {
+        (DMatrix::zeros(0, n), DVector::zeros(0))
+    } else {
+        let s = &ga * &hg;
+        let Some(sc) = s.cholesky() else {
             stats.kkt_rejected += 1;
             return Ok(None);
-        }
-        let region = CriticalRegion {
-            active: active.to_vec(),
-            polyhedron: poly,
-            gain: (0..nz * n).map(|i| z_x[(i / n, i % n)]).collect(),
-            offset: z_c.iter().copied().collect(),
         };
-        Ok(Some((region, center, radius)))
+        let wa_x = DMatrix::from_fn(na, n, |i, j| w_x[(active[i] as usize, j)]);
+        let wa_c = DVector::from_fn(na, |i, _| w_c[active[i] as usize]);
+        let hf_x = hinv * f_x;
+        let hf_c = hinv * f_c;
+        let lam_x = -sc.solve(&(wa_x + &ga * &hf_x));
+        let lam_c = -sc.solve(&(wa_c + &ga * &hf_c));
+        (lam_x, lam_c)
+    };
+    let z_x = -(hinv * (f_x + ga.transpose() * &lam_x));
+    let z_c = -(hinv * (f_c + ga.transpose() * &lam_c));
+
+    // Candidate rows: inactive QP rows, λ ≥ 0, the box.
+    let mut cand: Vec<(Vec<f64>, f64)> = Vec::with_capacity(g.nrows() + 2 * n);
+    let mut push = |a: Vec<f64>, b: f64| -> bool {
+        let norm = dot(&a, &a).sqrt();
+        if norm < 1e-10 {
+            // A constant row: fine when it holds, otherwise the region is empty.
+            return b >= -1e-9;
+        }
+        cand.push((a.iter().map(|v| v / norm).collect(), b / norm));
+        true
+    };
+    let mut is_active = vec![false; g.nrows()];
+    for &a in active {
+        is_active[a as usize] = true;
     }
+    let gz_x = g * &z_x;
+    let gz_c = g * &z_c;
+    let mut nonempty = true;
+    for i in 0..g.nrows() {
+        if is_active[i] {
+            continue;
+        }
+        let a: Vec<f64> = (0..n).map(|c| gz_x[(i, c)] - w_x[(i, c)]).collect();
+        nonempty &= push(a, w_c[i] - gz_c[i]);
+    }
+    for q in 0..na {
+        let a: Vec<f64> = (0..n).map(|c| -lam_x[(q, c)]).collect();
+        nonempty &= push(a, lam_c[q]);
+    }
+    for (c, hw) in half_width.iter().enumerate() {
+        let mut e = vec![0.0; n];
+        e[c] = 1.0;
+        nonempty &= push(e.clone(), *hw);
+        e[c] = -1.0;
+        nonempty &= push(e, *hw);
+    }
+    if !nonempty {
+        stats.thin_regions += 1;
+        return Ok(None);
+    }
+    // Parallel (to 1e-9, which moves a row by at most 1e-9·|x|₁ in the box) duplicates:
+    // keep the tightest. Nearly parallel pairs would also make the LPs ill-posed.
+    let mut rows = Rows::new(n);
+    'outer: for (a, b) in &cand {
+        for k in 0..rows.len() {
+            let same = rows.row(k).iter().zip(a).all(|(p, q)| (p - q).abs() < 1e-9);
+            if same {
+                if *b < rows.d[k] {
+                    rows.d[k] = *b;
+                }
+                continue 'outer;
+            }
+        }
+        rows.push(a, *b);
+    }
+    stats.lps += 1;
+    let (center, radius) = lp::chebyshev(&rows, 10.0, start)?;
+    if radius < settings.min_radius {
+        stats.thin_regions += 1;
+        return Ok(None);
+    }
+    // Bounding box (2n LPs), then one LP per row the box cannot settle.
+    let mut lo = vec![0.0; n];
+    let mut hi = vec![0.0; n];
+    let mut c = vec![0.0; n];
+    for k in 0..n {
+        c.fill(0.0);
+        c[k] = 1.0;
+        let mut v = center.clone();
+        hi[k] = lp::maximize(&rows, &c, &mut v)?;
+        c[k] = -1.0;
+        let mut v = center.clone();
+        lo[k] = -lp::maximize(&rows, &c, &mut v)?;
+        stats.lps += 2;
+    }
+    let mut keep: Vec<bool> = vec![true; rows.len()];
+    for j in 0..rows.len() {
+        let a = rows.row(j);
+        let box_max: f64 = (0..n).map(|k| (a[k] * lo[k]).max(a[k] * hi[k])).sum();
+        // Strict slack over a superset of the region proves the row redundant (a row
+        // that holds strictly on the whole region cannot bound it). Rows that touch
+        // the box (the box was computed with them) go to the LP.
+        if box_max < rows.d[j] - 1e-9 {
+            keep[j] = false;
+        }
+    }
+    // Each LP below drops at most the row it tests, so the kept rows always describe
+    // the same region.
+    for j in 0..rows.len() {
+        if !keep[j] {
+            continue;
+        }
+        let mut others = Rows::new(n);
+        for k in 0..rows.len() {
+            if k != j && keep[k] {
+                others.push(rows.row(k), rows.d[k]);
+            }
+        }
+        others.push(rows.row(j), rows.d[j] + 1.0);
+        // Keep the LP bounded even when the box rows were dropped as redundant.
+        for k in 0..n {
+            let mut e = vec![0.0; n];
+            e[k] = 1.0;
+            others.push(&e, hi[k] + 1.0);
+            e[k] = -1.0;
+            others.push(&e, -lo[k] + 1.0);
+        }
+        let mut v = center.clone();
+        stats.lps += 1;
+        let best = lp::maximize(&others, rows.row(j), &mut v)?;
+        if best <= rows.d[j] + 1e-9 {
+            keep[j] = false;
+        }
+    }
+    let mut poly = Rows::new(n);
+    for j in 0..rows.len() {
+        if keep[j] {
+            poly.push(rows.row(j), rows.d[j]);
+        }
+    }
+    // KKT check of the law at the centre, against the original QP.
+    let zc: Vec<f64> = (&z_x * DVector::from_column_slice(&center) + &z_c)
+        .iter()
+        .copied()
+        .collect();
+    let mut lambda = vec![0.0; g.nrows()];
+    for (q, &a) in active.iter().enumerate() {
+        lambda[a as usize] =
+            dot(&lam_x.row(q).iter().copied().collect::<Vec<_>>(), &center) + lam_c[q];
+    }
+    let (f, w) = qp.data_at(&center);
+    let kkt = kkt_residuals(hess, g, &f, &w, &zc, &lambda);
+    // Relative tolerances: with an exact penalty the multipliers reach ~1e5 and the law
+    // is a difference of 1e5-sized terms, so an active row holds to ~1e-10 and its
+    // complementarity product is ~1e-5; what the check must catch is a wrong sign of a
+    // multiplier or a violated row, which are O(1) errors.
+    let inf = |v: &[f64]| v.iter().fold(0.0f64, |a, x| a.max(x.abs()));
+    let (f_max, l_max, w_max) = (inf(&f), inf(&lambda), inf(&w));
+    let scale = 1.0 + f_max + l_max;
+    if kkt[0] > 1e-8 * scale
+        || kkt[1] > 1e-8 * (1.0 + w_max)
+        || kkt[2] > 1e-8 * (1.0 + l_max)
+        || kkt[3] > 1e-8 * (1.0 + l_max) * (1.0 + w_max)
+    {
+        stats.kkt_rejected += 1;
+        return Ok(None);
+    }
+    let region = CriticalRegion {
+        active: active.to_vec(),
+        polyhedron: poly,
+        gain: (0..nz * n).map(|i| z_x[(i / n, i % n)]).collect(),
+        offset: z_c.iter().copied().collect(),
+    };
+    Ok(Some((region, center, radius)))
 }
 
 /// The explored partition of the box.
@@ -492,7 +386,7 @@ struct PointSolver<'q> {
 
 impl<'q> PointSolver<'q> {
     fn new(qp: &'q ParametricQp) -> Result<Self, ExplorationError> {
-        let solver = DenseQp::new(qp.problem.hessian(), qp.problem.constraint_matrix())
+        let solver = DenseQp::new(qp.problem().hessian(), qp.problem().constraint_matrix())
             .map_err(|error| ExplorationError::Qp { x: vec![], error })?;
         let settings = QpSettings {
             max_iterations: 2000,
@@ -502,17 +396,17 @@ impl<'q> PointSolver<'q> {
             qp,
             solver,
             settings,
-            f: vec![0.0; qp.nz],
-            w: vec![0.0; qp.g.nrows()],
-            z: vec![0.0; qp.nz],
-            guess: vec![0.0; qp.plan_len],
-            u0: vec![0.0; qp.problem.plan_len() / qp.problem.horizon()],
+            f: vec![0.0; qp.variables()],
+            w: vec![0.0; qp.constraint_matrix().nrows()],
+            z: vec![0.0; qp.variables()],
+            guess: vec![0.0; qp.plan_len()],
+            u0: vec![0.0; qp.problem().plan_len() / qp.problem().horizon()],
         })
     }
 
     /// The optimal active set at `x` (rows with a positive multiplier), ascending.
     fn active_set(&mut self, x: &[f64]) -> Result<Vec<u32>, ExplorationError> {
-        let p = &self.qp.problem;
+        let p = self.qp.problem();
         p.fill(x, &self.u0, &mut self.f, &mut self.w);
         p.feasible_start(&self.guess, x, &self.u0, &mut self.z);
         let out = self
@@ -629,7 +523,7 @@ pub fn explore(
     qp: &ParametricQp,
     settings: &ExplorationSettings,
 ) -> Result<Partition, ExplorationError> {
-    let n = qp.n;
+    let n = qp.states();
     let half_width: Vec<f64> = match settings.box_half_width.len() {
         1 => vec![settings.box_half_width[0]; n],
         l if l == n => settings.box_half_width.clone(),
@@ -653,8 +547,9 @@ pub fn explore(
     let mut centers: Vec<Vec<f64>> = Vec::new();
     let mut known: HashMap<Vec<u32>, Known> = HashMap::new();
     // The slacks' `−s ≤ 0` rows are the last rows of G (one per soft bound).
-    let soft = qp.nz - qp.plan_len;
-    let slack_rows = (qp.g.nrows() - soft) as u32..qp.g.nrows() as u32;
+    let soft = qp.variables() - qp.plan_len();
+    let slack_rows =
+        (qp.constraint_matrix().nrows() - soft) as u32..qp.constraint_matrix().nrows() as u32;
     let mut work: VecDeque<usize> = VecDeque::new();
 
     // Adds the region of the active set optimal at `x` (if new and full-dimensional).
@@ -691,7 +586,7 @@ pub fn explore(
             known.insert(active, Known::Outside);
             return Ok(Known::Outside);
         }
-        let built = match qp.region(&active, &half_width, x, settings, stats) {
+        let built = match region(qp, &active, &half_width, x, settings, stats) {
             Ok(b) => b,
             // A stalled LP on a badly conditioned region: drop the candidate, as for a
             // failed KKT check.
@@ -801,8 +696,8 @@ pub fn explore(
     }
     Ok(Partition {
         fingerprint: qp.fingerprint(),
-        variables: qp.nz,
-        plan_len: qp.plan_len,
+        variables: qp.variables(),
+        plan_len: qp.plan_len(),
         box_half_width: half_width,
         regions,
         stats,
@@ -812,7 +707,7 @@ pub fn explore(
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::mpc::MpcConfig;
+    use ncs_control::mpc::MpcConfig;
 
     /// The thesis's X-axis design at horizon `h`, input bound only (Table B.3's first rows).
     pub(crate) fn input_only(h: usize) -> ParametricQp {
@@ -864,7 +759,7 @@ pub(crate) mod tests {
         let (model, design) = cfg.design().unwrap();
         assert_eq!(
             ParametricQp::new(&model, &design).unwrap_err(),
-            ExplorationError::RateBounds
+            ParametricQpError::RateBounds
         );
     }
 }

@@ -19,9 +19,9 @@
 use std::time::{Duration, Instant};
 
 use ncs_control::mpc::MpcConfig;
-use ncs_control::mpc::explicit::lp;
-use ncs_control::mpc::explicit::{ExplicitMpc, ExplorationSettings, Hit, ParametricQp};
+use ncs_control::mpc::explicit::{Hit, ParametricQp};
 use ncs_control::mpc::qp::{DenseQp, QpSettings};
+use ncs_design::explicit::{ExplorationSettings, explore, from_partition, lp};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -50,7 +50,7 @@ fn run(label: &str, horizon: usize, soft: bool, feasible_only: bool) -> Result<(
         ..ExplorationSettings::default()
     };
     let t0 = Instant::now();
-    let partition = match ncs_control::mpc::explicit::exploration::explore(&qp, &settings) {
+    let partition = match explore(&qp, &settings) {
         Ok(p) => p,
         Err(e) => {
             println!("| {label} | {horizon} | exploration stopped: {e} |");
@@ -59,7 +59,7 @@ fn run(label: &str, horizon: usize, soft: bool, feasible_only: bool) -> Result<(
     };
     let t_explore = t0.elapsed();
     let t1 = Instant::now();
-    let (ctrl, stats) = ExplicitMpc::from_partition(partition, horizon, LEAF_REGIONS)?;
+    let (ctrl, stats) = from_partition(partition, horizon, LEAF_REGIONS)?;
     let t_tree = t1.elapsed();
 
     let mut rng = ChaCha8Rng::seed_from_u64(15);

@@ -2,7 +2,7 @@
 //! centres, bounding boxes, redundant rows, facet points and the side of a hyperplane a
 //! region lies on.
 //!
-//! Why in-house rather than clarabel (already a dependency): the exploration and the tree
+//! Why in-house rather than clarabel: the exploration and the tree
 //! solve tens of thousands of LPs in 4 or 5 variables with a few dozen rows, and every one of
 //! them has a feasible start for free (a region's Chebyshev centre, or any point with a
 //! negative radius). A primal active-set method on the inequality form (the simplex method
@@ -13,6 +13,8 @@
 //! Problem: `maximise cᵀv  subject to  M v ≤ d`, from a feasible `v0`. The caller bounds the
 //! problem (the state box is always part of the rows); an unbounded direction is an error.
 //! Anti-cycling: Bland's rule (lowest index) for both the entering and the leaving row.
+
+use ncs_control::mpc::explicit::rows::{Rows, dot};
 
 /// Why an LP was not solved.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
@@ -32,54 +34,6 @@ pub enum LpError {
         /// By how much.
         violation: f64,
     },
-}
-
-/// Dense inequality rows `M v ≤ d` in `dim` variables, row-major.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct Rows {
-    /// Variables.
-    pub dim: usize,
-    /// `M`, row-major (`len = rows·dim`).
-    pub m: Vec<f64>,
-    /// `d`.
-    pub d: Vec<f64>,
-}
-
-impl Rows {
-    /// Empty rows in `dim` variables.
-    pub fn new(dim: usize) -> Self {
-        Self {
-            dim,
-            m: Vec::new(),
-            d: Vec::new(),
-        }
-    }
-    /// Number of rows.
-    pub fn len(&self) -> usize {
-        self.d.len()
-    }
-    /// No rows.
-    pub fn is_empty(&self) -> bool {
-        self.d.is_empty()
-    }
-    /// Row `i` of `M`.
-    pub fn row(&self, i: usize) -> &[f64] {
-        &self.m[i * self.dim..(i + 1) * self.dim]
-    }
-    /// Appends `aᵀv ≤ b`.
-    pub fn push(&mut self, a: &[f64], b: f64) {
-        debug_assert_eq!(a.len(), self.dim);
-        self.m.extend_from_slice(a);
-        self.d.push(b);
-    }
-    /// `aᵢᵀv − dᵢ`.
-    pub fn residual(&self, i: usize, v: &[f64]) -> f64 {
-        dot(self.row(i), v) - self.d[i]
-    }
-}
-
-pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
 /// Feasibility tolerance of the LP (absolute, the rows are normalised to unit norm).
