@@ -11,6 +11,10 @@ use crate::carima::Carima;
 use crate::gpc::{Gpc, Weights, plan_from_moves};
 use crate::gpc_ncs::{ControllerConfigError, GpcNcsConfig, SampleError};
 use crate::horizon::HorizonRule;
+use crate::law::{
+    ControlLaw, HandOver, HistoryEntry, LawCounters, LawTickInfo, NoPlan, ParameterError,
+    ParameterInfo, checked, indexed,
+};
 use crate::plan::Plan;
 use crate::reference::{Reference, ReferenceError};
 use crate::ring::{IndexedRing, SlotState};
@@ -178,9 +182,14 @@ impl GpcLocal {
 
     /// Computes `u(k)` from the newest measurement; a one-step plan in physical units.
     pub fn tick(&mut self, k: u64) -> Option<Plan<'_>> {
-        let k_i = i64::try_from(k).ok()?;
+        self.run_tick(k).ok()
+    }
+
+    /// [`GpcLocal::tick`] with the reason when there is no plan.
+    fn run_tick(&mut self, k: u64) -> Result<Plan<'_>, NoPlan> {
+        let k_i = i64::try_from(k).map_err(|_| NoPlan::NotMonotonic)?;
         if self.last_tick.is_some_and(|last| k_i <= last) {
-            return None;
+            return Err(NoPlan::NotMonotonic);
         }
         self.counters.ticks += 1;
         // Skipped ticks: hold the last output and input.
@@ -215,7 +224,7 @@ impl GpcLocal {
             self.counters.failed += 1;
             let hold = self.u.get(k_i - 1).to_vec();
             self.u.set(k_i, &hold, SlotState::Measured);
-            return None;
+            return Err(NoPlan::NonFinite);
         }
         let first = &self.plan_buf[..self.m];
         self.u.set(k_i, first, SlotState::Measured);
@@ -223,11 +232,190 @@ impl GpcLocal {
             self.out_buf[i] = self.plan_buf[i] * self.in_scale[i];
         }
         self.counters.plans += 1;
-        Some(Plan {
+        Ok(Plan {
             computed_at: k,
             first_step: k,
             m: self.m,
             inputs: &self.out_buf,
         })
+    }
+
+    fn law_parameters(&self) -> Vec<ParameterInfo> {
+        let (p, m) = (self.p, self.m);
+        let q = self.weights.q.iter().enumerate().map(|(i, v)| ParameterInfo {
+            name: indexed("q", i, p),
+            description: "output error weight",
+            value: *v,
+            min: 0.0,
+            max: 1e9,
+            integer: false,
+        });
+        let r = self.weights.r.iter().enumerate().map(|(i, v)| ParameterInfo {
+            name: indexed("r", i, m),
+            description: "input move weight",
+            value: *v,
+            min: 0.0,
+            max: 1e9,
+            integer: false,
+        });
+        q.chain(r).collect()
+    }
+}
+
+impl ControlLaw for GpcLocal {
+    fn name(&self) -> &'static str {
+        "gpc-local"
+    }
+
+    fn outputs(&self) -> usize {
+        self.p
+    }
+
+    fn inputs(&self) -> usize {
+        self.m
+    }
+
+    fn max_plan_steps(&self) -> usize {
+        1
+    }
+
+    fn handle_sample(&mut self, k: u64, outputs: &[f64]) -> Result<(), SampleError> {
+        self.on_sensor(k, outputs)
+    }
+
+    /// The naive GPC keeps its computed inputs as history: a report is checked for width only.
+    fn handle_actuator_report(
+        &mut self,
+        _step: u64,
+        applied: &[f64],
+        _tau_ca_ns: Option<i64>,
+    ) -> Result<(), SampleError> {
+        if applied.len() != self.m {
+            return Err(SampleError::Width {
+                got: applied.len(),
+                want: self.m,
+            });
+        }
+        Ok(())
+    }
+
+    fn tick_with_deadline(
+        &mut self,
+        k: u64,
+        _deadline: &mut dyn FnMut() -> bool,
+    ) -> Result<Plan<'_>, NoPlan> {
+        self.run_tick(k)
+    }
+
+    fn counters(&self) -> LawCounters {
+        LawCounters::GpcLocal(self.counters)
+    }
+
+    fn tick_info(&self) -> LawTickInfo {
+        let h = self.rule.horizons(0);
+        LawTickInfo {
+            hu: Some(h.hu),
+            h2: Some(h.h2),
+            weight: self.weights.q.first().copied(),
+        }
+    }
+
+    fn parameters(&self) -> Vec<ParameterInfo> {
+        self.law_parameters()
+    }
+
+    fn set_parameter(&mut self, name: &str, value: f64) -> Result<(), ParameterError> {
+        let list = self.law_parameters();
+        let info = checked("gpc-local", &list, name, value)?;
+        let index = list.iter().position(|p| p.name == info.name).unwrap_or(0);
+        let mut weights = self.weights.clone();
+        if index < self.p {
+            weights.q[index] = value;
+        } else {
+            weights.r[index - self.p] = value;
+        }
+        self.gpc
+            .gain(self.rule.horizons(0), &weights)
+            .map_err(|e| ParameterError::Rejected {
+                name: name.to_owned(),
+                value,
+                reason: e.to_string(),
+            })?;
+        self.weights = weights;
+        Ok(())
+    }
+
+    /// Its histories: the newest output seen at each tick and the inputs it computed.
+    fn hand_over(&self) -> HandOver {
+        let Some(last) = self.last_tick else {
+            return HandOver::default();
+        };
+        let from = (last - self.y.capacity() as i64 + 1).max(0);
+        let entries = |ring: &IndexedRing, scale: &[f64]| {
+            (from..=last)
+                .filter(|t| ring.state(*t) != SlotState::Empty)
+                .map(|t| HistoryEntry {
+                    step: t as u64,
+                    values: ring.get(t).iter().zip(scale).map(|(v, s)| v * s).collect(),
+                    measured: false,
+                })
+                .collect::<Vec<_>>()
+        };
+        let mut outputs = entries(&self.y, &self.out_scale);
+        if let (Ok(step), Some(newest)) = (u64::try_from(self.newest_index), outputs.last_mut()) {
+            newest.step = newest.step.min(step);
+            newest.measured = true;
+        }
+        HandOver {
+            last_tick: u64::try_from(last).ok(),
+            inputs: entries(&self.u, &self.in_scale),
+            outputs,
+            tau_ca_ns: None,
+            last_plan: None,
+        }
+    }
+
+    /// The GPC's output and input windows are filled from the handed-over history, so the
+    /// first move continues from the applied input.
+    fn take_over(&mut self, from: &HandOver) {
+        let Some(last) = from.last_tick.and_then(|k| i64::try_from(k).ok()) else {
+            return;
+        };
+        let (p, m) = (self.p, self.m);
+        let oldest = last - self.y.capacity() as i64 + 1;
+        let mut scratch = vec![0.0; p.max(m)];
+        for entry in from.inputs.iter().filter(|e| e.values.len() == m) {
+            let Ok(t) = i64::try_from(entry.step) else {
+                continue;
+            };
+            if t < oldest || t > last {
+                continue;
+            }
+            for (i, v) in entry.values.iter().enumerate() {
+                scratch[i] = v / self.in_scale[i];
+            }
+            self.u.set(t, &scratch[..m], SlotState::Measured);
+        }
+        // The output history is the newest value known at each tick.
+        let mut newest: Option<&HistoryEntry> = None;
+        let mut outputs = from.outputs.iter().filter(|e| e.values.len() == p).peekable();
+        for t in oldest.max(0)..=last {
+            while let Some(e) = outputs.next_if(|e| i64::try_from(e.step).is_ok_and(|s| s <= t)) {
+                newest = Some(e);
+            }
+            if let Some(e) = newest {
+                for (i, v) in e.values.iter().enumerate() {
+                    scratch[i] = v / self.out_scale[i];
+                }
+                self.y.set(t, &scratch[..p], SlotState::Measured);
+            }
+        }
+        if let Some(e) = from.newest_measured_output().filter(|e| e.values.len() == p) {
+            self.newest_index = i64::try_from(e.step).unwrap_or(self.newest_index);
+            for (i, v) in e.values.iter().enumerate() {
+                self.newest[i] = v / self.out_scale[i];
+            }
+        }
+        self.last_tick = Some(last);
     }
 }

@@ -34,26 +34,16 @@ use crate::deadband::{DeadbandConfig, compensation};
 use crate::estimator::{Estimator, EstimatorConfig};
 use crate::gpc::{Gpc, GpcConfig, GpcError, Horizons, Weights, per_channel, plan_from_moves};
 use crate::horizon::{DelayEwma, HorizonRule, ScheduledWeight, WeightScheduleConfig, delay_steps};
-use crate::plan::{Plan, PlanStore};
+use crate::history::{HistoryShape, LoopHistory, NoPlanInput};
+pub use crate::history::{InputHistoryMode, SampleError};
+use crate::law::{
+    ControlLaw, HandOver, LawCounters, LawTickInfo, NoPlan, ParameterError, ParameterInfo,
+    checked, indexed,
+};
+use crate::plan::Plan;
 pub use crate::reference::ReferenceList;
 use crate::reference::{Reference, ReferenceError};
-use crate::ring::{IndexedRing, SlotState};
 use crate::rls::{Excitation, Rls, RlsConfig, RlsError};
-
-/// Which inputs the controller's history holds (reference §9.3).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum InputHistoryMode {
-    /// The first element of the plan computed at each tick (literal reading; unstable at
-    /// round trips of 6 steps and more; ablation only).
-    Computed,
-    /// The element the actuator is expected to apply, from the remembered plans and the latest
-    /// `τ_ca`.
-    Expected,
-    /// The actuator's reports of what it applied; `expected` until a report arrives.
-    #[default]
-    Reported,
-}
 
 /// Physical units per normalised unit.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -150,32 +140,6 @@ pub enum ControllerConfigError {
     Gpc(#[from] GpcError),
 }
 
-/// Why a sensor sample or actuator report was dropped.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
-#[non_exhaustive]
-pub enum SampleError {
-    /// Wrong number of values.
-    #[error("expected {want} values, got {got}")]
-    Width {
-        /// Values given.
-        got: usize,
-        /// Values expected.
-        want: usize,
-    },
-    /// A value is NaN or infinite.
-    #[error("non-finite value")]
-    NonFinite,
-    /// The index is after the next tick.
-    #[error("index {0} is in the future")]
-    Future(u64),
-    /// The index is older than the history.
-    #[error("index {0} is older than the history")]
-    Stale(u64),
-    /// The index was already measured (or reported).
-    #[error("index {0} already received")]
-    Duplicate(u64),
-}
-
 /// Event counters (a serde snapshot for the node's observer and trace).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "kebab-case")]
@@ -240,7 +204,6 @@ pub struct GpcNcs {
     period_ns: i64,
     h1: usize,
     rule: HorizonRule,
-    mode: InputHistoryMode,
     gpc: Gpc,
     estimator: Estimator,
     rls: Option<Rls>,
@@ -254,13 +217,7 @@ pub struct GpcNcs {
     out_scale: Vec<f64>,
     in_scale: Vec<f64>,
     references: Vec<Reference>,
-    y: IndexedRing,
-    u: IndexedRing,
-    plans: PlanStore,
-    newest_measured: i64,
-    newest_report: i64,
-    tau_ca_ns: i64,
-    last_tick: Option<i64>,
+    history: LoopHistory,
     rls_next: i64,
     reference_buf: Vec<f64>,
     plan_buf: Vec<f64>,
@@ -386,13 +343,13 @@ impl GpcNcs {
         let min_len = tau_max + g.hu_max + model.na().max(model.nb()) + 8;
         let history_len = config.history_len.unwrap_or(2 * min_len).max(min_len);
         let plan_capacity = 2 * (g.hu_max + 2) + 4;
+        let (out_scale_copy, in_scale_copy) = (out_scale.clone(), in_scale.clone());
         Ok(Self {
             p,
             m,
             period_ns,
             h1: g.h1,
             rule,
-            mode: config.input_history,
             estimator: Estimator::new(&model, config.estimator.clone()),
             gpc,
             rls,
@@ -406,13 +363,16 @@ impl GpcNcs {
             out_scale,
             in_scale,
             references,
-            y: IndexedRing::new(p, history_len),
-            u: IndexedRing::new(m, history_len),
-            plans: PlanStore::new(m, g.hu_max + 1, plan_capacity),
-            newest_measured: -1,
-            newest_report: -1,
-            tau_ca_ns: 0,
-            last_tick: None,
+            history: LoopHistory::new(HistoryShape {
+                output_scale: out_scale_copy,
+                input_scale: in_scale_copy,
+                capacity: history_len,
+                plan_steps: g.hu_max + 1,
+                plans: plan_capacity,
+                period_ns,
+                mode: config.input_history,
+                no_plan_input: NoPlanInput::HoldLast,
+            }),
             rls_next: 0,
             reference_buf: vec![0.0; h2_max * p],
             plan_buf: vec![0.0; (g.hu_max + 1) * m],
@@ -454,7 +414,7 @@ impl GpcNcs {
         } else {
             None
         };
-        self.rls_next = self.newest_measured + 1;
+        self.rls_next = self.history.newest_measured() + 1;
         Ok(())
     }
     /// Whether online identification runs.
@@ -463,64 +423,26 @@ impl GpcNcs {
     }
     /// The output history value at `k` in physical units (measured or estimated), for traces.
     pub fn output_history(&self, k: i64, out: &mut [f64]) {
-        for (i, v) in self.y.get(k).iter().enumerate() {
-            out[i] = v * self.out_scale[i];
-        }
+        self.history.output_physical(k, out);
     }
     /// The input history value at `k` in physical units, for traces.
     pub fn input_history(&self, k: i64, out: &mut [f64]) {
-        for (i, v) in self.u.get(k).iter().enumerate() {
-            out[i] = v * self.in_scale[i];
-        }
+        self.history.input_physical(k, out);
     }
 
-    /// The newest index that may be in the histories.
-    fn reach(&self) -> i64 {
-        self.last_tick.unwrap_or(-1).max(self.newest_measured)
-    }
-
-    fn check_index(&self, index: u64, slack: i64) -> Result<i64, SampleError> {
-        let k = i64::try_from(index).map_err(|_| SampleError::Future(index))?;
-        if self.last_tick.is_some_and(|last| k > last + slack) {
-            return Err(SampleError::Future(index));
-        }
-        // A slot older than the ring would overwrite a newer sample.
-        if k + (self.y.capacity().min(self.u.capacity()) as i64) <= self.reach() {
-            return Err(SampleError::Stale(index));
-        }
-        Ok(k)
+    /// The output, input and plan history.
+    pub fn history(&self) -> &LoopHistory {
+        &self.history
     }
 
     /// A sensor sample `y(k_sample)` in physical units. It replaces any estimate of that index.
     pub fn on_sensor(&mut self, k_sample: u64, outputs: &[f64]) -> Result<(), SampleError> {
-        let result = self.accept_sensor(k_sample, outputs);
+        let result = self.history.accept_sample(k_sample, outputs);
         match result {
             Ok(()) => self.counters.samples += 1,
             Err(_) => self.counters.samples_dropped += 1,
         }
         result
-    }
-
-    fn accept_sensor(&mut self, k_sample: u64, outputs: &[f64]) -> Result<(), SampleError> {
-        if outputs.len() != self.p {
-            return Err(SampleError::Width {
-                got: outputs.len(),
-                want: self.p,
-            });
-        }
-        if outputs.iter().any(|v| !v.is_finite()) {
-            return Err(SampleError::NonFinite);
-        }
-        let k = self.check_index(k_sample, 1)?;
-        if self.y.state(k) == SlotState::Measured {
-            return Err(SampleError::Duplicate(k_sample));
-        }
-        for (i, v) in outputs.iter().enumerate() {
-            self.scratch_p[i] = v / self.out_scale[i];
-        }
-        self.y.set(k, &self.scratch_p, SlotState::Measured);
-        self.newest_measured = self.newest_measured.max(k);
-        Ok(())
     }
 
     /// The actuator's report: at `step` it applied `applied` (physical units), and the newest
@@ -533,7 +455,7 @@ impl GpcNcs {
         applied: &[f64],
         tau_ca_ns: Option<i64>,
     ) -> Result<(), SampleError> {
-        let result = self.accept_report(step, applied, tau_ca_ns);
+        let result = self.history.accept_report(step, applied, tau_ca_ns);
         match result {
             Ok(()) => self.counters.reports += 1,
             Err(_) => self.counters.reports_dropped += 1,
@@ -541,69 +463,13 @@ impl GpcNcs {
         result
     }
 
-    fn accept_report(
-        &mut self,
-        step: u64,
-        applied: &[f64],
-        tau_ca_ns: Option<i64>,
-    ) -> Result<(), SampleError> {
-        if applied.len() != self.m {
-            return Err(SampleError::Width {
-                got: applied.len(),
-                want: self.m,
-            });
-        }
-        if applied.iter().any(|v| !v.is_finite()) {
-            return Err(SampleError::NonFinite);
-        }
-        let s = self.check_index(step, 1)?;
-        if self.u.state(s) == SlotState::Measured {
-            return Err(SampleError::Duplicate(step));
-        }
-        if s > self.newest_report {
-            self.newest_report = s;
-            if let Some(tau) = tau_ca_ns {
-                self.tau_ca_ns = tau.max(0);
-            }
-        }
-        if self.mode == InputHistoryMode::Reported {
-            for (i, v) in applied.iter().enumerate() {
-                self.scratch_m[i] = v / self.in_scale[i];
-            }
-            self.u.set(s, &self.scratch_m, SlotState::Measured);
-        }
-        Ok(())
-    }
-
-    /// Sets `u(t)` to the expected applied input unless a report already filled it.
-    fn set_expected_input(&mut self, t: i64) {
-        if self.u.state(t) == SlotState::Measured {
-            return;
-        }
-        let delay = delay_steps(self.tau_ca_ns, self.period_ns);
-        match self.plans.expected(t, delay) {
-            Some(v) => self.scratch_m.copy_from_slice(v),
-            None => self.scratch_m.copy_from_slice(self.u.get(t - 1)), // hold last
-        }
-        self.u.set(t, &self.scratch_m, SlotState::Estimated);
-    }
-
-    fn newest_measured_upto(&self, k: i64) -> i64 {
-        if self.newest_measured <= k {
-            return self.newest_measured;
-        }
-        ((k - self.y.capacity() as i64).max(0)..=k)
-            .rev()
-            .find(|&t| self.y.state(t) == SlotState::Measured)
-            .unwrap_or(-1)
-    }
-
     fn run_rls(&mut self, k: i64, k_new: i64) {
         let Some(rls) = self.rls.as_mut() else { return };
-        let oldest = k_new - self.y.capacity() as i64 + 8;
+        let (y, u) = (self.history.outputs(), self.history.inputs());
+        let oldest = k_new - y.capacity() as i64 + 8;
         let mut updated = false;
         for t in self.rls_next.max(oldest).max(0)..=k_new {
-            match rls.update_from_history(&self.y, &self.u, t) {
+            match rls.update_from_history(y, u, t) {
                 Ok(()) => {
                     updated = true;
                     self.counters.rls_updates += 1;
@@ -631,29 +497,25 @@ impl GpcNcs {
     /// failed (more than `tau-max` samples missing), the solver failed, or a value would be
     /// non-finite.
     pub fn tick(&mut self, k: u64) -> Option<Plan<'_>> {
-        let Ok(k_i) = i64::try_from(k) else {
+        self.run_tick(k).ok()
+    }
+
+    /// [`GpcNcs::tick`] with the reason when there is no plan.
+    fn run_tick(&mut self, k: u64) -> Result<Plan<'_>, NoPlan> {
+        let Some(k_i) = self.history.begin_tick(k) else {
             self.counters.non_monotonic_ticks += 1;
-            return None;
+            return Err(NoPlan::NotMonotonic);
         };
-        if self.last_tick.is_some_and(|last| k_i <= last) {
-            self.counters.non_monotonic_ticks += 1;
-            return None;
-        }
         self.counters.ticks += 1;
-        // Inputs of ticks that were skipped: what the actuator is expected to have applied.
-        if let Some(last) = self.last_tick {
-            let from = (last + 1).max(k_i - self.u.capacity() as i64 + 1);
-            for t in from..k_i {
-                self.set_expected_input(t);
+        let n = match self.plan(k_i) {
+            Ok(n) => n,
+            Err(why) => {
+                // Nothing is sent: the actuator keeps executing the plans it has.
+                self.history.set_expected_input(k_i);
+                return Err(why);
             }
-        }
-        self.last_tick = Some(k_i);
-        let Some(n) = self.plan(k_i) else {
-            // Nothing is sent: the actuator keeps executing the plans it has.
-            self.set_expected_input(k_i);
-            return None;
         };
-        Some(Plan {
+        Ok(Plan {
             computed_at: k,
             first_step: k,
             m: self.m,
@@ -662,26 +524,25 @@ impl GpcNcs {
     }
 
     /// Steps 2–13 of the tick; returns the number of plan steps written to `out_buf`.
-    fn plan(&mut self, k: i64) -> Option<usize> {
+    fn plan(&mut self, k: i64) -> Result<usize, NoPlan> {
         let (p, m) = (self.p, self.m);
-        let k_new = self.newest_measured_upto(k);
+        let k_new = self.history.newest_measured_upto(k);
         self.run_rls(k, k_new);
-        let tau_sc = match self
-            .estimator
-            .fill(self.gpc.model(), &mut self.y, &self.u, k_new, k)
-        {
+        let (y, u) = self.history.outputs_mut_with_inputs();
+        let tau_sc = match self.estimator.fill(self.gpc.model(), y, u, k_new, k) {
             Ok(tau) => tau,
             Err(_) => {
                 self.counters.sensor_link_failed += 1;
-                return None;
+                return Err(NoPlan::SensorLinkFailed);
             }
         };
-        let tau_ca_steps = delay_steps(self.tau_ca_ns, self.period_ns);
+        let tau_ca_ns = self.history.tau_ca_ns();
+        let tau_ca_steps = delay_steps(tau_ca_ns, self.period_ns);
         let h = self.rule.horizons(tau_ca_steps);
         let period_ms = self.period_ns as f64 / 1e6;
         let tau_hat = self
             .ewma
-            .update(tau_sc as f64 * period_ms + self.tau_ca_ns as f64 / 1e6)
+            .update(tau_sc as f64 * period_ms + tau_ca_ns as f64 / 1e6)
             .unwrap_or(0.0);
         let weight = if self.schedule.enabled {
             let w = self.schedule.weight(tau_hat);
@@ -716,22 +577,14 @@ impl GpcNcs {
                         .clamp(-self.u_limit[i], self.u_limit[i]);
                 }
             }
-        } else if !self.solve(k, h) {
-            return None;
+        } else {
+            self.solve(k, h)?;
         }
         if self.plan_buf[..n * m].iter().any(|v| !v.is_finite()) {
             self.counters.non_finite += 1;
-            return None;
+            return Err(NoPlan::NonFinite);
         }
-        self.plans.insert(k, &self.plan_buf[..n * m]);
-        match self.mode {
-            InputHistoryMode::Computed => {
-                if self.u.state(k) != SlotState::Measured {
-                    self.u.set(k, &self.plan_buf[..m], SlotState::Estimated);
-                }
-            }
-            InputHistoryMode::Expected | InputHistoryMode::Reported => self.set_expected_input(k),
-        }
+        self.history.record_plan(k, &self.plan_buf[..n * m]);
         for j in 0..n {
             for i in 0..m {
                 self.out_buf[j * m + i] = self.plan_buf[j * m + i] * self.in_scale[i];
@@ -742,7 +595,7 @@ impl GpcNcs {
             let du_len = h.hu * m;
             for j in 0..n {
                 if j == 0 {
-                    self.scratch_p.copy_from_slice(self.y.get(k));
+                    self.scratch_p.copy_from_slice(self.history.outputs().get(k));
                 } else {
                     self.gpc
                         .predicted_output(j, &self.moves[..du_len], &mut self.scratch_p);
@@ -756,14 +609,14 @@ impl GpcNcs {
         }
         if self.out_buf[..n * m].iter().any(|v| !v.is_finite()) {
             self.counters.non_finite += 1;
-            return None;
+            return Err(NoPlan::NonFinite);
         }
         self.counters.plans += 1;
-        Some(n)
+        Ok(n)
     }
 
     /// Free response, reference, moves and the clipped plan into `plan_buf`.
-    fn solve(&mut self, k: i64, h: Horizons) -> bool {
+    fn solve(&mut self, k: i64, h: Horizons) -> Result<(), NoPlan> {
         let p = self.p;
         for (row, j) in (h.h1..=h.h2).enumerate() {
             for i in 0..p {
@@ -771,9 +624,13 @@ impl GpcNcs {
                     self.references[i].value(k + j as i64) / self.out_scale[i];
             }
         }
-        if self.gpc.free_response(&self.y, &self.u, k, h.h2).is_err() {
+        if self
+            .gpc
+            .free_response(self.history.outputs(), self.history.inputs(), k, h.h2)
+            .is_err()
+        {
             self.counters.solver_failed += 1;
-            return false;
+            return Err(NoPlan::SolverFailed);
         }
         let rows = h.rows() * p;
         let du = match self
@@ -783,24 +640,203 @@ impl GpcNcs {
             Ok(du) => du,
             Err(_) => {
                 self.counters.solver_failed += 1;
-                return false;
+                return Err(NoPlan::SolverFailed);
             }
         };
         if du.iter().any(|v| !v.is_finite()) {
             // Clipping would turn ±inf into a finite limit: refuse before it gets there.
             self.counters.non_finite += 1;
-            return false;
+            return Err(NoPlan::NonFinite);
         }
         self.moves.clear();
         self.moves.extend_from_slice(du);
-        self.scratch_m.copy_from_slice(self.u.get(k - 1));
+        self.scratch_m.copy_from_slice(self.history.inputs().get(k - 1));
         plan_from_moves(
             &self.scratch_m,
             &self.moves,
             &self.u_limit,
             &mut self.plan_buf[..(h.hu + 1) * self.m],
         );
-        true
+        Ok(())
+    }
+}
+
+/// The largest weight accepted at run time.
+const MAX_WEIGHT: f64 = 1e9;
+
+impl GpcNcs {
+    fn law_parameters(&self) -> Vec<ParameterInfo> {
+        let (p, m) = (self.p, self.m);
+        let mut list = Vec::with_capacity(p + m + 2);
+        for (i, q) in self.base_weights.q.iter().enumerate() {
+            list.push(ParameterInfo {
+                name: indexed("q", i, p),
+                description: "output error weight",
+                value: *q,
+                min: 0.0,
+                max: MAX_WEIGHT,
+                integer: false,
+            });
+        }
+        for (i, r) in self.base_weights.r.iter().enumerate() {
+            list.push(ParameterInfo {
+                name: indexed("r", i, m),
+                description: "input move weight",
+                value: *r,
+                min: 0.0,
+                max: MAX_WEIGHT,
+                integer: false,
+            });
+        }
+        let hu_max = self.rule.hu_max as f64;
+        list.push(ParameterInfo {
+            name: "alpha".into(),
+            description: "steps added to the control horizon before the delay (Hu = alpha + tau_ca/h + beta)",
+            value: self.rule.alpha as f64,
+            min: 0.0,
+            max: hu_max,
+            integer: true,
+        });
+        list.push(ParameterInfo {
+            name: "beta".into(),
+            description: "steps added to the control horizon after the delay",
+            value: self.rule.beta as f64,
+            min: 0.0,
+            max: hu_max,
+            integer: true,
+        });
+        list
+    }
+
+    fn apply_parameter(&mut self, name: &str, value: f64) -> Result<(), ParameterError> {
+        let list = self.law_parameters();
+        let info = checked("gpc-ncs", &list, name, value)?;
+        let index = list.iter().position(|p| p.name == info.name).unwrap_or(0);
+        let rejected = |reason: String| ParameterError::Rejected {
+            name: name.to_owned(),
+            value,
+            reason,
+        };
+        let (p, m) = (self.p, self.m);
+        if index < p + m {
+            let mut weights = self.base_weights.clone();
+            if index < p {
+                weights.q[index] = value;
+            } else {
+                weights.r[index - p] = value;
+            }
+            // The zero-delay gain must exist with the new weights before they are used.
+            self.gpc
+                .gain(self.rule.horizons(0), &weights)
+                .map_err(|e| rejected(e.to_string()))?;
+            self.base_weights = weights.clone();
+            self.weights = weights;
+            return Ok(());
+        }
+        let mut rule = self.rule;
+        if index == p + m {
+            rule.alpha = value as usize;
+        } else {
+            rule.beta = value as usize;
+        }
+        if rule.alpha + rule.beta == 0 || rule.alpha + rule.beta + 1 < rule.h1 {
+            return Err(rejected(format!(
+                "needs alpha + beta >= 1 and alpha + beta + 1 >= h1 = {}",
+                rule.h1
+            )));
+        }
+        if rule.alpha + rule.beta > rule.hu_max {
+            return Err(rejected(format!(
+                "alpha + beta must not exceed hu-max = {}",
+                rule.hu_max
+            )));
+        }
+        self.gpc
+            .gain(rule.horizons(0), &self.weights)
+            .map_err(|e| rejected(e.to_string()))?;
+        self.rule = rule;
+        Ok(())
+    }
+}
+
+impl ControlLaw for GpcNcs {
+    fn name(&self) -> &'static str {
+        "gpc-ncs"
+    }
+
+    fn outputs(&self) -> usize {
+        self.p
+    }
+
+    fn inputs(&self) -> usize {
+        self.m
+    }
+
+    fn max_plan_steps(&self) -> usize {
+        self.rule.hu_max + 1
+    }
+
+    fn handle_sample(&mut self, k: u64, outputs: &[f64]) -> Result<(), SampleError> {
+        self.on_sensor(k, outputs)
+    }
+
+    fn handle_actuator_report(
+        &mut self,
+        step: u64,
+        applied: &[f64],
+        tau_ca_ns: Option<i64>,
+    ) -> Result<(), SampleError> {
+        self.on_actuator_report(step, applied, tau_ca_ns)
+    }
+
+    fn tick_with_deadline(
+        &mut self,
+        k: u64,
+        _deadline: &mut dyn FnMut() -> bool,
+    ) -> Result<Plan<'_>, NoPlan> {
+        self.run_tick(k)
+    }
+
+    fn counters(&self) -> LawCounters {
+        LawCounters::GpcNcs(GpcNcs::counters(self))
+    }
+
+    fn tick_info(&self) -> LawTickInfo {
+        LawTickInfo {
+            hu: Some(self.info.hu),
+            h2: Some(self.info.h2),
+            weight: Some(self.info.weight),
+        }
+    }
+
+    fn estimated_output(&self, k: u64, out: &mut [f64]) -> bool {
+        match i64::try_from(k) {
+            Ok(k) => {
+                self.output_history(k, out);
+                true
+            }
+            Err(_) => false,
+        }
+    }
+
+    fn parameters(&self) -> Vec<ParameterInfo> {
+        self.law_parameters()
+    }
+
+    fn set_parameter(&mut self, name: &str, value: f64) -> Result<(), ParameterError> {
+        self.apply_parameter(name, value)
+    }
+
+    fn hand_over(&self) -> HandOver {
+        self.history.hand_over()
+    }
+
+    /// The input and output history continue the loop's: the estimator fills from the
+    /// handed-over outputs, the free response starts from the applied inputs, and the plan
+    /// is `u(k − 1)` plus the moves, so it starts where the actuator is.
+    fn take_over(&mut self, from: &HandOver) {
+        self.history.take_over(from);
+        self.rls_next = self.history.newest_measured() + 1;
     }
 }
 

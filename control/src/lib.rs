@@ -15,6 +15,8 @@
 //! | [`horizon`] | §3.1.4, §3.1.6, §6, §8 | `Hu = α + ⌈τ_ca/h⌉ + β`, EWMA, weight schedule |
 //! | [`rls`] | (3.19)–(3.22), §7 | normalized-gain RLS with forgetting, PRBS excitation |
 //! | [`reference`], [`deadband`] | (3.23)–(3.27), §11 | quintic/sine/square/step references, dead-band term |
+//! | [`law`] | — | the [`law::ControlLaw`] trait every strategy implements: samples and reports in, plans out, run-time parameters, hand-over |
+//! | [`history`] | §9.3 | the output, input and plan history the laws share |
 //! | [`pid`] | — | the PID baseline |
 //! | [`gpc_ncs`] | §9 | the `gpc-ncs` controller tick |
 //! | [`gpc_local`] | §13.5 | the naive remote GPC baseline (`gpc-local`) |
@@ -45,7 +47,9 @@ pub mod gpc;
 pub mod gpc_local;
 pub mod gpc_ncs;
 pub mod hinf;
+pub mod history;
 pub mod horizon;
+pub mod law;
 mod linalg;
 pub mod mpc;
 pub mod pid;

@@ -11,9 +11,13 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::gpc_ncs::SampleError;
+use crate::history::{HistoryShape, InputHistoryMode, LoopHistory, NoPlanInput, SampleError};
+use crate::law::{
+    ControlLaw, HandOver, LawCounters, NoPlan, ParameterError, ParameterInfo, checked, indexed,
+};
 use crate::plan::Plan;
-use crate::reference::{Reference, ReferenceError, ReferenceList};
+use crate::reference::Reference;
+use crate::ring::SlotState;
 
 /// Anti-wind-up method.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default)]
@@ -132,6 +136,31 @@ impl Pid {
         self.integral
     }
 
+    /// The settings.
+    pub fn config(&self) -> &PidConfig {
+        &self.config
+    }
+
+    /// New settings from the next step, checked as [`Pid::new`] checks them; the state stays.
+    pub fn set_config(&mut self, config: PidConfig) -> Result<(), PidError> {
+        let checked = Pid::new(config, self.h)?;
+        self.config = checked.config;
+        Ok(())
+    }
+
+    /// Bumpless transfer: sets the state so that the PID continues from output `u` with error
+    /// `r - y` and measurement `y` (the integrator takes what the proportional term does not
+    /// explain; the derivative starts from rest).
+    pub fn track(&mut self, u: f64, r: f64, y: f64) {
+        if !(u.is_finite() && r.is_finite() && y.is_finite()) {
+            return;
+        }
+        let c = &self.config;
+        self.integral = (u - c.kp * (r - y)).clamp(c.u_min, c.u_max);
+        self.derivative = 0.0;
+        self.prev_y = Some(y);
+    }
+
     /// One step with reference `r` and measurement `y`; returns the limited output. Non-finite
     /// inputs leave the state untouched and return the last integrator value, limited.
     pub fn update(&mut self, r: f64, y: f64) -> f64 {
@@ -163,123 +192,315 @@ impl Pid {
     }
 }
 
-/// The `pid` strategy's settings: one PID per output/input pair, in physical units (error in
-/// the output's unit, output in the input's unit).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case", deny_unknown_fields)]
-pub struct PidControllerConfig {
-    /// One PID for every channel, or one per channel.
-    pub pid: Vec<PidConfig>,
-    /// References: one for all outputs, or one per output.
-    #[serde(default)]
-    pub reference: ReferenceList,
-    /// Number of channels (outputs = inputs).
-    #[serde(default = "default_channels")]
-    pub channels: usize,
+/// Counters of the `pid` law.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct PidCounters {
+    /// Ticks run.
+    pub ticks: u64,
+    /// Inputs produced.
+    pub plans: u64,
+    /// Samples accepted.
+    pub samples: u64,
+    /// Samples dropped.
+    pub samples_dropped: u64,
 }
 
-fn default_channels() -> usize {
-    2
-}
-
-/// Why a `pid` controller could not be built.
+/// Why a `pid` law could not be built.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
-pub enum PidControllerError {
-    /// A PID's parameters.
-    #[error("pid: {0}")]
-    Pid(#[from] PidError),
-    /// The references.
-    #[error("reference: {0}")]
-    Reference(#[from] ReferenceError),
-    /// `pid` lists neither one nor `channels` entries, or `channels` is 0.
-    #[error("pid has {got} entries for {want} channels")]
+pub enum PidLawError {
+    /// A channel's PID settings.
+    #[error("channel {channel}: {source}")]
+    Channel {
+        /// The channel.
+        channel: usize,
+        /// Why.
+        #[source]
+        source: PidError,
+    },
+    /// No channels, or not one reference per channel.
+    #[error("{references} references for {channels} channels (need one per channel, at least one)")]
     Channels {
-        /// Entries given.
-        got: usize,
-        /// Channels.
-        want: usize,
+        /// Channels configured.
+        channels: usize,
+        /// References given.
+        references: usize,
     },
 }
 
-/// The remote PID baseline as a controller core: the newest sample (by index) is the
-/// measurement, one PID per channel, only `u(k)` is sent.
+/// The remote PID baseline (`pid`): one PID per channel on the newest measurement (by
+/// index); only `u(k)` is sent. Channel `i` drives input `i` from output `i`.
+///
+/// It records the samples it uses and the actuator's reports in a [`LoopHistory`] of its own,
+/// which it does not control from, so that a law switched in after it takes the loop's
+/// history over ([`ControlLaw::hand_over`]).
 #[derive(Debug)]
-pub struct PidController {
+pub struct PidLaw {
     pids: Vec<Pid>,
     references: Vec<Reference>,
-    newest_index: i64,
+    newest_k: Option<u64>,
     newest: Vec<f64>,
-    last_tick: Option<i64>,
+    last_tick: Option<u64>,
     out: Vec<f64>,
+    counters: PidCounters,
+    history: LoopHistory,
 }
 
-impl PidController {
-    /// A controller with period `h` seconds.
-    pub fn new(config: &PidControllerConfig, h: f64) -> Result<Self, PidControllerError> {
-        let n = config.channels;
-        let list: Vec<PidConfig> = match config.pid.len() {
-            1 if n > 0 => vec![config.pid[0].clone(); n],
-            len if len == n && n > 0 => config.pid.clone(),
-            len => return Err(PidControllerError::Channels { got: len, want: n }),
-        };
-        let pids = list
+/// Steps of history a `pid` law keeps for a successor.
+const PID_HISTORY: usize = 64;
+
+impl PidLaw {
+    /// One PID per channel with `configs[i]` and `references[i]`, period `h` seconds.
+    pub fn new(
+        configs: Vec<PidConfig>,
+        references: Vec<Reference>,
+        h: f64,
+    ) -> Result<Self, PidLawError> {
+        let n = configs.len();
+        if n == 0 || references.len() != n {
+            return Err(PidLawError::Channels {
+                channels: n,
+                references: references.len(),
+            });
+        }
+        let pids = configs
             .into_iter()
-            .map(|c| Pid::new(c, h))
+            .enumerate()
+            .map(|(channel, c)| {
+                Pid::new(c, h).map_err(|source| PidLawError::Channel { channel, source })
+            })
             .collect::<Result<Vec<_>, _>>()?;
-        let references = config.reference.build(n)?;
-        Ok(Self {
+        let period_ns = (h * 1e9).round() as i64;
+        Ok(PidLaw {
             pids,
             references,
-            newest_index: -1,
+            newest_k: None,
             newest: vec![0.0; n],
             last_tick: None,
-            out: vec![0.0; n],
+            out: Vec::with_capacity(n),
+            counters: PidCounters::default(),
+            history: LoopHistory::new(HistoryShape {
+                output_scale: vec![1.0; n],
+                input_scale: vec![1.0; n],
+                capacity: PID_HISTORY,
+                plan_steps: 1,
+                plans: 8,
+                period_ns: period_ns.max(1),
+                mode: InputHistoryMode::Reported,
+                no_plan_input: NoPlanInput::HoldLast,
+            }),
         })
     }
 
-    /// A sensor sample; only the newest by index is kept.
-    pub fn on_sensor(&mut self, k_sample: u64, outputs: &[f64]) -> Result<(), SampleError> {
-        if outputs.len() != self.newest.len() {
+    /// The channels' PIDs.
+    pub fn pids(&self) -> &[Pid] {
+        &self.pids
+    }
+
+    /// The law's counters.
+    pub fn pid_counters(&self) -> PidCounters {
+        self.counters
+    }
+
+    fn accept(&mut self, k: u64, outputs: &[f64]) -> Result<(), SampleError> {
+        let p = self.pids.len();
+        if outputs.len() != p {
             return Err(SampleError::Width {
                 got: outputs.len(),
-                want: self.newest.len(),
+                want: p,
             });
         }
         if outputs.iter().any(|v| !v.is_finite()) {
             return Err(SampleError::NonFinite);
         }
-        let k = i64::try_from(k_sample).map_err(|_| SampleError::Future(k_sample))?;
-        if self.last_tick.is_some_and(|last| k > last + 1) {
-            return Err(SampleError::Future(k_sample));
+        if self
+            .last_tick
+            .is_some_and(|last| k > last.saturating_add(1))
+        {
+            return Err(SampleError::Future(k));
         }
-        if k <= self.newest_index {
-            return Err(SampleError::Stale(k_sample));
+        match self.newest_k {
+            Some(newest) if k == newest => Err(SampleError::Duplicate(k)),
+            // A remote PID only ever uses the newest measurement.
+            Some(newest) if k < newest => Err(SampleError::Stale(k)),
+            _ => {
+                self.newest_k = Some(k);
+                self.newest.copy_from_slice(outputs);
+                if let Ok(t) = i64::try_from(k) {
+                    self.history.set_output(t, outputs, SlotState::Measured);
+                }
+                Ok(())
+            }
         }
-        self.newest_index = k;
-        self.newest.copy_from_slice(outputs);
+    }
+
+    fn gain_parameters(&self) -> Vec<ParameterInfo> {
+        let n = self.pids.len();
+        let mut list = Vec::with_capacity(3 * n);
+        for (i, pid) in self.pids.iter().enumerate() {
+            let c = pid.config();
+            for (name, description, value) in [
+                ("kp", "proportional gain (input units per output unit)", c.kp),
+                ("ki", "integral gain (per second)", c.ki),
+                ("kd", "derivative gain (seconds)", c.kd),
+            ] {
+                list.push(ParameterInfo {
+                    name: indexed(name, i, n),
+                    description,
+                    value,
+                    min: 0.0,
+                    max: MAX_PID_GAIN,
+                    integer: false,
+                });
+            }
+        }
+        list
+    }
+}
+
+/// The largest PID gain accepted at run time.
+const MAX_PID_GAIN: f64 = 1e6;
+
+impl ControlLaw for PidLaw {
+    fn name(&self) -> &'static str {
+        "pid"
+    }
+
+    fn outputs(&self) -> usize {
+        self.pids.len()
+    }
+
+    fn inputs(&self) -> usize {
+        self.pids.len()
+    }
+
+    fn max_plan_steps(&self) -> usize {
+        1
+    }
+
+    fn handle_sample(&mut self, k: u64, outputs: &[f64]) -> Result<(), SampleError> {
+        let result = self.accept(k, outputs);
+        match result {
+            Ok(()) => self.counters.samples += 1,
+            Err(_) => self.counters.samples_dropped += 1,
+        }
+        result
+    }
+
+    /// The PID keeps its computed inputs, as the thesis's naive controller does: a report is
+    /// checked for width and recorded for a successor only.
+    fn handle_actuator_report(
+        &mut self,
+        step: u64,
+        applied: &[f64],
+        tau_ca_ns: Option<i64>,
+    ) -> Result<(), SampleError> {
+        if applied.len() != self.pids.len() {
+            return Err(SampleError::Width {
+                got: applied.len(),
+                want: self.pids.len(),
+            });
+        }
+        // Refusals here (late, duplicated) only leave the successor's history shorter.
+        let _ = self.history.accept_report(step, applied, tau_ca_ns);
         Ok(())
     }
 
-    /// `u(k)` from the newest measurement (a one-step plan), `None` if `k` did not advance.
-    pub fn tick(&mut self, k: u64) -> Option<Plan<'_>> {
-        let k_i = i64::try_from(k).ok()?;
-        if self.last_tick.is_some_and(|last| k_i <= last) {
-            return None;
+    fn tick_with_deadline(
+        &mut self,
+        k: u64,
+        _deadline: &mut dyn FnMut() -> bool,
+    ) -> Result<Plan<'_>, NoPlan> {
+        if self.last_tick.is_some_and(|last| k <= last) {
+            return Err(NoPlan::NotMonotonic);
         }
-        self.last_tick = Some(k_i);
+        self.last_tick = Some(k);
+        let _ = self.history.begin_tick(k);
+        self.counters.ticks += 1;
+        if self.newest_k.is_none() {
+            return Err(NoPlan::NoMeasurement);
+        }
+        let k_i = i64::try_from(k).unwrap_or(i64::MAX);
+        self.out.clear();
         for (i, pid) in self.pids.iter_mut().enumerate() {
-            self.out[i] = pid.update(self.references[i].value(k_i), self.newest[i]);
+            self.out
+                .push(pid.update(self.references[i].value(k_i), self.newest[i]));
         }
         if self.out.iter().any(|v| !v.is_finite()) {
-            return None;
+            return Err(NoPlan::NonFinite);
         }
-        Some(Plan {
+        self.history.record_plan(k_i, &self.out);
+        self.counters.plans += 1;
+        Ok(Plan {
             computed_at: k,
             first_step: k,
             m: self.out.len(),
             inputs: &self.out,
         })
+    }
+
+    fn counters(&self) -> LawCounters {
+        LawCounters::Pid(self.counters)
+    }
+
+    /// A PID's integrator wound up against the held input meanwhile: it restarts from zero.
+    fn handle_resume(&mut self) {
+        self.pids.iter_mut().for_each(Pid::reset);
+    }
+
+    fn parameters(&self) -> Vec<ParameterInfo> {
+        self.gain_parameters()
+    }
+
+    fn set_parameter(&mut self, name: &str, value: f64) -> Result<(), ParameterError> {
+        let list = self.gain_parameters();
+        let info = checked("pid", &list, name, value)?;
+        let index = list.iter().position(|p| p.name == info.name).unwrap_or(0);
+        let (channel, which) = (index / 3, index % 3);
+        let pid = &mut self.pids[channel];
+        let mut c = pid.config().clone();
+        match which {
+            0 => c.kp = value,
+            1 => c.ki = value,
+            _ => c.kd = value,
+        }
+        pid.set_config(c).map_err(|e| ParameterError::Rejected {
+            name: name.to_owned(),
+            value,
+            reason: e.to_string(),
+        })
+    }
+
+    fn hand_over(&self) -> HandOver {
+        self.history.hand_over()
+    }
+
+    /// Bumpless transfer: each channel's integrator is set so that the first output equals the
+    /// input the actuator applies when this law's first plan arrives (the newest measured
+    /// output against the next tick's reference).
+    fn take_over(&mut self, from: &HandOver) {
+        self.history.take_over(from);
+        self.last_tick = from.last_tick;
+        let Some(measured) = from
+            .newest_measured_output()
+            .filter(|e| e.values.len() == self.pids.len())
+        else {
+            return;
+        };
+        self.newest_k = Some(measured.step);
+        self.newest.copy_from_slice(&measured.values);
+        let next = from.last_tick.map_or(0, |k| k.saturating_add(1));
+        let Some(applied) = from
+            .input_at(next)
+            .filter(|u| u.len() == self.pids.len())
+        else {
+            return;
+        };
+        let k_i = i64::try_from(next).unwrap_or(i64::MAX);
+        for (i, pid) in self.pids.iter_mut().enumerate() {
+            pid.track(applied[i], self.references[i].value(k_i), measured.values[i]);
+        }
     }
 }
 
@@ -372,31 +593,126 @@ mod tests {
     }
 
     #[test]
-    fn remote_pid_core_tracks_a_step_and_drops_bad_samples() {
-        let text = "channels = 1\nreference = { kind = \"step\", at = 10, after = 0.5 }\n[[pid]]\nkp = 2.0\nki = 20.0\n";
-        let config: PidControllerConfig = toml::from_str(text).unwrap();
-        let mut ctrl = PidController::new(&config, 0.01).unwrap();
+    fn remote_pid_law_tracks_a_step_and_drops_bad_samples() {
+        let reference = Reference::Step {
+            at: 10,
+            before: 0.0,
+            after: 0.5,
+        };
+        let config = PidConfig {
+            kp: 2.0,
+            ki: 20.0,
+            ..cfg(AntiWindup::Clamping)
+        };
+        let mut law = PidLaw::new(vec![config], vec![reference], 0.01).unwrap();
         let mut y = 0.0;
         for k in 0..1500u64 {
-            ctrl.on_sensor(k, &[y]).unwrap();
-            let u = ctrl.tick(k).unwrap().inputs[0];
+            law.handle_sample(k, &[y]).unwrap();
+            let u = law.tick(k).unwrap().inputs[0];
             y = 0.95 * y + 0.05 * u;
         }
         assert!((y - 0.5).abs() < 1e-6);
-        assert_eq!(ctrl.on_sensor(3, &[0.0]), Err(SampleError::Stale(3)));
+        assert_eq!(law.handle_sample(3, &[0.0]), Err(SampleError::Stale(3)));
         assert_eq!(
-            ctrl.on_sensor(1500, &[f64::NAN]),
+            law.handle_sample(1499, &[0.0]),
+            Err(SampleError::Duplicate(1499))
+        );
+        assert_eq!(
+            law.handle_sample(1500, &[f64::NAN]),
             Err(SampleError::NonFinite)
         );
-        assert_eq!(ctrl.on_sensor(3000, &[0.0]), Err(SampleError::Future(3000)));
-        assert!(ctrl.tick(1499).is_none());
-        let bad = PidControllerConfig {
-            pid: vec![cfg(AntiWindup::None); 3],
-            ..config
-        };
+        assert_eq!(
+            law.handle_sample(3000, &[0.0]),
+            Err(SampleError::Future(3000))
+        );
+        assert_eq!(law.tick(1499).unwrap_err(), NoPlan::NotMonotonic);
+        assert_eq!(
+            law.pid_counters(),
+            PidCounters {
+                ticks: 1500,
+                plans: 1500,
+                samples: 1500,
+                samples_dropped: 4
+            }
+        );
         assert!(matches!(
-            PidController::new(&bad, 0.01),
-            Err(PidControllerError::Channels { got: 3, want: 1 })
+            PidLaw::new(vec![cfg(AntiWindup::None); 3], vec![Reference::Constant(0.0)], 0.01),
+            Err(PidLawError::Channels {
+                channels: 3,
+                references: 1
+            })
         ));
+    }
+
+    #[test]
+    fn gains_are_listed_read_and_changed_with_range_checks() {
+        let mut law = PidLaw::new(
+            vec![cfg(AntiWindup::Clamping); 2],
+            vec![Reference::Constant(0.0); 2],
+            0.01,
+        )
+        .unwrap();
+        let names: Vec<String> = law.parameters().into_iter().map(|p| p.name).collect();
+        assert_eq!(names, ["kp[0]", "ki[0]", "kd[0]", "kp[1]", "ki[1]", "kd[1]"]);
+        law.set_parameter("ki[1]", 7.5).unwrap();
+        assert_eq!(law.parameter("ki[1]").unwrap(), 7.5);
+        assert_eq!(law.pids()[1].config().ki, 7.5);
+        let e = law.set_parameter("ki[1]", -2.0).unwrap_err();
+        assert_eq!(
+            e,
+            ParameterError::OutOfRange {
+                name: "ki[1]".into(),
+                value: -2.0,
+                min: 0.0,
+                max: MAX_PID_GAIN
+            }
+        );
+        assert!(e.to_string().starts_with("ki[1] = -2: expected"), "{e}");
+        let e = law.set_parameter("kp", f64::NAN).unwrap_err().to_string();
+        assert!(e.contains("no parameter \"kp\"") && e.contains("kp[0]"), "{e}");
+        assert_eq!(law.parameter("ki[1]").unwrap(), 7.5, "a refusal changes nothing");
+    }
+
+    #[test]
+    fn take_over_continues_from_the_applied_input_without_a_bump() {
+        // Another law drove the plant to y = 0.3 with u = 0.6 applied; reference 0.5.
+        let mut from = HandOver {
+            last_tick: Some(99),
+            tau_ca_ns: Some(3_000_000),
+            ..HandOver::default()
+        };
+        for k in 90..100u64 {
+            from.inputs.push(crate::law::HistoryEntry {
+                step: k,
+                values: vec![0.6],
+                measured: true,
+            });
+            from.outputs.push(crate::law::HistoryEntry {
+                step: k,
+                values: vec![0.3],
+                measured: true,
+            });
+        }
+        let config = PidConfig {
+            kp: 1.0,
+            ki: 1.0,
+            ..cfg(AntiWindup::Clamping)
+        };
+        let mut law = PidLaw::new(vec![config.clone()], vec![Reference::Constant(0.5)], 0.01)
+            .unwrap();
+        law.take_over(&from);
+        assert_eq!(law.tick(99).unwrap_err(), NoPlan::NotMonotonic);
+        let u = law.tick(100).unwrap().inputs[0];
+        // The first output is the applied input plus one integration step, not kp e = 0.2.
+        assert!((u - 0.6).abs() < 0.01, "{u}");
+        let mut cold = PidLaw::new(vec![config], vec![Reference::Constant(0.5)], 0.01).unwrap();
+        cold.handle_sample(99, &[0.3]).unwrap();
+        assert!((cold.tick(100).unwrap().inputs[0] - 0.2).abs() < 1e-9);
+        // What it hands on: the outputs it used and the inputs reported to it.
+        law.handle_actuator_report(100, &[0.61], None).unwrap();
+        let next = law.hand_over();
+        assert_eq!(next.last_tick, Some(100));
+        assert_eq!(next.inputs.last().unwrap().values, vec![0.61]);
+        assert_eq!(next.newest_measured_output().unwrap().step, 99);
     }
 }

@@ -40,7 +40,12 @@
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 
-use crate::gpc_ncs::SampleError;
+use crate::history::SampleError;
+use crate::law::{
+    ControlLaw, HandOver, HistoryEntry, LawCounters, LawTickInfo, NoPlan, ParameterError,
+    ParameterInfo, checked,
+};
+use crate::plan::Plan;
 use crate::reference::Reference;
 
 /// The longest prediction a tick runs (steps from the sample to the plan's end): beyond it the
@@ -687,6 +692,168 @@ impl HinfFeedback {
     /// The last plan.
     pub fn plan(&self) -> &[f64] {
         &self.plan
+    }
+
+    fn gain_parameters(&self) -> Vec<ParameterInfo> {
+        let mut list = Vec::with_capacity(self.k1.len() + self.k2.len());
+        for (name, description, gain) in [
+            ("k1", "plant-state feedback gain", &self.k1),
+            ("k2", "reference-model-state feedforward gain", &self.k2),
+        ] {
+            for i in 0..gain.nrows() {
+                for j in 0..gain.ncols() {
+                    list.push(ParameterInfo {
+                        name: format!("{name}[{i},{j}]"),
+                        description,
+                        value: gain[(i, j)],
+                        min: -MAX_GAIN,
+                        max: MAX_GAIN,
+                        integer: false,
+                    });
+                }
+            }
+        }
+        list
+    }
+}
+
+/// The largest gain entry accepted at run time.
+const MAX_GAIN: f64 = 1e9;
+
+impl ControlLaw for HinfFeedback {
+    fn name(&self) -> &'static str {
+        "hinf"
+    }
+
+    fn outputs(&self) -> usize {
+        self.states()
+    }
+
+    fn inputs(&self) -> usize {
+        HinfFeedback::inputs(self)
+    }
+
+    fn max_plan_steps(&self) -> usize {
+        self.sequence_length
+    }
+
+    fn handle_sample(&mut self, k: u64, outputs: &[f64]) -> Result<(), SampleError> {
+        self.on_sample(k, outputs)
+    }
+
+    /// The law is memoryless: a report is checked for width only.
+    fn handle_actuator_report(
+        &mut self,
+        _step: u64,
+        applied: &[f64],
+        _tau_ca_ns: Option<i64>,
+    ) -> Result<(), SampleError> {
+        let m = HinfFeedback::inputs(self);
+        if applied.len() != m {
+            return Err(SampleError::Width {
+                got: applied.len(),
+                want: m,
+            });
+        }
+        Ok(())
+    }
+
+    fn tick_with_deadline(
+        &mut self,
+        k: u64,
+        _deadline: &mut dyn FnMut() -> bool,
+    ) -> Result<Plan<'_>, NoPlan> {
+        let m = HinfFeedback::inputs(self);
+        match HinfFeedback::tick(self, k) {
+            Ok(inputs) => Ok(Plan {
+                computed_at: k,
+                first_step: k,
+                m,
+                inputs,
+            }),
+            Err(TickError::NotMonotonic) => Err(NoPlan::NotMonotonic),
+            Err(TickError::SampleTooOld) => Err(NoPlan::SensorLinkFailed),
+            Err(TickError::NonFinite) => Err(NoPlan::NonFinite),
+        }
+    }
+
+    fn counters(&self) -> LawCounters {
+        LawCounters::Hinf(self.counters)
+    }
+
+    /// The plan is u(k..k+N-1): a control horizon of N - 1, as for gpc-ncs.
+    fn tick_info(&self) -> LawTickInfo {
+        LawTickInfo {
+            hu: Some(self.sequence_length - 1),
+            h2: None,
+            weight: None,
+        }
+    }
+
+    fn tracked_reference(&mut self, k: u64, out: &mut [f64]) -> bool {
+        HinfFeedback::tracked_reference(self, k, out);
+        true
+    }
+
+    fn parameters(&self) -> Vec<ParameterInfo> {
+        self.gain_parameters()
+    }
+
+    fn set_parameter(&mut self, name: &str, value: f64) -> Result<(), ParameterError> {
+        let list = self.gain_parameters();
+        let info = checked("hinf", &list, name, value)?;
+        let index = list.iter().position(|p| p.name == info.name).unwrap_or(0);
+        let k1_len = self.k1.len();
+        let (gain, i) = if index < k1_len {
+            (&mut self.k1, index)
+        } else {
+            (&mut self.k2, index - k1_len)
+        };
+        let cols = gain.ncols();
+        gain[(i / cols, i % cols)] = value;
+        Ok(())
+    }
+
+    /// The newest sample and the last plan's first input.
+    fn hand_over(&self) -> HandOver {
+        let outputs = self
+            .newest
+            .map(|step| HistoryEntry {
+                step,
+                values: self.newest_state.iter().copied().collect(),
+                measured: true,
+            })
+            .into_iter()
+            .collect();
+        let m = HinfFeedback::inputs(self);
+        let inputs = match (self.last_tick, self.plan.get(..m)) {
+            (Some(step), Some(u)) => vec![HistoryEntry {
+                step,
+                values: u.to_vec(),
+                measured: false,
+            }],
+            _ => Vec::new(),
+        };
+        HandOver {
+            last_tick: self.last_tick,
+            inputs,
+            outputs,
+            tau_ca_ns: None,
+            last_plan: None,
+        }
+    }
+
+    /// The law needs no history: it continues after the outgoing law's last tick, from its
+    /// newest sample when that carries this law's states.
+    fn take_over(&mut self, from: &HandOver) {
+        self.last_tick = from.last_tick;
+        if let Some(e) = from
+            .newest_measured_output()
+            .filter(|e| e.values.len() == self.states())
+        {
+            self.newest = Some(e.step);
+            self.newest_state.copy_from_slice(&e.values);
+        }
     }
 }
 

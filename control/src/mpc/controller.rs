@@ -33,10 +33,13 @@ use super::model::{
 };
 use super::observer::StateObserver;
 use super::qp::{DenseQp, QpError, QpOutcome, QpSettings, QpStatus};
-use crate::gpc_ncs::{InputHistoryMode, SampleError};
+use crate::history::{HistoryShape, InputHistoryMode, LoopHistory, NoPlanInput, SampleError};
 use crate::horizon::delay_steps;
-use crate::plan::{Plan, PlanStore};
-use crate::ring::{IndexedRing, SlotState};
+use crate::law::{
+    ControlLaw, HandOver, LawCounters, LawTickInfo, NoPlan, ParameterError, ParameterInfo,
+    checked,
+};
+use crate::plan::Plan;
 
 /// The prediction model: `A` (n×n) and `B` (n×m), row-major, normalised units.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -400,7 +403,6 @@ pub struct Mpc {
     n: usize,
     m: usize,
     period_ns: i64,
-    mode: InputHistoryMode,
     model: StateSpace,
     problem: CondensedMpc,
     qp: DenseQp,
@@ -408,15 +410,9 @@ pub struct Mpc {
     slack_penalty: f64,
     infeasible_penalty: f64,
     observer: StateObserver,
-    x: IndexedRing,
-    u: IndexedRing,
-    plans: PlanStore,
+    history: LoopHistory,
     state_scale: Vec<f64>,
     in_scale: Vec<f64>,
-    newest_measured: i64,
-    newest_report: i64,
-    tau_ca_ns: i64,
-    last_tick: Option<i64>,
     last_plan_at: Option<i64>,
     x_hat: Vec<f64>,
     f: Vec<f64>,
@@ -425,8 +421,6 @@ pub struct Mpc {
     guess: Vec<f64>,
     plan_buf: Vec<f64>,
     out_buf: Vec<f64>,
-    scratch_n: Vec<f64>,
-    scratch_m: Vec<f64>,
     info: MpcTickInfo,
     counters: MpcCounters,
     explicit: Option<ExplicitMpc>,
@@ -491,11 +485,18 @@ impl Mpc {
             n,
             m,
             period_ns,
-            mode: config.input_history,
             observer: StateObserver::new(n, config.innovation_gain, config.tau_max, history),
-            x: IndexedRing::new(n, history),
-            u: IndexedRing::new(m, history),
-            plans: PlanStore::new(m, h, 2 * (h + 2) + 4),
+            history: LoopHistory::new(HistoryShape {
+                output_scale: state_scale.clone(),
+                input_scale: in_scale.clone(),
+                capacity: history,
+                plan_steps: h,
+                plans: 2 * (h + 2) + 4,
+                period_ns,
+                mode: config.input_history,
+                // Before any plan can have arrived the actuator applies its fallback: zero.
+                no_plan_input: NoPlanInput::Zero,
+            }),
             settings: QpSettings {
                 max_iterations: config.max_iterations,
                 ..QpSettings::default()
@@ -507,10 +508,6 @@ impl Mpc {
             qp,
             state_scale,
             in_scale,
-            newest_measured: -1,
-            newest_report: -1,
-            tau_ca_ns: 0,
-            last_tick: None,
             last_plan_at: None,
             x_hat: vec![0.0; n],
             f: vec![0.0; nz],
@@ -519,8 +516,6 @@ impl Mpc {
             guess: vec![0.0; nu],
             plan_buf: vec![0.0; nu],
             out_buf: vec![0.0; nu],
-            scratch_n: vec![0.0; n],
-            scratch_m: vec![0.0; m],
             info: MpcTickInfo::default(),
             counters: MpcCounters::default(),
             explicit: None,
@@ -583,49 +578,15 @@ impl Mpc {
         }
     }
 
-    fn check_index(&self, index: u64) -> Result<i64, SampleError> {
-        let k = i64::try_from(index).map_err(|_| SampleError::Future(index))?;
-        if self.last_tick.is_some_and(|last| k > last + 1) {
-            return Err(SampleError::Future(index));
-        }
-        let reach = self.last_tick.unwrap_or(-1).max(self.newest_measured);
-        if k + (self.x.capacity().min(self.u.capacity()) as i64) <= reach {
-            return Err(SampleError::Stale(index));
-        }
-        Ok(k)
-    }
-
     /// A state packet `x(k_sample)` in physical units (all states sensed). It replaces any
     /// estimate of that index.
     pub fn on_sensor(&mut self, k_sample: u64, state: &[f64]) -> Result<(), SampleError> {
-        let result = self.accept_sensor(k_sample, state);
+        let result = self.history.accept_sample(k_sample, state);
         match result {
             Ok(()) => self.counters.samples += 1,
             Err(_) => self.counters.samples_dropped += 1,
         }
         result
-    }
-
-    fn accept_sensor(&mut self, k_sample: u64, state: &[f64]) -> Result<(), SampleError> {
-        if state.len() != self.n {
-            return Err(SampleError::Width {
-                got: state.len(),
-                want: self.n,
-            });
-        }
-        if state.iter().any(|v| !v.is_finite()) {
-            return Err(SampleError::NonFinite);
-        }
-        let k = self.check_index(k_sample)?;
-        if self.x.state(k) == SlotState::Measured {
-            return Err(SampleError::Duplicate(k_sample));
-        }
-        for i in 0..self.n {
-            self.scratch_n[i] = state[i] / self.state_scale[i];
-        }
-        self.x.set(k, &self.scratch_n, SlotState::Measured);
-        self.newest_measured = self.newest_measured.max(k);
-        Ok(())
     }
 
     /// The actuator's report: at `step` it applied `applied` (physical units), and the newest
@@ -636,70 +597,12 @@ impl Mpc {
         applied: &[f64],
         tau_ca_ns: Option<i64>,
     ) -> Result<(), SampleError> {
-        let result = self.accept_report(step, applied, tau_ca_ns);
+        let result = self.history.accept_report(step, applied, tau_ca_ns);
         match result {
             Ok(()) => self.counters.reports += 1,
             Err(_) => self.counters.reports_dropped += 1,
         }
         result
-    }
-
-    fn accept_report(
-        &mut self,
-        step: u64,
-        applied: &[f64],
-        tau_ca_ns: Option<i64>,
-    ) -> Result<(), SampleError> {
-        if applied.len() != self.m {
-            return Err(SampleError::Width {
-                got: applied.len(),
-                want: self.m,
-            });
-        }
-        if applied.iter().any(|v| !v.is_finite()) {
-            return Err(SampleError::NonFinite);
-        }
-        let s = self.check_index(step)?;
-        if self.u.state(s) == SlotState::Measured {
-            return Err(SampleError::Duplicate(step));
-        }
-        if s > self.newest_report {
-            self.newest_report = s;
-            if let Some(tau) = tau_ca_ns {
-                self.tau_ca_ns = tau.max(0);
-            }
-        }
-        if self.mode == InputHistoryMode::Reported {
-            for i in 0..self.m {
-                self.scratch_m[i] = applied[i] / self.in_scale[i];
-            }
-            self.u.set(s, &self.scratch_m, SlotState::Measured);
-        }
-        Ok(())
-    }
-
-    /// Sets `u(t)` to the expected applied input unless a report already filled it.
-    fn set_expected_input(&mut self, t: i64) {
-        if self.u.state(t) == SlotState::Measured {
-            return;
-        }
-        let delay = delay_steps(self.tau_ca_ns, self.period_ns);
-        match self.plans.expected(t, delay) {
-            Some(v) => self.scratch_m.copy_from_slice(v),
-            // Before any plan can have arrived the actuator applies its fallback: zero.
-            None => self.scratch_m.fill(0.0),
-        }
-        self.u.set(t, &self.scratch_m, SlotState::Estimated);
-    }
-
-    fn newest_measured_upto(&self, k: i64) -> i64 {
-        if self.newest_measured <= k {
-            return self.newest_measured;
-        }
-        ((k - self.x.capacity() as i64).max(0)..=k)
-            .rev()
-            .find(|&t| self.x.state(t) == SlotState::Measured)
-            .unwrap_or(-1)
     }
 
     /// Runs the controller at tick `k` with only the iteration cap as budget.
@@ -715,27 +618,25 @@ impl Mpc {
         k: u64,
         deadline: impl FnMut() -> bool,
     ) -> Option<Plan<'_>> {
-        let Ok(k_i) = i64::try_from(k) else {
+        self.run_tick(k, deadline).ok()
+    }
+
+    /// [`Mpc::tick_with_deadline`] with the reason when there is no plan.
+    fn run_tick(
+        &mut self,
+        k: u64,
+        deadline: impl FnMut() -> bool,
+    ) -> Result<Plan<'_>, NoPlan> {
+        let Some(k_i) = self.history.begin_tick(k) else {
             self.counters.non_monotonic_ticks += 1;
-            return None;
+            return Err(NoPlan::NotMonotonic);
         };
-        if self.last_tick.is_some_and(|last| k_i <= last) {
-            self.counters.non_monotonic_ticks += 1;
-            return None;
-        }
         self.counters.ticks += 1;
-        if let Some(last) = self.last_tick {
-            let from = (last + 1).max(k_i - self.u.capacity() as i64 + 1);
-            for t in from..k_i {
-                self.set_expected_input(t);
-            }
+        if let Err(why) = self.plan(k_i, deadline) {
+            self.history.set_expected_input(k_i);
+            return Err(why);
         }
-        self.last_tick = Some(k_i);
-        if !self.plan(k_i, deadline) {
-            self.set_expected_input(k_i);
-            return None;
-        }
-        Some(Plan {
+        Ok(Plan {
             computed_at: k,
             first_step: k,
             m: self.m,
@@ -762,20 +663,27 @@ impl Mpc {
         }
     }
 
-    fn plan(&mut self, k: i64, deadline: impl FnMut() -> bool) -> bool {
+    fn plan(&mut self, k: i64, deadline: impl FnMut() -> bool) -> Result<(), NoPlan> {
         let (m, nu) = (self.m, self.problem.plan_len());
-        let k_new = self.newest_measured_upto(k);
-        let tau_sc =
-            match self
-                .observer
-                .estimate(&self.model, &self.x, &self.u, k_new, k, &mut self.x_hat)
-            {
-                Ok(tau) => tau,
-                Err(_) => {
-                    self.counters.sensor_link_failed += 1;
-                    return false;
-                }
-            };
+        let k_new = self.history.newest_measured_upto(k);
+        let tau_sc = match self.observer.estimate(
+            &self.model,
+            self.history.outputs(),
+            self.history.inputs(),
+            k_new,
+            k,
+            &mut self.x_hat,
+        ) {
+            Ok(tau) => tau,
+            Err(_) => {
+                self.counters.sensor_link_failed += 1;
+                return Err(if self.counters.samples == 0 {
+                    NoPlan::NoMeasurement
+                } else {
+                    NoPlan::SensorLinkFailed
+                });
+            }
+        };
         // Warm start: the previous plan shifted to k, its last input held.
         match self.last_plan_at {
             Some(prev) => {
@@ -790,7 +698,7 @@ impl Mpc {
             }
             None => self.guess.fill(0.0),
         }
-        let u_prev = self.u.get(k - 1);
+        let u_prev = self.history.inputs().get(k - 1);
         self.problem
             .fill(&self.x_hat, u_prev, &mut self.f, &mut self.w);
         self.problem
@@ -828,7 +736,7 @@ impl Mpc {
             None => None,
         };
         let Some(mut outcome) = from_tree.or_else(|| self.solve(&mut budget)) else {
-            return false;
+            return Err(NoPlan::SolverFailed);
         };
         let mut iterations = outcome.iterations;
         let exact_slack = self
@@ -856,7 +764,7 @@ impl Mpc {
                     outcome = second;
                     self.counters.infeasible_resolved += 1;
                 }
-                None => return false,
+                None => return Err(NoPlan::SolverFailed),
             }
         }
         let plan = &self.z[..nu];
@@ -871,15 +779,7 @@ impl Mpc {
         let softened_steps = slacks.iter().filter(|s| **s > SLACK_USED).count();
         self.plan_buf.copy_from_slice(plan);
         self.last_plan_at = Some(k);
-        self.plans.insert(k, &self.plan_buf);
-        match self.mode {
-            InputHistoryMode::Computed => {
-                if self.u.state(k) != SlotState::Measured {
-                    self.u.set(k, &self.plan_buf[..m], SlotState::Estimated);
-                }
-            }
-            InputHistoryMode::Expected | InputHistoryMode::Reported => self.set_expected_input(k),
-        }
+        self.history.record_plan(k, &self.plan_buf);
         for (i, v) in self.plan_buf.iter().enumerate() {
             self.out_buf[i] = v * self.in_scale[i % m];
         }
@@ -888,13 +788,122 @@ impl Mpc {
             k,
             k_new,
             tau_sc_steps: tau_sc,
-            tau_ca_steps: delay_steps(self.tau_ca_ns, self.period_ns),
+            tau_ca_steps: delay_steps(self.history.tau_ca_ns(), self.period_ns),
             qp_iterations: iterations,
             optimal: outcome.status == QpStatus::Optimal,
             max_slack,
             softened_steps,
             objective: outcome.objective,
         };
-        true
+        Ok(())
+    }
+}
+
+impl Mpc {
+    fn law_parameters(&self) -> Vec<ParameterInfo> {
+        vec![
+            ParameterInfo {
+                name: "infeasible-slack-penalty".into(),
+                description: "linear slack weight of the re-solve when the state bounds cannot hold",
+                value: self.infeasible_penalty,
+                min: 0.0,
+                max: self.slack_penalty,
+                integer: false,
+            },
+            ParameterInfo {
+                name: "max-iterations".into(),
+                description: "QP iteration cap per tick",
+                value: self.settings.max_iterations as f64,
+                min: 1.0,
+                max: 100_000.0,
+                integer: true,
+            },
+        ]
+    }
+}
+
+impl ControlLaw for Mpc {
+    fn name(&self) -> &'static str {
+        "mpc"
+    }
+
+    fn outputs(&self) -> usize {
+        self.n
+    }
+
+    fn inputs(&self) -> usize {
+        self.m
+    }
+
+    fn max_plan_steps(&self) -> usize {
+        self.horizon()
+    }
+
+    fn handle_sample(&mut self, k: u64, outputs: &[f64]) -> Result<(), SampleError> {
+        self.on_sensor(k, outputs)
+    }
+
+    fn handle_actuator_report(
+        &mut self,
+        step: u64,
+        applied: &[f64],
+        tau_ca_ns: Option<i64>,
+    ) -> Result<(), SampleError> {
+        self.on_actuator_report(step, applied, tau_ca_ns)
+    }
+
+    fn tick_with_deadline(
+        &mut self,
+        k: u64,
+        deadline: &mut dyn FnMut() -> bool,
+    ) -> Result<Plan<'_>, NoPlan> {
+        self.run_tick(k, deadline)
+    }
+
+    fn counters(&self) -> LawCounters {
+        LawCounters::Mpc(self.counters)
+    }
+
+    /// A fixed horizon: the whole plan of H steps, every tick.
+    fn tick_info(&self) -> LawTickInfo {
+        LawTickInfo {
+            hu: Some(self.horizon()),
+            h2: Some(self.horizon()),
+            weight: None,
+        }
+    }
+
+    /// The observer's state estimate of the last tick, when that tick was `k` and planned.
+    fn estimated_output(&self, k: u64, out: &mut [f64]) -> bool {
+        if self.counters.plans > 0 && u64::try_from(self.info.k) == Ok(k) {
+            self.state_estimate(out);
+            true
+        } else {
+            false
+        }
+    }
+
+    fn parameters(&self) -> Vec<ParameterInfo> {
+        self.law_parameters()
+    }
+
+    fn set_parameter(&mut self, name: &str, value: f64) -> Result<(), ParameterError> {
+        let list = self.law_parameters();
+        let info = checked("mpc", &list, name, value)?;
+        match info.name.as_str() {
+            "infeasible-slack-penalty" => self.infeasible_penalty = value,
+            _ => self.settings.max_iterations = value as usize,
+        }
+        Ok(())
+    }
+
+    fn hand_over(&self) -> HandOver {
+        self.history.hand_over()
+    }
+
+    /// The observer continues from the handed-over states (when the outgoing law was fed the
+    /// same full state packets) and inputs; the QP's `u(k − 1)` is the applied input.
+    fn take_over(&mut self, from: &HandOver) {
+        self.history.take_over(from);
     }
 }

@@ -1,0 +1,390 @@
+//! One interface for every control law the controller node runs: `gpc-ncs`, `gpc-local`,
+//! `pid`, `mpc` and `hinf`.
+//!
+//! Why a trait: the node (and the supervisor and web tools above it) must drive, observe, tune
+//! and exchange laws without knowing which one runs. Each law is a sans-IO core; the trait
+//! fixes the one vocabulary they share:
+//!
+//! - **In:** [`ControlLaw::handle_sample`] (`y(k)`, physical units) and
+//!   [`ControlLaw::handle_actuator_report`] (what the actuator applied at a step and its newest
+//!   measured `τ_ca`), in any order. A refusal is a [`SampleError`]; it changes no state.
+//! - **Out:** [`ControlLaw::tick`]`(k)` returns the plan `u(k), u(k+1), …` or a typed
+//!   [`NoPlan`] saying why nothing should be sent. The reason comes from the law itself, not
+//!   from comparing its counters before and after.
+//! - **Tuning:** [`ControlLaw::parameters`] lists what may change at run time (gains, weights,
+//!   horizons) with its current value and valid range; [`ControlLaw::set_parameter`] checks a
+//!   new value and applies it from the next tick, or says which name, value and range were
+//!   wrong ([`ParameterError`]).
+//! - **Hand-over:** [`ControlLaw::hand_over`] exports what a successor can use (the applied
+//!   input history, the measured or estimated outputs, `τ_ca`, the last tick), and
+//!   [`ControlLaw::take_over`] imports it, so a law switched in mid-run starts from the loop's
+//!   actual state instead of from rest: the GPC's free response and the MPC's observer
+//!   continue from the real input and output history, and the PID's integrator is set so
+//!   that its first output equals the input being applied (bumpless transfer).
+//!
+//! ```
+//! use ncs_control::law::{ControlLaw, NoPlan};
+//! use ncs_control::pid::{AntiWindup, PidConfig, PidLaw};
+//! use ncs_control::reference::Reference;
+//!
+//! let config = PidConfig {
+//!     kp: 2.0,
+//!     ki: 0.0,
+//!     kd: 0.0,
+//!     derivative_filter: 0.01,
+//!     u_min: -10.0,
+//!     u_max: 10.0,
+//!     anti_windup: AntiWindup::Clamping,
+//! };
+//! let mut law = PidLaw::new(vec![config], vec![Reference::Constant(1.0)], 0.01).unwrap();
+//! assert_eq!(law.tick(0).unwrap_err(), NoPlan::NoMeasurement);
+//! law.handle_sample(1, &[0.25]).unwrap();
+//! assert_eq!(law.tick(1).unwrap().inputs, &[1.5]); // 2 x (1 - 0.25)
+//! law.set_parameter("kp", 4.0).unwrap();
+//! let e = law.set_parameter("kp", -1.0).unwrap_err().to_string();
+//! assert!(e.contains("kp") && e.contains("-1"), "{e}");
+//! ```
+
+use std::fmt;
+
+use serde::Serialize;
+
+pub use crate::history::SampleError;
+use crate::plan::Plan;
+
+/// Why a tick produced no plan (nothing is sent; the actuator keeps executing its buffer).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum NoPlan {
+    /// The tick index did not increase.
+    #[error("tick index did not increase")]
+    NotMonotonic,
+    /// More samples missing than the estimator may fill, or the newest sample is too old to
+    /// predict from.
+    #[error("sensor link failed: too many samples missing")]
+    SensorLinkFailed,
+    /// The solver could not compute the plan.
+    #[error("the solver failed")]
+    SolverFailed,
+    /// A value would have been NaN or infinite.
+    #[error("non-finite result")]
+    NonFinite,
+    /// No measurement has arrived yet.
+    #[error("no measurement yet")]
+    NoMeasurement,
+}
+
+impl NoPlan {
+    /// The keyword for traces and logs.
+    pub fn name(self) -> &'static str {
+        match self {
+            NoPlan::NotMonotonic => "not-monotonic",
+            NoPlan::SensorLinkFailed => "sensor-link-failed",
+            NoPlan::SolverFailed => "solver-failed",
+            NoPlan::NonFinite => "non-finite",
+            NoPlan::NoMeasurement => "no-measurement",
+        }
+    }
+}
+
+/// A parameter a law lets change at run time.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct ParameterInfo {
+    /// The name [`ControlLaw::parameter`] and [`ControlLaw::set_parameter`] take, e.g. `kp`,
+    /// `q[1]`, `k1[0,1]`.
+    pub name: String,
+    /// What it is, in a few words.
+    pub description: &'static str,
+    /// Its current value.
+    pub value: f64,
+    /// The smallest value accepted.
+    pub min: f64,
+    /// The largest value accepted.
+    pub max: f64,
+    /// Whether only whole numbers are accepted (horizons, iteration caps).
+    pub integer: bool,
+}
+
+impl ParameterInfo {
+    /// Checks `value` against the range; the error names the parameter.
+    pub fn check(&self, value: f64) -> Result<(), ParameterError> {
+        if !(value.is_finite() && value >= self.min && value <= self.max) {
+            return Err(ParameterError::OutOfRange {
+                name: self.name.clone(),
+                value,
+                min: self.min,
+                max: self.max,
+            });
+        }
+        if self.integer && value.fract() != 0.0 {
+            return Err(ParameterError::NotInteger {
+                name: self.name.clone(),
+                value,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Why a parameter could not be read or changed. Every message names the parameter, the value
+/// given and what is expected.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ParameterError {
+    /// The law has no parameter of that name.
+    #[error("{law} has no parameter {name:?}; it has: {known}")]
+    Unknown {
+        /// The law.
+        law: &'static str,
+        /// The name asked for.
+        name: String,
+        /// The names it has, comma-separated.
+        known: String,
+    },
+    /// The value is outside the parameter's range (or not finite).
+    #[error("{name} = {value}: expected a finite value from {min} to {max}")]
+    OutOfRange {
+        /// The parameter.
+        name: String,
+        /// The value given.
+        value: f64,
+        /// Smallest accepted.
+        min: f64,
+        /// Largest accepted.
+        max: f64,
+    },
+    /// The parameter takes whole numbers only.
+    #[error("{name} = {value}: expected a whole number")]
+    NotInteger {
+        /// The parameter.
+        name: String,
+        /// The value given.
+        value: f64,
+    },
+    /// The value is in range but the law cannot use it (e.g. the gain it implies is singular);
+    /// the old value stays.
+    #[error("{name} = {value}: {reason}")]
+    Rejected {
+        /// The parameter.
+        name: String,
+        /// The value given.
+        value: f64,
+        /// Why.
+        reason: String,
+    },
+}
+
+/// Looks `name` up in `parameters` and checks `value` against it: what every
+/// [`ControlLaw::set_parameter`] does first.
+pub fn checked<'a>(
+    law: &'static str,
+    parameters: &'a [ParameterInfo],
+    name: &str,
+    value: f64,
+) -> Result<&'a ParameterInfo, ParameterError> {
+    let info = find(law, parameters, name)?;
+    info.check(value)?;
+    Ok(info)
+}
+
+/// Looks `name` up in `parameters`.
+pub fn find<'a>(
+    law: &'static str,
+    parameters: &'a [ParameterInfo],
+    name: &str,
+) -> Result<&'a ParameterInfo, ParameterError> {
+    parameters
+        .iter()
+        .find(|p| p.name == name)
+        .ok_or_else(|| ParameterError::Unknown {
+            law,
+            name: name.to_owned(),
+            known: parameters
+                .iter()
+                .map(|p| p.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", "),
+        })
+}
+
+/// `name[i]` for per-channel parameters, `name` alone when there is one channel.
+pub(crate) fn indexed(name: &str, i: usize, n: usize) -> String {
+    if n == 1 {
+        name.to_owned()
+    } else {
+        format!("{name}[{i}]")
+    }
+}
+
+/// One step of a handed-over history, in physical units.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HistoryEntry {
+    /// The step (sample index).
+    pub step: u64,
+    /// The values at that step.
+    pub values: Vec<f64>,
+    /// Measured (a sensor sample, an actuator report) rather than estimated or expected.
+    pub measured: bool,
+}
+
+/// A plan as it was sent to the actuator (physical units, after the node's limits).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SentPlan {
+    /// The step of its first input.
+    pub first_step: u64,
+    /// Inputs per step.
+    pub m: usize,
+    /// The inputs, `m` per step.
+    pub inputs: Vec<f64>,
+}
+
+/// What a law hands to the law that replaces it (see the module docs). Allocated once per
+/// switch, never on the tick path.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct HandOver {
+    /// The outgoing law's last tick: the incoming law continues after it.
+    pub last_tick: Option<u64>,
+    /// Inputs applied (reported) or expected, oldest first.
+    pub inputs: Vec<HistoryEntry>,
+    /// Outputs measured or estimated, oldest first.
+    pub outputs: Vec<HistoryEntry>,
+    /// The newest `τ_ca` the actuator reported, ns.
+    pub tau_ca_ns: Option<i64>,
+    /// The plan the node sent last (the node fills it in: only it knows what was sent).
+    pub last_plan: Option<SentPlan>,
+}
+
+impl HandOver {
+    /// The input the actuator applies at `step` as far as the hand-over tells: the sent plan's
+    /// element for that step (its last past the end), else the newest input at or before it.
+    pub fn input_at(&self, step: u64) -> Option<&[f64]> {
+        if let Some(plan) = self.last_plan.as_ref().filter(|p| p.m > 0)
+            && step >= plan.first_step
+            && !plan.inputs.is_empty()
+        {
+            let steps = plan.inputs.len() / plan.m;
+            let j = usize::try_from(step - plan.first_step)
+                .unwrap_or(usize::MAX)
+                .min(steps - 1);
+            return Some(&plan.inputs[j * plan.m..(j + 1) * plan.m]);
+        }
+        self.inputs
+            .iter()
+            .rev()
+            .find(|e| e.step <= step)
+            .map(|e| e.values.as_slice())
+    }
+
+    /// The newest measured output.
+    pub fn newest_measured_output(&self) -> Option<&HistoryEntry> {
+        self.outputs.iter().rev().find(|e| e.measured)
+    }
+}
+
+/// The core's own counters, by law (serde snapshot for the stats file).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LawCounters {
+    /// `gpc-ncs`.
+    GpcNcs(crate::gpc_ncs::GpcNcsCounters),
+    /// `gpc-local`.
+    GpcLocal(crate::gpc_local::GpcLocalCounters),
+    /// `pid`.
+    Pid(crate::pid::PidCounters),
+    /// `mpc`.
+    Mpc(crate::mpc::MpcCounters),
+    /// `hinf`.
+    Hinf(crate::hinf::feedback::HinfCounters),
+}
+
+/// What the last tick decided, where the law has it (for the trace).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LawTickInfo {
+    /// Control horizon.
+    pub hu: Option<usize>,
+    /// Maximum prediction horizon.
+    pub h2: Option<usize>,
+    /// The output weight in use.
+    pub weight: Option<f64>,
+}
+
+/// A control law driven by the controller node. See the module docs.
+pub trait ControlLaw: fmt::Debug + Send {
+    /// The strategy's name as in the experiment file (`gpc-ncs`, `pid`, …).
+    fn name(&self) -> &'static str;
+
+    /// Values used from each sample (`p`; for `mpc` and `hinf` the plant states).
+    fn outputs(&self) -> usize;
+
+    /// Inputs driven (`m`).
+    fn inputs(&self) -> usize;
+
+    /// The longest plan a tick returns, in steps.
+    fn max_plan_steps(&self) -> usize;
+
+    /// A measurement `y(k)` in physical units.
+    fn handle_sample(&mut self, k: u64, outputs: &[f64]) -> Result<(), SampleError>;
+
+    /// The actuator applied `applied` at `step`; `tau_ca_ns` is its newest measured delay.
+    fn handle_actuator_report(
+        &mut self,
+        step: u64,
+        applied: &[f64],
+        tau_ca_ns: Option<i64>,
+    ) -> Result<(), SampleError>;
+
+    /// Runs tick `k`: the plan `u(k), u(k+1), …` in physical units, or why there is none.
+    fn tick(&mut self, k: u64) -> Result<Plan<'_>, NoPlan> {
+        self.tick_with_deadline(k, &mut || false)
+    }
+
+    /// As [`ControlLaw::tick`], with a compute budget for laws that iterate (`mpc`): polled
+    /// once per iteration; once it returns `true` the best feasible plan so far is returned.
+    /// The other laws never call it.
+    fn tick_with_deadline(
+        &mut self,
+        k: u64,
+        deadline: &mut dyn FnMut() -> bool,
+    ) -> Result<Plan<'_>, NoPlan>;
+
+    /// The law's counters.
+    fn counters(&self) -> LawCounters;
+
+    /// What the last tick decided.
+    fn tick_info(&self) -> LawTickInfo {
+        LawTickInfo::default()
+    }
+
+    /// The output at `k` as the law holds it (measured or estimated) into `out`, where it
+    /// keeps one; `false` otherwise.
+    fn estimated_output(&self, _k: u64, _out: &mut [f64]) -> bool {
+        false
+    }
+
+    /// The law's own reference at `k` per output (NaN: not tracked) into `out`, or `false`
+    /// when it tracks the configured reference.
+    fn tracked_reference(&mut self, _k: u64, _out: &mut [f64]) -> bool {
+        false
+    }
+
+    /// Sending resumes after a hold: state that wound up against the held input restarts.
+    fn handle_resume(&mut self) {}
+
+    /// The parameters that may change at run time, with their values and ranges.
+    fn parameters(&self) -> Vec<ParameterInfo>;
+
+    /// The current value of parameter `name`.
+    fn parameter(&self, name: &str) -> Result<f64, ParameterError> {
+        find(self.name(), &self.parameters(), name).map(|p| p.value)
+    }
+
+    /// Sets parameter `name` to `value` from the next tick, after checking it.
+    fn set_parameter(&mut self, name: &str, value: f64) -> Result<(), ParameterError>;
+
+    /// What a successor can take over from this law.
+    fn hand_over(&self) -> HandOver;
+
+    /// Takes the loop's state over from the law that ran before (see the module docs).
+    fn take_over(&mut self, from: &HandOver);
+}
