@@ -64,51 +64,11 @@ use ncs_control::hinf::feedback::{FeedbackError, FeedbackModel};
 use ncs_control::mpc::{MpcConfig, MpcConfigError};
 use ncs_control::pid::{AntiWindup, PidConfig, PidError};
 use ncs_control::reference::{ReferenceConfig, ReferenceError};
-use ncs_protocol::messages::limits::{MAX_INPUTS_PER_STEP, MAX_OUTPUTS, MAX_STEPS};
 use ncs_protocol::time::TimeDelta;
 use serde::{Deserialize, Deserializer, Serialize};
 
-use crate::strategy::Strategy;
-
-/// Which control strategy the node runs (DESIGN §4).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum StrategyKind {
-    /// The thesis's strategy: GPC with estimation of missing outputs, delay-dependent horizon,
-    /// the whole sequence `u(k..k+Hu)` sent each tick.
-    #[default]
-    GpcNcs,
-    /// The same GPC used naively over the network: only `u(k)` is sent.
-    GpcLocal,
-    /// A remote PID per channel: only `u(k)` is sent.
-    Pid,
-    /// The thesis's Ch. 4 constrained state-space MPC on full state packets: the whole plan
-    /// `u(k..k+H-1)` sent each tick.
-    Mpc,
-    /// The paper's robust H-infinity tracking law `u = K1 x_p(i_k h) + K2 x_r(i_k h)` on full
-    /// state packets, the newest sample only: `u` held at the actuator, or a short predicted
-    /// sequence (`controller.hinf.sequence-length`).
-    Hinf,
-}
-
-impl StrategyKind {
-    /// The name as written in the file.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            StrategyKind::GpcNcs => "gpc-ncs",
-            StrategyKind::GpcLocal => "gpc-local",
-            StrategyKind::Pid => "pid",
-            StrategyKind::Mpc => "mpc",
-            StrategyKind::Hinf => "hinf",
-        }
-    }
-}
-
-impl std::fmt::Display for StrategyKind {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
+pub use crate::kind::StrategyKind;
+pub use crate::switch::SwitchEntry;
 
 /// One PID for every channel, or one per channel.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -212,6 +172,14 @@ pub struct ControllerConfig {
     /// H-infinity settings for `hinf` (the gains are required then).
     #[serde(default)]
     pub hinf: HinfSection,
+    /// Law switches during the run, in time order (`[[controller.switch]]`, see
+    /// [`crate::switch`]); every strategy named is built from its own section.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub switch: Vec<SwitchEntry>,
+    /// After a switch, the most the applied input may move per step until the new law's plan
+    /// is reached, in input units per step (per input or one for all; none: no limit).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub switch_rate_limit: Option<Vec<f64>>,
 }
 
 fn default_reference() -> ReferenceList {
@@ -233,6 +201,8 @@ impl Default for ControllerConfig {
             pid: PidSection::default(),
             mpc: MpcConfig::default(),
             hinf: HinfSection::default(),
+            switch: Vec::new(),
+            switch_rate_limit: None,
         }
     }
 }
@@ -601,6 +571,72 @@ pub enum ConfigError {
     /// The `hinf` law cannot be built (shapes of the models, sequence length, period).
     #[error("controller.hinf: {0}")]
     Hinf(#[source] FeedbackError),
+    /// A `pid` law cannot be built.
+    #[error("controller.pid: {0}")]
+    PidLaw(#[source] ncs_control::pid::PidLawError),
+    /// A switch is not after the one before it (or not after the start).
+    #[error(
+        "controller.switch[{index}].at = {at}: switches must be in time order, after {after}"
+    )]
+    SwitchOrder {
+        /// Which entry.
+        index: usize,
+        /// Its time.
+        at: String,
+        /// The time it must follow.
+        after: String,
+    },
+    /// A switch names the law already running then.
+    #[error(
+        "controller.switch[{index}].strategy = \"{strategy}\": that law is already running then; name another strategy"
+    )]
+    SwitchToSameStrategy {
+        /// Which entry.
+        index: usize,
+        /// The strategy.
+        strategy: StrategyKind,
+    },
+    /// A switched-to law does not fit the loop the run started with.
+    #[error(
+        "controller.switch[{index}].strategy = \"{strategy}\": it uses {p} outputs and {m} inputs, but the run's first strategy \"{first}\" uses {want_p} and {want_m}; every law of a run must drive the same loop"
+    )]
+    SwitchShape {
+        /// Which entry.
+        index: usize,
+        /// The strategy.
+        strategy: StrategyKind,
+        /// Its outputs.
+        p: usize,
+        /// Its inputs.
+        m: usize,
+        /// The first strategy.
+        first: StrategyKind,
+        /// Its outputs.
+        want_p: usize,
+        /// Its inputs.
+        want_m: usize,
+    },
+    /// A switched-to law's section is unusable.
+    #[error("controller.switch[{index}] (strategy \"{strategy}\"): {source}")]
+    SwitchLaw {
+        /// Which entry.
+        index: usize,
+        /// The strategy.
+        strategy: StrategyKind,
+        /// Why its section does not build.
+        #[source]
+        source: Box<ConfigError>,
+    },
+    /// A switch rate limit is not a positive finite number.
+    #[error(
+        "controller.switch-rate-limit[{index}] = {value}: expected a positive, finite number of input units per step"
+    )]
+    SwitchRateLimit {
+        /// Which input.
+        index: usize,
+        /// The value.
+        value: f64,
+    },
     /// The largest plan does not fit one control packet.
     #[error(
         "controller.gpc.gpc.hu-max = {hu_max}: a plan of hu-max + 1 steps must fit the {max} steps of one control packet"
@@ -642,105 +678,24 @@ impl ControllerConfig {
         Ok(limits)
     }
 
-    /// Checks everything and builds the strategy with its limits.
-    pub(crate) fn build(&self, period: TimeDelta) -> Result<(Strategy, Vec<f64>), ConfigError> {
-        if period <= TimeDelta::ZERO {
-            return Err(ConfigError::Period(period));
-        }
-        if self.tick_offset() >= period {
-            return Err(ConfigError::TickOffset {
-                offset_us: self.tick_offset_us,
-                period,
-            });
-        }
-        if self.gpc.reference != ReferenceList::default() {
-            return Err(ConfigError::ReferenceInGpcSection);
-        }
-        if self.strategy == StrategyKind::GpcNcs && self.gpc.gpc.hu_max + 1 > MAX_STEPS {
-            return Err(ConfigError::PlanTooLong {
-                hu_max: self.gpc.gpc.hu_max,
-                max: MAX_STEPS,
-            });
-        }
-        if self.strategy == StrategyKind::Mpc && self.mpc.horizon > MAX_STEPS {
-            return Err(ConfigError::MpcHorizonTooLong {
-                horizon: self.mpc.horizon,
-                max: MAX_STEPS,
-            });
-        }
-        if self.strategy == StrategyKind::Hinf && self.hinf.sequence_length > MAX_STEPS {
-            return Err(ConfigError::Hinf(FeedbackError::SequenceLength(
-                self.hinf.sequence_length,
-            )));
-        }
-        let strategy = Strategy::new(self, period)?;
-        let (p, m) = (strategy.outputs(), strategy.inputs());
-        if p == 0 || p > MAX_OUTPUTS {
-            return Err(ConfigError::TooManyChannels {
-                field: "outputs",
-                got: p,
-                max: MAX_OUTPUTS,
-            });
-        }
-        if m == 0 || m > MAX_INPUTS_PER_STEP {
-            return Err(ConfigError::TooManyChannels {
-                field: "inputs",
-                got: m,
-                max: MAX_INPUTS_PER_STEP,
-            });
-        }
-        let limits = self.input_limits(m)?;
-        if self.strategy == StrategyKind::Mpc {
-            self.check_mpc_limits(m, &limits)?;
-        }
-        if matches!(self.strategy, StrategyKind::GpcNcs | StrategyKind::GpcLocal) {
-            let channels = |values: &[f64], field| {
-                per_channel(values, m).ok_or(ConfigError::Channels {
-                    field,
-                    got: values.len(),
-                    want: m,
-                })
-            };
-            let u_limit = channels(&self.gpc.gpc.u_limit, "gpc.gpc.u-limit")?;
-            let scale = channels(&self.gpc.scaling.input, "gpc.scaling.input")?;
-            for (index, node_limit) in limits.iter().enumerate() {
-                let gpc_limit = u_limit[index] * scale[index].abs();
-                if gpc_limit > *node_limit * (1.0 + 1e-12) {
-                    return Err(ConfigError::GpcLimitAboveInputLimit {
-                        index,
-                        gpc_limit,
-                        node_limit: *node_limit,
-                    });
-                }
-            }
-        }
-        Ok((strategy, limits))
-    }
-
-    /// The MPC's hard input bounds, in physical units, must lie within the node's limits: the
-    /// node would otherwise cut a plan the QP believes feasible.
-    fn check_mpc_limits(&self, m: usize, limits: &[f64]) -> Result<(), ConfigError> {
-        let channels = |values: &[f64], field| {
-            per_channel(values, m).ok_or(ConfigError::Channels {
-                field,
-                got: values.len(),
-                want: m,
-            })
+    /// The switch rate limits expanded to `m` inputs (empty: none configured).
+    pub(crate) fn switch_rate_limits(&self, m: usize) -> Result<Vec<f64>, ConfigError> {
+        let Some(rates) = &self.switch_rate_limit else {
+            return Ok(Vec::new());
         };
-        let u_min = channels(&self.mpc.u_min, "mpc.u-min")?;
-        let u_max = channels(&self.mpc.u_max, "mpc.u-max")?;
-        let scale = channels(&self.mpc.input_scale, "mpc.input-scale")?;
-        for (index, node_limit) in limits.iter().enumerate() {
-            let mpc_limit = u_min[index].abs().max(u_max[index].abs()) * scale[index].abs();
-            if mpc_limit > *node_limit * (1.0 + 1e-12) {
-                return Err(ConfigError::MpcLimitAboveInputLimit {
-                    index,
-                    mpc_limit,
-                    node_limit: *node_limit,
-                });
-            }
+        let rates = per_channel(rates, m).ok_or(ConfigError::Channels {
+            field: "switch-rate-limit",
+            got: rates.len(),
+            want: m,
+        })?;
+        if let Some((index, &value)) = rates
+            .iter()
+            .enumerate()
+            .find(|(_, v)| !(v.is_finite() && **v > 0.0))
+        {
+            return Err(ConfigError::SwitchRateLimit { index, value });
         }
-        Ok(())
+        Ok(rates)
     }
 }
 
@@ -760,7 +715,8 @@ mod tests {
         assert_eq!(c, ControllerConfig::default());
         assert_eq!(c.strategy, StrategyKind::GpcNcs);
         c.check(H).unwrap();
-        let (strategy, limits) = c.build(H).unwrap();
+        let laws = c.build(H).unwrap();
+        let (strategy, limits) = (laws.first, laws.limits);
         assert_eq!((strategy.outputs(), strategy.inputs()), (2, 2));
         assert_eq!(limits, vec![42.0, 42.0]);
         // The resolved form reads back to the same value.
@@ -798,7 +754,8 @@ mod tests {
         let c = parse("strategy = \"mpc\"").unwrap();
         assert_eq!(c.strategy.as_str(), "mpc");
         assert_eq!(c.mpc, MpcConfig::default());
-        let (strategy, limits) = c.build(H).unwrap();
+        let laws = c.build(H).unwrap();
+        let (strategy, limits) = (laws.first, laws.limits);
         // Full state packets (mm, mm/s, psi, psi) in, one valve current out.
         assert_eq!((strategy.outputs(), strategy.inputs()), (4, 1));
         assert_eq!(limits, vec![42.0]);
@@ -853,11 +810,12 @@ mod tests {
     fn hinf_inline_gains_build_on_the_default_dc_motor() {
         let c = parse(&hinf_text("sequence-length = 4")).unwrap();
         assert_eq!(c.strategy.as_str(), "hinf");
-        let (strategy, limits) = c.build(H15).unwrap();
+        let laws = c.build(H15).unwrap();
+        let (strategy, limits) = (laws.first, laws.limits);
         // Angle and velocity in, one voltage out.
         assert_eq!((strategy.outputs(), strategy.inputs()), (2, 1));
         assert_eq!(limits, vec![100.0]);
-        assert_eq!(strategy.info().hu, Some(3));
+        assert_eq!(strategy.tick_info().hu, Some(3));
         let text = toml::to_string(&c).unwrap();
         assert_eq!(parse(&text).unwrap(), c);
     }

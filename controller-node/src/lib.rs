@@ -12,19 +12,24 @@
 //! - [`daemon`]: the real-time shell (receive thread with kernel stamps, ticker thread, CSV
 //!   trace and JSON stats).
 //!
-//! The strategies (`gpc-ncs`, `gpc-local`, `pid`) are ncs-control's cores; [`strategy`] puts
-//! them behind the one interface the node needs.
+//! The strategies (`gpc-ncs`, `gpc-local`, `pid`, `mpc`, `hinf`) are ncs-control's laws, each
+//! behind its [`ControlLaw`] trait; [`strategy`] builds the configured one, and [`switch`]
+//! switches laws during a run (`[[controller.switch]]`) with a rate limit on the hand-over.
 #![forbid(unsafe_code)]
 
 pub mod config;
 pub mod daemon;
+pub mod kind;
 pub mod node;
 pub mod record;
 pub mod strategy;
+pub mod switch;
 
 pub use config::{ConfigError, ControllerConfig, PidGains, PidSection, StrategyKind};
+pub use ncs_control::law::{ControlLaw, ParameterError, ParameterInfo};
 pub use node::{
     ControllerNode, DropReason, Handled, NodeCounters, NodeSnapshot, RunState, Silence, TickOutcome,
 };
 pub use record::TickRecord;
 pub use strategy::{NoPlan, PidCounters, StrategyCounters, StrategyInfo};
+pub use switch::SwitchEntry;

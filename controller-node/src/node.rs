@@ -46,7 +46,7 @@
 
 use std::collections::VecDeque;
 
-use ncs_control::gpc_ncs::SampleError;
+use ncs_control::law::{ControlLaw, SampleError, SentPlan};
 use ncs_control::reference::Reference;
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_protocol::wire::MessageKind;
@@ -58,7 +58,8 @@ use serde::Serialize;
 
 use crate::config::{ConfigError, ControllerConfig, StrategyKind};
 use crate::record::TickRecord;
-use crate::strategy::{NoPlan, Strategy, StrategyCounters};
+use crate::strategy::{NoPlan, RunLaws, ScheduledSwitch, StrategyCounters};
+use crate::switch::HandOverLimiter;
 
 /// The node's run state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -170,11 +171,7 @@ impl Silence {
         match self {
             Silence::NotRunning => "not-running",
             Silence::Suspended => "suspended",
-            Silence::NoPlan(NoPlan::NotMonotonic) => "not-monotonic",
-            Silence::NoPlan(NoPlan::SensorLinkFailed) => "sensor-link-failed",
-            Silence::NoPlan(NoPlan::SolverFailed) => "solver-failed",
-            Silence::NoPlan(NoPlan::NonFinite) => "non-finite",
-            Silence::NoPlan(NoPlan::NoMeasurement) => "no-measurement",
+            Silence::NoPlan(no_plan) => no_plan.name(),
             Silence::Encode(_) => "encode-failed",
         }
     }
@@ -252,13 +249,17 @@ pub struct NodeCounters {
     pub deferred: u64,
     /// Deferred items dropped because too many were waiting.
     pub deferred_overflow: u64,
+    /// Control-law switches of the schedule applied (`[[controller.switch]]`).
+    pub law_switches: u64,
+    /// Plan values cut by the hand-over rate limit after a switch.
+    pub values_rate_limited: u64,
 }
 
 /// Everything observable about the node (serde snapshot).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub struct NodeSnapshot {
-    /// The strategy.
+    /// The strategy running (after any switches so far).
     pub strategy: StrategyKind,
     /// The run state.
     pub state: RunState,
@@ -266,7 +267,7 @@ pub struct NodeSnapshot {
     pub node: NodeCounters,
     /// The codec's counters (accepted and dropped by cause).
     pub decode: DropCounters,
-    /// The strategy core's counters.
+    /// The running law's counters.
     pub core: StrategyCounters,
 }
 
@@ -275,8 +276,13 @@ pub struct NodeSnapshot {
 pub struct ControllerNode {
     config: ControllerConfig,
     period: TimeDelta,
-    strategy: Strategy,
-    strategy_has_run: bool,
+    law: Box<dyn ControlLaw>,
+    active: StrategyKind,
+    switches: Vec<ScheduledSwitch>,
+    next_switch: usize,
+    plan: Vec<f64>,
+    limiter: HandOverLimiter,
+    law_has_run: bool,
     limits: Vec<f64>,
     references: Vec<Reference>,
     codec: Codec,
@@ -292,6 +298,11 @@ pub struct ControllerNode {
     counters: NodeCounters,
     logged: u16,
     deferred: VecDeque<Deferred>,
+}
+
+/// Whole steps of a delay, rounded up (0 for none).
+fn delay_steps(delay: TimeDelta, period: TimeDelta) -> usize {
+    ncs_control::horizon::delay_steps(delay.as_nanos(), period.as_nanos())
 }
 
 /// Most samples and reports kept for a core whose tick is late (a few periods' worth).
@@ -321,13 +332,21 @@ impl ControllerNode {
         codec: CodecConfig,
         period: TimeDelta,
     ) -> Result<Self, ConfigError> {
-        let (strategy, limits) = config.build(period)?;
-        let (p, m) = (strategy.outputs(), strategy.inputs());
+        let RunLaws {
+            first,
+            limits,
+            rates,
+            switches,
+        } = config.build(period)?;
+        let (p, m) = (first.outputs(), first.inputs());
         let references = config.reference.build(p)?;
-        let max_values = match config.strategy {
-            StrategyKind::GpcNcs => (config.gpc.gpc.hu_max + 1) * m,
-            _ => m,
-        };
+        let max_values = switches
+            .iter()
+            .map(|s| s.law.max_plan_steps())
+            .chain([first.max_plan_steps()])
+            .max()
+            .unwrap_or(1)
+            * m;
         let outgoing = Message::ControlSequence(ControlSequence {
             computed_at: 0,
             first_step: 0,
@@ -338,8 +357,13 @@ impl ControllerNode {
         Ok(ControllerNode {
             config: config.clone(),
             period,
-            strategy,
-            strategy_has_run: false,
+            law: first,
+            active: config.strategy,
+            switches,
+            next_switch: 0,
+            plan: Vec::with_capacity(max_values),
+            limiter: HandOverLimiter::new(rates, max_values),
+            law_has_run: false,
             limits,
             references,
             codec: Codec::new(codec),
@@ -360,17 +384,28 @@ impl ControllerNode {
 
     /// Outputs used (`p`): the first `p` values of each sensor sample.
     pub fn outputs(&self) -> usize {
-        self.strategy.outputs()
+        self.law.outputs()
     }
 
     /// Inputs per step (`m`).
     pub fn inputs(&self) -> usize {
-        self.strategy.inputs()
+        self.law.inputs()
     }
 
-    /// The strategy.
+    /// The strategy running now (the configured one until the first switch).
     pub fn strategy(&self) -> StrategyKind {
-        self.config.strategy
+        self.active
+    }
+
+    /// The running law, to read its parameters and state.
+    pub fn law(&self) -> &dyn ControlLaw {
+        self.law.as_ref()
+    }
+
+    /// The running law, to change its parameters
+    /// ([`ControlLaw::set_parameter`]; checked, applied from the next tick).
+    pub fn law_mut(&mut self) -> &mut dyn ControlLaw {
+        self.law.as_mut()
     }
 
     /// The control period.
@@ -406,11 +441,11 @@ impl ControllerNode {
     /// Everything observable, as one serde value.
     pub fn snapshot(&self) -> NodeSnapshot {
         NodeSnapshot {
-            strategy: self.config.strategy,
+            strategy: self.active,
             state: self.state,
             node: self.counters,
             decode: *self.codec.counters(),
-            core: self.strategy.counters(),
+            core: self.law.counters(),
         }
     }
 
@@ -434,14 +469,19 @@ impl ControllerNode {
         };
         match self.state {
             RunState::Idle | RunState::Stopped => {
-                if self.strategy_has_run {
-                    // A new run: fresh histories (tick indices restart from the new epoch).
-                    let (strategy, _) = self
+                if self.law_has_run {
+                    // A new run: fresh histories (tick indices restart from the new epoch) and
+                    // the switch schedule from its start.
+                    let laws = self
                         .config
                         .build(self.period)
                         .map_err(|_| refused("the configuration no longer builds"))?;
-                    self.strategy = strategy;
-                    self.strategy_has_run = false;
+                    self.law = laws.first;
+                    self.switches = laws.switches;
+                    self.next_switch = 0;
+                    self.active = self.config.strategy;
+                    self.limiter.reset();
+                    self.law_has_run = false;
                     self.newest_sample = None;
                     self.newest_report = None;
                     self.tau_ca = None;
@@ -488,7 +528,7 @@ impl ControllerNode {
     }
 
     fn on_sample(&mut self, now: RefTime, sample: &SensorSample) -> Result<Handled, DropReason> {
-        let p = self.strategy.outputs();
+        let p = self.law.outputs();
         if sample.outputs.len() < p {
             let result = Err(DropReason::TooFewOutputs {
                 got: sample.outputs.len(),
@@ -539,8 +579,8 @@ impl ControllerNode {
         stamp: RefTime,
         outputs: &[f64],
     ) -> Result<Handled, DropReason> {
-        self.strategy
-            .on_sensor(k, outputs)
+        self.law
+            .handle_sample(k, outputs)
             .map_err(DropReason::Sample)?;
         if self.newest_sample.is_none_or(|(newest, _)| k > newest) {
             self.newest_sample = Some((k, stamp));
@@ -586,8 +626,8 @@ impl ControllerNode {
         applied: &[f64],
         tau_ca: Option<TimeDelta>,
     ) -> Result<Handled, DropReason> {
-        self.strategy
-            .on_report(step, applied, tau_ca.map(TimeDelta::as_nanos))
+        self.law
+            .handle_actuator_report(step, applied, tau_ca.map(TimeDelta::as_nanos))
             .map_err(DropReason::Report)?;
         if self.newest_report.is_none_or(|s| step > s) {
             self.newest_report = Some(step);
@@ -701,7 +741,7 @@ impl ControllerNode {
                     _ => {}
                 }
                 if before != RunState::Running && self.state == RunState::Running {
-                    self.strategy.on_resume();
+                    self.law.handle_resume();
                 }
                 Ok(self.state)
             }
@@ -751,21 +791,27 @@ impl ControllerNode {
         // While suspended the strategy still runs, so its histories stay in step with the
         // samples and with the actuator's reports of the held or safe input; only the sending
         // stops (the actuator refuses plans then).
-        self.strategy_has_run = true;
+        self.law_has_run = true;
+        self.switch_if_due(k);
         self.fill_record_inputs(k, now);
-        let m = self.strategy.inputs();
-        let result = match deadline {
-            Some(deadline) => self.strategy.tick_with_deadline(k, deadline),
-            None => self.strategy.tick(k),
+        let m = self.law.inputs();
+        // The plan is copied out so that the law is free for the deferred items below.
+        let result = {
+            let planned = match deadline {
+                Some(mut deadline) => self.law.tick_with_deadline(k, &mut deadline),
+                None => self.law.tick(k),
+            };
+            planned.map(|plan| {
+                self.plan.clear();
+                self.plan.extend_from_slice(plan.inputs);
+            })
         };
         self.deliver_deferred(k);
-        let info = self.strategy.info();
+        let info = self.law.tick_info();
         self.record.hu = info.hu;
         self.record.h2 = info.h2;
         self.record.weight = info.weight;
-        self.record.estimated_valid = self
-            .strategy
-            .estimated_output(k, &mut self.record.estimated);
+        self.record.estimated_valid = self.law.estimated_output(k, &mut self.record.estimated);
         if self.state != RunState::Running {
             self.counters.ticks_suspended += 1;
             self.record.outcome = Silence::Suspended.name();
@@ -774,7 +820,7 @@ impl ControllerNode {
         if let Err(no_plan) = result {
             return self.silent(Silence::NoPlan(no_plan));
         }
-        let plan = self.strategy.plan();
+        let plan = &self.plan;
         let Message::ControlSequence(sequence) = &mut self.outgoing else {
             // Built as a ControlSequence in `new` and never replaced.
             return TickOutcome::Silent(Silence::NotRunning);
@@ -792,6 +838,11 @@ impl ControllerNode {
             sequence.inputs.push(c);
         }
         self.counters.values_clamped += clamped;
+        if self.limiter.is_active() {
+            let delay = self.tau_ca.map_or(0, |tau| delay_steps(tau, self.period));
+            self.counters.values_rate_limited +=
+                self.limiter.limit(k, delay, m, &mut sequence.inputs);
+        }
         let steps = sequence.inputs.len() / m;
         if sequence.inputs.iter().any(|v| !v.is_finite()) {
             return self.silent(Silence::NoPlan(NoPlan::NonFinite));
@@ -801,23 +852,53 @@ impl ControllerNode {
         self.record.u_valid = true;
         match self.codec.encode(&self.outgoing, now, out) {
             Ok(bytes) => {
+                let len = bytes.len();
+                if let Message::ControlSequence(sent) = &self.outgoing {
+                    self.limiter.sent(k, &sent.inputs);
+                }
                 self.counters.plans += 1;
                 self.record.outcome = "sent";
-                TickOutcome::Send {
-                    len: bytes.len(),
-                    steps,
-                }
+                TickOutcome::Send { len, steps }
             }
             Err(error) => self.silent(Silence::Encode(error)),
         }
     }
 
+    /// Applies the switches of the schedule due at tick `k`: the outgoing law hands its
+    /// history, the node's newest `τ_ca` and the plan sent last to the incoming one, which
+    /// runs from this tick on; the rate limit holds until the new law's plan is reached.
+    fn switch_if_due(&mut self, k: u64) {
+        while let Some(next) = self.switches.get_mut(self.next_switch)
+            && next.tick <= k
+        {
+            let mut handed = self.law.hand_over();
+            let m = self.law.inputs();
+            handed.last_plan = self.limiter.last_sent().map(|(first_step, inputs)| SentPlan {
+                first_step,
+                m,
+                inputs: inputs.to_vec(),
+            });
+            if handed.tau_ca_ns.is_none() {
+                handed.tau_ca_ns = self.tau_ca.map(TimeDelta::as_nanos);
+            }
+            next.law.take_over(&handed);
+            std::mem::swap(&mut self.law, &mut next.law);
+            let from = std::mem::replace(&mut self.active, next.strategy);
+            self.next_switch += 1;
+            self.counters.law_switches += 1;
+            self.limiter.begin();
+            tracing::info!(
+                k,
+                from = from.as_str(),
+                to = self.active.as_str(),
+                "Control law switched"
+            );
+        }
+    }
+
     fn fill_record_inputs(&mut self, k: u64, now: RefTime) {
         let k_i = i64::try_from(k).unwrap_or(i64::MAX);
-        if !self
-            .strategy
-            .tracked_reference(k, &mut self.record.reference)
-        {
+        if !self.law.tracked_reference(k, &mut self.record.reference) {
             for (r, reference) in self.record.reference.iter_mut().zip(&self.references) {
                 *r = reference.value(k_i);
             }
@@ -841,6 +922,8 @@ impl ControllerNode {
             Silence::NoPlan(NoPlan::SolverFailed) => (&mut self.counters.ticks_solver_failed, 2),
             Silence::NoPlan(NoPlan::NonFinite) => (&mut self.counters.ticks_non_finite, 3),
             Silence::NoPlan(NoPlan::NoMeasurement) => (&mut self.counters.ticks_no_measurement, 4),
+            // A reason added to the laws' enum later: counted with the non-finite results.
+            Silence::NoPlan(_) => (&mut self.counters.ticks_non_finite, 3),
             Silence::Encode(_) => (&mut self.counters.ticks_encode_failed, 5),
             Silence::NotRunning => (&mut self.counters.ticks_not_running, 6),
             Silence::Suspended => (&mut self.counters.ticks_suspended, 7),

@@ -1,165 +1,59 @@
-//! The strategies behind one interface: what the node needs from a controller core.
+//! Building the configured control law: one `[controller]` strategy name and its section in,
+//! a [`ControlLaw`] trait object out.
 //!
-//! The four cores of ncs-control differ in what they use (`gpc-ncs` and `mpc` use the actuator's
-//! reports and estimate missing data) and in what they send (`gpc-ncs` the whole sequence
-//! `u(k..k+Hu)`, `mpc` its whole plan `u(k..k+H-1)`, the baselines only `u(k)`), but the node
-//! drives them the same way: samples and reports in any order, then one tick per step.
+//! The laws differ in what they use (`gpc-ncs` and `mpc` use the actuator's reports and
+//! estimate missing data) and in what they send (`gpc-ncs` the whole sequence `u(k..k+Hu)`,
+//! `mpc` its whole plan `u(k..k+H-1)`, `hinf` `u` alone or a short predicted plan, the
+//! baselines only `u(k)`), but the node drives them all through [`ControlLaw`]: samples and
+//! reports in any order, then one tick per step, and a typed [`NoPlan`] when a tick has
+//! nothing to send.
 //!
-//! `hinf` (the paper's controller (3), [`ncs_control::hinf::feedback`]) is fed full state
-//! packets too and sends `u` alone, held by the actuator (`sequence-length = 1`), or a short
-//! plan of the law on the nominal prediction.
-//!
-//! `mpc` is fed full state packets (all four states of the thesis's X axis, `C = I`), so its
-//! "outputs" are the states. Its QP is bounded by the core's iteration cap (`max-iterations`):
-//! the sans-IO node reads no clock, so a wall-clock budget is the caller's to add
-//! ([`Strategy::tick_with_deadline`]). `Strategy::tick` copies the plan into a
-//! buffer allocated once, so the node can borrow it while it inspects the core's counters.
+//! `mpc` and `hinf` are fed full state packets, so their "outputs" are the plant states.
+//! `mpc`'s QP is bounded by its iteration cap (`max-iterations`): the sans-IO node reads no
+//! clock, so a wall-clock budget is the caller's to add
+//! ([`crate::ControllerNode::on_tick_with_deadline`]).
 
-use ncs_control::gpc_local::{GpcLocal, GpcLocalCounters};
-use ncs_control::gpc_ncs::{ControllerConfigError, GpcNcs, GpcNcsCounters, SampleError};
-use ncs_control::hinf::HinfCounters;
-use ncs_control::hinf::feedback::{HinfFeedback, TickError};
-use ncs_control::horizon::HorizonRule;
-use ncs_control::mpc::{Mpc, MpcCounters};
-use ncs_control::pid::Pid;
-use ncs_control::reference::Reference;
+pub use ncs_control::law::{ControlLaw, LawCounters as StrategyCounters, NoPlan};
+pub use ncs_control::law::LawTickInfo as StrategyInfo;
+pub use ncs_control::pid::PidCounters;
+
+use ncs_control::gpc_local::GpcLocal;
+use ncs_control::gpc_ncs::{ControllerConfigError, GpcNcs};
+use ncs_control::hinf::feedback::HinfFeedback;
+use ncs_control::mpc::Mpc;
+use ncs_control::pid::{PidLaw, PidLawError};
 use ncs_protocol::time::TimeDelta;
-use serde::Serialize;
+
+use ncs_control::gpc::per_channel;
+use ncs_control::gpc_ncs::ReferenceList;
+use ncs_control::hinf::feedback::FeedbackError;
+use ncs_protocol::messages::limits::{MAX_INPUTS_PER_STEP, MAX_OUTPUTS, MAX_STEPS};
 
 use crate::config::{ConfigError, ControllerConfig, StrategyKind};
+use crate::switch::format_duration;
 
-/// Why a tick produced no plan (nothing is sent; the actuator keeps executing its buffer).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
-#[non_exhaustive]
-pub enum NoPlan {
-    /// The tick index did not increase.
-    #[error("tick index did not increase")]
-    NotMonotonic,
-    /// More samples missing than the estimator may fill (`gpc-ncs`).
-    #[error("sensor link failed: too many samples missing")]
-    SensorLinkFailed,
-    /// The GPC could not compute the moves.
-    #[error("the solver failed")]
-    SolverFailed,
-    /// A value would have been NaN or infinite.
-    #[error("non-finite result")]
-    NonFinite,
-    /// No measurement has arrived yet (`pid`).
-    #[error("no measurement yet")]
-    NoMeasurement,
-}
-
-/// The core's own counters, by strategy (serde snapshot for the stats file).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum StrategyCounters {
-    /// `gpc-ncs`.
-    GpcNcs(GpcNcsCounters),
-    /// `gpc-local`.
-    GpcLocal(GpcLocalCounters),
-    /// `pid`.
-    Pid(PidCounters),
-    /// `mpc`.
-    Mpc(MpcCounters),
-    /// `hinf`.
-    Hinf(HinfCounters),
-}
-
-/// Counters of the PID strategy.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub struct PidCounters {
-    /// Ticks run.
-    pub ticks: u64,
-    /// Inputs produced.
-    pub plans: u64,
-    /// Samples accepted.
-    pub samples: u64,
-    /// Samples dropped.
-    pub samples_dropped: u64,
-}
-
-/// What the last tick decided, where the strategy has it (for the trace).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct StrategyInfo {
-    /// Control horizon.
-    pub hu: Option<usize>,
-    /// Maximum prediction horizon.
-    pub h2: Option<usize>,
-    /// The output weight in use (scheduled for `gpc-ncs` when the schedule is on).
-    pub weight: Option<f64>,
-}
-
-/// One remote PID per channel, on the newest measurement.
+/// A switch of the schedule, its law built before the run.
 #[derive(Debug)]
-struct PidChannels {
-    pids: Vec<Pid>,
-    references: Vec<Reference>,
-    newest_k: Option<u64>,
-    newest: Vec<f64>,
-    last_tick: Option<u64>,
-    counters: PidCounters,
+pub(crate) struct ScheduledSwitch {
+    /// The first tick the law runs.
+    pub(crate) tick: u64,
+    /// Its strategy.
+    pub(crate) strategy: StrategyKind,
+    /// The law.
+    pub(crate) law: Box<dyn ControlLaw>,
 }
 
-impl PidChannels {
-    fn on_sensor(&mut self, k: u64, outputs: &[f64]) -> Result<(), SampleError> {
-        let result = self.accept(k, outputs);
-        match result {
-            Ok(()) => self.counters.samples += 1,
-            Err(_) => self.counters.samples_dropped += 1,
-        }
-        result
-    }
-
-    fn accept(&mut self, k: u64, outputs: &[f64]) -> Result<(), SampleError> {
-        let p = self.pids.len();
-        if outputs.len() != p {
-            return Err(SampleError::Width {
-                got: outputs.len(),
-                want: p,
-            });
-        }
-        if outputs.iter().any(|v| !v.is_finite()) {
-            return Err(SampleError::NonFinite);
-        }
-        if self
-            .last_tick
-            .is_some_and(|last| k > last.saturating_add(1))
-        {
-            return Err(SampleError::Future(k));
-        }
-        match self.newest_k {
-            Some(newest) if k == newest => Err(SampleError::Duplicate(k)),
-            // A remote PID only ever uses the newest measurement.
-            Some(newest) if k < newest => Err(SampleError::Stale(k)),
-            _ => {
-                self.newest_k = Some(k);
-                self.newest.copy_from_slice(outputs);
-                Ok(())
-            }
-        }
-    }
-
-    fn tick(&mut self, k: u64, out: &mut Vec<f64>) -> Result<(), NoPlan> {
-        if self.last_tick.is_some_and(|last| k <= last) {
-            return Err(NoPlan::NotMonotonic);
-        }
-        self.last_tick = Some(k);
-        self.counters.ticks += 1;
-        if self.newest_k.is_none() {
-            return Err(NoPlan::NoMeasurement);
-        }
-        let k_i = i64::try_from(k).unwrap_or(i64::MAX);
-        out.clear();
-        for (i, pid) in self.pids.iter_mut().enumerate() {
-            out.push(pid.update(self.references[i].value(k_i), self.newest[i]));
-        }
-        if out.iter().any(|v| !v.is_finite()) {
-            return Err(NoPlan::NonFinite);
-        }
-        self.counters.plans += 1;
-        Ok(())
-    }
+/// Everything a run needs from `[controller]`, built and checked.
+#[derive(Debug)]
+pub(crate) struct RunLaws {
+    /// The law the run starts with.
+    pub(crate) first: Box<dyn ControlLaw>,
+    /// The node's input limits.
+    pub(crate) limits: Vec<f64>,
+    /// The hand-over rate limit per input (empty: none).
+    pub(crate) rates: Vec<f64>,
+    /// The switches, in tick order.
+    pub(crate) switches: Vec<ScheduledSwitch>,
 }
 
 /// The GPC cores build the reference from `controller.reference` (copied into their config):
@@ -171,325 +65,50 @@ fn gpc_error(error: ControllerConfigError) -> ConfigError {
     }
 }
 
-#[derive(Debug)]
-enum Core {
-    GpcNcs(Box<GpcNcs>),
-    GpcLocal {
-        core: Box<GpcLocal>,
-        info: StrategyInfo,
-    },
-    Pid(PidChannels),
-    Mpc(Box<Mpc>),
-    Hinf(Box<HinfFeedback>),
-}
-
-/// A controller core and the buffer its plans are copied into.
-#[derive(Debug)]
-pub(crate) struct Strategy {
-    core: Core,
-    p: usize,
-    m: usize,
-    plan: Vec<f64>,
-}
-
-impl Strategy {
-    /// The strategy's own reference for each recorded output at step `k` (NaN: not
-    /// tracked), or `false` when the configured reference is what it tracks. Only `hinf`
-    /// tracks something else: its reference model's output `y_r`.
-    pub(crate) fn tracked_reference(&mut self, k: u64, out: &mut [f64]) -> bool {
-        match &mut self.core {
-            Core::Hinf(c) => {
-                c.tracked_reference(k, out);
-                true
+/// Builds law `kind` from its section of `config` for a run with period `period` (positive).
+pub(crate) fn build_law(
+    config: &ControllerConfig,
+    kind: StrategyKind,
+    period: TimeDelta,
+) -> Result<Box<dyn ControlLaw>, ConfigError> {
+    let mut gpc = config.gpc.clone();
+    gpc.reference = config.reference.clone();
+    Ok(match kind {
+        StrategyKind::GpcNcs => Box::new(GpcNcs::new(&gpc, period.as_nanos()).map_err(gpc_error)?),
+        StrategyKind::GpcLocal => Box::new(GpcLocal::new(&gpc).map_err(gpc_error)?),
+        StrategyKind::Pid => {
+            let channels = config.pid.per_channel()?;
+            if channels.is_empty() {
+                return Err(ConfigError::TooManyChannels {
+                    field: "pid.channels",
+                    got: 0,
+                    max: ncs_protocol::messages::limits::MAX_INPUTS_PER_STEP,
+                });
             }
-            _ => false,
-        }
-    }
-
-    /// Builds the configured strategy for a run with period `period` (positive).
-    pub(crate) fn new(config: &ControllerConfig, period: TimeDelta) -> Result<Self, ConfigError> {
-        let mut gpc = config.gpc.clone();
-        gpc.reference = config.reference.clone();
-        let (core, p, m, max_plan) = match config.strategy {
-            StrategyKind::GpcNcs => {
-                let core = GpcNcs::new(&gpc, period.as_nanos()).map_err(gpc_error)?;
-                let (p, m) = (core.outputs(), core.inputs());
-                (Core::GpcNcs(Box::new(core)), p, m, (gpc.gpc.hu_max + 1) * m)
-            }
-            StrategyKind::GpcLocal => {
-                let core = GpcLocal::new(&gpc).map_err(gpc_error)?;
-                let model = gpc.model.build().map_err(|e| gpc_error(e.into()))?;
-                let (p, m) = (model.outputs(), model.inputs());
-                let g = &gpc.gpc;
-                let h = HorizonRule {
-                    alpha: g.alpha,
-                    beta: g.beta,
-                    h1: g.h1,
-                    hu_max: g.alpha + g.beta,
-                }
-                .horizons(0);
-                let info = StrategyInfo {
-                    hu: Some(h.hu),
-                    h2: Some(h.h2),
-                    weight: g.q.first().copied(),
-                };
-                (
-                    Core::GpcLocal {
-                        core: Box::new(core),
-                        info,
+            let references = config.reference.build(channels.len())?;
+            Box::new(
+                PidLaw::new(channels, references, period.as_secs_f64()).map_err(
+                    |e| match e {
+                        PidLawError::Channel { channel, source } => {
+                            ConfigError::Pid { channel, source }
+                        }
+                        PidLawError::Channels { channels, references } => {
+                            ConfigError::Channels {
+                                field: "reference",
+                                got: references,
+                                want: channels,
+                            }
+                        }
+                        other => ConfigError::PidLaw(other),
                     },
-                    p,
-                    m,
-                    m,
-                )
-            }
-            StrategyKind::Pid => {
-                let channels = config.pid.per_channel()?;
-                if channels.is_empty() {
-                    return Err(ConfigError::TooManyChannels {
-                        field: "pid.channels",
-                        got: 0,
-                        max: ncs_protocol::messages::limits::MAX_INPUTS_PER_STEP,
-                    });
-                }
-                let n = channels.len();
-                let pids = channels
-                    .into_iter()
-                    .enumerate()
-                    .map(|(channel, c)| {
-                        Pid::new(c, period.as_secs_f64())
-                            .map_err(|source| ConfigError::Pid { channel, source })
-                    })
-                    .collect::<Result<Vec<_>, _>>()?;
-                let references = config.reference.build(n)?;
-                let core = PidChannels {
-                    pids,
-                    references,
-                    newest_k: None,
-                    newest: vec![0.0; n],
-                    last_tick: None,
-                    counters: PidCounters::default(),
-                };
-                (Core::Pid(core), n, n, n)
-            }
-            StrategyKind::Mpc => {
-                let core = Mpc::new(&config.mpc, period.as_nanos()).map_err(ConfigError::Mpc)?;
-                let (p, m) = (core.states(), core.inputs());
-                let plan = core.horizon() * m;
-                (Core::Mpc(Box::new(core)), p, m, plan)
-            }
-            StrategyKind::Hinf => {
-                let core = hinf_core(config, period)?;
-                let (p, m) = (core.states(), core.inputs());
-                let plan = core.sequence_length() * m;
-                (Core::Hinf(Box::new(core)), p, m, plan)
-            }
-        };
-        Ok(Strategy {
-            core,
-            p,
-            m,
-            plan: Vec::with_capacity(max_plan),
-        })
-    }
-
-    /// Outputs used (`p`): for `hinf` and `mpc` the plant states a sample carries.
-    pub(crate) fn outputs(&self) -> usize {
-        self.p
-    }
-
-    /// Inputs driven (`m`).
-    pub(crate) fn inputs(&self) -> usize {
-        self.m
-    }
-
-    /// A measurement `y(k)` in physical units.
-    pub(crate) fn on_sensor(&mut self, k: u64, outputs: &[f64]) -> Result<(), SampleError> {
-        match &mut self.core {
-            Core::GpcNcs(c) => c.on_sensor(k, outputs),
-            Core::GpcLocal { core, .. } => core.on_sensor(k, outputs),
-            Core::Pid(c) => c.on_sensor(k, outputs),
-            Core::Mpc(c) => c.on_sensor(k, outputs),
-            Core::Hinf(c) => c.on_sample(k, outputs),
+                )?,
+            )
         }
-    }
-
-    /// The actuator applied `applied` at `step`; `tau_ca_ns` is its newest measured delay.
-    /// `gpc-ncs` and `mpc` use reports (the baselines keep their computed inputs as history, as
-    /// the thesis's naive controller does); for them the report is accepted and unused.
-    pub(crate) fn on_report(
-        &mut self,
-        step: u64,
-        applied: &[f64],
-        tau_ca_ns: Option<i64>,
-    ) -> Result<(), SampleError> {
-        match &mut self.core {
-            Core::GpcNcs(c) => c.on_actuator_report(step, applied, tau_ca_ns),
-            Core::Mpc(c) => c.on_actuator_report(step, applied, tau_ca_ns),
-            // `hinf` is memoryless: the paper's law needs no input history.
-            Core::GpcLocal { .. } | Core::Pid(_) | Core::Hinf(_) => {
-                if applied.len() != self.m {
-                    return Err(SampleError::Width {
-                        got: applied.len(),
-                        want: self.m,
-                    });
-                }
-                Ok(())
-            }
+        StrategyKind::Mpc => {
+            Box::new(Mpc::new(&config.mpc, period.as_nanos()).map_err(ConfigError::Mpc)?)
         }
-    }
-
-    /// Runs tick `k`; on success the plan is in [`Strategy::plan`]. `mpc` is bounded by its
-    /// iteration cap only.
-    pub(crate) fn tick(&mut self, k: u64) -> Result<(), NoPlan> {
-        self.tick_with_deadline(k, || false)
-    }
-
-    /// Runs tick `k` with a budget for `mpc`'s QP: `deadline` is polled once per QP iteration
-    /// and, once it returns `true`, the best feasible plan so far is sent (counted in
-    /// `budget-exhausted`). The caller builds it from its own clock reading (e.g. half the
-    /// period after the tick began); the other strategies never call it.
-    pub(crate) fn tick_with_deadline(
-        &mut self,
-        k: u64,
-        deadline: impl FnMut() -> bool,
-    ) -> Result<(), NoPlan> {
-        match &mut self.core {
-            Core::Mpc(c) => {
-                let before = c.counters();
-                match c.tick_with_deadline(k, deadline) {
-                    Some(plan) => {
-                        self.plan.clear();
-                        self.plan.extend_from_slice(plan.inputs);
-                    }
-                    None => return Err(mpc_no_plan(before, c.counters())),
-                }
-            }
-            Core::GpcNcs(c) => {
-                let before = c.counters();
-                match c.tick(k) {
-                    Some(plan) => {
-                        self.plan.clear();
-                        self.plan.extend_from_slice(plan.inputs);
-                    }
-                    None => {
-                        let after = c.counters();
-                        return Err(if after.non_monotonic_ticks > before.non_monotonic_ticks {
-                            NoPlan::NotMonotonic
-                        } else if after.sensor_link_failed > before.sensor_link_failed {
-                            NoPlan::SensorLinkFailed
-                        } else if after.solver_failed > before.solver_failed {
-                            NoPlan::SolverFailed
-                        } else {
-                            NoPlan::NonFinite
-                        });
-                    }
-                }
-            }
-            Core::GpcLocal { core, .. } => {
-                let before = core.counters();
-                match core.tick(k) {
-                    Some(plan) => {
-                        self.plan.clear();
-                        self.plan.extend_from_slice(plan.inputs);
-                    }
-                    None => {
-                        return Err(if core.counters().failed > before.failed {
-                            NoPlan::NonFinite
-                        } else {
-                            NoPlan::NotMonotonic
-                        });
-                    }
-                }
-            }
-            Core::Pid(c) => c.tick(k, &mut self.plan)?,
-            Core::Hinf(c) => match c.tick(k) {
-                Ok(plan) => {
-                    self.plan.clear();
-                    self.plan.extend_from_slice(plan);
-                }
-                Err(TickError::NotMonotonic) => return Err(NoPlan::NotMonotonic),
-                Err(TickError::SampleTooOld) => return Err(NoPlan::SensorLinkFailed),
-                Err(_) => return Err(NoPlan::NonFinite),
-            },
-        }
-        Ok(())
-    }
-
-    /// The last plan `u(k), u(k+1), ...` (flat, `m` per step, physical units).
-    pub(crate) fn plan(&self) -> &[f64] {
-        &self.plan
-    }
-
-    /// Sending resumes after `Hold` or `EmergencyStop`: a PID's integrator wound up against
-    /// the held input meanwhile, so it restarts from zero. The GPC cores keep no such state
-    /// (their input history is what the actuator reported).
-    pub(crate) fn on_resume(&mut self) {
-        if let Core::Pid(c) = &mut self.core {
-            c.pids.iter_mut().for_each(Pid::reset);
-        }
-    }
-
-    /// What the last tick decided.
-    pub(crate) fn info(&self) -> StrategyInfo {
-        match &self.core {
-            Core::GpcNcs(c) => {
-                let i = c.last_tick_info();
-                StrategyInfo {
-                    hu: Some(i.hu),
-                    h2: Some(i.h2),
-                    weight: Some(i.weight),
-                }
-            }
-            Core::GpcLocal { info, .. } => *info,
-            // A fixed horizon: the whole plan of H steps, every tick.
-            Core::Mpc(c) => StrategyInfo {
-                hu: Some(c.horizon()),
-                h2: Some(c.horizon()),
-                weight: None,
-            },
-            Core::Pid(_) => StrategyInfo::default(),
-            // The plan is u(k..k+N-1): a control horizon of N - 1, as for gpc-ncs.
-            Core::Hinf(c) => StrategyInfo {
-                hu: Some(c.sequence_length() - 1),
-                h2: None,
-                weight: None,
-            },
-        }
-    }
-
-    /// The output history at `k` (measured or estimated) where the strategy keeps one
-    /// (`gpc-ncs`; for `mpc` the observer's state estimate of its last tick, which the node asks
-    /// for right after tick `k`); `false` otherwise.
-    pub(crate) fn estimated_output(&self, k: u64, out: &mut [f64]) -> bool {
-        match &self.core {
-            Core::GpcNcs(c) => match i64::try_from(k) {
-                Ok(k) => {
-                    c.output_history(k, out);
-                    true
-                }
-                Err(_) => false,
-            },
-            Core::Mpc(c)
-                if c.counters().plans > 0 && u64::try_from(c.last_tick_info().k) == Ok(k) =>
-            {
-                c.state_estimate(out);
-                true
-            }
-            _ => false,
-        }
-    }
-
-    /// The core's counters.
-    pub(crate) fn counters(&self) -> StrategyCounters {
-        match &self.core {
-            Core::GpcNcs(c) => StrategyCounters::GpcNcs(c.counters()),
-            Core::GpcLocal { core, .. } => StrategyCounters::GpcLocal(core.counters()),
-            Core::Pid(c) => StrategyCounters::Pid(c.counters),
-            Core::Mpc(c) => StrategyCounters::Mpc(c.counters()),
-            Core::Hinf(c) => StrategyCounters::Hinf(c.counters()),
-        }
-    }
+        StrategyKind::Hinf => Box::new(hinf_core(config, period)?),
+    })
 }
 
 /// The `hinf` law: gains checked against the run's period and the models, the reference model
@@ -513,20 +132,172 @@ fn hinf_core(config: &ControllerConfig, period: TimeDelta) -> Result<HinfFeedbac
     Ok(core)
 }
 
-/// Why an `mpc` tick gave no plan, from the counter it moved (as for `gpc-ncs`). No state yet
-/// is `NoMeasurement`; a state older than `tau-max` is `SensorLinkFailed`.
-fn mpc_no_plan(before: MpcCounters, after: MpcCounters) -> NoPlan {
-    if after.non_monotonic_ticks > before.non_monotonic_ticks {
-        NoPlan::NotMonotonic
-    } else if after.sensor_link_failed > before.sensor_link_failed {
-        if after.samples == 0 {
-            NoPlan::NoMeasurement
-        } else {
-            NoPlan::SensorLinkFailed
+impl ControllerConfig {
+    /// Checks everything and builds the run's laws with the node's limits.
+    pub(crate) fn build(&self, period: TimeDelta) -> Result<RunLaws, ConfigError> {
+        if period <= TimeDelta::ZERO {
+            return Err(ConfigError::Period(period));
         }
-    } else if after.solver_failed > before.solver_failed {
-        NoPlan::SolverFailed
-    } else {
-        NoPlan::NonFinite
+        if self.tick_offset() >= period {
+            return Err(ConfigError::TickOffset {
+                offset_us: self.tick_offset_us,
+                period,
+            });
+        }
+        if self.gpc.reference != ReferenceList::default() {
+            return Err(ConfigError::ReferenceInGpcSection);
+        }
+        let (first, limits) = self.build_kind(self.strategy, period)?;
+        let (p, m) = (first.outputs(), first.inputs());
+        let mut switches = Vec::with_capacity(self.switch.len());
+        let (mut running, mut after, mut after_tick) = (self.strategy, TimeDelta::ZERO, 0);
+        for (index, entry) in self.switch.iter().enumerate() {
+            let tick = entry.tick(period);
+            if entry.at <= after || tick <= after_tick {
+                return Err(ConfigError::SwitchOrder {
+                    index,
+                    at: format_duration(entry.at),
+                    after: if index == 0 {
+                        "the start (0s)".to_owned()
+                    } else {
+                        format!(
+                            "the switch before it ({}) by at least one period ({})",
+                            format_duration(after),
+                            format_duration(period)
+                        )
+                    },
+                });
+            }
+            if entry.strategy == running {
+                return Err(ConfigError::SwitchToSameStrategy {
+                    index,
+                    strategy: entry.strategy,
+                });
+            }
+            let (law, _) = self.build_kind(entry.strategy, period).map_err(|source| {
+                ConfigError::SwitchLaw {
+                    index,
+                    strategy: entry.strategy,
+                    source: Box::new(source),
+                }
+            })?;
+            if (law.outputs(), law.inputs()) != (p, m) {
+                return Err(ConfigError::SwitchShape {
+                    index,
+                    strategy: entry.strategy,
+                    p: law.outputs(),
+                    m: law.inputs(),
+                    first: self.strategy,
+                    want_p: p,
+                    want_m: m,
+                });
+            }
+            switches.push(ScheduledSwitch {
+                tick,
+                strategy: entry.strategy,
+                law,
+            });
+            (running, after, after_tick) = (entry.strategy, entry.at, tick);
+        }
+        let rates = self.switch_rate_limits(m)?;
+        Ok(RunLaws {
+            first,
+            limits,
+            rates,
+            switches,
+        })
+    }
+
+    /// Builds law `kind` with the checks that concern it, and the node's input limits.
+    fn build_kind(
+        &self,
+        kind: StrategyKind,
+        period: TimeDelta,
+    ) -> Result<(Box<dyn ControlLaw>, Vec<f64>), ConfigError> {
+        if kind == StrategyKind::GpcNcs && self.gpc.gpc.hu_max + 1 > MAX_STEPS {
+            return Err(ConfigError::PlanTooLong {
+                hu_max: self.gpc.gpc.hu_max,
+                max: MAX_STEPS,
+            });
+        }
+        if kind == StrategyKind::Mpc && self.mpc.horizon > MAX_STEPS {
+            return Err(ConfigError::MpcHorizonTooLong {
+                horizon: self.mpc.horizon,
+                max: MAX_STEPS,
+            });
+        }
+        if kind == StrategyKind::Hinf && self.hinf.sequence_length > MAX_STEPS {
+            return Err(ConfigError::Hinf(FeedbackError::SequenceLength(
+                self.hinf.sequence_length,
+            )));
+        }
+        let law = build_law(self, kind, period)?;
+        let (p, m) = (law.outputs(), law.inputs());
+        if p == 0 || p > MAX_OUTPUTS {
+            return Err(ConfigError::TooManyChannels {
+                field: "outputs",
+                got: p,
+                max: MAX_OUTPUTS,
+            });
+        }
+        if m == 0 || m > MAX_INPUTS_PER_STEP {
+            return Err(ConfigError::TooManyChannels {
+                field: "inputs",
+                got: m,
+                max: MAX_INPUTS_PER_STEP,
+            });
+        }
+        let limits = self.input_limits(m)?;
+        if kind == StrategyKind::Mpc {
+            self.check_mpc_limits(m, &limits)?;
+        }
+        if matches!(kind, StrategyKind::GpcNcs | StrategyKind::GpcLocal) {
+            let channels = |values: &[f64], field| {
+                per_channel(values, m).ok_or(ConfigError::Channels {
+                    field,
+                    got: values.len(),
+                    want: m,
+                })
+            };
+            let u_limit = channels(&self.gpc.gpc.u_limit, "gpc.gpc.u-limit")?;
+            let scale = channels(&self.gpc.scaling.input, "gpc.scaling.input")?;
+            for (index, node_limit) in limits.iter().enumerate() {
+                let gpc_limit = u_limit[index] * scale[index].abs();
+                if gpc_limit > *node_limit * (1.0 + 1e-12) {
+                    return Err(ConfigError::GpcLimitAboveInputLimit {
+                        index,
+                        gpc_limit,
+                        node_limit: *node_limit,
+                    });
+                }
+            }
+        }
+        Ok((law, limits))
+    }
+
+    /// The MPC's hard input bounds, in physical units, must lie within the node's limits: the
+    /// node would otherwise cut a plan the QP believes feasible.
+    fn check_mpc_limits(&self, m: usize, limits: &[f64]) -> Result<(), ConfigError> {
+        let channels = |values: &[f64], field| {
+            per_channel(values, m).ok_or(ConfigError::Channels {
+                field,
+                got: values.len(),
+                want: m,
+            })
+        };
+        let u_min = channels(&self.mpc.u_min, "mpc.u-min")?;
+        let u_max = channels(&self.mpc.u_max, "mpc.u-max")?;
+        let scale = channels(&self.mpc.input_scale, "mpc.input-scale")?;
+        for (index, node_limit) in limits.iter().enumerate() {
+            let mpc_limit = u_min[index].abs().max(u_max[index].abs()) * scale[index].abs();
+            if mpc_limit > *node_limit * (1.0 + 1e-12) {
+                return Err(ConfigError::MpcLimitAboveInputLimit {
+                    index,
+                    mpc_limit,
+                    node_limit: *node_limit,
+                });
+            }
+        }
+        Ok(())
     }
 }
