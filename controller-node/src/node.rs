@@ -854,7 +854,7 @@ impl ControllerNode {
             Ok(bytes) => {
                 let len = bytes.len();
                 if let Message::ControlSequence(sent) = &self.outgoing {
-                    self.limiter.sent(k, &sent.inputs);
+                    self.limiter.sent(k, m, &sent.inputs);
                 }
                 self.counters.plans += 1;
                 self.record.outcome = "sent";

@@ -101,31 +101,71 @@ mod duration_text {
     }
 }
 
+/// Plans the limiter remembers to predict the actuator's input (more than the steps a plan
+/// stays buffered at the actuator on a working network).
+const REMEMBERED_PLANS: usize = 8;
+
+/// A plan as sent: its first step and `m` values per step.
+#[derive(Debug, Clone)]
+struct Sent {
+    first_step: u64,
+    values: Vec<f64>,
+}
+
+impl Sent {
+    fn steps(&self, m: usize) -> u64 {
+        (self.values.len() / m) as u64
+    }
+
+    /// Whether the actuator has it by step `t`'s tick, the plan taking `delay` steps to arrive.
+    fn arrived(&self, t: u64, delay: u64) -> bool {
+        self.first_step.saturating_add(delay) <= t
+    }
+
+    fn covers(&self, t: u64, m: usize) -> bool {
+        t >= self.first_step && t < self.first_step + self.steps(m)
+    }
+
+    fn value(&self, t: u64, i: usize, m: usize) -> f64 {
+        let last = self.steps(m).saturating_sub(1);
+        let j = t.saturating_sub(self.first_step).min(last) as usize;
+        self.values[j * m + i]
+    }
+}
+
 /// The rate limit after a switch. See the module docs.
+///
+/// It predicts the input the actuator applies at each step from the plans sent, as the
+/// actuator chooses it: the slot for the step of the newest plan that has arrived and covers
+/// it, else the newest arrived plan's value held. A new plan is cut so that, where it first
+/// takes effect, the applied input moves at most one rate from the predicted input of the
+/// step before.
 #[derive(Debug, Clone)]
 pub(crate) struct HandOverLimiter {
     rate: Vec<f64>,
     active: bool,
-    /// The trajectory sent last: its first step and `m` values per step.
-    sent_first_step: Option<u64>,
-    sent: Vec<f64>,
+    /// The plans sent, oldest first (at most [`REMEMBERED_PLANS`]).
+    sent: Vec<Sent>,
+    m: usize,
+    max_values: usize,
 }
 
 impl HandOverLimiter {
-    /// A limiter with `rate` per input (empty: no limit).
+    /// A limiter with `rate` per input (empty: no limit) for plans of up to `max_values`.
     pub(crate) fn new(rate: Vec<f64>, max_values: usize) -> Self {
         HandOverLimiter {
             rate,
+            max_values,
             active: false,
-            sent_first_step: None,
-            sent: Vec::with_capacity(max_values),
+            sent: Vec::with_capacity(REMEMBERED_PLANS),
+            m: 0,
         }
     }
 
-    /// A switch happened: limit the plans from now on (when a rate is configured and a
-    /// trajectory has been sent to limit against).
+    /// A switch happened: limit the plans from now on (when a rate is configured and a plan
+    /// has been sent to limit against).
     pub(crate) fn begin(&mut self) {
-        self.active = !self.rate.is_empty() && self.sent_first_step.is_some();
+        self.active = !self.rate.is_empty() && !self.sent.is_empty();
     }
 
     /// Whether plans are being limited.
@@ -135,50 +175,71 @@ impl HandOverLimiter {
 
     /// The plan sent last: first step, values.
     pub(crate) fn last_sent(&self) -> Option<(u64, &[f64])> {
-        self.sent_first_step.map(|k| (k, self.sent.as_slice()))
+        self.sent.last().map(|p| (p.first_step, p.values.as_slice()))
     }
 
-    /// Remembers the plan sent at `first_step`.
-    pub(crate) fn sent(&mut self, first_step: u64, values: &[f64]) {
-        self.sent_first_step = Some(first_step);
-        self.sent.clear();
-        self.sent.extend_from_slice(values);
+    /// Remembers the plan sent at `first_step` (`m` values per step). Only while a rate is
+    /// configured are older plans kept; the buffers are reused, so after the first few plans
+    /// this allocates nothing.
+    pub(crate) fn sent(&mut self, first_step: u64, m: usize, values: &[f64]) {
+        self.m = m;
+        let keep = if self.rate.is_empty() { 1 } else { REMEMBERED_PLANS };
+        let mut slot = if self.sent.len() >= keep {
+            self.sent.remove(0)
+        } else {
+            Sent {
+                first_step,
+                values: Vec::with_capacity(self.max_values.max(values.len())),
+            }
+        };
+        slot.first_step = first_step;
+        slot.values.clear();
+        slot.values.extend_from_slice(values);
+        self.sent.push(slot);
     }
 
-    /// Forgets the trajectory (a new run).
+    /// Forgets the plans (a new run).
     pub(crate) fn reset(&mut self) {
         self.active = false;
-        self.sent_first_step = None;
         self.sent.clear();
     }
 
-    /// The sent trajectory's input `i` at `step` (its last value past its end, its first
-    /// before its start).
-    fn trajectory(&self, step: u64, i: usize, m: usize) -> f64 {
-        let first = self.sent_first_step.unwrap_or(0);
-        let steps = self.sent.len() / m;
-        let j = usize::try_from(step.saturating_sub(first))
-            .unwrap_or(usize::MAX)
-            .min(steps.saturating_sub(1));
-        self.sent[j * m + i]
+    /// The input `i` the actuator is predicted to apply at step `t`.
+    fn predicted(&self, t: u64, delay: u64, i: usize) -> Option<f64> {
+        let m = self.m;
+        let mut arrived = self.sent.iter().rev().filter(|p| p.arrived(t, delay));
+        let newest = arrived.clone().next()?;
+        Some(match arrived.find(|p| p.covers(t, m)) {
+            Some(slot) => slot.value(t, i, m),
+            None => newest.value(t, i, m),
+        })
     }
 
     /// Cuts `plan` (tick `k`, `m` per step) in place while a hand-over is in force; returns
-    /// the number of values cut. The plan's element for step `k + d` (where it first applies,
-    /// `d` = the actuator's newest delay in whole steps) moves at most one rate from the sent
-    /// trajectory's value at `k + d − 1`, and every later step at most one rate from the step
-    /// before it; an element before `k + d` stays within one rate of the trajectory's value
-    /// at the step before its own. A plan that needs no cut ends the hand-over.
+    /// the number of values cut. The plan takes effect at step `k + d` (`d` = the actuator's
+    /// newest delay in whole steps): its element for that step (its last when it is shorter,
+    /// then held) moves at most one rate from the predicted input at `k + d − 1`, each later
+    /// element at most one rate from the one before it, and an element before `k + d` stays
+    /// within one rate of the predicted input of the step before its own. The first plan that
+    /// takes effect where it is predicted to and needs no cut ends the hand-over.
     pub(crate) fn limit(&mut self, k: u64, delay_steps: usize, m: usize, plan: &mut [f64]) -> u64 {
-        if !self.active || m == 0 || self.sent.len() < m {
+        if !self.active || m == 0 || m != self.m || self.sent.is_empty() {
             return 0;
         }
         let steps = plan.len() / m;
         if steps == 0 {
             return 0;
         }
+        let delay = delay_steps as u64;
+        let t0 = k + delay;
         let j0 = delay_steps.min(steps - 1);
-        let anchor_step = (k + delay_steps as u64).saturating_sub(1);
+        // A short plan (one step, held) takes effect at `k + d` only if no plan sent before
+        // still has a slot there; otherwise a later plan of the new law will.
+        let takes_effect = steps > delay_steps
+            || !self
+                .sent
+                .iter()
+                .any(|p| p.arrived(t0, delay) && p.covers(t0, m));
         let mut cut = 0;
         for i in 0..m {
             let rate = self.rate[i % self.rate.len()];
@@ -191,18 +252,19 @@ impl HandOverLimiter {
                 }
                 c
             };
-            let mut prev = self.trajectory(anchor_step, i, m);
-            for j in j0..steps {
-                prev = clamp(j, prev);
+            if let Some(mut prev) = self.predicted(t0.saturating_sub(1), delay, i) {
+                for j in j0..steps {
+                    prev = clamp(j, prev);
+                }
             }
-            // Elements before it apply only if the plan arrives sooner than the delay says:
-            // each stays within one rate of the trajectory's step before it.
+            // Elements before it apply only if the plan arrives sooner than the delay says.
             for j in 0..j0 {
-                let before = self.trajectory((k + j as u64).saturating_sub(1), i, m);
-                clamp(j, before);
+                if let Some(before) = self.predicted((k + j as u64).saturating_sub(1), delay, i) {
+                    clamp(j, before);
+                }
             }
         }
-        if cut == 0 {
+        if cut == 0 && takes_effect {
             self.active = false;
         }
         cut
@@ -237,32 +299,60 @@ mod tests {
     }
 
     #[test]
-    fn the_limiter_bounds_each_step_from_the_sent_trajectory_and_ends_when_not_needed() {
+    fn the_limiter_bounds_the_applied_input_where_the_plan_takes_effect() {
         let mut limiter = HandOverLimiter::new(vec![0.5], 8);
         // Nothing sent yet: no limit can apply.
         limiter.begin();
         assert!(!limiter.is_active());
-        limiter.sent(9, &[1.0, 1.0, 1.0]);
+        // A one-step law held 1.0 (plan of tick 9).
+        limiter.sent(9, 1, &[1.0]);
         limiter.begin();
         assert!(limiter.is_active());
-        // A new law wants 4.0 at once; with no delay its first element applies at step 10,
-        // after the trajectory's 1.0 at step 9.
+        // A new law wants 4.0 at once; with one step of delay its element 1 applies at step
+        // 11, after the held 1.0 at step 10; later elements follow at one rate per step.
+        // Element 0 would apply at step 10, where nothing had arrived: it is left.
         let mut plan = [4.0, 4.0, 4.0, 4.0];
-        assert_eq!(limiter.limit(10, 0, 1, &mut plan), 4);
-        assert_eq!(plan, [1.5, 2.0, 2.5, 3.0]);
-        // With two steps of delay the plan first applies at step 12: element 2 is anchored
-        // at the trajectory's step 11; the elements before it stay near the trajectory.
-        limiter.sent(9, &[1.0, 2.0, 3.0]);
-        let mut plan = [4.0, 4.0, 4.0, 4.0];
-        limiter.limit(10, 2, 1, &mut plan);
-        assert_eq!(plan, [1.5, 2.5, 3.5, 4.0]);
+        assert_eq!(limiter.limit(10, 1, 1, &mut plan), 3);
+        assert_eq!(plan, [4.0, 1.5, 2.0, 2.5]);
+        limiter.sent(10, 1, &plan);
+        // The next plan is anchored to what the actuator applies at step 11: 1.5.
+        let mut plan = [4.0, 4.0, 4.0];
+        limiter.limit(11, 1, 1, &mut plan);
+        assert_eq!(plan, [1.5, 2.0, 2.5]);
+        limiter.sent(11, 1, &plan);
         // A plan within the limit passes unchanged and ends the hand-over.
-        limiter.sent(10, &[1.5, 2.0]);
-        let mut plan = [1.9, 2.3];
-        assert_eq!(limiter.limit(11, 0, 1, &mut plan), 0);
-        assert_eq!(plan, [1.9, 2.3]);
+        let mut plan = [1.9, 2.4, 2.6];
+        assert_eq!(limiter.limit(12, 1, 1, &mut plan), 0);
         assert!(!limiter.is_active());
         let mut plan = [9.0];
-        assert_eq!(limiter.limit(12, 0, 1, &mut plan), 0);
+        assert_eq!(limiter.limit(13, 1, 1, &mut plan), 0);
+    }
+
+    #[test]
+    fn a_held_one_step_plan_is_limited_against_the_buffered_plan_it_follows() {
+        let mut limiter = HandOverLimiter::new(vec![0.5], 8);
+        // The outgoing law's last plan covers steps 20..=24.
+        limiter.sent(20, 1, &[3.0, 3.0, 3.0, 3.0, 5.0]);
+        limiter.begin();
+        // A one-step law's plan of tick 21 takes effect nowhere (slots 22..=24 are covered):
+        // it is cut against the slot before, and the hand-over goes on.
+        let mut plan = [0.0];
+        limiter.limit(21, 1, 1, &mut plan);
+        assert_eq!(plan, [2.5]);
+        limiter.sent(21, 1, &plan);
+        let mut plan = [4.9];
+        assert_eq!(limiter.limit(21 + 1, 1, 1, &mut plan), 1, "against slot 22 = 3.0");
+        assert!(limiter.is_active());
+        limiter.sent(22, 1, &plan);
+        // The plan of tick 24 is held from step 25, after the buffered 5.0 of step 24.
+        limiter.sent(23, 1, &[3.5]);
+        let mut plan = [0.0];
+        assert_eq!(limiter.limit(24, 1, 1, &mut plan), 1);
+        assert_eq!(plan, [4.5]);
+        assert!(limiter.is_active());
+        limiter.sent(24, 1, &plan);
+        let mut plan = [4.2];
+        assert_eq!(limiter.limit(25, 1, 1, &mut plan), 0);
+        assert!(!limiter.is_active());
     }
 }
