@@ -242,22 +242,32 @@ impl GpcLocal {
 
     fn law_parameters(&self) -> Vec<ParameterInfo> {
         let (p, m) = (self.p, self.m);
-        let q = self.weights.q.iter().enumerate().map(|(i, v)| ParameterInfo {
-            name: indexed("q", i, p),
-            description: "output error weight",
-            value: *v,
-            min: 0.0,
-            max: 1e9,
-            integer: false,
-        });
-        let r = self.weights.r.iter().enumerate().map(|(i, v)| ParameterInfo {
-            name: indexed("r", i, m),
-            description: "input move weight",
-            value: *v,
-            min: 0.0,
-            max: 1e9,
-            integer: false,
-        });
+        let q = self
+            .weights
+            .q
+            .iter()
+            .enumerate()
+            .map(|(i, v)| ParameterInfo {
+                name: indexed("q", i, p),
+                description: "output error weight",
+                value: *v,
+                min: 0.0,
+                max: 1e9,
+                integer: false,
+            });
+        let r = self
+            .weights
+            .r
+            .iter()
+            .enumerate()
+            .map(|(i, v)| ParameterInfo {
+                name: indexed("r", i, m),
+                description: "input move weight",
+                value: *v,
+                min: 0.0,
+                max: 1e9,
+                integer: false,
+            });
         q.chain(r).collect()
     }
 }
@@ -398,7 +408,11 @@ impl ControlLaw for GpcLocal {
         }
         // The output history is the newest value known at each tick.
         let mut newest: Option<&HistoryEntry> = None;
-        let mut outputs = from.outputs.iter().filter(|e| e.values.len() == p).peekable();
+        let mut outputs = from
+            .outputs
+            .iter()
+            .filter(|e| e.values.len() == p)
+            .peekable();
         for t in oldest.max(0)..=last {
             while let Some(e) = outputs.next_if(|e| i64::try_from(e.step).is_ok_and(|s| s <= t)) {
                 newest = Some(e);
@@ -410,7 +424,10 @@ impl ControlLaw for GpcLocal {
                 self.y.set(t, &scratch[..p], SlotState::Measured);
             }
         }
-        if let Some(e) = from.newest_measured_output().filter(|e| e.values.len() == p) {
+        if let Some(e) = from
+            .newest_measured_output()
+            .filter(|e| e.values.len() == p)
+        {
             self.newest_index = i64::try_from(e.step).unwrap_or(self.newest_index);
             for (i, v) in e.values.iter().enumerate() {
                 self.newest[i] = v / self.out_scale[i];

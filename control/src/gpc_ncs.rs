@@ -33,12 +33,12 @@ use crate::carima::{Carima, ModelConfig, ModelError};
 use crate::deadband::{DeadbandConfig, compensation};
 use crate::estimator::{Estimator, EstimatorConfig};
 use crate::gpc::{Gpc, GpcConfig, GpcError, Horizons, Weights, per_channel, plan_from_moves};
-use crate::horizon::{DelayEwma, HorizonRule, ScheduledWeight, WeightScheduleConfig, delay_steps};
 use crate::history::{HistoryShape, LoopHistory, NoPlanInput};
 pub use crate::history::{InputHistoryMode, SampleError};
+use crate::horizon::{DelayEwma, HorizonRule, ScheduledWeight, WeightScheduleConfig, delay_steps};
 use crate::law::{
-    ControlLaw, HandOver, LawCounters, LawTickInfo, NoPlan, ParameterError, ParameterInfo,
-    checked, indexed,
+    ControlLaw, HandOver, LawCounters, LawTickInfo, NoPlan, ParameterError, ParameterInfo, checked,
+    indexed,
 };
 use crate::plan::Plan;
 pub use crate::reference::ReferenceList;
@@ -595,7 +595,8 @@ impl GpcNcs {
             let du_len = h.hu * m;
             for j in 0..n {
                 if j == 0 {
-                    self.scratch_p.copy_from_slice(self.history.outputs().get(k));
+                    self.scratch_p
+                        .copy_from_slice(self.history.outputs().get(k));
                 } else {
                     self.gpc
                         .predicted_output(j, &self.moves[..du_len], &mut self.scratch_p);
@@ -650,7 +651,8 @@ impl GpcNcs {
         }
         self.moves.clear();
         self.moves.extend_from_slice(du);
-        self.scratch_m.copy_from_slice(self.history.inputs().get(k - 1));
+        self.scratch_m
+            .copy_from_slice(self.history.inputs().get(k - 1));
         plan_from_moves(
             &self.scratch_m,
             &self.moves,

@@ -321,8 +321,7 @@ impl LoopHistory {
                 NoPlanInput::Zero => self.scratch_m.fill(0.0),
             },
         }
-        self.inputs
-            .set(t, &self.scratch_m, SlotState::Estimated);
+        self.inputs.set(t, &self.scratch_m, SlotState::Estimated);
     }
 
     /// The plan computed at `k` (normalised, `m` per step) was sent: remember it, and set
@@ -437,16 +436,16 @@ impl LoopHistory {
                 self.newest_measured = self.newest_measured.max(t);
             }
         }
-        if let Some(plan) = from.last_plan.as_ref().filter(|p| p.m == m && m > 0) {
-            if let Ok(k) = i64::try_from(plan.first_step) {
-                let normalised: Vec<f64> = plan
-                    .inputs
-                    .iter()
-                    .enumerate()
-                    .map(|(i, v)| v / self.in_scale[i % m])
-                    .collect();
-                self.plans.insert(k, &normalised);
-            }
+        if let Some(plan) = from.last_plan.as_ref().filter(|p| p.m == m && m > 0)
+            && let Ok(k) = i64::try_from(plan.first_step)
+        {
+            let normalised: Vec<f64> = plan
+                .inputs
+                .iter()
+                .enumerate()
+                .map(|(i, v)| v / self.in_scale[i % m])
+                .collect();
+            self.plans.insert(k, &normalised);
         }
         // The actuator holds the outgoing law's last value until this law's plans arrive.
         self.no_plan_input = NoPlanInput::HoldLast;
@@ -497,7 +496,8 @@ mod tests {
         for k in 0..5u64 {
             a.accept_sample(k, &[k as f64]).unwrap();
             a.begin_tick(k).unwrap();
-            a.accept_report(k, &[3.0 * k as f64], Some(5_000_000)).unwrap();
+            a.accept_report(k, &[3.0 * k as f64], Some(5_000_000))
+                .unwrap();
         }
         let mut handed = a.hand_over();
         assert_eq!(handed.last_tick, Some(4));

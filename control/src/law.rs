@@ -388,3 +388,181 @@ pub trait ControlLaw: fmt::Debug + Send {
     /// Takes the loop's state over from the law that ran before (see the module docs).
     fn take_over(&mut self, from: &HandOver);
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gpc_local::GpcLocal;
+    use crate::gpc_ncs::{GpcNcs, GpcNcsConfig};
+    use crate::hinf::feedback::{FeedbackModel, HinfFeedback};
+    use crate::mpc::{Mpc, MpcConfig};
+    use crate::pid::{AntiWindup, PidConfig, PidLaw};
+    use crate::reference::Reference;
+
+    const H_NS: i64 = 10_000_000;
+
+    fn every_law() -> Vec<Box<dyn ControlLaw>> {
+        let pid = PidConfig {
+            kp: 1.0,
+            ki: 1.0,
+            kd: 0.0,
+            derivative_filter: 0.01,
+            u_min: -10.0,
+            u_max: 10.0,
+            anti_windup: AntiWindup::Clamping,
+        };
+        vec![
+            Box::new(GpcNcs::new(&GpcNcsConfig::default(), H_NS).unwrap()),
+            Box::new(GpcLocal::new(&GpcNcsConfig::default()).unwrap()),
+            Box::new(PidLaw::new(vec![pid; 2], vec![Reference::Constant(1.0); 2], 0.01).unwrap()),
+            Box::new(Mpc::new(&MpcConfig::default(), H_NS).unwrap()),
+            Box::new(
+                HinfFeedback::new(
+                    &FeedbackModel::example1(&[-12.984, -0.5767], &[6.3553]),
+                    vec![Reference::Constant(1.0)],
+                    0.015,
+                    1,
+                )
+                .unwrap(),
+            ),
+        ]
+    }
+
+    #[test]
+    fn every_law_lists_its_parameters_and_refuses_bad_values_by_name() {
+        let names: Vec<&str> = every_law().iter().map(|l| l.name()).collect();
+        assert_eq!(names, ["gpc-ncs", "gpc-local", "pid", "mpc", "hinf"]);
+        for mut law in every_law() {
+            let list = law.parameters();
+            assert!(!list.is_empty(), "{}", law.name());
+            for info in &list {
+                assert_eq!(law.parameter(&info.name).unwrap(), info.value);
+                // Above the range: refused, naming the parameter, value and range.
+                let too_big = info.max * 2.0 + 1.0;
+                let e = law.set_parameter(&info.name, too_big).unwrap_err();
+                assert_eq!(
+                    e,
+                    ParameterError::OutOfRange {
+                        name: info.name.clone(),
+                        value: too_big,
+                        min: info.min,
+                        max: info.max
+                    },
+                    "{}",
+                    law.name()
+                );
+                assert!(law.set_parameter(&info.name, f64::NAN).is_err());
+                assert_eq!(law.parameter(&info.name).unwrap(), info.value, "unchanged");
+            }
+            let e = law.set_parameter("no-such", 1.0).unwrap_err().to_string();
+            assert!(
+                e.starts_with(&format!(
+                    "{} has no parameter \"no-such\"; it has: ",
+                    law.name()
+                )),
+                "{e}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_changed_parameter_is_used_from_the_next_tick() {
+        let mut law = every_law().remove(4); // hinf: u = k1 x + k2 x_r
+        law.handle_sample(0, &[0.5, 0.0]).unwrap();
+        let before = law.tick(0).unwrap().inputs[0];
+        law.set_parameter("k1[0,0]", -20.0).unwrap();
+        law.handle_sample(1, &[0.5, 0.0]).unwrap();
+        let after = law.tick(1).unwrap().inputs[0];
+        // x_r moved a little between the ticks; the gain change dominates.
+        assert!(
+            (after - before - (-20.0 + 12.984) * 0.5).abs() < 0.1,
+            "{before} {after}"
+        );
+        let mut mpc = every_law().remove(3);
+        mpc.set_parameter("max-iterations", 3.0).unwrap();
+        assert_eq!(mpc.parameter("max-iterations").unwrap(), 3.0);
+        let e = mpc.set_parameter("max-iterations", 2.5).unwrap_err();
+        assert_eq!(
+            e,
+            ParameterError::NotInteger {
+                name: "max-iterations".into(),
+                value: 2.5
+            }
+        );
+    }
+
+    #[test]
+    fn gpc_ncs_takes_the_history_over_and_continues_from_the_applied_input() {
+        // A loop that another law has held at y = 3 mm with u = 5 mA applied for 40 steps.
+        let mut from = HandOver {
+            last_tick: Some(39),
+            tau_ca_ns: Some(20_000_000),
+            ..HandOver::default()
+        };
+        for k in 0..40u64 {
+            from.inputs.push(HistoryEntry {
+                step: k,
+                values: vec![5.0, 5.0],
+                measured: true,
+            });
+            from.outputs.push(HistoryEntry {
+                step: k,
+                values: vec![3.0, 3.0],
+                measured: true,
+            });
+        }
+        from.outputs.push(HistoryEntry {
+            step: 40,
+            values: vec![3.0, 3.0],
+            measured: true,
+        });
+        let config = GpcNcsConfig::default();
+        let mut warm = GpcNcs::new(&config, H_NS).unwrap();
+        warm.take_over(&from);
+        assert_eq!(warm.history().last_tick(), Some(39));
+        assert_eq!(warm.history().newest_measured(), 40);
+        assert_eq!(warm.history().tau_ca_steps(), 2);
+        assert_eq!(
+            ControlLaw::tick(&mut warm, 39).unwrap_err(),
+            NoPlan::NotMonotonic
+        );
+        let mut u = [0.0; 2];
+        warm.input_history(38, &mut u);
+        assert_eq!(u, [5.0, 5.0]);
+        let first = ControlLaw::tick(&mut warm, 40).unwrap().inputs[0];
+        // The same law started cold sees a plant at 3 mm with no input: its first input
+        // starts from zero.
+        let mut cold = GpcNcs::new(&config, H_NS).unwrap();
+        cold.handle_sample(0, &[3.0, 3.0]).unwrap();
+        let cold_first = ControlLaw::tick(&mut cold, 0).unwrap().inputs[0];
+        assert!(
+            (first - 5.0).abs() < (cold_first - 5.0).abs(),
+            "warm {first}, cold {cold_first}"
+        );
+        // And it hands the history on: what it was given and what it computed since.
+        let next = warm.hand_over();
+        assert_eq!(next.last_tick, Some(40));
+        assert!(next.inputs.iter().any(|e| e.step == 38 && e.measured));
+        assert!(next.outputs.iter().any(|e| e.step == 40 && e.measured));
+    }
+
+    #[test]
+    fn hand_over_input_at_prefers_the_sent_plan() {
+        let mut h = HandOver::default();
+        h.inputs.push(HistoryEntry {
+            step: 3,
+            values: vec![1.0],
+            measured: true,
+        });
+        assert_eq!(h.input_at(5), Some(&[1.0][..]));
+        assert_eq!(h.input_at(2), None);
+        h.last_plan = Some(SentPlan {
+            first_step: 4,
+            m: 1,
+            inputs: vec![2.0, 3.0],
+        });
+        assert_eq!(h.input_at(4), Some(&[2.0][..]));
+        assert_eq!(h.input_at(9), Some(&[3.0][..]));
+        assert_eq!(h.input_at(3), Some(&[1.0][..]));
+    }
+}

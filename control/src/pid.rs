@@ -341,7 +341,11 @@ impl PidLaw {
         for (i, pid) in self.pids.iter().enumerate() {
             let c = pid.config();
             for (name, description, value) in [
-                ("kp", "proportional gain (input units per output unit)", c.kp),
+                (
+                    "kp",
+                    "proportional gain (input units per output unit)",
+                    c.kp,
+                ),
                 ("ki", "integral gain (per second)", c.ki),
                 ("kd", "derivative gain (seconds)", c.kd),
             ] {
@@ -491,15 +495,16 @@ impl ControlLaw for PidLaw {
         self.newest_k = Some(measured.step);
         self.newest.copy_from_slice(&measured.values);
         let next = from.last_tick.map_or(0, |k| k.saturating_add(1));
-        let Some(applied) = from
-            .input_at(next)
-            .filter(|u| u.len() == self.pids.len())
-        else {
+        let Some(applied) = from.input_at(next).filter(|u| u.len() == self.pids.len()) else {
             return;
         };
         let k_i = i64::try_from(next).unwrap_or(i64::MAX);
         for (i, pid) in self.pids.iter_mut().enumerate() {
-            pid.track(applied[i], self.references[i].value(k_i), measured.values[i]);
+            pid.track(
+                applied[i],
+                self.references[i].value(k_i),
+                measured.values[i],
+            );
         }
     }
 }
@@ -636,7 +641,11 @@ mod tests {
             }
         );
         assert!(matches!(
-            PidLaw::new(vec![cfg(AntiWindup::None); 3], vec![Reference::Constant(0.0)], 0.01),
+            PidLaw::new(
+                vec![cfg(AntiWindup::None); 3],
+                vec![Reference::Constant(0.0)],
+                0.01
+            ),
             Err(PidLawError::Channels {
                 channels: 3,
                 references: 1
@@ -653,7 +662,10 @@ mod tests {
         )
         .unwrap();
         let names: Vec<String> = law.parameters().into_iter().map(|p| p.name).collect();
-        assert_eq!(names, ["kp[0]", "ki[0]", "kd[0]", "kp[1]", "ki[1]", "kd[1]"]);
+        assert_eq!(
+            names,
+            ["kp[0]", "ki[0]", "kd[0]", "kp[1]", "ki[1]", "kd[1]"]
+        );
         law.set_parameter("ki[1]", 7.5).unwrap();
         assert_eq!(law.parameter("ki[1]").unwrap(), 7.5);
         assert_eq!(law.pids()[1].config().ki, 7.5);
@@ -669,8 +681,15 @@ mod tests {
         );
         assert!(e.to_string().starts_with("ki[1] = -2: expected"), "{e}");
         let e = law.set_parameter("kp", f64::NAN).unwrap_err().to_string();
-        assert!(e.contains("no parameter \"kp\"") && e.contains("kp[0]"), "{e}");
-        assert_eq!(law.parameter("ki[1]").unwrap(), 7.5, "a refusal changes nothing");
+        assert!(
+            e.contains("no parameter \"kp\"") && e.contains("kp[0]"),
+            "{e}"
+        );
+        assert_eq!(
+            law.parameter("ki[1]").unwrap(),
+            7.5,
+            "a refusal changes nothing"
+        );
     }
 
     #[test]
@@ -698,8 +717,8 @@ mod tests {
             ki: 1.0,
             ..cfg(AntiWindup::Clamping)
         };
-        let mut law = PidLaw::new(vec![config.clone()], vec![Reference::Constant(0.5)], 0.01)
-            .unwrap();
+        let mut law =
+            PidLaw::new(vec![config.clone()], vec![Reference::Constant(0.5)], 0.01).unwrap();
         law.take_over(&from);
         assert_eq!(law.tick(99).unwrap_err(), NoPlan::NotMonotonic);
         let u = law.tick(100).unwrap().inputs[0];

@@ -575,9 +575,7 @@ pub enum ConfigError {
     #[error("controller.pid: {0}")]
     PidLaw(#[source] ncs_control::pid::PidLawError),
     /// A switch is not after the one before it (or not after the start).
-    #[error(
-        "controller.switch[{index}].at = {at}: switches must be in time order, after {after}"
-    )]
+    #[error("controller.switch[{index}].at = {at}: switches must be in time order, after {after}")]
     SwitchOrder {
         /// Which entry.
         index: usize,

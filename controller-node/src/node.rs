@@ -873,11 +873,14 @@ impl ControllerNode {
         {
             let mut handed = self.law.hand_over();
             let m = self.law.inputs();
-            handed.last_plan = self.limiter.last_sent().map(|(first_step, inputs)| SentPlan {
-                first_step,
-                m,
-                inputs: inputs.to_vec(),
-            });
+            handed.last_plan = self
+                .limiter
+                .last_sent()
+                .map(|(first_step, inputs)| SentPlan {
+                    first_step,
+                    m,
+                    inputs: inputs.to_vec(),
+                });
             if handed.tau_ca_ns.is_none() {
                 handed.tau_ca_ns = self.tau_ca.map(TimeDelta::as_nanos);
             }

@@ -13,8 +13,8 @@
 //! clock, so a wall-clock budget is the caller's to add
 //! ([`crate::ControllerNode::on_tick_with_deadline`]).
 
-pub use ncs_control::law::{ControlLaw, LawCounters as StrategyCounters, NoPlan};
 pub use ncs_control::law::LawTickInfo as StrategyInfo;
+pub use ncs_control::law::{ControlLaw, LawCounters as StrategyCounters, NoPlan};
 pub use ncs_control::pid::PidCounters;
 
 use ncs_control::gpc_local::GpcLocal;
@@ -87,21 +87,20 @@ pub(crate) fn build_law(
             }
             let references = config.reference.build(channels.len())?;
             Box::new(
-                PidLaw::new(channels, references, period.as_secs_f64()).map_err(
-                    |e| match e {
-                        PidLawError::Channel { channel, source } => {
-                            ConfigError::Pid { channel, source }
-                        }
-                        PidLawError::Channels { channels, references } => {
-                            ConfigError::Channels {
-                                field: "reference",
-                                got: references,
-                                want: channels,
-                            }
-                        }
-                        other => ConfigError::PidLaw(other),
+                PidLaw::new(channels, references, period.as_secs_f64()).map_err(|e| match e {
+                    PidLawError::Channel { channel, source } => {
+                        ConfigError::Pid { channel, source }
+                    }
+                    PidLawError::Channels {
+                        channels,
+                        references,
+                    } => ConfigError::Channels {
+                        field: "reference",
+                        got: references,
+                        want: channels,
                     },
-                )?,
+                    other => ConfigError::PidLaw(other),
+                })?,
             )
         }
         StrategyKind::Mpc => {

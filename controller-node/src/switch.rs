@@ -72,7 +72,8 @@ pub fn parse_duration(text: &str) -> Option<TimeDelta> {
         _ => return None,
     };
     let ns = value * scale;
-    (ns.is_finite() && (0.0..=9.0e18).contains(&ns)).then(|| TimeDelta::from_nanos(ns.round() as i64))
+    (ns.is_finite() && (0.0..=9.0e18).contains(&ns))
+        .then(|| TimeDelta::from_nanos(ns.round() as i64))
 }
 
 /// Formats a duration with the largest unit that keeps it whole, so it reads back the same.
@@ -91,9 +92,8 @@ mod duration_text {
 
     pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<TimeDelta, D::Error> {
         let text = String::deserialize(d)?;
-        parse_duration(&text).ok_or_else(|| {
-            serde::de::Error::custom(format!("{text:?} is not {DURATION_EXPECTED}"))
-        })
+        parse_duration(&text)
+            .ok_or_else(|| serde::de::Error::custom(format!("{text:?} is not {DURATION_EXPECTED}")))
     }
 
     pub fn serialize<S: Serializer>(v: &TimeDelta, s: S) -> Result<S::Ok, S::Error> {
@@ -175,7 +175,9 @@ impl HandOverLimiter {
 
     /// The plan sent last: first step, values.
     pub(crate) fn last_sent(&self) -> Option<(u64, &[f64])> {
-        self.sent.last().map(|p| (p.first_step, p.values.as_slice()))
+        self.sent
+            .last()
+            .map(|p| (p.first_step, p.values.as_slice()))
     }
 
     /// Remembers the plan sent at `first_step` (`m` values per step). Only while a rate is
@@ -183,7 +185,11 @@ impl HandOverLimiter {
     /// this allocates nothing.
     pub(crate) fn sent(&mut self, first_step: u64, m: usize, values: &[f64]) {
         self.m = m;
-        let keep = if self.rate.is_empty() { 1 } else { REMEMBERED_PLANS };
+        let keep = if self.rate.is_empty() {
+            1
+        } else {
+            REMEMBERED_PLANS
+        };
         let mut slot = if self.sent.len() >= keep {
             self.sent.remove(0)
         } else {
@@ -278,7 +284,10 @@ mod tests {
     #[test]
     fn durations_parse_with_units_and_round_trip() {
         assert_eq!(parse_duration("6s"), Some(TimeDelta::from_millis(6000)));
-        assert_eq!(parse_duration(" 1500 ms"), Some(TimeDelta::from_millis(1500)));
+        assert_eq!(
+            parse_duration(" 1500 ms"),
+            Some(TimeDelta::from_millis(1500))
+        );
         assert_eq!(parse_duration("6"), None);
         assert_eq!(parse_duration("-1s"), None);
         assert_eq!(parse_duration("6 hours"), None);
@@ -341,7 +350,11 @@ mod tests {
         assert_eq!(plan, [2.5]);
         limiter.sent(21, 1, &plan);
         let mut plan = [4.9];
-        assert_eq!(limiter.limit(21 + 1, 1, 1, &mut plan), 1, "against slot 22 = 3.0");
+        assert_eq!(
+            limiter.limit(21 + 1, 1, 1, &mut plan),
+            1,
+            "against slot 22 = 3.0"
+        );
         assert!(limiter.is_active());
         limiter.sent(22, 1, &plan);
         // The plan of tick 24 is held from step 25, after the buffered 5.0 of step 24.

@@ -135,7 +135,9 @@ fn node_counter(dir: &Path, name: &str) -> u64 {
     let text = std::fs::read_to_string(dir.join("controller-stats.json")).unwrap();
     // The stats file is flat JSON with kebab-case keys: find `"name": value`.
     let key = format!("\"{name}\":");
-    let at = text.find(&key).unwrap_or_else(|| panic!("no {name} in {text}"));
+    let at = text
+        .find(&key)
+        .unwrap_or_else(|| panic!("no {name} in {text}"));
     text[at + key.len()..]
         .trim_start()
         .split(|c: char| !c.is_ascii_digit())

@@ -36,8 +36,7 @@ use super::qp::{DenseQp, QpError, QpOutcome, QpSettings, QpStatus};
 use crate::history::{HistoryShape, InputHistoryMode, LoopHistory, NoPlanInput, SampleError};
 use crate::horizon::delay_steps;
 use crate::law::{
-    ControlLaw, HandOver, LawCounters, LawTickInfo, NoPlan, ParameterError, ParameterInfo,
-    checked,
+    ControlLaw, HandOver, LawCounters, LawTickInfo, NoPlan, ParameterError, ParameterInfo, checked,
 };
 use crate::plan::Plan;
 
@@ -622,11 +621,7 @@ impl Mpc {
     }
 
     /// [`Mpc::tick_with_deadline`] with the reason when there is no plan.
-    fn run_tick(
-        &mut self,
-        k: u64,
-        deadline: impl FnMut() -> bool,
-    ) -> Result<Plan<'_>, NoPlan> {
+    fn run_tick(&mut self, k: u64, deadline: impl FnMut() -> bool) -> Result<Plan<'_>, NoPlan> {
         let Some(k_i) = self.history.begin_tick(k) else {
             self.counters.non_monotonic_ticks += 1;
             return Err(NoPlan::NotMonotonic);
