@@ -9,6 +9,11 @@
 //! strategy = "gpc-ncs"          # or "gpc-local", "pid", "mpc", "hinf"
 //! input-limit = [42.0]          # mA, per input or one for all: the node never sends more
 //! tick-offset-us = 0            # tick this long after epoch + k h (see below)
+//! switch-rate-limit = [0.5]     # after a law switch: input units per step (optional)
+//!
+//! [[controller.switch]]         # switch laws during the run (crate::switch); optional
+//! at = "6s"                     # from the epoch
+//! strategy = "pid"              # built from its own section below
 //!
 //! [controller.reference]        # shared by every strategy (mm)
 //! kind = "alternating"          # or "quintic", "sine", "square", "step", "constant"
@@ -48,7 +53,9 @@
 //!
 //! Parsing is strict (unknown keys are errors, every key has a named default). Meaning is
 //! checked by [`ControllerConfig::check`], which needs the run's period: the PID's integral
-//! and derivative terms and the tick offset are only meaningful relative to it.
+//! and derivative terms, the tick offset and the switch times are only meaningful relative to
+//! it. The checks live with the law builder ([`crate::strategy`]): they build every law the
+//! run names, the first and each one of the switch schedule.
 //!
 //! Why one `reference` for all strategies rather than the one inside `GpcNcsConfig`: a
 //! comparison between strategies must track the same trajectory, and the PID has no other

@@ -30,13 +30,19 @@
 //! }
 //! ```
 //!
-//! The hot path allocates nothing: the plan, the outgoing message and the record are buffers
+//! The running law is a [`ControlLaw`] trait object ([`ControllerNode::law`],
+//! [`ControllerNode::law_mut`] to read and tune its parameters). A `[[controller.switch]]`
+//! schedule replaces it at the scheduled ticks with a law built at construction, handing the
+//! loop's history over and rate-limiting the first plans of the new law ([`crate::switch`]);
+//! both engines pass the same tick indices, so they switch at the same tick.
+//!
+//! The hot path allocates nothing (a switch allocates its hand-over once): the plan, the outgoing message and the record are buffers
 //! sized once at construction (the codec's decoder allocates the few bytes of a received
 //! message's value list, bounded by the protocol's limits).
 //!
 //! Run states follow the actuator's (`actuator-node`'s `command` module): `Start` from idle or
-//! stopped begins ticking (a new strategy if the old one has run, so a new run starts from
-//! empty histories); `Hold` and `EmergencyStop` stop the sending (the actuator refuses plans
+//! stopped begins ticking (new laws and the switch schedule from its start if the old one has
+//! run, so a new run starts from empty histories); `Hold` and `EmergencyStop` stop the sending (the actuator refuses plans
 //! then anyway) until `Resume`, while the strategy keeps running on the samples and on the
 //! reports of the held or safe input, so its histories stay whole (a PID's integrator, which
 //! would wind up meanwhile, is reset on `Resume`); `Stop` ends the run. The thesis's `Hold` also

@@ -23,11 +23,13 @@
 //! ([`ncs_control::law::ControlLaw::take_over`]: applied inputs, measured and estimated outputs,
 //! `τ_ca`, the last tick, and the plan last sent). A law that starts from the real input
 //! history (`gpc-ncs`'s incremental plan from `u(k − 1)`, the PID's integrator set to the
-//! applied input) has no bump of its own; the rate limit bounds whatever remains, e.g. a
-//! different set-point or steady-state input of the new law. While it is in force, every plan
-//! is cut so that the input the actuator applies moves at most `switch-rate-limit` per step
-//! from the trajectory sent before ([`HandOverLimiter`]); it ends at the first plan that needs
-//! no cut, which is the new law's own plan reached.
+//! applied input) has no bump of its own; the rate limit bounds whatever remains, e.g. a plan
+//! of another shape or another steady-state input of the new law. While it is in force, every
+//! plan is cut so that the input the actuator applies where the plan takes effect moves at most
+//! `switch-rate-limit` per step from the input the actuator applies the step before (predicted
+//! from the plans sent, as the actuator chooses: the buffered slot of the step, else the newest
+//! plan held). It ends at the first plan that needs no cut: the new law's own plan is reached.
+//! From then on the new law moves the input as it does when it runs alone.
 
 use ncs_protocol::time::TimeDelta;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
