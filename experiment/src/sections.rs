@@ -79,9 +79,14 @@ pub(crate) fn check_sensor(exp: &Experiment, problems: &mut Vec<Problem>) {
 /// names the key inside `[controller]`.
 pub(crate) fn check_controller(exp: &Experiment, problems: &mut Vec<Problem>) {
     if let Err(e) = exp.controller.check(exp.run.period) {
-        // An unreadable gains file is already reported (Experiment::resolve_hinf_gains).
-        if matches!(e, controller_node::ConfigError::HinfGainsNotRead(_)) {
-            return;
+        // An unreadable gains file is already reported (Experiment::resolve_hinf_gains), also
+        // when the law that needs it is one the schedule switches to.
+        use controller_node::ConfigError;
+        let unread_gains = |e: &ConfigError| matches!(e, ConfigError::HinfGainsNotRead(_));
+        match &e {
+            e if unread_gains(e) => return,
+            ConfigError::SwitchLaw { source, .. } if unread_gains(source) => return,
+            _ => {}
         }
         problems.push(Problem::new(
             "controller",
