@@ -931,7 +931,7 @@ impl ControllerNode {
             Silence::NoPlan(NoPlan::SolverFailed) => (&mut self.counters.ticks_solver_failed, 2),
             Silence::NoPlan(NoPlan::NonFinite) => (&mut self.counters.ticks_non_finite, 3),
             Silence::NoPlan(NoPlan::NoMeasurement) => (&mut self.counters.ticks_no_measurement, 4),
-            // A reason added to the laws' enum later: counted with the non-finite results.
+            // A reason without a counter of its own: counted with the non-finite results.
             Silence::NoPlan(_) => (&mut self.counters.ticks_non_finite, 3),
             Silence::Encode(_) => (&mut self.counters.ticks_encode_failed, 5),
             Silence::NotRunning => (&mut self.counters.ticks_not_running, 6),
