@@ -15,6 +15,15 @@
 //! Negative lateness (woken before the deadline; `clock_nanosleep` does not do that, but a
 //! caller may record other quantities) is counted in `early` and only affects `min`; a
 //! percentile that falls among the early samples is reported as `min`.
+//!
+//! Why not the `hdrhistogram` crate, which does the same job: measured against it
+//! (`cargo bench -p ncs-runtime --bench lateness_histogram`, 100 000 lateness-like samples,
+//! 2026-12-24 on the project's 2-core VM, both at about the same precision: 1.6 % buckets here,
+//! 2 significant digits there), recording costs 2.35 ns a sample here and 2.05 ns there, a
+//! p50/p90/p99/p99.9 summary 1.0 µs here and 1.6 µs there, with 3776 counters here and 7296
+//! there, and both give the same p99.9 (73.4 ms). Neither cost matters at 1 kHz. This one is
+//! kept because it takes negative values (the early count above), which `hdrhistogram` does
+//! not, and because its serialized form is what every stats file already holds.
 #![forbid(unsafe_code)]
 
 use serde::{Deserialize, Serialize};
