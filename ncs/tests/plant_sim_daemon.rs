@@ -1,4 +1,4 @@
-//! The built `plant-sim` binary on loopback, driven through `ncs_daq::VirtualDaq` as the
+//! The built `plant-sim` binary on loopback, driven through `ncs_shell::VirtualDaq` as the
 //! sensor and actuator nodes drive it, and through run-control packets as a supervisor does.
 //!
 //! What is checked: the physics responds to a written input with the thesis model's gain and
