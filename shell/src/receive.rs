@@ -9,8 +9,9 @@
 //! not spin the thread.
 
 use std::net::{SocketAddr, UdpSocket};
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{SyncSender, TrySendError};
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -86,6 +87,63 @@ pub fn spawn<T: Send + 'static>(
         .name(name.into())
         .spawn(run)
         .map_err(io_error(format!("starting the {name} thread")))
+}
+
+/// A node's receive thread and the bounded queue it fills for the tick thread. The thread
+/// runs until [`ReceiveThread::stop`] (or the drop) raises its shutdown flag, and returns what
+/// it counted.
+pub struct ReceiveThread<E, C> {
+    queue: Receiver<E>,
+    shutdown: Arc<AtomicBool>,
+    thread: Option<JoinHandle<C>>,
+}
+
+impl<E: Send + 'static, C: Send + 'static> ReceiveThread<E, C> {
+    /// Starts thread `name` running `body` with the sending end of a queue of `capacity` and
+    /// the shutdown flag it must watch (see [`receive_until`]).
+    pub fn start(
+        name: &str,
+        capacity: usize,
+        body: impl FnOnce(SyncSender<E>, Arc<AtomicBool>) -> C + Send + 'static,
+    ) -> Result<Self, IoError> {
+        let (sender, queue) = sync_channel(capacity);
+        let shutdown = Arc::new(AtomicBool::new(false));
+        let flag = Arc::clone(&shutdown);
+        let thread = spawn(name, move || body(sender, flag))?;
+        Ok(ReceiveThread {
+            queue,
+            shutdown,
+            thread: Some(thread),
+        })
+    }
+}
+
+impl<E, C> ReceiveThread<E, C> {
+    /// What the thread handed over, for the tick thread to take.
+    pub fn queue(&self) -> &Receiver<E> {
+        &self.queue
+    }
+
+    /// Raises the shutdown flag and waits for the thread (at most one poll interval): its
+    /// counters, or `None` when it was already stopped.
+    pub fn stop(&mut self) -> Option<C> {
+        self.shutdown.store(true, Ordering::Relaxed);
+        self.thread.take().and_then(|thread| thread.join().ok())
+    }
+}
+
+impl<E, C> Drop for ReceiveThread<E, C> {
+    fn drop(&mut self) {
+        let _ = self.stop();
+    }
+}
+
+impl<E, C> std::fmt::Debug for ReceiveThread<E, C> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ReceiveThread")
+            .field("running", &self.thread.is_some())
+            .finish_non_exhaustive()
+    }
 }
 
 /// One datagram as the receive thread hands it over.
@@ -177,9 +235,6 @@ pub fn hand_over<T>(queue: &SyncSender<T>, item: T, queue_full: &mut u64) -> Flo
 mod tests {
     #![allow(clippy::unwrap_used)]
 
-    use std::sync::Arc;
-    use std::sync::mpsc::sync_channel;
-
     use ncs_protocol::time::ClockMapping;
 
     use super::*;
@@ -241,6 +296,31 @@ mod tests {
             |_| Flow::Continue,
         );
         raiser.join().unwrap();
+    }
+
+    #[test]
+    fn a_receive_thread_hands_over_and_returns_its_count_when_stopped() {
+        let mut thread = ReceiveThread::start("test-rx", 4, |queue, shutdown| {
+            let mut sent = 0u64;
+            while !shutdown.load(Ordering::Relaxed) {
+                if sent < 3 && queue.send(sent).is_ok() {
+                    sent += 1;
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            sent
+        })
+        .unwrap();
+        let got: Vec<u64> = (0..3)
+            .map(|_| thread.queue().recv_timeout(Duration::from_secs(5)).unwrap())
+            .collect();
+        assert_eq!(got, [0, 1, 2]);
+        assert_eq!(thread.stop(), Some(3));
+        assert_eq!(
+            thread.stop(),
+            None,
+            "a stopped thread has nothing more to say"
+        );
     }
 
     #[test]

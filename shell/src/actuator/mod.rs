@@ -55,10 +55,7 @@ pub mod trace;
 
 use std::collections::VecDeque;
 use std::net::SocketAddr;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, sync_channel};
-use std::thread::JoinHandle;
+use std::sync::mpsc::RecvTimeoutError;
 use std::time::Duration;
 
 use ncs_daq::{Daq, DaqError};
@@ -74,7 +71,7 @@ use serde::Serialize;
 use crate::exit::{EXIT_CONFIG, EXIT_FAILURE, ExitStatus};
 use crate::io_error::{IoError, io_error};
 use crate::logging::worth_logging;
-use crate::receive::{NodeSocket, SocketSetupError, codec_config, spawn as spawn_thread};
+use crate::receive::{NodeSocket, ReceiveThread, SocketSetupError, codec_config};
 use crate::stats::write_stats;
 use crate::time_base::TimeBase;
 
@@ -230,9 +227,7 @@ pub struct ActuatorDaemon {
     config: ActuatorDaemonConfig,
     local_addr: SocketAddr,
     sender: std::net::UdpSocket,
-    events: Receiver<Event>,
-    shutdown: Arc<AtomicBool>,
-    receiver: Option<JoinHandle<ReceiveCounters>>,
+    receiver: ReceiveThread<Event, ReceiveCounters>,
     codec: Codec,
     time_base: TimeBase,
 }
@@ -297,24 +292,19 @@ impl ActuatorDaemon {
             config.run.run_id,
             config.run.key.as_ref(),
         );
-        let (events_tx, events) = sync_channel(1024);
-        let shutdown = Arc::new(AtomicBool::new(false));
         let receiver = {
             let codec = Codec::new(codec_config.clone());
-            let shutdown = Arc::clone(&shutdown);
             let time_base = time_base.handle().clone();
             let endpoint = socket.endpoint;
-            spawn_thread("actuator-rx", move || {
-                receive_loop(endpoint, codec, time_base, events_tx, shutdown)
+            ReceiveThread::start("actuator-rx", 1024, move |events, shutdown| {
+                receive_loop(endpoint, codec, time_base, events, shutdown)
             })?
         };
         Ok(ActuatorDaemon {
             config,
             local_addr,
             sender,
-            events,
-            shutdown,
-            receiver: Some(receiver),
+            receiver,
             codec: Codec::new(codec_config),
             time_base,
         })
@@ -331,11 +321,9 @@ impl ActuatorDaemon {
         let span = tracing::error_span!("actuator-node", run_id = self.config.run.run_id, listen = %self.local_addr);
         let _entered = span.enter();
         let result = self.run_inner(&mut daq);
-        self.shutdown.store(true, Ordering::Relaxed);
+        let receive = self.receiver.stop();
         let mut stats = result?;
-        if let Some(receiver) = self.receiver.take() {
-            stats.receive = receiver.join().unwrap_or_default();
-        }
+        stats.receive = receive.unwrap_or_default();
         let clock_sync = self.time_base.finish();
         write_stats(
             &self.config.run.out_dir.join(STATS_FILE),
@@ -467,7 +455,7 @@ impl ActuatorDaemon {
                 .schedule()
                 .deadline_local(ticker.schedule().plan(now_local()).k);
             while now_local() + IMMEDIATE_POLL < deadline {
-                match self.events.recv_timeout(Duration::from_nanos(
+                match self.receiver.queue().recv_timeout(Duration::from_nanos(
                     (deadline - now_local() - IMMEDIATE_POLL).as_nanos().max(0) as u64,
                 )) {
                     Ok(event) => {
@@ -485,7 +473,7 @@ impl ActuatorDaemon {
             if end_k.is_some_and(|end| tick.k >= end) {
                 break;
             }
-            while let Ok(event) = self.events.try_recv() {
+            while let Ok(event) = self.receiver.queue().try_recv() {
                 if run.on_event(event)? {
                     run.stats.ended_by = RunEnd::Stop;
                     break 'ticks;
@@ -556,7 +544,7 @@ impl ActuatorDaemon {
         run: &mut Run<'_, D>,
     ) -> Result<Option<RefTime>, DaemonError> {
         loop {
-            let event = match self.events.recv_timeout(POLL) {
+            let event = match self.receiver.queue().recv_timeout(POLL) {
                 Ok(event) => event,
                 Err(RecvTimeoutError::Timeout) => continue,
                 Err(RecvTimeoutError::Disconnected) => return Ok(None),
@@ -782,15 +770,6 @@ impl<D: Daq> Run<'_, D> {
     }
 }
 
-impl Drop for ActuatorDaemon {
-    fn drop(&mut self) {
-        self.shutdown.store(true, Ordering::Relaxed);
-        if let Some(receiver) = self.receiver.take() {
-            let _ = receiver.join();
-        }
-    }
-}
-
 /// Writes to the DAQ, counting the outcome; `false` (logged) on failure.
 fn write_daq<D: Daq>(daq: &mut D, counters: &mut DaqCounters, inputs: &[f64]) -> bool {
     match daq.write(inputs) {
@@ -841,6 +820,7 @@ mod tests {
     use ncs_protocol::CodecConfig;
     use ncs_protocol::Key;
     use ncs_runtime::process::RealtimeRequest;
+    use std::sync::Arc;
 
     const KEY: [u8; 32] = [5; 32];
 

@@ -46,10 +46,8 @@ mod receive;
 pub mod trace;
 
 use std::net::SocketAddr;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, sync_channel};
+use std::sync::mpsc::RecvTimeoutError;
 use std::sync::{Arc, Mutex};
-use std::thread::JoinHandle;
 
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_runtime::clock::now_local;
@@ -62,7 +60,7 @@ use serde::Serialize;
 use crate::exit::{EXIT_CONFIG, EXIT_FAILURE, ExitStatus};
 use crate::io_error::{IoError, io_error};
 use crate::logging::worth_logging;
-use crate::receive::{NodeSocket, SocketSetupError, codec_config, spawn as spawn_thread};
+use crate::receive::{NodeSocket, ReceiveThread, SocketSetupError, codec_config};
 use crate::stats::write_stats;
 use crate::time_base::TimeBase;
 
@@ -180,9 +178,7 @@ pub struct ControllerDaemon {
     local_addr: SocketAddr,
     sender: std::net::UdpSocket,
     node: Arc<Mutex<ControllerNode>>,
-    commands: Receiver<RunState>,
-    shutdown: Arc<AtomicBool>,
-    receiver: Option<JoinHandle<ReceiveCounters>>,
+    receiver: ReceiveThread<RunState, ReceiveCounters>,
     time_base: TimeBase,
 }
 
@@ -212,15 +208,12 @@ impl ControllerDaemon {
         let node = Arc::new(Mutex::new(node));
         let socket = NodeSocket::bind(config.run.listen, POLL)?;
         let (local_addr, sender) = (socket.local_addr, socket.sender()?);
-        let (commands_tx, commands) = sync_channel(64);
-        let shutdown = Arc::new(AtomicBool::new(false));
         let receiver = {
             let node = Arc::clone(&node);
-            let shutdown = Arc::clone(&shutdown);
             let time_base = time_base.handle().clone();
             let endpoint = socket.endpoint;
-            spawn_thread("controller-rx", move || {
-                receive_loop(endpoint, node, time_base, commands_tx, shutdown)
+            ReceiveThread::start("controller-rx", 64, move |commands, shutdown| {
+                receive_loop(endpoint, node, time_base, commands, shutdown)
             })?
         };
         Ok(ControllerDaemon {
@@ -228,9 +221,7 @@ impl ControllerDaemon {
             local_addr,
             sender,
             node,
-            commands,
-            shutdown,
-            receiver: Some(receiver),
+            receiver,
             time_base,
         })
     }
@@ -250,11 +241,9 @@ impl ControllerDaemon {
         );
         let _entered = span.enter();
         let result = self.run_inner();
-        self.shutdown.store(true, Ordering::Relaxed);
+        let receive = self.receiver.stop();
         let mut stats = result?;
-        if let Some(receiver) = self.receiver.take() {
-            stats.receive = receiver.join().unwrap_or_default();
-        }
+        stats.receive = receive.unwrap_or_default();
         stats.node = lock(&self.node).snapshot();
         let clock_sync = self.time_base.finish();
         write_stats(
@@ -411,7 +400,7 @@ impl ControllerDaemon {
     /// receive thread ended.
     fn wait_for_start(&mut self) -> Option<RefTime> {
         loop {
-            match self.commands.recv_timeout(POLL) {
+            match self.receiver.queue().recv_timeout(POLL) {
                 Ok(_) | Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => return None,
             }
@@ -421,15 +410,6 @@ impl ControllerDaemon {
                 RunState::Stopped => return None,
                 RunState::Idle | RunState::EmergencyStopped => {}
             }
-        }
-    }
-}
-
-impl Drop for ControllerDaemon {
-    fn drop(&mut self) {
-        self.shutdown.store(true, Ordering::Relaxed);
-        if let Some(receiver) = self.receiver.take() {
-            let _ = receiver.join();
         }
     }
 }

@@ -28,10 +28,7 @@ mod run_control;
 pub mod trace;
 
 use std::net::SocketAddr;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, sync_channel};
-use std::thread::JoinHandle;
+use std::sync::mpsc::RecvTimeoutError;
 
 use ncs_daq::{Daq, DaqError};
 use ncs_protocol::time::{LocalTime, RefTime, TimeDelta};
@@ -47,7 +44,7 @@ use serde::Serialize;
 use crate::exit::{EXIT_CONFIG, EXIT_FAILURE, ExitStatus};
 use crate::io_error::{IoError, io_error};
 use crate::logging::worth_logging;
-use crate::receive::{NodeSocket, SocketSetupError, codec_config, spawn as spawn_thread};
+use crate::receive::{NodeSocket, ReceiveThread, SocketSetupError, codec_config};
 use crate::stats::write_stats;
 use crate::time_base::TimeBase;
 
@@ -203,9 +200,7 @@ pub struct SensorDaemon {
     config: SensorDaemonConfig,
     local_addr: SocketAddr,
     sender: std::net::UdpSocket,
-    events: Receiver<ControlEvent>,
-    shutdown: Arc<AtomicBool>,
-    receiver: Option<JoinHandle<ReceiveCounters>>,
+    receiver: ReceiveThread<ControlEvent, ReceiveCounters>,
     codec: Codec,
     time_base: TimeBase,
 }
@@ -233,24 +228,19 @@ impl SensorDaemon {
             config.run.run_id,
             config.run.key.as_ref(),
         );
-        let (events_tx, events) = sync_channel(64);
-        let shutdown = Arc::new(AtomicBool::new(false));
         let receiver = {
             let codec = Codec::new(codec_config.clone());
-            let shutdown = Arc::clone(&shutdown);
             let time_base = time_base.handle().clone();
             let endpoint = socket.endpoint;
-            spawn_thread("sensor-rx", move || {
-                receive_loop(endpoint, codec, time_base, events_tx, shutdown)
+            ReceiveThread::start("sensor-rx", 64, move |events, shutdown| {
+                receive_loop(endpoint, codec, time_base, events, shutdown)
             })?
         };
         Ok(SensorDaemon {
             config,
             local_addr,
             sender,
-            events,
-            shutdown,
-            receiver: Some(receiver),
+            receiver,
             codec: Codec::new(codec_config),
             time_base,
         })
@@ -268,11 +258,9 @@ impl SensorDaemon {
         let _entered = span.enter();
         let time_base = self.time_base.handle().clone();
         let result = self.run_inner(&mut daq, &time_base);
-        self.stop_receiver();
+        let receive = self.receiver.stop();
         let mut stats = result?;
-        if let Some(receiver) = self.receiver.take() {
-            stats.receive = receiver.join().unwrap_or_default();
-        }
+        stats.receive = receive.unwrap_or_default();
         let clock_sync = self.time_base.finish();
         write_stats(
             &self.config.run.out_dir.join(STATS_FILE),
@@ -285,10 +273,6 @@ impl SensorDaemon {
             "Sensor run ended"
         );
         Ok(stats)
-    }
-
-    fn stop_receiver(&mut self) {
-        self.shutdown.store(true, Ordering::Relaxed);
     }
 
     fn run_inner<D: Daq>(
@@ -376,7 +360,7 @@ impl SensorDaemon {
             if end_k_fast.is_some_and(|end| tick.k >= end) {
                 break;
             }
-            while let Ok(event) = self.events.try_recv() {
+            while let Ok(event) = self.receiver.queue().try_recv() {
                 if self.on_command_while_running(event, &mut stats) {
                     stats.ended_by = RunEnd::Stop;
                     break 'ticks;
@@ -474,7 +458,7 @@ impl SensorDaemon {
     /// ended.
     fn wait_for_start(&mut self, stats: &mut SensorStats) -> Option<RefTime> {
         loop {
-            let event = match self.events.recv_timeout(POLL) {
+            let event = match self.receiver.queue().recv_timeout(POLL) {
                 Ok(event) => event,
                 Err(RecvTimeoutError::Timeout) => continue,
                 Err(RecvTimeoutError::Disconnected) => return None,
@@ -514,15 +498,6 @@ impl SensorDaemon {
                 tracing::info!(command = ?other, "Command does not apply to the sensor");
                 false
             }
-        }
-    }
-}
-
-impl Drop for SensorDaemon {
-    fn drop(&mut self) {
-        self.stop_receiver();
-        if let Some(receiver) = self.receiver.take() {
-            let _ = receiver.join();
         }
     }
 }
