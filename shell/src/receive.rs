@@ -16,7 +16,6 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use ncs_protocol::time::{LocalTime, RefTime};
-use ncs_protocol::{CodecConfig, Key};
 use ncs_runtime::socket::{SocketError, UdpConfig, UdpEndpoint, bind_udp};
 use ncs_runtime::ticker::MappingHandle;
 
@@ -66,15 +65,6 @@ impl NodeSocket {
         self.endpoint
             .try_clone_std()
             .map_err(io_error("cloning the socket for sending"))
-    }
-}
-
-/// The node's codec configuration: its id, the run, and the key when there is one.
-pub fn codec_config(node_id: u16, run_id: u32, key: Option<&Key>) -> CodecConfig {
-    let config = CodecConfig::new(node_id, run_id);
-    match key {
-        Some(key) => config.with_key(key.clone()),
-        None => config,
     }
 }
 

@@ -5,8 +5,8 @@
 use std::net::SocketAddr;
 use std::path::PathBuf;
 
-use ncs_protocol::Key;
 use ncs_protocol::time::{RefTime, TimeDelta};
+use ncs_protocol::{CodecConfig, Key};
 use ncs_runtime::process::RealtimeRequest;
 use serde::Serialize;
 
@@ -56,4 +56,15 @@ pub struct RunConfig {
     pub out_dir: PathBuf,
     /// Real-time scheduling for the tick (or serving) thread.
     pub realtime: RealtimeRequest,
+}
+
+impl RunConfig {
+    /// The node's codec configuration: its id, the run, and the key when there is one.
+    pub fn codec_config(&self) -> CodecConfig {
+        let config = CodecConfig::new(self.node_id, self.run_id);
+        match &self.key {
+            Some(key) => config.with_key(key.clone()),
+            None => config,
+        }
+    }
 }

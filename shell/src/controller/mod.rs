@@ -60,7 +60,7 @@ use serde::Serialize;
 use crate::exit::{EXIT_CONFIG, EXIT_FAILURE, ExitStatus};
 use crate::io_error::{IoError, io_error};
 use crate::logging::worth_logging;
-use crate::receive::{NodeSocket, ReceiveThread, SocketSetupError, codec_config};
+use crate::receive::{NodeSocket, ReceiveThread, SocketSetupError};
 use crate::stats::write_stats;
 use crate::time_base::TimeBase;
 
@@ -199,11 +199,7 @@ impl ControllerDaemon {
         time_base: impl Into<TimeBase>,
     ) -> Result<Self, DaemonError> {
         let time_base = time_base.into();
-        let codec = codec_config(
-            config.run.node_id,
-            config.run.run_id,
-            config.run.key.as_ref(),
-        );
+        let codec = config.run.codec_config();
         let node = ControllerNode::new(&config.controller, codec, config.run.period)?;
         let node = Arc::new(Mutex::new(node));
         let socket = NodeSocket::bind(config.run.listen, POLL)?;

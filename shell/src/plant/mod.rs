@@ -52,7 +52,7 @@ use ncs_runtime::ticker::LatenessHistogram;
 use crate::exit::{EXIT_CONFIG, EXIT_FAILURE, ExitStatus};
 use crate::io_error::{IoError, io_error};
 use crate::logging::worth_logging;
-use crate::receive::{NodeSocket, SocketSetupError, codec_config};
+use crate::receive::{NodeSocket, SocketSetupError};
 use crate::stats::write_stats;
 use crate::time_base::TimeBase;
 
@@ -149,11 +149,7 @@ impl PlantDaemon {
         let step_ns = u64::try_from(config.physics_step.as_nanos()).unwrap_or(1_000_000);
         let socket = NodeSocket::bind(config.run.listen, Duration::from_nanos(step_ns.max(1)))?;
         let (endpoint, local_addr) = (socket.endpoint, socket.local_addr);
-        let codec_config = codec_config(
-            config.run.node_id,
-            config.run.run_id,
-            config.run.key.as_ref(),
-        );
+        let codec_config = config.run.codec_config();
         Ok(PlantDaemon {
             codec: Codec::new(codec_config),
             config,

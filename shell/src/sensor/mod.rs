@@ -44,7 +44,7 @@ use serde::Serialize;
 use crate::exit::{EXIT_CONFIG, EXIT_FAILURE, ExitStatus};
 use crate::io_error::{IoError, io_error};
 use crate::logging::worth_logging;
-use crate::receive::{NodeSocket, ReceiveThread, SocketSetupError, codec_config};
+use crate::receive::{NodeSocket, ReceiveThread, SocketSetupError};
 use crate::stats::write_stats;
 use crate::time_base::TimeBase;
 
@@ -223,11 +223,7 @@ impl SensorDaemon {
         }
         let socket = NodeSocket::bind(config.run.listen, POLL)?;
         let (local_addr, sender) = (socket.local_addr, socket.sender()?);
-        let codec_config = codec_config(
-            config.run.node_id,
-            config.run.run_id,
-            config.run.key.as_ref(),
-        );
+        let codec_config = config.run.codec_config();
         let receiver = {
             let codec = Codec::new(codec_config.clone());
             let time_base = time_base.handle().clone();
