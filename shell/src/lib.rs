@@ -7,7 +7,10 @@
 //! so. This crate is where those things happen, written once for every daemon:
 //!
 //! - [`receive`]: the node socket (kernel receive stamps, a read timeout) and the receive
-//!   thread that stamps each datagram, maps it to reference time and hands it over;
+//!   thread ([`receive::ReceiveThread`]) that stamps each datagram, maps it to reference time
+//!   and hands it over;
+//! - [`trace_file`]: the CSV sink under every daemon's trace writer (row buffer, flushes by
+//!   row time, so a killed node loses at most half a second of rows);
 //! - [`run`]: when a run starts ([`StartMode`]) and how it ended ([`RunEnd`]);
 //! - [`time_base`] and [`clock_service`]: the node's mapping to reference time, kept current by
 //!   the clocksync client running in its own threads;
