@@ -1,4 +1,4 @@
-//! The built `clocksync` binary end to end on loopback (STYLE.md rule 27).
+//! The built `clocksync` binary end to end on loopback.
 //!
 //! Bounds are generous on purpose: this VM stalls for 50–100 ms at times and other builds run
 //! alongside; the accuracy this machine actually reaches is measured by

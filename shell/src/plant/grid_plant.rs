@@ -41,7 +41,7 @@
 //! held inputs, bit for bit (the integration test checks this). When the daemon is late it
 //! computes the missed steps at once, with the same results. A virtual-time engine that
 //! steps the same `SimulatedPlant` at 1 ms with the same write instants therefore runs the
-//! very same physics as this daemon (DESIGN.md §2's engine agreement, for the plant).
+//! very same physics as this daemon (the two engines agree, for the plant).
 
 use std::vec::Drain;
 

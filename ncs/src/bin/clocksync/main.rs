@@ -1,6 +1,6 @@
 //! `clocksync`: serve the reference clock, or probe a server and report the estimated mapping.
 //!
-//! A thin shell (STYLE.md rule 1): sockets, clocks, threads and output here; every decision in
+//! A thin shell: sockets, clocks, threads and output here; every decision in
 //! the library's cores.
 #![forbid(unsafe_code)]
 
