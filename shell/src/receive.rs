@@ -15,9 +15,11 @@ use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
+use ncs_protocol::DropCounters;
 use ncs_protocol::time::{LocalTime, RefTime};
 use ncs_runtime::socket::{SocketError, UdpConfig, UdpEndpoint, bind_udp};
 use ncs_runtime::ticker::MappingHandle;
+use serde::Serialize;
 
 use crate::io_error::{IoError, io_error};
 use crate::logging::worth_logging;
@@ -134,6 +136,21 @@ impl<E, C> std::fmt::Debug for ReceiveThread<E, C> {
             .field("running", &self.thread.is_some())
             .finish_non_exhaustive()
     }
+}
+
+/// What a receive thread that decodes and queues saw (the sensor's and the actuator's),
+/// returned when it ends.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct QueueCounters {
+    /// Decoding outcomes by cause (accepted, unauthenticated, replayed, malformed, ...).
+    pub decode: DropCounters,
+    /// Valid packets of a kind the node does not take (dropped).
+    pub unexpected_kind: u64,
+    /// Packets dropped because the tick thread's queue was full.
+    pub queue_full: u64,
+    /// Socket errors other than timeouts.
+    pub socket_errors: u64,
 }
 
 /// One datagram as the receive thread hands it over.

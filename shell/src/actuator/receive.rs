@@ -14,13 +14,12 @@ use std::sync::mpsc::SyncSender;
 use std::time::Duration;
 
 use ncs_protocol::time::{LocalTime, RefTime};
-use ncs_protocol::{Codec, DropCounters, Message, RunControl};
+use ncs_protocol::{Codec, Message, RunControl};
 use ncs_runtime::clock::now_local;
 use ncs_runtime::socket::UdpEndpoint;
 use ncs_runtime::ticker::MappingHandle;
-use serde::Serialize;
 
-use crate::receive::{Flow, hand_over, receive_until};
+use crate::receive::{Flow, QueueCounters, hand_over, receive_until};
 
 use actuator_node::command::Command;
 use actuator_node::plan::Plan;
@@ -48,19 +47,8 @@ pub(crate) enum Event {
     Command { command: Command, arrival: Arrival },
 }
 
-/// What the receive thread saw, returned when it ends.
-#[derive(Debug, Clone, Copy, Default, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub struct ReceiveCounters {
-    /// Decoding outcomes by cause (accepted, unauthenticated, replayed, malformed, ...).
-    pub decode: DropCounters,
-    /// Valid packets of a kind the actuator does not take (dropped).
-    pub unexpected_kind: u64,
-    /// Packets dropped because the tick thread's queue was full.
-    pub queue_full: u64,
-    /// Socket errors other than timeouts.
-    pub socket_errors: u64,
-}
+/// What the receive thread saw.
+pub type ReceiveCounters = QueueCounters;
 
 /// How often the thread looks at the shutdown flag while the socket is quiet.
 pub(crate) const POLL: Duration = Duration::from_millis(50);

@@ -10,12 +10,11 @@ use std::sync::mpsc::SyncSender;
 use std::time::Duration;
 
 use ncs_protocol::time::RefTime;
-use ncs_protocol::{Codec, DropCounters, Message, RunControl};
+use ncs_protocol::{Codec, Message, RunControl};
 use ncs_runtime::socket::UdpEndpoint;
 use ncs_runtime::ticker::MappingHandle;
-use serde::Serialize;
 
-use crate::receive::{Flow, hand_over, receive_until};
+use crate::receive::{Flow, QueueCounters, hand_over, receive_until};
 
 /// A run-control command, with its arrival time in reference time.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -24,19 +23,9 @@ pub(crate) struct ControlEvent {
     pub(crate) received_at: RefTime,
 }
 
-/// What the receive thread saw, returned when it ends.
-#[derive(Debug, Clone, Copy, Default, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub struct ReceiveCounters {
-    /// Decoding outcomes by cause (accepted, unauthenticated, replayed, malformed, ...).
-    pub decode: DropCounters,
-    /// Valid packets of a kind the sensor does not take (dropped).
-    pub unexpected_kind: u64,
-    /// Commands dropped because the tick thread's queue was full.
-    pub queue_full: u64,
-    /// Socket errors other than timeouts.
-    pub socket_errors: u64,
-}
+/// What the receive thread saw (a run-control command the node does not take is an
+/// `unexpected-kind`).
+pub type ReceiveCounters = QueueCounters;
 
 /// How often the thread looks at the shutdown flag while the socket is quiet.
 pub(crate) const POLL: Duration = Duration::from_millis(50);
