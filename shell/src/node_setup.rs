@@ -5,7 +5,7 @@
 //! opened or thread started, and reported as a [`Failure::config`] (exit 78).
 
 use std::net::SocketAddr;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use ncs_experiment::{Experiment, Role};
 use ncs_protocol::Key;
@@ -15,6 +15,107 @@ use crate::clock_service::{ClockService, MonotonicClock, ServiceConfig, ServiceE
 use crate::exit::{ExitStatus, Failure};
 use crate::run::{RunConfig, StartMode};
 use crate::time_base::TimeBase;
+
+/// The flags every node binary takes: the experiment file, the out directory and the clock
+/// server.
+#[derive(clap::Args, Debug, Clone)]
+pub struct NodeArgs {
+    /// Experiment file (TOML); everything but the flags below comes from it.
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Directory for this node's traces (`<node>-trace.csv`, ...) and `<node>-stats.json`.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub clock: ClockArgs,
+}
+
+/// The addresses the sensor and the actuator binaries take: both listen, both talk to the
+/// controller, both read or write the plant through its virtual DAQ.
+#[derive(clap::Args, Debug, Clone, Copy)]
+pub struct PlantSideArgs {
+    /// Address to listen on (default: this node's `[nodes.ROLE] address`).
+    #[arg(long)]
+    pub listen: Option<SocketAddr>,
+    /// The controller's address (default: `[nodes.controller] address`).
+    #[arg(long)]
+    pub controller: Option<SocketAddr>,
+    /// The plant's virtual DAQ (default: `[nodes.plant] address`).
+    #[arg(long)]
+    pub daq: Option<SocketAddr>,
+}
+
+/// A node binary's experiment file and key, loaded and checked, with its flags.
+#[derive(Debug)]
+pub struct NodeSetup {
+    /// The experiment.
+    pub exp: Experiment,
+    /// The pre-shared key of `[nodes] key-file`, if any.
+    pub key: Option<Key>,
+    role: Role,
+    args: NodeArgs,
+}
+
+impl NodeSetup {
+    /// Loads the experiment file and the key for the node `role`.
+    pub fn load(role: Role, args: &NodeArgs) -> Result<Self, Failure> {
+        let exp = load_experiment(&args.config)?;
+        let key = load_key(&exp, &args.config)?;
+        Ok(NodeSetup {
+            exp,
+            key,
+            role,
+            args: args.clone(),
+        })
+    }
+
+    /// The address this node listens on: `flag`'s value, else its `[nodes.ROLE] address`.
+    pub fn listen(
+        &self,
+        flag_value: Option<SocketAddr>,
+        flag: &str,
+    ) -> Result<SocketAddr, Failure> {
+        address(&self.exp, self.role, flag_value, flag, true)
+    }
+
+    /// The address of the peer `role`: `flag`'s value, else `[nodes.ROLE] address`.
+    pub fn peer(
+        &self,
+        role: Role,
+        flag_value: Option<SocketAddr>,
+        flag: &str,
+    ) -> Result<SocketAddr, Failure> {
+        address(&self.exp, role, flag_value, flag, false)
+    }
+
+    /// The run as the file describes it for this node, listening on `listen`.
+    pub fn run_config(&self, listen: SocketAddr) -> RunConfig {
+        run_config(
+            &self.exp,
+            self.role,
+            listen,
+            self.key.clone(),
+            &self.args.out,
+        )
+    }
+
+    /// The node's time base (see [`time_base`]).
+    pub fn time_base(&self) -> Result<TimeBase, Failure> {
+        time_base(
+            &self.exp,
+            self.role,
+            &self.args.clock,
+            self.key.clone(),
+            &self.args.out,
+        )
+        .map_err(Failure::from_error)
+    }
+
+    /// Prints the bound address (see [`announce`]).
+    pub fn announce(&self, listen: SocketAddr) {
+        announce(self.role, listen);
+    }
+}
 
 /// Loads and checks the experiment file.
 pub fn load_experiment(path: &Path) -> Result<Experiment, Failure> {

@@ -6,17 +6,17 @@
 //! `{"node":"plant","listen":"IP:PORT"}` on stdout once bound, and runs
 //! [`ncs_shell::plant`] until `Stop`, SIGINT/SIGTERM or the run's duration after the epoch.
 //! The epoch comes from a `Start` run-control packet sent to the same address, or from
-//! `--epoch-ns`. A second SIGINT while shutting down exits at once (code 1).
+//! `--epoch-ns`. A second SIGINT while shutting down exits at once (code 1). It writes
+//! `plant-trace.csv` and `plant-stats.json` into `--out`.
 #![forbid(unsafe_code)]
 
 use std::net::SocketAddr;
-use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
 use ncs_experiment::Role;
 use ncs_protocol::time::RefTime;
-use ncs_shell::node_setup::{self, ClockArgs};
+use ncs_shell::node_setup::{NodeArgs, NodeSetup};
 use ncs_shell::plant::{DEFAULT_PHYSICS_STEP, GridPlant, PlantDaemon, PlantDaemonConfig};
 use ncs_shell::{Failure, StartMode, daemon_main, signal};
 use plant_sim::SimulatedPlant;
@@ -25,20 +25,14 @@ use plant_sim::SimulatedPlant;
 #[derive(Parser, Debug)]
 #[command(name = "plant-sim", version)]
 struct Cli {
-    /// Experiment file (TOML); everything but the flags below comes from it.
-    #[arg(long)]
-    config: PathBuf,
-    /// Directory for `plant-trace.csv` and `plant-stats.json`.
-    #[arg(long)]
-    out: PathBuf,
+    #[command(flatten)]
+    node: NodeArgs,
     /// Address of the virtual DAQ socket (default: `[nodes.plant] address`).
     #[arg(long)]
     daq: Option<SocketAddr>,
     /// Start at this epoch (reference time, ns) instead of waiting for `Start`.
     #[arg(long, allow_hyphen_values = true)]
     epoch_ns: Option<i64>,
-    #[command(flatten)]
-    clock: ClockArgs,
 }
 
 fn main() -> ExitCode {
@@ -46,16 +40,16 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: Cli) -> Result<(), Failure> {
-    let exp = node_setup::load_experiment(&cli.config)?;
-    let listen = node_setup::address(&exp, Role::Plant, cli.daq, "--daq", true)?;
-    let key = node_setup::load_key(&exp, &cli.config)?;
+    let setup = NodeSetup::load(Role::Plant, &cli.node)?;
+    let listen = setup.listen(cli.daq, "--daq")?;
+    let exp = &setup.exp;
     // The experiment check builds the plant already; the physics grid is checked here, so
     // that every problem is reported before a socket or a file is opened.
     let plant = SimulatedPlant::new(&exp.plant, exp.run.seed)
         .map_err(|e| Failure::config(format!("plant: {e}")))?;
     GridPlant::new(plant, DEFAULT_PHYSICS_STEP)
         .map_err(|e| Failure::config(format!("plant.model: {e}")))?;
-    let mut run = node_setup::run_config(&exp, Role::Plant, listen, key.clone(), &cli.out);
+    let mut run = setup.run_config(listen);
     if let Some(ns) = cli.epoch_ns {
         run.start = StartMode::At(RefTime::from_nanos(ns));
     }
@@ -67,11 +61,9 @@ fn run(cli: Cli) -> Result<(), Failure> {
     };
     // SIGINT/SIGTERM raise the flag the serving loop polls (every physics step).
     let shutdown = signal::shutdown_flag().map_err(Failure::from_error)?;
-    let time_base = node_setup::time_base(&exp, Role::Plant, &cli.clock, key, &cli.out)
-        .map_err(Failure::from_error)?;
-    let daemon = PlantDaemon::bind(config, time_base)
+    let daemon = PlantDaemon::bind(config, setup.time_base()?)
         .map_err(Failure::context(format!("starting the plant on {listen}")))?;
-    node_setup::announce(Role::Plant, daemon.local_addr());
+    setup.announce(daemon.local_addr());
     let stats = daemon
         .run(&shutdown)
         .map_err(Failure::context("running the plant"))?;
