@@ -9,15 +9,17 @@
 //! not spin the thread.
 
 use std::net::{SocketAddr, UdpSocket};
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{SyncSender, TrySendError};
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
+use ncs_protocol::DropCounters;
 use ncs_protocol::time::{LocalTime, RefTime};
-use ncs_protocol::{CodecConfig, Key};
 use ncs_runtime::socket::{SocketError, UdpConfig, UdpEndpoint, bind_udp};
 use ncs_runtime::ticker::MappingHandle;
+use serde::Serialize;
 
 use crate::io_error::{IoError, io_error};
 use crate::logging::worth_logging;
@@ -68,15 +70,6 @@ impl NodeSocket {
     }
 }
 
-/// The node's codec configuration: its id, the run, and the key when there is one.
-pub fn codec_config(node_id: u16, run_id: u32, key: Option<&Key>) -> CodecConfig {
-    let config = CodecConfig::new(node_id, run_id);
-    match key {
-        Some(key) => config.with_key(key.clone()),
-        None => config,
-    }
-}
-
 /// Starts a named thread (the receive thread, `sensor-rx`, ...).
 pub fn spawn<T: Send + 'static>(
     name: &str,
@@ -86,6 +79,78 @@ pub fn spawn<T: Send + 'static>(
         .name(name.into())
         .spawn(run)
         .map_err(io_error(format!("starting the {name} thread")))
+}
+
+/// A node's receive thread and the bounded queue it fills for the tick thread. The thread
+/// runs until [`ReceiveThread::stop`] (or the drop) raises its shutdown flag, and returns what
+/// it counted.
+pub struct ReceiveThread<E, C> {
+    queue: Receiver<E>,
+    shutdown: Arc<AtomicBool>,
+    thread: Option<JoinHandle<C>>,
+}
+
+impl<E: Send + 'static, C: Send + 'static> ReceiveThread<E, C> {
+    /// Starts thread `name` running `body` with the sending end of a queue of `capacity` and
+    /// the shutdown flag it must watch (see [`receive_until`]).
+    pub fn start(
+        name: &str,
+        capacity: usize,
+        body: impl FnOnce(SyncSender<E>, Arc<AtomicBool>) -> C + Send + 'static,
+    ) -> Result<Self, IoError> {
+        let (sender, queue) = sync_channel(capacity);
+        let shutdown = Arc::new(AtomicBool::new(false));
+        let flag = Arc::clone(&shutdown);
+        let thread = spawn(name, move || body(sender, flag))?;
+        Ok(ReceiveThread {
+            queue,
+            shutdown,
+            thread: Some(thread),
+        })
+    }
+}
+
+impl<E, C> ReceiveThread<E, C> {
+    /// What the thread handed over, for the tick thread to take.
+    pub fn queue(&self) -> &Receiver<E> {
+        &self.queue
+    }
+
+    /// Raises the shutdown flag and waits for the thread (at most one poll interval): its
+    /// counters, or `None` when it was already stopped.
+    pub fn stop(&mut self) -> Option<C> {
+        self.shutdown.store(true, Ordering::Relaxed);
+        self.thread.take().and_then(|thread| thread.join().ok())
+    }
+}
+
+impl<E, C> Drop for ReceiveThread<E, C> {
+    fn drop(&mut self) {
+        let _ = self.stop();
+    }
+}
+
+impl<E, C> std::fmt::Debug for ReceiveThread<E, C> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ReceiveThread")
+            .field("running", &self.thread.is_some())
+            .finish_non_exhaustive()
+    }
+}
+
+/// What a receive thread that decodes and queues saw (the sensor's and the actuator's),
+/// returned when it ends.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct QueueCounters {
+    /// Decoding outcomes by cause (accepted, unauthenticated, replayed, malformed, ...).
+    pub decode: DropCounters,
+    /// Valid packets of a kind the node does not take (dropped).
+    pub unexpected_kind: u64,
+    /// Packets dropped because the tick thread's queue was full.
+    pub queue_full: u64,
+    /// Socket errors other than timeouts.
+    pub socket_errors: u64,
 }
 
 /// One datagram as the receive thread hands it over.
@@ -177,9 +242,6 @@ pub fn hand_over<T>(queue: &SyncSender<T>, item: T, queue_full: &mut u64) -> Flo
 mod tests {
     #![allow(clippy::unwrap_used)]
 
-    use std::sync::Arc;
-    use std::sync::mpsc::sync_channel;
-
     use ncs_protocol::time::ClockMapping;
 
     use super::*;
@@ -241,6 +303,31 @@ mod tests {
             |_| Flow::Continue,
         );
         raiser.join().unwrap();
+    }
+
+    #[test]
+    fn a_receive_thread_hands_over_and_returns_its_count_when_stopped() {
+        let mut thread = ReceiveThread::start("test-rx", 4, |queue, shutdown| {
+            let mut sent = 0u64;
+            while !shutdown.load(Ordering::Relaxed) {
+                if sent < 3 && queue.send(sent).is_ok() {
+                    sent += 1;
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            sent
+        })
+        .unwrap();
+        let got: Vec<u64> = (0..3)
+            .map(|_| thread.queue().recv_timeout(Duration::from_secs(5)).unwrap())
+            .collect();
+        assert_eq!(got, [0, 1, 2]);
+        assert_eq!(thread.stop(), Some(3));
+        assert_eq!(
+            thread.stop(),
+            None,
+            "a stopped thread has nothing more to say"
+        );
     }
 
     #[test]
