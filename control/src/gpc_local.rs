@@ -19,21 +19,7 @@ use crate::plan::Plan;
 use crate::reference::{Reference, ReferenceError};
 use crate::ring::{IndexedRing, SlotState};
 
-/// Counters of the naive controller.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub struct GpcLocalCounters {
-    /// Ticks run.
-    pub ticks: u64,
-    /// Inputs produced.
-    pub plans: u64,
-    /// Ticks with non-finite results or solver failures (nothing sent).
-    pub failed: u64,
-    /// Samples accepted.
-    pub samples: u64,
-    /// Samples dropped.
-    pub samples_dropped: u64,
-}
+pub use crate::counters::GpcLocalCounters;
 
 /// The naive remote GPC core.
 #[derive(Debug)]

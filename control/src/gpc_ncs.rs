@@ -140,37 +140,7 @@ pub enum ControllerConfigError {
     Gpc(#[from] GpcError),
 }
 
-/// Event counters (a serde snapshot for the node's observer and trace).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub struct GpcNcsCounters {
-    /// Ticks run.
-    pub ticks: u64,
-    /// Plans produced.
-    pub plans: u64,
-    /// Ticks refused because `k` did not increase.
-    pub non_monotonic_ticks: u64,
-    /// Ticks that produced non-finite values (nothing sent).
-    pub non_finite: u64,
-    /// Ticks with more than `tau-max` samples missing (nothing sent).
-    pub sensor_link_failed: u64,
-    /// Ticks where the GPC failed (nothing sent).
-    pub solver_failed: u64,
-    /// Sensor samples accepted.
-    pub samples: u64,
-    /// Sensor samples dropped (any cause).
-    pub samples_dropped: u64,
-    /// Actuator reports accepted.
-    pub reports: u64,
-    /// Actuator reports dropped.
-    pub reports_dropped: u64,
-    /// RLS updates applied.
-    pub rls_updates: u64,
-    /// RLS updates refused or models rejected.
-    pub rls_rejected: u64,
-    /// Gains rebuilt.
-    pub gain_rebuilds: u64,
-}
+pub use crate::counters::GpcNcsCounters;
 
 /// What the last tick decided, for the trace.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]

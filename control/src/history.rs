@@ -9,7 +9,7 @@
 //! remembered plans the actuator applies; a step with no report gets that expected element.
 //! `gpc-ncs` and `mpc` keep their whole state here, and the baselines record what they see in
 //! one too, so a law switched in mid-run can take the input and output history over from
-//! whichever law ran before it ([`crate::law::HandOver`]).
+//! whichever law ran before it ([`HandOver`]).
 //!
 //! Values are stored in the law's normalised units (physical value / scale); the scales are
 //! given at construction.
@@ -17,7 +17,6 @@
 use serde::{Deserialize, Serialize};
 
 use crate::horizon::delay_steps;
-use crate::law::{HandOver, HistoryEntry};
 use crate::plan::PlanStore;
 use crate::ring::{IndexedRing, SlotState};
 
@@ -69,6 +68,71 @@ pub enum NoPlanInput {
     HoldLast,
     /// Zero (the actuator's fallback before any plan arrives).
     Zero,
+}
+
+/// One step of a handed-over history, in physical units.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HistoryEntry {
+    /// The step (sample index).
+    pub step: u64,
+    /// The values at that step.
+    pub values: Vec<f64>,
+    /// Measured (a sensor sample, an actuator report) rather than estimated or expected.
+    pub measured: bool,
+}
+
+/// A plan as it was sent to the actuator (physical units, after the node's limits).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SentPlan {
+    /// The step of its first input.
+    pub first_step: u64,
+    /// Inputs per step.
+    pub m: usize,
+    /// The inputs, `m` per step.
+    pub inputs: Vec<f64>,
+}
+
+/// What a law hands to the law that replaces it ([`crate::law::ControlLaw::take_over`]). Allocated once per
+/// switch, never on the tick path.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct HandOver {
+    /// The outgoing law's last tick: the incoming law continues after it.
+    pub last_tick: Option<u64>,
+    /// Inputs applied (reported) or expected, oldest first.
+    pub inputs: Vec<HistoryEntry>,
+    /// Outputs measured or estimated, oldest first.
+    pub outputs: Vec<HistoryEntry>,
+    /// The newest `τ_ca` the actuator reported, ns.
+    pub tau_ca_ns: Option<i64>,
+    /// The plan the node sent last (the node fills it in: only it knows what was sent).
+    pub last_plan: Option<SentPlan>,
+}
+
+impl HandOver {
+    /// The input the actuator applies at `step` as far as the hand-over tells: the sent plan's
+    /// element for that step (its last past the end), else the newest input at or before it.
+    pub fn input_at(&self, step: u64) -> Option<&[f64]> {
+        if let Some(plan) = self.last_plan.as_ref().filter(|p| p.m > 0)
+            && step >= plan.first_step
+            && !plan.inputs.is_empty()
+        {
+            let steps = plan.inputs.len() / plan.m;
+            let j = usize::try_from(step - plan.first_step)
+                .unwrap_or(usize::MAX)
+                .min(steps - 1);
+            return Some(&plan.inputs[j * plan.m..(j + 1) * plan.m]);
+        }
+        self.inputs
+            .iter()
+            .rev()
+            .find(|e| e.step <= step)
+            .map(|e| e.values.as_slice())
+    }
+
+    /// The newest measured output.
+    pub fn newest_measured_output(&self) -> Option<&HistoryEntry> {
+        self.outputs.iter().rev().find(|e| e.measured)
+    }
 }
 
 /// The sizes and units of a [`LoopHistory`].
@@ -455,7 +519,6 @@ impl LoopHistory {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::law::SentPlan;
 
     fn history(mode: InputHistoryMode) -> LoopHistory {
         LoopHistory::new(HistoryShape {

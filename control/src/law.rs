@@ -49,7 +49,8 @@ use std::fmt;
 
 use serde::Serialize;
 
-pub use crate::history::SampleError;
+use crate::counters::{GpcLocalCounters, GpcNcsCounters, HinfCounters, MpcCounters, PidCounters};
+pub use crate::history::{HandOver, HistoryEntry, SampleError, SentPlan};
 use crate::plan::Plan;
 
 /// Why a tick produced no plan (nothing is sent; the actuator keeps executing its buffer).
@@ -217,85 +218,20 @@ pub(crate) fn indexed(name: &str, i: usize, n: usize) -> String {
     }
 }
 
-/// One step of a handed-over history, in physical units.
-#[derive(Debug, Clone, PartialEq)]
-pub struct HistoryEntry {
-    /// The step (sample index).
-    pub step: u64,
-    /// The values at that step.
-    pub values: Vec<f64>,
-    /// Measured (a sensor sample, an actuator report) rather than estimated or expected.
-    pub measured: bool,
-}
-
-/// A plan as it was sent to the actuator (physical units, after the node's limits).
-#[derive(Debug, Clone, PartialEq)]
-pub struct SentPlan {
-    /// The step of its first input.
-    pub first_step: u64,
-    /// Inputs per step.
-    pub m: usize,
-    /// The inputs, `m` per step.
-    pub inputs: Vec<f64>,
-}
-
-/// What a law hands to the law that replaces it (see the module docs). Allocated once per
-/// switch, never on the tick path.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct HandOver {
-    /// The outgoing law's last tick: the incoming law continues after it.
-    pub last_tick: Option<u64>,
-    /// Inputs applied (reported) or expected, oldest first.
-    pub inputs: Vec<HistoryEntry>,
-    /// Outputs measured or estimated, oldest first.
-    pub outputs: Vec<HistoryEntry>,
-    /// The newest `τ_ca` the actuator reported, ns.
-    pub tau_ca_ns: Option<i64>,
-    /// The plan the node sent last (the node fills it in: only it knows what was sent).
-    pub last_plan: Option<SentPlan>,
-}
-
-impl HandOver {
-    /// The input the actuator applies at `step` as far as the hand-over tells: the sent plan's
-    /// element for that step (its last past the end), else the newest input at or before it.
-    pub fn input_at(&self, step: u64) -> Option<&[f64]> {
-        if let Some(plan) = self.last_plan.as_ref().filter(|p| p.m > 0)
-            && step >= plan.first_step
-            && !plan.inputs.is_empty()
-        {
-            let steps = plan.inputs.len() / plan.m;
-            let j = usize::try_from(step - plan.first_step)
-                .unwrap_or(usize::MAX)
-                .min(steps - 1);
-            return Some(&plan.inputs[j * plan.m..(j + 1) * plan.m]);
-        }
-        self.inputs
-            .iter()
-            .rev()
-            .find(|e| e.step <= step)
-            .map(|e| e.values.as_slice())
-    }
-
-    /// The newest measured output.
-    pub fn newest_measured_output(&self) -> Option<&HistoryEntry> {
-        self.outputs.iter().rev().find(|e| e.measured)
-    }
-}
-
 /// The core's own counters, by law (serde snapshot for the stats file).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum LawCounters {
     /// `gpc-ncs`.
-    GpcNcs(crate::gpc_ncs::GpcNcsCounters),
+    GpcNcs(GpcNcsCounters),
     /// `gpc-local`.
-    GpcLocal(crate::gpc_local::GpcLocalCounters),
+    GpcLocal(GpcLocalCounters),
     /// `pid`.
-    Pid(crate::pid::PidCounters),
+    Pid(PidCounters),
     /// `mpc`.
-    Mpc(crate::mpc::MpcCounters),
+    Mpc(MpcCounters),
     /// `hinf`.
-    Hinf(crate::hinf::feedback::HinfCounters),
+    Hinf(HinfCounters),
 }
 
 /// What the last tick decided, where the law has it (for the trace).

@@ -41,6 +41,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod carima;
+pub mod counters;
 pub mod deadband;
 pub mod estimator;
 pub mod gpc;

@@ -192,19 +192,7 @@ impl Pid {
     }
 }
 
-/// Counters of the `pid` law.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub struct PidCounters {
-    /// Ticks run.
-    pub ticks: u64,
-    /// Inputs produced.
-    pub plans: u64,
-    /// Samples accepted.
-    pub samples: u64,
-    /// Samples dropped.
-    pub samples_dropped: u64,
-}
+pub use crate::counters::PidCounters;
 
 /// Why a `pid` law could not be built.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

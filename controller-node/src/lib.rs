@@ -22,6 +22,7 @@ pub mod daemon;
 pub mod kind;
 pub mod node;
 pub mod record;
+pub mod run_state;
 pub mod strategy;
 pub mod switch;
 

@@ -64,37 +64,9 @@ use serde::Serialize;
 
 use crate::config::{ConfigError, ControllerConfig, StrategyKind};
 use crate::record::TickRecord;
+pub use crate::run_state::RunState;
 use crate::strategy::{NoPlan, RunLaws, ScheduledSwitch, StrategyCounters};
 use crate::switch::HandOverLimiter;
-
-/// The node's run state.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum RunState {
-    /// No `Start` yet.
-    Idle,
-    /// Ticking and sending.
-    Running,
-    /// `Hold`: computing, not sending, until `Resume`.
-    Holding,
-    /// `EmergencyStop`: computing, not sending, until `Resume`.
-    EmergencyStopped,
-    /// `Stop`: the run is over.
-    Stopped,
-}
-
-impl RunState {
-    /// The name for traces and logs.
-    pub fn name(self) -> &'static str {
-        match self {
-            RunState::Idle => "idle",
-            RunState::Running => "running",
-            RunState::Holding => "holding",
-            RunState::EmergencyStopped => "emergency-stopped",
-            RunState::Stopped => "stopped",
-        }
-    }
-}
 
 /// Why a received datagram was dropped. Each is counted ([`ControllerNode::counters`], and the
 /// codec's [`DropCounters`] for decode errors).

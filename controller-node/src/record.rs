@@ -6,7 +6,7 @@
 
 use ncs_protocol::time::{RefTime, TimeDelta};
 
-use crate::node::RunState;
+use crate::run_state::RunState;
 
 /// One tick of the controller.
 #[derive(Debug, Clone, PartialEq)]

@@ -34,7 +34,7 @@
 use ncs_protocol::time::TimeDelta;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-use crate::config::StrategyKind;
+use crate::kind::StrategyKind;
 
 /// One `[[controller.switch]]` entry.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -38,7 +38,6 @@
 //! ```
 
 use nalgebra::{DMatrix, DVector};
-use serde::Serialize;
 
 use crate::history::SampleError;
 use crate::law::{
@@ -196,35 +195,7 @@ pub enum TickError {
     NonFinite,
 }
 
-/// Event counters (serde snapshot for the node's stats).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub struct HinfCounters {
-    /// Ticks run.
-    pub ticks: u64,
-    /// Plans produced (including the `u = 0` plans before the first sample).
-    pub plans: u64,
-    /// Samples accepted (newer than every sample before).
-    pub samples: u64,
-    /// Distinct samples the law was evaluated on.
-    pub samples_used: u64,
-    /// Samples discarded because a newer one had arrived (out of order, A1).
-    pub stale_discarded: u64,
-    /// Samples discarded as a repeat of the newest index.
-    pub duplicates: u64,
-    /// Samples refused for width, non-finite values or an index in the future.
-    pub rejected: u64,
-    /// Ticks before any sample: `u = 0` was sent.
-    pub ticks_without_sample: u64,
-    /// Ticks with no sample newer than the previous tick's (the same sample used again).
-    pub ticks_on_old_sample: u64,
-    /// Ticks whose index did not increase.
-    pub non_monotonic_ticks: u64,
-    /// Ticks refused because the sample was too old to predict from.
-    pub sample_too_old: u64,
-    /// Ticks whose result was not finite.
-    pub non_finite: u64,
-}
+pub use crate::counters::HinfCounters;
 
 /// The signal generator behind one reference: a state `s` with `ṡ = S s`, `r = C_s s` over
 /// one step.

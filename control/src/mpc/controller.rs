@@ -329,44 +329,7 @@ impl MpcConfig {
     }
 }
 
-/// Event counters (a serde snapshot for the node's observer and trace).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub struct MpcCounters {
-    /// Ticks run.
-    pub ticks: u64,
-    /// Plans produced.
-    pub plans: u64,
-    /// Ticks refused because `k` did not increase.
-    pub non_monotonic_ticks: u64,
-    /// Ticks with no usable state (none yet, or older than `tau-max`; nothing sent).
-    pub sensor_link_failed: u64,
-    /// Ticks where the QP failed or produced non-finite values (nothing sent).
-    pub solver_failed: u64,
-    /// Plans sent after the budget (iteration cap or deadline) stopped the QP: feasible,
-    /// suboptimal.
-    pub budget_exhausted: u64,
-    /// Plans of those: the QP's deadline (the node's wall-clock budget) stopped it, not the
-    /// iteration cap.
-    pub deadline_exhausted: u64,
-    /// Ticks whose hard state bounds could not hold (the exact-penalty solve needed a slack).
-    pub soft_constraint_active: u64,
-    /// Ticks of those whose plan was re-solved with `infeasible-slack-penalty`.
-    pub infeasible_resolved: u64,
-    /// QP iterations summed over all ticks.
-    pub qp_iterations: u64,
-    /// Sensor samples accepted.
-    pub samples: u64,
-    /// Sensor samples dropped (any cause).
-    pub samples_dropped: u64,
-    /// Actuator reports accepted.
-    pub reports: u64,
-    /// Actuator reports dropped.
-    pub reports_dropped: u64,
-    /// Plans taken from the explicit tree instead of the online QP (see
-    /// [`Mpc::set_explicit`]); the other ticks fell back to the QP.
-    pub explicit_plans: u64,
-}
+pub use crate::counters::MpcCounters;
 
 /// What the last tick decided, for the trace.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
