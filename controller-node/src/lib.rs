@@ -21,6 +21,7 @@ pub mod config;
 pub mod kind;
 pub mod node;
 pub mod record;
+pub mod run_state;
 pub mod strategy;
 pub mod switch;
 
