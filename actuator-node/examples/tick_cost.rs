@@ -18,7 +18,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let mut core = ActuatorCore::new(config, 1)?;
     let ms = |v: i64| RefTime::from_nanos(v * 1_000_000);
-    let _ = core.on_command(
+    let _ = core.handle_command(
         Command::Start {
             epoch: ms(0),
             period: TimeDelta::from_millis(10),
@@ -52,7 +52,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let plan = &plans[c as usize];
             let sent = ms(c as i64 * 10);
             if core
-                .on_plan(plan, 1, sent, sent + TimeDelta::from_millis(17))
+                .handle_plan(plan, 1, sent, sent + TimeDelta::from_millis(17))
                 .is_ok()
             {
                 fresh += 1;
@@ -60,7 +60,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         plan_time += start.elapsed();
         let start = Instant::now();
-        let out = core.on_tick(k, ms(k as i64 * 10));
+        let out = core.handle_tick(k, ms(k as i64 * 10));
         tick_time += start.elapsed();
         std::hint::black_box(out);
     }

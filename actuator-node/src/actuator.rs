@@ -2,7 +2,7 @@
 //!
 //! The shell ticks this core at `epoch + k h` in reference time and hands it every plan it
 //! receives. The core decides what to write to the DAQ; it never reads a clock. Per tick
-//! ([`ActuatorCore::on_tick`]):
+//! ([`ActuatorCore::handle_tick`]):
 //!
 //! 1. in `Running`, the watchdog is checked first: if no *newest* plan has arrived for
 //!    `watchdog-ms` (`now - last_newest >= watchdog`), the core latches into `Safe(Watchdog)`;
@@ -38,7 +38,7 @@
 //! `i_k h + tau_k` its packet arrives, out-of-order packets discarded. With `apply =
 //! "on-arrival"` the core does both:
 //!
-//! * when [`ActuatorCore::on_plan`] accepts a plan that is the **newest** so far (larger
+//! * when [`ActuatorCore::handle_plan`] accepts a plan that is the **newest** so far (larger
 //!   `computed_at` than every plan before) while `Running`, it applies an input at once: the
 //!   plan's input for the **current step** (the step of the last tick due by `now`,
 //!   `floor((now - epoch - tick_offset) / h)`, or the last tick handled if that is later),
@@ -242,7 +242,7 @@ pub struct ActuatorCore {
     last_tick: Option<u64>,
     newest_computed_at: Option<u64>,
     /// The newest plan received (copied; its slots may all be in the past), for the hold
-    /// fallback: see [`ActuatorCore::on_tick`].
+    /// fallback: see [`ActuatorCore::handle_tick`].
     newest_plan: Option<Plan>,
     /// Whether the newest plan's values have been applied since it arrived.
     newest_plan_used: bool,
@@ -324,7 +324,7 @@ impl ActuatorCore {
 
     /// Handle a received plan of run `run_id`, stamped `sent_at` by the controller and received
     /// at `now` (both reference time).
-    pub fn on_plan(
+    pub fn handle_plan(
         &mut self,
         plan: &Plan,
         run_id: u32,
@@ -454,7 +454,7 @@ impl ActuatorCore {
     }
 
     /// Handle a command received at `now`.
-    pub fn on_command(
+    pub fn handle_command(
         &mut self,
         command: Command,
         now: RefTime,
@@ -568,7 +568,7 @@ impl ActuatorCore {
 
     /// The tick for step `k` at reference time `now`: choose, limit and return the input to
     /// apply.
-    pub fn on_tick(&mut self, k: u64, now: RefTime) -> TickOutput {
+    pub fn handle_tick(&mut self, k: u64, now: RefTime) -> TickOutput {
         self.counters.ticks += 1;
         if let Some(last) = self.last_tick {
             if k <= last {

@@ -30,7 +30,7 @@
 //! # fn report(_: &actuator_node::TickOutput) {}
 //! let mut core = ActuatorCore::new(ActuatorConfig::default(), 7)?;
 //! let epoch = now();
-//! let start = core.on_command(Command::Start { epoch, period: TimeDelta::from_millis(10) }, now());
+//! let start = core.handle_command(Command::Start { epoch, period: TimeDelta::from_millis(10) }, now());
 //! if let Ok(outcome) = start {
 //!     if let Some(inputs) = outcome.apply_now { write_daq(&inputs) }
 //! }
@@ -38,14 +38,14 @@
 //!     // Between ticks: hand over every plan as it arrives.
 //!     while let Some((plan, run_id, sent_at)) = received() {
 //!         // Refusals are counted; with apply = "on-arrival" a newest plan acts at once.
-//!         if let Ok(outcome) = core.on_plan(&plan, run_id, sent_at, now())
+//!         if let Ok(outcome) = core.handle_plan(&plan, run_id, sent_at, now())
 //!             && outcome.applied_now.is_some()
 //!         {
 //!             write_daq(core.last_applied());
 //!         }
 //!     }
 //!     // At epoch + k h:
-//!     let tick = core.on_tick(k, now());
+//!     let tick = core.handle_tick(k, now());
 //!     write_daq(&tick.applied);
 //!     report(&tick); // ActuatorReport to the controller, and a trace row
 //! }

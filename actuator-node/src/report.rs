@@ -78,10 +78,10 @@ mod tests {
             epoch: ms(0),
             period: TimeDelta::from_millis(10),
         };
-        let _started = core.on_command(start, ms(0)).unwrap();
+        let _started = core.handle_command(start, ms(0)).unwrap();
         // Plan 0 covers steps 0..3 and arrives in time.
-        core.on_plan(&plan(0, 3), RUN, ms(0), ms(2)).unwrap();
-        let out = core.on_tick(0, ms(0));
+        core.handle_plan(&plan(0, 3), RUN, ms(0), ms(2)).unwrap();
+        let out = core.handle_tick(0, ms(0));
         let report = core.report(&out);
         assert_eq!(report.step, 0);
         assert_eq!(report.newest_plan, Some(0));
@@ -89,10 +89,10 @@ mod tests {
         assert_eq!(report.counters.plans_discarded, 0);
         // Plan 1 of one step arrives after its step: accepted, of no use.
         for k in 1..3 {
-            core.on_tick(k, ms(10 * k as i64));
+            core.handle_tick(k, ms(10 * k as i64));
         }
-        core.on_plan(&plan(1, 1), RUN, ms(10), ms(25)).unwrap();
-        let out = core.on_tick(3, ms(30));
+        core.handle_plan(&plan(1, 1), RUN, ms(10), ms(25)).unwrap();
+        let out = core.handle_tick(3, ms(30));
         let report = core.report(&out);
         assert_eq!(report.newest_plan, Some(1), "newest, though late");
         assert_eq!(report.counters.plans_discarded, 1);

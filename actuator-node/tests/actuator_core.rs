@@ -35,7 +35,7 @@ fn started(config: ActuatorConfig) -> ActuatorCore {
         epoch: at_ms(0),
         period: TimeDelta::from_millis(H_MS),
     };
-    match core.on_command(start, at_ms(0)) {
+    match core.handle_command(start, at_ms(0)) {
         Ok(outcome) => assert_eq!(outcome.state, ActuatorState::Running),
         Err(error) => panic!("start refused: {error}"),
     }
@@ -55,21 +55,21 @@ fn plan(k_c: u64, len: usize) -> Plan {
 /// Deliver a plan sent at its computation tick, arriving `delay_ms` later.
 fn deliver(core: &mut ActuatorCore, p: &Plan, delay_ms: i64) -> Result<bool, PlanError> {
     let sent = tick_time(p.computed_at);
-    core.on_plan(p, RUN, sent, sent + TimeDelta::from_millis(delay_ms))
+    core.handle_plan(p, RUN, sent, sent + TimeDelta::from_millis(delay_ms))
         .map(|o| o.fresh)
 }
 
 #[test]
 fn applies_the_slot_for_each_step_and_measures_tau_ca() {
     let mut core = started(one_input(ActuatorConfig::default()));
-    let first = core.on_tick(0, tick_time(0));
+    let first = core.handle_tick(0, tick_time(0));
     assert_eq!(
         (first.source, first.applied.clone()),
         (InputSource::Hold, vec![0.0])
     );
     assert!(deliver(&mut core, &plan(0, 6), 3).unwrap());
     for k in 1..6 {
-        let out = core.on_tick(k, tick_time(k));
+        let out = core.handle_tick(k, tick_time(k));
         assert_eq!(out.source, InputSource::FreshSlot);
         assert_eq!(out.applied, vec![k as f64]);
         assert_eq!(out.plan_computed_at, Some(0));
@@ -77,7 +77,7 @@ fn applies_the_slot_for_each_step_and_measures_tau_ca() {
         assert_eq!(out.steps_covered, 5 - k as usize);
         assert_eq!(out.buffer_depth, 5 - k as usize);
     }
-    let dry = core.on_tick(6, tick_time(6));
+    let dry = core.handle_tick(6, tick_time(6));
     assert_eq!((dry.source, dry.applied), (InputSource::Hold, vec![5.0]));
     assert_eq!(dry.counters.underruns, 2);
     assert_eq!(dry.counters.ticks_fresh, 5);
@@ -94,7 +94,7 @@ fn thesis_fig_3_2_uses_element_tau_ca_of_the_delayed_plan() {
             // computed at 8 and 9 are lost.
             deliver(&mut core, &plan(k - 4, 7), 4 * H_MS - 1).unwrap();
         }
-        let out = core.on_tick(k, tick_time(k));
+        let out = core.handle_tick(k, tick_time(k));
         if k >= 4 {
             let (k_c, element) = if k == 12 || k == 13 {
                 (7, k - 7)
@@ -118,8 +118,8 @@ fn duplicates_change_nothing() {
         assert!(deliver(&mut thrice, &p, 1).unwrap());
         assert!(!deliver(&mut thrice, &p, 2).unwrap());
         assert!(!deliver(&mut thrice, &p, 9).unwrap());
-        let a = once.on_tick(k + 1, tick_time(k + 1));
-        let b = thrice.on_tick(k + 1, tick_time(k + 1));
+        let a = once.handle_tick(k + 1, tick_time(k + 1));
+        let b = thrice.handle_tick(k + 1, tick_time(k + 1));
         assert_eq!((a.applied, a.source), (b.applied, b.source));
         // The delay of the first copy is kept: duplicates are not the newest plan.
         assert_eq!(b.tau_ca, Some(TimeDelta::from_millis(1)));
@@ -132,19 +132,22 @@ fn duplicates_change_nothing() {
 #[test]
 fn a_late_older_plan_never_overwrites_a_newer_one() {
     let mut core = started(one_input(ActuatorConfig::default()));
-    core.on_tick(0, tick_time(0));
+    core.handle_tick(0, tick_time(0));
     // Plan 2 overtakes plan 1 on the network.
     let newer = plan(2, 5); // steps 2..=6
     let older = plan(1, 8); // steps 1..=8
-    core.on_plan(&newer, RUN, tick_time(2), at_ms(25)).unwrap();
-    let outcome = core.on_plan(&older, RUN, tick_time(1), at_ms(26)).unwrap();
+    core.handle_plan(&newer, RUN, tick_time(2), at_ms(25))
+        .unwrap();
+    let outcome = core
+        .handle_plan(&older, RUN, tick_time(1), at_ms(26))
+        .unwrap();
     assert!(!outcome.fresh && !outcome.newest);
     assert_eq!(outcome.slots.kept_newer, 5);
     // Older fills the steps newer does not cover: 1 and 7, 8.
     assert_eq!(outcome.slots.written, 3);
     assert_eq!(core.tau_ca(), Some(TimeDelta::from_millis(5)));
     let applied: Vec<f64> = (1..10)
-        .map(|k| core.on_tick(k, tick_time(k)).applied[0])
+        .map(|k| core.handle_tick(k, tick_time(k)).applied[0])
         .collect();
     assert_eq!(
         applied,
@@ -161,7 +164,7 @@ fn a_newer_shorter_plan_leaves_the_older_tail() {
     deliver(&mut core, &plan(3, 2), 1).unwrap(); // covers 3, 4 only
     let applied: Vec<f64> = (0..11)
         .map(|k| {
-            core.on_tick(k, tick_time(k) + TimeDelta::from_millis(35))
+            core.handle_tick(k, tick_time(k) + TimeDelta::from_millis(35))
                 .applied[0]
         })
         .collect();
@@ -176,14 +179,14 @@ fn plans_longer_than_the_gap_bridge_it_and_shorter_ones_run_dry() {
     for (len, expect_underruns) in [(8usize, 0u64), (3, 3)] {
         let mut core = started(one_input(ActuatorConfig::default()));
         deliver(&mut core, &plan(0, 1), 1).unwrap();
-        core.on_tick(0, tick_time(0));
+        core.handle_tick(0, tick_time(0));
         deliver(&mut core, &plan(1, len), 1).unwrap();
         // Plans 2..=6 are lost: a gap of five steps.
         for k in 1..7 {
-            core.on_tick(k, tick_time(k));
+            core.handle_tick(k, tick_time(k));
         }
         deliver(&mut core, &plan(7, len), 1).unwrap();
-        core.on_tick(7, tick_time(7) + TimeDelta::from_millis(2));
+        core.handle_tick(7, tick_time(7) + TimeDelta::from_millis(2));
         assert_eq!(core.counters().underruns, expect_underruns, "len {len}");
     }
 }
@@ -192,7 +195,7 @@ fn plans_longer_than_the_gap_bridge_it_and_shorter_ones_run_dry() {
 fn plans_for_another_run_are_refused() {
     let mut core = started(one_input(ActuatorConfig::default()));
     let error = core
-        .on_plan(&plan(0, 5), RUN + 1, tick_time(0), at_ms(1))
+        .handle_plan(&plan(0, 5), RUN + 1, tick_time(0), at_ms(1))
         .unwrap_err();
     assert_eq!(
         error,
@@ -201,7 +204,7 @@ fn plans_for_another_run_are_refused() {
             got: RUN + 1
         }
     );
-    let out = core.on_tick(1, tick_time(1));
+    let out = core.handle_tick(1, tick_time(1));
     assert_eq!(out.source, InputSource::Hold);
     assert_eq!(out.tau_ca, None);
     assert_eq!(out.counters.plans_wrong_run, 1);
@@ -224,7 +227,7 @@ fn non_finite_plans_are_refused_whole_and_never_applied() {
         ));
     }
     for k in 0..6 {
-        let out = core.on_tick(k, tick_time(k) + TimeDelta::from_millis(20));
+        let out = core.handle_tick(k, tick_time(k) + TimeDelta::from_millis(20));
         assert!(out.applied.iter().all(|v| v.is_finite()));
         if k < 4 {
             assert_eq!(out.applied, vec![k as f64], "the good plan is untouched");
@@ -248,7 +251,7 @@ fn wrong_shape_is_refused() {
         m: 2,
     };
     assert!(matches!(
-        core.on_plan(&odd, RUN, at_ms(0), at_ms(1)),
+        core.handle_plan(&odd, RUN, at_ms(0), at_ms(1)),
         Err(PlanError::Shape { .. })
     ));
     assert_eq!(core.counters().plans_bad_shape, 1);
@@ -274,12 +277,12 @@ fn the_buffer_is_bounded() {
         m: 1,
     };
     assert!(matches!(
-        core.on_plan(&from_the_future, RUN, at_ms(0), at_ms(1)),
+        core.handle_plan(&from_the_future, RUN, at_ms(0), at_ms(1)),
         Err(PlanError::TooFarAhead { .. })
     ));
     assert!(deliver(&mut core, &plan(1, 3), 1).unwrap());
     for k in 0..30 {
-        assert!(core.on_tick(k, tick_time(k)).buffer_depth <= 8);
+        assert!(core.handle_tick(k, tick_time(k)).buffer_depth <= 8);
     }
 }
 
@@ -296,7 +299,7 @@ fn fallback_modes_on_an_empty_slot() {
             safe_input: vec![-0.5],
             ..ActuatorConfig::default()
         }));
-        core.on_plan(
+        core.handle_plan(
             &Plan {
                 computed_at: 0,
                 first_step: 0,
@@ -308,9 +311,9 @@ fn fallback_modes_on_an_empty_slot() {
             at_ms(1),
         )
         .unwrap();
-        assert_eq!(core.on_tick(0, at_ms(1)).applied, vec![1.0]);
-        assert_eq!(core.on_tick(1, tick_time(1)).applied, vec![1.0]);
-        let dry = core.on_tick(2, tick_time(2));
+        assert_eq!(core.handle_tick(0, at_ms(1)).applied, vec![1.0]);
+        assert_eq!(core.handle_tick(1, tick_time(1)).applied, vec![1.0]);
+        let dry = core.handle_tick(2, tick_time(2));
         assert_eq!(
             (dry.source, dry.applied),
             (source, vec![value]),
@@ -331,22 +334,22 @@ fn watchdog_fires_after_exactly_watchdog_ms_and_latches_until_resume() {
     // The last fresh plan arrives at 12 ms.
     let p = plan(1, 50);
     assert!(
-        core.on_plan(&p, RUN, tick_time(1), at_ms(12))
+        core.handle_plan(&p, RUN, tick_time(1), at_ms(12))
             .unwrap()
             .fresh
     );
     // A duplicate at 30 ms is not fresh and must not re-arm the watchdog.
     assert!(
         !core
-            .on_plan(&p, RUN, tick_time(1), at_ms(30))
+            .handle_plan(&p, RUN, tick_time(1), at_ms(30))
             .unwrap()
             .fresh
     );
     assert_eq!(core.watchdog_deadline(), Some(at_ms(47)));
-    let just_before = core.on_tick(4, at_ms(47) - TimeDelta::from_nanos(1));
+    let just_before = core.handle_tick(4, at_ms(47) - TimeDelta::from_nanos(1));
     assert_eq!(just_before.state, ActuatorState::Running);
     assert_eq!(just_before.source, InputSource::FreshSlot);
-    let at_deadline = core.on_tick(5, at_ms(47));
+    let at_deadline = core.handle_tick(5, at_ms(47));
     assert_eq!(at_deadline.state, ActuatorState::Safe(SafeReason::Watchdog));
     assert_eq!(
         (at_deadline.source, at_deadline.applied),
@@ -356,12 +359,12 @@ fn watchdog_fires_after_exactly_watchdog_ms_and_latches_until_resume() {
     assert_eq!(at_deadline.counters.watchdog_trips, 1);
     // Latched: new plans are refused, ticks stay safe, Start is refused.
     assert!(matches!(
-        core.on_plan(&plan(6, 5), RUN, tick_time(6), at_ms(61)),
+        core.handle_plan(&plan(6, 5), RUN, tick_time(6), at_ms(61)),
         Err(PlanError::NotAccepting { .. })
     ));
-    assert_eq!(core.on_tick(7, tick_time(7)).source, InputSource::Safe);
+    assert_eq!(core.handle_tick(7, tick_time(7)).source, InputSource::Safe);
     assert!(matches!(
-        core.on_command(
+        core.handle_command(
             Command::Start {
                 epoch: at_ms(0),
                 period: TimeDelta::from_millis(H_MS)
@@ -371,22 +374,25 @@ fn watchdog_fires_after_exactly_watchdog_ms_and_latches_until_resume() {
         Err(CommandError::NotAllowed { .. })
     ));
     // Resume: running again, the watchdog restarted from the Resume time.
-    let resumed = core.on_command(Command::Resume, at_ms(80)).unwrap();
+    let resumed = core.handle_command(Command::Resume, at_ms(80)).unwrap();
     assert_eq!(resumed.state, ActuatorState::Running);
     assert!(
-        core.on_plan(&plan(8, 5), RUN, tick_time(8), at_ms(82))
+        core.handle_plan(&plan(8, 5), RUN, tick_time(8), at_ms(82))
             .unwrap()
             .fresh
     );
-    let out = core.on_tick(9, tick_time(9));
+    let out = core.handle_tick(9, tick_time(9));
     assert_eq!(
         (out.source, out.applied),
         (InputSource::FreshSlot, vec![801.0])
     );
     // With no further plans it trips again 35 ms after the last fresh one (82 ms).
-    assert_eq!(core.on_tick(11, at_ms(116)).state, ActuatorState::Running);
     assert_eq!(
-        core.on_tick(12, at_ms(117)).state,
+        core.handle_tick(11, at_ms(116)).state,
+        ActuatorState::Running
+    );
+    assert_eq!(
+        core.handle_tick(12, at_ms(117)).state,
         ActuatorState::Safe(SafeReason::Watchdog)
     );
 }
@@ -404,7 +410,7 @@ fn watchdog_runs_from_the_start_when_no_plan_ever_arrives() {
     .unwrap();
     // Start received before the epoch: the watchdog counts from the epoch.
     let _ = core
-        .on_command(
+        .handle_command(
             Command::Start {
                 epoch: at_ms(100),
                 period: TimeDelta::from_millis(H_MS),
@@ -412,9 +418,12 @@ fn watchdog_runs_from_the_start_when_no_plan_ever_arrives() {
             at_ms(20),
         )
         .unwrap();
-    assert_eq!(core.on_tick(4, at_ms(149)).state, ActuatorState::Running);
     assert_eq!(
-        core.on_tick(5, at_ms(150)).state,
+        core.handle_tick(4, at_ms(149)).state,
+        ActuatorState::Running
+    );
+    assert_eq!(
+        core.handle_tick(5, at_ms(150)).state,
         ActuatorState::Safe(SafeReason::Watchdog)
     );
 }
@@ -429,29 +438,31 @@ fn emergency_stop_applies_the_safe_input_at_once_and_latches() {
         ..ActuatorConfig::default()
     });
     deliver(&mut core, &plan(0, 40), 1).unwrap();
-    core.on_tick(0, at_ms(1));
-    let outcome = core.on_command(Command::EmergencyStop, at_ms(3)).unwrap();
+    core.handle_tick(0, at_ms(1));
+    let outcome = core
+        .handle_command(Command::EmergencyStop, at_ms(3))
+        .unwrap();
     assert_eq!(
         outcome.state,
         ActuatorState::Safe(SafeReason::EmergencyStop)
     );
     // Immediately, and not rate limited.
     assert_eq!(outcome.apply_now, Some(vec![0.25]));
-    let out = core.on_tick(1, tick_time(1));
+    let out = core.handle_tick(1, tick_time(1));
     assert_eq!((out.source, out.applied), (InputSource::Safe, vec![0.25]));
     assert_eq!(out.buffer_depth, 0, "buffered plans are discarded");
     // Stop does not release the latch, Hold is refused, plans are refused.
-    let stop = core.on_command(Command::Stop, at_ms(12)).unwrap();
+    let stop = core.handle_command(Command::Stop, at_ms(12)).unwrap();
     assert_eq!(stop.state, ActuatorState::Safe(SafeReason::EmergencyStop));
-    assert!(core.on_command(Command::Hold, at_ms(13)).is_err());
+    assert!(core.handle_command(Command::Hold, at_ms(13)).is_err());
     assert!(deliver(&mut core, &plan(2, 5), 1).is_err());
-    assert_eq!(core.on_tick(2, tick_time(2)).source, InputSource::Safe);
+    assert_eq!(core.handle_tick(2, tick_time(2)).source, InputSource::Safe);
     // Resume: plans computed before it are gone; new ones apply, rate limited from 0.25.
-    let _ = core.on_command(Command::Resume, at_ms(25)).unwrap();
-    let out = core.on_tick(3, tick_time(3));
+    let _ = core.handle_command(Command::Resume, at_ms(25)).unwrap();
+    let out = core.handle_tick(3, tick_time(3));
     assert_eq!((out.source, out.applied), (InputSource::Hold, vec![0.25]));
     deliver(&mut core, &plan(3, 5), 1).unwrap();
-    let out = core.on_tick(4, tick_time(4));
+    let out = core.handle_tick(4, tick_time(4));
     assert_eq!(out.source, InputSource::FreshSlot);
     assert!((out.applied[0] - 0.26).abs() < 1e-12, "{:?}", out.applied);
     assert_eq!(core.counters().emergency_stops, 1);
@@ -465,15 +476,15 @@ fn hold_freezes_the_last_value_ignores_plans_and_suspends_the_watchdog() {
         ..ActuatorConfig::default()
     });
     deliver(&mut core, &plan(0, 20), 1).unwrap();
-    core.on_tick(0, at_ms(1));
-    assert_eq!(core.on_tick(1, tick_time(1)).applied, vec![1.0]);
-    let _ = core.on_command(Command::Hold, at_ms(12)).unwrap();
+    core.handle_tick(0, at_ms(1));
+    assert_eq!(core.handle_tick(1, tick_time(1)).applied, vec![1.0]);
+    let _ = core.handle_command(Command::Hold, at_ms(12)).unwrap();
     assert!(matches!(
         deliver(&mut core, &plan(2, 5), 1),
         Err(PlanError::NotAccepting { .. })
     ));
     for k in 2..30 {
-        let out = core.on_tick(k, tick_time(k));
+        let out = core.handle_tick(k, tick_time(k));
         assert_eq!(
             out.state,
             ActuatorState::Holding,
@@ -481,18 +492,18 @@ fn hold_freezes_the_last_value_ignores_plans_and_suspends_the_watchdog() {
         );
         assert_eq!((out.source, out.applied), (InputSource::Hold, vec![1.0]));
     }
-    let resumed = core.on_command(Command::Resume, at_ms(295)).unwrap();
+    let resumed = core.handle_command(Command::Resume, at_ms(295)).unwrap();
     assert_eq!(resumed.state, ActuatorState::Running);
     // The pre-Hold plan covered up to step 19 only, and is gone anyway; a new plan applies.
     deliver(&mut core, &plan(30, 3), 1).unwrap();
-    let out = core.on_tick(30, at_ms(301));
+    let out = core.handle_tick(30, at_ms(301));
     assert_eq!(
         (out.source, out.applied),
         (InputSource::FreshSlot, vec![3000.0])
     );
     // Hold is only for a running actuator.
-    let _ = core.on_command(Command::Stop, at_ms(305)).unwrap();
-    assert!(core.on_command(Command::Hold, at_ms(306)).is_err());
+    let _ = core.handle_command(Command::Stop, at_ms(305)).unwrap();
+    assert!(core.handle_command(Command::Hold, at_ms(306)).is_err());
 }
 
 #[test]
@@ -511,10 +522,10 @@ fn inputs_are_clamped_and_rate_limited() {
         inputs: [[5.0, 50.0]; 6].concat(),
         m: 2,
     };
-    core.on_plan(&p, RUN, at_ms(0), at_ms(1)).unwrap();
+    core.handle_plan(&p, RUN, at_ms(0), at_ms(1)).unwrap();
     let first: Vec<Vec<f64>> = (0..5)
         .map(|k| {
-            core.on_tick(k, tick_time(k) + TimeDelta::from_millis(1))
+            core.handle_tick(k, tick_time(k) + TimeDelta::from_millis(1))
                 .applied
         })
         .collect();
@@ -552,14 +563,14 @@ fn idle_and_stopped_apply_the_safe_input_and_refuse_plans() {
         deliver(&mut core, &plan(0, 3), 1),
         Err(PlanError::NotAccepting { .. })
     ));
-    let idle = core.on_tick(0, at_ms(0));
+    let idle = core.handle_tick(0, at_ms(0));
     assert_eq!(
         (idle.state, idle.source, idle.applied),
         (ActuatorState::Idle, InputSource::Safe, vec![0.5])
     );
     // Start with a bad period is refused.
     assert!(matches!(
-        core.on_command(
+        core.handle_command(
             Command::Start {
                 epoch: at_ms(0),
                 period: TimeDelta::ZERO
@@ -569,7 +580,7 @@ fn idle_and_stopped_apply_the_safe_input_and_refuse_plans() {
         Err(CommandError::InvalidPeriod(_))
     ));
     let _ = core
-        .on_command(
+        .handle_command(
             Command::Start {
                 epoch: at_ms(0),
                 period: TimeDelta::from_millis(H_MS),
@@ -577,9 +588,9 @@ fn idle_and_stopped_apply_the_safe_input_and_refuse_plans() {
             at_ms(0),
         )
         .unwrap();
-    let stop = core.on_command(Command::Stop, at_ms(5)).unwrap();
+    let stop = core.handle_command(Command::Stop, at_ms(5)).unwrap();
     assert_eq!(stop.apply_now, Some(vec![0.5]));
-    assert_eq!(core.on_tick(1, tick_time(1)).source, InputSource::Safe);
+    assert_eq!(core.handle_tick(1, tick_time(1)).source, InputSource::Safe);
     assert_eq!(core.counters().plans_not_accepting, 1);
 }
 
@@ -590,13 +601,13 @@ fn start_is_idempotent_but_not_silently_replaced() {
         epoch: at_ms(0),
         period: TimeDelta::from_millis(H_MS),
     };
-    assert!(core.on_command(same, at_ms(3)).is_ok());
+    assert!(core.handle_command(same, at_ms(3)).is_ok());
     let other = Command::Start {
         epoch: at_ms(5),
         period: TimeDelta::from_millis(H_MS),
     };
     assert_eq!(
-        core.on_command(other, at_ms(4)),
+        core.handle_command(other, at_ms(4)),
         Err(CommandError::AlreadyRunning)
     );
     assert_eq!(core.counters().commands_refused, 1);
@@ -606,11 +617,11 @@ fn start_is_idempotent_but_not_silently_replaced() {
 fn repeated_and_skipped_ticks() {
     let mut core = started(one_input(ActuatorConfig::default()));
     deliver(&mut core, &plan(0, 10), 1).unwrap();
-    core.on_tick(0, at_ms(1));
-    let a = core.on_tick(1, tick_time(1));
-    let again = core.on_tick(1, tick_time(1));
+    core.handle_tick(0, at_ms(1));
+    let a = core.handle_tick(1, tick_time(1));
+    let again = core.handle_tick(1, tick_time(1));
     assert_eq!((a.applied.clone(), a.source), (again.applied, again.source));
-    let after_gap = core.on_tick(5, tick_time(5));
+    let after_gap = core.handle_tick(5, tick_time(5));
     assert_eq!(after_gap.applied, vec![5.0]);
     let counters = core.counters();
     assert_eq!(counters.repeated_ticks, 1);
@@ -621,25 +632,34 @@ fn repeated_and_skipped_ticks() {
 fn resume_returns_to_the_state_the_safe_state_interrupted() {
     // Stopped, then an emergency stop: Resume must not restart the finished run.
     let mut core = started(one_input(ActuatorConfig::default()));
-    let _ = core.on_command(Command::Stop, at_ms(5)).unwrap();
-    let _ = core.on_command(Command::EmergencyStop, at_ms(6)).unwrap();
-    let resumed = core.on_command(Command::Resume, at_ms(7)).unwrap();
+    let _ = core.handle_command(Command::Stop, at_ms(5)).unwrap();
+    let _ = core
+        .handle_command(Command::EmergencyStop, at_ms(6))
+        .unwrap();
+    let resumed = core.handle_command(Command::Resume, at_ms(7)).unwrap();
     assert_eq!(resumed.state, ActuatorState::Stopped);
     // Idle, then an emergency stop: back to Idle.
     let mut idle = ActuatorCore::new(one_input(ActuatorConfig::default()), RUN).unwrap();
-    let _ = idle.on_command(Command::EmergencyStop, at_ms(0)).unwrap();
+    let _ = idle
+        .handle_command(Command::EmergencyStop, at_ms(0))
+        .unwrap();
     assert_eq!(
-        idle.on_command(Command::Resume, at_ms(1)).unwrap().state,
+        idle.handle_command(Command::Resume, at_ms(1))
+            .unwrap()
+            .state,
         ActuatorState::Idle
     );
     // Holding, then an emergency stop: back to Running (the hold is over).
     let mut holding = started(one_input(ActuatorConfig::default()));
-    let _ = holding.on_command(Command::Hold, at_ms(1)).unwrap();
+    let _ = holding.handle_command(Command::Hold, at_ms(1)).unwrap();
     let _ = holding
-        .on_command(Command::EmergencyStop, at_ms(2))
+        .handle_command(Command::EmergencyStop, at_ms(2))
         .unwrap();
     assert_eq!(
-        holding.on_command(Command::Resume, at_ms(3)).unwrap().state,
+        holding
+            .handle_command(Command::Resume, at_ms(3))
+            .unwrap()
+            .state,
         ActuatorState::Running
     );
 }
@@ -655,7 +675,7 @@ fn a_naive_remote_controller_is_applied_one_step_late_and_keeps_the_watchdog_fed
         ..ActuatorConfig::default()
     });
     for k in 0..20u64 {
-        let out = core.on_tick(k, tick_time(k));
+        let out = core.handle_tick(k, tick_time(k));
         if k == 0 {
             assert_eq!(out.applied, vec![0.0]);
         } else {
@@ -669,10 +689,10 @@ fn a_naive_remote_controller_is_applied_one_step_late_and_keeps_the_watchdog_fed
     assert_eq!(core.counters().watchdog_trips, 0);
     assert_eq!(core.counters().late_plan_holds, 19);
     // Once the controller falls silent, the last value is held, then the watchdog trips.
-    let out = core.on_tick(20, tick_time(20));
+    let out = core.handle_tick(20, tick_time(20));
     assert_eq!(out.applied, vec![1900.0]);
-    let out = core.on_tick(21, tick_time(21));
+    let out = core.handle_tick(21, tick_time(21));
     assert_eq!(out.applied, vec![1900.0]);
-    let out = core.on_tick(23, tick_time(23));
+    let out = core.handle_tick(23, tick_time(23));
     assert_eq!(out.source, InputSource::Safe);
 }

@@ -41,7 +41,7 @@ fn started(config: ActuatorConfig) -> ActuatorCore {
         epoch: at_ms(0),
         period: TimeDelta::from_millis(H_MS),
     };
-    match core.on_command(start, at_ms(0)) {
+    match core.handle_command(start, at_ms(0)) {
         Ok(outcome) => assert_eq!(outcome.state, ActuatorState::Running),
         Err(error) => panic!("start refused: {error}"),
     }
@@ -60,7 +60,7 @@ fn plan(k_c: u64, values: &[f64]) -> Plan {
 
 /// Hand a plan over at `at`, sent at its computation tick.
 fn arrive(core: &mut ActuatorCore, p: &Plan, at: RefTime) -> Result<PlanOutcome, PlanError> {
-    core.on_plan(p, RUN, tick_time(p.computed_at), at)
+    core.handle_plan(p, RUN, tick_time(p.computed_at), at)
 }
 
 fn applied_now(outcome: Result<PlanOutcome, PlanError>) -> Option<AppliedOnArrival> {
@@ -78,7 +78,7 @@ fn a_newest_plan_mid_period_is_applied_at_once_through_the_limits() {
         max_change_per_tick: vec![10.0],
         ..config(ApplyMode::OnArrival)
     });
-    assert_eq!(core.on_tick(0, tick_time(0)).applied, vec![0.0]);
+    assert_eq!(core.handle_tick(0, tick_time(0)).applied, vec![0.0]);
     // Plan 0 arrives 7.3 ms into step 0: clamped to 3 and applied now, not at tick 1.
     let outcome = arrive(&mut core, &plan(0, &[7.0]), at_us(7_300));
     assert_eq!(
@@ -92,7 +92,7 @@ fn a_newest_plan_mid_period_is_applied_at_once_through_the_limits() {
     assert_eq!(core.counters().clamped_values, 1);
     assert_eq!(core.counters().applied_on_arrival, 1);
     // Tick 1 holds it (the slot for 1 is empty, the plan counts as applied).
-    let tick = core.on_tick(1, tick_time(1));
+    let tick = core.handle_tick(1, tick_time(1));
     assert_eq!((tick.source, tick.applied), (InputSource::Hold, vec![3.0]));
     assert_eq!(tick.counters.late_plan_holds, 0);
     // Plan 1 asks for -50: clamped to -42, then rate limited from the last applied 3 to -7.
@@ -101,7 +101,7 @@ fn a_newest_plan_mid_period_is_applied_at_once_through_the_limits() {
     assert_eq!(core.last_applied(), &[-7.0]);
     assert_eq!(core.counters().rate_limited_values, 1);
     // The ticks' rate limit continues from the value applied on arrival.
-    let tick = core.on_tick(2, tick_time(2));
+    let tick = core.handle_tick(2, tick_time(2));
     assert_eq!((tick.source, tick.applied), (InputSource::Hold, vec![-7.0]));
     assert_eq!(tick.counters.applied_on_arrival, 2);
 }
@@ -109,8 +109,8 @@ fn a_newest_plan_mid_period_is_applied_at_once_through_the_limits() {
 #[test]
 fn stale_and_duplicate_plans_are_not_applied_but_still_fill_slots() {
     let mut core = started(config(ApplyMode::OnArrival));
-    core.on_tick(0, tick_time(0));
-    core.on_tick(1, tick_time(1));
+    core.handle_tick(0, tick_time(0));
+    core.handle_tick(1, tick_time(1));
     // Plan 1 (one input) arrives first and acts; plan 0 (five inputs) arrives after it.
     let newer = plan(1, &[10.0]);
     assert!(applied_now(arrive(&mut core, &newer, at_us(14_000))).is_some());
@@ -125,7 +125,7 @@ fn stale_and_duplicate_plans_are_not_applied_but_still_fill_slots() {
     assert_eq!(applied_now(arrive(&mut core, &newer, at_us(17_000))), None);
     assert_eq!(core.counters().applied_on_arrival, 1);
     // The ticks apply the older plan's slots as the buffer always did.
-    let tick = core.on_tick(2, tick_time(2));
+    let tick = core.handle_tick(2, tick_time(2));
     assert_eq!(
         (tick.source, tick.applied, tick.plan_computed_at),
         (InputSource::FreshSlot, vec![0.2], Some(0))
@@ -135,14 +135,14 @@ fn stale_and_duplicate_plans_are_not_applied_but_still_fill_slots() {
 #[test]
 fn nothing_is_applied_on_arrival_outside_running() {
     let mut core = started(config(ApplyMode::OnArrival));
-    core.on_tick(0, tick_time(0));
+    core.handle_tick(0, tick_time(0));
     assert!(applied_now(arrive(&mut core, &plan(0, &[5.0]), at_us(3_000))).is_some());
-    let _ = core.on_command(Command::Hold, at_us(4_000));
+    let _ = core.handle_command(Command::Hold, at_us(4_000));
     assert_eq!(core.state(), ActuatorState::Holding);
     let refused = arrive(&mut core, &plan(1, &[6.0]), at_us(12_000));
     assert!(matches!(refused, Err(PlanError::NotAccepting { .. })));
     assert_eq!(core.last_applied(), &[5.0]);
-    let _ = core.on_command(Command::EmergencyStop, at_us(13_000));
+    let _ = core.handle_command(Command::EmergencyStop, at_us(13_000));
     assert_eq!(core.last_applied(), &[0.0], "the safe input");
     let refused = arrive(&mut core, &plan(2, &[7.0]), at_us(22_000));
     assert!(matches!(refused, Err(PlanError::NotAccepting { .. })));
@@ -160,13 +160,13 @@ fn nothing_is_applied_on_arrival_outside_running() {
 #[test]
 fn on_tick_never_applies_on_arrival() {
     let mut core = started(config(ApplyMode::OnTick));
-    core.on_tick(0, tick_time(0));
+    core.handle_tick(0, tick_time(0));
     let outcome = arrive(&mut core, &plan(0, &[5.0, 6.0]), at_us(3_000));
     let outcome = outcome.unwrap_or_else(|e| panic!("refused: {e}"));
     assert!(outcome.newest && outcome.fresh);
     assert_eq!(outcome.applied_now, None);
     assert_eq!(core.last_applied(), &[0.0], "nothing until the tick");
-    let tick = core.on_tick(1, tick_time(1));
+    let tick = core.handle_tick(1, tick_time(1));
     assert_eq!(
         (tick.source, tick.applied),
         (InputSource::FreshSlot, vec![6.0])
@@ -177,20 +177,20 @@ fn on_tick_never_applies_on_arrival() {
 #[test]
 fn the_next_tick_takes_the_plans_next_input_when_it_has_one() {
     let mut core = started(config(ApplyMode::OnArrival));
-    core.on_tick(0, tick_time(0));
-    core.on_tick(1, tick_time(1));
+    core.handle_tick(0, tick_time(0));
+    core.handle_tick(1, tick_time(1));
     let outcome = arrive(&mut core, &plan(1, &[1.0, 2.0, 3.0]), at_us(15_000));
     assert_eq!(applied_now(outcome).map(|a| a.plan_step), Some(1));
     assert_eq!(core.last_applied(), &[1.0]);
     for (k, want) in [(2, 2.0), (3, 3.0)] {
-        let tick = core.on_tick(k, tick_time(k));
+        let tick = core.handle_tick(k, tick_time(k));
         assert_eq!(
             (tick.source, tick.applied),
             (InputSource::FreshSlot, vec![want])
         );
     }
     // Then dry: the hold fallback keeps the last slot's value.
-    let tick = core.on_tick(4, tick_time(4));
+    let tick = core.handle_tick(4, tick_time(4));
     assert_eq!((tick.source, tick.applied), (InputSource::Hold, vec![3.0]));
 }
 
@@ -260,7 +260,7 @@ fn the_watchdog_still_trips_without_newest_plans() {
         watchdog_ms: 30.0,
         ..config(ApplyMode::OnArrival)
     });
-    core.on_tick(0, tick_time(0));
+    core.handle_tick(0, tick_time(0));
     assert!(applied_now(arrive(&mut core, &plan(0, &[4.0]), at_us(2_000))).is_some());
     // Duplicates arriving later are not newest: they feed neither the watchdog nor the DAQ.
     for k in 1..=3 {
@@ -268,10 +268,10 @@ fn the_watchdog_still_trips_without_newest_plans() {
             applied_now(arrive(&mut core, &plan(0, &[4.0]), tick_time(k))),
             None
         );
-        let tick = core.on_tick(k, tick_time(k) + TimeDelta::from_micros(1));
+        let tick = core.handle_tick(k, tick_time(k) + TimeDelta::from_micros(1));
         assert_eq!(tick.state, ActuatorState::Running, "tick {k}");
     }
-    let tick = core.on_tick(4, tick_time(4));
+    let tick = core.handle_tick(4, tick_time(4));
     assert_eq!(
         tick.state,
         ActuatorState::Safe(actuator_node::SafeReason::Watchdog)

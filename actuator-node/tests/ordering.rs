@@ -217,7 +217,7 @@ proptest! {
         )
         .unwrap();
         let _ = core
-            .on_command(Command::Start { epoch: at_ms(0), period: TimeDelta::from_millis(10) }, at_ms(0))
+            .handle_command(Command::Start { epoch: at_ms(0), period: TimeDelta::from_millis(10) }, at_ms(0))
             .unwrap();
         // (arrival tick, tie-break, plan): a plan computed at k_c and delayed d ticks arrives
         // just before tick k_c + d.
@@ -249,7 +249,7 @@ proptest! {
                 let (arrival, _, plan) = &deliveries[next];
                 let sent = at_ms(plan.computed_at as i64 * 10);
                 let received = at_ms(*arrival as i64 * 10 - 1).max(sent);
-                core.on_plan(plan, RUN, sent, received).unwrap();
+                core.handle_plan(plan, RUN, sent, received).unwrap();
                 if newest.is_none_or(|n| plan.computed_at > n) {
                     newest = Some(plan.computed_at);
                     newest_plan = Some((*plan).clone());
@@ -259,7 +259,7 @@ proptest! {
                 delivered.push(plan);
                 next += 1;
             }
-            let out = core.on_tick(k, at_ms(k as i64 * 10));
+            let out = core.handle_tick(k, at_ms(k as i64 * 10));
             let covering = delivered
                 .iter()
                 .filter(|p| k >= p.first_step && k < p.first_step + p.inputs.len() as u64)

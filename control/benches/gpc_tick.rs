@@ -81,14 +81,14 @@ impl Driver {
         self.outputs[(k % 8) as usize] = [y[0] * 25.0, y[1] * 25.0];
         if k >= 2 {
             let j = k - 2;
-            let _ = self.ctrl.on_sensor(j, &self.outputs[(j % 8) as usize]);
+            let _ = self.ctrl.handle_sample(j, &self.outputs[(j % 8) as usize]);
             let tau_steps = if self.alternate && k.is_multiple_of(2) {
                 14
             } else {
                 15
             };
             if j >= 1 {
-                let _ = self.ctrl.on_actuator_report(
+                let _ = self.ctrl.handle_actuator_report(
                     j - 1,
                     &self.applied[((j - 1) % 8) as usize],
                     Some(tau_steps * H),

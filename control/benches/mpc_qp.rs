@@ -167,9 +167,9 @@ fn bench(c: &mut Criterion) {
             }
             let j = k - base;
             let phys = [x[0] * 25.0, x[1] * 200.0, x[2] * 500.0, x[3] * 500.0];
-            let _ = ctrl.on_sensor(j, &phys);
+            let _ = ctrl.handle_sample(j, &phys);
             let u = ctrl.tick(j).map(|p| p.inputs[0]).unwrap_or(0.0);
-            let _ = ctrl.on_actuator_report(j, &[u], Some(0));
+            let _ = ctrl.handle_actuator_report(j, &[u], Some(0));
             let mut next = [0.0; 4];
             model.step_into(&x, &[u / 42.0], &mut next);
             x = next;

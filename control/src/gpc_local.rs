@@ -135,7 +135,7 @@ impl GpcLocal {
     }
 
     /// A sensor sample in physical units; only the newest (by index) is kept.
-    pub fn on_sensor(&mut self, k_sample: u64, outputs: &[f64]) -> Result<(), SampleError> {
+    pub fn handle_sample(&mut self, k_sample: u64, outputs: &[f64]) -> Result<(), SampleError> {
         let result = if outputs.len() != self.p {
             Err(SampleError::Width {
                 got: outputs.len(),
@@ -276,7 +276,7 @@ impl ControlLaw for GpcLocal {
     }
 
     fn handle_sample(&mut self, k: u64, outputs: &[f64]) -> Result<(), SampleError> {
-        self.on_sensor(k, outputs)
+        self.handle_sample(k, outputs)
     }
 
     /// The naive GPC keeps its computed inputs as history: a report is checked for width only.

@@ -8,8 +8,8 @@
 //! let mut ctrl = GpcNcs::new(&GpcNcsConfig::default(), 10_000_000).unwrap();
 //! # let (k, j, y, applied, tau_ca) = (0u64, 0u64, [0.0, 0.0], [0.0, 0.0], Some(20_000_000));
 //! // For every sensor packet delivered since the last tick (any order):
-//! let _ = ctrl.on_sensor(j, &y);                        // y(j) in mm
-//! let _ = ctrl.on_actuator_report(j.wrapping_sub(1), &applied, tau_ca); // what was applied at j−1
+//! let _ = ctrl.handle_sample(j, &y);                        // y(j) in mm
+//! let _ = ctrl.handle_actuator_report(j.wrapping_sub(1), &applied, tau_ca); // what was applied at j−1
 //! // At tick k:
 //! if let Some(plan) = ctrl.tick(k) {
 //!     // send plan.inputs (mA) for steps plan.first_step.. to the actuator
@@ -406,7 +406,7 @@ impl GpcNcs {
     }
 
     /// A sensor sample `y(k_sample)` in physical units. It replaces any estimate of that index.
-    pub fn on_sensor(&mut self, k_sample: u64, outputs: &[f64]) -> Result<(), SampleError> {
+    pub fn handle_sample(&mut self, k_sample: u64, outputs: &[f64]) -> Result<(), SampleError> {
         let result = self.history.accept_sample(k_sample, outputs);
         match result {
             Ok(()) => self.counters.samples += 1,
@@ -419,7 +419,7 @@ impl GpcNcs {
     /// plan arrival it had measured by then took `tau_ca_ns` (None before any plan arrived).
     /// The newest report (by step) sets the delay used for the horizon; in `reported` mode the
     /// applied values replace the controller's expectation.
-    pub fn on_actuator_report(
+    pub fn handle_actuator_report(
         &mut self,
         step: u64,
         applied: &[f64],
@@ -749,7 +749,7 @@ impl ControlLaw for GpcNcs {
     }
 
     fn handle_sample(&mut self, k: u64, outputs: &[f64]) -> Result<(), SampleError> {
-        self.on_sensor(k, outputs)
+        self.handle_sample(k, outputs)
     }
 
     fn handle_actuator_report(
@@ -758,7 +758,7 @@ impl ControlLaw for GpcNcs {
         applied: &[f64],
         tau_ca_ns: Option<i64>,
     ) -> Result<(), SampleError> {
-        self.on_actuator_report(step, applied, tau_ca_ns)
+        self.handle_actuator_report(step, applied, tau_ca_ns)
     }
 
     fn tick_with_deadline(
@@ -839,9 +839,9 @@ mod tests {
         let mut last_err = [0.0f64; 2];
         for k in 0..600u64 {
             let y: Vec<f64> = plant.output().iter().map(|v| v * 25.0).collect();
-            ctrl.on_sensor(k, &y).unwrap();
+            ctrl.handle_sample(k, &y).unwrap();
             let u: Vec<f64> = ctrl.tick(k).unwrap().step(0).to_vec();
-            ctrl.on_actuator_report(k, &u, Some(0)).unwrap();
+            ctrl.handle_actuator_report(k, &u, Some(0)).unwrap();
             let r = path.value(k as i64);
             for i in 0..2 {
                 last_err[i] = (y[i] - r).abs();
@@ -868,38 +868,41 @@ mod tests {
     fn bad_samples_are_counted_and_dropped() {
         let mut c = controller(&GpcNcsConfig::default());
         assert_eq!(
-            c.on_sensor(0, &[1.0]),
+            c.handle_sample(0, &[1.0]),
             Err(SampleError::Width { got: 1, want: 2 })
         );
         assert_eq!(
-            c.on_sensor(0, &[f64::NAN, 0.0]),
+            c.handle_sample(0, &[f64::NAN, 0.0]),
             Err(SampleError::NonFinite)
         );
-        c.on_sensor(0, &[1.0, 1.0]).unwrap();
-        assert_eq!(c.on_sensor(0, &[2.0, 2.0]), Err(SampleError::Duplicate(0)));
+        c.handle_sample(0, &[1.0, 1.0]).unwrap();
+        assert_eq!(
+            c.handle_sample(0, &[2.0, 2.0]),
+            Err(SampleError::Duplicate(0))
+        );
         assert!(c.tick(0).is_some());
         assert!(c.tick(0).is_none(), "same tick twice");
-        assert_eq!(c.on_sensor(5, &[0.0, 0.0]), Err(SampleError::Future(5)));
+        assert_eq!(c.handle_sample(5, &[0.0, 0.0]), Err(SampleError::Future(5)));
         assert_eq!(
-            c.on_sensor(u64::MAX, &[0.0, 0.0]),
+            c.handle_sample(u64::MAX, &[0.0, 0.0]),
             Err(SampleError::Future(u64::MAX))
         );
         // Far ahead: samples older than the history are refused instead of aliasing.
         for k in 1..400 {
-            c.on_sensor(k, &[0.0, 0.0]).unwrap();
+            c.handle_sample(k, &[0.0, 0.0]).unwrap();
             c.tick(k).unwrap();
         }
         assert!(matches!(
-            c.on_sensor(3, &[0.0, 0.0]),
+            c.handle_sample(3, &[0.0, 0.0]),
             Err(SampleError::Stale(3))
         ));
         assert_eq!(
-            c.on_actuator_report(398, &[0.0], None),
+            c.handle_actuator_report(398, &[0.0], None),
             Err(SampleError::Width { got: 1, want: 2 })
         );
-        c.on_actuator_report(398, &[0.0, 0.0], None).unwrap();
+        c.handle_actuator_report(398, &[0.0, 0.0], None).unwrap();
         assert_eq!(
-            c.on_actuator_report(398, &[0.0, 0.0], None),
+            c.handle_actuator_report(398, &[0.0, 0.0], None),
             Err(SampleError::Duplicate(398))
         );
         let n = c.counters();
@@ -917,7 +920,7 @@ mod tests {
         let model = Carima::diagonal(&[vec![-1e10]], &[vec![0.0, 1.0]]).unwrap();
         let refs = vec![Reference::Constant(0.0)];
         let mut c = GpcNcs::with_model(&GpcNcsConfig::default(), model, refs, H).unwrap();
-        c.on_sensor(0, &[1.0]).unwrap();
+        c.handle_sample(0, &[1.0]).unwrap();
         for k in 0..40u64 {
             if let Some(plan) = c.tick(k) {
                 assert!(plan.inputs.iter().all(|v| v.is_finite()));
@@ -932,13 +935,13 @@ mod tests {
         let mut config = GpcNcsConfig::default();
         config.estimator.tau_max = 5;
         let mut c = controller(&config);
-        c.on_sensor(0, &[0.0, 0.0]).unwrap();
+        c.handle_sample(0, &[0.0, 0.0]).unwrap();
         for k in 0..=5 {
             assert!(c.tick(k).is_some());
         }
         assert!(c.tick(6).is_none());
         assert_eq!(c.counters().sensor_link_failed, 1);
-        c.on_sensor(7, &[0.0, 0.0]).unwrap();
+        c.handle_sample(7, &[0.0, 0.0]).unwrap();
         assert!(c.tick(7).is_some());
     }
 
@@ -951,13 +954,13 @@ mod tests {
             ys.push(plant.output().iter().map(|v| v * 25.0).collect::<Vec<_>>());
             // Sample 20 is late: it arrives at tick 25.
             if k != 20 {
-                c.on_sensor(k, &ys[k as usize]).unwrap();
+                c.handle_sample(k, &ys[k as usize]).unwrap();
             }
             if k == 25 {
-                c.on_sensor(20, &ys[20]).unwrap();
+                c.handle_sample(20, &ys[20]).unwrap();
             }
             let u = c.tick(k).unwrap().step(0).to_vec();
-            c.on_actuator_report(k, &u, Some(0)).unwrap();
+            c.handle_actuator_report(k, &u, Some(0)).unwrap();
             plant.advance(&[u[0] / 42.0 + 0.05, u[1] / 42.0 - 0.02]);
             if k == 22 {
                 // Estimated with the (mismatched) nominal model: not the true value.
@@ -978,9 +981,9 @@ mod tests {
         assert_eq!(c.counters().gain_rebuilds, 17);
         let mut k = 0u64;
         let mut step = |c: &mut GpcNcs, tau: Option<i64>| {
-            c.on_sensor(k, &[0.0, 0.0]).unwrap();
+            c.handle_sample(k, &[0.0, 0.0]).unwrap();
             if k > 0 {
-                c.on_actuator_report(k - 1, &[0.0, 0.0], tau).unwrap();
+                c.handle_actuator_report(k - 1, &[0.0, 0.0], tau).unwrap();
             }
             let n = c.tick(k).unwrap().steps();
             k += 1;
@@ -993,7 +996,8 @@ mod tests {
         assert_eq!(step(&mut c, Some(-5)), (4, 5)); // clock error: never below zero steps
         assert_eq!(step(&mut c, Some(1_000_000_000)), (20, 21)); // bounded by hu-max
         // An older report does not override a newer one.
-        c.on_actuator_report(2, &[0.0, 0.0], Some(0)).unwrap_err(); // duplicate of step 2
+        c.handle_actuator_report(2, &[0.0, 0.0], Some(0))
+            .unwrap_err(); // duplicate of step 2
         let before = c.counters().gain_rebuilds;
         for _ in 0..3 {
             step(&mut c, Some(20 * 1_000_000));
@@ -1031,9 +1035,9 @@ mod tests {
             } else {
                 40
             };
-            c.on_sensor(k, &[0.0, 0.0]).unwrap();
+            c.handle_sample(k, &[0.0, 0.0]).unwrap();
             if k > 0 {
-                c.on_actuator_report(k - 1, &[0.0, 0.0], Some(tau_ms * 1_000_000))
+                c.handle_actuator_report(k - 1, &[0.0, 0.0], Some(tau_ms * 1_000_000))
                     .unwrap();
             }
             c.tick(k).unwrap();
@@ -1067,7 +1071,7 @@ mod tests {
         let mut plant = Simulator::new(Carima::manipulator_nominal());
         for k in 0..60u64 {
             let y: Vec<f64> = plant.output().iter().map(|v| v * 25.0).collect();
-            c.on_sensor(k, &y).unwrap();
+            c.handle_sample(k, &y).unwrap();
             let plan = c.tick(k).unwrap();
             let u = plan.step(0).to_vec();
             let exciting = c.last_tick_info().exciting;
@@ -1081,7 +1085,7 @@ mod tests {
             if k > 32 {
                 assert!(!exciting);
             }
-            c.on_actuator_report(k, &u, Some(0)).unwrap();
+            c.handle_actuator_report(k, &u, Some(0)).unwrap();
             plant.advance(&[u[0] / 42.0, u[1] / 42.0]);
         }
         assert!(c.counters().rls_updates >= 55);
@@ -1095,8 +1099,8 @@ mod tests {
         let mut with = controller(&config);
         config.deadband.enabled = false;
         let mut without = controller(&config);
-        with.on_sensor(0, &[0.0, 0.0]).unwrap();
-        without.on_sensor(0, &[0.0, 0.0]).unwrap();
+        with.handle_sample(0, &[0.0, 0.0]).unwrap();
+        without.handle_sample(0, &[0.0, 0.0]).unwrap();
         let a = with.tick(0).unwrap().inputs.to_vec();
         let b = without.tick(0).unwrap().inputs.to_vec();
         // y(k) = 0 < r = 5 mm: +2 mA on the first element.

@@ -32,7 +32,7 @@
 //! use ncs_control::gpc_ncs::{GpcNcs, GpcNcsConfig};
 //! let mut ctrl = GpcNcs::new(&GpcNcsConfig::default(), 10_000_000).unwrap();
 //! // Sensor packet for sample 0 (positions in mm), then the tick for k = 0.
-//! ctrl.on_sensor(0, &[0.0, 0.0]).unwrap();
+//! ctrl.handle_sample(0, &[0.0, 0.0]).unwrap();
 //! let plan = ctrl.tick(0).unwrap();
 //! assert_eq!((plan.first_step, plan.steps(), plan.m), (0, 5, 2)); // u(0) … u(4), in mA
 //! ```

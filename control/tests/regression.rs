@@ -106,9 +106,10 @@ fn run_links(ctrl: &mut GpcNcs, plant: Carima, sc: Link<'_>, ca: Link<'_>, n: us
         to_ctrl = rest;
         due.sort_by_key(|(_, s)| s.k);
         for (_, s) in due {
-            ctrl.on_sensor(s.k, &s.y_mm).unwrap();
+            ctrl.handle_sample(s.k, &s.y_mm).unwrap();
             if let Some(u) = &s.u_applied_prev {
-                ctrl.on_actuator_report(s.k - 1, u, s.tau_ca_ns).unwrap();
+                ctrl.handle_actuator_report(s.k - 1, u, s.tau_ca_ns)
+                    .unwrap();
             }
         }
         if let Some(plan) = ctrl.tick(k as u64) {
@@ -285,7 +286,7 @@ fn run_naive(plant: Carima, d_sc: usize, d_ca: usize, n: usize) -> Outcome {
         to_ctrl.push_back((k + d_sc, k as u64, y_mm));
         while to_ctrl.front().is_some_and(|(at, _, _)| *at == k) {
             let (_, j, y) = to_ctrl.pop_front().unwrap();
-            ctrl.on_sensor(j, &y).unwrap();
+            ctrl.handle_sample(j, &y).unwrap();
         }
         let plan = ctrl.tick(k as u64).unwrap();
         assert_eq!(plan.steps(), 1);

@@ -10,7 +10,7 @@
 //!   too (what was applied at a step, and the newest measured `tau_ca`), run-control commands
 //!   change the run state. Everything refused is counted by cause and returned as a
 //!   [`DropReason`]; nothing refused changes the strategy's state.
-//! - [`ControllerNode::on_tick`]`(k, now, out)`: tick `k` at `now`; writes the encoded
+//! - [`ControllerNode::handle_tick`]`(k, now, out)`: tick `k` at `now`; writes the encoded
 //!   `ControlSequence` into `out` when there is one to send ([`TickOutcome::Send`]) and fills
 //!   the per-tick [`TickRecord`] for the trace.
 //!
@@ -24,7 +24,7 @@
 //! node.start(RefTime::from_nanos(0)).unwrap();
 //! let mut out = [0u8; ncs_protocol::BUFFER_LEN];
 //! // ... node.handle_datagram(arrival, bytes) for every datagram received ...
-//! match node.on_tick(0, RefTime::from_nanos(0), &mut out) {
+//! match node.handle_tick(0, RefTime::from_nanos(0), &mut out) {
 //!     TickOutcome::Send { len, steps } => { /* send out[..len] to the actuator */ }
 //!     TickOutcome::Silent(why) => { /* nothing to send; counted */ }
 //! }
@@ -489,7 +489,7 @@ impl ControllerNode {
             }
         };
         match received.message {
-            Message::SensorSample(sample) => self.on_sample(now, &sample),
+            Message::SensorSample(sample) => self.handle_sample(now, &sample),
             Message::ActuatorReport(report) => self.on_report(now, &report),
             Message::RunControl(command) => self.on_run_control(command),
             other => {
@@ -505,7 +505,11 @@ impl ControllerNode {
         Some((now - epoch).as_nanos().div_euclid(self.period.as_nanos()))
     }
 
-    fn on_sample(&mut self, now: RefTime, sample: &SensorSample) -> Result<Handled, DropReason> {
+    fn handle_sample(
+        &mut self,
+        now: RefTime,
+        sample: &SensorSample,
+    ) -> Result<Handled, DropReason> {
         let p = self.law.outputs();
         if sample.outputs.len() < p {
             let result = Err(DropReason::TooFewOutputs {
@@ -730,19 +734,19 @@ impl ControllerNode {
     /// encoded `ControlSequence` to send to the actuator (give `out` at least
     /// [`ncs_protocol::BUFFER_LEN`] bytes); its header is stamped `now`. The tick's
     /// [`TickRecord`] is in [`ControllerNode::record`] afterwards.
-    pub fn on_tick(&mut self, k: u64, now: RefTime, out: &mut [u8]) -> TickOutcome {
+    pub fn handle_tick(&mut self, k: u64, now: RefTime, out: &mut [u8]) -> TickOutcome {
         self.tick(k, now, out, None::<fn() -> bool>)
     }
 
-    /// As [`ControllerNode::on_tick`], with a compute budget for the strategies that solve
+    /// As [`ControllerNode::handle_tick`], with a compute budget for the strategies that solve
     /// an optimisation per tick (`mpc`): `deadline` is polled once per QP iteration, and once
     /// it returns `true` the best feasible plan found so far is sent, whole and finite (the
     /// active-set iterates are feasible; counted in the core's `budget-exhausted` and
     /// `deadline-exhausted`). The core reads no clock: the daemon builds `deadline` from
     /// its monotonic clock and `controller.mpc.qp-budget-us`; the virtual-time testbed calls
-    /// [`ControllerNode::on_tick`], so its runs stay deterministic (the iteration cap
+    /// [`ControllerNode::handle_tick`], so its runs stay deterministic (the iteration cap
     /// `max-iterations` is then the only budget). The other strategies never call it.
-    pub fn on_tick_with_deadline(
+    pub fn handle_tick_with_deadline(
         &mut self,
         k: u64,
         now: RefTime,
@@ -970,7 +974,7 @@ mod tests {
             let (mut node, mut actuator) = mpc_node(5.0);
             let mut out = [0u8; BUFFER_LEN];
             let mut polls = 0;
-            let outcome = node.on_tick_with_deadline(0, at(0), &mut out, || {
+            let outcome = node.handle_tick_with_deadline(0, at(0), &mut out, || {
                 polls += 1;
                 polls > polls_allowed
             });
@@ -1003,12 +1007,12 @@ mod tests {
 
     #[test]
     fn without_a_deadline_the_tick_is_bounded_by_iterations_only() {
-        // What the testbed does: `on_tick`, no clock. The same state solves to optimality and
+        // What the testbed does: `handle_tick`, no clock. The same state solves to optimality and
         // nothing is counted as exhausted.
         let (mut node, _) = mpc_node(5.0);
         let mut out = [0u8; BUFFER_LEN];
         assert!(matches!(
-            node.on_tick(0, at(0), &mut out),
+            node.handle_tick(0, at(0), &mut out),
             TickOutcome::Send { steps: 15, .. }
         ));
         let c = mpc_counters(&node);

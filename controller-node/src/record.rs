@@ -1,6 +1,6 @@
 //! The per-tick record: what the controller knew and decided at tick `k`, for the trace.
 //!
-//! Filled by [`crate::ControllerNode::on_tick`]; the shell adds what only it can measure (the
+//! Filled by [`crate::ControllerNode::handle_tick`]; the shell adds what only it can measure (the
 //! compute time). The vectors are sized once (`p` outputs, `m` inputs) and overwritten every
 //! tick, so keeping a record costs no allocation.
 
@@ -13,7 +13,7 @@ use crate::run_state::RunState;
 pub struct TickRecord {
     /// The tick.
     pub k: u64,
-    /// When it ran (reference time), as given to `on_tick`.
+    /// When it ran (reference time), as given to `handle_tick`.
     pub now: RefTime,
     /// The run state at the tick.
     pub state: RunState,

@@ -11,7 +11,7 @@
 //! `mpc` and `hinf` are fed full state packets, so their "outputs" are the plant states.
 //! `mpc`'s QP is bounded by its iteration cap (`max-iterations`): the sans-IO node reads no
 //! clock, so a wall-clock budget is the caller's to add
-//! ([`crate::ControllerNode::on_tick_with_deadline`]).
+//! ([`crate::ControllerNode::handle_tick_with_deadline`]).
 
 pub use ncs_control::law::LawTickInfo as StrategyInfo;
 pub use ncs_control::law::{ControlLaw, LawCounters as StrategyCounters, NoPlan};

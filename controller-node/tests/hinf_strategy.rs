@@ -212,7 +212,7 @@ fn run_on(sequence_length: usize, network: bool) -> Run {
         let bytes = peers.sample(k, x, now);
         node.handle_datagram(now, &bytes).unwrap();
         let now = at(k) + TimeDelta::from_micros(500);
-        if let TickOutcome::Send { len, steps } = node.on_tick(k, now, &mut out) {
+        if let TickOutcome::Send { len, steps } = node.handle_tick(k, now, &mut out) {
             plan_steps = steps;
             let plan = peers.plan(&out[..len], now);
             if !network {
@@ -299,7 +299,7 @@ fn zero_before_the_first_sample_and_stale_samples_dropped() {
     let mut node = peers.started(&config(1));
     let mut out = vec![0u8; BUFFER_LEN];
     // No sample yet: the paper's default u = 0 is sent.
-    let TickOutcome::Send { len, steps } = node.on_tick(0, at(0), &mut out) else {
+    let TickOutcome::Send { len, steps } = node.handle_tick(0, at(0), &mut out) else {
         panic!("no plan before the first sample");
     };
     let plan = peers.plan(&out[..len], at(0));
@@ -307,8 +307,8 @@ fn zero_before_the_first_sample_and_stale_samples_dropped() {
         (plan.first_step, steps, plan.inputs.clone()),
         (0, 1, vec![0.0])
     );
-    let _ = node.on_tick(1, at(1), &mut out);
-    let _ = node.on_tick(2, at(2), &mut out);
+    let _ = node.handle_tick(1, at(1), &mut out);
+    let _ = node.handle_tick(2, at(2), &mut out);
     let bytes = peers.sample(2, [0.1, 0.0], at(2));
     node.handle_datagram(at(2), &bytes).unwrap();
     // Sample 1 arrives after sample 2: out of order, discarded (A1).
@@ -317,7 +317,7 @@ fn zero_before_the_first_sample_and_stale_samples_dropped() {
         node.handle_datagram(at(2), &bytes),
         Err(DropReason::Sample(SampleError::Stale(1)))
     ));
-    let TickOutcome::Send { len, .. } = node.on_tick(3, at(3), &mut out) else {
+    let TickOutcome::Send { len, .. } = node.handle_tick(3, at(3), &mut out) else {
         panic!("no plan");
     };
     let u = peers.plan(&out[..len], at(3)).inputs[0];

@@ -188,7 +188,7 @@ impl Loop {
             self.node.handle_datagram(now, &bytes).unwrap();
         }
         let mut out = [0u8; BUFFER_LEN];
-        match self.node.on_tick(k, now, &mut out) {
+        match self.node.handle_tick(k, now, &mut out) {
             TickOutcome::Send { len, steps } => {
                 let Message::ControlSequence(plan) =
                     self.actuator.decode(&out[..len], now).unwrap().message

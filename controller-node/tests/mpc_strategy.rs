@@ -205,7 +205,7 @@ fn closed_loop(config: &ControllerConfig, y0_mm: f64, depth: usize, ticks: u64) 
             let bytes = peers.report(step, u, tau, k);
             node.handle_datagram(at(k), &bytes).unwrap();
         }
-        match node.on_tick(k, at(k), &mut datagram) {
+        match node.handle_tick(k, at(k), &mut datagram) {
             TickOutcome::Send { len, steps } => {
                 run.steps.push(steps);
                 fifo.push_back(datagram[..len].to_vec());
@@ -326,7 +326,7 @@ fn mpc_sends_nothing_before_a_state_and_drops_partial_states() {
     let mut node = peers.started(&mpc_config());
     let mut datagram = [0u8; BUFFER_LEN];
     assert_eq!(
-        node.on_tick(0, at(0), &mut datagram),
+        node.handle_tick(0, at(0), &mut datagram),
         TickOutcome::Silent(Silence::NoPlan(NoPlan::NoMeasurement))
     );
     // The two axis positions of the manipulator's sensor are not a state.
@@ -336,12 +336,12 @@ fn mpc_sends_nothing_before_a_state_and_drops_partial_states() {
         Err(DropReason::TooFewOutputs { got: 2, want: 4 })
     ));
     assert_eq!(
-        node.on_tick(1, at(1), &mut datagram),
+        node.handle_tick(1, at(1), &mut datagram),
         TickOutcome::Silent(Silence::NoPlan(NoPlan::NoMeasurement))
     );
     let bytes = peers.sample(2, &[5.0, 0.0, 0.0, 0.0]);
     node.handle_datagram(at(2), &bytes).unwrap();
-    let TickOutcome::Send { len, steps } = node.on_tick(2, at(2), &mut datagram) else {
+    let TickOutcome::Send { len, steps } = node.handle_tick(2, at(2), &mut datagram) else {
         panic!("no plan once a state arrived");
     };
     let plan = peers.plan(&datagram[..len], 2);
@@ -356,12 +356,12 @@ fn mpc_sends_nothing_before_a_state_and_drops_partial_states() {
     );
     // A tick that does not advance is refused.
     assert_eq!(
-        node.on_tick(2, at(2), &mut datagram),
+        node.handle_tick(2, at(2), &mut datagram),
         TickOutcome::Silent(Silence::NoPlan(NoPlan::NotMonotonic))
     );
     // A state much older than tau-max (20 steps) no longer drives a plan.
     assert_eq!(
-        node.on_tick(40, at(40), &mut datagram),
+        node.handle_tick(40, at(40), &mut datagram),
         TickOutcome::Silent(Silence::NoPlan(NoPlan::SensorLinkFailed))
     );
 }

@@ -175,7 +175,7 @@ fn closed_loop(
             let (_, bytes) = to_ctrl.pop_front().unwrap();
             node.handle_datagram(now, &bytes).unwrap();
         }
-        match node.on_tick(k, now, &mut datagram) {
+        match node.handle_tick(k, now, &mut datagram) {
             TickOutcome::Send { len, steps } => {
                 out.steps.push(steps);
                 out.hu.push(node.record().hu.unwrap_or(0));
@@ -265,7 +265,7 @@ fn hu_follows_the_reported_tau_ca() {
             let bytes = peers.report(k - 1, &[0.0, 0.0], tau_ms.map(|ms| ms * 1_000_000), at(k));
             node.handle_datagram(at(k), &bytes).unwrap();
         }
-        let TickOutcome::Send { len, steps } = node.on_tick(k, at(k), &mut datagram) else {
+        let TickOutcome::Send { len, steps } = node.handle_tick(k, at(k), &mut datagram) else {
             panic!("no plan at {k}");
         };
         let plan = peers.plan(&datagram[..len], at(k));
@@ -322,7 +322,7 @@ fn pid_sends_nothing_before_the_first_measurement() {
     let mut node = started(&config, &mut peers);
     let mut datagram = [0u8; BUFFER_LEN];
     assert_eq!(
-        node.on_tick(0, at(0), &mut datagram),
+        node.handle_tick(0, at(0), &mut datagram),
         TickOutcome::Silent(Silence::NoPlan(NoPlan::NoMeasurement))
     );
     assert_eq!(node.counters().ticks_no_measurement, 1);
@@ -476,8 +476,8 @@ fn bad_input_is_counted_and_never_changes_what_is_sent() {
                 matches!(e, DropReason::Sample(SampleError::Stale(3)))
             });
         }
-        let a = clean.on_tick(k, now, &mut out_clean);
-        let b = dirty.on_tick(k, now, &mut out_dirty);
+        let a = clean.handle_tick(k, now, &mut out_clean);
+        let b = dirty.handle_tick(k, now, &mut out_dirty);
         assert_eq!(a, b, "tick {k}");
         let TickOutcome::Send { len, .. } = a else {
             panic!("tick {k}: {a:?}")
@@ -548,7 +548,7 @@ fn non_finite_plans_are_never_sent() {
     let mut datagram = [0u8; BUFFER_LEN];
     let mut silent = 0;
     for k in 0..45u64 {
-        match node.on_tick(k, at(k), &mut datagram) {
+        match node.handle_tick(k, at(k), &mut datagram) {
             TickOutcome::Send { len, .. } => {
                 let plan = peers.plan(&datagram[..len], at(k));
                 assert!(plan.inputs.iter().all(|v| v.is_finite() && v.abs() <= 42.0));
@@ -568,7 +568,7 @@ fn run_control_gates_the_ticks() {
     let mut node = node_with(&ControllerConfig::default(), None);
     let mut datagram = [0u8; BUFFER_LEN];
     assert_eq!(
-        node.on_tick(0, at(0), &mut datagram),
+        node.handle_tick(0, at(0), &mut datagram),
         TickOutcome::Silent(Silence::NotRunning)
     );
     let hold = peers.command(RunControl::Hold, at(0));
@@ -588,7 +588,7 @@ fn run_control_gates_the_ticks() {
     let send = |node: &mut ControllerNode, peers: &mut Peers, k: u64, datagram: &mut [u8]| {
         let s = peers.sample(k, &[0.0, 0.0], at(k));
         node.handle_datagram(at(k), &s).unwrap();
-        node.on_tick(k, at(k), datagram)
+        node.handle_tick(k, at(k), datagram)
     };
     assert!(matches!(
         send(&mut node, &mut peers, 1, &mut datagram),
@@ -633,7 +633,7 @@ fn run_control_gates_the_ticks() {
     let s = peers.sample(0, &[0.0, 0.0], at(10));
     node.handle_datagram(at(10), &s).unwrap();
     assert!(matches!(
-        node.on_tick(0, at(10), &mut datagram),
+        node.handle_tick(0, at(10), &mut datagram),
         TickOutcome::Send { .. }
     ));
     assert_eq!(node.counters().ticks_suspended, 1);
@@ -648,7 +648,7 @@ fn samples_and_reports_that_outrun_a_late_tick_are_kept_for_the_next_one() {
         let s = peers.sample(k, &[0.0, 0.0], at(k));
         node.handle_datagram(at(k), &s).unwrap();
         assert!(matches!(
-            node.on_tick(k, at(k), &mut datagram),
+            node.handle_tick(k, at(k), &mut datagram),
             TickOutcome::Send { .. }
         ));
     }
@@ -665,7 +665,7 @@ fn samples_and_reports_that_outrun_a_late_tick_are_kept_for_the_next_one() {
     // The core (last tick 1) took sample 2 and report 1..=2; the rest waited.
     assert_eq!(node.counters().deferred, 4 + 3);
     assert!(matches!(
-        node.on_tick(6, at(6), &mut datagram),
+        node.handle_tick(6, at(6), &mut datagram),
         TickOutcome::Send { .. }
     ));
     // Delivered after tick 6: nothing was lost.
@@ -675,7 +675,7 @@ fn samples_and_reports_that_outrun_a_late_tick_are_kept_for_the_next_one() {
         (7, 0, 5, 0)
     );
     assert!(matches!(
-        node.on_tick(7, at(7), &mut datagram),
+        node.handle_tick(7, at(7), &mut datagram),
         TickOutcome::Send { .. }
     ));
     assert_eq!(node.record().measured_k, Some(6));

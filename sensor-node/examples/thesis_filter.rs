@@ -47,7 +47,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let t = k_fast as f64 * 1e-3;
         let raw = [10.0 * (t * 3.0).sin(), -5.0 + (t * 7.0).cos()];
         if core
-            .on_sample(RefTime::from_nanos(k_fast as i64 * 1_000_000), k_fast, &raw)?
+            .handle_sample(RefTime::from_nanos(k_fast as i64 * 1_000_000), k_fast, &raw)?
             .is_some()
         {
             emitted += 1;

@@ -2,7 +2,7 @@
 //!
 //! This crate is the node's sans-IO core. It decides what to send and never touches a clock, a
 //! DAQ or a socket: the shell (the daemon, or the virtual-time testbed) reads the DAQ at the
-//! fast rate on the shared time base and hands each frame to [`SensorCore::on_sample`], which
+//! fast rate on the shared time base and hands each frame to [`SensorCore::handle_sample`], which
 //! returns the measurement for a control step once per period. Keeping the signal path here
 //! means the daemon and the testbed filter identically.
 //!
@@ -28,7 +28,7 @@
 //! for k_fast in 0u64.. {
 //!     // The shell sleeps until epoch + k_fast / sample_rate, then:
 //!     let raw = read_daq();
-//!     match core.on_sample(reference_now(), k_fast, &raw) {
+//!     match core.handle_sample(reference_now(), k_fast, &raw) {
 //!         Ok(Some(sample)) => send(sample), // one per control step
 //!         Ok(None) => {}
 //!         Err(error) => eprintln!("refused frame: {error}"), // counted by the core

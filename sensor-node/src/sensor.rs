@@ -1,7 +1,7 @@
 //! The sensor core: filter every fast sample, emit one measurement per control step.
 //!
 //! The shell reads the DAQ at the fast rate (1 kHz) on the shared time base and calls
-//! [`SensorCore::on_sample`] with the fast index `k_fast` (sample `k_fast` is due at
+//! [`SensorCore::handle_sample`] with the fast index `k_fast` (sample `k_fast` is due at
 //! `epoch + k_fast / sample_rate`) and the reference time at which it was actually read. The core
 //! filters every channel and, once per send period, returns the [`SampleToSend`] for control step
 //! `k = k_fast / samples_per_period`, i.e. the sample taken at `epoch + k h`. That is the thesis's
@@ -161,7 +161,7 @@ impl SensorCore {
 
     /// Feed fast sample `k_fast`, read at `now_ref`. Returns the measurement to send when this
     /// sample completes a control step.
-    pub fn on_sample(
+    pub fn handle_sample(
         &mut self,
         now_ref: RefTime,
         k_fast: u64,
@@ -272,7 +272,7 @@ mod tests {
         let mut emitted = Vec::new();
         for k_fast in 0..35u64 {
             if let Some(sample) = core
-                .on_sample(at_ms(k_fast as f64 + 0.01), k_fast, &[k_fast as f64])
+                .handle_sample(at_ms(k_fast as f64 + 0.01), k_fast, &[k_fast as f64])
                 .unwrap()
             {
                 emitted.push(sample);
@@ -306,7 +306,7 @@ mod tests {
         for k_fast in 0..1000u64 {
             let want = reference.process(signal(k_fast));
             if let Some(sample) = core
-                .on_sample(at_ms(k_fast as f64), k_fast, &[signal(k_fast)])
+                .handle_sample(at_ms(k_fast as f64), k_fast, &[signal(k_fast)])
                 .unwrap()
             {
                 assert_eq!(sample.outputs[0], want);
@@ -319,7 +319,7 @@ mod tests {
     fn constant_input_passes_unchanged_from_the_first_sample() {
         let mut core = SensorCore::new(&SensorConfig::default()).unwrap();
         let first = core
-            .on_sample(at_ms(0.0), 0, &[12.5, -3.0])
+            .handle_sample(at_ms(0.0), 0, &[12.5, -3.0])
             .unwrap()
             .unwrap();
         assert!((first.outputs[0] - 12.5).abs() < 1e-12);
@@ -344,10 +344,10 @@ mod tests {
                 (good, good)
             };
             let a = core
-                .on_sample(at_ms(k_fast as f64), k_fast, &dirty)
+                .handle_sample(at_ms(k_fast as f64), k_fast, &dirty)
                 .unwrap();
             let b = clean
-                .on_sample(at_ms(k_fast as f64), k_fast, &clean_input)
+                .handle_sample(at_ms(k_fast as f64), k_fast, &clean_input)
                 .unwrap();
             assert_eq!(a, b);
             if let Some(sample) = a {
@@ -366,7 +366,7 @@ mod tests {
         for k_fast in 0..25u64 {
             let second = if k_fast < 15 { f64::NAN } else { 7.0 };
             let out = core
-                .on_sample(at_ms(k_fast as f64), k_fast, &[1.0, second])
+                .handle_sample(at_ms(k_fast as f64), k_fast, &[1.0, second])
                 .unwrap();
             if k_fast == 20 {
                 assert_eq!(out.unwrap().outputs, vec![1.0, 7.0]);
@@ -384,7 +384,7 @@ mod tests {
         let mut steps = Vec::new();
         for k_fast in [0u64, 1, 2, 12, 13, 35, 40] {
             if let Some(s) = core
-                .on_sample(at_ms(k_fast as f64), k_fast, &[0.0])
+                .handle_sample(at_ms(k_fast as f64), k_fast, &[0.0])
                 .unwrap()
             {
                 steps.push((s.k, s.sampled_at));
@@ -409,19 +409,19 @@ mod tests {
     fn bad_frames_are_typed_errors_that_change_nothing() {
         let mut core = SensorCore::new(&unfiltered(2)).unwrap();
         assert_eq!(
-            core.on_sample(at_ms(0.0), 0, &[1.0]),
+            core.handle_sample(at_ms(0.0), 0, &[1.0]),
             Err(SampleError::ChannelCount {
                 expected: 2,
                 got: 1
             })
         );
         assert!(
-            core.on_sample(at_ms(0.0), 0, &[1.0, 2.0])
+            core.handle_sample(at_ms(0.0), 0, &[1.0, 2.0])
                 .unwrap()
                 .is_some()
         );
         assert_eq!(
-            core.on_sample(at_ms(0.0), 0, &[1.0, 2.0]),
+            core.handle_sample(at_ms(0.0), 0, &[1.0, 2.0]),
             Err(SampleError::NotAdvancing { k_fast: 0, last: 0 })
         );
         let counters = core.counters();
@@ -441,7 +441,7 @@ mod tests {
             // Channel 1 moves at 20 mm/s.
             let position = 20.0 * k_fast as f64 * 1e-3;
             if let Some(s) = core
-                .on_sample(at_ms(k_fast as f64), k_fast, &[0.0, position])
+                .handle_sample(at_ms(k_fast as f64), k_fast, &[0.0, position])
                 .unwrap()
             {
                 last = Some(s);

@@ -65,14 +65,14 @@ proptest! {
                 }
             }
             let now = RefTime::from_nanos(k_fast as i64 * 1_000_000);
-            let out = core.on_sample(now, k_fast, &dirty).unwrap();
+            let out = core.handle_sample(now, k_fast, &dirty).unwrap();
             // The clean core sees the held values; until a channel has data it sees what the
             // dirty one sees (nothing usable), so both withhold.
             let substitute = [
                 last_good[0].unwrap_or(f64::NAN),
                 last_good[1].unwrap_or(f64::NAN),
             ];
-            let reference = clean.on_sample(now, k_fast, &substitute).unwrap();
+            let reference = clean.handle_sample(now, k_fast, &substitute).unwrap();
             prop_assert_eq!(&out, &reference);
             if let Some(sample) = out {
                 prop_assert!(sample.outputs.iter().all(|v| v.is_finite()));

@@ -567,7 +567,7 @@ impl Engine {
     }
 
     fn actuator_command(&mut self, command: Command, t: i64, at: RefTime) -> Result<bool, String> {
-        let outcome = self.actuator.core.on_command(command, at);
+        let outcome = self.actuator.core.handle_command(command, at);
         let (accepted, state, apply_now) = match outcome {
             Ok(outcome) => (true, outcome.state, outcome.apply_now),
             Err(error) => {
@@ -760,7 +760,7 @@ impl Engine {
         self.sensor.daq_read.record(DAQ_ROUND_TRIP);
         let plant_time = self.plant.plant_time().map(RefTime::as_nanos);
         let sampled_at = self.clocks.to_ref(Role::Sensor, t);
-        let sample = match self.sensor.core.on_sample(sampled_at, k_fast, &raw) {
+        let sample = match self.sensor.core.handle_sample(sampled_at, k_fast, &raw) {
             Ok(Some(sample)) => sample,
             Ok(None) => return Ok(()),
             Err(error) => {
@@ -823,7 +823,7 @@ impl Engine {
         self.clocks.record_error(Role::Controller, t);
         let lateness = now - deadline;
         self.controller.ticker.record(lateness);
-        let outcome = self.controller.node.on_tick(k, now, &mut self.buf);
+        let outcome = self.controller.node.handle_tick(k, now, &mut self.buf);
         let tick_to_send = match outcome {
             TickOutcome::Send { len, .. } => {
                 let payload = self.buf[..len].to_vec();
@@ -869,7 +869,7 @@ impl Engine {
         self.clocks.record_error(Role::Actuator, t);
         let lateness = now - deadline;
         self.actuator.ticker.record(lateness);
-        let out = self.actuator.core.on_tick(k, now);
+        let out = self.actuator.core.handle_tick(k, now);
         let half = DAQ_ROUND_TRIP.as_nanos() / 2;
         self.queue.push(
             t + half,
@@ -973,7 +973,7 @@ impl Engine {
             m: usize::from(sequence.inputs_per_step),
             inputs: sequence.inputs,
         };
-        match self.actuator.core.on_plan(
+        match self.actuator.core.handle_plan(
             &plan,
             received.header.run_id,
             received.header.timestamp,

@@ -60,10 +60,10 @@ fn write_run(dir: &Path, scale: f64) {
     let mut plant = vec![plant_header.clone()];
     for j in 1..=20i64 {
         let t_ns = EPOCH_NS + j * STEP_NS;
-        let on_tick = (j * STEP_NS) % PERIOD_NS == 0;
+        let handle_tick = (j * STEP_NS) % PERIOD_NS == 0;
         let k = (j * STEP_NS / PERIOD_NS) as usize;
         // Between ticks the output is far off: evaluation must never pick these rows.
-        let (y0, y1) = if on_tick && k <= 9 {
+        let (y0, y1) = if handle_tick && k <= 9 {
             (k as f64 + scale * E0[k - 1], Y1)
         } else {
             (100.0, 100.0)

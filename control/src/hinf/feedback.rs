@@ -32,7 +32,7 @@
 //! let model = FeedbackModel::example1(&[-12.9840, -0.5767], &[6.3553]);
 //! let mut law = HinfFeedback::new(&model, vec![Reference::Constant(1.0)], 0.015, 1).unwrap();
 //! assert_eq!(law.tick(0).unwrap(), &[0.0]); // no sample yet: u = 0
-//! law.on_sample(1, &[0.2, 0.0]).unwrap();
+//! law.handle_sample(1, &[0.2, 0.0]).unwrap();
 //! let u = law.tick(1).unwrap()[0];
 //! assert!((u - (-12.9840 * 0.2 + 6.3553 * law.reference_state_at_sample()[0])).abs() < 1e-12);
 //! ```
@@ -552,7 +552,7 @@ impl HinfFeedback {
     /// The full plant state `x_p(k h)` sampled at step `k`. Only a sample newer than every
     /// one before is kept; older and repeated ones are refused (and counted), as are samples
     /// for a step after the next tick.
-    pub fn on_sample(&mut self, k: u64, state: &[f64]) -> Result<(), SampleError> {
+    pub fn handle_sample(&mut self, k: u64, state: &[f64]) -> Result<(), SampleError> {
         let result = self.accept(k, state);
         let c = &mut self.counters;
         match result {
@@ -709,7 +709,7 @@ impl ControlLaw for HinfFeedback {
     }
 
     fn handle_sample(&mut self, k: u64, outputs: &[f64]) -> Result<(), SampleError> {
-        self.on_sample(k, outputs)
+        self.handle_sample(k, outputs)
     }
 
     /// The law is memoryless: a report is checked for width only.
@@ -920,7 +920,7 @@ mod tests {
         law.tick(1).unwrap();
         law.tick(2).unwrap();
         // Sample 1 arrives at tick 3: x_r must be the value at t = h, not at 3h.
-        law.on_sample(1, &[0.1, -0.2]).unwrap();
+        law.handle_sample(1, &[0.1, -0.2]).unwrap();
         let u = law.tick(3).unwrap()[0];
         let x_r = 2.0 * (1.0 - (-H).exp());
         let want = CASE1.0[0] * 0.1 + CASE1.0[1] * -0.2 + CASE1.1[0] * x_r;
@@ -932,23 +932,26 @@ mod tests {
     fn older_packets_are_discarded_and_the_input_holds() {
         let mut law = HinfFeedback::new(&case1(), vec![Reference::Constant(1.0)], H, 1).unwrap();
         law.tick(0).unwrap();
-        law.on_sample(5, &[0.3, 0.0]).unwrap_err(); // beyond the next tick
-        law.on_sample(1, &[0.3, 0.0]).unwrap();
+        law.handle_sample(5, &[0.3, 0.0]).unwrap_err(); // beyond the next tick
+        law.handle_sample(1, &[0.3, 0.0]).unwrap();
         let u1 = law.tick(1).unwrap()[0];
         // An older sample arriving late is stale; a repeat is a duplicate; neither moves u.
-        assert_eq!(law.on_sample(0, &[9.0, 9.0]), Err(SampleError::Stale(0)));
         assert_eq!(
-            law.on_sample(1, &[9.0, 9.0]),
+            law.handle_sample(0, &[9.0, 9.0]),
+            Err(SampleError::Stale(0))
+        );
+        assert_eq!(
+            law.handle_sample(1, &[9.0, 9.0]),
             Err(SampleError::Duplicate(1))
         );
         let u2 = law.tick(2).unwrap()[0];
         assert_eq!(u1, u2);
         assert_eq!(
-            law.on_sample(2, &[0.3]),
+            law.handle_sample(2, &[0.3]),
             Err(SampleError::Width { got: 1, want: 2 })
         );
         assert_eq!(
-            law.on_sample(2, &[f64::NAN, 0.0]),
+            law.handle_sample(2, &[f64::NAN, 0.0]),
             Err(SampleError::NonFinite)
         );
         let c = law.counters();
@@ -959,7 +962,7 @@ mod tests {
         assert_eq!(c.samples_used, 1);
         assert_eq!(c.ticks_on_old_sample, 1);
         // A newer sample moves it.
-        law.on_sample(3, &[0.0, 0.0]).unwrap();
+        law.handle_sample(3, &[0.0, 0.0]).unwrap();
         assert_ne!(law.tick(3).unwrap()[0], u2);
     }
 
@@ -1020,7 +1023,7 @@ mod tests {
             law.tick(k).unwrap();
         }
         let x0 = [0.4, 1.5];
-        law.on_sample(18, &x0).unwrap();
+        law.handle_sample(18, &x0).unwrap();
         let plan = law.tick(20).unwrap().to_vec();
         assert_eq!(plan.len(), 4);
         // Independently: propagate from step 18 with the law, keep steps 20..24.
@@ -1045,7 +1048,7 @@ mod tests {
         for k in 0..20 {
             memoryless.tick(k).unwrap();
         }
-        memoryless.on_sample(18, &x0).unwrap();
+        memoryless.handle_sample(18, &x0).unwrap();
         assert!((memoryless.tick(20).unwrap()[0] - plan[0]).abs() > 1e-3);
     }
 
@@ -1061,7 +1064,7 @@ mod tests {
         let mut x = DVector::zeros(2);
         let mut u = 0.0;
         for k in 0..3000u64 {
-            law.on_sample(k, x.as_slice()).unwrap();
+            law.handle_sample(k, x.as_slice()).unwrap();
             x = &phi * x + &gamma * DVector::from_element(1, u);
             // Computed on sample k, applied from step k + 1.
             u = law.tick(k).unwrap()[0];

@@ -9,10 +9,10 @@
 //! use ncs_control::mpc::{Mpc, MpcConfig};
 //! let mut ctrl = Mpc::new(&MpcConfig::default(), 10_000_000).unwrap();
 //! // State packet for sample 0 in physical units (mm, mm/s, psi, psi): a 5 mm offset.
-//! ctrl.on_sensor(0, &[5.0, 0.0, 0.0, 0.0]).unwrap();
+//! ctrl.handle_sample(0, &[5.0, 0.0, 0.0, 0.0]).unwrap();
 //! let plan = ctrl.tick(0).unwrap();
 //! assert_eq!((plan.first_step, plan.steps(), plan.m), (0, 15, 1)); // u(0) … u(14), in mA
-//! // Later: ctrl.on_actuator_report(step, &applied_ma, Some(tau_ca_ns)) for each report.
+//! // Later: ctrl.handle_actuator_report(step, &applied_ma, Some(tau_ca_ns)) for each report.
 //! ```
 //!
 //! Per tick: the newest measured state `k_n ≤ k` gives `τ_sc = k − k_n`; the observer
@@ -542,7 +542,7 @@ impl Mpc {
 
     /// A state packet `x(k_sample)` in physical units (all states sensed). It replaces any
     /// estimate of that index.
-    pub fn on_sensor(&mut self, k_sample: u64, state: &[f64]) -> Result<(), SampleError> {
+    pub fn handle_sample(&mut self, k_sample: u64, state: &[f64]) -> Result<(), SampleError> {
         let result = self.history.accept_sample(k_sample, state);
         match result {
             Ok(()) => self.counters.samples += 1,
@@ -553,7 +553,7 @@ impl Mpc {
 
     /// The actuator's report: at `step` it applied `applied` (physical units), and the newest
     /// plan it had received took `tau_ca_ns` to arrive (None before any plan arrived).
-    pub fn on_actuator_report(
+    pub fn handle_actuator_report(
         &mut self,
         step: u64,
         applied: &[f64],
@@ -798,7 +798,7 @@ impl ControlLaw for Mpc {
     }
 
     fn handle_sample(&mut self, k: u64, outputs: &[f64]) -> Result<(), SampleError> {
-        self.on_sensor(k, outputs)
+        self.handle_sample(k, outputs)
     }
 
     fn handle_actuator_report(
@@ -807,7 +807,7 @@ impl ControlLaw for Mpc {
         applied: &[f64],
         tau_ca_ns: Option<i64>,
     ) -> Result<(), SampleError> {
-        self.on_actuator_report(step, applied, tau_ca_ns)
+        self.handle_actuator_report(step, applied, tau_ca_ns)
     }
 
     fn tick_with_deadline(

@@ -195,7 +195,7 @@ fn closed_loop(config: &MpcConfig, x0: [f64; 4], ticks: usize, delay: usize) -> 
     let scale = [25.0, 200.0, 500.0, 500.0];
     for k in 0..ticks as u64 {
         let phys: Vec<f64> = x.iter().zip(scale).map(|(v, s)| v * s).collect();
-        ctrl.on_sensor(k, &phys).unwrap();
+        ctrl.handle_sample(k, &phys).unwrap();
         if let Some(plan) = ctrl.tick(k) {
             in_flight.push((k, plan.inputs.to_vec()));
         }
@@ -215,7 +215,7 @@ fn closed_loop(config: &MpcConfig, x0: [f64; 4], ticks: usize, delay: usize) -> 
             None => 0.0,
         };
         let tau = newest.as_ref().map(|(kc, _)| (k - kc) as i64 * H_NS);
-        ctrl.on_actuator_report(k, &[u_ma], tau).unwrap();
+        ctrl.handle_actuator_report(k, &[u_ma], tau).unwrap();
         let mut next = [0.0; 4];
         model.step_into(&x, &[u_ma / 42.0], &mut next);
         x = next;
@@ -255,7 +255,7 @@ fn plans_respect_input_and_rate_bounds() {
         ..MpcConfig::default()
     };
     let mut ctrl = Mpc::new(&cfg, H_NS).unwrap();
-    ctrl.on_sensor(0, &[5.0, 0.0, 0.0, 0.0]).unwrap();
+    ctrl.handle_sample(0, &[5.0, 0.0, 0.0, 0.0]).unwrap();
     let plan = ctrl.tick(0).unwrap().inputs.to_vec();
     let mut prev = 0.0;
     let mut saturated = false;
@@ -274,7 +274,7 @@ fn infeasible_state_bound_is_softened_and_counted() {
     // Thesis settings (|u| ≤ 0.2, |ẏ| ≤ 0.1) from 5 mm: infeasible as hard constraints
     // (reference §2.5); the exact penalty returns the plan of least violation.
     let mut ctrl = Mpc::new(&MpcConfig::default(), H_NS).unwrap();
-    ctrl.on_sensor(0, &[5.0, 0.0, 0.0, 0.0]).unwrap();
+    ctrl.handle_sample(0, &[5.0, 0.0, 0.0, 0.0]).unwrap();
     let plan = ctrl.tick(0).unwrap().inputs.to_vec();
     assert!(
         plan.iter()
@@ -285,7 +285,7 @@ fn infeasible_state_bound_is_softened_and_counted() {
     // From 0.25 mm (0.01 normalised, inside the feasible 0.0191 of §2.5) the bound holds
     // exactly and no slack is used.
     let mut ctrl = Mpc::new(&MpcConfig::default(), H_NS).unwrap();
-    ctrl.on_sensor(0, &[0.25, 0.0, 0.0, 0.0]).unwrap();
+    ctrl.handle_sample(0, &[0.25, 0.0, 0.0, 0.0]).unwrap();
     let plan: Vec<f64> = ctrl
         .tick(0)
         .unwrap()
@@ -326,7 +326,7 @@ fn deadline_still_returns_a_feasible_plan_and_counts_it() {
         ..MpcConfig::default()
     };
     let mut ctrl = Mpc::new(&cfg, H_NS).unwrap();
-    ctrl.on_sensor(0, &[5.0, 0.0, 0.0, 0.0]).unwrap();
+    ctrl.handle_sample(0, &[5.0, 0.0, 0.0, 0.0]).unwrap();
     let plan = ctrl.tick_with_deadline(0, || true).unwrap().inputs.to_vec();
     assert!(
         plan.iter()
@@ -355,11 +355,11 @@ fn missing_state_packets_are_bridged_exactly_when_model_is_plant() {
         for k in 0..60u64 {
             if k % every == 0 {
                 let phys = [x[0] * 25.0, x[1] * 200.0, x[2] * 500.0, x[3] * 500.0];
-                ctrl.on_sensor(k, &phys).unwrap();
+                ctrl.handle_sample(k, &phys).unwrap();
             }
             let u = ctrl.tick(k).unwrap().inputs[0];
             firsts.push(u);
-            ctrl.on_actuator_report(k, &[u], Some(0)).unwrap();
+            ctrl.handle_actuator_report(k, &[u], Some(0)).unwrap();
             let mut next = [0.0; 4];
             model.step_into(&x, &[u / 42.0], &mut next);
             x = next;
@@ -379,14 +379,17 @@ fn bad_input_is_counted_and_dropped() {
     let mut ctrl = Mpc::new(&MpcConfig::default(), H_NS).unwrap();
     assert!(ctrl.tick(0).is_none()); // no state yet
     assert_eq!(ctrl.counters().sensor_link_failed, 1);
-    assert!(ctrl.on_sensor(1, &[1.0, 0.0]).is_err());
-    assert!(ctrl.on_sensor(1, &[f64::NAN, 0.0, 0.0, 0.0]).is_err());
-    assert!(ctrl.on_sensor(9, &[0.0; 4]).is_err()); // future
-    ctrl.on_sensor(1, &[0.0; 4]).unwrap();
-    assert!(ctrl.on_sensor(1, &[0.0; 4]).is_err()); // duplicate
+    assert!(ctrl.handle_sample(1, &[1.0, 0.0]).is_err());
+    assert!(ctrl.handle_sample(1, &[f64::NAN, 0.0, 0.0, 0.0]).is_err());
+    assert!(ctrl.handle_sample(9, &[0.0; 4]).is_err()); // future
+    ctrl.handle_sample(1, &[0.0; 4]).unwrap();
+    assert!(ctrl.handle_sample(1, &[0.0; 4]).is_err()); // duplicate
     assert!(ctrl.tick(1).is_some());
     assert!(ctrl.tick(1).is_none()); // not monotonic
-    assert!(ctrl.on_actuator_report(1, &[f64::INFINITY], None).is_err());
+    assert!(
+        ctrl.handle_actuator_report(1, &[f64::INFINITY], None)
+            .is_err()
+    );
     let c = ctrl.counters();
     assert_eq!((c.samples, c.samples_dropped, c.reports_dropped), (1, 4, 1));
     assert_eq!(c.non_monotonic_ticks, 1);

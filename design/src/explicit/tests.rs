@@ -264,8 +264,8 @@ fn mpc_strategy_with_a_tree_sends_the_online_plan() {
             .iter()
             .map(|s| far * s * rng.random_range(-1.0..1.0))
             .collect();
-        online.on_sensor(k, &x).unwrap();
-        explicit.on_sensor(k, &x).unwrap();
+        online.handle_sample(k, &x).unwrap();
+        explicit.handle_sample(k, &x).unwrap();
         let a = online.tick(k).unwrap().inputs.to_vec();
         let b = explicit.tick(k).unwrap().inputs.to_vec();
         for (p, q) in a.iter().zip(&b) {

@@ -8,7 +8,7 @@
 //! * the **tick thread** (the caller of [`ActuatorDaemon::run`]) writes the safe input to the
 //!   DAQ at once, waits for `Start { epoch, period }`, then ticks every `h` at `epoch + k h` (plus `[actuator] tick-offset-us`) in
 //!   reference time: it hands the queued plans and commands to the core, calls
-//!   [`ActuatorCore::on_tick`], writes the chosen inputs to the [`Daq`], sends an
+//!   [`ActuatorCore::handle_tick`], writes the chosen inputs to the [`Daq`], sends an
 //!   [`ActuatorReport`] to the controller and writes a trace row.
 //!
 //! With `[actuator] apply = "on-arrival"` a plan that the core applies at once (the newest so
@@ -470,7 +470,7 @@ impl ActuatorDaemon {
                 }
             }
             let now = mapping.to_ref(now_local());
-            let out = run.core.on_tick(tick.k, now);
+            let out = run.core.handle_tick(tick.k, now);
             let write_started = now_local();
             let written = run.write_daq(&out.applied);
             let write_done = now_local();
@@ -653,7 +653,10 @@ impl<D: Daq> Run<'_, D> {
                 arrival,
             } => {
                 self.rx_to_core.record(since(&arrival));
-                match self.core.on_plan(&plan, run_id, sent_at, arrival.at_ref) {
+                match self
+                    .core
+                    .handle_plan(&plan, run_id, sent_at, arrival.at_ref)
+                {
                     Ok(outcome) => {
                         self.arrivals.note(plan.computed_at, arrival.at_local);
                         if let Some(applied) = outcome.applied_now {
@@ -681,7 +684,7 @@ impl<D: Daq> Run<'_, D> {
 
     /// Applies a command; writes `apply_now` at once. Returns whether it was accepted.
     fn command(&mut self, command: Command, arrival: Arrival) -> Result<bool, DaemonError> {
-        let outcome = self.core.on_command(command, arrival.at_ref);
+        let outcome = self.core.handle_command(command, arrival.at_ref);
         let (accepted, state, applied_now, rx_to_write) = match outcome {
             Ok(outcome) => {
                 let rx_to_write = match &outcome.apply_now {

@@ -7,7 +7,7 @@
 //!   are dropped and counted by the core;
 //! * the **tick thread** (the caller of [`ControllerDaemon::run`]) waits for
 //!   `Start { epoch, period }` (or takes the epoch from its configuration), then ticks at
-//!   `epoch + k h + tick-offset` in reference time: it calls [`ControllerNode::on_tick`],
+//!   `epoch + k h + tick-offset` in reference time: it calls [`ControllerNode::handle_tick`],
 //!   measures the call with the monotonic clock (the compute time), sends the control sequence
 //!   to the actuator and writes a trace row.
 //!
@@ -23,7 +23,7 @@
 //!
 //! ## Measured
 //!
-//! * `compute`: the duration of [`ControllerNode::on_tick_with_deadline`] (strategy,
+//! * `compute`: the duration of [`ControllerNode::handle_tick_with_deadline`] (strategy,
 //!   estimator, GPC or QP, encoding; the lock is taken before the clock is read), per tick in
 //!   the trace and as percentiles in the stats;
 //!
@@ -34,7 +34,7 @@
 //! deadline closure reads the monotonic clock here, in the shell, and the core polls it once
 //! per QP iteration. When it is spent the best feasible plan so far is sent (never a partial
 //! or non-finite one); such ticks are counted in the stats' `node.core.mpc.deadline-exhausted`.
-//! The testbed calls [`ControllerNode::on_tick`] instead: no wall clock, only the iteration
+//! The testbed calls [`ControllerNode::handle_tick`] instead: no wall clock, only the iteration
 //! cap, so virtual-time runs stay deterministic.
 //! * `tick-to-send`: from the tick's deadline to the return of `send` (wake-up lateness and
 //!   compute included): the controller's share of `tau_ca`.
@@ -157,7 +157,7 @@ pub struct ControllerStats {
     pub ended_by: RunEnd,
     /// Ticks, overruns, skipped ticks and wake-up lateness.
     pub ticker: TickerStats,
-    /// Duration of `on_tick` (the compute time per tick).
+    /// Duration of `handle_tick` (the compute time per tick).
     pub compute: LatenessSummary,
     /// Tick deadline to `send` returned.
     pub tick_to_send: LatenessSummary,
@@ -343,8 +343,9 @@ impl ControllerDaemon {
                 // The QP's wall-clock budget from this tick's start (mpc; the others ignore
                 // it): the best feasible plan so far is sent once it is spent.
                 let qp_deadline = started + qp_budget;
-                let outcome = node
-                    .on_tick_with_deadline(tick.k, now, &mut packet, || now_local() >= qp_deadline);
+                let outcome = node.handle_tick_with_deadline(tick.k, now, &mut packet, || {
+                    now_local() >= qp_deadline
+                });
                 let took = now_local() - started;
                 node.record_mut().compute = Some(took);
                 compute.record(took);

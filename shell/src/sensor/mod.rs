@@ -382,7 +382,7 @@ impl SensorDaemon {
             // the midpoint is the unbiased estimate.
             let sampled_local = midpoint(read_started, read_done);
             let sampled_at = mapping.to_ref(sampled_local);
-            let sample = match core.on_sample(sampled_at, tick.k, &raw) {
+            let sample = match core.handle_sample(sampled_at, tick.k, &raw) {
                 Ok(Some(sample)) => sample,
                 Ok(None) => continue,
                 Err(error) => {
