@@ -3,8 +3,15 @@
 //! Filled by [`crate::ControllerNode::handle_tick`]; the shell adds what only it can measure (the
 //! compute time). The vectors are sized once (`p` outputs, `m` inputs) and overwritten every
 //! tick, so keeping a record costs no allocation.
+//!
+//! The controller's trace row (`controller-trace.csv`) is defined here too, once, and written by
+//! the daemon and the testbed alike through [`ncs_trace::TraceWriter`]: a record plus the
+//! engine's timing ([`ShellTiming`]).
+
+use std::fmt::Write as _;
 
 use ncs_protocol::time::{RefTime, TimeDelta};
+use ncs_trace::{TraceRow, push_opt};
 
 use crate::run_state::RunState;
 
@@ -159,6 +166,85 @@ impl TickRecord {
     }
 }
 
+/// Columns before the per-channel ones. Then `r0..` (reference), `y0..` (newest measurement),
+/// `yhat0..` (the strategy's `y(k)`, measured or estimated; `gpc-ncs` only) and `u0..` (the
+/// plan's first step as sent).
+pub const TRACE_HEADER: &str = "k,now_ns,deadline_ns,lateness_ns,state,outcome,measured_k,tau_sc_ns,tau_sc_steps,tau_ca_ns,hu,h2,weight,plan_steps,compute_ns,tick_to_send_ns";
+
+/// What the engine adds to a record: the tick's deadline, its lateness, its send.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ShellTiming {
+    /// The tick's deadline, reference time (ns).
+    pub deadline_ns: i64,
+    /// Wake-up lateness.
+    pub lateness: TimeDelta,
+    /// From the deadline to the return of `send` (`None` when nothing was sent).
+    pub tick_to_send: Option<TimeDelta>,
+}
+
+/// A row of the trace: a tick's record and the engine's timing of it.
+#[derive(Debug, Clone, Copy)]
+pub struct TraceLine<'a> {
+    /// What the node knew and decided.
+    pub record: &'a TickRecord,
+    /// The engine's timing.
+    pub shell: &'a ShellTiming,
+}
+
+impl TraceRow for TraceLine<'_> {
+    fn time_ns(&self) -> i64 {
+        self.shell.deadline_ns
+    }
+
+    fn write_fields(&self, line: &mut String) {
+        let (r, shell) = (self.record, self.shell);
+        // Writing to a String cannot fail.
+        let _ = write!(
+            line,
+            "{},{},{},{},{},{}",
+            r.k,
+            r.now.as_nanos(),
+            shell.deadline_ns,
+            shell.lateness.as_nanos(),
+            r.state.name(),
+            r.outcome
+        );
+        push_opt(line, r.measured_k);
+        push_opt(line, r.tau_sc.map(TimeDelta::as_nanos));
+        push_opt(line, r.tau_sc_steps);
+        push_opt(line, r.tau_ca.map(TimeDelta::as_nanos));
+        push_opt(line, r.hu);
+        push_opt(line, r.h2);
+        push_opt(line, r.weight);
+        push_opt(line, Some(r.plan_steps));
+        push_opt(line, r.compute.map(TimeDelta::as_nanos));
+        push_opt(line, shell.tick_to_send.map(TimeDelta::as_nanos));
+        for v in &r.reference {
+            push_opt(line, v.is_finite().then_some(*v));
+        }
+        for v in &r.measured {
+            push_opt(line, r.measured_k.map(|_| *v));
+        }
+        for v in &r.estimated {
+            push_opt(line, r.estimated_valid.then_some(*v));
+        }
+        for v in &r.u {
+            push_opt(line, r.u_valid.then_some(*v));
+        }
+    }
+}
+
+/// The full header for `p` outputs and `m` inputs.
+pub fn trace_header(p: usize, m: usize) -> String {
+    let mut h = TRACE_HEADER.to_owned();
+    for (name, n) in [("r", p), ("y", p), ("yhat", p), ("u", m)] {
+        for i in 0..n {
+            let _ = write!(h, ",{name}{i}");
+        }
+    }
+    h
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -180,5 +266,52 @@ mod tests {
         b.copy_from(&a);
         assert_eq!(b, a);
         assert_eq!(b.u.as_ptr(), buffer, "reused, not reallocated");
+    }
+
+    #[test]
+    fn a_row_has_a_value_or_an_empty_cell_per_column() {
+        let mut csv = ncs_trace::TraceWriter::new(Vec::new(), &trace_header(2, 2)).unwrap();
+        let mut r = TickRecord::new(2, 2);
+        r.k = 7;
+        r.now = RefTime::from_nanos(70_000_100);
+        r.state = RunState::Running;
+        r.outcome = "sent";
+        r.reference.copy_from_slice(&[1.5, -2.0]);
+        r.measured_k = Some(5);
+        r.measured.copy_from_slice(&[1.25, -1.75]);
+        r.tau_sc = Some(TimeDelta::from_micros(20_100));
+        r.tau_sc_steps = Some(2);
+        r.hu = Some(6);
+        r.h2 = Some(7);
+        r.weight = Some(0.1);
+        r.plan_steps = 7;
+        r.u.copy_from_slice(&[3.0, 4.5]);
+        r.u_valid = true;
+        r.compute = Some(TimeDelta::from_nanos(12_345));
+        let shell = ShellTiming {
+            deadline_ns: 70_000_000,
+            lateness: TimeDelta::from_nanos(100),
+            tick_to_send: Some(TimeDelta::from_nanos(30_000)),
+        };
+        csv.write(&TraceLine {
+            record: &r,
+            shell: &shell,
+        })
+        .unwrap();
+        let text = String::from_utf8(csv.finish().unwrap()).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(
+            lines[0],
+            format!("{TRACE_HEADER},r0,r1,y0,y1,yhat0,yhat1,u0,u1")
+        );
+        assert_eq!(
+            lines[1],
+            "7,70000100,70000000,100,running,sent,5,20100000,2,,6,7,0.1,7,12345,30000,1.5,-2,1.25,-1.75,,,3,4.5"
+        );
+        assert_eq!(
+            lines[0].split(',').count(),
+            lines[1].split(',').count(),
+            "one cell per column"
+        );
     }
 }

@@ -49,6 +49,7 @@ use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
 
 use actuator_node::{ActuatorCore, AppliedOnArrival, ApplyMode, Command, Plan};
+use controller_node::record::{ShellTiming, TraceLine};
 use controller_node::{ControllerNode, TickOutcome};
 use ncs_daq::{DaqPlant, ServerCounters};
 use ncs_experiment::{Experiment, Role};
@@ -60,7 +61,6 @@ use ncs_shell::actuator::{
     ActuatorStats, DaqCounters as ActuatorDaq, ReceiveCounters as ActuatorReceive,
     RunEnd as ActuatorEnd, SendCounters as ActuatorSend,
 };
-use ncs_shell::controller::trace::{ShellTiming, TraceFile};
 use ncs_shell::controller::{
     ControllerStats, ReceiveCounters as ControllerReceive, RunEnd as ControllerEnd,
     SendCounters as ControllerSend,
@@ -70,6 +70,7 @@ use ncs_shell::sensor::{
     DaqCounters as SensorDaq, ReceiveCounters as SensorReceive, RunEnd as SensorEnd,
     SendCounters as SensorSend, SensorStats,
 };
+use ncs_shell::trace_file::TraceFile;
 use plant_sim::SimulatedPlant;
 use sensor_node::SensorCore;
 use serde::Serialize;
@@ -83,7 +84,7 @@ use network::{Delivery, PacketKind, Path as NetPath};
 use plant_sim::record::GroundTruthRow;
 use queue::EventQueue;
 use sensor_node::record::SampleRow;
-use traces::{Csv, PacketRow};
+use traces::PacketRow;
 
 /// A DAQ request and its reply (the shells talk to plant-sim over a local socket): the plant
 /// is read or written at the midpoint, the packet that follows leaves at the end.
@@ -232,7 +233,7 @@ struct SensorShell {
     fast_period_ns: i64,
     samples_per_period: u64,
     end_k_fast: u64,
-    trace: Csv,
+    trace: TraceFile,
     daq: SensorDaq,
     send: SensorSend,
     ticker: LatenessHistogram,
@@ -259,10 +260,10 @@ struct ControllerShell {
 struct ActuatorShell {
     core: ActuatorCore,
     codec: Codec,
-    ticks_csv: Csv,
-    events_csv: Csv,
+    ticks_csv: TraceFile,
+    events_csv: TraceFile,
     /// `actuator-arrivals.csv`, with `apply = "on-arrival"` only (as the daemon).
-    arrivals_csv: Option<Csv>,
+    arrivals_csv: Option<TraceFile>,
     receive: ActuatorReceive,
     send: ActuatorSend,
     daq: ActuatorDaq,
@@ -288,7 +289,7 @@ struct Engine {
     queue: EventQueue<Event>,
     clocks: ClockSync,
     plant: GridPlant,
-    plant_csv: Csv,
+    plant_csv: TraceFile,
     plant_rows: u64,
     plant_reads: u64,
     plant_writes: u64,
@@ -412,7 +413,7 @@ impl Engine {
 
         let file = |name: &str| out_dir.join(name);
         let create = |name: &str, header: &str| {
-            Csv::create(&file(name), header).map_err(io(format!("creating {name}")))
+            TraceFile::create(&file(name), header).map_err(io(format!("creating {name}")))
         };
 
         // The plant, as plant-sim's daemon builds it.
@@ -468,8 +469,11 @@ impl Engine {
         node.start(RefTime::from_nanos(epoch))
             .map_err(|e| config_error("controller")(e.to_string()))?;
         let trace_path = file(ncs_shell::controller::TRACE_FILE);
-        let trace = TraceFile::create(&trace_path, node.outputs(), node.inputs())
-            .map_err(io("creating controller-trace.csv"))?;
+        let trace = TraceFile::create(
+            &trace_path,
+            &controller_node::record::trace_header(node.outputs(), node.inputs()),
+        )
+        .map_err(io("creating controller-trace.csv"))?;
         let controller = ControllerShell {
             offset_ns: exp.controller.tick_offset().as_nanos(),
             node,
@@ -848,14 +852,14 @@ impl Engine {
         self.controller.references.push(record.reference.clone());
         self.controller
             .trace
-            .row(
+            .write(&TraceLine {
                 record,
-                &ShellTiming {
+                shell: &ShellTiming {
                     deadline_ns: deadline.as_nanos(),
                     lateness,
                     tick_to_send,
                 },
-            )
+            })
             .map_err(io("writing controller-trace.csv"))?;
         self.schedule_controller(k + 1);
         Ok(())
@@ -1169,7 +1173,7 @@ impl Engine {
             epoch_ns: Some(self.epoch),
             period_ns: self.period_ns,
             ended_by: ActuatorEnd::Duration,
-            final_state: ncs_shell::actuator::trace::state_name(actuator.core.state()),
+            final_state: actuator_node::record::state_name(actuator.core.state()),
             ticker: ticker(&actuator.ticker, counters.ticks),
             daq_write: actuator.daq_write.summary(),
             tick_to_write: actuator.tick_to_write.summary(),
@@ -1221,7 +1225,7 @@ impl Engine {
             csv.finish().map_err(io("writing actuator-arrivals.csv"))?;
         }
 
-        let mut net = Csv::create(&dir.join(NETWORK_TRACE_FILE), traces::NETWORK_HEADER)
+        let mut net = TraceFile::create(&dir.join(NETWORK_TRACE_FILE), traces::NETWORK_HEADER)
             .map_err(io("creating network-trace.csv"))?;
         for (name, path) in [("uplink", &uplink), ("downlink", &downlink)] {
             for (id, record) in path.packets().iter().enumerate() {

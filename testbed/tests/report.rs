@@ -56,7 +56,7 @@ const Y1: f64 = 0.5;
 /// Writes a run directory: plant ground truth every 5 ms, controller ticks k = 0..9 with the
 /// reference r0(k) = k, r1 = 0, and errors `scale * E0` on output 0.
 fn write_run(dir: &Path, scale: f64) {
-    let plant_header = ncs_shell::plant::trace::header(2, 1);
+    let plant_header = plant_sim::record::header(2, 1);
     let mut plant = vec![plant_header.clone()];
     for j in 1..=20i64 {
         let t_ns = EPOCH_NS + j * STEP_NS;
@@ -98,7 +98,7 @@ fn write_run(dir: &Path, scale: f64) {
     )
     .unwrap();
 
-    let header = ncs_shell::controller::trace::header(2, 1);
+    let header = controller_node::record::trace_header(2, 1);
     let mut controller = vec![header.clone()];
     for k in 0..10i64 {
         controller.push(row(

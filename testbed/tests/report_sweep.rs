@@ -132,7 +132,7 @@ fn synthetic_runner(exp: &Experiment, dir: &Path) -> Result<(), String> {
     let period_ns = exp.run.period.as_nanos();
     let n = exp.run.steps() as i64;
     let e0 = f64::from(exp.network.downlink.juggle) / 10.0;
-    let plant_header = ncs_shell::plant::trace::header(2, 2);
+    let plant_header = plant_sim::record::header(2, 2);
     let mut plant = vec![plant_header];
     for k in 1..n {
         plant.push(format!("{k},{},{e0},1,{e0},1,0,0,0,0,", k * period_ns));

@@ -45,13 +45,12 @@
 //! * `on-arrival-write`: from the arrival of a plan applied on arrival to the return of its
 //!   DAQ write (`apply = "on-arrival"` only).
 //!
-//! Files in the output directory: `actuator-trace.csv` ([`trace::TICK_HEADER`]),
-//! `actuator-events.csv` ([`trace::EVENT_HEADER`]), with `apply = "on-arrival"`
-//! `actuator-arrivals.csv` ([`trace::ARRIVAL_HEADER`]), and `actuator-stats.json`
+//! Files in the output directory: `actuator-trace.csv` ([`record::TICK_HEADER`]),
+//! `actuator-events.csv` ([`record::EVENT_HEADER`]), with `apply = "on-arrival"`
+//! `actuator-arrivals.csv` ([`record::ARRIVAL_HEADER`]), and `actuator-stats.json`
 //! ([`ActuatorStats`]).
 
 mod receive;
-pub mod trace;
 
 use std::collections::VecDeque;
 use std::net::SocketAddr;
@@ -74,6 +73,8 @@ use crate::logging::worth_logging;
 use crate::receive::{NodeSocket, ReceiveThread, SocketSetupError};
 use crate::stats::write_stats;
 use crate::time_base::TimeBase;
+use crate::trace_file::TraceFile;
+use actuator_node::record;
 
 pub use crate::run::{RunConfig, RunEnd, StartMode};
 pub use receive::ReceiveCounters;
@@ -260,9 +261,9 @@ struct Run<'a, D> {
     daq: &'a mut D,
     core: ActuatorCore,
     stats: ActuatorStats,
-    events_csv: trace::CsvFile,
+    events_csv: TraceFile,
     /// `actuator-arrivals.csv`, with `apply = "on-arrival"` only.
-    arrivals_csv: Option<trace::CsvFile>,
+    arrivals_csv: Option<TraceFile>,
     arrivals: Arrivals,
     rx_to_core: LatenessHistogram,
     immediate_write: LatenessHistogram,
@@ -345,18 +346,18 @@ impl ActuatorDaemon {
         )))?;
         let trace_path = config.run.out_dir.join(TRACE_FILE);
         let mut ticks_csv =
-            trace::CsvFile::create(&trace_path, trace::TICK_HEADER, config.actuator.inputs)
+            TraceFile::create(&trace_path, &record::tick_header(config.actuator.inputs))
                 .map_err(io_error(format!("creating {}", trace_path.display())))?;
         let events_path = config.run.out_dir.join(EVENTS_FILE);
         let events_csv =
-            trace::CsvFile::create(&events_path, trace::EVENT_HEADER, config.actuator.inputs)
+            TraceFile::create(&events_path, &record::event_header(config.actuator.inputs))
                 .map_err(io_error(format!("creating {}", events_path.display())))?;
         let arrivals_csv = match config.actuator.apply {
             ApplyMode::OnTick => None,
             ApplyMode::OnArrival => {
                 let path = config.run.out_dir.join(ARRIVALS_FILE);
                 Some(
-                    trace::CsvFile::create(&path, trace::ARRIVAL_HEADER, config.actuator.inputs)
+                    TraceFile::create(&path, &record::arrival_header(config.actuator.inputs))
                         .map_err(io_error(format!("creating {}", path.display())))?,
                 )
             }
@@ -372,7 +373,7 @@ impl ActuatorDaemon {
                 epoch_ns: None,
                 period_ns: config.run.period.as_nanos(),
                 ended_by: RunEnd::StoppedBeforeStart,
-                final_state: trace::state_name(core.state()),
+                final_state: record::state_name(core.state()),
                 ticker: TickerStats::default(),
                 daq_write: LatenessSummary::default(),
                 tick_to_write: LatenessSummary::default(),
@@ -494,7 +495,7 @@ impl ActuatorDaemon {
             };
             self.send_report(&mut run, &out, &mapping, &mut packet);
             ticks_csv
-                .tick(&trace::TickRow {
+                .write(&record::TickRow {
                     k: out.k,
                     deadline_ns: tick.deadline_ref.as_nanos(),
                     lateness_ns: tick.lateness.as_nanos(),
@@ -628,7 +629,7 @@ impl<D: Daq> Run<'_, D> {
             (None, None)
         };
         if let Some(csv) = &mut self.arrivals_csv {
-            csv.arrival(&trace::ArrivalRow {
+            csv.write(&record::ArrivalRow {
                 arrived_at_ns: arrival.at_ref.as_nanos(),
                 current_k: applied.current_step,
                 computed_at: plan.computed_at,
@@ -713,7 +714,7 @@ impl<D: Daq> Run<'_, D> {
             }
         };
         self.events_csv
-            .event(&trace::EventRow {
+            .write(&record::EventRow {
                 received_at_ns: arrival.at_ref.as_nanos(),
                 command: command.name(),
                 accepted,
@@ -725,7 +726,7 @@ impl<D: Daq> Run<'_, D> {
         Ok(accepted)
     }
 
-    fn finish(mut self, ticks_csv: trace::CsvFile) -> Result<ActuatorStats, DaemonError> {
+    fn finish(mut self, ticks_csv: TraceFile) -> Result<ActuatorStats, DaemonError> {
         ticks_csv.finish().map_err(io_error("writing the trace"))?;
         self.events_csv
             .finish()
@@ -736,7 +737,7 @@ impl<D: Daq> Run<'_, D> {
         }
         self.stats.core = self.core.counters();
         self.stats.daq_device = self.daq.diagnostics();
-        self.stats.final_state = trace::state_name(self.core.state());
+        self.stats.final_state = record::state_name(self.core.state());
         self.stats.rx_to_core = self.rx_to_core.summary();
         self.stats.immediate_write = self.immediate_write.summary();
         self.stats.on_arrival_write = self.on_arrival_write.summary();
@@ -1001,7 +1002,7 @@ mod tests {
         let arrivals = std::fs::read_to_string(out_dir.join(ARRIVALS_FILE)).unwrap();
         let rows: Vec<Vec<&str>> = arrivals.lines().map(|l| l.split(',').collect()).collect();
         assert_eq!(rows.len(), 2, "{arrivals}");
-        assert_eq!(rows[0].join(","), format!("{},u0", trace::ARRIVAL_HEADER));
+        assert_eq!(rows[0].join(","), format!("{},u0", record::ARRIVAL_HEADER));
         let arrived_at: i64 = rows[1][0].parse().unwrap();
         assert_eq!((rows[1][2], rows[1][7]), ("0", "7"), "computed_at, u0");
         // The DAQ saw: the start-up safe input, one write per tick before the arrival, then

@@ -39,11 +39,10 @@
 //! * `tick-to-send`: from the tick's deadline to the return of `send` (wake-up lateness and
 //!   compute included): the controller's share of `tau_ca`.
 //!
-//! Files in the output directory: `controller-trace.csv` ([`trace::HEADER`]) and
+//! Files in the output directory: `controller-trace.csv` ([`controller_node::record::TRACE_HEADER`]) and
 //! `controller-stats.json` ([`ControllerStats`]).
 
 mod receive;
-pub mod trace;
 
 use std::net::SocketAddr;
 use std::sync::mpsc::RecvTimeoutError;
@@ -63,6 +62,7 @@ use crate::logging::worth_logging;
 use crate::receive::{NodeSocket, ReceiveThread, SocketSetupError};
 use crate::stats::write_stats;
 use crate::time_base::TimeBase;
+use crate::trace_file::TraceFile;
 
 pub use crate::run::{RunConfig, RunEnd, StartMode};
 pub use receive::ReceiveCounters;
@@ -267,8 +267,9 @@ impl ControllerDaemon {
             (node.outputs(), node.inputs())
         };
         let trace_path = config.run.out_dir.join(TRACE_FILE);
-        let mut trace = trace::TraceFile::create(&trace_path, p, m)
-            .map_err(io_error(format!("creating {}", trace_path.display())))?;
+        let mut trace =
+            TraceFile::create(&trace_path, &controller_node::record::trace_header(p, m))
+                .map_err(io_error(format!("creating {}", trace_path.display())))?;
         let realtime = apply_realtime(&config.run.realtime);
         if !realtime.all_applied() {
             tracing::warn!(%realtime, "Real-time settings not all applied");
@@ -377,13 +378,16 @@ impl ControllerDaemon {
                 }
                 TickOutcome::Silent(_) => None,
             };
-            let shell = trace::ShellTiming {
+            let shell = controller_node::record::ShellTiming {
                 deadline_ns: tick.deadline_ref.as_nanos(),
                 lateness: tick.lateness,
                 tick_to_send: sent_after,
             };
             trace
-                .row(&record, &shell)
+                .write(&controller_node::record::TraceLine {
+                    record: &record,
+                    shell: &shell,
+                })
                 .map_err(io_error("writing the trace"))?;
         }
         trace.finish().map_err(io_error("writing the trace"))?;

@@ -34,7 +34,6 @@
 
 mod grid_plant;
 mod stats;
-pub mod trace;
 
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -55,6 +54,7 @@ use crate::logging::worth_logging;
 use crate::receive::{NodeSocket, SocketSetupError};
 use crate::stats::write_stats;
 use crate::time_base::TimeBase;
+use crate::trace_file::TraceFile;
 
 pub use crate::run::{RunConfig, RunEnd, StartMode};
 pub use grid_plant::{GridError, GridPlant, StartError};
@@ -178,8 +178,12 @@ impl PlantDaemon {
             self.server.plant().output_count(),
             self.server.plant().input_count(),
         );
-        let trace = trace::Trace::create(&trace_path, outputs, inputs)
-            .map_err(io_error(format!("creating {}", trace_path.display())))?;
+        let trace = TraceFile::with_buffer(
+            &trace_path,
+            &plant_sim::record::header(outputs, inputs),
+            1 << 18,
+        )
+        .map_err(io_error(format!("creating {}", trace_path.display())))?;
         let realtime = apply_realtime(&self.config.run.realtime);
         tracing::info!(%realtime, "Real-time set-up");
 
@@ -352,7 +356,11 @@ impl PlantDaemon {
         for record in self.server.plant_mut().drain_records() {
             serving
                 .trace
-                .write(&record, epoch, step_ns)
+                .write(&plant_sim::record::GroundTruthRow {
+                    record: &record,
+                    epoch,
+                    step_ns,
+                })
                 .map_err(io_error("writing the trace"))?;
             serving
                 .physics_lag
@@ -434,7 +442,7 @@ impl PlantDaemon {
 /// The serving loop's state besides the plant.
 #[derive(Debug)]
 struct Serving {
-    trace: trace::Trace,
+    trace: TraceFile,
     stroke_limits: Vec<StrokeLimitRecord>,
     stroke_limits_not_listed: u64,
     service_time: LatenessHistogram,

@@ -21,11 +21,10 @@
 //! new mapping is used from the next tick), receive stamps and packet stamps are converted
 //! through it. Nothing in here assumes which node is the reference.
 //!
-//! Files written into the output directory: `sensor-trace.csv` (see [`trace::HEADER`]) and
+//! Files written into the output directory: `sensor-trace.csv` (see [`sensor_node::record::HEADER`]) and
 //! `sensor-stats.json` ([`SensorStats`]).
 
 mod run_control;
-pub mod trace;
 
 use std::net::SocketAddr;
 use std::sync::mpsc::RecvTimeoutError;
@@ -47,6 +46,7 @@ use crate::logging::worth_logging;
 use crate::receive::{NodeSocket, ReceiveThread, SocketSetupError};
 use crate::stats::write_stats;
 use crate::time_base::TimeBase;
+use crate::trace_file::TraceFile;
 
 pub use crate::run::{RunConfig, RunEnd, StartMode};
 pub use run_control::ReceiveCounters;
@@ -298,8 +298,11 @@ impl SensorDaemon {
             config.run.out_dir.display()
         )))?;
         let trace_path = config.run.out_dir.join(TRACE_FILE);
-        let mut trace = trace::Trace::create(&trace_path, core.output_count())
-            .map_err(io_error(format!("creating {}", trace_path.display())))?;
+        let mut trace = TraceFile::create(
+            &trace_path,
+            &sensor_node::record::header(core.output_count()),
+        )
+        .map_err(io_error(format!("creating {}", trace_path.display())))?;
 
         let realtime = apply_realtime(&config.run.realtime);
         tracing::info!(%realtime, "Real-time set-up");
@@ -428,7 +431,7 @@ impl SensorDaemon {
                     }
                 };
             trace
-                .write(&trace::Row {
+                .write(&sensor_node::record::SampleRow {
                     k: message.k,
                     k_fast: tick.k,
                     sampled_at_ns: message.sampled_at.as_nanos(),
