@@ -70,6 +70,42 @@ impl NodeSocket {
     }
 }
 
+/// A listening daemon's network side, set up the one way every daemon does it: the socket bound
+/// with kernel receive stamps, a clone of it to send from, and the receive thread reading it.
+#[derive(Debug)]
+pub struct NodeLink<E, C> {
+    /// The bound address (with the port the kernel chose for port 0).
+    pub local_addr: SocketAddr,
+    /// The clone to send from.
+    pub sender: UdpSocket,
+    /// The receive thread and its queue.
+    pub receiver: ReceiveThread<E, C>,
+}
+
+impl<E: Send + 'static, C: Send + 'static> NodeLink<E, C> {
+    /// Binds `listen` (see [`NodeSocket::bind`]) and starts thread `thread` running `receive`
+    /// on the socket, with a queue of `capacity` for the tick thread and the shutdown flag.
+    pub fn open(
+        listen: SocketAddr,
+        read_timeout: Duration,
+        thread: &str,
+        capacity: usize,
+        receive: impl FnOnce(UdpEndpoint, SyncSender<E>, Arc<AtomicBool>) -> C + Send + 'static,
+    ) -> Result<Self, SocketSetupError> {
+        let socket = NodeSocket::bind(listen, read_timeout)?;
+        let (local_addr, sender) = (socket.local_addr, socket.sender()?);
+        let endpoint = socket.endpoint;
+        let receiver = ReceiveThread::start(thread, capacity, move |queue, shutdown| {
+            receive(endpoint, queue, shutdown)
+        })?;
+        Ok(NodeLink {
+            local_addr,
+            sender,
+            receiver,
+        })
+    }
+}
+
 /// Starts a named thread (the receive thread, `sensor-rx`, ...).
 pub fn spawn<T: Send + 'static>(
     name: &str,

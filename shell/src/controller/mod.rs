@@ -59,7 +59,7 @@ use serde::Serialize;
 use crate::exit::{EXIT_CONFIG, EXIT_FAILURE, ExitStatus};
 use crate::io_error::{IoError, io_error};
 use crate::logging::worth_logging;
-use crate::receive::{NodeSocket, ReceiveThread, SocketSetupError};
+use crate::receive::{NodeLink, ReceiveThread, SocketSetupError};
 use crate::stats::write_stats;
 use crate::time_base::TimeBase;
 use crate::trace_file::TraceFile;
@@ -202,16 +202,19 @@ impl ControllerDaemon {
         let codec = config.run.codec_config();
         let node = ControllerNode::new(&config.controller, codec, config.run.period)?;
         let node = Arc::new(Mutex::new(node));
-        let socket = NodeSocket::bind(config.run.listen, POLL)?;
-        let (local_addr, sender) = (socket.local_addr, socket.sender()?);
-        let receiver = {
-            let node = Arc::clone(&node);
-            let time_base = time_base.handle().clone();
-            let endpoint = socket.endpoint;
-            ReceiveThread::start("controller-rx", 64, move |commands, shutdown| {
-                receive_loop(endpoint, node, time_base, commands, shutdown)
-            })?
-        };
+        let shared = Arc::clone(&node);
+        let mapping = time_base.handle().clone();
+        let NodeLink {
+            local_addr,
+            sender,
+            receiver,
+        } = NodeLink::open(
+            config.run.listen,
+            POLL,
+            "controller-rx",
+            64,
+            move |socket, commands, stop| receive_loop(socket, shared, mapping, commands, stop),
+        )?;
         Ok(ControllerDaemon {
             config,
             local_addr,

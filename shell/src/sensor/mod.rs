@@ -43,7 +43,7 @@ use serde::Serialize;
 use crate::exit::{EXIT_CONFIG, EXIT_FAILURE, ExitStatus};
 use crate::io_error::{IoError, io_error};
 use crate::logging::worth_logging;
-use crate::receive::{NodeSocket, ReceiveThread, SocketSetupError};
+use crate::receive::{NodeLink, ReceiveThread, SocketSetupError};
 use crate::stats::write_stats;
 use crate::time_base::TimeBase;
 use crate::trace_file::TraceFile;
@@ -221,17 +221,20 @@ impl SensorDaemon {
                 run: config.run.period,
             });
         }
-        let socket = NodeSocket::bind(config.run.listen, POLL)?;
-        let (local_addr, sender) = (socket.local_addr, socket.sender()?);
         let codec_config = config.run.codec_config();
-        let receiver = {
-            let codec = Codec::new(codec_config.clone());
-            let time_base = time_base.handle().clone();
-            let endpoint = socket.endpoint;
-            ReceiveThread::start("sensor-rx", 64, move |events, shutdown| {
-                receive_loop(endpoint, codec, time_base, events, shutdown)
-            })?
-        };
+        let codec = Codec::new(codec_config.clone());
+        let mapping = time_base.handle().clone();
+        let NodeLink {
+            local_addr,
+            sender,
+            receiver,
+        } = NodeLink::open(
+            config.run.listen,
+            POLL,
+            "sensor-rx",
+            64,
+            move |socket, events, stop| receive_loop(socket, codec, mapping, events, stop),
+        )?;
         Ok(SensorDaemon {
             config,
             local_addr,
