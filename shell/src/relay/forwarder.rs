@@ -12,12 +12,12 @@ use ncs_protocol::time::{LocalTime, TimeDelta};
 use ncs_runtime::clock::now_local;
 use ncs_runtime::socket::{UdpConfig, UdpEndpoint, bind_udp};
 use ncs_runtime::ticker::{set_minimal_timer_slack, sleep_until};
-use serde::Serialize;
 
 use super::config::{DaemonError, FlowConfig, Hop, MAX_UDP_PAYLOAD, PathImpairment, RelayConfig};
 use super::hop_header::{self, Direction, HopHeader};
 use super::rate_limited::RateLimited;
-use netem_relay::{DelayHistogram, Impairment, Profile, Stats};
+use super::snapshot::{Counters, DirectionSnapshot, FlowSnapshot, JuggleSnapshot, RelaySnapshot};
+use netem_relay::{DelayHistogram, Impairment, Profile};
 
 /// How often blocked threads look at the shutdown flag.
 const POLL: Duration = Duration::from_millis(100);
@@ -35,21 +35,6 @@ enum Next {
     Deliver(SocketAddr),
     /// Send to the peer hop with this header.
     Bounce { bounces_left: u16, end: SocketAddr },
-}
-
-/// Counters of one direction of a flow (relay-level; the engine has its own).
-#[derive(Debug, Clone, Copy, Default, Serialize)]
-#[serde(rename_all = "kebab-case")]
-struct Counters {
-    received: u64,
-    oversize: u64,
-    delivered: u64,
-    delivered_bytes: u64,
-    bounces_sent: u64,
-    bounces_received: u64,
-    send_errors: u64,
-    no_sender: u64,
-    forward_unreachable: u64,
 }
 
 struct DirectionState {
@@ -102,18 +87,17 @@ struct Shared {
     started: LocalTime,
 }
 
-/// A running relay. Dropping it without [`Relay::shutdown`] stops the threads too.
-pub struct Relay {
+/// The forwarding half of a running relay: its sockets and threads. Dropping it stops the
+/// threads.
+pub(super) struct Forwarder {
     shared: Arc<Shared>,
     threads: Vec<JoinHandle<()>>,
-    control_addr: Option<SocketAddr>,
 }
 
-impl std::fmt::Debug for Relay {
+impl std::fmt::Debug for Forwarder {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Relay")
+        f.debug_struct("Forwarder")
             .field("flows", &self.shared.flows.len())
-            .field("control", &self.control_addr)
             .finish_non_exhaustive()
     }
 }
@@ -167,10 +151,10 @@ fn bind(
     })
 }
 
-impl Relay {
+impl Forwarder {
     /// Checks the configuration, binds every socket and starts the threads. Returns once the
     /// relay is forwarding.
-    pub fn start(config: RelayConfig) -> Result<Relay, DaemonError> {
+    pub(super) fn start(config: &RelayConfig) -> Result<Forwarder, DaemonError> {
         config.check()?;
         let started = now_local();
         let mut flows = Vec::with_capacity(config.flows.len());
@@ -249,10 +233,9 @@ impl Relay {
             max_datagram: config.max_datagram,
             started,
         });
-        let mut relay = Relay {
+        let mut relay = Forwarder {
             shared: Arc::clone(&shared),
             threads: Vec::new(),
-            control_addr: None,
         };
         let spawn = |name: &'static str, f: Box<dyn FnOnce() + Send>| {
             std::thread::Builder::new()
@@ -282,22 +265,11 @@ impl Relay {
         relay
             .threads
             .push(spawn("relay-release", Box::new(move || release_loop(&s)))?);
-        if let Some(addr) = config.control {
-            let handle = RelayHandle {
-                shared: Arc::clone(&shared),
-            };
-            let (listener, bound) = super::control::bind(addr)?;
-            relay.control_addr = Some(bound);
-            relay.threads.push(spawn(
-                "relay-control",
-                Box::new(move || super::control::serve(listener, &handle)),
-            )?);
-        }
         Ok(relay)
     }
 
     /// The bound `(listen, forward-side)` addresses of each flow, in configuration order.
-    pub fn flow_addresses(&self) -> Vec<(String, SocketAddr)> {
+    pub(super) fn flow_addresses(&self) -> Vec<(String, SocketAddr)> {
         self.shared
             .flows
             .iter()
@@ -312,32 +284,22 @@ impl Relay {
     }
 
     /// The bound juggling socket.
-    pub fn juggle_addr(&self) -> Option<SocketAddr> {
+    pub(super) fn juggle_addr(&self) -> Option<SocketAddr> {
         self.shared
             .peer
             .as_ref()
             .and_then(|p| p.socket.local_addr().ok())
     }
 
-    /// The bound control endpoint.
-    pub fn control_addr(&self) -> Option<SocketAddr> {
-        self.control_addr
-    }
-
     /// A handle for reading stats and reconfiguring from other threads.
-    pub fn handle(&self) -> RelayHandle {
+    pub(super) fn handle(&self) -> RelayHandle {
         RelayHandle {
             shared: Arc::clone(&self.shared),
         }
     }
 
-    /// Stops every thread (packets still held are dropped) and returns the final counters.
-    pub fn shutdown(mut self) -> RelaySnapshot {
-        self.stop();
-        self.handle().snapshot()
-    }
-
-    fn stop(&mut self) {
+    /// Stops every thread (packets still held are dropped); idempotent.
+    pub(super) fn stop(&mut self) {
         self.shared.shutdown.store(true, Ordering::SeqCst);
         self.shared.wake_cv.notify_all();
         for t in self.threads.drain(..) {
@@ -346,7 +308,7 @@ impl Relay {
     }
 }
 
-impl Drop for Relay {
+impl Drop for Forwarder {
     fn drop(&mut self) {
         self.stop();
     }
@@ -540,111 +502,6 @@ impl RelayHandle {
             juggle,
         }
     }
-}
-
-/// All counters of a relay.
-#[derive(Debug, Clone, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub struct RelaySnapshot {
-    /// Seconds since start.
-    pub uptime_s: f64,
-    /// Per flow.
-    pub flows: Vec<FlowSnapshot>,
-    /// The juggling socket, if any.
-    pub juggle: Option<JuggleSnapshot>,
-}
-
-/// One flow's counters.
-#[derive(Debug, Clone, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub struct FlowSnapshot {
-    /// Name.
-    pub name: String,
-    /// Id in hop headers.
-    pub id: u16,
-    /// Bound listen address.
-    pub listen: Option<SocketAddr>,
-    /// Forward address.
-    pub forward: SocketAddr,
-    /// Where replies go.
-    pub last_sender: Option<SocketAddr>,
-    /// Listen side to forward side.
-    pub forward_path: DirectionSnapshot,
-    /// Forward side to the last sender.
-    pub reverse_path: DirectionSnapshot,
-}
-
-/// One direction's counters.
-#[derive(Debug, Clone, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub struct DirectionSnapshot {
-    /// Bounces per packet entering here.
-    pub juggle: u32,
-    /// Packet copies inside the engine.
-    pub held: usize,
-    /// Relay-level counters: `received` (datagrams from end nodes), `oversize` (dropped before
-    /// the engine), `delivered` (to end nodes), `bounces-sent`/`bounces-received` (to and from
-    /// the peer hop), `send-errors`, `no-sender` (replies before any sender was seen),
-    /// `forward-unreachable` (ICMP errors reported by the forward-side socket).
-    #[serde(flatten)]
-    counters: Counters,
-    /// The engine's counters (every crossing at this hop, including bounces received).
-    pub engine: Stats,
-    /// Actual send time minus the engine's release time.
-    pub send_lateness: DelayHistogram,
-}
-
-impl DirectionSnapshot {
-    /// Datagrams received from end nodes.
-    pub fn received(&self) -> u64 {
-        self.counters.received
-    }
-    /// Datagrams delivered to end nodes.
-    pub fn delivered(&self) -> u64 {
-        self.counters.delivered
-    }
-    /// Bounces sent to the peer hop.
-    pub fn bounces_sent(&self) -> u64 {
-        self.counters.bounces_sent
-    }
-    /// Bounces received from the peer hop.
-    pub fn bounces_received(&self) -> u64 {
-        self.counters.bounces_received
-    }
-    /// Datagrams dropped for being longer than the relay's maximum.
-    pub fn oversize(&self) -> u64 {
-        self.counters.oversize
-    }
-    /// Failed sends.
-    pub fn send_errors(&self) -> u64 {
-        self.counters.send_errors
-    }
-    /// Replies that arrived before any sender was known.
-    pub fn no_sender(&self) -> u64 {
-        self.counters.no_sender
-    }
-    /// Forward-side ICMP errors.
-    pub fn forward_unreachable(&self) -> u64 {
-        self.counters.forward_unreachable
-    }
-}
-
-/// The juggling socket's counters.
-#[derive(Debug, Clone, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub struct JuggleSnapshot {
-    /// Bound address.
-    pub bind: Option<SocketAddr>,
-    /// The peer hop.
-    pub peer: SocketAddr,
-    /// Datagrams received.
-    pub received: u64,
-    /// Datagrams without a valid hop header.
-    pub bad_header: u64,
-    /// Hop headers naming a flow this hop does not have.
-    pub unknown_flow: u64,
-    /// Datagrams longer than the maximum.
-    pub oversize: u64,
 }
 
 impl Shared {

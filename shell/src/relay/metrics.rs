@@ -1,37 +1,211 @@
 //! The stats snapshot as Prometheus text (exposition format 0.0.4), for `GET /metrics`.
 //!
 //! Counters carry `flow` and `path` (`forward`/`reverse`) labels; engine drops also `cause`.
-//! Delays are exported as summaries in seconds (mean, count, quantiles from the engine's
-//! log-linear histogram, at most 3 % wide).
+//! Counters and the `held` gauge are encoded by `prometheus-client`, from a collector that
+//! reads one [`RelaySnapshot`] per scrape (the relay's counters live in its engines, not in
+//! registered metric objects). Delays are exported as summaries in seconds (mean, count,
+//! quantiles from the engine's log-linear histogram, at most 3 % wide); `prometheus-client`
+//! has no summary type, so those lines are written here, after the crate's text.
 
 use std::fmt::Write as _;
 
-use super::forwarder::{DirectionSnapshot, RelaySnapshot};
+use prometheus_client::collector::Collector;
+use prometheus_client::encoding::{
+    DescriptorEncoder, EncodeLabelSet, EncodeMetric as _, prometheus_text,
+};
+use prometheus_client::metrics::MetricType;
+use prometheus_client::metrics::counter::ConstCounter;
+use prometheus_client::metrics::gauge::ConstGauge;
+use prometheus_client::registry::Registry;
+
+use super::snapshot::{DirectionSnapshot, RelaySnapshot};
 use netem_relay::DelayHistogram;
 
-fn counter(out: &mut String, name: &str, help: &str, samples: &[(String, u64)]) {
-    let _ = writeln!(out, "# HELP {name} {help}");
-    let _ = writeln!(out, "# TYPE {name} counter");
-    for (labels, value) in samples {
-        let _ = writeln!(out, "{name}{{{labels}}} {value}");
+/// One direction of one flow.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, EncodeLabelSet)]
+struct PathLabels {
+    flow: String,
+    path: &'static str,
+}
+
+/// One drop cause in one direction of one flow.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, EncodeLabelSet)]
+struct DropLabels {
+    flow: String,
+    path: &'static str,
+    cause: &'static str,
+}
+
+/// A per-direction counter: name (without `_total`, which the encoder adds), help, value.
+type PathCounter = (&'static str, &'static str, fn(&DirectionSnapshot) -> u64);
+
+const PATH_COUNTERS: [PathCounter; 11] = [
+    (
+        "netem_relay_received",
+        "Datagrams received from end nodes.",
+        DirectionSnapshot::received,
+    ),
+    (
+        "netem_relay_delivered",
+        "Datagrams delivered to end nodes.",
+        DirectionSnapshot::delivered,
+    ),
+    (
+        "netem_relay_bounces_sent",
+        "Juggling bounces sent to the peer hop.",
+        DirectionSnapshot::bounces_sent,
+    ),
+    (
+        "netem_relay_bounces_received",
+        "Juggling bounces received from the peer hop.",
+        DirectionSnapshot::bounces_received,
+    ),
+    (
+        "netem_relay_oversize",
+        "Datagrams over the relay's maximum size, dropped.",
+        DirectionSnapshot::oversize,
+    ),
+    (
+        "netem_relay_send_errors",
+        "Failed sends of released datagrams.",
+        DirectionSnapshot::send_errors,
+    ),
+    (
+        "netem_relay_engine_arrivals",
+        "Crossings of the impairment engine.",
+        |d| d.engine.arrivals,
+    ),
+    (
+        "netem_relay_engine_forwarded",
+        "Packets released by the engine.",
+        |d| d.engine.forwarded,
+    ),
+    (
+        "netem_relay_engine_duplicated",
+        "Copies made by duplication.",
+        |d| d.engine.duplicated,
+    ),
+    (
+        "netem_relay_engine_corrupted",
+        "Packets with a flipped bit.",
+        |d| d.engine.corrupted,
+    ),
+    (
+        "netem_relay_engine_reordered",
+        "Packets released after a later one.",
+        |d| d.engine.reordered_on_output,
+    ),
+];
+
+/// Every flow direction of a snapshot with its labels, in configuration order.
+fn paths(snapshot: &RelaySnapshot) -> Vec<(PathLabels, &DirectionSnapshot)> {
+    let mut paths = Vec::with_capacity(2 * snapshot.flows.len());
+    for flow in &snapshot.flows {
+        for (path, direction) in [
+            ("forward", &flow.forward_path),
+            ("reverse", &flow.reverse_path),
+        ] {
+            let labels = PathLabels {
+                flow: flow.name.clone(),
+                path,
+            };
+            paths.push((labels, direction));
+        }
+    }
+    paths
+}
+
+/// The counters and gauges of one snapshot, encoded on each scrape.
+#[derive(Debug)]
+struct SnapshotCollector(RelaySnapshot);
+
+impl Collector for SnapshotCollector {
+    fn encode(&self, mut encoder: DescriptorEncoder<'_>) -> Result<(), std::fmt::Error> {
+        let paths = paths(&self.0);
+        for (name, help, value) in PATH_COUNTERS {
+            let mut metric = encoder.encode_descriptor(name, help, None, MetricType::Counter)?;
+            for (labels, direction) in &paths {
+                ConstCounter::new(value(direction)).encode(metric.encode_family(labels)?)?;
+            }
+        }
+        let mut metric = encoder.encode_descriptor(
+            "netem_relay_engine_dropped",
+            "Packets dropped by the engine, by cause.",
+            None,
+            MetricType::Counter,
+        )?;
+        for (labels, direction) in &paths {
+            let c = &direction.engine.dropped;
+            for (cause, n) in [
+                ("loss-model", c.loss_model),
+                ("trace", c.trace),
+                ("step-fifo", c.step_fifo),
+                ("queue-full", c.queue_full),
+                ("oversize", c.oversize),
+                ("rate", c.rate),
+            ] {
+                let labels = DropLabels {
+                    flow: labels.flow.clone(),
+                    path: labels.path,
+                    cause,
+                };
+                ConstCounter::new(n).encode(metric.encode_family(&labels)?)?;
+            }
+        }
+        let mut metric = encoder.encode_descriptor(
+            "netem_relay_held",
+            "Packet copies inside the engine.",
+            None,
+            MetricType::Gauge,
+        )?;
+        for (labels, direction) in &paths {
+            let held = i64::try_from(direction.held).unwrap_or(i64::MAX);
+            ConstGauge::new(held).encode(metric.encode_family(labels)?)?;
+        }
+        if let Some(j) = &self.0.juggle {
+            for (name, help, value) in [
+                (
+                    "netem_relay_juggle_bad_header",
+                    "Juggling datagrams without a valid hop header.",
+                    j.bad_header,
+                ),
+                (
+                    "netem_relay_juggle_unknown_flow",
+                    "Hop headers naming a flow this hop does not have.",
+                    j.unknown_flow,
+                ),
+            ] {
+                let metric = encoder.encode_descriptor(name, help, None, MetricType::Counter)?;
+                ConstCounter::new(value).encode(metric)?;
+            }
+        }
+        Ok(())
     }
 }
 
-fn summary(out: &mut String, name: &str, help: &str, samples: &[(String, &DelayHistogram)]) {
-    let _ = writeln!(out, "# HELP {name} {help}");
-    let _ = writeln!(out, "# TYPE {name} summary");
+/// Writes one summary family: quantiles 0.5, 0.9 and 0.99, `_sum` and `_count` per label set.
+fn summary(
+    out: &mut String,
+    name: &str,
+    help: &str,
+    samples: &[(String, &DelayHistogram)],
+) -> std::fmt::Result {
+    writeln!(out, "# HELP {name} {help}")?;
+    writeln!(out, "# TYPE {name} summary")?;
     for (labels, h) in samples {
         for q in [0.5, 0.9, 0.99] {
             if let Some(v) = h.quantile(q) {
-                let _ = writeln!(out, "{name}{{{labels},quantile=\"{q}\"}} {}", v / 1e9);
+                writeln!(out, "{name}{{{labels},quantile=\"{q}\"}} {}", v / 1e9)?;
             }
         }
         let sum = h.mean() * h.count() as f64 / 1e9;
-        let _ = writeln!(out, "{name}_sum{{{labels}}} {sum}");
-        let _ = writeln!(out, "{name}_count{{{labels}}} {}", h.count());
+        writeln!(out, "{name}_sum{{{labels}}} {sum}")?;
+        writeln!(out, "{name}_count{{{labels}}} {}", h.count())?;
     }
+    Ok(())
 }
 
+/// A label value with `\`, `"` and newlines escaped, as the text format requires.
 fn escape(value: &str) -> String {
     value
         .replace('\\', "\\\\")
@@ -40,146 +214,32 @@ fn escape(value: &str) -> String {
 }
 
 /// Renders every counter of the snapshot.
-pub fn render(snapshot: &RelaySnapshot) -> String {
-    let mut paths: Vec<(String, &DirectionSnapshot)> = Vec::new();
-    for flow in &snapshot.flows {
-        let name = escape(&flow.name);
-        paths.push((
-            format!("flow=\"{name}\",path=\"forward\""),
-            &flow.forward_path,
-        ));
-        paths.push((
-            format!("flow=\"{name}\",path=\"reverse\""),
-            &flow.reverse_path,
-        ));
-    }
+pub fn render(snapshot: &RelaySnapshot) -> Result<String, std::fmt::Error> {
+    let mut registry = Registry::default();
+    registry.register_collector(Box::new(SnapshotCollector(snapshot.clone())));
     let mut out = String::new();
-    let each = |f: fn(&DirectionSnapshot) -> u64| -> Vec<(String, u64)> {
-        paths.iter().map(|(l, d)| (l.clone(), f(d))).collect()
-    };
-    counter(
-        &mut out,
-        "netem_relay_received_total",
-        "Datagrams received from end nodes.",
-        &each(|d| d.received()),
-    );
-    counter(
-        &mut out,
-        "netem_relay_delivered_total",
-        "Datagrams delivered to end nodes.",
-        &each(|d| d.delivered()),
-    );
-    counter(
-        &mut out,
-        "netem_relay_bounces_sent_total",
-        "Juggling bounces sent to the peer hop.",
-        &each(|d| d.bounces_sent()),
-    );
-    counter(
-        &mut out,
-        "netem_relay_bounces_received_total",
-        "Juggling bounces received from the peer hop.",
-        &each(|d| d.bounces_received()),
-    );
-    counter(
-        &mut out,
-        "netem_relay_oversize_total",
-        "Datagrams over the relay's maximum size, dropped.",
-        &each(|d| d.oversize()),
-    );
-    counter(
-        &mut out,
-        "netem_relay_send_errors_total",
-        "Failed sends of released datagrams.",
-        &each(|d| d.send_errors()),
-    );
-    counter(
-        &mut out,
-        "netem_relay_engine_arrivals_total",
-        "Crossings of the impairment engine.",
-        &each(|d| d.engine.arrivals),
-    );
-    counter(
-        &mut out,
-        "netem_relay_engine_forwarded_total",
-        "Packets released by the engine.",
-        &each(|d| d.engine.forwarded),
-    );
-    counter(
-        &mut out,
-        "netem_relay_engine_duplicated_total",
-        "Copies made by duplication.",
-        &each(|d| d.engine.duplicated),
-    );
-    counter(
-        &mut out,
-        "netem_relay_engine_corrupted_total",
-        "Packets with a flipped bit.",
-        &each(|d| d.engine.corrupted),
-    );
-    counter(
-        &mut out,
-        "netem_relay_engine_reordered_total",
-        "Packets released after a later one.",
-        &each(|d| d.engine.reordered_on_output),
-    );
-    let mut drops = Vec::new();
-    for (labels, d) in &paths {
-        let c = &d.engine.dropped;
-        for (cause, n) in [
-            ("loss-model", c.loss_model),
-            ("trace", c.trace),
-            ("step-fifo", c.step_fifo),
-            ("queue-full", c.queue_full),
-            ("oversize", c.oversize),
-            ("rate", c.rate),
-        ] {
-            drops.push((format!("{labels},cause=\"{cause}\""), n));
-        }
-    }
-    counter(
-        &mut out,
-        "netem_relay_engine_dropped_total",
-        "Packets dropped by the engine, by cause.",
-        &drops,
-    );
-    let _ = writeln!(
-        out,
-        "# HELP netem_relay_held Packet copies inside the engine."
-    );
-    let _ = writeln!(out, "# TYPE netem_relay_held gauge");
-    for (labels, d) in &paths {
-        let _ = writeln!(out, "netem_relay_held{{{labels}}} {}", d.held);
-    }
-    let delays: Vec<(String, &DelayHistogram)> = paths
-        .iter()
-        .map(|(l, d)| (l.clone(), &d.engine.delay))
-        .collect();
+    prometheus_text::encode(&mut out, &registry)?;
+    let labelled =
+        |f: fn(&DirectionSnapshot) -> &DelayHistogram| -> Vec<(String, &DelayHistogram)> {
+            paths(snapshot)
+                .into_iter()
+                .map(|(l, d)| {
+                    let labels = format!("flow=\"{}\",path=\"{}\"", escape(&l.flow), l.path);
+                    (labels, f(d))
+                })
+                .collect()
+        };
     summary(
         &mut out,
         "netem_relay_applied_delay_seconds",
         "Delay applied by the engine (release minus arrival).",
-        &delays,
-    );
-    let lateness: Vec<(String, &DelayHistogram)> = paths
-        .iter()
-        .map(|(l, d)| (l.clone(), &d.send_lateness))
-        .collect();
+        &labelled(|d| &d.engine.delay),
+    )?;
     summary(
         &mut out,
         "netem_relay_send_lateness_seconds",
         "Actual send time minus release time.",
-        &lateness,
-    );
-    if let Some(j) = &snapshot.juggle {
-        let _ = writeln!(out, "# TYPE netem_relay_juggle_bad_header_total counter");
-        let _ = writeln!(out, "netem_relay_juggle_bad_header_total {}", j.bad_header);
-        let _ = writeln!(out, "# TYPE netem_relay_juggle_unknown_flow_total counter");
-        let _ = writeln!(
-            out,
-            "netem_relay_juggle_unknown_flow_total {}",
-            j.unknown_flow
-        );
-    }
-    out
+        &labelled(|d| &d.send_lateness),
+    )?;
+    Ok(out)
 }

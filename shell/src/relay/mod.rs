@@ -25,24 +25,30 @@
 //!   packet after the last bounce strips the header and delivers it.
 //! - **Live control** ([`control`]): HTTP on loopback, because both consumers already speak it:
 //!   `curl` for people and scripts, Prometheus for dashboards (its text format is served over
-//!   HTTP); no client tool to write, and one request per connection keeps the server tiny.
+//!   HTTP); no client tool to write. The server is `axum` on a current-thread tokio runtime in
+//!   a thread of its own, apart from the forwarding threads.
+//! - **Layers:** [`snapshot`] (the counters as plain values) sits below both the forwarder that
+//!   fills it and [`metrics`] that presents it; the control server sits above the forwarder,
+//!   and [`Relay`] (in `running`) above both, so no two of these modules import each other.
 //!
 //! Configuration is plain values ([`RelayConfig`]); the `netem-relay` binary builds it from the
 //! experiment file's `[network]` section or from flags.
 
 mod config;
-pub mod control;
+mod control;
 mod forwarder;
 pub mod hop_header;
 pub mod metrics;
 mod rate_limited;
+mod running;
 pub mod setup;
+pub mod snapshot;
 
-pub use forwarder::{
-    DirectionSnapshot, FlowSnapshot, JuggleSnapshot, Relay, RelayHandle, RelaySnapshot,
-};
+pub use forwarder::RelayHandle;
 pub use hop_header::Direction;
 pub use rate_limited::RateLimited;
+pub use running::Relay;
+pub use snapshot::{DirectionSnapshot, FlowSnapshot, JuggleSnapshot, RelaySnapshot};
 
 pub use config::{
     DaemonError, FlowConfig, Hop, JuggleConfig, MAX_UDP_PAYLOAD, PathImpairment, RelayConfig,

@@ -14,7 +14,7 @@ use netem_relay::units::{Probability, Rate, Span, parse_for_key};
 use netem_relay::{Profile, ScheduleConfig};
 
 use super::config::{FlowConfig, Hop, JuggleConfig, PathImpairment, RelayConfig};
-use super::forwarder::Relay;
+use super::running::Relay;
 use crate::exit::Failure;
 use crate::io_error::{IoError, io_error};
 use crate::{realtime, signal};
