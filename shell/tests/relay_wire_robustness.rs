@@ -5,7 +5,6 @@ use std::net::{IpAddr, SocketAddr};
 
 use ncs_protocol::time::{LocalTime, TimeDelta};
 use ncs_shell::relay::Direction;
-use ncs_shell::relay::control::parse_request;
 use ncs_shell::relay::hop_header::HopHeader;
 use netem_relay::probe::{OneWayBasis, ProbeConfig, ProbePacket, ProbeSession, reflect};
 use proptest::prelude::*;
@@ -24,7 +23,6 @@ proptest! {
         let _ = ProbePacket::parse(&bytes);
         let mut copy = bytes.clone();
         let _ = reflect(&mut copy, 1, 2);
-        let _ = parse_request(&bytes);
         let config = ProbeConfig {
             targets: vec!["a".into()],
             interval: TimeDelta::from_millis(1),
@@ -64,20 +62,5 @@ proptest! {
         let (parsed, rest) = HopHeader::parse(&out).unwrap();
         prop_assert_eq!(parsed, header);
         prop_assert_eq!(rest, &payload[..]);
-    }
-
-    #[test]
-    fn http_requests_parse_whatever_the_split(body in "[a-z0-9=\n ]{0,40}", cut in 0usize..200) {
-        let request = format!(
-            "PUT /flows/up/forward/profile HTTP/1.1\r\nContent-Length: {}\r\n\r\n{body}",
-            body.len()
-        );
-        let bytes = request.as_bytes();
-        let cut = cut.min(bytes.len());
-        if cut < bytes.len() {
-            prop_assert_eq!(parse_request(&bytes[..cut]), Ok(None));
-        }
-        let parsed = parse_request(bytes).unwrap().unwrap();
-        prop_assert_eq!(parsed.body, body.as_bytes());
     }
 }

@@ -208,7 +208,27 @@ fn router(handle: RelayHandle) -> Router {
         )
         .fallback(unknown_resource)
         .layer(DefaultBodyLimit::max(MAX_BODY))
+        .layer(axum::middleware::from_fn(refuse_declared_oversize))
         .with_state(handle)
+}
+
+/// Answers 413 to a request whose `Content-Length` is over [`MAX_BODY`] without reading the
+/// body; a body without a declared length is cut off at the limit by [`DefaultBodyLimit`].
+async fn refuse_declared_oversize(
+    request: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> axum::response::Response {
+    let declared = request
+        .headers()
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.trim().parse::<u64>().ok());
+    match declared {
+        Some(length) if length > MAX_BODY as u64 => {
+            Answer::text(StatusCode::PAYLOAD_TOO_LARGE, "request too large").into_response()
+        }
+        _ => next.run(request).await,
+    }
 }
 
 async fn stats(State(handle): State<RelayHandle>) -> Answer {

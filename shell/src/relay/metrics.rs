@@ -243,3 +243,93 @@ pub fn render(snapshot: &RelaySnapshot) -> Result<String, std::fmt::Error> {
     )?;
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::relay::snapshot::{Counters, FlowSnapshot, JuggleSnapshot};
+
+    fn direction(received: u64, delivered: u64, held: usize) -> DirectionSnapshot {
+        DirectionSnapshot {
+            juggle: 0,
+            held,
+            counters: Counters {
+                received,
+                delivered,
+                ..Counters::default()
+            },
+            engine: netem_relay::Stats::default(),
+            send_lateness: DelayHistogram::default(),
+        }
+    }
+
+    fn snapshot(name: &str) -> RelaySnapshot {
+        let addr = std::net::SocketAddr::from(([127, 0, 0, 1], 9));
+        let mut forward_path = direction(7, 5, 2);
+        forward_path.engine.dropped.rate = 3;
+        RelaySnapshot {
+            uptime_s: 1.0,
+            flows: vec![FlowSnapshot {
+                name: name.to_owned(),
+                id: 0,
+                listen: Some(addr),
+                forward: addr,
+                last_sender: None,
+                forward_path,
+                reverse_path: direction(4, 4, 0),
+            }],
+            juggle: Some(JuggleSnapshot {
+                bind: Some(addr),
+                peer: addr,
+                received: 0,
+                bad_header: 11,
+                unknown_flow: 12,
+                oversize: 0,
+            }),
+        }
+    }
+
+    #[test]
+    fn counters_keep_their_total_names_and_labels() {
+        let text = render(&snapshot("up")).unwrap();
+        for line in [
+            "# HELP netem_relay_received_total Datagrams received from end nodes.",
+            "# TYPE netem_relay_received_total counter",
+            "netem_relay_received_total{flow=\"up\",path=\"forward\"} 7",
+            "netem_relay_received_total{flow=\"up\",path=\"reverse\"} 4",
+            "netem_relay_delivered_total{flow=\"up\",path=\"forward\"} 5",
+            "netem_relay_engine_dropped_total{flow=\"up\",path=\"forward\",cause=\"rate\"} 3",
+            "netem_relay_engine_dropped_total{flow=\"up\",path=\"reverse\",cause=\"loss-model\"} 0",
+            "# TYPE netem_relay_held gauge",
+            "netem_relay_held{flow=\"up\",path=\"forward\"} 2",
+            "# TYPE netem_relay_applied_delay_seconds summary",
+            "netem_relay_applied_delay_seconds_count{flow=\"up\",path=\"forward\"} 0",
+            "# TYPE netem_relay_send_lateness_seconds summary",
+            "netem_relay_juggle_bad_header_total 11",
+            "netem_relay_juggle_unknown_flow_total 12",
+        ] {
+            assert!(
+                text.lines().any(|l| l == line),
+                "{line:?} missing in\n{text}"
+            );
+        }
+        let families = text.lines().filter(|l| l.starts_with("# TYPE")).count();
+        assert_eq!(families, 11 + 1 + 1 + 2 + 2, "{text}");
+    }
+
+    #[test]
+    fn label_values_are_escaped_alike_in_counters_and_summaries() {
+        let text = render(&snapshot("a\"b\\c")).unwrap();
+        let labels = "flow=\"a\\\"b\\\\c\",path=\"forward\"";
+        assert!(
+            text.contains(&format!("netem_relay_received_total{{{labels}}} 7")),
+            "{text}"
+        );
+        assert!(
+            text.contains(&format!(
+                "netem_relay_send_lateness_seconds_count{{{labels}}} 0"
+            )),
+            "{text}"
+        );
+    }
+}
