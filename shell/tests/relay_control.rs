@@ -2,6 +2,8 @@
 //! and body, the loopback-only policy, bad and split requests, and a stop that does not wait
 //! on an idle client.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::io::{Read, Write};
 use std::net::{Shutdown, SocketAddr, TcpListener, TcpStream, UdpSocket};
 use std::sync::mpsc;

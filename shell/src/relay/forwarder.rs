@@ -160,7 +160,7 @@ impl Forwarder {
         let mut flows = Vec::with_capacity(config.flows.len());
         for (index, flow) in config.flows.iter().enumerate() {
             let id = index as u16; // checked: at most 65535 flows
-            let listen = bind(flow.listen, &config, || {
+            let listen = bind(flow.listen, config, || {
                 format!("binding flow {} listen socket {}", flow.name, flow.listen)
             })?;
             let any: SocketAddr = if flow.forward.is_ipv4() {
@@ -173,7 +173,7 @@ impl Forwarder {
                 key: "forward".into(),
                 reason: format!("{e}"),
             })?;
-            let inner = bind(any, &config, || {
+            let inner = bind(any, config, || {
                 format!("binding flow {} forward-side socket", flow.name)
             })?;
             inner
@@ -211,7 +211,7 @@ impl Forwarder {
         }
         let peer = match config.juggle {
             Some(j) => Some(PeerRuntime {
-                socket: bind(j.bind, &config, || {
+                socket: bind(j.bind, config, || {
                     format!("binding juggling socket {}", j.bind)
                 })?,
                 peer: j.peer,
