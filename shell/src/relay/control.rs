@@ -132,6 +132,13 @@ impl ControlServer {
                 what: "starting the control server's runtime".into(),
                 source,
             })?;
+        let listener = {
+            let _context = runtime.enter();
+            tokio::net::TcpListener::from_std(listener).map_err(|source| DaemonError::Socket {
+                what: "registering the control socket with its runtime".into(),
+                source,
+            })?
+        };
         let (stop, stopped) = watch::channel(false);
         let thread = std::thread::Builder::new()
             .name("relay-control".into())
@@ -170,11 +177,10 @@ impl Drop for ControlServer {
 
 /// Serves until `stopped` turns true, then gives requests in flight [`STOP_GRACE`].
 async fn serve(
-    listener: std::net::TcpListener,
+    listener: tokio::net::TcpListener,
     handle: RelayHandle,
     stopped: watch::Receiver<bool>,
 ) -> std::io::Result<()> {
-    let listener = tokio::net::TcpListener::from_std(listener)?;
     let mut graceful = stopped.clone();
     let server = axum::serve(listener, router(handle)).with_graceful_shutdown(async move {
         let _ = graceful.wait_for(|stop| *stop).await;
