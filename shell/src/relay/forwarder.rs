@@ -1,5 +1,6 @@
-//! The running relay: sockets, receive threads, the release thread, snapshots and live
-//! reconfiguration. See the module doc of [`crate::relay`] for the design.
+//! The relay's forwarding: sockets, receive threads, the release thread, filling snapshots and
+//! live reconfiguration through [`RelayHandle`]. See the module doc of [`crate::relay`] for the
+//! design.
 
 use std::io;
 use std::net::SocketAddr;
