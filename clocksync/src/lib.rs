@@ -1,6 +1,6 @@
 //! One time base for every node: least-squares offset and drift from request/reply timestamps.
 //!
-//! The loop (DESIGN.md §1) stamps every packet and schedules every tick in *reference time*,
+//! The loop (`docs/development/code-structure.md`, Timescales) stamps every packet and schedules every tick in *reference time*,
 //! the reference node's monotonic clock. Each other node learns the affine map from its own
 //! monotonic clock to reference time with the method of the thesis (Nilsson 1998, reference
 //! `thesis-ch3.md` §2): request/reply exchanges with a server on the reference node, and a

@@ -1,6 +1,6 @@
 //! Plant models stepped in explicit time, and the realism that surrounds them.
 //!
-//! The loop of `DESIGN.md` §1 closes through a plant. On the rig of the thesis that is a
+//! The control loop closes through a plant. On the rig of the thesis that is a
 //! two-axis electro-hydraulic manipulator behind a DAQ card; here it is one of these models,
 //! each a sans-IO core implementing [`Plant`]: the caller passes the elapsed time and the
 //! inputs held over it, the model advances. Nothing reads a clock or a global RNG, so the
