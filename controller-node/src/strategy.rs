@@ -30,7 +30,7 @@ use ncs_control::hinf::feedback::FeedbackError;
 use ncs_protocol::messages::limits::{MAX_INPUTS_PER_STEP, MAX_OUTPUTS, MAX_STEPS};
 
 use crate::config::{ConfigError, ControllerConfig, StrategyKind};
-use crate::switch::format_duration;
+use ncs_protocol::duration_text::format_duration;
 
 /// A switch of the schedule, its law built before the run.
 #[derive(Debug)]

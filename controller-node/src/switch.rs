@@ -31,6 +31,7 @@
 //! plan held). It ends at the first plan that needs no cut: the new law's own plan is reached.
 //! From then on the new law moves the input as it does when it runs alone.
 
+use ncs_protocol::duration_text::{format_duration, parse_duration};
 use ncs_protocol::time::TimeDelta;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
@@ -55,47 +56,12 @@ impl SwitchEntry {
     }
 }
 
-/// What a duration must look like, for error messages.
-pub const DURATION_EXPECTED: &str =
-    "a duration with a unit: ns, us, ms, s or min (e.g. \"6s\", \"1500ms\")";
-
-/// Parses a non-negative duration such as `"6s"` or `"1500 ms"`.
-pub fn parse_duration(text: &str) -> Option<TimeDelta> {
-    let t = text.trim();
-    let split = t.find(|c: char| c.is_ascii_alphabetic() || c == 'µ')?;
-    let (number, unit) = t.split_at(split);
-    let value: f64 = number.trim().parse().ok()?;
-    let scale = match unit.trim() {
-        "ns" => 1.0,
-        "us" | "µs" => 1e3,
-        "ms" => 1e6,
-        "s" => 1e9,
-        "min" => 60e9,
-        _ => return None,
-    };
-    let ns = value * scale;
-    (ns.is_finite() && (0.0..=9.0e18).contains(&ns))
-        .then(|| TimeDelta::from_nanos(ns.round() as i64))
-}
-
-/// Formats a duration with the largest unit that keeps it whole, so it reads back the same.
-pub fn format_duration(d: TimeDelta) -> String {
-    let ns = d.as_nanos();
-    for (unit, scale) in [("s", 1_000_000_000), ("ms", 1_000_000), ("us", 1_000)] {
-        if ns % scale == 0 {
-            return format!("{}{unit}", ns / scale);
-        }
-    }
-    format!("{ns}ns")
-}
-
 mod duration_text {
     use super::*;
 
     pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<TimeDelta, D::Error> {
         let text = String::deserialize(d)?;
-        parse_duration(&text)
-            .ok_or_else(|| serde::de::Error::custom(format!("{text:?} is not {DURATION_EXPECTED}")))
+        parse_duration(&text).map_err(serde::de::Error::custom)
     }
 
     pub fn serialize<S: Serializer>(v: &TimeDelta, s: S) -> Result<S::Ok, S::Error> {
@@ -282,20 +248,6 @@ impl HandOverLimiter {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn durations_parse_with_units_and_round_trip() {
-        assert_eq!(parse_duration("6s"), Some(TimeDelta::from_millis(6000)));
-        assert_eq!(
-            parse_duration(" 1500 ms"),
-            Some(TimeDelta::from_millis(1500))
-        );
-        assert_eq!(parse_duration("6"), None);
-        assert_eq!(parse_duration("-1s"), None);
-        assert_eq!(parse_duration("6 hours"), None);
-        assert_eq!(format_duration(TimeDelta::from_millis(1500)), "1500ms");
-        assert_eq!(format_duration(TimeDelta::from_millis(6000)), "6s");
-    }
 
     #[test]
     fn a_switch_takes_effect_at_the_first_tick_at_or_after_its_time() {

@@ -7,79 +7,15 @@
 
 use core::fmt;
 
+pub use ncs_protocol::duration_text::{
+    DURATION_EXPECTED, DurationParseError, format_duration, parse_duration, parse_signed_duration,
+};
 use ncs_protocol::time::TimeDelta;
 use serde::de::{self, Unexpected, Visitor};
 use serde::{Deserializer, Serializer};
 
-/// What a duration must look like, for error messages.
-pub const DURATION_EXPECTED: &str =
-    "a duration with a unit: ns, us, ms, s or min (e.g. \"10ms\", \"1.5s\")";
-
 /// What a percentage must look like, for error messages.
 pub const PERCENT_EXPECTED: &str = "a percentage such as \"5%\", or a fraction from 0 to 1";
-
-/// Why a string is not a duration.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("{input:?} is not {}", DURATION_EXPECTED)]
-pub struct DurationParseError {
-    /// The text that failed to parse.
-    pub input: String,
-}
-
-/// Parse a duration such as `"10ms"`. Negative durations are refused here; sections that accept
-/// them (clock offsets) use [`parse_signed_duration`].
-pub fn parse_duration(text: &str) -> Result<TimeDelta, DurationParseError> {
-    let d = parse_signed_duration(text)?;
-    if d.as_nanos() < 0 {
-        return Err(DurationParseError {
-            input: text.to_owned(),
-        });
-    }
-    Ok(d)
-}
-
-/// Parse a duration that may be negative, such as `"-5ms"`.
-pub fn parse_signed_duration(text: &str) -> Result<TimeDelta, DurationParseError> {
-    let err = || DurationParseError {
-        input: text.to_owned(),
-    };
-    let t = text.trim();
-    let split = t
-        .find(|c: char| c.is_ascii_alphabetic() || c == 'µ')
-        .ok_or_else(err)?;
-    let (number, unit) = t.split_at(split);
-    let value: f64 = number.trim().parse().map_err(|_| err())?;
-    let scale = match unit.trim() {
-        "ns" => 1.0,
-        "us" | "µs" => 1e3,
-        "ms" => 1e6,
-        "s" => 1e9,
-        "min" => 60e9,
-        _ => return Err(err()),
-    };
-    let ns = value * scale;
-    if !ns.is_finite() || ns.abs() > 9.0e18 {
-        return Err(err());
-    }
-    Ok(TimeDelta::from_nanos(ns.round() as i64))
-}
-
-/// Format a duration with the largest unit that keeps it an integer, so that a resolved config
-/// reads back to the same value.
-pub fn format_duration(d: TimeDelta) -> String {
-    let ns = d.as_nanos();
-    for (unit, scale) in [
-        ("min", 60_000_000_000),
-        ("s", 1_000_000_000),
-        ("ms", 1_000_000),
-        ("us", 1_000),
-    ] {
-        if ns != 0 && ns % scale == 0 {
-            return format!("{}{unit}", ns / scale);
-        }
-    }
-    format!("{ns}ns")
-}
 
 struct DurationVisitor {
     signed: bool,

@@ -29,6 +29,7 @@
 pub mod auth;
 mod codec;
 mod counters;
+pub mod duration_text;
 mod error;
 mod kind;
 pub mod messages;
