@@ -39,51 +39,39 @@
 //! `testbed-stats.json` ([`RunSummary`]: tracking against the true outputs, per-direction
 //! delay and loss, every node's clock-sync error).
 
+mod actuator;
 mod clocks;
+mod controller;
 mod network;
+mod plant;
 mod queue;
 mod seeds;
+mod sensor;
 mod traces;
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use actuator_node::{ActuatorCore, AppliedOnArrival, ApplyMode, Command, Plan};
-use controller_node::record::{ShellTiming, TraceLine};
-use controller_node::{ControllerNode, TickOutcome};
-use ncs_daq::{DaqPlant, ServerCounters};
+use actuator_node::Command;
+use ncs_daq::DaqPlant;
 use ncs_experiment::{Experiment, Role};
 use ncs_protocol::time::{RefTime, TimeDelta};
-use ncs_protocol::{Codec, CodecConfig, Key, Message, SensorSample};
+use ncs_protocol::{CodecConfig, Key};
 use ncs_runtime::process::{Outcome, RealtimeReport, RealtimeRequest};
 use ncs_runtime::ticker::{LatenessHistogram, LatenessSummary, TickerStats};
-use ncs_shell::actuator::{
-    ActuatorStats, DaqCounters as ActuatorDaq, ReceiveCounters as ActuatorReceive,
-    RunEnd as ActuatorEnd, SendCounters as ActuatorSend,
-};
-use ncs_shell::controller::{
-    ControllerStats, ReceiveCounters as ControllerReceive, RunEnd as ControllerEnd,
-    SendCounters as ControllerSend,
-};
-use ncs_shell::plant::{GridPlant, PlantStats, RunEnd as PlantEnd, SignalInfo, StrokeLimitRecord};
-use ncs_shell::sensor::{
-    DaqCounters as SensorDaq, ReceiveCounters as SensorReceive, RunEnd as SensorEnd,
-    SendCounters as SensorSend, SensorStats,
-};
 use ncs_shell::trace_file::TraceFile;
-use plant_sim::SimulatedPlant;
-use sensor_node::SensorCore;
 use serde::Serialize;
 
 pub use clocks::{ClockPath, ErrorStats, NodeClockReport, client_config};
 pub use network::PathReport;
 
-use actuator_node::record::{ArrivalRow, EventRow, TickRow};
+use actuator::ActuatorShell;
 use clocks::{ClockEvent, ClockSync};
+use controller::ControllerShell;
 use network::{Delivery, PacketKind, Path as NetPath};
-use plant_sim::record::GroundTruthRow;
+use plant::PlantShell;
 use queue::EventQueue;
-use sensor_node::record::SampleRow;
+use sensor::SensorShell;
 use traces::PacketRow;
 
 /// A DAQ request and its reply (the shells talk to plant-sim over a local socket): the plant
@@ -226,59 +214,6 @@ enum Dir {
     Down,
 }
 
-/// The sensor node's shell state.
-struct SensorShell {
-    core: SensorCore,
-    codec: Codec,
-    fast_period_ns: i64,
-    samples_per_period: u64,
-    end_k_fast: u64,
-    trace: TraceFile,
-    daq: SensorDaq,
-    send: SensorSend,
-    ticker: LatenessHistogram,
-    ticks: u64,
-    daq_read: LatenessHistogram,
-    read_to_send: LatenessHistogram,
-}
-
-/// The controller node's shell state.
-struct ControllerShell {
-    node: ControllerNode,
-    offset_ns: i64,
-    trace: TraceFile,
-    ticker: LatenessHistogram,
-    tick_to_send: LatenessHistogram,
-    send: ControllerSend,
-    datagrams: u64,
-    silent_running: u64,
-    /// `r(k)` of each tick, for the tracking summary.
-    references: Vec<Vec<f64>>,
-}
-
-/// The actuator node's shell state.
-struct ActuatorShell {
-    core: ActuatorCore,
-    codec: Codec,
-    ticks_csv: TraceFile,
-    events_csv: TraceFile,
-    /// `actuator-arrivals.csv`, with `apply = "on-arrival"` only (as the daemon).
-    arrivals_csv: Option<TraceFile>,
-    receive: ActuatorReceive,
-    send: ActuatorSend,
-    daq: ActuatorDaq,
-    ticker: LatenessHistogram,
-    tick_to_write: LatenessHistogram,
-    rx_to_write: LatenessHistogram,
-    daq_write: LatenessHistogram,
-    on_arrival_write: LatenessHistogram,
-    arrivals: VecDeque<(u64, i64)>,
-    /// Its tick offset after `epoch + k h` (`[actuator] tick-offset-us`: the plan computed
-    /// from sample k is applied from tick k when it arrives before the offset, the thesis's
-    /// Ch. 4 timing; zero keeps the actuator on the sample grid, like the daemon's default).
-    offset_ns: i64,
-}
-
 /// The whole simulated loop.
 struct Engine {
     out_dir: PathBuf,
@@ -288,13 +223,7 @@ struct Engine {
     end: i64,
     queue: EventQueue<Event>,
     clocks: ClockSync,
-    plant: GridPlant,
-    plant_csv: TraceFile,
-    plant_rows: u64,
-    plant_reads: u64,
-    plant_writes: u64,
-    stroke_limits: Vec<StrokeLimitRecord>,
-    stroke_limits_not_listed: u64,
+    plant: PlantShell,
     /// True outputs at `epoch + k h`.
     truth: Vec<Option<Vec<f64>>>,
     sensor: SensorShell,
@@ -343,13 +272,7 @@ pub fn run_with(
         // The plant is the physics: it lives in true time here.
         tracing::warn!("clock.simulated.plant is ignored by the virtual-time testbed");
     }
-    let mut engine = Engine::new(
-        experiment,
-        out_dir,
-        clock_path,
-        options.key.as_ref(),
-        experiment.actuator.tick_offset(),
-    )?;
+    let mut engine = Engine::new(experiment, out_dir, clock_path, options.key.as_ref())?;
     engine.run()?;
     engine.finish(experiment, clock_path)
 }
@@ -364,7 +287,6 @@ impl Engine {
         out_dir: &Path,
         clock_path: ClockPath,
         key: Option<&Key>,
-        actuator_offset: TimeDelta,
     ) -> Result<Self, EngineError> {
         let seed = exp.run.seed;
         let codec_config = |role: Role| {
@@ -374,14 +296,7 @@ impl Engine {
                 None => config,
             }
         };
-        let run_id = exp.run.effective_run_id();
         let period = exp.run.period;
-        let period_ns = period.as_nanos();
-        if actuator_offset < TimeDelta::ZERO || actuator_offset.as_nanos() >= period_ns {
-            return Err(EngineError::Config(format!(
-                "actuator tick offset {actuator_offset:?}: must be in [0, the period)"
-            )));
-        }
         let steps = exp.run.steps();
         let mut queue = EventQueue::new();
 
@@ -411,140 +326,27 @@ impl Engine {
         let epoch = (now + START_LEAD_NS).div_euclid(grid) * grid + grid;
         let end = epoch + exp.run.duration.as_nanos();
 
-        let file = |name: &str| out_dir.join(name);
-        let create = |name: &str, header: &str| {
-            TraceFile::create(&file(name), header).map_err(io(format!("creating {name}")))
-        };
-
-        // The plant, as plant-sim's daemon builds it.
-        let simulated = SimulatedPlant::new(&exp.plant, seed)
-            .map_err(|e| config_error("plant")(e.to_string()))?;
-        let mut plant = GridPlant::new(simulated, PHYSICS_STEP)
-            .map_err(|e| config_error("plant")(e.to_string()))?;
-        let (outputs, inputs) = (plant.output_count(), plant.input_count());
-        let _ = plant.start(RefTime::from_nanos(epoch));
-        plant.end_after(exp.run.duration);
-        let plant_csv = create(
-            ncs_shell::plant::TRACE_FILE,
-            &plant_sim::record::header(outputs, inputs),
-        )?;
-
-        // The sensor.
-        let core =
-            SensorCore::new(&exp.sensor).map_err(|e| config_error("sensor")(e.to_string()))?;
-        if core.output_count() < exp.sensor.channels || exp.sensor.channels != outputs {
-            return Err(EngineError::Config(format!(
-                "sensor: [sensor] channels = {}, the plant has {outputs} outputs",
-                exp.sensor.channels
-            )));
-        }
-        let samples_per_period = core.samples_per_period();
-        if samples_per_period == 0 || period_ns % samples_per_period as i64 != 0 {
-            return Err(EngineError::Config(format!(
-                "sensor: the period is not divisible into {samples_per_period} fast samples"
-            )));
-        }
-        let sensor_trace = create(
-            ncs_shell::sensor::TRACE_FILE,
-            &sensor_node::record::header(core.output_count()),
-        )?;
-        let sensor = SensorShell {
-            codec: Codec::new(codec_config(Role::Sensor)),
-            fast_period_ns: period_ns / samples_per_period as i64,
-            samples_per_period,
-            end_k_fast: steps * samples_per_period,
-            core,
-            trace: sensor_trace,
-            daq: SensorDaq::default(),
-            send: SensorSend::default(),
-            ticker: LatenessHistogram::new(),
-            ticks: 0,
-            daq_read: LatenessHistogram::new(),
-            read_to_send: LatenessHistogram::new(),
-        };
-
-        // The controller.
-        let mut node = ControllerNode::new(&exp.controller, codec_config(Role::Controller), period)
-            .map_err(|e| config_error("controller")(e.to_string()))?;
-        node.start(RefTime::from_nanos(epoch))
-            .map_err(|e| config_error("controller")(e.to_string()))?;
-        let trace_path = file(ncs_shell::controller::TRACE_FILE);
-        let trace = TraceFile::create(
-            &trace_path,
-            &controller_node::record::trace_header(node.outputs(), node.inputs()),
-        )
-        .map_err(io("creating controller-trace.csv"))?;
-        let controller = ControllerShell {
-            offset_ns: exp.controller.tick_offset().as_nanos(),
-            node,
-            trace,
-            ticker: LatenessHistogram::new(),
-            tick_to_send: LatenessHistogram::new(),
-            send: ControllerSend::default(),
-            datagrams: 0,
-            silent_running: 0,
-            references: Vec::with_capacity(steps as usize),
-        };
-
-        // The actuator.
-        let core = ActuatorCore::new(exp.actuator.clone(), run_id)
-            .map_err(|e| config_error("actuator")(e.to_string()))?;
-        if exp.actuator.inputs != inputs {
-            return Err(EngineError::Config(format!(
-                "actuator: [actuator] inputs = {}, the plant has {inputs} inputs",
-                exp.actuator.inputs
-            )));
-        }
-        let (tick_header, event_header) = (
-            actuator_node::record::tick_header(inputs),
-            actuator_node::record::event_header(inputs),
-        );
-        let arrivals_csv = match exp.actuator.apply {
-            ApplyMode::OnTick => None,
-            ApplyMode::OnArrival => Some(create(
-                ncs_shell::actuator::ARRIVALS_FILE,
-                &actuator_node::record::arrival_header(inputs),
-            )?),
-        };
-        let actuator = ActuatorShell {
-            core,
-            codec: Codec::new(codec_config(Role::Actuator)),
-            ticks_csv: create(ncs_shell::actuator::TRACE_FILE, &tick_header)?,
-            events_csv: create(ncs_shell::actuator::EVENTS_FILE, &event_header)?,
-            arrivals_csv,
-            receive: ActuatorReceive::default(),
-            send: ActuatorSend::default(),
-            daq: ActuatorDaq::default(),
-            ticker: LatenessHistogram::new(),
-            tick_to_write: LatenessHistogram::new(),
-            rx_to_write: LatenessHistogram::new(),
-            daq_write: LatenessHistogram::new(),
-            on_arrival_write: LatenessHistogram::new(),
-            arrivals: VecDeque::new(),
-            offset_ns: actuator_offset.as_nanos(),
-        };
+        let plant = PlantShell::new(exp, out_dir, epoch)?;
+        let (outputs, inputs) = (plant.grid.output_count(), plant.grid.input_count());
+        let sensor = SensorShell::new(exp, out_dir, codec_config(Role::Sensor), outputs)?;
+        let controller = ControllerShell::new(exp, out_dir, codec_config(Role::Controller), epoch)?;
+        let actuator = ActuatorShell::new(exp, out_dir, codec_config(Role::Actuator), inputs)?;
 
         let uplink = NetPath::new("uplink", &exp.network.uplink, seed, epoch)?;
         let downlink = NetPath::new("downlink", &exp.network.downlink, seed, epoch)?;
         let mut truth = vec![None; steps as usize + 1];
         if let Some(first) = truth.first_mut() {
-            *first = Some(plant.plant().true_outputs().to_vec());
+            *first = Some(plant.grid.plant().true_outputs().to_vec());
         }
         let mut engine = Engine {
             out_dir: out_dir.to_owned(),
-            period_ns,
+            period_ns: period.as_nanos(),
             steps,
             epoch,
             end,
             queue,
             clocks,
             plant,
-            plant_csv,
-            plant_rows: 0,
-            plant_reads: 0,
-            plant_writes: 0,
-            stroke_limits: Vec::new(),
-            stroke_limits_not_listed: 0,
             truth,
             sensor,
             controller,
@@ -556,44 +358,6 @@ impl Engine {
         engine.start_actuator(now, period)?;
         engine.schedule_first_ticks();
         Ok(engine)
-    }
-
-    /// The supervisor's `Start` reaches the actuator when the clocks are in.
-    fn start_actuator(&mut self, now: i64, period: TimeDelta) -> Result<(), EngineError> {
-        let at = self.clocks.to_ref(Role::Actuator, now);
-        let command = Command::Start {
-            epoch: RefTime::from_nanos(self.epoch),
-            period,
-        };
-        self.actuator_command(command, now, at)
-            .map(|_| ())
-            .map_err(|e| EngineError::Config(format!("actuator refused Start: {e}")))
-    }
-
-    fn actuator_command(&mut self, command: Command, t: i64, at: RefTime) -> Result<bool, String> {
-        let outcome = self.actuator.core.handle_command(command, at);
-        let (accepted, state, apply_now) = match outcome {
-            Ok(outcome) => (true, outcome.state, outcome.apply_now),
-            Err(error) => {
-                tracing::warn!(%error, command = command.name(), "Command refused");
-                (false, self.actuator.core.state(), None)
-            }
-        };
-        if let Some(inputs) = &apply_now {
-            self.plant_write(t, inputs);
-        }
-        self.actuator
-            .events_csv
-            .write(&EventRow {
-                received_at_ns: at.as_nanos(),
-                command: command.name(),
-                accepted,
-                state,
-                rx_to_write_ns: None,
-                applied_now: apply_now.as_deref(),
-            })
-            .map_err(|e| format!("writing actuator-events.csv: {e}"))?;
-        Ok(accepted)
     }
 
     fn schedule_first_ticks(&mut self) {
@@ -662,11 +426,7 @@ impl Engine {
             Event::SensorRead { k_fast, started } => self.sensor_read(t, k_fast, started)?,
             Event::ControllerTick { k } => self.controller_tick(t, k)?,
             Event::ActuatorTick { k } => self.actuator_tick(t, k)?,
-            Event::ActuatorWrite { inputs } => {
-                self.plant_write(t, &inputs);
-                self.actuator.daq.writes += 1;
-                self.actuator.daq_write.record(DAQ_ROUND_TRIP);
-            }
+            Event::ActuatorWrite { inputs } => self.actuator_write(t, &inputs),
             Event::Send { dir, kind, payload } => {
                 let polls = self.path(dir).send(t, kind, payload);
                 self.queue_polls(dir, polls);
@@ -695,340 +455,16 @@ impl Engine {
         }
     }
 
-    // --- the plant -------------------------------------------------------------------------
-
-    fn plant_write(&mut self, t: i64, inputs: &[f64]) {
-        self.plant.write_inputs(RefTime::from_nanos(t), inputs);
-        self.plant_writes += 1;
-        self.drain_plant();
-    }
-
-    fn drain_plant(&mut self) {
-        let epoch = RefTime::from_nanos(self.epoch);
-        let step_ns = PHYSICS_STEP.as_nanos();
-        let epoch_ns = self.epoch;
-        for record in self.plant.drain_records() {
-            // An I/O error here would lose rows silently; the trace is checked at the end
-            // (`finish` flushes and reports).
-            if self
-                .plant_csv
-                .write(&GroundTruthRow {
-                    record: &record,
-                    epoch,
-                    step_ns,
-                })
-                .is_ok()
-            {
-                self.plant_rows += 1;
-            }
-            let end = record.end.as_nanos();
-            if end % self.period_ns == 0
-                && let Some(slot) = self.truth.get_mut((end / self.period_ns) as usize)
-            {
-                *slot = Some(record.true_outputs.clone());
-            }
-            for fault in &record.faults {
-                if let Some(limit) = StrokeLimitRecord::from_fault(fault, epoch_ns) {
-                    if self.stroke_limits.len() < ncs_shell::plant::MAX_LISTED_FAULTS {
-                        self.stroke_limits.push(limit);
-                    } else {
-                        self.stroke_limits_not_listed += 1;
-                    }
-                }
-            }
-        }
-    }
-
-    // --- the sensor ------------------------------------------------------------------------
-
-    fn sensor_tick(&mut self, t: i64, k_fast: u64) {
-        let deadline = self.deadline(k_fast, self.sensor.fast_period_ns, 0);
-        let lateness = self.clocks.to_ref(Role::Sensor, t) - deadline;
-        self.sensor.ticker.record(lateness);
-        self.sensor.ticks += 1;
-        if k_fast.is_multiple_of(self.sensor.samples_per_period) {
-            self.clocks.record_error(Role::Sensor, t);
-        }
-        let half = DAQ_ROUND_TRIP.as_nanos() / 2;
-        self.queue
-            .push(t + half, Event::SensorRead { k_fast, started: t });
-        self.schedule_sensor(k_fast + 1);
-    }
-
-    fn sensor_read(&mut self, t: i64, k_fast: u64, started: i64) -> Result<(), EngineError> {
-        let mut raw = vec![0.0; self.plant.output_count()];
-        self.plant.read_outputs(RefTime::from_nanos(t), &mut raw);
-        self.plant_reads += 1;
-        self.drain_plant();
-        self.sensor.daq.reads += 1;
-        self.sensor.daq_read.record(DAQ_ROUND_TRIP);
-        let plant_time = self.plant.plant_time().map(RefTime::as_nanos);
-        let sampled_at = self.clocks.to_ref(Role::Sensor, t);
-        let sample = match self.sensor.core.handle_sample(sampled_at, k_fast, &raw) {
-            Ok(Some(sample)) => sample,
-            Ok(None) => return Ok(()),
-            Err(error) => {
-                tracing::warn!(%error, "Frame refused by the core");
-                return Ok(());
-            }
-        };
-        let sent = started + DAQ_ROUND_TRIP.as_nanos();
-        let send_at = self.clocks.to_ref(Role::Sensor, sent);
-        let deadline = self.deadline(k_fast, self.sensor.fast_period_ns, 0);
-        let message = Message::SensorSample(SensorSample {
-            k: sample.k,
-            sampled_at: sample.sampled_at,
-            outputs: sample.outputs.clone(),
-        });
-        let (sent_at_ns, read_to_send_ns) =
-            match self.sensor.codec.encode(&message, send_at, &mut self.buf) {
-                Ok(bytes) => {
-                    let payload = bytes.to_vec();
-                    self.queue.push(
-                        sent,
-                        Event::Send {
-                            dir: Dir::Up,
-                            kind: PacketKind::SensorSample,
-                            payload,
-                        },
-                    );
-                    self.sensor.send.sent += 1;
-                    self.sensor.read_to_send.record(DAQ_ROUND_TRIP);
-                    (Some(send_at.as_nanos()), Some(DAQ_ROUND_TRIP.as_nanos()))
-                }
-                Err(error) => {
-                    self.sensor.send.encode_errors += 1;
-                    tracing::warn!(%error, k = sample.k, "Could not encode sample");
-                    (None, None)
-                }
-            };
-        let lateness = self.clocks.to_ref(Role::Sensor, started) - deadline;
-        self.sensor
-            .trace
-            .write(&SampleRow {
-                k: sample.k,
-                k_fast,
-                sampled_at_ns: sample.sampled_at.as_nanos(),
-                plant_time_ns: plant_time,
-                lateness_ns: lateness.as_nanos(),
-                daq_read_ns: DAQ_ROUND_TRIP.as_nanos(),
-                sent_at_ns,
-                read_to_send_ns,
-                outputs: &sample.outputs,
-            })
-            .map_err(io("writing sensor-trace.csv"))
-    }
-
-    // --- the controller --------------------------------------------------------------------
-
-    fn controller_tick(&mut self, t: i64, k: u64) -> Result<(), EngineError> {
-        let deadline = self.deadline(k, self.period_ns, self.controller.offset_ns);
-        let now = self.clocks.to_ref(Role::Controller, t);
-        self.clocks.record_error(Role::Controller, t);
-        let lateness = now - deadline;
-        self.controller.ticker.record(lateness);
-        let outcome = self.controller.node.handle_tick(k, now, &mut self.buf);
-        let tick_to_send = match outcome {
-            TickOutcome::Send { len, .. } => {
-                let payload = self.buf[..len].to_vec();
-                self.queue.push(
-                    t,
-                    Event::Send {
-                        dir: Dir::Down,
-                        kind: PacketKind::ControlSequence,
-                        payload,
-                    },
-                );
-                self.controller.send.sent += 1;
-                self.controller.tick_to_send.record(lateness);
-                Some(lateness)
-            }
-            TickOutcome::Silent(_) => {
-                self.controller.silent_running += 1;
-                None
-            }
-        };
-        let record = self.controller.node.record();
-        self.controller.references.push(record.reference.clone());
-        self.controller
-            .trace
-            .write(&TraceLine {
-                record,
-                shell: &ShellTiming {
-                    deadline_ns: deadline.as_nanos(),
-                    lateness,
-                    tick_to_send,
-                },
-            })
-            .map_err(io("writing controller-trace.csv"))?;
-        self.schedule_controller(k + 1);
-        Ok(())
-    }
-
-    // --- the actuator ----------------------------------------------------------------------
-
-    fn actuator_tick(&mut self, t: i64, k: u64) -> Result<(), EngineError> {
-        let deadline = self.deadline(k, self.period_ns, self.actuator.offset_ns);
-        let now = self.clocks.to_ref(Role::Actuator, t);
-        self.clocks.record_error(Role::Actuator, t);
-        let lateness = now - deadline;
-        self.actuator.ticker.record(lateness);
-        let out = self.actuator.core.handle_tick(k, now);
-        let half = DAQ_ROUND_TRIP.as_nanos() / 2;
-        self.queue.push(
-            t + half,
-            Event::ActuatorWrite {
-                inputs: out.applied.clone(),
-            },
-        );
-        let write_done = t + DAQ_ROUND_TRIP.as_nanos();
-        let tick_to_write = TimeDelta::from_nanos(write_done - t) + lateness;
-        self.actuator.tick_to_write.record(tick_to_write);
-        let rx_to_write = out.plan_computed_at.and_then(|c| {
-            self.actuator
-                .arrivals
-                .iter()
-                .rev()
-                .find(|(computed_at, _)| *computed_at == c)
-                .map(|(_, at)| TimeDelta::from_nanos(write_done - at))
-        });
-        if let Some(rx) = rx_to_write {
-            self.actuator.rx_to_write.record(rx);
-        }
-        // The report, as the daemon sends it after the write.
-        let report = self.actuator.core.report(&out);
-        let stamp = self.clocks.to_ref(Role::Actuator, write_done);
-        match self
-            .actuator
-            .codec
-            .encode(&Message::ActuatorReport(report), stamp, &mut self.buf)
-        {
-            Ok(bytes) => {
-                let payload = bytes.to_vec();
-                self.queue.push(
-                    write_done,
-                    Event::Send {
-                        dir: Dir::Up,
-                        kind: PacketKind::ActuatorReport,
-                        payload,
-                    },
-                );
-                self.actuator.send.sent += 1;
-            }
-            Err(error) => {
-                self.actuator.send.encode_errors += 1;
-                tracing::warn!(%error, k = out.k, "Could not encode report");
-            }
-        }
-        self.actuator
-            .ticks_csv
-            .write(&TickRow {
-                k: out.k,
-                deadline_ns: deadline.as_nanos(),
-                lateness_ns: lateness.as_nanos(),
-                source: out.source,
-                state: out.state,
-                plan_computed_at: out.plan_computed_at,
-                tau_ca_ns: out.tau_ca.map(TimeDelta::as_nanos),
-                buffer_depth: out.buffer_depth,
-                steps_covered: out.steps_covered,
-                daq_write_ns: Some(DAQ_ROUND_TRIP.as_nanos()),
-                tick_to_write_ns: Some(tick_to_write.as_nanos()),
-                rx_to_write_ns: rx_to_write.map(TimeDelta::as_nanos),
-                applied: &out.applied,
-            })
-            .map_err(io("writing actuator-trace.csv"))?;
-        self.schedule_actuator(k + 1);
-        Ok(())
-    }
-
     // --- deliveries ------------------------------------------------------------------------
 
     fn deliver(&mut self, dir: Dir, delivery: Delivery) -> Result<(), EngineError> {
         match dir {
             Dir::Up => {
-                let now = self.clocks.to_ref(Role::Controller, delivery.at);
-                self.controller.datagrams += 1;
-                // Refusals are counted by the node.
-                let _ = self.controller.node.handle_datagram(now, &delivery.payload);
+                self.controller_receive(&delivery);
                 Ok(())
             }
             Dir::Down => self.actuator_receive(delivery),
         }
-    }
-
-    /// The actuator's receive path (actuator-node's `daemon::receive` and `on_event`).
-    fn actuator_receive(&mut self, delivery: Delivery) -> Result<(), EngineError> {
-        let now = self.clocks.to_ref(Role::Actuator, delivery.at);
-        let received = match self.actuator.codec.decode(&delivery.payload, now) {
-            Ok(received) => received,
-            Err(error) => {
-                tracing::debug!(%error, id = delivery.id, "Dropped packet");
-                return Ok(());
-            }
-        };
-        let Message::ControlSequence(sequence) = received.message else {
-            self.actuator.receive.unexpected_kind += 1;
-            return Ok(());
-        };
-        let plan = Plan {
-            computed_at: sequence.computed_at,
-            first_step: sequence.first_step,
-            m: usize::from(sequence.inputs_per_step),
-            inputs: sequence.inputs,
-        };
-        match self.actuator.core.handle_plan(
-            &plan,
-            received.header.run_id,
-            received.header.timestamp,
-            now,
-        ) {
-            Ok(outcome) => {
-                let arrivals = &mut self.actuator.arrivals;
-                if arrivals.len() == 256 {
-                    arrivals.pop_front();
-                }
-                arrivals.push_back((plan.computed_at, delivery.at));
-                if let Some(applied) = outcome.applied_now {
-                    self.actuator_write_on_arrival(&plan, applied, delivery.at, now)?;
-                }
-            }
-            Err(error) => tracing::debug!(%error, "Plan refused"),
-        }
-        Ok(())
-    }
-
-    /// The daemon's write of an input applied on arrival (`apply = "on-arrival"`): at the
-    /// midpoint of a DAQ round trip after the delivery, as a tick's write, and a row of
-    /// `actuator-arrivals.csv`.
-    fn actuator_write_on_arrival(
-        &mut self,
-        plan: &Plan,
-        applied: AppliedOnArrival,
-        t: i64,
-        arrived_at: RefTime,
-    ) -> Result<(), EngineError> {
-        self.queue.push(
-            t + DAQ_ROUND_TRIP.as_nanos() / 2,
-            Event::ActuatorWrite {
-                inputs: self.actuator.core.last_applied().to_vec(),
-            },
-        );
-        self.actuator.on_arrival_write.record(DAQ_ROUND_TRIP);
-        if let Some(csv) = &mut self.actuator.arrivals_csv {
-            csv.write(&ArrivalRow {
-                arrived_at_ns: arrived_at.as_nanos(),
-                current_k: applied.current_step,
-                computed_at: plan.computed_at,
-                plan_step: applied.plan_step,
-                tau_ca_ns: self.actuator.core.tau_ca().map(TimeDelta::as_nanos),
-                daq_write_ns: Some(DAQ_ROUND_TRIP.as_nanos()),
-                rx_to_write_ns: Some(DAQ_ROUND_TRIP.as_nanos()),
-                applied: self.actuator.core.last_applied(),
-            })
-            .map_err(io("writing actuator-arrivals.csv"))?;
-        }
-        Ok(())
     }
 
     // --- the end ---------------------------------------------------------------------------
@@ -1046,8 +482,7 @@ impl Engine {
                 what: e,
                 source: std::io::Error::other("actuator events"),
             })?;
-        self.plant.advance(RefTime::from_nanos(self.end));
-        self.drain_plant();
+        self.plant_advance(self.end);
 
         let dir = self.out_dir.clone();
         let write_json = |name: &str, value: &dyn erased::Json| -> Result<(), EngineError> {
@@ -1057,138 +492,29 @@ impl Engine {
             let path = dir.join(name);
             std::fs::write(&path, text).map_err(io(format!("writing {}", path.display())))
         };
-
         let realtime = RealtimeReport {
             request: RealtimeRequest::default(),
             fifo: Outcome::NotRequested,
             lock_memory: Outcome::NotRequested,
             cpu_affinity: Outcome::NotRequested,
         };
-        let run_id = exp.run.effective_run_id();
-        let ticker = |hist: &LatenessHistogram, ticks: u64| TickerStats {
-            ticks,
-            overruns: 0,
-            skipped: 0,
-            lateness: hist.summary(),
-            overdue_lateness: LatenessSummary::default(),
-        };
 
-        // Plant.
-        let model = self.plant.plant().model();
-        let plant_stats = PlantStats {
-            node_id: exp.nodes.node(Role::Plant).id,
-            run_id,
-            epoch_ns: Some(self.epoch),
-            physics_step_ns: PHYSICS_STEP.as_nanos(),
-            ended_by: PlantEnd::Duration,
-            plant_time_ns: self.plant.plant().elapsed().as_nanos(),
-            trace_rows: self.plant_rows,
-            outputs: model
-                .output_signals()
-                .iter()
-                .map(SignalInfo::from)
-                .collect(),
-            inputs: model.input_signals().iter().map(SignalInfo::from).collect(),
-            final_true_outputs: self.plant.plant().true_outputs().to_vec(),
-            plant: self.plant.plant().counters(),
-            step_errors: self.plant.step_errors().0,
-            stroke_limits: self.stroke_limits.clone(),
-            stroke_limits_not_listed: self.stroke_limits_not_listed,
-            daq: ServerCounters {
-                reads: self.plant_reads,
-                writes: self.plant_writes,
-                ..ServerCounters::default()
-            },
-            service_time: LatenessSummary::default(),
-            handling_time: LatenessSummary::default(),
-            physics_lag: LatenessSummary::default(),
-            run_control: Default::default(),
-            socket: Default::default(),
-            rx_timestamps: "virtual".to_owned(),
-            realtime: realtime.clone(),
-        };
+        let plant_stats = self.plant.stats(exp, self.epoch, realtime.clone());
         let stroke_limit_faults = plant_stats.plant.stroke_limit_faults;
         write_json(ncs_shell::plant::STATS_FILE, &plant_stats)?;
-
-        // Sensor.
-        let sensor = &self.sensor;
-        let sensor_stats = SensorStats {
-            node_id: exp.nodes.node(Role::Sensor).id,
-            run_id,
-            epoch_ns: Some(self.epoch),
-            sample_period_ns: sensor.fast_period_ns,
-            ended_by: SensorEnd::Duration,
-            ticker: ticker(&sensor.ticker, sensor.ticks),
-            daq_read: sensor.daq_read.summary(),
-            read_to_send: sensor.read_to_send.summary(),
-            daq: sensor.daq,
-            // The plant is simulated in-process: no DAQ device to describe.
-            daq_device: None,
-            core: sensor.core.counters(),
-            send: sensor.send,
-            receive: SensorReceive::default(),
-            starts_refused: 0,
-            commands_ignored: 0,
-            realtime: realtime.clone(),
-        };
         let clocks = self.clocks.report(self.end);
+        let sensor_stats = self.sensor.stats(exp, self.epoch, realtime.clone());
         write_json(
             ncs_shell::sensor::STATS_FILE,
             &with_clock(&sensor_stats, clocks.get("sensor")),
         )?;
-
-        // Controller.
-        let controller = &self.controller;
-        let controller_stats = ControllerStats {
-            node_id: exp.nodes.node(Role::Controller).id,
-            run_id,
-            strategy: controller.node.strategy(),
-            epoch_ns: Some(self.epoch),
-            period_ns: self.period_ns,
-            tick_offset_ns: controller.offset_ns,
-            ended_by: ControllerEnd::Duration,
-            ticker: ticker(&controller.ticker, controller.node.counters().ticks),
-            compute: LatenessSummary::default(),
-            tick_to_send: controller.tick_to_send.summary(),
-            send: controller.send,
-            node: controller.node.snapshot(),
-            receive: ControllerReceive {
-                datagrams: controller.datagrams,
-                ..ControllerReceive::default()
-            },
-            realtime: realtime.clone(),
-        };
+        let controller_stats = self.controller.stats(exp, self.epoch, realtime.clone());
         write_json(
             ncs_shell::controller::STATS_FILE,
             &with_clock(&controller_stats, clocks.get("controller")),
         )?;
-
-        // Actuator.
-        let actuator = &mut self.actuator;
-        actuator.receive.decode = *actuator.codec.counters();
-        let counters = actuator.core.counters();
-        let actuator_stats = ActuatorStats {
-            node_id: exp.nodes.node(Role::Actuator).id,
-            run_id,
-            epoch_ns: Some(self.epoch),
-            period_ns: self.period_ns,
-            ended_by: ActuatorEnd::Duration,
-            final_state: actuator_node::record::state_name(actuator.core.state()),
-            ticker: ticker(&actuator.ticker, counters.ticks),
-            daq_write: actuator.daq_write.summary(),
-            tick_to_write: actuator.tick_to_write.summary(),
-            rx_to_core: LatenessSummary::default(),
-            rx_to_write: actuator.rx_to_write.summary(),
-            immediate_write: LatenessSummary::default(),
-            on_arrival_write: actuator.on_arrival_write.summary(),
-            daq: actuator.daq,
-            daq_device: None,
-            core: counters,
-            send: actuator.send,
-            receive: actuator.receive,
-            starts_refused: 0,
-            realtime,
-        };
+        let actuator_stats = self.actuator.stats(exp, self.epoch, realtime);
+        let actuator_underruns = actuator_stats.core.underruns;
         write_json(
             ncs_shell::actuator::STATS_FILE,
             &with_clock(&actuator_stats, clocks.get("actuator")),
@@ -1196,34 +522,20 @@ impl Engine {
 
         // The traces: flush.
         let Engine {
-            plant_csv,
+            plant,
             sensor,
-            controller,
+            mut controller,
             actuator,
             uplink,
             downlink,
             ..
         } = self;
-        plant_csv.finish().map_err(io("writing plant-trace.csv"))?;
-        sensor
-            .trace
-            .finish()
-            .map_err(io("writing sensor-trace.csv"))?;
-        controller
-            .trace
-            .finish()
-            .map_err(io("writing controller-trace.csv"))?;
-        actuator
-            .ticks_csv
-            .finish()
-            .map_err(io("writing actuator-trace.csv"))?;
-        actuator
-            .events_csv
-            .finish()
-            .map_err(io("writing actuator-events.csv"))?;
-        if let Some(csv) = actuator.arrivals_csv {
-            csv.finish().map_err(io("writing actuator-arrivals.csv"))?;
-        }
+        plant.finish()?;
+        sensor.finish()?;
+        let controller_silent_ticks = controller.silent_running;
+        let references = std::mem::take(&mut controller.references);
+        controller.finish()?;
+        actuator.finish()?;
 
         let mut net = TraceFile::create(&dir.join(NETWORK_TRACE_FILE), traces::NETWORK_HEADER)
             .map_err(io("creating network-trace.csv"))?;
@@ -1239,17 +551,12 @@ impl Engine {
         }
         net.finish().map_err(io("writing network-trace.csv"))?;
 
-        let tracking = tracking(
-            &self.truth,
-            &controller.references,
-            self.period_ns,
-            self.steps,
-        );
+        let tracking = tracking(&self.truth, &references, self.period_ns, self.steps);
         let summary = RunSummary {
             engine: "virtual-time",
             name: exp.run.name.clone(),
             seed: exp.run.seed,
-            run_id,
+            run_id: exp.run.effective_run_id(),
             steps: self.steps,
             epoch_ns: self.epoch,
             period_ns: self.period_ns,
@@ -1259,12 +566,23 @@ impl Engine {
             downlink: downlink.report(),
             clocks,
             clock_path,
-            actuator_underruns: actuator.core.counters().underruns,
-            controller_silent_ticks: controller.silent_running,
+            actuator_underruns,
+            controller_silent_ticks,
             stroke_limit_faults,
         };
         write_json(TESTBED_STATS_FILE, &summary)?;
         Ok(summary)
+    }
+}
+
+/// A node's ticker stats in virtual time: no overruns, no skipped ticks.
+fn ticker_stats(histogram: &LatenessHistogram, ticks: u64) -> TickerStats {
+    TickerStats {
+        ticks,
+        overruns: 0,
+        skipped: 0,
+        lateness: histogram.summary(),
+        overdue_lateness: LatenessSummary::default(),
     }
 }
 
