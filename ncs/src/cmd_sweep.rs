@@ -18,6 +18,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use ncs_experiment::{EXIT_CONFIG, Experiment};
 use ncs_testbed::engine;
 use ncs_testbed::report::sweep::plan::BaselineSpec;
@@ -162,7 +163,11 @@ pub fn run(args: SweepArgs) -> ExitCode {
         jobs: args.jobs.unwrap_or(0),
         plots_per_run: args.plots_per_run,
     };
-    let outcomes = sweep::execute(&expansion, &options, &runner, &|line| eprintln!("{line}"));
+    let bar = progress_bar(expansion.baselines.len() + expansion.runs.len());
+    let outcomes = sweep::execute(&expansion, &options, &runner, &|progress| {
+        show_progress(&bar, progress)
+    });
+    bar.finish_and_clear();
 
     let csv = out.join(SWEEP_CSV);
     if let Err(e) = sweep::write_csv(&csv, &expansion.keys, &outcomes) {
@@ -236,4 +241,27 @@ pub fn run(args: SweepArgs) -> ExitCode {
         return ExitCode::from(EXIT_RUN);
     }
     code
+}
+
+/// A bar over the sweep's runs on a terminal; hidden (and every line printed plainly) when
+/// stderr is a file or a pipe, so logs keep one line per run.
+fn progress_bar(runs: usize) -> ProgressBar {
+    let bar = ProgressBar::with_draw_target(Some(runs as u64), ProgressDrawTarget::stderr());
+    if let Ok(style) =
+        ProgressStyle::with_template("{bar:40} {pos}/{len} runs, {elapsed} elapsed, ~{eta} left")
+    {
+        bar.set_style(style);
+    }
+    bar
+}
+
+fn show_progress(bar: &ProgressBar, progress: sweep::Progress<'_>) {
+    if bar.is_hidden() {
+        eprintln!("{}", progress.line());
+    } else {
+        bar.println(progress.line());
+    }
+    if let sweep::Progress::RunEnded { done, .. } = progress {
+        bar.set_position(done as u64);
+    }
 }

@@ -6,7 +6,6 @@
 
 use std::path::{Path, PathBuf};
 
-use std::sync::atomic::{AtomicUsize, Ordering};
 use tempfile::TempDir;
 
 use ncs_experiment::Experiment;
@@ -165,7 +164,7 @@ fn a_sweep_runs_in_parallel_and_tabulates_exactly() {
     plan.spec.seeds = Seeds::Count(2);
     let expansion = plan.expand().unwrap();
     let out = dir.join("out");
-    let lines = AtomicUsize::new(0);
+    let reported = std::sync::Mutex::new(Vec::new());
     let outcomes = sweep::execute(
         &expansion,
         &ExecuteOptions {
@@ -174,12 +173,27 @@ fn a_sweep_runs_in_parallel_and_tabulates_exactly() {
             plots_per_run: false,
         },
         &synthetic_runner,
-        &|_| {
-            lines.fetch_add(1, Ordering::Relaxed);
+        &|progress| {
+            let entry = match progress {
+                sweep::Progress::RunEnded { done, total, .. } => Some((done, total)),
+                sweep::Progress::Finished { .. } => None,
+            };
+            reported.lock().unwrap().push(entry);
         },
     );
-    // One progress line per run and a closing one.
-    assert_eq!(lines.load(Ordering::Relaxed), 12 + 1);
+    // One report per run, counting up to the total, then the closing one.
+    let mut reported = reported.into_inner().unwrap();
+    assert_eq!(reported.pop(), Some(None), "the closing report comes last");
+    let mut done: Vec<usize> = reported
+        .iter()
+        .map(|r| {
+            let (done, total) = r.expect("a run's report");
+            assert_eq!(total, 12);
+            done
+        })
+        .collect();
+    done.sort_unstable();
+    assert_eq!(done, (1..=12).collect::<Vec<_>>());
     assert_eq!(outcomes.len(), 12);
     let h = 0.01;
     for o in &outcomes {

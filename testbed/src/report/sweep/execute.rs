@@ -90,12 +90,40 @@ fn run_one(
     build_with(dir, report).map_err(|e| format!("report: {e}"))
 }
 
-/// Runs the baselines, then every run, reporting progress lines through `progress`.
+/// What [`execute`] reports while it runs: a line per finished run, then one for the sweep.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Progress<'a> {
+    /// A run or a baseline ended; `done` of `total` have.
+    RunEnded {
+        /// Runs and baselines ended so far, this one included.
+        done: usize,
+        /// Runs and baselines in the sweep.
+        total: usize,
+        /// `[done/total] name (parameters) ok in … s, IAE …`, or why it failed.
+        line: &'a str,
+    },
+    /// Every run ended: `sweep: N runs in … s`.
+    Finished {
+        /// The closing line.
+        line: &'a str,
+    },
+}
+
+impl Progress<'_> {
+    /// The line to show.
+    pub fn line(&self) -> &str {
+        match self {
+            Progress::RunEnded { line, .. } | Progress::Finished { line } => line,
+        }
+    }
+}
+
+/// Runs the baselines, then every run, reporting through `progress` as runs end.
 pub fn execute(
     expansion: &Expansion,
     options: &ExecuteOptions,
     runner: Runner<'_>,
-    progress: &(dyn Fn(&str) + Sync),
+    progress: &(dyn Fn(Progress<'_>) + Sync),
 ) -> Vec<RunOutcome> {
     let total = expansion.baselines.len() + expansion.runs.len();
     let done = AtomicUsize::new(0);
@@ -116,7 +144,11 @@ pub fn execute(
             }
             Err(e) => format!("[{n}/{total}] {name} ({what}) FAILED: {e}"),
         };
-        progress(&line);
+        progress(Progress::RunEnded {
+            done: n,
+            total,
+            line: &line,
+        });
     };
     let baseline_report = ReportOptions {
         baseline: None,
@@ -180,10 +212,11 @@ pub fn execute(
             }
         },
     );
-    progress(&format!(
+    let line = format!(
         "sweep: {} runs in {:.1} s",
         total,
         started.elapsed().as_secs_f64()
-    ));
+    );
+    progress(Progress::Finished { line: &line });
     outcomes
 }

@@ -7,7 +7,7 @@ pub mod execute;
 pub mod plan;
 pub mod results;
 
-pub use execute::{ExecuteOptions, RunOutcome, Runner, execute};
+pub use execute::{ExecuteOptions, Progress, RunOutcome, Runner, execute};
 pub use plan::{Expansion, GridAxis, Plan, RunSpec, Seeds, SweepSpec};
 pub use results::{axis_label, csv, lines, metrics, plot, write_csv};
 
