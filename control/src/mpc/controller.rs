@@ -37,6 +37,7 @@ use crate::history::{HistoryShape, InputHistoryMode, LoopHistory, NoPlanInput, S
 use crate::horizon::delay_steps;
 use crate::law::{
     ControlLaw, HandOver, LawCounters, LawTickInfo, NoPlan, ParameterError, ParameterInfo, checked,
+    indexed,
 };
 use crate::plan::Plan;
 
@@ -386,17 +387,58 @@ pub struct Mpc {
     info: MpcTickInfo,
     counters: MpcCounters,
     explicit: Option<ExplicitMpc>,
+    /// The configuration the QP was designed from, per-channel lists expanded, kept to
+    /// redesign the QP when a weight is tuned at run time (`None` when the design was given
+    /// directly: [`Mpc::with_design`]).
+    design_source: Option<MpcConfig>,
 }
+
+/// The weights that can be tuned at run time: a change redesigns the QP (`P0` included) from
+/// the configuration with the new value, as [`Mpc::new`] would have built it.
+const WEIGHT_MAX: f64 = 1e12;
 
 impl Mpc {
     /// A controller from its configuration and the sampling period `h` in nanoseconds.
     pub fn new(config: &MpcConfig, period_ns: i64) -> Result<Self, MpcConfigError> {
         let (model, design) = config.design()?;
+        let (n, m) = (model.states(), model.inputs());
         let mut mpc = Self::with_design(config, model, &design, period_ns)?;
         if let Some(tree) = &config.explicit {
             mpc.set_explicit(config, ExplicitMpc::clone(tree))?;
         }
+        mpc.design_source = Some(MpcConfig {
+            q: per_channel(&config.q, n, "q")?,
+            r: per_channel(&config.r, m, "r")?,
+            explicit: None,
+            explicit_tree: None,
+            ..config.clone()
+        });
         Ok(mpc)
+    }
+
+    /// Redesigns the QP from `config` (same model and horizon, other weights). The old design
+    /// stays if the new one is refused.
+    fn redesign(&mut self, config: MpcConfig) -> Result<(), MpcConfigError> {
+        let (model, design) = config.design()?;
+        let problem = CondensedMpc::new(&model, &design)?;
+        if (
+            problem.variables(),
+            problem.constraints(),
+            problem.plan_len(),
+        ) != (
+            self.problem.variables(),
+            self.problem.constraints(),
+            self.problem.plan_len(),
+        ) {
+            return Err(MpcConfigError::Range(
+                "a weight change must keep the QP's size",
+            ));
+        }
+        let qp = DenseQp::new(problem.hessian(), problem.constraint_matrix())?;
+        self.problem = problem;
+        self.qp = qp;
+        self.design_source = Some(config);
+        Ok(())
     }
 
     /// As [`Mpc::new`] with the model and design given directly (the configuration's model,
@@ -481,6 +523,7 @@ impl Mpc {
             info: MpcTickInfo::default(),
             counters: MpcCounters::default(),
             explicit: None,
+            design_source: None,
         })
     }
 
@@ -759,7 +802,7 @@ impl Mpc {
 
 impl Mpc {
     fn law_parameters(&self) -> Vec<ParameterInfo> {
-        vec![
+        let mut list = vec![
             ParameterInfo {
                 name: "infeasible-slack-penalty".into(),
                 description: "linear slack weight of the re-solve when the state bounds cannot hold",
@@ -776,7 +819,54 @@ impl Mpc {
                 max: 100_000.0,
                 integer: true,
             },
-        ]
+        ];
+        // The weights, while the QP runs from its own design: an explicit tree was built for
+        // the configured weights and would no longer match them.
+        if let (Some(source), None) = (&self.design_source, &self.explicit) {
+            let weight = |name: String, description, value| ParameterInfo {
+                name,
+                description,
+                value,
+                min: f64::MIN_POSITIVE,
+                max: WEIGHT_MAX,
+                integer: false,
+            };
+            let (n, m) = (source.q.len(), source.r.len());
+            for (i, q) in source.q.iter().enumerate() {
+                list.push(weight(indexed("q", i, n), "state weight (Q diagonal)", *q));
+            }
+            for (j, r) in source.r.iter().enumerate() {
+                list.push(weight(indexed("r", j, m), "input weight (R diagonal)", *r));
+            }
+            list.push(ParameterInfo {
+                name: "terminal-fraction".into(),
+                description: "terminal weight P0 as a fraction of the open-loop tail U",
+                value: source.terminal_fraction,
+                min: 0.0,
+                max: WEIGHT_MAX,
+                integer: false,
+            });
+        }
+        list
+    }
+
+    /// The configuration with weight `name` set to `value`, if `name` is one.
+    fn with_weight(source: &MpcConfig, name: &str, value: f64) -> Option<MpcConfig> {
+        let mut config = source.clone();
+        if name == "terminal-fraction" {
+            config.terminal_fraction = value;
+            return Some(config);
+        }
+        let (n, m) = (config.q.len(), config.r.len());
+        let slot = match (0..n).find(|i| indexed("q", *i, n) == name) {
+            Some(i) => config.q.get_mut(i)?,
+            None => {
+                let j = (0..m).find(|j| indexed("r", *j, m) == name)?;
+                config.r.get_mut(j)?
+            }
+        };
+        *slot = value;
+        Some(config)
     }
 }
 
@@ -850,7 +940,26 @@ impl ControlLaw for Mpc {
         let info = checked("mpc", &list, name, value)?;
         match info.name.as_str() {
             "infeasible-slack-penalty" => self.infeasible_penalty = value,
-            _ => self.settings.max_iterations = value as usize,
+            "max-iterations" => self.settings.max_iterations = value as usize,
+            weight => {
+                let config = self
+                    .design_source
+                    .as_ref()
+                    .and_then(|source| Self::with_weight(source, weight, value));
+                let Some(config) = config else {
+                    return Err(ParameterError::Rejected {
+                        name: weight.to_owned(),
+                        value,
+                        reason: "not a weight of this design".into(),
+                    });
+                };
+                self.redesign(config)
+                    .map_err(|e| ParameterError::Rejected {
+                        name: weight.to_owned(),
+                        value,
+                        reason: e.to_string(),
+                    })?;
+            }
         }
         Ok(())
     }

@@ -186,8 +186,12 @@ fn lyapunov_terminal_weight_is_the_open_loop_tail() {
 /// ticks and the actuator applies element `k − k_c` of the newest plan (zero when exhausted).
 /// Returns the position trajectory (normalised) and the controller.
 fn closed_loop(config: &MpcConfig, x0: [f64; 4], ticks: usize, delay: usize) -> (Vec<f64>, Mpc) {
+    closed_loop_of(Mpc::new(config, H_NS).unwrap(), x0, ticks, delay)
+}
+
+/// [`closed_loop`] with a controller already built.
+fn closed_loop_of(mut ctrl: Mpc, x0: [f64; 4], ticks: usize, delay: usize) -> (Vec<f64>, Mpc) {
     let model = StateSpace::thesis_x_axis();
-    let mut ctrl = Mpc::new(config, H_NS).unwrap();
     let mut x = x0;
     let mut in_flight: Vec<(u64, Vec<f64>)> = Vec::new();
     let mut newest: Option<(u64, Vec<f64>)> = None;
@@ -243,6 +247,43 @@ fn regulation_from_5_mm_converges_with_and_without_delay() {
         let c = ctrl.counters();
         assert_eq!((c.plans, c.solver_failed, c.budget_exhausted), (300, 0, 0));
     }
+}
+
+#[test]
+fn a_weight_tuned_at_run_time_gives_the_plans_of_a_controller_designed_with_it() {
+    use crate::law::{ControlLaw, ParameterError};
+    let base = MpcConfig {
+        state_bounds: vec![],
+        ..MpcConfig::default()
+    };
+    let designed = MpcConfig {
+        q: vec![5.0, 10.0, 0.001, 0.001],
+        r: vec![1.0],
+        terminal_fraction: 0.8,
+        ..base.clone()
+    };
+    let mut tuned = Mpc::new(&base, H_NS).unwrap();
+    for (name, value) in [("q[0]", 5.0), ("r", 1.0), ("terminal-fraction", 0.8)] {
+        tuned.set_parameter(name, value).unwrap();
+        assert_eq!(tuned.parameter(name).unwrap(), value);
+    }
+    // Refused changes name the parameter and leave the design as it was.
+    assert!(matches!(
+        tuned.set_parameter("q[0]", 0.0),
+        Err(ParameterError::OutOfRange { .. })
+    ));
+    assert!(matches!(
+        tuned.set_parameter("q[4]", 1.0),
+        Err(ParameterError::Unknown { .. })
+    ));
+    assert_eq!(tuned.parameter("q[0]").unwrap(), 5.0);
+
+    let x0 = [0.2, 0.0, 0.0, 0.0];
+    let (ys_tuned, _) = closed_loop_of(tuned, x0, 200, 2);
+    let (ys_designed, _) = closed_loop(&designed, x0, 200, 2);
+    let (ys_base, _) = closed_loop(&base, x0, 200, 2);
+    assert_eq!(ys_tuned, ys_designed);
+    assert_ne!(ys_tuned, ys_base, "the new weights change the loop");
 }
 
 #[test]
