@@ -32,4 +32,4 @@ pub use node::{
 };
 pub use record::TickRecord;
 pub use strategy::{NoPlan, PidCounters, StrategyCounters, StrategyInfo};
-pub use switch::SwitchEntry;
+pub use switch::{SwitchEntry, SwitchError};

@@ -66,7 +66,7 @@ use crate::config::{ConfigError, ControllerConfig, StrategyKind};
 use crate::record::TickRecord;
 pub use crate::run_state::RunState;
 use crate::strategy::{NoPlan, RunLaws, ScheduledSwitch, StrategyCounters};
-use crate::switch::HandOverLimiter;
+use crate::switch::{HandOverLimiter, SwitchError};
 
 /// Why a received datagram was dropped. Each is counted ([`ControllerNode::counters`], and the
 /// codec's [`DropCounters`] for decode errors).
@@ -844,6 +844,63 @@ impl ControllerNode {
             }
             Err(error) => self.silent(Silence::Encode(error)),
         }
+    }
+
+    /// Switches to `strategy` at the next tick, with the hand-over and the rate limit of a
+    /// scheduled switch ([`crate::switch`]); the switches of the schedule still follow at
+    /// their ticks. The law is built from its section of the node's configuration now (this
+    /// allocates: it is a command, not the tick path) and must drive as many outputs and
+    /// inputs as the running one. For a supervisor or a web front end.
+    pub fn switch_law(&mut self, strategy: StrategyKind) -> Result<(), SwitchError> {
+        let pending = self
+            .switches
+            .get(self.next_switch)
+            .filter(|s| s.tick == 0)
+            .map(|s| s.strategy);
+        if pending.unwrap_or(self.active) == strategy {
+            return Err(SwitchError::SameStrategy(strategy));
+        }
+        if pending.is_some() && strategy == self.active {
+            // Back to the running law before the pending switch took place: cancel it.
+            self.switches.remove(self.next_switch);
+            return Ok(());
+        }
+        let (law, _) = self
+            .config
+            .build_kind(strategy, self.period)
+            .map_err(|source| SwitchError::Build {
+                strategy,
+                source: Box::new(source),
+            })?;
+        let (want_p, want_m) = (self.law.outputs(), self.law.inputs());
+        if (law.outputs(), law.inputs()) != (want_p, want_m) {
+            return Err(SwitchError::Shape {
+                strategy,
+                p: law.outputs(),
+                m: law.inputs(),
+                want_p,
+                want_m,
+            });
+        }
+        let values = law.max_plan_steps() * want_m;
+        self.plan.reserve(values.saturating_sub(self.plan.len()));
+        if let Message::ControlSequence(sequence) = &mut self.outgoing {
+            sequence
+                .inputs
+                .reserve(values.saturating_sub(sequence.inputs.len()));
+        }
+        // Tick 0 is due at any tick; inserted before the schedule's next entry, it keeps the
+        // list in tick order. A second request before that tick replaces the first.
+        let switch = ScheduledSwitch {
+            tick: 0,
+            strategy,
+            law,
+        };
+        match pending {
+            Some(_) => self.switches[self.next_switch] = switch,
+            None => self.switches.insert(self.next_switch, switch),
+        }
+        Ok(())
     }
 
     /// Applies the switches of the schedule due at tick `k`: the outgoing law hands its

@@ -208,7 +208,7 @@ impl ControllerConfig {
     }
 
     /// Builds law `kind` with the checks that concern it, and the node's input limits.
-    fn build_kind(
+    pub(crate) fn build_kind(
         &self,
         kind: StrategyKind,
         period: TimeDelta,

@@ -10,7 +10,8 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use controller_node::{
-    ConfigError, ControllerConfig, ControllerNode, ParameterError, StrategyKind, TickOutcome,
+    ConfigError, ControllerConfig, ControllerNode, ParameterError, StrategyKind, SwitchError,
+    TickOutcome,
 };
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_protocol::{
@@ -346,4 +347,68 @@ fn the_running_laws_parameters_are_listed_read_and_changed_with_checks() {
     for k in 21..60 {
         lp.step(k);
     }
+}
+
+#[test]
+fn a_switch_asked_for_during_the_run_takes_place_at_the_next_tick() {
+    let config = parse(
+        r#"
+strategy = "pid"
+[reference]
+kind = "constant"
+value = 2.0
+"#,
+    );
+    let mut lp = Loop::new(&config);
+    for k in 0..20 {
+        lp.step(k);
+    }
+    // Refused: the running law, a law of another shape, a law whose section does not build.
+    assert!(matches!(
+        lp.node.switch_law(StrategyKind::Pid),
+        Err(SwitchError::SameStrategy(StrategyKind::Pid))
+    ));
+    let e = lp.node.switch_law(StrategyKind::Mpc).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            SwitchError::Shape {
+                p: 4,
+                m: 1,
+                want_p: 2,
+                want_m: 2,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    assert!(matches!(
+        lp.node.switch_law(StrategyKind::Hinf),
+        Err(SwitchError::Build {
+            strategy: StrategyKind::Hinf,
+            ..
+        })
+    ));
+    // Asked for, cancelled, asked for again: one switch, at the next tick.
+    lp.node.switch_law(StrategyKind::GpcNcs).unwrap();
+    lp.node.switch_law(StrategyKind::Pid).unwrap();
+    lp.node.switch_law(StrategyKind::GpcNcs).unwrap();
+    assert!(matches!(
+        lp.node.switch_law(StrategyKind::GpcNcs),
+        Err(SwitchError::SameStrategy(StrategyKind::GpcNcs))
+    ));
+    assert_eq!(lp.node.strategy(), StrategyKind::Pid);
+    lp.step(20);
+    assert_eq!(lp.node.strategy(), StrategyKind::GpcNcs);
+    assert_eq!(lp.node.counters().law_switches, 1);
+    assert_eq!(lp.plan_steps[19..21], [1, 5]);
+    for k in 21..200 {
+        lp.step(k);
+    }
+    assert!(lp.y.iter().all(|y| (y - 2.0).abs() < 0.05), "{:?}", lp.y);
+    // And back, from a running GPC.
+    lp.node.switch_law(StrategyKind::Pid).unwrap();
+    lp.step(200);
+    assert_eq!(lp.node.strategy(), StrategyKind::Pid);
+    assert_eq!(lp.node.counters().law_switches, 2);
 }
