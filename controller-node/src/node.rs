@@ -775,6 +775,7 @@ impl ControllerNode {
         // stops (the actuator refuses plans then).
         self.law_has_run = true;
         self.switch_if_due(k);
+        self.record.law = self.active.as_str();
         self.fill_record_inputs(k, now);
         let m = self.law.inputs();
         // The plan is copied out so that the law is free for the deferred items below.

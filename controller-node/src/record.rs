@@ -26,6 +26,9 @@ pub struct TickRecord {
     pub state: RunState,
     /// `sent` or the [`crate::Silence`] keyword.
     pub outcome: &'static str,
+    /// The control law that ran the tick (`gpc-ncs`, `pid`, ...; empty when none ran: the
+    /// node was not running).
+    pub law: &'static str,
     /// `r(k)` per output.
     pub reference: Vec<f64>,
     /// Index of the newest measurement, if any.
@@ -67,6 +70,7 @@ impl TickRecord {
             now: RefTime::from_nanos(0),
             state: RunState::Idle,
             outcome: "",
+            law: "",
             reference: vec![f64::NAN; p],
             measured_k: None,
             measured: vec![f64::NAN; p],
@@ -91,6 +95,7 @@ impl TickRecord {
         self.now = now;
         self.state = state;
         self.outcome = "";
+        self.law = "";
         self.reference.fill(f64::NAN);
         self.measured_k = None;
         self.estimated_valid = false;
@@ -113,6 +118,7 @@ impl TickRecord {
             now,
             state,
             outcome,
+            law,
             reference,
             measured_k,
             measured,
@@ -133,6 +139,7 @@ impl TickRecord {
         self.now = *now;
         self.state = *state;
         self.outcome = outcome;
+        self.law = law;
         self.reference.clone_from(reference);
         self.measured_k = *measured_k;
         self.measured.clone_from(measured);
@@ -169,7 +176,7 @@ impl TickRecord {
 /// Columns before the per-channel ones. Then `r0..` (reference), `y0..` (newest measurement),
 /// `yhat0..` (the strategy's `y(k)`, measured or estimated; `gpc-ncs` only) and `u0..` (the
 /// plan's first step as sent).
-pub const TRACE_HEADER: &str = "k,now_ns,deadline_ns,lateness_ns,state,outcome,measured_k,tau_sc_ns,tau_sc_steps,tau_ca_ns,hu,h2,weight,plan_steps,compute_ns,tick_to_send_ns";
+pub const TRACE_HEADER: &str = "k,now_ns,deadline_ns,lateness_ns,state,outcome,law,measured_k,tau_sc_ns,tau_sc_steps,tau_ca_ns,hu,h2,weight,plan_steps,compute_ns,tick_to_send_ns";
 
 /// What the engine adds to a record: the tick's deadline, its lateness, its send.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -201,13 +208,14 @@ impl TraceRow for TraceLine<'_> {
         // Writing to a String cannot fail.
         let _ = write!(
             line,
-            "{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{}",
             r.k,
             r.now.as_nanos(),
             shell.deadline_ns,
             shell.lateness.as_nanos(),
             r.state.name(),
-            r.outcome
+            r.outcome,
+            r.law
         );
         push_opt(line, r.measured_k);
         push_opt(line, r.tau_sc.map(TimeDelta::as_nanos));
@@ -276,6 +284,7 @@ mod tests {
         r.now = RefTime::from_nanos(70_000_100);
         r.state = RunState::Running;
         r.outcome = "sent";
+        r.law = "gpc-ncs";
         r.reference.copy_from_slice(&[1.5, -2.0]);
         r.measured_k = Some(5);
         r.measured.copy_from_slice(&[1.25, -1.75]);
@@ -306,7 +315,7 @@ mod tests {
         );
         assert_eq!(
             lines[1],
-            "7,70000100,70000000,100,running,sent,5,20100000,2,,6,7,0.1,7,12345,30000,1.5,-2,1.25,-1.75,,,3,4.5"
+            "7,70000100,70000000,100,running,sent,gpc-ncs,5,20100000,2,,6,7,0.1,7,12345,30000,1.5,-2,1.25,-1.75,,,3,4.5"
         );
         assert_eq!(
             lines[0].split(',').count(),

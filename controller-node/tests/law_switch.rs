@@ -398,8 +398,10 @@ value = 2.0
         Err(SwitchError::SameStrategy(StrategyKind::GpcNcs))
     ));
     assert_eq!(lp.node.strategy(), StrategyKind::Pid);
+    assert_eq!(lp.node.record().law, "pid", "the trace's law column");
     lp.step(20);
     assert_eq!(lp.node.strategy(), StrategyKind::GpcNcs);
+    assert_eq!(lp.node.record().law, "gpc-ncs");
     assert_eq!(lp.node.counters().law_switches, 1);
     assert_eq!(lp.plan_steps[19..21], [1, 5]);
     for k in 21..200 {
