@@ -107,6 +107,15 @@ pub struct ClientConfig {
     /// How new estimates replace old ones.
     #[serde(default)]
     pub blend: BlendConfig,
+    /// A new estimate that disagrees with the one in force by more than this many times the
+    /// sum of their error bounds (at the new estimate's instant) is refused and counted, and
+    /// the one in force stays: two honest estimates agree within their bounds, so one of
+    /// them is wrong, and the new one, from a single window of replies, is the one a forger
+    /// can make. At least 1. The allowed band grows as the estimate in force ages (its bound
+    /// grows with its rate bound), so this catches a forged shift soon after a good estimate,
+    /// not a forger who keeps at it: only the key keeps forged replies out.
+    #[serde(default = "default_consistency_factor")]
+    pub consistency_factor: f64,
 }
 
 fn default_samples() -> usize {
@@ -123,6 +132,9 @@ fn default_reply_timeout_ns() -> i64 {
 }
 fn default_give_up_after_ns() -> i64 {
     1_000_000_000
+}
+fn default_consistency_factor() -> f64 {
+    10.0
 }
 fn default_schedule() -> Schedule {
     Schedule::Periodic {
@@ -141,17 +153,21 @@ impl Default for ClientConfig {
             schedule: default_schedule(),
             estimator: EstimatorConfig::default(),
             blend: BlendConfig::default(),
+            consistency_factor: default_consistency_factor(),
         }
     }
 }
 
 /// A client configuration that cannot work.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
 pub enum ConfigError {
     /// A duration that must be positive is not.
     #[error("`{0}` must be positive")]
     NotPositive(&'static str),
+    /// `consistency-factor` is below 1 or not a number.
+    #[error("consistency-factor = {0}: expected a number of at least 1")]
+    ConsistencyFactor(f64),
     /// Fewer samples per burst than the estimator needs.
     #[error("samples = {samples} is below the estimator's min-samples = {min}")]
     TooFewSamples {
@@ -186,6 +202,9 @@ impl ClientConfig {
         }
         if self.requests_per_slot == 0 {
             return Err(ConfigError::NotPositive("requests-per-slot"));
+        }
+        if self.consistency_factor.is_nan() || self.consistency_factor < 1.0 {
+            return Err(ConfigError::ConsistencyFactor(self.consistency_factor));
         }
         let min = self.estimator.min_samples.max(3);
         if self.samples < min {
@@ -259,8 +278,11 @@ pub struct ClientCounters {
     pub timeouts: u64,
     /// Estimates published.
     pub estimates: u64,
-    /// Estimation attempts that failed.
+    /// Estimation attempts that failed (those refused as inconsistent included).
     pub estimate_failures: u64,
+    /// New estimates refused because they disagreed with the one in force
+    /// ([`EstimateError::Inconsistent`]).
+    pub estimates_inconsistent: u64,
     /// Times the server was reported as not answering.
     pub outages: u64,
 }
@@ -665,7 +687,7 @@ impl Client {
 
     fn refit(&mut self, now: LocalTime) {
         let window: Vec<Sample> = self.samples.iter().copied().collect();
-        match estimate(&window, &self.config.estimator) {
+        match estimate(&window, &self.config.estimator).and_then(|e| self.consistent(now, e)) {
             Ok(estimate) => {
                 let installed = self.clock.install(now, estimate.mapping);
                 self.counters.estimates += 1;
@@ -677,9 +699,32 @@ impl Client {
             }
             Err(error) => {
                 self.counters.estimate_failures += 1;
+                if matches!(error, EstimateError::Inconsistent { .. }) {
+                    self.counters.estimates_inconsistent += 1;
+                }
                 self.actions.push_back(ClientAction::EstimateFailed(error));
             }
         }
+    }
+
+    /// `new` if it agrees with the estimate in force at `now` within the consistency factor
+    /// times both bounds (always, for the first estimate).
+    fn consistent(&self, now: LocalTime, new: Estimate) -> Result<Estimate, EstimateError> {
+        let Some(current) = &self.latest else {
+            return Ok(new);
+        };
+        let disagreement_ns =
+            (new.mapping.to_ref(now) - current.mapping.to_ref(now)).as_nanos() as f64;
+        let factor = self.config.consistency_factor;
+        let allowed_ns = factor * (new.uncertainty_at(now) + current.uncertainty_at(now));
+        if disagreement_ns.abs() > allowed_ns {
+            return Err(EstimateError::Inconsistent {
+                disagreement_ns: disagreement_ns.abs(),
+                allowed_ns,
+                factor,
+            });
+        }
+        Ok(new)
     }
 }
 
@@ -958,6 +1003,90 @@ mod tests {
         assert_eq!(client.counters().estimates, 2);
     }
 
+    /// Runs a continuous client (a 200 ms window of 20 exchanges, refitted every 200 ms) for
+    /// 2 s; from 1 s on the server's reference is `shift_ns` further ahead. Returns the client
+    /// and the estimate failures it reported.
+    fn shifted_server(shift_ns: i64) -> (Client, Vec<EstimateError>) {
+        let config = ClientConfig {
+            samples: 20,
+            requests_per_slot: 1,
+            schedule: Schedule::Continuous {
+                refit_every_ns: 200_000_000,
+            },
+            ..ClientConfig::default()
+        };
+        let mut client = Client::new(config, server(), t(0)).unwrap();
+        let mut failures = Vec::new();
+        while let Some(deadline) = client.poll_timeout() {
+            if deadline > t(2_000_000_000) {
+                break;
+            }
+            client.handle_timeout(deadline);
+            let mut sends = Vec::new();
+            while let Some(action) = client.poll_action() {
+                match action {
+                    ClientAction::Send(r) => sends.push(r),
+                    ClientAction::EstimateFailed(error) => failures.push(error),
+                    _ => {}
+                }
+            }
+            for r in &sends {
+                let (mut reply, at) = reply_to(r);
+                if r.client_send >= t(1_000_000_000) {
+                    let shift = TimeDelta::from_nanos(shift_ns);
+                    reply.server_receive += shift;
+                    reply.server_send += shift;
+                }
+                client.handle_reply(at, server(), &reply).unwrap();
+            }
+        }
+        (client, failures)
+    }
+
+    #[test]
+    fn an_estimate_far_outside_both_bounds_is_refused_and_the_old_one_kept() {
+        // Replies 50 ms ahead, as forged ones on loopback once moved a clock.
+        let (client, refused) = shifted_server(50_000_000);
+        assert!(refused.len() >= 2, "{refused:?}");
+        for error in &refused {
+            assert!(
+                matches!(
+                    error,
+                    EstimateError::Inconsistent { disagreement_ns, allowed_ns, .. }
+                        if disagreement_ns > allowed_ns
+                ),
+                "{error}"
+            );
+        }
+        // Windows wholly after the shift fit well and are refused for exactly their 50 ms;
+        // the window across it fits badly and is refused too.
+        assert!(
+            refused
+                .iter()
+                .filter(|e| matches!(
+                    e,
+                    EstimateError::Inconsistent { disagreement_ns, .. }
+                        if (disagreement_ns - 50e6).abs() < 1e5
+                ))
+                .count()
+                >= 2
+        );
+        let c = client.counters();
+        assert!(c.estimates >= 3, "{c:?}");
+        assert_eq!(c.estimates_inconsistent, refused.len() as u64);
+        // The estimate from before the shift is still the one in force.
+        let at = t(2_000_000_000);
+        let mapped = client.to_ref(at).unwrap().as_nanos();
+        assert!(
+            (mapped - (at.as_nanos() + OFFSET)).abs() < 1_000,
+            "{mapped}"
+        );
+        // A shift within the bounds (2 µs against bounds of about 100 µs) is followed.
+        let (client, refused) = shifted_server(2_000);
+        assert!(refused.is_empty(), "{refused:?}");
+        assert_eq!(client.counters().estimates_inconsistent, 0);
+    }
+
     #[test]
     fn pairs_go_out_back_to_back_on_the_grid() {
         let config = ClientConfig {
@@ -1033,6 +1162,11 @@ mod tests {
             ..ClientConfig::default()
         };
         assert_eq!(c.check(), Err(ConfigError::NotPositive("interval-ns")));
+        let c = ClientConfig {
+            consistency_factor: 0.5,
+            ..ClientConfig::default()
+        };
+        assert_eq!(c.check(), Err(ConfigError::ConsistencyFactor(0.5)));
         let c = ClientConfig {
             samples: 2,
             ..ClientConfig::default()

@@ -129,6 +129,21 @@ pub enum EstimateError {
     /// The line fit failed.
     #[error("fit failed: {0}")]
     Fit(#[from] FitError),
+    /// The new estimate puts reference time further from the estimate in force than the two
+    /// estimates' own error bounds allow, by more than the client's consistency factor: one
+    /// of them is wrong, and the new one (from a single window of replies, possibly forged)
+    /// is refused. Reported by the client, never by [`estimate`].
+    #[error(
+        "the new estimate differs from the one in force by {disagreement_ns:.0} ns, more than {allowed_ns:.0} ns ({factor} times both error bounds): kept the one in force (forged clock replies?)"
+    )]
+    Inconsistent {
+        /// `|t_new − t_in_force|` at the instant of the new estimate.
+        disagreement_ns: f64,
+        /// `factor × (bound_new + bound_in_force)` there.
+        allowed_ns: f64,
+        /// The client's `consistency-factor`.
+        factor: f64,
+    },
 }
 
 /// How good an estimate is. All times in nanoseconds.
