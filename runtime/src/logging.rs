@@ -4,10 +4,50 @@
 //! STYLE.md rule 20: a control daemon must be quiet unless something is wrong). Output goes to
 //! stderr, so that stdout stays free for JSON results, with colours only when stderr is a
 //! terminal (the launch scripts send each daemon's stderr to a log file in the run directory).
+//!
+//! Logging never panics. A write to stderr can fail (the log file's disk is full, the pipe to
+//! a launcher is closed), and `eprintln!`, which tracing-subscriber also uses for its own
+//! write errors, panics then: with `panic = "abort"` one failed log line would kill a control
+//! daemon. Log lines go through [`LogWriter`] instead, which drops a line it cannot write and
+//! counts it ([`dropped_lines`]), and [`print_error`] is the daemons' `eprintln!`.
 
-use std::io::IsTerminal;
+use std::io::{IsTerminal, Write};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use tracing_subscriber::EnvFilter;
+
+/// Log lines dropped because stderr could not take them.
+static DROPPED_LINES: AtomicU64 = AtomicU64::new(0);
+
+/// Log lines (and [`print_error`] messages) dropped so far because stderr failed.
+pub fn dropped_lines() -> u64 {
+    DROPPED_LINES.load(Ordering::Relaxed)
+}
+
+/// Stderr that never fails: a line it cannot write is dropped and counted.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct LogWriter;
+
+impl Write for LogWriter {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        if std::io::stderr().write_all(buf).is_err() {
+            DROPPED_LINES.fetch_add(1, Ordering::Relaxed);
+        }
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        let _ = std::io::stderr().flush();
+        Ok(())
+    }
+}
+
+/// Writes one line to stderr, as `eprintln!` does, but drops and counts it if stderr fails.
+pub fn print_error(line: std::fmt::Arguments<'_>) {
+    if writeln!(std::io::stderr(), "{line}").is_err() {
+        DROPPED_LINES.fetch_add(1, Ordering::Relaxed);
+    }
+}
 
 /// The project's default filter.
 pub const DEFAULT_FILTER: &str = "warn";
@@ -21,8 +61,9 @@ pub fn init(default_filter: &str) -> bool {
         .unwrap_or_else(|_| EnvFilter::new(DEFAULT_FILTER));
     tracing_subscriber::fmt()
         .with_env_filter(filter)
-        .with_writer(std::io::stderr)
+        .with_writer(|| LogWriter)
         .with_ansi(std::io::stderr().is_terminal())
+        .log_internal_errors(false)
         .try_init()
         .is_ok()
 }

@@ -129,7 +129,7 @@ pub fn daemon_main<Cli: clap::Parser>(
             if failure.logged {
                 tracing::error!(error = failure.message, "{name} failed");
             }
-            eprintln!("{name}: {}", failure.message);
+            ncs_runtime::logging::print_error(format_args!("{name}: {}", failure.message));
             ExitCode::from(failure.code)
         }
     }

@@ -17,20 +17,31 @@ struct WithClockSync<'a, S> {
     stats: &'a S,
     #[serde(rename = "clock-sync", skip_serializing_if = "Option::is_none")]
     clock_sync: Option<&'a serde_json::Value>,
+    /// Log lines stderr could not take (its disk full, its pipe closed), when there were any.
+    #[serde(rename = "log-lines-dropped", skip_serializing_if = "is_zero")]
+    log_lines_dropped: u64,
+}
+
+fn is_zero(n: &u64) -> bool {
+    *n == 0
 }
 
 /// Writes `stats` (a serde struct) as pretty JSON to `path`, with `clock-sync` added when the
-/// node has a clock-sync record.
+/// node has a clock-sync record, and `log-lines-dropped` when logging lost lines.
 pub fn write_stats<S: Serialize>(
     path: &Path,
     stats: &S,
     clock_sync: Option<&serde_json::Value>,
 ) -> Result<(), IoError> {
-    let json =
-        serde_json::to_vec_pretty(&WithClockSync { stats, clock_sync }).map_err(|e| IoError {
-            what: "serialising the stats".into(),
-            source: e.into(),
-        })?;
+    let json = serde_json::to_vec_pretty(&WithClockSync {
+        stats,
+        clock_sync,
+        log_lines_dropped: ncs_runtime::logging::dropped_lines(),
+    })
+    .map_err(|e| IoError {
+        what: "serialising the stats".into(),
+        source: e.into(),
+    })?;
     std::fs::write(path, json).map_err(io_error(format!("writing {}", path.display())))
 }
 

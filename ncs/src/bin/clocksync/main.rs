@@ -195,7 +195,7 @@ fn main() -> ExitCode {
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(error) => {
-            eprintln!("clocksync: error: {error:#}");
+            ncs_runtime::logging::print_error(format_args!("clocksync: error: {error:#}"));
             if error.downcast_ref::<ProbeError>().is_some() {
                 ExitCode::from(EXIT_UNAVAILABLE)
             } else {
