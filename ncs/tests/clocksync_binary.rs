@@ -260,3 +260,37 @@ fn help_documents_the_sign_conventions() {
     assert!(stdout.contains("positive when the reference clock is ahead"));
     assert!(stdout.contains("--sim-drift-ppm"));
 }
+
+#[test]
+fn a_server_whose_key_cannot_be_used_says_so_before_it_listens() {
+    let scratch = tempfile::Builder::new()
+        .prefix("ncs-clocksync-key-")
+        .tempdir()
+        .unwrap();
+    let key = scratch.path().join("run.key");
+    std::fs::write(&key, "ab".repeat(32)).unwrap();
+    std::fs::set_permissions(&key, std::os::unix::fs::PermissionsExt::from_mode(0o644)).unwrap();
+    let listen = format!("127.0.0.1:{}", free_port());
+    let key = key.to_str().unwrap();
+    for args in [
+        ["serve", "--listen", listen.as_str(), "--key-file", key],
+        [
+            "serve",
+            "--listen",
+            listen.as_str(),
+            "--key-file",
+            "/nonexistent.key",
+        ],
+    ] {
+        let mut command = args.to_vec();
+        command.extend(["--log", "info"]);
+        let (output, _) = run_bounded(&command, Duration::from_secs(10));
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(78), "{stderr}");
+        assert!(!stderr.contains("Listening"), "{stderr}");
+        assert!(stderr.contains("key"), "{stderr}");
+    }
+    // Bad flags are a usage error, as for every daemon.
+    let (output, _) = run_bounded(&["serve", "--bogus"], Duration::from_secs(10));
+    assert_eq!(output.status.code(), Some(64));
+}

@@ -188,9 +188,33 @@ impl BurstArgs {
 
 /// sysexits `EX_UNAVAILABLE`: the server did not answer.
 const EXIT_UNAVAILABLE: u8 = 69;
+/// sysexits `EX_CONFIG`: the key file is missing, unreadable, malformed or readable by others.
+const EXIT_CONFIG: u8 = 78;
+
+/// A configuration problem (exit [`EXIT_CONFIG`]).
+#[derive(Debug)]
+struct ConfigProblem(anyhow::Error);
+
+impl std::fmt::Display for ConfigProblem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:#}", self.0)
+    }
+}
+
+impl std::error::Error for ConfigProblem {}
+
+/// sysexits `EX_USAGE`: bad flags (as every ncs daemon).
+const EXIT_USAGE: u8 = 64;
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            let code = if e.use_stderr() { EXIT_USAGE } else { 0 };
+            let _ = e.print();
+            return ExitCode::from(code);
+        }
+    };
     ncs_runtime::logging::init(&cli.log);
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
@@ -198,6 +222,8 @@ fn main() -> ExitCode {
             ncs_runtime::logging::print_error(format_args!("clocksync: error: {error:#}"));
             if error.downcast_ref::<ProbeError>().is_some() {
                 ExitCode::from(EXIT_UNAVAILABLE)
+            } else if error.downcast_ref::<ConfigProblem>().is_some() {
+                ExitCode::from(EXIT_CONFIG)
             } else {
                 ExitCode::FAILURE
             }
@@ -212,6 +238,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             key,
             user_rx_timestamps,
         } => {
+            // The key first: a server that says it listens is one that can answer.
+            let wire = ServerWire::new(key.load().map_err(ConfigProblem)?);
             let mut config = UdpConfig::new(listen);
             config.kernel_rx_timestamps = !user_rx_timestamps;
             let endpoint = bind_udp(&config).with_context(|| format!("binding {listen}"))?;
@@ -221,7 +249,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 "Listening"
             );
             let stop = AtomicBool::new(false);
-            serve::serve(&endpoint, ServerWire::new(key.load()?), &stop)
+            serve::serve(&endpoint, wire, &stop)
         }
         Command::Probe {
             server,
@@ -233,9 +261,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             user_rx_timestamps,
         } => {
             let config = burst.client_config()?;
+            let wire = ClientWire::new(key.load().map_err(ConfigProblem)?);
             let endpoint = bind_for(server, !user_rx_timestamps)?;
             let sim = SimClock::new(now_local(), sim_offset_ns, sim_drift_ppm);
-            let outcome = probe(&endpoint, server, config, ClientWire::new(key.load()?), sim)?;
+            let outcome = probe(&endpoint, server, config, wire, sim)?;
             print_report(
                 &ProbeReport::new(&outcome, burst.required_uncertainty_ns),
                 json,
