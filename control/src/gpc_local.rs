@@ -15,9 +15,9 @@ use crate::law::{
     ControlLaw, HandOver, HistoryEntry, LawCounters, LawTickInfo, NoPlan, ParameterError,
     ParameterInfo, checked, indexed,
 };
-use crate::plan::Plan;
 use crate::reference::{Reference, ReferenceError};
 use crate::ring::{IndexedRing, SlotState};
+use ncs_protocol::PlanView;
 
 pub use crate::counters::GpcLocalCounters;
 
@@ -167,12 +167,12 @@ impl GpcLocal {
     }
 
     /// Computes `u(k)` from the newest measurement; a one-step plan in physical units.
-    pub fn tick(&mut self, k: u64) -> Option<Plan<'_>> {
+    pub fn tick(&mut self, k: u64) -> Option<PlanView<'_>> {
         self.run_tick(k).ok()
     }
 
     /// [`GpcLocal::tick`] with the reason when there is no plan.
-    fn run_tick(&mut self, k: u64) -> Result<Plan<'_>, NoPlan> {
+    fn run_tick(&mut self, k: u64) -> Result<PlanView<'_>, NoPlan> {
         let k_i = i64::try_from(k).map_err(|_| NoPlan::NotMonotonic)?;
         if self.last_tick.is_some_and(|last| k_i <= last) {
             return Err(NoPlan::NotMonotonic);
@@ -218,10 +218,10 @@ impl GpcLocal {
             self.out_buf[i] = self.plan_buf[i] * self.in_scale[i];
         }
         self.counters.plans += 1;
-        Ok(Plan {
+        Ok(PlanView {
             computed_at: k,
             first_step: k,
-            m: self.m,
+            inputs_per_step: self.m,
             inputs: &self.out_buf,
         })
     }
@@ -299,7 +299,7 @@ impl ControlLaw for GpcLocal {
         &mut self,
         k: u64,
         _deadline: &mut dyn FnMut() -> bool,
-    ) -> Result<Plan<'_>, NoPlan> {
+    ) -> Result<PlanView<'_>, NoPlan> {
         self.run_tick(k)
     }
 

@@ -40,10 +40,10 @@ use crate::law::{
     ControlLaw, HandOver, LawCounters, LawTickInfo, NoPlan, ParameterError, ParameterInfo, checked,
     indexed,
 };
-use crate::plan::Plan;
 pub use crate::reference::ReferenceList;
 use crate::reference::{Reference, ReferenceError};
 use crate::rls::{Excitation, Rls, RlsConfig, RlsError};
+use ncs_protocol::PlanView;
 
 /// Physical units per normalised unit.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -466,12 +466,12 @@ impl GpcNcs {
     /// `None` (counted) when no safe plan exists: `k` not after the last tick, the sensor link
     /// failed (more than `tau-max` samples missing), the solver failed, or a value would be
     /// non-finite.
-    pub fn tick(&mut self, k: u64) -> Option<Plan<'_>> {
+    pub fn tick(&mut self, k: u64) -> Option<PlanView<'_>> {
         self.run_tick(k).ok()
     }
 
     /// [`GpcNcs::tick`] with the reason when there is no plan.
-    fn run_tick(&mut self, k: u64) -> Result<Plan<'_>, NoPlan> {
+    fn run_tick(&mut self, k: u64) -> Result<PlanView<'_>, NoPlan> {
         let Some(k_i) = self.history.begin_tick(k) else {
             self.counters.non_monotonic_ticks += 1;
             return Err(NoPlan::NotMonotonic);
@@ -485,10 +485,10 @@ impl GpcNcs {
                 return Err(why);
             }
         };
-        Ok(Plan {
+        Ok(PlanView {
             computed_at: k,
             first_step: k,
-            m: self.m,
+            inputs_per_step: self.m,
             inputs: &self.out_buf[..n * self.m],
         })
     }
@@ -765,7 +765,7 @@ impl ControlLaw for GpcNcs {
         &mut self,
         k: u64,
         _deadline: &mut dyn FnMut() -> bool,
-    ) -> Result<Plan<'_>, NoPlan> {
+    ) -> Result<PlanView<'_>, NoPlan> {
         self.run_tick(k)
     }
 
@@ -840,7 +840,7 @@ mod tests {
         for k in 0..600u64 {
             let y: Vec<f64> = plant.output().iter().map(|v| v * 25.0).collect();
             ctrl.handle_sample(k, &y).unwrap();
-            let u: Vec<f64> = ctrl.tick(k).unwrap().step(0).to_vec();
+            let u: Vec<f64> = ctrl.tick(k).unwrap().step_inputs(0).unwrap().to_vec();
             ctrl.handle_actuator_report(k, &u, Some(0)).unwrap();
             let r = path.value(k as i64);
             for i in 0..2 {
@@ -959,7 +959,7 @@ mod tests {
             if k == 25 {
                 c.handle_sample(20, &ys[20]).unwrap();
             }
-            let u = c.tick(k).unwrap().step(0).to_vec();
+            let u = c.tick(k).unwrap().step_inputs(0).unwrap().to_vec();
             c.handle_actuator_report(k, &u, Some(0)).unwrap();
             plant.advance(&[u[0] / 42.0 + 0.05, u[1] / 42.0 - 0.02]);
             if k == 22 {
@@ -1073,7 +1073,7 @@ mod tests {
             let y: Vec<f64> = plant.output().iter().map(|v| v * 25.0).collect();
             c.handle_sample(k, &y).unwrap();
             let plan = c.tick(k).unwrap();
-            let u = plan.step(0).to_vec();
+            let u = plan.step_inputs(0).unwrap().to_vec();
             let exciting = c.last_tick_info().exciting;
             if k < 30 {
                 assert!(exciting);

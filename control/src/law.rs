@@ -51,7 +51,7 @@ use serde::Serialize;
 
 use crate::counters::{GpcLocalCounters, GpcNcsCounters, HinfCounters, MpcCounters, PidCounters};
 pub use crate::history::{HandOver, HistoryEntry, SampleError, SentPlan};
-use crate::plan::Plan;
+use ncs_protocol::PlanView;
 
 /// Why a tick produced no plan (nothing is sent; the actuator keeps executing its buffer).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -271,7 +271,7 @@ pub trait ControlLaw: fmt::Debug + Send {
     ) -> Result<(), SampleError>;
 
     /// Runs tick `k`: the plan `u(k), u(k+1), …` in physical units, or why there is none.
-    fn tick(&mut self, k: u64) -> Result<Plan<'_>, NoPlan> {
+    fn tick(&mut self, k: u64) -> Result<PlanView<'_>, NoPlan> {
         self.tick_with_deadline(k, &mut || false)
     }
 
@@ -282,7 +282,7 @@ pub trait ControlLaw: fmt::Debug + Send {
         &mut self,
         k: u64,
         deadline: &mut dyn FnMut() -> bool,
-    ) -> Result<Plan<'_>, NoPlan>;
+    ) -> Result<PlanView<'_>, NoPlan>;
 
     /// The law's counters.
     fn counters(&self) -> LawCounters;

@@ -6,6 +6,8 @@
 //! Nothing here reads a clock, a socket or a global RNG. Time is the sample index `k` (the
 //! common language of all nodes, DESIGN §1) plus integer-nanosecond delays; the node shells
 //! translate protocol messages into the calls below and the returned plans back into messages.
+//! A plan is the protocol's borrowed [`ncs_protocol::PlanView`], the one plan type the laws, the
+//! messages and the actuator share.
 //!
 //! | module | thesis / reference | what |
 //! |---|---|---|
@@ -34,7 +36,7 @@
 //! // Sensor packet for sample 0 (positions in mm), then the tick for k = 0.
 //! ctrl.handle_sample(0, &[0.0, 0.0]).unwrap();
 //! let plan = ctrl.tick(0).unwrap();
-//! assert_eq!((plan.first_step, plan.steps(), plan.m), (0, 5, 2)); // u(0) … u(4), in mA
+//! assert_eq!((plan.first_step, plan.steps(), plan.inputs_per_step), (0, 5, 2)); // u(0) … u(4), in mA
 //! ```
 //!
 //! The reference's test vectors (E1, G1–G3, the Diophantine polynomials, RLS, Q1) are unit
@@ -59,7 +61,7 @@ pub mod law;
 mod linalg;
 pub mod mpc;
 pub mod pid;
-pub mod plan;
+mod plan;
 pub mod reference;
 pub mod ring;
 pub mod rls;

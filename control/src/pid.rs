@@ -15,9 +15,9 @@ use crate::history::{HistoryShape, InputHistoryMode, LoopHistory, NoPlanInput, S
 use crate::law::{
     ControlLaw, HandOver, LawCounters, NoPlan, ParameterError, ParameterInfo, checked, indexed,
 };
-use crate::plan::Plan;
 use crate::reference::Reference;
 use crate::ring::SlotState;
+use ncs_protocol::PlanView;
 
 /// Anti-wind-up method.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default)]
@@ -403,7 +403,7 @@ impl ControlLaw for PidLaw {
         &mut self,
         k: u64,
         _deadline: &mut dyn FnMut() -> bool,
-    ) -> Result<Plan<'_>, NoPlan> {
+    ) -> Result<PlanView<'_>, NoPlan> {
         if self.last_tick.is_some_and(|last| k <= last) {
             return Err(NoPlan::NotMonotonic);
         }
@@ -424,10 +424,10 @@ impl ControlLaw for PidLaw {
         }
         self.history.record_plan(k_i, &self.out);
         self.counters.plans += 1;
-        Ok(Plan {
+        Ok(PlanView {
             computed_at: k,
             first_step: k,
-            m: self.out.len(),
+            inputs_per_step: self.out.len(),
             inputs: &self.out,
         })
     }

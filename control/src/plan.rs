@@ -1,38 +1,14 @@
-//! Plans: the time-stamped input sequences the controller sends, and the controller's memory of
-//! them.
+//! The controller's memory of the plans it sent.
+//!
+//! A plan itself (the time-stamped input sequence a law returns from its tick and the controller
+//! sends) is [`ncs_protocol::PlanView`], the one plan type the protocol, the laws and the
+//! actuator share.
 //!
 //! With actuator-side buffering the input the plant receives at tick `t` is an element of an
 //! *older* plan (normally the one computed at `t − τ_ca`), not the first element of the plan
 //! computed at `t`. To keep its input history equal to what the actuator applies before the
 //! actuator's report arrives, the controller remembers its recent plans and looks the expected
 //! element up (reference §9.3).
-
-/// A planned input sequence `u(first_step) … u(first_step + n − 1)`, flat, `m` values per step,
-/// in the inputs' physical units. Borrowed from the controller: copy it into the outgoing
-/// message.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Plan<'a> {
-    /// The tick at which the plan was computed (`k_c`).
-    pub computed_at: u64,
-    /// The step of the first element (equal to `computed_at` for these controllers).
-    pub first_step: u64,
-    /// Inputs per step.
-    pub m: usize,
-    /// `n·m` values, step-major.
-    pub inputs: &'a [f64],
-}
-
-impl Plan<'_> {
-    /// Number of steps `n`.
-    pub fn steps(&self) -> usize {
-        self.inputs.len().checked_div(self.m).unwrap_or(0)
-    }
-
-    /// The inputs for step `first_step + j`.
-    pub fn step(&self, j: usize) -> &[f64] {
-        &self.inputs[j * self.m..(j + 1) * self.m]
-    }
-}
 
 /// Recent plans in normalised units, indexed by the tick that computed them.
 #[derive(Clone, Debug)]
@@ -103,15 +79,5 @@ mod tests {
         assert_eq!(store.expected(13, 0), Some(&[22.0][..]));
         assert_eq!(store.expected(16, 2), Some(&[22.0][..])); // past the end: last element
         assert_eq!(store.expected(11, 2), None);
-        assert_eq!(
-            Plan {
-                computed_at: 1,
-                first_step: 1,
-                m: 2,
-                inputs: &[1.0, 2.0, 3.0, 4.0]
-            }
-            .step(1),
-            &[3.0, 4.0]
-        );
     }
 }

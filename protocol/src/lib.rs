@@ -44,6 +44,6 @@ pub use counters::DropCounters;
 pub use error::{DecodeError, EncodeError};
 pub use messages::{
     ActuatorCounters, ActuatorReport, AppliedSource, ClockReply, ClockRequest, ControlSequence,
-    Message, RunControl, SensorSample,
+    Message, PlanView, RunControl, SensorSample,
 };
 pub use seq::SeqNum;

@@ -44,8 +44,8 @@ use crate::law::{
     ControlLaw, HandOver, HistoryEntry, LawCounters, LawTickInfo, NoPlan, ParameterError,
     ParameterInfo, checked,
 };
-use crate::plan::Plan;
 use crate::reference::Reference;
+use ncs_protocol::PlanView;
 
 /// The longest prediction a tick runs (steps from the sample to the plan's end): beyond it the
 /// sample is too old to predict from and the tick gives no plan.
@@ -733,13 +733,13 @@ impl ControlLaw for HinfFeedback {
         &mut self,
         k: u64,
         _deadline: &mut dyn FnMut() -> bool,
-    ) -> Result<Plan<'_>, NoPlan> {
+    ) -> Result<PlanView<'_>, NoPlan> {
         let m = HinfFeedback::inputs(self);
         match HinfFeedback::tick(self, k) {
-            Ok(inputs) => Ok(Plan {
+            Ok(inputs) => Ok(PlanView {
                 computed_at: k,
                 first_step: k,
-                m,
+                inputs_per_step: m,
                 inputs,
             }),
             Err(TickError::NotMonotonic) => Err(NoPlan::NotMonotonic),

@@ -11,7 +11,7 @@
 //! // State packet for sample 0 in physical units (mm, mm/s, psi, psi): a 5 mm offset.
 //! ctrl.handle_sample(0, &[5.0, 0.0, 0.0, 0.0]).unwrap();
 //! let plan = ctrl.tick(0).unwrap();
-//! assert_eq!((plan.first_step, plan.steps(), plan.m), (0, 15, 1)); // u(0) … u(14), in mA
+//! assert_eq!((plan.first_step, plan.steps(), plan.inputs_per_step), (0, 15, 1)); // u(0) … u(14), in mA
 //! // Later: ctrl.handle_actuator_report(step, &applied_ma, Some(tau_ca_ns)) for each report.
 //! ```
 //!
@@ -38,7 +38,7 @@ use crate::horizon::delay_steps;
 use crate::law::{
     ControlLaw, HandOver, LawCounters, LawTickInfo, NoPlan, ParameterError, ParameterInfo, checked,
 };
-use crate::plan::Plan;
+use ncs_protocol::PlanView;
 
 /// The prediction model: `A` (n×n) and `B` (n×m), row-major, normalised units.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -568,7 +568,7 @@ impl Mpc {
     }
 
     /// Runs the controller at tick `k` with only the iteration cap as budget.
-    pub fn tick(&mut self, k: u64) -> Option<Plan<'_>> {
+    pub fn tick(&mut self, k: u64) -> Option<PlanView<'_>> {
         self.tick_with_deadline(k, || false)
     }
 
@@ -579,12 +579,12 @@ impl Mpc {
         &mut self,
         k: u64,
         deadline: impl FnMut() -> bool,
-    ) -> Option<Plan<'_>> {
+    ) -> Option<PlanView<'_>> {
         self.run_tick(k, deadline).ok()
     }
 
     /// [`Mpc::tick_with_deadline`] with the reason when there is no plan.
-    fn run_tick(&mut self, k: u64, deadline: impl FnMut() -> bool) -> Result<Plan<'_>, NoPlan> {
+    fn run_tick(&mut self, k: u64, deadline: impl FnMut() -> bool) -> Result<PlanView<'_>, NoPlan> {
         let Some(k_i) = self.history.begin_tick(k) else {
             self.counters.non_monotonic_ticks += 1;
             return Err(NoPlan::NotMonotonic);
@@ -594,10 +594,10 @@ impl Mpc {
             self.history.set_expected_input(k_i);
             return Err(why);
         }
-        Ok(Plan {
+        Ok(PlanView {
             computed_at: k,
             first_step: k,
-            m: self.m,
+            inputs_per_step: self.m,
             inputs: &self.out_buf,
         })
     }
@@ -814,7 +814,7 @@ impl ControlLaw for Mpc {
         &mut self,
         k: u64,
         deadline: &mut dyn FnMut() -> bool,
-    ) -> Result<Plan<'_>, NoPlan> {
+    ) -> Result<PlanView<'_>, NoPlan> {
         self.run_tick(k, deadline)
     }
 

@@ -1,9 +1,18 @@
-//! `ControlSequence`: a plan of inputs for several future steps, controller to actuator.
+//! `ControlSequence`: a plan of inputs for several future steps, controller to actuator, and
+//! [`PlanView`], the borrowed form of a plan that the controller's laws produce and the
+//! actuator's core consumes.
 //!
 //! The thesis's controller sends the whole predicted sequence `u(k), u(k+1), ..., u(k+Hu)` in
 //! one time-stamped packet, so the actuator can bridge delays and losses from its buffer. Inputs
 //! are stored flat, step-major (`m` values for the first step, then `m` for the next), which is
 //! also their order on the wire.
+//!
+//! A plan is the same four things wherever it is: the step it was computed at, the step its
+//! first input vector is for, `m`, and the flat inputs. [`ControlSequence`] owns them (it is what
+//! is encoded and decoded); [`PlanView`] borrows them, so a control law can hand out its plan
+//! without copying it and the actuator can take a decoded message's plan
+//! ([`ControlSequence::view`]) without converting it. The step arithmetic is written once, on
+//! the view.
 
 use serde::Serialize;
 
@@ -25,6 +34,64 @@ pub struct ControlSequence {
     /// The inputs, flat and step-major: a non-zero multiple of `m` values, at most
     /// [`MAX_STEPS`] steps, all finite.
     pub inputs: Vec<f64>,
+}
+
+/// A plan, borrowed: inputs for steps `first_step .. first_step + steps()`, computed at step
+/// `computed_at`, `inputs_per_step` values per step, flat and step-major.
+///
+/// What a control law returns from its tick and what the actuator's core takes; a received
+/// [`ControlSequence`] gives one with [`ControlSequence::view`]. A view is not checked: a
+/// `inputs_per_step` of 0 or a length that is not a multiple of it gives only the whole steps
+/// there are (none for 0), and whoever applies a plan checks its shape and values first.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanView<'a> {
+    /// The step whose measurements the plan was computed from; larger is newer.
+    pub computed_at: u64,
+    /// The step the first input vector is for (normally `computed_at`).
+    pub first_step: u64,
+    /// `m`, the inputs per step.
+    pub inputs_per_step: usize,
+    /// The inputs, `steps() * m` values, step by step, in the inputs' physical units.
+    pub inputs: &'a [f64],
+}
+
+impl<'a> PlanView<'a> {
+    /// Number of whole steps the plan covers (0 if `inputs_per_step` is 0).
+    pub fn steps(&self) -> usize {
+        self.inputs
+            .len()
+            .checked_div(self.inputs_per_step)
+            .unwrap_or(0)
+    }
+
+    /// The last step covered (`first_step` for a one-step plan).
+    pub fn last_step(&self) -> u64 {
+        self.first_step
+            .saturating_add((self.steps() as u64).saturating_sub(1))
+    }
+
+    /// The input vector of the plan's `j`-th step (step `first_step + j`), if it has one.
+    pub fn step_inputs(&self, j: usize) -> Option<&'a [f64]> {
+        if j >= self.steps() {
+            return None;
+        }
+        let start = j.checked_mul(self.inputs_per_step)?;
+        self.inputs
+            .get(start..start.checked_add(self.inputs_per_step)?)
+    }
+
+    /// The input vector for absolute step `step`, if the plan covers it.
+    pub fn inputs_for(&self, step: u64) -> Option<&'a [f64]> {
+        let j = usize::try_from(step.checked_sub(self.first_step)?).ok()?;
+        self.step_inputs(j)
+    }
+
+    /// The step vectors in order.
+    pub fn step_vectors(&self) -> impl Iterator<Item = &'a [f64]> + use<'a> {
+        self.inputs
+            .chunks_exact(self.inputs_per_step.max(1))
+            .take(self.steps())
+    }
 }
 
 /// Body layout: postcard of this struct.
@@ -50,35 +117,34 @@ impl ControlSequence {
         }
     }
 
+    /// The plan, borrowed.
+    pub fn view(&self) -> PlanView<'_> {
+        PlanView {
+            computed_at: self.computed_at,
+            first_step: self.first_step,
+            inputs_per_step: usize::from(self.inputs_per_step),
+            inputs: &self.inputs,
+        }
+    }
+
     /// Number of steps the plan covers (0 if `inputs_per_step` is 0).
     pub fn steps(&self) -> usize {
-        match self.inputs_per_step {
-            0 => 0,
-            m => self.inputs.len() / usize::from(m),
-        }
+        self.view().steps()
     }
 
     /// The last step covered (`first_step` for a one-step plan).
     pub fn last_step(&self) -> u64 {
-        self.first_step
-            .saturating_add((self.steps() as u64).saturating_sub(1))
+        self.view().last_step()
     }
 
     /// The input vector for absolute step `step`, if the plan covers it.
     pub fn inputs_for(&self, step: u64) -> Option<&[f64]> {
-        let index = usize::try_from(step.checked_sub(self.first_step)?).ok()?;
-        if index >= self.steps() {
-            return None;
-        }
-        let m = usize::from(self.inputs_per_step);
-        self.inputs.get(index * m..(index + 1) * m)
+        self.view().inputs_for(step)
     }
 
     /// The step vectors in order.
     pub fn step_vectors(&self) -> impl Iterator<Item = &[f64]> {
-        self.inputs
-            .chunks_exact(usize::from(self.inputs_per_step.max(1)))
-            .take(self.steps())
+        self.view().step_vectors()
     }
 
     fn check(&self) -> Result<u16, EncodeError> {
@@ -170,6 +236,41 @@ mod tests {
         assert_eq!(p.inputs_for(302), Some(&[2.0, -2.0][..]));
         assert_eq!(p.inputs_for(304), None);
         assert_eq!(p.step_vectors().count(), 3);
+    }
+
+    #[test]
+    fn the_view_borrows_the_same_plan() {
+        let p = plan();
+        let view = p.view();
+        assert_eq!(
+            (view.computed_at, view.first_step, view.inputs_per_step),
+            (300, 301, 2)
+        );
+        assert!(std::ptr::eq(view.inputs, p.inputs.as_slice()));
+        assert_eq!(view.step_inputs(0), Some(&[1.0, -1.0][..]));
+        assert_eq!(view.step_inputs(2), Some(&[3.0, -3.0][..]));
+        assert_eq!(view.step_inputs(3), None);
+        assert_eq!(view.inputs_for(303), Some(&[3.0, -3.0][..]));
+        assert_eq!(view.last_step(), 303);
+        // Malformed shapes give only the whole steps there are.
+        let ragged = PlanView {
+            inputs_per_step: 2,
+            inputs: &[1.0, 2.0, 3.0],
+            ..view
+        };
+        assert_eq!((ragged.steps(), ragged.step_inputs(1)), (1, None));
+        let no_width = PlanView {
+            inputs_per_step: 0,
+            ..view
+        };
+        assert_eq!(
+            (
+                no_width.steps(),
+                no_width.step_inputs(0),
+                no_width.step_vectors().count()
+            ),
+            (0, None, 0)
+        );
     }
 
     #[test]

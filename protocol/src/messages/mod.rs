@@ -16,7 +16,7 @@ mod sensor_sample;
 pub use actuator_report::{ActuatorCounters, ActuatorReport, AppliedSource};
 pub use clock_reply::ClockReply;
 pub use clock_request::ClockRequest;
-pub use control_sequence::ControlSequence;
+pub use control_sequence::{ControlSequence, PlanView};
 pub use run_control::RunControl;
 pub use sensor_sample::SensorSample;
 
