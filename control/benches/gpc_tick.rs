@@ -22,7 +22,7 @@ use ncs_control::carima::{Carima, Simulator};
 use ncs_control::gpc_ncs::{GpcNcs, GpcNcsConfig};
 use ncs_control::reference::{ReferenceConfig, ReferenceList};
 
-const H: i64 = 10_000_000;
+const H: ncs_protocol::time::TimeDelta = ncs_protocol::time::TimeDelta::from_millis(10);
 
 /// (name, gain cache entries, alternate the horizon, RLS on).
 const VARIANTS: [(&str, usize, bool, bool); 4] = [
@@ -91,7 +91,7 @@ impl Driver {
                 let _ = self.ctrl.handle_actuator_report(
                     j - 1,
                     &self.applied[((j - 1) % 8) as usize],
-                    Some(tau_steps * H),
+                    Some(H.saturating_mul(tau_steps)),
                 );
             }
         }

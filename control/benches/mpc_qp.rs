@@ -154,14 +154,20 @@ fn bench(c: &mut Criterion) {
     // The whole controller tick (observer, QP data, warm start, solve, plan store), in a
     // closed loop from 5 mm that restarts every 300 ticks.
     let config = MpcConfig::default();
-    let mut ctrl = ncs_control::mpc::Mpc::new(&config, 10_000_000).expect("default mpc");
+    let mut ctrl =
+        ncs_control::mpc::Mpc::new(&config, ncs_protocol::time::TimeDelta::from_millis(10))
+            .expect("default mpc");
     let mut x = [0.2, 0.0, 0.0, 0.0];
     let mut k = 0u64;
     let mut base = 0u64;
     group.bench_function("mpc_tick", |b| {
         b.iter(|| {
             if k - base == 300 {
-                ctrl = ncs_control::mpc::Mpc::new(&config, 10_000_000).expect("default mpc");
+                ctrl = ncs_control::mpc::Mpc::new(
+                    &config,
+                    ncs_protocol::time::TimeDelta::from_millis(10),
+                )
+                .expect("default mpc");
                 x = [0.2, 0.0, 0.0, 0.0];
                 base = k;
             }
@@ -169,7 +175,7 @@ fn bench(c: &mut Criterion) {
             let phys = [x[0] * 25.0, x[1] * 200.0, x[2] * 500.0, x[3] * 500.0];
             let _ = ctrl.handle_sample(j, &phys);
             let u = ctrl.tick(j).map(|p| p.inputs[0]).unwrap_or(0.0);
-            let _ = ctrl.handle_actuator_report(j, &[u], Some(0));
+            let _ = ctrl.handle_actuator_report(j, &[u], Some(ncs_protocol::time::TimeDelta::ZERO));
             let mut next = [0.0; 4];
             model.step_into(&x, &[u / 42.0], &mut next);
             x = next;

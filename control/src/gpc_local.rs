@@ -18,6 +18,7 @@ use crate::law::{
 use crate::reference::{Reference, ReferenceError};
 use crate::ring::{IndexedRing, SlotState};
 use ncs_protocol::PlanView;
+use ncs_protocol::time::TimeDelta;
 
 pub use crate::counters::GpcLocalCounters;
 
@@ -284,7 +285,7 @@ impl ControlLaw for GpcLocal {
         &mut self,
         _step: u64,
         applied: &[f64],
-        _tau_ca_ns: Option<i64>,
+        _tau_ca: Option<TimeDelta>,
     ) -> Result<(), SampleError> {
         if applied.len() != self.m {
             return Err(SampleError::Width {
@@ -366,7 +367,7 @@ impl ControlLaw for GpcLocal {
             last_tick: u64::try_from(last).ok(),
             inputs: entries(&self.u, &self.in_scale),
             outputs,
-            tau_ca_ns: None,
+            tau_ca: None,
             last_plan: None,
         }
     }

@@ -5,8 +5,9 @@
 //!
 //! ```no_run
 //! # use ncs_control::gpc_ncs::{GpcNcs, GpcNcsConfig};
-//! let mut ctrl = GpcNcs::new(&GpcNcsConfig::default(), 10_000_000).unwrap();
-//! # let (k, j, y, applied, tau_ca) = (0u64, 0u64, [0.0, 0.0], [0.0, 0.0], Some(20_000_000));
+//! # use ncs_protocol::time::TimeDelta;
+//! let mut ctrl = GpcNcs::new(&GpcNcsConfig::default(), TimeDelta::from_millis(10)).unwrap();
+//! # let (k, j, y, applied, tau_ca) = (0u64, 0u64, [0.0, 0.0], [0.0, 0.0], Some(TimeDelta::from_millis(20)));
 //! // For every sensor packet delivered since the last tick (any order):
 //! let _ = ctrl.handle_sample(j, &y);                        // y(j) in mm
 //! let _ = ctrl.handle_actuator_report(j.wrapping_sub(1), &applied, tau_ca); // what was applied at j−1
@@ -27,6 +28,7 @@
 //! from the future, duplicated, or older than the history; a tick that would produce
 //! non-finite inputs returns `None` and is counted.
 
+use ncs_protocol::time::TimeDelta;
 use serde::{Deserialize, Serialize};
 
 use crate::carima::{Carima, ModelConfig, ModelError};
@@ -171,7 +173,7 @@ pub struct TickInfo {
 pub struct GpcNcs {
     p: usize,
     m: usize,
-    period_ns: i64,
+    period: TimeDelta,
     h1: usize,
     rule: HorizonRule,
     gpc: Gpc,
@@ -212,11 +214,11 @@ fn channels(
 }
 
 impl GpcNcs {
-    /// A controller from its configuration and the sampling period `h` in nanoseconds.
-    pub fn new(config: &GpcNcsConfig, period_ns: i64) -> Result<Self, ControllerConfigError> {
+    /// A controller from its configuration and the sampling period `h`.
+    pub fn new(config: &GpcNcsConfig, period: TimeDelta) -> Result<Self, ControllerConfigError> {
         let model = config.model.build()?;
         let references = config.reference.build(model.outputs())?;
-        Self::with_model(config, model, references, period_ns)
+        Self::with_model(config, model, references, period)
     }
 
     /// As [`GpcNcs::new`], with the model and references given directly (the configuration's
@@ -225,11 +227,11 @@ impl GpcNcs {
         config: &GpcNcsConfig,
         model: Carima,
         references: Vec<Reference>,
-        period_ns: i64,
+        period: TimeDelta,
     ) -> Result<Self, ControllerConfigError> {
         let (p, m) = (model.outputs(), model.inputs());
         let g = &config.gpc;
-        if period_ns <= 0 {
+        if period <= TimeDelta::ZERO {
             return Err(ControllerConfigError::Range("period must be positive"));
         }
         if g.h1 == 0 || g.hu_max == 0 || g.alpha + g.beta == 0 || g.alpha + g.beta + 1 < g.h1 {
@@ -317,7 +319,7 @@ impl GpcNcs {
         Ok(Self {
             p,
             m,
-            period_ns,
+            period,
             h1: g.h1,
             rule,
             estimator: Estimator::new(&model, config.estimator.clone()),
@@ -339,7 +341,7 @@ impl GpcNcs {
                 capacity: history_len,
                 plan_steps: g.hu_max + 1,
                 plans: plan_capacity,
-                period_ns,
+                period,
                 mode: config.input_history,
                 no_plan_input: NoPlanInput::HoldLast,
             }),
@@ -416,16 +418,16 @@ impl GpcNcs {
     }
 
     /// The actuator's report: at `step` it applied `applied` (physical units), and the newest
-    /// plan arrival it had measured by then took `tau_ca_ns` (None before any plan arrived).
+    /// plan arrival it had measured by then took `tau_ca` (None before any plan arrived).
     /// The newest report (by step) sets the delay used for the horizon; in `reported` mode the
     /// applied values replace the controller's expectation.
     pub fn handle_actuator_report(
         &mut self,
         step: u64,
         applied: &[f64],
-        tau_ca_ns: Option<i64>,
+        tau_ca: Option<TimeDelta>,
     ) -> Result<(), SampleError> {
-        let result = self.history.accept_report(step, applied, tau_ca_ns);
+        let result = self.history.accept_report(step, applied, tau_ca);
         match result {
             Ok(()) => self.counters.reports += 1,
             Err(_) => self.counters.reports_dropped += 1,
@@ -506,13 +508,13 @@ impl GpcNcs {
                 return Err(NoPlan::SensorLinkFailed);
             }
         };
-        let tau_ca_ns = self.history.tau_ca_ns();
-        let tau_ca_steps = delay_steps(tau_ca_ns, self.period_ns);
+        let tau_ca = self.history.tau_ca();
+        let tau_ca_steps = delay_steps(tau_ca, self.period);
         let h = self.rule.horizons(tau_ca_steps);
-        let period_ms = self.period_ns as f64 / 1e6;
+        let period_ms = self.period.as_nanos() as f64 / 1e6;
         let tau_hat = self
             .ewma
-            .update(tau_sc as f64 * period_ms + tau_ca_ns as f64 / 1e6)
+            .update(tau_sc as f64 * period_ms + tau_ca.as_nanos() as f64 / 1e6)
             .unwrap_or(0.0);
         let weight = if self.schedule.enabled {
             let w = self.schedule.weight(tau_hat);
@@ -756,9 +758,9 @@ impl ControlLaw for GpcNcs {
         &mut self,
         step: u64,
         applied: &[f64],
-        tau_ca_ns: Option<i64>,
+        tau_ca: Option<TimeDelta>,
     ) -> Result<(), SampleError> {
-        self.handle_actuator_report(step, applied, tau_ca_ns)
+        self.handle_actuator_report(step, applied, tau_ca)
     }
 
     fn tick_with_deadline(
@@ -818,7 +820,7 @@ mod tests {
     use crate::carima::Simulator;
     use crate::reference::{QuinticPath, ReferenceConfig};
 
-    const H: i64 = 10_000_000;
+    const H: TimeDelta = TimeDelta::from_millis(10);
 
     fn controller(config: &GpcNcsConfig) -> GpcNcs {
         GpcNcs::new(config, H).unwrap()
@@ -841,7 +843,8 @@ mod tests {
             let y: Vec<f64> = plant.output().iter().map(|v| v * 25.0).collect();
             ctrl.handle_sample(k, &y).unwrap();
             let u: Vec<f64> = ctrl.tick(k).unwrap().step_inputs(0).unwrap().to_vec();
-            ctrl.handle_actuator_report(k, &u, Some(0)).unwrap();
+            ctrl.handle_actuator_report(k, &u, Some(TimeDelta::ZERO))
+                .unwrap();
             let r = path.value(k as i64);
             for i in 0..2 {
                 last_err[i] = (y[i] - r).abs();
@@ -960,7 +963,8 @@ mod tests {
                 c.handle_sample(20, &ys[20]).unwrap();
             }
             let u = c.tick(k).unwrap().step_inputs(0).unwrap().to_vec();
-            c.handle_actuator_report(k, &u, Some(0)).unwrap();
+            c.handle_actuator_report(k, &u, Some(TimeDelta::ZERO))
+                .unwrap();
             plant.advance(&[u[0] / 42.0 + 0.05, u[1] / 42.0 - 0.02]);
             if k == 22 {
                 // Estimated with the (mismatched) nominal model: not the true value.
@@ -983,7 +987,8 @@ mod tests {
         let mut step = |c: &mut GpcNcs, tau: Option<i64>| {
             c.handle_sample(k, &[0.0, 0.0]).unwrap();
             if k > 0 {
-                c.handle_actuator_report(k - 1, &[0.0, 0.0], tau).unwrap();
+                c.handle_actuator_report(k - 1, &[0.0, 0.0], tau.map(TimeDelta::from_nanos))
+                    .unwrap();
             }
             let n = c.tick(k).unwrap().steps();
             k += 1;
@@ -996,7 +1001,7 @@ mod tests {
         assert_eq!(step(&mut c, Some(-5)), (4, 5)); // clock error: never below zero steps
         assert_eq!(step(&mut c, Some(1_000_000_000)), (20, 21)); // bounded by hu-max
         // An older report does not override a newer one.
-        c.handle_actuator_report(2, &[0.0, 0.0], Some(0))
+        c.handle_actuator_report(2, &[0.0, 0.0], Some(TimeDelta::ZERO))
             .unwrap_err(); // duplicate of step 2
         let before = c.counters().gain_rebuilds;
         for _ in 0..3 {
@@ -1037,7 +1042,7 @@ mod tests {
             };
             c.handle_sample(k, &[0.0, 0.0]).unwrap();
             if k > 0 {
-                c.handle_actuator_report(k - 1, &[0.0, 0.0], Some(tau_ms * 1_000_000))
+                c.handle_actuator_report(k - 1, &[0.0, 0.0], Some(TimeDelta::from_millis(tau_ms)))
                     .unwrap();
             }
             c.tick(k).unwrap();
@@ -1085,7 +1090,8 @@ mod tests {
             if k > 32 {
                 assert!(!exciting);
             }
-            c.handle_actuator_report(k, &u, Some(0)).unwrap();
+            c.handle_actuator_report(k, &u, Some(TimeDelta::ZERO))
+                .unwrap();
             plant.advance(&[u[0] / 42.0, u[1] / 42.0]);
         }
         assert!(c.counters().rls_updates >= 55);
@@ -1151,6 +1157,6 @@ mod tests {
             GpcNcs::new(&bad, H),
             Err(ControllerConfigError::Channels { name: "gpc.q", .. })
         ));
-        assert!(GpcNcs::new(&GpcNcsConfig::default(), 0).is_err());
+        assert!(GpcNcs::new(&GpcNcsConfig::default(), TimeDelta::ZERO).is_err());
     }
 }

@@ -14,6 +14,7 @@
 //! Values are stored in the law's normalised units (physical value / scale); the scales are
 //! given at construction.
 
+use ncs_protocol::time::TimeDelta;
 use serde::{Deserialize, Serialize};
 
 use crate::horizon::delay_steps;
@@ -102,8 +103,8 @@ pub struct HandOver {
     pub inputs: Vec<HistoryEntry>,
     /// Outputs measured or estimated, oldest first.
     pub outputs: Vec<HistoryEntry>,
-    /// The newest `τ_ca` the actuator reported, ns.
-    pub tau_ca_ns: Option<i64>,
+    /// The newest `τ_ca` the actuator reported.
+    pub tau_ca: Option<TimeDelta>,
     /// The plan the node sent last (the node fills it in: only it knows what was sent).
     pub last_plan: Option<SentPlan>,
 }
@@ -148,8 +149,8 @@ pub struct HistoryShape {
     pub plan_steps: usize,
     /// Plans remembered.
     pub plans: usize,
-    /// The control period in nanoseconds (converts `τ_ca` to steps).
-    pub period_ns: i64,
+    /// The control period (converts `τ_ca` to steps).
+    pub period: TimeDelta,
     /// Which inputs the history holds.
     pub mode: InputHistoryMode,
     /// The input assumed where no plan is remembered.
@@ -166,10 +167,10 @@ pub struct LoopHistory {
     in_scale: Vec<f64>,
     mode: InputHistoryMode,
     no_plan_input: NoPlanInput,
-    period_ns: i64,
+    period: TimeDelta,
     newest_measured: i64,
     newest_report: i64,
-    tau_ca_ns: i64,
+    tau_ca: TimeDelta,
     tau_ca_known: bool,
     last_tick: Option<i64>,
     scratch_p: Vec<f64>,
@@ -188,10 +189,10 @@ impl LoopHistory {
             in_scale: shape.input_scale,
             mode: shape.mode,
             no_plan_input: shape.no_plan_input,
-            period_ns: shape.period_ns,
+            period: shape.period,
             newest_measured: -1,
             newest_report: -1,
-            tau_ca_ns: 0,
+            tau_ca: TimeDelta::ZERO,
             tau_ca_known: false,
             last_tick: None,
             scratch_p: vec![0.0; p],
@@ -234,19 +235,19 @@ impl LoopHistory {
         self.last_tick
     }
 
-    /// The newest reported `τ_ca` in ns (0 before any).
-    pub fn tau_ca_ns(&self) -> i64 {
-        self.tau_ca_ns
+    /// The newest reported `τ_ca` (zero before any).
+    pub fn tau_ca(&self) -> TimeDelta {
+        self.tau_ca
     }
 
     /// The newest reported `τ_ca` in whole steps, rounded up.
     pub fn tau_ca_steps(&self) -> usize {
-        delay_steps(self.tau_ca_ns, self.period_ns)
+        delay_steps(self.tau_ca, self.period)
     }
 
-    /// The control period in ns.
-    pub fn period_ns(&self) -> i64 {
-        self.period_ns
+    /// The control period.
+    pub fn period(&self) -> TimeDelta {
+        self.period
     }
 
     /// Physical units per normalised output.
@@ -314,14 +315,14 @@ impl LoopHistory {
         Ok(())
     }
 
-    /// The actuator applied `applied` (physical units) at `step`; `tau_ca_ns` is the newest
+    /// The actuator applied `applied` (physical units) at `step`; `tau_ca` is the newest
     /// plan arrival delay it had measured (None before any plan arrived). The newest report
     /// (by step) sets the delay; in `reported` mode the values replace the expectation.
     pub fn accept_report(
         &mut self,
         step: u64,
         applied: &[f64],
-        tau_ca_ns: Option<i64>,
+        tau_ca: Option<TimeDelta>,
     ) -> Result<(), SampleError> {
         if applied.len() != self.inputs_len() {
             return Err(SampleError::Width {
@@ -338,8 +339,8 @@ impl LoopHistory {
         }
         if s > self.newest_report {
             self.newest_report = s;
-            if let Some(tau) = tau_ca_ns {
-                self.tau_ca_ns = tau.max(0);
+            if let Some(tau) = tau_ca {
+                self.tau_ca = tau.max(TimeDelta::ZERO);
                 self.tau_ca_known = true;
             }
         }
@@ -374,7 +375,7 @@ impl LoopHistory {
         if self.inputs.state(t) == SlotState::Measured {
             return;
         }
-        let delay = delay_steps(self.tau_ca_ns, self.period_ns);
+        let delay = delay_steps(self.tau_ca, self.period);
         match self.plans.expected(t, delay) {
             Some(v) => self.scratch_m.copy_from_slice(v),
             None => match self.no_plan_input {
@@ -449,7 +450,7 @@ impl LoopHistory {
             last_tick: self.last_tick.and_then(|k| u64::try_from(k).ok()),
             inputs: entries(&self.inputs, &self.in_scale),
             outputs: entries(&self.outputs, &self.out_scale),
-            tau_ca_ns: self.tau_ca_known.then_some(self.tau_ca_ns),
+            tau_ca: self.tau_ca_known.then_some(self.tau_ca),
             last_plan: None,
         }
     }
@@ -461,8 +462,8 @@ impl LoopHistory {
         if let Some(k) = from.last_tick.and_then(|k| i64::try_from(k).ok()) {
             self.last_tick = Some(self.last_tick.map_or(k, |own| own.max(k)));
         }
-        if let Some(tau) = from.tau_ca_ns {
-            self.tau_ca_ns = tau.max(0);
+        if let Some(tau) = from.tau_ca {
+            self.tau_ca = tau.max(TimeDelta::ZERO);
             self.tau_ca_known = true;
         }
         let (p, m) = (self.outputs_len(), self.inputs_len());
@@ -527,7 +528,7 @@ mod tests {
             capacity: 16,
             plan_steps: 4,
             plans: 8,
-            period_ns: 10_000_000,
+            period: TimeDelta::from_millis(10),
             mode,
             no_plan_input: NoPlanInput::Zero,
         })
@@ -548,7 +549,8 @@ mod tests {
         assert_eq!(h.accept_sample(2, &[1.0]), Err(SampleError::Future(2)));
         assert_eq!(h.begin_tick(40), Some(40));
         assert_eq!(h.accept_sample(3, &[1.0]), Err(SampleError::Stale(3)));
-        h.accept_report(40, &[5.0], Some(25_000_000)).unwrap();
+        h.accept_report(40, &[5.0], Some(TimeDelta::from_millis(25)))
+            .unwrap();
         assert_eq!(h.tau_ca_steps(), 3);
         assert_eq!(h.inputs().get(40), &[0.5]);
     }
@@ -559,12 +561,12 @@ mod tests {
         for k in 0..5u64 {
             a.accept_sample(k, &[k as f64]).unwrap();
             a.begin_tick(k).unwrap();
-            a.accept_report(k, &[3.0 * k as f64], Some(5_000_000))
+            a.accept_report(k, &[3.0 * k as f64], Some(TimeDelta::from_millis(5)))
                 .unwrap();
         }
         let mut handed = a.hand_over();
         assert_eq!(handed.last_tick, Some(4));
-        assert_eq!(handed.tau_ca_ns, Some(5_000_000));
+        assert_eq!(handed.tau_ca, Some(TimeDelta::from_millis(5)));
         assert_eq!(handed.inputs.last().unwrap().values, vec![12.0]);
         assert_eq!(handed.outputs.len(), 5);
         handed.last_plan = Some(SentPlan {

@@ -11,12 +11,14 @@
 //! loop. The thesis's table is the default but the schedule is off by default, since its
 //! printed values are far too sluggish in simulation (reference §8.3).
 
+use ncs_protocol::time::TimeDelta;
 use serde::{Deserialize, Serialize};
 
 use crate::gpc::Horizons;
 
 /// `⌈delay/period⌉` in steps, on integer nanoseconds; negative delays (clock error) count as 0.
-pub fn delay_steps(delay_ns: i64, period_ns: i64) -> usize {
+pub fn delay_steps(delay: TimeDelta, period: TimeDelta) -> usize {
+    let (delay_ns, period_ns) = (delay.as_nanos(), period.as_nanos());
     if delay_ns <= 0 || period_ns <= 0 {
         return 0;
     }
@@ -222,14 +224,18 @@ mod tests {
 
     const MS: i64 = 1_000_000;
 
+    fn ns(n: i64) -> TimeDelta {
+        TimeDelta::from_nanos(n)
+    }
+
     #[test]
     fn delay_steps_is_an_exact_ceiling() {
-        assert_eq!(delay_steps(0, 10 * MS), 0);
-        assert_eq!(delay_steps(-5, 10 * MS), 0);
-        assert_eq!(delay_steps(1, 10 * MS), 1);
-        assert_eq!(delay_steps(10 * MS, 10 * MS), 1);
-        assert_eq!(delay_steps(20 * MS, 10 * MS), 2);
-        assert_eq!(delay_steps(20 * MS + 1, 10 * MS), 3);
+        assert_eq!(delay_steps(ns(0), ns(10 * MS)), 0);
+        assert_eq!(delay_steps(ns(-5), ns(10 * MS)), 0);
+        assert_eq!(delay_steps(ns(1), ns(10 * MS)), 1);
+        assert_eq!(delay_steps(ns(10 * MS), ns(10 * MS)), 1);
+        assert_eq!(delay_steps(ns(20 * MS), ns(10 * MS)), 2);
+        assert_eq!(delay_steps(ns(20 * MS + 1), ns(10 * MS)), 3);
     }
 
     #[test]
@@ -281,8 +287,11 @@ mod tests {
         };
         assert_eq!(thesis.horizons(4).hu, 6);
         // Switching point: a delay one nanosecond past a whole step adds a step.
-        assert_eq!(rule.horizons(delay_steps(30 * MS, 10 * MS)).hu, 7);
-        assert_eq!(rule.horizons(delay_steps(30 * MS + 1, 10 * MS)).hu, 8);
+        assert_eq!(rule.horizons(delay_steps(ns(30 * MS), ns(10 * MS))).hu, 7);
+        assert_eq!(
+            rule.horizons(delay_steps(ns(30 * MS + 1), ns(10 * MS))).hu,
+            8
+        );
     }
 
     #[test]

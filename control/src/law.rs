@@ -45,6 +45,7 @@
 //! assert!(e.contains("kp") && e.contains("-1"), "{e}");
 //! ```
 
+use ncs_protocol::time::TimeDelta;
 use std::fmt;
 
 use serde::Serialize;
@@ -262,12 +263,12 @@ pub trait ControlLaw: fmt::Debug + Send {
     /// A measurement `y(k)` in physical units.
     fn handle_sample(&mut self, k: u64, outputs: &[f64]) -> Result<(), SampleError>;
 
-    /// The actuator applied `applied` at `step`; `tau_ca_ns` is its newest measured delay.
+    /// The actuator applied `applied` at `step`; `tau_ca` is its newest measured delay.
     fn handle_actuator_report(
         &mut self,
         step: u64,
         applied: &[f64],
-        tau_ca_ns: Option<i64>,
+        tau_ca: Option<TimeDelta>,
     ) -> Result<(), SampleError>;
 
     /// Runs tick `k`: the plan `u(k), u(k+1), …` in physical units, or why there is none.
@@ -335,7 +336,7 @@ mod tests {
     use crate::pid::{AntiWindup, PidConfig, PidLaw};
     use crate::reference::Reference;
 
-    const H_NS: i64 = 10_000_000;
+    const H: TimeDelta = TimeDelta::from_millis(10);
 
     fn every_law() -> Vec<Box<dyn ControlLaw>> {
         let pid = PidConfig {
@@ -348,10 +349,10 @@ mod tests {
             anti_windup: AntiWindup::Clamping,
         };
         vec![
-            Box::new(GpcNcs::new(&GpcNcsConfig::default(), H_NS).unwrap()),
+            Box::new(GpcNcs::new(&GpcNcsConfig::default(), H).unwrap()),
             Box::new(GpcLocal::new(&GpcNcsConfig::default()).unwrap()),
             Box::new(PidLaw::new(vec![pid; 2], vec![Reference::Constant(1.0); 2], 0.01).unwrap()),
-            Box::new(Mpc::new(&MpcConfig::default(), H_NS).unwrap()),
+            Box::new(Mpc::new(&MpcConfig::default(), H).unwrap()),
             Box::new(
                 HinfFeedback::new(
                     &FeedbackModel::example1(&[-12.984, -0.5767], &[6.3553]),
@@ -432,7 +433,7 @@ mod tests {
         // A loop that another law has held at y = 3 mm with u = 5 mA applied for 40 steps.
         let mut from = HandOver {
             last_tick: Some(39),
-            tau_ca_ns: Some(20_000_000),
+            tau_ca: Some(TimeDelta::from_millis(20)),
             ..HandOver::default()
         };
         for k in 0..40u64 {
@@ -453,7 +454,7 @@ mod tests {
             measured: true,
         });
         let config = GpcNcsConfig::default();
-        let mut warm = GpcNcs::new(&config, H_NS).unwrap();
+        let mut warm = GpcNcs::new(&config, H).unwrap();
         warm.take_over(&from);
         assert_eq!(warm.history().last_tick(), Some(39));
         assert_eq!(warm.history().newest_measured(), 40);
@@ -468,7 +469,7 @@ mod tests {
         let first = ControlLaw::tick(&mut warm, 40).unwrap().inputs[0];
         // The same law started cold sees a plant at 3 mm with no input: its first input
         // starts from zero.
-        let mut cold = GpcNcs::new(&config, H_NS).unwrap();
+        let mut cold = GpcNcs::new(&config, H).unwrap();
         cold.handle_sample(0, &[3.0, 3.0]).unwrap();
         let cold_first = ControlLaw::tick(&mut cold, 0).unwrap().inputs[0];
         assert!(

@@ -32,7 +32,8 @@
 //!
 //! ```
 //! use ncs_control::gpc_ncs::{GpcNcs, GpcNcsConfig};
-//! let mut ctrl = GpcNcs::new(&GpcNcsConfig::default(), 10_000_000).unwrap();
+//! use ncs_protocol::time::TimeDelta;
+//! let mut ctrl = GpcNcs::new(&GpcNcsConfig::default(), TimeDelta::from_millis(10)).unwrap();
 //! // Sensor packet for sample 0 (positions in mm), then the tick for k = 0.
 //! ctrl.handle_sample(0, &[0.0, 0.0]).unwrap();
 //! let plan = ctrl.tick(0).unwrap();

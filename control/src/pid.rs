@@ -9,6 +9,7 @@
 //!   time constant `T_f` (backward Euler: `D ← T_f/(T_f+h) D − K_d/(T_f+h) (y − y_prev)`);
 //! * output limits.
 
+use ncs_protocol::time::TimeDelta;
 use serde::{Deserialize, Serialize};
 
 use crate::history::{HistoryShape, InputHistoryMode, LoopHistory, NoPlanInput, SampleError};
@@ -259,7 +260,7 @@ impl PidLaw {
                 Pid::new(c, h).map_err(|source| PidLawError::Channel { channel, source })
             })
             .collect::<Result<Vec<_>, _>>()?;
-        let period_ns = (h * 1e9).round() as i64;
+        let period = TimeDelta::from_nanos(((h * 1e9).round() as i64).max(1));
         Ok(PidLaw {
             pids,
             references,
@@ -274,7 +275,7 @@ impl PidLaw {
                 capacity: PID_HISTORY,
                 plan_steps: 1,
                 plans: 8,
-                period_ns: period_ns.max(1),
+                period,
                 mode: InputHistoryMode::Reported,
                 no_plan_input: NoPlanInput::HoldLast,
             }),
@@ -386,7 +387,7 @@ impl ControlLaw for PidLaw {
         &mut self,
         step: u64,
         applied: &[f64],
-        tau_ca_ns: Option<i64>,
+        tau_ca: Option<TimeDelta>,
     ) -> Result<(), SampleError> {
         if applied.len() != self.pids.len() {
             return Err(SampleError::Width {
@@ -395,7 +396,7 @@ impl ControlLaw for PidLaw {
             });
         }
         // Refusals here (late, duplicated) only leave the successor's history shorter.
-        let _ = self.history.accept_report(step, applied, tau_ca_ns);
+        let _ = self.history.accept_report(step, applied, tau_ca);
         Ok(())
     }
 
@@ -685,7 +686,7 @@ mod tests {
         // Another law drove the plant to y = 0.3 with u = 0.6 applied; reference 0.5.
         let mut from = HandOver {
             last_tick: Some(99),
-            tau_ca_ns: Some(3_000_000),
+            tau_ca: Some(TimeDelta::from_millis(3)),
             ..HandOver::default()
         };
         for k in 90..100u64 {

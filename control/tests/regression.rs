@@ -7,6 +7,7 @@
 // Test helpers outside #[test] functions: panicking on a broken loop is the point.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::needless_range_loop)]
 
+use ncs_protocol::time::TimeDelta;
 use std::collections::{BTreeMap, VecDeque};
 
 use rand::{Rng, SeedableRng};
@@ -18,7 +19,7 @@ use ncs_control::gpc_local::GpcLocal;
 use ncs_control::gpc_ncs::{GpcNcs, GpcNcsConfig, InputHistoryMode};
 use ncs_control::reference::{ReferenceConfig, ReferenceList};
 
-const H_NS: i64 = 10_000_000;
+const H: TimeDelta = TimeDelta::from_millis(10);
 const H_S: f64 = 0.01;
 const Y_SCALE: f64 = 25.0;
 const U_SCALE: f64 = 42.0;
@@ -26,7 +27,7 @@ const U_SCALE: f64 = 42.0;
 struct SensorPacket {
     k: u64,
     y_mm: Vec<f64>,
-    tau_ca_ns: Option<i64>,
+    tau_ca: Option<TimeDelta>,
     u_applied_prev: Option<Vec<f64>>,
 }
 
@@ -62,7 +63,7 @@ fn run(
     };
     config.estimator.mode = est;
     config.gpc.h1 = h1;
-    let mut ctrl = GpcNcs::new(&config, H_NS).unwrap();
+    let mut ctrl = GpcNcs::new(&config, H).unwrap();
     let out = run_with(&mut ctrl, plant, d_sc, d_ca, n);
     assert_eq!(ctrl.counters().non_finite, 0);
     out
@@ -82,7 +83,7 @@ fn run_links(ctrl: &mut GpcNcs, plant: Carima, sc: Link<'_>, ca: Link<'_>, n: us
     let mut to_act: Vec<(usize, PlanPacket)> = Vec::new();
     let mut buffer: BTreeMap<i64, (i64, [f64; 2])> = BTreeMap::new();
     let mut last_applied = [0.0; 2];
-    let mut tau_ca_measured: Option<i64> = None;
+    let mut tau_ca_measured: Option<TimeDelta> = None;
     let mut applied_prev: Option<Vec<f64>> = None;
     let mut out = Outcome::default();
     for k in 0..n {
@@ -95,7 +96,7 @@ fn run_links(ctrl: &mut GpcNcs, plant: Carima, sc: Link<'_>, ca: Link<'_>, n: us
                 SensorPacket {
                     k: k as u64,
                     y_mm: y_mm.to_vec(),
-                    tau_ca_ns: tau_ca_measured,
+                    tau_ca: tau_ca_measured,
                     u_applied_prev: applied_prev.clone(),
                 },
             ));
@@ -108,8 +109,7 @@ fn run_links(ctrl: &mut GpcNcs, plant: Carima, sc: Link<'_>, ca: Link<'_>, n: us
         for (_, s) in due {
             ctrl.handle_sample(s.k, &s.y_mm).unwrap();
             if let Some(u) = &s.u_applied_prev {
-                ctrl.handle_actuator_report(s.k - 1, u, s.tau_ca_ns)
-                    .unwrap();
+                ctrl.handle_actuator_report(s.k - 1, u, s.tau_ca).unwrap();
             }
         }
         if let Some(plan) = ctrl.tick(k as u64) {
@@ -132,7 +132,7 @@ fn run_links(ctrl: &mut GpcNcs, plant: Carima, sc: Link<'_>, ca: Link<'_>, n: us
         let (due, rest): (Vec<_>, Vec<_>) = to_act.drain(..).partition(|(at, _)| *at == k);
         to_act = rest;
         for (_, p) in due {
-            tau_ca_measured = Some((k as i64 - p.k_c) * H_NS);
+            tau_ca_measured = Some(H.saturating_mul(k as i64 - p.k_c));
             for (j, u) in p.inputs_ma.chunks(2).enumerate() {
                 let slot = p.k_c + j as i64;
                 if slot < k as i64 {
@@ -365,7 +365,7 @@ fn rls_identifies_the_integrator_in_closed_loop() {
     // the identified X pole converges to the integrator and tracking stays at about 0.3 mm.
     let mut config = GpcNcsConfig::default();
     config.rls.enabled = true;
-    let mut ctrl = GpcNcs::new(&config, H_NS).unwrap();
+    let mut ctrl = GpcNcs::new(&config, H).unwrap();
     let o = run_with(&mut ctrl, Carima::manipulator_integrating(), 2, 2, 1500);
     let a = ctrl.model().a();
     let (a1, a2) = (a[0][(0, 0)], a[1][(0, 0)]);
@@ -401,7 +401,7 @@ fn jittered_delays_loss_and_reordering_stay_bounded() {
             || (rng_sc.random::<f64>() >= loss).then(|| rng_sc.random_range(1..=max_delay));
         let mut ca =
             || (rng_ca.random::<f64>() >= loss).then(|| rng_ca.random_range(1..=max_delay));
-        let mut ctrl = GpcNcs::new(&GpcNcsConfig::default(), H_NS).unwrap();
+        let mut ctrl = GpcNcs::new(&GpcNcsConfig::default(), H).unwrap();
         let o = run_links(
             &mut ctrl,
             Carima::manipulator_integrating(),
@@ -444,7 +444,7 @@ fn rls_keeps_updating_under_persistent_excitation() {
         phase: 0.0,
         offset: 0.0,
     });
-    let mut ctrl = GpcNcs::new(&config, H_NS).unwrap();
+    let mut ctrl = GpcNcs::new(&config, H).unwrap();
     run_with(&mut ctrl, Carima::manipulator_nominal(), 2, 2, 2000);
     let c = ctrl.counters();
     assert!(c.rls_updates >= 1990, "{c:?}");

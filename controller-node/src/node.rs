@@ -52,6 +52,7 @@
 
 use std::collections::VecDeque;
 
+use ncs_control::horizon::delay_steps;
 use ncs_control::law::{ControlLaw, SampleError, SentPlan};
 use ncs_control::reference::Reference;
 use ncs_protocol::time::{RefTime, TimeDelta};
@@ -276,11 +277,6 @@ pub struct ControllerNode {
     counters: NodeCounters,
     logged: u16,
     deferred: VecDeque<Deferred>,
-}
-
-/// Whole steps of a delay, rounded up (0 for none).
-fn delay_steps(delay: TimeDelta, period: TimeDelta) -> usize {
-    ncs_control::horizon::delay_steps(delay.as_nanos(), period.as_nanos())
 }
 
 /// Most samples and reports kept for a core whose tick is late (a few periods' worth).
@@ -609,7 +605,7 @@ impl ControllerNode {
         tau_ca: Option<TimeDelta>,
     ) -> Result<Handled, DropReason> {
         self.law
-            .handle_actuator_report(step, applied, tau_ca.map(TimeDelta::as_nanos))
+            .handle_actuator_report(step, applied, tau_ca)
             .map_err(DropReason::Report)?;
         if self.newest_report.is_none_or(|s| step > s) {
             self.newest_report = Some(step);
@@ -921,8 +917,8 @@ impl ControllerNode {
                     m,
                     inputs: inputs.to_vec(),
                 });
-            if handed.tau_ca_ns.is_none() {
-                handed.tau_ca_ns = self.tau_ca.map(TimeDelta::as_nanos);
+            if handed.tau_ca.is_none() {
+                handed.tau_ca = self.tau_ca;
             }
             next.law.take_over(&handed);
             std::mem::swap(&mut self.law, &mut next.law);

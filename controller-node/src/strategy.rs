@@ -74,7 +74,7 @@ pub(crate) fn build_law(
     let mut gpc = config.gpc.clone();
     gpc.reference = config.reference.clone();
     Ok(match kind {
-        StrategyKind::GpcNcs => Box::new(GpcNcs::new(&gpc, period.as_nanos()).map_err(gpc_error)?),
+        StrategyKind::GpcNcs => Box::new(GpcNcs::new(&gpc, period).map_err(gpc_error)?),
         StrategyKind::GpcLocal => Box::new(GpcLocal::new(&gpc).map_err(gpc_error)?),
         StrategyKind::Pid => {
             let channels = config.pid.per_channel()?;
@@ -103,9 +103,7 @@ pub(crate) fn build_law(
                 })?,
             )
         }
-        StrategyKind::Mpc => {
-            Box::new(Mpc::new(&config.mpc, period.as_nanos()).map_err(ConfigError::Mpc)?)
-        }
+        StrategyKind::Mpc => Box::new(Mpc::new(&config.mpc, period).map_err(ConfigError::Mpc)?),
         StrategyKind::Hinf => Box::new(hinf_core(config, period)?),
     })
 }

@@ -38,6 +38,7 @@
 //! ```
 
 use nalgebra::{DMatrix, DVector};
+use ncs_protocol::time::TimeDelta;
 
 use crate::history::SampleError;
 use crate::law::{
@@ -717,7 +718,7 @@ impl ControlLaw for HinfFeedback {
         &mut self,
         _step: u64,
         applied: &[f64],
-        _tau_ca_ns: Option<i64>,
+        _tau_ca: Option<TimeDelta>,
     ) -> Result<(), SampleError> {
         let m = HinfFeedback::inputs(self);
         if applied.len() != m {
@@ -809,7 +810,7 @@ impl ControlLaw for HinfFeedback {
             last_tick: self.last_tick,
             inputs,
             outputs,
-            tau_ca_ns: None,
+            tau_ca: None,
             last_plan: None,
         }
     }

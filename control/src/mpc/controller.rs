@@ -7,12 +7,13 @@
 //!
 //! ```
 //! use ncs_control::mpc::{Mpc, MpcConfig};
-//! let mut ctrl = Mpc::new(&MpcConfig::default(), 10_000_000).unwrap();
+//! use ncs_protocol::time::TimeDelta;
+//! let mut ctrl = Mpc::new(&MpcConfig::default(), TimeDelta::from_millis(10)).unwrap();
 //! // State packet for sample 0 in physical units (mm, mm/s, psi, psi): a 5 mm offset.
 //! ctrl.handle_sample(0, &[5.0, 0.0, 0.0, 0.0]).unwrap();
 //! let plan = ctrl.tick(0).unwrap();
 //! assert_eq!((plan.first_step, plan.steps(), plan.inputs_per_step), (0, 15, 1)); // u(0) … u(14), in mA
-//! // Later: ctrl.handle_actuator_report(step, &applied_ma, Some(tau_ca_ns)) for each report.
+//! // Later: ctrl.handle_actuator_report(step, &applied_ma, Some(tau_ca)) for each report.
 //! ```
 //!
 //! Per tick: the newest measured state `k_n ≤ k` gives `τ_sc = k − k_n`; the observer
@@ -23,6 +24,7 @@
 //! active-set iterates are) but suboptimal, and counted.
 
 use nalgebra::{DMatrix, DVector};
+use ncs_protocol::time::TimeDelta;
 use serde::{Deserialize, Serialize};
 
 use super::condensed::{CondensedMpc, DesignError, MpcDesign, StateBound};
@@ -365,7 +367,7 @@ const SLACK_USED: f64 = 1e-9;
 pub struct Mpc {
     n: usize,
     m: usize,
-    period_ns: i64,
+    period: TimeDelta,
     model: StateSpace,
     problem: CondensedMpc,
     qp: DenseQp,
@@ -398,11 +400,11 @@ pub struct Mpc {
 const WEIGHT_MAX: f64 = 1e12;
 
 impl Mpc {
-    /// A controller from its configuration and the sampling period `h` in nanoseconds.
-    pub fn new(config: &MpcConfig, period_ns: i64) -> Result<Self, MpcConfigError> {
+    /// A controller from its configuration and the sampling period `h`.
+    pub fn new(config: &MpcConfig, period: TimeDelta) -> Result<Self, MpcConfigError> {
         let (model, design) = config.design()?;
         let (n, m) = (model.states(), model.inputs());
-        let mut mpc = Self::with_design(config, model, &design, period_ns)?;
+        let mut mpc = Self::with_design(config, model, &design, period)?;
         if let Some(tree) = &config.explicit {
             mpc.set_explicit(config, ExplicitMpc::clone(tree))?;
         }
@@ -447,9 +449,9 @@ impl Mpc {
         config: &MpcConfig,
         model: StateSpace,
         design: &MpcDesign,
-        period_ns: i64,
+        period: TimeDelta,
     ) -> Result<Self, MpcConfigError> {
-        if period_ns <= 0 {
+        if period <= TimeDelta::ZERO {
             return Err(MpcConfigError::Range("period must be positive"));
         }
         if config.max_iterations == 0 {
@@ -488,7 +490,7 @@ impl Mpc {
         Ok(Self {
             n,
             m,
-            period_ns,
+            period,
             observer: StateObserver::new(n, config.innovation_gain, config.tau_max, history),
             history: LoopHistory::new(HistoryShape {
                 output_scale: state_scale.clone(),
@@ -496,7 +498,7 @@ impl Mpc {
                 capacity: history,
                 plan_steps: h,
                 plans: 2 * (h + 2) + 4,
-                period_ns,
+                period,
                 mode: config.input_history,
                 // Before any plan can have arrived the actuator applies its fallback: zero.
                 no_plan_input: NoPlanInput::Zero,
@@ -595,14 +597,14 @@ impl Mpc {
     }
 
     /// The actuator's report: at `step` it applied `applied` (physical units), and the newest
-    /// plan it had received took `tau_ca_ns` to arrive (None before any plan arrived).
+    /// plan it had received took `tau_ca` to arrive (None before any plan arrived).
     pub fn handle_actuator_report(
         &mut self,
         step: u64,
         applied: &[f64],
-        tau_ca_ns: Option<i64>,
+        tau_ca: Option<TimeDelta>,
     ) -> Result<(), SampleError> {
-        let result = self.history.accept_report(step, applied, tau_ca_ns);
+        let result = self.history.accept_report(step, applied, tau_ca);
         match result {
             Ok(()) => self.counters.reports += 1,
             Err(_) => self.counters.reports_dropped += 1,
@@ -789,7 +791,7 @@ impl Mpc {
             k,
             k_new,
             tau_sc_steps: tau_sc,
-            tau_ca_steps: delay_steps(self.history.tau_ca_ns(), self.period_ns),
+            tau_ca_steps: delay_steps(self.history.tau_ca(), self.period),
             qp_iterations: iterations,
             optimal: outcome.status == QpStatus::Optimal,
             max_slack,
@@ -895,9 +897,9 @@ impl ControlLaw for Mpc {
         &mut self,
         step: u64,
         applied: &[f64],
-        tau_ca_ns: Option<i64>,
+        tau_ca: Option<TimeDelta>,
     ) -> Result<(), SampleError> {
-        self.handle_actuator_report(step, applied, tau_ca_ns)
+        self.handle_actuator_report(step, applied, tau_ca)
     }
 
     fn tick_with_deadline(

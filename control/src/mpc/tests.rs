@@ -6,6 +6,7 @@ use clarabel::solver::{
     DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, SupportedConeT,
 };
 use nalgebra::{DMatrix, DVector};
+use ncs_protocol::time::TimeDelta;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -15,7 +16,7 @@ use super::qp::{DenseQp, QpSettings, QpStatus, kkt_residuals};
 use super::{Mpc, MpcConfig};
 use crate::gpc_ncs::InputHistoryMode;
 
-const H_NS: i64 = 10_000_000;
+const H: TimeDelta = TimeDelta::from_millis(10);
 
 fn csc(m: &DMatrix<f64>, upper_only: bool) -> CscMatrix<f64> {
     let (rows, cols) = m.shape();
@@ -186,7 +187,7 @@ fn lyapunov_terminal_weight_is_the_open_loop_tail() {
 /// ticks and the actuator applies element `k − k_c` of the newest plan (zero when exhausted).
 /// Returns the position trajectory (normalised) and the controller.
 fn closed_loop(config: &MpcConfig, x0: [f64; 4], ticks: usize, delay: usize) -> (Vec<f64>, Mpc) {
-    closed_loop_of(Mpc::new(config, H_NS).unwrap(), x0, ticks, delay)
+    closed_loop_of(Mpc::new(config, H).unwrap(), x0, ticks, delay)
 }
 
 /// [`closed_loop`] with a controller already built.
@@ -218,7 +219,9 @@ fn closed_loop_of(mut ctrl: Mpc, x0: [f64; 4], ticks: usize, delay: usize) -> (V
             Some((kc, p)) => p.get((k - kc) as usize).copied().unwrap_or(0.0),
             None => 0.0,
         };
-        let tau = newest.as_ref().map(|(kc, _)| (k - kc) as i64 * H_NS);
+        let tau = newest
+            .as_ref()
+            .map(|(kc, _)| H.saturating_mul((k - kc) as i64));
         ctrl.handle_actuator_report(k, &[u_ma], tau).unwrap();
         let mut next = [0.0; 4];
         model.step_into(&x, &[u_ma / 42.0], &mut next);
@@ -262,7 +265,7 @@ fn a_weight_tuned_at_run_time_gives_the_plans_of_a_controller_designed_with_it()
         terminal_fraction: 0.8,
         ..base.clone()
     };
-    let mut tuned = Mpc::new(&base, H_NS).unwrap();
+    let mut tuned = Mpc::new(&base, H).unwrap();
     for (name, value) in [("q[0]", 5.0), ("r", 1.0), ("terminal-fraction", 0.8)] {
         tuned.set_parameter(name, value).unwrap();
         assert_eq!(tuned.parameter(name).unwrap(), value);
@@ -295,7 +298,7 @@ fn plans_respect_input_and_rate_bounds() {
         state_bounds: vec![],
         ..MpcConfig::default()
     };
-    let mut ctrl = Mpc::new(&cfg, H_NS).unwrap();
+    let mut ctrl = Mpc::new(&cfg, H).unwrap();
     ctrl.handle_sample(0, &[5.0, 0.0, 0.0, 0.0]).unwrap();
     let plan = ctrl.tick(0).unwrap().inputs.to_vec();
     let mut prev = 0.0;
@@ -314,7 +317,7 @@ fn plans_respect_input_and_rate_bounds() {
 fn infeasible_state_bound_is_softened_and_counted() {
     // Thesis settings (|u| ≤ 0.2, |ẏ| ≤ 0.1) from 5 mm: infeasible as hard constraints
     // (reference §2.5); the exact penalty returns the plan of least violation.
-    let mut ctrl = Mpc::new(&MpcConfig::default(), H_NS).unwrap();
+    let mut ctrl = Mpc::new(&MpcConfig::default(), H).unwrap();
     ctrl.handle_sample(0, &[5.0, 0.0, 0.0, 0.0]).unwrap();
     let plan = ctrl.tick(0).unwrap().inputs.to_vec();
     assert!(
@@ -325,7 +328,7 @@ fn infeasible_state_bound_is_softened_and_counted() {
     assert!(ctrl.last_tick_info().max_slack > 0.0);
     // From 0.25 mm (0.01 normalised, inside the feasible 0.0191 of §2.5) the bound holds
     // exactly and no slack is used.
-    let mut ctrl = Mpc::new(&MpcConfig::default(), H_NS).unwrap();
+    let mut ctrl = Mpc::new(&MpcConfig::default(), H).unwrap();
     ctrl.handle_sample(0, &[0.25, 0.0, 0.0, 0.0]).unwrap();
     let plan: Vec<f64> = ctrl
         .tick(0)
@@ -366,7 +369,7 @@ fn deadline_still_returns_a_feasible_plan_and_counts_it() {
         state_bounds: vec![],
         ..MpcConfig::default()
     };
-    let mut ctrl = Mpc::new(&cfg, H_NS).unwrap();
+    let mut ctrl = Mpc::new(&cfg, H).unwrap();
     ctrl.handle_sample(0, &[5.0, 0.0, 0.0, 0.0]).unwrap();
     let plan = ctrl.tick_with_deadline(0, || true).unwrap().inputs.to_vec();
     assert!(
@@ -390,7 +393,7 @@ fn missing_state_packets_are_bridged_exactly_when_model_is_plant() {
         ..MpcConfig::default()
     };
     let run = |every: u64| {
-        let mut ctrl = Mpc::new(&cfg, H_NS).unwrap();
+        let mut ctrl = Mpc::new(&cfg, H).unwrap();
         let mut x = [0.2, 0.0, 0.0, 0.0];
         let mut firsts = Vec::new();
         for k in 0..60u64 {
@@ -400,7 +403,8 @@ fn missing_state_packets_are_bridged_exactly_when_model_is_plant() {
             }
             let u = ctrl.tick(k).unwrap().inputs[0];
             firsts.push(u);
-            ctrl.handle_actuator_report(k, &[u], Some(0)).unwrap();
+            ctrl.handle_actuator_report(k, &[u], Some(TimeDelta::ZERO))
+                .unwrap();
             let mut next = [0.0; 4];
             model.step_into(&x, &[u / 42.0], &mut next);
             x = next;
@@ -417,7 +421,7 @@ fn missing_state_packets_are_bridged_exactly_when_model_is_plant() {
 
 #[test]
 fn bad_input_is_counted_and_dropped() {
-    let mut ctrl = Mpc::new(&MpcConfig::default(), H_NS).unwrap();
+    let mut ctrl = Mpc::new(&MpcConfig::default(), H).unwrap();
     assert!(ctrl.tick(0).is_none()); // no state yet
     assert_eq!(ctrl.counters().sensor_link_failed, 1);
     assert!(ctrl.handle_sample(1, &[1.0, 0.0]).is_err());
@@ -452,14 +456,14 @@ fn config_is_kebab_case_and_strict() {
     assert_eq!(cfg.horizon, 10);
     assert_eq!(cfg.du_max, Some(vec![0.05]));
     assert_eq!(cfg.q, vec![1.0, 10.0, 0.001, 0.001]);
-    assert!(Mpc::new(&cfg, H_NS).is_ok());
+    assert!(Mpc::new(&cfg, H).is_ok());
     let err = toml::from_str::<MpcConfig>("horizn = 10\n").unwrap_err();
     assert!(err.to_string().contains("unknown field"), "{err}");
     let bad = MpcConfig {
         q: vec![1.0, 2.0],
         ..MpcConfig::default()
     };
-    assert!(Mpc::new(&bad, H_NS).is_err());
+    assert!(Mpc::new(&bad, H).is_err());
     let unstable = MpcConfig {
         model: super::controller::StateSpaceConfig {
             a: vec![vec![1.2]],
@@ -470,7 +474,7 @@ fn config_is_kebab_case_and_strict() {
         state_scale: vec![1.0],
         ..MpcConfig::default()
     };
-    assert!(Mpc::new(&unstable, H_NS).is_err()); // U∞ needs a stable model
+    assert!(Mpc::new(&unstable, H).is_err()); // U∞ needs a stable model
 }
 
 #[test]

@@ -245,15 +245,15 @@ fn mpc_strategy_with_a_tree_sends_the_online_plan() {
     let (model, design) = cfg.design().unwrap();
     let qp = ParametricQp::new(&model, &design).unwrap();
     let (tree, _) = build(&qp, &ExplorationSettings::default(), 8).unwrap();
-    let mut online = Mpc::new(&cfg, 10_000_000).unwrap();
-    let mut explicit = Mpc::new(&cfg, 10_000_000).unwrap();
+    let mut online = Mpc::new(&cfg, ncs_protocol::time::TimeDelta::from_millis(10)).unwrap();
+    let mut explicit = Mpc::new(&cfg, ncs_protocol::time::TimeDelta::from_millis(10)).unwrap();
     explicit.set_explicit(&cfg, tree.clone()).unwrap();
     // A tree for another design is refused.
     let other = MpcConfig {
         horizon: 5,
         ..cfg.clone()
     };
-    let mut wrong = Mpc::new(&other, 10_000_000).unwrap();
+    let mut wrong = Mpc::new(&other, ncs_protocol::time::TimeDelta::from_millis(10)).unwrap();
     assert!(wrong.set_explicit(&other, tree).is_err());
     let scale = [25.0, 200.0, 500.0, 500.0];
     let mut rng = ChaCha8Rng::seed_from_u64(4);
