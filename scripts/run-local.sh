@@ -9,7 +9,9 @@
 #   2. picks free loopback ports, then starts `clocksync serve` (the reference clock, on this
 #      host: the reference node runs here), plant-sim, the netem relays for uplink and downlink
 #      (two juggling hops per direction when that direction has `juggle > 0`; none at all,
-#      nodes wired directly, if the netem-relay binary is missing), and the actuator,
+#      nodes wired directly, if the netem-relay binary is missing; each relay serves its HTTP
+#      control socket on a free loopback port, changes allowed only with the random token the
+#      script writes to relay-control.token in the run directory, mode 0600), and the actuator,
 #      controller and sensor nodes, wired so that sensor->controller and actuator->controller
 #      go through the uplink relay and controller->actuator through the downlink relay; every
 #      node that is not `[clock] reference` synchronises to the clock server before it
@@ -119,11 +121,20 @@ wait_stderr clocksync Listening
 clock_args=(--clock-server "$CLOCK")
 start plant "$BIN/plant-sim" --config "$FILE" --out "$RUN" --daq "$LO:0" "${clock_args[@]}"
 
+# The relays' control token: 32 random bytes as hex, in a file only this user can read (the
+# relays refuse any other). Never printed; `curl -H "Authorization: Bearer $(cat FILE)"` uses it.
+RELAY_TOKEN=$RUN/relay-control.token
+if [ $HAVE_RELAY = 1 ]; then
+    (umask 077 && head -c 32 /dev/urandom | od -An -tx1 | tr -d ' \n' >"$RELAY_TOKEN") ||
+        die 1 "cannot write the relay control token $RELAY_TOKEN"
+fi
+
 # relay FLOW LISTEN_PORT FORWARD JUGGLE JUGGLE_PORT_A JUGGLE_PORT_B: one hop, or two juggling
 # hops (a: entry, b: its peer) for one direction.
 relay() {
     local flow=$1 port=$2 forward=$3 juggle=$4 ja=$5 jb=$6
-    local common=(--config "$FILE" --flow "$flow" --forward "$forward")
+    local common=(--config "$FILE" --flow "$flow" --forward "$forward"
+        --control "$LO:0" --control-token-file "$RELAY_TOKEN")
     if [ "$juggle" -gt 0 ]; then
         start "relay-$flow-a" "$BIN/netem-relay" "${common[@]}" --listen "$LO:$port" \
             --hop a --juggle-bind "$LO:$ja" --peer "$LO:$jb" --out "$RUN/relays/$flow-a"

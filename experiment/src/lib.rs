@@ -41,7 +41,7 @@ use serde::{Deserialize, Serialize};
 
 pub use clock::{ClockSection, ResyncPolicy, SimulatedClock};
 pub use error::{ConfigError, EXIT_CONFIG, Problem};
-pub use network::{NetworkSection, PathConfig};
+pub use network::{NetworkSection, PathConfig, RelayBounds};
 pub use nodes::{NodeConfig, NodesSection, Role};
 pub use overrides::{Override, OverrideError};
 pub use realtime::RealtimeSection;

@@ -15,10 +15,15 @@
 //! crossing draws its own delay, loss and the rest. With real daemons each bounce is a real UDP
 //! send between the two hops (adding the host's own hop latency); in virtual time each crossing
 //! is one pass through the impairment engine.
+//!
+//! `[network.relay]` holds the relay daemons' own resource bounds, not part of the modelled
+//! network: how much each flow direction's engine may hold before it drops arrivals (a long
+//! delay at a high rate would otherwise fill the host's memory). The virtual-time testbed keeps
+//! the engine's default bound.
 
 use controller_node::config::NetworkBound;
 use netem_relay::profile::{Distribution, LossConfig};
-use netem_relay::{Profile, ScheduleConfig};
+use netem_relay::{HeldLimit, Profile, ScheduleConfig};
 use serde::{Deserialize, Serialize};
 
 use crate::error::Problem;
@@ -49,6 +54,49 @@ pub struct NetworkSection {
     /// Controller to actuator (control sequences).
     #[serde(default)]
     pub downlink: PathConfig,
+    /// The relay daemons' resource bounds.
+    #[serde(default)]
+    pub relay: RelayBounds,
+}
+
+/// `[network.relay]`: what each engine of a relay daemon may hold (per flow direction; the
+/// daemon's `--max-held-packets` and `--max-held-bytes` override these).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct RelayBounds {
+    /// Packet copies held at most (default 1 000 000).
+    #[serde(default = "default_max_held_packets")]
+    pub max_held_packets: u64,
+    /// Payload bytes held at most (default 268 435 456, 256 MiB).
+    #[serde(default = "default_max_held_bytes")]
+    pub max_held_bytes: u64,
+}
+
+fn default_max_held_packets() -> u64 {
+    HeldLimit::DEFAULT.packets as u64
+}
+
+fn default_max_held_bytes() -> u64 {
+    HeldLimit::DEFAULT.bytes
+}
+
+impl Default for RelayBounds {
+    fn default() -> Self {
+        RelayBounds {
+            max_held_packets: default_max_held_packets(),
+            max_held_bytes: default_max_held_bytes(),
+        }
+    }
+}
+
+impl RelayBounds {
+    /// The engines' bound (a packet count beyond the address space is no bound at all).
+    pub fn held_limit(&self) -> HeldLimit {
+        HeldLimit {
+            packets: usize::try_from(self.max_held_packets).unwrap_or(usize::MAX),
+            bytes: self.max_held_bytes,
+        }
+    }
 }
 
 impl NetworkSection {
@@ -109,6 +157,20 @@ impl NetworkSection {
                     path.juggle,
                 ));
             }
+        }
+        if self.relay.max_held_packets == 0 {
+            problems.push(Problem::new(
+                "network.relay.max-held-packets",
+                "at least 1 packet (default 1000000)",
+                0,
+            ));
+        }
+        if self.relay.max_held_bytes == 0 {
+            problems.push(Problem::new(
+                "network.relay.max-held-bytes",
+                "at least 1 byte (default 268435456, 256 MiB)",
+                0,
+            ));
         }
     }
 }
@@ -176,5 +238,25 @@ mod tests {
         .unwrap();
         assert_eq!(lossy.worst_case(), NetworkBound::default());
         assert_eq!(NetworkSection::default().worst_case().max_delay_ns, Some(0));
+    }
+
+    #[test]
+    fn relay_bounds_default_to_the_engines_and_refuse_zero() {
+        let default = NetworkSection::default();
+        assert_eq!(default.relay.held_limit(), HeldLimit::DEFAULT);
+        let set: NetworkSection =
+            toml::from_str("[relay]\nmax-held-packets = 10\nmax-held-bytes = 5000\n").unwrap();
+        assert_eq!(
+            set.relay.held_limit(),
+            HeldLimit {
+                packets: 10,
+                bytes: 5000
+            }
+        );
+        let zero: NetworkSection = toml::from_str("[relay]\nmax-held-bytes = 0\n").unwrap();
+        let mut problems = Vec::new();
+        zero.check(&mut problems);
+        assert_eq!(problems.len(), 1, "{problems:?}");
+        assert!(toml::from_str::<NetworkSection>("[relay]\nmax-held = 1\n").is_err());
     }
 }

@@ -165,6 +165,7 @@ fn direct_link() -> Result<NetworkSection, String> {
     Ok(NetworkSection {
         uplink: link.clone(),
         downlink: link,
+        relay: Default::default(),
     })
 }
 

@@ -4,10 +4,11 @@
 //! within generous bounds), a Bernoulli loss rate over a few thousand packets (and that the
 //! relay itself dropped nothing else), juggling N times between two relays (payload intact,
 //! header stripped, N bounces counted, replies routed back to the original sender), the
-//! control socket (stats as JSON and Prometheus text, live profile change, errors), SIGHUP
-//! reload, bad configuration exiting 78, the `tc` subcommand, netprobe through the relay and
-//! the replay of its CSV, and `scripts/netem.sh` refusing without `sch_netem` (never touching
-//! an interface).
+//! control socket (stats as JSON and Prometheus text, live profile change with the token,
+//! errors; the token file refused at start when others may read it), the engines' held limit
+//! from the flags, SIGHUP reload, bad configuration exiting 78, the `tc` subcommand, netprobe
+//! through the relay and the replay of its CSV, and `scripts/netem.sh` refusing without
+//! `sch_netem` (never touching an interface).
 //!
 //! Every wait is bounded; children are killed by drop guards; ports come from the kernel
 //! (announced on stdout) or, for the two juggling sockets that must know each other, from a
@@ -132,13 +133,27 @@ fn free_udp_port() -> SocketAddr {
         .unwrap()
 }
 
-/// One HTTP request to the control socket: (status, body).
+/// One HTTP request to the control socket, without a token: (status, body).
 fn http(control: SocketAddr, method: &str, path: &str, body: &str) -> (u16, String) {
+    http_with(control, None, method, path, body)
+}
+
+/// One HTTP request to the control socket with `token` as its bearer token, if any.
+fn http_with(
+    control: SocketAddr,
+    token: Option<&str>,
+    method: &str,
+    path: &str,
+    body: &str,
+) -> (u16, String) {
     let mut s = TcpStream::connect_timeout(&control, BOUND).unwrap();
     s.set_read_timeout(Some(BOUND)).unwrap();
+    let authorization = token
+        .map(|t| format!("Authorization: Bearer {t}\r\n"))
+        .unwrap_or_default();
     write!(
         s,
-        "{method} {path} HTTP/1.1\r\nHost: x\r\nContent-Length: {}\r\n\r\n{body}",
+        "{method} {path} HTTP/1.1\r\nHost: x\r\n{authorization}Content-Length: {}\r\n\r\n{body}",
         body.len()
     )
     .unwrap();
@@ -213,6 +228,16 @@ fn test_dir(name: &str) -> tempfile::TempDir {
         .prefix(&format!("relay-test-{name}-"))
         .tempdir()
         .unwrap()
+}
+
+/// A control token file of `mode` in `dir`, and the token.
+fn token_file(dir: &Path, mode: u32) -> (PathBuf, String) {
+    use std::os::unix::fs::PermissionsExt;
+    let token = format!("{:032x}", now_local().as_nanos() as u128 * 0x9e37_79b9);
+    let path = dir.join("control.token");
+    std::fs::write(&path, format!("{token}\n")).unwrap();
+    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(mode)).unwrap();
+    (path, token)
 }
 
 fn write_experiment(dir: &Path, network: &str) -> PathBuf {
@@ -380,6 +405,8 @@ fn juggling_bounces_n_times_strips_the_header_and_routes_replies_back() {
 
 #[test]
 fn control_socket_serves_stats_and_changes_the_profile_live() {
+    let scratch = test_dir("control");
+    let (token_path, token) = token_file(scratch.path(), 0o600);
     let sink = udp();
     let forward = sink.local_addr().unwrap().to_string();
     let relay = Daemon::relay(&[
@@ -389,20 +416,26 @@ fn control_socket_serves_stats_and_changes_the_profile_live() {
         &forward,
         "--control",
         "127.0.0.1:0",
+        "--control-token-file",
+        token_path.to_str().unwrap(),
     ]);
     let c = relay.control();
+    let token = Some(token.as_str());
     let before = burst_meeting(
         "no delay",
         || delays(relay.listen(), &sink, 10, Duration::from_millis(1), 32),
         |m| m < 25.0,
     );
     assert_eq!(before.len(), 10);
-    let (status, body) = http(
-        c,
-        "PUT",
-        "/flows/adhoc/forward/profile",
-        "[delay]\nbase = \"30ms\"\n",
+    let slow = "[delay]\nbase = \"30ms\"\n";
+    let path = "/flows/adhoc/forward/profile";
+    assert_eq!(http(c, "PUT", path, slow).0, 401, "no token");
+    assert_eq!(
+        http_with(c, Some("0000000000000000"), "PUT", path, slow).0,
+        403,
+        "wrong token"
     );
+    let (status, body) = http_with(c, token, "PUT", path, slow);
     assert_eq!((status, body.as_str()), (200, "ok\n"));
     let after = delays(relay.listen(), &sink, 10, Duration::from_millis(1), 32);
     assert_eq!(after.len(), 10);
@@ -419,6 +452,8 @@ fn control_socket_serves_stats_and_changes_the_profile_live() {
     let fwd = &s["flows"][0]["forward-path"];
     assert_eq!(fwd["engine"]["profile-switches"], 1);
     assert_eq!(fwd["engine"]["forwarded"], 20);
+    assert_eq!(s["control"]["missing-token"], 1);
+    assert_eq!(s["control"]["wrong-token"], 1);
     let (status, metrics) = http(c, "GET", "/metrics", "");
     assert_eq!(status, 200);
     assert!(
@@ -426,22 +461,144 @@ fn control_socket_serves_stats_and_changes_the_profile_live() {
         "{metrics}"
     );
     assert!(metrics.contains("# TYPE netem_relay_applied_delay_seconds summary"));
-    let (status, body) = http(
-        c,
-        "PUT",
-        "/flows/adhoc/forward/profile",
-        "[delay]\nbase = 30\n",
-    );
+    let (status, body) = http_with(c, token, "PUT", path, "[delay]\nbase = 30\n");
     assert_eq!(status, 400);
     assert!(body.contains("delay.base"), "{body}");
     assert_eq!(http(c, "GET", "/flows/nope/forward/profile", "").0, 404);
     assert_eq!(http(c, "GET", "/flows/adhoc/sideways/profile", "").0, 404);
-    assert_eq!(http(c, "DELETE", "/stats", "").0, 405);
+    assert_eq!(http_with(c, token, "DELETE", "/stats", "").0, 405);
     assert_eq!(
-        http(c, "PUT", "/flows/adhoc/forward/juggle", "2").0,
+        http_with(c, token, "PUT", "/flows/adhoc/forward/juggle", "2").0,
         400,
         "no peer hop"
     );
+}
+
+#[test]
+fn the_control_token_file_is_checked_at_start() {
+    let scratch = test_dir("token");
+    let start = |extra: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_netem-relay"))
+            .args(["--listen", "127.0.0.1:0", "--forward", "127.0.0.1:9"])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let (loose, _) = token_file(scratch.path(), 0o644);
+    let loose = loose.to_str().unwrap();
+    let out = start(&["--control", "127.0.0.1:0", "--control-token-file", loose]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(78), "{err}");
+    assert!(
+        err.contains("--control-token-file") && err.contains(loose),
+        "{err}"
+    );
+    assert!(err.contains("0644") && err.contains("chmod 600"), "{err}");
+    assert!(out.stdout.is_empty(), "announced although refused");
+
+    let short = scratch.path().join("short.token");
+    std::fs::write(&short, "abc\n").unwrap();
+    std::fs::set_permissions(&short, std::os::unix::fs::PermissionsExt::from_mode(0o600)).unwrap();
+    let out = start(&[
+        "--control",
+        "127.0.0.1:0",
+        "--control-token-file",
+        short.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(78), "{err}");
+    assert!(err.contains("at least 16"), "{err}");
+
+    // Off loopback only with a token; a token without a control socket is a usage error.
+    let out = start(&["--control", "0.0.0.0:0"]);
+    assert_eq!(out.status.code(), Some(78));
+    let (private, _) = token_file(scratch.path(), 0o600);
+    let out = start(&["--control-token-file", private.to_str().unwrap()]);
+    assert_eq!(
+        out.status.code(),
+        Some(64),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
+fn insecure_control_is_warned_about_and_lets_changes_through() {
+    let sink = udp();
+    let forward = sink.local_addr().unwrap().to_string();
+    let (mut child, log, announce) = relay_with_stderr(&[
+        "--listen",
+        "127.0.0.1:0",
+        "--forward",
+        &forward,
+        "--control",
+        "127.0.0.1:0",
+        "--control-insecure",
+    ]);
+    let control: SocketAddr = announce["control"].as_str().unwrap().parse().unwrap();
+    let (status, _) = http(control, "PUT", "/flows/adhoc/forward/juggle", "0");
+    let _ = child.kill();
+    let _ = child.wait();
+    assert_eq!(status, 200);
+    let lines: Vec<String> = log.try_iter().collect();
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.contains("WARN") && l.contains("--control-insecure")),
+        "{lines:?}"
+    );
+}
+
+#[test]
+fn the_held_limit_flags_bound_every_engine() {
+    let sink = udp();
+    let forward = sink.local_addr().unwrap().to_string();
+    let relay = Daemon::relay(&[
+        "--listen",
+        "127.0.0.1:0",
+        "--forward",
+        &forward,
+        "--delay",
+        "30s",
+        "--max-held-packets",
+        "5",
+        "--control",
+        "127.0.0.1:0",
+    ]);
+    let tx = udp();
+    for i in 0..20u32 {
+        tx.send_to(&i.to_be_bytes(), relay.listen()).unwrap();
+    }
+    let deadline = Instant::now() + BOUND;
+    let fwd = loop {
+        let s = stats(relay.control());
+        let fwd = s["flows"][0]["forward-path"].clone();
+        if fwd["received"] == 20 || Instant::now() > deadline {
+            break fwd;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert_eq!(fwd["received"], 20, "{fwd}");
+    assert_eq!(fwd["held"], 5, "{fwd}");
+    assert_eq!(fwd["held-bytes"], 20, "{fwd}");
+    assert_eq!(fwd["engine"]["dropped"]["held-limit"], 15, "{fwd}");
+    assert_eq!(fwd["held-limit"]["packets"], 5);
+    assert_eq!(fwd["held-limit"]["bytes"], 268_435_456, "the default");
+    let (_, metrics) = http(relay.control(), "GET", "/metrics", "");
+    assert!(
+        metrics.contains(
+            "netem_relay_engine_dropped_total{flow=\"adhoc\",path=\"forward\",cause=\"held-limit\"} 15"
+        ),
+        "{metrics}"
+    );
+    let out = Command::new(env!("CARGO_BIN_EXE_netem-relay"))
+        .args(["--listen", "127.0.0.1:0", "--forward", "127.0.0.1:9"])
+        .args(["--max-held-bytes", "0"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(78), "{err}");
+    assert!(err.contains("max-held-bytes"), "{err}");
 }
 
 #[test]

@@ -162,6 +162,32 @@ fn a_short_run_leaves_every_trace_a_summary_and_no_process() {
             "no stats of relay hop {hop}"
         );
     }
+    // The relays' control token: private, random, never printed, and every relay took it
+    // (no hop refused a juggling datagram of its peer).
+    let token_file = run.join("relay-control.token");
+    let mode = std::os::unix::fs::PermissionsExt::mode(
+        &std::fs::metadata(&token_file).unwrap().permissions(),
+    );
+    assert_eq!(mode & 0o777, 0o600, "{}", token_file.display());
+    let token = std::fs::read_to_string(&token_file).unwrap();
+    assert!(
+        token.len() == 64 && token.bytes().all(|b| b.is_ascii_hexdigit()),
+        "{} characters",
+        token.len()
+    );
+    assert!(!stdout.contains(&token) && !stderr.contains(&token));
+    for hop in ["uplink-a", "uplink-b", "downlink-a", "downlink-b"] {
+        let stats: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(run.join("relays").join(hop).join("relay-stats.json"))
+                .unwrap(),
+        )
+        .unwrap();
+        assert_eq!(stats["control"]["access"], "token", "{hop}");
+        let juggle = &stats["juggle"];
+        for cause in ["not-from-peer", "too-many-bounces", "unknown-end"] {
+            assert_eq!(juggle[cause], 0, "{hop}: {juggle}");
+        }
+    }
     // Every trace has rows for most of the 300 steps.
     for trace in [
         "sensor-trace.csv",

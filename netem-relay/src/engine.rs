@@ -1,8 +1,17 @@
 //! The impairment engine of one direction of one flow: a sans-IO, seeded discrete-event model.
 //!
 //! Pipeline per arrival, in netem's order:
-//! `oversize check -> duplicate -> loss -> corruption -> [FIFO steps] -> reorder/delay ->
-//! [link: rate + bounded queue, shared with cross traffic] -> release queue`.
+//! `oversize check -> duplicate -> loss -> corruption -> held limit -> [FIFO steps] ->
+//! reorder/delay -> [link: rate + bounded queue, shared with cross traffic] -> release queue`.
+//!
+//! The held limit ([`HeldLimit`]) bounds what the engine keeps in memory: every packet copy
+//! waits inside it until its release, so a long delay at a high rate (30 s at 20 000
+//! datagrams/s of 60 kB is 36 GB) would otherwise grow without bound until the allocator
+//! fails. It sits where netem checks its `limit` (after corruption, before the delay is
+//! drawn) and drops at the tail, counted as `held-limit`; unlike the link's `limit-packets`
+//! it is a resource bound of the process, not part of the modelled network, so it is on by
+//! default ([`HeldLimit::DEFAULT`]) and set apart from the profile
+//! ([`Impairment::set_held_limit`]).
 //!
 //! Duplication and loss interact exactly as in `netem_enqueue`: a duplicated packet whose loss
 //! draw fires is delivered once (the loss only cancels the copy), and the copy of a packet that
@@ -35,6 +44,38 @@ use crate::stats::{DropCause, Fate, LogRecord, Stats};
 /// How much cross-traffic history can matter to the link: after an idle gap longer than this,
 /// the background process restarts this long before the next event (see `Link`).
 const CROSS_MEMORY_NS: i64 = 10_000_000_000;
+
+/// The most an engine holds at once: packet copies, and payload bytes, inside it (step FIFO,
+/// delay line, link and release queues together). An arrival beyond either bound is dropped
+/// (cause [`DropCause::HeldLimit`]); what is inside keeps its release time.
+///
+/// The byte bound counts payload bytes only. Each held copy also costs about 100 bytes of
+/// bookkeeping (its heap entry and metadata; up to twice that while a heap's storage grows),
+/// so the default's 1 000 000 packets add at most about 200 MB to its 256 MiB of payload.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct HeldLimit {
+    /// Packet copies held at most.
+    pub packets: usize,
+    /// Payload bytes held at most.
+    pub bytes: u64,
+}
+
+impl HeldLimit {
+    /// 1 000 000 packets and 256 MiB of payload: far above any experiment of the thesis
+    /// (100 ms of delay at 50 000 datagrams/s holds 5 000), and small enough that a relay
+    /// on a small host fails by dropping, counted, instead of by running out of memory.
+    pub const DEFAULT: HeldLimit = HeldLimit {
+        packets: 1_000_000,
+        bytes: 256 << 20,
+    };
+}
+
+impl Default for HeldLimit {
+    fn default() -> Self {
+        HeldLimit::DEFAULT
+    }
+}
 
 /// A packet inside the engine.
 #[derive(Debug)]
@@ -158,8 +199,9 @@ impl ProfileState {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[must_use]
 pub enum ArrivalOutcome {
-    /// Accepted into the pipeline as `copies` copies (2 when duplicated). A copy can still be
-    /// dropped later by the step channel or the link queue; the counters and the log say so.
+    /// Accepted into the pipeline as `copies` copies (2 when duplicated and both within the
+    /// held limit). A copy can still be dropped later by the step channel or the link queue;
+    /// the counters and the log say so.
     Accepted {
         /// Arrival sequence number within this flow direction.
         seq: u64,
@@ -235,6 +277,9 @@ pub struct Impairment<M = (), S: Timescale = Local> {
     log: Option<Vec<LogRecord>>,
     seed: u64,
     next_profile_id: usize,
+    held_limit: HeldLimit,
+    /// Payload bytes of every copy inside (`held()` counts the copies).
+    held_bytes: u64,
     scale: PhantomData<S>,
 }
 
@@ -290,6 +335,8 @@ impl<M: Clone, S: Timescale> Impairment<M, S> {
             log: None,
             seed,
             next_profile_id,
+            held_limit: HeldLimit::DEFAULT,
+            held_bytes: 0,
             scale: PhantomData,
         }
     }
@@ -312,6 +359,22 @@ impl<M: Clone, S: Timescale> Impairment<M, S> {
     /// Packets (copies) still inside the engine.
     pub fn held(&self) -> usize {
         self.step_fifo.len() + self.delay_line.len() + self.release.len()
+    }
+
+    /// Payload bytes of the copies still inside the engine.
+    pub fn held_bytes(&self) -> u64 {
+        self.held_bytes
+    }
+
+    /// The bound on what the engine holds.
+    pub fn held_limit(&self) -> HeldLimit {
+        self.held_limit
+    }
+
+    /// Changes the bound on what the engine holds (default [`HeldLimit::DEFAULT`]). A bound
+    /// below what is inside evicts nothing: arrivals are dropped until enough has left.
+    pub fn set_held_limit(&mut self, limit: HeldLimit) {
+        self.held_limit = limit;
     }
 
     /// The profile in force.
@@ -385,7 +448,6 @@ impl<M: Clone, S: Timescale> Impairment<M, S> {
             duplicate: true,
             ..packet
         });
-        let mut copies = 1;
         let mut accepted: [Option<InFlight<M>>; 2] = [Some(packet), None];
         if let Some(copy) = copy {
             self.stats.duplicated += 1;
@@ -393,23 +455,39 @@ impl<M: Clone, S: Timescale> Impairment<M, S> {
                 self.drop_packet(&copy, DropCause::LossModel);
             } else {
                 accepted[1] = Some(copy);
-                copies = 2;
             }
         }
         for packet in accepted.iter_mut().flatten() {
             self.maybe_corrupt(packet);
         }
-        if self.profiles[p].profile.step_fifo.is_some() {
-            for packet in accepted.into_iter().flatten() {
-                self.step_fifo.push_back(packet);
+        let step_channel = self.profiles[p].profile.step_fifo.is_some();
+        let mut entered: u8 = 0;
+        for packet in accepted.into_iter().flatten() {
+            if !self.has_room_for(packet.payload.len()) {
+                self.drop_packet(&packet, DropCause::HeldLimit);
+                continue;
             }
-            self.step_channel(t);
-        } else {
-            for packet in accepted.into_iter().flatten() {
+            self.held_bytes += packet.payload.len() as u64;
+            entered += 1;
+            if step_channel {
+                self.step_fifo.push_back(packet);
+            } else {
                 self.delay_stage(packet, t);
             }
         }
-        ArrivalOutcome::Accepted { seq, copies }
+        if entered == 0 {
+            return ArrivalOutcome::Dropped {
+                seq,
+                cause: DropCause::HeldLimit,
+            };
+        }
+        if step_channel {
+            self.step_channel(t);
+        }
+        ArrivalOutcome::Accepted {
+            seq,
+            copies: entered,
+        }
     }
 
     /// The next packet due at or before `now`, if any. Call until `None`.
@@ -420,6 +498,7 @@ impl<M: Clone, S: Timescale> Impairment<M, S> {
             return None;
         }
         let Timed { time, packet } = self.release.pop()?;
+        self.held_bytes = self.held_bytes.saturating_sub(packet.payload.len() as u64);
         let delay = time.saturating_sub(packet.arrival);
         self.stats.forwarded += 1;
         self.stats.forwarded_bytes += packet.payload.len() as u64;
@@ -524,7 +603,7 @@ impl<M: Clone, S: Timescale> Impairment<M, S> {
                             time: depart,
                             packet,
                         }),
-                        Err(cause) => self.drop_packet(&packet, cause),
+                        Err(cause) => self.discard_held(&packet, cause),
                     }
                 }
                 (None, None) => break,
@@ -599,7 +678,7 @@ impl<M: Clone, S: Timescale> Impairment<M, S> {
                             }
                         };
                         if let Some(dropped) = self.step_fifo.remove(index) {
-                            self.drop_packet(&dropped, DropCause::StepFifo);
+                            self.discard_held(&dropped, DropCause::StepFifo);
                         }
                     }
                 }
@@ -607,7 +686,7 @@ impl<M: Clone, S: Timescale> Impairment<M, S> {
                     let mut kept = VecDeque::with_capacity(self.step_fifo.len());
                     while let Some(entry) = self.step_fifo.pop_front() {
                         if self.step_rng.random::<f64>() < p {
-                            self.drop_packet(&entry, DropCause::StepFifo);
+                            self.discard_held(&entry, DropCause::StepFifo);
                         } else {
                             kept.push_back(entry);
                         }
@@ -634,7 +713,7 @@ impl<M: Clone, S: Timescale> Impairment<M, S> {
             match state.delay.sample() {
                 DelaySample::Delay(d) => t.saturating_add(d),
                 DelaySample::Lost => {
-                    self.drop_packet(&packet, DropCause::Trace);
+                    self.discard_held(&packet, DropCause::Trace);
                     return;
                 }
             }
@@ -654,6 +733,19 @@ impl<M: Clone, S: Timescale> Impairment<M, S> {
         }
     }
 
+    /// Whether one more copy of `len` payload bytes stays within the held limit.
+    fn has_room_for(&self, len: usize) -> bool {
+        self.held() < self.held_limit.packets
+            && self.held_bytes.saturating_add(len as u64) <= self.held_limit.bytes
+    }
+
+    /// Drops a copy that was inside the engine (counted in `held_bytes`).
+    fn discard_held(&mut self, packet: &InFlight<M>, cause: DropCause) {
+        self.held_bytes = self.held_bytes.saturating_sub(packet.payload.len() as u64);
+        self.drop_packet(packet, cause);
+    }
+
+    /// Counts (and logs) a dropped copy; [`Impairment::discard_held`] for one that was inside.
     fn drop_packet(&mut self, packet: &InFlight<M>, cause: DropCause) {
         self.stats.dropped.count(cause);
         if let Some(log) = &mut self.log {

@@ -55,7 +55,7 @@ pub mod tc;
 mod trace_csv;
 pub mod units;
 
-pub use engine::{ArrivalOutcome, Impairment, Released};
+pub use engine::{ArrivalOutcome, HeldLimit, Impairment, Released};
 pub use profile::{ConfigError, ParseError, Profile, ScheduleConfig};
 pub use stats::{DelayHistogram, DropCause, Fate, LogRecord, Stats};
 pub use units::{Probability, Rate, Span};

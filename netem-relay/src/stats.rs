@@ -22,6 +22,9 @@ pub enum DropCause {
     Oversize,
     /// The link could not send it within `max-sojourn`.
     Rate,
+    /// The engine already held its bound of packets or payload bytes ([`crate::HeldLimit`]):
+    /// the relay's memory bound, not a modelled queue.
+    HeldLimit,
 }
 
 /// Drop counts by cause.
@@ -40,12 +43,20 @@ pub struct DropCounts {
     pub oversize: u64,
     /// See [`DropCause::Rate`].
     pub rate: u64,
+    /// See [`DropCause::HeldLimit`].
+    pub held_limit: u64,
 }
 
 impl DropCounts {
     /// All drops.
     pub fn total(&self) -> u64 {
-        self.loss_model + self.trace + self.step_fifo + self.queue_full + self.oversize + self.rate
+        self.loss_model
+            + self.trace
+            + self.step_fifo
+            + self.queue_full
+            + self.oversize
+            + self.rate
+            + self.held_limit
     }
     pub(crate) fn count(&mut self, cause: DropCause) {
         let slot = match cause {
@@ -55,6 +66,7 @@ impl DropCounts {
             DropCause::QueueFull => &mut self.queue_full,
             DropCause::Oversize => &mut self.oversize,
             DropCause::Rate => &mut self.rate,
+            DropCause::HeldLimit => &mut self.held_limit,
         };
         *slot += 1;
     }

@@ -4,7 +4,7 @@ mod common;
 use common::*;
 
 use ncs_protocol::time::LocalTime;
-use netem_relay::{DropCause, Fate, Impairment, Profile};
+use netem_relay::{ArrivalOutcome, DropCause, Fate, HeldLimit, Impairment, Profile};
 
 fn reordered(out: &[Out]) -> usize {
     let mut max = None;
@@ -235,6 +235,134 @@ fn bounded_queue_tail_drops_and_counts() {
         "waits of 0, 1 and 2 ms are allowed, 3 ms is not"
     );
     assert_eq!(e.stats().dropped.rate, 7);
+}
+
+/// The attack on a running relay: 30 s of delay, 60 kB datagrams at 20 000/s. Nothing leaves
+/// during the flood, so without a bound the engine grows by 1.2 GB/s.
+#[test]
+fn the_held_limit_bounds_bytes_and_packets_and_counts_the_tail_drops() {
+    assert_eq!(
+        HeldLimit::DEFAULT,
+        HeldLimit {
+            packets: 1_000_000,
+            bytes: 268_435_456
+        }
+    );
+    let p = profile("[delay]\nbase = \"30s\"\n");
+    let fresh = Impairment::<u64>::new(p.clone(), 1).unwrap();
+    assert_eq!(fresh.held_limit(), HeldLimit::DEFAULT, "bounded by default");
+
+    // Bytes bind first: ten 60 kB datagrams fit, the eleventh does not.
+    let limit = HeldLimit {
+        packets: 1000,
+        bytes: 10 * 60_000 + 59_999,
+    };
+    let mut e = Impairment::<u64>::new(p.clone(), 1).unwrap();
+    e.set_held_limit(limit);
+    for i in 0..2000u64 {
+        let t = LocalTime::from_nanos(i as i64 * 50_000);
+        let outcome = e.handle_arrival(t, vec![0; 60_000], i);
+        if i < 10 {
+            assert_eq!(outcome, ArrivalOutcome::Accepted { seq: i, copies: 1 });
+        } else {
+            assert_eq!(
+                outcome,
+                ArrivalOutcome::Dropped {
+                    seq: i,
+                    cause: DropCause::HeldLimit
+                }
+            );
+        }
+        assert!(e.poll_release(t).is_none());
+        assert!(e.held() <= limit.packets);
+        assert!(e.held_bytes() <= limit.bytes);
+    }
+    assert_eq!((e.held(), e.held_bytes()), (10, 600_000));
+    assert_eq!(e.stats().dropped.held_limit, 1990);
+    assert_counters_add_up(&e);
+    // What was inside leaves on time; then there is room again.
+    let mut out = Vec::new();
+    drain(&mut e, &mut out);
+    assert_eq!(
+        out.iter().map(|r| r.seq).collect::<Vec<_>>(),
+        (0..10).collect::<Vec<_>>()
+    );
+    assert_eq!((e.held(), e.held_bytes()), (0, 0));
+    let later = LocalTime::from_nanos(ms(40_000.0));
+    assert!(matches!(
+        e.handle_arrival(later, vec![0; 60_000], 2000),
+        ArrivalOutcome::Accepted { .. }
+    ));
+
+    // Packets bind first: small datagrams, five at most.
+    let limit = HeldLimit {
+        packets: 5,
+        bytes: 1 << 30,
+    };
+    let mut e = Impairment::<u64>::new(p, 1).unwrap();
+    e.set_held_limit(limit);
+    for i in 0..100u64 {
+        let _ = e.handle_arrival(LocalTime::from_nanos(i as i64), vec![0; 100], i);
+        assert!(e.held() <= limit.packets);
+    }
+    assert_eq!((e.held(), e.held_bytes()), (5, 500));
+    assert_eq!(e.stats().dropped.held_limit, 95);
+    assert_counters_add_up(&e);
+}
+
+#[test]
+fn the_held_limit_counts_each_duplicate_copy() {
+    let p = profile("[delay]\nbase = \"1s\"\n[duplicate]\nprobability = \"100%\"\n");
+    let mut e = Impairment::<u64>::new(p, 1).unwrap();
+    e.set_held_limit(HeldLimit {
+        packets: 3,
+        bytes: 1 << 20,
+    });
+    let t = LocalTime::from_nanos(0);
+    let outcomes: Vec<ArrivalOutcome> = (0..3)
+        .map(|i| e.handle_arrival(t, vec![1; 10], i))
+        .collect();
+    assert_eq!(
+        outcomes,
+        [
+            ArrivalOutcome::Accepted { seq: 0, copies: 2 },
+            ArrivalOutcome::Accepted { seq: 1, copies: 1 },
+            ArrivalOutcome::Dropped {
+                seq: 2,
+                cause: DropCause::HeldLimit
+            },
+        ]
+    );
+    assert_eq!(e.stats().dropped.held_limit, 3);
+    assert_counters_add_up(&e);
+}
+
+/// Copies dropped inside the engine (link queue, step channel, trace) give their bytes back:
+/// after everything has left, nothing is counted as held, whatever the path.
+#[test]
+fn held_bytes_return_to_zero_whatever_the_fate() {
+    let mut traced = profile(
+        "[delay]\ntrace = { file = \"t.csv\", column = \"owd_ms\", at-end = \"loop\" }\n\
+         [duplicate]\nprobability = \"30%\"\n[loss]\nmodel = \"bernoulli\"\nprobability = \"10%\"\n\
+         [link]\nrate = \"1mbps\"\nlimit-packets = 3\n",
+    );
+    traced
+        .load_traces(|_| Ok::<_, String>("owd_ms\n1\nlost\n3\n".to_owned()))
+        .unwrap();
+    let stepped =
+        profile("[step-fifo]\ndepth = 2\ndrop-probability = \"20%\"\n[delay]\nbase = \"1ms\"\n");
+    for p in [traced, stepped] {
+        let mut e = Impairment::<u64>::new(p, 7).unwrap();
+        let out = run_engine(&mut e, 500, ms(0.3), |_| 500);
+        let s = e.stats().clone();
+        assert!(s.dropped.queue_full > 0 || s.dropped.step_fifo > 0, "{s:?}");
+        assert!(!out.is_empty());
+        assert_counters_add_up(&e);
+        // Drained, except what the step channel keeps until more arrives: exactly those
+        // copies' bytes are held.
+        assert_eq!(e.held_bytes(), e.held() as u64 * 500, "{s:?}");
+        assert_eq!(s.dropped.held_limit, 0);
+    }
 }
 
 #[test]

@@ -1,9 +1,10 @@
-//! Reading the pre-shared key file.
+//! Reading the pre-shared key file, and any other secret kept in a file (the relay's control
+//! token).
 //!
 //! The key's text form and the key itself are the protocol's ([`Key::from_hex`]); reading the
-//! file is I/O and lives here, with the rest of what touches the operating system. A key file
-//! that group or others may read, write or execute is refused, as OpenSSH refuses a private key
-//! with loose permissions: a key that others can read authenticates nothing.
+//! file is I/O and lives here, with the rest of what touches the operating system. A secret
+//! file that group or others may read, write or execute is refused, as OpenSSH refuses a
+//! private key with loose permissions: a secret that others can read authenticates nothing.
 
 use std::io::Read;
 use std::path::{Path, PathBuf};
@@ -47,6 +48,21 @@ pub enum KeyFileError {
 /// The mode is checked on the opened file (not on the path before opening), so the file
 /// read is the file checked.
 pub fn load(path: &Path) -> Result<Key, KeyFileError> {
+    // A key file is 64 digits and a newline.
+    let text = read_private(path, 4096)?;
+    Key::from_hex(&text).map_err(|source| KeyFileError::Format {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// Read a secret file as text, refusing one that group or others have any permission on, and
+/// reading at most `limit` bytes of it (a secret is short; a huge file is not read into
+/// memory). The caller parses the text; [`KeyFileError::Format`] is never returned from here.
+///
+/// The mode is checked on the opened file (not on the path before opening), so the file
+/// read is the file checked.
+pub fn read_private(path: &Path, limit: u64) -> Result<String, KeyFileError> {
     let io = |source| KeyFileError::Io {
         path: path.to_path_buf(),
         source,
@@ -63,13 +79,9 @@ pub fn load(path: &Path) -> Result<Key, KeyFileError> {
             });
         }
     }
-    // A key file is 64 digits and a newline; refuse to read a huge file into memory.
     let mut text = String::new();
-    file.take(4096).read_to_string(&mut text).map_err(io)?;
-    Key::from_hex(&text).map_err(|source| KeyFileError::Format {
-        path: path.to_path_buf(),
-        source,
-    })
+    file.take(limit).read_to_string(&mut text).map_err(io)?;
+    Ok(text)
 }
 
 #[cfg(test)]
@@ -114,6 +126,23 @@ mod tests {
             let message = load(&path).unwrap_err().to_string();
             assert!(message.contains("chmod 600"), "{message}");
         }
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn any_secret_file_is_read_only_when_private() {
+        let (_dir, path) = temp_file("token", "s3cret-token\n", 0o600);
+        assert_eq!(read_private(&path, 4096).unwrap(), "s3cret-token\n");
+        assert_eq!(
+            read_private(&path, 3).unwrap(),
+            "s3c",
+            "at most the limit is read"
+        );
+        let (_dir, path) = temp_file("token", "s3cret-token\n", 0o604);
+        assert!(matches!(
+            read_private(&path, 4096),
+            Err(KeyFileError::TooPermissive { mode: 0o604, .. })
+        ));
     }
 
     #[test]

@@ -28,6 +28,15 @@
 //!   the fallback is a user-space [`now_local`] read right after `recvmsg` returns. Each
 //!   [`Received`] says which it carries.
 //!
+//! ## Kernel receive-queue drops
+//!
+//! A datagram that arrives while the socket's receive buffer is full is dropped by the kernel
+//! before any reader sees it, so a daemon's own counters cannot show it. With
+//! [`UdpConfig::count_kernel_drops`] the socket sets `SO_RXQ_OVFL`, and the kernel attaches
+//! its running count of such drops (`sk_drops`, 32 bits, wrapping) to each datagram as an
+//! `SCM` control message of `recvmsg` ([`Received::kernel_drops`]). The count is only as fresh
+//! as the last datagram read: drops after it show with the next one.
+//!
 //! ## With tokio
 //!
 //! Set `nonblocking: true`, then hand the socket over and receive through [`recv_timestamped`]:
@@ -119,6 +128,10 @@ pub struct UdpConfig {
     /// `SO_REUSEADDR`.
     #[serde(default)]
     pub reuse_address: bool,
+    /// Ask for the kernel's receive-queue drop count with each datagram (`SO_RXQ_OVFL`); see
+    /// [`Received::kernel_drops`].
+    #[serde(default)]
+    pub count_kernel_drops: bool,
 }
 
 fn default_kernel_rx_timestamps() -> bool {
@@ -152,7 +165,7 @@ mod optional_duration_ms {
 
 impl UdpConfig {
     /// Binds `bind`, blocking, no timeout, system buffer sizes, no DSCP, kernel timestamps
-    /// requested.
+    /// requested, no kernel drop count.
     pub fn new(bind: SocketAddr) -> Self {
         UdpConfig {
             bind,
@@ -163,6 +176,7 @@ impl UdpConfig {
             read_timeout: None,
             kernel_rx_timestamps: default_kernel_rx_timestamps(),
             reuse_address: false,
+            count_kernel_drops: false,
         }
     }
 }
@@ -224,6 +238,11 @@ pub struct Received {
     pub read_at: LocalTime,
     /// The datagram was longer than the buffer and was cut to `len` bytes.
     pub truncated: bool,
+    /// With [`UdpConfig::count_kernel_drops`]: how many datagrams the kernel had dropped at
+    /// this socket (receive buffer full) when this one was queued, since the option was set;
+    /// a 32-bit count that wraps (take differences with `wrapping_sub`). `None` when the
+    /// socket does not count.
+    pub kernel_drops: Option<u32>,
 }
 
 /// A bound UDP socket that receives with timestamps. See [`bind_udp`].
@@ -231,6 +250,7 @@ pub struct Received {
 pub struct UdpEndpoint {
     socket: Socket,
     rx: RxTimestampSource,
+    counts_kernel_drops: bool,
 }
 
 /// Creates and binds a UDP socket as `config` says.
@@ -298,11 +318,23 @@ pub fn bind_udp(config: &UdpConfig) -> Result<UdpEndpoint, SocketError> {
     } else {
         RxTimestampSource::User
     };
-    Ok(UdpEndpoint { socket, rx })
+    if config.count_kernel_drops {
+        set_socket_flag(&socket, libc::SO_RXQ_OVFL).map_err(option("SO_RXQ_OVFL"))?;
+    }
+    Ok(UdpEndpoint {
+        socket,
+        rx,
+        counts_kernel_drops: config.count_kernel_drops,
+    })
 }
 
 /// `setsockopt(SOL_SOCKET, SO_TIMESTAMPNS, 1)`.
 fn enable_kernel_rx_timestamps(socket: &impl AsRawFd) -> io::Result<()> {
+    set_socket_flag(socket, libc::SO_TIMESTAMPNS)
+}
+
+/// `setsockopt(SOL_SOCKET, option, 1)` for a boolean socket option.
+fn set_socket_flag(socket: &impl AsRawFd, option: libc::c_int) -> io::Result<()> {
     let on: libc::c_int = 1;
     // SAFETY: the fd is open for the duration of the borrow; `on` is a c_int that outlives the
     // call, and the length passed is its size.
@@ -310,7 +342,7 @@ fn enable_kernel_rx_timestamps(socket: &impl AsRawFd) -> io::Result<()> {
         libc::setsockopt(
             socket.as_raw_fd(),
             libc::SOL_SOCKET,
-            libc::SO_TIMESTAMPNS,
+            option,
             (&on as *const libc::c_int).cast(),
             size_of::<libc::c_int>() as libc::socklen_t,
         )
@@ -326,7 +358,12 @@ impl UdpEndpoint {
     /// Receives one datagram into `buf`, with its arrival time. Blocks unless non-blocking
     /// (then `WouldBlock` when nothing is queued) or until the read timeout.
     pub fn recv(&self, buf: &mut [u8]) -> io::Result<Received> {
-        recv_timestamped(&self.socket, buf, self.rx)
+        let mut received = recv_timestamped(&self.socket, buf, self.rx)?;
+        if self.counts_kernel_drops {
+            // The kernel attaches the count only once it is non-zero.
+            received.kernel_drops = Some(received.kernel_drops.unwrap_or(0));
+        }
+        Ok(received)
     }
 
     /// Sends one datagram to `to`; returns the bytes sent.
@@ -405,7 +442,8 @@ impl AsRawFd for UdpEndpoint {
     }
 }
 
-/// Room for the timestamp control message and one more, 8-byte aligned as `cmsghdr` requires.
+/// Room for the timestamp and drop-count control messages and more, 8-byte aligned as
+/// `cmsghdr` requires.
 #[repr(C, align(8))]
 struct ControlBuffer([u8; 128]);
 
@@ -414,7 +452,9 @@ struct ControlBuffer([u8; 128]);
 ///
 /// `source` is what the socket was set up for ([`UdpEndpoint::rx_timestamps`]): with `Kernel`
 /// the `SCM_TIMESTAMPNS` stamp is used when present; otherwise, or without the control message,
-/// the user-space stamp. The user-space clock is read first thing after `recvmsg` returns.
+/// the user-space stamp. The user-space clock is read first thing after `recvmsg` returns. A
+/// drop count (`SO_RXQ_OVFL`) is returned when the kernel attached one; it attaches none while
+/// the count is zero, which [`UdpEndpoint::recv`] reports as `Some(0)`.
 /// A wait interrupted by a signal (`EINTR`) is resumed; other errors are returned as they are
 /// (`WouldBlock` on a non-blocking socket with nothing queued or after the read timeout).
 pub fn recv_timestamped(
@@ -455,9 +495,10 @@ pub fn recv_timestamped(
         msg.msg_controllen = control.0.len() as _;
     };
     let offset = realtime_minus_monotonic();
+    // SAFETY: `msg` was just filled by a successful `recvmsg`; `control` is alive.
+    let found = unsafe { find_control_messages(&msg) };
     let kernel_realtime_ns = if source == RxTimestampSource::Kernel {
-        // SAFETY: `msg` was just filled by a successful `recvmsg`; `control` is alive.
-        unsafe { find_timestamp(&msg) }
+        found.timestamp_ns
     } else {
         None
     };
@@ -488,35 +529,58 @@ pub fn recv_timestamped(
         source,
         read_at: user_at,
         truncated: msg.msg_flags & libc::MSG_TRUNC != 0,
+        kernel_drops: found.kernel_drops,
     })
 }
 
-/// The `SCM_TIMESTAMPNS` stamp among the control messages of `msg`, as realtime nanoseconds.
+/// What the control messages of one `recvmsg` carried.
+#[derive(Debug, Default)]
+struct ControlMessages {
+    /// `SCM_TIMESTAMPNS`, as realtime nanoseconds.
+    timestamp_ns: Option<i64>,
+    /// `SO_RXQ_OVFL`'s drop count.
+    kernel_drops: Option<u32>,
+}
+
+/// The `SCM_TIMESTAMPNS` stamp and the `SO_RXQ_OVFL` drop count among the control messages of
+/// `msg`.
 ///
 /// # Safety
 /// `msg` must be a `msghdr` just filled by a successful `recvmsg`, whose control buffer is
 /// still alive.
-unsafe fn find_timestamp(msg: &libc::msghdr) -> Option<i64> {
+unsafe fn find_control_messages(msg: &libc::msghdr) -> ControlMessages {
+    let mut found = ControlMessages::default();
     // SAFETY: per this function's contract the control buffer and its length are valid.
     let mut cmsg = unsafe { libc::CMSG_FIRSTHDR(msg) };
     while !cmsg.is_null() {
         // SAFETY: CMSG_FIRSTHDR/CMSG_NXTHDR return null or a header fully inside the buffer.
         let header = unsafe { &*cmsg };
+        let holds = |len: usize| {
+            // SAFETY: CMSG_LEN only computes a size.
+            header.cmsg_len as usize >= unsafe { libc::CMSG_LEN(len as u32) } as usize
+        };
         if header.cmsg_level == libc::SOL_SOCKET
             && header.cmsg_type == libc::SCM_TIMESTAMPNS
-            // SAFETY: CMSG_LEN only computes a size.
-            && header.cmsg_len as usize >= unsafe { libc::CMSG_LEN(size_of::<libc::timespec>() as u32) } as usize
+            && holds(size_of::<libc::timespec>())
         {
             // SAFETY: the length check above guarantees a whole timespec after the header;
             // the data may be unaligned for a timespec, hence `read_unaligned`.
             let ts: libc::timespec =
                 unsafe { std::ptr::read_unaligned(libc::CMSG_DATA(cmsg).cast()) };
-            return Some(timespec_to_ns(&ts));
+            found.timestamp_ns = Some(timespec_to_ns(&ts));
+        } else if header.cmsg_level == libc::SOL_SOCKET
+            && header.cmsg_type == libc::SO_RXQ_OVFL
+            && holds(size_of::<u32>())
+        {
+            // SAFETY: the length check above guarantees a whole u32 after the header; read
+            // unaligned, as above.
+            let drops: u32 = unsafe { std::ptr::read_unaligned(libc::CMSG_DATA(cmsg).cast()) };
+            found.kernel_drops = Some(drops);
         }
         // SAFETY: `cmsg` is a valid header inside `msg`'s control buffer.
         cmsg = unsafe { libc::CMSG_NXTHDR(msg, cmsg) };
     }
-    None
+    found
 }
 
 #[cfg(test)]
@@ -665,6 +729,47 @@ mod tests {
         assert_eq!(e.kind(), io::ErrorKind::WouldBlock);
         c.dscp = Some(64);
         assert!(matches!(bind_udp(&c), Err(SocketError::BadDscp(64))));
+    }
+
+    #[test]
+    fn kernel_drops_are_counted_when_asked_for() {
+        // A receive buffer of the kernel's minimum holds a datagram or two; the rest of a
+        // burst sent to it before it is read is dropped by the kernel, and counted.
+        let bind = |count: bool| {
+            let mut c = UdpConfig::new("127.0.0.1:0".parse().unwrap());
+            c.recv_buffer_bytes = Some(1);
+            c.read_timeout = Some(Duration::from_secs(5));
+            c.count_kernel_drops = count;
+            bind_udp(&c).unwrap()
+        };
+        let sender = loopback(false);
+        let mut buf = [0u8; 2048];
+        let counting = bind(true);
+        let to = counting.local_addr().unwrap();
+        sender.send_to(b"first", to).unwrap();
+        assert_eq!(counting.recv(&mut buf).unwrap().kernel_drops, Some(0));
+        for _ in 0..200 {
+            sender.send_to(&[0u8; 1000], to).unwrap();
+        }
+        counting.set_nonblocking(true).unwrap();
+        let mut queued = 0;
+        while counting.recv(&mut buf).is_ok() {
+            queued += 1;
+        }
+        counting.set_nonblocking(false).unwrap();
+        // The count a datagram carries is the one when it was queued: the next one has them all.
+        sender.send_to(b"after", to).unwrap();
+        let drops = counting.recv(&mut buf).unwrap().kernel_drops.unwrap();
+        assert!(queued < 200, "the buffer held all {queued}");
+        assert_eq!(
+            drops as usize + queued,
+            200,
+            "{queued} queued, {drops} dropped"
+        );
+
+        let silent = bind(false);
+        sender.send_to(b"x", silent.local_addr().unwrap()).unwrap();
+        assert_eq!(silent.recv(&mut buf).unwrap().kernel_drops, None);
     }
 
     #[test]

@@ -1,6 +1,6 @@
 //! The relay's control server over a real loopback socket: every route's status, content type
-//! and body, the loopback-only policy, bad and split requests, and a stop that does not wait
-//! on an idle client.
+//! and body, the token that changes need (401 without, 403 wrong or not configured), the
+//! loopback policy, bad and split requests, and a stop that does not wait on an idle client.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -9,14 +9,31 @@ use std::net::{Shutdown, SocketAddr, TcpListener, TcpStream, UdpSocket};
 use std::sync::mpsc;
 use std::time::Duration;
 
-use ncs_shell::relay::{DaemonError, FlowConfig, PathImpairment, Relay, RelayConfig};
+use ncs_shell::relay::{
+    ControlAccess, ControlToken, DaemonError, FlowConfig, PathImpairment, Relay, RelayConfig,
+};
 use netem_relay::Profile;
 use proptest::prelude::*;
 
 /// Generous bound on one request; nothing here is a timing measurement.
 const BOUND: Duration = Duration::from_secs(10);
 
+/// The relay's control token in these tests.
+const TOKEN: &str = "tok-0123456789abcdef0123456789abcdef";
+
+fn token_access() -> ControlAccess {
+    ControlAccess::Token(ControlToken::new(TOKEN).unwrap())
+}
+
+/// A relay whose changes need [`TOKEN`].
 fn config(control: SocketAddr) -> (RelayConfig, UdpSocket) {
+    let (mut config, sink) = config_with(control);
+    config.control_access = token_access();
+    (config, sink)
+}
+
+/// A relay with the default access (no token: reads only).
+fn config_with(control: SocketAddr) -> (RelayConfig, UdpSocket) {
     let sink = UdpSocket::bind("127.0.0.1:0").unwrap();
     let mut config = RelayConfig::new(vec![FlowConfig {
         name: "up".into(),
@@ -31,6 +48,10 @@ fn config(control: SocketAddr) -> (RelayConfig, UdpSocket) {
 
 fn relay() -> (Relay, SocketAddr, UdpSocket) {
     let (config, sink) = config("127.0.0.1:0".parse().unwrap());
+    start(config, sink)
+}
+
+fn start(config: RelayConfig, sink: UdpSocket) -> (Relay, SocketAddr, UdpSocket) {
     let relay = Relay::start(config).unwrap();
     let control = relay.control_addr().unwrap();
     (relay, control, sink)
@@ -92,9 +113,30 @@ fn parse(text: &str) -> Reply {
     }
 }
 
+/// One request with the right token.
 fn http(control: SocketAddr, method: &str, path: &str, body: &str) -> Reply {
+    http_as(
+        control,
+        Some(&format!("Bearer {TOKEN}")),
+        method,
+        path,
+        body,
+    )
+}
+
+/// One request with this `Authorization` header, or none.
+fn http_as(
+    control: SocketAddr,
+    authorization: Option<&str>,
+    method: &str,
+    path: &str,
+    body: &str,
+) -> Reply {
+    let authorization = authorization
+        .map(|a| format!("Authorization: {a}\r\n"))
+        .unwrap_or_default();
     let head = format!(
-        "{method} {path} HTTP/1.1\r\nHost: x\r\nContent-Length: {}\r\n\r\n",
+        "{method} {path} HTTP/1.1\r\nHost: x\r\n{authorization}Content-Length: {}\r\n\r\n",
         body.len()
     );
     parse(&exchange(
@@ -244,7 +286,8 @@ fn an_oversize_body_gets_413_and_the_server_goes_on() {
     let (_relay, c, _sink) = relay();
     // The answer comes from the declared length, before any of the body is read.
     let head = format!(
-        "PUT /flows/up/forward/profile HTTP/1.1\r\nHost: x\r\nContent-Length: {}\r\n\r\n",
+        "PUT /flows/up/forward/profile HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {TOKEN}\r\n\
+         Content-Length: {}\r\n\r\n",
         (1 << 20) + 1
     );
     let reply = parse(&exchange(c, &[head.as_bytes()], false));
@@ -276,15 +319,107 @@ fn malformed_requests_get_a_4xx_answer() {
 }
 
 #[test]
-fn the_control_socket_must_be_loopback() {
-    let (config, _sink) = config("0.0.0.0:0".parse().unwrap());
-    match Relay::start(config) {
-        Err(DaemonError::Config { key, reason }) => {
-            assert_eq!(key, "control");
-            assert!(reason.contains("loopback"), "{reason}");
+fn off_loopback_the_control_socket_needs_a_token() {
+    for access in [ControlAccess::ReadOnly, ControlAccess::Insecure] {
+        let (mut config, _sink) = config_with("0.0.0.0:0".parse().unwrap());
+        config.control_access = access.clone();
+        match Relay::start(config) {
+            Err(DaemonError::Config { key, reason }) => {
+                assert_eq!(key, "control");
+                assert!(reason.contains("loopback"), "{reason}");
+                assert!(reason.contains("--control-token-file"), "{reason}");
+            }
+            other => panic!("{access:?}: expected a config error, got {other:?}"),
         }
-        other => panic!("expected a config error, got {other:?}"),
     }
+}
+
+#[test]
+fn an_unauthenticated_change_gets_401_a_wrong_token_403_and_neither_changes_anything() {
+    let (relay, c, _sink) = relay();
+    let path = "/flows/up/forward/profile";
+    let slow = "[delay]\nbase = \"2s\"\n";
+    let before = http_as(c, None, "GET", path, "").body;
+    assert!(!before.contains("2s"), "{before}");
+
+    let reply = http_as(c, None, "PUT", path, slow);
+    assert_eq!(reply.status, 401, "{reply:?}");
+    assert_eq!(
+        reply.header("www-authenticate"),
+        Some("Bearer realm=\"netem-relay\"")
+    );
+    assert!(reply.body.contains("Authorization: Bearer"), "{reply:?}");
+    for (authorization, status) in [
+        ("Basic dXNlcjpwYXNz", 401),
+        ("Bearer", 401),
+        ("Bearer tok-0123456789abcdef0123456789abcdee", 403),
+        ("Bearer tok-0123456789abcdef0123456789abcdef0", 403),
+    ] {
+        let reply = http_as(c, Some(authorization), "PUT", path, slow);
+        assert_eq!(reply.status, status, "{authorization}: {reply:?}");
+    }
+    assert_eq!(http_as(c, None, "POST", "/reload", "").status, 401);
+    assert_eq!(http_as(c, None, "DELETE", "/stats", "").status, 401);
+    // Nothing changed, nothing was requested; reads need no token on loopback.
+    assert_eq!(http_as(c, None, "GET", path, "").body, before);
+    assert!(!relay.handle().take_reload_request());
+    let stats = http_as(c, None, "GET", "/stats", "");
+    assert_eq!(stats.status, 200);
+    let stats: serde_json::Value = serde_json::from_str(&stats.body).unwrap();
+    assert_eq!(stats["control"]["access"], "token");
+    assert_eq!(stats["control"]["missing-token"], 5);
+    assert_eq!(stats["control"]["wrong-token"], 2);
+    let metrics = http_as(c, None, "GET", "/metrics", "").body;
+    assert!(
+        metrics.contains("netem_relay_control_refused_total{cause=\"missing-token\"} 5"),
+        "{metrics}"
+    );
+
+    // The right token changes it.
+    let reply = http(c, "PUT", path, slow);
+    assert_eq!((reply.status, reply.body.as_str()), (200, "ok\n"));
+    assert!(http_as(c, None, "GET", path, "").body.contains("2s"));
+    let last = relay.shutdown();
+    let control = last.control.unwrap();
+    assert_eq!((control.missing_token, control.wrong_token), (5, 2));
+}
+
+#[test]
+fn without_a_token_file_changes_are_refused_with_how_to_configure_one() {
+    let (config, sink) = config_with("127.0.0.1:0".parse().unwrap());
+    let (relay, c, _sink) = start(config, sink);
+    let path = "/flows/up/forward/profile";
+    for authorization in [None, Some(format!("Bearer {TOKEN}"))] {
+        let reply = http_as(
+            c,
+            authorization.as_deref(),
+            "PUT",
+            path,
+            "[delay]\nbase = \"2s\"\n",
+        );
+        assert_eq!(reply.status, 403, "{reply:?}");
+        assert!(reply.body.contains("--control-token-file"), "{reply:?}");
+        assert!(reply.body.contains("--control-insecure"), "{reply:?}");
+    }
+    assert_eq!(
+        http_as(c, None, "PUT", "/flows/up/forward/juggle", "0").status,
+        403
+    );
+    assert_eq!(http_as(c, None, "POST", "/reload", "").status, 403);
+    assert!(!http_as(c, None, "GET", path, "").body.contains("2s"));
+    assert_eq!(http_as(c, None, "GET", "/stats", "").status, 200);
+    let control = relay.shutdown().control.unwrap();
+    assert_eq!(control.access, "read-only");
+    assert_eq!(control.no_token_configured, 4);
+}
+
+#[test]
+fn insecure_access_allows_changes_without_a_token() {
+    let (mut config, sink) = config_with("127.0.0.1:0".parse().unwrap());
+    config.control_access = ControlAccess::Insecure;
+    let (_relay, c, _sink) = start(config, sink);
+    let reply = http_as(c, None, "PUT", "/flows/up/forward/juggle", "0");
+    assert_eq!((reply.status, reply.body.as_str()), (200, "ok\n"));
 }
 
 #[test]
@@ -304,8 +439,14 @@ fn shutdown_does_not_hang_on_an_idle_or_half_sent_client() {
     let (relay, c, _sink) = relay();
     let _idle = TcpStream::connect_timeout(&c, BOUND).unwrap();
     let mut half = TcpStream::connect_timeout(&c, BOUND).unwrap();
-    half.write_all(b"PUT /flows/up/forward/juggle HTTP/1.1\r\nContent-Length: 9\r\n\r\n1")
-        .unwrap();
+    half.write_all(
+        format!(
+            "PUT /flows/up/forward/juggle HTTP/1.1\r\nAuthorization: Bearer {TOKEN}\r\n\
+             Content-Length: 9\r\n\r\n1"
+        )
+        .as_bytes(),
+    )
+    .unwrap();
     let (done, finished) = mpsc::channel();
     std::thread::spawn(move || {
         let _ = done.send(relay.shutdown());
@@ -340,7 +481,8 @@ proptest! {
         let (_relay, c, _sink) = relay();
         let body = format!("[delay]\nbase = \"{ms}ms\"\n");
         let request = format!(
-            "PUT /flows/up/forward/profile HTTP/1.1\r\nHost: x\r\nContent-Length: {}\r\n\r\n{body}",
+            "PUT /flows/up/forward/profile HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {TOKEN}\r\n\
+             Content-Length: {}\r\n\r\n{body}",
             body.len()
         );
         let cut = cut.min(request.len());

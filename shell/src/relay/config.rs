@@ -5,7 +5,9 @@ use std::net::SocketAddr;
 
 use ncs_protocol::time::TimeDelta;
 
-use netem_relay::{Profile, ScheduleConfig};
+use netem_relay::{HeldLimit, Profile, ScheduleConfig};
+
+use super::control_access::ControlAccess;
 
 /// The largest UDP payload over IPv4.
 pub const MAX_UDP_PAYLOAD: usize = 65_507;
@@ -52,7 +54,9 @@ pub struct FlowConfig {
 pub struct JuggleConfig {
     /// This hop's juggling socket.
     pub bind: SocketAddr,
-    /// The other hop's juggling socket.
+    /// The other hop's juggling socket: hop packets are accepted only from this address (the
+    /// peer must send from it, so it binds this address, not a wildcard one that could send
+    /// from another).
     pub peer: SocketAddr,
 }
 
@@ -79,8 +83,13 @@ pub struct RelayConfig {
     pub hop: Hop,
     /// The juggling peer, required when any path has `juggle > 0`.
     pub juggle: Option<JuggleConfig>,
-    /// The HTTP control endpoint (loopback), if any.
+    /// The HTTP control endpoint, if any: loopback, or any address with a token.
     pub control: Option<SocketAddr>,
+    /// Who may use the control endpoint (default: reads only, no changes).
+    pub control_access: ControlAccess,
+    /// The bound on what each flow direction's engine holds (default
+    /// [`HeldLimit::DEFAULT`]).
+    pub held_limit: HeldLimit,
     /// `SO_RCVBUF`/`SO_SNDBUF` for every data socket (capped by `net.core.rmem_max`).
     pub socket_buffer_bytes: Option<usize>,
     /// Datagrams longer than this are counted (`oversize`) and dropped before the engine.
@@ -92,7 +101,8 @@ pub struct RelayConfig {
 }
 
 impl RelayConfig {
-    /// A relay for `flows` with the defaults: seed 1, hop A, no juggling, no control socket,
+    /// A relay for `flows` with the defaults: seed 1, hop A, no juggling, no control socket
+    /// (and, if one is set, read-only), engines holding at most 1 000 000 packets and 256 MiB,
     /// 4 MiB socket buffers, 65 507-byte datagrams, 50 µs spin, 5 s log interval.
     pub fn new(flows: Vec<FlowConfig>) -> Self {
         RelayConfig {
@@ -101,6 +111,8 @@ impl RelayConfig {
             hop: Hop::A,
             juggle: None,
             control: None,
+            control_access: ControlAccess::ReadOnly,
+            held_limit: HeldLimit::DEFAULT,
             socket_buffer_bytes: Some(4 << 20),
             max_datagram: MAX_UDP_PAYLOAD,
             spin: TimeDelta::from_micros(50),
@@ -122,6 +134,33 @@ impl RelayConfig {
                 "max-datagram".into(),
                 format!("must be in 1..={MAX_UDP_PAYLOAD}"),
             );
+        }
+        if self.held_limit.packets == 0 {
+            return bad(
+                "max-held-packets".into(),
+                "0: at least 1 packet (default 1000000)".into(),
+            );
+        }
+        if self.held_limit.bytes == 0 {
+            return bad(
+                "max-held-bytes".into(),
+                "0: at least 1 byte (default 268435456, 256 MiB)".into(),
+            );
+        }
+        if let Some(juggle) = &self.juggle
+            && (juggle.peer.ip().is_unspecified() || juggle.peer.port() == 0)
+        {
+            return bad(
+                "peer".into(),
+                format!(
+                    "{}: the peer hop's own address and port are needed (hop packets are \
+                     accepted only from it)",
+                    juggle.peer
+                ),
+            );
+        }
+        if let Some(control) = self.control {
+            check_control(control, &self.control_access)?;
         }
         for (i, flow) in self.flows.iter().enumerate() {
             if self.flows[..i].iter().any(|f| f.name == flow.name) {
@@ -158,6 +197,22 @@ impl RelayConfig {
         }
         Ok(())
     }
+}
+
+/// A control endpoint off loopback is reachable from other hosts: every request there needs
+/// the token, so it is refused without one.
+pub(super) fn check_control(addr: SocketAddr, access: &ControlAccess) -> Result<(), DaemonError> {
+    if addr.ip().to_canonical().is_loopback() || matches!(access, ControlAccess::Token(_)) {
+        return Ok(());
+    }
+    Err(DaemonError::Config {
+        key: "control".into(),
+        reason: format!(
+            "{addr} is not a loopback address: the control socket changes the network, so off \
+             loopback it needs a token (--control-token-file) for every request; keep it on \
+             loopback otherwise"
+        ),
+    })
 }
 
 /// Why the relay could not start or be reconfigured.

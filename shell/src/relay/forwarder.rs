@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use ncs_protocol::time::{LocalTime, TimeDelta};
 use ncs_runtime::clock::now_local;
-use ncs_runtime::socket::{UdpConfig, UdpEndpoint, bind_udp};
+use ncs_runtime::socket::{Received, UdpConfig, UdpEndpoint, bind_udp};
 use ncs_runtime::ticker::{set_minimal_timer_slack, sleep_until};
 
 use super::config::{DaemonError, FlowConfig, Hop, MAX_UDP_PAYLOAD, PathImpairment, RelayConfig};
@@ -63,9 +63,92 @@ struct PeerRuntime {
     socket: UdpEndpoint,
     peer: SocketAddr,
     received: AtomicU64,
+    not_from_peer: AtomicU64,
     bad_header: AtomicU64,
     unknown_flow: AtomicU64,
+    too_many_bounces: AtomicU64,
+    unknown_end: AtomicU64,
     oversize: AtomicU64,
+    kernel_drops: AtomicU64,
+    refusal_log: Mutex<RateLimited>,
+}
+
+/// Why a datagram on the juggling socket was not taken.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum PeerRefusal {
+    /// From an address other than the peer's.
+    NotFromPeer,
+    /// Longer than the buffer.
+    Oversize,
+    /// No valid hop header.
+    BadHeader,
+    /// A flow this hop does not have.
+    UnknownFlow,
+    /// At least as many bounces left as the path's juggle count.
+    TooManyBounces,
+    /// A reverse packet for an end node that is not the flow's last sender.
+    UnknownEnd,
+}
+
+impl PeerRefusal {
+    fn as_str(self) -> &'static str {
+        match self {
+            PeerRefusal::NotFromPeer => "not-from-peer",
+            PeerRefusal::Oversize => "oversize",
+            PeerRefusal::BadHeader => "bad-header",
+            PeerRefusal::UnknownFlow => "unknown-flow",
+            PeerRefusal::TooManyBounces => "too-many-bounces",
+            PeerRefusal::UnknownEnd => "unknown-end",
+        }
+    }
+}
+
+impl PeerRuntime {
+    /// Counts a refused datagram and logs it (at most once per log interval).
+    fn refuse(&self, refusal: PeerRefusal, from: SocketAddr) {
+        let counter = match refusal {
+            PeerRefusal::NotFromPeer => &self.not_from_peer,
+            PeerRefusal::Oversize => &self.oversize,
+            PeerRefusal::BadHeader => &self.bad_header,
+            PeerRefusal::UnknownFlow => &self.unknown_flow,
+            PeerRefusal::TooManyBounces => &self.too_many_bounces,
+            PeerRefusal::UnknownEnd => &self.unknown_end,
+        };
+        counter.fetch_add(1, Ordering::Relaxed);
+        if let Some(suppressed) = lock(&self.refusal_log).occurred(now_local()) {
+            tracing::warn!(
+                cause = refusal.as_str(),
+                %from,
+                peer = %self.peer,
+                suppressed,
+                "Dropped a datagram on the juggling socket"
+            );
+        }
+    }
+}
+
+/// Whether two socket addresses name the same endpoint (an IPv4 address and its IPv6-mapped
+/// form are the same).
+fn same_endpoint(a: SocketAddr, b: SocketAddr) -> bool {
+    a.port() == b.port() && a.ip().to_canonical() == b.ip().to_canonical()
+}
+
+/// One socket's kernel drop count (`SO_RXQ_OVFL`, 32 bits, wrapping) turned into increments.
+#[derive(Debug, Default)]
+struct KernelDrops {
+    last: u32,
+}
+
+impl KernelDrops {
+    /// Drops the kernel counted since the previous datagram.
+    fn since_last(&mut self, received: &Received) -> u64 {
+        let Some(count) = received.kernel_drops else {
+            return 0;
+        };
+        let new = count.wrapping_sub(self.last);
+        self.last = count;
+        u64::from(new)
+    }
 }
 
 #[derive(Default)]
@@ -146,6 +229,7 @@ fn bind(
     udp.recv_buffer_bytes = config.socket_buffer_bytes;
     udp.send_buffer_bytes = config.socket_buffer_bytes;
     udp.read_timeout = Some(POLL);
+    udp.count_kernel_drops = true;
     bind_udp(&udp).map_err(|e| DaemonError::Socket {
         what: what(),
         source: e.into(),
@@ -186,8 +270,10 @@ impl Forwarder {
                 })?;
             let direction = |path: &PathImpairment, dir: Direction| -> Result<_, DaemonError> {
                 let seed = engine_seed(config.seed, config.hop, id, dir);
+                let mut engine = build_engine(path, seed, started)?;
+                engine.set_held_limit(config.held_limit);
                 Ok(Mutex::new(DirectionState {
-                    engine: build_engine(path, seed, started)?,
+                    engine,
                     juggle: path.juggle,
                     schedule: path.schedule.clone(),
                     counters: Counters::default(),
@@ -217,9 +303,14 @@ impl Forwarder {
                 })?,
                 peer: j.peer,
                 received: AtomicU64::new(0),
+                not_from_peer: AtomicU64::new(0),
                 bad_header: AtomicU64::new(0),
                 unknown_flow: AtomicU64::new(0),
+                too_many_bounces: AtomicU64::new(0),
+                unknown_end: AtomicU64::new(0),
                 oversize: AtomicU64::new(0),
+                kernel_drops: AtomicU64::new(0),
+                refusal_log: Mutex::new(RateLimited::new(config.log_interval)),
             }),
             None => None,
         };
@@ -473,6 +564,8 @@ impl RelayHandle {
                     DirectionSnapshot {
                         juggle: state.juggle,
                         held: state.engine.held(),
+                        held_bytes: state.engine.held_bytes(),
+                        held_limit: state.engine.held_limit(),
                         counters: state.counters,
                         engine: state.engine.stats().clone(),
                         send_lateness: state.send_lateness.clone(),
@@ -493,14 +586,19 @@ impl RelayHandle {
             bind: p.socket.local_addr().ok(),
             peer: p.peer,
             received: p.received.load(Ordering::Relaxed),
+            not_from_peer: p.not_from_peer.load(Ordering::Relaxed),
             bad_header: p.bad_header.load(Ordering::Relaxed),
             unknown_flow: p.unknown_flow.load(Ordering::Relaxed),
+            too_many_bounces: p.too_many_bounces.load(Ordering::Relaxed),
+            unknown_end: p.unknown_end.load(Ordering::Relaxed),
             oversize: p.oversize.load(Ordering::Relaxed),
+            kernel_drops: p.kernel_drops.load(Ordering::Relaxed),
         });
         RelaySnapshot {
             uptime_s: (now_local() - s.started).as_secs_f64(),
             flows,
             juggle,
+            control: None,
         }
     }
 }
@@ -645,6 +743,7 @@ fn receive_listen(shared: &Shared, index: usize) {
     } else {
         shared.max_datagram
     };
+    let mut kernel_drops = KernelDrops::default();
     while !shared.shutdown.load(Ordering::Relaxed) {
         let received = match flow.listen.recv(&mut buf) {
             Ok(r) => r,
@@ -657,6 +756,12 @@ fn receive_listen(shared: &Shared, index: usize) {
             }
         };
         let forward = Direction::Forward;
+        let dropped = kernel_drops.since_last(&received);
+        if dropped > 0 {
+            lock(&flow.directions[forward.index()])
+                .counters
+                .kernel_drops += dropped;
+        }
         if received.truncated || received.len > max_entry {
             lock(&flow.directions[forward.index()]).counters.oversize += 1;
             continue;
@@ -679,6 +784,7 @@ fn receive_forward_side(shared: &Shared, index: usize) {
     let flow = &shared.flows[index];
     let mut buf = vec![0u8; shared.max_datagram + 1];
     let reverse = Direction::Reverse;
+    let mut kernel_drops = KernelDrops::default();
     while !shared.shutdown.load(Ordering::Relaxed) {
         let received = match flow.inner.recv(&mut buf) {
             Ok(r) => r,
@@ -699,6 +805,12 @@ fn receive_forward_side(shared: &Shared, index: usize) {
                 continue;
             }
         };
+        let dropped = kernel_drops.since_last(&received);
+        if dropped > 0 {
+            lock(&flow.directions[reverse.index()])
+                .counters
+                .kernel_drops += dropped;
+        }
         let max_entry = if shared.peer.is_some() {
             shared
                 .max_datagram
@@ -726,10 +838,12 @@ fn receive_forward_side(shared: &Shared, index: usize) {
     }
 }
 
-/// Bounced datagrams from the peer hop.
+/// Bounced datagrams from the peer hop. Only the peer's are taken, and of those only the ones
+/// whose header a genuine bounce could carry (see the module doc of [`crate::relay`]).
 fn receive_peer(shared: &Shared) {
     let Some(peer) = &shared.peer else { return };
     let mut buf = vec![0u8; shared.max_datagram + hop_header::MAX_LEN + 1];
+    let mut kernel_drops = KernelDrops::default();
     while !shared.shutdown.load(Ordering::Relaxed) {
         let received = match peer.socket.recv(&mut buf) {
             Ok(r) => r,
@@ -740,28 +854,49 @@ fn receive_peer(shared: &Shared) {
             }
         };
         peer.received.fetch_add(1, Ordering::Relaxed);
-        if received.truncated {
-            peer.oversize.fetch_add(1, Ordering::Relaxed);
+        peer.kernel_drops
+            .fetch_add(kernel_drops.since_last(&received), Ordering::Relaxed);
+        if !same_endpoint(received.from, peer.peer) {
+            peer.refuse(PeerRefusal::NotFromPeer, received.from);
             continue;
         }
-        let (header, payload) = match HopHeader::parse(&buf[..received.len]) {
-            Ok(parsed) => parsed,
-            Err(_) => {
-                peer.bad_header.fetch_add(1, Ordering::Relaxed);
-                continue;
-            }
-        };
-        let Some(flow) = shared.flows.get(usize::from(header.flow)) else {
-            peer.unknown_flow.fetch_add(1, Ordering::Relaxed);
+        if received.truncated {
+            peer.refuse(PeerRefusal::Oversize, received.from);
+            continue;
+        }
+        let Ok((header, payload)) = HopHeader::parse(&buf[..received.len]) else {
+            peer.refuse(PeerRefusal::BadHeader, received.from);
             continue;
         };
+        let Some(flow) = shared.flows.get(usize::from(header.flow)) else {
+            peer.refuse(PeerRefusal::UnknownFlow, received.from);
+            continue;
+        };
+        // The entry hop made the first of `juggle` bounces, so a genuine header carries at
+        // most `juggle - 1`; more would make the hops bounce a packet longer than configured
+        // (65 535 times for a forged header).
+        let juggle = lock(&flow.directions[header.direction.index()]).juggle;
+        if u32::from(header.bounces_left) >= juggle {
+            peer.refuse(PeerRefusal::TooManyBounces, received.from);
+            continue;
+        }
         let destination = match header.direction {
             Direction::Forward => {
                 // Whoever delivers learns where the replies go.
                 *lock(&flow.last_sender) = Some(header.end);
                 flow.forward
             }
-            Direction::Reverse => header.end,
+            Direction::Reverse => {
+                // Replies go to the flow's last sender and nowhere else.
+                let last_sender = *lock(&flow.last_sender);
+                match last_sender {
+                    Some(sender) if same_endpoint(sender, header.end) => sender,
+                    _ => {
+                        peer.refuse(PeerRefusal::UnknownEnd, received.from);
+                        continue;
+                    }
+                }
+            }
         };
         lock(&flow.directions[header.direction.index()])
             .counters

@@ -1,7 +1,8 @@
 //! The stats snapshot as Prometheus text (exposition format 0.0.4), for `GET /metrics`.
 //!
-//! Counters carry `flow` and `path` (`forward`/`reverse`) labels; engine drops also `cause`.
-//! Counters and the `held` gauge are encoded by `prometheus-client`, from a collector that
+//! Counters carry `flow` and `path` (`forward`/`reverse`) labels; engine drops also `cause`,
+//! as do the juggling socket's and the control socket's refusals. Counters and the `held` and
+//! `held_bytes` gauges are encoded by `prometheus-client`, from a collector that
 //! reads one [`RelaySnapshot`] per scrape (the relay's counters live in its engines, not in
 //! registered metric objects). Delays are exported as summaries in seconds (mean, count,
 //! quantiles from the engine's log-linear histogram, at most 3 % wide); `prometheus-client`
@@ -28,6 +29,12 @@ struct PathLabels {
     path: &'static str,
 }
 
+/// A refusal cause (juggling or control socket).
+#[derive(Debug, Clone, PartialEq, Eq, Hash, EncodeLabelSet)]
+struct CauseLabels {
+    cause: &'static str,
+}
+
 /// One drop cause in one direction of one flow.
 #[derive(Debug, Clone, PartialEq, Eq, Hash, EncodeLabelSet)]
 struct DropLabels {
@@ -39,7 +46,7 @@ struct DropLabels {
 /// A per-direction counter: name (without `_total`, which the encoder adds), help, value.
 type PathCounter = (&'static str, &'static str, fn(&DirectionSnapshot) -> u64);
 
-const PATH_COUNTERS: [PathCounter; 11] = [
+const PATH_COUNTERS: [PathCounter; 12] = [
     (
         "netem_relay_received",
         "Datagrams received from end nodes.",
@@ -69,6 +76,11 @@ const PATH_COUNTERS: [PathCounter; 11] = [
         "netem_relay_send_errors",
         "Failed sends of released datagrams.",
         DirectionSnapshot::send_errors,
+    ),
+    (
+        "netem_relay_kernel_drops",
+        "Datagrams the kernel dropped at the socket this path receives on (receive buffer full).",
+        DirectionSnapshot::kernel_drops,
     ),
     (
         "netem_relay_engine_arrivals",
@@ -143,6 +155,7 @@ impl Collector for SnapshotCollector {
                 ("queue-full", c.queue_full),
                 ("oversize", c.oversize),
                 ("rate", c.rate),
+                ("held-limit", c.held_limit),
             ] {
                 let labels = DropLabels {
                     flow: labels.flow.clone(),
@@ -162,6 +175,16 @@ impl Collector for SnapshotCollector {
             let held = i64::try_from(direction.held).unwrap_or(i64::MAX);
             ConstGauge::new(held).encode(metric.encode_family(labels)?)?;
         }
+        let mut metric = encoder.encode_descriptor(
+            "netem_relay_held_bytes",
+            "Payload bytes inside the engine.",
+            None,
+            MetricType::Gauge,
+        )?;
+        for (labels, direction) in &paths {
+            let bytes = i64::try_from(direction.held_bytes).unwrap_or(i64::MAX);
+            ConstGauge::new(bytes).encode(metric.encode_family(labels)?)?;
+        }
         if let Some(j) = &self.0.juggle {
             for (name, help, value) in [
                 (
@@ -174,9 +197,42 @@ impl Collector for SnapshotCollector {
                     "Hop headers naming a flow this hop does not have.",
                     j.unknown_flow,
                 ),
+                (
+                    "netem_relay_juggle_kernel_drops",
+                    "Datagrams the kernel dropped at the juggling socket (receive buffer full).",
+                    j.kernel_drops,
+                ),
             ] {
                 let metric = encoder.encode_descriptor(name, help, None, MetricType::Counter)?;
                 ConstCounter::new(value).encode(metric)?;
+            }
+            let mut metric = encoder.encode_descriptor(
+                "netem_relay_juggle_refused",
+                "Datagrams on the juggling socket refused for their sender or header, by cause.",
+                None,
+                MetricType::Counter,
+            )?;
+            for (cause, n) in [
+                ("not-from-peer", j.not_from_peer),
+                ("too-many-bounces", j.too_many_bounces),
+                ("unknown-end", j.unknown_end),
+            ] {
+                ConstCounter::new(n).encode(metric.encode_family(&CauseLabels { cause })?)?;
+            }
+        }
+        if let Some(c) = &self.0.control {
+            let mut metric = encoder.encode_descriptor(
+                "netem_relay_control_refused",
+                "Control requests refused for their credentials, by cause.",
+                None,
+                MetricType::Counter,
+            )?;
+            for (cause, n) in [
+                ("missing-token", c.missing_token),
+                ("wrong-token", c.wrong_token),
+                ("no-token-configured", c.no_token_configured),
+            ] {
+                ConstCounter::new(n).encode(metric.encode_family(&CauseLabels { cause })?)?;
             }
         }
         Ok(())
@@ -247,12 +303,14 @@ pub fn render(snapshot: &RelaySnapshot) -> Result<String, std::fmt::Error> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::relay::snapshot::{Counters, FlowSnapshot, JuggleSnapshot};
+    use crate::relay::snapshot::{ControlSnapshot, Counters, FlowSnapshot, JuggleSnapshot};
 
     fn direction(received: u64, delivered: u64, held: usize) -> DirectionSnapshot {
         DirectionSnapshot {
             juggle: 0,
             held,
+            held_bytes: 100 * held as u64,
+            held_limit: netem_relay::HeldLimit::DEFAULT,
             counters: Counters {
                 received,
                 delivered,
@@ -267,6 +325,8 @@ mod tests {
         let addr = std::net::SocketAddr::from(([127, 0, 0, 1], 9));
         let mut forward_path = direction(7, 5, 2);
         forward_path.engine.dropped.rate = 3;
+        forward_path.engine.dropped.held_limit = 4;
+        forward_path.counters.kernel_drops = 6;
         RelaySnapshot {
             uptime_s: 1.0,
             flows: vec![FlowSnapshot {
@@ -282,9 +342,19 @@ mod tests {
                 bind: Some(addr),
                 peer: addr,
                 received: 0,
+                not_from_peer: 13,
                 bad_header: 11,
                 unknown_flow: 12,
+                too_many_bounces: 14,
+                unknown_end: 15,
                 oversize: 0,
+                kernel_drops: 16,
+            }),
+            control: Some(ControlSnapshot {
+                access: "token",
+                missing_token: 17,
+                wrong_token: 18,
+                no_token_configured: 0,
             }),
         }
     }
@@ -307,6 +377,17 @@ mod tests {
             "# TYPE netem_relay_send_lateness_seconds summary",
             "netem_relay_juggle_bad_header_total 11",
             "netem_relay_juggle_unknown_flow_total 12",
+            "netem_relay_engine_dropped_total{flow=\"up\",path=\"forward\",cause=\"held-limit\"} 4",
+            "netem_relay_kernel_drops_total{flow=\"up\",path=\"forward\"} 6",
+            "# TYPE netem_relay_held_bytes gauge",
+            "netem_relay_held_bytes{flow=\"up\",path=\"forward\"} 200",
+            "netem_relay_juggle_refused_total{cause=\"not-from-peer\"} 13",
+            "netem_relay_juggle_refused_total{cause=\"too-many-bounces\"} 14",
+            "netem_relay_juggle_refused_total{cause=\"unknown-end\"} 15",
+            "netem_relay_juggle_kernel_drops_total 16",
+            "netem_relay_control_refused_total{cause=\"missing-token\"} 17",
+            "netem_relay_control_refused_total{cause=\"wrong-token\"} 18",
+            "netem_relay_control_refused_total{cause=\"no-token-configured\"} 0",
         ] {
             assert!(
                 text.lines().any(|l| l == line),
@@ -314,7 +395,9 @@ mod tests {
             );
         }
         let families = text.lines().filter(|l| l.starts_with("# TYPE")).count();
-        assert_eq!(families, 11 + 1 + 1 + 2 + 2, "{text}");
+        // Path counters, engine drops, the two gauges, four juggling families, the control
+        // refusals and the two summaries.
+        assert_eq!(families, 12 + 1 + 2 + 4 + 1 + 2, "{text}");
     }
 
     #[test]

@@ -23,10 +23,23 @@
 //!   send carrying a [`hop_header::HopHeader`]; each crossing (entry, then every bounce's
 //!   arrival) passes the path's engine at the hop that receives it. The hop that holds the
 //!   packet after the last bounce strips the header and delivers it.
+//! - **The juggling socket trusts only the peer.** A hop header says where a packet goes, so
+//!   a datagram from anyone else would make the relay a reflector (deliver any payload to any
+//!   address from its own port), inject into a flow, or start an endless ping-pong between the
+//!   hops. Hop packets are accepted only from the configured peer address; a header may carry
+//!   fewer bounces than the path's juggle count (the entry hop made the first); a reverse
+//!   packet is delivered only to the flow's last sender. Everything else is counted by cause
+//!   and dropped. A sender that can forge the peer's source address (root on a host on the
+//!   path) is not kept out; the bounce cap bounds what it can start.
+//! - **Memory is bounded.** Each engine holds at most [`netem_relay::HeldLimit`] (default
+//!   1 000 000 packets and 256 MiB of payload), so a long delay at a high rate drops at the
+//!   tail, counted, instead of growing until the allocator fails. Drops the kernel makes at a
+//!   full receive buffer are read from `SO_RXQ_OVFL` and reported too (`kernel-drops`).
 //! - **Live control** ([`control`]): HTTP on loopback, because both consumers already speak it:
 //!   `curl` for people and scripts, Prometheus for dashboards (its text format is served over
 //!   HTTP); no client tool to write. The server is `axum` on a current-thread tokio runtime in
-//!   a thread of its own, apart from the forwarding threads.
+//!   a thread of its own, apart from the forwarding threads. Changes need a bearer token
+//!   ([`control_access`]).
 //! - **Layers:** [`snapshot`] (the counters as plain values) sits below both the forwarder that
 //!   fills it and [`metrics`] that presents it; the control server sits above the forwarder,
 //!   and [`Relay`] (in `running`) above both, so no two of these modules import each other.
@@ -36,6 +49,7 @@
 
 mod config;
 mod control;
+pub mod control_access;
 mod forwarder;
 pub mod hop_header;
 pub mod metrics;
@@ -44,11 +58,14 @@ mod running;
 pub mod setup;
 pub mod snapshot;
 
+pub use control_access::{ControlAccess, ControlToken};
 pub use forwarder::RelayHandle;
 pub use hop_header::Direction;
 pub use rate_limited::RateLimited;
 pub use running::Relay;
-pub use snapshot::{DirectionSnapshot, FlowSnapshot, JuggleSnapshot, RelaySnapshot};
+pub use snapshot::{
+    ControlSnapshot, DirectionSnapshot, FlowSnapshot, JuggleSnapshot, RelaySnapshot,
+};
 
 pub use config::{
     DaemonError, FlowConfig, Hop, JuggleConfig, MAX_UDP_PAYLOAD, PathImpairment, RelayConfig,

@@ -23,7 +23,12 @@ impl Relay {
     pub fn start(config: RelayConfig) -> Result<Relay, DaemonError> {
         let forwarder = Forwarder::start(&config)?;
         let control = match config.control {
-            Some(addr) => Some(ControlServer::start(addr, forwarder.handle())?),
+            Some(addr) => Some(ControlServer::start(
+                addr,
+                config.control_access.clone(),
+                config.log_interval,
+                forwarder.handle(),
+            )?),
             None => None,
         };
         Ok(Relay { forwarder, control })
@@ -49,12 +54,19 @@ impl Relay {
         self.forwarder.handle()
     }
 
+    /// Every counter, the control socket's refusals included.
+    pub fn snapshot(&self) -> RelaySnapshot {
+        let mut snapshot = self.forwarder.handle().snapshot();
+        snapshot.control = self.control.as_ref().map(ControlServer::snapshot);
+        snapshot
+    }
+
     /// Stops every thread (packets still held are dropped) and returns the final counters.
     pub fn shutdown(mut self) -> RelaySnapshot {
         if let Some(control) = &mut self.control {
             control.stop();
         }
         self.forwarder.stop();
-        self.forwarder.handle().snapshot()
+        self.snapshot()
     }
 }

@@ -11,9 +11,10 @@ use clap::{Args, ValueEnum};
 use ncs_experiment::{Experiment, PathConfig, Role};
 use ncs_protocol::time::TimeDelta;
 use netem_relay::units::{Probability, Rate, Span, parse_for_key};
-use netem_relay::{Profile, ScheduleConfig};
+use netem_relay::{HeldLimit, Profile, ScheduleConfig};
 
 use super::config::{FlowConfig, Hop, JuggleConfig, PathImpairment, RelayConfig};
+use super::control_access::{ControlAccess, ControlToken};
 use super::running::Relay;
 use crate::exit::Failure;
 use crate::io_error::{IoError, io_error};
@@ -95,12 +96,30 @@ pub struct RunArgs {
     /// This hop's juggling socket.
     #[arg(long)]
     pub juggle_bind: Option<SocketAddr>,
-    /// The other hop's juggling socket.
+    /// The other hop's juggling socket; hop packets from any other address are dropped.
     #[arg(long)]
     pub peer: Option<SocketAddr>,
-    /// HTTP control endpoint on loopback (port 0: any free port).
+    /// HTTP control endpoint (port 0: any free port): loopback, or any address with
+    /// --control-token-file (then reads need the token too).
     #[arg(long)]
     pub control: Option<SocketAddr>,
+    /// File holding the control token (mode 0600, at least 16 characters of
+    /// `A-Za-z0-9-._~+/=`): every change (PUT, POST, DELETE) must send `Authorization: Bearer
+    /// TOKEN`. Without it (and without --control-insecure) changes are refused.
+    #[arg(long, requires = "control", conflicts_with = "control_insecure")]
+    pub control_token_file: Option<PathBuf>,
+    /// Allow changes through the control socket without a token, to anyone who reaches it
+    /// (warned about at start; loopback only).
+    #[arg(long, requires = "control")]
+    pub control_insecure: bool,
+    /// Packet copies each flow direction's engine holds at most; arrivals beyond are dropped
+    /// and counted as `held-limit` (default: `[network.relay] max-held-packets`, 1000000).
+    #[arg(long)]
+    pub max_held_packets: Option<u64>,
+    /// Payload bytes each flow direction's engine holds at most, likewise (default:
+    /// `[network.relay] max-held-bytes`, 268435456 = 256 MiB).
+    #[arg(long)]
+    pub max_held_bytes: Option<u64>,
     /// SO_RCVBUF/SO_SNDBUF of every data socket, bytes.
     #[arg(long, default_value_t = 4 << 20)]
     pub socket_buffer: usize,
@@ -445,16 +464,34 @@ pub fn configure(run: &RunArgs) -> Result<(RelayConfig, Option<Experiment>), Str
     };
     config.juggle = juggle;
     config.control = run.control;
+    config.control_access = match (&run.control_token_file, run.control_insecure) {
+        (Some(path), _) => ControlAccess::Token(
+            ControlToken::from_file(path)
+                .map_err(|e| format!("--control-token-file {}: {e}", path.display()))?,
+        ),
+        (None, true) => ControlAccess::Insecure,
+        (None, false) => ControlAccess::ReadOnly,
+    };
+    if let Some(control) = run.control
+        && !control.ip().to_canonical().is_loopback()
+        && !matches!(config.control_access, ControlAccess::Token(_))
+    {
+        return Err(format!(
+            "--control {control}: not a loopback address; off loopback every request needs a \
+             token (--control-token-file FILE)"
+        ));
+    }
+    let bounds = exp.as_ref().map(|e| e.network.relay).unwrap_or_default();
+    let default = bounds.held_limit();
+    config.held_limit = HeldLimit {
+        packets: run.max_held_packets.map_or(default.packets, |n| {
+            usize::try_from(n).unwrap_or(usize::MAX)
+        }),
+        bytes: run.max_held_bytes.unwrap_or(default.bytes),
+    };
     config.socket_buffer_bytes = Some(run.socket_buffer);
     config.spin = TimeDelta::from_micros(run.spin_us.max(0));
     config.max_datagram = run.max_datagram;
-    if let Some(control) = run.control
-        && !control.ip().is_loopback()
-    {
-        return Err(format!(
-            "--control {control}: only loopback addresses are served"
-        ));
-    }
     config.check().map_err(|e| e.to_string())?;
     Ok((config, exp))
 }

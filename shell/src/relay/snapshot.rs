@@ -7,7 +7,7 @@
 
 use std::net::SocketAddr;
 
-use netem_relay::{DelayHistogram, Stats};
+use netem_relay::{DelayHistogram, HeldLimit, Stats};
 use serde::Serialize;
 
 /// Counters of one direction of a flow (relay-level; the engine has its own).
@@ -23,6 +23,7 @@ pub(super) struct Counters {
     pub(super) send_errors: u64,
     pub(super) no_sender: u64,
     pub(super) forward_unreachable: u64,
+    pub(super) kernel_drops: u64,
 }
 
 /// All counters of a relay.
@@ -35,6 +36,8 @@ pub struct RelaySnapshot {
     pub flows: Vec<FlowSnapshot>,
     /// The juggling socket, if any.
     pub juggle: Option<JuggleSnapshot>,
+    /// The control socket, if any.
+    pub control: Option<ControlSnapshot>,
 }
 
 /// One flow's counters.
@@ -65,10 +68,16 @@ pub struct DirectionSnapshot {
     pub juggle: u32,
     /// Packet copies inside the engine.
     pub held: usize,
+    /// Payload bytes inside the engine.
+    pub held_bytes: u64,
+    /// The most the engine holds; beyond it, arrivals are dropped (`held-limit`).
+    pub held_limit: HeldLimit,
     /// Relay-level counters: `received` (datagrams from end nodes), `oversize` (dropped before
     /// the engine), `delivered` (to end nodes), `bounces-sent`/`bounces-received` (to and from
     /// the peer hop), `send-errors`, `no-sender` (replies before any sender was seen),
-    /// `forward-unreachable` (ICMP errors reported by the forward-side socket).
+    /// `forward-unreachable` (ICMP errors reported by the forward-side socket),
+    /// `kernel-drops` (datagrams the kernel dropped at the socket this direction receives on,
+    /// its receive buffer full: the listen socket forward, the forward-side socket reverse).
     #[serde(flatten)]
     pub(super) counters: Counters,
     /// The engine's counters (every crossing at this hop, including bounces received).
@@ -110,6 +119,10 @@ impl DirectionSnapshot {
     pub fn forward_unreachable(&self) -> u64 {
         self.counters.forward_unreachable
     }
+    /// Datagrams the kernel dropped at the receiving socket (receive buffer full).
+    pub fn kernel_drops(&self) -> u64 {
+        self.counters.kernel_drops
+    }
 }
 
 /// The juggling socket's counters.
@@ -120,12 +133,35 @@ pub struct JuggleSnapshot {
     pub bind: Option<SocketAddr>,
     /// The peer hop.
     pub peer: SocketAddr,
-    /// Datagrams received.
+    /// Datagrams received (accepted or not).
     pub received: u64,
+    /// Datagrams from any address but the peer's, dropped unread.
+    pub not_from_peer: u64,
     /// Datagrams without a valid hop header.
     pub bad_header: u64,
     /// Hop headers naming a flow this hop does not have.
     pub unknown_flow: u64,
+    /// Hop headers with at least as many bounces left as the path's juggle count (the entry
+    /// hop made one, so a genuine packet carries fewer).
+    pub too_many_bounces: u64,
+    /// Reverse-direction hop headers naming an end node other than the flow's last sender.
+    pub unknown_end: u64,
     /// Datagrams longer than the maximum.
     pub oversize: u64,
+    /// Datagrams the kernel dropped at the juggling socket (receive buffer full).
+    pub kernel_drops: u64,
+}
+
+/// The control socket's refusals.
+#[derive(Debug, Clone, Default, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct ControlSnapshot {
+    /// `read-only`, `token` or `insecure`.
+    pub access: &'static str,
+    /// Requests that needed a token and carried none (401).
+    pub missing_token: u64,
+    /// Requests with a token that is not the relay's (403).
+    pub wrong_token: u64,
+    /// Changes refused because no token is configured (403).
+    pub no_token_configured: u64,
 }
