@@ -168,6 +168,9 @@ if [ $DRY_RUN = 1 ]; then
 else
     launch_make_run_dir "$RUN_ROOT" "$RUN_NAME" "$FILE" "$LOCAL_BIN"
 fi
+if [ -z "$KEY_FILE" ]; then
+    echo "$LAUNCH_TAG: WARNING: FILE names no [nodes] key-file: packets are not authenticated and anyone who can reach a node can command the plant; put a key (mode 600) at the same path on every host" >&2
+fi
 if [ -n "$KEY_FILE" ]; then
     echo "$LAUNCH_TAG: each host needs the key file at $KEY_FILE (mode 600)" >&2
 fi

@@ -1,7 +1,12 @@
 #!/usr/bin/env bash
 # Run an experiment with the real daemons on this host (loopback), end to end.
 #
-#   scripts/run-local.sh [FILE]        (default: configs/default.toml)
+#   scripts/run-local.sh [--insecure] [FILE]        (default: configs/default.toml)
+#
+# Every packet of the run is authenticated: unless FILE names a key (`[nodes] key-file`), the
+# script writes a fresh random key to run.key in the run directory (mode 0600, never printed)
+# and gives it to every process. `--insecure` runs without a key, with a warning at the start
+# and in the summary.
 #
 # What it does, in order:
 #   1. builds the binaries in release mode if needed (`cargo build --release -p ncs -p
@@ -54,7 +59,12 @@ fi
 # shellcheck source=lib/launch.sh
 . "$LAUNCH_LIB"
 
-[ $# -le 1 ] || die 64 "usage: $0 [FILE]"
+INSECURE=0
+if [ "${1:-}" = --insecure ]; then
+    INSECURE=1
+    shift
+fi
+[ $# -le 1 ] || die 64 "usage: $0 [--insecure] [FILE]"
 FILE=${1:-$ROOT/configs/default.toml}
 [ -f "$FILE" ] || die 66 "no such experiment file: $FILE"
 FILE=$(cd "$(dirname "$FILE")" && pwd)/$(basename "$FILE")
@@ -90,6 +100,7 @@ LEAD_MS=$(launch_lead_ms "$START_LEAD")
 
 # ------------------------------------------------------------------------- run directory
 launch_make_run_dir "$RUN_ROOT" "$RUN_NAME" "$FILE" "$BIN"
+launch_run_key "$BIN" "$INSECURE"
 
 # --------------------------------------------------------------------- process supervision
 # launch_cleanup stops every process started (TERM, KILL after 5 s) on any exit: the normal

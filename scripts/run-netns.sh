@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Run an experiment with the real daemons, each node in its own network namespace.
 #
-#   scripts/run-netns.sh [FILE]        (default: configs/default.toml)
+#   scripts/run-netns.sh [--insecure] [FILE]   (default: configs/default.toml; as run-local.sh,
+#                                      a fresh key per run unless FILE names one or --insecure)
 #   scripts/run-netns.sh --check       exit 0 if namespaces can be made here, 69 (why) if not
 #   scripts/run-netns.sh --cleanup     remove leftovers of earlier runs (namespaces named
 #                                      ncsnet-*, and every process inside them)
@@ -90,6 +91,11 @@ can_make_namespaces() {
     return 0
 }
 
+INSECURE=0
+if [ "${1:-}" = --insecure ]; then
+    INSECURE=1
+    shift
+fi
 case ${1:-} in
 --check)
     can_make_namespaces
@@ -101,9 +107,9 @@ case ${1:-} in
     echo "$LAUNCH_TAG: removed every namespace named $PREFIX*" >&2
     exit 0
     ;;
--*) die 64 "usage: $0 [FILE] | --check | --cleanup" ;;
+-*) die 64 "usage: $0 [--insecure] [FILE] | --check | --cleanup" ;;
 esac
-[ $# -le 1 ] || die 64 "usage: $0 [FILE] | --check | --cleanup"
+[ $# -le 1 ] || die 64 "usage: $0 [--insecure] [FILE] | --check | --cleanup"
 FILE=${1:-$ROOT/configs/default.toml}
 [ -f "$FILE" ] || die 66 "no such experiment file: $FILE"
 FILE=$(cd "$(dirname "$FILE")" && pwd)/$(basename "$FILE")
@@ -134,6 +140,7 @@ LEAD_MS=$(launch_lead_ms "$START_LEAD")
 case $REFERENCE in plant | sensor | controller | actuator) ;; *) die 78 "unknown [clock] reference $REFERENCE" ;; esac
 
 launch_make_run_dir "$RUN_ROOT" "$RUN_NAME" "$FILE" "$BIN"
+launch_run_key "$BIN" "$INSECURE"
 
 # ------------------------------------------------------------------------------ namespaces
 remove_own_namespaces() { remove_namespaces "$NS_BASE-"; }

@@ -64,6 +64,10 @@ enum Command {
     Resolve {
         /// Experiment file (TOML).
         file: PathBuf,
+        /// Override one key of the file, e.g. `--set nodes.key-file="/run/dir/run.key"`
+        /// (repeatable; values read as TOML).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
     },
 }
 
@@ -79,7 +83,7 @@ fn main() -> ExitCode {
     };
     match cli.command {
         Command::Validate { files } => validate(&files),
-        Command::Resolve { file } => resolve(&file),
+        Command::Resolve { file, set } => resolve(&file, &set),
         Command::Sim(args) => cmd_sim::run(args),
         Command::Sweep(args) => cmd_sweep::run(args),
         Command::Report(args) => cmd_report::run(args),
@@ -90,9 +94,16 @@ fn main() -> ExitCode {
     }
 }
 
-fn resolve(file: &std::path::Path) -> ExitCode {
-    let resolved = Experiment::load(file)
-        .map_err(|e| e.to_string())
+fn resolve(file: &std::path::Path, set: &[String]) -> ExitCode {
+    let overrides = set
+        .iter()
+        .map(|text| {
+            ncs_experiment::Override::parse(text)
+                .map_err(|e| format!("{}: --set {text}: {e}", file.display()))
+        })
+        .collect::<Result<Vec<_>, _>>();
+    let resolved = overrides
+        .and_then(|o| Experiment::load_with_overrides(file, &o).map_err(|e| e.to_string()))
         .and_then(|exp| {
             exp.to_resolved_toml().map_err(|e| {
                 format!(

@@ -23,9 +23,15 @@ use support::{Script, bin_dir, repo, scratch_dir};
 static ONE_RUN_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 fn script(runs: &Path) -> Command {
+    script_with(runs, &[])
+}
+
+/// The script with `flags` before the experiment file.
+fn script_with(runs: &Path, flags: &[&str]) -> Command {
     let mut command = Command::new("bash");
     command
         .arg(repo().join("scripts/run-local.sh"))
+        .args(flags)
         .arg(repo().join("configs/smoke.toml"))
         .env("NCS_BIN_DIR", bin_dir())
         .env("NCS_RUN_ROOT", runs)
@@ -162,6 +168,22 @@ fn a_short_run_leaves_every_trace_a_summary_and_no_process() {
             "no stats of relay hop {hop}"
         );
     }
+    // The run's key: the file names none, so the script made one, private, random, never
+    // printed, and gave it to every process through the run's experiment file.
+    let key_file = run.join("run.key");
+    let mode = std::os::unix::fs::PermissionsExt::mode(
+        &std::fs::metadata(&key_file).unwrap().permissions(),
+    );
+    assert_eq!(mode & 0o777, 0o600, "{}", key_file.display());
+    let key = std::fs::read_to_string(&key_file).unwrap();
+    assert!(key.len() == 64 && key.bytes().all(|b| b.is_ascii_hexdigit()));
+    assert!(!stdout.contains(&key) && !stderr.contains(&key));
+    let experiment = std::fs::read_to_string(run.join("experiment.toml")).unwrap();
+    assert!(
+        experiment.contains(&format!("key-file = \"{}\"", key_file.display())),
+        "{experiment}"
+    );
+    assert!(!stdout.contains("unauthenticated"), "{stdout}");
     // The relays' control token: private, random, never printed, and every relay took it
     // (no hop refused a juggling datagram of its peer).
     let token_file = run.join("relay-control.token");
@@ -248,7 +270,8 @@ fn an_interrupted_run_stops_everything_it_started() {
     let scratch = scratch_dir("ncs-run-local-int-");
     let runs = scratch.path().to_path_buf();
     let bins = bin_dir();
-    let mut script = Script::spawn(&mut script(&runs));
+    // Also: `--insecure` runs without a key, and says so.
+    let mut script = Script::spawn(&mut script_with(&runs, &["--insecure"]));
     // Interrupt once the plant and the relays are up (the nodes may still be synchronising).
     let deadline = Instant::now() + Duration::from_secs(120);
     loop {
@@ -275,7 +298,9 @@ fn an_interrupted_run_stops_everything_it_started() {
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert_eq!(status.code(), Some(130), "{stderr}");
     assert!(stderr.contains("interrupted"), "{stderr}");
+    assert!(stderr.contains("WARNING: --insecure: no key"), "{stderr}");
     let run = only_run_dir(&runs);
+    assert!(!run.join("run.key").exists());
     assert_none_left(&run, &bins);
 }
 

@@ -93,6 +93,26 @@ launch_make_run_dir() {
     : >"$RUN/processes.txt"
 }
 
+# launch_run_key BIN INSECURE: every run is authenticated. Unless FILE names a key
+# (KEY_FILE set) or INSECURE is 1, writes a fresh random key to RUN/run.key (mode 0600, never
+# printed), resolves FILE with `[nodes] key-file` pointing at it into RUN/experiment.toml, and
+# points FILE and KEY_FILE at those two: the daemons, the clock server and the Start then all
+# use the run's key. With INSECURE=1 and no key it warns that anyone can command the plant.
+launch_run_key() {
+    local bin=$1 insecure=$2
+    [ -n "$KEY_FILE" ] && return 0
+    if [ "$insecure" = 1 ]; then
+        echo "$LAUNCH_TAG: WARNING: --insecure: no key, packets are not authenticated; any process that can reach a node's socket can command the plant" >&2
+        return 0
+    fi
+    (umask 077 && head -c 32 /dev/urandom | od -An -tx1 | tr -d ' \n' >"$RUN/run.key") ||
+        die 1 "cannot write the run's key $RUN/run.key"
+    "$bin/ncs" resolve "$FILE" --set "nodes.key-file=\"$RUN/run.key\"" >"$RUN/experiment.toml" ||
+        die 78 "cannot resolve $FILE with the run's key"
+    FILE=$RUN/experiment.toml
+    KEY_FILE=$RUN/run.key
+}
+
 # pid_of NAME
 pid_of() {
     local i

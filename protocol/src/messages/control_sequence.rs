@@ -16,7 +16,7 @@
 
 use serde::Serialize;
 
-use super::limits::{MAX_INPUTS_PER_STEP, MAX_PLAN_VALUES, MAX_STEPS};
+use super::limits::{MAX_INPUTS_PER_STEP, MAX_STEPS};
 use crate::error::{DecodeError, EncodeError};
 use crate::wire::body::{check_finite, check_len};
 use crate::wire::{BodyReader, MessageKind, emit_body};
@@ -187,7 +187,8 @@ impl ControlSequence {
                 field: "inputs_per_step",
             });
         }
-        let inputs = r.finite_f64s("inputs", MAX_PLAN_VALUES)?;
+        // The encoder's bound: at most MAX_STEPS steps of m values.
+        let inputs = r.finite_f64s("inputs", MAX_STEPS * usize::from(m))?;
         if inputs.is_empty() || !inputs.len().is_multiple_of(usize::from(m)) {
             return Err(DecodeError::InvalidField { field: "inputs" });
         }
@@ -385,8 +386,45 @@ mod tests {
             Err(DecodeError::TooLong {
                 field: "inputs",
                 len: 513,
-                max: 512
+                max: MAX_STEPS
             })
         );
+        // more steps than the encoder writes: 65 steps of one input, 65 of two
+        let varint = |n: usize| -> Vec<u8> {
+            let mut out = Vec::new();
+            let mut n = n;
+            while n >= 0x80 {
+                out.push((n as u8 & 0x7f) | 0x80);
+                n >>= 7;
+            }
+            out.push(n as u8);
+            out
+        };
+        let body = |m: u8, values: usize| {
+            let mut b = vec![0x01, 0x00, m];
+            b.extend_from_slice(&varint(values));
+            b.extend_from_slice(&vec![0u8; 8 * values]);
+            b
+        };
+        for m in [1u8, 2] {
+            let values = (MAX_STEPS + 1) * usize::from(m);
+            assert_eq!(
+                parse(&body(m, values)),
+                Err(DecodeError::TooLong {
+                    field: "inputs",
+                    len: values as u64,
+                    max: MAX_STEPS * usize::from(m)
+                }),
+                "m = {m}"
+            );
+            // One step less decodes, and is what the encoder writes.
+            let Ok(Message::ControlSequence(plan)) = parse(&body(m, values - usize::from(m)))
+            else {
+                panic!("m = {m}: a plan of MAX_STEPS steps is refused");
+            };
+            assert_eq!(plan.steps(), MAX_STEPS);
+            let mut out = [0u8; crate::BUFFER_LEN];
+            assert!(plan.emit_body(&mut out, 0).is_ok());
+        }
     }
 }

@@ -73,6 +73,10 @@ pub struct RunInfo {
     pub reference_source: String,
     /// Files read from the run directory.
     pub files: Vec<String>,
+    /// Whether the run's packets were authenticated (`[nodes] key-file` set), when the
+    /// experiment file is there.
+    #[serde(default)]
+    pub authenticated: Option<bool>,
 }
 
 /// Tracking figures of one output.
@@ -345,6 +349,7 @@ pub(crate) fn summarize(
         last_tick: data.eval_k.last().copied().unwrap_or(0),
         reference_source: data.reference_source.name().to_owned(),
         files: data.files_read.clone(),
+        authenticated: data.experiment.as_ref().map(|e| e.nodes.key_file.is_some()),
     };
     let delays = Delays {
         tau_sc_ms: Distribution::of(data.tau_sc_ms.v.iter().copied()),

@@ -39,6 +39,12 @@ pub fn text(s: &Summary) -> String {
         s.run.last_tick,
         s.run.period_ms
     );
+    if s.run.authenticated == Some(false) && !s.nodes.is_empty() {
+        let _ = writeln!(
+            out,
+            "  WARNING: unauthenticated run (no [nodes] key-file): any process that could reach a node's socket could command the plant"
+        );
+    }
     for t in &s.tracking {
         let _ = write!(
             out,
