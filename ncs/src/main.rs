@@ -159,6 +159,8 @@ fn validate_one(file: &std::path::Path) -> Result<String, String> {
         ));
     }
     let exp = Experiment::load(file).map_err(|e| e.to_string())?;
+    // The key as the daemons load it: a missing, malformed or world-readable file is refused.
+    exp.load_key(file).map_err(|e| e.to_string())?;
     Ok(format!(
         "{} steps of {} ms",
         exp.run.steps(),

@@ -117,6 +117,13 @@ fn a_resolved_config_stands_alone_elsewhere() {
         "[run]\nduration = \"1s\"\n[nodes]\nkey-file = \"k.hex\"\n",
     );
     let key_path = dir.path().join("k.hex");
+    // `validate` loads the key as the daemons do: it must exist, private.
+    std::fs::write(&key_path, "cd".repeat(32)).unwrap();
+    std::fs::set_permissions(
+        &key_path,
+        std::os::unix::fs::PermissionsExt::from_mode(0o600),
+    )
+    .unwrap();
     let configs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
     for file in [path.clone(), configs.join("hinf-example1-case1.toml")] {
         let out = ncs().arg("resolve").arg(&file).output().unwrap();
@@ -145,4 +152,27 @@ fn a_resolved_config_stands_alone_elsewhere() {
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(78));
+}
+
+#[test]
+fn a_key_file_others_can_read_is_refused_as_the_daemons_refuse_it() {
+    let (dir, path) = temp_file(
+        "keyed.toml",
+        "[run]\nduration = \"1s\"\n[nodes]\nkey-file = \"run.key\"\n",
+    );
+    let key = dir.path().join("run.key");
+    std::fs::write(&key, "ab".repeat(32)).unwrap();
+    for (mode, ok) in [(0o644, false), (0o600, true)] {
+        std::fs::set_permissions(&key, std::os::unix::fs::PermissionsExt::from_mode(mode)).unwrap();
+        let out = ncs().arg("validate").arg(&path).output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.success(), ok, "mode {mode:o}: {stderr}");
+        if !ok {
+            assert_eq!(out.status.code(), Some(78));
+            assert!(
+                stderr.contains("nodes.key-file") && stderr.contains("chmod 600"),
+                "{stderr}"
+            );
+        }
+    }
 }
