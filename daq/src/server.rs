@@ -10,6 +10,10 @@
 //! Malformed requests are counted by cause and dropped without a reply (the client times out
 //! and retries; a reply to bytes we cannot parse could not carry the right id anyway). Writes
 //! with the wrong number of inputs or a non-finite value are refused and change nothing.
+//!
+//! [`VirtualDaqServer::serve`] says what it did with a request ([`Served`], or a
+//! [`ServeError`] for what it dropped), for a caller that routes or counts by outcome (the
+//! plant-sim node); [`VirtualDaqServer::handle`] is the same call reduced to the reply bytes.
 
 use ncs_protocol::time::RefTime;
 use serde::Serialize;
@@ -30,6 +34,69 @@ pub trait DaqPlant {
 
     /// Apply `inputs` (finite, [`DaqPlant::input_count`] of them) from reference time `now` on.
     fn write_inputs(&mut self, now: RefTime, inputs: &[f64]);
+
+    /// The reference time the outputs of a read at `now` describe, reported to the client as
+    /// the reply's `plant_time_ns`. A plant evaluated at the instant asked for returns `now`
+    /// (the default); one that samples on its own grid returns the grid instant it read.
+    fn sample_time(&self, now: RefTime) -> RefTime {
+        now
+    }
+}
+
+/// What [`VirtualDaqServer::serve`] did with a well-formed request. A reply, when there is
+/// one, is the first `len` bytes of the caller's reply buffer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum Served {
+    /// A `Describe` was answered.
+    Described {
+        /// Length of the reply.
+        len: usize,
+    },
+    /// The outputs were read and sent back.
+    Read {
+        /// Length of the reply.
+        len: usize,
+    },
+    /// The inputs were applied.
+    Written {
+        /// Length of the acknowledgement, when the request asked for one.
+        ack_len: Option<usize>,
+    },
+    /// A write was refused and changed nothing.
+    Refused {
+        /// Why.
+        reason: Refusal,
+        /// Length of the refusal reply, when the request asked for an acknowledgement.
+        ack_len: Option<usize>,
+    },
+}
+
+impl Served {
+    /// Length of the reply to send back, if there is one.
+    pub fn reply_len(self) -> Option<usize> {
+        match self {
+            Served::Described { len } | Served::Read { len } => Some(len),
+            Served::Written { ack_len } | Served::Refused { ack_len, .. } => ack_len,
+        }
+    }
+}
+
+/// Why [`VirtualDaqServer::serve`] dropped a request without a reply (each counted in
+/// [`ServerCounters`]).
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ServeError {
+    /// Too short, too long, bad magic, or a body that does not parse (`malformed`).
+    #[error("malformed request")]
+    Malformed(#[source] WireError),
+    /// A protocol version this server does not speak (`unsupported-version`).
+    #[error("unsupported protocol version {0}")]
+    UnsupportedVersion(u8),
+    /// The reply did not fit the caller's buffer (`reply-too-large`); a read or write was
+    /// still carried out.
+    #[error("the reply does not fit the reply buffer")]
+    ReplyTooLarge,
 }
 
 /// Requests served and dropped, by kind and cause: the server's serde snapshot.
@@ -108,65 +175,90 @@ impl<P: DaqPlant> VirtualDaqServer<P> {
         now: RefTime,
         reply: &'b mut [u8],
     ) -> Option<&'b [u8]> {
+        let len = self.serve(request, now, reply).ok()?.reply_len()?;
+        reply.get(..len)
+    }
+
+    /// Handles one request datagram received at reference time `now` and says what it did;
+    /// a reply to send back is `reply[..len]` ([`Served::reply_len`]). `reply` should be
+    /// [`crate::wire::MAX_PACKET_LEN`] bytes. Everything dropped is counted.
+    pub fn serve(
+        &mut self,
+        request: &[u8],
+        now: RefTime,
+        reply: &mut [u8],
+    ) -> Result<Served, ServeError> {
         let request = match decode_request(request) {
             Ok(request) => request,
-            Err(WireError::UnsupportedVersion(_)) => {
+            Err(WireError::UnsupportedVersion(version)) => {
                 self.counters.unsupported_version += 1;
-                return None;
+                return Err(ServeError::UnsupportedVersion(version));
             }
-            Err(_) => {
+            Err(error) => {
                 self.counters.malformed += 1;
-                return None;
+                return Err(ServeError::Malformed(error));
             }
         };
         // A stepped host clock cannot make the plant integrate backwards.
         let now = self.last_now.map_or(now, |last| now.max(last));
         self.last_now = Some(now);
-        let answer = match request {
+        let (answer, served): (Reply, fn(usize) -> Served) = match request {
             Request::Describe { id } => {
                 self.counters.describes += 1;
-                Reply::Description {
+                let answer = Reply::Description {
                     id,
                     // Both at most MAX_CHANNELS (checked in `new`).
                     outputs: self.plant.output_count() as u16,
                     inputs: self.plant.input_count() as u16,
-                }
+                };
+                (answer, |len| Served::Described { len })
             }
             Request::ReadOutputs { id } => {
                 self.counters.reads += 1;
                 self.outputs.resize(self.plant.output_count(), 0.0);
                 self.plant.read_outputs(now, &mut self.outputs);
-                Reply::Outputs {
+                let answer = Reply::Outputs {
                     id,
-                    plant_time_ns: now.as_nanos(),
+                    plant_time_ns: self.plant.sample_time(now).as_nanos(),
                     values: self.outputs.clone(),
-                }
+                };
+                (answer, |len| Served::Read { len })
             }
             Request::WriteInputs { id, ack, inputs } => match self.check_inputs(&inputs) {
                 Ok(()) => {
                     self.counters.writes += 1;
                     self.plant.write_inputs(now, &inputs);
                     if !ack {
-                        return None;
+                        return Ok(Served::Written { ack_len: None });
                     }
-                    Reply::Written { id }
+                    (Reply::Written { id }, |len| Served::Written {
+                        ack_len: Some(len),
+                    })
                 }
                 Err(reason) => {
                     self.counters.refused += 1;
                     if !ack {
-                        return None;
+                        return Ok(Served::Refused {
+                            reason,
+                            ack_len: None,
+                        });
                     }
-                    Reply::Refused { id, reason }
+                    let answer = Reply::Refused { id, reason };
+                    return self.reply(&answer, reply).map(|len| Served::Refused {
+                        reason,
+                        ack_len: Some(len),
+                    });
                 }
             },
         };
-        match encode_reply(&answer, reply) {
-            Ok(len) => Some(&reply[..len]),
-            Err(_) => {
-                self.counters.reply_too_large += 1;
-                None
-            }
-        }
+        self.reply(&answer, reply).map(served)
+    }
+
+    fn reply(&mut self, answer: &Reply, reply: &mut [u8]) -> Result<usize, ServeError> {
+        encode_reply(answer, reply).map_err(|_| {
+            self.counters.reply_too_large += 1;
+            ServeError::ReplyTooLarge
+        })
     }
 
     fn check_inputs(&self, inputs: &[f64]) -> Result<(), Refusal> {
@@ -339,6 +431,104 @@ mod tests {
             .map(|(t, _)| t.as_nanos())
             .collect();
         assert_eq!(times, vec![5_000, 5_000]);
+    }
+
+    #[test]
+    fn serve_says_what_it_did_and_why_it_dropped() {
+        let mut server = VirtualDaqServer::new(Recorder::default()).unwrap();
+        let mut req = [0u8; MAX_PACKET_LEN];
+        let mut reply = [0u8; MAX_PACKET_LEN];
+        let now = RefTime::from_nanos(7);
+        let mut serve = |server: &mut VirtualDaqServer<Recorder>, request: &Request| {
+            let n = encode_request(request, &mut req).unwrap();
+            server.serve(&req[..n], now, &mut reply)
+        };
+        let read = serve(&mut server, &Request::ReadOutputs { id: 1 }).unwrap();
+        assert!(matches!(read, Served::Read { len } if len > 4), "{read:?}");
+        let quiet = Request::WriteInputs {
+            id: 2,
+            ack: false,
+            inputs: vec![1.0],
+        };
+        assert_eq!(
+            serve(&mut server, &quiet).unwrap(),
+            Served::Written { ack_len: None }
+        );
+        let refused = Request::WriteInputs {
+            id: 3,
+            ack: true,
+            inputs: vec![f64::INFINITY],
+        };
+        let served = serve(&mut server, &refused).unwrap();
+        assert!(
+            matches!(
+                served,
+                Served::Refused {
+                    reason: Refusal::NonFiniteInput { index: 0 },
+                    ack_len: Some(_)
+                }
+            ),
+            "{served:?}"
+        );
+        assert!(served.reply_len().is_some());
+        assert!(matches!(
+            server.serve(&[0xDA, 9, 1, 0], now, &mut reply),
+            Err(ServeError::UnsupportedVersion(9))
+        ));
+        assert!(matches!(
+            server.serve(b"hello", now, &mut reply),
+            Err(ServeError::Malformed(_))
+        ));
+        assert!(matches!(
+            server.serve(&[0xDA, 1, 1, 0], now, &mut reply[..3]),
+            Err(ServeError::ReplyTooLarge)
+        ));
+        let c = server.counters();
+        assert_eq!(
+            (
+                c.reads,
+                c.writes,
+                c.refused,
+                c.unsupported_version,
+                c.malformed
+            ),
+            (2, 1, 1, 1, 1)
+        );
+        assert_eq!(c.reply_too_large, 1);
+    }
+
+    #[test]
+    fn a_read_reports_the_plants_own_sample_time() {
+        /// Samples on a 1 ms grid: the outputs of a read describe the last grid instant.
+        struct Gridded;
+        impl DaqPlant for Gridded {
+            fn output_count(&self) -> usize {
+                1
+            }
+            fn input_count(&self) -> usize {
+                0
+            }
+            fn read_outputs(&mut self, _: RefTime, out: &mut [f64]) {
+                out[0] = 1.0;
+            }
+            fn write_inputs(&mut self, _: RefTime, _: &[f64]) {}
+            fn sample_time(&self, now: RefTime) -> RefTime {
+                RefTime::from_nanos(now.as_nanos() / 1_000_000 * 1_000_000)
+            }
+        }
+        let mut server = VirtualDaqServer::new(Gridded).unwrap();
+        let mut reply = [0u8; MAX_PACKET_LEN];
+        let bytes = server
+            .handle(&[0xDA, 1, 1, 5], RefTime::from_nanos(3_456_789), &mut reply)
+            .unwrap();
+        assert_eq!(
+            decode_reply(bytes).unwrap(),
+            Reply::Outputs {
+                id: 5,
+                plant_time_ns: 3_000_000,
+                values: vec![1.0]
+            }
+        );
     }
 
     #[test]
