@@ -39,6 +39,13 @@
 //!     // plant.measured() is what the sensor node reads
 //! }
 //! ```
+//!
+//! The plant-sim node around it is [`PlantNode`] ([`node`]): the plant on a fixed physics grid
+//! in reference time ([`GridPlant`], [`grid`]) behind the virtual DAQ server, with run control,
+//! the ground-truth rows ([`record`]) and every counter of the plant's stats. It takes
+//! datagrams and reference time and returns replies and rows, so the plant-sim daemon
+//! (`ncs_shell::plant`, the socket and the files) and the virtual-time testbed drive the same
+//! code, through the same DAQ request bytes.
 #![forbid(unsafe_code)]
 
 pub mod config;
@@ -47,8 +54,10 @@ pub mod discretise;
 pub mod disturbance;
 pub mod error;
 pub mod fault;
+pub mod grid;
 pub mod hydraulic;
 pub mod measurement;
+pub mod node;
 pub mod norm_bounded;
 pub mod plant;
 mod poles;
@@ -69,10 +78,16 @@ pub use disturbance::{
 };
 pub use error::ModelError;
 pub use fault::{Fault, StrokeEnd};
+pub use grid::{GridError, GridPlant, StartError};
 pub use hydraulic::{Hydraulic, HydraulicAxisConfig, HydraulicAxisParams, HydraulicConfig};
 pub use measurement::{Measurement, MeasurementConfig};
+pub use node::{
+    DropReason, Handled, MAX_LISTED_FAULTS, NodeError, PlantNode, PlantNodeConfig,
+    PlantNodeSnapshot, RunControlCounters, RunState, SignalInfo,
+};
 pub use norm_bounded::{NormBounded, NormBoundedConfig};
 pub use plant::{Plant, Signal, StepError};
+pub use record::{GroundTruthRow, GroundTruthStep, StrokeLimitRecord};
 pub use satellite::SatelliteConfig;
 pub use simulated::{GroundTruth, PlantCounters, SimulatedPlant};
 pub use state_space::{

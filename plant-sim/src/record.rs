@@ -19,8 +19,9 @@
 
 use std::fmt::Write as _;
 
-use ncs_protocol::time::RefTime;
+use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_trace::{TraceRow, push_values};
+use serde::Serialize;
 
 use crate::fault::{Fault, StrokeEnd};
 use crate::simulated::GroundTruth;
@@ -92,6 +93,68 @@ impl TraceRow for GroundTruthRow<'_> {
                 line.push(';');
             }
             line.push_str(&fault_label(fault));
+        }
+    }
+}
+
+/// One physics step as [`crate::node::PlantNode::drain_trace`] hands it out: the step's record
+/// and what places it in reference time. One of these is one row of the trace ([`Self::row`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct GroundTruthStep {
+    /// The step's ground truth.
+    pub record: GroundTruth,
+    /// The run's epoch.
+    pub epoch: RefTime,
+    /// The physics step.
+    pub step: TimeDelta,
+}
+
+impl GroundTruthStep {
+    /// The step's row of the ground-truth trace.
+    pub fn row(&self) -> GroundTruthRow<'_> {
+        GroundTruthRow {
+            record: &self.record,
+            epoch: self.epoch,
+            step_ns: self.step.as_nanos(),
+        }
+    }
+
+    /// When the step ends, in reference time: the instant its outputs describe.
+    pub fn end(&self) -> RefTime {
+        self.epoch + self.record.end
+    }
+
+    /// The stroke-limit contacts of the step, in reference time.
+    pub fn stroke_limits(&self) -> impl Iterator<Item = StrokeLimitRecord> + '_ {
+        self.record
+            .faults
+            .iter()
+            .filter_map(|fault| StrokeLimitRecord::from_fault(fault, self.epoch))
+    }
+}
+
+/// One end-stop contact, in reference time (an entry of the stats' `stroke-limits`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct StrokeLimitRecord {
+    /// When the contact happened (reference time, ns).
+    pub t_ns: i64,
+    /// Output index of the axis.
+    pub axis: usize,
+    /// Which end.
+    pub end: StrokeEnd,
+}
+
+impl StrokeLimitRecord {
+    /// The record of `fault` if it is a stroke-limit contact of a run started at `epoch`.
+    pub fn from_fault(fault: &Fault, epoch: RefTime) -> Option<Self> {
+        match *fault {
+            Fault::StrokeLimit { axis, end, at } => Some(StrokeLimitRecord {
+                t_ns: (epoch + at).as_nanos(),
+                axis,
+                end,
+            }),
+            Fault::NonFiniteInput { .. } => None,
         }
     }
 }

@@ -12,10 +12,14 @@
 //!   direct form for comparison;
 //! * [`differentiator`] is the thesis's filtered differentiator for velocity;
 //! * [`sensor`] is the per-sample core; [`config`] is the `[sensor]` section;
-//! * the real-time shell around the core (socket, ticker, DAQ, traces) is
+//! * [`node`] is the datagram-level core around it, [`SensorNode`]: DAQ frames in, encoded
+//!   `SensorSample` datagrams out, run control in, a [`SampleRecord`] per measurement
+//!   ([`record`], with the trace row) and a snapshot of every counter for the stats file. The
+//!   real-time daemon and the virtual-time testbed both drive it;
+//! * the real-time shell around the node (socket, ticker, DAQ, traces) is
 //!   `ncs_shell::sensor`; the `sensor-node` binary in the `ncs` package wires the two.
 //!
-//! Driving the core:
+//! Driving the signal path alone:
 //!
 //! ```no_run
 //! use ncs_protocol::time::RefTime;
@@ -41,6 +45,7 @@
 pub mod butterworth;
 pub mod config;
 pub mod differentiator;
+pub mod node;
 pub mod record;
 pub mod sections;
 pub mod sensor;
@@ -48,5 +53,10 @@ pub mod sensor;
 pub use butterworth::{Band, ButterworthDesign, DesignError};
 pub use config::{ConfigError, FilterConfig, FilterKind, SensorConfig, VelocityConfig};
 pub use differentiator::FilteredDifferentiator;
+pub use node::{
+    DaqCounters, DaqFrame, DropReason, Handled, NodeError, ReadingOutcome, RunState, SendCounters,
+    SensorNode, SensorNodeSnapshot,
+};
+pub use record::{SampleRecord, ShellTiming, TraceLine};
 pub use sections::{CascadeFilter, SecondOrderSection, SectionCascade, TransferFunction};
 pub use sensor::{SampleError, SampleToSend, SensorCore, SensorCounters};

@@ -1,10 +1,14 @@
-//! The sensor's trace row (`sensor-trace.csv`): one per measurement, sent or not.
+//! The sensor's per-measurement record and its trace row (`sensor-trace.csv`): one row per
+//! measurement, sent or not.
 //!
-//! Defined once, here, and written by the daemon and the testbed alike through
-//! [`ncs_trace::TraceWriter`].
+//! [`SampleRecord`] is what the node knew and did ([`crate::SensorNode::handle_reading`] fills
+//! it); [`ShellTiming`] is what only the engine measures (the tick's lateness, the DAQ read's
+//! duration, read to send). The row, [`TraceLine`], is the two together, defined once here and
+//! written by the daemon and the testbed alike through [`ncs_trace::TraceWriter`].
 
 use std::fmt::Write as _;
 
+use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_trace::{TraceRow, header_with, push_opt, push_values};
 
 /// Columns before the outputs (`y0`, `y1`, ...).
@@ -16,42 +20,94 @@ pub fn header(outputs: usize) -> String {
     header_with(HEADER, "y", outputs)
 }
 
-/// One measurement.
+/// One measurement, as the node produced it.
 #[derive(Debug, Clone, PartialEq)]
-pub struct SampleRow<'a> {
+pub struct SampleRecord {
     /// The control step.
     pub k: u64,
     /// The fast (sampling) step.
     pub k_fast: u64,
-    /// When it was sampled (reference time, ns).
-    pub sampled_at_ns: i64,
+    /// When it was sampled (reference time).
+    pub sampled_at: RefTime,
     /// The plant's own time of the sample, when the DAQ reports it.
-    pub plant_time_ns: Option<i64>,
-    /// How late the sampling tick ran.
-    pub lateness_ns: i64,
-    /// The DAQ read's duration.
-    pub daq_read_ns: i64,
-    /// When the packet was sent; `None` when it could not be.
-    pub sent_at_ns: Option<i64>,
-    /// From the read's return to the send.
-    pub read_to_send_ns: Option<i64>,
-    /// The (filtered) outputs sent.
-    pub outputs: &'a [f64],
+    pub plant_time: Option<RefTime>,
+    /// The (filtered) outputs, then the velocities.
+    pub outputs: Vec<f64>,
+    /// The header stamp of the packet sent; `None` when it could not be encoded or sent.
+    pub sent_at: Option<RefTime>,
 }
 
-impl TraceRow for SampleRow<'_> {
+impl SampleRecord {
+    /// An empty record for `outputs` values.
+    pub fn new(outputs: usize) -> Self {
+        SampleRecord {
+            k: 0,
+            k_fast: 0,
+            sampled_at: RefTime::from_nanos(0),
+            plant_time: None,
+            outputs: Vec::with_capacity(outputs),
+            sent_at: None,
+        }
+    }
+
+    /// Copies `other` into `self`, reusing the outputs' buffer.
+    pub fn copy_from(&mut self, other: &SampleRecord) {
+        let SampleRecord {
+            k,
+            k_fast,
+            sampled_at,
+            plant_time,
+            outputs,
+            sent_at,
+        } = other;
+        self.k = *k;
+        self.k_fast = *k_fast;
+        self.sampled_at = *sampled_at;
+        self.plant_time = *plant_time;
+        self.outputs.clone_from(outputs);
+        self.sent_at = *sent_at;
+    }
+}
+
+/// What the engine adds to a record.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ShellTiming {
+    /// How late the sampling tick ran.
+    pub lateness: TimeDelta,
+    /// The DAQ read's duration.
+    pub daq_read: TimeDelta,
+    /// From the read's return to the send (`None` when nothing was sent).
+    pub read_to_send: Option<TimeDelta>,
+}
+
+/// A row of the trace: a measurement's record and the engine's timing of it.
+#[derive(Debug, Clone, Copy)]
+pub struct TraceLine<'a> {
+    /// What the node produced.
+    pub record: &'a SampleRecord,
+    /// The engine's timing.
+    pub shell: &'a ShellTiming,
+}
+
+impl TraceRow for TraceLine<'_> {
     fn time_ns(&self) -> i64 {
-        self.sampled_at_ns
+        self.record.sampled_at.as_nanos()
     }
 
     fn write_fields(&self, line: &mut String) {
+        let (r, shell) = (self.record, self.shell);
         // Writing to a String cannot fail.
-        let _ = write!(line, "{},{},{}", self.k, self.k_fast, self.sampled_at_ns);
-        push_opt(line, self.plant_time_ns);
-        let _ = write!(line, ",{},{}", self.lateness_ns, self.daq_read_ns);
-        push_opt(line, self.sent_at_ns);
-        push_opt(line, self.read_to_send_ns);
-        push_values(line, self.outputs);
+        let _ = write!(line, "{},{},{}", r.k, r.k_fast, r.sampled_at.as_nanos());
+        push_opt(line, r.plant_time.map(RefTime::as_nanos));
+        let _ = write!(
+            line,
+            ",{},{}",
+            shell.lateness.as_nanos(),
+            shell.daq_read.as_nanos()
+        );
+        push_opt(line, r.sent_at.map(RefTime::as_nanos));
+        push_opt(line, shell.read_to_send.map(TimeDelta::as_nanos));
+        push_values(line, &r.outputs);
     }
 }
 
@@ -65,17 +121,23 @@ mod tests {
     #[test]
     fn rows_are_numbers_with_empty_missing_fields() {
         let mut trace = TraceWriter::new(Vec::new(), &header(2)).unwrap();
+        let record = SampleRecord {
+            k: 3,
+            k_fast: 30,
+            sampled_at: RefTime::from_nanos(30_000_123),
+            plant_time: None,
+            outputs: vec![0.1, -2.5e-7],
+            sent_at: Some(RefTime::from_nanos(30_100_000)),
+        };
+        let shell = ShellTiming {
+            lateness: TimeDelta::from_nanos(52_000),
+            daq_read: TimeDelta::from_nanos(40_000),
+            read_to_send: None,
+        };
         trace
-            .write(&SampleRow {
-                k: 3,
-                k_fast: 30,
-                sampled_at_ns: 30_000_123,
-                plant_time_ns: None,
-                lateness_ns: 52_000,
-                daq_read_ns: 40_000,
-                sent_at_ns: Some(30_100_000),
-                read_to_send_ns: None,
-                outputs: &[0.1, -2.5e-7],
+            .write(&TraceLine {
+                record: &record,
+                shell: &shell,
             })
             .unwrap();
         let text = String::from_utf8(trace.finish().unwrap()).unwrap();
@@ -87,5 +149,23 @@ mod tests {
         );
         let back: f64 = lines[1].rsplit(',').next().unwrap().parse().unwrap();
         assert_eq!(back, -2.5e-7);
+    }
+
+    #[test]
+    fn copy_from_copies_every_field_into_the_same_buffer() {
+        let a = SampleRecord {
+            k: 4,
+            k_fast: 41,
+            sampled_at: RefTime::from_nanos(41_000_020),
+            plant_time: Some(RefTime::from_nanos(41_000_000)),
+            outputs: vec![1.0, 2.0],
+            sent_at: Some(RefTime::from_nanos(41_000_040)),
+        };
+        let mut b = SampleRecord::new(2);
+        b.outputs.extend([0.0, 0.0]);
+        let buffer = b.outputs.as_ptr();
+        b.copy_from(&a);
+        assert_eq!(b, a);
+        assert_eq!(b.outputs.as_ptr(), buffer, "reused, not reallocated");
     }
 }

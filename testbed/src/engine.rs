@@ -4,11 +4,13 @@
 //! virtual time: an event queue keyed by (true reference time in ns, insertion sequence)
 //! drives the very cores the daemons drive, through the same calls:
 //!
-//! - the plant: plant-sim's [`GridPlant`] (the daemon's plant behind the virtual DAQ), stepped
-//!   on its 1 ms grid whenever it is read or written, so the physics runs in lock-step with
-//!   reference time; its ground-truth rows go to `plant-trace.csv`;
-//! - the sensor: [`SensorCore`] at its fast rate (1 kHz), reading the plant through a
-//!   simulated DAQ round trip, sending an encoded `SensorSample` once per period;
+//! - the plant: plant-sim's [`PlantNode`](plant_sim::PlantNode) (the daemon's plant core: the
+//!   physics grid behind the virtual DAQ server), read and written through DAQ request and
+//!   reply bytes, stepped on its 1 ms grid whenever it is read or written, so the physics runs
+//!   in lock-step with reference time; its ground-truth rows go to `plant-trace.csv`;
+//! - the sensor: [`SensorNode`](sensor_node::SensorNode) at its fast rate (1 kHz), reading the
+//!   plant through a simulated DAQ round trip, sending the encoded `SensorSample` it returns
+//!   once per period;
 //! - the controller: [`ControllerNode`], datagrams in, encoded `ControlSequence` out, ticking
 //!   at `epoch + k h + tick-offset`;
 //! - the actuator: [`ActuatorCore`] behind its own [`Codec`], ticking at `epoch + k h`,
@@ -53,7 +55,6 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use actuator_node::Command;
-use ncs_daq::DaqPlant;
 use ncs_experiment::{Experiment, Role};
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_protocol::{CodecConfig, Key};
@@ -326,9 +327,9 @@ impl Engine {
         let epoch = (now + START_LEAD_NS).div_euclid(grid) * grid + grid;
         let end = epoch + exp.run.duration.as_nanos();
 
-        let plant = PlantShell::new(exp, out_dir, epoch)?;
-        let (outputs, inputs) = (plant.grid.output_count(), plant.grid.input_count());
-        let sensor = SensorShell::new(exp, out_dir, codec_config(Role::Sensor), outputs)?;
+        let plant = PlantShell::new(exp, out_dir, codec_config(Role::Plant), epoch)?;
+        let (outputs, inputs) = (plant.node.output_count(), plant.node.input_count());
+        let sensor = SensorShell::new(exp, out_dir, codec_config(Role::Sensor), outputs, epoch)?;
         let controller = ControllerShell::new(exp, out_dir, codec_config(Role::Controller), epoch)?;
         let actuator = ActuatorShell::new(exp, out_dir, codec_config(Role::Actuator), inputs)?;
 
@@ -336,7 +337,7 @@ impl Engine {
         let downlink = NetPath::new("downlink", &exp.network.downlink, seed, epoch)?;
         let mut truth = vec![None; steps as usize + 1];
         if let Some(first) = truth.first_mut() {
-            *first = Some(plant.grid.plant().true_outputs().to_vec());
+            *first = Some(plant.node.grid().plant().true_outputs().to_vec());
         }
         let mut engine = Engine {
             out_dir: out_dir.to_owned(),
@@ -499,11 +500,11 @@ impl Engine {
             cpu_affinity: Outcome::NotRequested,
         };
 
-        let plant_stats = self.plant.stats(exp, self.epoch, realtime.clone());
+        let plant_stats = self.plant.stats(realtime.clone());
         let stroke_limit_faults = plant_stats.plant.stroke_limit_faults;
         write_json(ncs_shell::plant::STATS_FILE, &plant_stats)?;
         let clocks = self.clocks.report(self.end);
-        let sensor_stats = self.sensor.stats(exp, self.epoch, realtime.clone());
+        let sensor_stats = self.sensor.stats(realtime.clone());
         write_json(
             ncs_shell::sensor::STATS_FILE,
             &with_clock(&sensor_stats, clocks.get("sensor")),

@@ -17,9 +17,9 @@ use clap::Parser;
 use ncs_experiment::Role;
 use ncs_protocol::time::RefTime;
 use ncs_shell::node_setup::{NodeArgs, NodeSetup};
-use ncs_shell::plant::{DEFAULT_PHYSICS_STEP, GridPlant, PlantDaemon, PlantDaemonConfig};
+use ncs_shell::plant::{DEFAULT_PHYSICS_STEP, PlantDaemon, PlantDaemonConfig};
 use ncs_shell::{Failure, StartMode, daemon_main, signal};
-use plant_sim::SimulatedPlant;
+use plant_sim::{GridPlant, SimulatedPlant};
 
 /// Simulates the plant and serves it as a virtual DAQ; writes the ground-truth trace.
 #[derive(Parser, Debug)]

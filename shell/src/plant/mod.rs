@@ -1,48 +1,48 @@
-//! The plant-sim daemon: the simulated plant behind a virtual DAQ on a local UDP socket.
+//! The plant-sim daemon: the plant-sim node on a local UDP socket.
 //!
 //! What it does, in order:
 //!
-//! 1. [`PlantDaemon::bind`] builds the plant from `[plant]` and the run's seed, wraps it in a
-//!    [`GridPlant`] (the physics grid, see its docs for why a fixed 1 ms grid in reference
-//!    time rather than a ticker thread or exact per-request integration) inside the sans-IO
-//!    [`VirtualDaqServer`], and binds the socket (kernel receive timestamps on). Every
-//!    configuration problem surfaces here, before a file is written.
+//! 1. [`PlantDaemon::bind`] builds the plant from `[plant]` and the run's seed, wraps it in
+//!    the sans-IO [`PlantNode`] (the physics grid, see [`plant_sim::grid`] for why a fixed
+//!    1 ms grid in reference time rather than a ticker thread or exact per-request
+//!    integration, behind the virtual DAQ server, with run control), and binds the socket
+//!    (kernel receive timestamps on). Every configuration problem surfaces here, before a file
+//!    is written.
 //! 2. [`PlantDaemon::run`] serves on the calling thread: each datagram is stamped with its
 //!    arrival in reference time (the kernel's stamp through the node's time base) and handed
-//!    to the server at that time; the reply goes back to its sender. Datagrams that start with
-//!    the ncs envelope's magic are run control instead (`Start { epoch, period }`, `Stop`),
-//!    decoded (and authenticated with a key) by a [`Codec`], so a supervisor reaches the
-//!    plant at the same address as the nodes do. Malformed datagrams of either kind are
-//!    counted and dropped; nothing a peer sends can make the loop panic.
+//!    to the node at that time; a DAQ request's reply goes back to its sender. Datagrams that
+//!    start with the ncs envelope's magic are run control instead (`Start { epoch, period }`,
+//!    `Stop`), so a supervisor reaches the plant at the same address as the nodes do. The node
+//!    counts and drops malformed datagrams of either kind; nothing a peer sends can make the
+//!    loop panic.
 //! 3. Between datagrams (the socket's read timeout is one physics step) and after each one the
-//!    plant is advanced to the current reference time, so physics and the trace keep going
-//!    when nobody asks. Every step taken becomes a row of the ground-truth trace.
+//!    node's physics is advanced to the current reference time
+//!    ([`PlantNode::handle_timeout`]), so physics and the trace keep going when nobody asks.
+//!    Every step taken becomes a row of the ground-truth trace ([`PlantNode::drain_trace`]).
 //! 4. It ends on `Stop`, on the shutdown flag (the binary raises it on SIGINT/SIGTERM), or
-//!    when the physics reaches `epoch + duration`, flushes the trace and writes the stats.
+//!    when the physics reaches `epoch + duration`, flushes the trace and writes the stats
+//!    ([`PlantStats::new`]: the node's snapshot and this loop's timing and socket counters).
 //!
 //! The epoch comes from a `Start` (the normal case) or from the configuration
 //! ([`StartMode::At`]). Before it, reads return the initial state and writes are held for the
 //! first step.
 //!
-//! Files written into the output directory: [`TRACE_FILE`] (columns in [`trace`]) and
-//! [`STATS_FILE`] ([`PlantStats`]).
+//! Files written into the output directory: [`TRACE_FILE`] (columns in
+//! [`plant_sim::record`]) and [`STATS_FILE`] ([`PlantStats`]).
 //!
 //! One thread does everything: a DAQ request costs a decode, at most a few plant steps and an
-//! encode (microseconds), and one thread means the plant needs no lock and requests are served
+//! encode (microseconds), and one thread means the node needs no lock and requests are served
 //! in arrival order. The trace goes through a 256 KiB buffer, so a `write(2)` happens about
 //! every 2.5 s of run.
 
-mod grid_plant;
 mod stats;
 
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use ncs_daq::wire::{MAX_PACKET_LEN, WireError};
-use ncs_daq::{DaqPlant, VirtualDaqServer};
+use ncs_daq::wire::MAX_PACKET_LEN;
 use ncs_protocol::time::{RefTime, TimeDelta};
-use ncs_protocol::{Codec, Message, RunControl};
 use ncs_runtime::clock::now_local;
 use ncs_runtime::process::apply_realtime;
 use ncs_runtime::socket::UdpEndpoint;
@@ -57,14 +57,15 @@ use crate::time_base::TimeBase;
 use crate::trace_file::TraceFile;
 
 pub use crate::run::{RunConfig, RunEnd, StartMode};
-pub use grid_plant::{GridError, GridPlant, StartError};
+pub use plant_sim::grid::{GridError, GridPlant, StartError};
 pub use stats::{
-    MAX_LISTED_FAULTS, PlantStats, RunControlCounters, SignalInfo, SocketCounters,
+    MAX_LISTED_FAULTS, PlantShellStats, PlantStats, RunControlCounters, SignalInfo, SocketCounters,
     StrokeLimitRecord,
 };
 
 use plant_sim::config::PlantConfig;
 use plant_sim::error::ModelError;
+use plant_sim::node::{Handled, NodeError, PlantNode, PlantNodeConfig, RunState};
 use plant_sim::simulated::SimulatedPlant;
 
 /// Name of the ground-truth trace in the output directory.
@@ -97,12 +98,10 @@ pub enum DaemonError {
     /// The `[plant]` section does not build.
     #[error("invalid plant")]
     Plant(#[from] ModelError),
-    /// The physics step does not suit the model.
-    #[error("invalid physics step")]
-    Grid(#[from] GridError),
-    /// The plant has more channels than the virtual DAQ protocol carries.
-    #[error("the plant does not fit the virtual DAQ protocol")]
-    Channels(#[from] WireError),
+    /// The physics step does not suit the model, or the plant has more channels than the
+    /// virtual DAQ protocol carries.
+    #[error(transparent)]
+    Node(#[from] NodeError),
     /// The socket could not be set up.
     #[error("could not open the DAQ socket")]
     Socket(#[from] SocketSetupError),
@@ -114,7 +113,7 @@ pub enum DaemonError {
 impl ExitStatus for DaemonError {
     fn exit_code(&self) -> u8 {
         match self {
-            DaemonError::Plant(_) | DaemonError::Grid(_) | DaemonError::Channels(_) => EXIT_CONFIG,
+            DaemonError::Plant(_) | DaemonError::Node(_) => EXIT_CONFIG,
             _ => EXIT_FAILURE,
         }
     }
@@ -126,8 +125,7 @@ pub struct PlantDaemon {
     config: PlantDaemonConfig,
     endpoint: UdpEndpoint,
     local_addr: SocketAddr,
-    server: VirtualDaqServer<GridPlant>,
-    codec: Codec,
+    node: PlantNode,
     time_base: TimeBase,
 }
 
@@ -141,21 +139,26 @@ impl PlantDaemon {
     ) -> Result<Self, DaemonError> {
         let time_base = time_base.into();
         let plant = SimulatedPlant::new(&config.plant, config.seed)?;
-        let grid = GridPlant::new(plant, config.physics_step)?;
-        let server = VirtualDaqServer::new(grid)?;
+        let node = PlantNode::new(
+            plant,
+            config.run.codec_config(),
+            PlantNodeConfig {
+                physics_step: config.physics_step,
+                period: config.run.period,
+                duration: config.run.duration,
+            },
+        )?;
         // Wake up at least once per physics step so that the plant follows reference time.
         // (Linux rounds the timeout up to a jiffy; a late wake-up only delays when steps are
         // computed, not what they are.)
         let step_ns = u64::try_from(config.physics_step.as_nanos()).unwrap_or(1_000_000);
         let socket = NodeSocket::bind(config.run.listen, Duration::from_nanos(step_ns.max(1)))?;
         let (endpoint, local_addr) = (socket.endpoint, socket.local_addr);
-        let codec_config = config.run.codec_config();
         Ok(PlantDaemon {
-            codec: Codec::new(codec_config),
             config,
             endpoint,
             local_addr,
-            server,
+            node,
             time_base,
         })
     }
@@ -174,70 +177,46 @@ impl PlantDaemon {
         std::fs::create_dir_all(&out_dir)
             .map_err(io_error(format!("creating {}", out_dir.display())))?;
         let trace_path = out_dir.join(TRACE_FILE);
-        let (outputs, inputs) = (
-            self.server.plant().output_count(),
-            self.server.plant().input_count(),
-        );
         let trace = TraceFile::with_buffer(
             &trace_path,
-            &plant_sim::record::header(outputs, inputs),
+            &plant_sim::record::header(self.node.output_count(), self.node.input_count()),
             1 << 18,
         )
         .map_err(io_error(format!("creating {}", trace_path.display())))?;
         let realtime = apply_realtime(&self.config.run.realtime);
         tracing::info!(%realtime, "Real-time set-up");
 
-        if let StartMode::At(epoch) = self.config.run.start {
-            self.start(epoch);
+        if let StartMode::At(epoch) = self.config.run.start
+            && let Err(error) = self.node.start(epoch)
+        {
+            tracing::warn!(%error, "Configured start refused");
         }
         let mut serving = Serving {
             trace,
-            stroke_limits: Vec::new(),
-            stroke_limits_not_listed: 0,
+            step_errors_logged: 0,
             service_time: LatenessHistogram::new(),
             handling_time: LatenessHistogram::new(),
             physics_lag: LatenessHistogram::new(),
-            run_control: RunControlCounters::default(),
             socket: SocketCounters::default(),
         };
         let ended_by = self.serve(&mut serving, shutdown)?;
 
-        let rows = serving
+        serving
             .trace
             .finish()
             .map_err(io_error(format!("writing {}", trace_path.display())))?;
-        let plant = self.server.plant();
-        let model = plant.plant().model();
-        let mut run_control = serving.run_control;
-        run_control.decode = *self.codec.counters();
-        let stats = PlantStats {
-            node_id: self.config.run.node_id,
-            run_id: self.config.run.run_id,
-            epoch_ns: plant.epoch().map(RefTime::as_nanos),
-            physics_step_ns: plant.step().as_nanos(),
-            ended_by,
-            plant_time_ns: plant.plant().elapsed().as_nanos(),
-            trace_rows: rows,
-            outputs: model
-                .output_signals()
-                .iter()
-                .map(SignalInfo::from)
-                .collect(),
-            inputs: model.input_signals().iter().map(SignalInfo::from).collect(),
-            final_true_outputs: plant.plant().true_outputs().to_vec(),
-            plant: plant.plant().counters(),
-            step_errors: plant.step_errors().0,
-            stroke_limits: serving.stroke_limits,
-            stroke_limits_not_listed: serving.stroke_limits_not_listed,
-            daq: self.server.counters(),
-            service_time: serving.service_time.summary(),
-            handling_time: serving.handling_time.summary(),
-            physics_lag: serving.physics_lag.summary(),
-            run_control,
-            socket: serving.socket,
-            rx_timestamps: self.endpoint.rx_timestamps().as_str().to_owned(),
-            realtime,
-        };
+        let stats = PlantStats::new(
+            self.node.snapshot(),
+            PlantShellStats {
+                ended_by,
+                service_time: serving.service_time.summary(),
+                handling_time: serving.handling_time.summary(),
+                physics_lag: serving.physics_lag.summary(),
+                socket: serving.socket,
+                rx_timestamps: self.endpoint.rx_timestamps().as_str().to_owned(),
+                realtime,
+            },
+        );
         let clock_sync = self.time_base.finish();
         write_stats(&out_dir.join(STATS_FILE), &stats, clock_sync.as_ref())?;
         tracing::info!(
@@ -251,18 +230,6 @@ impl PlantDaemon {
         Ok(stats)
     }
 
-    fn start(&mut self, epoch: RefTime) {
-        let plant = self.server.plant_mut();
-        if plant.epoch().is_none() {
-            tracing::info!(epoch_ns = epoch.as_nanos(), "Starting");
-        }
-        if plant.start(epoch).is_ok()
-            && let Some(duration) = self.config.run.duration
-        {
-            plant.end_after(duration);
-        }
-    }
-
     /// The serving loop; returns how it ended.
     fn serve(
         &mut self,
@@ -274,9 +241,10 @@ impl PlantDaemon {
         let mut reply = [0u8; MAX_PACKET_LEN];
         loop {
             if shutdown.load(Ordering::Relaxed) {
-                let now = self.time_base.handle().get().to_ref(now_local());
-                self.advance(serving, now)?;
-                return Ok(self.ended(RunEnd::Signal));
+                let now = self.now();
+                self.node.handle_timeout(now);
+                self.write_steps(serving)?;
+                return Ok(RunEnd::Signal);
             }
             match self.endpoint.recv(&mut buf) {
                 Ok(received) => {
@@ -285,26 +253,37 @@ impl PlantDaemon {
                     let at = self.time_base.handle().get().to_ref(received.at);
                     if received.truncated {
                         serving.socket.truncated += 1;
-                    } else if buf[..received.len].starts_with(&ncs_protocol::wire::MAGIC) {
-                        if let Some(end) = self.on_run_control(serving, &buf[..received.len], at) {
-                            self.advance(serving, at)?;
-                            return Ok(end);
-                        }
-                    } else if let Some(bytes) =
-                        self.server.handle(&buf[..received.len], at, &mut reply)
-                    {
-                        match self.endpoint.send_to(bytes, received.from) {
-                            Ok(_) => {
-                                let sent = now_local();
-                                serving.service_time.record(sent - received.at);
-                                serving.handling_time.record(sent - picked_up);
-                            }
-                            Err(error) => {
-                                serving.socket.send_errors += 1;
-                                if worth_logging(serving.socket.send_errors) {
-                                    tracing::warn!(?error, to = %received.from, "Reply not sent");
+                    } else {
+                        match self
+                            .node
+                            .handle_datagram(at, &buf[..received.len], &mut reply)
+                        {
+                            Ok(Handled::Daq(served)) => {
+                                if let Some(bytes) = served.reply_len().and_then(|n| reply.get(..n))
+                                {
+                                    match self.endpoint.send_to(bytes, received.from) {
+                                        Ok(_) => {
+                                            let sent = now_local();
+                                            serving.service_time.record(sent - received.at);
+                                            serving.handling_time.record(sent - picked_up);
+                                        }
+                                        Err(error) => {
+                                            serving.socket.send_errors += 1;
+                                            if worth_logging(serving.socket.send_errors) {
+                                                tracing::warn!(?error, to = %received.from, "Reply not sent");
+                                            }
+                                        }
+                                    }
                                 }
                             }
+                            Ok(_) => {}
+                            Err(error) => {
+                                tracing::debug!(%error, from = %received.from, "Dropped datagram");
+                            }
+                        }
+                        self.write_steps(serving)?;
+                        if self.node.state() == RunState::Stopped {
+                            return Ok(RunEnd::Stop);
                         }
                     }
                 }
@@ -324,131 +303,57 @@ impl PlantDaemon {
                     std::thread::sleep(Duration::from_millis(1));
                 }
             }
-            let now = self.time_base.handle().get().to_ref(now_local());
-            self.advance(serving, now)?;
-            if self.server.plant().finished() {
+            let now = self.now();
+            self.node.handle_timeout(now);
+            self.write_steps(serving)?;
+            if self.node.finished() {
                 return Ok(RunEnd::Duration);
             }
         }
     }
 
-    fn ended(&self, end: RunEnd) -> RunEnd {
-        if self.server.plant().epoch().is_none() {
-            RunEnd::StoppedBeforeStart
-        } else {
-            end
-        }
+    /// Reference time now, through the node's time base.
+    fn now(&self) -> RefTime {
+        self.time_base.handle().get().to_ref(now_local())
     }
 
-    /// Advances the plant to `now` and writes the steps taken to the trace.
-    fn advance(&mut self, serving: &mut Serving, now: RefTime) -> Result<(), DaemonError> {
-        let plant = self.server.plant_mut();
-        plant.advance(now);
-        let Some(epoch) = plant.epoch() else {
-            return Ok(());
-        };
-        let step_ns = plant.step().as_nanos();
-        let (errors, last_error) = plant.step_errors();
-        if errors > 0 && worth_logging(errors) {
-            tracing::error!(error = ?last_error, count = errors, "The plant refused a step");
+    /// Writes the steps the node has taken to the trace, measures how far behind reference
+    /// time each was computed, and logs stroke-limit contacts and refused steps.
+    fn write_steps(&mut self, serving: &mut Serving) -> Result<(), DaemonError> {
+        let (errors, last_error) = self.node.step_errors();
+        if errors > serving.step_errors_logged {
+            serving.step_errors_logged = errors;
+            if worth_logging(errors) {
+                tracing::error!(error = ?last_error, count = errors, "The plant refused a step");
+            }
         }
-        let computed_at = self.time_base.handle().get().to_ref(now_local());
-        for record in self.server.plant_mut().drain_records() {
+        let mut computed_at = None;
+        let time_base = &self.time_base;
+        for step in self.node.drain_trace() {
             serving
                 .trace
-                .write(&plant_sim::record::GroundTruthRow {
-                    record: &record,
-                    epoch,
-                    step_ns,
-                })
+                .write(&step.row())
                 .map_err(io_error("writing the trace"))?;
-            serving
-                .physics_lag
-                .record(computed_at - (epoch + record.end));
-            for fault in &record.faults {
-                let Some(contact) = StrokeLimitRecord::from_fault(fault, epoch.as_nanos()) else {
-                    continue;
-                };
+            let computed_at =
+                *computed_at.get_or_insert_with(|| time_base.handle().get().to_ref(now_local()));
+            serving.physics_lag.record(computed_at - step.end());
+            for contact in step.stroke_limits() {
                 tracing::warn!(axis = contact.axis, end = ?contact.end, t_ns = contact.t_ns, "Stroke limit");
-                if serving.stroke_limits.len() < MAX_LISTED_FAULTS {
-                    serving.stroke_limits.push(contact);
-                } else {
-                    serving.stroke_limits_not_listed += 1;
-                }
             }
         }
         Ok(())
     }
-
-    /// Handles a run-control datagram; `Some` means the run ends.
-    fn on_run_control(
-        &mut self,
-        serving: &mut Serving,
-        bytes: &[u8],
-        at: RefTime,
-    ) -> Option<RunEnd> {
-        let message = match self.codec.decode(bytes, at) {
-            Ok(received) => received.message,
-            Err(error) => {
-                tracing::debug!(%error, "Dropped run-control packet");
-                return None;
-            }
-        };
-        let counters = &mut serving.run_control;
-        match message {
-            Message::RunControl(RunControl::Start { epoch, period }) => {
-                if period != self.config.run.period {
-                    counters.starts_refused += 1;
-                    tracing::warn!(?period, expected = ?self.config.run.period, "Start with another period refused");
-                    return None;
-                }
-                match self.server.plant().epoch() {
-                    Some(current) if current != epoch => {
-                        counters.starts_refused += 1;
-                        tracing::warn!(
-                            current_ns = current.as_nanos(),
-                            requested_ns = epoch.as_nanos(),
-                            "Start with another epoch refused: the plant is running"
-                        );
-                    }
-                    _ => {
-                        counters.starts += 1;
-                        self.start(epoch);
-                    }
-                }
-                None
-            }
-            Message::RunControl(RunControl::Stop) => {
-                counters.stops += 1;
-                tracing::info!(at_ns = at.as_nanos(), "Stop");
-                Some(self.ended(RunEnd::Stop))
-            }
-            Message::RunControl(other) => {
-                // Hold, EmergencyStop and Resume act on the controller and the actuator; the
-                // plant's physics does not pause for them.
-                counters.commands_ignored += 1;
-                tracing::info!(command = ?other, "Command does not apply to the plant");
-                None
-            }
-            other => {
-                counters.unexpected_kind += 1;
-                tracing::debug!(kind = ?other.kind(), "Dropped packet of unexpected kind");
-                None
-            }
-        }
-    }
 }
 
-/// The serving loop's state besides the plant.
+/// The serving loop's measurements and files.
 #[derive(Debug)]
 struct Serving {
     trace: TraceFile,
-    stroke_limits: Vec<StrokeLimitRecord>,
-    stroke_limits_not_listed: u64,
+    /// Refused steps already logged.
+    step_errors_logged: u64,
     service_time: LatenessHistogram,
     handling_time: LatenessHistogram,
     physics_lag: LatenessHistogram,
-    run_control: RunControlCounters,
     socket: SocketCounters,
 }
 

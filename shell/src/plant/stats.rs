@@ -1,83 +1,20 @@
-//! The daemon's final JSON summary (`plant-stats.json`): a serde snapshot of everything it
-//! counted, so that evaluation never has to parse logs.
+//! The plant's final JSON summary (`plant-stats.json`), so that evaluation never has to parse
+//! logs: what the node counted ([`PlantNodeSnapshot`]) and what only the engine running it
+//! measures ([`PlantShellStats`]), put together by [`PlantStats::new`] for the daemon and the
+//! virtual-time testbed alike.
 
 use ncs_daq::ServerCounters;
-use ncs_protocol::DropCounters;
+use ncs_protocol::time::RefTime;
 use ncs_runtime::process::RealtimeReport;
 use ncs_runtime::ticker::LatenessSummary;
 use serde::Serialize;
 
 use crate::run::RunEnd;
 
-use plant_sim::fault::{Fault, StrokeEnd};
-use plant_sim::plant::Signal;
+use plant_sim::node::PlantNodeSnapshot;
+pub use plant_sim::node::{MAX_LISTED_FAULTS, RunControlCounters, SignalInfo};
+pub use plant_sim::record::StrokeLimitRecord;
 use plant_sim::simulated::PlantCounters;
-
-/// Most stroke-limit contacts listed one by one; the rest are only counted.
-pub const MAX_LISTED_FAULTS: usize = 1000;
-
-/// Name and unit of one plant signal.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub struct SignalInfo {
-    /// E.g. `"x-position"`.
-    pub name: String,
-    /// E.g. `"mm"`.
-    pub unit: String,
-}
-
-impl From<&Signal> for SignalInfo {
-    fn from(s: &Signal) -> Self {
-        SignalInfo {
-            name: s.name.clone(),
-            unit: s.unit.clone(),
-        }
-    }
-}
-
-/// One end-stop contact, in reference time.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub struct StrokeLimitRecord {
-    /// When the contact happened (reference time, ns).
-    pub t_ns: i64,
-    /// Output index of the axis.
-    pub axis: usize,
-    /// Which end.
-    pub end: StrokeEnd,
-}
-
-impl StrokeLimitRecord {
-    /// The record of `fault` if it is a stroke-limit contact; `epoch_ns` converts its time.
-    pub fn from_fault(fault: &Fault, epoch_ns: i64) -> Option<Self> {
-        match *fault {
-            Fault::StrokeLimit { axis, end, at } => Some(StrokeLimitRecord {
-                t_ns: epoch_ns.saturating_add(at.as_nanos()),
-                axis,
-                end,
-            }),
-            Fault::NonFiniteInput { .. } => None,
-        }
-    }
-}
-
-/// Run-control packets received on the DAQ socket.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub struct RunControlCounters {
-    /// Decoding outcomes by cause (accepted, unauthenticated, replayed, malformed, ...).
-    pub decode: DropCounters,
-    /// `Start`s that started the run or repeated its epoch.
-    pub starts: u64,
-    /// `Start`s refused: another period, or another epoch once started.
-    pub starts_refused: u64,
-    /// `Stop`s.
-    pub stops: u64,
-    /// Commands that do not apply to the plant (`Hold`, `EmergencyStop`, `Resume`).
-    pub commands_ignored: u64,
-    /// Valid packets of a kind the plant does not take.
-    pub unexpected_kind: u64,
-}
 
 /// Socket outcomes.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
@@ -119,7 +56,7 @@ pub struct PlantStats {
     pub final_true_outputs: Vec<f64>,
     /// The plant's counters (steps, stroke-limit faults, saturated inputs, ...).
     pub plant: PlantCounters,
-    /// Steps the model refused (see `GridPlant::advance`).
+    /// Steps the model refused (see [`plant_sim::grid::GridPlant::advance`]).
     pub step_errors: u64,
     /// Every stroke-limit contact, up to [`MAX_LISTED_FAULTS`].
     pub stroke_limits: Vec<StrokeLimitRecord>,
@@ -144,4 +81,199 @@ pub struct PlantStats {
     pub rx_timestamps: String,
     /// What real-time scheduling the serving thread got.
     pub realtime: RealtimeReport,
+}
+
+/// What the engine running the node measures itself: how the run ended, its timing and its
+/// socket.
+#[derive(Debug, Clone)]
+pub struct PlantShellStats {
+    /// How the run ended (taken as `StoppedBeforeStart` when the node never started).
+    pub ended_by: RunEnd,
+    /// DAQ requests answered, from the datagram's arrival to the reply sent.
+    pub service_time: LatenessSummary,
+    /// The same from the moment `recv` returned.
+    pub handling_time: LatenessSummary,
+    /// Physics steps: reference time when computed minus the step's end.
+    pub physics_lag: LatenessSummary,
+    /// Socket outcomes.
+    pub socket: SocketCounters,
+    /// Whether receive stamps come from the kernel, from user space, or are virtual.
+    pub rx_timestamps: String,
+    /// What real-time scheduling the serving thread got.
+    pub realtime: RealtimeReport,
+}
+
+impl PlantStats {
+    /// The stats file of a run: the node's snapshot and the engine's measurements.
+    pub fn new(node: PlantNodeSnapshot, shell: PlantShellStats) -> PlantStats {
+        let PlantNodeSnapshot {
+            node_id,
+            run_id,
+            state: _,
+            epoch,
+            physics_step,
+            plant_time,
+            trace_rows,
+            outputs,
+            inputs,
+            true_outputs,
+            plant,
+            step_errors,
+            stroke_limits,
+            stroke_limits_not_listed,
+            daq,
+            run_control,
+            // Datagrams after the Stop: the daemon has stopped serving by then.
+            refused_after_stop: _,
+        } = node;
+        let PlantShellStats {
+            ended_by,
+            service_time,
+            handling_time,
+            physics_lag,
+            socket,
+            rx_timestamps,
+            realtime,
+        } = shell;
+        PlantStats {
+            node_id,
+            run_id,
+            epoch_ns: epoch.map(RefTime::as_nanos),
+            physics_step_ns: physics_step.as_nanos(),
+            ended_by: if epoch.is_none() {
+                RunEnd::StoppedBeforeStart
+            } else {
+                ended_by
+            },
+            plant_time_ns: plant_time.as_nanos(),
+            trace_rows,
+            outputs,
+            inputs,
+            final_true_outputs: true_outputs,
+            plant,
+            step_errors,
+            stroke_limits,
+            stroke_limits_not_listed,
+            daq,
+            service_time,
+            handling_time,
+            physics_lag,
+            run_control,
+            socket,
+            rx_timestamps,
+            realtime,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ncs_protocol::CodecConfig;
+    use ncs_protocol::time::{RefTime, TimeDelta};
+    use ncs_runtime::process::{Outcome, RealtimeRequest};
+    use plant_sim::config::{ModelConfig, PlantConfig};
+    use plant_sim::node::{PlantNode, PlantNodeConfig};
+    use plant_sim::simulated::SimulatedPlant;
+    use plant_sim::thesis_arx::ThesisArxConfig;
+
+    fn node() -> PlantNode {
+        let config = PlantConfig {
+            model: ModelConfig::ThesisArx(ThesisArxConfig::default()),
+            uncertainty: Default::default(),
+            measurement: Default::default(),
+            disturbances: Vec::new(),
+        };
+        let timing = PlantNodeConfig {
+            physics_step: TimeDelta::from_millis(1),
+            period: TimeDelta::from_millis(10),
+            duration: None,
+        };
+        PlantNode::new(
+            SimulatedPlant::new(&config, 1).unwrap(),
+            CodecConfig::new(4, 21),
+            timing,
+        )
+        .unwrap()
+    }
+
+    fn shell(ended_by: RunEnd) -> PlantShellStats {
+        PlantShellStats {
+            ended_by,
+            service_time: LatenessSummary::default(),
+            handling_time: LatenessSummary::default(),
+            physics_lag: LatenessSummary::default(),
+            socket: SocketCounters {
+                datagrams: 3,
+                ..SocketCounters::default()
+            },
+            rx_timestamps: "kernel".to_owned(),
+            realtime: RealtimeReport {
+                request: RealtimeRequest::default(),
+                fifo: Outcome::NotRequested,
+                lock_memory: Outcome::NotRequested,
+                cpu_affinity: Outcome::NotRequested,
+            },
+        }
+    }
+
+    #[test]
+    fn the_stats_file_has_the_documented_keys_in_order() {
+        let mut node = node();
+        node.start(RefTime::from_nanos(1_000_000_000)).unwrap();
+        node.handle_timeout(RefTime::from_nanos(1_005_000_000));
+        let rows = node.drain_trace().count();
+        let stats = PlantStats::new(node.snapshot(), shell(RunEnd::Signal));
+        let text = serde_json::to_string(&stats).unwrap();
+        let keys = [
+            "node-id",
+            "run-id",
+            "epoch-ns",
+            "physics-step-ns",
+            "ended-by",
+            "plant-time-ns",
+            "trace-rows",
+            "outputs",
+            "inputs",
+            "final-true-outputs",
+            "plant",
+            "step-errors",
+            "stroke-limits",
+            "stroke-limits-not-listed",
+            "daq",
+            "service-time",
+            "handling-time",
+            "physics-lag",
+            "run-control",
+            "socket",
+            "rx-timestamps",
+            "realtime",
+        ];
+        let positions: Vec<usize> = keys
+            .iter()
+            .map(|key| {
+                text.find(&format!("\"{key}\":"))
+                    .unwrap_or_else(|| panic!("{key} missing: {text}"))
+            })
+            .collect();
+        assert!(positions.is_sorted(), "{text}");
+        let value: serde_json::Value = serde_json::from_str(&text).unwrap();
+        assert_eq!(value.as_object().unwrap().len(), keys.len(), "{text}");
+        assert_eq!(value["node-id"], 4);
+        assert_eq!(value["run-id"], 21);
+        assert_eq!(value["epoch-ns"], 1_000_000_000);
+        assert_eq!(value["ended-by"], "signal");
+        assert_eq!(value["trace-rows"], 5);
+        assert_eq!(rows, 5);
+        assert_eq!(value["plant-time-ns"], 5_000_000);
+        assert_eq!(value["socket"]["datagrams"], 3);
+        assert_eq!(value["rx-timestamps"], "kernel");
+    }
+
+    #[test]
+    fn a_run_that_never_started_ended_before_its_start() {
+        let stats = PlantStats::new(node().snapshot(), shell(RunEnd::Stop));
+        assert_eq!(stats.ended_by, RunEnd::StoppedBeforeStart);
+        assert_eq!(stats.epoch_ns, None);
+    }
 }

@@ -1,17 +1,21 @@
-//! The sensor daemon: the shell that drives [`SensorCore`] in real time.
+//! The sensor daemon: the shell that drives [`SensorNode`] in real time.
 //!
 //! What it does, in order:
 //!
-//! 1. [`SensorDaemon::bind`] opens the node's UDP socket (kernel receive timestamps on) and
-//!    starts the receive thread, which decodes run-control packets (authenticated when a key
-//!    is configured; replays and other runs refused by the [`Codec`]) and queues them.
-//! 2. [`SensorDaemon::run`] waits for `Start { epoch, period }` (or takes the epoch from the
-//!    config), then ticks at `epoch + i * h / n` in reference time, `n` fast samples per
-//!    control period (1 kHz for the thesis's 10 ms), through the node's time base.
-//! 3. Each tick reads the [`Daq`], feeds the core, and when the core completes a control step
-//!    sends a [`SensorSample`] to the controller and writes a trace row. The time from the
+//! 1. [`SensorDaemon::bind`] builds the node (every configuration problem surfaces here),
+//!    opens the node's UDP socket (kernel receive timestamps on) and starts the receive
+//!    thread, which hands run-control packets to the node (authenticated when a key is
+//!    configured; replays and other runs refused by the node's codec).
+//! 2. [`SensorDaemon::run`] waits until the node has taken `Start { epoch, period }` (or gives
+//!    it the epoch of the config), then ticks at `epoch + i * h / n` in reference time, `n`
+//!    fast samples per control period (1 kHz for the thesis's 10 ms), through the node's time
+//!    base.
+//! 3. Each tick reads the [`Daq`] and hands the frame to the node; when the node completes a
+//!    control step it returns the encoded `SensorSample`, which is sent to the controller, and
+//!    a trace row is written (the node's record and this loop's timing). The time from the
 //!    start of the DAQ read to the return of `send` is measured for every packet.
-//! 4. It ends on `Stop` or after the configured duration, and writes the JSON stats.
+//! 4. It ends on `Stop` or after the configured duration, and writes the JSON stats
+//!    ([`SensorStats::new`]: the node's snapshot and this loop's measurements).
 //!
 //! ## Time base
 //!
@@ -28,10 +32,10 @@ mod run_control;
 
 use std::net::SocketAddr;
 use std::sync::mpsc::RecvTimeoutError;
+use std::sync::{Arc, Mutex};
 
 use ncs_daq::{Daq, DaqError};
 use ncs_protocol::time::{LocalTime, RefTime, TimeDelta};
-use ncs_protocol::{Codec, RunControl, SensorSample};
 use ncs_runtime::clock::now_local;
 use ncs_runtime::process::{RealtimeReport, apply_realtime};
 use ncs_runtime::ticker::{
@@ -50,10 +54,15 @@ use crate::trace_file::TraceFile;
 
 pub use crate::run::{RunConfig, RunEnd, StartMode};
 pub use run_control::ReceiveCounters;
-use run_control::{ControlEvent, POLL, receive_loop};
+use run_control::{POLL, lock, receive_loop};
 
-use sensor_node::config::{ConfigError, SensorConfig};
-use sensor_node::sensor::{SensorCore, SensorCounters};
+use sensor_node::config::SensorConfig;
+pub use sensor_node::node::{DaqCounters, SendCounters};
+use sensor_node::node::{
+    DaqFrame, NodeError, ReadingOutcome, RunState, SensorNode, SensorNodeSnapshot,
+};
+use sensor_node::record::{SampleRecord, ShellTiming, TraceLine};
+use sensor_node::sensor::SensorCounters;
 
 /// Name of the trace file in the output directory.
 pub const TRACE_FILE: &str = "sensor-trace.csv";
@@ -80,17 +89,11 @@ pub struct SensorDaemonConfig {
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum DaemonError {
-    /// The `[sensor]` section is inconsistent.
-    #[error("invalid sensor configuration")]
-    Config(#[from] ConfigError),
-    /// The control period is not a whole number of nanoseconds per fast sample.
-    #[error("period {period:?} is not divisible into {samples} fast samples")]
-    SamplePeriod {
-        /// The control period.
-        period: TimeDelta,
-        /// Fast samples per period.
-        samples: u64,
-    },
+    /// The `[sensor]` section is inconsistent, the period is not a whole number of
+    /// nanoseconds per fast sample, or the DAQ has another number of outputs than `[sensor]
+    /// channels`.
+    #[error(transparent)]
+    Node(#[from] NodeError),
     /// The sensor's period (`[sensor] period-ms`) is not the run's.
     #[error("sensor period {sensor:?} differs from the run period {run:?}")]
     PeriodMismatch {
@@ -98,14 +101,6 @@ pub enum DaemonError {
         sensor: TimeDelta,
         /// From `[run]`.
         run: TimeDelta,
-    },
-    /// The DAQ has another number of outputs than `[sensor] channels`.
-    #[error("the DAQ has {daq} outputs, [sensor] channels = {configured}")]
-    Channels {
-        /// What the DAQ reports.
-        daq: usize,
-        /// What the config says.
-        configured: usize,
     },
     /// The socket could not be set up.
     #[error("could not open the sensor socket")]
@@ -121,39 +116,10 @@ pub enum DaemonError {
 impl ExitStatus for DaemonError {
     fn exit_code(&self) -> u8 {
         match self {
-            DaemonError::Config(_)
-            | DaemonError::PeriodMismatch { .. }
-            | DaemonError::SamplePeriod { .. }
-            | DaemonError::Channels { .. } => EXIT_CONFIG,
+            DaemonError::Node(_) | DaemonError::PeriodMismatch { .. } => EXIT_CONFIG,
             _ => EXIT_FAILURE,
         }
     }
-}
-
-/// DAQ outcomes as the shell sees them.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub struct DaqCounters {
-    /// Reads that returned values.
-    pub reads: u64,
-    /// Extra requests those reads needed.
-    pub read_retries: u64,
-    /// Reads that timed out (the sample is missed).
-    pub read_timeouts: u64,
-    /// Reads that failed otherwise.
-    pub read_errors: u64,
-}
-
-/// Packets sent to the controller.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub struct SendCounters {
-    /// `SensorSample`s sent.
-    pub sent: u64,
-    /// Samples the codec refused to encode.
-    pub encode_errors: u64,
-    /// `send` failures.
-    pub send_errors: u64,
 }
 
 /// The final JSON stats of a run (`sensor-stats.json`).
@@ -194,26 +160,112 @@ pub struct SensorStats {
     pub realtime: RealtimeReport,
 }
 
+/// What the engine running the node measures itself: how the run ended, the ticker, the DAQ
+/// read and send timing, the DAQ device and the socket.
+#[derive(Debug, Clone)]
+pub struct SensorShellStats {
+    /// How the run ended.
+    pub ended_by: RunEnd,
+    /// The fast ticker.
+    pub ticker: TickerStats,
+    /// Duration of each DAQ read.
+    pub daq_read: LatenessSummary,
+    /// From the start of the DAQ read to the return of `send`, per packet sent.
+    pub read_to_send: LatenessSummary,
+    /// The DAQ device's own counters, if it keeps any.
+    pub daq_device: Option<serde_json::Value>,
+    /// Receive errors other than timeouts.
+    pub socket_errors: u64,
+    /// What real-time scheduling the tick thread got.
+    pub realtime: RealtimeReport,
+}
+
+impl SensorStats {
+    /// The stats file of a run: the node's snapshot and the engine's measurements.
+    pub fn new(node: SensorNodeSnapshot, shell: SensorShellStats) -> SensorStats {
+        let SensorNodeSnapshot {
+            node_id,
+            run_id,
+            state: _,
+            epoch,
+            sample_period,
+            daq,
+            core,
+            send,
+            decode,
+            unexpected_kind,
+            starts_refused,
+            commands_ignored,
+        } = node;
+        let SensorShellStats {
+            ended_by,
+            ticker,
+            daq_read,
+            read_to_send,
+            daq_device,
+            socket_errors,
+            realtime,
+        } = shell;
+        SensorStats {
+            node_id,
+            run_id,
+            epoch_ns: epoch.map(RefTime::as_nanos),
+            sample_period_ns: sample_period.as_nanos(),
+            ended_by,
+            ticker,
+            daq_read,
+            read_to_send,
+            daq,
+            daq_device,
+            core,
+            send,
+            receive: ReceiveCounters {
+                decode,
+                unexpected_kind,
+                // The node takes commands on arrival: nothing waits in a queue.
+                queue_full: 0,
+                socket_errors,
+            },
+            starts_refused,
+            commands_ignored,
+            realtime,
+        }
+    }
+}
+
 /// A bound sensor daemon, ready to run.
 #[derive(Debug)]
 pub struct SensorDaemon {
     config: SensorDaemonConfig,
     local_addr: SocketAddr,
     sender: std::net::UdpSocket,
-    receiver: ReceiveThread<ControlEvent, ReceiveCounters>,
-    codec: Codec,
+    node: Arc<Mutex<SensorNode>>,
+    receiver: ReceiveThread<RunState, u64>,
     time_base: TimeBase,
 }
 
+/// What the tick loop measured, for [`SensorShellStats`].
+#[derive(Debug)]
+struct Ticking {
+    ended_by: RunEnd,
+    ticker: TickerStats,
+    daq_read: LatenessSummary,
+    read_to_send: LatenessSummary,
+    realtime: RealtimeReport,
+}
+
 impl SensorDaemon {
-    /// Checks the configuration, opens the socket and starts the receive thread. `time_base`
-    /// maps this node's clock to reference time for the whole run (see the module docs).
+    /// Checks the configuration, builds the node, opens the socket and starts the receive
+    /// thread. `time_base` maps this node's clock to reference time for the whole run (see the
+    /// module docs).
     pub fn bind(
         config: SensorDaemonConfig,
         time_base: impl Into<TimeBase>,
     ) -> Result<Self, DaemonError> {
         let time_base = time_base.into();
-        config.sensor.check()?;
+        let node = SensorNode::new(&config.sensor, config.run.codec_config(), config.run.period)?;
+        // The experiment check refuses such a file already; a daemon configured in code is
+        // checked here.
         let sensor_period = TimeDelta::from_secs_f64(config.sensor.period_ms * 1e-3);
         if sensor_period != config.run.period {
             return Err(DaemonError::PeriodMismatch {
@@ -221,8 +273,8 @@ impl SensorDaemon {
                 run: config.run.period,
             });
         }
-        let codec_config = config.run.codec_config();
-        let codec = Codec::new(codec_config.clone());
+        let node = Arc::new(Mutex::new(node));
+        let shared = Arc::clone(&node);
         let mapping = time_base.handle().clone();
         let NodeLink {
             local_addr,
@@ -233,14 +285,14 @@ impl SensorDaemon {
             POLL,
             "sensor-rx",
             64,
-            move |socket, events, stop| receive_loop(socket, codec, mapping, events, stop),
+            move |socket, commands, stop| receive_loop(socket, shared, mapping, commands, stop),
         )?;
         Ok(SensorDaemon {
             config,
             local_addr,
             sender,
+            node,
             receiver,
-            codec: Codec::new(codec_config),
             time_base,
         })
     }
@@ -257,9 +309,20 @@ impl SensorDaemon {
         let _entered = span.enter();
         let time_base = self.time_base.handle().clone();
         let result = self.run_inner(&mut daq, &time_base);
-        let receive = self.receiver.stop();
-        let mut stats = result?;
-        stats.receive = receive.unwrap_or_default();
+        let socket_errors = self.receiver.stop();
+        let ticking = result?;
+        let stats = SensorStats::new(
+            lock(&self.node).snapshot(),
+            SensorShellStats {
+                ended_by: ticking.ended_by,
+                ticker: ticking.ticker,
+                daq_read: ticking.daq_read,
+                read_to_send: ticking.read_to_send,
+                daq_device: daq.diagnostics(),
+                socket_errors: socket_errors.unwrap_or_default(),
+                realtime: ticking.realtime,
+            },
+        );
         let clock_sync = self.time_base.finish();
         write_stats(
             &self.config.run.out_dir.join(STATS_FILE),
@@ -278,68 +341,45 @@ impl SensorDaemon {
         &mut self,
         daq: &mut D,
         time_base: &MappingHandle,
-    ) -> Result<SensorStats, DaemonError> {
+    ) -> Result<Ticking, DaemonError> {
         let config = self.config.clone();
-        let mut core = SensorCore::new(&config.sensor)?;
-        if daq.output_count() != config.sensor.channels {
-            return Err(DaemonError::Channels {
-                daq: daq.output_count(),
-                configured: config.sensor.channels,
-            });
-        }
-        let samples = core.samples_per_period();
-        let period_ns = config.run.period.as_nanos();
-        if samples == 0 || period_ns % samples as i64 != 0 {
-            return Err(DaemonError::SamplePeriod {
-                period: config.run.period,
-                samples,
-            });
-        }
-        let sample_period = TimeDelta::from_nanos(period_ns / samples as i64);
+        let (outputs, sample_period) = {
+            let node = lock(&self.node);
+            node.check_daq_outputs(daq.output_count())?;
+            (node.output_count(), node.sample_period())
+        };
         std::fs::create_dir_all(&config.run.out_dir).map_err(io_error(format!(
             "creating {}",
             config.run.out_dir.display()
         )))?;
         let trace_path = config.run.out_dir.join(TRACE_FILE);
-        let mut trace = TraceFile::create(
-            &trace_path,
-            &sensor_node::record::header(core.output_count()),
-        )
-        .map_err(io_error(format!("creating {}", trace_path.display())))?;
+        let mut trace = TraceFile::create(&trace_path, &sensor_node::record::header(outputs))
+            .map_err(io_error(format!("creating {}", trace_path.display())))?;
 
         let realtime = apply_realtime(&config.run.realtime);
         tracing::info!(%realtime, "Real-time set-up");
-        let mut stats = SensorStats {
-            node_id: config.run.node_id,
-            run_id: config.run.run_id,
-            epoch_ns: None,
-            sample_period_ns: sample_period.as_nanos(),
+        let mut ticking = Ticking {
             ended_by: RunEnd::StoppedBeforeStart,
             ticker: TickerStats::default(),
             daq_read: LatenessSummary::default(),
             read_to_send: LatenessSummary::default(),
-            daq: DaqCounters::default(),
-            daq_device: None,
-            core: core.counters(),
-            send: SendCounters::default(),
-            receive: ReceiveCounters::default(),
-            starts_refused: 0,
-            commands_ignored: 0,
             realtime,
         };
 
         let epoch = match config.run.start {
-            StartMode::At(epoch) => epoch,
-            StartMode::WaitForStart => match self.wait_for_start(&mut stats) {
-                Some(epoch) => epoch,
-                None => {
-                    trace.finish().map_err(io_error("writing the trace"))?;
-                    stats.daq_device = daq.diagnostics();
-                    return Ok(stats);
+            StartMode::At(epoch) => match lock(&self.node).start(epoch) {
+                Ok(_) => Some(epoch),
+                Err(error) => {
+                    tracing::warn!(%error, "Configured start refused");
+                    None
                 }
             },
+            StartMode::WaitForStart => self.wait_for_start(),
         };
-        stats.epoch_ns = Some(epoch.as_nanos());
+        let Some(epoch) = epoch else {
+            trace.finish().map_err(io_error("writing the trace"))?;
+            return Ok(ticking);
+        };
         tracing::info!(epoch_ns = epoch.as_nanos(), "Starting");
 
         let mut ticker = Ticker::with_mapping_handle(
@@ -350,155 +390,103 @@ impl SensorDaemon {
             .run
             .duration
             .map(|d| u64::try_from(d.as_nanos() / sample_period.as_nanos()).unwrap_or(0));
-        let mut raw = vec![0.0; config.sensor.channels];
+        let mut raw = vec![0.0; daq.output_count()];
         let mut daq_read = LatenessHistogram::new();
         let mut read_to_send = LatenessHistogram::new();
         let mut packet = [0u8; ncs_protocol::BUFFER_LEN];
-        stats.ended_by = RunEnd::Duration;
+        let mut record = SampleRecord::new(outputs);
+        ticking.ended_by = RunEnd::Duration;
 
-        'ticks: loop {
+        loop {
             let tick = ticker.wait();
             let mapping = time_base.get();
             if end_k_fast.is_some_and(|end| tick.k >= end) {
                 break;
             }
-            while let Ok(event) = self.receiver.queue().try_recv() {
-                if self.on_command_while_running(event, &mut stats) {
-                    stats.ended_by = RunEnd::Stop;
-                    break 'ticks;
-                }
+            if lock(&self.node).state() == RunState::Stopped {
+                ticking.ended_by = RunEnd::Stop;
+                break;
             }
 
             let read_started = now_local();
             let reading = daq.read(&mut raw);
             let read_done = now_local();
             let reading = match reading {
-                Ok(reading) => {
-                    stats.daq.reads += 1;
-                    stats.daq.read_retries += u64::from(reading.attempts.saturating_sub(1));
-                    reading
-                }
+                Ok(reading) => reading,
                 Err(error) => {
-                    count_daq_error(&mut stats.daq, &error);
+                    let count = lock(&self.node).handle_read_error(&error);
+                    log_daq_error(&error, count);
                     continue;
                 }
             };
             daq_read.record(read_done - read_started);
             // The plant was sampled somewhere inside the request/reply; on a symmetric link
             // the midpoint is the unbiased estimate.
-            let sampled_local = midpoint(read_started, read_done);
-            let sampled_at = mapping.to_ref(sampled_local);
-            let sample = match core.handle_sample(sampled_at, tick.k, &raw) {
-                Ok(Some(sample)) => sample,
-                Ok(None) => continue,
-                Err(error) => {
-                    tracing::warn!(%error, "Frame refused by the core");
-                    continue;
-                }
-            };
-            let message = SensorSample {
-                k: sample.k,
-                sampled_at: sample.sampled_at,
-                outputs: sample.outputs,
+            let sampled_at = mapping.to_ref(midpoint(read_started, read_done));
+            let frame = DaqFrame {
+                k_fast: tick.k,
+                sampled_at,
+                values: &raw,
+                reading,
             };
             let send_at = mapping.to_ref(now_local());
-            let (sent_at_ns, read_to_send_ns) =
-                match self
-                    .codec
-                    .encode(&message.clone().into(), send_at, &mut packet)
-                {
-                    Ok(bytes) => match self.sender.send_to(bytes, config.controller) {
+            let outcome = lock(&self.node).handle_reading(frame, send_at, &mut packet);
+            let read_to_send_took = match &outcome {
+                ReadingOutcome::Send { len, .. } => {
+                    let sent = self.sender.send_to(&packet[..*len], config.controller);
+                    let mut node = lock(&self.node);
+                    match sent {
                         Ok(_) => {
-                            let sent = now_local();
-                            stats.send.sent += 1;
-                            let elapsed = sent - read_started;
+                            let elapsed = now_local() - read_started;
+                            node.handle_sent();
                             read_to_send.record(elapsed);
-                            (Some(send_at.as_nanos()), Some(elapsed.as_nanos()))
+                            Some(elapsed)
                         }
                         Err(error) => {
-                            stats.send.send_errors += 1;
-                            if worth_logging(stats.send.send_errors) {
-                                tracing::warn!(
-                                    ?error,
-                                    count = stats.send.send_errors,
-                                    "Send failed"
-                                );
+                            let count = node.handle_send_failed();
+                            if worth_logging(count) {
+                                tracing::warn!(?error, count, "Send failed");
                             }
-                            (None, None)
+                            None
                         }
-                    },
-                    Err(error) => {
-                        stats.send.encode_errors += 1;
-                        tracing::warn!(%error, k = message.k, "Could not encode sample");
-                        (None, None)
                     }
-                };
+                }
+                ReadingOutcome::Unsent { .. } => None,
+                ReadingOutcome::Quiet | ReadingOutcome::Refused(_) => continue,
+            };
+            // Copied out (no allocation: same size) so the lock is not held for the write.
+            record.copy_from(lock(&self.node).record());
             trace
-                .write(&sensor_node::record::SampleRow {
-                    k: message.k,
-                    k_fast: tick.k,
-                    sampled_at_ns: message.sampled_at.as_nanos(),
-                    plant_time_ns: reading.plant_time.map(RefTime::as_nanos),
-                    lateness_ns: tick.lateness.as_nanos(),
-                    daq_read_ns: (read_done - read_started).as_nanos(),
-                    sent_at_ns,
-                    read_to_send_ns,
-                    outputs: &message.outputs,
+                .write(&TraceLine {
+                    record: &record,
+                    shell: &ShellTiming {
+                        lateness: tick.lateness,
+                        daq_read: read_done - read_started,
+                        read_to_send: read_to_send_took,
+                    },
                 })
                 .map_err(io_error("writing the trace"))?;
         }
         trace.finish().map_err(io_error("writing the trace"))?;
-        stats.ticker = ticker.stats();
-        stats.daq_read = daq_read.summary();
-        stats.read_to_send = read_to_send.summary();
-        stats.core = core.counters();
-        stats.daq_device = daq.diagnostics();
-        Ok(stats)
+        ticking.ticker = ticker.stats();
+        ticking.daq_read = daq_read.summary();
+        ticking.read_to_send = read_to_send.summary();
+        Ok(ticking)
     }
 
-    /// Waits for `Start` with our period; `None` if `Stop` came first or the receive thread
-    /// ended.
-    fn wait_for_start(&mut self, stats: &mut SensorStats) -> Option<RefTime> {
+    /// Waits until the node has taken a `Start` with our period; `None` if `Stop` came first
+    /// or the receive thread ended.
+    fn wait_for_start(&mut self) -> Option<RefTime> {
         loop {
-            let event = match self.receiver.queue().recv_timeout(POLL) {
-                Ok(event) => event,
-                Err(RecvTimeoutError::Timeout) => continue,
+            match self.receiver.queue().recv_timeout(POLL) {
+                Ok(_) | Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => return None,
-            };
-            match event.command {
-                RunControl::Start { epoch, period } if period == self.config.run.period => {
-                    return Some(epoch);
-                }
-                RunControl::Start { period, .. } => {
-                    stats.starts_refused += 1;
-                    tracing::warn!(?period, expected = ?self.config.run.period, "Start with another period refused");
-                }
-                RunControl::Stop => return None,
-                other => {
-                    stats.commands_ignored += 1;
-                    tracing::info!(command = ?other, "Command ignored before start");
-                }
             }
-        }
-    }
-
-    /// Handles a command during the run; `true` means stop.
-    fn on_command_while_running(&self, event: ControlEvent, stats: &mut SensorStats) -> bool {
-        match event.command {
-            RunControl::Stop => {
-                tracing::info!(at_ns = event.received_at.as_nanos(), "Stop");
-                true
-            }
-            RunControl::Start { .. } => {
-                // A repeated Start (the supervisor retries) changes nothing.
-                false
-            }
-            other => {
-                // Hold, EmergencyStop and Resume act on the actuator and the controller; the
-                // sensor keeps measuring, which is what an operator wants to see meanwhile.
-                stats.commands_ignored += 1;
-                tracing::info!(command = ?other, "Command does not apply to the sensor");
-                false
+            let node = lock(&self.node);
+            match node.state() {
+                RunState::Running => return node.epoch(),
+                RunState::Stopped => return None,
+                RunState::Idle => {}
             }
         }
     }
@@ -508,18 +496,9 @@ fn midpoint(a: LocalTime, b: LocalTime) -> LocalTime {
     a + TimeDelta::from_nanos((b - a).as_nanos() / 2)
 }
 
-fn count_daq_error(counters: &mut DaqCounters, error: &DaqError) {
-    let count = match error {
-        DaqError::Timeout { .. } => {
-            counters.read_timeouts += 1;
-            counters.read_timeouts
-        }
-        _ => {
-            counters.read_errors += 1;
-            counters.read_errors
-        }
-    };
-    // The first of each kind, then one in a thousand: a dead plant must not flood the log.
+/// Logs a failed DAQ read, the `count`-th of its kind: the first of each kind, then one in a
+/// thousand, so that a dead plant does not flood the log.
+fn log_daq_error(error: &DaqError, count: u64) {
     if worth_logging(count) {
         tracing::warn!(%error, count, "DAQ read failed; sample missed");
     }
@@ -531,7 +510,7 @@ mod tests {
     use std::time::Duration;
 
     use ncs_daq::DaqReading;
-    use ncs_protocol::{Message, SensorSample};
+    use ncs_protocol::{Codec, Message, RunControl, SensorSample};
 
     use super::*;
     use ncs_protocol::CodecConfig;
@@ -692,6 +671,63 @@ mod tests {
         assert_eq!(stats.ticker.ticks, 0);
         assert_eq!(stats.receive.decode.bad_tag, 1);
         assert_eq!(stats.receive.decode.accepted, 2);
+    }
+
+    #[test]
+    fn the_stats_file_has_the_documented_keys_in_order() {
+        let mut node = SensorNode::new(
+            &SensorConfig::default(),
+            CodecConfig::new(2, 9),
+            TimeDelta::from_millis(10),
+        )
+        .unwrap();
+        node.start(RefTime::from_nanos(5_000)).unwrap();
+        let shell = SensorShellStats {
+            ended_by: RunEnd::Duration,
+            ticker: TickerStats::default(),
+            daq_read: LatenessSummary::default(),
+            read_to_send: LatenessSummary::default(),
+            daq_device: Some(serde_json::json!({"retries": 2})),
+            socket_errors: 4,
+            realtime: apply_realtime(&RealtimeRequest::default()),
+        };
+        let text = serde_json::to_string(&SensorStats::new(node.snapshot(), shell)).unwrap();
+        let keys = [
+            "node-id",
+            "run-id",
+            "epoch-ns",
+            "sample-period-ns",
+            "ended-by",
+            "ticker",
+            "daq-read",
+            "read-to-send",
+            "daq",
+            "daq-device",
+            "core",
+            "send",
+            "receive",
+            "starts-refused",
+            "commands-ignored",
+            "realtime",
+        ];
+        let positions: Vec<usize> = keys
+            .iter()
+            .map(|key| {
+                text.find(&format!("\"{key}\":"))
+                    .unwrap_or_else(|| panic!("{key} missing: {text}"))
+            })
+            .collect();
+        assert!(positions.is_sorted(), "{text}");
+        let value: serde_json::Value = serde_json::from_str(&text).unwrap();
+        assert_eq!(value.as_object().unwrap().len(), keys.len(), "{text}");
+        assert_eq!(value["node-id"], 2);
+        assert_eq!(value["run-id"], 9);
+        assert_eq!(value["epoch-ns"], 5_000);
+        assert_eq!(value["sample-period-ns"], 1_000_000);
+        assert_eq!(value["receive"]["socket-errors"], 4);
+        assert_eq!(value["daq-device"]["retries"], 2);
+        let receive: Vec<&String> = value["receive"].as_object().unwrap().keys().collect();
+        assert_eq!(receive.len(), 4, "{receive:?}");
     }
 
     #[test]

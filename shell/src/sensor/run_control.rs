@@ -1,76 +1,72 @@
-//! The receive thread: run-control packets from the supervisor, decoded and handed over.
+//! The receive thread: run-control packets from the supervisor, handed to the node on arrival.
 //!
-//! The sensor only listens for run control (`Start`, `Stop`, ...); everything else that
-//! arrives on its socket is dropped and counted. Decoding happens here, not in the tick thread,
-//! so that a flood of garbage costs the 1 kHz loop nothing but a channel that stays empty.
+//! The sensor only listens for run control (`Start`, `Stop`, ...). Each datagram is stamped on
+//! arrival (kernel timestamp, mapped to reference time) and handed to
+//! [`SensorNode::handle_datagram`] here, in this thread, so that decoding, authenticating and
+//! counting a flood of garbage costs the 1 kHz tick thread nothing but a lock held for one
+//! decode. The node sits behind a mutex shared with the tick thread; a command the node
+//! applied is also signalled to the tick thread, which waits for `Start` on that signal and
+//! looks at the node's run state at every tick.
 
-use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
-use std::sync::mpsc::SyncSender;
+use std::sync::mpsc::{SyncSender, TrySendError};
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
-use ncs_protocol::time::RefTime;
-use ncs_protocol::{Codec, Message, RunControl};
 use ncs_runtime::socket::UdpEndpoint;
 use ncs_runtime::ticker::MappingHandle;
 
-use crate::receive::{Flow, QueueCounters, hand_over, receive_until};
+use crate::receive::{Flow, receive_until};
 
-/// A run-control command, with its arrival time in reference time.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub(crate) struct ControlEvent {
-    pub(crate) command: RunControl,
-    pub(crate) received_at: RefTime,
-}
+use sensor_node::node::{Handled, RunState, SensorNode};
 
-/// What the receive thread saw (a run-control command the node does not take is an
-/// `unexpected-kind`).
-pub type ReceiveCounters = QueueCounters;
+/// What the receive thread saw besides what the node counts (the codec's drops, the packets
+/// of another kind): `decode` and `unexpected-kind` come from the node, `queue-full` stays 0
+/// (commands are applied by the node on arrival; no packet waits in a queue).
+pub type ReceiveCounters = crate::receive::QueueCounters;
 
 /// How often the thread looks at the shutdown flag while the socket is quiet.
 pub(crate) const POLL: Duration = Duration::from_millis(50);
 
-/// Receives until `shutdown` is set. The endpoint must have a read timeout (see [`POLL`]).
+/// Locks the node. A holder that panicked (impossible with `panic = "abort"`) cannot leave it
+/// half-updated in a way a lock could detect anyway.
+pub(crate) fn lock(node: &Mutex<SensorNode>) -> MutexGuard<'_, SensorNode> {
+    node.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Receives until `shutdown` is set; returns the socket errors. The endpoint must have a read
+/// timeout (see [`POLL`]).
 pub(crate) fn receive_loop(
     endpoint: UdpEndpoint,
-    mut codec: Codec,
+    node: Arc<Mutex<SensorNode>>,
     time_base: MappingHandle,
-    events: SyncSender<ControlEvent>,
+    commands: SyncSender<RunState>,
     shutdown: Arc<AtomicBool>,
-) -> ReceiveCounters {
+) -> u64 {
     let span = tracing::error_span!("sensor-rx", local = ?endpoint.local_addr().ok());
     let _entered = span.enter();
-    let mut counters = ReceiveCounters::default();
+    let mut socket_errors = 0;
     receive_until(
         &endpoint,
         &time_base,
         &shutdown,
         POLL,
-        &mut counters.socket_errors,
+        &mut socket_errors,
         |datagram| {
-            let message = match codec.decode(datagram.bytes, datagram.at_ref) {
-                Ok(accepted) => accepted.message,
+            let handled = lock(&node).handle_datagram(datagram.at_ref, datagram.bytes);
+            match handled {
+                // A full queue already holds a state change for the tick thread to see.
+                Ok(Handled::Command { state, .. }) => match commands.try_send(state) {
+                    Ok(()) | Err(TrySendError::Full(_)) => Flow::Continue,
+                    Err(TrySendError::Disconnected(_)) => Flow::Stop,
+                },
+                Ok(_) => Flow::Continue,
                 Err(error) => {
                     tracing::debug!(%error, from = %datagram.from, "Dropped packet");
-                    return Flow::Continue;
-                }
-            };
-            match message {
-                Message::RunControl(command) => {
-                    let event = ControlEvent {
-                        command,
-                        received_at: datagram.at_ref,
-                    };
-                    hand_over(&events, event, &mut counters.queue_full)
-                }
-                other => {
-                    counters.unexpected_kind += 1;
-                    tracing::debug!(kind = ?other.kind(), "Dropped packet of unexpected kind");
                     Flow::Continue
                 }
             }
         },
     );
-    counters.decode = *codec.counters();
-    counters
+    socket_errors
 }

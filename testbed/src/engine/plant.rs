@@ -1,165 +1,201 @@
-//! The plant in the testbed: plant-sim's [`GridPlant`], read and written at the DAQ round
-//! trip's midpoint, its ground-truth rows in `plant-trace.csv` and its stats as the daemon's.
+//! The plant in the testbed: plant-sim's [`PlantNode`], the daemon's plant core, driven through
+//! DAQ request and reply bytes at the round trip's midpoint; its ground-truth rows go to
+//! `plant-trace.csv` and its stats are built as the daemon builds them ([`PlantStats::new`]).
+//!
+//! The sensor's reads and the actuator's writes are encoded as the daemons' DAQ client encodes
+//! them (a `ReadOutputs`, an acknowledged `WriteInputs`) and handed to
+//! [`PlantNode::handle_datagram`], so the requests are decoded, checked, served and counted by
+//! the same code as on the plant-sim socket, and the replies decoded as the client decodes
+//! them.
 
 use std::path::Path;
 
-use ncs_daq::{DaqPlant, ServerCounters};
-use ncs_experiment::{Experiment, Role};
+use ncs_daq::wire::{MAX_PACKET_LEN, Reply, Request, decode_reply, encode_request};
+use ncs_experiment::Experiment;
+use ncs_protocol::CodecConfig;
 use ncs_protocol::time::RefTime;
 use ncs_runtime::process::RealtimeReport;
 use ncs_runtime::ticker::LatenessSummary;
-use ncs_shell::plant::{GridPlant, PlantStats, RunEnd as PlantEnd, SignalInfo, StrokeLimitRecord};
+use ncs_shell::plant::{PlantShellStats, PlantStats, RunEnd as PlantEnd, SocketCounters};
 use ncs_shell::trace_file::TraceFile;
 use plant_sim::SimulatedPlant;
-use plant_sim::record::GroundTruthRow;
+use plant_sim::node::{Handled, PlantNode, PlantNodeConfig};
 
 use super::{Engine, EngineError, PHYSICS_STEP, config_error, io};
 
 /// The plant daemon's state, in virtual time.
 pub(super) struct PlantShell {
-    pub(super) grid: GridPlant,
+    pub(super) node: PlantNode,
     csv: TraceFile,
-    rows: u64,
-    reads: u64,
-    writes: u64,
-    stroke_limits: Vec<StrokeLimitRecord>,
-    stroke_limits_not_listed: u64,
+    /// The first error writing the trace, reported by [`PlantShell::finish`].
+    csv_error: Option<std::io::Error>,
+    next_request_id: u32,
+    request: Vec<u8>,
+    reply: Vec<u8>,
+    /// The plant time the last read's reply carried.
+    pub(super) last_read_time: Option<RefTime>,
 }
 
 impl PlantShell {
     /// The plant, as plant-sim's daemon builds it, started at `epoch`.
-    pub(super) fn new(exp: &Experiment, out_dir: &Path, epoch: i64) -> Result<Self, EngineError> {
+    pub(super) fn new(
+        exp: &Experiment,
+        out_dir: &Path,
+        codec: CodecConfig,
+        epoch: i64,
+    ) -> Result<Self, EngineError> {
         let simulated = SimulatedPlant::new(&exp.plant, exp.run.seed)
             .map_err(|e| config_error("plant")(e.to_string()))?;
-        let mut grid = GridPlant::new(simulated, PHYSICS_STEP)
+        let config = PlantNodeConfig {
+            physics_step: PHYSICS_STEP,
+            period: exp.run.period,
+            duration: Some(exp.run.duration),
+        };
+        let mut node = PlantNode::new(simulated, codec, config)
             .map_err(|e| config_error("plant")(e.to_string()))?;
-        let (outputs, inputs) = (grid.output_count(), grid.input_count());
-        let _ = grid.start(RefTime::from_nanos(epoch));
-        grid.end_after(exp.run.duration);
+        node.start(RefTime::from_nanos(epoch))
+            .map_err(|e| config_error("plant")(e.to_string()))?;
         let name = ncs_shell::plant::TRACE_FILE;
         let csv = TraceFile::create(
             &out_dir.join(name),
-            &plant_sim::record::header(outputs, inputs),
+            &plant_sim::record::header(node.output_count(), node.input_count()),
         )
         .map_err(io(format!("creating {name}")))?;
         Ok(PlantShell {
-            grid,
+            node,
             csv,
-            rows: 0,
-            reads: 0,
-            writes: 0,
-            stroke_limits: Vec::new(),
-            stroke_limits_not_listed: 0,
+            csv_error: None,
+            next_request_id: 0,
+            request: vec![0; MAX_PACKET_LEN],
+            reply: vec![0; MAX_PACKET_LEN],
+            last_read_time: None,
         })
     }
 
     /// `plant-stats.json`, as the daemon writes it.
-    pub(super) fn stats(
-        &self,
-        exp: &Experiment,
-        epoch: i64,
-        realtime: RealtimeReport,
-    ) -> PlantStats {
-        let plant = self.grid.plant();
-        let model = plant.model();
-        PlantStats {
-            node_id: exp.nodes.node(Role::Plant).id,
-            run_id: exp.run.effective_run_id(),
-            epoch_ns: Some(epoch),
-            physics_step_ns: PHYSICS_STEP.as_nanos(),
-            ended_by: PlantEnd::Duration,
-            plant_time_ns: plant.elapsed().as_nanos(),
-            trace_rows: self.rows,
-            outputs: model
-                .output_signals()
-                .iter()
-                .map(SignalInfo::from)
-                .collect(),
-            inputs: model.input_signals().iter().map(SignalInfo::from).collect(),
-            final_true_outputs: plant.true_outputs().to_vec(),
-            plant: plant.counters(),
-            step_errors: self.grid.step_errors().0,
-            stroke_limits: self.stroke_limits.clone(),
-            stroke_limits_not_listed: self.stroke_limits_not_listed,
-            daq: ServerCounters {
-                reads: self.reads,
-                writes: self.writes,
-                ..ServerCounters::default()
+    pub(super) fn stats(&self, realtime: RealtimeReport) -> PlantStats {
+        PlantStats::new(
+            self.node.snapshot(),
+            PlantShellStats {
+                ended_by: PlantEnd::Duration,
+                // No socket and no wall clock: nothing to time.
+                service_time: LatenessSummary::default(),
+                handling_time: LatenessSummary::default(),
+                physics_lag: LatenessSummary::default(),
+                socket: SocketCounters::default(),
+                rx_timestamps: "virtual".to_owned(),
+                realtime,
             },
-            service_time: LatenessSummary::default(),
-            handling_time: LatenessSummary::default(),
-            physics_lag: LatenessSummary::default(),
-            run_control: Default::default(),
-            socket: Default::default(),
-            rx_timestamps: "virtual".to_owned(),
-            realtime,
-        }
+        )
     }
 
     /// Flushes the trace.
     pub(super) fn finish(self) -> Result<(), EngineError> {
+        if let Some(error) = self.csv_error {
+            return Err(io("writing plant-trace.csv")(error));
+        }
         self.csv.finish().map_err(io("writing plant-trace.csv"))?;
         Ok(())
+    }
+
+    /// Sends `request` to the node at `t`, as the DAQ client sends it; the decoded reply.
+    fn exchange(&mut self, t: i64, request: &Request) -> Option<Reply> {
+        let len = match encode_request(request, &mut self.request) {
+            Ok(len) => len,
+            Err(error) => {
+                tracing::error!(%error, "DAQ request not encoded");
+                return None;
+            }
+        };
+        let now = RefTime::from_nanos(t);
+        match self
+            .node
+            .handle_datagram(now, &self.request[..len], &mut self.reply)
+        {
+            Ok(Handled::Daq(served)) => {
+                let reply = self.reply.get(..served.reply_len()?)?;
+                decode_reply(reply)
+                    .inspect_err(|error| tracing::error!(%error, "DAQ reply not decoded"))
+                    .ok()
+            }
+            Ok(other) => {
+                tracing::error!(?other, "DAQ request taken for run control");
+                None
+            }
+            Err(error) => {
+                tracing::error!(%error, "DAQ request refused");
+                None
+            }
+        }
+    }
+
+    fn request_id(&mut self) -> u32 {
+        self.next_request_id = self.next_request_id.wrapping_add(1);
+        self.next_request_id
     }
 }
 
 impl Engine {
+    /// Writes `inputs` to the plant at `t` (a DAQ write's midpoint).
     pub(super) fn plant_write(&mut self, t: i64, inputs: &[f64]) {
-        self.plant.grid.write_inputs(RefTime::from_nanos(t), inputs);
-        self.plant.writes += 1;
+        let request = Request::WriteInputs {
+            id: self.plant.request_id(),
+            ack: true,
+            inputs: inputs.to_vec(),
+        };
+        match self.plant.exchange(t, &request) {
+            Some(Reply::Written { .. }) => {}
+            Some(Reply::Refused { reason, .. }) => {
+                tracing::warn!(%reason, "Plant refused the write");
+            }
+            other => tracing::error!(?other, "Unexpected reply to a DAQ write"),
+        }
         self.drain_plant();
     }
 
-    /// Reads the plant's outputs at `t` (a DAQ read's midpoint).
+    /// Reads the plant's outputs at `t` (a DAQ read's midpoint). The reply's plant time is in
+    /// `self.plant.last_read_time`; a read that fails (it cannot, with requests encoded here)
+    /// returns NaN, which the sensor treats as a failed channel.
     pub(super) fn plant_read(&mut self, t: i64) -> Vec<f64> {
-        let mut raw = vec![0.0; self.plant.grid.output_count()];
-        self.plant
-            .grid
-            .read_outputs(RefTime::from_nanos(t), &mut raw);
-        self.plant.reads += 1;
+        let request = Request::ReadOutputs {
+            id: self.plant.request_id(),
+        };
+        let values = match self.plant.exchange(t, &request) {
+            Some(Reply::Outputs {
+                plant_time_ns,
+                values,
+                ..
+            }) => {
+                self.plant.last_read_time = Some(RefTime::from_nanos(plant_time_ns));
+                values
+            }
+            other => {
+                tracing::error!(?other, "Unexpected reply to a DAQ read");
+                self.plant.last_read_time = None;
+                vec![f64::NAN; self.plant.node.output_count()]
+            }
+        };
         self.drain_plant();
-        raw
+        values
     }
 
     /// The physics runs to exactly `t` (the end of the run).
     pub(super) fn plant_advance(&mut self, t: i64) {
-        self.plant.grid.advance(RefTime::from_nanos(t));
+        self.plant.node.handle_timeout(RefTime::from_nanos(t));
         self.drain_plant();
     }
 
     fn drain_plant(&mut self) {
-        let epoch = RefTime::from_nanos(self.epoch);
-        let step_ns = PHYSICS_STEP.as_nanos();
-        let epoch_ns = self.epoch;
         let plant = &mut self.plant;
-        for record in plant.grid.drain_records() {
-            // An I/O error here would lose rows silently; the trace is checked at the end
-            // (`finish` flushes and reports).
-            if plant
-                .csv
-                .write(&GroundTruthRow {
-                    record: &record,
-                    epoch,
-                    step_ns,
-                })
-                .is_ok()
-            {
-                plant.rows += 1;
+        for step in plant.node.drain_trace() {
+            if let Err(error) = plant.csv.write(&step.row()) {
+                plant.csv_error.get_or_insert(error);
             }
-            let end = record.end.as_nanos();
+            let end = step.record.end.as_nanos();
             if end % self.period_ns == 0
                 && let Some(slot) = self.truth.get_mut((end / self.period_ns) as usize)
             {
-                *slot = Some(record.true_outputs.clone());
-            }
-            for fault in &record.faults {
-                if let Some(limit) = StrokeLimitRecord::from_fault(fault, epoch_ns) {
-                    if plant.stroke_limits.len() < ncs_shell::plant::MAX_LISTED_FAULTS {
-                        plant.stroke_limits.push(limit);
-                    } else {
-                        plant.stroke_limits_not_listed += 1;
-                    }
-                }
+                *slot = Some(step.record.true_outputs);
             }
         }
     }

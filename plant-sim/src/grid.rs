@@ -2,13 +2,15 @@
 //! in reference time.
 //!
 //! Sans-IO: every method takes the reference time it is called at; nothing here reads a clock
-//! or a socket, so the unit tests drive it with made-up times and the daemon with real ones.
+//! or a socket, so the unit tests drive it with made-up times and the engines with theirs. It
+//! sits inside [`crate::node::PlantNode`], behind the node's virtual DAQ server, which is what
+//! both the plant-sim daemon and the virtual-time testbed drive.
 //!
 //! ## Time
 //!
 //! The plant's time is reference time since the run epoch, and it advances *with reference
-//! time*, not with requests: the daemon calls [`GridPlant::advance`] on every request and on
-//! every idle wake-up, so a stalled or absent sensor does not freeze the physics (the piston
+//! time*, not with requests: [`GridPlant::advance`] runs on every request and, through the
+//! node's `handle_timeout`, on every idle wake-up of the daemon, so a stalled or absent sensor does not freeze the physics (the piston
 //! keeps moving under a held input, as the real one would). Before the epoch is known (or
 //! before it comes) the plant rests at its initial state; writes made then are held and act
 //! from the first step.
@@ -39,17 +41,18 @@
 //! exactly `step` long, draws measurement noise once, samples disturbances at its start, and
 //! the ground-truth trace equals an offline `SimulatedPlant` stepped at `step` with the same
 //! held inputs, bit for bit (the integration test checks this). When the daemon is late it
-//! computes the missed steps at once, with the same results. A virtual-time engine that
-//! steps the same `SimulatedPlant` at 1 ms with the same write instants therefore runs the
-//! very same physics as this daemon (the two engines agree, for the plant).
+//! computes the missed steps at once, with the same results. The virtual-time testbed sends
+//! the same DAQ requests to the same node at its own instants, so with the same write
+//! instants it runs the very same physics as the daemon (the two engines agree, for the
+//! plant).
 
 use std::vec::Drain;
 
 use ncs_daq::DaqPlant;
 use ncs_protocol::time::{RefTime, TimeDelta};
 
-use plant_sim::plant::StepError;
-use plant_sim::simulated::{GroundTruth, SimulatedPlant};
+use crate::plant::StepError;
+use crate::simulated::{GroundTruth, SimulatedPlant};
 
 /// Why a [`GridPlant`] cannot be built.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -247,19 +250,25 @@ impl DaqPlant for GridPlant {
         // The server has checked count and finiteness; a refusal is counted by the plant.
         let _ = self.plant.write_inputs(inputs);
     }
+
+    /// A read returns the outputs at the last grid instant (see the module docs): that
+    /// instant, once started; `now` before the start, when the plant rests at its initial state.
+    fn sample_time(&self, now: RefTime) -> RefTime {
+        self.plant_time().unwrap_or(now)
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use plant_sim::config::{ModelConfig, PlantConfig};
-    use plant_sim::dc_motor::DcMotorConfig;
-    use plant_sim::fault::{Fault, StrokeEnd};
-    use plant_sim::hydraulic::HydraulicConfig;
-    use plant_sim::measurement::MeasurementConfig;
-    use plant_sim::state_space::StateSpaceConfig;
-    use plant_sim::thesis_arx::{ArxVariant, CURRENT_SCALE_MA, POSITION_SCALE_MM, ThesisArxConfig};
-    use plant_sim::uncertainty::Uncertainty;
+    use crate::config::{ModelConfig, PlantConfig};
+    use crate::dc_motor::DcMotorConfig;
+    use crate::fault::{Fault, StrokeEnd};
+    use crate::hydraulic::HydraulicConfig;
+    use crate::measurement::MeasurementConfig;
+    use crate::state_space::StateSpaceConfig;
+    use crate::thesis_arx::{ArxVariant, CURRENT_SCALE_MA, POSITION_SCALE_MM, ThesisArxConfig};
+    use crate::uncertainty::Uncertainty;
 
     const MS: TimeDelta = TimeDelta::from_millis(1);
     const EPOCH: RefTime = RefTime::from_nanos(5_000_000_000);
