@@ -88,8 +88,8 @@ impl Served {
 #[non_exhaustive]
 pub enum ServeError {
     /// Too short, too long, bad magic, or a body that does not parse (`malformed`).
-    #[error("malformed request")]
-    Malformed(#[source] WireError),
+    #[error("malformed request: {0}")]
+    Malformed(WireError),
     /// A protocol version this server does not speak (`unsupported-version`).
     #[error("unsupported protocol version {0}")]
     UnsupportedVersion(u8),

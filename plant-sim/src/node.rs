@@ -138,12 +138,12 @@ pub enum Handled {
 #[non_exhaustive]
 pub enum DropReason {
     /// A DAQ request that could not be served (counted in the server's counters).
-    #[error("DAQ request dropped")]
-    Daq(#[source] ServeError),
+    #[error("DAQ request dropped: {0}")]
+    Daq(ServeError),
     /// Run control refused by the codec: malformed, unauthenticated, of another run, stale,
     /// replayed (counted by cause in the codec's counters).
-    #[error("run-control packet refused by the codec")]
-    Decode(#[source] DecodeError),
+    #[error("run-control packet refused by the codec: {0}")]
+    Decode(DecodeError),
     /// A valid packet of a kind the plant does not take.
     #[error("unexpected {0:?} packet")]
     UnexpectedKind(MessageKind),
