@@ -5,7 +5,8 @@
 
 use std::time::Instant;
 
-use actuator_node::{ActuatorConfig, ActuatorCore, Command, Plan};
+use actuator_node::{ActuatorConfig, ActuatorCore, Command};
+use ncs_protocol::ControlSequence;
 use ncs_protocol::time::{RefTime, TimeDelta};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -26,12 +27,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ms(0),
     )?;
     let steps = 1_000_000u64;
-    let plans: Vec<Plan> = (0..steps)
-        .map(|k| Plan {
+    let plans: Vec<ControlSequence> = (0..steps)
+        .map(|k| ControlSequence {
             computed_at: k,
             first_step: k,
             inputs: (0..14).map(|j| ((k + j) % 80) as f64 - 40.0).collect(),
-            m: 2,
+            inputs_per_step: 2,
         })
         .collect();
     let mut plan_time = std::time::Duration::ZERO;
@@ -52,7 +53,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let plan = &plans[c as usize];
             let sent = ms(c as i64 * 10);
             if core
-                .handle_plan(plan, 1, sent, sent + TimeDelta::from_millis(17))
+                .handle_plan(plan.view(), 1, sent, sent + TimeDelta::from_millis(17))
                 .is_ok()
             {
                 fresh += 1;

@@ -1,7 +1,8 @@
 //! The actuator core: buffer plans by step, apply one slot per tick, fail safe.
 //!
-//! The shell ticks this core at `epoch + k h` in reference time and hands it every plan it
-//! receives. The core decides what to write to the DAQ; it never reads a clock. Per tick
+//! The node ([`crate::ActuatorNode`], driven by the daemon and by the testbed) ticks this core
+//! at `epoch + k h` in reference time and hands it every plan it receives. The core decides
+//! what to write to the DAQ; it never reads a clock. Per tick
 //! ([`ActuatorCore::handle_tick`]):
 //!
 //! 1. in `Running`, the watchdog is checked first: if no *newest* plan has arrived for
@@ -50,8 +51,9 @@
 //!   a tick may each change it by `max-change-per-tick`). It becomes the last applied value,
 //!   so the next ticks' hold fallback and rate limits continue from it, and the plan counts as
 //!   applied for the hold fallback (it is not applied again from there).
-//!   [`PlanOutcome::applied_now`] says so; the shell then writes [`ActuatorCore::last_applied`]
-//!   to the DAQ at once (no allocation on this path);
+//!   [`PlanOutcome::applied_now`] says so; [`ActuatorCore::last_applied`] is then the input
+//!   to write to the DAQ at once (no allocation on this path; the node hands a copy to its
+//!   engine);
 //! * an older or duplicate plan (not newest) is never applied on arrival: it only fills the
 //!   buffer slots it may still fill, exactly as with `on-tick` (A1's "out-of-order packets are
 //!   discarded" holds for what is applied at once, while the buffer keeps its newest-per-slot
@@ -68,12 +70,13 @@
 //! Applications on arrival are counted in [`ActuatorCounters::applied_on_arrival`]. With
 //! `on-tick` (the default) none of this runs and the core behaves bit for bit as before.
 
+use ncs_protocol::PlanView;
 use ncs_protocol::time::{RefTime, TimeDelta};
 use serde::{Deserialize, Serialize};
 
 use crate::command::{ActuatorState, Command, CommandError, CommandOutcome, SafeReason};
 use crate::config::{ActuatorConfig, ApplyMode, ConfigError, Fallback};
-use crate::plan::{Plan, PlanError};
+use crate::plan::{PlanError, validate};
 use crate::plan_buffer::{InsertReport, PlanBuffer};
 
 /// Where a tick's applied input came from.
@@ -147,8 +150,8 @@ pub struct ActuatorCounters {
     pub applied_on_arrival: u64,
 }
 
-/// What one tick decided. The shell writes `applied` to the DAQ, sends an actuator report and
-/// writes a trace row.
+/// What one tick decided: the engine writes `applied` to the DAQ, the node builds the tick's
+/// actuator report and trace record from it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TickOutput {
     /// The step.
@@ -180,8 +183,8 @@ pub struct PlanOutcome {
     pub newest: bool,
     /// Slot by slot.
     pub slots: InsertReport,
-    /// With `apply = "on-arrival"`: the plan was applied at once, and the shell must write
-    /// [`ActuatorCore::last_applied`] to the DAQ now.
+    /// With `apply = "on-arrival"`: the plan was applied at once, and
+    /// [`ActuatorCore::last_applied`] must be written to the DAQ now.
     pub applied_now: Option<AppliedOnArrival>,
 }
 
@@ -192,6 +195,15 @@ pub struct AppliedOnArrival {
     pub current_step: Option<u64>,
     /// The plan's step whose input was applied (the current step when the plan covers it).
     pub plan_step: u64,
+}
+
+/// The newest plan's contents, kept for the hold fallback (the received view is borrowed).
+#[derive(Clone, Debug, Default, PartialEq)]
+struct KeptPlan {
+    computed_at: u64,
+    first_step: u64,
+    m: usize,
+    inputs: Vec<f64>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -243,7 +255,7 @@ pub struct ActuatorCore {
     newest_computed_at: Option<u64>,
     /// The newest plan received (copied; its slots may all be in the past), for the hold
     /// fallback: see [`ActuatorCore::handle_tick`].
-    newest_plan: Option<Plan>,
+    newest_plan: Option<KeptPlan>,
     /// Whether the newest plan's values have been applied since it arrived.
     newest_plan_used: bool,
     last_fresh_at: RefTime,
@@ -291,6 +303,12 @@ impl ActuatorCore {
         self.state
     }
 
+    /// The epoch of the run's schedule (tick `k` is due at `epoch + k h` plus the tick
+    /// offset), once a `Start` was accepted.
+    pub fn epoch(&self) -> Option<RefTime> {
+        self.schedule.map(|schedule| schedule.epoch)
+    }
+
     /// The actuator report's bookkeeping ([`crate::report`]).
     pub(crate) fn report_state(&self) -> &ReportState {
         &self.report_state
@@ -326,7 +344,7 @@ impl ActuatorCore {
     /// at `now` (both reference time).
     pub fn handle_plan(
         &mut self,
-        plan: &Plan,
+        plan: PlanView<'_>,
         run_id: u32,
         sent_at: RefTime,
         now: RefTime,
@@ -351,7 +369,7 @@ impl ActuatorCore {
 
     fn accept_plan(
         &mut self,
-        plan: &Plan,
+        plan: PlanView<'_>,
         run_id: u32,
         sent_at: RefTime,
         now: RefTime,
@@ -362,7 +380,7 @@ impl ActuatorCore {
                 got: run_id,
             });
         }
-        plan.validate(self.config.inputs)?;
+        validate(plan, self.config.inputs)?;
         if self.state != ActuatorState::Running {
             return Err(PlanError::NotAccepting {
                 state: self.state.name(),
@@ -389,15 +407,12 @@ impl ActuatorCore {
             // past (a naive remote controller sends only u(k), which always arrives after tick
             // k): it feeds the watchdog and the hold fallback.
             self.last_fresh_at = now;
-            match &mut self.newest_plan {
-                Some(kept) => {
-                    kept.computed_at = plan.computed_at;
-                    kept.first_step = plan.first_step;
-                    kept.m = plan.m;
-                    kept.inputs.clone_from(&plan.inputs);
-                }
-                None => self.newest_plan = Some(plan.clone()),
-            }
+            let kept = self.newest_plan.get_or_insert_with(KeptPlan::default);
+            kept.computed_at = plan.computed_at;
+            kept.first_step = plan.first_step;
+            kept.m = plan.inputs_per_step;
+            kept.inputs.clear();
+            kept.inputs.extend_from_slice(plan.inputs);
             self.newest_plan_used = false;
         }
         let applied_now = if newest && self.config.apply == ApplyMode::OnArrival {
@@ -426,7 +441,7 @@ impl ActuatorCore {
 
     /// Apply the newest plan `plan` at once (see the module docs): its input for the current
     /// step, or the nearest one it has, limited as a tick's input.
-    fn apply_on_arrival(&mut self, plan: &Plan, now: RefTime) -> Option<AppliedOnArrival> {
+    fn apply_on_arrival(&mut self, plan: PlanView<'_>, now: RefTime) -> Option<AppliedOnArrival> {
         let current_step = self.current_step(now);
         let steps = plan.steps() as u64;
         if steps == 0 {

@@ -30,6 +30,7 @@
 //!   buffer and the watchdog restarted from the time of the Resume, so that plans
 //!   computed before the stop can never be applied after it. In other states it does nothing.
 
+use ncs_protocol::RunControl;
 use ncs_protocol::time::{RefTime, TimeDelta};
 use serde::{Deserialize, Serialize};
 
@@ -62,6 +63,19 @@ impl Command {
             Command::Hold => "hold",
             Command::EmergencyStop => "emergency-stop",
             Command::Resume => "resume",
+        }
+    }
+}
+
+impl From<RunControl> for Command {
+    /// The core's command for a run-control message.
+    fn from(control: RunControl) -> Command {
+        match control {
+            RunControl::Start { epoch, period } => Command::Start { epoch, period },
+            RunControl::Stop => Command::Stop,
+            RunControl::Hold => Command::Hold,
+            RunControl::EmergencyStop => Command::EmergencyStop,
+            RunControl::Resume => Command::Resume,
         }
     }
 }

@@ -11,43 +11,55 @@
 //! event-driven zero-order hold does (`reference/paper-hinf-tracking.md` §1.3 A2; see
 //! [`actuator`]).
 //!
+//! * [`node`]: the datagram-level [`ActuatorNode`] that both engines drive: datagrams and
+//!   commands in, the inputs to write, the encoded `ActuatorReport` and the trace records out;
+//! * [`actuator`]: the plan-level core inside it, which ticks, measures `tau_ca` and reports;
 //! * [`plan_buffer`]: the per-slot newest-wins buffer (order-independent by construction);
-//! * [`actuator`]: the core that ticks, measures `tau_ca` and reports;
 //! * [`command`]: lifecycle commands and states (Start/Stop/Hold/EmergencyStop/Resume);
-//! * [`plan`], [`config`]: the received plan and the `[actuator]` section;
-//! * the real-time shell around the core (receive thread, ticker, DAQ, reports, traces) is
-//!   `ncs_shell::actuator`; the `actuator-node` binary in the `ncs` package wires the two.
+//! * [`plan`], [`config`]: the checks of a received plan (the protocol's borrowed
+//!   [`ncs_protocol::PlanView`]) and the `[actuator]` section;
+//! * [`record`]: the records the node fills and the trace rows built from them and the
+//!   engine's timing;
+//! * the engines around the node are `ncs_shell::actuator` (the real-time daemon: receive
+//!   thread, ticker, DAQ, traces, stats) and the testbed's virtual-time engine; the
+//!   `actuator-node` binary in the `ncs` package wires the daemon.
 //!
-//! Driving the core (the shell owns the clock, the sockets and the DAQ):
+//! Driving the node (the engine owns the clock, the sockets and the DAQ):
 //!
 //! ```no_run
-//! use actuator_node::{ActuatorConfig, ActuatorCore, Command, Plan};
+//! use actuator_node::{ActuatorConfig, ActuatorNode, Command, ReportOutcome};
+//! use ncs_protocol::CodecConfig;
 //! use ncs_protocol::time::{RefTime, TimeDelta};
 //!
 //! # fn now() -> RefTime { RefTime::from_nanos(0) }
 //! # fn write_daq(_: &[f64]) {}
-//! # fn received() -> Option<(Plan, u32, RefTime)> { None }
-//! # fn report(_: &actuator_node::TickOutput) {}
-//! let mut core = ActuatorCore::new(ActuatorConfig::default(), 7)?;
+//! # fn received() -> Option<(Vec<u8>, RefTime)> { None }
+//! # fn send(_: &[u8]) {}
+//! let period = TimeDelta::from_millis(10);
+//! let mut node = ActuatorNode::new(ActuatorConfig::default(), CodecConfig::new(4, 7), period)?;
+//! let mut out = [0u8; ncs_protocol::BUFFER_LEN];
 //! let epoch = now();
-//! let start = core.handle_command(Command::Start { epoch, period: TimeDelta::from_millis(10) }, now());
-//! if let Ok(outcome) = start {
-//!     if let Some(inputs) = outcome.apply_now { write_daq(&inputs) }
+//! if let Ok(start) = node.handle_command(now(), Command::Start { epoch, period }) {
+//!     if let Some(inputs) = &start.apply_now { write_daq(inputs) }
 //! }
 //! for k in 0u64.. {
-//!     // Between ticks: hand over every plan as it arrives.
-//!     while let Some((plan, run_id, sent_at)) = received() {
-//!         // Refusals are counted; with apply = "on-arrival" a newest plan acts at once.
-//!         if let Ok(outcome) = core.handle_plan(&plan, run_id, sent_at, now())
-//!             && outcome.applied_now.is_some()
+//!     // Between ticks: hand over every datagram as it arrives, stamped on arrival.
+//!     while let Some((bytes, arrival)) = received() {
+//!         // Refusals are counted; a Stop, an EmergencyStop or (apply = "on-arrival") a
+//!         // newest plan brings an input to write at once.
+//!         if let Ok(handled) = node.handle_datagram(arrival, &bytes)
+//!             && let Some(inputs) = handled.write_now()
 //!         {
-//!             write_daq(core.last_applied());
+//!             write_daq(inputs);
 //!         }
 //!     }
 //!     // At epoch + k h:
-//!     let tick = core.handle_tick(k, now());
+//!     let tick = node.handle_tick(k, now());
 //!     write_daq(&tick.applied);
-//!     report(&tick); // ActuatorReport to the controller, and a trace row
+//!     // Once the write has returned: the report to the controller.
+//!     if let ReportOutcome::Send { len } = node.poll_report(now(), &mut out) {
+//!         send(&out[..len]);
+//!     }
 //! }
 //! # Ok::<(), actuator_node::config::ConfigError>(())
 //! ```
@@ -56,6 +68,7 @@
 pub mod actuator;
 pub mod command;
 pub mod config;
+pub mod node;
 pub mod plan;
 pub mod plan_buffer;
 pub mod record;
@@ -66,6 +79,7 @@ pub use actuator::{
 };
 pub use command::{ActuatorState, Command, CommandError, CommandOutcome, SafeReason};
 pub use config::{ActuatorConfig, ApplyMode, ConfigError, Fallback};
-pub use plan::{Plan, PlanError};
+pub use node::{ActuatorNode, DropReason, Handled, NodeCounters, NodeSnapshot, ReportOutcome};
+pub use plan::PlanError;
 pub use plan_buffer::{InsertReport, PlanBuffer, Slot};
 pub use report::applied_source;

@@ -1,25 +1,14 @@
-//! A plan: the control sequence one controller tick computed.
+//! What the actuator checks of a received plan before it buffers it, and why it refuses one.
 //!
-//! The controller at step `k_c` computes `u(k_c), u(k_c + 1), ...` and sends them as one packet
-//! (`reference/thesis-ch3.md` §10, `thesis-ch2-4.md` §3.6). Its `computed_at` step is what makes
-//! one plan newer than another; `first_step` says which step its first input vector is for
-//! (normally `computed_at`). Inputs are stored flat, `m` values per step, so one allocation
-//! carries the whole sequence.
+//! A plan is the control sequence one controller tick computed (`reference/thesis-ch3.md` §10,
+//! `thesis-ch2-4.md` §3.6): the controller at step `k_c` computes `u(k_c), u(k_c + 1), ...` and
+//! sends them as one packet. Its `computed_at` step is what makes one plan newer than another;
+//! `first_step` says which step its first input vector is for (normally `computed_at`). The
+//! core takes it as the protocol's borrowed [`PlanView`] (a decoded `ControlSequence`'s
+//! [`ncs_protocol::ControlSequence::view`]), so the plan the controller's law produced, the
+//! message that carried it and the plan the actuator buffers are one type.
 
-use serde::{Deserialize, Serialize};
-
-/// A control sequence as received (not yet validated).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Plan {
-    /// The controller step at which the plan was computed; larger is newer.
-    pub computed_at: u64,
-    /// The step the first input vector is for.
-    pub first_step: u64,
-    /// `steps * m` input values, step by step.
-    pub inputs: Vec<f64>,
-    /// Inputs per step.
-    pub m: usize,
-}
+use ncs_protocol::PlanView;
 
 /// Why a plan was refused. Every refusal is counted; none changes the actuator's output.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -73,90 +62,71 @@ pub enum PlanError {
     },
 }
 
-impl Plan {
-    /// Number of steps the plan covers (`inputs.len() / m`, 0 for a malformed plan).
-    pub fn steps(&self) -> usize {
-        self.inputs.len().checked_div(self.m).unwrap_or(0)
+/// Checks a plan's shape against an actuator with `expected_m` inputs (a whole, non-zero number
+/// of input vectors of that size), and that every value is finite.
+pub fn validate(plan: PlanView<'_>, expected_m: usize) -> Result<(), PlanError> {
+    let m = plan.inputs_per_step;
+    if m != expected_m || m == 0 || plan.inputs.is_empty() || !plan.inputs.len().is_multiple_of(m) {
+        return Err(PlanError::Shape {
+            len: plan.inputs.len(),
+            m,
+            expected_m,
+        });
     }
-
-    /// The input vector for the `j`-th step of the plan.
-    pub fn step_inputs(&self, j: usize) -> Option<&[f64]> {
-        let start = j.checked_mul(self.m)?;
-        self.inputs.get(start..start.checked_add(self.m)?)
+    if let Some(index) = plan.inputs.iter().position(|v| !v.is_finite()) {
+        return Err(PlanError::NonFinite {
+            computed_at: plan.computed_at,
+            index,
+        });
     }
-
-    /// Check the plan's shape against an actuator with `expected_m` inputs, and that every value
-    /// is finite.
-    pub fn validate(&self, expected_m: usize) -> Result<(), PlanError> {
-        if self.m != expected_m
-            || self.m == 0
-            || self.inputs.is_empty()
-            || !self.inputs.len().is_multiple_of(self.m)
-        {
-            return Err(PlanError::Shape {
-                len: self.inputs.len(),
-                m: self.m,
-                expected_m,
-            });
-        }
-        if let Some(index) = self.inputs.iter().position(|v| !v.is_finite()) {
-            return Err(PlanError::NonFinite {
-                computed_at: self.computed_at,
-                index,
-            });
-        }
-        Ok(())
-    }
+    Ok(())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    fn plan(inputs: Vec<f64>, m: usize) -> Plan {
-        Plan {
+    fn plan(inputs: &[f64], m: usize) -> PlanView<'_> {
+        PlanView {
             computed_at: 7,
             first_step: 7,
+            inputs_per_step: m,
             inputs,
-            m,
         }
     }
 
     #[test]
-    fn steps_and_slices() {
-        let p = plan(vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0], 2);
+    fn a_whole_finite_plan_of_the_actuators_width_passes() {
+        let p = plan(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0], 2);
         assert_eq!(p.steps(), 3);
-        assert_eq!(p.step_inputs(1), Some(&[3.0, 4.0][..]));
-        assert_eq!(p.step_inputs(3), None);
-        p.validate(2).unwrap();
+        assert_eq!(validate(p, 2), Ok(()));
     }
 
     #[test]
     fn malformed_plans_are_refused() {
         assert!(matches!(
-            plan(vec![1.0, 2.0, 3.0], 2).validate(2),
+            validate(plan(&[1.0, 2.0, 3.0], 2), 2),
             Err(PlanError::Shape { .. })
         ));
         assert!(matches!(
-            plan(vec![], 2).validate(2),
+            validate(plan(&[], 2), 2),
             Err(PlanError::Shape { .. })
         ));
         assert!(matches!(
-            plan(vec![1.0], 0).validate(0),
+            validate(plan(&[1.0], 0), 0),
             Err(PlanError::Shape { .. })
         ));
         assert!(matches!(
-            plan(vec![1.0, 2.0], 1).validate(2),
+            validate(plan(&[1.0, 2.0], 1), 2),
             Err(PlanError::Shape { .. })
         ));
         assert_eq!(
-            plan(vec![1.0, 2.0, f64::NAN, 0.0], 2).validate(2),
+            validate(plan(&[1.0, 2.0, f64::NAN, 0.0], 2), 2),
             Err(PlanError::NonFinite {
                 computed_at: 7,
                 index: 2
             })
         );
-        assert!(plan(vec![f64::NEG_INFINITY, 0.0], 2).validate(2).is_err());
-        assert_eq!(plan(vec![1.0], 0).steps(), 0);
+        assert!(validate(plan(&[f64::NEG_INFINITY, 0.0], 2), 2).is_err());
     }
 }

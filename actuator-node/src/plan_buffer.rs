@@ -22,7 +22,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::plan::{Plan, PlanError};
+use ncs_protocol::PlanView;
+
+use crate::plan::{PlanError, validate};
 
 /// What one insertion did, slot by slot.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -128,8 +130,8 @@ impl PlanBuffer {
 
     /// Insert a plan under the newest-wins-per-slot rule. The plan must have this buffer's `m`
     /// and finite values; otherwise nothing is written.
-    pub fn insert(&mut self, plan: &Plan) -> Result<InsertReport, PlanError> {
-        plan.validate(self.m)?;
+    pub fn insert(&mut self, plan: PlanView<'_>) -> Result<InsertReport, PlanError> {
+        validate(plan, self.m)?;
         let mut report = InsertReport::default();
         for j in 0..plan.steps() {
             let Some(inputs) = plan.step_inputs(j) else {
@@ -239,12 +241,12 @@ impl PlanBuffer {
 mod tests {
     use super::*;
 
-    fn plan(computed_at: u64, first_step: u64, values: &[f64]) -> Plan {
-        Plan {
+    fn plan(computed_at: u64, first_step: u64, values: &[f64]) -> PlanView<'_> {
+        PlanView {
             computed_at,
             first_step,
-            inputs: values.to_vec(),
-            m: 1,
+            inputs_per_step: 1,
+            inputs: values,
         }
     }
 
@@ -263,9 +265,9 @@ mod tests {
         let mut buffer = PlanBuffer::new(16, 1);
         let older = plan(10, 10, &[1.0, 1.1, 1.2, 1.3]);
         let newer = plan(11, 11, &[2.1, 2.2]);
-        let a = buffer.insert(&newer).unwrap();
+        let a = buffer.insert(newer).unwrap();
         assert_eq!(a.written, 2);
-        let b = buffer.insert(&older).unwrap();
+        let b = buffer.insert(older).unwrap();
         // Older fills 10 and 13 but leaves 11 and 12 to the newer plan.
         assert_eq!((b.written, b.kept_newer), (2, 2));
         assert_eq!(
@@ -280,7 +282,7 @@ mod tests {
         );
         // A newer plan shorter than the gap it arrives into overwrites only what it covers.
         let newest = plan(12, 12, &[3.2]);
-        let c = buffer.insert(&newest).unwrap();
+        let c = buffer.insert(newest).unwrap();
         assert_eq!(c.overwritten, 1);
         assert_eq!(
             content(&buffer, 10..14),
@@ -297,10 +299,10 @@ mod tests {
     fn duplicates_are_harmless_and_conflicts_counted() {
         let mut buffer = PlanBuffer::new(8, 1);
         let p = plan(5, 5, &[1.0, 2.0]);
-        buffer.insert(&p).unwrap();
-        let again = buffer.insert(&p).unwrap();
+        buffer.insert(p).unwrap();
+        let again = buffer.insert(p).unwrap();
         assert_eq!((again.duplicate, again.contributed()), (2, 0));
-        let conflicting = buffer.insert(&plan(5, 5, &[9.0, 2.0])).unwrap();
+        let conflicting = buffer.insert(plan(5, 5, &[9.0, 2.0])).unwrap();
         assert_eq!((conflicting.conflicting, conflicting.duplicate), (1, 1));
         assert_eq!(content(&buffer, 5..7), vec![Some((5, 1.0)), Some((5, 2.0))]);
     }
@@ -310,7 +312,7 @@ mod tests {
         let mut buffer = PlanBuffer::new(4, 1);
         buffer.advance_to(10);
         let report = buffer
-            .insert(&plan(8, 8, &[0.8, 0.9, 1.0, 1.1, 1.2, 1.3, 1.4]))
+            .insert(plan(8, 8, &[0.8, 0.9, 1.0, 1.1, 1.2, 1.3, 1.4]))
             .unwrap();
         // Steps 8, 9 are past; 10..=13 fit; 14 is beyond the 4-step window.
         assert_eq!(
@@ -321,20 +323,20 @@ mod tests {
         assert_eq!(buffer.covered_from(10), 4);
         assert_eq!(buffer.slot(14), None);
         // Overflowing step numbers are beyond, not a panic.
-        let report = buffer.insert(&plan(9, u64::MAX - 1, &[0.0; 4])).unwrap();
+        let report = buffer.insert(plan(9, u64::MAX - 1, &[0.0; 4])).unwrap();
         assert_eq!(report.beyond_capacity, 4);
     }
 
     #[test]
     fn advancing_discards_old_slots_and_the_ring_does_not_alias() {
         let mut buffer = PlanBuffer::new(4, 1);
-        buffer.insert(&plan(0, 0, &[0.0, 0.1, 0.2, 0.3])).unwrap();
+        buffer.insert(plan(0, 0, &[0.0, 0.1, 0.2, 0.3])).unwrap();
         buffer.advance_to(2);
         assert_eq!(buffer.slot(1), None);
         assert_eq!(buffer.depth(), 2);
         // Step 4 shares a ring index with step 0; it must be empty, not 0.0.
         assert_eq!(buffer.slot(4), None);
-        buffer.insert(&plan(3, 4, &[4.0, 5.0])).unwrap();
+        buffer.insert(plan(3, 4, &[4.0, 5.0])).unwrap();
         assert_eq!(
             content(&buffer, 2..6),
             vec![
@@ -353,31 +355,31 @@ mod tests {
     #[test]
     fn refuses_bad_plans_without_writing() {
         let mut buffer = PlanBuffer::new(4, 2);
-        let nan = Plan {
+        let nan = PlanView {
             computed_at: 1,
             first_step: 0,
-            inputs: vec![1.0, 2.0, f64::NAN, 0.0],
-            m: 2,
+            inputs_per_step: 2,
+            inputs: &[1.0, 2.0, f64::NAN, 0.0],
         };
         assert!(matches!(
-            buffer.insert(&nan),
+            buffer.insert(nan),
             Err(PlanError::NonFinite { .. })
         ));
         assert_eq!(buffer.depth(), 0);
-        assert!(buffer.insert(&plan(1, 0, &[1.0])).is_err());
+        assert!(buffer.insert(plan(1, 0, &[1.0])).is_err());
         assert_eq!(buffer.depth(), 0);
     }
 
     #[test]
     fn multi_input_slots_keep_their_vectors() {
         let mut buffer = PlanBuffer::new(8, 2);
-        let p = Plan {
+        let p = PlanView {
             computed_at: 3,
             first_step: 3,
-            inputs: vec![1.0, -1.0, 2.0, -2.0],
-            m: 2,
+            inputs_per_step: 2,
+            inputs: &[1.0, -1.0, 2.0, -2.0],
         };
-        buffer.insert(&p).unwrap();
+        buffer.insert(p).unwrap();
         assert_eq!(buffer.slot(4).unwrap().inputs, &[2.0, -2.0]);
     }
 }

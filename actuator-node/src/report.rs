@@ -3,7 +3,8 @@
 //! the downlink counters).
 //!
 //! Built here, from the core's own state, so that the daemon and the testbed send the same
-//! report from the same tick: the node shells only encode and send it.
+//! report from the same tick; [`crate::ActuatorNode::poll_report`] encodes it and the engines
+//! only send it.
 
 use ncs_protocol::{ActuatorCounters as ReportCounters, ActuatorReport, AppliedSource};
 
@@ -49,7 +50,9 @@ mod tests {
     use ncs_protocol::time::{RefTime, TimeDelta};
 
     use super::*;
-    use crate::{ActuatorConfig, Command, Plan};
+    use ncs_protocol::ControlSequence;
+
+    use crate::{ActuatorConfig, Command};
 
     const RUN: u32 = 7;
 
@@ -57,12 +60,12 @@ mod tests {
         RefTime::from_nanos(ms * 1_000_000)
     }
 
-    fn plan(k: u64, len: usize) -> Plan {
-        Plan {
+    fn plan(k: u64, len: usize) -> ControlSequence {
+        ControlSequence {
             computed_at: k,
             first_step: k,
+            inputs_per_step: 1,
             inputs: vec![k as f64; len],
-            m: 1,
         }
     }
 
@@ -80,7 +83,8 @@ mod tests {
         };
         let _started = core.handle_command(start, ms(0)).unwrap();
         // Plan 0 covers steps 0..3 and arrives in time.
-        core.handle_plan(&plan(0, 3), RUN, ms(0), ms(2)).unwrap();
+        core.handle_plan(plan(0, 3).view(), RUN, ms(0), ms(2))
+            .unwrap();
         let out = core.handle_tick(0, ms(0));
         let report = core.report(&out);
         assert_eq!(report.step, 0);
@@ -91,7 +95,8 @@ mod tests {
         for k in 1..3 {
             core.handle_tick(k, ms(10 * k as i64));
         }
-        core.handle_plan(&plan(1, 1), RUN, ms(10), ms(25)).unwrap();
+        core.handle_plan(plan(1, 1).view(), RUN, ms(10), ms(25))
+            .unwrap();
         let out = core.handle_tick(3, ms(30));
         let report = core.report(&out);
         assert_eq!(report.newest_plan, Some(1), "newest, though late");

@@ -2,8 +2,9 @@
 
 use actuator_node::{
     ActuatorConfig, ActuatorCore, ActuatorState, Command, CommandError, Fallback, InputSource,
-    Plan, PlanError, SafeReason,
+    PlanError, SafeReason,
 };
+use ncs_protocol::ControlSequence;
 use ncs_protocol::time::{RefTime, TimeDelta};
 
 const RUN: u32 = 42;
@@ -43,19 +44,19 @@ fn started(config: ActuatorConfig) -> ActuatorCore {
 }
 
 /// A single-input plan computed at `k_c` for steps `k_c..`, with values `k_c * 100 + j`.
-fn plan(k_c: u64, len: usize) -> Plan {
-    Plan {
+fn plan(k_c: u64, len: usize) -> ControlSequence {
+    ControlSequence {
         computed_at: k_c,
         first_step: k_c,
         inputs: (0..len).map(|j| (k_c * 100 + j as u64) as f64).collect(),
-        m: 1,
+        inputs_per_step: 1,
     }
 }
 
 /// Deliver a plan sent at its computation tick, arriving `delay_ms` later.
-fn deliver(core: &mut ActuatorCore, p: &Plan, delay_ms: i64) -> Result<bool, PlanError> {
+fn deliver(core: &mut ActuatorCore, p: &ControlSequence, delay_ms: i64) -> Result<bool, PlanError> {
     let sent = tick_time(p.computed_at);
-    core.handle_plan(p, RUN, sent, sent + TimeDelta::from_millis(delay_ms))
+    core.handle_plan(p.view(), RUN, sent, sent + TimeDelta::from_millis(delay_ms))
         .map(|o| o.fresh)
 }
 
@@ -90,7 +91,7 @@ fn thesis_fig_3_2_uses_element_tau_ca_of_the_delayed_plan() {
     let mut core = started(one_input(ActuatorConfig::default()));
     for k in 0..20u64 {
         if k >= 4 && k != 12 && k != 13 {
-            // Plan computed at k - 4 arrives just before tick k (delay 4 h - 1 ms); the plans
+            // ControlSequence computed at k - 4 arrives just before tick k (delay 4 h - 1 ms); the plans
             // computed at 8 and 9 are lost.
             deliver(&mut core, &plan(k - 4, 7), 4 * H_MS - 1).unwrap();
         }
@@ -133,13 +134,13 @@ fn duplicates_change_nothing() {
 fn a_late_older_plan_never_overwrites_a_newer_one() {
     let mut core = started(one_input(ActuatorConfig::default()));
     core.handle_tick(0, tick_time(0));
-    // Plan 2 overtakes plan 1 on the network.
+    // ControlSequence 2 overtakes plan 1 on the network.
     let newer = plan(2, 5); // steps 2..=6
     let older = plan(1, 8); // steps 1..=8
-    core.handle_plan(&newer, RUN, tick_time(2), at_ms(25))
+    core.handle_plan(newer.view(), RUN, tick_time(2), at_ms(25))
         .unwrap();
     let outcome = core
-        .handle_plan(&older, RUN, tick_time(1), at_ms(26))
+        .handle_plan(older.view(), RUN, tick_time(1), at_ms(26))
         .unwrap();
     assert!(!outcome.fresh && !outcome.newest);
     assert_eq!(outcome.slots.kept_newer, 5);
@@ -195,7 +196,7 @@ fn plans_longer_than_the_gap_bridge_it_and_shorter_ones_run_dry() {
 fn plans_for_another_run_are_refused() {
     let mut core = started(one_input(ActuatorConfig::default()));
     let error = core
-        .handle_plan(&plan(0, 5), RUN + 1, tick_time(0), at_ms(1))
+        .handle_plan(plan(0, 5).view(), RUN + 1, tick_time(0), at_ms(1))
         .unwrap_err();
     assert_eq!(
         error,
@@ -244,14 +245,14 @@ fn wrong_shape_is_refused() {
         watchdog_ms: 1e6,
         ..ActuatorConfig::default()
     });
-    let odd = Plan {
+    let odd = ControlSequence {
         computed_at: 0,
         first_step: 0,
         inputs: vec![1.0, 2.0, 3.0],
-        m: 2,
+        inputs_per_step: 2,
     };
     assert!(matches!(
-        core.handle_plan(&odd, RUN, at_ms(0), at_ms(1)),
+        core.handle_plan(odd.view(), RUN, at_ms(0), at_ms(1)),
         Err(PlanError::Shape { .. })
     ));
     assert_eq!(core.counters().plans_bad_shape, 1);
@@ -270,14 +271,14 @@ fn the_buffer_is_bounded() {
     assert_eq!(counters.slots.beyond_capacity, 12);
     // A plan claiming to be computed beyond the buffer's reach is refused outright: it would
     // otherwise make every genuine plan look older.
-    let from_the_future = Plan {
+    let from_the_future = ControlSequence {
         computed_at: 1_000_000,
         first_step: 1_000_000,
         inputs: vec![1.0],
-        m: 1,
+        inputs_per_step: 1,
     };
     assert!(matches!(
-        core.handle_plan(&from_the_future, RUN, at_ms(0), at_ms(1)),
+        core.handle_plan(from_the_future.view(), RUN, at_ms(0), at_ms(1)),
         Err(PlanError::TooFarAhead { .. })
     ));
     assert!(deliver(&mut core, &plan(1, 3), 1).unwrap());
@@ -300,12 +301,13 @@ fn fallback_modes_on_an_empty_slot() {
             ..ActuatorConfig::default()
         }));
         core.handle_plan(
-            &Plan {
+            ControlSequence {
                 computed_at: 0,
                 first_step: 0,
                 inputs: vec![1.0, 1.0],
-                m: 1,
-            },
+                inputs_per_step: 1,
+            }
+            .view(),
             RUN,
             at_ms(0),
             at_ms(1),
@@ -334,14 +336,14 @@ fn watchdog_fires_after_exactly_watchdog_ms_and_latches_until_resume() {
     // The last fresh plan arrives at 12 ms.
     let p = plan(1, 50);
     assert!(
-        core.handle_plan(&p, RUN, tick_time(1), at_ms(12))
+        core.handle_plan(p.view(), RUN, tick_time(1), at_ms(12))
             .unwrap()
             .fresh
     );
     // A duplicate at 30 ms is not fresh and must not re-arm the watchdog.
     assert!(
         !core
-            .handle_plan(&p, RUN, tick_time(1), at_ms(30))
+            .handle_plan(p.view(), RUN, tick_time(1), at_ms(30))
             .unwrap()
             .fresh
     );
@@ -359,7 +361,7 @@ fn watchdog_fires_after_exactly_watchdog_ms_and_latches_until_resume() {
     assert_eq!(at_deadline.counters.watchdog_trips, 1);
     // Latched: new plans are refused, ticks stay safe, Start is refused.
     assert!(matches!(
-        core.handle_plan(&plan(6, 5), RUN, tick_time(6), at_ms(61)),
+        core.handle_plan(plan(6, 5).view(), RUN, tick_time(6), at_ms(61)),
         Err(PlanError::NotAccepting { .. })
     ));
     assert_eq!(core.handle_tick(7, tick_time(7)).source, InputSource::Safe);
@@ -377,7 +379,7 @@ fn watchdog_fires_after_exactly_watchdog_ms_and_latches_until_resume() {
     let resumed = core.handle_command(Command::Resume, at_ms(80)).unwrap();
     assert_eq!(resumed.state, ActuatorState::Running);
     assert!(
-        core.handle_plan(&plan(8, 5), RUN, tick_time(8), at_ms(82))
+        core.handle_plan(plan(8, 5).view(), RUN, tick_time(8), at_ms(82))
             .unwrap()
             .fresh
     );
@@ -516,13 +518,13 @@ fn inputs_are_clamped_and_rate_limited() {
         max_change_per_tick: vec![0.4, 100.0],
         ..ActuatorConfig::default()
     });
-    let p = Plan {
+    let p = ControlSequence {
         computed_at: 0,
         first_step: 0,
         inputs: [[5.0, 50.0]; 6].concat(),
-        m: 2,
+        inputs_per_step: 2,
     };
-    core.handle_plan(&p, RUN, at_ms(0), at_ms(1)).unwrap();
+    core.handle_plan(p.view(), RUN, at_ms(0), at_ms(1)).unwrap();
     let first: Vec<Vec<f64>> = (0..5)
         .map(|k| {
             core.handle_tick(k, tick_time(k) + TimeDelta::from_millis(1))

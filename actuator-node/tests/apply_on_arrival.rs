@@ -3,8 +3,9 @@
 
 use actuator_node::{
     ActuatorConfig, ActuatorCore, ActuatorState, AppliedOnArrival, ApplyMode, Command, InputSource,
-    Plan, PlanError, PlanOutcome,
+    PlanError, PlanOutcome,
 };
+use ncs_protocol::ControlSequence;
 use ncs_protocol::time::{RefTime, TimeDelta};
 
 const RUN: u32 = 42;
@@ -49,18 +50,22 @@ fn started(config: ActuatorConfig) -> ActuatorCore {
 }
 
 /// A single-input plan computed at `k_c` for steps `k_c..` with these values.
-fn plan(k_c: u64, values: &[f64]) -> Plan {
-    Plan {
+fn plan(k_c: u64, values: &[f64]) -> ControlSequence {
+    ControlSequence {
         computed_at: k_c,
         first_step: k_c,
         inputs: values.to_vec(),
-        m: 1,
+        inputs_per_step: 1,
     }
 }
 
 /// Hand a plan over at `at`, sent at its computation tick.
-fn arrive(core: &mut ActuatorCore, p: &Plan, at: RefTime) -> Result<PlanOutcome, PlanError> {
-    core.handle_plan(p, RUN, tick_time(p.computed_at), at)
+fn arrive(
+    core: &mut ActuatorCore,
+    p: &ControlSequence,
+    at: RefTime,
+) -> Result<PlanOutcome, PlanError> {
+    core.handle_plan(p.view(), RUN, tick_time(p.computed_at), at)
 }
 
 fn applied_now(outcome: Result<PlanOutcome, PlanError>) -> Option<AppliedOnArrival> {
@@ -79,7 +84,7 @@ fn a_newest_plan_mid_period_is_applied_at_once_through_the_limits() {
         ..config(ApplyMode::OnArrival)
     });
     assert_eq!(core.handle_tick(0, tick_time(0)).applied, vec![0.0]);
-    // Plan 0 arrives 7.3 ms into step 0: clamped to 3 and applied now, not at tick 1.
+    // ControlSequence 0 arrives 7.3 ms into step 0: clamped to 3 and applied now, not at tick 1.
     let outcome = arrive(&mut core, &plan(0, &[7.0]), at_us(7_300));
     assert_eq!(
         applied_now(outcome),
@@ -95,7 +100,7 @@ fn a_newest_plan_mid_period_is_applied_at_once_through_the_limits() {
     let tick = core.handle_tick(1, tick_time(1));
     assert_eq!((tick.source, tick.applied), (InputSource::Hold, vec![3.0]));
     assert_eq!(tick.counters.late_plan_holds, 0);
-    // Plan 1 asks for -50: clamped to -42, then rate limited from the last applied 3 to -7.
+    // ControlSequence 1 asks for -50: clamped to -42, then rate limited from the last applied 3 to -7.
     let outcome = arrive(&mut core, &plan(1, &[-50.0]), at_us(13_000));
     assert_eq!(applied_now(outcome).map(|a| a.plan_step), Some(1));
     assert_eq!(core.last_applied(), &[-7.0]);
@@ -111,7 +116,7 @@ fn stale_and_duplicate_plans_are_not_applied_but_still_fill_slots() {
     let mut core = started(config(ApplyMode::OnArrival));
     core.handle_tick(0, tick_time(0));
     core.handle_tick(1, tick_time(1));
-    // Plan 1 (one input) arrives first and acts; plan 0 (five inputs) arrives after it.
+    // ControlSequence 1 (one input) arrives first and acts; plan 0 (five inputs) arrives after it.
     let newer = plan(1, &[10.0]);
     assert!(applied_now(arrive(&mut core, &newer, at_us(14_000))).is_some());
     let older = plan(0, &[0.0, 0.1, 0.2, 0.3, 0.4]);
@@ -218,11 +223,11 @@ fn the_input_for_the_current_step_or_the_nearest_one() {
     );
     assert_eq!(core.last_applied(), &[20.0]);
     // A plan whose first step is after the current step: its first input.
-    let ahead = Plan {
+    let ahead = ControlSequence {
         computed_at: 5,
         first_step: 7,
         inputs: vec![70.0, 80.0],
-        m: 1,
+        inputs_per_step: 1,
     };
     let outcome = arrive(&mut core, &ahead, at_us(51_000));
     assert_eq!(applied_now(outcome).map(|a| a.plan_step), Some(7));

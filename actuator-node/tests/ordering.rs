@@ -6,7 +6,8 @@
 
 use std::collections::BTreeMap;
 
-use actuator_node::{ActuatorConfig, ActuatorCore, Command, InputSource, Plan, PlanBuffer};
+use actuator_node::{ActuatorConfig, ActuatorCore, Command, InputSource, PlanBuffer};
+use ncs_protocol::ControlSequence;
 use ncs_protocol::time::{RefTime, TimeDelta};
 use proptest::prelude::*;
 
@@ -15,17 +16,17 @@ fn value(k_c: u64, j: usize) -> f64 {
     (k_c * 1000 + j as u64) as f64
 }
 
-fn make_plan(computed_at: u64, offset: u64, len: usize) -> Plan {
-    Plan {
+fn make_plan(computed_at: u64, offset: u64, len: usize) -> ControlSequence {
+    ControlSequence {
         computed_at,
         first_step: computed_at + offset,
         inputs: (0..len).map(|j| value(computed_at, j)).collect(),
-        m: 1,
+        inputs_per_step: 1,
     }
 }
 
 /// Plans with distinct `computed_at` (same step, same content: a duplicate is a copy).
-fn plans() -> impl Strategy<Value = Vec<Plan>> {
+fn plans() -> impl Strategy<Value = Vec<ControlSequence>> {
     proptest::sample::subsequence((0..60u64).collect::<Vec<_>>(), 1..15).prop_flat_map(|stamps| {
         let n = stamps.len();
         (
@@ -66,7 +67,7 @@ struct Model {
 }
 
 impl Model {
-    fn insert(&mut self, plan: &Plan) {
+    fn insert(&mut self, plan: &ControlSequence) {
         for (j, v) in plan.inputs.iter().enumerate() {
             let step = plan.first_step + j as u64;
             if step < self.floor || step >= self.floor + self.capacity {
@@ -114,7 +115,7 @@ proptest! {
             match event {
                 Event::Deliver(index) => {
                     let plan = index.get(&plans);
-                    let report = buffer.insert(plan).unwrap();
+                    let report = buffer.insert(plan.view()).unwrap();
                     prop_assert_eq!(
                         report.written + report.overwritten + report.kept_newer
                             + report.duplicate + report.conflicting + report.past
@@ -154,7 +155,7 @@ proptest! {
     ) {
         let mut buffer = PlanBuffer::new(256, 1);
         for &i in &order {
-            buffer.insert(&plans[i]).unwrap();
+            buffer.insert(plans[i].view()).unwrap();
         }
         for step in 0..80u64 {
             let newest = plans
@@ -221,7 +222,7 @@ proptest! {
             .unwrap();
         // (arrival tick, tie-break, plan): a plan computed at k_c and delayed d ticks arrives
         // just before tick k_c + d.
-        let mut deliveries: Vec<(u64, u32, Plan)> = Vec::new();
+        let mut deliveries: Vec<(u64, u32, ControlSequence)> = Vec::new();
         for (k_c, flight) in flights.iter().enumerate() {
             if flight.lost {
                 continue;
@@ -235,13 +236,13 @@ proptest! {
         }
         deliveries.sort_by_key(|(arrival, tie, _)| (*arrival, *tie));
 
-        let mut delivered: Vec<&Plan> = Vec::new();
+        let mut delivered: Vec<&ControlSequence> = Vec::new();
         let mut next = 0;
         let mut expected_applied = 0.0;
         let mut newest: Option<u64> = None;
         // The hold rule: an empty slot holds the newest plan's input for the nearest step
         // once, if that plan has not been applied yet, else the last applied value.
-        let mut newest_plan: Option<Plan> = None;
+        let mut newest_plan: Option<ControlSequence> = None;
         let mut newest_used = false;
         let mut expected_tau = None;
         for k in 0..50u64 {
@@ -249,7 +250,7 @@ proptest! {
                 let (arrival, _, plan) = &deliveries[next];
                 let sent = at_ms(plan.computed_at as i64 * 10);
                 let received = at_ms(*arrival as i64 * 10 - 1).max(sent);
-                core.handle_plan(plan, RUN, sent, received).unwrap();
+                core.handle_plan(plan.view(), RUN, sent, received).unwrap();
                 if newest.is_none_or(|n| plan.computed_at > n) {
                     newest = Some(plan.computed_at);
                     newest_plan = Some((*plan).clone());

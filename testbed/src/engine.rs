@@ -11,11 +11,11 @@
 //!   simulated DAQ round trip, sending an encoded `SensorSample` once per period;
 //! - the controller: [`ControllerNode`], datagrams in, encoded `ControlSequence` out, ticking
 //!   at `epoch + k h + tick-offset`;
-//! - the actuator: [`ActuatorCore`] behind its own [`Codec`], ticking at `epoch + k h`,
-//!   writing the plant and sending an encoded `ActuatorReport`; with `[actuator] apply =
-//!   "on-arrival"` it also writes the plant when a plan it applies at once is delivered (the
-//!   daemon's write on arrival, at the same DAQ round-trip midpoint as a tick's write), and
-//!   writes `actuator-arrivals.csv` as the daemon does;
+//! - the actuator: [`ActuatorNode`], datagrams in, plant writes and encoded `ActuatorReport`s
+//!   out, ticking at `epoch + k h`; with `[actuator] apply = "on-arrival"` it also writes
+//!   the plant when a plan it applies at once is delivered (the daemon's write on arrival, at
+//!   the same DAQ round-trip midpoint as a tick's write), and writes `actuator-arrivals.csv`
+//!   as the daemon does;
 //! - the network: netem-relay's [`Impairment`](netem_relay::Impairment) engines, uplink
 //!   (sensor samples and actuator reports) and downlink (control sequences), each crossed
 //!   `1 + juggle` times ([`network`]);
@@ -513,7 +513,7 @@ impl Engine {
             ncs_shell::controller::STATS_FILE,
             &with_clock(&controller_stats, clocks.get("controller")),
         )?;
-        let actuator_stats = self.actuator.stats(exp, self.epoch, realtime);
+        let actuator_stats = self.actuator.stats(realtime);
         let actuator_underruns = actuator_stats.core.underruns;
         write_json(
             ncs_shell::actuator::STATS_FILE,

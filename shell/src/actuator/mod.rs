@@ -1,45 +1,57 @@
-//! The actuator daemon: the shell that drives [`ActuatorCore`] in real time.
+//! The actuator daemon: the shell that drives [`ActuatorNode`] in real time.
 //!
-//! Two threads:
+//! Two threads share the node behind a mutex:
 //!
-//! * the **receive thread** (module `receive`) stamps each datagram on arrival (kernel timestamp,
-//!   mapped to reference time), decodes and authenticates it, and queues plans and run-control
-//!   commands for the tick thread; bad packets are dropped and counted there;
+//! * the **receive thread** (module `receive`) stamps each datagram on arrival (kernel
+//!   timestamp, mapped to reference time) and hands it to the node at once, which decodes and
+//!   authenticates it and buffers a plan or applies a command; bad packets are dropped and
+//!   counted by the node there. What must be written to the DAQ now (a `Stop`'s or
+//!   `EmergencyStop`'s safe input, an input applied on arrival), and every command for its
+//!   trace row, is queued for the tick thread (bounded queue);
 //! * the **tick thread** (the caller of [`ActuatorDaemon::run`]) writes the safe input to the
-//!   DAQ at once, waits for `Start { epoch, period }`, then ticks every `h` at `epoch + k h` (plus `[actuator] tick-offset-us`) in
-//!   reference time: it hands the queued plans and commands to the core, calls
-//!   [`ActuatorCore::handle_tick`], writes the chosen inputs to the [`Daq`], sends an
-//!   [`ActuatorReport`] to the controller and writes a trace row.
+//!   DAQ at once, waits for the node to accept a `Start { epoch, period }` (with a configured
+//!   epoch, [`StartMode::At`], the node's run starts when the daemon is bound, before the
+//!   receive thread, so that no plan finds it idle), then ticks every `h` at `epoch + k h`
+//!   (plus `[actuator] tick-offset-us`) in reference time: it writes what the receive thread
+//!   queued, calls [`ActuatorNode::handle_tick`], writes the chosen inputs to the [`Daq`], sends
+//!   the tick's [`ActuatorReport`](ncs_protocol::ActuatorReport) (encoded by the node,
+//!   [`ActuatorNode::poll_report`]) to the controller and writes a trace row.
 //!
-//! With `[actuator] apply = "on-arrival"` a plan that the core applies at once (the newest so
-//! far, while running: see [`actuator_node::actuator`]) is written to the DAQ as soon as the tick
-//! thread hands it over, through the same write path as a tick's, and gets a row in
-//! `actuator-arrivals.csv`. The tick thread looks at the queue until 1 ms before each tick
-//! (`IMMEDIATE_POLL`); a plan arriving in that last millisecond is handed over right after
-//! the tick's wake-up, before the tick itself, so its write is late by up to that much.
+//! With `[actuator] apply = "on-arrival"` a plan that the node applies at once (the newest so
+//! far, while running: see [`actuator_node::actuator`]) is applied when the receive thread
+//! hands it over, and written to the DAQ as soon as the tick thread takes it from the queue,
+//! through the same write path as a tick's, with a row in `actuator-arrivals.csv`. The tick
+//! thread waits on the queue until 1 ms before each tick (`IMMEDIATE_POLL`); an input queued
+//! in that last millisecond is written right after the tick's wake-up, before the tick itself,
+//! so its write is late by up to that much. The queue is taken under the node's lock before
+//! each tick, so an input applied before a tick is never written after the tick's own.
 //!
-//! `Stop` and `EmergencyStop` do not wait for a tick: the safe input the core returns in
-//! `apply_now` is written as soon as the tick thread sees the command (it looks between ticks
-//! too, every few milliseconds, so the delay is bounded by that poll, not by `h`). `Stop`
-//! and the end of the configured duration end the run; `EmergencyStop` latches the safe state
-//! until `Resume`.
+//! `Stop` and `EmergencyStop` do not wait for a tick: the node is in the new state as soon as
+//! the receive thread has handed the command over, and the safe input it returns is written as
+//! soon as the tick thread sees the queued command (it waits on the queue between ticks, so
+//! the delay is bounded by that wait, not by `h`). `Stop` and the end of the configured
+//! duration end the run; `EmergencyStop` latches the safe state until `Resume`. A `Start` with
+//! another period than the run's is refused by the node and counted (`starts-refused`).
 //!
 //! ## Time base
 //!
-//! As for the sensor: a [`MappingHandle`](ncs_runtime::ticker::MappingHandle) from this node's clock to reference time. The
-//! actuator is the default reference node (`[clock] reference = "actuator"`), so it normally
-//! gets a handle that holds [`ClockMapping::IDENTITY`](ncs_protocol::time::ClockMapping::IDENTITY) for ever; elsewhere the clocksync client keeps
-//! the handle updated and the ticker follows it from the next tick.
+//! As for the sensor: a [`MappingHandle`](ncs_runtime::ticker::MappingHandle) from this node's
+//! clock to reference time. The actuator is the default reference node (`[clock] reference =
+//! "actuator"`), so it normally gets a handle that holds
+//! [`ClockMapping::IDENTITY`](ncs_protocol::time::ClockMapping::IDENTITY) for ever; elsewhere
+//! the clocksync client keeps the handle updated and the ticker follows it from the next tick.
 //!
 //! ## Latencies measured
 //!
 //! * `tick-to-write`: from the tick's deadline to the return of the DAQ write (the shell's
 //!   actuation latency, wake-up lateness included);
-//! * `rx-to-core`: from a plan's arrival (kernel stamp) to its hand-over to the core;
+//! * `rx-to-core`: from a plan's arrival (kernel stamp) to its hand-over to the node;
 //! * `rx-to-write`: from the arrival of the plan whose slot was applied to the return of that
-//!   DAQ write. This includes the time the plan waited in the buffer for its step, which is
-//!   set by the schedule (a plan for step `k + 1` arriving mid-period waits about half a
-//!   period), so it is a property of the loop more than of this shell;
+//!   DAQ write, in reference time (the node remembers the arrival stamps; for the reference
+//!   node the mapping is the identity, so this is the local clock's span). This includes the
+//!   time the plan waited in the buffer for its step, which is set by the schedule (a plan for
+//!   step `k + 1` arriving mid-period waits about half a period), so it is a property of the
+//!   loop more than of this shell;
 //! * `immediate-write`: from the arrival of a Stop or EmergencyStop to the return of its
 //!   `apply_now` write;
 //! * `on-arrival-write`: from the arrival of a plan applied on arrival to the return of its
@@ -48,17 +60,18 @@
 //! Files in the output directory: `actuator-trace.csv` ([`record::TICK_HEADER`]),
 //! `actuator-events.csv` ([`record::EVENT_HEADER`]), with `apply = "on-arrival"`
 //! `actuator-arrivals.csv` ([`record::ARRIVAL_HEADER`]), and `actuator-stats.json`
-//! ([`ActuatorStats`]).
+//! ([`ActuatorStats`], built by [`ActuatorStats::new`] from the node's snapshot and what this
+//! shell measured, as the testbed builds it from its own measurements).
 
 mod receive;
 
-use std::collections::VecDeque;
 use std::net::SocketAddr;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::RecvTimeoutError;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use ncs_daq::{Daq, DaqError};
-use ncs_protocol::Codec;
 use ncs_protocol::time::{ClockMapping, LocalTime, RefTime, TimeDelta};
 use ncs_runtime::clock::now_local;
 use ncs_runtime::process::{RealtimeReport, apply_realtime};
@@ -70,20 +83,23 @@ use serde::Serialize;
 use crate::exit::{EXIT_CONFIG, EXIT_FAILURE, ExitStatus};
 use crate::io_error::{IoError, io_error};
 use crate::logging::worth_logging;
-use crate::receive::{NodeLink, ReceiveThread, SocketSetupError};
+use crate::receive::{NodeLink, QueueCounters, ReceiveThread, SocketSetupError};
 use crate::stats::write_stats;
 use crate::time_base::TimeBase;
 use crate::trace_file::TraceFile;
 use actuator_node::record;
+use actuator_node::record::{
+    ArrivalLine, ArrivalRecord, ArrivalTiming, EventLine, EventRecord, EventTiming, TickLine,
+    TickTiming,
+};
 
 pub use crate::run::{RunConfig, RunEnd, StartMode};
-pub use receive::ReceiveCounters;
-use receive::{Arrival, Event, POLL, receive_loop, since};
+use receive::{Immediate, POLL, ReceiveThreadCounters, lock, receive_loop};
 
-use actuator_node::actuator::{ActuatorCore, ActuatorCounters, AppliedOnArrival, TickOutput};
+use actuator_node::actuator::ActuatorCounters;
 use actuator_node::command::{ActuatorState, Command};
 use actuator_node::config::{ActuatorConfig, ApplyMode, ConfigError};
-use actuator_node::plan::Plan;
+use actuator_node::node::{ActuatorNode, NodeSnapshot, ReportOutcome};
 
 /// Name of the tick trace in the output directory.
 pub const TRACE_FILE: &str = "actuator-trace.csv";
@@ -93,6 +109,10 @@ pub const EVENTS_FILE: &str = "actuator-events.csv";
 pub const ARRIVALS_FILE: &str = "actuator-arrivals.csv";
 /// Name of the stats file in the output directory.
 pub const STATS_FILE: &str = "actuator-stats.json";
+
+/// What the receive side saw: the node's decoding and kind counts, and the engine's queue and
+/// socket counts.
+pub type ReceiveCounters = QueueCounters;
 
 /// Everything the actuator daemon needs, as plain values (the binary builds it from the
 /// experiment file).
@@ -166,7 +186,7 @@ pub struct DaqCounters {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub struct SendCounters {
-    /// `ActuatorReport`s sent.
+    /// `ActuatorReport`s sent: encoded by the node and accepted by `send`.
     pub sent: u64,
     /// Reports the codec refused to encode.
     pub encode_errors: u64,
@@ -174,7 +194,7 @@ pub struct SendCounters {
     pub send_errors: u64,
 }
 
-/// The final JSON stats of a run (`actuator-stats.json`).
+/// The final JSON stats of a run (`actuator-stats.json`), from [`ActuatorStats::new`].
 #[derive(Debug, Clone, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub struct ActuatorStats {
@@ -196,7 +216,7 @@ pub struct ActuatorStats {
     pub daq_write: LatenessSummary,
     /// Tick deadline to DAQ write returned.
     pub tick_to_write: LatenessSummary,
-    /// Plan arrival to hand-over to the core.
+    /// Plan arrival to hand-over to the node.
     pub rx_to_core: LatenessSummary,
     /// Arrival of the applied plan to its DAQ write (includes the wait for its step).
     pub rx_to_write: LatenessSummary,
@@ -214,10 +234,84 @@ pub struct ActuatorStats {
     pub send: SendCounters,
     /// Packets received.
     pub receive: ReceiveCounters,
-    /// Start commands refused by the shell (another period).
+    /// Start commands refused for another period than the run's.
     pub starts_refused: u64,
     /// What real-time scheduling the tick thread got.
     pub realtime: RealtimeReport,
+}
+
+/// What only the engine driving the node measures and counts: the other half of
+/// [`ActuatorStats`] (the daemon's from its clocks, sockets and DAQ, the testbed's from its
+/// simulation).
+#[derive(Debug, Clone)]
+pub struct EngineMeasurements {
+    /// How the run ended.
+    pub ended_by: RunEnd,
+    /// Ticks, overruns, skipped ticks and wake-up lateness.
+    pub ticker: TickerStats,
+    /// Duration of each DAQ write.
+    pub daq_write: LatenessSummary,
+    /// Tick deadline to DAQ write returned.
+    pub tick_to_write: LatenessSummary,
+    /// Plan arrival to hand-over to the node.
+    pub rx_to_core: LatenessSummary,
+    /// Arrival of the applied plan to its DAQ write.
+    pub rx_to_write: LatenessSummary,
+    /// Arrival of Stop/EmergencyStop to the write of the safe input.
+    pub immediate_write: LatenessSummary,
+    /// Arrival of a plan applied on arrival to its DAQ write.
+    pub on_arrival_write: LatenessSummary,
+    /// DAQ outcomes.
+    pub daq: DaqCounters,
+    /// The DAQ device's own counters, if it keeps any.
+    pub daq_device: Option<serde_json::Value>,
+    /// Items dropped because the tick thread's queue was full.
+    pub queue_full: u64,
+    /// Socket errors other than timeouts.
+    pub socket_errors: u64,
+    /// Reports the socket failed to send.
+    pub send_errors: u64,
+    /// What real-time scheduling the tick thread got.
+    pub realtime: RealtimeReport,
+}
+
+impl ActuatorStats {
+    /// The stats of a run: what the node counted (its snapshot at the end) and what the engine
+    /// measured. The one place `actuator-stats.json` is assembled, for the daemon and the
+    /// testbed alike.
+    pub fn new(node: &NodeSnapshot, engine: EngineMeasurements) -> ActuatorStats {
+        ActuatorStats {
+            node_id: node.node_id,
+            run_id: node.run_id,
+            epoch_ns: node.epoch.map(RefTime::as_nanos),
+            period_ns: node.period.as_nanos(),
+            ended_by: engine.ended_by,
+            final_state: record::state_name(node.state),
+            ticker: engine.ticker,
+            daq_write: engine.daq_write,
+            tick_to_write: engine.tick_to_write,
+            rx_to_core: engine.rx_to_core,
+            rx_to_write: engine.rx_to_write,
+            immediate_write: engine.immediate_write,
+            on_arrival_write: engine.on_arrival_write,
+            daq: engine.daq,
+            daq_device: engine.daq_device,
+            core: node.core,
+            send: SendCounters {
+                sent: node.node.reports.saturating_sub(engine.send_errors),
+                encode_errors: node.node.report_encode_errors,
+                send_errors: engine.send_errors,
+            },
+            receive: ReceiveCounters {
+                decode: node.decode,
+                unexpected_kind: node.node.unexpected_kind,
+                queue_full: engine.queue_full,
+                socket_errors: engine.socket_errors,
+            },
+            starts_refused: node.node.starts_refused,
+            realtime: engine.realtime,
+        }
+    }
 }
 
 /// A bound actuator daemon, ready to run.
@@ -226,53 +320,36 @@ pub struct ActuatorDaemon {
     config: ActuatorDaemonConfig,
     local_addr: SocketAddr,
     sender: std::net::UdpSocket,
-    receiver: ReceiveThread<Event, ReceiveCounters>,
-    codec: Codec,
+    node: Arc<Mutex<ActuatorNode>>,
+    receiver: ReceiveThread<Immediate, ReceiveThreadCounters>,
+    /// Raised (under the node's lock) when the tick thread has ended the run: the receive
+    /// thread then hands nothing more to the node.
+    run_over: Arc<AtomicBool>,
+    /// The configured `Start` ([`StartMode::At`]), applied in [`ActuatorDaemon::bind`], and
+    /// its time on this node's clock; its trace row is written when the run begins.
+    configured_start: Option<(EventRecord, LocalTime)>,
     time_base: TimeBase,
 }
 
-/// Plans accepted recently, by `computed_at`, with their arrival: to find the arrival of the
-/// plan whose slot a tick applies. A plan applies within the buffer's reach, so the last few
-/// hundred are plenty.
-#[derive(Debug, Default)]
-struct Arrivals(VecDeque<(u64, LocalTime)>);
-
-impl Arrivals {
-    const KEEP: usize = 256;
-
-    fn note(&mut self, computed_at: u64, at: LocalTime) {
-        if self.0.len() == Self::KEEP {
-            self.0.pop_front();
-        }
-        self.0.push_back((computed_at, at));
-    }
-
-    fn of(&self, computed_at: u64) -> Option<LocalTime> {
-        self.0
-            .iter()
-            .rev()
-            .find(|(c, _)| *c == computed_at)
-            .map(|(_, at)| *at)
-    }
-}
-
-/// The tick thread's mutable state besides the core.
+/// The tick thread's state besides the node: the DAQ, the traces it writes between ticks and
+/// what it measures there.
 struct Run<'a, D> {
     daq: &'a mut D,
-    core: ActuatorCore,
-    stats: ActuatorStats,
+    daq_counters: DaqCounters,
     events_csv: TraceFile,
     /// `actuator-arrivals.csv`, with `apply = "on-arrival"` only.
     arrivals_csv: Option<TraceFile>,
-    arrivals: Arrivals,
-    rx_to_core: LatenessHistogram,
     immediate_write: LatenessHistogram,
     on_arrival_write: LatenessHistogram,
+    send_errors: u64,
 }
 
 impl ActuatorDaemon {
-    /// Checks the configuration, opens the socket and starts the receive thread. `time_base`
-    /// maps this node's clock to reference time for the whole run (see the module docs).
+    /// Checks the configuration, builds the node, opens the socket and starts the receive
+    /// thread. `time_base` maps this node's clock to reference time for the whole run (see
+    /// the module docs). With a configured epoch ([`StartMode::At`]) the node's run starts
+    /// here, before the receive thread, so plans that arrive before [`ActuatorDaemon::run`]
+    /// are buffered rather than refused by an idle node.
     pub fn bind(
         config: ActuatorDaemonConfig,
         time_base: impl Into<TimeBase>,
@@ -282,8 +359,29 @@ impl ActuatorDaemon {
         if config.run.period <= TimeDelta::ZERO {
             return Err(DaemonError::Period(config.run.period));
         }
-        let codec_config = config.run.codec_config();
-        let codec = Codec::new(codec_config.clone());
+        let mut node = ActuatorNode::new(
+            config.actuator.clone(),
+            config.run.codec_config(),
+            config.run.period,
+        )?;
+        let configured_start = match config.run.start {
+            StartMode::At(epoch) => {
+                let start = Command::Start {
+                    epoch,
+                    period: config.run.period,
+                };
+                let at_local = now_local();
+                let at_ref = time_base.handle().get().to_ref(at_local);
+                // The period is the run's: the node does not drop this Start.
+                node.handle_command(at_ref, start)
+                    .ok()
+                    .map(|event| (event, at_local))
+            }
+            StartMode::WaitForStart => None,
+        };
+        let node = Arc::new(Mutex::new(node));
+        let run_over = Arc::new(AtomicBool::new(false));
+        let (shared, over) = (Arc::clone(&node), Arc::clone(&run_over));
         let mapping = time_base.handle().clone();
         let NodeLink {
             local_addr,
@@ -294,14 +392,16 @@ impl ActuatorDaemon {
             POLL,
             "actuator-rx",
             1024,
-            move |socket, events, stop| receive_loop(socket, codec, mapping, events, stop),
+            move |socket, queue, stop| receive_loop(socket, shared, mapping, queue, over, stop),
         )?;
         Ok(ActuatorDaemon {
             config,
             local_addr,
             sender,
+            node,
             receiver,
-            codec: Codec::new(codec_config),
+            run_over,
+            configured_start,
             time_base,
         })
     }
@@ -317,9 +417,19 @@ impl ActuatorDaemon {
         let span = tracing::error_span!("actuator-node", run_id = self.config.run.run_id, listen = %self.local_addr);
         let _entered = span.enter();
         let result = self.run_inner(&mut daq);
-        let receive = self.receiver.stop();
-        let mut stats = result?;
-        stats.receive = receive.unwrap_or_default();
+        self.close();
+        let receive = self.receiver.stop().unwrap_or_default();
+        let measured = result?;
+        let snapshot = lock(&self.node).snapshot();
+        let stats = ActuatorStats::new(
+            &snapshot,
+            EngineMeasurements {
+                rx_to_core: receive.rx_to_core.summary(),
+                queue_full: receive.queue_full,
+                socket_errors: receive.socket_errors,
+                ..measured
+            },
+        );
         let clock_sync = self.time_base.finish();
         write_stats(
             &self.config.run.out_dir.join(STATS_FILE),
@@ -334,9 +444,16 @@ impl ActuatorDaemon {
         Ok(stats)
     }
 
-    fn run_inner<D: Daq>(&mut self, daq: &mut D) -> Result<ActuatorStats, DaemonError> {
+    /// Ends the node's part of the run: from now on the receive thread hands it nothing.
+    fn close(&self) {
+        let _node = lock(&self.node);
+        self.run_over.store(true, Ordering::Relaxed);
+    }
+
+    /// The tick thread's run; the receive thread's measurements are left at zero for
+    /// [`ActuatorDaemon::run`] to fill in once that thread has ended.
+    fn run_inner<D: Daq>(&mut self, daq: &mut D) -> Result<EngineMeasurements, DaemonError> {
         let config = self.config.clone();
-        let core = ActuatorCore::new(config.actuator.clone(), config.run.run_id)?;
         if daq.input_count() != config.actuator.inputs {
             return Err(DaemonError::Channels {
                 daq: daq.input_count(),
@@ -370,60 +487,47 @@ impl ActuatorDaemon {
         tracing::info!(%realtime, "Real-time set-up");
         let mut run = Run {
             daq,
-            stats: ActuatorStats {
-                node_id: config.run.node_id,
-                run_id: config.run.run_id,
-                epoch_ns: None,
-                period_ns: config.run.period.as_nanos(),
-                ended_by: RunEnd::StoppedBeforeStart,
-                final_state: record::state_name(core.state()),
-                ticker: TickerStats::default(),
-                daq_write: LatenessSummary::default(),
-                tick_to_write: LatenessSummary::default(),
-                rx_to_core: LatenessSummary::default(),
-                rx_to_write: LatenessSummary::default(),
-                immediate_write: LatenessSummary::default(),
-                on_arrival_write: LatenessSummary::default(),
-                daq: DaqCounters::default(),
-                daq_device: None,
-                core: core.counters(),
-                send: SendCounters::default(),
-                receive: ReceiveCounters::default(),
-                starts_refused: 0,
-                realtime,
-            },
-            core,
+            daq_counters: DaqCounters::default(),
             events_csv,
             arrivals_csv,
-            arrivals: Arrivals::default(),
-            rx_to_core: LatenessHistogram::new(),
             immediate_write: LatenessHistogram::new(),
             on_arrival_write: LatenessHistogram::new(),
+            send_errors: 0,
+        };
+        let mut measured = EngineMeasurements {
+            ended_by: RunEnd::StoppedBeforeStart,
+            ticker: TickerStats::default(),
+            daq_write: LatenessSummary::default(),
+            tick_to_write: LatenessSummary::default(),
+            rx_to_core: LatenessSummary::default(),
+            rx_to_write: LatenessSummary::default(),
+            immediate_write: LatenessSummary::default(),
+            on_arrival_write: LatenessSummary::default(),
+            daq: DaqCounters::default(),
+            daq_device: None,
+            queue_full: 0,
+            socket_errors: 0,
+            send_errors: 0,
+            realtime,
         };
 
         // The plant starts from the safe input, whatever it held before this process.
-        let safe = run.core.last_applied().to_vec();
+        let safe = lock(&self.node).last_applied().to_vec();
         run.write_daq(&safe);
 
         let epoch = match config.run.start {
-            StartMode::At(epoch) => {
-                let start = Command::Start {
-                    epoch,
-                    period: config.run.period,
-                };
-                let at_local = now_local();
-                let arrival = Arrival {
-                    at_ref: self.time_base.handle().get().to_ref(at_local),
-                    at_local,
-                };
-                run.command(start, arrival)?.then_some(epoch)
-            }
+            StartMode::At(epoch) => match self.configured_start.take() {
+                Some((event, at_local)) => {
+                    run.on_command(&event, at_local)?;
+                    event.accepted.then_some(epoch)
+                }
+                None => None,
+            },
             StartMode::WaitForStart => self.wait_for_start(&mut run)?,
         };
         let Some(epoch) = epoch else {
-            return run.finish(ticks_csv);
+            return run.finish(ticks_csv, measured);
         };
-        run.stats.epoch_ns = Some(epoch.as_nanos());
         tracing::info!(epoch_ns = epoch.as_nanos(), "Starting");
 
         // Tick k is due at epoch + k h + tick-offset (the stats keep the run's epoch).
@@ -440,11 +544,11 @@ impl ActuatorDaemon {
         let mut tick_to_write = LatenessHistogram::new();
         let mut rx_to_write = LatenessHistogram::new();
         let mut packet = [0u8; ncs_protocol::BUFFER_LEN];
-        run.stats.ended_by = RunEnd::Duration;
+        measured.ended_by = RunEnd::Duration;
 
         'ticks: loop {
-            // Wait for the tick, but look at the queue every few milliseconds meanwhile, so
-            // that Stop and EmergencyStop act at once rather than at the next tick.
+            // Wait for the tick, but look at the queue meanwhile, so that Stop and
+            // EmergencyStop are written at once rather than at the next tick.
             let deadline = ticker
                 .schedule()
                 .deadline_local(ticker.schedule().plan(now_local()).k);
@@ -452,9 +556,9 @@ impl ActuatorDaemon {
                 match self.receiver.queue().recv_timeout(Duration::from_nanos(
                     (deadline - now_local() - IMMEDIATE_POLL).as_nanos().max(0) as u64,
                 )) {
-                    Ok(event) => {
-                        if run.on_event(event)? {
-                            run.stats.ended_by = RunEnd::Stop;
+                    Ok(item) => {
+                        if run.on_immediate(item)? {
+                            measured.ended_by = RunEnd::Stop;
                             break 'ticks;
                         }
                     }
@@ -467,135 +571,122 @@ impl ActuatorDaemon {
             if end_k.is_some_and(|end| tick.k >= end) {
                 break;
             }
-            while let Ok(event) = self.receiver.queue().try_recv() {
-                if run.on_event(event)? {
-                    run.stats.ended_by = RunEnd::Stop;
+            let record = {
+                let mut node = lock(&self.node);
+                // Whatever the node applied before this tick is written before it.
+                while let Ok(item) = self.receiver.queue().try_recv() {
+                    if run.on_immediate(item)? {
+                        measured.ended_by = RunEnd::Stop;
+                        break 'ticks;
+                    }
+                }
+                if node.state() == ActuatorState::Stopped {
+                    // A Stop whose queue item was dropped (queue full).
+                    measured.ended_by = RunEnd::Stop;
                     break 'ticks;
                 }
-            }
-            let now = mapping.to_ref(now_local());
-            let out = run.core.handle_tick(tick.k, now);
+                let now = mapping.to_ref(now_local());
+                node.handle_tick(tick.k, now).clone()
+            };
             let write_started = now_local();
-            let written = run.write_daq(&out.applied);
+            let written = run.write_daq(&record.applied);
             let write_done = now_local();
-            let (daq_write_ns, tick_to_write_ns, rx_to_write_ns) = if written {
+            let mut timing = TickTiming {
+                deadline: tick.deadline_ref,
+                lateness: tick.lateness,
+                daq_write: None,
+                tick_to_write: None,
+                rx_to_write: None,
+            };
+            if written {
+                let rx = record.rx_to_write(mapping.to_ref(write_done));
                 daq_write.record(write_done - write_started);
                 tick_to_write.record(write_done - tick.deadline_local);
-                let rx = out
-                    .plan_computed_at
-                    .and_then(|c| run.arrivals.of(c))
-                    .map(|at| write_done - at);
                 if let Some(rx) = rx {
                     rx_to_write.record(rx);
                 }
-                (
-                    Some((write_done - write_started).as_nanos()),
-                    Some((write_done - tick.deadline_local).as_nanos()),
-                    rx.map(TimeDelta::as_nanos),
-                )
-            } else {
-                (None, None, None)
-            };
-            self.send_report(&mut run, &out, &mapping, &mut packet);
+                timing.daq_write = Some(write_done - write_started);
+                timing.tick_to_write = Some(write_done - tick.deadline_local);
+                timing.rx_to_write = rx;
+            }
+            self.send_report(&mut run, &mapping, &mut packet);
             ticks_csv
-                .write(&record::TickRow {
-                    k: out.k,
-                    deadline_ns: tick.deadline_ref.as_nanos(),
-                    lateness_ns: tick.lateness.as_nanos(),
-                    source: out.source,
-                    state: out.state,
-                    plan_computed_at: out.plan_computed_at,
-                    tau_ca_ns: out.tau_ca.map(TimeDelta::as_nanos),
-                    buffer_depth: out.buffer_depth,
-                    steps_covered: out.steps_covered,
-                    daq_write_ns,
-                    tick_to_write_ns,
-                    rx_to_write_ns,
-                    applied: &out.applied,
+                .write(&TickLine {
+                    record: &record,
+                    timing: &timing,
                 })
                 .map_err(io_error("writing the trace"))?;
         }
-        if run.stats.ended_by == RunEnd::Duration {
-            // The run is over: take the plant to the safe input as a Stop would.
-            let now = self.time_base.handle().get().to_ref(now_local());
-            let arrival = Arrival {
-                at_ref: now,
-                at_local: now_local(),
-            };
-            run.command(Command::Stop, arrival)?;
+        // The run is over: nothing more reaches the node; what it applied meanwhile is
+        // written, and at the end of the duration the plant goes to the safe input as a Stop
+        // would take it there.
+        let stop = {
+            let mut node = lock(&self.node);
+            self.run_over.store(true, Ordering::Relaxed);
+            while let Ok(item) = self.receiver.queue().try_recv() {
+                run.on_immediate(item)?;
+            }
+            (measured.ended_by == RunEnd::Duration).then(|| {
+                let at_local = now_local();
+                let at_ref = self.time_base.handle().get().to_ref(at_local);
+                (node.handle_command(at_ref, Command::Stop), at_local)
+            })
+        };
+        if let Some((Ok(event), at_local)) = stop {
+            run.on_command(&event, at_local)?;
         }
-        run.stats.ticker = ticker.stats();
-        run.stats.daq_write = daq_write.summary();
-        run.stats.tick_to_write = tick_to_write.summary();
-        run.stats.rx_to_write = rx_to_write.summary();
-        run.finish(ticks_csv)
+        measured.ticker = ticker.stats();
+        measured.daq_write = daq_write.summary();
+        measured.tick_to_write = tick_to_write.summary();
+        measured.rx_to_write = rx_to_write.summary();
+        run.finish(ticks_csv, measured)
     }
 
-    /// Waits for a `Start` with our period, handing everything else to the core meanwhile;
-    /// `None` if `Stop` came first or the receive thread ended.
+    /// Waits for the node to accept a `Start` (with the run's period), writing and tracing
+    /// everything else the receive thread queues meanwhile; `None` if `Stop` came first or the
+    /// receive thread ended.
     fn wait_for_start<D: Daq>(
         &mut self,
         run: &mut Run<'_, D>,
     ) -> Result<Option<RefTime>, DaemonError> {
         loop {
-            let event = match self.receiver.queue().recv_timeout(POLL) {
-                Ok(event) => event,
+            let item = match self.receiver.queue().recv_timeout(POLL) {
+                Ok(item) => item,
                 Err(RecvTimeoutError::Timeout) => continue,
                 Err(RecvTimeoutError::Disconnected) => return Ok(None),
             };
-            if let Event::Command {
-                command: Command::Start { epoch, period },
-                arrival,
-            } = event
-            {
-                if period != self.config.run.period {
-                    run.stats.starts_refused += 1;
-                    tracing::warn!(?period, expected = ?self.config.run.period, "Start with another period refused");
-                    continue;
-                }
-                if run.command(Command::Start { epoch, period }, arrival)? {
-                    return Ok(Some(epoch));
-                }
-                continue;
-            }
-            if let Event::Command {
-                command: Command::Stop,
-                arrival,
-            } = event
-            {
-                run.command(Command::Stop, arrival)?;
+            let started = match &item {
+                Immediate::Command {
+                    event:
+                        EventRecord {
+                            command: Command::Start { epoch, .. },
+                            accepted: true,
+                            ..
+                        },
+                    ..
+                } => Some(*epoch),
+                _ => None,
+            };
+            if run.on_immediate(item)? {
                 return Ok(None);
             }
-            run.on_event(event)?;
+            if started.is_some() {
+                return Ok(started);
+            }
         }
     }
 
-    fn send_report<D>(
-        &mut self,
-        run: &mut Run<'_, D>,
-        out: &TickOutput,
-        mapping: &ClockMapping,
-        packet: &mut [u8],
-    ) {
-        let report = run.core.report(out);
+    /// Sends the tick's report, encoded by the node and stamped now (after the DAQ write).
+    fn send_report<D>(&mut self, run: &mut Run<'_, D>, mapping: &ClockMapping, packet: &mut [u8]) {
         let now = mapping.to_ref(now_local());
-        match self.codec.encode(&report.into(), now, packet) {
-            Ok(bytes) => match self.sender.send_to(bytes, self.config.controller) {
-                Ok(_) => run.stats.send.sent += 1,
-                Err(error) => {
-                    run.stats.send.send_errors += 1;
-                    if worth_logging(run.stats.send.send_errors) {
-                        tracing::warn!(
-                            ?error,
-                            count = run.stats.send.send_errors,
-                            "Report send failed"
-                        );
-                    }
-                }
-            },
-            Err(error) => {
-                run.stats.send.encode_errors += 1;
-                tracing::warn!(%error, k = out.k, "Could not encode report");
+        let outcome = lock(&self.node).poll_report(now, packet);
+        // An encode failure is counted and logged by the node.
+        if let ReportOutcome::Send { len } = outcome
+            && let Err(error) = self.sender.send_to(&packet[..len], self.config.controller)
+        {
+            run.send_errors += 1;
+            if worth_logging(run.send_errors) {
+                tracing::warn!(?error, count = run.send_errors, "Report send failed");
             }
         }
     }
@@ -608,128 +699,75 @@ const IMMEDIATE_POLL: TimeDelta = TimeDelta::from_millis(1);
 impl<D: Daq> Run<'_, D> {
     /// Writes to the DAQ; `false` (counted, logged) on failure.
     fn write_daq(&mut self, inputs: &[f64]) -> bool {
-        write_daq(self.daq, &mut self.stats.daq, inputs)
+        write_daq(self.daq, &mut self.daq_counters, inputs)
     }
 
-    /// Writes the input the core applied on a plan's arrival at once, and traces it.
+    /// Writes and traces one item the receive thread queued; `true` when it ends the run
+    /// (Stop).
+    fn on_immediate(&mut self, item: Immediate) -> Result<bool, DaemonError> {
+        match item {
+            Immediate::Command { event, at_local } => {
+                self.on_command(&event, at_local)?;
+                Ok(event.command == Command::Stop)
+            }
+            Immediate::Arrival { record, at_local } => {
+                self.write_on_arrival(&record, at_local)?;
+                Ok(false)
+            }
+        }
+    }
+
+    /// Writes a command's `apply_now` at once, and its row in the event trace.
+    fn on_command(&mut self, event: &EventRecord, at_local: LocalTime) -> Result<(), DaemonError> {
+        let mut timing = EventTiming::default();
+        if let Some(inputs) = &event.apply_now
+            && self.write_daq(inputs)
+        {
+            let elapsed = now_local() - at_local;
+            self.immediate_write.record(elapsed);
+            timing.rx_to_write = Some(elapsed);
+        }
+        self.events_csv
+            .write(&EventLine {
+                record: event,
+                timing: &timing,
+            })
+            .map_err(io_error("writing the event trace"))?;
+        Ok(())
+    }
+
+    /// Writes the input the node applied on a plan's arrival at once, and traces it.
     fn write_on_arrival(
         &mut self,
-        plan: &Plan,
-        applied: AppliedOnArrival,
-        arrival: Arrival,
+        record: &ArrivalRecord,
+        at_local: LocalTime,
     ) -> Result<(), DaemonError> {
         let write_started = now_local();
-        let written = write_daq(self.daq, &mut self.stats.daq, self.core.last_applied());
+        let written = self.write_daq(&record.applied);
         let write_done = now_local();
-        let (daq_write_ns, rx_to_write_ns) = if written {
-            let rx_to_write = write_done - arrival.at_local;
+        let mut timing = ArrivalTiming::default();
+        if written {
+            let rx_to_write = write_done - at_local;
             self.on_arrival_write.record(rx_to_write);
-            (
-                Some((write_done - write_started).as_nanos()),
-                Some(rx_to_write.as_nanos()),
-            )
-        } else {
-            (None, None)
-        };
+            timing.daq_write = Some(write_done - write_started);
+            timing.rx_to_write = Some(rx_to_write);
+        }
         if let Some(csv) = &mut self.arrivals_csv {
-            csv.write(&record::ArrivalRow {
-                arrived_at_ns: arrival.at_ref.as_nanos(),
-                current_k: applied.current_step,
-                computed_at: plan.computed_at,
-                plan_step: applied.plan_step,
-                tau_ca_ns: self.core.tau_ca().map(TimeDelta::as_nanos),
-                daq_write_ns,
-                rx_to_write_ns,
-                applied: self.core.last_applied(),
+            csv.write(&ArrivalLine {
+                record,
+                timing: &timing,
             })
             .map_err(io_error("writing the on-arrival trace"))?;
         }
         Ok(())
     }
 
-    /// Hands one received event to the core; `true` when it ends the run (Stop).
-    fn on_event(&mut self, event: Event) -> Result<bool, DaemonError> {
-        match event {
-            Event::Plan {
-                plan,
-                run_id,
-                sent_at,
-                arrival,
-            } => {
-                self.rx_to_core.record(since(&arrival));
-                match self
-                    .core
-                    .handle_plan(&plan, run_id, sent_at, arrival.at_ref)
-                {
-                    Ok(outcome) => {
-                        self.arrivals.note(plan.computed_at, arrival.at_local);
-                        if let Some(applied) = outcome.applied_now {
-                            self.write_on_arrival(&plan, applied, arrival)?;
-                        }
-                    }
-                    Err(error) => {
-                        tracing::debug!(%error, "Plan refused");
-                    }
-                }
-                Ok(false)
-            }
-            Event::Command { command, arrival } => {
-                if let Command::Start { period, .. } = command
-                    && period.as_nanos() != self.stats.period_ns
-                {
-                    self.stats.starts_refused += 1;
-                    return Ok(false);
-                }
-                self.command(command, arrival)?;
-                Ok(command == Command::Stop)
-            }
-        }
-    }
-
-    /// Applies a command; writes `apply_now` at once. Returns whether it was accepted.
-    fn command(&mut self, command: Command, arrival: Arrival) -> Result<bool, DaemonError> {
-        let outcome = self.core.handle_command(command, arrival.at_ref);
-        let (accepted, state, applied_now, rx_to_write) = match outcome {
-            Ok(outcome) => {
-                let rx_to_write = match &outcome.apply_now {
-                    Some(inputs) => {
-                        let written = self.write_daq(inputs);
-                        let elapsed = now_local() - arrival.at_local;
-                        if written {
-                            self.immediate_write.record(elapsed);
-                            Some(elapsed.as_nanos())
-                        } else {
-                            None
-                        }
-                    }
-                    None => None,
-                };
-                tracing::info!(
-                    command = command.name(),
-                    state = outcome.state.name(),
-                    "Command"
-                );
-                (true, outcome.state, outcome.apply_now, rx_to_write)
-            }
-            Err(error) => {
-                tracing::warn!(%error, command = command.name(), "Command refused");
-                (false, self.core.state(), None, None)
-            }
-        };
-        self.events_csv
-            .write(&record::EventRow {
-                received_at_ns: arrival.at_ref.as_nanos(),
-                command: command.name(),
-                accepted,
-                state,
-                rx_to_write_ns: rx_to_write,
-                applied_now: applied_now.as_deref(),
-            })
-            .map_err(io_error("writing the event trace"))?;
-        Ok(accepted)
-    }
-
-    fn finish(mut self, ticks_csv: TraceFile) -> Result<ActuatorStats, DaemonError> {
+    /// Flushes the traces and completes the tick thread's measurements.
+    fn finish(
+        self,
+        ticks_csv: TraceFile,
+        measured: EngineMeasurements,
+    ) -> Result<EngineMeasurements, DaemonError> {
         ticks_csv.finish().map_err(io_error("writing the trace"))?;
         self.events_csv
             .finish()
@@ -738,13 +776,14 @@ impl<D: Daq> Run<'_, D> {
             csv.finish()
                 .map_err(io_error("writing the on-arrival trace"))?;
         }
-        self.stats.core = self.core.counters();
-        self.stats.daq_device = self.daq.diagnostics();
-        self.stats.final_state = record::state_name(self.core.state());
-        self.stats.rx_to_core = self.rx_to_core.summary();
-        self.stats.immediate_write = self.immediate_write.summary();
-        self.stats.on_arrival_write = self.on_arrival_write.summary();
-        Ok(self.stats)
+        Ok(EngineMeasurements {
+            daq: self.daq_counters,
+            daq_device: self.daq.diagnostics(),
+            immediate_write: self.immediate_write.summary(),
+            on_arrival_write: self.on_arrival_write.summary(),
+            send_errors: self.send_errors,
+            ..measured
+        })
     }
 }
 
@@ -784,7 +823,8 @@ mod tests {
     use std::sync::Mutex;
 
     use ncs_daq::DaqReading;
-    use ncs_protocol::{ControlSequence, Message, RunControl};
+    use ncs_protocol::{Codec, ControlSequence, Message, RunControl};
+    use ncs_runtime::process::Outcome;
 
     use super::*;
     use ncs_protocol::AppliedSource;
@@ -968,6 +1008,168 @@ mod tests {
         assert_eq!(stats.core.plans_not_accepting, 1);
         assert_eq!(stats.ticker.ticks, 0);
         assert_eq!(*writes.lock().unwrap(), vec![vec![-1.0]]);
+    }
+
+    #[test]
+    fn forged_and_malformed_packets_are_counted_and_change_nothing() {
+        let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let mut codec = Codec::new(CodecConfig::new(3, 11).with_key(Key::from_bytes(KEY)));
+        let mut unkeyed = Codec::new(CodecConfig::new(3, 11));
+        let (_scratch, config) = config(
+            socket.local_addr().unwrap(),
+            StartMode::WaitForStart,
+            "forged",
+        );
+        let out_dir = config.run.out_dir.clone();
+        let daemon = ActuatorDaemon::bind(config, TimeBase::identity().unwrap()).unwrap();
+        let addr = daemon.local_addr();
+        let daq = Recording::default();
+        let writes = Arc::clone(&daq.0);
+        let runner = std::thread::spawn(move || daemon.run(daq));
+        let mut out = [0u8; ncs_protocol::BUFFER_LEN];
+        // A flood of forged Stops (a flipped tag byte each), an unauthenticated Stop and
+        // garbage; then the genuine Stop, which alone ends the run.
+        let stop: Message = RunControl::Stop.into();
+        for _ in 0..100 {
+            let mut forged = codec.encode(&stop, now_ref(), &mut out).unwrap().to_vec();
+            *forged.last_mut().unwrap() ^= 1;
+            socket.send_to(&forged, addr).unwrap();
+        }
+        let bytes = unkeyed.encode(&stop, now_ref(), &mut out).unwrap();
+        socket.send_to(bytes, addr).unwrap();
+        socket.send_to(&[0xa5; 64], addr).unwrap();
+        let bytes = codec.encode(&stop, now_ref(), &mut out).unwrap();
+        socket.send_to(bytes, addr).unwrap();
+        let stats = runner.join().unwrap().unwrap();
+        assert_eq!(stats.ended_by, RunEnd::StoppedBeforeStart);
+        let decode = stats.receive.decode;
+        assert_eq!(
+            (decode.bad_tag, decode.missing_tag, decode.accepted),
+            (100, 1, 1),
+            "{decode:?}"
+        );
+        assert_eq!(decode.bad_magic + decode.truncated + decode.oversize, 1);
+        assert_eq!(stats.receive.queue_full, 0);
+        let events = std::fs::read_to_string(out_dir.join(EVENTS_FILE)).unwrap();
+        assert_eq!(events.lines().count(), 2, "one genuine Stop: {events}");
+        assert_eq!(*writes.lock().unwrap(), vec![vec![-1.0]]);
+    }
+
+    #[test]
+    fn the_stats_take_the_nodes_counts_and_the_engines_measurements() {
+        let node = ActuatorNode::new(
+            ActuatorConfig {
+                inputs: 1,
+                ..ActuatorConfig::default()
+            },
+            CodecConfig::new(4, 11),
+            TimeDelta::from_millis(10),
+        )
+        .unwrap();
+        let mut snapshot = node.snapshot();
+        snapshot.node.reports = 9;
+        snapshot.node.report_encode_errors = 2;
+        snapshot.node.unexpected_kind = 3;
+        snapshot.node.starts_refused = 1;
+        snapshot.decode.bad_tag = 5;
+        snapshot.core.ticks_fresh = 8;
+        let realtime = RealtimeReport {
+            request: RealtimeRequest::default(),
+            fifo: Outcome::NotRequested,
+            lock_memory: Outcome::NotRequested,
+            cpu_affinity: Outcome::NotRequested,
+        };
+        let stats = ActuatorStats::new(
+            &snapshot,
+            EngineMeasurements {
+                ended_by: RunEnd::Stop,
+                ticker: TickerStats::default(),
+                daq_write: LatenessSummary::default(),
+                tick_to_write: LatenessSummary::default(),
+                rx_to_core: LatenessSummary::default(),
+                rx_to_write: LatenessSummary::default(),
+                immediate_write: LatenessSummary::default(),
+                on_arrival_write: LatenessSummary::default(),
+                daq: DaqCounters {
+                    writes: 7,
+                    ..DaqCounters::default()
+                },
+                daq_device: None,
+                queue_full: 4,
+                socket_errors: 6,
+                send_errors: 1,
+                realtime,
+            },
+        );
+        assert_eq!(
+            (stats.node_id, stats.run_id, stats.period_ns),
+            (4, 11, 10_000_000)
+        );
+        assert_eq!((stats.epoch_ns, stats.final_state), (None, "idle"));
+        assert_eq!(
+            stats.send,
+            SendCounters {
+                sent: 8,
+                encode_errors: 2,
+                send_errors: 1
+            }
+        );
+        assert_eq!(stats.receive.decode.bad_tag, 5);
+        assert_eq!(
+            (
+                stats.receive.unexpected_kind,
+                stats.receive.queue_full,
+                stats.receive.socket_errors
+            ),
+            (3, 4, 6)
+        );
+        assert_eq!((stats.starts_refused, stats.core.ticks_fresh), (1, 8));
+        assert_eq!(stats.daq.writes, 7);
+        // The keys of actuator-stats.json.
+        let json = serde_json::to_value(&stats).unwrap();
+        let keys: Vec<&str> = json
+            .as_object()
+            .unwrap()
+            .keys()
+            .map(String::as_str)
+            .collect();
+        let mut expected = vec![
+            "node-id",
+            "run-id",
+            "epoch-ns",
+            "period-ns",
+            "ended-by",
+            "final-state",
+            "ticker",
+            "daq-write",
+            "tick-to-write",
+            "rx-to-core",
+            "rx-to-write",
+            "immediate-write",
+            "on-arrival-write",
+            "daq",
+            "daq-device",
+            "core",
+            "send",
+            "receive",
+            "starts-refused",
+            "realtime",
+        ];
+        expected.sort_unstable();
+        let mut keys = keys;
+        keys.sort_unstable();
+        assert_eq!(keys, expected);
+        let receive: Vec<&str> = json["receive"]
+            .as_object()
+            .unwrap()
+            .keys()
+            .map(String::as_str)
+            .collect();
+        assert_eq!(
+            receive.len(),
+            4,
+            "decode, queue-full, socket-errors, unexpected-kind: {receive:?}"
+        );
     }
 
     #[test]

@@ -1,128 +1,135 @@
-//! The receive thread: plans and run control from the network, stamped, decoded and handed to
-//! the tick thread.
+//! The receive thread: plans and run control from the network, stamped on arrival and handed
+//! to the node at once; what must be written to the DAQ now is queued for the tick thread.
 //!
 //! Every datagram is stamped by the kernel on arrival (`SO_TIMESTAMPNS`), and that stamp,
-//! mapped to reference time, is the plan's arrival time: `tau_ca` then measures the network,
-//! not how long this thread took to be scheduled. Authentication, the run id, freshness and
-//! replay are checked by the [`Codec`]; what fails is dropped and counted here, so a flood of
-//! malformed or forged packets never reaches the tick thread. The queue to the tick thread is
-//! bounded; when it is full the packet is dropped and counted rather than blocking the socket.
+//! mapped to reference time through the node's time base, is the `now` the node sees: `tau_ca`
+//! and the codec's freshness check then measure the network, not how long this thread took to
+//! be scheduled. The [`ActuatorNode`] sits behind a mutex shared with the tick thread; this
+//! thread decodes, authenticates and applies each datagram under that lock, so a flood of
+//! malformed or forged packets costs this thread its decoding and never reaches the tick
+//! thread, which waits at most for one datagram's handling to take the lock.
+//!
+//! What the node says must happen at once is queued for the tick thread, which owns the DAQ:
+//! the safe input of a `Stop` or `EmergencyStop` (every command goes, for its row in
+//! `actuator-events.csv`) and, with `apply = "on-arrival"`, the input a newest plan brought.
+//! The item is queued while the lock is still held, so the tick thread, which takes the queue's
+//! items under the same lock just before each tick, writes an input applied before a tick
+//! before that tick's own write, never after it. The queue is bounded; when it is full the
+//! item is dropped and counted rather than blocking the socket (the node has applied it all
+//! the same, and the next tick writes what the node holds).
+//!
+//! Once the tick thread has ended the run it raises `run_over` (under the lock); this thread
+//! then stops without handing anything more to the node, so the state the stats file reports
+//! is the one the run ended in.
 
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::SyncSender;
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
-use ncs_protocol::time::{LocalTime, RefTime};
-use ncs_protocol::{Codec, Message, RunControl};
+use ncs_protocol::time::LocalTime;
 use ncs_runtime::clock::now_local;
 use ncs_runtime::socket::UdpEndpoint;
-use ncs_runtime::ticker::MappingHandle;
+use ncs_runtime::ticker::{LatenessHistogram, MappingHandle};
 
-use crate::receive::{Flow, QueueCounters, hand_over, receive_until};
+use crate::receive::{Flow, hand_over, receive_until};
 
-use actuator_node::command::Command;
-use actuator_node::plan::Plan;
+use actuator_node::node::{ActuatorNode, DropReason, Handled};
+use actuator_node::record::{ArrivalRecord, EventRecord};
 
-/// Arrival stamps of one packet.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) struct Arrival {
-    /// Kernel receive stamp (or user-space fallback), reference time.
-    pub(crate) at_ref: RefTime,
-    /// The same instant on this node's clock.
-    pub(crate) at_local: LocalTime,
-}
-
-/// What the receive thread hands over.
+/// What the receive thread hands to the tick thread: something to write to the DAQ at once
+/// and trace, with its arrival on this node's clock (for the write's latency).
 #[derive(Debug, Clone, PartialEq)]
-pub(crate) enum Event {
-    /// A control sequence, as a plan for the core.
-    Plan {
-        plan: Plan,
-        run_id: u32,
-        sent_at: RefTime,
-        arrival: Arrival,
+pub(crate) enum Immediate {
+    /// A run-control command the node handled (accepted or refused).
+    Command {
+        event: EventRecord,
+        at_local: LocalTime,
     },
-    /// A run-control command.
-    Command { command: Command, arrival: Arrival },
+    /// A plan's input applied on arrival (`apply = "on-arrival"`).
+    Arrival {
+        record: ArrivalRecord,
+        at_local: LocalTime,
+    },
 }
 
-/// What the receive thread saw.
-pub type ReceiveCounters = QueueCounters;
+/// What the receive thread measured and counted besides what the node counts, returned when
+/// it ends.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct ReceiveThreadCounters {
+    /// Items dropped because the tick thread's queue was full.
+    pub(crate) queue_full: u64,
+    /// Socket errors other than timeouts.
+    pub(crate) socket_errors: u64,
+    /// From a plan's arrival (kernel stamp) to its hand-over to the node.
+    pub(crate) rx_to_core: LatenessHistogram,
+}
 
 /// How often the thread looks at the shutdown flag while the socket is quiet.
 pub(crate) const POLL: Duration = Duration::from_millis(50);
 
-/// The core's command for a run-control message.
-pub(crate) fn command_of(control: RunControl) -> Command {
-    match control {
-        RunControl::Start { epoch, period } => Command::Start { epoch, period },
-        RunControl::Stop => Command::Stop,
-        RunControl::Hold => Command::Hold,
-        RunControl::EmergencyStop => Command::EmergencyStop,
-        RunControl::Resume => Command::Resume,
-    }
+/// Locks the node. A holder that panicked (impossible with `panic = "abort"`) cannot leave it
+/// half-updated in a way a lock could detect anyway.
+pub(crate) fn lock(node: &Mutex<ActuatorNode>) -> MutexGuard<'_, ActuatorNode> {
+    node.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// Receives until `shutdown` is set. The endpoint must have a read timeout (see [`POLL`]).
+/// Receives until `shutdown` is set or the run is over. The endpoint must have a read timeout
+/// (see [`POLL`]).
 pub(crate) fn receive_loop(
     endpoint: UdpEndpoint,
-    mut codec: Codec,
+    node: Arc<Mutex<ActuatorNode>>,
     time_base: MappingHandle,
-    events: SyncSender<Event>,
+    queue: SyncSender<Immediate>,
+    run_over: Arc<AtomicBool>,
     shutdown: Arc<AtomicBool>,
-) -> ReceiveCounters {
+) -> ReceiveThreadCounters {
     let span = tracing::error_span!("actuator-rx", local = ?endpoint.local_addr().ok());
     let _entered = span.enter();
-    let mut counters = ReceiveCounters::default();
+    let mut counters = ReceiveThreadCounters::default();
+    let ReceiveThreadCounters {
+        queue_full,
+        socket_errors,
+        rx_to_core,
+    } = &mut counters;
     receive_until(
         &endpoint,
         &time_base,
         &shutdown,
         POLL,
-        &mut counters.socket_errors,
+        socket_errors,
         |datagram| {
-            let arrival = Arrival {
-                at_ref: datagram.at_ref,
-                at_local: datagram.at_local,
-            };
-            let accepted = match codec.decode(datagram.bytes, arrival.at_ref) {
-                Ok(accepted) => accepted,
+            let mut node = lock(&node);
+            if run_over.load(Ordering::Relaxed) {
+                return Flow::Stop;
+            }
+            let handed_over = now_local() - datagram.at_local;
+            let at_local = datagram.at_local;
+            // The item is queued before the lock is released (see the module docs).
+            match node.handle_datagram(datagram.at_ref, datagram.bytes) {
+                Ok(Handled::Plan { applied_now, .. }) => {
+                    rx_to_core.record(handed_over);
+                    match applied_now {
+                        Some(record) => {
+                            hand_over(&queue, Immediate::Arrival { record, at_local }, queue_full)
+                        }
+                        None => Flow::Continue,
+                    }
+                }
+                Ok(Handled::Command(event)) => {
+                    hand_over(&queue, Immediate::Command { event, at_local }, queue_full)
+                }
+                Err(error @ DropReason::Plan(_)) => {
+                    rx_to_core.record(handed_over);
+                    tracing::debug!(%error, "Plan refused");
+                    Flow::Continue
+                }
                 Err(error) => {
                     tracing::debug!(%error, from = %datagram.from, "Dropped packet");
-                    return Flow::Continue;
+                    Flow::Continue
                 }
-            };
-            let event = match accepted.message {
-                Message::ControlSequence(sequence) => Event::Plan {
-                    plan: Plan {
-                        computed_at: sequence.computed_at,
-                        first_step: sequence.first_step,
-                        m: usize::from(sequence.inputs_per_step),
-                        inputs: sequence.inputs,
-                    },
-                    run_id: accepted.header.run_id,
-                    sent_at: accepted.header.timestamp,
-                    arrival,
-                },
-                Message::RunControl(control) => Event::Command {
-                    command: command_of(control),
-                    arrival,
-                },
-                other => {
-                    counters.unexpected_kind += 1;
-                    tracing::debug!(kind = ?other.kind(), "Dropped packet of unexpected kind");
-                    return Flow::Continue;
-                }
-            };
-            hand_over(&events, event, &mut counters.queue_full)
+            }
         },
     );
-    counters.decode = *codec.counters();
     counters
-}
-
-/// How long after its arrival a packet was handed over (for the rx-to-core statistic).
-pub(crate) fn since(arrival: &Arrival) -> ncs_protocol::time::TimeDelta {
-    now_local() - arrival.at_local
 }

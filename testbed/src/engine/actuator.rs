@@ -1,22 +1,26 @@
-//! The actuator in the testbed: [`ActuatorCore`] behind its own [`Codec`], ticking at
-//! `epoch + k h` (plus `[actuator] tick-offset-us`), writing the plant and sending an encoded
-//! `ActuatorReport`; with `[actuator] apply = "on-arrival"` it also writes the plant when a plan
-//! it applies at once is delivered (the daemon's write on arrival, at the same DAQ round-trip
-//! midpoint as a tick's write), and writes `actuator-arrivals.csv` as the daemon does.
+//! The actuator in the testbed: [`ActuatorNode`], datagrams in, plant writes and encoded
+//! `ActuatorReport`s out, ticking at `epoch + k h` (plus `[actuator] tick-offset-us`); with
+//! `[actuator] apply = "on-arrival"` it also writes the plant when the node applies a plan at
+//! once on its delivery (the daemon's write on arrival, at the same DAQ round-trip midpoint as
+//! a tick's write), and writes `actuator-arrivals.csv` as the daemon does. What this engine
+//! measures (its DAQ round trips, lateness, the latencies) goes with the node's snapshot into
+//! the daemon's [`ActuatorStats::new`].
 
-use std::collections::VecDeque;
 use std::path::Path;
 
-use actuator_node::record::{ArrivalRow, EventRow, TickRow};
-use actuator_node::{ActuatorCore, AppliedOnArrival, ApplyMode, Command, Plan};
-use ncs_experiment::{Experiment, Role};
+use actuator_node::record::{
+    ArrivalLine, ArrivalRecord, ArrivalTiming, EventLine, EventRecord, EventTiming, TickLine,
+    TickTiming,
+};
+use actuator_node::{ActuatorNode, ApplyMode, Command, Handled, ReportOutcome};
+use ncs_experiment::Experiment;
+use ncs_experiment::Role;
+use ncs_protocol::CodecConfig;
 use ncs_protocol::time::{RefTime, TimeDelta};
-use ncs_protocol::{Codec, CodecConfig, Message};
 use ncs_runtime::process::RealtimeReport;
 use ncs_runtime::ticker::{LatenessHistogram, LatenessSummary};
 use ncs_shell::actuator::{
-    ActuatorStats, DaqCounters as ActuatorDaq, ReceiveCounters as ActuatorReceive,
-    RunEnd as ActuatorEnd, SendCounters as ActuatorSend,
+    ActuatorStats, DaqCounters as ActuatorDaq, EngineMeasurements, RunEnd as ActuatorEnd,
 };
 use ncs_shell::trace_file::TraceFile;
 
@@ -25,21 +29,17 @@ use super::{DAQ_ROUND_TRIP, Dir, Engine, EngineError, Event, config_error, io, t
 
 /// The actuator node's shell state.
 pub(super) struct ActuatorShell {
-    pub(super) core: ActuatorCore,
-    codec: Codec,
+    pub(super) node: ActuatorNode,
     ticks_csv: TraceFile,
     events_csv: TraceFile,
     /// `actuator-arrivals.csv`, with `apply = "on-arrival"` only (as the daemon).
     arrivals_csv: Option<TraceFile>,
-    receive: ActuatorReceive,
-    send: ActuatorSend,
     daq: ActuatorDaq,
     ticker: LatenessHistogram,
     tick_to_write: LatenessHistogram,
     rx_to_write: LatenessHistogram,
     daq_write: LatenessHistogram,
     on_arrival_write: LatenessHistogram,
-    arrivals: VecDeque<(u64, i64)>,
     /// Its tick offset after `epoch + k h` (`[actuator] tick-offset-us`: the plan computed
     /// from sample k is applied from tick k when it arrives before the offset, the thesis's
     /// Ch. 4 timing; zero keeps the actuator on the sample grid, like the daemon's default).
@@ -60,7 +60,7 @@ impl ActuatorShell {
                 "actuator tick offset {offset:?}: must be in [0, the period)"
             )));
         }
-        let core = ActuatorCore::new(exp.actuator.clone(), exp.run.effective_run_id())
+        let node = ActuatorNode::new(exp.actuator.clone(), codec, exp.run.period)
             .map_err(|e| config_error("actuator")(e.to_string()))?;
         if exp.actuator.inputs != inputs {
             return Err(EngineError::Config(format!(
@@ -79,8 +79,7 @@ impl ActuatorShell {
             )?),
         };
         Ok(ActuatorShell {
-            core,
-            codec: Codec::new(codec),
+            node,
             ticks_csv: create(
                 ncs_shell::actuator::TRACE_FILE,
                 &actuator_node::record::tick_header(inputs),
@@ -90,50 +89,40 @@ impl ActuatorShell {
                 &actuator_node::record::event_header(inputs),
             )?,
             arrivals_csv,
-            receive: ActuatorReceive::default(),
-            send: ActuatorSend::default(),
             daq: ActuatorDaq::default(),
             ticker: LatenessHistogram::new(),
             tick_to_write: LatenessHistogram::new(),
             rx_to_write: LatenessHistogram::new(),
             daq_write: LatenessHistogram::new(),
             on_arrival_write: LatenessHistogram::new(),
-            arrivals: VecDeque::new(),
             offset_ns: offset.as_nanos(),
         })
     }
 
-    /// `actuator-stats.json` without the clock section, as the daemon writes it.
-    pub(super) fn stats(
-        &mut self,
-        exp: &Experiment,
-        epoch: i64,
-        realtime: RealtimeReport,
-    ) -> ActuatorStats {
-        self.receive.decode = *self.codec.counters();
-        let counters = self.core.counters();
-        ActuatorStats {
-            node_id: exp.nodes.node(Role::Actuator).id,
-            run_id: exp.run.effective_run_id(),
-            epoch_ns: Some(epoch),
-            period_ns: exp.run.period.as_nanos(),
-            ended_by: ActuatorEnd::Duration,
-            final_state: actuator_node::record::state_name(self.core.state()),
-            ticker: ticker_stats(&self.ticker, counters.ticks),
-            daq_write: self.daq_write.summary(),
-            tick_to_write: self.tick_to_write.summary(),
-            rx_to_core: LatenessSummary::default(),
-            rx_to_write: self.rx_to_write.summary(),
-            immediate_write: LatenessSummary::default(),
-            on_arrival_write: self.on_arrival_write.summary(),
-            daq: self.daq,
-            daq_device: None,
-            core: counters,
-            send: self.send,
-            receive: self.receive,
-            starts_refused: 0,
-            realtime,
-        }
+    /// `actuator-stats.json` without the clock section, as the daemon writes it: the node's
+    /// snapshot and what this engine measured (no receive queue, sockets or real-time
+    /// scheduling in virtual time).
+    pub(super) fn stats(&self, realtime: RealtimeReport) -> ActuatorStats {
+        let snapshot = self.node.snapshot();
+        ActuatorStats::new(
+            &snapshot,
+            EngineMeasurements {
+                ended_by: ActuatorEnd::Duration,
+                ticker: ticker_stats(&self.ticker, snapshot.core.ticks),
+                daq_write: self.daq_write.summary(),
+                tick_to_write: self.tick_to_write.summary(),
+                rx_to_core: LatenessSummary::default(),
+                rx_to_write: self.rx_to_write.summary(),
+                immediate_write: LatenessSummary::default(),
+                on_arrival_write: self.on_arrival_write.summary(),
+                daq: self.daq,
+                daq_device: None,
+                queue_full: 0,
+                socket_errors: 0,
+                send_errors: 0,
+                realtime,
+            },
+        )
     }
 
     /// Flushes the traces.
@@ -168,35 +157,35 @@ impl Engine {
             .map_err(|e| EngineError::Config(format!("actuator refused Start: {e}")))
     }
 
+    /// A command the engine gives the actuator at true time `t` (`at` on the actuator's
+    /// reference clock); whether the node accepted it.
     pub(super) fn actuator_command(
         &mut self,
         command: Command,
         t: i64,
         at: RefTime,
     ) -> Result<bool, String> {
-        let outcome = self.actuator.core.handle_command(command, at);
-        let (accepted, state, apply_now) = match outcome {
-            Ok(outcome) => (true, outcome.state, outcome.apply_now),
-            Err(error) => {
-                tracing::warn!(%error, command = command.name(), "Command refused");
-                (false, self.actuator.core.state(), None)
-            }
-        };
-        if let Some(inputs) = &apply_now {
+        let event = self
+            .actuator
+            .node
+            .handle_command(at, command)
+            .map_err(|e| e.to_string())?;
+        self.actuator_event(t, &event)?;
+        Ok(event.accepted)
+    }
+
+    /// A command's safe input written at once (`t`, no DAQ round trip), and its trace row.
+    fn actuator_event(&mut self, t: i64, event: &EventRecord) -> Result<(), String> {
+        if let Some(inputs) = &event.apply_now {
             self.plant_write(t, inputs);
         }
         self.actuator
             .events_csv
-            .write(&EventRow {
-                received_at_ns: at.as_nanos(),
-                command: command.name(),
-                accepted,
-                state,
-                rx_to_write_ns: None,
-                applied_now: apply_now.as_deref(),
+            .write(&EventLine {
+                record: event,
+                timing: &EventTiming::default(),
             })
-            .map_err(|e| format!("writing actuator-events.csv: {e}"))?;
-        Ok(accepted)
+            .map_err(|e| format!("writing actuator-events.csv: {e}"))
     }
 
     /// A tick's DAQ write, at the midpoint of its round trip.
@@ -212,112 +201,67 @@ impl Engine {
         self.clocks.record_error(Role::Actuator, t);
         let lateness = now - deadline;
         self.actuator.ticker.record(lateness);
-        let out = self.actuator.core.handle_tick(k, now);
+        let record = self.actuator.node.handle_tick(k, now);
         let half = DAQ_ROUND_TRIP.as_nanos() / 2;
-        self.queue.push(
-            t + half,
-            Event::ActuatorWrite {
-                inputs: out.applied.clone(),
-            },
-        );
+        let inputs = record.applied.clone();
+        self.queue.push(t + half, Event::ActuatorWrite { inputs });
         let write_done = t + DAQ_ROUND_TRIP.as_nanos();
         let tick_to_write = TimeDelta::from_nanos(write_done - t) + lateness;
         self.actuator.tick_to_write.record(tick_to_write);
-        let rx_to_write = out.plan_computed_at.and_then(|c| {
-            self.actuator
-                .arrivals
-                .iter()
-                .rev()
-                .find(|(computed_at, _)| *computed_at == c)
-                .map(|(_, at)| TimeDelta::from_nanos(write_done - at))
-        });
+        // The report, as the daemon sends it after the write, stamped then.
+        let written = self.clocks.to_ref(Role::Actuator, write_done);
+        let rx_to_write = self.actuator.node.record().rx_to_write(written);
         if let Some(rx) = rx_to_write {
             self.actuator.rx_to_write.record(rx);
         }
-        // The report, as the daemon sends it after the write.
-        let report = self.actuator.core.report(&out);
-        let stamp = self.clocks.to_ref(Role::Actuator, write_done);
-        match self
-            .actuator
-            .codec
-            .encode(&Message::ActuatorReport(report), stamp, &mut self.buf)
+        // An encode failure is counted and logged by the node.
+        if let ReportOutcome::Send { len } = self.actuator.node.poll_report(written, &mut self.buf)
         {
-            Ok(bytes) => {
-                let payload = bytes.to_vec();
-                self.queue.push(
-                    write_done,
-                    Event::Send {
-                        dir: Dir::Up,
-                        kind: PacketKind::ActuatorReport,
-                        payload,
-                    },
-                );
-                self.actuator.send.sent += 1;
-            }
-            Err(error) => {
-                self.actuator.send.encode_errors += 1;
-                tracing::warn!(%error, k = out.k, "Could not encode report");
-            }
+            let payload = self.buf[..len].to_vec();
+            self.queue.push(
+                write_done,
+                Event::Send {
+                    dir: Dir::Up,
+                    kind: PacketKind::ActuatorReport,
+                    payload,
+                },
+            );
         }
         self.actuator
             .ticks_csv
-            .write(&TickRow {
-                k: out.k,
-                deadline_ns: deadline.as_nanos(),
-                lateness_ns: lateness.as_nanos(),
-                source: out.source,
-                state: out.state,
-                plan_computed_at: out.plan_computed_at,
-                tau_ca_ns: out.tau_ca.map(TimeDelta::as_nanos),
-                buffer_depth: out.buffer_depth,
-                steps_covered: out.steps_covered,
-                daq_write_ns: Some(DAQ_ROUND_TRIP.as_nanos()),
-                tick_to_write_ns: Some(tick_to_write.as_nanos()),
-                rx_to_write_ns: rx_to_write.map(TimeDelta::as_nanos),
-                applied: &out.applied,
+            .write(&TickLine {
+                record: self.actuator.node.record(),
+                timing: &TickTiming {
+                    deadline,
+                    lateness,
+                    daq_write: Some(DAQ_ROUND_TRIP),
+                    tick_to_write: Some(tick_to_write),
+                    rx_to_write,
+                },
             })
             .map_err(io("writing actuator-trace.csv"))?;
         self.schedule_actuator(k + 1);
         Ok(())
     }
 
-    /// The actuator's receive path (actuator-node's `daemon::receive` and `on_event`).
+    /// The actuator's receive path: a datagram delivered by the downlink, handed to the node
+    /// (which counts every refusal) at its arrival on the actuator's clock.
     pub(super) fn actuator_receive(&mut self, delivery: Delivery) -> Result<(), EngineError> {
         let now = self.clocks.to_ref(Role::Actuator, delivery.at);
-        let received = match self.actuator.codec.decode(&delivery.payload, now) {
-            Ok(received) => received,
-            Err(error) => {
-                tracing::debug!(%error, id = delivery.id, "Dropped packet");
-                return Ok(());
+        match self.actuator.node.handle_datagram(now, &delivery.payload) {
+            Ok(Handled::Plan {
+                applied_now: Some(arrival),
+                ..
+            }) => self.actuator_write_on_arrival(&arrival, delivery.at)?,
+            Ok(Handled::Plan { .. }) => {}
+            Ok(Handled::Command(event)) => {
+                self.actuator_event(delivery.at, &event)
+                    .map_err(|e| EngineError::Io {
+                        what: e,
+                        source: std::io::Error::other("actuator events"),
+                    })?
             }
-        };
-        let Message::ControlSequence(sequence) = received.message else {
-            self.actuator.receive.unexpected_kind += 1;
-            return Ok(());
-        };
-        let plan = Plan {
-            computed_at: sequence.computed_at,
-            first_step: sequence.first_step,
-            m: usize::from(sequence.inputs_per_step),
-            inputs: sequence.inputs,
-        };
-        match self.actuator.core.handle_plan(
-            &plan,
-            received.header.run_id,
-            received.header.timestamp,
-            now,
-        ) {
-            Ok(outcome) => {
-                let arrivals = &mut self.actuator.arrivals;
-                if arrivals.len() == 256 {
-                    arrivals.pop_front();
-                }
-                arrivals.push_back((plan.computed_at, delivery.at));
-                if let Some(applied) = outcome.applied_now {
-                    self.actuator_write_on_arrival(&plan, applied, delivery.at, now)?;
-                }
-            }
-            Err(error) => tracing::debug!(%error, "Plan refused"),
+            Err(error) => tracing::debug!(%error, id = delivery.id, "Dropped packet"),
         }
         Ok(())
     }
@@ -325,30 +269,25 @@ impl Engine {
     /// The daemon's write of an input applied on arrival (`apply = "on-arrival"`): at the
     /// midpoint of a DAQ round trip after the delivery, as a tick's write, and a row of
     /// `actuator-arrivals.csv`.
-    pub(super) fn actuator_write_on_arrival(
+    fn actuator_write_on_arrival(
         &mut self,
-        plan: &Plan,
-        applied: AppliedOnArrival,
+        arrival: &ArrivalRecord,
         t: i64,
-        arrived_at: RefTime,
     ) -> Result<(), EngineError> {
         self.queue.push(
             t + DAQ_ROUND_TRIP.as_nanos() / 2,
             Event::ActuatorWrite {
-                inputs: self.actuator.core.last_applied().to_vec(),
+                inputs: arrival.applied.clone(),
             },
         );
         self.actuator.on_arrival_write.record(DAQ_ROUND_TRIP);
         if let Some(csv) = &mut self.actuator.arrivals_csv {
-            csv.write(&ArrivalRow {
-                arrived_at_ns: arrived_at.as_nanos(),
-                current_k: applied.current_step,
-                computed_at: plan.computed_at,
-                plan_step: applied.plan_step,
-                tau_ca_ns: self.actuator.core.tau_ca().map(TimeDelta::as_nanos),
-                daq_write_ns: Some(DAQ_ROUND_TRIP.as_nanos()),
-                rx_to_write_ns: Some(DAQ_ROUND_TRIP.as_nanos()),
-                applied: self.actuator.core.last_applied(),
+            csv.write(&ArrivalLine {
+                record: arrival,
+                timing: &ArrivalTiming {
+                    daq_write: Some(DAQ_ROUND_TRIP),
+                    rx_to_write: Some(DAQ_ROUND_TRIP),
+                },
             })
             .map_err(io("writing actuator-arrivals.csv"))?;
         }
