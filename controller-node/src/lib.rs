@@ -28,8 +28,9 @@ pub mod switch;
 pub use config::{ConfigError, ControllerConfig, PidGains, PidSection, StrategyKind};
 pub use ncs_control::law::{ControlLaw, ParameterError, ParameterInfo};
 pub use node::{
-    ControllerNode, DropReason, Handled, NodeCounters, NodeSnapshot, RunState, Silence, TickOutcome,
+    ControllerNode, DropReason, Handled, NodeCounters, NodeSnapshot, RunState, Silence,
+    SwitchError, TickOutcome,
 };
 pub use record::TickRecord;
 pub use strategy::{NoPlan, PidCounters, StrategyCounters, StrategyInfo};
-pub use switch::{SwitchEntry, SwitchError};
+pub use switch::SwitchEntry;

@@ -67,7 +67,7 @@ use crate::config::{ConfigError, ControllerConfig, StrategyKind};
 use crate::record::TickRecord;
 pub use crate::run_state::RunState;
 use crate::strategy::{NoPlan, RunLaws, ScheduledSwitch, StrategyCounters};
-use crate::switch::{HandOverLimiter, SwitchError};
+use crate::switch::HandOverLimiter;
 
 /// Why a received datagram was dropped. Each is counted ([`ControllerNode::counters`], and the
 /// codec's [`DropCounters`] for decode errors).
@@ -248,6 +248,39 @@ pub struct NodeSnapshot {
     pub decode: DropCounters,
     /// The running law's counters.
     pub core: StrategyCounters,
+}
+
+/// Why a switch asked for during the run ([`crate::ControllerNode::switch_law`]) was refused;
+/// the running law stays.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum SwitchError {
+    /// That law is the one running (or the one a pending switch starts).
+    #[error("{0:?} is already running")]
+    SameStrategy(StrategyKind),
+    /// The law's own section does not build.
+    #[error("cannot build {strategy:?} from its section")]
+    Build {
+        /// The law asked for.
+        strategy: StrategyKind,
+        /// Why.
+        #[source]
+        source: Box<ConfigError>,
+    },
+    /// The law drives another number of outputs or inputs than the running one.
+    #[error("{strategy:?} uses {p} outputs and {m} inputs, the running law {want_p} and {want_m}")]
+    Shape {
+        /// The law asked for.
+        strategy: StrategyKind,
+        /// Its outputs.
+        p: usize,
+        /// Its inputs.
+        m: usize,
+        /// The running law's outputs.
+        want_p: usize,
+        /// The running law's inputs.
+        want_m: usize,
+    },
 }
 
 /// The controller node core. See the module docs.

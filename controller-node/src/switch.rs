@@ -37,39 +37,6 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use crate::kind::StrategyKind;
 
-/// Why a switch asked for during the run ([`crate::ControllerNode::switch_law`]) was refused;
-/// the running law stays.
-#[derive(Debug, thiserror::Error)]
-#[non_exhaustive]
-pub enum SwitchError {
-    /// That law is the one running (or the one a pending switch starts).
-    #[error("{0:?} is already running")]
-    SameStrategy(StrategyKind),
-    /// The law's own section does not build.
-    #[error("cannot build {strategy:?} from its section")]
-    Build {
-        /// The law asked for.
-        strategy: StrategyKind,
-        /// Why.
-        #[source]
-        source: Box<crate::config::ConfigError>,
-    },
-    /// The law drives another number of outputs or inputs than the running one.
-    #[error("{strategy:?} uses {p} outputs and {m} inputs, the running law {want_p} and {want_m}")]
-    Shape {
-        /// The law asked for.
-        strategy: StrategyKind,
-        /// Its outputs.
-        p: usize,
-        /// Its inputs.
-        m: usize,
-        /// The running law's outputs.
-        want_p: usize,
-        /// The running law's inputs.
-        want_m: usize,
-    },
-}
-
 /// One `[[controller.switch]]` entry.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
