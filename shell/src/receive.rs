@@ -11,7 +11,7 @@
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -150,6 +150,26 @@ impl<E, C> ReceiveThread<E, C> {
     /// What the thread handed over, for the tick thread to take.
     pub fn queue(&self) -> &Receiver<E> {
         &self.queue
+    }
+
+    /// Waits for the run to start: wakes on every item the receive thread queues (and every
+    /// `poll`) and asks `started` whether the node has started (`Some(Some(epoch))`), ended
+    /// before starting (`Some(None)`) or still waits (`None`). `None` also when the receive
+    /// thread has ended.
+    pub fn wait_for_start(
+        &self,
+        poll: Duration,
+        mut started: impl FnMut() -> Option<Option<RefTime>>,
+    ) -> Option<RefTime> {
+        loop {
+            match self.queue.recv_timeout(poll) {
+                Ok(_) | Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => return None,
+            }
+            if let Some(outcome) = started() {
+                return outcome;
+            }
+        }
     }
 
     /// Raises the shutdown flag and waits for the thread (at most one poll interval): its

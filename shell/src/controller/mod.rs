@@ -45,7 +45,6 @@
 mod receive;
 
 use std::net::SocketAddr;
-use std::sync::mpsc::RecvTimeoutError;
 use std::sync::{Arc, Mutex};
 
 use ncs_protocol::time::{RefTime, TimeDelta};
@@ -403,18 +402,14 @@ impl ControllerDaemon {
     /// Waits until the core has accepted a `Start`; `None` if `Stop` came first or the
     /// receive thread ended.
     fn wait_for_start(&mut self) -> Option<RefTime> {
-        loop {
-            match self.receiver.queue().recv_timeout(POLL) {
-                Ok(_) | Err(RecvTimeoutError::Timeout) => {}
-                Err(RecvTimeoutError::Disconnected) => return None,
-            }
+        self.receiver.wait_for_start(POLL, || {
             let node = lock(&self.node);
             match node.state() {
-                RunState::Running | RunState::Holding => return node.epoch(),
-                RunState::Stopped => return None,
-                RunState::Idle | RunState::EmergencyStopped => {}
+                RunState::Running | RunState::Holding => Some(node.epoch()),
+                RunState::Stopped => Some(None),
+                RunState::Idle | RunState::EmergencyStopped => None,
             }
-        }
+        })
     }
 }
 

@@ -31,7 +31,6 @@
 mod run_control;
 
 use std::net::SocketAddr;
-use std::sync::mpsc::RecvTimeoutError;
 use std::sync::{Arc, Mutex};
 
 use ncs_daq::{Daq, DaqError};
@@ -477,18 +476,14 @@ impl SensorDaemon {
     /// Waits until the node has taken a `Start` with our period; `None` if `Stop` came first
     /// or the receive thread ended.
     fn wait_for_start(&mut self) -> Option<RefTime> {
-        loop {
-            match self.receiver.queue().recv_timeout(POLL) {
-                Ok(_) | Err(RecvTimeoutError::Timeout) => {}
-                Err(RecvTimeoutError::Disconnected) => return None,
-            }
+        self.receiver.wait_for_start(POLL, || {
             let node = lock(&self.node);
             match node.state() {
-                RunState::Running => return node.epoch(),
-                RunState::Stopped => return None,
-                RunState::Idle => {}
+                RunState::Running => Some(node.epoch()),
+                RunState::Stopped => Some(None),
+                RunState::Idle => None,
             }
-        }
+        })
     }
 }
 
