@@ -240,3 +240,80 @@ fn a_bad_controller_section_exits_78_before_starting() {
         assert!(!dir.join("out").exists(), "{name}: started before failing");
     }
 }
+
+/// SIGTERM ends the run as its duration does: the node exits 0 with its trace flushed and its
+/// stats file written (`ended-by: signal`), so a launcher that stops a run early loses
+/// nothing; before the Start it ends the same way.
+#[test]
+fn sigterm_ends_the_run_with_the_trace_and_the_stats_written() {
+    for started in [true, false] {
+        let scratch = temp_dir("sigterm");
+        let dir = scratch.path().to_path_buf();
+        let config = dir.join("exp.toml");
+        std::fs::write(
+            &config,
+            format!(
+                "[run]\nperiod = \"10ms\"\nduration = \"60s\"\nrun-id = {RUN}\n\
+                 [controller]\nstrategy = \"pid\"\n"
+            ),
+        )
+        .unwrap();
+        let actuator = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let supervisor_socket = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let mut child = ChildGuard(
+            controller(&config, &dir, actuator.local_addr().unwrap())
+                .stdout(Stdio::piped())
+                .spawn()
+                .unwrap(),
+        );
+        let mut line = String::new();
+        BufReader::new(child.0.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        let listen: SocketAddr = line
+            .split("\"listen\":\"")
+            .nth(1)
+            .and_then(|rest| rest.split('"').next())
+            .unwrap_or_else(|| panic!("no listen address in {line:?}"))
+            .parse()
+            .unwrap();
+        if started {
+            let mut supervisor = Codec::new(CodecConfig::new(9, RUN));
+            let mut buf = [0u8; BUFFER_LEN];
+            let start = RunControl::Start {
+                epoch: now_ref() + TimeDelta::from_millis(50),
+                period: H,
+            };
+            let bytes = supervisor
+                .encode(&start.into(), now_ref(), &mut buf)
+                .unwrap();
+            supervisor_socket.send_to(bytes, listen).unwrap();
+            // Let it tick for a while (it sends nothing without samples, but it traces).
+            std::thread::sleep(Duration::from_millis(400));
+        } else {
+            std::thread::sleep(Duration::from_millis(200));
+        }
+        let pid = child.0.id().to_string();
+        assert!(
+            Command::new("kill")
+                .args(["-TERM", &pid])
+                .status()
+                .unwrap()
+                .success()
+        );
+        let status = child
+            .wait_for_exit(Duration::from_secs(10))
+            .expect("controller-node did not end on SIGTERM");
+        assert!(status.success(), "started {started}: exit {status:?}");
+        let stats: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join("controller-stats.json")).unwrap())
+                .unwrap();
+        assert_eq!(stats["ended-by"], "signal", "started {started}");
+        let trace = std::fs::read_to_string(dir.join("controller-trace.csv")).unwrap();
+        let rows = trace.lines().count() - 1;
+        if started {
+            assert!(rows >= 10, "{rows} rows");
+            assert!(trace.ends_with('\n'), "the last row is whole");
+        }
+    }
+}

@@ -722,3 +722,103 @@ fn bad_experiment_files_exit_78_before_starting() {
         assert_eq!(out.status.code(), Some(78));
     }
 }
+
+/// SIGTERM to the running sensor and actuator ends their runs as the end of the duration does:
+/// each exits 0 with its trace whole and its stats written (`ended-by: signal`), and the
+/// actuator's last write to the plant is its safe input, after a plan had moved it.
+#[test]
+fn sigterm_ends_the_runs_with_the_safe_input_written_and_nothing_lost() {
+    let scratch = temp_dir("plant-side-sigterm");
+    let dir = scratch.path().to_path_buf();
+    let config = experiment(&dir);
+    let daq = DaqServerThread::start();
+    let controller = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let controller_addr = controller.local_addr().unwrap();
+    let mut codec = Codec::new(
+        CodecConfig::new(CONTROLLER_ID, RUN_ID).with_key(Key::from_hex(KEY_HEX).unwrap()),
+    );
+    let mut children = Children::default();
+    let (sensor_out, actuator_out) = (dir.join("sensor"), dir.join("actuator"));
+    let sensor = children.spawn(
+        "sensor",
+        node(
+            env!("CARGO_BIN_EXE_sensor-node"),
+            &config,
+            &sensor_out,
+            controller_addr,
+            daq.addr,
+        ),
+    );
+    let actuator = children.spawn(
+        "actuator",
+        node(
+            env!("CARGO_BIN_EXE_actuator-node"),
+            &config,
+            &actuator_out,
+            controller_addr,
+            daq.addr,
+        ),
+    );
+    let h = TimeDelta::from_millis(10);
+    let epoch = now_ref() + TimeDelta::from_millis(200);
+    send_control(
+        &mut codec,
+        &controller,
+        RunControl::Start { epoch, period: h },
+        &[sensor, actuator],
+    );
+    // One long plan (64 steps of a non-safe input) from the first step on.
+    std::thread::sleep(Duration::from_millis(250));
+    let values: Vec<[f64; 2]> = (0..64).map(|_| [7.0, -7.0]).collect();
+    let steps: Vec<&[f64]> = values.iter().map(|v| &v[..]).collect();
+    let k_now = u64::try_from(((now_ref() - epoch).as_nanos() / h.as_nanos()).max(0)).unwrap();
+    let plan = ControlSequence::from_steps(k_now, k_now, &steps);
+    let mut out = [0u8; ncs_protocol::BUFFER_LEN];
+    let bytes = codec.encode(&plan.into(), now_ref(), &mut out).unwrap();
+    controller.send_to(bytes, actuator).unwrap();
+    std::thread::sleep(Duration::from_millis(150));
+    for (_, child) in &children.0 {
+        let pid = child.id().to_string();
+        assert!(
+            Command::new("kill")
+                .args(["-TERM", &pid])
+                .status()
+                .unwrap()
+                .success()
+        );
+    }
+    let codes = children.wait_all(Duration::from_secs(20));
+    assert_eq!(codes.get("sensor"), Some(&Some(0)), "{codes:?}");
+    assert_eq!(codes.get("actuator"), Some(&Some(0)), "{codes:?}");
+
+    for (out, trace) in [
+        (&sensor_out, "sensor-trace.csv"),
+        (&actuator_out, "actuator-trace.csv"),
+    ] {
+        let text = std::fs::read_to_string(out.join(trace)).unwrap();
+        assert!(text.ends_with('\n') && text.lines().count() > 5, "{trace}");
+    }
+    let actuator_stats = json(&actuator_out.join("actuator-stats.json"));
+    assert_eq!(actuator_stats["ended-by"], "signal");
+    assert_eq!(
+        json(&sensor_out.join("sensor-stats.json"))["ended-by"],
+        "signal"
+    );
+    let events = Csv::read(&actuator_out.join("actuator-events.csv"));
+    let commands: Vec<&str> = events
+        .rows
+        .iter()
+        .map(|r| events.get(r, "command"))
+        .collect();
+    assert_eq!(commands, ["start", "stop"]);
+    let plant = daq.finish().into_plant();
+    assert!(
+        plant.writes.contains(&[7.0, -7.0]),
+        "the plan never moved the plant"
+    );
+    assert_eq!(
+        *plant.writes.last().unwrap(),
+        [0.0, 0.0],
+        "the safe input last"
+    );
+}

@@ -155,7 +155,7 @@ impl<E, C> ReceiveThread<E, C> {
     /// Waits for the run to start: wakes on every item the receive thread queues (and every
     /// `poll`) and asks `started` whether the node has started (`Some(Some(epoch))`), ended
     /// before starting (`Some(None)`) or still waits (`None`). `None` also when the receive
-    /// thread has ended.
+    /// thread has ended or SIGINT/SIGTERM arrived ([`crate::signal::shutdown_requested`]).
     pub fn wait_for_start(
         &self,
         poll: Duration,
@@ -165,6 +165,9 @@ impl<E, C> ReceiveThread<E, C> {
             match self.queue.recv_timeout(poll) {
                 Ok(_) | Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => return None,
+            }
+            if crate::signal::shutdown_requested() {
+                return None;
             }
             if let Some(outcome) = started() {
                 return outcome;

@@ -27,7 +27,7 @@ pub enum RunEnd {
     Stop,
     /// The configured duration elapsed.
     Duration,
-    /// SIGINT or SIGTERM (only a daemon that installs a signal flag, the plant's, ends so).
+    /// SIGINT or SIGTERM (`ncs_shell::signal`).
     Signal,
     /// `Stop` arrived before `Start`.
     StoppedBeforeStart,

@@ -36,6 +36,8 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: Cli) -> Result<(), Failure> {
+    // SIGINT/SIGTERM end the run as its duration does: traces flushed, stats written.
+    ncs_shell::signal::install_shutdown().map_err(Failure::from_error)?;
     let setup = NodeSetup::load(Role::Controller, &cli.node)?;
     let controller = setup.exp.controller.clone();
     controller

@@ -31,6 +31,8 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: Cli) -> Result<(), Failure> {
+    // SIGINT/SIGTERM end the run as its duration does: traces flushed, stats written.
+    ncs_shell::signal::install_shutdown().map_err(Failure::from_error)?;
     let setup = NodeSetup::load(Role::Sensor, &cli.node)?;
     let listen = setup.listen(cli.addresses.listen, "--listen")?;
     let controller = setup.peer(Role::Controller, cli.addresses.controller, "--controller")?;

@@ -84,6 +84,7 @@ use crate::exit::{EXIT_CONFIG, EXIT_FAILURE, ExitStatus};
 use crate::io_error::{IoError, io_error};
 use crate::logging::worth_logging;
 use crate::receive::{NodeLink, QueueCounters, ReceiveThread, SocketSetupError};
+use crate::signal;
 use crate::stats::write_stats;
 use crate::time_base::TimeBase;
 use crate::trace_file::TraceFile;
@@ -526,6 +527,9 @@ impl ActuatorDaemon {
             StartMode::WaitForStart => self.wait_for_start(&mut run)?,
         };
         let Some(epoch) = epoch else {
+            if signal::shutdown_requested() {
+                measured.ended_by = RunEnd::Signal;
+            }
             return run.finish(ticks_csv, measured);
         };
         tracing::info!(epoch_ns = epoch.as_nanos(), "Starting");
@@ -569,6 +573,10 @@ impl ActuatorDaemon {
             let tick = ticker.wait();
             let mapping = self.time_base.handle().get();
             if end_k.is_some_and(|end| tick.k >= end) {
+                break;
+            }
+            if signal::shutdown_requested() {
+                measured.ended_by = RunEnd::Signal;
                 break;
             }
             let record = {
@@ -618,15 +626,15 @@ impl ActuatorDaemon {
                 .map_err(io_error("writing the trace"))?;
         }
         // The run is over: nothing more reaches the node; what it applied meanwhile is
-        // written, and at the end of the duration the plant goes to the safe input as a Stop
-        // would take it there.
+        // written, and at the end of the duration, or on SIGINT/SIGTERM, the plant goes to the
+        // safe input as a Stop would take it there.
         let stop = {
             let mut node = lock(&self.node);
             self.run_over.store(true, Ordering::Relaxed);
             while let Ok(item) = self.receiver.queue().try_recv() {
                 run.on_immediate(item)?;
             }
-            (measured.ended_by == RunEnd::Duration).then(|| {
+            matches!(measured.ended_by, RunEnd::Duration | RunEnd::Signal).then(|| {
                 let at_local = now_local();
                 let at_ref = self.time_base.handle().get().to_ref(at_local);
                 (node.handle_command(at_ref, Command::Stop), at_local)
@@ -650,6 +658,9 @@ impl ActuatorDaemon {
         run: &mut Run<'_, D>,
     ) -> Result<Option<RefTime>, DaemonError> {
         loop {
+            if signal::shutdown_requested() {
+                return Ok(None);
+            }
             let item = match self.receiver.queue().recv_timeout(POLL) {
                 Ok(item) => item,
                 Err(RecvTimeoutError::Timeout) => continue,

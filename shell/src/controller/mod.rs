@@ -59,6 +59,7 @@ use crate::exit::{EXIT_CONFIG, EXIT_FAILURE, ExitStatus};
 use crate::io_error::{IoError, io_error};
 use crate::logging::worth_logging;
 use crate::receive::{NodeLink, ReceiveThread, SocketSetupError};
+use crate::signal;
 use crate::stats::write_stats;
 use crate::time_base::TimeBase;
 use crate::trace_file::TraceFile;
@@ -306,6 +307,9 @@ impl ControllerDaemon {
             StartMode::WaitForStart => self.wait_for_start(),
         };
         let Some(epoch) = epoch else {
+            if signal::shutdown_requested() {
+                stats.ended_by = RunEnd::Signal;
+            }
             trace.finish().map_err(io_error("writing the trace"))?;
             return Ok(stats);
         };
@@ -333,6 +337,10 @@ impl ControllerDaemon {
             }
             let tick = ticker.wait();
             if end_k.is_some_and(|end| tick.k >= end) {
+                break;
+            }
+            if signal::shutdown_requested() {
+                stats.ended_by = RunEnd::Signal;
                 break;
             }
             let now = mapping.to_ref(now_local());

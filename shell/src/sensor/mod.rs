@@ -47,6 +47,7 @@ use crate::exit::{EXIT_CONFIG, EXIT_FAILURE, ExitStatus};
 use crate::io_error::{IoError, io_error};
 use crate::logging::worth_logging;
 use crate::receive::{NodeLink, ReceiveThread, SocketSetupError};
+use crate::signal;
 use crate::stats::write_stats;
 use crate::time_base::TimeBase;
 use crate::trace_file::TraceFile;
@@ -376,6 +377,9 @@ impl SensorDaemon {
             StartMode::WaitForStart => self.wait_for_start(),
         };
         let Some(epoch) = epoch else {
+            if signal::shutdown_requested() {
+                ticking.ended_by = RunEnd::Signal;
+            }
             trace.finish().map_err(io_error("writing the trace"))?;
             return Ok(ticking);
         };
@@ -400,6 +404,10 @@ impl SensorDaemon {
             let tick = ticker.wait();
             let mapping = time_base.get();
             if end_k_fast.is_some_and(|end| tick.k >= end) {
+                break;
+            }
+            if signal::shutdown_requested() {
+                ticking.ended_by = RunEnd::Signal;
                 break;
             }
             if lock(&self.node).state() == RunState::Stopped {
