@@ -30,6 +30,20 @@ impl Drop for ChildGuard {
 }
 
 impl ChildGuard {
+    /// The address the daemon announced on its first stdout line (the port the kernel chose).
+    fn announced_listen(&mut self) -> SocketAddr {
+        let mut line = String::new();
+        BufReader::new(self.0.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        line.split("\"listen\":\"")
+            .nth(1)
+            .and_then(|rest| rest.split('"').next())
+            .unwrap_or_else(|| panic!("no listen address in {line:?}"))
+            .parse()
+            .unwrap()
+    }
+
     /// Waits at most `limit` for the child to exit.
     fn wait_for_exit(&mut self, limit: Duration) -> Option<std::process::ExitStatus> {
         let until = Instant::now() + limit;
@@ -96,18 +110,7 @@ fn answers_samples_with_control_sequences_for_increasing_k() {
             .spawn()
             .unwrap(),
     );
-    // The announce line gives the port the kernel chose.
-    let mut line = String::new();
-    BufReader::new(child.0.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let listen: SocketAddr = line
-        .split("\"listen\":\"")
-        .nth(1)
-        .and_then(|rest| rest.split('"').next())
-        .unwrap_or_else(|| panic!("no listen address in {line:?}"))
-        .parse()
-        .unwrap();
+    let listen = child.announced_listen();
 
     let mut buf = [0u8; BUFFER_LEN];
     let mut sensor_codec = Codec::new(CodecConfig::new(2, RUN));
@@ -266,17 +269,7 @@ fn sigterm_ends_the_run_with_the_trace_and_the_stats_written() {
                 .spawn()
                 .unwrap(),
         );
-        let mut line = String::new();
-        BufReader::new(child.0.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
-        let listen: SocketAddr = line
-            .split("\"listen\":\"")
-            .nth(1)
-            .and_then(|rest| rest.split('"').next())
-            .unwrap_or_else(|| panic!("no listen address in {line:?}"))
-            .parse()
-            .unwrap();
+        let listen = child.announced_listen();
         if started {
             let mut supervisor = Codec::new(CodecConfig::new(9, RUN));
             let mut buf = [0u8; BUFFER_LEN];

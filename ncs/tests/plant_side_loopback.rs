@@ -178,6 +178,38 @@ impl Children {
         addr.parse().unwrap()
     }
 
+    /// Starts `sensor-node` and `actuator-node` on `config`, writing into `outs` (sensor,
+    /// actuator); returns their announced addresses.
+    fn spawn_nodes(
+        &mut self,
+        config: &Path,
+        outs: (&Path, &Path),
+        controller: SocketAddr,
+        daq: SocketAddr,
+    ) -> (SocketAddr, SocketAddr) {
+        let sensor = self.spawn(
+            "sensor",
+            node(
+                env!("CARGO_BIN_EXE_sensor-node"),
+                config,
+                outs.0,
+                controller,
+                daq,
+            ),
+        );
+        let actuator = self.spawn(
+            "actuator",
+            node(
+                env!("CARGO_BIN_EXE_actuator-node"),
+                config,
+                outs.1,
+                controller,
+                daq,
+            ),
+        );
+        (sensor, actuator)
+    }
+
     /// Waits for every child to exit (at most `limit`), returning the exit codes by name.
     fn wait_all(&mut self, limit: Duration) -> HashMap<String, Option<i32>> {
         let deadline = Instant::now() + limit;
@@ -472,27 +504,12 @@ fn actuator_applies_plans_step_by_step_and_the_watchdog_fires_when_they_stop() {
     );
 
     let mut children = Children::default();
-    let sensor_out = dir.join("sensor");
-    let actuator_out = dir.join("actuator");
-    let sensor = children.spawn(
-        "sensor",
-        node(
-            env!("CARGO_BIN_EXE_sensor-node"),
-            &config,
-            &sensor_out,
-            controller_addr,
-            daq.addr,
-        ),
-    );
-    let actuator = children.spawn(
-        "actuator",
-        node(
-            env!("CARGO_BIN_EXE_actuator-node"),
-            &config,
-            &actuator_out,
-            controller_addr,
-            daq.addr,
-        ),
+    let (sensor_out, actuator_out) = (dir.join("sensor"), dir.join("actuator"));
+    let (sensor, actuator) = children.spawn_nodes(
+        &config,
+        (&sensor_out, &actuator_out),
+        controller_addr,
+        daq.addr,
     );
 
     // Both nodes are listening (they announced after binding); start them 300 ms from now,
@@ -739,25 +756,11 @@ fn sigterm_ends_the_runs_with_the_safe_input_written_and_nothing_lost() {
     );
     let mut children = Children::default();
     let (sensor_out, actuator_out) = (dir.join("sensor"), dir.join("actuator"));
-    let sensor = children.spawn(
-        "sensor",
-        node(
-            env!("CARGO_BIN_EXE_sensor-node"),
-            &config,
-            &sensor_out,
-            controller_addr,
-            daq.addr,
-        ),
-    );
-    let actuator = children.spawn(
-        "actuator",
-        node(
-            env!("CARGO_BIN_EXE_actuator-node"),
-            &config,
-            &actuator_out,
-            controller_addr,
-            daq.addr,
-        ),
+    let (sensor, actuator) = children.spawn_nodes(
+        &config,
+        (&sensor_out, &actuator_out),
+        controller_addr,
+        daq.addr,
     );
     let h = TimeDelta::from_millis(10);
     let epoch = now_ref() + TimeDelta::from_millis(200);

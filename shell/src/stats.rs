@@ -45,6 +45,24 @@ pub fn write_stats<S: Serialize>(
     std::fs::write(path, json).map_err(io_error(format!("writing {}", path.display())))
 }
 
+/// Test helper: `text` (a stats file) has exactly `keys` at its top level, in that order;
+/// returns it parsed.
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+pub(crate) fn assert_top_level_keys(text: &str, keys: &[&str]) -> serde_json::Value {
+    let positions: Vec<usize> = keys
+        .iter()
+        .map(|key| {
+            text.find(&format!("\"{key}\":"))
+                .unwrap_or_else(|| panic!("{key} missing: {text}"))
+        })
+        .collect();
+    assert!(positions.is_sorted(), "{text}");
+    let value: serde_json::Value = serde_json::from_str(text).unwrap();
+    assert_eq!(value.as_object().unwrap().len(), keys.len(), "{text}");
+    value
+}
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)]

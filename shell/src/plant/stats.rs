@@ -249,16 +249,7 @@ mod tests {
             "rx-timestamps",
             "realtime",
         ];
-        let positions: Vec<usize> = keys
-            .iter()
-            .map(|key| {
-                text.find(&format!("\"{key}\":"))
-                    .unwrap_or_else(|| panic!("{key} missing: {text}"))
-            })
-            .collect();
-        assert!(positions.is_sorted(), "{text}");
-        let value: serde_json::Value = serde_json::from_str(&text).unwrap();
-        assert_eq!(value.as_object().unwrap().len(), keys.len(), "{text}");
+        let value = crate::stats::assert_top_level_keys(&text, &keys);
         assert_eq!(value["node-id"], 4);
         assert_eq!(value["run-id"], 21);
         assert_eq!(value["epoch-ns"], 1_000_000_000);
