@@ -9,7 +9,7 @@
 //! and a new estimate is slewed in so that reference time never jumps (least of all
 //! backwards). The system clock is never stepped or slewed: the estimate is a mapping.
 //!
-//! Layout, sans-IO first (STYLE.md rules 1, 7):
+//! Layout, sans-IO first:
 //! * [`sample`]: one exchange's four timestamps, validated;
 //! * [`fit`]: the centred least-squares line, and the thesis's algorithm verbatim;
 //! * [`estimator`]: gate, fit, reject, report quality;

@@ -1,4 +1,4 @@
-//! The client and server cores on a simulated network, in virtual time (STYLE.md rule 25).
+//! The client and server cores on a simulated network, in virtual time.
 //!
 //! A deterministic discrete-event loop: true time `T` (ns), the server's clock reads `T` (it is
 //! the reference), the client's clock reads `T + offset + drift · T`. One-way delays are drawn

@@ -4,7 +4,7 @@
 //! sans-IO code.
 //!
 //! Nothing here reads a clock, a socket or a global RNG. Time is the sample index `k` (the
-//! common language of all nodes, DESIGN §1) plus integer-nanosecond delays; the node shells
+//! common language of all nodes) plus integer-nanosecond delays; the node shells
 //! translate protocol messages into the calls below and the returned plans back into messages.
 //! A plan is the protocol's borrowed [`ncs_protocol::PlanView`], the one plan type the laws, the
 //! messages and the actuator share.

@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-/// Which control strategy the node runs (DESIGN §4).
+/// Which control strategy the node runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum StrategyKind {

@@ -1,8 +1,8 @@
 //! The controller node: at every tick `k` it runs the configured control strategy on the
 //! sensor samples and actuator reports that have arrived, and sends the actuator a
-//! time-stamped control sequence (DESIGN §1, §4).
+//! time-stamped control sequence.
 //!
-//! Split as every node is (STYLE rule 1):
+//! Split as every node is:
 //!
 //! - [`ControllerNode`] ([`node`]): the sans-IO core. Datagrams in with their arrival time,
 //!   encoded `ControlSequence` datagrams out at each tick, a [`TickRecord`] per tick. The

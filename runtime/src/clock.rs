@@ -5,7 +5,7 @@
 //! `CLOCK_REALTIME` is read only to convert kernel socket timestamps, which Linux takes on the
 //! realtime clock (see [`crate::socket`]).
 //!
-//! Shells that use tokio timers should read `tokio::time::Instant` instead (STYLE.md rule 10);
+//! Shells that use tokio timers should read `tokio::time::Instant` instead;
 //! this clock is for the real-time thread and for packet timestamps, which must be on the same
 //! timescale as the clocksync mapping.
 

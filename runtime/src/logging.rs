@@ -1,7 +1,7 @@
 //! One way to install the tracing subscriber, shared by all daemons and tools.
 //!
-//! Filter from `RUST_LOG` when set, else the given default (the project default is `"warn"`,
-//! STYLE.md rule 20: a control daemon must be quiet unless something is wrong). Output goes to
+//! Filter from `RUST_LOG` when set, else the given default (the project default is `"warn"`:
+//! a control daemon is quiet unless something is wrong). Output goes to
 //! stderr, so that stdout stays free for JSON results, with colours only when stderr is a
 //! terminal (the launch scripts send each daemon's stderr to a log file in the run directory).
 //!

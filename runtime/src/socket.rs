@@ -1,6 +1,6 @@
 //! UDP socket set-up and timestamped receive.
 //!
-//! All of a node's socket options live in [`bind_udp`] (STYLE.md rule 5, after quinn's
+//! All of a node's socket options live in [`bind_udp`] (after quinn's
 //! `bind_socket`): bind address, buffer sizes, DSCP, blocking mode and kernel receive
 //! timestamps. [`UdpEndpoint::recv`] returns each datagram with the time it arrived on this
 //! node's monotonic clock.

@@ -1,6 +1,6 @@
 //! The discrete-event engine that drives the daemons' cores in virtual time.
 //!
-//! One experiment file describes a run for both engines (DESIGN §2). Here the run happens in
+//! One experiment file describes a run for both engines. Here the run happens in
 //! virtual time: an event queue keyed by (true reference time in ns, insertion sequence)
 //! drives the very cores the daemons drive, through the same calls:
 //!
@@ -34,7 +34,7 @@
 //! end), and computing takes no time. The cores' `compute` columns stay empty: wall-clock
 //! durations would break byte-identical repetition (`ncs sim` prints the run's speed instead).
 //!
-//! The run directory (DESIGN §6): `experiment.toml`, the daemons' files with the daemons'
+//! The run directory: `experiment.toml`, the daemons' files with the daemons'
 //! columns (`plant-trace.csv`, `sensor-trace.csv`, `controller-trace.csv`,
 //! `actuator-trace.csv`, `actuator-events.csv`, `*-stats.json`), and the testbed's own ground
 //! truth: `network-trace.csv` (every packet's true send and delivery time) and
