@@ -1,6 +1,7 @@
 //! The knowledge-based supervisory controller of thesis Ch. 7 as sans-IO cores.
 #![forbid(unsafe_code)]
 
+pub mod attributes;
 pub mod fuzzy;
 pub mod mrfc;
 pub mod reference_model;
