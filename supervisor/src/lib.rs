@@ -2,7 +2,9 @@
 #![forbid(unsafe_code)]
 
 pub mod attributes;
+pub mod evaluator;
 pub mod fuzzy;
+pub mod mrafc;
 pub mod mrfc;
 pub mod reference_model;
 pub mod servo;
