@@ -1,12 +1,12 @@
 //! The attribute extractor: six attributes of each step response, from buffered response
-//! history (thesis §7.4.1).
+//! history (thesis Ch. 7, the attribute extractor of Fig. 7.3).
 //!
 //! The supervisor sees the reference, the reference model's output and the plant's output at
 //! the servo rate. The extractor detects each new step of the reference, buffers both
 //! responses until the next step (or a maximum window), and then measures, for the model and
 //! for the plant under the same input:
 //!
-//! | attribute | definition (thesis §7.4.1) |
+//! | attribute | definition (thesis Ch. 7) |
 //! |---|---|
 //! | rise time `t_r` | first time the response reaches 95 % of its final value |
 //! | settling time `t_s` | the time after which it stays within ±2 % of its final value |
@@ -28,7 +28,7 @@
 //! * a response that never reaches 95 % has `t_r` = the window's length, one that ends outside
 //!   the ±2 % band has `t_s` = the window's length;
 //! * both streams go through the same first-order low-pass filter before the search (the
-//!   thesis filters the feedback because noise disturbs the peak search, thesis §7.4.1).
+//!   thesis filters the feedback because noise disturbs the peak search).
 //!
 //! The ITAE between the two responses, `Σ t |y_m − y| T` over the window in the plant's units
 //! (mm·s²), comes with each step: MRAFC scales its update by it.
@@ -517,12 +517,20 @@ mod tests {
         let tr = first_reach(wn, zeta, 0.95);
         let ts = first_reach(wn, zeta, 0.98);
         assert!((a.rise_time - tr).abs() < 1e-4, "{} vs {tr}", a.rise_time);
-        assert!((a.settling_time - ts).abs() < 1e-4, "{} vs {ts}", a.settling_time);
+        assert!(
+            (a.settling_time - ts).abs() < 1e-4,
+            "{} vs {ts}",
+            a.settling_time
+        );
         assert!((a.overshoot - m).abs() < 1e-5, "{} vs {m}", a.overshoot);
         let peak = a.peak_time.unwrap();
         assert!((peak - tp).abs() < T, "{peak} vs {tp}");
         assert!((a.damped_frequency - wn * root).abs() < 0.01);
-        assert!((a.damping_ratio - zeta).abs() < 0.002, "{}", a.damping_ratio);
+        assert!(
+            (a.damping_ratio - zeta).abs() < 0.002,
+            "{}",
+            a.damping_ratio
+        );
         assert!(a.offset.abs() < 1e-6);
         // The numbers the thesis's text would quote.
         assert!((tr - 0.8168).abs() < 1e-4 && (ts - 0.9618).abs() < 1e-4);
@@ -545,16 +553,25 @@ mod tests {
         // The envelope bound: t_s ≤ ln(1/(0.02√(1−ζ²)))/(ζω_n) = 2.54 s, and the response is
         // outside the band at its second extremum, the undershoot at 2 t_p (M² = 13.8 %).
         let bound = (1.0 / (0.02 * (1.0 - zeta * zeta).sqrt())).ln() / (zeta * 5.0);
-        assert!(a.settling_time <= bound && a.settling_time > 2.0 * tp, "{}", a.settling_time);
+        assert!(
+            a.settling_time <= bound && a.settling_time > 2.0 * tp,
+            "{}",
+            a.settling_time
+        );
         assert!((a.rise_time - first_reach(5.0, zeta, 0.95)).abs() < 1e-4);
     }
 
     #[test]
     fn no_peak_and_no_rise() {
         // A first-order creep that reaches only 90 % in the window: no peak, no rise.
-        let y: Vec<f64> = (0..200).map(|n| 0.9 * (1.0 - (-(n as f64) / 20.0).exp())).collect();
+        let y: Vec<f64> = (0..200)
+            .map(|n| 0.9 * (1.0 - (-(n as f64) / 20.0).exp()))
+            .collect();
         let a = extract(&y, 1.0, T).unwrap();
-        assert_eq!((a.overshoot, a.peak_time, a.damped_frequency), (0.0, None, 0.0));
+        assert_eq!(
+            (a.overshoot, a.peak_time, a.damped_frequency),
+            (0.0, None, 0.0)
+        );
         assert_eq!(a.damping_ratio, 1.0);
         // The final value is ~0.9 (the last 5 %), so 95 % of it is reached.
         assert!(a.rise_time < 199.0 * T);
@@ -562,7 +579,10 @@ mod tests {
         assert_eq!(extract(&y[..10], 1.0, T), Err(ExtractError::TooShort(10)));
         assert!(matches!(extract(&y, 0.0, T), Err(ExtractError::NoStep(_))));
         let wrong: Vec<f64> = y.iter().map(|v| -v).collect();
-        assert!(matches!(extract(&wrong, 1.0, T), Err(ExtractError::FinalValue(_))));
+        assert!(matches!(
+            extract(&wrong, 1.0, T),
+            Err(ExtractError::FinalValue(_))
+        ));
     }
 
     #[test]

@@ -1,5 +1,5 @@
 //! The performance evaluator: the indices of deviation between the plant's and the reference
-//! model's step-response attributes (thesis §7.4.2, Table 7.4).
+//! model's step-response attributes (thesis Ch. 7, Table 7.4).
 //!
 //! For an attribute whose goal is to be *small* the index is `DI = 1 − X_M/X_S`; for one whose
 //! goal is to be *large*, `DI = 1 − X_S/X_M` (`X_M` the model's value, `X_S` the plant's). An
@@ -143,15 +143,19 @@ mod tests {
         let system = attrs([1.6, 4.0, 0.02, -0.01, 1.0, 0.45]);
         let di = evaluate(&model, &system, &EvaluatorConfig::default());
         let want = [
-            1.0 - 0.8 / 1.6,   // RT small: 0.5
-            1.0 - 1.0 / 4.0,   // ST small: 0.75
+            1.0 - 0.8 / 1.6,    // RT small: 0.5
+            1.0 - 1.0 / 4.0,    // ST small: 0.75
             1.0 - 0.002 / 0.02, // OS small: 0.9
             1.0 - 0.001 / 0.01, // OF small, model raised to the floor: 0.9
-            1.0 - 1.0 / 2.0,   // WD large: 0.5
-            1.0 - 0.45 / 0.9,  // DR large: 0.5
+            1.0 - 1.0 / 2.0,    // WD large: 0.5
+            1.0 - 0.45 / 0.9,   // DR large: 0.5
         ];
         for (a, (got, want)) in Attribute::ALL.iter().zip(di.0.iter().zip(want)) {
-            assert!((got - want).abs() < 1e-12, "{}: {got} vs {want}", a.short_name());
+            assert!(
+                (got - want).abs() < 1e-12,
+                "{}: {got} vs {want}",
+                a.short_name()
+            );
         }
         assert_eq!(di.get(Attribute::SettlingTime), di.0[1]);
         // Offsets both under the floor agree; the overshoot of an over-damped plant defaults.

@@ -1,8 +1,8 @@
 //! Membership functions and centroid defuzzification shared by MRFC, MRAFC and the selector.
 //!
 //! Every set is piecewise linear or a Matlab-style polynomial spline (`zmf`, `smf`), evaluated
-//! at a point. The thesis does not give the breakpoints of any set (thesis §7.3, Figs.
-//! 7.6–7.11); the values each core uses are this project's choice and are listed in
+//! at a point. The thesis does not give the breakpoints of any set (thesis
+//! Figs. 7.6–7.11); the values each core uses are this project's choice and are listed in
 //! `docs/supervisor.md`.
 
 /// One fuzzy set on the real line.
@@ -127,11 +127,19 @@ pub fn clipped_centroid(sets: &[Membership], strength: &[f64]) -> Option<f64> {
             .map(|&(set, w)| w.min(set.degree(x)))
             .fold(0.0_f64, f64::max);
         // The trapezoid rule: the two end points weigh half.
-        let weight = if i == 0 || i == CENTROID_INTERVALS { 0.5 } else { 1.0 };
+        let weight = if i == 0 || i == CENTROID_INTERVALS {
+            0.5
+        } else {
+            1.0
+        };
         area += weight * mu;
         moment += weight * mu * x;
     }
-    if area > 0.0 { Some(moment / area) } else { None }
+    if area > 0.0 {
+        Some(moment / area)
+    } else {
+        None
+    }
 }
 
 #[cfg(test)]
@@ -164,7 +172,10 @@ mod tests {
 
     #[test]
     fn centroid_of_a_symmetric_triangle_and_of_nothing() {
-        let sets = [Membership::tri(-0.5, 0.0, 0.5), Membership::tri(0.0, 0.5, 1.0)];
+        let sets = [
+            Membership::tri(-0.5, 0.0, 0.5),
+            Membership::tri(0.0, 0.5, 1.0),
+        ];
         let c = clipped_centroid(&sets, &[1.0, 0.0]).unwrap();
         assert!(c.abs() < 1e-12);
         assert_eq!(clipped_centroid(&sets, &[0.0, 0.0]), None);

@@ -1,22 +1,22 @@
 //! Model-referenced adaptive fuzzy control, MRAFC: retuning the servo's gains once per full
-//! step response (thesis §7.4.3).
+//! step response (thesis Ch. 7, Figs. 7.8–7.9, Table 7.5).
 //!
 //! The six indices of deviation are the antecedents, each with five sets `OV`
 //! (over-specified), `IN` (in spec), `MG` (marginal), `PR` (poor), `VP` (very poor) (thesis
 //! Fig. 7.8). The 30 single-antecedent rules of thesis Table 7.5 ([`RULES`]) each set a change
 //! of `K_P`, `K_I` and `K_D` among `LD` (large decrease), `SD`, `NC` (no change), `SI`, `LI`
 //! (thesis Fig. 7.9); the settling time and the offset have no rule for `K_P` (no clear
-//! polarity, thesis §7.4.3) and the offset none for `K_D`. The inference is the composition
+//! polarity, says the thesis) and the offset none for `K_D`. The inference is the composition
 //! rule (de Silva): here max-min, max aggregation per output, centroid on `[−1, 1]`.
 //!
-//! The update law (thesis §7.4.3): `K_j ← clamp(K_j + g S_j out_j, range_j)` with `S_j` the
+//! The update law (thesis Ch. 7): `K_j ← clamp(K_j + g S_j out_j, range_j)` with `S_j` the
 //! width of the gain's range (10, 1, 80) and `g` linearly proportional to the ITAE between
 //! the model's and the plant's step responses, so a badly detuned loop is corrected by more;
 //! a neutral zone applies no update when the deviation is negligible. Not in the thesis, this
 //! project's choices: the sets' breakpoints, `g = min(1, κ·ITAE)` with `κ` a setting, and the
 //! neutral zone as an ITAE threshold. A step recorded while MRFC was correcting the reference
 //! is never used: its attributes are those of the adapted loop, not of the servo's gains
-//! (thesis §7.5).
+//! (the thesis says so where it discusses the experiments).
 
 use crate::attributes::Attribute;
 use crate::evaluator::Indices;
@@ -200,9 +200,8 @@ pub fn infer(indices: &Indices) -> Inference {
             }
         }
     }
-    let changes = std::array::from_fn(|gain| {
-        clipped_centroid(&consequents, &strength[gain]).unwrap_or(0.0)
-    });
+    let changes =
+        std::array::from_fn(|gain| clipped_centroid(&consequents, &strength[gain]).unwrap_or(0.0));
     Inference { fired, changes }
 }
 
@@ -429,7 +428,11 @@ mod tests {
         // ΔK_P: LD ∧ 0.5 (VP), SD ∧ 0.5 (PR), NC ∧ 1. The aggregate is 0.5 on [−1, −0.25],
         // then NC: area 3/8 + 3/16 + 1/4 = 13/16, moment −15/64 − 1/48 + 1/24 = −41/192,
         // centroid −41/156.
-        assert!((inf.changes[0] + 41.0 / 156.0).abs() < 1e-5, "{}", inf.changes[0]);
+        assert!(
+            (inf.changes[0] + 41.0 / 156.0).abs() < 1e-5,
+            "{}",
+            inf.changes[0]
+        );
         // ΔK_I: LI ∧ 0.5 (both RT rules), NC ∧ 1: positive.
         assert!(inf.changes[1] > 0.0);
     }
@@ -440,7 +443,8 @@ mod tests {
         let di = Indices([0.8, 0.1, 0.1, 0.1, 0.1, 0.1]);
         // ITAE 5 mm·s²: g = 0.5. ΔK_P = 0.5·10·(−29/84), ΔK_I = 0.5·1·(29/84),
         // ΔK_D = 0.5·80·(29/84).
-        let Outcome::Updated { gains, factor, .. } = m.handle_step(THESIS_GOOD_GAINS, &di, 5.0, false)
+        let Outcome::Updated { gains, factor, .. } =
+            m.handle_step(THESIS_GOOD_GAINS, &di, 5.0, false)
         else {
             panic!("no update");
         };
@@ -476,11 +480,13 @@ mod tests {
         );
         let c = m.counters();
         assert_eq!((c.updates, c.under_mrfc, c.neutral), (0, 1, 1));
-        assert!(Mrafc::new(MrafcConfig {
-            itae_gain: -1.0,
-            ..MrafcConfig::default()
-        })
-        .is_err());
+        assert!(
+            Mrafc::new(MrafcConfig {
+                itae_gain: -1.0,
+                ..MrafcConfig::default()
+            })
+            .is_err()
+        );
     }
 
     #[test]

@@ -1,5 +1,5 @@
 //! Model-referenced fuzzy control, MRFC: the signal adapter in front of the servo
-//! (thesis §7.3, an extension of Lian's MRFC).
+//! (thesis Ch. 7, an extension of Lian's MRFC).
 //!
 //! MRFC corrects the reference command the servo sees so that the plant follows the
 //! reference model, whatever the servo law:
@@ -11,7 +11,7 @@
 //!   7.6–7.7), and so has the output;
 //! * the 49 rules of thesis Table 7.3 ([`RULE_TABLE`]) give the output set; in indices
 //!   `−3 … 3` the table is `clamp(i_ε + i_Δε, −3, 3)`;
-//! * the normalised output `F` is scaled by 12 (thesis §7.3).
+//! * the normalised output `F` is scaled by 12.
 //!
 //! For real time the thesis evaluates the rule base once, into a look-up table of the
 //! antecedents at resolution 0.05 (a 41 × 41 grid on `[−1, 1]²`), found by bisection and
@@ -341,7 +341,11 @@ mod tests {
         // PM∧ZE→PM 0.5, PM∧PL→PH 0.3: the aggregate rises 3x on [0, 1/6], is 0.5 to 5/6,
         // falls 3x to 0.3 at 0.9 and stays 0.3 to 1. Area 259/600, moment 1337/6000:
         // centroid 191/370.
-        assert!((cell(0.5, 0.1) - 191.0 / 370.0).abs() < 1e-5, "{}", cell(0.5, 0.1));
+        assert!(
+            (cell(0.5, 0.1) - 191.0 / 370.0).abs() < 1e-5,
+            "{}",
+            cell(0.5, 0.1)
+        );
         // Odd symmetry of the whole table.
         for i in 0..TABLE_POINTS {
             for j in 0..TABLE_POINTS {

@@ -1,8 +1,8 @@
 //! The reference model of thesis (7.2), discretised at the servo period.
 //!
 //! `Y_m(s)/R(s) = ω_n² / (s² + 2ζω_n s + ω_n²)`, the desired closed-loop response that MRFC
-//! tracks and the attribute extractor measures (thesis §7.2.2; the experiments use
-//! `ω_n = 5 rad/s, ζ = 0.91`, thesis §7.6). The model is discretised with a zero-order hold on
+//! tracks and the attribute extractor measures (the experiments of thesis Ch. 7
+//! use `ω_n = 5 rad/s, ζ = 0.91`). The model is discretised with a zero-order hold on
 //! `r`, which is exact for the piecewise-constant reference the servo sees: with the state
 //! `x = [y_m, ẏ_m]`, `x(k+1) = Φ x(k) + Γ r(k)`, `Φ = e^{AT}`, `Γ = A⁻¹(Φ − I)B`, computed in
 //! closed form for the under-damped, critically damped and over-damped cases. Its difference

@@ -2,7 +2,7 @@
 //!
 //! The thesis's velocity-feedback discrete PID acts on the error only through the integral; the
 //! proportional and derivative parts act on the measured output, so a reference step does not
-//! kick the valve (thesis §7.2.1):
+//! kick the valve:
 //!
 //! ```text
 //! u(k) = u(k−1) − K_P [y(k) − y(k−1)] + K_I [r(k) − y(k)] − K_D [y(k) − 2y(k−1) + y(k−2)]
@@ -17,7 +17,7 @@
 //! its anti-wind-up (the velocity form stops integrating at the limit).
 //!
 //! The gains change from the next sample; the velocity form carries `u(k−1)`, so a change is
-//! bumpless. Ranges: `K_P ∈ [0, 10]`, `K_I ∈ [0, 1]`, `K_D ∈ [0, 80]` (thesis §7.4), the
+//! bumpless. Ranges: `K_P ∈ [0, 10]`, `K_I ∈ [0, 1]`, `K_D ∈ [0, 80]` (thesis Ch. 7), the
 //! ranges MRAFC scales its corrections to.
 
 /// The three gains of (7.1).
@@ -47,7 +47,7 @@ impl Gains {
     }
 }
 
-/// The gains of the thesis's case study before it is detuned (thesis §7.6):
+/// The gains of the thesis's case study before it is detuned (thesis Ch. 7):
 /// `K_P = 4.3, K_I = 0.077, K_D = 2.2`.
 pub const THESIS_GOOD_GAINS: Gains = Gains {
     kp: 4.3,
@@ -55,7 +55,7 @@ pub const THESIS_GOOD_GAINS: Gains = Gains {
     kd: 2.2,
 };
 
-/// The allowed range of each gain, `[0, 10]`, `[0, 1]`, `[0, 80]` (thesis §7.4).
+/// The allowed range of each gain, `[0, 10]`, `[0, 1]`, `[0, 80]` (thesis Ch. 7).
 pub const GAIN_RANGES: [(f64, f64); 3] = [(0.0, 10.0), (0.0, 1.0), (0.0, 80.0)];
 
 /// The names of the gains, in the order of [`Gains::as_array`].
@@ -286,7 +286,10 @@ mod tests {
         assert_eq!(s.gains(), THESIS_GOOD_GAINS);
         assert!(s.set_gains(Gains::from_array([10.0, 1.0, 80.0])).is_ok());
         assert!(s.set_gains(Gains::from_array([-0.1, 0.0, 0.0])).is_err());
-        assert!(s.set_gains(Gains::from_array([f64::NAN, 0.0, 0.0])).is_err());
+        assert!(
+            s.set_gains(Gains::from_array([f64::NAN, 0.0, 0.0]))
+                .is_err()
+        );
     }
 
     #[test]
