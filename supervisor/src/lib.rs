@@ -69,5 +69,6 @@ pub mod fuzzy;
 pub mod mrafc;
 pub mod mrfc;
 pub mod reference_model;
+pub mod replay;
 pub mod selector;
 pub mod servo;
