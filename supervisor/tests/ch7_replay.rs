@@ -2,6 +2,8 @@
 //! direct loop (no network), with the rig's sensor (0.025 mm resolution) and seeded white
 //! noise of 0.01 mm before it.
 
+#![allow(clippy::unwrap_used)] // test helpers outside #[test] fns: a failure here is a test failure
+
 use ncs_protocol::time::TimeDelta;
 use ncs_supervisor::replay::{ReplayConfig, ReplaySummary, Supervision, run};
 use ncs_supervisor::selector::Mode;
