@@ -1,6 +1,7 @@
 //! The four runs of the case study of thesis Ch. 7 on the `hydraulic` plant's X axis, in one
 //! process (no network): prints, per run, the two energies of thesis Table 7.8, the time in
-//! each mode and the gains after each measured step.
+//! each mode and the final gains (with `verbose`, every measured step), and a fifth run,
+//! auto-switching with the selector's hysteresis band and dwell time (`auto-h`).
 //!
 //! `cargo run --release -p ncs-supervisor --example ch7_replay -- [NOISE_MM] [SEEDS] [verbose]`
 //! (`NOISE_MM`: the standard deviation of white measurement noise before the transducer's
@@ -56,9 +57,18 @@ fn main() {
     println!(
         "run     sum(du)^2 [mA^2]     sum(ym-y)^2 [mm^2]   sum(r-y)^2 [mm^2]   s in ALL-OFF/MRFC/MRAFC   final gains"
     );
-    for s in Supervision::ALL {
+    // The four runs of thesis Table 7.8, then auto-switching with the selector's hysteresis
+    // band (0.2) and minimum dwell time (20 s).
+    let mut held = config.clone();
+    held.selector.hysteresis = 0.2;
+    held.selector.min_dwell = TimeDelta::from_millis(20_000);
+    let cases = Supervision::ALL
+        .iter()
+        .map(|&s| (s.name(), &config, s))
+        .chain([("auto-h", &held, Supervision::Auto)]);
+    for (name, config, s) in cases {
         let mut runs: Vec<ReplaySummary> = (0..seeds)
-            .map(|seed| replay(&config, s, noise, seed))
+            .map(|seed| replay(config, s, noise, seed))
             .collect();
         runs.sort_by(|a, b| a.control_energy.total_cmp(&b.control_energy));
         let mid = &runs[runs.len() / 2];
@@ -67,7 +77,7 @@ fn main() {
         let g = mid.events.last().map(|e| e.gains_after.as_array());
         println!(
             "{:6}  {:>9.1} [{:.1}..{:.1}]  {:>9.2} [{:.2}..{:.2}]  {:>9.2}  {:>5.1}/{:>5.1}/{:>5.1}  {:?}",
-            s.name(),
+            name,
             mid.control_energy,
             runs[0].control_energy,
             runs[runs.len() - 1].control_energy,
