@@ -17,6 +17,8 @@
 //! | [`mrafc`] | Figs. 7.8–7.9, Table 7.5 | the 30 rules and the gain update law |
 //! | [`selector`] | Fig. 7.11, Table 7.6 | zero-order TSK selection of ALL-OFF, MRFC, MRAFC |
 //! | [`fuzzy`] | — | membership functions and centroid defuzzification |
+//! | [`law`] | (7.1) | the servo as the controller node's strategy `servo`, behind `ncs_control::law::ControlLaw` |
+//! | [`replay`] | the case study of Ch. 7 | the cores in a direct loop around one plant, Table 7.8's energies |
 //!
 //! Driving the servo layer once per servo period, and the supervisory layer once per step:
 //!
@@ -66,6 +68,7 @@
 pub mod attributes;
 pub mod evaluator;
 pub mod fuzzy;
+pub mod law;
 pub mod mrafc;
 pub mod mrfc;
 pub mod reference_model;
