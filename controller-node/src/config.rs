@@ -75,6 +75,7 @@ use ncs_protocol::time::TimeDelta;
 use serde::{Deserialize, Deserializer, Serialize};
 
 pub use crate::kind::StrategyKind;
+pub use ncs_supervisor::law::ServoSection;
 pub use crate::switch::SwitchEntry;
 
 /// One PID for every channel, or one per channel.
@@ -179,6 +180,9 @@ pub struct ControllerConfig {
     /// H-infinity settings for `hinf` (the gains are required then).
     #[serde(default)]
     pub hinf: HinfSection,
+    /// The thesis's Ch. 7 I-PD servo for `servo` (defaults: its good gains).
+    #[serde(default)]
+    pub servo: ServoSection,
     /// Law switches during the run, in time order (`[[controller.switch]]`, see
     /// [`crate::switch`]); every strategy named is built from its own section.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
@@ -208,6 +212,7 @@ impl Default for ControllerConfig {
             pid: PidSection::default(),
             mpc: MpcConfig::default(),
             hinf: HinfSection::default(),
+            servo: ServoSection::default(),
             switch: Vec::new(),
             switch_rate_limit: None,
         }
@@ -581,6 +586,9 @@ pub enum ConfigError {
     /// A `pid` law cannot be built.
     #[error("controller.pid: {0}")]
     PidLaw(#[source] ncs_control::pid::PidLawError),
+    /// The `servo` law cannot be built (its message names the key).
+    #[error("{0}")]
+    Servo(#[source] ncs_supervisor::law::ServoLawError),
     /// A switch is not after the one before it (or not after the start).
     #[error("controller.switch[{index}].at = {at}: switches must be in time order, after {after}")]
     SwitchOrder {

@@ -21,6 +21,9 @@ pub enum StrategyKind {
     /// state packets, the newest sample only: `u` held at the actuator, or a short predicted
     /// sequence (`controller.hinf.sequence-length`).
     Hinf,
+    /// The thesis's Ch. 7 I-PD servo of (7.1) with its dead-band term, per channel: only `u(k)`
+    /// is sent.
+    Servo,
 }
 
 impl StrategyKind {
@@ -32,6 +35,7 @@ impl StrategyKind {
             StrategyKind::Pid => "pid",
             StrategyKind::Mpc => "mpc",
             StrategyKind::Hinf => "hinf",
+            StrategyKind::Servo => "servo",
         }
     }
 }
