@@ -10,7 +10,12 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-const NODE_BINARIES: [&str; 4] = ["plant-sim", "sensor-node", "controller-node", "actuator-node"];
+const NODE_BINARIES: [&str; 4] = [
+    "plant-sim",
+    "sensor-node",
+    "controller-node",
+    "actuator-node",
+];
 
 fn units_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/systemd")
@@ -80,7 +85,10 @@ fn every_flag_the_units_pass_is_one_the_binary_takes() {
     for name in NODE_BINARIES {
         let text = help(&binary(name), &[]);
         for flag in &node_flags {
-            assert!(text.contains(flag.as_str()), "{name} has no {flag}:\n{text}");
+            assert!(
+                text.contains(flag.as_str()),
+                "{name} has no {flag}:\n{text}"
+            );
         }
     }
     let clock = exec_start(&unit("ncs-clocksync.service"));
@@ -90,7 +98,10 @@ fn every_flag_the_units_pass_is_one_the_binary_takes() {
     );
     let text = help(&binary("clocksync"), &["serve"]);
     for flag in flags(&clock) {
-        assert!(text.contains(flag.as_str()), "clocksync serve has no {flag}:\n{text}");
+        assert!(
+            text.contains(flag.as_str()),
+            "clocksync serve has no {flag}:\n{text}"
+        );
     }
 }
 
@@ -102,7 +113,8 @@ fn the_node_line_makes_a_fresh_output_directory_and_passes_the_settings() {
         .parent()
         .expect("the binaries' directory")
         .to_path_buf();
-    let expanded = expand(&line, "sensor-node").replace("/usr/local/bin", &bin_dir.to_string_lossy());
+    let expanded =
+        expand(&line, "sensor-node").replace("/usr/local/bin", &bin_dir.to_string_lossy());
     let words = expanded
         .strip_prefix("/bin/sh -c '")
         .and_then(|rest| rest.strip_suffix('\''))
@@ -117,14 +129,23 @@ fn the_node_line_makes_a_fresh_output_directory_and_passes_the_settings() {
         .output()
         .expect("running the unit's line");
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(78), "exit status, stderr:\n{stderr}");
+    assert_eq!(
+        out.status.code(),
+        Some(78),
+        "exit status, stderr:\n{stderr}"
+    );
     assert!(
         stderr.contains("no-such-experiment.toml"),
         "the error names the experiment file:\n{stderr}"
     );
     let runs: Vec<_> = std::fs::read_dir(state.path().join("runs"))
         .expect("runs/ made under STATE_DIRECTORY")
-        .map(|e| e.expect("a directory entry").file_name().to_string_lossy().into_owned())
+        .map(|e| {
+            e.expect("a directory entry")
+                .file_name()
+                .to_string_lossy()
+                .into_owned()
+        })
         .collect();
     assert_eq!(runs.len(), 1, "one output directory: {runs:?}");
     let name = &runs[0];
@@ -167,5 +188,8 @@ fn the_units_verify_where_systemd_is_installed() {
         .expect("running systemd-analyze");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "systemd-analyze verify:\n{stderr}");
-    assert!(stderr.trim().is_empty(), "systemd-analyze verify warns:\n{stderr}");
+    assert!(
+        stderr.trim().is_empty(),
+        "systemd-analyze verify warns:\n{stderr}"
+    );
 }
