@@ -75,8 +75,8 @@ use ncs_protocol::time::TimeDelta;
 use serde::{Deserialize, Deserializer, Serialize};
 
 pub use crate::kind::StrategyKind;
-pub use ncs_supervisor::law::ServoSection;
 pub use crate::switch::SwitchEntry;
+pub use ncs_supervisor::law::ServoSection;
 
 /// One PID for every channel, or one per channel.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

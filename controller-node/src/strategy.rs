@@ -22,8 +22,8 @@ use ncs_control::gpc_ncs::{ControllerConfigError, GpcNcs};
 use ncs_control::hinf::feedback::HinfFeedback;
 use ncs_control::mpc::Mpc;
 use ncs_control::pid::{PidLaw, PidLawError};
-use ncs_supervisor::law::ServoLaw;
 use ncs_protocol::time::TimeDelta;
+use ncs_supervisor::law::ServoLaw;
 
 use ncs_control::gpc::per_channel;
 use ncs_control::gpc_ncs::ReferenceList;
@@ -108,9 +108,7 @@ pub(crate) fn build_law(
         StrategyKind::Hinf => Box::new(hinf_core(config, period)?),
         StrategyKind::Servo => {
             let references = config.reference.build(config.servo.channels)?;
-            Box::new(
-                ServoLaw::new(&config.servo, references, period).map_err(ConfigError::Servo)?,
-            )
+            Box::new(ServoLaw::new(&config.servo, references, period).map_err(ConfigError::Servo)?)
         }
     })
 }

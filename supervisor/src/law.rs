@@ -419,7 +419,10 @@ mod tests {
     fn gains_are_parameters_within_the_thesis_ranges() {
         let mut l = law(2, 0.0);
         let names: Vec<String> = l.parameters().into_iter().map(|p| p.name).collect();
-        assert_eq!(names, ["kp[0]", "ki[0]", "kd[0]", "kp[1]", "ki[1]", "kd[1]"]);
+        assert_eq!(
+            names,
+            ["kp[0]", "ki[0]", "kd[0]", "kp[1]", "ki[1]", "kd[1]"]
+        );
         l.set_parameter("kd[1]", 80.0).unwrap();
         assert_eq!(l.servos()[1].gains().kd, 80.0);
         let e = l.set_parameter("ki[0]", 1.5).unwrap_err().to_string();

@@ -82,7 +82,10 @@ fn the_thesis_servo_tracks_the_square_wave_on_the_hydraulic_axis() {
         let window = &x[j * HALF..(j + 1) * HALF];
         let target = if j % 2 == 0 { 5.0 } else { -5.0 };
         let a = extract(window, target, 0.005).unwrap();
-        assert!(a.rise_time > 0.5 && a.rise_time < 0.8, "half-cycle {j}: {a:?}");
+        assert!(
+            a.rise_time > 0.5 && a.rise_time < 0.8,
+            "half-cycle {j}: {a:?}"
+        );
         assert!(a.overshoot < 0.01, "half-cycle {j}: {a:?}");
         assert!(a.offset.abs() < 0.005, "half-cycle {j}: {a:?}");
     }
