@@ -47,7 +47,7 @@ fn run(dir: &Path) -> (PathBuf, RunSummary) {
         "network.downlink.profile={delay={base=\"0.5ms\"}}",
     ];
     let overrides: Vec<Override> = sets.iter().map(|s| Override::parse(s).unwrap()).collect();
-    let experiment = Experiment::load_with_overrides(&default_config(), &overrides).unwrap();
+    let experiment = Experiment::load_with_overrides(default_config(), &overrides).unwrap();
     let out = dir.join("run");
     let summary = engine::run(&experiment, &out).unwrap();
     (out, summary)
