@@ -1,7 +1,14 @@
 //! The web tier of ncs: the thesis's web server and middle server (thesis §6.3 to §6.5) in
-//! one process.
+//! one process, the only peer that sends the nodes supervisory commands.
 //!
-//! - [`store`]: users, sessions, bookings and the audit log in SQLite.
+//! - [`store`]: users, sessions, bookings and the audit log in SQLite;
+//! - [`service`]: the REST routes over the token and booking core (`ncs_web_core`), the
+//!   store and the plant;
+//! - [`plant`]: the controller's law (parameter ranges) and the run-control link to the nodes.
+//!
+//! `docs/web.md` describes the routes, the levels and the token rules.
 #![forbid(unsafe_code)]
 
+pub mod plant;
+pub mod service;
 pub mod store;

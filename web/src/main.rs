@@ -1,1 +1,215 @@
-fn main() {}
+//! `ncs-web`: the web tier's service and its user administration.
+//!
+//! ```text
+//! ncs-web user add NAME --level 0|1|2 --password-file FILE --db PATH
+//! ncs-web user list --db PATH
+//! ncs-web serve --db PATH [--listen ADDR] [--experiment FILE --to ROLE=ADDR ...]
+//! ```
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::Arc;
+
+use anyhow::Context as _;
+use clap::{Parser, Subcommand};
+use ncs_experiment::{Experiment, NodeAddress, Target};
+use ncs_web::plant::{CommandLink, LawInfo};
+use ncs_web::service::{App, PlantAccess, ServiceConfig, SystemClock, serve};
+use ncs_web::store::Store;
+use ncs_web_core::{Level, Time};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "ncs-web",
+    about = "The web tier: users, the control token, bookings and commands over HTTP"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Manage users.
+    User {
+        #[command(subcommand)]
+        action: UserAction,
+    },
+    /// Run the HTTP service.
+    Serve(ServeArgs),
+}
+
+#[derive(Subcommand, Debug)]
+enum UserAction {
+    /// Add a user; the password is read from a file (its one trailing newline dropped).
+    Add {
+        /// The user name: 1 to 64 letters, digits, '.', '_' or '-'.
+        name: String,
+        /// 0 guest (watch), 1 operator (token, commands, bookings), 2 administrator.
+        #[arg(long)]
+        level: Level,
+        /// A file holding the password (at least 8 characters).
+        #[arg(long)]
+        password_file: PathBuf,
+        /// The SQLite store (created if missing).
+        #[arg(long)]
+        db: PathBuf,
+    },
+    /// List the users and their levels.
+    List {
+        /// The SQLite store.
+        #[arg(long)]
+        db: PathBuf,
+    },
+}
+
+#[derive(clap::Args, Debug)]
+struct ServeArgs {
+    /// The SQLite store (created if missing).
+    #[arg(long)]
+    db: PathBuf,
+    /// Where to listen for HTTP.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    listen: SocketAddr,
+    /// The experiment file: run id, key and period for run control, the controller's law
+    /// for parameter ranges, the plant's name.
+    #[arg(long)]
+    experiment: Option<PathBuf>,
+    /// A node to send run control to, as ROLE=ADDR (repeat; needs --experiment).
+    #[arg(long = "to", value_name = "ROLE=ADDR", requires = "experiment")]
+    to: Vec<NodeAddress>,
+    /// Keep-alive interval, e.g. `60s`.
+    #[arg(long, default_value = "60s")]
+    keep_alive: String,
+    /// Grace after a missed keep-alive, e.g. `15s`.
+    #[arg(long, default_value = "15s")]
+    grace: String,
+    /// Longest hold of the token without an extension, e.g. `30min`.
+    #[arg(long, default_value = "30min")]
+    max_hold: String,
+    /// Most sessions at once.
+    #[arg(long, default_value_t = 32)]
+    quota: usize,
+    /// Mark the session cookie Secure (behind a TLS proxy).
+    #[arg(long)]
+    secure_cookie: bool,
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::User { action } => user(action),
+        Command::Serve(args) => run_service(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(error) => {
+            eprintln!("ncs-web: {error:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn now() -> Time {
+    use ncs_web::service::Clock as _;
+    SystemClock.now()
+}
+
+fn read_password(path: &Path) -> anyhow::Result<String> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("--password-file {}", path.display()))?;
+    let password = text
+        .strip_suffix("\r\n")
+        .or_else(|| text.strip_suffix('\n'))
+        .unwrap_or(&text);
+    Ok(password.to_string())
+}
+
+fn user(action: UserAction) -> anyhow::Result<()> {
+    match action {
+        UserAction::Add {
+            name,
+            level,
+            password_file,
+            db,
+        } => {
+            let password = read_password(&password_file)?;
+            let store = Store::open(&db).with_context(|| format!("--db {}", db.display()))?;
+            store.add_user(&name, level, &password, now())?;
+            store.audit(
+                now(),
+                &name,
+                "user-added",
+                &format!("level {}", level.number()),
+            )?;
+            println!("added {name} at {level}");
+        }
+        UserAction::List { db } => {
+            let store = Store::open(&db).with_context(|| format!("--db {}", db.display()))?;
+            for user in store.users()? {
+                println!("{}\t{}", user.name, user.level.number());
+            }
+        }
+    }
+    Ok(())
+}
+
+fn millis(flag: &str, text: &str) -> anyhow::Result<i64> {
+    let delta = ncs_experiment::units::parse_duration(text)
+        .map_err(|e| anyhow::anyhow!("{flag} {text:?}: {e}"))?;
+    Ok(delta.as_nanos() / 1_000_000)
+}
+
+fn run_service(args: ServeArgs) -> anyhow::Result<()> {
+    let mut config = ServiceConfig {
+        secure_cookie: args.secure_cookie,
+        ..ServiceConfig::default()
+    };
+    config.supervisor.keep_alive_ms = millis("--keep-alive", &args.keep_alive)?;
+    config.supervisor.grace_ms = millis("--grace", &args.grace)?;
+    config.supervisor.max_hold_ms = millis("--max-hold", &args.max_hold)?;
+    config.supervisor.client_quota = args.quota;
+    let mut plant = PlantAccess::default();
+    if let Some(path) = &args.experiment {
+        let exp = Experiment::load(path).map_err(|e| anyhow::anyhow!("{e}"))?;
+        config.plant = exp.run.name.clone();
+        plant.law = Some(
+            LawInfo::from_experiment(&exp)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?,
+        );
+        if !args.to.is_empty() {
+            let key = exp.load_key(path).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let targets: Vec<Target> = args.to.iter().map(|&to| exp.nodes.target(to)).collect();
+            let link = CommandLink::new(exp.run.effective_run_id(), key, exp.run.period, targets)
+                .context("binding the supervisor's UDP socket")?;
+            plant.link = Some(link);
+        }
+    }
+    let store = Store::open(&args.db).with_context(|| format!("--db {}", args.db.display()))?;
+    let app = App::new(store, config, Arc::new(SystemClock), plant)?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the runtime")?;
+    runtime.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(args.listen)
+            .await
+            .with_context(|| format!("--listen {}", args.listen))?;
+        let local = listener.local_addr()?;
+        tracing::info!(%local, "Serving");
+        println!("http://{local}/");
+        let shutdown = async {
+            let _ = tokio::signal::ctrl_c().await;
+        };
+        serve(listener, app, shutdown).await.context("serving")
+    })
+}

@@ -12,8 +12,8 @@
 
 use std::path::Path;
 
-use argon2::password_hash::{PasswordHash, PasswordHasher, PasswordVerifier, SaltString};
 use argon2::Argon2;
+use argon2::password_hash::{PasswordHash, PasswordHasher, PasswordVerifier, SaltString};
 use ncs_web_core::{Booking, BookingId, Level, Time};
 use rusqlite::{Connection, OptionalExtension, params};
 
@@ -131,7 +131,13 @@ impl Store {
     // ---- users ----
 
     /// Adds `name` at `level` with `password` (hashed with argon2id and a fresh salt).
-    pub fn add_user(&self, name: &str, level: Level, password: &str, now: Time) -> Result<(), StoreError> {
+    pub fn add_user(
+        &self,
+        name: &str,
+        level: Level,
+        password: &str,
+        now: Time,
+    ) -> Result<(), StoreError> {
         check_name(name)?;
         let chars = password.chars().count();
         if chars < MIN_PASSWORD_LEN {
@@ -158,11 +164,16 @@ impl Store {
                 |row| Ok((row.get::<_, u8>(0)?, row.get::<_, String>(1)?)),
             )
             .optional()?;
-        row.map(|(level, hash)| Ok((User {
-            name: name.to_string(),
-            level: level_of(level, "users")?,
-        }, hash)))
-            .transpose()
+        row.map(|(level, hash)| {
+            Ok((
+                User {
+                    name: name.to_string(),
+                    level: level_of(level, "users")?,
+                },
+                hash,
+            ))
+        })
+        .transpose()
     }
 
     /// The user `name` if `password` is its password. Unknown users cost the same hashing
@@ -176,8 +187,12 @@ impl Store {
 
     /// Every user, by name.
     pub fn users(&self) -> Result<Vec<User>, StoreError> {
-        let mut stmt = self.conn.prepare("SELECT name, level FROM users ORDER BY name")?;
-        let rows = stmt.query_map([], |row| Ok((row.get::<_, String>(0)?, row.get::<_, u8>(1)?)))?;
+        let mut stmt = self
+            .conn
+            .prepare("SELECT name, level FROM users ORDER BY name")?;
+        let rows = stmt.query_map([], |row| {
+            Ok((row.get::<_, String>(0)?, row.get::<_, u8>(1)?))
+        })?;
         let mut users = Vec::new();
         for row in rows {
             let (name, level) = row?;
@@ -219,9 +234,9 @@ impl Store {
 
     /// The sessions still open (digest and user).
     pub fn open_sessions(&self) -> Result<Vec<(String, String)>, StoreError> {
-        let mut stmt = self
-            .conn
-            .prepare("SELECT digest, user FROM sessions WHERE ended_ms IS NULL ORDER BY started_ms")?;
+        let mut stmt = self.conn.prepare(
+            "SELECT digest, user FROM sessions WHERE ended_ms IS NULL ORDER BY started_ms",
+        )?;
         let rows = stmt.query_map([], |row| Ok((row.get(0)?, row.get(1)?)))?;
         Ok(rows.collect::<Result<_, _>>()?)
     }
@@ -292,15 +307,18 @@ impl Store {
 
 /// A valid argon2id hash of a random password, verified against when the user is unknown so
 /// that a wrong name takes as long as a wrong password.
-const DUMMY_HASH: &str =
-    "$argon2id$v=19$m=19456,t=2,p=1$c29tZXNhbHRzb21lc2FsdA$Bw5Rj2C0g7mW8a0d7B9Jc4mHqAGr3kH7m8R2d1sKc9Q";
+pub const DUMMY_HASH: &str = "$argon2id$v=19$m=19456,t=2,p=1$c29tZXNhbHRzb21lc2FsdA$Bw5Rj2C0g7mW8a0d7B9Jc4mHqAGr3kH7m8R2d1sKc9Q";
 
 fn check_name(name: &str) -> Result<(), StoreError> {
     let ok = (1..=64).contains(&name.len())
         && name
             .chars()
             .all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'));
-    if ok { Ok(()) } else { Err(StoreError::BadName(name.to_string())) }
+    if ok {
+        Ok(())
+    } else {
+        Err(StoreError::BadName(name.to_string()))
+    }
 }
 
 fn level_of(n: u8, table: &'static str) -> Result<Level, StoreError> {
@@ -324,8 +342,11 @@ pub fn hash_password(password: &str) -> Result<String, StoreError> {
 
 /// Whether `password` matches the PHC string `hash` (false for a malformed hash).
 pub fn verify_password(password: &str, hash: &str) -> bool {
-    PasswordHash::new(hash)
-        .is_ok_and(|parsed| Argon2::default().verify_password(password.as_bytes(), &parsed).is_ok())
+    PasswordHash::new(hash).is_ok_and(|parsed| {
+        Argon2::default()
+            .verify_password(password.as_bytes(), &parsed)
+            .is_ok()
+    })
 }
 
 #[cfg(test)]
@@ -339,7 +360,9 @@ mod tests {
     #[test]
     fn a_user_logs_in_with_its_password_only_and_the_hash_is_argon2id() {
         let store = Store::open_in_memory().unwrap();
-        store.add_user("ann", Level::Operator, "correct horse", t(0)).unwrap();
+        store
+            .add_user("ann", Level::Operator, "correct horse", t(0))
+            .unwrap();
         assert_eq!(
             store.verify_user("ann", "correct horse").unwrap(),
             Some(User {
@@ -357,8 +380,12 @@ mod tests {
     #[test]
     fn two_users_with_one_password_get_different_hashes() {
         let store = Store::open_in_memory().unwrap();
-        store.add_user("ann", Level::Operator, "same password", t(0)).unwrap();
-        store.add_user("bob", Level::Admin, "same password", t(0)).unwrap();
+        store
+            .add_user("ann", Level::Operator, "same password", t(0))
+            .unwrap();
+        store
+            .add_user("bob", Level::Admin, "same password", t(0))
+            .unwrap();
         let (_, a) = store.user_hash("ann").unwrap().unwrap();
         let (_, b) = store.user_hash("bob").unwrap().unwrap();
         assert_ne!(a, b, "fresh salt per user");
@@ -367,14 +394,19 @@ mod tests {
     #[test]
     fn duplicate_names_bad_names_and_short_passwords_are_refused() {
         let store = Store::open_in_memory().unwrap();
-        store.add_user("ann", Level::Guest, "long enough", t(0)).unwrap();
+        store
+            .add_user("ann", Level::Guest, "long enough", t(0))
+            .unwrap();
         assert!(matches!(
             store.add_user("ann", Level::Admin, "long enough", t(0)),
             Err(StoreError::UserExists(_))
         ));
         for bad in ["", "has space", "semi;colon", &"x".repeat(65)] {
             assert!(
-                matches!(store.add_user(bad, Level::Guest, "long enough", t(0)), Err(StoreError::BadName(_))),
+                matches!(
+                    store.add_user(bad, Level::Guest, "long enough", t(0)),
+                    Err(StoreError::BadName(_))
+                ),
                 "{bad:?}"
             );
         }
@@ -402,7 +434,9 @@ mod tests {
         let path = dir.path().join("web.sqlite");
         {
             let store = Store::open(&path).unwrap();
-            store.add_user("ann", Level::Admin, "long enough", t(0)).unwrap();
+            store
+                .add_user("ann", Level::Admin, "long enough", t(0))
+                .unwrap();
             store.session_started("d1", "ann", t(1)).unwrap();
             store.session_started("d2", "ann", t(2)).unwrap();
             store.session_ended("d1", t(3), "logout").unwrap();
@@ -421,22 +455,31 @@ mod tests {
         }
         let store = Store::open(&path).unwrap();
         assert!(store.verify_user("ann", "long enough").unwrap().is_some());
-        assert_eq!(store.open_sessions().unwrap(), vec![("d2".to_string(), "ann".to_string())]);
+        assert_eq!(
+            store.open_sessions().unwrap(),
+            vec![("d2".to_string(), "ann".to_string())]
+        );
         assert_eq!(store.end_open_sessions(t(7), "restart").unwrap(), 1);
         assert!(store.open_sessions().unwrap().is_empty());
-        assert_eq!(store.bookings().unwrap(), vec![Booking {
-            id: BookingId(4),
-            user: "ann".into(),
-            start: t(100),
-            end: t(200),
-        }]);
-        assert_eq!(store.audit_rows(0, 10).unwrap(), vec![AuditRow {
-            id: 1,
-            at: 6,
-            user: "ann".into(),
-            kind: "connected".into(),
-            detail: "level 2".into(),
-        }]);
+        assert_eq!(
+            store.bookings().unwrap(),
+            vec![Booking {
+                id: BookingId(4),
+                user: "ann".into(),
+                start: t(100),
+                end: t(200),
+            }]
+        );
+        assert_eq!(
+            store.audit_rows(0, 10).unwrap(),
+            vec![AuditRow {
+                id: 1,
+                at: 6,
+                user: "ann".into(),
+                kind: "connected".into(),
+                detail: "level 2".into(),
+            }]
+        );
     }
 
     #[test]
@@ -445,16 +488,28 @@ mod tests {
         for i in 0..10 {
             store.audit(t(i), "ann", "k", &i.to_string()).unwrap();
         }
-        let ids: Vec<i64> = store.audit_rows(0, 3).unwrap().iter().map(|r| r.id).collect();
+        let ids: Vec<i64> = store
+            .audit_rows(0, 3)
+            .unwrap()
+            .iter()
+            .map(|r| r.id)
+            .collect();
         assert_eq!(ids, vec![8, 9, 10]);
-        let ids: Vec<i64> = store.audit_rows(8, 100).unwrap().iter().map(|r| r.id).collect();
+        let ids: Vec<i64> = store
+            .audit_rows(8, 100)
+            .unwrap()
+            .iter()
+            .map(|r| r.id)
+            .collect();
         assert_eq!(ids, vec![9, 10]);
     }
 
     #[test]
     fn a_corrupt_level_is_an_error_not_a_panic() {
         let store = Store::open_in_memory().unwrap();
-        store.add_user("ann", Level::Guest, "long enough", t(0)).unwrap();
+        store
+            .add_user("ann", Level::Guest, "long enough", t(0))
+            .unwrap();
         // The CHECK constraint keeps levels in range; drop it to simulate a foreign writer.
         store.conn.execute_batch(
             "CREATE TABLE u2 AS SELECT * FROM users; DROP TABLE users; ALTER TABLE u2 RENAME TO users;
