@@ -1,4 +1,5 @@
 //! The `ncs-web` binary: `user add` and `user list`, and `serve` answering on a port.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;

@@ -1,6 +1,7 @@
 //! `/api/command` to the loop: the service on a real loopback listener, its run-control
 //! packets received on a loopback UDP socket and handed to the real controller and actuator
 //! cores, which change state; packets that did not come from the service are refused.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::Arc;

@@ -1,5 +1,6 @@
 //! The REST routes in process: sessions, the rate limit, the token, commands, bookings, the
 //! audit log, and the error bodies.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod support;
 

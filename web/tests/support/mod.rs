@@ -1,6 +1,6 @@
 //! An in-process harness: the router driven through `tower::ServiceExt::oneshot`, with a
 //! manual clock.
-#![allow(dead_code)]
+#![allow(dead_code, clippy::unwrap_used, clippy::expect_used)]
 
 use std::sync::Arc;
 
