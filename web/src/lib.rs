@@ -1,5 +1,5 @@
-//! The web tier of ncs: the thesis's web server and middle server (thesis §6.3 to §6.5) in
-//! one process, the only peer that sends the nodes supervisory commands.
+//! The web tier of ncs: the thesis's web server and middle server (thesis Ch. 6) in one
+//! process, between the users' browsers or scripts and the nodes' run control.
 //!
 //! - [`store`]: users, sessions, bookings and the audit log in SQLite;
 //! - [`service`]: the REST routes over the token and booking core (`ncs_web_core`), the

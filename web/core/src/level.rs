@@ -1,4 +1,4 @@
-//! The access levels of thesis §6.4: guest, operator ("normal user"), administrator.
+//! The access levels of thesis Ch. 6: guest, operator ("normal user"), administrator.
 
 use std::fmt;
 use std::str::FromStr;

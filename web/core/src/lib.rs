@@ -2,7 +2,7 @@
 //! the plant, who waits for it, for how long a holder keeps it, the booked slots, the login
 //! rate limit, and one audit [`Event`] for every transition.
 //!
-//! The thesis's middle server (thesis §6.5, Table 6.2) grants one user at a time the right to
+//! The thesis's middle server (thesis Ch. 6, Table 6.2) grants one user at a time the right to
 //! change a system's parameters and main states, first come first served among the users of
 //! the highest access level, passes it to the longest-waiting eligible user when the holder
 //! leaves, and drops clients whose keep-alive lapses. This crate is that logic with the
