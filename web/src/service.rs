@@ -814,21 +814,14 @@ async fn book(State(app): State<Arc<App>>, headers: HeaderMap, body: Bytes) -> A
     let result = inner
         .supervisor
         .handle_book(now, &session.user, session.level, start, end);
-    let booked = result.and_then(|id| {
-        inner
-            .supervisor
-            .bookings()
-            .into_iter()
-            .find(|b| b.id == id)
-            .ok_or(Refusal::UnknownClient)
-    });
-    let booking = match booked {
-        Ok(booking) => booking,
+    let booking = match result {
+        Ok(id) => inner.supervisor.booking(id).cloned(),
         Err(refusal) => {
             inner.drain();
             return Err(refusal.into());
         }
     };
+    let booking = booking.ok_or_else(|| ApiError::internal("an accepted booking vanished"))?;
     // Stored before its events are audited, so a crash in between loses no booking.
     inner.store.add_booking(&booking, now)?;
     inner.drain();

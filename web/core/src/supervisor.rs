@@ -695,6 +695,11 @@ impl Supervisor {
         all
     }
 
+    /// The booking numbered `id`.
+    pub fn booking(&self, id: BookingId) -> Option<&Booking> {
+        self.bookings.get(&id)
+    }
+
     /// Whether `client` holds the token.
     pub fn holds(&self, client: ClientId) -> bool {
         self.hold.as_ref().is_some_and(|h| h.client == client)
