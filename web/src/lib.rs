@@ -4,11 +4,13 @@
 //! - [`store`]: users, sessions, bookings and the audit log in SQLite;
 //! - [`service`]: the REST routes over the token and booking core (`ncs_web_core`), the
 //!   store and the plant;
+//! - [`instant`]: instants as the API takes them (Unix milliseconds or RFC 3339);
 //! - [`plant`]: the controller's law (parameter ranges) and the run-control link to the nodes.
 //!
 //! `docs/web.md` describes the routes, the levels and the token rules.
 #![forbid(unsafe_code)]
 
+pub mod instant;
 pub mod plant;
 pub mod service;
 pub mod store;

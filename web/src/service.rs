@@ -782,12 +782,6 @@ async fn execute(
     }
 }
 
-#[derive(Deserialize)]
-struct BookingRequest {
-    start: i64,
-    end: i64,
-}
-
 async fn bookings(State(app): State<Arc<App>>, headers: HeaderMap) -> ApiResult {
     let now = app.clock.now();
     let mut inner = app.lock()?;
@@ -806,11 +800,12 @@ async fn book(State(app): State<Arc<App>>, headers: HeaderMap, body: Bytes) -> A
     let now = app.clock.now();
     let mut inner = app.lock()?;
     let session = inner.live_session(&headers, now)?;
-    let request: BookingRequest = parse(&body)?;
-    let (start, end) = (
-        Time::from_millis(request.start),
-        Time::from_millis(request.end),
-    );
+    let request: Value = parse(&body)?;
+    let instant = |field: &str| {
+        crate::instant::parse_instant(field, request.get(field).unwrap_or(&Value::Null))
+            .map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, e))
+    };
+    let (start, end) = (instant("start")?, instant("end")?);
     let result = inner
         .supervisor
         .handle_book(now, &session.user, session.level, start, end);

@@ -400,6 +400,27 @@ async fn bookings_are_listed_and_overlaps_refused_with_409() {
         .post("/api/bookings", &bob, json!({ "start": "soon" }))
         .await;
     assert_eq!(reply.status, StatusCode::BAD_REQUEST);
+    assert!(reply.body["message"].as_str().unwrap().contains("RFC 3339"));
+    // RFC 3339 instants work too (START is 2027-01-15T08:00:00Z): 08:30 to 09:30+01:00 is
+    // empty, 08:30 to 09:40+01:00 is ten minutes.
+    let rfc = |start: &str, end: &str| json!({ "start": start, "end": end });
+    let reply = h
+        .post(
+            "/api/bookings",
+            &bob,
+            rfc("2027-01-15T08:30:00Z", "2027-01-15T09:30:00+01:00"),
+        )
+        .await;
+    assert_eq!(reply.status, StatusCode::UNPROCESSABLE_ENTITY);
+    let reply = h
+        .post(
+            "/api/bookings",
+            &bob,
+            rfc("2027-01-15T08:30:00Z", "2027-01-15T09:40:00+01:00"),
+        )
+        .await;
+    assert_eq!(reply.status, StatusCode::CREATED);
+    assert_eq!(reply.body["end"], t0 + 40 * min);
     let list = h.get("/api/bookings", &gus).await;
     assert_eq!(list.status, StatusCode::OK);
     let users: Vec<&str> = list.body["bookings"]
@@ -408,7 +429,7 @@ async fn bookings_are_listed_and_overlaps_refused_with_409() {
         .iter()
         .map(|b| b["user"].as_str().unwrap())
         .collect();
-    assert_eq!(users, vec!["ann", "bob"]);
+    assert_eq!(users, vec!["ann", "bob", "bob"]);
     // At Ann's start she gets the token from Bob, the walk-in.
     h.post("/api/token", &bob, json!({})).await;
     for _ in 0..20 {
