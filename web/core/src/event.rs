@@ -3,7 +3,7 @@
 use std::fmt;
 
 use crate::level::Level;
-use crate::supervisor::{BookingId, ClientId, Refusal};
+use crate::refusal::{BookingId, ClientId, Refusal};
 use crate::time::Time;
 
 /// One transition, with who and when.

@@ -26,6 +26,7 @@
 pub mod event;
 pub mod level;
 pub mod login;
+pub mod refusal;
 pub mod supervisor;
 pub mod time;
 
