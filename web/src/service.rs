@@ -13,7 +13,7 @@ use std::sync::atomic::{AtomicI64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use axum::body::Bytes;
-use axum::extract::{ConnectInfo, FromRequestParts, Query, State};
+use axum::extract::{ConnectInfo, FromRequestParts, Path, Query, State};
 use axum::http::request::Parts;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
@@ -202,6 +202,9 @@ fn refusal_status(refusal: &Refusal) -> StatusCode {
         | Refusal::SomeoneWaits
         | Refusal::NothingToExtend
         | Refusal::Overlap { .. } => StatusCode::CONFLICT,
+        Refusal::NoSuchBooking { .. } => StatusCode::NOT_FOUND,
+        Refusal::NotYourBooking { .. } => StatusCode::FORBIDDEN,
+        Refusal::SlotOver { .. } => StatusCode::CONFLICT,
         Refusal::EmptySlot | Refusal::InPast | Refusal::TooLong { .. } => {
             StatusCode::UNPROCESSABLE_ENTITY
         }
@@ -260,6 +263,7 @@ impl App {
             .route("/api/token/preempt", post(preempt_token))
             .route("/api/command", post(command))
             .route("/api/bookings", get(bookings).post(book))
+            .route("/api/bookings/{id}", axum::routing::delete(cancel_booking))
             .route("/api/audit", get(audit))
             .fallback(not_found)
             .with_state(Arc::clone(self))
@@ -828,6 +832,34 @@ async fn book(State(app): State<Arc<App>>, headers: HeaderMap, body: Bytes) -> A
             "start": booking.start.millis(),
             "end": booking.end.millis(),
         }),
+    )
+}
+
+async fn cancel_booking(
+    State(app): State<Arc<App>>,
+    headers: HeaderMap,
+    Path(id): Path<String>,
+) -> ApiResult {
+    let now = app.clock.now();
+    let mut inner = app.lock()?;
+    let session = inner.live_session(&headers, now)?;
+    let id = id.parse().map(ncs_web_core::BookingId).map_err(|_| {
+        ApiError::new(
+            StatusCode::BAD_REQUEST,
+            format!("booking {id:?}: expected a booking number"),
+        )
+    })?;
+    let result = inner
+        .supervisor
+        .handle_cancel_booking(now, &session.user, session.level, id);
+    if result.is_ok() {
+        inner.store.remove_booking(id)?;
+    }
+    inner.drain();
+    result?;
+    ok(
+        StatusCode::OK,
+        json!({ "message": format!("booking {} cancelled", id.0) }),
     )
 }
 

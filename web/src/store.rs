@@ -258,6 +258,13 @@ impl Store {
         Ok(())
     }
 
+    /// Deletes a cancelled booking.
+    pub fn remove_booking(&self, id: BookingId) -> Result<(), StoreError> {
+        self.conn
+            .execute("DELETE FROM bookings WHERE id = ?1", params![id.0 as i64])?;
+        Ok(())
+    }
+
     /// Every booking, by start.
     pub fn bookings(&self) -> Result<Vec<Booking>, StoreError> {
         let mut stmt = self

@@ -430,6 +430,27 @@ async fn bookings_are_listed_and_overlaps_refused_with_409() {
         .map(|b| b["user"].as_str().unwrap())
         .collect();
     assert_eq!(users, vec!["ann", "bob", "bob"]);
+    // Cancelling: only the owner (or an administrator), only an existing booking.
+    let id = reply.body["id"].as_u64().unwrap();
+    let path = format!("/api/bookings/{id}");
+    assert_eq!(
+        h.call(Method::DELETE, &path, Some(&ann), None).await.status,
+        StatusCode::FORBIDDEN
+    );
+    assert_eq!(
+        h.call(Method::DELETE, &path, Some(&bob), None).await.status,
+        StatusCode::OK
+    );
+    assert_eq!(
+        h.call(Method::DELETE, &path, Some(&bob), None).await.status,
+        StatusCode::NOT_FOUND
+    );
+    assert_eq!(
+        h.call(Method::DELETE, "/api/bookings/x", Some(&bob), None)
+            .await
+            .status,
+        StatusCode::BAD_REQUEST
+    );
     // At Ann's start she gets the token from Bob, the walk-in.
     h.post("/api/token", &bob, json!({})).await;
     for _ in 0..20 {

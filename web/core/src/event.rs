@@ -130,7 +130,12 @@ pub enum EventKind {
         /// Its end (exclusive).
         end: Time,
     },
-    /// A booking was refused.
+    /// A booking was cancelled.
+    Cancelled {
+        /// The booking.
+        id: BookingId,
+    },
+    /// A booking or a cancellation was refused.
     BookingRefused {
         /// Why.
         refusal: Refusal,
@@ -165,6 +170,7 @@ impl EventKind {
             EventKind::Extended { .. } => "extended",
             EventKind::Curtailed { .. } => "curtailed",
             EventKind::Booked { .. } => "booked",
+            EventKind::Cancelled { .. } => "booking-cancelled",
             EventKind::BookingRefused { .. } => "booking-refused",
             EventKind::CommandAuthorized { .. } => "command-authorized",
             EventKind::CommandRefused { .. } => "command-refused",
@@ -202,6 +208,7 @@ impl fmt::Display for EventKind {
                     end.millis()
                 )
             }
+            EventKind::Cancelled { id } => write!(f, "booking {}", id.0),
             EventKind::BookingRefused { refusal } => write!(f, "{refusal}"),
             EventKind::CommandAuthorized { command } => write!(f, "{command}"),
             EventKind::CommandRefused { command, refusal } => write!(f, "{command}: {refusal}"),

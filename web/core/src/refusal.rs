@@ -55,6 +55,24 @@ pub enum Refusal {
         /// The maximum, in milliseconds.
         max_ms: i64,
     },
+    /// A booking number that does not exist.
+    #[error("there is no booking {}", id.0)]
+    NoSuchBooking {
+        /// The number.
+        id: BookingId,
+    },
+    /// A cancellation of another user's booking by a non-administrator.
+    #[error("booking {} is another user's; only an administrator may cancel it", id.0)]
+    NotYourBooking {
+        /// The booking.
+        id: BookingId,
+    },
+    /// A cancellation of a slot that has ended.
+    #[error("booking {} has ended", id.0)]
+    SlotOver {
+        /// The booking.
+        id: BookingId,
+    },
     /// A booking that overlaps another.
     #[error("the slot overlaps booking {}", id.0)]
     Overlap {

@@ -26,7 +26,9 @@
 //!   refused. At the start of a slot the booked user, if connected, gets the token (the walk-in
 //!   holder having been warned), and keeps it to the end of the slot; a booked user who
 //!   connects or asks during the slot gets it at once. A booked user who releases the token
-//!   during the slot lets walk-ins have it until they ask again.
+//!   during the slot lets walk-ins have it until they ask again. The owner or an
+//!   administrator may cancel a booking that has not ended; a holder whose deadline it set
+//!   gets the deadline it would have without it.
 //! - **Commands.** Changing a main state or a parameter needs the token; an emergency stop
 //!   needs only level L1 (every logged-in operator, token or not).
 //!
@@ -229,6 +231,9 @@ struct Hold {
     since: Time,
     deadline: Time,
     then: ReleaseReason,
+    /// The deadline before any cut by another user's booking: the grant or extension time
+    /// plus the hold limit, or the end of the holder's own slot.
+    limit: Time,
     /// The warnings (milliseconds before the deadline) still to give.
     pending: Vec<i64>,
 }
@@ -442,6 +447,9 @@ impl Supervisor {
         if deadline <= current {
             return Err(self.refuse(client, "extend", Refusal::NothingToExtend));
         }
+        if let Some(hold) = self.hold.as_mut() {
+            hold.limit = self.now.plus(self.config.max_hold_ms);
+        }
         self.set_deadline(deadline, then, Some(EventKind::Extended { deadline }));
         Ok(deadline)
     }
@@ -514,6 +522,75 @@ impl Supervisor {
         }
         self.advance(self.now);
         Ok(id)
+    }
+
+    /// Cancels booking `id` on behalf of `user` (its owner, or an administrator). A holder
+    /// whose deadline the booking set gets the deadline it would have without it.
+    pub fn handle_cancel_booking(
+        &mut self,
+        now: Time,
+        user: &str,
+        level: Level,
+        id: BookingId,
+    ) -> Result<(), Refusal> {
+        self.advance(now);
+        let checked = match self.bookings.get(&id) {
+            None => Err(Refusal::NoSuchBooking { id }),
+            Some(b) if b.user != user && level < Level::Admin => {
+                Err(Refusal::NotYourBooking { id })
+            }
+            Some(b) if b.end <= self.now => Err(Refusal::SlotOver { id }),
+            Some(b) => Ok(b.clone()),
+        };
+        let booking = match checked {
+            Ok(booking) => booking,
+            Err(refusal) => {
+                self.emit(
+                    user,
+                    None,
+                    EventKind::BookingRefused {
+                        refusal: refusal.clone(),
+                    },
+                );
+                return Err(refusal);
+            }
+        };
+        self.bookings.remove(&id);
+        self.started.remove(&id);
+        self.declined.remove(&id);
+        self.emit(user, None, EventKind::Cancelled { id });
+        let Some(hold) = self.hold.clone() else {
+            return Ok(());
+        };
+        let holder = self.user_of(hold.client).unwrap_or_default().to_string();
+        let own_slot = hold.then == ReleaseReason::SlotEnd
+            && holder == booking.user
+            && booking.is_active(self.now);
+        let cut_by_it = hold.then == ReleaseReason::BookingStart && hold.deadline == booking.start;
+        if !(own_slot || cut_by_it) {
+            return Ok(());
+        }
+        let limit = if own_slot {
+            self.now.plus(self.config.max_hold_ms)
+        } else {
+            hold.limit
+        };
+        if let Some(h) = self.hold.as_mut() {
+            h.limit = limit;
+        }
+        let (deadline, then) = self.capped(&holder, limit);
+        if deadline != hold.deadline {
+            let announce = if deadline > hold.deadline {
+                EventKind::Extended { deadline }
+            } else {
+                EventKind::Curtailed { deadline }
+            };
+            self.set_deadline(deadline, then, Some(announce));
+        } else if then != hold.then {
+            self.set_deadline(deadline, then, None);
+        }
+        self.advance(self.now);
+        Ok(())
     }
 
     /// Checks whether `client` may give a command of `class`; the outcome is audited under
@@ -722,7 +799,11 @@ impl Supervisor {
 
     /// A walk-in hold starting now: the full limit, or up to the next booking of another user.
     fn walk_in_deadline(&self, user: &str) -> (Time, ReleaseReason) {
-        let limit = self.now.plus(self.config.max_hold_ms);
+        self.capped(user, self.now.plus(self.config.max_hold_ms))
+    }
+
+    /// `limit`, or the start of the next booking of another user before it.
+    fn capped(&self, user: &str, limit: Time) -> (Time, ReleaseReason) {
         let next_booking = self
             .bookings
             .values()
@@ -741,9 +822,13 @@ impl Supervisor {
         };
         c.waiting = None;
         let user = c.user.clone();
+        let limit = match self.active_booking_of(&user) {
+            Some(b) => b.end,
+            None => self.now.plus(self.config.max_hold_ms),
+        };
         let (deadline, then) = match self.active_booking_of(&user) {
             Some(b) => (b.end, ReleaseReason::SlotEnd),
-            None => self.walk_in_deadline(&user),
+            None => self.capped(&user, limit),
         };
         let reason = if then == ReleaseReason::SlotEnd && reason != GrantReason::Preemption {
             GrantReason::Booking
@@ -756,6 +841,7 @@ impl Supervisor {
             since: self.now,
             deadline,
             then,
+            limit,
             pending: Vec::new(),
         });
         self.emit(&user, Some(client), EventKind::Granted { reason, deadline });
@@ -961,6 +1047,9 @@ impl Supervisor {
         if holder_is_booked && !already_to_end {
             // The booked user already holds the token (a walk-in hold or the slot before):
             // it now lasts to this slot's end.
+            if let Some(hold) = self.hold.as_mut() {
+                hold.limit = booking.end;
+            }
             let announce = EventKind::Extended {
                 deadline: booking.end,
             };

@@ -811,6 +811,103 @@ fn time_never_runs_backwards() {
     assert_eq!(s.now(), t(100 * SEC));
 }
 
+#[test]
+fn a_booking_is_cancelled_by_its_owner_or_an_administrator_only() {
+    let mut s = sup();
+    let id = s
+        .handle_book(t(0), "ann", Level::Operator, t(10 * MIN), t(20 * MIN))
+        .unwrap();
+    assert_eq!(
+        s.handle_cancel_booking(t(1), "bob", Level::Operator, id),
+        Err(Refusal::NotYourBooking { id })
+    );
+    assert_eq!(
+        s.handle_cancel_booking(t(2), "ann", Level::Operator, id),
+        Ok(())
+    );
+    assert!(s.bookings().is_empty());
+    assert_eq!(
+        s.handle_cancel_booking(t(3), "ann", Level::Operator, id),
+        Err(Refusal::NoSuchBooking { id })
+    );
+    let id = s
+        .handle_book(t(4), "ann", Level::Operator, t(10 * MIN), t(20 * MIN))
+        .unwrap();
+    assert_eq!(
+        s.handle_cancel_booking(t(5), "root", Level::Admin, id),
+        Ok(())
+    );
+    let id = s
+        .handle_book(t(6), "ann", Level::Operator, t(10 * MIN), t(20 * MIN))
+        .unwrap();
+    s.handle_timeout(t(20 * MIN));
+    assert_eq!(
+        s.handle_cancel_booking(t(20 * MIN), "ann", Level::Operator, id),
+        Err(Refusal::SlotOver { id })
+    );
+    let kinds: Vec<&'static str> = drain(&mut s).iter().map(|e| e.kind.name()).collect();
+    assert_eq!(
+        kinds.iter().filter(|k| **k == "booking-cancelled").count(),
+        2
+    );
+    assert_eq!(kinds.iter().filter(|k| **k == "booking-refused").count(), 3);
+}
+
+#[test]
+fn cancelling_the_booking_that_cut_a_walk_in_gives_its_deadline_back() {
+    let mut s = sup();
+    let a = s.handle_connect(t(0), "ann", Level::Operator).unwrap();
+    s.handle_request(t(0), a).unwrap();
+    let id = s
+        .handle_book(t(0), "bob", Level::Operator, t(10 * MIN), t(20 * MIN))
+        .unwrap();
+    assert_eq!(s.holder().unwrap().deadline, t(10 * MIN));
+    drain(&mut s);
+    s.handle_cancel_booking(t(SEC), "bob", Level::Operator, id)
+        .unwrap();
+    assert_eq!(s.holder().unwrap().deadline, t(30 * MIN));
+    assert_eq!(s.holder().unwrap().then, ReleaseReason::HoldLimit);
+    assert_eq!(
+        kinds(&mut s),
+        vec![
+            ("bob".into(), EventKind::Cancelled { id }),
+            (
+                "ann".into(),
+                EventKind::Extended {
+                    deadline: t(30 * MIN)
+                }
+            ),
+        ]
+    );
+}
+
+#[test]
+fn a_holder_whose_running_slot_is_cancelled_becomes_a_walk_in() {
+    let mut s = sup();
+    let b = s.handle_connect(t(0), "bob", Level::Operator).unwrap();
+    let id = s
+        .handle_book(t(0), "bob", Level::Operator, t(0), t(3 * 60 * MIN))
+        .unwrap();
+    assert_eq!(s.holder().unwrap().deadline, t(3 * 60 * MIN));
+    s.handle_keep_alive(t(MIN), b).unwrap();
+    drain(&mut s);
+    s.handle_cancel_booking(t(MIN), "root", Level::Admin, id)
+        .unwrap();
+    assert_eq!(s.holder().unwrap().deadline, t(31 * MIN));
+    assert_eq!(
+        kinds(&mut s),
+        vec![
+            ("root".into(), EventKind::Cancelled { id }),
+            (
+                "bob".into(),
+                EventKind::Curtailed {
+                    deadline: t(31 * MIN)
+                }
+            ),
+        ]
+    );
+}
+
 mod properties {
     use super::*;
     use proptest::prelude::*;
@@ -837,6 +934,10 @@ mod properties {
             len_s: i64,
         },
         Command(usize, bool),
+        Cancel {
+            user: usize,
+            booking: usize,
+        },
         Wait(i64),
     }
 
@@ -852,6 +953,7 @@ mod properties {
             1 => (0..USERS.len(), -60i64..1200, 1i64..1500)
                 .prop_map(|(user, start_s, len_s)| Op::Book { user, start_s, len_s }),
             1 => (any::<usize>(), any::<bool>()).prop_map(|(c, e)| Op::Command(c, e)),
+            1 => (0..USERS.len(), any::<usize>()).prop_map(|(user, booking)| Op::Cancel { user, booking }),
             3 => (0i64..180_000).prop_map(Op::Wait),
         ]
     }
@@ -961,6 +1063,12 @@ mod properties {
                     Op::Wait(ms) => {
                         now += ms;
                         s.handle_timeout(t(now));
+                    }
+                    Op::Cancel { user, booking } => {
+                        let bookings = s.bookings();
+                        if let Some(b) = bookings.get(booking % bookings.len().max(1)) {
+                            let _ = s.handle_cancel_booking(at, USERS[user].0, USERS[user].1, b.id);
+                        }
                     }
                     Op::Book { user, start_s, len_s } => {
                         let start = at.plus(start_s * SEC);
