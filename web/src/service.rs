@@ -433,7 +433,13 @@ struct LoginRequest {
 }
 
 async fn login(State(app): State<Arc<App>>, peer: Peer, body: Bytes) -> ApiResult {
-    let request: LoginRequest = parse(&body)?;
+    let mut request: LoginRequest = parse(&body)?;
+    // No stored name is longer (store::check_name); a longer one goes no further than 64
+    // characters into the rate limiter's table and the audit log.
+    if let Some((cut, _)) = request.user.char_indices().nth(64) {
+        request.user.truncate(cut);
+        request.user.push('…');
+    }
     let now = app.clock.now();
     let keys = [
         Some(format!("user:{}", request.user)),

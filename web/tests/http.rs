@@ -107,6 +107,19 @@ async fn a_wrong_password_is_401_and_five_failures_lock_the_user_with_429() {
     assert_eq!(failed, 5);
     assert!(kinds.contains(&("ann".into(), "login-refused".into())));
     assert!(kinds.contains(&("nobody".into(), "login-failed".into())));
+    // A huge user name is cut before it reaches the limiter's table and the audit log.
+    let huge = "x".repeat(10_000);
+    assert_eq!(
+        h.try_login(&huge, PASSWORD).await.status,
+        StatusCode::UNAUTHORIZED
+    );
+    let kinds = h.audit_kinds(&root).await;
+    let (user, _) = kinds
+        .iter()
+        .rev()
+        .find(|(_, k)| k == "login-failed")
+        .unwrap();
+    assert_eq!(user.chars().count(), 65, "64 characters and an ellipsis");
     assert!(!cookie.is_empty());
 }
 
