@@ -94,9 +94,16 @@ impl GpcLocal {
             ));
         }
         if g.h1 == 0 || g.alpha + g.beta == 0 || g.alpha + g.beta + 1 < g.h1 {
-            return Err(ControllerConfigError::Range(
-                "need alpha + beta + 1 >= h1 >= 1",
-            ));
+            return Err(ControllerConfigError::Value {
+                key: "gpc.h1",
+                value: g.h1.to_string(),
+                expected: format!(
+                    "1 to alpha + beta + 1 = {}, with alpha + beta >= 1 (gpc.alpha = {}, gpc.beta = {})",
+                    g.alpha + g.beta + 1,
+                    g.alpha,
+                    g.beta
+                ),
+            });
         }
         let rule = HorizonRule {
             alpha: g.alpha,

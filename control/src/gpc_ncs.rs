@@ -134,6 +134,16 @@ pub enum ControllerConfigError {
     /// A value is out of range.
     #[error("{0}")]
     Range(&'static str),
+    /// A key holds a value outside its domain (`key` relative to the GPC section).
+    #[error("{key} = {value}: expected {expected}")]
+    Value {
+        /// The key, e.g. `gpc.alpha`.
+        key: &'static str,
+        /// Its value.
+        value: String,
+        /// What would be accepted.
+        expected: String,
+    },
     /// The RLS settings.
     #[error("rls: {0}")]
     Rls(#[from] RlsError),
@@ -213,6 +223,57 @@ fn channels(
     })
 }
 
+/// The horizons of `[controller.gpc.gpc]`, each refused with its key and value: `h1 >= 1`,
+/// `hu-max >= 1`, `alpha + beta >= 1`, `alpha + beta + 1 >= h1`, and `alpha + beta <= hu-max`
+/// (the rule `Hu = alpha + tau + beta` is cut to `hu-max`, so more would never be used).
+fn check_horizons(g: &crate::gpc::GpcConfig) -> Result<(), ControllerConfigError> {
+    let value = |key, value: usize, expected: String| {
+        Err(ControllerConfigError::Value {
+            key,
+            value: value.to_string(),
+            expected,
+        })
+    };
+    if g.h1 == 0 {
+        return value("gpc.h1", 0, "at least 1 step".to_owned());
+    }
+    if g.hu_max == 0 {
+        return value("gpc.hu-max", 0, "at least 1 step".to_owned());
+    }
+    if g.alpha + g.beta == 0 {
+        return value(
+            "gpc.alpha",
+            0,
+            "alpha + beta >= 1 (gpc.beta is 0): the control horizon needs a step".to_owned(),
+        );
+    }
+    if g.alpha + g.beta + 1 < g.h1 {
+        return value(
+            "gpc.h1",
+            g.h1,
+            format!(
+                "at most alpha + beta + 1 = {} (gpc.alpha = {}, gpc.beta = {})",
+                g.alpha + g.beta + 1,
+                g.alpha,
+                g.beta
+            ),
+        );
+    }
+    if g.alpha + g.beta > g.hu_max {
+        return value(
+            "gpc.alpha",
+            g.alpha,
+            format!(
+                "alpha + beta (here {} + {}) at most gpc.hu-max = {}: the control horizon \
+                 alpha + delay + beta is cut to hu-max, so a larger alpha would never act; \
+                 raise hu-max or lower alpha",
+                g.alpha, g.beta, g.hu_max
+            ),
+        );
+    }
+    Ok(())
+}
+
 impl GpcNcs {
     /// A controller from its configuration and the sampling period `h`.
     pub fn new(config: &GpcNcsConfig, period: TimeDelta) -> Result<Self, ControllerConfigError> {
@@ -234,10 +295,16 @@ impl GpcNcs {
         if period <= TimeDelta::ZERO {
             return Err(ControllerConfigError::Range("period must be positive"));
         }
-        if g.h1 == 0 || g.hu_max == 0 || g.alpha + g.beta == 0 || g.alpha + g.beta + 1 < g.h1 {
-            return Err(ControllerConfigError::Range(
-                "need h1 >= 1, hu-max >= 1 and alpha + beta + 1 >= h1 >= 1",
-            ));
+        check_horizons(g)?;
+        if config.estimator.tau_max == 0 {
+            return Err(ControllerConfigError::Value {
+                key: "estimator.tau-max",
+                value: "0".to_owned(),
+                expected: "at least 1 sample: the estimator fills in up to tau-max missing \
+                           samples, and with 0 every tick that lacks its own sample (on any \
+                           network, nearly all of them) fails and sends no plan"
+                    .to_owned(),
+            });
         }
         if references.len() != p {
             return Err(ReferenceError::Count {

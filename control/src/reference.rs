@@ -496,13 +496,46 @@ impl ReferenceConfig {
 }
 
 /// One reference for all outputs, or one per output.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
 #[serde(untagged)]
 pub enum ReferenceList {
     /// The same reference on every output.
     All(ReferenceConfig),
     /// One per output.
     PerOutput(Vec<ReferenceConfig>),
+}
+
+impl<'de> Deserialize<'de> for ReferenceList {
+    /// A table is one reference for every output, an array of tables one per output; the
+    /// error inside either names its key (serde's untagged enums say only "did not match").
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        struct Visitor;
+        impl<'de> serde::de::Visitor<'de> for Visitor {
+            type Value = ReferenceList;
+            fn expecting(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+                f.write_str(
+                    "a reference table with `kind` (one for every output) or an array of them (one per output)",
+                )
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                map: A,
+            ) -> Result<Self::Value, A::Error> {
+                ReferenceConfig::deserialize(serde::de::value::MapAccessDeserializer::new(map))
+                    .map(ReferenceList::All)
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                seq: A,
+            ) -> Result<Self::Value, A::Error> {
+                Vec::<ReferenceConfig>::deserialize(serde::de::value::SeqAccessDeserializer::new(
+                    seq,
+                ))
+                .map(ReferenceList::PerOutput)
+            }
+        }
+        deserializer.deserialize_any(Visitor)
+    }
 }
 
 impl Default for ReferenceList {

@@ -78,13 +78,44 @@ pub use crate::kind::StrategyKind;
 pub use crate::switch::SwitchEntry;
 
 /// One PID for every channel, or one per channel.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
 #[serde(untagged)]
 pub enum PidGains {
     /// The same settings on every channel.
     All(PidConfig),
     /// One per channel, in channel order.
     PerChannel(Vec<PidConfig>),
+}
+
+impl<'de> Deserialize<'de> for PidGains {
+    /// A table is one PID for every channel, an array of tables one per channel; the error
+    /// inside either names its key.
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        struct Visitor;
+        impl<'de> serde::de::Visitor<'de> for Visitor {
+            type Value = PidGains;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str(
+                    "a table of PID gains (kp, ki, kd, ...) for every channel or an array of them (one per channel)",
+                )
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                map: A,
+            ) -> Result<Self::Value, A::Error> {
+                PidConfig::deserialize(serde::de::value::MapAccessDeserializer::new(map))
+                    .map(PidGains::All)
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                seq: A,
+            ) -> Result<Self::Value, A::Error> {
+                Vec::<PidConfig>::deserialize(serde::de::value::SeqAccessDeserializer::new(seq))
+                    .map(PidGains::PerChannel)
+            }
+        }
+        deserializer.deserialize_any(Visitor)
+    }
 }
 
 /// `[controller.pid]`: channel `i` drives input `i` from output `i` (a square, decoupled
@@ -654,11 +685,49 @@ pub enum ConfigError {
     },
 }
 
+/// The loop the laws of a run drive, as built: what the experiment checks against the plant,
+/// the sensor and the actuator.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LoopShape {
+    /// Values each law reads per sample (plant outputs, or states for `mpc` and `hinf`).
+    pub outputs: usize,
+    /// Inputs each law drives.
+    pub inputs: usize,
+    /// The longest plan any law of the run sends, in steps (`gpc-ncs`: `hu-max + 1`; `mpc`:
+    /// its horizon; `hinf`: its sequence length; `pid` and `gpc-local`: 1).
+    pub longest_plan: usize,
+}
+
 impl ControllerConfig {
     /// Checks every setting for a run with control period `period` (builds the strategy once,
     /// so a configuration that passes can be started).
     pub fn check(&self, period: TimeDelta) -> Result<(), ConfigError> {
         self.build(period).map(|_| ())
+    }
+
+    /// Checks every setting as [`Self::check`] does and gives the shape of the run's loop.
+    pub fn loop_shape(&self, period: TimeDelta) -> Result<LoopShape, ConfigError> {
+        let laws = self.build(period)?;
+        let longest_plan = std::iter::once(self.strategy)
+            .chain(self.switch.iter().map(|s| s.strategy))
+            .map(|kind| self.plan_steps(kind))
+            .max()
+            .unwrap_or(1);
+        Ok(LoopShape {
+            outputs: laws.first.outputs(),
+            inputs: laws.first.inputs(),
+            longest_plan,
+        })
+    }
+
+    /// The longest plan law `kind` sends, in steps.
+    fn plan_steps(&self, kind: StrategyKind) -> usize {
+        match kind {
+            StrategyKind::GpcNcs => self.gpc.gpc.hu_max + 1,
+            StrategyKind::Mpc => self.mpc.horizon,
+            StrategyKind::Hinf => self.hinf.sequence_length,
+            StrategyKind::GpcLocal | StrategyKind::Pid => 1,
+        }
     }
 
     /// The tick offset as a time.

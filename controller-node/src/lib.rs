@@ -25,7 +25,7 @@ pub mod run_state;
 pub mod strategy;
 pub mod switch;
 
-pub use config::{ConfigError, ControllerConfig, PidGains, PidSection, StrategyKind};
+pub use config::{ConfigError, ControllerConfig, LoopShape, PidGains, PidSection, StrategyKind};
 pub use ncs_control::law::{ControlLaw, ParameterError, ParameterInfo};
 pub use node::{
     ControllerNode, DropReason, Handled, NodeCounters, NodeSnapshot, RunState, Silence,

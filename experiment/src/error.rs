@@ -19,8 +19,10 @@ pub struct Problem {
     pub key: String,
     /// What the key must hold.
     pub expected: String,
-    /// What it holds.
+    /// What it holds (empty when `expected` already says it all, as a parse message does).
     pub found: String,
+    /// The 1-based line of the key in the file, when known.
+    pub line: Option<usize>,
 }
 
 impl Problem {
@@ -34,17 +36,48 @@ impl Problem {
             key: key.into(),
             expected: expected.into(),
             found: found.to_string(),
+            line: None,
         }
+    }
+
+    /// A problem at `key` said in one sentence (`message` names the value and what was
+    /// expected).
+    pub fn message(key: impl Into<String>, message: impl Into<String>) -> Self {
+        Problem {
+            key: key.into(),
+            expected: message.into(),
+            found: String::new(),
+            line: None,
+        }
+    }
+
+    /// The same problem at `line` of the file.
+    pub fn at_line(mut self, line: Option<usize>) -> Self {
+        self.line = line;
+        self
     }
 }
 
 impl fmt::Display for Problem {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(
-            f,
-            "key `{}`: expected {}, found {}",
-            self.key, self.expected, self.found
-        )
+        if let Some(line) = self.line {
+            write!(f, "line {line}: ")?;
+        }
+        if self.key.is_empty() {
+            write!(f, "{}", self.expected)?;
+        } else {
+            if self.found.is_empty() && self.expected.starts_with(&self.key) {
+                // The message names its key itself.
+                return write!(f, "{}", self.expected);
+            }
+            write!(f, "key `{}`: ", self.key)?;
+            if self.found.is_empty() {
+                write!(f, "{}", self.expected)?;
+            } else {
+                write!(f, "expected {}, found {}", self.expected, self.found)?;
+            }
+        }
+        Ok(())
     }
 }
 

@@ -109,12 +109,11 @@ fn beside(experiment_path: &Path, file: &Path) -> PathBuf {
 
 impl Experiment {
     /// Read, parse and check an experiment file.
+    /// A file without a single key is refused: it would run every default, which is
+    /// seldom what was meant (an empty [`Self::from_toml_str`] text gives the defaults).
     pub fn load(path: impl AsRef<Path>) -> Result<Experiment, ConfigError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            file: path.to_owned(),
-            source,
-        })?;
+        let text = read_file(path)?;
         Self::from_toml_str(&text, path)
     }
 
@@ -128,10 +127,7 @@ impl Experiment {
         if overrides.is_empty() {
             return Self::load(path);
         }
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            file: path.to_owned(),
-            source,
-        })?;
+        let text = read_file(path)?;
         let mut doc: toml::Table = match toml::from_str(&text) {
             Ok(doc) => doc,
             // Let the ordinary parser report the syntax error with its position.
@@ -163,6 +159,10 @@ impl Experiment {
                 message,
                 line: None,
                 column: None,
+            },
+            ConfigError::Invalid { file, problems } => ConfigError::Invalid {
+                file,
+                problems: problems.into_iter().map(|p| p.at_line(None)).collect(),
             },
             other => other,
         })
@@ -299,6 +299,27 @@ impl Experiment {
     }
 }
 
+/// The text of an experiment file; an empty one (nothing but comments and blank lines) is
+/// refused.
+fn read_file(path: &Path) -> Result<String, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        file: path.to_owned(),
+        source,
+    })?;
+    if text.parse::<toml::Table>().is_ok_and(|t| t.is_empty()) {
+        return Err(ConfigError::Parse {
+            file: path.to_owned(),
+            key: None,
+            message: "the file sets no key; an experiment needs at least its [run] (and usually \
+                      [plant] and [controller]): start from a copy of configs/default.toml"
+                .to_owned(),
+            line: None,
+            column: None,
+        });
+    }
+    Ok(text)
+}
+
 fn parse(text: &str, file: &Path) -> Result<Experiment, ConfigError> {
     let located = |message: String, key: Option<String>, span: Option<std::ops::Range<usize>>| {
         let (line, column) = match span {
@@ -318,11 +339,225 @@ fn parse(text: &str, file: &Path) -> Result<Experiment, ConfigError> {
     };
     let deserializer = toml::Deserializer::parse(text)
         .map_err(|e| located(e.message().to_owned(), None, e.span()))?;
-    serde_path_to_error::deserialize(deserializer).map_err(|e| {
-        let key = e.path().to_string();
-        let inner = e.into_inner();
-        located(inner.message().to_owned(), Some(key), inner.span())
+    let first = match serde_path_to_error::deserialize(deserializer) {
+        Ok(experiment) => return Ok(experiment),
+        Err(e) => e,
+    };
+    // Read on past the first bad value: drop the key it was found at and read the rest again,
+    // until the file reads or a problem cannot be dropped, so that every unknown key and every
+    // value of the wrong type is listed at once.
+    let first = ParseProblem::new(first);
+    let mut doc: toml::Table = match toml::from_str(text) {
+        Ok(doc) => doc,
+        Err(_) => {
+            let key = first.key();
+            return Err(located(first.message, key, first.span));
+        }
+    };
+    let spans = toml::de::DeTable::parse(text).ok();
+    let mut problems = vec![first];
+    while problems.len() < 100 {
+        let Some(last) = problems.last() else { break };
+        if !remove_path(&mut doc, &last.path) {
+            break;
+        }
+        match serde_path_to_error::deserialize::<_, Experiment>(toml::Value::Table(doc.clone())) {
+            Ok(_) => break,
+            Err(e) => {
+                let mut problem = ParseProblem::new(e);
+                if problems.iter().any(|p| p.path == problem.path) {
+                    break;
+                }
+                // A table whose bad key was dropped may now miss it: a consequence, not news.
+                problem.consequence = problems.iter().any(|p| {
+                    p.path.len() > problem.path.len() && p.path.starts_with(&problem.path)
+                });
+                problem.span = spans
+                    .as_ref()
+                    .and_then(|doc| span_of(doc.get_ref(), &problem.path));
+                problems.push(problem);
+            }
+        }
+    }
+    problems.sort_by_key(|p| {
+        p.span
+            .as_ref()
+            .map_or((usize::MAX, usize::MAX), |s| (s.start, s.end))
+    });
+    problems.retain(|p| !p.consequence);
+    if let [only] = &problems[..] {
+        return Err(located(only.message.clone(), only.key(), only.span.clone()));
+    }
+    Err(ConfigError::Invalid {
+        file: PathBuf::from(file),
+        problems: problems
+            .into_iter()
+            .map(|p| {
+                let line = p.span.as_ref().map(|s| line_column(text, s.start).0);
+                Problem::message(p.key().unwrap_or_default(), p.message).at_line(line)
+            })
+            .collect(),
     })
+}
+
+/// One step of a key path: a table key or an array index.
+#[derive(Debug, Clone, PartialEq, Eq)]
+enum PathStep {
+    Key(String),
+    Index(usize),
+}
+
+/// A value that does not fit its key, with the path to it.
+#[derive(Debug)]
+struct ParseProblem {
+    path: Vec<PathStep>,
+    message: String,
+    span: Option<std::ops::Range<usize>>,
+    /// Found only because an earlier problem's key was dropped.
+    consequence: bool,
+}
+
+impl ParseProblem {
+    fn new(e: serde_path_to_error::Error<toml::de::Error>) -> Self {
+        use serde_path_to_error::Segment;
+        let mut path: Vec<PathStep> = e
+            .path()
+            .iter()
+            .filter_map(|segment| match segment {
+                Segment::Map { key } => Some(PathStep::Key(key.clone())),
+                Segment::Seq { index } => Some(PathStep::Index(*index)),
+                Segment::Enum { .. } | Segment::Unknown => None,
+            })
+            .collect();
+        let inner = e.into_inner();
+        let message = inner.message().to_owned();
+        // An unknown key is reported at its table: the key is in the message.
+        if let Some(rest) = message.strip_prefix("unknown field `")
+            && let Some((name, _)) = rest.split_once('`')
+            && path.last() != Some(&PathStep::Key(name.to_owned()))
+        {
+            path.push(PathStep::Key(name.to_owned()));
+        }
+        ParseProblem {
+            path,
+            message: plain_types(&message),
+            span: inner.span(),
+            consequence: false,
+        }
+    }
+
+    /// The dotted key (`controller.switch[0].at`), `None` at the top.
+    fn key(&self) -> Option<String> {
+        let mut key = String::new();
+        for step in &self.path {
+            match step {
+                PathStep::Key(k) if key.is_empty() => key.push_str(k),
+                PathStep::Key(k) => {
+                    key.push('.');
+                    key.push_str(k);
+                }
+                PathStep::Index(i) => key.push_str(&format!("[{i}]")),
+            }
+        }
+        (!key.is_empty()).then_some(key)
+    }
+}
+
+/// serde's type names (`u64`, `f64`, `a sequence`) in the words of the file's format.
+fn plain_types(message: &str) -> String {
+    let mut message = message.to_owned();
+    for (rust, plain) in [
+        ("expected usize", "expected a whole number (0 or more)"),
+        ("expected u64", "expected a whole number (0 or more)"),
+        ("expected u32", "expected a whole number (0 or more)"),
+        ("expected u16", "expected a whole number (0 or more)"),
+        ("expected u8", "expected a whole number (0 to 255)"),
+        ("expected i64", "expected a whole number"),
+        ("expected i32", "expected a whole number"),
+        ("expected f64", "expected a number"),
+        ("expected f32", "expected a number"),
+        ("expected a sequence", "expected an array"),
+        ("expected a boolean", "expected true or false"),
+        ("invalid type: sequence", "invalid type: array"),
+        ("invalid type: map", "invalid type: table"),
+        ("integer `", "`"),
+        ("floating point `", "`"),
+    ] {
+        message = message.replace(rust, plain);
+    }
+    if let Some(start) = message.find("expected struct ") {
+        let end = message[start + 16..]
+            .find(|c: char| !c.is_alphanumeric())
+            .map_or(message.len(), |e| start + 16 + e);
+        message.replace_range(start..end, "expected a table");
+    }
+    message
+}
+
+/// Removes the value at `path`; false when there is none (or the path is the whole file).
+fn remove_path(doc: &mut toml::Table, path: &[PathStep]) -> bool {
+    let Some((last, parents)) = path.split_last() else {
+        return false;
+    };
+    let mut value: &mut toml::Value = match parents.first() {
+        None => {
+            return match last {
+                PathStep::Key(k) => doc.remove(k).is_some(),
+                PathStep::Index(_) => false,
+            };
+        }
+        Some(PathStep::Key(k)) => match doc.get_mut(k) {
+            Some(v) => v,
+            None => return false,
+        },
+        Some(PathStep::Index(_)) => return false,
+    };
+    for step in &parents[1..] {
+        let next = match (step, value) {
+            (PathStep::Key(k), toml::Value::Table(t)) => t.get_mut(k),
+            (PathStep::Index(i), toml::Value::Array(a)) => a.get_mut(*i),
+            _ => None,
+        };
+        match next {
+            Some(v) => value = v,
+            None => return false,
+        }
+    }
+    match (last, value) {
+        (PathStep::Key(k), toml::Value::Table(t)) => t.remove(k).is_some(),
+        // The later elements move up one: their problems are still found, one index lower.
+        (PathStep::Index(i), toml::Value::Array(a)) if *i < a.len() => {
+            a.remove(*i);
+            true
+        }
+        _ => false,
+    }
+}
+
+/// Where `path` is written in the file (its key), to give each problem its line.
+fn span_of(table: &toml::de::DeTable<'_>, path: &[PathStep]) -> Option<std::ops::Range<usize>> {
+    let (PathStep::Key(first), rest) = path.split_first()? else {
+        return None;
+    };
+    let (key, value) = table.get_key_value(first.as_str())?;
+    let mut span = key.span();
+    let mut value = value;
+    for step in rest {
+        value = match (step, value.get_ref()) {
+            (PathStep::Key(k), toml::de::DeValue::Table(t)) => {
+                let (key, v) = t.get_key_value(k.as_str())?;
+                span = key.span();
+                v
+            }
+            (PathStep::Index(i), toml::de::DeValue::Array(a)) => {
+                let v = a.get(*i)?;
+                span = v.span();
+                v
+            }
+            _ => return Some(span),
+        };
+    }
+    Some(span)
 }
 
 /// 1-based line and column of a byte offset.

@@ -76,23 +76,117 @@ pub(crate) fn check_sensor(exp: &Experiment, problems: &mut Vec<Problem>) {
 }
 
 /// The controller checks itself against the run's period (it builds its strategy); the message
-/// names the key inside `[controller]`.
+/// names the key inside `[controller]`. The law it builds must then fit the loop: read what the
+/// sensor sends (the plant's outputs, plus the velocities the sensor appends) and drive every
+/// plant input, and the actuator's buffer must hold its longest plan.
 pub(crate) fn check_controller(exp: &Experiment, problems: &mut Vec<Problem>) {
-    if let Err(e) = exp.controller.check(exp.run.period) {
-        // An unreadable gains file is already reported (Experiment::resolve_hinf_gains), also
-        // when the law that needs it is one the schedule switches to.
-        use controller_node::ConfigError;
-        let unread_gains = |e: &ConfigError| matches!(e, ConfigError::HinfGainsNotRead(_));
-        match &e {
-            e if unread_gains(e) => return,
-            ConfigError::SwitchLaw { source, .. } if unread_gains(source) => return,
-            _ => {}
+    let shape = match exp.controller.loop_shape(exp.run.period) {
+        Ok(shape) => shape,
+        Err(e) => {
+            // An unreadable gains file is already reported (Experiment::resolve_hinf_gains),
+            // also when the law that needs it is one the schedule switches to.
+            use controller_node::ConfigError;
+            let unread_gains = |e: &ConfigError| matches!(e, ConfigError::HinfGainsNotRead(_));
+            match &e {
+                e if unread_gains(e) => return,
+                ConfigError::SwitchLaw { source, .. } if unread_gains(source) => return,
+                _ => {}
+            }
+            problems.push(keyed_problem("controller", &e.to_string()));
+            return;
         }
+    };
+    let strategy = exp.controller.strategy.as_str();
+    let sensor_outputs = exp.sensor.channels + exp.sensor.velocity.channels.len();
+    if shape.outputs != sensor_outputs {
+        let velocities = match exp.sensor.velocity.channels.len() {
+            0 => String::new(),
+            n => format!(" plus {n} velocities (sensor.velocity.channels)"),
+        };
+        let what = match exp.controller.strategy {
+            controller_node::StrategyKind::Mpc => {
+                "controller.mpc's model has that many states (a, b); the sensor must send the full state (a plant with C = I, or velocities from sensor.velocity)"
+            }
+            controller_node::StrategyKind::Hinf => {
+                "controller.hinf.plant has that many states; the sensor must send the full state"
+            }
+            controller_node::StrategyKind::Pid => "controller.pid.channels",
+            _ => "controller.gpc.model has that many outputs",
+        };
         problems.push(Problem::new(
-            "controller",
-            "a controller that can be built",
-            e,
+            "controller.strategy",
+            format!(
+                "a law that reads what the sensor sends: {sensor_outputs} values (sensor.channels = {}{velocities})",
+                exp.sensor.channels
+            ),
+            format!(
+                "\"{strategy}\", which reads {} values per sample ({what})",
+                shape.outputs
+            ),
         ));
+    }
+    if shape.inputs != exp.actuator.inputs {
+        problems.push(Problem::new(
+            "controller.strategy",
+            format!(
+                "a law that drives the actuator's {} inputs (actuator.inputs, the plant's inputs)",
+                exp.actuator.inputs
+            ),
+            format!("\"{strategy}\", which drives {} inputs", shape.inputs),
+        ));
+    }
+    if exp.actuator.buffer_capacity < shape.longest_plan {
+        problems.push(Problem::new(
+            "actuator.buffer-capacity",
+            format!(
+                "at least the longest plan the controller sends, {} steps ({})",
+                shape.longest_plan,
+                longest_plan_source(exp)
+            ),
+            format!("{} steps", exp.actuator.buffer_capacity),
+        ));
+    }
+}
+
+/// Which key makes the controller's plans as long as they are, for messages.
+fn longest_plan_source(exp: &Experiment) -> String {
+    use controller_node::StrategyKind;
+    let c = &exp.controller;
+    std::iter::once(c.strategy)
+        .chain(c.switch.iter().map(|s| s.strategy))
+        .map(|kind| match kind {
+            StrategyKind::GpcNcs => (
+                c.gpc.gpc.hu_max + 1,
+                format!("controller.gpc.gpc.hu-max + 1 = {}", c.gpc.gpc.hu_max + 1),
+            ),
+            StrategyKind::Mpc => (
+                c.mpc.horizon,
+                format!("controller.mpc.horizon = {}", c.mpc.horizon),
+            ),
+            StrategyKind::Hinf => (
+                c.hinf.sequence_length,
+                format!(
+                    "controller.hinf.sequence-length = {}",
+                    c.hinf.sequence_length
+                ),
+            ),
+            StrategyKind::GpcLocal | StrategyKind::Pid => (1, "one step".to_owned()),
+        })
+        .max_by_key(|(steps, _)| *steps)
+        .map_or_else(String::new, |(_, text)| text)
+}
+
+/// A component's message that starts with its dotted key (`controller.gpc.gpc.hu-max = 70:
+/// ...`) as a problem at that key; a message that names no key is put under `section`.
+pub(crate) fn keyed_problem(section: &str, message: &str) -> Problem {
+    let prefix = format!("{section}.");
+    if message.starts_with(&prefix) {
+        let end = message
+            .find(|c: char| c == ' ' || c == ':' || c == '(' || c == ',')
+            .unwrap_or(message.len());
+        Problem::message(message[..end].trim_end_matches('.'), message)
+    } else {
+        Problem::message(section, format!("{section}: {message}"))
     }
 }
 

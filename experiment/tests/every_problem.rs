@@ -1,0 +1,149 @@
+//! `ncs validate`'s promise: every problem of a file at once, each with its key, its value and
+//! what was expected, and nothing accepted that a run would trip over.
+#![allow(clippy::unwrap_used)]
+
+use ncs_experiment::{ConfigError, Experiment};
+
+fn problems_of(text: &str) -> Vec<String> {
+    match Experiment::from_toml_str(text, "bad.toml").unwrap_err() {
+        ConfigError::Invalid { problems, .. } => problems.iter().map(|p| p.to_string()).collect(),
+        other => vec![other.to_string()],
+    }
+}
+
+#[test]
+fn every_type_error_and_unknown_key_is_listed_with_its_line() {
+    let text = "[run]\nseed = \"one\"\nperoid = \"5ms\"\n\n[actuator]\nbuffer-capacity = \"big\"\n\
+                [controller.reference]\nkind = \"bogus\"\n";
+    let problems = problems_of(text);
+    assert_eq!(problems.len(), 4, "{problems:#?}");
+    assert!(
+        problems[0].starts_with("line 2: key `run.seed`"),
+        "{problems:#?}"
+    );
+    assert!(problems[1].starts_with("line 3: key `run.peroid`: unknown field"));
+    assert!(problems[2].starts_with("line 6: key `actuator.buffer-capacity`"));
+    assert!(
+        problems[2].contains("expected a whole number"),
+        "{problems:#?}"
+    );
+    assert!(problems[3].starts_with("line 8: key `controller.reference.kind`"));
+    assert!(
+        problems[3].contains("unknown variant `bogus`"),
+        "{problems:#?}"
+    );
+    // No word of Rust: no serde type names, no untagged enums.
+    for p in &problems {
+        assert!(
+            !p.contains("untagged") && !p.contains("u64") && !p.contains("usize"),
+            "{p}"
+        );
+    }
+}
+
+#[test]
+fn a_single_type_error_keeps_its_line_and_column() {
+    let e = Experiment::from_toml_str("[run]\nseed = \"one\"\n", "bad.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(e.starts_with("bad.toml:2:"), "{e}");
+}
+
+#[test]
+fn a_bad_reference_names_the_key_inside_it() {
+    let e = problems_of("[controller.reference]\nkind = \"sine\"\namplitude = \"big\"\n");
+    // An internally tagged table is read as a whole: the key is the reference's.
+    assert!(
+        e[0].contains("key `controller.reference`") && e[0].contains("\"big\", expected a number"),
+        "{e:?}"
+    );
+    let e = problems_of("[controller]\nreference = 3\n");
+    assert!(e[0].contains("a reference table with `kind`"), "{e:?}");
+    let e = problems_of("[controller.pid]\ngains = 3\n");
+    assert!(e[0].contains("a table of PID gains"), "{e:?}");
+}
+
+#[test]
+fn a_strategy_whose_model_does_not_fit_the_plant_is_refused() {
+    // The default plant has 2 outputs and 2 inputs; the default mpc model 4 states, 1 input.
+    let e = problems_of("[controller]\nstrategy = \"mpc\"\n");
+    assert_eq!(e.len(), 2, "{e:#?}");
+    assert!(
+        e[0].contains("controller.strategy")
+            && e[0].contains("2 values (sensor.channels = 2)")
+            && e[0].contains("reads 4 values"),
+        "{e:#?}"
+    );
+    assert!(e[1].contains("drives 1 inputs"), "{e:#?}");
+}
+
+#[test]
+fn an_alpha_beyond_hu_max_is_refused_not_clamped() {
+    let e = problems_of("[controller.gpc.gpc]\nalpha = 30\nhu-max = 20\n");
+    assert!(
+        e[0].starts_with("controller.gpc.gpc.alpha = 30: expected") && e[0].contains("hu-max = 20"),
+        "{e:#?}"
+    );
+}
+
+#[test]
+fn a_gpc_message_names_its_key_and_value() {
+    let e = problems_of("[controller.gpc.gpc]\nh1 = 0\n");
+    assert!(
+        e[0].starts_with("controller.gpc.gpc.h1 = 0: expected at least 1"),
+        "{e:#?}"
+    );
+}
+
+#[test]
+fn tau_max_zero_is_refused() {
+    let e = problems_of("[controller.gpc.estimator]\ntau-max = 0\n");
+    assert!(
+        e[0].starts_with("controller.gpc.estimator.tau-max = 0: expected at least 1"),
+        "{e:#?}"
+    );
+}
+
+#[test]
+fn a_buffer_shorter_than_the_longest_plan_is_refused() {
+    let e = problems_of("[actuator]\nbuffer-capacity = 8\n[controller.gpc.gpc]\nhu-max = 20\n");
+    assert_eq!(e.len(), 1, "{e:#?}");
+    assert!(
+        e[0].contains("actuator.buffer-capacity")
+            && e[0].contains("21 steps (controller.gpc.gpc.hu-max + 1 = 21)")
+            && e[0].contains("found 8 steps"),
+        "{e:#?}"
+    );
+}
+
+#[test]
+fn an_empty_file_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("empty.toml");
+    std::fs::write(&path, "# only a comment\n\n").unwrap();
+    let e = Experiment::load(&path).unwrap_err().to_string();
+    assert!(e.contains("sets no key"), "{e}");
+    let e = Experiment::load_with_overrides(&path, &[])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("sets no key"), "{e}");
+}
+
+#[test]
+fn problems_after_overrides_cite_no_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("x.toml");
+    std::fs::write(&path, "[run]\nseed = 1\n").unwrap();
+    let set = [
+        ncs_experiment::Override::parse("run.seed=\"a\"").unwrap(),
+        ncs_experiment::Override::parse("actuator.inputs=\"b\"").unwrap(),
+    ];
+    let e = Experiment::load_with_overrides(&path, &set)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("run.seed") && e.contains("actuator.inputs"),
+        "{e}"
+    );
+    assert!(!e.contains("line "), "{e}");
+}
