@@ -118,6 +118,27 @@ pub enum ConfigError {
 }
 
 impl ConfigError {
+    /// The same error without line and column: for a file rewritten by overrides, whose
+    /// positions would point into text the user never wrote.
+    pub fn without_positions(self) -> Self {
+        match self {
+            ConfigError::Parse {
+                file, key, message, ..
+            } => ConfigError::Parse {
+                file,
+                key,
+                message,
+                line: None,
+                column: None,
+            },
+            ConfigError::Invalid { file, problems } => ConfigError::Invalid {
+                file,
+                problems: problems.into_iter().map(|p| p.at_line(None)).collect(),
+            },
+            other => other,
+        }
+    }
+
     /// The process exit code for this error (always [`EXIT_CONFIG`]).
     pub fn exit_code(&self) -> i32 {
         EXIT_CONFIG

@@ -150,22 +150,7 @@ impl Experiment {
             column: None,
         })?;
         // Positions would point into the rewritten text, so they are dropped.
-        Self::from_toml_str(&text, path).map_err(|e| match e {
-            ConfigError::Parse {
-                file, key, message, ..
-            } => ConfigError::Parse {
-                file,
-                key,
-                message,
-                line: None,
-                column: None,
-            },
-            ConfigError::Invalid { file, problems } => ConfigError::Invalid {
-                file,
-                problems: problems.into_iter().map(|p| p.at_line(None)).collect(),
-            },
-            other => other,
-        })
+        Self::from_toml_str(&text, path).map_err(ConfigError::without_positions)
     }
 
     /// Parse and check an experiment from text; `file` is used in error messages.
@@ -181,6 +166,14 @@ impl Experiment {
         } else {
             Err(ConfigError::Invalid { file, problems })
         }
+    }
+
+    /// The plant's number of outputs and inputs; `None` when the plant cannot be built (a
+    /// problem [`Self::check`] reports).
+    pub fn plant_shape(&self) -> Option<(usize, usize)> {
+        plant_sim::SimulatedPlant::new(&self.plant, self.run.seed)
+            .ok()
+            .map(|p| (p.model().n_outputs(), p.model().n_inputs()))
     }
 
     /// The codec configuration of `role`'s loop endpoint: its node id, the run id, the key when

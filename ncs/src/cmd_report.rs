@@ -33,7 +33,7 @@ pub struct ReportArgs {
 pub fn exit_code(e: &ReportError) -> u8 {
     match e {
         ReportError::Missing { .. } | ReportError::Read { .. } => 66,
-        ReportError::Experiment(_) => EXIT_CONFIG as u8,
+        ReportError::Experiment(_) | ReportError::Sweep { .. } => EXIT_CONFIG as u8,
         ReportError::Write { .. } => 73,
         _ => 65,
     }

@@ -178,6 +178,10 @@ pub fn run(args: SweepArgs) -> ExitCode {
         &expansion.keys,
         plan.spec.baseline.is_some(),
     );
+    if let Err(e) = check_figure(&expansion, &figure, plan.spec.baseline.is_some()) {
+        eprintln!("ncs sweep {file}: {e}");
+        return ExitCode::from(EXIT_CONFIG as u8);
+    }
     let out = args
         .out
         .clone()
@@ -270,6 +274,21 @@ pub fn run(args: SweepArgs) -> ExitCode {
         return ExitCode::from(EXIT_RUN);
     }
     ExitCode::SUCCESS
+}
+
+/// The figure's metric and axes, checked against what the runs will give before the first
+/// one runs (the plant's outputs name the per-output metrics).
+pub(crate) fn check_figure(
+    expansion: &sweep::Expansion,
+    figure: &SweepFigure,
+    baseline: bool,
+) -> Result<(), String> {
+    let outputs = expansion
+        .runs
+        .first()
+        .and_then(|r| r.experiment.plant_shape())
+        .map_or(0, |(outputs, _)| outputs);
+    figure.check(&expansion.keys, outputs, baseline)
 }
 
 /// `ncs sweep --merge DIR...`.

@@ -152,6 +152,13 @@ fn validate_one(file: &std::path::Path) -> Result<String, String> {
     if is_sweep {
         let plan = ncs_testbed::report::sweep::plan::Plan::load(file).map_err(|e| e.to_string())?;
         let expansion = plan.expand().map_err(|e| e.to_string())?;
+        let figure = ncs_testbed::report::sweep::SweepFigure::of(
+            &plan.spec.plot,
+            &expansion.keys,
+            plan.spec.baseline.is_some(),
+        );
+        cmd_sweep::check_figure(&expansion, &figure, plan.spec.baseline.is_some())
+            .map_err(|e| format!("{}: {e}", file.display()))?;
         return Ok(format!(
             "sweep of {} runs over {}",
             expansion.runs.len(),

@@ -177,3 +177,82 @@ fn a_key_file_others_can_read_is_refused_as_the_daemons_refuse_it() {
         }
     }
 }
+
+#[test]
+fn every_problem_of_a_file_is_listed_at_once() {
+    let (_dir, path) = temp_file(
+        "many.toml",
+        "[run]\nseed = \"one\"\n[actuator]\nbuffer-capacity = \"big\"\n[controller]\nstrategee = 1\n",
+    );
+    let out = ncs().arg("validate").arg(&path).output().unwrap();
+    assert_eq!(out.status.code(), Some(78));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("3 problem(s)"), "{stderr}");
+    for key in [
+        "run.seed",
+        "actuator.buffer-capacity",
+        "controller.strategee",
+    ] {
+        assert!(stderr.contains(&format!("key `{key}`")), "{key}: {stderr}");
+    }
+}
+
+#[test]
+fn mpc_in_a_copy_of_the_default_is_refused_at_validation() {
+    let configs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    let text = std::fs::read_to_string(configs.join("default.toml"))
+        .unwrap()
+        .replace("strategy = \"gpc-ncs\"", "strategy = \"mpc\"");
+    let (_dir, path) = temp_file("mpc.toml", &text);
+    let out = ncs().arg("validate").arg(&path).output().unwrap();
+    assert_eq!(out.status.code(), Some(78));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("controller.strategy") && stderr.contains("reads 4 values"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn an_empty_file_is_refused() {
+    let (_dir, path) = temp_file("empty.toml", "");
+    let out = ncs().arg("validate").arg(&path).output().unwrap();
+    assert_eq!(out.status.code(), Some(78));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("sets no key"));
+}
+
+#[test]
+fn sweep_flags_are_checked_before_the_first_run_and_cite_no_line() {
+    let (dir, path) = temp_file("base.toml", "[run]\nduration = \"1s\"\n");
+    let out_dir = dir.path().join("out");
+    let sweep = |extra: &[&str]| {
+        let out = ncs()
+            .arg("sweep")
+            .arg(&path)
+            .arg("--out")
+            .arg(&out_dir)
+            .args(extra)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(78), "{extra:?}");
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let e = sweep(&["--seeds", "0"]);
+    assert!(
+        e.contains("seeds = 0") && e.contains("at least 1 seed"),
+        "{e}"
+    );
+    let e = sweep(&["--grid", "controller.bogus=1,2"]);
+    let shown = path.display().to_string();
+    assert!(e.contains("controller.bogus"), "{e}");
+    assert!(
+        !e.contains(&format!("{shown}:1")),
+        "cites a line of the file: {e}"
+    );
+    let e = sweep(&["--grid", "network.uplink.juggle=0,1", "--metric", "iea.0"]);
+    assert!(e.contains("metric \"iea.0\": expected one of iae.0"), "{e}");
+    let e = sweep(&["--grid", "network.uplink.juggle=0,1", "--metric", "niae.0"]);
+    assert!(e.contains("niae needs a baseline"), "{e}");
+    // Nothing ran.
+    assert!(!out_dir.exists());
+}

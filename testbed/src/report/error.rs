@@ -33,6 +33,15 @@ pub enum ReportError {
         /// What is wrong there.
         message: String,
     },
+    /// A sweep's grid, seeds, overrides or figure are not valid (they may come from the
+    /// command line, so no line is cited).
+    #[error("{}: {message}", file.display())]
+    Sweep {
+        /// The sweep (or experiment) file.
+        file: PathBuf,
+        /// What is wrong and what was expected.
+        message: String,
+    },
     /// The run's `experiment.toml` is not a valid experiment.
     #[error("{}", .0)]
     Experiment(#[from] ncs_experiment::ConfigError),

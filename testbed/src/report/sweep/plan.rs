@@ -309,18 +309,29 @@ impl Plan {
             texts
                 .iter()
                 .map(|t| {
-                    Override::parse(t).map_err(|e| {
-                        ReportError::malformed(&self.experiment_file, 1, e.to_string())
+                    Override::parse(t).map_err(|e| ReportError::Sweep {
+                        file: self.experiment_file.clone(),
+                        message: e.to_string(),
                     })
                 })
                 .collect()
         };
         let fixed = parse(&self.spec.set)?;
-        let base_seed = self.resolve(&fixed, false)?.run.seed;
+        let base_seed = self
+            .resolve(&fixed, false)
+            .map_err(ConfigError::without_positions)?
+            .run
+            .seed;
         let seeds: Vec<u64> = match &self.spec.seeds {
-            Seeds::Count(n) => (0..(*n).max(1))
-                .map(|i| base_seed.wrapping_add(i))
-                .collect(),
+            Seeds::Count(0) => {
+                return Err(ReportError::Sweep {
+                    file: self.experiment_file.clone(),
+                    message: "seeds = 0 (--seeds or [sweep] seeds): expected at least 1 seed \
+                              per grid point"
+                        .to_owned(),
+                });
+            }
+            Seeds::Count(n) => (0..*n).map(|i| base_seed.wrapping_add(i)).collect(),
             Seeds::List(list) if !list.is_empty() => list.clone(),
             Seeds::List(_) => vec![base_seed],
         };
@@ -347,23 +358,23 @@ impl Plan {
                     value: Value::Integer(i64::try_from(seed).unwrap_or(i64::MAX)),
                 });
                 let name = format!("p{point:03}-s{seed}");
-                let experiment = self.resolve(&overrides, false).map_err(|e| {
-                    ReportError::malformed(
-                        &self.experiment_file,
-                        1,
-                        format!("run {name} ({}): {e}", describe(&params)),
-                    )
-                })?;
+                let experiment =
+                    self.resolve(&overrides, false)
+                        .map_err(|e| ReportError::Sweep {
+                            file: self.experiment_file.clone(),
+                            message: format!(
+                                "run {name} ({}): {}",
+                                describe(&params),
+                                e.without_positions()
+                            ),
+                        })?;
                 let baseline = match &baseline_set {
                     Some(extra) => {
                         let mut o = overrides.clone();
                         o.extend(extra.iter().cloned());
-                        let base = self.resolve(&o, true).map_err(|e| {
-                            ReportError::malformed(
-                                &self.experiment_file,
-                                1,
-                                format!("baseline of run {name}: {e}"),
-                            )
+                        let base = self.resolve(&o, true).map_err(|e| ReportError::Sweep {
+                            file: self.experiment_file.clone(),
+                            message: format!("baseline of run {name}: {}", e.without_positions()),
                         })?;
                         let text = base.to_resolved_toml().unwrap_or_default();
                         Some(match baseline_texts.iter().position(|t| *t == text) {

@@ -106,6 +106,80 @@ impl SweepFigure {
     }
 }
 
+impl SweepFigure {
+    /// Checks the axes before anything runs: `metric` must be a metric a run gives (see
+    /// [`metric_names`], for a plant with `outputs` outputs, `niae.i` only with a baseline),
+    /// `x` a grid key or such a metric, `along` a grid key.
+    pub fn check(&self, keys: &[String], outputs: usize, baseline: bool) -> Result<(), String> {
+        let names = metric_names(outputs, baseline);
+        let listed = || {
+            let mut all = keys.to_vec();
+            all.extend(names.iter().cloned());
+            all.join(", ")
+        };
+        if !names.contains(&self.metric) {
+            let hint = if self.metric.starts_with("niae.") && !baseline {
+                " (niae needs a baseline: --baseline or [sweep.baseline])"
+            } else {
+                ""
+            };
+            return Err(format!(
+                "metric {:?}: expected one of {}{hint}",
+                self.metric,
+                names.join(", ")
+            ));
+        }
+        if !keys.contains(&self.x) && !names.contains(&self.x) {
+            return Err(format!(
+                "x {:?}: expected a grid key or a metric, one of {}",
+                self.x,
+                listed()
+            ));
+        }
+        if let Some(along) = &self.along
+            && !keys.contains(along)
+        {
+            return Err(format!(
+                "along {along:?}: expected a grid key, one of {}",
+                if keys.is_empty() {
+                    "(the sweep has no grid)".to_owned()
+                } else {
+                    keys.join(", ")
+                }
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Every name [`metrics`] can give for a run of a plant with `outputs` outputs (`niae.i` only
+/// `with_baseline`).
+pub fn metric_names(outputs: usize, with_baseline: bool) -> Vec<String> {
+    let mut names = Vec::new();
+    for i in 0..outputs {
+        for m in ["iae", "ise", "max-abs-error", "rms-error"] {
+            names.push(format!("{m}.{i}"));
+        }
+        if with_baseline {
+            names.push(format!("niae.{i}"));
+        }
+    }
+    for delay in ["tau-sc-ms", "tau-ca-ms", "round-trip-ms"] {
+        for stat in ["mean", "p50", "p99", "max"] {
+            names.push(format!("{delay}.{stat}"));
+        }
+    }
+    for n in [
+        "loss-sc-percent",
+        "loss-ca-percent",
+        "stroke-limit-contacts",
+        "actuator-underruns",
+    ] {
+        names.push(n.to_owned());
+    }
+    names
+}
+
 /// Name and unit of each output, from the first row that succeeded.
 pub fn outputs(rows: &[RunRow]) -> Vec<(String, String)> {
     rows.iter()
