@@ -47,7 +47,8 @@ pub enum ApplyMode {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct ActuatorConfig {
-    /// Inputs per step (the thesis's manipulator: 2, one valve current per axis).
+    /// Inputs per step (the thesis's manipulator: 2, one valve current per axis). In an
+    /// experiment file the default is the plant's number of inputs.
     #[serde(default = "default_inputs")]
     pub inputs: usize,
     /// Buffer capacity in steps; must cover the longest plan (`Hu_max + 1`).

@@ -96,9 +96,12 @@ impl Pid {
     /// A PID with period `h` seconds.
     pub fn new(config: PidConfig, h: f64) -> Result<Self, PidError> {
         let c = &config;
-        let finite = [c.kp, c.ki, c.kd, c.u_min, c.u_max]
-            .iter()
-            .all(|v| v.is_finite());
+        // The limits may be infinite (no limit: a plant whose inputs have no range), not NaN.
+        let finite = [c.kp, c.ki, c.kd].iter().all(|v| v.is_finite())
+            && !c.u_min.is_nan()
+            && !c.u_max.is_nan()
+            && c.u_min < f64::INFINITY
+            && c.u_max > f64::NEG_INFINITY;
         let tt_ok = match c.anti_windup {
             AntiWindup::BackCalculation { tracking_time } => {
                 tracking_time.is_finite() && tracking_time > 0.0

@@ -119,11 +119,14 @@ impl<'de> Deserialize<'de> for PidGains {
 }
 
 /// `[controller.pid]`: channel `i` drives input `i` from output `i` (a square, decoupled
-/// plant such as the manipulator's two axes). Gains act on the error in mm and give mA.
+/// plant such as the manipulator's two axes). Gains act on the error in the output's unit and
+/// give the input's; unless the file sets `gains`, the experiment loader sets their `u-min`
+/// and `u-max` to the plant's input ranges (the manipulator's 42 mA; `inf` without one).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct PidSection {
-    /// Number of channels (outputs used = inputs driven).
+    /// Number of channels (outputs used = inputs driven). In an experiment file the default
+    /// is the plant's number of inputs when it has as many outputs.
     #[serde(default = "default_pid_channels")]
     pub channels: usize,
     /// The PID settings.
@@ -186,9 +189,11 @@ pub struct ControllerConfig {
     /// The reference every strategy tracks (mm), one for all outputs or one per output.
     #[serde(default = "default_reference")]
     pub reference: ReferenceList,
-    /// The largest input magnitude ever sent, per input or one for all (mA). A safety net
-    /// after the strategy: the GPC's own `u-limit` must not exceed it, and the dead-band term
-    /// or a PID with wider limits is cut to it.
+    /// The largest input magnitude ever sent, per input or one for all, in the plant's input
+    /// units (`inf`: no limit). A safety net after the strategy: the GPC's own `u-limit` must
+    /// not exceed it, and the dead-band term or a PID with wider limits is cut to it. Default
+    /// (filled in by the experiment loader): the plant's input ranges, `inf` for an input
+    /// without one (the thesis's manipulator: 42 mA).
     #[serde(default = "default_input_limit")]
     pub input_limit: Vec<f64>,
     /// Tick at `epoch + k h + offset` instead of `epoch + k h`, in µs (must be below the
@@ -480,9 +485,9 @@ pub enum ConfigError {
         /// Channels.
         want: usize,
     },
-    /// An input limit is not a positive finite number.
+    /// An input limit is not a positive number (`inf`: none).
     #[error(
-        "controller.input-limit[{index}] = {value}: expected a positive, finite number of input units"
+        "controller.input-limit[{index}] = {value}: expected a positive number of input units (inf: no limit)"
     )]
     InputLimit {
         /// Which input.
@@ -745,7 +750,7 @@ impl ControllerConfig {
         if let Some((index, &value)) = limits
             .iter()
             .enumerate()
-            .find(|(_, v)| !(v.is_finite() && **v > 0.0))
+            .find(|(_, v)| v.is_nan() || **v <= 0.0)
         {
             return Err(ConfigError::InputLimit { index, value });
         }

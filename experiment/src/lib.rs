@@ -157,6 +157,9 @@ impl Experiment {
     pub fn from_toml_str(text: &str, file: impl AsRef<Path>) -> Result<Experiment, ConfigError> {
         let file = file.as_ref().to_owned();
         let mut experiment = parse(text, &file)?;
+        if let Ok(doc) = text.parse::<toml::Table>() {
+            sections::follow_plant(&mut experiment, &doc);
+        }
         experiment.resolve_key_file(&file);
         let mut problems = experiment.resolve_hinf_gains(&file);
         problems.extend(experiment.resolve_explicit_tree(&file));

@@ -18,6 +18,80 @@ pub(crate) fn default_plant() -> plant_sim::PlantConfig {
     }
 }
 
+/// Whether the file sets the dotted `key`.
+fn is_set(doc: &toml::Table, key: &str) -> bool {
+    let mut parts = key.split('.');
+    let Some(first) = parts.next() else {
+        return false;
+    };
+    let mut value = doc.get(first);
+    for part in parts {
+        value = value.and_then(|v| v.as_table()).and_then(|t| t.get(part));
+    }
+    value.is_some()
+}
+
+/// Fills in what follows the plant where the file does not say it: the sensor reads every
+/// plant output (`sensor.channels`), the actuator drives every input (`actuator.inputs`), a
+/// PID runs one channel per output of a square plant (`controller.pid.channels`), and the
+/// controller's and the PID's input limits are the plant's input ranges (`inf` for an input
+/// without one). The thesis's manipulator, the default plant, gives the thesis's values (two
+/// axes, 42 mA).
+pub(crate) fn follow_plant(exp: &mut Experiment, doc: &toml::Table) {
+    let Ok(plant) = plant_sim::SimulatedPlant::new(&exp.plant, exp.run.seed) else {
+        return; // reported by check_plant
+    };
+    let model = plant.model();
+    let (outputs, inputs) = (model.n_outputs(), model.n_inputs());
+    if !is_set(doc, "sensor.channels") {
+        exp.sensor.channels = outputs;
+    }
+    if !is_set(doc, "actuator.inputs") {
+        exp.actuator.inputs = inputs;
+    }
+    if !is_set(doc, "controller.pid.channels") && outputs == inputs {
+        exp.controller.pid.channels = inputs;
+    }
+    let limits: Vec<f64> = model
+        .input_signals()
+        .iter()
+        .map(|s| {
+            s.range
+                .map_or(f64::INFINITY, |(lo, hi)| lo.abs().max(hi.abs()))
+        })
+        .collect();
+    let limits = match limits.split_first() {
+        Some((first, rest)) if rest.iter().all(|l| l == first) => vec![*first],
+        _ => limits,
+    };
+    if !is_set(doc, "controller.input-limit") && !limits.is_empty() {
+        exp.controller.input_limit = limits.clone();
+    }
+    if !is_set(doc, "controller.pid.gains") {
+        use controller_node::PidGains;
+        let PidGains::All(one) = &exp.controller.pid.gains else {
+            return;
+        };
+        exp.controller.pid.gains = match &limits[..] {
+            [limit] => PidGains::All(ncs_control::pid::PidConfig {
+                u_min: -limit,
+                u_max: *limit,
+                ..one.clone()
+            }),
+            _ => PidGains::PerChannel(
+                limits
+                    .iter()
+                    .map(|limit| ncs_control::pid::PidConfig {
+                        u_min: -limit,
+                        u_max: *limit,
+                        ..one.clone()
+                    })
+                    .collect(),
+            ),
+        };
+    }
+}
+
 /// A plant section is valid when the plant can be built from it: the model constructors do
 /// the checking (dimensions, finiteness, discretisation), so there is one set of rules.
 /// The sensor reads every plant output through the DAQ and the actuator writes every plant

@@ -147,3 +147,43 @@ fn problems_after_overrides_cite_no_line() {
     );
     assert!(!e.contains("line "), "{e}");
 }
+
+const ONE_OUTPUT_PID: &str = r#"
+[plant.model]
+kind = "state-space"
+a = [[0.9]]
+b = [[0.1]]
+c = [[1.0]]
+sample-period-s = 0.01
+[controller]
+strategy = "pid"
+"#;
+
+#[test]
+fn counts_and_limits_follow_the_plant_unless_set() {
+    let exp = Experiment::from_toml_str(ONE_OUTPUT_PID, "ss.toml").unwrap();
+    assert_eq!(exp.sensor.channels, 1);
+    assert_eq!(exp.actuator.inputs, 1);
+    assert_eq!(exp.controller.pid.channels, 1);
+    // The matrices' input has no range: no limit, not the thesis's 42 mA.
+    assert_eq!(exp.controller.input_limit, vec![f64::INFINITY]);
+    let controller_node::PidGains::All(pid) = &exp.controller.pid.gains else {
+        panic!("{:?}", exp.controller.pid.gains);
+    };
+    assert_eq!((pid.u_min, pid.u_max), (f64::NEG_INFINITY, f64::INFINITY));
+    // The resolved file reads back to the same experiment.
+    let resolved = exp.to_resolved_toml().unwrap();
+    assert_eq!(Experiment::from_toml_str(&resolved, "r.toml").unwrap(), exp);
+    // The thesis's manipulator, the default plant, keeps the thesis's values.
+    let default = Experiment::from_toml_str("", "d.toml").unwrap();
+    assert_eq!(default.sensor.channels, 2);
+    assert_eq!(default.actuator.inputs, 2);
+    assert_eq!(default.controller.input_limit, vec![42.0]);
+    // What the file says wins, and is checked against the plant.
+    let e = problems_of(&format!("{ONE_OUTPUT_PID}[sensor]\nchannels = 2\n"));
+    assert!(e.iter().any(|p| p.contains("sensor.channels")), "{e:#?}");
+    let set =
+        Experiment::from_toml_str(&format!("{ONE_OUTPUT_PID}input-limit = [5.0]\n"), "ss.toml")
+            .unwrap();
+    assert_eq!(set.controller.input_limit, vec![5.0]);
+}

@@ -19,6 +19,7 @@ pub struct SensorConfig {
     #[serde(default = "default_period_ms")]
     pub period_ms: f64,
     /// Number of raw channels read from the DAQ each sample (thesis: the two axis positions).
+    /// In an experiment file the default is the plant's number of outputs.
     #[serde(default = "default_channels")]
     pub channels: usize,
     /// The anti-aliasing / noise filter applied to every channel at the fast rate.
