@@ -42,7 +42,7 @@ use serde::{Deserialize, Serialize};
 
 pub use clock::{ClockSection, ResyncPolicy, SimulatedClock};
 pub use error::{ConfigError, EXIT_CONFIG, Problem};
-pub use network::{NetworkSection, PathConfig, RelayBounds};
+pub use network::{Effective, NetworkSection, PathConfig, RelayBounds};
 pub use nodes::{NodeAddress, NodeConfig, NodesSection, Role, Target};
 pub use overrides::{Override, OverrideError};
 pub use realtime::RealtimeSection;
@@ -161,7 +161,16 @@ impl Experiment {
             sections::follow_plant(&mut experiment, &doc);
         }
         experiment.resolve_key_file(&file);
-        let mut problems = experiment.resolve_hinf_gains(&file);
+        let mut problems = Vec::new();
+        experiment
+            .network
+            .uplink
+            .apply_per_direction("uplink", &mut problems);
+        experiment
+            .network
+            .downlink
+            .apply_per_direction("downlink", &mut problems);
+        problems.extend(experiment.resolve_hinf_gains(&file));
         problems.extend(experiment.resolve_explicit_tree(&file));
         problems.extend(experiment.check());
         if problems.is_empty() {

@@ -22,6 +22,7 @@
 //! the engine's default bound.
 
 use controller_node::config::NetworkBound;
+use ncs_protocol::time::TimeDelta;
 use netem_relay::profile::{Distribution, LossConfig};
 use netem_relay::{HeldLimit, Profile, ScheduleConfig};
 use serde::{Deserialize, Serialize};
@@ -42,6 +43,15 @@ pub struct PathConfig {
     /// crosses the profile `1 + juggle` times.
     #[serde(default)]
     pub juggle: u32,
+    /// The mean one-way delay of this direction (`"17ms"`), the way to say it whatever the
+    /// juggling: the loader makes it the profile's per-crossing `delay.base` (this divided by
+    /// `1 + juggle`); the profile's `jitter` stays per crossing.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delay: Option<netem_relay::Span>,
+    /// The fraction of this direction's packets lost end to end (`"3%"`): the loader makes
+    /// it the profile's independent per-crossing loss `1 - (1 - loss)^(1 / (1 + juggle))`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub loss: Option<netem_relay::Probability>,
 }
 
 /// The `[network]` section.
@@ -175,6 +185,140 @@ impl NetworkSection {
     }
 }
 
+/// What one direction does to a packet end to end: its profile crossed `1 + juggle` times.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Effective {
+    /// Crossings of the profile per packet (`1 + juggle`).
+    pub crossings: u32,
+    /// Mean one-way delay: crossings times the profile's base (jitter symmetric about it);
+    /// `None` for a schedule, a histogram, a trace, a link or a step FIFO.
+    pub mean_delay: Option<TimeDelta>,
+    /// Largest one-way delay, where the profile bounds it (constant or uniform jitter).
+    pub max_delay: Option<TimeDelta>,
+    /// Fraction of packets lost end to end, `1 - (1 - p)^crossings` for independent loss of
+    /// `p` per crossing; `None` for a correlated, patterned or scheduled loss.
+    pub loss: Option<f64>,
+}
+
+impl std::fmt::Display for Effective {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let delay = |d: Option<TimeDelta>| {
+            d.map_or_else(
+                || "not bounded here".to_owned(),
+                |d| format!("{:.3} ms", d.as_millis_f64()),
+            )
+        };
+        write!(
+            f,
+            "{} crossing(s): delay mean {}, max {}; loss {}",
+            self.crossings,
+            delay(self.mean_delay),
+            delay(self.max_delay),
+            self.loss.map_or_else(
+                || "not independent per crossing (see the profile)".to_owned(),
+                |l| format!("{:.2} %", l * 100.0)
+            )
+        )
+    }
+}
+
+impl PathConfig {
+    /// The per-crossing delay base and loss that `delay` and `loss` ask for.
+    fn per_crossing(&self) -> (Option<netem_relay::Span>, Option<LossConfig>) {
+        let crossings = u64::from(self.juggle) + 1;
+        let base = self
+            .delay
+            .map(|d| netem_relay::Span::from_nanos((d.as_nanos() + crossings / 2) / crossings));
+        let loss = self.loss.map(|l| {
+            let kept = (1.0 - l.fraction()).powf(1.0 / crossings as f64);
+            match netem_relay::Probability::new(1.0 - kept) {
+                Some(p) if !p.is_zero() => {
+                    LossConfig::Bernoulli(netem_relay::profile::BernoulliConfig {
+                        probability: p,
+                        correlation: netem_relay::Probability::ZERO,
+                    })
+                }
+                _ => LossConfig::None,
+            }
+        });
+        (base, loss)
+    }
+
+    /// Writes `delay` and `loss` into the profile as per-crossing values; a profile that
+    /// already says otherwise is a problem at `network.{name}`.
+    pub(crate) fn apply_per_direction(&mut self, name: &str, problems: &mut Vec<Problem>) {
+        if self.schedule.is_some() && (self.delay.is_some() || self.loss.is_some()) {
+            problems.push(Problem::new(
+                format!("network.{name}"),
+                "delay and loss of the direction with one profile, not with a schedule (give them in each scheduled profile)",
+                "a schedule",
+            ));
+            return;
+        }
+        let (base, loss) = self.per_crossing();
+        if let Some(base) = base {
+            let current = self.profile.delay.base;
+            if current != netem_relay::Span::ZERO && current != base {
+                problems.push(Problem::new(
+                    format!("network.{name}.delay"),
+                    format!(
+                        "either the direction's delay or the profile's per-crossing delay.base, not both (the profile's base is {})",
+                        crate::units::format_duration(current.as_delta())
+                    ),
+                    crate::units::format_duration(self.delay.map_or(TimeDelta::ZERO, |d| d.as_delta())),
+                ));
+            } else {
+                self.profile.delay.base = base;
+            }
+        }
+        if let Some(loss) = loss {
+            let current = &self.profile.loss;
+            if *current != LossConfig::None && *current != loss {
+                problems.push(Problem::new(
+                    format!("network.{name}.loss"),
+                    "either the direction's loss or the profile's per-crossing loss, not both",
+                    format!("{} %", self.loss.map_or(0.0, |l| l.fraction() * 100.0)),
+                ));
+            } else {
+                self.profile.loss = loss;
+            }
+        }
+    }
+
+    /// What this direction does end to end (every crossing draws its own delay and loss).
+    pub fn effective(&self) -> Effective {
+        let crossings = self.juggle.saturating_add(1);
+        let p = &self.profile;
+        let plain = self.schedule.is_none()
+            && p.link.is_none()
+            && p.step_fifo.is_none()
+            && p.delay.histogram.is_none()
+            && p.delay.trace.is_none();
+        let times =
+            |d: TimeDelta| TimeDelta::from_nanos(d.as_nanos().saturating_mul(i64::from(crossings)));
+        let mean_delay = plain.then(|| times(p.delay.base.as_delta()));
+        let max_delay = max_delay_ns(self).map(TimeDelta::from_nanos);
+        let per_crossing = match &p.loss {
+            _ if self.schedule.is_some() || p.link.is_some() => None,
+            LossConfig::None => Some(0.0),
+            LossConfig::Bernoulli(b) if b.correlation.is_zero() => Some(b.probability.fraction()),
+            _ => None,
+        };
+        let corrupt = p.corrupt.probability.fraction();
+        let loss = per_crossing.map(|l| {
+            // A corrupted packet is refused by its receiver: lost too.
+            let kept = (1.0 - l) * (1.0 - corrupt);
+            1.0 - kept.powi(i32::try_from(crossings).unwrap_or(i32::MAX))
+        });
+        Effective {
+            crossings,
+            mean_delay,
+            max_delay,
+            loss,
+        }
+    }
+}
+
 /// The largest delay of one direction, if its profile bounds it.
 fn max_delay_ns(path: &PathConfig) -> Option<i64> {
     let p = &path.profile;
@@ -238,6 +382,67 @@ mod tests {
         .unwrap();
         assert_eq!(lossy.worst_case(), NetworkBound::default());
         assert_eq!(NetworkSection::default().worst_case().max_delay_ns, Some(0));
+    }
+
+    #[test]
+    fn the_effective_direction_is_the_crossing_times_the_crossings() {
+        // The default scenario: 16 crossings of 1.09 ms +- 1.09 ms and 0.2 % loss each.
+        let path: PathConfig = toml::from_str(
+            "juggle = 15
+[profile.delay]
+base = \"1.09ms\"
+jitter = \"1.09ms\"
+\
+             [profile.loss]
+model = \"bernoulli\"
+probability = \"0.2%\"
+",
+        )
+        .unwrap();
+        let e = path.effective();
+        assert_eq!(e.crossings, 16);
+        assert_eq!(e.mean_delay, Some(TimeDelta::from_micros(17_440)));
+        assert_eq!(e.max_delay, Some(TimeDelta::from_micros(34_880)));
+        let loss = e.loss.unwrap();
+        assert!((loss - (1.0 - 0.998_f64.powi(16))).abs() < 1e-12, "{loss}");
+        assert!(e.to_string().contains("loss 3.15 %"), "{e}");
+    }
+
+    #[test]
+    fn a_per_direction_delay_and_loss_become_per_crossing_values() {
+        let mut path: PathConfig = toml::from_str(
+            "juggle = 15
+delay = \"16ms\"
+loss = \"3%\"
+",
+        )
+        .unwrap();
+        let mut problems = Vec::new();
+        path.apply_per_direction("uplink", &mut problems);
+        assert!(problems.is_empty(), "{problems:?}");
+        assert_eq!(
+            path.profile.delay.base.as_delta(),
+            TimeDelta::from_millis(1)
+        );
+        let e = path.effective();
+        assert_eq!(e.mean_delay, Some(TimeDelta::from_millis(16)));
+        assert!((e.loss.unwrap() - 0.03).abs() < 1e-12, "{e}");
+        // Applied again (a resolved file read back): the same, no conflict.
+        let again = path.clone();
+        path.apply_per_direction("uplink", &mut problems);
+        assert!(problems.is_empty() && path == again, "{problems:?}");
+        // A profile that says otherwise is a problem.
+        let mut both: PathConfig = toml::from_str(
+            "loss = \"3%\"
+[profile.loss]
+model = \"bernoulli\"
+probability = \"1%\"
+",
+        )
+        .unwrap();
+        both.apply_per_direction("downlink", &mut problems);
+        assert_eq!(problems.len(), 1);
+        assert_eq!(problems[0].key, "network.downlink.loss");
     }
 
     #[test]

@@ -105,15 +105,22 @@ fn resolve(file: &std::path::Path, set: &[String]) -> ExitCode {
     let resolved = overrides
         .and_then(|o| Experiment::load_with_overrides(file, &o).map_err(|e| e.to_string()))
         .and_then(|exp| {
-            exp.to_resolved_toml().map_err(|e| {
-                format!(
-                    "{}: cannot write the resolved experiment: {e}",
-                    file.display()
-                )
-            })
+            let lines = network_lines(&exp, "");
+            exp.to_resolved_toml()
+                .map(|text| (lines, text))
+                .map_err(|e| {
+                    format!(
+                        "{}: cannot write the resolved experiment: {e}",
+                        file.display()
+                    )
+                })
         });
     match resolved {
-        Ok(text) => {
+        Ok((lines, text)) => {
+            // As comments, so the output is still the experiment file it was.
+            for line in lines {
+                println!("# {line}");
+            }
             print!("{text}");
             ExitCode::SUCCESS
         }
@@ -128,6 +135,7 @@ fn validate(files: &[PathBuf]) -> ExitCode {
     let mut all_valid = true;
     for file in files {
         match validate_one(file) {
+            Ok(line) if line.contains('\n') => println!("{}: ok ({line}", file.display()),
             Ok(line) => println!("{}: ok ({line})", file.display()),
             Err(message) => {
                 all_valid = false;
@@ -169,8 +177,21 @@ fn validate_one(file: &std::path::Path) -> Result<String, String> {
     // The key as the daemons load it: a missing, malformed or world-readable file is refused.
     exp.load_key(file).map_err(|e| e.to_string())?;
     Ok(format!(
-        "{} steps of {} ms",
+        "{} steps of {} ms)\n{}",
         exp.run.steps(),
-        exp.run.period.as_millis_f64()
+        exp.run.period.as_millis_f64(),
+        network_lines(&exp, "  ").join("\n")
     ))
+}
+
+/// What each direction of the network does end to end (per crossing times the crossings), one
+/// line each, with `prefix`.
+fn network_lines(exp: &Experiment, prefix: &str) -> Vec<String> {
+    [
+        ("uplink", &exp.network.uplink),
+        ("downlink", &exp.network.downlink),
+    ]
+    .into_iter()
+    .map(|(name, path)| format!("{prefix}network.{name}: {}", path.effective()))
+    .collect()
 }
