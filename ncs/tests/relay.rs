@@ -746,6 +746,14 @@ fn tc_prints_the_netem_command_and_what_it_cannot_express() {
         "{text}"
     );
     assert!(text.contains("# not expressible: juggle"), "{text}");
+    // The juggled crossings summed into one netem profile, as a comment.
+    assert!(
+        text.lines().any(
+            |l| l.starts_with("# tc qdisc replace dev veth0 root netem delay")
+                && l.contains("distribution normal loss random")
+        ),
+        "{text}"
+    );
     assert!(!text.contains("downlink"));
 }
 

@@ -559,9 +559,52 @@ pub fn tc(args: &TcArgs) -> Result<String, String> {
                 path.juggle,
                 path.juggle + 1
             ));
+            if path.schedule.is_none()
+                && let Some(aggregate) = aggregate_profile(path)
+            {
+                let command = netem_relay::tc::netem_command(&aggregate, &args.dev);
+                out.push_str(&format!(
+                    "# aggregate equivalent of the {} crossings ({}; the jitter of their sum as a normal of the same spread):\n# {command}\n",
+                    path.juggle + 1,
+                    path.effective()
+                ));
+            }
         }
     }
     Ok(out)
+}
+
+/// One netem profile that does to a packet what `1 + juggle` crossings of the direction's
+/// profile do on average: the summed base, the spread of the summed jitter (independent
+/// draws: sqrt(crossings) times one draw's standard deviation, drawn as a normal), the
+/// end-to-end independent loss. `None` when the direction's loss or delay is not one netem
+/// could sum (see [`ncs_experiment::PathConfig::effective`]).
+fn aggregate_profile(path: &ncs_experiment::PathConfig) -> Option<netem_relay::Profile> {
+    use netem_relay::profile::{BernoulliConfig, Distribution, LossConfig};
+    let effective = path.effective();
+    let mean = effective.mean_delay?;
+    let loss = effective.loss?;
+    let crossings = f64::from(effective.crossings);
+    let d = &path.profile.delay;
+    // One draw's standard deviation in units of `jitter`.
+    let sd = match d.distribution {
+        Distribution::Uniform => 1.0 / 3f64.sqrt(),
+        Distribution::Normal | Distribution::Laplace => 1.0,
+        _ => return None,
+    };
+    let jitter_ns = d.jitter.as_nanos_f64() * sd * crossings.sqrt();
+    let mut profile = path.profile.clone();
+    profile.delay.base = netem_relay::Span::from_nanos(u64::try_from(mean.as_nanos()).ok()?);
+    profile.delay.jitter = netem_relay::Span::from_nanos(jitter_ns.round() as u64);
+    profile.delay.distribution = Distribution::Normal;
+    profile.loss = match netem_relay::Probability::new(loss) {
+        Some(p) if !p.is_zero() => LossConfig::Bernoulli(BernoulliConfig {
+            probability: p,
+            correlation: netem_relay::Probability::ZERO,
+        }),
+        _ => LossConfig::None,
+    };
+    Some(profile)
 }
 
 /// Prints the bound addresses as one JSON line on stdout, for launchers that let the kernel
