@@ -256,7 +256,7 @@ pub(crate) fn keyed_problem(section: &str, message: &str) -> Problem {
     let prefix = format!("{section}.");
     if message.starts_with(&prefix) {
         let end = message
-            .find(|c: char| c == ' ' || c == ':' || c == '(' || c == ',')
+            .find([' ', ':', '(', ','])
             .unwrap_or(message.len());
         Problem::message(message[..end].trim_end_matches('.'), message)
     } else {
