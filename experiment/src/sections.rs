@@ -255,9 +255,7 @@ fn longest_plan_source(exp: &Experiment) -> String {
 pub(crate) fn keyed_problem(section: &str, message: &str) -> Problem {
     let prefix = format!("{section}.");
     if message.starts_with(&prefix) {
-        let end = message
-            .find([' ', ':', '(', ','])
-            .unwrap_or(message.len());
+        let end = message.find([' ', ':', '(', ',']).unwrap_or(message.len());
         Problem::message(message[..end].trim_end_matches('.'), message)
     } else {
         Problem::message(section, format!("{section}: {message}"))
