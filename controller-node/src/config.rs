@@ -79,7 +79,7 @@ pub use crate::switch::SwitchEntry;
 pub use ncs_supervisor::law::ServoSection;
 
 /// One PID for every channel, or one per channel.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
 #[serde(untagged)]
 pub enum PidGains {
     /// The same settings on every channel.
@@ -88,12 +88,46 @@ pub enum PidGains {
     PerChannel(Vec<PidConfig>),
 }
 
+impl<'de> Deserialize<'de> for PidGains {
+    /// A table is one PID for every channel, an array of tables one per channel; the error
+    /// inside either names its key.
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        struct Visitor;
+        impl<'de> serde::de::Visitor<'de> for Visitor {
+            type Value = PidGains;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str(
+                    "a table of PID gains (kp, ki, kd, ...) for every channel or an array of them (one per channel)",
+                )
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                map: A,
+            ) -> Result<Self::Value, A::Error> {
+                PidConfig::deserialize(serde::de::value::MapAccessDeserializer::new(map))
+                    .map(PidGains::All)
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                seq: A,
+            ) -> Result<Self::Value, A::Error> {
+                Vec::<PidConfig>::deserialize(serde::de::value::SeqAccessDeserializer::new(seq))
+                    .map(PidGains::PerChannel)
+            }
+        }
+        deserializer.deserialize_any(Visitor)
+    }
+}
+
 /// `[controller.pid]`: channel `i` drives input `i` from output `i` (a square, decoupled
-/// plant such as the manipulator's two axes). Gains act on the error in mm and give mA.
+/// plant such as the manipulator's two axes). Gains act on the error in the output's unit and
+/// give the input's; unless the file sets `gains`, the experiment loader sets their `u-min`
+/// and `u-max` to the plant's input ranges (the manipulator's 42 mA; `inf` without one).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct PidSection {
-    /// Number of channels (outputs used = inputs driven).
+    /// Number of channels (outputs used = inputs driven). In an experiment file the default
+    /// is the plant's number of inputs when it has as many outputs.
     #[serde(default = "default_pid_channels")]
     pub channels: usize,
     /// The PID settings.
@@ -156,9 +190,11 @@ pub struct ControllerConfig {
     /// The reference every strategy tracks (mm), one for all outputs or one per output.
     #[serde(default = "default_reference")]
     pub reference: ReferenceList,
-    /// The largest input magnitude ever sent, per input or one for all (mA). A safety net
-    /// after the strategy: the GPC's own `u-limit` must not exceed it, and the dead-band term
-    /// or a PID with wider limits is cut to it.
+    /// The largest input magnitude ever sent, per input or one for all, in the plant's input
+    /// units (`inf`: no limit). A safety net after the strategy: the GPC's own `u-limit` must
+    /// not exceed it, and the dead-band term or a PID with wider limits is cut to it. Default
+    /// (filled in by the experiment loader): the plant's input ranges, `inf` for an input
+    /// without one (the thesis's manipulator: 42 mA).
     #[serde(default = "default_input_limit")]
     pub input_limit: Vec<f64>,
     /// Tick at `epoch + k h + offset` instead of `epoch + k h`, in µs (must be below the
@@ -454,9 +490,9 @@ pub enum ConfigError {
         /// Channels.
         want: usize,
     },
-    /// An input limit is not a positive finite number.
+    /// An input limit is not a positive number (`inf`: none).
     #[error(
-        "controller.input-limit[{index}] = {value}: expected a positive, finite number of input units"
+        "controller.input-limit[{index}] = {value}: expected a positive number of input units (inf: no limit)"
     )]
     InputLimit {
         /// Which input.
@@ -662,11 +698,49 @@ pub enum ConfigError {
     },
 }
 
+/// The loop the laws of a run drive, as built: what the experiment checks against the plant,
+/// the sensor and the actuator.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LoopShape {
+    /// Values each law reads per sample (plant outputs, or states for `mpc` and `hinf`).
+    pub outputs: usize,
+    /// Inputs each law drives.
+    pub inputs: usize,
+    /// The longest plan any law of the run sends, in steps (`gpc-ncs`: `hu-max + 1`; `mpc`:
+    /// its horizon; `hinf`: its sequence length; `pid` and `gpc-local`: 1).
+    pub longest_plan: usize,
+}
+
 impl ControllerConfig {
     /// Checks every setting for a run with control period `period` (builds the strategy once,
     /// so a configuration that passes can be started).
     pub fn check(&self, period: TimeDelta) -> Result<(), ConfigError> {
         self.build(period).map(|_| ())
+    }
+
+    /// Checks every setting as [`Self::check`] does and gives the shape of the run's loop.
+    pub fn loop_shape(&self, period: TimeDelta) -> Result<LoopShape, ConfigError> {
+        let laws = self.build(period)?;
+        let longest_plan = std::iter::once(self.strategy)
+            .chain(self.switch.iter().map(|s| s.strategy))
+            .map(|kind| self.plan_steps(kind))
+            .max()
+            .unwrap_or(1);
+        Ok(LoopShape {
+            outputs: laws.first.outputs(),
+            inputs: laws.first.inputs(),
+            longest_plan,
+        })
+    }
+
+    /// The longest plan law `kind` sends, in steps.
+    fn plan_steps(&self, kind: StrategyKind) -> usize {
+        match kind {
+            StrategyKind::GpcNcs => self.gpc.gpc.hu_max + 1,
+            StrategyKind::Mpc => self.mpc.horizon,
+            StrategyKind::Hinf => self.hinf.sequence_length,
+            StrategyKind::GpcLocal | StrategyKind::Pid => 1,
+        }
     }
 
     /// The tick offset as a time.
@@ -684,7 +758,7 @@ impl ControllerConfig {
         if let Some((index, &value)) = limits
             .iter()
             .enumerate()
-            .find(|(_, v)| !(v.is_finite() && **v > 0.0))
+            .find(|(_, v)| v.is_nan() || **v <= 0.0)
         {
             return Err(ConfigError::InputLimit { index, value });
         }
