@@ -739,7 +739,7 @@ impl ControllerConfig {
             StrategyKind::GpcNcs => self.gpc.gpc.hu_max + 1,
             StrategyKind::Mpc => self.mpc.horizon,
             StrategyKind::Hinf => self.hinf.sequence_length,
-            StrategyKind::GpcLocal | StrategyKind::Pid => 1,
+            StrategyKind::GpcLocal | StrategyKind::Pid | StrategyKind::Servo => 1,
         }
     }
 

@@ -185,6 +185,7 @@ pub(crate) fn check_controller(exp: &Experiment, problems: &mut Vec<Problem>) {
                 "controller.hinf.plant has that many states; the sensor must send the full state"
             }
             controller_node::StrategyKind::Pid => "controller.pid.channels",
+            controller_node::StrategyKind::Servo => "controller.servo.channels",
             _ => "controller.gpc.model has that many outputs",
         };
         problems.push(Problem::new(
@@ -244,7 +245,9 @@ fn longest_plan_source(exp: &Experiment) -> String {
                     c.hinf.sequence_length
                 ),
             ),
-            StrategyKind::GpcLocal | StrategyKind::Pid => (1, "one step".to_owned()),
+            StrategyKind::GpcLocal | StrategyKind::Pid | StrategyKind::Servo => {
+                (1, "one step".to_owned())
+            }
         })
         .max_by_key(|(steps, _)| *steps)
         .map_or_else(String::new, |(_, text)| text)
