@@ -49,15 +49,15 @@ pub fn run(args: ReportArgs) -> ExitCode {
         Ok(summary) => {
             if args.json {
                 match serde_json::to_string_pretty(&summary) {
-                    Ok(json) => println!("{json}"),
+                    Ok(json) => ncs_shell::outln!("{json}"),
                     Err(e) => {
                         eprintln!("ncs report {}: {e}", args.dir.display());
                         return ExitCode::from(70);
                     }
                 }
             } else {
-                print!("{}", report::text(&summary));
-                println!(
+                ncs_shell::out!("{}", report::text(&summary));
+                ncs_shell::outln!(
                     "  summary: {}",
                     args.dir.join(report::files::SUMMARY).display()
                 );

@@ -94,7 +94,7 @@ pub fn run(args: SendArgs) -> ExitCode {
     let targets: Vec<Target> = args.to.iter().map(|&to| exp.nodes.target(to)).collect();
     match send(&plan, &targets) {
         Ok(report) => {
-            println!("{report}");
+            ncs_shell::outln!("{report}");
             ExitCode::SUCCESS
         }
         // The nodes could not be reached (no socket, a send refused): EX_UNAVAILABLE.

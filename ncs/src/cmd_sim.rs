@@ -12,7 +12,6 @@
 //! cannot be written, its report's codes when the report fails (as `ncs report`), 70
 //! (`EX_SOFTWARE`) when the run itself fails otherwise; every error names the run and why.
 
-use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -29,7 +28,7 @@ const EXIT_RUN: u8 = 70;
 fn run_exit_code(e: &engine::EngineError) -> u8 {
     match e {
         engine::EngineError::Config(_) => EXIT_CONFIG as u8,
-        engine::EngineError::Io { .. } => ncs_shell::exit::EXIT_CANTCREAT,
+        engine::EngineError::Io { .. } => ncs_shell::exit_code::EXIT_CANTCREAT,
         _ => EXIT_RUN,
     }
 }
@@ -55,6 +54,10 @@ pub struct SimArgs {
     /// Skip the plots (faster; `ncs report DIR` draws them later).
     #[arg(long)]
     pub no_plots: bool,
+    /// Replace the run directory when it already holds a run (everything in it is removed
+    /// first, so that no file of the previous run is left beside the new ones).
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// Run `ncs sim`.
@@ -90,6 +93,10 @@ pub fn run(args: SimArgs) -> ExitCode {
         PathBuf::from("runs").join(format!("{}-{}", experiment.run.name, experiment.run.seed))
     });
     let run_name = format!("{} (seed {})", experiment.run.name, experiment.run.seed);
+    if let Err(message) = prepare_run_dir(&out, args.force) {
+        eprintln!("ncs sim {file}: {message}");
+        return ExitCode::from(ncs_shell::exit_code::EXIT_CANTCREAT);
+    }
     let options = match experiment.load_key(&args.file) {
         Ok(key) => engine::Options {
             key,
@@ -155,15 +162,52 @@ pub fn run(args: SimArgs) -> ExitCode {
         }
     };
     let report_elapsed = report_started.elapsed().as_secs_f64();
-    // A closed pipe (`| head`) is not an error of the run.
-    let mut stdout = std::io::stdout().lock();
-    let _ = write!(stdout, "{}", report::text(&report));
-    let _ = write!(
-        stdout,
-        "{}",
-        engine_lines(&summary, elapsed, report_elapsed, &out)
-    );
+    ncs_shell::out!("{}", report::text(&report));
+    ncs_shell::out!("{}", engine_lines(&summary, elapsed, report_elapsed, &out));
     ExitCode::SUCCESS
+}
+
+/// Files whose presence makes a directory a run directory that `--force` may empty.
+const RUN_DIR_MARKERS: [&str; 3] = [
+    report::files::EXPERIMENT,
+    report::files::SUMMARY,
+    report::files::PLANT_TRACE,
+];
+
+/// Makes `out` ready for a new run: absent or empty is fine; a run directory is refused
+/// unless `force`, and with it emptied (removed and made again), so that nothing of the
+/// previous run (a figure a `--no-plots` rerun would not redraw, a baseline) stays behind.
+/// A non-empty directory that is not a run directory is never removed.
+fn prepare_run_dir(out: &Path, force: bool) -> Result<(), String> {
+    let shown = out.display();
+    let mut entries = match std::fs::read_dir(out) {
+        Ok(entries) => entries,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) if out.exists() && !out.is_dir() => {
+            return Err(format!("run directory {shown} is not a directory ({e})"));
+        }
+        Err(e) => return Err(format!("run directory {shown}: {e}")),
+    };
+    if entries.next().is_none() {
+        return Ok(());
+    }
+    let is_run_dir = RUN_DIR_MARKERS.iter().any(|f| out.join(f).exists());
+    if !is_run_dir {
+        return Err(format!(
+            "run directory {shown} exists, is not empty and holds no run ({}): not touched; \
+             give --out another directory",
+            RUN_DIR_MARKERS.join(", ")
+        ));
+    }
+    if !force {
+        return Err(format!(
+            "run directory {shown} already holds a run; --force replaces it, --out names \
+             another directory"
+        ));
+    }
+    std::fs::remove_dir_all(out)
+        .and_then(|()| std::fs::create_dir_all(out))
+        .map_err(|e| format!("--force: cannot empty run directory {shown}: {e}"))
 }
 
 /// The baseline's network: a direct link, 230 µs each way and nothing else (the thesis's

@@ -204,14 +204,14 @@ pub fn run(args: SweepArgs) -> ExitCode {
     eprintln!("ncs sweep {file}: {which}, into {}", out.display());
     if args.dry_run {
         for b in &selected.baselines {
-            println!("{} baseline (direct link, 230 us each way)", b.name);
+            ncs_shell::outln!("{} baseline (direct link, 230 us each way)", b.name);
         }
         for r in &selected.runs {
             let baseline = r
                 .baseline
                 .map(|i| format!(" baseline {}", selected.baselines[i].name))
                 .unwrap_or_default();
-            println!(
+            ncs_shell::outln!(
                 "{} {} seed {}{baseline}",
                 r.name,
                 describe(&r.params),
@@ -252,12 +252,16 @@ pub fn run(args: SweepArgs) -> ExitCode {
     bar.finish_and_clear();
     let rows = sweep::rows(&outcomes);
     let Some(shard) = args.shard else {
-        return finish(&out, &name, &expansion.keys, &figure, &rows);
+        // The figure is titled after the sweep file.
+        let title = path
+            .file_name()
+            .map_or_else(|| name.clone(), |f| f.to_string_lossy().into_owned());
+        return finish(&out, &title, &expansion.keys, &figure, &rows);
     };
     let written = Partial::new(&expansion, shard, &name, &figure, rows.clone())
         .and_then(|partial| sweep::write_partial(&out, &partial));
     match written {
-        Ok(path) => println!(
+        Ok(path) => ncs_shell::outln!(
             "partial results: {} (merge the shards with ncs sweep --merge DIR...)",
             path.display()
         ),
@@ -329,10 +333,11 @@ fn merge(args: &SweepArgs) -> ExitCode {
     )
 }
 
-/// Writes the CSV and the figure of a whole (or merged) sweep; lists failed runs.
+/// Writes the CSV and the figure of a whole (or merged) sweep, titled after `title` (the
+/// sweep file, or the sweep's name for a merge); lists failed runs.
 fn finish(
     out: &std::path::Path,
-    name: &str,
+    title: &str,
     keys: &[String],
     figure: &SweepFigure,
     rows: &[RunRow],
@@ -342,19 +347,28 @@ fn finish(
         eprintln!("ncs sweep: {e}");
         return ExitCode::from(EXIT_CANTCREAT);
     }
-    println!("csv: {}", csv.display());
+    ncs_shell::outln!("csv: {}", csv.display());
     let (x, metric) = (&figure.x, &figure.metric);
     let mut code = ExitCode::SUCCESS;
     let outputs = sweep::results::outputs(rows);
     match sweep::lines_of_rows(rows, x, metric, figure.along.as_deref()) {
         Ok(lines) if lines.iter().any(|l| !l.points.is_empty()) => {
-            let title = format!("sweep {name}: {} runs", rows.len());
+            let seeds = rows
+                .iter()
+                .map(|r| r.seed)
+                .collect::<std::collections::BTreeSet<_>>();
+            let title = format!(
+                "{title}: {} runs, {} seed(s) per point",
+                rows.len(),
+                seeds.len()
+            );
             let (x_label, y_label) = (
                 sweep::axis_label(x, &outputs),
                 sweep::axis_label(metric, &outputs),
             );
-            match sweep::plot(out, SWEEP_FIGURE, &title, &lines, &x_label, &y_label) {
-                Ok(files) => println!("figure: {}", files.join(", ")),
+            let labels = (x_label.as_str(), y_label.as_str());
+            match sweep::plot(out, SWEEP_FIGURE, &title, &lines, metric, labels) {
+                Ok(files) => ncs_shell::outln!("figure: {}", files.join(", ")),
                 Err(e) => {
                     eprintln!("ncs sweep: {e}");
                     code = ExitCode::from(EXIT_CANTCREAT);

@@ -114,7 +114,7 @@ fn resolve(file: &std::path::Path, set: &[String]) -> ExitCode {
         });
     match resolved {
         Ok(text) => {
-            print!("{text}");
+            ncs_shell::out!("{text}");
             ExitCode::SUCCESS
         }
         Err(message) => {
@@ -128,7 +128,7 @@ fn validate(files: &[PathBuf]) -> ExitCode {
     let mut all_valid = true;
     for file in files {
         match validate_one(file) {
-            Ok(line) => println!("{}: ok ({line})", file.display()),
+            Ok(line) => ncs_shell::outln!("{}: ok ({line})", file.display()),
             Err(message) => {
                 all_valid = false;
                 eprintln!("{message}");

@@ -21,6 +21,7 @@
 //! - [`io_error`], [`logging`], [`signal`], [`realtime`]: the failures, log rules, signal flags
 //!   and real-time set-up every daemon uses;
 //! - [`run_control`]: run control as the supervisor sends it (`ncs start`, `ncs send`);
+//! - [`stdout`]: what the commands print, without a panic when the pipe is closed;
 //! - [`node_setup`] and [`exit`]: from the experiment file to a daemon's configuration, and the
 //!   one `main` ([`daemon_main`]) with the exit codes (0, 1, 64, 78).
 //!
@@ -49,6 +50,7 @@ pub mod run_control;
 pub mod sensor;
 pub mod signal;
 pub mod stats;
+pub mod stdout;
 pub mod time_base;
 pub mod trace_file;
 

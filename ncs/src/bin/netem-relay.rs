@@ -50,7 +50,7 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<(), Failure> {
     if let Some(Command::Tc(args)) = &cli.command {
-        print!("{}", setup::tc(args).map_err(Failure::config)?);
+        ncs_shell::out!("{}", setup::tc(args).map_err(Failure::config)?);
         return Ok(());
     }
     let (config, _exp) = setup::configure(&cli.run).map_err(Failure::config)?;

@@ -132,7 +132,7 @@ fn reflect_main(args: &ReflectArgs) -> Result<(), Failure> {
     let bound = socket
         .local_addr()
         .map_err(|e| Failure::with_code(EXIT_OSERR, format!("reading the bound address: {e}")))?;
-    println!(
+    ncs_shell::outln!(
         "{}",
         serde_json::json!({"node": "netprobe-reflect", "listen": bound.to_string()})
     );
@@ -323,7 +323,7 @@ fn probe_main(args: &ProbeArgs, plan: Plan) -> Result<(), Failure> {
     let mut json = serde_json::to_value(&report).map_err(serialising)?;
     json["send-errors"] = send_errors.into();
     let text = serde_json::to_string_pretty(&json).map_err(serialising)?;
-    println!("{text}");
+    ncs_shell::outln!("{text}");
     // An output file or directory that cannot be made: EX_CANTCREAT.
     let cannot_create = |path: &std::path::Path| {
         let path = path.display().to_string();

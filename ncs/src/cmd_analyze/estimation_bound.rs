@@ -25,9 +25,9 @@ fn write(path: Option<&Path>, text: &str) -> Result<(), ExitCode> {
                 eprintln!("ncs analyze: cannot write {}: {e}", path.display());
                 return Err(ExitCode::from(73));
             }
-            println!("wrote {}", path.display());
+            ncs_shell::outln!("wrote {}", path.display());
         }
-        None => print!("{text}"),
+        None => ncs_shell::out!("{text}"),
     }
     Ok(())
 }

@@ -67,25 +67,26 @@ pub fn run(file: &Path, out: Option<&Path>, leaf_regions: usize, feasible_only: 
     };
     let built = start.elapsed() - explored;
     let e = stats.exploration;
-    println!(
+    ncs_shell::outln!(
         "horizon {horizon}, states {}, plan {}",
-        ctrl.states, ctrl.plan_len
+        ctrl.states,
+        ctrl.plan_len
     );
-    println!("regions {}", ctrl.regions.len());
-    println!("facet hyperplanes {}", stats.facet_hyperplanes);
-    println!(
+    ncs_shell::outln!("regions {}", ctrl.regions.len());
+    ncs_shell::outln!("facet hyperplanes {}", stats.facet_hyperplanes);
+    ncs_shell::outln!(
         "tree: nodes {}, hyperplanes {}, depth {}, largest leaf {} (N = {leaf_regions})",
         ctrl.nodes(),
         ctrl.tree_hyperplanes(),
         ctrl.depth(),
         ctrl.tree.largest_leaf()
     );
-    println!(
+    ncs_shell::outln!(
         "time: exploration {:.3} s, tree {:.3} s",
         explored.as_secs_f64(),
         built.as_secs_f64()
     );
-    println!(
+    ncs_shell::outln!(
         "exploration: qp solves {}, lps {}, facets crossed {}, outside feasible {}, dropped (thin {}, kkt {}, lp {}, qp {}), found by sampling {}, uncovered samples {}",
         e.qp_solves,
         e.lps,
@@ -106,7 +107,7 @@ pub fn run(file: &Path, out: Option<&Path>, leaf_regions: usize, feasible_only: 
             );
             return ExitCode::from(EXIT_CANTCREAT);
         }
-        println!("wrote {}", path.display());
+        ncs_shell::outln!("wrote {}", path.display());
     }
     ExitCode::SUCCESS
 }

@@ -123,13 +123,13 @@ fn stability(
                 eprintln!("ncs analyze: cannot write {}: {e}", path.display());
                 return ExitCode::from(73);
             }
-            println!("wrote {}", path.display());
+            ncs_shell::outln!("wrote {}", path.display());
         }
-        None => print!("{csv}"),
+        None => ncs_shell::out!("{csv}"),
     }
     if let Some(dir) = plot {
         match stability_plot::write(&points, dir) {
-            Ok(files) => println!("wrote {} in {}", files.join(", "), dir.display()),
+            Ok(files) => ncs_shell::outln!("wrote {} in {}", files.join(", "), dir.display()),
             Err(e) => {
                 eprintln!("ncs analyze: cannot plot into {}: {e}", dir.display());
                 return ExitCode::from(73);
@@ -213,6 +213,7 @@ mod stability_plot {
                 y_label: "relative degree of stability".into(),
                 lines,
                 y_from_zero: true,
+                ..Default::default()
             });
         }
         let slice = |pick: &dyn Fn(&StabilityPoint) -> Option<f64>| -> Vec<Line> {
@@ -235,6 +236,7 @@ mod stability_plot {
             y_label: "relative degree of stability".into(),
             lines: slice(&|p| (p.horizon == SLICE_HORIZON).then_some(p.tau as f64)),
             y_from_zero: true,
+            ..Default::default()
         });
         panels.push(Panel {
             title: format!("({}) τ = {SLICE_TAU}", (b'a' + n as u8 + 1) as char),
@@ -242,6 +244,7 @@ mod stability_plot {
             y_label: "relative degree of stability".into(),
             lines: slice(&|p| (p.tau == SLICE_TAU).then_some(p.horizon as f64)),
             y_from_zero: true,
+            ..Default::default()
         });
         let rows = panels.len().div_ceil(2);
         Figure {
@@ -303,6 +306,7 @@ mod stability_plot {
                     y_label: "stable worst-case delay τ (steps)".into(),
                     lines,
                     y_from_zero: true,
+                    ..Default::default()
                 }
             })
             .collect();

@@ -27,10 +27,10 @@ pub(super) fn design_and_write(
     let report_path = out.join("hinf-report.json");
     write(&report_path, &json)?;
     if args.json {
-        println!("{json}");
+        ncs_shell::outln!("{json}");
     } else {
-        print!("{}", summary(&report));
-        println!("  report: {}", report_path.display());
+        ncs_shell::out!("{}", summary(&report));
+        ncs_shell::outln!("  report: {}", report_path.display());
     }
     let Some(gains) = report.gains() else {
         eprintln!("ncs design hinf: no certified gain; no gains file written");
@@ -45,7 +45,7 @@ pub(super) fn design_and_write(
     let gains_path = out.join("hinf-gains.toml");
     write(&gains_path, &text)?;
     if !args.json {
-        println!("  gains:  {}", gains_path.display());
+        ncs_shell::outln!("  gains:  {}", gains_path.display());
     }
     Ok(ExitCode::SUCCESS)
 }

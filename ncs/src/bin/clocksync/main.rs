@@ -321,7 +321,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let outcome = demo::demo(config, sim_offset_ns, sim_drift_ppm)?;
             let report = ProbeReport::new(&outcome, burst.required_uncertainty_ns);
             if !json {
-                println!(
+                ncs_shell::outln!(
                     "clocksync demo: server and client on loopback; the client's clock is off by \
                      {sim_offset_ns} ns and drifts {sim_drift_ppm} ppm.\n"
                 );
@@ -333,12 +333,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 
 fn print_report(report: &ProbeReport, json: bool) -> anyhow::Result<()> {
     if json {
-        println!(
+        ncs_shell::outln!(
             "{}",
             serde_json::to_string(report).context("serialising the report")?
         );
     } else {
-        print!("{}", report.human());
+        ncs_shell::out!("{}", report.human());
     }
     Ok(())
 }
