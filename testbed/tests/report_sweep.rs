@@ -241,10 +241,15 @@ fn a_sweep_runs_in_parallel_and_tabulates_exactly() {
     assert_eq!(&failed[..6], &["p001-s7", "1", "7", "0", "pid", "failed"]);
     assert!(rows[3].ends_with("this runner refuses pid"), "{}", rows[3]);
 
-    // The figure's lines: one per strategy that succeeded, seeds averaged, sorted by x.
+    // The figure's lines: one per strategy that succeeded, the median over the seeds, sorted
+    // by x, with the seeds' range.
     let lines = sweep::lines(&outcomes, "network.downlink.juggle", "iae.0", None).unwrap();
     assert_eq!(lines.len(), 1);
-    assert_eq!(lines[0].label, "controller.strategy=gpc-ncs");
+    assert_eq!(lines[0].label, "strategy = gpc-ncs");
+    assert_eq!(lines[0].ranges.len(), lines[0].points.len());
+    for ((x, y), (rx, lo, hi)) in lines[0].points.iter().zip(&lines[0].ranges) {
+        assert!(x == rx && lo <= y && y <= hi, "{:?}", lines[0]);
+    }
     let xs: Vec<f64> = lines[0].points.iter().map(|p| p.0).collect();
     assert_eq!(xs, vec![0.0, 5.0, 20.0]);
     assert_eq!(lines[0].points[2].1, 9.0 * 2.0 * h);
@@ -253,8 +258,8 @@ fn a_sweep_runs_in_parallel_and_tabulates_exactly() {
         "fig",
         "test sweep",
         &lines,
-        "network.downlink.juggle",
         "iae.0",
+        ("network.downlink.juggle", "iae.0"),
     )
     .unwrap();
     for f in files {

@@ -63,17 +63,19 @@ pub fn build_with(run_dir: &Path, options: &ReportOptions) -> Result<Summary, Re
         Some(dir) => Some(dir.clone()),
         None => Some(run_dir.join(files::BASELINE_DIR)).filter(|d| d.is_dir()),
     };
-    let baseline = match &baseline_dir {
+    let (base_data, baseline) = match &baseline_dir {
         Some(dir) => {
             let base = run_dir::load(dir)?;
-            Some(summary::summarize(&base, None)?.tracking)
+            let tracking = summary::summarize(&base, None)?.tracking;
+            (Some(base), Some(tracking))
         }
-        None => None,
+        None => (None, None),
     };
     let mut summary = summary::summarize(&data, baseline_dir.as_deref().zip(baseline.as_deref()))?;
     if !options.skip_plots {
         let title = figure_title(&summary, run_dir);
-        summary.plots = run_figure::run_figure(&data, &title).write(run_dir, RUN_FIGURE)?;
+        summary.plots =
+            run_figure::run_figure(&data, base_data.as_ref(), &title).write(run_dir, RUN_FIGURE)?;
     }
     let path = run_dir.join(files::SUMMARY);
     let json = serde_json::to_string_pretty(&summary).map_err(|e| ReportError::write(&path, e))?;
@@ -154,13 +156,25 @@ fn figure_title(summary: &Summary, run_dir: &Path) -> String {
     if let Some(seed) = summary.run.seed {
         title.push_str(&format!(", seed {seed}"));
     }
-    if let Some(t) = summary.tracking.first() {
+    if let Some(t) = worst_output(summary) {
         title.push_str(&format!(
-            "   (max |e| {:.3} {}, IAE {:.3} {}·s)",
-            t.error.max_abs_error, t.unit, t.error.iae, t.unit
+            "   (worst output {}: max |e| {:.3} {}, IAE {:.3} {}·s)",
+            t.name, t.error.max_abs_error, t.unit, t.error.iae, t.unit
         ));
     }
     title
+}
+
+/// The output with the largest max |error| (the first of equals); NaN counts as the worst.
+fn worst_output(summary: &Summary) -> Option<&OutputTracking> {
+    let key = |t: &OutputTracking| {
+        let e = t.error.max_abs_error;
+        if e.is_nan() { f64::INFINITY } else { e }
+    };
+    summary
+        .tracking
+        .iter()
+        .reduce(|worst, t| if key(t) > key(worst) { t } else { worst })
 }
 
 #[cfg(test)]
@@ -189,6 +203,31 @@ mod tests {
         let last_start = body.rfind('\n').unwrap() + 1;
         let cut = last_start + (body.len() - last_start) / 2;
         std::fs::write(file, &text[..cut]).unwrap();
+    }
+
+    #[test]
+    fn the_figure_is_titled_with_the_worst_output() {
+        let run = testbed_run("title");
+        let options = ReportOptions {
+            baseline: None,
+            skip_plots: true,
+        };
+        let mut summary = build_with(run.path(), &options).unwrap();
+        assert!(summary.tracking.len() >= 2, "{:?}", summary.tracking);
+        summary.tracking[0].error.max_abs_error = 0.870;
+        summary.tracking[1].error.max_abs_error = 10.7;
+        let title = figure_title(&summary, run.path());
+        let second = &summary.tracking[1];
+        assert!(
+            title.contains(&format!(
+                "worst output {}: max |e| 10.700 {}",
+                second.name, second.unit
+            )),
+            "{title}"
+        );
+        summary.tracking[0].error.max_abs_error = 11.0;
+        let title = figure_title(&summary, run.path());
+        assert!(title.contains("max |e| 11.000"), "{title}");
     }
 
     #[test]

@@ -39,7 +39,12 @@ pub const MAX_POINTS_PER_LINE: usize = 4000;
 const DENSE_LINE_POINTS: usize = 300;
 
 fn has_legend(panel: &Panel) -> bool {
-    panel.lines.len() > 1 || panel.lines.iter().any(|l| !l.label.is_empty())
+    legend_rows(panel) > 1 || panel.lines.iter().any(|l| !l.label.is_empty())
+}
+
+/// Entries the legend of `panel` has.
+fn legend_rows(panel: &Panel) -> usize {
+    panel.lines.len() + panel.bands.len() + panel.rules.len() + panel.marks.len()
 }
 
 /// How a line is drawn.
@@ -51,6 +56,9 @@ pub enum LineStyle {
     Dashed,
     /// Markers joined by a line (sweep points).
     Markers,
+    /// Thin, in a faded shade of the colour, under the others (a comparison run: the
+    /// baseline).
+    Overlay,
 }
 
 /// One line of a panel.
@@ -66,8 +74,48 @@ pub struct Line {
     pub style: LineStyle,
 }
 
-/// One panel: axes, labels, lines.
+/// A shaded band between two curves (a sweep's range over seeds), drawn under the lines.
 #[derive(Debug, Clone, PartialEq)]
+pub struct Band {
+    /// Legend text.
+    pub label: String,
+    /// `(x, low, high)`, in x order.
+    pub points: Vec<(f64, f64, f64)>,
+    /// Index into the palette (the band is a light shade of it).
+    pub color: usize,
+}
+
+/// A horizontal line across the panel at `y` (a reference level such as nIAE = 1).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rule {
+    /// Legend text.
+    pub label: String,
+    /// Where.
+    pub y: f64,
+}
+
+/// Instants marked on the time axis: short ticks standing on the bottom of the plot area,
+/// one row of them per kind (losses, holds, underruns), each in its own colour.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Marks {
+    /// Legend text (with the count, e.g. `plan lost (12)`).
+    pub label: String,
+    /// The instants (x values).
+    pub at: Vec<f64>,
+    /// Index into [`MARK_COLORS`].
+    pub color: usize,
+}
+
+/// Colours of [`Marks`] rows: distinct from the palette of the lines.
+pub const MARK_COLORS: [RGBColor; 4] = [
+    RGBColor(200, 0, 0),
+    RGBColor(230, 150, 0),
+    RGBColor(120, 60, 160),
+    RGBColor(90, 90, 90),
+];
+
+/// One panel: axes, labels, lines.
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct Panel {
     /// Caption above the panel, e.g. `(a) position`.
     pub title: String,
@@ -79,6 +127,12 @@ pub struct Panel {
     pub lines: Vec<Line>,
     /// Start the y axis at zero (delays).
     pub y_from_zero: bool,
+    /// Bands under the lines.
+    pub bands: Vec<Band>,
+    /// Horizontal reference lines.
+    pub rules: Vec<Rule>,
+    /// Instants marked on the x axis.
+    pub marks: Vec<Marks>,
 }
 
 /// A figure: a title and panels on a grid.
@@ -119,9 +173,18 @@ const DARK: [RGBColor; 6] = [
 fn color(i: usize, style: LineStyle) -> RGBColor {
     match style {
         LineStyle::Dashed => DARK[i % DARK.len()],
+        LineStyle::Overlay => {
+            // The line's colour, faded halfway to white: paired with its output, under it.
+            let RGBColor(r, g, b) = PALETTE[i % PALETTE.len()];
+            let fade = |c: u8| c + (255 - c) / 2;
+            RGBColor(fade(r), fade(g), fade(b))
+        }
         _ => PALETTE[i % PALETTE.len()],
     }
 }
+
+/// Dash and gap of dashed lines, px; the legend draws the same pattern.
+const DASH: (u32, u32) = (10, 6);
 
 impl Figure {
     /// Writes `{stem}.png` and `{stem}.svg` into `dir`; returns the file names.
@@ -167,10 +230,25 @@ impl Figure {
 fn bounds(panel: &Panel, legend_fraction: f64) -> ((f64, f64), (f64, f64)) {
     let mut x = (f64::INFINITY, f64::NEG_INFINITY);
     let mut y = (f64::INFINITY, f64::NEG_INFINITY);
-    for (px, py) in panel.lines.iter().flat_map(|l| l.points.iter()) {
+    let band_points = panel
+        .bands
+        .iter()
+        .flat_map(|b| b.points.iter())
+        .flat_map(|(x, lo, hi)| [(*x, *lo), (*x, *hi)]);
+    let points = panel
+        .lines
+        .iter()
+        .flat_map(|l| l.points.iter().copied())
+        .chain(band_points);
+    for (px, py) in points {
         if px.is_finite() && py.is_finite() {
-            x = (x.0.min(*px), x.1.max(*px));
-            y = (y.0.min(*py), y.1.max(*py));
+            x = (x.0.min(px), x.1.max(px));
+            y = (y.0.min(py), y.1.max(py));
+        }
+    }
+    for rule in &panel.rules {
+        if rule.y.is_finite() {
+            y = (y.0.min(rule.y), y.1.max(rule.y));
         }
     }
     let widen = |(lo, hi): (f64, f64), pad: f64| {
@@ -255,6 +333,19 @@ pub(crate) fn thin(points: &[(f64, f64)], max: usize) -> Vec<(f64, f64)> {
 
 /// Legend rows and plot-area chrome (caption, axis labels, margins) in pixels.
 const LEGEND_ROW_PX: f64 = 22.0;
+/// Height of one row of [`Marks`], px.
+const MARK_ROW_PX: f64 = 12.0;
+
+/// A legend entry of a dashed line at `($x, $y)`: three dashes over 24 px, as the line is
+/// drawn.
+macro_rules! dashed_legend {
+    ($x:expr, $y:expr, $style:expr) => {
+        EmptyElement::at(($x, $y))
+            + PathElement::new(vec![(0, 0), (7, 0)], $style)
+            + PathElement::new(vec![(10, 0), (17, 0)], $style)
+            + PathElement::new(vec![(20, 0), (24, 0)], $style)
+    };
+}
 const PANEL_CHROME_PX: f64 = 110.0;
 
 fn draw_panel<DB: DrawingBackend>(
@@ -266,13 +357,19 @@ where
     DB::ErrorType: 'static,
 {
     let legend = has_legend(panel);
+    let plot_px = (panel_height - PANEL_CHROME_PX).max(1.0);
     let legend_fraction = if legend {
-        (panel.lines.len() as f64 * LEGEND_ROW_PX + 16.0)
-            / (panel_height - PANEL_CHROME_PX).max(1.0)
+        (legend_rows(panel) as f64 * LEGEND_ROW_PX + 16.0) / plot_px
     } else {
         0.0
     };
-    let ((x0, x1), (y0, y1)) = bounds(panel, legend_fraction);
+    // Room at the bottom for the rows of marks, below the data.
+    let marks_fraction = (panel.marks.len() as f64 * MARK_ROW_PX + 4.0) / plot_px;
+    let ((x0, x1), (mut y0, y1)) = bounds(panel, legend_fraction);
+    if !panel.marks.is_empty() {
+        let f = marks_fraction.min(0.3);
+        y0 -= (y1 - y0) * f / (1.0 - f);
+    }
     let (x_decimals, y_decimals) = (decimals(x1 - x0), decimals(y1 - y0));
     let x_format = move |v: &f64| tick_label(*v, x_decimals);
     let y_format = move |v: &f64| tick_label(*v, y_decimals);
@@ -298,24 +395,91 @@ where
         .y_label_formatter(&y_format)
         .draw()
         .map_err(|e| e.to_string())?;
+    for band in &panel.bands {
+        let c = PALETTE[band.color % PALETTE.len()];
+        let finite: Vec<(f64, f64, f64)> = band
+            .points
+            .iter()
+            .copied()
+            .filter(|(x, lo, hi)| x.is_finite() && lo.is_finite() && hi.is_finite())
+            .collect();
+        let outline: Vec<(f64, f64)> = finite
+            .iter()
+            .map(|(x, _, hi)| (*x, *hi))
+            .chain(finite.iter().rev().map(|(x, lo, _)| (*x, *lo)))
+            .collect();
+        let fill = c.mix(0.2);
+        chart
+            .draw_series(std::iter::once(Polygon::new(outline, fill.filled())))
+            .map_err(|e| e.to_string())?
+            .label(&band.label)
+            .legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 24, y + 6)], fill.filled()));
+    }
+    for rule in &panel.rules {
+        let c = RGBColor(60, 60, 60);
+        let style = c.stroke_width(2);
+        chart
+            .draw_series(DashedLineSeries::new(
+                [(x0, rule.y), (x1, rule.y)],
+                4,
+                4,
+                style,
+            ))
+            .map_err(|e| e.to_string())?
+            .label(&rule.label)
+            .legend(move |(x, y)| dashed_legend!(x, y, style));
+    }
+    // Marks: one row of ticks per kind, at the bottom, in data coordinates.
+    let span = y1 - y0;
+    for (row, marks) in panel.marks.iter().enumerate() {
+        let c = MARK_COLORS[marks.color % MARK_COLORS.len()];
+        let per_px = span / plot_px;
+        let bottom = y0 + per_px * (2.0 + row as f64 * MARK_ROW_PX);
+        let top = bottom + per_px * (MARK_ROW_PX - 3.0);
+        let style = c.stroke_width(1);
+        chart
+            .draw_series(
+                marks
+                    .at
+                    .iter()
+                    .filter(|t| t.is_finite())
+                    .map(move |&t| PathElement::new(vec![(t, bottom), (t, top)], style)),
+            )
+            .map_err(|e| e.to_string())?
+            .label(&marks.label)
+            .legend(move |(x, y)| {
+                EmptyElement::at((x, y))
+                    + PathElement::new(vec![(6, -7), (6, 7)], c.stroke_width(2))
+                    + PathElement::new(vec![(12, -7), (12, 7)], c.stroke_width(2))
+                    + PathElement::new(vec![(18, -7), (18, 7)], c.stroke_width(2))
+            });
+    }
     for line in &panel.lines {
         let c = color(line.color, line.style);
         let points = thin(&line.points, MAX_POINTS_PER_LINE);
         // Thick polylines get miter spikes at the sharp reversals of noisy data in the
         // bitmap backend: dense lines are drawn one pixel wide.
-        let width = if points.len() > DENSE_LINE_POINTS {
+        let width = if points.len() > DENSE_LINE_POINTS || line.style == LineStyle::Overlay {
             1
         } else {
             2
         };
         let legend_style = c.stroke_width(3);
+        // A dashed line is drawn two pixels wide even when dense, so that its dashes stay
+        // visible over the solid outputs; its legend entry is dashed as well.
+        let dashed_style = c.stroke_width(2);
         let drawn = match line.style {
-            LineStyle::Solid => chart
+            LineStyle::Solid | LineStyle::Overlay => chart
                 .draw_series(LineSeries::new(points, c.stroke_width(width)))
                 .map_err(|e| e.to_string())?,
-            LineStyle::Dashed => chart
-                .draw_series(DashedLineSeries::new(points, 10, 6, c.stroke_width(width)))
-                .map_err(|e| e.to_string())?,
+            LineStyle::Dashed => {
+                chart
+                    .draw_series(DashedLineSeries::new(points, DASH.0, DASH.1, dashed_style))
+                    .map_err(|e| e.to_string())?
+                    .label(&line.label)
+                    .legend(move |(x, y)| dashed_legend!(x, y, dashed_style));
+                continue;
+            }
             LineStyle::Markers => {
                 chart
                     .draw_series(LineSeries::new(points.clone(), c.stroke_width(2)))
@@ -329,9 +493,9 @@ where
                     .map_err(|e| e.to_string())?
             }
         };
-        drawn
-            .label(&line.label)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], legend_style));
+        drawn.label(&line.label).legend(move |(x, y)| {
+            EmptyElement::at((x, y)) + PathElement::new(vec![(0, 0), (24, 0)], legend_style)
+        });
     }
     if legend {
         chart

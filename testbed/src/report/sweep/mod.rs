@@ -19,7 +19,7 @@ pub use merge::{
 pub use plan::{Expansion, GridAxis, Plan, RunSpec, Seeds, SweepSpec};
 pub use results::{
     RunFigures, RunRow, SweepFigure, axis_label, csv, csv_of_rows, lines, lines_of_rows, metrics,
-    plot, rows, write_csv, write_csv_of_rows,
+    plot, readable, rows, write_csv, write_csv_of_rows,
 };
 pub use shard::{PROGRAM_VERSION, Shard, ShardError, shards, sweep_identity};
 

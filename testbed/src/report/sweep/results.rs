@@ -8,8 +8,8 @@ use std::path::Path;
 use toml::Value;
 
 use super::execute::RunOutcome;
-use super::plan::{PlotSpec, describe, value_text};
-use crate::report::plot::{Figure, Line, LineStyle, Panel};
+use super::plan::{PlotSpec, value_text};
+use crate::report::plot::{Band, Figure, Line, LineStyle, Panel, Rule};
 use crate::report::{Distribution, ReportError, Summary};
 
 /// What a sweep keeps of one run for its CSV and figure: the run's place in the plan and its
@@ -256,13 +256,57 @@ pub fn numeric(v: &Value) -> Option<f64> {
     }
 }
 
-/// One line of the sweep figure: its label and `(x, mean metric)` points sorted by x.
+/// One line of the sweep figure: its label, `(x, median metric)` points sorted by x, and
+/// the range of the metric over each point's seeds.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SweepLine {
-    /// The other grid keys' values.
+    /// The other grid keys' values ([`readable`]).
     pub label: String,
-    /// `(x, y)`, seeds averaged.
+    /// `(x, y)`: the medians over the point's seeds.
     pub points: Vec<(f64, f64)>,
+    /// `(x, lowest y, highest y)` over the point's seeds, in the order of `points`.
+    pub ranges: Vec<(f64, f64, f64)>,
+}
+
+/// The median of `values` (the mean of the two middle ones for an even count); NaN for none.
+fn median(values: &[f64]) -> f64 {
+    let mut sorted = values.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let n = sorted.len();
+    match n {
+        0 => f64::NAN,
+        _ if n % 2 == 1 => sorted[n / 2],
+        _ => 0.5 * (sorted[n / 2 - 1] + sorted[n / 2]),
+    }
+}
+
+/// Grid values as a legend label: each key by the shortest tail of its dotted path that no
+/// other key of `params` ends with (`network.downlink.juggle` is `juggle`, unless an uplink
+/// juggle is in the grid too: `downlink.juggle`), then ` = ` and its value.
+pub fn readable(params: &[(String, Value)]) -> String {
+    let tail = |key: &str, segments: usize| -> String {
+        let parts: Vec<&str> = key.split('.').collect();
+        parts[parts.len().saturating_sub(segments)..].join(".")
+    };
+    params
+        .iter()
+        .map(|(key, value)| {
+            let depth = key.split('.').count();
+            let unique = (1..=depth)
+                .map(|n| tail(key, n))
+                .find(|short| {
+                    params
+                        .iter()
+                        .filter(|(other, _)| other != key)
+                        .all(|(other, _)| {
+                            !(other == short || other.ends_with(&format!(".{short}")))
+                        })
+                })
+                .unwrap_or_else(|| key.clone());
+            format!("{unique} = {}", value_text(value))
+        })
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// Groups the successful runs into lines: `x` is a grid key or a metric, `metric` a metric,
@@ -320,7 +364,7 @@ pub fn lines_of_rows(
         let label = if others.is_empty() {
             metric.to_owned()
         } else {
-            describe(&others)
+            readable(&others)
         };
         let entry = points
             .entry(o.point)
@@ -328,20 +372,27 @@ pub fn lines_of_rows(
         entry.1.push(xv);
         entry.2.push(y);
     }
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     let mut by_label: Vec<SweepLine> = Vec::new();
     for (_, (label, xs, ys)) in points {
-        let p = (mean(&xs), mean(&ys));
+        let x = median(&xs);
+        let p = (x, median(&ys));
+        let lo = ys.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = ys.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         match by_label.iter_mut().find(|l| l.label == label) {
-            Some(line) => line.points.push(p),
+            Some(line) => {
+                line.points.push(p);
+                line.ranges.push((x, lo, hi));
+            }
             None => by_label.push(SweepLine {
                 label,
                 points: vec![p],
+                ranges: vec![(x, lo, hi)],
             }),
         }
     }
     for line in &mut by_label {
         line.points.sort_by(|a, b| a.0.total_cmp(&b.0));
+        line.ranges.sort_by(|a, b| a.0.total_cmp(&b.0));
     }
     Ok(by_label)
 }
@@ -395,19 +446,45 @@ pub fn axis_label(name: &str, outputs: &[(String, String)]) -> String {
 }
 
 /// The sweep figure (`{stem}.png`, `{stem}.svg` in `dir`); returns the file names. `x_label`
-/// and `y_label` come from [`axis_label`].
+/// and `y_label` come from [`axis_label`]. Each line is the median over the seeds, with the
+/// seeds' range as a band of its colour (only where a point has more than one seed); a
+/// normalized-IAE metric (`metric` `niae.*`) gets the line nIAE = 1, the baseline's level.
 pub fn plot(
     dir: &Path,
     stem: &str,
     title: &str,
     lines: &[SweepLine],
-    x_label: &str,
-    y_label: &str,
+    metric: &str,
+    (x_label, y_label): (&str, &str),
 ) -> Result<Vec<String>, ReportError> {
+    let seeded = lines
+        .iter()
+        .any(|l| l.ranges.iter().any(|(_, lo, hi)| hi > lo));
+    let bands = if seeded {
+        lines
+            .iter()
+            .enumerate()
+            .map(|(i, l)| Band {
+                label: format!("{}: seed range", l.label),
+                points: l.ranges.clone(),
+                color: i,
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let rules = if metric.starts_with("niae") {
+        vec![Rule {
+            label: "nIAE = 1 (the baseline's IAE)".to_owned(),
+            y: 1.0,
+        }]
+    } else {
+        Vec::new()
+    };
     let figure = Figure {
         title: title.to_owned(),
         panels: vec![Panel {
-            title: format!("{y_label} against {x_label}, mean over seeds"),
+            title: format!("{y_label} against {x_label}: median over seeds"),
             x_label: x_label.to_owned(),
             y_label: y_label.to_owned(),
             lines: lines
@@ -421,6 +498,9 @@ pub fn plot(
                 })
                 .collect(),
             y_from_zero: true,
+            bands,
+            rules,
+            ..Panel::default()
         }],
         rows: 1,
         columns: 1,
@@ -455,6 +535,30 @@ mod tests {
             axis_label("network.downlink.juggle", &outputs),
             "network.downlink.juggle"
         );
+    }
+
+    #[test]
+    fn legend_labels_use_the_shortest_unique_key() {
+        let v = |s: &str| Value::String(s.into());
+        assert_eq!(
+            readable(&[("controller.strategy".into(), v("gpc-ncs"))]),
+            "strategy = gpc-ncs"
+        );
+        assert_eq!(
+            readable(&[
+                ("network.uplink.juggle".into(), Value::Integer(5)),
+                ("network.downlink.juggle".into(), Value::Integer(15)),
+                ("run.seed".into(), Value::Integer(1)),
+            ]),
+            "uplink.juggle = 5, downlink.juggle = 15, seed = 1"
+        );
+    }
+
+    #[test]
+    fn medians() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
+        assert!(median(&[]).is_nan());
     }
 
     #[test]
