@@ -215,14 +215,16 @@ pub struct EventRow {
     /// write failed, or the engine does not measure it.
     pub rx_to_write_ns: Option<i64>,
     /// The inputs written at once (`u0`, ...: the safe input of a Stop or EmergencyStop); a
-    /// command that wrote none leaves these cells out of its line.
-    #[serde(default, serialize_with = "ncs_trace::cell::floats")]
-    pub u: Vec<f64>,
+    /// command that wrote none has these cells empty, so that every line has the header's
+    /// columns.
+    #[serde(default, serialize_with = "ncs_trace::cell::opt_floats")]
+    pub u: Vec<Option<f64>>,
 }
 
 impl EventRow {
-    /// The row of `record` and `timing`.
-    pub fn new(record: &EventRecord, timing: &EventTiming) -> EventRow {
+    /// The row of `record` and `timing`, for an actuator of `inputs` inputs (the width of the
+    /// `u` columns).
+    pub fn new(record: &EventRecord, timing: &EventTiming, inputs: usize) -> EventRow {
         EventRow {
             received_at_ns: record.received_at.as_nanos(),
             command: Cow::Borrowed(record.command.name()),
@@ -233,7 +235,10 @@ impl EventRow {
             }),
             state: Cow::Borrowed(state_name(record.state)),
             rx_to_write_ns: timing.rx_to_write.map(TimeDelta::as_nanos),
-            u: record.apply_now.clone().unwrap_or_default(),
+            u: match &record.apply_now {
+                Some(u) => u.iter().copied().map(Some).collect(),
+                None => vec![None; inputs],
+            },
         }
     }
 }
@@ -388,6 +393,7 @@ mod tests {
             &EventTiming {
                 rx_to_write: Some(ns(90_000)),
             },
+            2,
         );
         let start = EventRow::new(
             &EventRecord {
@@ -401,6 +407,7 @@ mod tests {
                 apply_now: None,
             },
             &EventTiming::default(),
+            2,
         );
         events.write(&stop).unwrap();
         events.write(&start).unwrap();
@@ -416,8 +423,14 @@ mod tests {
             events[1],
             "1,emergency-stop,accepted,safe-emergency-stop,90000,0,0"
         );
-        // No inputs applied at once: the u columns are absent.
-        assert_eq!(events[2], "3,start,refused,running,");
+        // No inputs applied at once: the u cells are there, empty; every line has the
+        // header's columns.
+        assert_eq!(events[2], "3,start,refused,running,,,");
+        let fields = |l: &String| l.split(',').count();
+        assert!(
+            events.iter().all(|l| fields(l) == fields(&events[0])),
+            "{events:?}"
+        );
     }
 
     #[test]

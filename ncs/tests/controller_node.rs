@@ -185,7 +185,7 @@ fn answers_samples_with_control_sequences_for_increasing_k() {
     assert!(stats["node"]["node"]["samples"].as_u64().unwrap() >= 30);
     assert!(stats["node"]["decode"]["accepted"].as_u64().unwrap() > 0);
     let trace = std::fs::read_to_string(dir.join("controller-trace.csv")).unwrap();
-    assert!(trace.lines().next().unwrap().starts_with("k,now_ns,"));
+    assert!(trace.lines().next().unwrap().starts_with("t_s,k,now_ns,"));
     assert!(trace.lines().count() > 30);
 }
 

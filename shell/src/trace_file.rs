@@ -1,6 +1,7 @@
 //! A trace file: the rows of a node's row types (defined once in the node's core crate, see
 //! [`ncs_trace`]) through one [`TraceWriter`] around the file. Every daemon's traces and the
-//! testbed's are written by this one type.
+//! testbed's are written by this one type, each with the time column `t_s` first (seconds
+//! from the run's epoch, once the node knows it).
 //!
 //! Rows reach the disk every [`FLUSH_EVERY_NS`] of run time, by the rows' own time stamps (no
 //! clock is read), in one `write(2)` per flush: a node killed with SIGKILL runs no destructor,
@@ -46,13 +47,20 @@ pub struct TraceFile {
 }
 
 impl TraceFile {
-    /// Creates `path` and writes `header` as its first line (on disk with the first flush).
-    /// Only creating the file can fail here; writing it never fails the caller.
+    /// Creates `path` and writes `header` as its first line (on disk with the first flush),
+    /// after the time column `t_s` ([`ncs_trace::TraceWriter::timed`]: seconds from the
+    /// run's epoch, empty until [`Self::set_epoch`]). Only creating the file can fail here;
+    /// writing it never fails the caller.
     pub fn create(path: &Path, header: &str) -> io::Result<TraceFile> {
         Ok(TraceFile::over(
             path,
-            TraceWriter::new(File::create(path)?, header)?,
+            TraceWriter::timed(File::create(path)?, header)?,
         ))
+    }
+
+    /// The run's epoch (reference ns): the rows written from now on have their `t_s`.
+    pub fn set_epoch(&mut self, epoch_ns: i64) {
+        self.writer.set_epoch(epoch_ns);
     }
 
     fn over(path: &Path, writer: TraceWriter<File>) -> TraceFile {
@@ -139,17 +147,22 @@ mod tests {
         let on_disk = || std::fs::read_to_string(&path).unwrap();
         assert_eq!(on_disk(), "", "the header waits for the first flush");
         trace.write(&row(0, 0.1));
-        assert_eq!(on_disk(), "t,y0\n0,0.1\n", "the first row at once");
+        assert_eq!(
+            on_disk(),
+            "t_s,t,y0\n,0,0.1\n",
+            "the first row at once, its time column empty: no epoch yet"
+        );
+        trace.set_epoch(-1_000_000_000);
         trace.write(&row(1, -2.5e-7));
         assert_eq!(
             on_disk(),
-            "t,y0\n0,0.1\n",
+            "t_s,t,y0\n,0,0.1\n",
             "a row within the interval stays buffered"
         );
         trace.write(&row(FLUSH_EVERY_NS, 2.0));
         assert_eq!(
             on_disk(),
-            format!("t,y0\n0,0.1\n1,-0.00000025\n{FLUSH_EVERY_NS},2\n"),
+            format!("t_s,t,y0\n,0,0.1\n1.000000001,1,-0.00000025\n1.5,{FLUSH_EVERY_NS},2\n"),
             "one interval on: every row so far, whole lines only"
         );
         // The writer is still alive: a SIGKILL here would leave these rows.

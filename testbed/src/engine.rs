@@ -329,7 +329,8 @@ impl Engine {
         let (outputs, inputs) = (plant.node.output_count(), plant.node.input_count());
         let sensor = SensorShell::new(exp, out_dir, codec_config(Role::Sensor), outputs, epoch)?;
         let controller = ControllerShell::new(exp, out_dir, codec_config(Role::Controller), epoch)?;
-        let actuator = ActuatorShell::new(exp, out_dir, codec_config(Role::Actuator), inputs)?;
+        let actuator =
+            ActuatorShell::new(exp, out_dir, codec_config(Role::Actuator), inputs, epoch)?;
 
         let uplink = NetPath::new("uplink", &exp.network.uplink, seed, epoch)?;
         let downlink = NetPath::new("downlink", &exp.network.downlink, seed, epoch)?;
@@ -529,6 +530,7 @@ impl Engine {
 
         let mut net = TraceFile::create(&dir.join(NETWORK_TRACE_FILE), &traces::network_header())
             .map_err(io("creating network-trace.csv"))?;
+        net.set_epoch(self.epoch);
         for (name, path) in [("uplink", &uplink), ("downlink", &downlink)] {
             for (id, record) in path.packets().iter().enumerate() {
                 net.write(&PacketRow::new(name, id, record));

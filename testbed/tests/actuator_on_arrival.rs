@@ -153,7 +153,7 @@ fn on_arrival_inputs_act_when_their_packet_arrives() {
     let arrivals = Csv::read(&dir.path().join("actuator-arrivals.csv"));
     assert_eq!(
         arrivals.header.join(","),
-        actuator_node::record::arrival_header(1)
+        format!("t_s,{}", actuator_node::record::arrival_header(1))
     );
     assert_eq!(arrivals.rows.len(), m.delivered.len());
     for row in &arrivals.rows {

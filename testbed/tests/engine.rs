@@ -99,16 +99,21 @@ fn another_seed_changes_the_random_draws_only() {
     assert_eq!(s1.steps, s2.steps);
     assert_eq!(s1.uplink.sent, s2.uplink.sent);
     assert_eq!(s1.downlink.sent, s2.downlink.sent);
-    let column = |d: &Path, f: &str, c: usize| -> Vec<String> {
-        read(d, f)
+    let column = |d: &Path, f: &str, name: &str| -> Vec<String> {
+        let text = read(d, f);
+        let c = text
             .lines()
+            .next()
+            .and_then(|h| h.split(',').position(|n| n == name))
+            .unwrap();
+        text.lines()
             .map(|l| l.split(',').nth(c).unwrap_or("").to_owned())
             .collect()
     };
-    // Controller ticks keep their deadlines (column 2) whatever the seed.
+    // Controller ticks keep their deadlines whatever the seed.
     assert_eq!(
-        column(&a, "controller-trace.csv", 2),
-        column(&b, "controller-trace.csv", 2)
+        column(&a, "controller-trace.csv", "deadline_ns"),
+        column(&b, "controller-trace.csv", "deadline_ns")
     );
 }
 
@@ -210,11 +215,12 @@ fn the_thesis_r1_regression_comes_out_of_the_whole_loop() {
         let t = (summary.epoch_ns + k * 10_000_000).to_string();
         let row = trace
             .lines()
-            .find(|l| l.split(',').nth(1) == Some(t.as_str()))
+            .find(|l| l.split(',').nth(2) == Some(t.as_str()))
             .unwrap();
+        // t_s, k, t_ns, then the outputs.
         let y: Vec<f64> = row
             .split(',')
-            .skip(2)
+            .skip(3)
             .take(2)
             .map(|v| v.parse().unwrap())
             .collect();
@@ -296,7 +302,7 @@ fn with_a_key_every_packet_is_tagged_and_accepted() {
             .nth(1)
             .unwrap()
             .split(',')
-            .nth(3)
+            .nth(4)
             .unwrap()
             .parse()
             .unwrap()

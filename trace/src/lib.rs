@@ -27,6 +27,11 @@
 //! its own ([`read`]) that knows the groups; parsing the CSV (quoting, lines, UTF-8) is the
 //! `csv` crate's.
 //!
+//! A trace of a run directory is written [`TraceWriter::timed`]: its first column, `t_s`, is
+//! the row's time in seconds from the run's epoch (exact decimals), beside the row's own
+//! nanosecond stamps, for analysis tools; the reader ignores it like any column that is not
+//! a field.
+//!
 //! Rows are buffered, and written out every [`FLUSH_EVERY_NS`] of *row* time (the rows' own
 //! time stamps; no clock is read, so the schedule is pure and the same in both engines): a
 //! node killed with SIGKILL runs no destructor, and its trace then ends at most that long
@@ -52,4 +57,4 @@ mod writer;
 pub use flush::{FLUSH_EVERY_NS, FlushSchedule};
 pub use read::{ReadError, Trace};
 pub use row::{TraceRow, header};
-pub use writer::{NotWritten, TraceStatus, TraceWriter};
+pub use writer::{NotWritten, TIME_COLUMN, TraceStatus, TraceWriter, seconds};

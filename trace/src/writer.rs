@@ -66,6 +66,37 @@ pub struct TraceWriter<W: Write> {
     pending: Option<csv::Writer<Vec<u8>>>,
     flush: FlushSchedule,
     status: TraceStatus,
+    /// With a [`TIME_COLUMN`] ([`Self::timed`]): the run's epoch once known.
+    time_column: Option<Option<i64>>,
+}
+
+/// The name of the first column of a [`TraceWriter::timed`] trace: the row's time in seconds
+/// from the run's epoch.
+pub const TIME_COLUMN: &str = "t_s";
+
+/// `ns` nanoseconds as exact decimal seconds: `0.01`, `-0.0005`, `3`.
+pub fn seconds(ns: i64) -> String {
+    let sign = if ns < 0 { "-" } else { "" };
+    let abs = ns.unsigned_abs();
+    let (whole, frac) = (abs / 1_000_000_000, abs % 1_000_000_000);
+    if frac == 0 {
+        format!("{sign}{whole}")
+    } else {
+        let digits = format!("{frac:09}");
+        format!("{sign}{whole}.{}", digits.trim_end_matches('0'))
+    }
+}
+
+/// The time cell of a row: seconds from the epoch, empty while the epoch is not known.
+struct TimeCell(Option<i64>);
+
+impl serde::Serialize for TimeCell {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        match self.0 {
+            Some(ns) => serializer.serialize_str(&seconds(ns)),
+            None => serializer.serialize_none(),
+        }
+    }
 }
 
 /// A writer of trace lines into `bytes`.
@@ -91,7 +122,26 @@ impl<W: Write> TraceWriter<W> {
             pending: Some(pending),
             flush: FlushSchedule::default(),
             status: TraceStatus::default(),
+            time_column: None,
         })
+    }
+
+    /// [`Self::new`] with a first column [`TIME_COLUMN`] before `header`'s: each row's
+    /// [`TraceRow::time_ns`] less the run's epoch, in exact decimal seconds, once
+    /// [`Self::set_epoch`] has given the epoch (empty before). The row's own nanosecond
+    /// columns stay as they are.
+    pub fn timed(out: W, header: &str) -> io::Result<Self> {
+        let mut writer = TraceWriter::new(out, &format!("{TIME_COLUMN},{header}"))?;
+        writer.time_column = Some(None);
+        Ok(writer)
+    }
+
+    /// The run's epoch (ns, the time base of the rows' `time_ns`), for the time column of a
+    /// [`Self::timed`] trace; nothing for a trace without one.
+    pub fn set_epoch(&mut self, epoch_ns: i64) {
+        if let Some(epoch) = &mut self.time_column {
+            *epoch = Some(epoch_ns);
+        }
     }
 
     /// Writes one row, and flushes when the schedule says so. An error closes the trace (see
@@ -101,7 +151,11 @@ impl<W: Write> TraceWriter<W> {
         let Some(pending) = &mut self.pending else {
             return Err(NotWritten::Closed);
         };
-        if let Err(error) = pending.serialize(row) {
+        let serialized = match self.time_column {
+            Some(epoch) => pending.serialize((TimeCell(epoch.map(|e| row.time_ns() - e)), row)),
+            None => pending.serialize(row),
+        };
+        if let Err(error) = serialized {
             return Err(self.close(error.into()));
         }
         if self.flush.due(row.time_ns()) {
@@ -211,6 +265,29 @@ mod tests {
         assert_eq!(cells[3], "0.0000001");
         let back: f64 = cells[2].parse().unwrap();
         assert_eq!(back.to_bits(), f64::MIN_POSITIVE.to_bits());
+    }
+
+    #[test]
+    fn a_timed_trace_has_seconds_from_the_epoch_first_once_the_epoch_is_known() {
+        let mut w = TraceWriter::timed(Vec::new(), &header::<Row>(&[("u", 1)])).unwrap();
+        w.write(&row(5)).unwrap();
+        w.set_epoch(1_000_000_000);
+        for t in [1_010_000_000, 999_500_000, 4_000_000_000] {
+            w.write(&row(t)).unwrap();
+        }
+        let text = String::from_utf8(w.finish().unwrap()).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines[0], "t_s,t,x,u0");
+        assert_eq!(lines[1], ",5,5,0.5");
+        assert_eq!(lines[2], "0.01,1010000000,1010000000,0.5");
+        assert_eq!(lines[3], "-0.0005,999500000,999500000,0.5");
+        assert_eq!(lines[4], "3,4000000000,4000000000,0.5");
+        // The reader takes the rows as they are: the extra column is not a field.
+        let back = crate::Trace::<Row>::parse(&text).unwrap().unwrap();
+        assert_eq!(back.rows.len(), 4);
+        assert_eq!(back.rows[1].t, 1_010_000_000);
+        assert_eq!(seconds(1), "0.000000001");
+        assert_eq!(seconds(-2_500_000_000), "-2.5");
     }
 
     /// A writer that counts flushes.

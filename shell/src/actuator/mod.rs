@@ -542,6 +542,11 @@ impl ActuatorDaemon {
             return Ok(run.finish(ticks_csv, measured));
         };
         tracing::info!(epoch_ns = epoch.as_nanos(), "Starting");
+        ticks_csv.set_epoch(epoch.as_nanos());
+        run.events_csv.set_epoch(epoch.as_nanos());
+        if let Some(arrivals) = &mut run.arrivals_csv {
+            arrivals.set_epoch(epoch.as_nanos());
+        }
 
         // Tick k is due at epoch + k h + tick-offset (the stats keep the run's epoch).
         let mut ticker = Ticker::with_mapping_handle(
@@ -741,7 +746,9 @@ impl<D: Daq> Run<'_, D> {
             self.immediate_write.record(elapsed);
             timing.rx_to_write = Some(elapsed);
         }
-        self.events_csv.write(&EventRow::new(event, &timing));
+        let inputs = self.daq.input_count();
+        self.events_csv
+            .write(&EventRow::new(event, &timing, inputs));
     }
 
     /// Writes the input the node applied on a plan's arrival at once, and traces it.
@@ -967,7 +974,7 @@ mod tests {
         let commands: Vec<&str> = events
             .lines()
             .skip(1)
-            .map(|l| l.split(',').nth(1).unwrap())
+            .map(|l| l.split(',').nth(2).unwrap())
             .collect();
         assert_eq!(commands, ["start", "emergency-stop", "stop"]);
         assert!(events.contains("emergency-stop,accepted,safe-emergency-stop,"));
@@ -1248,9 +1255,13 @@ mod tests {
         let arrivals = std::fs::read_to_string(out_dir.join(ARRIVALS_FILE)).unwrap();
         let rows: Vec<Vec<&str>> = arrivals.lines().map(|l| l.split(',').collect()).collect();
         assert_eq!(rows.len(), 2, "{arrivals}");
-        assert_eq!(rows[0].join(","), record::arrival_header(1));
-        let arrived_at: i64 = rows[1][0].parse().unwrap();
-        assert_eq!((rows[1][2], rows[1][7]), ("0", "7"), "computed_at, u0");
+        assert_eq!(
+            rows[0].join(","),
+            format!("t_s,{}", record::arrival_header(1))
+        );
+        // `t_s` first, then the row's fields.
+        let arrived_at: i64 = rows[1][1].parse().unwrap();
+        assert_eq!((rows[1][3], rows[1][8]), ("0", "7"), "computed_at, u0");
         // The DAQ saw: the start-up safe input, one write per tick before the arrival, then
         // the plan's input, written by the arrival and not by a tick.
         let ticks = std::fs::read_to_string(out_dir.join(TRACE_FILE)).unwrap();
@@ -1259,7 +1270,8 @@ mod tests {
             .skip(1)
             .map(|l| {
                 let f: Vec<&str> = l.split(',').collect();
-                (f[1].parse().unwrap(), f[3].to_owned(), f[12].to_owned())
+                // t_s, k, deadline_ns, lateness_ns, source, ..., u0.
+                (f[2].parse().unwrap(), f[4].to_owned(), f[13].to_owned())
             })
             .collect();
         let before = ticks.iter().filter(|t| t.0 <= arrived_at).count();

@@ -316,6 +316,7 @@ impl ControllerDaemon {
         };
         stats.epoch_ns = Some(epoch.as_nanos());
         tracing::info!(epoch_ns = epoch.as_nanos(), "Starting");
+        trace.set_epoch(epoch.as_nanos());
 
         let mut mapping = self.time_base.handle().get();
         let mut ticker = Ticker::new(

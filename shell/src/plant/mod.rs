@@ -328,6 +328,9 @@ impl PlantDaemon {
         }
         let mut computed_at = None;
         let time_base = &self.time_base;
+        if let Some(epoch) = self.node.epoch() {
+            serving.trace.set_epoch(epoch.as_nanos());
+        }
         for step in self.node.drain_trace() {
             serving.row.set(&step);
             serving.trace.write(&serving.row);

@@ -391,6 +391,7 @@ impl SensorDaemon {
             return Ok(ticking);
         };
         tracing::info!(epoch_ns = epoch.as_nanos(), "Starting");
+        trace.set_epoch(epoch.as_nanos());
 
         let mut ticker = Ticker::with_mapping_handle(
             TickerConfig::new(epoch, sample_period).with_spin(config.spin),

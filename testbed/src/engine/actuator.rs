@@ -46,15 +46,18 @@ pub(super) struct ActuatorShell {
     /// from sample k is applied from tick k when it arrives before the offset, the thesis's
     /// Ch. 4 timing; zero keeps the actuator on the sample grid, like the daemon's default).
     pub(super) offset_ns: i64,
+    /// The plant's inputs: the width of the traces' `u` columns.
+    pub(super) inputs: usize,
 }
 
 impl ActuatorShell {
-    /// The actuator for a plant with `inputs` inputs.
+    /// The actuator for a plant with `inputs` inputs, in a run of epoch `epoch` (ns).
     pub(super) fn new(
         exp: &Experiment,
         out_dir: &Path,
         codec: CodecConfig,
         inputs: usize,
+        epoch: i64,
     ) -> Result<Self, EngineError> {
         let offset = exp.actuator.tick_offset();
         if offset < TimeDelta::ZERO || offset >= exp.run.period {
@@ -71,7 +74,10 @@ impl ActuatorShell {
             )));
         }
         let create = |name: &str, header: &str| {
-            TraceFile::create(&out_dir.join(name), header).map_err(io(format!("creating {name}")))
+            let mut trace = TraceFile::create(&out_dir.join(name), header)
+                .map_err(io(format!("creating {name}")))?;
+            trace.set_epoch(epoch);
+            Ok::<_, EngineError>(trace)
         };
         let arrivals_csv = match exp.actuator.apply {
             ApplyMode::OnTick => None,
@@ -99,6 +105,7 @@ impl ActuatorShell {
             daq_write: LatenessHistogram::new(),
             on_arrival_write: LatenessHistogram::new(),
             offset_ns: offset.as_nanos(),
+            inputs,
         })
     }
 
@@ -179,9 +186,11 @@ impl Engine {
         if let Some(inputs) = &event.apply_now {
             self.plant_write(t, inputs);
         }
-        self.actuator
-            .events_csv
-            .write(&EventRow::new(event, &EventTiming::default()));
+        self.actuator.events_csv.write(&EventRow::new(
+            event,
+            &EventTiming::default(),
+            self.actuator.inputs,
+        ));
     }
 
     /// A tick's DAQ write, at the midpoint of its round trip.

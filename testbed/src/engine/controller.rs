@@ -47,11 +47,12 @@ impl ControllerShell {
             .map_err(|e| config_error("controller")(e.to_string()))?;
         node.start(RefTime::from_nanos(epoch))
             .map_err(|e| config_error("controller")(e.to_string()))?;
-        let trace = TraceFile::create(
+        let mut trace = TraceFile::create(
             &out_dir.join(ncs_shell::controller::TRACE_FILE),
             &controller_node::record::trace_header(node.outputs(), node.inputs()),
         )
         .map_err(io("creating controller-trace.csv"))?;
+        trace.set_epoch(epoch);
         Ok(ControllerShell {
             offset_ns: exp.controller.tick_offset().as_nanos(),
             node,

@@ -65,11 +65,12 @@ impl PlantShell {
         node.start(RefTime::from_nanos(epoch))
             .map_err(|e| config_error("plant")(e.to_string()))?;
         let name = ncs_shell::plant::TRACE_FILE;
-        let csv = TraceFile::create(
+        let mut csv = TraceFile::create(
             &out_dir.join(name),
             &plant_sim::record::header(node.output_count(), node.input_count()),
         )
         .map_err(io(format!("creating {name}")))?;
+        csv.set_epoch(epoch);
         Ok(PlantShell {
             node,
             csv,

@@ -51,11 +51,12 @@ impl SensorShell {
             .map_err(|e| config_error("sensor")(e.to_string()))?;
         let samples_per_period = node.samples_per_period();
         let name = ncs_shell::sensor::TRACE_FILE;
-        let trace = TraceFile::create(
+        let mut trace = TraceFile::create(
             &out_dir.join(name),
             &sensor_node::record::header(node.output_count()),
         )
         .map_err(io(format!("creating {name}")))?;
+        trace.set_epoch(epoch);
         Ok(SensorShell {
             fast_period_ns: node.sample_period().as_nanos(),
             samples_per_period,
