@@ -2,6 +2,9 @@
 //! `--force` and never keeps a previous run's files, and no command panics when its stdout is
 //! a pipe whose reader has gone (`ncs report --json | head`).
 
+// Test helpers outside #[test] functions: a failure should fail the test at once.
+#![allow(clippy::unwrap_used)]
+
 mod support;
 
 use std::os::unix::process::ExitStatusExt;
