@@ -7,9 +7,11 @@
 %
 % Every trace's first column t_s is seconds from the run's epoch (NaN before the node knew
 % it), beside the raw reference-time nanoseconds (t_ns, deadline_ns, ...). Columns sized by
-% the plant are numbered (y_true0, u_applied1, r0, ...); run.outputs and run.inputs give the
-% name and unit of output/input i+1, from plant-stats.json. summary.json's keys are
-% kebab-case; jsondecode turns them into valid field names (max-abs-error -> max_abs_error).
+% the plant are numbered and labelled in the file (y_true0:x-position[mm]); here they are
+% named by the part before the ':' (y_true0), the label kept as the variable's description;
+% run.outputs and run.inputs give the name and unit of output/input i+1 (plant-stats.json).
+% summary.json's keys are kebab-case; jsondecode turns them into valid field names
+% (max-abs-error -> max_abs_error).
 function run = load_run(dir)
     opts = {'VariableNamingRule', 'preserve', 'TextType', 'string'};
     run.summary = read_json(fullfile(dir, 'summary.json'));
@@ -24,7 +26,11 @@ function run = load_run(dir)
     for i = 1:size(traces, 1)
         file = fullfile(dir, [traces{i, 2} '.csv']);
         if isfile(file) && dir_bytes(file) > 0
-            run.(traces{i, 1}) = readtable(file, opts{:});
+            t = readtable(file, opts{:});
+            names = t.Properties.VariableNames;
+            t.Properties.VariableDescriptions = names;
+            t.Properties.VariableNames = regexprep(names, ':.*$', '');
+            run.(traces{i, 1}) = t;
         end
     end
 end

@@ -13,9 +13,11 @@ NCS_RUN_NO_PANDAS=1, or pass use_pandas=False, to keep the plain form).
 
 Every trace's first column `t_s` is the row's time in seconds from the run's epoch (empty
 before the node knew its epoch); the raw reference-time nanoseconds (`t_ns`, `deadline_ns`,
-...) are beside it. Columns sized by the plant are numbered: `y_true0`, `u_applied1`, `r0`,
-...; `run.signal(column)` gives the (name, unit) of the plant signal behind one, from
-plant-stats.json. Empty cells are None; numbers are int or float; the rest stays text.
+...) are beside it. Columns sized by the plant are numbered and labelled with the plant
+signal in the file (`y_true0:x-position[mm]`); the loader names them by the part before the
+`:` (`y_true0`) and keeps the labels in `run.columns[trace][name]`; `run.signal(column)` gives
+the (name, unit) of the plant signal behind one. Empty cells are None; numbers are int or
+float; the rest stays text.
 
 Run as a script, it prints what it read: `python3 ncs_run.py RUN_DIR`.
 """
@@ -44,13 +46,26 @@ def _cell(text):
         return text
 
 
+def column_name(column):
+    """The name of a header column: `y_true0` of `y_true0:x-position[mm]`."""
+    return column.split(":", 1)[0]
+
+
+def read_header(path):
+    """{name: whole header column} of a trace."""
+    with open(path, newline="") as f:
+        header = next(csv.reader(f), None) or []
+    return {column_name(c): c for c in header}
+
+
 def read_trace(path):
-    """One trace as {column: [values]}, standard library only."""
+    """One trace as {column name: [values]}, standard library only."""
     with open(path, newline="") as f:
         rows = csv.reader(f)
         header = next(rows, None)
         if header is None:
             return {}
+        header = [column_name(c) for c in header]
         table = {name: [] for name in header}
         for row in rows:
             # A last line cut by a killed node is shorter than the header: padded with None.
@@ -83,12 +98,17 @@ class Run:
         self.epoch_ns = self.plant_stats.get("epoch-ns")
         pandas = _pandas(use_pandas)
         self.traces = {}
+        self.columns = {}
         for name in sorted(os.listdir(directory)):
             path = os.path.join(directory, name)
             if not name.endswith(".csv") or not os.path.isfile(path) or os.path.getsize(path) == 0:
                 continue
             stem = name[: -len(".csv")]
-            self.traces[stem] = pandas.read_csv(path) if pandas else read_trace(path)
+            self.columns[stem] = read_header(path)
+            if pandas:
+                self.traces[stem] = pandas.read_csv(path).rename(columns=column_name)
+            else:
+                self.traces[stem] = read_trace(path)
 
     def _json(self, name):
         path = os.path.join(self.directory, name)
@@ -144,6 +164,9 @@ def main(argv):
     for t in (run.summary or {}).get("tracking", []):
         print(f"tracking {t['name']}: iae {t['iae']!r} {t['unit']}·s, max |e| {t['max-abs-error']!r}")
     plant = run.traces.get("plant-trace")
+    for name, column in run.columns.get("plant-trace", {}).items():
+        if column != name:
+            print(f"plant-trace column {column}")
     if plant is not None and run.epoch_ns is not None:
         # The time column against the raw nanoseconds and the epoch.
         for t_s, t_ns in zip(_column(plant, "t_s"), _column(plant, "t_ns")):

@@ -67,6 +67,7 @@ fn main() {
             start: StartMode::At(epoch),
             out_dir: out_dir.clone(),
             realtime: Default::default(),
+            signals: Default::default(),
         },
     };
     let daemon = ControllerDaemon::bind(config, ncs_shell::TimeBase::identity().unwrap())

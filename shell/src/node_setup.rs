@@ -178,6 +178,7 @@ pub fn run_config(
         start: StartMode::WaitForStart,
         out_dir: out_dir.to_owned(),
         realtime: Default::default(),
+        signals: crate::trace_file::TraceSignals::of_experiment(exp),
     }
 }
 

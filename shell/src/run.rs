@@ -81,6 +81,8 @@ pub struct RunConfig {
     pub out_dir: PathBuf,
     /// Real-time scheduling for the tick (or serving) thread.
     pub realtime: RealtimeRequest,
+    /// The plant's signals, labelling the traces' numbered columns (none: plain names).
+    pub signals: crate::trace_file::TraceSignals,
 }
 
 impl RunConfig {

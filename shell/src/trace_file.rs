@@ -39,6 +39,53 @@ pub struct IncompleteTrace {
     pub error: String,
 }
 
+/// The plant's signals as column labels (`x-position[mm]`), for the numbered columns of the
+/// traces: `y_true0:x-position[mm]`. Both engines label every trace with the same, from the
+/// experiment's plant ([`TraceSignals::of_experiment`]); readers find the columns by the name
+/// before the `:` ([`ncs_trace::column_name`]).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct TraceSignals {
+    /// Per output, its label.
+    pub outputs: Vec<String>,
+    /// Per input, its label.
+    pub inputs: Vec<String>,
+}
+
+/// The column groups that follow the plant's outputs: true and measured outputs, the
+/// sensor's and controller's measured values (the sensor's velocities after them are not
+/// labelled), the estimate and the reference.
+const OUTPUT_GROUPS: [&str; 5] = ["y_true", "y_meas", "y", "yhat", "r"];
+/// The column groups that follow the plant's inputs.
+const INPUT_GROUPS: [&str; 3] = ["u_cmd", "u_applied", "u"];
+
+impl TraceSignals {
+    /// The labels of the plant of `exp` (`[plant]`, seeded by `[run] seed`); none (plain
+    /// column names) when the plant model cannot be built, which validation reports anyway.
+    pub fn of_experiment(exp: &ncs_experiment::Experiment) -> TraceSignals {
+        let Ok(plant) = plant_sim::SimulatedPlant::new(&exp.plant, exp.run.seed) else {
+            return TraceSignals::default();
+        };
+        let labels = |signals: &[plant_sim::Signal]| {
+            signals
+                .iter()
+                .map(|s| ncs_trace::signal_label(&s.name, &s.unit))
+                .collect()
+        };
+        TraceSignals {
+            outputs: labels(plant.model().output_signals()),
+            inputs: labels(plant.model().input_signals()),
+        }
+    }
+
+    /// `header` with its numbered columns labelled.
+    pub fn label(&self, header: &str) -> String {
+        let mut groups: Vec<(&str, &[String])> = Vec::new();
+        groups.extend(OUTPUT_GROUPS.iter().map(|g| (*g, self.outputs.as_slice())));
+        groups.extend(INPUT_GROUPS.iter().map(|g| (*g, self.inputs.as_slice())));
+        ncs_trace::label_columns(header, &groups)
+    }
+}
+
 /// An open trace file with its header written.
 #[derive(Debug)]
 pub struct TraceFile {
@@ -137,6 +184,28 @@ mod tests {
 
     fn row(t: i64, y: f64) -> Row {
         Row { t, y: vec![y] }
+    }
+
+    #[test]
+    fn the_numbered_columns_are_labelled_with_the_plants_signals() {
+        let exp = ncs_experiment::Experiment::load(
+            &Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/default.toml"),
+        )
+        .unwrap();
+        let signals = TraceSignals::of_experiment(&exp);
+        assert_eq!(signals.outputs, ["x-position[mm]", "y-position[mm]"]);
+        assert_eq!(signals.inputs, ["x-current[mA]", "y-current[mA]"]);
+        assert_eq!(
+            signals.label(&plant_sim::record::header(2, 2)),
+            "k,t_ns,y_true0:x-position[mm],y_true1:y-position[mm],y_meas0:x-position[mm],\
+             y_meas1:y-position[mm],u_cmd0:x-current[mA],u_cmd1:y-current[mA],\
+             u_applied0:x-current[mA],u_applied1:y-current[mA],faults"
+        );
+        // The sensor's velocities after its outputs are not labelled.
+        assert_eq!(
+            signals.label("k,y0,y1,y2,y3"),
+            "k,y0:x-position[mm],y1:y-position[mm],y2,y3"
+        );
     }
 
     #[test]

@@ -65,7 +65,11 @@ fn column(dir: &Path, file: &str, name: &str) -> Vec<String> {
     let text = std::fs::read_to_string(dir.join(file)).unwrap();
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let i = header.iter().position(|h| *h == name).unwrap();
+    // A labelled column (`y_true0:x-position[mm]`) goes by its name.
+    let i = header
+        .iter()
+        .position(|h| h.split(':').next() == Some(name))
+        .unwrap();
     lines
         .map(|l| l.split(',').nth(i).unwrap_or("").to_owned())
         .collect()

@@ -31,7 +31,11 @@ fn column(dir: &Path, file: &str, name: &str) -> Vec<f64> {
     let text = std::fs::read_to_string(dir.join(file)).unwrap();
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let i = header.iter().position(|h| *h == name).unwrap();
+    // A labelled column (`y_true0:x-position[mm]`) goes by its name.
+    let i = header
+        .iter()
+        .position(|h| h.split(':').next() == Some(name))
+        .unwrap();
     lines
         .filter_map(|l| l.split(',').nth(i).and_then(|v| v.parse().ok()))
         .collect()

@@ -249,4 +249,10 @@ fn the_python_loader_reads_a_real_run_directory_with_the_standard_library() {
     assert_eq!(read, first.error.iae, "{stdout}");
     // The seconds column is the nanoseconds' less the epoch.
     assert!(stdout.contains("t_s checked against t_ns"), "{stdout}");
+    // The plant's columns are labelled with its signals in the file, and read by name.
+    assert!(
+        stdout.contains("plant-trace column y_true0:x-position[mm]"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("y_true0: x-position (mm)"), "{stdout}");
 }

@@ -27,6 +27,11 @@
 //! its own ([`read`]) that knows the groups; parsing the CSV (quoting, lines, UTF-8) is the
 //! `csv` crate's.
 //!
+//! In a run directory the members of the groups that follow a plant signal are labelled with
+//! it ([`label_columns`]): `y_true0:x-position[mm]`, `u_applied1:y-current[mA]`; a reader
+//! finds them by the name before the `:` ([`column_name`]), so labelled and plain headers
+//! read alike.
+//!
 //! A trace of a run directory is written [`TraceWriter::timed`]: its first column, `t_s`, is
 //! the row's time in seconds from the run's epoch (exact decimals), beside the row's own
 //! nanosecond stamps, for analysis tools; the reader ignores it like any column that is not
@@ -56,5 +61,5 @@ mod writer;
 
 pub use flush::{FLUSH_EVERY_NS, FlushSchedule};
 pub use read::{ReadError, Trace};
-pub use row::{TraceRow, header};
+pub use row::{TraceRow, column_name, header, label_columns, signal_label};
 pub use writer::{NotWritten, TIME_COLUMN, TraceStatus, TraceWriter, seconds};

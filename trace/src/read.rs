@@ -127,7 +127,12 @@ enum Cells {
 
 impl Layout {
     fn new(fields: &'static [&'static str], columns: &[String]) -> Layout {
-        let position = |name: &str| columns.iter().position(|c| c == name);
+        // A labelled member (`y_true0:x-position[mm]`) is found by its name.
+        let position = |name: &str| {
+            columns
+                .iter()
+                .position(|c| crate::row::column_name(c) == name)
+        };
         let mut present = Vec::new();
         let mut without_last_group = None;
         for &field in fields {

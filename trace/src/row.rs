@@ -33,6 +33,56 @@ pub fn header<R: DeserializeOwned>(groups: &[(&str, usize)]) -> String {
     columns.join(",")
 }
 
+/// `header` with the members of each column group `(name, labels)` of `groups` labelled:
+/// `{name}{i}` becomes `{name}{i}:{labels[i]}` (a member beyond `labels`, or with an empty
+/// label, stays as it is). The reader finds a member by the name before the `:`, so labelled
+/// and plain headers read alike. A label is the plant signal's name and unit,
+/// [`signal_label`]: `y_true0:x-position[mm]`.
+pub fn label_columns(header: &str, groups: &[(&str, &[String])]) -> String {
+    header
+        .split(',')
+        .map(|column| {
+            for (name, labels) in groups {
+                let label = column
+                    .strip_prefix(name)
+                    .filter(|i| !i.is_empty() && i.bytes().all(|b| b.is_ascii_digit()))
+                    .and_then(|i| i.parse::<usize>().ok())
+                    .and_then(|i| labels.get(i))
+                    .filter(|l| !l.is_empty());
+                if let Some(label) = label {
+                    return format!("{column}:{label}");
+                }
+            }
+            column.to_owned()
+        })
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
+/// A column label for a signal: `name[unit]` (`name` alone without a unit), with the
+/// characters a header cannot hold (`,`, `"`, `:`, line ends) replaced by `_`.
+pub fn signal_label(name: &str, unit: &str) -> String {
+    let clean = |text: &str| -> String {
+        text.chars()
+            .map(|c| match c {
+                ',' | '"' | ':' | '\n' | '\r' => '_',
+                c => c,
+            })
+            .collect()
+    };
+    if unit.is_empty() {
+        clean(name)
+    } else {
+        format!("{}[{}]", clean(name), clean(unit))
+    }
+}
+
+/// The name a reader finds a column by: a labelled group member's name before its label
+/// (`y_true0` of `y_true0:x-position[mm]`), any other column's whole name.
+pub fn column_name(column: &str) -> &str {
+    column.split_once(':').map_or(column, |(name, _)| name)
+}
+
 /// The field names of the struct `R` as serde's derive lists them (empty if `R` is not a
 /// struct).
 pub(crate) fn field_names<R: DeserializeOwned>() -> &'static [&'static str] {
@@ -100,6 +150,24 @@ mod tests {
         #[serde(default)]
         late: Option<i64>,
         u: Vec<f64>,
+    }
+
+    #[test]
+    fn group_members_are_labelled_with_their_signals() {
+        let header = header::<Row>(&[("y", 2), ("u", 1)]);
+        let outputs = [signal_label("x-position", "mm"), String::new()];
+        let inputs = [signal_label("x,current", "")];
+        assert_eq!(
+            label_columns(&header, &[("y", &outputs), ("u", &inputs)]),
+            "k,y0:x-position[mm],y1,late,u0:x_current"
+        );
+        assert_eq!(column_name("y0:x-position[mm]"), "y0");
+        assert_eq!(column_name("late"), "late");
+        // `y` does not label `yhat0`, nor a member the labels do not reach.
+        assert_eq!(
+            label_columns("yhat0,y2", &[("y", &outputs)]),
+            "yhat0,y2"
+        );
     }
 
     #[test]

@@ -105,7 +105,12 @@ impl Csv {
         let mut lines = text
             .lines()
             .filter(|l| !l.is_empty() && !l.starts_with('#'));
-        let header = lines.next()?.split(',').map(str::to_owned).collect();
+        // A labelled column (`y_true0:x-position[mm]`) goes by its name (`y_true0`).
+        let header = lines
+            .next()?
+            .split(',')
+            .map(|h| h.split(':').next().unwrap_or(h).to_owned())
+            .collect();
         let rows = lines
             .map(|l| l.split(',').map(str::to_owned).collect())
             .collect();

@@ -474,19 +474,20 @@ impl ActuatorDaemon {
             config.run.out_dir.display()
         )))?;
         let trace_path = config.run.out_dir.join(TRACE_FILE);
+        let (labels, inputs) = (&config.run.signals, config.actuator.inputs);
         let mut ticks_csv =
-            TraceFile::create(&trace_path, &record::tick_header(config.actuator.inputs))
+            TraceFile::create(&trace_path, &labels.label(&record::tick_header(inputs)))
                 .map_err(create_error(format!("creating {}", trace_path.display())))?;
         let events_path = config.run.out_dir.join(EVENTS_FILE);
         let events_csv =
-            TraceFile::create(&events_path, &record::event_header(config.actuator.inputs))
+            TraceFile::create(&events_path, &labels.label(&record::event_header(inputs)))
                 .map_err(create_error(format!("creating {}", events_path.display())))?;
         let arrivals_csv = match config.actuator.apply {
             ApplyMode::OnTick => None,
             ApplyMode::OnArrival => {
                 let path = config.run.out_dir.join(ARRIVALS_FILE);
                 Some(
-                    TraceFile::create(&path, &record::arrival_header(config.actuator.inputs))
+                    TraceFile::create(&path, &labels.label(&record::arrival_header(inputs)))
                         .map_err(create_error(format!("creating {}", path.display())))?,
                 )
             }
@@ -895,6 +896,7 @@ mod tests {
                 start,
                 out_dir: scratch.path().to_path_buf(),
                 realtime: RealtimeRequest::default(),
+                signals: Default::default(),
             },
         };
         (scratch, config)

@@ -275,8 +275,11 @@ impl ControllerDaemon {
             (node.outputs(), node.inputs())
         };
         let trace_path = config.run.out_dir.join(TRACE_FILE);
-        let mut trace =
-            TraceFile::create(&trace_path, &controller_node::record::trace_header(p, m))
+        let header = config
+            .run
+            .signals
+            .label(&controller_node::record::trace_header(p, m));
+        let mut trace = TraceFile::create(&trace_path, &header)
                 .map_err(create_error(format!("creating {}", trace_path.display())))?;
         let realtime = apply_realtime(&config.run.realtime);
         if !realtime.all_applied() {

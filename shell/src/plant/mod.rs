@@ -184,7 +184,10 @@ impl PlantDaemon {
         let trace_path = out_dir.join(TRACE_FILE);
         let trace = TraceFile::create(
             &trace_path,
-            &plant_sim::record::header(self.node.output_count(), self.node.input_count()),
+            &self.config.run.signals.label(&plant_sim::record::header(
+                self.node.output_count(),
+                self.node.input_count(),
+            )),
         )
         .map_err(create_error(format!("creating {}", trace_path.display())))?;
         let realtime = apply_realtime(&self.config.run.realtime);
@@ -397,6 +400,7 @@ mod tests {
                 start: StartMode::At(now_ref()),
                 out_dir,
                 realtime: RealtimeRequest::default(),
+                signals: Default::default(),
             },
         }
     }

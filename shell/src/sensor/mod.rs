@@ -364,7 +364,8 @@ impl SensorDaemon {
             config.run.out_dir.display()
         )))?;
         let trace_path = config.run.out_dir.join(TRACE_FILE);
-        let mut trace = TraceFile::create(&trace_path, &sensor_node::record::header(outputs))
+        let header = config.run.signals.label(&sensor_node::record::header(outputs));
+        let mut trace = TraceFile::create(&trace_path, &header)
             .map_err(create_error(format!("creating {}", trace_path.display())))?;
 
         let realtime = apply_realtime(&config.run.realtime);
@@ -587,6 +588,7 @@ mod tests {
                 start,
                 out_dir,
                 realtime: RealtimeRequest::default(),
+                signals: Default::default(),
             },
         };
         (scratch, config)

@@ -22,7 +22,7 @@ use ncs_runtime::ticker::{LatenessHistogram, LatenessSummary};
 use ncs_shell::actuator::{
     ActuatorStats, DaqCounters as ActuatorDaq, EngineMeasurements, RunEnd as ActuatorEnd,
 };
-use ncs_shell::trace_file::TraceFile;
+use ncs_shell::trace_file::{TraceFile, TraceSignals};
 
 use super::network::{Delivery, PacketKind};
 use super::{DAQ_ROUND_TRIP, Dir, Engine, EngineError, Event, config_error, io, ticker_stats};
@@ -73,8 +73,9 @@ impl ActuatorShell {
                 exp.actuator.inputs
             )));
         }
+        let labels = TraceSignals::of_experiment(exp);
         let create = |name: &str, header: &str| {
-            let mut trace = TraceFile::create(&out_dir.join(name), header)
+            let mut trace = TraceFile::create(&out_dir.join(name), &labels.label(header))
                 .map_err(io(format!("creating {name}")))?;
             trace.set_epoch(epoch);
             Ok::<_, EngineError>(trace)

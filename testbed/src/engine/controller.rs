@@ -14,7 +14,7 @@ use ncs_shell::controller::{
     ControllerStats, ReceiveCounters as ControllerReceive, RunEnd as ControllerEnd,
     SendCounters as ControllerSend,
 };
-use ncs_shell::trace_file::TraceFile;
+use ncs_shell::trace_file::{TraceFile, TraceSignals};
 
 use super::network::{Delivery, PacketKind};
 use super::{Dir, Engine, EngineError, Event, config_error, io, ticker_stats};
@@ -49,7 +49,8 @@ impl ControllerShell {
             .map_err(|e| config_error("controller")(e.to_string()))?;
         let mut trace = TraceFile::create(
             &out_dir.join(ncs_shell::controller::TRACE_FILE),
-            &controller_node::record::trace_header(node.outputs(), node.inputs()),
+            &TraceSignals::of_experiment(exp)
+                .label(&controller_node::record::trace_header(node.outputs(), node.inputs())),
         )
         .map_err(io("creating controller-trace.csv"))?;
         trace.set_epoch(epoch);

@@ -18,7 +18,7 @@ use ncs_protocol::time::RefTime;
 use ncs_runtime::process::RealtimeReport;
 use ncs_runtime::ticker::LatenessSummary;
 use ncs_shell::plant::{PlantShellStats, PlantStats, RunEnd as PlantEnd, SocketCounters};
-use ncs_shell::trace_file::TraceFile;
+use ncs_shell::trace_file::{TraceFile, TraceSignals};
 use plant_sim::SimulatedPlant;
 use plant_sim::node::{Handled, PlantNode, PlantNodeConfig};
 use plant_sim::record::GroundTruthRow;
@@ -67,7 +67,8 @@ impl PlantShell {
         let name = ncs_shell::plant::TRACE_FILE;
         let mut csv = TraceFile::create(
             &out_dir.join(name),
-            &plant_sim::record::header(node.output_count(), node.input_count()),
+            &TraceSignals::of_experiment(exp)
+                .label(&plant_sim::record::header(node.output_count(), node.input_count())),
         )
         .map_err(io(format!("creating {name}")))?;
         csv.set_epoch(epoch);

@@ -12,7 +12,7 @@ use ncs_protocol::time::RefTime;
 use ncs_runtime::process::RealtimeReport;
 use ncs_runtime::ticker::LatenessHistogram;
 use ncs_shell::sensor::{RunEnd as SensorEnd, SensorShellStats, SensorStats};
-use ncs_shell::trace_file::TraceFile;
+use ncs_shell::trace_file::{TraceFile, TraceSignals};
 use sensor_node::SensorNode;
 use sensor_node::node::{DaqFrame, ReadingOutcome};
 use sensor_node::record::{SampleRow, ShellTiming};
@@ -53,7 +53,7 @@ impl SensorShell {
         let name = ncs_shell::sensor::TRACE_FILE;
         let mut trace = TraceFile::create(
             &out_dir.join(name),
-            &sensor_node::record::header(node.output_count()),
+            &TraceSignals::of_experiment(exp).label(&sensor_node::record::header(node.output_count())),
         )
         .map_err(io(format!("creating {name}")))?;
         trace.set_epoch(epoch);

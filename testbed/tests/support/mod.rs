@@ -22,7 +22,8 @@ impl Csv {
             .next()
             .unwrap_or_else(|| panic!("{}: empty", path.display()))
             .split(',')
-            .map(str::to_owned)
+            // A labelled column (`y_true0:x-position[mm]`) goes by its name (`y_true0`).
+            .map(|h| h.split(':').next().unwrap_or(h).to_owned())
             .collect();
         let rows = lines
             .map(|l| l.split(',').map(str::to_owned).collect())
