@@ -1,7 +1,11 @@
 #!/usr/bin/env bash
 # Run an experiment with the real daemons on separate hosts, started over ssh.
 #
-#   scripts/run-hosts.sh [--dry-run] FILE
+#   scripts/run-hosts.sh [--dry-run] [--set KEY=VALUE]... FILE
+#
+# `--set` overrides keys of FILE as in run-local.sh (FILE is resolved with them first, and
+# that is what every host gets). The progress line shows the elapsed time only: the
+# controller's trace is on its host until the end.
 #
 # Each node runs on the host named in `[nodes.<role>] host` (no host: this machine, without
 # ssh) and listens on `[nodes.<role>] address`, which must be an address of that host that
@@ -55,12 +59,14 @@ LAUNCH_TAG=run-hosts
 # shellcheck source=lib/launch.sh
 . "$ROOT/scripts/lib/launch.sh"
 
+launch_take_sets "$@"
+set -- "${LAUNCH_ARGS[@]+"${LAUNCH_ARGS[@]}"}"
 DRY_RUN=0
 if [ "${1:-}" = --dry-run ]; then
     DRY_RUN=1
     shift
 fi
-[ $# = 1 ] || die 64 "usage: $0 [--dry-run] FILE"
+[ $# = 1 ] || die 64 "usage: $0 [--dry-run] [--set KEY=VALUE]... FILE"
 FILE=$1
 [ -f "$FILE" ] || die 78 "no such experiment file: $FILE"
 FILE=$(cd "$(dirname "$FILE")" && pwd)/$(basename "$FILE")
@@ -81,6 +87,7 @@ MARGIN=${NCS_RUN_MARGIN:-20}
 RUN_ROOT=${NCS_RUN_ROOT:-$ROOT/runs}
 CLOCK_PORT=${NCS_CLOCK_PORT:-47000}
 
+launch_apply_sets "$LOCAL_BIN"
 launch_read_experiment "$LOCAL_BIN" "$FILE"
 LEAD_MS=$(launch_lead_ms "$START_LEAD")
 [ -n "$LEAD_MS" ] || die 64 "NCS_START_LEAD must look like 2s or 1500ms, not $START_LEAD"

@@ -1,7 +1,13 @@
 #!/usr/bin/env bash
 # Run an experiment with the real daemons on this host (loopback), end to end.
 #
-#   scripts/run-local.sh [--insecure] [FILE]        (default: configs/default.toml)
+#   scripts/run-local.sh [--insecure] [--set KEY=VALUE]... [FILE]   (default: configs/default.toml)
+#
+# `--set KEY=VALUE` overrides one key of FILE for this run, as `ncs sim --set` does
+# (repeatable, values read as TOML; the run directory's experiment.toml has the result).
+# During the run a progress line on stderr shows the elapsed time and the live tracking
+# error (the controller's newest measured output minus its reference, from its trace),
+# redrawn on a terminal, plain lines every 2 s otherwise; NCS_PROGRESS=0 turns it off.
 #
 # Every packet of the run is authenticated: unless FILE names a key (`[nodes] key-file`), the
 # script writes a fresh random key to run.key in the run directory (mode 0600, never printed)
@@ -67,12 +73,14 @@ fi
 # shellcheck source=lib/launch.sh
 . "$LAUNCH_LIB"
 
+launch_take_sets "$@"
+set -- "${LAUNCH_ARGS[@]+"${LAUNCH_ARGS[@]}"}"
 INSECURE=0
 if [ "${1:-}" = --insecure ]; then
     INSECURE=1
     shift
 fi
-[ $# -le 1 ] || die 64 "usage: $0 [--insecure] [FILE]"
+[ $# -le 1 ] || die 64 "usage: $0 [--insecure] [--set KEY=VALUE]... [FILE]"
 FILE=${1:-$ROOT/configs/default.toml}
 [ -f "$FILE" ] || die 78 "no such experiment file: $FILE"
 FILE=$(cd "$(dirname "$FILE")" && pwd)/$(basename "$FILE")
@@ -106,6 +114,7 @@ HAVE_RELAY=0
 
 # Validates FILE (exit 78 if invalid); sets RUN_NAME, REFERENCE, JUGGLE_UP, JUGGLE_DOWN,
 # KEY_FILE and RUN_MS (the daemons read the rest).
+launch_apply_sets "$BIN"
 launch_read_experiment "$BIN" "$FILE"
 LEAD_MS=$(launch_lead_ms "$START_LEAD")
 [ -n "$LEAD_MS" ] || die 64 "NCS_START_LEAD must look like 2s or 1500ms, not $START_LEAD"
@@ -206,6 +215,7 @@ echo "run-local: every process is up (reference clock: $REFERENCE, served on $CL
 }
 # From here on a process that dies fails the run, which is still reported.
 launch_run_started
+LAUNCH_PROGRESS_TRACE=$RUN/controller-trace.csv
 echo "run-local: started; the run lasts $((RUN_MS / 1000)).$(printf %03d $((RUN_MS % 1000))) s" >&2
 
 # Every node must end by itself; any other process (clock server, relays) that ends during

@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # Run an experiment with the real daemons, each node in its own network namespace.
 #
-#   scripts/run-netns.sh [--insecure] [FILE]   (default: configs/default.toml; as run-local.sh,
-#                                      a fresh key per run unless FILE names one or --insecure)
+#   scripts/run-netns.sh [--insecure] [--set KEY=VALUE]... [FILE]
+#                                      (default: configs/default.toml; as run-local.sh, a
+#                                      fresh key per run unless FILE names one or --insecure,
+#                                      `--set` overrides and the progress line)
 #   scripts/run-netns.sh --check       exit 0 if namespaces can be made here, 69 (why) if not
 #   scripts/run-netns.sh --cleanup     remove leftovers of earlier runs (namespaces named
 #                                      ncsnet-*, and every process inside them)
@@ -96,6 +98,8 @@ can_make_namespaces() {
     return 0
 }
 
+launch_take_sets "$@"
+set -- "${LAUNCH_ARGS[@]+"${LAUNCH_ARGS[@]}"}"
 INSECURE=0
 if [ "${1:-}" = --insecure ]; then
     INSECURE=1
@@ -112,9 +116,9 @@ case ${1:-} in
     echo "$LAUNCH_TAG: removed every namespace named $PREFIX*" >&2
     exit 0
     ;;
--*) die 64 "usage: $0 [--insecure] [FILE] | --check | --cleanup" ;;
+-*) die 64 "usage: $0 [--insecure] [--set KEY=VALUE]... [FILE] | --check | --cleanup" ;;
 esac
-[ $# -le 1 ] || die 64 "usage: $0 [--insecure] [FILE] | --check | --cleanup"
+[ $# -le 1 ] || die 64 "usage: $0 [--insecure] [--set KEY=VALUE]... [FILE] | --check | --cleanup"
 FILE=${1:-$ROOT/configs/default.toml}
 [ -f "$FILE" ] || die 78 "no such experiment file: $FILE"
 FILE=$(cd "$(dirname "$FILE")" && pwd)/$(basename "$FILE")
@@ -142,6 +146,7 @@ LAUNCH_SAME_CLOCK=1
 HAVE_RELAY=0
 [ -x "$BIN/netem-relay" ] && HAVE_RELAY=1
 
+launch_apply_sets "$BIN"
 launch_read_experiment "$BIN" "$FILE"
 LEAD_MS=$(launch_lead_ms "$START_LEAD")
 [ -n "$LEAD_MS" ] || die 64 "NCS_START_LEAD must look like 2s or 1500ms, not $START_LEAD"
@@ -277,6 +282,7 @@ in_ns "$REFERENCE" "$BIN/ncs" start --config "$FILE" --to "plant=$DAQ" --to "sen
     exit 1
 }
 launch_run_started
+LAUNCH_PROGRESS_TRACE=$RUN/controller-trace.csv
 echo "$LAUNCH_TAG: started; the run lasts $((RUN_MS / 1000)).$(printf %03d $((RUN_MS % 1000))) s" >&2
 wait_nodes_done $(((LEAD_MS + RUN_MS) / 100 + MARGIN * 10)) plant sensor controller actuator
 check_all

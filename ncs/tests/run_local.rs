@@ -131,7 +131,11 @@ fn a_short_run_leaves_every_trace_a_summary_and_no_process() {
     let runs = scratch.path().to_path_buf();
     let bins = bin_dir();
     let started_at = Instant::now();
-    let mut script = Script::spawn(&mut script(&runs));
+    // A key overridden on the command line, as `ncs sim --set` takes it.
+    let mut script = Script::spawn(&mut script_with(
+        &runs,
+        &["--set", "run.name=\"smoke-set\""],
+    ));
     let status = wait_bounded(script.child(), Duration::from_secs(240));
     let output = script.output();
     let stdout = String::from_utf8_lossy(&output.stdout);
@@ -140,6 +144,19 @@ fn a_short_run_leaves_every_trace_a_summary_and_no_process() {
     assert!(status.success(), "run-local.sh failed: {status}\n{stderr}");
     let run = only_run_dir(&runs);
     assert!(stdout.contains(&format!("run directory: {}", run.display())));
+    let run_name = run.file_name().unwrap().to_string_lossy().into_owned();
+    assert!(run_name.starts_with("smoke-set-"), "{run_name}");
+    let resolved = std::fs::read_to_string(run.join("experiment.toml")).unwrap();
+    assert!(resolved.contains("name = \"smoke-set\""), "{resolved}");
+    // The progress line: stderr is not a terminal, so plain lines, with the elapsed time and,
+    // once the controller's trace has rows, the live tracking error.
+    assert!(stderr.contains("run-local:   0."), "{stderr}");
+    assert!(
+        stderr
+            .lines()
+            .any(|l| l.starts_with("run-local:") && l.contains("tracking error (y - r) e0 ")),
+        "{stderr}"
+    );
 
     for file in [
         "experiment.toml",

@@ -55,6 +55,80 @@ LAUNCH_CLEANED=0
 LAUNCH_RUNNING=0
 LAUNCH_FAILURE=
 
+LAUNCH_LIB_DIR=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
+LAUNCH_SETS=()
+LAUNCH_ARGS=()
+LAUNCH_SETS_DIR=
+LAUNCH_PROGRESS_PID=
+# The controller trace the progress line reads the live tracking error from (empty: elapsed
+# time only, e.g. when the controller writes on another host).
+LAUNCH_PROGRESS_TRACE=${LAUNCH_PROGRESS_TRACE:-}
+
+# launch_take_sets ARGS...: takes every `--set KEY=VALUE` (or `--set=KEY=VALUE`) out of ARGS
+# into LAUNCH_SETS (as `ncs sim --set` reads them: repeatable, values read as TOML) and
+# leaves the other arguments, in order, in LAUNCH_ARGS. A launcher calls it first:
+#   launch_take_sets "$@"; set -- "${LAUNCH_ARGS[@]+"${LAUNCH_ARGS[@]}"}"
+launch_take_sets() {
+    LAUNCH_SETS=()
+    LAUNCH_ARGS=()
+    while [ $# -gt 0 ]; do
+        case $1 in
+        --set)
+            [ $# -ge 2 ] || die 64 "--set needs KEY=VALUE"
+            LAUNCH_SETS+=(--set "$2")
+            shift 2
+            ;;
+        --set=*)
+            LAUNCH_SETS+=(--set "${1#--set=}")
+            shift
+            ;;
+        *)
+            LAUNCH_ARGS+=("$1")
+            shift
+            ;;
+        esac
+    done
+}
+
+# launch_apply_sets BIN: with --set overrides, resolves FILE with them (`ncs resolve`, exit 78
+# if a key or value is refused) into a private temporary file and points FILE at it, so that
+# every later step (validation, the run's experiment.toml, the daemons) reads the overridden
+# experiment. Removed by launch_cleanup.
+launch_apply_sets() {
+    [ ${#LAUNCH_SETS[@]} -gt 0 ] || return 0
+    LAUNCH_SETS_DIR=$(mktemp -d "${TMPDIR:-/tmp}/ncs-launch-XXXXXX") ||
+        die 1 "cannot create a temporary directory for the --set overrides"
+    # Until the launcher's own trap (launch_cleanup) replaces this one.
+    trap 'rm -rf "$LAUNCH_SETS_DIR"' EXIT
+    local resolved
+    resolved=$LAUNCH_SETS_DIR/$(basename "$FILE")
+    "$1/ncs" resolve "$FILE" "${LAUNCH_SETS[@]}" >"$resolved" ||
+        die 78 "cannot apply ${LAUNCH_SETS[*]} to $FILE"
+    FILE=$resolved
+}
+
+# launch_progress_start TOTAL_MS: the progress line (scripts/lib/progress.py, on stderr:
+# elapsed time and the live tracking error from LAUNCH_PROGRESS_TRACE), until
+# launch_progress_stop. Nothing when python3 or the script is missing, or NCS_PROGRESS=0.
+launch_progress_start() {
+    [ "${NCS_PROGRESS:-1}" = 0 ] && return 0
+    [ -f "$LAUNCH_LIB_DIR/progress.py" ] || return 0
+    command -v python3 >/dev/null 2>&1 || return 0
+    local trace=()
+    [ -n "$LAUNCH_PROGRESS_TRACE" ] && trace=("$LAUNCH_PROGRESS_TRACE")
+    python3 "$LAUNCH_LIB_DIR/progress.py" "$LAUNCH_TAG" "$1" "${trace[@]+"${trace[@]}"}" </dev/null &
+    LAUNCH_PROGRESS_PID=$!
+}
+
+# launch_progress_stop: ends the progress line (and waits for it, so that it is cleared
+# before anything else is printed).
+launch_progress_stop() {
+    [ -n "$LAUNCH_PROGRESS_PID" ] || return 0
+    kill -TERM "$LAUNCH_PROGRESS_PID" 2>/dev/null
+    wait "$LAUNCH_PROGRESS_PID" 2>/dev/null
+    LAUNCH_PROGRESS_PID=
+}
+
 # die CODE MESSAGE...
 die() {
     local code=$1
@@ -251,6 +325,8 @@ stop_all() {
 launch_cleanup() {
     [ $LAUNCH_CLEANED = 1 ] && return
     LAUNCH_CLEANED=1
+    launch_progress_stop
+    [ -n "$LAUNCH_SETS_DIR" ] && rm -rf "$LAUNCH_SETS_DIR"
     [ ${#PIDS[@]} -gt 0 ] && stop_all
     [ -n "$LAUNCH_EXTRA_CLEANUP" ] && "$LAUNCH_EXTRA_CLEANUP"
     return 0
@@ -268,6 +344,7 @@ check_all() {
         rc=$?
         REAPED[i]=$rc
         if [ "$rc" != 0 ]; then
+            launch_progress_stop
             launch_note_end "$i" died
             echo "$LAUNCH_TAG: ${NAMES[$i]} (pid $pid) exited with code $rc$(launch_signal_of "$rc")" >&2
             tail_stderr "${NAMES[$i]}"
@@ -435,14 +512,19 @@ else:
 wait_nodes_done() {
     local limit=$1 waited=0 name still i
     shift
+    launch_progress_start $((${LEAD_MS:-0} + ${RUN_MS:-0}))
     while :; do
         check_all
         still=()
         for name in "$@"; do
             running "$name" && still+=("$name")
         done
-        [ ${#still[@]} = 0 ] && return 0
+        if [ ${#still[@]} = 0 ]; then
+            launch_progress_stop
+            return 0
+        fi
         if [ $waited -ge "$limit" ]; then
+            launch_progress_stop
             echo "$LAUNCH_TAG: still running past the run's end and margin: ${still[*]}" >&2
             for name in "${still[@]}"; do
                 tail_stderr "$name"
@@ -457,6 +539,7 @@ wait_nodes_done() {
                 check_all
                 i=$(launch_index_of "$name")
                 # It ended with code 0 (check_all noted it as exited): it should not end at all.
+                launch_progress_stop
                 ENDED[i]=died
                 echo "$LAUNCH_TAG: $name ended during the run" >&2
                 tail_stderr "$name"
