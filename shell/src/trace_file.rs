@@ -189,7 +189,7 @@ mod tests {
     #[test]
     fn the_numbered_columns_are_labelled_with_the_plants_signals() {
         let exp = ncs_experiment::Experiment::load(
-            &Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/default.toml"),
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/default.toml"),
         )
         .unwrap();
         let signals = TraceSignals::of_experiment(&exp);

@@ -164,10 +164,7 @@ mod tests {
         assert_eq!(column_name("y0:x-position[mm]"), "y0");
         assert_eq!(column_name("late"), "late");
         // `y` does not label `yhat0`, nor a member the labels do not reach.
-        assert_eq!(
-            label_columns("yhat0,y2", &[("y", &outputs)]),
-            "yhat0,y2"
-        );
+        assert_eq!(label_columns("yhat0,y2", &[("y", &outputs)]), "yhat0,y2");
     }
 
     #[test]

@@ -280,7 +280,7 @@ impl ControllerDaemon {
             .signals
             .label(&controller_node::record::trace_header(p, m));
         let mut trace = TraceFile::create(&trace_path, &header)
-                .map_err(create_error(format!("creating {}", trace_path.display())))?;
+            .map_err(create_error(format!("creating {}", trace_path.display())))?;
         let realtime = apply_realtime(&config.run.realtime);
         if !realtime.all_applied() {
             tracing::warn!(%realtime, "Real-time settings not all applied");

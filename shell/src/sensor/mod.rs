@@ -364,7 +364,10 @@ impl SensorDaemon {
             config.run.out_dir.display()
         )))?;
         let trace_path = config.run.out_dir.join(TRACE_FILE);
-        let header = config.run.signals.label(&sensor_node::record::header(outputs));
+        let header = config
+            .run
+            .signals
+            .label(&sensor_node::record::header(outputs));
         let mut trace = TraceFile::create(&trace_path, &header)
             .map_err(create_error(format!("creating {}", trace_path.display())))?;
 

@@ -49,8 +49,10 @@ impl ControllerShell {
             .map_err(|e| config_error("controller")(e.to_string()))?;
         let mut trace = TraceFile::create(
             &out_dir.join(ncs_shell::controller::TRACE_FILE),
-            &TraceSignals::of_experiment(exp)
-                .label(&controller_node::record::trace_header(node.outputs(), node.inputs())),
+            &TraceSignals::of_experiment(exp).label(&controller_node::record::trace_header(
+                node.outputs(),
+                node.inputs(),
+            )),
         )
         .map_err(io("creating controller-trace.csv"))?;
         trace.set_epoch(epoch);

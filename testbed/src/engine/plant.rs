@@ -67,8 +67,10 @@ impl PlantShell {
         let name = ncs_shell::plant::TRACE_FILE;
         let mut csv = TraceFile::create(
             &out_dir.join(name),
-            &TraceSignals::of_experiment(exp)
-                .label(&plant_sim::record::header(node.output_count(), node.input_count())),
+            &TraceSignals::of_experiment(exp).label(&plant_sim::record::header(
+                node.output_count(),
+                node.input_count(),
+            )),
         )
         .map_err(io(format!("creating {name}")))?;
         csv.set_epoch(epoch);

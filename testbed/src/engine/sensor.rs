@@ -53,7 +53,8 @@ impl SensorShell {
         let name = ncs_shell::sensor::TRACE_FILE;
         let mut trace = TraceFile::create(
             &out_dir.join(name),
-            &TraceSignals::of_experiment(exp).label(&sensor_node::record::header(node.output_count())),
+            &TraceSignals::of_experiment(exp)
+                .label(&sensor_node::record::header(node.output_count())),
         )
         .map_err(io(format!("creating {name}")))?;
         trace.set_epoch(epoch);
