@@ -251,14 +251,14 @@ pub fn run(args: SweepArgs) -> ExitCode {
     });
     bar.finish_and_clear();
     let rows = sweep::rows(&outcomes);
+    // The figure is titled after the sweep file; a shard keeps the title for the merge.
+    let title = path
+        .file_name()
+        .map_or_else(|| name.clone(), |f| f.to_string_lossy().into_owned());
     let Some(shard) = args.shard else {
-        // The figure is titled after the sweep file.
-        let title = path
-            .file_name()
-            .map_or_else(|| name.clone(), |f| f.to_string_lossy().into_owned());
         return finish(&out, &title, &expansion.keys, &figure, &rows);
     };
-    let written = Partial::new(&expansion, shard, &name, &figure, rows.clone())
+    let written = Partial::new(&expansion, shard, &title, &figure, rows.clone())
         .and_then(|partial| sweep::write_partial(&out, &partial));
     match written {
         Ok(path) => ncs_shell::outln!(

@@ -172,7 +172,14 @@ fn testbed(scratch: &Path, seed: u64, sets: &[&str]) -> PathBuf {
     command
         .arg("sim")
         .arg(config())
-        .args(["--seed", &seed.to_string(), "--no-plots", "--out"])
+        // The same scenario may be run again into the same directory (the stalled copies).
+        .args([
+            "--seed",
+            &seed.to_string(),
+            "--no-plots",
+            "--force",
+            "--out",
+        ])
         .arg(&out);
     for set in sets {
         command.args(["--set", set]);

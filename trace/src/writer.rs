@@ -76,14 +76,42 @@ pub const TIME_COLUMN: &str = "t_s";
 
 /// `ns` nanoseconds as exact decimal seconds: `0.01`, `-0.0005`, `3`.
 pub fn seconds(ns: i64) -> String {
+    let mut text = String::new();
+    let _ = write_seconds(&mut text, ns);
+    text
+}
+
+/// [`seconds`] into `out`.
+fn write_seconds(out: &mut impl std::fmt::Write, ns: i64) -> std::fmt::Result {
     let sign = if ns < 0 { "-" } else { "" };
     let abs = ns.unsigned_abs();
-    let (whole, frac) = (abs / 1_000_000_000, abs % 1_000_000_000);
+    let (whole, mut frac) = (abs / 1_000_000_000, abs % 1_000_000_000);
+    write!(out, "{sign}{whole}")?;
     if frac == 0 {
-        format!("{sign}{whole}")
-    } else {
-        let digits = format!("{frac:09}");
-        format!("{sign}{whole}.{}", digits.trim_end_matches('0'))
+        return Ok(());
+    }
+    let mut digits = 9;
+    while frac % 10 == 0 {
+        frac /= 10;
+        digits -= 1;
+    }
+    write!(out, ".{frac:0digits$}")
+}
+
+/// Seconds formatted on the stack: a row's time cell allocates nothing on the tick path.
+#[derive(Default)]
+struct SecondsText {
+    bytes: [u8; 32],
+    len: usize,
+}
+
+impl std::fmt::Write for SecondsText {
+    fn write_str(&mut self, s: &str) -> std::fmt::Result {
+        let end = self.len + s.len();
+        let free = self.bytes.get_mut(self.len..end).ok_or(std::fmt::Error)?;
+        free.copy_from_slice(s.as_bytes());
+        self.len = end;
+        Ok(())
     }
 }
 
@@ -92,9 +120,15 @@ struct TimeCell(Option<i64>);
 
 impl serde::Serialize for TimeCell {
     fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
-        match self.0 {
-            Some(ns) => serializer.serialize_str(&seconds(ns)),
-            None => serializer.serialize_none(),
+        let Some(ns) = self.0 else {
+            return serializer.serialize_none();
+        };
+        // At most 21 characters (`-9223372036.854775808`): always fits.
+        let mut text = SecondsText::default();
+        match write_seconds(&mut text, ns) {
+            Ok(()) => serializer
+                .serialize_str(std::str::from_utf8(&text.bytes[..text.len]).unwrap_or_default()),
+            Err(std::fmt::Error) => serializer.serialize_str(&seconds(ns)),
         }
     }
 }
@@ -288,6 +322,8 @@ mod tests {
         assert_eq!(back.rows[1].t, 1_010_000_000);
         assert_eq!(seconds(1), "0.000000001");
         assert_eq!(seconds(-2_500_000_000), "-2.5");
+        assert_eq!(seconds(1_230_000_000), "1.23");
+        assert_eq!(seconds(i64::MIN), "-9223372036.854775808");
     }
 
     /// A writer that counts flushes.
