@@ -119,9 +119,9 @@ fn resolve(file: &std::path::Path, set: &[String]) -> ExitCode {
         Ok((lines, text)) => {
             // As comments, so the output is still the experiment file it was.
             for line in lines {
-                println!("# {line}");
+                ncs_shell::outln!("# {line}");
             }
-            print!("{text}");
+            ncs_shell::out!("{text}");
             ExitCode::SUCCESS
         }
         Err(message) => {
@@ -135,8 +135,8 @@ fn validate(files: &[PathBuf]) -> ExitCode {
     let mut all_valid = true;
     for file in files {
         match validate_one(file) {
-            Ok(line) if line.contains('\n') => println!("{}: ok ({line}", file.display()),
-            Ok(line) => println!("{}: ok ({line})", file.display()),
+            Ok(line) if line.contains('\n') => ncs_shell::outln!("{}: ok ({line}", file.display()),
+            Ok(line) => ncs_shell::outln!("{}: ok ({line})", file.display()),
             Err(message) => {
                 all_valid = false;
                 eprintln!("{message}");

@@ -1,6 +1,7 @@
 //! A trace file: the rows of a node's row types (defined once in the node's core crate, see
 //! [`ncs_trace`]) through one [`TraceWriter`] around the file. Every daemon's traces and the
-//! testbed's are written by this one type.
+//! testbed's are written by this one type, each with the time column `t_s` first (seconds
+//! from the run's epoch, once the node knows it).
 //!
 //! Rows reach the disk every [`FLUSH_EVERY_NS`] of run time, by the rows' own time stamps (no
 //! clock is read), in one `write(2)` per flush: a node killed with SIGKILL runs no destructor,
@@ -38,6 +39,53 @@ pub struct IncompleteTrace {
     pub error: String,
 }
 
+/// The plant's signals as column labels (`x-position[mm]`), for the numbered columns of the
+/// traces: `y_true0:x-position[mm]`. Both engines label every trace with the same, from the
+/// experiment's plant ([`TraceSignals::of_experiment`]); readers find the columns by the name
+/// before the `:` ([`ncs_trace::column_name`]).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct TraceSignals {
+    /// Per output, its label.
+    pub outputs: Vec<String>,
+    /// Per input, its label.
+    pub inputs: Vec<String>,
+}
+
+/// The column groups that follow the plant's outputs: true and measured outputs, the
+/// sensor's and controller's measured values (the sensor's velocities after them are not
+/// labelled), the estimate and the reference.
+const OUTPUT_GROUPS: [&str; 5] = ["y_true", "y_meas", "y", "yhat", "r"];
+/// The column groups that follow the plant's inputs.
+const INPUT_GROUPS: [&str; 3] = ["u_cmd", "u_applied", "u"];
+
+impl TraceSignals {
+    /// The labels of the plant of `exp` (`[plant]`, seeded by `[run] seed`); none (plain
+    /// column names) when the plant model cannot be built, which validation reports anyway.
+    pub fn of_experiment(exp: &ncs_experiment::Experiment) -> TraceSignals {
+        let Ok(plant) = plant_sim::SimulatedPlant::new(&exp.plant, exp.run.seed) else {
+            return TraceSignals::default();
+        };
+        let labels = |signals: &[plant_sim::Signal]| {
+            signals
+                .iter()
+                .map(|s| ncs_trace::signal_label(&s.name, &s.unit))
+                .collect()
+        };
+        TraceSignals {
+            outputs: labels(plant.model().output_signals()),
+            inputs: labels(plant.model().input_signals()),
+        }
+    }
+
+    /// `header` with its numbered columns labelled.
+    pub fn label(&self, header: &str) -> String {
+        let mut groups: Vec<(&str, &[String])> = Vec::new();
+        groups.extend(OUTPUT_GROUPS.iter().map(|g| (*g, self.outputs.as_slice())));
+        groups.extend(INPUT_GROUPS.iter().map(|g| (*g, self.inputs.as_slice())));
+        ncs_trace::label_columns(header, &groups)
+    }
+}
+
 /// An open trace file with its header written.
 #[derive(Debug)]
 pub struct TraceFile {
@@ -46,13 +94,20 @@ pub struct TraceFile {
 }
 
 impl TraceFile {
-    /// Creates `path` and writes `header` as its first line (on disk with the first flush).
-    /// Only creating the file can fail here; writing it never fails the caller.
+    /// Creates `path` and writes `header` as its first line (on disk with the first flush),
+    /// after the time column `t_s` ([`ncs_trace::TraceWriter::timed`]: seconds from the
+    /// run's epoch, empty until [`Self::set_epoch`]). Only creating the file can fail here;
+    /// writing it never fails the caller.
     pub fn create(path: &Path, header: &str) -> io::Result<TraceFile> {
         Ok(TraceFile::over(
             path,
-            TraceWriter::new(File::create(path)?, header)?,
+            TraceWriter::timed(File::create(path)?, header)?,
         ))
+    }
+
+    /// The run's epoch (reference ns): the rows written from now on have their `t_s`.
+    pub fn set_epoch(&mut self, epoch_ns: i64) {
+        self.writer.set_epoch(epoch_ns);
     }
 
     fn over(path: &Path, writer: TraceWriter<File>) -> TraceFile {
@@ -132,6 +187,28 @@ mod tests {
     }
 
     #[test]
+    fn the_numbered_columns_are_labelled_with_the_plants_signals() {
+        let exp = ncs_experiment::Experiment::load(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/default.toml"),
+        )
+        .unwrap();
+        let signals = TraceSignals::of_experiment(&exp);
+        assert_eq!(signals.outputs, ["x-position[mm]", "y-position[mm]"]);
+        assert_eq!(signals.inputs, ["x-current[mA]", "y-current[mA]"]);
+        assert_eq!(
+            signals.label(&plant_sim::record::header(2, 2)),
+            "k,t_ns,y_true0:x-position[mm],y_true1:y-position[mm],y_meas0:x-position[mm],\
+             y_meas1:y-position[mm],u_cmd0:x-current[mA],u_cmd1:y-current[mA],\
+             u_applied0:x-current[mA],u_applied1:y-current[mA],faults"
+        );
+        // The sensor's velocities after its outputs are not labelled.
+        assert_eq!(
+            signals.label("k,y0,y1,y2,y3"),
+            "k,y0:x-position[mm],y1:y-position[mm],y2,y3"
+        );
+    }
+
+    #[test]
     fn rows_follow_the_header_and_reach_the_disk_every_flush_interval() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("t.csv");
@@ -139,17 +216,22 @@ mod tests {
         let on_disk = || std::fs::read_to_string(&path).unwrap();
         assert_eq!(on_disk(), "", "the header waits for the first flush");
         trace.write(&row(0, 0.1));
-        assert_eq!(on_disk(), "t,y0\n0,0.1\n", "the first row at once");
+        assert_eq!(
+            on_disk(),
+            "t_s,t,y0\n,0,0.1\n",
+            "the first row at once, its time column empty: no epoch yet"
+        );
+        trace.set_epoch(-1_000_000_000);
         trace.write(&row(1, -2.5e-7));
         assert_eq!(
             on_disk(),
-            "t,y0\n0,0.1\n",
+            "t_s,t,y0\n,0,0.1\n",
             "a row within the interval stays buffered"
         );
         trace.write(&row(FLUSH_EVERY_NS, 2.0));
         assert_eq!(
             on_disk(),
-            format!("t,y0\n0,0.1\n1,-0.00000025\n{FLUSH_EVERY_NS},2\n"),
+            format!("t_s,t,y0\n,0,0.1\n1.000000001,1,-0.00000025\n1.5,{FLUSH_EVERY_NS},2\n"),
             "one interval on: every row so far, whole lines only"
         );
         // The writer is still alive: a SIGKILL here would leave these rows.

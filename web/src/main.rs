@@ -150,12 +150,12 @@ fn user(action: UserAction) -> anyhow::Result<()> {
                 "user-added",
                 &format!("level {}", level.number()),
             )?;
-            println!("added {name} at {level}");
+            ncs_shell::outln!("added {name} at {level}");
         }
         UserAction::List { db } => {
             let store = Store::open(&db).with_context(|| format!("--db {}", db.display()))?;
             for user in store.users()? {
-                println!("{}\t{}", user.name, user.level.number());
+                ncs_shell::outln!("{}\t{}", user.name, user.level.number());
             }
         }
     }
@@ -206,7 +206,7 @@ fn run_service(args: ServeArgs) -> anyhow::Result<()> {
             .with_context(|| format!("--listen {}", args.listen))?;
         let local = listener.local_addr()?;
         tracing::info!(%local, "Serving");
-        println!("http://{local}/");
+        ncs_shell::outln!("http://{local}/");
         let shutdown = async {
             let _ = tokio::signal::ctrl_c().await;
         };

@@ -275,9 +275,12 @@ impl ControllerDaemon {
             (node.outputs(), node.inputs())
         };
         let trace_path = config.run.out_dir.join(TRACE_FILE);
-        let mut trace =
-            TraceFile::create(&trace_path, &controller_node::record::trace_header(p, m))
-                .map_err(create_error(format!("creating {}", trace_path.display())))?;
+        let header = config
+            .run
+            .signals
+            .label(&controller_node::record::trace_header(p, m));
+        let mut trace = TraceFile::create(&trace_path, &header)
+            .map_err(create_error(format!("creating {}", trace_path.display())))?;
         let realtime = apply_realtime(&config.run.realtime);
         if !realtime.all_applied() {
             tracing::warn!(%realtime, "Real-time settings not all applied");
@@ -316,6 +319,7 @@ impl ControllerDaemon {
         };
         stats.epoch_ns = Some(epoch.as_nanos());
         tracing::info!(epoch_ns = epoch.as_nanos(), "Starting");
+        trace.set_epoch(epoch.as_nanos());
 
         let mut mapping = self.time_base.handle().get();
         let mut ticker = Ticker::new(

@@ -364,7 +364,11 @@ impl SensorDaemon {
             config.run.out_dir.display()
         )))?;
         let trace_path = config.run.out_dir.join(TRACE_FILE);
-        let mut trace = TraceFile::create(&trace_path, &sensor_node::record::header(outputs))
+        let header = config
+            .run
+            .signals
+            .label(&sensor_node::record::header(outputs));
+        let mut trace = TraceFile::create(&trace_path, &header)
             .map_err(create_error(format!("creating {}", trace_path.display())))?;
 
         let realtime = apply_realtime(&config.run.realtime);
@@ -391,6 +395,7 @@ impl SensorDaemon {
             return Ok(ticking);
         };
         tracing::info!(epoch_ns = epoch.as_nanos(), "Starting");
+        trace.set_epoch(epoch.as_nanos());
 
         let mut ticker = Ticker::with_mapping_handle(
             TickerConfig::new(epoch, sample_period).with_spin(config.spin),
@@ -586,6 +591,7 @@ mod tests {
                 start,
                 out_dir,
                 realtime: RealtimeRequest::default(),
+                signals: Default::default(),
             },
         };
         (scratch, config)
