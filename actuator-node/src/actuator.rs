@@ -23,9 +23,11 @@
 //! `u(k)`: its input is applied at the next tick through the hold rule above and held after
 //! that, which is how this project runs the thesis's naive remote baseline (thesis §3.3.1,
 //! Fig. 3.4; the thesis does not define it further). The
-//! controller-to-actuator delay `tau_ca = now - sent_at` is measured on every plan that is the
-//! newest so far (even if it came too late to apply: that is exactly when the controller needs
-//! to lengthen its horizon).
+//! controller-to-actuator delay `tau_ca` is measured on every accepted plan, in arrival order
+//! (thesis §3.1.7's loop; even on one that came too late to apply: that is exactly when the
+//! controller needs to lengthen its horizon), from this actuator's tick for the step the plan
+//! was computed at, so that `ceil(tau_ca / h)` is the number of ticks that really passed
+//! (`[actuator] tau-ca-from` and `tau-ca-plans` keep the send-time and newest-only measures).
 //!
 //! The applied value is never non-finite: plans with NaN or infinity are refused whole, the
 //! safe input is checked at configuration, and a final guard replaces any non-finite result of
@@ -76,7 +78,7 @@ use ncs_protocol::time::{RefTime, TimeDelta};
 use serde::{Deserialize, Serialize};
 
 use crate::command::{ActuatorState, Command, CommandError, CommandOutcome, SafeReason};
-use crate::config::{ActuatorConfig, ApplyMode, ConfigError, Fallback};
+use crate::config::{ActuatorConfig, ApplyMode, ConfigError, Fallback, TauCaFrom, TauCaPlans};
 use crate::plan::{PlanError, validate};
 use crate::plan_buffer::{InsertReport, PlanBuffer};
 
@@ -165,7 +167,8 @@ pub struct TickOutput {
     pub state: ActuatorState,
     /// The `computed_at` of the plan whose slot was applied (with `FreshSlot`).
     pub plan_computed_at: Option<u64>,
-    /// The latest measured controller-to-actuator delay (of the newest plan so far).
+    /// The latest measured controller-to-actuator delay (see [`ActuatorConfig::tau_ca_from`]
+    /// and [`ActuatorConfig::tau_ca_plans`]).
     pub tau_ca: Option<TimeDelta>,
     /// Filled slots after this tick (steps after `k`).
     pub buffer_depth: usize,
@@ -401,9 +404,11 @@ impl ActuatorCore {
             .newest_computed_at
             .is_none_or(|newest| plan.computed_at > newest);
         let fresh = newest && slots.contributed() > 0;
+        if newest || self.config.tau_ca_plans == TauCaPlans::Every {
+            self.tau_ca = Some(self.measure_tau_ca(plan.computed_at, sent_at, now));
+        }
         if newest {
             self.newest_computed_at = Some(plan.computed_at);
-            self.tau_ca = Some(now - sent_at);
             // Every newest plan proves a live controller, even one whose slots are all in the
             // past (a naive remote controller sends only u(k), which always arrives after tick
             // k): it feeds the watchdog and the hold fallback.
@@ -427,6 +432,20 @@ impl ActuatorCore {
             slots,
             applied_now,
         })
+    }
+
+    /// The delay of a plan computed at step `computed_at`, sent at `sent_at` and received at
+    /// `now`, as [`ActuatorConfig::tau_ca_from`] says. Negative for a plan in before its own
+    /// tick (it took no step).
+    fn measure_tau_ca(&self, computed_at: u64, sent_at: RefTime, now: RefTime) -> TimeDelta {
+        let origin = match (self.config.tau_ca_from, self.schedule) {
+            (TauCaFrom::Tick, Some(schedule)) => i64::try_from(computed_at)
+                .ok()
+                .and_then(|k| k.checked_mul(schedule.period.as_nanos()))
+                .map(|ns| schedule.epoch + TimeDelta::from_nanos(ns) + self.config.tick_offset()),
+            _ => None,
+        };
+        now - origin.unwrap_or(sent_at)
     }
 
     /// The step of the last tick due by `now` (or the last tick handled, if later); `None`

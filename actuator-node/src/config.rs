@@ -43,6 +43,37 @@ pub enum ApplyMode {
     OnArrival,
 }
 
+/// Where the controller-to-actuator delay `tau_ca` of a plan is measured from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum TauCaFrom {
+    /// From this actuator's tick for the step the plan was computed at (`epoch + k_c h` plus
+    /// the tick offset): `ceil(tau_ca / h)` is then the number of actuator ticks that really
+    /// pass before the plan can be applied, whatever the controller's tick offset (thesis
+    /// §3.1.4, whose plans are stamped with their sample instant). Before a `Start` (no
+    /// schedule) it falls back to `send-time`.
+    #[default]
+    Tick,
+    /// From the send time in the plan's envelope. A controller that ticks after `epoch + k h`
+    /// (`controller.tick-offset-us`) sends late by that offset, which this measure leaves
+    /// out: a plan that arrives in the last offset before a tick misses the tick but counts
+    /// one step less.
+    SendTime,
+}
+
+/// Which delivered plans update the measured `tau_ca`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum TauCaPlans {
+    /// Every accepted plan, in arrival order (thesis §3.1.7's buffering loop): the latest
+    /// value is that of the plan that arrived last, also when it was overtaken by a newer one.
+    #[default]
+    Every,
+    /// Only a plan newer than every plan before it: overtaken plans, which took the longest,
+    /// are not measured, so the delay is under-reported when plans reorder.
+    Newest,
+}
+
 /// Configuration of the actuator core.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
@@ -80,6 +111,12 @@ pub struct ActuatorConfig {
     /// When inputs are applied: `"on-tick"` (default) or `"on-arrival"`.
     #[serde(default)]
     pub apply: ApplyMode,
+    /// Where `tau_ca` is measured from: `"tick"` (default) or `"send-time"`.
+    #[serde(default)]
+    pub tau_ca_from: TauCaFrom,
+    /// Which plans are measured: `"every"` (default) or `"newest"`.
+    #[serde(default)]
+    pub tau_ca_plans: TauCaPlans,
 }
 
 fn default_inputs() -> usize {
@@ -105,6 +142,8 @@ impl Default for ActuatorConfig {
             max_change_per_tick: Vec::new(),
             tick_offset_us: 0,
             apply: ApplyMode::default(),
+            tau_ca_from: TauCaFrom::default(),
+            tau_ca_plans: TauCaPlans::default(),
         }
     }
 }

@@ -2,7 +2,7 @@
 
 use actuator_node::{
     ActuatorConfig, ActuatorCore, ActuatorState, Command, CommandError, Fallback, InputSource,
-    PlanError, SafeReason,
+    PlanError, SafeReason, TauCaFrom, TauCaPlans,
 };
 use ncs_protocol::ControlSequence;
 use ncs_protocol::time::{RefTime, TimeDelta};
@@ -122,8 +122,8 @@ fn duplicates_change_nothing() {
         let a = once.handle_tick(k + 1, tick_time(k + 1));
         let b = thrice.handle_tick(k + 1, tick_time(k + 1));
         assert_eq!((a.applied, a.source), (b.applied, b.source));
-        // The delay of the first copy is kept: duplicates are not the newest plan.
-        assert_eq!(b.tau_ca, Some(TimeDelta::from_millis(1)));
+        // Every delivered copy is measured, in arrival order: the last took 9 ms.
+        assert_eq!(b.tau_ca, Some(TimeDelta::from_millis(9)));
     }
     // Two extra copies of each plan; each copy's slots still in the window are duplicates: all
     // three of plan 0 (no tick yet), two of every later plan (its first step has passed).
@@ -146,7 +146,8 @@ fn a_late_older_plan_never_overwrites_a_newer_one() {
     assert_eq!(outcome.slots.kept_newer, 5);
     // Older fills the steps newer does not cover: 1 and 7, 8.
     assert_eq!(outcome.slots.written, 3);
-    assert_eq!(core.tau_ca(), Some(TimeDelta::from_millis(5)));
+    // The overtaken plan is measured too: it arrived last, 16 ms after its tick.
+    assert_eq!(core.tau_ca(), Some(TimeDelta::from_millis(16)));
     let applied: Vec<f64> = (1..10)
         .map(|k| core.handle_tick(k, tick_time(k)).applied[0])
         .collect();
@@ -698,4 +699,94 @@ fn a_naive_remote_controller_is_applied_one_step_late_and_keeps_the_watchdog_fed
     assert_eq!(out.applied, vec![1900.0]);
     let out = core.handle_tick(23, tick_time(23));
     assert_eq!(out.source, InputSource::Safe);
+}
+
+/// `ceil(delay / h)`, 0 for a delay of at most zero (as the controller's horizon rule).
+fn delay_steps(delay: TimeDelta, h: TimeDelta) -> usize {
+    let (d, h) = (delay.as_nanos().max(0) as u64, h.as_nanos() as u64);
+    usize::try_from(d.div_ceil(h)).unwrap_or(0)
+}
+
+/// The step of the first tick at or after `t` on a grid `epoch + k h + offset`.
+fn first_tick_at_or_after(t: RefTime, offset: TimeDelta) -> u64 {
+    let since = (t - at_ms(0) - offset).as_nanos().max(0) as u64;
+    let h = TimeDelta::from_millis(H_MS).as_nanos() as u64;
+    since.div_ceil(h)
+}
+
+/// Plans sent 0.5 ms after their tick (`controller.tick-offset-us = 500`), arriving at every
+/// 0.1 ms from 0.6 to 40 ms after their tick: the steps `ceil(tau_ca / h)` that the controller
+/// plans for are the actuator ticks that really pass before the plan's slots can be applied.
+fn tau_ca_steps_match_the_ticks(config: ActuatorConfig) -> Vec<(i64, usize, u64)> {
+    let offset = config.tick_offset();
+    let mut wrong = Vec::new();
+    for arrive_us in (600..40_000).step_by(100) {
+        let mut core = started(one_input(config.clone()));
+        let k_c = 5u64;
+        let tick = tick_time(k_c);
+        let sent = tick + TimeDelta::from_micros(500);
+        let now = tick + TimeDelta::from_micros(arrive_us);
+        core.handle_plan(plan(k_c, 8).view(), RUN, sent, now)
+            .unwrap();
+        let steps = delay_steps(core.tau_ca().unwrap(), TimeDelta::from_millis(H_MS));
+        let passed = first_tick_at_or_after(now, offset) - k_c;
+        if steps as u64 != passed {
+            wrong.push((arrive_us, steps, passed));
+        }
+    }
+    wrong
+}
+
+#[test]
+fn tau_ca_is_measured_from_the_tick_of_the_plan() {
+    assert_eq!(
+        tau_ca_steps_match_the_ticks(ActuatorConfig::default()),
+        vec![]
+    );
+    // With an actuator tick offset too: the tick the plan was computed for is the actuator's.
+    let offset = ActuatorConfig {
+        tick_offset_us: 2_000,
+        ..ActuatorConfig::default()
+    };
+    assert_eq!(tau_ca_steps_match_the_ticks(offset), vec![]);
+    // From the send time, a plan that arrives up to 0.5 ms after a tick has missed it but
+    // counts a step less: arrivals 10.1 ... 10.5 ms after its tick, and so on past 20 and 30 ms.
+    let send_time = ActuatorConfig {
+        tau_ca_from: TauCaFrom::SendTime,
+        ..ActuatorConfig::default()
+    };
+    let wrong = tau_ca_steps_match_the_ticks(send_time);
+    assert_eq!(wrong.len(), 3 * 5, "{wrong:?}");
+    assert!(
+        wrong
+            .iter()
+            .all(|&(_, steps, passed)| steps as u64 + 1 == passed)
+    );
+}
+
+#[test]
+fn tau_ca_is_measured_on_every_plan_in_arrival_order() {
+    // Plans 3, 1, 2 arrive in that order, 4, 25 and 15 ms after their ticks: the latest
+    // measurement is the last arrival's.
+    let run = |plans: TauCaPlans| {
+        let mut core = started(one_input(ActuatorConfig {
+            tau_ca_plans: plans,
+            ..ActuatorConfig::default()
+        }));
+        let mut seen = Vec::new();
+        for (k_c, delay_ms) in [(3u64, 4i64), (1, 25), (2, 15)] {
+            deliver(&mut core, &plan(k_c, 8), delay_ms).unwrap();
+            seen.push(core.tau_ca().map(TimeDelta::as_millis_f64));
+        }
+        seen
+    };
+    assert_eq!(
+        run(TauCaPlans::Every),
+        vec![Some(4.0), Some(25.0), Some(15.0)]
+    );
+    // Newest only: the overtaken plans, the slow ones, are never measured.
+    assert_eq!(
+        run(TauCaPlans::Newest),
+        vec![Some(4.0), Some(4.0), Some(4.0)]
+    );
 }

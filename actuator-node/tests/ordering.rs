@@ -255,8 +255,9 @@ proptest! {
                     newest = Some(plan.computed_at);
                     newest_plan = Some((*plan).clone());
                     newest_used = false;
-                    expected_tau = Some(received - sent);
                 }
+                // Every delivered plan is measured, in arrival order (sent at its tick).
+                expected_tau = Some(received - sent);
                 delivered.push(plan);
                 next += 1;
             }
