@@ -122,9 +122,9 @@ trap 'echo "run-local: interrupted; stopping everything" >&2; exit 130' INT
 trap 'echo "run-local: terminated; stopping everything" >&2; exit 143' TERM
 
 # ---------------------------------------------------------------------------------- ports
-read -r P_CLOCK P_CTRL P_ACT P_UP P_DOWN P_JUA P_JUB P_JDA P_JDB < <(python3 -c '
+read -r P_CLOCK P_CTRL P_ACT P_UP P_DOWN P_JUA P_JUB P_JDA P_JDB P_SENSOR < <(python3 -c '
 import socket
-s = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(9)]
+s = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(10)]
 for x in s:
     x.bind(("127.0.0.1", 0))
 print(" ".join(str(x.getsockname()[1]) for x in s))')
@@ -132,6 +132,9 @@ LO=127.0.0.1
 CLOCK=$LO:$P_CLOCK
 CTRL=$LO:$P_CTRL
 ACT=$LO:$P_ACT
+# The sensor's port is fixed before the actuator starts: with `[actuator] report-to = "sensor"`
+# the actuator sends its reports there (the co-located hop, not through a relay).
+SENSOR_LISTEN=$LO:$P_SENSOR
 
 # ------------------------------------------------------------------------------- processes
 echo "run-local: $(basename "$FILE") -> $RUN" >&2
@@ -183,10 +186,10 @@ fi
 announced plant
 DAQ=$(listen_of "$ANNOUNCE")
 start actuator "$BIN/actuator-node" --config "$FILE" --out "$RUN" --listen "$ACT" \
-    --controller "$TO_CONTROLLER" --daq "$DAQ" "${clock_args[@]}"
+    --controller "$TO_CONTROLLER" --sensor "$SENSOR_LISTEN" --daq "$DAQ" "${clock_args[@]}"
 start controller "$BIN/controller-node" --config "$FILE" --out "$RUN" --listen "$CTRL" \
     --actuator "$TO_ACTUATOR" "${clock_args[@]}"
-start sensor "$BIN/sensor-node" --config "$FILE" --out "$RUN" --listen "$LO:0" \
+start sensor "$BIN/sensor-node" --config "$FILE" --out "$RUN" --listen "$SENSOR_LISTEN" \
     --controller "$TO_CONTROLLER" --daq "$DAQ" "${clock_args[@]}"
 
 for name in "${NAMES[@]}"; do

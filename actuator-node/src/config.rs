@@ -74,6 +74,21 @@ pub enum TauCaPlans {
     Newest,
 }
 
+/// Where the actuator's per-tick report (the applied inputs and `tau_ca`) goes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ReportTo {
+    /// To the controller, as an `ActuatorReport` of its own over the uplink, with its own
+    /// delay and loss.
+    #[default]
+    Controller,
+    /// To the sensor, which relays the newest report for a step before `k` inside sample `k`
+    /// (thesis §3.1.4: `tau_ca` is "passed to the co-located sensor node and returned in the
+    /// sensor packets"; on the thesis's rig sensor and actuator were one machine, thesis §2.1).
+    /// A lost sample then loses the report with it, and nothing else does.
+    Sensor,
+}
+
 /// Configuration of the actuator core.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
@@ -117,6 +132,9 @@ pub struct ActuatorConfig {
     /// Which plans are measured: `"every"` (default) or `"newest"`.
     #[serde(default)]
     pub tau_ca_plans: TauCaPlans,
+    /// Where the reports go: `"controller"` (default) or `"sensor"` (the thesis's path).
+    #[serde(default)]
+    pub report_to: ReportTo,
 }
 
 fn default_inputs() -> usize {
@@ -144,6 +162,7 @@ impl Default for ActuatorConfig {
             apply: ApplyMode::default(),
             tau_ca_from: TauCaFrom::default(),
             tau_ca_plans: TauCaPlans::default(),
+            report_to: ReportTo::default(),
         }
     }
 }

@@ -78,7 +78,9 @@ pub use actuator::{
     ActuatorCore, ActuatorCounters, AppliedOnArrival, InputSource, PlanOutcome, TickOutput,
 };
 pub use command::{ActuatorState, Command, CommandError, CommandOutcome, SafeReason};
-pub use config::{ActuatorConfig, ApplyMode, ConfigError, Fallback, TauCaFrom, TauCaPlans};
+pub use config::{
+    ActuatorConfig, ApplyMode, ConfigError, Fallback, ReportTo, TauCaFrom, TauCaPlans,
+};
 pub use node::{ActuatorNode, DropReason, Handled, NodeCounters, NodeSnapshot, ReportOutcome};
 pub use plan::PlanError;
 pub use plan_buffer::{InsertReport, PlanBuffer, Slot};

@@ -560,6 +560,7 @@ mod tests {
             k: 0,
             sampled_at: ms(0),
             outputs: vec![1.0],
+            actuator: None,
         });
         let sample = encode(&mut controller, sample, ms(0));
         assert_eq!(

@@ -58,8 +58,8 @@ use ncs_control::reference::Reference;
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_protocol::wire::MessageKind;
 use ncs_protocol::{
-    ActuatorReport, Codec, CodecConfig, ControlSequence, DecodeError, DropCounters, EncodeError,
-    Message, RunControl, SensorSample,
+    Codec, CodecConfig, ControlSequence, DecodeError, DropCounters, EncodeError, Message,
+    RunControl, SensorSample,
 };
 use serde::Serialize;
 
@@ -518,8 +518,17 @@ impl ControllerNode {
             }
         };
         match received.message {
-            Message::SensorSample(sample) => self.handle_sample(now, &sample),
-            Message::ActuatorReport(report) => self.on_report(now, &report),
+            Message::SensorSample(sample) => {
+                // A report the sensor relays (`[actuator] report-to = "sensor"`) is taken
+                // first, as a report of its own: what was applied before the sample's step.
+                if let Some(report) = &sample.actuator {
+                    let _ = self.on_report(now, report.step, &report.applied, report.tau_ca);
+                }
+                self.handle_sample(now, &sample)
+            }
+            Message::ActuatorReport(report) => {
+                self.on_report(now, report.step, &report.applied, report.tau_ca)
+            }
             Message::RunControl(command) => self.on_run_control(command),
             other => {
                 self.counters.unexpected_kind += 1;
@@ -613,19 +622,25 @@ impl ControllerNode {
         }
     }
 
-    fn on_report(&mut self, now: RefTime, report: &ActuatorReport) -> Result<Handled, DropReason> {
-        if self.is_ahead_of_time(now, report.step) {
+    fn on_report(
+        &mut self,
+        now: RefTime,
+        step: u64,
+        applied: &[f64],
+        tau_ca: Option<TimeDelta>,
+    ) -> Result<Handled, DropReason> {
+        if self.is_ahead_of_time(now, step) {
             self.counters.reports_dropped += 1;
-            return Err(DropReason::Report(SampleError::Future(report.step)));
+            return Err(DropReason::Report(SampleError::Future(step)));
         }
-        let result = self.feed_report(report.step, &report.applied, report.tau_ca);
+        let result = self.feed_report(step, applied, tau_ca);
         if matches!(result, Err(DropReason::Report(SampleError::Future(_)))) && self.is_live() {
             self.defer(Deferred::Report {
-                step: report.step,
-                applied: report.applied.clone(),
-                tau_ca: report.tau_ca,
+                step,
+                applied: applied.to_vec(),
+                tau_ca,
             });
-            return Ok(Handled::Report { step: report.step });
+            return Ok(Handled::Report { step });
         }
         self.count_report(&result);
         result
@@ -1044,6 +1059,7 @@ mod tests {
             k: 0,
             sampled_at: at(0),
             outputs: vec![y_mm, 0.0, 0.0, 0.0],
+            actuator: None,
         });
         let bytes = sensor
             .encode_to(&sample, 3, at(0), &mut buf)

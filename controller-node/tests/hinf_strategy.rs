@@ -88,6 +88,7 @@ impl Peers {
             k,
             sampled_at: at(k),
             outputs: state.to_vec(),
+            actuator: None,
         });
         self.sensor
             .encode_to(&m, CONTROLLER, now, &mut self.buf)

@@ -173,6 +173,7 @@ impl Loop {
             k,
             sampled_at: now,
             outputs: self.y.to_vec(),
+            actuator: None,
         });
         let bytes = self
             .sensor

@@ -69,6 +69,7 @@ impl Peers {
             k,
             sampled_at: at(k),
             outputs: outputs.to_vec(),
+            actuator: None,
         });
         self.sensor
             .encode_to(&m, CONTROLLER, at(k), &mut self.buf)

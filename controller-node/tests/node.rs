@@ -71,6 +71,7 @@ impl Peers {
             k,
             sampled_at: now,
             outputs: outputs.to_vec(),
+            actuator: None,
         });
         self.sensor
             .encode_to(&m, CONTROLLER, now, &mut self.buf)
@@ -388,6 +389,7 @@ fn bad_input_is_counted_and_never_changes_what_is_sent() {
                 k,
                 sampled_at: now,
                 outputs: vec![9.0, 9.0],
+                actuator: None,
             });
             let bytes = other_run
                 .encode_to(&m, CONTROLLER, now, &mut buf)
@@ -478,6 +480,7 @@ fn bad_input_is_counted_and_never_changes_what_is_sent() {
                 k,
                 sampled_at: now,
                 outputs: vec![9.0, 9.0],
+                actuator: None,
             });
             let bytes = peers
                 .sensor

@@ -191,7 +191,7 @@ impl Experiment {
             Some(key) => config.with_key(key.clone()),
             None => config,
         };
-        self.nodes.routes(role, config)
+        self.nodes.routes(role, config, self.actuator.report_to)
     }
 
     /// The pre-shared key of `[nodes] key-file`, a relative path taken from the experiment

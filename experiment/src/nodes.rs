@@ -5,6 +5,7 @@ use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 
+use actuator_node::ReportTo;
 use ncs_protocol::wire::MessageKind;
 use ncs_protocol::{CodecConfig, node_id};
 use serde::{Deserialize, Serialize};
@@ -153,18 +154,34 @@ impl NodesSection {
     /// from. Run control comes only from the supervisor; the loop's packets only from the
     /// neighbour that produces them (sensor to controller, controller to actuator, actuator to
     /// controller). The daemons and the testbed both build their codecs from this.
-    pub fn routes(&self, role: Role, config: CodecConfig) -> CodecConfig {
+    ///
+    /// `report_to` is `[actuator] report-to`: the actuator's reports go to the controller, or
+    /// to the sensor, which relays them inside its samples (and then takes them from the
+    /// actuator). The controller takes reports from the actuator either way.
+    pub fn routes(&self, role: Role, config: CodecConfig, report_to: ReportTo) -> CodecConfig {
         let id = |role| self.node(role).id;
         let config = config.accepting(MessageKind::RunControl, node_id::SUPERVISOR);
+        let reports_to = match report_to {
+            ReportTo::Controller => Role::Controller,
+            ReportTo::Sensor => Role::Sensor,
+        };
         match role {
             Role::Plant => config,
-            Role::Sensor => config.sending(MessageKind::SensorSample, id(Role::Controller)),
+            Role::Sensor => {
+                let config = config.sending(MessageKind::SensorSample, id(Role::Controller));
+                match report_to {
+                    ReportTo::Sensor => {
+                        config.accepting(MessageKind::ActuatorReport, id(Role::Actuator))
+                    }
+                    ReportTo::Controller => config,
+                }
+            }
             Role::Controller => config
                 .sending(MessageKind::ControlSequence, id(Role::Actuator))
                 .accepting(MessageKind::SensorSample, id(Role::Sensor))
                 .accepting(MessageKind::ActuatorReport, id(Role::Actuator)),
             Role::Actuator => config
-                .sending(MessageKind::ActuatorReport, id(Role::Controller))
+                .sending(MessageKind::ActuatorReport, id(reports_to))
                 .accepting(MessageKind::ControlSequence, id(Role::Controller)),
         }
     }

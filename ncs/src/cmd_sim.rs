@@ -4,8 +4,10 @@
 //! it on the testbed's discrete-event engine, writes the run directory (resolved config,
 //! per-node traces and stats in the daemons' formats, the testbed's ground truth), builds
 //! `summary.json` and the plots with the report module, and prints a short summary. With
-//! `--baseline` the same file is first run over a direct link (230 µs each way, no loss, no
-//! juggling) into `<run>/baseline/`, the local run the normalized IAE is relative to.
+//! `--baseline` the same file is first run locally into `<run>/baseline/`, the zero-delay run
+//! the normalized IAE is relative to (thesis §3.3.1): over a direct link (230 µs each way, no
+//! loss, no juggling), with the actuator ticking after the controller so that no whole step
+//! of delay remains (`ncs_testbed::report::sweep::plan::local_offsets_us`).
 //!
 //! Exit codes (`docs/exit-codes.md`): 0 on success, 78 (`EX_CONFIG`) when the file is invalid
 //! or a component refuses its configuration, 73 (`EX_CANTCREAT`) when the run directory
@@ -19,6 +21,7 @@ use std::time::Instant;
 
 use ncs_experiment::{EXIT_CONFIG, Experiment, NetworkSection, Override};
 use ncs_testbed::engine::{self, RunSummary};
+use ncs_testbed::report::sweep::plan::local_offsets_us;
 use ncs_testbed::report::{self, ReportOptions};
 
 /// sysexits `EX_SOFTWARE`: the run failed.
@@ -48,8 +51,9 @@ pub struct SimArgs {
     /// Override one key of the file, e.g. `--set network.downlink.juggle=15` (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub overrides: Vec<String>,
-    /// Also run the local baseline (the same file over a direct link: 230 µs each way, no
-    /// loss, no juggling) into `<run>/baseline/`, so that the summary has the normalized IAE.
+    /// Also run the local baseline (the same file with zero delay: a direct link of 230 µs each
+    /// way, no loss, no juggling, the actuator ticking 0.5 ms after the controller) into
+    /// `<run>/baseline/`, so that the summary has the normalized IAE.
     #[arg(long)]
     pub baseline: bool,
     /// Skip the plots (faster; `ncs report DIR` draws them later).
@@ -110,6 +114,9 @@ pub fn run(args: SimArgs) -> ExitCode {
                 return ExitCode::from(EXIT_RUN);
             }
         };
+        let (controller, actuator) = local_offsets_us(local.controller.tick_offset_us);
+        local.controller.tick_offset_us = controller;
+        local.actuator.tick_offset_us = actuator;
         let dir = out.join(report::files::BASELINE_DIR);
         if let Err(e) = engine::run_with(&local, &dir, &options) {
             eprintln!(

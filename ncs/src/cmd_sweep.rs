@@ -61,7 +61,8 @@ pub struct SweepArgs {
     /// Override one key for every run (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub overrides: Vec<String>,
-    /// Normalized IAE: also run each setting over a direct link (230 µs each way, nothing else).
+    /// Normalized IAE: also run each setting locally, with zero delay (a direct link of 230 µs
+    /// each way, nothing else, the actuator ticking 0.5 ms after the controller).
     #[arg(long)]
     pub baseline: bool,
     /// Override for the baseline runs only, e.g. `controller.strategy=gpc-local`
@@ -204,7 +205,10 @@ pub fn run(args: SweepArgs) -> ExitCode {
     eprintln!("ncs sweep {file}: {which}, into {}", out.display());
     if args.dry_run {
         for b in &selected.baselines {
-            println!("{} baseline (direct link, 230 us each way)", b.name);
+            println!(
+                "{} baseline (local: direct link, actuator after controller)",
+                b.name
+            );
         }
         for r in &selected.runs {
             let baseline = r

@@ -138,6 +138,7 @@ fn answers_samples_with_control_sequences_for_increasing_k() {
             k,
             sampled_at: due,
             outputs: vec![0.0, 0.0],
+            actuator: None,
         });
         let bytes = sensor_codec.encode(&sample, now_ref(), &mut buf).unwrap();
         sensor.send_to(bytes, listen).unwrap();

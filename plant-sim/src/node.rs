@@ -669,6 +669,7 @@ mod tests {
             k: 0,
             sampled_at: now,
             outputs: vec![1.0],
+            actuator: None,
         });
         let bytes = sensor
             .encode_to(&sample, 1, now, &mut buf)

@@ -63,6 +63,7 @@ fn main() {
         k: 360_000,
         sampled_at: RefTime::from_nanos(999_950_000),
         outputs: vec![12.5, -3.25],
+        actuator: None,
     }
     .into();
     let steps: Vec<[f64; 2]> = (0..15).map(|i| [f64::from(i), -f64::from(i)]).collect();

@@ -40,6 +40,7 @@ fn main() {
                 k: 1000,
                 sampled_at: RefTime::from_nanos(10_000_000_000 - 2_500),
                 outputs: vec![12.5, -3.25],
+                actuator: None,
             }
             .into(),
         ),

@@ -291,7 +291,7 @@ pub struct Received {
 /// );
 ///
 /// let now = RefTime::from_nanos(1_000_000_000);
-/// let sample = SensorSample { k: 100, sampled_at: now, outputs: vec![0.5, -0.25] };
+/// let sample = SensorSample { k: 100, sampled_at: now, outputs: vec![0.5, -0.25], actuator: None };
 /// let mut buf = [0u8; ncs_protocol::wire::MAX_PACKET_LEN];
 /// let bytes = sensor.encode(&sample.clone().into(), now, &mut buf).unwrap();
 /// assert!(bytes.len() <= 64);

@@ -49,6 +49,6 @@ pub use counters::DropCounters;
 pub use error::{DecodeError, EncodeError};
 pub use messages::{
     ActuatorCounters, ActuatorReport, AppliedSource, ClockReply, ClockRequest, ControlSequence,
-    Message, PlanView, RunControl, SensorSample,
+    Message, PlanView, RelayedReport, RunControl, SensorSample,
 };
 pub use seq::SeqNum;

@@ -22,6 +22,7 @@ fn sample(k: u64) -> Message {
         k,
         sampled_at: t(k as i64 * 10),
         outputs: vec![0.25, 0.5],
+        actuator: None,
     }
     .into()
 }
@@ -51,6 +52,7 @@ fn sequence_numbers_advance_per_packet_and_only_on_success() {
         k: 3,
         sampled_at: t(30),
         outputs: vec![f64::NAN],
+        actuator: None,
     }
     .into();
     let mut buf = [0u8; MAX_PACKET_LEN];
@@ -358,10 +360,11 @@ fn garbage_is_counted_by_cause() {
         b.decode(&p, t(10)),
         Err(DecodeError::TrailingBytes { count: 1 })
     );
-    // A body whose output is NaN (no key, so nothing else stops it).
+    // A body whose last output is NaN (no key, so nothing else stops it); the body ends
+    // with the output and the relayed report's tag (none).
     let mut p = encode(&mut a, &sample(1), t(10));
     let len = p.len();
-    p[len - 8..].copy_from_slice(&f64::NAN.to_le_bytes());
+    p[len - 9..len - 1].copy_from_slice(&f64::NAN.to_le_bytes());
     assert_eq!(
         b.decode(&p, t(10)),
         Err(DecodeError::NonFinite {
@@ -371,7 +374,7 @@ fn garbage_is_counted_by_cause() {
     );
     // A body announcing 17 outputs.
     let mut p = encode(&mut a, &sample(1), t(10));
-    let count_at = p.len() - 17;
+    let count_at = p.len() - 18;
     assert_eq!(p[count_at], 2);
     p[count_at] = 17;
     assert_eq!(

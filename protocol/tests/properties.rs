@@ -35,6 +35,7 @@ fn sensor_sample() -> impl Strategy<Value = Message> {
                 k,
                 sampled_at,
                 outputs,
+                actuator: None,
             }
             .into()
         })
@@ -221,7 +222,7 @@ proptest! {
     ) {
         let i = at.index(outputs.len());
         outputs[i] = bad;
-        let msg: Message = SensorSample { k, sampled_at: RefTime::default(), outputs }.into();
+        let msg: Message = SensorSample { k, sampled_at: RefTime::default(), outputs, actuator: None }.into();
         let env = Envelope { sender: 0, destination: 1, run_id: 0, seq: SeqNum(0), timestamp: RefTime::default() };
         let mut buf = [0u8; MAX_PACKET_LEN];
         prop_assert_eq!(

@@ -49,9 +49,29 @@ fn sensor(k: u64, offset_ns: i64, outputs: usize) -> (usize, usize) {
             k,
             sampled_at: t + TimeDelta::from_nanos(offset_ns),
             outputs: vec![1.0; outputs],
+            actuator: None,
         },
         t,
     )
+}
+
+#[test]
+fn a_relayed_report_of_two_inputs_adds_25_bytes() {
+    let t = RefTime::from_nanos(3_600_000_000_000);
+    let pair = sizes(
+        SensorSample {
+            k: 360_000,
+            sampled_at: t - TimeDelta::from_nanos(50_000),
+            outputs: vec![1.0; 2],
+            actuator: Some(ncs_protocol::RelayedReport {
+                step: 359_999,
+                applied: vec![0.5; 2],
+                tau_ca: Some(TimeDelta::from_millis(90)),
+            }),
+        },
+        t,
+    );
+    assert_eq!(pair, (74, 90));
 }
 
 #[test]
@@ -60,23 +80,24 @@ fn header_is_25_bytes() {
 }
 
 #[test]
-fn sensor_packet_with_two_outputs_fits_66_bytes_with_tag() {
-    // Typical: k < 2^21 (5.8 h at 10 ms), sampled within 1 ms of sending.
-    assert_eq!(sensor(360_000, -50_000, 2), (48, 64));
-    assert_eq!(sensor(0, 0, 2), (44, 60));
+fn sensor_packet_with_two_outputs_fits_67_bytes_with_tag() {
+    // Typical: k < 2^21 (5.8 h at 10 ms), sampled within 1 ms of sending; one byte says that
+    // no actuator report is relayed.
+    assert_eq!(sensor(360_000, -50_000, 2), (49, 65));
+    assert_eq!(sensor(0, 0, 2), (45, 61));
     // The guaranteed envelope: k < 2^28 (31 days at 10 ms) and |offset| <= 2^27 ns (134 ms).
     for k in [0, (1 << 21) - 1, 1 << 21, (1 << 28) - 1] {
         for offset in [-(1 << 27), -1, 0, 1, (1 << 27) - 1] {
             let (plain, tagged) = sensor(k, offset, 2);
-            assert!(tagged <= 66, "k={k} offset={offset}: {tagged} bytes");
-            assert!(plain <= 50);
+            assert!(tagged <= 67, "k={k} offset={offset}: {tagged} bytes");
+            assert!(plain <= 51);
         }
     }
-    assert_eq!(sensor((1 << 28) - 1, -(1 << 27), 2), (50, 66));
-    // Outside it, the worst case (both varints at 10 bytes) is 78 bytes.
-    assert_eq!(sensor(u64::MAX, i64::MIN, 2), (62, 78));
+    assert_eq!(sensor((1 << 28) - 1, -(1 << 27), 2), (51, 67));
+    // Outside it, the worst case (both varints at 10 bytes) is 79 bytes.
+    assert_eq!(sensor(u64::MAX, i64::MIN, 2), (63, 79));
     // The largest sensor packet.
-    assert_eq!(sensor(u64::MAX, i64::MIN, MAX_OUTPUTS), (174, 190));
+    assert_eq!(sensor(u64::MAX, i64::MIN, MAX_OUTPUTS), (175, 191));
 }
 
 fn plan(computed_at: u64, lead: u64, steps: usize, m: u8) -> (usize, usize) {

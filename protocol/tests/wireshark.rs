@@ -216,11 +216,44 @@ fn ncs_fields(case: Case, envelope: &Envelope, message: &Message, tagged: bool) 
     match message {
         Message::SensorSample(s) => {
             let at = s.sampled_at.as_nanos();
-            case.field(L, "ncsp.sensor.k", vec![t(s.k)])
+            let case = case
+                .field(L, "ncsp.sensor.k", vec![t(s.k)])
                 .field(L, "ncsp.sensor.sampled_offset", vec![t(offset(at))])
                 .field(L, "ncsp.sensor.sampled_at", vec![t(at)])
                 .field(L, "ncsp.sensor.outputs", vec![t(s.outputs.len())])
                 .field(L, "ncsp.sensor.output", f64s(&s.outputs))
+                .field(
+                    L,
+                    "ncsp.sensor.relayed_present",
+                    vec![t(u8::from(s.actuator.is_some()))],
+                );
+            match &s.actuator {
+                Some(r) => {
+                    let case = case
+                        .field(L, "ncsp.sensor.relayed.step", vec![t(r.step)])
+                        .field(
+                            L,
+                            "ncsp.sensor.relayed.applied_count",
+                            vec![t(r.applied.len())],
+                        )
+                        .field(L, "ncsp.sensor.relayed.applied", f64s(&r.applied))
+                        .field(
+                            L,
+                            "ncsp.sensor.relayed.tau_ca_present",
+                            vec![t(u8::from(r.tau_ca.is_some()))],
+                        );
+                    match r.tau_ca {
+                        Some(tau) => {
+                            case.field(L, "ncsp.sensor.relayed.tau_ca", vec![t(tau.as_nanos())])
+                        }
+                        None => case.absent(L, &["ncsp.sensor.relayed.tau_ca"]),
+                    }
+                }
+                None => case.absent(
+                    L,
+                    &["ncsp.sensor.relayed.step", "ncsp.sensor.relayed.applied"],
+                ),
+            }
         }
         Message::ControlSequence(p) => {
             let m = usize::from(p.inputs_per_step);
@@ -347,6 +380,7 @@ fn sample(k: u64, sampled_at: i64, outputs: Vec<f64>) -> Message {
         k,
         sampled_at: RefTime::from_nanos(sampled_at),
         outputs,
+        actuator: None,
     }
     .into()
 }
@@ -390,6 +424,22 @@ fn ncs_cases() -> Vec<Case> {
             ],
         ),
         None,
+    ));
+    cases.push(ncs_case(
+        "sensor sample relaying an actuator report",
+        envelope(2, 3, 7, H),
+        SensorSample {
+            k: 1000,
+            sampled_at: RefTime::from_nanos(H - 2500),
+            outputs: vec![12.5, -3.25],
+            actuator: Some(ncs_protocol::RelayedReport {
+                step: 999,
+                applied: vec![0.25, -0.5],
+                tau_ca: Some(TimeDelta::from_micros(-300)),
+            }),
+        }
+        .into(),
+        Some(&KEY),
     ));
     cases.push(ncs_case(
         "sensor sample, no outputs, offset +i64::MAX",
@@ -573,8 +623,8 @@ fn refused_ncs_cases() -> Vec<Case> {
     bad_magic[1] = b'X';
     cases.push(refused_ncs("bad magic", by_port, bad_magic));
     let mut version = sensor_plain.clone();
-    version[2] = 3;
-    cases.push(refused_ncs("version 3", by_port, version));
+    version[2] = 4;
+    cases.push(refused_ncs("version 4", by_port, version));
     let mut reserved = sensor.clone();
     reserved[4] = 0x03;
     cases.push(refused_ncs("reserved flags", heur, reserved));

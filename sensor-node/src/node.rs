@@ -51,7 +51,8 @@ use ncs_daq::{DaqError, DaqReading};
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_protocol::wire::MessageKind;
 use ncs_protocol::{
-    Codec, CodecConfig, DecodeError, DropCounters, EncodeError, Message, RunControl, SensorSample,
+    Codec, CodecConfig, DecodeError, DropCounters, EncodeError, Message, RelayedReport, RunControl,
+    SensorSample,
 };
 use serde::Serialize;
 
@@ -165,6 +166,12 @@ pub enum Handled {
         /// The command.
         command: RunControl,
     },
+    /// An actuator report (`[actuator] report-to = "sensor"`), kept to be relayed in the next
+    /// sample after its step if it is the newest so far.
+    Report {
+        /// Its step.
+        step: u64,
+    },
 }
 
 /// Why a received datagram was dropped. Each is counted ([`SensorNodeSnapshot`]).
@@ -239,6 +246,10 @@ pub struct SensorNodeSnapshot {
     /// Run-control commands that do not apply to a sensor (`Hold`, `EmergencyStop`,
     /// `Resume`).
     pub commands_ignored: u64,
+    /// Actuator reports received (`[actuator] report-to = "sensor"`).
+    pub reports_received: u64,
+    /// Actuator reports relayed in a sample.
+    pub reports_relayed: u64,
 }
 
 /// The sensor node core. See the module docs.
@@ -258,6 +269,10 @@ pub struct SensorNode {
     unexpected_kind: u64,
     starts_refused: u64,
     commands_ignored: u64,
+    /// The newest actuator report not yet relayed.
+    relay: Option<RelayedReport>,
+    reports_received: u64,
+    reports_relayed: u64,
 }
 
 impl SensorNode {
@@ -282,6 +297,7 @@ impl SensorNode {
                 k: 0,
                 sampled_at: RefTime::from_nanos(0),
                 outputs: Vec::with_capacity(outputs),
+                actuator: None,
             }),
             record: SampleRecord::new(outputs),
             core,
@@ -296,6 +312,9 @@ impl SensorNode {
             unexpected_kind: 0,
             starts_refused: 0,
             commands_ignored: 0,
+            relay: None,
+            reports_received: 0,
+            reports_relayed: 0,
         })
     }
 
@@ -398,6 +417,18 @@ impl SensorNode {
             message.sampled_at = sample.sampled_at;
             message.outputs.clear();
             message.outputs.extend_from_slice(&sample.outputs);
+            // The newest report of a step before k goes with sample k, once (thesis §1.3 of
+            // the timing model: S_k carries what the actuator applied at k - 1).
+            message.actuator = match self.relay.take() {
+                Some(report) if report.step < sample.k => {
+                    self.reports_relayed += 1;
+                    Some(report)
+                }
+                kept => {
+                    self.relay = kept;
+                    None
+                }
+            };
         }
         match self.codec.encode(&self.outgoing, send_at, out) {
             Ok(bytes) => {
@@ -449,6 +480,18 @@ impl SensorNode {
         let message = self.codec.decode(bytes, now)?.message;
         let command = match message {
             Message::RunControl(command) => command,
+            Message::ActuatorReport(report) => {
+                self.reports_received += 1;
+                let step = report.step;
+                if self.relay.as_ref().is_none_or(|r| step > r.step) {
+                    self.relay = Some(RelayedReport {
+                        step,
+                        applied: report.applied,
+                        tau_ca: report.tau_ca,
+                    });
+                }
+                return Ok(Handled::Report { step });
+            }
             other => {
                 self.unexpected_kind += 1;
                 return Err(DropReason::UnexpectedKind(other.kind()));
@@ -499,6 +542,8 @@ impl SensorNode {
             unexpected_kind: self.unexpected_kind,
             starts_refused: self.starts_refused,
             commands_ignored: self.commands_ignored,
+            reports_received: self.reports_received,
+            reports_relayed: self.reports_relayed,
         }
     }
 }
@@ -508,7 +553,7 @@ mod tests {
     use super::*;
     use crate::config::FilterKind;
     use ncs_protocol::wire::MessageKind;
-    use ncs_protocol::{BUFFER_LEN, Key};
+    use ncs_protocol::{ActuatorReport, BUFFER_LEN, Key};
 
     const PERIOD: TimeDelta = TimeDelta::from_millis(10);
     const KEY: [u8; 32] = [5; 32];
@@ -551,6 +596,72 @@ mod tests {
     }
 
     #[test]
+    fn actuator_reports_go_with_the_next_sample_after_their_step_once() {
+        // `[actuator] report-to = "sensor"`: the actuator (node 4) reports to the sensor.
+        let codec = CodecConfig::new(2, 7)
+            .with_key(Key::from_bytes(KEY))
+            .sending(MessageKind::SensorSample, 3)
+            .accepting(MessageKind::ActuatorReport, 4);
+        let mut node = SensorNode::new(&unfiltered(), codec, PERIOD).unwrap();
+        node.start(at_us(0)).unwrap();
+        let mut actuator = Codec::new(CodecConfig::new(4, 7).with_key(Key::from_bytes(KEY)));
+        let mut controller = Codec::new(CodecConfig::new(3, 7).with_key(Key::from_bytes(KEY)));
+        let report = |step: u64| ActuatorReport {
+            step,
+            applied: vec![step as f64 + 0.5],
+            source: ncs_protocol::AppliedSource::FreshSlot,
+            newest_plan: Some(step),
+            tau_ca: Some(TimeDelta::from_micros(7_000 + step as i64)),
+            buffer_depth: 3,
+            counters: ncs_protocol::ActuatorCounters::default(),
+        };
+        let mut out = [0u8; BUFFER_LEN];
+        let mut relayed = Vec::new();
+        for k_fast in 0..40u64 {
+            let t = at_us(k_fast as i64 * 1_000 + 20);
+            // Reports of steps 1 and 2, each in just before the sample of its own step: that
+            // sample cannot carry it (its step is not before the sample's), and report 2
+            // replaces report 1 before sample 2 goes, so only report 2 is relayed, by sample 3.
+            if k_fast % 10 == 0 && (1..=2).contains(&(k_fast / 10)) {
+                let k = k_fast / 10;
+                let bytes = datagram(&mut actuator, report(k).into(), t);
+                assert_eq!(
+                    node.handle_datagram(t, &bytes),
+                    Ok(Handled::Report { step: k })
+                );
+            }
+            let values = [0.0, 0.0];
+            let frame = DaqFrame {
+                k_fast,
+                sampled_at: t,
+                values: &values,
+                reading: reading(None),
+            };
+            if let ReadingOutcome::Send { k, len } = node.handle_reading(frame, t, &mut out) {
+                node.handle_sent();
+                let Message::SensorSample(sample) =
+                    controller.decode(&out[..len], t).unwrap().message
+                else {
+                    panic!("not a sample");
+                };
+                relayed.push((k, sample.actuator.map(|r| (r.step, r.applied, r.tau_ca))));
+            }
+        }
+        let tau = |step: i64| Some(TimeDelta::from_micros(7_000 + step));
+        assert_eq!(
+            relayed,
+            vec![
+                (0, None),
+                (1, None),
+                (2, None),
+                (3, Some((2, vec![2.5], tau(2)))),
+            ]
+        );
+        assert_eq!(node.snapshot().reports_received, 2);
+        assert_eq!(node.snapshot().reports_relayed, 1);
+    }
+
+    #[test]
     fn a_reading_that_completes_a_step_is_sent_as_an_encoded_sample() {
         let mut node = node();
         node.start(at_us(0)).unwrap();
@@ -590,6 +701,7 @@ mod tests {
                     k,
                     sampled_at,
                     outputs: vec![k_fast as f64, -2.0 * k_fast as f64],
+                    actuator: None,
                 })
             );
             assert_eq!(
@@ -691,6 +803,7 @@ mod tests {
             k: 0,
             sampled_at: now,
             outputs: vec![0.0],
+            actuator: None,
         });
         let sample = datagram(&mut supervisor(KEY, 7), sample, now);
         assert_eq!(

@@ -125,6 +125,7 @@ fn main() {
             k,
             sampled_at: now,
             outputs: y,
+            actuator: None,
         });
         let bytes = sensor.encode_to(&sample, 3, now, &mut buf).unwrap();
         plant_socket.send_to(bytes, controller).unwrap();

@@ -82,6 +82,9 @@ pub const DAQ_ROUND_TRIP: TimeDelta = TimeDelta::from_micros(40);
 pub const PHYSICS_STEP: TimeDelta = ncs_shell::plant::DEFAULT_PHYSICS_STEP;
 /// The longest the clock synchronisation may take before the run is abandoned.
 const SYNC_LIMIT_NS: i64 = 120_000_000_000;
+/// The hop from the actuator to the co-located sensor (`[actuator] report-to = "sensor"`):
+/// shared memory on the thesis's rig, a loopback datagram between the daemons.
+pub const LOCAL_HOP: TimeDelta = TimeDelta::from_micros(50);
 /// Time between the last clock estimate and the epoch (the supervisor's `Start` lead).
 const START_LEAD_NS: i64 = 100_000_000;
 
@@ -205,6 +208,11 @@ enum Event {
     Send {
         dir: Dir,
         kind: PacketKind,
+        payload: Vec<u8>,
+    },
+    /// An actuator report handed to the co-located sensor (`[actuator] report-to =
+    /// "sensor"`), past the network.
+    SensorReceive {
         payload: Vec<u8>,
     },
     LinkPoll {
@@ -429,6 +437,7 @@ impl Engine {
                 let polls = self.path(dir).send(t, kind, payload);
                 self.queue_polls(dir, polls);
             }
+            Event::SensorReceive { payload } => self.sensor_receive(t, &payload),
             Event::LinkPoll { dir, stage } => {
                 let (deliveries, polls) = self.path(dir).poll(stage, t);
                 self.queue_polls(dir, polls);

@@ -1,4 +1,4 @@
--- Wireshark dissectors for ncs: the packet envelope (protocol version 2) and its message bodies,
+-- Wireshark dissectors for ncs: the packet envelope (protocol version 3) and its message bodies,
 -- the virtual DAQ protocol (version 2) and netem-relay's juggling hop header.
 --
 --   tshark -X lua_script:tools/wireshark/ncs.lua -r capture.pcap -V
@@ -9,7 +9,7 @@
 -- daq/src/wire.rs (virtual DAQ), shell/src/relay/hop_header.rs and docs/netem-relay.md (hop
 -- header).
 --
--- All three register a heuristic dissector on UDP (ncs: "NC" and version 2; DAQ: 0xDA, version
+-- All three register a heuristic dissector on UDP (ncs: "NC" and version 3; DAQ: 0xDA, version
 -- 2, flags 0 or 1; hop header: "NJ" and version 1), and each has a preference for a UDP port
 -- range (ncsp.udp_ports, ncsdaq.udp_ports, ncshop.udp_ports) on which every datagram is
 -- dissected, whatever its first bytes. The launchers pick their ports at run time, so the
@@ -29,7 +29,7 @@
 local MAX_PACKET_LEN = 1472 -- ncs_protocol::wire::MAX_PACKET_LEN
 local HEADER_LEN = 25       -- ncs_protocol::wire::HEADER_LEN
 local TAG_LEN = 16
-local VERSION = 2
+local VERSION = 3
 -- ncs_protocol::messages::limits
 local MAX_OUTPUTS = 16
 local MAX_INPUTS_PER_STEP = 8
@@ -91,6 +91,12 @@ local F = {
     sampled_at = ProtoField.int64("ncsp.sensor.sampled_at", "Sampled at (reference, ns)", base.DEC),
     outputs = ProtoField.uint64("ncsp.sensor.outputs", "Outputs", base.DEC),
     output = ProtoField.double("ncsp.sensor.output", "Output"),
+    relayed_present = ProtoField.bool("ncsp.sensor.relayed_present", "Actuator report relayed"),
+    relayed_step = ProtoField.uint64("ncsp.sensor.relayed.step", "Relayed report: step", base.DEC),
+    relayed_count = ProtoField.uint64("ncsp.sensor.relayed.applied_count", "Relayed report: applied inputs", base.DEC),
+    relayed_applied = ProtoField.double("ncsp.sensor.relayed.applied", "Applied"),
+    relayed_tau_present = ProtoField.bool("ncsp.sensor.relayed.tau_ca_present", "Relayed report: tau_ca present"),
+    relayed_tau = ProtoField.int64("ncsp.sensor.relayed.tau_ca", "Relayed report: latest tau_ca (ns)", base.DEC),
     -- ControlSequence
     computed_at = ProtoField.uint64("ncsp.plan.computed_at", "Computed at step", base.DEC),
     lead = ProtoField.uint16("ncsp.plan.lead", "Lead (first step - computed at)", base.DEC),
@@ -437,7 +443,25 @@ local function body_sensor(c, tree, header_time)
     local sub = tree:add(F.outputs, nr, n)
     local values = add_f64_values(c, sub, "outputs", F.output, count, 0, "outputs")
     sub:append_text(": [" .. f64_list_text(values) .. "]")
-    return string.format("k=%s y=[%s]", tostring(k), f64_list_text(values))
+    local relayed, rr = c:option("actuator")
+    tree:add(F.relayed_present, rr, relayed)
+    local text = string.format("k=%s y=[%s]", tostring(k), f64_list_text(values))
+    if relayed then
+        local step, sr = c:varint("actuator.step", 64)
+        tree:add(F.relayed_step, sr, step)
+        local acount, an, anr = c:f64_len("actuator.applied", MAX_INPUTS_PER_STEP)
+        local asub = tree:add(F.relayed_count, anr, an)
+        local applied = add_f64_values(c, asub, "actuator.applied", F.relayed_applied, acount, 0, "applied inputs")
+        asub:append_text(": [" .. f64_list_text(applied) .. "]")
+        local has_tau, htr = c:option("actuator.tau_ca_ns")
+        tree:add(F.relayed_tau_present, htr, has_tau)
+        if has_tau then
+            local v, r = c:zigzag("actuator.tau_ca_ns")
+            tree:add(F.relayed_tau, r, v)
+        end
+        text = text .. string.format(" relayed u(%s)=[%s]", tostring(step), f64_list_text(applied))
+    end
+    return text
 end
 
 local function body_plan(c, tree)

@@ -10,6 +10,7 @@
 
 use std::process::ExitCode;
 
+use actuator_node::ReportTo;
 use clap::Parser;
 use ncs_experiment::Role;
 use ncs_protocol::time::TimeDelta;
@@ -25,6 +26,10 @@ struct Cli {
     node: NodeArgs,
     #[command(flatten)]
     addresses: PlantSideArgs,
+    /// The sensor's address, where the reports go with `[actuator] report-to = "sensor"`
+    /// (default: `[nodes.sensor] address`).
+    #[arg(long)]
+    sensor: Option<std::net::SocketAddr>,
 }
 
 fn main() -> ExitCode {
@@ -36,7 +41,12 @@ fn run(cli: Cli) -> Result<(), Failure> {
     ncs_shell::signal::install_shutdown().map_err(Failure::from_error)?;
     let setup = NodeSetup::load(Role::Actuator, &cli.node)?;
     let listen = setup.listen(cli.addresses.listen, "--listen")?;
-    let controller = setup.peer(Role::Controller, cli.addresses.controller, "--controller")?;
+    let controller = match setup.exp.actuator.report_to {
+        ReportTo::Controller => {
+            setup.peer(Role::Controller, cli.addresses.controller, "--controller")?
+        }
+        ReportTo::Sensor => setup.peer(Role::Sensor, cli.sensor, "--sensor")?,
+    };
     let daq = setup.peer(Role::Plant, cli.addresses.daq, "--daq")?;
     let config = ActuatorDaemonConfig {
         actuator: setup.exp.actuator.clone(),

@@ -18,7 +18,7 @@ pub use clock_reply::ClockReply;
 pub use clock_request::ClockRequest;
 pub use control_sequence::{ControlSequence, PlanView};
 pub use run_control::RunControl;
-pub use sensor_sample::SensorSample;
+pub use sensor_sample::{RelayedReport, SensorSample};
 
 use crate::error::{DecodeError, EncodeError};
 use crate::time::RefTime;

@@ -37,7 +37,7 @@ pub use packet::{Header, Packet, field};
 /// The first two bytes of every packet: ASCII "NC".
 pub const MAGIC: [u8; 2] = *b"NC";
 /// The protocol version this build speaks (and the only one it accepts).
-pub const VERSION: u8 = 2;
+pub const VERSION: u8 = 3;
 /// Length of the fixed header.
 pub const HEADER_LEN: usize = field::BODY_START;
 /// Length of the authentication tag, when present.

@@ -272,7 +272,7 @@ mod tests {
     /// A header-only packet: kind ClockRequest, no tag, sender 0x0102, destination 0x0304,
     /// run 0x0a0b0c0d, seq 0x11223344, timestamp 0x0102030405060708 ns.
     static HEADER_BYTES: [u8; 25] = [
-        0x4e, 0x43, 0x02, 0x10, 0x00, 0x02, 0x01, 0x04, 0x03, 0x0d, 0x0c, 0x0b, 0x0a, 0x44, 0x33,
+        0x4e, 0x43, 0x03, 0x10, 0x00, 0x02, 0x01, 0x04, 0x03, 0x0d, 0x0c, 0x0b, 0x0a, 0x44, 0x33,
         0x22, 0x11, 0x08, 0x07, 0x06, 0x05, 0x04, 0x03, 0x02, 0x01,
     ];
 
@@ -339,10 +339,10 @@ mod tests {
             Err(DecodeError::BadMagic { found: *b"XC" })
         );
         let mut b = HEADER_BYTES;
-        b[field::VERSION] = 1;
+        b[field::VERSION] = 2;
         assert_eq!(
             Header::parse(&Packet::new_unchecked(&b[..])),
-            Err(DecodeError::UnsupportedVersion { found: 1 })
+            Err(DecodeError::UnsupportedVersion { found: 2 })
         );
         let mut b = HEADER_BYTES;
         b[field::FLAGS] = 0x80;

@@ -124,7 +124,8 @@ pub struct ActuatorDaemonConfig {
     /// The run: ids, key, listen address, period, duration, start, out directory and
     /// real-time settings.
     pub run: RunConfig,
-    /// Where to send the actuator reports.
+    /// Where to send the actuator reports: the controller, or the sensor with `[actuator]
+    /// report-to = "sensor"`.
     pub controller: SocketAddr,
     /// Busy-wait before each tick deadline (0: sleep only).
     pub spin: TimeDelta,

@@ -158,6 +158,10 @@ pub struct SensorStats {
     pub starts_refused: u64,
     /// Run-control commands that do not apply to a sensor (Hold, EmergencyStop, Resume).
     pub commands_ignored: u64,
+    /// Actuator reports received to relay (`[actuator] report-to = "sensor"`).
+    pub reports_received: u64,
+    /// Actuator reports relayed in a sample.
+    pub reports_relayed: u64,
     /// What real-time scheduling the tick thread got.
     pub realtime: RealtimeReport,
     /// The trace, if it could not be written to the end (a full disk); absent when it was.
@@ -203,6 +207,8 @@ impl SensorStats {
             unexpected_kind,
             starts_refused,
             commands_ignored,
+            reports_received,
+            reports_relayed,
         } = node;
         let SensorShellStats {
             ended_by,
@@ -236,6 +242,8 @@ impl SensorStats {
             },
             starts_refused,
             commands_ignored,
+            reports_received,
+            reports_relayed,
             realtime,
             traces_incomplete,
         }

@@ -12,7 +12,7 @@ use actuator_node::record::{
     ArrivalRecord, ArrivalRow, ArrivalTiming, EventRecord, EventRow, EventTiming, TickRow,
     TickTiming,
 };
-use actuator_node::{ActuatorNode, ApplyMode, Command, Handled, ReportOutcome};
+use actuator_node::{ActuatorNode, ApplyMode, Command, Handled, ReportOutcome, ReportTo};
 use ncs_experiment::Experiment;
 use ncs_experiment::Role;
 use ncs_protocol::CodecConfig;
@@ -25,7 +25,9 @@ use ncs_shell::actuator::{
 use ncs_shell::trace_file::TraceFile;
 
 use super::network::{Delivery, PacketKind};
-use super::{DAQ_ROUND_TRIP, Dir, Engine, EngineError, Event, config_error, io, ticker_stats};
+use super::{
+    DAQ_ROUND_TRIP, Dir, Engine, EngineError, Event, LOCAL_HOP, config_error, io, ticker_stats,
+};
 
 /// The actuator node's shell state.
 pub(super) struct ActuatorShell {
@@ -46,6 +48,8 @@ pub(super) struct ActuatorShell {
     /// from sample k is applied from tick k when it arrives before the offset, the thesis's
     /// Ch. 4 timing; zero keeps the actuator on the sample grid, like the daemon's default).
     pub(super) offset_ns: i64,
+    /// `[actuator] report-to`: the uplink to the controller, or the hop to the sensor.
+    report_to: ReportTo,
 }
 
 impl ActuatorShell {
@@ -99,6 +103,7 @@ impl ActuatorShell {
             daq_write: LatenessHistogram::new(),
             on_arrival_write: LatenessHistogram::new(),
             offset_ns: offset.as_nanos(),
+            report_to: exp.actuator.report_to,
         })
     }
 
@@ -214,14 +219,20 @@ impl Engine {
         if let ReportOutcome::Send { len } = self.actuator.node.poll_report(written, &mut self.buf)
         {
             let payload = self.buf[..len].to_vec();
-            self.queue.push(
-                write_done,
-                Event::Send {
-                    dir: Dir::Up,
-                    kind: PacketKind::ActuatorReport,
-                    payload,
-                },
-            );
+            match self.actuator.report_to {
+                ReportTo::Controller => self.queue.push(
+                    write_done,
+                    Event::Send {
+                        dir: Dir::Up,
+                        kind: PacketKind::ActuatorReport,
+                        payload,
+                    },
+                ),
+                ReportTo::Sensor => self.queue.push(
+                    write_done + LOCAL_HOP.as_nanos(),
+                    Event::SensorReceive { payload },
+                ),
+            }
         }
         let actuator = &mut self.actuator;
         actuator.tick_row.set(

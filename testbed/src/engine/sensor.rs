@@ -156,3 +156,15 @@ impl Engine {
         sensor.trace.write(&sensor.row);
     }
 }
+
+impl Engine {
+    /// An actuator report reaching the co-located sensor at true time `t` (`[actuator]
+    /// report-to = "sensor"`), handed to the node (which counts every refusal) on the sensor's
+    /// reference clock; it goes with the next sample after its step.
+    pub(super) fn sensor_receive(&mut self, t: i64, payload: &[u8]) {
+        let now = self.clocks.to_ref(Role::Sensor, t);
+        if let Err(error) = self.sensor.node.handle_datagram(now, payload) {
+            tracing::debug!(%error, "Sensor dropped a report");
+        }
+    }
+}

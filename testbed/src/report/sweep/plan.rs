@@ -19,8 +19,8 @@
 //! key = "controller.strategy"
 //! values = ["gpc-ncs", "gpc-local"]
 //!
-//! [sweep.baseline]                     # normalized IAE against the same run over a direct
-//! set = ["controller.strategy=gpc-local"]  # link (BASELINE_NETWORK), plus these overrides
+//! [sweep.baseline]                     # normalized IAE against the same run made local
+//! set = ["controller.strategy=gpc-local"]  # (BASELINE_NETWORK, local_offsets_us), plus these
 //!
 //! [sweep.plot]
 //! x = "round-trip-ms.mean"             # a grid key or a metric (default: the first grid key)
@@ -44,6 +44,26 @@ use crate::report::ReportError;
 /// to 0 or 1 step, and with it the baseline's horizon.
 pub const BASELINE_NETWORK: &str =
     "[uplink.profile.delay]\nbase = \"230us\"\n\n[downlink.profile.delay]\nbase = \"230us\"\n";
+
+/// The controller's tick offset of the local baseline at least (µs): sample `k` (read at
+/// `epoch + k h`, 40 µs of DAQ round trip, 230 µs of link) is in before controller tick `k`.
+pub const LOCAL_CONTROLLER_OFFSET_US: u64 = 500;
+/// The actuator's tick offset after the controller's in the local baseline (µs): plan `k`
+/// (sent at controller tick `k`, 230 µs of link) is in before actuator tick `k`.
+pub const LOCAL_ACTUATOR_LAG_US: u64 = 500;
+
+/// The tick offsets (controller, actuator) in µs of the zero-delay local baseline of a run
+/// whose controller ticks `controller_offset_us` after `epoch + k h`: the controller keeps its
+/// offset (at least [`LOCAL_CONTROLLER_OFFSET_US`]) and the actuator ticks
+/// [`LOCAL_ACTUATOR_LAG_US`] after it. Over [`BASELINE_NETWORK`] the loop then has no whole
+/// step of delay in either direction (`tau_sc = tau_ca = 0`, `Hu = alpha + beta`): the output
+/// sampled at `k h` decides the input applied from tick `k`, the local, non-networked loop
+/// that thesis §3.3.1 normalizes by (the ARX plants latch the input at `(k + 1) h`, as for
+/// an actuator on the sample grid).
+pub fn local_offsets_us(controller_offset_us: u64) -> (u64, u64) {
+    let controller = controller_offset_us.max(LOCAL_CONTROLLER_OFFSET_US);
+    (controller, controller.saturating_add(LOCAL_ACTUATOR_LAG_US))
+}
 
 /// One grid axis: a key and its values.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -262,7 +282,8 @@ impl Plan {
         points
     }
 
-    /// The experiment with `overrides`, and over [`BASELINE_NETWORK`] when `direct_link`.
+    /// The experiment with `overrides`, and when `direct_link` the local baseline: over
+    /// [`BASELINE_NETWORK`] with the tick offsets of [`local_offsets_us`].
     fn resolve(
         &self,
         overrides: &[Override],
@@ -291,6 +312,24 @@ impl Plan {
                 column: None,
             })?;
             doc.insert("network".into(), Value::Table(direct));
+            let controller_offset = doc
+                .get("controller")
+                .and_then(|c| c.get("tick-offset-us"))
+                .and_then(Value::as_integer)
+                .and_then(|v| u64::try_from(v).ok())
+                .unwrap_or(0);
+            let (controller, actuator) = local_offsets_us(controller_offset);
+            for (section, value) in [("controller", controller), ("actuator", actuator)] {
+                let table = doc
+                    .entry(section)
+                    .or_insert_with(|| Value::Table(Table::new()));
+                if let Value::Table(table) = table {
+                    table.insert(
+                        "tick-offset-us".into(),
+                        Value::Integer(i64::try_from(value).unwrap_or(i64::MAX)),
+                    );
+                }
+            }
         }
         let text = toml::to_string(&doc).map_err(|e| ConfigError::Parse {
             file: file.clone(),
