@@ -174,7 +174,7 @@ fn ncs_fields(case: Case, envelope: &Envelope, message: &Message, tagged: bool) 
     let body_len = encode(envelope, message, None).len() - HEADER_LEN;
     let mut case = case
         .field(L, "ncsp.magic", vec![t("NC")])
-        .field(L, "ncsp.version", vec![t(2)])
+        .field(L, "ncsp.version", vec![t(ncs_protocol::wire::VERSION)])
         .field(L, "ncsp.kind", vec![t(format!("0x{kind:02x}"))])
         .field(
             L,
