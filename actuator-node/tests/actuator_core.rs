@@ -726,9 +726,13 @@ fn tau_ca_steps_match_the_ticks(config: ActuatorConfig) -> Vec<(i64, usize, u64)
         let tick = tick_time(k_c);
         let sent = tick + TimeDelta::from_micros(500);
         let now = tick + TimeDelta::from_micros(arrive_us);
-        core.handle_plan(plan(k_c, 8).view(), RUN, sent, now)
-            .unwrap();
-        let steps = delay_steps(core.tau_ca().unwrap(), TimeDelta::from_millis(H_MS));
+        if let Err(error) = core.handle_plan(plan(k_c, 8).view(), RUN, sent, now) {
+            panic!("plan refused: {error}");
+        }
+        let Some(tau_ca) = core.tau_ca() else {
+            panic!("no tau_ca measured at {arrive_us} us");
+        };
+        let steps = delay_steps(tau_ca, TimeDelta::from_millis(H_MS));
         let passed = first_tick_at_or_after(now, offset) - k_c;
         if steps as u64 != passed {
             wrong.push((arrive_us, steps, passed));

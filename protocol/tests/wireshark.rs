@@ -426,6 +426,16 @@ fn ncs_cases() -> Vec<Case> {
         None,
     ));
     cases.push(ncs_case(
+        "sensor sample, no outputs, offset +i64::MAX",
+        envelope(2, 3, 0, i64::MIN),
+        sample(0, -1, Vec::new()),
+        Some(&KEY),
+    ));
+    // ControlSequence: 64 steps of 2 inputs (the longest plan), a 3-byte lead (u16::MAX) and a
+    // multi-byte computed_at.
+    let inputs: Vec<f64> = (0..128).map(|i| f64::from(i) * 0.25 - 16.0).collect();
+    let steps: Vec<&[f64]> = inputs.chunks(2).collect();
+    cases.push(ncs_case(
         "sensor sample relaying an actuator report",
         envelope(2, 3, 7, H),
         SensorSample {
@@ -441,16 +451,6 @@ fn ncs_cases() -> Vec<Case> {
         .into(),
         Some(&KEY),
     ));
-    cases.push(ncs_case(
-        "sensor sample, no outputs, offset +i64::MAX",
-        envelope(2, 3, 0, i64::MIN),
-        sample(0, -1, Vec::new()),
-        Some(&KEY),
-    ));
-    // ControlSequence: 64 steps of 2 inputs (the longest plan), a 3-byte lead (u16::MAX) and a
-    // multi-byte computed_at.
-    let inputs: Vec<f64> = (0..128).map(|i| f64::from(i) * 0.25 - 16.0).collect();
-    let steps: Vec<&[f64]> = inputs.chunks(2).collect();
     cases.push(ncs_case(
         "plan, 64 steps of 2",
         envelope(3, 4, 1 << 20, H),
