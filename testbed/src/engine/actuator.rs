@@ -12,7 +12,7 @@ use actuator_node::record::{
     ArrivalRecord, ArrivalRow, ArrivalTiming, EventRecord, EventRow, EventTiming, TickRow,
     TickTiming,
 };
-use actuator_node::{ActuatorNode, ApplyMode, Command, Handled, ReportOutcome};
+use actuator_node::{ActuatorNode, ApplyMode, Command, Handled, ReportOutcome, ReportTo};
 use ncs_experiment::Experiment;
 use ncs_experiment::Role;
 use ncs_protocol::CodecConfig;
@@ -25,7 +25,9 @@ use ncs_shell::actuator::{
 use ncs_shell::trace_file::{TraceFile, TraceSignals};
 
 use super::network::{Delivery, PacketKind};
-use super::{DAQ_ROUND_TRIP, Dir, Engine, EngineError, Event, config_error, io, ticker_stats};
+use super::{
+    DAQ_ROUND_TRIP, Dir, Engine, EngineError, Event, LOCAL_HOP, config_error, io, ticker_stats,
+};
 
 /// The actuator node's shell state.
 pub(super) struct ActuatorShell {
@@ -48,6 +50,8 @@ pub(super) struct ActuatorShell {
     pub(super) offset_ns: i64,
     /// The plant's inputs: the width of the traces' `u` columns.
     pub(super) inputs: usize,
+    /// `[actuator] report-to`: the uplink to the controller, or the hop to the sensor.
+    report_to: ReportTo,
 }
 
 impl ActuatorShell {
@@ -107,6 +111,7 @@ impl ActuatorShell {
             on_arrival_write: LatenessHistogram::new(),
             offset_ns: offset.as_nanos(),
             inputs,
+            report_to: exp.actuator.report_to,
         })
     }
 
@@ -224,14 +229,20 @@ impl Engine {
         if let ReportOutcome::Send { len } = self.actuator.node.poll_report(written, &mut self.buf)
         {
             let payload = self.buf[..len].to_vec();
-            self.queue.push(
-                write_done,
-                Event::Send {
-                    dir: Dir::Up,
-                    kind: PacketKind::ActuatorReport,
-                    payload,
-                },
-            );
+            match self.actuator.report_to {
+                ReportTo::Controller => self.queue.push(
+                    write_done,
+                    Event::Send {
+                        dir: Dir::Up,
+                        kind: PacketKind::ActuatorReport,
+                        payload,
+                    },
+                ),
+                ReportTo::Sensor => self.queue.push(
+                    write_done + LOCAL_HOP.as_nanos(),
+                    Event::SensorReceive { payload },
+                ),
+            }
         }
         let actuator = &mut self.actuator;
         actuator.tick_row.set(
