@@ -327,7 +327,7 @@ fn at2c_the_naive_remote_gpc_degrades_with_one_step_and_fails_where_gpc_ncs_trac
         one_step.tracking[0]
     );
     // AT-2c's first criterion (nIAE >= 2 with one step each way) does not hold against the
-    // local loop of thesis §13.3's definition (1.38 for this seed; docs/reproduction.md): only
+    // local loop of thesis §3.3.1's definition (1.38 for this seed; docs/reproduction.md): only
     // that the naive remote loop is worse than the local one is checked here.
     let niae_one_step = iae_x(&one_step) / iae_x(&base);
     assert!(niae_one_step > 1.0, "J = 1: nIAE {niae_one_step}");
