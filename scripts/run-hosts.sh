@@ -243,7 +243,7 @@ node plant "${HOST[plant]}" "$BIN/plant-sim" --config "$(conf_of plant)" --out "
 DAQ=${ADDR[plant]}
 node actuator "${HOST[actuator]}" "$BIN/actuator-node" --config "$(conf_of actuator)" \
     --out "$(out_of actuator)" --listen "${ADDR[actuator]}" --controller "${ADDR[controller]}" \
-    --daq "$DAQ" "${clock_args[@]}"
+    --sensor "${ADDR[sensor]}" --daq "$DAQ" "${clock_args[@]}"
 node controller "${HOST[controller]}" "$BIN/controller-node" --config "$(conf_of controller)" \
     --out "$(out_of controller)" --listen "${ADDR[controller]}" --actuator "${ADDR[actuator]}" \
     "${clock_args[@]}"

@@ -19,7 +19,7 @@
 #
 #   ncsnet-<pid>-router: bridge br0, one veth per node namespace (v-<role>)
 #   ncsnet-<pid>-plant       10.77.0.10   plant-sim (the DAQ)
-#   ncsnet-<pid>-sensor      10.77.0.11   sensor-node
+#   ncsnet-<pid>-sensor      10.77.0.11   sensor-node              port 7003
 #   ncsnet-<pid>-controller  10.77.0.12   controller-node          port 7001
 #   ncsnet-<pid>-actuator    10.77.0.13   actuator-node            port 7002
 #   ncsnet-<pid>-relay       10.77.0.20   netem-relay hops         ports 7010, 7011, 7020-7023
@@ -221,6 +221,8 @@ addr() { echo "$SUBNET.${HOST_OF[$1]}"; }
 CLOCK=$(addr "$REFERENCE"):7000
 CTRL=$(addr controller):7001
 ACT=$(addr actuator):7002
+# Fixed, so the actuator can be told where its reports go ([actuator] report-to = "sensor").
+SENS=$(addr sensor):7003
 RELAY_IP=$(addr relay)
 
 echo "$LAUNCH_TAG: $(basename "$FILE") -> $RUN" >&2
@@ -260,10 +262,10 @@ fi
 announced plant
 DAQ=$(listen_of "$ANNOUNCE")
 start actuator nsenter --net="$(netns_of actuator)" "$BIN/actuator-node" --config "$FILE" --out "$RUN" --listen "$ACT" \
-    --controller "$TO_CONTROLLER" --daq "$DAQ" "${clock_args[@]}"
+    --controller "$TO_CONTROLLER" --sensor "$SENS" --daq "$DAQ" "${clock_args[@]}"
 start controller nsenter --net="$(netns_of controller)" "$BIN/controller-node" --config "$FILE" --out "$RUN" --listen "$CTRL" \
     --actuator "$TO_ACTUATOR" "${clock_args[@]}"
-start sensor nsenter --net="$(netns_of sensor)" "$BIN/sensor-node" --config "$FILE" --out "$RUN" --listen "$(addr sensor):0" \
+start sensor nsenter --net="$(netns_of sensor)" "$BIN/sensor-node" --config "$FILE" --out "$RUN" --listen "$SENS" \
     --controller "$TO_CONTROLLER" --daq "$DAQ" "${clock_args[@]}"
 
 for name in "${NAMES[@]}"; do
