@@ -494,7 +494,7 @@ fn a_bad_experiment_file_exits_78_before_starting_anything() {
         // A discrete model at 0.5 ms cannot run on the 1 ms physics grid.
         (
             "[plant.model]\nkind = \"state-space\"\na = [[0.5]]\nb = [[1.0]]\nc = [[1.0]]\nsample-period-s = 0.0005\n\
-             [sensor]\nchannels = 1\n[actuator]\ninputs = 1\n",
+             [controller]\nstrategy = \"pid\"\n",
             "physics step",
         ),
     ];
