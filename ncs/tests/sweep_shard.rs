@@ -68,7 +68,7 @@ fn runs_of_shard(dir: &Path, file: &str, i: usize) -> Vec<String> {
     ])));
     String::from_utf8_lossy(&out.stdout)
         .lines()
-        .filter(|l| !l.contains(" baseline (direct link"))
+        .filter(|l| !l.contains(" baseline (local"))
         .filter_map(|l| l.split_whitespace().next().map(str::to_owned))
         .collect()
 }

@@ -737,6 +737,8 @@ mod tests {
             "receive",
             "starts-refused",
             "commands-ignored",
+            "reports-received",
+            "reports-relayed",
             "realtime",
         ];
         let value = crate::stats::assert_top_level_keys(&text, &keys);
