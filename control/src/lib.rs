@@ -62,6 +62,7 @@ pub mod horizon;
 pub mod law;
 mod linalg;
 pub mod mpc;
+pub mod one_step;
 pub mod pid;
 mod plan;
 pub mod reference;

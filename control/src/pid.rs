@@ -12,12 +12,12 @@
 use ncs_protocol::time::TimeDelta;
 use serde::{Deserialize, Serialize};
 
-use crate::history::{HistoryShape, InputHistoryMode, LoopHistory, NoPlanInput, SampleError};
+use crate::history::SampleError;
 use crate::law::{
     ControlLaw, HandOver, LawCounters, NoPlan, ParameterError, ParameterInfo, checked, indexed,
 };
+use crate::one_step::OneStepLoop;
 use crate::reference::Reference;
-use crate::ring::SlotState;
 use ncs_protocol::PlanView;
 
 /// Anti-wind-up method.
@@ -230,13 +230,7 @@ pub enum PidLawError {
 #[derive(Debug)]
 pub struct PidLaw {
     pids: Vec<Pid>,
-    references: Vec<Reference>,
-    newest_k: Option<u64>,
-    newest: Vec<f64>,
-    last_tick: Option<u64>,
-    out: Vec<f64>,
-    counters: PidCounters,
-    history: LoopHistory,
+    channels: OneStepLoop,
 }
 
 /// Steps of history a `pid` law keeps for a successor.
@@ -266,22 +260,7 @@ impl PidLaw {
         let period = TimeDelta::from_nanos(((h * 1e9).round() as i64).max(1));
         Ok(PidLaw {
             pids,
-            references,
-            newest_k: None,
-            newest: vec![0.0; n],
-            last_tick: None,
-            out: Vec::with_capacity(n),
-            counters: PidCounters::default(),
-            history: LoopHistory::new(HistoryShape {
-                output_scale: vec![1.0; n],
-                input_scale: vec![1.0; n],
-                capacity: PID_HISTORY,
-                plan_steps: 1,
-                plans: 8,
-                period,
-                mode: InputHistoryMode::Reported,
-                no_plan_input: NoPlanInput::HoldLast,
-            }),
+            channels: OneStepLoop::new(references, period, PID_HISTORY),
         })
     }
 
@@ -292,39 +271,7 @@ impl PidLaw {
 
     /// The law's counters.
     pub fn pid_counters(&self) -> PidCounters {
-        self.counters
-    }
-
-    fn accept(&mut self, k: u64, outputs: &[f64]) -> Result<(), SampleError> {
-        let p = self.pids.len();
-        if outputs.len() != p {
-            return Err(SampleError::Width {
-                got: outputs.len(),
-                want: p,
-            });
-        }
-        if outputs.iter().any(|v| !v.is_finite()) {
-            return Err(SampleError::NonFinite);
-        }
-        if self
-            .last_tick
-            .is_some_and(|last| k > last.saturating_add(1))
-        {
-            return Err(SampleError::Future(k));
-        }
-        match self.newest_k {
-            Some(newest) if k == newest => Err(SampleError::Duplicate(k)),
-            // A remote PID only ever uses the newest measurement.
-            Some(newest) if k < newest => Err(SampleError::Stale(k)),
-            _ => {
-                self.newest_k = Some(k);
-                self.newest.copy_from_slice(outputs);
-                if let Ok(t) = i64::try_from(k) {
-                    self.history.set_output(t, outputs, SlotState::Measured);
-                }
-                Ok(())
-            }
-        }
+        self.channels.counters()
     }
 
     fn gain_parameters(&self) -> Vec<ParameterInfo> {
@@ -376,12 +323,7 @@ impl ControlLaw for PidLaw {
     }
 
     fn handle_sample(&mut self, k: u64, outputs: &[f64]) -> Result<(), SampleError> {
-        let result = self.accept(k, outputs);
-        match result {
-            Ok(()) => self.counters.samples += 1,
-            Err(_) => self.counters.samples_dropped += 1,
-        }
-        result
+        self.channels.handle_sample(k, outputs)
     }
 
     /// The PID keeps its computed inputs, as the thesis's naive controller does: a report is
@@ -392,15 +334,7 @@ impl ControlLaw for PidLaw {
         applied: &[f64],
         tau_ca: Option<TimeDelta>,
     ) -> Result<(), SampleError> {
-        if applied.len() != self.pids.len() {
-            return Err(SampleError::Width {
-                got: applied.len(),
-                want: self.pids.len(),
-            });
-        }
-        // Refusals here (late, duplicated) only leave the successor's history shorter.
-        let _ = self.history.accept_report(step, applied, tau_ca);
-        Ok(())
+        self.channels.handle_actuator_report(step, applied, tau_ca)
     }
 
     fn tick_with_deadline(
@@ -408,36 +342,13 @@ impl ControlLaw for PidLaw {
         k: u64,
         _deadline: &mut dyn FnMut() -> bool,
     ) -> Result<PlanView<'_>, NoPlan> {
-        if self.last_tick.is_some_and(|last| k <= last) {
-            return Err(NoPlan::NotMonotonic);
-        }
-        self.last_tick = Some(k);
-        let _ = self.history.begin_tick(k);
-        self.counters.ticks += 1;
-        if self.newest_k.is_none() {
-            return Err(NoPlan::NoMeasurement);
-        }
-        let k_i = i64::try_from(k).unwrap_or(i64::MAX);
-        self.out.clear();
-        for (i, pid) in self.pids.iter_mut().enumerate() {
-            self.out
-                .push(pid.update(self.references[i].value(k_i), self.newest[i]));
-        }
-        if self.out.iter().any(|v| !v.is_finite()) {
-            return Err(NoPlan::NonFinite);
-        }
-        self.history.record_plan(k_i, &self.out);
-        self.counters.plans += 1;
-        Ok(PlanView {
-            computed_at: k,
-            first_step: k,
-            inputs_per_step: self.out.len(),
-            inputs: &self.out,
-        })
+        let pids = &mut self.pids;
+        self.channels
+            .tick(k, |i, reference, output| pids[i].update(reference, output))
     }
 
     fn counters(&self) -> LawCounters {
-        LawCounters::Pid(self.counters)
+        LawCounters::Pid(self.channels.counters())
     }
 
     /// A PID's integrator wound up against the held input meanwhile: it restarts from zero.
@@ -469,33 +380,22 @@ impl ControlLaw for PidLaw {
     }
 
     fn hand_over(&self) -> HandOver {
-        self.history.hand_over()
+        self.channels.hand_over()
     }
 
     /// Bumpless transfer: each channel's integrator is set so that the first output equals the
     /// input the actuator applies when this law's first plan arrives (the newest measured
     /// output against the next tick's reference).
     fn take_over(&mut self, from: &HandOver) {
-        self.history.take_over(from);
-        self.last_tick = from.last_tick;
-        let Some(measured) = from
-            .newest_measured_output()
-            .filter(|e| e.values.len() == self.pids.len())
-        else {
+        let Some(point) = self.channels.take_over(from) else {
             return;
         };
-        self.newest_k = Some(measured.step);
-        self.newest.copy_from_slice(&measured.values);
-        let next = from.last_tick.map_or(0, |k| k.saturating_add(1));
-        let Some(applied) = from.input_at(next).filter(|u| u.len() == self.pids.len()) else {
-            return;
-        };
-        let k_i = i64::try_from(next).unwrap_or(i64::MAX);
+        let k_i = i64::try_from(point.next).unwrap_or(i64::MAX);
         for (i, pid) in self.pids.iter_mut().enumerate() {
             pid.track(
-                applied[i],
-                self.references[i].value(k_i),
-                measured.values[i],
+                point.applied[i],
+                self.channels.reference(i, k_i),
+                point.measured[i],
             );
         }
     }

@@ -11,13 +11,10 @@
 //! input plus the integral term of the first error (the velocity form has no other memory).
 //! The law's counters are `pid`'s.
 
-use ncs_control::history::{
-    HandOver, HistoryShape, InputHistoryMode, LoopHistory, NoPlanInput, SampleError,
-};
+use ncs_control::history::{HandOver, SampleError};
 use ncs_control::law::{ControlLaw, LawCounters, NoPlan, ParameterError, ParameterInfo, checked};
-use ncs_control::pid::PidCounters;
+use ncs_control::one_step::OneStepLoop;
 use ncs_control::reference::Reference;
-use ncs_control::ring::SlotState;
 use ncs_protocol::PlanView;
 use ncs_protocol::time::TimeDelta;
 use serde::{Deserialize, Serialize};
@@ -113,13 +110,7 @@ const HISTORY: usize = 64;
 #[derive(Debug)]
 pub struct ServoLaw {
     servos: Vec<IpdServo>,
-    references: Vec<Reference>,
-    newest_k: Option<u64>,
-    newest: Vec<f64>,
-    last_tick: Option<u64>,
-    out: Vec<f64>,
-    counters: PidCounters,
-    history: LoopHistory,
+    channels: OneStepLoop,
 }
 
 impl ServoLaw {
@@ -157,59 +148,13 @@ impl ServoLaw {
             .collect::<Result<Vec<_>, _>>()?;
         Ok(ServoLaw {
             servos,
-            references,
-            newest_k: None,
-            newest: vec![0.0; n],
-            last_tick: None,
-            out: Vec::with_capacity(n),
-            counters: PidCounters::default(),
-            history: LoopHistory::new(HistoryShape {
-                output_scale: vec![1.0; n],
-                input_scale: vec![1.0; n],
-                capacity: HISTORY,
-                plan_steps: 1,
-                plans: 8,
-                period,
-                mode: InputHistoryMode::Reported,
-                no_plan_input: NoPlanInput::HoldLast,
-            }),
+            channels: OneStepLoop::new(references, period, HISTORY),
         })
     }
 
     /// The servos, one per channel.
     pub fn servos(&self) -> &[IpdServo] {
         &self.servos
-    }
-
-    fn accept(&mut self, k: u64, outputs: &[f64]) -> Result<(), SampleError> {
-        let p = self.servos.len();
-        if outputs.len() != p {
-            return Err(SampleError::Width {
-                got: outputs.len(),
-                want: p,
-            });
-        }
-        if outputs.iter().any(|v| !v.is_finite()) {
-            return Err(SampleError::NonFinite);
-        }
-        if self
-            .last_tick
-            .is_some_and(|last| k > last.saturating_add(1))
-        {
-            return Err(SampleError::Future(k));
-        }
-        match self.newest_k {
-            Some(newest) if k == newest => Err(SampleError::Duplicate(k)),
-            Some(newest) if k < newest => Err(SampleError::Stale(k)),
-            _ => {
-                self.newest_k = Some(k);
-                self.newest.copy_from_slice(outputs);
-                if let Ok(t) = i64::try_from(k) {
-                    self.history.set_output(t, outputs, SlotState::Measured);
-                }
-                Ok(())
-            }
-        }
     }
 
     fn gain_parameters(&self) -> Vec<ParameterInfo> {
@@ -259,12 +204,7 @@ impl ControlLaw for ServoLaw {
     }
 
     fn handle_sample(&mut self, k: u64, outputs: &[f64]) -> Result<(), SampleError> {
-        let result = self.accept(k, outputs);
-        match result {
-            Ok(()) => self.counters.samples += 1,
-            Err(_) => self.counters.samples_dropped += 1,
-        }
-        result
+        self.channels.handle_sample(k, outputs)
     }
 
     fn handle_actuator_report(
@@ -273,15 +213,7 @@ impl ControlLaw for ServoLaw {
         applied: &[f64],
         tau_ca: Option<TimeDelta>,
     ) -> Result<(), SampleError> {
-        if applied.len() != self.servos.len() {
-            return Err(SampleError::Width {
-                got: applied.len(),
-                want: self.servos.len(),
-            });
-        }
-        // Refusals here (late, duplicated) only leave the successor's history shorter.
-        let _ = self.history.accept_report(step, applied, tau_ca);
-        Ok(())
+        self.channels.handle_actuator_report(step, applied, tau_ca)
     }
 
     fn tick_with_deadline(
@@ -289,36 +221,14 @@ impl ControlLaw for ServoLaw {
         k: u64,
         _deadline: &mut dyn FnMut() -> bool,
     ) -> Result<PlanView<'_>, NoPlan> {
-        if self.last_tick.is_some_and(|last| k <= last) {
-            return Err(NoPlan::NotMonotonic);
-        }
-        self.last_tick = Some(k);
-        let _ = self.history.begin_tick(k);
-        self.counters.ticks += 1;
-        if self.newest_k.is_none() {
-            return Err(NoPlan::NoMeasurement);
-        }
-        let k_i = i64::try_from(k).unwrap_or(i64::MAX);
-        self.out.clear();
-        for (i, servo) in self.servos.iter_mut().enumerate() {
-            let r = self.references[i].value(k_i);
-            self.out.push(servo.handle_sample(r, self.newest[i]).i);
-        }
-        if self.out.iter().any(|v| !v.is_finite()) {
-            return Err(NoPlan::NonFinite);
-        }
-        self.history.record_plan(k_i, &self.out);
-        self.counters.plans += 1;
-        Ok(PlanView {
-            computed_at: k,
-            first_step: k,
-            inputs_per_step: self.out.len(),
-            inputs: &self.out,
+        let servos = &mut self.servos;
+        self.channels.tick(k, |i, reference, output| {
+            servos[i].handle_sample(reference, output).i
         })
     }
 
     fn counters(&self) -> LawCounters {
-        LawCounters::Pid(self.counters)
+        LawCounters::Pid(self.channels.counters())
     }
 
     fn handle_resume(&mut self) {
@@ -349,25 +259,14 @@ impl ControlLaw for ServoLaw {
     }
 
     fn hand_over(&self) -> HandOver {
-        self.history.hand_over()
+        self.channels.hand_over()
     }
 
     fn take_over(&mut self, from: &HandOver) {
-        self.history.take_over(from);
-        self.last_tick = from.last_tick;
-        let Some(measured) = from
-            .newest_measured_output()
-            .filter(|e| e.values.len() == self.servos.len())
-        else {
+        let Some(point) = self.channels.take_over(from) else {
             return;
         };
-        self.newest_k = Some(measured.step);
-        self.newest.copy_from_slice(&measured.values);
-        let next = from.last_tick.map_or(0, |k| k.saturating_add(1));
-        let Some(applied) = from.input_at(next).filter(|u| u.len() == self.servos.len()) else {
-            return;
-        };
-        for (servo, &u) in self.servos.iter_mut().zip(applied) {
+        for (servo, &u) in self.servos.iter_mut().zip(point.applied) {
             servo.reset(u);
         }
     }
