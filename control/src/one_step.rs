@@ -8,11 +8,11 @@
 use ncs_protocol::PlanView;
 use ncs_protocol::time::TimeDelta;
 
+use crate::counters::PidCounters;
 use crate::history::{
     HandOver, HistoryShape, InputHistoryMode, LoopHistory, NoPlanInput, SampleError,
 };
 use crate::law::NoPlan;
-use crate::pid::PidCounters;
 use crate::reference::Reference;
 use crate::ring::SlotState;
 
