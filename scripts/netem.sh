@@ -6,9 +6,10 @@
 #   scripts/netem.sh [--dry-run] clear DEV
 #
 # The commands come from `netem-relay tc --config FILE --dev DEV --flow FLOW`; what netem
-# cannot express (juggling, preserve-order, the FIFO step channel, ...) is printed as
+# cannot express (preserve-order, the FIFO step channel, ...) is printed as
 # "# not expressible" lines and left out, so read them before trusting a run. netem shapes
-# the EGRESS of DEV: apply each direction on the host that sends it.
+# the EGRESS of DEV: apply each direction on the host that sends it. With the nodes' ports
+# in the file's [nodes], only the loop's UDP packets are shaped (clock sync and ssh are not).
 #
 # Refuses (exit 69, EX_UNAVAILABLE) when the kernel has no sch_netem, before touching
 # anything. --dry-run prints the commands and runs nothing.

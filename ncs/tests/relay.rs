@@ -736,25 +736,79 @@ fn tc_prints_the_netem_command_and_what_it_cannot_express() {
         String::from_utf8_lossy(&out.stderr)
     );
     println!("{text}");
+    // Three bounces: four crossings summed into one netem (4 x 10 ms; the jitter's spread
+    // doubles; 1 - 0.95^4 lost), the single crossing as a comment.
     assert!(
         text.lines().any(|l| l
-            == "tc qdisc replace dev veth0 root netem delay 10ms 1ms distribution normal loss random 5%"),
+            == "tc qdisc replace dev veth0 root netem delay 40ms 2ms distribution normal loss random 18.5494%"),
+        "{text}"
+    );
+    assert!(
+        text.lines().any(|l| l
+            == "# tc qdisc replace dev veth0 root netem delay 10ms 1ms distribution normal loss random 5%"),
         "{text}"
     );
     assert!(
         text.contains("# not expressible: delay.preserve-order"),
         "{text}"
     );
-    assert!(text.contains("# not expressible: juggle"), "{text}");
-    // The juggled crossings summed into one netem profile, as a comment.
+    // No port in [nodes]: the command shapes everything, and says how to narrow it.
     assert!(
-        text.lines().any(
-            |l| l.starts_with("# tc qdisc replace dev veth0 root netem delay")
-                && l.contains("distribution normal loss random")
-        ),
+        text.contains("shape EVERY packet of veth0; pass --uplink-port PORT"),
         "{text}"
     );
     assert!(!text.contains("downlink"));
+}
+
+#[test]
+fn tc_shapes_only_the_loops_ports_when_they_are_known() {
+    let scratch = test_dir("tc-ports");
+    let dir = scratch.path().to_path_buf();
+    let network = format!(
+        "[nodes.controller]\nid = 3\naddress = \"10.0.0.3:7002\"\n\
+         [nodes.actuator]\nid = 4\naddress = \"10.0.0.4:7004\"\n{TC_NETWORK}"
+    );
+    let file = write_experiment(&dir, &network);
+    let tc = |extra: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_netem-relay"))
+            .args(["tc", "--config", file.to_str().unwrap(), "--dev", "eth0"])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    let text = tc(&[]);
+    println!("{text}");
+    let commands: Vec<&str> = text.lines().filter(|l| l.starts_with("tc ")).collect();
+    assert_eq!(commands.len(), 5, "{text}");
+    assert!(commands[0].starts_with("tc qdisc replace dev eth0 root handle 1: prio bands 5"));
+    assert!(
+        commands[1].starts_with("tc qdisc replace dev eth0 parent 1:4 handle 40: netem delay 40ms")
+    );
+    assert_eq!(
+        commands[2],
+        "tc filter replace dev eth0 parent 1: protocol ip prio 4 u32 match ip protocol 17 0xff \
+         match ip dport 7002 0xffff flowid 1:4"
+    );
+    // The downlink has no impairment: a band with an empty netem, filtered to the actuator.
+    assert!(commands[3].starts_with("tc qdisc replace dev eth0 parent 1:5 handle 50: netem"));
+    assert!(
+        commands[4].contains("match ip dport 7004 0xffff flowid 1:5"),
+        "{text}"
+    );
+    // A flag overrides the file's port; --unfiltered goes back to one root netem.
+    assert!(tc(&["--flow", "uplink", "--uplink-port", "9000"]).contains("dport 9000 0xffff"));
+    let unfiltered = tc(&["--flow", "uplink", "--unfiltered"]);
+    assert!(
+        unfiltered.contains("tc qdisc replace dev eth0 root netem delay 40ms")
+            && !unfiltered.contains("filter"),
+        "{unfiltered}"
+    );
 }
 
 fn netem_sh() -> PathBuf {
@@ -793,7 +847,7 @@ fn netem_sh_refuses_without_sch_netem_and_dry_runs() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(
-        text.contains("tc qdisc replace dev lo root netem delay 10ms 1ms"),
+        text.contains("tc qdisc replace dev lo root netem delay 40ms 2ms"),
         "{text}"
     );
     let out = Command::new("sh")

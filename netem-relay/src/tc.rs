@@ -47,13 +47,95 @@ fn with_correlation(
     }
 }
 
+/// Where a netem qdisc goes: the root of the device (it shapes every packet the device sends),
+/// or one band of a [`prio_root`] that only the packets a [`port_filter`] picks reach.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Attach {
+    /// `root`: every egress packet of the device.
+    Root,
+    /// `parent 1:BAND handle BAND0:`: band `BAND` (4 or above) of the prio root.
+    Band(u8),
+}
+
+/// The bands of the prio root [`prio_root`] installs: the kernel's three default bands (every
+/// unfiltered packet, in its usual priority order, unshaped) and one netem band per direction.
+pub const PRIO_BANDS: u8 = 5;
+
+/// The band the uplink's netem sits in under [`prio_root`].
+pub const UPLINK_BAND: u8 = 4;
+
+/// The band the downlink's netem sits in under [`prio_root`].
+pub const DOWNLINK_BAND: u8 = 5;
+
+/// The command that installs a `prio` root qdisc on `device` with [`PRIO_BANDS`] bands: the
+/// kernel's default priority map sends every packet to bands 1 to 3, which have no netem, so
+/// only what a [`port_filter`] moves to a netem band is shaped (clock sync, ssh and the rest
+/// of the host's traffic are not).
+pub fn prio_root(device: &str) -> TcCommand {
+    let mut args = words(&[
+        "qdisc", "replace", "dev", device, "root", "handle", "1:", "prio",
+    ]);
+    args.push("bands".into());
+    args.push(PRIO_BANDS.to_string());
+    args.push("priomap".into());
+    // Linux's default priomap (TC_PRIO_* to bands 0..2), so unfiltered traffic keeps its order.
+    args.extend(
+        [
+            "1", "2", "2", "2", "1", "2", "0", "0", "1", "1", "1", "1", "1", "1", "1", "1",
+        ]
+        .map(String::from),
+    );
+    TcCommand {
+        args,
+        unsupported: Vec::new(),
+    }
+}
+
+/// The command that sends UDP datagrams to destination port `port` into netem band `band` of
+/// the [`prio_root`] (`ipv6` selects the IPv6 header's fields).
+pub fn port_filter(device: &str, band: u8, port: u16, ipv6: bool) -> TcCommand {
+    let (protocol, header) = if ipv6 { ("ipv6", "ip6") } else { ("ip", "ip") };
+    let mut args = words(&[
+        "filter", "replace", "dev", device, "parent", "1:", "protocol", protocol, "prio",
+    ]);
+    args.push(band.to_string());
+    args.extend(words(&[
+        "u32", "match", header, "protocol", "17", "0xff", "match", header,
+    ]));
+    args.push("dport".into());
+    args.push(port.to_string());
+    args.push("0xffff".into());
+    args.push("flowid".into());
+    args.push(format!("1:{band}"));
+    TcCommand {
+        args,
+        unsupported: Vec::new(),
+    }
+}
+
+fn words(list: &[&str]) -> Vec<String> {
+    list.iter().map(|s| s.to_string()).collect()
+}
+
 /// The command that installs `profile` as the root qdisc of `device` (`replace`, so it works
 /// whether or not a qdisc is there).
 pub fn netem_command(profile: &Profile, device: &str) -> TcCommand {
-    let mut args: Vec<String> = ["qdisc", "replace", "dev", device, "root", "netem"]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
+    netem_command_at(profile, device, Attach::Root)
+}
+
+/// The command that installs `profile` as a netem qdisc of `device` at `attach`.
+pub fn netem_command_at(profile: &Profile, device: &str, attach: Attach) -> TcCommand {
+    let mut args = words(&["qdisc", "replace", "dev", device]);
+    match attach {
+        Attach::Root => args.push("root".into()),
+        Attach::Band(band) => {
+            args.push("parent".into());
+            args.push(format!("1:{band}"));
+            args.push("handle".into());
+            args.push(format!("{band}0:"));
+        }
+    }
+    args.push("netem".into());
     let mut unsupported = Vec::new();
     let mut skip = |feature, reason| unsupported.push(Unsupported { feature, reason });
 
@@ -207,6 +289,31 @@ mod tests {
         let profile: Profile = toml::from_str(toml_text).unwrap();
         profile.check().unwrap();
         netem_command(&profile, "eth0")
+    }
+
+    #[test]
+    fn a_band_netem_sits_under_the_prio_root_and_the_filter_picks_udp_to_one_port() {
+        let profile: Profile = toml::from_str("[delay]\nbase = \"10ms\"\n").unwrap();
+        assert_eq!(
+            netem_command_at(&profile, "eth0", Attach::Band(UPLINK_BAND)).to_string(),
+            "tc qdisc replace dev eth0 parent 1:4 handle 40: netem delay 10ms"
+        );
+        assert_eq!(
+            prio_root("eth0").to_string(),
+            "tc qdisc replace dev eth0 root handle 1: prio bands 5 priomap 1 2 2 2 1 2 0 0 1 1 1 1 1 1 1 1"
+        );
+        assert_eq!(
+            port_filter("eth0", DOWNLINK_BAND, 7004, false).to_string(),
+            "tc filter replace dev eth0 parent 1: protocol ip prio 5 u32 match ip protocol 17 0xff \
+             match ip dport 7004 0xffff flowid 1:5"
+        );
+        assert!(
+            port_filter("eth0", UPLINK_BAND, 7002, true)
+                .to_string()
+                .contains(
+                    "protocol ipv6 prio 4 u32 match ip6 protocol 17 0xff match ip6 dport 7002"
+                )
+        );
     }
 
     #[test]

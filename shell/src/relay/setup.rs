@@ -35,6 +35,15 @@ pub struct TcArgs {
     /// Which direction(s).
     #[arg(long, value_enum, default_value_t = FlowChoice::Both)]
     pub flow: FlowChoice,
+    /// UDP port the uplink's packets go to (default: the controller's port in `[nodes]`).
+    #[arg(long, value_name = "PORT")]
+    pub uplink_port: Option<u16>,
+    /// UDP port the downlink's packets go to (default: the actuator's port in `[nodes]`).
+    #[arg(long, value_name = "PORT")]
+    pub downlink_port: Option<u16>,
+    /// Shape every packet the device sends (one root netem) instead of only the loop's.
+    #[arg(long)]
+    pub unfiltered: bool,
 }
 
 /// Which `[network]` direction(s) a relay carries.
@@ -499,28 +508,81 @@ pub fn configure(run: &RunArgs) -> Result<(RelayConfig, Option<Experiment>), Str
 
 /// The nearest kernel netem commands for the file's `[network]`, and what netem cannot express.
 pub fn tc(args: &TcArgs) -> Result<String, String> {
+    use netem_relay::tc::{Attach, DOWNLINK_BAND, UPLINK_BAND};
     let exp = Experiment::load(&args.config).map_err(|e| e.to_string())?;
     let mut out = String::new();
     out.push_str(
         "# Kernel netem equivalent of the [network] section. Each command goes on the egress\n\
          # device of the host that sends that direction's packets.\n",
     );
-    for (name, path, wanted) in [
-        (
-            "uplink",
-            &exp.network.uplink,
-            args.flow != FlowChoice::Downlink,
-        ),
-        (
-            "downlink",
-            &exp.network.downlink,
-            args.flow != FlowChoice::Uplink,
-        ),
-    ] {
-        if !wanted {
-            continue;
+    struct Direction<'a> {
+        name: &'static str,
+        path: &'a PathConfig,
+        band: u8,
+        port: Option<u16>,
+        ipv6: bool,
+        receiver: Role,
+        flag: &'static str,
+    }
+    let destination = |role: Role, given: Option<u16>| {
+        let address = exp.nodes.node(role).address.parse::<SocketAddr>().ok();
+        let port = given.or(address.map(|a| a.port())).filter(|p| *p != 0);
+        (port, address.is_some_and(|a| a.is_ipv6()))
+    };
+    let mut directions = Vec::new();
+    if args.flow != FlowChoice::Downlink {
+        let (port, ipv6) = destination(Role::Controller, args.uplink_port);
+        directions.push(Direction {
+            name: "uplink",
+            path: &exp.network.uplink,
+            band: UPLINK_BAND,
+            port,
+            ipv6,
+            receiver: Role::Controller,
+            flag: "--uplink-port",
+        });
+    }
+    if args.flow != FlowChoice::Uplink {
+        let (port, ipv6) = destination(Role::Actuator, args.downlink_port);
+        directions.push(Direction {
+            name: "downlink",
+            path: &exp.network.downlink,
+            band: DOWNLINK_BAND,
+            port,
+            ipv6,
+            receiver: Role::Actuator,
+            flag: "--downlink-port",
+        });
+    }
+    let unknown: Vec<&Direction<'_>> = directions.iter().filter(|d| d.port.is_none()).collect();
+    let filtered = !args.unfiltered && unknown.is_empty();
+    if filtered {
+        out.push_str(
+            "# Only the loop's UDP packets are shaped (a prio root, one netem band per direction, a \
+             port filter);\n# clock sync, ssh and the host's other traffic pass unshaped.\n",
+        );
+        out.push_str(&format!("{}\n", netem_relay::tc::prio_root(&args.dev)));
+    } else if !args.unfiltered {
+        for d in &unknown {
+            out.push_str(&format!(
+                "# the {} port is not known ([nodes.{}] address {:?}; port 0 is chosen at launch): \
+                 the commands shape EVERY packet of {}; pass {} PORT to shape only the loop's\n",
+                d.receiver,
+                d.receiver,
+                exp.nodes.node(d.receiver).address,
+                args.dev,
+                d.flag
+            ));
         }
-        out.push_str(&format!("# {name}\n"));
+    }
+    for d in &directions {
+        let path = d.path;
+        out.push_str(&format!("# {}\n", d.name));
+        let attach = if filtered {
+            Attach::Band(d.band)
+        } else {
+            Attach::Root
+        };
         let profile = match &path.schedule {
             Some(s) => {
                 let first = s
@@ -533,7 +595,7 @@ pub fn tc(args: &TcArgs) -> Result<String, String> {
                      is the schedule's first profile (switch with `tc qdisc change` yourself)\n",
                 );
                 for (pname, p) in &s.profiles {
-                    let command = netem_relay::tc::netem_command(p, &args.dev);
+                    let command = netem_relay::tc::netem_command_at(p, &args.dev, attach);
                     let missing: Vec<&str> =
                         command.unsupported.iter().map(|u| u.feature).collect();
                     let note = if missing.is_empty() {
@@ -547,28 +609,40 @@ pub fn tc(args: &TcArgs) -> Result<String, String> {
             }
             None => path.profile.clone(),
         };
-        let command = netem_relay::tc::netem_command(&profile, &args.dev);
+        // A juggled direction: the crossings summed into one profile when netem can sum them,
+        // so the command gives a packet the delay and loss the run gives it end to end.
+        let aggregate = (path.juggle > 0 && path.schedule.is_none())
+            .then(|| aggregate_profile(path))
+            .flatten();
+        let command = match &aggregate {
+            Some(aggregate) => {
+                let one = netem_relay::tc::netem_command_at(&profile, &args.dev, attach);
+                out.push_str(&format!(
+                    "# juggle: the crossings summed into one netem ({}; the jitter of their sum as a \
+                     normal of the same spread); one crossing is:\n# {one}\n",
+                    path.effective()
+                ));
+                netem_relay::tc::netem_command_at(aggregate, &args.dev, attach)
+            }
+            None => netem_relay::tc::netem_command_at(&profile, &args.dev, attach),
+        };
         out.push_str(&format!("{command}\n"));
         for u in &command.unsupported {
             out.push_str(&format!("# not expressible: {}: {}\n", u.feature, u.reason));
         }
-        if path.juggle > 0 {
+        if path.juggle > 0 && aggregate.is_none() {
             out.push_str(&format!(
                 "# not expressible: juggle: netem applies a profile once; {} bounces between \
                  two relay hops need the relay (or {} chained netem hops)\n",
                 path.juggle,
                 path.juggle + 1
             ));
-            if path.schedule.is_none()
-                && let Some(aggregate) = aggregate_profile(path)
-            {
-                let command = netem_relay::tc::netem_command(&aggregate, &args.dev);
-                out.push_str(&format!(
-                    "# aggregate equivalent of the {} crossings ({}; the jitter of their sum as a normal of the same spread):\n# {command}\n",
-                    path.juggle + 1,
-                    path.effective()
-                ));
-            }
+        }
+        if filtered && let Some(port) = d.port {
+            out.push_str(&format!(
+                "{}\n",
+                netem_relay::tc::port_filter(&args.dev, d.band, port, d.ipv6)
+            ));
         }
     }
     Ok(out)
@@ -595,9 +669,10 @@ fn aggregate_profile(path: &ncs_experiment::PathConfig) -> Option<netem_relay::P
     let jitter_ns = d.jitter.as_nanos_f64() * sd * crossings.sqrt();
     let mut profile = path.profile.clone();
     profile.delay.base = netem_relay::Span::from_nanos(u64::try_from(mean.as_nanos()).ok()?);
-    profile.delay.jitter = netem_relay::Span::from_nanos(jitter_ns.round() as u64);
+    // Microseconds and a millionth of loss: finer than netem resolves, and readable.
+    profile.delay.jitter = netem_relay::Span::from_nanos((jitter_ns / 1e3).round() as u64 * 1000);
     profile.delay.distribution = Distribution::Normal;
-    profile.loss = match netem_relay::Probability::new(loss) {
+    profile.loss = match netem_relay::Probability::new((loss * 1e6).round() / 1e6) {
         Some(p) if !p.is_zero() => LossConfig::Bernoulli(BernoulliConfig {
             probability: p,
             correlation: netem_relay::Probability::ZERO,
