@@ -15,7 +15,7 @@ shift
 root=$(cd "$(dirname "$0")/.." && pwd)
 bin=${CLOCKSYNC_BIN:-$root/target/release/clocksync}
 [[ -x $bin ]] || { echo "no binary at $bin: cargo build --release -p ncs --bin clocksync" >&2; exit 69; }
-port=$(python3 -c 'import socket; s=socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
+port=$(python3 "$root/scripts/lib/free_ports.py" 1)
 # shellcheck disable=SC2086 # word splitting of the extra flags is intended
 "$bin" serve --listen "127.0.0.1:$port" ${CLOCKSYNC_SERVE_ARGS:-} &
 server=$!

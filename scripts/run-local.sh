@@ -131,12 +131,10 @@ trap 'echo "run-local: interrupted; stopping everything" >&2; exit 130' INT
 trap 'echo "run-local: terminated; stopping everything" >&2; exit 143' TERM
 
 # ---------------------------------------------------------------------------------- ports
-read -r P_CLOCK P_CTRL P_ACT P_UP P_DOWN P_JUA P_JUB P_JDA P_JDB P_SENSOR < <(python3 -c '
-import socket
-s = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(10)]
-for x in s:
-    x.bind(("127.0.0.1", 0))
-print(" ".join(str(x.getsockname()[1]) for x in s))')
+# Drawn from below the kernel's ephemeral range, so no other process's port-0 bind takes one
+# between the pick and the daemon's bind (scripts/lib/free_ports.py).
+read -r P_CLOCK P_CTRL P_ACT P_UP P_DOWN P_JUA P_JUB P_JDA P_JDB P_SENSOR < <(
+    python3 "$ROOT/scripts/lib/free_ports.py" 10)
 LO=127.0.0.1
 CLOCK=$LO:$P_CLOCK
 CTRL=$LO:$P_CTRL
