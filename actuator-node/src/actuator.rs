@@ -6,7 +6,7 @@
 //! ([`ActuatorCore::handle_tick`]):
 //!
 //! 1. in `Running`, the watchdog is checked first: if no *newest* plan has arrived for
-//!    `watchdog-ms` (`now - last_newest >= watchdog`), the core latches into `Safe(Watchdog)`;
+//!    `watchdog` (`now - last_newest >= watchdog`), the core latches into `Safe(Watchdog)`;
 //! 2. the input is chosen: the slot for `k` (`FreshSlot`), or on an empty slot the fallback
 //!    (`Hold` = the newest plan's input for the nearest step if that plan has not been applied
 //!    yet, else the last applied value; `Fallback` = zero or the safe input), or in Holding the

@@ -84,7 +84,7 @@ impl From<RunControl> for Command {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum SafeReason {
-    /// No fresh plan for `watchdog-ms`.
+    /// No fresh plan for `watchdog`.
     Watchdog,
     /// An EmergencyStop command.
     EmergencyStop,

@@ -55,7 +55,7 @@ pub enum TauCaFrom {
     #[default]
     Tick,
     /// From the send time in the plan's envelope. A controller that ticks after `epoch + k h`
-    /// (`controller.tick-offset-us`) sends late by that offset, which this measure leaves
+    /// (`controller.tick-offset`) sends late by that offset, which this measure leaves
     /// out: a plan that arrives in the last offset before a tick misses the tick but counts
     /// one step less.
     SendTime,
@@ -107,7 +107,12 @@ pub struct ActuatorConfig {
     #[serde(default)]
     pub safe_input: Vec<f64>,
     /// Enter the (latched) safe state when no fresh plan has arrived for this long.
-    #[serde(default = "default_watchdog_ms")]
+    /// Written with its unit (`watchdog = "100ms"`); kept in milliseconds.
+    #[serde(
+        rename = "watchdog",
+        default = "default_watchdog_ms",
+        with = "ncs_protocol::unit_serde::millis_f64"
+    )]
     pub watchdog_ms: f64,
     /// Lower input limits, one per input; empty means unbounded.
     #[serde(default)]
@@ -118,11 +123,15 @@ pub struct ActuatorConfig {
     /// Largest change of each input from one tick to the next; empty means unlimited.
     #[serde(default)]
     pub max_change_per_tick: Vec<f64>,
-    /// Tick this long after `epoch + k h` (µs, below the period; default 0: on the sample
-    /// grid). With the offset past the controller's send time plus the transit, the plan
+    /// Tick this long after `epoch + k h` (below the period, written with its unit, e.g.
+    /// `tick-offset = "500us"`; kept in µs; default 0: on the sample grid). With the offset past the controller's send time plus the transit, the plan
     /// computed from sample k is applied from tick k instead of k + 1: the thesis's Ch. 4
     /// timing (τca = 0 on a direct link), up to a fractional input delay `offset / h`.
-    #[serde(default)]
+    #[serde(
+        rename = "tick-offset",
+        default,
+        with = "ncs_protocol::unit_serde::micros_u64"
+    )]
     pub tick_offset_us: u64,
     /// When inputs are applied: `"on-tick"` (default) or `"on-arrival"`.
     #[serde(default)]
@@ -203,7 +212,7 @@ fn invalid(field: &'static str, value: f64, expected: &'static str) -> ConfigErr
 }
 
 impl ActuatorConfig {
-    /// `tick-offset-us` as a duration.
+    /// `tick-offset` as a duration.
     pub fn tick_offset(&self) -> ncs_protocol::time::TimeDelta {
         ncs_protocol::time::TimeDelta::from_micros(
             i64::try_from(self.tick_offset_us).unwrap_or(i64::MAX),
@@ -224,7 +233,7 @@ impl ActuatorConfig {
         }
         if !(self.watchdog_ms.is_finite() && self.watchdog_ms > 0.0) {
             return Err(invalid(
-                "watchdog-ms",
+                "watchdog",
                 self.watchdog_ms,
                 "a positive number of milliseconds",
             ));
@@ -330,7 +339,7 @@ mod tests {
             buffer-capacity = 32
             fallback = "safe"
             safe-input = [0.0, -1.0]
-            watchdog-ms = 50
+            watchdog = "50ms"
             input-min = [-42.0, -42.0]
             input-max = [42.0, 42.0]
             max-change-per-tick = [5.0, 5.0]
@@ -373,7 +382,7 @@ mod tests {
                     watchdog_ms: 0.0,
                     ..base.clone()
                 },
-                "watchdog-ms",
+                "watchdog",
             ),
             (
                 ActuatorConfig {

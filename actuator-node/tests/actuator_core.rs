@@ -714,7 +714,7 @@ fn first_tick_at_or_after(t: RefTime, offset: TimeDelta) -> u64 {
     since.div_ceil(h)
 }
 
-/// Plans sent 0.5 ms after their tick (`controller.tick-offset-us = 500`), arriving at every
+/// Plans sent 0.5 ms after their tick (`controller.tick-offset = "500us"`), arriving at every
 /// 0.1 ms from 0.6 to 40 ms after their tick: the steps `ceil(tau_ca / h)` that the controller
 /// plans for are the actuator ticks that really pass before the plan's slots can be applied.
 fn tau_ca_steps_match_the_ticks(config: ActuatorConfig) -> Vec<(i64, usize, u64)> {

@@ -55,7 +55,7 @@ impl Driver {
             // freezes (counted as rejected updates), which would measure idle ticks.
             config.reference = ReferenceList::All(ReferenceConfig::Sine {
                 amplitude: 5.0,
-                period: 300.0,
+                period: ncs_protocol::time::TimeDelta::from_millis(3000),
                 phase: 0.0,
                 offset: 0.0,
             });

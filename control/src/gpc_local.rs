@@ -49,9 +49,10 @@ pub struct GpcLocal {
 impl GpcLocal {
     /// Built from the same settings as `gpc-ncs` (estimator, history mode, RLS, schedule and
     /// dead-band settings do not apply).
-    pub fn new(config: &GpcNcsConfig) -> Result<Self, ControllerConfigError> {
+    /// `period` is the loop's `h`, which turns the reference's times into steps.
+    pub fn new(config: &GpcNcsConfig, period: TimeDelta) -> Result<Self, ControllerConfigError> {
         let model = config.model.build()?;
-        let references = config.reference.build(model.outputs())?;
+        let references = config.reference.build(model.outputs(), period)?;
         Self::with_model(config, model, references)
     }
 

@@ -278,7 +278,7 @@ impl GpcNcs {
     /// A controller from its configuration and the sampling period `h`.
     pub fn new(config: &GpcNcsConfig, period: TimeDelta) -> Result<Self, ControllerConfigError> {
         let model = config.model.build()?;
-        let references = config.reference.build(model.outputs())?;
+        let references = config.reference.build(model.outputs(), period)?;
         Self::with_model(config, model, references, period)
     }
 
@@ -1202,7 +1202,7 @@ mod tests {
             [reference]
             kind = "sine"
             amplitude = 5.0
-            period = 200.0
+            period = "2s"
         "#;
         let cfg: GpcNcsConfig = toml::from_str(text).unwrap();
         assert_eq!(cfg.gpc.alpha, 2);

@@ -103,11 +103,12 @@ pub enum ScheduledWeight {
     R,
 }
 
-/// One row of the schedule: the value used while the smoothed delay is below `below-ms`.
+/// One row of the schedule: the value used while the smoothed delay is below `below`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct ScheduleStep {
-    /// Upper bound (exclusive) of the delay band, in ms.
+    /// Upper bound (exclusive) of the delay band (`below = "10ms"`; kept in ms).
+    #[serde(rename = "below", with = "ncs_protocol::unit_serde::millis_f64")]
     pub below_ms: f64,
     /// Weight on every channel in this band.
     pub value: f64,
@@ -126,7 +127,7 @@ pub struct WeightScheduleConfig {
     /// Which weight is scheduled.
     #[serde(default)]
     pub target: ScheduledWeight,
-    /// Bands in increasing `below-ms`; lower bounds are inclusive.
+    /// Bands in increasing `below`; lower bounds are inclusive.
     #[serde(default = "default_table")]
     pub table: Vec<ScheduleStep>,
     /// Value at and above the last band's bound.
@@ -327,7 +328,7 @@ mod tests {
     #[test]
     fn schedule_config_parses_and_checks() {
         let s: WeightScheduleConfig =
-            toml::from_str("enabled = true\ntarget = \"r\"\ntable = [{ below-ms = 15.0, value = 0.3 }]\nabove = 0.05\n").unwrap();
+            toml::from_str("enabled = true\ntarget = \"r\"\ntable = [{ below = \"15ms\", value = 0.3 }]\nabove = 0.05\n").unwrap();
         assert_eq!(
             (s.enabled, s.target, s.weight(14.0), s.weight(15.0)),
             (true, ScheduledWeight::R, 0.3, 0.05)

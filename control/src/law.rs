@@ -350,7 +350,7 @@ mod tests {
         };
         vec![
             Box::new(GpcNcs::new(&GpcNcsConfig::default(), H).unwrap()),
-            Box::new(GpcLocal::new(&GpcNcsConfig::default()).unwrap()),
+            Box::new(GpcLocal::new(&GpcNcsConfig::default(), H).unwrap()),
             Box::new(PidLaw::new(vec![pid; 2], vec![Reference::Constant(1.0); 2], 0.01).unwrap()),
             Box::new(Mpc::new(&MpcConfig::default(), H).unwrap()),
             Box::new(

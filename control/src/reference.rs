@@ -11,6 +11,8 @@
 //! in the plant's physical units (mm); the controller scales them.
 
 use nalgebra::{DMatrix, DVector};
+use ncs_protocol::time::TimeDelta;
+use ncs_protocol::unit_serde::delta;
 use serde::{Deserialize, Serialize};
 
 /// Why a reference could not be built.
@@ -302,7 +304,11 @@ impl Reference {
     }
 }
 
-/// A reference as written in the experiment file (steps are sample indices).
+/// A reference as written in the experiment file. Every instant and length is a time with its
+/// unit (`at = "1s"`, `period = "6.28s"`); the controller turns it into steps of the run's
+/// period `h` when it builds the reference: an instant `t` is the first step `k` with
+/// `k h >= t` (as for `[[controller.switch]]`), a period is `T / h` steps (not rounded). There
+/// is no step-count form, so a file describes the same trajectory at any period.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields, tag = "kind")]
 pub enum ReferenceConfig {
@@ -311,15 +317,15 @@ pub enum ReferenceConfig {
         /// Move amplitude (mm).
         #[serde(default = "default_amplitude")]
         amplitude: f64,
-        /// Start of the first move (step).
-        #[serde(default = "default_first")]
-        first: i64,
-        /// Steps per move.
-        #[serde(default = "default_duration")]
-        duration: i64,
-        /// Rest steps between moves.
-        #[serde(default = "default_dwell")]
-        dwell: i64,
+        /// Start of the first move.
+        #[serde(default = "default_first", with = "delta")]
+        first: TimeDelta,
+        /// Length of each move.
+        #[serde(default = "default_duration", with = "delta")]
+        duration: TimeDelta,
+        /// Rest between moves.
+        #[serde(default = "default_dwell", with = "delta")]
+        dwell: TimeDelta,
         /// Number of moves.
         #[serde(default = "default_moves")]
         moves: usize,
@@ -336,8 +342,9 @@ pub enum ReferenceConfig {
     Sine {
         /// Amplitude.
         amplitude: f64,
-        /// Period in steps.
-        period: f64,
+        /// Period.
+        #[serde(with = "delta")]
+        period: TimeDelta,
         /// Phase in radians.
         #[serde(default)]
         phase: f64,
@@ -349,16 +356,18 @@ pub enum ReferenceConfig {
     Square {
         /// Amplitude.
         amplitude: f64,
-        /// Period in steps.
-        period: f64,
+        /// Period.
+        #[serde(with = "delta")]
+        period: TimeDelta,
         /// Offset.
         #[serde(default)]
         offset: f64,
     },
     /// See [`Reference::Step`].
     Step {
-        /// First step at the new value.
-        at: i64,
+        /// When the new value starts (from the run's epoch).
+        #[serde(with = "delta")]
+        at: TimeDelta,
         /// Value before.
         #[serde(default)]
         before: f64,
@@ -376,10 +385,12 @@ pub enum ReferenceConfig {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct SegmentConfig {
-    /// Start step.
-    pub start: i64,
-    /// End step.
-    pub end: i64,
+    /// When the move starts.
+    #[serde(with = "delta")]
+    pub start: TimeDelta,
+    /// When it ends.
+    #[serde(with = "delta")]
+    pub end: TimeDelta,
     /// Target value.
     pub to: f64,
 }
@@ -387,17 +398,28 @@ pub struct SegmentConfig {
 fn default_amplitude() -> f64 {
     10.0
 }
-fn default_first() -> i64 {
-    50
+fn default_first() -> TimeDelta {
+    TimeDelta::from_millis(500)
 }
-fn default_duration() -> i64 {
-    200
+fn default_duration() -> TimeDelta {
+    TimeDelta::from_millis(2000)
 }
-fn default_dwell() -> i64 {
-    100
+fn default_dwell() -> TimeDelta {
+    TimeDelta::from_millis(1000)
 }
 fn default_moves() -> usize {
     5
+}
+
+/// The first step `k` with `k h >= t`.
+fn step_at(t: TimeDelta, period: TimeDelta) -> i64 {
+    let (t, h) = (t.as_nanos(), period.as_nanos().max(1));
+    t.div_euclid(h) + i64::from(t.rem_euclid(h) != 0)
+}
+
+/// `t / h` in steps, not rounded.
+fn steps_in(t: TimeDelta, period: TimeDelta) -> f64 {
+    t.as_nanos() as f64 / period.as_nanos().max(1) as f64
 }
 
 impl Default for ReferenceConfig {
@@ -413,8 +435,8 @@ impl Default for ReferenceConfig {
 }
 
 impl ReferenceConfig {
-    /// Builds the reference.
-    pub fn build(&self) -> Result<Reference, ReferenceError> {
+    /// Builds the reference for a loop with period `period` (times become steps).
+    pub fn build(&self, period: TimeDelta) -> Result<Reference, ReferenceError> {
         let finite = |v: f64, name| {
             if v.is_finite() {
                 Ok(())
@@ -429,6 +451,7 @@ impl ReferenceConfig {
                 Err(ReferenceError::Parameter("period"))
             }
         };
+        let h = period;
         Ok(match self {
             Self::Alternating {
                 amplitude,
@@ -438,13 +461,19 @@ impl ReferenceConfig {
                 moves,
             } => {
                 finite(*amplitude, "amplitude")?;
+                let first = step_at(*first, period);
+                // Lengths round up to whole steps, as instants do.
+                let (duration, dwell) = (step_at(*duration, period), step_at(*dwell, period));
                 Reference::Quintic(QuinticPath::alternating(
-                    *amplitude, *first, *duration, *dwell, *moves,
+                    *amplitude, first, duration, dwell, *moves,
                 )?)
             }
             Self::Quintic { initial, segments } => {
                 finite(*initial, "initial")?;
-                let moves: Vec<_> = segments.iter().map(|s| (s.start, s.end, s.to)).collect();
+                let moves: Vec<_> = segments
+                    .iter()
+                    .map(|s| (step_at(s.start, period), step_at(s.end, period), s.to))
+                    .collect();
                 Reference::Quintic(QuinticPath::rest_to_rest(*initial, &moves)?)
             }
             Self::Sine {
@@ -456,10 +485,11 @@ impl ReferenceConfig {
                 finite(*amplitude, "amplitude")?;
                 finite(*phase, "phase")?;
                 finite(*offset, "offset")?;
-                period_ok(*period)?;
+                let period = steps_in(*period, h);
+                period_ok(period)?;
                 Reference::Sine {
                     amplitude: *amplitude,
-                    period: *period,
+                    period,
                     phase: *phase,
                     offset: *offset,
                 }
@@ -471,10 +501,11 @@ impl ReferenceConfig {
             } => {
                 finite(*amplitude, "amplitude")?;
                 finite(*offset, "offset")?;
-                period_ok(*period)?;
+                let period = steps_in(*period, h);
+                period_ok(period)?;
                 Reference::Square {
                     amplitude: *amplitude,
-                    period: *period,
+                    period,
                     offset: *offset,
                 }
             }
@@ -482,7 +513,7 @@ impl ReferenceConfig {
                 finite(*before, "before")?;
                 finite(*after, "after")?;
                 Reference::Step {
-                    at: *at,
+                    at: step_at(*at, period),
                     before: *before,
                     after: *after,
                 }
@@ -545,15 +576,15 @@ impl Default for ReferenceList {
 }
 
 impl ReferenceList {
-    /// Builds `p` references.
-    pub fn build(&self, p: usize) -> Result<Vec<Reference>, ReferenceError> {
+    /// Builds `p` references for a loop with period `period`.
+    pub fn build(&self, p: usize, period: TimeDelta) -> Result<Vec<Reference>, ReferenceError> {
         match self {
             Self::All(one) => {
-                let r = one.build()?;
+                let r = one.build(period)?;
                 Ok(vec![r; p])
             }
             Self::PerOutput(list) if list.len() == p => {
-                list.iter().map(ReferenceConfig::build).collect()
+                list.iter().map(|r| r.build(period)).collect()
             }
             Self::PerOutput(list) => Err(ReferenceError::Count {
                 got: list.len(),
@@ -638,9 +669,12 @@ mod tests {
         close(q.acceleration(100.0), 0.0, 1e-12);
     }
 
+    /// The period the step counts of these tests were written for.
+    const H: TimeDelta = TimeDelta::from_millis(10);
+
     #[test]
     fn default_path_matches_regression_setup() {
-        let r = ReferenceConfig::default().build().unwrap();
+        let r = ReferenceConfig::default().build(H).unwrap();
         assert_eq!(r.value(0), 0.0);
         assert_eq!(r.value(50), 0.0);
         close(r.value(150), 5.0, 1e-12);
@@ -665,20 +699,20 @@ mod tests {
     fn periodic_and_step_references() {
         let sine = ReferenceConfig::Sine {
             amplitude: 2.0,
-            period: 100.0,
+            period: TimeDelta::from_millis(1000),
             phase: 0.0,
             offset: 1.0,
         }
-        .build()
+        .build(H)
         .unwrap();
         close(sine.value(25), 3.0, 1e-12);
         close(sine.value(75), -1.0, 1e-12);
         let sq = ReferenceConfig::Square {
             amplitude: 1.0,
-            period: 10.0,
+            period: TimeDelta::from_millis(100),
             offset: 0.0,
         }
-        .build()
+        .build(H)
         .unwrap();
         assert_eq!(
             (
@@ -691,21 +725,21 @@ mod tests {
             (1.0, 1.0, -1.0, -1.0, 1.0)
         );
         let st = ReferenceConfig::Step {
-            at: 10,
+            at: TimeDelta::from_millis(95),
             before: 0.0,
             after: 3.0,
         }
-        .build()
+        .build(H)
         .unwrap();
         assert_eq!((st.value(9), st.value(10)), (0.0, 3.0));
         assert!(
             ReferenceConfig::Sine {
                 amplitude: 1.0,
-                period: 0.0,
+                period: TimeDelta::ZERO,
                 phase: 0.0,
                 offset: 0.0
             }
-            .build()
+            .build(H)
             .is_err()
         );
     }
@@ -713,17 +747,26 @@ mod tests {
     #[test]
     fn config_parses_and_rejects_overlaps() {
         let cfg: ReferenceConfig =
-            toml::from_str("kind = \"quintic\"\nsegments = [{ start = 0, end = 10, to = 1.0 }, { start = 5, end = 20, to = 0.0 }]").unwrap();
+            toml::from_str("kind = \"quintic\"\nsegments = [{ start = \"0s\", end = \"100ms\", to = 1.0 }, { start = \"50ms\", end = \"200ms\", to = 0.0 }]").unwrap();
         assert!(matches!(
-            cfg.build(),
+            cfg.build(H),
             Err(ReferenceError::Segment { start: 5, .. })
         ));
         let cfg: ReferenceConfig =
             toml::from_str("kind = \"alternating\"\namplitude = 5.0").unwrap();
-        close(cfg.build().unwrap().value(250), 5.0, 1e-12);
+        close(cfg.build(H).unwrap().value(250), 5.0, 1e-12);
         assert!(
             toml::from_str::<ReferenceConfig>("kind = \"constant\"\nvalue = 1.0\nextra = 2")
                 .is_err()
         );
+        let step: ReferenceConfig =
+            toml::from_str("kind = \"step\"\nat = \"1s\"\nafter = 1.0").unwrap();
+        let step = step.build(TimeDelta::from_millis(15)).unwrap();
+        // 1 s is not a whole number of 15 ms steps: the first tick at or after it is 67.
+        assert_eq!((step.value(66), step.value(67)), (0.0, 1.0));
+        let bare = toml::from_str::<ReferenceConfig>("kind = \"step\"\nat = 100\nafter = 1.0")
+            .unwrap_err()
+            .to_string();
+        assert!(bare.contains("a duration with a unit"), "{bare}");
     }
 }

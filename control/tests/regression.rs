@@ -79,7 +79,7 @@ fn run_with(ctrl: &mut GpcNcs, plant: Carima, d_sc: usize, d_ca: usize, n: usize
 type Link<'a> = &'a mut dyn FnMut() -> Option<usize>;
 
 fn run_links(ctrl: &mut GpcNcs, plant: Carima, sc: Link<'_>, ca: Link<'_>, n: usize) -> Outcome {
-    let reference = ReferenceConfig::default().build().unwrap();
+    let reference = ReferenceConfig::default().build(H).unwrap();
     let mut sim = Simulator::new(plant);
     let mut to_ctrl: Vec<(usize, SensorPacket)> = Vec::new();
     let mut to_act: Vec<(usize, PlanPacket)> = Vec::new();
@@ -276,8 +276,8 @@ fn r2_integrating_plant_three_plus_three_steps() {
 /// The naive remote GPC (thesis §3.3.1, Fig. 3.4, as this project defines it): newest measurement
 /// as y(k), only u(k) sent, the actuator applies the newest-stamped input and holds it otherwise.
 fn run_naive(plant: Carima, d_sc: usize, d_ca: usize, n: usize) -> Outcome {
-    let mut ctrl = GpcLocal::new(&GpcNcsConfig::default()).unwrap();
-    let reference = ReferenceConfig::default().build().unwrap();
+    let mut ctrl = GpcLocal::new(&GpcNcsConfig::default(), H).unwrap();
+    let reference = ReferenceConfig::default().build(H).unwrap();
     let mut sim = Simulator::new(plant);
     let mut to_ctrl: VecDeque<(usize, u64, [f64; 2])> = VecDeque::new();
     let mut to_act: VecDeque<(usize, i64, [f64; 2])> = VecDeque::new();
@@ -444,7 +444,7 @@ fn rls_keeps_updating_under_persistent_excitation() {
     config.rls.enabled = true;
     config.reference = ReferenceList::All(ReferenceConfig::Sine {
         amplitude: 5.0,
-        period: 300.0,
+        period: TimeDelta::from_millis(3000),
         phase: 0.0,
         offset: 0.0,
     });

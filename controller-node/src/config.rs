@@ -8,7 +8,7 @@
 //! [controller]
 //! strategy = "gpc-ncs"          # or "gpc-local", "pid", "mpc", "hinf"
 //! input-limit = [42.0]          # mA, per input or one for all: the node never sends more
-//! tick-offset-us = 0            # tick this long after epoch + k h (see below)
+//! tick-offset = "0us"          # tick this long after epoch + k h (see below)
 //! switch-rate-limit = [0.5]     # after a law switch: input units per step (optional)
 //!
 //! [[controller.switch]]         # switch laws during the run (crate::switch); optional
@@ -197,11 +197,15 @@ pub struct ControllerConfig {
     /// without one (the thesis's manipulator: 42 mA).
     #[serde(default = "default_input_limit")]
     pub input_limit: Vec<f64>,
-    /// Tick at `epoch + k h + offset` instead of `epoch + k h`, in µs (must be below the
-    /// period). The sensor samples at `epoch + k h` and its packet arrives a little later: with
+    /// Tick at `epoch + k h + offset` instead of `epoch + k h` (must be below the period;
+    /// written with its unit, e.g. `tick-offset = "500us"`; kept in µs). The sensor samples at `epoch + k h` and its packet arrives a little later: with
     /// no offset, sample `k` always misses tick `k` and the loop has one step of `tau_sc` on a
     /// perfect network; an offset of a few hundred µs lets tick `k` use it.
-    #[serde(default)]
+    #[serde(
+        rename = "tick-offset",
+        default,
+        with = "ncs_protocol::unit_serde::micros_u64"
+    )]
     pub tick_offset_us: u64,
     /// GPC settings for `gpc-ncs` and `gpc-local` (model, horizons, weights, estimator, RLS,
     /// dead band, scaling). Its `reference` must be left out: use `reference` above.
@@ -472,8 +476,8 @@ pub enum ConfigError {
     /// The run period is not positive.
     #[error("the control period must be positive, got {0:?}")]
     Period(TimeDelta),
-    /// `tick-offset-us` is not below the period.
-    #[error("controller.tick-offset-us = {offset_us}: must be below the period ({period:?})")]
+    /// `tick-offset` is not below the period.
+    #[error("controller.tick-offset = \"{offset_us}us\": must be below the period ({period:?})")]
     TickOffset {
         /// The offset given.
         offset_us: u64,
@@ -587,7 +591,7 @@ pub enum ConfigError {
     },
     /// The gain was certified for another period.
     #[error(
-        "controller.hinf.gains ({origin}): period-ms = {gains_ms} but the run's period is {run_ms} ms; the certificate holds for its own period only"
+        "controller.hinf.gains ({origin}): period = \"{gains_ms}ms\" but the run's period is {run_ms} ms; the certificate holds for its own period only"
     )]
     HinfPeriod {
         /// File or inline.
@@ -820,7 +824,7 @@ mod tests {
             [reference]
             kind = "sine"
             amplitude = 5.0
-            period = 200.0
+            period = "2s"
             [pid]
             channels = 2
             [[pid.gains]]
@@ -876,7 +880,7 @@ mod tests {
             [reference]
             kind = "sine"
             amplitude = 5.0
-            period = 418.8790204786391
+            period = "6.283185307s"
             [hinf]
             {extra}
             [hinf.gains]
@@ -884,9 +888,9 @@ mod tests {
             k2 = [[6.3553]]
             gamma = 0.061
             source = "given"
-            tau1-ms = 5.0
-            tau2-ms = 60.0
-            period-ms = 15.0
+            tau1 = "5ms"
+            tau2 = "60ms"
+            period = "15ms"
             max-consecutive-dropouts = 2
             robust = false
             "#
@@ -939,7 +943,7 @@ mod tests {
         let c = parse(&hinf_text("")).unwrap();
         let e = c.check(TimeDelta::from_millis(10)).unwrap_err().to_string();
         assert!(
-            e.contains("controller.hinf.gains (inline): period-ms = 15")
+            e.contains("controller.hinf.gains (inline): period = \"15ms\"")
                 && e.contains("run's period is 10 ms"),
             "{e}"
         );
@@ -1024,7 +1028,7 @@ mod tests {
         let check = |text: &str| parse(text).unwrap().check(H).unwrap_err().to_string();
         assert!(check("input-limit = [1.0, 2.0, 3.0]").contains("controller.input-limit has 3"));
         assert!(check("input-limit = [-1.0]").contains("controller.input-limit[0] = -1"));
-        assert!(check("tick-offset-us = 10000").contains("controller.tick-offset-us"));
+        assert!(check("tick-offset = \"10ms\"").contains("controller.tick-offset"));
         assert!(check("[gpc.gpc]\nq = [1.0, 2.0, 3.0]").contains("controller.gpc.gpc.q"));
         assert!(check("[gpc.gpc]\nu-limit = [2.0]").contains("controller.gpc.gpc.u-limit[0]"));
         assert!(check("[gpc.gpc]\nhu-max = 70\ngain-cache = 1").contains("hu-max = 70"));
@@ -1033,7 +1037,7 @@ mod tests {
                 .contains("controller.gpc.reference is not used")
         );
         assert!(
-            check("[reference]\nkind = \"sine\"\namplitude = 1.0\nperiod = -1.0")
+            check("[reference]\nkind = \"sine\"\namplitude = 1.0\nperiod = \"0s\"")
                 .contains("controller.reference")
         );
         assert!(

@@ -346,7 +346,7 @@ impl ControllerNode {
             switches,
         } = config.build(period)?;
         let (p, m) = (first.outputs(), first.inputs());
-        let references = config.reference.build(p)?;
+        let references = config.reference.build(p, period)?;
         let max_values = switches
             .iter()
             .map(|s| s.law.max_plan_steps())
@@ -787,7 +787,7 @@ impl ControllerNode {
     /// it returns `true` the best feasible plan found so far is sent, whole and finite (the
     /// active-set iterates are feasible; counted in the core's `budget-exhausted` and
     /// `deadline-exhausted`). The core reads no clock: the daemon builds `deadline` from
-    /// its monotonic clock and `controller.mpc.qp-budget-us`; the virtual-time testbed calls
+    /// its monotonic clock and `controller.mpc.qp-budget`; the virtual-time testbed calls
     /// [`ControllerNode::handle_tick`], so its runs stay deterministic (the iteration cap
     /// `max-iterations` is then the only budget). The other strategies never call it.
     pub fn handle_tick_with_deadline(

@@ -76,7 +76,7 @@ pub(crate) fn build_law(
     gpc.reference = config.reference.clone();
     Ok(match kind {
         StrategyKind::GpcNcs => Box::new(GpcNcs::new(&gpc, period).map_err(gpc_error)?),
-        StrategyKind::GpcLocal => Box::new(GpcLocal::new(&gpc).map_err(gpc_error)?),
+        StrategyKind::GpcLocal => Box::new(GpcLocal::new(&gpc, period).map_err(gpc_error)?),
         StrategyKind::Pid => {
             let channels = config.pid.per_channel()?;
             if channels.is_empty() {
@@ -86,7 +86,7 @@ pub(crate) fn build_law(
                     max: ncs_protocol::messages::limits::MAX_INPUTS_PER_STEP,
                 });
             }
-            let references = config.reference.build(channels.len())?;
+            let references = config.reference.build(channels.len(), period)?;
             Box::new(
                 PidLaw::new(channels, references, period.as_secs_f64()).map_err(|e| match e {
                     PidLawError::Channel { channel, source } => {
@@ -107,7 +107,7 @@ pub(crate) fn build_law(
         StrategyKind::Mpc => Box::new(Mpc::new(&config.mpc, period).map_err(ConfigError::Mpc)?),
         StrategyKind::Hinf => Box::new(hinf_core(config, period)?),
         StrategyKind::Servo => {
-            let references = config.reference.build(config.servo.channels)?;
+            let references = config.reference.build(config.servo.channels, period)?;
             Box::new(ServoLaw::new(&config.servo, references, period).map_err(ConfigError::Servo)?)
         }
     })
@@ -120,7 +120,7 @@ fn hinf_core(config: &ControllerConfig, period: TimeDelta) -> Result<HinfFeedbac
     let hinf = &config.hinf;
     let period_ms = period.as_nanos() as f64 * 1e-6;
     let model = hinf.feedback_model(period_ms)?;
-    let references = config.reference.build(model.reference_inputs())?;
+    let references = config.reference.build(model.reference_inputs(), period)?;
     let core = HinfFeedback::new(
         &model,
         references,

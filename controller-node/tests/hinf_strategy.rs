@@ -41,12 +41,12 @@ fn config(sequence_length: usize) -> ControllerConfig {
     let text = format!(
         r#"
         strategy = "hinf"
-        tick-offset-us = 500
+        tick-offset = "500us"
         input-limit = [100.0]
         [reference]
         kind = "sine"
         amplitude = 5.0
-        period = 418.8790204786391
+        period = "6.283185307s"
         [hinf]
         sequence-length = {sequence_length}
         [hinf.gains]
@@ -54,9 +54,9 @@ fn config(sequence_length: usize) -> ControllerConfig {
         k2 = [[6.3553]]
         gamma = 0.061
         source = "given"
-        tau1-ms = 5.0
-        tau2-ms = 60.0
-        period-ms = 15.0
+        tau1 = "5ms"
+        tau2 = "60ms"
+        period = "15ms"
         max-consecutive-dropouts = 2
         robust = false
         "#

@@ -163,7 +163,7 @@ fn closed_loop(
     d_ca: u64,
     n: u64,
 ) -> (Outcome, ControllerNode) {
-    let reference = ReferenceConfig::default().build().unwrap();
+    let reference = ReferenceConfig::default().build(H).unwrap();
     let mut peers = Peers::new(None);
     let mut node = started(config, &mut peers);
     let mut plant = Simulator::new(Carima::manipulator_nominal());

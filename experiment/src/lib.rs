@@ -360,6 +360,8 @@ fn parse(text: &str, file: &Path) -> Result<Experiment, ConfigError> {
         }
     };
     let spans = toml::de::DeTable::parse(text).ok();
+    let mut first = first;
+    first.explain_renamed(&doc);
     let mut problems = vec![first];
     while problems.len() < 100 {
         let Some(last) = problems.last() else { break };
@@ -373,6 +375,7 @@ fn parse(text: &str, file: &Path) -> Result<Experiment, ConfigError> {
                 if problems.iter().any(|p| p.path == problem.path) {
                     break;
                 }
+                problem.explain_renamed(&doc);
                 // A table whose bad key was dropped may now miss it: a consequence, not news.
                 problem.consequence = problems.iter().any(|p| {
                     p.path.len() > problem.path.len() && p.path.starts_with(&problem.path)
@@ -451,6 +454,30 @@ impl ParseProblem {
         }
     }
 
+    /// An unknown key that is a known key with its unit in the name (`watchdog-ms`, the
+    /// convention the file does not use: every duration and frequency is a string with its
+    /// unit) is explained by naming the key and the form, with the old value as the example.
+    fn explain_renamed(&mut self, doc: &toml::Table) {
+        let Some(rest) = self.message.strip_prefix("unknown field `") else {
+            return;
+        };
+        let Some((name, expected)) = rest.split_once('`') else {
+            return;
+        };
+        let Some((new, unit)) = renamed_key(name, expected) else {
+            return;
+        };
+        let example = match value_at(doc, &self.path) {
+            Some(toml::Value::Integer(v)) => format!("{v}{unit}"),
+            Some(toml::Value::Float(v)) => format!("{v}{unit}"),
+            _ => format!("1{unit}"),
+        };
+        self.message = format!(
+            "this key is now `{new}` with a unit, e.g. {new} = \"{example}\" (every duration \
+             and frequency is a string with its unit)"
+        );
+    }
+
     /// The dotted key (`controller.switch[0].at`), `None` at the top.
     fn key(&self) -> Option<String> {
         let mut key = String::new();
@@ -466,6 +493,42 @@ impl ParseProblem {
         }
         (!key.is_empty()).then_some(key)
     }
+}
+
+/// The key that replaces `name` and the unit its value takes, when `name` is a key of the
+/// table (listed in serde's `expected` text) with a unit suffix: `watchdog-ms` is `watchdog`
+/// with `ms`, `sample-rate-hz` is `sample-rate` with `Hz`.
+fn renamed_key(name: &str, expected: &str) -> Option<(String, &'static str)> {
+    const SUFFIXES: [(&str, &str); 6] = [
+        ("-ns", "ns"),
+        ("-us", "us"),
+        ("-ms", "ms"),
+        ("-s", "s"),
+        ("-hz", "Hz"),
+        ("-khz", "kHz"),
+    ];
+    SUFFIXES.iter().find_map(|(suffix, unit)| {
+        let new = name.strip_suffix(suffix)?;
+        expected
+            .contains(&format!("`{new}`"))
+            .then(|| (new.to_owned(), *unit))
+    })
+}
+
+/// The value at `path` in `doc`.
+fn value_at<'a>(doc: &'a toml::Table, path: &[PathStep]) -> Option<&'a toml::Value> {
+    let (PathStep::Key(first), rest) = path.split_first()? else {
+        return None;
+    };
+    let mut value = doc.get(first)?;
+    for step in rest {
+        value = match (step, value) {
+            (PathStep::Key(k), toml::Value::Table(t)) => t.get(k)?,
+            (PathStep::Index(i), toml::Value::Array(a)) => a.get(*i)?,
+            _ => return None,
+        };
+    }
+    Some(value)
 }
 
 /// serde's type names (`u64`, `f64`, `a sequence`) in the words of the file's format.

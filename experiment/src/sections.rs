@@ -139,12 +139,12 @@ pub(crate) fn check_sensor(exp: &Experiment, problems: &mut Vec<Problem>) {
     let run_period_ms = exp.run.period.as_millis_f64();
     if (exp.sensor.period_ms - run_period_ms).abs() > 1e-9 {
         problems.push(Problem::new(
-            "sensor.period-ms",
+            "sensor.period",
             format!(
                 "the run's control period ({}, from run.period)",
                 units::format_duration(exp.run.period)
             ),
-            format!("{} ms", exp.sensor.period_ms),
+            format!("\"{}ms\"", exp.sensor.period_ms),
         ));
     }
 }
@@ -269,9 +269,9 @@ pub(crate) fn check_actuator(exp: &Experiment, problems: &mut Vec<Problem>) {
     use actuator_node::config::ConfigError;
     if exp.actuator.tick_offset() >= exp.run.period {
         problems.push(Problem::new(
-            "actuator.tick-offset-us",
+            "actuator.tick-offset",
             format!("an offset below the period ({:?})", exp.run.period),
-            exp.actuator.tick_offset_us,
+            format!("\"{}us\"", exp.actuator.tick_offset_us),
         ));
     }
     match exp.actuator.check() {

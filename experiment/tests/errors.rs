@@ -87,7 +87,7 @@ offset = "5ms"
         "nodes.controller.id",
         "clock.samples",
         "clock.simulated.sensor",
-        "sensor.period-ms",
+        "sensor.period",
     ] {
         assert!(keys.contains(&key), "{key} missing from {keys:?}");
     }
@@ -159,7 +159,7 @@ fn overrides_go_through_the_same_checks() {
         &[
             Override::parse("run.seed=9").unwrap(),
             Override::parse("run.period=5ms").unwrap(),
-            Override::parse("sensor.period-ms=5.0").unwrap(),
+            Override::parse("sensor.period=5ms").unwrap(),
         ],
     )
     .unwrap();
@@ -188,11 +188,11 @@ fn channel_counts_must_match_the_plant() {
 
 #[test]
 fn actuator_tick_offset_must_be_below_the_period() {
-    let text = "[run]\nperiod = \"10ms\"\n[actuator]\ntick-offset-us = 10000\n";
+    let text = "[run]\nperiod = \"10ms\"\n[actuator]\ntick-offset = \"10ms\"\n";
     let error = error_of(text);
-    assert!(error.contains("actuator.tick-offset-us"), "{error}");
+    assert!(error.contains("actuator.tick-offset"), "{error}");
     let ok = Experiment::from_toml_str(
-        "[run]\nperiod = \"10ms\"\n[actuator]\ntick-offset-us = 2000\n",
+        "[run]\nperiod = \"10ms\"\n[actuator]\ntick-offset = \"2ms\"\n",
         "x.toml",
     )
     .unwrap();

@@ -154,7 +154,7 @@ kind = "state-space"
 a = [[0.9]]
 b = [[0.1]]
 c = [[1.0]]
-sample-period-s = 0.01
+sample-period = "0.01s"
 [controller]
 strategy = "pid"
 "#;
@@ -186,4 +186,61 @@ fn counts_and_limits_follow_the_plant_unless_set() {
         Experiment::from_toml_str(&format!("{ONE_OUTPUT_PID}input-limit = [5.0]\n"), "ss.toml")
             .unwrap();
     assert_eq!(set.controller.input_limit, vec![5.0]);
+}
+
+/// Every duration and frequency is a string with its unit: a key with the unit in its name is
+/// refused with the key that replaces it and the form, the old value as the example, and all
+/// of them are listed at once with their lines, with the other problems of the file.
+#[test]
+fn keys_with_a_unit_in_the_name_name_their_replacement() {
+    let text = "[sensor]\nsample-rate-hz = 1000\nperiod-ms = 10.0\n\n[actuator]\nwatchdog-ms = 500.0\n\
+                tick-offset-us = 500\nbuffer-capacity = \"big\"\n\n[controller]\ntick-offset-us = 500\n\
+                [controller.reference]\nkind = \"step\"\nat = 100\nafter = 1.0\n\n\
+                [[plant.disturbances]]\nkind = \"pulse-train\"\ninput = 0\namplitude = 1.0\n\
+                width-s = 0.1\nperiod-s = 6.0\n";
+    let problems = problems_of(text);
+    let expect = [
+        "line 2: key `sensor.sample-rate-hz`: this key is now `sample-rate` with a unit, e.g. sample-rate = \"1000Hz\"",
+        "line 3: key `sensor.period-ms`: this key is now `period` with a unit, e.g. period = \"10ms\"",
+        "line 6: key `actuator.watchdog-ms`: this key is now `watchdog` with a unit, e.g. watchdog = \"500ms\"",
+        "line 7: key `actuator.tick-offset-us`: this key is now `tick-offset` with a unit, e.g. tick-offset = \"500us\"",
+        "line 8: key `actuator.buffer-capacity`",
+        "line 11: key `controller.tick-offset-us`: this key is now `tick-offset` with a unit, e.g. tick-offset = \"500us\"",
+        // Inside a reference (a table tagged by `kind`) the path ends at the table.
+        "line 12: key `controller.reference`: invalid type: `100`, expected a duration with a unit",
+        "line 21: key `plant.disturbances[0].width-s`: this key is now `width` with a unit, e.g. width = \"0.1s\"",
+        "line 22: key `plant.disturbances[0].period-s`: this key is now `period` with a unit, e.g. period = \"6s\"",
+    ];
+    assert_eq!(problems.len(), expect.len(), "{problems:#?}");
+    for (problem, start) in problems.iter().zip(expect) {
+        assert!(
+            problem.starts_with(start),
+            "{problem}\nshould start with\n{start}"
+        );
+    }
+}
+
+/// The new keys read, and a resolved file writes them back in the same form.
+#[test]
+fn durations_and_frequencies_round_trip_through_the_resolved_file() {
+    let text = "[sensor]\nsample-rate = \"2kHz\"\nperiod = \"10ms\"\n[sensor.filter]\ncutoff = \"100Hz\"\n\
+                [actuator]\nwatchdog = \"0.5s\"\ntick-offset = \"0.5ms\"\n\
+                [controller.reference]\nkind = \"step\"\nat = \"1s\"\nafter = 1.0\n";
+    let exp = Experiment::from_toml_str(text, "good.toml").unwrap();
+    assert_eq!(exp.sensor.sample_rate_hz, 2000.0);
+    assert_eq!(exp.sensor.filter.cutoff_hz, 100.0);
+    assert_eq!(exp.actuator.watchdog_ms, 500.0);
+    assert_eq!(exp.actuator.tick_offset_us, 500);
+    let resolved = exp.to_resolved_toml().unwrap();
+    for line in [
+        "sample-rate = \"2kHz\"",
+        "cutoff = \"100Hz\"",
+        "watchdog = \"500ms\"",
+        "tick-offset = \"500us\"",
+        "at = \"1s\"",
+    ] {
+        assert!(resolved.contains(line), "{line} missing from\n{resolved}");
+    }
+    let again = Experiment::from_toml_str(&resolved, "resolved.toml").unwrap();
+    assert_eq!(again, exp);
 }

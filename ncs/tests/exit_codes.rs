@@ -119,7 +119,7 @@ fn a_bad_flag_is_64_everywhere() {
         ),
         (
             env!("CARGO_BIN_EXE_clocksync"),
-            vec!["probe", "--server", "127.0.0.1:9", "--interval-ms", "-1"],
+            vec!["probe", "--server", "127.0.0.1:9", "--interval", "0s"],
         ),
         (
             env!("CARGO_BIN_EXE_netprobe"),

@@ -287,7 +287,7 @@ channels = 2
 
 [actuator]
 inputs = 2
-watchdog-ms = 250.0   # well above the VM's 50-100 ms stalls, so only the end of the plans trips it
+watchdog = "250ms"   # well above the VM's 50-100 ms stalls, so only the end of the plans trips it
 "#
         ),
     )

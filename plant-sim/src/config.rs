@@ -23,9 +23,9 @@
 //! kind = "pulse-train"
 //! input = 0
 //! amplitude = 10.0
-//! width-s = 0.1
-//! period-s = 6.0
-//! start-s = 8.0
+//! width = "100ms"
+//! period = "6s"
+//! start = "8s"
 //! alternate = true
 //! ```
 //!
@@ -197,9 +197,9 @@ mod tests {
             kind = "pulse-train"
             input = 0
             amplitude = 10.0
-            width-s = 0.1
-            period-s = 6.0
-            start-s = 8.0
+            width = "100ms"
+            period = "6s"
+            start = "8s"
             alternate = true
         "#;
         let config: PlantConfig = toml::from_str(text).unwrap();
@@ -232,7 +232,7 @@ mod tests {
             ("kind = \"dc-motor\"", 1, 1),
             ("kind = \"satellite\"\nspring = 0.1", 1, 1),
             (
-                "kind = \"state-space\"\na = [[0.5]]\nb = [[1.0, 2.0]]\nc = [[1.0], [2.0]]\nsample-period-s = 0.01",
+                "kind = \"state-space\"\na = [[0.5]]\nb = [[1.0, 2.0]]\nc = [[1.0], [2.0]]\nsample-period = \"10ms\"",
                 2,
                 2,
             ),
@@ -284,7 +284,7 @@ mod tests {
             "kind = \"thesis-arx\"",
             "kind = \"hydraulic\"",
             "kind = \"thesis-ss\"",
-            "kind = \"state-space\"\na = [[0.5, 0.0], [0.0, 0.5]]\nb = [[1.0], [1.0]]\nc = [[1.0, 0.0]]\nsample-period-s = 0.01",
+            "kind = \"state-space\"\na = [[0.5, 0.0], [0.0, 0.5]]\nb = [[1.0], [1.0]]\nc = [[1.0, 0.0]]\nsample-period = \"10ms\"",
         ] {
             let config = parse(refused);
             let err = config.model.build(&config.uncertainty).unwrap_err();

@@ -24,7 +24,7 @@ use crate::error::{ModelError, finite, non_negative, positive};
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case")]
 pub enum Disturbance {
-    /// `offset + amplitude · sin(angular-frequency · t + phase)` for `t >= start-s`.
+    /// `offset + amplitude · sin(angular-frequency · t + phase)` for `t >= start`.
     Sine(SineDisturbance),
     /// Rectangular pulses.
     PulseTrain(PulseTrain),
@@ -34,7 +34,7 @@ pub enum Disturbance {
     Noise(NoiseDisturbance),
 }
 
-/// `amplitude · sin(ω0 τ + (ω1 − ω0) τ² / (2 T))` for `τ = t − start-s` in `[0, T)`, zero
+/// `amplitude · sin(ω0 τ + (ω1 − ω0) τ² / (2 T))` for `τ = t − start` in `[0, T)`, zero
 /// outside: the instantaneous frequency sweeps linearly from `ω0` to `ω1` over `T`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
@@ -47,14 +47,15 @@ pub struct ChirpDisturbance {
     pub from_angular_frequency: f64,
     /// `ω1`, rad/s.
     pub to_angular_frequency: f64,
-    /// `T`, s.
+    /// `T` (`duration = "4s"`; kept in s).
+    #[serde(rename = "duration", with = "ncs_protocol::unit_serde::secs_f64")]
     pub duration_s: f64,
-    /// Start time in s.
-    #[serde(default)]
+    /// Start time (`start = "1s"`; kept in s).
+    #[serde(rename = "start", default, with = "ncs_protocol::unit_serde::secs_f64")]
     pub start_s: f64,
 }
 
-/// Uniform noise on `[−amplitude, amplitude]`, a new value every `hold-s` from `start-s`
+/// Uniform noise on `[−amplitude, amplitude]`, a new value every `hold` from `start`
 /// (zero before), drawn from `seed` and the interval's index.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
@@ -63,13 +64,14 @@ pub struct NoiseDisturbance {
     pub input: usize,
     /// Largest magnitude, in the input's unit.
     pub amplitude: f64,
-    /// Time each value is held, s.
+    /// Time each value is held (`hold = "10ms"`; kept in s).
+    #[serde(rename = "hold", with = "ncs_protocol::unit_serde::secs_f64")]
     pub hold_s: f64,
     /// The stream's seed.
     #[serde(default)]
     pub seed: u64,
-    /// Start time in s.
-    #[serde(default)]
+    /// Start time (`start = "1s"`; kept in s).
+    #[serde(rename = "start", default, with = "ncs_protocol::unit_serde::secs_f64")]
     pub start_s: f64,
 }
 
@@ -125,12 +127,12 @@ pub struct SineDisturbance {
     /// Constant offset, in the input's unit.
     #[serde(default)]
     pub offset: f64,
-    /// Start time in s; zero before it.
-    #[serde(default)]
+    /// Start time (`start = "1s"`; kept in s); zero before it.
+    #[serde(rename = "start", default, with = "ncs_protocol::unit_serde::secs_f64")]
     pub start_s: f64,
 }
 
-/// Pulses of `amplitude` lasting `width-s`, every `period-s` from `start-s`; with
+/// Pulses of `amplitude` lasting `width`, every `period` from `start`; with
 /// `alternate` the sign flips from one pulse to the next; `count` limits the number.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
@@ -139,12 +141,14 @@ pub struct PulseTrain {
     pub input: usize,
     /// Height of the first pulse, in the input's unit.
     pub amplitude: f64,
-    /// Pulse length in s.
+    /// Pulse length (`width = "100ms"`; kept in s).
+    #[serde(rename = "width", with = "ncs_protocol::unit_serde::secs_f64")]
     pub width_s: f64,
-    /// Time between pulse starts in s.
+    /// Time between pulse starts (`period = "6s"`; kept in s).
+    #[serde(rename = "period", with = "ncs_protocol::unit_serde::secs_f64")]
     pub period_s: f64,
-    /// Start of the first pulse in s.
-    #[serde(default)]
+    /// Start of the first pulse (`start = "8s"`; kept in s).
+    #[serde(rename = "start", default, with = "ncs_protocol::unit_serde::secs_f64")]
     pub start_s: f64,
     /// Flip the sign of every other pulse.
     #[serde(default)]
@@ -232,18 +236,18 @@ impl Disturbance {
                 finite("angular-frequency", s.angular_frequency)?;
                 finite("phase", s.phase)?;
                 finite("offset", s.offset)?;
-                non_negative("start-s", s.start_s)?;
+                non_negative("start", s.start_s)?;
             }
             Disturbance::PulseTrain(p) => {
                 finite("amplitude", p.amplitude)?;
-                positive("width-s", p.width_s)?;
-                positive("period-s", p.period_s)?;
-                non_negative("start-s", p.start_s)?;
+                positive("width", p.width_s)?;
+                positive("period", p.period_s)?;
+                non_negative("start", p.start_s)?;
                 if p.width_s > p.period_s {
                     return Err(ModelError::InvalidParameter {
-                        name: "width-s",
+                        name: "width",
                         value: p.width_s,
-                        expected: "at most period-s",
+                        expected: "at most period",
                     });
                 }
             }
@@ -251,13 +255,13 @@ impl Disturbance {
                 finite("amplitude", c.amplitude)?;
                 finite("from-angular-frequency", c.from_angular_frequency)?;
                 finite("to-angular-frequency", c.to_angular_frequency)?;
-                positive("duration-s", c.duration_s)?;
-                non_negative("start-s", c.start_s)?;
+                positive("duration", c.duration_s)?;
+                non_negative("start", c.start_s)?;
             }
             Disturbance::Noise(n) => {
                 finite("amplitude", n.amplitude)?;
-                positive("hold-s", n.hold_s)?;
-                non_negative("start-s", n.start_s)?;
+                positive("hold", n.hold_s)?;
+                non_negative("start", n.start_s)?;
             }
         }
         Ok(())

@@ -115,13 +115,31 @@ impl HydraulicAxisParams {
 pub struct HydraulicAxisConfig {
     /// See [`HydraulicAxisParams::velocity_gain`].
     pub velocity_gain: Option<f64>,
-    /// See [`HydraulicAxisParams::valve_frequency_hz`].
+    /// See [`HydraulicAxisParams::valve_frequency_hz`] (`valve-frequency = "24Hz"`).
+    #[serde(
+        rename = "valve-frequency",
+        default,
+        with = "ncs_protocol::unit_serde::opt_hertz",
+        skip_serializing_if = "Option::is_none"
+    )]
     pub valve_frequency_hz: Option<f64>,
     /// See [`HydraulicAxisParams::valve_damping`].
     pub valve_damping: Option<f64>,
-    /// See [`HydraulicAxisParams::load_time_constant_ms`].
+    /// See [`HydraulicAxisParams::load_time_constant_ms`] (`load-time-constant = "10ms"`).
+    #[serde(
+        rename = "load-time-constant",
+        default,
+        with = "ncs_protocol::unit_serde::opt_millis_f64",
+        skip_serializing_if = "Option::is_none"
+    )]
     pub load_time_constant_ms: Option<f64>,
-    /// See [`HydraulicAxisParams::transport_delay_ms`].
+    /// See [`HydraulicAxisParams::transport_delay_ms`] (`transport-delay = "6ms"`, whole ms).
+    #[serde(
+        rename = "transport-delay",
+        default,
+        with = "ncs_protocol::unit_serde::opt_millis_u32",
+        skip_serializing_if = "Option::is_none"
+    )]
     pub transport_delay_ms: Option<u32>,
     /// See [`HydraulicAxisParams::dead_band_ma`].
     pub dead_band_ma: Option<f64>,
@@ -208,10 +226,10 @@ impl Axis {
         let k = finite("velocity-gain", p.velocity_gain)? * u.gain_scale;
         let w = 2.0
             * core::f64::consts::PI
-            * positive("valve-frequency-hz", p.valve_frequency_hz)?
+            * positive("valve-frequency", p.valve_frequency_hz)?
             * u.pole_scale;
         let zeta = positive("valve-damping", p.valve_damping)?;
-        let tau = positive("load-time-constant-ms", p.load_time_constant_ms)? * 1e-3 / u.pole_scale;
+        let tau = positive("load-time-constant", p.load_time_constant_ms)? * 1e-3 / u.pole_scale;
         let dead_band_ma = non_negative("dead-band-ma", p.dead_band_ma)?;
         let positive_gain_ratio = positive("positive-gain-ratio", p.positive_gain_ratio)?;
         #[rustfmt::skip]

@@ -153,8 +153,14 @@ pub struct StateSpaceConfig {
     /// `D`, `p` rows of `m`; omitted means zero.
     #[serde(default)]
     pub d: Option<Vec<Vec<f64>>>,
-    /// Present: the matrices are discrete with this period in seconds. Absent: continuous.
-    #[serde(default)]
+    /// Present: the matrices are discrete with this period (`sample-period = "10ms"`; kept in
+    /// s). Absent: continuous.
+    #[serde(
+        rename = "sample-period",
+        default,
+        with = "ncs_protocol::unit_serde::opt_secs_f64",
+        skip_serializing_if = "Option::is_none"
+    )]
     pub sample_period_s: Option<f64>,
     /// Initial state; omitted means zero.
     #[serde(default)]
@@ -167,7 +173,7 @@ impl StateSpaceConfig {
         let domain = match self.sample_period_s {
             None => TimeDomain::Continuous,
             Some(s) => TimeDomain::Discrete {
-                period: TimeDelta::from_secs_f64(positive("sample-period-s", s)?),
+                period: TimeDelta::from_secs_f64(positive("sample-period", s)?),
             },
         };
         let d = match &self.d {

@@ -33,12 +33,14 @@ mod codec;
 mod counters;
 pub mod duration_text;
 mod error;
+pub mod frequency_text;
 mod kind;
 pub mod messages;
 pub mod node_id;
 pub mod replay;
 pub mod seq;
 pub mod time;
+pub mod unit_serde;
 pub mod wire;
 
 pub use auth::{Key, KeyError};

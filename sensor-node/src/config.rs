@@ -12,11 +12,20 @@ use crate::butterworth::{ButterworthDesign, DesignError};
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct SensorConfig {
-    /// Fast sampling and filtering rate, Hz (thesis: 1 kHz).
-    #[serde(default = "default_sample_rate_hz")]
+    /// Fast sampling and filtering rate (`sample-rate = "1kHz"`, the thesis's; kept in Hz).
+    #[serde(
+        rename = "sample-rate",
+        default = "default_sample_rate_hz",
+        with = "ncs_protocol::unit_serde::hertz"
+    )]
     pub sample_rate_hz: f64,
-    /// Send period h in milliseconds (thesis: 10 ms); must be a whole number of samples.
-    #[serde(default = "default_period_ms")]
+    /// Send period h (`period = "10ms"`, the thesis's; kept in ms); must be a whole number of
+    /// samples. In an experiment file it must be the run's period.
+    #[serde(
+        rename = "period",
+        default = "default_period_ms",
+        with = "ncs_protocol::unit_serde::millis_f64"
+    )]
     pub period_ms: f64,
     /// Number of raw channels read from the DAQ each sample (thesis: the two axis positions).
     /// In an experiment file the default is the plant's number of outputs.
@@ -73,8 +82,12 @@ pub struct FilterConfig {
     /// Butterworth order (thesis: 5).
     #[serde(default = "default_filter_order")]
     pub order: usize,
-    /// -3 dB frequency in Hz (thesis: 80 Hz).
-    #[serde(default = "default_cutoff_hz")]
+    /// -3 dB frequency (`cutoff = "80Hz"`, the thesis's; kept in Hz).
+    #[serde(
+        rename = "cutoff",
+        default = "default_cutoff_hz",
+        with = "ncs_protocol::unit_serde::hertz"
+    )]
     pub cutoff_hz: f64,
 }
 
@@ -102,8 +115,13 @@ pub struct VelocityConfig {
     /// Channels (0-based) whose velocity is appended to the outputs, in this order. Empty: none.
     #[serde(default)]
     pub channels: Vec<usize>,
-    /// Differentiator filter time constant Tv in milliseconds (thesis: 2 ms).
-    #[serde(default = "default_velocity_time_constant_ms")]
+    /// Differentiator filter time constant Tv (`time-constant = "2ms"`, the thesis's; kept in
+    /// ms).
+    #[serde(
+        rename = "time-constant",
+        default = "default_velocity_time_constant_ms",
+        with = "ncs_protocol::unit_serde::millis_f64"
+    )]
     pub time_constant_ms: f64,
 }
 
@@ -154,14 +172,14 @@ impl SensorConfig {
     pub fn samples_per_period(&self) -> Result<u64, ConfigError> {
         if !(self.sample_rate_hz.is_finite() && self.sample_rate_hz > 0.0) {
             return Err(ConfigError::invalid(
-                "sample-rate-hz",
+                "sample-rate",
                 self.sample_rate_hz,
                 "a positive number",
             ));
         }
         if !(self.period_ms.is_finite() && self.period_ms > 0.0) {
             return Err(ConfigError::invalid(
-                "period-ms",
+                "period",
                 self.period_ms,
                 "a positive number",
             ));
@@ -170,7 +188,7 @@ impl SensorConfig {
         let whole = ratio.round();
         if whole < 1.0 || (ratio - whole).abs() > 1e-9 * whole || whole > u32::MAX as f64 {
             return Err(ConfigError::invalid(
-                "period-ms",
+                "period",
                 self.period_ms,
                 "a whole, non-zero number of sample periods",
             ));
@@ -221,7 +239,7 @@ impl SensorConfig {
         }
         if !(self.velocity.time_constant_ms.is_finite() && self.velocity.time_constant_ms > 0.0) {
             return Err(ConfigError::invalid(
-                "velocity time-constant-ms",
+                "velocity time-constant",
                 self.velocity.time_constant_ms,
                 "a positive number of milliseconds",
             ));
@@ -250,16 +268,16 @@ mod tests {
     fn full_section_parses() {
         let config: SensorConfig = toml::from_str(
             r#"
-            sample-rate-hz = 2000
-            period-ms = 5
+            sample-rate = "2kHz"
+            period = "5ms"
             channels = 4
             [filter]
             kind = "butterworth"
             order = 3
-            cutoff-hz = 100.0
+            cutoff = "100Hz"
             [velocity]
             channels = [0, 1]
-            time-constant-ms = 1.5
+            time-constant = "1.5ms"
             "#,
         )
         .unwrap();
@@ -286,7 +304,7 @@ mod tests {
             ..SensorConfig::default()
         };
         let error = config.check().unwrap_err();
-        assert!(error.to_string().contains("period-ms"), "{error}");
+        assert!(error.to_string().contains("period"), "{error}");
 
         config = SensorConfig::default();
         config.filter.cutoff_hz = 600.0;

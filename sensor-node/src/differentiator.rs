@@ -37,7 +37,7 @@ impl FilteredDifferentiator {
         }
         if !(time_constant_s.is_finite() && time_constant_s > 0.0) {
             return Err(ConfigError::invalid(
-                "velocity time-constant-ms",
+                "velocity time-constant",
                 time_constant_s * 1e3,
                 "a positive number of milliseconds",
             ));

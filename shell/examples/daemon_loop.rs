@@ -8,7 +8,7 @@
 //! ```text
 //! cargo run --release -p ncs-shell --example daemon_loop -- [SECONDS] [STRATEGY] [OFFSET_US]
 //! ```
-//! STRATEGY: gpc-ncs (default), gpc-local or pid; OFFSET_US: `tick-offset-us` (default 0).
+//! STRATEGY: gpc-ncs (default), gpc-local or pid; OFFSET_US: `tick-offset` (default 0).
 
 // An example that cannot set up its sockets has nothing to measure.
 #![allow(clippy::expect_used, clippy::unwrap_used)]
@@ -76,7 +76,7 @@ fn main() {
     let handle = std::thread::spawn(move || daemon.run());
 
     let steps = (seconds * 1_000_000_000 / H.as_nanos()) as u64;
-    let reference = ReferenceConfig::default().build().unwrap();
+    let reference = ReferenceConfig::default().build(H).unwrap();
     let mut plant = Simulator::new(Carima::manipulator_nominal());
     let mut sensor = Codec::new(CodecConfig::new(2, RUN));
     let mut actuator = Codec::new(CodecConfig::new(4, RUN));

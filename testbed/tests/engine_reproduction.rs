@@ -61,8 +61,8 @@ fn direct_link() -> Vec<String> {
 fn local() -> Vec<String> {
     let mut s = direct_link();
     let (controller, actuator) = local_offsets_us(500);
-    s.push(format!("controller.tick-offset-us={controller}"));
-    s.push(format!("actuator.tick-offset-us={actuator}"));
+    s.push(format!("controller.tick-offset={controller}us"));
+    s.push(format!("actuator.tick-offset={actuator}us"));
     s
 }
 
@@ -271,8 +271,8 @@ fn at6_error_grows_with_delay_and_with_speed() {
     let mut iae: BTreeMap<(u32, usize), f64> = BTreeMap::new();
     for t in [6u32, 2, 1] {
         let reference = format!(
-            "controller.reference={{kind=\"alternating\", amplitude=10.0, first=50, duration={}, dwell=100, moves=2}}",
-            t * 100
+            "controller.reference={{kind=\"alternating\", amplitude=10.0, first=\"500ms\", duration=\"{}s\", dwell=\"1s\", moves=2}}",
+            t
         );
         for (d, network) in [direct_link(), juggle(1), juggle(4)]
             .into_iter()

@@ -76,6 +76,8 @@ use support::Csv;
 const B0: f64 = 36.96;
 /// The run's period, s.
 const H: f64 = 0.015;
+/// `H` in whole milliseconds, for the file's durations.
+const H_MS: i64 = 15;
 /// The plant trace's step, s.
 const STEP: f64 = 0.001;
 
@@ -136,21 +138,21 @@ impl Reference {
         match self {
             Reference::Zero => "kind = \"constant\"\nvalue = 0.0\n".into(),
             Reference::Sine { amplitude, omega } => format!(
-                "kind = \"sine\"\namplitude = {amplitude:?}\nperiod = {:?}\n",
-                std::f64::consts::TAU / omega / H
+                "kind = \"sine\"\namplitude = {amplitude:?}\nperiod = \"{:?}s\"\n",
+                std::f64::consts::TAU / omega
             ),
             Reference::Step { at_s, after } => {
                 format!(
-                    "kind = \"step\"\nat = {}\nafter = {after:?}\n",
-                    (at_s / H).round()
+                    "kind = \"step\"\nat = \"{}ms\"\nafter = {after:?}\n",
+                    (at_s / H).round() as i64 * H_MS
                 )
             }
             Reference::Square {
                 amplitude,
                 period_s,
             } => format!(
-                "kind = \"square\"\namplitude = {amplitude:?}\nperiod = {:?}\n",
-                (period_s / H).round()
+                "kind = \"square\"\namplitude = {amplitude:?}\nperiod = \"{}ms\"\n",
+                (period_s / H).round() as i64 * H_MS
             ),
         }
     }
@@ -221,11 +223,11 @@ impl Disturbance {
                 to,
             } => format!(
                 "kind = \"chirp\"\namplitude = {:?}\nfrom-angular-frequency = {from:?}\n\
-                 to-angular-frequency = {to:?}\nduration-s = {duration_s:?}\n",
+                 to-angular-frequency = {to:?}\nduration = \"{duration_s:?}s\"\n",
                 amplitude * beta
             ),
             Disturbance::Noise { amplitude, hold_s } => format!(
-                "kind = \"noise\"\namplitude = {:?}\nhold-s = {hold_s:?}\nseed = 17\n",
+                "kind = \"noise\"\namplitude = {:?}\nhold = \"{hold_s:?}s\"\nseed = 17\n",
                 amplitude * beta
             ),
         };
@@ -617,10 +619,10 @@ fn scenario_experiment(case: &Case, base: &Experiment, scenario: &Scenario) -> E
     text.push_str(&scenario.disturbance.toml(beta, scenario.duration_s));
     let _ = write!(
         text,
-        "\n[sensor]\nchannels = {n_p}\nperiod-ms = 15.0\nsample-rate-hz = 200.0\n\
+        "\n[sensor]\nchannels = {n_p}\nperiod = \"15ms\"\nsample-rate = \"200Hz\"\n\
          [sensor.filter]\nkind = \"none\"\n\n\
-         [actuator]\ninputs = 1\nfallback = \"hold\"\nwatchdog-ms = 1000.0\n{}\n\
-         [controller]\nstrategy = \"hinf\"\ntick-offset-us = {}\ninput-limit = [1000.0]\n\
+         [actuator]\ninputs = 1\nfallback = \"hold\"\nwatchdog = \"1s\"\n{}\n\
+         [controller]\nstrategy = \"hinf\"\ntick-offset = \"{}us\"\ninput-limit = [1000.0]\n\
          [controller.reference]\n{}\n{}",
         scenario.network.actuator_toml(),
         scenario.network.tick_offset_us(),

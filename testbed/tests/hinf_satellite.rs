@@ -21,10 +21,10 @@ fn run_at(omega: f64, dir: &Path) -> f64 {
         .join("configs")
         .join("hinf-example3-satellite.toml");
     let text = std::fs::read_to_string(&path).unwrap();
-    let period_steps = 2.0 * std::f64::consts::PI / omega / 0.015;
+    let period_s = 2.0 * std::f64::consts::PI / omega;
     let text = text.replace(
-        "period = 418.8790204786391",
-        &format!("period = {period_steps:?}"),
+        "period = \"6.283185307s\"",
+        &format!("period = \"{period_s:?}s\""),
     );
     let experiment = Experiment::from_toml_str(&text, &path).unwrap();
     let summary = engine::run(&experiment, dir).unwrap();

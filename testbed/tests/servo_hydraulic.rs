@@ -37,10 +37,10 @@ fn run(dir: &Path) -> (PathBuf, RunSummary) {
     let sets = [
         "run.duration=\"30s\"",
         "run.period=\"5ms\"",
-        "sensor.period-ms=5.0",
+        "sensor.period=5ms",
         "plant.model={kind=\"hydraulic\"}",
         "controller.strategy=\"servo\"",
-        "controller.reference={kind=\"square\", amplitude=5.0, period=2000.0}",
+        "controller.reference={kind=\"square\", amplitude=5.0, period=\"10s\"}",
         "network.uplink.juggle=0",
         "network.downlink.juggle=0",
         "network.uplink.profile={delay={base=\"0.5ms\"}}",

@@ -71,11 +71,14 @@ pub struct ReferenceModelConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct NetworkBoundsConfig {
-    /// Sampling period `h` in ms.
+    /// Sampling period `h` (`period = "15ms"`; kept in ms).
+    #[serde(rename = "period", with = "ncs_protocol::unit_serde::millis_f64")]
     pub period_ms: f64,
-    /// Smallest end-to-end delay `τ_min` in ms.
+    /// Smallest end-to-end delay `τ_min` (`delay-min = "5ms"`; kept in ms).
+    #[serde(rename = "delay-min", with = "ncs_protocol::unit_serde::millis_f64")]
     pub delay_min_ms: f64,
-    /// Largest end-to-end delay `τ_max` in ms.
+    /// Largest end-to-end delay `τ_max` (`delay-max = "15ms"`; kept in ms).
+    #[serde(rename = "delay-max", with = "ncs_protocol::unit_serde::millis_f64")]
     pub delay_max_ms: f64,
     /// Largest number of consecutive dropouts `d`.
     #[serde(default)]
@@ -299,18 +302,18 @@ impl HinfDesignConfig {
     pub fn check(&self) -> Result<(), HinfError> {
         let n = &self.network;
         if !(n.period_ms.is_finite() && n.period_ms > 0.0) {
-            return Err(HinfError::config("network.period-ms", "a positive number"));
+            return Err(HinfError::config("network.period", "a positive duration"));
         }
         if !(n.delay_min_ms.is_finite() && n.delay_min_ms >= 0.0) {
             return Err(HinfError::config(
-                "network.delay-min-ms",
+                "network.delay-min",
                 "a non-negative number",
             ));
         }
         if !(n.delay_max_ms.is_finite() && n.delay_max_ms >= n.delay_min_ms) {
             return Err(HinfError::config(
-                "network.delay-max-ms",
-                "a number not below delay-min-ms",
+                "network.delay-max",
+                "a duration not below delay-min",
             ));
         }
         let s = &self.solver;
@@ -397,9 +400,9 @@ mod tests {
         b = [[1.0]]
         c = [[0.5]]
         [network]
-        period-ms = 15.0
-        delay-min-ms = 5.0
-        delay-max-ms = 15.0
+        period = "15ms"
+        delay-min = "5ms"
+        delay-max = "15ms"
         max-consecutive-dropouts = 2
     "#;
 
@@ -435,6 +438,6 @@ mod tests {
         let mut c = dc_motor(0.0);
         c.network.delay_max_ms = 1.0;
         let err = c.check().unwrap_err().to_string();
-        assert!(err.contains("delay-max-ms"), "{err}");
+        assert!(err.contains("delay-max"), "{err}");
     }
 }

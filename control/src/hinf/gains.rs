@@ -29,11 +29,14 @@ pub struct HinfGains {
     pub gamma: f64,
     /// Where the gain came from.
     pub source: GainSource,
-    /// `τ1` of the certificate, ms.
+    /// `τ1` of the certificate (`tau1 = "5ms"`; kept in ms).
+    #[serde(rename = "tau1", with = "ncs_protocol::unit_serde::millis_f64")]
     pub tau1_ms: f64,
-    /// `τ2 = (d+1)h + τ_max` of the certificate, ms.
+    /// `τ2 = (d+1)h + τ_max` of the certificate (`tau2 = "60ms"`; kept in ms).
+    #[serde(rename = "tau2", with = "ncs_protocol::unit_serde::millis_f64")]
     pub tau2_ms: f64,
-    /// Sampling period `h`, ms.
+    /// Sampling period `h` (`period = "15ms"`; kept in ms).
+    #[serde(rename = "period", with = "ncs_protocol::unit_serde::millis_f64")]
     pub period_ms: f64,
     /// Largest number of consecutive dropouts `d` covered.
     pub max_consecutive_dropouts: u32,

@@ -143,11 +143,17 @@ pub struct MpcConfig {
     /// Set it to `slack-penalty` for the pure exact penalty (least violation, no re-solve).
     #[serde(default)]
     pub infeasible_slack_penalty: f64,
-    /// Wall-clock budget of the QP per tick in µs, for the controller daemon (it builds the
+    /// Wall-clock budget of the QP per tick (`qp-budget = "2ms"`; kept in µs), for the
+    /// controller daemon (it builds the
     /// deadline closure from its monotonic clock; default: a fifth of the period). The core
     /// never reads a clock and the virtual-time testbed ignores this, so its runs stay
     /// deterministic with `max-iterations` as their only budget.
-    #[serde(default)]
+    #[serde(
+        rename = "qp-budget",
+        default,
+        with = "ncs_protocol::unit_serde::opt_micros_u64",
+        skip_serializing_if = "Option::is_none"
+    )]
     pub qp_budget_us: Option<u64>,
     /// An explicit-MPC tree file (`ncs analyze explicit FILE --out TREE`) to take plans from
     /// instead of the online QP where it has a region for the state (the QP elsewhere). The

@@ -106,9 +106,9 @@ struct ProbeArgs {
     /// Pin every thread to these CPUs (comma-separated), e.g. `0`.
     #[arg(long, value_delimiter = ',')]
     cpu: Vec<usize>,
-    /// Busy-wait before each send deadline, microseconds.
-    #[arg(long, default_value_t = 30)]
-    spin_us: i64,
+    /// Busy-wait before each send deadline, a duration with its unit (e.g. `30us`).
+    #[arg(long, default_value = "30us", value_parser = ncs_protocol::duration_text::parse_duration)]
+    spin: TimeDelta,
 }
 
 fn main() -> ExitCode {
@@ -275,7 +275,7 @@ fn probe_main(args: &ProbeArgs, plan: Plan) -> Result<(), Failure> {
             })?
     };
     let _ = set_minimal_timer_slack();
-    let spin = TimeDelta::from_micros(args.spin_us.max(0));
+    let spin = args.spin;
     let mut buf = Vec::with_capacity(plan.config.size);
     let mut send_errors = 0u64;
     loop {

@@ -12,7 +12,7 @@
 //!   DAQ at once, waits for the node to accept a `Start { epoch, period }` (with a configured
 //!   epoch, [`StartMode::At`], the node's run starts when the daemon is bound, before the
 //!   receive thread, so that no plan finds it idle), then ticks every `h` at `epoch + k h`
-//!   (plus `[actuator] tick-offset-us`) in reference time: it writes what the receive thread
+//!   (plus `[actuator] tick-offset`) in reference time: it writes what the receive thread
 //!   queued, calls [`ActuatorNode::handle_tick`], writes the chosen inputs to the [`Daq`], sends
 //!   the tick's [`ActuatorReport`](ncs_protocol::ActuatorReport) (encoded by the node,
 //!   [`ActuatorNode::poll_report`]) to the controller and writes a trace row.

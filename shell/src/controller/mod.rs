@@ -30,7 +30,7 @@
 //! ## QP budget
 //!
 //! The `mpc` strategy solves a QP every tick. The daemon gives it a wall-clock budget from
-//! the tick's start (`controller.mpc.qp-budget-us`, default a fifth of the period): the
+//! the tick's start (`controller.mpc.qp-budget`, default a fifth of the period): the
 //! deadline closure reads the monotonic clock here, in the shell, and the core polls it once
 //! per QP iteration. When it is spent the best feasible plan so far is sent (never a partial
 //! or non-finite one); such ticks are counted in the stats' `node.core.mpc.deadline-exhausted`.
@@ -423,7 +423,7 @@ impl ControllerDaemon {
     }
 }
 
-/// The `mpc` QP's compute budget per tick: `controller.mpc.qp-budget-us`, or by default a
+/// The `mpc` QP's compute budget per tick: `controller.mpc.qp-budget`, or by default a
 /// fifth of the period (2 ms at the thesis's 10 ms), which leaves the rest of the period for
 /// the send, the trace and a late wake-up.
 fn qp_budget(controller: &ControllerConfig, period: TimeDelta) -> TimeDelta {

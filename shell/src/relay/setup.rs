@@ -124,9 +124,9 @@ pub struct RunArgs {
     /// SO_RCVBUF/SO_SNDBUF of every data socket, bytes.
     #[arg(long, default_value_t = 4 << 20)]
     pub socket_buffer: usize,
-    /// Busy-wait before each release, microseconds.
-    #[arg(long, default_value_t = 50)]
-    pub spin_us: i64,
+    /// Busy-wait before each release, a duration with its unit (e.g. `50us`).
+    #[arg(long, default_value = "50us", value_parser = ncs_protocol::duration_text::parse_duration)]
+    pub spin: TimeDelta,
     /// Run every thread with SCHED_FIFO at this priority (1-99) and lock memory; reported,
     /// not fatal, when refused.
     #[arg(long)]
@@ -491,7 +491,7 @@ pub fn configure(run: &RunArgs) -> Result<(RelayConfig, Option<Experiment>), Str
         bytes: run.max_held_bytes.unwrap_or(default.bytes),
     };
     config.socket_buffer_bytes = Some(run.socket_buffer);
-    config.spin = TimeDelta::from_micros(run.spin_us.max(0));
+    config.spin = run.spin;
     config.max_datagram = run.max_datagram;
     config.check().map_err(|e| e.to_string())?;
     Ok((config, exp))

@@ -94,7 +94,7 @@ pub enum DaemonError {
     /// channels`.
     #[error(transparent)]
     Node(#[from] NodeError),
-    /// The sensor's period (`[sensor] period-ms`) is not the run's.
+    /// The sensor's period (`[sensor] period`) is not the run's.
     #[error("sensor period {sensor:?} differs from the run period {run:?}")]
     PeriodMismatch {
         /// From `[sensor]`.

@@ -1,5 +1,5 @@
 //! The actuator in the testbed: [`ActuatorNode`], datagrams in, plant writes and encoded
-//! `ActuatorReport`s out, ticking at `epoch + k h` (plus `[actuator] tick-offset-us`); with
+//! `ActuatorReport`s out, ticking at `epoch + k h` (plus `[actuator] tick-offset`); with
 //! `[actuator] apply = "on-arrival"` it also writes the plant when the node applies a plan at
 //! once on its delivery (the daemon's write on arrival, at the same DAQ round-trip midpoint as
 //! a tick's write), and writes `actuator-arrivals.csv` as the daemon does. What this engine
@@ -44,7 +44,7 @@ pub(super) struct ActuatorShell {
     rx_to_write: LatenessHistogram,
     daq_write: LatenessHistogram,
     on_arrival_write: LatenessHistogram,
-    /// Its tick offset after `epoch + k h` (`[actuator] tick-offset-us`: the plan computed
+    /// Its tick offset after `epoch + k h` (`[actuator] tick-offset`: the plan computed
     /// from sample k is applied from tick k when it arrives before the offset, the thesis's
     /// Ch. 4 timing; zero keeps the actuator on the sample grid, like the daemon's default).
     pub(super) offset_ns: i64,

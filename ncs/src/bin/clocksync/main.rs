@@ -18,6 +18,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 use ncs_protocol::Key;
+use ncs_protocol::time::TimeDelta;
 use ncs_runtime::clock::now_local;
 use ncs_runtime::socket::{UdpConfig, bind_udp};
 
@@ -109,9 +110,10 @@ struct BurstArgs {
     /// Request/reply exchanges in the burst.
     #[arg(long, default_value_t = 100)]
     samples: usize,
-    /// Mean time between requests (ms); slots are interval x requests-per-slot apart.
-    #[arg(long, default_value_t = 10.0)]
-    interval_ms: f64,
+    /// Mean time between requests, a duration with its unit (e.g. `10ms`); slots are
+    /// interval x requests-per-slot apart.
+    #[arg(long, default_value = "10ms", value_parser = ncs_protocol::duration_text::parse_duration)]
+    interval: TimeDelta,
     /// Requests sent back to back in each slot, each one a sample (2: warm-path pairs, see
     /// docs/clocksync.md; 1: the thesis's single requests).
     #[arg(long, default_value_t = ClientConfig::default().requests_per_slot)]
@@ -166,12 +168,12 @@ impl KeyArgs {
 impl BurstArgs {
     fn client_config(&self) -> anyhow::Result<ClientConfig> {
         anyhow::ensure!(
-            self.interval_ms.is_finite() && self.interval_ms > 0.0,
-            "--interval-ms must be a positive number"
+            self.interval > TimeDelta::ZERO,
+            "--interval must be a positive duration, e.g. 10ms"
         );
         Ok(ClientConfig {
             samples: self.samples,
-            interval_ns: (self.interval_ms * 1e6).round() as i64,
+            interval_ns: self.interval.as_nanos(),
             requests_per_slot: self.requests_per_slot,
             schedule: Schedule::Once,
             estimator: EstimatorConfig {

@@ -314,9 +314,10 @@ impl Plan {
             doc.insert("network".into(), Value::Table(direct));
             let controller_offset = doc
                 .get("controller")
-                .and_then(|c| c.get("tick-offset-us"))
-                .and_then(Value::as_integer)
-                .and_then(|v| u64::try_from(v).ok())
+                .and_then(|c| c.get("tick-offset"))
+                .and_then(Value::as_str)
+                .and_then(|v| ncs_experiment::units::parse_duration(v).ok())
+                .and_then(|d| u64::try_from(d.as_nanos() / 1000).ok())
                 .unwrap_or(0);
             let (controller, actuator) = local_offsets_us(controller_offset);
             for (section, value) in [("controller", controller), ("actuator", actuator)] {
@@ -324,10 +325,7 @@ impl Plan {
                     .entry(section)
                     .or_insert_with(|| Value::Table(Table::new()));
                 if let Value::Table(table) = table {
-                    table.insert(
-                        "tick-offset-us".into(),
-                        Value::Integer(i64::try_from(value).unwrap_or(i64::MAX)),
-                    );
+                    table.insert("tick-offset".into(), Value::String(format!("{value}us")));
                 }
             }
         }

@@ -1,0 +1,239 @@
+//! serde adapters that read and write a quantity as text with its unit, for the configuration
+//! types of the cores: a duration kept as a number in a fixed unit (`f64` milliseconds, `u64`
+//! microseconds, `f64` seconds) is written `"500ms"`, `"0.5ms"`, `"10 s"`, a frequency kept in
+//! hertz is written `"100Hz"`, `"1kHz"`.
+//!
+//! Use as `#[serde(rename = "watchdog", with = "ncs_protocol::unit_serde::millis_f64")]`.
+//! A bare number other than 0 is refused with the expected form: a number without its unit
+//! invites a factor-of-a-thousand mistake.
+
+use core::fmt;
+
+use serde::de::{self, Unexpected, Visitor};
+use serde::{Deserializer, Serializer};
+
+use crate::duration_text::{DURATION_EXPECTED, format_duration, parse_duration};
+use crate::frequency_text::{FREQUENCY_EXPECTED, format_frequency, parse_frequency};
+use crate::time::TimeDelta;
+
+struct DurationText;
+
+impl Visitor<'_> for DurationText {
+    type Value = TimeDelta;
+
+    fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(DURATION_EXPECTED)
+    }
+
+    fn visit_str<E: de::Error>(self, v: &str) -> Result<TimeDelta, E> {
+        parse_duration(v).map_err(|_| E::invalid_value(Unexpected::Str(v), &self))
+    }
+
+    fn visit_i64<E: de::Error>(self, v: i64) -> Result<TimeDelta, E> {
+        // A bare zero is unambiguous; any other bare number lacks its unit.
+        if v == 0 {
+            Ok(TimeDelta::ZERO)
+        } else {
+            Err(E::invalid_type(Unexpected::Signed(v), &self))
+        }
+    }
+
+    fn visit_u64<E: de::Error>(self, v: u64) -> Result<TimeDelta, E> {
+        if v == 0 {
+            Ok(TimeDelta::ZERO)
+        } else {
+            Err(E::invalid_type(Unexpected::Unsigned(v), &self))
+        }
+    }
+}
+
+struct FrequencyText;
+
+impl Visitor<'_> for FrequencyText {
+    type Value = f64;
+
+    fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(FREQUENCY_EXPECTED)
+    }
+
+    fn visit_str<E: de::Error>(self, v: &str) -> Result<f64, E> {
+        parse_frequency(v).map_err(|_| E::invalid_value(Unexpected::Str(v), &self))
+    }
+}
+
+fn delta<'de, D: Deserializer<'de>>(d: D) -> Result<TimeDelta, D::Error> {
+    d.deserialize_any(DurationText)
+}
+
+fn from_f64(value: f64, ns_per_unit: f64) -> TimeDelta {
+    TimeDelta::from_nanos((value * ns_per_unit).round() as i64)
+}
+
+fn to_f64(d: TimeDelta, ns_per_unit: f64) -> f64 {
+    d.as_nanos() as f64 / ns_per_unit
+}
+
+/// A [`TimeDelta`] written with its unit.
+pub mod delta {
+    use super::*;
+
+    /// Reads `"10ms"`.
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<TimeDelta, D::Error> {
+        super::delta(d)
+    }
+
+    /// Writes the duration with the largest unit that keeps it whole.
+    pub fn serialize<S: Serializer>(v: &TimeDelta, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&format_duration(*v))
+    }
+}
+
+macro_rules! duration_as {
+    ($name:ident, $opt:ident, $ty:ty, $ns:expr, $what:literal) => {
+        #[doc = concat!("A duration kept as ", $what, ", written with its unit.")]
+        pub mod $name {
+            use super::*;
+
+            /// Reads a duration with its unit.
+            pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<$ty, D::Error> {
+                let d = super::delta(d)?;
+                Ok(to_f64(d, $ns) as $ty)
+            }
+
+            /// Writes the duration with the largest unit that keeps it whole.
+            pub fn serialize<S: Serializer>(v: &$ty, s: S) -> Result<S::Ok, S::Error> {
+                s.serialize_str(&format_duration(from_f64(*v as f64, $ns)))
+            }
+        }
+
+        #[doc = concat!("An optional duration kept as ", $what, ", written with its unit; ",
+                    "use with `default` and `skip_serializing_if = \"Option::is_none\"`.")]
+        pub mod $opt {
+            use super::*;
+
+            /// Reads a duration with its unit (a present key is `Some`).
+            pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<$ty>, D::Error> {
+                super::$name::deserialize(d).map(Some)
+            }
+
+            /// Writes the duration with its unit; `None` writes nothing.
+            pub fn serialize<S: Serializer>(v: &Option<$ty>, s: S) -> Result<S::Ok, S::Error> {
+                match v {
+                    Some(v) => super::$name::serialize(v, s),
+                    None => s.serialize_none(),
+                }
+            }
+        }
+    };
+}
+
+duration_as!(millis_f64, opt_millis_f64, f64, 1e6, "`f64` milliseconds");
+duration_as!(secs_f64, opt_secs_f64, f64, 1e9, "`f64` seconds");
+duration_as!(micros_u64, opt_micros_u64, u64, 1e3, "`u64` microseconds");
+duration_as!(millis_u32, opt_millis_u32, u32, 1e6, "`u32` milliseconds");
+
+/// A frequency kept as `f64` hertz, written with its unit (`"100Hz"`, `"1kHz"`).
+pub mod hertz {
+    use super::*;
+
+    /// Reads a frequency with its unit.
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        d.deserialize_any(FrequencyText)
+    }
+
+    /// Writes the frequency with its unit.
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&format_frequency(*v))
+    }
+}
+
+/// An optional frequency kept as `f64` hertz, written with its unit.
+pub mod opt_hertz {
+    use super::*;
+
+    /// Reads a frequency with its unit (a present key is `Some`).
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
+        super::hertz::deserialize(d).map(Some)
+    }
+
+    /// Writes the frequency with its unit; `None` writes nothing.
+    pub fn serialize<S: Serializer>(v: &Option<f64>, s: S) -> Result<S::Ok, S::Error> {
+        match v {
+            Some(v) => super::hertz::serialize(v, s),
+            None => s.serialize_none(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use serde::{Deserialize, Serialize};
+
+    #[derive(Debug, PartialEq, Serialize, Deserialize)]
+    struct Config {
+        #[serde(with = "super::millis_f64")]
+        watchdog: f64,
+        #[serde(with = "super::micros_u64")]
+        offset: u64,
+        #[serde(with = "super::secs_f64")]
+        start: f64,
+        #[serde(with = "super::hertz")]
+        rate: f64,
+        #[serde(
+            default,
+            with = "super::opt_millis_f64",
+            skip_serializing_if = "Option::is_none"
+        )]
+        budget: Option<f64>,
+    }
+
+    #[test]
+    fn quantities_read_and_write_with_their_units() {
+        let c: Config = serde_json::from_str(
+            r#"{"watchdog": "0.5 s", "offset": "500us", "start": "1500ms", "rate": "1kHz"}"#,
+        )
+        .unwrap();
+        assert_eq!(
+            c,
+            Config {
+                watchdog: 500.0,
+                offset: 500,
+                start: 1.5,
+                rate: 1000.0,
+                budget: None
+            }
+        );
+        let text = serde_json::to_string(&c).unwrap();
+        assert_eq!(
+            text,
+            r#"{"watchdog":"500ms","offset":"500us","start":"1500ms","rate":"1kHz"}"#
+        );
+        assert_eq!(serde_json::from_str::<Config>(&text).unwrap(), c);
+    }
+
+    #[test]
+    fn decimal_milliseconds_keep_their_value() {
+        for (text, ms) in [("10.9ms", 10.9), ("0.5ms", 0.5), ("10.14ms", 10.14)] {
+            let json =
+                format!(r#"{{"watchdog": "{text}", "offset": 0, "start": 0, "rate": "1Hz"}}"#);
+            let c: Config = serde_json::from_str(&json).unwrap();
+            assert_eq!(c.watchdog, ms, "{text}");
+        }
+    }
+
+    #[test]
+    fn bare_numbers_are_refused_with_the_form() {
+        let e = serde_json::from_str::<Config>(
+            r#"{"watchdog": 500, "offset": 0, "start": 0, "rate": "1Hz"}"#,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("a duration with a unit"), "{e}");
+        let e = serde_json::from_str::<Config>(
+            r#"{"watchdog": 0, "offset": 0, "start": 0, "rate": 100}"#,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("a frequency with a unit"), "{e}");
+    }
+}
