@@ -5,12 +5,14 @@
 //! - [`service`]: the REST routes over the token and booking core (`ncs_web_core`), the
 //!   store and the plant;
 //! - [`instant`]: instants as the API takes them (Unix milliseconds or RFC 3339);
-//! - [`plant`]: the controller's law (parameter ranges) and the run-control link to the nodes.
+//! - [`plant`]: the controller's law (parameter ranges) and the run-control link to the nodes;
+//! - [`page`]: the browser page (`web/static/`), embedded in the binary.
 //!
 //! `docs/web.md` describes the routes, the levels and the token rules.
 #![forbid(unsafe_code)]
 
 pub mod instant;
+pub mod page;
 pub mod plant;
 pub mod service;
 pub mod store;

@@ -265,6 +265,7 @@ impl App {
             .route("/api/bookings", get(bookings).post(book))
             .route("/api/bookings/{id}", axum::routing::delete(cancel_booking))
             .route("/api/audit", get(audit))
+            .merge(crate::page::routes())
             .fallback(not_found)
             .with_state(Arc::clone(self))
     }

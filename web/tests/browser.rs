@@ -1,0 +1,868 @@
+//! The page in a real browser: headless Chromium driven over WebDriver (`chromedriver`),
+//! against the service on a loopback port with a scratch store, its run-control packets
+//! received on a loopback UDP socket and decoded there with the controller's own codec (key,
+//! sender, freshness and replay checks), so each scenario checks what arrived.
+//!
+//! Ignored by default (they need Debian's `chromium` and `chromium-driver`):
+//!
+//! ```sh
+//! cargo test -p ncs-web --test browser -- --ignored
+//! NCS_WEB_SCREENSHOTS=docs/img cargo test -p ncs-web --test browser -- --ignored screenshot
+//! ```
+//!
+//! `NCS_CHROMEDRIVER` and `NCS_CHROMIUM` override the programs' paths. The scenarios run one
+//! at a time (each starts its own service, chromedriver and browsers); every wait is bounded,
+//! and chromedriver with its browsers is killed on every path, panics included.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::net::{SocketAddr, TcpStream, UdpSocket};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use fantoccini::key::Key as Keyboard;
+use fantoccini::{Client, ClientBuilder, Locator};
+use ncs_experiment::{Experiment, Role, Target};
+use ncs_protocol::time::RefTime;
+use ncs_protocol::{BUFFER_LEN, Codec, Key, Message, RunControl};
+use ncs_runtime::clock::now_local;
+use ncs_web::plant::{CommandLink, LawInfo};
+use ncs_web::service::{App, PlantAccess, ServiceConfig, SystemClock, serve};
+use ncs_web::store::Store;
+use ncs_web_core::{Level, Time};
+use serde_json::{Value, json};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+const PASSWORD: &str = "long enough password";
+/// The longest any one wait may take.
+const WAIT: Duration = Duration::from_secs(15);
+
+/// One scenario at a time: each starts a browser or two on a 2-core machine.
+static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
+// ------------------------------------------------------------------ the node's side
+
+/// What the controller's codec accepted and refused on the run-control socket.
+#[derive(Debug, Default)]
+struct Arrivals {
+    accepted: Vec<RunControl>,
+    refused: Vec<String>,
+}
+
+/// A UDP socket decoding every datagram with the controller's codec, on its own thread.
+struct Receiver {
+    address: SocketAddr,
+    arrivals: Arc<Mutex<Arrivals>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Receiver {
+    fn start(exp: &Experiment, key: &Key) -> Receiver {
+        let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
+        socket
+            .set_read_timeout(Some(Duration::from_millis(50)))
+            .unwrap();
+        let address = socket.local_addr().unwrap();
+        let mut codec = Codec::new(exp.codec_config(Role::Controller, Some(key)));
+        let arrivals = Arc::new(Mutex::new(Arrivals::default()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let thread = {
+            let arrivals = Arc::clone(&arrivals);
+            let stop = Arc::clone(&stop);
+            std::thread::spawn(move || {
+                let mut buf = [0u8; BUFFER_LEN];
+                while !stop.load(Ordering::Relaxed) {
+                    let Ok(len) = socket.recv(&mut buf) else {
+                        continue;
+                    };
+                    let now = RefTime::from_nanos(now_local().as_nanos());
+                    let mut arrivals = arrivals.lock().unwrap();
+                    match codec.decode(&buf[..len], now) {
+                        Ok(received) => match received.message {
+                            Message::RunControl(command) => arrivals.accepted.push(command),
+                            other => arrivals.refused.push(format!("not run control: {other:?}")),
+                        },
+                        Err(error) => arrivals.refused.push(error.to_string()),
+                    }
+                }
+            })
+        };
+        Receiver {
+            address,
+            arrivals,
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    fn accepted(&self) -> Vec<RunControl> {
+        self.arrivals.lock().unwrap().accepted.clone()
+    }
+
+    /// Waits until `count` commands have been accepted in all; returns them.
+    async fn wait_for(&self, count: usize) -> Vec<RunControl> {
+        let deadline = Instant::now() + WAIT;
+        loop {
+            let accepted = self.accepted();
+            if accepted.len() >= count || Instant::now() > deadline {
+                let refused = &self.arrivals.lock().unwrap().refused;
+                assert!(
+                    refused.is_empty(),
+                    "the controller's codec refused {refused:?}"
+                );
+                assert!(
+                    accepted.len() >= count,
+                    "{count} commands expected, {} arrived: {accepted:?}",
+                    accepted.len()
+                );
+                return accepted;
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
+}
+
+impl Drop for Receiver {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+// ------------------------------------------------------------------ the service
+
+/// The service on a loopback port with a scratch store: `ann` and `bob` operators, `root`
+/// administrator; commands to the [`Receiver`].
+struct Service {
+    web: SocketAddr,
+    receiver: Receiver,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    server: Option<tokio::task::JoinHandle<std::io::Result<()>>>,
+}
+
+impl Service {
+    async fn start(dir: &Path) -> Service {
+        let key = Key::from_bytes([7; 32]);
+        let exp = Experiment::from_toml_str(
+            "[run]\nname = \"browser-test\"\nduration = \"1s\"\n",
+            "t.toml",
+        )
+        .unwrap();
+        let receiver = Receiver::start(&exp, &key);
+        let store = Store::open(&dir.join("web.sqlite")).unwrap();
+        let t0 = Time::from_millis(0);
+        for (name, level) in [
+            ("ann", Level::Operator),
+            ("bob", Level::Operator),
+            ("root", Level::Admin),
+        ] {
+            store.add_user(name, level, PASSWORD, t0).unwrap();
+        }
+        let targets = vec![Target {
+            node: exp.nodes.node(Role::Controller).id,
+            address: receiver.address,
+        }];
+        let link = CommandLink::new(
+            exp.run.effective_run_id(),
+            Some(key),
+            exp.run.period,
+            targets,
+        )
+        .unwrap();
+        let plant = PlantAccess {
+            law: Some(LawInfo::from_experiment(&exp).unwrap()),
+            link: Some(link),
+        };
+        let config = ServiceConfig {
+            plant: exp.run.name.clone(),
+            ..ServiceConfig::default()
+        };
+        let app = App::new(store, config, Arc::new(SystemClock), plant).unwrap();
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let web = listener.local_addr().unwrap();
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let server = tokio::spawn(serve(listener, app, async {
+            let _ = stopped.await;
+        }));
+        Service {
+            web,
+            receiver,
+            stop: Some(stop),
+            server: Some(server),
+        }
+    }
+
+    fn url(&self) -> String {
+        format!("http://{}/", self.web)
+    }
+
+    /// One JSON request outside the browser (to set the scene); returns the status, the
+    /// session cookie if one was set, and the body.
+    async fn http(
+        &self,
+        method: &str,
+        path: &str,
+        cookie: Option<&str>,
+        body: Value,
+    ) -> (u16, Option<String>, Value) {
+        let mut stream = tokio::net::TcpStream::connect(self.web).await.unwrap();
+        let body = body.to_string();
+        let mut request = format!(
+            "{method} {path} HTTP/1.1\r\nHost: {}\r\nConnection: close\r\n\
+             Content-Type: application/json\r\nContent-Length: {}\r\n",
+            self.web,
+            body.len()
+        );
+        if let Some(cookie) = cookie {
+            request.push_str(&format!("Cookie: {cookie}\r\n"));
+        }
+        request.push_str("\r\n");
+        request.push_str(&body);
+        stream.write_all(request.as_bytes()).await.unwrap();
+        let mut response = Vec::new();
+        tokio::time::timeout(WAIT, stream.read_to_end(&mut response))
+            .await
+            .expect("the service answers")
+            .unwrap();
+        let text = String::from_utf8(response).unwrap();
+        let (head, body) = text.split_once("\r\n\r\n").unwrap();
+        let status = head.split(' ').nth(1).unwrap().parse().unwrap();
+        let cookie = head
+            .lines()
+            .find_map(|l| {
+                let (name, value) = l.split_once(':')?;
+                name.eq_ignore_ascii_case("set-cookie")
+                    .then(|| value.trim().split(';').next().unwrap().to_string())
+            })
+            .filter(|c| !c.ends_with('='));
+        let body = serde_json::from_str(body).unwrap_or(Value::Null);
+        (status, cookie, body)
+    }
+
+    async fn login(&self, user: &str) -> String {
+        let (status, cookie, body) = self
+            .http(
+                "POST",
+                "/api/login",
+                None,
+                json!({ "user": user, "password": PASSWORD }),
+            )
+            .await;
+        assert_eq!(status, 200, "{body}");
+        cookie.unwrap()
+    }
+
+    async fn shut_down(mut self) {
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
+        if let Some(server) = self.server.take() {
+            tokio::time::timeout(WAIT, server)
+                .await
+                .expect("the service stops")
+                .unwrap()
+                .unwrap();
+        }
+    }
+}
+
+impl Drop for Service {
+    fn drop(&mut self) {
+        if let Some(server) = self.server.take() {
+            server.abort();
+        }
+    }
+}
+
+// ------------------------------------------------------------------ the browser
+
+fn program(variable: &str, default: &str) -> PathBuf {
+    std::env::var_os(variable).map_or_else(|| PathBuf::from(default), PathBuf::from)
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// chromedriver in its own process group; dropping it kills the group (chromedriver and the
+/// browsers it started), whatever happened.
+struct Driver {
+    child: Child,
+    url: String,
+}
+
+impl Driver {
+    fn start(dir: &Path) -> Driver {
+        use std::os::unix::process::CommandExt as _;
+        let port = free_port();
+        let path = program("NCS_CHROMEDRIVER", "chromedriver");
+        let log = std::fs::File::create(dir.join("chromedriver.log")).unwrap();
+        let child = Command::new(&path)
+            .arg(format!("--port={port}"))
+            .stdin(Stdio::null())
+            .stdout(log.try_clone().unwrap())
+            .stderr(log)
+            .process_group(0)
+            .spawn()
+            .unwrap_or_else(|e| {
+                panic!(
+                    "cannot start {} ({e}): install chromium and chromium-driver, or set \
+                     NCS_CHROMEDRIVER",
+                    path.display()
+                )
+            });
+        let mut driver = Driver {
+            child,
+            url: format!("http://127.0.0.1:{port}"),
+        };
+        let deadline = Instant::now() + WAIT;
+        while TcpStream::connect(("127.0.0.1", port)).is_err() {
+            if let Ok(Some(status)) = driver.child.try_wait() {
+                panic!(
+                    "chromedriver exited with {status}: {}",
+                    std::fs::read_to_string(dir.join("chromedriver.log")).unwrap_or_default()
+                );
+            }
+            assert!(Instant::now() < deadline, "chromedriver did not listen");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        driver
+    }
+}
+
+impl Drop for Driver {
+    fn drop(&mut self) {
+        let group = format!("-{}", self.child.id());
+        let _ = Command::new("kill")
+            .args(["-KILL", "--", &group])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status();
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// A scenario's world: the service, chromedriver and the scratch directory, dropped in that
+/// order (the directory holds the store and the browsers' profiles).
+struct World {
+    service: Option<Service>,
+    driver: Driver,
+    profiles: AtomicUsize,
+    browsers: Mutex<Vec<Client>>,
+    dir: tempfile::TempDir,
+}
+
+impl World {
+    async fn new() -> World {
+        let dir = tempfile::tempdir().unwrap();
+        let service = Service::start(dir.path()).await;
+        let driver = Driver::start(dir.path());
+        World {
+            service: Some(service),
+            driver,
+            profiles: AtomicUsize::new(0),
+            browsers: Mutex::new(Vec::new()),
+            dir,
+        }
+    }
+
+    fn service(&self) -> &Service {
+        self.service.as_ref().unwrap()
+    }
+
+    /// A new browser (its own profile, so its own cookies) showing the page at 1280x800.
+    async fn browser(&self) -> Client {
+        let n = self.profiles.fetch_add(1, Ordering::SeqCst);
+        let profile = self.dir.path().join(format!("profile-{n}"));
+        let mut options = json!({
+            "args": [
+                "--headless=new",
+                "--no-sandbox",
+                "--disable-dev-shm-usage",
+                "--disable-gpu",
+                "--no-first-run",
+                "--window-size=1280,800",
+                format!("--user-data-dir={}", profile.display()),
+            ],
+        });
+        let chromium = program("NCS_CHROMIUM", "/usr/bin/chromium");
+        if chromium.exists() {
+            options["binary"] = json!(chromium);
+        }
+        let mut capabilities = serde_json::Map::new();
+        capabilities.insert("browserName".into(), json!("chrome"));
+        capabilities.insert("goog:chromeOptions".into(), options);
+        let connector = hyper_util::client::legacy::connect::HttpConnector::new();
+        let client = tokio::time::timeout(
+            WAIT,
+            ClientBuilder::new(connector)
+                .capabilities(capabilities)
+                .connect(&self.driver.url),
+        )
+        .await
+        .expect("a browser session within the wait")
+        .unwrap_or_else(|e| {
+            panic!(
+                "no browser session: {e}\n{}",
+                std::fs::read_to_string(self.dir.path().join("chromedriver.log"))
+                    .unwrap_or_default()
+            )
+        });
+        // --window-size is the window's; make the viewport 1280x800.
+        let chrome = client
+            .execute(
+                "return [window.outerWidth - window.innerWidth, \
+                 window.outerHeight - window.innerHeight]",
+                vec![],
+            )
+            .await
+            .unwrap();
+        let [dw, dh] = [0, 1].map(|i| chrome[i].as_u64().unwrap_or(0) as u32);
+        client.set_window_size(1280 + dw, 800 + dh).await.unwrap();
+        client.goto(&self.service().url()).await.unwrap();
+        self.browsers.lock().unwrap().push(client.clone());
+        client
+    }
+
+    /// Closes the browsers and stops the service (the success path; `Drop` covers the rest).
+    async fn finish(mut self) {
+        let browsers = std::mem::take(&mut *self.browsers.lock().unwrap());
+        for browser in browsers {
+            let _ = tokio::time::timeout(WAIT, browser.close()).await;
+        }
+        if let Some(service) = self.service.take() {
+            service.shut_down().await;
+        }
+    }
+}
+
+// ------------------------------------------------------------------ page helpers
+
+async fn text(c: &Client, css: &str) -> String {
+    match c.find(Locator::Css(css)).await {
+        Ok(element) => element.text().await.unwrap_or_default(),
+        Err(_) => String::new(),
+    }
+}
+
+/// Waits until the element `css` shows a text containing `want`; returns that text.
+async fn wait_text(c: &Client, css: &str, want: &str) -> String {
+    let deadline = Instant::now() + WAIT;
+    loop {
+        let now = text(c, css).await;
+        if now.contains(want) {
+            return now;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "{css} shows {now:?}, not {want:?}, after {WAIT:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+/// Waits for a line of the responses log containing `want`; returns it.
+async fn wait_log(c: &Client, want: &str) -> String {
+    let deadline = Instant::now() + WAIT;
+    loop {
+        let log = text(c, "#log").await;
+        if let Some(line) = log.lines().find(|l| l.contains(want)) {
+            return line.to_string();
+        }
+        assert!(
+            Instant::now() < deadline,
+            "no response {want:?} after {WAIT:?}; the log:\n{log}"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+async fn click(c: &Client, css: &str) {
+    c.find(Locator::Css(css))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+}
+
+async fn fill(c: &Client, css: &str, value: &str) {
+    let field = c.find(Locator::Css(css)).await.unwrap();
+    field.clear().await.unwrap();
+    field.send_keys(value).await.unwrap();
+}
+
+async fn log_in(c: &Client, user: &str, password: &str) {
+    fill(c, "#login-user", user).await;
+    fill(c, "#login-password", password).await;
+    click(c, "#login-submit").await;
+}
+
+async fn log_in_as(c: &Client, user: &str) {
+    log_in(c, user, PASSWORD).await;
+    wait_text(c, "#me", user).await;
+}
+
+/// The id of the focused element.
+async fn focused(c: &Client) -> String {
+    c.active_element()
+        .await
+        .unwrap()
+        .attr("id")
+        .await
+        .unwrap()
+        .unwrap_or_default()
+}
+
+async fn press(c: &Client, key: Keyboard) {
+    c.active_element()
+        .await
+        .unwrap()
+        .send_keys(&char::from(key).to_string())
+        .await
+        .unwrap();
+}
+
+// ------------------------------------------------------------------ scenarios
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs chromium and chromium-driver"]
+async fn log_in_take_the_token_and_start_and_hold_reach_the_controller() {
+    let _one = ONE_AT_A_TIME.lock().await;
+    let world = World::new().await;
+    let ann = world.browser().await;
+    wait_text(&ann, "#login-title", "Log in").await;
+
+    log_in(&ann, "ann", "not the password").await;
+    wait_text(&ann, "#login-error", "wrong user name or password").await;
+    log_in_as(&ann, "ann").await;
+    wait_text(&ann, "#my-level", "operator").await;
+    wait_text(&ann, "#plant-name", "browser-test").await;
+    wait_text(&ann, "#law-name", "Law: gpc-ncs").await;
+    wait_text(&ann, "#parameters", "[0, ").await;
+    wait_text(
+        &ann,
+        "#states-hint",
+        &world.service().receiver.address.to_string(),
+    )
+    .await;
+
+    // Without the token: refused on the page, nothing sent.
+    click(&ann, "button[data-command='start']").await;
+    let line = wait_log(&ann, "start refused (403)").await;
+    assert!(line.contains("token"), "{line}");
+
+    click(&ann, "#token-request").await;
+    wait_log(&ann, "token granted").await;
+    wait_text(&ann, "#you", "You hold the token.").await;
+    wait_text(&ann, "#holder", "ann holds the token").await;
+
+    click(&ann, "button[data-command='start']").await;
+    let line = wait_log(&ann, "start: sent 3 datagrams").await;
+    assert!(line.contains("not acknowledged"), "{line}");
+    let arrived = world.service().receiver.wait_for(3).await;
+    assert!(
+        arrived
+            .iter()
+            .all(|c| matches!(c, RunControl::Start { period, .. } if period.as_nanos() > 0)),
+        "{arrived:?}"
+    );
+
+    click(&ann, "button[data-command='hold']").await;
+    wait_log(&ann, "hold: sent 3 datagrams").await;
+    let arrived = world.service().receiver.wait_for(6).await;
+    assert_eq!(&arrived[3..], &[RunControl::Hold; 3], "{arrived:?}");
+
+    // A parameter change (the first parameter, at least 0): checked against the law's range,
+    // refused with the law's message; a value in range is refused as not reaching the
+    // controller yet.
+    let parameter = ann
+        .find(Locator::Css("#parameter-name"))
+        .await
+        .unwrap()
+        .prop("value")
+        .await
+        .unwrap()
+        .unwrap();
+    fill(&ann, "#parameter-value", "-5").await;
+    click(&ann, "#parameter-set").await;
+    let line = wait_log(&ann, "set-parameter refused (422)").await;
+    assert!(line.contains(&parameter), "{line}");
+    fill(&ann, "#parameter-value", "0").await;
+    click(&ann, "#parameter-set").await;
+    wait_log(&ann, "set-parameter refused (501)").await;
+    assert_eq!(world.service().receiver.accepted().len(), 6);
+    world.finish().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs chromium and chromium-driver"]
+async fn a_released_token_goes_to_the_second_browser_and_a_non_holder_stops_the_plant() {
+    let _one = ONE_AT_A_TIME.lock().await;
+    let world = World::new().await;
+    let ann = world.browser().await;
+    let bob = world.browser().await;
+    log_in_as(&ann, "ann").await;
+    log_in_as(&bob, "bob").await;
+
+    click(&ann, "#token-request").await;
+    wait_text(&ann, "#you", "You hold the token.").await;
+    click(&bob, "#token-request").await;
+    wait_log(&bob, "you are number 1 in the queue").await;
+    wait_text(&bob, "#you", "You are number 1 in the queue.").await;
+    wait_text(&bob, "#holder", "ann holds the token").await;
+    wait_text(&ann, "#queue", "bob, operator, waiting since").await;
+
+    // Bob waits: his hold is refused and nothing goes out.
+    click(&bob, "button[data-command='hold']").await;
+    wait_log(&bob, "hold refused (403)").await;
+
+    click(&ann, "#token-release").await;
+    wait_log(&ann, "token released").await;
+    // Bob's page sees it by its own polling.
+    wait_text(&bob, "#you", "You hold the token.").await;
+    wait_text(&ann, "#holder", "bob holds the token").await;
+    wait_text(&ann, "#you", "You do not hold the token.").await;
+    assert!(world.service().receiver.accepted().is_empty());
+
+    // Ann, not holding the token, gives an emergency stop: it is sent and it arrives.
+    click(&ann, "button[data-command='emergency-stop']").await;
+    wait_log(&ann, "emergency-stop: sent 3 datagrams").await;
+    let arrived = world.service().receiver.wait_for(3).await;
+    assert_eq!(arrived, vec![RunControl::EmergencyStop; 3]);
+
+    // Bob, now the holder, resumes.
+    click(&bob, "button[data-command='resume']").await;
+    wait_log(&bob, "resume: sent 3 datagrams").await;
+    let arrived = world.service().receiver.wait_for(6).await;
+    assert_eq!(&arrived[3..], &[RunControl::Resume; 3]);
+    world.finish().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs chromium and chromium-driver"]
+async fn an_overlapping_booking_is_refused_on_the_page() {
+    let _one = ONE_AT_A_TIME.lock().await;
+    let world = World::new().await;
+    let ann = world.browser().await;
+    let bob = world.browser().await;
+    log_in_as(&ann, "ann").await;
+    log_in_as(&bob, "bob").await;
+
+    // Both forms start filled with the next full hour; ann books it first.
+    fill(&ann, "#booking-start", "2100-01-01 10:00").await;
+    fill(&ann, "#booking-end", "2100-01-01 11:00").await;
+    click(&ann, "#booking-submit").await;
+    wait_text(&ann, "#booking-message", "booked #").await;
+    wait_text(&ann, "#bookings", "2100-01-01 10:00").await;
+
+    fill(&bob, "#booking-start", "2100-01-01 10:30").await;
+    fill(&bob, "#booking-end", "2100-01-01 11:30").await;
+    click(&bob, "#booking-submit").await;
+    let message = wait_text(&bob, "#booking-message", "Refused (409)").await;
+    assert!(message.contains("overlap"), "{message}");
+    wait_log(&bob, "booking refused (409)").await;
+    // Bob's list shows ann's slot only, without a cancel button for him.
+    let rows = text(&bob, "#bookings tbody").await;
+    assert_eq!(rows.lines().count(), 1, "{rows}");
+    assert!(rows.contains("ann"), "{rows}");
+    assert!(
+        bob.find(Locator::Css("#bookings button")).await.is_err(),
+        "bob may not cancel ann's booking"
+    );
+
+    // A slot that is not a date is refused in the page, before any request.
+    fill(&bob, "#booking-start", "tomorrow").await;
+    click(&bob, "#booking-submit").await;
+    wait_text(&bob, "#booking-message", "YYYY-MM-DD HH:MM").await;
+
+    // Ann cancels hers; the booking goes.
+    click(&ann, "#bookings button[data-booking]").await;
+    wait_log(&ann, "cancelled").await;
+    wait_text(&ann, "#bookings-empty", "No bookings.").await;
+    world.finish().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs chromium and chromium-driver"]
+async fn the_keyboard_alone_logs_in_and_takes_the_token() {
+    let _one = ONE_AT_A_TIME.lock().await;
+    let world = World::new().await;
+    let ann = world.browser().await;
+    wait_text(&ann, "#login-title", "Log in").await;
+
+    // The user name field has the focus on arrival; Tab goes to the password, then the button.
+    let deadline = Instant::now() + WAIT;
+    while focused(&ann).await != "login-user" {
+        assert!(
+            Instant::now() < deadline,
+            "the user field never had the focus"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    ann.active_element()
+        .await
+        .unwrap()
+        .send_keys("ann")
+        .await
+        .unwrap();
+    press(&ann, Keyboard::Tab).await;
+    assert_eq!(focused(&ann).await, "login-password");
+    ann.active_element()
+        .await
+        .unwrap()
+        .send_keys(PASSWORD)
+        .await
+        .unwrap();
+    press(&ann, Keyboard::Tab).await;
+    assert_eq!(focused(&ann).await, "login-submit");
+    press(&ann, Keyboard::Enter).await;
+    wait_text(&ann, "#me", "ann").await;
+
+    // After the login the focus is at the top of the controls; Tab walks to the token button
+    // through the main-state buttons, each with a visible focus outline.
+    let deadline = Instant::now() + WAIT;
+    while focused(&ann).await != "states-title" {
+        assert!(
+            Instant::now() < deadline,
+            "the focus did not move to the controls"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let mut seen = Vec::new();
+    for _ in 0..20 {
+        press(&ann, Keyboard::Tab).await;
+        let element = ann.active_element().await.unwrap();
+        let outline = element.css_value("outline-style").await.unwrap();
+        let name = match element.attr("id").await.unwrap() {
+            Some(id) if !id.is_empty() => id,
+            _ => element.text().await.unwrap(),
+        };
+        assert_ne!(outline, "none", "{name} shows no focus");
+        seen.push(name.clone());
+        if name == "token-request" {
+            break;
+        }
+    }
+    assert_eq!(
+        seen,
+        [
+            "Start",
+            "Stop",
+            "Hold",
+            "Resume",
+            "Emergency stop",
+            "token-request"
+        ],
+        "the focus order"
+    );
+    press(&ann, Keyboard::Enter).await;
+    wait_text(&ann, "#you", "You hold the token.").await;
+    // The focus moved from the vanished request button to its replacement.
+    assert_eq!(focused(&ann).await, "token-release");
+    press(&ann, Keyboard::Space).await;
+    wait_log(&ann, "token released").await;
+    wait_text(&ann, "#you", "You do not hold the token.").await;
+    assert_eq!(focused(&ann).await, "token-request");
+    world.finish().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs chromium and chromium-driver"]
+async fn screenshot_the_page_fits_1280x800_and_says_no_telemetry_without_ws() {
+    let _one = ONE_AT_A_TIME.lock().await;
+    let world = World::new().await;
+    let service = world.service();
+    // The scene, set over HTTP: ann holds the token, bob waits, ann has booked a slot.
+    let ann = service.login("ann").await;
+    let bob = service.login("bob").await;
+    let (status, _, _) = service
+        .http("POST", "/api/token", Some(&ann), json!({}))
+        .await;
+    assert_eq!(status, 200);
+    let (status, _, _) = service
+        .http("POST", "/api/token", Some(&bob), json!({}))
+        .await;
+    assert_eq!(status, 202);
+    let start = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_millis() as i64
+        + 2 * 3_600_000;
+    let (status, _, body) = service
+        .http(
+            "POST",
+            "/api/bookings",
+            Some(&ann),
+            json!({ "start": start, "end": start + 3_600_000 }),
+        )
+        .await;
+    assert_eq!(status, 201, "{body}");
+
+    let root = world.browser().await;
+    let screenshots = std::env::var_os("NCS_WEB_SCREENSHOTS").map(PathBuf::from);
+    wait_text(&root, "#login-title", "Log in").await;
+    if let Some(dir) = &screenshots {
+        std::fs::write(dir.join("web-login.png"), root.screenshot().await.unwrap()).unwrap();
+    }
+    log_in_as(&root, "root").await;
+    wait_text(&root, "#holder", "ann holds the token").await;
+    wait_text(&root, "#queue", "bob").await;
+    wait_text(&root, "#bookings", "ann").await;
+    wait_text(&root, "#audit", "token-granted").await;
+    // No /ws in this service: the page says so and keeps retrying.
+    wait_text(&root, "#telemetry", "no telemetry").await;
+    wait_text(&root, "#telemetry", "retrying").await;
+    let log = text(&root, "#log").await;
+    assert!(!log.contains("security policy"), "{log}");
+
+    let size = root
+        .execute(
+            "return [window.innerWidth, window.innerHeight, \
+             document.documentElement.scrollWidth]",
+            vec![],
+        )
+        .await
+        .unwrap();
+    let [width, height, scroll] = [0, 1, 2].map(|i| size[i].as_i64().unwrap());
+    assert_eq!((width, height), (1280, 800), "the viewport");
+    assert!(
+        scroll <= width,
+        "a horizontal scroll bar: {scroll} > {width}"
+    );
+    // The main-state buttons, the token, the controller and the charts are in the first
+    // screen, without scrolling.
+    for css in [
+        "button[data-command='emergency-stop']",
+        "#token-preempt",
+        "#law-name",
+        "#chart-input",
+    ] {
+        let bottom = root
+            .execute(
+                "return document.querySelector(arguments[0]).getBoundingClientRect().bottom",
+                vec![json!(css)],
+            )
+            .await
+            .unwrap();
+        let bottom = bottom.as_f64().unwrap();
+        assert!(
+            bottom <= 800.0,
+            "{css} ends at {bottom} px, below the first screen"
+        );
+    }
+    if let Some(dir) = &screenshots {
+        std::fs::write(dir.join("web-page.png"), root.screenshot().await.unwrap()).unwrap();
+    }
+    world.finish().await;
+}
