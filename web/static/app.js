@@ -764,14 +764,18 @@ const telemetry = {
     if (subscription.topic === TOPIC_TRACKING) {
       const ys = Array.isArray(sample.y) ? sample.y : [];
       const rs = Array.isArray(sample.r) ? sample.r : [];
-      ys.forEach((v, i) => {
-        tracking.ensure('y' + i, 'y[' + i + '] output', COLOURS[i % COLOURS.length], false);
-        tracking.push('y' + i, t, v);
-      });
-      rs.forEach((v, i) => {
-        tracking.ensure('r' + i, 'r[' + i + '] reference', COLOURS[i % COLOURS.length], true);
-        tracking.push('r' + i, t, v);
-      });
+      // Each output next to its reference, in the same colour, the reference dashed.
+      for (let i = 0; i < Math.max(ys.length, rs.length); i += 1) {
+        const colour = COLOURS[i % COLOURS.length];
+        if (i < ys.length) {
+          tracking.ensure('y' + i, 'y[' + i + '] output', colour, false);
+          tracking.push('y' + i, t, ys[i]);
+        }
+        if (i < rs.length) {
+          tracking.ensure('r' + i, 'r[' + i + '] reference', colour, true);
+          tracking.push('r' + i, t, rs[i]);
+        }
+      }
     } else if (subscription.topic === TOPIC_INPUT) {
       const us = Array.isArray(sample.u) ? sample.u : [];
       us.forEach((v, i) => {

@@ -866,3 +866,159 @@ async fn screenshot_the_page_fits_1280x800_and_says_no_telemetry_without_ws() {
     }
     world.finish().await;
 }
+
+/// The page's Foxglove client and charts, fed in the browser itself: the `advertise` message
+/// and binary frames are handed to the page's own handlers (no socket: this service has no
+/// `/ws`), which subscribe to the two topics, decode the frames and draw a 10 s window.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs chromium and chromium-driver"]
+async fn the_chart_client_subscribes_decodes_foxglove_frames_and_keeps_a_10_s_window() {
+    let _one = ONE_AT_A_TIME.lock().await;
+    let world = World::new().await;
+    let ann = world.browser().await;
+    log_in_as(&ann, "ann").await;
+    wait_text(&ann, "#telemetry", "no telemetry").await;
+
+    let sent = ann
+        .execute(
+            r#"
+            telemetry.stop();   // no reconnection attempts while frames are fed by hand
+            const sent = [];
+            const socket = { send: (text) => sent.push(JSON.parse(text)) };
+            telemetry.onText(socket, JSON.stringify({ op: 'serverInfo', name: 'x' }));
+            telemetry.onText(socket, JSON.stringify({ op: 'advertise', channels: [
+                { id: 7, topic: '/loop/tracking', encoding: 'json', schemaName: 't', schema: '' },
+                { id: 8, topic: '/loop/tau_sc', encoding: 'json', schemaName: 's', schema: '' },
+                { id: 9, topic: '/loop/input', encoding: 'json', schemaName: 'u', schema: '' },
+                { id: 10, topic: '/loop/input', encoding: 'json', schemaName: 'u', schema: '' },
+            ] }));
+            return sent;
+            "#,
+            vec![],
+        )
+        .await
+        .unwrap();
+    assert_eq!(
+        sent,
+        json!([{ "op": "subscribe", "subscriptions": [
+            { "id": 1, "channelId": 7 },
+            { "id": 2, "channelId": 9 },
+        ] }]),
+        "one subscription per wanted topic"
+    );
+
+    // 12 s of samples at 50 Hz on both subscriptions, one frame with an unknown
+    // subscription id and one with another opcode (both ignored).
+    let state = ann
+        .execute(
+            r#"
+            function frame(opcode, subscription, tNs, payload) {
+                const body = new TextEncoder().encode(JSON.stringify(payload));
+                const buffer = new ArrayBuffer(13 + body.length);
+                const view = new DataView(buffer);
+                view.setUint8(0, opcode);
+                view.setUint32(1, subscription, true);
+                view.setBigUint64(5, BigInt(tNs), true);
+                new Uint8Array(buffer, 13).set(body);
+                return buffer;
+            }
+            for (let k = 0; k <= 600; k += 1) {
+                const t = k * 0.02;
+                const ns = Math.round(t * 1e9);
+                telemetry.onBinary(frame(1, 1, ns, { t_s: t, y: [Math.sin(t), 0.5 * Math.cos(t)], r: [1, 0.5] }));
+                telemetry.onBinary(frame(1, 2, ns, { t_s: t, u: [Math.cos(t)] }));
+            }
+            telemetry.onBinary(frame(1, 99, 0, { t_s: 100, y: [50], r: [50] }));
+            telemetry.onBinary(frame(2, 1, 0, { t_s: 100, y: [50], r: [50] }));
+            const y0 = tracking.series.get('y0');
+            return {
+                first: y0.t[0], last: y0.t[y0.t.length - 1], count: y0.t.length,
+                keys: [...tracking.series.keys()], inputs: [...inputs.series.keys()],
+                dashed: [...document.querySelectorAll('#legend-tracking .swatch.dashed')]
+                    .map((s) => s.parentElement.textContent),
+            };
+            "#,
+            vec![],
+        )
+        .await
+        .unwrap();
+    assert_eq!(state["last"], 12.0, "{state}");
+    let first = state["first"].as_f64().unwrap();
+    assert!((1.0 - 1e-9..=2.0 + 1e-9).contains(&first), "{state}");
+    assert_eq!(state["keys"], json!(["y0", "r0", "y1", "r1"]), "{state}");
+    assert_eq!(state["inputs"], json!(["u0"]), "{state}");
+    assert_eq!(
+        state["dashed"],
+        json!(["r[0] reference", "r[1] reference"]),
+        "{state}"
+    );
+    wait_text(&ann, "#telemetry", "live: /loop/tracking, /loop/input").await;
+    let legend = text(&ann, "#legend-tracking").await;
+    for label in [
+        "y[0] output",
+        "r[0] reference",
+        "y[1] output",
+        "r[1] reference",
+    ] {
+        assert!(legend.contains(label), "{legend}");
+    }
+
+    // Drawn: the first output's and the second's colours are on the canvas.
+    let deadline = Instant::now() + WAIT;
+    loop {
+        let counts = ann
+            .execute(
+                r#"
+                const canvas = document.getElementById('chart-tracking');
+                const data = canvas.getContext('2d').getImageData(0, 0, canvas.width, canvas.height).data;
+                const near = (i, r, g, b) => Math.abs(data[i] - r) + Math.abs(data[i + 1] - g) + Math.abs(data[i + 2] - b) < 40;
+                let blue = 0, orange = 0;
+                for (let i = 0; i < data.length; i += 4) {
+                    if (near(i, 0x00, 0x72, 0xb2)) blue += 1;
+                    if (near(i, 0xd5, 0x5e, 0x00)) orange += 1;
+                }
+                return [blue, orange];
+                "#,
+                vec![],
+            )
+            .await
+            .unwrap();
+        let [blue, orange] = [0, 1].map(|i| counts[i].as_u64().unwrap());
+        if blue > 100 && orange > 100 {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the lines are not drawn: {blue} blue, {orange} orange pixels"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+
+    // A new run (time back to 0.5 s) starts the window over.
+    let after = ann
+        .execute(
+            r#"
+            function frame(subscription, payload) {
+                const body = new TextEncoder().encode(JSON.stringify(payload));
+                const buffer = new ArrayBuffer(13 + body.length);
+                const view = new DataView(buffer);
+                view.setUint8(0, 1);
+                view.setUint32(1, subscription, true);
+                new Uint8Array(buffer, 13).set(body);
+                return buffer;
+            }
+            telemetry.onBinary(frame(1, { t_s: 0.5, y: [0, 0], r: [1, 1] }));
+            telemetry.onBinary(frame(2, { t_s: 0.5, u: [0] }));
+            return [tracking.tMax, tracking.points(), inputs.tMax, inputs.points()];
+            "#,
+            vec![],
+        )
+        .await
+        .unwrap();
+    assert_eq!(
+        after,
+        json!([0.5, 4, 0.5, 1]),
+        "the windows after a new run"
+    );
+    world.finish().await;
+}
