@@ -255,7 +255,7 @@ function render(status) {
   }
 
   renderLaw(status.law, you.level);
-  for (const notice of status.notices || []) say(notice.message, 'notice');
+  for (const notice of status.notices || []) say(noticeText(notice), 'notice');
 }
 
 function renderLaw(law, level) {
@@ -298,6 +298,13 @@ function renderLaw(law, level) {
     if (names.includes(keep)) select.value = keep;
   }
   form.hidden = names.length === 0 || level < 1;
+}
+
+/// A token notice of the status ("token-granted: Request, until 1767000000000") with its
+/// instants as local clock times.
+function noticeText(notice) {
+  const detail = String(notice.message).replace(/\b\d{12,}\b/g, (ms) => clock(Number(ms)));
+  return notice.kind + ': ' + detail;
 }
 
 // ---------------------------------------------------------------- token and commands

@@ -1022,3 +1022,49 @@ async fn the_chart_client_subscribes_decodes_foxglove_frames_and_keeps_a_10_s_wi
     );
     world.finish().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs chromium and chromium-driver"]
+async fn the_holder_extends_an_administrator_pre_empts_and_reads_the_audit_log() {
+    let _one = ONE_AT_A_TIME.lock().await;
+    let world = World::new().await;
+    let ann = world.browser().await;
+    let root = world.browser().await;
+    log_in_as(&ann, "ann").await;
+    log_in_as(&root, "root").await;
+    // An operator has no audit log and no pre-emption.
+    assert!(
+        !ann.find(Locator::Css("#audit-section"))
+            .await
+            .unwrap()
+            .is_displayed()
+            .await
+            .unwrap()
+    );
+
+    click(&ann, "#token-request").await;
+    wait_text(&ann, "#you", "You hold the token.").await;
+    wait_log(&ann, "token-granted: ").await;
+    click(&ann, "#token-extend").await;
+    wait_log(&ann, "token extended, at most until").await;
+
+    wait_text(&root, "#holder", "ann holds the token").await;
+    click(&root, "#token-preempt").await;
+    wait_log(&root, "token taken over").await;
+    wait_text(&root, "#you", "You hold the token.").await;
+    // Ann's page learns it from its status: not the holder, and a notice says why.
+    wait_text(&ann, "#you", "You do not hold the token.").await;
+    wait_text(&ann, "#holder", "root holds the token").await;
+    let line = wait_log(&ann, "token-released: ").await;
+    assert!(line.to_lowercase().contains("preempt"), "{line}");
+
+    click(&root, "#audit-refresh").await;
+    let audit = wait_text(&root, "#audit", "token-released").await;
+    for kind in ["connected", "token-granted", "extended"] {
+        assert!(
+            audit.contains(kind),
+            "{kind} not in the audit log:\n{audit}"
+        );
+    }
+    world.finish().await;
+}
