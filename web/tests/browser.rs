@@ -341,9 +341,10 @@ impl Driver {
 
 impl Drop for Driver {
     fn drop(&mut self) {
-        let group = format!("-{}", self.child.id());
-        let _ = Command::new("kill")
-            .args(["-KILL", "--", &group])
+        // The shell's built-in kill (no procps needed) signals the whole group.
+        let _ = Command::new("sh")
+            .arg("-c")
+            .arg(format!("kill -KILL -{}", self.child.id()))
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .status();
@@ -391,6 +392,9 @@ impl World {
                 "--disable-dev-shm-usage",
                 "--disable-gpu",
                 "--no-first-run",
+                // No crash handler: it would leave the process group and outlive the test.
+                "--disable-crash-reporter",
+                "--disable-breakpad",
                 "--window-size=1280,800",
                 format!("--user-data-dir={}", profile.display()),
             ],
