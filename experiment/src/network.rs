@@ -273,7 +273,7 @@ impl PathConfig {
         }
         if let Some(loss) = loss {
             let current = &self.profile.loss;
-            if *current != LossConfig::None && *current != loss {
+            if *current != LossConfig::None && !same_loss(current, &loss) {
                 problems.push(Problem::new(
                     format!("network.{name}.loss"),
                     "either the direction's loss or the profile's per-crossing loss, not both",
@@ -358,6 +358,19 @@ fn longest_cyclic_run(pattern: &str) -> Option<u32> {
     Some(longest)
 }
 
+/// Whether the profile's loss is the per-crossing loss derived from the direction's: equal, or
+/// the same Bernoulli probability to within the precision a resolved file writes it with (a
+/// run directory's `experiment.toml` holds both, and is read back by `ncs report`).
+fn same_loss(written: &LossConfig, derived: &LossConfig) -> bool {
+    match (written, derived) {
+        (LossConfig::Bernoulli(a), LossConfig::Bernoulli(b)) => {
+            a.correlation == b.correlation
+                && (a.probability.fraction() - b.probability.fraction()).abs() <= 1e-9
+        }
+        _ => written == derived,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -431,6 +444,10 @@ loss = \"3%\"
         let again = path.clone();
         path.apply_per_direction("uplink", &mut problems);
         assert!(problems.is_empty() && path == again, "{problems:?}");
+        // Read back from its text, whose probability has fewer digits than the fraction.
+        let mut reread: PathConfig = toml::from_str(&toml::to_string(&path).unwrap()).unwrap();
+        reread.apply_per_direction("uplink", &mut problems);
+        assert!(problems.is_empty(), "{problems:?}");
         // A profile that says otherwise is a problem.
         let mut both: PathConfig = toml::from_str(
             "loss = \"3%\"

@@ -107,7 +107,7 @@ macro_rules! duration_as {
         }
 
         #[doc = concat!("An optional duration kept as ", $what, ", written with its unit; ",
-                    "use with `default` and `skip_serializing_if = \"Option::is_none\"`.")]
+                            "use with `default` and `skip_serializing_if = \"Option::is_none\"`.")]
         pub mod $opt {
             use super::*;
 
