@@ -15,7 +15,9 @@
 use serde::{Deserialize, Serialize};
 
 /// What to apply when the slot for the current step is empty.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum Fallback {
     /// Keep the last applied value (Δu = 0).
@@ -28,7 +30,9 @@ pub enum Fallback {
 }
 
 /// When a plan's input reaches the DAQ.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum ApplyMode {
     /// Only at the actuator's ticks: tick `k` applies the newest plan's input for step `k`
@@ -44,7 +48,9 @@ pub enum ApplyMode {
 }
 
 /// Where the controller-to-actuator delay `tau_ca` of a plan is measured from.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum TauCaFrom {
     /// From this actuator's tick for the step the plan was computed at (`epoch + k_c h` plus
@@ -62,7 +68,9 @@ pub enum TauCaFrom {
 }
 
 /// Which delivered plans update the measured `tau_ca`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum TauCaPlans {
     /// Every accepted plan, in arrival order (thesis §3.1.7's buffering loop): the latest
@@ -75,7 +83,9 @@ pub enum TauCaPlans {
 }
 
 /// Where the actuator's per-tick report (the applied inputs and `tau_ca`) goes.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum ReportTo {
     /// To the controller, as an `ActuatorReport` of its own over the uplink, with its own
@@ -90,7 +100,7 @@ pub enum ReportTo {
 }
 
 /// Configuration of the actuator core.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct ActuatorConfig {
     /// Inputs per step (the thesis's manipulator: 2, one valve current per axis). In an
@@ -108,6 +118,7 @@ pub struct ActuatorConfig {
     pub safe_input: Vec<f64>,
     /// Enter the (latched) safe state when no fresh plan has arrived for this long.
     /// Written with its unit (`watchdog = "100ms"`); kept in milliseconds.
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(
         rename = "watchdog",
         default = "default_watchdog_ms",
@@ -127,6 +138,7 @@ pub struct ActuatorConfig {
     /// `tick-offset = "500us"`; kept in µs; default 0: on the sample grid). With the offset past the controller's send time plus the transit, the plan
     /// computed from sample k is applied from tick k instead of k + 1: the thesis's Ch. 4
     /// timing (τca = 0 on a direct link), up to a fractional input delay `offset / h`.
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(
         rename = "tick-offset",
         default,
@@ -356,9 +368,16 @@ mod tests {
 
     #[test]
     fn unknown_keys_and_values_are_parse_errors() {
+        let error = toml::from_str::<ActuatorConfig>("watchdog-ms = 5").unwrap_err();
+        assert!(
+            error.to_string().contains("unknown field `watchdog-ms`"),
+            "{error}"
+        );
         let error = toml::from_str::<ActuatorConfig>("watchdog = 5").unwrap_err();
         assert!(
-            error.to_string().contains("unknown field `watchdog`"),
+            error
+                .to_string()
+                .contains("expected a duration with a unit"),
             "{error}"
         );
         let error = toml::from_str::<ActuatorConfig>("fallback = \"last\"").unwrap_err();

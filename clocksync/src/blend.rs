@@ -23,7 +23,7 @@ use ncs_protocol::time::{ClockMapping, LocalTime, RefTime, TimeDelta};
 use serde::{Deserialize, Serialize};
 
 /// Tunables of the blend.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct BlendConfig {
     /// Shortest blend (ns); small corrections still take this long.

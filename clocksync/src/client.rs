@@ -56,7 +56,7 @@ use crate::messages::{TimeReply, TimeRequest};
 use crate::sample::{Sample, SampleError};
 
 /// When to (re-)estimate.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub enum Schedule {
     /// One burst, one estimate, then done (the `probe` command).
@@ -74,7 +74,7 @@ pub enum Schedule {
 }
 
 /// Client tunables.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct ClientConfig {
     /// Exchanges per burst (or the sliding window's length).

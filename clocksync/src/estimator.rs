@@ -51,7 +51,7 @@ use crate::fit::{FitError, OffsetLine};
 use crate::sample::Sample;
 
 /// Tunables of the estimator.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct EstimatorConfig {
     /// Fraction of the window, fastest round trips first, that enters the fit (0 < f ≤ 1).
@@ -72,7 +72,9 @@ pub struct EstimatorConfig {
 }
 
 /// The estimator proper.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum Method {
     /// The thesis's least-squares line through the round-trip-gated, outlier-cleaned samples.

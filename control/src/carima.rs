@@ -363,7 +363,7 @@ impl Simulator {
 }
 
 /// Which model the controller uses, as written in the experiment file.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields, tag = "kind")]
 pub enum ModelConfig {
     /// The thesis's nominal 2×2 manipulator model (thesis §3.2).

@@ -10,7 +10,7 @@
 use serde::{Deserialize, Serialize};
 
 /// Dead-band settings.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct DeadbandConfig {
     /// Whether the term is added.

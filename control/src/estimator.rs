@@ -16,7 +16,9 @@ use crate::carima::Carima;
 use crate::ring::{IndexedRing, SlotState};
 
 /// How the correction `ε` enters the estimates ((3.3)–(3.7) allow more than one reading).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum EstimatorMode {
     /// The model chain runs uncorrected from the measured history; each stored estimate is
@@ -31,7 +33,7 @@ pub enum EstimatorMode {
 }
 
 /// Estimator settings.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct EstimatorConfig {
     /// How `ε` enters.

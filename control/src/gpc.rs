@@ -516,7 +516,7 @@ pub fn plan_from_moves(u_prev: &[f64], delta_u: &[f64], u_limit: &[f64], out: &m
 }
 
 /// GPC settings.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct GpcConfig {
     /// Minimum control horizon for the tracking performance (the `α` of `Hu = α + τ_ca + β`).

@@ -48,7 +48,7 @@ use crate::rls::{Excitation, Rls, RlsConfig, RlsError};
 use ncs_protocol::PlanView;
 
 /// Physical units per normalised unit.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct ScalingConfig {
     /// Per output (or one for all): physical output per model unit (25 mm for the manipulator).
@@ -76,7 +76,7 @@ impl Default for ScalingConfig {
 }
 
 /// The `gpc-ncs` controller settings, as embedded in the experiment file's `[controller]`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct GpcNcsConfig {
     /// The controller's model.

@@ -48,7 +48,9 @@ pub enum SampleError {
 }
 
 /// Which inputs the controller's history holds (the thesis does not say; this project's modes).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum InputHistoryMode {
     /// The first element of the plan computed at each tick (literal reading; unstable at

@@ -92,7 +92,9 @@ impl DelayEwma {
 }
 
 /// Which weight the schedule sets.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum ScheduledWeight {
     /// The error weight `Q` (the symbol is illegible in the thesis's table; its text in §3.1.6
@@ -104,10 +106,11 @@ pub enum ScheduledWeight {
 }
 
 /// One row of the schedule: the value used while the smoothed delay is below `below`.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct ScheduleStep {
     /// Upper bound (exclusive) of the delay band (`below = "10ms"`; kept in ms).
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(rename = "below", with = "ncs_protocol::unit_serde::millis_f64")]
     pub below_ms: f64,
     /// Weight on every channel in this band.
@@ -115,7 +118,7 @@ pub struct ScheduleStep {
 }
 
 /// The weight schedule (thesis §3.1.6).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct WeightScheduleConfig {
     /// Whether the schedule is applied (off by default: this project's choice).

@@ -21,7 +21,7 @@ use crate::reference::Reference;
 use ncs_protocol::PlanView;
 
 /// Anti-wind-up method.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields, tag = "kind")]
 pub enum AntiWindup {
     /// Conditional integration.
@@ -37,7 +37,7 @@ pub enum AntiWindup {
 }
 
 /// PID settings; gains act on the error in the plant's units.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct PidConfig {
     /// Proportional gain.

@@ -309,7 +309,7 @@ impl Reference {
 /// period `h` when it builds the reference: an instant `t` is the first step `k` with
 /// `k h >= t` (as for `[[controller.switch]]`), a period is `T / h` steps (not rounded). There
 /// is no step-count form, so a file describes the same trajectory at any period.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields, tag = "kind")]
 pub enum ReferenceConfig {
     /// The default experiment reference: ±`amplitude` rest-to-rest moves (this project's choice).
@@ -318,12 +318,15 @@ pub enum ReferenceConfig {
         #[serde(default = "default_amplitude")]
         amplitude: f64,
         /// Start of the first move.
+        #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
         #[serde(default = "default_first", with = "delta")]
         first: TimeDelta,
         /// Length of each move.
+        #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
         #[serde(default = "default_duration", with = "delta")]
         duration: TimeDelta,
         /// Rest between moves.
+        #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
         #[serde(default = "default_dwell", with = "delta")]
         dwell: TimeDelta,
         /// Number of moves.
@@ -343,6 +346,7 @@ pub enum ReferenceConfig {
         /// Amplitude.
         amplitude: f64,
         /// Period.
+        #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
         #[serde(with = "delta")]
         period: TimeDelta,
         /// Phase in radians.
@@ -357,6 +361,7 @@ pub enum ReferenceConfig {
         /// Amplitude.
         amplitude: f64,
         /// Period.
+        #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
         #[serde(with = "delta")]
         period: TimeDelta,
         /// Offset.
@@ -366,6 +371,7 @@ pub enum ReferenceConfig {
     /// See [`Reference::Step`].
     Step {
         /// When the new value starts (from the run's epoch).
+        #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
         #[serde(with = "delta")]
         at: TimeDelta,
         /// Value before.
@@ -382,13 +388,15 @@ pub enum ReferenceConfig {
 }
 
 /// One rest-to-rest move.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct SegmentConfig {
     /// When the move starts.
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(with = "delta")]
     pub start: TimeDelta,
     /// When it ends.
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(with = "delta")]
     pub end: TimeDelta,
     /// Target value.
@@ -527,7 +535,7 @@ impl ReferenceConfig {
 }
 
 /// One reference for all outputs, or one per output.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 #[serde(untagged)]
 pub enum ReferenceList {
     /// The same reference on every output.

@@ -23,7 +23,7 @@ use crate::ring::{IndexedRing, SlotState};
 
 /// RLS settings. The thesis gives no value for `λ`, `S(0)` or `θ(0)`: the defaults are this
 /// project's.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct RlsConfig {
     /// Whether the controller runs the identifier.
@@ -71,7 +71,7 @@ impl Default for RlsConfig {
 
 /// Start-up excitation (thesis §3.1.5 asks for a small one until the model converges; the
 /// PRBS is this project's choice): a PRBS on every input until θ settles.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct ExcitationConfig {
     /// Whether to excite before control (needs `rls.enabled`).

@@ -79,7 +79,7 @@ pub use crate::switch::SwitchEntry;
 pub use ncs_supervisor::law::ServoSection;
 
 /// One PID for every channel, or one per channel.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 #[serde(untagged)]
 pub enum PidGains {
     /// The same settings on every channel.
@@ -123,7 +123,7 @@ impl<'de> Deserialize<'de> for PidGains {
 /// plant such as the manipulator's two axes). Gains act on the error in the output's unit and
 /// give the input's; unless the file sets `gains`, the experiment loader sets their `u-min`
 /// and `u-max` to the plant's input ranges (the manipulator's 42 mA; `inf` without one).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct PidSection {
     /// Number of channels (outputs used = inputs driven). In an experiment file the default
@@ -181,7 +181,7 @@ impl PidSection {
 }
 
 /// The `[controller]` section.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct ControllerConfig {
     /// Which strategy runs.
@@ -201,6 +201,7 @@ pub struct ControllerConfig {
     /// written with its unit, e.g. `tick-offset = "500us"`; kept in µs). The sensor samples at `epoch + k h` and its packet arrives a little later: with
     /// no offset, sample `k` always misses tick `k` and the loop has one step of `tau_sc` on a
     /// perfect network; an offset of a few hundred µs lets tick `k` use it.
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(
         rename = "tick-offset",
         default,
@@ -261,7 +262,7 @@ impl Default for ControllerConfig {
 
 /// Where the `hinf` gains come from: `gains = "FILE"` or `[controller.hinf.gains]` with the
 /// gains file's keys.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 #[serde(untagged)]
 pub enum HinfGainsSource {
     /// A gains file written by `ncs design hinf` ([`HinfGains`]), relative to the experiment
@@ -307,7 +308,7 @@ pub struct NetworkBound {
 }
 
 /// `[controller.hinf]`: the gains, the models they were designed on, and the plan length.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct HinfSection {
     /// The gains (required by the `hinf` strategy).

@@ -3,7 +3,9 @@
 use serde::{Deserialize, Serialize};
 
 /// Which control strategy the node runs.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum StrategyKind {
     /// The thesis's strategy: GPC with estimation of missing outputs, delay-dependent horizon,

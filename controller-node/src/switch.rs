@@ -38,10 +38,11 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use crate::kind::StrategyKind;
 
 /// One `[[controller.switch]]` entry.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct SwitchEntry {
     /// When, from the run's epoch (a duration with its unit, e.g. `"6s"`).
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(with = "duration_text")]
     pub at: TimeDelta,
     /// The law that runs from then on.

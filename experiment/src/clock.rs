@@ -20,7 +20,7 @@ use crate::nodes::Role;
 use crate::units;
 
 /// When the clock mapping is re-estimated.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case")]
 pub enum ResyncPolicy {
     /// A burst of `samples` exchanges every `resync-every` (the thesis's off-line method).
@@ -30,10 +30,11 @@ pub enum ResyncPolicy {
 }
 
 /// A simulated clock error of one node (virtual-time testbed only).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct SimulatedClock {
     /// The node's clock minus reference time at the start of the run.
+    #[schemars(with = "ncs_protocol::unit_serde::SignedDurationSchema")]
     #[serde(default, with = "units::signed_duration")]
     pub offset: TimeDelta,
     /// The node's rate error in parts per million (positive: the node's clock runs fast).
@@ -42,7 +43,7 @@ pub struct SimulatedClock {
 }
 
 /// The `[clock]` section.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct ClockSection {
     /// The node whose monotonic clock is reference time (the thesis: the control server, which
@@ -54,6 +55,7 @@ pub struct ClockSection {
     pub samples: u32,
     /// Mean spacing of the exchanges (with `requests-per-slot = 2`, a pair every two
     /// intervals).
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(default = "default_interval", with = "units::duration")]
     pub interval: TimeDelta,
     /// Requests sent back to back per slot: 2 (default) removes the cold-send-path asymmetry
@@ -65,21 +67,26 @@ pub struct ClockSection {
     #[serde(default)]
     pub method: clocksync::estimator::Method,
     /// A request whose reply has not arrived within this time is dropped from the set.
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(default = "default_reply_timeout", with = "units::duration")]
     pub reply_timeout: TimeDelta,
     /// When to re-estimate.
     #[serde(default = "default_resync")]
     pub resync: ResyncPolicy,
     /// Period of re-estimation with `resync = "periodic"` (thesis: 10 min).
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(default = "default_resync_every", with = "units::duration")]
     pub resync_every: TimeDelta,
     /// Fraction of the exchanges with the shortest round trips that the fit keeps.
+    #[schemars(with = "crate::units::PercentSchema")]
     #[serde(default = "default_keep_fastest", with = "units::percent")]
     pub keep_fastest: f64,
     /// Time over which a new estimate is blended in, so reference time never jumps.
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(default = "default_blend", with = "units::duration")]
     pub blend: TimeDelta,
     /// An estimate whose uncertainty exceeds this is flagged as not meeting its target.
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(default = "default_max_uncertainty", with = "units::duration")]
     pub max_uncertainty: TimeDelta,
     /// Simulated clock errors per node, for the virtual-time testbed.

@@ -5,7 +5,10 @@
 //! - every struct is `#[serde(rename_all = "kebab-case", deny_unknown_fields)]`, so a typo is an
 //!   error, not a silently ignored key;
 //! - every key has a named default function, so the defaults are documented in one place;
-//! - values with units carry them (`"10ms"`, `"5%"`, see [`units`]);
+//! - values with units carry them (`"10ms"`, `"100Hz"`, `"5%"`, see [`units`]); no key has its
+//!   unit in its name, and such a key (`watchdog-ms`) is refused naming the one that replaces it;
+//! - every section derives `schemars::JsonSchema`, so [`schema`] gives the JSON Schema and the
+//!   key reference from the same types;
 //! - parse errors are fatal and name the file, the key (as a dotted path) and what was
 //!   expected; semantic problems are collected by [`Experiment::check`] so that all of them are
 //!   reported at once; binaries exit with [`EXIT_CONFIG`] (78) before starting anything.
@@ -32,6 +35,7 @@ pub mod nodes;
 pub mod overrides;
 pub mod realtime;
 pub mod run;
+pub mod schema;
 mod sections;
 pub mod units;
 
@@ -49,7 +53,7 @@ pub use realtime::RealtimeSection;
 pub use run::RunSection;
 
 /// A whole experiment file.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct Experiment {
     /// `[run]`.
@@ -301,6 +305,46 @@ impl Experiment {
     /// inline, and the key file and the explicit tree are named by absolute paths.
     pub fn to_resolved_toml(&self) -> Result<String, toml::ser::Error> {
         toml::to_string_pretty(self)
+    }
+
+    /// The resolved experiment with only what this run reads: the sections of the strategies
+    /// it does not run (neither `controller.strategy` nor a `[[controller.switch]]` law) and
+    /// the design and analysis tools' sections are left out. Also returns the dotted names of
+    /// the tables left out. The plant's section is its chosen model's already.
+    pub fn to_used_toml(&self) -> Result<(String, Vec<String>), toml::ser::Error> {
+        use controller_node::StrategyKind;
+        let mut doc = toml::Table::try_from(self)
+            .map_err(|e| <toml::ser::Error as serde::ser::Error>::custom(e.to_string()))?;
+        let kinds: Vec<StrategyKind> = std::iter::once(self.controller.strategy)
+            .chain(self.controller.switch.iter().map(|s| s.strategy))
+            .collect();
+        let reads = |section: &str| {
+            kinds.iter().any(|kind| match kind {
+                StrategyKind::GpcNcs | StrategyKind::GpcLocal => section == "gpc",
+                StrategyKind::Pid => section == "pid",
+                StrategyKind::Mpc => section == "mpc",
+                StrategyKind::Hinf => section == "hinf",
+                StrategyKind::Servo => section == "servo",
+            })
+        };
+        let mut left_out = Vec::new();
+        if let Some(toml::Value::Table(controller)) = doc.get_mut("controller") {
+            for section in ["gpc", "pid", "mpc", "hinf", "servo"] {
+                if !reads(section) && controller.remove(section).is_some() {
+                    left_out.push(format!("controller.{section}"));
+                }
+            }
+            if self.controller.switch.is_empty() && controller.remove("switch-rate-limit").is_some()
+            {
+                left_out.push("controller.switch-rate-limit".to_owned());
+            }
+        }
+        for tool in ["hinf", "stability", "estimation-bound"] {
+            if doc.remove(tool).is_some() {
+                left_out.push(tool.to_owned());
+            }
+        }
+        toml::to_string_pretty(&doc).map(|text| (text, left_out))
     }
 }
 

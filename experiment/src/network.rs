@@ -30,7 +30,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::Problem;
 
 /// One direction of the loop's network.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct PathConfig {
     /// The impairment profile (default: none).
@@ -55,7 +55,7 @@ pub struct PathConfig {
 }
 
 /// The `[network]` section.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct NetworkSection {
     /// Plant side to controller (sensor samples, actuator reports).
@@ -71,7 +71,7 @@ pub struct NetworkSection {
 
 /// `[network.relay]`: what each engine of a relay daemon may hold (per flow direction; the
 /// daemon's `--max-held-packets` and `--max-held-bytes` override these).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct RelayBounds {
     /// Packet copies held at most (default 1 000 000).

@@ -13,7 +13,19 @@ use serde::{Deserialize, Serialize};
 use crate::error::Problem;
 
 /// The roles of the loop. Each role is one daemon, one node id, one clock.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    PartialOrd,
+    Ord,
+    Hash,
+    Serialize,
+    Deserialize,
+    schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum Role {
     /// plant-sim, behind the virtual DAQ.
@@ -58,7 +70,7 @@ impl std::fmt::Display for Role {
 }
 
 /// One node of the loop.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct NodeConfig {
     /// Node id carried as the sender of every packet; unique within a run.
@@ -76,7 +88,7 @@ fn default_address() -> String {
 }
 
 /// The `[nodes]` section.
-#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct NodesSection {
     /// Pre-shared key file for packet authentication (32 bytes as 64 hex digits; must not be

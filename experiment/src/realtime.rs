@@ -13,7 +13,7 @@ use crate::error::Problem;
 use crate::units;
 
 /// The `[realtime]` section, for every daemon's periodic thread.
-#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct RealtimeSection {
     /// `SCHED_FIFO` priority (1 to 99) for the tick threads; none: the default scheduler.
@@ -26,6 +26,7 @@ pub struct RealtimeSection {
     #[serde(default)]
     pub cpu_affinity: Option<Vec<usize>>,
     /// Busy-wait this long before each deadline for a precise wake-up (costs CPU).
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(default, with = "units::duration")]
     pub spin: TimeDelta,
 }

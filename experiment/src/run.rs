@@ -8,16 +8,18 @@ use crate::error::Problem;
 use crate::units;
 
 /// The `[run]` section.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct RunSection {
     /// A short name, used in the run directory's name.
     #[serde(default = "default_name")]
     pub name: String,
     /// How long the run lasts.
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(default = "default_duration", with = "units::duration")]
     pub duration: TimeDelta,
     /// The control period `h`: sensor packets, control and actuation all tick at `epoch + k*h`.
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(default = "default_period", with = "units::duration")]
     pub period: TimeDelta,
     /// Seed of every random draw in the run (noise, network impairments, clock errors).

@@ -149,6 +149,26 @@ pub mod percent {
     }
 }
 
+/// The JSON Schema of a percentage (`"5%"` or a fraction), for `#[schemars(with = ...)]`.
+#[derive(Debug)]
+pub struct PercentSchema;
+
+impl schemars::JsonSchema for PercentSchema {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "Percent".into()
+    }
+
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({
+            "anyOf": [
+                { "type": "string", "pattern": r"^\s*[0-9.]+\s*%\s*$" },
+                { "type": "number", "minimum": 0, "maximum": 1 },
+            ],
+            "description": PERCENT_EXPECTED,
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

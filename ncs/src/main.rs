@@ -68,6 +68,25 @@ enum Command {
         /// (repeatable; values read as TOML).
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
+        /// Print only what this run reads: leave out the sections of the strategies it does
+        /// not run and of the design and analysis tools.
+        #[arg(long)]
+        only_used: bool,
+    },
+    /// Print the experiment file's schema: every key with its type, unit, default and
+    /// meaning (`--markdown`, the text of docs/experiment-file.md), or a JSON Schema for
+    /// editors (`--json`, draft 2020-12).
+    Schema {
+        /// A JSON Schema (draft 2020-12) of the experiment file.
+        #[arg(
+            long,
+            conflicts_with = "markdown",
+            required_unless_present = "markdown"
+        )]
+        json: bool,
+        /// The key reference as Markdown.
+        #[arg(long)]
+        markdown: bool,
     },
 }
 
@@ -83,7 +102,12 @@ fn main() -> ExitCode {
     };
     match cli.command {
         Command::Validate { files } => validate(&files),
-        Command::Resolve { file, set } => resolve(&file, &set),
+        Command::Resolve {
+            file,
+            set,
+            only_used,
+        } => resolve(&file, &set, only_used),
+        Command::Schema { json, .. } => schema(json),
         Command::Sim(args) => cmd_sim::run(args),
         Command::Sweep(args) => cmd_sweep::run(args),
         Command::Report(args) => cmd_report::run(args),
@@ -94,7 +118,22 @@ fn main() -> ExitCode {
     }
 }
 
-fn resolve(file: &std::path::Path, set: &[String]) -> ExitCode {
+fn schema(json: bool) -> ExitCode {
+    if json {
+        match serde_json::to_string_pretty(&ncs_experiment::schema::json_schema()) {
+            Ok(text) => ncs_shell::outln!("{text}"),
+            Err(e) => {
+                eprintln!("cannot write the schema: {e}");
+                return ExitCode::FAILURE;
+            }
+        }
+    } else {
+        ncs_shell::out!("{}", ncs_experiment::schema::markdown());
+    }
+    ExitCode::SUCCESS
+}
+
+fn resolve(file: &std::path::Path, set: &[String], only_used: bool) -> ExitCode {
     let overrides = set
         .iter()
         .map(|text| {
@@ -105,15 +144,23 @@ fn resolve(file: &std::path::Path, set: &[String]) -> ExitCode {
     let resolved = overrides
         .and_then(|o| Experiment::load_with_overrides(file, &o).map_err(|e| e.to_string()))
         .and_then(|exp| {
-            let lines = network_lines(&exp, "");
-            exp.to_resolved_toml()
-                .map(|text| (lines, text))
-                .map_err(|e| {
-                    format!(
-                        "{}: cannot write the resolved experiment: {e}",
-                        file.display()
-                    )
+            let mut lines = network_lines(&exp, "");
+            let text = if only_used {
+                exp.to_used_toml().map(|(text, left_out)| {
+                    if !left_out.is_empty() {
+                        lines.push(format!("not read by this run: {}", left_out.join(", ")));
+                    }
+                    text
                 })
+            } else {
+                exp.to_resolved_toml()
+            };
+            text.map(|text| (lines, text)).map_err(|e| {
+                format!(
+                    "{}: cannot write the resolved experiment: {e}",
+                    file.display()
+                )
+            })
         });
     match resolved {
         Ok((lines, text)) => {

@@ -493,7 +493,7 @@ fn a_bad_experiment_file_exits_78_before_starting_anything() {
         ),
         // A discrete model at 0.5 ms cannot run on the 1 ms physics grid.
         (
-            "[plant.model]\nkind = \"state-space\"\na = [[0.5]]\nb = [[1.0]]\nc = [[1.0]]\nsample-period-s = 0.0005\n\
+            "[plant.model]\nkind = \"state-space\"\na = [[0.5]]\nb = [[1.0]]\nc = [[1.0]]\nsample-period = \"0.5ms\"\n\
              [controller]\nstrategy = \"pid\"\n",
             "physics step",
         ),

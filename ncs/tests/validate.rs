@@ -256,3 +256,75 @@ fn sweep_flags_are_checked_before_the_first_run_and_cite_no_line() {
     // Nothing ran.
     assert!(!out_dir.exists());
 }
+
+/// `ncs resolve --only-used` keeps what the file's strategy reads and leaves out the other
+/// strategies' sections (saying which), and its output is still a valid experiment file.
+#[test]
+fn resolve_only_used_leaves_out_what_the_strategy_does_not_read() {
+    let configs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    for (file, kept, left_out) in [
+        (
+            "default.toml",
+            "[controller.gpc]",
+            ["[controller.mpc]", "[controller.pid]", "[controller.hinf]"],
+        ),
+        (
+            "thesis-fig4-6-d3.toml",
+            "[controller.mpc]",
+            ["[controller.gpc]", "[controller.pid]", "[controller.servo]"],
+        ),
+    ] {
+        let path = configs.join(file);
+        let full = ncs().arg("resolve").arg(&path).output().unwrap();
+        assert!(full.status.success(), "{file}");
+        let full = String::from_utf8(full.stdout).unwrap();
+        let out = ncs()
+            .args(["resolve", "--only-used"])
+            .arg(&path)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{file}: {stderr}");
+        let used = String::from_utf8(out.stdout).unwrap();
+        assert!(used.contains(kept), "{file}: {kept} missing:\n{used}");
+        for section in left_out {
+            assert!(
+                full.contains(section),
+                "{file}: the full resolve lacks {section}"
+            );
+            assert!(!used.contains(section), "{file}: {section} kept:\n{used}");
+        }
+        assert!(used.contains("# not read by this run: "), "{used}");
+        let (_dir, copy) = temp_file("used.toml", &used);
+        let check = ncs().arg("validate").arg(&copy).output().unwrap();
+        assert!(
+            check.status.success(),
+            "{file}: {}",
+            String::from_utf8_lossy(&check.stderr)
+        );
+    }
+}
+
+/// `ncs schema --json` is a JSON Schema document; `--markdown` the committed reference.
+#[test]
+fn schema_prints_json_and_the_reference() {
+    let out = ncs().args(["schema", "--json"]).output().unwrap();
+    assert!(out.status.success());
+    let schema: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(
+        schema["$schema"],
+        "https://json-schema.org/draft/2020-12/schema"
+    );
+    let out = ncs().args(["schema", "--markdown"]).output().unwrap();
+    assert!(out.status.success());
+    let committed = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/experiment-file.md"),
+    )
+    .unwrap();
+    assert!(
+        String::from_utf8(out.stdout).unwrap() == committed,
+        "docs/experiment-file.md is stale: cargo run -p ncs --bin ncs -- schema --markdown > docs/experiment-file.md"
+    );
+    let bare = ncs().arg("schema").output().unwrap();
+    assert_eq!(bare.status.code(), Some(64));
+}

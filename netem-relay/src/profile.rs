@@ -36,7 +36,7 @@ pub use crate::trace_csv::TraceUnit;
 use crate::units::{Probability, Rate, Span};
 
 /// One direction's impairments. The default impairs nothing.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct Profile {
     /// Delay, jitter and ordering.
@@ -90,7 +90,7 @@ impl Default for Profile {
 /// parameterisation (so `jitter` is netem's `JITTER`: the standard deviation for `normal`, the
 /// half-width for `uniform`), or `base + sample` from a histogram or a trace. Negative results
 /// are clamped to zero.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct DelayConfig {
     /// The constant part (netem `delay TIME`).
@@ -121,7 +121,9 @@ pub struct DelayConfig {
 }
 
 /// Jitter distributions, each standardised the way netem's tables are.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum Distribution {
     /// Uniform on `[base - jitter, base + jitter)` (netem's table-less default).
@@ -140,7 +142,7 @@ pub enum Distribution {
 
 /// An empirical delay distribution: `weights[i]` is the relative frequency of delays in
 /// `[edges[i], edges[i+1])`, sampled uniformly within the bin.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct HistogramConfig {
     /// Bin edges, increasing; one more than `weights`.
@@ -155,7 +157,7 @@ pub struct HistogramConfig {
 /// never touches the file system) or inline `samples`. In a CSV, `column` picks the column by
 /// header name (default: the first column); values are numbers in `unit`; an empty cell or
 /// `lost` drops that packet, so a path measured by `netprobe` replays with its losses.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct TraceConfig {
     /// Path of a CSV file.
@@ -179,7 +181,9 @@ pub struct TraceConfig {
 }
 
 /// Behaviour of a trace after its last value.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum TraceEnd {
     /// Start again from the first value.
@@ -190,7 +194,7 @@ pub enum TraceEnd {
 }
 
 /// The loss model, selected by `model = "..."`.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(tag = "model", rename_all = "kebab-case")]
 pub enum LossConfig {
     /// No loss.
@@ -207,7 +211,7 @@ pub enum LossConfig {
 }
 
 /// Independent loss.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct BernoulliConfig {
     /// Loss probability.
@@ -223,7 +227,7 @@ pub struct BernoulliConfig {
 /// Give either `p` and `r` (and optionally `loss-in-bad`, `loss-in-good`), or `mean-loss` and
 /// `mean-burst` (a simple Gilbert model: `loss-in-bad = 1`, `loss-in-good = 0`, so the loss
 /// runs are the bad-state sojourns: `r = 1 / mean-burst`, `p = r · L / (1 - L)`).
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct GilbertElliottConfig {
     /// Good → bad transition probability per packet.
@@ -319,7 +323,7 @@ impl GilbertElliottConfig {
 
 /// netem's 4-state model. States: 1 good reception, 2 good reception within a burst, 3 burst
 /// loss, 4 isolated loss. A packet is lost when the chain *enters or stays in* state 3 or 4.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct FourStateConfig {
     /// 1 → 3 (start of a burst).
@@ -399,7 +403,7 @@ impl FourStateParams {
 }
 
 /// A deterministic loss pattern.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct PatternConfig {
     /// `0` = deliver, `1` = drop, repeated forever (the paper's dropout pattern `011011…`).
@@ -407,7 +411,7 @@ pub struct PatternConfig {
 }
 
 /// A probability with netem's optional correlation (duplication, corruption).
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct ChanceConfig {
     /// Per-packet probability.
@@ -423,7 +427,7 @@ pub struct ChanceConfig {
 /// The first `gap - 1` packets after a reordered one are always delayed; each later packet is
 /// sent at once (delay zero, jumping the queue) with `probability`, and the count restarts after
 /// each such packet. `gap` defaults to 1 (every packet a candidate) as `tc` sets it.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct ReorderConfig {
     /// Probability that a candidate packet is sent immediately.
@@ -438,7 +442,7 @@ pub struct ReorderConfig {
 }
 
 /// A bottleneck link: FIFO serialisation at `rate` behind a bounded queue.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct LinkConfig {
     /// Serialisation rate.
@@ -461,7 +465,7 @@ pub struct LinkConfig {
 }
 
 /// Background traffic through a [`LinkConfig`]'s queue.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct CrossTrafficConfig {
     /// Offered load.
@@ -474,7 +478,9 @@ pub struct CrossTrafficConfig {
 }
 
 /// Arrival process of cross traffic.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum CrossArrivals {
     /// Exponential inter-arrival times.
@@ -487,7 +493,7 @@ pub enum CrossArrivals {
 /// The thesis's FIFO step channel (Ch. 4, §4.5): each arrival is pushed, then the oldest
 /// packets are forwarded while more than `depth` are held, so a steady stream sees exactly
 /// `depth` arrivals of delay ("steps").
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct StepFifoConfig {
     /// Queue length d (0 = pass-through).
@@ -504,7 +510,9 @@ pub struct StepFifoConfig {
 }
 
 /// Drop process of the FIFO step channel.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum StepDropMode {
     /// With `drop-probability`, remove one entry per arrival (the thesis: "at most one selected
@@ -524,7 +532,9 @@ pub enum StepDropMode {
 /// the thesis's "one selected packet") makes each later packet wait for `depth` *surviving*
 /// arrivals, a mean delay of `d/(1-p)` and an effective delay of about 39 steps at d = 3, p = 90 %,
 /// which the thesis's numbers rule out. See `docs/netem-relay.md`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum StepDropSelect {
     /// The packet that just arrived.
@@ -542,7 +552,7 @@ pub enum StepDropSelect {
 /// of `sequence` take turns (cycling if `repeat`, else the last one stays); with `at`, each
 /// step's profile applies from its time on (the first step's profile also before it). Times
 /// count from the schedule's origin (see `Impairment::with_schedule`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct ScheduleConfig {
     /// The named profiles.
@@ -569,7 +579,7 @@ fn default_true() -> bool {
 }
 
 /// One entry of a timed schedule.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct ScheduleStep {
     /// Time from the schedule's origin.

@@ -6,7 +6,9 @@
 use serde::{Deserialize, Serialize};
 
 /// Unit of the numbers in a trace CSV.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum TraceUnit {
     /// Nanoseconds.

@@ -17,7 +17,7 @@ const MODELS: [(&str, &str); 5] = [
     ("satellite", "kind = \"satellite\""),
     (
         "state-space (discrete 4x4)",
-        "kind = \"state-space\"\na = [[0.9,0,0,0],[0,0.9,0,0],[0,0,0.9,0],[0,0,0,0.9]]\nb = [[1.0],[0],[0],[0]]\nc = [[1.0,0,0,0]]\nsample-period-s = 0.001",
+        "kind = \"state-space\"\na = [[0.9,0,0,0],[0,0.9,0,0],[0,0,0.9,0],[0,0,0,0.9]]\nb = [[1.0],[0],[0],[0]]\nc = [[1.0,0,0,0]]\nsample-period = \"1ms\"",
     ),
 ];
 

@@ -49,7 +49,7 @@ use crate::thesis_state_space::x_axis_model;
 use crate::uncertainty::Uncertainty;
 
 /// The whole `[plant]` section.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct PlantConfig {
     /// Which model, and its parameters.
@@ -66,7 +66,7 @@ pub struct PlantConfig {
 }
 
 /// The `[plant.model]` table, selected by `kind`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(tag = "kind", rename_all = "kebab-case")]
 pub enum ModelConfig {
     /// The thesis's identified ARX models of both axes.
@@ -123,7 +123,7 @@ pub const THESIS_SS_INPUT_SCALE: f64 = 42.0;
 /// deviations from the operating point (265.8 and 474.2 psi), as the model has them. Why a
 /// kind rather than `state-space` with pasted matrices: one copy of the printed numbers and of
 /// the scales, shared with the tests.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct ThesisSsConfig {
     /// Initial state in physical units `[mm, mm/s, psi, psi]`; omitted means zero. The

@@ -33,7 +33,7 @@ use crate::state_space::{LinearPlant, StateSpaceModel, TimeDomain};
 use crate::uncertainty::Uncertainty;
 
 /// The `[plant.model]` table for `kind = "dc-motor"`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct DcMotorConfig {
     /// `a0` in `b0 / (s (s + a0))`, 1/s.

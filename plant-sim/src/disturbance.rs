@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{ModelError, finite, non_negative, positive};
 
 /// One `[[plant.disturbances]]` entry.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(tag = "kind", rename_all = "kebab-case")]
 pub enum Disturbance {
     /// `offset + amplitude · sin(angular-frequency · t + phase)` for `t >= start`.
@@ -36,7 +36,7 @@ pub enum Disturbance {
 
 /// `amplitude · sin(ω0 τ + (ω1 − ω0) τ² / (2 T))` for `τ = t − start` in `[0, T)`, zero
 /// outside: the instantaneous frequency sweeps linearly from `ω0` to `ω1` over `T`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct ChirpDisturbance {
     /// Index of the input it is added to.
@@ -48,16 +48,18 @@ pub struct ChirpDisturbance {
     /// `ω1`, rad/s.
     pub to_angular_frequency: f64,
     /// `T` (`duration = "4s"`; kept in s).
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(rename = "duration", with = "ncs_protocol::unit_serde::secs_f64")]
     pub duration_s: f64,
     /// Start time (`start = "1s"`; kept in s).
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(rename = "start", default, with = "ncs_protocol::unit_serde::secs_f64")]
     pub start_s: f64,
 }
 
 /// Uniform noise on `[−amplitude, amplitude]`, a new value every `hold` from `start`
 /// (zero before), drawn from `seed` and the interval's index.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct NoiseDisturbance {
     /// Index of the input it is added to.
@@ -65,12 +67,14 @@ pub struct NoiseDisturbance {
     /// Largest magnitude, in the input's unit.
     pub amplitude: f64,
     /// Time each value is held (`hold = "10ms"`; kept in s).
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(rename = "hold", with = "ncs_protocol::unit_serde::secs_f64")]
     pub hold_s: f64,
     /// The stream's seed.
     #[serde(default)]
     pub seed: u64,
     /// Start time (`start = "1s"`; kept in s).
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(rename = "start", default, with = "ncs_protocol::unit_serde::secs_f64")]
     pub start_s: f64,
 }
@@ -112,7 +116,7 @@ impl ChirpDisturbance {
 }
 
 /// A sinusoidal input disturbance.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct SineDisturbance {
     /// Index of the input it is added to.
@@ -128,13 +132,14 @@ pub struct SineDisturbance {
     #[serde(default)]
     pub offset: f64,
     /// Start time (`start = "1s"`; kept in s); zero before it.
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(rename = "start", default, with = "ncs_protocol::unit_serde::secs_f64")]
     pub start_s: f64,
 }
 
 /// Pulses of `amplitude` lasting `width`, every `period` from `start`; with
 /// `alternate` the sign flips from one pulse to the next; `count` limits the number.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct PulseTrain {
     /// Index of the input it is added to.
@@ -142,12 +147,15 @@ pub struct PulseTrain {
     /// Height of the first pulse, in the input's unit.
     pub amplitude: f64,
     /// Pulse length (`width = "100ms"`; kept in s).
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(rename = "width", with = "ncs_protocol::unit_serde::secs_f64")]
     pub width_s: f64,
     /// Time between pulse starts (`period = "6s"`; kept in s).
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(rename = "period", with = "ncs_protocol::unit_serde::secs_f64")]
     pub period_s: f64,
     /// Start of the first pulse (`start = "8s"`; kept in s).
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(rename = "start", default, with = "ncs_protocol::unit_serde::secs_f64")]
     pub start_s: f64,
     /// Flip the sign of every other pulse.

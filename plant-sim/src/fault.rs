@@ -9,7 +9,7 @@ use ncs_protocol::time::TimeDelta;
 use serde::{Deserialize, Serialize};
 
 /// Which end stop of a stroke.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case")]
 pub enum StrokeEnd {
     /// The negative end (e.g. −25 mm).

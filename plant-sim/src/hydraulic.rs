@@ -110,12 +110,13 @@ impl HydraulicAxisParams {
 
 /// Per-axis overrides in `[plant.model.x]` / `[plant.model.y]`; omitted fields take the
 /// calibrated defaults of that axis.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct HydraulicAxisConfig {
     /// See [`HydraulicAxisParams::velocity_gain`].
     pub velocity_gain: Option<f64>,
     /// See [`HydraulicAxisParams::valve_frequency_hz`] (`valve-frequency = "24Hz"`).
+    #[schemars(with = "Option<ncs_protocol::unit_serde::FrequencySchema>")]
     #[serde(
         rename = "valve-frequency",
         default,
@@ -126,6 +127,7 @@ pub struct HydraulicAxisConfig {
     /// See [`HydraulicAxisParams::valve_damping`].
     pub valve_damping: Option<f64>,
     /// See [`HydraulicAxisParams::load_time_constant_ms`] (`load-time-constant = "10ms"`).
+    #[schemars(with = "Option<ncs_protocol::unit_serde::DurationSchema>")]
     #[serde(
         rename = "load-time-constant",
         default,
@@ -134,6 +136,7 @@ pub struct HydraulicAxisConfig {
     )]
     pub load_time_constant_ms: Option<f64>,
     /// See [`HydraulicAxisParams::transport_delay_ms`] (`transport-delay = "6ms"`, whole ms).
+    #[schemars(with = "Option<ncs_protocol::unit_serde::DurationSchema>")]
     #[serde(
         rename = "transport-delay",
         default,
@@ -171,7 +174,7 @@ impl HydraulicAxisConfig {
 }
 
 /// The `[plant.model]` table for `kind = "hydraulic"`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct HydraulicConfig {
     /// X axis overrides.

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{ModelError, non_negative};
 
 /// The `[plant.measurement]` table. Each list is empty (off) or has one entry per output.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct MeasurementConfig {
     /// Standard deviation of additive white Gaussian noise per output, in the output's unit.

@@ -46,7 +46,7 @@ use crate::error::{ModelError, StateSpaceError, finite, matrix_from_rows};
 const RK4_STEP_BOUND: f64 = 0.02;
 
 /// The `[plant.uncertainty.norm-bounded]` table: matrices as lists of rows.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct NormBoundedConfig {
     /// `G`, `n` rows of `l`.

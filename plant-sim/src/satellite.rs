@@ -23,7 +23,7 @@ use crate::state_space::{LinearPlant, StateSpaceModel, TimeDomain};
 use crate::uncertainty::Uncertainty;
 
 /// The `[plant.model]` table for `kind = "satellite"`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct SatelliteConfig {
     /// Inertia of the actuated body.

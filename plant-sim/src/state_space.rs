@@ -141,7 +141,7 @@ impl StateSpaceModel {
 }
 
 /// The `[plant.model]` table for `kind = "state-space"`: matrices as lists of rows.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct StateSpaceConfig {
     /// `A`, `n` rows of `n`.
@@ -155,6 +155,7 @@ pub struct StateSpaceConfig {
     pub d: Option<Vec<Vec<f64>>>,
     /// Present: the matrices are discrete with this period (`sample-period = "10ms"`; kept in
     /// s). Absent: continuous.
+    #[schemars(with = "Option<ncs_protocol::unit_serde::DurationSchema>")]
     #[serde(
         rename = "sample-period",
         default,

@@ -159,7 +159,9 @@ impl ArxCoefficients {
 }
 
 /// Which of the two ARX plants (see the module documentation).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum ArxVariant {
     /// Exactly the identified model (stable, low gain): for deterministic regression.
@@ -170,7 +172,7 @@ pub enum ArxVariant {
 }
 
 /// The `[plant.model]` table for `kind = "thesis-arx"`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct ThesisArxConfig {
     /// `nominal` or `integrating`.

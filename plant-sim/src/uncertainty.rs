@@ -21,7 +21,7 @@ use crate::error::{ModelError, positive};
 use crate::norm_bounded::NormBoundedConfig;
 
 /// The `[plant.uncertainty]` table.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct Uncertainty {
     /// Factor on the input gain (> 0).

@@ -80,7 +80,7 @@ fn hydraulic_is_indifferent_to_step_slicing() {
 #[test]
 fn discrete_state_space_is_indifferent_to_step_slicing() {
     let config: StateSpaceConfig = toml::from_str(
-        "a = [[0.9, 0.1], [-0.2, 0.7]]\nb = [[1.0], [0.5]]\nc = [[1.0, 0.0]]\nsample-period-s = 0.015",
+        "a = [[0.9, 0.1], [-0.2, 0.7]]\nb = [[1.0], [0.5]]\nc = [[1.0, 0.0]]\nsample-period = \"15ms\"",
     )
     .unwrap();
     check(|| Box::new(config.build(&Uncertainty::NOMINAL).unwrap()), 4);

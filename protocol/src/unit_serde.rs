@@ -107,7 +107,7 @@ macro_rules! duration_as {
         }
 
         #[doc = concat!("An optional duration kept as ", $what, ", written with its unit; ",
-                    "use with `default` and `skip_serializing_if = \"Option::is_none\"`.")]
+                            "use with `default` and `skip_serializing_if = \"Option::is_none\"`.")]
         pub mod $opt {
             use super::*;
 
@@ -164,6 +164,72 @@ pub mod opt_hertz {
         }
     }
 }
+
+/// The JSON Schema of a duration written with its unit, for `#[schemars(with = ...)]` on a
+/// field read by one of the duration adapters.
+#[derive(Debug)]
+pub struct DurationSchema;
+
+impl schemars::JsonSchema for DurationSchema {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "Duration".into()
+    }
+
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({
+            "type": "string",
+            "pattern": DURATION_PATTERN,
+            "description": DURATION_EXPECTED,
+            "examples": ["10ms", "0.5ms", "10 s"],
+        })
+    }
+}
+
+/// A duration that may be negative (`"-5ms"`), for `#[schemars(with = ...)]`.
+#[derive(Debug)]
+pub struct SignedDurationSchema;
+
+impl schemars::JsonSchema for SignedDurationSchema {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "SignedDuration".into()
+    }
+
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({
+            "type": "string",
+            "pattern": SIGNED_DURATION_PATTERN,
+            "description": "a duration with a unit, may be negative (e.g. \"-5ms\")",
+            "examples": ["-5ms", "250us"],
+        })
+    }
+}
+
+/// A frequency written with its unit, for `#[schemars(with = ...)]` on a field read by
+/// [`hertz`] or [`opt_hertz`].
+#[derive(Debug)]
+pub struct FrequencySchema;
+
+impl schemars::JsonSchema for FrequencySchema {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "Frequency".into()
+    }
+
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({
+            "type": "string",
+            "pattern": FREQUENCY_PATTERN,
+            "description": FREQUENCY_EXPECTED,
+            "examples": ["100Hz", "1kHz"],
+        })
+    }
+}
+
+/// What [`crate::duration_text::parse_duration`] reads, as a regular expression.
+pub const DURATION_PATTERN: &str = r"^\s*[0-9.]+\s*(ns|us|µs|ms|s|min)\s*$";
+/// What [`crate::duration_text::parse_signed_duration`] reads, as a regular expression.
+pub const SIGNED_DURATION_PATTERN: &str = r"^\s*-?[0-9.]+\s*(ns|us|µs|ms|s|min)\s*$";
+/// What [`crate::frequency_text::parse_frequency`] reads, as a regular expression.
+pub const FREQUENCY_PATTERN: &str = r"^\s*[0-9.]+\s*(Hz|hz|kHz|khz|MHz)\s*$";
 
 #[cfg(test)]
 mod tests {

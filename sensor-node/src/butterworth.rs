@@ -32,7 +32,9 @@ use serde::{Deserialize, Serialize};
 use crate::sections::{SecondOrderSection, SectionCascade};
 
 /// Which side of the cutoff passes.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum Band {
     /// Pass below the cutoff (signal conditioning).

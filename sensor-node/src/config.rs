@@ -9,10 +9,11 @@ use serde::{Deserialize, Serialize};
 use crate::butterworth::{ButterworthDesign, DesignError};
 
 /// Configuration of the sensor core.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct SensorConfig {
     /// Fast sampling and filtering rate (`sample-rate = "1kHz"`, the thesis's; kept in Hz).
+    #[schemars(with = "ncs_protocol::unit_serde::FrequencySchema")]
     #[serde(
         rename = "sample-rate",
         default = "default_sample_rate_hz",
@@ -21,6 +22,7 @@ pub struct SensorConfig {
     pub sample_rate_hz: f64,
     /// Send period h (`period = "10ms"`, the thesis's; kept in ms); must be a whole number of
     /// samples. In an experiment file it must be the run's period.
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(
         rename = "period",
         default = "default_period_ms",
@@ -62,7 +64,9 @@ impl Default for SensorConfig {
 }
 
 /// Which filter conditions the raw samples.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum FilterKind {
     /// Butterworth low-pass (the thesis's choice).
@@ -73,7 +77,7 @@ pub enum FilterKind {
 }
 
 /// `[sensor.filter]`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct FilterConfig {
     /// Filter type.
@@ -83,6 +87,7 @@ pub struct FilterConfig {
     #[serde(default = "default_filter_order")]
     pub order: usize,
     /// -3 dB frequency (`cutoff = "80Hz"`, the thesis's; kept in Hz).
+    #[schemars(with = "ncs_protocol::unit_serde::FrequencySchema")]
     #[serde(
         rename = "cutoff",
         default = "default_cutoff_hz",
@@ -109,7 +114,7 @@ impl Default for FilterConfig {
 }
 
 /// `[sensor.velocity]`: velocity by the thesis's filtered differentiator.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct VelocityConfig {
     /// Channels (0-based) whose velocity is appended to the outputs, in this order. Empty: none.
@@ -117,6 +122,7 @@ pub struct VelocityConfig {
     pub channels: Vec<usize>,
     /// Differentiator filter time constant Tv (`time-constant = "2ms"`, the thesis's; kept in
     /// ms).
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(
         rename = "time-constant",
         default = "default_velocity_time_constant_ms",

@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 use crate::servo::{GAIN_NAMES, GAIN_RANGES, Gains, IpdServo, ServoConfig, ServoError};
 
 /// The `[controller.servo]` section: the servo of every channel.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct ServoSection {
     /// Number of channels (outputs used = inputs driven).

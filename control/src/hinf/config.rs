@@ -14,7 +14,7 @@ use super::HinfError;
 pub type Rows = Vec<Vec<f64>>;
 
 /// The whole design problem (the `[hinf]` table).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct HinfDesignConfig {
     /// The plant (1) without uncertainty.
@@ -38,7 +38,7 @@ pub struct HinfDesignConfig {
 }
 
 /// `ẋ_p = A x_p + B u + B_w w`, `y_p = C x_p + D u`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct PlantConfig {
     /// `A_p` (n_p × n_p).
@@ -56,7 +56,7 @@ pub struct PlantConfig {
 }
 
 /// `ẋ_r = A_r x_r + B_r r`, `y_r = C_r x_r` (A_r Hurwitz).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct ReferenceModelConfig {
     /// `A_r` (n_r × n_r).
@@ -68,16 +68,19 @@ pub struct ReferenceModelConfig {
 }
 
 /// The network bounds of assumptions A1–A3: `τ1 = τ_min`, `τ2 = (d+1)h + τ_max`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct NetworkBoundsConfig {
     /// Sampling period `h` (`period = "15ms"`; kept in ms).
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(rename = "period", with = "ncs_protocol::unit_serde::millis_f64")]
     pub period_ms: f64,
     /// Smallest end-to-end delay `τ_min` (`delay-min = "5ms"`; kept in ms).
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(rename = "delay-min", with = "ncs_protocol::unit_serde::millis_f64")]
     pub delay_min_ms: f64,
     /// Largest end-to-end delay `τ_max` (`delay-max = "15ms"`; kept in ms).
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(rename = "delay-max", with = "ncs_protocol::unit_serde::millis_f64")]
     pub delay_max_ms: f64,
     /// Largest number of consecutive dropouts `d`.
@@ -99,7 +102,7 @@ impl NetworkBoundsConfig {
 }
 
 /// Parameter uncertainty: norm-bounded, polytopic, or both.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct UncertaintyConfig {
     /// `[ΔA_p ΔB_p] = G F(t) [E_a E_b]`, `‖F‖ ≤ 1`; `[ΔC_p ΔD_p] = N Λ(t) [E_c E_d]`.
@@ -111,7 +114,7 @@ pub struct UncertaintyConfig {
 }
 
 /// Norm-bounded uncertainty factors (paper eq. (1)).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct NormBoundedConfig {
     /// `G_p` (n_p × g).
@@ -133,7 +136,7 @@ pub struct NormBoundedConfig {
 }
 
 /// Vertices of a polytope of plants.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct PolytopicConfig {
     /// At least one vertex.
@@ -141,7 +144,7 @@ pub struct PolytopicConfig {
 }
 
 /// One vertex `(A_p, B_p)`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct VertexConfig {
     /// `A_p` at this vertex.
@@ -151,7 +154,7 @@ pub struct VertexConfig {
 }
 
 /// Theorem 1 for a given `K = [K1 K2]`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct AnalysisConfig {
     /// The gain to analyse (m × (n_p + n_r)), e.g. a paper's printed gain; none: no analysis
@@ -184,7 +187,7 @@ impl Default for AnalysisConfig {
 }
 
 /// Theorem 2 with the cone complementarity linearization.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct SynthesisConfig {
     /// Run the synthesis.
@@ -230,7 +233,7 @@ impl Default for SynthesisConfig {
 }
 
 /// SDP solver settings.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct SolverConfig {
     /// Strictness margin `δ` (after time scaling).

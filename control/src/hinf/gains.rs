@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use super::config::Rows;
 
 /// Where a gain came from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case")]
 pub enum GainSource {
     /// Theorem 2 + CCL.
@@ -18,7 +18,7 @@ pub enum GainSource {
 }
 
 /// `u = K1 x_p(i_k h) + K2 x_r(i_k h)` with its certified γ (the gains TOML).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct HinfGains {
     /// `K1` (m × n_p), on the plant state.
@@ -30,12 +30,15 @@ pub struct HinfGains {
     /// Where the gain came from.
     pub source: GainSource,
     /// `τ1` of the certificate (`tau1 = "5ms"`; kept in ms).
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(rename = "tau1", with = "ncs_protocol::unit_serde::millis_f64")]
     pub tau1_ms: f64,
     /// `τ2 = (d+1)h + τ_max` of the certificate (`tau2 = "60ms"`; kept in ms).
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(rename = "tau2", with = "ncs_protocol::unit_serde::millis_f64")]
     pub tau2_ms: f64,
     /// Sampling period `h` (`period = "15ms"`; kept in ms).
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(rename = "period", with = "ncs_protocol::unit_serde::millis_f64")]
     pub period_ms: f64,
     /// Largest number of consecutive dropouts `d` covered.

@@ -44,7 +44,7 @@ use crate::law::{
 use ncs_protocol::PlanView;
 
 /// The prediction model: `A` (n×n) and `B` (n×m), row-major, normalised units.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct StateSpaceConfig {
     /// `A`, one list per row.
@@ -72,7 +72,7 @@ impl Default for StateSpaceConfig {
 }
 
 /// A soft state bound in normalised units.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct StateBoundConfig {
     /// State index (0-based; 1 is the velocity of the thesis model).
@@ -86,7 +86,7 @@ pub struct StateBoundConfig {
 /// The `mpc` controller settings (the experiment file's `[controller]` for `strategy = "mpc"`).
 /// Weights, bounds and states are in the model's normalised units; `scaling` converts the
 /// sensor packets and the plan.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct MpcConfig {
     /// Prediction model (default: the thesis's X axis, (2.17)).
@@ -148,6 +148,7 @@ pub struct MpcConfig {
     /// deadline closure from its monotonic clock; default: a fifth of the period). The core
     /// never reads a clock and the virtual-time testbed ignores this, so its runs stay
     /// deterministic with `max-iterations` as their only budget.
+    #[schemars(with = "Option<ncs_protocol::unit_serde::DurationSchema>")]
     #[serde(
         rename = "qp-budget",
         default,

@@ -23,7 +23,17 @@ use ncs_control::mpc::condensed::{CondensedMpc, MpcDesign};
 use ncs_control::mpc::model::{StateSpace, discrete_lyapunov, riccati_step};
 
 /// The matrix `P0` is a fraction of.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum TerminalBasis {
     /// `open-loop` when `A` is Schur stable, else `riccati` (this project's default).

@@ -17,7 +17,7 @@ use ncs_control::mpc::MpcConfig;
 use ncs_control::mpc::model::StateSpace;
 
 /// Settings of the estimation-error bound study (kebab-case, unknown keys rejected).
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct EstimationBoundConfig {
     /// Horizons `H` (each ≥ 1). Thesis §5.5: 1..10.

@@ -30,7 +30,17 @@ use ncs_control::mpc::model::StateSpace;
 
 /// How step 17's stability condition `‖x‖²_Q − K_B‖x‖² > 0` limits `K_B,max`
 /// (docs/estimation-bound.md).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum KbMode {
     /// `K_B` must satisfy (5.25) at every `x` in `X`: `min(max_pairs K_B, min_x ‖x‖²_Q/‖x‖²)`.

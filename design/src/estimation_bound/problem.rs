@@ -18,7 +18,17 @@ use super::EstimationBoundError;
 use ncs_control::mpc::model::StateSpace;
 
 /// Which weights enter the Hessian `∇_z∇_z V_H` (the thesis uses the diagonals only).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum HessianKind {
     /// The full matrices `Q`, `R`, `P0` (the default: `P0 = c·U∞` is full).

@@ -18,7 +18,17 @@ use super::EstimationBoundError;
 use super::problem::EqualityMpc;
 
 /// The matrix norm used for `Z_x`, `Z_z` and the weight norms of (5.24).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum NormKind {
     /// `‖M‖_F`: reproduces the thesis's `Z_x = 3.34` (§5.5).

@@ -356,7 +356,7 @@ impl StabilityBounds {
 
 /// The `ncs analyze stability` settings (kebab-case; the model, `Q`, `R` and, by default, the
 /// input limit come from the `mpc` controller configuration).
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct StabilityConfig {
     /// Horizons `H` to test (each ≥ 2).

@@ -706,7 +706,7 @@ fn reference(
     let refs = exp
         .controller
         .reference
-        .build(p)
+        .build(p, exp.run.period)
         .map_err(|e| ReportError::malformed(&dir.join(files::EXPERIMENT), 1, e.to_string()))?;
     let last_ns = plant_t_ns.last().copied().unwrap_or(epoch_ns);
     let steps = exp
