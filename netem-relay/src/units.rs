@@ -410,6 +410,46 @@ impl<'de> Deserialize<'de> for Rate {
     }
 }
 
+/// The JSON Schema of a value read from its text form, with the form as its description.
+fn text_schema(name: &'static str, expected: &str) -> schemars::Schema {
+    schemars::json_schema!({
+        "title": name,
+        "type": ["string", "number"],
+        "description": expected,
+    })
+}
+
+impl schemars::JsonSchema for Span {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "Span".into()
+    }
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        let mut schema = text_schema("Span", Span::EXPECTED);
+        schema.insert("type".into(), "string".into());
+        schema
+    }
+}
+
+impl schemars::JsonSchema for Probability {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "Probability".into()
+    }
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        text_schema("Probability", Probability::EXPECTED)
+    }
+}
+
+impl schemars::JsonSchema for Rate {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "Rate".into()
+    }
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        let mut schema = text_schema("Rate", Rate::EXPECTED);
+        schema.insert("type".into(), "string".into());
+        schema
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -455,45 +495,5 @@ mod tests {
         let text = e.to_string();
         assert!(text.contains("--jitter"), "{text}");
         assert!(e.source.expected.contains("ms"), "{text}");
-    }
-}
-
-/// The JSON Schema of a value read from its text form, with the form as its description.
-fn text_schema(name: &'static str, expected: &str) -> schemars::Schema {
-    schemars::json_schema!({
-        "title": name,
-        "type": ["string", "number"],
-        "description": expected,
-    })
-}
-
-impl schemars::JsonSchema for Span {
-    fn schema_name() -> std::borrow::Cow<'static, str> {
-        "Span".into()
-    }
-    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
-        let mut schema = text_schema("Span", Span::EXPECTED);
-        schema.insert("type".into(), "string".into());
-        schema
-    }
-}
-
-impl schemars::JsonSchema for Probability {
-    fn schema_name() -> std::borrow::Cow<'static, str> {
-        "Probability".into()
-    }
-    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
-        text_schema("Probability", Probability::EXPECTED)
-    }
-}
-
-impl schemars::JsonSchema for Rate {
-    fn schema_name() -> std::borrow::Cow<'static, str> {
-        "Rate".into()
-    }
-    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
-        let mut schema = text_schema("Rate", Rate::EXPECTED);
-        schema.insert("type".into(), "string".into());
-        schema
     }
 }
