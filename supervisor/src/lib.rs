@@ -73,5 +73,7 @@ pub mod mrafc;
 pub mod mrfc;
 pub mod reference_model;
 pub mod replay;
+pub mod safety;
 pub mod selector;
 pub mod servo;
+pub mod supervision;

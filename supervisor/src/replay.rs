@@ -14,13 +14,14 @@
 
 use ncs_protocol::time::{RefTime, TimeDelta};
 
-use crate::attributes::{AttributeExtractor, ExtractorConfig, ExtractorConfigError, StepRecord};
-use crate::evaluator::{EvaluatorConfig, Indices, evaluate};
-use crate::mrafc::{Mrafc, MrafcConfig, MrafcError, Outcome};
+use crate::attributes::{ExtractorConfig, StepRecord};
+use crate::evaluator::{EvaluatorConfig, Indices};
+use crate::mrafc::MrafcConfig;
 use crate::mrfc::{Mrfc, MrfcConfig, MrfcError};
 use crate::reference_model::{ReferenceModel, ReferenceModelError};
-use crate::selector::{Mode, Selector, SelectorConfig, SelectorError};
+use crate::selector::{Mode, SelectorConfig};
 use crate::servo::{Gains, IpdServo, ServoConfig, ServoError};
+use crate::supervision::{ControlMode, Supervision as Core, SupervisionConfig, SupervisionError};
 
 /// Which supervision runs: the four runs of the thesis's case study.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -51,6 +52,16 @@ impl Supervision {
             Supervision::AlwaysMrafc => "mrafc",
             Supervision::AlwaysMrfc => "mrfc",
             Supervision::Auto => "auto",
+        }
+    }
+
+    /// The controller node's control mode that runs the same supervision.
+    pub fn control_mode(self) -> ControlMode {
+        match self {
+            Supervision::PidOnly => ControlMode::Pid,
+            Supervision::AlwaysMrafc => ControlMode::Mrafc,
+            Supervision::AlwaysMrfc => ControlMode::Mrfc,
+            Supervision::Auto => ControlMode::Auto,
         }
     }
 }
@@ -136,15 +147,9 @@ pub enum ReplayError {
     /// MRFC's.
     #[error(transparent)]
     Mrfc(#[from] MrfcError),
-    /// The extractor's.
+    /// The supervisory cores' (extractor, MRAFC, selector).
     #[error(transparent)]
-    Extractor(#[from] ExtractorConfigError),
-    /// MRAFC's.
-    #[error(transparent)]
-    Mrafc(#[from] MrafcError),
-    /// The selector's.
-    #[error(transparent)]
-    Selector(#[from] SelectorError),
+    Supervision(#[from] SupervisionError),
 }
 
 /// One measured step of the replay.
@@ -197,17 +202,18 @@ pub fn run(
     let mut model = ReferenceModel::new(config.omega_n, config.zeta, h)?;
     model.reset(y0);
     let mut mrfc = Mrfc::new(config.mrfc, h)?;
-    let mut extractor = AttributeExtractor::new(config.extractor, h)?;
-    let mut mrafc = Mrafc::new(config.mrafc)?;
-    let start_mode = match supervision {
-        Supervision::AlwaysMrfc => Mode::Mrfc,
-        Supervision::AlwaysMrafc => Mode::Mrafc,
-        Supervision::PidOnly | Supervision::Auto => Mode::AllOff,
+    let supervision_config = SupervisionConfig {
+        extractor: config.extractor,
+        evaluator: config.evaluator,
+        mrafc: config.mrafc,
+        selector: config.selector,
     };
-    let mut selector = Selector::new(config.selector, start_mode, RefTime::from_nanos(0))?;
-    let mut mode = start_mode;
-    // Whether MRFC was engaged at any time in the current step's window.
-    let mut mrfc_in_window = mode == Mode::Mrfc;
+    let mut core = Core::new(
+        &supervision_config,
+        supervision.control_mode(),
+        h,
+        RefTime::from_nanos(0),
+    )?;
 
     let mut summary = ReplaySummary {
         control_energy: 0.0,
@@ -229,35 +235,25 @@ pub fn run(
         let y_m = model.handle_reference(r);
         // The supervisory layer first, so that a new step's window is recorded from its first
         // sample under the mode chosen at its start.
-        extractor.handle_sample(r, y_m, y);
-        if let Some(record) = extractor.poll_step() {
-            let indices = evaluate(&record.model, &record.system, &config.evaluator);
-            let mode_during = if mrfc_in_window { Mode::Mrfc } else { mode };
-            let now = RefTime::from_nanos(h.saturating_mul(k as i64).as_nanos());
-            let chosen = match supervision {
-                Supervision::Auto => selector.handle_indices(now, &indices).mode,
-                _ => mode,
-            };
-            if chosen == Mode::Mrafc
-                && let Outcome::Updated { gains, .. } =
-                    mrafc.handle_step(servo.gains(), &indices, record.itae, mrfc_in_window)
-            {
+        let now = RefTime::from_nanos(h.saturating_mul(k as i64).as_nanos());
+        if let Some(decision) = core.handle_sample(now, r, y_m, y, servo.gains()) {
+            if let Some(gains) = decision.gains {
                 servo.set_gains(gains)?;
             }
-            if chosen == Mode::Mrfc && mode != Mode::Mrfc {
+            if decision.mode == Mode::Mrfc && core.active() != Mode::Mrfc {
                 mrfc.reset();
             }
-            mode = chosen;
-            mrfc_in_window = mode == Mode::Mrfc;
+            core.set_active(decision.mode, now);
             summary.events.push(StepEvent {
                 at: k,
-                record,
-                indices,
-                mode_during,
-                mode_after: mode,
+                record: decision.record,
+                indices: decision.indices,
+                mode_during: decision.mode_during,
+                mode_after: decision.mode,
                 gains_after: servo.gains(),
             });
         }
+        let mode = core.active();
 
         let command = if mode == Mode::Mrfc {
             mrfc.handle_sample(r, y_m, y).command
