@@ -246,6 +246,39 @@ pub struct LawTickInfo {
     pub weight: Option<f64>,
 }
 
+/// What a supervised law (the servo of thesis Ch. 7) holds after its last tick, per channel,
+/// for the trace: sized by the node once, overwritten by
+/// [`ControlLaw::supervision_tick`] every tick.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct SupervisionTick {
+    /// The reference model's output `y_m(k)` per channel.
+    pub model: Vec<f64>,
+    /// The supervisory mode in force per channel: 0 ALL-OFF, 1 MRFC, 2 MRAFC.
+    pub mode: Vec<f64>,
+    /// The gains in force per channel, in the order `K_P`, `K_I`, `K_D` of each.
+    pub gains: Vec<[f64; 3]>,
+    /// Gain changes and mode switches the safety layer refused so far (all channels).
+    pub refused: u64,
+    /// Fallbacks to the baseline so far (all channels).
+    pub fallbacks: u64,
+    /// Whether a channel's fallback is latched now.
+    pub latched: bool,
+}
+
+impl SupervisionTick {
+    /// Sized for `channels`, every value 0.
+    pub fn new(channels: usize) -> Self {
+        SupervisionTick {
+            model: vec![0.0; channels],
+            mode: vec![0.0; channels],
+            gains: vec![[0.0; 3]; channels],
+            refused: 0,
+            fallbacks: 0,
+            latched: false,
+        }
+    }
+}
+
 /// A control law driven by the controller node. See the module docs.
 pub trait ControlLaw: fmt::Debug + Send {
     /// The strategy's name as in the experiment file (`gpc-ncs`, `pid`, …).
@@ -307,6 +340,19 @@ pub trait ControlLaw: fmt::Debug + Send {
 
     /// Sending resumes after a hold: state that wound up against the held input restarts.
     fn handle_resume(&mut self) {}
+
+    /// A supervised law's state after the last tick into `out` (sized for its channels);
+    /// `false` for a law without supervision.
+    fn supervision_tick(&self, _out: &mut SupervisionTick) -> bool {
+        false
+    }
+
+    /// The operator re-arms a latched safety fallback (the run-control `Resume`): `Ok(true)`
+    /// when one was re-armed, `Ok(false)` when the law has none latched, `Err` with the
+    /// reason when it refuses (the latch time has not passed).
+    fn handle_rearm(&mut self) -> Result<bool, String> {
+        Ok(false)
+    }
 
     /// The parameters that may change at run time, with their values and ranges.
     fn parameters(&self) -> Vec<ParameterInfo>;

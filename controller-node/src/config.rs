@@ -187,6 +187,11 @@ pub struct ControllerConfig {
     /// Which strategy runs.
     #[serde(default)]
     pub strategy: StrategyKind,
+    /// The thesis's `controlMode` (Ch. 7): 0 the I-PD servo alone, 1 with MRFC, 2 with MRAFC,
+    /// 3 auto-switching (these three need `strategy = "servo"`), 4 the networked GPC (needs
+    /// `strategy = "gpc-ncs"`). Left out: 0 for `servo`, nothing for the other laws.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub control_mode: Option<u8>,
     /// The reference every strategy tracks (mm), one for all outputs or one per output.
     #[serde(default = "default_reference")]
     pub reference: ReferenceList,
@@ -241,6 +246,7 @@ impl Default for ControllerConfig {
     fn default() -> Self {
         ControllerConfig {
             strategy: StrategyKind::default(),
+            control_mode: None,
             reference: default_reference(),
             input_limit: default_input_limit(),
             tick_offset_us: 0,
@@ -622,6 +628,14 @@ pub enum ConfigError {
     /// A `pid` law cannot be built.
     #[error("controller.pid: {0}")]
     PidLaw(#[source] ncs_control::pid::PidLawError),
+    /// `control-mode` is not one of 0 to 4 or does not fit the strategy.
+    #[error("controller.control-mode = {mode}: expected {expected}")]
+    ControlMode {
+        /// The mode given.
+        mode: u8,
+        /// What it must be.
+        expected: String,
+    },
     /// The `servo` law cannot be built (its message names the key).
     #[error("{0}")]
     Servo(#[source] ncs_supervisor::law::ServoLawError),
@@ -1017,6 +1031,28 @@ mod tests {
         let e = parse("bogus = 1").unwrap_err().to_string();
         assert!(e.contains("bogus"), "{e}");
         assert!(parse("[gpc.gpc]\nalfa = 1").is_err());
+    }
+
+    #[test]
+    fn control_modes_fit_their_strategy() {
+        let ok = |text: &str| parse(text).unwrap().check(H);
+        for mode in 0..4 {
+            let text = format!("strategy = \"servo\"\ncontrol-mode = {mode}");
+            assert!(ok(&text).is_ok(), "{text}");
+        }
+        assert!(ok("control-mode = 4").is_ok());
+        let e = ok("control-mode = 2").unwrap_err().to_string();
+        assert_eq!(
+            e,
+            "controller.control-mode = 2: expected 0 to 3 with strategy = \"servo\" or 4 with strategy = \"gpc-ncs\" (strategy = \"gpc-ncs\")"
+        );
+        assert!(ok("strategy = \"servo\"\ncontrol-mode = 4").is_err());
+        assert!(ok("strategy = \"servo\"\ncontrol-mode = 5").is_err());
+        let e =
+            ok("strategy = \"servo\"\n[servo.safety]\nbaseline = {kp = 0.1, ki = 0.08, kd = 30.0}")
+                .unwrap_err()
+                .to_string();
+        assert!(e.starts_with("controller.servo.safety baseline"), "{e}");
     }
 
     #[test]

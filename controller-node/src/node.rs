@@ -769,6 +769,20 @@ impl ControllerNode {
                 if before != RunState::Running && self.state == RunState::Running {
                     self.law.handle_resume();
                 }
+                // The operator's re-arm of a latched safety fallback (the servo's).
+                match self.law.handle_rearm() {
+                    Ok(true) => tracing::info!("Safety fallback re-armed by the operator"),
+                    Ok(false) => {}
+                    Err(reason) => {
+                        tracing::warn!(%reason, "Safety fallback not re-armed");
+                        if before == RunState::Running {
+                            return Err(refused(
+                                "resume",
+                                "the safety fallback's latch time has not passed",
+                            ));
+                        }
+                    }
+                }
                 Ok(self.state)
             }
         }
@@ -839,6 +853,7 @@ impl ControllerNode {
         self.record.h2 = info.h2;
         self.record.weight = info.weight;
         self.record.estimated_valid = self.law.estimated_output(k, &mut self.record.estimated);
+        self.record.supervised = self.law.supervision_tick(&mut self.record.supervision);
         if self.state != RunState::Running {
             self.counters.ticks_suspended += 1;
             self.record.outcome = Silence::Suspended.name();

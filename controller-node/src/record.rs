@@ -13,6 +13,8 @@ use std::borrow::Cow;
 use ncs_protocol::time::{RefTime, TimeDelta};
 use serde::{Deserialize, Serialize};
 
+use ncs_control::law::SupervisionTick;
+
 use crate::run_state::RunState;
 
 /// One tick of the controller.
@@ -60,6 +62,11 @@ pub struct TickRecord {
     pub u_valid: bool,
     /// The shell's measured compute time of the tick (`None` in virtual time).
     pub compute: Option<TimeDelta>,
+    /// A supervised law's state after the tick (the servo of thesis Ch. 7; valid when
+    /// `supervised`).
+    pub supervision: SupervisionTick,
+    /// Whether `supervision` holds this tick's values.
+    pub supervised: bool,
 }
 
 impl TickRecord {
@@ -86,6 +93,8 @@ impl TickRecord {
             u: vec![f64::NAN; m],
             u_valid: false,
             compute: None,
+            supervision: SupervisionTick::new(p),
+            supervised: false,
         }
     }
 
@@ -108,6 +117,7 @@ impl TickRecord {
         self.plan_steps = 0;
         self.u_valid = false;
         self.compute = None;
+        self.supervised = false;
     }
 
     /// Copies `other` into `self` without allocating when both are for the same `p` and `m`
@@ -134,6 +144,8 @@ impl TickRecord {
             u,
             u_valid,
             compute,
+            supervision,
+            supervised,
         } = other;
         self.k = *k;
         self.now = *now;
@@ -155,6 +167,8 @@ impl TickRecord {
         self.u.clone_from(u);
         self.u_valid = *u_valid;
         self.compute = *compute;
+        self.supervision.clone_from(supervision);
+        self.supervised = *supervised;
     }
 
     /// `u(k)` if a plan was sent.
@@ -223,6 +237,16 @@ pub struct TickRow {
     pub compute_ns: Option<i64>,
     /// From the deadline to the return of `send`; empty when nothing was sent.
     pub tick_to_send_ns: Option<i64>,
+    /// Gain changes and mode switches the servo's safety layer refused so far; empty for a law
+    /// without one.
+    #[serde(default)]
+    pub safety_refused: Option<u64>,
+    /// Fallbacks of the servo's safety layer to its baseline so far.
+    #[serde(default)]
+    pub safety_fallbacks: Option<u64>,
+    /// Whether a fallback is latched (1) or not (0).
+    #[serde(default)]
+    pub safety_latched: Option<u8>,
     /// `r(k)` per output (`r0`, ...); empty where the output is not tracked.
     #[serde(default, serialize_with = "ncs_trace::cell::opt_floats")]
     pub r: Vec<Option<f64>>,
@@ -235,6 +259,21 @@ pub struct TickRow {
     /// The plan's first step as sent (`u0`, ...).
     #[serde(default, serialize_with = "ncs_trace::cell::opt_floats")]
     pub u: Vec<Option<f64>>,
+    /// The servo's reference model output `y_m` per channel (`ym0`, ...; supervised laws).
+    #[serde(default, serialize_with = "ncs_trace::cell::opt_floats")]
+    pub ym: Vec<Option<f64>>,
+    /// The supervisory mode per channel: 0 ALL-OFF, 1 MRFC, 2 MRAFC (`mode0`, ...).
+    #[serde(default, serialize_with = "ncs_trace::cell::opt_floats")]
+    pub mode: Vec<Option<f64>>,
+    /// The servo's `K_P` per channel (`kp0`, ...).
+    #[serde(default, serialize_with = "ncs_trace::cell::opt_floats")]
+    pub kp: Vec<Option<f64>>,
+    /// `K_I` per channel.
+    #[serde(default, serialize_with = "ncs_trace::cell::opt_floats")]
+    pub ki: Vec<Option<f64>>,
+    /// `K_D` per channel.
+    #[serde(default, serialize_with = "ncs_trace::cell::opt_floats")]
+    pub kd: Vec<Option<f64>>,
 }
 
 impl TickRow {
@@ -278,6 +317,16 @@ impl TickRow {
             r.estimated.iter().map(|v| r.estimated_valid.then_some(*v)),
         );
         fill(&mut self.u, r.u.iter().map(|v| r.u_valid.then_some(*v)));
+        let sup = &r.supervision;
+        let on = r.supervised;
+        self.safety_refused = on.then_some(sup.refused);
+        self.safety_fallbacks = on.then_some(sup.fallbacks);
+        self.safety_latched = on.then_some(u8::from(sup.latched));
+        fill(&mut self.ym, sup.model.iter().map(|v| on.then_some(*v)));
+        fill(&mut self.mode, sup.mode.iter().map(|v| on.then_some(*v)));
+        fill(&mut self.kp, sup.gains.iter().map(|g| on.then_some(g[0])));
+        fill(&mut self.ki, sup.gains.iter().map(|g| on.then_some(g[1])));
+        fill(&mut self.kd, sup.gains.iter().map(|g| on.then_some(g[2])));
     }
 }
 
@@ -295,7 +344,17 @@ impl ncs_trace::TraceRow for TickRow {
 
 /// The full header for `p` outputs and `m` inputs.
 pub fn trace_header(p: usize, m: usize) -> String {
-    ncs_trace::header::<TickRow>(&[("r", p), ("y", p), ("yhat", p), ("u", m)])
+    ncs_trace::header::<TickRow>(&[
+        ("r", p),
+        ("y", p),
+        ("yhat", p),
+        ("u", m),
+        ("ym", p),
+        ("mode", p),
+        ("kp", p),
+        ("ki", p),
+        ("kd", p),
+    ])
 }
 
 #[cfg(test)]
@@ -355,11 +414,11 @@ mod tests {
         let lines: Vec<&str> = text.lines().collect();
         assert_eq!(
             lines[0],
-            "k,now_ns,deadline_ns,lateness_ns,state,outcome,law,measured_k,tau_sc_ns,tau_sc_steps,tau_ca_ns,hu,h2,weight,plan_steps,compute_ns,tick_to_send_ns,r0,r1,y0,y1,yhat0,yhat1,u0,u1"
+            "k,now_ns,deadline_ns,lateness_ns,state,outcome,law,measured_k,tau_sc_ns,tau_sc_steps,tau_ca_ns,hu,h2,weight,plan_steps,compute_ns,tick_to_send_ns,safety_refused,safety_fallbacks,safety_latched,r0,r1,y0,y1,yhat0,yhat1,u0,u1,ym0,ym1,mode0,mode1,kp0,kp1,ki0,ki1,kd0,kd1"
         );
         assert_eq!(
             lines[1],
-            "7,70000100,70000000,100,running,sent,gpc-ncs,5,20100000,2,,6,7,0.1,7,12345,30000,1.5,-2,1.25,-1.75,,,3,4.5"
+            "7,70000100,70000000,100,running,sent,gpc-ncs,5,20100000,2,,6,7,0.1,7,12345,30000,,,,1.5,-2,1.25,-1.75,,,3,4.5,,,,,,,,,,"
         );
         assert_eq!(
             lines[0].split(',').count(),

@@ -24,6 +24,7 @@ use ncs_control::mpc::Mpc;
 use ncs_control::pid::{PidLaw, PidLawError};
 use ncs_protocol::time::TimeDelta;
 use ncs_supervisor::law::ServoLaw;
+use ncs_supervisor::supervision::ControlMode;
 
 use ncs_control::gpc::per_channel;
 use ncs_control::gpc_ncs::ReferenceList;
@@ -108,7 +109,11 @@ pub(crate) fn build_law(
         StrategyKind::Hinf => Box::new(hinf_core(config, period)?),
         StrategyKind::Servo => {
             let references = config.reference.build(config.servo.channels)?;
-            Box::new(ServoLaw::new(&config.servo, references, period).map_err(ConfigError::Servo)?)
+            let mode = config.servo_control_mode()?;
+            Box::new(
+                ServoLaw::with_mode(&config.servo, references, period, mode)
+                    .map_err(ConfigError::Servo)?,
+            )
         }
     })
 }
@@ -135,11 +140,46 @@ fn hinf_core(config: &ControllerConfig, period: TimeDelta) -> Result<HinfFeedbac
 }
 
 impl ControllerConfig {
+    /// The servo's supervision from `control-mode` (0 when left out); an error for 4 (the
+    /// GPC is not a servo mode) and for anything above.
+    pub fn servo_control_mode(&self) -> Result<ControlMode, ConfigError> {
+        match self.control_mode {
+            None => Ok(ControlMode::Pid),
+            Some(mode) => ControlMode::from_code(mode).ok_or(ConfigError::ControlMode {
+                mode,
+                expected: "0 to 3 with strategy = \"servo\"".to_owned(),
+            }),
+        }
+    }
+
+    /// `control-mode` against `strategy`: 0 to 3 need `servo`, 4 needs `gpc-ncs`.
+    fn check_control_mode(&self) -> Result<(), ConfigError> {
+        let Some(mode) = self.control_mode else {
+            return Ok(());
+        };
+        let fits = match mode {
+            0..=3 => self.strategy == StrategyKind::Servo,
+            4 => self.strategy == StrategyKind::GpcNcs,
+            _ => false,
+        };
+        if fits {
+            return Ok(());
+        }
+        Err(ConfigError::ControlMode {
+            mode,
+            expected: format!(
+                "0 to 3 with strategy = \"servo\" or 4 with strategy = \"gpc-ncs\" (strategy = \"{}\")",
+                self.strategy
+            ),
+        })
+    }
+
     /// Checks everything and builds the run's laws with the node's limits.
     pub(crate) fn build(&self, period: TimeDelta) -> Result<RunLaws, ConfigError> {
         if period <= TimeDelta::ZERO {
             return Err(ConfigError::Period(period));
         }
+        self.check_control_mode()?;
         if self.tick_offset() >= period {
             return Err(ConfigError::TickOffset {
                 offset_us: self.tick_offset_us,

@@ -1,6 +1,6 @@
 //! The I-PD servo of thesis (7.1) behind the common control-law trait
 //! ([`ncs_control::law::ControlLaw`], `docs/control-laws.md`), so the controller node can run
-//! it as the strategy `servo`.
+//! it as the strategy `servo`, with the supervision of thesis Ch. 7 above it.
 //!
 //! One [`IpdServo`] per channel, each tracking its channel's reference from
 //! `controller.reference`, on the newest measurement; only `u(k)` is sent (like `pid`). The
@@ -10,18 +10,51 @@
 //! hand-over the servo's state is set to the input being applied, so its first output is that
 //! input plus the integral term of the first error (the velocity form has no other memory).
 //! The law's counters are `pid`'s.
+//!
+//! Per channel and servo period, in this order: the gain schedule
+//! (`[[controller.servo.schedule]]`); the reference model (7.2) started at the first measured
+//! output; the supervision core ([`crate::supervision::Supervision`]) fed with `r`, `y_m`, `y`
+//! and the gains, whose decisions (MRAFC's gains, the selector's mode) go through the safety
+//! layer ([`crate::safety`]) when `[controller.servo.safety]` is given; the safety envelope;
+//! MRFC in front of the servo when its mode is in force; the servo.
 
 use ncs_control::history::{HandOver, SampleError};
-use ncs_control::law::{ControlLaw, LawCounters, NoPlan, ParameterError, ParameterInfo, checked};
+use ncs_control::law::{
+    ControlLaw, LawCounters, NoPlan, ParameterError, ParameterInfo, SupervisionTick, checked,
+};
 use ncs_control::one_step::OneStepLoop;
 use ncs_control::reference::Reference;
 use ncs_protocol::PlanView;
-use ncs_protocol::time::TimeDelta;
-use serde::{Deserialize, Serialize};
+use ncs_protocol::duration_text::{format_duration, parse_duration};
+use ncs_protocol::time::{RefTime, TimeDelta};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
+use crate::attributes::ExtractorConfig;
+use crate::evaluator::EvaluatorConfig;
+use crate::mrafc::MrafcConfig;
+use crate::mrfc::{Mrfc, MrfcConfig, MrfcError, OutputMode};
+use crate::reference_model::{ReferenceModel, ReferenceModelError};
+use crate::safety::{PlantModel, Refusal, SafetyConfig, SafetyError, SafetyLayer};
+use crate::selector::{Mode, SelectorConfig};
 use crate::servo::{GAIN_NAMES, GAIN_RANGES, Gains, IpdServo, ServoConfig, ServoError};
+use crate::supervision::{ControlMode, Supervision, SupervisionConfig, SupervisionError};
 
-/// The `[controller.servo]` section: the servo of every channel.
+/// Durations as text with their unit (`"37.5s"`, `"20ms"`), the grammar of the experiment
+/// file's units.
+mod duration_text {
+    use super::*;
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<TimeDelta, D::Error> {
+        let text = String::deserialize(d)?;
+        parse_duration(&text).map_err(serde::de::Error::custom)
+    }
+
+    pub fn serialize<S: Serializer>(v: &TimeDelta, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&format_duration(*v))
+    }
+}
+
+/// The `[controller.servo]` section: the servo of every channel and its supervision.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct ServoSection {
@@ -43,6 +76,189 @@ pub struct ServoSection {
     /// The largest current magnitude the servo gives (mA).
     #[serde(default = "default_u_limit")]
     pub u_limit: f64,
+    /// The reference model's `ω_n` (rad/s), thesis (7.2).
+    #[serde(default = "default_omega_n")]
+    pub omega_n: f64,
+    /// The reference model's `ζ`.
+    #[serde(default = "default_zeta")]
+    pub zeta: f64,
+    /// MRFC's correction: `"additive"` (`r_c = r + 12 F`) or `"incremental"`.
+    #[serde(default)]
+    pub mrfc_output: MrfcOutput,
+    /// The largest MRFC correction `|r_c − r|` (mm); none when left out.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mrfc_limit: Option<f64>,
+    /// The selector's options against chattering (control mode 3).
+    #[serde(default)]
+    pub selector: SelectorSection,
+    /// Gain changes during the run, in time order (the case study's detuning).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub schedule: Vec<GainChange>,
+    /// The safety layer; none when left out.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub safety: Option<SafetySection>,
+}
+
+/// MRFC's output form.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MrfcOutput {
+    /// `r_c(k) = r(k) + 12 F(k)`.
+    #[default]
+    Additive,
+    /// `δr(k) = δr(k−1) + 12 F(k)`, `r_c = r + δr`.
+    Incremental,
+}
+
+/// `[controller.servo.selector]`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct SelectorSection {
+    /// The hysteresis band around the thresholds 0.8 and 1.3 (0: the thesis's plain ones).
+    #[serde(default)]
+    pub hysteresis: f64,
+    /// The least time a mode holds before the next switch.
+    #[serde(default, with = "duration_text")]
+    pub dwell: TimeDelta,
+}
+
+/// One `[[controller.servo.schedule]]` entry: from `at` on, these gains.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct GainChange {
+    /// When, from the run's epoch (a duration with its unit); the first tick `k` with
+    /// `k h >= at`.
+    #[serde(with = "duration_text")]
+    pub at: TimeDelta,
+    /// `K_P`.
+    pub kp: f64,
+    /// `K_I`.
+    pub ki: f64,
+    /// `K_D`.
+    pub kd: f64,
+}
+
+impl GainChange {
+    /// The first tick `k` with `k h >= at`.
+    pub fn tick(&self, period: TimeDelta) -> u64 {
+        let (at, h) = (self.at.as_nanos().max(0), period.as_nanos().max(1));
+        u64::try_from(at.div_euclid(h) + i64::from(at.rem_euclid(h) != 0)).unwrap_or(u64::MAX)
+    }
+
+    fn gains(&self) -> Gains {
+        Gains::from_array([self.kp, self.ki, self.kd])
+    }
+}
+
+/// `[controller.servo.safety]`: the Simplex-style safety layer ([`crate::safety`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct SafetySection {
+    /// The known-good gains of the fallback; the section's `kp`, `ki`, `kd` when left out.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub baseline: Option<BaselineGains>,
+    /// Whether gain changes are checked against the closed loop with `plant`.
+    #[serde(default = "default_true")]
+    pub stability: bool,
+    /// The largest closed-loop eigenvalue magnitude accepted (below it).
+    #[serde(default = "default_max_radius")]
+    pub max_radius: f64,
+    /// The envelope of `|y_m − y|` (mm); none when left out.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error_limit: Option<f64>,
+    /// The envelope of the servo's output (mA); none when left out.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub input_limit: Option<f64>,
+    /// The least time the fallback holds before the operator can re-arm it.
+    #[serde(default = "default_latch", with = "duration_text")]
+    pub latch: TimeDelta,
+    /// The linearised plant of the closed-loop check (default: the `hydraulic` X axis).
+    #[serde(default)]
+    pub plant: PlantSection,
+}
+
+impl Default for SafetySection {
+    fn default() -> Self {
+        SafetySection {
+            baseline: None,
+            stability: true,
+            max_radius: default_max_radius(),
+            error_limit: None,
+            input_limit: None,
+            latch: default_latch(),
+            plant: PlantSection::default(),
+        }
+    }
+}
+
+/// `[controller.servo.safety.baseline]`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct BaselineGains {
+    /// `K_P`.
+    pub kp: f64,
+    /// `K_I`.
+    pub ki: f64,
+    /// `K_D`.
+    pub kd: f64,
+}
+
+/// `[controller.servo.safety.plant]`: [`PlantModel`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct PlantSection {
+    /// Steady piston velocity per mA (mm/s per mA).
+    #[serde(default = "default_velocity_gain")]
+    pub velocity_gain: f64,
+    /// The valve's natural frequency (Hz).
+    #[serde(default = "default_valve_frequency")]
+    pub valve_frequency_hz: f64,
+    /// The valve's damping ratio.
+    #[serde(default = "default_valve_damping")]
+    pub valve_damping: f64,
+    /// The load lag.
+    #[serde(default = "default_load_lag", with = "duration_text")]
+    pub load_time_constant: TimeDelta,
+    /// The loop delay from the servo's output to the measurement it sees.
+    #[serde(default = "default_delay", with = "duration_text")]
+    pub delay: TimeDelta,
+}
+
+impl Default for PlantSection {
+    fn default() -> Self {
+        PlantSection {
+            velocity_gain: default_velocity_gain(),
+            valve_frequency_hz: default_valve_frequency(),
+            valve_damping: default_valve_damping(),
+            load_time_constant: default_load_lag(),
+            delay: default_delay(),
+        }
+    }
+}
+
+fn default_true() -> bool {
+    true
+}
+fn default_max_radius() -> f64 {
+    1.0
+}
+fn default_latch() -> TimeDelta {
+    SafetyConfig::default().latch
+}
+fn default_velocity_gain() -> f64 {
+    PlantModel::HYDRAULIC_X.velocity_gain
+}
+fn default_valve_frequency() -> f64 {
+    PlantModel::HYDRAULIC_X.valve_frequency_hz
+}
+fn default_valve_damping() -> f64 {
+    PlantModel::HYDRAULIC_X.valve_damping
+}
+fn default_load_lag() -> TimeDelta {
+    PlantModel::HYDRAULIC_X.load_time_constant
+}
+fn default_delay() -> TimeDelta {
+    PlantModel::HYDRAULIC_X.delay
 }
 
 fn default_channels() -> usize {
@@ -63,9 +279,17 @@ fn default_deadband() -> f64 {
 fn default_u_limit() -> f64 {
     42.0
 }
+fn default_omega_n() -> f64 {
+    5.0
+}
+fn default_zeta() -> f64 {
+    0.91
+}
 
 impl Default for ServoSection {
-    /// Two channels, the thesis's good gains (4.3, 0.077, 2.2), `I_a = 2 mA`, ±42 mA.
+    /// Two channels, the thesis's good gains (4.3, 0.077, 2.2), `I_a = 2 mA`, ±42 mA, the
+    /// reference model `ω_n = 5 rad/s`, `ζ = 0.91`, additive MRFC, no schedule, no safety
+    /// layer.
     fn default() -> Self {
         ServoSection {
             channels: default_channels(),
@@ -74,7 +298,43 @@ impl Default for ServoSection {
             kd: default_kd(),
             deadband: default_deadband(),
             u_limit: default_u_limit(),
+            omega_n: default_omega_n(),
+            zeta: default_zeta(),
+            mrfc_output: MrfcOutput::default(),
+            mrfc_limit: None,
+            selector: SelectorSection::default(),
+            schedule: Vec::new(),
+            safety: None,
         }
+    }
+}
+
+impl ServoSection {
+    /// The starting gains.
+    pub fn gains(&self) -> Gains {
+        Gains::from_array([self.kp, self.ki, self.kd])
+    }
+
+    /// The safety layer's settings, when the section has one.
+    pub fn safety_config(&self) -> Option<SafetyConfig> {
+        let s = self.safety.as_ref()?;
+        Some(SafetyConfig {
+            baseline: s
+                .baseline
+                .map_or(self.gains(), |b| Gains::from_array([b.kp, b.ki, b.kd])),
+            plant: PlantModel {
+                velocity_gain: s.plant.velocity_gain,
+                valve_frequency_hz: s.plant.valve_frequency_hz,
+                valve_damping: s.plant.valve_damping,
+                load_time_constant: s.plant.load_time_constant,
+                delay: s.plant.delay,
+            },
+            check_stability: s.stability,
+            max_radius: s.max_radius,
+            error_limit: s.error_limit.unwrap_or(f64::INFINITY),
+            input_limit: s.input_limit.unwrap_or(f64::INFINITY),
+            latch: s.latch,
+        })
     }
 }
 
@@ -101,24 +361,142 @@ pub enum ServoLawError {
     /// The period is not positive.
     #[error("servo period {0:?}: expected a positive period")]
     Period(TimeDelta),
+    /// The reference model.
+    #[error("controller.servo (omega-n, zeta): {0}")]
+    Model(#[from] ReferenceModelError),
+    /// MRFC.
+    #[error("controller.servo.mrfc-limit: {0}")]
+    Mrfc(#[from] MrfcError),
+    /// The supervisory cores.
+    #[error("controller.servo.selector: {0}")]
+    Supervision(#[from] SupervisionError),
+    /// The safety layer.
+    #[error("controller.servo.{0}")]
+    Safety(#[from] SafetyError),
+    /// A scheduled gain set.
+    #[error("controller.servo.schedule[{index}]: {source}")]
+    Schedule {
+        /// Which entry.
+        index: usize,
+        /// Why.
+        source: ServoError,
+    },
+    /// The schedule is not in time order.
+    #[error(
+        "controller.servo.schedule[{index}].at = {at}: entries must be in time order, after the one before"
+    )]
+    ScheduleOrder {
+        /// Which entry.
+        index: usize,
+        /// Its time.
+        at: String,
+    },
 }
 
 /// Steps of history kept for a successor law.
 const HISTORY: usize = 64;
 
-/// The strategy `servo`: the thesis's I-PD servo per channel.
+/// What the servo law counts beyond `pid`'s counters.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct SupervisedCounters {
+    /// Steps measured, all channels.
+    pub steps: u64,
+    /// Gain sets put in force from MRAFC.
+    pub mrafc_updates: u64,
+    /// Mode switches put in force.
+    pub mode_switches: u64,
+    /// Scheduled gain sets put in force.
+    pub scheduled: u64,
+    /// The safety layer's counts, all channels.
+    pub safety: crate::safety::SafetyCounters,
+}
+
+/// One channel: the servo, the reference model, MRFC, the supervision, the safety layer.
+#[derive(Debug)]
+struct Channel {
+    servo: IpdServo,
+    model: ReferenceModel,
+    mrfc: Mrfc,
+    supervision: Supervision,
+    safety: Option<SafetyLayer>,
+    started: bool,
+    y_m: f64,
+    last_i: f64,
+}
+
+/// Where a gain change comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Source {
+    Schedule,
+    Mrafc,
+    Operator,
+}
+
+impl Channel {
+    /// Puts `gains` in force if the safety layer (when there is one) accepts them.
+    fn try_gains(&mut self, gains: Gains, source: Source, k: u64, c: usize) -> Result<(), Refusal> {
+        if let Some(safety) = &mut self.safety
+            && let Err(refusal) = safety.check_gains(&gains)
+        {
+            tracing::warn!(k, channel = c, ?source, ?gains, %refusal, "Gain change refused");
+            return Err(refusal);
+        }
+        self.servo.set_gains(gains).map_err(Refusal::Range)
+    }
+
+    /// Puts `mode` in force at `now` if the safety layer accepts it; whether it changed.
+    fn try_mode(&mut self, mode: Mode, now: RefTime, k: u64, c: usize) -> bool {
+        let active = self.supervision.active();
+        if mode == active {
+            self.supervision.set_active(mode, now);
+            return false;
+        }
+        if let Some(safety) = &mut self.safety
+            && let Err(refusal) = safety.check_mode(mode)
+        {
+            tracing::warn!(k, channel = c, mode = mode.name(), %refusal, "Mode switch refused");
+            self.supervision.set_active(active, now);
+            return false;
+        }
+        if mode == Mode::Mrfc {
+            self.mrfc.reset();
+        }
+        self.supervision.set_active(mode, now);
+        true
+    }
+}
+
+/// The strategy `servo`: the thesis's I-PD servo per channel, with the supervision of its
+/// control mode.
 #[derive(Debug)]
 pub struct ServoLaw {
-    servos: Vec<IpdServo>,
-    channels: OneStepLoop,
+    channels: Vec<Channel>,
+    loop_: OneStepLoop,
+    control: ControlMode,
+    period: TimeDelta,
+    schedule: Vec<(u64, Gains)>,
+    next_change: usize,
+    last_tick: Option<u64>,
+    counters: SupervisedCounters,
 }
 
 impl ServoLaw {
-    /// One servo per channel from `section`, tracking `references`, ticking every `period`.
+    /// One servo per channel from `section`, tracking `references`, ticking every `period`,
+    /// supervised as control mode `control`.
     pub fn new(
         section: &ServoSection,
         references: Vec<Reference>,
         period: TimeDelta,
+    ) -> Result<Self, ServoLawError> {
+        Self::with_mode(section, references, period, ControlMode::Pid)
+    }
+
+    /// As [`ServoLaw::new`] in control mode `control`.
+    pub fn with_mode(
+        section: &ServoSection,
+        references: Vec<Reference>,
+        period: TimeDelta,
+        control: ControlMode,
     ) -> Result<Self, ServoLawError> {
         let n = section.channels;
         if n == 0 || references.len() != n {
@@ -134,39 +512,115 @@ impl ServoLaw {
             return Err(ServoLawError::Period(period));
         }
         let config = ServoConfig {
-            gains: Gains {
-                kp: section.kp,
-                ki: section.ki,
-                kd: section.kd,
-            },
+            gains: section.gains(),
             deadband: section.deadband,
             u_min: -section.u_limit,
             u_max: section.u_limit,
         };
-        let servos = (0..n)
-            .map(|_| IpdServo::new(config))
-            .collect::<Result<Vec<_>, _>>()?;
+        let mrfc = MrfcConfig {
+            output: match section.mrfc_output {
+                MrfcOutput::Additive => OutputMode::Additive,
+                MrfcOutput::Incremental => OutputMode::Incremental,
+            },
+            correction_limit: section.mrfc_limit.unwrap_or(f64::INFINITY),
+            ..MrfcConfig::default()
+        };
+        let supervision = SupervisionConfig {
+            extractor: ExtractorConfig::default(),
+            evaluator: EvaluatorConfig::default(),
+            mrafc: MrafcConfig::default(),
+            selector: SelectorConfig {
+                hysteresis: section.selector.hysteresis,
+                min_dwell: section.selector.dwell,
+                ..SelectorConfig::default()
+            },
+        };
+        let mut schedule = Vec::with_capacity(section.schedule.len());
+        for (index, change) in section.schedule.iter().enumerate() {
+            crate::servo::check_gains(&change.gains())
+                .map_err(|source| ServoLawError::Schedule { index, source })?;
+            let tick = change.tick(period);
+            if schedule.last().is_some_and(|&(last, _)| tick <= last) {
+                return Err(ServoLawError::ScheduleOrder {
+                    index,
+                    at: format_duration(change.at),
+                });
+            }
+            schedule.push((tick, change.gains()));
+        }
+        let safety = section.safety_config();
+        let lut = Mrfc::new(mrfc, period)?;
+        let mut channels = Vec::with_capacity(n);
+        for _ in 0..n {
+            channels.push(Channel {
+                servo: IpdServo::new(config)?,
+                model: ReferenceModel::new(section.omega_n, section.zeta, period)?,
+                mrfc: lut.clone(),
+                supervision: Supervision::new(
+                    &supervision,
+                    control,
+                    period,
+                    RefTime::from_nanos(0),
+                )?,
+                safety: safety.map(|s| SafetyLayer::new(s, period)).transpose()?,
+                started: false,
+                y_m: f64::NAN,
+                last_i: 0.0,
+            });
+        }
         Ok(ServoLaw {
-            servos,
-            channels: OneStepLoop::new(references, period, HISTORY),
+            channels,
+            loop_: OneStepLoop::new(references, period, HISTORY),
+            control,
+            period,
+            schedule,
+            next_change: 0,
+            last_tick: None,
+            counters: SupervisedCounters::default(),
         })
     }
 
     /// The servos, one per channel.
-    pub fn servos(&self) -> &[IpdServo] {
-        &self.servos
+    pub fn servos(&self) -> impl ExactSizeIterator<Item = &IpdServo> {
+        self.channels.iter().map(|c| &c.servo)
+    }
+
+    /// The control mode.
+    pub fn control_mode(&self) -> ControlMode {
+        self.control
+    }
+
+    /// The supervisory mode in force on channel `i`.
+    pub fn mode(&self, i: usize) -> Option<Mode> {
+        self.channels.get(i).map(|c| c.supervision.active())
+    }
+
+    /// The counts so far.
+    pub fn supervised_counters(&self) -> SupervisedCounters {
+        let mut c = self.counters;
+        for channel in &self.channels {
+            if let Some(s) = &channel.safety {
+                let s = s.counters();
+                c.safety.refused_range += s.refused_range;
+                c.safety.refused_unstable += s.refused_unstable;
+                c.safety.refused_latched += s.refused_latched;
+                c.safety.fallbacks += s.fallbacks;
+                c.safety.rearms += s.rearms;
+            }
+        }
+        c
     }
 
     fn gain_parameters(&self) -> Vec<ParameterInfo> {
-        let n = self.servos.len();
+        let n = self.channels.len();
         let descriptions = [
             "I-PD proportional gain on the output (mA per mm)",
             "I-PD integral gain on the error (mA per mm per sample)",
             "I-PD derivative gain on the output (mA per mm)",
         ];
         let mut list = Vec::with_capacity(3 * n);
-        for (i, servo) in self.servos.iter().enumerate() {
-            let values = servo.gains().as_array();
+        for (i, channel) in self.channels.iter().enumerate() {
+            let values = channel.servo.gains().as_array();
             for g in 0..3 {
                 list.push(ParameterInfo {
                     name: if n == 1 {
@@ -192,11 +646,11 @@ impl ControlLaw for ServoLaw {
     }
 
     fn outputs(&self) -> usize {
-        self.servos.len()
+        self.channels.len()
     }
 
     fn inputs(&self) -> usize {
-        self.servos.len()
+        self.channels.len()
     }
 
     fn max_plan_steps(&self) -> usize {
@@ -204,7 +658,7 @@ impl ControlLaw for ServoLaw {
     }
 
     fn handle_sample(&mut self, k: u64, outputs: &[f64]) -> Result<(), SampleError> {
-        self.channels.handle_sample(k, outputs)
+        self.loop_.handle_sample(k, outputs)
     }
 
     fn handle_actuator_report(
@@ -213,7 +667,7 @@ impl ControlLaw for ServoLaw {
         applied: &[f64],
         tau_ca: Option<TimeDelta>,
     ) -> Result<(), SampleError> {
-        self.channels.handle_actuator_report(step, applied, tau_ca)
+        self.loop_.handle_actuator_report(step, applied, tau_ca)
     }
 
     fn tick_with_deadline(
@@ -221,20 +675,122 @@ impl ControlLaw for ServoLaw {
         k: u64,
         _deadline: &mut dyn FnMut() -> bool,
     ) -> Result<PlanView<'_>, NoPlan> {
-        let servos = &mut self.servos;
-        self.channels.tick(k, |i, reference, output| {
-            servos[i].handle_sample(reference, output).i
+        if self.last_tick.is_some_and(|last| k <= last) {
+            return Err(NoPlan::NotMonotonic);
+        }
+        self.last_tick = Some(k);
+        while let Some(&(at, gains)) = self.schedule.get(self.next_change)
+            && at <= k
+        {
+            self.next_change += 1;
+            for (c, channel) in self.channels.iter_mut().enumerate() {
+                if channel.try_gains(gains, Source::Schedule, k, c).is_ok() {
+                    self.counters.scheduled += 1;
+                    tracing::info!(k, channel = c, ?gains, "Scheduled gains");
+                }
+            }
+        }
+        let now = RefTime::from_nanos(self.period.saturating_mul(k as i64).as_nanos());
+        let channels = &mut self.channels;
+        let counters = &mut self.counters;
+        self.loop_.tick(k, |c, r, y| {
+            let ch = &mut channels[c];
+            if !ch.started {
+                ch.model.reset(y);
+                ch.started = true;
+            }
+            let y_m = ch.model.handle_reference(r);
+            ch.y_m = y_m;
+            if let Some(decision) = ch
+                .supervision
+                .handle_sample(now, r, y_m, y, ch.servo.gains())
+            {
+                counters.steps += 1;
+                if let Some(gains) = decision.gains
+                    && ch.try_gains(gains, Source::Mrafc, k, c).is_ok()
+                {
+                    counters.mrafc_updates += 1;
+                }
+                if ch.try_mode(decision.mode, now, k, c) {
+                    counters.mode_switches += 1;
+                }
+            }
+            if let Some(safety) = &mut ch.safety
+                && let Some(breach) = safety.handle_sample(k, y_m - y, ch.last_i)
+            {
+                let baseline = safety.config().baseline;
+                tracing::warn!(
+                    k,
+                    channel = c,
+                    ?breach,
+                    ?baseline,
+                    "Safety fallback to the baseline"
+                );
+                // The baseline passed the layer's own checks when it was built.
+                let _ = ch.servo.set_gains(baseline);
+                if ch.supervision.active() != Mode::AllOff {
+                    ch.supervision.set_active(Mode::AllOff, now);
+                    counters.mode_switches += 1;
+                }
+            }
+            let command = if ch.supervision.active() == Mode::Mrfc {
+                ch.mrfc.handle_sample(r, y_m, y).command
+            } else {
+                r
+            };
+            let i = ch.servo.handle_sample(command, y).i;
+            ch.last_i = i;
+            i
         })
     }
 
     fn counters(&self) -> LawCounters {
-        LawCounters::Pid(self.channels.counters())
+        LawCounters::Pid(self.loop_.counters())
     }
 
     fn handle_resume(&mut self) {
-        for servo in &mut self.servos {
-            servo.reset(0.0);
+        for channel in &mut self.channels {
+            channel.servo.reset(0.0);
         }
+    }
+
+    fn supervision_tick(&self, out: &mut SupervisionTick) -> bool {
+        for (i, ch) in self.channels.iter().enumerate() {
+            if let Some(v) = out.model.get_mut(i) {
+                *v = ch.y_m;
+            }
+            if let Some(v) = out.mode.get_mut(i) {
+                *v = ch.supervision.active() as u8 as f64;
+            }
+            if let Some(v) = out.gains.get_mut(i) {
+                *v = ch.servo.gains().as_array();
+            }
+        }
+        let c = self.supervised_counters();
+        out.refused = c.safety.refusals();
+        out.fallbacks = c.safety.fallbacks;
+        out.latched = self
+            .channels
+            .iter()
+            .any(|ch| ch.safety.as_ref().is_some_and(SafetyLayer::latched));
+        true
+    }
+
+    fn handle_rearm(&mut self) -> Result<bool, String> {
+        let k = self.last_tick.unwrap_or(0);
+        let mut rearmed = false;
+        for (c, ch) in self.channels.iter_mut().enumerate() {
+            let Some(safety) = &mut ch.safety else {
+                continue;
+            };
+            if !safety.latched() {
+                continue;
+            }
+            safety.rearm(k).map_err(|e| format!("channel {c}: {e}"))?;
+            tracing::info!(k, channel = c, "Safety fallback re-armed");
+            rearmed = true;
+        }
+        Ok(rearmed)
     }
 
     fn parameters(&self) -> Vec<ParameterInfo> {
@@ -245,12 +801,13 @@ impl ControlLaw for ServoLaw {
         let list = self.gain_parameters();
         let info = checked("servo", &list, name, value)?;
         let index = list.iter().position(|p| p.name == info.name).unwrap_or(0);
-        let (channel, which) = (index / 3, index % 3);
-        let servo = &mut self.servos[channel];
-        let mut gains = servo.gains().as_array();
+        let (c, which) = (index / 3, index % 3);
+        let k = self.last_tick.unwrap_or(0);
+        let channel = &mut self.channels[c];
+        let mut gains = channel.servo.gains().as_array();
         gains[which] = value;
-        servo
-            .set_gains(Gains::from_array(gains))
+        channel
+            .try_gains(Gains::from_array(gains), Source::Operator, k, c)
             .map_err(|e| ParameterError::Rejected {
                 name: name.to_owned(),
                 value,
@@ -259,15 +816,16 @@ impl ControlLaw for ServoLaw {
     }
 
     fn hand_over(&self) -> HandOver {
-        self.channels.hand_over()
+        self.loop_.hand_over()
     }
 
     fn take_over(&mut self, from: &HandOver) {
-        let Some(point) = self.channels.take_over(from) else {
+        let Some(point) = self.loop_.take_over(from) else {
             return;
         };
-        for (servo, &u) in self.servos.iter_mut().zip(point.applied) {
-            servo.reset(u);
+        for (channel, &u) in self.channels.iter_mut().zip(point.applied) {
+            channel.servo.reset(u);
+            channel.started = false;
         }
     }
 }
@@ -286,6 +844,7 @@ mod tests {
             kd: 3.0,
             deadband,
             u_limit: 42.0,
+            ..ServoSection::default()
         };
         ServoLaw::new(&section, vec![Reference::Constant(5.0); channels], H).unwrap()
     }
@@ -323,7 +882,7 @@ mod tests {
             ["kp[0]", "ki[0]", "kd[0]", "kp[1]", "ki[1]", "kd[1]"]
         );
         l.set_parameter("kd[1]", 80.0).unwrap();
-        assert_eq!(l.servos()[1].gains().kd, 80.0);
+        assert_eq!(l.servos().nth(1).unwrap().gains().kd, 80.0);
         let e = l.set_parameter("ki[0]", 1.5).unwrap_err().to_string();
         assert!(e.contains("ki[0]") && e.contains("1.5"), "{e}");
         assert!(l.set_parameter("kp", 1.0).is_err());
@@ -363,5 +922,128 @@ mod tests {
             "controller.servo: servo gain kp = 11 is outside its range: expected 0 to 10"
         );
         assert!(ServoLaw::new(&ServoSection::default(), refs[..1].to_vec(), H).is_err());
+    }
+
+    fn supervised(control: ControlMode, section: ServoSection) -> ServoLaw {
+        let n = section.channels;
+        ServoLaw::with_mode(&section, vec![Reference::Constant(5.0); n], H, control).unwrap()
+    }
+
+    fn one_channel() -> ServoSection {
+        ServoSection {
+            channels: 1,
+            deadband: 0.0,
+            ..ServoSection::default()
+        }
+    }
+
+    #[test]
+    fn the_schedule_changes_the_gains_at_its_tick() {
+        let mut section = one_channel();
+        let toml_text = "at = \"10ms\"\nkp = 4.0\nki = 0.02\nkd = 10.0\n";
+        section.schedule = vec![toml::from_str::<GainChange>(toml_text).unwrap()];
+        let mut l = supervised(ControlMode::Pid, section);
+        for k in 0..3 {
+            l.handle_sample(k, &[0.0]).unwrap();
+            l.tick(k).unwrap();
+            let kp = l.servos().next().unwrap().gains().kp;
+            assert_eq!(kp, if k < 2 { 4.3 } else { 4.0 }, "tick {k}");
+        }
+        assert_eq!(l.supervised_counters().scheduled, 1);
+        let mut out = SupervisionTick::new(1);
+        assert!(l.supervision_tick(&mut out));
+        assert_eq!(out.gains[0], [4.0, 0.02, 10.0]);
+        assert_eq!(out.mode[0], 0.0);
+        // The model started at the first output, 0 mm, and moves towards the 5 mm reference.
+        assert!(
+            out.model[0] > 0.0 && out.model[0] < 0.01,
+            "{}",
+            out.model[0]
+        );
+    }
+
+    #[test]
+    fn an_unstable_scheduled_gain_set_is_refused_and_counted() {
+        let mut section = one_channel();
+        section.schedule = vec![GainChange {
+            at: TimeDelta::from_millis(5),
+            kp: 0.1,
+            ki: 0.08,
+            kd: 30.0,
+        }];
+        section.safety = Some(SafetySection::default());
+        let mut l = supervised(ControlMode::Pid, section);
+        for k in 0..3 {
+            l.handle_sample(k, &[0.0]).unwrap();
+            l.tick(k).unwrap();
+        }
+        assert_eq!(l.servos().next().unwrap().gains(), THESIS);
+        let c = l.supervised_counters();
+        assert_eq!((c.scheduled, c.safety.refused_unstable), (0, 1));
+        // The operator's change goes through the same check.
+        let e = l.set_parameter("kd", 80.0).unwrap_err().to_string();
+        assert!(e.contains("eigenvalue"), "{e}");
+        assert_eq!(l.supervised_counters().safety.refusals(), 2);
+    }
+
+    const THESIS: Gains = crate::servo::THESIS_GOOD_GAINS;
+
+    #[test]
+    fn leaving_the_envelope_falls_back_to_the_baseline_until_rearmed() {
+        let mut section = one_channel();
+        section.kp = 4.0;
+        section.ki = 0.02;
+        section.kd = 10.0;
+        section.safety = Some(SafetySection {
+            baseline: Some(BaselineGains {
+                kp: 4.3,
+                ki: 0.077,
+                kd: 2.2,
+            }),
+            error_limit: Some(0.5),
+            latch: TimeDelta::from_millis(50),
+            ..SafetySection::default()
+        });
+        let mut l = supervised(ControlMode::Mrfc, section);
+        assert_eq!(l.mode(0), Some(Mode::Mrfc));
+        // The plant stays at 0 mm while the model rises towards 5 mm: |y_m − y| > 0.5 soon.
+        let mut fell_back_at = None;
+        for k in 0..400 {
+            l.handle_sample(k, &[0.0]).unwrap();
+            l.tick(k).unwrap();
+            if fell_back_at.is_none() && l.supervised_counters().safety.fallbacks == 1 {
+                fell_back_at = Some(k);
+            }
+            if k == 20 {
+                assert_eq!(l.handle_rearm(), Ok(false), "nothing latched yet");
+            }
+        }
+        let at = fell_back_at.expect("a fallback");
+        assert!(at > 20 && at < 200, "{at}");
+        assert_eq!(l.servos().next().unwrap().gains(), THESIS);
+        assert_eq!(l.mode(0), Some(Mode::AllOff));
+        let mut out = SupervisionTick::new(1);
+        l.supervision_tick(&mut out);
+        assert_eq!((out.fallbacks, out.latched), (1, true));
+        // Latched: the operator's gain change is refused; the re-arm is allowed after 50 ms.
+        assert!(l.set_parameter("kp", 4.0).is_err());
+        assert_eq!(l.handle_rearm(), Ok(true));
+        assert_eq!(l.handle_rearm(), Ok(false));
+        assert!(l.set_parameter("kp", 4.0).is_ok());
+    }
+
+    #[test]
+    fn mrfc_raises_the_command_when_the_plant_lags_the_model() {
+        let mut pid = supervised(ControlMode::Pid, one_channel());
+        let mut mrfc = supervised(ControlMode::Mrfc, one_channel());
+        let (mut u_pid, mut u_mrfc) = (0.0, 0.0);
+        for k in 0..100 {
+            for (law, u) in [(&mut pid, &mut u_pid), (&mut mrfc, &mut u_mrfc)] {
+                law.handle_sample(k, &[0.0]).unwrap();
+                *u = law.tick(k).unwrap().inputs[0];
+            }
+        }
+        // Both integrate the 5 mm error; MRFC adds 12 F(ε, Δε) > 0 to the command.
+        assert!(u_mrfc > u_pid + 1.0, "{u_mrfc} {u_pid}");
     }
 }

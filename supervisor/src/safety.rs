@@ -370,7 +370,7 @@ impl SafetyLayer {
         check_gains(gains).map_err(Refusal::Range)?;
         if self.config.check_stability {
             let radius = self.radius(gains).unwrap_or(f64::INFINITY);
-            if !(radius < self.config.max_radius) {
+            if radius.is_nan() || radius >= self.config.max_radius {
                 return Err(Refusal::Unstable {
                     radius,
                     max_radius: self.config.max_radius,
@@ -411,9 +411,10 @@ impl SafetyLayer {
         if self.latched() {
             return None;
         }
-        let breach = if !(model_error.abs() <= self.config.error_limit) {
+        let beyond = |v: f64, limit: f64| v.is_nan() || v.abs() > limit;
+        let breach = if beyond(model_error, self.config.error_limit) {
             Breach::Error(model_error)
-        } else if !(input.abs() <= self.config.input_limit) {
+        } else if beyond(input, self.config.input_limit) {
             Breach::Input(input)
         } else {
             return None;
