@@ -56,6 +56,9 @@ pub struct Summary {
     /// every process was alive.
     #[serde(default)]
     pub failure: Option<RunFailure>,
+    /// The servo's safety layer, when the controller ran one (`[controller.servo.safety]`).
+    #[serde(default)]
+    pub safety: Option<SafetySummary>,
     /// Plot files written next to the summary.
     pub plots: Vec<String>,
 }
@@ -104,6 +107,44 @@ pub struct OutputTracking {
     pub error: ErrorIntegrals,
     /// IAE divided by the baseline run's IAE of the same output.
     pub normalized_iae: Option<f64>,
+    /// `Σ (Δu)²` of the controller's input of the same index over the evaluated ticks (thesis
+    /// Table 7.8's control energy; input units²), from the controller trace's `u` (the change
+    /// between consecutive ticks that sent one); `null` without it.
+    #[serde(default)]
+    pub control_energy: Option<f64>,
+    /// `Σ (y_m − y)²` over the evaluated ticks, the servo's reference model against the
+    /// measured output (thesis Table 7.8's tracking error; unit²), from the controller trace's
+    /// `ym` and `y`; `null` for a law without a reference model.
+    #[serde(default)]
+    pub model_error_energy: Option<f64>,
+    /// Seconds the servo's supervision spent in each mode over the evaluated ticks, from the
+    /// controller trace's `mode`; `null` for a law without supervision.
+    #[serde(default)]
+    pub time_in_mode: Option<TimeInMode>,
+}
+
+/// Seconds in each supervisory mode of the servo (thesis Ch. 7).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct TimeInMode {
+    /// ALL-OFF: the servo alone.
+    pub all_off: f64,
+    /// MRFC in front of the servo.
+    pub mrfc: f64,
+    /// MRAFC retuning the servo.
+    pub mrafc: f64,
+}
+
+/// The servo's safety layer over the run (the controller trace's last row).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct SafetySummary {
+    /// Gain changes and mode switches refused.
+    pub refused: u64,
+    /// Fallbacks to the baseline gains.
+    pub fallbacks: u64,
+    /// Whether a fallback was latched at the end.
+    pub latched_at_end: bool,
 }
 
 /// Delay distributions in ms.
@@ -286,12 +327,16 @@ pub(crate) fn summarize(
         let normalized_iae = baseline
             .and_then(|(_, b)| b.iter().find(|t| t.output == i))
             .map(|b| error.iae / b.error.iae);
+        let energies = supervision_energies(data, i);
         tracking.push(OutputTracking {
             output: i,
             name: data.outputs[i].name.clone(),
             unit: data.outputs[i].unit.clone(),
             error,
             normalized_iae,
+            control_energy: energies.control,
+            model_error_energy: energies.model_error,
+            time_in_mode: energies.time_in_mode,
         });
     }
     let strategy = data
@@ -336,7 +381,82 @@ pub(crate) fn summarize(
         faults: faults(data),
         missing_data: data.missing_data.clone(),
         failure,
+        safety: safety(data),
         plots: Vec::new(),
+    })
+}
+
+/// Thesis Table 7.8's two energies and the time per mode of output `i`.
+#[derive(Default)]
+struct Energies {
+    control: Option<f64>,
+    model_error: Option<f64>,
+    time_in_mode: Option<TimeInMode>,
+}
+
+/// The controller trace's rows within the evaluated ticks.
+fn evaluated_rows(data: &RunData) -> impl Iterator<Item = &controller_node::record::TickRow> + '_ {
+    let first = data.eval_k.first().copied().unwrap_or(0);
+    let last = data.eval_k.last().copied().unwrap_or(0);
+    data.controller_trace
+        .iter()
+        .flat_map(|t| t.iter())
+        .filter(move |row| (first..=last).contains(&row.k))
+}
+
+fn supervision_energies(data: &RunData, i: usize) -> Energies {
+    if data.controller_trace.is_none() || data.eval_k.is_empty() {
+        return Energies::default();
+    }
+    let period_s = data.period_s();
+    let cell = |v: &[Option<f64>]| v.get(i).copied().flatten();
+    let (mut control, mut sent, mut previous) = (0.0, false, None::<f64>);
+    let (mut model_error, mut modelled) = (0.0, false);
+    let (mut modes, mut moded) = (TimeInMode::default(), false);
+    for row in evaluated_rows(data) {
+        if let Some(u) = cell(&row.u) {
+            if let Some(p) = previous {
+                control += (u - p).powi(2);
+            }
+            previous = Some(u);
+            sent = true;
+        }
+        if let (Some(ym), Some(y)) = (cell(&row.ym), cell(&row.y)) {
+            model_error += (ym - y).powi(2);
+            modelled = true;
+        }
+        if let Some(mode) = cell(&row.mode) {
+            moded = true;
+            match mode.round() as i64 {
+                0 => modes.all_off += period_s,
+                1 => modes.mrfc += period_s,
+                _ => modes.mrafc += period_s,
+            }
+        }
+    }
+    Energies {
+        control: sent.then_some(control),
+        model_error: modelled.then_some(model_error),
+        time_in_mode: moded.then_some(modes),
+    }
+}
+
+fn safety(data: &RunData) -> Option<SafetySummary> {
+    let last = data
+        .controller_trace
+        .as_ref()?
+        .iter()
+        .rev()
+        .find(|row| row.safety_refused.is_some())?;
+    // Only a servo with a safety layer can refuse or fall back; without one both stay 0.
+    let with_layer = data
+        .experiment
+        .as_ref()
+        .is_none_or(|e| e.controller.servo.safety.is_some());
+    with_layer.then(|| SafetySummary {
+        refused: last.safety_refused.unwrap_or(0),
+        fallbacks: last.safety_fallbacks.unwrap_or(0),
+        latched_at_end: last.safety_latched == Some(1),
     })
 }
 

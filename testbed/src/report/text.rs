@@ -63,6 +63,32 @@ pub fn text(s: &Summary) -> String {
             let _ = write!(out, "  nIAE {n:.3}");
         }
         out.push('\n');
+        if let (Some(energy), Some(model), Some(m)) =
+            (t.control_energy, t.model_error_energy, t.time_in_mode)
+        {
+            let _ = writeln!(
+                out,
+                "  {:<12} sum(du)^2 {energy:.1}  sum(ym-y)^2 {model:.1} {u}²  ALL-OFF/MRFC/MRAFC {:.1}/{:.1}/{:.1} s",
+                "",
+                m.all_off,
+                m.mrfc,
+                m.mrafc,
+                u = t.unit
+            );
+        }
+    }
+    if let Some(safety) = &s.safety {
+        let _ = writeln!(
+            out,
+            "  safety      {} refused, {} fallbacks{}",
+            safety.refused,
+            safety.fallbacks,
+            if safety.latched_at_end {
+                ", latched at the end"
+            } else {
+                ""
+            }
+        );
     }
     let _ = writeln!(out, "  tau_sc      {}", dist(&s.delays.tau_sc_ms, "ms"));
     let _ = writeln!(out, "  tau_ca      {}", dist(&s.delays.tau_ca_ms, "ms"));
