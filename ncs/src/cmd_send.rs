@@ -27,7 +27,8 @@ use ncs_shell::run_control::RunControlSender;
 /// The operator commands `ncs send` can give.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Operator {
-    /// Leave Hold or a latched safe state (watchdog trip, emergency stop).
+    /// Leave Hold or a latched safe state (watchdog trip, emergency stop); re-arm the servo's
+    /// latched safety fallback once its latch time has passed.
     Resume,
     /// End the run: stop ticking, outputs to the safe state.
     Stop,

@@ -17,7 +17,9 @@
 //! | [`mrafc`] | Figs. 7.8–7.9, Table 7.5 | the 30 rules and the gain update law |
 //! | [`selector`] | Fig. 7.11, Table 7.6 | zero-order TSK selection of ALL-OFF, MRFC, MRAFC |
 //! | [`fuzzy`] | — | membership functions and centroid defuzzification |
-//! | [`law`] | (7.1) | the servo as the controller node's strategy `servo`, behind `ncs_control::law::ControlLaw` |
+//! | [`supervision`] | Fig. 7.3 | the supervisory layer as one core: fed the servo's history, returns gain and mode decisions; the control modes 0–3 |
+//! | [`safety`] | — | the Simplex-style safety layer: ranges, the closed loop with the linearised plant, the envelope, the latched fallback |
+//! | [`law`] | (7.1) | the servo as the controller node's strategy `servo`, with its supervision and safety layer, behind `ncs_control::law::ControlLaw` |
 //! | [`replay`] | the case study of Ch. 7 | the cores in a direct loop around one plant, Table 7.8's energies |
 //!
 //! Driving the servo layer once per servo period, and the supervisory layer once per step:
@@ -60,9 +62,9 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 //!
-//! What is not built yet (the supervisor process, its network path, the safety layer, the
-//! controller's modes, the reproduction of thesis Table 7.8) is listed in
-//! `docs/supervisor.md`.
+//! The supervisory layer runs inside the controller node's `servo` law, through
+//! [`supervision::Supervision`]; what is not built yet (the supervisor as its own process and
+//! its network path) is listed in `docs/supervisor.md`.
 #![forbid(unsafe_code)]
 
 pub mod attributes;

@@ -23,6 +23,7 @@ mod run_dir;
 mod run_figure;
 mod stats;
 mod summary;
+mod supervision_figure;
 pub mod sweep;
 mod text;
 
@@ -33,6 +34,7 @@ pub use failure::{FailedProcess, IN_FLIGHT_TICKS, RunFailure};
 pub use metrics::{Distribution, ErrorIntegrals};
 pub use run_dir::files;
 pub use run_figure::RUN_FIGURE;
+pub use supervision_figure::SUPERVISION_FIGURE;
 pub use summary::{
     ClockSync, Delays, Direction, Faults, MissingData, NodeTiming, OutputTracking, Packets,
     RelayPath, RunInfo, SUMMARY_VERSION, Summary, TrueOneWay,
@@ -76,6 +78,11 @@ pub fn build_with(run_dir: &Path, options: &ReportOptions) -> Result<Summary, Re
         let title = figure_title(&summary, run_dir);
         summary.plots =
             run_figure::run_figure(&data, base_data.as_ref(), &title).write(run_dir, RUN_FIGURE)?;
+        if let Some(figure) = supervision_figure::supervision_figure(&data, &title) {
+            summary
+                .plots
+                .extend(figure.write(run_dir, supervision_figure::SUPERVISION_FIGURE)?);
+        }
     }
     let path = run_dir.join(files::SUMMARY);
     let json = serde_json::to_string_pretty(&summary).map_err(|e| ReportError::write(&path, e))?;
