@@ -34,11 +34,11 @@ pub use failure::{FailedProcess, IN_FLIGHT_TICKS, RunFailure};
 pub use metrics::{Distribution, ErrorIntegrals};
 pub use run_dir::files;
 pub use run_figure::RUN_FIGURE;
-pub use supervision_figure::SUPERVISION_FIGURE;
 pub use summary::{
     ClockSync, Delays, Direction, Faults, MissingData, NodeTiming, OutputTracking, Packets,
     RelayPath, RunInfo, SUMMARY_VERSION, Summary, TrueOneWay,
 };
+pub use supervision_figure::SUPERVISION_FIGURE;
 pub use text::text;
 
 /// What [`build_with`] does besides the summary.
