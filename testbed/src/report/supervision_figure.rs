@@ -8,6 +8,9 @@ use super::plot::{Figure, Line, LineStyle, Panel};
 use super::run_dir::RunData;
 use controller_node::record::TickRow;
 
+/// Picks a column group of a row.
+type Column = fn(&TickRow) -> &Vec<Option<f64>>;
+
 /// File stem of the supervision figure (`supervision-figure.png`, `.svg`).
 pub const SUPERVISION_FIGURE: &str = "supervision-figure";
 
@@ -23,7 +26,7 @@ pub(crate) fn supervision_figure(data: &RunData, title: &str) -> Option<Figure> 
     if channels == 0 {
         return None;
     }
-    let series = |i: usize, pick: fn(&TickRow) -> &Vec<Option<f64>>| -> Vec<(f64, f64)> {
+    let series = |i: usize, pick: Column| -> Vec<(f64, f64)> {
         rows.iter()
             .filter_map(|r| Some((data.tick_s(r.k), pick(r).get(i).copied().flatten()?)))
             .collect()
@@ -56,7 +59,7 @@ pub(crate) fn supervision_figure(data: &RunData, title: &str) -> Option<Figure> 
             color: i,
             style: LineStyle::Solid,
         });
-        let picks: [fn(&TickRow) -> &Vec<Option<f64>>; 3] = [|r| &r.kp, |r| &r.ki, |r| &r.kd];
+        let picks: [Column; 3] = [|r| &r.kp, |r| &r.ki, |r| &r.kd];
         for (g, pick) in picks.into_iter().enumerate() {
             gains[g].push(Line {
                 label: name(i),
