@@ -3,14 +3,16 @@
 //!
 //! It wires the cores of this crate the way the thesis's Fig. 7.3 does, without the network
 //! between the controller and the supervisor: at every servo period the reference model, MRFC
-//! (when engaged) and the servo; at every measured step the evaluator, the selector and MRAFC.
+//! (when engaged) and the servo; at every measured step the supervision core (the evaluator,
+//! the selector and MRAFC).
 //! The plant is a closure (the current applied over one period in, the next measured position
 //! out), so the replay stays free of I/O and of any plant model; the tests and the example
 //! `ch7_replay` drive `plant-sim`'s hydraulic X axis with it.
 //!
-//! What it is not: the networked experiment of the issue (the supervisor as its own process,
-//! the controller node's modes, the testbed and daemon runs). It measures what the cores do
-//! together, and the two energies of thesis Table 7.8.
+//! The supervisory layer is the same [`crate::supervision::Supervision`] core the controller
+//! node's `servo` law runs; the replay leaves out the node, the sensor and the network, and
+//! measures what the cores do together around the plant alone, with the two energies of thesis
+//! Table 7.8 (`configs/thesis-ch7-*.toml` are the same case study through the nodes).
 
 use ncs_protocol::time::{RefTime, TimeDelta};
 
