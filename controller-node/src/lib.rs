@@ -24,11 +24,12 @@ pub mod record;
 pub mod run_state;
 pub mod strategy;
 pub mod switch;
+pub mod telemetry;
 
 pub use config::{ConfigError, ControllerConfig, LoopShape, PidGains, PidSection, StrategyKind};
 pub use ncs_control::law::{ControlLaw, ParameterError, ParameterInfo};
 pub use node::{
-    ControllerNode, DropReason, Handled, NodeCounters, NodeSnapshot, RunState, Silence,
+    ActuatorView, ControllerNode, DropReason, Handled, NodeCounters, NodeSnapshot, RunState, Silence,
     SwitchError, TickOutcome,
 };
 pub use record::TickRecord;

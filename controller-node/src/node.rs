@@ -308,8 +308,18 @@ pub struct ControllerNode {
     outgoing: Message,
     record: TickRecord,
     counters: NodeCounters,
+    actuator_view: Option<ActuatorView>,
     logged: u16,
     deferred: VecDeque<Deferred>,
+}
+
+/// What the newest actuator report said of the plans (for the telemetry's plan losses).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ActuatorView {
+    /// `computed_at` of the newest plan the actuator had received.
+    pub newest_plan: Option<u64>,
+    /// Plans the actuator had accepted.
+    pub plans_received: u64,
 }
 
 /// Most samples and reports kept for a core whose tick is late (a few periods' worth).
@@ -384,6 +394,7 @@ impl ControllerNode {
             outgoing,
             record: TickRecord::new(p, m),
             counters: NodeCounters::default(),
+            actuator_view: None,
             logged: 0,
             deferred: VecDeque::with_capacity(MAX_DEFERRED),
         })
@@ -433,6 +444,12 @@ impl ControllerNode {
     /// The newest `tau_ca` the actuator reported.
     pub fn tau_ca(&self) -> Option<TimeDelta> {
         self.tau_ca
+    }
+
+    /// What the newest actuator report (sent to this node, not relayed by the sensor) said
+    /// of the plans it received.
+    pub fn actuator_view(&self) -> Option<ActuatorView> {
+        self.actuator_view
     }
 
     /// The node's counters.
@@ -527,6 +544,10 @@ impl ControllerNode {
                 self.handle_sample(now, &sample)
             }
             Message::ActuatorReport(report) => {
+                self.actuator_view = Some(ActuatorView {
+                    newest_plan: report.newest_plan,
+                    plans_received: report.counters.plans_received,
+                });
                 self.on_report(now, report.step, &report.applied, report.tau_ca)
             }
             Message::RunControl(command) => self.on_run_control(command),

@@ -8,11 +8,37 @@
 use ncs_protocol::time::{LocalTime, RefTime, TimeDelta};
 use ncs_protocol::wire::{Header, MAX_PACKET_LEN, MessageKind, Packet};
 use ncs_protocol::{
-    ClockReply, ControlSequence, Envelope, Key, Message, RunControl, SensorSample, SeqNum,
+    ClockReply, ControlSequence, Envelope, Key, Message, NodeHealth, RunControl, SensorSample, SeqNum,
+    Telemetry, TelemetryPoint,
     encode_packet,
 };
 
 /// The key of the vectors: bytes 0x00, 0x01, ..., 0x1f.
+/// The Telemetry vector of docs/protocol.md §9.
+fn telemetry_vector() -> Telemetry {
+    Telemetry {
+        epoch: RefTime::from_nanos(0),
+        law: "pid".into(),
+        points: vec![TelemetryPoint {
+            k: 1000,
+            at: RefTime::from_nanos(10_000_000_000),
+            y: vec![9.5],
+            r: vec![10.0],
+            u: vec![0.25],
+            tau_sc: Some(TimeDelta::from_micros(20)),
+            tau_ca: None,
+        }],
+        samples_lost: 3,
+        plans_lost: 4,
+        health: NodeHealth {
+            lateness_p99_ns: 48_000,
+            deadline_misses: 1,
+            sync_bound_ns: Some(7_000),
+        },
+        dropped: 0,
+    }
+}
+
 fn vector_key() -> Key {
     let mut k = [0u8; 32];
     for (i, b) in k.iter_mut().enumerate() {
@@ -33,7 +59,7 @@ fn main() {
         seq: SeqNum(7),
         timestamp: RefTime::from_nanos(10_000_000_000),
     };
-    let vectors: [(&str, Message); 4] = [
+    let vectors: [(&str, Message); 5] = [
         (
             "SensorSample",
             SensorSample {
@@ -65,6 +91,7 @@ fn main() {
             }
             .into(),
         ),
+        ("Telemetry", telemetry_vector().into()),
     ];
     let seeds = match std::env::args().skip(1).collect::<Vec<_>>().as_slice() {
         [] => None,

@@ -4,7 +4,7 @@
 //! kind it was decoding).
 //!
 //! Kinds are grouped by the high nibble (0x0_ the control loop, 0x1_ clock synchronisation,
-//! 0x2_ run control) so that a packet dump can be read at a glance; the values are part of the
+//! 0x2_ run control, 0x3_ monitoring) so that a packet dump can be read at a glance; the values are part of the
 //! wire format and never reused.
 
 use serde::Serialize;
@@ -25,17 +25,20 @@ pub enum MessageKind {
     ClockReply = 0x11,
     /// [`crate::messages::RunControl`], supervisor to every node.
     RunControl = 0x20,
+    /// [`crate::messages::Telemetry`], a node to the web service (its monitor).
+    Telemetry = 0x30,
 }
 
 impl MessageKind {
     /// Every kind, in wire order.
-    pub const ALL: [MessageKind; 6] = [
+    pub const ALL: [MessageKind; 7] = [
         MessageKind::SensorSample,
         MessageKind::ControlSequence,
         MessageKind::ActuatorReport,
         MessageKind::ClockRequest,
         MessageKind::ClockReply,
         MessageKind::RunControl,
+        MessageKind::Telemetry,
     ];
 
     /// The kind byte.
@@ -52,6 +55,7 @@ impl MessageKind {
             MessageKind::ClockRequest => "clock-request",
             MessageKind::ClockReply => "clock-reply",
             MessageKind::RunControl => "run-control",
+            MessageKind::Telemetry => "telemetry",
         }
     }
 

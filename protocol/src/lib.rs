@@ -49,6 +49,6 @@ pub use counters::DropCounters;
 pub use error::{DecodeError, EncodeError};
 pub use messages::{
     ActuatorCounters, ActuatorReport, AppliedSource, ClockReply, ClockRequest, ControlSequence,
-    Message, PlanView, RelayedReport, RunControl, SensorSample,
+    Message, NodeHealth, PlanView, RelayedReport, RunControl, SensorSample, Telemetry, TelemetryPoint,
 };
 pub use seq::SeqNum;

@@ -127,8 +127,52 @@ fn run_control() -> impl Strategy<Value = Message> {
     ]
 }
 
+fn telemetry() -> impl Strategy<Value = Message> {
+    let point = (
+        any::<u64>(),
+        ref_time(),
+        prop::collection::vec(finite(), 0..=4),
+        prop::collection::vec(finite(), 0..=4),
+        prop::collection::vec(finite(), 0..=3),
+        prop::option::of(any::<i64>()),
+        prop::option::of(any::<i64>()),
+    )
+        .prop_map(|(k, at, y, r, u, sc, ca)| ncs_protocol::TelemetryPoint {
+            k,
+            at,
+            y,
+            r,
+            u,
+            tau_sc: sc.map(TimeDelta::from_nanos),
+            tau_ca: ca.map(TimeDelta::from_nanos),
+        });
+    (
+        ref_time(),
+        "[a-z-]{0,32}",
+        prop::collection::vec(point, 1..=6),
+        any::<(u64, u64, u64, u64, Option<u64>, u64)>(),
+    )
+        .prop_map(|(epoch, law, points, c)| {
+            ncs_protocol::Telemetry {
+                epoch,
+                law,
+                points,
+                samples_lost: c.0,
+                plans_lost: c.1,
+                health: ncs_protocol::NodeHealth {
+                    lateness_p99_ns: c.2,
+                    deadline_misses: c.3,
+                    sync_bound_ns: c.4,
+                },
+                dropped: c.5,
+            }
+            .into()
+        })
+}
+
 fn message() -> impl Strategy<Value = Message> {
     prop_oneof![
+        telemetry(),
         sensor_sample(),
         control_sequence(),
         actuator_report(),

@@ -9,7 +9,8 @@
 use ncs_protocol::time::{LocalTime, RefTime, TimeDelta};
 use ncs_protocol::wire::MAX_PACKET_LEN;
 use ncs_protocol::{
-    ClockReply, ControlSequence, Envelope, Key, Message, RunControl, SensorSample, SeqNum,
+    ClockReply, ControlSequence, Envelope, Key, Message, NodeHealth, RunControl, SensorSample, SeqNum,
+    Telemetry, TelemetryPoint,
     decode_packet, encode_packet,
 };
 
@@ -104,5 +105,35 @@ fn run_control_start_vector() {
         .into(),
         "4e4303200001000200121226200700000000e40b54020000000080a0be81950180dac409",
         "4e4303200101000200121226200700000000e40b54020000000080a0be81950180dac409f643046a4114bd7f57a5d120c13f592d",
+    );
+}
+
+#[test]
+fn telemetry_vector() {
+    check(
+        Telemetry {
+            epoch: RefTime::from_nanos(0),
+            law: "pid".into(),
+            points: vec![TelemetryPoint {
+                k: 1000,
+                at: RefTime::from_nanos(10_000_000_000),
+                y: vec![9.5],
+                r: vec![10.0],
+                u: vec![0.25],
+                tau_sc: Some(TimeDelta::from_micros(20)),
+                tau_ca: None,
+            }],
+            samples_lost: 3,
+            plans_lost: 4,
+            health: NodeHealth {
+                lateness_p99_ns: 48_000,
+                deadline_misses: 1,
+                sync_bound_ns: Some(7_000),
+            },
+            dropped: 0,
+        }
+        .into(),
+        "4e4303300001000200121226200700000000e40b5402000000ff8fdfc04a0370696401e8070001000000000000234001000000000000244001000000000000d03f01c0b80200030480f7020101d83600",
+        "4e4303300101000200121226200700000000e40b5402000000ff8fdfc04a0370696401e8070001000000000000234001000000000000244001000000000000d03f01c0b80200030480f7020101d83600a0750c789642d7d955df06853aa33867",
     );
 }

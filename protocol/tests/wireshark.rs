@@ -343,6 +343,23 @@ fn ncs_fields(case: Case, envelope: &Envelope, message: &Message, tagged: bool) 
                     .absent(L, &["ncsp.run.epoch", "ncsp.run.period"])
             }
         },
+        Message::Telemetry(m) => {
+            let epoch = m.epoch.as_nanos();
+            let ks: Vec<Want> = m.points.iter().map(|p| t(p.k)).collect();
+            let ats: Vec<Want> = m.points.iter().map(|p| t(p.at.as_nanos())).collect();
+            let ys: Vec<Want> = m.points.iter().flat_map(|p| p.y.iter().map(|v| t(v))).collect();
+            case.field(L, "ncsp.telemetry.epoch_offset", vec![t(offset(epoch))])
+                .field(L, "ncsp.telemetry.epoch", vec![t(epoch)])
+                .field(L, "ncsp.telemetry.law", vec![t(&m.law)])
+                .field(L, "ncsp.telemetry.points", vec![t(m.points.len())])
+                .field(L, "ncsp.telemetry.point.k", ks)
+                .field(L, "ncsp.telemetry.point.at", ats)
+                .field(L, "ncsp.telemetry.point.y", ys)
+                .field(L, "ncsp.telemetry.samples_lost", vec![t(m.samples_lost)])
+                .field(L, "ncsp.telemetry.plans_lost", vec![t(m.plans_lost)])
+                .field(L, "ncsp.telemetry.deadline_misses", vec![t(m.health.deadline_misses)])
+                .field(L, "ncsp.telemetry.dropped", vec![t(m.dropped)])
+        }
     }
 }
 
@@ -588,6 +605,45 @@ fn ncs_cases() -> Vec<Case> {
             if i % 2 == 0 { Some(&KEY) } else { None },
         ));
     }
+    // Telemetry from the controller to the supervisor (the web service).
+    cases.push(ncs_case(
+        "telemetry",
+        envelope(3, SUPERVISOR, 9, H),
+        ncs_protocol::Telemetry {
+            epoch: RefTime::from_nanos(H - 5_000_000_000),
+            law: "gpc-ncs".into(),
+            points: vec![
+                ncs_protocol::TelemetryPoint {
+                    k: 499,
+                    at: RefTime::from_nanos(H - 10_000_000),
+                    y: vec![9.5, -0.25],
+                    r: vec![10.0, 0.0],
+                    u: vec![0.5, -1.5],
+                    tau_sc: Some(TimeDelta::from_micros(20_500)),
+                    tau_ca: None,
+                },
+                ncs_protocol::TelemetryPoint {
+                    k: 500,
+                    at: RefTime::from_nanos(H),
+                    y: vec![10.5, 0.25],
+                    r: vec![10.0, 0.0],
+                    u: vec![],
+                    tau_sc: None,
+                    tau_ca: Some(TimeDelta::from_micros(17_000)),
+                },
+            ],
+            samples_lost: 3,
+            plans_lost: 4,
+            health: ncs_protocol::NodeHealth {
+                lateness_p99_ns: 520_000,
+                deadline_misses: 0,
+                sync_bound_ns: Some(7_000),
+            },
+            dropped: 2,
+        }
+        .into(),
+        Some(&KEY),
+    ));
     cases
 }
 

@@ -51,6 +51,7 @@ local KIND_NAMES = {
     [0x10] = "ClockRequest",
     [0x11] = "ClockReply",
     [0x20] = "RunControl",
+    [0x30] = "Telemetry",
 }
 -- ncs_protocol::node_id
 local NODE_NAMES = { [0] = "clock server", [0xFFFE] = "supervisor", [0xFFFF] = "probe" }
@@ -129,6 +130,24 @@ local F = {
     command = ProtoField.uint32("ncsp.run.command", "Command", base.DEC, COMMAND_NAMES),
     epoch = ProtoField.int64("ncsp.run.epoch", "Epoch, step 0 (reference, ns)", base.DEC),
     period = ProtoField.int64("ncsp.run.period", "Period (ns)", base.DEC),
+    -- Telemetry
+    tm_epoch_offset = ProtoField.int64("ncsp.telemetry.epoch_offset", "Epoch, offset from send time (ns)", base.DEC),
+    tm_epoch = ProtoField.int64("ncsp.telemetry.epoch", "Epoch, step 0 (reference, ns)", base.DEC),
+    tm_law = ProtoField.string("ncsp.telemetry.law", "Law"),
+    tm_points = ProtoField.uint64("ncsp.telemetry.points", "Points", base.DEC),
+    tm_point_k = ProtoField.uint64("ncsp.telemetry.point.k", "Tick k", base.DEC),
+    tm_point_at = ProtoField.int64("ncsp.telemetry.point.at", "At (reference, ns)", base.DEC),
+    tm_y = ProtoField.double("ncsp.telemetry.point.y", "y"),
+    tm_r = ProtoField.double("ncsp.telemetry.point.r", "r"),
+    tm_u = ProtoField.double("ncsp.telemetry.point.u", "u"),
+    tm_tau_sc = ProtoField.int64("ncsp.telemetry.point.tau_sc", "tau_sc (ns)", base.DEC),
+    tm_tau_ca = ProtoField.int64("ncsp.telemetry.point.tau_ca", "tau_ca (ns)", base.DEC),
+    tm_samples_lost = ProtoField.uint64("ncsp.telemetry.samples_lost", "Samples lost", base.DEC),
+    tm_plans_lost = ProtoField.uint64("ncsp.telemetry.plans_lost", "Plans lost", base.DEC),
+    tm_lateness_p99 = ProtoField.uint64("ncsp.telemetry.lateness_p99", "Lateness p99, last second (ns)", base.DEC),
+    tm_deadline_misses = ProtoField.uint64("ncsp.telemetry.deadline_misses", "Deadline misses", base.DEC),
+    tm_sync_bound = ProtoField.uint64("ncsp.telemetry.sync_bound", "Clock-sync bound (ns)", base.DEC),
+    tm_dropped = ProtoField.uint64("ncsp.telemetry.dropped", "Windows dropped by the sender", base.DEC),
 }
 
 local E = {
@@ -580,6 +599,76 @@ local function body_run_control(c, tree)
     return COMMAND_NAMES[index]
 end
 
+local function body_telemetry(c, tree, header_time)
+    local off, offr = c:zigzag("epoch_offset_ns")
+    tree:add(F.tm_epoch_offset, offr, off)
+    local epoch = add_wrapping(header_time, off)
+    tree:add(F.tm_epoch, offr, epoch):append_text(" (" .. fmt_ns(epoch) .. ")"):set_generated()
+    local law_start = c.pos
+    local n, lr = c:varint("law", 64)
+    if n > UInt64(32) then
+        fail(c.state, string.format("field law has %s elements, at most 32 allowed", tostring(n)), lr)
+    end
+    local len = n:tonumber()
+    if c:remaining() < len then c:truncated("law", law_start) end
+    local law = ""
+    if len > 0 then
+        local range = c.tvb(c.pos, len)
+        law = range:string()
+        c.pos = c.pos + len
+        tree:add(F.tm_law, range, law)
+    else
+        tree:add(F.tm_law, lr, "")
+    end
+    local pn, pnr = c:varint("points", 64)
+    if pn > UInt64(16) then
+        fail(c.state, string.format("field points has %s elements, at most 16 allowed", tostring(pn)), pnr)
+    end
+    tree:add(F.tm_points, pnr, pn)
+    local count = pn:tonumber()
+    if count == 0 then c:invalid("points", pnr:offset()) end
+    for _ = 1, count do
+        local k, kr = c:varint("point.k", 64)
+        local sub = tree:add(F.tm_point_k, kr, k)
+        local aoff, ar = c:zigzag("point.at_offset_ns")
+        local at = add_wrapping(header_time, aoff)
+        sub:add(F.tm_point_at, ar, at):append_text(" (" .. fmt_ns(at) .. ")")
+        local yc = c:f64_len("y", 16)
+        local y = add_f64_values(c, sub, "y", F.tm_y, yc, 0, "outputs")
+        local rc = c:f64_len("r", 16)
+        local r = add_f64_values(c, sub, "r", F.tm_r, rc, 0, "references")
+        local uc = c:f64_len("u", 8)
+        local u = add_f64_values(c, sub, "u", F.tm_u, uc, 0, "inputs")
+        sub:append_text(string.format(": y=[%s] r=[%s] u=[%s]", f64_list_text(y), f64_list_text(r), f64_list_text(u)))
+        local has_sc, scr = c:option("tau_sc_ns")
+        if has_sc then
+            local v, vr = c:zigzag("tau_sc_ns")
+            sub:add(F.tm_tau_sc, vr, v)
+        end
+        local has_ca, car = c:option("tau_ca_ns")
+        if has_ca then
+            local v, vr = c:zigzag("tau_ca_ns")
+            sub:add(F.tm_tau_ca, vr, v)
+        end
+    end
+    local sl, slr = c:varint("samples_lost", 64)
+    tree:add(F.tm_samples_lost, slr, sl)
+    local pl, plr = c:varint("plans_lost", 64)
+    tree:add(F.tm_plans_lost, plr, pl)
+    local p99, p99r = c:varint("lateness_p99_ns", 64)
+    tree:add(F.tm_lateness_p99, p99r, p99)
+    local dm, dmr = c:varint("deadline_misses", 64)
+    tree:add(F.tm_deadline_misses, dmr, dm)
+    local has_bound, _ = c:option("sync_bound_ns")
+    if has_bound then
+        local v, vr = c:varint("sync_bound_ns", 64)
+        tree:add(F.tm_sync_bound, vr, v)
+    end
+    local dr_v, drr = c:varint("dropped", 64)
+    tree:add(F.tm_dropped, drr, dr_v)
+    return string.format("law %s, %d points, lost %s/%s", law, count, tostring(sl), tostring(pl))
+end
+
 local BODIES = {
     [0x01] = body_sensor,
     [0x02] = body_plan,
@@ -587,6 +676,7 @@ local BODIES = {
     [0x10] = body_clock_request,
     [0x11] = body_clock_reply,
     [0x20] = body_run_control,
+    [0x30] = body_telemetry,
 }
 
 ------------------------------------------------------------------------------ ncs envelope

@@ -12,6 +12,7 @@ mod clock_request;
 mod control_sequence;
 mod run_control;
 mod sensor_sample;
+mod telemetry;
 
 pub use actuator_report::{ActuatorCounters, ActuatorReport, AppliedSource};
 pub use clock_reply::ClockReply;
@@ -19,6 +20,7 @@ pub use clock_request::ClockRequest;
 pub use control_sequence::{ControlSequence, PlanView};
 pub use run_control::RunControl;
 pub use sensor_sample::{RelayedReport, SensorSample};
+pub use telemetry::{MAX_LAW_LEN, MAX_POINTS, NodeHealth, Telemetry, TelemetryPoint};
 
 use crate::error::{DecodeError, EncodeError};
 use crate::time::RefTime;
@@ -54,6 +56,8 @@ pub enum Message {
     ClockReply(ClockReply),
     /// Supervisor to nodes.
     RunControl(RunControl),
+    /// A node to the web service.
+    Telemetry(Telemetry),
 }
 
 impl Message {
@@ -66,6 +70,7 @@ impl Message {
             Message::ClockRequest(_) => MessageKind::ClockRequest,
             Message::ClockReply(_) => MessageKind::ClockReply,
             Message::RunControl(_) => MessageKind::RunControl,
+            Message::Telemetry(_) => MessageKind::Telemetry,
         }
     }
 
@@ -84,6 +89,7 @@ impl Message {
             Message::ClockRequest(m) => m.emit_body(out, overhead),
             Message::ClockReply(m) => m.emit_body(header_time, out, overhead),
             Message::RunControl(m) => m.emit_body(out, overhead),
+            Message::Telemetry(m) => m.emit_body(header_time, out, overhead),
         }
     }
 
@@ -109,6 +115,9 @@ impl Message {
                 Message::ClockReply(ClockReply::parse_body(&mut r, header_time)?)
             }
             MessageKind::RunControl => Message::RunControl(RunControl::parse_body(&mut r)?),
+            MessageKind::Telemetry => {
+                Message::Telemetry(Telemetry::parse_body(&mut r, header_time)?)
+            }
         };
         r.finish()?;
         Ok(message)
@@ -130,7 +139,8 @@ impl_from!(
     ActuatorReport,
     ClockRequest,
     ClockReply,
-    RunControl
+    RunControl,
+    Telemetry
 );
 
 /// `t - base` modulo 2^64 as a signed offset: always exact, even at the ends of the `i64`

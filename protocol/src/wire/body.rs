@@ -102,6 +102,17 @@ impl<'a> BodyReader<'a> {
         Ok(values)
     }
 
+    /// A postcard `str` of at most `max` bytes of UTF-8, length checked before allocating.
+    pub(crate) fn str(&mut self, field: &'static str, max: usize) -> Result<String, DecodeError> {
+        let len = self.len(field, max)?;
+        let Some((bytes, rest)) = self.rest.split_at_checked(len) else {
+            return Err(DecodeError::Truncated { part: field });
+        };
+        let text = std::str::from_utf8(bytes).map_err(|_| DecodeError::InvalidField { field })?;
+        self.rest = rest;
+        Ok(text.to_string())
+    }
+
     /// The end of the body: nothing may be left.
     pub(crate) fn finish(self) -> Result<(), DecodeError> {
         if self.rest.is_empty() {

@@ -44,6 +44,7 @@ fn kind_name(message: &Message) -> &'static str {
         Message::ClockRequest(_) => "clock-request",
         Message::ClockReply(_) => "clock-reply",
         Message::RunControl(_) => "run-control",
+        Message::Telemetry(_) => "telemetry",
     }
 }
 
