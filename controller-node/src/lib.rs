@@ -29,8 +29,8 @@ pub mod telemetry;
 pub use config::{ConfigError, ControllerConfig, LoopShape, PidGains, PidSection, StrategyKind};
 pub use ncs_control::law::{ControlLaw, ParameterError, ParameterInfo};
 pub use node::{
-    ActuatorView, ControllerNode, DropReason, Handled, NodeCounters, NodeSnapshot, RunState, Silence,
-    SwitchError, TickOutcome,
+    ActuatorView, ControllerNode, DropReason, Handled, NodeCounters, NodeSnapshot, RunState,
+    Silence, SwitchError, TickOutcome,
 };
 pub use record::TickRecord;
 pub use strategy::{NoPlan, PidCounters, StrategyCounters, StrategyInfo};

@@ -16,8 +16,9 @@
 use std::collections::VecDeque;
 
 use ncs_protocol::messages::limits::{MAX_INPUTS_PER_STEP, MAX_OUTPUTS};
+use ncs_protocol::messages::{MAX_LAW_LEN, MAX_POINTS};
 use ncs_protocol::time::{RefTime, TimeDelta};
-use ncs_protocol::{MAX_LAW_LEN, MAX_POINTS, NodeHealth, Telemetry, TelemetryPoint};
+use ncs_protocol::{NodeHealth, Telemetry, TelemetryPoint};
 
 use crate::node::ActuatorView;
 use crate::record::TickRecord;
@@ -320,7 +321,10 @@ mod tests {
         let v = [3.0, 9.0, -2.0, 4.0, 5.0];
         let chosen = extreme_indices(v.len(), 1, 16, |i, _| Some(v[i]));
         assert_eq!(chosen, [1, 2, 4]);
-        assert_eq!(extreme_indices(0, 1, 16, |_, _| Some(0.0)), Vec::<usize>::new());
+        assert_eq!(
+            extreme_indices(0, 1, 16, |_, _| Some(0.0)),
+            Vec::<usize>::new()
+        );
         // The cap keeps the last first.
         assert_eq!(extreme_indices(v.len(), 1, 2, |i, _| Some(v[i])), [2, 4]);
     }
@@ -329,8 +333,7 @@ mod tests {
     fn a_window_of_ten_ticks_keeps_its_peak() {
         // 1 kHz ticks, 100 Hz telemetry: ten ticks per window.
         let mut w =
-            TelemetryWindow::new(RefTime::from_nanos(0), TimeDelta::from_millis(1), 100.0)
-                .unwrap();
+            TelemetryWindow::new(RefTime::from_nanos(0), TimeDelta::from_millis(1), 100.0).unwrap();
         assert_eq!(w.ticks_per_window(), 10);
         let mut out = Vec::new();
         for k in 0..20 {
@@ -349,9 +352,8 @@ mod tests {
 
     #[test]
     fn losses_are_counted_from_the_indices_and_the_actuators_view() {
-        let mut w =
-            TelemetryWindow::new(RefTime::from_nanos(0), TimeDelta::from_millis(10), 100.0)
-                .unwrap();
+        let mut w = TelemetryWindow::new(RefTime::from_nanos(0), TimeDelta::from_millis(10), 100.0)
+            .unwrap();
         let mut t = tick(5, 1.0);
         t.samples_arrived = 4; // indices 5 and earlier: the first seen is 5, so 1 expected
         let first = w.push(t, 0).unwrap();
@@ -373,8 +375,7 @@ mod tests {
     #[test]
     fn lateness_p99_and_misses_accumulate() {
         let mut w =
-            TelemetryWindow::new(RefTime::from_nanos(0), TimeDelta::from_millis(10), 1.0)
-                .unwrap();
+            TelemetryWindow::new(RefTime::from_nanos(0), TimeDelta::from_millis(10), 1.0).unwrap();
         let mut last = None;
         for k in 0..100 {
             let mut t = tick(k, 0.0);
@@ -385,7 +386,8 @@ mod tests {
         let last = last.unwrap();
         assert_eq!(last.health.lateness_p99_ns, 10_000);
         assert_eq!(last.health.deadline_misses, 1);
-        assert!(TelemetryWindow::new(RefTime::from_nanos(0), TimeDelta::from_millis(10), 0.0)
-            .is_err());
+        assert!(
+            TelemetryWindow::new(RefTime::from_nanos(0), TimeDelta::from_millis(10), 0.0).is_err()
+        );
     }
 }

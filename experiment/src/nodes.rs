@@ -95,6 +95,13 @@ pub struct NodesSection {
     /// `[nodes.actuator]`.
     #[serde(default)]
     pub actuator: Option<NodeConfig>,
+    /// Where the controller sends its live telemetry: the web service's telemetry receiver
+    /// (`ncs-web serve --telemetry`), as `IP:PORT`. None: no telemetry.
+    #[serde(default)]
+    pub telemetry: Option<String>,
+    /// Telemetry windows per second (default 50; at most the tick rate is used).
+    #[serde(default)]
+    pub telemetry_rate: Option<u32>,
 }
 
 impl NodesSection {
@@ -115,6 +122,24 @@ impl NodesSection {
     }
 
     pub(crate) fn check(&self, problems: &mut Vec<Problem>) {
+        if let Some(address) = &self.telemetry
+            && address.parse::<SocketAddr>().is_err()
+        {
+            problems.push(Problem::new(
+                "nodes.telemetry",
+                "an IP address and port such as \"127.0.0.1:9100\" (the web service's telemetry receiver)",
+                format!("{address:?}"),
+            ));
+        }
+        if let Some(rate) = self.telemetry_rate
+            && rate == 0
+        {
+            problems.push(Problem::new(
+                "nodes.telemetry-rate",
+                "telemetry windows per second, more than 0 (at most the tick rate is used)",
+                rate,
+            ));
+        }
         let mut ids: BTreeMap<u16, Role> = BTreeMap::new();
         for role in Role::ALL {
             let node = self.node(role);

@@ -8,9 +8,8 @@
 use ncs_protocol::time::{LocalTime, RefTime, TimeDelta};
 use ncs_protocol::wire::{Header, MAX_PACKET_LEN, MessageKind, Packet};
 use ncs_protocol::{
-    ClockReply, ControlSequence, Envelope, Key, Message, NodeHealth, RunControl, SensorSample, SeqNum,
-    Telemetry, TelemetryPoint,
-    encode_packet,
+    ClockReply, ControlSequence, Envelope, Key, Message, NodeHealth, RunControl, SensorSample,
+    SeqNum, Telemetry, TelemetryPoint, encode_packet,
 };
 
 /// The key of the vectors: bytes 0x00, 0x01, ..., 0x1f.

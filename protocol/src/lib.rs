@@ -49,6 +49,7 @@ pub use counters::DropCounters;
 pub use error::{DecodeError, EncodeError};
 pub use messages::{
     ActuatorCounters, ActuatorReport, AppliedSource, ClockReply, ClockRequest, ControlSequence,
-    Message, NodeHealth, PlanView, RelayedReport, RunControl, SensorSample, Telemetry, TelemetryPoint,
+    Message, NodeHealth, PlanView, RelayedReport, RunControl, SensorSample, Telemetry,
+    TelemetryPoint,
 };
 pub use seq::SeqNum;

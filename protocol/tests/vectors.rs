@@ -9,9 +9,8 @@
 use ncs_protocol::time::{LocalTime, RefTime, TimeDelta};
 use ncs_protocol::wire::MAX_PACKET_LEN;
 use ncs_protocol::{
-    ClockReply, ControlSequence, Envelope, Key, Message, NodeHealth, RunControl, SensorSample, SeqNum,
-    Telemetry, TelemetryPoint,
-    decode_packet, encode_packet,
+    ClockReply, ControlSequence, Envelope, Key, Message, NodeHealth, RunControl, SensorSample,
+    SeqNum, Telemetry, TelemetryPoint, decode_packet, encode_packet,
 };
 
 fn vector_key() -> Key {

@@ -347,7 +347,11 @@ fn ncs_fields(case: Case, envelope: &Envelope, message: &Message, tagged: bool) 
             let epoch = m.epoch.as_nanos();
             let ks: Vec<Want> = m.points.iter().map(|p| t(p.k)).collect();
             let ats: Vec<Want> = m.points.iter().map(|p| t(p.at.as_nanos())).collect();
-            let ys: Vec<Want> = m.points.iter().flat_map(|p| p.y.iter().map(|v| t(v))).collect();
+            let ys: Vec<Want> = m
+                .points
+                .iter()
+                .flat_map(|p| p.y.iter().map(|v| t(v)))
+                .collect();
             case.field(L, "ncsp.telemetry.epoch_offset", vec![t(offset(epoch))])
                 .field(L, "ncsp.telemetry.epoch", vec![t(epoch)])
                 .field(L, "ncsp.telemetry.law", vec![t(&m.law)])
@@ -357,7 +361,11 @@ fn ncs_fields(case: Case, envelope: &Envelope, message: &Message, tagged: bool) 
                 .field(L, "ncsp.telemetry.point.y", ys)
                 .field(L, "ncsp.telemetry.samples_lost", vec![t(m.samples_lost)])
                 .field(L, "ncsp.telemetry.plans_lost", vec![t(m.plans_lost)])
-                .field(L, "ncsp.telemetry.deadline_misses", vec![t(m.health.deadline_misses)])
+                .field(
+                    L,
+                    "ncsp.telemetry.deadline_misses",
+                    vec![t(m.health.deadline_misses)],
+                )
                 .field(L, "ncsp.telemetry.dropped", vec![t(m.dropped)])
         }
     }

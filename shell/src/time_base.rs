@@ -81,6 +81,21 @@ impl TimeBase {
         &self.handle
     }
 
+    /// The bound on this node's offset from reference time now, ns: 0 on the reference node
+    /// (or an identity assumed by configuration), the clocksync service's current bound on a
+    /// synchronised node, `None` when nothing is recorded or no estimate exists.
+    pub fn sync_bound_ns(&self) -> Option<f64> {
+        let record = self.record.as_ref()?;
+        match &record.service {
+            Some(service) => service.snapshot().uncertainty_now_ns,
+            None => record
+                .fixed
+                .as_ref()
+                .and_then(|f| f.get("uncertainty-ns"))
+                .and_then(serde_json::Value::as_f64),
+        }
+    }
+
     /// Stops the clock sync, writes `<role>-clock.json` into the out directory (if it exists:
     /// the daemon owns it, and one that failed before creating it leaves nothing behind) and
     /// returns the record for `clock-sync` in the stats. `None` when nothing is recorded; a

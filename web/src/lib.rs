@@ -5,12 +5,16 @@
 //! - [`service`]: the REST routes over the token and booking core (`ncs_web_core`), the
 //!   store and the plant;
 //! - [`instant`]: instants as the API takes them (Unix milliseconds or RFC 3339);
-//! - [`plant`]: the controller's law (parameter ranges) and the run-control link to the nodes.
+//! - [`plant`]: the controller's law (parameter ranges) and the run-control link to the nodes;
+//! - [`telemetry`]: the UDP receiver of the nodes' telemetry and the hub that fans it out;
+//! - [`foxglove`]: `GET /ws`, the telemetry over the Foxglove WebSocket protocol.
 //!
 //! `docs/web.md` describes the routes, the levels and the token rules.
 #![forbid(unsafe_code)]
 
+pub mod foxglove;
 pub mod instant;
 pub mod plant;
 pub mod service;
 pub mod store;
+pub mod telemetry;

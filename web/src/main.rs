@@ -3,7 +3,7 @@
 //! ```text
 //! ncs-web user add NAME --level 0|1|2 --password-file FILE --db PATH
 //! ncs-web user list --db PATH
-//! ncs-web serve --db PATH [--listen ADDR] [--experiment FILE --to ROLE=ADDR ...]
+//! ncs-web serve --db PATH [--listen ADDR] [--experiment FILE --to ROLE=ADDR ... --telemetry ADDR]
 //! ```
 
 use std::net::SocketAddr;
@@ -13,10 +13,13 @@ use std::sync::Arc;
 
 use anyhow::Context as _;
 use clap::{Parser, Subcommand};
-use ncs_experiment::{Experiment, NodeAddress, Target};
+use ncs_experiment::{Experiment, NodeAddress, Role, Target};
+use ncs_protocol::wire::MessageKind;
+use ncs_protocol::{CodecConfig, node_id};
 use ncs_web::plant::{CommandLink, LawInfo};
 use ncs_web::service::{App, PlantAccess, ServiceConfig, SystemClock, serve};
 use ncs_web::store::Store;
+use ncs_web::telemetry::ReceiverConfig;
 use ncs_web_core::{Level, Time};
 
 #[derive(Parser, Debug)]
@@ -94,6 +97,13 @@ struct ServeArgs {
     /// Mark the session cookie Secure (behind a TLS proxy).
     #[arg(long)]
     secure_cookie: bool,
+    /// Receive the nodes' live telemetry on this UDP address (default: the experiment's
+    /// `[nodes] telemetry`; needs --experiment for the run id and key).
+    #[arg(long, value_name = "ADDR", requires = "experiment")]
+    telemetry: Option<SocketAddr>,
+    /// Another origin that may open /ws besides the service's own (repeat).
+    #[arg(long = "allow-origin", value_name = "ORIGIN")]
+    allow_origin: Vec<String>,
 }
 
 fn main() -> ExitCode {
@@ -168,9 +178,27 @@ fn millis(flag: &str, text: &str) -> anyhow::Result<i64> {
     Ok(delta.as_nanos() / 1_000_000)
 }
 
+/// The telemetry receiver of `exp`'s run: the supervisor's node id, the run id and key,
+/// telemetry taken from the controller (and the actuator).
+fn telemetry_config(exp: &Experiment, path: &Path) -> anyhow::Result<ReceiverConfig> {
+    let key = exp.load_key(path).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut codec = CodecConfig::new(node_id::SUPERVISOR, exp.run.effective_run_id());
+    let mut names = std::collections::HashMap::new();
+    for role in [Role::Controller, Role::Actuator] {
+        let id = exp.nodes.node(role).id;
+        codec = codec.accepting(MessageKind::Telemetry, id);
+        names.insert(id, role.to_string());
+    }
+    if let Some(key) = key {
+        codec = codec.with_key(key);
+    }
+    Ok(ReceiverConfig { codec, names })
+}
+
 fn run_service(args: ServeArgs) -> anyhow::Result<()> {
     let mut config = ServiceConfig {
         secure_cookie: args.secure_cookie,
+        allowed_origins: args.allow_origin.clone(),
         ..ServiceConfig::default()
     };
     config.supervisor.keep_alive_ms = millis("--keep-alive", &args.keep_alive)?;
@@ -178,6 +206,7 @@ fn run_service(args: ServeArgs) -> anyhow::Result<()> {
     config.supervisor.max_hold_ms = millis("--max-hold", &args.max_hold)?;
     config.supervisor.client_quota = args.quota;
     let mut plant = PlantAccess::default();
+    let mut telemetry = None;
     if let Some(path) = &args.experiment {
         let exp = Experiment::load(path).map_err(|e| anyhow::anyhow!("{e}"))?;
         config.plant = exp.run.name.clone();
@@ -192,6 +221,19 @@ fn run_service(args: ServeArgs) -> anyhow::Result<()> {
                 .context("binding the supervisor's UDP socket")?;
             plant.link = Some(link);
         }
+        let listen = match (args.telemetry, &exp.nodes.telemetry) {
+            (Some(addr), _) => Some(addr),
+            (None, Some(text)) => Some(text.parse::<SocketAddr>().map_err(|e| {
+                anyhow::anyhow!(
+                    "{}: [nodes] telemetry = {text:?}: expected IP:PORT ({e})",
+                    path.display()
+                )
+            })?),
+            (None, None) => None,
+        };
+        if let Some(listen) = listen {
+            telemetry = Some((listen, telemetry_config(&exp, path)?));
+        }
     }
     let store = Store::open(&args.db).with_context(|| format!("--db {}", args.db.display()))?;
     let app = App::new(store, config, Arc::new(SystemClock), plant)?;
@@ -205,6 +247,22 @@ fn run_service(args: ServeArgs) -> anyhow::Result<()> {
             .await
             .with_context(|| format!("--listen {}", args.listen))?;
         let local = listener.local_addr()?;
+        if let Some((addr, receiver)) = telemetry {
+            let socket = ncs_web::telemetry::bind(addr)
+                .await
+                .with_context(|| format!("--telemetry {addr}"))?;
+            tracing::info!(telemetry = %socket.local_addr()?, "Receiving telemetry");
+            tokio::spawn(ncs_web::telemetry::receive(
+                socket,
+                receiver,
+                Arc::clone(app.hub()),
+                || {
+                    ncs_protocol::time::RefTime::from_nanos(
+                        ncs_runtime::clock::now_local().as_nanos(),
+                    )
+                },
+            ));
+        }
         tracing::info!(%local, "Serving");
         ncs_shell::outln!("http://{local}/");
         let shutdown = async {

@@ -28,6 +28,7 @@ use serde_json::{Value, json};
 
 use crate::plant::{CommandLink, LawInfo, MainState};
 use crate::store::{Store, StoreError};
+use crate::telemetry::Hub;
 
 /// The cookie that carries the session id.
 pub const SESSION_COOKIE: &str = "ncs_session";
@@ -84,6 +85,8 @@ pub struct ServiceConfig {
     pub secure_cookie: bool,
     /// The plant's name, shown in the status.
     pub plant: String,
+    /// Origins besides the service's own that may open `/ws` (e.g. `http://lab.example:8080`).
+    pub allowed_origins: Vec<String>,
 }
 
 impl Default for ServiceConfig {
@@ -93,6 +96,7 @@ impl Default for ServiceConfig {
             login: LoginLimits::default(),
             secure_cookie: false,
             plant: "plant".into(),
+            allowed_origins: Vec::new(),
         }
     }
 }
@@ -132,6 +136,8 @@ pub struct App {
     clock: Arc<dyn Clock>,
     config: ServiceConfig,
     plant: PlantAccess,
+    hub: Arc<Hub>,
+    started: Time,
 }
 
 /// A failed service start.
@@ -154,7 +160,7 @@ pub struct ApiError {
 }
 
 impl ApiError {
-    fn new(status: StatusCode, message: impl Into<String>) -> ApiError {
+    pub(crate) fn new(status: StatusCode, message: impl Into<String>) -> ApiError {
         ApiError {
             status,
             message: message.into(),
@@ -249,7 +255,37 @@ impl App {
             clock,
             config,
             plant,
+            hub: Arc::new(Hub::new()),
+            started: now,
         }))
+    }
+
+    /// The live telemetry's hub: the receiver publishes into it, `/ws` clients read it.
+    pub fn hub(&self) -> &Arc<Hub> {
+        &self.hub
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &ServiceConfig {
+        &self.config
+    }
+
+    /// The digest of the live session `headers` carry (401 otherwise).
+    pub(crate) fn session_digest(&self, headers: &HeaderMap) -> Result<String, ApiError> {
+        let inner = self.lock()?;
+        inner.session(headers).map(|(digest, _)| digest)
+    }
+
+    /// Whether the session with this digest is still open.
+    pub(crate) fn session_alive(&self, digest: &str) -> bool {
+        self.inner
+            .lock()
+            .is_ok_and(|inner| inner.sessions.contains_key(digest))
+    }
+
+    /// This run of the service, for the Foxglove `sessionId`: its start, Unix ms.
+    pub(crate) fn session_id_of_service(&self) -> String {
+        self.started.millis().to_string()
     }
 
     /// The routes.
@@ -265,6 +301,8 @@ impl App {
             .route("/api/bookings", get(bookings).post(book))
             .route("/api/bookings/{id}", axum::routing::delete(cancel_booking))
             .route("/api/audit", get(audit))
+            .route("/api/telemetry", get(telemetry_report))
+            .route("/ws", get(crate::foxglove::ws))
             .fallback(not_found)
             .with_state(Arc::clone(self))
     }
@@ -867,6 +905,12 @@ async fn cancel_booking(
         StatusCode::OK,
         json!({ "message": format!("booking {} cancelled", id.0) }),
     )
+}
+
+async fn telemetry_report(State(app): State<Arc<App>>, headers: HeaderMap) -> ApiResult {
+    let now = app.clock.now();
+    app.lock()?.live_session(&headers, now)?;
+    ok(StatusCode::OK, app.hub.report())
 }
 
 #[derive(Deserialize)]

@@ -13,7 +13,7 @@ use std::process::ExitCode;
 use clap::Parser;
 use ncs_experiment::Role;
 use ncs_protocol::time::TimeDelta;
-use ncs_shell::controller::{ControllerDaemon, ControllerDaemonConfig};
+use ncs_shell::controller::{ControllerDaemon, ControllerDaemonConfig, TelemetryTarget, telemetry};
 use ncs_shell::node_setup::{NodeArgs, NodeSetup};
 use ncs_shell::{Failure, daemon_main};
 
@@ -29,6 +29,14 @@ struct Cli {
     /// The actuator's address, for the control sequences (default: `[nodes.actuator] address`).
     #[arg(long)]
     actuator: Option<SocketAddr>,
+    /// Send live telemetry to this address, the web service's receiver (default:
+    /// `[nodes] telemetry`; neither: no telemetry).
+    #[arg(long)]
+    telemetry: Option<SocketAddr>,
+    /// Telemetry windows per second, decimated min/max from the ticks (default: `[nodes]
+    /// telemetry-rate`, else 50).
+    #[arg(long)]
+    telemetry_rate: Option<f64>,
 }
 
 fn main() -> ExitCode {
@@ -45,10 +53,30 @@ fn run(cli: Cli) -> Result<(), Failure> {
         .map_err(|e| Failure::config(format!("{}: {e}", cli.node.config.display())))?;
     let listen = setup.listen(cli.listen, "--listen")?;
     let actuator = setup.peer(Role::Actuator, cli.actuator, "--actuator")?;
+    let telemetry_to = match (cli.telemetry, &setup.exp.nodes.telemetry) {
+        (Some(to), _) => Some(to),
+        (None, Some(text)) => Some(text.parse::<SocketAddr>().map_err(|e| {
+            Failure::config(format!(
+                "{}: [nodes] telemetry = {text:?}: expected IP:PORT ({e})",
+                cli.node.config.display()
+            ))
+        })?),
+        (None, None) => None,
+    };
+    let rate_hz = cli
+        .telemetry_rate
+        .or(setup.exp.nodes.telemetry_rate.map(f64::from))
+        .unwrap_or(telemetry::DEFAULT_RATE_HZ);
+    if !(rate_hz > 0.0 && rate_hz.is_finite()) {
+        return Err(Failure::config(format!(
+            "--telemetry-rate {rate_hz}: expected windows per second, more than 0"
+        )));
+    }
     let config = ControllerDaemonConfig {
         controller,
         actuator,
         spin: TimeDelta::ZERO,
+        telemetry: telemetry_to.map(|to| TelemetryTarget { to, rate_hz }),
         run: setup.run_config(listen),
     };
     // The controller is not the reference node by default: its time base comes from the

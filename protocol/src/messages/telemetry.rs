@@ -74,7 +74,8 @@ pub struct Telemetry {
     pub plans_lost: u64,
     /// The node's health.
     pub health: NodeHealth,
-    /// Telemetry windows the node dropped so far (queue full or socket busy).
+    /// Telemetry the node dropped so far: ticks its telemetry queue had no room for plus
+    /// windows its socket could not take at once.
     pub dropped: u64,
 }
 
@@ -288,7 +289,10 @@ mod tests {
         t.points = vec![t.points[0].clone(); MAX_POINTS + 1];
         assert!(matches!(
             t.emit_body(h, &mut buf, 41),
-            Err(EncodeError::TooLong { field: "points", .. })
+            Err(EncodeError::TooLong {
+                field: "points",
+                ..
+            })
         ));
         let mut t = sample();
         t.law = "x".repeat(MAX_LAW_LEN + 1);

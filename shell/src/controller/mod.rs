@@ -43,6 +43,7 @@
 //! `controller-stats.json` ([`ControllerStats`]).
 
 mod receive;
+pub mod telemetry;
 
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
@@ -67,10 +68,13 @@ use crate::trace_file::{IncompleteTrace, TraceFile};
 pub use crate::run::{RunConfig, RunEnd, StartMode};
 pub use receive::ReceiveCounters;
 use receive::{POLL, lock, receive_loop};
+use telemetry::TelemetrySender;
+pub use telemetry::{TelemetryCounters, TelemetryError, TelemetryTarget};
 
 use controller_node::config::{ConfigError, ControllerConfig, StrategyKind};
 use controller_node::node::{ControllerNode, NodeSnapshot, RunState, TickOutcome};
 use controller_node::record::TickRecord;
+use controller_node::telemetry::TickSample;
 
 /// Name of the tick trace in the output directory.
 pub const TRACE_FILE: &str = "controller-trace.csv";
@@ -90,6 +94,8 @@ pub struct ControllerDaemonConfig {
     pub actuator: SocketAddr,
     /// Busy-wait before each tick deadline (0: sleep only).
     pub spin: TimeDelta,
+    /// Where to send live telemetry (none: nowhere).
+    pub telemetry: Option<TelemetryTarget>,
 }
 
 /// Why the daemon could not run. Problems during the run (a bad packet, a send error, a tick
@@ -165,6 +171,9 @@ pub struct ControllerStats {
     pub tick_to_send: LatenessSummary,
     /// Datagrams sent.
     pub send: SendCounters,
+    /// Live telemetry, when it was configured.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub telemetry: Option<TelemetryCounters>,
     /// The core's state and counters (samples, reports, drops by cause, plans, silent ticks).
     pub node: NodeSnapshot,
     /// Datagrams received and socket errors.
@@ -299,6 +308,7 @@ impl ControllerDaemon {
             compute: LatenessSummary::default(),
             tick_to_send: LatenessSummary::default(),
             send: SendCounters::default(),
+            telemetry: None,
             node: lock(&self.node).snapshot(),
             receive: ReceiveCounters::default(),
             realtime,
@@ -335,6 +345,27 @@ impl ControllerDaemon {
         let mut packet = [0u8; ncs_protocol::BUFFER_LEN];
         let mut record = TickRecord::new(p, m);
         let mut row = controller_node::record::TickRow::default();
+        let telemetry = match config.telemetry {
+            Some(target) => match TelemetrySender::start(
+                target,
+                config.run.codec_config(),
+                epoch,
+                config.run.period,
+                self.time_base.handle().clone(),
+            ) {
+                Ok(sender) => {
+                    tracing::info!(to = %target.to, rate_hz = target.rate_hz, "Sending telemetry");
+                    Some(sender)
+                }
+                Err(error) => {
+                    // The loop runs without its monitor rather than not at all.
+                    tracing::error!(%error, "No telemetry");
+                    None
+                }
+            },
+            None => None,
+        };
+        let mut sync_bound_ns = None;
         stats.ended_by = RunEnd::Duration;
         loop {
             let latest = self.time_base.handle().get();
@@ -368,8 +399,11 @@ impl ControllerDaemon {
                 compute.record(took);
                 // Copy out (no allocation: same sizes) so the lock is not held for I/O.
                 record.copy_from(node.record());
-                outcome
+                let counters = node.counters();
+                let arrived = counters.samples + counters.samples_stale;
+                (outcome, arrived, node.actuator_view())
             };
+            let (outcome, samples_arrived, actuator_view) = outcome;
             let sent_after = match outcome {
                 TickOutcome::Send { len, .. } => {
                     match self.sender.send_to(&packet[..len], config.actuator) {
@@ -401,7 +435,22 @@ impl ControllerDaemon {
             };
             row.set(&record, &shell);
             trace.write(&row);
+            if let Some(telemetry) = &telemetry {
+                // The clock-sync bound once a second (the service's snapshot takes a lock).
+                if tick.k % 100 == 0 || sync_bound_ns.is_none() {
+                    sync_bound_ns = self.time_base.sync_bound_ns().map(|b| b.max(0.0) as u64);
+                }
+                let mut sample = TickSample::from_record(&record, tick.deadline_ref);
+                sample.samples_arrived = samples_arrived;
+                sample.plans_sent = stats.send.sent;
+                sample.actuator = actuator_view;
+                sample.lateness = tick.lateness;
+                sample.missed = u64::from(tick.overdue) + tick.skipped;
+                sample.sync_bound_ns = sync_bound_ns;
+                telemetry.offer(sample);
+            }
         }
+        stats.telemetry = telemetry.map(TelemetrySender::finish);
         stats.traces_incomplete.extend(trace.finish().err());
         stats.ticker = ticker.stats();
         stats.compute = compute.summary();

@@ -1,0 +1,334 @@
+//! Live telemetry: the UDP receiver of the nodes' [`Telemetry`] windows and the hub that
+//! hands them, as ready-made topic messages, to every WebSocket client ([`crate::foxglove`]).
+//!
+//! The receiver authenticates every datagram with the run's key exactly as a node does
+//! ([`Codec::decode`]: tag, run id, destination = the supervisor's node id, sender = one of the
+//! run's nodes, freshness, replay window); whatever it refuses is counted by cause and dropped.
+//! An accepted window becomes one [`Frame`]: for each topic, its items in time order, each with
+//! its time stamp (the tick's own reference time, ns), its numeric channels (for the clients'
+//! min/max decimation) and its JSON payload, serialized once for every client. Frames go out on
+//! a `tokio::sync::broadcast` channel: the receiver never waits for a client, a client that
+//! falls behind loses frames and sees it (`Lagged`).
+//!
+//! Only points newer than the newest already published from the same node go out, so each
+//! topic's time stamps strictly increase even when the network reorders two windows.
+
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+
+use axum::body::Bytes;
+use ncs_protocol::time::RefTime;
+use ncs_protocol::{Codec, CodecConfig, DropCounters, Message, Telemetry};
+use serde::Serialize;
+use serde_json::json;
+use tokio::sync::broadcast;
+
+/// The topics, in channel-id order (channel id = index + 1).
+pub const TOPICS: [&str; 6] = [
+    "/loop/tracking",
+    "/loop/input",
+    "/loop/delays",
+    "/loop/losses",
+    "/node/health",
+    "/controller/law",
+];
+
+/// Frames the broadcast channel keeps for a slow client (at 50 Hz, 5 s).
+const CHANNEL_FRAMES: usize = 256;
+
+/// One topic message: its time stamp, its numeric channels, its JSON payload.
+#[derive(Debug, Clone)]
+pub struct Item {
+    /// The sample's own time stamp, reference time, ns.
+    pub t_ns: u64,
+    /// The values min/max decimation looks at.
+    pub channels: Vec<f64>,
+    /// The JSON payload.
+    pub json: Bytes,
+    /// A value a client sends only when it changes (and once a second): the law's name.
+    pub label: Option<Arc<str>>,
+}
+
+/// One window of one node, per topic ([`TOPICS`] order).
+#[derive(Debug, Clone)]
+pub struct Frame {
+    /// The sending node's role name (or `node-ID`).
+    pub node: String,
+    /// The items of each topic, in time order.
+    pub topics: [Vec<Item>; TOPICS.len()],
+    /// When the receiver took the datagram, this host's `CLOCK_MONOTONIC` (reference time on
+    /// the reference node's host), ns: for latency measurements only.
+    pub received_ns: i64,
+}
+
+/// The receiver's counts.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ReceiverCounters {
+    /// Datagrams read from the socket.
+    pub datagrams: u64,
+    /// Accepted windows.
+    pub windows: u64,
+    /// Accepted packets of another kind (dropped).
+    pub other_kinds: u64,
+    /// Windows with nothing newer than what was already published (dropped).
+    pub out_of_order: u64,
+    /// The codec's counts: accepted and refused by cause.
+    pub decode: DropCounters,
+}
+
+/// Where the telemetry meets the clients.
+#[derive(Debug)]
+pub struct Hub {
+    frames: broadcast::Sender<Arc<Frame>>,
+    counters: Mutex<ReceiverCounters>,
+    /// Clients connected now.
+    pub clients: AtomicU64,
+    /// Clients dropped to a lower rate because they fell behind.
+    pub slowed: AtomicU64,
+    /// Clients disconnected because they fell behind at the lowest rate or stopped reading.
+    pub disconnected: AtomicU64,
+    /// Upgrades refused for their `Origin`.
+    pub refused_origin: AtomicU64,
+    /// Upgrades refused without a live session.
+    pub refused_session: AtomicU64,
+}
+
+impl Default for Hub {
+    fn default() -> Hub {
+        Hub::new()
+    }
+}
+
+impl Hub {
+    /// A hub with no frames yet.
+    pub fn new() -> Hub {
+        let (frames, _) = broadcast::channel(CHANNEL_FRAMES);
+        Hub {
+            frames,
+            counters: Mutex::new(ReceiverCounters::default()),
+            clients: AtomicU64::new(0),
+            slowed: AtomicU64::new(0),
+            disconnected: AtomicU64::new(0),
+            refused_origin: AtomicU64::new(0),
+            refused_session: AtomicU64::new(0),
+        }
+    }
+
+    /// A new client's end of the channel.
+    pub fn subscribe(&self) -> broadcast::Receiver<Arc<Frame>> {
+        self.frames.subscribe()
+    }
+
+    /// Publishes a frame to every client (none connected: it is dropped).
+    pub fn publish(&self, frame: Frame) {
+        let _ = self.frames.send(Arc::new(frame));
+    }
+
+    /// The receiver's counts.
+    pub fn counters(&self) -> ReceiverCounters {
+        self.counters.lock().map(|c| c.clone()).unwrap_or_default()
+    }
+
+    /// The counts and the clients, for `GET /api/telemetry`.
+    pub fn report(&self) -> serde_json::Value {
+        json!({
+            "receiver": self.counters(),
+            "clients": self.clients.load(Ordering::Relaxed),
+            "clients_slowed": self.slowed.load(Ordering::Relaxed),
+            "clients_disconnected": self.disconnected.load(Ordering::Relaxed),
+            "refused_origin": self.refused_origin.load(Ordering::Relaxed),
+            "refused_session": self.refused_session.load(Ordering::Relaxed),
+        })
+    }
+}
+
+/// The receiver's settings.
+#[derive(Debug, Clone)]
+pub struct ReceiverConfig {
+    /// The codec: the supervisor's node id, the run id, the key, and the senders telemetry
+    /// is taken from ([`CodecConfig::accepting`] `Telemetry`).
+    pub codec: CodecConfig,
+    /// The names of the senders by node id (`controller`, ...).
+    pub names: HashMap<u16, String>,
+}
+
+/// Turns accepted windows into frames; the newest time stamp published per node.
+#[derive(Debug)]
+pub struct Framer {
+    codec: Codec,
+    names: HashMap<u16, String>,
+    newest: HashMap<u16, RefTime>,
+}
+
+impl Framer {
+    /// A framer with `config`'s codec.
+    pub fn new(config: ReceiverConfig) -> Framer {
+        Framer {
+            codec: Codec::new(config.codec),
+            names: config.names,
+            newest: HashMap::new(),
+        }
+    }
+
+    /// One datagram received at `now` (reference time): the frame to publish, if any; every
+    /// refusal is counted in `counters`.
+    pub fn datagram(
+        &mut self,
+        bytes: &[u8],
+        now: RefTime,
+        counters: &mut ReceiverCounters,
+    ) -> Option<Frame> {
+        counters.datagrams += 1;
+        let received = self.codec.decode(bytes, now);
+        counters.decode = *self.codec.counters();
+        let received = match received {
+            Ok(received) => received,
+            Err(error) => {
+                tracing::debug!(%error, "Refused a telemetry datagram");
+                return None;
+            }
+        };
+        let Message::Telemetry(telemetry) = received.message else {
+            counters.other_kinds += 1;
+            return None;
+        };
+        let sender = received.header.sender;
+        let newest = self.newest.get(&sender).copied();
+        let frame = self.frame(sender, &telemetry, newest, now);
+        match frame {
+            Some((frame, last)) => {
+                self.newest.insert(sender, last);
+                counters.windows += 1;
+                Some(frame)
+            }
+            None => {
+                counters.out_of_order += 1;
+                None
+            }
+        }
+    }
+
+    fn frame(
+        &self,
+        sender: u16,
+        t: &Telemetry,
+        newest: Option<RefTime>,
+        now: RefTime,
+    ) -> Option<(Frame, RefTime)> {
+        let points: Vec<_> = t
+            .points
+            .iter()
+            .filter(|p| newest.is_none_or(|n| p.at > n))
+            .collect();
+        let last = points.last()?;
+        let node = self
+            .names
+            .get(&sender)
+            .cloned()
+            .unwrap_or_else(|| format!("node-{sender}"));
+        let seconds = |at: RefTime| (at.as_nanos() - t.epoch.as_nanos()) as f64 / 1e9;
+        let stamp = |at: RefTime| u64::try_from(at.as_nanos()).unwrap_or(0);
+        let ms = |d: ncs_protocol::time::TimeDelta| d.as_nanos() as f64 / 1e6;
+        let item = |at: RefTime, channels: Vec<f64>, value: serde_json::Value| Item {
+            t_ns: stamp(at),
+            channels,
+            json: Bytes::from(value.to_string()),
+            label: None,
+        };
+        let mut topics: [Vec<Item>; TOPICS.len()] = Default::default();
+        for p in &points {
+            let t_s = seconds(p.at);
+            if !p.y.is_empty() {
+                let mut channels = p.y.clone();
+                channels.extend_from_slice(&p.r);
+                topics[0].push(item(
+                    p.at,
+                    channels,
+                    json!({ "t_s": t_s, "y": p.y, "r": p.r }),
+                ));
+            }
+            if !p.u.is_empty() {
+                topics[1].push(item(p.at, p.u.clone(), json!({ "t_s": t_s, "u": p.u })));
+            }
+            if let (Some(sc), Some(ca)) = (p.tau_sc, p.tau_ca) {
+                let (sc, ca) = (ms(sc), ms(ca));
+                topics[2].push(item(
+                    p.at,
+                    vec![sc, ca, sc + ca],
+                    json!({ "t_s": t_s, "tau_sc_ms": sc, "tau_ca_ms": ca, "rtt_ms": sc + ca }),
+                ));
+            }
+        }
+        let t_s = seconds(last.at);
+        topics[3].push(item(
+            last.at,
+            vec![t.samples_lost as f64, t.plans_lost as f64],
+            json!({ "t_s": t_s, "samples_lost": t.samples_lost, "plans_lost": t.plans_lost }),
+        ));
+        let h = t.health;
+        let p99_us = h.lateness_p99_ns as f64 / 1e3;
+        topics[4].push(item(
+            last.at,
+            vec![p99_us, h.deadline_misses as f64],
+            json!({
+                "t_s": t_s,
+                "node": node,
+                "lateness_p99_us": p99_us,
+                "deadline_misses": h.deadline_misses,
+                "sync_bound_us": h.sync_bound_ns.map(|b| b as f64 / 1e3),
+            }),
+        ));
+        let mut law = item(last.at, Vec::new(), json!({ "t_s": t_s, "law": t.law }));
+        law.label = Some(Arc::from(t.law.as_str()));
+        topics[5].push(law);
+        Some((
+            Frame {
+                node,
+                topics,
+                received_ns: now.as_nanos(),
+            },
+            last.at,
+        ))
+    }
+}
+
+/// Receives telemetry on `socket` until the task is dropped, publishing into `hub`. `now`
+/// reads reference time (this host's `CLOCK_MONOTONIC`: the service runs on the reference
+/// node's host, as for run control).
+pub async fn receive(
+    socket: tokio::net::UdpSocket,
+    config: ReceiverConfig,
+    hub: Arc<Hub>,
+    now: impl Fn() -> RefTime + Send + 'static,
+) {
+    let mut framer = Framer::new(config);
+    let mut buf = vec![0u8; ncs_protocol::BUFFER_LEN + 1];
+    loop {
+        let (len, from) = match socket.recv_from(&mut buf).await {
+            Ok(got) => got,
+            Err(error) => {
+                tracing::warn!(%error, "Telemetry socket error");
+                tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+                continue;
+            }
+        };
+        let at = now();
+        let frame = {
+            let Ok(mut counters) = hub.counters.lock() else {
+                return;
+            };
+            framer.datagram(&buf[..len], at, &mut counters)
+        };
+        match frame {
+            Some(frame) => hub.publish(frame),
+            None => tracing::trace!(%from, "Telemetry datagram dropped"),
+        }
+    }
+}
+
+/// Binds the telemetry socket.
+pub async fn bind(addr: SocketAddr) -> std::io::Result<tokio::net::UdpSocket> {
+    tokio::net::UdpSocket::bind(addr).await
+}
