@@ -204,6 +204,9 @@ struct Subscription {
     topic: usize,
     window: Vec<Item>,
     last_label: Option<(Arc<str>, u64)>,
+    /// The newest item's time stamp and the spacing before it (across windows).
+    last_t: Option<u64>,
+    gap: u64,
 }
 
 #[derive(Debug)]
@@ -348,6 +351,8 @@ impl Client {
                             topic,
                             window: Vec::new(),
                             last_label: None,
+                            last_t: None,
+                            gap: 0,
                         },
                     );
                 }
@@ -375,20 +380,20 @@ impl Client {
             if items.is_empty() {
                 continue;
             }
-            sub.window.extend(items.iter().cloned());
+            for item in items {
+                if let Some(previous) = sub.last_t {
+                    sub.gap = item.t_ns.saturating_sub(previous);
+                }
+                sub.last_t = Some(item.t_ns);
+                sub.window.push(item.clone());
+            }
             let (Some(first), Some(last)) = (sub.window.first(), sub.window.last()) else {
                 continue;
             };
-            // The window closes once it spans 1/rate, less the spacing of its points (the
-            // next point would start the next window).
-            let n = sub.window.len();
-            let gap = if n >= 2 {
-                last.t_ns.saturating_sub(sub.window[n - 2].t_ns)
-            } else {
-                0
-            };
-            let span = last.t_ns.saturating_sub(first.t_ns) + gap;
-            if (span as f64) < window_ns && n < 4096 {
+            // The window closes once it spans 1/rate less the spacing of its points: the next
+            // point would start the next window, so it is not waited for.
+            let span = last.t_ns.saturating_sub(first.t_ns) + sub.gap;
+            if (span as f64) < window_ns && sub.window.len() < 4096 {
                 continue;
             }
             let window = std::mem::take(&mut sub.window);
