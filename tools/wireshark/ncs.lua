@@ -599,6 +599,35 @@ local function body_run_control(c, tree)
     return COMMAND_NAMES[index]
 end
 
+-- Whether `s` is well-formed UTF-8 as Rust's `str::from_utf8` takes it (no overlong forms,
+-- no surrogates, nothing above U+10FFFF).
+local function valid_utf8(s)
+    local i, n = 1, #s
+    while i <= n do
+        local b = s:byte(i)
+        local len
+        if b < 0x80 then len = 1
+        elseif b >= 0xC2 and b <= 0xDF then len = 2
+        elseif b >= 0xE0 and b <= 0xEF then len = 3
+        elseif b >= 0xF0 and b <= 0xF4 then len = 4
+        else return false end
+        if i + len - 1 > n then return false end
+        if len > 1 then
+            local b2 = s:byte(i + 1)
+            local lo, hi = 0x80, 0xBF
+            if b == 0xE0 then lo = 0xA0 elseif b == 0xED then hi = 0x9F
+            elseif b == 0xF0 then lo = 0x90 elseif b == 0xF4 then hi = 0x8F end
+            if b2 < lo or b2 > hi then return false end
+            for j = i + 2, i + len - 1 do
+                local bj = s:byte(j)
+                if bj < 0x80 or bj > 0xBF then return false end
+            end
+        end
+        i = i + len
+    end
+    return true
+end
+
 local function body_telemetry(c, tree, header_time)
     local off, offr = c:zigzag("epoch_offset_ns")
     tree:add(F.tm_epoch_offset, offr, off)
@@ -614,9 +643,17 @@ local function body_telemetry(c, tree, header_time)
     local law = ""
     if len > 0 then
         local range = c.tvb(c.pos, len)
-        law = range:string()
         c.pos = c.pos + len
-        tree:add(F.tm_law, range, law)
+        local raw = range:raw()
+        if valid_utf8(raw) then
+            law = raw
+            tree:add(F.tm_law, range, law)
+        else
+            -- Shown with its bytes above 0x7F escaped, then refused as the decoder does.
+            law = raw:gsub("[\128-\255]", function(ch) return string.format("\\x%02x", ch:byte()) end)
+            tree:add(F.tm_law, range, law)
+            c:invalid("law", law_start)
+        end
     else
         tree:add(F.tm_law, lr, "")
     end
