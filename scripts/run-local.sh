@@ -1,7 +1,16 @@
 #!/usr/bin/env bash
 # Run an experiment with the real daemons on this host (loopback), end to end.
 #
-#   scripts/run-local.sh [--insecure] [--set KEY=VALUE]... [FILE]   (default: configs/default.toml)
+#   scripts/run-local.sh [--insecure] [--web [ADDR]] [--web-db FILE] [--set KEY=VALUE]... [FILE]
+#                                                                    (default: configs/default.toml)
+#
+# `--web [ADDR]` also starts the web service, `ncs-web serve`, on ADDR (default
+# 127.0.0.1:8080) with the run: its commands go to the controller and the actuator, and the
+# controller sends its live telemetry to the service's receiver (a free loopback port), which
+# serves it on `ws://ADDR/ws` (docs/web.md). The URL is printed once it is up. The service
+# needs a user database with at least one user, `--web-db FILE` or NCS_WEB_DB; without one
+# the script stops before starting anything. Make one with
+#   ncs-web user add NAME --level 2 --password-file PASSWORD_FILE --db FILE
 #
 # `--set KEY=VALUE` overrides one key of FILE for this run, as `ncs sim --set` does
 # (repeatable, values read as TOML; the run directory's experiment.toml has the result).
@@ -76,11 +85,42 @@ fi
 launch_take_sets "$@"
 set -- "${LAUNCH_ARGS[@]+"${LAUNCH_ARGS[@]}"}"
 INSECURE=0
-if [ "${1:-}" = --insecure ]; then
-    INSECURE=1
+WEB=0
+WEB_ADDR=127.0.0.1:8080
+WEB_DB=${NCS_WEB_DB:-}
+FILES=()
+while [ $# -gt 0 ]; do
+    case $1 in
+    --insecure) INSECURE=1 ;;
+    --web)
+        WEB=1
+        # An optional ADDR: the next argument when it is an address, not a flag or a file.
+        if [ $# -gt 1 ] && [[ $2 =~ ^[^-][^/]*:[0-9]+$ ]] && [ ! -f "$2" ]; then
+            WEB_ADDR=$2
+            shift
+        fi
+        ;;
+    --web=*) WEB=1 WEB_ADDR=${1#--web=} ;;
+    --web-db)
+        [ $# -gt 1 ] || die 64 "--web-db needs a file"
+        WEB_DB=$2
+        shift
+        ;;
+    --web-db=*) WEB_DB=${1#--web-db=} ;;
+    -*) die 64 "unknown option $1; usage: $0 [--insecure] [--web [ADDR]] [--web-db FILE] [--set KEY=VALUE]... [FILE]" ;;
+    *) FILES+=("$1") ;;
+    esac
     shift
+done
+set -- "${FILES[@]+"${FILES[@]}"}"
+[ $# -le 1 ] || die 64 "usage: $0 [--insecure] [--web [ADDR]] [--web-db FILE] [--set KEY=VALUE]... [FILE]"
+if [ $WEB = 1 ]; then
+    [ -n "$WEB_DB" ] || die 64 "--web needs a user database (--web-db FILE or NCS_WEB_DB): make one with
+    ncs-web user add NAME --level 2 --password-file PASSWORD_FILE --db FILE
+(docs/web.md); there is no default user"
+    [ -f "$WEB_DB" ] || die 78 "no such user database: $WEB_DB (make one with: ncs-web user add NAME --level 2 --password-file PASSWORD_FILE --db $WEB_DB)"
+    WEB_DB=$(cd "$(dirname "$WEB_DB")" && pwd)/$(basename "$WEB_DB")
 fi
-[ $# -le 1 ] || die 64 "usage: $0 [--insecure] [--set KEY=VALUE]... [FILE]"
 FILE=${1:-$ROOT/configs/default.toml}
 [ -f "$FILE" ] || die 78 "no such experiment file: $FILE"
 FILE=$(cd "$(dirname "$FILE")" && pwd)/$(basename "$FILE")
@@ -100,11 +140,22 @@ else
     build_started=$(date +%s)
     (cd "$ROOT" && cargo build --release --quiet -p ncs -p clocksync) ||
         die 1 "cargo build --release -p ncs -p clocksync failed"
+    if [ $WEB = 1 ]; then
+        (cd "$ROOT" && cargo build --release --quiet -p ncs-web) ||
+            die 1 "cargo build --release -p ncs-web failed"
+    fi
     echo "run-local: build done in $(($(date +%s) - build_started)) s" >&2
 fi
 for b in clocksync plant-sim sensor-node controller-node actuator-node ncs; do
     [ -x "$BIN/$b" ] || die 69 "missing binary $BIN/$b"
 done
+if [ $WEB = 1 ]; then
+    [ -x "$BIN/ncs-web" ] || die 69 "missing binary $BIN/ncs-web"
+    WEB_USERS=$("$BIN/ncs-web" user list --db "$WEB_DB") ||
+        die 78 "cannot read the user database $WEB_DB"
+    [ -n "$WEB_USERS" ] || die 78 "the user database $WEB_DB has no users: add one with
+    ncs-web user add NAME --level 2 --password-file PASSWORD_FILE --db $WEB_DB"
+fi
 # The `ncs` that reports a run that failed; every process runs on this host, on one
 # CLOCK_MONOTONIC, the reference time.
 LAUNCH_BIN=$BIN
@@ -131,9 +182,9 @@ trap 'echo "run-local: interrupted; stopping everything" >&2; exit 130' INT
 trap 'echo "run-local: terminated; stopping everything" >&2; exit 143' TERM
 
 # ---------------------------------------------------------------------------------- ports
-read -r P_CLOCK P_CTRL P_ACT P_UP P_DOWN P_JUA P_JUB P_JDA P_JDB P_SENSOR < <(python3 -c '
+read -r P_CLOCK P_CTRL P_ACT P_UP P_DOWN P_JUA P_JUB P_JDA P_JDB P_SENSOR P_TEL < <(python3 -c '
 import socket
-s = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(10)]
+s = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(11)]
 for x in s:
     x.bind(("127.0.0.1", 0))
 print(" ".join(str(x.getsockname()[1]) for x in s))')
@@ -192,12 +243,23 @@ else
     TO_ACTUATOR=$ACT
 fi
 
+telemetry_args=()
+if [ $WEB = 1 ]; then
+    # Commands to the controller and the actuator; telemetry from the controller.
+    start web env RUST_LOG=info "$BIN/ncs-web" serve --db "$WEB_DB" --listen "$WEB_ADDR" \
+        --experiment "$FILE" --telemetry "$LO:$P_TEL" --to "controller=$CTRL" --to "actuator=$ACT"
+    wait_stderr web Serving
+    WEB_URL=$(grep -m1 '^http://' "$LOGS/web.out")
+    echo "run-local: web: $WEB_URL (live telemetry on ${WEB_URL/http:/ws:}ws)" >&2
+    telemetry_args=(--telemetry "$LO:$P_TEL")
+fi
+
 announced plant
 DAQ=$(listen_of "$ANNOUNCE")
 start actuator "$BIN/actuator-node" --config "$FILE" --out "$RUN" --listen "$ACT" \
     --controller "$TO_CONTROLLER" --sensor "$SENSOR_LISTEN" --daq "$DAQ" "${clock_args[@]}"
 start controller "$BIN/controller-node" --config "$FILE" --out "$RUN" --listen "$CTRL" \
-    --actuator "$TO_ACTUATOR" "${clock_args[@]}"
+    --actuator "$TO_ACTUATOR" "${telemetry_args[@]}" "${clock_args[@]}"
 start sensor "$BIN/sensor-node" --config "$FILE" --out "$RUN" --listen "$SENSOR_LISTEN" \
     --controller "$TO_CONTROLLER" --daq "$DAQ" "${clock_args[@]}"
 
