@@ -138,10 +138,7 @@ async fn main() {
                 let id = u32::from_le_bytes(bytes[1..5].try_into().unwrap());
                 let t = u64::from_le_bytes(bytes[5..13].try_into().unwrap()) as i64;
                 if id == 5 {
-                    latencies
-                        .lock()
-                        .unwrap()
-                        .push((received - t) as f64 / 1e6);
+                    latencies.lock().unwrap().push((received - t) as f64 / 1e6);
                 } else {
                     *tracking.lock().unwrap() += 1;
                 }
@@ -225,7 +222,10 @@ async fn main() {
             l[l.len() - 1]
         );
     }
-    println!("  /loop/tracking messages received: {}", *tracking.lock().unwrap());
+    println!(
+        "  /loop/tracking messages received: {}",
+        *tracking.lock().unwrap()
+    );
     println!(
         "  controller tick lateness p50 {:.1} p99 {:.1} max {:.1} us, {} overruns",
         lateness.p50_ns.unwrap_or(0) as f64 / 1e3,

@@ -7,7 +7,8 @@
 //! - [`instant`]: instants as the API takes them (Unix milliseconds or RFC 3339);
 //! - [`plant`]: the controller's law (parameter ranges) and the run-control link to the nodes;
 //! - [`telemetry`]: the UDP receiver of the nodes' telemetry and the hub that fans it out;
-//! - [`foxglove`]: `GET /ws`, the telemetry over the Foxglove WebSocket protocol.
+//! - [`foxglove`]: `GET /ws`, the telemetry over the Foxglove WebSocket protocol;
+//! - [`routes`]: the router over both.
 //!
 //! `docs/web.md` describes the routes, the levels and the token rules.
 #![forbid(unsafe_code)]
@@ -15,6 +16,7 @@
 pub mod foxglove;
 pub mod instant;
 pub mod plant;
+pub mod routes;
 pub mod service;
 pub mod store;
 pub mod telemetry;

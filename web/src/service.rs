@@ -288,25 +288,6 @@ impl App {
         self.started.millis().to_string()
     }
 
-    /// The routes.
-    pub fn router(self: &Arc<Self>) -> Router {
-        Router::new()
-            .route("/api/login", post(login))
-            .route("/api/logout", post(logout))
-            .route("/api/status", get(status))
-            .route("/api/token", post(request_token).delete(release_token))
-            .route("/api/token/extend", post(extend_token))
-            .route("/api/token/preempt", post(preempt_token))
-            .route("/api/command", post(command))
-            .route("/api/bookings", get(bookings).post(book))
-            .route("/api/bookings/{id}", axum::routing::delete(cancel_booking))
-            .route("/api/audit", get(audit))
-            .route("/api/telemetry", get(telemetry_report))
-            .route("/ws", get(crate::foxglove::ws))
-            .fallback(not_found)
-            .with_state(Arc::clone(self))
-    }
-
     /// Processes every deadline due now (keep-alive lapses, warnings, hold limits, slot
     /// starts); returns when the next one is due.
     pub fn tick(&self) -> Option<Time> {
@@ -460,7 +441,24 @@ impl<S: Send + Sync> FromRequestParts<S> for Peer {
     }
 }
 
-async fn not_found() -> ApiError {
+/// The REST routes, without their state and fallback ([`crate::routes`] adds `/ws`, the
+/// fallback and the state).
+pub(crate) fn api_routes() -> Router<Arc<App>> {
+    Router::new()
+        .route("/api/login", post(login))
+        .route("/api/logout", post(logout))
+        .route("/api/status", get(status))
+        .route("/api/token", post(request_token).delete(release_token))
+        .route("/api/token/extend", post(extend_token))
+        .route("/api/token/preempt", post(preempt_token))
+        .route("/api/command", post(command))
+        .route("/api/bookings", get(bookings).post(book))
+        .route("/api/bookings/{id}", axum::routing::delete(cancel_booking))
+        .route("/api/audit", get(audit))
+        .route("/api/telemetry", get(telemetry_report))
+}
+
+pub(crate) async fn not_found() -> ApiError {
     ApiError::new(StatusCode::NOT_FOUND, "no such route")
 }
 

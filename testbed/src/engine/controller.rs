@@ -91,6 +91,7 @@ impl ControllerShell {
             compute: LatenessSummary::default(),
             tick_to_send: self.tick_to_send.summary(),
             send: self.send,
+            telemetry: None,
             node: self.node.snapshot(),
             receive: ControllerReceive {
                 datagrams: self.datagrams,
