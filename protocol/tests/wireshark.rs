@@ -347,11 +347,7 @@ fn ncs_fields(case: Case, envelope: &Envelope, message: &Message, tagged: bool) 
             let epoch = m.epoch.as_nanos();
             let ks: Vec<Want> = m.points.iter().map(|p| t(p.k)).collect();
             let ats: Vec<Want> = m.points.iter().map(|p| t(p.at.as_nanos())).collect();
-            let ys: Vec<Want> = m
-                .points
-                .iter()
-                .flat_map(|p| p.y.iter().map(|v| t(v)))
-                .collect();
+            let ys: Vec<Want> = m.points.iter().flat_map(|p| p.y.iter().map(t)).collect();
             case.field(L, "ncsp.telemetry.epoch_offset", vec![t(offset(epoch))])
                 .field(L, "ncsp.telemetry.epoch", vec![t(epoch)])
                 .field(L, "ncsp.telemetry.law", vec![t(&m.law)])

@@ -252,10 +252,10 @@ impl Client {
             tokio::select! {
                 incoming = socket.recv() => match incoming {
                     Some(Ok(Message::Text(body))) => {
-                        if let Some(reply) = self.on_text(&body) {
-                            if send(&mut socket, text(&reply)).await.is_err() {
-                                break End::Slow("a send took too long");
-                            }
+                        if let Some(reply) = self.on_text(&body)
+                            && send(&mut socket, text(&reply)).await.is_err()
+                        {
+                            break End::Slow("a send took too long");
                         }
                     }
                     Some(Ok(Message::Close(_))) | None | Some(Err(_)) => break End::Closed,
