@@ -366,6 +366,7 @@ impl ControllerDaemon {
             None => None,
         };
         let mut sync_bound_ns = None;
+        let mut sync_read = false;
         stats.ended_by = RunEnd::Duration;
         loop {
             let latest = self.time_base.handle().get();
@@ -436,9 +437,10 @@ impl ControllerDaemon {
             row.set(&record, &shell);
             trace.write(&row);
             if let Some(telemetry) = &telemetry {
-                // The clock-sync bound once a second (the service's snapshot takes a lock).
-                if tick.k % 100 == 0 || sync_bound_ns.is_none() {
+                // The clock-sync bound every 100 ticks (the service's snapshot takes a lock).
+                if tick.k % 100 == 0 || !sync_read {
                     sync_bound_ns = self.time_base.sync_bound_ns().map(|b| b.max(0.0) as u64);
+                    sync_read = true;
                 }
                 let mut sample = TickSample::from_record(&record, tick.deadline_ref);
                 sample.samples_arrived = samples_arrived;
