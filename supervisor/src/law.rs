@@ -85,7 +85,9 @@ pub struct ServoSection {
 }
 
 /// MRFC's output form.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum MrfcOutput {
     /// `r_c(k) = r(k) + 12 F(k)`.

@@ -7,12 +7,18 @@
 //! - [`instant`]: instants as the API takes them (Unix milliseconds or RFC 3339);
 //! - [`plant`]: the controller's law (parameter ranges) and the run-control link to the nodes;
 //! - [`page`]: the browser page (`web/static/`), embedded in the binary.
+//! - [`telemetry`]: the UDP receiver of the nodes' telemetry and the hub that fans it out;
+//! - [`foxglove`]: `GET /ws`, the telemetry over the Foxglove WebSocket protocol;
+//! - [`routes`]: the router over both.
 //!
 //! `docs/web.md` describes the routes, the levels and the token rules.
 #![forbid(unsafe_code)]
 
+pub mod foxglove;
 pub mod instant;
 pub mod page;
 pub mod plant;
+pub mod routes;
 pub mod service;
 pub mod store;
+pub mod telemetry;
