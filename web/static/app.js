@@ -656,6 +656,9 @@ const telemetry = {
     this.running = false;
     clearTimeout(this.timer);
     this.timer = null;
+    this.channels.clear();
+    this.subscriptions.clear();
+    this.nextSubscription = 1;
     if (this.ws) {
       const ws = this.ws;
       this.ws = null;
@@ -685,6 +688,7 @@ const telemetry = {
     this.ws = ws;
     this.channels.clear();
     this.subscriptions.clear();
+    this.nextSubscription = 1;   // subscription ids are the connection's
     this.show('no telemetry: connecting to /ws', false);
     ws.onopen = () => {
       if (this.ws === ws) this.show('no telemetry yet: connected, waiting for the channels', false);

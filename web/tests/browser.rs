@@ -783,7 +783,7 @@ async fn the_keyboard_alone_logs_in_and_takes_the_token() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[ignore = "needs chromium and chromium-driver"]
-async fn screenshot_the_page_fits_1280x800_and_says_no_telemetry_without_ws() {
+async fn screenshot_the_page_fits_1280x800_and_subscribes_to_the_live_channels() {
     let _one = ONE_AT_A_TIME.lock().await;
     let world = World::new().await;
     let service = world.service();
@@ -824,9 +824,14 @@ async fn screenshot_the_page_fits_1280x800_and_says_no_telemetry_without_ws() {
     wait_text(&root, "#queue", "bob").await;
     wait_text(&root, "#bookings", "ann").await;
     wait_text(&root, "#audit", "token-granted").await;
-    // No /ws in this service: the page says so and keeps retrying.
-    wait_text(&root, "#telemetry", "no telemetry").await;
-    wait_text(&root, "#telemetry", "retrying").await;
+    // The service's own /ws: the page connects, takes the advertised channels and subscribes;
+    // no node sends telemetry here, so it says that none has come yet.
+    wait_text(
+        &root,
+        "#telemetry",
+        "no telemetry yet: subscribed to /loop/tracking, /loop/input",
+    )
+    .await;
     let log = text(&root, "#log").await;
     assert!(!log.contains("security policy"), "{log}");
 
