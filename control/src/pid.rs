@@ -27,9 +27,12 @@ pub enum AntiWindup {
     /// Conditional integration.
     #[default]
     Clamping,
-    /// Back-calculation with tracking time constant `tracking-time` (s).
+    /// Back-calculation with tracking time constant `tracking-time`.
     BackCalculation {
-        /// `T_t` in seconds; a common choice is `sqrt(T_i T_d)` or `T_i`.
+        /// `T_t`, written with its unit (`tracking-time = "50ms"`; kept in seconds); a common
+        /// choice is `sqrt(T_i T_d)` or `T_i`.
+        #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
+        #[serde(rename = "tracking-time", with = "ncs_protocol::unit_serde::secs_f64")]
         tracking_time: f64,
     },
     /// No protection (for comparison).
@@ -48,8 +51,10 @@ pub struct PidConfig {
     /// Derivative gain (seconds).
     #[serde(default)]
     pub kd: f64,
-    /// Derivative filter time constant `T_f` (s).
-    #[serde(default = "default_tf")]
+    /// Derivative filter time constant `T_f`, written with its unit (`derivative-filter =
+    /// "10ms"`; kept in seconds).
+    #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
+    #[serde(default = "default_tf", with = "ncs_protocol::unit_serde::secs_f64")]
     pub derivative_filter: f64,
     /// Lower output limit.
     #[serde(default = "default_u_min")]
@@ -404,6 +409,24 @@ impl ControlLaw for PidLaw {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_time_constants_are_written_with_their_unit() {
+        let c: PidConfig = toml::from_str(
+            "kp = 1.0\nderivative-filter = \"20ms\"\n\
+             [anti-windup]\nkind = \"back-calculation\"\ntracking-time = \"50ms\"\n",
+        )
+        .unwrap();
+        assert!((c.derivative_filter - 0.02).abs() < 1e-12);
+        assert_eq!(
+            c.anti_windup,
+            AntiWindup::BackCalculation {
+                tracking_time: 0.05
+            }
+        );
+        // A bare number lacks its unit.
+        assert!(toml::from_str::<PidConfig>("kp = 1.0\nderivative-filter = 0.02\n").is_err());
+    }
 
     /// First-order plant `y(k+1) = 0.95 y(k) + 0.05 u(k)` (unit DC gain).
     fn run(cfg: PidConfig, r: impl Fn(usize) -> f64, n: usize) -> (Vec<f64>, Vec<f64>) {
