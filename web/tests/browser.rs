@@ -308,6 +308,9 @@ impl Driver {
         let log = std::fs::File::create(dir.join("chromedriver.log")).unwrap();
         let child = Command::new(&path)
             .arg(format!("--port={port}"))
+            // Chromium's own temporary directories go under the scratch directory too, so
+            // that they are removed with it.
+            .env("TMPDIR", dir)
             .stdin(Stdio::null())
             .stdout(log.try_clone().unwrap())
             .stderr(log)
