@@ -65,6 +65,11 @@ impl OneStepLoop {
         }
     }
 
+    /// The last tick this loop computed (or took over), if any.
+    pub fn last_tick(&self) -> Option<u64> {
+        self.last_tick
+    }
+
     /// The number of channels.
     pub fn channels(&self) -> usize {
         self.references.len()

@@ -473,7 +473,6 @@ pub struct ServoLaw {
     period: TimeDelta,
     schedule: Vec<(u64, Gains)>,
     next_change: usize,
-    last_tick: Option<u64>,
     counters: SupervisedCounters,
 }
 
@@ -572,7 +571,6 @@ impl ServoLaw {
             period,
             schedule,
             next_change: 0,
-            last_tick: None,
             counters: SupervisedCounters::default(),
         })
     }
@@ -672,10 +670,10 @@ impl ControlLaw for ServoLaw {
         k: u64,
         _deadline: &mut dyn FnMut() -> bool,
     ) -> Result<PlanView<'_>, NoPlan> {
-        if self.last_tick.is_some_and(|last| k <= last) {
+        // Checked before the schedule is applied (the loop's tick checks it again).
+        if self.loop_.last_tick().is_some_and(|last| k <= last) {
             return Err(NoPlan::NotMonotonic);
         }
-        self.last_tick = Some(k);
         while let Some(&(at, gains)) = self.schedule.get(self.next_change)
             && at <= k
         {
@@ -774,7 +772,7 @@ impl ControlLaw for ServoLaw {
     }
 
     fn handle_rearm(&mut self) -> Result<bool, String> {
-        let k = self.last_tick.unwrap_or(0);
+        let k = self.loop_.last_tick().unwrap_or(0);
         let mut rearmed = false;
         for (c, ch) in self.channels.iter_mut().enumerate() {
             let Some(safety) = &mut ch.safety else {
@@ -799,7 +797,7 @@ impl ControlLaw for ServoLaw {
         let info = checked("servo", &list, name, value)?;
         let index = list.iter().position(|p| p.name == info.name).unwrap_or(0);
         let (c, which) = (index / 3, index % 3);
-        let k = self.last_tick.unwrap_or(0);
+        let k = self.loop_.last_tick().unwrap_or(0);
         let channel = &mut self.channels[c];
         let mut gains = channel.servo.gains().as_array();
         gains[which] = value;
