@@ -88,7 +88,7 @@ fn default_address() -> String {
 }
 
 /// The `[nodes]` section.
-#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct NodesSection {
     /// Pre-shared key file for packet authentication (32 bytes as 64 hex digits; must not be
@@ -111,9 +111,11 @@ pub struct NodesSection {
     /// (`ncs-web serve --telemetry`), as `IP:PORT`. None: no telemetry.
     #[serde(default)]
     pub telemetry: Option<String>,
-    /// Telemetry windows per second (default 50; at most the tick rate is used).
-    #[serde(default)]
-    pub telemetry_rate: Option<u32>,
+    /// Telemetry windows per second, a frequency with its unit (`telemetry-rate = "50Hz"`,
+    /// the default; at most the tick rate is used).
+    #[schemars(with = "Option<ncs_protocol::unit_serde::FrequencySchema>")]
+    #[serde(default, with = "ncs_protocol::unit_serde::opt_hertz")]
+    pub telemetry_rate: Option<f64>,
 }
 
 impl NodesSection {
@@ -144,12 +146,12 @@ impl NodesSection {
             ));
         }
         if let Some(rate) = self.telemetry_rate
-            && rate == 0
+            && !(rate > 0.0 && rate.is_finite())
         {
             problems.push(Problem::new(
                 "nodes.telemetry-rate",
-                "telemetry windows per second, more than 0 (at most the tick rate is used)",
-                rate,
+                "a frequency more than 0Hz (at most the tick rate is used)",
+                format!("\"{rate}Hz\""),
             ));
         }
         let mut ids: BTreeMap<u16, Role> = BTreeMap::new();

@@ -379,6 +379,9 @@ impl Walker {
                     );
                 }
                 "Frequency" => return ("frequency".into(), "Hz, kHz, MHz".into()),
+                "AngularFrequency" => {
+                    return ("angular frequency".into(), "rad/s, Hz, kHz, MHz".into());
+                }
                 "Percent" => return ("percentage or fraction".into(), "%".into()),
                 "Span" => return ("duration (tc form)".into(), "ns, us, ms, s".into()),
                 "Probability" => return ("probability".into(), "%".into()),

@@ -256,7 +256,7 @@ mod tests {
             "[model]\nkind = \"dc-motor\"\npoles = 3.0\n",
             "[model]\nkind = \"hydraulic\"\n[model.x]\nvelocity-gian = 3.0\n",
             "[model]\nkind = \"dc-motor\"\n[measurement]\nnoise = [0.1]\n",
-            "[model]\nkind = \"dc-motor\"\n[[disturbances]]\nkind = \"sine\"\ninput = 0\namplitude = 1.0\nangular-frequency = 5.0\nphaze = 1.0\n",
+            "[model]\nkind = \"dc-motor\"\n[[disturbances]]\nkind = \"sine\"\ninput = 0\namplitude = 1.0\nangular-frequency = \"5rad/s\"\nphaze = 1.0\n",
             "[model]\nkind = \"dc-motor\"\nextra = 1\n[uncertainty]\ngain = 2.0\n",
         ] {
             let err = toml::from_str::<PlantConfig>(text).unwrap_err().to_string();

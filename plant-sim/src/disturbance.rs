@@ -43,9 +43,13 @@ pub struct ChirpDisturbance {
     pub input: usize,
     /// Amplitude, in the input's unit.
     pub amplitude: f64,
-    /// `ω0`, rad/s.
+    /// `ω0` (`from-angular-frequency = "1rad/s"`, or in hertz; kept in rad/s).
+    #[schemars(with = "ncs_protocol::unit_serde::AngularFrequencySchema")]
+    #[serde(with = "ncs_protocol::unit_serde::rad_per_s")]
     pub from_angular_frequency: f64,
-    /// `ω1`, rad/s.
+    /// `ω1` (`to-angular-frequency = "21rad/s"`, or in hertz; kept in rad/s).
+    #[schemars(with = "ncs_protocol::unit_serde::AngularFrequencySchema")]
+    #[serde(with = "ncs_protocol::unit_serde::rad_per_s")]
     pub to_angular_frequency: f64,
     /// `T` (`duration = "4s"`; kept in s).
     #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
@@ -123,7 +127,10 @@ pub struct SineDisturbance {
     pub input: usize,
     /// Amplitude, in the input's unit.
     pub amplitude: f64,
-    /// Angular frequency in rad/s (the paper's `sin 5t` is 5).
+    /// Angular frequency (the paper's `sin 5t` is `"5rad/s"`; `"0.8Hz"` is `2π · 0.8` rad/s;
+    /// kept in rad/s).
+    #[schemars(with = "ncs_protocol::unit_serde::AngularFrequencySchema")]
+    #[serde(with = "ncs_protocol::unit_serde::rad_per_s")]
     pub angular_frequency: f64,
     /// Phase in rad.
     #[serde(default)]

@@ -14,13 +14,13 @@
 //! e-a = [[0.0, 0.0], [0.0, 1.95]]
 //! e-b = [[0.0], [3.0]]
 //! f = [[0.0, 0.0], [0.0, 0.98]]        # F(t) = f · cos(angular-frequency · t + phase)
-//! angular-frequency = 1.0              # rad/s (default 1: the paper's cos t)
+//! angular-frequency = "1rad/s"        # the default: the paper's cos t
 //! phase = 0.0                          # rad (default 0)
 //! ```
 //!
 //! The key names are those of `[hinf.uncertainty.norm-bounded]`, so the design's uncertainty
 //! can be pasted here. `t` is the plant's own time (zero when the plant starts). A constant
-//! perturbation is `angular-frequency = 0` with `phase = 0`. The plant does not require
+//! perturbation is `angular-frequency = "0rad/s"` with `phase = 0`. The plant does not require
 //! `‖f‖ ≤ 1`: simulating outside the certified set is a legitimate experiment.
 //!
 //! **What is perturbed.** `ΔB` acts on the commanded input only. Input disturbances (the
@@ -59,8 +59,12 @@ pub struct NormBoundedConfig {
     pub e_b: Option<Vec<Vec<f64>>>,
     /// The amplitude of `F(t)`, `l` rows of `l`.
     pub f: Vec<Vec<f64>>,
-    /// `ω` in `F(t) = f cos(ω t + φ)`, rad/s.
-    #[serde(default = "default_angular_frequency")]
+    /// `ω` in `F(t) = f cos(ω t + φ)` (`"1rad/s"`, or in hertz; kept in rad/s).
+    #[schemars(with = "ncs_protocol::unit_serde::AngularFrequencySchema")]
+    #[serde(
+        default = "default_angular_frequency",
+        with = "ncs_protocol::unit_serde::rad_per_s"
+    )]
     pub angular_frequency: f64,
     /// `φ` in `F(t) = f cos(ω t + φ)`, rad.
     #[serde(default)]

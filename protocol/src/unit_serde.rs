@@ -1,7 +1,8 @@
 //! serde adapters that read and write a quantity as text with its unit, for the configuration
 //! types of the cores: a duration kept as a number in a fixed unit (`f64` milliseconds, `u64`
 //! microseconds, `f64` seconds) is written `"500ms"`, `"0.5ms"`, `"10 s"`, a frequency kept in
-//! hertz is written `"100Hz"`, `"1kHz"`.
+//! hertz is written `"100Hz"`, `"1kHz"`, an angular frequency kept in rad/s is written
+//! `"5rad/s"` (or in hertz, `"0.8Hz"`).
 //!
 //! Use as `#[serde(rename = "watchdog", with = "ncs_protocol::unit_serde::millis_f64")]`.
 //! A bare number other than 0 is refused with the expected form: a number without its unit
@@ -13,7 +14,10 @@ use serde::de::{self, Unexpected, Visitor};
 use serde::{Deserializer, Serializer};
 
 use crate::duration_text::{DURATION_EXPECTED, format_duration, parse_duration};
-use crate::frequency_text::{FREQUENCY_EXPECTED, format_frequency, parse_frequency};
+use crate::frequency_text::{
+    ANGULAR_FREQUENCY_EXPECTED, FREQUENCY_EXPECTED, format_angular_frequency, format_frequency,
+    parse_angular_frequency, parse_frequency,
+};
 use crate::time::TimeDelta;
 
 struct DurationText;
@@ -58,6 +62,45 @@ impl Visitor<'_> for FrequencyText {
 
     fn visit_str<E: de::Error>(self, v: &str) -> Result<f64, E> {
         parse_frequency(v).map_err(|_| E::invalid_value(Unexpected::Str(v), &self))
+    }
+}
+
+struct AngularFrequencyText;
+
+impl Visitor<'_> for AngularFrequencyText {
+    type Value = f64;
+
+    fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(ANGULAR_FREQUENCY_EXPECTED)
+    }
+
+    fn visit_str<E: de::Error>(self, v: &str) -> Result<f64, E> {
+        parse_angular_frequency(v).map_err(|_| E::invalid_value(Unexpected::Str(v), &self))
+    }
+
+    fn visit_i64<E: de::Error>(self, v: i64) -> Result<f64, E> {
+        // A bare zero is unambiguous; any other bare number lacks its unit.
+        if v == 0 {
+            Ok(0.0)
+        } else {
+            Err(E::invalid_type(Unexpected::Signed(v), &self))
+        }
+    }
+
+    fn visit_u64<E: de::Error>(self, v: u64) -> Result<f64, E> {
+        if v == 0 {
+            Ok(0.0)
+        } else {
+            Err(E::invalid_type(Unexpected::Unsigned(v), &self))
+        }
+    }
+
+    fn visit_f64<E: de::Error>(self, v: f64) -> Result<f64, E> {
+        if v == 0.0 {
+            Ok(0.0)
+        } else {
+            Err(E::invalid_type(Unexpected::Float(v), &self))
+        }
     }
 }
 
@@ -165,6 +208,22 @@ pub mod opt_hertz {
     }
 }
 
+/// An angular frequency kept as `f64` rad/s, written with its unit (`"5rad/s"`, or `"0.8Hz"`
+/// for `2π · 0.8` rad/s); a bare `0` is taken.
+pub mod rad_per_s {
+    use super::*;
+
+    /// Reads an angular frequency with its unit.
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        d.deserialize_any(AngularFrequencyText)
+    }
+
+    /// Writes the angular frequency in rad/s.
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&format_angular_frequency(*v))
+    }
+}
+
 /// The JSON Schema of a duration written with its unit, for `#[schemars(with = ...)]` on a
 /// field read by one of the duration adapters.
 #[derive(Debug)]
@@ -224,12 +283,34 @@ impl schemars::JsonSchema for FrequencySchema {
     }
 }
 
+/// An angular frequency written with its unit, for `#[schemars(with = ...)]` on a field read
+/// by [`rad_per_s`].
+#[derive(Debug)]
+pub struct AngularFrequencySchema;
+
+impl schemars::JsonSchema for AngularFrequencySchema {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "AngularFrequency".into()
+    }
+
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({
+            "type": "string",
+            "pattern": ANGULAR_FREQUENCY_PATTERN,
+            "description": ANGULAR_FREQUENCY_EXPECTED,
+            "examples": ["5rad/s", "0.8Hz"],
+        })
+    }
+}
+
 /// What [`crate::duration_text::parse_duration`] reads, as a regular expression.
 pub const DURATION_PATTERN: &str = r"^\s*[0-9.]+\s*(ns|us|µs|ms|s|min)\s*$";
 /// What [`crate::duration_text::parse_signed_duration`] reads, as a regular expression.
 pub const SIGNED_DURATION_PATTERN: &str = r"^\s*-?[0-9.]+\s*(ns|us|µs|ms|s|min)\s*$";
 /// What [`crate::frequency_text::parse_frequency`] reads, as a regular expression.
 pub const FREQUENCY_PATTERN: &str = r"^\s*[0-9.]+\s*(Hz|hz|kHz|khz|MHz)\s*$";
+/// What [`crate::frequency_text::parse_angular_frequency`] reads, as a regular expression.
+pub const ANGULAR_FREQUENCY_PATTERN: &str = r"^\s*[0-9.]+\s*(rad/s|Hz|hz|kHz|khz|MHz)\s*$";
 
 #[cfg(test)]
 mod tests {
@@ -301,5 +382,24 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(e.contains("a frequency with a unit"), "{e}");
+    }
+
+    #[test]
+    fn angular_frequencies_read_in_rad_per_s_or_hertz_and_refuse_bare_numbers() {
+        #[derive(Debug, Deserialize, Serialize)]
+        struct Sine {
+            #[serde(with = "super::rad_per_s")]
+            w: f64,
+        }
+        let read = |json: &str| serde_json::from_str::<Sine>(json).map(|s| s.w);
+        assert_eq!(read(r#"{"w": "5rad/s"}"#).unwrap(), 5.0);
+        assert_eq!(read(r#"{"w": "1Hz"}"#).unwrap(), core::f64::consts::TAU);
+        assert_eq!(read(r#"{"w": 0}"#).unwrap(), 0.0);
+        for bad in [r#"{"w": 5}"#, r#"{"w": 5.0}"#, r#"{"w": "5"}"#] {
+            let e = read(bad).unwrap_err().to_string();
+            assert!(e.contains("an angular frequency with a unit"), "{bad}: {e}");
+        }
+        let text = serde_json::to_string(&Sine { w: 2.5 }).unwrap();
+        assert_eq!(text, r#"{"w":"2.5rad/s"}"#);
     }
 }

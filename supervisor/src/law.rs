@@ -61,8 +61,13 @@ pub struct ServoSection {
     /// The largest current magnitude the servo gives (mA).
     #[serde(default = "default_u_limit")]
     pub u_limit: f64,
-    /// The reference model's `ω_n` (rad/s), thesis (7.2).
-    #[serde(default = "default_omega_n")]
+    /// The reference model's `ω_n`, thesis (7.2) (`omega-n = "5rad/s"`, or in hertz; kept in
+    /// rad/s).
+    #[schemars(with = "ncs_protocol::unit_serde::AngularFrequencySchema")]
+    #[serde(
+        default = "default_omega_n",
+        with = "ncs_protocol::unit_serde::rad_per_s"
+    )]
     pub omega_n: f64,
     /// The reference model's `ζ`.
     #[serde(default = "default_zeta")]

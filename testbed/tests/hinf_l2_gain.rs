@@ -214,7 +214,7 @@ impl Disturbance {
         let table = match self {
             Disturbance::None => return String::new(),
             Disturbance::Sine { amplitude, omega } => format!(
-                "kind = \"sine\"\namplitude = {:?}\nangular-frequency = {omega:?}\n",
+                "kind = \"sine\"\namplitude = {:?}\nangular-frequency = \"{omega:?}rad/s\"\n",
                 amplitude * beta
             ),
             Disturbance::Chirp {
@@ -222,8 +222,8 @@ impl Disturbance {
                 from,
                 to,
             } => format!(
-                "kind = \"chirp\"\namplitude = {:?}\nfrom-angular-frequency = {from:?}\n\
-                 to-angular-frequency = {to:?}\nduration = \"{duration_s:?}s\"\n",
+                "kind = \"chirp\"\namplitude = {:?}\nfrom-angular-frequency = \"{from:?}rad/s\"\n\
+                 to-angular-frequency = \"{to:?}rad/s\"\nduration = \"{duration_s:?}s\"\n",
                 amplitude * beta
             ),
             Disturbance::Noise { amplitude, hold_s } => format!(
@@ -254,7 +254,7 @@ impl Perturbation {
         format!(
             "g = [[0.0, 0.0], [0.0, 1.9]]\ne-a = [[0.0, 0.0], [0.0, {:?}]]\n\
              e-b = [[0.0], [{level:?}]]\nf = [[0.0, 0.0], [0.0, {amplitude:?}]]\n\
-             angular-frequency = {omega:?}\n",
+             angular-frequency = \"{omega:?}rad/s\"\n",
             0.65 * level
         )
     }

@@ -12,6 +12,7 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use ncs_experiment::Role;
+use ncs_protocol::frequency_text::parse_frequency;
 use ncs_protocol::time::TimeDelta;
 use ncs_shell::controller::{ControllerDaemon, ControllerDaemonConfig, TelemetryTarget, telemetry};
 use ncs_shell::node_setup::{NodeArgs, NodeSetup};
@@ -33,9 +34,9 @@ struct Cli {
     /// `[nodes] telemetry`; neither: no telemetry).
     #[arg(long)]
     telemetry: Option<SocketAddr>,
-    /// Telemetry windows per second, decimated min/max from the ticks (default: `[nodes]
-    /// telemetry-rate`, else 50).
-    #[arg(long)]
+    /// Telemetry windows per second, decimated min/max from the ticks, a frequency with its
+    /// unit such as `50Hz` (default: `[nodes] telemetry-rate`, else 50Hz).
+    #[arg(long, value_parser = parse_frequency)]
     telemetry_rate: Option<f64>,
 }
 
@@ -65,11 +66,11 @@ fn run(cli: Cli) -> Result<(), Failure> {
     };
     let rate_hz = cli
         .telemetry_rate
-        .or(setup.exp.nodes.telemetry_rate.map(f64::from))
+        .or(setup.exp.nodes.telemetry_rate)
         .unwrap_or(telemetry::DEFAULT_RATE_HZ);
     if !(rate_hz > 0.0 && rate_hz.is_finite()) {
         return Err(Failure::config(format!(
-            "--telemetry-rate {rate_hz}: expected windows per second, more than 0"
+            "--telemetry-rate {rate_hz}Hz: expected a frequency more than 0Hz"
         )));
     }
     let config = ControllerDaemonConfig {
