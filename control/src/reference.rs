@@ -546,7 +546,8 @@ pub enum ReferenceList {
 
 impl<'de> Deserialize<'de> for ReferenceList {
     /// A table is one reference for every output, an array of tables one per output; the
-    /// error inside either names its key (serde's untagged enums say only "did not match").
+    /// error inside either names its key (serde's untagged enums say only "did not match") and
+    /// the field of the reference it is about ([`reference_from_table`]).
     fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
         struct Visitor;
         impl<'de> serde::de::Visitor<'de> for Visitor {
@@ -560,21 +561,71 @@ impl<'de> Deserialize<'de> for ReferenceList {
                 self,
                 map: A,
             ) -> Result<Self::Value, A::Error> {
-                ReferenceConfig::deserialize(serde::de::value::MapAccessDeserializer::new(map))
+                let table =
+                    toml::Table::deserialize(serde::de::value::MapAccessDeserializer::new(map))?;
+                reference_from_table(table)
                     .map(ReferenceList::All)
+                    .map_err(serde::de::Error::custom)
             }
             fn visit_seq<A: serde::de::SeqAccess<'de>>(
                 self,
                 seq: A,
             ) -> Result<Self::Value, A::Error> {
-                Vec::<ReferenceConfig>::deserialize(serde::de::value::SeqAccessDeserializer::new(
-                    seq,
-                ))
-                .map(ReferenceList::PerOutput)
+                let tables = Vec::<toml::Table>::deserialize(
+                    serde::de::value::SeqAccessDeserializer::new(seq),
+                )?;
+                tables
+                    .into_iter()
+                    .enumerate()
+                    .map(|(i, table)| {
+                        reference_from_table(table)
+                            .map_err(|e| serde::de::Error::custom(format!("[{i}]: {e}")))
+                    })
+                    .collect::<Result<Vec<_>, A::Error>>()
+                    .map(ReferenceList::PerOutput)
             }
         }
         deserializer.deserialize_any(Visitor)
     }
+}
+
+/// Reads one reference table, and when it is refused, says which of its fields the refusal is
+/// about: serde reads an internally tagged enum from a buffer, so its errors lose the field.
+///
+/// The field is found by reading `kind` alone, then with each field alone: a struct's fields
+/// are read before the missing ones are looked for, so such a table fails with anything but
+/// "missing field" exactly when `kind`, or that field's name or value, is wrong.
+fn reference_from_table(table: toml::Table) -> Result<ReferenceConfig, String> {
+    let error = match ReferenceConfig::deserialize(toml::Value::Table(table.clone())) {
+        Ok(reference) => return Ok(reference),
+        Err(error) => error.message().to_owned(),
+    };
+    let Some(kind) = table.get("kind") else {
+        return Err(error);
+    };
+    let refused = |probe: toml::Table| {
+        ReferenceConfig::deserialize(toml::Value::Table(probe))
+            .is_err_and(|e| !e.message().starts_with("missing field"))
+    };
+    let with_kind = |field: Option<(&String, &toml::Value)>| {
+        let mut probe = toml::Table::new();
+        probe.insert("kind".to_owned(), kind.clone());
+        if let Some((key, value)) = field {
+            probe.insert(key.clone(), value.clone());
+        }
+        probe
+    };
+    if refused(with_kind(None)) {
+        return Err(format!("`kind`: {error}"));
+    }
+    let culprit = table
+        .iter()
+        .filter(|(key, _)| key.as_str() != "kind")
+        .find(|&field| refused(with_kind(Some(field))));
+    Err(match culprit {
+        Some((key, _)) => format!("`{key}`: {error}"),
+        None => error,
+    })
 }
 
 impl Default for ReferenceList {
@@ -750,6 +801,32 @@ mod tests {
             .build(H)
             .is_err()
         );
+    }
+
+    #[test]
+    fn a_refused_reference_names_its_field() {
+        #[derive(Debug, Deserialize)]
+        struct File {
+            #[allow(dead_code)]
+            reference: ReferenceList,
+        }
+        let error = |text: &str| {
+            toml::from_str::<File>(text)
+                .unwrap_err()
+                .message()
+                .to_owned()
+        };
+        let e = error("[reference]\nkind = \"square\"\namplitude = 1.0\nperiod = \"10 parsecs\"\n");
+        assert!(e.starts_with("`period`: invalid value"), "{e}");
+        let e = error("[reference]\nkind = \"squar\"\namplitude = 1.0\nperiod = \"1s\"\n");
+        assert!(e.starts_with("`kind`: unknown variant `squar`"), "{e}");
+        let e = error("[reference]\nkind = \"square\"\nperiod = \"1s\"\n");
+        assert!(e.starts_with("missing field `amplitude`"), "{e}");
+        let e = error(
+            "[[reference]]\nkind = \"constant\"\nvalue = 1.0\n\
+             [[reference]]\nkind = \"step\"\nat = \"1s\"\nafter = 2.0\nbefor = 1.0\n",
+        );
+        assert!(e.starts_with("[1]: `befor`: unknown field"), "{e}");
     }
 
     #[test]

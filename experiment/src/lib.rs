@@ -406,6 +406,14 @@ fn parse(text: &str, file: &Path) -> Result<Experiment, ConfigError> {
     let spans = toml::de::DeTable::parse(text).ok();
     let mut first = first;
     first.explain_renamed(&doc);
+    // The deserializer locates an error inside a buffered table at the table; the path knows
+    // the key.
+    if let Some(span) = spans
+        .as_ref()
+        .and_then(|doc| span_of(doc.get_ref(), &first.path))
+    {
+        first.span = Some(span);
+    }
     let mut problems = vec![first];
     while problems.len() < 100 {
         let Some(last) = problems.last() else { break };
@@ -482,7 +490,27 @@ impl ParseProblem {
             })
             .collect();
         let inner = e.into_inner();
-        let message = inner.message().to_owned();
+        let mut message = inner.message();
+        // A table read through a buffer (a reference, tagged by `kind`) names the rest of the
+        // path in its message: `[1]: `at`: invalid type ...`.
+        loop {
+            if let Some(rest) = message.strip_prefix('[')
+                && let Some((index, rest)) = rest.split_once("]: ")
+                && let Ok(index) = index.parse()
+            {
+                path.push(PathStep::Index(index));
+                message = rest;
+            } else if let Some(rest) = message.strip_prefix('`')
+                && let Some((key, rest)) = rest.split_once("`: ")
+                && !key.contains('`')
+            {
+                path.push(PathStep::Key(key.to_owned()));
+                message = rest;
+            } else {
+                break;
+            }
+        }
+        let message = message.to_owned();
         // An unknown key is reported at its table: the key is in the message.
         if let Some(rest) = message.strip_prefix("unknown field `")
             && let Some((name, _)) = rest.split_once('`')

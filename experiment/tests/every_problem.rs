@@ -52,9 +52,10 @@ fn a_single_type_error_keeps_its_line_and_column() {
 #[test]
 fn a_bad_reference_names_the_key_inside_it() {
     let e = problems_of("[controller.reference]\nkind = \"sine\"\namplitude = \"big\"\n");
-    // An internally tagged table is read as a whole: the key is the reference's.
     assert!(
-        e[0].contains("key `controller.reference`") && e[0].contains("\"big\", expected a number"),
+        e[0].starts_with("bad.toml:3:")
+            && e[0].contains("key `controller.reference.amplitude`")
+            && e[0].contains("\"big\", expected a number"),
         "{e:?}"
     );
     let e = problems_of("[controller]\nreference = 3\n");
@@ -206,8 +207,7 @@ fn keys_with_a_unit_in_the_name_name_their_replacement() {
         "line 7: key `actuator.tick-offset-us`: this key is now `tick-offset` with a unit, e.g. tick-offset = \"500us\"",
         "line 8: key `actuator.buffer-capacity`",
         "line 11: key `controller.tick-offset-us`: this key is now `tick-offset` with a unit, e.g. tick-offset = \"500us\"",
-        // Inside a reference (a table tagged by `kind`) the path ends at the table.
-        "line 12: key `controller.reference`: invalid type: `100`, expected a duration with a unit",
+        "line 14: key `controller.reference.at`: invalid type: `100`, expected a duration with a unit",
         "line 21: key `plant.disturbances[0].width-s`: this key is now `width` with a unit, e.g. width = \"0.1s\"",
         "line 22: key `plant.disturbances[0].period-s`: this key is now `period` with a unit, e.g. period = \"6s\"",
     ];
