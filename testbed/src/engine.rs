@@ -49,6 +49,7 @@ mod plant;
 mod queue;
 mod seeds;
 mod sensor;
+mod telemetry;
 pub(crate) mod traces;
 
 use std::collections::BTreeMap;
@@ -56,7 +57,7 @@ use std::path::{Path, PathBuf};
 
 use actuator_node::Command;
 use ncs_experiment::{Experiment, Role};
-use ncs_protocol::Key;
+use ncs_protocol::{Key, Telemetry};
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_runtime::process::{Outcome, RealtimeReport, RealtimeRequest};
 use ncs_runtime::ticker::{LatenessHistogram, LatenessSummary, TickerStats};
@@ -245,6 +246,8 @@ struct Engine {
     uplink: NetPath,
     downlink: NetPath,
     buf: Vec<u8>,
+    /// The time of the last event handled.
+    now: i64,
 }
 
 /// What a run needs besides the experiment.
@@ -255,6 +258,10 @@ pub struct Options {
     /// The pre-shared key of `[nodes] key-file` (the caller loads it, relative to the
     /// experiment file): every packet is then tagged and checked, as between the daemons.
     pub key: Option<Key>,
+    /// The controller's live telemetry windows at this rate (windows per second, at most the
+    /// tick rate), for [`Simulation::poll_telemetry`]; none: no windows. They change nothing
+    /// in the run directory.
+    pub telemetry_rate_hz: Option<f64>,
 }
 
 /// Runs `experiment` in virtual time and writes its run directory into `out_dir` (created if
@@ -269,25 +276,118 @@ pub fn run_with(
     out_dir: &Path,
     options: &Options,
 ) -> Result<RunSummary, EngineError> {
-    let clock_path = options.clock_path;
-    std::fs::create_dir_all(out_dir).map_err(io(format!("creating {}", out_dir.display())))?;
-    let resolved = experiment
-        .to_resolved_toml()
-        .map_err(|e| EngineError::Config(format!("cannot write the resolved experiment: {e}")))?;
-    let path = out_dir.join(EXPERIMENT_FILE);
-    std::fs::write(&path, resolved).map_err(io(format!("writing {}", path.display())))?;
-    if experiment
-        .clock
-        .simulated
-        .get(&Role::Plant)
-        .is_some_and(|c| c.offset != TimeDelta::ZERO || c.drift_ppm != 0.0)
-    {
-        // The plant is the physics: it lives in true time here.
-        tracing::warn!("clock.simulated.plant is ignored by the virtual-time testbed");
+    let mut simulation = Simulation::new(experiment, out_dir, options)?;
+    simulation.run_to_end();
+    simulation.finish()
+}
+
+/// A run that its caller advances in slices of virtual time ([`Simulation::run_until`]), for
+/// a shell that paces it against a wall clock (`ncs sim --serve`) and takes the controller's
+/// telemetry windows on the way ([`Simulation::poll_telemetry`]). The events are handled in
+/// the same order however the run is sliced, so the run directory is the same byte for byte
+/// as [`run_with`]'s.
+pub struct Simulation {
+    engine: Engine,
+    experiment: Experiment,
+    clock_path: ClockPath,
+}
+
+impl std::fmt::Debug for Simulation {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Simulation")
+            .field("run", &self.experiment.run.name)
+            .field("epoch_ns", &self.engine.epoch)
+            .field("end_ns", &self.engine.end)
+            .field("now_ns", &self.engine.now)
+            .finish_non_exhaustive()
     }
-    let mut engine = Engine::new(experiment, out_dir, clock_path, options.key.as_ref())?;
-    engine.run();
-    engine.finish(experiment, clock_path)
+}
+
+impl Simulation {
+    /// Writes `experiment.toml` into `out_dir` (created if missing), synchronises the clocks
+    /// and schedules the first ticks: the run is at its epoch's lead, nothing of the loop has
+    /// happened yet.
+    pub fn new(
+        experiment: &Experiment,
+        out_dir: &Path,
+        options: &Options,
+    ) -> Result<Simulation, EngineError> {
+        let clock_path = options.clock_path;
+        std::fs::create_dir_all(out_dir)
+            .map_err(io(format!("creating {}", out_dir.display())))?;
+        let resolved = experiment.to_resolved_toml().map_err(|e| {
+            EngineError::Config(format!("cannot write the resolved experiment: {e}"))
+        })?;
+        let path = out_dir.join(EXPERIMENT_FILE);
+        std::fs::write(&path, resolved).map_err(io(format!("writing {}", path.display())))?;
+        if experiment
+            .clock
+            .simulated
+            .get(&Role::Plant)
+            .is_some_and(|c| c.offset != TimeDelta::ZERO || c.drift_ppm != 0.0)
+        {
+            // The plant is the physics: it lives in true time here.
+            tracing::warn!("clock.simulated.plant is ignored by the virtual-time testbed");
+        }
+        let engine = Engine::new(
+            experiment,
+            out_dir,
+            clock_path,
+            options.key.as_ref(),
+            options.telemetry_rate_hz,
+        )?;
+        Ok(Simulation {
+            engine,
+            experiment: experiment.clone(),
+            clock_path,
+        })
+    }
+
+    /// The run's step 0 (true reference time, ns since the start of the simulation).
+    pub fn epoch(&self) -> RefTime {
+        RefTime::from_nanos(self.engine.epoch)
+    }
+
+    /// The end of the run: the epoch plus `[run] duration`.
+    pub fn end(&self) -> RefTime {
+        RefTime::from_nanos(self.engine.end)
+    }
+
+    /// How far the run has got: the time of the last event handled.
+    pub fn now(&self) -> RefTime {
+        RefTime::from_nanos(self.engine.now)
+    }
+
+    /// Handles every event up to and including `until` (and none past the end of the run);
+    /// returns whether events remain.
+    pub fn run_until(&mut self, until: RefTime) -> bool {
+        self.engine.run_until(until.as_nanos())
+    }
+
+    /// Handles every remaining event.
+    pub fn run_to_end(&mut self) {
+        self.engine.run_until(i64::MAX);
+    }
+
+    /// Whether every event of the run has been handled.
+    pub fn is_done(&self) -> bool {
+        !self.engine.has_events()
+    }
+
+    /// The oldest controller telemetry window not taken yet (with
+    /// [`Options::telemetry_rate_hz`]): the [`Telemetry`] message the controller daemon
+    /// would have sent, its points stamped with the ticks' deadlines in the run's reference
+    /// time.
+    pub fn poll_telemetry(&mut self) -> Option<Telemetry> {
+        self.engine.controller.telemetry.as_mut()?.poll()
+    }
+
+    /// Runs what remains, then ends the run as [`run_with`] does: the actuator's stop, the
+    /// traces flushed, the stats and `testbed-stats.json` written.
+    pub fn finish(mut self) -> Result<RunSummary, EngineError> {
+        self.run_to_end();
+        self.engine.finish(&self.experiment, self.clock_path)
+    }
 }
 
 fn config_error(what: &str) -> impl FnOnce(String) -> EngineError + '_ {
@@ -300,6 +400,7 @@ impl Engine {
         out_dir: &Path,
         clock_path: ClockPath,
         key: Option<&Key>,
+        telemetry_rate_hz: Option<f64>,
     ) -> Result<Self, EngineError> {
         let seed = exp.run.seed;
         let codec_config = |role: Role| exp.codec_config(role, key);
@@ -336,7 +437,13 @@ impl Engine {
         let plant = PlantShell::new(exp, out_dir, codec_config(Role::Plant), epoch)?;
         let (outputs, inputs) = (plant.node.output_count(), plant.node.input_count());
         let sensor = SensorShell::new(exp, out_dir, codec_config(Role::Sensor), outputs, epoch)?;
-        let controller = ControllerShell::new(exp, out_dir, codec_config(Role::Controller), epoch)?;
+        let controller = ControllerShell::new(
+            exp,
+            out_dir,
+            codec_config(Role::Controller),
+            epoch,
+            telemetry_rate_hz,
+        )?;
         let actuator =
             ActuatorShell::new(exp, out_dir, codec_config(Role::Actuator), inputs, epoch)?;
 
@@ -362,6 +469,7 @@ impl Engine {
             uplink,
             downlink,
             buf: vec![0; ncs_protocol::BUFFER_LEN],
+            now,
         };
         engine.start_actuator(now, period)?;
         engine.schedule_first_ticks();
@@ -408,9 +516,15 @@ impl Engine {
         self.queue.push(at, Event::ActuatorTick { k });
     }
 
-    /// Phase 2: the run, until the end of the duration (and one period for stragglers).
-    fn run(&mut self) {
-        let limit = self.end + self.period_ns;
+    /// The last instant of phase 2: the end of the duration and one period for stragglers.
+    fn limit(&self) -> i64 {
+        self.end + self.period_ns
+    }
+
+    /// Phase 2, the run, up to `until` (and never past [`Engine::limit`]); returns whether
+    /// events remain.
+    fn run_until(&mut self, until: i64) -> bool {
+        let limit = self.limit().min(until);
         while let Some(t) = self.queue.peek_time() {
             if t > limit {
                 break;
@@ -418,8 +532,15 @@ impl Engine {
             let Some((t, event)) = self.queue.pop() else {
                 break;
             };
+            self.now = t;
             self.handle(t, event);
         }
+        self.has_events()
+    }
+
+    /// Whether events of phase 2 remain.
+    fn has_events(&self) -> bool {
+        self.queue.peek_time().is_some_and(|t| t <= self.limit())
     }
 
     fn handle(&mut self, t: i64, event: Event) {

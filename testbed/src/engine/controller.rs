@@ -4,6 +4,7 @@
 use std::path::Path;
 
 use controller_node::record::{ShellTiming, TickRow};
+use controller_node::telemetry::TickSample;
 use controller_node::{ControllerNode, TickOutcome};
 use ncs_experiment::{Experiment, Role};
 use ncs_protocol::CodecConfig;
@@ -17,6 +18,7 @@ use ncs_shell::controller::{
 use ncs_shell::trace_file::{TraceFile, TraceSignals};
 
 use super::network::{Delivery, PacketKind};
+use super::telemetry::ControllerTelemetry;
 use super::{Dir, Engine, EngineError, Event, config_error, io, ticker_stats};
 
 /// The controller node's shell state.
@@ -33,15 +35,19 @@ pub(super) struct ControllerShell {
     pub(super) silent_running: u64,
     /// `r(k)` of each tick, for the tracking summary.
     pub(super) references: Vec<Vec<f64>>,
+    /// The live telemetry's windows, when the caller asked for them.
+    pub(super) telemetry: Option<ControllerTelemetry>,
 }
 
 impl ControllerShell {
-    /// The controller, started at `epoch`.
+    /// The controller, started at `epoch`; with `telemetry_rate_hz`, its telemetry windows
+    /// at that rate.
     pub(super) fn new(
         exp: &Experiment,
         out_dir: &Path,
         codec: CodecConfig,
         epoch: i64,
+        telemetry_rate_hz: Option<f64>,
     ) -> Result<Self, EngineError> {
         let mut node = ControllerNode::new(&exp.controller, codec, exp.run.period)
             .map_err(|e| config_error("controller")(e.to_string()))?;
@@ -56,6 +62,12 @@ impl ControllerShell {
         )
         .map_err(io("creating controller-trace.csv"))?;
         trace.set_epoch(epoch);
+        let telemetry = telemetry_rate_hz
+            .map(|rate| {
+                ControllerTelemetry::new(RefTime::from_nanos(epoch), exp.run.period, rate)
+                    .map_err(|e| config_error("controller telemetry")(e.to_string()))
+            })
+            .transpose()?;
         Ok(ControllerShell {
             offset_ns: exp.controller.tick_offset().as_nanos(),
             node,
@@ -67,6 +79,7 @@ impl ControllerShell {
             datagrams: 0,
             silent_running: 0,
             references: Vec::with_capacity(exp.run.steps() as usize),
+            telemetry,
         })
     }
 
@@ -143,6 +156,16 @@ impl Engine {
             },
         );
         controller.trace.write(&controller.row);
+        if let Some(telemetry) = &mut controller.telemetry {
+            // The sample the daemon's tick thread hands its telemetry thread.
+            let counters = controller.node.counters();
+            let mut sample = TickSample::from_record(record, deadline);
+            sample.samples_arrived = counters.samples + counters.samples_stale;
+            sample.plans_sent = controller.send.sent;
+            sample.actuator = controller.node.actuator_view();
+            sample.lateness = lateness;
+            telemetry.push(sample);
+        }
         self.schedule_controller(k + 1);
     }
 
