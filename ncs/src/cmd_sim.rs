@@ -9,11 +9,18 @@
 //! loss, no juggling), with the actuator ticking after the controller so that no whole step
 //! of delay remains (`ncs_testbed::report::sweep::plan::local_offsets_us`).
 //!
+//! With `--serve ADDR` the run is paced at real time (or `--speed X` times faster) and the web
+//! service's pages show it live ([`serve`]); the run directory is the same.
+//!
 //! Exit codes (`docs/exit-codes.md`): 0 on success, 78 (`EX_CONFIG`) when the file is invalid
-//! or a component refuses its configuration, 73 (`EX_CANTCREAT`) when the run directory
-//! cannot be written, its report's codes when the report fails (as `ncs report`), 70
+//! or a component refuses its configuration (or `--db` has no user), 73 (`EX_CANTCREAT`) when
+//! the run directory cannot be written, its report's codes when the report fails (as `ncs
+//! report`), 69 (`EX_UNAVAILABLE`) when the web service of `--serve` cannot be started, 70
 //! (`EX_SOFTWARE`) when the run itself fails otherwise; every error names the run and why.
 
+mod serve;
+
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -62,11 +69,32 @@ pub struct SimArgs {
     /// first, so that no file of the previous run is left beside the new ones).
     #[arg(long)]
     pub force: bool,
+    /// Pace the run at real time and serve the web service's pages for it on ADDR (login,
+    /// status, the live charts on /ws): `ncs-web serve` is started for the run (`NCS_WEB`,
+    /// else the `ncs-web` next to this program, else on the PATH) and gets the controller's
+    /// telemetry over loopback UDP. Commands from the page are refused. After the run the
+    /// pages stay until Ctrl-C; the run directory is the same as without --serve.
+    #[arg(long, value_name = "ADDR")]
+    pub serve: Option<SocketAddr>,
+    /// With --serve: virtual seconds per wall-clock second (default 1: real time).
+    #[arg(long, value_name = "X", requires = "serve", default_value_t = 1.0)]
+    pub speed: f64,
+    /// With --serve: the web service's user database (default: `NCS_WEB_DB`); make one with
+    /// `ncs-web user add NAME --level 2 --password-file FILE --db PATH`.
+    #[arg(long, value_name = "PATH", requires = "serve")]
+    pub db: Option<PathBuf>,
 }
 
 /// Run `ncs sim`.
 pub fn run(args: SimArgs) -> ExitCode {
     let file = args.file.display().to_string();
+    let serve = match serve_request(&args) {
+        Ok(serve) => serve,
+        Err(message) => {
+            eprintln!("ncs sim {file}: {message}");
+            return ExitCode::from(ncs_shell::exit_code::EXIT_USAGE);
+        }
+    };
     let mut overrides = Vec::with_capacity(args.overrides.len() + 1);
     for text in &args.overrides {
         match Override::parse(text) {
@@ -145,12 +173,21 @@ pub fn run(args: SimArgs) -> ExitCode {
     }
 
     let started = Instant::now();
-    let summary = match engine::run_with(&experiment, &out, &options) {
-        Ok(summary) => summary,
-        Err(e) => {
-            eprintln!("ncs sim: run {run_name} into {}: {e}", out.display());
-            return ExitCode::from(run_exit_code(&e));
-        }
+    let (summary, served) = match &serve {
+        Some(request) => match serve::run(&experiment, &out, &options, request) {
+            Ok((summary, served)) => (summary, Some(served)),
+            Err(e) => {
+                eprintln!("ncs sim: run {run_name}: {}", e.message);
+                return ExitCode::from(e.code);
+            }
+        },
+        None => match engine::run_with(&experiment, &out, &options) {
+            Ok(summary) => (summary, None),
+            Err(e) => {
+                eprintln!("ncs sim: run {run_name} into {}: {e}", out.display());
+                return ExitCode::from(run_exit_code(&e));
+            }
+        },
     };
     let elapsed = started.elapsed().as_secs_f64();
     let report_options = ReportOptions {
@@ -171,7 +208,40 @@ pub fn run(args: SimArgs) -> ExitCode {
     let report_elapsed = report_started.elapsed().as_secs_f64();
     ncs_shell::out!("{}", report::text(&report));
     ncs_shell::out!("{}", engine_lines(&summary, elapsed, report_elapsed, &out));
+    if let Some(served) = served
+        && let Err(message) = served.serve_until_interrupted()
+    {
+        eprintln!("ncs sim: run {run_name}: {message}");
+        return ExitCode::from(EXIT_RUN);
+    }
     ExitCode::SUCCESS
+}
+
+/// `--serve`, `--speed` and `--db` checked.
+fn serve_request(args: &SimArgs) -> Result<Option<serve::ServeRequest>, String> {
+    let Some(listen) = args.serve else {
+        return Ok(None);
+    };
+    if !(args.speed.is_finite() && args.speed > 0.0) {
+        return Err(format!(
+            "--speed {}: expected virtual seconds per wall-clock second, more than 0",
+            args.speed
+        ));
+    }
+    let db = args
+        .db
+        .clone()
+        .or_else(|| std::env::var_os("NCS_WEB_DB").map(PathBuf::from))
+        .ok_or_else(|| {
+            "--serve needs the web service's user database: --db PATH or NCS_WEB_DB (make one \
+             with: ncs-web user add NAME --level 2 --password-file FILE --db PATH)"
+                .to_string()
+        })?;
+    Ok(Some(serve::ServeRequest {
+        listen,
+        speed: args.speed,
+        db,
+    }))
 }
 
 /// Files whose presence makes a directory a run directory that `--force` may empty.

@@ -57,8 +57,8 @@ use std::path::{Path, PathBuf};
 
 use actuator_node::Command;
 use ncs_experiment::{Experiment, Role};
-use ncs_protocol::{Key, Telemetry};
 use ncs_protocol::time::{RefTime, TimeDelta};
+use ncs_protocol::{Key, Telemetry};
 use ncs_runtime::process::{Outcome, RealtimeReport, RealtimeRequest};
 use ncs_runtime::ticker::{LatenessHistogram, LatenessSummary, TickerStats};
 use ncs_shell::trace_file::{IncompleteTrace, TraceFile};
@@ -313,8 +313,7 @@ impl Simulation {
         options: &Options,
     ) -> Result<Simulation, EngineError> {
         let clock_path = options.clock_path;
-        std::fs::create_dir_all(out_dir)
-            .map_err(io(format!("creating {}", out_dir.display())))?;
+        std::fs::create_dir_all(out_dir).map_err(io(format!("creating {}", out_dir.display())))?;
         let resolved = experiment.to_resolved_toml().map_err(|e| {
             EngineError::Config(format!("cannot write the resolved experiment: {e}"))
         })?;

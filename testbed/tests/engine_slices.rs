@@ -98,7 +98,10 @@ fn a_run_in_slices_with_telemetry_writes_the_run_directory_of_a_run_in_one_go() 
         assert!(simulation.now() <= until);
         while let Some(w) = simulation.poll_telemetry() {
             let last = w.points.last().unwrap().at;
-            assert!(last <= until, "a window from the future: {last:?} > {until:?}");
+            assert!(
+                last <= until,
+                "a window from the future: {last:?} > {until:?}"
+            );
             windows.push(w);
         }
         if until > epoch + TimeDelta::from_millis(100) && until < simulation.end() {
@@ -125,7 +128,10 @@ fn a_run_in_slices_with_telemetry_writes_the_run_directory_of_a_run_in_one_go() 
         b.iter().map(|f| &f.0).collect::<Vec<_>>()
     );
     for ((name, x), (_, y)) in a.iter().zip(&b) {
-        assert!(x == y, "{name} differs between a run in slices and one in one go");
+        assert!(
+            x == y,
+            "{name} differs between a run in slices and one in one go"
+        );
     }
 
     // 200 ticks at 100 Hz in windows of two ticks (50 Hz): 100 windows, each ending on its
@@ -146,7 +152,10 @@ fn a_run_in_slices_with_telemetry_writes_the_run_directory_of_a_run_in_one_go() 
                 epoch + TimeDelta::from_nanos(point.k as i64 * period.as_nanos()) + offset,
                 "the tick's deadline"
             );
-            assert!(previous.is_none_or(|p| point.at > p), "time stamps increase");
+            assert!(
+                previous.is_none_or(|p| point.at > p),
+                "time stamps increase"
+            );
             previous = Some(point.at);
             if let Some(y) = trace.get(&point.k)
                 && !point.y.is_empty()

@@ -9,7 +9,8 @@
 //! - [`page`]: the browser page (`web/static/`), embedded in the binary.
 //! - [`telemetry`]: the UDP receiver of the nodes' telemetry and the hub that fans it out;
 //! - [`foxglove`]: `GET /ws`, the telemetry over the Foxglove WebSocket protocol;
-//! - [`routes`]: the router over both.
+//! - [`routes`]: the router over both;
+//! - [`virtual_time`]: the service over a virtual-time run (`ncs sim --serve`).
 //!
 //! `docs/web.md` describes the routes, the levels and the token rules.
 #![forbid(unsafe_code)]
@@ -22,3 +23,4 @@ pub mod routes;
 pub mod service;
 pub mod store;
 pub mod telemetry;
+pub mod virtual_time;

@@ -4,7 +4,11 @@
 //! ncs-web user add NAME --level 0|1|2 --password-file FILE --db PATH
 //! ncs-web user list --db PATH
 //! ncs-web serve --db PATH [--listen ADDR] [--experiment FILE --to ROLE=ADDR ... --telemetry ADDR]
+//!               [--virtual-time] [--until-stdin-closes]
 //! ```
+//!
+//! `serve` prints its URL on standard output, after a `telemetry ADDR` line when it receives
+//! telemetry (the address bound, so that `--telemetry 127.0.0.1:0` can be announced).
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -104,6 +108,14 @@ struct ServeArgs {
     /// Another origin that may open /ws besides the service's own (repeat).
     #[arg(long = "allow-origin", value_name = "ORIGIN")]
     allow_origin: Vec<String>,
+    /// The telemetry comes from a virtual-time run (`ncs sim --serve`), not from nodes:
+    /// commands are refused with 409 and the page says why.
+    #[arg(long, conflicts_with = "to")]
+    virtual_time: bool,
+    /// Also stop when standard input reaches its end (how `ncs sim --serve` stops the service
+    /// it started, and how the service ends when that process ends, however it ends).
+    #[arg(long)]
+    until_stdin_closes: bool,
 }
 
 fn main() -> ExitCode {
@@ -199,6 +211,7 @@ fn run_service(args: ServeArgs) -> anyhow::Result<()> {
     let mut config = ServiceConfig {
         secure_cookie: args.secure_cookie,
         allowed_origins: args.allow_origin.clone(),
+        virtual_time: args.virtual_time,
         ..ServiceConfig::default()
     };
     config.supervisor.keep_alive_ms = millis("--keep-alive", &args.keep_alive)?;
@@ -251,7 +264,9 @@ fn run_service(args: ServeArgs) -> anyhow::Result<()> {
             let socket = ncs_web::telemetry::bind(addr)
                 .await
                 .with_context(|| format!("--telemetry {addr}"))?;
-            tracing::info!(telemetry = %socket.local_addr()?, "Receiving telemetry");
+            let bound = socket.local_addr()?;
+            tracing::info!(telemetry = %bound, "Receiving telemetry");
+            ncs_shell::outln!("telemetry {bound}");
             tokio::spawn(ncs_web::telemetry::receive(
                 socket,
                 receiver,
@@ -265,9 +280,53 @@ fn run_service(args: ServeArgs) -> anyhow::Result<()> {
         }
         tracing::info!(%local, "Serving");
         ncs_shell::outln!("http://{local}/");
-        let shutdown = async {
-            let _ = tokio::signal::ctrl_c().await;
+        let stdin_closed = if args.until_stdin_closes {
+            Some(stdin_closed()?)
+        } else {
+            None
         };
+        let shutdown = shutdown(stdin_closed)?;
         serve(listener, app, shutdown).await.context("serving")
     })
+}
+
+/// Resolves on Ctrl-C (SIGINT), SIGTERM, or when `stdin_closed` fires.
+fn shutdown(
+    stdin_closed: Option<tokio::sync::oneshot::Receiver<()>>,
+) -> anyhow::Result<impl std::future::Future<Output = ()> + Send + 'static> {
+    use tokio::signal::unix::{SignalKind, signal};
+    let mut terminate =
+        signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
+    Ok(async move {
+        let stdin = async {
+            match stdin_closed {
+                Some(closed) => {
+                    let _ = closed.await;
+                }
+                None => std::future::pending().await,
+            }
+        };
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => tracing::info!("Interrupted"),
+            _ = terminate.recv() => tracing::info!("Terminated"),
+            () = stdin => tracing::info!("Standard input closed"),
+        }
+    })
+}
+
+/// Fires when standard input reaches its end (or cannot be read): a thread of its own reads
+/// and discards it.
+fn stdin_closed() -> anyhow::Result<tokio::sync::oneshot::Receiver<()>> {
+    use std::io::Read as _;
+    let (closed, receiver) = tokio::sync::oneshot::channel();
+    std::thread::Builder::new()
+        .name("stdin-watch".into())
+        .spawn(move || {
+            let mut stdin = std::io::stdin().lock();
+            let mut buf = [0u8; 256];
+            while matches!(stdin.read(&mut buf), Ok(n) if n > 0) {}
+            let _ = closed.send(());
+        })
+        .context("starting the standard-input watch")?;
+    Ok(receiver)
 }

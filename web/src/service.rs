@@ -87,6 +87,9 @@ pub struct ServiceConfig {
     pub plant: String,
     /// Origins besides the service's own that may open `/ws` (e.g. `http://lab.example:8080`).
     pub allowed_origins: Vec<String>,
+    /// The plant is a virtual-time run (`ncs sim --serve`): commands are refused
+    /// ([`crate::virtual_time`]).
+    pub virtual_time: bool,
 }
 
 impl Default for ServiceConfig {
@@ -97,6 +100,7 @@ impl Default for ServiceConfig {
             secure_cookie: false,
             plant: "plant".into(),
             allowed_origins: Vec::new(),
+            virtual_time: false,
         }
     }
 }
@@ -634,6 +638,7 @@ async fn status(State(app): State<Arc<App>>, headers: HeaderMap) -> ApiResult {
                 "name": app.config.plant,
                 "commands": if app.plant.link.is_some() { "run-control" } else { "none" },
                 "nodes": targets,
+                "virtual_time": app.config.virtual_time,
             },
             "law": law,
             "you": you,

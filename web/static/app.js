@@ -211,11 +211,14 @@ async function refreshStatus() {
 function render(status) {
   $('plant-name').textContent = status.plant.name;
   const nodes = status.plant.nodes || [];
-  $('states-hint').textContent = (nodes.length
-    ? 'Commands go to ' + nodes.join(', ') + '. '
-    : 'No nodes attached: main-state commands cannot be sent. ') +
-    'Start, stop, hold and resume need the token; an emergency stop needs an operator, ' +
-    'token or not. The nodes do not acknowledge run control: an answer says what was sent.';
+  $('states-hint').textContent = status.plant.virtual_time
+    ? 'A virtual-time run (ncs sim --serve): it follows its experiment file, so the service ' +
+      'refuses main-state commands and parameter changes.'
+    : (nodes.length
+      ? 'Commands go to ' + nodes.join(', ') + '. '
+      : 'No nodes attached: main-state commands cannot be sent. ') +
+      'Start, stop, hold and resume need the token; an emergency stop needs an operator, ' +
+      'token or not. The nodes do not acknowledge run control: an answer says what was sent.';
 
   const h = status.holder;
   $('holder').textContent = h

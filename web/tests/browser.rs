@@ -15,6 +15,8 @@
 //! and chromedriver with its browsers is killed on every path, panics included.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod support;
+
 use std::net::{SocketAddr, TcpStream, UdpSocket};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -33,9 +35,8 @@ use ncs_web::service::{App, PlantAccess, ServiceConfig, SystemClock, serve};
 use ncs_web::store::Store;
 use ncs_web_core::{Level, Time};
 use serde_json::{Value, json};
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
-
-const PASSWORD: &str = "long enough password";
+use support::PASSWORD;
+use support::sim::SimServe;
 /// The longest any one wait may take.
 const WAIT: Duration = Duration::from_secs(15);
 
@@ -210,38 +211,7 @@ impl Service {
         cookie: Option<&str>,
         body: Value,
     ) -> (u16, Option<String>, Value) {
-        let mut stream = tokio::net::TcpStream::connect(self.web).await.unwrap();
-        let body = body.to_string();
-        let mut request = format!(
-            "{method} {path} HTTP/1.1\r\nHost: {}\r\nConnection: close\r\n\
-             Content-Type: application/json\r\nContent-Length: {}\r\n",
-            self.web,
-            body.len()
-        );
-        if let Some(cookie) = cookie {
-            request.push_str(&format!("Cookie: {cookie}\r\n"));
-        }
-        request.push_str("\r\n");
-        request.push_str(&body);
-        stream.write_all(request.as_bytes()).await.unwrap();
-        let mut response = Vec::new();
-        tokio::time::timeout(WAIT, stream.read_to_end(&mut response))
-            .await
-            .expect("the service answers")
-            .unwrap();
-        let text = String::from_utf8(response).unwrap();
-        let (head, body) = text.split_once("\r\n\r\n").unwrap();
-        let status = head.split(' ').nth(1).unwrap().parse().unwrap();
-        let cookie = head
-            .lines()
-            .find_map(|l| {
-                let (name, value) = l.split_once(':')?;
-                name.eq_ignore_ascii_case("set-cookie")
-                    .then(|| value.trim().split(';').next().unwrap().to_string())
-            })
-            .filter(|c| !c.ends_with('='));
-        let body = serde_json::from_str(body).unwrap_or(Value::Null);
-        (status, cookie, body)
+        support::sim::http(self.web, method, path, cookie, body, WAIT).await
     }
 
     async fn login(&self, user: &str) -> String {
@@ -356,10 +326,12 @@ impl Drop for Driver {
     }
 }
 
-/// A scenario's world: the service, chromedriver and the scratch directory, dropped in that
-/// order (the directory holds the store and the browsers' profiles).
+/// A scenario's world: the service (in process, or `ncs sim --serve`), chromedriver and the
+/// scratch directory, dropped in that order (the directory holds the store and the browsers'
+/// profiles).
 struct World {
     service: Option<Service>,
+    sim: Option<SimServe>,
     driver: Driver,
     profiles: AtomicUsize,
     browsers: Mutex<Vec<Client>>,
@@ -370,9 +342,26 @@ impl World {
     async fn new() -> World {
         let dir = tempfile::tempdir().unwrap();
         let service = Service::start(dir.path()).await;
+        World::around(Some(service), None, dir)
+    }
+
+    /// `ncs sim configs/FILE --serve 127.0.0.1:0 ARGS...` with a store of `ann` and `root`.
+    async fn sim(file: &str, args: &[&str]) -> World {
+        let dir = tempfile::tempdir().unwrap();
+        let db = dir.path().join("web.sqlite");
+        support::sim::store_with_users(&db, PASSWORD);
+        let config = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../configs")
+            .join(file);
+        let sim = SimServe::start(&config, &db, &dir.path().join("run"), args, WAIT);
+        World::around(None, Some(sim), dir)
+    }
+
+    fn around(service: Option<Service>, sim: Option<SimServe>, dir: tempfile::TempDir) -> World {
         let driver = Driver::start(dir.path());
         World {
-            service: Some(service),
+            service,
+            sim,
             driver,
             profiles: AtomicUsize::new(0),
             browsers: Mutex::new(Vec::new()),
@@ -382,6 +371,14 @@ impl World {
 
     fn service(&self) -> &Service {
         self.service.as_ref().unwrap()
+    }
+
+    fn url(&self) -> String {
+        match (&self.service, &self.sim) {
+            (Some(service), _) => service.url(),
+            (None, Some(sim)) => sim.url.clone(),
+            (None, None) => unreachable!("a world serves something"),
+        }
     }
 
     /// A new browser (its own profile, so its own cookies) showing the page at 1280x800.
@@ -436,7 +433,7 @@ impl World {
             .unwrap();
         let [dw, dh] = [0, 1].map(|i| chrome[i].as_u64().unwrap_or(0) as u32);
         client.set_window_size(1280 + dw, 800 + dh).await.unwrap();
-        client.goto(&self.service().url()).await.unwrap();
+        client.goto(&self.url()).await.unwrap();
         self.browsers.lock().unwrap().push(client.clone());
         client
     }
@@ -449,6 +446,12 @@ impl World {
         }
         if let Some(service) = self.service.take() {
             service.shut_down().await;
+        }
+        if let Some(mut sim) = self.sim.take() {
+            // Ctrl-C: the run, if not over, is finished at full speed and ncs ends.
+            sim.interrupt();
+            let status = sim.wait_exit(WAIT);
+            assert!(status.success(), "ncs sim --serve ended with {status}");
         }
     }
 }
@@ -1078,5 +1081,72 @@ async fn the_holder_extends_an_administrator_pre_empts_and_reads_the_audit_log()
             "{kind} not in the audit log:\n{audit}"
         );
     }
+    world.finish().await;
+}
+
+/// `ncs sim --serve` at real time: the page shows a virtual-time run whose chart moves, read
+/// from the page's own chart state a second apart: the newest plotted time advances by about
+/// a second and the plotted outputs change; a command is refused with the mode's reason.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs chromium and chromium-driver"]
+async fn a_run_served_by_ncs_sim_moves_the_chart() {
+    let _one = ONE_AT_A_TIME.lock().await;
+    let world = World::sim(
+        "smoke.toml",
+        &[
+            "--set",
+            "run.duration=\"40s\"",
+            "--set",
+            "controller.reference={ kind = \"sine\", amplitude = 5.0, period = \"3s\" }",
+            "--speed",
+            "1",
+            "--no-plots",
+        ],
+    )
+    .await;
+    let ann = world.browser().await;
+    log_in_as(&ann, "ann").await;
+    wait_text(&ann, "#plant-name", "smoke").await;
+    wait_text(&ann, "#law-name", "Law: gpc-ncs").await;
+    wait_text(&ann, "#states-hint", "virtual-time run").await;
+    wait_text(&ann, "#telemetry", "live: /loop/tracking, /loop/input").await;
+
+    // The newest plotted time and the last second of plotted outputs, from the page's charts.
+    let read = || async {
+        ann.execute(
+            r#"
+            const y0 = tracking.series.get('y0');
+            const t = y0.t[y0.t.length - 1];
+            const recent = (s) => s.v.filter((_, i) => s.t[i] > t - 1);
+            return { t, tMax: tracking.tMax, y0: recent(y0),
+                     y1: recent(tracking.series.get('y1')), u: inputs.points() };
+            "#,
+            vec![],
+        )
+        .await
+        .unwrap()
+    };
+    let first = read().await;
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    let second = read().await;
+    let advanced = second["t"].as_f64().unwrap() - first["t"].as_f64().unwrap();
+    // About a second of virtual time in a second (a stall of the machine shifts it a little).
+    assert!(
+        (0.5..=2.0).contains(&advanced),
+        "the newest plotted time moved {advanced} s in 1 s: {first} then {second}"
+    );
+    assert_eq!(second["t"], second["tMax"], "{second}");
+    assert!(
+        first["y0"].as_array().unwrap().len() > 10,
+        "the last second of y[0]: {first}"
+    );
+    assert_ne!(first["y0"], second["y0"], "y[0] did not move");
+    assert_ne!(first["y1"], second["y1"], "y[1] did not move");
+    assert!(second["u"].as_u64().unwrap() > 10, "{second}");
+
+    // The run follows its file: a command is refused, and the page says why.
+    click(&ann, "button[data-command='hold']").await;
+    let line = wait_log(&ann, "hold refused (409)").await;
+    assert!(line.contains("virtual-time run"), "{line}");
     world.finish().await;
 }

@@ -13,6 +13,8 @@ use ncs_web_core::{Level, Time};
 use serde_json::Value;
 use tower::ServiceExt as _;
 
+pub mod sim;
+
 pub const PASSWORD: &str = "long enough password";
 pub const START: i64 = 1_800_000_000_000;
 
