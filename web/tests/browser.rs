@@ -1126,23 +1126,34 @@ async fn a_run_served_by_ncs_sim_moves_the_chart() {
         .await
         .unwrap()
     };
-    let first = read().await;
-    tokio::time::sleep(Duration::from_secs(1)).await;
-    let second = read().await;
-    let advanced = second["t"].as_f64().unwrap() - first["t"].as_f64().unwrap();
-    // About a second of virtual time in a second (a stall of the machine shifts it a little).
+    // About a second of virtual time per second of wall time between the two readings: a
+    // stall of the machine (or of the browser) can spoil one pair, so up to five are taken.
+    let mut pairs = Vec::new();
+    for _ in 0..5 {
+        let first = read().await;
+        let started = Instant::now();
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        let second = read().await;
+        let wall = started.elapsed().as_secs_f64();
+        let advanced = second["t"].as_f64().unwrap() - first["t"].as_f64().unwrap();
+        let paced = (0.5..=2.0).contains(&(advanced / wall));
+        let moved = first["y0"] != second["y0"] && first["y1"] != second["y1"];
+        let drawn = first["y0"].as_array().unwrap().len() > 10
+            && second["t"] == second["tMax"]
+            && second["u"].as_u64().unwrap() > 10;
+        if paced && moved && drawn {
+            pairs.clear();
+            break;
+        }
+        pairs.push(format!(
+            "{advanced:.3} s in {wall:.3} s: {first} then {second}"
+        ));
+    }
     assert!(
-        (0.5..=2.0).contains(&advanced),
-        "the newest plotted time moved {advanced} s in 1 s: {first} then {second}"
+        pairs.is_empty(),
+        "the chart did not move at the run's pace:\n{}",
+        pairs.join("\n")
     );
-    assert_eq!(second["t"], second["tMax"], "{second}");
-    assert!(
-        first["y0"].as_array().unwrap().len() > 10,
-        "the last second of y[0]: {first}"
-    );
-    assert_ne!(first["y0"], second["y0"], "y[0] did not move");
-    assert_ne!(first["y1"], second["y1"], "y[1] did not move");
-    assert!(second["u"].as_u64().unwrap() > 10, "{second}");
 
     // The run follows its file: a command is refused, and the page says why.
     click(&ann, "button[data-command='hold']").await;

@@ -34,9 +34,8 @@ use ncs_experiment::{Experiment, Role};
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_protocol::wire::MessageKind;
 use ncs_protocol::{BUFFER_LEN, Codec, EncodeError, Key, Message, Telemetry, node_id};
-use ncs_testbed::engine::{self, RunSummary, Simulation};
-
 use ncs_shell::exit_code::{EXIT_CONFIG, EXIT_OSERR, EXIT_UNAVAILABLE};
+use ncs_testbed::engine::{self, RunSummary, Simulation};
 
 /// The environment variable naming the `ncs-web` binary.
 pub const NCS_WEB_ENV: &str = "NCS_WEB";
