@@ -28,6 +28,10 @@
 //! Determinism: nothing reads a wall clock, a global RNG or iterates a hash map; every random
 //! stream is seeded from the run seed and the consumer's name ([`seeds`]). The same file and
 //! seed give byte-identical run directories; another seed changes only the random draws.
+//! A caller may also advance a run in slices of virtual time ([`Simulation::run_until`]) and
+//! take the controller's telemetry windows, made by the daemon's own windowing core, on the
+//! way ([`Simulation::poll_telemetry`]): `ncs sim --serve` paces a run so against the wall
+//! clock. Slicing and telemetry change nothing in the run directory.
 //!
 //! What the real shells do and this engine models as constants: a DAQ request/reply takes
 //! [`DAQ_ROUND_TRIP`] (the plant is read, or written, at its midpoint; the packet leaves at its

@@ -113,7 +113,7 @@ fn a_run_in_slices_with_telemetry_writes_the_run_directory_of_a_run_in_one_go() 
                 "at {until:?} the newest window ends at {newest:?}"
             );
         }
-        until = until + TimeDelta::from_millis(if slices % 2 == 0 { 7 } else { 13 });
+        until += TimeDelta::from_millis(if slices % 2 == 0 { 7 } else { 13 });
         slices += 1;
     }
     assert!(simulation.is_done());

@@ -277,3 +277,40 @@ fn serve_without_a_user_database_or_with_a_bad_speed_is_refused() {
     assert!(stderr.contains("no user"), "{stderr}");
     assert!(!scratch.path().join("run").join("summary.json").exists());
 }
+
+#[test]
+fn ctrl_c_during_the_run_ends_the_pacing_and_the_run_directory_is_complete() {
+    let scratch = tempfile::tempdir().unwrap();
+    let db = scratch.path().join("web.sqlite");
+    store_with_users(&db, PASSWORD);
+    let out = scratch.path().join("run");
+    // A minute of virtual time at real time, interrupted after a second.
+    let mut sim = SimServe::start(
+        &smoke(),
+        &db,
+        &out,
+        &["--set", "run.duration=\"60s\"", "--no-plots"],
+        WAIT,
+    );
+    std::thread::sleep(Duration::from_secs(1));
+    sim.interrupt();
+    let status = sim.wait_exit(WAIT);
+    assert!(status.success(), "{status}");
+    assert!(
+        sim.printed
+            .iter()
+            .any(|l| l.contains("interrupted: the rest of the run")),
+        "{}",
+        sim.printed.join("\n")
+    );
+    assert!(
+        !sim.printed.iter().any(|l| l.contains("until Ctrl-C")),
+        "{}",
+        sim.printed.join("\n")
+    );
+    let stats: Value =
+        serde_json::from_slice(&std::fs::read(out.join("testbed-stats.json")).unwrap()).unwrap();
+    assert_eq!(stats["steps"], 6000);
+    assert!(out.join("summary.json").is_file());
+    assert!(std::net::TcpStream::connect(sim.web).is_err());
+}

@@ -358,7 +358,13 @@ pub(super) struct Served {
 impl Served {
     /// Serves until Ctrl-C (or until the service ends by itself), then stops the service.
     pub(super) fn serve_until_interrupted(mut self) -> Result<(), String> {
-        if !self.interrupted {
+        if self.interrupted {
+            ncs_shell::outln!(
+                "  interrupted: the rest of the run was simulated at full speed; the web service at {} \
+                 stops",
+                self.service.url
+            );
+        } else {
             ncs_shell::outln!(
                 "  the run is over; serving its pages at {} until Ctrl-C",
                 self.service.url
