@@ -178,6 +178,10 @@ async fn ncs_sim_serve_paces_the_run_and_serves_its_telemetry_until_ctrl_c() {
     }
     assert!(ratios.len() > 50, "{} pairs", ratios.len());
     let pace = median(&mut ratios);
+    eprintln!(
+        "virtual over wall time: median {pace:.3} over {} pairs (asked {SPEED})",
+        ratios.len()
+    );
     assert!(
         (0.8 * SPEED..=1.25 * SPEED).contains(&pace),
         "virtual time went {pace:.3}x as fast as wall time, not about {SPEED}x"
