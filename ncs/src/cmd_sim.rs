@@ -76,7 +76,7 @@ pub struct SimArgs {
     /// pages stay until Ctrl-C; the run directory is the same as without --serve.
     #[arg(long, value_name = "ADDR")]
     pub serve: Option<SocketAddr>,
-    /// With --serve: virtual seconds per wall-clock second (default 1: real time).
+    /// With --serve: virtual seconds per wall-clock second (1: real time).
     #[arg(long, value_name = "X", requires = "serve", default_value_t = 1.0)]
     pub speed: f64,
     /// With --serve: the web service's user database (default: `NCS_WEB_DB`); make one with
