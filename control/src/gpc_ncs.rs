@@ -33,6 +33,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::carima::{Carima, ModelConfig, ModelError};
 use crate::deadband::{DeadbandConfig, compensation};
+use crate::delay_compensation::{CompensationConfig, CompensationError, DelayQuantile};
 use crate::estimator::{Estimator, EstimatorConfig};
 use crate::gpc::{Gpc, GpcConfig, GpcError, Horizons, Weights, per_channel, plan_from_moves};
 use crate::history::{HistoryShape, LoopHistory, NoPlanInput};
@@ -109,6 +110,9 @@ pub struct GpcNcsConfig {
     /// History depth in samples (at least `tau-max + hu-max + 8`).
     #[serde(default)]
     pub history_len: Option<usize>,
+    /// Planning from the step where the plan takes effect ([`crate::delay_compensation`]).
+    #[serde(default)]
+    pub compensation: CompensationConfig,
 }
 
 /// Why a controller configuration is unusable.
@@ -150,6 +154,9 @@ pub enum ControllerConfigError {
     /// The GPC rejects the weights or horizons.
     #[error("gpc: {0}")]
     Gpc(#[from] GpcError),
+    /// The delay compensation settings.
+    #[error("{0}")]
+    Compensation(#[from] CompensationError),
 }
 
 pub use crate::counters::GpcNcsCounters;
@@ -176,6 +183,8 @@ pub struct TickInfo {
     pub weight: f64,
     /// Whether the plan is start-up excitation.
     pub exciting: bool,
+    /// Steps from the tick to where the optimised inputs start (delay compensation; 0 off).
+    pub lead_steps: usize,
 }
 
 /// The `gpc-ncs` controller core.
@@ -207,6 +216,7 @@ pub struct GpcNcs {
     scratch_p: Vec<f64>,
     scratch_m: Vec<f64>,
     moves: Vec<f64>,
+    compensation: Option<DelayQuantile>,
     info: TickInfo,
     counters: GpcNcsCounters,
 }
@@ -336,6 +346,27 @@ impl GpcNcs {
             .weights
             .check()
             .map_err(|_| ControllerConfigError::Range("weights schedule is invalid"))?;
+        if config.compensation.enabled {
+            config.compensation.check(period)?;
+            if config.deadband.enabled {
+                return Err(ControllerConfigError::Range(
+                    "compensation and deadband cannot both be enabled: the dead-band term is \
+                     computed on the tick's own prediction",
+                ));
+            }
+            if g.alpha + g.beta >= g.hu_max {
+                return Err(ControllerConfigError::Value {
+                    key: "gpc.hu-max",
+                    value: g.hu_max.to_string(),
+                    expected: format!(
+                        "more than alpha + beta = {} with compensation: the plan holds the \
+                         steps until it takes effect (at most hu-max - alpha - beta) before \
+                         its alpha + beta moves",
+                        g.alpha + g.beta
+                    ),
+                });
+            }
+        }
         let deadband = if config.deadband.enabled {
             if p != m {
                 return Err(ControllerConfigError::Range(
@@ -419,6 +450,10 @@ impl GpcNcs {
             scratch_p: vec![0.0; p],
             scratch_m: vec![0.0; m],
             moves: Vec::with_capacity(g.hu_max * m),
+            compensation: config
+                .compensation
+                .enabled
+                .then(|| DelayQuantile::new(&config.compensation, period)),
             info: TickInfo::default(),
             counters: GpcNcsCounters::default(),
         })
@@ -496,7 +531,12 @@ impl GpcNcs {
     ) -> Result<(), SampleError> {
         let result = self.history.accept_report(step, applied, tau_ca);
         match result {
-            Ok(()) => self.counters.reports += 1,
+            Ok(()) => {
+                self.counters.reports += 1;
+                if let (Some(quantile), Some(tau)) = (self.compensation.as_mut(), tau_ca) {
+                    quantile.record(tau);
+                }
+            }
             Err(_) => self.counters.reports_dropped += 1,
         }
         result
@@ -567,17 +607,39 @@ impl GpcNcs {
         let (p, m) = (self.p, self.m);
         let k_new = self.history.newest_measured_upto(k);
         self.run_rls(k, k_new);
+        let tau_ca = self.history.tau_ca();
+        let tau_ca_steps = delay_steps(tau_ca, self.period);
+        // Excitation needs the identifier; switching RLS off at run time ends it.
+        let exciting = self.rls.is_some() && !self.excitation.is_done();
+        let lead = match self.compensation.as_mut() {
+            Some(quantile) if !exciting => {
+                let room = self.rule.hu_max.saturating_sub(self.rule.alpha + self.rule.beta);
+                let spare = self.estimator.config().tau_max as i64 - (k - k_new);
+                let spare = usize::try_from(spare).unwrap_or(0);
+                quantile.steps().unwrap_or(tau_ca_steps).min(room).min(spare)
+            }
+            _ => 0,
+        };
+        // The inputs the actuator holds for the steps before this plan takes effect.
+        for t in k..k + lead as i64 {
+            self.history.set_expected_input(t);
+        }
         let (y, u) = self.history.outputs_mut_with_inputs();
-        let tau_sc = match self.estimator.fill(self.gpc.model(), y, u, k_new, k) {
-            Ok(tau) => tau,
+        let tau_sc = match self
+            .estimator
+            .fill(self.gpc.model(), y, u, k_new, k + lead as i64)
+        {
+            Ok(tau) => tau - lead,
             Err(_) => {
                 self.counters.sensor_link_failed += 1;
                 return Err(NoPlan::SensorLinkFailed);
             }
         };
-        let tau_ca = self.history.tau_ca();
-        let tau_ca_steps = delay_steps(tau_ca, self.period);
-        let h = self.rule.horizons(tau_ca_steps);
+        let h = if self.compensation.is_some() {
+            self.rule.horizons(0)
+        } else {
+            self.rule.horizons(tau_ca_steps)
+        };
         let period_ms = self.period.as_nanos() as f64 / 1e6;
         let tau_hat = self
             .ewma
@@ -593,8 +655,6 @@ impl GpcNcs {
         } else {
             self.base_weights.q[0]
         };
-        // Excitation needs the identifier; switching RLS off at run time ends it.
-        let exciting = self.rls.is_some() && !self.excitation.is_done();
         self.info = TickInfo {
             k,
             k_new,
@@ -605,8 +665,9 @@ impl GpcNcs {
             tau_hat_ms: tau_hat,
             weight,
             exciting,
+            lead_steps: lead,
         };
-        let n = h.hu + 1;
+        let n = lead + h.hu + 1;
         if exciting {
             for j in 0..n {
                 for i in 0..m {
@@ -617,7 +678,15 @@ impl GpcNcs {
                 }
             }
         } else {
-            self.solve(k, h)?;
+            self.solve(k + lead as i64, h)?;
+            if lead > 0 {
+                // u(k … k+lead−1) as the actuator holds them, then the optimised plan.
+                self.plan_buf.copy_within(..(h.hu + 1) * m, lead * m);
+                for j in 0..lead {
+                    self.plan_buf[j * m..(j + 1) * m]
+                        .copy_from_slice(self.history.inputs().get(k + j as i64));
+                }
+            }
         }
         if self.plan_buf[..n * m].iter().any(|v| !v.is_finite()) {
             self.counters.non_finite += 1;
@@ -747,6 +816,16 @@ impl GpcNcs {
             max: hu_max,
             integer: true,
         });
+        if let Some(quantile) = &self.compensation {
+            list.push(ParameterInfo {
+                name: "compensation-quantile".into(),
+                description: "quantile of the reported tau_ca taken as the steps until a plan takes effect",
+                value: quantile.quantile(),
+                min: 0.0,
+                max: 1.0,
+                integer: false,
+            });
+        }
         list
     }
 
@@ -775,6 +854,12 @@ impl GpcNcs {
             self.weights = weights;
             return Ok(());
         }
+        if index == p + m + 2 {
+            if let Some(quantile) = self.compensation.as_mut() {
+                quantile.set_quantile(value);
+            }
+            return Ok(());
+        }
         let mut rule = self.rule;
         if index == p + m {
             rule.alpha = value as usize;
@@ -790,6 +875,12 @@ impl GpcNcs {
         if rule.alpha + rule.beta > rule.hu_max {
             return Err(rejected(format!(
                 "alpha + beta must not exceed hu-max = {}",
+                rule.hu_max
+            )));
+        }
+        if self.compensation.is_some() && rule.alpha + rule.beta >= rule.hu_max {
+            return Err(rejected(format!(
+                "alpha + beta must stay below hu-max = {} with compensation",
                 rule.hu_max
             )));
         }

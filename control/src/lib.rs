@@ -21,6 +21,7 @@
 //! | [`history`] | — | the output, input and plan history the laws share |
 //! | [`pid`] | — | the PID baseline |
 //! | [`gpc_ncs`] | §3.1, program steps of §3.1.6 | the `gpc-ncs` controller tick |
+//! | [`delay_compensation`] | — | `gpc-ncs` planning from the step where the plan takes effect (`[controller.gpc.compensation]`) |
 //! | [`gpc_local`] | §3.3.1, Fig. 3.4 | the naive remote GPC baseline (`gpc-local`) |
 //! | [`mpc`] | Ch. 4 | constrained MPC (`mpc`): online QP and the explicit search tree |
 //! | [`hinf`] | the paper | the robust H∞ tracking law (`hinf`), its `[hinf]` table and gains file |
@@ -52,6 +53,7 @@
 pub mod carima;
 pub mod counters;
 pub mod deadband;
+pub mod delay_compensation;
 pub mod estimator;
 pub mod gpc;
 pub mod gpc_local;
