@@ -45,6 +45,25 @@ pub struct CompensationConfig {
     #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(default = "default_window", with = "ncs_protocol::unit_serde::delta")]
     pub window: TimeDelta,
+    /// The horizons of the compensated tick.
+    #[serde(default)]
+    pub horizon: CompensatedHorizon,
+}
+
+/// The horizons the compensated tick solves with.
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum CompensatedHorizon {
+    /// `Hu = α + β`, `H2 = Hu + 1`: the zero-delay local controller, applied at `k + lead`
+    /// (with an exact prediction the loop is the local loop).
+    #[default]
+    ZeroDelay,
+    /// `Hu = α + lead + β`, `H2 = Hu + 1`: the `gpc-ncs` rule with the lead as the delay (the
+    /// longer prediction horizon anticipates the reference further; the lead is then at most
+    /// `(hu-max − α − β) / 2`).
+    Delay,
 }
 
 fn default_quantile() -> f64 {
@@ -61,6 +80,7 @@ impl Default for CompensationConfig {
             enabled: false,
             quantile: default_quantile(),
             window: default_window(),
+            horizon: CompensatedHorizon::default(),
         }
     }
 }
@@ -192,12 +212,22 @@ mod tests {
     /// plan computed at `s` fills the actuator's buffer from step `s + tau_ca` (the actuator
     /// applies the element for its step of the newest plan it holds, as the actuator node does).
     fn run_loop(compensated: bool, tau_sc: u64, tau_ca: u64) -> LoopRun {
+        run_loop_with(compensated, CompensatedHorizon::ZeroDelay, tau_sc, tau_ca)
+    }
+
+    fn run_loop_with(
+        compensated: bool,
+        horizon: CompensatedHorizon,
+        tau_sc: u64,
+        tau_ca: u64,
+    ) -> LoopRun {
         let path = QuinticPath::rest_to_rest(0.0, &[(20, 120, 10.0), (220, 320, -10.0)]).unwrap();
         let refs = vec![Reference::Quintic(path.clone()), Reference::Constant(0.0)];
         let config = GpcNcsConfig {
             input_history: InputHistoryMode::Reported,
             compensation: CompensationConfig {
                 enabled: compensated,
+                horizon,
                 ..CompensationConfig::default()
             },
             ..GpcNcsConfig::default()
@@ -258,8 +288,13 @@ mod tests {
 
     #[test]
     fn the_prediction_to_the_step_the_plan_takes_effect_is_the_plants_trajectory() {
-        for (tau_sc, tau_ca) in [(3, 4), (5, 5), (1, 2)] {
-            let run = run_loop(true, tau_sc, tau_ca);
+        for (tau_sc, tau_ca, horizon) in [
+            (3, 4, CompensatedHorizon::ZeroDelay),
+            (5, 5, CompensatedHorizon::ZeroDelay),
+            (1, 2, CompensatedHorizon::ZeroDelay),
+            (4, 5, CompensatedHorizon::Delay),
+        ] {
+            let run = run_loop_with(true, horizon, tau_sc, tau_ca);
             assert_eq!(run.lead as u64, tau_ca, "lead = the reported tau_ca in steps");
             assert!(
                 run.prediction_error < 1e-9,
@@ -292,6 +327,16 @@ mod tests {
             plain.iae,
             local.iae
         );
+        // With the delay's horizons the compensated loop is the plain one's controller
+        // applied at the step the plan takes effect: here it tracks as the plain loop does
+        // (the same longer horizon) and differs from the local loop.
+        let long = run_loop_with(true, CompensatedHorizon::Delay, 4, 5);
+        assert!(
+            (long.iae - local.iae).abs() > 0.1 * local.iae,
+            "long {} local {}",
+            long.iae,
+            local.iae
+        );
     }
 
     #[test]
@@ -300,6 +345,7 @@ mod tests {
             enabled: true,
             quantile: 0.9,
             window: TimeDelta::from_millis(100),
+            ..CompensationConfig::default()
         };
         let mut q = DelayQuantile::new(&config, H);
         assert_eq!(q.steps(), None);

@@ -33,7 +33,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::carima::{Carima, ModelConfig, ModelError};
 use crate::deadband::{DeadbandConfig, compensation};
-use crate::delay_compensation::{CompensationConfig, CompensationError, DelayQuantile};
+use crate::delay_compensation::{
+    CompensatedHorizon, CompensationConfig, CompensationError, DelayQuantile,
+};
 use crate::estimator::{Estimator, EstimatorConfig};
 use crate::gpc::{Gpc, GpcConfig, GpcError, Horizons, Weights, per_channel, plan_from_moves};
 use crate::history::{HistoryShape, LoopHistory, NoPlanInput};
@@ -217,6 +219,7 @@ pub struct GpcNcs {
     scratch_m: Vec<f64>,
     moves: Vec<f64>,
     compensation: Option<DelayQuantile>,
+    compensated_horizon: CompensatedHorizon,
     info: TickInfo,
     counters: GpcNcsCounters,
 }
@@ -454,6 +457,7 @@ impl GpcNcs {
                 .compensation
                 .enabled
                 .then(|| DelayQuantile::new(&config.compensation, period)),
+            compensated_horizon: config.compensation.horizon,
             info: TickInfo::default(),
             counters: GpcNcsCounters::default(),
         })
@@ -613,7 +617,10 @@ impl GpcNcs {
         let exciting = self.rls.is_some() && !self.excitation.is_done();
         let lead = match self.compensation.as_mut() {
             Some(quantile) if !exciting => {
-                let room = self.rule.hu_max.saturating_sub(self.rule.alpha + self.rule.beta);
+                let mut room = self.rule.hu_max.saturating_sub(self.rule.alpha + self.rule.beta);
+                if self.compensated_horizon == CompensatedHorizon::Delay {
+                    room /= 2;
+                }
                 let spare = self.estimator.config().tau_max as i64 - (k - k_new);
                 let spare = usize::try_from(spare).unwrap_or(0);
                 quantile.steps().unwrap_or(tau_ca_steps).min(room).min(spare)
@@ -636,7 +643,10 @@ impl GpcNcs {
             }
         };
         let h = if self.compensation.is_some() {
-            self.rule.horizons(0)
+            match self.compensated_horizon {
+                CompensatedHorizon::ZeroDelay => self.rule.horizons(0),
+                CompensatedHorizon::Delay => self.rule.horizons(lead),
+            }
         } else {
             self.rule.horizons(tau_ca_steps)
         };
