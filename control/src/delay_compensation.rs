@@ -32,7 +32,8 @@ use crate::horizon::delay_steps;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct CompensationConfig {
-    /// Plan from the step where the plan takes effect (see the module docs). Off: the thesis's
+    /// Plan from the step where the plan takes effect: the inputs until then as the actuator
+    /// holds them, the model run forward to that step, the GPC solved there. Off: the thesis's
     /// `gpc-ncs`.
     #[serde(default)]
     pub enabled: bool,
@@ -45,7 +46,9 @@ pub struct CompensationConfig {
     #[schemars(with = "ncs_protocol::unit_serde::DurationSchema")]
     #[serde(default = "default_window", with = "ncs_protocol::unit_serde::delta")]
     pub window: TimeDelta,
-    /// The horizons of the compensated tick.
+    /// The horizons of the compensated tick: `zero-delay` (`Hu = alpha + beta`, the local
+    /// controller) or `delay` (`Hu = alpha + lead + beta`, the `gpc-ncs` rule with the steps
+    /// until the plan takes effect as the delay).
     #[serde(default)]
     pub horizon: CompensatedHorizon,
 }

@@ -112,7 +112,8 @@ pub struct GpcNcsConfig {
     /// History depth in samples (at least `tau-max + hu-max + 8`).
     #[serde(default)]
     pub history_len: Option<usize>,
-    /// Planning from the step where the plan takes effect ([`crate::delay_compensation`]).
+    /// Delay compensation: planning from the step where the plan takes effect (`gpc-ncs` only;
+    /// `gpc-local` ignores it).
     #[serde(default)]
     pub compensation: CompensationConfig,
 }
