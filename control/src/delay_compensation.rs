@@ -298,7 +298,10 @@ mod tests {
             (4, 5, CompensatedHorizon::Delay),
         ] {
             let run = run_loop_with(true, horizon, tau_sc, tau_ca);
-            assert_eq!(run.lead as u64, tau_ca, "lead = the reported tau_ca in steps");
+            assert_eq!(
+                run.lead as u64, tau_ca,
+                "lead = the reported tau_ca in steps"
+            );
             assert!(
                 run.prediction_error < 1e-9,
                 "tau_sc {tau_sc}, tau_ca {tau_ca}: predicted y(k+lead) off by {} mm",

@@ -618,13 +618,20 @@ impl GpcNcs {
         let exciting = self.rls.is_some() && !self.excitation.is_done();
         let lead = match self.compensation.as_mut() {
             Some(quantile) if !exciting => {
-                let mut room = self.rule.hu_max.saturating_sub(self.rule.alpha + self.rule.beta);
+                let mut room = self
+                    .rule
+                    .hu_max
+                    .saturating_sub(self.rule.alpha + self.rule.beta);
                 if self.compensated_horizon == CompensatedHorizon::Delay {
                     room /= 2;
                 }
                 let spare = self.estimator.config().tau_max as i64 - (k - k_new);
                 let spare = usize::try_from(spare).unwrap_or(0);
-                quantile.steps().unwrap_or(tau_ca_steps).min(room).min(spare)
+                quantile
+                    .steps()
+                    .unwrap_or(tau_ca_steps)
+                    .min(room)
+                    .min(spare)
             }
             _ => 0,
         };
