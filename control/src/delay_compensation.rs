@@ -4,8 +4,12 @@
 //! Why: a plan computed at tick `k` reaches the actuator `⌈τ_ca/h⌉ = d` steps later, so the
 //! actuator applies `u(k … k+d−1)` from the plans sent before it. The plain `gpc-ncs` tick
 //! optimises those `d` inputs anyway (its moves start at `k`) and predicts the plant as if they
-//! were applied; the first `d` moves, which carry most of the correction, are never applied and
-//! the loop acts on a prediction that does not happen. With compensation on, the tick:
+//! were applied. With compensation on, the prediction uses the inputs the actuator really holds
+//! and, with an exact model, fixed delays and the zero-delay horizons, the loop is the zero-delay loop (the tests
+//! below). It runs the model open loop over `τ_sc + d` steps, so it depends on the model more
+//! than the plain tick: on the thesis plant with the nominal model it is worse, with online
+//! identification and `horizon = "delay"` it is the best setting measured
+//! (`docs/reproduction.md`, "the tolerated network"). The tick:
 //!
 //! 1. takes `d` as a quantile of the `τ_ca` the actuator reported over a recent window (a
 //!    plan that arrives earlier than `d` costs nothing: its first `d` inputs are the ones the
@@ -15,7 +19,8 @@
 //!    (the actuator's reports replace these as they arrive);
 //! 3. runs the model forward from the newest measurement through those inputs to `y(k+d)`
 //!    (the time stamps give both legs: `τ_sc` from the sample's index, `d` from the actuator);
-//! 4. solves the GPC at `k+d` with the zero-delay horizons `Hu = α + β`, and sends
+//! 4. solves the GPC at `k+d` (with the zero-delay horizons `Hu = α + β`, or with
+//!    `horizon = "delay"` the `gpc-ncs` rule's `Hu = α + d + β`), and sends
 //!    `u(k … k+d−1)` (as held) followed by the optimised `u(k+d … k+d+Hu)`, first step `k`,
 //!    so the actuator applies the element for its own step whenever the plan arrives.
 //!

@@ -22,7 +22,8 @@
 //! the latest `τ_ca` sets `Hu = α + ⌈τ_ca/h⌉ + β`, `H2 = Hu + 1`; the EWMA of the round trip
 //! schedules the weights (optional); the GPC computes the moves; the plan `u(k … k+Hu)` is clipped,
 //! scaled to physical units, dead-band compensated (optional) and returned; the input history is
-//! updated per [`InputHistoryMode`].
+//! updated per [`InputHistoryMode`]. With `[controller.gpc.compensation]` the tick plans from
+//! the step where the plan takes effect instead ([`crate::delay_compensation`]).
 //!
 //! Bad input is counted and dropped, never a panic: samples of the wrong width, non-finite,
 //! from the future, duplicated, or older than the history; a tick that would produce
