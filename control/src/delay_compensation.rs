@@ -5,9 +5,9 @@
 //! actuator applies `u(k … k+d−1)` from the plans sent before it. The plain `gpc-ncs` tick
 //! optimises those `d` inputs anyway (its moves start at `k`) and predicts the plant as if they
 //! were applied. With compensation on, the prediction uses the inputs the actuator really holds
-//! and, with an exact model, fixed delays and the zero-delay horizons, the loop is the zero-delay loop (the tests
-//! below). It runs the model open loop over `τ_sc + d` steps, so it depends on the model more
-//! than the plain tick: on the thesis plant with the nominal model it is worse, with online
+//! and, with an exact model, fixed delays and the zero-delay horizons, the loop is the
+//! zero-delay loop (the tests below). It runs the model open loop over `τ_sc + d` steps, so it
+//! depends on the model more than the plain tick: on the thesis plant with the nominal model it is worse, with online
 //! identification and `horizon = "delay"` it is the best setting measured
 //! (`docs/reproduction.md`, "the tolerated network"). The tick:
 //!
