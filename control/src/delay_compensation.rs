@@ -7,9 +7,9 @@
 //! were applied. With compensation on, the prediction uses the inputs the actuator really holds
 //! and, with an exact model, fixed delays and the zero-delay horizons, the loop is the
 //! zero-delay loop (the tests below). It runs the model open loop over `τ_sc + d` steps, so it
-//! depends on the model more than the plain tick: on the thesis plant with the nominal model it is worse, with online
-//! identification and `horizon = "delay"` it is the best setting measured
-//! (`docs/reproduction.md`, "the tolerated network"). The tick:
+//! depends on the model more than the plain tick: on the thesis plant with the nominal model
+//! it is worse, with online identification and `horizon = "delay"` it is the best setting
+//! measured (`docs/reproduction.md`, "the tolerated network"). The tick:
 //!
 //! 1. takes `d` as a quantile of the `τ_ca` the actuator reported over a recent window (a
 //!    plan that arrives earlier than `d` costs nothing: its first `d` inputs are the ones the
