@@ -31,6 +31,7 @@
 pub mod clock;
 pub mod error;
 pub mod network;
+pub mod supervisor;
 pub mod nodes;
 pub mod overrides;
 pub mod realtime;
@@ -47,6 +48,7 @@ use serde::{Deserialize, Serialize};
 pub use clock::{ClockSection, ResyncPolicy, SimulatedClock};
 pub use error::{ConfigError, EXIT_CONFIG, Problem};
 pub use network::{Effective, NetworkSection, PathConfig, RelayBounds};
+pub use supervisor::SupervisorSection;
 pub use nodes::{NodeAddress, NodeConfig, NodesSection, Role, Target};
 pub use overrides::{Override, OverrideError};
 pub use realtime::RealtimeSection;
@@ -81,6 +83,9 @@ pub struct Experiment {
     /// `[network]`: the impairments of each direction (netem-relay).
     #[serde(default)]
     pub network: NetworkSection,
+    /// `[supervisor]`: the supervisor node (`[controller.servo] supervision = "remote"`).
+    #[serde(default)]
+    pub supervisor: SupervisorSection,
     /// `[hinf]`: the robust H-infinity design problem (`ncs design hinf FILE`); optional.
     #[serde(default)]
     pub hinf: Option<ncs_control::hinf::HinfDesignConfig>,
@@ -174,6 +179,10 @@ impl Experiment {
             .network
             .downlink
             .apply_per_direction("downlink", &mut problems);
+        experiment
+            .network
+            .supervisor
+            .apply_per_direction("supervisor", &mut problems);
         problems.extend(experiment.resolve_hinf_gains(&file));
         problems.extend(experiment.resolve_explicit_tree(&file));
         problems.extend(experiment.check());
@@ -296,6 +305,7 @@ impl Experiment {
         sections::check_controller(self, &mut problems);
         sections::check_actuator(self, &mut problems);
         self.network.check(&mut problems);
+        self.supervisor.check(&mut problems);
         self.realtime.check(self.run.period, &mut problems);
         problems
     }

@@ -64,6 +64,11 @@ pub struct NetworkSection {
     /// Controller to actuator (control sequences).
     #[serde(default)]
     pub downlink: PathConfig,
+    /// The supervisor node's link (`[controller.servo] supervision = "remote"`): the servo's
+    /// ticks to the supervisor and its parameter changes back each cross this profile on
+    /// their own, with their own random draws (default: no impairment).
+    #[serde(default)]
+    pub supervisor: PathConfig,
     /// The relay daemons' resource bounds.
     #[serde(default)]
     pub relay: RelayBounds,
@@ -136,7 +141,11 @@ impl NetworkSection {
     }
 
     pub(crate) fn check(&self, problems: &mut Vec<Problem>) {
-        for (name, path) in [("uplink", &self.uplink), ("downlink", &self.downlink)] {
+        for (name, path) in [
+            ("uplink", &self.uplink),
+            ("downlink", &self.downlink),
+            ("supervisor", &self.supervisor),
+        ] {
             if let Err(e) = path.profile.check() {
                 problems.push(Problem::new(
                     format!("network.{name}.profile"),

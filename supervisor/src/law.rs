@@ -17,6 +17,12 @@
 //! and the gains, whose decisions (MRAFC's gains, the selector's mode) go through the safety
 //! layer ([`crate::safety`]) when `[controller.servo.safety]` is given; the safety envelope;
 //! MRFC in front of the servo when its mode is in force; the servo.
+//!
+//! With `supervision = "remote"` the law runs no supervision decisions of its own: the
+//! supervisor node ([`crate::remote`]) sends them as parameter changes, the gains as `kp[i]`,
+//! `ki[i]`, `kd[i]` and MRFC as `mrfc[i]` (1 engaged, 0 not), each checked by the safety layer
+//! like an operator's change. Everything else runs as above at every tick, whether or not the
+//! supervisor speaks: the schedule, the reference model, the safety envelope and its fallback.
 
 use ncs_control::history::{HandOver, SampleError};
 use ncs_control::law::{
@@ -82,6 +88,24 @@ pub struct ServoSection {
     /// The safety layer; none when left out.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub safety: Option<SafetySection>,
+    /// Where the supervision of `control-mode` decides: `"local"`, in this law, or
+    /// `"remote"`, in the supervisor node, whose decisions arrive as the parameters `kp`,
+    /// `ki`, `kd` and `mrfc` (each through the safety layer); the servo never waits for them.
+    #[serde(default)]
+    pub supervision: SupervisionSite,
+}
+
+/// Where the servo's supervision decides.
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum SupervisionSite {
+    /// In the law, sample by sample.
+    #[default]
+    Local,
+    /// In the supervisor node, over the network.
+    Remote,
 }
 
 /// MRFC's output form.
@@ -302,11 +326,26 @@ impl Default for ServoSection {
             selector: SelectorSection::default(),
             schedule: Vec::new(),
             safety: None,
+            supervision: SupervisionSite::Local,
         }
     }
 }
 
 impl ServoSection {
+    /// The settings of the supervisory cores (the selector's from `[controller.servo.selector]`).
+    pub fn supervision_config(&self) -> SupervisionConfig {
+        SupervisionConfig {
+            extractor: ExtractorConfig::default(),
+            evaluator: EvaluatorConfig::default(),
+            mrafc: MrafcConfig::default(),
+            selector: SelectorConfig {
+                hysteresis: self.selector.hysteresis,
+                min_dwell: self.selector.dwell,
+                ..SelectorConfig::default()
+            },
+        }
+    }
+
     /// The starting gains.
     pub fn gains(&self) -> Gains {
         Gains::from_array([self.kp, self.ki, self.kd])
@@ -470,6 +509,7 @@ pub struct ServoLaw {
     channels: Vec<Channel>,
     loop_: OneStepLoop,
     control: ControlMode,
+    site: SupervisionSite,
     period: TimeDelta,
     schedule: Vec<(u64, Gains)>,
     next_change: usize,
@@ -521,16 +561,7 @@ impl ServoLaw {
             correction_limit: section.mrfc_limit.unwrap_or(f64::INFINITY),
             ..MrfcConfig::default()
         };
-        let supervision = SupervisionConfig {
-            extractor: ExtractorConfig::default(),
-            evaluator: EvaluatorConfig::default(),
-            mrafc: MrafcConfig::default(),
-            selector: SelectorConfig {
-                hysteresis: section.selector.hysteresis,
-                min_dwell: section.selector.dwell,
-                ..SelectorConfig::default()
-            },
-        };
+        let supervision = section.supervision_config();
         let mut schedule = Vec::with_capacity(section.schedule.len());
         for (index, change) in section.schedule.iter().enumerate() {
             crate::servo::check_gains(&change.gains())
@@ -568,6 +599,7 @@ impl ServoLaw {
             channels,
             loop_: OneStepLoop::new(references, period, HISTORY),
             control,
+            site: section.supervision,
             period,
             schedule,
             next_change: 0,
@@ -631,6 +663,22 @@ impl ServoLaw {
                 });
             }
         }
+        if self.site == SupervisionSite::Remote {
+            for (i, channel) in self.channels.iter().enumerate() {
+                list.push(ParameterInfo {
+                    name: if n == 1 {
+                        "mrfc".to_owned()
+                    } else {
+                        format!("mrfc[{i}]")
+                    },
+                    description: "MRFC in front of the servo: 1 engaged, 0 not (the remote supervisor's mode switch)",
+                    value: f64::from(u8::from(channel.supervision.active() == Mode::Mrfc)),
+                    min: 0.0,
+                    max: 1.0,
+                    integer: true,
+                });
+            }
+        }
         list
     }
 }
@@ -688,6 +736,7 @@ impl ControlLaw for ServoLaw {
         let now = RefTime::from_nanos(self.period.saturating_mul(k as i64).as_nanos());
         let channels = &mut self.channels;
         let counters = &mut self.counters;
+        let local = self.site == SupervisionSite::Local;
         self.loop_.tick(k, |c, r, y| {
             let ch = &mut channels[c];
             if !ch.started {
@@ -696,9 +745,10 @@ impl ControlLaw for ServoLaw {
             }
             let y_m = ch.model.handle_reference(r);
             ch.y_m = y_m;
-            if let Some(decision) = ch
-                .supervision
-                .handle_sample(now, r, y_m, y, ch.servo.gains())
+            if local
+                && let Some(decision) = ch
+                    .supervision
+                    .handle_sample(now, r, y_m, y, ch.servo.gains())
             {
                 counters.steps += 1;
                 if let Some(gains) = decision.gains
@@ -796,8 +846,32 @@ impl ControlLaw for ServoLaw {
         let list = self.gain_parameters();
         let info = checked("servo", &list, name, value)?;
         let index = list.iter().position(|p| p.name == info.name).unwrap_or(0);
-        let (c, which) = (index / 3, index % 3);
         let k = self.loop_.last_tick().unwrap_or(0);
+        let gain_count = 3 * self.channels.len();
+        if index >= gain_count {
+            let c = index - gain_count;
+            let mode = if value >= 0.5 { Mode::Mrfc } else { Mode::AllOff };
+            let now = RefTime::from_nanos(self.period.saturating_mul(k as i64).as_nanos());
+            let channel = &mut self.channels[c];
+            if channel.supervision.active() == mode {
+                return Ok(());
+            }
+            if let Some(safety) = &mut channel.safety
+                && let Err(refusal) = safety.check_mode(mode)
+            {
+                tracing::warn!(k, channel = c, mode = mode.name(), %refusal, "Mode switch refused");
+                return Err(ParameterError::Rejected {
+                    name: name.to_owned(),
+                    value,
+                    reason: refusal.to_string(),
+                });
+            }
+            if channel.try_mode(mode, now, k, c) {
+                self.counters.mode_switches += 1;
+            }
+            return Ok(());
+        }
+        let (c, which) = (index / 3, index % 3);
         let channel = &mut self.channels[c];
         let mut gains = channel.servo.gains().as_array();
         gains[which] = value;
@@ -1040,5 +1114,45 @@ mod tests {
         }
         // Both integrate the 5 mm error; MRFC adds 12 F(ε, Δε) > 0 to the command.
         assert!(u_mrfc > u_pid + 1.0, "{u_mrfc} {u_pid}");
+    }
+
+    #[test]
+    fn a_remote_supervision_decides_nothing_here_and_switches_mrfc_by_parameter() {
+        let section = ServoSection {
+            supervision: SupervisionSite::Remote,
+            safety: Some(SafetySection {
+                error_limit: Some(0.5),
+                latch: TimeDelta::from_millis(50),
+                ..SafetySection::default()
+            }),
+            ..one_channel()
+        };
+        let mut local = supervised(ControlMode::Mrafc, one_channel());
+        let mut l = supervised(ControlMode::Mrafc, section);
+        let names: Vec<String> = l.parameters().into_iter().map(|p| p.name).collect();
+        assert_eq!(names, ["kp", "ki", "kd", "mrfc"]);
+        assert!(!local.parameters().iter().any(|p| p.name == "mrfc"));
+        l.set_parameter("mrfc", 1.0).unwrap();
+        assert_eq!(l.mode(0), Some(Mode::Mrfc));
+        assert!(l.set_parameter("mrfc", 0.5).is_err());
+        l.set_parameter("mrfc", 0.0).unwrap();
+        assert_eq!(l.mode(0), Some(Mode::AllOff));
+        // A plant that follows the model 1 mm short: the local supervision measures steps, the
+        // remote one's law measures none; past 0.5 mm the envelope falls back and latches.
+        let mut model = ReferenceModel::new(5.0, 0.91, H).unwrap();
+        model.reset(0.0);
+        for k in 0..2500u64 {
+            let y = 0.8 * model.handle_reference(5.0);
+            for law in [&mut local, &mut l] {
+                law.handle_sample(k, &[y]).unwrap();
+                law.tick(k).unwrap();
+            }
+        }
+        assert_eq!(l.supervised_counters().steps, 0);
+        assert_eq!(l.supervised_counters().safety.fallbacks, 1);
+        let e = l.set_parameter("mrfc", 1.0).unwrap_err().to_string();
+        assert!(e.contains("mrfc"), "{e}");
+        assert_eq!(l.mode(0), Some(Mode::AllOff));
+        assert!(local.supervised_counters().steps >= 1);
     }
 }

@@ -12,8 +12,8 @@
 //! current step's window, because MRAFC must never learn from a response recorded under MRFC
 //! (the thesis: its attributes would be those of the adapted loop, not of the servo).
 //!
-//! The core does not know where it runs: today on the controller node, inside the servo law;
-//! the same core can run in a separate process fed over the network.
+//! The core does not know where it runs: on the controller node, inside the servo law, or in
+//! the remote supervisor ([`crate::remote`]), fed with the controller's ticks over the network.
 
 use ncs_protocol::time::{RefTime, TimeDelta};
 
@@ -125,6 +125,10 @@ pub struct Decision {
     pub gains: Option<Gains>,
     /// Why MRAFC changed nothing, when it ran.
     pub outcome: Option<Outcome>,
+    /// Whether the step was evaluated: `false` when the caller marked its window broken
+    /// ([`Supervision::mark_window_broken`]); the selector and MRAFC then did not run, the
+    /// mode stays the one in force and no gains are proposed.
+    pub evaluated: bool,
 }
 
 /// What the supervision counted.
@@ -136,6 +140,8 @@ pub struct SupervisionCounters {
     pub mrafc: MrafcCounters,
     /// The selector's counters.
     pub selector: SelectorCounters,
+    /// Steps measured but not evaluated: their window was marked broken.
+    pub skipped: u64,
 }
 
 /// The supervisory layer of one servo channel. See the module docs.
@@ -149,7 +155,9 @@ pub struct Supervision {
     selector: Selector,
     active: Mode,
     mrfc_in_window: bool,
+    window_broken: bool,
     steps: u64,
+    skipped: u64,
 }
 
 impl Supervision {
@@ -171,7 +179,9 @@ impl Supervision {
             selector: Selector::new(config.selector, active, now)?,
             active,
             mrfc_in_window: active == Mode::Mrfc,
+            window_broken: false,
             steps: 0,
+            skipped: 0,
         })
     }
 
@@ -196,7 +206,21 @@ impl Supervision {
             steps: self.steps,
             mrafc: self.mrafc.counters(),
             selector: self.selector.counters(),
+            skipped: self.skipped,
         }
+    }
+
+    /// The history of the current step's window has a hole the caller could not fill (lost
+    /// samples beyond its bound): the step that ends it is measured but not evaluated, so
+    /// neither the selector nor MRAFC acts on a broken response.
+    pub fn mark_window_broken(&mut self) {
+        self.window_broken = true;
+    }
+
+    /// MRFC ran at a sample of the current window although the mode in force says otherwise
+    /// (a remote supervisor's switch not yet applied): MRAFC will not learn from this step.
+    pub fn note_mrfc_in_window(&mut self) {
+        self.mrfc_in_window = true;
     }
 
     /// One servo period at `now`: the reference `r`, the reference model's output `y_m`, the
@@ -218,6 +242,19 @@ impl Supervision {
         } else {
             self.active
         };
+        if std::mem::take(&mut self.window_broken) {
+            self.skipped += 1;
+            self.mrfc_in_window = self.active == Mode::Mrfc;
+            return Some(Decision {
+                record,
+                indices,
+                mode_during,
+                mode: self.active,
+                gains: None,
+                outcome: None,
+                evaluated: false,
+            });
+        }
         let mode = match self.control {
             ControlMode::Auto => self.selector.handle_indices(now, &indices).mode,
             ControlMode::Pid => Mode::AllOff,
@@ -244,6 +281,7 @@ impl Supervision {
             mode,
             gains,
             outcome,
+            evaluated: true,
         })
     }
 

@@ -49,6 +49,7 @@ mod plant;
 mod queue;
 mod seeds;
 mod sensor;
+mod supervisor;
 pub(crate) mod traces;
 
 use std::collections::BTreeMap;
@@ -65,6 +66,7 @@ use serde::Serialize;
 
 pub use clocks::{ClockPath, ErrorStats, NodeClockReport, client_config};
 pub use network::PathReport;
+pub use supervisor::SupervisorReport;
 
 use actuator::ActuatorShell;
 use clocks::{ClockEvent, ClockSync};
@@ -73,6 +75,7 @@ use network::{Delivery, PacketKind, Path as NetPath};
 use plant::PlantShell;
 use queue::EventQueue;
 use sensor::SensorShell;
+use supervisor::SupervisorShell;
 use traces::PacketRow;
 
 /// A DAQ request and its reply (the shells talk to plant-sim over a local socket): the plant
@@ -179,6 +182,9 @@ pub struct RunSummary {
     pub controller_silent_ticks: u64,
     /// End-stop contacts of the plant.
     pub stroke_limit_faults: u64,
+    /// The supervisor node and its link, when it ran (`supervision = "remote"`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub supervisor: Option<SupervisorReport>,
     /// `network-trace.csv`, if it could not be written to the end (a full disk); absent when
     /// it was.
     #[serde(skip_serializing_if = "Vec::is_empty")]
@@ -225,6 +231,10 @@ enum Event {
 enum Dir {
     Up,
     Down,
+    /// Controller to supervisor node.
+    ToSupervisor,
+    /// Supervisor node to controller.
+    FromSupervisor,
 }
 
 /// The whole simulated loop.
@@ -242,6 +252,7 @@ struct Engine {
     sensor: SensorShell,
     controller: ControllerShell,
     actuator: ActuatorShell,
+    supervisor: Option<SupervisorShell>,
     uplink: NetPath,
     downlink: NetPath,
     buf: Vec<u8>,
@@ -342,6 +353,7 @@ impl Engine {
 
         let uplink = NetPath::new("uplink", &exp.network.uplink, seed, epoch)?;
         let downlink = NetPath::new("downlink", &exp.network.downlink, seed, epoch)?;
+        let supervisor = SupervisorShell::new(exp, epoch)?;
         let mut truth = vec![None; steps as usize + 1];
         if let Some(first) = truth.first_mut() {
             *first = Some(plant.node.grid().plant().true_outputs().to_vec());
@@ -359,6 +371,7 @@ impl Engine {
             sensor,
             controller,
             actuator,
+            supervisor,
             uplink,
             downlink,
             buf: vec![0; ncs_protocol::BUFFER_LEN],
@@ -435,12 +448,15 @@ impl Engine {
             Event::ActuatorTick { k } => self.actuator_tick(t, k),
             Event::ActuatorWrite { inputs } => self.actuator_write(t, &inputs),
             Event::Send { dir, kind, payload } => {
-                let polls = self.path(dir).send(t, kind, payload);
-                self.queue_polls(dir, polls);
+                if let Some(path) = self.path(dir) {
+                    let polls = path.send(t, kind, payload);
+                    self.queue_polls(dir, polls);
+                }
             }
             Event::SensorReceive { payload } => self.sensor_receive(t, &payload),
             Event::LinkPoll { dir, stage } => {
-                let (deliveries, polls) = self.path(dir).poll(stage, t);
+                let Some(path) = self.path(dir) else { return };
+                let (deliveries, polls) = path.poll(stage, t);
                 self.queue_polls(dir, polls);
                 for delivery in deliveries {
                     self.deliver(dir, delivery);
@@ -449,10 +465,12 @@ impl Engine {
         }
     }
 
-    fn path(&mut self, dir: Dir) -> &mut NetPath {
+    fn path(&mut self, dir: Dir) -> Option<&mut NetPath> {
         match dir {
-            Dir::Up => &mut self.uplink,
-            Dir::Down => &mut self.downlink,
+            Dir::Up => Some(&mut self.uplink),
+            Dir::Down => Some(&mut self.downlink),
+            Dir::ToSupervisor => self.supervisor.as_mut().map(|s| &mut s.to_supervisor),
+            Dir::FromSupervisor => self.supervisor.as_mut().map(|s| &mut s.to_controller),
         }
     }
 
@@ -468,6 +486,8 @@ impl Engine {
         match dir {
             Dir::Up => self.controller_receive(&delivery),
             Dir::Down => self.actuator_receive(delivery),
+            Dir::ToSupervisor => self.supervisor_receive(&delivery),
+            Dir::FromSupervisor => self.supervisor_change_arrives(&delivery),
         }
     }
 
@@ -511,10 +531,12 @@ impl Engine {
             sensor,
             mut controller,
             actuator,
+            supervisor,
             uplink,
             downlink,
             ..
         } = self;
+        let supervisor = supervisor.map(SupervisorShell::finish);
         let plant_stats = plant.finish(realtime.clone());
         let stroke_limit_faults = plant_stats.plant.stroke_limit_faults;
         write_json(ncs_shell::plant::STATS_FILE, &plant_stats)?;
@@ -565,6 +587,7 @@ impl Engine {
             actuator_underruns,
             controller_silent_ticks,
             stroke_limit_faults,
+            supervisor,
             traces_incomplete,
         };
         write_json(TESTBED_STATS_FILE, &summary)?;

@@ -143,6 +143,7 @@ impl Engine {
             },
         );
         controller.trace.write(&controller.row);
+        self.supervisor_after_tick(t);
         self.schedule_controller(k + 1);
     }
 

@@ -25,6 +25,8 @@ pub(crate) enum PacketKind {
     SensorSample,
     ActuatorReport,
     ControlSequence,
+    ServoReport,
+    ParameterChange,
 }
 
 impl PacketKind {
@@ -33,6 +35,8 @@ impl PacketKind {
             PacketKind::SensorSample => "sensor-sample",
             PacketKind::ActuatorReport => "actuator-report",
             PacketKind::ControlSequence => "control-sequence",
+            PacketKind::ServoReport => "servo-report",
+            PacketKind::ParameterChange => "parameter-change",
         }
     }
 }
