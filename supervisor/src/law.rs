@@ -1137,11 +1137,11 @@ mod tests {
         assert!(l.set_parameter("mrfc", 0.5).is_err());
         l.set_parameter("mrfc", 0.0).unwrap();
         assert_eq!(l.mode(0), Some(Mode::AllOff));
-        // A plant that follows the model 1 mm short: the local supervision measures steps, the
+        // A plant at 80 % of the model: the local supervision measures the 30 s window, the
         // remote one's law measures none; past 0.5 mm the envelope falls back and latches.
         let mut model = ReferenceModel::new(5.0, 0.91, H).unwrap();
         model.reset(0.0);
-        for k in 0..2500u64 {
+        for k in 0..6100u64 {
             let y = 0.8 * model.handle_reference(5.0);
             for law in [&mut local, &mut l] {
                 law.handle_sample(k, &[y]).unwrap();
