@@ -31,13 +31,13 @@
 pub mod clock;
 pub mod error;
 pub mod network;
-pub mod supervisor;
 pub mod nodes;
 pub mod overrides;
 pub mod realtime;
 pub mod run;
 pub mod schema;
 mod sections;
+pub mod supervisor;
 pub mod units;
 
 use std::path::{Path, PathBuf};
@@ -48,11 +48,11 @@ use serde::{Deserialize, Serialize};
 pub use clock::{ClockSection, ResyncPolicy, SimulatedClock};
 pub use error::{ConfigError, EXIT_CONFIG, Problem};
 pub use network::{Effective, NetworkSection, PathConfig, RelayBounds};
-pub use supervisor::SupervisorSection;
 pub use nodes::{NodeAddress, NodeConfig, NodesSection, Role, Target};
 pub use overrides::{Override, OverrideError};
 pub use realtime::RealtimeSection;
 pub use run::RunSection;
+pub use supervisor::SupervisorSection;
 
 /// A whole experiment file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]

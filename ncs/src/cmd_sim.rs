@@ -228,6 +228,7 @@ fn direct_link() -> Result<NetworkSection, String> {
     let link: ncs_experiment::PathConfig = toml::from_str(path).map_err(|e| e.to_string())?;
     Ok(NetworkSection {
         uplink: link.clone(),
+        supervisor: link.clone(),
         downlink: link,
         relay: Default::default(),
     })

@@ -746,9 +746,9 @@ impl ControlLaw for ServoLaw {
             let y_m = ch.model.handle_reference(r);
             ch.y_m = y_m;
             if local
-                && let Some(decision) = ch
-                    .supervision
-                    .handle_sample(now, r, y_m, y, ch.servo.gains())
+                && let Some(decision) =
+                    ch.supervision
+                        .handle_sample(now, r, y_m, y, ch.servo.gains())
             {
                 counters.steps += 1;
                 if let Some(gains) = decision.gains
@@ -850,7 +850,11 @@ impl ControlLaw for ServoLaw {
         let gain_count = 3 * self.channels.len();
         if index >= gain_count {
             let c = index - gain_count;
-            let mode = if value >= 0.5 { Mode::Mrfc } else { Mode::AllOff };
+            let mode = if value >= 0.5 {
+                Mode::Mrfc
+            } else {
+                Mode::AllOff
+            };
             let now = RefTime::from_nanos(self.period.saturating_mul(k as i64).as_nanos());
             let channel = &mut self.channels[c];
             if channel.supervision.active() == mode {

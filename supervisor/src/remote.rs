@@ -40,9 +40,7 @@ use crate::law::ServoSection;
 use crate::reference_model::{ReferenceModel, ReferenceModelError};
 use crate::selector::Mode;
 use crate::servo::{GAIN_NAMES, Gains};
-use crate::supervision::{
-    ControlMode, Decision, Supervision, SupervisionConfig, SupervisionError,
-};
+use crate::supervision::{ControlMode, Decision, Supervision, SupervisionConfig, SupervisionError};
 
 /// One channel of a servo tick, as the controller reports it.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -403,9 +401,8 @@ impl RemoteSupervisor {
             return;
         }
         let mode_changes = decision.mode != ch.desired;
-        let mrfc =
-            (mode_changes && (decision.mode == Mode::Mrfc || ch.desired == Mode::Mrfc))
-                .then_some(decision.mode == Mode::Mrfc);
+        let mrfc = (mode_changes && (decision.mode == Mode::Mrfc || ch.desired == Mode::Mrfc))
+            .then_some(decision.mode == Mode::Mrfc);
         ch.desired = decision.mode;
         ch.supervision.set_active(decision.mode, now);
         if decision.gains.is_none() && mrfc.is_none() {
@@ -654,7 +651,10 @@ mod tests {
         }
         let late = shuffled.remove(3001);
         shuffled.insert(3005, late);
-        let in_order = drive(&mut remote(ControlMode::Mrafc, TimeDelta::from_millis(25)), &recorded.reports);
+        let in_order = drive(
+            &mut remote(ControlMode::Mrafc, TimeDelta::from_millis(25)),
+            &recorded.reports,
+        );
         let mut sup = remote(ControlMode::Mrafc, TimeDelta::from_millis(25));
         let got = drive(&mut sup, &shuffled);
         let gains = |r: &Recorded| r.gains.iter().map(|(_, g)| *g).collect::<Vec<_>>();

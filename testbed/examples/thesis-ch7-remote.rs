@@ -92,11 +92,11 @@ fn run(config: &str, seed: u64, lossy: bool, out: &Path) -> Result<Row, String> 
     let file = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../configs")
         .join(format!("{config}.toml"));
-    let mut overrides = vec![Override::parse(&format!("run.seed={seed}")).map_err(|e| e.to_string())?];
+    let mut overrides =
+        vec![Override::parse(&format!("run.seed={seed}")).map_err(|e| e.to_string())?];
     if lossy {
-        overrides.push(
-            Override::parse("network.supervisor.loss=\"20%\"").map_err(|e| e.to_string())?,
-        );
+        overrides
+            .push(Override::parse("network.supervisor.loss=\"20%\"").map_err(|e| e.to_string())?);
     }
     let exp = Experiment::load_with_overrides(&file, &overrides).map_err(|e| e.to_string())?;
     let dir = out.join(format!(
@@ -184,8 +184,16 @@ fn main() -> ExitCode {
     for mode in ["auto", "mrafc"] {
         let variants = [
             ("local", format!("thesis-ch7-{mode}"), false),
-            ("remote, default network", format!("thesis-ch7-remote-{mode}"), false),
-            ("remote, 20 % loss each way", format!("thesis-ch7-remote-{mode}"), true),
+            (
+                "remote, default network",
+                format!("thesis-ch7-remote-{mode}"),
+                false,
+            ),
+            (
+                "remote, 20 % loss each way",
+                format!("thesis-ch7-remote-{mode}"),
+                true,
+            ),
         ];
         for (label, config, lossy) in variants {
             let mut rows = Vec::new();

@@ -65,7 +65,12 @@ fn a_remote_run_is_deterministic_and_its_decisions_arrive() {
     assert_eq!(s.refused, 0, "{:?}", s.core);
     // The local supervision of the same file decides nothing in a remote run.
     let local = load("thesis-ch7-mrafc", &[]);
-    assert!(engine::run(&local, scratch("local").path()).unwrap().supervisor.is_none());
+    assert!(
+        engine::run(&local, scratch("local").path())
+            .unwrap()
+            .supervisor
+            .is_none()
+    );
 }
 
 /// 50 s: the steps after the first detuning, where control mode 3's selector acts.
