@@ -26,7 +26,9 @@
 //! Loss on the way back: each decision is an intent per channel (gains, MRFC on or off). Once
 //! sent, the reports say whether it is in force; while they do not, it is sent again every
 //! `resend` ticks, at most `retries` times, then dropped (the safety layer refused it, or fell
-//! back). While an intent is pending the supervision keeps the decided mode as the one in
+//! back). A decision sent again was not in force for the start of the step it was made for
+//! (a gain set's parameters travel one by one, so part of it may have run): that step's window
+//! is marked broken, and MRAFC and the selector do not act on the mixed response. While an intent is pending the supervision keeps the decided mode as the one in
 //! force; otherwise it follows the reports: MRFC engaged in a report is MRFC in force, so
 //! MRAFC never learns from a response recorded under MRFC even when the engagement was not
 //! its own.
@@ -443,6 +445,8 @@ impl RemoteSupervisor {
                     intent.retries_left -= 1;
                     intent.next_send = k + self.resend_ticks;
                     ch.intent = Some(intent);
+                    // The step's response so far ran under what the decision replaced.
+                    ch.supervision.mark_window_broken();
                     self.counters.resends += 1;
                     self.send(c, &intent);
                 }
@@ -692,7 +696,11 @@ mod tests {
             .filter(|r| r.k % 3 != 1)
             .cloned()
             .collect();
-        let mut sup = remote(ControlMode::Mrafc, TimeDelta::ZERO);
+        // (The recorded history cannot show gains that differ from its own: no resends.)
+        let mut config = RemoteConfig::new(1, ControlMode::Mrafc, H);
+        config.reorder = TimeDelta::ZERO;
+        config.resend = TimeDelta::from_millis(3_600_000);
+        let mut sup = RemoteSupervisor::new(config).unwrap();
         let got = drive(&mut sup, &thinned);
         assert_eq!(sup.counters().steps_skipped, 0);
         assert_eq!(sup.counters().missing_ticks, 2000);
@@ -710,9 +718,13 @@ mod tests {
             r.channels[0].gains = before;
         }
         let tail = stale.last().unwrap().k;
-        for k in tail + 1..tail + 400 {
+        // Then the next step at tick 2000 closes the window the decision was for.
+        for k in tail + 1..2100 {
             let mut r = stale[tail as usize].clone();
             r.k = k;
+            if k >= 2000 {
+                r.channels[0].r = 5.0;
+            }
             stale.push(r);
         }
         let mut sup = remote(ControlMode::Mrafc, TimeDelta::ZERO);
@@ -721,6 +733,7 @@ mod tests {
         assert_eq!(ks, [k0, k0 + 60, k0 + 120, k0 + 180]);
         let c = sup.counters();
         assert_eq!((c.resends, c.abandoned, c.confirmed), (3, 1, 0));
+        assert_eq!(c.steps_skipped, 1, "the step the decision was for");
         // Reports that show them at once: confirmed, sent once.
         let mut sup = remote(ControlMode::Mrafc, TimeDelta::ZERO);
         drive(&mut sup, &recorded.reports);
