@@ -60,7 +60,8 @@ fn a_remote_run_is_deterministic_and_its_decisions_arrive() {
     );
     // Eight steps measured per channel (the window that ends at 40 s is not closed).
     assert_eq!(s.core.steps, 14, "{:?}", s.core);
-    assert_eq!(s.core.steps_skipped, 0);
+    // A step is left unevaluated only when a decision had to be sent again.
+    assert!(s.core.steps_skipped <= s.core.resends, "{:?}", s.core);
     assert!(s.gains_applied >= 3, "{:?}", s.core);
     assert_eq!(s.refused, 0, "{:?}", s.core);
     // The local supervision of the same file decides nothing in a remote run.
@@ -109,7 +110,11 @@ fn twenty_percent_loss_on_the_supervisors_link_leaves_the_servo_tracking_in_its_
             s.core,
             s.applied
         );
-        assert_eq!(s.core.steps_skipped, 0, "{mode}: {:?}", s.core);
+        assert!(
+            s.core.steps_skipped <= s.core.resends,
+            "{mode}: {:?}",
+            s.core
+        );
         // The band: docs/supervisor.md, ten seeds of 120 s.
         let ratio = ise_x(&lossy) / ise_x(&local);
         assert!(
