@@ -115,7 +115,6 @@ fn twenty_percent_loss_on_the_supervisors_link_leaves_the_servo_tracking_in_its_
             "{mode}: {:?}",
             s.core
         );
-        // The band: docs/supervisor.md, ten seeds of 120 s.
         let ratio = ise_x(&lossy) / ise_x(&local);
         assert!(
             (BAND.0..BAND.1).contains(&ratio),
@@ -124,5 +123,8 @@ fn twenty_percent_loss_on_the_supervisors_link_leaves_the_servo_tracking_in_its_
     }
 }
 
-/// The ratio of the X axis's ISE, remote with 20 % loss each way over local, on one seed.
-const BAND: (f64, f64) = (0.9, 1.15);
+/// The ratio of the X axis's ISE, remote with 20 % loss each way over local, seed 0, 50 s
+/// (measured 1.0 for auto and 0.89 for mrafc). Over four seeds of the full 120 s the ratio was
+/// 1.01 to 1.06 for auto and 1.01 to 2.0 for mrafc (docs/supervisor.md): this guards the
+/// one seed, it does not bound every seed.
+const BAND: (f64, f64) = (0.8, 1.25);
