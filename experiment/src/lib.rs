@@ -37,6 +37,7 @@ pub mod realtime;
 pub mod run;
 pub mod schema;
 mod sections;
+pub mod supervisor;
 pub mod units;
 
 use std::path::{Path, PathBuf};
@@ -51,6 +52,7 @@ pub use nodes::{NodeAddress, NodeConfig, NodesSection, Role, Target};
 pub use overrides::{Override, OverrideError};
 pub use realtime::RealtimeSection;
 pub use run::RunSection;
+pub use supervisor::SupervisorSection;
 
 /// A whole experiment file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -81,6 +83,9 @@ pub struct Experiment {
     /// `[network]`: the impairments of each direction (netem-relay).
     #[serde(default)]
     pub network: NetworkSection,
+    /// `[supervisor]`: the supervisor node (`[controller.servo] supervision = "remote"`).
+    #[serde(default)]
+    pub supervisor: SupervisorSection,
     /// `[hinf]`: the robust H-infinity design problem (`ncs design hinf FILE`); optional.
     #[serde(default)]
     pub hinf: Option<ncs_control::hinf::HinfDesignConfig>,
@@ -174,6 +179,10 @@ impl Experiment {
             .network
             .downlink
             .apply_per_direction("downlink", &mut problems);
+        experiment
+            .network
+            .supervisor
+            .apply_per_direction("supervisor", &mut problems);
         problems.extend(experiment.resolve_hinf_gains(&file));
         problems.extend(experiment.resolve_explicit_tree(&file));
         problems.extend(experiment.check());
@@ -296,6 +305,7 @@ impl Experiment {
         sections::check_controller(self, &mut problems);
         sections::check_actuator(self, &mut problems);
         self.network.check(&mut problems);
+        self.supervisor.check(&mut problems);
         self.realtime.check(self.run.period, &mut problems);
         problems
     }

@@ -166,6 +166,7 @@ impl Engine {
             sample.lateness = lateness;
             telemetry.push(sample);
         }
+        self.supervisor_after_tick(t);
         self.schedule_controller(k + 1);
     }
 
