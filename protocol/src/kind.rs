@@ -4,8 +4,8 @@
 //! kind it was decoding).
 //!
 //! Kinds are grouped by the high nibble (0x0_ the control loop, 0x1_ clock synchronisation,
-//! 0x2_ run control, 0x3_ monitoring) so that a packet dump can be read at a glance; the values are part of the
-//! wire format and never reused.
+//! 0x2_ run control and supervisory commands, 0x3_ monitoring) so that a packet dump can be
+//! read at a glance; the values are part of the wire format and never reused.
 
 use serde::Serialize;
 
@@ -25,19 +25,25 @@ pub enum MessageKind {
     ClockReply = 0x11,
     /// [`crate::messages::RunControl`], supervisor to every node.
     RunControl = 0x20,
+    /// [`crate::messages::Command`], supervisor to controller.
+    Command = 0x21,
+    /// [`crate::messages::CommandAck`], controller to supervisor.
+    CommandAck = 0x22,
     /// [`crate::messages::Telemetry`], a node to the web service (its monitor).
     Telemetry = 0x30,
 }
 
 impl MessageKind {
     /// Every kind, in wire order.
-    pub const ALL: [MessageKind; 7] = [
+    pub const ALL: [MessageKind; 9] = [
         MessageKind::SensorSample,
         MessageKind::ControlSequence,
         MessageKind::ActuatorReport,
         MessageKind::ClockRequest,
         MessageKind::ClockReply,
         MessageKind::RunControl,
+        MessageKind::Command,
+        MessageKind::CommandAck,
         MessageKind::Telemetry,
     ];
 
@@ -55,6 +61,8 @@ impl MessageKind {
             MessageKind::ClockRequest => "clock-request",
             MessageKind::ClockReply => "clock-reply",
             MessageKind::RunControl => "run-control",
+            MessageKind::Command => "command",
+            MessageKind::CommandAck => "command-ack",
             MessageKind::Telemetry => "telemetry",
         }
     }

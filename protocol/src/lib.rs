@@ -50,8 +50,8 @@ pub use codec::{
 pub use counters::DropCounters;
 pub use error::{DecodeError, EncodeError};
 pub use messages::{
-    ActuatorCounters, ActuatorReport, AppliedSource, ClockReply, ClockRequest, ControlSequence,
-    Message, NodeHealth, PlanView, RelayedReport, RunControl, SensorSample, Telemetry,
-    TelemetryPoint,
+    ActuatorCounters, ActuatorReport, AppliedSource, ClockReply, ClockRequest, Command, CommandAck,
+    CommandAction, CommandOutcome, ControlSequence, Message, NodeHealth, PlanView, RelayedReport,
+    RunControl, SensorSample, Telemetry, TelemetryPoint,
 };
 pub use seq::SeqNum;

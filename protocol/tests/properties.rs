@@ -170,8 +170,40 @@ fn telemetry() -> impl Strategy<Value = Message> {
         })
 }
 
+fn command() -> impl Strategy<Value = Message> {
+    use ncs_protocol::CommandAction;
+    let action = prop_oneof![
+        ("[a-z_\\[\\]0-9]{0,32}", finite())
+            .prop_map(|(name, value)| CommandAction::SetParameter { name, value }),
+        (0u8..=4).prop_map(|mode| CommandAction::SetControlMode { mode }),
+        "[a-z-]{0,32}".prop_map(|strategy| CommandAction::SetLaw { strategy }),
+        prop::collection::vec(finite(), 1..=16)
+            .prop_map(|values| CommandAction::SetReference { values }),
+        Just(CommandAction::Rearm),
+    ];
+    (any::<u32>(), action).prop_map(|(id, action)| ncs_protocol::Command { id, action }.into())
+}
+
+fn command_ack() -> impl Strategy<Value = Message> {
+    use ncs_protocol::CommandOutcome;
+    let outcome = prop_oneof![
+        Just(CommandOutcome::Applied),
+        "\\PC{0,40}".prop_map(CommandOutcome::refused),
+    ];
+    (any::<u32>(), any::<Option<u64>>(), outcome).prop_map(|(id, effective_tick, outcome)| {
+        ncs_protocol::CommandAck {
+            id,
+            effective_tick,
+            outcome,
+        }
+        .into()
+    })
+}
+
 fn message() -> impl Strategy<Value = Message> {
     prop_oneof![
+        command(),
+        command_ack(),
         telemetry(),
         sensor_sample(),
         control_sequence(),

@@ -29,8 +29,9 @@ use ncs_protocol::node_id::{CLOCK_SERVER, PROBE, SUPERVISOR};
 use ncs_protocol::time::{LocalTime, RefTime, TimeDelta};
 use ncs_protocol::wire::{FLAG_TAG, HEADER_LEN, MAX_PACKET_LEN, TAG_LEN};
 use ncs_protocol::{
-    ActuatorCounters, ActuatorReport, AppliedSource, ClockReply, ClockRequest, ControlSequence,
-    Envelope, Key, Message, RunControl, SensorSample, SeqNum, decode_packet, encode_packet,
+    ActuatorCounters, ActuatorReport, AppliedSource, ClockReply, ClockRequest, CommandAck,
+    CommandAction, CommandOutcome, ControlSequence, Envelope, Key, Message, RunControl,
+    SensorSample, SeqNum, decode_packet, encode_packet,
 };
 use pcap_file::DataLink;
 use pcap_file::pcap::{PcapHeader, PcapPacket, PcapWriter};
@@ -343,6 +344,59 @@ fn ncs_fields(case: Case, envelope: &Envelope, message: &Message, tagged: bool) 
                     .absent(L, &["ncsp.run.epoch", "ncsp.run.period"])
             }
         },
+        Message::Command(m) => {
+            let case = case.field(L, "ncsp.command.id", vec![t(m.id)]);
+            let all = [
+                "ncsp.command.name",
+                "ncsp.command.value",
+                "ncsp.command.mode",
+                "ncsp.command.strategy",
+                "ncsp.command.references",
+                "ncsp.command.reference",
+            ];
+            let (index, shown): (u32, Vec<&str>) = match &m.action {
+                CommandAction::SetParameter { .. } => (0, vec![all[0], all[1]]),
+                CommandAction::SetControlMode { .. } => (1, vec![all[2]]),
+                CommandAction::SetLaw { .. } => (2, vec![all[3]]),
+                CommandAction::SetReference { .. } => (3, vec![all[4], all[5]]),
+                CommandAction::Rearm => (4, vec![]),
+            };
+            let absent: Vec<&'static str> =
+                all.into_iter().filter(|f| !shown.contains(f)).collect();
+            let case = case
+                .field(L, "ncsp.command.action", vec![t(index)])
+                .absent(L, &absent);
+            match &m.action {
+                CommandAction::SetParameter { name, value } => case
+                    .field(L, "ncsp.command.name", vec![t(name)])
+                    .field(L, "ncsp.command.value", f64s(&[*value])),
+                CommandAction::SetControlMode { mode } => {
+                    case.field(L, "ncsp.command.mode", vec![t(mode)])
+                }
+                CommandAction::SetLaw { strategy } => {
+                    case.field(L, "ncsp.command.strategy", vec![t(strategy)])
+                }
+                CommandAction::SetReference { values } => case
+                    .field(L, "ncsp.command.references", vec![t(values.len())])
+                    .field(L, "ncsp.command.reference", f64s(values)),
+                CommandAction::Rearm => case,
+            }
+        }
+        Message::CommandAck(m) => {
+            let case = case.field(L, "ncsp.ack.id", vec![t(m.id)]);
+            let case = match m.effective_tick {
+                Some(k) => case.field(L, "ncsp.ack.effective_tick", vec![t(k)]),
+                None => case.absent(L, &["ncsp.ack.effective_tick"]),
+            };
+            match &m.outcome {
+                CommandOutcome::Applied => case
+                    .field(L, "ncsp.ack.outcome", vec![t(0)])
+                    .absent(L, &["ncsp.ack.reason"]),
+                CommandOutcome::Refused { reason } => case
+                    .field(L, "ncsp.ack.outcome", vec![t(1)])
+                    .field(L, "ncsp.ack.reason", vec![t(reason)]),
+            }
+        }
         Message::Telemetry(m) => {
             let epoch = m.epoch.as_nanos();
             let ks: Vec<Want> = m.points.iter().map(|p| t(p.k)).collect();
@@ -607,6 +661,57 @@ fn ncs_cases() -> Vec<Case> {
             envelope(SUPERVISOR, 1 + i as u16, 2 + i as u32, H),
             command.into(),
             if i % 2 == 0 { Some(&KEY) } else { None },
+        ));
+    }
+    // Supervisory commands to the controller, every action, and their acknowledgements.
+    for (i, action) in [
+        CommandAction::SetParameter {
+            name: "kp[1]".into(),
+            value: -0.125,
+        },
+        CommandAction::SetControlMode { mode: 4 },
+        CommandAction::SetLaw {
+            strategy: "gpc-ncs".into(),
+        },
+        CommandAction::SetReference {
+            values: vec![12.5, -3.0],
+        },
+        CommandAction::Rearm,
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        cases.push(ncs_case(
+            &format!("command {}", action.name()),
+            envelope(SUPERVISOR, 3, 40 + i as u32, H),
+            ncs_protocol::Command {
+                id: 200_000 + i as u32,
+                action,
+            }
+            .into(),
+            if i % 2 == 0 { Some(&KEY) } else { None },
+        ));
+    }
+    for (i, (effective_tick, outcome)) in [
+        (Some(u64::MAX), CommandOutcome::Applied),
+        (
+            None,
+            CommandOutcome::refused("kp = 99: expected a finite value from 0 to 10"),
+        ),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        cases.push(ncs_case(
+            &format!("command ack {i}"),
+            envelope(3, SUPERVISOR, 50 + i as u32, H),
+            CommandAck {
+                id: 7 + i as u32,
+                effective_tick,
+                outcome,
+            }
+            .into(),
+            Some(&KEY),
         ));
     }
     // Telemetry from the controller to the supervisor (the web service).

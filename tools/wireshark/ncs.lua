@@ -51,12 +51,16 @@ local KIND_NAMES = {
     [0x10] = "ClockRequest",
     [0x11] = "ClockReply",
     [0x20] = "RunControl",
+    [0x21] = "Command",
+    [0x22] = "CommandAck",
     [0x30] = "Telemetry",
 }
 -- ncs_protocol::node_id
 local NODE_NAMES = { [0] = "clock server", [0xFFFE] = "supervisor", [0xFFFF] = "probe" }
 local SOURCE_NAMES = { [0] = "FreshSlot", [1] = "Hold", [2] = "Fallback", [3] = "Safe" }
 local COMMAND_NAMES = { [0] = "Start", [1] = "Stop", [2] = "Hold", [3] = "EmergencyStop", [4] = "Resume" }
+local ACTION_NAMES = { [0] = "SetParameter", [1] = "SetControlMode", [2] = "SetLaw", [3] = "SetReference", [4] = "Rearm" }
+local OUTCOME_NAMES = { [0] = "Applied", [1] = "Refused" }
 local DAQ_REQUEST_NAMES = { [0] = "Describe", [1] = "ReadOutputs", [2] = "WriteInputs" }
 local DAQ_REPLY_NAMES = { [0] = "Description", [1] = "Outputs", [2] = "Written", [3] = "Refused" }
 local DAQ_REFUSAL_NAMES = { [0] = "InputCount", [1] = "NonFiniteInput" }
@@ -130,6 +134,19 @@ local F = {
     command = ProtoField.uint32("ncsp.run.command", "Command", base.DEC, COMMAND_NAMES),
     epoch = ProtoField.int64("ncsp.run.epoch", "Epoch, step 0 (reference, ns)", base.DEC),
     period = ProtoField.int64("ncsp.run.period", "Period (ns)", base.DEC),
+    -- Command / CommandAck
+    cmd_id = ProtoField.uint32("ncsp.command.id", "Command id", base.DEC),
+    cmd_action = ProtoField.uint32("ncsp.command.action", "Action", base.DEC, ACTION_NAMES),
+    cmd_name = ProtoField.string("ncsp.command.name", "Parameter"),
+    cmd_value = ProtoField.double("ncsp.command.value", "Value"),
+    cmd_mode = ProtoField.uint8("ncsp.command.mode", "Control mode", base.DEC),
+    cmd_strategy = ProtoField.string("ncsp.command.strategy", "Strategy"),
+    cmd_reference = ProtoField.uint64("ncsp.command.references", "Set-points", base.DEC),
+    cmd_reference_value = ProtoField.double("ncsp.command.reference", "Set-point"),
+    ack_id = ProtoField.uint32("ncsp.ack.id", "Command id", base.DEC),
+    ack_tick = ProtoField.uint64("ncsp.ack.effective_tick", "Effective tick", base.DEC),
+    ack_outcome = ProtoField.uint32("ncsp.ack.outcome", "Outcome", base.DEC, OUTCOME_NAMES),
+    ack_reason = ProtoField.string("ncsp.ack.reason", "Reason"),
     -- Telemetry
     tm_epoch_offset = ProtoField.int64("ncsp.telemetry.epoch_offset", "Epoch, offset from send time (ns)", base.DEC),
     tm_epoch = ProtoField.int64("ncsp.telemetry.epoch", "Epoch, step 0 (reference, ns)", base.DEC),
@@ -706,6 +723,88 @@ local function body_telemetry(c, tree, header_time)
     return string.format("law %s, %d points, lost %s/%s", law, count, tostring(sl), tostring(pl))
 end
 
+-- A postcard str of at most `max` bytes of UTF-8, as the Rust `BodyReader::str` reads it.
+local function add_str(c, tree, field, pf, max)
+    local start = c.pos
+    local n, lr = c:varint(field, 64)
+    if n > UInt64(max) then
+        fail(c.state, string.format("field %s has %s elements, at most %d allowed", field, tostring(n), max), lr)
+    end
+    local len = n:tonumber()
+    if c:remaining() < len then c:truncated(field, start) end
+    if len == 0 then
+        tree:add(pf, lr, "")
+        return ""
+    end
+    local range = c.tvb(c.pos, len)
+    c.pos = c.pos + len
+    local raw = range:raw()
+    if valid_utf8(raw) then
+        tree:add(pf, range, raw)
+        return raw
+    end
+    local shown = raw:gsub("[\128-\255]", function(ch) return string.format("\\x%02x", ch:byte()) end)
+    tree:add(pf, range, shown)
+    c:invalid(field, start)
+end
+
+local function body_command(c, tree)
+    local id, idr = c:varint("id", 32)
+    tree:add(F.cmd_id, idr, id:tonumber())
+    local start = c.pos
+    local action, ar = c:varint("action", 32)
+    if action > UInt64(4) then c:invalid("action", start) end
+    local index = action:tonumber()
+    tree:add(F.cmd_action, ar, index)
+    local detail = ""
+    if index == 0 then
+        local name = add_str(c, tree, "name", F.cmd_name, 32)
+        local v, vr = c:f64("value")
+        local item = tree:add(F.cmd_value, vr, v)
+        if not is_finite(v) then
+            item:append_text(" (refused: the value must be finite)")
+            flag(c.state, "non-finite value in field value at index 0", item, E.non_finite)
+        end
+        detail = " " .. name .. "=" .. fmt_f64(v)
+    elseif index == 1 then
+        local mode_start = c.pos
+        local mode, mr = c:u8("mode")
+        tree:add(F.cmd_mode, mr, mode)
+        if mode > 4 then c:invalid("mode", mode_start) end
+        detail = " " .. tostring(mode)
+    elseif index == 2 then
+        detail = " " .. add_str(c, tree, "strategy", F.cmd_strategy, 32)
+    elseif index == 3 then
+        local count, n, nr = c:f64_len("values", 16)
+        tree:add(F.cmd_reference, nr, n)
+        local values = add_f64_values(c, tree, "values", F.cmd_reference_value, count, 0, "set-points")
+        if count == 0 then c:invalid("values", nr:offset()) end
+        detail = " [" .. f64_list_text(values) .. "]"
+    end
+    return string.format("#%d %s%s", id:tonumber(), ACTION_NAMES[index], detail)
+end
+
+local function body_command_ack(c, tree)
+    local id, idr = c:varint("id", 32)
+    tree:add(F.ack_id, idr, id:tonumber())
+    local has_tick, _ = c:option("effective_tick")
+    local tick_text = "none"
+    if has_tick then
+        local k, kr = c:varint("effective_tick", 64)
+        tree:add(F.ack_tick, kr, k)
+        tick_text = tostring(k)
+    end
+    local start = c.pos
+    local outcome, orr = c:varint("outcome", 32)
+    if outcome > UInt64(1) then c:invalid("outcome", start) end
+    tree:add(F.ack_outcome, orr, outcome:tonumber())
+    if outcome:tonumber() == 1 then
+        local reason = add_str(c, tree, "reason", F.ack_reason, 120)
+        return string.format("#%d Refused: %s", id:tonumber(), reason)
+    end
+    return string.format("#%d Applied from tick %s", id:tonumber(), tick_text)
+end
+
 local BODIES = {
     [0x01] = body_sensor,
     [0x02] = body_plan,
@@ -713,6 +812,8 @@ local BODIES = {
     [0x10] = body_clock_request,
     [0x11] = body_clock_reply,
     [0x20] = body_run_control,
+    [0x21] = body_command,
+    [0x22] = body_command_ack,
     [0x30] = body_telemetry,
 }
 

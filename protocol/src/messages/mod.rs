@@ -9,6 +9,8 @@
 mod actuator_report;
 mod clock_reply;
 mod clock_request;
+mod command;
+mod command_ack;
 mod control_sequence;
 mod run_control;
 mod sensor_sample;
@@ -17,6 +19,10 @@ mod telemetry;
 pub use actuator_report::{ActuatorCounters, ActuatorReport, AppliedSource};
 pub use clock_reply::ClockReply;
 pub use clock_request::ClockRequest;
+pub use command::{
+    Command, CommandAction, MAX_CONTROL_MODE, MAX_PARAMETER_NAME_LEN, MAX_STRATEGY_LEN,
+};
+pub use command_ack::{CommandAck, CommandOutcome, MAX_REASON_LEN};
 pub use control_sequence::{ControlSequence, PlanView};
 pub use run_control::RunControl;
 pub use sensor_sample::{RelayedReport, SensorSample};
@@ -56,6 +62,10 @@ pub enum Message {
     ClockReply(ClockReply),
     /// Supervisor to nodes.
     RunControl(RunControl),
+    /// Supervisor to controller.
+    Command(Command),
+    /// Controller to supervisor.
+    CommandAck(CommandAck),
     /// A node to the web service.
     Telemetry(Telemetry),
 }
@@ -70,6 +80,8 @@ impl Message {
             Message::ClockRequest(_) => MessageKind::ClockRequest,
             Message::ClockReply(_) => MessageKind::ClockReply,
             Message::RunControl(_) => MessageKind::RunControl,
+            Message::Command(_) => MessageKind::Command,
+            Message::CommandAck(_) => MessageKind::CommandAck,
             Message::Telemetry(_) => MessageKind::Telemetry,
         }
     }
@@ -89,6 +101,8 @@ impl Message {
             Message::ClockRequest(m) => m.emit_body(out, overhead),
             Message::ClockReply(m) => m.emit_body(header_time, out, overhead),
             Message::RunControl(m) => m.emit_body(out, overhead),
+            Message::Command(m) => m.emit_body(out, overhead),
+            Message::CommandAck(m) => m.emit_body(out, overhead),
             Message::Telemetry(m) => m.emit_body(header_time, out, overhead),
         }
     }
@@ -115,6 +129,8 @@ impl Message {
                 Message::ClockReply(ClockReply::parse_body(&mut r, header_time)?)
             }
             MessageKind::RunControl => Message::RunControl(RunControl::parse_body(&mut r)?),
+            MessageKind::Command => Message::Command(Command::parse_body(&mut r)?),
+            MessageKind::CommandAck => Message::CommandAck(CommandAck::parse_body(&mut r)?),
             MessageKind::Telemetry => {
                 Message::Telemetry(Telemetry::parse_body(&mut r, header_time)?)
             }
@@ -140,6 +156,8 @@ impl_from!(
     ClockRequest,
     ClockReply,
     RunControl,
+    Command,
+    CommandAck,
     Telemetry
 );
 

@@ -44,6 +44,8 @@ fn kind_name(message: &Message) -> &'static str {
         Message::ClockRequest(_) => "clock-request",
         Message::ClockReply(_) => "clock-reply",
         Message::RunControl(_) => "run-control",
+        Message::Command(_) => "command",
+        Message::CommandAck(_) => "command-ack",
         Message::Telemetry(_) => "telemetry",
     }
 }
