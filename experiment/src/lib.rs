@@ -203,6 +203,21 @@ impl Experiment {
         self.nodes.routes(role, config, self.actuator.report_to)
     }
 
+    /// The codec of the run's supervisor (node id
+    /// [`ncs_protocol::node_id::SUPERVISOR`], the web service): the run id, `key` and the
+    /// supervisor's routes ([`nodes::NodesSection::supervisor_routes`]).
+    pub fn supervisor_codec_config(&self, key: Option<&ncs_protocol::Key>) -> CodecConfig {
+        let config = CodecConfig::new(
+            ncs_protocol::node_id::SUPERVISOR,
+            self.run.effective_run_id(),
+        );
+        let config = match key {
+            Some(key) => config.with_key(key.clone()),
+            None => config,
+        };
+        self.nodes.supervisor_routes(config)
+    }
+
     /// The pre-shared key of `[nodes] key-file`, a relative path taken from the experiment
     /// file's directory (`experiment_path`), as every node and tool resolves it; `None` when
     /// the file names no key. The error says which file and why (unreadable, readable by

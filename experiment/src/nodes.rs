@@ -215,12 +215,28 @@ impl NodesSection {
             }
             Role::Controller => config
                 .sending(MessageKind::ControlSequence, id(Role::Actuator))
+                .sending(MessageKind::CommandAck, node_id::SUPERVISOR)
                 .accepting(MessageKind::SensorSample, id(Role::Sensor))
-                .accepting(MessageKind::ActuatorReport, id(Role::Actuator)),
+                .accepting(MessageKind::ActuatorReport, id(Role::Actuator))
+                .accepting(MessageKind::Command, node_id::SUPERVISOR),
             Role::Actuator => config
                 .sending(MessageKind::ActuatorReport, id(reports_to))
                 .accepting(MessageKind::ControlSequence, id(Role::Controller)),
         }
+    }
+}
+
+impl NodesSection {
+    /// The routes of the supervisor's codec (the web service): commands go to the controller,
+    /// whose acknowledgements and telemetry (and the actuator's telemetry) it takes, from
+    /// them only.
+    pub fn supervisor_routes(&self, config: CodecConfig) -> CodecConfig {
+        let controller = self.node(Role::Controller).id;
+        config
+            .sending(MessageKind::Command, controller)
+            .accepting(MessageKind::CommandAck, controller)
+            .accepting(MessageKind::Telemetry, controller)
+            .accepting(MessageKind::Telemetry, self.node(Role::Actuator).id)
     }
 }
 

@@ -93,3 +93,71 @@ fn destinations_are_written_role_equals_address() {
         assert!(error.contains("ROLE=ADDR"), "{bad}: {error}");
     }
 }
+
+#[test]
+fn commands_reach_the_controller_only_from_the_supervisor_and_acks_only_the_supervisor() {
+    use ncs_protocol::time::RefTime;
+    use ncs_protocol::{
+        BUFFER_LEN, Codec, CodecConfig, Command, CommandAck, CommandAction, CommandOutcome,
+        DecodeError, Key, Message,
+    };
+    let exp = Experiment::from_toml_str(RUN, "t.toml").unwrap();
+    let key = Key::from_bytes([7; 32]);
+    let now = RefTime::from_nanos(1_000_000_000);
+    let mut buf = [0u8; BUFFER_LEN];
+    let command = Message::Command(Command {
+        id: 1,
+        action: CommandAction::Rearm,
+    });
+    let controller_id = exp.nodes.node(Role::Controller).id;
+    let run_id = exp.codec_config(Role::Controller, None).run_id;
+
+    let mut controller = Codec::new(exp.codec_config(Role::Controller, Some(&key)));
+    let mut supervisor = Codec::new(exp.supervisor_codec_config(Some(&key)));
+    let bytes = supervisor.encode(&command, now, &mut buf).unwrap().to_vec();
+    assert_eq!(controller.decode(&bytes, now).unwrap().message, command);
+
+    // The sensor's id with the run's key: refused by the route.
+    let mut sensor = Codec::new(exp.codec_config(Role::Sensor, Some(&key)));
+    let forged = sensor
+        .encode_to(&command, controller_id, now, &mut buf)
+        .unwrap()
+        .to_vec();
+    assert!(matches!(
+        controller.decode(&forged, now),
+        Err(DecodeError::UnexpectedSender { .. })
+    ));
+    // The supervisor's id without a tag, at a controller that has the key.
+    let mut untagged = Codec::new(exp.supervisor_codec_config(None));
+    let bytes = untagged.encode(&command, now, &mut buf).unwrap().to_vec();
+    assert_eq!(controller.decode(&bytes, now), Err(DecodeError::MissingTag));
+
+    // The acknowledgement goes to the supervisor, which takes it from the controller only.
+    let ack = Message::CommandAck(CommandAck {
+        id: 1,
+        effective_tick: Some(3),
+        outcome: CommandOutcome::Applied,
+    });
+    let bytes = controller.encode(&ack, now, &mut buf).unwrap().to_vec();
+    assert_eq!(supervisor.decode(&bytes, now).unwrap().message, ack);
+    let mut actuator = Codec::new(exp.codec_config(Role::Actuator, Some(&key)));
+    let forged = actuator
+        .encode_to(&ack, node_id::SUPERVISOR, now, &mut buf)
+        .unwrap()
+        .to_vec();
+    assert!(matches!(
+        supervisor.decode(&forged, now),
+        Err(DecodeError::UnexpectedSender { .. })
+    ));
+    // Nobody else takes commands: the actuator refuses one even from the supervisor.
+    let mut to_actuator =
+        Codec::new(CodecConfig::new(node_id::SUPERVISOR, run_id).with_key(key.clone()));
+    let bytes = to_actuator
+        .encode_to(&command, exp.nodes.node(Role::Actuator).id, now, &mut buf)
+        .unwrap()
+        .to_vec();
+    assert!(matches!(
+        actuator.decode(&bytes, now),
+        Err(DecodeError::UnexpectedSender { .. })
+    ));
+}
