@@ -354,6 +354,25 @@ pub trait ControlLaw: fmt::Debug + Send {
         Ok(false)
     }
 
+    /// The operator puts control mode `mode` in force (the thesis's `controlMode`: 0 the PID
+    /// servo, 1 MRFC, 2 MRAFC, 3 automatic switching; 4, GPC, is a change of law the node
+    /// makes). `Err` with the reason when the law has no such mode or its safety layer refuses
+    /// it; nothing changes then.
+    fn handle_control_mode(&mut self, mode: u8) -> Result<(), String> {
+        Err(format!(
+            "{} has no control mode {mode} (modes 0 to 3 are the servo's)",
+            self.name()
+        ))
+    }
+
+    /// The operator replaces the configured reference by the constant set-points `values`,
+    /// one per output, from the next tick on. `Err` with the reason when the law does not
+    /// take set-points at run time, or `values` is not one finite value per output; nothing
+    /// changes then.
+    fn handle_set_reference(&mut self, _values: &[f64]) -> Result<(), String> {
+        Err(format!("{} takes no set-point at run time", self.name()))
+    }
+
     /// The parameters that may change at run time, with their values and ranges.
     fn parameters(&self) -> Vec<ParameterInfo>;
 

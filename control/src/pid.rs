@@ -365,6 +365,10 @@ impl ControlLaw for PidLaw {
         self.gain_parameters()
     }
 
+    fn handle_set_reference(&mut self, values: &[f64]) -> Result<(), String> {
+        self.channels.set_constant_references(values)
+    }
+
     fn set_parameter(&mut self, name: &str, value: f64) -> Result<(), ParameterError> {
         let list = self.gain_parameters();
         let info = checked("pid", &list, name, value)?;

@@ -788,6 +788,44 @@ impl ControlLaw for ServoLaw {
         Ok(rearmed)
     }
 
+    fn handle_control_mode(&mut self, mode: u8) -> Result<(), String> {
+        let control = ControlMode::from_code(mode).ok_or_else(|| {
+            format!(
+                "servo has no control mode {mode}: expected 0 to 3 (4, GPC, is a change of law)"
+            )
+        })?;
+        let initial = control.initial();
+        // Every channel's safety layer is asked first, so that a refusal changes no channel.
+        for (c, ch) in self.channels.iter_mut().enumerate() {
+            if ch.supervision.active() != initial
+                && let Some(safety) = &mut ch.safety
+            {
+                safety
+                    .check_mode(initial)
+                    .map_err(|refusal| format!("channel {c}: {refusal}"))?;
+            }
+        }
+        let k = self.loop_.last_tick().unwrap_or(0);
+        let now = RefTime::from_nanos(self.period.saturating_mul(k as i64).as_nanos());
+        for (c, ch) in self.channels.iter_mut().enumerate() {
+            ch.supervision.set_control_mode(control);
+            if ch.try_mode(initial, now, k, c) {
+                self.counters.mode_switches += 1;
+            }
+        }
+        self.control = control;
+        tracing::info!(
+            k,
+            control = control.name(),
+            "Control mode set by the operator"
+        );
+        Ok(())
+    }
+
+    fn handle_set_reference(&mut self, values: &[f64]) -> Result<(), String> {
+        self.loop_.set_constant_references(values)
+    }
+
     fn parameters(&self) -> Vec<ParameterInfo> {
         self.gain_parameters()
     }
@@ -1025,6 +1063,52 @@ mod tests {
         assert_eq!(l.handle_rearm(), Ok(true));
         assert_eq!(l.handle_rearm(), Ok(false));
         assert!(l.set_parameter("kp", 4.0).is_ok());
+    }
+
+    #[test]
+    fn the_operator_changes_the_control_mode_unless_the_fallback_is_latched() {
+        let mut section = one_channel();
+        section.safety = Some(SafetySection {
+            error_limit: Some(0.5),
+            latch: TimeDelta::from_millis(50),
+            ..SafetySection::default()
+        });
+        let mut l = supervised(ControlMode::Pid, section);
+        assert_eq!(l.mode(0), Some(Mode::AllOff));
+        l.handle_control_mode(1).unwrap();
+        assert_eq!(
+            (l.control_mode(), l.mode(0)),
+            (ControlMode::Mrfc, Some(Mode::Mrfc))
+        );
+        l.handle_control_mode(2).unwrap();
+        assert_eq!(l.mode(0), Some(Mode::Mrafc));
+        let e = l.handle_control_mode(4).unwrap_err();
+        assert!(e.contains("control mode 4"), "{e}");
+        assert_eq!(l.control_mode(), ControlMode::Mrafc);
+        // The plant stays at 0 mm while the model rises: the fallback latches ALL-OFF.
+        for k in 0..400 {
+            l.handle_sample(k, &[0.0]).unwrap();
+            l.tick(k).unwrap();
+        }
+        assert_eq!(l.mode(0), Some(Mode::AllOff));
+        let e = l.handle_control_mode(1).unwrap_err();
+        assert!(e.contains("channel 0"), "{e}");
+        assert_eq!(l.mode(0), Some(Mode::AllOff));
+        // ALL-OFF itself (the PID servo) is allowed while latched.
+        l.handle_control_mode(0).unwrap();
+        assert_eq!(l.control_mode(), ControlMode::Pid);
+    }
+
+    #[test]
+    fn a_set_point_replaces_the_configured_reference() {
+        let mut l = supervised(ControlMode::Pid, one_channel());
+        assert!(l.handle_set_reference(&[1.0, 2.0]).is_err());
+        assert!(l.handle_set_reference(&[f64::NAN]).is_err());
+        l.handle_set_reference(&[-3.0]).unwrap();
+        l.handle_sample(0, &[0.0]).unwrap();
+        // The I-PD's integral acts on the error r - y = -3 mm: the input goes negative.
+        let u = l.tick(0).unwrap().inputs[0];
+        assert!(u < 0.0, "{u}");
     }
 
     #[test]

@@ -180,6 +180,12 @@ impl Supervision {
         self.control
     }
 
+    /// The operator changes the control mode: from the next step on its decisions are
+    /// `control`'s (the caller puts `control.initial()` in force through its safety layer).
+    pub fn set_control_mode(&mut self, control: ControlMode) {
+        self.control = control;
+    }
+
     /// The servo period the supervision was built for.
     pub fn period(&self) -> TimeDelta {
         self.period
