@@ -17,6 +17,7 @@
 //! switches laws during a run (`[[controller.switch]]`) with a rate limit on the hand-over.
 #![forbid(unsafe_code)]
 
+pub mod command;
 pub mod config;
 pub mod kind;
 pub mod node;

@@ -8,8 +8,11 @@
 //! - [`ControllerNode::handle_datagram`]`(now, bytes)`: a received datagram, stamped with its
 //!   arrival in reference time. Sensor samples go to the strategy (`y(k)`), actuator reports
 //!   too (what was applied at a step, and the newest measured `tau_ca`), run-control commands
-//!   change the run state. Everything refused is counted by cause and returned as a
-//!   [`DropReason`]; nothing refused changes the strategy's state.
+//!   change the run state, supervisory commands (a parameter, the control mode, the law, the
+//!   set-points, a re-arm; [`crate::command`]) are applied or refused and acknowledged
+//!   ([`ControllerNode::poll_command_ack`] gives the acknowledgement to send back). Everything
+//!   refused is counted by cause and returned as a [`DropReason`]; nothing refused changes the
+//!   strategy's state.
 //! - [`ControllerNode::handle_tick`]`(k, now, out)`: tick `k` at `now`; writes the encoded
 //!   `ControlSequence` into `out` when there is one to send ([`TickOutcome::Send`]) and fills
 //!   the per-tick [`TickRecord`] for the trace.
@@ -55,14 +58,16 @@ use std::collections::VecDeque;
 use ncs_control::horizon::delay_steps;
 use ncs_control::law::{ControlLaw, SampleError, SentPlan};
 use ncs_control::reference::Reference;
+use ncs_protocol::messages::MAX_CONTROL_MODE;
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_protocol::wire::MessageKind;
 use ncs_protocol::{
-    Codec, CodecConfig, ControlSequence, DecodeError, DropCounters, EncodeError, Message,
-    RunControl, SensorSample,
+    Codec, CodecConfig, Command, CommandAck, CommandAction, ControlSequence, DecodeError,
+    DropCounters, EncodeError, Message, RunControl, SensorSample, node_id,
 };
 use serde::Serialize;
 
+use crate::command::{CommandLog, PENDING_ACKS, acknowledgement, strategy_named};
 use crate::config::{ConfigError, ControllerConfig, StrategyKind};
 use crate::record::TickRecord;
 pub use crate::run_state::RunState;
@@ -119,6 +124,16 @@ pub enum Handled {
     Report {
         /// The step it reports.
         step: u64,
+    },
+    /// A supervisory command was handled: applied or refused, with its acknowledgement
+    /// waiting in [`ControllerNode::poll_command_ack`].
+    Supervisory {
+        /// The command's id.
+        id: u32,
+        /// Whether it is (or, for a repeat, was) applied.
+        applied: bool,
+        /// A retransmission of a command already handled: answered again, not applied again.
+        repeated: bool,
     },
     /// A run-control command was applied; the state is now `state`.
     Command {
@@ -232,6 +247,14 @@ pub struct NodeCounters {
     pub law_switches: u64,
     /// Plan values cut by the hand-over rate limit after a switch.
     pub values_rate_limited: u64,
+    /// Supervisory commands applied (first copies).
+    pub supervisory_applied: u64,
+    /// Supervisory commands refused (first copies).
+    pub supervisory_refused: u64,
+    /// Retransmitted copies of commands already handled, answered again.
+    pub supervisory_repeated: u64,
+    /// Acknowledgements dropped because too many were waiting to be sent.
+    pub acks_dropped: u64,
 }
 
 /// Everything observable about the node (serde snapshot).
@@ -311,6 +334,9 @@ pub struct ControllerNode {
     actuator_view: Option<ActuatorView>,
     logged: u16,
     deferred: VecDeque<Deferred>,
+    last_tick: Option<u64>,
+    command_log: CommandLog,
+    pending_acks: VecDeque<CommandAck>,
 }
 
 /// What the newest actuator report said of the plans (for the telemetry's plan losses).
@@ -397,6 +423,9 @@ impl ControllerNode {
             actuator_view: None,
             logged: 0,
             deferred: VecDeque::with_capacity(MAX_DEFERRED),
+            last_tick: None,
+            command_log: CommandLog::default(),
+            pending_acks: VecDeque::with_capacity(PENDING_ACKS),
         })
     }
 
@@ -510,6 +539,12 @@ impl ControllerNode {
                     self.newest_report = None;
                     self.tau_ca = None;
                     self.deferred.clear();
+                    self.last_tick = None;
+                    self.references = self
+                        .config
+                        .reference
+                        .build(self.law.outputs(), self.period)
+                        .map_err(|_| refused("the configuration no longer builds"))?;
                 }
                 self.epoch = Some(epoch);
                 self.state = RunState::Running;
@@ -551,11 +586,124 @@ impl ControllerNode {
                 self.on_report(now, report.step, &report.applied, report.tau_ca)
             }
             Message::RunControl(command) => self.on_run_control(command),
+            Message::Command(command) => Ok(self.handle_command(now, command)),
             other => {
                 self.counters.unexpected_kind += 1;
                 Err(DropReason::UnexpectedKind(other.kind()))
             }
         }
+    }
+
+    /// The next acknowledgement to send, encoded into `out` (at least
+    /// [`ncs_protocol::BUFFER_LEN`] bytes) for the supervisor and stamped `now`: `out[..len]`
+    /// goes to the address the command came from. `None` when none is waiting. Call it after
+    /// every datagram [`ControllerNode::handle_datagram`] took.
+    pub fn poll_command_ack(
+        &mut self,
+        now: RefTime,
+        out: &mut [u8],
+    ) -> Option<Result<usize, EncodeError>> {
+        let ack = self.pending_acks.pop_front()?;
+        Some(
+            self.codec
+                .encode_to(&Message::CommandAck(ack), node_id::SUPERVISOR, now, out)
+                .map(<[u8]>::len),
+        )
+    }
+
+    /// A supervisory command (see [`crate::command`]): a repeat is answered with the stored
+    /// acknowledgement, a new one applied, counted and acknowledged.
+    fn handle_command(&mut self, now: RefTime, command: Command) -> Handled {
+        let id = command.id;
+        if let Some(ack) = self.command_log.find(id).cloned() {
+            self.counters.supervisory_repeated += 1;
+            let applied = ack.outcome.is_applied();
+            self.queue_ack(ack);
+            return Handled::Supervisory {
+                id,
+                applied,
+                repeated: true,
+            };
+        }
+        let action = command.action.name();
+        let result = self.apply_command(command.action);
+        let ack = acknowledgement(id, self.effective_tick(now), result);
+        let applied = ack.outcome.is_applied();
+        match &ack.outcome {
+            ncs_protocol::CommandOutcome::Applied => {
+                self.counters.supervisory_applied += 1;
+                tracing::info!(id, action, from = ?ack.effective_tick, "Command applied");
+            }
+            ncs_protocol::CommandOutcome::Refused { reason } => {
+                self.counters.supervisory_refused += 1;
+                tracing::warn!(id, action, %reason, "Command refused");
+            }
+        }
+        self.command_log.record(ack.clone());
+        self.queue_ack(ack);
+        Handled::Supervisory {
+            id,
+            applied,
+            repeated: false,
+        }
+    }
+
+    /// The first tick a command applied now is in force at: the tick after the last one
+    /// run, or the step due now before the first; `None` while the run does not tick.
+    fn effective_tick(&self, now: RefTime) -> Option<u64> {
+        if !self.is_live() {
+            return None;
+        }
+        Some(match self.last_tick {
+            Some(k) => k.saturating_add(1),
+            None => self
+                .current_step(now)
+                .map_or(0, |step| u64::try_from(step).unwrap_or(0)),
+        })
+    }
+
+    fn apply_command(&mut self, action: CommandAction) -> Result<(), String> {
+        match action {
+            CommandAction::SetParameter { name, value } => self
+                .law
+                .set_parameter(&name, value)
+                .map_err(|e| e.to_string()),
+            CommandAction::SetControlMode { mode } if mode == MAX_CONTROL_MODE => self
+                .switch_law(StrategyKind::GpcNcs)
+                .map_err(|e| format!("control mode {mode} (GPC): {e}")),
+            CommandAction::SetControlMode { mode } => self.law.handle_control_mode(mode),
+            CommandAction::SetLaw { strategy } => {
+                let strategy = strategy_named(&strategy)?;
+                self.switch_law(strategy).map_err(|e| e.to_string())
+            }
+            CommandAction::SetReference { values } => {
+                let p = self.law.outputs();
+                if values.len() != p {
+                    return Err(format!(
+                        "{} set-points for {p} outputs: expected one per output",
+                        values.len()
+                    ));
+                }
+                self.law.handle_set_reference(&values)?;
+                for (reference, &v) in self.references.iter_mut().zip(&values) {
+                    *reference = Reference::Constant(v);
+                }
+                Ok(())
+            }
+            CommandAction::Rearm => match self.law.handle_rearm() {
+                Ok(true) => Ok(()),
+                Ok(false) => Err("nothing to re-arm: no safety fallback is latched".into()),
+                Err(reason) => Err(reason),
+            },
+        }
+    }
+
+    fn queue_ack(&mut self, ack: CommandAck) {
+        if self.pending_acks.len() == PENDING_ACKS {
+            self.pending_acks.pop_front();
+            self.counters.acks_dropped += 1;
+        }
+        self.pending_acks.push_back(ack);
     }
 
     /// The step due at `now`, if the run has an epoch: `floor((now - epoch) / h)`.
@@ -849,6 +997,7 @@ impl ControllerNode {
             self.record.outcome = Silence::NotRunning.name();
             return TickOutcome::Silent(Silence::NotRunning);
         }
+        self.last_tick = Some(k);
         // While suspended the strategy still runs, so its histories stay in step with the
         // samples and with the actuator's reports of the held or safe input; only the sending
         // stops (the actuator refuses plans then).
