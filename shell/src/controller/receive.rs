@@ -8,6 +8,8 @@
 //! sample that arrives while a tick computes waits a few microseconds and is used from the
 //! next tick, exactly as if it had arrived just after the tick. Run-control commands that the
 //! core accepted are also signalled to the tick thread, which waits for `Start` on that signal.
+//! A supervisory command's acknowledgement goes back at once, from this socket, to the address
+//! the command came from, tagged by the core's codec like every packet.
 
 use std::sync::atomic::AtomicBool;
 use std::sync::mpsc::{SyncSender, TrySendError};
@@ -18,7 +20,9 @@ use ncs_runtime::socket::UdpEndpoint;
 use ncs_runtime::ticker::MappingHandle;
 use serde::Serialize;
 
-use crate::receive::{Flow, receive_until};
+use ncs_protocol::BUFFER_LEN;
+
+use crate::receive::{Datagram, Flow, receive_until};
 
 use controller_node::node::{ControllerNode, Handled, RunState};
 
@@ -32,6 +36,10 @@ pub struct ReceiveCounters {
     pub truncated: u64,
     /// Socket errors other than timeouts.
     pub socket_errors: u64,
+    /// Command acknowledgements sent.
+    pub acks_sent: u64,
+    /// Command acknowledgements that could not be encoded or sent.
+    pub acks_failed: u64,
 }
 
 /// How often the thread looks at the shutdown flag while the socket is quiet.
@@ -52,6 +60,7 @@ pub(crate) fn receive_loop(
     shutdown: Arc<AtomicBool>,
 ) -> ReceiveCounters {
     let mut counters = ReceiveCounters::default();
+    let mut ack = [0u8; BUFFER_LEN];
     receive_until(
         &endpoint,
         &time_base,
@@ -65,6 +74,15 @@ pub(crate) fn receive_loop(
                 return Flow::Continue;
             }
             let handled = lock(&node).handle_datagram(datagram.at_ref, datagram.bytes);
+            if matches!(handled, Ok(Handled::Supervisory { .. })) {
+                send_acks(
+                    &endpoint,
+                    &node,
+                    &datagram,
+                    &mut ack,
+                    (&mut counters.acks_sent, &mut counters.acks_failed),
+                );
+            }
             match handled {
                 // A full queue already holds a state change for the tick thread to see.
                 Ok(Handled::Command { state, .. }) => match commands.try_send(state) {
@@ -80,4 +98,31 @@ pub(crate) fn receive_loop(
         },
     );
     counters
+}
+
+/// Sends every acknowledgement the core has waiting to the sender of `datagram`.
+fn send_acks(
+    endpoint: &UdpEndpoint,
+    node: &Mutex<ControllerNode>,
+    datagram: &Datagram<'_>,
+    buf: &mut [u8],
+    (sent, failed): (&mut u64, &mut u64),
+) {
+    loop {
+        let encoded = lock(node).poll_command_ack(datagram.at_ref, buf);
+        match encoded {
+            None => return,
+            Some(Ok(len)) => match endpoint.send_to(&buf[..len], datagram.from) {
+                Ok(_) => *sent += 1,
+                Err(error) => {
+                    *failed += 1;
+                    tracing::warn!(%error, to = %datagram.from, "Command acknowledgement not sent");
+                }
+            },
+            Some(Err(error)) => {
+                *failed += 1;
+                tracing::warn!(%error, "Command acknowledgement not encoded");
+            }
+        }
+    }
 }
