@@ -87,6 +87,7 @@ async fn main() {
     let plant = PlantAccess {
         law: None,
         link: Some(link),
+        commands: None,
     };
     let app = App::new(
         store,

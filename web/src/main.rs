@@ -16,7 +16,7 @@ use clap::{Parser, Subcommand};
 use ncs_experiment::{Experiment, NodeAddress, Role, Target};
 use ncs_protocol::wire::MessageKind;
 use ncs_protocol::{CodecConfig, node_id};
-use ncs_web::plant::{CommandLink, LawInfo};
+use ncs_web::plant::{CommandClient, CommandLink, LawInfo};
 use ncs_web::service::{App, PlantAccess, ServiceConfig, SystemClock, serve};
 use ncs_web::store::Store;
 use ncs_web::telemetry::ReceiverConfig;
@@ -217,6 +217,12 @@ fn run_service(args: ServeArgs) -> anyhow::Result<()> {
         if !args.to.is_empty() {
             let key = exp.load_key(path).map_err(|e| anyhow::anyhow!("{e}"))?;
             let targets: Vec<Target> = args.to.iter().map(|&to| exp.nodes.target(to)).collect();
+            let controller = args.to.iter().find(|to| to.role == Role::Controller);
+            if let Some(to) = controller {
+                let client = CommandClient::new(&exp, key.as_ref(), to.address)
+                    .context("binding the supervisory-command socket")?;
+                plant.commands = Some(client);
+            }
             let link = CommandLink::new(exp.run.effective_run_id(), key, exp.run.period, targets)
                 .context("binding the supervisor's UDP socket")?;
             plant.link = Some(link);

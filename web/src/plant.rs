@@ -1,6 +1,6 @@
 //! The plant side of the web tier: the controller's law (to validate a parameter change
-//! against the law's own ranges before anything is sent) and the run-control link to the
-//! nodes.
+//! against the law's own ranges when no controller is attached), the run-control link to the
+//! nodes and the supervisory-command link to the controller ([`CommandClient`]).
 //!
 //! Main-state commands travel as the supervisor's run-control packets
 //! ([`ncs_shell::run_control::RunControlSender`]: from node id
@@ -8,16 +8,21 @@
 //! the same packets `ncs start` and `ncs send` give. Each goes out in `repeat` copies
 //! `spacing` apart (every run-control command is idempotent at its receiver). The nodes do not
 //! acknowledge run control, so what comes back to the user is what was handed to the kernel.
-//! The header timestamp is this host's `CLOCK_MONOTONIC`: like `ncs send`, the service must
+//! Supervisory commands (parameters, control mode, law, set-points, re-arm) are acknowledged:
+//! [`CommandClient`] retransmits each until the controller's answer arrives. The header timestamp is this host's `CLOCK_MONOTONIC`: like `ncs send`, the service must
 //! run on the reference node's host.
 
+use std::net::{SocketAddr, UdpSocket};
 use std::sync::Mutex;
 
 use controller_node::ControllerNode;
 use ncs_control::law::{ParameterError, ParameterInfo, checked};
 use ncs_experiment::{Experiment, Role, Target};
 use ncs_protocol::time::{RefTime, TimeDelta};
-use ncs_protocol::{CodecConfig, Key, Message, RunControl, SeqNum};
+use ncs_protocol::{
+    BUFFER_LEN, Codec, CodecConfig, Command, CommandAck, CommandAction, Key, Message, RunControl,
+    SeqNum,
+};
 use ncs_runtime::clock::{now_local, now_realtime_ns};
 use ncs_shell::run_control::{Delivery, RunControlSender};
 
@@ -140,5 +145,148 @@ impl CommandLink {
         sender
             .send(&Message::RunControl(message), self.repeat, self.spacing)
             .map_err(|e| format!("encoding the command: {e}"))
+    }
+}
+
+/// What became of a supervisory command sent by [`CommandClient::send`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct CommandReply {
+    /// The id the command was sent with.
+    pub id: u32,
+    /// Copies handed to the kernel.
+    pub copies: u32,
+    /// The controller's acknowledgement, if one arrived before the last copy's wait ended.
+    pub ack: Option<CommandAck>,
+}
+
+/// The supervisory-command link to the controller: [`Command`]s from the supervisor's node
+/// id, tagged with the run's key, on a socket of their own, where the controller's
+/// [`CommandAck`]s come back.
+///
+/// A command goes out, then again with the same id every `retry` until its acknowledgement
+/// arrives or `tries` copies have gone; the controller applies the first copy that reaches it
+/// and answers every copy ([`controller_node::command`]). Command ids start from the wall
+/// clock in milliseconds, so that a restarted service does not reuse the ids the controller
+/// still remembers.
+#[derive(Debug)]
+pub struct CommandClient {
+    state: Mutex<ClientState>,
+    controller: SocketAddr,
+    /// Time between copies.
+    pub retry: std::time::Duration,
+    /// Most copies of one command.
+    pub tries: u32,
+}
+
+#[derive(Debug)]
+struct ClientState {
+    socket: UdpSocket,
+    codec: Codec,
+    next_id: u32,
+}
+
+impl CommandClient {
+    /// A link to `exp`'s controller at `controller`, tagged with `key`.
+    pub fn new(
+        exp: &Experiment,
+        key: Option<&Key>,
+        controller: SocketAddr,
+    ) -> std::io::Result<CommandClient> {
+        let bind: SocketAddr = if controller.is_ipv4() {
+            (std::net::Ipv4Addr::UNSPECIFIED, 0).into()
+        } else {
+            (std::net::Ipv6Addr::UNSPECIFIED, 0).into()
+        };
+        let socket = UdpSocket::bind(bind)?;
+        let millis = (now_realtime_ns() / 1_000_000).max(0) as u64;
+        let codec = exp
+            .supervisor_codec_config(key)
+            .with_initial_seq(SeqNum((millis << 4) as u32));
+        Ok(CommandClient {
+            state: Mutex::new(ClientState {
+                socket,
+                codec: Codec::new(codec),
+                next_id: millis as u32,
+            }),
+            controller,
+            retry: std::time::Duration::from_millis(100),
+            tries: 5,
+        })
+    }
+
+    /// Where commands go.
+    pub fn controller(&self) -> SocketAddr {
+        self.controller
+    }
+
+    /// Sends `action` as a new command and waits for its acknowledgement (blocks for up to
+    /// `tries * retry`).
+    pub fn send(&self, action: CommandAction) -> Result<CommandReply, String> {
+        let mut state = self
+            .state
+            .lock()
+            .map_err(|_| "the command link is unusable after a panic".to_string())?;
+        let id = state.next_id;
+        state.next_id = state.next_id.wrapping_add(1);
+        let message = Message::Command(Command { id, action });
+        let mut out = [0u8; BUFFER_LEN];
+        let mut copies = 0;
+        let mut errors = Vec::new();
+        for _ in 0..self.tries {
+            let now = RefTime::from_nanos(now_local().as_nanos());
+            let len = state
+                .codec
+                .encode(&message, now, &mut out)
+                .map_err(|e| format!("encoding the command: {e}"))?
+                .len();
+            match state.socket.send_to(&out[..len], self.controller) {
+                Ok(_) => copies += 1,
+                Err(e) => errors.push(e.to_string()),
+            }
+            let wait_until = std::time::Instant::now() + self.retry;
+            if let Some(ack) = state.wait_for(id, wait_until) {
+                return Ok(CommandReply {
+                    id,
+                    copies,
+                    ack: Some(ack),
+                });
+            }
+        }
+        if copies == 0 {
+            return Err(format!("nothing could be sent: {}", errors.join("; ")));
+        }
+        Ok(CommandReply {
+            id,
+            copies,
+            ack: None,
+        })
+    }
+}
+
+impl ClientState {
+    /// The acknowledgement of command `id`, if it arrives before `until`; anything else that
+    /// arrives (late acknowledgements of earlier commands, packets the codec refuses) is
+    /// dropped.
+    fn wait_for(&mut self, id: u32, until: std::time::Instant) -> Option<CommandAck> {
+        let mut buf = [0u8; BUFFER_LEN];
+        loop {
+            let left = until.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() || self.socket.set_read_timeout(Some(left)).is_err() {
+                return None;
+            }
+            let Ok((len, from)) = self.socket.recv_from(&mut buf) else {
+                return None;
+            };
+            let now = RefTime::from_nanos(now_local().as_nanos());
+            match self.codec.decode(&buf[..len], now) {
+                Ok(received) => match received.message {
+                    Message::CommandAck(ack) if ack.id == id => return Some(ack),
+                    other => {
+                        tracing::debug!(kind = %other.kind(), %from, "Not the awaited acknowledgement")
+                    }
+                },
+                Err(error) => tracing::debug!(%error, %from, "Dropped packet on the command link"),
+            }
+        }
     }
 }

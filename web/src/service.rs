@@ -19,6 +19,9 @@ use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
+use ncs_protocol::messages::limits::MAX_OUTPUTS;
+use ncs_protocol::messages::{MAX_CONTROL_MODE, MAX_PARAMETER_NAME_LEN, MAX_STRATEGY_LEN};
+use ncs_protocol::{CommandAction, CommandOutcome};
 use ncs_web_core::{
     ClientId, CommandClass, DisconnectReason, Event, EventKind, Grant, Level, LoginLimiter,
     LoginLimits, Refusal, Supervisor, Time,
@@ -26,7 +29,7 @@ use ncs_web_core::{
 use serde::Deserialize;
 use serde_json::{Value, json};
 
-use crate::plant::{CommandLink, LawInfo, MainState};
+use crate::plant::{CommandClient, CommandLink, LawInfo, MainState};
 use crate::store::{Store, StoreError};
 use crate::telemetry::Hub;
 
@@ -108,6 +111,8 @@ pub struct PlantAccess {
     pub law: Option<LawInfo>,
     /// The run-control link, when node addresses were given.
     pub link: Option<CommandLink>,
+    /// The supervisory-command link to the controller, when its address was given.
+    pub commands: Option<CommandClient>,
 }
 
 #[derive(Debug, Clone)]
@@ -706,8 +711,8 @@ async fn extend_token(State(app): State<Arc<App>>, headers: HeaderMap) -> ApiRes
 }
 
 /// The commands `/api/command` knows.
-const COMMANDS: &str =
-    "start, stop, hold, resume, emergency-stop, set-parameter, set-law, set-reference";
+const COMMANDS: &str = "start, stop, hold, resume, emergency-stop, set-parameter, set-control-mode, set-law, \
+     set-reference, rearm";
 
 async fn command(State(app): State<Arc<App>>, headers: HeaderMap, body: Bytes) -> ApiResult {
     let now = app.clock.now();
@@ -724,9 +729,8 @@ async fn command(State(app): State<Arc<App>>, headers: HeaderMap, body: Bytes) -
         .to_string();
     let class = match name.as_str() {
         "emergency-stop" => Some(CommandClass::EmergencyStop),
-        "start" | "stop" | "hold" | "resume" | "set-parameter" | "set-law" | "set-reference" => {
-            Some(CommandClass::Control)
-        }
+        "start" | "stop" | "hold" | "resume" | "set-parameter" | "set-control-mode" | "set-law"
+        | "set-reference" | "rearm" => Some(CommandClass::Control),
         _ => None,
     };
     let Some(class) = class else {
@@ -744,10 +748,21 @@ async fn command(State(app): State<Arc<App>>, headers: HeaderMap, body: Bytes) -
         authorized?;
     }
     let outcome = execute(&app, &name, &request).await;
+    let acknowledged = |extra: Option<&Value>| {
+        extra.is_some_and(|body| body.get("acknowledged") == Some(&Value::Bool(true)))
+    };
     let (kind, detail) = match &outcome {
+        Ok((_, body)) if acknowledged(Some(body)) => ("command-applied", format!("{name}: {body}")),
         Ok((_, body)) => ("command-sent", format!("{name}: {body}")),
+        Err(e) if acknowledged(e.extra.as_ref()) => (
+            "command-refused-by-controller",
+            format!("{name}: {}", e.extra.as_ref().unwrap_or(&Value::Null)),
+        ),
         Err(e) if e.status == StatusCode::UNPROCESSABLE_ENTITY => {
             ("command-invalid", format!("{name}: {}", e.message))
+        }
+        Err(e) if e.status == StatusCode::GATEWAY_TIMEOUT => {
+            ("command-unacknowledged", format!("{name}: {}", e.message))
         }
         Err(e) => ("command-not-sent", format!("{name}: {}", e.message)),
     };
@@ -794,38 +809,138 @@ async fn execute(
             }),
         ));
     }
-    match name {
-        "set-parameter" => {
-            let parameter = request.get("name").and_then(Value::as_str);
-            let value = request.get("value").and_then(Value::as_f64);
-            let (Some(parameter), Some(value)) = (parameter, value) else {
-                return Err(ApiError::new(
-                    StatusCode::UNPROCESSABLE_ENTITY,
-                    "set-parameter needs \"name\" (a string) and \"value\" (a number)",
-                ));
-            };
-            let Some(law) = &app.plant.law else {
-                return Err(ApiError::new(
-                    StatusCode::SERVICE_UNAVAILABLE,
-                    "no controller law known: start the service with --experiment",
-                ));
-            };
-            law.check(parameter, value)
+    let action = supervisory_action(name, request)?;
+    let Some(client) = &app.plant.commands else {
+        // No controller to ask: a parameter is still checked against the configured law.
+        if let (CommandAction::SetParameter { name, value }, Some(law)) = (&action, &app.plant.law)
+        {
+            law.check(name, *value)
                 .map_err(|e| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()))?;
-            Err(ApiError::new(
-                StatusCode::NOT_IMPLEMENTED,
-                format!(
-                    "{parameter} = {value} is within {}'s range, but parameter changes do not \
-                     reach the controller yet (the protocol has no parameter message)",
-                    law.name
-                ),
-            ))
         }
-        _ => Err(ApiError::new(
-            StatusCode::NOT_IMPLEMENTED,
-            format!("{name} is not implemented yet"),
-        )),
+        return Err(ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "no controller attached: start the service with --experiment and \
+             --to controller=ADDR",
+        ));
+    };
+    let controller = client.controller();
+    let app = Arc::clone(app);
+    let reply = tokio::task::spawn_blocking(move || {
+        app.plant
+            .commands
+            .as_ref()
+            .map(|client| client.send(action))
+    })
+    .await
+    .map_err(ApiError::internal)?
+    .ok_or_else(|| ApiError::internal("the command link vanished"))?
+    .map_err(|e| ApiError::new(StatusCode::BAD_GATEWAY, e))?;
+    let Some(ack) = reply.ack else {
+        return Err(ApiError::new(
+            StatusCode::GATEWAY_TIMEOUT,
+            format!(
+                "the controller at {controller} did not acknowledge command {} ({} copies sent)",
+                reply.id, reply.copies
+            ),
+        )
+        .with(json!({ "command": name, "id": reply.id, "copies": reply.copies, "acknowledged": false })));
+    };
+    let (outcome, reason) = match &ack.outcome {
+        CommandOutcome::Applied => ("applied", None),
+        CommandOutcome::Refused { reason } => ("refused", Some(reason.clone())),
+    };
+    let body = json!({
+        "command": name,
+        "id": ack.id,
+        "copies": reply.copies,
+        "acknowledged": true,
+        "outcome": outcome,
+        "effective_tick": ack.effective_tick,
+        "reason": reason,
+    });
+    match reason {
+        None => Ok((StatusCode::OK, body)),
+        Some(reason) => Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            format!("{name} refused by the controller: {reason}"),
+        )
+        .with(body)),
     }
+}
+
+/// The supervisory command `name` of `request`, its fields checked (422 with what is
+/// expected otherwise).
+fn supervisory_action(name: &str, request: &Value) -> Result<CommandAction, ApiError> {
+    let invalid = |message: String| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, message);
+    let text = |field: &str, max: usize| -> Result<String, ApiError> {
+        match request.get(field).and_then(Value::as_str) {
+            Some(text) if !text.is_empty() && text.len() <= max => Ok(text.to_string()),
+            _ => Err(invalid(format!(
+                "{name} needs \"{field}\": a string of 1 to {max} bytes"
+            ))),
+        }
+    };
+    Ok(match name {
+        "set-parameter" => {
+            let parameter = text("name", MAX_PARAMETER_NAME_LEN);
+            let value = request.get("value").and_then(Value::as_f64);
+            let (Ok(parameter), Some(value)) = (parameter, value) else {
+                return Err(invalid(format!(
+                    "set-parameter needs \"name\" (a string of 1 to {MAX_PARAMETER_NAME_LEN} \
+                     bytes) and \"value\" (a number)"
+                )));
+            };
+            CommandAction::SetParameter {
+                name: parameter,
+                value,
+            }
+        }
+        "set-control-mode" => {
+            let mode = request.get("mode").and_then(Value::as_u64);
+            match mode.and_then(|m| u8::try_from(m).ok()) {
+                Some(mode) if mode <= MAX_CONTROL_MODE => CommandAction::SetControlMode { mode },
+                _ => {
+                    return Err(invalid(format!(
+                        "set-control-mode needs \"mode\": 0 to {MAX_CONTROL_MODE} (0 PID servo, \
+                         1 MRFC, 2 MRAFC, 3 automatic switching, 4 GPC), got {}",
+                        request.get("mode").unwrap_or(&Value::Null)
+                    )));
+                }
+            }
+        }
+        "set-law" => {
+            let strategy = text("strategy", MAX_STRATEGY_LEN)?;
+            controller_node::command::strategy_named(&strategy)
+                .map_err(|e| invalid(format!("set-law: {e}")))?;
+            CommandAction::SetLaw { strategy }
+        }
+        "set-reference" => {
+            let expected = || {
+                invalid(format!(
+                    "set-reference needs \"values\": 1 to {MAX_OUTPUTS} numbers, one per output"
+                ))
+            };
+            let values: Vec<f64> = request
+                .get("values")
+                .and_then(Value::as_array)
+                .ok_or_else(expected)?
+                .iter()
+                .map(Value::as_f64)
+                .collect::<Option<_>>()
+                .ok_or_else(expected)?;
+            if values.is_empty() || values.len() > MAX_OUTPUTS {
+                return Err(expected());
+            }
+            CommandAction::SetReference { values }
+        }
+        "rearm" => CommandAction::Rearm,
+        _ => {
+            return Err(ApiError::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                format!("command {name:?}: expected one of {COMMANDS}"),
+            ));
+        }
+    })
 }
 
 async fn bookings(State(app): State<Arc<App>>, headers: HeaderMap) -> ApiResult {

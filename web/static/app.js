@@ -265,8 +265,10 @@ function renderLaw(law, level) {
     $('law-name').textContent = 'No controller law known (the service runs without an experiment file).';
     table.hidden = true;
     form.hidden = true;
+    $('mode-form').hidden = true;
     return;
   }
+  $('mode-form').hidden = false;
   $('law-name').textContent = 'Law: ' + law.name;
   const rows = law.parameters.map((p) => {
     const tr = document.createElement('tr');
@@ -322,6 +324,12 @@ async function tokenAction(method, path, what, done) {
 async function sendCommand(name, extra) {
   try {
     const { data } = await api('POST', '/api/command', Object.assign({ command: name }, extra));
+    if (data.outcome) {
+      say(name + ': acknowledged by the controller, applied from tick ' +
+        (data.effective_tick === null ? '(none: the run is not ticking)' : data.effective_tick) +
+        ' (' + data.copies + ' cop' + (data.copies === 1 ? 'y' : 'ies') + ' sent)', 'ok');
+      return;
+    }
     const failed = data.failed && data.failed.length ? '; not sent: ' + data.failed.join('; ') : '';
     say(name + ': sent ' + data.sent + ' datagram' + (data.sent === 1 ? '' : 's') + failed +
       (data.acknowledged ? '; acknowledged' : '; not acknowledged (the nodes do not acknowledge run control)'),
@@ -869,6 +877,12 @@ $('parameter-form').addEventListener('submit', (event) => {
   }
   sendCommand('set-parameter', { name: $('parameter-name').value, value });
 });
+
+$('mode-form').addEventListener('submit', (event) => {
+  event.preventDefault();
+  sendCommand('set-control-mode', { mode: Number($('control-mode').value) });
+});
+$('rearm').addEventListener('click', () => sendCommand('rearm', {}));
 
 $('booking-form').addEventListener('submit', book);
 $('bookings').addEventListener('click', (event) => {

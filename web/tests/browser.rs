@@ -177,6 +177,7 @@ impl Service {
         let plant = PlantAccess {
             law: Some(LawInfo::from_experiment(&exp).unwrap()),
             link: Some(link),
+            commands: None,
         };
         let config = ServiceConfig {
             plant: exp.run.name.clone(),
@@ -607,7 +608,7 @@ async fn log_in_take_the_token_and_start_and_hold_reach_the_controller() {
     assert!(line.contains(&parameter), "{line}");
     fill(&ann, "#parameter-value", "0").await;
     click(&ann, "#parameter-set").await;
-    wait_log(&ann, "set-parameter refused (501)").await;
+    wait_log(&ann, "set-parameter refused (503)").await;
     assert_eq!(world.service().receiver.accepted().len(), 6);
     world.finish().await;
 }

@@ -156,6 +156,7 @@ async fn main_state_commands_reach_the_node_cores_and_nothing_else_moves_them() 
     let plant = PlantAccess {
         law: Some(LawInfo::from_experiment(&exp).unwrap()),
         link: Some(link),
+        commands: None,
     };
     let app = App::new(
         store,

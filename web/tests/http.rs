@@ -229,6 +229,7 @@ fn with_law() -> (Harness, LawInfo) {
     let plant = PlantAccess {
         law: Some(law.clone()),
         link: None,
+        commands: None,
     };
     (Harness::new(ServiceConfig::default(), plant), law)
 }
@@ -328,9 +329,38 @@ async fn commands_need_a_session_then_the_token_or_level_then_valid_values() {
         .await;
     assert_eq!(
         reply.status,
-        StatusCode::NOT_IMPLEMENTED,
-        "valid, but not forwarded yet"
+        StatusCode::SERVICE_UNAVAILABLE,
+        "valid, but no controller attached: {:?}",
+        reply.body
     );
+    for (request, expected) in [
+        (
+            json!({ "command": "set-control-mode", "mode": 5 }),
+            "0 to 4",
+        ),
+        (json!({ "command": "set-control-mode" }), "0 to 4"),
+        (
+            json!({ "command": "set-law", "strategy": "lqr" }),
+            "no strategy \"lqr\"",
+        ),
+        (
+            json!({ "command": "set-reference", "values": [] }),
+            "1 to 16 numbers",
+        ),
+        (
+            json!({ "command": "set-reference", "values": [1.0, "x"] }),
+            "1 to 16 numbers",
+        ),
+    ] {
+        let reply = h.post("/api/command", &ann, request.clone()).await;
+        assert_eq!(reply.status, StatusCode::UNPROCESSABLE_ENTITY, "{request}");
+        let message = reply.body["message"].as_str().unwrap();
+        assert!(message.contains(expected), "{request}: {message}");
+    }
+    let reply = h
+        .post("/api/command", &ann, json!({ "command": "rearm" }))
+        .await;
+    assert_eq!(reply.status, StatusCode::SERVICE_UNAVAILABLE);
     // The same value from someone without the token is refused before it is checked.
     let reply = h
         .post(
@@ -348,8 +378,8 @@ async fn commands_need_a_session_then_the_token_or_level_then_valid_values() {
     assert_eq!(count("bob", "command-refused"), 2);
     assert_eq!(count("gus", "command-refused"), 1);
     assert_eq!(count("bob", "command-invalid"), 1);
-    assert_eq!(count("ann", "command-invalid"), 3);
-    assert_eq!(count("ann", "command-not-sent"), 1);
+    assert_eq!(count("ann", "command-invalid"), 8);
+    assert_eq!(count("ann", "command-not-sent"), 2);
     assert_eq!(count("bob", "command-not-sent"), 1);
     // The status shows the law and its parameters.
     assert_eq!(h.status(&ann).await["law"]["name"], law.name);

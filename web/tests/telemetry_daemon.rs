@@ -6,6 +6,8 @@
 
 mod support;
 
+use support::daemon::{DaemonSetup, now_ref, spawn_controller, spawn_sensor};
+
 use std::net::UdpSocket;
 use std::sync::Arc;
 use std::time::Duration;
@@ -28,10 +30,6 @@ use tokio_tungstenite::tungstenite::http::HeaderValue;
 
 const RUN: u32 = 0xda;
 const H: TimeDelta = TimeDelta::from_millis(10);
-
-fn now_ref() -> RefTime {
-    RefTime::from_nanos(now_local().as_nanos())
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_running_controllers_telemetry_reaches_a_foxglove_client() {
@@ -77,51 +75,26 @@ async fn a_running_controllers_telemetry_reaches_a_foxglove_client() {
 
     // The daemon: 1.5 s from an epoch 300 ms ahead, telemetry at 50 Hz.
     let out = tempfile::tempdir().unwrap();
-    let plant = UdpSocket::bind("127.0.0.1:0").unwrap();
     let epoch = now_ref() + TimeDelta::from_millis(300);
-    let config = ControllerDaemonConfig {
+    let daemon = spawn_controller(DaemonSetup {
         controller: ControllerConfig::default(),
-        actuator: plant.local_addr().unwrap(),
-        spin: TimeDelta::ZERO,
+        node_id: 3,
+        run_id: RUN,
+        key: key.clone(),
+        routes: Routes::default().sending(MessageKind::ControlSequence, 4),
+        period: H,
+        duration: TimeDelta::from_millis(1500),
+        epoch,
         telemetry: Some(TelemetryTarget {
             to: udp,
             rate_hz: 50.0,
         }),
-        run: RunConfig {
-            node_id: 3,
-            run_id: RUN,
-            key: Some(key.clone()),
-            routes: Routes::default().sending(MessageKind::ControlSequence, 4),
-            listen: "127.0.0.1:0".parse().unwrap(),
-            period: H,
-            duration: Some(TimeDelta::from_millis(1500)),
-            start: StartMode::At(epoch),
-            out_dir: out.path().to_path_buf(),
-            realtime: Default::default(),
-            signals: Default::default(),
-        },
-    };
-    let daemon = ControllerDaemon::bind(config, ncs_shell::TimeBase::identity().unwrap()).unwrap();
-    let controller = daemon.local_addr();
-    let run = std::thread::spawn(move || daemon.run());
+        out_dir: out.path(),
+    });
+    let run = daemon.run;
     // The sensor: y = (k / 100, 2) for each step k, sampled at its tick.
-    let sensor = std::thread::spawn(move || {
-        let mut codec = Codec::new(CodecConfig::new(2, RUN).with_key(key));
-        let mut buf = [0u8; BUFFER_LEN];
-        for k in 0..150u64 {
-            let due = epoch + H.saturating_mul(k as i64);
-            while now_ref() < due {
-                std::thread::sleep(Duration::from_micros(200));
-            }
-            let sample = Message::SensorSample(SensorSample {
-                k,
-                sampled_at: now_ref(),
-                outputs: vec![k as f64 / 100.0, 2.0],
-                actuator: None,
-            });
-            let bytes = codec.encode_to(&sample, 3, now_ref(), &mut buf).unwrap();
-            plant.send_to(bytes, controller).unwrap();
-        }
+    let sensor = spawn_sensor(daemon.plant, daemon.address, RUN, key, epoch, H, 150, |k| {
+        vec![k as f64 / 100.0, 2.0]
     });
 
     let mut tracking: Vec<(u64, Value)> = Vec::new();

@@ -2,6 +2,8 @@
 //! manual clock.
 #![allow(dead_code, clippy::unwrap_used, clippy::expect_used)]
 
+pub mod daemon;
+
 use std::sync::Arc;
 
 use axum::Router;
