@@ -27,8 +27,7 @@ strategy = "pid"
 "#;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_set_point_and_a_gain_set_over_http_are_acknowledged_and_in_force_from_the_acked_tick()
-{
+async fn a_set_point_and_a_gain_set_over_http_are_acknowledged_and_in_force_from_the_acked_tick() {
     let key = Key::from_bytes([5; 32]);
     let exp = Experiment::from_toml_str(EXPERIMENT, "t.toml").unwrap();
     let h = exp.run.period;
@@ -110,7 +109,12 @@ async fn a_set_point_and_a_gain_set_over_http_are_acknowledged_and_in_force_from
             json!({ "command": "set-parameter", "name": "kp[0]", "value": 1e9 }),
         )
         .await;
-    assert_eq!(reply.status, StatusCode::UNPROCESSABLE_ENTITY, "{:?}", reply.body);
+    assert_eq!(
+        reply.status,
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "{:?}",
+        reply.body
+    );
     assert_eq!(reply.body["acknowledged"], true);
     assert_eq!(reply.body["outcome"], "refused");
     assert!(reply.body["effective_tick"].is_null());
@@ -137,7 +141,11 @@ async fn a_set_point_and_a_gain_set_over_http_are_acknowledged_and_in_force_from
         let k: u64 = cells[k_col].parse().unwrap();
         let r: f64 = cells[r0].parse().unwrap_or(f64::NAN);
         if k >= from {
-            assert_eq!((r, cells[r1].parse::<f64>().unwrap()), (7.5, -2.5), "tick {k}");
+            assert_eq!(
+                (r, cells[r1].parse::<f64>().unwrap()),
+                (7.5, -2.5),
+                "tick {k}"
+            );
             seen.1 += 1;
         } else {
             assert_ne!(r, 7.5, "tick {k}, before the acknowledged tick {from}");
@@ -148,7 +156,12 @@ async fn a_set_point_and_a_gain_set_over_http_are_acknowledged_and_in_force_from
 
     let root = harness.login("root").await;
     let kinds = harness.audit_kinds(&root).await;
-    let count = |kind: &str| kinds.iter().filter(|(u, k)| u == "ann" && k == kind).count();
+    let count = |kind: &str| {
+        kinds
+            .iter()
+            .filter(|(u, k)| u == "ann" && k == kind)
+            .count()
+    };
     assert_eq!(count("command-applied"), 2, "{kinds:?}");
     assert_eq!(count("command-refused-by-controller"), 1, "{kinds:?}");
 }

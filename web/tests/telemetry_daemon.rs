@@ -8,19 +8,15 @@ mod support;
 
 use support::daemon::{DaemonSetup, now_ref, spawn_controller, spawn_sensor};
 
-use std::net::UdpSocket;
 use std::sync::Arc;
 use std::time::Duration;
 
 use controller_node::ControllerConfig;
 use futures_util::{SinkExt, StreamExt};
-use ncs_protocol::time::{RefTime, TimeDelta};
+use ncs_protocol::time::TimeDelta;
 use ncs_protocol::wire::MessageKind;
-use ncs_protocol::{BUFFER_LEN, Codec, CodecConfig, Key, Message, Routes, SensorSample, node_id};
-use ncs_runtime::clock::now_local;
-use ncs_shell::controller::{
-    ControllerDaemon, ControllerDaemonConfig, RunConfig, StartMode, TelemetryTarget,
-};
+use ncs_protocol::{CodecConfig, Key, Routes, node_id};
+use ncs_shell::controller::TelemetryTarget;
 use ncs_web::telemetry::ReceiverConfig;
 use serde_json::{Value, json};
 use support::Harness;

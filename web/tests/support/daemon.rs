@@ -70,7 +70,11 @@ pub fn spawn_controller(setup: DaemonSetup<'_>) -> RunningController {
     let daemon = ControllerDaemon::bind(config, ncs_shell::TimeBase::identity().unwrap()).unwrap();
     let address = daemon.local_addr();
     let run = std::thread::spawn(move || daemon.run());
-    RunningController { address, plant, run }
+    RunningController {
+        address,
+        plant,
+        run,
+    }
 }
 
 /// Plays sensor node 2: sends `outputs(k)` for steps `0..steps` at their ticks from `plant`
