@@ -47,7 +47,7 @@ async fn main() {
     let out = tempfile::tempdir().unwrap();
     let epoch = now_ref() + TimeDelta::from_millis(300);
     let duration = TimeDelta::from_millis(1000 + 25 * n as i64);
-    let daemon = spawn_controller(DaemonSetup {
+    let daemon = spawn_controller(&DaemonSetup {
         controller: exp.controller.clone(),
         node_id: exp.nodes.node(Role::Controller).id,
         run_id: exp.run.effective_run_id(),

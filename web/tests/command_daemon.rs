@@ -34,7 +34,7 @@ async fn a_set_point_and_a_gain_set_over_http_are_acknowledged_and_in_force_from
     let out = tempfile::tempdir().unwrap();
     let epoch = now_ref() + TimeDelta::from_millis(300);
     let steps = (TimeDelta::from_millis(1500).as_nanos() / h.as_nanos()) as u64;
-    let daemon = spawn_controller(DaemonSetup {
+    let setup = DaemonSetup {
         controller: exp.controller.clone(),
         node_id: exp.nodes.node(Role::Controller).id,
         run_id: exp.run.effective_run_id(),
@@ -45,18 +45,12 @@ async fn a_set_point_and_a_gain_set_over_http_are_acknowledged_and_in_force_from
         epoch,
         telemetry: None,
         out_dir: out.path(),
-    });
+    };
+    let daemon = spawn_controller(&setup);
     let client = CommandClient::new(&exp, Some(&key), daemon.address).unwrap();
-    let sensor = spawn_sensor(
-        daemon.plant,
-        daemon.address,
-        exp.run.effective_run_id(),
-        key.clone(),
-        epoch,
-        h,
-        steps,
-        |_| vec![0.5, 0.0],
-    );
+    let sensor = spawn_sensor(daemon.plant, daemon.address, &setup, steps, |_| {
+        vec![0.5, 0.0]
+    });
     let plant = PlantAccess {
         law: Some(LawInfo::from_experiment(&exp).unwrap()),
         link: None,

@@ -72,7 +72,7 @@ async fn a_running_controllers_telemetry_reaches_a_foxglove_client() {
     // The daemon: 1.5 s from an epoch 300 ms ahead, telemetry at 50 Hz.
     let out = tempfile::tempdir().unwrap();
     let epoch = now_ref() + TimeDelta::from_millis(300);
-    let daemon = spawn_controller(DaemonSetup {
+    let setup = DaemonSetup {
         controller: ControllerConfig::default(),
         node_id: 3,
         run_id: RUN,
@@ -86,10 +86,11 @@ async fn a_running_controllers_telemetry_reaches_a_foxglove_client() {
             rate_hz: 50.0,
         }),
         out_dir: out.path(),
-    });
+    };
+    let daemon = spawn_controller(&setup);
     let run = daemon.run;
     // The sensor: y = (k / 100, 2) for each step k, sampled at its tick.
-    let sensor = spawn_sensor(daemon.plant, daemon.address, RUN, key, epoch, H, 150, |k| {
+    let sensor = spawn_sensor(daemon.plant, daemon.address, &setup, 150, |k| {
         vec![k as f64 / 100.0, 2.0]
     });
 

@@ -46,18 +46,18 @@ pub struct RunningController {
 }
 
 /// Binds and starts the daemon of `setup`.
-pub fn spawn_controller(setup: DaemonSetup<'_>) -> RunningController {
+pub fn spawn_controller(setup: &DaemonSetup<'_>) -> RunningController {
     let plant = UdpSocket::bind("127.0.0.1:0").unwrap();
     let config = ControllerDaemonConfig {
-        controller: setup.controller,
+        controller: setup.controller.clone(),
         actuator: plant.local_addr().unwrap(),
         spin: TimeDelta::ZERO,
         telemetry: setup.telemetry,
         run: RunConfig {
             node_id: setup.node_id,
             run_id: setup.run_id,
-            key: Some(setup.key),
-            routes: setup.routes,
+            key: Some(setup.key.clone()),
+            routes: setup.routes.clone(),
             listen: "127.0.0.1:0".parse().unwrap(),
             period: setup.period,
             duration: Some(setup.duration),
@@ -77,18 +77,16 @@ pub fn spawn_controller(setup: DaemonSetup<'_>) -> RunningController {
     }
 }
 
-/// Plays sensor node 2: sends `outputs(k)` for steps `0..steps` at their ticks from `plant`
-/// to the controller `to`.
+/// Plays sensor node 2 of `setup`'s run: sends `outputs(k)` for steps `0..steps` at their
+/// ticks from `plant` to the controller `to`.
 pub fn spawn_sensor(
     plant: UdpSocket,
     to: SocketAddr,
-    run_id: u32,
-    key: Key,
-    epoch: RefTime,
-    period: TimeDelta,
+    setup: &DaemonSetup<'_>,
     steps: u64,
     outputs: impl Fn(u64) -> Vec<f64> + Send + 'static,
 ) -> JoinHandle<()> {
+    let (run_id, key, epoch, period) = (setup.run_id, setup.key.clone(), setup.epoch, setup.period);
     std::thread::spawn(move || {
         let mut codec = Codec::new(CodecConfig::new(2, run_id).with_key(key));
         let mut buf = [0u8; BUFFER_LEN];
