@@ -2,6 +2,8 @@
 //! manual clock.
 #![allow(dead_code, clippy::unwrap_used, clippy::expect_used)]
 
+pub mod daemon;
+
 use std::sync::Arc;
 
 use axum::Router;
@@ -13,6 +15,9 @@ use ncs_web_core::{Level, Time};
 use serde_json::Value;
 use tower::ServiceExt as _;
 
+// The `ncs` binary's path is known to the test targets only (the latency examples share this
+// module).
+#[cfg(test)]
 pub mod sim;
 
 pub const PASSWORD: &str = "long enough password";
