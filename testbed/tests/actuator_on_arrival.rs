@@ -15,12 +15,13 @@
 mod support;
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use ncs_experiment::{Experiment, Override};
 use ncs_testbed::engine;
 
 use support::Csv;
+use support::config_path;
 
 const H_NS: i64 = 15_000_000;
 const STEP_NS: i64 = 1_000_000;
@@ -28,13 +29,6 @@ const STEP_NS: i64 = 1_000_000;
 const SEND_OFFSET_NS: i64 = 500_000;
 /// The downlink delay interval set below.
 const DELAY_NS: (i64, i64) = (2_000_000, 6_000_000);
-
-fn config_path(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("..")
-        .join("configs")
-        .join(name)
-}
 
 fn experiment(apply: &str) -> Experiment {
     let sets = [

@@ -4,48 +4,19 @@
 // Test helpers outside #[test] functions: panicking on a broken run is the point.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::{Path, PathBuf};
+mod support;
+
+use std::path::Path;
 use std::time::Instant;
 
 use ncs_experiment::{Experiment, Override};
 use ncs_testbed::engine;
-
-fn config_path(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("..")
-        .join("configs")
-        .join(name)
-}
+use support::{config_path, files, out_dir};
 
 /// `configs/default.toml` with overrides.
 fn default_with(sets: &[&str]) -> Experiment {
     let overrides: Vec<Override> = sets.iter().map(|s| Override::parse(s).unwrap()).collect();
     Experiment::load_with_overrides(config_path("default.toml"), &overrides).unwrap()
-}
-
-/// A fresh run directory, removed when the returned `TempDir` drops (also when a test fails).
-fn out_dir(name: &str) -> tempfile::TempDir {
-    tempfile::Builder::new()
-        .prefix(&format!("ncs-engine-{name}-"))
-        .tempdir()
-        .unwrap()
-}
-
-/// Every file of a run directory, by name, with its bytes.
-fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
-    let mut out: Vec<_> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap())
-        .filter(|e| e.file_type().unwrap().is_file())
-        .map(|e| {
-            (
-                e.file_name().to_string_lossy().into_owned(),
-                std::fs::read(e.path()).unwrap(),
-            )
-        })
-        .collect();
-    out.sort();
-    out
 }
 
 /// The ideal network: no delay, loss or juggling (the default profile).
@@ -59,7 +30,7 @@ const IDEAL: [&str; 4] = [
 #[test]
 fn the_same_seed_gives_byte_identical_run_directories() {
     let exp = default_with(&["run.duration=3s"]);
-    let (scratch_a, scratch_b) = (out_dir("same-a"), out_dir("same-b"));
+    let (scratch_a, scratch_b) = (out_dir("ncs-engine-same-a"), out_dir("ncs-engine-same-b"));
     let (a, b) = (
         scratch_a.path().to_path_buf(),
         scratch_b.path().to_path_buf(),
@@ -85,7 +56,7 @@ fn the_same_seed_gives_byte_identical_run_directories() {
 
 #[test]
 fn another_seed_changes_the_random_draws_only() {
-    let (scratch_a, scratch_b) = (out_dir("seed-1"), out_dir("seed-2"));
+    let (scratch_a, scratch_b) = (out_dir("ncs-engine-seed-1"), out_dir("ncs-engine-seed-2"));
     let (a, b) = (
         scratch_a.path().to_path_buf(),
         scratch_b.path().to_path_buf(),
@@ -121,7 +92,7 @@ fn another_seed_changes_the_random_draws_only() {
 fn gpc_ncs_tracks_closely_on_an_ideal_network_and_writes_every_file() {
     let mut sets = vec!["run.duration=6s"];
     sets.extend(IDEAL);
-    let scratch = out_dir("ideal");
+    let scratch = out_dir("ncs-engine-ideal");
     let dir = scratch.path().to_path_buf();
     let summary = engine::run(&default_with(&sets), &dir).unwrap();
     assert_eq!(summary.tracking.len(), 2);
@@ -181,7 +152,7 @@ fn the_thesis_r1_regression_comes_out_of_the_whole_loop() {
     // clocks keep the default file's errors (5 ms/100 ppm, -2 ms/-40 ppm): synchronised, they
     // change no tick. (A sensor estimate 20 µs ahead would read the ARX plant's previous sample and
     // break this.)
-    let scratch = out_dir("r1");
+    let scratch = out_dir("ncs-engine-r1");
     let dir = scratch.path().to_path_buf();
     let exp = default_with(&[
         "run.duration=12s",
@@ -234,7 +205,7 @@ fn the_thesis_r1_regression_comes_out_of_the_whole_loop() {
 fn clock_errors_are_learnt_by_the_time_base() {
     // The default file gives the controller 5 ms and 100 ppm, the sensor -2 ms and -40 ppm;
     // each ticks through its estimate, which the run compares with the truth.
-    let scratch = out_dir("clocks");
+    let scratch = out_dir("ncs-engine-clocks");
     let dir = scratch.path().to_path_buf();
     let summary = engine::run(&default_with(&["run.duration=2s"]), &dir).unwrap();
     for role in ["controller", "sensor"] {
@@ -259,7 +230,7 @@ fn a_short_run_is_much_faster_than_real_time() {
     // Not a benchmark (`ncs sim` prints the speed): a guard against an engine that sleeps or
     // spins. Two simulated seconds in debug take a fraction of a second; the bound leaves
     // room for a VM that stalls.
-    let scratch = out_dir("fast");
+    let scratch = out_dir("ncs-engine-fast");
     let dir = scratch.path().to_path_buf();
     let started = Instant::now();
     engine::run(&default_with(&["run.duration=2s"]), &dir).unwrap();
@@ -284,7 +255,8 @@ fn errors_name_what_is_wrong() {
 #[test]
 fn with_a_key_every_packet_is_tagged_and_accepted() {
     let exp = default_with(&["run.duration=1s"]);
-    let (scratch_plain, scratch_tagged) = (out_dir("plain"), out_dir("tagged"));
+    let (scratch_plain, scratch_tagged) =
+        (out_dir("ncs-engine-plain"), out_dir("ncs-engine-tagged"));
     let (plain, tagged) = (
         scratch_plain.path().to_path_buf(),
         scratch_tagged.path().to_path_buf(),

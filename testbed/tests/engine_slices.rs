@@ -5,47 +5,19 @@
 // Test helpers outside #[test] functions: panicking on a broken run is the point.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::{Path, PathBuf};
+mod support;
+
+use std::path::Path;
 
 use ncs_experiment::{Experiment, Override};
 use ncs_protocol::Telemetry;
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_testbed::engine;
-
-fn config_path(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("..")
-        .join("configs")
-        .join(name)
-}
+use support::{config_path, files, out_dir};
 
 fn load(name: &str, sets: &[&str]) -> Experiment {
     let overrides: Vec<Override> = sets.iter().map(|s| Override::parse(s).unwrap()).collect();
     Experiment::load_with_overrides(config_path(name), &overrides).unwrap()
-}
-
-fn out_dir(name: &str) -> tempfile::TempDir {
-    tempfile::Builder::new()
-        .prefix(&format!("ncs-engine-slices-{name}-"))
-        .tempdir()
-        .unwrap()
-}
-
-/// Every file of a run directory, by name, with its bytes.
-fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
-    let mut out: Vec<_> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap())
-        .filter(|e| e.file_type().unwrap().is_file())
-        .map(|e| {
-            (
-                e.file_name().to_string_lossy().into_owned(),
-                std::fs::read(e.path()).unwrap(),
-            )
-        })
-        .collect();
-    out.sort();
-    out
 }
 
 /// The controller trace's `y` columns by tick: `k -> y`.
@@ -75,7 +47,10 @@ fn measured_by_tick(dir: &Path, outputs: usize) -> std::collections::BTreeMap<u6
 fn a_run_in_slices_with_telemetry_writes_the_run_directory_of_a_run_in_one_go() {
     // The smoke run: a juggling, lossy network (random draws), two outputs, 10 ms period.
     let exp = load("smoke.toml", &["run.duration=\"2s\""]);
-    let (scratch_whole, scratch_sliced) = (out_dir("whole"), out_dir("sliced"));
+    let (scratch_whole, scratch_sliced) = (
+        out_dir("ncs-engine-slices-whole"),
+        out_dir("ncs-engine-slices-sliced"),
+    );
     let (whole, sliced) = (scratch_whole.path(), scratch_sliced.path());
     let summary_whole = engine::run(&exp, whole).unwrap();
 
@@ -176,7 +151,7 @@ fn a_run_in_slices_with_telemetry_writes_the_run_directory_of_a_run_in_one_go() 
 #[test]
 fn without_telemetry_there_are_no_windows_and_a_bad_rate_is_refused() {
     let exp = load("smoke.toml", &["run.duration=\"200ms\""]);
-    let scratch = out_dir("none");
+    let scratch = out_dir("ncs-engine-slices-none");
     let mut simulation =
         engine::Simulation::new(&exp, scratch.path(), &engine::Options::default()).unwrap();
     simulation.run_to_end();
@@ -184,7 +159,7 @@ fn without_telemetry_there_are_no_windows_and_a_bad_rate_is_refused() {
     assert!(simulation.poll_telemetry().is_none());
     simulation.finish().unwrap();
 
-    let scratch = out_dir("bad-rate");
+    let scratch = out_dir("ncs-engine-slices-bad-rate");
     let options = engine::Options {
         telemetry_rate_hz: Some(0.0),
         ..engine::Options::default()

@@ -71,6 +71,7 @@ use ncs_experiment::Experiment;
 use ncs_testbed::engine;
 
 use support::Csv;
+use support::out_dir;
 
 /// The paper's motor gain `b0` (rad/(V s²)).
 const B0: f64 = 36.96;
@@ -1054,7 +1055,7 @@ fn the_achieved_l2_gain_stays_below_the_certified_gamma() {
                 .map(|(s, scenario)| {
                     let base = &base;
                     scope.spawn(move || {
-                        let dir = out_dir(&format!("{c}-{s}"));
+                        let dir = out_dir(&format!("ncs-hinf-l2-{c}-{s}"));
                         measure(case, base, scenario, dir.path())
                     })
                 })
@@ -1133,14 +1134,6 @@ fn the_achieved_l2_gain_stays_below_the_certified_gamma() {
     }
     println!("{table}");
     assert!(failures.is_empty(), "{}\n{table}", failures.join("\n"));
-}
-
-/// A fresh run directory, removed when the returned `TempDir` drops (also when a test fails).
-fn out_dir(name: &str) -> tempfile::TempDir {
-    tempfile::Builder::new()
-        .prefix(&format!("ncs-hinf-l2-{name}-"))
-        .tempdir()
-        .unwrap()
 }
 
 #[test]

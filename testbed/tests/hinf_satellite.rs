@@ -8,10 +8,13 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod support;
+
 use std::path::Path;
 
 use ncs_experiment::Experiment;
 use ncs_testbed::{engine, report};
+use support::out_dir;
 
 const PAPER_GAMMA: f64 = 0.0721;
 
@@ -43,14 +46,6 @@ fn run_at(omega: f64, dir: &Path) -> f64 {
     (e2 / r2).sqrt()
 }
 
-/// A fresh run directory, removed when the returned `TempDir` drops (also when a test fails).
-fn out_dir(name: &str) -> tempfile::TempDir {
-    tempfile::Builder::new()
-        .prefix(&format!("ncs-hinf-satellite-{name}-"))
-        .tempdir()
-        .unwrap()
-}
-
 #[test]
 fn the_printed_satellite_gain_tracks_within_the_papers_gamma() {
     let omegas = [0.5, 1.0, 3.0, 8.0];
@@ -59,7 +54,7 @@ fn the_printed_satellite_gain_tracks_within_the_papers_gamma() {
             .iter()
             .map(|&omega| {
                 scope.spawn(move || {
-                    let dir = out_dir(&format!("{omega}"));
+                    let dir = out_dir(&format!("ncs-hinf-satellite-{omega}"));
                     run_at(omega, dir.path())
                 })
             })

@@ -4,10 +4,13 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod support;
+
 use std::path::Path;
 
 use ncs_experiment::{Experiment, Override};
 use ncs_testbed::engine;
+use support::out_dir;
 
 fn fig4_6(sets: &[&str]) -> Experiment {
     let path = Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -16,14 +19,6 @@ fn fig4_6(sets: &[&str]) -> Experiment {
         .join("thesis-fig4-6-d3.toml");
     let overrides: Vec<Override> = sets.iter().map(|s| Override::parse(s).unwrap()).collect();
     Experiment::load_with_overrides(path, &overrides).unwrap()
-}
-
-/// A fresh run directory, removed when the returned `TempDir` drops (also when a test fails).
-fn out_dir(name: &str) -> tempfile::TempDir {
-    tempfile::Builder::new()
-        .prefix(&format!("ncs-mpc-loop-{name}-"))
-        .tempdir()
-        .unwrap()
 }
 
 /// One column of a CSV trace, parsed (empty cells skipped).
@@ -43,7 +38,7 @@ fn column(dir: &Path, file: &str, name: &str) -> Vec<f64> {
 
 #[test]
 fn mpc_regulates_from_5_mm_through_a_three_step_fifo() {
-    let scratch = out_dir("d3");
+    let scratch = out_dir("ncs-mpc-loop-d3");
     let dir = scratch.path().to_path_buf();
     let summary = engine::run(&fig4_6(&["run.duration=3s"]), &dir).unwrap();
     assert_eq!(summary.controller_silent_ticks, 0);
@@ -68,7 +63,7 @@ fn mpc_regulates_from_5_mm_through_a_three_step_fifo() {
 
     // A FIFO of 14 delays every plan by 15 = H steps: each arrives exhausted and the actuator
     // applies zero throughout, the model's free response. The controller must beat it.
-    let open_scratch = out_dir("open");
+    let open_scratch = out_dir("ncs-mpc-loop-open");
     let open = open_scratch.path().to_path_buf();
     let free = engine::run(
         &fig4_6(&[

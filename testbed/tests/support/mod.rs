@@ -1,8 +1,43 @@
-//! Test support shared by the testbed's integration tests: a reader for the run directory's
-//! trace CSVs (the nodes write no quoting, so splitting on commas is the format).
+//! Test support shared by the testbed's integration tests: the repository's configs, scratch
+//! run directories, and a reader for the run directory's trace CSVs (the nodes write no
+//! quoting, so splitting on commas is the format).
 #![allow(dead_code)] // each test file uses its own part of it
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+/// `configs/NAME` of the repository.
+pub fn config_path(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join("configs")
+        .join(name)
+}
+
+/// A fresh run directory named after `prefix`, removed when the returned `TempDir` drops (also
+/// when a test fails).
+pub fn out_dir(prefix: &str) -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix(&format!("{prefix}-"))
+        .tempdir()
+        .unwrap()
+}
+
+/// Every file of a run directory, by name, with its bytes, in name order.
+pub fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap())
+        .filter(|e| e.file_type().unwrap().is_file())
+        .map(|e| {
+            (
+                e.file_name().to_string_lossy().into_owned(),
+                std::fs::read(e.path()).unwrap(),
+            )
+        })
+        .collect();
+    out.sort();
+    out
+}
 
 /// A trace CSV as rows of text cells under named columns.
 pub struct Csv {
