@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Run an experiment with the real daemons on separate hosts, started over ssh.
 #
-#   scripts/run-hosts.sh [--dry-run] [--set KEY=VALUE]... FILE
+#   scripts/run-hosts.sh [--dry-run] [--web [ADDR]] [--web-db FILE] [--set KEY=VALUE]... FILE
 #
 # `--set` overrides keys of FILE as in run-local.sh (FILE is resolved with them first, and
 # that is what every host gets). The progress line shows the elapsed time only: the
@@ -35,6 +35,14 @@
 # No relay is started: the network between the hosts is the real one. To emulate `[network]`
 # on it, apply kernel netem with scripts/netem.sh on each sending host (docs/deployment.md).
 #
+# `--web [ADDR]` also starts the web service, `ncs-web serve`, on the reference node's host
+# (like `ncs start`: its run control is stamped with the reference clock), listening on ADDR
+# (default: the reference node's IP, port 8080), with commands to the controller and the
+# actuator and the controller's telemetry to port NCS_WEB_TELEMETRY_PORT (47100) of the same
+# IP. The user database is `--web-db FILE`, a path on that host; with the reference node on
+# this host it defaults as for run-local.sh (NCS_WEB_DB, else the run root's web.sqlite).
+# The service must list at least one user (`ncs-web user list`, over ssh when remote).
+#
 # --dry-run prints every command it would run (ssh, scp, the daemons, ncs start/report) and
 # runs none, apart from `ncs validate` of FILE here.
 #
@@ -62,11 +70,33 @@ LAUNCH_TAG=run-hosts
 launch_take_sets "$@"
 set -- "${LAUNCH_ARGS[@]+"${LAUNCH_ARGS[@]}"}"
 DRY_RUN=0
-if [ "${1:-}" = --dry-run ]; then
-    DRY_RUN=1
+WEB=0
+WEB_ADDR=
+WEB_DB=
+USAGE="usage: $0 [--dry-run] [--web [ADDR]] [--web-db FILE] [--set KEY=VALUE]... FILE"
+while [ $# -gt 0 ]; do
+    case $1 in
+    --dry-run) DRY_RUN=1 ;;
+    --web)
+        WEB=1
+        if [ $# -gt 2 ] && [[ $2 != -* ]]; then
+            WEB_ADDR=$2
+            shift
+        fi
+        ;;
+    --web=*) WEB=1 WEB_ADDR=${1#--web=} ;;
+    --web-db)
+        [ $# -gt 1 ] || die 64 "--web-db needs a file"
+        WEB_DB=$2
+        shift
+        ;;
+    --web-db=*) WEB_DB=${1#--web-db=} ;;
+    -*) die 64 "unknown option $1; $USAGE" ;;
+    *) break ;;
+    esac
     shift
-fi
-[ $# = 1 ] || die 64 "usage: $0 [--dry-run] [--set KEY=VALUE]... FILE"
+done
+[ $# = 1 ] || die 64 "$USAGE"
 FILE=$1
 [ -f "$FILE" ] || die 78 "no such experiment file: $FILE"
 FILE=$(cd "$(dirname "$FILE")" && pwd)/$(basename "$FILE")
@@ -115,6 +145,16 @@ done
 case $REFERENCE in plant | sensor | controller | actuator) ;; *) die 78 "unknown [clock] reference $REFERENCE" ;; esac
 REF_HOST=${HOST[$REFERENCE]}
 CLOCK=${ADDR[$REFERENCE]%:*}:$CLOCK_PORT
+if [ $WEB = 1 ]; then
+    [ -n "$WEB_ADDR" ] || WEB_ADDR=${ADDR[$REFERENCE]%:*}:8080
+    WEB_TEL=${ADDR[$REFERENCE]%:*}:${NCS_WEB_TELEMETRY_PORT:-47100}
+    if [ -z "$REF_HOST" ]; then
+        [ -n "$WEB_DB" ] || WEB_DB=${NCS_WEB_DB:-$RUN_ROOT/web.sqlite}
+        [ $DRY_RUN = 1 ] || [ -f "$WEB_DB" ] || die 78 "no such user database: $WEB_DB (--web-db FILE, NCS_WEB_DB, else the run root's web.sqlite; make one with: ncs-web user add NAME --level 2 --password-file PASSWORD_FILE --db $WEB_DB)"
+    else
+        [ -n "$WEB_DB" ] || die 64 "--web with the reference node on $REF_HOST needs --web-db FILE, the user database's path on $REF_HOST"
+    fi
+fi
 HOSTS=()
 for role in "${ROLES[@]}"; do
     h=${HOST[$role]}
@@ -244,9 +284,29 @@ DAQ=${ADDR[plant]}
 node actuator "${HOST[actuator]}" "$BIN/actuator-node" --config "$(conf_of actuator)" \
     --out "$(out_of actuator)" --listen "${ADDR[actuator]}" --controller "${ADDR[controller]}" \
     --sensor "${ADDR[sensor]}" --daq "$DAQ" "${clock_args[@]}"
+telemetry_args=()
+if [ $WEB = 1 ]; then
+    users_cmd=("$BIN/ncs-web" user list --db "$WEB_DB")
+    [ -n "$REF_HOST" ] && users_cmd=("${SSH[@]}" "$REF_HOST" "$(quote "${users_cmd[@]}")")
+    if [ $DRY_RUN = 1 ]; then
+        echo "$(quote "${users_cmd[@]}")   # must list a user"
+    else
+        WEB_USERS=$("${users_cmd[@]}" </dev/null) || die 78 "cannot read the user database $WEB_DB${REF_HOST:+ on $REF_HOST}"
+        [ -n "$WEB_USERS" ] || die 78 "the user database $WEB_DB has no users: add one with
+    ncs-web user add NAME --level 2 --password-file PASSWORD_FILE --db $WEB_DB"
+    fi
+    node web "$REF_HOST" env RUST_LOG=info "$BIN/ncs-web" serve --db "$WEB_DB" --listen "$WEB_ADDR" \
+        --experiment "$(conf_of "$REFERENCE")" --telemetry "$WEB_TEL" \
+        --to "controller=${ADDR[controller]}" --to "actuator=${ADDR[actuator]}"
+    if [ $DRY_RUN = 0 ]; then
+        wait_stderr web Serving
+        echo "$LAUNCH_TAG: web: $(grep -m1 '^http' "$LOGS/web.out")" >&2
+    fi
+    telemetry_args=(--telemetry "$WEB_TEL")
+fi
 node controller "${HOST[controller]}" "$BIN/controller-node" --config "$(conf_of controller)" \
     --out "$(out_of controller)" --listen "${ADDR[controller]}" --actuator "${ADDR[actuator]}" \
-    "${clock_args[@]}"
+    "${telemetry_args[@]}" "${clock_args[@]}"
 node sensor "${HOST[sensor]}" "$BIN/sensor-node" --config "$(conf_of sensor)" --out "$(out_of sensor)" \
     --listen "${ADDR[sensor]}" --controller "${ADDR[controller]}" --daq "$DAQ" "${clock_args[@]}"
 if [ $DRY_RUN = 0 ]; then

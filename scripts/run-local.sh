@@ -8,9 +8,11 @@
 # 127.0.0.1:8080) with the run: its commands go to the controller and the actuator, and the
 # controller sends its live telemetry to the service's receiver (a free loopback port), which
 # serves it on `ws://ADDR/ws` (docs/web.md). The URL is printed once it is up. The service
-# needs a user database with at least one user, `--web-db FILE` or NCS_WEB_DB; without one
-# the script stops before starting anything. Make one with
-#   ncs-web user add NAME --level 2 --password-file PASSWORD_FILE --db FILE
+# needs a user database with at least one user: `--web-db FILE`, else NCS_WEB_DB, else the
+# run root's `web.sqlite` (NCS_RUN_ROOT, default runs/ in the repository), the store
+# `ncs-web user add` makes when run from the repository without --db; without one the script
+# stops before starting anything. Make one with
+#   ncs-web user add NAME --level 2 --password-file PASSWORD_FILE [--db FILE]
 #
 # `--set KEY=VALUE` overrides one key of FILE for this run, as `ncs sim --set` does
 # (repeatable, values read as TOML; the run directory's experiment.toml has the result).
@@ -115,10 +117,8 @@ done
 set -- "${FILES[@]+"${FILES[@]}"}"
 [ $# -le 1 ] || die 64 "usage: $0 [--insecure] [--web [ADDR]] [--web-db FILE] [--set KEY=VALUE]... [FILE]"
 if [ $WEB = 1 ]; then
-    [ -n "$WEB_DB" ] || die 64 "--web needs a user database (--web-db FILE or NCS_WEB_DB): make one with
-    ncs-web user add NAME --level 2 --password-file PASSWORD_FILE --db FILE
-(docs/web.md); there is no default user"
-    [ -f "$WEB_DB" ] || die 78 "no such user database: $WEB_DB (make one with: ncs-web user add NAME --level 2 --password-file PASSWORD_FILE --db $WEB_DB)"
+    [ -n "$WEB_DB" ] || WEB_DB=${NCS_RUN_ROOT:-$ROOT/runs}/web.sqlite
+    [ -f "$WEB_DB" ] || die 78 "no such user database: $WEB_DB (--web-db FILE, NCS_WEB_DB, else the run root's web.sqlite; make one with: ncs-web user add NAME --level 2 --password-file PASSWORD_FILE --db $WEB_DB; there is no default user)"
     WEB_DB=$(cd "$(dirname "$WEB_DB")" && pwd)/$(basename "$WEB_DB")
 fi
 FILE=${1:-$ROOT/configs/default.toml}

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Run an experiment with the real daemons, each node in its own network namespace.
 #
-#   scripts/run-netns.sh [--insecure] [--set KEY=VALUE]... [FILE]
+#   scripts/run-netns.sh [--insecure] [--web [PORT]] [--web-db FILE] [--set KEY=VALUE]... [FILE]
 #                                      (default: configs/default.toml; as run-local.sh, a
 #                                      fresh key per run unless FILE names one or --insecure,
 #                                      `--set` overrides and the progress line)
@@ -25,6 +25,16 @@
 #   ncsnet-<pid>-relay       10.77.0.20   netem-relay hops         ports 7010, 7011, 7020-7023
 #   `clocksync serve` runs in the reference node's namespace (port 7000), and so does
 #   `ncs start` (its CLOCK_MONOTONIC is reference time).
+#
+# `--web [PORT]` also starts the web service, `ncs-web serve`, in the reference node's namespace
+# (like `ncs start`: its run control is stamped with the reference clock) on that node's
+# address, port PORT (default 8080): commands go to the controller and the actuator, and the
+# controller's telemetry comes to the service on port 7100 of the same address. The host's
+# namespace has no route to 10.77.0.0/24 (this script never touches it), so the page is opened
+# from inside the namespace, e.g.
+#   nsenter --net=/run/netns/ncsnet-<pid>-<reference> curl http://10.77.0.12:8080/
+# or a browser started the same way; the script prints the exact command. The user database
+# is `--web-db FILE`, else NCS_WEB_DB, else the run root's `web.sqlite`, as for run-local.sh.
 #
 # Wiring as in scripts/run-local.sh: sensor->controller and actuator->controller through the
 # uplink relay, controller->actuator through the downlink relay (two juggling hops when that
@@ -101,10 +111,33 @@ can_make_namespaces() {
 launch_take_sets "$@"
 set -- "${LAUNCH_ARGS[@]+"${LAUNCH_ARGS[@]}"}"
 INSECURE=0
-if [ "${1:-}" = --insecure ]; then
-    INSECURE=1
+WEB=0
+WEB_PORT=8080
+WEB_DB=${NCS_WEB_DB:-}
+USAGE="usage: $0 [--insecure] [--web [PORT]] [--web-db FILE] [--set KEY=VALUE]... [FILE] | --check | --cleanup"
+while [ $# -gt 0 ]; do
+    case $1 in
+    --insecure) INSECURE=1 ;;
+    --web)
+        WEB=1
+        if [ $# -gt 1 ] && [[ $2 =~ ^[0-9]+$ ]]; then
+            WEB_PORT=$2
+            shift
+        fi
+        ;;
+    --web=*) WEB=1 WEB_PORT=${1#--web=} ;;
+    --web-db)
+        [ $# -gt 1 ] || die 64 "--web-db needs a file"
+        WEB_DB=$2
+        shift
+        ;;
+    --web-db=*) WEB_DB=${1#--web-db=} ;;
+    *) break ;;
+    esac
     shift
-fi
+done
+[[ $WEB_PORT =~ ^[0-9]+$ ]] && [ "$WEB_PORT" -ge 1 ] && [ "$WEB_PORT" -le 65535 ] ||
+    die 64 "--web PORT: expected a port number 1 to 65535, not $WEB_PORT"
 case ${1:-} in
 --check)
     can_make_namespaces
@@ -116,18 +149,23 @@ case ${1:-} in
     echo "$LAUNCH_TAG: removed every namespace named $PREFIX*" >&2
     exit 0
     ;;
--*) die 64 "usage: $0 [--insecure] [--set KEY=VALUE]... [FILE] | --check | --cleanup" ;;
+-*) die 64 "unknown option $1; $USAGE" ;;
 esac
-[ $# -le 1 ] || die 64 "usage: $0 [--insecure] [--set KEY=VALUE]... [FILE] | --check | --cleanup"
+[ $# -le 1 ] || die 64 "$USAGE"
 FILE=${1:-$ROOT/configs/default.toml}
 [ -f "$FILE" ] || die 78 "no such experiment file: $FILE"
 FILE=$(cd "$(dirname "$FILE")" && pwd)/$(basename "$FILE")
 command -v python3 >/dev/null 2>&1 || die 69 "python3 is needed (reading the file)"
-can_make_namespaces || exit 69
 
 START_LEAD=${NCS_START_LEAD:-2s}
 MARGIN=${NCS_RUN_MARGIN:-20}
 RUN_ROOT=${NCS_RUN_ROOT:-$ROOT/runs}
+if [ $WEB = 1 ]; then
+    [ -n "$WEB_DB" ] || WEB_DB=$RUN_ROOT/web.sqlite
+    [ -f "$WEB_DB" ] || die 78 "no such user database: $WEB_DB (--web-db FILE, NCS_WEB_DB, else the run root's web.sqlite; make one with: ncs-web user add NAME --level 2 --password-file PASSWORD_FILE --db $WEB_DB; there is no default user)"
+    WEB_DB=$(cd "$(dirname "$WEB_DB")" && pwd)/$(basename "$WEB_DB")
+fi
+can_make_namespaces || exit 69
 
 if [ -n "${NCS_BIN_DIR:-}" ]; then
     BIN=$NCS_BIN_DIR
@@ -136,10 +174,21 @@ else
     echo "$LAUNCH_TAG: building (release) ..." >&2
     (cd "$ROOT" && cargo build --release --quiet -p ncs -p clocksync) ||
         die 1 "cargo build --release -p ncs -p clocksync failed"
+    if [ $WEB = 1 ]; then
+        (cd "$ROOT" && cargo build --release --quiet -p ncs-web) ||
+            die 1 "cargo build --release -p ncs-web failed"
+    fi
 fi
 for b in clocksync plant-sim sensor-node controller-node actuator-node ncs; do
     [ -x "$BIN/$b" ] || die 69 "missing binary $BIN/$b"
 done
+if [ $WEB = 1 ]; then
+    [ -x "$BIN/ncs-web" ] || die 69 "missing binary $BIN/ncs-web"
+    WEB_USERS=$("$BIN/ncs-web" user list --db "$WEB_DB") ||
+        die 78 "cannot read the user database $WEB_DB"
+    [ -n "$WEB_USERS" ] || die 78 "the user database $WEB_DB has no users: add one with
+    ncs-web user add NAME --level 2 --password-file PASSWORD_FILE --db $WEB_DB"
+fi
 # Namespaces do not separate time: one CLOCK_MONOTONIC, the reference node's, for everyone.
 LAUNCH_BIN=$BIN
 LAUNCH_SAME_CLOCK=1
@@ -259,12 +308,27 @@ else
     TO_ACTUATOR=$ACT
 fi
 
+telemetry_args=()
+if [ $WEB = 1 ]; then
+    # In the reference node's namespace, on its address: commands to the controller and the
+    # actuator, telemetry from the controller.
+    WEB_TEL=$(addr "$REFERENCE"):7100
+    start web nsenter --net="$(netns_of "$REFERENCE")" env RUST_LOG=info "$BIN/ncs-web" serve \
+        --db "$WEB_DB" --listen "$(addr "$REFERENCE"):$WEB_PORT" --experiment "$FILE" \
+        --telemetry "$WEB_TEL" --to "controller=$CTRL" --to "actuator=$ACT"
+    wait_stderr web Serving
+    WEB_URL=$(grep -m1 '^http://' "$LOGS/web.out")
+    echo "$LAUNCH_TAG: web: $WEB_URL in namespace $NS_BASE-$REFERENCE; from this host:" >&2
+    echo "    nsenter --net=$(netns_of "$REFERENCE") curl $WEB_URL" >&2
+    telemetry_args=(--telemetry "$WEB_TEL")
+fi
+
 announced plant
 DAQ=$(listen_of "$ANNOUNCE")
 start actuator nsenter --net="$(netns_of actuator)" "$BIN/actuator-node" --config "$FILE" --out "$RUN" --listen "$ACT" \
     --controller "$TO_CONTROLLER" --sensor "$SENS" --daq "$DAQ" "${clock_args[@]}"
 start controller nsenter --net="$(netns_of controller)" "$BIN/controller-node" --config "$FILE" --out "$RUN" --listen "$CTRL" \
-    --actuator "$TO_ACTUATOR" "${clock_args[@]}"
+    --actuator "$TO_ACTUATOR" "${telemetry_args[@]}" "${clock_args[@]}"
 start sensor nsenter --net="$(netns_of sensor)" "$BIN/sensor-node" --config "$FILE" --out "$RUN" --listen "$SENS" \
     --controller "$TO_CONTROLLER" --daq "$DAQ" "${clock_args[@]}"
 

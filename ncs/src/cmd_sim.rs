@@ -79,8 +79,9 @@ pub struct SimArgs {
     /// With --serve: virtual seconds per wall-clock second (1: real time).
     #[arg(long, value_name = "X", requires = "serve", default_value_t = 1.0)]
     pub speed: f64,
-    /// With --serve: the web service's user database (default: `NCS_WEB_DB`); make one with
-    /// `ncs-web user add NAME --level 2 --password-file FILE --db PATH`.
+    /// With --serve: the web service's user database (default: `NCS_WEB_DB`, else
+    /// `<run root>/web.sqlite`, the run root being `NCS_RUN_ROOT` or `runs/`); make one with
+    /// `ncs-web user add NAME --level 2 --password-file FILE [--db PATH]`.
     #[arg(long, value_name = "PATH", requires = "serve")]
     pub db: Option<PathBuf>,
 }
@@ -231,12 +232,7 @@ fn serve_request(args: &SimArgs) -> Result<Option<serve::ServeRequest>, String> 
     let db = args
         .db
         .clone()
-        .or_else(|| std::env::var_os("NCS_WEB_DB").map(PathBuf::from))
-        .ok_or_else(|| {
-            "--serve needs the web service's user database: --db PATH or NCS_WEB_DB (make one \
-             with: ncs-web user add NAME --level 2 --password-file FILE --db PATH)"
-                .to_string()
-        })?;
+        .unwrap_or_else(ncs_shell::run_root::default_web_store);
     Ok(Some(serve::ServeRequest {
         listen,
         speed: args.speed,

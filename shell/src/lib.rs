@@ -20,6 +20,7 @@
 //!   `ncs-daq`'s wire format;
 //! - [`io_error`], [`logging`], [`signal`], [`realtime`]: the failures, log rules, signal flags
 //!   and real-time set-up every daemon uses;
+//! - [`run_root`]: where run directories and the web service's store go by default;
 //! - [`run_control`]: run control as the supervisor sends it (`ncs start`, `ncs send`);
 //! - [`stdout`]: what the commands print, without a panic when the pipe is closed;
 //! - [`node_setup`] and [`exit`]: from the experiment file to a daemon's configuration, and the
@@ -47,6 +48,7 @@ pub mod receive;
 pub mod relay;
 pub mod run;
 pub mod run_control;
+pub mod run_root;
 pub mod sensor;
 pub mod signal;
 pub mod stats;

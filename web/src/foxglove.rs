@@ -132,8 +132,9 @@ pub(crate) struct WsQuery {
     rate: Option<f64>,
 }
 
-/// Whether `origin` may open a socket on a service reached as `host`.
-fn origin_allowed(origin: &str, host: Option<&str>, allowed: &[String]) -> bool {
+/// Whether `origin` may open a socket on a service reached as `host` (also the check of the
+/// JSON routes, [`crate::origin`]).
+pub(crate) fn origin_allowed(origin: &str, host: Option<&str>, allowed: &[String]) -> bool {
     if allowed.iter().any(|a| a == origin) {
         return true;
     }

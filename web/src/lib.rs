@@ -10,6 +10,8 @@
 //! - [`telemetry`]: the UDP receiver of the nodes' telemetry and the hub that fans it out;
 //! - [`foxglove`]: `GET /ws`, the telemetry over the Foxglove WebSocket protocol;
 //! - [`routes`]: the router over both;
+//! - [`origin`]: the `Origin` check of the state-changing JSON routes;
+//! - [`tls`]: HTTPS, the TLS listener and its certificate and key;
 //! - [`virtual_time`]: the service over a virtual-time run (`ncs sim --serve`).
 //!
 //! `docs/web.md` describes the routes, the levels and the token rules.
@@ -17,10 +19,12 @@
 
 pub mod foxglove;
 pub mod instant;
+pub mod origin;
 pub mod page;
 pub mod plant;
 pub mod routes;
 pub mod service;
 pub mod store;
 pub mod telemetry;
+pub mod tls;
 pub mod virtual_time;

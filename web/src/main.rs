@@ -1,14 +1,17 @@
 //! `ncs-web`: the web tier's service and its user administration.
 //!
 //! ```text
-//! ncs-web user add NAME --level 0|1|2 --password-file FILE --db PATH
-//! ncs-web user list --db PATH
-//! ncs-web serve --db PATH [--listen ADDR] [--experiment FILE --to ROLE=ADDR ... --telemetry ADDR]
+//! ncs-web user add NAME --level 0|1|2 --password-file FILE [--db PATH]
+//! ncs-web user list [--db PATH]
+//! ncs-web serve [--db PATH] [--listen ADDR] [--tls-cert PEM --tls-key PEM]
+//!               [--experiment FILE --to ROLE=ADDR ... --telemetry ADDR]
 //!               [--virtual-time] [--until-stdin-closes]
 //! ```
 //!
-//! `serve` prints its URL on standard output, after a `telemetry ADDR` line when it receives
-//! telemetry (the address bound, so that `--telemetry 127.0.0.1:0` can be announced).
+//! Without `--db` the store is `NCS_WEB_DB`, else `<run root>/web.sqlite`
+//! (`ncs_shell::run_root`). `serve` prints its URL (`http://` or, with TLS, `https://`) on
+//! standard output, after a `telemetry ADDR` line when it receives telemetry (the address
+//! bound, so that `--telemetry 127.0.0.1:0` can be announced).
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -24,6 +27,7 @@ use ncs_web::plant::{CommandClient, CommandLink, LawInfo};
 use ncs_web::service::{App, PlantAccess, ServiceConfig, SystemClock, serve};
 use ncs_web::store::Store;
 use ncs_web::telemetry::ReceiverConfig;
+use ncs_web::tls::TlsListener;
 use ncs_web_core::{Level, Time};
 
 #[derive(Parser, Debug)]
@@ -59,26 +63,35 @@ enum UserAction {
         /// A file holding the password (at least 8 characters).
         #[arg(long)]
         password_file: PathBuf,
-        /// The SQLite store (created if missing).
+        /// The SQLite store, created if missing (default: NCS_WEB_DB, else
+        /// <run root>/web.sqlite, the run root being NCS_RUN_ROOT or runs/).
         #[arg(long)]
-        db: PathBuf,
+        db: Option<PathBuf>,
     },
     /// List the users and their levels.
     List {
-        /// The SQLite store.
+        /// The SQLite store (default: NCS_WEB_DB, else <run root>/web.sqlite).
         #[arg(long)]
-        db: PathBuf,
+        db: Option<PathBuf>,
     },
 }
 
 #[derive(clap::Args, Debug)]
 struct ServeArgs {
-    /// The SQLite store (created if missing).
+    /// The SQLite store, created if missing (default: NCS_WEB_DB, else <run root>/web.sqlite,
+    /// the run root being NCS_RUN_ROOT or runs/).
     #[arg(long)]
-    db: PathBuf,
-    /// Where to listen for HTTP.
+    db: Option<PathBuf>,
+    /// Where to listen for HTTP (HTTPS with --tls-cert).
     #[arg(long, default_value = "127.0.0.1:8080")]
     listen: SocketAddr,
+    /// Serve HTTPS (and wss:// for /ws) with this PEM certificate chain, leaf first; the
+    /// session cookie is then Secure.
+    #[arg(long, value_name = "PEM", requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// The PEM private key of --tls-cert.
+    #[arg(long, value_name = "PEM", requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
     /// The experiment file: run id, key and period for run control, the controller's law
     /// for parameter ranges, the plant's name.
     #[arg(long)]
@@ -98,7 +111,7 @@ struct ServeArgs {
     /// Most sessions at once.
     #[arg(long, default_value_t = 32)]
     quota: usize,
-    /// Mark the session cookie Secure (behind a TLS proxy).
+    /// Mark the session cookie Secure (behind a TLS proxy; implied by --tls-cert).
     #[arg(long)]
     secure_cookie: bool,
     /// Receive the nodes' live telemetry on this UDP address (default: the experiment's
@@ -164,7 +177,7 @@ fn user(action: UserAction) -> anyhow::Result<()> {
             db,
         } => {
             let password = read_password(&password_file)?;
-            let store = Store::open(&db).with_context(|| format!("--db {}", db.display()))?;
+            let store = open_store(db, true)?;
             store.add_user(&name, level, &password, now())?;
             store.audit(
                 now(),
@@ -175,13 +188,43 @@ fn user(action: UserAction) -> anyhow::Result<()> {
             ncs_shell::outln!("added {name} at {level}");
         }
         UserAction::List { db } => {
-            let store = Store::open(&db).with_context(|| format!("--db {}", db.display()))?;
+            let store = open_store(db, false)?;
             for user in store.users()? {
                 ncs_shell::outln!("{}\t{}", user.name, user.level.number());
             }
         }
     }
     Ok(())
+}
+
+/// The store at `db`, or at the default place (`NCS_WEB_DB`, else `<run root>/web.sqlite`);
+/// with `create`, the default place's directory is made when missing.
+fn open_store(db: Option<PathBuf>, create: bool) -> anyhow::Result<Store> {
+    let (path, given) = match db {
+        Some(path) => (path, true),
+        None => (ncs_shell::run_root::default_web_store(), false),
+    };
+    let shown = if given {
+        format!("--db {}", path.display())
+    } else {
+        format!(
+            "the default store {} (NCS_WEB_DB, else <run root>/web.sqlite; --db PATH for \
+             another)",
+            path.display()
+        )
+    };
+    if !given && !path.exists() {
+        match path.parent() {
+            Some(dir) if create && !dir.as_os_str().is_empty() => std::fs::create_dir_all(dir)
+                .with_context(|| format!("{shown}: creating {}", dir.display()))?,
+            _ if !create => anyhow::bail!(
+                "{shown}: no such file (make it with: ncs-web user add NAME --level 2 \
+                 --password-file FILE)"
+            ),
+            _ => {}
+        }
+    }
+    Store::open(&path).with_context(|| shown)
 }
 
 fn millis(flag: &str, text: &str) -> anyhow::Result<i64> {
@@ -208,8 +251,12 @@ fn telemetry_config(exp: &Experiment, path: &Path) -> anyhow::Result<ReceiverCon
 }
 
 fn run_service(args: ServeArgs) -> anyhow::Result<()> {
+    let tls = match (&args.tls_cert, &args.tls_key) {
+        (Some(cert), Some(key)) => Some(ncs_web::tls::server_config(cert, key)?),
+        _ => None,
+    };
     let mut config = ServiceConfig {
-        secure_cookie: args.secure_cookie,
+        secure_cookie: args.secure_cookie || tls.is_some(),
         allowed_origins: args.allow_origin.clone(),
         virtual_time: args.virtual_time,
         ..ServiceConfig::default()
@@ -254,7 +301,7 @@ fn run_service(args: ServeArgs) -> anyhow::Result<()> {
             telemetry = Some((listen, telemetry_config(&exp, path)?));
         }
     }
-    let store = Store::open(&args.db).with_context(|| format!("--db {}", args.db.display()))?;
+    let store = open_store(args.db.clone(), true)?;
     let app = App::new(store, config, Arc::new(SystemClock), plant)?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -284,15 +331,22 @@ fn run_service(args: ServeArgs) -> anyhow::Result<()> {
                 },
             ));
         }
-        tracing::info!(%local, "Serving");
-        ncs_shell::outln!("http://{local}/");
+        let scheme = if tls.is_some() { "https" } else { "http" };
+        tracing::info!(%local, scheme, "Serving");
+        ncs_shell::outln!("{scheme}://{local}/");
         let stdin_closed = if args.until_stdin_closes {
             Some(stdin_closed()?)
         } else {
             None
         };
         let shutdown = shutdown(stdin_closed)?;
-        serve(listener, app, shutdown).await.context("serving")
+        match tls {
+            Some(tls) => {
+                let listener = TlsListener::new(listener, tls).context("starting TLS")?;
+                serve(listener, app, shutdown).await.context("serving")
+            }
+            None => serve(listener, app, shutdown).await.context("serving"),
+        }
     })
 }
 

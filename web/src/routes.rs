@@ -1,6 +1,7 @@
 //! The service's router: the REST routes of [`crate::service`], `/ws` of [`crate::foxglove`] and
-//! the page of [`crate::page`], over one [`App`]; over a virtual-time run, with the command
-//! refusal of [`crate::virtual_time`].
+//! the page of [`crate::page`], over one [`App`]; the JSON routes behind the `Origin` check of
+//! [`crate::origin`]; over a virtual-time run, with the command refusal of
+//! [`crate::virtual_time`].
 
 use std::sync::Arc;
 
@@ -12,7 +13,12 @@ use crate::service::{App, api_routes, not_found};
 impl App {
     /// The routes.
     pub fn router(self: &Arc<Self>) -> Router {
-        let mut routes = api_routes().route("/ws", get(crate::foxglove::ws));
+        let mut routes = api_routes()
+            .route_layer(axum::middleware::from_fn_with_state(
+                Arc::clone(self),
+                crate::origin::check_origin,
+            ))
+            .route("/ws", get(crate::foxglove::ws));
         if self.config().virtual_time {
             routes = routes.route_layer(axum::middleware::from_fn_with_state(
                 Arc::clone(self),

@@ -9,7 +9,7 @@
 
 use std::collections::HashMap;
 use std::net::SocketAddr;
-use std::sync::atomic::{AtomicI64, Ordering};
+use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use axum::body::Bytes;
@@ -147,6 +147,8 @@ pub struct App {
     plant: PlantAccess,
     hub: Arc<Hub>,
     started: Time,
+    /// State-changing requests refused for their `Origin` ([`crate::origin`]).
+    refused_origin: AtomicU64,
 }
 
 /// A failed service start.
@@ -266,6 +268,7 @@ impl App {
             plant,
             hub: Arc::new(Hub::new()),
             started: now,
+            refused_origin: AtomicU64::new(0),
         }))
     }
 
@@ -290,6 +293,36 @@ impl App {
         self.inner
             .lock()
             .is_ok_and(|inner| inner.sessions.contains_key(digest))
+    }
+
+    /// Audits a request the shell refused before its route ran: `kind` and `detail` under the
+    /// user of the session `headers` carry, or `-` without a live one.
+    pub(crate) fn audit_refusal(&self, headers: &HeaderMap, kind: &str, detail: &str) {
+        let now = self.clock.now();
+        let Ok(mut inner) = self.inner.lock() else {
+            tracing::error!(
+                kind,
+                detail,
+                "Could not audit a refusal: the state is unusable"
+            );
+            return;
+        };
+        let user = inner
+            .session(headers)
+            .map_or_else(|_| "-".to_string(), |(_, session)| session.user);
+        inner.audit(now, &user, kind, detail);
+    }
+
+    /// Counts and audits a request refused for its `Origin` ([`crate::origin`]).
+    pub(crate) fn refuse_origin(&self, headers: &HeaderMap, detail: &str) {
+        self.refused_origin.fetch_add(1, Ordering::Relaxed);
+        tracing::warn!(detail, "Refused a request from another origin");
+        self.audit_refusal(headers, "request-refused", detail);
+    }
+
+    /// State-changing requests refused so far for their `Origin`.
+    pub fn refused_origin_count(&self) -> u64 {
+        self.refused_origin.load(Ordering::Relaxed)
     }
 
     /// This run of the service, for the Foxglove `sessionId`: its start, Unix ms.
@@ -648,6 +681,7 @@ async fn status(State(app): State<Arc<App>>, headers: HeaderMap) -> ApiResult {
             "law": law,
             "you": you,
             "notices": notices,
+            "refused": { "origin": app.refused_origin_count() },
         }),
     )
 }
@@ -1058,13 +1092,17 @@ async fn audit(
     ok(StatusCode::OK, json!({ "entries": rows }))
 }
 
-/// Serves `app` on `listener` until `shutdown` resolves, with a timer task that processes
-/// the core's deadlines.
-pub async fn serve(
-    listener: tokio::net::TcpListener,
+/// Serves `app` on `listener` (a `tokio::net::TcpListener`, or [`crate::tls::TlsListener`]
+/// for HTTPS) until `shutdown` resolves, with a timer task that processes the core's deadlines.
+pub async fn serve<L>(
+    listener: L,
     app: Arc<App>,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
-) -> std::io::Result<()> {
+) -> std::io::Result<()>
+where
+    L: axum::serve::Listener<Addr = SocketAddr>,
+{
+    use axum::serve::ListenerExt as _;
     let timer_app = Arc::clone(&app);
     let timer = tokio::spawn(async move {
         loop {
@@ -1077,7 +1115,8 @@ pub async fn serve(
     });
     let router = app.router();
     let result = axum::serve(
-        listener,
+        // Tapped, so that the peer's address reaches the routes whatever the listener.
+        listener.tap_io(|_| ()),
         router.into_make_service_with_connect_info::<SocketAddr>(),
     )
     .with_graceful_shutdown(shutdown)

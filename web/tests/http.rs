@@ -4,7 +4,7 @@
 
 mod support;
 
-use axum::http::{Method, StatusCode};
+use axum::http::{Method, StatusCode, header};
 use ncs_experiment::Experiment;
 use ncs_web::plant::LawInfo;
 use ncs_web::service::{PlantAccess, ServiceConfig};
@@ -540,4 +540,168 @@ async fn errors_are_json_with_a_message() {
         .await;
     assert_eq!(reply.status, StatusCode::BAD_REQUEST);
     assert!(reply.body["message"].as_str().unwrap().contains("password"));
+}
+
+#[tokio::test]
+async fn a_state_changing_request_from_another_origin_is_refused_counted_and_audited() {
+    let config = ServiceConfig {
+        allowed_origins: vec!["https://lab.example".into()],
+        ..ServiceConfig::default()
+    };
+    let h = Harness::new(config, PlantAccess::default());
+    let host = (header::HOST, "127.0.0.1:8080");
+    let login = json!({ "user": "ann", "password": PASSWORD });
+    // A login from another site's page: refused before the password is looked at.
+    let evil = (header::ORIGIN, "http://evil.example");
+    let reply = h
+        .call_with(
+            Method::POST,
+            "/api/login",
+            None,
+            Some(login.clone()),
+            &[host.clone(), evil.clone()],
+        )
+        .await;
+    assert_eq!(reply.status, StatusCode::FORBIDDEN, "{:?}", reply.body);
+    assert!(reply.set_cookie.is_none());
+    assert!(
+        reply.body["message"]
+            .as_str()
+            .unwrap()
+            .contains("\"http://evil.example\""),
+        "{:?}",
+        reply.body
+    );
+    // The service's own origin, an allowed one, and no Origin at all pass.
+    for headers in [
+        vec![host.clone(), (header::ORIGIN, "http://127.0.0.1:8080")],
+        vec![host.clone(), (header::ORIGIN, "https://lab.example")],
+        vec![host.clone()],
+    ] {
+        let reply = h
+            .call_with(
+                Method::POST,
+                "/api/login",
+                None,
+                Some(login.clone()),
+                &headers,
+            )
+            .await;
+        assert_eq!(
+            reply.status,
+            StatusCode::OK,
+            "{headers:?}: {:?}",
+            reply.body
+        );
+    }
+    // A live session does not help another origin: the token and a command are refused, and
+    // nothing reaches the core (ann does not hold the token).
+    let ann = h.login("ann").await;
+    for (method, path, body) in [
+        (Method::POST, "/api/token", json!({})),
+        (
+            Method::POST,
+            "/api/command",
+            json!({ "command": "emergency-stop" }),
+        ),
+        (Method::DELETE, "/api/bookings/1", json!({})),
+    ] {
+        let reply = h
+            .call_with(
+                method.clone(),
+                path,
+                Some(&ann),
+                Some(body),
+                &[host.clone(), evil.clone()],
+            )
+            .await;
+        assert_eq!(reply.status, StatusCode::FORBIDDEN, "{method} {path}");
+    }
+    // A read is not a state change: the status answers whatever the origin.
+    let status = h
+        .call_with(
+            Method::GET,
+            "/api/status",
+            Some(&ann),
+            None,
+            &[host.clone(), evil.clone()],
+        )
+        .await;
+    assert_eq!(status.status, StatusCode::OK);
+    assert_eq!(status.body["you"]["holds_token"], false);
+    assert_eq!(status.body["refused"]["origin"], 4);
+    assert_eq!(h.app.refused_origin_count(), 4);
+    let root = h.login("root").await;
+    let refused: Vec<_> = h
+        .audit_entries(&root)
+        .await
+        .into_iter()
+        .filter(|(_, kind, _)| kind == "request-refused")
+        .collect();
+    assert_eq!(refused.len(), 4, "{refused:?}");
+    assert_eq!(refused[0].0, "-", "no session at the login");
+    assert!(
+        refused[0].2.starts_with("POST /api/login: origin"),
+        "{refused:?}"
+    );
+    assert!(refused[1..].iter().all(|(user, _, _)| user == "ann"));
+    assert!(refused[2].2.starts_with("POST /api/command"), "{refused:?}");
+    assert!(
+        refused[3].2.starts_with("DELETE /api/bookings/1"),
+        "{refused:?}"
+    );
+    assert!(
+        !h.audit_kinds(&root)
+            .await
+            .iter()
+            .any(|(_, k)| k == "command-authorized")
+    );
+}
+
+#[tokio::test]
+async fn a_command_refused_in_a_virtual_time_run_is_audited() {
+    let config = ServiceConfig {
+        virtual_time: true,
+        ..ServiceConfig::default()
+    };
+    let h = Harness::new(config, PlantAccess::default());
+    let ann = h.login("ann").await;
+    for command in ["hold", "set-parameter"] {
+        let reply = h
+            .post(
+                "/api/command",
+                &ann,
+                json!({ "command": command, "name": "kp", "value": 1.0 }),
+            )
+            .await;
+        assert_eq!(reply.status, StatusCode::CONFLICT, "{:?}", reply.body);
+        assert_eq!(
+            reply.body["message"],
+            ncs_web::virtual_time::COMMAND_REFUSAL
+        );
+    }
+    // Without a session the route's own 401, and nothing audited.
+    let forged = format!("ncs_session={}", "ab".repeat(32));
+    let reply = h
+        .post("/api/command", &forged, json!({ "command": "stop" }))
+        .await;
+    assert_eq!(reply.status, StatusCode::UNAUTHORIZED);
+    let root = h.login("root").await;
+    let refused: Vec<_> = h
+        .audit_entries(&root)
+        .await
+        .into_iter()
+        .filter(|(_, kind, _)| kind == "command-refused")
+        .collect();
+    let expected: Vec<_> = ["hold", "set-parameter"]
+        .iter()
+        .map(|command| {
+            (
+                "ann".to_string(),
+                "command-refused".to_string(),
+                format!("{command}: {}", ncs_web::virtual_time::COMMAND_REFUSAL),
+            )
+        })
+        .collect();
+    assert_eq!(refused, expected);
 }

@@ -244,18 +244,18 @@ fn serve_without_a_user_database_or_with_a_bad_speed_is_refused() {
             .arg(scratch.path().join("run"))
             .args(args)
             .env_remove("NCS_WEB_DB")
+            .env("NCS_RUN_ROOT", scratch.path().join("runs"))
             .env("NCS_WEB", support::sim::ncs_web())
             .output()
             .unwrap()
     };
     let missing = scratch.path().join("missing.sqlite");
     let missing = missing.to_str().unwrap();
+    // Without --db: the run root's web.sqlite, which does not exist here.
+    let default = scratch.path().join("runs").join("web.sqlite");
+    let default = format!("--db {}: no such user database", default.display());
     for (args, code, says) in [
-        (
-            vec!["--serve", "127.0.0.1:0"],
-            64,
-            "--db PATH or NCS_WEB_DB",
-        ),
+        (vec!["--serve", "127.0.0.1:0"], 78, default.as_str()),
         (
             vec!["--serve", "127.0.0.1:0", "--db", missing, "--speed", "0"],
             64,

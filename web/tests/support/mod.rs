@@ -65,7 +65,22 @@ impl Harness {
         cookie: Option<&str>,
         body: Option<Value>,
     ) -> Reply {
+        self.call_with(method, path, cookie, body, &[]).await
+    }
+
+    /// As [`Harness::call`], with more headers (`Origin`, `Host`).
+    pub async fn call_with(
+        &self,
+        method: Method,
+        path: &str,
+        cookie: Option<&str>,
+        body: Option<Value>,
+        headers: &[(header::HeaderName, &str)],
+    ) -> Reply {
         let mut request = Request::builder().method(method).uri(path);
+        for (name, value) in headers {
+            request = request.header(name, *value);
+        }
         if let Some(cookie) = cookie {
             request = request.header(header::COOKIE, cookie);
         }
@@ -129,6 +144,21 @@ impl Harness {
         let reply = self.get("/api/status", cookie).await;
         assert_eq!(reply.status, StatusCode::OK, "{:?}", reply.body);
         reply.body
+    }
+
+    /// The audit log's entries as `(user, kind, detail)`.
+    pub async fn audit_entries(&self, admin: &str) -> Vec<(String, String, String)> {
+        let reply = self.get("/api/audit?limit=10000", admin).await;
+        assert_eq!(reply.status, StatusCode::OK, "{:?}", reply.body);
+        reply.body["entries"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|e| {
+                let text = |field: &str| e[field].as_str().unwrap_or_default().to_string();
+                (text("user"), text("kind"), text("detail"))
+            })
+            .collect()
     }
 
     pub async fn audit_kinds(&self, admin: &str) -> Vec<(String, String)> {
