@@ -38,7 +38,8 @@ use serde::{Deserialize, Serialize};
 use crate::attributes::ExtractorConfig;
 use crate::evaluator::EvaluatorConfig;
 use crate::mrafc::MrafcConfig;
-use crate::mrfc::{Mrfc, MrfcConfig, MrfcError, OutputMode};
+use crate::mrfc::{Mrfc, MrfcConfig, MrfcError, OutputMode, Scaling};
+use crate::mrfc_scaling::ScalingAdaptConfig;
 use crate::reference_model::{ReferenceModel, ReferenceModelError};
 use crate::safety::{PlantModel, Refusal, SafetyConfig, SafetyError, SafetyLayer};
 use crate::selector::{Mode, SelectorConfig};
@@ -84,6 +85,9 @@ pub struct ServoSection {
     /// The largest MRFC correction `|r_c − r|` (mm); none when left out.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mrfc_limit: Option<f64>,
+    /// MRFC's scaling gains and their adaptation.
+    #[serde(default)]
+    pub mrfc: MrfcSection,
     /// The selector's options against chattering (control mode 3).
     #[serde(default)]
     pub selector: SelectorSection,
@@ -124,6 +128,113 @@ pub enum MrfcOutput {
     Additive,
     /// `δr(k) = δr(k−1) + 12 F(k)`, `r_c = r + δr`.
     Incremental,
+}
+
+/// `[controller.servo.mrfc]`: MRFC's normalisation and scaling gains (the thesis's 1.5, 0.1
+/// and 12) and, with `adapt`, their adaptation once per step recorded under MRFC
+/// ([`crate::mrfc_scaling`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct MrfcSection {
+    /// The normalisation gain of the model error `ε` (per mm).
+    #[serde(default = "default_error_gain")]
+    pub error_gain: f64,
+    /// The normalisation gain of its rate `Δε` (s per mm).
+    #[serde(default = "default_rate_gain")]
+    pub rate_gain: f64,
+    /// The output scaling gain `K_u` (mm).
+    #[serde(default = "default_output_gain")]
+    pub output_gain: f64,
+    /// Adapt `output-gain` from the measured performance; left out: fixed.
+    /// Only with the local supervision.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adapt: Option<MrfcAdaptSection>,
+}
+
+impl Default for MrfcSection {
+    fn default() -> Self {
+        let s = Scaling::default();
+        MrfcSection {
+            error_gain: s.error,
+            rate_gain: s.rate,
+            output_gain: s.output,
+            adapt: None,
+        }
+    }
+}
+
+fn default_error_gain() -> f64 {
+    Scaling::default().error
+}
+fn default_rate_gain() -> f64 {
+    Scaling::default().rate
+}
+fn default_output_gain() -> f64 {
+    Scaling::default().output
+}
+
+/// `[controller.servo.mrfc.adapt]`: [`ScalingAdaptConfig`].
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct MrfcAdaptSection {
+    /// The largest change of the logarithm of `output-gain` per step response.
+    #[serde(default = "default_adapt_step")]
+    pub step: f64,
+    /// Indices within this of 0 count as agreement and change nothing.
+    #[serde(default = "default_adapt_dead_zone")]
+    pub dead_zone: f64,
+    /// No update from a step whose ITAE between model and plant is below this (mm·s²).
+    #[serde(default = "default_adapt_itae_threshold")]
+    pub itae_threshold: f64,
+    /// `output-gain` stays within its configured value divided and multiplied by this.
+    #[serde(default = "default_adapt_range")]
+    pub range: f64,
+}
+
+impl Default for MrfcAdaptSection {
+    fn default() -> Self {
+        let c = ScalingAdaptConfig::default();
+        MrfcAdaptSection {
+            step: c.step,
+            dead_zone: c.dead_zone,
+            itae_threshold: c.itae_threshold,
+            range: c.range,
+        }
+    }
+}
+
+fn default_adapt_step() -> f64 {
+    ScalingAdaptConfig::default().step
+}
+fn default_adapt_dead_zone() -> f64 {
+    ScalingAdaptConfig::default().dead_zone
+}
+fn default_adapt_itae_threshold() -> f64 {
+    ScalingAdaptConfig::default().itae_threshold
+}
+fn default_adapt_range() -> f64 {
+    ScalingAdaptConfig::default().range
+}
+
+impl MrfcSection {
+    /// The configured gains.
+    pub fn scaling(&self) -> Scaling {
+        Scaling {
+            error: self.error_gain,
+            rate: self.rate_gain,
+            output: self.output_gain,
+        }
+    }
+
+    /// The adaptation's settings, when it is on.
+    pub fn adapt_config(&self) -> Option<ScalingAdaptConfig> {
+        self.adapt.map(|a| ScalingAdaptConfig {
+            step: a.step,
+            dead_zone: a.dead_zone,
+            itae_threshold: a.itae_threshold,
+            range: a.range,
+        })
+    }
 }
 
 /// `[controller.servo.selector]`.
@@ -328,6 +439,7 @@ impl Default for ServoSection {
             zeta: default_zeta(),
             mrfc_output: MrfcOutput::default(),
             mrfc_limit: None,
+            mrfc: MrfcSection::default(),
             selector: SelectorSection::default(),
             schedule: Vec::new(),
             safety: None,
@@ -348,6 +460,8 @@ impl ServoSection {
                 min_dwell: self.selector.dwell,
                 ..SelectorConfig::default()
             },
+            mrfc: self.mrfc.scaling(),
+            mrfc_adapt: self.mrfc.adapt_config(),
         }
     }
 
@@ -406,10 +520,15 @@ pub enum ServoLawError {
     #[error("controller.servo (omega-n, zeta): {0}")]
     Model(#[from] ReferenceModelError),
     /// MRFC.
-    #[error("controller.servo.mrfc-limit: {0}")]
+    #[error("controller.servo: {0}")]
     Mrfc(#[from] MrfcError),
+    /// The scaling adaptation asked for with the remote supervision.
+    #[error(
+        "controller.servo.mrfc.adapt with supervision = \"remote\": expected supervision = \"local\" (the adaptation runs in the law's own supervision)"
+    )]
+    AdaptRemote,
     /// The supervisory cores.
-    #[error("controller.servo.selector: {0}")]
+    #[error("controller.servo: {0}")]
     Supervision(#[from] SupervisionError),
     /// The safety layer.
     #[error("controller.servo.{0}")]
@@ -448,6 +567,8 @@ pub struct SupervisedCounters {
     pub mode_switches: u64,
     /// Scheduled gain sets put in force.
     pub scheduled: u64,
+    /// MRFC scaling gains put in force from the adaptation.
+    pub mrfc_scaling_updates: u64,
     /// The safety layer's counts, all channels.
     pub safety: crate::safety::SafetyCounters,
 }
@@ -564,8 +685,13 @@ impl ServoLaw {
                 MrfcOutput::Incremental => OutputMode::Incremental,
             },
             correction_limit: section.mrfc_limit.unwrap_or(f64::INFINITY),
-            ..MrfcConfig::default()
+            error_gain: section.mrfc.error_gain,
+            rate_gain: section.mrfc.rate_gain,
+            output_gain: section.mrfc.output_gain,
         };
+        if section.mrfc.adapt.is_some() && section.supervision == SupervisionSite::Remote {
+            return Err(ServoLawError::AdaptRemote);
+        }
         let supervision = section.supervision_config();
         let mut schedule = Vec::with_capacity(section.schedule.len());
         for (index, change) in section.schedule.iter().enumerate() {
@@ -620,6 +746,11 @@ impl ServoLaw {
     /// The control mode.
     pub fn control_mode(&self) -> ControlMode {
         self.control
+    }
+
+    /// MRFC's scaling gains in force on channel `i`.
+    pub fn mrfc_scaling(&self, i: usize) -> Option<Scaling> {
+        self.channels.get(i).map(|c| c.mrfc.scaling())
     }
 
     /// The supervisory mode in force on channel `i`.
@@ -760,6 +891,17 @@ impl ControlLaw for ServoLaw {
                     && ch.try_gains(gains, Source::Mrafc, k, c).is_ok()
                 {
                     counters.mrafc_updates += 1;
+                }
+                if let Some(scaling) = decision.mrfc_scaling {
+                    match ch.mrfc.set_scaling(scaling) {
+                        Ok(()) => {
+                            counters.mrfc_scaling_updates += 1;
+                            tracing::info!(k, channel = c, ?scaling, "MRFC scaling adapted");
+                        }
+                        Err(e) => {
+                            tracing::warn!(k, channel = c, %e, "MRFC scaling refused");
+                        }
+                    }
                 }
                 if ch.try_mode(decision.mode, now, k, c) {
                     counters.mode_switches += 1;
@@ -1247,5 +1389,68 @@ mod tests {
         assert!(e.contains("mrfc"), "{e}");
         assert_eq!(l.mode(0), Some(Mode::AllOff));
         assert!(local.supervised_counters().steps >= 1);
+    }
+
+    #[test]
+    fn the_mrfc_section_sets_the_gains_and_the_adaptation() {
+        let text = "error-gain = 3.0\noutput-gain = 6.0\n[adapt]\nstep = 0.5\n";
+        let mrfc: MrfcSection = toml::from_str(text).unwrap();
+        assert_eq!(
+            mrfc.scaling(),
+            Scaling {
+                error: 3.0,
+                rate: 0.1,
+                output: 6.0
+            }
+        );
+        let adapt = mrfc.adapt_config().unwrap();
+        assert_eq!(adapt.step, 0.5);
+        assert_eq!(adapt.range, ScalingAdaptConfig::default().range);
+        let section = ServoSection {
+            mrfc,
+            ..one_channel()
+        };
+        let l = supervised(ControlMode::Mrfc, section.clone());
+        assert_eq!(l.mrfc_scaling(0).unwrap().output, 6.0);
+        // The adaptation runs in the law's own supervision only.
+        let remote = ServoSection {
+            supervision: SupervisionSite::Remote,
+            ..section.clone()
+        };
+        let e = ServoLaw::with_mode(
+            &remote,
+            vec![Reference::Constant(5.0)],
+            H,
+            ControlMode::Mrfc,
+        )
+        .unwrap_err();
+        assert_eq!(e, ServoLawError::AdaptRemote);
+        assert!(e.to_string().contains("controller.servo.mrfc.adapt"), "{e}");
+        // A bad gain names itself.
+        let bad = ServoSection {
+            mrfc: MrfcSection {
+                rate_gain: -1.0,
+                ..MrfcSection::default()
+            },
+            ..one_channel()
+        };
+        let e = ServoLaw::new(&bad, vec![Reference::Constant(5.0)], H)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("rate-gain") && e.contains("-1"), "{e}");
+        let bad = ServoSection {
+            mrfc: MrfcSection {
+                adapt: Some(MrfcAdaptSection {
+                    range: 0.5,
+                    ..MrfcAdaptSection::default()
+                }),
+                ..MrfcSection::default()
+            },
+            ..one_channel()
+        };
+        let e = ServoLaw::new(&bad, vec![Reference::Constant(5.0)], H)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("range") && e.contains("0.5"), "{e}");
     }
 }

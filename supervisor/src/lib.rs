@@ -12,6 +12,7 @@
 //! | [`servo`] | (7.1) | the I-PD servo with the dead-band term, gain ranges |
 //! | [`reference_model`] | (7.2) | the second-order reference model, ZOH at the servo period |
 //! | [`mrfc`] | (7.3), (7.4), Figs. 7.6–7.7, Table 7.3 | the 49 rules, the 41 × 41 look-up table, the adapter |
+//! | [`mrfc_scaling`] | Ch. 8, future work | the adaptation of MRFC's scaling gains, once per step recorded under MRFC |
 //! | [`attributes`] | Ch. 7 | the six step-response attributes per detected step, ITAE |
 //! | [`evaluator`] | Table 7.4 | the indices of deviation |
 //! | [`mrafc`] | Figs. 7.8–7.9, Table 7.5 | the 30 rules and the gain update law |
@@ -75,6 +76,7 @@ pub mod fuzzy;
 pub mod law;
 pub mod mrafc;
 pub mod mrfc;
+pub mod mrfc_scaling;
 pub mod reference_model;
 pub mod remote;
 pub mod replay;

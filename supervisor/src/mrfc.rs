@@ -183,6 +183,63 @@ impl Default for MrfcConfig {
     }
 }
 
+/// MRFC's three scaling gains: the normalisation gains of its two inputs and the scaling gain
+/// of its output (the thesis's 1.5, 0.1 and 12).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Scaling {
+    /// The normalisation gain of `ε` (per mm).
+    pub error: f64,
+    /// The normalisation gain of `Δε` (s per mm).
+    pub rate: f64,
+    /// The output scaling gain `K_u` (mm).
+    pub output: f64,
+}
+
+impl Default for Scaling {
+    /// The thesis's 1.5, 0.1 and 12.
+    fn default() -> Self {
+        Scaling::of(&MrfcConfig::default())
+    }
+}
+
+impl Scaling {
+    /// The gains of `config`.
+    pub fn of(config: &MrfcConfig) -> Scaling {
+        Scaling {
+            error: config.error_gain,
+            rate: config.rate_gain,
+            output: config.output_gain,
+        }
+    }
+
+    /// `[error, rate, output]`.
+    pub fn as_array(&self) -> [f64; 3] {
+        [self.error, self.rate, self.output]
+    }
+
+    /// From `[error, rate, output]`.
+    pub fn from_array(v: [f64; 3]) -> Scaling {
+        Scaling {
+            error: v[0],
+            rate: v[1],
+            output: v[2],
+        }
+    }
+
+    /// The names of the three gains, in [`Scaling::as_array`] order.
+    pub const NAMES: [&'static str; 3] = ["error-gain", "rate-gain", "output-gain"];
+
+    /// Each gain finite and 0 or more.
+    pub fn check(&self) -> Result<(), MrfcError> {
+        for (name, value) in Scaling::NAMES.into_iter().zip(self.as_array()) {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(MrfcError::Gain { name, value });
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Why an MRFC setting is refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
@@ -229,15 +286,7 @@ pub struct Mrfc {
 impl Mrfc {
     /// Builds the look-up table and checks the settings.
     pub fn new(config: MrfcConfig, period: TimeDelta) -> Result<Self, MrfcError> {
-        for (name, value) in [
-            ("error-gain", config.error_gain),
-            ("rate-gain", config.rate_gain),
-            ("output-gain", config.output_gain),
-        ] {
-            if !(value.is_finite() && value >= 0.0) {
-                return Err(MrfcError::Gain { name, value });
-            }
-        }
+        Scaling::of(&config).check()?;
         if config.correction_limit.is_nan() || config.correction_limit <= 0.0 {
             return Err(MrfcError::Limit(config.correction_limit));
         }
@@ -251,6 +300,27 @@ impl Mrfc {
             previous_error: None,
             correction: 0.0,
         })
+    }
+
+    /// The settings in force.
+    pub fn config(&self) -> &MrfcConfig {
+        &self.config
+    }
+
+    /// Puts new scaling gains in force from the next sample on (the adaptation of
+    /// [`crate::mrfc_scaling`]); the previous error and the accumulated correction stay.
+    /// Refused, changing nothing, when a gain is negative or not finite.
+    pub fn set_scaling(&mut self, scaling: Scaling) -> Result<(), MrfcError> {
+        scaling.check()?;
+        self.config.error_gain = scaling.error;
+        self.config.rate_gain = scaling.rate;
+        self.config.output_gain = scaling.output;
+        Ok(())
+    }
+
+    /// The scaling gains in force.
+    pub fn scaling(&self) -> Scaling {
+        Scaling::of(&self.config)
     }
 
     /// The look-up table in use.

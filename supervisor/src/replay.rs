@@ -19,7 +19,8 @@ use ncs_protocol::time::{RefTime, TimeDelta};
 use crate::attributes::{ExtractorConfig, StepRecord};
 use crate::evaluator::{EvaluatorConfig, Indices};
 use crate::mrafc::MrafcConfig;
-use crate::mrfc::{Mrfc, MrfcConfig, MrfcError};
+use crate::mrfc::{Mrfc, MrfcConfig, MrfcError, Scaling};
+use crate::mrfc_scaling::ScalingAdaptConfig;
 use crate::reference_model::{ReferenceModel, ReferenceModelError};
 use crate::selector::{Mode, SelectorConfig};
 use crate::servo::{Gains, IpdServo, ServoConfig, ServoError};
@@ -89,6 +90,8 @@ pub struct ReplayConfig {
     pub servo: ServoConfig,
     /// MRFC.
     pub mrfc: MrfcConfig,
+    /// The adaptation of MRFC's scaling gains; none when `None`.
+    pub mrfc_adapt: Option<ScalingAdaptConfig>,
     /// The attribute extractor.
     pub extractor: ExtractorConfig,
     /// The evaluator.
@@ -118,6 +121,7 @@ impl ReplayConfig {
             ],
             servo: ServoConfig::default(),
             mrfc: MrfcConfig::default(),
+            mrfc_adapt: None,
             extractor: ExtractorConfig::default(),
             evaluator: EvaluatorConfig::default(),
             mrafc: MrafcConfig::default(),
@@ -169,6 +173,8 @@ pub struct StepEvent {
     pub mode_after: Mode,
     /// The gains from here on.
     pub gains_after: Gains,
+    /// MRFC's scaling gains from here on.
+    pub mrfc_scaling_after: Scaling,
 }
 
 /// What a replay measured.
@@ -209,6 +215,8 @@ pub fn run(
         evaluator: config.evaluator,
         mrafc: config.mrafc,
         selector: config.selector,
+        mrfc: Scaling::of(&config.mrfc),
+        mrfc_adapt: config.mrfc_adapt,
     };
     let mut core = Core::new(
         &supervision_config,
@@ -242,6 +250,9 @@ pub fn run(
             if let Some(gains) = decision.gains {
                 servo.set_gains(gains)?;
             }
+            if let Some(scaling) = decision.mrfc_scaling {
+                mrfc.set_scaling(scaling)?;
+            }
             if decision.mode == Mode::Mrfc && core.active() != Mode::Mrfc {
                 mrfc.reset();
             }
@@ -253,6 +264,7 @@ pub fn run(
                 mode_during: decision.mode_during,
                 mode_after: decision.mode,
                 gains_after: servo.gains(),
+                mrfc_scaling_after: mrfc.scaling(),
             });
         }
         let mode = core.active();

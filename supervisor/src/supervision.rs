@@ -12,6 +12,10 @@
 //! current step's window, because MRAFC must never learn from a response recorded under MRFC
 //! (the thesis: its attributes would be those of the adapted loop, not of the servo).
 //!
+//! With `mrfc_adapt` set it also adapts MRFC's scaling gains ([`crate::mrfc_scaling`]) from
+//! the steps recorded with MRFC engaged for the whole window, and proposes them in the
+//! [`Decision`]; the caller puts them into its MRFC.
+//!
 //! The core does not know where it runs: on the controller node, inside the servo law, or in
 //! the remote supervisor ([`crate::remote`]), fed with the controller's ticks over the network.
 
@@ -20,6 +24,10 @@ use ncs_protocol::time::{RefTime, TimeDelta};
 use crate::attributes::{AttributeExtractor, ExtractorConfig, ExtractorConfigError, StepRecord};
 use crate::evaluator::{EvaluatorConfig, Indices, evaluate};
 use crate::mrafc::{Mrafc, MrafcConfig, MrafcCounters, MrafcError, Outcome};
+use crate::mrfc::Scaling;
+use crate::mrfc_scaling::{
+    ScalingAdaptConfig, ScalingAdaptError, ScalingAdapter, ScalingCounters, ScalingOutcome,
+};
 use crate::selector::{Mode, Selector, SelectorConfig, SelectorCounters, SelectorError};
 use crate::servo::Gains;
 
@@ -93,6 +101,10 @@ pub struct SupervisionConfig {
     pub mrafc: MrafcConfig,
     /// The selector (used in [`ControlMode::Auto`]).
     pub selector: SelectorConfig,
+    /// MRFC's scaling gains as configured (the centre of the adaptation's bounds).
+    pub mrfc: Scaling,
+    /// The adaptation of MRFC's scaling gains; none when `None`.
+    pub mrfc_adapt: Option<ScalingAdaptConfig>,
 }
 
 /// Why the supervision cannot be built.
@@ -108,6 +120,9 @@ pub enum SupervisionError {
     /// The selector's.
     #[error(transparent)]
     Selector(#[from] SelectorError),
+    /// The scaling adaptation's.
+    #[error(transparent)]
+    MrfcAdapt(#[from] ScalingAdaptError),
 }
 
 /// What the supervision decided at the end of a measured step.
@@ -126,9 +141,14 @@ pub struct Decision {
     /// Why MRAFC changed nothing, when it ran.
     pub outcome: Option<Outcome>,
     /// Whether the step was evaluated: `false` when the caller marked its window broken
-    /// ([`Supervision::mark_window_broken`]); the selector and MRAFC then did not run, the
-    /// mode stays the one in force and no gains are proposed.
+    /// ([`Supervision::mark_window_broken`]); the selector, MRAFC and the scaling adaptation
+    /// then did not run, the mode stays the one in force and no gains are proposed.
     pub evaluated: bool,
+    /// The MRFC scaling gains the adaptation proposes (`None`: it did not run or changed
+    /// nothing).
+    pub mrfc_scaling: Option<Scaling>,
+    /// What the scaling adaptation did, when it is configured and the step was evaluated.
+    pub mrfc_outcome: Option<ScalingOutcome>,
 }
 
 /// What the supervision counted.
@@ -142,6 +162,8 @@ pub struct SupervisionCounters {
     pub selector: SelectorCounters,
     /// Steps measured but not evaluated: their window was marked broken.
     pub skipped: u64,
+    /// The scaling adaptation's counters (zero without it).
+    pub mrfc_scaling: ScalingCounters,
 }
 
 /// The supervisory layer of one servo channel. See the module docs.
@@ -155,6 +177,8 @@ pub struct Supervision {
     selector: Selector,
     active: Mode,
     mrfc_in_window: bool,
+    mrfc_throughout: bool,
+    scaling: Option<ScalingAdapter>,
     window_broken: bool,
     steps: u64,
     skipped: u64,
@@ -179,6 +203,11 @@ impl Supervision {
             selector: Selector::new(config.selector, active, now)?,
             active,
             mrfc_in_window: active == Mode::Mrfc,
+            mrfc_throughout: active == Mode::Mrfc,
+            scaling: config
+                .mrfc_adapt
+                .map(|adapt| ScalingAdapter::new(adapt, config.mrfc))
+                .transpose()?,
             window_broken: false,
             steps: 0,
             skipped: 0,
@@ -213,6 +242,11 @@ impl Supervision {
             mrafc: self.mrafc.counters(),
             selector: self.selector.counters(),
             skipped: self.skipped,
+            mrfc_scaling: self
+                .scaling
+                .as_ref()
+                .map(ScalingAdapter::counters)
+                .unwrap_or_default(),
         }
     }
 
@@ -227,6 +261,12 @@ impl Supervision {
     /// (a remote supervisor's switch not yet applied): MRAFC will not learn from this step.
     pub fn note_mrfc_in_window(&mut self) {
         self.mrfc_in_window = true;
+        self.mrfc_throughout = false;
+    }
+
+    /// The MRFC scaling gains the adaptation last proposed, when it is configured.
+    pub fn mrfc_scaling(&self) -> Option<Scaling> {
+        self.scaling.as_ref().map(ScalingAdapter::scaling)
     }
 
     /// One servo period at `now`: the reference `r`, the reference model's output `y_m`, the
@@ -248,6 +288,8 @@ impl Supervision {
         } else {
             self.active
         };
+        let mrfc_throughout =
+            std::mem::replace(&mut self.mrfc_throughout, self.active == Mode::Mrfc);
         if std::mem::take(&mut self.window_broken) {
             self.skipped += 1;
             self.mrfc_in_window = self.active == Mode::Mrfc;
@@ -259,8 +301,18 @@ impl Supervision {
                 gains: None,
                 outcome: None,
                 evaluated: false,
+                mrfc_scaling: None,
+                mrfc_outcome: None,
             });
         }
+        let mrfc_outcome = self
+            .scaling
+            .as_mut()
+            .map(|adapter| adapter.handle_step(&indices, record.itae, mrfc_throughout));
+        let mrfc_scaling = match mrfc_outcome {
+            Some(ScalingOutcome::Updated { scaling, .. }) => Some(scaling),
+            _ => None,
+        };
         let mode = match self.control {
             ControlMode::Auto => self.selector.handle_indices(now, &indices).mode,
             ControlMode::Pid => Mode::AllOff,
@@ -280,6 +332,7 @@ impl Supervision {
         };
         // A new window starts now: MRFC in it only if it stays or comes on.
         self.mrfc_in_window = self.active == Mode::Mrfc && mode == Mode::Mrfc;
+        self.mrfc_throughout = mode == Mode::Mrfc;
         Some(Decision {
             record,
             indices,
@@ -288,6 +341,8 @@ impl Supervision {
             gains,
             outcome,
             evaluated: true,
+            mrfc_scaling,
+            mrfc_outcome,
         })
     }
 
@@ -297,6 +352,8 @@ impl Supervision {
     pub fn set_active(&mut self, mode: Mode, now: RefTime) {
         if mode == Mode::Mrfc {
             self.mrfc_in_window = true;
+        } else {
+            self.mrfc_throughout = false;
         }
         if self.selector.mode() != mode {
             self.selector.set_mode(mode, now);
@@ -405,5 +462,60 @@ mod tests {
             outcomes[0].1,
             Some(Outcome::Skipped(crate::mrafc::Skip::RecordedUnderMrfc))
         ));
+    }
+
+    /// Control mode `control` with the scaling adaptation, around a plant that follows the
+    /// model 100 samples (0.5 s) late; `broken` marks every window broken.
+    fn adapted(control: ControlMode, broken: bool) -> Vec<Decision> {
+        let config = SupervisionConfig {
+            mrfc_adapt: Some(ScalingAdaptConfig::default()),
+            ..SupervisionConfig::default()
+        };
+        let mut sup = Supervision::new(&config, control, H, at(0)).unwrap();
+        let mut model = ReferenceModel::new(5.0, 0.91, H).unwrap();
+        let mut late = std::collections::VecDeque::from(vec![0.0; 100]);
+        let g = Gains::from_array([4.3, 0.077, 2.2]);
+        let mut decisions = Vec::new();
+        for k in 0..6000u64 {
+            let r = if (k / 2000) % 2 == 0 { 5.0 } else { -5.0 };
+            let y_m = model.handle_reference(r);
+            late.push_back(y_m);
+            let y = late.pop_front().unwrap_or(0.0);
+            if broken {
+                sup.mark_window_broken();
+            }
+            if let Some(d) = sup.handle_sample(at(k), r, y_m, y, g) {
+                sup.set_active(d.mode, at(k));
+                decisions.push(d);
+            }
+        }
+        decisions
+    }
+
+    #[test]
+    fn the_scaling_adapts_only_from_whole_windows_under_mrfc() {
+        // A late plant rises later than the model: each evaluated step raises K_u.
+        let d = adapted(ControlMode::Mrfc, false);
+        assert!(d.len() >= 2);
+        let mut previous = Scaling::default().output;
+        for decision in &d {
+            let s = decision.mrfc_scaling.expect("an update");
+            assert!(s.output > previous, "{s:?}");
+            previous = s.output;
+        }
+        // A broken window is measured, not evaluated, and adapts nothing.
+        let d = adapted(ControlMode::Mrfc, true);
+        assert!(!d.is_empty());
+        assert!(
+            d.iter()
+                .all(|d| !d.evaluated && d.mrfc_scaling.is_none() && d.mrfc_outcome.is_none())
+        );
+        // Without MRFC the adaptation has nothing to learn from.
+        let d = adapted(ControlMode::Pid, false);
+        assert!(d.iter().all(|d| d.mrfc_scaling.is_none()
+            && d.mrfc_outcome
+                == Some(ScalingOutcome::Skipped(
+                    crate::mrfc_scaling::ScalingSkip::NotUnderMrfc
+                ))));
     }
 }
