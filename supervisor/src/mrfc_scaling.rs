@@ -249,21 +249,21 @@ mod tests {
     fn a_plant_off_the_model_speed_raises_the_output_gain_by_hand() {
         let mut a = adapter();
         // Slower: RT = 0.5, ST = 0.3. off_speed = 0.5 − 0.1 = 0.4; ST − |RT| = −0.2, so
-        // unsettled = 0. ln K_u += 0.5 · 0.4.
+        // unsettled = 0. ln K_u += η · 0.4, η = 1.
         let (s, off, un) = updated(a.handle_step(&indices(0.5, 0.3), 1.0, true));
         assert!((off - 0.4).abs() < 1e-12 && un == 0.0);
-        assert!((s.output - 12.0 * 0.2_f64.exp()).abs() < 1e-12, "{s:?}");
+        assert!((s.output - 12.0 * 0.4_f64.exp()).abs() < 1e-12, "{s:?}");
         assert_eq!((s.error, s.rate), (1.5, 0.1));
         assert_eq!(a.scaling(), s);
-        // Faster: RT = −0.6, ST = 0: off_speed 0.5, ln K_u += 0.25 more.
+        // Faster: RT = −0.6, ST = 0: off_speed 0.5, ln K_u += 0.5 more.
         let (s, off, _) = updated(a.handle_step(&indices(-0.6, 0.0), 1.0, true));
         assert!((off - 0.5).abs() < 1e-12);
-        assert!((s.output - 12.0 * 0.45_f64.exp()).abs() < 1e-12, "{s:?}");
-        // An index below −1 reads as −1: off_speed 0.9, ln K_u += 0.45.
+        assert!((s.output - 12.0 * 0.9_f64.exp()).abs() < 1e-12, "{s:?}");
+        // An index below −1 reads as −1: off_speed 0.9, ln K_u += 0.9.
         let mut a = adapter();
         let (s, off, _) = updated(a.handle_step(&indices(-3.0, 0.0), 1.0, true));
         assert!((off - 0.9).abs() < 1e-12);
-        assert!((s.output - 12.0 * 0.45_f64.exp()).abs() < 1e-12);
+        assert!((s.output - 12.0 * 0.9_f64.exp()).abs() < 1e-12);
         assert_eq!(a.counters().updates, 1);
     }
 
@@ -271,22 +271,22 @@ mod tests {
     fn an_unsettled_response_on_speed_lowers_the_output_gain_by_hand() {
         let mut a = adapter();
         // RT = −0.1: off_speed 0; ST = 0.8: unsettled = 0.8 − 0.1 − 0.1 = 0.6.
-        // ln K_u −= 0.5 · 0.6.
+        // ln K_u −= 0.6.
         let (s, off, un) = updated(a.handle_step(&indices(-0.1, 0.8), 6.0, true));
         assert_eq!(off, 0.0);
         assert!((un - 0.6).abs() < 1e-12);
-        assert!((s.output - 12.0 * (-0.3_f64).exp()).abs() < 1e-12, "{s:?}");
-        // Both at once: RT = 0.3, ST = 0.9: off_speed 0.2, unsettled 0.5, ln K_u −= 0.15.
+        assert!((s.output - 12.0 * (-0.6_f64).exp()).abs() < 1e-12, "{s:?}");
+        // Both at once: RT = 0.3, ST = 0.9: off_speed 0.2, unsettled 0.5, ln K_u −= 0.3.
         let mut a = adapter();
         let (s, _, _) = updated(a.handle_step(&indices(0.3, 0.9), 6.0, true));
-        assert!((s.output - 12.0 * (-0.15_f64).exp()).abs() < 1e-12, "{s:?}");
+        assert!((s.output - 12.0 * (-0.3_f64).exp()).abs() < 1e-12, "{s:?}");
     }
 
     #[test]
     fn the_gain_stays_within_its_bounds() {
         let mut a = adapter();
         assert_eq!(a.bounds(), (3.0, 48.0));
-        // Each step far off speed multiplies K_u by e^0.45: past 48 after four.
+        // Each step far off speed multiplies K_u by e^0.9: past 48 after two.
         for _ in 0..10 {
             a.handle_step(&indices(1.0, 0.0), 1.0, true);
         }
