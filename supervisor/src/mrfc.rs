@@ -22,6 +22,9 @@
 //! centroid over `[−1, 1]`, so the largest output is the centroid of the `PH` shoulder, 8/9),
 //! and how the correction is applied ([`OutputMode`]): the thesis's print allows both
 //! `r_c(k) = r(k) + 12 F(k)` and an accumulated correction.
+//!
+//! The three gains ([`Scaling`]) can be changed between samples ([`Mrfc::set_scaling`]); the
+//! online adaptation of the output gain ([`crate::mrfc_scaling`]) does so once per step.
 
 use ncs_protocol::time::TimeDelta;
 
