@@ -44,8 +44,9 @@ fn adapting_a_halved_scaling_gain_tracks_the_model_better_than_holding_it() {
         "held",
     );
     let adapted = run("thesis-ch7-mrfc-adaptive.toml", &[], dir.path(), "adapted");
-    // Direct-loop measurement: 7,624 mm² held against 1,587 mm² adapted; a factor of two is
-    // far inside that and far outside what the noise of one seed moves.
+    // `ncs sim`, seed 0: 7,801 mm² held against 1,490 mm² adapted; over ten seeds the held
+    // runs span 7,785 to 8,116 and the adapted 1,301 to 1,640, so a factor of two is far
+    // inside the effect and far outside what the noise moves.
     assert!(
         adapted.0 < 0.5 * held.0,
         "held {held:?}, adapted {adapted:?}"
