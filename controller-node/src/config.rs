@@ -756,6 +756,13 @@ impl ControllerConfig {
     fn plan_steps(&self, kind: StrategyKind) -> usize {
         match kind {
             StrategyKind::GpcNcs => self.gpc.gpc.hu_max + 1,
+            // With output feedback and compensation, up to H held steps before the H planned.
+            StrategyKind::Mpc
+                if self.mpc.feedback == ncs_control::mpc::MpcFeedback::Output
+                    && self.mpc.compensation.enabled =>
+            {
+                2 * self.mpc.horizon
+            }
             StrategyKind::Mpc => self.mpc.horizon,
             StrategyKind::Hinf => self.hinf.sequence_length,
             StrategyKind::GpcLocal | StrategyKind::Pid | StrategyKind::Servo => 1,

@@ -20,7 +20,7 @@ pub use ncs_control::pid::PidCounters;
 use ncs_control::gpc_local::GpcLocal;
 use ncs_control::gpc_ncs::{ControllerConfigError, GpcNcs};
 use ncs_control::hinf::feedback::HinfFeedback;
-use ncs_control::mpc::Mpc;
+use ncs_control::mpc::{Mpc, MpcFeedback, OutputMpc};
 use ncs_control::pid::{PidLaw, PidLawError};
 use ncs_protocol::time::TimeDelta;
 use ncs_supervisor::law::ServoLaw;
@@ -103,6 +103,25 @@ pub(crate) fn build_law(
                     },
                     other => ConfigError::PidLaw(other),
                 })?,
+            )
+        }
+        StrategyKind::Mpc if config.mpc.feedback == MpcFeedback::Output => {
+            // The outputs only: the CARIMA model and scaling gpc-ncs uses.
+            let model = gpc
+                .model
+                .build()
+                .map_err(|e| ConfigError::Gpc(ControllerConfigError::Model(e)))?;
+            let references = config.reference.build(model.outputs(), period)?;
+            Box::new(
+                OutputMpc::new(
+                    &config.mpc,
+                    model,
+                    (&gpc.scaling.output, &gpc.scaling.input),
+                    &gpc.estimator,
+                    references,
+                    period,
+                )
+                .map_err(ConfigError::Mpc)?,
             )
         }
         StrategyKind::Mpc => Box::new(Mpc::new(&config.mpc, period).map_err(ConfigError::Mpc)?),
@@ -329,7 +348,10 @@ impl ControllerConfig {
         };
         let u_min = channels(&self.mpc.u_min, "mpc.u-min")?;
         let u_max = channels(&self.mpc.u_max, "mpc.u-max")?;
-        let scale = channels(&self.mpc.input_scale, "mpc.input-scale")?;
+        let scale = match self.mpc.feedback {
+            MpcFeedback::State => channels(&self.mpc.input_scale, "mpc.input-scale")?,
+            MpcFeedback::Output => channels(&self.gpc.scaling.input, "gpc.scaling.input")?,
+        };
         for (index, node_limit) in limits.iter().enumerate() {
             let mpc_limit = u_min[index].abs().max(u_max[index].abs()) * scale[index].abs();
             if mpc_limit > *node_limit * (1.0 + 1e-12) {

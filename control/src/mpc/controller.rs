@@ -183,6 +183,28 @@ pub struct MpcConfig {
     /// Physical units per normalised input (mA).
     #[serde(default = "default_input_scale")]
     pub input_scale: Vec<f64>,
+    /// What the sensor sends: the full state of `model` (`"state"`), or the plant's outputs
+    /// only (`"output"`: the CARIMA model and scaling of `[controller.gpc]`, `q` one per
+    /// output, `r` the weight on `Δu`, no `state-bounds`; [`super::output_feedback`]).
+    #[serde(default)]
+    pub feedback: MpcFeedback,
+    /// With `feedback = "output"`: plan from the step where the plan takes effect (the
+    /// `gpc-ncs` delay compensation; its `horizon` is not used, the QP keeps `H`).
+    #[serde(default)]
+    pub compensation: crate::delay_compensation::CompensationConfig,
+}
+
+/// What the `mpc` law is fed back.
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum MpcFeedback {
+    /// The full state of `model`, sensed (thesis Ch. 4).
+    #[default]
+    State,
+    /// The outputs only, with the experiment's CARIMA model in its incremental realisation.
+    Output,
 }
 
 fn default_horizon() -> usize {
@@ -253,6 +275,8 @@ impl Default for MpcConfig {
             input_history: InputHistoryMode::default(),
             state_scale: default_state_scale(),
             input_scale: default_input_scale(),
+            feedback: MpcFeedback::State,
+            compensation: crate::delay_compensation::CompensationConfig::default(),
         }
     }
 }
@@ -468,6 +492,16 @@ impl Mpc {
         {
             return Err(MpcConfigError::Range(
                 "infeasible-slack-penalty must be finite and >= 0",
+            ));
+        }
+        if config.feedback == MpcFeedback::Output {
+            return Err(MpcConfigError::Range(
+                "feedback = \"output\" is the law OutputMpc (mpc::output_feedback), built from the CARIMA model",
+            ));
+        }
+        if config.compensation.enabled {
+            return Err(MpcConfigError::Range(
+                "compensation needs feedback = \"output\"",
             ));
         }
         if !config.innovation_gain.is_finite() {

@@ -13,6 +13,7 @@
 //! | [`condensed`] | §4.2.1, (4.9)–(4.21) | the dense QP in the plan: `J_r`, `F_r`, bound rows, soft state bounds |
 //! | [`qp`] | — | the allocation-free primal active-set solver with a deadline |
 //! | [`observer`] | §4.1, (4.2) | the extended state observer for missing state packets |
+//! | [`output_feedback`] | (3.2)–(3.7), Ch. 4 | `feedback = "output"`: the CARIMA model's incremental realisation, its state from the estimated output history, the QP with a tracking term |
 //! | [`controller`] | §4.1, §4.3.2 | the `mpc` tick: observe, warm-start, solve, return the plan |
 //! | [`explicit`] | App. B | the multi-parametric QP, its binary search tree and the online lookup (`ncs analyze explicit`) |
 //!
@@ -27,9 +28,11 @@ pub mod controller;
 pub mod explicit;
 pub mod model;
 pub mod observer;
+pub mod output_feedback;
 pub mod qp;
 
 #[cfg(test)]
 mod tests;
 
-pub use controller::{Mpc, MpcConfig, MpcConfigError, MpcCounters, MpcTickInfo};
+pub use controller::{Mpc, MpcConfig, MpcConfigError, MpcCounters, MpcFeedback, MpcTickInfo};
+pub use output_feedback::OutputMpc;
