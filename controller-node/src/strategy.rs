@@ -113,14 +113,7 @@ pub(crate) fn build_law(
                 .map_err(|e| ConfigError::Gpc(ControllerConfigError::Model(e)))?;
             let references = config.reference.build(model.outputs(), period)?;
             Box::new(
-                OutputMpc::new(
-                    &config.mpc,
-                    model,
-                    (&gpc.scaling.output, &gpc.scaling.input),
-                    &gpc.estimator,
-                    references,
-                    period,
-                )
+                OutputMpc::new(&config.mpc, &gpc, model, references, period)
                 .map_err(ConfigError::Mpc)?,
             )
         }

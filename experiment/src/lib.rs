@@ -347,7 +347,13 @@ impl Experiment {
             kinds.iter().any(|kind| match kind {
                 StrategyKind::GpcNcs | StrategyKind::GpcLocal => section == "gpc",
                 StrategyKind::Pid => section == "pid",
-                StrategyKind::Mpc => section == "mpc",
+                // With output feedback mpc takes the CARIMA model of controller.gpc.
+                StrategyKind::Mpc => {
+                    section == "mpc"
+                        || (section == "gpc"
+                            && self.controller.mpc.feedback
+                                == ncs_control::mpc::MpcFeedback::Output)
+                }
                 StrategyKind::Hinf => section == "hinf",
                 StrategyKind::Servo => section == "servo",
             })

@@ -234,6 +234,18 @@ fn longest_plan_source(exp: &Experiment) -> String {
                 c.gpc.gpc.hu_max + 1,
                 format!("controller.gpc.gpc.hu-max + 1 = {}", c.gpc.gpc.hu_max + 1),
             ),
+            StrategyKind::Mpc
+                if c.mpc.feedback == ncs_control::mpc::MpcFeedback::Output
+                    && c.mpc.compensation.enabled =>
+            {
+                (
+                    2 * c.mpc.horizon,
+                    format!(
+                        "2 × controller.mpc.horizon = {} with controller.mpc.compensation",
+                        2 * c.mpc.horizon
+                    ),
+                )
+            }
             StrategyKind::Mpc => (
                 c.mpc.horizon,
                 format!("controller.mpc.horizon = {}", c.mpc.horizon),

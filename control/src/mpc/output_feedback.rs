@@ -44,7 +44,11 @@ use super::qp::{DenseQp, QpSettings, QpStatus};
 use crate::carima::Carima;
 use crate::counters::MpcCounters;
 use crate::delay_compensation::DelayQuantile;
-use crate::estimator::{Estimator, EstimatorConfig};
+use crate::estimator::Estimator;
+#[cfg(test)]
+use crate::estimator::EstimatorConfig;
+use crate::gpc_ncs::GpcNcsConfig;
+use crate::rls::Rls;
 use crate::history::{HistoryShape, LoopHistory, NoPlanInput, SampleError};
 use crate::horizon::delay_steps;
 use crate::law::{ControlLaw, HandOver, LawCounters, LawTickInfo, NoPlan, ParameterError, ParameterInfo};
@@ -190,20 +194,34 @@ pub struct OutputMpc {
     info: MpcTickInfo,
     counters: MpcCounters,
     tau_max: usize,
+    design: MpcDesign,
+    h1: usize,
+    rls: Option<Rls>,
+    rls_next: i64,
+}
+
+/// `2ΓᵀQ̄` for a design whose `Q` (and `P0 = Q`) is diagonal.
+fn tracking_term(problem: &CondensedMpc, design: &MpcDesign) -> DMatrix<f64> {
+    let gamma = problem.gamma();
+    let n = design.q.nrows();
+    DMatrix::from_fn(gamma.ncols(), gamma.nrows(), |i, c| {
+        2.0 * gamma[(c, i)] * design.q[(c % n, c % n)]
+    })
 }
 
 impl OutputMpc {
-    /// The law from the `mpc` settings, the controller's CARIMA model (normalised units) with
-    /// its scaling (physical units per model unit, one per output and input, or one for all),
-    /// the estimator mode and the references (physical units, one per output).
+    /// The law from the `mpc` settings, the CARIMA model `model` (normalised units) and from
+    /// `gpc` its scaling, estimator mode, dead time `h1` and online identification (`rls`),
+    /// and the references (physical units, one per output).
     pub fn new(
         config: &MpcConfig,
+        gpc: &GpcNcsConfig,
         model: Carima,
-        scaling: (&[f64], &[f64]),
-        estimator: &EstimatorConfig,
         references: Vec<Reference>,
         period: TimeDelta,
     ) -> Result<Self, MpcConfigError> {
+        let scaling = (&gpc.scaling.output[..], &gpc.scaling.input[..]);
+        let estimator = &gpc.estimator;
         if period <= TimeDelta::ZERO {
             return Err(MpcConfigError::Range("period must be positive"));
         }
@@ -258,6 +276,20 @@ impl OutputMpc {
                 .check(period)
                 .map_err(|_| MpcConfigError::Range("compensation: quantile from 0 to 1, window at least one period"))?;
         }
+        let model = model.with_dead_time(gpc.gpc.h1);
+        let rls = if gpc.rls.enabled {
+            if gpc.rls.excitation.enabled {
+                return Err(MpcConfigError::Range(
+                    "gpc.rls.excitation is not used by mpc: leave it disabled",
+                ));
+            }
+            Some(
+                Rls::new(&model, &gpc.rls)
+                    .map_err(|_| MpcConfigError::Range("gpc.rls: lambda in (0, 1), s0 positive"))?,
+            )
+        } else {
+            None
+        };
         let state_space = incremental_realisation(&model)?;
         let n = layout.states();
         let mut weight = DMatrix::zeros(n, n);
@@ -275,7 +307,7 @@ impl OutputMpc {
             q: weight.clone(),
             // The moves are weighted through the state Δu(t−1); none on u itself.
             r: DMatrix::zeros(m, m),
-            p0: weight,
+            p0: weight.clone(),
             u_min: per_channel(&config.u_min, m, "u-min")?,
             u_max: per_channel(&config.u_max, m, "u-max")?,
             du_max: config
@@ -289,11 +321,7 @@ impl OutputMpc {
         };
         let problem = CondensedMpc::new(&state_space, &design)?;
         let qp = DenseQp::new(problem.hessian(), problem.constraint_matrix())?;
-        let mut qbar = DMatrix::zeros(n * h, n * h);
-        for i in 0..h {
-            qbar.view_mut((i * n, i * n), (n, n)).copy_from(&design.q);
-        }
-        let tracking = problem.gamma().transpose() * qbar * 2.0;
+        let tracking = tracking_term(&problem, &design);
         let tau_max = config.tau_max;
         let estimator_config = EstimatorConfig {
             tau_max: tau_max + h,
@@ -307,6 +335,10 @@ impl OutputMpc {
         );
         Ok(Self {
             layout,
+            design,
+            h1: gpc.gpc.h1,
+            rls,
+            rls_next: 0,
             period,
             horizon: h,
             estimator: Estimator::new(&model, estimator_config),
@@ -420,6 +452,46 @@ impl OutputMpc {
         result
     }
 
+    /// The identifier's updates from the newly measured outputs, and the QP rebuilt on the
+    /// identified model (the `gpc-ncs` identification, thesis §3.1.5).
+    fn run_rls(&mut self, k_new: i64) {
+        let Some(rls) = self.rls.as_mut() else { return };
+        let (y, u) = (self.history.outputs(), self.history.inputs());
+        let oldest = k_new - y.capacity() as i64 + 8;
+        let mut updated = false;
+        for t in self.rls_next.max(oldest).max(0)..=k_new {
+            match rls.update_from_history(y, u, t) {
+                Ok(()) => updated = true,
+                // An output not measured, or an update refused: θ stays as it was.
+                Err(_) => {}
+            }
+        }
+        self.rls_next = self.rls_next.max(k_new + 1);
+        if !updated {
+            return;
+        }
+        let Ok(model) = rls.model() else { return };
+        if model.is_finite() {
+            // A model the QP cannot be built on keeps the previous one.
+            let _ = self.set_model(model.with_dead_time(self.h1));
+        }
+    }
+
+    /// Rebuilds the realisation and the QP on `model` (same layout).
+    fn set_model(&mut self, model: Carima) -> Result<(), MpcConfigError> {
+        if StateLayout::of(&model) != self.layout {
+            return Err(MpcConfigError::Range("an identified model must keep the layout"));
+        }
+        let state_space = incremental_realisation(&model)?;
+        let problem = CondensedMpc::new(&state_space, &self.design)?;
+        let qp = DenseQp::new(problem.hessian(), problem.constraint_matrix())?;
+        self.tracking = tracking_term(&problem, &self.design);
+        self.problem = problem;
+        self.qp = qp;
+        self.model = model;
+        Ok(())
+    }
+
     /// Runs the controller at tick `k`: the plan `u(k …)` in physical units, or why none.
     pub fn tick(&mut self, k: u64) -> Result<PlanView<'_>, NoPlan> {
         self.run_tick(k, &mut || false)
@@ -461,6 +533,7 @@ impl OutputMpc {
                 NoPlan::SensorLinkFailed
             });
         }
+        self.run_rls(k_new);
         let tau_ca_steps = delay_steps(self.history.tau_ca(), self.period);
         let lead = match self.compensation.as_mut() {
             Some(quantile) => quantile.steps().unwrap_or(tau_ca_steps).min(h),
@@ -655,6 +728,7 @@ impl ControlLaw for OutputMpc {
 
     fn take_over(&mut self, from: &HandOver) {
         self.history.take_over(from);
+        self.rls_next = self.history.newest_measured() + 1;
     }
 }
 
@@ -754,16 +828,18 @@ mod tests {
         ys
     }
 
+    /// Unit scaling, `h1 = 1` (the models below carry their own dead time).
+    fn gpc_section() -> GpcNcsConfig {
+        let mut gpc = GpcNcsConfig::default();
+        gpc.scaling.output = vec![1.0];
+        gpc.scaling.input = vec![1.0];
+        gpc.gpc.h1 = 1;
+        gpc.estimator = EstimatorConfig::default();
+        gpc
+    }
+
     fn law(model: Carima, reference: Reference) -> OutputMpc {
-        OutputMpc::new(
-            &output_config(),
-            model,
-            (&[1.0], &[1.0]),
-            &EstimatorConfig::default(),
-            vec![reference],
-            H,
-        )
-        .unwrap()
+        OutputMpc::new(&output_config(), &gpc_section(), model, vec![reference], H).unwrap()
     }
 
     #[test]
@@ -858,9 +934,8 @@ mod tests {
         let mk = |cfg: &MpcConfig| {
             OutputMpc::new(
                 cfg,
+                &gpc_section(),
                 first_order(),
-                (&[1.0], &[1.0]),
-                &EstimatorConfig::default(),
                 vec![Reference::Constant(0.0)],
                 H,
             )
