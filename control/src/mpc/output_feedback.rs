@@ -44,9 +44,7 @@ use super::qp::{DenseQp, QpSettings, QpStatus};
 use crate::carima::Carima;
 use crate::counters::MpcCounters;
 use crate::delay_compensation::DelayQuantile;
-use crate::estimator::Estimator;
-#[cfg(test)]
-use crate::estimator::EstimatorConfig;
+use crate::estimator::{Estimator, EstimatorConfig};
 use crate::gpc_ncs::GpcNcsConfig;
 use crate::rls::Rls;
 use crate::history::{HistoryShape, LoopHistory, NoPlanInput, SampleError};
