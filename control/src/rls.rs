@@ -47,12 +47,6 @@ pub struct RlsConfig {
     /// Start-up excitation before control starts.
     #[serde(default)]
     pub excitation: ExcitationConfig,
-    /// Update only when every input of the regressor is one the actuator reported (with
-    /// `input-history = "reported"`), never on the inputs the controller expects it applied:
-    /// under loss a lost plan makes the expected input wrong until the report arrives, and a
-    /// lost report leaves it wrong for good, and an update on a wrong input biases `θ`.
-    #[serde(default)]
-    pub reported_inputs_only: bool,
 }
 
 fn default_lambda() -> f64 {
@@ -71,7 +65,6 @@ impl Default for RlsConfig {
             estimate_b0: false,
             covariance_floor: 0.0,
             excitation: ExcitationConfig::default(),
-            reported_inputs_only: false,
         }
     }
 }
@@ -149,7 +142,6 @@ pub struct Rls {
     na: usize,
     nb: usize,
     estimate_b0: bool,
-    reported_inputs_only: bool,
     gamma: f64,
     lambda_inv: Vec<f64>,
     floor: f64,
@@ -185,7 +177,6 @@ impl Rls {
             na,
             nb,
             estimate_b0: config.estimate_b0,
-            reported_inputs_only: config.reported_inputs_only,
             gamma: 1.0 - config.lambda,
             lambda_inv,
             floor: config.covariance_floor.max(0.0),
@@ -250,8 +241,7 @@ impl Rls {
 
     /// Builds `φ(t) = [−y(t−1) … −y(t−na); u(t−1−j0) … u(t−1−nb)]` from the histories and runs
     /// one update with `y(t)`. Refuses (no state change) unless `y(t) … y(t−na)` are measured
-    /// (negative indices count as measured rest), and with `reported-inputs-only` unless the
-    /// regressor's inputs are too.
+    /// (negative indices count as measured rest).
     pub fn update_from_history(
         &mut self,
         y: &IndexedRing,
@@ -263,15 +253,6 @@ impl Rls {
                 return Err(RlsError::NotMeasured(t - l));
             }
         }
-        let j0 = usize::from(!self.estimate_b0);
-        if self.reported_inputs_only {
-            for j in j0..=self.nb {
-                let s = t - 1 - j as i64;
-                if s >= 0 && u.state(s) != SlotState::Measured {
-                    return Err(RlsError::NotMeasured(s));
-                }
-            }
-        }
         let (p, m) = (self.p, self.m);
         for i in 0..self.na {
             let yv = y.get(t - 1 - i as i64);
@@ -279,6 +260,7 @@ impl Rls {
                 self.phi[i * p + r] = -yv[r];
             }
         }
+        let j0 = usize::from(!self.estimate_b0);
         for j in j0..=self.nb {
             let uv = u.get(t - 1 - j as i64);
             for c in 0..m {
@@ -733,28 +715,6 @@ mod tests {
         for (gb, tb) in got.b().iter().zip(truth.b()) {
             assert!((gb - tb).abs().max() < 1e-6, "B: {gb} vs {tb}");
         }
-    }
-
-    #[test]
-    fn reported_inputs_only_refuses_an_expected_input() {
-        let (y, mut u) = prbs_data(20);
-        let held = u.get(9).to_vec();
-        u.set(9, &held, SlotState::Estimated);
-        let config = RlsConfig {
-            reported_inputs_only: true,
-            ..Default::default()
-        };
-        let mut strict = Rls::new(&Carima::manipulator_nominal(), &config).unwrap();
-        // y(12)'s regressor holds u(10 … 6) (B0 dropped): u(9) is only expected.
-        assert_eq!(
-            strict.update_from_history(&y, &u, 12),
-            Err(RlsError::NotMeasured(9))
-        );
-        assert_eq!(strict.updates(), 0);
-        // y(16)'s holds u(14 … 10): all reported.
-        strict.update_from_history(&y, &u, 16).unwrap();
-        let mut plain = thesis_rls();
-        plain.update_from_history(&y, &u, 12).unwrap();
     }
 
     #[test]

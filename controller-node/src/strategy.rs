@@ -114,7 +114,7 @@ pub(crate) fn build_law(
             let references = config.reference.build(model.outputs(), period)?;
             Box::new(
                 OutputMpc::new(&config.mpc, &gpc, model, references, period)
-                .map_err(ConfigError::Mpc)?,
+                    .map_err(ConfigError::Mpc)?,
             )
         }
         StrategyKind::Mpc => Box::new(Mpc::new(&config.mpc, period).map_err(ConfigError::Mpc)?),

@@ -184,8 +184,8 @@ pub struct MpcConfig {
     #[serde(default = "default_input_scale")]
     pub input_scale: Vec<f64>,
     /// What the sensor sends: the full state of `model` (`"state"`), or the plant's outputs
-    /// only (`"output"`: the CARIMA model and scaling of `[controller.gpc]`, `q` one per
-    /// output, `r` the weight on `Δu`, no `state-bounds`; [`super::output_feedback`]).
+    /// only (`"output"`: the CARIMA model, scaling, estimator and identification `rls` of
+    /// `[controller.gpc]`, `q` one per output, `r` the weight on `Δu`, no `state-bounds`).
     #[serde(default)]
     pub feedback: MpcFeedback,
     /// With `feedback = "output"`: plan from the step where the plan takes effect (the

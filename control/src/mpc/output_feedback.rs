@@ -46,12 +46,14 @@ use crate::counters::MpcCounters;
 use crate::delay_compensation::DelayQuantile;
 use crate::estimator::{Estimator, EstimatorConfig};
 use crate::gpc_ncs::GpcNcsConfig;
-use crate::rls::Rls;
 use crate::history::{HistoryShape, LoopHistory, NoPlanInput, SampleError};
 use crate::horizon::delay_steps;
-use crate::law::{ControlLaw, HandOver, LawCounters, LawTickInfo, NoPlan, ParameterError, ParameterInfo};
+use crate::law::{
+    ControlLaw, HandOver, LawCounters, LawTickInfo, NoPlan, ParameterError, ParameterInfo,
+};
 use crate::reference::Reference;
 use crate::ring::IndexedRing;
+use crate::rls::Rls;
 
 /// Where each block of the realisation's state sits.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -135,7 +137,13 @@ pub fn incremental_realisation(model: &Carima) -> Result<StateSpace, MpcConfigEr
 }
 
 /// Reads the state `x(k)` from the output and input histories (normalised units).
-pub fn state_from_history(layout: &StateLayout, y: &IndexedRing, u: &IndexedRing, k: i64, x: &mut [f64]) {
+pub fn state_from_history(
+    layout: &StateLayout,
+    y: &IndexedRing,
+    u: &IndexedRing,
+    k: i64,
+    x: &mut [f64],
+) {
     let (p, m) = (layout.outputs, layout.inputs);
     for l in 0..layout.output_blocks {
         let at = layout.output(l);
@@ -247,7 +255,11 @@ impl OutputMpc {
                 want: p,
             });
         }
-        let q = per_channel(&config.q, p, "q (one per output with feedback = \"output\")")?;
+        let q = per_channel(
+            &config.q,
+            p,
+            "q (one per output with feedback = \"output\")",
+        )?;
         let r = per_channel(&config.r, m, "r")?;
         if q.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
             return Err(MpcConfigError::Range("q must be finite and >= 0"));
@@ -269,10 +281,11 @@ impl OutputMpc {
             ));
         }
         if config.compensation.enabled {
-            config
-                .compensation
-                .check(period)
-                .map_err(|_| MpcConfigError::Range("compensation: quantile from 0 to 1, window at least one period"))?;
+            config.compensation.check(period).map_err(|_| {
+                MpcConfigError::Range(
+                    "compensation: quantile from 0 to 1, window at least one period",
+                )
+            })?;
         }
         let model = model.with_dead_time(gpc.gpc.h1);
         let rls = if gpc.rls.enabled {
@@ -478,7 +491,9 @@ impl OutputMpc {
     /// Rebuilds the realisation and the QP on `model` (same layout).
     fn set_model(&mut self, model: Carima) -> Result<(), MpcConfigError> {
         if StateLayout::of(&model) != self.layout {
-            return Err(MpcConfigError::Range("an identified model must keep the layout"));
+            return Err(MpcConfigError::Range(
+                "an identified model must keep the layout",
+            ));
         }
         let state_space = incremental_realisation(&model)?;
         let problem = CondensedMpc::new(&state_space, &self.design)?;
@@ -495,7 +510,11 @@ impl OutputMpc {
         self.run_tick(k, &mut || false)
     }
 
-    fn run_tick(&mut self, k: u64, deadline: &mut dyn FnMut() -> bool) -> Result<PlanView<'_>, NoPlan> {
+    fn run_tick(
+        &mut self,
+        k: u64,
+        deadline: &mut dyn FnMut() -> bool,
+    ) -> Result<PlanView<'_>, NoPlan> {
         let Some(k_i) = self.history.begin_tick(k) else {
             self.counters.non_monotonic_ticks += 1;
             return Err(NoPlan::NotMonotonic);
@@ -543,7 +562,11 @@ impl OutputMpc {
         }
         let start = k + lead as i64;
         let (y, u) = self.history.outputs_mut_with_inputs();
-        if self.estimator.fill(&self.model, y, u, k_new, start).is_err() {
+        if self
+            .estimator
+            .fill(&self.model, y, u, k_new, start)
+            .is_err()
+        {
             self.counters.sensor_link_failed += 1;
             return Err(NoPlan::SensorLinkFailed);
         }
@@ -586,7 +609,8 @@ impl OutputMpc {
             }
         }
         let u_prev = self.history.inputs().get(start - 1);
-        self.problem.fill(&self.x_hat, u_prev, &mut self.f, &mut self.w);
+        self.problem
+            .fill(&self.x_hat, u_prev, &mut self.f, &mut self.w);
         for (i, fi) in self.f[..nu].iter_mut().enumerate() {
             let row = self.tracking.row(i);
             let mut s = 0.0;
@@ -796,7 +820,10 @@ mod tests {
             let y_next = sim.advance(&ut).to_vec();
             y.set(t + 1, &y_next, SlotState::Measured);
             for i in 0..2 {
-                assert!((next[i] - y_next[i]).abs() < 1e-12, "t = {t}: {next:?} vs {y_next:?}");
+                assert!(
+                    (next[i] - y_next[i]).abs() < 1e-12,
+                    "t = {t}: {next:?} vs {y_next:?}"
+                );
             }
         }
     }
@@ -819,7 +846,8 @@ mod tests {
                 ctrl.handle_sample(k, &y).unwrap();
             }
             let u = ctrl.tick(k).unwrap().step_inputs(0).unwrap().to_vec();
-            ctrl.handle_actuator_report(k, &u, Some(TimeDelta::ZERO)).unwrap();
+            ctrl.handle_actuator_report(k, &u, Some(TimeDelta::ZERO))
+                .unwrap();
             check(k, ctrl, plant);
             plant.advance(&u);
         }
@@ -915,7 +943,8 @@ mod tests {
                 Ok(plan) => plan.step_inputs(0).unwrap()[0],
                 Err(_) => 0.0,
             };
-            ctrl.handle_actuator_report(k, &[u], Some(TimeDelta::ZERO)).unwrap();
+            ctrl.handle_actuator_report(k, &[u], Some(TimeDelta::ZERO))
+                .unwrap();
             if ctrl.estimated_output(k, &mut estimated) && k >= 2 {
                 errors.push((estimated[0] - plant.output()[0]).abs());
             }
