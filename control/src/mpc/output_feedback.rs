@@ -471,10 +471,9 @@ impl OutputMpc {
         let oldest = k_new - y.capacity() as i64 + 8;
         let mut updated = false;
         for t in self.rls_next.max(oldest).max(0)..=k_new {
-            match rls.update_from_history(y, u, t) {
-                Ok(()) => updated = true,
-                // An output not measured, or an update refused: θ stays as it was.
-                Err(_) => {}
+            // An output not measured, or an update refused, leaves θ as it was.
+            if rls.update_from_history(y, u, t).is_ok() {
+                updated = true;
             }
         }
         self.rls_next = self.rls_next.max(k_new + 1);
