@@ -52,6 +52,6 @@ pub use error::{DecodeError, EncodeError};
 pub use messages::{
     ActuatorCounters, ActuatorReport, AppliedSource, ClockReply, ClockRequest, Command, CommandAck,
     CommandAction, CommandOutcome, ControlSequence, Message, NodeHealth, PlanView, RelayedReport,
-    RunControl, SensorSample, Telemetry, TelemetryPoint,
+    RunControl, SensorSample, ServoChannel, ServoState, ServoTick, Telemetry, TelemetryPoint,
 };
 pub use seq::SeqNum;

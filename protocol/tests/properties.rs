@@ -180,6 +180,14 @@ fn command() -> impl Strategy<Value = Message> {
         prop::collection::vec(finite(), 1..=16)
             .prop_map(|values| CommandAction::SetReference { values }),
         Just(CommandAction::Rearm),
+        (0u8..16, finite(), finite(), finite()).prop_map(|(channel, kp, ki, kd)| {
+            CommandAction::SetGains {
+                channel,
+                kp,
+                ki,
+                kd,
+            }
+        }),
     ];
     (any::<u32>(), action).prop_map(|(id, action)| ncs_protocol::Command { id, action }.into())
 }
@@ -200,8 +208,47 @@ fn command_ack() -> impl Strategy<Value = Message> {
     })
 }
 
+fn servo_state() -> impl Strategy<Value = Message> {
+    let channel = (
+        finite(),
+        finite(),
+        prop::option::of(finite()),
+        (finite(), finite(), finite()),
+        any::<bool>(),
+    )
+        .prop_map(
+            |(r, y, y_m, (kp, ki, kd), mrfc)| ncs_protocol::ServoChannel {
+                r,
+                y,
+                y_m,
+                gains: [kp, ki, kd],
+                mrfc,
+            },
+        );
+    (
+        any::<u64>(),
+        prop::collection::vec(1u64..1000, 1..=8),
+        prop::collection::vec(channel, 1..=2),
+    )
+        .prop_map(|(first, steps, channels)| {
+            let mut k = first % (u64::MAX / 2);
+            let ticks = steps
+                .into_iter()
+                .map(|step| {
+                    k += step;
+                    ncs_protocol::ServoTick {
+                        k,
+                        channels: channels.clone(),
+                    }
+                })
+                .collect();
+            ncs_protocol::ServoState { ticks }.into()
+        })
+}
+
 fn message() -> impl Strategy<Value = Message> {
     prop_oneof![
+        servo_state(),
         command(),
         command_ack(),
         telemetry(),

@@ -25,7 +25,7 @@ use std::time::{Duration, Instant};
 use ncs_daq::wire::{Refusal, Reply, Request, encode_reply, encode_request};
 use ncs_daq::{LinkKey, wire as daq};
 use ncs_protocol::auth::compute_tag;
-use ncs_protocol::node_id::{CLOCK_SERVER, PROBE, SUPERVISOR};
+use ncs_protocol::node_id::{CLOCK_SERVER, PROBE, SUPERVISION, SUPERVISOR};
 use ncs_protocol::time::{LocalTime, RefTime, TimeDelta};
 use ncs_protocol::wire::{FLAG_TAG, HEADER_LEN, MAX_PACKET_LEN, TAG_LEN};
 use ncs_protocol::{
@@ -158,6 +158,7 @@ fn encode(envelope: &Envelope, message: &Message, key: Option<&Key>) -> Vec<u8> 
 fn node_name(id: u16) -> Option<&'static str> {
     match id {
         CLOCK_SERVER => Some("clock server"),
+        SUPERVISION => Some("supervisor node"),
         SUPERVISOR => Some("supervisor"),
         PROBE => Some("probe"),
         _ => None,
@@ -353,6 +354,8 @@ fn ncs_fields(case: Case, envelope: &Envelope, message: &Message, tagged: bool) 
                 "ncsp.command.strategy",
                 "ncsp.command.references",
                 "ncsp.command.reference",
+                "ncsp.command.channel",
+                "ncsp.command.gain",
             ];
             let (index, shown): (u32, Vec<&str>) = match &m.action {
                 CommandAction::SetParameter { .. } => (0, vec![all[0], all[1]]),
@@ -360,6 +363,7 @@ fn ncs_fields(case: Case, envelope: &Envelope, message: &Message, tagged: bool) 
                 CommandAction::SetLaw { .. } => (2, vec![all[3]]),
                 CommandAction::SetReference { .. } => (3, vec![all[4], all[5]]),
                 CommandAction::Rearm => (4, vec![]),
+                CommandAction::SetGains { .. } => (5, vec![all[6], all[7]]),
             };
             let absent: Vec<&'static str> =
                 all.into_iter().filter(|f| !shown.contains(f)).collect();
@@ -380,6 +384,14 @@ fn ncs_fields(case: Case, envelope: &Envelope, message: &Message, tagged: bool) 
                     .field(L, "ncsp.command.references", vec![t(values.len())])
                     .field(L, "ncsp.command.reference", f64s(values)),
                 CommandAction::Rearm => case,
+                CommandAction::SetGains {
+                    channel,
+                    kp,
+                    ki,
+                    kd,
+                } => case
+                    .field(L, "ncsp.command.channel", vec![t(channel)])
+                    .field(L, "ncsp.command.gain", f64s(&[*kp, *ki, *kd])),
             }
         }
         Message::CommandAck(m) => {
@@ -417,6 +429,24 @@ fn ncs_fields(case: Case, envelope: &Envelope, message: &Message, tagged: bool) 
                     vec![t(m.health.deadline_misses)],
                 )
                 .field(L, "ncsp.telemetry.dropped", vec![t(m.dropped)])
+        }
+        Message::ServoState(m) => {
+            let channels = m.ticks.iter().flat_map(|tick| tick.channels.iter());
+            let ks: Vec<Want> = m.ticks.iter().map(|tick| t(tick.k)).collect();
+            let widths: Vec<Want> = m.ticks.iter().map(|tick| t(tick.channels.len())).collect();
+            let rs: Vec<f64> = channels.clone().map(|c| c.r).collect();
+            let ys: Vec<f64> = channels.clone().map(|c| c.y).collect();
+            let y_ms: Vec<f64> = channels.clone().filter_map(|c| c.y_m).collect();
+            let gains: Vec<f64> = channels.clone().flat_map(|c| c.gains).collect();
+            let mrfc: Vec<Want> = channels.map(|c| t(u8::from(c.mrfc))).collect();
+            case.field(L, "ncsp.servo.ticks", vec![t(m.ticks.len())])
+                .field(L, "ncsp.servo.k", ks)
+                .field(L, "ncsp.servo.channels", widths)
+                .field(L, "ncsp.servo.r", f64s(&rs))
+                .field(L, "ncsp.servo.y", f64s(&ys))
+                .field(L, "ncsp.servo.y_m", f64s(&y_ms))
+                .field(L, "ncsp.servo.gain", f64s(&gains))
+                .field(L, "ncsp.servo.mrfc", mrfc)
         }
     }
 }
@@ -677,6 +707,12 @@ fn ncs_cases() -> Vec<Case> {
             values: vec![12.5, -3.0],
         },
         CommandAction::Rearm,
+        CommandAction::SetGains {
+            channel: 1,
+            kp: 4.3,
+            ki: 0.077,
+            kd: -2.25,
+        },
     ]
     .into_iter()
     .enumerate()
@@ -749,6 +785,33 @@ fn ncs_cases() -> Vec<Case> {
                 sync_bound_ns: Some(7_000),
             },
             dropped: 2,
+        }
+        .into(),
+        Some(&KEY),
+    ));
+    // The servo's state from the controller to the supervisor node: two ticks, two channels,
+    // one without the reference model's output.
+    let channel = |y: f64, y_m: Option<f64>, mrfc: bool| ncs_protocol::ServoChannel {
+        r: 5.0,
+        y,
+        y_m,
+        gains: [4.3, 0.077, 2.2],
+        mrfc,
+    };
+    cases.push(ncs_case(
+        "servo state",
+        envelope(3, SUPERVISION, 11, H),
+        ncs_protocol::ServoState {
+            ticks: vec![
+                ncs_protocol::ServoTick {
+                    k: 1_999,
+                    channels: vec![channel(4.5, Some(4.75), false), channel(-0.5, None, true)],
+                },
+                ncs_protocol::ServoTick {
+                    k: 2_001,
+                    channels: vec![channel(4.625, Some(4.8), false), channel(-0.25, None, true)],
+                },
+            ],
         }
         .into(),
         Some(&KEY),

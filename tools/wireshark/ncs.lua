@@ -54,12 +54,13 @@ local KIND_NAMES = {
     [0x21] = "Command",
     [0x22] = "CommandAck",
     [0x30] = "Telemetry",
+    [0x31] = "ServoState",
 }
 -- ncs_protocol::node_id
-local NODE_NAMES = { [0] = "clock server", [0xFFFE] = "supervisor", [0xFFFF] = "probe" }
+local NODE_NAMES = { [0] = "clock server", [0xFFFD] = "supervisor node", [0xFFFE] = "supervisor", [0xFFFF] = "probe" }
 local SOURCE_NAMES = { [0] = "FreshSlot", [1] = "Hold", [2] = "Fallback", [3] = "Safe" }
 local COMMAND_NAMES = { [0] = "Start", [1] = "Stop", [2] = "Hold", [3] = "EmergencyStop", [4] = "Resume" }
-local ACTION_NAMES = { [0] = "SetParameter", [1] = "SetControlMode", [2] = "SetLaw", [3] = "SetReference", [4] = "Rearm" }
+local ACTION_NAMES = { [0] = "SetParameter", [1] = "SetControlMode", [2] = "SetLaw", [3] = "SetReference", [4] = "Rearm", [5] = "SetGains" }
 local OUTCOME_NAMES = { [0] = "Applied", [1] = "Refused" }
 local DAQ_REQUEST_NAMES = { [0] = "Describe", [1] = "ReadOutputs", [2] = "WriteInputs" }
 local DAQ_REPLY_NAMES = { [0] = "Description", [1] = "Outputs", [2] = "Written", [3] = "Refused" }
@@ -143,6 +144,8 @@ local F = {
     cmd_strategy = ProtoField.string("ncsp.command.strategy", "Strategy"),
     cmd_reference = ProtoField.uint64("ncsp.command.references", "Set-points", base.DEC),
     cmd_reference_value = ProtoField.double("ncsp.command.reference", "Set-point"),
+    cmd_channel = ProtoField.uint8("ncsp.command.channel", "Servo channel", base.DEC),
+    cmd_gain = ProtoField.double("ncsp.command.gain", "Gain (K_P, K_I, K_D)"),
     ack_id = ProtoField.uint32("ncsp.ack.id", "Command id", base.DEC),
     ack_tick = ProtoField.uint64("ncsp.ack.effective_tick", "Effective tick", base.DEC),
     ack_outcome = ProtoField.uint32("ncsp.ack.outcome", "Outcome", base.DEC, OUTCOME_NAMES),
@@ -165,6 +168,15 @@ local F = {
     tm_deadline_misses = ProtoField.uint64("ncsp.telemetry.deadline_misses", "Deadline misses", base.DEC),
     tm_sync_bound = ProtoField.uint64("ncsp.telemetry.sync_bound", "Clock-sync bound (ns)", base.DEC),
     tm_dropped = ProtoField.uint64("ncsp.telemetry.dropped", "Windows dropped by the sender", base.DEC),
+    -- ServoState
+    servo_ticks = ProtoField.uint64("ncsp.servo.ticks", "Ticks", base.DEC),
+    servo_k = ProtoField.uint64("ncsp.servo.k", "Tick k", base.DEC),
+    servo_channels = ProtoField.uint64("ncsp.servo.channels", "Channels", base.DEC),
+    servo_r = ProtoField.double("ncsp.servo.r", "r"),
+    servo_y = ProtoField.double("ncsp.servo.y", "y"),
+    servo_y_m = ProtoField.double("ncsp.servo.y_m", "y_m"),
+    servo_gain = ProtoField.double("ncsp.servo.gain", "Gain in force (K_P, K_I, K_D)"),
+    servo_mrfc = ProtoField.bool("ncsp.servo.mrfc", "MRFC engaged"),
 }
 
 local E = {
@@ -753,7 +765,7 @@ local function body_command(c, tree)
     tree:add(F.cmd_id, idr, id:tonumber())
     local start = c.pos
     local action, ar = c:varint("action", 32)
-    if action > UInt64(4) then c:invalid("action", start) end
+    if action > UInt64(5) then c:invalid("action", start) end
     local index = action:tonumber()
     tree:add(F.cmd_action, ar, index)
     local detail = ""
@@ -780,8 +792,71 @@ local function body_command(c, tree)
         local values = add_f64_values(c, tree, "values", F.cmd_reference_value, count, 0, "set-points")
         if count == 0 then c:invalid("values", nr:offset()) end
         detail = " [" .. f64_list_text(values) .. "]"
+    elseif index == 5 then
+        local channel_start = c.pos
+        local channel, chr = c:u8("channel")
+        tree:add(F.cmd_channel, chr, channel)
+        if channel >= 16 then c:invalid("channel", channel_start) end
+        if c:remaining() < 24 then c:truncated("gains", c.pos) end
+        local gains = add_f64_values(c, tree, "gains", F.cmd_gain, 3, 0, "gains")
+        detail = string.format(" channel %d [%s]", channel, f64_list_text(gains))
     end
     return string.format("#%d %s%s", id:tonumber(), ACTION_NAMES[index], detail)
+end
+
+-- One finite-checked value shown under `tree`, flagged as the decoder refuses it.
+local function add_checked_f64(c, tree, pf, field, index, v, range)
+    local item = tree:add(pf, range, v)
+    if not is_finite(v) then
+        item:append_text(" (refused: must be finite)")
+        flag(c.state, string.format("non-finite value in field %s at index %d", field, index), item, E.non_finite)
+    end
+end
+
+local function body_servo_state(c, tree)
+    local tn, tnr = c:varint("ticks", 64)
+    if tn > UInt64(16) then
+        fail(c.state, string.format("field ticks has %s elements, at most 16 allowed", tostring(tn)), tnr)
+    end
+    tree:add(F.servo_ticks, tnr, tn)
+    local count = tn:tonumber()
+    if count == 0 then c:invalid("ticks", tnr:offset()) end
+    local first_k, last_k, width = nil, nil, nil
+    for _ = 1, count do
+        local k_start = c.pos
+        local k, kr = c:varint("k", 64)
+        local sub = tree:add(F.servo_k, kr, k)
+        if last_k ~= nil and k <= last_k then c:invalid("k", k_start) end
+        first_k = first_k or k
+        last_k = k
+        local m_start = c.pos
+        local mn, mr = c:varint("channels", 64)
+        if mn > UInt64(16) then
+            fail(c.state, string.format("field channels has %s elements, at most 16 allowed", tostring(mn)), mr)
+        end
+        sub:add(F.servo_channels, mr, mn)
+        local m = mn:tonumber()
+        if m == 0 or (width ~= nil and m ~= width) then c:invalid("channels", m_start) end
+        width = width or m
+        for _ = 1, m do
+            -- Read as the decoder does: the five fields, then their finiteness.
+            local r, rr = c:f64("r")
+            local y, yr = c:f64("y")
+            local has_ym, _ = c:option("y_m")
+            local ym, ymr
+            if has_ym then ym, ymr = c:f64("y_m") end
+            if c:remaining() < 24 then c:truncated("gains", c.pos) end
+            local gains = {}
+            for g = 1, 3 do gains[g] = { c:f64("gains") } end
+            local mrfc, mrfcr = c:bool("mrfc")
+            add_checked_f64(c, sub, F.servo_r, "r", 0, r, rr)
+            add_checked_f64(c, sub, F.servo_y, "y", 0, y, yr)
+            if has_ym then add_checked_f64(c, sub, F.servo_y_m, "y_m", 0, ym, ymr) end
+            for g = 1, 3 do add_checked_f64(c, sub, F.servo_gain, "gains", g - 1, gains[g][1], gains[g][2]) end
+            sub:add(F.servo_mrfc, mrfcr, mrfc)
+        end
+    end
+    return string.format("ticks %s to %s, %d channel(s)", tostring(first_k), tostring(last_k), width)
 end
 
 local function body_command_ack(c, tree)
@@ -815,6 +890,7 @@ local BODIES = {
     [0x21] = body_command,
     [0x22] = body_command_ack,
     [0x30] = body_telemetry,
+    [0x31] = body_servo_state,
 }
 
 ------------------------------------------------------------------------------ ncs envelope

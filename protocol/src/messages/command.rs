@@ -54,6 +54,19 @@ pub enum CommandAction {
     },
     /// Re-arm the safety layer after a fallback. Wire value 4.
     Rearm,
+    /// Put the gain set `K_P`, `K_I`, `K_D` of servo channel `channel` in force as one
+    /// change: the law's safety layer checks the set as a whole and applies all three gains
+    /// or none. Wire value 5.
+    SetGains {
+        /// The servo channel, 0 to [`MAX_OUTPUTS`] − 1.
+        channel: u8,
+        /// The proportional gain; finite.
+        kp: f64,
+        /// The integral gain; finite.
+        ki: f64,
+        /// The derivative gain; finite.
+        kd: f64,
+    },
 }
 
 impl CommandAction {
@@ -65,6 +78,7 @@ impl CommandAction {
             CommandAction::SetLaw { .. } => "set-law",
             CommandAction::SetReference { .. } => "set-reference",
             CommandAction::Rearm => "rearm",
+            CommandAction::SetGains { .. } => "set-gains",
         }
     }
 }
@@ -88,11 +102,26 @@ struct Wire<'a> {
 
 #[derive(Serialize)]
 enum ActionWire<'a> {
-    SetParameter { name: &'a str, value: f64 },
-    SetControlMode { mode: u8 },
-    SetLaw { strategy: &'a str },
-    SetReference { values: &'a [f64] },
+    SetParameter {
+        name: &'a str,
+        value: f64,
+    },
+    SetControlMode {
+        mode: u8,
+    },
+    SetLaw {
+        strategy: &'a str,
+    },
+    SetReference {
+        values: &'a [f64],
+    },
     Rearm,
+    SetGains {
+        channel: u8,
+        kp: f64,
+        ki: f64,
+        kd: f64,
+    },
 }
 
 impl Command {
@@ -125,6 +154,23 @@ impl Command {
                 ActionWire::SetReference { values }
             }
             CommandAction::Rearm => ActionWire::Rearm,
+            CommandAction::SetGains {
+                channel,
+                kp,
+                ki,
+                kd,
+            } => {
+                if usize::from(*channel) >= MAX_OUTPUTS {
+                    return Err(EncodeError::InvalidField { field: "channel" });
+                }
+                check_finite("gains", &[*kp, *ki, *kd])?;
+                ActionWire::SetGains {
+                    channel: *channel,
+                    kp: *kp,
+                    ki: *ki,
+                    kd: *kd,
+                }
+            }
         };
         let wire = Wire {
             id: self.id,
@@ -166,6 +212,26 @@ impl Command {
                 CommandAction::SetReference { values }
             }
             4 => CommandAction::Rearm,
+            5 => {
+                let channel: u8 = r.take("channel")?;
+                if usize::from(channel) >= MAX_OUTPUTS {
+                    return Err(DecodeError::InvalidField { field: "channel" });
+                }
+                let gains: [f64; 3] = r.take("gains")?;
+                if let Some(index) = gains.iter().position(|g| !g.is_finite()) {
+                    return Err(DecodeError::NonFinite {
+                        field: "gains",
+                        index,
+                    });
+                }
+                let [kp, ki, kd] = gains;
+                CommandAction::SetGains {
+                    channel,
+                    kp,
+                    ki,
+                    kd,
+                }
+            }
             _ => return Err(DecodeError::InvalidField { field: "action" }),
         };
         Ok(Command { id, action })
@@ -182,11 +248,26 @@ mod tests {
 
     #[derive(Deserialize, Debug, PartialEq)]
     enum OwnedAction {
-        SetParameter { name: String, value: f64 },
-        SetControlMode { mode: u8 },
-        SetLaw { strategy: String },
-        SetReference { values: Vec<f64> },
+        SetParameter {
+            name: String,
+            value: f64,
+        },
+        SetControlMode {
+            mode: u8,
+        },
+        SetLaw {
+            strategy: String,
+        },
+        SetReference {
+            values: Vec<f64>,
+        },
         Rearm,
+        SetGains {
+            channel: u8,
+            kp: f64,
+            ki: f64,
+            kd: f64,
+        },
     }
 
     fn parse(body: &[u8]) -> Result<Message, DecodeError> {
@@ -207,6 +288,12 @@ mod tests {
                 values: vec![10.0, -3.5],
             },
             CommandAction::Rearm,
+            CommandAction::SetGains {
+                channel: 1,
+                kp: 4.3,
+                ki: 0.077,
+                kd: 2.2,
+            },
         ]
     }
 
@@ -239,6 +326,17 @@ mod tests {
                     values: values.clone(),
                 },
                 CommandAction::Rearm => OwnedAction::Rearm,
+                CommandAction::SetGains {
+                    channel,
+                    kp,
+                    ki,
+                    kd,
+                } => OwnedAction::SetGains {
+                    channel: *channel,
+                    kp: *kp,
+                    ki: *ki,
+                    kd: *kd,
+                },
             };
             assert_eq!(plain, expected);
             assert_eq!(parse(&buf[..n]), Ok(Message::Command(command)));
@@ -318,6 +416,23 @@ mod tests {
                 index: 1
             }
         );
+        let gains = |channel, kd| CommandAction::SetGains {
+            channel,
+            kp: 1.0,
+            ki: 0.1,
+            kd,
+        };
+        assert_eq!(
+            refused(gains(16, 1.0), &mut buf),
+            EncodeError::InvalidField { field: "channel" }
+        );
+        assert_eq!(
+            refused(gains(0, f64::NAN), &mut buf),
+            EncodeError::NonFinite {
+                field: "gains",
+                index: 2
+            }
+        );
     }
 
     #[test]
@@ -330,9 +445,29 @@ mod tests {
             Err(DecodeError::Truncated { part: "action" })
         );
         assert_eq!(
-            parse(&body(&[5])),
+            parse(&body(&[6])),
             Err(DecodeError::InvalidField { field: "action" })
         );
+        // SetGains: channel 16, a NaN gain, a truncated set.
+        assert_eq!(
+            parse(&body(&[5, 16])),
+            Err(DecodeError::InvalidField { field: "channel" })
+        );
+        let mut gains = body(&[5, 0]);
+        for g in [1.0, f64::NAN, 2.0] {
+            gains.extend_from_slice(&f64::to_le_bytes(g));
+        }
+        assert_eq!(
+            parse(&gains),
+            Err(DecodeError::NonFinite {
+                field: "gains",
+                index: 1
+            })
+        );
+        assert!(matches!(
+            parse(&gains[..10]),
+            Err(DecodeError::Truncated { .. })
+        ));
         // SetParameter: a name of 33 bytes, a name that is not UTF-8, a truncated and a NaN value.
         assert!(matches!(
             parse(&body(&[0, 33])),

@@ -14,6 +14,7 @@ mod command_ack;
 mod control_sequence;
 mod run_control;
 mod sensor_sample;
+mod servo_state;
 mod telemetry;
 
 pub use actuator_report::{ActuatorCounters, ActuatorReport, AppliedSource};
@@ -26,6 +27,7 @@ pub use command_ack::{CommandAck, CommandOutcome, MAX_REASON_LEN};
 pub use control_sequence::{ControlSequence, PlanView};
 pub use run_control::RunControl;
 pub use sensor_sample::{RelayedReport, SensorSample};
+pub use servo_state::{MAX_SERVO_TICKS, ServoChannel, ServoState, ServoTick};
 pub use telemetry::{MAX_LAW_LEN, MAX_POINTS, NodeHealth, Telemetry, TelemetryPoint};
 
 use crate::error::{DecodeError, EncodeError};
@@ -68,6 +70,8 @@ pub enum Message {
     CommandAck(CommandAck),
     /// A node to the web service.
     Telemetry(Telemetry),
+    /// Controller to the supervisor node.
+    ServoState(ServoState),
 }
 
 impl Message {
@@ -83,6 +87,7 @@ impl Message {
             Message::Command(_) => MessageKind::Command,
             Message::CommandAck(_) => MessageKind::CommandAck,
             Message::Telemetry(_) => MessageKind::Telemetry,
+            Message::ServoState(_) => MessageKind::ServoState,
         }
     }
 
@@ -104,6 +109,7 @@ impl Message {
             Message::Command(m) => m.emit_body(out, overhead),
             Message::CommandAck(m) => m.emit_body(out, overhead),
             Message::Telemetry(m) => m.emit_body(header_time, out, overhead),
+            Message::ServoState(m) => m.emit_body(out, overhead),
         }
     }
 
@@ -134,6 +140,7 @@ impl Message {
             MessageKind::Telemetry => {
                 Message::Telemetry(Telemetry::parse_body(&mut r, header_time)?)
             }
+            MessageKind::ServoState => Message::ServoState(ServoState::parse_body(&mut r)?),
         };
         r.finish()?;
         Ok(message)
@@ -158,7 +165,8 @@ impl_from!(
     RunControl,
     Command,
     CommandAck,
-    Telemetry
+    Telemetry,
+    ServoState
 );
 
 /// `t - base` modulo 2^64 as a signed offset: always exact, even at the ends of the `i64`
