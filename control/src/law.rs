@@ -373,6 +373,17 @@ pub trait ControlLaw: fmt::Debug + Send {
         Err(format!("{} takes no set-point at run time", self.name()))
     }
 
+    /// A supervisor puts the gain set `[K_P, K_I, K_D]` of servo channel `channel` in force
+    /// as one change, from the next tick on: the law (and its safety layer) checks the set as
+    /// a whole and applies all three gains or none. `Err` with the reason when the law has no
+    /// gain sets, the channel does not exist or the set is refused; nothing changes then.
+    fn handle_set_gains(&mut self, channel: usize, _gains: [f64; 3]) -> Result<(), String> {
+        Err(format!(
+            "{} takes no gain set (channel {channel}): gain sets are the servo's",
+            self.name()
+        ))
+    }
+
     /// The parameters that may change at run time, with their values and ranges.
     fn parameters(&self) -> Vec<ParameterInfo>;
 

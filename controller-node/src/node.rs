@@ -67,7 +67,11 @@ use ncs_protocol::{
 };
 use serde::Serialize;
 
-use crate::command::{CommandLog, PENDING_ACKS, acknowledgement, strategy_named};
+use crate::command::{
+    CommandLog, PENDING_ACKS, acknowledgement, permitted_from, strategy_named,
+};
+use crate::servo_state::ServoStateWindow;
+use ncs_supervisor::law::SupervisionSite;
 use crate::config::{ConfigError, ControllerConfig, StrategyKind};
 use crate::record::TickRecord;
 pub use crate::run_state::RunState;
@@ -253,8 +257,15 @@ pub struct NodeCounters {
     pub supervisory_refused: u64,
     /// Retransmitted copies of commands already handled, answered again.
     pub supervisory_repeated: u64,
+    /// Supervisory commands refused because their sender may not send them (the supervisor
+    /// node sends gain sets and `mrfc[i]` only); counted in `supervisory-refused` too.
+    pub supervisory_not_permitted: u64,
     /// Acknowledgements dropped because too many were waiting to be sent.
     pub acks_dropped: u64,
+    /// Servo-state datagrams encoded for the supervisor node.
+    pub servo_states: u64,
+    /// Servo-state datagrams that could not be encoded (a non-finite value).
+    pub servo_states_failed: u64,
 }
 
 /// Everything observable about the node (serde snapshot).
@@ -336,7 +347,8 @@ pub struct ControllerNode {
     deferred: VecDeque<Deferred>,
     last_tick: Option<u64>,
     command_log: CommandLog,
-    pending_acks: VecDeque<CommandAck>,
+    pending_acks: VecDeque<(u16, CommandAck)>,
+    servo_state: Option<ServoStateWindow>,
 }
 
 /// What the newest actuator report said of the plans (for the telemetry's plan losses).
@@ -426,6 +438,9 @@ impl ControllerNode {
             last_tick: None,
             command_log: CommandLog::default(),
             pending_acks: VecDeque::with_capacity(PENDING_ACKS),
+            servo_state: (config.strategy == StrategyKind::Servo
+                && config.servo.supervision == SupervisionSite::Remote)
+                .then(|| ServoStateWindow::new(config.servo.channels)),
         })
     }
 
@@ -586,7 +601,9 @@ impl ControllerNode {
                 self.on_report(now, report.step, &report.applied, report.tau_ca)
             }
             Message::RunControl(command) => self.on_run_control(command),
-            Message::Command(command) => Ok(self.handle_command(now, command)),
+            Message::Command(command) => {
+                Ok(self.handle_command(now, received.header.sender, command))
+            }
             other => {
                 self.counters.unexpected_kind += 1;
                 Err(DropReason::UnexpectedKind(other.kind()))
@@ -595,30 +612,52 @@ impl ControllerNode {
     }
 
     /// The next acknowledgement to send, encoded into `out` (at least
-    /// [`ncs_protocol::BUFFER_LEN`] bytes) for the supervisor and stamped `now`: `out[..len]`
-    /// goes to the address the command came from. `None` when none is waiting. Call it after
-    /// every datagram [`ControllerNode::handle_datagram`] took.
+    /// [`ncs_protocol::BUFFER_LEN`] bytes) for the command's sender (the web service or the
+    /// supervisor node) and stamped `now`: `out[..len]` goes to the address the command came
+    /// from. `None` when none is waiting. Call it after every datagram
+    /// [`ControllerNode::handle_datagram`] took.
     pub fn poll_command_ack(
         &mut self,
         now: RefTime,
         out: &mut [u8],
     ) -> Option<Result<usize, EncodeError>> {
-        let ack = self.pending_acks.pop_front()?;
+        let (to, ack) = self.pending_acks.pop_front()?;
         Some(
             self.codec
-                .encode_to(&Message::CommandAck(ack), node_id::SUPERVISOR, now, out)
+                .encode_to(&Message::CommandAck(ack), to, now, out)
                 .map(<[u8]>::len),
         )
     }
 
+    /// The servo's recent ticks for the supervisor node, encoded into `out` (at least
+    /// [`ncs_protocol::BUFFER_LEN`] bytes) and stamped `now`, when a datagram is due
+    /// ([`crate::servo_state`]; only with `[controller.servo] supervision = "remote"`).
+    /// Call it after every tick.
+    pub fn poll_servo_state(
+        &mut self,
+        now: RefTime,
+        out: &mut [u8],
+    ) -> Option<Result<usize, EncodeError>> {
+        let message = self.servo_state.as_mut()?.take_due()?;
+        let encoded = self
+            .codec
+            .encode_to(message, node_id::SUPERVISION, now, out)
+            .map(<[u8]>::len);
+        match encoded {
+            Ok(_) => self.counters.servo_states += 1,
+            Err(_) => self.counters.servo_states_failed += 1,
+        }
+        Some(encoded)
+    }
+
     /// A supervisory command (see [`crate::command`]): a repeat is answered with the stored
     /// acknowledgement, a new one applied, counted and acknowledged.
-    fn handle_command(&mut self, now: RefTime, command: Command) -> Handled {
+    fn handle_command(&mut self, now: RefTime, from: u16, command: Command) -> Handled {
         let id = command.id;
-        if let Some(ack) = self.command_log.find(id).cloned() {
+        if let Some(ack) = self.command_log.find(from, id).cloned() {
             self.counters.supervisory_repeated += 1;
             let applied = ack.outcome.is_applied();
-            self.queue_ack(ack);
+            self.queue_ack(from, ack);
             return Handled::Supervisory {
                 id,
                 applied,
@@ -626,7 +665,13 @@ impl ControllerNode {
             };
         }
         let action = command.action.name();
-        let result = self.apply_command(command.action);
+        let result = match permitted_from(from, &command.action) {
+            Ok(()) => self.apply_command(command.action),
+            Err(reason) => {
+                self.counters.supervisory_not_permitted += 1;
+                Err(reason)
+            }
+        };
         let ack = acknowledgement(id, self.effective_tick(now), result);
         let applied = ack.outcome.is_applied();
         match &ack.outcome {
@@ -639,8 +684,8 @@ impl ControllerNode {
                 tracing::warn!(id, action, %reason, "Command refused");
             }
         }
-        self.command_log.record(ack.clone());
-        self.queue_ack(ack);
+        self.command_log.record(from, ack.clone());
+        self.queue_ack(from, ack);
         Handled::Supervisory {
             id,
             applied,
@@ -690,6 +735,12 @@ impl ControllerNode {
                 }
                 Ok(())
             }
+            CommandAction::SetGains {
+                channel,
+                kp,
+                ki,
+                kd,
+            } => self.law.handle_set_gains(usize::from(channel), [kp, ki, kd]),
             CommandAction::Rearm => match self.law.handle_rearm() {
                 Ok(true) => Ok(()),
                 Ok(false) => Err("nothing to re-arm: no safety fallback is latched".into()),
@@ -698,12 +749,12 @@ impl ControllerNode {
         }
     }
 
-    fn queue_ack(&mut self, ack: CommandAck) {
+    fn queue_ack(&mut self, to: u16, ack: CommandAck) {
         if self.pending_acks.len() == PENDING_ACKS {
             self.pending_acks.pop_front();
             self.counters.acks_dropped += 1;
         }
-        self.pending_acks.push_back(ack);
+        self.pending_acks.push_back((to, ack));
     }
 
     /// The step due at `now`, if the run has an epoch: `floor((now - epoch) / h)`.
@@ -1031,6 +1082,12 @@ impl ControllerNode {
         }
         if let Err(no_plan) = result {
             return self.silent(Silence::NoPlan(no_plan));
+        }
+        if let Some(window) = &mut self.servo_state
+            && self.record.supervised
+            && let Some(y) = self.record.measured_output()
+        {
+            window.push(k, &self.record.reference, y, &self.record.supervision);
         }
         let plan = &self.plan;
         let Message::ControlSequence(sequence) = &mut self.outgoing else {

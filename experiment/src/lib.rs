@@ -48,7 +48,7 @@ use serde::{Deserialize, Serialize};
 pub use clock::{ClockSection, ResyncPolicy, SimulatedClock};
 pub use error::{ConfigError, EXIT_CONFIG, Problem};
 pub use network::{Effective, NetworkSection, PathConfig, RelayBounds};
-pub use nodes::{NodeAddress, NodeConfig, NodesSection, Role, Target};
+pub use nodes::{NodeAddress, NodeConfig, NodesSection, Role, SupervisorNodeConfig, Target};
 pub use overrides::{Override, OverrideError};
 pub use realtime::RealtimeSection;
 pub use run::RunSection;
@@ -203,13 +203,43 @@ impl Experiment {
 
     /// The codec configuration of `role`'s loop endpoint: its node id, the run id, the key when
     /// there is one, and its routes ([`NodesSection::routes`]).
+    ///
+    /// With `[controller.servo] supervision = "remote"` the controller also sends its servo's
+    /// state to the supervisor node and takes commands from it
+    /// ([`NodesSection::supervision_routes`]); otherwise it refuses everything from that id.
     pub fn codec_config(&self, role: Role, key: Option<&ncs_protocol::Key>) -> CodecConfig {
         let config = CodecConfig::new(self.nodes.node(role).id, self.run.effective_run_id());
         let config = match key {
             Some(key) => config.with_key(key.clone()),
             None => config,
         };
-        self.nodes.routes(role, config, self.actuator.report_to)
+        let config = self.nodes.routes(role, config, self.actuator.report_to);
+        if role == Role::Controller && self.remote_supervision() {
+            NodesSection::controller_supervision_routes(config)
+        } else {
+            config
+        }
+    }
+
+    /// Whether the run has a supervisor node: the strategy `servo` with `[controller.servo]
+    /// supervision = "remote"`.
+    pub fn remote_supervision(&self) -> bool {
+        self.controller.strategy == controller_node::StrategyKind::Servo
+            && self.controller.servo.supervision == ncs_supervisor::law::SupervisionSite::Remote
+    }
+
+    /// The codec of the supervisor node (node id [`ncs_protocol::node_id::SUPERVISION`]): the
+    /// run id, `key` and its routes ([`NodesSection::supervision_routes`]).
+    pub fn supervision_codec_config(&self, key: Option<&ncs_protocol::Key>) -> CodecConfig {
+        let config = CodecConfig::new(
+            ncs_protocol::node_id::SUPERVISION,
+            self.run.effective_run_id(),
+        );
+        let config = match key {
+            Some(key) => config.with_key(key.clone()),
+            None => config,
+        };
+        self.nodes.supervision_routes(config)
     }
 
     /// The codec of the run's supervisor (node id

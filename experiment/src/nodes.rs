@@ -87,6 +87,28 @@ fn default_address() -> String {
     "127.0.0.1:0".to_owned()
 }
 
+/// `[nodes.supervisor]`: where the supervisor node runs.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct SupervisorNodeConfig {
+    /// UDP address the supervisor node listens on, `IP:port` (the controller sends its servo
+    /// state there); port 0 lets the launcher pick a free port.
+    #[serde(default = "default_address")]
+    pub address: String,
+    /// Host to start it on over ssh; `None` means this host.
+    #[serde(default)]
+    pub host: Option<String>,
+}
+
+impl NodesSection {
+    /// The supervisor node's address as configured, or the loopback default with port 0.
+    pub fn supervisor_address(&self) -> String {
+        self.supervisor
+            .as_ref()
+            .map_or_else(default_address, |s| s.address.clone())
+    }
+}
+
 /// The `[nodes]` section.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
@@ -107,6 +129,11 @@ pub struct NodesSection {
     /// `[nodes.actuator]`.
     #[serde(default)]
     pub actuator: Option<NodeConfig>,
+    /// `[nodes.supervisor]`: the supervisor node (`supervisor-node`), run when
+    /// `[controller.servo] supervision = "remote"`. Its node id is fixed
+    /// (`ncs_protocol::node_id::SUPERVISION`, 65533).
+    #[serde(default)]
+    pub supervisor: Option<SupervisorNodeConfig>,
     /// Where the controller sends its live telemetry: the web service's telemetry receiver
     /// (`ncs-web serve --telemetry`), as `IP:PORT`. None: no telemetry.
     #[serde(default)]
@@ -154,6 +181,15 @@ impl NodesSection {
                 format!("\"{rate}Hz\""),
             ));
         }
+        if let Some(supervisor) = &self.supervisor
+            && supervisor.address.parse::<SocketAddr>().is_err()
+        {
+            problems.push(Problem::new(
+                "nodes.supervisor.address",
+                "an IP address and port such as \"127.0.0.1:9005\" (port 0: pick a free one)",
+                format!("{:?}", supervisor.address),
+            ));
+        }
         let mut ids: BTreeMap<u16, Role> = BTreeMap::new();
         for role in Role::ALL {
             let node = self.node(role);
@@ -168,9 +204,10 @@ impl NodesSection {
                 problems.push(Problem::new(
                     format!("nodes.{role}.id"),
                     format!(
-                        "an id other than {}, {} and {} (the clock server, the supervisor and \
-                         probes have them)",
+                        "an id other than {}, {}, {} and {} (the clock server, the supervisor \
+                         node, the supervisor and probes have them)",
                         ncs_protocol::node_id::CLOCK_SERVER,
+                        ncs_protocol::node_id::SUPERVISION,
                         ncs_protocol::node_id::SUPERVISOR,
                         ncs_protocol::node_id::PROBE
                     ),
@@ -239,6 +276,29 @@ impl NodesSection {
             .accepting(MessageKind::CommandAck, controller)
             .accepting(MessageKind::Telemetry, controller)
             .accepting(MessageKind::Telemetry, self.node(Role::Actuator).id)
+    }
+}
+
+impl NodesSection {
+    /// The controller's routes to the supervisor node, added to [`NodesSection::routes`] when
+    /// the run supervises its servo remotely: the servo's state goes to it, its commands are
+    /// taken (and acknowledged to it). What it may command is the controller's to check
+    /// (`controller_node::command::permitted_from`).
+    pub fn controller_supervision_routes(config: CodecConfig) -> CodecConfig {
+        config
+            .sending(MessageKind::ServoState, node_id::SUPERVISION)
+            .accepting(MessageKind::Command, node_id::SUPERVISION)
+    }
+
+    /// The routes of the supervisor node's codec: commands go to the controller, whose servo
+    /// state and acknowledgements it takes, from it only; run control from the run supervisor.
+    pub fn supervision_routes(&self, config: CodecConfig) -> CodecConfig {
+        let controller = self.node(Role::Controller).id;
+        config
+            .sending(MessageKind::Command, controller)
+            .accepting(MessageKind::ServoState, controller)
+            .accepting(MessageKind::CommandAck, controller)
+            .accepting(MessageKind::RunControl, node_id::SUPERVISOR)
     }
 }
 

@@ -471,6 +471,7 @@ enum Source {
     Schedule,
     Mrafc,
     Operator,
+    Supervisor,
 }
 
 impl Channel {
@@ -881,6 +882,17 @@ impl ControlLaw for ServoLaw {
         self.loop_.set_constant_references(values)
     }
 
+    fn handle_set_gains(&mut self, channel: usize, gains: [f64; 3]) -> Result<(), String> {
+        let n = self.channels.len();
+        let k = self.loop_.last_tick().unwrap_or(0);
+        let ch = self.channels.get_mut(channel).ok_or_else(|| {
+            format!("servo channel {channel}: expected a channel from 0 to {}", n - 1)
+        })?;
+        // The safety layer and the ranges judge the set as a whole: all three or none.
+        ch.try_gains(Gains::from_array(gains), Source::Supervisor, k, channel)
+            .map_err(|refusal| format!("gain set {gains:?} for channel {channel}: {refusal}"))
+    }
+
     fn parameters(&self) -> Vec<ParameterInfo> {
         self.gain_parameters()
     }
@@ -1103,6 +1115,31 @@ mod tests {
     }
 
     const THESIS: Gains = crate::servo::THESIS_GOOD_GAINS;
+
+    #[test]
+    fn a_gain_set_is_applied_whole_or_not_at_all() {
+        let mut section = one_channel();
+        section.safety = Some(SafetySection::default());
+        let mut l = supervised(ControlMode::Pid, section);
+        l.handle_set_gains(0, [4.0, 0.02, 10.0]).unwrap();
+        assert_eq!(
+            l.servos().next().unwrap().gains().as_array(),
+            [4.0, 0.02, 10.0]
+        );
+        // Each gain within its range, the set unstable: refused, and no gain of it is in force.
+        let e = l.handle_set_gains(0, [0.1, 0.08, 30.0]).unwrap_err();
+        assert!(e.contains("eigenvalue") && e.contains("channel 0"), "{e}");
+        assert_eq!(
+            l.servos().next().unwrap().gains().as_array(),
+            [4.0, 0.02, 10.0]
+        );
+        // A gain outside its range, a channel that does not exist.
+        let e = l.handle_set_gains(0, [11.0, 0.02, 10.0]).unwrap_err();
+        assert!(e.contains("kp"), "{e}");
+        let e = l.handle_set_gains(1, [4.3, 0.077, 2.2]).unwrap_err();
+        assert!(e.contains("channel 1"), "{e}");
+        assert_eq!(l.supervised_counters().safety.refusals(), 2);
+    }
 
     #[test]
     fn leaving_the_envelope_falls_back_to_the_baseline_until_rearmed() {

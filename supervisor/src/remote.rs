@@ -1,81 +1,59 @@
 //! The supervisory layer of thesis Fig. 7.3 as its own node: fed the controller's servo ticks
-//! as they arrive over the network, it returns the parameter changes to send back.
+//! as they arrive over the network, it returns the commands to send back.
 //!
 //! The thesis ran the attribute extractor, the performance evaluator, MRAFC and the selector
 //! as remote clients of the control server, fed over UDP, and found delay, mis-synchronisation
 //! and loss uncritical because the extractor works on buffered response history. This core is
-//! that client: [`RemoteSupervisor::handle_report`] takes one [`ServoReport`] (tick `k`, and per
-//! channel the reference, the measured output, the reference model's output when the
-//! controller sends it, the gains in force and whether MRFC is engaged), in any order, late or
-//! not at all; [`RemoteSupervisor::poll_command`] gives the [`ParameterChange`]s for the
-//! controller's `servo` law (`kp[i]`, `ki[i]`, `kd[i]`, `mrfc[i]`; without the index for one
-//! channel), which the law passes through its safety layer.
+//! that client: [`RemoteSupervisor::handle_state`] takes one protocol [`ServoState`] (a window
+//! of the servo's recent ticks: tick `k`, and per channel the reference, the measured output,
+//! the reference model's output when the controller sends it, the gains in force and whether
+//! MRFC is engaged), in any order, late or not at all; each tick is taken once, the copies in
+//! later windows are counted as repeats. [`RemoteSupervisor::poll_command`] gives the protocol
+//! [`Command`]s for the controller's `servo` law: a gain set as one `SetGains` (the law's
+//! safety layer checks and applies the set whole or not at all), MRFC on or off as
+//! `SetParameter` of `mrfc[i]` (`mrfc` for one channel). [`RemoteSupervisor::handle_ack`] takes
+//! the controller's [`CommandAck`]s.
 //!
 //! The history is put back in tick order before it reaches [`Supervision`]:
-//! - a report is held until a report `reorder` ticks newer has arrived, so one overtaken by
-//!   a later one on the way still finds its place; a report older than the last tick fed is
-//!   counted late and dropped;
+//! - a tick is held until a tick `reorder` newer has arrived, so one overtaken by a later one
+//!   on the way still finds its place; a tick older than the last tick fed is dropped
+//!   (counted as a repeat when it comes in a window, as late when handed over alone);
 //! - a tick that never came is filled with the channel's previous values (the servo loop does
 //!   not wait for the supervisor, and the extractor needs every sample); a run of more than
 //!   `max-gap` missing ticks marks the step's window broken
 //!   ([`Supervision::mark_window_broken`]): that step is measured but not evaluated, so no
 //!   decision comes from a broken response;
-//! - the reference model is the controller's when the reports carry it, else the core runs its
+//! - the reference model is the controller's when the ticks carry it, else the core runs its
 //!   own (7.2), started at the first measured output as the law starts its own.
 //!
-//! Loss on the way back: each decision is an intent per channel (gains, MRFC on or off). Once
-//! sent, the reports say whether it is in force; while they do not, it is sent again every
-//! `resend` ticks, at most `retries` times, then dropped (the safety layer refused it, or fell
-//! back). A decision sent again was not in force for the start of the step it was made for
-//! (a gain set's parameters travel one by one, so part of it may have run): that step's window
-//! is marked broken, and MRAFC and the selector do not act on the mixed response. While an intent is pending the supervision keeps the decided mode as the one in
-//! force; otherwise it follows the reports: MRFC engaged in a report is MRFC in force, so
-//! MRAFC never learns from a response recorded under MRFC even when the engagement was not
-//! its own.
+//! Loss on the way back: each decision is an intent per channel (a gain set, MRFC on or off),
+//! sent as commands with ids of their own. A command is sent again, with the same id (the
+//! controller applies an id once and answers every copy), every `resend` ticks until it is
+//! acknowledged, at most `retries` times, then the intent is dropped. An acknowledgement that
+//! the controller refused the command (its safety layer, a latched fallback) drops the intent
+//! at once. An intent whose every command was applied is done once the ticks show it in force;
+//! if they still do not `resend` ticks later, something else replaced it (a safety fallback)
+//! and it is dropped, counted as superseded. A decision sent again was not in force for the
+//! start of the step it was made for (its first copy was lost): that step's window is marked
+//! broken, and MRAFC and the selector do not act on the response it ran partly under the old
+//! gains; a gain set is never part-applied, so this is the only mixed response. While an
+//! intent is pending the supervision keeps the decided mode as the one in force; otherwise it
+//! follows the ticks: MRFC engaged in a tick is MRFC in force, so MRAFC never learns from a
+//! response recorded under MRFC even when the engagement was not its own.
 
 use std::collections::BTreeMap;
 
 use ncs_protocol::time::{RefTime, TimeDelta};
-use serde::{Deserialize, Serialize};
+use ncs_protocol::{
+    Command, CommandAck, CommandAction, CommandOutcome, ServoChannel, ServoState, ServoTick,
+};
+use serde::Serialize;
 
 use crate::law::ServoSection;
 use crate::reference_model::{ReferenceModel, ReferenceModelError};
 use crate::selector::Mode;
-use crate::servo::{GAIN_NAMES, Gains};
+use crate::servo::Gains;
 use crate::supervision::{ControlMode, Decision, Supervision, SupervisionConfig, SupervisionError};
-
-/// One channel of a servo tick, as the controller reports it.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ChannelReport {
-    /// The reference `r(k)`.
-    pub r: f64,
-    /// The measured output `y(k)` the servo used.
-    pub y: f64,
-    /// The reference model's output `y_m(k)`, when the controller sends it.
-    pub y_m: Option<f64>,
-    /// The gains in force at the tick, `[K_P, K_I, K_D]`.
-    pub gains: [f64; 3],
-    /// Whether MRFC was engaged at the tick.
-    pub mrfc: bool,
-}
-
-/// One servo tick of the controller.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ServoReport {
-    /// The tick.
-    pub k: u64,
-    /// One entry per channel.
-    pub channels: Vec<ChannelReport>,
-}
-
-/// A run-time parameter change for the controller's `servo` law.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ParameterChange {
-    /// The parameter: `kp[i]`, `ki[i]`, `kd[i]` or `mrfc[i]` (no index for one channel).
-    pub name: String,
-    /// Its new value (`mrfc`: 1 engaged, 0 not).
-    pub value: f64,
-}
 
 /// The settings of the remote supervisor.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -163,13 +141,17 @@ pub enum RemoteError {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub struct RemoteCounters {
-    /// Reports taken.
+    /// Servo-state datagrams taken.
+    pub states: u64,
+    /// Ticks taken.
     pub reports: u64,
-    /// Reports refused: another channel count, or a non-finite value.
+    /// Ticks refused: another channel count, or a non-finite value.
     pub malformed: u64,
-    /// Reports for a tick already held or fed.
+    /// Ticks already held or fed, handed over one by one ([`RemoteSupervisor::handle_report`]).
     pub duplicates: u64,
-    /// Reports older than the last tick fed.
+    /// Copies of ticks already held or fed, in later servo-state windows.
+    pub repeats: u64,
+    /// Ticks older than the last tick fed, handed over one by one.
     pub late: u64,
     /// Ticks never reported, filled with the previous values.
     pub missing_ticks: u64,
@@ -179,23 +161,45 @@ pub struct RemoteCounters {
     pub steps_skipped: u64,
     /// Decisions with gains or a mode change, all channels.
     pub decisions: u64,
-    /// Parameter changes handed out, resends included.
+    /// Commands handed out, resends included.
     pub commands: u64,
     /// Intents sent again.
     pub resends: u64,
-    /// Intents seen in force in the reports.
+    /// Commands the controller acknowledged as applied.
+    pub acked: u64,
+    /// Commands the controller refused (the intent is dropped).
+    pub refused: u64,
+    /// Acknowledgements of no pending command (a late copy, or of a dropped intent).
+    pub stray_acks: u64,
+    /// Intents seen in force in the ticks.
     pub confirmed: u64,
+    /// Intents applied but no longer in force `resend` later (a safety fallback replaced
+    /// them): dropped.
+    pub superseded: u64,
     /// Intents dropped after the last retry.
     pub abandoned: u64,
 }
 
-/// What one channel's last decision asked for, until the reports show it.
+/// One command of an intent: its id, and whether the controller acknowledged it applied.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Sent {
+    id: u32,
+    acked: bool,
+}
+
+/// What one channel's last decision asked for, until the ticks show it.
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct Intent {
-    gains: Option<Gains>,
-    mrfc: Option<bool>,
+    gains: Option<(Gains, Sent)>,
+    mrfc: Option<(bool, Sent)>,
     next_send: u64,
     retries_left: u32,
+}
+
+impl Intent {
+    fn all_acked(&self) -> bool {
+        self.gains.is_none_or(|(_, s)| s.acked) && self.mrfc.is_none_or(|(_, s)| s.acked)
+    }
 }
 
 #[derive(Debug)]
@@ -203,7 +207,7 @@ struct Channel {
     supervision: Supervision,
     model: ReferenceModel,
     model_started: bool,
-    last: Option<ChannelReport>,
+    last: Option<ServoChannel>,
     desired: Mode,
     intent: Option<Intent>,
 }
@@ -213,13 +217,14 @@ struct Channel {
 pub struct RemoteSupervisor {
     config: RemoteConfig,
     channels: Vec<Channel>,
-    pending: BTreeMap<u64, ServoReport>,
+    pending: BTreeMap<u64, ServoTick>,
     next: Option<u64>,
     newest: Option<u64>,
     reorder_ticks: u64,
     max_gap_ticks: u64,
     resend_ticks: u64,
-    out: std::collections::VecDeque<ParameterChange>,
+    out: std::collections::VecDeque<Command>,
+    next_id: u32,
     counters: RemoteCounters,
 }
 
@@ -273,6 +278,7 @@ impl RemoteSupervisor {
             next: None,
             newest: None,
             out: std::collections::VecDeque::new(),
+            next_id: 1,
             counters: RemoteCounters::default(),
         })
     }
@@ -292,9 +298,22 @@ impl RemoteSupervisor {
         self.next
     }
 
-    /// One report as it arrived. Counted and dropped when malformed, a duplicate or late.
-    pub fn handle_report(&mut self, report: ServoReport) {
-        let finite = |c: &ChannelReport| {
+    /// One servo-state datagram as it arrived: each of its ticks not seen before is taken
+    /// ([`RemoteSupervisor::handle_report`]), the others counted as repeats.
+    pub fn handle_state(&mut self, state: &ServoState) {
+        self.counters.states += 1;
+        for tick in &state.ticks {
+            if self.next.is_some_and(|next| tick.k < next) || self.pending.contains_key(&tick.k) {
+                self.counters.repeats += 1;
+                continue;
+            }
+            self.handle_report(tick.clone());
+        }
+    }
+
+    /// One tick as it arrived. Counted and dropped when malformed, a duplicate or late.
+    pub fn handle_report(&mut self, report: ServoTick) {
+        let finite = |c: &ServoChannel| {
             c.r.is_finite()
                 && c.y.is_finite()
                 && c.y_m.is_none_or(f64::is_finite)
@@ -323,9 +342,47 @@ impl RemoteSupervisor {
         self.release(true);
     }
 
-    /// The next parameter change to send.
-    pub fn poll_command(&mut self) -> Option<ParameterChange> {
+    /// The next command to send to the controller.
+    pub fn poll_command(&mut self) -> Option<Command> {
         self.out.pop_front()
+    }
+
+    /// The controller's acknowledgement of one of the commands: applied, the command is not
+    /// sent again (the ticks will show it); refused, its intent is dropped.
+    pub fn handle_ack(&mut self, ack: &CommandAck) {
+        let found = self.channels.iter().enumerate().find_map(|(c, ch)| {
+            let intent = ch.intent?;
+            let gains = intent.gains.is_some_and(|(_, s)| s.id == ack.id);
+            let mrfc = intent.mrfc.is_some_and(|(_, s)| s.id == ack.id);
+            (gains || mrfc).then_some((c, gains))
+        });
+        let Some((c, is_gains)) = found else {
+            self.counters.stray_acks += 1;
+            return;
+        };
+        let ch = &mut self.channels[c];
+        match &ack.outcome {
+            CommandOutcome::Applied => {
+                if let Some(intent) = &mut ch.intent {
+                    let sent = if is_gains {
+                        intent.gains.as_mut().map(|(_, s)| s)
+                    } else {
+                        intent.mrfc.as_mut().map(|(_, s)| s)
+                    };
+                    if let Some(sent) = sent
+                        && !sent.acked
+                    {
+                        sent.acked = true;
+                        self.counters.acked += 1;
+                    }
+                }
+            }
+            CommandOutcome::Refused { reason } => {
+                self.counters.refused += 1;
+                ch.intent = None;
+                tracing::warn!(channel = c, id = ack.id, %reason, "Supervisory decision refused");
+            }
+        }
     }
 
     fn release(&mut self, all: bool) {
@@ -339,7 +396,7 @@ impl RemoteSupervisor {
         }
     }
 
-    fn feed(&mut self, report: &ServoReport) {
+    fn feed(&mut self, report: &ServoTick) {
         let k = report.k;
         let next = self.next.unwrap_or(k);
         let gap = k - next;
@@ -371,8 +428,14 @@ impl RemoteSupervisor {
         }
     }
 
+    fn new_id(&mut self) -> u32 {
+        let id = self.next_id;
+        self.next_id = self.next_id.wrapping_add(1).max(1);
+        id
+    }
+
     /// Tick `k` of channel `c`; `reported`: the values are the controller's, not a fill-in.
-    fn feed_channel(&mut self, c: usize, k: u64, rep: &ChannelReport, reported: bool) {
+    fn feed_channel(&mut self, c: usize, k: u64, rep: &ServoChannel, reported: bool) {
         let now = RefTime::from_nanos(self.config.period.saturating_mul(k as i64).as_nanos());
         let ch = &mut self.channels[c];
         if !ch.model_started {
@@ -411,12 +474,31 @@ impl RemoteSupervisor {
             return;
         }
         self.counters.decisions += 1;
+        let gains = decision.gains.map(|g| {
+            (
+                g,
+                Sent {
+                    id: self.new_id(),
+                    acked: false,
+                },
+            )
+        });
+        let mrfc = mrfc.map(|m| {
+            (
+                m,
+                Sent {
+                    id: self.new_id(),
+                    acked: false,
+                },
+            )
+        });
         let intent = Intent {
-            gains: decision.gains,
+            gains,
             mrfc,
             next_send: k + self.resend_ticks,
             retries_left: self.config.retries,
         };
+        let ch = &mut self.channels[c];
         ch.intent = Some(intent);
         tracing::info!(k, channel = c, gains = ?decision.gains, ?mrfc, "Supervisory decision");
         self.send(c, &intent);
@@ -424,20 +506,24 @@ impl RemoteSupervisor {
 
     /// Compares channel `c`'s pending intent with what report `k` says is in force: confirms,
     /// resends or abandons it; with none pending, the mode in force follows the report.
-    fn sync(&mut self, c: usize, k: u64, rep: &ChannelReport) {
+    fn sync(&mut self, c: usize, k: u64, rep: &ServoChannel) {
         let now = RefTime::from_nanos(self.config.period.saturating_mul(k as i64).as_nanos());
         let ch = &mut self.channels[c];
         if rep.mrfc && ch.supervision.active() != Mode::Mrfc {
             ch.supervision.note_mrfc_in_window();
         }
         if let Some(mut intent) = ch.intent {
-            let gains_in = intent.gains.is_none_or(|g| g.as_array() == rep.gains);
-            let mrfc_in = intent.mrfc.is_none_or(|m| m == rep.mrfc);
+            let gains_in = intent.gains.is_none_or(|(g, _)| g.as_array() == rep.gains);
+            let mrfc_in = intent.mrfc.is_none_or(|(m, _)| m == rep.mrfc);
             if gains_in && mrfc_in {
                 ch.intent = None;
                 self.counters.confirmed += 1;
             } else if k >= intent.next_send {
-                if intent.retries_left == 0 {
+                if intent.all_acked() {
+                    ch.intent = None;
+                    self.counters.superseded += 1;
+                    tracing::info!(k, channel = c, "Supervisory decision applied, then replaced");
+                } else if intent.retries_left == 0 {
                     ch.intent = None;
                     self.counters.abandoned += 1;
                     tracing::warn!(k, channel = c, "Supervisory decision not in force: dropped");
@@ -468,19 +554,34 @@ impl RemoteSupervisor {
         }
     }
 
+    /// The commands of `intent` not acknowledged yet.
     fn send(&mut self, c: usize, intent: &Intent) {
-        if let Some(gains) = intent.gains {
-            for (g, value) in gains.as_array().into_iter().enumerate() {
-                let name = self.name(GAIN_NAMES[g], c);
-                self.out.push_back(ParameterChange { name, value });
-                self.counters.commands += 1;
-            }
+        if let Some((gains, sent)) = intent.gains
+            && !sent.acked
+        {
+            let [kp, ki, kd] = gains.as_array();
+            self.out.push_back(Command {
+                id: sent.id,
+                action: CommandAction::SetGains {
+                    // At most 16 channels (the protocol's bound on outputs).
+                    channel: u8::try_from(c).unwrap_or(u8::MAX),
+                    kp,
+                    ki,
+                    kd,
+                },
+            });
+            self.counters.commands += 1;
         }
-        if let Some(on) = intent.mrfc {
+        if let Some((on, sent)) = intent.mrfc
+            && !sent.acked
+        {
             let name = self.name("mrfc", c);
-            self.out.push_back(ParameterChange {
-                name,
-                value: if on { 1.0 } else { 0.0 },
+            self.out.push_back(Command {
+                id: sent.id,
+                action: CommandAction::SetParameter {
+                    name,
+                    value: if on { 1.0 } else { 0.0 },
+                },
             });
             self.counters.commands += 1;
         }
@@ -525,7 +626,7 @@ mod tests {
     /// What the in-law supervision did on a history it made: the reports, and per tick the
     /// gains and the MRFC state it put in force.
     struct Recorded {
-        reports: Vec<ServoReport>,
+        reports: Vec<ServoTick>,
         gains: Vec<(u64, Gains)>,
         mrfc: Vec<(u64, bool)>,
     }
@@ -561,9 +662,9 @@ mod tests {
                     out.mrfc.push((k, d.mode == Mode::Mrfc));
                 }
             }
-            out.reports.push(ServoReport {
+            out.reports.push(ServoTick {
                 k,
-                channels: vec![ChannelReport {
+                channels: vec![ServoChannel {
                     r,
                     y,
                     y_m: Some(y_m),
@@ -583,7 +684,7 @@ mod tests {
 
     /// The gain sets and MRFC switches the commands ask for, with the tick of the newest
     /// report fed when they came out.
-    fn drive(sup: &mut RemoteSupervisor, reports: &[ServoReport]) -> Recorded {
+    fn drive(sup: &mut RemoteSupervisor, reports: &[ServoTick]) -> Recorded {
         let mut out = Recorded {
             reports: Vec::new(),
             gains: Vec::new(),
@@ -591,19 +692,17 @@ mod tests {
         };
         for report in reports {
             sup.handle_report(report.clone());
-            let mut set = [None; 3];
             while let Some(c) = sup.poll_command() {
                 let k = sup.next_tick().unwrap() - 1;
-                match c.name.as_str() {
-                    "kp" => set[0] = Some(c.value),
-                    "ki" => set[1] = Some(c.value),
-                    "kd" => set[2] = Some(c.value),
-                    "mrfc" => out.mrfc.push((k, c.value == 1.0)),
-                    other => panic!("unexpected parameter {other}"),
-                }
-                if let [Some(kp), Some(ki), Some(kd)] = set {
-                    out.gains.push((k, Gains::from_array([kp, ki, kd])));
-                    set = [None; 3];
+                match c.action {
+                    CommandAction::SetGains { channel, kp, ki, kd } => {
+                        assert_eq!(channel, 0);
+                        out.gains.push((k, Gains::from_array([kp, ki, kd])));
+                    }
+                    CommandAction::SetParameter { name, value } if name == "mrfc" => {
+                        out.mrfc.push((k, value == 1.0));
+                    }
+                    other => panic!("unexpected command {other:?}"),
                 }
             }
         }
@@ -628,7 +727,7 @@ mod tests {
             assert_eq!((c.missing_ticks, c.steps_skipped, c.resends), (0, 0, 0));
             assert_eq!(c.steps, 11);
             // Without y_m in the reports the core's own reference model gives the same.
-            let reports: Vec<ServoReport> = recorded
+            let reports: Vec<ServoTick> = recorded
                 .reports
                 .iter()
                 .map(|r| {
@@ -676,7 +775,7 @@ mod tests {
     fn a_gap_beyond_the_bound_skips_the_step_and_short_ones_are_filled() {
         let recorded = record(ControlMode::Mrafc, 6_000);
         // 20 ticks (100 ms) missing in the second step's window: more than 50 ms.
-        let holed: Vec<ServoReport> = recorded
+        let holed: Vec<ServoTick> = recorded
             .reports
             .iter()
             .filter(|r| !(1500..1520).contains(&r.k))
@@ -690,7 +789,7 @@ mod tests {
         assert!(got.gains.iter().all(|&(k, _)| k != 2000), "{:?}", got.gains);
         assert!(recorded.gains.iter().any(|&(k, _)| k == 2000));
         // Every third tick lost: filled, nothing skipped, still decisions.
-        let thinned: Vec<ServoReport> = recorded
+        let thinned: Vec<ServoTick> = recorded
             .reports
             .iter()
             .filter(|r| r.k % 3 != 1)
@@ -738,26 +837,117 @@ mod tests {
         let mut sup = remote(ControlMode::Mrafc, TimeDelta::ZERO);
         drive(&mut sup, &recorded.reports);
         let c = sup.counters();
-        assert_eq!((c.resends, c.confirmed, c.commands), (0, 1, 3));
+        assert_eq!((c.resends, c.confirmed, c.commands), (0, 1, 1));
+    }
+
+    /// The commands `sup` hands out while taking `reports`, with the tick they came at.
+    fn commands(sup: &mut RemoteSupervisor, reports: &[ServoTick]) -> Vec<(u64, Command)> {
+        let mut out = Vec::new();
+        for report in reports {
+            sup.handle_report(report.clone());
+            while let Some(c) = sup.poll_command() {
+                out.push((report.k, c));
+            }
+        }
+        out
+    }
+
+    /// The stale history of the test above: the decision at `k0` never shows in the ticks.
+    fn stale_history() -> (u64, Vec<ServoTick>) {
+        let recorded = record(ControlMode::Mrafc, 1_300);
+        let (k0, _) = recorded.gains[0];
+        let mut stale = recorded.reports.clone();
+        let before = stale[k0 as usize - 1].channels[0].gains;
+        for r in &mut stale[k0 as usize..] {
+            r.channels[0].gains = before;
+        }
+        (k0, stale)
+    }
+
+    #[test]
+    fn resends_keep_the_id_and_an_ack_stops_them() {
+        let (k0, stale) = stale_history();
+        let mut sup = remote(ControlMode::Mrafc, TimeDelta::ZERO);
+        let first = commands(&mut sup, &stale[..=k0 as usize + 60]);
+        assert_eq!(first.len(), 2, "{first:?}");
+        assert_eq!(first[0].1.id, first[1].1.id, "a resend is the same command");
+        // Acknowledged as applied: no more resends; the ticks never show it, so 300 ms later
+        // it was replaced (a fallback) and is dropped.
+        sup.handle_ack(&CommandAck {
+            id: first[0].1.id,
+            effective_tick: Some(k0 + 61),
+            outcome: CommandOutcome::Applied,
+        });
+        let rest = commands(&mut sup, &stale[k0 as usize + 61..]);
+        assert!(rest.is_empty(), "{rest:?}");
+        let c = sup.counters();
+        assert_eq!((c.acked, c.resends, c.superseded, c.abandoned), (1, 1, 1, 0));
+        // A copy of the acknowledgement, now of no pending command.
+        sup.handle_ack(&CommandAck {
+            id: first[0].1.id,
+            effective_tick: Some(k0 + 61),
+            outcome: CommandOutcome::Applied,
+        });
+        assert_eq!(sup.counters().stray_acks, 1);
+    }
+
+    #[test]
+    fn a_refused_decision_is_dropped_at_once() {
+        let (k0, stale) = stale_history();
+        let mut sup = remote(ControlMode::Mrafc, TimeDelta::ZERO);
+        let first = commands(&mut sup, &stale[..=k0 as usize]);
+        assert_eq!(first.len(), 1);
+        sup.handle_ack(&CommandAck {
+            id: first[0].1.id,
+            effective_tick: None,
+            outcome: CommandOutcome::refused("unstable"),
+        });
+        assert!(commands(&mut sup, &stale[k0 as usize + 1..]).is_empty());
+        let c = sup.counters();
+        assert_eq!((c.refused, c.resends, c.abandoned), (1, 0, 0));
+    }
+
+    #[test]
+    fn overlapping_windows_feed_each_tick_once() {
+        let recorded = record(ControlMode::Mrafc, 2_100);
+        let mut sup = remote(ControlMode::Mrafc, TimeDelta::ZERO);
+        // Windows of eight ticks every two, as the controller sends them.
+        let mut decided = Vec::new();
+        for end in (8..=recorded.reports.len()).step_by(2) {
+            let state = ServoState {
+                ticks: recorded.reports[end - 8..end].to_vec(),
+            };
+            sup.handle_state(&state);
+            while let Some(c) = sup.poll_command() {
+                decided.push(c);
+            }
+        }
+        let c = sup.counters();
+        assert_eq!(c.reports, 2_100);
+        // 1047 windows of eight ticks, each tick taken once.
+        assert_eq!(c.repeats, 1047 * 8 - 2_100);
+        assert_eq!((c.late, c.duplicates, c.missing_ticks), (0, 0, 0));
+        let in_order = drive(&mut remote(ControlMode::Mrafc, TimeDelta::ZERO), &recorded.reports);
+        assert_eq!(decided.len(), in_order.gains.len() + in_order.mrfc.len());
     }
 
     #[test]
     fn malformed_reports_are_counted_and_dropped() {
         let mut sup = remote(ControlMode::Mrafc, TimeDelta::ZERO);
-        let good = ChannelReport {
+        let good = ServoChannel {
             r: 1.0,
             y: 0.0,
             y_m: None,
             gains: [4.3, 0.077, 2.2],
             mrfc: false,
         };
-        sup.handle_report(ServoReport {
+        sup.handle_report(ServoTick {
             k: 0,
             channels: vec![good, good],
         });
         let mut nan = good;
         nan.y = f64::NAN;
-        sup.handle_report(ServoReport {
+        sup.handle_report(ServoTick {
             k: 1,
             channels: vec![nan],
         });
