@@ -57,6 +57,7 @@ fn main() {
         actuator: plant_socket.local_addr().unwrap(),
         spin: TimeDelta::ZERO,
         telemetry: None,
+        supervisor: None,
         run: RunConfig {
             node_id: 3,
             run_id: RUN,

@@ -51,6 +51,7 @@ pub mod sensor;
 pub mod signal;
 pub mod stats;
 pub mod stdout;
+pub mod supervisor_node;
 pub mod time_base;
 pub mod trace_file;
 

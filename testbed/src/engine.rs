@@ -463,7 +463,7 @@ impl Engine {
 
         let uplink = NetPath::new("uplink", &exp.network.uplink, seed, epoch)?;
         let downlink = NetPath::new("downlink", &exp.network.downlink, seed, epoch)?;
-        let supervisor = SupervisorShell::new(exp, epoch)?;
+        let supervisor = SupervisorShell::new(exp, key, epoch)?;
         let mut truth = vec![None; steps as usize + 1];
         if let Some(first) = truth.first_mut() {
             *first = Some(plant.node.grid().plant().true_outputs().to_vec());
@@ -611,7 +611,7 @@ impl Engine {
             Dir::Up => self.controller_receive(&delivery),
             Dir::Down => self.actuator_receive(delivery),
             Dir::ToSupervisor => self.supervisor_receive(&delivery),
-            Dir::FromSupervisor => self.supervisor_change_arrives(&delivery),
+            Dir::FromSupervisor => self.supervisor_command_arrives(&delivery),
         }
     }
 

@@ -153,6 +153,7 @@ async fn main() {
         controller: ControllerConfig::default(),
         actuator: plant.local_addr().unwrap(),
         spin: TimeDelta::ZERO,
+        supervisor: None,
         telemetry: telemetry_on.then_some(TelemetryTarget {
             to: udp,
             rate_hz: 50.0,

@@ -38,6 +38,10 @@ struct Cli {
     /// unit such as `50Hz` (default: `[nodes] telemetry-rate`, else 50Hz).
     #[arg(long, value_parser = parse_frequency)]
     telemetry_rate: Option<f64>,
+    /// The supervisor node's address, for the servo's state when `[controller.servo]
+    /// supervision = "remote"` (default: `[nodes.supervisor] address`).
+    #[arg(long)]
+    supervisor: Option<SocketAddr>,
 }
 
 fn main() -> ExitCode {
@@ -73,11 +77,37 @@ fn run(cli: Cli) -> Result<(), Failure> {
             "--telemetry-rate {rate_hz}Hz: expected a frequency more than 0Hz"
         )));
     }
+    let supervisor = if setup.exp.remote_supervision() {
+        let to = match cli.supervisor {
+            Some(to) => to,
+            None => {
+                let text = setup.exp.nodes.supervisor_address();
+                text.parse::<SocketAddr>().map_err(|e| {
+                    Failure::config(format!(
+                        "{}: nodes.supervisor.address = {text:?}: expected IP:PORT ({e})",
+                        cli.node.config.display()
+                    ))
+                })?
+            }
+        };
+        if to.port() == 0 {
+            return Err(Failure::config(format!(
+                "{}: nodes.supervisor.address has port 0 (pick a free port), but the controller \
+                 must send the servo's state to it (controller.servo.supervision = \"remote\"): \
+                 give the address with --supervisor",
+                cli.node.config.display()
+            )));
+        }
+        Some(to)
+    } else {
+        None
+    };
     let config = ControllerDaemonConfig {
         controller,
         actuator,
         spin: TimeDelta::ZERO,
         telemetry: telemetry_to.map(|to| TelemetryTarget { to, rate_hz }),
+        supervisor,
         run: setup.run_config(listen),
     };
     // The controller is not the reference node by default: its time base comes from the

@@ -39,6 +39,11 @@
 //! * `tick-to-send`: from the tick's deadline to the return of `send` (wake-up lateness and
 //!   compute included): the controller's share of `tau_ca`.
 //!
+//! With `[controller.servo] supervision = "remote"` the tick thread also sends the servo's
+//! state to the supervisor node when the core has a datagram due
+//! ([`ControllerNode::poll_servo_state`]); its commands arrive on the receive thread like
+//! the web service's, and their acknowledgements go back to the address they came from.
+//!
 //! Files in the output directory: `controller-trace.csv` ([`controller_node::record::TickRow`]) and
 //! `controller-stats.json` ([`ControllerStats`]).
 
@@ -96,6 +101,9 @@ pub struct ControllerDaemonConfig {
     pub spin: TimeDelta,
     /// Where to send live telemetry (none: nowhere).
     pub telemetry: Option<TelemetryTarget>,
+    /// The supervisor node, for the servo's state (`[controller.servo] supervision =
+    /// "remote"`; none: nowhere).
+    pub supervisor: Option<SocketAddr>,
 }
 
 /// Why the daemon could not run. Problems during the run (a bad packet, a send error, a tick
@@ -143,6 +151,10 @@ pub struct SendCounters {
     pub sent: u64,
     /// `send` failures.
     pub send_errors: u64,
+    /// Servo-state datagrams sent to the supervisor node.
+    pub servo_states: u64,
+    /// Servo-state `send` failures.
+    pub servo_state_errors: u64,
 }
 
 /// The final JSON stats of a run (`controller-stats.json`).
@@ -343,6 +355,7 @@ impl ControllerDaemon {
         let mut compute = LatenessHistogram::new();
         let mut tick_to_send = LatenessHistogram::new();
         let mut packet = [0u8; ncs_protocol::BUFFER_LEN];
+        let mut servo_packet = [0u8; ncs_protocol::BUFFER_LEN];
         let mut record = TickRecord::new(p, m);
         let mut row = controller_node::record::TickRow::default();
         let telemetry = match config.telemetry {
@@ -429,6 +442,20 @@ impl ControllerDaemon {
                 }
                 TickOutcome::Silent(_) => None,
             };
+            if let Some(to) = config.supervisor {
+                let encoded = lock(&self.node).poll_servo_state(now, &mut servo_packet);
+                if let Some(Ok(len)) = encoded {
+                    match self.sender.send_to(&servo_packet[..len], to) {
+                        Ok(_) => stats.send.servo_states += 1,
+                        Err(error) => {
+                            stats.send.servo_state_errors += 1;
+                            if worth_logging(stats.send.servo_state_errors) {
+                                tracing::warn!(?error, %to, "Servo state send failed");
+                            }
+                        }
+                    }
+                }
+            }
             let shell = controller_node::record::ShellTiming {
                 deadline_ns: tick.deadline_ref.as_nanos(),
                 lateness: tick.lateness,

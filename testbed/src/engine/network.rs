@@ -25,8 +25,9 @@ pub(crate) enum PacketKind {
     SensorSample,
     ActuatorReport,
     ControlSequence,
-    ServoReport,
-    ParameterChange,
+    ServoState,
+    Command,
+    CommandAck,
 }
 
 impl PacketKind {
@@ -35,8 +36,9 @@ impl PacketKind {
             PacketKind::SensorSample => "sensor-sample",
             PacketKind::ActuatorReport => "actuator-report",
             PacketKind::ControlSequence => "control-sequence",
-            PacketKind::ServoReport => "servo-report",
-            PacketKind::ParameterChange => "parameter-change",
+            PacketKind::ServoState => "servo-state",
+            PacketKind::Command => "command",
+            PacketKind::CommandAck => "command-ack",
         }
     }
 }

@@ -2,24 +2,21 @@
 //! ([`RemoteSupervisor`]) as a fifth node with its own two network paths, run when
 //! `[controller.servo] supervision = "remote"`.
 //!
-//! After every controller tick at which the servo ran, the controller's tick record (tick,
-//! reference, measured output, the reference model's output, the gains in force and whether
-//! MRFC is engaged) goes to the supervisor over the path `to-supervisor`; the parameter changes
-//! the supervisor returns come back over `to-controller` and are handed to the running law's
-//! `set_parameter` on arrival, which checks them (range, safety layer) as it checks an
-//! operator's. Both paths are `[network.supervisor]`, each with its own random stream, so the
-//! run stays deterministic. The supervisor computes in no time, like the other nodes here.
-//!
-//! What crosses the paths is the report's and the change's postcard encoding: the wire
-//! message that carries the servo's gains and MRFC state from the controller node to a
-//! supervisor node is not in the protocol (docs/supervisor.md).
+//! The datagrams are the protocol's, made by the same cores as in the daemons: after every
+//! controller tick the controller core's servo-state datagram, when one is due
+//! ([`ControllerNode::poll_servo_state`](controller_node::ControllerNode::poll_servo_state)),
+//! goes to the supervisor over the path `to-supervisor`; the supervisor's codec (node id
+//! `SUPERVISION`, the run's key) takes it and the core's commands leave at once over
+//! `to-controller`, where the controller core's `handle_datagram` checks, applies and
+//! acknowledges them as the daemon does, and the acknowledgement goes back over
+//! `to-supervisor`. Both paths are `[network.supervisor]`, each with its own random stream, so
+//! the run stays deterministic. The supervisor computes in no time and keeps the reference
+//! node's clock, like the other nodes here.
 
-use controller_node::record::TickRecord;
-use ncs_experiment::Experiment;
-use ncs_supervisor::law::SupervisionSite;
-use ncs_supervisor::remote::{
-    ChannelReport, ParameterChange, RemoteConfig, RemoteCounters, RemoteSupervisor, ServoReport,
-};
+use controller_node::Handled;
+use ncs_experiment::{Experiment, Role};
+use ncs_protocol::{BUFFER_LEN, Codec, CommandAction, Key, Message};
+use ncs_supervisor::remote::{RemoteConfig, RemoteCounters, RemoteSupervisor};
 use serde::Serialize;
 
 use super::network::{Delivery, PacketKind, Path as NetPath, PathReport};
@@ -29,31 +26,37 @@ use super::{Dir, Engine, EngineError, Event, config_error};
 #[derive(Debug, Clone, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub struct SupervisorReport {
-    /// Controller to supervisor (the servo's ticks).
+    /// Controller to supervisor (the servo's state, the acknowledgements).
     pub to_supervisor: PathReport,
-    /// Supervisor to controller (parameter changes).
+    /// Supervisor to controller (commands).
     pub to_controller: PathReport,
     /// The supervisor core's counters.
     pub core: RemoteCounters,
-    /// Parameter changes the controller's law put in force.
+    /// Commands the controller applied (first copies).
     pub applied: u64,
-    /// Parameter changes it refused (range, safety layer).
+    /// Commands it refused (range, safety layer, not permitted from the supervisor node).
     pub refused: u64,
-    /// Gain changes (`kp`, `ki` or `kd`) put in force.
+    /// Copies of commands already handled, acknowledged again.
+    pub repeated: u64,
+    /// Gain sets (`SetGains`) put in force.
     pub gains_applied: u64,
     /// MRFC switches (`mrfc`) put in force.
     pub mrfc_applied: u64,
-    /// Packets on either path that did not decode.
+    /// Datagrams the supervisor's codec refused.
     pub undecodable: u64,
 }
 
 /// The supervisor node's state.
 pub(super) struct SupervisorShell {
     core: RemoteSupervisor,
+    codec: Codec,
+    key: Option<Key>,
+    reference: Role,
     pub(super) to_supervisor: NetPath,
     pub(super) to_controller: NetPath,
     applied: u64,
     refused: u64,
+    repeated: u64,
     gains_applied: u64,
     mrfc_applied: u64,
     undecodable: u64,
@@ -61,11 +64,15 @@ pub(super) struct SupervisorShell {
 
 impl SupervisorShell {
     /// The supervisor of `exp`, or none when its servo supervises itself.
-    pub(super) fn new(exp: &Experiment, epoch: i64) -> Result<Option<Self>, EngineError> {
-        let servo = &exp.controller.servo;
-        if servo.supervision != SupervisionSite::Remote {
+    pub(super) fn new(
+        exp: &Experiment,
+        key: Option<&Key>,
+        epoch: i64,
+    ) -> Result<Option<Self>, EngineError> {
+        if !exp.remote_supervision() {
             return Ok(None);
         }
+        let servo = &exp.controller.servo;
         let control = exp
             .controller
             .servo_control_mode()
@@ -84,17 +91,21 @@ impl SupervisorShell {
         let link = &exp.network.supervisor;
         Ok(Some(SupervisorShell {
             core,
+            codec: Codec::new(exp.supervision_codec_config(key)),
+            key: key.cloned(),
+            reference: exp.clock.reference,
             to_supervisor: NetPath::new("to-supervisor", link, seed, epoch)?,
             to_controller: NetPath::new("to-controller", link, seed, epoch)?,
             applied: 0,
             refused: 0,
+            repeated: 0,
             gains_applied: 0,
             mrfc_applied: 0,
             undecodable: 0,
         }))
     }
 
-    /// The run is over: the held ticks are fed (their changes would come too late to send).
+    /// The run is over: the held ticks are fed (their commands would come too late to send).
     pub(super) fn finish(mut self) -> SupervisorReport {
         self.core.handle_end();
         SupervisorReport {
@@ -103,6 +114,7 @@ impl SupervisorShell {
             core: self.core.counters(),
             applied: self.applied,
             refused: self.refused,
+            repeated: self.repeated,
             gains_applied: self.gains_applied,
             mrfc_applied: self.mrfc_applied,
             undecodable: self.undecodable,
@@ -110,102 +122,105 @@ impl SupervisorShell {
     }
 }
 
-/// The servo tick of `record`, when the servo ran at it.
-fn servo_report(record: &TickRecord) -> Option<ServoReport> {
-    if !record.supervised {
-        return None;
-    }
-    let y = record.measured_output()?;
-    record.sent_input()?;
-    let s = &record.supervision;
-    let channels = (0..s.gains.len())
-        .map(|c| ChannelReport {
-            r: record.reference.get(c).copied().unwrap_or(f64::NAN),
-            y: y.get(c).copied().unwrap_or(f64::NAN),
-            y_m: s.model.get(c).copied(),
-            gains: s.gains[c],
-            mrfc: s.mode.get(c).is_some_and(|&m| m == 1.0),
-        })
-        .collect();
-    Some(ServoReport {
-        k: record.k,
-        channels,
-    })
-}
-
 impl Engine {
-    /// After the controller's tick at `t`: its servo tick to the supervisor.
+    /// After the controller's tick at `t`: its servo-state datagram, when one is due, to the
+    /// supervisor.
     pub(super) fn supervisor_after_tick(&mut self, t: i64) {
         if self.supervisor.is_none() {
             return;
         }
-        let Some(report) = servo_report(self.controller.node.record()) else {
-            return;
-        };
-        let Ok(payload) = postcard::to_stdvec(&report) else {
+        let now = self.clocks.to_ref(Role::Controller, t);
+        let mut buf = [0u8; BUFFER_LEN];
+        let Some(Ok(len)) = self.controller.node.poll_servo_state(now, &mut buf) else {
             return;
         };
         self.queue.push(
             t,
             Event::Send {
                 dir: Dir::ToSupervisor,
-                kind: PacketKind::ServoReport,
-                payload,
+                kind: PacketKind::ServoState,
+                payload: buf[..len].to_vec(),
             },
         );
     }
 
-    /// A servo tick delivered to the supervisor: its parameter changes leave at once.
+    /// A datagram delivered to the supervisor (servo state or an acknowledgement): its
+    /// commands leave at once.
     pub(super) fn supervisor_receive(&mut self, delivery: &Delivery) {
         let Some(sup) = &mut self.supervisor else {
             return;
         };
-        match postcard::from_bytes::<ServoReport>(&delivery.payload) {
-            Ok(report) => sup.core.handle_report(report),
+        let now = self.clocks.to_ref(sup.reference, delivery.at);
+        match sup.codec.decode(&delivery.payload, now) {
+            Ok(received) => match received.message {
+                Message::ServoState(state) => sup.core.handle_state(&state),
+                Message::CommandAck(ack) => sup.core.handle_ack(&ack),
+                _ => sup.undecodable += 1,
+            },
             Err(_) => sup.undecodable += 1,
         }
-        while let Some(change) = sup.core.poll_command() {
-            let Ok(payload) = postcard::to_stdvec(&change) else {
+        let mut buf = [0u8; BUFFER_LEN];
+        while let Some(command) = sup.core.poll_command() {
+            let Ok(bytes) = sup.codec.encode(&Message::Command(command), now, &mut buf) else {
                 continue;
             };
+            let payload = bytes.to_vec();
             self.queue.push(
                 delivery.at,
                 Event::Send {
                     dir: Dir::FromSupervisor,
-                    kind: PacketKind::ParameterChange,
+                    kind: PacketKind::Command,
                     payload,
                 },
             );
         }
     }
 
-    /// A parameter change delivered to the controller: the running law checks and applies it.
-    pub(super) fn supervisor_change_arrives(&mut self, delivery: &Delivery) {
+    /// A command delivered to the controller: the controller core checks, applies and
+    /// acknowledges it; the acknowledgement leaves at once.
+    pub(super) fn supervisor_command_arrives(&mut self, delivery: &Delivery) {
         let Some(sup) = &mut self.supervisor else {
             return;
         };
-        let Ok(change) = postcard::from_bytes::<ParameterChange>(&delivery.payload) else {
-            sup.undecodable += 1;
-            return;
-        };
-        match self
-            .controller
-            .node
-            .law_mut()
-            .set_parameter(&change.name, change.value)
-        {
-            Ok(()) => {
-                sup.applied += 1;
-                if change.name.starts_with("mrfc") {
-                    sup.mrfc_applied += 1;
+        let now = self.clocks.to_ref(Role::Controller, delivery.at);
+        // What the command asks, for the counts only (the controller decodes it itself).
+        let action = ncs_protocol::decode_packet(&delivery.payload, sup.key.as_ref())
+            .ok()
+            .and_then(|(_, message)| match message {
+                Message::Command(command) => Some(command.action),
+                _ => None,
+            });
+        match self.controller.node.handle_datagram(now, &delivery.payload) {
+            Ok(Handled::Supervisory {
+                applied, repeated, ..
+            }) => {
+                if repeated {
+                    sup.repeated += 1;
+                } else if applied {
+                    sup.applied += 1;
+                    match action {
+                        Some(CommandAction::SetGains { .. }) => sup.gains_applied += 1,
+                        Some(CommandAction::SetParameter { .. }) => sup.mrfc_applied += 1,
+                        _ => {}
+                    }
                 } else {
-                    sup.gains_applied += 1;
+                    sup.refused += 1;
                 }
             }
-            Err(e) => {
-                sup.refused += 1;
-                tracing::debug!(%e, "Supervisor's parameter change refused");
-            }
+            // Refusals are counted by the node.
+            _ => {}
+        }
+        let mut buf = [0u8; BUFFER_LEN];
+        while let Some(encoded) = self.controller.node.poll_command_ack(now, &mut buf) {
+            let Ok(len) = encoded else { continue };
+            self.queue.push(
+                delivery.at,
+                Event::Send {
+                    dir: Dir::ToSupervisor,
+                    kind: PacketKind::CommandAck,
+                    payload: buf[..len].to_vec(),
+                },
+            );
         }
     }
 }

@@ -53,6 +53,7 @@ pub fn spawn_controller(setup: &DaemonSetup<'_>) -> RunningController {
         actuator: plant.local_addr().unwrap(),
         spin: TimeDelta::ZERO,
         telemetry: setup.telemetry,
+        supervisor: None,
         run: RunConfig {
             node_id: setup.node_id,
             run_id: setup.run_id,
