@@ -36,6 +36,8 @@
 #      go through the uplink relay and controller->actuator through the downlink relay; every
 #      node that is not `[clock] reference` synchronises to the clock server before it
 #      listens;
+#      with `[controller.servo] supervision = "remote"` also the supervisor node
+#      (`supervisor-node`, its commands straight to the controller; supervisor-stats.json);
 #   3. waits for every process to announce its address, sends the Start (`ncs start`, epoch
 #      now + 2 s), waits for the run's duration plus a margin while watching every process;
 #   4. stops everything it started (also on Ctrl-C / SIGTERM, on any error, and when a
@@ -184,8 +186,8 @@ trap 'echo "run-local: terminated; stopping everything" >&2; exit 143' TERM
 # ---------------------------------------------------------------------------------- ports
 # Drawn from below the kernel's ephemeral range, so no other process's port-0 bind takes one
 # between the pick and the daemon's bind (scripts/lib/free_ports.py).
-read -r P_CLOCK P_CTRL P_ACT P_UP P_DOWN P_JUA P_JUB P_JDA P_JDB P_SENSOR P_TEL < <(
-    python3 "$ROOT/scripts/lib/free_ports.py" 11)
+read -r P_CLOCK P_CTRL P_ACT P_UP P_DOWN P_JUA P_JUB P_JDA P_JDB P_SENSOR P_TEL P_SUP < <(
+    python3 "$ROOT/scripts/lib/free_ports.py" 12)
 LO=127.0.0.1
 CLOCK=$LO:$P_CLOCK
 CTRL=$LO:$P_CTRL
@@ -256,8 +258,18 @@ announced plant
 DAQ=$(listen_of "$ANNOUNCE")
 start actuator "$BIN/actuator-node" --config "$FILE" --out "$RUN" --listen "$ACT" \
     --controller "$TO_CONTROLLER" --sensor "$SENSOR_LISTEN" --daq "$DAQ" "${clock_args[@]}"
+# With `[controller.servo] supervision = "remote"` the supervisor node (on this host, its
+# clock the reference's) takes the servo's state from the controller and sends it commands,
+# directly over loopback (`[network.supervisor]` is the testbed's).
+supervisor_args=()
+if [ "$REMOTE_SUPERVISION" = 1 ]; then
+    [ -x "$BIN/supervisor-node" ] || die 69 "missing binary $BIN/supervisor-node"
+    start supervisor env RUST_LOG=info "$BIN/supervisor-node" --config "$FILE" --out "$RUN" \
+        --listen "$LO:$P_SUP" --controller "$CTRL"
+    supervisor_args=(--supervisor "$LO:$P_SUP")
+fi
 start controller "$BIN/controller-node" --config "$FILE" --out "$RUN" --listen "$CTRL" \
-    --actuator "$TO_ACTUATOR" "${telemetry_args[@]}" "${clock_args[@]}"
+    --actuator "$TO_ACTUATOR" "${telemetry_args[@]}" "${supervisor_args[@]}" "${clock_args[@]}"
 start sensor "$BIN/sensor-node" --config "$FILE" --out "$RUN" --listen "$SENSOR_LISTEN" \
     --controller "$TO_CONTROLLER" --daq "$DAQ" "${clock_args[@]}"
 
@@ -265,6 +277,7 @@ for name in "${NAMES[@]}"; do
     case $name in relay-*) announced "$name" ;; esac
 done
 announced actuator
+[ "$REMOTE_SUPERVISION" = 1 ] && announced supervisor
 announced controller
 announced sensor
 SENSOR=$(listen_of "$ANNOUNCE")

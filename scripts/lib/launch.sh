@@ -163,6 +163,9 @@ print(f"REFERENCE={shlex.quote(doc.get('clock', {}).get('reference', 'actuator')
 print(f"JUGGLE_UP={int(net.get('uplink', {}).get('juggle', 0))}")
 print(f"JUGGLE_DOWN={int(net.get('downlink', {}).get('juggle', 0))}")
 print(f"KEY_FILE={shlex.quote(key or '')}")
+ctrl = doc.get("controller", {})
+remote = ctrl.get("strategy") == "servo" and ctrl.get("servo", {}).get("supervision") == "remote"
+print(f"REMOTE_SUPERVISION={int(remote)}")
 for role in ("plant", "sensor", "controller", "actuator"):
     node = nodes.get(role, {})
     print(f"NODE_HOST_{role}={shlex.quote(str(node.get('host', '')))}")

@@ -51,8 +51,11 @@ fn a_remote_run_is_deterministic_and_its_decisions_arrive() {
         );
     }
     let s = first.supervisor.expect("the supervisor node ran");
-    // 200 Hz for 40 s, one report per tick: about 3 % lost on the default network.
-    assert!(s.to_supervisor.sent >= 7_990, "{}", s.to_supervisor.sent);
+    // 200 Hz for 40 s, a servo state every second tick (eight ticks in each) and the
+    // acknowledgements: about 3 % lost on the default network, yet every tick arrives.
+    assert!(s.to_supervisor.sent >= 3_995, "{}", s.to_supervisor.sent);
+    assert!(s.core.reports >= 7_990, "{:?}", s.core);
+    assert_eq!(s.core.missing_ticks, 0, "{:?}", s.core);
     assert!(
         s.to_supervisor.loss_fraction > 0.01 && s.to_supervisor.loss_fraction < 0.06,
         "{}",
@@ -64,6 +67,9 @@ fn a_remote_run_is_deterministic_and_its_decisions_arrive() {
     assert!(s.core.steps_skipped <= s.core.resends, "{:?}", s.core);
     assert!(s.gains_applied >= 3, "{:?}", s.core);
     assert_eq!(s.refused, 0, "{:?}", s.core);
+    // Every gain set the controller applied was acknowledged to the supervisor, or its
+    // acknowledgement lost and the set confirmed from the ticks.
+    assert!(s.core.acked + s.core.confirmed >= s.gains_applied, "{:?}", s.core);
     // The local supervision of the same file decides nothing in a remote run.
     let local = load("thesis-ch7-mrafc", &[]);
     assert!(
