@@ -26,7 +26,7 @@
 //!   one `main` ([`daemon_main`]) with the exit codes (0, 1, 64, 78).
 //!
 //! One module per daemon sits on top of these: [`sensor`], [`actuator`], [`controller`],
-//! [`plant`] and [`relay`], each with that daemon's loop, trace writer, stats type and file
+//! [`plant`], [`relay`] and [`supervisor_node`], each with that daemon's loop, trace writer, stats type and file
 //! names. They are modules of one crate rather than a shell crate per node because they share
 //! most of the above, and because the virtual-time testbed writes the same files as the
 //! daemons and takes their record types from here (`docs/development/code-structure.md`).
