@@ -67,16 +67,14 @@ use ncs_protocol::{
 };
 use serde::Serialize;
 
-use crate::command::{
-    CommandLog, PENDING_ACKS, acknowledgement, permitted_from, strategy_named,
-};
-use crate::servo_state::ServoStateWindow;
-use ncs_supervisor::law::SupervisionSite;
+use crate::command::{CommandLog, PENDING_ACKS, acknowledgement, permitted_from, strategy_named};
 use crate::config::{ConfigError, ControllerConfig, StrategyKind};
 use crate::record::TickRecord;
 pub use crate::run_state::RunState;
+use crate::servo_state::ServoStateWindow;
 use crate::strategy::{NoPlan, RunLaws, ScheduledSwitch, StrategyCounters};
 use crate::switch::HandOverLimiter;
+use ncs_supervisor::law::SupervisionSite;
 
 /// Why a received datagram was dropped. Each is counted ([`ControllerNode::counters`], and the
 /// codec's [`DropCounters`] for decode errors).
@@ -740,7 +738,9 @@ impl ControllerNode {
                 kp,
                 ki,
                 kd,
-            } => self.law.handle_set_gains(usize::from(channel), [kp, ki, kd]),
+            } => self
+                .law
+                .handle_set_gains(usize::from(channel), [kp, ki, kd]),
             CommandAction::Rearm => match self.law.handle_rearm() {
                 Ok(true) => Ok(()),
                 Ok(false) => Err("nothing to re-arm: no safety fallback is latched".into()),

@@ -154,7 +154,12 @@ mod tests {
                 let mut codec = ncs_protocol::Codec::new(config);
                 let message = Message::ServoState(s.clone());
                 codec
-                    .encode_to(&message, 1, ncs_protocol::time::RefTime::default(), &mut buf)
+                    .encode_to(
+                        &message,
+                        1,
+                        ncs_protocol::time::RefTime::default(),
+                        &mut buf,
+                    )
                     .unwrap();
             }
         }

@@ -66,7 +66,11 @@ impl Bench {
             epoch: at(0),
             period: H,
         });
-        let bytes = b.web.encode_to(&start, 3, at(0), &mut b.buf).unwrap().to_vec();
+        let bytes = b
+            .web
+            .encode_to(&start, 3, at(0), &mut b.buf)
+            .unwrap()
+            .to_vec();
         b.node.handle_datagram(at(0), &bytes).unwrap();
         b
     }
@@ -80,7 +84,11 @@ impl Bench {
             outputs: vec![y, 0.0, 0.0, 0.0],
             actuator: None,
         });
-        let bytes = self.sensor.encode_to(&sample, 3, at(k), &mut self.buf).unwrap().to_vec();
+        let bytes = self
+            .sensor
+            .encode_to(&sample, 3, at(k), &mut self.buf)
+            .unwrap()
+            .to_vec();
         self.node.handle_datagram(at(k), &bytes).unwrap();
         let mut out = [0u8; BUFFER_LEN];
         let _ = self.node.handle_tick(k, at(k), &mut out);
@@ -101,12 +109,22 @@ impl Bench {
             &mut self.web
         };
         let message = Message::Command(Command { id, action });
-        let bytes = codec.encode_to(&message, 3, at(10), &mut self.buf).unwrap().to_vec();
+        let bytes = codec
+            .encode_to(&message, 3, at(10), &mut self.buf)
+            .unwrap()
+            .to_vec();
         let handled = self.node.handle_datagram(at(10), &bytes).unwrap();
         let mut out = [0u8; BUFFER_LEN];
-        let len = self.node.poll_command_ack(at(10), &mut out).unwrap().unwrap();
+        let len = self
+            .node
+            .poll_command_ack(at(10), &mut out)
+            .unwrap()
+            .unwrap();
         let received = codec.decode(&out[..len], at(10)).unwrap();
-        assert_eq!(received.header.destination, from, "the ack goes to the sender");
+        assert_eq!(
+            received.header.destination, from,
+            "the ack goes to the sender"
+        );
         let Message::CommandAck(ack) = received.message else {
             panic!("not an ack");
         };
@@ -141,7 +159,14 @@ fn the_servo_state_goes_to_the_supervisor_node_in_overlapping_windows() {
         .iter()
         .map(|w| w.ticks.iter().map(|t| t.k).collect())
         .collect();
-    assert_eq!(ks, [(0..8).collect::<Vec<_>>(), (2..10).collect(), (4..12).collect()]);
+    assert_eq!(
+        ks,
+        [
+            (0..8).collect::<Vec<_>>(),
+            (2..10).collect(),
+            (4..12).collect()
+        ]
+    );
     let tick = &windows[2].ticks[7];
     assert_eq!((tick.channels[0].r, tick.channels[0].y), (5.0, 1.0));
     assert_eq!(tick.channels[0].gains, b.gains());
@@ -156,8 +181,14 @@ fn a_gain_set_from_the_supervisor_node_is_applied_whole_or_not_at_all() {
         b.tick(k, 1.0);
     }
     let (handled, ack) = b.command(node_id::SUPERVISION, 1, set_gains(4.0, 0.02, 10.0));
-    assert!(matches!(handled, Handled::Supervisory { applied: true, .. }));
-    assert_eq!((ack.outcome, ack.effective_tick), (CommandOutcome::Applied, Some(3)));
+    assert!(matches!(
+        handled,
+        Handled::Supervisory { applied: true, .. }
+    ));
+    assert_eq!(
+        (ack.outcome, ack.effective_tick),
+        (CommandOutcome::Applied, Some(3))
+    );
     assert_eq!(b.gains(), [4.0, 0.02, 10.0]);
     // Within range gain by gain, unstable as a set: refused, and no gain of it in force.
     let (_, ack) = b.command(node_id::SUPERVISION, 2, set_gains(0.1, 0.08, 30.0));
@@ -175,7 +206,13 @@ fn a_gain_set_from_the_supervisor_node_is_applied_whole_or_not_at_all() {
     assert_eq!(ack.outcome, CommandOutcome::Applied);
     // The web service's command 1 is another command than the supervisor node's 1.
     let (handled, ack) = b.command(node_id::SUPERVISOR, 1, set_gains(4.3, 0.077, 2.2));
-    assert!(matches!(handled, Handled::Supervisory { repeated: false, .. }));
+    assert!(matches!(
+        handled,
+        Handled::Supervisory {
+            repeated: false,
+            ..
+        }
+    ));
     assert_eq!(ack.outcome, CommandOutcome::Applied);
     assert_eq!(b.gains(), [4.3, 0.077, 2.2]);
 }
@@ -210,9 +247,17 @@ fn what_the_supervisor_node_may_not_send_is_refused_and_other_senders_never_reac
         id: 9,
         action: set_gains(4.0, 0.02, 10.0),
     });
-    let bytes = b.sensor.encode_to(&message, 3, at(1), &mut b.buf).unwrap().to_vec();
+    let bytes = b
+        .sensor
+        .encode_to(&message, 3, at(1), &mut b.buf)
+        .unwrap()
+        .to_vec();
     assert!(b.node.handle_datagram(at(1), &bytes).is_err());
     assert_eq!(b.node.counters().decode_dropped, 1);
-    assert!(b.node.poll_command_ack(at(1), &mut [0u8; BUFFER_LEN]).is_none());
+    assert!(
+        b.node
+            .poll_command_ack(at(1), &mut [0u8; BUFFER_LEN])
+            .is_none()
+    );
     assert_eq!(b.gains(), before);
 }

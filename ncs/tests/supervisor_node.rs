@@ -63,13 +63,16 @@ fn now_ref() -> RefTime {
 }
 
 /// MRAFC (control mode 2) on a square wave of 1 s half-period; no safety layer. The plant the
-/// test plays never moves, so the first step's ITAE is large and MRAFC retunes at once.
+/// test plays lags the reference (first order, 0.3 s), slower than the reference model at
+/// first and without its overshoot, so the first step's ITAE is past MRAFC's neutral zone and
+/// it retunes at once.
 fn experiment(supervision: &str) -> String {
     format!(
         "[run]\nperiod = \"5ms\"\nduration = \"20s\"\nrun-id = {RUN}\n\
+         [sensor]\nperiod = \"5ms\"\n\
          [controller]\nstrategy = \"servo\"\ncontrol-mode = 2\n\
          [controller.reference]\nkind = \"square\"\namplitude = 5.0\nperiod = \"2s\"\n\
-         [controller.servo]\nchannels = 1\nsupervision = \"{supervision}\"\n"
+         [controller.servo]\nchannels = 2\nsupervision = \"{supervision}\"\n"
     )
 }
 
@@ -138,10 +141,13 @@ fn a_decision_of_the_supervisor_node_is_acknowledged_and_in_force_in_the_trace()
         .unwrap();
     sensor.send_to(bytes, listen).unwrap();
 
-    // 3 s of samples, the plant at 0 mm: the first step's window closes at 1 s.
+    // 3 s of samples: the first step's window closes at 1 s.
     let deadline = Instant::now() + Duration::from_secs(30);
     let mut drain = [0u8; BUFFER_LEN];
+    let mut y = 0.0;
     for k in 0..600u64 {
+        let r = if k % 400 < 200 { 5.0 } else { -5.0 };
+        y += (0.005 / 0.3) * (r - y);
         let due = epoch + H.saturating_mul(k as i64);
         while now_ref() < due && Instant::now() < deadline {
             let _ = actuator.recv(&mut drain);
@@ -149,7 +155,7 @@ fn a_decision_of_the_supervisor_node_is_acknowledged_and_in_force_in_the_trace()
         let sample = Message::SensorSample(SensorSample {
             k,
             sampled_at: due,
-            outputs: vec![0.0, 0.0],
+            outputs: vec![y, y],
             actuator: None,
         });
         let bytes = sensor_codec.encode(&sample, now_ref(), &mut buf).unwrap();
@@ -162,7 +168,10 @@ fn a_decision_of_the_supervisor_node_is_acknowledged_and_in_force_in_the_trace()
             .unwrap();
         sensor.send_to(bytes, to.1).unwrap();
     }
-    for (name, child) in [("controller", &mut controller), ("supervisor", &mut supervisor)] {
+    for (name, child) in [
+        ("controller", &mut controller),
+        ("supervisor", &mut supervisor),
+    ] {
         let status = child
             .wait_for_exit(Duration::from_secs(10))
             .unwrap_or_else(|| panic!("{name} did not stop"));
@@ -180,21 +189,39 @@ fn a_decision_of_the_supervisor_node_is_acknowledged_and_in_force_in_the_trace()
     assert!(core["acked"].as_u64().unwrap() >= 1, "{sup}");
     assert_eq!(core["refused"], 0, "{sup}");
     let ctrl = read("controller-stats.json");
-    assert!(ctrl["send"]["servo-states"].as_u64().unwrap() >= 200, "{ctrl}");
     assert!(
-        ctrl["node"]["node"]["supervisory-applied"].as_u64().unwrap() >= 1,
+        ctrl["send"]["servo-states"].as_u64().unwrap() >= 200,
+        "{ctrl}"
+    );
+    assert!(
+        ctrl["node"]["node"]["supervisory-applied"]
+            .as_u64()
+            .unwrap()
+            >= 1,
         "{ctrl}"
     );
     // The trace's gains leave the configured set once the decision is in force.
     let trace = std::fs::read_to_string(dir.join("controller-trace.csv")).unwrap();
     let mut lines = trace.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let kp = header.iter().position(|c| c.starts_with("kp0")).unwrap();
-    let kps: Vec<f64> = lines
-        .filter_map(|l| l.split(',').nth(kp).and_then(|v| v.parse().ok()))
+    let column = |name: &str| header.iter().position(|c| c.starts_with(name)).unwrap();
+    let (kp, ki, kd) = (column("kp0"), column("ki0"), column("kd0"));
+    let gains: Vec<[f64; 3]> = lines
+        .filter_map(|l| {
+            let cells: Vec<&str> = l.split(',').collect();
+            let at = |i: usize| cells.get(i).and_then(|v| v.parse().ok());
+            Some([at(kp)?, at(ki)?, at(kd)?])
+        })
         .collect();
-    assert_eq!(kps.first(), Some(&4.3), "the thesis's good gains first");
-    assert!(kps.iter().any(|&v| v != 4.3), "no decision in force");
+    assert_eq!(
+        gains.first(),
+        Some(&[4.3, 0.077, 2.2]),
+        "the thesis's good gains first"
+    );
+    assert!(
+        gains.iter().any(|g| *g != [4.3, 0.077, 2.2]),
+        "no decision in force: {sup}"
+    );
 }
 
 #[test]

@@ -182,7 +182,9 @@ impl SupervisorDaemon {
                 .config
                 .limit
                 .map(|d| Duration::from_nanos(u64::try_from(d.as_nanos()).unwrap_or(0)));
-            spawn("supervisor-watch", move || watch(&stop, &first_state, limit))?
+            spawn("supervisor-watch", move || {
+                watch(&stop, &first_state, limit)
+            })?
         };
         let mut socket = SocketCounters::default();
         let mut ended_by = None;
@@ -230,9 +232,7 @@ impl SupervisorDaemon {
                         .encode(&Message::Command(command), now, &mut out)
                         .map_err(|e| e.to_string())
                         .and_then(|bytes| {
-                            sender
-                                .send_to(bytes, controller)
-                                .map_err(|e| e.to_string())
+                            sender.send_to(bytes, controller).map_err(|e| e.to_string())
                         });
                     match sent {
                         Ok(_) => socket.commands_sent += 1,

@@ -886,7 +886,10 @@ impl ControlLaw for ServoLaw {
         let n = self.channels.len();
         let k = self.loop_.last_tick().unwrap_or(0);
         let ch = self.channels.get_mut(channel).ok_or_else(|| {
-            format!("servo channel {channel}: expected a channel from 0 to {}", n - 1)
+            format!(
+                "servo channel {channel}: expected a channel from 0 to {}",
+                n - 1
+            )
         })?;
         // The safety layer and the ranges judge the set as a whole: all three or none.
         ch.try_gains(Gains::from_array(gains), Source::Supervisor, k, channel)

@@ -522,7 +522,11 @@ impl RemoteSupervisor {
                 if intent.all_acked() {
                     ch.intent = None;
                     self.counters.superseded += 1;
-                    tracing::info!(k, channel = c, "Supervisory decision applied, then replaced");
+                    tracing::info!(
+                        k,
+                        channel = c,
+                        "Supervisory decision applied, then replaced"
+                    );
                 } else if intent.retries_left == 0 {
                     ch.intent = None;
                     self.counters.abandoned += 1;
@@ -695,7 +699,12 @@ mod tests {
             while let Some(c) = sup.poll_command() {
                 let k = sup.next_tick().unwrap() - 1;
                 match c.action {
-                    CommandAction::SetGains { channel, kp, ki, kd } => {
+                    CommandAction::SetGains {
+                        channel,
+                        kp,
+                        ki,
+                        kd,
+                    } => {
                         assert_eq!(channel, 0);
                         out.gains.push((k, Gains::from_array([kp, ki, kd])));
                     }
@@ -881,7 +890,10 @@ mod tests {
         let rest = commands(&mut sup, &stale[k0 as usize + 61..]);
         assert!(rest.is_empty(), "{rest:?}");
         let c = sup.counters();
-        assert_eq!((c.acked, c.resends, c.superseded, c.abandoned), (1, 1, 1, 0));
+        assert_eq!(
+            (c.acked, c.resends, c.superseded, c.abandoned),
+            (1, 1, 1, 0)
+        );
         // A copy of the acknowledgement, now of no pending command.
         sup.handle_ack(&CommandAck {
             id: first[0].1.id,
@@ -927,7 +939,10 @@ mod tests {
         // 1047 windows of eight ticks, each tick taken once.
         assert_eq!(c.repeats, 1047 * 8 - 2_100);
         assert_eq!((c.late, c.duplicates, c.missing_ticks), (0, 0, 0));
-        let in_order = drive(&mut remote(ControlMode::Mrafc, TimeDelta::ZERO), &recorded.reports);
+        let in_order = drive(
+            &mut remote(ControlMode::Mrafc, TimeDelta::ZERO),
+            &recorded.reports,
+        );
         assert_eq!(decided.len(), in_order.gains.len() + in_order.mrfc.len());
     }
 

@@ -13,7 +13,7 @@
 //! Table 7.8's error and energy), the gain changes put in force (ticks at which the X servo's
 //! gains changed, the two scheduled detunings left out, changes within 3 s of each other
 //! counted once: at most one per step), and for the remote runs the supervisor's steps measured, steps skipped for a
-//! gap, resends and parameter changes refused, summed over the seeds. Run directories go to
+//! gap, resends and commands refused, summed over the seeds. Run directories go to
 //! DIR (default: a temporary directory, removed at the end).
 
 #![allow(clippy::print_stdout, clippy::print_stderr)]

@@ -69,7 +69,11 @@ fn a_remote_run_is_deterministic_and_its_decisions_arrive() {
     assert_eq!(s.refused, 0, "{:?}", s.core);
     // Every gain set the controller applied was acknowledged to the supervisor, or its
     // acknowledgement lost and the set confirmed from the ticks.
-    assert!(s.core.acked + s.core.confirmed >= s.gains_applied, "{:?}", s.core);
+    assert!(
+        s.core.acked + s.core.confirmed >= s.gains_applied,
+        "{:?}",
+        s.core
+    );
     // The local supervision of the same file decides nothing in a remote run.
     let local = load("thesis-ch7-mrafc", &[]);
     assert!(

@@ -83,7 +83,13 @@ fn run(cli: Cli) -> Result<(), Failure> {
             })?
         }
     };
-    let controller = address(&exp, Role::Controller, cli.controller, "--controller", false)?;
+    let controller = address(
+        &exp,
+        Role::Controller,
+        cli.controller,
+        "--controller",
+        false,
+    )?;
     let config = SupervisorDaemonConfig {
         remote,
         codec: exp.supervision_codec_config(key.as_ref()),
@@ -94,7 +100,8 @@ fn run(cli: Cli) -> Result<(), Failure> {
     };
     // The node runs on the reference node's host (scripts/run-local.sh): its monotonic clock
     // is reference time (the freshness bound, 1 s, is all its stamps are held to).
-    let time_base = identity_time_base().map_err(Failure::context("starting the supervisor node"))?;
+    let time_base =
+        identity_time_base().map_err(Failure::context("starting the supervisor node"))?;
     let daemon = SupervisorDaemon::bind(config, time_base).map_err(Failure::context(format!(
         "starting the supervisor node on {listen}"
     )))?;
