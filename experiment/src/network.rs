@@ -65,7 +65,7 @@ pub struct NetworkSection {
     #[serde(default)]
     pub downlink: PathConfig,
     /// The supervisor node's link (`[controller.servo] supervision = "remote"`): the servo's
-    /// ticks to the supervisor and its parameter changes back each cross this profile on
+    /// ticks to the supervisor and its commands back each cross this profile on
     /// their own, with their own random draws (default: no impairment).
     #[serde(default)]
     pub supervisor: PathConfig,

@@ -19,8 +19,9 @@
 //! MRFC in front of the servo when its mode is in force; the servo.
 //!
 //! With `supervision = "remote"` the law runs no supervision decisions of its own: the
-//! supervisor node ([`crate::remote`]) sends them as parameter changes, the gains as `kp[i]`,
-//! `ki[i]`, `kd[i]` and MRFC as `mrfc[i]` (1 engaged, 0 not), each checked by the safety layer
+//! supervisor node ([`crate::remote`]) sends them as commands, a gain set as one change
+//! (`ControlLaw::handle_set_gains`: the safety layer checks the set as a whole and applies all
+//! three gains or none) and MRFC as `mrfc[i]` (1 engaged, 0 not), checked by the safety layer
 //! like an operator's change. Everything else runs as above at every tick, whether or not the
 //! supervisor speaks: the schedule, the reference model, the safety envelope and its fallback.
 
@@ -94,8 +95,9 @@ pub struct ServoSection {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub safety: Option<SafetySection>,
     /// Where the supervision of `control-mode` decides: `"local"`, in this law, or
-    /// `"remote"`, in the supervisor node, whose decisions arrive as the parameters `kp`,
-    /// `ki`, `kd` and `mrfc` (each through the safety layer); the servo never waits for them.
+    /// `"remote"`, in the supervisor node (`supervisor-node`, `[nodes.supervisor]`), whose
+    /// decisions arrive as commands: gain sets, each applied whole through the safety layer,
+    /// and `mrfc` on or off; the servo never waits for them.
     #[serde(default)]
     pub supervision: SupervisionSite,
 }
