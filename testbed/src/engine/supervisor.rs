@@ -190,25 +190,23 @@ impl Engine {
                 Message::Command(command) => Some(command.action),
                 _ => None,
             });
-        match self.controller.node.handle_datagram(now, &delivery.payload) {
-            Ok(Handled::Supervisory {
-                applied, repeated, ..
-            }) => {
-                if repeated {
-                    sup.repeated += 1;
-                } else if applied {
-                    sup.applied += 1;
-                    match action {
-                        Some(CommandAction::SetGains { .. }) => sup.gains_applied += 1,
-                        Some(CommandAction::SetParameter { .. }) => sup.mrfc_applied += 1,
-                        _ => {}
-                    }
-                } else {
-                    sup.refused += 1;
+        // Refusals by the codec are counted by the node.
+        if let Ok(Handled::Supervisory {
+            applied, repeated, ..
+        }) = self.controller.node.handle_datagram(now, &delivery.payload)
+        {
+            if repeated {
+                sup.repeated += 1;
+            } else if applied {
+                sup.applied += 1;
+                match action {
+                    Some(CommandAction::SetGains { .. }) => sup.gains_applied += 1,
+                    Some(CommandAction::SetParameter { .. }) => sup.mrfc_applied += 1,
+                    _ => {}
                 }
+            } else {
+                sup.refused += 1;
             }
-            // Refusals are counted by the node.
-            _ => {}
         }
         let mut buf = [0u8; BUFFER_LEN];
         while let Some(encoded) = self.controller.node.poll_command_ack(now, &mut buf) {
