@@ -18,7 +18,7 @@
 //! | [`selector`] | Fig. 7.11, Table 7.6 | zero-order TSK selection of ALL-OFF, MRFC, MRAFC |
 //! | [`fuzzy`] | — | membership functions and centroid defuzzification |
 //! | [`supervision`] | Fig. 7.3 | the supervisory layer as one core: fed the servo's history, returns gain and mode decisions; the control modes 0–3 |
-//! | [`remote`] | Fig. 7.3 | the supervision as its own node: the controller's ticks in (late, lost, out of order), parameter changes out |
+//! | [`remote`] | Fig. 7.3 | the supervision as its own node: the controller's `ServoState` in (late, lost, out of order), `Command`s out (gain sets, MRFC switches), acknowledgements in |
 //! | [`safety`] | — | the Simplex-style safety layer: ranges, the closed loop with the linearised plant, the envelope, the latched fallback |
 //! | [`law`] | (7.1) | the servo as the controller node's strategy `servo`, with its supervision and safety layer, behind `ncs_control::law::ControlLaw` |
 //! | [`replay`] | the case study of Ch. 7 | the cores in a direct loop around one plant, Table 7.8's energies |
@@ -65,8 +65,9 @@
 //!
 //! The supervisory layer runs inside the controller node's `servo` law, through
 //! [`supervision::Supervision`], or as its own node ([`remote::RemoteSupervisor`]) that the
-//! law, with `supervision = "remote"`, takes its decisions from as parameter changes; what is
-//! built of that node and what is not is listed in `docs/supervisor.md`.
+//! law, with `supervision = "remote"`, takes its decisions from as protocol commands (the
+//! daemon `supervisor-node`); what is built of that node and what is not is listed in
+//! `docs/supervisor.md`.
 #![forbid(unsafe_code)]
 
 pub mod attributes;
