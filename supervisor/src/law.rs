@@ -19,8 +19,9 @@
 //! MRFC in front of the servo when its mode is in force; the servo.
 //!
 //! With `supervision = "remote"` the law runs no supervision decisions of its own: the
-//! supervisor node ([`crate::remote`]) sends them as parameter changes, the gains as `kp[i]`,
-//! `ki[i]`, `kd[i]` and MRFC as `mrfc[i]` (1 engaged, 0 not), each checked by the safety layer
+//! supervisor node ([`crate::remote`]) sends them as commands, a gain set as one change
+//! (`ControlLaw::handle_set_gains`: the safety layer checks the set as a whole and applies all
+//! three gains or none) and MRFC as `mrfc[i]` (1 engaged, 0 not), checked by the safety layer
 //! like an operator's change. Everything else runs as above at every tick, whether or not the
 //! supervisor speaks: the schedule, the reference model, the safety envelope and its fallback.
 
@@ -98,8 +99,9 @@ pub struct ServoSection {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub safety: Option<SafetySection>,
     /// Where the supervision of `control-mode` decides: `"local"`, in this law, or
-    /// `"remote"`, in the supervisor node, whose decisions arrive as the parameters `kp`,
-    /// `ki`, `kd` and `mrfc` (each through the safety layer); the servo never waits for them.
+    /// `"remote"`, in the supervisor node (`supervisor-node`, `[nodes.supervisor]`), whose
+    /// decisions arrive as commands: gain sets, each applied whole through the safety layer,
+    /// and `mrfc` on or off; the servo never waits for them.
     #[serde(default)]
     pub supervision: SupervisionSite,
 }
@@ -592,6 +594,7 @@ enum Source {
     Schedule,
     Mrafc,
     Operator,
+    Supervisor,
 }
 
 impl Channel {
@@ -1023,6 +1026,20 @@ impl ControlLaw for ServoLaw {
         self.loop_.set_constant_references(values)
     }
 
+    fn handle_set_gains(&mut self, channel: usize, gains: [f64; 3]) -> Result<(), String> {
+        let n = self.channels.len();
+        let k = self.loop_.last_tick().unwrap_or(0);
+        let ch = self.channels.get_mut(channel).ok_or_else(|| {
+            format!(
+                "servo channel {channel}: expected a channel from 0 to {}",
+                n - 1
+            )
+        })?;
+        // The safety layer and the ranges judge the set as a whole: all three or none.
+        ch.try_gains(Gains::from_array(gains), Source::Supervisor, k, channel)
+            .map_err(|refusal| format!("gain set {gains:?} for channel {channel}: {refusal}"))
+    }
+
     fn parameters(&self) -> Vec<ParameterInfo> {
         self.gain_parameters()
     }
@@ -1245,6 +1262,31 @@ mod tests {
     }
 
     const THESIS: Gains = crate::servo::THESIS_GOOD_GAINS;
+
+    #[test]
+    fn a_gain_set_is_applied_whole_or_not_at_all() {
+        let mut section = one_channel();
+        section.safety = Some(SafetySection::default());
+        let mut l = supervised(ControlMode::Pid, section);
+        l.handle_set_gains(0, [4.0, 0.02, 10.0]).unwrap();
+        assert_eq!(
+            l.servos().next().unwrap().gains().as_array(),
+            [4.0, 0.02, 10.0]
+        );
+        // Each gain within its range, the set unstable: refused, and no gain of it is in force.
+        let e = l.handle_set_gains(0, [0.1, 0.08, 30.0]).unwrap_err();
+        assert!(e.contains("eigenvalue") && e.contains("channel 0"), "{e}");
+        assert_eq!(
+            l.servos().next().unwrap().gains().as_array(),
+            [4.0, 0.02, 10.0]
+        );
+        // A gain outside its range, a channel that does not exist.
+        let e = l.handle_set_gains(0, [11.0, 0.02, 10.0]).unwrap_err();
+        assert!(e.contains("kp"), "{e}");
+        let e = l.handle_set_gains(1, [4.3, 0.077, 2.2]).unwrap_err();
+        assert!(e.contains("channel 1"), "{e}");
+        assert_eq!(l.supervised_counters().safety.refusals(), 2);
+    }
 
     #[test]
     fn leaving_the_envelope_falls_back_to_the_baseline_until_rearmed() {
