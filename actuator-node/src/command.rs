@@ -30,8 +30,8 @@
 //!   buffer and the watchdog restarted from the time of the Resume, so that plans
 //!   computed before the stop can never be applied after it. In other states it does nothing.
 
-use ncs_protocol::RunControl;
 use ncs_protocol::time::{RefTime, TimeDelta};
+use ncs_protocol::{NodeRunState, RunControl};
 use serde::{Deserialize, Serialize};
 
 /// A command to the actuator core.
@@ -116,6 +116,18 @@ impl ActuatorState {
             ActuatorState::Safe(SafeReason::Watchdog) => "safe (watchdog)",
             ActuatorState::Safe(SafeReason::EmergencyStop) => "safe (emergency stop)",
             ActuatorState::Stopped => "stopped",
+        }
+    }
+
+    /// The state as a run-control acknowledgement reports it.
+    pub fn acknowledged(&self) -> NodeRunState {
+        match self {
+            ActuatorState::Idle => NodeRunState::Idle,
+            ActuatorState::Running => NodeRunState::Running,
+            ActuatorState::Holding => NodeRunState::Holding,
+            ActuatorState::Safe(SafeReason::Watchdog) => NodeRunState::WatchdogSafe,
+            ActuatorState::Safe(SafeReason::EmergencyStop) => NodeRunState::EmergencyStopped,
+            ActuatorState::Stopped => NodeRunState::Stopped,
         }
     }
 }

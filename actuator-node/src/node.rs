@@ -56,7 +56,10 @@ use std::collections::VecDeque;
 
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_protocol::wire::MessageKind;
-use ncs_protocol::{Codec, CodecConfig, DecodeError, DropCounters, EncodeError, Message, PlanView};
+use ncs_protocol::{
+    Codec, CodecConfig, CommandOutcome, DecodeError, DropCounters, EncodeError, Message, PlanView,
+    RunControlAck, node_id,
+};
 use serde::Serialize;
 
 use crate::actuator::{ActuatorCore, ActuatorCounters, InputSource, PlanOutcome};
@@ -213,6 +216,8 @@ pub struct ActuatorNode {
     record: TickRecord,
     /// The last tick's report, until it is polled.
     report: Option<Message>,
+    /// The acknowledgement of the last run-control command, until it is polled.
+    run_control_ack: Option<RunControlAck>,
 }
 
 impl ActuatorNode {
@@ -244,6 +249,7 @@ impl ActuatorNode {
             counters: NodeCounters::default(),
             record,
             report: None,
+            run_control_ack: None,
         })
     }
 
@@ -315,9 +321,24 @@ impl ActuatorNode {
                 received.header.timestamp,
                 now,
             ),
-            Message::RunControl(control) => self
-                .handle_command(now, Command::from(control))
-                .map(Handled::Command),
+            Message::RunControl(control) => {
+                let result = self.apply_command(now, Command::from(control));
+                let (state, outcome) = match &result {
+                    Ok((event, None)) => (event.state, CommandOutcome::Applied),
+                    Ok((event, Some(reason))) => (event.state, CommandOutcome::refused(reason)),
+                    Err(error) => (
+                        self.core.state(),
+                        CommandOutcome::refused(error.to_string()),
+                    ),
+                };
+                self.run_control_ack = Some(RunControlAck {
+                    seq: received.header.seq,
+                    command: control,
+                    state: state.acknowledged(),
+                    outcome,
+                });
+                result.map(|(event, _)| Handled::Command(event))
+            }
             other => {
                 self.counters.unexpected_kind += 1;
                 Err(DropReason::UnexpectedKind(other.kind()))
@@ -357,6 +378,16 @@ impl ActuatorNode {
         now: RefTime,
         command: Command,
     ) -> Result<EventRecord, DropReason> {
+        self.apply_command(now, command).map(|(event, _)| event)
+    }
+
+    /// As [`ActuatorNode::handle_command`], with the core's reason when it refused the
+    /// command (the event is then not accepted).
+    fn apply_command(
+        &mut self,
+        now: RefTime,
+        command: Command,
+    ) -> Result<(EventRecord, Option<String>), DropReason> {
         if let Command::Start { period, .. } = command
             && period != self.period
         {
@@ -367,27 +398,45 @@ impl ActuatorNode {
                 want: self.period,
             });
         }
-        let (accepted, state, apply_now) = match self.core.handle_command(command, now) {
+        let (accepted, state, apply_now, refusal) = match self.core.handle_command(command, now) {
             Ok(outcome) => {
                 tracing::info!(
                     command = command.name(),
                     state = outcome.state.name(),
                     "Command"
                 );
-                (true, outcome.state, outcome.apply_now)
+                (true, outcome.state, outcome.apply_now, None)
             }
             Err(error) => {
                 tracing::warn!(%error, command = command.name(), "Command refused");
-                (false, self.core.state(), None)
+                (false, self.core.state(), None, Some(error.to_string()))
             }
         };
-        Ok(EventRecord {
+        let event = EventRecord {
             received_at: now,
             command,
             accepted,
             state,
             apply_now,
-        })
+        };
+        Ok((event, refusal))
+    }
+
+    /// The acknowledgement of the run-control command [`ActuatorNode::handle_datagram`] took
+    /// last (applied or refused), encoded into `out` for the supervisor and stamped `now`:
+    /// `out[..len]` goes to the address the command came from. `None` when none is waiting.
+    /// Call it after every datagram; an acknowledgement not polled is replaced by the next.
+    pub fn poll_run_control_ack(
+        &mut self,
+        now: RefTime,
+        out: &mut [u8],
+    ) -> Option<Result<usize, EncodeError>> {
+        let ack = self.run_control_ack.take()?;
+        Some(
+            self.codec
+                .encode_to(&Message::RunControlAck(ack), node_id::SUPERVISOR, now, out)
+                .map(<[u8]>::len),
+        )
     }
 
     /// Runs tick `k` at `now` (reference time): the engine writes the returned record's

@@ -916,6 +916,14 @@ impl ControlLaw for GpcNcs {
         "gpc-ncs"
     }
 
+    /// The set-points replace the configured references from the next tick: the future
+    /// reference over the prediction horizon is then the constant set-point of each output
+    /// (no preview of a later change).
+    fn handle_set_reference(&mut self, values: &[f64]) -> Result<(), String> {
+        self.references = crate::reference::set_points(values, self.p)?;
+        Ok(())
+    }
+
     fn outputs(&self) -> usize {
         self.p
     }

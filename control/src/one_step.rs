@@ -83,22 +83,7 @@ impl OneStepLoop {
     /// Replaces every channel's reference by the constant `values[i]`: one finite value per
     /// channel, else the reason and nothing changes.
     pub fn set_constant_references(&mut self, values: &[f64]) -> Result<(), String> {
-        if values.len() != self.references.len() {
-            return Err(format!(
-                "{} set-points for {} outputs: expected one per output",
-                values.len(),
-                self.references.len()
-            ));
-        }
-        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
-            return Err(format!(
-                "set-point {i} is {}: expected a finite value",
-                values[i]
-            ));
-        }
-        for (reference, &v) in self.references.iter_mut().zip(values) {
-            *reference = Reference::Constant(v);
-        }
+        self.references = crate::reference::set_points(values, self.references.len())?;
         Ok(())
     }
 

@@ -304,6 +304,25 @@ impl Reference {
     }
 }
 
+/// The constant references of the operator's set-points `values`, one per output of a law
+/// with `outputs` outputs, or the refusal (another count, a value that is not finite): the
+/// check every law's `handle_set_reference` makes before it changes anything.
+pub fn set_points(values: &[f64], outputs: usize) -> Result<Vec<Reference>, String> {
+    if values.len() != outputs {
+        return Err(format!(
+            "{} set-points for {outputs} outputs: expected one per output",
+            values.len()
+        ));
+    }
+    if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+        return Err(format!(
+            "set-point {i} is {}: expected a finite value",
+            values[i]
+        ));
+    }
+    Ok(values.iter().map(|&v| Reference::Constant(v)).collect())
+}
+
 /// A reference as written in the experiment file. Every instant and length is a time with its
 /// unit (`at = "1s"`, `period = "6.28s"`); the controller turns it into steps of the run's
 /// period `h` when it builds the reference: an instant `t` is the first step `k` with

@@ -10,7 +10,9 @@
 //!   too (what was applied at a step, and the newest measured `tau_ca`), run-control commands
 //!   change the run state, supervisory commands (a parameter, the control mode, the law, the
 //!   set-points, a re-arm; [`crate::command`]) are applied or refused and acknowledged
-//!   ([`ControllerNode::poll_command_ack`] gives the acknowledgement to send back). Everything
+//!   ([`ControllerNode::poll_command_ack`] gives the acknowledgement to send back), and so
+//!   is run control ([`ControllerNode::poll_run_control_ack`]: the command, the state after
+//!   it, or the refusal). Everything
 //!   refused is counted by cause and returned as a [`DropReason`]; nothing refused changes the
 //!   strategy's state.
 //! - [`ControllerNode::handle_tick`]`(k, now, out)`: tick `k` at `now`; writes the encoded
@@ -34,7 +36,9 @@
 //! ```
 //!
 //! The running law is a [`ControlLaw`] trait object ([`ControllerNode::law`],
-//! [`ControllerNode::law_mut`] to read and tune its parameters). A `[[controller.switch]]`
+//! [`ControllerNode::law_mut`] to read and tune its parameters). The operator's set-points
+//! (`set-reference`) are kept by the node for the rest of the run and handed to every law
+//! switched in, so a switch does not bring the configured reference back. A `[[controller.switch]]`
 //! schedule replaces it at the scheduled ticks with a law built at construction, handing the
 //! loop's history over and rate-limiting the first plans of the new law ([`crate::switch`]);
 //! both engines pass the same tick indices, so they switch at the same tick.
@@ -62,8 +66,9 @@ use ncs_protocol::messages::MAX_CONTROL_MODE;
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_protocol::wire::MessageKind;
 use ncs_protocol::{
-    Codec, CodecConfig, Command, CommandAck, CommandAction, ControlSequence, DecodeError,
-    DropCounters, EncodeError, Message, RunControl, SensorSample, node_id,
+    Codec, CodecConfig, Command, CommandAck, CommandAction, CommandOutcome, ControlSequence,
+    DecodeError, DropCounters, EncodeError, Message, RunControl, RunControlAck, SensorSample,
+    SeqNum, node_id,
 };
 use serde::Serialize;
 
@@ -337,6 +342,10 @@ pub struct ControllerNode {
     last_tick: Option<u64>,
     command_log: CommandLog,
     pending_acks: VecDeque<CommandAck>,
+    run_control_ack: Option<RunControlAck>,
+    /// The operator's set-points (`set-reference`) in force this run, handed to every law
+    /// switched in.
+    set_points: Option<Vec<f64>>,
 }
 
 /// What the newest actuator report said of the plans (for the telemetry's plan losses).
@@ -426,6 +435,8 @@ impl ControllerNode {
             last_tick: None,
             command_log: CommandLog::default(),
             pending_acks: VecDeque::with_capacity(PENDING_ACKS),
+            run_control_ack: None,
+            set_points: None,
         })
     }
 
@@ -540,6 +551,7 @@ impl ControllerNode {
                     self.tau_ca = None;
                     self.deferred.clear();
                     self.last_tick = None;
+                    self.set_points = None;
                     self.references = self
                         .config
                         .reference
@@ -585,7 +597,7 @@ impl ControllerNode {
                 });
                 self.on_report(now, report.step, &report.applied, report.tau_ca)
             }
-            Message::RunControl(command) => self.on_run_control(command),
+            Message::RunControl(command) => self.on_run_control(received.header.seq, command),
             Message::Command(command) => Ok(self.handle_command(now, command)),
             other => {
                 self.counters.unexpected_kind += 1;
@@ -607,6 +619,23 @@ impl ControllerNode {
         Some(
             self.codec
                 .encode_to(&Message::CommandAck(ack), node_id::SUPERVISOR, now, out)
+                .map(<[u8]>::len),
+        )
+    }
+
+    /// The acknowledgement of the run-control command [`ControllerNode::handle_datagram`] took
+    /// last (applied or refused), encoded into `out` for the supervisor and stamped `now`:
+    /// `out[..len]` goes to the address the command came from. `None` when none is waiting.
+    /// Call it after every datagram; an acknowledgement not polled is replaced by the next.
+    pub fn poll_run_control_ack(
+        &mut self,
+        now: RefTime,
+        out: &mut [u8],
+    ) -> Option<Result<usize, EncodeError>> {
+        let ack = self.run_control_ack.take()?;
+        Some(
+            self.codec
+                .encode_to(&Message::RunControlAck(ack), node_id::SUPERVISOR, now, out)
                 .map(<[u8]>::len),
         )
     }
@@ -677,17 +706,12 @@ impl ControllerNode {
                 self.switch_law(strategy).map_err(|e| e.to_string())
             }
             CommandAction::SetReference { values } => {
-                let p = self.law.outputs();
-                if values.len() != p {
-                    return Err(format!(
-                        "{} set-points for {p} outputs: expected one per output",
-                        values.len()
-                    ));
-                }
+                // The law checks the count and the values; nothing changes when it refuses.
                 self.law.handle_set_reference(&values)?;
                 for (reference, &v) in self.references.iter_mut().zip(&values) {
                     *reference = Reference::Constant(v);
                 }
+                self.set_points = Some(values);
                 Ok(())
             }
             CommandAction::Rearm => match self.law.handle_rearm() {
@@ -881,8 +905,17 @@ impl ControllerNode {
         }
     }
 
-    fn on_run_control(&mut self, command: RunControl) -> Result<Handled, DropReason> {
+    fn on_run_control(&mut self, seq: SeqNum, command: RunControl) -> Result<Handled, DropReason> {
         let result = self.apply(command);
+        self.run_control_ack = Some(RunControlAck {
+            seq,
+            command,
+            state: self.state.acknowledged(),
+            outcome: match &result {
+                Ok(_) => CommandOutcome::Applied,
+                Err(error) => CommandOutcome::refused(error.to_string()),
+            },
+        });
         match result {
             Ok(state) => {
                 self.counters.commands += 1;
@@ -1154,6 +1187,11 @@ impl ControllerNode {
                 handed.tau_ca = self.tau_ca;
             }
             next.law.take_over(&handed);
+            if let Some(values) = &self.set_points
+                && let Err(reason) = next.law.handle_set_reference(values)
+            {
+                tracing::warn!(%reason, to = next.strategy.as_str(), "Set-points not taken by the new law");
+            }
             std::mem::swap(&mut self.law, &mut next.law);
             let from = std::mem::replace(&mut self.active, next.strategy);
             self.next_switch += 1;

@@ -3,6 +3,7 @@
 //! Its own module so that the per-tick record ([`crate::record`]) and the node core can both
 //! name it without importing each other.
 
+use ncs_protocol::NodeRunState;
 use serde::Serialize;
 
 /// The node's run state.
@@ -30,6 +31,17 @@ impl RunState {
             RunState::Holding => "holding",
             RunState::EmergencyStopped => "emergency-stopped",
             RunState::Stopped => "stopped",
+        }
+    }
+
+    /// The state as a run-control acknowledgement reports it.
+    pub fn acknowledged(self) -> NodeRunState {
+        match self {
+            RunState::Idle => NodeRunState::Idle,
+            RunState::Running => NodeRunState::Running,
+            RunState::Holding => NodeRunState::Holding,
+            RunState::EmergencyStopped => NodeRunState::EmergencyStopped,
+            RunState::Stopped => NodeRunState::Stopped,
         }
     }
 }

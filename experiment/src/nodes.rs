@@ -190,7 +190,8 @@ impl NodesSection {
 
 impl NodesSection {
     /// The routes of `role`'s codec: where each kind it sends goes and whom it takes each kind
-    /// from. Run control comes only from the supervisor; the loop's packets only from the
+    /// from. Run control comes only from the supervisor, and every node's run-control
+    /// acknowledgement goes back to it; the loop's packets only from the
     /// neighbour that produces them (sensor to controller, controller to actuator, actuator to
     /// controller). The daemons and the testbed both build their codecs from this.
     ///
@@ -199,7 +200,9 @@ impl NodesSection {
     /// actuator). The controller takes reports from the actuator either way.
     pub fn routes(&self, role: Role, config: CodecConfig, report_to: ReportTo) -> CodecConfig {
         let id = |role| self.node(role).id;
-        let config = config.accepting(MessageKind::RunControl, node_id::SUPERVISOR);
+        let config = config
+            .accepting(MessageKind::RunControl, node_id::SUPERVISOR)
+            .sending(MessageKind::RunControlAck, node_id::SUPERVISOR);
         let reports_to = match report_to {
             ReportTo::Controller => Role::Controller,
             ReportTo::Sensor => Role::Sensor,

@@ -67,7 +67,10 @@ use ncs_daq::wire::WireError;
 use ncs_daq::{DaqAccess, DaqPlant, LinkKey, ServeError, Served, ServerCounters, VirtualDaqServer};
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_protocol::wire::MessageKind;
-use ncs_protocol::{Codec, CodecConfig, DecodeError, DropCounters, Message, RunControl};
+use ncs_protocol::{
+    Codec, CodecConfig, CommandOutcome, DecodeError, DropCounters, Message, NodeRunState,
+    RunControl, RunControlAck, node_id,
+};
 use serde::Serialize;
 
 use crate::grid::{GridError, GridPlant, StartError};
@@ -253,6 +256,7 @@ pub struct PlantNode {
     /// Steps taken and not yet drained, oldest first.
     steps: Vec<GroundTruthStep>,
     trace_rows: u64,
+    run_control_ack: Option<RunControlAck>,
 }
 
 impl PlantNode {
@@ -280,6 +284,7 @@ impl PlantNode {
             stroke_limits_not_listed: 0,
             steps: Vec::new(),
             trace_rows: 0,
+            run_control_ack: None,
         })
     }
 
@@ -430,19 +435,56 @@ impl PlantNode {
         }
     }
 
+    /// The acknowledgement of the run-control command [`PlantNode::handle_datagram`] took
+    /// last, encoded into `out` for the supervisor and stamped `now`: `out[..len]` goes to
+    /// the address the command came from. `None` when none is waiting. A command that does
+    /// not act on the plant (`Hold`, `EmergencyStop`, `Resume`) is answered as applied, with
+    /// the plant's state. Call it after every datagram; one not polled is replaced by the
+    /// next.
+    pub fn poll_run_control_ack(
+        &mut self,
+        now: RefTime,
+        out: &mut [u8],
+    ) -> Option<Result<usize, ncs_protocol::EncodeError>> {
+        let ack = self.run_control_ack.take()?;
+        Some(
+            self.codec
+                .encode_to(&Message::RunControlAck(ack), node_id::SUPERVISOR, now, out)
+                .map(<[u8]>::len),
+        )
+    }
+
     fn handle_run_control(&mut self, now: RefTime, bytes: &[u8]) -> Result<Handled, DropReason> {
-        let message = self
-            .codec
-            .decode(bytes, now)
-            .map_err(DropReason::Decode)?
-            .message;
-        let command = match message {
+        let received = self.codec.decode(bytes, now).map_err(DropReason::Decode)?;
+        let command = match received.message {
             Message::RunControl(command) => command,
             other => {
                 self.run_control.unexpected_kind += 1;
                 return Err(DropReason::UnexpectedKind(other.kind()));
             }
         };
+        let result = self.apply_run_control(now, command);
+        self.run_control_ack = Some(RunControlAck {
+            seq: received.header.seq,
+            command,
+            state: match self.state() {
+                RunState::Idle => NodeRunState::Idle,
+                RunState::Running => NodeRunState::Running,
+                RunState::Stopped => NodeRunState::Stopped,
+            },
+            outcome: match &result {
+                Ok(_) => CommandOutcome::Applied,
+                Err(error) => CommandOutcome::refused(error.to_string()),
+            },
+        });
+        result
+    }
+
+    fn apply_run_control(
+        &mut self,
+        now: RefTime,
+        command: RunControl,
+    ) -> Result<Handled, DropReason> {
         match command {
             RunControl::Start { epoch, period } => {
                 if period != self.config.period {

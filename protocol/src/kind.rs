@@ -29,13 +29,15 @@ pub enum MessageKind {
     Command = 0x21,
     /// [`crate::messages::CommandAck`], controller to supervisor.
     CommandAck = 0x22,
+    /// [`crate::messages::RunControlAck`], every node to supervisor.
+    RunControlAck = 0x23,
     /// [`crate::messages::Telemetry`], a node to the web service (its monitor).
     Telemetry = 0x30,
 }
 
 impl MessageKind {
     /// Every kind, in wire order.
-    pub const ALL: [MessageKind; 9] = [
+    pub const ALL: [MessageKind; 10] = [
         MessageKind::SensorSample,
         MessageKind::ControlSequence,
         MessageKind::ActuatorReport,
@@ -44,6 +46,7 @@ impl MessageKind {
         MessageKind::RunControl,
         MessageKind::Command,
         MessageKind::CommandAck,
+        MessageKind::RunControlAck,
         MessageKind::Telemetry,
     ];
 
@@ -63,6 +66,7 @@ impl MessageKind {
             MessageKind::RunControl => "run-control",
             MessageKind::Command => "command",
             MessageKind::CommandAck => "command-ack",
+            MessageKind::RunControlAck => "run-control-ack",
             MessageKind::Telemetry => "telemetry",
         }
     }

@@ -51,7 +51,7 @@ pub use counters::DropCounters;
 pub use error::{DecodeError, EncodeError};
 pub use messages::{
     ActuatorCounters, ActuatorReport, AppliedSource, ClockReply, ClockRequest, Command, CommandAck,
-    CommandAction, CommandOutcome, ControlSequence, Message, NodeHealth, PlanView, RelayedReport,
-    RunControl, SensorSample, Telemetry, TelemetryPoint,
+    CommandAction, CommandOutcome, ControlSequence, Message, NodeHealth, NodeRunState, PlanView,
+    RelayedReport, RunControl, RunControlAck, SensorSample, Telemetry, TelemetryPoint,
 };
 pub use seq::SeqNum;

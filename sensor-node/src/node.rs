@@ -51,8 +51,8 @@ use ncs_daq::{DaqError, DaqReading};
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_protocol::wire::MessageKind;
 use ncs_protocol::{
-    Codec, CodecConfig, DecodeError, DropCounters, EncodeError, Message, RelayedReport, RunControl,
-    SensorSample,
+    Codec, CodecConfig, CommandOutcome, DecodeError, DropCounters, EncodeError, Message,
+    NodeRunState, RelayedReport, RunControl, RunControlAck, SensorSample, node_id,
 };
 use serde::Serialize;
 
@@ -95,6 +95,17 @@ pub enum RunState {
     Running,
     /// `Stop` arrived: the engine ends the run.
     Stopped,
+}
+
+impl RunState {
+    /// The state as a run-control acknowledgement reports it.
+    pub fn acknowledged(self) -> NodeRunState {
+        match self {
+            RunState::Idle => NodeRunState::Idle,
+            RunState::Running => NodeRunState::Running,
+            RunState::Stopped => NodeRunState::Stopped,
+        }
+    }
 }
 
 /// A DAQ frame as the engine read it.
@@ -273,6 +284,7 @@ pub struct SensorNode {
     relay: Option<RelayedReport>,
     reports_received: u64,
     reports_relayed: u64,
+    run_control_ack: Option<RunControlAck>,
 }
 
 impl SensorNode {
@@ -315,6 +327,7 @@ impl SensorNode {
             relay: None,
             reports_received: 0,
             reports_relayed: 0,
+            run_control_ack: None,
         })
     }
 
@@ -477,8 +490,8 @@ impl SensorNode {
     /// Handles one received datagram that arrived at `now` (reference time). See the module
     /// docs; every refusal is counted.
     pub fn handle_datagram(&mut self, now: RefTime, bytes: &[u8]) -> Result<Handled, DropReason> {
-        let message = self.codec.decode(bytes, now)?.message;
-        let command = match message {
+        let received = self.codec.decode(bytes, now)?;
+        let command = match received.message {
             Message::RunControl(command) => command,
             Message::ActuatorReport(report) => {
                 self.reports_received += 1;
@@ -497,6 +510,39 @@ impl SensorNode {
                 return Err(DropReason::UnexpectedKind(other.kind()));
             }
         };
+        let result = self.on_run_control(now, command);
+        self.run_control_ack = Some(RunControlAck {
+            seq: received.header.seq,
+            command,
+            state: self.state.acknowledged(),
+            outcome: match &result {
+                Ok(_) => CommandOutcome::Applied,
+                Err(error) => CommandOutcome::refused(error.to_string()),
+            },
+        });
+        result
+    }
+
+    /// The acknowledgement of the run-control command [`SensorNode::handle_datagram`] took
+    /// last, encoded into `out` for the supervisor and stamped `now`: `out[..len]` goes to
+    /// the address the command came from. `None` when none is waiting. A command that does
+    /// not act on the sensor (`Hold`, `EmergencyStop`, `Resume`) is answered as applied, with
+    /// the sensor's state. Call it after every datagram; one not polled is replaced by the
+    /// next.
+    pub fn poll_run_control_ack(
+        &mut self,
+        now: RefTime,
+        out: &mut [u8],
+    ) -> Option<Result<usize, EncodeError>> {
+        let ack = self.run_control_ack.take()?;
+        Some(
+            self.codec
+                .encode_to(&Message::RunControlAck(ack), node_id::SUPERVISOR, now, out)
+                .map(<[u8]>::len),
+        )
+    }
+
+    fn on_run_control(&mut self, now: RefTime, command: RunControl) -> Result<Handled, DropReason> {
         match command {
             RunControl::Start { epoch, period } => {
                 if self.state == RunState::Idle && period != self.period {

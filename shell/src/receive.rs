@@ -465,3 +465,27 @@ mod tests {
         assert_eq!(hand_over(&queue, 3, &mut queue_full), Flow::Stop);
     }
 }
+
+/// Sends a run-control acknowledgement a core encoded into `buf` (its
+/// `poll_run_control_ack`) to `to`, the address the command came from; logs what could not
+/// be encoded or sent. `None` when there was none, else whether it went out.
+pub fn send_run_control_ack(
+    endpoint: &UdpEndpoint,
+    to: SocketAddr,
+    buf: &[u8],
+    encoded: Option<Result<usize, ncs_protocol::EncodeError>>,
+) -> Option<bool> {
+    match encoded? {
+        Ok(len) => match endpoint.send_to(&buf[..len], to) {
+            Ok(_) => Some(true),
+            Err(error) => {
+                tracing::warn!(%error, %to, "Run-control acknowledgement not sent");
+                Some(false)
+            }
+        },
+        Err(error) => {
+            tracing::warn!(%error, "Run-control acknowledgement not encoded");
+            Some(false)
+        }
+    }
+}

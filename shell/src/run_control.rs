@@ -9,6 +9,11 @@
 //! consecutive sequence numbers from `initial_seq` on; the caller picks `initial_seq` so that
 //! a later invocation's numbers are newer than this one's.
 //!
+//! Every node answers every copy it authenticated with a `RunControlAck` (the copy's sequence
+//! number, the command, the node's state after it, applied or refused), sent back to this
+//! sender's socket. [`RunControlSender::send_acknowledged`] sends the copies and collects the
+//! answers, retransmitting to a node that has not answered, a bounded number of times.
+//!
 //! The header timestamp is this host's `CLOCK_MONOTONIC`: reference time only on the reference
 //! node's host, where the supervisor must run.
 
@@ -17,7 +22,11 @@ use std::time::Duration;
 
 use ncs_experiment::Target;
 use ncs_protocol::time::{RefTime, TimeDelta};
-use ncs_protocol::{BUFFER_LEN, Codec, CodecConfig, EncodeError, Key, Message, SeqNum, node_id};
+use ncs_protocol::wire::{Header, Packet};
+use ncs_protocol::{
+    BUFFER_LEN, Codec, CodecConfig, EncodeError, Key, Message, RunControl, RunControlAck, SeqNum,
+    node_id,
+};
 use ncs_runtime::clock::now_local;
 
 /// The supervisor's side of run control, to a fixed set of nodes.
@@ -34,6 +43,26 @@ pub struct Delivery {
     pub sent: u32,
     /// One line per datagram that could not be sent: `ADDR: error`.
     pub failed: Vec<String>,
+}
+
+/// What one [`RunControlSender::send_acknowledged`] did.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct AcknowledgedDelivery {
+    /// The datagrams sent.
+    pub delivery: Delivery,
+    /// Each target's first acknowledgement of the command, in the targets' order; `None` for
+    /// a node that did not answer.
+    pub acks: Vec<(Target, Option<RunControlAck>)>,
+}
+
+/// How [`RunControlSender::send_acknowledged`] retransmits to the nodes that have not
+/// answered after the first copies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Retransmit {
+    /// Time between the later copies.
+    pub every: Duration,
+    /// Most later copies.
+    pub tries: u32,
 }
 
 impl RunControlSender {
@@ -83,5 +112,116 @@ impl RunControlSender {
             }
         }
         Ok(delivery)
+    }
+
+    /// Sends `command` to every target, `repeat` copies `spacing` apart, and collects each
+    /// node's acknowledgement meanwhile; a node that has not answered after them gets up to
+    /// `retransmit.tries` more copies, `retransmit.every` apart. An answer counts when it
+    /// passes the target's codec (the run's key, the supervisor as destination, freshness,
+    /// replay), comes from that node's id, and names this command and one of the copies sent
+    /// to it; anything else that arrives is dropped. Blocks for at most
+    /// `(repeat - 1) * spacing + retransmit.tries * retransmit.every` and a last `spacing`.
+    pub fn send_acknowledged(
+        &mut self,
+        command: RunControl,
+        repeat: u32,
+        spacing: TimeDelta,
+        retransmit: Retransmit,
+    ) -> Result<AcknowledgedDelivery, EncodeError> {
+        let message = Message::RunControl(command);
+        let spacing = Duration::from_nanos(spacing.as_nanos().max(0) as u64);
+        let mut buf = [0u8; BUFFER_LEN];
+        let mut delivery = Delivery::default();
+        let mut sent: Vec<Vec<SeqNum>> = vec![Vec::new(); self.targets.len()];
+        let mut acks: Vec<Option<RunControlAck>> = vec![None; self.targets.len()];
+        let copies = repeat.max(1) + retransmit.tries;
+        for copy in 0..copies {
+            let retry = copy >= repeat.max(1);
+            if retry && acks.iter().all(Option::is_some) {
+                break;
+            }
+            for (i, (target, codec)) in self.targets.iter_mut().enumerate() {
+                if retry && acks[i].is_some() {
+                    continue;
+                }
+                let now = RefTime::from_nanos(now_local().as_nanos());
+                let seq = codec.next_seq();
+                let bytes = codec.encode_to(&message, target.node, now, &mut buf)?;
+                match self.socket.send_to(bytes, target.address) {
+                    Ok(_) => {
+                        delivery.sent += 1;
+                        sent[i].push(seq);
+                    }
+                    Err(error) => {
+                        tracing::warn!(%error, address = %target.address, "Could not send run control");
+                        delivery.failed.push(format!("{}: {error}", target.address));
+                    }
+                }
+            }
+            let wait = if retry { retransmit.every } else { spacing };
+            self.collect_acks(command, &sent, &mut acks, std::time::Instant::now() + wait);
+        }
+        let acks = self
+            .targets
+            .iter()
+            .map(|(target, _)| *target)
+            .zip(acks)
+            .collect();
+        Ok(AcknowledgedDelivery { delivery, acks })
+    }
+
+    /// Takes acknowledgements until `until` or until every target has answered.
+    fn collect_acks(
+        &mut self,
+        command: RunControl,
+        sent: &[Vec<SeqNum>],
+        acks: &mut [Option<RunControlAck>],
+        until: std::time::Instant,
+    ) {
+        let mut buf = [0u8; BUFFER_LEN];
+        while acks.iter().any(Option::is_none) {
+            let left = until.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() || self.socket.set_read_timeout(Some(left)).is_err() {
+                return;
+            }
+            let Ok((len, from)) = self.socket.recv_from(&mut buf) else {
+                return;
+            };
+            let bytes = &buf[..len];
+            let Some(sender) = Packet::new_checked(bytes)
+                .and_then(|packet| Header::parse(&packet))
+                .ok()
+                .map(|header| header.sender)
+            else {
+                tracing::debug!(%from, "Dropped a datagram that is not a packet");
+                continue;
+            };
+            let Some(i) = self
+                .targets
+                .iter()
+                .position(|(target, _)| target.node == sender)
+            else {
+                tracing::debug!(%from, sender, "Dropped a packet from a node not commanded");
+                continue;
+            };
+            let now = RefTime::from_nanos(now_local().as_nanos());
+            match self.targets[i].1.decode(bytes, now) {
+                Ok(received) => match received.message {
+                    Message::RunControlAck(ack)
+                        if ack.command == command && sent[i].contains(&ack.seq) =>
+                    {
+                        if acks[i].is_none() {
+                            acks[i] = Some(ack);
+                        }
+                    }
+                    other => {
+                        tracing::debug!(kind = %other.kind(), %from, "Not an awaited acknowledgement")
+                    }
+                },
+                Err(error) => {
+                    tracing::debug!(%error, %from, "Dropped packet on the run-control link")
+                }
+            }
+        }
     }
 }

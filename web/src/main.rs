@@ -237,7 +237,8 @@ fn run_service(args: ServeArgs) -> anyhow::Result<()> {
                 plant.commands = Some(client);
             }
             let link = CommandLink::new(exp.run.effective_run_id(), key, exp.run.period, targets)
-                .context("binding the supervisor's UDP socket")?;
+                .context("binding the supervisor's UDP socket")?
+                .with_names(args.to.iter().map(|to| to.role.to_string()));
             plant.link = Some(link);
         }
         let listen = match (args.telemetry, &exp.nodes.telemetry) {

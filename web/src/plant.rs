@@ -24,7 +24,7 @@ use ncs_protocol::{
     SeqNum,
 };
 use ncs_runtime::clock::{now_local, now_realtime_ns};
-use ncs_shell::run_control::{Delivery, RunControlSender};
+use ncs_shell::run_control::{AcknowledgedDelivery, Retransmit, RunControlSender};
 
 /// The running law, as the experiment file configures it.
 #[derive(Debug, Clone)]
@@ -96,6 +96,9 @@ pub struct CommandLink {
     pub repeat: u32,
     /// Time between copies.
     pub spacing: TimeDelta,
+    /// How nodes that have not answered after the copies are asked again.
+    pub retransmit: Retransmit,
+    names: Vec<String>,
 }
 
 impl CommandLink {
@@ -111,14 +114,37 @@ impl CommandLink {
         let millis = (now_realtime_ns() / 1_000_000).max(0) as u64;
         let initial_seq = SeqNum((millis << 4) as u32);
         let sender = RunControlSender::new(run_id, key, initial_seq, &targets)?;
+        let names = targets
+            .iter()
+            .map(|t| format!("node {} at {}", t.node, t.address))
+            .collect();
         Ok(CommandLink {
             sender: Mutex::new(sender),
+            names,
             targets,
             period,
             lead: TimeDelta::from_millis(1000),
             repeat: 3,
             spacing: TimeDelta::from_millis(20),
+            retransmit: Retransmit {
+                every: std::time::Duration::from_millis(100),
+                tries: 5,
+            },
         })
+    }
+
+    /// Names the targets, in their order, for the answers (`controller`, ...).
+    #[must_use]
+    pub fn with_names(mut self, names: impl IntoIterator<Item = String>) -> CommandLink {
+        for (slot, name) in self.names.iter_mut().zip(names) {
+            *slot = name;
+        }
+        self
+    }
+
+    /// The name of target `i` (its role, or its node id and address).
+    pub fn name(&self, i: usize) -> &str {
+        self.names.get(i).map_or("?", String::as_str)
     }
 
     /// Where commands go.
@@ -126,8 +152,9 @@ impl CommandLink {
         &self.targets
     }
 
-    /// Sends `command` to every node (blocks for the copies' spacing).
-    pub fn send(&self, command: MainState) -> Result<Delivery, String> {
+    /// Sends `command` to every node and collects their acknowledgements (blocks for the
+    /// copies' spacing, and for the retransmissions while a node has not answered).
+    pub fn send(&self, command: MainState) -> Result<AcknowledgedDelivery, String> {
         let message = match command {
             MainState::Start => RunControl::Start {
                 epoch: RefTime::from_nanos(now_local().as_nanos() + self.lead.as_nanos()),
@@ -143,7 +170,7 @@ impl CommandLink {
             .lock()
             .map_err(|_| "the run-control sender is unusable after a panic".to_string())?;
         sender
-            .send(&Message::RunControl(message), self.repeat, self.spacing)
+            .send_acknowledged(message, self.repeat, self.spacing, self.retransmit)
             .map_err(|e| format!("encoding the command: {e}"))
     }
 }

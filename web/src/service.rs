@@ -32,6 +32,7 @@ use serde_json::{Value, json};
 use crate::plant::{CommandClient, CommandLink, LawInfo, MainState};
 use crate::store::{Store, StoreError};
 use crate::telemetry::Hub;
+use ncs_shell::run_control::AcknowledgedDelivery;
 
 /// The cookie that carries the session id.
 pub const SESSION_COOKIE: &str = "ncs_session";
@@ -790,29 +791,16 @@ async fn execute(
                 "no nodes attached: start the service with --experiment and --to ROLE=ADDR",
             ));
         }
-        let app = Arc::clone(app);
+        let sender = Arc::clone(app);
         let delivery = tokio::task::spawn_blocking(move || {
-            app.plant.link.as_ref().map(|link| link.send(state))
+            sender.plant.link.as_ref().map(|link| link.send(state))
         })
         .await
         .map_err(ApiError::internal)?
         .ok_or_else(|| ApiError::internal("the link vanished"))?
-        .map_err(|e| ApiError::new(StatusCode::BAD_GATEWAY, e))?;
-        if delivery.sent == 0 {
-            return Err(ApiError::new(
-                StatusCode::BAD_GATEWAY,
-                format!("nothing could be sent: {}", delivery.failed.join("; ")),
-            ));
-        }
-        return Ok((
-            StatusCode::OK,
-            json!({
-                "command": name,
-                "sent": delivery.sent,
-                "failed": delivery.failed,
-                "acknowledged": false,
-            }),
-        ));
+        .map_err(|e| ApiError::new(StatusCode::BAD_GATEWAY, e));
+        let delivery = delivery?;
+        return run_control_answer(app, name, delivery);
     }
     let action = supervisory_action(name, request)?;
     let Some(client) = &app.plant.commands else {
@@ -871,6 +859,82 @@ async fn execute(
         )
         .with(body)),
     }
+}
+
+/// The answer to main-state command `name`: 200 with every node's acknowledgement (its state
+/// after the command), 409 when a node refused it (with its reason), 504 naming the nodes
+/// that did not answer, 502 when nothing could be sent.
+fn run_control_answer(
+    app: &App,
+    name: &str,
+    delivery: AcknowledgedDelivery,
+) -> Result<(StatusCode, Value), ApiError> {
+    let AcknowledgedDelivery { delivery, acks } = delivery;
+    if delivery.sent == 0 {
+        return Err(ApiError::new(
+            StatusCode::BAD_GATEWAY,
+            format!("nothing could be sent: {}", delivery.failed.join("; ")),
+        ));
+    }
+    let link = app.plant.link.as_ref();
+    let node_name = |i: usize| link.map_or("?", |l| l.name(i)).to_string();
+    let mut silent = Vec::new();
+    let mut refusals = Vec::new();
+    let nodes: Vec<Value> = acks
+        .iter()
+        .enumerate()
+        .map(|(i, (target, ack))| {
+            let Some(ack) = ack else {
+                silent.push(node_name(i));
+                return json!({
+                    "node": node_name(i),
+                    "address": target.address.to_string(),
+                    "acknowledged": false,
+                });
+            };
+            let reason = match &ack.outcome {
+                CommandOutcome::Applied => None,
+                CommandOutcome::Refused { reason } => {
+                    refusals.push(format!("{}: {reason}", node_name(i)));
+                    Some(reason.clone())
+                }
+            };
+            json!({
+                "node": node_name(i),
+                "address": target.address.to_string(),
+                "acknowledged": true,
+                "state": ack.state.name(),
+                "outcome": if reason.is_some() { "refused" } else { "applied" },
+                "reason": reason,
+            })
+        })
+        .collect();
+    let body = json!({
+        "command": name,
+        "sent": delivery.sent,
+        "failed": delivery.failed,
+        "acknowledged": silent.is_empty(),
+        "nodes": nodes,
+    });
+    if !silent.is_empty() {
+        return Err(ApiError::new(
+            StatusCode::GATEWAY_TIMEOUT,
+            format!(
+                "{name}: no acknowledgement from {} ({} datagrams sent)",
+                silent.join(", "),
+                delivery.sent
+            ),
+        )
+        .with(body));
+    }
+    if !refusals.is_empty() {
+        return Err(ApiError::new(
+            StatusCode::CONFLICT,
+            format!("{name} refused by {}", refusals.join("; ")),
+        )
+        .with(body));
+    }
+    Ok((StatusCode::OK, body))
 }
 
 /// The supervisory command `name` of `request`, its fields checked (422 with what is

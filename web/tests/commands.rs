@@ -1,10 +1,13 @@
 //! `/api/command` to the loop: the service on a real loopback listener, its run-control
 //! packets received on a loopback UDP socket and handed to the real controller and actuator
-//! cores, which change state; packets that did not come from the service are refused.
+//! cores, which change state and acknowledge; the service answers with each node's state, or
+//! names the node that did not answer; packets that did not come from the service are
+//! refused.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::net::{SocketAddr, UdpSocket};
-use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use actuator_node::{ActuatorNode, ActuatorState};
@@ -68,34 +71,44 @@ async fn http(
     (status, cookie, body)
 }
 
+/// The controller and actuator cores behind one loopback socket, answered from a thread of
+/// the test as their daemons' receive threads answer: every datagram handed to both cores,
+/// each core's run-control acknowledgement sent back to the sender.
 struct Loop {
-    socket: UdpSocket,
     controller: ControllerNode,
     actuator: ActuatorNode,
     received: Vec<Vec<u8>>,
+    /// The actuator's acknowledgements are not sent (a node that does not answer).
+    mute_actuator: bool,
 }
 
-impl Loop {
-    /// Every datagram that arrives within `wait`, handed to both cores; returns how many.
-    fn deliver(&mut self, wait: Duration) -> usize {
-        self.socket.set_read_timeout(Some(wait)).unwrap();
-        let mut count = 0;
-        let mut buf = [0u8; BUFFER_LEN];
-        while let Ok(len) = self.socket.recv(&mut buf) {
-            let bytes = &buf[..len];
-            let now = RefTime::from_nanos(now_local().as_nanos());
-            // The same packet reaches both cores: each is addressed to one of them, the other
-            // refuses it as not its own.
-            let c = self.controller.handle_datagram(now, bytes).is_ok();
-            let a = self.actuator.handle_datagram(now, bytes).is_ok();
-            assert!(c ^ a || !(c || a), "one packet taken by both cores");
-            self.received.push(bytes.to_vec());
-            count += 1;
-            self.socket
-                .set_read_timeout(Some(Duration::from_millis(300)))
-                .unwrap();
+fn answer(socket: UdpSocket, nodes: Arc<Mutex<Loop>>, stop: Arc<AtomicBool>) {
+    socket
+        .set_read_timeout(Some(Duration::from_millis(20)))
+        .unwrap();
+    let mut buf = [0u8; BUFFER_LEN];
+    let mut ack = [0u8; BUFFER_LEN];
+    while !stop.load(Ordering::Relaxed) {
+        let Ok((len, from)) = socket.recv_from(&mut buf) else {
+            continue;
+        };
+        let bytes = &buf[..len];
+        let now = RefTime::from_nanos(now_local().as_nanos());
+        let mut nodes = nodes.lock().unwrap();
+        // The same packet reaches both cores: each is addressed to one of them, the other
+        // refuses it as not its own.
+        let c = nodes.controller.handle_datagram(now, bytes).is_ok();
+        let a = nodes.actuator.handle_datagram(now, bytes).is_ok();
+        assert!(c ^ a || !(c || a), "one packet taken by both cores");
+        nodes.received.push(bytes.to_vec());
+        if let Some(encoded) = nodes.controller.poll_run_control_ack(now, &mut ack) {
+            socket.send_to(&ack[..encoded.unwrap()], from).unwrap();
         }
-        count
+        if let Some(encoded) = nodes.actuator.poll_run_control_ack(now, &mut ack) {
+            if !nodes.mute_actuator {
+                socket.send_to(&ack[..encoded.unwrap()], from).unwrap();
+            }
+        }
     }
 }
 
@@ -130,12 +143,20 @@ async fn main_state_commands_reach_the_node_cores_and_nothing_else_moves_them() 
         exp.run.period,
     )
     .unwrap();
-    let mut nodes = Loop {
-        socket,
+    let nodes = Arc::new(Mutex::new(Loop {
         controller,
         actuator,
         received: Vec::new(),
+        mute_actuator: false,
+    }));
+    let stop_nodes = Arc::new(AtomicBool::new(false));
+    let answering = {
+        let (nodes, stop) = (Arc::clone(&nodes), Arc::clone(&stop_nodes));
+        std::thread::spawn(move || answer(socket, nodes, stop))
     };
+    let received = || nodes.lock().unwrap().received.len();
+    let controller_state = || nodes.lock().unwrap().controller.state();
+    let actuator_state = || nodes.lock().unwrap().actuator.state();
 
     let store = Store::open_in_memory().unwrap();
     let t0 = Time::from_millis(0);
@@ -152,7 +173,8 @@ async fn main_state_commands_reach_the_node_cores_and_nothing_else_moves_them() 
         exp.run.period,
         targets,
     )
-    .unwrap();
+    .unwrap()
+    .with_names(["controller".to_string(), "actuator".to_string()]);
     let plant = PlantAccess {
         law: Some(LawInfo::from_experiment(&exp).unwrap()),
         link: Some(link),
@@ -201,89 +223,151 @@ async fn main_state_commands_reach_the_node_cores_and_nothing_else_moves_them() 
     // Without the token nothing is sent.
     let (status, _, body) = command(ann.clone(), "start").await;
     assert_eq!(status, 403, "{body}");
-    assert_eq!(nodes.deliver(Duration::from_millis(300)), 0);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert_eq!(received(), 0);
 
     let (status, _, _) = http(web, "POST", "/api/token", Some(&ann), Some(json!({}))).await;
     assert_eq!(status, 200);
+    // The answer comes once both nodes have acknowledged, with each one's state.
     let (status, _, body) = command(ann.clone(), "start").await;
     assert_eq!(status, 200, "{body}");
     assert_eq!(body["sent"], 6, "3 copies to each of 2 nodes");
-    assert_eq!(nodes.deliver(Duration::from_secs(5)), 6);
-    assert_eq!(nodes.controller.state(), RunState::Running);
-    assert_eq!(nodes.actuator.state(), ActuatorState::Running);
+    assert_eq!(body["acknowledged"], true, "{body}");
+    let nodes_answer = |body: &Value, i: usize| {
+        (
+            body["nodes"][i]["acknowledged"].clone(),
+            body["nodes"][i]["state"].clone(),
+            body["nodes"][i]["outcome"].clone(),
+        )
+    };
+    assert_eq!(
+        nodes_answer(&body, 0),
+        (json!(true), json!("running"), json!("applied"))
+    );
+    assert_eq!(
+        nodes_answer(&body, 1),
+        (json!(true), json!("running"), json!("applied"))
+    );
+    assert_eq!(body["nodes"][0]["node"], "controller", "{body}");
+    assert_eq!(controller_state(), RunState::Running);
+    assert_eq!(actuator_state(), ActuatorState::Running);
 
-    let (status, _, _) = command(ann.clone(), "hold").await;
-    assert_eq!(status, 200);
-    nodes.deliver(Duration::from_secs(5));
-    assert_eq!(nodes.controller.state(), RunState::Holding);
-    assert_eq!(nodes.actuator.state(), ActuatorState::Holding);
+    let (status, _, body) = command(ann.clone(), "hold").await;
+    assert_eq!(status, 200, "{body}");
+    assert_eq!(body["nodes"][0]["state"], "holding", "{body}");
+    assert_eq!(body["nodes"][1]["state"], "holding", "{body}");
+    assert_eq!(controller_state(), RunState::Holding);
+    assert_eq!(actuator_state(), ActuatorState::Holding);
 
     // Bob holds no token: his hold and stop are refused, his emergency stop goes through.
+    let before = received();
     let (status, _, _) = command(bob.clone(), "stop").await;
     assert_eq!(status, 403);
     let (status, _, _) = command(gus.clone(), "emergency-stop").await;
     assert_eq!(status, 403);
-    assert_eq!(nodes.deliver(Duration::from_millis(300)), 0);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert_eq!(received(), before);
     let (status, _, body) = command(bob.clone(), "emergency-stop").await;
     assert_eq!(status, 200, "{body}");
-    nodes.deliver(Duration::from_secs(5));
-    assert_eq!(nodes.controller.state(), RunState::EmergencyStopped);
+    assert_eq!(body["nodes"][0]["state"], "emergency-stopped", "{body}");
+    assert_eq!(body["nodes"][1]["state"], "emergency-stopped", "{body}");
+    assert_eq!(controller_state(), RunState::EmergencyStopped);
     assert!(
-        matches!(nodes.actuator.state(), ActuatorState::Safe(_)),
+        matches!(actuator_state(), ActuatorState::Safe(_)),
         "{:?}",
-        nodes.actuator.state()
+        actuator_state()
     );
 
     // A replay of an earlier packet (the Start), a packet under another key, and one from a
     // node other than the supervisor: all refused, the state stays.
     let now = || RefTime::from_nanos(now_local().as_nanos());
-    let commands_before = nodes.controller.counters().commands;
-    for old in nodes.received.clone() {
-        assert!(nodes.controller.handle_datagram(now(), &old).is_err());
+    {
+        let mut nodes = nodes.lock().unwrap();
+        let commands_before = nodes.controller.counters().commands;
+        for old in nodes.received.clone() {
+            assert!(nodes.controller.handle_datagram(now(), &old).is_err());
+        }
+        let mut buf = [0u8; BUFFER_LEN];
+        let controller_id = exp.nodes.node(Role::Controller).id;
+        let run_id = exp.run.effective_run_id();
+        let mut wrong_key = Codec::new(
+            CodecConfig::new(ncs_protocol::node_id::SUPERVISOR, run_id)
+                .with_key(Key::from_bytes([8; 32])),
+        );
+        let forged = wrong_key
+            .encode_to(
+                &Message::RunControl(RunControl::Resume),
+                controller_id,
+                now(),
+                &mut buf,
+            )
+            .unwrap()
+            .to_vec();
+        assert!(nodes.controller.handle_datagram(now(), &forged).is_err());
+        let sensor_id = exp.nodes.node(Role::Sensor).id;
+        let mut impostor = Codec::new(CodecConfig::new(sensor_id, run_id).with_key(key.clone()));
+        let forged = impostor
+            .encode_to(
+                &Message::RunControl(RunControl::Resume),
+                controller_id,
+                now(),
+                &mut buf,
+            )
+            .unwrap()
+            .to_vec();
+        assert!(nodes.controller.handle_datagram(now(), &forged).is_err());
+        assert_eq!(nodes.controller.state(), RunState::EmergencyStopped);
+        assert_eq!(nodes.controller.counters().commands, commands_before);
+        // Nothing refused by the codec is answered.
+        let mut ack = [0u8; BUFFER_LEN];
+        assert!(
+            nodes
+                .controller
+                .poll_run_control_ack(now(), &mut ack)
+                .is_none()
+        );
     }
-    let mut buf = [0u8; BUFFER_LEN];
-    let controller_id = exp.nodes.node(Role::Controller).id;
-    let run_id = exp.run.effective_run_id();
-    let mut wrong_key = Codec::new(
-        CodecConfig::new(ncs_protocol::node_id::SUPERVISOR, run_id)
-            .with_key(Key::from_bytes([8; 32])),
+
+    // The holder resumes. A node that does not answer is named in a 504, after the
+    // retransmissions; the one that answered is listed with its state.
+    nodes.lock().unwrap().mute_actuator = true;
+    let before = received();
+    let (status, _, body) = command(ann.clone(), "resume").await;
+    assert_eq!(status, 504, "{body}");
+    assert!(
+        body["message"]
+            .as_str()
+            .unwrap()
+            .contains("no acknowledgement from actuator"),
+        "{body}"
     );
-    let forged = wrong_key
-        .encode_to(
-            &Message::RunControl(RunControl::Resume),
-            controller_id,
-            now(),
-            &mut buf,
-        )
-        .unwrap()
-        .to_vec();
-    assert!(nodes.controller.handle_datagram(now(), &forged).is_err());
-    let sensor_id = exp.nodes.node(Role::Sensor).id;
-    let mut impostor = Codec::new(CodecConfig::new(sensor_id, run_id).with_key(key.clone()));
-    let forged = impostor
-        .encode_to(
-            &Message::RunControl(RunControl::Resume),
-            controller_id,
-            now(),
-            &mut buf,
-        )
-        .unwrap()
-        .to_vec();
-    assert!(nodes.controller.handle_datagram(now(), &forged).is_err());
-    assert_eq!(nodes.controller.state(), RunState::EmergencyStopped);
-    assert_eq!(nodes.controller.counters().commands, commands_before);
+    assert_eq!(body["nodes"][0]["state"], "running", "{body}");
+    assert_eq!(body["nodes"][1]["acknowledged"], false, "{body}");
+    // 3 copies to each, then 5 more to the actuator only.
+    assert_eq!(received() - before, 11);
+    assert_eq!(controller_state(), RunState::Running);
+    nodes.lock().unwrap().mute_actuator = false;
 
-    // The holder resumes, then stops the run.
-    let (status, _, _) = command(ann.clone(), "resume").await;
-    assert_eq!(status, 200);
-    nodes.deliver(Duration::from_secs(5));
-    assert_eq!(nodes.controller.state(), RunState::Running);
-    let (status, _, _) = command(ann.clone(), "stop").await;
-    assert_eq!(status, 200);
-    nodes.deliver(Duration::from_secs(5));
-    assert_eq!(nodes.controller.state(), RunState::Stopped);
-    assert_eq!(nodes.actuator.state(), ActuatorState::Stopped);
+    // A command a node refuses is answered 409 with its reason: the controller cannot hold
+    // after a stop.
+    let (status, _, body) = command(ann.clone(), "stop").await;
+    assert_eq!(status, 200, "{body}");
+    assert_eq!(body["nodes"][0]["state"], "stopped", "{body}");
+    assert_eq!(controller_state(), RunState::Stopped);
+    assert_eq!(actuator_state(), ActuatorState::Stopped);
+    let (status, _, body) = command(ann.clone(), "hold").await;
+    assert_eq!(status, 409, "{body}");
+    assert_eq!(body["nodes"][0]["outcome"], "refused", "{body}");
+    assert!(
+        body["message"]
+            .as_str()
+            .unwrap()
+            .contains("only a running controller can hold"),
+        "{body}"
+    );
 
+    stop_nodes.store(true, Ordering::Relaxed);
+    answering.join().unwrap();
     let _ = stop.send(());
     server.await.unwrap().unwrap();
 }

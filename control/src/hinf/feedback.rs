@@ -451,6 +451,10 @@ pub struct HinfFeedback {
     u: DVector<f64>,
     plan: Vec<f64>,
     counters: HinfCounters,
+    /// The design and period the reference model was built from, to rebuild it for the
+    /// operator's set-points.
+    design: FeedbackModel,
+    period_s: f64,
 }
 
 impl HinfFeedback {
@@ -490,7 +494,25 @@ impl HinfFeedback {
             u: DVector::zeros(m),
             plan: Vec::with_capacity(sequence_length * m),
             counters: HinfCounters::default(),
+            design: model.clone(),
+            period_s,
         })
+    }
+
+    /// Replaces the reference signals by the constant set-points `values` (one per
+    /// reference-model input) from the next tick on. The reference model keeps its state
+    /// `x_r` and step: it is driven by the new constants from where it is, so the tracked
+    /// `y_r` moves to each set-point along the model's own response, not in a jump.
+    pub fn set_constant_references(&mut self, values: &[f64]) -> Result<(), String> {
+        let references = crate::reference::set_points(values, self.design.b_r.ncols())?;
+        let model = ReferenceModel::new(&self.design, references, self.period_s)
+            .map_err(|e| e.to_string())?;
+        for old in [&mut self.reference, &mut self.ahead, &mut self.at_tick] {
+            let mut new = model.clone();
+            new.copy_state_from(old);
+            *old = new;
+        }
+        Ok(())
     }
 
     /// Plant states `n_p` (the values a sample carries).
@@ -765,6 +787,10 @@ impl ControlLaw for HinfFeedback {
     fn tracked_reference(&mut self, k: u64, out: &mut [f64]) -> bool {
         HinfFeedback::tracked_reference(self, k, out);
         true
+    }
+
+    fn handle_set_reference(&mut self, values: &[f64]) -> Result<(), String> {
+        self.set_constant_references(values)
     }
 
     fn parameters(&self) -> Vec<ParameterInfo> {

@@ -13,6 +13,7 @@ mod command;
 mod command_ack;
 mod control_sequence;
 mod run_control;
+mod run_control_ack;
 mod sensor_sample;
 mod telemetry;
 
@@ -25,6 +26,7 @@ pub use command::{
 pub use command_ack::{CommandAck, CommandOutcome, MAX_REASON_LEN};
 pub use control_sequence::{ControlSequence, PlanView};
 pub use run_control::RunControl;
+pub use run_control_ack::{NodeRunState, RunControlAck};
 pub use sensor_sample::{RelayedReport, SensorSample};
 pub use telemetry::{MAX_LAW_LEN, MAX_POINTS, NodeHealth, Telemetry, TelemetryPoint};
 
@@ -66,6 +68,8 @@ pub enum Message {
     Command(Command),
     /// Controller to supervisor.
     CommandAck(CommandAck),
+    /// Every node to supervisor.
+    RunControlAck(RunControlAck),
     /// A node to the web service.
     Telemetry(Telemetry),
 }
@@ -82,6 +86,7 @@ impl Message {
             Message::RunControl(_) => MessageKind::RunControl,
             Message::Command(_) => MessageKind::Command,
             Message::CommandAck(_) => MessageKind::CommandAck,
+            Message::RunControlAck(_) => MessageKind::RunControlAck,
             Message::Telemetry(_) => MessageKind::Telemetry,
         }
     }
@@ -103,6 +108,7 @@ impl Message {
             Message::RunControl(m) => m.emit_body(out, overhead),
             Message::Command(m) => m.emit_body(out, overhead),
             Message::CommandAck(m) => m.emit_body(out, overhead),
+            Message::RunControlAck(m) => m.emit_body(out, overhead),
             Message::Telemetry(m) => m.emit_body(header_time, out, overhead),
         }
     }
@@ -131,6 +137,9 @@ impl Message {
             MessageKind::RunControl => Message::RunControl(RunControl::parse_body(&mut r)?),
             MessageKind::Command => Message::Command(Command::parse_body(&mut r)?),
             MessageKind::CommandAck => Message::CommandAck(CommandAck::parse_body(&mut r)?),
+            MessageKind::RunControlAck => {
+                Message::RunControlAck(RunControlAck::parse_body(&mut r)?)
+            }
             MessageKind::Telemetry => {
                 Message::Telemetry(Telemetry::parse_body(&mut r, header_time)?)
             }
@@ -158,6 +167,7 @@ impl_from!(
     RunControl,
     Command,
     CommandAck,
+    RunControlAck,
     Telemetry
 );
 

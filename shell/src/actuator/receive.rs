@@ -18,6 +18,9 @@
 //! item is dropped and counted rather than blocking the socket (the node has applied it all
 //! the same, and the next tick writes what the node holds).
 //!
+//! A run-control command's acknowledgement goes back at once, from this socket, to the
+//! address the command came from.
+//!
 //! Once the tick thread has ended the run it raises `run_over` (under the lock); this thread
 //! then stops without handing anything more to the node, so the state the stats file reports
 //! is the one the run ended in.
@@ -32,7 +35,7 @@ use ncs_runtime::clock::now_local;
 use ncs_runtime::socket::UdpEndpoint;
 use ncs_runtime::ticker::{LatenessHistogram, MappingHandle};
 
-use crate::receive::{Flow, hand_over, receive_until};
+use crate::receive::{Flow, hand_over, receive_until, send_run_control_ack};
 
 use actuator_node::node::{ActuatorNode, DropReason, Handled};
 use actuator_node::record::{ArrivalRecord, EventRecord};
@@ -92,6 +95,7 @@ pub(crate) fn receive_loop(
         socket_errors,
         rx_to_core,
     } = &mut counters;
+    let mut ack = [0u8; ncs_protocol::BUFFER_LEN];
     receive_until(
         &endpoint,
         &time_base,
@@ -105,8 +109,12 @@ pub(crate) fn receive_loop(
             }
             let handed_over = now_local() - datagram.at_local;
             let at_local = datagram.at_local;
+            let handled = node.handle_datagram(datagram.at_ref, datagram.bytes);
+            let encoded = node.poll_run_control_ack(datagram.at_ref, &mut ack);
+            // Logged when it cannot be sent; the supervisor retransmits.
+            let _ = send_run_control_ack(&endpoint, datagram.from, &ack, encoded);
             // The item is queued before the lock is released (see the module docs).
-            match node.handle_datagram(datagram.at_ref, datagram.bytes) {
+            match handled {
                 Ok(Handled::Plan { applied_now, .. }) => {
                     rx_to_core.record(handed_over);
                     match applied_now {

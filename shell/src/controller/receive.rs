@@ -8,7 +8,7 @@
 //! sample that arrives while a tick computes waits a few microseconds and is used from the
 //! next tick, exactly as if it had arrived just after the tick. Run-control commands that the
 //! core accepted are also signalled to the tick thread, which waits for `Start` on that signal.
-//! A supervisory command's acknowledgement goes back at once, from this socket, to the address
+//! A supervisory command's acknowledgement, and a run-control command's, go back at once, from this socket, to the address
 //! the command came from, tagged by the core's codec like every packet.
 
 use std::sync::atomic::AtomicBool;
@@ -22,7 +22,7 @@ use serde::Serialize;
 
 use ncs_protocol::BUFFER_LEN;
 
-use crate::receive::{Datagram, Flow, receive_until};
+use crate::receive::{Datagram, Flow, receive_until, send_run_control_ack};
 
 use controller_node::node::{ControllerNode, Handled, RunState};
 
@@ -36,9 +36,9 @@ pub struct ReceiveCounters {
     pub truncated: u64,
     /// Socket errors other than timeouts.
     pub socket_errors: u64,
-    /// Command acknowledgements sent.
+    /// Command and run-control acknowledgements sent.
     pub acks_sent: u64,
-    /// Command acknowledgements that could not be encoded or sent.
+    /// Command and run-control acknowledgements that could not be encoded or sent.
     pub acks_failed: u64,
 }
 
@@ -74,6 +74,12 @@ pub(crate) fn receive_loop(
                 return Flow::Continue;
             }
             let handled = lock(&node).handle_datagram(datagram.at_ref, datagram.bytes);
+            let encoded = lock(&node).poll_run_control_ack(datagram.at_ref, &mut ack);
+            match send_run_control_ack(&endpoint, datagram.from, &ack, encoded) {
+                Some(true) => counters.acks_sent += 1,
+                Some(false) => counters.acks_failed += 1,
+                None => {}
+            }
             if matches!(handled, Ok(Handled::Supervisory { .. })) {
                 send_acks(
                     &endpoint,

@@ -51,7 +51,7 @@ use ncs_runtime::ticker::LatenessHistogram;
 use crate::exit::{EXIT_CONFIG, ExitStatus};
 use crate::io_error::{IoError, create_error};
 use crate::logging::worth_logging;
-use crate::receive::{NodeSocket, SocketSetupError};
+use crate::receive::{NodeSocket, SocketSetupError, send_run_control_ack};
 use crate::stats::write_stats;
 use crate::time_base::TimeBase;
 use crate::trace_file::TraceFile;
@@ -241,6 +241,7 @@ impl PlantDaemon {
         // Room for any datagram of either protocol; longer ones are cut and dropped.
         let mut buf = [0u8; 2048];
         let mut reply = [0u8; MAX_PACKET_LEN];
+        let mut ack = [0u8; ncs_protocol::BUFFER_LEN];
         loop {
             if shutdown.load(Ordering::Relaxed) {
                 let now = self.now();
@@ -256,10 +257,13 @@ impl PlantDaemon {
                     if received.truncated {
                         serving.socket.truncated += 1;
                     } else {
-                        match self
-                            .node
-                            .handle_datagram(at, &buf[..received.len], &mut reply)
-                        {
+                        let handled =
+                            self.node
+                                .handle_datagram(at, &buf[..received.len], &mut reply);
+                        let encoded = self.node.poll_run_control_ack(at, &mut ack);
+                        // Logged when it cannot be sent; the supervisor retransmits.
+                        let _ = send_run_control_ack(&self.endpoint, received.from, &ack, encoded);
+                        match handled {
                             Ok(Handled::Daq(served)) => {
                                 if let Some(bytes) = served.reply_len().and_then(|n| reply.get(..n))
                                 {

@@ -6,7 +6,8 @@
 //! counting a flood of garbage costs the 1 kHz tick thread nothing but a lock held for one
 //! decode. The node sits behind a mutex shared with the tick thread; a command the node
 //! applied is also signalled to the tick thread, which waits for `Start` on that signal and
-//! looks at the node's run state at every tick.
+//! looks at the node's run state at every tick. Each command's acknowledgement goes back at
+//! once to the address it came from.
 
 use std::sync::atomic::AtomicBool;
 use std::sync::mpsc::{SyncSender, TrySendError};
@@ -16,7 +17,7 @@ use std::time::Duration;
 use ncs_runtime::socket::UdpEndpoint;
 use ncs_runtime::ticker::MappingHandle;
 
-use crate::receive::{Flow, receive_until};
+use crate::receive::{Flow, receive_until, send_run_control_ack};
 
 use sensor_node::node::{Handled, RunState, SensorNode};
 
@@ -46,6 +47,7 @@ pub(crate) fn receive_loop(
     let span = tracing::error_span!("sensor-rx", local = ?endpoint.local_addr().ok());
     let _entered = span.enter();
     let mut socket_errors = 0;
+    let mut ack = [0u8; ncs_protocol::BUFFER_LEN];
     receive_until(
         &endpoint,
         &time_base,
@@ -53,7 +55,16 @@ pub(crate) fn receive_loop(
         POLL,
         &mut socket_errors,
         |datagram| {
-            let handled = lock(&node).handle_datagram(datagram.at_ref, datagram.bytes);
+            let (handled, encoded) = {
+                let mut node = lock(&node);
+                let handled = node.handle_datagram(datagram.at_ref, datagram.bytes);
+                (
+                    handled,
+                    node.poll_run_control_ack(datagram.at_ref, &mut ack),
+                )
+            };
+            // Logged when it cannot be sent; the supervisor retransmits.
+            let _ = send_run_control_ack(&endpoint, datagram.from, &ack, encoded);
             match handled {
                 // A full queue already holds a state change for the tick thread to see.
                 Ok(Handled::Command { state, .. }) => match commands.try_send(state) {
