@@ -430,6 +430,53 @@ mod tests {
         ]
     }
 
+    /// The same law configured with a constant reference from the start.
+    fn gpc_with_constant(local: bool, value: f64) -> Box<dyn ControlLaw> {
+        use crate::reference::{ReferenceConfig, ReferenceList};
+        let config = GpcNcsConfig {
+            reference: ReferenceList::All(ReferenceConfig::Constant { value }),
+            ..GpcNcsConfig::default()
+        };
+        if local {
+            Box::new(GpcLocal::new(&config, H).unwrap())
+        } else {
+            Box::new(GpcNcs::new(&config, H).unwrap())
+        }
+    }
+
+    #[test]
+    fn a_gpcs_plan_after_a_set_point_is_the_plan_of_that_constant_reference() {
+        for local in [false, true] {
+            let mut commanded: Box<dyn ControlLaw> = if local {
+                Box::new(GpcLocal::new(&GpcNcsConfig::default(), H).unwrap())
+            } else {
+                Box::new(GpcNcs::new(&GpcNcsConfig::default(), H).unwrap())
+            };
+            let mut configured = gpc_with_constant(local, 0.25);
+            let p = commanded.outputs();
+            let m = commanded.inputs();
+            assert!(commanded.handle_set_reference(&vec![0.25; p + 1]).is_err());
+            assert!(commanded.handle_set_reference(&vec![f64::NAN; p]).is_err());
+            commanded.handle_set_reference(&vec![0.25; p]).unwrap();
+            let mut differed = false;
+            for k in 0..60u64 {
+                let y: Vec<f64> = (0..p).map(|i| 0.01 * k as f64 * (i + 1) as f64).collect();
+                for law in [&mut commanded, &mut configured] {
+                    law.handle_sample(k, &y).unwrap();
+                }
+                let a = commanded.tick(k).unwrap().inputs.to_vec();
+                let b = configured.tick(k).unwrap().inputs.to_vec();
+                assert_eq!(a, b, "{} at k = {k}", commanded.name());
+                differed |= a.iter().any(|v| *v != 0.0);
+                let applied = a[..m].to_vec();
+                for law in [&mut commanded, &mut configured] {
+                    law.handle_actuator_report(k, &applied, None).unwrap();
+                }
+            }
+            assert!(differed, "{}: the plan moved", commanded.name());
+        }
+    }
+
     #[test]
     fn every_law_lists_its_parameters_and_refuses_bad_values_by_name() {
         let names: Vec<&str> = every_law().iter().map(|l| l.name()).collect();

@@ -377,3 +377,53 @@ fn commands_before_the_run_apply_with_no_effective_tick() {
         (CommandOutcome::Applied, None)
     );
 }
+
+#[test]
+fn a_set_point_survives_law_switches() {
+    // The commanded node: the file's reference (a quintic move), then the operator's
+    // set-point. The configured node: that set-point as the file's constant reference.
+    let mut commanded = Bench::new(PID);
+    let mut configured =
+        Bench::new("strategy = \"pid\"\n[reference]\nkind = \"constant\"\nvalue = 0.25\n");
+    let mut uncommanded = Bench::new(PID);
+    let p = commanded.node.outputs();
+    let (_, ack) = commanded.command(
+        0,
+        1,
+        CommandAction::SetReference {
+            values: vec![0.25; p],
+        },
+    );
+    assert_eq!(ack.outcome, CommandOutcome::Applied);
+    let mut id = 10;
+    let mut switch = |b: &mut Bench, k: u64, strategy: &str| {
+        id += 1;
+        let (_, ack) = b.command(
+            k,
+            id,
+            CommandAction::SetLaw {
+                strategy: strategy.into(),
+            },
+        );
+        assert_eq!(ack.outcome, CommandOutcome::Applied, "{ack:?}");
+    };
+    let mut differed = false;
+    for k in 0..80u64 {
+        if k == 20 || k == 50 {
+            let to = if k == 20 { "gpc-ncs" } else { "gpc-local" };
+            for b in [&mut commanded, &mut configured, &mut uncommanded] {
+                switch(b, k, to);
+            }
+        }
+        let y = 0.002 * k as f64;
+        for b in [&mut commanded, &mut configured, &mut uncommanded] {
+            b.tick(k, y);
+        }
+        let (a, c) = (commanded.node.record(), configured.node.record());
+        assert_eq!((a.law, &a.u), (c.law, &c.u), "k = {k}");
+        assert_eq!(a.reference, vec![0.25; p], "k = {k}");
+        differed |= uncommanded.node.record().u != a.u;
+    }
+    assert_eq!(commanded.node.strategy(), StrategyKind::GpcLocal);
+    assert!(differed, "without the set-point the plans differ");
+}

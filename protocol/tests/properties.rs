@@ -200,10 +200,46 @@ fn command_ack() -> impl Strategy<Value = Message> {
     })
 }
 
+fn run_control_ack() -> impl Strategy<Value = Message> {
+    use ncs_protocol::{CommandOutcome, NodeRunState, RunControl};
+    let command = prop_oneof![
+        (ref_time(), 1..i64::MAX).prop_map(|(epoch, p)| RunControl::Start {
+            epoch,
+            period: TimeDelta::from_nanos(p)
+        }),
+        Just(RunControl::Stop),
+        Just(RunControl::Hold),
+        Just(RunControl::EmergencyStop),
+        Just(RunControl::Resume),
+    ];
+    let state = prop_oneof![
+        Just(NodeRunState::Idle),
+        Just(NodeRunState::Running),
+        Just(NodeRunState::Holding),
+        Just(NodeRunState::EmergencyStopped),
+        Just(NodeRunState::WatchdogSafe),
+        Just(NodeRunState::Stopped),
+    ];
+    let outcome = prop_oneof![
+        Just(CommandOutcome::Applied),
+        "\\PC{0,40}".prop_map(CommandOutcome::refused),
+    ];
+    (any::<u32>(), command, state, outcome).prop_map(|(seq, command, state, outcome)| {
+        ncs_protocol::RunControlAck {
+            seq: ncs_protocol::SeqNum(seq),
+            command,
+            state,
+            outcome,
+        }
+        .into()
+    })
+}
+
 fn message() -> impl Strategy<Value = Message> {
     prop_oneof![
         command(),
         command_ack(),
+        run_control_ack(),
         telemetry(),
         sensor_sample(),
         control_sequence(),

@@ -328,22 +328,23 @@ fn ncs_fields(case: Case, envelope: &Envelope, message: &Message, tagged: bool) 
                 .field(L, "ncsp.clock.t3_offset", vec![t(offset(t3))])
                 .field(L, "ncsp.clock.t3", vec![t(t3)])
         }
-        Message::RunControl(command) => match *command {
-            RunControl::Start { epoch, period } => case
-                .field(L, "ncsp.run.command", vec![t(0)])
-                .field(L, "ncsp.run.epoch", vec![t(epoch.as_nanos())])
-                .field(L, "ncsp.run.period", vec![t(period.as_nanos())]),
-            other => {
-                let index = match other {
-                    RunControl::Stop => 1,
-                    RunControl::Hold => 2,
-                    RunControl::EmergencyStop => 3,
-                    _ => 4,
-                };
-                case.field(L, "ncsp.run.command", vec![t(index)])
-                    .absent(L, &["ncsp.run.epoch", "ncsp.run.period"])
+        Message::RunControlAck(m) => {
+            let case = case.field(L, "ncsp.run_ack.seq", vec![t(m.seq.0)]).field(
+                L,
+                "ncsp.run_ack.state",
+                vec![t(m.state as u32)],
+            );
+            let case = ncs_fields_of_run_control(case, &m.command);
+            match &m.outcome {
+                CommandOutcome::Applied => case
+                    .field(L, "ncsp.ack.outcome", vec![t(0)])
+                    .absent(L, &["ncsp.ack.reason"]),
+                CommandOutcome::Refused { reason } => case
+                    .field(L, "ncsp.ack.outcome", vec![t(1)])
+                    .field(L, "ncsp.ack.reason", vec![t(reason)]),
             }
-        },
+        }
+        Message::RunControl(command) => ncs_fields_of_run_control(case, command),
         Message::Command(m) => {
             let case = case.field(L, "ncsp.command.id", vec![t(m.id)]);
             let all = [
@@ -417,6 +418,27 @@ fn ncs_fields(case: Case, envelope: &Envelope, message: &Message, tagged: bool) 
                     vec![t(m.health.deadline_misses)],
                 )
                 .field(L, "ncsp.telemetry.dropped", vec![t(m.dropped)])
+        }
+    }
+}
+
+/// The RunControl fields, of a RunControl or of the command a RunControlAck answers.
+fn ncs_fields_of_run_control(case: Case, command: &RunControl) -> Case {
+    const L: &str = "ncsp";
+    match *command {
+        RunControl::Start { epoch, period } => case
+            .field(L, "ncsp.run.command", vec![t(0)])
+            .field(L, "ncsp.run.epoch", vec![t(epoch.as_nanos())])
+            .field(L, "ncsp.run.period", vec![t(period.as_nanos())]),
+        other => {
+            let index = match other {
+                RunControl::Stop => 1,
+                RunControl::Hold => 2,
+                RunControl::EmergencyStop => 3,
+                _ => 4,
+            };
+            case.field(L, "ncsp.run.command", vec![t(index)])
+                .absent(L, &["ncsp.run.epoch", "ncsp.run.period"])
         }
     }
 }
@@ -708,6 +730,38 @@ fn ncs_cases() -> Vec<Case> {
             CommandAck {
                 id: 7 + i as u32,
                 effective_tick,
+                outcome,
+            }
+            .into(),
+            Some(&KEY),
+        ));
+    }
+    // Run-control acknowledgements from the actuator and the controller.
+    for (i, (command, state, outcome)) in [
+        (
+            RunControl::Start {
+                epoch: RefTime::from_nanos(H + 1_000_000_000),
+                period: TimeDelta::from_millis(10),
+            },
+            ncs_protocol::NodeRunState::Running,
+            CommandOutcome::Applied,
+        ),
+        (
+            RunControl::Hold,
+            ncs_protocol::NodeRunState::Idle,
+            CommandOutcome::refused("hold refused: only a running controller can hold"),
+        ),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        cases.push(ncs_case(
+            &format!("run-control ack {i}"),
+            envelope(3 + i as u16, SUPERVISOR, 60 + i as u32, H),
+            ncs_protocol::RunControlAck {
+                seq: SeqNum(900 + i as u32),
+                command,
+                state,
                 outcome,
             }
             .into(),

@@ -159,7 +159,12 @@ impl RunControlSender {
                 }
             }
             let wait = if retry { retransmit.every } else { spacing };
-            self.collect_acks(command, &sent, &mut acks, std::time::Instant::now() + wait);
+            let until = std::time::Instant::now() + wait;
+            self.collect_acks(command, &sent, &mut acks, until);
+            if !retry && copy + 1 < repeat.max(1) {
+                // The first copies keep their spacing whoever has answered.
+                std::thread::sleep(until.saturating_duration_since(std::time::Instant::now()));
+            }
         }
         let acks = self
             .targets

@@ -53,6 +53,7 @@ local KIND_NAMES = {
     [0x20] = "RunControl",
     [0x21] = "Command",
     [0x22] = "CommandAck",
+    [0x23] = "RunControlAck",
     [0x30] = "Telemetry",
 }
 -- ncs_protocol::node_id
@@ -61,6 +62,7 @@ local SOURCE_NAMES = { [0] = "FreshSlot", [1] = "Hold", [2] = "Fallback", [3] = 
 local COMMAND_NAMES = { [0] = "Start", [1] = "Stop", [2] = "Hold", [3] = "EmergencyStop", [4] = "Resume" }
 local ACTION_NAMES = { [0] = "SetParameter", [1] = "SetControlMode", [2] = "SetLaw", [3] = "SetReference", [4] = "Rearm" }
 local OUTCOME_NAMES = { [0] = "Applied", [1] = "Refused" }
+local NODE_STATE_NAMES = { [0] = "Idle", [1] = "Running", [2] = "Holding", [3] = "EmergencyStopped", [4] = "WatchdogSafe", [5] = "Stopped" }
 local DAQ_REQUEST_NAMES = { [0] = "Describe", [1] = "ReadOutputs", [2] = "WriteInputs" }
 local DAQ_REPLY_NAMES = { [0] = "Description", [1] = "Outputs", [2] = "Written", [3] = "Refused" }
 local DAQ_REFUSAL_NAMES = { [0] = "InputCount", [1] = "NonFiniteInput" }
@@ -147,6 +149,9 @@ local F = {
     ack_tick = ProtoField.uint64("ncsp.ack.effective_tick", "Effective tick", base.DEC),
     ack_outcome = ProtoField.uint32("ncsp.ack.outcome", "Outcome", base.DEC, OUTCOME_NAMES),
     ack_reason = ProtoField.string("ncsp.ack.reason", "Reason"),
+    -- RunControlAck
+    run_ack_seq = ProtoField.uint32("ncsp.run_ack.seq", "Sequence number of the copy answered", base.DEC),
+    run_ack_state = ProtoField.uint32("ncsp.run_ack.state", "Node state", base.DEC, NODE_STATE_NAMES),
     -- Telemetry
     tm_epoch_offset = ProtoField.int64("ncsp.telemetry.epoch_offset", "Epoch, offset from send time (ns)", base.DEC),
     tm_epoch = ProtoField.int64("ncsp.telemetry.epoch", "Epoch, step 0 (reference, ns)", base.DEC),
@@ -805,6 +810,26 @@ local function body_command_ack(c, tree)
     return string.format("#%d Applied from tick %s", id:tonumber(), tick_text)
 end
 
+local function body_run_control_ack(c, tree)
+    local seq, sr = c:varint("seq", 32)
+    tree:add(F.run_ack_seq, sr, seq:tonumber())
+    local command = body_run_control(c, tree)
+    local start = c.pos
+    local state, str = c:varint("state", 32)
+    if state > UInt64(5) then c:invalid("state", start) end
+    tree:add(F.run_ack_state, str, state:tonumber())
+    start = c.pos
+    local outcome, orr = c:varint("outcome", 32)
+    if outcome > UInt64(1) then c:invalid("outcome", start) end
+    tree:add(F.ack_outcome, orr, outcome:tonumber())
+    local state_name = NODE_STATE_NAMES[state:tonumber()]
+    if outcome:tonumber() == 1 then
+        local reason = add_str(c, tree, "reason", F.ack_reason, 120)
+        return string.format("seq %d %s Refused (%s): %s", seq:tonumber(), command, state_name, reason)
+    end
+    return string.format("seq %d %s Applied: %s", seq:tonumber(), command, state_name)
+end
+
 local BODIES = {
     [0x01] = body_sensor,
     [0x02] = body_plan,
@@ -814,6 +839,7 @@ local BODIES = {
     [0x20] = body_run_control,
     [0x21] = body_command,
     [0x22] = body_command_ack,
+    [0x23] = body_run_control_ack,
     [0x30] = body_telemetry,
 }
 

@@ -114,10 +114,14 @@ async fn main() {
     let (changes, changed) = std::sync::mpsc::channel::<(Instant, RunState)>();
     std::thread::spawn(move || {
         let mut buf = [0u8; BUFFER_LEN];
+        let mut ack = [0u8; BUFFER_LEN];
         let mut state = controller.state();
-        while let Ok(len) = socket.recv(&mut buf) {
+        while let Ok((len, from)) = socket.recv_from(&mut buf) {
             let now = RefTime::from_nanos(now_local().as_nanos());
             let _ = controller.handle_datagram(now, &buf[..len]);
+            if let Some(Ok(len)) = controller.poll_run_control_ack(now, &mut ack) {
+                let _ = socket.send_to(&ack[..len], from);
+            }
             if controller.state() != state {
                 state = controller.state();
                 if changes.send((Instant::now(), state)).is_err() {

@@ -33,6 +33,12 @@ pub struct LawInfo {
     pub name: &'static str,
     /// Its run-time parameters with their ranges.
     pub parameters: Vec<ParameterInfo>,
+    /// The strategies `set-law` can switch to: every one whose section of the experiment's
+    /// `[controller]` builds and drives as many outputs and inputs as this law, this law
+    /// first.
+    pub strategies: Vec<&'static str>,
+    /// Its outputs, one set-point each for `set-reference`.
+    pub outputs: usize,
 }
 
 impl LawInfo {
@@ -40,11 +46,21 @@ impl LawInfo {
     pub fn from_experiment(exp: &Experiment) -> Result<LawInfo, String> {
         let id = exp.nodes.node(Role::Controller).id;
         let codec = CodecConfig::new(id, exp.run.effective_run_id());
-        let node = ControllerNode::new(&exp.controller, codec, exp.run.period)
+        let node = ControllerNode::new(&exp.controller, codec.clone(), exp.run.period)
             .map_err(|e| format!("[controller]: {e}"))?;
+        let mut strategies = vec![node.strategy().as_str()];
+        for strategy in controller_node::command::STRATEGIES {
+            let mut scratch = ControllerNode::new(&exp.controller, codec.clone(), exp.run.period)
+                .map_err(|e| format!("[controller]: {e}"))?;
+            if scratch.switch_law(strategy).is_ok() {
+                strategies.push(strategy.as_str());
+            }
+        }
         Ok(LawInfo {
             name: node.law().name(),
             parameters: node.law().parameters(),
+            strategies,
+            outputs: node.law().outputs(),
         })
     }
 

@@ -622,11 +622,14 @@ async fn status(State(app): State<Arc<App>>, headers: HeaderMap) -> ApiResult {
         "queue_position": sup.position(session.client),
     });
     let notices = inner.notices.remove(&session.client).unwrap_or_default();
-    let law = app
-        .plant
-        .law
-        .as_ref()
-        .map(|law| json!({ "name": law.name, "parameters": law.parameters }));
+    let law = app.plant.law.as_ref().map(|law| {
+        json!({
+            "name": law.name,
+            "parameters": law.parameters,
+            "strategies": law.strategies,
+            "outputs": law.outputs,
+        })
+    });
     let targets: Vec<String> = app
         .plant
         .link

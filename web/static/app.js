@@ -218,7 +218,7 @@ function render(status) {
       ? 'Commands go to ' + nodes.join(', ') + '. '
       : 'No nodes attached: main-state commands cannot be sent. ') +
       'Start, stop, hold and resume need the token; an emergency stop needs an operator, ' +
-      'token or not. The nodes do not acknowledge run control: an answer says what was sent.';
+      'token or not. Each node acknowledges a command with its state; a node that does not answer is named.';
 
   const h = status.holder;
   $('holder').textContent = h
@@ -303,6 +303,42 @@ function renderLaw(law, level) {
     if (names.includes(keep)) select.value = keep;
   }
   form.hidden = names.length === 0 || level < 1;
+  renderLawControls(law, level);
+}
+
+/// The law selector (`set-law`, the experiment's strategies) and the set-point form
+/// (`set-reference`, one field per output), for operators.
+function renderLawControls(law, level) {
+  const strategies = law.strategies || [];
+  const select = $('law-strategy');
+  const shown = [...select.options].map((o) => o.value);
+  if (strategies.join('\n') !== shown.join('\n')) {
+    select.replaceChildren(...strategies.map((name) => {
+      const option = document.createElement('option');
+      option.value = name;
+      option.textContent = name;
+      return option;
+    }));
+  }
+  $('law-form').hidden = level < 1 || strategies.length < 2;
+  const fields = $('reference-fields');
+  const outputs = law.outputs || 0;
+  if (fields.querySelectorAll('input').length !== outputs) {
+    const parts = [];
+    for (let i = 0; i < outputs; i += 1) {
+      const label = document.createElement('label');
+      label.htmlFor = 'reference-' + i;
+      label.textContent = 'r[' + i + ']';
+      const input = document.createElement('input');
+      input.id = 'reference-' + i;
+      input.inputMode = 'decimal';
+      input.required = true;
+      input.size = 8;
+      parts.push(label, input);
+    }
+    fields.replaceChildren(...parts);
+  }
+  $('reference-form').hidden = level < 1 || outputs === 0;
 }
 
 /// A token notice of the status ("token-granted: Request, until 1767000000000") with its
@@ -335,11 +371,21 @@ async function sendCommand(name, extra) {
     }
     const failed = data.failed && data.failed.length ? '; not sent: ' + data.failed.join('; ') : '';
     say(name + ': sent ' + data.sent + ' datagram' + (data.sent === 1 ? '' : 's') + failed +
-      (data.acknowledged ? '; acknowledged' : '; not acknowledged (the nodes do not acknowledge run control)'),
-    'ok');
+      '; ' + nodeAnswers(data.nodes), 'ok');
   } catch (error) {
     refused(name, error);
+    if (error.body && error.body.nodes) say(name + ': ' + nodeAnswers(error.body.nodes), 'error');
   }
+}
+
+/// Each node's answer to a main-state command: "acknowledged by controller (running), ...".
+function nodeAnswers(nodes) {
+  if (!nodes || nodes.length === 0) return 'no node answered';
+  const answered = nodes.filter((n) => n.acknowledged).map((n) =>
+    n.node + ' (' + n.state + (n.outcome === 'refused' ? ', refused: ' + n.reason : '') + ')');
+  const silent = nodes.filter((n) => !n.acknowledged).map((n) => n.node);
+  return (answered.length ? 'acknowledged by ' + answered.join(', ') : '') +
+    (silent.length ? (answered.length ? '; ' : '') + 'no answer from ' + silent.join(', ') : '');
 }
 
 // ---------------------------------------------------------------- bookings
@@ -393,6 +439,131 @@ async function loadBookings() {
     const again = body.querySelector('[data-booking="' + focusedId + '"]');
     if (again) again.focus();
   }
+  calendar.bookings = list;
+  renderCalendar();
+}
+
+// ---------------------------------------------------------------- booking calendar
+
+/// The week shown (its Monday at 00:00 local time), the bookings and the focused cell.
+const calendar = { weekStart: mondayOf(Date.now()), bookings: [], day: null, hour: null };
+
+function mondayOf(ms) {
+  const d = new Date(ms);
+  d.setHours(0, 0, 0, 0);
+  d.setDate(d.getDate() - ((d.getDay() + 6) % 7));
+  return d.getTime();
+}
+
+/// The start of hour `hour` of day `day` (0 Monday) of the week shown.
+function slotStart(day, hour) {
+  const d = new Date(calendar.weekStart);
+  d.setDate(d.getDate() + day);
+  d.setHours(hour, 0, 0, 0);
+  return d.getTime();
+}
+
+/// A week of hour slots: each cell names the booking over it, or is free (a future free
+/// hour books with Enter). One cell is in the tab order; the arrow keys move between cells.
+function renderCalendar() {
+  const table = $('calendar');
+  const days = ['Mon', 'Tue', 'Wed', 'Thu', 'Fri', 'Sat', 'Sun'];
+  const head = document.createElement('tr');
+  const corner = document.createElement('th');
+  corner.scope = 'col';
+  corner.textContent = 'hour';
+  head.append(corner);
+  for (let day = 0; day < 7; day += 1) {
+    const th = document.createElement('th');
+    th.scope = 'col';
+    const date = new Date(slotStart(day, 0));
+    th.textContent = days[day] + ' ' + pad(date.getDate()) + '/' + pad(date.getMonth() + 1);
+    head.append(th);
+  }
+  table.tHead.replaceChildren(head);
+  const now = Date.now();
+  if (calendar.day === null) {
+    const today = new Date(now);
+    calendar.day = (today.getDay() + 6) % 7;
+    calendar.hour = Math.min(23, today.getHours() + 1);
+  }
+  const hadFocus = table.contains(document.activeElement);
+  const rows = [];
+  for (let hour = 0; hour < 24; hour += 1) {
+    const tr = document.createElement('tr');
+    const th = document.createElement('th');
+    th.scope = 'row';
+    th.textContent = pad(hour) + ':00';
+    tr.append(th);
+    for (let day = 0; day < 7; day += 1) {
+      const start = slotStart(day, hour);
+      const end = start + 3600 * 1000;
+      const booking = calendar.bookings.find((b) => b.start < end && b.end > start);
+      const td = document.createElement('td');
+      td.dataset.day = String(day);
+      td.dataset.hour = String(hour);
+      td.tabIndex = day === calendar.day && hour === calendar.hour ? 0 : -1;
+      const when = days[day] + ' ' + localDateTime(start);
+      if (booking) {
+        td.textContent = booking.user;
+        td.className = 'booked' + (booking.user === session.user ? ' mine' : '');
+        td.setAttribute('aria-label', when + ': booked by ' + booking.user + ' (#' + booking.id + ')');
+      } else if (end <= now) {
+        td.className = 'past';
+        td.setAttribute('aria-label', when + ': past');
+      } else {
+        td.className = 'free';
+        td.setAttribute('aria-label', when + ': free, Enter books it');
+      }
+      tr.append(td);
+    }
+    rows.push(tr);
+  }
+  table.tBodies[0].replaceChildren(...rows);
+  if (hadFocus) focusCalendarCell();
+}
+
+function focusCalendarCell() {
+  const cell = $('calendar').querySelector('td[data-day="' + calendar.day + '"][data-hour="' + calendar.hour + '"]');
+  if (cell) cell.focus();
+}
+
+function moveCalendar(day, hour) {
+  calendar.day = Math.max(0, Math.min(6, day));
+  calendar.hour = Math.max(0, Math.min(23, hour));
+  for (const td of $('calendar').querySelectorAll('td')) {
+    td.tabIndex = Number(td.dataset.day) === calendar.day && Number(td.dataset.hour) === calendar.hour ? 0 : -1;
+  }
+  focusCalendarCell();
+}
+
+async function bookCalendarCell(cell) {
+  if (!cell || !cell.classList.contains('free')) return;
+  const start = slotStart(Number(cell.dataset.day), Number(cell.dataset.hour));
+  $('booking-start').value = localDateTime(start);
+  $('booking-end').value = localDateTime(start + 3600 * 1000);
+  await book(new Event('submit'));
+  focusCalendarCell();
+}
+
+function calendarKey(event) {
+  const cell = event.target.closest('td[data-day]');
+  if (!cell) return;
+  const moves = { ArrowLeft: [-1, 0], ArrowRight: [1, 0], ArrowUp: [0, -1], ArrowDown: [0, 1] };
+  if (moves[event.key]) {
+    event.preventDefault();
+    moveCalendar(calendar.day + moves[event.key][0], calendar.hour + moves[event.key][1]);
+  } else if (event.key === 'Enter' || event.key === ' ') {
+    event.preventDefault();
+    bookCalendarCell(cell);
+  }
+}
+
+function shiftCalendarWeek(weeks) {
+  const d = new Date(calendar.weekStart);
+  d.setDate(d.getDate() + 7 * weeks);
+  calendar.weekStart = mondayOf(d.getTime());
+  renderCalendar();
 }
 
 async function book(event) {
@@ -886,6 +1057,30 @@ $('mode-form').addEventListener('submit', (event) => {
   sendCommand('set-control-mode', { mode: Number($('control-mode').value) });
 });
 $('rearm').addEventListener('click', () => sendCommand('rearm', {}));
+$('law-form').addEventListener('submit', (event) => {
+  event.preventDefault();
+  sendCommand('set-law', { strategy: $('law-strategy').value });
+});
+$('reference-form').addEventListener('submit', (event) => {
+  event.preventDefault();
+  const texts = [...$('reference-fields').querySelectorAll('input')].map((i) => i.value.trim());
+  const values = texts.map(Number);
+  const bad = texts.findIndex((t, i) => t === '' || !Number.isFinite(values[i]));
+  if (bad >= 0) {
+    say('set-reference: r[' + bad + '] ' + JSON.stringify(texts[bad]) + ' is not a number', 'error');
+    return;
+  }
+  sendCommand('set-reference', { values });
+});
+$('calendar').addEventListener('keydown', calendarKey);
+$('calendar').addEventListener('click', (event) => {
+  const cell = event.target.closest('td[data-day]');
+  if (!cell) return;
+  moveCalendar(Number(cell.dataset.day), Number(cell.dataset.hour));
+  bookCalendarCell(cell);
+});
+$('calendar-previous').addEventListener('click', () => shiftCalendarWeek(-1));
+$('calendar-next').addEventListener('click', () => shiftCalendarWeek(1));
 
 $('booking-form').addEventListener('submit', book);
 $('bookings').addEventListener('click', (event) => {

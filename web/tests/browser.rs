@@ -24,13 +24,15 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use controller_node::ControllerNode;
+use controller_node::node::{DropReason, Handled};
 use fantoccini::key::Key as Keyboard;
 use fantoccini::{Client, ClientBuilder, Locator};
 use ncs_experiment::{Experiment, Role, Target};
 use ncs_protocol::time::RefTime;
-use ncs_protocol::{BUFFER_LEN, Codec, Key, Message, RunControl};
+use ncs_protocol::{BUFFER_LEN, Command, CommandAction, Key, Message, RunControl};
 use ncs_runtime::clock::now_local;
-use ncs_web::plant::{CommandLink, LawInfo};
+use ncs_web::plant::{CommandClient, CommandLink, LawInfo};
 use ncs_web::service::{App, PlantAccess, ServiceConfig, SystemClock, serve};
 use ncs_web::store::Store;
 use ncs_web_core::{Level, Time};
@@ -45,14 +47,18 @@ static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(())
 
 // ------------------------------------------------------------------ the node's side
 
-/// What the controller's codec accepted and refused on the run-control socket.
+/// What the controller core took and its codec refused on the command socket.
 #[derive(Debug, Default)]
 struct Arrivals {
     accepted: Vec<RunControl>,
     refused: Vec<String>,
+    /// The set-points the core applied, newest last.
+    set_points: Vec<Vec<f64>>,
 }
 
-/// A UDP socket decoding every datagram with the controller's codec, on its own thread.
+/// A UDP socket handing every datagram to the real controller core (its codec: key, sender,
+/// freshness, replay), on its own thread, which sends the core's acknowledgements back as
+/// the controller daemon's receive thread does.
 struct Receiver {
     address: SocketAddr,
     arrivals: Arc<Mutex<Arrivals>>,
@@ -67,26 +73,50 @@ impl Receiver {
             .set_read_timeout(Some(Duration::from_millis(50)))
             .unwrap();
         let address = socket.local_addr().unwrap();
-        let mut codec = Codec::new(exp.codec_config(Role::Controller, Some(key)));
+        let mut node = ControllerNode::new(
+            &exp.controller,
+            exp.codec_config(Role::Controller, Some(key)),
+            exp.run.period,
+        )
+        .unwrap();
         let arrivals = Arc::new(Mutex::new(Arrivals::default()));
         let stop = Arc::new(AtomicBool::new(false));
         let thread = {
             let arrivals = Arc::clone(&arrivals);
             let stop = Arc::clone(&stop);
+            let key = key.clone();
             std::thread::spawn(move || {
                 let mut buf = [0u8; BUFFER_LEN];
+                let mut ack = [0u8; BUFFER_LEN];
                 while !stop.load(Ordering::Relaxed) {
-                    let Ok(len) = socket.recv(&mut buf) else {
+                    let Ok((len, from)) = socket.recv_from(&mut buf) else {
                         continue;
                     };
                     let now = RefTime::from_nanos(now_local().as_nanos());
                     let mut arrivals = arrivals.lock().unwrap();
-                    match codec.decode(&buf[..len], now) {
-                        Ok(received) => match received.message {
-                            Message::RunControl(command) => arrivals.accepted.push(command),
-                            other => arrivals.refused.push(format!("not run control: {other:?}")),
-                        },
+                    let bytes = &buf[..len];
+                    let command = ncs_protocol::decode_packet(bytes, Some(&key))
+                        .ok()
+                        .map(|(_, message)| message);
+                    match node.handle_datagram(now, bytes) {
+                        Ok(Handled::Command { command, .. }) => arrivals.accepted.push(command),
+                        Ok(Handled::Supervisory { applied: true, .. }) => {
+                            if let Some(Message::Command(Command {
+                                action: CommandAction::SetReference { values },
+                                ..
+                            })) = command
+                            {
+                                arrivals.set_points.push(values);
+                            }
+                        }
+                        Ok(_) | Err(DropReason::CommandRefused { .. }) => {}
                         Err(error) => arrivals.refused.push(error.to_string()),
+                    }
+                    while let Some(Ok(len)) = node
+                        .poll_run_control_ack(now, &mut ack)
+                        .or_else(|| node.poll_command_ack(now, &mut ack))
+                    {
+                        socket.send_to(&ack[..len], from).unwrap();
                     }
                 }
             })
@@ -97,6 +127,10 @@ impl Receiver {
             stop,
             thread: Some(thread),
         }
+    }
+
+    fn set_points(&self) -> Vec<Vec<f64>> {
+        self.arrivals.lock().unwrap().set_points.clone()
     }
 
     fn accepted(&self) -> Vec<RunControl> {
@@ -168,17 +202,19 @@ impl Service {
             node: exp.nodes.node(Role::Controller).id,
             address: receiver.address,
         }];
+        let commands = CommandClient::new(&exp, Some(&key), receiver.address).unwrap();
         let link = CommandLink::new(
             exp.run.effective_run_id(),
             Some(key),
             exp.run.period,
             targets,
         )
-        .unwrap();
+        .unwrap()
+        .with_names(["controller".to_string()]);
         let plant = PlantAccess {
             law: Some(LawInfo::from_experiment(&exp).unwrap()),
             link: Some(link),
-            commands: None,
+            commands: Some(commands),
         };
         let config = ServiceConfig {
             plant: exp.run.name.clone(),
@@ -580,7 +616,10 @@ async fn log_in_take_the_token_and_start_and_hold_reach_the_controller() {
 
     click(&ann, "button[data-command='start']").await;
     let line = wait_log(&ann, "start: sent 3 datagrams").await;
-    assert!(line.contains("not acknowledged"), "{line}");
+    assert!(
+        line.contains("acknowledged by controller (running)"),
+        "{line}"
+    );
     let arrived = world.service().receiver.wait_for(3).await;
     assert!(
         arrived
@@ -590,7 +629,11 @@ async fn log_in_take_the_token_and_start_and_hold_reach_the_controller() {
     );
 
     click(&ann, "button[data-command='hold']").await;
-    wait_log(&ann, "hold: sent 3 datagrams").await;
+    wait_log(
+        &ann,
+        "hold: sent 3 datagrams; acknowledged by controller (holding)",
+    )
+    .await;
     let arrived = world.service().receiver.wait_for(6).await;
     assert_eq!(&arrived[3..], &[RunControl::Hold; 3], "{arrived:?}");
 
@@ -611,8 +654,94 @@ async fn log_in_take_the_token_and_start_and_hold_reach_the_controller() {
     assert!(line.contains(&parameter), "{line}");
     fill(&ann, "#parameter-value", "0").await;
     click(&ann, "#parameter-set").await;
-    wait_log(&ann, "set-parameter refused (503)").await;
+    wait_log(&ann, "set-parameter: acknowledged by the controller").await;
     assert_eq!(world.service().receiver.accepted().len(), 6);
+    world.finish().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs chromium and chromium-driver"]
+async fn the_law_selector_and_the_set_point_form_reach_the_controller() {
+    let _one = ONE_AT_A_TIME.lock().await;
+    let world = World::new().await;
+    let ann = world.browser().await;
+    log_in_as(&ann, "ann").await;
+    click(&ann, "#token-request").await;
+    wait_text(&ann, "#you", "You hold the token.").await;
+    click(&ann, "button[data-command='start']").await;
+    wait_log(&ann, "acknowledged by controller (running)").await;
+
+    // The selector lists the experiment's strategies, the running one first.
+    let options = text(&ann, "#law-strategy").await;
+    assert!(options.starts_with("gpc-ncs"), "{options}");
+    assert!(options.contains("pid"), "{options}");
+    ann.find(Locator::Css("#law-strategy option[value='pid']"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    click(&ann, "#law-set").await;
+    wait_log(
+        &ann,
+        "set-law: acknowledged by the controller, applied from tick",
+    )
+    .await;
+
+    // One field per output; a value that is not a number is refused in the page.
+    let fields = ann
+        .find_all(Locator::Css("#reference-fields input"))
+        .await
+        .unwrap();
+    assert!(!fields.is_empty());
+    fill(&ann, "#reference-0", "x").await;
+    click(&ann, "#reference-set").await;
+    wait_log(&ann, "set-reference: r[0] \"x\" is not a number").await;
+    for (i, _) in fields.iter().enumerate() {
+        fill(&ann, &format!("#reference-{i}"), &format!("{}.5", i + 1)).await;
+    }
+    click(&ann, "#reference-set").await;
+    wait_log(&ann, "set-reference: acknowledged by the controller").await;
+    let want: Vec<f64> = (0..fields.len()).map(|i| i as f64 + 1.5).collect();
+    assert_eq!(world.service().receiver.set_points(), vec![want]);
+    world.finish().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs chromium and chromium-driver"]
+async fn a_free_hour_of_the_calendar_is_booked_with_the_keyboard() {
+    let _one = ONE_AT_A_TIME.lock().await;
+    let world = World::new().await;
+    let ann = world.browser().await;
+    log_in_as(&ann, "ann").await;
+    // Next week, Wednesday 10:00: always free and in the future.
+    click(&ann, "#calendar-next").await;
+    let cell = "#calendar td[data-day='2'][data-hour='10']";
+    wait_text(&ann, cell, "").await;
+    ann.find(Locator::Css(cell))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    wait_text(&ann, "#booking-message", "booked #1").await;
+    wait_text(&ann, cell, "ann").await;
+    // The arrow keys move to the next hour; Enter books it.
+    press(&ann, Keyboard::Down).await;
+    let focus = ann
+        .active_element()
+        .await
+        .unwrap()
+        .attr("aria-label")
+        .await
+        .unwrap()
+        .unwrap_or_default();
+    assert!(focus.contains("11:00") && focus.contains("free"), "{focus}");
+    press(&ann, Keyboard::Enter).await;
+    wait_text(&ann, "#booking-message", "booked #2").await;
+    wait_text(&ann, "#calendar td[data-day='2'][data-hour='11']", "ann").await;
+    let rows = text(&ann, "#bookings tbody").await;
+    assert_eq!(rows.lines().count(), 2, "{rows}");
     world.finish().await;
 }
 

@@ -931,6 +931,23 @@ mod tests {
     }
 
     #[test]
+    fn a_set_point_drives_the_reference_model_from_where_it_is() {
+        let mut law = HinfFeedback::new(&case1(), vec![five_sin_t()], H, 1).unwrap();
+        let mut out = [0.0; 2];
+        law.tracked_reference(200, &mut out);
+        let before = out[0];
+        assert!(law.set_constant_references(&[1.0, 2.0]).is_err());
+        assert!(law.set_constant_references(&[f64::INFINITY]).is_err());
+        law.set_constant_references(&[2.0]).unwrap();
+        // No jump: y_r continues from its state, along the model's response.
+        law.tracked_reference(201, &mut out);
+        assert!((out[0] - before).abs() < 0.1, "{before} -> {}", out[0]);
+        // ẋ_r = -x_r + r, y_r = 0.5 x_r: 45 s later y_r has settled at half the set-point.
+        law.tracked_reference(3200, &mut out);
+        assert!((out[0] - 1.0).abs() < 1e-6, "{}", out[0]);
+    }
+
+    #[test]
     fn no_sample_yet_gives_zero_and_is_counted() {
         let mut law = HinfFeedback::new(&case1(), vec![five_sin_t()], H, 3).unwrap();
         assert_eq!(law.tick(0).unwrap(), &[0.0, 0.0, 0.0]);
