@@ -721,6 +721,37 @@ mod tests {
             Err(DropReason::StartPeriod { .. })
         ));
         assert_eq!(node.counters().starts_refused, 1);
+        // Every command is acknowledged to the supervisor: the refused Start with the reason
+        // and the latched state, the sequence number of the copy answered.
+        let mut out = [0u8; BUFFER_LEN];
+        let len = node
+            .poll_run_control_ack(ms(12), &mut out)
+            .unwrap()
+            .unwrap();
+        assert!(
+            node.poll_run_control_ack(ms(12), &mut out).is_none(),
+            "one per copy"
+        );
+        let (header, message) =
+            ncs_protocol::decode_packet(&out[..len], Some(&Key::from_bytes(KEY))).unwrap();
+        assert_eq!(
+            (header.sender, header.destination),
+            (4, ncs_protocol::node_id::SUPERVISOR)
+        );
+        let Message::RunControlAck(ack) = message else {
+            panic!("not a run-control ack: {message:?}");
+        };
+        let start_seq = ncs_protocol::wire::Header::parse(
+            &ncs_protocol::wire::Packet::new_checked(&start[..]).unwrap(),
+        )
+        .unwrap()
+        .seq;
+        assert_eq!(ack.seq, start_seq);
+        assert_eq!(ack.state, ncs_protocol::NodeRunState::EmergencyStopped);
+        let CommandOutcome::Refused { reason } = &ack.outcome else {
+            panic!("applied: {ack:?}");
+        };
+        assert!(reason.contains("period"), "{reason}");
         let snapshot = node.snapshot();
         assert_eq!(snapshot.core.emergency_stops, 1);
         assert_eq!(snapshot.core.commands_refused, 1);

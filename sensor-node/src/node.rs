@@ -913,6 +913,24 @@ mod tests {
             Err(DropReason::StartRefused(_))
         ));
         assert_eq!(node.state(), RunState::Stopped);
+        // The last command, the refused Start, is acknowledged with its reason and the
+        // stopped state; one acknowledgement per copy.
+        let mut out = [0u8; ncs_protocol::BUFFER_LEN];
+        let len = node.poll_run_control_ack(now, &mut out).unwrap().unwrap();
+        assert!(node.poll_run_control_ack(now, &mut out).is_none());
+        let (header, message) =
+            ncs_protocol::decode_packet(&out[..len], Some(&ncs_protocol::Key::from_bytes(KEY)))
+                .unwrap();
+        assert_eq!(header.destination, node_id::SUPERVISOR);
+        let Message::RunControlAck(ack) = message else {
+            panic!("not a run-control ack: {message:?}");
+        };
+        assert_eq!(ack.command, start(epoch, PERIOD));
+        assert_eq!(ack.state, NodeRunState::Stopped);
+        assert!(
+            matches!(&ack.outcome, CommandOutcome::Refused { reason } if reason.contains("stopped")),
+            "{ack:?}"
+        );
         let snapshot = node.snapshot();
         assert_eq!((snapshot.starts_refused, snapshot.commands_ignored), (2, 1));
         assert_eq!(snapshot.decode.accepted, 6);

@@ -30,7 +30,7 @@ use fantoccini::key::Key as Keyboard;
 use fantoccini::{Client, ClientBuilder, Locator};
 use ncs_experiment::{Experiment, Role, Target};
 use ncs_protocol::time::RefTime;
-use ncs_protocol::{BUFFER_LEN, Command, CommandAction, Key, Message, RunControl};
+use ncs_protocol::{BUFFER_LEN, CommandAction, Key, Message, RunControl};
 use ncs_runtime::clock::now_local;
 use ncs_web::plant::{CommandClient, CommandLink, LawInfo};
 use ncs_web::service::{App, PlantAccess, ServiceConfig, SystemClock, serve};
@@ -101,7 +101,7 @@ impl Receiver {
                     match node.handle_datagram(now, bytes) {
                         Ok(Handled::Command { command, .. }) => arrivals.accepted.push(command),
                         Ok(Handled::Supervisory { applied: true, .. }) => {
-                            if let Some(Message::Command(Command {
+                            if let Some(Message::Command(ncs_protocol::Command {
                                 action: CommandAction::SetReference { values },
                                 ..
                             })) = command
