@@ -332,7 +332,6 @@ function renderLawControls(law, level) {
       const input = document.createElement('input');
       input.id = 'reference-' + i;
       input.inputMode = 'decimal';
-      input.required = true;
       input.size = 8;
       parts.push(label, input);
     }
