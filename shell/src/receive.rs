@@ -321,6 +321,30 @@ pub fn hand_over<T>(queue: &SyncSender<T>, item: T, queue_full: &mut u64) -> Flo
     }
 }
 
+/// Sends a run-control acknowledgement a core encoded into `buf` (its
+/// `poll_run_control_ack`) to `to`, the address the command came from; logs what could not
+/// be encoded or sent. `None` when there was none, else whether it went out.
+pub fn send_run_control_ack(
+    endpoint: &UdpEndpoint,
+    to: SocketAddr,
+    buf: &[u8],
+    encoded: Option<Result<usize, ncs_protocol::EncodeError>>,
+) -> Option<bool> {
+    match encoded? {
+        Ok(len) => match endpoint.send_to(&buf[..len], to) {
+            Ok(_) => Some(true),
+            Err(error) => {
+                tracing::warn!(%error, %to, "Run-control acknowledgement not sent");
+                Some(false)
+            }
+        },
+        Err(error) => {
+            tracing::warn!(%error, "Run-control acknowledgement not encoded");
+            Some(false)
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)]
@@ -463,29 +487,5 @@ mod tests {
         assert_eq!(queue_full, 1);
         drop(items);
         assert_eq!(hand_over(&queue, 3, &mut queue_full), Flow::Stop);
-    }
-}
-
-/// Sends a run-control acknowledgement a core encoded into `buf` (its
-/// `poll_run_control_ack`) to `to`, the address the command came from; logs what could not
-/// be encoded or sent. `None` when there was none, else whether it went out.
-pub fn send_run_control_ack(
-    endpoint: &UdpEndpoint,
-    to: SocketAddr,
-    buf: &[u8],
-    encoded: Option<Result<usize, ncs_protocol::EncodeError>>,
-) -> Option<bool> {
-    match encoded? {
-        Ok(len) => match endpoint.send_to(&buf[..len], to) {
-            Ok(_) => Some(true),
-            Err(error) => {
-                tracing::warn!(%error, %to, "Run-control acknowledgement not sent");
-                Some(false)
-            }
-        },
-        Err(error) => {
-            tracing::warn!(%error, "Run-control acknowledgement not encoded");
-            Some(false)
-        }
     }
 }

@@ -104,10 +104,10 @@ fn answer(socket: UdpSocket, nodes: Arc<Mutex<Loop>>, stop: Arc<AtomicBool>) {
         if let Some(encoded) = nodes.controller.poll_run_control_ack(now, &mut ack) {
             socket.send_to(&ack[..encoded.unwrap()], from).unwrap();
         }
-        if let Some(encoded) = nodes.actuator.poll_run_control_ack(now, &mut ack) {
-            if !nodes.mute_actuator {
-                socket.send_to(&ack[..encoded.unwrap()], from).unwrap();
-            }
+        if let Some(encoded) = nodes.actuator.poll_run_control_ack(now, &mut ack)
+            && !nodes.mute_actuator
+        {
+            socket.send_to(&ack[..encoded.unwrap()], from).unwrap();
         }
     }
 }
