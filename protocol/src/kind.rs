@@ -29,6 +29,8 @@ pub enum MessageKind {
     Command = 0x21,
     /// [`crate::messages::CommandAck`], controller to supervisor.
     CommandAck = 0x22,
+    /// [`crate::messages::RunControlAck`], every node to supervisor.
+    RunControlAck = 0x23,
     /// [`crate::messages::Telemetry`], a node to the web service (its monitor).
     Telemetry = 0x30,
     /// [`crate::messages::ServoState`], controller to the supervisor node.
@@ -46,6 +48,7 @@ impl MessageKind {
         MessageKind::RunControl,
         MessageKind::Command,
         MessageKind::CommandAck,
+        MessageKind::RunControlAck,
         MessageKind::Telemetry,
         MessageKind::ServoState,
     ];
@@ -66,6 +69,7 @@ impl MessageKind {
             MessageKind::RunControl => "run-control",
             MessageKind::Command => "command",
             MessageKind::CommandAck => "command-ack",
+            MessageKind::RunControlAck => "run-control-ack",
             MessageKind::Telemetry => "telemetry",
             MessageKind::ServoState => "servo-state",
         }

@@ -24,7 +24,7 @@ use ncs_protocol::{
     SeqNum,
 };
 use ncs_runtime::clock::{now_local, now_realtime_ns};
-use ncs_shell::run_control::{Delivery, RunControlSender};
+use ncs_shell::run_control::{AcknowledgedDelivery, Retransmit, RunControlSender};
 
 /// The running law, as the experiment file configures it.
 #[derive(Debug, Clone)]
@@ -33,6 +33,12 @@ pub struct LawInfo {
     pub name: &'static str,
     /// Its run-time parameters with their ranges.
     pub parameters: Vec<ParameterInfo>,
+    /// The strategies `set-law` can switch to: every one whose section of the experiment's
+    /// `[controller]` builds and drives as many outputs and inputs as this law, this law
+    /// first.
+    pub strategies: Vec<&'static str>,
+    /// Its outputs, one set-point each for `set-reference`.
+    pub outputs: usize,
 }
 
 impl LawInfo {
@@ -40,11 +46,21 @@ impl LawInfo {
     pub fn from_experiment(exp: &Experiment) -> Result<LawInfo, String> {
         let id = exp.nodes.node(Role::Controller).id;
         let codec = CodecConfig::new(id, exp.run.effective_run_id());
-        let node = ControllerNode::new(&exp.controller, codec, exp.run.period)
+        let node = ControllerNode::new(&exp.controller, codec.clone(), exp.run.period)
             .map_err(|e| format!("[controller]: {e}"))?;
+        let mut strategies = vec![node.strategy().as_str()];
+        for strategy in controller_node::command::STRATEGIES {
+            let mut scratch = ControllerNode::new(&exp.controller, codec.clone(), exp.run.period)
+                .map_err(|e| format!("[controller]: {e}"))?;
+            if scratch.switch_law(strategy).is_ok() {
+                strategies.push(strategy.as_str());
+            }
+        }
         Ok(LawInfo {
             name: node.law().name(),
             parameters: node.law().parameters(),
+            strategies,
+            outputs: node.law().outputs(),
         })
     }
 
@@ -96,6 +112,9 @@ pub struct CommandLink {
     pub repeat: u32,
     /// Time between copies.
     pub spacing: TimeDelta,
+    /// How nodes that have not answered after the copies are asked again.
+    pub retransmit: Retransmit,
+    names: Vec<String>,
 }
 
 impl CommandLink {
@@ -111,14 +130,37 @@ impl CommandLink {
         let millis = (now_realtime_ns() / 1_000_000).max(0) as u64;
         let initial_seq = SeqNum((millis << 4) as u32);
         let sender = RunControlSender::new(run_id, key, initial_seq, &targets)?;
+        let names = targets
+            .iter()
+            .map(|t| format!("node {} at {}", t.node, t.address))
+            .collect();
         Ok(CommandLink {
             sender: Mutex::new(sender),
+            names,
             targets,
             period,
             lead: TimeDelta::from_millis(1000),
             repeat: 3,
             spacing: TimeDelta::from_millis(20),
+            retransmit: Retransmit {
+                every: std::time::Duration::from_millis(100),
+                tries: 5,
+            },
         })
+    }
+
+    /// Names the targets, in their order, for the answers (`controller`, ...).
+    #[must_use]
+    pub fn with_names(mut self, names: impl IntoIterator<Item = String>) -> CommandLink {
+        for (slot, name) in self.names.iter_mut().zip(names) {
+            *slot = name;
+        }
+        self
+    }
+
+    /// The name of target `i` (its role, or its node id and address).
+    pub fn name(&self, i: usize) -> &str {
+        self.names.get(i).map_or("?", String::as_str)
     }
 
     /// Where commands go.
@@ -126,8 +168,9 @@ impl CommandLink {
         &self.targets
     }
 
-    /// Sends `command` to every node (blocks for the copies' spacing).
-    pub fn send(&self, command: MainState) -> Result<Delivery, String> {
+    /// Sends `command` to every node and collects their acknowledgements (blocks for the
+    /// copies' spacing, and for the retransmissions while a node has not answered).
+    pub fn send(&self, command: MainState) -> Result<AcknowledgedDelivery, String> {
         let message = match command {
             MainState::Start => RunControl::Start {
                 epoch: RefTime::from_nanos(now_local().as_nanos() + self.lead.as_nanos()),
@@ -143,7 +186,7 @@ impl CommandLink {
             .lock()
             .map_err(|_| "the run-control sender is unusable after a panic".to_string())?;
         sender
-            .send(&Message::RunControl(message), self.repeat, self.spacing)
+            .send_acknowledged(message, self.repeat, self.spacing, self.retransmit)
             .map_err(|e| format!("encoding the command: {e}"))
     }
 }

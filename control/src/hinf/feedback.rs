@@ -451,6 +451,10 @@ pub struct HinfFeedback {
     u: DVector<f64>,
     plan: Vec<f64>,
     counters: HinfCounters,
+    /// The design and period the reference model was built from, to rebuild it for the
+    /// operator's set-points.
+    design: FeedbackModel,
+    period_s: f64,
 }
 
 impl HinfFeedback {
@@ -490,7 +494,25 @@ impl HinfFeedback {
             u: DVector::zeros(m),
             plan: Vec::with_capacity(sequence_length * m),
             counters: HinfCounters::default(),
+            design: model.clone(),
+            period_s,
         })
+    }
+
+    /// Replaces the reference signals by the constant set-points `values` (one per
+    /// reference-model input) from the next tick on. The reference model keeps its state
+    /// `x_r` and step: it is driven by the new constants from where it is, so the tracked
+    /// `y_r` moves to each set-point along the model's own response, not in a jump.
+    pub fn set_constant_references(&mut self, values: &[f64]) -> Result<(), String> {
+        let references = crate::reference::set_points(values, self.design.b_r.ncols())?;
+        let model = ReferenceModel::new(&self.design, references, self.period_s)
+            .map_err(|e| e.to_string())?;
+        for old in [&mut self.reference, &mut self.ahead, &mut self.at_tick] {
+            let mut new = model.clone();
+            new.copy_state_from(old);
+            *old = new;
+        }
+        Ok(())
     }
 
     /// Plant states `n_p` (the values a sample carries).
@@ -767,6 +789,10 @@ impl ControlLaw for HinfFeedback {
         true
     }
 
+    fn handle_set_reference(&mut self, values: &[f64]) -> Result<(), String> {
+        self.set_constant_references(values)
+    }
+
     fn parameters(&self) -> Vec<ParameterInfo> {
         self.gain_parameters()
     }
@@ -902,6 +928,23 @@ mod tests {
             assert!(out[1].is_nan(), "the velocity is not tracked");
         }
         assert!(y_r[0].abs() > 0.1, "the reference moved: {}", y_r[0]);
+    }
+
+    #[test]
+    fn a_set_point_drives_the_reference_model_from_where_it_is() {
+        let mut law = HinfFeedback::new(&case1(), vec![five_sin_t()], H, 1).unwrap();
+        let mut out = [0.0; 2];
+        law.tracked_reference(200, &mut out);
+        let before = out[0];
+        assert!(law.set_constant_references(&[1.0, 2.0]).is_err());
+        assert!(law.set_constant_references(&[f64::INFINITY]).is_err());
+        law.set_constant_references(&[2.0]).unwrap();
+        // No jump: y_r continues from its state, along the model's response.
+        law.tracked_reference(201, &mut out);
+        assert!((out[0] - before).abs() < 0.1, "{before} -> {}", out[0]);
+        // ẋ_r = -x_r + r, y_r = 0.5 x_r: 45 s later y_r has settled at half the set-point.
+        law.tracked_reference(3200, &mut out);
+        assert!((out[0] - 1.0).abs() < 1e-6, "{}", out[0]);
     }
 
     #[test]

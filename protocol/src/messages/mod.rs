@@ -13,6 +13,7 @@ mod command;
 mod command_ack;
 mod control_sequence;
 mod run_control;
+mod run_control_ack;
 mod sensor_sample;
 mod servo_state;
 mod telemetry;
@@ -26,6 +27,7 @@ pub use command::{
 pub use command_ack::{CommandAck, CommandOutcome, MAX_REASON_LEN};
 pub use control_sequence::{ControlSequence, PlanView};
 pub use run_control::RunControl;
+pub use run_control_ack::{NodeRunState, RunControlAck};
 pub use sensor_sample::{RelayedReport, SensorSample};
 pub use servo_state::{MAX_SERVO_TICKS, ServoChannel, ServoState, ServoTick};
 pub use telemetry::{MAX_LAW_LEN, MAX_POINTS, NodeHealth, Telemetry, TelemetryPoint};
@@ -68,6 +70,8 @@ pub enum Message {
     Command(Command),
     /// Controller to supervisor.
     CommandAck(CommandAck),
+    /// Every node to supervisor.
+    RunControlAck(RunControlAck),
     /// A node to the web service.
     Telemetry(Telemetry),
     /// Controller to the supervisor node.
@@ -86,6 +90,7 @@ impl Message {
             Message::RunControl(_) => MessageKind::RunControl,
             Message::Command(_) => MessageKind::Command,
             Message::CommandAck(_) => MessageKind::CommandAck,
+            Message::RunControlAck(_) => MessageKind::RunControlAck,
             Message::Telemetry(_) => MessageKind::Telemetry,
             Message::ServoState(_) => MessageKind::ServoState,
         }
@@ -108,6 +113,7 @@ impl Message {
             Message::RunControl(m) => m.emit_body(out, overhead),
             Message::Command(m) => m.emit_body(out, overhead),
             Message::CommandAck(m) => m.emit_body(out, overhead),
+            Message::RunControlAck(m) => m.emit_body(out, overhead),
             Message::Telemetry(m) => m.emit_body(header_time, out, overhead),
             Message::ServoState(m) => m.emit_body(out, overhead),
         }
@@ -137,6 +143,9 @@ impl Message {
             MessageKind::RunControl => Message::RunControl(RunControl::parse_body(&mut r)?),
             MessageKind::Command => Message::Command(Command::parse_body(&mut r)?),
             MessageKind::CommandAck => Message::CommandAck(CommandAck::parse_body(&mut r)?),
+            MessageKind::RunControlAck => {
+                Message::RunControlAck(RunControlAck::parse_body(&mut r)?)
+            }
             MessageKind::Telemetry => {
                 Message::Telemetry(Telemetry::parse_body(&mut r, header_time)?)
             }
@@ -165,6 +174,7 @@ impl_from!(
     RunControl,
     Command,
     CommandAck,
+    RunControlAck,
     Telemetry,
     ServoState
 );
