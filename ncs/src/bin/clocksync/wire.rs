@@ -37,18 +37,7 @@ pub struct Request {
 }
 
 fn kind_name(message: &Message) -> &'static str {
-    match message {
-        Message::SensorSample(_) => "sensor-sample",
-        Message::ControlSequence(_) => "control-sequence",
-        Message::ActuatorReport(_) => "actuator-report",
-        Message::ClockRequest(_) => "clock-request",
-        Message::ClockReply(_) => "clock-reply",
-        Message::RunControl(_) => "run-control",
-        Message::Command(_) => "command",
-        Message::CommandAck(_) => "command-ack",
-        Message::Telemetry(_) => "telemetry",
-        Message::ServoState(_) => "servo-state",
-    }
+    message.kind().name()
 }
 
 /// The server's side.
