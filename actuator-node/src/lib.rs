@@ -20,6 +20,8 @@
 //!   [`ncs_protocol::PlanView`]) and the `[actuator]` section;
 //! * [`record`]: the records the node fills and the trace rows built from them and the
 //!   engine's timing;
+//! * [`telemetry`]: the live telemetry windows (applied input, buffer, fallback, watchdog and
+//!   health, min/max decimated) the shell's telemetry thread sends to the web service;
 //! * the engines around the node are `ncs_shell::actuator` (the real-time daemon: receive
 //!   thread, ticker, DAQ, traces, stats) and the testbed's virtual-time engine; the
 //!   `actuator-node` binary in the `ncs` package wires the daemon.
@@ -73,6 +75,7 @@ pub mod plan;
 pub mod plan_buffer;
 pub mod record;
 pub mod report;
+pub mod telemetry;
 
 pub use actuator::{
     ActuatorCore, ActuatorCounters, AppliedOnArrival, InputSource, PlanOutcome, TickOutput,

@@ -21,7 +21,7 @@ pub const REMEMBERED_COMMANDS: usize = 64;
 pub const PENDING_ACKS: usize = 16;
 
 /// Every strategy, to look a [`ncs_protocol::CommandAction::SetLaw`] name up.
-const STRATEGIES: [StrategyKind; 6] = [
+pub const STRATEGIES: [StrategyKind; 6] = [
     StrategyKind::GpcNcs,
     StrategyKind::GpcLocal,
     StrategyKind::Pid,

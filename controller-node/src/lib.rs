@@ -23,6 +23,7 @@ pub mod kind;
 pub mod node;
 pub mod record;
 pub mod run_state;
+pub mod step_response;
 pub mod strategy;
 pub mod switch;
 pub mod telemetry;

@@ -8,24 +8,105 @@
 //! and maximum and each delay its maximum ([`extreme_indices`]), so a peak is never averaged
 //! away or skipped. The same selection serves the web service's slower subscribers.
 //!
+//! The law's state travels with the windows: its run-time parameters ([`ParameterWatch`] reads
+//! them on the tick after a command was applied or the law switched, the only times they
+//! change, so the tick allocates nothing otherwise; the window sends them then and once a
+//! second), a supervised law's mode, model output, gains and safety counts (copied every tick),
+//! and each output's performance attributes ([`StepResponses`], run here on the telemetry's
+//! side, sent when a step is measured and once a second).
+//!
 //! Counts kept across windows: sensor samples lost (indices the node never got up to the
 //! newest it got), plans lost (plans sent up to the actuator's newest, minus those it reports
 //! received), deadline misses (ticks run late by design or skipped) and the 99th percentile of
 //! the wake-up lateness over the last second.
 
 use std::collections::VecDeque;
+use std::sync::Arc;
 
 use ncs_protocol::messages::limits::{MAX_INPUTS_PER_STEP, MAX_OUTPUTS};
-use ncs_protocol::messages::{MAX_LAW_LEN, MAX_POINTS};
+use ncs_protocol::messages::{MAX_LAW_LEN, MAX_LAW_PARAMETERS, MAX_PARAMETER_NAME_LEN, MAX_POINTS};
 use ncs_protocol::time::{RefTime, TimeDelta};
-use ncs_protocol::{NodeHealth, Telemetry, TelemetryPoint};
+use ncs_protocol::{LawParameter, NodeHealth, SupervisionState, Telemetry, TelemetryPoint};
+use ncs_supervisor::attributes::ExtractorConfig;
 
-use crate::node::ActuatorView;
+use crate::node::{ActuatorView, ControllerNode};
 use crate::record::TickRecord;
+pub use crate::step_response::StepResponses;
+pub use ncs_protocol::decimation::{extreme_indices, percentile};
 
-/// One tick as the telemetry sees it: `Copy`, so handing it to another thread allocates
-/// nothing.
+/// The law's parameters as one shared list: handing it to another thread is a reference
+/// count, not a copy.
+pub type ParameterList = Arc<[LawParameter]>;
+
+/// A supervised law's state at one tick, in fixed-size arrays.
 #[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SupervisionSample {
+    /// Channels held.
+    pub channels: u8,
+    /// The supervisory mode per channel.
+    pub mode: [u8; MAX_OUTPUTS],
+    /// The reference model's output per channel.
+    pub model: [f64; MAX_OUTPUTS],
+    /// The gains in force per channel.
+    pub gains: [[f64; 3]; MAX_OUTPUTS],
+    /// Safety refusals so far.
+    pub refused: u64,
+    /// Safety fallbacks so far.
+    pub fallbacks: u64,
+    /// Whether a fallback is latched.
+    pub latched: bool,
+}
+
+impl SupervisionSample {
+    fn state(&self) -> SupervisionState {
+        let n = usize::from(self.channels);
+        SupervisionState {
+            mode: self.mode[..n].to_vec(),
+            model: self.model[..n].to_vec(),
+            gains: self.gains[..n].to_vec(),
+            refused: self.refused,
+            fallbacks: self.fallbacks,
+            latched: self.latched,
+        }
+    }
+}
+
+/// Reads the law's parameters when they may have changed: at the first call, and after a
+/// supervisory command was applied or the law switched (the node's counters say so). Between
+/// those it returns `None` without allocating, so the tick thread can call it every tick.
+#[derive(Debug, Default)]
+pub struct ParameterWatch {
+    seen: Option<(u64, u64)>,
+}
+
+impl ParameterWatch {
+    /// The law's parameters (at most [`MAX_LAW_PARAMETERS`], names of at most
+    /// [`MAX_PARAMETER_NAME_LEN`] bytes, finite values) when they may have changed.
+    pub fn poll(&mut self, node: &ControllerNode) -> Option<ParameterList> {
+        let counters = node.counters();
+        let key = (counters.supervisory_applied, counters.law_switches);
+        if self.seen == Some(key) {
+            return None;
+        }
+        self.seen = Some(key);
+        Some(
+            node.law()
+                .parameters()
+                .into_iter()
+                .filter(|p| p.name.len() <= MAX_PARAMETER_NAME_LEN && p.value.is_finite())
+                .take(MAX_LAW_PARAMETERS)
+                .map(|p| LawParameter {
+                    name: p.name,
+                    value: p.value,
+                })
+                .collect(),
+        )
+    }
+}
+
+/// One tick as the telemetry sees it: fixed-size arrays and a shared parameter list, so
+/// handing it to another thread allocates nothing.
+#[derive(Debug, Clone, PartialEq)]
 pub struct TickSample {
     /// The tick.
     pub k: u64,
@@ -64,6 +145,10 @@ pub struct TickSample {
     pub sync_bound_ns: Option<u64>,
     /// The law that ran (empty when none did).
     pub law: &'static str,
+    /// A supervised law's state (`None`: no supervision).
+    pub supervision: Option<SupervisionSample>,
+    /// The law's parameters, on a tick where they may have changed ([`ParameterWatch`]).
+    pub parameters: Option<ParameterList>,
 }
 
 impl TickSample {
@@ -88,7 +173,33 @@ impl TickSample {
             missed: 0,
             sync_bound_ns: None,
             law: record.law,
+            supervision: None,
+            parameters: None,
         };
+        if record.supervised {
+            let sup = &record.supervision;
+            let mut state = SupervisionSample {
+                channels: 0,
+                mode: [0; MAX_OUTPUTS],
+                model: [0.0; MAX_OUTPUTS],
+                gains: [[0.0; 3]; MAX_OUTPUTS],
+                refused: sup.refused,
+                fallbacks: sup.fallbacks,
+                latched: sup.latched,
+            };
+            let n = sup.model.len().min(sup.mode.len()).min(sup.gains.len());
+            let finite = sup.model[..n].iter().all(|v| v.is_finite())
+                && sup.gains[..n].as_flattened().iter().all(|v| v.is_finite());
+            if n <= MAX_OUTPUTS && finite {
+                state.channels = u8::try_from(n).unwrap_or(0);
+                state.model[..n].copy_from_slice(&sup.model[..n]);
+                state.gains[..n].copy_from_slice(&sup.gains[..n]);
+                for (out, mode) in state.mode.iter_mut().zip(&sup.mode[..n]) {
+                    *out = mode.clamp(0.0, f64::from(u8::MAX)) as u8;
+                }
+            }
+            sample.supervision = Some(state);
+        }
         sample.p = copy_finite(record.measured_output(), &mut sample.y);
         sample.pr = copy_finite(Some(&record.reference), &mut sample.r);
         sample.m = copy_finite(record.sent_input(), &mut sample.u);
@@ -119,43 +230,6 @@ fn copy_finite(values: Option<&[f64]>, out: &mut [f64]) -> u8 {
     }
 }
 
-/// The indices of `len` items to keep: the last, then for each channel `c < channels` the
-/// items holding its minimum and its maximum (`value(i, c)`, `None` where item `i` has no
-/// value for `c`), the first occurrence on ties; sorted and without repeats, at most `cap`
-/// (the last item and the earlier channels first when there are more).
-pub fn extreme_indices(
-    len: usize,
-    channels: usize,
-    cap: usize,
-    value: impl Fn(usize, usize) -> Option<f64>,
-) -> Vec<usize> {
-    let mut chosen = Vec::new();
-    if len == 0 || cap == 0 {
-        return chosen;
-    }
-    chosen.push(len - 1);
-    for c in 0..channels {
-        let mut min: Option<(usize, f64)> = None;
-        let mut max: Option<(usize, f64)> = None;
-        for i in 0..len {
-            let Some(v) = value(i, c) else { continue };
-            if min.is_none_or(|(_, m)| v < m) {
-                min = Some((i, v));
-            }
-            if max.is_none_or(|(_, m)| v > m) {
-                max = Some((i, v));
-            }
-        }
-        for (i, _) in [min, max].into_iter().flatten() {
-            if !chosen.contains(&i) && chosen.len() < cap {
-                chosen.push(i);
-            }
-        }
-    }
-    chosen.sort_unstable();
-    chosen
-}
-
 /// Accumulates ticks into windows of telemetry.
 #[derive(Debug)]
 pub struct TelemetryWindow {
@@ -168,6 +242,12 @@ pub struct TelemetryWindow {
     lateness_len: usize,
     deadline_misses: u64,
     sync_bound_ns: Option<u64>,
+    steps: StepResponses,
+    parameters: Option<ParameterList>,
+    parameters_fresh: bool,
+    /// Windows in a second: how often the parameters and attributes are repeated.
+    repeat_windows: usize,
+    windows_since_repeat: usize,
 }
 
 /// A window setting that cannot work.
@@ -189,6 +269,8 @@ impl TelemetryWindow {
         let ticks_per_window = (tick_hz / rate_hz).round().max(1.0) as usize;
         // One second of ticks for the lateness percentile.
         let lateness_len = (tick_hz.round() as usize).clamp(1, 100_000);
+        let steps = StepResponses::new(ExtractorConfig::default(), period)
+            .map_err(|_| RateError { rate_hz })?;
         Ok(TelemetryWindow {
             epoch,
             ticks_per_window,
@@ -199,6 +281,11 @@ impl TelemetryWindow {
             lateness_len,
             deadline_misses: 0,
             sync_bound_ns: None,
+            steps,
+            parameters: None,
+            parameters_fresh: false,
+            repeat_windows: (rate_hz.min(tick_hz).round() as usize).max(1),
+            windows_since_repeat: 0,
         })
     }
 
@@ -226,6 +313,15 @@ impl TelemetryWindow {
         if tick.sync_bound_ns.is_some() {
             self.sync_bound_ns = tick.sync_bound_ns;
         }
+        if let Some(parameters) = &tick.parameters {
+            self.parameters = Some(Arc::clone(parameters));
+            self.parameters_fresh = true;
+        }
+        self.steps.push(
+            tick.k,
+            &tick.y[..usize::from(tick.p)],
+            &tick.r[..usize::from(tick.pr)],
+        );
         self.ticks.push(tick);
         (self.ticks.len() >= self.ticks_per_window).then(|| self.finish(dropped))
     }
@@ -233,7 +329,7 @@ impl TelemetryWindow {
     fn finish(&mut self, dropped: u64) -> Telemetry {
         let ticks = std::mem::take(&mut self.ticks);
         self.ticks.reserve(self.ticks_per_window);
-        let last = ticks[ticks.len() - 1];
+        let last = &ticks[ticks.len() - 1];
         let (p, m) = (MAX_OUTPUTS, MAX_INPUTS_PER_STEP);
         // Channels: each output, each input, then the two delays (maximum only matters, but
         // the minimum costs nothing more).
@@ -272,6 +368,20 @@ impl TelemetryWindow {
         let p99 = percentile(&mut sorted, 0.99);
         let mut law = last.law.to_string();
         law.truncate(MAX_LAW_LEN);
+        self.windows_since_repeat += 1;
+        let repeat = self.windows_since_repeat >= self.repeat_windows;
+        if repeat {
+            self.windows_since_repeat = 0;
+        }
+        let steps_fresh = self.steps.take_fresh();
+        let parameters = (std::mem::take(&mut self.parameters_fresh) || repeat)
+            .then(|| self.parameters.as_ref().map(|p| p.to_vec()))
+            .flatten();
+        let attributes = if steps_fresh || repeat {
+            self.steps.latest().to_vec()
+        } else {
+            Vec::new()
+        };
         Telemetry {
             epoch: self.epoch,
             law,
@@ -284,17 +394,11 @@ impl TelemetryWindow {
                 sync_bound_ns: self.sync_bound_ns,
             },
             dropped,
+            parameters,
+            supervision: last.supervision.map(|s| s.state()),
+            attributes,
         }
     }
-}
-
-/// The `q` quantile (nearest rank) of `values`, which it reorders; 0 when empty.
-fn percentile(values: &mut [i64], q: f64) -> i64 {
-    if values.is_empty() {
-        return 0;
-    }
-    let rank = ((q * values.len() as f64).ceil() as usize).clamp(1, values.len()) - 1;
-    *values.select_nth_unstable(rank).1
 }
 
 #[cfg(test)]
@@ -314,19 +418,6 @@ mod tests {
         t.samples_arrived = k + 1;
         t.plans_sent = k + 1;
         t
-    }
-
-    #[test]
-    fn extremes_keep_the_last_and_each_channels_minimum_and_maximum() {
-        let v = [3.0, 9.0, -2.0, 4.0, 5.0];
-        let chosen = extreme_indices(v.len(), 1, 16, |i, _| Some(v[i]));
-        assert_eq!(chosen, [1, 2, 4]);
-        assert_eq!(
-            extreme_indices(0, 1, 16, |_, _| Some(0.0)),
-            Vec::<usize>::new()
-        );
-        // The cap keeps the last first.
-        assert_eq!(extreme_indices(v.len(), 1, 2, |i, _| Some(v[i])), [2, 4]);
     }
 
     #[test]
@@ -370,6 +461,76 @@ mod tests {
         // Plans sent by tick 5: 6 (tick(5) sets k + 1), the actuator has 4.
         assert_eq!(second.plans_lost, 2);
         assert_eq!(second.dropped, 7);
+    }
+
+    #[test]
+    fn parameters_come_when_given_and_once_a_second_supervision_every_window() {
+        // 100 Hz ticks, 50 Hz windows: two ticks per window, 50 windows a second.
+        let mut w = TelemetryWindow::new(RefTime::from_nanos(0), TimeDelta::from_millis(10), 50.0)
+            .unwrap();
+        let list: ParameterList = Arc::from(vec![LawParameter {
+            name: "kp".into(),
+            value: 2.0,
+        }]);
+        let mut windows = Vec::new();
+        for k in 0..200 {
+            let mut t = tick(k, 0.0);
+            if k == 3 {
+                t.parameters = Some(Arc::clone(&list));
+            }
+            let mut record = TickRecord::new(1, 1);
+            record.supervised = k >= 100;
+            record.supervision.model[0] = 0.25;
+            record.supervision.mode[0] = 2.0;
+            record.supervision.gains[0] = [1.0, 0.5, 0.0];
+            record.supervision.refused = 4;
+            record.supervision.latched = true;
+            t.supervision = TickSample::from_record(&record, t.at).supervision;
+            windows.extend(w.push(t, 0));
+        }
+        assert_eq!(windows.len(), 100);
+        let with: Vec<usize> = windows
+            .iter()
+            .enumerate()
+            .filter(|(_, t)| t.parameters.is_some())
+            .map(|(i, _)| i)
+            .collect();
+        // Window 1 holds tick 3; then every 50th window repeats them.
+        assert_eq!(with, [1, 49, 99]);
+        assert_eq!(windows[1].parameters.as_deref(), Some(&list[..]));
+        assert!(windows[..50].iter().all(|t| t.supervision.is_none()));
+        let s = windows[50].supervision.as_ref().unwrap();
+        assert_eq!((s.mode.as_slice(), s.model.as_slice()), (&[2][..], &[0.25][..]));
+        assert_eq!((s.gains[0], s.refused, s.latched), ([1.0, 0.5, 0.0], 4, true));
+    }
+
+    #[test]
+    fn a_measured_step_comes_in_the_next_window_and_once_a_second() {
+        let mut w = TelemetryWindow::new(RefTime::from_nanos(0), TimeDelta::from_millis(10), 50.0)
+            .unwrap();
+        let mut windows = Vec::new();
+        for k in 0..400u64 {
+            let mut t = tick(k, 0.0);
+            // r steps to 1 at tick 0 and back to 0 at tick 200; y follows a first order.
+            t.r[0] = if k < 200 { 1.0 } else { 0.0 };
+            t.y[0] = if k < 200 {
+                1.0 - (-(k as f64) / 10.0).exp()
+            } else {
+                1.0
+            };
+            windows.extend(w.push(t, 0));
+        }
+        let with: Vec<usize> = windows
+            .iter()
+            .enumerate()
+            .filter(|(_, t)| !t.attributes.is_empty())
+            .map(|(i, _)| i)
+            .collect();
+        // Measured at tick 200 (window 100), repeated at the once-a-second windows after it.
+        assert_eq!(with, [100, 149, 199]);
+        let a = windows[100].attributes[0];
+        assert_eq!((a.output, a.step_k, a.target), (0, 0, 1.0));
+        assert!(a.rise_time_s > 0.25 && a.rise_time_s < 0.35, "{a:?}");
     }
 
     #[test]

@@ -230,8 +230,8 @@ impl NodesSection {
 
 impl NodesSection {
     /// The routes of the supervisor's codec (the web service): commands go to the controller,
-    /// whose acknowledgements and telemetry (and the actuator's telemetry) it takes, from
-    /// them only.
+    /// whose acknowledgements and telemetry it takes, and the actuator's telemetry, from them
+    /// only.
     pub fn supervisor_routes(&self, config: CodecConfig) -> CodecConfig {
         let controller = self.node(Role::Controller).id;
         config
@@ -239,6 +239,10 @@ impl NodesSection {
             .accepting(MessageKind::CommandAck, controller)
             .accepting(MessageKind::Telemetry, controller)
             .accepting(MessageKind::Telemetry, self.node(Role::Actuator).id)
+            .accepting(
+                MessageKind::ActuatorTelemetry,
+                self.node(Role::Actuator).id,
+            )
     }
 }
 

@@ -35,6 +35,9 @@ fn telemetry_vector() -> Telemetry {
             sync_bound_ns: Some(7_000),
         },
         dropped: 0,
+        parameters: None,
+        supervision: None,
+        attributes: Vec::new(),
     }
 }
 

@@ -360,6 +360,26 @@ impl Codec {
         self.encode_to(message, destination, now, buf)
     }
 
+    /// [`Codec::encode`] of a telemetry window (either kind): a window too large for one
+    /// datagram (many outputs) loses its earliest points until it fits, its last tick always
+    /// staying, then its attributes and parameters ([`Message::shrink_window`]). Returns the
+    /// packet's length in `buf`; the error when nothing more can go, or for any other
+    /// failure.
+    pub fn encode_window(
+        &mut self,
+        message: &mut Message,
+        now: RefTime,
+        buf: &mut [u8],
+    ) -> Result<usize, EncodeError> {
+        loop {
+            match self.encode(message, now, buf) {
+                Ok(packet) => return Ok(packet.len()),
+                Err(EncodeError::Oversize { .. }) if message.shrink_window() => {}
+                Err(error) => return Err(error),
+            }
+        }
+    }
+
     /// [`Codec::encode`] to an explicit destination (a supervisor's run control to each node, a
     /// clock server's reply to the client that asked).
     pub fn encode_to<'b>(

@@ -31,11 +31,13 @@ pub enum MessageKind {
     CommandAck = 0x22,
     /// [`crate::messages::Telemetry`], a node to the web service (its monitor).
     Telemetry = 0x30,
+    /// [`crate::messages::ActuatorTelemetry`], the actuator to the web service.
+    ActuatorTelemetry = 0x32,
 }
 
 impl MessageKind {
     /// Every kind, in wire order.
-    pub const ALL: [MessageKind; 9] = [
+    pub const ALL: [MessageKind; 10] = [
         MessageKind::SensorSample,
         MessageKind::ControlSequence,
         MessageKind::ActuatorReport,
@@ -45,6 +47,7 @@ impl MessageKind {
         MessageKind::Command,
         MessageKind::CommandAck,
         MessageKind::Telemetry,
+        MessageKind::ActuatorTelemetry,
     ];
 
     /// The kind byte.
@@ -64,6 +67,7 @@ impl MessageKind {
             MessageKind::Command => "command",
             MessageKind::CommandAck => "command-ack",
             MessageKind::Telemetry => "telemetry",
+            MessageKind::ActuatorTelemetry => "actuator-telemetry",
         }
     }
 

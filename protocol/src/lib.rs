@@ -31,6 +31,7 @@
 pub mod auth;
 mod codec;
 mod counters;
+pub mod decimation;
 pub mod duration_text;
 mod error;
 pub mod frequency_text;
@@ -50,8 +51,9 @@ pub use codec::{
 pub use counters::DropCounters;
 pub use error::{DecodeError, EncodeError};
 pub use messages::{
-    ActuatorCounters, ActuatorReport, AppliedSource, ClockReply, ClockRequest, Command, CommandAck,
+    ActuatorCounters, ActuatorPoint, ActuatorReport, ActuatorTelemetry, AppliedSource, ClockReply, ClockRequest, Command, CommandAck,
     CommandAction, CommandOutcome, ControlSequence, Message, NodeHealth, PlanView, RelayedReport,
     RunControl, SensorSample, Telemetry, TelemetryPoint,
 };
+pub use messages::{LawParameter, OutputAttributes, SupervisionState};
 pub use seq::SeqNum;

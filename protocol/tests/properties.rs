@@ -151,8 +151,47 @@ fn telemetry() -> impl Strategy<Value = Message> {
         "[a-z-]{0,32}",
         prop::collection::vec(point, 1..=6),
         any::<(u64, u64, u64, u64, Option<u64>, u64)>(),
+        prop::option::of(prop::collection::vec(
+            ("[a-z\\[\\]0-9]{1,32}", finite())
+                .prop_map(|(name, value)| ncs_protocol::LawParameter { name, value }),
+            0..=8,
+        )),
+        prop::option::of(
+            (
+                prop::collection::vec(0u8..=2, 0..=4),
+                prop::collection::vec(finite(), 0..=4),
+                prop::collection::vec((finite(), finite(), finite()), 0..=4),
+                any::<(u64, u64, bool)>(),
+            )
+                .prop_map(|(mode, model, gains, c)| ncs_protocol::SupervisionState {
+                    mode,
+                    model,
+                    gains: gains.into_iter().map(|(a, b, c)| [a, b, c]).collect(),
+                    refused: c.0,
+                    fallbacks: c.1,
+                    latched: c.2,
+                }),
+        ),
+        prop::collection::vec(
+            (
+                any::<(u8, u64)>(),
+                (finite(), finite(), finite(), finite(), finite()),
+                prop::option::of(finite()),
+            )
+                .prop_map(|((output, step_k), v, peak)| ncs_protocol::OutputAttributes {
+                    output,
+                    step_k,
+                    target: v.0,
+                    rise_time_s: v.1,
+                    settling_time_s: v.2,
+                    overshoot: v.3,
+                    offset: v.4,
+                    peak_time_s: peak,
+                }),
+            0..=3,
+        ),
     )
-        .prop_map(|(epoch, law, points, c)| {
+        .prop_map(|(epoch, law, points, c, parameters, supervision, attributes)| {
             ncs_protocol::Telemetry {
                 epoch,
                 law,
@@ -165,6 +204,9 @@ fn telemetry() -> impl Strategy<Value = Message> {
                     sync_bound_ns: c.4,
                 },
                 dropped: c.5,
+                parameters,
+                supervision,
+                attributes,
             }
             .into()
         })
@@ -200,11 +242,61 @@ fn command_ack() -> impl Strategy<Value = Message> {
     })
 }
 
+fn actuator_telemetry() -> impl Strategy<Value = Message> {
+    let point = (
+        any::<u64>(),
+        ref_time(),
+        prop::collection::vec(finite(), 0..=MAX_INPUTS_PER_STEP),
+        prop_oneof![
+            Just(AppliedSource::FreshSlot),
+            Just(AppliedSource::Hold),
+            Just(AppliedSource::Fallback),
+            Just(AppliedSource::Safe)
+        ],
+        any::<(u32, u32)>(),
+    )
+        .prop_map(|(k, at, applied, source, b)| ncs_protocol::ActuatorPoint {
+            k,
+            at,
+            applied,
+            source,
+            buffer_depth: b.0,
+            steps_left: b.1,
+        });
+    (
+        ref_time(),
+        "[a-z-]{0,32}",
+        prop::collection::vec(point, 1..=6),
+        any::<(u64, u64, u64, u64, Option<i64>)>(),
+        any::<(u64, u64, Option<u64>, u64)>(),
+    )
+        .prop_map(|(epoch, state, points, c, h)| {
+            ncs_protocol::ActuatorTelemetry {
+                epoch,
+                state,
+                points,
+                fallback_ticks: c.0,
+                hold_ticks: c.1,
+                underruns: c.2,
+                watchdog_trips: c.3,
+                watchdog_left: c.4.map(TimeDelta::from_nanos),
+                health: ncs_protocol::NodeHealth {
+                    lateness_p99_ns: h.0,
+                    deadline_misses: h.1,
+                    sync_bound_ns: h.2,
+                },
+                dropped: h.3,
+            }
+            .into()
+        })
+}
+
 fn message() -> impl Strategy<Value = Message> {
     prop_oneof![
         command(),
         command_ack(),
         telemetry(),
+        actuator_telemetry(),
         sensor_sample(),
         control_sequence(),
         actuator_report(),

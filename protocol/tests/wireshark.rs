@@ -68,6 +68,10 @@ fn t<T: ToString>(value: T) -> Want {
     Want::Text(value.to_string())
 }
 
+fn d(value: f64) -> Want {
+    Want::F64(value)
+}
+
 fn f64s(values: &[f64]) -> Vec<Want> {
     values.iter().map(|&v| Want::F64(v)).collect()
 }
@@ -402,7 +406,8 @@ fn ncs_fields(case: Case, envelope: &Envelope, message: &Message, tagged: bool) 
             let ks: Vec<Want> = m.points.iter().map(|p| t(p.k)).collect();
             let ats: Vec<Want> = m.points.iter().map(|p| t(p.at.as_nanos())).collect();
             let ys: Vec<Want> = m.points.iter().flat_map(|p| p.y.iter().map(t)).collect();
-            case.field(L, "ncsp.telemetry.epoch_offset", vec![t(offset(epoch))])
+            let case = case
+                .field(L, "ncsp.telemetry.epoch_offset", vec![t(offset(epoch))])
                 .field(L, "ncsp.telemetry.epoch", vec![t(epoch)])
                 .field(L, "ncsp.telemetry.law", vec![t(&m.law)])
                 .field(L, "ncsp.telemetry.points", vec![t(m.points.len())])
@@ -416,7 +421,161 @@ fn ncs_fields(case: Case, envelope: &Envelope, message: &Message, tagged: bool) 
                     "ncsp.telemetry.deadline_misses",
                     vec![t(m.health.deadline_misses)],
                 )
-                .field(L, "ncsp.telemetry.dropped", vec![t(m.dropped)])
+                .field(L, "ncsp.telemetry.dropped", vec![t(m.dropped)]);
+            let case = match &m.parameters {
+                Some(ps) => case
+                    .field(L, "ncsp.telemetry.parameters", vec![t(ps.len())])
+                    .field(
+                        L,
+                        "ncsp.telemetry.parameter.name",
+                        ps.iter().map(|p| t(&p.name)).collect(),
+                    )
+                    .field(
+                        L,
+                        "ncsp.telemetry.parameter.value",
+                        ps.iter().map(|p| d(p.value)).collect(),
+                    ),
+                None => case.absent(L, &["ncsp.telemetry.parameters"]),
+            };
+            let case = match &m.supervision {
+                Some(s) => case
+                    .field(
+                        L,
+                        "ncsp.telemetry.supervision.mode",
+                        s.mode.iter().map(t).collect(),
+                    )
+                    .field(L, "ncsp.telemetry.supervision.model", f64s(&s.model))
+                    .field(
+                        L,
+                        "ncsp.telemetry.supervision.gain",
+                        f64s(s.gains.as_flattened()),
+                    )
+                    .field(L, "ncsp.telemetry.supervision.refused", vec![t(s.refused)])
+                    .field(
+                        L,
+                        "ncsp.telemetry.supervision.fallbacks",
+                        vec![t(s.fallbacks)],
+                    )
+                    .field(
+                        L,
+                        "ncsp.telemetry.supervision.latched",
+                        vec![t(u8::from(s.latched))],
+                    ),
+                None => case.absent(L, &["ncsp.telemetry.supervision.refused"]),
+            };
+            if m.attributes.is_empty() {
+                case.absent(L, &["ncsp.telemetry.attributes.output"])
+            } else {
+                case.field(
+                    L,
+                    "ncsp.telemetry.attributes.output",
+                    m.attributes.iter().map(|a| t(a.output)).collect(),
+                )
+                .field(
+                    L,
+                    "ncsp.telemetry.attributes.step_k",
+                    m.attributes.iter().map(|a| t(a.step_k)).collect(),
+                )
+                .field(
+                    L,
+                    "ncsp.telemetry.attributes.value",
+                    m.attributes
+                        .iter()
+                        .flat_map(|a| {
+                            [
+                                a.target,
+                                a.rise_time_s,
+                                a.settling_time_s,
+                                a.overshoot,
+                                a.offset,
+                            ]
+                        })
+                        .map(d)
+                        .collect(),
+                )
+                .field(
+                    L,
+                    "ncsp.telemetry.attributes.peak_time",
+                    m.attributes
+                        .iter()
+                        .filter_map(|a| a.peak_time_s)
+                        .map(d)
+                        .collect(),
+                )
+            }
+        }
+        Message::ActuatorTelemetry(m) => {
+            let epoch = m.epoch.as_nanos();
+            let case = case
+                .field(
+                    L,
+                    "ncsp.actuator_telemetry.epoch_offset",
+                    vec![t(offset(epoch))],
+                )
+                .field(L, "ncsp.actuator_telemetry.epoch", vec![t(epoch)])
+                .field(L, "ncsp.actuator_telemetry.state", vec![t(&m.state)])
+                .field(L, "ncsp.actuator_telemetry.points", vec![t(m.points.len())])
+                .field(
+                    L,
+                    "ncsp.actuator_telemetry.point.k",
+                    m.points.iter().map(|p| t(p.k)).collect(),
+                )
+                .field(
+                    L,
+                    "ncsp.actuator_telemetry.point.at",
+                    m.points.iter().map(|p| t(p.at.as_nanos())).collect(),
+                )
+                .field(
+                    L,
+                    "ncsp.actuator_telemetry.point.applied",
+                    m.points.iter().flat_map(|p| p.applied.iter().map(|v| d(*v))).collect(),
+                )
+                .field(
+                    L,
+                    "ncsp.actuator_telemetry.point.source",
+                    m.points.iter().map(|p| t(p.source as u8)).collect(),
+                )
+                .field(
+                    L,
+                    "ncsp.actuator_telemetry.point.buffer_depth",
+                    m.points.iter().map(|p| t(p.buffer_depth)).collect(),
+                )
+                .field(
+                    L,
+                    "ncsp.actuator_telemetry.point.steps_left",
+                    m.points.iter().map(|p| t(p.steps_left)).collect(),
+                )
+                .field(
+                    L,
+                    "ncsp.actuator_telemetry.fallback_ticks",
+                    vec![t(m.fallback_ticks)],
+                )
+                .field(L, "ncsp.actuator_telemetry.hold_ticks", vec![t(m.hold_ticks)])
+                .field(L, "ncsp.actuator_telemetry.underruns", vec![t(m.underruns)])
+                .field(
+                    L,
+                    "ncsp.actuator_telemetry.watchdog_trips",
+                    vec![t(m.watchdog_trips)],
+                )
+                .field(
+                    L,
+                    "ncsp.actuator_telemetry.lateness_p99",
+                    vec![t(m.health.lateness_p99_ns)],
+                )
+                .field(
+                    L,
+                    "ncsp.actuator_telemetry.deadline_misses",
+                    vec![t(m.health.deadline_misses)],
+                )
+                .field(L, "ncsp.actuator_telemetry.dropped", vec![t(m.dropped)]);
+            match m.watchdog_left {
+                Some(left) => case.field(
+                    L,
+                    "ncsp.actuator_telemetry.watchdog_left",
+                    vec![t(left.as_nanos())],
+                ),
+                None => case.absent(L, &["ncsp.actuator_telemetry.watchdog_left"]),
+            }
         }
     }
 }
@@ -749,6 +908,113 @@ fn ncs_cases() -> Vec<Case> {
                 sync_bound_ns: Some(7_000),
             },
             dropped: 2,
+            parameters: None,
+            supervision: None,
+            attributes: Vec::new(),
+        }
+        .into(),
+        Some(&KEY),
+    ));
+    // The servo's window: its parameters, supervision and attributes.
+    cases.push(ncs_case(
+        "telemetry of the law's state",
+        envelope(3, SUPERVISOR, 10, H),
+        ncs_protocol::Telemetry {
+            epoch: RefTime::from_nanos(H - 5_000_000_000),
+            law: "servo".into(),
+            points: vec![ncs_protocol::TelemetryPoint {
+                k: 500,
+                at: RefTime::from_nanos(H),
+                y: vec![10.5],
+                r: vec![10.0],
+                u: vec![0.5],
+                tau_sc: None,
+                tau_ca: None,
+            }],
+            samples_lost: 0,
+            plans_lost: 0,
+            health: ncs_protocol::NodeHealth::default(),
+            dropped: 0,
+            parameters: Some(vec![
+                ncs_protocol::LawParameter {
+                    name: "kp".into(),
+                    value: 2.5,
+                },
+                ncs_protocol::LawParameter {
+                    name: "ki".into(),
+                    value: -0.125,
+                },
+            ]),
+            supervision: Some(ncs_protocol::SupervisionState {
+                mode: vec![2],
+                model: vec![9.75],
+                gains: vec![[2.5, -0.125, 0.0]],
+                refused: 300,
+                fallbacks: 1,
+                latched: true,
+            }),
+            attributes: vec![
+                ncs_protocol::OutputAttributes {
+                    output: 0,
+                    step_k: 400,
+                    target: 10.0,
+                    rise_time_s: 0.35,
+                    settling_time_s: 1.25,
+                    overshoot: 0.0625,
+                    offset: -0.001,
+                    peak_time_s: Some(0.5),
+                },
+                ncs_protocol::OutputAttributes {
+                    output: 1,
+                    step_k: 401,
+                    target: -1.0,
+                    rise_time_s: 0.5,
+                    settling_time_s: 0.0,
+                    overshoot: 0.0,
+                    offset: 0.0,
+                    peak_time_s: None,
+                },
+            ],
+        }
+        .into(),
+        Some(&KEY),
+    ));
+    // The actuator's telemetry to the supervisor.
+    cases.push(ncs_case(
+        "actuator telemetry",
+        envelope(4, SUPERVISOR, 11, H),
+        ncs_protocol::ActuatorTelemetry {
+            epoch: RefTime::from_nanos(H - 5_000_000_000),
+            state: "safe-watchdog".into(),
+            points: vec![
+                ncs_protocol::ActuatorPoint {
+                    k: 499,
+                    at: RefTime::from_nanos(H - 10_000_000),
+                    applied: vec![0.5, -1.5],
+                    source: AppliedSource::Fallback,
+                    buffer_depth: 0,
+                    steps_left: 0,
+                },
+                ncs_protocol::ActuatorPoint {
+                    k: 500,
+                    at: RefTime::from_nanos(H),
+                    applied: vec![0.0, 0.0],
+                    source: AppliedSource::Safe,
+                    buffer_depth: 300,
+                    steps_left: 2,
+                },
+            ],
+            fallback_ticks: 12,
+            hold_ticks: 1,
+            underruns: 13,
+            watchdog_trips: 1,
+            watchdog_left: Some(TimeDelta::from_millis(-20)),
+            health: ncs_protocol::NodeHealth {
+                lateness_p99_ns: 520_000,
+                deadline_misses: 3,
+                sync_bound_ns: None,
+            },
+            dropped: 0,
         }
         .into(),
         Some(&KEY),

@@ -22,6 +22,8 @@
 //!   and real-time set-up every daemon uses;
 //! - [`run_control`]: run control as the supervisor sends it (`ncs start`, `ncs send`);
 //! - [`stdout`]: what the commands print, without a panic when the pipe is closed;
+//! - [`telemetry`]: the live telemetry thread the controller and the actuator share (a bounded
+//!   queue from the tick, the node's window, a codec and a non-blocking socket of its own);
 //! - [`node_setup`] and [`exit`]: from the experiment file to a daemon's configuration, and the
 //!   one `main` ([`daemon_main`]) with the exit codes (0, 1, 64, 78).
 //!
@@ -51,6 +53,7 @@ pub mod sensor;
 pub mod signal;
 pub mod stats;
 pub mod stdout;
+pub mod telemetry;
 pub mod time_base;
 pub mod trace_file;
 

@@ -57,6 +57,36 @@ pub struct NodeSetup {
 }
 
 impl NodeSetup {
+    /// Where this node sends live telemetry: `to` (a `--telemetry` flag), else `[nodes]
+    /// telemetry`, else nowhere (`None`); at `rate_hz` (`--telemetry-rate`), else `[nodes]
+    /// telemetry-rate`, else [`crate::telemetry::DEFAULT_RATE_HZ`]. A bad address or rate is
+    /// a configuration failure naming the key and the value.
+    pub fn telemetry(
+        &self,
+        to: Option<SocketAddr>,
+        rate_hz: Option<f64>,
+    ) -> Result<Option<crate::telemetry::TelemetryTarget>, Failure> {
+        let to = match (to, &self.exp.nodes.telemetry) {
+            (Some(to), _) => to,
+            (None, Some(text)) => text.parse::<SocketAddr>().map_err(|e| {
+                Failure::config(format!(
+                    "{}: [nodes] telemetry = {text:?}: expected IP:PORT ({e})",
+                    self.args.config.display()
+                ))
+            })?,
+            (None, None) => return Ok(None),
+        };
+        let rate_hz = rate_hz
+            .or(self.exp.nodes.telemetry_rate)
+            .unwrap_or(crate::telemetry::DEFAULT_RATE_HZ);
+        if !(rate_hz > 0.0 && rate_hz.is_finite()) {
+            return Err(Failure::config(format!(
+                "--telemetry-rate {rate_hz}Hz: expected a frequency more than 0Hz"
+            )));
+        }
+        Ok(Some(crate::telemetry::TelemetryTarget { to, rate_hz }))
+    }
+
     /// Loads the experiment file and the key for the node `role`.
     pub fn load(role: Role, args: &NodeArgs) -> Result<Self, Failure> {
         let exp = load_experiment(&args.config)?;

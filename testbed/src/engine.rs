@@ -63,7 +63,7 @@ use std::path::{Path, PathBuf};
 use actuator_node::Command;
 use ncs_experiment::{Experiment, Role};
 use ncs_protocol::time::{RefTime, TimeDelta};
-use ncs_protocol::{Key, Telemetry};
+use ncs_protocol::{ActuatorTelemetry, Key, Telemetry};
 use ncs_runtime::process::{Outcome, RealtimeReport, RealtimeRequest};
 use ncs_runtime::ticker::{LatenessHistogram, LatenessSummary, TickerStats};
 use ncs_shell::trace_file::{IncompleteTrace, TraceFile};
@@ -273,8 +273,9 @@ pub struct Options {
     /// The pre-shared key of `[nodes] key-file` (the caller loads it, relative to the
     /// experiment file): every packet is then tagged and checked, as between the daemons.
     pub key: Option<Key>,
-    /// The controller's live telemetry windows at this rate (windows per second, at most the
-    /// tick rate), for [`Simulation::poll_telemetry`]; none: no windows. They change nothing
+    /// The controller's and the actuator's live telemetry windows at this rate (windows per
+    /// second, at most the tick rate), for [`Simulation::poll_telemetry`] and
+    /// [`Simulation::poll_actuator_telemetry`]; none: no windows. They change nothing
     /// in the run directory.
     pub telemetry_rate_hz: Option<f64>,
 }
@@ -396,6 +397,13 @@ impl Simulation {
         self.engine.controller.telemetry.as_mut()?.poll()
     }
 
+    /// The oldest actuator telemetry window not taken yet (with
+    /// [`Options::telemetry_rate_hz`]): the [`ActuatorTelemetry`] message the actuator daemon
+    /// would have sent.
+    pub fn poll_actuator_telemetry(&mut self) -> Option<ActuatorTelemetry> {
+        self.engine.actuator.telemetry.as_mut()?.poll()
+    }
+
     /// Runs what remains, then ends the run as [`run_with`] does: the actuator's stop, the
     /// traces flushed, the stats and `testbed-stats.json` written.
     pub fn finish(mut self) -> Result<RunSummary, EngineError> {
@@ -458,8 +466,14 @@ impl Engine {
             epoch,
             telemetry_rate_hz,
         )?;
-        let actuator =
-            ActuatorShell::new(exp, out_dir, codec_config(Role::Actuator), inputs, epoch)?;
+        let actuator = ActuatorShell::new(
+            exp,
+            out_dir,
+            codec_config(Role::Actuator),
+            inputs,
+            epoch,
+            telemetry_rate_hz,
+        )?;
 
         let uplink = NetPath::new("uplink", &exp.network.uplink, seed, epoch)?;
         let downlink = NetPath::new("downlink", &exp.network.downlink, seed, epoch)?;

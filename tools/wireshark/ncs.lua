@@ -54,6 +54,7 @@ local KIND_NAMES = {
     [0x21] = "Command",
     [0x22] = "CommandAck",
     [0x30] = "Telemetry",
+    [0x32] = "ActuatorTelemetry",
 }
 -- ncs_protocol::node_id
 local NODE_NAMES = { [0] = "clock server", [0xFFFE] = "supervisor", [0xFFFF] = "probe" }
@@ -165,6 +166,39 @@ local F = {
     tm_deadline_misses = ProtoField.uint64("ncsp.telemetry.deadline_misses", "Deadline misses", base.DEC),
     tm_sync_bound = ProtoField.uint64("ncsp.telemetry.sync_bound", "Clock-sync bound (ns)", base.DEC),
     tm_dropped = ProtoField.uint64("ncsp.telemetry.dropped", "Windows dropped by the sender", base.DEC),
+    tm_params = ProtoField.uint64("ncsp.telemetry.parameters", "Law parameters", base.DEC),
+    tm_param_name = ProtoField.string("ncsp.telemetry.parameter.name", "Parameter"),
+    tm_param_value = ProtoField.double("ncsp.telemetry.parameter.value", "Value"),
+    tm_sup_mode = ProtoField.uint8("ncsp.telemetry.supervision.mode", "Supervisory mode", base.DEC),
+    tm_sup_model = ProtoField.double("ncsp.telemetry.supervision.model", "Reference model y_m"),
+    tm_sup_gain = ProtoField.double("ncsp.telemetry.supervision.gain", "Gain (K_P, K_I, K_D)"),
+    tm_sup_refused = ProtoField.uint64("ncsp.telemetry.supervision.refused", "Safety refusals", base.DEC),
+    tm_sup_fallbacks = ProtoField.uint64("ncsp.telemetry.supervision.fallbacks", "Safety fallbacks", base.DEC),
+    tm_sup_latched = ProtoField.uint8("ncsp.telemetry.supervision.latched", "Fallback latched", base.DEC),
+    tm_attr_output = ProtoField.uint8("ncsp.telemetry.attributes.output", "Attributes of output", base.DEC),
+    tm_attr_step_k = ProtoField.uint64("ncsp.telemetry.attributes.step_k", "Step at tick", base.DEC),
+    tm_attr_value = ProtoField.double("ncsp.telemetry.attributes.value", "Target, rise, settling, overshoot, offset"),
+    tm_attr_peak = ProtoField.double("ncsp.telemetry.attributes.peak_time", "Peak time (s)"),
+    -- ActuatorTelemetry
+    at_epoch_offset = ProtoField.int64("ncsp.actuator_telemetry.epoch_offset", "Epoch, offset from send time (ns)", base.DEC),
+    at_epoch = ProtoField.int64("ncsp.actuator_telemetry.epoch", "Epoch, step 0 (reference, ns)", base.DEC),
+    at_state = ProtoField.string("ncsp.actuator_telemetry.state", "State"),
+    at_points = ProtoField.uint64("ncsp.actuator_telemetry.points", "Points", base.DEC),
+    at_point_k = ProtoField.uint64("ncsp.actuator_telemetry.point.k", "Step k", base.DEC),
+    at_point_at = ProtoField.int64("ncsp.actuator_telemetry.point.at", "At (reference, ns)", base.DEC),
+    at_applied = ProtoField.double("ncsp.actuator_telemetry.point.applied", "Applied"),
+    at_source = ProtoField.uint32("ncsp.actuator_telemetry.point.source", "Source", base.DEC, SOURCE_NAMES),
+    at_buffer_depth = ProtoField.uint32("ncsp.actuator_telemetry.point.buffer_depth", "Buffer depth", base.DEC),
+    at_steps_left = ProtoField.uint32("ncsp.actuator_telemetry.point.steps_left", "Steps left", base.DEC),
+    at_fallback_ticks = ProtoField.uint64("ncsp.actuator_telemetry.fallback_ticks", "Fallback ticks", base.DEC),
+    at_hold_ticks = ProtoField.uint64("ncsp.actuator_telemetry.hold_ticks", "Hold ticks", base.DEC),
+    at_underruns = ProtoField.uint64("ncsp.actuator_telemetry.underruns", "Underruns", base.DEC),
+    at_watchdog_trips = ProtoField.uint64("ncsp.actuator_telemetry.watchdog_trips", "Watchdog trips", base.DEC),
+    at_watchdog_left = ProtoField.int64("ncsp.actuator_telemetry.watchdog_left", "Watchdog time left (ns)", base.DEC),
+    at_lateness_p99 = ProtoField.uint64("ncsp.actuator_telemetry.lateness_p99", "Lateness p99, last second (ns)", base.DEC),
+    at_deadline_misses = ProtoField.uint64("ncsp.actuator_telemetry.deadline_misses", "Deadline misses", base.DEC),
+    at_sync_bound = ProtoField.uint64("ncsp.actuator_telemetry.sync_bound", "Clock-sync bound (ns)", base.DEC),
+    at_dropped = ProtoField.uint64("ncsp.actuator_telemetry.dropped", "Telemetry dropped by the sender", base.DEC),
 }
 
 local E = {
@@ -645,6 +679,9 @@ local function valid_utf8(s)
     return true
 end
 
+-- The law's state and the attributes after a Telemetry's counts (defined below add_str).
+local telemetry_state
+
 local function body_telemetry(c, tree, header_time)
     local off, offr = c:zigzag("epoch_offset_ns")
     tree:add(F.tm_epoch_offset, offr, off)
@@ -720,6 +757,7 @@ local function body_telemetry(c, tree, header_time)
     end
     local dr_v, drr = c:varint("dropped", 64)
     tree:add(F.tm_dropped, drr, dr_v)
+    telemetry_state(c, tree)
     return string.format("law %s, %d points, lost %s/%s", law, count, tostring(sl), tostring(pl))
 end
 
@@ -746,6 +784,120 @@ local function add_str(c, tree, field, pf, max)
     local shown = raw:gsub("[\128-\255]", function(ch) return string.format("\\x%02x", ch:byte()) end)
     tree:add(pf, range, shown)
     c:invalid(field, start)
+end
+
+telemetry_state = function(c, tree)
+    local has_params, _ = c:option("parameters")
+    if has_params then
+        local n, nr = c:varint("parameters", 64)
+        if n > UInt64(32) then
+            fail(c.state, string.format("field parameters has %s elements, at most 32 allowed", tostring(n)), nr)
+        end
+        tree:add(F.tm_params, nr, n)
+        for _ = 1, n:tonumber() do
+            add_str(c, tree, "parameter.name", F.tm_param_name, 32)
+            add_f64_values(c, tree, "parameter.value", F.tm_param_value, 1, 0, "values")
+        end
+    end
+    local has_sup, _ = c:option("supervision")
+    if has_sup then
+        local n, nr = c:varint("supervision.mode", 64)
+        if n > UInt64(16) then
+            fail(c.state, string.format("field supervision.mode has %s elements, at most 16 allowed", tostring(n)), nr)
+        end
+        for _ = 1, n:tonumber() do
+            local m, mr = c:u8("supervision.mode")
+            tree:add(F.tm_sup_mode, mr, m)
+        end
+        local mc = c:f64_len("supervision.model", 16)
+        add_f64_values(c, tree, "supervision.model", F.tm_sup_model, mc, 0, "values")
+        local gn, gnr = c:varint("supervision.gains", 64)
+        if gn > UInt64(16) then
+            fail(c.state, string.format("field supervision.gains has %s elements, at most 16 allowed", tostring(gn)), gnr)
+        end
+        for i = 0, gn:tonumber() - 1 do
+            add_f64_values(c, tree, "supervision.gains", F.tm_sup_gain, 3, i, "gains")
+        end
+        local rf, rfr = c:varint("supervision.refused", 64)
+        tree:add(F.tm_sup_refused, rfr, rf)
+        local fb, fbr = c:varint("supervision.fallbacks", 64)
+        tree:add(F.tm_sup_fallbacks, fbr, fb)
+        local latched, lr = c:bool("supervision.latched")
+        tree:add(F.tm_sup_latched, lr, latched and 1 or 0)
+    end
+    local an, anr = c:varint("attributes", 64)
+    if an > UInt64(16) then
+        fail(c.state, string.format("field attributes has %s elements, at most 16 allowed", tostring(an)), anr)
+    end
+    for _ = 1, an:tonumber() do
+        local o, orange = c:u8("attributes.output")
+        local sub = tree:add(F.tm_attr_output, orange, o)
+        local k, kr = c:varint("attributes.step_k", 64)
+        sub:add(F.tm_attr_step_k, kr, k)
+        add_f64_values(c, sub, "attributes", F.tm_attr_value, 5, 0, "attributes")
+        local has_peak, _ = c:option("attributes.peak_time_s")
+        if has_peak then
+            add_f64_values(c, sub, "attributes", F.tm_attr_peak, 1, 5, "attributes")
+        end
+    end
+end
+
+local function body_actuator_telemetry(c, tree, header_time)
+    local off, offr = c:zigzag("epoch_offset_ns")
+    tree:add(F.at_epoch_offset, offr, off)
+    local epoch = add_wrapping(header_time, off)
+    tree:add(F.at_epoch, offr, epoch):append_text(" (" .. fmt_ns(epoch) .. ")"):set_generated()
+    local state = add_str(c, tree, "state", F.at_state, 32)
+    local pn, pnr = c:varint("points", 64)
+    if pn > UInt64(16) then
+        fail(c.state, string.format("field points has %s elements, at most 16 allowed", tostring(pn)), pnr)
+    end
+    tree:add(F.at_points, pnr, pn)
+    local count = pn:tonumber()
+    if count == 0 then c:invalid("points", pnr:offset()) end
+    for _ = 1, count do
+        local k, kr = c:varint("point.k", 64)
+        local sub = tree:add(F.at_point_k, kr, k)
+        local aoff, ar = c:zigzag("point.at_offset_ns")
+        local at = add_wrapping(header_time, aoff)
+        sub:add(F.at_point_at, ar, at):append_text(" (" .. fmt_ns(at) .. ")")
+        local uc = c:f64_len("applied", 8)
+        local u = add_f64_values(c, sub, "applied", F.at_applied, uc, 0, "inputs")
+        local source_start = c.pos
+        local source, srcr = c:varint("source", 32)
+        sub:add(F.at_source, srcr, source:tonumber())
+        if source > UInt64(3) then c:invalid("source", source_start) end
+        local depth, dr = c:varint("buffer_depth", 32)
+        sub:add(F.at_buffer_depth, dr, depth:tonumber())
+        local left, lr = c:varint("steps_left", 32)
+        sub:add(F.at_steps_left, lr, left:tonumber())
+        sub:append_text(string.format(": applied=[%s] %s", f64_list_text(u), SOURCE_NAMES[source:tonumber()] or "?"))
+    end
+    local fb, fbr = c:varint("fallback_ticks", 64)
+    tree:add(F.at_fallback_ticks, fbr, fb)
+    local hold, hr = c:varint("hold_ticks", 64)
+    tree:add(F.at_hold_ticks, hr, hold)
+    local ur, urr = c:varint("underruns", 64)
+    tree:add(F.at_underruns, urr, ur)
+    local wt, wtr = c:varint("watchdog_trips", 64)
+    tree:add(F.at_watchdog_trips, wtr, wt)
+    local has_left, _ = c:option("watchdog_left_ns")
+    if has_left then
+        local v, vr = c:zigzag("watchdog_left_ns")
+        tree:add(F.at_watchdog_left, vr, v)
+    end
+    local p99, p99r = c:varint("lateness_p99_ns", 64)
+    tree:add(F.at_lateness_p99, p99r, p99)
+    local dm, dmr = c:varint("deadline_misses", 64)
+    tree:add(F.at_deadline_misses, dmr, dm)
+    local has_bound, _ = c:option("sync_bound_ns")
+    if has_bound then
+        local v, vr = c:varint("sync_bound_ns", 64)
+        tree:add(F.at_sync_bound, vr, v)
+    end
+    local dr_v, drr = c:varint("dropped", 64)
+    tree:add(F.at_dropped, drr, dr_v)
+    return string.format("%s, %d points, fallbacks %s, underruns %s", state, count, tostring(fb), tostring(ur))
 end
 
 local function body_command(c, tree)
@@ -815,6 +967,7 @@ local BODIES = {
     [0x21] = body_command,
     [0x22] = body_command_ack,
     [0x30] = body_telemetry,
+    [0x32] = body_actuator_telemetry,
 }
 
 ------------------------------------------------------------------------------ ncs envelope

@@ -14,7 +14,7 @@
 //! are decimated over windows of `1/HZ` by min/max (the last message of a window and those
 //! where each value reaches its minimum and maximum: `controller_node::telemetry::
 //! extreme_indices`), so peaks survive any rate. The law is sent when it changes and once a
-//! second.
+//! second; so are the law's parameters and the step attributes, by their senders.
 //!
 //! **Slow clients.** Every client reads the hub's broadcast channel at its own pace: the
 //! receiver never waits. A client that falls a channel's length behind loses those frames and
@@ -93,10 +93,103 @@ fn schema(index: usize) -> Value {
                 "sync_bound_us",
             ],
         ),
-        _ => (
+        5 => (
             "ncs.Law",
             json!({ "t_s": num, "law": { "type": "string" } }),
             vec!["t_s", "law"],
+        ),
+        6 => (
+            "ncs.LawParameters",
+            json!({
+                "t_s": num,
+                "law": { "type": "string" },
+                "parameters": {
+                    "type": "array",
+                    "items": {
+                        "type": "object",
+                        "properties": { "name": { "type": "string" }, "value": num },
+                        "required": ["name", "value"],
+                    },
+                },
+            }),
+            vec!["t_s", "law", "parameters"],
+        ),
+        7 => (
+            "ncs.Supervision",
+            json!({
+                "t_s": num,
+                "mode": { "type": "array", "items": int },
+                "y_m": nums,
+                "gains": { "type": "array", "items": nums },
+                "safety_refused": int,
+                "safety_fallbacks": int,
+                "safety_latched": { "type": "boolean" },
+            }),
+            vec![
+                "t_s",
+                "mode",
+                "y_m",
+                "gains",
+                "safety_refused",
+                "safety_fallbacks",
+                "safety_latched",
+            ],
+        ),
+        8 => (
+            "ncs.StepAttributes",
+            json!({
+                "t_s": num,
+                "outputs": {
+                    "type": "array",
+                    "items": {
+                        "type": "object",
+                        "properties": {
+                            "output": int,
+                            "step_k": int,
+                            "target": num,
+                            "rise_time_s": num,
+                            "settling_time_s": num,
+                            "overshoot": num,
+                            "offset": num,
+                            "peak_time_s": { "type": ["number", "null"] },
+                        },
+                        "required": [
+                            "output", "step_k", "target", "rise_time_s",
+                            "settling_time_s", "overshoot", "offset", "peak_time_s",
+                        ],
+                    },
+                },
+            }),
+            vec!["t_s", "outputs"],
+        ),
+        _ => (
+            "ncs.ActuatorState",
+            json!({
+                "t_s": num,
+                "state": { "type": "string" },
+                "u": nums,
+                "source": { "enum": ["fresh-slot", "hold", "fallback", "safe"] },
+                "buffer_depth": int,
+                "steps_left": int,
+                "fallback_ticks": int,
+                "hold_ticks": int,
+                "underruns": int,
+                "watchdog_trips": int,
+                "watchdog_left_ms": { "type": ["number", "null"] },
+            }),
+            vec![
+                "t_s",
+                "state",
+                "u",
+                "source",
+                "buffer_depth",
+                "steps_left",
+                "fallback_ticks",
+                "hold_ticks",
+                "underruns",
+                "watchdog_trips",
+                "watchdog_left_ms",
+            ],
         ),
     };
     json!({

@@ -33,6 +33,10 @@ pub struct LawInfo {
     pub name: &'static str,
     /// Its run-time parameters with their ranges.
     pub parameters: Vec<ParameterInfo>,
+    /// Every strategy the experiment's `[controller]` builds (a `set-law` may switch to
+    /// it), with its parameters' ranges: for the page to show the active law's after a
+    /// switch.
+    pub strategies: Vec<(&'static str, Vec<ParameterInfo>)>,
 }
 
 impl LawInfo {
@@ -42,9 +46,21 @@ impl LawInfo {
         let codec = CodecConfig::new(id, exp.run.effective_run_id());
         let node = ControllerNode::new(&exp.controller, codec, exp.run.period)
             .map_err(|e| format!("[controller]: {e}"))?;
+        let strategies = controller_node::command::STRATEGIES
+            .iter()
+            .filter_map(|&strategy| {
+                let mut config = exp.controller.clone();
+                config.strategy = strategy;
+                config.switch.clear();
+                config.control_mode = None;
+                let node = ControllerNode::new(&config, codec.clone(), exp.run.period).ok()?;
+                Some((node.law().name(), node.law().parameters()))
+            })
+            .collect();
         Ok(LawInfo {
             name: node.law().name(),
             parameters: node.law().parameters(),
+            strategies,
         })
     }
 

@@ -625,7 +625,14 @@ async fn status(State(app): State<Arc<App>>, headers: HeaderMap) -> ApiResult {
         .plant
         .law
         .as_ref()
-        .map(|law| json!({ "name": law.name, "parameters": law.parameters }));
+        .map(|law| {
+            let strategies: serde_json::Map<String, Value> = law
+                .strategies
+                .iter()
+                .map(|(name, parameters)| ((*name).to_string(), json!(parameters)))
+                .collect();
+            json!({ "name": law.name, "parameters": law.parameters, "strategies": strategies })
+        });
     let targets: Vec<String> = app
         .plant
         .link

@@ -1,4 +1,5 @@
-//! Live telemetry: the UDP receiver of the nodes' [`Telemetry`] windows and the hub that
+//! Live telemetry: the UDP receiver of the nodes' [`Telemetry`] and [`ActuatorTelemetry`]
+//! windows and the hub that
 //! hands them, as ready-made topic messages, to every WebSocket client ([`crate::foxglove`]).
 //!
 //! The receiver authenticates every datagram with the run's key exactly as a node does
@@ -20,20 +21,33 @@ use std::sync::{Arc, Mutex};
 
 use axum::body::Bytes;
 use ncs_protocol::time::RefTime;
-use ncs_protocol::{Codec, CodecConfig, DropCounters, Message, Telemetry};
+use ncs_protocol::{
+    ActuatorTelemetry, AppliedSource, Codec, CodecConfig, DropCounters, Message, Telemetry,
+};
 use serde::Serialize;
 use serde_json::json;
 use tokio::sync::broadcast;
 
 /// The topics, in channel-id order (channel id = index + 1).
-pub const TOPICS: [&str; 6] = [
+pub const TOPICS: [&str; 10] = [
     "/loop/tracking",
     "/loop/input",
     "/loop/delays",
     "/loop/losses",
     "/node/health",
     "/controller/law",
+    "/loop/law",
+    "/loop/supervision",
+    "/loop/attributes",
+    "/actuator/state",
 ];
+
+/// Channel indices of the topics this module fills by name.
+const HEALTH: usize = 4;
+const LAW_PARAMETERS: usize = 6;
+const SUPERVISION: usize = 7;
+const ATTRIBUTES: usize = 8;
+const ACTUATOR: usize = 9;
 
 /// Frames the broadcast channel keeps for a slow client (at 50 Hz, 5 s).
 const CHANNEL_FRAMES: usize = 256;
@@ -190,13 +204,18 @@ impl Framer {
                 return None;
             }
         };
-        let Message::Telemetry(telemetry) = received.message else {
-            counters.other_kinds += 1;
-            return None;
-        };
         let sender = received.header.sender;
         let newest = self.newest.get(&sender).copied();
-        let frame = self.frame(sender, &telemetry, newest, now);
+        let frame = match received.message {
+            Message::Telemetry(telemetry) => self.frame(sender, &telemetry, newest, now),
+            Message::ActuatorTelemetry(telemetry) => {
+                self.actuator_frame(sender, &telemetry, newest, now)
+            }
+            _ => {
+                counters.other_kinds += 1;
+                return None;
+            }
+        };
         match frame {
             Some((frame, last)) => {
                 self.newest.insert(sender, last);
@@ -283,6 +302,144 @@ impl Framer {
         let mut law = item(last.at, Vec::new(), json!({ "t_s": t_s, "law": t.law }));
         law.label = Some(Arc::from(t.law.as_str()));
         topics[5].push(law);
+        if let Some(parameters) = &t.parameters {
+            let list: Vec<serde_json::Value> = parameters
+                .iter()
+                .map(|p| json!({ "name": p.name, "value": p.value }))
+                .collect();
+            topics[LAW_PARAMETERS].push(item(
+                last.at,
+                parameters.iter().map(|p| p.value).collect(),
+                json!({ "t_s": t_s, "law": t.law, "parameters": list }),
+            ));
+        }
+        if let Some(s) = &t.supervision {
+            let mut channels = s.model.clone();
+            channels.extend([s.refused as f64, s.fallbacks as f64, f64::from(u8::from(s.latched))]);
+            topics[SUPERVISION].push(item(
+                last.at,
+                channels,
+                json!({
+                    "t_s": t_s,
+                    "mode": s.mode,
+                    "y_m": s.model,
+                    "gains": s.gains,
+                    "safety_refused": s.refused,
+                    "safety_fallbacks": s.fallbacks,
+                    "safety_latched": s.latched,
+                }),
+            ));
+        }
+        if !t.attributes.is_empty() {
+            let outputs: Vec<serde_json::Value> = t
+                .attributes
+                .iter()
+                .map(|a| {
+                    json!({
+                        "output": a.output,
+                        "step_k": a.step_k,
+                        "target": a.target,
+                        "rise_time_s": a.rise_time_s,
+                        "settling_time_s": a.settling_time_s,
+                        "overshoot": a.overshoot,
+                        "offset": a.offset,
+                        "peak_time_s": a.peak_time_s,
+                    })
+                })
+                .collect();
+            topics[ATTRIBUTES].push(item(
+                last.at,
+                t.attributes
+                    .iter()
+                    .flat_map(|a| [a.rise_time_s, a.settling_time_s, a.overshoot, a.offset])
+                    .collect(),
+                json!({ "t_s": t_s, "outputs": outputs }),
+            ));
+        }
+        Some((
+            Frame {
+                node,
+                topics,
+                received_ns: now.as_nanos(),
+            },
+            last.at,
+        ))
+    }
+
+    fn actuator_frame(
+        &self,
+        sender: u16,
+        t: &ActuatorTelemetry,
+        newest: Option<RefTime>,
+        now: RefTime,
+    ) -> Option<(Frame, RefTime)> {
+        let points: Vec<_> = t
+            .points
+            .iter()
+            .filter(|p| newest.is_none_or(|n| p.at > n))
+            .collect();
+        let last = points.last()?;
+        let node = self
+            .names
+            .get(&sender)
+            .cloned()
+            .unwrap_or_else(|| format!("node-{sender}"));
+        let seconds = |at: RefTime| (at.as_nanos() - t.epoch.as_nanos()) as f64 / 1e9;
+        let stamp = |at: RefTime| u64::try_from(at.as_nanos()).unwrap_or(0);
+        let mut topics: [Vec<Item>; TOPICS.len()] = Default::default();
+        let watchdog_left_ms = t.watchdog_left.map(|d| d.as_nanos() as f64 / 1e6);
+        for p in &points {
+            let (source, severity) = match p.source {
+                AppliedSource::FreshSlot => ("fresh-slot", 0.0),
+                AppliedSource::Hold => ("hold", 1.0),
+                AppliedSource::Fallback => ("fallback", 2.0),
+                AppliedSource::Safe => ("safe", 3.0),
+            };
+            let mut channels = p.applied.clone();
+            channels.extend([
+                severity,
+                f64::from(p.buffer_depth),
+                f64::from(p.steps_left),
+            ]);
+            topics[ACTUATOR].push(Item {
+                t_ns: stamp(p.at),
+                channels,
+                json: Bytes::from(
+                    json!({
+                        "t_s": seconds(p.at),
+                        "state": t.state,
+                        "u": p.applied,
+                        "source": source,
+                        "buffer_depth": p.buffer_depth,
+                        "steps_left": p.steps_left,
+                        "fallback_ticks": t.fallback_ticks,
+                        "hold_ticks": t.hold_ticks,
+                        "underruns": t.underruns,
+                        "watchdog_trips": t.watchdog_trips,
+                        "watchdog_left_ms": watchdog_left_ms,
+                    })
+                    .to_string(),
+                ),
+                label: None,
+            });
+        }
+        let h = t.health;
+        let p99_us = h.lateness_p99_ns as f64 / 1e3;
+        topics[HEALTH].push(Item {
+            t_ns: stamp(last.at),
+            channels: vec![p99_us, h.deadline_misses as f64],
+            json: Bytes::from(
+                json!({
+                    "t_s": seconds(last.at),
+                    "node": node,
+                    "lateness_p99_us": p99_us,
+                    "deadline_misses": h.deadline_misses,
+                    "sync_bound_us": h.sync_bound_ns.map(|b| b as f64 / 1e3),
+                })
+                .to_string(),
+            ),
+            label: None,
+        });
         Some((
             Frame {
                 node,

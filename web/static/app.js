@@ -15,6 +15,11 @@ const RETRY_MAX_MS = 10000;
 const SUBPROTOCOL = 'foxglove.websocket.v1';
 const TOPIC_TRACKING = '/loop/tracking';
 const TOPIC_INPUT = '/loop/input';
+const TOPIC_HEALTH = '/node/health';
+const TOPIC_LAW = '/loop/law';
+const TOPIC_SUPERVISION = '/loop/supervision';
+const TOPIC_ATTRIBUTES = '/loop/attributes';
+const TOPIC_ACTUATOR = '/actuator/state';
 // Okabe-Ito: told apart also by most colour-blind readers.
 const COLOURS = ['#0072b2', '#d55e00', '#009e73', '#cc79a7', '#e69f00', '#56b4e9', '#000000'];
 
@@ -258,6 +263,7 @@ function render(status) {
   }
 
   renderLaw(status.law, you.level);
+  liveState.setLaws(status.law);
   for (const notice of status.notices || []) say(noticeText(notice), 'notice');
 }
 
@@ -643,6 +649,112 @@ function frame() {
   requestAnimationFrame(frame);
 }
 
+// ---------------------------------------------------------------- live state (law, attributes, actuator)
+
+/// A number for a table: a few significant digits, '-' when absent.
+function fmt(v, digits = 4) {
+  return Number.isFinite(v) ? String(Number(v.toPrecision(digits))) : '-';
+}
+
+/// The live state panel, from its own telemetry topics; ranges from the service's status.
+const liveState = {
+  topics: [TOPIC_LAW, TOPIC_SUPERVISION, TOPIC_ATTRIBUTES, TOPIC_ACTUATOR, TOPIC_HEALTH],
+  laws: new Map(),     // strategy name -> [{name, min, max, integer}]
+  health: new Map(),   // node -> its last /node/health sample
+  lastLaw: null,
+  // The latest step attributes by output, as the page has shown them (for the browser tests).
+  attributes: [],
+
+  setLaws(law) {
+    this.laws.clear();
+    if (!law) return;
+    for (const [name, parameters] of Object.entries(law.strategies || {})) this.laws.set(name, parameters);
+    if (!this.laws.has(law.name)) this.laws.set(law.name, law.parameters || []);
+    if (this.lastLaw) this.onLaw(this.lastLaw);
+  },
+
+  onSample(topic, sample) {
+    $('live-state-status').textContent = '(live)';
+    if (topic === TOPIC_LAW) this.onLaw(sample);
+    else if (topic === TOPIC_SUPERVISION) this.onSupervision(sample);
+    else if (topic === TOPIC_ATTRIBUTES) this.onAttributes(sample);
+    else if (topic === TOPIC_ACTUATOR) this.onActuator(sample);
+    else if (topic === TOPIC_HEALTH) this.onHealth(sample);
+  },
+
+  onLaw(sample) {
+    this.lastLaw = sample;
+    $('live-law').textContent = 'Law: ' + sample.law;
+    const ranges = new Map((this.laws.get(sample.law) || []).map((p) => [p.name, p]));
+    const rows = (sample.parameters || []).map((p) => {
+      const tr = document.createElement('tr');
+      const range = ranges.get(p.name);
+      const cells = [p.name, fmt(p.value, 6),
+        range ? '[' + range.min + ', ' + range.max + ']' + (range.integer ? ' whole' : '') : 'unknown'];
+      for (const [i, text] of cells.entries()) {
+        const td = document.createElement('td');
+        if (i > 0) td.className = 'num';
+        td.textContent = text;
+        tr.append(td);
+      }
+      return tr;
+    });
+    const table = $('live-parameters');
+    table.tBodies[0].replaceChildren(...rows);
+    table.hidden = rows.length === 0;
+  },
+
+  onSupervision(s) {
+    const el = $('live-supervision');
+    const modes = ['ALL-OFF', 'MRFC', 'MRAFC'];
+    const mode = (s.mode || []).map((m) => modes[m] || String(m)).join(', ');
+    const ym = (s.y_m || []).map((v) => fmt(v)).join(', ');
+    const gains = (s.gains || []).map((g) => g.map((v) => fmt(v, 3)).join('/')).join('; ');
+    el.textContent = 'Supervision: mode ' + mode + '; reference model y_m ' + ym +
+      '; gains K_P/K_I/K_D ' + gains + '; safety: ' + s.safety_refused + ' refused, ' +
+      s.safety_fallbacks + ' fallbacks' + (s.safety_latched ? ', fallback latched' : '');
+    el.className = s.safety_latched ? 'latched' : '';
+  },
+
+  onAttributes(sample) {
+    this.attributes = sample.outputs || [];
+    const rows = this.attributes.map((a) => {
+      const tr = document.createElement('tr');
+      const cells = ['y[' + a.output + ']', String(a.step_k), fmt(a.target),
+        fmt(a.rise_time_s) + ' s', fmt(a.settling_time_s) + ' s', fmt(a.overshoot * 100, 3) + ' %',
+        fmt(a.offset * 100, 3) + ' %', a.peak_time_s === null ? '-' : fmt(a.peak_time_s) + ' s'];
+      for (const [i, text] of cells.entries()) {
+        const td = document.createElement('td');
+        if (i > 0) td.className = 'num';
+        td.textContent = text;
+        tr.append(td);
+      }
+      return tr;
+    });
+    const table = $('attributes');
+    table.tBodies[0].replaceChildren(...rows);
+    table.hidden = rows.length === 0;
+    $('attributes-empty').hidden = rows.length > 0;
+  },
+
+  onActuator(a) {
+    const el = $('actuator-state');
+    const u = (a.u || []).map((v) => fmt(v)).join(', ');
+    const watchdog = a.watchdog_left_ms === null ? 'not armed' : 'trips in ' + fmt(a.watchdog_left_ms, 3) + ' ms';
+    el.textContent = 'State ' + a.state + '; applied [' + u + '] from ' + a.source + '; buffer ' +
+      a.buffer_depth + ' steps, ' + a.steps_left + ' left; fallback ticks ' + a.fallback_ticks +
+      ', hold ticks ' + a.hold_ticks + ', underruns ' + a.underruns + '; watchdog ' + watchdog +
+      ' (' + a.watchdog_trips + ' trips)';
+    el.className = a.source === 'fallback' || a.source === 'safe' ? 'fallback' : '';
+  },
+
+  onHealth(h) {
+    this.health.set(h.node, h);
+    $('node-health').textContent = [...this.health.values()].map((n) => n.node + ': lateness p99 ' +
+      fmt(n.lateness_p99_us, 3) + ' µs, ' + n.deadline_misses + ' deadline misses').join('; ');
+  },
+};
+
 // ---------------------------------------------------------------- telemetry (Foxglove WebSocket)
 
 const telemetry = {
@@ -738,7 +850,8 @@ const telemetry = {
         for (const channel of message.channels || []) {
           this.channels.set(channel.id, channel);
           const taken = [...this.subscriptions.values()].some((s) => s.topic === channel.topic);
-          if ((channel.topic === TOPIC_TRACKING || channel.topic === TOPIC_INPUT) &&
+          const chart = channel.topic === TOPIC_TRACKING || channel.topic === TOPIC_INPUT;
+          if ((chart || liveState.topics.includes(channel.topic)) &&
               channel.encoding === 'json' && !taken) {
             const id = this.nextSubscription++;
             this.subscriptions.set(id, { topic: channel.topic, channel: channel.id });
@@ -748,8 +861,7 @@ const telemetry = {
         if (wanted.length) {
           ws.send(JSON.stringify({ op: 'subscribe', subscriptions: wanted }));
           this.retryMs = RETRY_MIN_MS;
-          this.show('no telemetry yet: subscribed to ' +
-            wanted.map((w) => this.subscriptions.get(w.id).topic).join(', '), false);
+          this.show('no telemetry yet: subscribed to ' + this.chartTopics().join(', '), false);
         }
         break;
       }
@@ -804,12 +916,18 @@ const telemetry = {
         inputs.ensure('u' + i, 'u[' + i + '] input', COLOURS[i % COLOURS.length], false);
         inputs.push('u' + i, t, v);
       });
+    } else {
+      liveState.onSample(subscription.topic, sample);
+      return;
     }
     this.lastSample = performance.now();
-    if (!this.live) {
-      const topics = [...new Set([...this.subscriptions.values()].map((s) => s.topic))];
-      this.show('live: ' + topics.join(', '), true);
-    }
+    if (!this.live) this.show('live: ' + this.chartTopics().join(', '), true);
+  },
+
+  /// The charts' topics subscribed to (the live state panel says its own).
+  chartTopics() {
+    const topics = [...new Set([...this.subscriptions.values()].map((s) => s.topic))];
+    return topics.filter((topic) => topic === TOPIC_TRACKING || topic === TOPIC_INPUT);
   },
 
   checkStale() {

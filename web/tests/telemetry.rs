@@ -13,7 +13,9 @@ use futures_util::{SinkExt, StreamExt};
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_protocol::wire::MessageKind;
 use ncs_protocol::{
-    BUFFER_LEN, Codec, CodecConfig, Key, Message, NodeHealth, Telemetry, TelemetryPoint, node_id,
+    ActuatorPoint, ActuatorTelemetry, AppliedSource, BUFFER_LEN, Codec, CodecConfig, Key,
+    LawParameter, Message, NodeHealth, OutputAttributes, SupervisionState, Telemetry,
+    TelemetryPoint, node_id,
 };
 use ncs_runtime::clock::now_local;
 use ncs_web::service::{PlantAccess, ServiceConfig};
@@ -26,6 +28,7 @@ use tokio_tungstenite::tungstenite::{Error as WsError, Message as WsMessage};
 
 const RUN: u32 = 0x5eb;
 const CONTROLLER: u16 = 3;
+const ACTUATOR: u16 = 4;
 
 type Ws =
     tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
@@ -52,8 +55,13 @@ async fn start(harness: &Harness) -> (SocketAddr, SocketAddr) {
     let udp = socket.local_addr().unwrap();
     let codec = CodecConfig::new(node_id::SUPERVISOR, RUN)
         .with_key(key())
-        .accepting(MessageKind::Telemetry, CONTROLLER);
-    let names = [(CONTROLLER, "controller".to_string())].into();
+        .accepting(MessageKind::Telemetry, CONTROLLER)
+        .accepting(MessageKind::ActuatorTelemetry, ACTUATOR);
+    let names = [
+        (CONTROLLER, "controller".to_string()),
+        (ACTUATOR, "actuator".to_string()),
+    ]
+    .into();
     tokio::spawn(ncs_web::telemetry::receive(
         socket,
         ReceiverConfig { codec, names },
@@ -184,6 +192,9 @@ fn window(epoch: RefTime, first_k: u64, at: impl Fn(u64) -> RefTime) -> Telemetr
             sync_bound_ns: Some(7_000),
         },
         dropped: 0,
+        parameters: None,
+        supervision: None,
+        attributes: Vec::new(),
     }
 }
 
@@ -266,6 +277,165 @@ async fn a_foxglove_client_gets_the_windows_in_order_with_their_own_time_stamps(
     sender.send_to(bytes, udp).unwrap();
     let quiet = tokio::time::timeout(Duration::from_millis(500), ws.next()).await;
     assert!(quiet.is_err(), "a message after unsubscribing: {quiet:?}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_laws_state_the_attributes_and_the_actuator_reach_their_channels() {
+    let harness = Harness::plain();
+    let (http, udp) = start(&harness).await;
+    let cookie = harness.login("gus").await;
+    let origin = format!("http://{http}");
+    let mut ws = connect(http, "", Some(&cookie), Some(&origin), true)
+        .await
+        .unwrap();
+    let topics = [
+        "/loop/law",
+        "/loop/supervision",
+        "/loop/attributes",
+        "/actuator/state",
+        "/node/health",
+    ];
+    let subs = handshake_and_subscribe(&mut ws, &topics).await;
+    tokio::time::sleep(Duration::from_millis(200)).await;
+
+    let sender = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let codec = |node, kind| {
+        Codec::new(
+            CodecConfig::new(node, RUN)
+                .with_key(key())
+                .sending(kind, node_id::SUPERVISOR),
+        )
+    };
+    let mut controller = codec(CONTROLLER, MessageKind::Telemetry);
+    let mut actuator = codec(ACTUATOR, MessageKind::ActuatorTelemetry);
+    let epoch = RefTime::from_nanos(now_ref().as_nanos() - 60_000_000_000);
+    let at = |k: u64| epoch + TimeDelta::from_millis(10 * k as i64);
+    let mut buf = [0u8; BUFFER_LEN];
+    // The servo's window: parameters, supervision, one output's step.
+    let mut servo = window(epoch, 100, at);
+    servo.law = "servo".into();
+    servo.parameters = Some(vec![LawParameter {
+        name: "kp".into(),
+        value: 2.5,
+    }]);
+    servo.supervision = Some(SupervisionState {
+        mode: vec![2, 0],
+        model: vec![9.5, -1.0],
+        gains: vec![[2.5, 0.5, 0.0], [1.0, 0.0, 0.0]],
+        refused: 3,
+        fallbacks: 1,
+        latched: true,
+    });
+    servo.attributes = vec![OutputAttributes {
+        output: 1,
+        step_k: 40,
+        target: -10.0,
+        rise_time_s: 0.35,
+        settling_time_s: 1.25,
+        overshoot: 0.0625,
+        offset: -0.001,
+        peak_time_s: None,
+    }];
+    let bytes = controller
+        .encode(&Message::Telemetry(servo), now_ref(), &mut buf)
+        .unwrap();
+    sender.send_to(bytes, udp).unwrap();
+    let point = |k: u64, source| ActuatorPoint {
+        k,
+        at: at(k),
+        applied: vec![0.25],
+        source,
+        buffer_depth: 9,
+        steps_left: 8,
+    };
+    let act = ActuatorTelemetry {
+        epoch,
+        state: "running".into(),
+        points: vec![
+            point(100, AppliedSource::Fallback),
+            point(101, AppliedSource::FreshSlot),
+        ],
+        fallback_ticks: 5,
+        hold_ticks: 2,
+        underruns: 7,
+        watchdog_trips: 0,
+        watchdog_left: Some(TimeDelta::from_millis(150)),
+        health: NodeHealth {
+            lateness_p99_ns: 33_000,
+            deadline_misses: 4,
+            sync_bound_ns: None,
+        },
+        dropped: 0,
+    };
+    let bytes = actuator
+        .encode(&Message::ActuatorTelemetry(act), now_ref(), &mut buf)
+        .unwrap();
+    sender.send_to(bytes, udp).unwrap();
+
+    let mut got: Vec<(String, u64, Value)> = Vec::new();
+    // One each of law, supervision, attributes; two actuator points; two health messages.
+    while got.len() < 7 {
+        let (id, t, payload) = next_data(&mut ws).await;
+        let topic = subs.iter().find(|(s, _)| *s == id).unwrap().1.clone();
+        let seconds = (t as i64 - epoch.as_nanos()) as f64 / 1e9;
+        assert!((payload["t_s"].as_f64().unwrap() - seconds).abs() < 1e-9);
+        got.push((topic, t, payload));
+    }
+    let one = |topic: &str| -> Vec<(u64, Value)> {
+        got.iter()
+            .filter(|(t, _, _)| t == topic)
+            .map(|(_, t, p)| (*t, p.clone()))
+            .collect()
+    };
+    let last = at(101).as_nanos() as u64;
+    let law = one("/loop/law");
+    assert_eq!(law.len(), 1);
+    assert_eq!(law[0].0, last, "the window's last tick");
+    assert_eq!(
+        law[0].1,
+        json!({ "t_s": 1.01, "law": "servo", "parameters": [{ "name": "kp", "value": 2.5 }] })
+    );
+    let sup = &one("/loop/supervision")[0].1;
+    assert_eq!(sup["mode"], json!([2, 0]));
+    assert_eq!(sup["y_m"], json!([9.5, -1.0]));
+    assert_eq!(sup["gains"][0], json!([2.5, 0.5, 0.0]));
+    assert_eq!(
+        (&sup["safety_refused"], &sup["safety_fallbacks"], &sup["safety_latched"]),
+        (&json!(3), &json!(1), &json!(true))
+    );
+    let attributes = &one("/loop/attributes")[0].1["outputs"][0];
+    assert_eq!(
+        *attributes,
+        json!({
+            "output": 1, "step_k": 40, "target": -10.0, "rise_time_s": 0.35,
+            "settling_time_s": 1.25, "overshoot": 0.0625, "offset": -0.001, "peak_time_s": null,
+        })
+    );
+    let states = one("/actuator/state");
+    let stamps: Vec<u64> = states.iter().map(|(t, _)| *t).collect();
+    assert_eq!(stamps, [at(100).as_nanos() as u64, last], "each point's own tick");
+    assert_eq!(states[0].1["source"], "fallback");
+    assert_eq!(states[1].1["source"], "fresh-slot");
+    assert_eq!(states[1].1["buffer_depth"], 9);
+    assert_eq!(states[1].1["steps_left"], 8);
+    assert_eq!(states[1].1["fallback_ticks"], 5);
+    assert_eq!(states[1].1["underruns"], 7);
+    assert_eq!(states[1].1["watchdog_left_ms"], 150.0);
+    assert_eq!(states[1].1["state"], "running");
+    let nodes: Vec<Value> = one("/node/health")
+        .into_iter()
+        .map(|(_, p)| p["node"].clone())
+        .collect();
+    assert!(nodes.contains(&json!("controller")) && nodes.contains(&json!("actuator")));
+    let actuator_health = one("/node/health")
+        .into_iter()
+        .find(|(_, p)| p["node"] == "actuator")
+        .unwrap()
+        .1;
+    assert_eq!(actuator_health["lateness_p99_us"], 33.0);
+    assert_eq!(actuator_health["deadline_misses"], 4);
+    let report = harness.get("/api/telemetry", &cookie).await.body;
+    assert_eq!(report["receiver"]["windows"], 2);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -4,7 +4,8 @@
 //! builds the daemon configuration from `[run]`, `[nodes]`, `[clock]` and `[actuator]`,
 //! prints `{"node":"actuator","listen":"IP:PORT"}` on stdout once its socket is bound,
 //! connects to the plant's virtual DAQ and runs [`ncs_shell::actuator`] until `Stop` or the
-//! run's duration. It writes `actuator-trace.csv`, `actuator-events.csv` (and, applying on
+//! run's duration, sending its live telemetry to `--telemetry` (else `[nodes] telemetry`)
+//! when one is given. It writes `actuator-trace.csv`, `actuator-events.csv` (and, applying on
 //! arrival, `actuator-arrivals.csv`) and `actuator-stats.json` into `--out`.
 #![forbid(unsafe_code)]
 
@@ -13,6 +14,7 @@ use std::process::ExitCode;
 use actuator_node::ReportTo;
 use clap::Parser;
 use ncs_experiment::Role;
+use ncs_protocol::frequency_text::parse_frequency;
 use ncs_protocol::time::TimeDelta;
 use ncs_shell::actuator::{ActuatorDaemon, ActuatorDaemonConfig};
 use ncs_shell::node_setup::{NodeArgs, NodeSetup, PlantSideArgs};
@@ -30,6 +32,14 @@ struct Cli {
     /// (default: `[nodes.sensor] address`).
     #[arg(long)]
     sensor: Option<std::net::SocketAddr>,
+    /// Send live telemetry (applied input, buffer, fallback, watchdog) to this address, the
+    /// web service's receiver (default: `[nodes] telemetry`; neither: no telemetry).
+    #[arg(long)]
+    telemetry: Option<std::net::SocketAddr>,
+    /// Telemetry windows per second, decimated min/max from the ticks, a frequency with its
+    /// unit such as `50Hz` (default: `[nodes] telemetry-rate`, else 50Hz).
+    #[arg(long, value_parser = parse_frequency)]
+    telemetry_rate: Option<f64>,
 }
 
 fn main() -> ExitCode {
@@ -48,10 +58,12 @@ fn run(cli: Cli) -> Result<(), Failure> {
         ReportTo::Sensor => setup.peer(Role::Sensor, cli.sensor, "--sensor")?,
     };
     let daq = setup.peer(Role::Plant, cli.addresses.daq, "--daq")?;
+    let telemetry = setup.telemetry(cli.telemetry, cli.telemetry_rate)?;
     let config = ActuatorDaemonConfig {
         actuator: setup.exp.actuator.clone(),
         controller,
         spin: TimeDelta::ZERO,
+        telemetry,
         run: setup.run_config(listen),
     };
     let daemon = ActuatorDaemon::bind(config, setup.time_base()?).map_err(Failure::context(

@@ -14,7 +14,7 @@ use clap::Parser;
 use ncs_experiment::Role;
 use ncs_protocol::frequency_text::parse_frequency;
 use ncs_protocol::time::TimeDelta;
-use ncs_shell::controller::{ControllerDaemon, ControllerDaemonConfig, TelemetryTarget, telemetry};
+use ncs_shell::controller::{ControllerDaemon, ControllerDaemonConfig};
 use ncs_shell::node_setup::{NodeArgs, NodeSetup};
 use ncs_shell::{Failure, daemon_main};
 
@@ -54,30 +54,12 @@ fn run(cli: Cli) -> Result<(), Failure> {
         .map_err(|e| Failure::config(format!("{}: {e}", cli.node.config.display())))?;
     let listen = setup.listen(cli.listen, "--listen")?;
     let actuator = setup.peer(Role::Actuator, cli.actuator, "--actuator")?;
-    let telemetry_to = match (cli.telemetry, &setup.exp.nodes.telemetry) {
-        (Some(to), _) => Some(to),
-        (None, Some(text)) => Some(text.parse::<SocketAddr>().map_err(|e| {
-            Failure::config(format!(
-                "{}: [nodes] telemetry = {text:?}: expected IP:PORT ({e})",
-                cli.node.config.display()
-            ))
-        })?),
-        (None, None) => None,
-    };
-    let rate_hz = cli
-        .telemetry_rate
-        .or(setup.exp.nodes.telemetry_rate)
-        .unwrap_or(telemetry::DEFAULT_RATE_HZ);
-    if !(rate_hz > 0.0 && rate_hz.is_finite()) {
-        return Err(Failure::config(format!(
-            "--telemetry-rate {rate_hz}Hz: expected a frequency more than 0Hz"
-        )));
-    }
+    let telemetry = setup.telemetry(cli.telemetry, cli.telemetry_rate)?;
     let config = ControllerDaemonConfig {
         controller,
         actuator,
         spin: TimeDelta::ZERO,
-        telemetry: telemetry_to.map(|to| TelemetryTarget { to, rate_hz }),
+        telemetry,
         run: setup.run_config(listen),
     };
     // The controller is not the reference node by default: its time base comes from the

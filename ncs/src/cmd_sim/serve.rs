@@ -3,10 +3,11 @@
 //!
 //! `ncs` starts the `ncs-web` binary (`serve --virtual-time --until-stdin-closes`, the run
 //! directory's `experiment.toml` for the run id, key, law and plant name, telemetry on a free
-//! loopback port) and sends it the controller's telemetry windows as the controller daemon
-//! does: each window of the testbed's controller ([`Simulation::poll_telemetry`], the daemon's
-//! own windowing core) as an authenticated `Telemetry` packet from the controller's node id to
-//! the supervisor's, over loopback UDP into the service's real receiver. So the page, `/ws`
+//! loopback port) and sends it the controller's and the actuator's telemetry windows as their
+//! daemons do: each window of the testbed's controller ([`Simulation::poll_telemetry`]) and
+//! actuator ([`Simulation::poll_actuator_telemetry`]), the daemons' own windowing cores, as an
+//! authenticated `Telemetry` or `ActuatorTelemetry` packet from that node's id to the
+//! supervisor's, over loopback UDP into the service's real receiver. So the page, `/ws`
 //! and the receiver are the very ones of a run of the daemons, and the `ncs` package, which
 //! also holds the daemons, takes on none of the web service's dependencies (SQLite, password
 //! hashing, the WebSocket stack).
@@ -33,7 +34,7 @@ use std::time::{Duration, Instant};
 use ncs_experiment::{Experiment, Role};
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_protocol::wire::MessageKind;
-use ncs_protocol::{BUFFER_LEN, Codec, EncodeError, Key, Message, Telemetry, node_id};
+use ncs_protocol::{BUFFER_LEN, Codec, Key, Message, node_id};
 use ncs_shell::exit_code::{EXIT_CONFIG, EXIT_OSERR, EXIT_UNAVAILABLE};
 use ncs_testbed::engine::{self, RunSummary, Simulation};
 
@@ -285,11 +286,13 @@ impl Drop for WebService {
     }
 }
 
-/// The controller's telemetry to the service: its codec (the controller's node id, the run's
-/// key, destination the supervisor's id) and a socket of its own.
+/// The nodes' telemetry to the service: a codec per sender (the controller's and the
+/// actuator's node ids, the run's key, destination the supervisor's id) and a socket of its
+/// own.
 struct TelemetryLink {
     socket: UdpSocket,
-    codec: Codec,
+    controller: Codec,
+    actuator: Codec,
     to: SocketAddr,
     buf: Vec<u8>,
     sent: u64,
@@ -298,13 +301,16 @@ struct TelemetryLink {
 
 impl TelemetryLink {
     fn new(exp: &Experiment, key: Option<&Key>, to: SocketAddr) -> std::io::Result<Self> {
-        let codec = Codec::new(
-            exp.codec_config(Role::Controller, key)
-                .sending(MessageKind::Telemetry, node_id::SUPERVISOR),
-        );
+        let codec = |role, kind| {
+            Codec::new(
+                exp.codec_config(role, key)
+                    .sending(kind, node_id::SUPERVISOR),
+            )
+        };
         Ok(TelemetryLink {
             socket: UdpSocket::bind(("127.0.0.1", 0))?,
-            codec,
+            controller: codec(Role::Controller, MessageKind::Telemetry),
+            actuator: codec(Role::Actuator, MessageKind::ActuatorTelemetry),
             to,
             buf: vec![0; BUFFER_LEN],
             sent: 0,
@@ -312,29 +318,20 @@ impl TelemetryLink {
         })
     }
 
-    /// Encodes and sends one window, stamped with this host's `CLOCK_MONOTONIC`; a window
-    /// too large for a datagram loses its earliest points (its last tick stays), as the
-    /// daemon's.
-    fn send(&mut self, mut telemetry: Telemetry) {
+    /// Encodes and sends one window of either node, stamped with this host's
+    /// `CLOCK_MONOTONIC`; a window too large for a datagram loses its earliest points (its
+    /// last tick stays), as the daemons' ([`Codec::encode_window`]).
+    fn send(&mut self, mut message: Message) {
         let now = RefTime::from_nanos(ncs_runtime::clock::now_local().as_nanos());
-        let len = loop {
-            let message = Message::Telemetry(telemetry);
-            match self.codec.encode(&message, now, &mut self.buf) {
-                Ok(packet) => break Some(packet.len()),
-                Err(EncodeError::Oversize { .. }) => {
-                    let Message::Telemetry(t) = message else {
-                        break None;
-                    };
-                    telemetry = t;
-                    if telemetry.points.len() <= 1 {
-                        break None;
-                    }
-                    telemetry.points.remove(0);
-                }
-                Err(error) => {
-                    tracing::warn!(%error, "Telemetry not encoded");
-                    break None;
-                }
+        let codec = match message.kind() {
+            MessageKind::ActuatorTelemetry => &mut self.actuator,
+            _ => &mut self.controller,
+        };
+        let len = match codec.encode_window(&mut message, now, &mut self.buf) {
+            Ok(len) => Some(len),
+            Err(error) => {
+                tracing::warn!(%error, kind = %message.kind(), "Telemetry not encoded");
+                None
             }
         };
         let sent = len.is_some_and(|len| self.socket.send_to(&self.buf[..len], self.to).is_ok());
@@ -434,7 +431,10 @@ pub(super) fn run(
         let until = epoch + TimeDelta::from_nanos(virtual_ns.min(i64::MAX as f64) as i64);
         let more = simulation.run_until(until);
         while let Some(window) = simulation.poll_telemetry() {
-            link.send(window);
+            link.send(Message::Telemetry(window));
+        }
+        while let Some(window) = simulation.poll_actuator_telemetry() {
+            link.send(Message::ActuatorTelemetry(window));
         }
         if !more {
             break;

@@ -29,7 +29,7 @@ pub enum AppliedSource {
 }
 
 impl AppliedSource {
-    const ALL: [AppliedSource; 4] = [
+    pub(crate) const ALL: [AppliedSource; 4] = [
         AppliedSource::FreshSlot,
         AppliedSource::Hold,
         AppliedSource::Fallback,

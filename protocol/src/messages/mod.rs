@@ -7,6 +7,7 @@
 //! exact: every message that encodes decodes to an equal message.
 
 mod actuator_report;
+mod actuator_telemetry;
 mod clock_reply;
 mod clock_request;
 mod command;
@@ -17,6 +18,7 @@ mod sensor_sample;
 mod telemetry;
 
 pub use actuator_report::{ActuatorCounters, ActuatorReport, AppliedSource};
+pub use actuator_telemetry::{ActuatorPoint, ActuatorTelemetry, MAX_STATE_LEN};
 pub use clock_reply::ClockReply;
 pub use clock_request::ClockRequest;
 pub use command::{
@@ -26,7 +28,10 @@ pub use command_ack::{CommandAck, CommandOutcome, MAX_REASON_LEN};
 pub use control_sequence::{ControlSequence, PlanView};
 pub use run_control::RunControl;
 pub use sensor_sample::{RelayedReport, SensorSample};
-pub use telemetry::{MAX_LAW_LEN, MAX_POINTS, NodeHealth, Telemetry, TelemetryPoint};
+pub use telemetry::{
+    LawParameter, MAX_LAW_LEN, MAX_LAW_PARAMETERS, MAX_POINTS, NodeHealth, OutputAttributes,
+    SupervisionState, Telemetry, TelemetryPoint,
+};
 
 use crate::error::{DecodeError, EncodeError};
 use crate::time::RefTime;
@@ -68,9 +73,37 @@ pub enum Message {
     CommandAck(CommandAck),
     /// A node to the web service.
     Telemetry(Telemetry),
+    /// The actuator to the web service.
+    ActuatorTelemetry(ActuatorTelemetry),
 }
 
 impl Message {
+    /// Makes a telemetry window (either kind) smaller, for a datagram it does not fit: drops
+    /// its earliest point while it has more than one (the last tick always stays), then a
+    /// Telemetry's step attributes, then its parameters (both are repeated once a second).
+    /// `false` when there is nothing left to drop, or the message is not telemetry.
+    pub fn shrink_window(&mut self) -> bool {
+        match self {
+            Message::Telemetry(t) if t.points.len() > 1 => {
+                t.points.remove(0);
+                true
+            }
+            Message::Telemetry(t) if !t.attributes.is_empty() => {
+                t.attributes.clear();
+                true
+            }
+            Message::Telemetry(t) if t.parameters.is_some() => {
+                t.parameters = None;
+                true
+            }
+            Message::ActuatorTelemetry(t) if t.points.len() > 1 => {
+                t.points.remove(0);
+                true
+            }
+            _ => false,
+        }
+    }
+
     /// The kind byte this message travels under.
     pub fn kind(&self) -> MessageKind {
         match self {
@@ -83,6 +116,7 @@ impl Message {
             Message::Command(_) => MessageKind::Command,
             Message::CommandAck(_) => MessageKind::CommandAck,
             Message::Telemetry(_) => MessageKind::Telemetry,
+            Message::ActuatorTelemetry(_) => MessageKind::ActuatorTelemetry,
         }
     }
 
@@ -104,6 +138,7 @@ impl Message {
             Message::Command(m) => m.emit_body(out, overhead),
             Message::CommandAck(m) => m.emit_body(out, overhead),
             Message::Telemetry(m) => m.emit_body(header_time, out, overhead),
+            Message::ActuatorTelemetry(m) => m.emit_body(header_time, out, overhead),
         }
     }
 
@@ -134,6 +169,9 @@ impl Message {
             MessageKind::Telemetry => {
                 Message::Telemetry(Telemetry::parse_body(&mut r, header_time)?)
             }
+            MessageKind::ActuatorTelemetry => {
+                Message::ActuatorTelemetry(ActuatorTelemetry::parse_body(&mut r, header_time)?)
+            }
         };
         r.finish()?;
         Ok(message)
@@ -158,7 +196,8 @@ impl_from!(
     RunControl,
     Command,
     CommandAck,
-    Telemetry
+    Telemetry,
+    ActuatorTelemetry
 );
 
 /// `t - base` modulo 2^64 as a signed offset: always exact, even at the ends of the `i64`

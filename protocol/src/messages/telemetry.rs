@@ -9,12 +9,20 @@
 //! delay its maximum (min/max decimation, so a peak between two windows is never lost). The
 //! points are real ticks, not averages.
 //!
+//! Beside the points, a window may carry the law's state: its run-time parameters (sent when
+//! they change and once a second, [`Telemetry::parameters`]), for a supervised law (the servo
+//! of thesis Ch. 7) its control mode, reference model output and safety counts
+//! ([`Telemetry::supervision`], every window), and the performance attributes of each output's
+//! latest completed step of the reference ([`Telemetry::attributes`], when one is measured and
+//! once a second): what the thesis's demonstration page shows beside the charts.
+//!
 //! Telemetry never moves the plant: a receiver only displays it. It travels in the same
 //! authenticated envelope as every other kind so that a monitor can tell the run's node from a
 //! forger.
 
 use serde::Serialize;
 
+use super::MAX_PARAMETER_NAME_LEN;
 use super::limits::{MAX_INPUTS_PER_STEP, MAX_OUTPUTS};
 use super::{from_offset, offset_from};
 use crate::error::{DecodeError, EncodeError};
@@ -26,6 +34,8 @@ use crate::wire::{BodyReader, MessageKind, emit_body};
 pub const MAX_POINTS: usize = 16;
 /// Longest law name, bytes of UTF-8.
 pub const MAX_LAW_LEN: usize = 32;
+/// Most parameters in [`Telemetry::parameters`].
+pub const MAX_LAW_PARAMETERS: usize = 24;
 
 /// One tick of a telemetry window.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -59,6 +69,67 @@ pub struct NodeHealth {
     pub sync_bound_ns: Option<u64>,
 }
 
+/// One run-time parameter of the law and its current value (its range is the experiment's,
+/// known to the receiver).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LawParameter {
+    /// The name `set-parameter` takes, at most [`MAX_PARAMETER_NAME_LEN`] bytes.
+    pub name: String,
+    /// Its value.
+    pub value: f64,
+}
+
+/// A supervised law's state at the window's last tick (thesis Ch. 7), per output channel.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SupervisionState {
+    /// The supervisory mode in force per channel: 0 ALL-OFF, 1 MRFC, 2 MRAFC.
+    pub mode: Vec<u8>,
+    /// The reference model's output `y_m` per channel.
+    pub model: Vec<f64>,
+    /// The gains in force per channel: `K_P`, `K_I`, `K_D`.
+    pub gains: Vec<[f64; 3]>,
+    /// Gain changes and mode switches the safety layer refused so far.
+    pub refused: u64,
+    /// Fallbacks to the baseline gains so far.
+    pub fallbacks: u64,
+    /// Whether a fallback is latched now.
+    pub latched: bool,
+}
+
+/// The performance attributes of one output's latest completed step of the reference (thesis
+/// Ch. 7's attribute extractor; times from the step's first tick).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct OutputAttributes {
+    /// The output.
+    pub output: u8,
+    /// The tick at which the step began.
+    pub step_k: u64,
+    /// The reference after the step.
+    pub target: f64,
+    /// Time to 95 % of the final value, s.
+    pub rise_time_s: f64,
+    /// Time after which the output stays within ±2 % of its final value, s.
+    pub settling_time_s: f64,
+    /// (first peak − final value) / final value, of the normalised step.
+    pub overshoot: f64,
+    /// (final value − reference) / step, of the normalised step.
+    pub offset: f64,
+    /// Time of the first peak, s (`None`: no peak above the final value).
+    pub peak_time_s: Option<f64>,
+}
+
+impl OutputAttributes {
+    fn values(&self) -> [f64; 5] {
+        [
+            self.target,
+            self.rise_time_s,
+            self.settling_time_s,
+            self.overshoot,
+            self.offset,
+        ]
+    }
+}
+
 /// One window of a node's telemetry.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Telemetry {
@@ -77,6 +148,14 @@ pub struct Telemetry {
     /// Telemetry the node dropped so far: ticks its telemetry queue had no room for plus
     /// windows its socket could not take at once.
     pub dropped: u64,
+    /// The law's run-time parameters, at most [`MAX_LAW_PARAMETERS`] (`None`: not in this
+    /// window; they come when they change and once a second).
+    pub parameters: Option<Vec<LawParameter>>,
+    /// A supervised law's state (`None`: the law has no supervision).
+    pub supervision: Option<SupervisionState>,
+    /// Each output's latest measured step, at most [`MAX_OUTPUTS`] (empty: none in this
+    /// window; they come when measured and once a second).
+    pub attributes: Vec<OutputAttributes>,
 }
 
 #[derive(Serialize)]
@@ -100,6 +179,9 @@ struct Wire<'a> {
     plans_lost: u64,
     health: NodeHealth,
     dropped: u64,
+    parameters: Option<Vec<(&'a str, f64)>>,
+    supervision: Option<&'a SupervisionState>,
+    attributes: &'a [OutputAttributes],
 }
 
 impl Telemetry {
@@ -122,6 +204,25 @@ impl Telemetry {
             check_finite("r", &p.r)?;
             check_finite("u", &p.u)?;
         }
+        if let Some(parameters) = &self.parameters {
+            check_len("parameters", parameters.len(), MAX_LAW_PARAMETERS)?;
+            for p in parameters {
+                check_len("parameter.name", p.name.len(), MAX_PARAMETER_NAME_LEN)?;
+                check_finite("parameter.value", &[p.value])?;
+            }
+        }
+        if let Some(s) = &self.supervision {
+            check_len("supervision.mode", s.mode.len(), MAX_OUTPUTS)?;
+            check_len("supervision.model", s.model.len(), MAX_OUTPUTS)?;
+            check_len("supervision.gains", s.gains.len(), MAX_OUTPUTS)?;
+            check_finite("supervision.model", &s.model)?;
+            check_finite("supervision.gains", s.gains.as_flattened())?;
+        }
+        check_len("attributes", self.attributes.len(), MAX_OUTPUTS)?;
+        for a in &self.attributes {
+            check_finite("attributes", &a.values())?;
+            check_finite("attributes.peak_time_s", a.peak_time_s.as_slice())?;
+        }
         let wire = Wire {
             epoch_offset_ns: offset_from(self.epoch, header_time),
             law: &self.law,
@@ -142,6 +243,12 @@ impl Telemetry {
             plans_lost: self.plans_lost,
             health: self.health,
             dropped: self.dropped,
+            parameters: self
+                .parameters
+                .as_ref()
+                .map(|ps| ps.iter().map(|p| (p.name.as_str(), p.value)).collect()),
+            supervision: self.supervision.as_ref(),
+            attributes: &self.attributes,
         };
         emit_body(MessageKind::Telemetry, &wire, out, overhead)
     }
@@ -183,6 +290,82 @@ impl Telemetry {
             sync_bound_ns: r.take("sync_bound_ns")?,
         };
         let dropped = r.take("dropped")?;
+        let parameters = match r.take::<u8>("parameters")? {
+            0 => None,
+            1 => {
+                let n = r.len("parameters", MAX_LAW_PARAMETERS)?;
+                let mut parameters = Vec::with_capacity(n);
+                for _ in 0..n {
+                    let name = r.str("parameter.name", MAX_PARAMETER_NAME_LEN)?;
+                    let value = finite(r.take("parameter.value")?, "parameter.value")?;
+                    parameters.push(LawParameter { name, value });
+                }
+                Some(parameters)
+            }
+            _ => return Err(DecodeError::InvalidField { field: "parameters" }),
+        };
+        let supervision = match r.take::<u8>("supervision")? {
+            0 => None,
+            1 => {
+                let n = r.len("supervision.mode", MAX_OUTPUTS)?;
+                let mut mode = Vec::with_capacity(n);
+                for _ in 0..n {
+                    mode.push(r.take("supervision.mode")?);
+                }
+                let model = r.finite_f64s("supervision.model", MAX_OUTPUTS)?;
+                let n = r.len("supervision.gains", MAX_OUTPUTS)?;
+                let mut gains = Vec::with_capacity(n);
+                for index in 0..n {
+                    let g: [f64; 3] = r.take("supervision.gains")?;
+                    if !g.iter().all(|v| v.is_finite()) {
+                        return Err(DecodeError::NonFinite {
+                            field: "supervision.gains",
+                            index,
+                        });
+                    }
+                    gains.push(g);
+                }
+                Some(SupervisionState {
+                    mode,
+                    model,
+                    gains,
+                    refused: r.take("supervision.refused")?,
+                    fallbacks: r.take("supervision.fallbacks")?,
+                    latched: r.take("supervision.latched")?,
+                })
+            }
+            _ => {
+                return Err(DecodeError::InvalidField {
+                    field: "supervision",
+                });
+            }
+        };
+        let n = r.len("attributes", MAX_OUTPUTS)?;
+        let mut attributes = Vec::with_capacity(n);
+        for _ in 0..n {
+            let a = OutputAttributes {
+                output: r.take("attributes.output")?,
+                step_k: r.take("attributes.step_k")?,
+                target: r.take("attributes.target")?,
+                rise_time_s: r.take("attributes.rise_time_s")?,
+                settling_time_s: r.take("attributes.settling_time_s")?,
+                overshoot: r.take("attributes.overshoot")?,
+                offset: r.take("attributes.offset")?,
+                peak_time_s: r.take("attributes.peak_time_s")?,
+            };
+            if let Some(index) = a
+                .values()
+                .iter()
+                .chain(a.peak_time_s.as_slice())
+                .position(|v| !v.is_finite())
+            {
+                return Err(DecodeError::NonFinite {
+                    field: "attributes",
+                    index,
+                });
+            }
+            attributes.push(a);
+        }
         Ok(Telemetry {
             epoch: from_offset(epoch_offset, header_time),
             law,
@@ -191,7 +374,19 @@ impl Telemetry {
             plans_lost,
             health,
             dropped,
+            parameters,
+            supervision,
+            attributes,
         })
+    }
+}
+
+/// `value` when it is finite.
+fn finite(value: f64, field: &'static str) -> Result<f64, DecodeError> {
+    if value.is_finite() {
+        Ok(value)
+    } else {
+        Err(DecodeError::NonFinite { field, index: 0 })
     }
 }
 
@@ -223,6 +418,9 @@ mod tests {
         plans_lost: u64,
         health: (u64, u64, Option<u64>),
         dropped: u64,
+        parameters: Option<Vec<(String, f64)>>,
+        supervision: Option<(Vec<u8>, Vec<f64>, Vec<[f64; 3]>, u64, u64, bool)>,
+        attributes: Vec<(u8, u64, f64, f64, f64, f64, f64, Option<f64>)>,
     }
 
     pub(crate) fn sample() -> Telemetry {
@@ -247,6 +445,45 @@ mod tests {
                 sync_bound_ns: Some(7_000),
             },
             dropped: 0,
+            parameters: None,
+            supervision: None,
+            attributes: Vec::new(),
+        }
+    }
+
+    /// A servo's window: parameters, supervision and one output's attributes.
+    pub(crate) fn servo_sample() -> Telemetry {
+        Telemetry {
+            law: "servo".into(),
+            parameters: Some(vec![
+                LawParameter {
+                    name: "kp".into(),
+                    value: 2.5,
+                },
+                LawParameter {
+                    name: "ki".into(),
+                    value: 0.75,
+                },
+            ]),
+            supervision: Some(SupervisionState {
+                mode: vec![2, 0],
+                model: vec![9.75, -1.0],
+                gains: vec![[2.5, 0.75, 0.0], [1.0, 0.0, 0.125]],
+                refused: 3,
+                fallbacks: 1,
+                latched: true,
+            }),
+            attributes: vec![OutputAttributes {
+                output: 1,
+                step_k: 400,
+                target: -10.0,
+                rise_time_s: 0.35,
+                settling_time_s: 1.25,
+                overshoot: 0.0625,
+                offset: -0.001,
+                peak_time_s: Some(0.5),
+            }],
+            ..sample()
         }
     }
 
@@ -272,7 +509,126 @@ mod tests {
         assert_eq!((plain.samples_lost, plain.plans_lost), (3, 4));
         assert_eq!(plain.health, (48_000, 1, Some(7_000)));
         assert_eq!(plain.dropped, 0);
+        assert_eq!(plain.parameters, None);
+        assert_eq!(plain.supervision, None);
+        assert!(plain.attributes.is_empty());
         assert_eq!(parse(&buf[..n]), Ok(Message::Telemetry(sample())));
+    }
+
+    #[test]
+    fn the_laws_state_and_attributes_round_trip() {
+        let mut buf = [0u8; 512];
+        let h = RefTime::from_nanos(10_000_000_000);
+        let n = servo_sample().emit_body(h, &mut buf, 41).unwrap();
+        let plain: OwnedWire = postcard::from_bytes(&buf[..n]).unwrap();
+        assert_eq!(
+            plain.parameters,
+            Some(vec![("kp".into(), 2.5), ("ki".into(), 0.75)])
+        );
+        let (mode, model, gains, refused, fallbacks, latched) = plain.supervision.unwrap();
+        assert_eq!((mode, model), (vec![2, 0], vec![9.75, -1.0]));
+        assert_eq!(gains[1], [1.0, 0.0, 0.125]);
+        assert_eq!((refused, fallbacks, latched), (3, 1, true));
+        assert_eq!(
+            plain.attributes,
+            [(1, 400, -10.0, 0.35, 1.25, 0.0625, -0.001, Some(0.5))]
+        );
+        assert_eq!(parse(&buf[..n]), Ok(Message::Telemetry(servo_sample())));
+        // An empty parameter list is not the same as none in the window.
+        let mut t = servo_sample();
+        t.parameters = Some(Vec::new());
+        t.attributes[0].peak_time_s = None;
+        let n = t.emit_body(h, &mut buf, 41).unwrap();
+        assert_eq!(parse(&buf[..n]), Ok(Message::Telemetry(t)));
+    }
+
+    #[test]
+    fn the_largest_state_fits_or_sheds_what_repeats() {
+        let full_point = |k: u64| TelemetryPoint {
+            k,
+            at: RefTime::from_nanos(i64::MIN),
+            y: vec![f64::MAX; MAX_OUTPUTS],
+            r: vec![f64::MAX; MAX_OUTPUTS],
+            u: vec![f64::MAX; MAX_INPUTS_PER_STEP],
+            tau_sc: Some(TimeDelta::from_nanos(i64::MAX)),
+            tau_ca: Some(TimeDelta::from_nanos(i64::MAX)),
+        };
+        // MAX_LAW_PARAMETERS names of the longest length beside one point of every output.
+        let mut t = servo_sample();
+        t.points = vec![full_point(u64::MAX)];
+        t.supervision = None;
+        t.attributes.clear();
+        t.parameters = Some(
+            (0..MAX_LAW_PARAMETERS)
+                .map(|i| LawParameter {
+                    name: format!("{i:0>32}"),
+                    value: f64::MAX,
+                })
+                .collect(),
+        );
+        let h = RefTime::from_nanos(i64::MAX);
+        let mut buf = [0u8; 4096];
+        let n = t.emit_body(h, &mut buf, 41).unwrap();
+        assert!(n + 41 <= crate::wire::MAX_PACKET_LEN, "parameters: {n}");
+        // Everything at its largest does not fit: the codec keeps the last point and the
+        // supervision, and sheds the earlier points, the attributes and the parameters.
+        t.points = (0..MAX_POINTS as u64).map(full_point).collect();
+        t.supervision = Some(SupervisionState {
+            mode: vec![2; MAX_OUTPUTS],
+            model: vec![f64::MAX; MAX_OUTPUTS],
+            gains: vec![[f64::MAX; 3]; MAX_OUTPUTS],
+            refused: u64::MAX,
+            fallbacks: u64::MAX,
+            latched: true,
+        });
+        t.attributes = vec![servo_sample().attributes[0]; MAX_OUTPUTS];
+        let mut codec = crate::Codec::new(
+            crate::CodecConfig::new(3, 9)
+                .with_key(crate::Key::from_bytes([1; 32]))
+                .sending(MessageKind::Telemetry, crate::node_id::SUPERVISOR),
+        );
+        let mut message = Message::Telemetry(t);
+        let len = codec
+            .encode_window(&mut message, h, &mut [0u8; crate::BUFFER_LEN])
+            .unwrap();
+        assert!(len <= crate::wire::MAX_PACKET_LEN);
+        let Message::Telemetry(sent) = message else {
+            panic!()
+        };
+        assert_eq!(sent.points.len(), 1);
+        assert_eq!(sent.points[0].k, MAX_POINTS as u64 - 1);
+        assert!(sent.supervision.is_some());
+        assert!(sent.attributes.is_empty() && sent.parameters.is_none());
+        // Over the bounds, and non-finite values, are refused.
+        let mut long = servo_sample();
+        long.parameters = Some(vec![
+            LawParameter {
+                name: "k".into(),
+                value: 1.0
+            };
+            MAX_LAW_PARAMETERS + 1
+        ]);
+        assert!(matches!(
+            long.emit_body(h, &mut buf, 41),
+            Err(EncodeError::TooLong {
+                field: "parameters",
+                ..
+            })
+        ));
+        let mut nan = servo_sample();
+        nan.attributes[0].overshoot = f64::NAN;
+        assert!(matches!(
+            nan.emit_body(h, &mut buf, 41),
+            Err(EncodeError::NonFinite { .. })
+        ));
+        let mut nan = servo_sample();
+        if let Some(s) = &mut nan.supervision {
+            s.gains[0][2] = f64::INFINITY;
+        }
+        assert!(matches!(
+            nan.emit_body(h, &mut buf, 41),
+            Err(EncodeError::NonFinite { .. })
+        ));
     }
 
     #[test]
@@ -314,7 +670,8 @@ mod tests {
         let law_end = 5 + 1 + "gpc-ncs".len();
         let mut body = buf[..law_end].to_vec();
         body.push(0);
-        body.extend_from_slice(&buf[n - 7..n]);
+        // samples_lost .. dropped, then no parameters, no supervision, no attributes.
+        body.extend_from_slice(&buf[n - 10..n]);
         assert!(parse(&body).is_err());
     }
 }

@@ -101,6 +101,26 @@ use actuator_node::actuator::ActuatorCounters;
 use actuator_node::command::{ActuatorState, Command};
 use actuator_node::config::{ActuatorConfig, ApplyMode, ConfigError};
 use actuator_node::node::{ActuatorNode, NodeSnapshot, ReportOutcome};
+use actuator_node::telemetry::{ActuatorSample, ActuatorTelemetryWindow};
+use ncs_protocol::Message;
+use ncs_protocol::wire::MessageKind;
+
+pub use crate::telemetry::{TelemetryCounters, TelemetryError, TelemetryTarget};
+
+/// The tick thread's end of the actuator's telemetry.
+type TelemetrySender = crate::telemetry::TelemetrySender<ActuatorSample>;
+
+/// The actuator's windows on the telemetry thread.
+struct Windows(ActuatorTelemetryWindow);
+
+impl crate::telemetry::Windowing for Windows {
+    type Sample = ActuatorSample;
+    const KIND: MessageKind = MessageKind::ActuatorTelemetry;
+
+    fn push(&mut self, sample: ActuatorSample, dropped: u64) -> Option<Message> {
+        self.0.push(sample, dropped).map(Message::ActuatorTelemetry)
+    }
+}
 
 /// Name of the tick trace in the output directory.
 pub const TRACE_FILE: &str = "actuator-trace.csv";
@@ -129,6 +149,8 @@ pub struct ActuatorDaemonConfig {
     pub controller: SocketAddr,
     /// Busy-wait before each tick deadline (0: sleep only).
     pub spin: TimeDelta,
+    /// Where to send live telemetry (none: nowhere).
+    pub telemetry: Option<TelemetryTarget>,
 }
 
 /// Why the daemon could not run. Problems during the run (a failed DAQ write, a bad packet, a
@@ -245,6 +267,9 @@ pub struct ActuatorStats {
     /// The traces that could not be written to the end (a full disk); absent when none.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub traces_incomplete: Vec<IncompleteTrace>,
+    /// Live telemetry, when it was configured.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub telemetry: Option<TelemetryCounters>,
 }
 
 /// What only the engine driving the node measures and counts: the other half of
@@ -282,6 +307,8 @@ pub struct EngineMeasurements {
     pub realtime: RealtimeReport,
     /// The traces that could not be written to the end.
     pub traces_incomplete: Vec<IncompleteTrace>,
+    /// Live telemetry, when it was configured.
+    pub telemetry: Option<TelemetryCounters>,
 }
 
 impl ActuatorStats {
@@ -320,6 +347,7 @@ impl ActuatorStats {
             starts_refused: node.node.starts_refused,
             realtime: engine.realtime,
             traces_incomplete: engine.traces_incomplete,
+            telemetry: engine.telemetry,
         }
     }
 }
@@ -521,6 +549,7 @@ impl ActuatorDaemon {
             send_errors: 0,
             realtime,
             traces_incomplete: Vec::new(),
+            telemetry: None,
         };
 
         // The plant starts from the safe input, whatever it held before this process.
@@ -566,6 +595,34 @@ impl ActuatorDaemon {
         let mut tick_row = TickRow::default();
         let mut packet = [0u8; ncs_protocol::BUFFER_LEN];
         measured.ended_by = RunEnd::Duration;
+        let telemetry = config.telemetry.and_then(|target| {
+            let window =
+                ActuatorTelemetryWindow::new(epoch, config.run.period, target.rate_hz);
+            let started = window
+                .map_err(|e| TelemetryError::Rate(e.to_string()))
+                .and_then(|window| {
+                    TelemetrySender::start(
+                        "actuator-telemetry",
+                        target,
+                        config.run.codec_config(),
+                        Windows(window),
+                        self.time_base.handle().clone(),
+                    )
+                });
+            match started {
+                Ok(sender) => {
+                    tracing::info!(to = %target.to, rate_hz = target.rate_hz, "Sending telemetry");
+                    Some(sender)
+                }
+                Err(error) => {
+                    // The actuator runs without its monitor rather than not at all.
+                    tracing::error!(%error, "No telemetry");
+                    None
+                }
+            }
+        });
+        let mut sync_bound_ns = None;
+        let mut sync_read = false;
 
         'ticks: loop {
             // Wait for the tick, but look at the queue meanwhile, so that Stop and
@@ -611,8 +668,13 @@ impl ActuatorDaemon {
                     break 'ticks;
                 }
                 let now = mapping.to_ref(now_local());
-                node.handle_tick(tick.k, now).clone()
+                let record = node.handle_tick(tick.k, now).clone();
+                let sample = telemetry
+                    .as_ref()
+                    .map(|_| ActuatorSample::new(&node, &record, tick.deadline_ref));
+                (record, sample)
             };
+            let (record, sample) = record;
             let write_started = now_local();
             let written = run.write_daq(&record.applied);
             let write_done = now_local();
@@ -637,7 +699,19 @@ impl ActuatorDaemon {
             self.send_report(&mut run, &mapping, &mut packet);
             tick_row.set(&record, &timing);
             ticks_csv.write(&tick_row);
+            if let (Some(telemetry), Some(mut sample)) = (&telemetry, sample) {
+                // The clock-sync bound every 100 ticks (the service's snapshot takes a lock).
+                if tick.k % 100 == 0 || !sync_read {
+                    sync_bound_ns = self.time_base.sync_bound_ns().map(|b| b.max(0.0) as u64);
+                    sync_read = true;
+                }
+                sample.lateness = tick.lateness;
+                sample.missed = u64::from(tick.overdue) + tick.skipped;
+                sample.sync_bound_ns = sync_bound_ns;
+                telemetry.offer(sample);
+            }
         }
+        measured.telemetry = telemetry.map(TelemetrySender::finish);
         // The run is over: nothing more reaches the node; what it applied meanwhile is
         // written, and at the end of the duration, or on SIGINT/SIGTERM, the plant goes to the
         // safe input as a Stop would take it there.
@@ -885,6 +959,7 @@ mod tests {
             actuator,
             controller,
             spin: TimeDelta::ZERO,
+            telemetry: None,
             run: RunConfig {
                 node_id: 4,
                 run_id: 11,
@@ -1148,6 +1223,7 @@ mod tests {
                 send_errors: 1,
                 realtime,
                 traces_incomplete: Vec::new(),
+                telemetry: None,
             },
         );
         assert_eq!(

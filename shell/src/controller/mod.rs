@@ -74,7 +74,7 @@ pub use telemetry::{TelemetryCounters, TelemetryError, TelemetryTarget};
 use controller_node::config::{ConfigError, ControllerConfig, StrategyKind};
 use controller_node::node::{ControllerNode, NodeSnapshot, RunState, TickOutcome};
 use controller_node::record::TickRecord;
-use controller_node::telemetry::TickSample;
+use controller_node::telemetry::{ParameterWatch, TickSample};
 
 /// Name of the tick trace in the output directory.
 pub const TRACE_FILE: &str = "controller-trace.csv";
@@ -346,7 +346,7 @@ impl ControllerDaemon {
         let mut record = TickRecord::new(p, m);
         let mut row = controller_node::record::TickRow::default();
         let telemetry = match config.telemetry {
-            Some(target) => match TelemetrySender::start(
+            Some(target) => match telemetry::start(
                 target,
                 config.run.codec_config(),
                 epoch,
@@ -367,6 +367,7 @@ impl ControllerDaemon {
         };
         let mut sync_bound_ns = None;
         let mut sync_read = false;
+        let mut parameter_watch = ParameterWatch::default();
         stats.ended_by = RunEnd::Duration;
         loop {
             let latest = self.time_base.handle().get();
@@ -402,9 +403,13 @@ impl ControllerDaemon {
                 record.copy_from(node.record());
                 let counters = node.counters();
                 let arrived = counters.samples + counters.samples_stale;
-                (outcome, arrived, node.actuator_view())
+                // The law's parameters after a command or a switch (no allocation otherwise).
+                let parameters = telemetry
+                    .as_ref()
+                    .and_then(|_| parameter_watch.poll(&node));
+                (outcome, arrived, node.actuator_view(), parameters)
             };
-            let (outcome, samples_arrived, actuator_view) = outcome;
+            let (outcome, samples_arrived, actuator_view, parameters) = outcome;
             let sent_after = match outcome {
                 TickOutcome::Send { len, .. } => {
                     match self.sender.send_to(&packet[..len], config.actuator) {
@@ -449,6 +454,7 @@ impl ControllerDaemon {
                 sample.lateness = tick.lateness;
                 sample.missed = u64::from(tick.overdue) + tick.skipped;
                 sample.sync_bound_ns = sync_bound_ns;
+                sample.parameters = parameters;
                 telemetry.offer(sample);
             }
         }

@@ -15,6 +15,7 @@ use actuator_node::record::{
 use actuator_node::{ActuatorNode, ApplyMode, Command, Handled, ReportOutcome, ReportTo};
 use ncs_experiment::Experiment;
 use ncs_experiment::Role;
+use actuator_node::telemetry::ActuatorSample;
 use ncs_protocol::CodecConfig;
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_runtime::process::RealtimeReport;
@@ -25,6 +26,7 @@ use ncs_shell::actuator::{
 use ncs_shell::trace_file::{TraceFile, TraceSignals};
 
 use super::network::{Delivery, PacketKind};
+use super::telemetry::ActuatorTelemetryQueue;
 use super::{
     DAQ_ROUND_TRIP, Dir, Engine, EngineError, Event, LOCAL_HOP, config_error, io, ticker_stats,
 };
@@ -52,16 +54,20 @@ pub(super) struct ActuatorShell {
     pub(super) inputs: usize,
     /// `[actuator] report-to`: the uplink to the controller, or the hop to the sensor.
     report_to: ReportTo,
+    /// The live telemetry's windows, when the caller asked for them.
+    pub(super) telemetry: Option<ActuatorTelemetryQueue>,
 }
 
 impl ActuatorShell {
-    /// The actuator for a plant with `inputs` inputs, in a run of epoch `epoch` (ns).
+    /// The actuator for a plant with `inputs` inputs, in a run of epoch `epoch` (ns); with
+    /// `telemetry_rate_hz`, its telemetry windows at that rate.
     pub(super) fn new(
         exp: &Experiment,
         out_dir: &Path,
         codec: CodecConfig,
         inputs: usize,
         epoch: i64,
+        telemetry_rate_hz: Option<f64>,
     ) -> Result<Self, EngineError> {
         let offset = exp.actuator.tick_offset();
         if offset < TimeDelta::ZERO || offset >= exp.run.period {
@@ -91,7 +97,14 @@ impl ActuatorShell {
                 &actuator_node::record::arrival_header(inputs),
             )?),
         };
+        let telemetry = telemetry_rate_hz
+            .map(|rate| {
+                ActuatorTelemetryQueue::new(RefTime::from_nanos(epoch), exp.run.period, rate)
+                    .map_err(|e| config_error("actuator telemetry")(e.to_string()))
+            })
+            .transpose()?;
         Ok(ActuatorShell {
+            telemetry,
             node,
             ticks_csv: create(
                 ncs_shell::actuator::TRACE_FILE,
@@ -148,6 +161,7 @@ impl ActuatorShell {
                 send_errors: 0,
                 realtime,
                 traces_incomplete,
+                telemetry: None,
             },
         )
     }
@@ -256,6 +270,13 @@ impl Engine {
             },
         );
         actuator.ticks_csv.write(&actuator.tick_row);
+        if let Some(telemetry) = &mut actuator.telemetry {
+            // The sample the daemon's tick thread hands its telemetry thread.
+            let mut sample =
+                ActuatorSample::new(&actuator.node, actuator.node.record(), deadline);
+            sample.lateness = lateness;
+            telemetry.push(sample);
+        }
         self.schedule_actuator(k + 1);
     }
 

@@ -164,6 +164,7 @@ impl Engine {
             sample.plans_sent = controller.send.sent;
             sample.actuator = controller.node.actuator_view();
             sample.lateness = lateness;
+            sample.parameters = telemetry.watch.poll(&controller.node);
             telemetry.push(sample);
         }
         self.supervisor_after_tick(t);
