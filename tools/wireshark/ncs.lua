@@ -790,8 +790,8 @@ telemetry_state = function(c, tree)
     local has_params, _ = c:option("parameters")
     if has_params then
         local n, nr = c:varint("parameters", 64)
-        if n > UInt64(32) then
-            fail(c.state, string.format("field parameters has %s elements, at most 32 allowed", tostring(n)), nr)
+        if n > UInt64(24) then
+            fail(c.state, string.format("field parameters has %s elements, at most 24 allowed", tostring(n)), nr)
         end
         tree:add(F.tm_params, nr, n)
         for _ = 1, n:tonumber() do
@@ -816,7 +816,7 @@ telemetry_state = function(c, tree)
             fail(c.state, string.format("field supervision.gains has %s elements, at most 16 allowed", tostring(gn)), gnr)
         end
         for i = 0, gn:tonumber() - 1 do
-            add_f64_values(c, tree, "supervision.gains", F.tm_sup_gain, 3, i, "gains")
+            add_f64_values(c, tree, "supervision.gains", F.tm_sup_gain, 3, 3 * i, "gains")
         end
         local rf, rfr = c:varint("supervision.refused", 64)
         tree:add(F.tm_sup_refused, rfr, rf)

@@ -316,12 +316,15 @@ impl Telemetry {
                 let n = r.len("supervision.gains", MAX_OUTPUTS)?;
                 let mut gains = Vec::with_capacity(n);
                 for index in 0..n {
-                    let g: [f64; 3] = r.take("supervision.gains")?;
-                    if !g.iter().all(|v| v.is_finite()) {
-                        return Err(DecodeError::NonFinite {
-                            field: "supervision.gains",
-                            index,
-                        });
+                    let mut g = [0.0f64; 3];
+                    for (j, value) in g.iter_mut().enumerate() {
+                        *value = r.take("supervision.gains")?;
+                        if !value.is_finite() {
+                            return Err(DecodeError::NonFinite {
+                                field: "supervision.gains",
+                                index: 3 * index + j,
+                            });
+                        }
                     }
                     gains.push(g);
                 }
@@ -343,27 +346,32 @@ impl Telemetry {
         let n = r.len("attributes", MAX_OUTPUTS)?;
         let mut attributes = Vec::with_capacity(n);
         for _ in 0..n {
-            let a = OutputAttributes {
-                output: r.take("attributes.output")?,
-                step_k: r.take("attributes.step_k")?,
-                target: r.take("attributes.target")?,
-                rise_time_s: r.take("attributes.rise_time_s")?,
-                settling_time_s: r.take("attributes.settling_time_s")?,
-                overshoot: r.take("attributes.overshoot")?,
-                offset: r.take("attributes.offset")?,
-                peak_time_s: r.take("attributes.peak_time_s")?,
-            };
-            if let Some(index) = a
-                .values()
-                .iter()
-                .chain(a.peak_time_s.as_slice())
-                .position(|v| !v.is_finite())
-            {
-                return Err(DecodeError::NonFinite {
-                    field: "attributes",
-                    index,
-                });
+            let output = r.take("attributes.output")?;
+            let step_k = r.take("attributes.step_k")?;
+            // The five values (and the peak time) are one field to a reader: "attributes".
+            let mut v = [0.0; 5];
+            for (index, value) in v.iter_mut().enumerate() {
+                *value = finite_at(r.take("attributes")?, "attributes", index)?;
             }
+            let peak_time_s = match r.take::<u8>("attributes.peak_time_s")? {
+                0 => None,
+                1 => Some(finite_at(r.take("attributes")?, "attributes", 5)?),
+                _ => {
+                    return Err(DecodeError::InvalidField {
+                        field: "attributes.peak_time_s",
+                    });
+                }
+            };
+            let a = OutputAttributes {
+                output,
+                step_k,
+                target: v[0],
+                rise_time_s: v[1],
+                settling_time_s: v[2],
+                overshoot: v[3],
+                offset: v[4],
+                peak_time_s,
+            };
             attributes.push(a);
         }
         Ok(Telemetry {
@@ -383,10 +391,15 @@ impl Telemetry {
 
 /// `value` when it is finite.
 fn finite(value: f64, field: &'static str) -> Result<f64, DecodeError> {
+    finite_at(value, field, 0)
+}
+
+/// `value`, the `index`th of `field`, when it is finite.
+fn finite_at(value: f64, field: &'static str, index: usize) -> Result<f64, DecodeError> {
     if value.is_finite() {
         Ok(value)
     } else {
-        Err(DecodeError::NonFinite { field, index: 0 })
+        Err(DecodeError::NonFinite { field, index })
     }
 }
 
