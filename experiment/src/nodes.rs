@@ -107,8 +107,8 @@ pub struct NodesSection {
     /// `[nodes.actuator]`.
     #[serde(default)]
     pub actuator: Option<NodeConfig>,
-    /// Where the controller sends its live telemetry: the web service's telemetry receiver
-    /// (`ncs-web serve --telemetry`), as `IP:PORT`. None: no telemetry.
+    /// Where the controller and the actuator send their live telemetry: the web service's
+    /// telemetry receiver (`ncs-web serve --telemetry`), as `IP:PORT`. None: no telemetry.
     #[serde(default)]
     pub telemetry: Option<String>,
     /// Telemetry windows per second, a frequency with its unit (`telemetry-rate = "50Hz"`,

@@ -1162,3 +1162,85 @@ async fn a_run_served_by_ncs_sim_moves_the_chart() {
     assert!(line.contains("virtual-time run"), "{line}");
     world.finish().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs chromium and chromedriver (run by .ci/run)"]
+async fn a_square_wave_served_by_ncs_sim_fills_the_attributes_and_the_live_state() {
+    let _one = ONE_AT_A_TIME.lock().await;
+    // Steps of ±5 every second: each is measured when the next begins.
+    let world = World::sim(
+        "smoke.toml",
+        &[
+            "--set",
+            "run.duration=\"40s\"",
+            "--set",
+            "controller.reference={ kind = \"square\", amplitude = 5.0, period = \"2s\" }",
+            "--speed",
+            "1",
+            "--no-plots",
+        ],
+    )
+    .await;
+    let ann = world.browser().await;
+    log_in_as(&ann, "ann").await;
+    wait_text(&ann, "#live-state-status", "(live)").await;
+    // The active law from its telemetry, each parameter with the range from the status.
+    wait_text(&ann, "#live-law", "Law: gpc-ncs").await;
+    let parameters = wait_text(&ann, "#live-parameters", "[").await;
+    assert!(!parameters.contains("unknown"), "{parameters}");
+    // The actuator's own telemetry.
+    let actuator = wait_text(&ann, "#actuator-state", "State running").await;
+    assert!(actuator.contains("buffer"), "{actuator}");
+    let health = wait_text(&ann, "#node-health", "actuator: lateness p99").await;
+    assert!(health.contains("controller: lateness p99"), "{health}");
+    // The attributes panel fills: both outputs, each with finite times and its step's tick.
+    let deadline = Instant::now() + WAIT;
+    let attributes = loop {
+        let shown = ann
+            .execute("return liveState.attributes;", vec![])
+            .await
+            .unwrap();
+        // A step after the first (which begins at the first measurement, not on the grid).
+        let later = |a: &Value| a["step_k"].as_u64().is_some_and(|k| k >= 100);
+        if shown
+            .as_array()
+            .is_some_and(|a| a.len() == 2 && a.iter().all(later))
+        {
+            break shown;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "no attributes of both outputs after {WAIT:?}: {shown}; the table: {}",
+            text(&ann, "#attributes").await
+        );
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    };
+    for a in attributes.as_array().unwrap() {
+        let rise = a["rise_time_s"].as_f64().unwrap();
+        let settling = a["settling_time_s"].as_f64().unwrap();
+        assert!(rise > 0.0 && rise <= 1.0, "{a}");
+        assert!(settling >= 0.0 && settling <= 1.0, "{a}");
+        assert_eq!(a["target"].as_f64().unwrap().abs(), 5.0, "{a}");
+        // Steps begin every 100 ticks of 10 ms.
+        assert_eq!(a["step_k"].as_u64().unwrap() % 100, 0, "{a}");
+    }
+    let table = text(&ann, "#attributes").await;
+    assert!(table.contains("y[0]") && table.contains("y[1]"), "{table}");
+    assert!(
+        ann.execute("return document.getElementById('attributes-empty').hidden;", vec![])
+            .await
+            .unwrap()
+            .as_bool()
+            .unwrap()
+    );
+    // Still nothing scrolls sideways at 1280x800.
+    let overflow = ann
+        .execute(
+            "return document.documentElement.scrollWidth - document.documentElement.clientWidth;",
+            vec![],
+        )
+        .await
+        .unwrap();
+    assert_eq!(overflow.as_i64(), Some(0), "horizontal overflow: {overflow}");
+    world.finish().await;
+}
