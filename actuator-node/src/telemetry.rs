@@ -247,12 +247,9 @@ mod tests {
     #[test]
     fn a_fallback_tick_and_the_buffers_extremes_survive_the_decimation() {
         // 100 Hz ticks, 10 Hz windows: ten ticks per window.
-        let mut w = ActuatorTelemetryWindow::new(
-            RefTime::from_nanos(0),
-            TimeDelta::from_millis(10),
-            10.0,
-        )
-        .unwrap();
+        let mut w =
+            ActuatorTelemetryWindow::new(RefTime::from_nanos(0), TimeDelta::from_millis(10), 10.0)
+                .unwrap();
         assert_eq!(w.ticks_per_window(), 10);
         let mut out = Vec::new();
         for k in 0..20 {

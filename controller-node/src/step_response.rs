@@ -148,7 +148,10 @@ mod tests {
         for k in 0..200 {
             let r = if k < 100 { 0.0 } else { 1.0 };
             steps.push(k, &[y(k)], &[r]);
-            assert!(steps.latest().is_empty(), "nothing measured before the next step");
+            assert!(
+                steps.latest().is_empty(),
+                "nothing measured before the next step"
+            );
         }
         steps.push(200, &[1.0], &[0.0]);
         assert!(steps.take_fresh());

@@ -466,8 +466,8 @@ mod tests {
     #[test]
     fn parameters_come_when_given_and_once_a_second_supervision_every_window() {
         // 100 Hz ticks, 50 Hz windows: two ticks per window, 50 windows a second.
-        let mut w = TelemetryWindow::new(RefTime::from_nanos(0), TimeDelta::from_millis(10), 50.0)
-            .unwrap();
+        let mut w =
+            TelemetryWindow::new(RefTime::from_nanos(0), TimeDelta::from_millis(10), 50.0).unwrap();
         let list: ParameterList = Arc::from(vec![LawParameter {
             name: "kp".into(),
             value: 2.0,
@@ -500,14 +500,20 @@ mod tests {
         assert_eq!(windows[1].parameters.as_deref(), Some(&list[..]));
         assert!(windows[..50].iter().all(|t| t.supervision.is_none()));
         let s = windows[50].supervision.as_ref().unwrap();
-        assert_eq!((s.mode.as_slice(), s.model.as_slice()), (&[2][..], &[0.25][..]));
-        assert_eq!((s.gains[0], s.refused, s.latched), ([1.0, 0.5, 0.0], 4, true));
+        assert_eq!(
+            (s.mode.as_slice(), s.model.as_slice()),
+            (&[2][..], &[0.25][..])
+        );
+        assert_eq!(
+            (s.gains[0], s.refused, s.latched),
+            ([1.0, 0.5, 0.0], 4, true)
+        );
     }
 
     #[test]
     fn a_measured_step_comes_in_the_next_window_and_once_a_second() {
-        let mut w = TelemetryWindow::new(RefTime::from_nanos(0), TimeDelta::from_millis(10), 50.0)
-            .unwrap();
+        let mut w =
+            TelemetryWindow::new(RefTime::from_nanos(0), TimeDelta::from_millis(10), 50.0).unwrap();
         let mut windows = Vec::new();
         for k in 0..400u64 {
             let mut t = tick(k, 0.0);

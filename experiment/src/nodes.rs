@@ -239,10 +239,7 @@ impl NodesSection {
             .accepting(MessageKind::CommandAck, controller)
             .accepting(MessageKind::Telemetry, controller)
             .accepting(MessageKind::Telemetry, self.node(Role::Actuator).id)
-            .accepting(
-                MessageKind::ActuatorTelemetry,
-                self.node(Role::Actuator).id,
-            )
+            .accepting(MessageKind::ActuatorTelemetry, self.node(Role::Actuator).id)
     }
 }
 

@@ -51,9 +51,9 @@ pub use codec::{
 pub use counters::DropCounters;
 pub use error::{DecodeError, EncodeError};
 pub use messages::{
-    ActuatorCounters, ActuatorPoint, ActuatorReport, ActuatorTelemetry, AppliedSource, ClockReply, ClockRequest, Command, CommandAck,
-    CommandAction, CommandOutcome, ControlSequence, Message, NodeHealth, PlanView, RelayedReport,
-    RunControl, SensorSample, Telemetry, TelemetryPoint,
+    ActuatorCounters, ActuatorPoint, ActuatorReport, ActuatorTelemetry, AppliedSource, ClockReply,
+    ClockRequest, Command, CommandAck, CommandAction, CommandOutcome, ControlSequence, Message,
+    NodeHealth, PlanView, RelayedReport, RunControl, SensorSample, Telemetry, TelemetryPoint,
 };
 pub use messages::{LawParameter, OutputAttributes, SupervisionState};
 pub use seq::SeqNum;

@@ -178,38 +178,42 @@ fn telemetry() -> impl Strategy<Value = Message> {
                 (finite(), finite(), finite(), finite(), finite()),
                 prop::option::of(finite()),
             )
-                .prop_map(|((output, step_k), v, peak)| ncs_protocol::OutputAttributes {
-                    output,
-                    step_k,
-                    target: v.0,
-                    rise_time_s: v.1,
-                    settling_time_s: v.2,
-                    overshoot: v.3,
-                    offset: v.4,
-                    peak_time_s: peak,
+                .prop_map(|((output, step_k), v, peak)| {
+                    ncs_protocol::OutputAttributes {
+                        output,
+                        step_k,
+                        target: v.0,
+                        rise_time_s: v.1,
+                        settling_time_s: v.2,
+                        overshoot: v.3,
+                        offset: v.4,
+                        peak_time_s: peak,
+                    }
                 }),
             0..=3,
         ),
     )
-        .prop_map(|(epoch, law, points, c, parameters, supervision, attributes)| {
-            ncs_protocol::Telemetry {
-                epoch,
-                law,
-                points,
-                samples_lost: c.0,
-                plans_lost: c.1,
-                health: ncs_protocol::NodeHealth {
-                    lateness_p99_ns: c.2,
-                    deadline_misses: c.3,
-                    sync_bound_ns: c.4,
-                },
-                dropped: c.5,
-                parameters,
-                supervision,
-                attributes,
-            }
-            .into()
-        })
+        .prop_map(
+            |(epoch, law, points, c, parameters, supervision, attributes)| {
+                ncs_protocol::Telemetry {
+                    epoch,
+                    law,
+                    points,
+                    samples_lost: c.0,
+                    plans_lost: c.1,
+                    health: ncs_protocol::NodeHealth {
+                        lateness_p99_ns: c.2,
+                        deadline_misses: c.3,
+                        sync_bound_ns: c.4,
+                    },
+                    dropped: c.5,
+                    parameters,
+                    supervision,
+                    attributes,
+                }
+                .into()
+            },
+        )
 }
 
 fn command() -> impl Strategy<Value = Message> {

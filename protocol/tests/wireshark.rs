@@ -528,7 +528,10 @@ fn ncs_fields(case: Case, envelope: &Envelope, message: &Message, tagged: bool) 
                 .field(
                     L,
                     "ncsp.actuator_telemetry.point.applied",
-                    m.points.iter().flat_map(|p| p.applied.iter().map(|v| d(*v))).collect(),
+                    m.points
+                        .iter()
+                        .flat_map(|p| p.applied.iter().map(|v| d(*v)))
+                        .collect(),
                 )
                 .field(
                     L,
@@ -550,7 +553,11 @@ fn ncs_fields(case: Case, envelope: &Envelope, message: &Message, tagged: bool) 
                     "ncsp.actuator_telemetry.fallback_ticks",
                     vec![t(m.fallback_ticks)],
                 )
-                .field(L, "ncsp.actuator_telemetry.hold_ticks", vec![t(m.hold_ticks)])
+                .field(
+                    L,
+                    "ncsp.actuator_telemetry.hold_ticks",
+                    vec![t(m.hold_ticks)],
+                )
                 .field(L, "ncsp.actuator_telemetry.underruns", vec![t(m.underruns)])
                 .field(
                     L,

@@ -44,7 +44,7 @@ impl LawInfo {
     pub fn from_experiment(exp: &Experiment) -> Result<LawInfo, String> {
         let id = exp.nodes.node(Role::Controller).id;
         let codec = CodecConfig::new(id, exp.run.effective_run_id());
-        let node = ControllerNode::new(&exp.controller, codec, exp.run.period)
+        let node = ControllerNode::new(&exp.controller, codec.clone(), exp.run.period)
             .map_err(|e| format!("[controller]: {e}"))?;
         let strategies = controller_node::command::STRATEGIES
             .iter()

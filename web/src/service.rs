@@ -621,18 +621,14 @@ async fn status(State(app): State<Arc<App>>, headers: HeaderMap) -> ApiResult {
         "queue_position": sup.position(session.client),
     });
     let notices = inner.notices.remove(&session.client).unwrap_or_default();
-    let law = app
-        .plant
-        .law
-        .as_ref()
-        .map(|law| {
-            let strategies: serde_json::Map<String, Value> = law
-                .strategies
-                .iter()
-                .map(|(name, parameters)| ((*name).to_string(), json!(parameters)))
-                .collect();
-            json!({ "name": law.name, "parameters": law.parameters, "strategies": strategies })
-        });
+    let law = app.plant.law.as_ref().map(|law| {
+        let strategies: serde_json::Map<String, Value> = law
+            .strategies
+            .iter()
+            .map(|(name, parameters)| ((*name).to_string(), json!(parameters)))
+            .collect();
+        json!({ "name": law.name, "parameters": law.parameters, "strategies": strategies })
+    });
     let targets: Vec<String> = app
         .plant
         .link

@@ -315,7 +315,11 @@ impl Framer {
         }
         if let Some(s) = &t.supervision {
             let mut channels = s.model.clone();
-            channels.extend([s.refused as f64, s.fallbacks as f64, f64::from(u8::from(s.latched))]);
+            channels.extend([
+                s.refused as f64,
+                s.fallbacks as f64,
+                f64::from(u8::from(s.latched)),
+            ]);
             topics[SUPERVISION].push(item(
                 last.at,
                 channels,
@@ -396,11 +400,7 @@ impl Framer {
                 AppliedSource::Safe => ("safe", 3.0),
             };
             let mut channels = p.applied.clone();
-            channels.extend([
-                severity,
-                f64::from(p.buffer_depth),
-                f64::from(p.steps_left),
-            ]);
+            channels.extend([severity, f64::from(p.buffer_depth), f64::from(p.steps_left)]);
             topics[ACTUATOR].push(Item {
                 t_ns: stamp(p.at),
                 channels,

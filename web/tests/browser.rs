@@ -1227,11 +1227,14 @@ async fn a_square_wave_served_by_ncs_sim_fills_the_attributes_and_the_live_state
     let table = text(&ann, "#attributes").await;
     assert!(table.contains("y[0]") && table.contains("y[1]"), "{table}");
     assert!(
-        ann.execute("return document.getElementById('attributes-empty').hidden;", vec![])
-            .await
-            .unwrap()
-            .as_bool()
-            .unwrap()
+        ann.execute(
+            "return document.getElementById('attributes-empty').hidden;",
+            vec![]
+        )
+        .await
+        .unwrap()
+        .as_bool()
+        .unwrap()
     );
     // Still nothing scrolls sideways at 1280x800.
     let overflow = ann
@@ -1241,6 +1244,10 @@ async fn a_square_wave_served_by_ncs_sim_fills_the_attributes_and_the_live_state
         )
         .await
         .unwrap();
-    assert_eq!(overflow.as_i64(), Some(0), "horizontal overflow: {overflow}");
+    assert_eq!(
+        overflow.as_i64(),
+        Some(0),
+        "horizontal overflow: {overflow}"
+    );
     world.finish().await;
 }

@@ -400,7 +400,11 @@ async fn the_laws_state_the_attributes_and_the_actuator_reach_their_channels() {
     assert_eq!(sup["y_m"], json!([9.5, -1.0]));
     assert_eq!(sup["gains"][0], json!([2.5, 0.5, 0.0]));
     assert_eq!(
-        (&sup["safety_refused"], &sup["safety_fallbacks"], &sup["safety_latched"]),
+        (
+            &sup["safety_refused"],
+            &sup["safety_fallbacks"],
+            &sup["safety_latched"]
+        ),
         (&json!(3), &json!(1), &json!(true))
     );
     let attributes = &one("/loop/attributes")[0].1["outputs"][0];
@@ -413,7 +417,11 @@ async fn the_laws_state_the_attributes_and_the_actuator_reach_their_channels() {
     );
     let states = one("/actuator/state");
     let stamps: Vec<u64> = states.iter().map(|(t, _)| *t).collect();
-    assert_eq!(stamps, [at(100).as_nanos() as u64, last], "each point's own tick");
+    assert_eq!(
+        stamps,
+        [at(100).as_nanos() as u64, last],
+        "each point's own tick"
+    );
     assert_eq!(states[0].1["source"], "fallback");
     assert_eq!(states[1].1["source"], "fresh-slot");
     assert_eq!(states[1].1["buffer_depth"], 9);

@@ -302,7 +302,11 @@ impl Telemetry {
                 }
                 Some(parameters)
             }
-            _ => return Err(DecodeError::InvalidField { field: "parameters" }),
+            _ => {
+                return Err(DecodeError::InvalidField {
+                    field: "parameters",
+                });
+            }
         };
         let supervision = match r.take::<u8>("supervision")? {
             0 => None,

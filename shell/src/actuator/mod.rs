@@ -596,8 +596,7 @@ impl ActuatorDaemon {
         let mut packet = [0u8; ncs_protocol::BUFFER_LEN];
         measured.ended_by = RunEnd::Duration;
         let telemetry = config.telemetry.and_then(|target| {
-            let window =
-                ActuatorTelemetryWindow::new(epoch, config.run.period, target.rate_hz);
+            let window = ActuatorTelemetryWindow::new(epoch, config.run.period, target.rate_hz);
             let started = window
                 .map_err(|e| TelemetryError::Rate(e.to_string()))
                 .and_then(|window| {

@@ -404,9 +404,7 @@ impl ControllerDaemon {
                 let counters = node.counters();
                 let arrived = counters.samples + counters.samples_stale;
                 // The law's parameters after a command or a switch (no allocation otherwise).
-                let parameters = telemetry
-                    .as_ref()
-                    .and_then(|_| parameter_watch.poll(&node));
+                let parameters = telemetry.as_ref().and_then(|_| parameter_watch.poll(&node));
                 (outcome, arrived, node.actuator_view(), parameters)
             };
             let (outcome, samples_arrived, actuator_view, parameters) = outcome;

@@ -12,10 +12,10 @@ use actuator_node::record::{
     ArrivalRecord, ArrivalRow, ArrivalTiming, EventRecord, EventRow, EventTiming, TickRow,
     TickTiming,
 };
+use actuator_node::telemetry::ActuatorSample;
 use actuator_node::{ActuatorNode, ApplyMode, Command, Handled, ReportOutcome, ReportTo};
 use ncs_experiment::Experiment;
 use ncs_experiment::Role;
-use actuator_node::telemetry::ActuatorSample;
 use ncs_protocol::CodecConfig;
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_runtime::process::RealtimeReport;
@@ -272,8 +272,7 @@ impl Engine {
         actuator.ticks_csv.write(&actuator.tick_row);
         if let Some(telemetry) = &mut actuator.telemetry {
             // The sample the daemon's tick thread hands its telemetry thread.
-            let mut sample =
-                ActuatorSample::new(&actuator.node, actuator.node.record(), deadline);
+            let mut sample = ActuatorSample::new(&actuator.node, actuator.node.record(), deadline);
             sample.lateness = lateness;
             telemetry.push(sample);
         }
