@@ -311,70 +311,82 @@ async fn the_laws_state_the_attributes_and_the_actuator_reach_their_channels() {
     let epoch = RefTime::from_nanos(now_ref().as_nanos() - 60_000_000_000);
     let at = |k: u64| epoch + TimeDelta::from_millis(10 * k as i64);
     let mut buf = [0u8; BUFFER_LEN];
-    // The servo's window: parameters, supervision, one output's step.
-    let mut servo = window(epoch, 100, at);
-    servo.law = "servo".into();
-    servo.parameters = Some(vec![LawParameter {
-        name: "kp".into(),
-        value: 2.5,
-    }]);
-    servo.supervision = Some(SupervisionState {
-        mode: vec![2, 0],
-        model: vec![9.5, -1.0],
-        gains: vec![[2.5, 0.5, 0.0], [1.0, 0.0, 0.0]],
-        refused: 3,
-        fallbacks: 1,
-        latched: true,
-    });
-    servo.attributes = vec![OutputAttributes {
-        output: 1,
-        step_k: 40,
-        target: -10.0,
-        rise_time_s: 0.35,
-        settling_time_s: 1.25,
-        overshoot: 0.0625,
-        offset: -0.001,
-        peak_time_s: None,
-    }];
-    let bytes = controller
-        .encode(&Message::Telemetry(servo), now_ref(), &mut buf)
-        .unwrap();
-    sender.send_to(bytes, udp).unwrap();
-    let point = |k: u64, source| ActuatorPoint {
-        k,
-        at: at(k),
-        applied: vec![0.25],
-        source,
-        buffer_depth: 9,
-        steps_left: 8,
-    };
-    let act = ActuatorTelemetry {
-        epoch,
-        state: "running".into(),
-        points: vec![
-            point(100, AppliedSource::Fallback),
-            point(101, AppliedSource::FreshSlot),
-        ],
-        fallback_ticks: 5,
-        hold_ticks: 2,
-        underruns: 7,
-        watchdog_trips: 0,
-        watchdog_left: Some(TimeDelta::from_millis(150)),
-        health: NodeHealth {
-            lateness_p99_ns: 33_000,
-            deadline_misses: 4,
-            sync_bound_ns: None,
-        },
-        dropped: 0,
-    };
-    let bytes = actuator
-        .encode(&Message::ActuatorTelemetry(act), now_ref(), &mut buf)
-        .unwrap();
-    sender.send_to(bytes, udp).unwrap();
-
+    // Two rounds 100 ms apart: a channel's first message goes out once the next one shows
+    // the spacing (the client's decimation window).
+    for first in [100u64, 110] {
+        // The servo's window: parameters, supervision, one output's step.
+        let mut servo = window(epoch, first, at);
+        servo.law = "servo".into();
+        servo.parameters = Some(vec![LawParameter {
+            name: "kp".into(),
+            value: 2.5,
+        }]);
+        servo.supervision = Some(SupervisionState {
+            mode: vec![2, 0],
+            model: vec![9.5, -1.0],
+            gains: vec![[2.5, 0.5, 0.0], [1.0, 0.0, 0.0]],
+            refused: 3,
+            fallbacks: 1,
+            latched: true,
+        });
+        servo.attributes = vec![OutputAttributes {
+            output: 1,
+            step_k: 40,
+            target: -10.0,
+            rise_time_s: 0.35,
+            settling_time_s: 1.25,
+            overshoot: 0.0625,
+            offset: -0.001,
+            peak_time_s: None,
+        }];
+        let bytes = controller
+            .encode(&Message::Telemetry(servo), now_ref(), &mut buf)
+            .unwrap();
+        sender.send_to(bytes, udp).unwrap();
+        let point = |k: u64, source| ActuatorPoint {
+            k,
+            at: at(k),
+            applied: vec![0.25],
+            source,
+            buffer_depth: 9,
+            steps_left: 8,
+        };
+        let act = ActuatorTelemetry {
+            epoch,
+            state: "running".into(),
+            points: vec![
+                point(first, AppliedSource::Fallback),
+                point(first + 1, AppliedSource::FreshSlot),
+            ],
+            fallback_ticks: 5,
+            hold_ticks: 2,
+            underruns: 7,
+            watchdog_trips: 0,
+            watchdog_left: Some(TimeDelta::from_millis(150)),
+            health: NodeHealth {
+                lateness_p99_ns: 33_000,
+                deadline_misses: 4,
+                sync_bound_ns: None,
+            },
+            dropped: 0,
+        };
+        let bytes = actuator
+            .encode(&Message::ActuatorTelemetry(act), now_ref(), &mut buf)
+            .unwrap();
+        sender.send_to(bytes, udp).unwrap();
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
     let mut got: Vec<(String, u64, Value)> = Vec::new();
-    // One each of law, supervision, attributes; two actuator points; two health messages.
-    while got.len() < 7 {
+    // The first round's law, supervision, attributes, both actuator points, both nodes' health.
+    let first_round = |got: &[(String, u64, Value)]| {
+        let n = |topic: &str| got.iter().filter(|(t, _, _)| t == topic).count();
+        n("/loop/law") >= 1
+            && n("/loop/supervision") >= 1
+            && n("/loop/attributes") >= 1
+            && n("/actuator/state") >= 2
+            && n("/node/health") >= 2
+    };
+    while !first_round(&got) {
         let (id, t, payload) = next_data(&mut ws).await;
         let topic = subs.iter().find(|(s, _)| *s == id).unwrap().1.clone();
         let seconds = (t as i64 - epoch.as_nanos()) as f64 / 1e9;
@@ -389,7 +401,6 @@ async fn the_laws_state_the_attributes_and_the_actuator_reach_their_channels() {
     };
     let last = at(101).as_nanos() as u64;
     let law = one("/loop/law");
-    assert_eq!(law.len(), 1);
     assert_eq!(law[0].0, last, "the window's last tick");
     assert_eq!(
         law[0].1,
@@ -416,7 +427,7 @@ async fn the_laws_state_the_attributes_and_the_actuator_reach_their_channels() {
         })
     );
     let states = one("/actuator/state");
-    let stamps: Vec<u64> = states.iter().map(|(t, _)| *t).collect();
+    let stamps: Vec<u64> = states.iter().take(2).map(|(t, _)| *t).collect();
     assert_eq!(
         stamps,
         [at(100).as_nanos() as u64, last],
@@ -432,6 +443,7 @@ async fn the_laws_state_the_attributes_and_the_actuator_reach_their_channels() {
     assert_eq!(states[1].1["state"], "running");
     let nodes: Vec<Value> = one("/node/health")
         .into_iter()
+        .take(2)
         .map(|(_, p)| p["node"].clone())
         .collect();
     assert!(nodes.contains(&json!("controller")) && nodes.contains(&json!("actuator")));
@@ -443,7 +455,7 @@ async fn the_laws_state_the_attributes_and_the_actuator_reach_their_channels() {
     assert_eq!(actuator_health["lateness_p99_us"], 33.0);
     assert_eq!(actuator_health["deadline_misses"], 4);
     let report = harness.get("/api/telemetry", &cookie).await.body;
-    assert_eq!(report["receiver"]["windows"], 2);
+    assert_eq!(report["receiver"]["windows"], 4);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
