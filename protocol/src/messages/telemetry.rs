@@ -426,6 +426,9 @@ mod tests {
         tau_ca_ns: Option<i64>,
     }
 
+    type OwnedSupervision = (Vec<u8>, Vec<f64>, Vec<[f64; 3]>, u64, u64, bool);
+    type OwnedAttributes = (u8, u64, f64, f64, f64, f64, f64, Option<f64>);
+
     #[derive(Deserialize, Debug)]
     struct OwnedWire {
         epoch_offset_ns: i64,
@@ -436,8 +439,8 @@ mod tests {
         health: (u64, u64, Option<u64>),
         dropped: u64,
         parameters: Option<Vec<(String, f64)>>,
-        supervision: Option<(Vec<u8>, Vec<f64>, Vec<[f64; 3]>, u64, u64, bool)>,
-        attributes: Vec<(u8, u64, f64, f64, f64, f64, f64, Option<f64>)>,
+        supervision: Option<OwnedSupervision>,
+        attributes: Vec<OwnedAttributes>,
     }
 
     pub(crate) fn sample() -> Telemetry {
