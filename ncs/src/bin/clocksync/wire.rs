@@ -47,6 +47,7 @@ fn kind_name(message: &Message) -> &'static str {
         Message::Command(_) => "command",
         Message::CommandAck(_) => "command-ack",
         Message::Telemetry(_) => "telemetry",
+        Message::ActuatorTelemetry(_) => "actuator-telemetry",
     }
 }
 
