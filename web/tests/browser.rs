@@ -1219,7 +1219,7 @@ async fn a_square_wave_served_by_ncs_sim_fills_the_attributes_and_the_live_state
         let rise = a["rise_time_s"].as_f64().unwrap();
         let settling = a["settling_time_s"].as_f64().unwrap();
         assert!(rise > 0.0 && rise <= 1.0, "{a}");
-        assert!(settling >= 0.0 && settling <= 1.0, "{a}");
+        assert!((0.0..=1.0).contains(&settling), "{a}");
         assert_eq!(a["target"].as_f64().unwrap().abs(), 5.0, "{a}");
         // Steps begin every 100 ticks of 10 ms.
         assert_eq!(a["step_k"].as_u64().unwrap() % 100, 0, "{a}");
