@@ -24,6 +24,7 @@ pub mod node;
 pub mod record;
 pub mod run_state;
 pub mod servo_state;
+pub mod step_response;
 pub mod strategy;
 pub mod switch;
 pub mod telemetry;

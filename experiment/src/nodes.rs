@@ -134,8 +134,8 @@ pub struct NodesSection {
     /// (`ncs_protocol::node_id::SUPERVISION`, 65533).
     #[serde(default)]
     pub supervisor: Option<SupervisorNodeConfig>,
-    /// Where the controller sends its live telemetry: the web service's telemetry receiver
-    /// (`ncs-web serve --telemetry`), as `IP:PORT`. None: no telemetry.
+    /// Where the controller and the actuator send their live telemetry: the web service's
+    /// telemetry receiver (`ncs-web serve --telemetry`), as `IP:PORT`. None: no telemetry.
     #[serde(default)]
     pub telemetry: Option<String>,
     /// Telemetry windows per second, a frequency with its unit (`telemetry-rate = "50Hz"`,
@@ -270,8 +270,8 @@ impl NodesSection {
 
 impl NodesSection {
     /// The routes of the supervisor's codec (the web service): commands go to the controller,
-    /// whose acknowledgements and telemetry (and the actuator's telemetry) it takes, from
-    /// them only.
+    /// whose acknowledgements and telemetry it takes, and the actuator's telemetry, from them
+    /// only.
     pub fn supervisor_routes(&self, config: CodecConfig) -> CodecConfig {
         let controller = self.node(Role::Controller).id;
         config
@@ -279,6 +279,7 @@ impl NodesSection {
             .accepting(MessageKind::CommandAck, controller)
             .accepting(MessageKind::Telemetry, controller)
             .accepting(MessageKind::Telemetry, self.node(Role::Actuator).id)
+            .accepting(MessageKind::ActuatorTelemetry, self.node(Role::Actuator).id)
     }
 }
 

@@ -35,11 +35,13 @@ pub enum MessageKind {
     Telemetry = 0x30,
     /// [`crate::messages::ServoState`], controller to the supervisor node.
     ServoState = 0x31,
+    /// [`crate::messages::ActuatorTelemetry`], the actuator to the web service.
+    ActuatorTelemetry = 0x32,
 }
 
 impl MessageKind {
     /// Every kind, in wire order.
-    pub const ALL: [MessageKind; 11] = [
+    pub const ALL: [MessageKind; 12] = [
         MessageKind::SensorSample,
         MessageKind::ControlSequence,
         MessageKind::ActuatorReport,
@@ -51,6 +53,7 @@ impl MessageKind {
         MessageKind::RunControlAck,
         MessageKind::Telemetry,
         MessageKind::ServoState,
+        MessageKind::ActuatorTelemetry,
     ];
 
     /// The kind byte.
@@ -72,6 +75,7 @@ impl MessageKind {
             MessageKind::RunControlAck => "run-control-ack",
             MessageKind::Telemetry => "telemetry",
             MessageKind::ServoState => "servo-state",
+            MessageKind::ActuatorTelemetry => "actuator-telemetry",
         }
     }
 

@@ -23,6 +23,8 @@
 //! - [`run_root`]: where run directories and the web service's store go by default;
 //! - [`run_control`]: run control as the supervisor sends it (`ncs start`, `ncs send`);
 //! - [`stdout`]: what the commands print, without a panic when the pipe is closed;
+//! - [`telemetry`]: the live telemetry thread the controller and the actuator share (a bounded
+//!   queue from the tick, the node's window, a codec and a non-blocking socket of its own);
 //! - [`node_setup`] and [`exit`]: from the experiment file to a daemon's configuration, and the
 //!   one `main` ([`daemon_main`]) with the exit codes (0, 1, 64, 78).
 //!
@@ -54,6 +56,7 @@ pub mod signal;
 pub mod stats;
 pub mod stdout;
 pub mod supervisor_node;
+pub mod telemetry;
 pub mod time_base;
 pub mod trace_file;
 

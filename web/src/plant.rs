@@ -39,6 +39,10 @@ pub struct LawInfo {
     pub strategies: Vec<&'static str>,
     /// Its outputs, one set-point each for `set-reference`.
     pub outputs: usize,
+    /// Every strategy the experiment's `[controller]` builds (a `set-law` may switch to
+    /// it), with its parameters' ranges: for the page to show the active law's after a
+    /// switch.
+    pub laws: Vec<(&'static str, Vec<ParameterInfo>)>,
 }
 
 impl LawInfo {
@@ -56,11 +60,23 @@ impl LawInfo {
                 strategies.push(strategy.as_str());
             }
         }
+        let laws = controller_node::command::STRATEGIES
+            .iter()
+            .filter_map(|&strategy| {
+                let mut config = exp.controller.clone();
+                config.strategy = strategy;
+                config.switch.clear();
+                config.control_mode = None;
+                let node = ControllerNode::new(&config, codec.clone(), exp.run.period).ok()?;
+                Some((node.law().name(), node.law().parameters()))
+            })
+            .collect();
         Ok(LawInfo {
             name: node.law().name(),
             parameters: node.law().parameters(),
             strategies,
             outputs: node.law().outputs(),
+            laws,
         })
     }
 

@@ -656,11 +656,17 @@ async fn status(State(app): State<Arc<App>>, headers: HeaderMap) -> ApiResult {
     });
     let notices = inner.notices.remove(&session.client).unwrap_or_default();
     let law = app.plant.law.as_ref().map(|law| {
+        let laws: serde_json::Map<String, Value> = law
+            .laws
+            .iter()
+            .map(|(name, parameters)| ((*name).to_string(), json!(parameters)))
+            .collect();
         json!({
             "name": law.name,
             "parameters": law.parameters,
             "strategies": law.strategies,
             "outputs": law.outputs,
+            "laws": laws,
         })
     });
     let targets: Vec<String> = app

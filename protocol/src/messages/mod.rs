@@ -7,6 +7,7 @@
 //! exact: every message that encodes decodes to an equal message.
 
 mod actuator_report;
+mod actuator_telemetry;
 mod clock_reply;
 mod clock_request;
 mod command;
@@ -19,6 +20,7 @@ mod servo_state;
 mod telemetry;
 
 pub use actuator_report::{ActuatorCounters, ActuatorReport, AppliedSource};
+pub use actuator_telemetry::{ActuatorPoint, ActuatorTelemetry, MAX_STATE_LEN};
 pub use clock_reply::ClockReply;
 pub use clock_request::ClockRequest;
 pub use command::{
@@ -30,7 +32,10 @@ pub use run_control::RunControl;
 pub use run_control_ack::{NodeRunState, RunControlAck};
 pub use sensor_sample::{RelayedReport, SensorSample};
 pub use servo_state::{MAX_SERVO_TICKS, ServoChannel, ServoState, ServoTick};
-pub use telemetry::{MAX_LAW_LEN, MAX_POINTS, NodeHealth, Telemetry, TelemetryPoint};
+pub use telemetry::{
+    LawParameter, MAX_LAW_LEN, MAX_LAW_PARAMETERS, MAX_POINTS, NodeHealth, OutputAttributes,
+    SupervisionState, Telemetry, TelemetryPoint,
+};
 
 use crate::error::{DecodeError, EncodeError};
 use crate::time::RefTime;
@@ -76,9 +81,37 @@ pub enum Message {
     Telemetry(Telemetry),
     /// Controller to the supervisor node.
     ServoState(ServoState),
+    /// The actuator to the web service.
+    ActuatorTelemetry(ActuatorTelemetry),
 }
 
 impl Message {
+    /// Makes a telemetry window (either kind) smaller, for a datagram it does not fit: drops
+    /// its earliest point while it has more than one (the last tick always stays), then a
+    /// Telemetry's step attributes, then its parameters (both are repeated once a second).
+    /// `false` when there is nothing left to drop, or the message is not telemetry.
+    pub fn shrink_window(&mut self) -> bool {
+        match self {
+            Message::Telemetry(t) if t.points.len() > 1 => {
+                t.points.remove(0);
+                true
+            }
+            Message::Telemetry(t) if !t.attributes.is_empty() => {
+                t.attributes.clear();
+                true
+            }
+            Message::Telemetry(t) if t.parameters.is_some() => {
+                t.parameters = None;
+                true
+            }
+            Message::ActuatorTelemetry(t) if t.points.len() > 1 => {
+                t.points.remove(0);
+                true
+            }
+            _ => false,
+        }
+    }
+
     /// The kind byte this message travels under.
     pub fn kind(&self) -> MessageKind {
         match self {
@@ -93,6 +126,7 @@ impl Message {
             Message::RunControlAck(_) => MessageKind::RunControlAck,
             Message::Telemetry(_) => MessageKind::Telemetry,
             Message::ServoState(_) => MessageKind::ServoState,
+            Message::ActuatorTelemetry(_) => MessageKind::ActuatorTelemetry,
         }
     }
 
@@ -116,6 +150,7 @@ impl Message {
             Message::RunControlAck(m) => m.emit_body(out, overhead),
             Message::Telemetry(m) => m.emit_body(header_time, out, overhead),
             Message::ServoState(m) => m.emit_body(out, overhead),
+            Message::ActuatorTelemetry(m) => m.emit_body(header_time, out, overhead),
         }
     }
 
@@ -150,6 +185,9 @@ impl Message {
                 Message::Telemetry(Telemetry::parse_body(&mut r, header_time)?)
             }
             MessageKind::ServoState => Message::ServoState(ServoState::parse_body(&mut r)?),
+            MessageKind::ActuatorTelemetry => {
+                Message::ActuatorTelemetry(ActuatorTelemetry::parse_body(&mut r, header_time)?)
+            }
         };
         r.finish()?;
         Ok(message)
@@ -176,7 +214,8 @@ impl_from!(
     CommandAck,
     RunControlAck,
     Telemetry,
-    ServoState
+    ServoState,
+    ActuatorTelemetry
 );
 
 /// `t - base` modulo 2^64 as a signed offset: always exact, even at the ends of the `i64`
