@@ -33,7 +33,13 @@ fn each_node_sends_to_its_neighbour_and_takes_each_kind_from_one_sender() {
     let route = |kind, peer| Route { kind, peer };
     let sensor = exp.codec_config(Role::Sensor, None);
     assert_eq!(sensor.node, 2);
-    assert_eq!(sensor.routes.sends, [route(MessageKind::SensorSample, 30)]);
+    assert_eq!(
+        sensor.routes.sends,
+        [
+            route(MessageKind::RunControlAck, node_id::SUPERVISOR),
+            route(MessageKind::SensorSample, 30)
+        ]
+    );
     assert_eq!(
         sensor.routes.accepts,
         [route(MessageKind::RunControl, node_id::SUPERVISOR)]
@@ -77,7 +83,10 @@ fn each_node_sends_to_its_neighbour_and_takes_each_kind_from_one_sender() {
     );
 
     let plant = exp.codec_config(Role::Plant, None);
-    assert!(plant.routes.sends.is_empty());
+    assert_eq!(
+        plant.routes.sends,
+        [route(MessageKind::RunControlAck, node_id::SUPERVISOR)]
+    );
     assert!(!plant.routes.accepts_from(MessageKind::RunControl, 30));
 }
 
