@@ -112,6 +112,20 @@ fn answer(socket: UdpSocket, nodes: Arc<Mutex<Loop>>, stop: Arc<AtomicBool>) {
     }
 }
 
+/// The number of datagrams the cores have been handed, once it reaches `sent` (the copies the
+/// service reported handed to the kernel) or 2 s have passed: the answer may come before the
+/// last copies are read.
+async fn settled(nodes: &Arc<Mutex<Loop>>, sent: u64) -> usize {
+    let sent = usize::try_from(sent).unwrap();
+    for _ in 0..200 {
+        if nodes.lock().unwrap().received.len() >= sent {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    nodes.lock().unwrap().received.len()
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn main_state_commands_reach_the_node_cores_and_nothing_else_moves_them() {
     let key = Key::from_bytes([7; 32]);
@@ -232,6 +246,7 @@ async fn main_state_commands_reach_the_node_cores_and_nothing_else_moves_them() 
     let (status, _, body) = command(ann.clone(), "start").await;
     assert_eq!(status, 200, "{body}");
     assert_eq!(body["sent"], 6, "3 copies to each of 2 nodes");
+    let mut sent = body["sent"].as_u64().unwrap();
     assert_eq!(body["acknowledged"], true, "{body}");
     let nodes_answer = |body: &Value, i: usize| {
         (
@@ -256,11 +271,13 @@ async fn main_state_commands_reach_the_node_cores_and_nothing_else_moves_them() 
     assert_eq!(status, 200, "{body}");
     assert_eq!(body["nodes"][0]["state"], "holding", "{body}");
     assert_eq!(body["nodes"][1]["state"], "holding", "{body}");
+    sent += body["sent"].as_u64().unwrap();
     assert_eq!(controller_state(), RunState::Holding);
     assert_eq!(actuator_state(), ActuatorState::Holding);
 
     // Bob holds no token: his hold and stop are refused, his emergency stop goes through.
-    let before = received();
+    let before = settled(&nodes, sent).await;
+    assert_eq!(before, usize::try_from(sent).unwrap());
     let (status, _, _) = command(bob.clone(), "stop").await;
     assert_eq!(status, 403);
     let (status, _, _) = command(gus.clone(), "emergency-stop").await;
@@ -269,6 +286,7 @@ async fn main_state_commands_reach_the_node_cores_and_nothing_else_moves_them() 
     assert_eq!(received(), before);
     let (status, _, body) = command(bob.clone(), "emergency-stop").await;
     assert_eq!(status, 200, "{body}");
+    sent += body["sent"].as_u64().unwrap();
     assert_eq!(body["nodes"][0]["state"], "emergency-stopped", "{body}");
     assert_eq!(body["nodes"][1]["state"], "emergency-stopped", "{body}");
     assert_eq!(controller_state(), RunState::EmergencyStopped);
@@ -331,7 +349,7 @@ async fn main_state_commands_reach_the_node_cores_and_nothing_else_moves_them() 
     // The holder resumes. A node that does not answer is named in a 504, after the
     // retransmissions; the one that answered is listed with its state.
     nodes.lock().unwrap().mute_actuator = true;
-    let before = received();
+    let before = settled(&nodes, sent).await;
     let (status, _, body) = command(ann.clone(), "resume").await;
     assert_eq!(status, 504, "{body}");
     assert!(
@@ -344,7 +362,8 @@ async fn main_state_commands_reach_the_node_cores_and_nothing_else_moves_them() 
     assert_eq!(body["nodes"][0]["state"], "running", "{body}");
     assert_eq!(body["nodes"][1]["acknowledged"], false, "{body}");
     // 3 copies to each, then 5 more to the actuator only.
-    assert_eq!(received() - before, 11);
+    assert_eq!(body["sent"], 11, "{body}");
+    assert_eq!(settled(&nodes, (before + 11) as u64).await - before, 11);
     assert_eq!(controller_state(), RunState::Running);
     nodes.lock().unwrap().mute_actuator = false;
 
