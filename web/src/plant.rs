@@ -8,8 +8,9 @@
 //! the same packets `ncs start` and `ncs send` give. Each goes out in `repeat` copies
 //! `spacing` apart (every run-control command is idempotent at its receiver); each node answers
 //! with a run-control acknowledgement carrying its state, and a node that has not answered after
-//! the copies is asked again ([`Retransmit`]). Supervisory commands (parameters, control mode, law, set-points, re-arm) are acknowledged:
-//! [`CommandClient`] retransmits each until the controller's answer arrives.
+//! the copies is asked again ([`Retransmit`]). Supervisory commands (parameters, control mode,
+//! law, set-points, re-arm) are acknowledged: [`CommandClient`] retransmits each until the
+//! controller's answer arrives.
 //!
 //! The header timestamp is this host's `CLOCK_MONOTONIC`: like `ncs send`, the service must
 //! run on the reference node's host.
