@@ -10,12 +10,14 @@
 # Each node runs on the host named in `[nodes.<role>] host` (no host: this machine, without
 # ssh) and listens on `[nodes.<role>] address`, which must be an address of that host that
 # the others can reach (port 0: a fixed default, 47001 plant, 47002 sensor, 47003 controller,
-# 47004 actuator, so firewalls can be opened in advance). The script:
+# 47004 actuator, 47005 supervisor, so firewalls can be opened in advance). The script:
 #   1. copies FILE (key-file made absolute) to NCS_REMOTE_DIR on every host (scp);
 #   2. starts `clocksync serve` on the reference node's host (`[clock] reference`), on its
 #      node address's IP, port NCS_CLOCK_PORT (47000); then plant-sim, actuator-node,
 #      controller-node and sensor-node, each on its host with `--clock-server` and the others'
-#      addresses; waits for every announce line (they come back through ssh);
+#      addresses (with `[controller.servo] supervision = "remote"` also supervisor-node, on
+#      `[nodes.supervisor] host`, before the controller that sends it the servo's state);
+#      waits for every announce line (they come back through ssh);
 #   3. runs `ncs start` ON the reference node's host: the epoch is read from CLOCK_MONOTONIC
 #      there, and only there is that reference time;
 #   4. waits for the run to end, stops whatever is left (TERM via the pid file each remote
@@ -126,6 +128,7 @@ REMOTE_DIR=${NCS_REMOTE_DIR:-/tmp/ncs-hosts-$RUN_NAME-$STAMP}
 
 # ------------------------------------------------------------------------ the node table
 ROLES=(plant sensor controller actuator)
+[ "$REMOTE_SUPERVISION" = 1 ] && ROLES+=(supervisor)
 declare -A HOST ADDR
 port=47001
 for role in "${ROLES[@]}"; do
@@ -304,9 +307,16 @@ if [ $WEB = 1 ]; then
     fi
     telemetry_args=(--telemetry "$WEB_TEL")
 fi
+supervisor_args=()
+if [ "$REMOTE_SUPERVISION" = 1 ]; then
+    node supervisor "${HOST[supervisor]}" env RUST_LOG=info "$BIN/supervisor-node" \
+        --config "$(conf_of supervisor)" --out "$(out_of supervisor)" --listen "${ADDR[supervisor]}" \
+        --controller "${ADDR[controller]}" "${clock_args[@]}"
+    supervisor_args=(--supervisor "${ADDR[supervisor]}")
+fi
 node controller "${HOST[controller]}" "$BIN/controller-node" --config "$(conf_of controller)" \
     --out "$(out_of controller)" --listen "${ADDR[controller]}" --actuator "${ADDR[actuator]}" \
-    "${telemetry_args[@]}" "${clock_args[@]}"
+    "${telemetry_args[@]}" "${supervisor_args[@]}" "${clock_args[@]}"
 node sensor "${HOST[sensor]}" "$BIN/sensor-node" --config "$(conf_of sensor)" --out "$(out_of sensor)" \
     --listen "${ADDR[sensor]}" --controller "${ADDR[controller]}" --daq "$DAQ" "${clock_args[@]}"
 if [ $DRY_RUN = 0 ]; then

@@ -39,7 +39,9 @@
 #      node that is not `[clock] reference` synchronises to the clock server before it
 #      listens;
 #      with `[controller.servo] supervision = "remote"` also the supervisor node
-#      (`supervisor-node`, its commands straight to the controller; supervisor-stats.json);
+#      (`supervisor-node`; supervisor-stats.json) and two more relays, both applying
+#      `[network.supervisor]`: the servo's state from the controller to the supervisor, the
+#      supervisor's commands to the controller (their acknowledgements on its reverse path);
 #   3. waits for every process to announce its address, sends the Start (`ncs start`, epoch
 #      now + 2 s), waits for the run's duration plus a margin while watching every process;
 #   4. stops everything it started (also on Ctrl-C / SIGTERM, on any error, and when a
@@ -186,8 +188,8 @@ trap 'echo "run-local: terminated; stopping everything" >&2; exit 143' TERM
 # ---------------------------------------------------------------------------------- ports
 # Drawn from below the kernel's ephemeral range, so no other process's port-0 bind takes one
 # between the pick and the daemon's bind (scripts/lib/free_ports.py).
-read -r P_CLOCK P_CTRL P_ACT P_UP P_DOWN P_JUA P_JUB P_JDA P_JDB P_SENSOR P_TEL P_SUP < <(
-    python3 "$ROOT/scripts/lib/free_ports.py" 12)
+read -r P_CLOCK P_CTRL P_ACT P_UP P_DOWN P_JUA P_JUB P_JDA P_JDB P_SENSOR P_TEL P_SUP \
+    P_SS P_SC P_JSA P_JSB P_JCA P_JCB < <(python3 "$ROOT/scripts/lib/free_ports.py" 18)
 LO=127.0.0.1
 CLOCK=$LO:$P_CLOCK
 CTRL=$LO:$P_CTRL
@@ -237,10 +239,20 @@ if [ $HAVE_RELAY = 1 ]; then
     relay downlink "$P_DOWN" "$ACT" "$JUGGLE_DOWN" "$P_JDA" "$P_JDB"
     TO_CONTROLLER=$LO:$P_UP
     TO_ACTUATOR=$LO:$P_DOWN
+    TO_SUPERVISOR=$LO:$P_SUP
+    SUPERVISOR_TO_CONTROLLER=$CTRL
+    if [ "$REMOTE_SUPERVISION" = 1 ]; then
+        relay supervisor-state "$P_SS" "$LO:$P_SUP" "$JUGGLE_SUP" "$P_JSA" "$P_JSB"
+        relay supervisor-commands "$P_SC" "$CTRL" "$JUGGLE_SUP" "$P_JCA" "$P_JCB"
+        TO_SUPERVISOR=$LO:$P_SS
+        SUPERVISOR_TO_CONTROLLER=$LO:$P_SC
+    fi
 else
     echo "run-local: no netem-relay binary: nodes talk directly, [network] is not applied" >&2
     TO_CONTROLLER=$CTRL
     TO_ACTUATOR=$ACT
+    TO_SUPERVISOR=$LO:$P_SUP
+    SUPERVISOR_TO_CONTROLLER=$CTRL
 fi
 
 telemetry_args=()
@@ -258,15 +270,15 @@ announced plant
 DAQ=$(listen_of "$ANNOUNCE")
 start actuator "$BIN/actuator-node" --config "$FILE" --out "$RUN" --listen "$ACT" \
     --controller "$TO_CONTROLLER" --sensor "$SENSOR_LISTEN" --daq "$DAQ" "${clock_args[@]}"
-# With `[controller.servo] supervision = "remote"` the supervisor node (on this host, its
-# clock the reference's) takes the servo's state from the controller and sends it commands,
-# directly over loopback (`[network.supervisor]` is the testbed's).
+# With `[controller.servo] supervision = "remote"` the supervisor node (synchronised to the
+# clock server like the other nodes) takes the servo's state from the controller and sends it
+# commands, both over the supervisor's relays.
 supervisor_args=()
 if [ "$REMOTE_SUPERVISION" = 1 ]; then
     [ -x "$BIN/supervisor-node" ] || die 69 "missing binary $BIN/supervisor-node"
     start supervisor env RUST_LOG=info "$BIN/supervisor-node" --config "$FILE" --out "$RUN" \
-        --listen "$LO:$P_SUP" --controller "$CTRL"
-    supervisor_args=(--supervisor "$LO:$P_SUP")
+        --listen "$LO:$P_SUP" --controller "$SUPERVISOR_TO_CONTROLLER" "${clock_args[@]}"
+    supervisor_args=(--supervisor "$TO_SUPERVISOR")
 fi
 start controller "$BIN/controller-node" --config "$FILE" --out "$RUN" --listen "$CTRL" \
     --actuator "$TO_ACTUATOR" "${telemetry_args[@]}" "${supervisor_args[@]}" "${clock_args[@]}"

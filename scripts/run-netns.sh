@@ -22,7 +22,9 @@
 #   ncsnet-<pid>-sensor      10.77.0.11   sensor-node              port 7003
 #   ncsnet-<pid>-controller  10.77.0.12   controller-node          port 7001
 #   ncsnet-<pid>-actuator    10.77.0.13   actuator-node            port 7002
-#   ncsnet-<pid>-relay       10.77.0.20   netem-relay hops         ports 7010, 7011, 7020-7023
+#   ncsnet-<pid>-supervisor  10.77.0.14   supervisor-node          port 7004
+#                                         (with `[controller.servo] supervision = "remote"`)
+#   ncsnet-<pid>-relay       10.77.0.20   netem-relay hops         ports 7010-7013, 7020-7027
 #   `clocksync serve` runs in the reference node's namespace (port 7000), and so does
 #   `ncs start` (its CLOCK_MONOTONIC is reference time).
 #
@@ -38,7 +40,9 @@
 #
 # Wiring as in scripts/run-local.sh: sensor->controller and actuator->controller through the
 # uplink relay, controller->actuator through the downlink relay (two juggling hops when that
-# direction has `juggle > 0`; nodes wired directly if the netem-relay binary is missing).
+# direction has `juggle > 0`; nodes wired directly if the netem-relay binary is missing), and
+# with remote supervision the servo's state to the supervisor node and its commands to the
+# controller through two relays applying `[network.supervisor]`.
 # Everything is stopped and every namespace removed on exit, also on failure and Ctrl-C.
 #
 # A process that dies during the run fails it, as in run-local.sh: the others are stopped
@@ -211,8 +215,9 @@ trap launch_cleanup EXIT
 trap 'echo "$LAUNCH_TAG: interrupted; stopping everything" >&2; exit 130' INT
 trap 'echo "$LAUNCH_TAG: terminated; stopping everything" >&2; exit 143' TERM
 
-declare -A HOST_OF=([plant]=10 [sensor]=11 [controller]=12 [actuator]=13 [relay]=20)
+declare -A HOST_OF=([plant]=10 [sensor]=11 [controller]=12 [actuator]=13 [supervisor]=14 [relay]=20)
 ROLES=(plant sensor controller actuator)
+[ "$REMOTE_SUPERVISION" = 1 ] && ROLES+=(supervisor)
 [ $HAVE_RELAY = 1 ] && ROLES+=(relay)
 ROUTER=$NS_BASE-router
 
@@ -272,6 +277,7 @@ CTRL=$(addr controller):7001
 ACT=$(addr actuator):7002
 # Fixed, so the actuator can be told where its reports go ([actuator] report-to = "sensor").
 SENS=$(addr sensor):7003
+SUP=$(addr supervisor):7004
 RELAY_IP=$(addr relay)
 
 echo "$LAUNCH_TAG: $(basename "$FILE") -> $RUN" >&2
@@ -302,10 +308,20 @@ if [ $HAVE_RELAY = 1 ]; then
     relay downlink 7011 "$ACT" "$JUGGLE_DOWN" 7022 7023
     TO_CONTROLLER=$RELAY_IP:7010
     TO_ACTUATOR=$RELAY_IP:7011
+    TO_SUPERVISOR=$SUP
+    SUPERVISOR_TO_CONTROLLER=$CTRL
+    if [ "$REMOTE_SUPERVISION" = 1 ]; then
+        relay supervisor-state 7012 "$SUP" "$JUGGLE_SUP" 7024 7025
+        relay supervisor-commands 7013 "$CTRL" "$JUGGLE_SUP" 7026 7027
+        TO_SUPERVISOR=$RELAY_IP:7012
+        SUPERVISOR_TO_CONTROLLER=$RELAY_IP:7013
+    fi
 else
     echo "$LAUNCH_TAG: no netem-relay binary: nodes talk directly, [network] is not applied" >&2
     TO_CONTROLLER=$CTRL
     TO_ACTUATOR=$ACT
+    TO_SUPERVISOR=$SUP
+    SUPERVISOR_TO_CONTROLLER=$CTRL
 fi
 
 telemetry_args=()
@@ -327,8 +343,15 @@ announced plant
 DAQ=$(listen_of "$ANNOUNCE")
 start actuator nsenter --net="$(netns_of actuator)" "$BIN/actuator-node" --config "$FILE" --out "$RUN" --listen "$ACT" \
     --controller "$TO_CONTROLLER" --sensor "$SENS" --daq "$DAQ" "${clock_args[@]}"
+supervisor_args=()
+if [ "$REMOTE_SUPERVISION" = 1 ]; then
+    [ -x "$BIN/supervisor-node" ] || die 69 "missing binary $BIN/supervisor-node"
+    start supervisor nsenter --net="$(netns_of supervisor)" env RUST_LOG=info "$BIN/supervisor-node" \
+        --config "$FILE" --out "$RUN" --listen "$SUP" --controller "$SUPERVISOR_TO_CONTROLLER" "${clock_args[@]}"
+    supervisor_args=(--supervisor "$TO_SUPERVISOR")
+fi
 start controller nsenter --net="$(netns_of controller)" "$BIN/controller-node" --config "$FILE" --out "$RUN" --listen "$CTRL" \
-    --actuator "$TO_ACTUATOR" "${telemetry_args[@]}" "${clock_args[@]}"
+    --actuator "$TO_ACTUATOR" "${telemetry_args[@]}" "${supervisor_args[@]}" "${clock_args[@]}"
 start sensor nsenter --net="$(netns_of sensor)" "$BIN/sensor-node" --config "$FILE" --out "$RUN" --listen "$SENS" \
     --controller "$TO_CONTROLLER" --daq "$DAQ" "${clock_args[@]}"
 
@@ -336,6 +359,7 @@ for name in "${NAMES[@]}"; do
     case $name in relay-*) announced "$name" ;; esac
 done
 announced actuator
+[ "$REMOTE_SUPERVISION" = 1 ] && announced supervisor
 announced controller
 announced sensor
 SENSOR=$(listen_of "$ANNOUNCE")

@@ -30,11 +30,16 @@ fn script(runs: &Path) -> Command {
 
 /// The script with `flags` before the experiment file.
 fn script_with(runs: &Path, flags: &[&str]) -> Command {
+    script_for(runs, "configs/smoke.toml", flags)
+}
+
+/// The script on `file` (relative to the repository) with `flags` before it.
+fn script_for(runs: &Path, file: &str, flags: &[&str]) -> Command {
     let mut command = Command::new("bash");
     command
         .arg(repo().join("scripts/run-local.sh"))
         .args(flags)
-        .arg(repo().join("configs/smoke.toml"))
+        .arg(repo().join(file))
         .env("NCS_BIN_DIR", bin_dir())
         .env("NCS_RUN_ROOT", runs)
         .stdout(Stdio::piped())
@@ -280,6 +285,78 @@ fn a_short_run_leaves_every_trace_a_summary_and_no_process() {
             .is_some_and(|t| !t.is_empty())
     );
     assert!(stdout.contains("plots"), "{stdout}");
+    assert_none_left(&run, &bins);
+}
+
+/// A relay hop's stats.
+fn relay_stats(run: &Path, hop: &str) -> serde_json::Value {
+    let path = run.join("relays").join(hop).join("relay-stats.json");
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap()
+}
+
+/// The supervisor node on the far side of the network (thesis Fig. 7.3): the servo's state
+/// reaches it, and its MRAFC decisions reach the controller and are acknowledged, each way
+/// through two juggling relay hops applying `[network.supervisor]`.
+#[test]
+fn the_remote_supervisor_talks_to_the_controller_through_its_relays() {
+    let _one = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let scratch = scratch_dir("ncs-run-local-supervisor-");
+    let runs = scratch.path().to_path_buf();
+    let bins = bin_dir();
+    // Six seconds of steps every second: MRAFC decides a gain set after each full response.
+    let mut script = Script::spawn(&mut script_for(
+        &runs,
+        "configs/thesis-ch7-remote-mrafc.toml",
+        &[
+            "--set",
+            "run.duration=\"6s\"",
+            "--set",
+            "controller.reference.period=\"2s\"",
+        ],
+    ));
+    let status = wait_bounded(script.child(), Duration::from_secs(240));
+    let output = script.output();
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    println!("{stdout}\n{stderr}");
+    assert!(status.success(), "run-local.sh failed: {status}\n{stderr}");
+    let run = only_run_dir(&runs);
+    let supervisor = json(&run.join("supervisor-stats.json"));
+    let core = &supervisor["core"];
+    // Most of the 1,200 ticks arrive (3 % loss, each tick in four windows).
+    assert!(core["reports"].as_u64().unwrap() >= 1000, "{supervisor}");
+    assert!(core["decisions"].as_u64().unwrap() >= 3, "{supervisor}");
+    assert!(core["acked"].as_u64().unwrap() >= 3, "{supervisor}");
+    assert_eq!(core["refused"], 0, "{supervisor}");
+    assert_eq!(
+        supervisor["socket"]["commands-sent"], core["commands"],
+        "{supervisor}"
+    );
+    // Every datagram went through the hops: the state's entry hop received what the
+    // controller sent, its exit hop delivered to the supervisor node; the commands' entry hop
+    // took every command, and their acknowledgements came back through it.
+    let state_in = &relay_stats(&run, "supervisor-state-a")["flows"][0]["forward-path"];
+    let state_out = &relay_stats(&run, "supervisor-state-b")["flows"][0]["forward-path"];
+    let commands_in = &relay_stats(&run, "supervisor-commands-a")["flows"][0];
+    let acks = commands_in["reverse-path"]["delivered"].as_u64().unwrap();
+    assert!(state_in["received"].as_u64().unwrap() >= 500, "{state_in}");
+    assert_eq!(
+        state_out["delivered"].as_u64().unwrap() + acks,
+        supervisor["socket"]["datagrams"].as_u64().unwrap(),
+        "{state_out}"
+    );
+    assert_eq!(
+        commands_in["forward-path"]["received"], core["commands"],
+        "{commands_in}"
+    );
+    assert!(acks >= core["acked"].as_u64().unwrap(), "{commands_in}");
+    // The controller applied what the supervisor says it acknowledged.
+    let controller = json(&run.join("controller-stats.json"));
+    assert_eq!(
+        controller["node"]["node"]["supervisory-applied"], core["acked"],
+        "{controller}"
+    );
     assert_none_left(&run, &bins);
 }
 

@@ -138,8 +138,9 @@ die() {
 }
 
 # launch_read_experiment BIN FILE: validates FILE with `ncs validate` (exit 78 if invalid) and
-# sets RUN_NAME, REFERENCE, JUGGLE_UP, JUGGLE_DOWN, KEY_FILE (absolute or empty), RUN_MS and
-# the node table NODE_HOST_<role>, NODE_ADDR_<role> (from [nodes.<role>]).
+# sets RUN_NAME, REFERENCE, JUGGLE_UP, JUGGLE_DOWN, JUGGLE_SUP, KEY_FILE (absolute or empty),
+# REMOTE_SUPERVISION, RUN_MS and
+# the node table NODE_HOST_<role>, NODE_ADDR_<role> (from [nodes.<role>], the supervisor's too).
 launch_read_experiment() {
     local bin=$1 file=$2 validated vars
     validated=$("$bin/ncs" validate "$file" 2>&1) || {
@@ -162,11 +163,12 @@ print(f"RUN_NAME={shlex.quote(name)}")
 print(f"REFERENCE={shlex.quote(doc.get('clock', {}).get('reference', 'actuator'))}")
 print(f"JUGGLE_UP={int(net.get('uplink', {}).get('juggle', 0))}")
 print(f"JUGGLE_DOWN={int(net.get('downlink', {}).get('juggle', 0))}")
+print(f"JUGGLE_SUP={int(net.get('supervisor', {}).get('juggle', 0))}")
 print(f"KEY_FILE={shlex.quote(key or '')}")
 ctrl = doc.get("controller", {})
 remote = ctrl.get("strategy") == "servo" and ctrl.get("servo", {}).get("supervision") == "remote"
 print(f"REMOTE_SUPERVISION={int(remote)}")
-for role in ("plant", "sensor", "controller", "actuator"):
+for role in ("plant", "sensor", "controller", "actuator", "supervisor"):
     node = nodes.get(role, {})
     print(f"NODE_HOST_{role}={shlex.quote(str(node.get('host', '')))}")
     print(f"NODE_ADDR_{role}={shlex.quote(str(node.get('address', '127.0.0.1:0')))}")

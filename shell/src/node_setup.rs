@@ -272,23 +272,52 @@ pub fn time_base(
     key: Option<Key>,
     out_dir: &Path,
 ) -> Result<TimeBase, TimeBaseError> {
-    if exp.clock.reference == role {
+    let node = ClockClient {
+        name: role.to_string(),
+        node_id: exp.nodes.node(role).id,
+        is_reference: exp.clock.reference == role,
+    };
+    client_time_base(exp, &node, clock, key, out_dir)
+}
+
+/// Who asks for a time base: the name of its `<name>-clock.json`, the node id its clock
+/// requests carry, and whether its clock is the reference.
+#[derive(Debug, Clone)]
+pub struct ClockClient {
+    /// `controller`, `supervisor`, ...
+    pub name: String,
+    /// The node id of its clock requests.
+    pub node_id: u16,
+    /// Its clock is reference time (`[clock] reference`).
+    pub is_reference: bool,
+}
+
+/// [`time_base`] for any node, also one that is not one of the loop's four roles (the
+/// supervisor node).
+pub fn client_time_base(
+    exp: &Experiment,
+    node: &ClockClient,
+    clock: &ClockArgs,
+    key: Option<Key>,
+    out_dir: &Path,
+) -> Result<TimeBase, TimeBaseError> {
+    if node.is_reference {
         let fixed = serde_json::json!({"source": "reference", "uncertainty-ns": 0.0});
-        return Ok(TimeBase::fixed(role, out_dir.to_owned(), fixed)?);
+        return Ok(TimeBase::fixed(&node.name, out_dir.to_owned(), fixed)?);
     }
     let Some(server) = clock.clock_server else {
         tracing::warn!(
             reference = %exp.clock.reference,
-            this = %role,
+            this = %node.name,
             "No --clock-server: using this host's monotonic clock as reference time \
              (exact only if the reference node runs on this host)"
         );
         let fixed = serde_json::json!({"source": "assumed-identity"});
-        return Ok(TimeBase::fixed(role, out_dir.to_owned(), fixed)?);
+        return Ok(TimeBase::fixed(&node.name, out_dir.to_owned(), fixed)?);
     };
     let mut config = ServiceConfig::new(server, exp.clock.client_config());
     config.key = key;
-    config.node_id = exp.nodes.node(role).id;
+    config.node_id = node.node_id;
     let service = ClockService::start(config, MonotonicClock)
         .map_err(|source| TimeBaseError::Sync { server, source })?;
     let snapshot = service.snapshot();
@@ -299,7 +328,11 @@ pub fn time_base(
         rate_error_ppm = snapshot.rate_error_ppm,
         "Synchronised to the reference clock"
     );
-    Ok(TimeBase::synchronised(role, out_dir.to_owned(), service))
+    Ok(TimeBase::synchronised(
+        &node.name,
+        out_dir.to_owned(),
+        service,
+    ))
 }
 
 /// Prints the bound address as one JSON line on stdout, for launchers that let the kernel

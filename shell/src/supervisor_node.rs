@@ -73,21 +73,11 @@ pub enum SupervisorDaemonError {
     /// A file or thread could not be set up or written.
     #[error(transparent)]
     Io(#[from] IoError),
-    /// The time base could not be set up.
-    #[error("could not set up the time base")]
-    TimeBase(#[from] ncs_runtime::ticker::TickerError),
-}
-
-/// The time base of a supervisor node on the reference node's host: the identity (its
-/// monotonic clock is reference time).
-pub fn identity_time_base() -> Result<TimeBase, SupervisorDaemonError> {
-    Ok(TimeBase::identity()?)
 }
 
 impl ExitStatus for SupervisorDaemonError {
     fn exit_code(&self) -> u8 {
         match self {
-            SupervisorDaemonError::TimeBase(_) => crate::exit::EXIT_SOFTWARE,
             SupervisorDaemonError::Config(_) => EXIT_CONFIG,
             SupervisorDaemonError::Socket(e) => e.exit_code(),
             SupervisorDaemonError::Io(e) => e.exit_code(),

@@ -4,13 +4,12 @@
 //! The reference node's clock *is* reference time (the identity, for ever). Any other node
 //! runs the clocksync service ([`crate::clock_service`]) against the reference node's server;
 //! [`TimeBase`] holds it for the daemon's whole run. At the end the daemon calls
-//! [`TimeBase::finish`]: the service stops, the whole snapshot goes to `<role>-clock.json`, and
+//! [`TimeBase::finish`]: the service stops, the whole snapshot goes to `<node>-clock.json`, and
 //! the record comes back for the stats file, which is then written once and complete
 //! ([`crate::stats::write_stats`]).
 
 use std::path::PathBuf;
 
-use ncs_experiment::Role;
 use ncs_protocol::time::ClockMapping;
 use ncs_runtime::ticker::{MappingHandle, TickerError};
 
@@ -26,7 +25,8 @@ pub struct TimeBase {
 /// What to record about the clock at the end of the run, and where.
 #[derive(Debug)]
 struct ClockRecord {
-    role: Role,
+    /// The node's name, for the file (`controller`, `supervisor`).
+    node: String,
     out_dir: PathBuf,
     service: Option<ClockService>,
     /// The record when there is no service (the reference node, or an assumed identity).
@@ -45,14 +45,14 @@ impl TimeBase {
     /// The reference node, or a node that assumes its clock is reference time: the identity,
     /// recorded as `fixed` (e.g. `{"source": "reference", "uncertainty-ns": 0.0}`).
     pub fn fixed(
-        role: Role,
+        node: impl std::fmt::Display,
         out_dir: PathBuf,
         fixed: serde_json::Value,
     ) -> Result<Self, TickerError> {
         Ok(TimeBase {
             handle: MappingHandle::new(ClockMapping::IDENTITY)?,
             record: Some(ClockRecord {
-                role,
+                node: node.to_string(),
                 out_dir,
                 service: None,
                 fixed: Some(fixed),
@@ -62,12 +62,16 @@ impl TimeBase {
     }
 
     /// A node synchronised by `service` (which has its first estimate).
-    pub fn synchronised(role: Role, out_dir: PathBuf, service: ClockService) -> Self {
+    pub fn synchronised(
+        node: impl std::fmt::Display,
+        out_dir: PathBuf,
+        service: ClockService,
+    ) -> Self {
         let initial = serde_json::to_value(service.snapshot()).ok();
         TimeBase {
             handle: service.handle(),
             record: Some(ClockRecord {
-                role,
+                node: node.to_string(),
                 out_dir,
                 service: Some(service),
                 fixed: None,
@@ -96,7 +100,7 @@ impl TimeBase {
         }
     }
 
-    /// Stops the clock sync, writes `<role>-clock.json` into the out directory (if it exists:
+    /// Stops the clock sync, writes `<node>-clock.json` into the out directory (if it exists:
     /// the daemon owns it, and one that failed before creating it leaves nothing behind) and
     /// returns the record for `clock-sync` in the stats. `None` when nothing is recorded; a
     /// second call returns `None`.
@@ -145,7 +149,7 @@ impl ClockRecord {
         if !self.out_dir.is_dir() {
             return;
         }
-        let clock_file = self.out_dir.join(format!("{}-clock.json", self.role));
+        let clock_file = self.out_dir.join(format!("{}-clock.json", self.node));
         let text = match serde_json::to_string_pretty(snapshot) {
             Ok(text) => text + "\n",
             Err(error) => {
@@ -164,6 +168,7 @@ mod tests {
     #![allow(clippy::unwrap_used)]
 
     use super::*;
+    use ncs_experiment::Role;
 
     #[test]
     fn a_fixed_time_base_records_once_and_writes_the_clock_file() {

@@ -17,8 +17,10 @@ use std::process::ExitCode;
 use clap::Parser;
 use ncs_experiment::Role;
 use ncs_protocol::time::TimeDelta;
-use ncs_shell::node_setup::{address, load_experiment, load_key};
-use ncs_shell::supervisor_node::{SupervisorDaemon, SupervisorDaemonConfig, identity_time_base};
+use ncs_shell::node_setup::{
+    ClockArgs, ClockClient, address, client_time_base, load_experiment, load_key,
+};
+use ncs_shell::supervisor_node::{SupervisorDaemon, SupervisorDaemonConfig};
 use ncs_shell::{Failure, daemon_main};
 use ncs_supervisor::remote::RemoteConfig;
 
@@ -41,6 +43,8 @@ struct Cli {
     /// The controller's address, for the commands (default: `[nodes.controller] address`).
     #[arg(long)]
     controller: Option<SocketAddr>,
+    #[command(flatten)]
+    clock: ClockArgs,
 }
 
 fn main() -> ExitCode {
@@ -98,10 +102,15 @@ fn run(cli: Cli) -> Result<(), Failure> {
         out_dir: cli.out.clone(),
         limit: Some(exp.run.duration + MARGIN),
     };
-    // The node runs on the reference node's host (scripts/run-local.sh): its monotonic clock
-    // is reference time (the freshness bound, 1 s, is all its stamps are held to).
-    let time_base =
-        identity_time_base().map_err(Failure::context("starting the supervisor node"))?;
+    // Never the reference: the reference is one of the loop's nodes, and the supervisor
+    // follows it like any other node (its stamps are held to the codec's freshness bound).
+    let node = ClockClient {
+        name: "supervisor".into(),
+        node_id: ncs_protocol::node_id::SUPERVISION,
+        is_reference: false,
+    };
+    let time_base = client_time_base(&exp, &node, &cli.clock, key.clone(), &cli.out)
+        .map_err(Failure::from_error)?;
     let daemon = SupervisorDaemon::bind(config, time_base).map_err(Failure::context(format!(
         "starting the supervisor node on {listen}"
     )))?;

@@ -55,6 +55,19 @@ pub enum FlowChoice {
     Downlink,
     /// Both, one flow each.
     Both,
+    /// Controller to the supervisor node (the servo's state), over `[network.supervisor]`
+    /// both ways.
+    SupervisorState,
+    /// Supervisor node to controller (the supervisory commands; their acknowledgements come
+    /// back on the reverse path), over `[network.supervisor]` both ways.
+    SupervisorCommands,
+}
+
+impl FlowChoice {
+    /// One of the supervisor link's two flows.
+    fn is_supervisor(self) -> bool {
+        matches!(self, Self::SupervisorState | Self::SupervisorCommands)
+    }
 }
 
 /// Which of the two juggling hops this relay is.
@@ -370,6 +383,9 @@ pub fn flows_from_file(
                 .into(),
         );
     }
+    if run.flow.is_supervisor() {
+        return supervisor_flow(run, exp, dir);
+    }
     let mut flows = Vec::new();
     for (name, role, wanted, fwd, rev, listen, forward) in [
         (
@@ -413,6 +429,42 @@ pub fn flows_from_file(
         });
     }
     Ok(flows)
+}
+
+/// One flow of the link between the controller and the supervisor node (thesis Fig. 7.3):
+/// `[network.supervisor]` both ways, as the testbed crosses it in each direction.
+fn supervisor_flow(run: &RunArgs, exp: &Experiment, dir: &Path) -> Result<Vec<FlowConfig>, String> {
+    let path = path_impairment(&exp.network.supervisor, dir, "network.supervisor")?;
+    let (name, key, text) = match run.flow {
+        FlowChoice::SupervisorCommands => (
+            "supervisor-commands",
+            "nodes.controller.address",
+            exp.nodes.node(Role::Controller).address,
+        ),
+        _ => (
+            "supervisor-state",
+            "nodes.supervisor.address",
+            exp.nodes.supervisor_address(),
+        ),
+    };
+    let forward = match run.forward {
+        Some(a) => a,
+        None => text
+            .parse::<SocketAddr>()
+            .map_err(|_| format!("{key}: expected IP:port, found {text:?}"))?,
+    };
+    if forward.port() == 0 {
+        return Err(format!(
+            "{name}: the forward address ({key}) has port 0: give it with --forward"
+        ));
+    }
+    Ok(vec![FlowConfig {
+        name: name.into(),
+        listen: run.listen.unwrap_or(SocketAddr::from(([127, 0, 0, 1], 0))),
+        forward,
+        forward_path: path.clone(),
+        reverse_path: path,
+    }])
 }
 
 /// Everything from the command line and the file, checked, before anything is bound.
@@ -509,6 +561,15 @@ pub fn configure(run: &RunArgs) -> Result<(RelayConfig, Option<Experiment>), Str
 /// The nearest kernel netem commands for the file's `[network]`, and what netem cannot express.
 pub fn tc(args: &TcArgs) -> Result<String, String> {
     use netem_relay::tc::{Attach, DOWNLINK_BAND, UPLINK_BAND};
+    if args.flow.is_supervisor() {
+        return Err(format!(
+            "--flow {}: the supervisor's link is emulated by the relay only; the kernel netem \
+             commands cover uplink and downlink",
+            args.flow
+                .to_possible_value()
+                .map_or_else(String::new, |v| v.get_name().to_owned())
+        ));
+    }
     let exp = Experiment::load(&args.config).map_err(|e| e.to_string())?;
     let mut out = String::new();
     out.push_str(
@@ -779,4 +840,101 @@ fn write_stats_line(
     })?;
     file.write_all((json + "\n").as_bytes())
         .map_err(io_error(format!("writing {}", path.display())))
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        run: RunArgs,
+    }
+
+    const FILE: &str = r#"
+[nodes.controller]
+id = 3
+address = "127.0.0.1:9100"
+
+[nodes.supervisor]
+address = "127.0.0.1:9400"
+
+[network.uplink]
+juggle = 0
+
+[network.supervisor]
+juggle = 15
+delay = "17ms"
+loss = "20%"
+"#;
+
+    fn flows(args: &[&str]) -> Result<Vec<FlowConfig>, String> {
+        let path = Path::new("experiment.toml");
+        let exp = Experiment::from_toml_str(FILE, path).map_err(|e| e.to_string())?;
+        let mut argv = vec!["netem-relay", "--config", "experiment.toml"];
+        argv.extend_from_slice(args);
+        let cli = Cli::try_parse_from(argv).map_err(|e| e.to_string())?;
+        flows_from_file(&cli.run, &exp, path)
+    }
+
+    #[test]
+    fn the_supervisor_link_crosses_its_own_profile_both_ways() {
+        let exp = Experiment::from_toml_str(FILE, "experiment.toml").unwrap();
+        let supervisor = format!("{:?}", exp.network.supervisor.profile);
+        assert_ne!(supervisor, format!("{:?}", exp.network.uplink.profile));
+        for (flow, forward) in [
+            ("supervisor-state", "127.0.0.1:9400"),
+            ("supervisor-commands", "127.0.0.1:9100"),
+        ] {
+            let flows = flows(&["--flow", flow]).unwrap();
+            assert_eq!(flows.len(), 1);
+            let f = &flows[0];
+            assert_eq!(f.name, flow);
+            assert_eq!(f.forward, forward.parse::<SocketAddr>().unwrap());
+            for path in [&f.forward_path, &f.reverse_path] {
+                assert_eq!(path.juggle, 15, "{flow}");
+                assert_eq!(format!("{:?}", path.profile), supervisor, "{flow}");
+            }
+        }
+        let flows = flows(&[
+            "--flow",
+            "supervisor-commands",
+            "--listen",
+            "127.0.0.1:7000",
+            "--forward",
+            "127.0.0.1:7001",
+        ])
+        .unwrap();
+        assert_eq!(flows[0].listen, "127.0.0.1:7000".parse().unwrap());
+        assert_eq!(flows[0].forward, "127.0.0.1:7001".parse().unwrap());
+    }
+
+    #[test]
+    fn a_supervisor_flow_without_a_forward_port_names_the_key() {
+        let path = Path::new("experiment.toml");
+        let exp = Experiment::from_toml_str("", path).unwrap();
+        let cli =
+            Cli::try_parse_from(["netem-relay", "--config", "x", "--flow", "supervisor-state"])
+                .unwrap();
+        let e = flows_from_file(&cli.run, &exp, path).unwrap_err();
+        assert!(e.contains("nodes.supervisor.address"), "{e}");
+        assert!(e.contains("--forward"), "{e}");
+    }
+
+    #[test]
+    fn tc_says_the_supervisor_link_is_the_relays_alone() {
+        let e = tc(&TcArgs {
+            config: PathBuf::from("unused.toml"),
+            dev: "eth0".into(),
+            flow: FlowChoice::SupervisorCommands,
+            uplink_port: None,
+            downlink_port: None,
+            unfiltered: false,
+        })
+        .unwrap_err();
+        assert!(e.contains("--flow supervisor-commands"), "{e}");
+    }
 }
