@@ -42,7 +42,9 @@ use crate::mrafc::MrafcConfig;
 use crate::mrfc::{Mrfc, MrfcConfig, MrfcError, OutputMode, Scaling};
 use crate::mrfc_scaling::ScalingAdaptConfig;
 use crate::reference_model::{ReferenceModel, ReferenceModelError};
-use crate::safety::{PlantModel, Refusal, SafetyConfig, SafetyError, SafetyLayer};
+use crate::safety::{
+    PlantModel, Refusal, SafetyConfig, SafetyError, SafetyLayer, closed_loop_radius_with_mrfc,
+};
 use crate::selector::{Mode, SelectorConfig};
 use crate::servo::{GAIN_NAMES, GAIN_RANGES, Gains, IpdServo, ServoConfig, ServoError};
 use crate::supervision::{ControlMode, Supervision, SupervisionConfig, SupervisionError};
@@ -291,6 +293,12 @@ pub struct SafetySection {
     /// Whether gain changes are checked against the closed loop with `plant`.
     #[serde(default = "default_true")]
     pub stability: bool,
+    /// Whether engaging MRFC, and a gain change while it is engaged, is checked against the
+    /// closed loop with MRFC linearised at zero model error. Off by default: the thesis's
+    /// MRFC with its good gains is unstable in the small (a limit cycle its clamps bound), so
+    /// the check refuses it (docs/supervisor.md).
+    #[serde(default)]
+    pub mrfc_stability: bool,
     /// The largest closed-loop eigenvalue magnitude accepted (below it).
     #[serde(default = "default_max_radius")]
     pub max_radius: f64,
@@ -314,6 +322,7 @@ impl Default for SafetySection {
         SafetySection {
             baseline: None,
             stability: true,
+            mrfc_stability: false,
             max_radius: default_max_radius(),
             error_limit: None,
             input_limit: None,
@@ -487,6 +496,7 @@ impl ServoSection {
                 delay: s.plant.delay,
             },
             check_stability: s.stability,
+            check_mrfc: s.mrfc_stability,
             max_radius: s.max_radius,
             error_limit: s.error_limit.unwrap_or(f64::INFINITY),
             input_limit: s.input_limit.unwrap_or(f64::INFINITY),
@@ -535,6 +545,17 @@ pub enum ServoLawError {
     /// The safety layer.
     #[error("controller.servo.{0}")]
     Safety(#[from] SafetyError),
+    /// The run starts with MRFC engaged (control mode 1), and with `mrfc-stability` its
+    /// linearised closed loop with the starting gains is unstable.
+    #[error(
+        "controller.servo.safety.mrfc-stability = true with control mode 1: MRFC with the starting gains (kp, ki, kd) closes a loop, linearised at zero model error, with an eigenvalue of magnitude {radius:.6}: expected below {max_radius} (start with other gains, or set mrfc-stability = false)"
+    )]
+    MrfcUnstable {
+        /// The largest eigenvalue magnitude.
+        radius: f64,
+        /// The limit.
+        max_radius: f64,
+    },
     /// A scheduled gain set.
     #[error("controller.servo.schedule[{index}]: {source}")]
     Schedule {
@@ -600,8 +621,9 @@ enum Source {
 impl Channel {
     /// Puts `gains` in force if the safety layer (when there is one) accepts them.
     fn try_gains(&mut self, gains: Gains, source: Source, k: u64, c: usize) -> Result<(), Refusal> {
+        let mrfc = (self.supervision.active() == Mode::Mrfc).then(|| self.mrfc.linearised());
         if let Some(safety) = &mut self.safety
-            && let Err(refusal) = safety.check_gains(&gains)
+            && let Err(refusal) = safety.check_gains(&gains, mrfc.as_ref())
         {
             tracing::warn!(k, channel = c, ?source, ?gains, %refusal, "Gain change refused");
             return Err(refusal);
@@ -617,7 +639,8 @@ impl Channel {
             return false;
         }
         if let Some(safety) = &mut self.safety
-            && let Err(refusal) = safety.check_mode(mode)
+            && let Err(refusal) =
+                safety.check_mode(mode, &self.servo.gains(), &self.mrfc.linearised())
         {
             tracing::warn!(k, channel = c, mode = mode.name(), %refusal, "Mode switch refused");
             self.supervision.set_active(active, now);
@@ -711,6 +734,24 @@ impl ServoLaw {
         }
         let safety = section.safety_config();
         let lut = Mrfc::new(mrfc, period)?;
+        if let Some(s) = &safety
+            && s.check_mrfc
+            && control.initial() == Mode::Mrfc
+        {
+            let radius = closed_loop_radius_with_mrfc(
+                &s.plant,
+                &section.gains(),
+                Some(&lut.linearised()),
+                period,
+            )
+            .unwrap_or(f64::INFINITY);
+            if radius.is_nan() || radius >= s.max_radius {
+                return Err(ServoLawError::MrfcUnstable {
+                    radius,
+                    max_radius: s.max_radius,
+                });
+            }
+        }
         let mut channels = Vec::with_capacity(n);
         for _ in 0..n {
             channels.push(Channel {
@@ -1001,7 +1042,7 @@ impl ControlLaw for ServoLaw {
                 && let Some(safety) = &mut ch.safety
             {
                 safety
-                    .check_mode(initial)
+                    .check_mode(initial, &ch.servo.gains(), &ch.mrfc.linearised())
                     .map_err(|refusal| format!("channel {c}: {refusal}"))?;
             }
         }
@@ -1063,7 +1104,8 @@ impl ControlLaw for ServoLaw {
                 return Ok(());
             }
             if let Some(safety) = &mut channel.safety
-                && let Err(refusal) = safety.check_mode(mode)
+                && let Err(refusal) =
+                    safety.check_mode(mode, &channel.servo.gains(), &channel.mrfc.linearised())
             {
                 tracing::warn!(k, channel = c, mode = mode.name(), %refusal, "Mode switch refused");
                 return Err(ParameterError::Rejected {
@@ -1262,6 +1304,53 @@ mod tests {
     }
 
     const THESIS: Gains = crate::servo::THESIS_GOOD_GAINS;
+
+    #[test]
+    fn with_mrfc_stability_mrfc_is_engaged_only_where_its_linearised_loop_is_stable() {
+        let checked = || SafetySection {
+            mrfc_stability: true,
+            ..SafetySection::default()
+        };
+        // Control mode 1 starts with MRFC: with the good gains the file is refused by name.
+        let mut section = one_channel();
+        section.safety = Some(checked());
+        let e = ServoLaw::with_mode(
+            &section,
+            vec![Reference::Constant(5.0)],
+            H,
+            ControlMode::Mrfc,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("mrfc-stability") && e.contains("eigenvalue"),
+            "{e}"
+        );
+        // With the over-damped gains it starts; a gain change under MRFC back to the good
+        // gains is refused, the operator's switch to ALL-OFF and then the good gains go.
+        section.kp = 4.0;
+        section.ki = 0.02;
+        section.kd = 10.0;
+        // Remote supervision, whose `mrfc` parameter switches MRFC as the supervisor node does.
+        section.supervision = SupervisionSite::Remote;
+        let mut l = supervised(ControlMode::Mrfc, section.clone());
+        let e = l.handle_set_gains(0, THESIS.as_array()).unwrap_err();
+        assert!(e.contains("with MRFC"), "{e}");
+        assert_eq!(l.supervised_counters().safety.refused_unstable, 1);
+        l.set_parameter("mrfc", 0.0).unwrap();
+        l.handle_set_gains(0, THESIS.as_array()).unwrap();
+        // Now MRFC is refused until the gains allow it.
+        let e = l.set_parameter("mrfc", 1.0).unwrap_err().to_string();
+        assert!(e.contains("with MRFC"), "{e}");
+        assert_eq!(l.supervised_counters().safety.refused_unstable, 2);
+        // Without the setting, as in the thesis, MRFC goes with the good gains.
+        section.safety = Some(SafetySection::default());
+        section.kp = 4.3;
+        section.ki = 0.077;
+        section.kd = 2.2;
+        let l = supervised(ControlMode::Mrfc, section);
+        assert_eq!(l.supervised_counters().safety.refusals(), 0);
+    }
 
     #[test]
     fn a_gain_set_is_applied_whole_or_not_at_all() {

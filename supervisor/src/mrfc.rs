@@ -186,6 +186,22 @@ impl Default for MrfcConfig {
     }
 }
 
+/// MRFC linearised at zero model error, for the safety layer's closed-loop check: near
+/// `ε = Δε = 0` the correction is `error · ε + rate · Δε` (additive), or that added to the
+/// previous correction every period (incremental). The slopes are the look-up table's over its
+/// cells at the origin (bilinear there, so exact for `|e|, |Δe|` under one cell, 0.05 in
+/// normalised units) times the normalisation and output gains. The clamps of the inputs, the
+/// output and the correction only lower the gain, so they are left out.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MrfcLinear {
+    /// `∂(r_c − r)/∂ε` (mm per mm).
+    pub error: f64,
+    /// `∂(r_c − r)/∂Δε` (mm per mm/s).
+    pub rate: f64,
+    /// The correction accumulates ([`OutputMode::Incremental`]).
+    pub incremental: bool,
+}
+
 /// MRFC's three scaling gains: the normalisation gains of its two inputs and the scaling gain
 /// of its output (the thesis's 1.5, 0.1 and 12).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -335,6 +351,18 @@ impl Mrfc {
     pub fn reset(&mut self) {
         self.previous_error = None;
         self.correction = 0.0;
+    }
+
+    /// The correction's slopes at zero model error with the gains in force ([`MrfcLinear`]).
+    pub fn linearised(&self) -> MrfcLinear {
+        let h = self.table.grid[TABLE_POINTS / 2 + 1];
+        let slope_e = (self.table.lookup(h, 0.0) - self.table.lookup(-h, 0.0)) / (2.0 * h);
+        let slope_de = (self.table.lookup(0.0, h) - self.table.lookup(0.0, -h)) / (2.0 * h);
+        MrfcLinear {
+            error: self.config.output_gain * self.config.error_gain * slope_e,
+            rate: self.config.output_gain * self.config.rate_gain * slope_de,
+            incremental: self.config.output == OutputMode::Incremental,
+        }
     }
 
     /// One servo period: the reference `r(k)`, the model's output `y_m(k)` and the measured

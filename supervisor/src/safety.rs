@@ -7,9 +7,13 @@
 //!   (thesis (7.1)) with the linearised plant model ([`PlantModel`], the hydraulic axis without
 //!   its dead-band, saturation and end stops), discretised at the servo period: a change whose
 //!   closed loop has an eigenvalue on or outside `max-radius` (1 by default) is refused.
-//! * **Before a mode switch is accepted** ([`SafetyLayer::check_mode`]), only the latch is
-//!   checked: while the fallback is latched every mode but ALL-OFF is refused. (MRFC is a
-//!   non-linear look-up table in front of the servo; a closed-loop check of it is not built.)
+//! * **Before a mode switch is accepted** ([`SafetyLayer::check_mode`]) the latch is checked:
+//!   while the fallback is latched every mode but ALL-OFF is refused. With `check_mrfc`, MRFC
+//!   is also checked before it is engaged, and every gain change while it is engaged: the
+//!   closed loop of the servo with MRFC linearised at zero model error ([`MrfcLinear`],
+//!   [`closed_loop_radius_with_mrfc`]). Off by default: the thesis's MRFC is unstable in the
+//!   small (a radius of 1.084 with the good gains at 200 Hz on the hydraulic X axis) and works
+//!   as a limit cycle its clamps bound, so the check would refuse the thesis's own case study.
 //! * **The envelope**: every servo period [`SafetyLayer::handle_sample`] compares the model
 //!   error `|y_m − y|` and the servo's output `|i|` with their limits; when one is left, the
 //!   layer falls back to the known-good baseline gains with ALL-OFF (the caller applies them)
@@ -21,6 +25,7 @@
 use nalgebra::DMatrix;
 use ncs_protocol::time::TimeDelta;
 
+use crate::mrfc::MrfcLinear;
 use crate::selector::Mode;
 use crate::servo::{Gains, ServoError, check_gains};
 
@@ -70,6 +75,9 @@ pub struct SafetyConfig {
     pub plant: PlantModel,
     /// Whether gain changes are checked against the closed loop (the ranges always are).
     pub check_stability: bool,
+    /// Whether engaging MRFC, and a gain change while it is engaged, is checked against the
+    /// closed loop with MRFC linearised at zero model error.
+    pub check_mrfc: bool,
     /// A gain set whose closed loop has an eigenvalue of this magnitude or more is refused.
     pub max_radius: f64,
     /// The envelope of `|y_m − y|` (plant units); infinite for none.
@@ -88,6 +96,7 @@ impl Default for SafetyConfig {
             baseline: crate::servo::THESIS_GOOD_GAINS,
             plant: PlantModel::HYDRAULIC_X,
             check_stability: true,
+            check_mrfc: false,
             max_radius: 1.0,
             error_limit: f64::INFINITY,
             input_limit: f64::INFINITY,
@@ -137,6 +146,16 @@ pub enum Refusal {
         /// The limit.
         max_radius: f64,
     },
+    /// The closed loop with MRFC engaged, linearised at zero model error, would be unstable.
+    #[error(
+        "closed loop with MRFC (linearised at zero model error) and the plant model has an eigenvalue of magnitude {radius:.6}: expected below {max_radius}"
+    )]
+    UnstableWithMrfc {
+        /// The largest eigenvalue magnitude.
+        radius: f64,
+        /// The limit.
+        max_radius: f64,
+    },
     /// The fallback is latched.
     #[error("the safety fallback is latched: only the baseline with ALL-OFF runs until re-armed")]
     Latched,
@@ -171,7 +190,7 @@ pub enum RearmError {
 pub struct SafetyCounters {
     /// Gain changes refused for a gain outside its range.
     pub refused_range: u64,
-    /// Gain changes refused for an unstable closed loop.
+    /// Gain changes and MRFC engagements refused for an unstable closed loop.
     pub refused_unstable: u64,
     /// Gain changes and mode switches refused while latched.
     pub refused_latched: u64,
@@ -195,6 +214,19 @@ impl SafetyCounters {
 pub fn closed_loop_radius(
     plant: &PlantModel,
     gains: &Gains,
+    period: TimeDelta,
+) -> Result<f64, SafetyError> {
+    closed_loop_radius_with_mrfc(plant, gains, None, period)
+}
+
+/// [`closed_loop_radius`] with MRFC engaged in front of the servo, linearised at zero model
+/// error ([`MrfcLinear`]): its correction enters the servo's integral term, `K_I r_c`, and
+/// depends on `y` through `ε = y_m − y` (the model's output is the loop's input). Incremental
+/// MRFC adds its accumulated correction as one more state.
+pub fn closed_loop_radius_with_mrfc(
+    plant: &PlantModel,
+    gains: &Gains,
+    mrfc: Option<&MrfcLinear>,
     period: TimeDelta,
 ) -> Result<f64, SafetyError> {
     let t = period.as_secs_f64();
@@ -256,15 +288,28 @@ pub fn closed_loop_radius(
     let gamma = e.view((0, 4), (4, 1)).into_owned();
 
     let l = d.max(1);
-    let n = 4 + l + 2;
-    let (b1, yp1, yp2) = (4, 4 + l, 5 + l);
+    let incremental = mrfc.is_some_and(|m| m.incremental);
+    let n = 4 + l + 2 + usize::from(incremental);
+    let (b1, yp1, yp2, acc) = (4, 4 + l, 5 + l, 6 + l);
     let Gains { kp, ki, kd } = *gains;
-    // u(k) = u(k−1) − (K_P + K_I + K_D) y(k) + (K_P + 2 K_D) y(k−1) − K_D y(k−2) (+ K_I r).
+    // u(k) = u(k−1) − (K_P + K_I + K_D) y(k) + (K_P + 2 K_D) y(k−1) − K_D y(k−2) (+ K_I r_c).
     let mut u = vec![0.0; n];
     u[b1] = 1.0;
     u[3] = -(kp + ki + kd);
     u[yp1] = kp + 2.0 * kd;
     u[yp2] = -kd;
+    // MRFC's correction, in y: −(a + b/T) y(k) + (b/T) y(k−1), plus δr(k−1) if incremental.
+    let mut correction = vec![0.0; n];
+    if let Some(m) = mrfc {
+        correction[3] = -(m.error + m.rate / t);
+        correction[yp1] = m.rate / t;
+        if incremental {
+            correction[acc] = 1.0;
+        }
+        for (uj, cj) in u.iter_mut().zip(&correction) {
+            *uj += ki * cj;
+        }
+    }
     let mut m = DMatrix::<f64>::zeros(n, n);
     for i in 0..4 {
         for j in 0..4 {
@@ -286,6 +331,11 @@ pub fn closed_loop_radius(
     }
     m[(yp1, 3)] = 1.0;
     m[(yp2, yp1)] = 1.0;
+    if incremental {
+        for (j, cj) in correction.iter().enumerate() {
+            m[(acc, j)] = *cj;
+        }
+    }
     let radius = m
         .complex_eigenvalues()
         .iter()
@@ -338,7 +388,7 @@ impl SafetyLayer {
             counters: SafetyCounters::default(),
         };
         layer
-            .judge(&config.baseline)
+            .judge(&config.baseline, None)
             .map_err(|refusal| SafetyError::Baseline {
                 gains: config.baseline,
                 refusal,
@@ -366,7 +416,7 @@ impl SafetyLayer {
         closed_loop_radius(&self.config.plant, gains, self.period)
     }
 
-    fn judge(&mut self, gains: &Gains) -> Result<(), Refusal> {
+    fn judge(&mut self, gains: &Gains, mrfc: Option<&MrfcLinear>) -> Result<(), Refusal> {
         check_gains(gains).map_err(Refusal::Range)?;
         if self.config.check_stability {
             let radius = self.radius(gains).unwrap_or(f64::INFINITY);
@@ -377,29 +427,60 @@ impl SafetyLayer {
                 });
             }
         }
+        if let Some(mrfc) = mrfc.filter(|_| self.config.check_mrfc) {
+            self.judge_mrfc(gains, mrfc)?;
+        }
         Ok(())
     }
 
-    /// May the servo take `gains`? Counted when refused.
-    pub fn check_gains(&mut self, gains: &Gains) -> Result<(), Refusal> {
+    fn judge_mrfc(&self, gains: &Gains, mrfc: &MrfcLinear) -> Result<(), Refusal> {
+        let radius =
+            closed_loop_radius_with_mrfc(&self.config.plant, gains, Some(mrfc), self.period)
+                .unwrap_or(f64::INFINITY);
+        if radius.is_nan() || radius >= self.config.max_radius {
+            return Err(Refusal::UnstableWithMrfc {
+                radius,
+                max_radius: self.config.max_radius,
+            });
+        }
+        Ok(())
+    }
+
+    /// May the servo take `gains`? `mrfc` is MRFC's linearisation when it is engaged (checked
+    /// with `check_mrfc` only). Counted when refused.
+    pub fn check_gains(&mut self, gains: &Gains, mrfc: Option<&MrfcLinear>) -> Result<(), Refusal> {
         if self.latched() {
             self.counters.refused_latched += 1;
             return Err(Refusal::Latched);
         }
-        let result = self.judge(gains);
+        let result = self.judge(gains, mrfc);
         match result {
             Err(Refusal::Range(_)) => self.counters.refused_range += 1,
-            Err(Refusal::Unstable { .. }) => self.counters.refused_unstable += 1,
+            Err(Refusal::Unstable { .. } | Refusal::UnstableWithMrfc { .. }) => {
+                self.counters.refused_unstable += 1
+            }
             _ => {}
         }
         result
     }
 
-    /// May the supervision switch to `mode`? Counted when refused.
-    pub fn check_mode(&mut self, mode: Mode) -> Result<(), Refusal> {
+    /// May the supervision switch to `mode`, with the servo's `gains` in force and MRFC as
+    /// `mrfc` (its linearisation; checked when the mode is MRFC and `check_mrfc` is set)?
+    /// Counted when refused.
+    pub fn check_mode(
+        &mut self,
+        mode: Mode,
+        gains: &Gains,
+        mrfc: &MrfcLinear,
+    ) -> Result<(), Refusal> {
         if self.latched() && mode != Mode::AllOff {
             self.counters.refused_latched += 1;
             return Err(Refusal::Latched);
+        }
+        if mode == Mode::Mrfc && self.config.check_mrfc {
+            self.judge_mrfc(gains, mrfc).inspect_err(|_| {
+                self.counters.refused_unstable += 1;
+            })?;
         }
         Ok(())
     }
@@ -488,13 +569,16 @@ mod tests {
     #[test]
     fn refuses_out_of_range_and_unstable_gains_and_counts_them() {
         let mut s = layer(2.0);
-        assert_eq!(s.check_gains(&Gains::from_array([4.0, 0.02, 10.0])), Ok(()));
+        assert_eq!(
+            s.check_gains(&Gains::from_array([4.0, 0.02, 10.0]), None),
+            Ok(())
+        );
         let e = s
-            .check_gains(&Gains::from_array([4.0, 1.5, 10.0]))
+            .check_gains(&Gains::from_array([4.0, 1.5, 10.0]), None)
             .unwrap_err();
         assert!(e.to_string().contains("ki = 1.5"), "{e}");
         let e = s
-            .check_gains(&Gains::from_array([0.1, 0.08, 30.0]))
+            .check_gains(&Gains::from_array([0.1, 0.08, 30.0]), None)
             .unwrap_err();
         assert!(
             matches!(e, Refusal::Unstable { radius, .. } if radius > 1.0),
@@ -505,7 +589,103 @@ mod tests {
             (c.refused_range, c.refused_unstable, c.refusals()),
             (1, 1, 2)
         );
-        assert_eq!(s.check_mode(Mode::Mrfc), Ok(()));
+        // Without `check_mrfc` MRFC is not checked, and a gain set is checked without it.
+        let good = crate::servo::THESIS_GOOD_GAINS;
+        assert_eq!(s.check_mode(Mode::Mrfc, &good, &thesis_mrfc(false)), Ok(()));
+        assert_eq!(s.check_gains(&good, Some(&thesis_mrfc(false))), Ok(()));
+    }
+
+    fn thesis_mrfc(incremental: bool) -> MrfcLinear {
+        let config = crate::mrfc::MrfcConfig {
+            output: if incremental {
+                crate::mrfc::OutputMode::Incremental
+            } else {
+                crate::mrfc::OutputMode::Additive
+            },
+            ..Default::default()
+        };
+        crate::mrfc::Mrfc::new(config, H).unwrap().linearised()
+    }
+
+    fn radius_with(k: [f64; 3], mrfc: &MrfcLinear) -> f64 {
+        closed_loop_radius_with_mrfc(
+            &PlantModel::HYDRAULIC_X,
+            &Gains::from_array(k),
+            Some(mrfc),
+            H,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn mrfc_linearised_acts_as_more_integral_and_more_proportional_gain() {
+        // Additive MRFC enters as K_I r_c with r_c − r = a ε + b Δε, ε = y_m − y: the slope a
+        // on ε adds K_I a to the integral gain's y(k) term, exactly as K_I (1 + a) would; the
+        // slope b on Δε adds K_I b / T to y(k) and takes it from y(k − 1), as K_P + K_I b / T.
+        let k = [4.3, 0.077, 2.2];
+        let a = MrfcLinear {
+            error: 2.0,
+            rate: 0.0,
+            incremental: false,
+        };
+        assert!((radius_with(k, &a) - radius([4.3, 0.077 * 3.0, 2.2], 11)).abs() < 1e-12);
+        let b = MrfcLinear {
+            error: 0.0,
+            rate: 0.01,
+            incremental: false,
+        };
+        let kp = 4.3 + 0.077 * 0.01 / 0.005;
+        assert!((radius_with(k, &b) - radius([kp, 0.077, 2.2], 11)).abs() < 1e-12);
+        // No MRFC at all: the servo's loop.
+        let none = MrfcLinear {
+            error: 0.0,
+            rate: 0.0,
+            incremental: false,
+        };
+        assert!((radius_with(k, &none) - radius(k, 11)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_thesis_mrfc_is_unstable_in_the_small_with_the_good_gains() {
+        // The table's slope at the origin is 1.2639 in normalised units on both inputs (the
+        // rule base is symmetric in ε and Δε): with the gains 1.5, 0.1 and 12, a = 22.75 and
+        // b = 1.517 s.
+        let lin = thesis_mrfc(false);
+        assert!((lin.error - 12.0 * 1.5 * 1.26386).abs() < 1e-3, "{lin:?}");
+        assert!((lin.rate - 12.0 * 0.1 * 1.26386).abs() < 1e-4, "{lin:?}");
+        let good = radius_with([4.3, 0.077, 2.2], &lin);
+        assert!(good > 1.08 && good < 1.09, "{good}");
+        let over_damped = radius_with([4.0, 0.02, 10.0], &lin);
+        assert!(over_damped < 0.97, "{over_damped}");
+        // Incremental adds the accumulator: less stable still.
+        assert!(radius_with([4.3, 0.077, 2.2], &thesis_mrfc(true)) > good);
+    }
+
+    #[test]
+    fn with_check_mrfc_engaging_mrfc_and_gains_under_it_are_checked() {
+        let config = SafetyConfig {
+            check_mrfc: true,
+            ..SafetyConfig::default()
+        };
+        let mut s = SafetyLayer::new(config, H).unwrap();
+        let lin = thesis_mrfc(false);
+        let good = crate::servo::THESIS_GOOD_GAINS;
+        let over_damped = Gains::from_array([4.0, 0.02, 10.0]);
+        let e = s.check_mode(Mode::Mrfc, &good, &lin).unwrap_err();
+        assert!(
+            matches!(e, Refusal::UnstableWithMrfc { radius, .. } if radius > 1.08),
+            "{e}"
+        );
+        assert!(e.to_string().contains("with MRFC"), "{e}");
+        assert_eq!(s.check_mode(Mode::Mrfc, &over_damped, &lin), Ok(()));
+        assert_eq!(s.check_mode(Mode::Mrafc, &good, &lin), Ok(()));
+        // A gain change while MRFC is engaged is checked with it, without it only alone.
+        assert!(matches!(
+            s.check_gains(&good, Some(&lin)),
+            Err(Refusal::UnstableWithMrfc { .. })
+        ));
+        assert_eq!(s.check_gains(&good, None), Ok(()));
+        assert_eq!(s.counters().refused_unstable, 2);
     }
 
     #[test]
@@ -516,12 +696,14 @@ mod tests {
         assert!(s.latched());
         // Latched: no second fallback, every change and mode but ALL-OFF refused.
         assert_eq!(s.handle_sample(12, 9.0, 99.0), None);
+        let good = crate::servo::THESIS_GOOD_GAINS;
+        assert_eq!(s.check_gains(&good, None), Err(Refusal::Latched));
+        let lin = thesis_mrfc(false);
         assert_eq!(
-            s.check_gains(&crate::servo::THESIS_GOOD_GAINS),
+            s.check_mode(Mode::Mrafc, &good, &lin),
             Err(Refusal::Latched)
         );
-        assert_eq!(s.check_mode(Mode::Mrafc), Err(Refusal::Latched));
-        assert_eq!(s.check_mode(Mode::AllOff), Ok(()));
+        assert_eq!(s.check_mode(Mode::AllOff, &good, &lin), Ok(()));
         // 1 s is 200 periods: not before period 211.
         assert_eq!(s.rearm(210), Err(RearmError::TooEarly { remaining: 1 }));
         assert_eq!(s.rearm(211), Ok(()));
