@@ -40,8 +40,8 @@
 # `--web [ADDR]` also starts the web service, `ncs-web serve`, on the reference node's host
 # (like `ncs start`: its run control is stamped with the reference clock), listening on ADDR
 # (default: the reference node's IP, port 8080), with commands to the controller and the
-# actuator and the controller's telemetry to port NCS_WEB_TELEMETRY_PORT (47100) of the same
-# IP. The user database is `--web-db FILE`, a path on that host; with the reference node on
+# actuator and the controller's and the actuator's telemetry to port NCS_WEB_TELEMETRY_PORT
+# (47100) of the same IP. The user database is `--web-db FILE`, a path on that host; with the reference node on
 # this host it defaults as for run-local.sh (NCS_WEB_DB, else the run root's web.sqlite).
 # The service must list at least one user (`ncs-web user list`, over ssh when remote).
 #
@@ -284,9 +284,6 @@ clock_args=(--clock-server "$CLOCK")
 node plant "${HOST[plant]}" "$BIN/plant-sim" --config "$(conf_of plant)" --out "$(out_of plant)" \
     --daq "${ADDR[plant]}" "${clock_args[@]}"
 DAQ=${ADDR[plant]}
-node actuator "${HOST[actuator]}" "$BIN/actuator-node" --config "$(conf_of actuator)" \
-    --out "$(out_of actuator)" --listen "${ADDR[actuator]}" --controller "${ADDR[controller]}" \
-    --sensor "${ADDR[sensor]}" --daq "$DAQ" "${clock_args[@]}"
 telemetry_args=()
 if [ $WEB = 1 ]; then
     users_cmd=("$BIN/ncs-web" user list --db "$WEB_DB")
@@ -307,6 +304,9 @@ if [ $WEB = 1 ]; then
     fi
     telemetry_args=(--telemetry "$WEB_TEL")
 fi
+node actuator "${HOST[actuator]}" "$BIN/actuator-node" --config "$(conf_of actuator)" \
+    --out "$(out_of actuator)" --listen "${ADDR[actuator]}" --controller "${ADDR[controller]}" \
+    --sensor "${ADDR[sensor]}" --daq "$DAQ" "${telemetry_args[@]}" "${clock_args[@]}"
 supervisor_args=()
 if [ "$REMOTE_SUPERVISION" = 1 ]; then
     node supervisor "${HOST[supervisor]}" env RUST_LOG=info "$BIN/supervisor-node" \

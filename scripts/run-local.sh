@@ -6,9 +6,9 @@
 #
 # `--web [ADDR]` also starts the web service, `ncs-web serve`, on ADDR (default
 # 127.0.0.1:8080) with the run: its commands go to the controller and the actuator, and the
-# controller sends its live telemetry to the service's receiver (a free loopback port), which
-# serves it on `ws://ADDR/ws` (docs/web.md). The URL is printed once it is up. The service
-# needs a user database with at least one user: `--web-db FILE`, else NCS_WEB_DB, else the
+# controller and the actuator send their live telemetry to the service's receiver (a free
+# loopback port), which serves it on `ws://ADDR/ws` (docs/web.md). The URL is printed once it
+# is up. The service needs a user database with at least one user: `--web-db FILE`, else NCS_WEB_DB, else the
 # run root's `web.sqlite` (NCS_RUN_ROOT, default runs/ in the repository), the store
 # `ncs-web user add` makes when run from the repository without --db; without one the script
 # stops before starting anything. Make one with
@@ -257,7 +257,7 @@ fi
 
 telemetry_args=()
 if [ $WEB = 1 ]; then
-    # Commands to the controller and the actuator; telemetry from the controller.
+    # Commands to the controller and the actuator; telemetry from both.
     start web env RUST_LOG=info "$BIN/ncs-web" serve --db "$WEB_DB" --listen "$WEB_ADDR" \
         --experiment "$FILE" --telemetry "$LO:$P_TEL" --to "controller=$CTRL" --to "actuator=$ACT"
     wait_stderr web Serving
@@ -269,7 +269,8 @@ fi
 announced plant
 DAQ=$(listen_of "$ANNOUNCE")
 start actuator "$BIN/actuator-node" --config "$FILE" --out "$RUN" --listen "$ACT" \
-    --controller "$TO_CONTROLLER" --sensor "$SENSOR_LISTEN" --daq "$DAQ" "${clock_args[@]}"
+    --controller "$TO_CONTROLLER" --sensor "$SENSOR_LISTEN" --daq "$DAQ" "${telemetry_args[@]}" \
+    "${clock_args[@]}"
 # With `[controller.servo] supervision = "remote"` the supervisor node (synchronised to the
 # clock server like the other nodes) takes the servo's state from the controller and sends it
 # commands, both over the supervisor's relays.

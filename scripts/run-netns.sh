@@ -31,8 +31,8 @@
 # `--web [PORT]` also starts the web service, `ncs-web serve`, in the reference node's namespace
 # (like `ncs start`: its run control is stamped with the reference clock) on that node's
 # address, port PORT (default 8080): commands go to the controller and the actuator, and the
-# controller's telemetry comes to the service on port 7100 of the same address. The host's
-# namespace has no route to 10.77.0.0/24 (this script never touches it), so the page is opened
+# controller's and the actuator's telemetry come to the service on port 7100 of the same
+# address. The host's namespace has no route to 10.77.0.0/24 (this script never touches it), so the page is opened
 # from inside the namespace, e.g.
 #   nsenter --net=/run/netns/ncsnet-<pid>-<reference> curl http://10.77.0.12:8080/
 # or a browser started the same way; the script prints the exact command. The user database
@@ -327,7 +327,7 @@ fi
 telemetry_args=()
 if [ $WEB = 1 ]; then
     # In the reference node's namespace, on its address: commands to the controller and the
-    # actuator, telemetry from the controller.
+    # actuator, telemetry from both.
     WEB_TEL=$(addr "$REFERENCE"):7100
     start web nsenter --net="$(netns_of "$REFERENCE")" env RUST_LOG=info "$BIN/ncs-web" serve \
         --db "$WEB_DB" --listen "$(addr "$REFERENCE"):$WEB_PORT" --experiment "$FILE" \
@@ -342,7 +342,7 @@ fi
 announced plant
 DAQ=$(listen_of "$ANNOUNCE")
 start actuator nsenter --net="$(netns_of actuator)" "$BIN/actuator-node" --config "$FILE" --out "$RUN" --listen "$ACT" \
-    --controller "$TO_CONTROLLER" --sensor "$SENS" --daq "$DAQ" "${clock_args[@]}"
+    --controller "$TO_CONTROLLER" --sensor "$SENS" --daq "$DAQ" "${telemetry_args[@]}" "${clock_args[@]}"
 supervisor_args=()
 if [ "$REMOTE_SUPERVISION" = 1 ]; then
     [ -x "$BIN/supervisor-node" ] || die 69 "missing binary $BIN/supervisor-node"

@@ -10,7 +10,10 @@
 //! Each address gets the command several times (`--repeat`, spaced by `--spacing`): every
 //! one of these commands is idempotent at the receiver (a second `Resume` in `Running` does
 //! nothing, a second `Stop` leaves it stopped), so repeating costs nothing and survives a
-//! lost datagram. The header timestamp is this host's `CLOCK_MONOTONIC`, so like `ncs start`
+//! lost datagram. Each node answers with its run-control acknowledgement, and the command
+//! waits for them ([`crate::acknowledged`]: the report lists every node's state and outcome;
+//! exit 1 when a node refused, 69 when one did not answer; `--no-wait` waits for nothing).
+//! The header timestamp is this host's `CLOCK_MONOTONIC`, so like `ncs start`
 //! this must run on the reference node's host (a timestamp off by more than the receivers'
 //! freshness bound, one second, is refused as stale).
 
@@ -22,7 +25,7 @@ use ncs_experiment::{EXIT_CONFIG, Experiment, NodeAddress, Target};
 use ncs_protocol::time::TimeDelta;
 use ncs_protocol::{Key, Message, RunControl, SeqNum};
 use ncs_runtime::clock::now_realtime_ns;
-use ncs_shell::run_control::RunControlSender;
+use ncs_shell::run_control::{Answers, RunControlSender};
 
 /// The operator commands `ncs send` can give.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -74,6 +77,9 @@ pub struct SendArgs {
     /// Time between copies, e.g. `20ms`.
     #[arg(long, default_value = "20ms")]
     pub spacing: String,
+    /// Send the copies and do not wait for the nodes' acknowledgements.
+    #[arg(long)]
+    pub no_wait: bool,
 }
 
 /// Run `ncs send`.
@@ -93,10 +99,16 @@ pub fn run(args: SendArgs) -> ExitCode {
         }
     };
     let targets: Vec<Target> = args.to.iter().map(|&to| exp.nodes.target(to)).collect();
-    match send(&plan, &targets) {
-        Ok(report) => {
+    let names: Vec<String> = args.to.iter().map(|to| to.role.to_string()).collect();
+    match send(&plan, &targets, &names) {
+        Ok((report, answers)) => {
             ncs_shell::outln!("{report}");
-            ExitCode::SUCCESS
+            let command = format!("{:?}", plan.command);
+            answers.map_or(ExitCode::SUCCESS, |answers| {
+                ExitCode::from(crate::acknowledged::exit_code(
+                    "ncs send", &command, &answers,
+                ))
+            })
         }
         // The nodes could not be reached (no socket, a send refused): EX_UNAVAILABLE.
         Err(error) => {
@@ -119,6 +131,8 @@ pub struct SendPlan {
     pub run_id: u32,
     /// The experiment's key, if any.
     pub key: Option<Key>,
+    /// Wait for the nodes' acknowledgements.
+    pub wait: bool,
 }
 
 impl SendPlan {
@@ -138,6 +152,7 @@ impl SendPlan {
             spacing,
             run_id: exp.run.effective_run_id(),
             key: exp.load_key(&args.config)?,
+            wait: !args.no_wait,
         })
     }
 }
@@ -152,36 +167,57 @@ fn initial_seq() -> SeqNum {
     SeqNum((millis << 4) as u32)
 }
 
-/// Sends the plan's command to every target; returns a one-line JSON report.
-pub fn send(plan: &SendPlan, to: &[Target]) -> anyhow::Result<String> {
+/// Sends the plan's command to every target (named by `names`); returns a one-line JSON
+/// report and, when the plan waits, the nodes' answers.
+pub fn send(
+    plan: &SendPlan,
+    to: &[Target],
+    names: &[String],
+) -> anyhow::Result<(String, Option<Answers>)> {
     let mut sender = RunControlSender::new(plan.run_id, plan.key.clone(), initial_seq(), to)
         .context("binding the supervisor's UDP socket")?;
-    let delivery = sender
-        .send(
-            &Message::RunControl(plan.command),
-            plan.repeat,
-            plan.spacing,
-        )
-        .context("encoding the command")?;
+    let (delivery, answers) = if plan.wait {
+        let acknowledged = sender
+            .send_acknowledged(
+                plan.command,
+                plan.repeat,
+                plan.spacing,
+                crate::acknowledged::retransmit(plan.repeat),
+            )
+            .context("encoding the command")?;
+        let answers = acknowledged.answers(|i| names.get(i).cloned().unwrap_or_else(|| "?".into()));
+        (acknowledged.delivery, Some(answers))
+    } else {
+        let delivery = sender
+            .send(
+                &Message::RunControl(plan.command),
+                plan.repeat,
+                plan.spacing,
+            )
+            .context("encoding the command")?;
+        (delivery, None)
+    };
     if delivery.sent == 0 {
         anyhow::bail!("nothing could be sent: {}", delivery.failed.join("; "));
     }
-    Ok(serde_json::json!({
+    let mut report = serde_json::json!({
         "command": format!("{:?}", plan.command),
         "run-id": plan.run_id,
         "to": to.iter().map(|t| t.address.to_string()).collect::<Vec<_>>(),
         "sent": delivery.sent,
         "failed": delivery.failed,
-    })
-    .to_string())
+    });
+    if let Some(answers) = &answers {
+        report["acknowledged"] = answers.silent.is_empty().into();
+        report["nodes"] = answers.nodes.clone().into();
+    }
+    Ok((report.to_string(), answers))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ncs_protocol::{BUFFER_LEN, decode_packet, node_id};
-    use std::net::UdpSocket;
-    use std::time::Duration;
+    use ncs_protocol::node_id;
 
     fn experiment() -> Experiment {
         Experiment::from_toml_str("[run]\nname = \"t\"\nduration = \"1s\"\n", "t.toml").unwrap()
@@ -194,44 +230,90 @@ mod tests {
             to: Vec::new(),
             repeat,
             spacing: spacing.into(),
+            no_wait: false,
         }
     }
 
     #[test]
-    fn every_address_gets_the_command_repeated_with_consecutive_numbers() {
+    fn every_address_gets_the_command_repeated_and_every_answer_is_reported() {
+        use crate::acknowledged::answering;
         let exp = experiment();
+        let run = exp.run.effective_run_id();
         let plan = SendPlan::new(&args(Operator::Resume, 3, "1ms"), &exp).unwrap();
-        let receivers: Vec<UdpSocket> = (0..2)
-            .map(|_| UdpSocket::bind("127.0.0.1:0").unwrap())
-            .collect();
-        for r in &receivers {
-            r.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
-        }
-        let to: Vec<Target> = receivers
+        let nodes = [
+            answering::node(2, run, true, None),
+            answering::node(4, run, true, None),
+        ];
+        let to: Vec<Target> = nodes
             .iter()
             .zip([2, 4])
-            .map(|(r, node)| Target {
+            .map(|((address, _), node)| Target {
                 node,
-                address: r.local_addr().unwrap(),
+                address: *address,
             })
             .collect();
-        let report: serde_json::Value = serde_json::from_str(&send(&plan, &to).unwrap()).unwrap();
-        assert_eq!(report["sent"], 6);
-        for (r, target) in receivers.iter().zip(&to) {
-            let mut seqs = Vec::new();
-            for _ in 0..3 {
-                let mut buf = [0u8; BUFFER_LEN];
-                let len = r.recv(&mut buf).unwrap();
-                let (header, message) = decode_packet(&buf[..len], None).unwrap();
+        let names = ["sensor".to_string(), "actuator".to_string()];
+        let (report, answers) = send(&plan, &to, &names).unwrap();
+        let report: serde_json::Value = serde_json::from_str(&report).unwrap();
+        // Both answered the first copies: nothing sent again.
+        assert_eq!(report["sent"], 6, "{report}");
+        assert_eq!(report["acknowledged"], true, "{report}");
+        assert_eq!(report["nodes"][1]["node"], "actuator", "{report}");
+        assert_eq!(report["nodes"][1]["state"], "running", "{report}");
+        assert_eq!(report["nodes"][1]["outcome"], "applied", "{report}");
+        let answers = answers.unwrap();
+        assert_eq!(crate::acknowledged::exit_code("t", "Resume", &answers), 0);
+        for ((_, thread), target) in nodes.into_iter().zip(&to) {
+            let got = thread.join().unwrap();
+            assert_eq!(got.len(), 3);
+            for (i, (header, message)) in got.iter().enumerate() {
                 assert_eq!(header.sender, node_id::SUPERVISOR);
-                assert_eq!(header.run_id, exp.run.effective_run_id());
+                assert_eq!(header.run_id, run);
                 assert_eq!(header.destination, target.node);
-                assert_eq!(message, Message::RunControl(RunControl::Resume));
-                seqs.push(header.seq.0);
+                assert_eq!(*message, Message::RunControl(RunControl::Resume));
+                assert_eq!(header.seq.0, got[0].0.seq.0.wrapping_add(i as u32));
             }
-            assert_eq!(seqs[1], seqs[0].wrapping_add(1));
-            assert_eq!(seqs[2], seqs[0].wrapping_add(2));
         }
+    }
+
+    #[test]
+    fn a_silent_node_is_asked_again_and_named_and_a_refusal_is_reported() {
+        use crate::acknowledged::answering;
+        let exp = experiment();
+        let run = exp.run.effective_run_id();
+        let plan = SendPlan::new(&args(Operator::Hold, 3, "1ms"), &exp).unwrap();
+        let nodes = [
+            answering::node(3, run, true, Some("only a running controller can hold")),
+            answering::node(4, run, false, None),
+        ];
+        let to: Vec<Target> = nodes
+            .iter()
+            .zip([3, 4])
+            .map(|((address, _), node)| Target {
+                node,
+                address: *address,
+            })
+            .collect();
+        let names = ["controller".to_string(), "actuator".to_string()];
+        let (report, answers) = send(&plan, &to, &names).unwrap();
+        let report: serde_json::Value = serde_json::from_str(&report).unwrap();
+        // 3 copies each, then 5 more to the actuator only.
+        assert_eq!(report["sent"], 11, "{report}");
+        assert_eq!(report["acknowledged"], false, "{report}");
+        assert_eq!(report["nodes"][0]["outcome"], "refused", "{report}");
+        assert_eq!(report["nodes"][1]["acknowledged"], false, "{report}");
+        let answers = answers.unwrap();
+        assert_eq!(answers.silent, ["actuator"]);
+        assert_eq!(
+            answers.refused,
+            ["controller: only a running controller can hold"]
+        );
+        assert_eq!(
+            crate::acknowledged::exit_code("t", "Hold", &answers),
+            ncs_shell::exit::EXIT_UNAVAILABLE
+        );
+        let silent = nodes.into_iter().nth(1).unwrap().1.join().unwrap();
+        assert_eq!(silent.len(), 8);
     }
 
     #[test]

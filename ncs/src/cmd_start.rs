@@ -11,7 +11,10 @@
 //! identical `Start` as harmless (the sensor ignores it while running, the controller and the
 //! actuator accept a `Start` with the epoch they already run, the plant refuses only another
 //! epoch). Packets are authenticated with the experiment's key when it has one and carry the
-//! run id of the file, like every other packet of the run.
+//! run id of the file, like every other packet of the run. Each node answers with its
+//! run-control acknowledgement, and the command waits for them ([`crate::acknowledged`]: the
+//! report lists every node's state and outcome; exit 1 when a node refused the Start, 69 when
+//! one did not answer; `--no-wait` waits for nothing).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -21,7 +24,7 @@ use ncs_experiment::{EXIT_CONFIG, Experiment, NodeAddress, Target};
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_protocol::{Key, Message, RunControl, SeqNum};
 use ncs_runtime::clock::{now_local, now_realtime_ns};
-use ncs_shell::run_control::{Delivery, RunControlSender};
+use ncs_shell::run_control::{Answers, Delivery, RunControlSender};
 
 /// Arguments of `ncs start`.
 #[derive(clap::Args, Debug)]
@@ -48,6 +51,9 @@ pub struct StartArgs {
     /// Time between copies, e.g. `20ms`.
     #[arg(long, default_value = "20ms")]
     pub spacing: String,
+    /// Send the copies and do not wait for the nodes' acknowledgements.
+    #[arg(long)]
+    pub no_wait: bool,
 }
 
 /// Run `ncs start`.
@@ -67,10 +73,17 @@ pub fn run(args: StartArgs) -> ExitCode {
         }
     };
     let targets: Vec<Target> = args.to.iter().map(|&to| exp.nodes.target(to)).collect();
-    match send(&plan, &targets) {
-        Ok(report) => {
+    let names: Vec<String> = args.to.iter().map(|to| to.role.to_string()).collect();
+    match send(&plan, &targets, &names) {
+        Ok((report, answers)) => {
             ncs_shell::outln!("{report}");
-            ExitCode::SUCCESS
+            answers.map_or(ExitCode::SUCCESS, |answers| {
+                ExitCode::from(crate::acknowledged::exit_code(
+                    "ncs start",
+                    "Start",
+                    &answers,
+                ))
+            })
         }
         // The nodes could not be reached (no socket, a send refused): EX_UNAVAILABLE.
         Err(error) => {
@@ -89,6 +102,7 @@ struct Plan {
     period: TimeDelta,
     run_id: u32,
     key: Option<Key>,
+    wait: bool,
 }
 
 impl Plan {
@@ -112,6 +126,7 @@ impl Plan {
             period: exp.run.period,
             run_id: exp.run.effective_run_id(),
             key,
+            wait: !args.no_wait,
         })
     }
 }
@@ -124,21 +139,34 @@ fn initial_seq() -> SeqNum {
     SeqNum(((seconds & 0x0FFF_FFFF) << 4) as u32)
 }
 
-fn send(plan: &Plan, to: &[Target]) -> anyhow::Result<String> {
+/// Sends the Start to every target (named by `names`); returns a one-line JSON report and,
+/// when the plan waits, the nodes' answers.
+fn send(plan: &Plan, to: &[Target], names: &[String]) -> anyhow::Result<(String, Option<Answers>)> {
     let mut sender = RunControlSender::new(plan.run_id, plan.key.clone(), initial_seq(), to)
         .context("binding the supervisor's UDP socket")?;
     // This host's monotonic clock is reference time (we run on the reference node's host).
     let epoch = RefTime::from_nanos(now_local().as_nanos()) + plan.lead;
-    let start = Message::RunControl(RunControl::Start {
+    let start = RunControl::Start {
         epoch,
         period: plan.period,
-    });
-    let Delivery {
-        sent,
-        failed: failures,
-    } = sender
-        .send(&start, plan.repeat, plan.spacing)
-        .context("encoding the Start")?;
+    };
+    let (Delivery { sent, failed }, answers) = if plan.wait {
+        let acknowledged = sender
+            .send_acknowledged(
+                start,
+                plan.repeat,
+                plan.spacing,
+                crate::acknowledged::retransmit(plan.repeat),
+            )
+            .context("encoding the Start")?;
+        let answers = acknowledged.answers(|i| names.get(i).cloned().unwrap_or_else(|| "?".into()));
+        (acknowledged.delivery, Some(answers))
+    } else {
+        let delivery = sender
+            .send(&Message::RunControl(start), plan.repeat, plan.spacing)
+            .context("encoding the Start")?;
+        (delivery, None)
+    };
     let left = epoch - RefTime::from_nanos(now_local().as_nanos());
     if left <= TimeDelta::ZERO {
         anyhow::bail!(
@@ -147,26 +175,28 @@ fn send(plan: &Plan, to: &[Target]) -> anyhow::Result<String> {
         );
     }
     if sent == 0 {
-        anyhow::bail!("no Start could be sent: {}", failures.join("; "));
+        anyhow::bail!("no Start could be sent: {}", failed.join("; "));
     }
-    Ok(serde_json::json!({
+    let mut report = serde_json::json!({
         "epoch-ns": epoch.as_nanos(),
         "period-ns": plan.period.as_nanos(),
         "run-id": plan.run_id,
         "to": to.iter().map(|t| t.address.to_string()).collect::<Vec<_>>(),
         "sent": sent,
-        "failed": failures,
+        "failed": failed,
         "epoch-in-ms": left.as_millis_f64(),
-    })
-    .to_string())
+    });
+    if let Some(answers) = &answers {
+        report["acknowledged"] = answers.silent.is_empty().into();
+        report["nodes"] = answers.nodes.clone().into();
+    }
+    Ok((report.to_string(), answers))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ncs_protocol::{BUFFER_LEN, decode_packet, node_id};
-    use std::net::UdpSocket;
-    use std::time::Duration;
+    use ncs_protocol::node_id;
 
     fn experiment() -> Experiment {
         Experiment::from_toml_str("[run]\nname = \"t\"\nduration = \"1s\"\n", "t.toml").unwrap()
@@ -179,54 +209,76 @@ mod tests {
             lead: lead.into(),
             repeat,
             spacing: "1ms".into(),
+            no_wait: false,
         }
     }
 
     #[test]
-    fn every_address_gets_the_same_start_repeated() {
+    fn every_address_gets_the_same_start_repeated_and_answers() {
+        use crate::acknowledged::answering;
         let exp = experiment();
+        let run = exp.run.effective_run_id();
         let plan = Plan::new(&args("2s", 3), &exp).unwrap();
-        let receivers: Vec<UdpSocket> = (0..2)
-            .map(|_| UdpSocket::bind("127.0.0.1:0").unwrap())
-            .collect();
-        for r in &receivers {
-            r.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
-        }
-        let to: Vec<Target> = receivers
+        let nodes = [
+            answering::node(2, run, true, None),
+            answering::node(4, run, true, None),
+        ];
+        let to: Vec<Target> = nodes
             .iter()
             .zip([2, 4])
-            .map(|(r, node)| Target {
+            .map(|((address, _), node)| Target {
                 node,
-                address: r.local_addr().unwrap(),
+                address: *address,
             })
             .collect();
+        let names = ["sensor".to_string(), "actuator".to_string()];
         let before = now_local().as_nanos();
-        let report = send(&plan, &to).unwrap();
+        let (report, answers) = send(&plan, &to, &names).unwrap();
         let report: serde_json::Value = serde_json::from_str(&report).unwrap();
-        assert_eq!(report["sent"], 6);
+        assert_eq!(report["sent"], 6, "{report}");
+        assert_eq!(report["acknowledged"], true, "{report}");
+        assert_eq!(report["nodes"][0]["outcome"], "applied", "{report}");
+        assert_eq!(
+            crate::acknowledged::exit_code("t", "Start", &answers.unwrap()),
+            0
+        );
         let epoch_ns = report["epoch-ns"].as_i64().unwrap();
         assert!(epoch_ns >= before + 2_000_000_000);
-        for (r, target) in receivers.iter().zip(&to) {
-            let mut seqs = Vec::new();
-            for _ in 0..3 {
-                let mut buf = [0u8; BUFFER_LEN];
-                let len = r.recv(&mut buf).unwrap();
-                let (header, message) = decode_packet(&buf[..len], None).unwrap();
+        for ((_, thread), target) in nodes.into_iter().zip(&to) {
+            let got = thread.join().unwrap();
+            assert_eq!(got.len(), 3);
+            for (i, (header, message)) in got.iter().enumerate() {
                 assert_eq!(header.sender, node_id::SUPERVISOR);
-                assert_eq!(header.run_id, exp.run.effective_run_id());
+                assert_eq!(header.run_id, run);
                 assert_eq!(header.destination, target.node);
                 assert_eq!(
-                    message,
+                    *message,
                     Message::RunControl(RunControl::Start {
                         epoch: RefTime::from_nanos(epoch_ns),
                         period: exp.run.period,
                     })
                 );
-                seqs.push(header.seq.0);
+                assert_eq!(header.seq.0, got[0].0.seq.0.wrapping_add(i as u32));
             }
-            assert_eq!(seqs[1], seqs[0].wrapping_add(1));
-            assert_eq!(seqs[2], seqs[0].wrapping_add(2));
         }
+    }
+
+    #[test]
+    fn without_waiting_nothing_is_asked_again() {
+        use crate::acknowledged::answering;
+        let exp = experiment();
+        let run = exp.run.effective_run_id();
+        let mut no_wait = args("2s", 2);
+        no_wait.no_wait = true;
+        let plan = Plan::new(&no_wait, &exp).unwrap();
+        let (address, thread) = answering::node(2, run, false, None);
+        let to = [Target { node: 2, address }];
+        let (report, answers) = send(&plan, &to, &["sensor".to_string()]).unwrap();
+        let report: serde_json::Value = serde_json::from_str(&report).unwrap();
+        assert_eq!(report["sent"], 2, "{report}");
+        assert!(report.get("nodes").is_none(), "{report}");
+        assert!(answers.is_none());
+        assert_eq!(thread.join().unwrap().len(), 2);
     }
 
     #[test]

@@ -10,6 +10,7 @@
 //! `RUST_LOG`, exactly as in the daemons.
 #![forbid(unsafe_code)]
 
+mod acknowledged;
 mod cmd_analyze;
 mod cmd_design;
 mod cmd_report;

@@ -13,13 +13,17 @@
 //! * the sensor killed: the controller's estimator fills in, its counters show the link
 //!   failure, nothing non-finite reaches the plant.
 //!
-//! `Resume` goes through `ncs send`'s module (`src/cmd_send.rs`, compiled into this test).
+//! `Resume` goes through `ncs send`'s modules (`src/cmd_send.rs` and `src/acknowledged.rs`,
+//! compiled into this test), waiting for each node's acknowledgement.
 //! Bounds are generous and no timing is asserted: this VM stalls for 50-100 ms at times, and
 //! the binaries are debug builds. One run at a time (the 2-core VM cannot run two loops in
 //! real time). Every process is killed by a guard on every path, panics included.
 // Test helpers outside #[test] functions: a failed unwrap is a failed test.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stdout)]
 
+#[path = "../src/acknowledged.rs"]
+#[allow(dead_code)]
+mod acknowledged;
 #[path = "../src/cmd_send.rs"]
 #[allow(dead_code)]
 mod cmd_send;
@@ -329,9 +333,17 @@ impl Loop {
             spacing: TimeDelta::from_millis(10),
             run_id: exp.run.effective_run_id(),
             key,
+            wait: true,
         };
         let targets: Vec<_> = to.iter().map(|&to| exp.nodes.target(to)).collect();
-        cmd_send::send(&plan, &targets).unwrap();
+        let names: Vec<String> = to.iter().map(|to| to.role.to_string()).collect();
+        let (report, answers) = cmd_send::send(&plan, &targets, &names).unwrap();
+        // Every node addressed answers and applies it.
+        let answers = answers.unwrap();
+        assert!(
+            answers.silent.is_empty() && answers.refused.is_empty(),
+            "{report}"
+        );
     }
 
     fn start_message(&self) -> RunControl {
@@ -920,6 +932,8 @@ fn send_plan_reads_run_id_and_key_from_the_experiment() {
         to: Vec::new(),
         repeat: 2,
         spacing: "0ms".into(),
+        // The receiver is a plain socket, which does not answer.
+        no_wait: true,
     };
     let plan = SendPlan::new(&args, &exp).unwrap();
     let receiver = UdpSocket::bind("127.0.0.1:0").unwrap();
@@ -930,7 +944,7 @@ fn send_plan_reads_run_id_and_key_from_the_experiment() {
         role: Role::Actuator,
         address: receiver.local_addr().unwrap(),
     });
-    cmd_send::send(&plan, &[actuator]).unwrap();
+    cmd_send::send(&plan, &[actuator], &["actuator".to_string()]).unwrap();
     let key = Key::from_hex(KEY_HEX).unwrap();
     let mut buf = [0u8; ncs_protocol::BUFFER_LEN];
     let len = receiver.recv(&mut buf).unwrap();

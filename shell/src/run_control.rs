@@ -24,8 +24,8 @@ use ncs_experiment::Target;
 use ncs_protocol::time::{RefTime, TimeDelta};
 use ncs_protocol::wire::{Header, Packet};
 use ncs_protocol::{
-    BUFFER_LEN, Codec, CodecConfig, EncodeError, Key, Message, RunControl, RunControlAck, SeqNum,
-    node_id,
+    BUFFER_LEN, Codec, CodecConfig, CommandOutcome, EncodeError, Key, Message, RunControl,
+    RunControlAck, SeqNum, node_id,
 };
 use ncs_runtime::clock::now_local;
 
@@ -53,6 +53,55 @@ pub struct AcknowledgedDelivery {
     /// Each target's first acknowledgement of the command, in the targets' order; `None` for
     /// a node that did not answer.
     pub acks: Vec<(Target, Option<RunControlAck>)>,
+}
+
+/// The nodes' answers to one command, per node as JSON (`node`, `address`, `acknowledged`,
+/// and for a node that answered its `state`, `outcome` and `reason`), with the nodes that
+/// did not answer and the refusals (`node: reason`) listed apart.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Answers {
+    /// One object per target, in the targets' order.
+    pub nodes: Vec<serde_json::Value>,
+    /// The names of the nodes that did not answer.
+    pub silent: Vec<String>,
+    /// `name: reason` of each node that refused the command.
+    pub refused: Vec<String>,
+}
+
+impl AcknowledgedDelivery {
+    /// The answers, each target named by `name(i)`.
+    pub fn answers(&self, name: impl Fn(usize) -> String) -> Answers {
+        let mut answers = Answers::default();
+        for (i, (target, ack)) in self.acks.iter().enumerate() {
+            let node = name(i);
+            let address = target.address.to_string();
+            let Some(ack) = ack else {
+                answers.nodes.push(serde_json::json!({
+                    "node": node,
+                    "address": address,
+                    "acknowledged": false,
+                }));
+                answers.silent.push(node);
+                continue;
+            };
+            let reason = match &ack.outcome {
+                CommandOutcome::Applied => None,
+                CommandOutcome::Refused { reason } => {
+                    answers.refused.push(format!("{node}: {reason}"));
+                    Some(reason.clone())
+                }
+            };
+            answers.nodes.push(serde_json::json!({
+                "node": node,
+                "address": address,
+                "acknowledged": true,
+                "state": ack.state.name(),
+                "outcome": if reason.is_some() { "refused" } else { "applied" },
+                "reason": reason,
+            }));
+        }
+        answers
+    }
 }
 
 /// How [`RunControlSender::send_acknowledged`] retransmits to the nodes that have not

@@ -21,8 +21,6 @@ use std::sync::Arc;
 use anyhow::Context as _;
 use clap::{Parser, Subcommand};
 use ncs_experiment::{Experiment, NodeAddress, Role, Target};
-use ncs_protocol::wire::MessageKind;
-use ncs_protocol::{CodecConfig, node_id};
 use ncs_web::plant::{CommandClient, CommandLink, LawInfo};
 use ncs_web::service::{App, PlantAccess, ServiceConfig, SystemClock, serve};
 use ncs_web::store::Store;
@@ -235,21 +233,10 @@ fn millis(flag: &str, text: &str) -> anyhow::Result<i64> {
     Ok(delta.as_nanos() / 1_000_000)
 }
 
-/// The telemetry receiver of `exp`'s run: the supervisor's node id, the run id and key,
-/// telemetry taken from the controller (and the actuator).
+/// The telemetry receiver of `exp`'s run ([`ReceiverConfig::of_experiment`]).
 fn telemetry_config(exp: &Experiment, path: &Path) -> anyhow::Result<ReceiverConfig> {
     let key = exp.load_key(path).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let mut codec = CodecConfig::new(node_id::SUPERVISOR, exp.run.effective_run_id());
-    let mut names = std::collections::HashMap::new();
-    for role in [Role::Controller, Role::Actuator] {
-        let id = exp.nodes.node(role).id;
-        codec = codec.accepting(MessageKind::Telemetry, id);
-        names.insert(id, role.to_string());
-    }
-    if let Some(key) = key {
-        codec = codec.with_key(key);
-    }
-    Ok(ReceiverConfig { codec, names })
+    Ok(ReceiverConfig::of_experiment(exp, key))
 }
 
 fn run_service(args: ServeArgs) -> anyhow::Result<()> {

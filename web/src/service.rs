@@ -32,7 +32,7 @@ use serde_json::{Value, json};
 use crate::plant::{CommandClient, CommandLink, LawInfo, MainState};
 use crate::store::{Store, StoreError};
 use crate::telemetry::Hub;
-use ncs_shell::run_control::AcknowledgedDelivery;
+use ncs_shell::run_control::{AcknowledgedDelivery, Answers};
 
 /// The cookie that carries the session id.
 pub const SESSION_COOKIE: &str = "ncs_session";
@@ -912,46 +912,22 @@ fn run_control_answer(
     name: &str,
     delivery: AcknowledgedDelivery,
 ) -> Result<(StatusCode, Value), ApiError> {
-    let AcknowledgedDelivery { delivery, acks } = delivery;
-    if delivery.sent == 0 {
+    if delivery.delivery.sent == 0 {
         return Err(ApiError::new(
             StatusCode::BAD_GATEWAY,
-            format!("nothing could be sent: {}", delivery.failed.join("; ")),
+            format!(
+                "nothing could be sent: {}",
+                delivery.delivery.failed.join("; ")
+            ),
         ));
     }
     let link = app.plant.link.as_ref();
-    let node_name = |i: usize| link.map_or("?", |l| l.name(i)).to_string();
-    let mut silent = Vec::new();
-    let mut refusals = Vec::new();
-    let nodes: Vec<Value> = acks
-        .iter()
-        .enumerate()
-        .map(|(i, (target, ack))| {
-            let Some(ack) = ack else {
-                silent.push(node_name(i));
-                return json!({
-                    "node": node_name(i),
-                    "address": target.address.to_string(),
-                    "acknowledged": false,
-                });
-            };
-            let reason = match &ack.outcome {
-                CommandOutcome::Applied => None,
-                CommandOutcome::Refused { reason } => {
-                    refusals.push(format!("{}: {reason}", node_name(i)));
-                    Some(reason.clone())
-                }
-            };
-            json!({
-                "node": node_name(i),
-                "address": target.address.to_string(),
-                "acknowledged": true,
-                "state": ack.state.name(),
-                "outcome": if reason.is_some() { "refused" } else { "applied" },
-                "reason": reason,
-            })
-        })
-        .collect();
+    let Answers {
+        nodes,
+        silent,
+        refused: refusals,
+    } = delivery.answers(|i| link.map_or("?", |l| l.name(i)).to_string());
+    let AcknowledgedDelivery { delivery, .. } = delivery;
     let body = json!({
         "command": name,
         "sent": delivery.sent,

@@ -20,9 +20,12 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 use axum::body::Bytes;
+use ncs_experiment::{Experiment, Role};
 use ncs_protocol::time::RefTime;
+use ncs_protocol::wire::MessageKind;
 use ncs_protocol::{
-    ActuatorTelemetry, AppliedSource, Codec, CodecConfig, DropCounters, Message, Telemetry,
+    ActuatorTelemetry, AppliedSource, Codec, CodecConfig, DropCounters, Key, Message, Telemetry,
+    node_id,
 };
 use serde::Serialize;
 use serde_json::json;
@@ -166,6 +169,29 @@ pub struct ReceiverConfig {
     pub codec: CodecConfig,
     /// The names of the senders by node id (`controller`, ...).
     pub names: HashMap<u16, String>,
+}
+
+impl ReceiverConfig {
+    /// The receiver of `exp`'s run: the supervisor's node id, the run id and `key`, the
+    /// controller's and the actuator's [`Telemetry`] and the actuator's
+    /// [`ActuatorTelemetry`], each sender named by its role.
+    pub fn of_experiment(exp: &Experiment, key: Option<Key>) -> Self {
+        let mut codec = CodecConfig::new(node_id::SUPERVISOR, exp.run.effective_run_id());
+        let mut names = HashMap::new();
+        for role in [Role::Controller, Role::Actuator] {
+            let id = exp.nodes.node(role).id;
+            codec = codec.accepting(MessageKind::Telemetry, id);
+            names.insert(id, role.to_string());
+        }
+        codec = codec.accepting(
+            MessageKind::ActuatorTelemetry,
+            exp.nodes.node(Role::Actuator).id,
+        );
+        if let Some(key) = key {
+            codec = codec.with_key(key);
+        }
+        ReceiverConfig { codec, names }
+    }
 }
 
 /// Turns accepted windows into frames; the newest time stamp published per node.
@@ -488,4 +514,71 @@ pub async fn receive(
 /// Binds the telemetry socket.
 pub async fn bind(addr: SocketAddr) -> std::io::Result<tokio::net::UdpSocket> {
     tokio::net::UdpSocket::bind(addr).await
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+
+    use ncs_protocol::time::TimeDelta;
+    use ncs_protocol::{ActuatorPoint, BUFFER_LEN, NodeHealth};
+
+    use super::*;
+
+    fn window(at: RefTime) -> ActuatorTelemetry {
+        ActuatorTelemetry {
+            epoch: at,
+            state: "running".into(),
+            points: vec![ActuatorPoint {
+                k: 1,
+                at,
+                applied: vec![0.5],
+                source: AppliedSource::FreshSlot,
+                buffer_depth: 3,
+                steps_left: 2,
+            }],
+            fallback_ticks: 0,
+            hold_ticks: 0,
+            underruns: 0,
+            watchdog_trips: 0,
+            watchdog_left: Some(TimeDelta::from_millis(100)),
+            health: NodeHealth {
+                lateness_p99_ns: 1_000,
+                deadline_misses: 0,
+                sync_bound_ns: None,
+            },
+            dropped: 0,
+        }
+    }
+
+    /// The service's receiver of a run takes the actuator's own windows from the actuator,
+    /// named by its role, and from no other node.
+    #[test]
+    fn the_receiver_of_a_run_takes_the_actuators_windows_from_the_actuator_only() {
+        let exp = Experiment::from_toml_str("", "experiment.toml").unwrap();
+        let key = Key::from_bytes([3; 32]);
+        let config = ReceiverConfig::of_experiment(&exp, Some(key.clone()));
+        let mut framer = Framer::new(config);
+        let run = exp.run.effective_run_id();
+        let now = RefTime::from_nanos(1_000_000_000);
+        let mut counters = ReceiverCounters::default();
+        let mut buf = [0u8; BUFFER_LEN];
+        for (role, accepted) in [(Role::Sensor, false), (Role::Actuator, true)] {
+            let mut sender = Codec::new(
+                CodecConfig::new(exp.nodes.node(role).id, run)
+                    .with_key(key.clone())
+                    .sending(MessageKind::ActuatorTelemetry, node_id::SUPERVISOR),
+            );
+            let bytes = sender
+                .encode(&Message::ActuatorTelemetry(window(now)), now, &mut buf)
+                .unwrap();
+            let frame = framer.datagram(bytes, now, &mut counters);
+            assert_eq!(frame.is_some(), accepted, "{role}");
+            if let Some(frame) = frame {
+                assert_eq!(frame.node, "actuator");
+                assert_eq!(frame.topics[ACTUATOR].len(), 1);
+            }
+        }
+        assert_eq!((counters.datagrams, counters.windows), (2, 1));
+    }
 }

@@ -1317,9 +1317,11 @@ async fn a_square_wave_served_by_ncs_sim_fills_the_attributes_and_the_live_state
     wait_text(&ann, "#live-law", "Law: gpc-ncs").await;
     let parameters = wait_text(&ann, "#live-parameters", "[").await;
     assert!(!parameters.contains("unknown"), "{parameters}");
-    // The controller's health. The actuator's windows of a virtual-time run do not reach the
-    // page (docs/web.md, "Not built yet"), so its state is not checked here.
-    wait_text(&ann, "#node-health", "controller: lateness p99").await;
+    // The actuator's own telemetry.
+    let actuator = wait_text(&ann, "#actuator-state", "State running").await;
+    assert!(actuator.contains("buffer"), "{actuator}");
+    let health = wait_text(&ann, "#node-health", "actuator: lateness p99").await;
+    assert!(health.contains("controller: lateness p99"), "{health}");
     // The attributes panel fills: both outputs, each with finite times and its step's tick.
     let deadline = Instant::now() + WAIT;
     let attributes = loop {
