@@ -10,15 +10,18 @@
 //! `messageData` frame: opcode `0x01`, the subscription id (u32 LE), the sample's own time
 //! stamp (u64 LE, reference time in ns: the tick's, never the arrival's), the JSON payload.
 //!
-//! **Rate.** `?rate=HZ` (default 50) sets the connection's rate: each subscription's messages
-//! are decimated over windows of `1/HZ` by min/max (the last message of a window and those
-//! where each value reaches its minimum and maximum: `controller_node::telemetry::
-//! extreme_indices`), so peaks survive any rate. The law is sent when it changes and once a
+//! **Rate.** `?rate=HZ` (default 50) sets the connection's rate, and a subscription may ask
+//! for its own: `{"id": 1, "channelId": 3, "rate": 5}` in `subscribe` (an extension of the
+//! protocol, at least 1 Hz; clients that do not send it get the connection's). Each
+//! subscription's messages are decimated over windows of `1/rate` by min/max (the last message
+//! of a window and those where each value reaches its minimum and maximum:
+//! `controller_node::telemetry::extreme_indices`), so peaks survive any rate. The law is sent when it changes and once a
 //! second; so are the law's parameters and the step attributes, by their senders.
 //!
 //! **Slow clients.** Every client reads the hub's broadcast channel at its own pace: the
 //! receiver never waits. A client that falls a channel's length behind loses those frames and
-//! is dropped to half its rate (a `status` warning says so); below 1 Hz, or when one send
+//! is dropped to half its rate, every subscription's with it (a `status` warning says so);
+//! the connection's below 1 Hz, or when one send
 //! takes more than 2 s, it is disconnected. The session is looked at every 5 s: a logout or a
 //! lapsed session closes the socket.
 
@@ -296,6 +299,8 @@ pub(crate) async fn ws(
 #[derive(Debug)]
 struct Subscription {
     topic: usize,
+    /// Messages per second after decimation.
+    rate: f64,
     window: Vec<Item>,
     last_label: Option<(Arc<str>, u64)>,
     /// The newest item's time stamp and the spacing before it (across windows).
@@ -372,6 +377,9 @@ impl Client {
                     }
                     Err(RecvError::Lagged(missed)) => {
                         self.rate /= 2.0;
+                        for sub in self.subscriptions.values_mut() {
+                            sub.rate /= 2.0;
+                        }
                         if self.rate < MIN_RATE_HZ {
                             break End::Slow("too slow even at the lowest rate");
                         }
@@ -439,10 +447,23 @@ impl Client {
                     if self.subscriptions.contains_key(&id) {
                         return error(format!("subscription id {id} is in use"));
                     }
+                    let rate = match s.get("rate") {
+                        None => self.rate,
+                        Some(rate) => match rate.as_f64() {
+                            Some(rate) if rate.is_finite() && rate >= MIN_RATE_HZ => rate,
+                            _ => {
+                                return error(format!(
+                                    "subscription {id}: rate {rate}: expected messages per \
+                                     second, at least {MIN_RATE_HZ}"
+                                ));
+                            }
+                        },
+                    };
                     self.subscriptions.insert(
                         id,
                         Subscription {
                             topic,
+                            rate,
                             window: Vec::new(),
                             last_label: None,
                             last_t: None,
@@ -468,8 +489,8 @@ impl Client {
 
     /// One frame: the messages to send, in time order per subscription.
     fn on_frame(&mut self, topics: &[Vec<Item>; TOPICS.len()], out: &mut Vec<Message>) {
-        let window_ns = 1e9 / self.rate;
         for (&id, sub) in &mut self.subscriptions {
+            let window_ns = 1e9 / sub.rate;
             let items = &topics[sub.topic];
             if items.is_empty() {
                 continue;
@@ -638,6 +659,45 @@ mod tests {
         };
         assert_eq!(b[0], 0x01);
         assert_eq!(u32::from_le_bytes(b[1..5].try_into().unwrap()), 7);
+    }
+
+    #[test]
+    fn each_subscription_decimates_at_its_own_rate_and_keeps_the_peaks() {
+        let mut client = Client::new(50.0);
+        // Two subscriptions to the same channel: the connection's 50 Hz and its own 10 Hz.
+        let reply = client.on_text(
+            r#"{"op":"subscribe","subscriptions":[{"id":1,"channelId":1},{"id":2,"channelId":1,"rate":10}]}"#,
+        );
+        assert_eq!(reply, None);
+        let values = [0.0, 1.0, 9.0, 2.0, -4.0, 3.0, 1.0, 1.0, 2.0, 0.5];
+        let mut by_id: HashMap<u32, Vec<u64>> = HashMap::new();
+        for (k, v) in values.iter().enumerate() {
+            let mut topics: [Vec<Item>; TOPICS.len()] = Default::default();
+            topics[0].push(item(k as u64 * 10_000_000, *v));
+            let mut out = Vec::new();
+            client.on_frame(&topics, &mut out);
+            for m in &out {
+                let Message::Binary(b) = m else { panic!() };
+                let id = u32::from_le_bytes(b[1..5].try_into().unwrap());
+                by_id
+                    .entry(id)
+                    .or_default()
+                    .extend(stamps(std::slice::from_ref(m)));
+            }
+        }
+        // 50 Hz: windows of 20 ms, two points each, both kept or the extremes of each pair.
+        assert!(by_id[&1].len() >= 5, "{by_id:?}");
+        // 10 Hz: one window of the ten points: the maximum, the minimum and the last.
+        assert_eq!(by_id[&2], [20_000_000, 40_000_000, 90_000_000]);
+        // A bad rate is refused with its reason, and nothing is subscribed.
+        let reply = client
+            .on_text(r#"{"op":"subscribe","subscriptions":[{"id":3,"channelId":1,"rate":0.5}]}"#)
+            .unwrap();
+        assert!(
+            reply["message"].as_str().unwrap().contains("rate"),
+            "{reply}"
+        );
+        assert!(!client.subscriptions.contains_key(&3));
     }
 
     #[test]
