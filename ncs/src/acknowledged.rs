@@ -2,8 +2,9 @@
 //!
 //! Every node answers each copy of a run-control command it authenticated with a
 //! `RunControlAck` (its state after the command, applied or refused with the reason). Both
-//! commands send their copies with [`ncs_shell::run_control::RunControlSender::send_acknowledged`],
-//! ask again a node that has not answered after them, and then say what came back: in the JSON
+//! commands send with [`ncs_shell::run_control::RunControlSender::send_acknowledged`] (a
+//! copy, then another every `--spacing` to a node that has not answered, `--repeat` at most,
+//! then up to five more 100 ms apart), and then say what came back: in the JSON
 //! report (`nodes`, one object per node) and in the exit code: 0 when every node applied it, 1
 //! when a node refused it (a negative answer, not an error of the command), 69 when a node did
 //! not answer. `--no-wait` sends the copies and waits for nothing, as for nodes that do not

@@ -7,8 +7,9 @@
 //! experiment's key when it has one and carrying the file's run id, so the nodes accept it
 //! exactly as they accept the Start.
 //!
-//! Each address gets the command several times (`--repeat`, spaced by `--spacing`): every
-//! one of these commands is idempotent at the receiver (a second `Resume` in `Running` does
+//! Each address gets the command again (every `--spacing`, `--repeat` copies at most) until
+//! its node answers, all the copies with `--no-wait`: every one of these commands is
+//! idempotent at the receiver (a second `Resume` in `Running` does
 //! nothing, a second `Stop` leaves it stopped), so repeating costs nothing and survives a
 //! lost datagram. Each node answers with its run-control acknowledgement, and the command
 //! waits for them ([`crate::acknowledged`]: the report lists every node's state and outcome;
@@ -71,7 +72,8 @@ pub struct SendArgs {
     /// the packet is bound to.
     #[arg(long = "to", value_name = "ROLE=ADDR", required = true)]
     pub to: Vec<NodeAddress>,
-    /// Copies sent to each address (robustness against loss), 1 to 16.
+    /// Copies at most to each address before the slower retransmissions (robustness against
+    /// loss; a node that answers gets no more), 1 to 16.
     #[arg(long, default_value_t = 3)]
     pub repeat: u32,
     /// Time between copies, e.g. `20ms`.
@@ -255,8 +257,9 @@ mod tests {
         let names = ["sensor".to_string(), "actuator".to_string()];
         let (report, answers) = send(&plan, &to, &names).unwrap();
         let report: serde_json::Value = serde_json::from_str(&report).unwrap();
-        // Both answered the first copies: nothing sent again.
-        assert_eq!(report["sent"], 6, "{report}");
+        // Each answered its first copy (or, after a stall, one of the first three).
+        let sent = report["sent"].as_u64().unwrap();
+        assert!((2..=6).contains(&sent), "{report}");
         assert_eq!(report["acknowledged"], true, "{report}");
         assert_eq!(report["nodes"][1]["node"], "actuator", "{report}");
         assert_eq!(report["nodes"][1]["state"], "running", "{report}");
@@ -265,7 +268,7 @@ mod tests {
         assert_eq!(crate::acknowledged::exit_code("t", "Resume", &answers), 0);
         for ((_, thread), target) in nodes.into_iter().zip(&to) {
             let got = thread.join().unwrap();
-            assert_eq!(got.len(), 3);
+            assert!((1..=3).contains(&got.len()), "{got:?}");
             for (i, (header, message)) in got.iter().enumerate() {
                 assert_eq!(header.sender, node_id::SUPERVISOR);
                 assert_eq!(header.run_id, run);
@@ -297,8 +300,10 @@ mod tests {
         let names = ["controller".to_string(), "actuator".to_string()];
         let (report, answers) = send(&plan, &to, &names).unwrap();
         let report: serde_json::Value = serde_json::from_str(&report).unwrap();
-        // 3 copies each, then 5 more to the actuator only.
-        assert_eq!(report["sent"], 11, "{report}");
+        // The controller answers its first copy (or one of the first three); the silent
+        // actuator gets 3 and then 5 more.
+        let sent = report["sent"].as_u64().unwrap();
+        assert!((9..=11).contains(&sent), "{report}");
         assert_eq!(report["acknowledged"], false, "{report}");
         assert_eq!(report["nodes"][0]["outcome"], "refused", "{report}");
         assert_eq!(report["nodes"][1]["acknowledged"], false, "{report}");

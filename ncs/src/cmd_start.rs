@@ -6,8 +6,9 @@
 //! monotonic clock is reference time by definition; run elsewhere, the epoch would be off by
 //! the two hosts' clock offset (anything from microseconds to days).
 //!
-//! Each address gets the same `Start` several times (`--repeat`, spaced by `--spacing`), so
-//! that one lost datagram does not leave a node behind; the daemons treat a repeated
+//! Each address gets the same `Start` again (every `--spacing`, `--repeat` copies at most)
+//! until its node answers, so that one lost datagram does not leave a node behind; with
+//! `--no-wait` it gets all the copies. The daemons treat a repeated
 //! identical `Start` as harmless (the sensor ignores it while running, the controller and the
 //! actuator accept a `Start` with the epoch they already run, the plant refuses only another
 //! epoch). Packets are authenticated with the experiment's key when it has one and carry the
@@ -45,7 +46,8 @@ pub struct StartArgs {
     /// receive the Start before step 0 is due.
     #[arg(long, default_value = "2s")]
     pub lead: String,
-    /// Copies of the Start sent to each address (robustness against loss), 1 to 16.
+    /// Copies of the Start at most to each address before the slower retransmissions
+    /// (robustness against loss; a node that answers gets no more), 1 to 16.
     #[arg(long, default_value_t = 3)]
     pub repeat: u32,
     /// Time between copies, e.g. `20ms`.
@@ -235,7 +237,8 @@ mod tests {
         let before = now_local().as_nanos();
         let (report, answers) = send(&plan, &to, &names).unwrap();
         let report: serde_json::Value = serde_json::from_str(&report).unwrap();
-        assert_eq!(report["sent"], 6, "{report}");
+        let sent = report["sent"].as_u64().unwrap();
+        assert!((2..=6).contains(&sent), "{report}");
         assert_eq!(report["acknowledged"], true, "{report}");
         assert_eq!(report["nodes"][0]["outcome"], "applied", "{report}");
         assert_eq!(
@@ -246,7 +249,7 @@ mod tests {
         assert!(epoch_ns >= before + 2_000_000_000);
         for ((_, thread), target) in nodes.into_iter().zip(&to) {
             let got = thread.join().unwrap();
-            assert_eq!(got.len(), 3);
+            assert!((1..=3).contains(&got.len()), "{got:?}");
             for (i, (header, message)) in got.iter().enumerate() {
                 assert_eq!(header.sender, node_id::SUPERVISOR);
                 assert_eq!(header.run_id, run);

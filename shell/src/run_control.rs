@@ -11,8 +11,10 @@
 //!
 //! Every node answers every copy it authenticated with a `RunControlAck` (the copy's sequence
 //! number, the command, the node's state after it, applied or refused), sent back to this
-//! sender's socket. [`RunControlSender::send_acknowledged`] sends the copies and collects the
-//! answers, retransmitting to a node that has not answered, a bounded number of times.
+//! sender's socket. [`RunControlSender::send_acknowledged`] sends a copy to each node, and
+//! another every `spacing` to those that have not answered, up to `repeat`, then a bounded
+//! number more, further apart: on a lossless path each node gets one copy and the answer comes
+//! within a round trip.
 //!
 //! The header timestamp is this host's `CLOCK_MONOTONIC`: reference time only on the reference
 //! node's host, where the supervisor must run.
@@ -163,9 +165,10 @@ impl RunControlSender {
         Ok(delivery)
     }
 
-    /// Sends `command` to every target, `repeat` copies `spacing` apart, and collects each
-    /// node's acknowledgement meanwhile; a node that has not answered after them gets up to
-    /// `retransmit.tries` more copies, `retransmit.every` apart. An answer counts when it
+    /// Sends `command` to every target and collects each node's acknowledgement: a copy to
+    /// each, then another every `spacing` to each node that has not answered yet, `repeat`
+    /// copies at most, then up to `retransmit.tries` more, `retransmit.every` apart; it returns
+    /// as soon as every node has answered. An answer counts when it
     /// passes the target's codec (the run's key, the supervisor as destination, freshness,
     /// replay), comes from that node's id, and names this command and one of the copies sent
     /// to it; anything else that arrives is dropped. Blocks for at most
@@ -186,11 +189,11 @@ impl RunControlSender {
         let copies = repeat.max(1) + retransmit.tries;
         for copy in 0..copies {
             let retry = copy >= repeat.max(1);
-            if retry && acks.iter().all(Option::is_some) {
+            if acks.iter().all(Option::is_some) {
                 break;
             }
             for (i, (target, codec)) in self.targets.iter_mut().enumerate() {
-                if retry && acks[i].is_some() {
+                if acks[i].is_some() {
                     continue;
                 }
                 let now = RefTime::from_nanos(now_local().as_nanos());
@@ -210,10 +213,6 @@ impl RunControlSender {
             let wait = if retry { retransmit.every } else { spacing };
             let until = std::time::Instant::now() + wait;
             self.collect_acks(command, &sent, &mut acks, until);
-            if !retry && copy + 1 < repeat.max(1) {
-                // The first copies keep their spacing whoever has answered.
-                std::thread::sleep(until.saturating_duration_since(std::time::Instant::now()));
-            }
         }
         let acks = self
             .targets

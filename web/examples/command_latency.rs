@@ -1,6 +1,6 @@
 //! Command latency on loopback: from an HTTP `POST /api/command` leaving the client to the
 //! real controller core applying the first copy of the run-control packet, and to the HTTP
-//! answer (which waits for the three copies, 20 ms apart).
+//! answer (which comes once the core's acknowledgement is in).
 //!
 //! ```sh
 //! cargo run --release -p ncs-web --example command_latency -- 200

@@ -5,10 +5,10 @@
 //! Main-state commands travel as the supervisor's run-control packets
 //! ([`ncs_shell::run_control::RunControlSender`]: from node id
 //! [`ncs_protocol::node_id::SUPERVISOR`], one codec per node, tagged with the run's key),
-//! the same packets `ncs start` and `ncs send` give. Each goes out in `repeat` copies
-//! `spacing` apart (every run-control command is idempotent at its receiver); each node answers
-//! with a run-control acknowledgement carrying its state, and a node that has not answered after
-//! the copies is asked again ([`Retransmit`]). Supervisory commands (parameters, control mode,
+//! the same packets `ncs start` and `ncs send` give. Each node answers every copy with a
+//! run-control acknowledgement carrying its state; a node gets a copy, then another every
+//! `spacing` until it answers, `repeat` at most (every run-control command is idempotent at its
+//! receiver), then is asked again further apart ([`Retransmit`]). Supervisory commands (parameters, control mode,
 //! law, set-points, re-arm) are acknowledged: [`CommandClient`] retransmits each until the
 //! controller's answer arrives.
 //!

@@ -14,6 +14,7 @@ use actuator_node::{ActuatorNode, ActuatorState};
 use controller_node::{ControllerNode, RunState};
 use ncs_experiment::{Experiment, Role, Target};
 use ncs_protocol::time::RefTime;
+use ncs_protocol::wire::{Header, Packet};
 use ncs_protocol::{BUFFER_LEN, Codec, CodecConfig, Key, Message, RunControl};
 use ncs_runtime::clock::now_local;
 use ncs_web::plant::{CommandLink, LawInfo};
@@ -245,8 +246,10 @@ async fn main_state_commands_reach_the_node_cores_and_nothing_else_moves_them() 
     // The answer comes once both nodes have acknowledged, with each one's state.
     let (status, _, body) = command(ann.clone(), "start").await;
     assert_eq!(status, 200, "{body}");
-    assert_eq!(body["sent"], 6, "3 copies to each of 2 nodes");
+    // A copy to each, another every 20 ms to a node that has not answered, 3 at most: both
+    // answer the first within a stall or two.
     let mut sent = body["sent"].as_u64().unwrap();
+    assert!((2..=6).contains(&sent), "{body}");
     assert_eq!(body["acknowledged"], true, "{body}");
     let nodes_answer = |body: &Value, i: usize| {
         (
@@ -361,9 +364,22 @@ async fn main_state_commands_reach_the_node_cores_and_nothing_else_moves_them() 
     );
     assert_eq!(body["nodes"][0]["state"], "running", "{body}");
     assert_eq!(body["nodes"][1]["acknowledged"], false, "{body}");
-    // 3 copies to each, then 5 more to the actuator only.
-    assert_eq!(body["sent"], 11, "{body}");
-    assert_eq!(settled(&nodes, (before + 11) as u64).await - before, 11);
+    // The silent actuator gets 3 copies 20 ms apart and then 5 more; the controller answers
+    // its first (or one of the first three).
+    let resume_sent = body["sent"].as_u64().unwrap();
+    assert!((9..=11).contains(&resume_sent), "{body}");
+    let total = settled(&nodes, before as u64 + resume_sent).await;
+    assert_eq!(total - before, usize::try_from(resume_sent).unwrap());
+    let actuator_id = exp.nodes.node(Role::Actuator).id;
+    let to_actuator = nodes.lock().unwrap().received[before..]
+        .iter()
+        .filter(|bytes| {
+            Packet::new_checked(&bytes[..])
+                .and_then(|packet| Header::parse(&packet))
+                .is_ok_and(|header| header.destination == actuator_id)
+        })
+        .count();
+    assert_eq!(to_actuator, 8, "{body}");
     assert_eq!(controller_state(), RunState::Running);
     nodes.lock().unwrap().mute_actuator = false;
 
