@@ -518,6 +518,16 @@ async fn wait_text(c: &Client, css: &str, want: &str) -> String {
     }
 }
 
+/// The datagrams a main-state command's log line says were sent (`start: sent 2 datagrams;
+/// ...`): one per node, and another every 20 ms to a node that had not answered yet.
+fn sent_in(line: &str) -> usize {
+    line.split("sent ")
+        .nth(1)
+        .and_then(|rest| rest.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no datagram count in {line:?}"))
+}
+
 /// Waits for a line of the responses log containing `want`; returns it.
 async fn wait_log(c: &Client, want: &str) -> String {
     let deadline = Instant::now() + WAIT;
@@ -615,12 +625,14 @@ async fn log_in_take_the_token_and_start_and_hold_reach_the_controller() {
     wait_text(&ann, "#holder", "ann holds the token").await;
 
     click(&ann, "button[data-command='start']").await;
-    let line = wait_log(&ann, "start: sent 3 datagrams").await;
+    let line = wait_log(&ann, "start: sent ").await;
     assert!(
         line.contains("acknowledged by controller (running)"),
         "{line}"
     );
-    let arrived = world.service().receiver.wait_for(3).await;
+    let starts = sent_in(&line);
+    let arrived = world.service().receiver.wait_for(starts).await;
+    assert_eq!(arrived.len(), starts, "{arrived:?}");
     assert!(
         arrived
             .iter()
@@ -629,13 +641,18 @@ async fn log_in_take_the_token_and_start_and_hold_reach_the_controller() {
     );
 
     click(&ann, "button[data-command='hold']").await;
-    wait_log(
-        &ann,
-        "hold: sent 3 datagrams; acknowledged by controller (holding)",
-    )
-    .await;
-    let arrived = world.service().receiver.wait_for(6).await;
-    assert_eq!(&arrived[3..], &[RunControl::Hold; 3], "{arrived:?}");
+    let line = wait_log(&ann, "hold: sent ").await;
+    assert!(
+        line.contains("acknowledged by controller (holding)"),
+        "{line}"
+    );
+    let holds = sent_in(&line);
+    let arrived = world.service().receiver.wait_for(starts + holds).await;
+    assert_eq!(
+        &arrived[starts..],
+        &vec![RunControl::Hold; holds],
+        "{arrived:?}"
+    );
 
     // A parameter change (the first parameter, at least 0): checked against the law's range,
     // refused with the law's message; a value in range is refused as not reaching the
@@ -655,7 +672,8 @@ async fn log_in_take_the_token_and_start_and_hold_reach_the_controller() {
     fill(&ann, "#parameter-value", "0").await;
     click(&ann, "#parameter-set").await;
     wait_log(&ann, "set-parameter: acknowledged by the controller").await;
-    assert_eq!(world.service().receiver.accepted().len(), 6);
+    // The parameter change travels as a supervisory command, not as run control.
+    assert_eq!(world.service().receiver.accepted().len(), starts + holds);
     world.finish().await;
 }
 
@@ -777,15 +795,15 @@ async fn a_released_token_goes_to_the_second_browser_and_a_non_holder_stops_the_
 
     // Ann, not holding the token, gives an emergency stop: it is sent and it arrives.
     click(&ann, "button[data-command='emergency-stop']").await;
-    wait_log(&ann, "emergency-stop: sent 3 datagrams").await;
-    let arrived = world.service().receiver.wait_for(3).await;
-    assert_eq!(arrived, vec![RunControl::EmergencyStop; 3]);
+    let stops = sent_in(&wait_log(&ann, "emergency-stop: sent ").await);
+    let arrived = world.service().receiver.wait_for(stops).await;
+    assert_eq!(arrived, vec![RunControl::EmergencyStop; stops]);
 
     // Bob, now the holder, resumes.
     click(&bob, "button[data-command='resume']").await;
-    wait_log(&bob, "resume: sent 3 datagrams").await;
-    let arrived = world.service().receiver.wait_for(6).await;
-    assert_eq!(&arrived[3..], &[RunControl::Resume; 3]);
+    let resumes = sent_in(&wait_log(&bob, "resume: sent ").await);
+    let arrived = world.service().receiver.wait_for(stops + resumes).await;
+    assert_eq!(&arrived[stops..], &vec![RunControl::Resume; resumes]);
     world.finish().await;
 }
 
