@@ -12,8 +12,10 @@
 
 use std::time::Duration;
 
+use ncs_protocol::time::TimeDelta;
+use ncs_protocol::{EncodeError, Message, RunControl};
 use ncs_shell::exit::EXIT_UNAVAILABLE;
-use ncs_shell::run_control::{Answers, Retransmit};
+use ncs_shell::run_control::{Answers, Delivery, Retransmit, RunControlSender};
 
 /// Copies to one address in one invocation at most: the callers' sequence numbers leave room
 /// for 16.
@@ -31,6 +33,35 @@ pub fn retransmit(repeat: u32) -> Retransmit {
     Retransmit {
         every: RETRY_EVERY,
         tries: MAX_COPIES.saturating_sub(repeat).min(RETRIES),
+    }
+}
+
+/// Sends `command` with `sender`: with `wait`, until every node has answered (or the
+/// retransmissions are spent), each target named by `names`, and returns the answers too;
+/// without, `repeat` copies `spacing` apart and no answers.
+pub fn send(
+    sender: &mut RunControlSender,
+    command: RunControl,
+    repeat: u32,
+    spacing: TimeDelta,
+    wait: bool,
+    names: &[String],
+) -> Result<(Delivery, Option<Answers>), EncodeError> {
+    if !wait {
+        let delivery = sender.send(&Message::RunControl(command), repeat, spacing)?;
+        return Ok((delivery, None));
+    }
+    let acknowledged = sender.send_acknowledged(command, repeat, spacing, retransmit(repeat))?;
+    let answers = acknowledged.answers(|i| names.get(i).cloned().unwrap_or_else(|| "?".into()));
+    Ok((acknowledged.delivery, Some(answers)))
+}
+
+/// Adds the answers to a command's JSON report: `acknowledged` (every node answered) and
+/// `nodes`.
+pub fn report(report: &mut serde_json::Value, answers: Option<&Answers>) {
+    if let Some(answers) = answers {
+        report["acknowledged"] = answers.silent.is_empty().into();
+        report["nodes"] = answers.nodes.clone().into();
     }
 }
 

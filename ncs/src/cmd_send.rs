@@ -24,7 +24,7 @@ use std::process::ExitCode;
 use anyhow::Context as _;
 use ncs_experiment::{EXIT_CONFIG, Experiment, NodeAddress, Target};
 use ncs_protocol::time::TimeDelta;
-use ncs_protocol::{Key, Message, RunControl, SeqNum};
+use ncs_protocol::{Key, RunControl, SeqNum};
 use ncs_runtime::clock::now_realtime_ns;
 use ncs_shell::run_control::{Answers, RunControlSender};
 
@@ -178,27 +178,15 @@ pub fn send(
 ) -> anyhow::Result<(String, Option<Answers>)> {
     let mut sender = RunControlSender::new(plan.run_id, plan.key.clone(), initial_seq(), to)
         .context("binding the supervisor's UDP socket")?;
-    let (delivery, answers) = if plan.wait {
-        let acknowledged = sender
-            .send_acknowledged(
-                plan.command,
-                plan.repeat,
-                plan.spacing,
-                crate::acknowledged::retransmit(plan.repeat),
-            )
-            .context("encoding the command")?;
-        let answers = acknowledged.answers(|i| names.get(i).cloned().unwrap_or_else(|| "?".into()));
-        (acknowledged.delivery, Some(answers))
-    } else {
-        let delivery = sender
-            .send(
-                &Message::RunControl(plan.command),
-                plan.repeat,
-                plan.spacing,
-            )
-            .context("encoding the command")?;
-        (delivery, None)
-    };
+    let (delivery, answers) = crate::acknowledged::send(
+        &mut sender,
+        plan.command,
+        plan.repeat,
+        plan.spacing,
+        plan.wait,
+        names,
+    )
+    .context("encoding the command")?;
     if delivery.sent == 0 {
         anyhow::bail!("nothing could be sent: {}", delivery.failed.join("; "));
     }
@@ -209,17 +197,14 @@ pub fn send(
         "sent": delivery.sent,
         "failed": delivery.failed,
     });
-    if let Some(answers) = &answers {
-        report["acknowledged"] = answers.silent.is_empty().into();
-        report["nodes"] = answers.nodes.clone().into();
-    }
+    crate::acknowledged::report(&mut report, answers.as_ref());
     Ok((report.to_string(), answers))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ncs_protocol::node_id;
+    use ncs_protocol::{Message, node_id};
 
     fn experiment() -> Experiment {
         Experiment::from_toml_str("[run]\nname = \"t\"\nduration = \"1s\"\n", "t.toml").unwrap()

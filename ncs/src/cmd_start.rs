@@ -23,7 +23,7 @@ use std::process::ExitCode;
 use anyhow::Context as _;
 use ncs_experiment::{EXIT_CONFIG, Experiment, NodeAddress, Target};
 use ncs_protocol::time::{RefTime, TimeDelta};
-use ncs_protocol::{Key, Message, RunControl, SeqNum};
+use ncs_protocol::{Key, RunControl, SeqNum};
 use ncs_runtime::clock::{now_local, now_realtime_ns};
 use ncs_shell::run_control::{Answers, Delivery, RunControlSender};
 
@@ -152,23 +152,15 @@ fn send(plan: &Plan, to: &[Target], names: &[String]) -> anyhow::Result<(String,
         epoch,
         period: plan.period,
     };
-    let (Delivery { sent, failed }, answers) = if plan.wait {
-        let acknowledged = sender
-            .send_acknowledged(
-                start,
-                plan.repeat,
-                plan.spacing,
-                crate::acknowledged::retransmit(plan.repeat),
-            )
-            .context("encoding the Start")?;
-        let answers = acknowledged.answers(|i| names.get(i).cloned().unwrap_or_else(|| "?".into()));
-        (acknowledged.delivery, Some(answers))
-    } else {
-        let delivery = sender
-            .send(&Message::RunControl(start), plan.repeat, plan.spacing)
-            .context("encoding the Start")?;
-        (delivery, None)
-    };
+    let (Delivery { sent, failed }, answers) = crate::acknowledged::send(
+        &mut sender,
+        start,
+        plan.repeat,
+        plan.spacing,
+        plan.wait,
+        names,
+    )
+    .context("encoding the Start")?;
     let left = epoch - RefTime::from_nanos(now_local().as_nanos());
     if left <= TimeDelta::ZERO {
         anyhow::bail!(
@@ -188,17 +180,14 @@ fn send(plan: &Plan, to: &[Target], names: &[String]) -> anyhow::Result<(String,
         "failed": failed,
         "epoch-in-ms": left.as_millis_f64(),
     });
-    if let Some(answers) = &answers {
-        report["acknowledged"] = answers.silent.is_empty().into();
-        report["nodes"] = answers.nodes.clone().into();
-    }
+    crate::acknowledged::report(&mut report, answers.as_ref());
     Ok((report.to_string(), answers))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ncs_protocol::node_id;
+    use ncs_protocol::{Message, node_id};
 
     fn experiment() -> Experiment {
         Experiment::from_toml_str("[run]\nname = \"t\"\nduration = \"1s\"\n", "t.toml").unwrap()

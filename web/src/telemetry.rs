@@ -194,6 +194,16 @@ impl ReceiverConfig {
     }
 }
 
+/// Seconds from the run's epoch to `at`.
+fn seconds_since(epoch: RefTime, at: RefTime) -> f64 {
+    (at.as_nanos() - epoch.as_nanos()) as f64 / 1e9
+}
+
+/// A sample's time stamp on the wire: reference time in ns (0 before the clock's zero).
+fn stamp_ns(at: RefTime) -> u64 {
+    u64::try_from(at.as_nanos()).unwrap_or(0)
+}
+
 /// Turns accepted windows into frames; the newest time stamp published per node.
 #[derive(Debug)]
 pub struct Framer {
@@ -255,6 +265,14 @@ impl Framer {
         }
     }
 
+    /// The sender's name (its role), or `node-ID` for one not named.
+    fn node_name(&self, sender: u16) -> String {
+        self.names
+            .get(&sender)
+            .cloned()
+            .unwrap_or_else(|| format!("node-{sender}"))
+    }
+
     fn frame(
         &self,
         sender: u16,
@@ -268,16 +286,11 @@ impl Framer {
             .filter(|p| newest.is_none_or(|n| p.at > n))
             .collect();
         let last = points.last()?;
-        let node = self
-            .names
-            .get(&sender)
-            .cloned()
-            .unwrap_or_else(|| format!("node-{sender}"));
-        let seconds = |at: RefTime| (at.as_nanos() - t.epoch.as_nanos()) as f64 / 1e9;
-        let stamp = |at: RefTime| u64::try_from(at.as_nanos()).unwrap_or(0);
+        let node = self.node_name(sender);
+        let seconds = |at: RefTime| seconds_since(t.epoch, at);
         let ms = |d: ncs_protocol::time::TimeDelta| d.as_nanos() as f64 / 1e6;
         let item = |at: RefTime, channels: Vec<f64>, value: serde_json::Value| Item {
-            t_ns: stamp(at),
+            t_ns: stamp_ns(at),
             channels,
             json: Bytes::from(value.to_string()),
             label: None,
@@ -409,13 +422,8 @@ impl Framer {
             .filter(|p| newest.is_none_or(|n| p.at > n))
             .collect();
         let last = points.last()?;
-        let node = self
-            .names
-            .get(&sender)
-            .cloned()
-            .unwrap_or_else(|| format!("node-{sender}"));
-        let seconds = |at: RefTime| (at.as_nanos() - t.epoch.as_nanos()) as f64 / 1e9;
-        let stamp = |at: RefTime| u64::try_from(at.as_nanos()).unwrap_or(0);
+        let node = self.node_name(sender);
+        let seconds = |at: RefTime| seconds_since(t.epoch, at);
         let mut topics: [Vec<Item>; TOPICS.len()] = Default::default();
         let watchdog_left_ms = t.watchdog_left.map(|d| d.as_nanos() as f64 / 1e6);
         for p in &points {
@@ -428,7 +436,7 @@ impl Framer {
             let mut channels = p.applied.clone();
             channels.extend([severity, f64::from(p.buffer_depth), f64::from(p.steps_left)]);
             topics[ACTUATOR].push(Item {
-                t_ns: stamp(p.at),
+                t_ns: stamp_ns(p.at),
                 channels,
                 json: Bytes::from(
                     json!({
@@ -452,7 +460,7 @@ impl Framer {
         let h = t.health;
         let p99_us = h.lateness_p99_ns as f64 / 1e3;
         topics[HEALTH].push(Item {
-            t_ns: stamp(last.at),
+            t_ns: stamp_ns(last.at),
             channels: vec![p99_us, h.deadline_misses as f64],
             json: Bytes::from(
                 json!({
